@@ -1,0 +1,1 @@
+"""The ground station: trajectories, in-process reproduction, SITL demo, telemetry logs."""

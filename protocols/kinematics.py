@@ -1,0 +1,149 @@
+"""Attitude kinematics, written once and imported by the simulator and the autopilot.
+
+Conventions (see README): world frame NED, body frame FRD, quaternions w, x, y, z. Euler angles
+follow the paper's state ``x1 = (psi, theta, phi)`` (yaw, pitch, roll; ZYX order), so arrays
+named ``ypr`` hold ``[psi, theta, phi]`` in radians, in that order.
+
+- ``R_ned_frd``: rotation taking body (FRD) vectors to world (NED): ``v_ned = R @ v_frd``.
+- ``W``: ``omega_frd = W(ypr) @ ypr_dot`` (the inverse of the paper's ``N`` in (1)).
+- ``N``: ``ypr_dot = N(ypr) @ omega_frd``, eq. (1). Singular at ``theta = +-pi/2``.
+
+All functions are numba-compiled and take float64 arrays; they allocate their result.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from protocols.types import F64Array
+
+
+@njit(cache=True)
+def R_ned_frd_from_ypr(ypr: F64Array) -> F64Array:
+    """Rotation matrix body FRD -> world NED from ``[psi, theta, phi]`` (paper, section II.A)."""
+    cps, sps = math.cos(ypr[0]), math.sin(ypr[0])
+    cth, sth = math.cos(ypr[1]), math.sin(ypr[1])
+    cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
+    R = np.empty((3, 3))
+    R[0, 0] = cth * cps
+    R[0, 1] = cps * sth * sph - cph * sps
+    R[0, 2] = cph * cps * sth + sph * sps
+    R[1, 0] = cth * sps
+    R[1, 1] = sth * sph * sps + cph * cps
+    R[1, 2] = cph * sth * sps - cps * sph
+    R[2, 0] = -sth
+    R[2, 1] = cth * sph
+    R[2, 2] = cth * cph
+    return R
+
+
+@njit(cache=True)
+def W_from_ypr(ypr: F64Array) -> F64Array:
+    """``W`` with ``omega_frd = W @ ypr_dot``; ``W = N^-1`` (paper-notes, conventions)."""
+    cth, sth = math.cos(ypr[1]), math.sin(ypr[1])
+    cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
+    W = np.zeros((3, 3))
+    W[0, 0] = -sth
+    W[0, 2] = 1.0
+    W[1, 0] = cth * sph
+    W[1, 1] = cph
+    W[2, 0] = cth * cph
+    W[2, 1] = -sph
+    return W
+
+
+@njit(cache=True)
+def W_dot_from_ypr(ypr: F64Array, ypr_dot: F64Array) -> F64Array:
+    """Time derivative of ``W(ypr)`` along ``ypr_dot``."""
+    cth, sth = math.cos(ypr[1]), math.sin(ypr[1])
+    cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
+    thd, phd = ypr_dot[1], ypr_dot[2]
+    Wd = np.zeros((3, 3))
+    Wd[0, 0] = -cth * thd
+    Wd[1, 0] = -sth * thd * sph + cth * cph * phd
+    Wd[1, 1] = -sph * phd
+    Wd[2, 0] = -sth * thd * cph - cth * sph * phd
+    Wd[2, 1] = -cph * phd
+    return Wd
+
+
+@njit(cache=True)
+def N_from_ypr(ypr: F64Array) -> F64Array:
+    """``N`` of eq. (1): ``ypr_dot = N @ omega_frd``. Singular at ``theta = +-pi/2``."""
+    cth, tth = math.cos(ypr[1]), math.tan(ypr[1])
+    cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
+    N = np.zeros((3, 3))
+    N[0, 1] = sph / cth
+    N[0, 2] = cph / cth
+    N[1, 1] = cph
+    N[1, 2] = -sph
+    N[2, 0] = 1.0
+    N[2, 1] = sph * tth
+    N[2, 2] = cph * tth
+    return N
+
+
+@njit(cache=True)
+def quat_wxyz_from_ypr(ypr: F64Array) -> F64Array:
+    """Unit quaternion (w, x, y, z), body FRD -> world NED, from ``[psi, theta, phi]``."""
+    cy, sy = math.cos(0.5 * ypr[0]), math.sin(0.5 * ypr[0])
+    cp, sp = math.cos(0.5 * ypr[1]), math.sin(0.5 * ypr[1])
+    cr, sr = math.cos(0.5 * ypr[2]), math.sin(0.5 * ypr[2])
+    q = np.empty(4)
+    q[0] = cr * cp * cy + sr * sp * sy
+    q[1] = sr * cp * cy - cr * sp * sy
+    q[2] = cr * sp * cy + sr * cp * sy
+    q[3] = cr * cp * sy - sr * sp * cy
+    return q
+
+
+@njit(cache=True)
+def ypr_from_quat_wxyz(q: F64Array) -> F64Array:
+    """``[psi, theta, phi]`` from a unit quaternion (w, x, y, z); ``psi, phi`` in (-pi, pi]."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    out = np.empty(3)
+    out[2] = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    s = 2.0 * (w * y - z * x)
+    s = min(1.0, max(-1.0, s))
+    out[1] = math.asin(s)
+    out[0] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return out
+
+
+@njit(cache=True)
+def R_ned_frd_from_quat_wxyz(q: F64Array) -> F64Array:
+    """Rotation matrix body FRD -> world NED from a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    R = np.empty((3, 3))
+    R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    R[0, 1] = 2.0 * (x * y - w * z)
+    R[0, 2] = 2.0 * (x * z + w * y)
+    R[1, 0] = 2.0 * (x * y + w * z)
+    R[1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    R[1, 2] = 2.0 * (y * z - w * x)
+    R[2, 0] = 2.0 * (x * z - w * y)
+    R[2, 1] = 2.0 * (y * z + w * x)
+    R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+    return R
+
+
+@njit(cache=True)
+def quat_wxyz_derivative(q: F64Array, omega_frd: F64Array) -> F64Array:
+    """``q_dot = 0.5 * q (x) (0, omega_frd)`` for q body FRD -> world NED."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    p, qq, r = omega_frd[0], omega_frd[1], omega_frd[2]
+    d = np.empty(4)
+    d[0] = 0.5 * (-x * p - y * qq - z * r)
+    d[1] = 0.5 * (w * p + y * r - z * qq)
+    d[2] = 0.5 * (w * qq + z * p - x * r)
+    d[3] = 0.5 * (w * r + x * qq - y * p)
+    return d
+
+
+@njit(cache=True)
+def wrap_pi(angle: float) -> float:
+    """Wrap an angle to [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi

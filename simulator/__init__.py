@@ -1,0 +1,1 @@
+"""The simulator: 6-DOF plant, rotors, aerodynamics, ground contact and sensor models."""
