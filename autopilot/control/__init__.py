@@ -1,1 +1,17 @@
-"""Controllers behind one interface (``autopilot.control.base.Controller``)."""
+"""Controllers behind one interface (``autopilot.control.base.Controller``), chosen by name."""
+
+from __future__ import annotations
+
+from autopilot.control.base import Controller
+from protocols.vehicle import VehicleParams
+
+CONTROLLER_NAMES = ("euler-fl",)
+
+
+def make_controller(name: str, model: VehicleParams, *, adaptive: bool = False) -> Controller:
+    """The controller called ``name`` for the model ``model`` (the controller's belief)."""
+    if name == "euler-fl":
+        from autopilot.control.euler_fl import EulerFLController, EulerFLGains
+
+        return EulerFLController(model, EulerFLGains(adaptive=adaptive))
+    raise ValueError(f"unknown controller {name!r}; available: {CONTROLLER_NAMES}")

@@ -1,0 +1,116 @@
+"""Scenarios of the paper's section IV and the flight specification shared by every runner.
+
+``reproduce`` (in-process), ``demo`` and ``fly`` (two processes) take the same options, so a
+flight is described once, by ``FlightSpec``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import dataclass, replace
+
+from protocols.vehicle import VehicleParams, load_vehicle
+
+# name -> (model scale, true disturbance moment A_p, A_q, A_r in N m, adaptive estimator on)
+SCENARIOS: dict[str, tuple[float, tuple[float, float, float], bool]] = {
+    "nominal": (1.0, (0.0, 0.0, 0.0), False),  # section IV.A
+    "uncertain": (0.8, (0.0, 0.0, 0.0), False),  # IV.B: -20 % on m, Ix, Iy, Iz, d
+    "wind": (1.0, (0.02, 0.03, 0.04), True),  # IV.C
+}
+
+
+@dataclass(frozen=True)
+class FlightSpec:
+    scenario: str = "nominal"
+    duration_s: float = 60.0
+    control_rate_hz: float = 500.0
+    physics_rate_hz: float = 1000.0
+    vehicle: str = "paper"
+    model_scale: float = 1.0
+    wind_moment_frd_nm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    adaptive: bool = False
+    trajectory: str = "paper-helix"
+    seed: int = 0
+    sensors: str = "ideal"  # "ideal" | "realistic"
+    estimator: str = "truth"  # "truth" | "onboard"
+    controller: str = "euler-fl"
+    log_rate_hz: float = 100.0
+
+    def plant_vehicle(self) -> VehicleParams:
+        return load_vehicle(self.vehicle)
+
+    def model_vehicle(self) -> VehicleParams:
+        return self.plant_vehicle().scaled(self.model_scale)
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
+    return value
+
+
+def _moment(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected Ap,Aq,Ar numbers, got {text!r}") from None
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers Ap,Aq,Ar, got {text!r}")
+    return (values[0], values[1], values[2])
+
+
+def add_flight_arguments(p: argparse.ArgumentParser) -> None:
+    """The options every flying command takes (``reproduce``, ``demo``, ``fly``)."""
+    p.add_argument("--scenario", choices=sorted(SCENARIOS), default="nominal",
+                   help="paper scenario: sets model scale, wind moment and adaptation")
+    p.add_argument("--duration", type=_positive_float, default=60.0, help="flight time, s")
+    p.add_argument("--rate", type=_positive_float, default=None,
+                   help="control rate, Hz (default 500 in-process, 250 in SITL)")
+    p.add_argument("--physics-rate", type=_positive_float, default=1000.0,
+                   help="plant integration rate, Hz (at least the control rate)")
+    p.add_argument("--vehicle", default="paper",
+                   help="vehicle preset name (paper, x500) or a .toml file")
+    p.add_argument("--model-scale", type=_positive_float, default=None,
+                   help="scale of the controller's model m, I, d (uncertain: 0.8)")
+    p.add_argument("--wind-moment", type=_moment, default=None, metavar="Ap,Aq,Ar",
+                   help="true constant disturbance moment, N m (wind: 0.02,0.03,0.04)")
+    adapt = p.add_mutually_exclusive_group()
+    adapt.add_argument("--adaptive", dest="adaptive", action="store_true", default=None,
+                       help="run the adaptive wind-moment estimator (default: on for wind)")
+    adapt.add_argument("--no-adaptive", dest="adaptive", action="store_false")
+    p.add_argument("--trajectory", default="paper-helix",
+                   help="paper-helix, circle, figure8, hover, step, or FILE.csv (t,x,y,z,yaw)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every noise source")
+    p.add_argument("--sensors", choices=("ideal", "realistic"), default="ideal")
+    p.add_argument("--estimator", choices=("truth", "onboard"), default="truth")
+    p.add_argument("--controller", default="euler-fl", help="controller name (euler-fl)")
+
+
+def spec_from_args(args: argparse.Namespace, default_rate_hz: float) -> FlightSpec:
+    """Scenario defaults, overridden by explicit options; validates the vehicle now."""
+    scale, moment, adaptive = SCENARIOS[args.scenario]
+    spec = FlightSpec(
+        scenario=args.scenario,
+        duration_s=args.duration,
+        control_rate_hz=args.rate if args.rate is not None else default_rate_hz,
+        physics_rate_hz=args.physics_rate,
+        vehicle=args.vehicle,
+        model_scale=args.model_scale if args.model_scale is not None else scale,
+        wind_moment_frd_nm=args.wind_moment if args.wind_moment is not None else moment,
+        adaptive=args.adaptive if args.adaptive is not None else adaptive,
+        trajectory=args.trajectory,
+        seed=args.seed,
+        sensors=args.sensors,
+        estimator=args.estimator,
+        controller=args.controller,
+    )
+    if spec.physics_rate_hz < spec.control_rate_hz:
+        spec = replace(spec, physics_rate_hz=spec.control_rate_hz)
+    spec.model_vehicle()  # raises VehicleConfigError with a clear message
+    return spec

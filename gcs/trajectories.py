@@ -1,0 +1,144 @@
+"""Setpoint streams: what the ground station sends, before the autopilot's reference filter.
+
+Every trajectory is a function of time returning a ``Setpoint`` (position NED m, yaw rad, and
+their time derivatives as feedforward). The autopilot's reference filter ``H_f`` shapes them;
+none of these need to be smooth (``step`` is not).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from autopilot.control.base import Setpoint
+from protocols.types import F64Array
+
+TrajectoryFn = Callable[[float], Setpoint]
+
+NAMED = ("paper-helix", "circle", "figure8", "hover", "step")
+
+
+class TrajectoryError(ValueError):
+    """A trajectory name or file is unknown or malformed."""
+
+
+def _sp(p: tuple[float, float, float], yaw: float, v: tuple[float, float, float],
+        yaw_rate: float = 0.0) -> Setpoint:
+    return Setpoint(p_ned=np.array(p), yaw=yaw, v_ned=np.array(v), yaw_rate=yaw_rate)
+
+
+def paper_helix(t: float) -> Setpoint:
+    """Section IV: x = cos(t/2)/2, y = sin(t/2)/2, z = -1 - t/10 (a climb in NED), psi = pi/3."""
+    return _sp(
+        (0.5 * math.cos(0.5 * t), 0.5 * math.sin(0.5 * t), -1.0 - 0.1 * t),
+        math.pi / 3.0,
+        (-0.25 * math.sin(0.5 * t), 0.25 * math.cos(0.5 * t), -0.1),
+    )
+
+
+def circle(t: float, radius_m: float = 1.0, period_s: float = 20.0, alt_m: float = 1.5) -> Setpoint:
+    """A level circle of ``radius_m`` about the origin at ``alt_m`` above it, yaw 0."""
+    w = 2.0 * math.pi / period_s
+    return _sp(
+        (radius_m * math.cos(w * t), radius_m * math.sin(w * t), -alt_m),
+        0.0,
+        (-radius_m * w * math.sin(w * t), radius_m * w * math.cos(w * t), 0.0),
+    )
+
+
+def figure8(t: float, size_m: float = 1.0, period_s: float = 20.0, alt_m: float = 1.5) -> Setpoint:
+    """A level figure eight (lemniscate of Gerono) of half-width ``size_m``, yaw 0."""
+    w = 2.0 * math.pi / period_s
+    return _sp(
+        (size_m * math.sin(w * t), 0.5 * size_m * math.sin(2.0 * w * t), -alt_m),
+        0.0,
+        (size_m * w * math.cos(w * t), size_m * w * math.cos(2.0 * w * t), 0.0),
+    )
+
+
+def hover(t: float, alt_m: float = 1.5) -> Setpoint:
+    """Hold ``alt_m`` above the origin, yaw 0."""
+    return _sp((0.0, 0.0, -alt_m), 0.0, (0.0, 0.0, 0.0))
+
+
+def step(t: float, alt_m: float = 1.5, step_m: float = 1.0, t_step_s: float = 10.0) -> Setpoint:
+    """Hover at ``alt_m``, then at ``t_step_s`` a 1 m step north and a 90 degree yaw step."""
+    after = t >= t_step_s
+    return _sp((step_m if after else 0.0, 0.0, -alt_m), math.pi / 2 if after else 0.0,
+               (0.0, 0.0, 0.0))
+
+
+@dataclass(frozen=True)
+class CsvTrajectory:
+    """Piecewise-linear setpoints from a CSV with columns ``t,x,y,z,yaw`` (s, NED m, rad).
+
+    The velocity feedforward is the slope of the segment; before the first and after the last
+    row the setpoint holds.
+    """
+
+    table: F64Array  # (n, 5)
+
+    @classmethod
+    def load(cls, path: str | Path) -> CsvTrajectory:
+        path = Path(path)
+        if not path.is_file():
+            raise TrajectoryError(f"no trajectory file {str(path)!r}")
+        with path.open(newline="") as f:
+            reader = csv.reader(f)
+            header = [h.strip() for h in next(reader, [])]
+            if header != ["t", "x", "y", "z", "yaw"]:
+                raise TrajectoryError(f"{path}: header must be t,x,y,z,yaw, got {','.join(header)}")
+            rows = []
+            for lineno, row in enumerate(reader, start=2):
+                if not row or all(not c.strip() for c in row):
+                    continue
+                try:
+                    values = [float(c) for c in row]
+                except ValueError as exc:
+                    raise TrajectoryError(f"{path}:{lineno}: not a number: {exc}") from exc
+                if len(values) != 5 or not all(math.isfinite(v) for v in values):
+                    raise TrajectoryError(f"{path}:{lineno}: need 5 finite numbers, got {row}")
+                rows.append(values)
+        if not rows:
+            raise TrajectoryError(f"{path}: no rows")
+        table = np.array(rows)
+        if np.any(np.diff(table[:, 0]) <= 0.0):
+            raise TrajectoryError(f"{path}: column t must be strictly increasing")
+        return cls(table)
+
+    def __call__(self, t: float) -> Setpoint:
+        tab = self.table
+        if t <= tab[0, 0] or len(tab) == 1:
+            r = tab[0]
+            return _sp((r[1], r[2], r[3]), r[4], (0.0, 0.0, 0.0))
+        if t >= tab[-1, 0]:
+            r = tab[-1]
+            return _sp((r[1], r[2], r[3]), r[4], (0.0, 0.0, 0.0))
+        i = int(np.searchsorted(tab[:, 0], t, side="right")) - 1
+        a, b = tab[i], tab[i + 1]
+        w = (t - a[0]) / (b[0] - a[0])
+        slope = (b[1:] - a[1:]) / (b[0] - a[0])
+        val = a[1:] + w * (b[1:] - a[1:])
+        return _sp((val[0], val[1], val[2]), float(val[3]),
+                   (slope[0], slope[1], slope[2]), float(slope[3]))
+
+
+def get_trajectory(name: str) -> TrajectoryFn:
+    """A named trajectory (see ``NAMED``) or a CSV file path."""
+    table: dict[str, TrajectoryFn] = {
+        "paper-helix": paper_helix,
+        "circle": circle,
+        "figure8": figure8,
+        "hover": hover,
+        "step": step,
+    }
+    if name in table:
+        return table[name]
+    if name.endswith(".csv") or Path(name).exists():
+        return CsvTrajectory.load(name)
+    raise TrajectoryError(f"unknown trajectory {name!r}: use one of {NAMED} or a .csv file")
