@@ -1,0 +1,352 @@
+"""COMMAND_LONG / COMMAND_INT handling core and the telemetry-stream scheduler. Pure.
+
+``dispatch(command, params, source_system, source_component, confirmation, ctx)`` returns a
+``CommandResponse``: the MAV_RESULT for the COMMAND_ACK and the side effects for the process
+loop (state-machine actions, messages to send). Rules:
+
+- Unknown command -> MAV_RESULT_UNSUPPORTED.
+- A required parameter that is NaN, infinite, fractional where an integer is meant, or out of
+  range -> MAV_RESULT_DENIED and nothing happens. Parameters MAVLink defines as "NaN: use the
+  default / current value" (takeoff and land yaw, position and altitude) may be NaN - MAVSDK's
+  takeoff sends them NaN - but never infinite. Those position fields are ignored: the vehicle
+  takes off above where it is (to MIS_TAKEOFF_ALT) and lands where it is.
+- Retries: MAVLink senders resend a command with confirmation 1, 2, ... when no ACK arrived.
+  A command from the same (system, component) with the same id and parameters, confirmation
+  > 0, within ``RETRY_WINDOW_S`` of the first, is ACKed with the first result and not executed
+  again. A command with confirmation 0 is always new.
+- Arming: param1 1/0 arm/disarm; param2 = 21196 forces a disarm in flight (PX4). Force does not
+  bypass the arming guards: without fresh sensor data there is nothing to fly on.
+- MAV_CMD_DO_SET_MODE decodes PX4 custom modes (``autopilot.px4_modes``); a mode we do not fly
+  is DENIED.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mav
+
+from autopilot import px4_modes
+from autopilot.state_machine import Action, Event, Facts, Outcome, Supervisor
+
+ACCEPTED = int(mav.MAV_RESULT_ACCEPTED)
+DENIED = int(mav.MAV_RESULT_DENIED)
+UNSUPPORTED = int(mav.MAV_RESULT_UNSUPPORTED)
+TEMPORARILY_REJECTED = int(mav.MAV_RESULT_TEMPORARILY_REJECTED)
+
+FORCE_MAGIC = 21196.0
+RETRY_WINDOW_S = 5.0
+
+MSG_PROTOCOL_VERSION: int | None = getattr(mav, "MAVLINK_MSG_ID_PROTOCOL_VERSION", None)
+"""PROTOCOL_VERSION (300) is not in the installed pymavlink common dialect (2.4.50); while it is
+missing, MAV_CMD_REQUEST_PROTOCOL_VERSION is UNSUPPORTED and tools fall back to the version
+they see on the wire."""
+
+CAPABILITIES = int(
+    mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+)
+"""AUTOPILOT_VERSION.capabilities this autopilot announces (bytewise parameters, as PX4)."""
+
+
+# ---------------------------------------------------------------- message intervals
+
+
+def default_intervals_us(wind_moment_msg_id: int | None = None) -> dict[int, int]:
+    """Default stream intervals, us. The wind-moment message lives in our dialect (not in
+    common); pass its id to stream it at 10 Hz."""
+    hz = {
+        mav.MAVLINK_MSG_ID_HEARTBEAT: 1,
+        mav.MAVLINK_MSG_ID_SYS_STATUS: 1,
+        mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1,
+        mav.MAVLINK_MSG_ID_ATTITUDE: 50,
+        mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50,
+        mav.MAVLINK_MSG_ID_HIGHRES_IMU: 50,
+        mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30,
+        mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 10,
+        mav.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10,
+        mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10,
+    }
+    if wind_moment_msg_id is not None:
+        hz[wind_moment_msg_id] = 10
+    return {int(k): 1_000_000 // v for k, v in hz.items()}
+
+
+def _t_us(t_s: float) -> int:
+    return round(t_s * 1e6)
+
+
+@dataclass
+class MessageIntervals:
+    """Message id -> interval (us) for the streams, and a pure scheduler over them.
+
+    ``set_interval(id, -1)`` disables a stream, ``0`` restores its default, ``> 0`` sets it.
+    Only ids with a default (the streams we can produce) are accepted.
+    """
+
+    defaults_us: Mapping[int, int] = field(default_factory=default_intervals_us)
+    intervals_us: dict[int, int] = field(init=False)
+    _next_us: dict[int, int] = field(init=False, default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.defaults_us = dict(self.defaults_us)
+        self.intervals_us = dict(self.defaults_us)
+
+    def supports(self, msg_id: int) -> bool:
+        return msg_id in self.defaults_us
+
+    def interval_us(self, msg_id: int) -> int:
+        """Current interval, us; -1 when disabled, 0 when not a stream we have."""
+        if msg_id not in self.defaults_us:
+            return 0
+        return self.intervals_us.get(msg_id, -1)
+
+    def set_interval(self, msg_id: int, interval_us: int, t_s: float | None = None) -> None:
+        """Change a stream. With ``t_s`` the stream's next message is due at ``t_s``."""
+        if msg_id not in self.defaults_us:
+            raise KeyError(msg_id)
+        if interval_us < -1:
+            raise ValueError(f"interval {interval_us} us: use -1, 0 or > 0")
+        self._next_us.pop(msg_id, None)
+        if interval_us == -1:
+            self.intervals_us.pop(msg_id, None)
+            return
+        self.intervals_us[msg_id] = self.defaults_us[msg_id] if interval_us == 0 else interval_us
+        if t_s is not None:
+            self._next_us[msg_id] = _t_us(t_s)
+
+    def due(self, t_s: float) -> list[int]:
+        """Ids of the messages to send at ``t_s`` (call once per loop tick, t non-decreasing).
+
+        Each stream is due first at its first call, then every interval on a fixed grid; a
+        stream that fell more than one interval behind restarts from ``t_s`` (no bursts).
+        """
+        t = _t_us(t_s)
+        out: list[int] = []
+        for msg_id, iv in self.intervals_us.items():
+            nxt = self._next_us.get(msg_id, t)
+            if t >= nxt:
+                out.append(msg_id)
+                nxt += iv
+                self._next_us[msg_id] = nxt if nxt > t else t + iv
+        return out
+
+
+# ---------------------------------------------------------------- dispatcher
+
+
+@dataclass(frozen=True)
+class SendMessage:
+    """Send message ``msg_id`` after the ACK. ``args`` are REQUEST_MESSAGE params 2..7 (or the
+    message id whose interval MESSAGE_INTERVAL reports)."""
+
+    msg_id: int
+    args: tuple[float, ...] = ()
+
+
+Effect = Action | SendMessage
+
+
+@dataclass(frozen=True)
+class CommandResponse:
+    result: int  # MAV_RESULT_*
+    effects: tuple[Effect, ...] = ()
+    retry: bool = False  # True: ACK repeated from a retry, nothing executed
+
+
+@dataclass
+class RetryCache:
+    """First results of recent commands, by (source system, source component, command)."""
+
+    window_s: float = RETRY_WINDOW_S
+    _seen: dict[tuple[int, int, int], tuple[bytes, float, int]] = field(default_factory=dict)
+
+    @staticmethod
+    def key_params(params: Sequence[float]) -> bytes:
+        return struct.pack("<7f", *params)  # bit-exact, so NaN params compare equal
+
+    def lookup(
+        self, src: tuple[int, int, int], params: Sequence[float], confirmation: int, t_s: float
+    ) -> int | None:
+        if confirmation <= 0:
+            return None
+        hit = self._seen.get(src)
+        if hit is None:
+            return None
+        raw, t0, result = hit
+        if raw != self.key_params(params) or not 0.0 <= t_s - t0 <= self.window_s:
+            return None
+        return result
+
+    def remember(
+        self, src: tuple[int, int, int], params: Sequence[float], t_s: float, result: int
+    ) -> None:
+        self._seen[src] = (self.key_params(params), t_s, result)
+        for k in [k for k, (_, t0, _) in self._seen.items() if t_s - t0 > self.window_s]:
+            del self._seen[k]
+
+
+@dataclass
+class CommandContext:
+    """What commands act on. ``facts``/``t_s`` are refreshed by the loop before each dispatch."""
+
+    supervisor: Supervisor
+    intervals: MessageIntervals = field(default_factory=MessageIntervals)
+    facts: Facts = field(default_factory=Facts)
+    t_s: float = 0.0
+    requestable: frozenset[int] = frozenset({int(mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)})
+    """Messages REQUEST_MESSAGE may ask for besides the streams."""
+    retries: RetryCache = field(default_factory=RetryCache)
+
+
+Handler = Callable[[Sequence[float], "CommandContext"], CommandResponse]
+
+
+def _finite(x: float) -> bool:
+    return math.isfinite(x)
+
+
+def _nan_or_finite(x: float) -> bool:
+    return math.isnan(x) or math.isfinite(x)
+
+
+def _int_in(x: float, lo: int, hi: int) -> int | None:
+    if not math.isfinite(x) or x != int(x) or not lo <= x <= hi:
+        return None
+    return int(x)
+
+
+def _from_outcome(out: Outcome) -> CommandResponse:
+    return CommandResponse(out.result, out.actions)
+
+
+def _arm_disarm(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+    arm = _int_in(p[0], 0, 1)
+    if arm is None or not _nan_or_finite(p[1]):
+        return CommandResponse(DENIED)
+    force = p[1] == FORCE_MAGIC
+    event = Event.ARM if arm else Event.DISARM
+    return _from_outcome(ctx.supervisor.handle(event, ctx.t_s, ctx.facts, force=force))
+
+
+def _set_mode(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+    mode = px4_modes.decode_do_set_mode(p[0], p[1], p[2])
+    if mode is None:
+        return CommandResponse(DENIED)
+    return _from_outcome(ctx.supervisor.set_mode(mode, ctx.t_s, ctx.facts))
+
+
+def _nav(event: Event) -> Handler:
+    def handler(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+        if not all(_nan_or_finite(x) for x in p):
+            return CommandResponse(DENIED)
+        return _from_outcome(ctx.supervisor.handle(event, ctx.t_s, ctx.facts))
+
+    return handler
+
+
+def _set_message_interval(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+    msg_id = _int_in(p[0], 0, 0xFFFFFF)
+    if msg_id is None or not _finite(p[1]) or p[1] < -1 or not ctx.intervals.supports(msg_id):
+        return CommandResponse(DENIED)
+    ctx.intervals.set_interval(msg_id, round(p[1]), ctx.t_s)
+    return CommandResponse(ACCEPTED)
+
+
+def _get_message_interval(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+    msg_id = _int_in(p[0], 0, 0xFFFFFF)
+    if msg_id is None:
+        return CommandResponse(DENIED)
+    return CommandResponse(
+        ACCEPTED, (SendMessage(int(mav.MAVLINK_MSG_ID_MESSAGE_INTERVAL), (float(msg_id),)),)
+    )
+
+
+def _request_message(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+    msg_id = _int_in(p[0], 0, 0xFFFFFF)
+    if msg_id is None or not (ctx.intervals.supports(msg_id) or msg_id in ctx.requestable):
+        return CommandResponse(DENIED)
+    return CommandResponse(ACCEPTED, (SendMessage(msg_id, tuple(p[1:])),))
+
+
+def _request_capabilities(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+    if _int_in(p[0], 0, 1) is None:
+        return CommandResponse(DENIED)
+    if p[0] == 0:
+        return CommandResponse(ACCEPTED)  # param1 = 0: "do nothing"
+    return CommandResponse(ACCEPTED, (SendMessage(int(mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)),))
+
+
+def _request_protocol_version(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+    if MSG_PROTOCOL_VERSION is None:
+        return CommandResponse(UNSUPPORTED)
+    if _int_in(p[0], 0, 1) is None:
+        return CommandResponse(DENIED)
+    return CommandResponse(ACCEPTED, (SendMessage(MSG_PROTOCOL_VERSION),))
+
+
+HANDLERS: dict[int, Handler] = {
+    int(mav.MAV_CMD_COMPONENT_ARM_DISARM): _arm_disarm,
+    int(mav.MAV_CMD_DO_SET_MODE): _set_mode,
+    int(mav.MAV_CMD_NAV_TAKEOFF): _nav(Event.TAKEOFF),
+    int(mav.MAV_CMD_NAV_LAND): _nav(Event.LAND),
+    int(mav.MAV_CMD_SET_MESSAGE_INTERVAL): _set_message_interval,
+    int(mav.MAV_CMD_GET_MESSAGE_INTERVAL): _get_message_interval,
+    int(mav.MAV_CMD_REQUEST_MESSAGE): _request_message,
+    int(mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES): _request_capabilities,
+    int(mav.MAV_CMD_REQUEST_PROTOCOL_VERSION): _request_protocol_version,
+}
+
+
+def _params7(params: Iterable[float]) -> tuple[float, ...]:
+    p = tuple(float(x) for x in params)
+    if len(p) > 7:
+        raise ValueError("a MAVLink command has at most 7 parameters")
+    return p + (math.nan,) * (7 - len(p))
+
+
+def dispatch(
+    command: int,
+    params: Iterable[float],
+    source_system: int,
+    source_component: int,
+    confirmation: int,
+    ctx: CommandContext,
+) -> CommandResponse:
+    """Handle one COMMAND_LONG. Missing trailing params count as NaN."""
+    p = _params7(params)
+    src = (source_system, source_component, command)
+    first = ctx.retries.lookup(src, p, confirmation, ctx.t_s)
+    if first is not None:
+        return CommandResponse(first, (), retry=True)
+    handler = HANDLERS.get(command)
+    resp = CommandResponse(UNSUPPORTED) if handler is None else handler(p, ctx)
+    ctx.retries.remember(src, p, ctx.t_s, resp.result)
+    return resp
+
+
+def dispatch_int(
+    command: int,
+    frame: int,
+    params4: Sequence[float],
+    x: int,
+    y: int,
+    z: float,
+    source_system: int,
+    source_component: int,
+    ctx: CommandContext,
+) -> CommandResponse:
+    """Handle one COMMAND_INT: param1-4, x, y (lat/lon 1e7 or plain ints), z as params 1-7.
+
+    COMMAND_INT has no confirmation field, so it is never treated as a retry. The frame is
+    accepted as given: the commands here ignore their position fields.
+    """
+    del frame
+    p = (*params4, float(x), float(y), z)
+    return dispatch(command, p, source_system, source_component, 0, ctx)

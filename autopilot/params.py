@@ -1,0 +1,395 @@
+"""The parameter protocol core: parameters declared once, set/get/list, wire encoding, storage.
+
+Pure: the only file IO is in ``ParamStore.save`` and ``ParamStore.load``, each given a path.
+
+Wire encoding (MAVLink parameter protocol, https://mavlink.io/en/services/parameter.html):
+- ``param_id``: 16 bytes, NUL-padded; a 16-character name has no terminating NUL.
+- ``param_value`` is a 4-byte float field for every type. REAL32 parameters carry their value.
+  INT32 parameters use the *bytewise* encoding PX4 uses and announces with
+  MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE: the little-endian bytes of the int32 are put in
+  the float field unchanged (int 1 travels as the float whose bit pattern is 0x00000001, a
+  denormal), *not* C-cast to 1.0 (ArduPilot's MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST).
+  ``wire_float`` gives the Python float to hand to pymavlink, ``wire_bytes`` the 4 bytes.
+  Caveat: int32 bit patterns that are signalling NaNs (0x7F800001..0x7FBFFFFF and
+  0xFF800001..0xFFBFFFFF) can be quieted by float conversion; every INT32 range declared here
+  is far from them (checked by ``ParamSpec``), so the float path is exact for our parameters.
+- PARAM_SET: a value that is NaN/inf, out of [min, max], of the wrong type, read-only or for an
+  unknown name is refused and nothing changes. For a known name the reply is the *current*
+  value (MAVLink: "the recipient should broadcast the current value"); for an unknown name there
+  is no value to send and the reply is None.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import struct
+import tempfile
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mav
+
+from protocols.vehicle import VehicleParams
+
+REAL32 = int(mav.MAV_PARAM_TYPE_REAL32)
+INT32 = int(mav.MAV_PARAM_TYPE_INT32)
+PARAM_ID_LEN = 16
+FILE_FORMAT = "eulerfl-params"
+FILE_VERSION = 1
+
+ParamValueT = float | int
+
+
+class ParamError(ValueError):
+    """A parameter set or declaration was refused; the message says why."""
+
+
+def f32(x: float) -> float:
+    """``x`` rounded to IEEE single precision (what a REAL32 parameter can hold)."""
+    return float(struct.unpack("<f", struct.pack("<f", x))[0])
+
+
+SNAN_INT32_RANGES = ((-8388607, -4194305), (2139095041, 2143289343))
+"""int32 values whose bit patterns are signalling NaNs as float32 (0xFF800001..0xFFBFFFFF and
+0x7F800001..0x7FBFFFFF): a float round trip may quiet them, so no INT32 range may reach them."""
+
+
+def encode_param_id(name: str) -> bytes:
+    """16 bytes: the ASCII name, NUL-padded (no NUL when the name is exactly 16 chars)."""
+    raw = name.encode("ascii")
+    if len(raw) > PARAM_ID_LEN:
+        raise ParamError(f"param id {name!r} is longer than {PARAM_ID_LEN} characters")
+    return raw.ljust(PARAM_ID_LEN, b"\0")
+
+
+def decode_param_id(raw: bytes | str) -> str:
+    """The name in a received param_id (bytes or pymavlink's str), cut at the first NUL."""
+    if isinstance(raw, str):
+        raw = raw.encode("ascii", errors="replace")
+    return raw[:PARAM_ID_LEN].split(b"\0", 1)[0].decode("ascii", errors="replace")
+
+
+def wire_bytes(value: ParamValueT, param_type: int) -> bytes:
+    """The 4 little-endian bytes of the param_value field."""
+    if param_type == INT32:
+        return struct.pack("<i", int(value))
+    if param_type == REAL32:
+        return struct.pack("<f", float(value))
+    raise ParamError(f"unsupported param type {param_type}")
+
+
+def wire_float(value: ParamValueT, param_type: int) -> float:
+    """The param_value float to give pymavlink (bytewise for INT32)."""
+    return float(struct.unpack("<f", wire_bytes(value, param_type))[0])
+
+
+def value_from_wire(param_value: float | bytes, param_type: int) -> ParamValueT:
+    """Decode a received param_value (pymavlink float or the raw 4 bytes)."""
+    raw = param_value if isinstance(param_value, bytes) else struct.pack("<f", param_value)
+    if param_type == INT32:
+        return int(struct.unpack("<i", raw)[0])
+    if param_type == REAL32:
+        return float(struct.unpack("<f", raw)[0])
+    raise ParamError(f"unsupported param type {param_type}")
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter, declared once: name, MAV_PARAM_TYPE, unit, range, default, meaning."""
+
+    name: str
+    param_type: int  # REAL32 or INT32
+    default: ParamValueT
+    min: ParamValueT
+    max: ParamValueT
+    unit: str
+    description: str
+    read_only: bool = False
+
+    def __post_init__(self) -> None:
+        n = self.name
+        if not (
+            0 < len(n) <= PARAM_ID_LEN and all(c.isupper() or c.isdigit() or c == "_" for c in n)
+        ):
+            raise ParamError(f"param name {n!r}: 1-16 chars of A-Z, 0-9, _")
+        if self.param_type not in (REAL32, INT32):
+            raise ParamError(f"{n}: type must be REAL32 or INT32")
+        if not all(math.isfinite(v) for v in (self.default, self.min, self.max)):
+            raise ParamError(f"{n}: default/min/max must be finite")
+        if not self.min <= self.default <= self.max:
+            raise ParamError(f"{n}: default {self.default} outside [{self.min}, {self.max}]")
+        if self.param_type == INT32:
+            for v in (self.default, self.min, self.max):
+                if v != int(v) or not -(2**31) <= v < 2**31:
+                    raise ParamError(f"{n}: INT32 bounds and default must be int32")
+            if any(int(self.min) <= hi and lo <= int(self.max) for lo, hi in SNAN_INT32_RANGES):
+                raise ParamError(f"{n}: INT32 range reaches signalling-NaN bit patterns")
+
+    def check(self, value: ParamValueT) -> ParamValueT:
+        """The value as stored (f32-rounded / int), or ParamError saying why it is refused."""
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ParamError(f"{self.name}: value {value!r} is not a number")
+        if not math.isfinite(value):
+            raise ParamError(f"{self.name}: value {value} is not finite")
+        if self.param_type == INT32:
+            if value != int(value):
+                raise ParamError(f"{self.name}: INT32 parameter, got non-integer {value}")
+            v: ParamValueT = int(value)
+        else:
+            v = f32(float(value))
+        if not self.min <= v <= self.max:
+            raise ParamError(
+                f"{self.name}: value {value} outside [{self.min}, {self.max}] {self.unit}".rstrip()
+            )
+        return v
+
+
+@dataclass(frozen=True)
+class ParamValue:
+    """Contents of one PARAM_VALUE message."""
+
+    param_id: str
+    value: ParamValueT  # the parameter's value (int for INT32)
+    param_type: int
+    param_count: int
+    param_index: int
+
+    @property
+    def param_id_bytes(self) -> bytes:
+        return encode_param_id(self.param_id)
+
+    @property
+    def param_value(self) -> float:
+        """The float for the wire field (bytewise for INT32)."""
+        return wire_float(self.value, self.param_type)
+
+
+@dataclass(frozen=True)
+class SetOutcome:
+    """Result of a PARAM_SET: whether it changed the value, what to reply, and why not."""
+
+    accepted: bool
+    reply: ParamValue | None  # PARAM_VALUE to broadcast (current value); None: unknown name
+    error: str = ""
+
+
+@dataclass(frozen=True)
+class LoadReport:
+    applied: tuple[str, ...] = ()
+    unknown: tuple[str, ...] = ()  # names in the file we do not have: ignored
+    rejected: tuple[str, ...] = ()  # one clear message per refused value: old value kept
+
+
+ChangeCallback = Callable[[str, ParamValueT], None]
+
+
+def _c(name: str, default: float, lo: float, hi: float, unit: str, desc: str) -> ParamSpec:
+    return ParamSpec(name, REAL32, default, lo, hi, unit, desc)
+
+
+def _i(
+    name: str, default: int, lo: int, hi: int, unit: str, desc: str, ro: bool = False
+) -> ParamSpec:
+    return ParamSpec(name, INT32, default, lo, hi, unit, desc, ro)
+
+
+def default_specs(vehicle: VehicleParams | None = None, sys_id: int = 1) -> tuple[ParamSpec, ...]:
+    """The autopilot's parameters. MDL_* defaults come from ``vehicle`` (the controller's model)
+    when given, else the paper's vehicle (m = 2 kg, I = 1.2416 kg m^2, d = 0.1 m)."""
+    m, (ix, iy, iz), d = (2.0, (1.2416, 1.2416, 1.2416), 0.1)
+    if vehicle is not None:
+        m, (ix, iy, iz), d = vehicle.mass, vehicle.inertia, vehicle.arm_length
+    return (
+        _c("EFL_LAMBDA_V", 16.0, 0.0, 1000.0, "1/s", "Altitude/angle PD: velocity gain (lambda_v)"),
+        _c(
+            "EFL_LAMBDA_P",
+            64.0,
+            0.0,
+            10000.0,
+            "1/s^2",
+            "Altitude/angle PD: position gain (lambda_p)",
+        ),
+        _c("EFL_LAM", 8.0, 0.0, 1000.0, "1/s", "Adaptive law: sliding surface s = e_dot + lam e"),
+        _c("EFL_KV", 8.0, 0.0, 1000.0, "1/s", "Adaptive law: gain Kv on s"),
+        _c("EFL_GAMMA_P", 1.0, 0.0, 1000.0, "", "Adaptation gain Gamma, roll moment A_p"),
+        _c("EFL_GAMMA_Q", 1.0, 0.0, 1000.0, "", "Adaptation gain Gamma, pitch moment A_q"),
+        _c("EFL_GAMMA_R", 1.0, 0.0, 1000.0, "", "Adaptation gain Gamma, yaw moment A_r"),
+        _i(
+            "EFL_ADAPTIVE", 1, 0, 1, "", "1: adaptive moment estimator on, 0: plain linearizing law"
+        ),
+        _c("EFL_MOM_BOUND", 1.0, 0.0, 100.0, "N m", "Bound on each estimated aerodynamic moment"),
+        _c("MDL_MASS", m, 0.01, 1000.0, "kg", "Controller model: mass"),
+        _c("MDL_IXX", ix, 1e-6, 100.0, "kg m^2", "Controller model: inertia about body x (FRD)"),
+        _c("MDL_IYY", iy, 1e-6, 100.0, "kg m^2", "Controller model: inertia about body y (FRD)"),
+        _c("MDL_IZZ", iz, 1e-6, 100.0, "kg m^2", "Controller model: inertia about body z (FRD)"),
+        _c("MDL_ARM", d, 0.01, 10.0, "m", "Controller model: arm length d"),
+        _c("COM_SENS_TO", 0.5, 0.01, 10.0, "s", "Sensor data older than this: sensor failsafe"),
+        _c("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "Offboard setpoints older than this: hold"),
+        _c("COM_OBL_HOLD_T", 5.0, 0.0, 300.0, "s", "Hold this long after offboard loss, then land"),
+        _c("MIS_TAKEOFF_ALT", 2.5, 0.1, 100.0, "m", "Takeoff altitude above home"),
+        _i("MAV_SYS_ID", sys_id, 1, 250, "", "MAVLink system id of this vehicle", ro=True),
+    )
+
+
+@dataclass
+class ParamStore:
+    """Parameter values keyed by name, in declaration order (index = declaration index)."""
+
+    specs: Sequence[ParamSpec] = field(default_factory=default_specs)
+    values: dict[str, ParamValueT] = field(init=False)
+    version: int = field(init=False, default=0)  # +1 on every change: poll to pick up gains
+    _index: dict[str, int] = field(init=False, repr=False)
+    _callbacks: list[ChangeCallback] = field(init=False, default_factory=list, repr=False)
+
+    def __post_init__(self) -> None:
+        self.specs = tuple(self.specs)
+        self._index = {s.name: i for i, s in enumerate(self.specs)}
+        if len(self._index) != len(self.specs):
+            raise ParamError("duplicate parameter names")
+        self.values = {s.name: s.check(s.default) for s in self.specs}
+
+    # ---- reading
+    @property
+    def count(self) -> int:
+        return len(self.specs)
+
+    def spec(self, key: str | int) -> ParamSpec:
+        """Spec by name or index; KeyError if there is none."""
+        if isinstance(key, int):
+            if not 0 <= key < len(self.specs):
+                raise KeyError(key)
+            return self.specs[key]
+        return self.specs[self._index[key]]
+
+    def get(self, key: str | int) -> ParamValueT:
+        return self.values[self.spec(key).name]
+
+    def value_message(self, key: str | int) -> ParamValue:
+        s = self.spec(key)
+        return ParamValue(
+            s.name, self.values[s.name], s.param_type, self.count, self._index[s.name]
+        )
+
+    def list_values(self) -> list[ParamValue]:
+        """PARAM_VALUE for every parameter, in index order (answer to PARAM_REQUEST_LIST)."""
+        return [self.value_message(i) for i in range(self.count)]
+
+    def request_read(self, param_id: bytes | str, param_index: int) -> ParamValue | None:
+        """PARAM_REQUEST_READ: by index unless it is -1, then by id; None if unknown."""
+        try:
+            if param_index >= 0:
+                return self.value_message(param_index)
+            return self.value_message(decode_param_id(param_id))
+        except KeyError:
+            return None
+
+    # ---- changing
+    def on_change(self, callback: ChangeCallback) -> None:
+        """Call ``callback(name, value)`` after each change."""
+        self._callbacks.append(callback)
+
+    def set(self, name: str, value: ParamValueT, *, allow_read_only: bool = False) -> bool:
+        """Set ``name`` (Python value); ParamError if refused. True if the value changed."""
+        if name not in self._index:
+            raise ParamError(f"unknown parameter {name!r}")
+        s = self.spec(name)
+        if s.read_only and not allow_read_only:
+            raise ParamError(f"{name} is read-only")
+        v = s.check(value)
+        if v == self.values[name]:
+            return False
+        self.values[name] = v
+        self.version += 1
+        for cb in self._callbacks:
+            cb(name, v)
+        return True
+
+    def handle_param_set(
+        self, param_id: bytes | str, param_value: float | bytes, param_type: int
+    ) -> SetOutcome:
+        """A PARAM_SET from the wire: refused sets change nothing; reply is the current value."""
+        name = decode_param_id(param_id)
+        if name not in self._index:
+            return SetOutcome(False, None, f"unknown parameter {name!r}")
+        s = self.spec(name)
+        try:
+            if param_type != s.param_type:
+                raise ParamError(f"{name}: type {param_type} sent, parameter is {s.param_type}")
+            self.set(name, value_from_wire(param_value, param_type))
+        except ParamError as e:
+            return SetOutcome(False, self.value_message(name), str(e))
+        return SetOutcome(True, self.value_message(name))
+
+    # ---- persistence
+    def to_dict(self) -> dict[str, ParamValueT]:
+        return dict(self.values)
+
+    def save(self, path: str | Path, *, _before_replace: Callable[[], None] | None = None) -> None:
+        """Write all writable values to ``path`` atomically: temp file in the same directory, fsync,
+        os.replace, fsync of the directory. A crash at any point leaves the old file or the new
+        one, never a mix. ``_before_replace`` is a test hook run between fsync and replace."""
+        path = Path(path)
+        # Read-only parameters come from the configuration, not from the file.
+        stored = {s.name: self.values[s.name] for s in self.specs if not s.read_only}
+        doc = {"format": FILE_FORMAT, "version": FILE_VERSION, "params": stored}
+        data = (json.dumps(doc, indent=1, allow_nan=False) + "\n").encode()
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            if _before_replace is not None:
+                _before_replace()
+            os.replace(tmp, path)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            raise
+        try:
+            dfd = os.open(path.parent, os.O_RDONLY)
+        except OSError:
+            return  # platforms without directory fds
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+
+    def load(self, path: str | Path) -> LoadReport:
+        """Apply the values in ``path``. Unknown names are ignored, read-only and out-of-range
+        or mistyped values are rejected (old value kept), each with a message in the report.
+        A file that is not a parameter file raises ParamError and changes nothing."""
+        try:
+            doc = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as e:
+            raise ParamError(f"{path}: cannot read parameter file: {e}") from e
+        if not isinstance(doc, dict) or doc.get("format") != FILE_FORMAT:
+            raise ParamError(f"{path}: not a {FILE_FORMAT} file")
+        params = doc.get("params")
+        if not isinstance(params, dict):
+            raise ParamError(f"{path}: 'params' must be a table of name -> value")
+        return self.apply(params.items(), source=str(path))
+
+    def apply(self, items: Iterable[tuple[str, object]], source: str = "") -> LoadReport:
+        applied: list[str] = []
+        unknown: list[str] = []
+        rejected: list[str] = []
+        where = f"{source}: " if source else ""
+        for name, value in items:
+            if name not in self._index:
+                unknown.append(name)
+                continue
+            if self.spec(name).read_only:
+                rejected.append(f"{where}{name} is read-only, kept {self.values[name]}")
+                continue
+            try:
+                self.set(name, value)  # type: ignore[arg-type]  # check() validates the type
+            except ParamError as e:
+                rejected.append(f"{where}{e}; kept {self.values[name]}")
+                continue
+            applied.append(name)
+        return LoadReport(tuple(applied), tuple(unknown), tuple(rejected))
