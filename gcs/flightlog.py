@@ -51,7 +51,8 @@ class FlightLog:
         return arr[:, 0] if arr.shape[1] == 1 else arr
 
     def save(self, path: str | Path) -> None:
-        np.savez_compressed(path, **{k: v[: self.n] for k, v in self.data.items()})
+        arrays: dict[str, Any] = {k: v[: self.n] for k, v in self.data.items()}
+        np.savez_compressed(path, allow_pickle=False, **arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> FlightLog:

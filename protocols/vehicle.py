@@ -149,7 +149,9 @@ def validate(p: VehicleParams) -> None:
 
 
 _TOP_KEYS = {"name", "source", "mass", "inertia", "arm_length", "layout", "rotor", "aero"}
-_ROTOR_KEYS = {"thrust_coefficient", "torque_coefficient", "max_speed", "min_speed", "time_constant"}
+_ROTOR_KEYS = {
+    "thrust_coefficient", "torque_coefficient", "max_speed", "min_speed", "time_constant"
+}
 _AERO_KEYS = {"air_density", "force_coefficients", "moment_coefficients"}
 
 
@@ -190,7 +192,7 @@ def vehicle_from_dict(data: dict[str, object], default_name: str = "vehicle") ->
             name=str(data.get("name", default_name)),
             source=str(data.get("source", "")),
             mass=data["mass"],  # type: ignore[arg-type]
-            inertia=tuple(inertia),  # type: ignore[arg-type]
+            inertia=tuple(inertia),
             arm_length=data["arm_length"],  # type: ignore[arg-type]
             layout=str(data.get("layout", "plus")),
             rotor=rotor,
