@@ -1,0 +1,351 @@
+"""The seed paper's controller: feedback linearization of the Euler angles and the altitude
+(section III.A) with the optional adaptive estimator of the wind moments (section III.B).
+
+Per tick (``update``), one numba kernel does, in the paper's notation (NED, ``x1 = ypr``):
+
+1. Reference: the filter ``H_f`` (``autopilot.control.reference``) on ``x_d, y_d, z_d, psi_d``
+   gives each filtered value and its derivatives up to the 4th, in closed form.
+2. Desired angles (paper-notes item 8) as pure functions of the filtered reference: with
+   ``a_d = (x_d'', y_d'', z_d'')``, ``f = g e3 - a_d``, ``u1_d = m |f|``, ``a = f_x/|f|``,
+   ``b = f_y/|f|``::
+
+       phi_d   = asin(a sin psi_d - b cos psi_d)
+       theta_d = asin((a cos psi_d + b sin psi_d) / cos phi_d)
+
+   (``R(psi_d, theta_d, phi_d) e3 = f/|f|``). Their first and second time derivatives are exact:
+   the functions are evaluated on second-order Taylor jets ``(value, d/dt, d2/dt2)`` of ``a_d``
+   (needs the filter's 3rd and 4th derivatives) and ``psi_d``, i.e. the chain rule, mechanised.
+3. Altitude (III.A): ``v1 = z_d'' + lambda_v e_z' + lambda_p e_z`` (``e = desired - measured``),
+   ``u1 = m (g - v1) / (cos theta cos phi)`` with the measured angles, clamped to ``u1 >= 0``.
+4. Angles, non-adaptive (III.A): ``v = x1_d'' + lambda_v e' + lambda_p e``,
+   ``[u2, u3, u4] = D^-1 (M(x1) v + K(x1, x1'))``, ``D = diag(d, d, 1)``.
+   Adaptive (III.B, eq. (9)): ``e = x1 - x1_d``, ``s = e' + lam e``, ``x1r'' = x1_d'' - lam e'``,
+   ``u = D^-1 [M (x1r'' - k_v s) + K - A_hat]`` and ``A_hat' = +Gamma (M^-1)^T s`` (the sign
+   that makes ``V = s's/2 + A_tilde' Gamma^-1 A_tilde/2`` non-increasing; the paper's (10)/(11)
+   print the opposite sign, paper-notes item 4), integrated once per tick (explicit Euler) and
+   clipped to ``+-moment_bound_nm`` per component.
+
+The yaw error is wrapped to [-pi, pi). M and K come from ``autopilot.control.model`` with the
+controller's model (its belief; it may differ from the plant). x and y are open loop, exactly as
+in the paper: ``meas.p_ned[:2]`` is not used.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from autopilot.control.base import Measurement, Setpoint
+from autopilot.control.model import K_vector, M_matrix
+from autopilot.control.reference import foh_matrices, reference_advance, reference_derivatives
+from protocols.kinematics import N_from_ypr, wrap_pi
+from protocols.types import F64Array
+from protocols.vehicle import GRAVITY_M_S2, VehicleParams
+
+_ASIN_LIMIT = math.sin(math.radians(85.0))
+"""asin arguments are clipped to +-sin(85 deg) so an extreme reference cannot produce NaN."""
+_MIN_TILT_COS = 0.1
+"""Floor of cos(theta) cos(phi) in the altitude law (|tilt| beyond ~84 deg): u1 stays finite."""
+
+
+@dataclass(frozen=True)
+class EulerFLGains:
+    """Gains of the paper's controller. Units: 1/s, 1/s^2; ``gamma`` in (N m)^2 s / rad.
+
+    - ``lambda_v, lambda_p`` (III.A): 16 and 64 put a double pole at -8 (paper, section IV).
+    - ``lam, k_v`` (III.B): ``s = e' + lam e``, ``s' = -k_v s``; 8 and 8 give the same poles.
+    - ``gamma``: ``Gamma = diag(gamma)`` of the adaptation law. The paper gives none. ``None``
+      (default) means ``Gamma_j = (k_v/2)^2 I_j^2`` with the model's inertia: linearised about
+      hover, each axis of the error/estimate loop is ``p^2 + k_v p + Gamma_j/I_j^2``, so this
+      choice places a critically damped double pole at ``-k_v/2 = -4 /s`` on any airframe. On
+      the paper's vehicle (I = 1.2416 kg m^2) that is Gamma = 24.66 and the estimate of
+      A_m = (0.02, 0.03, 0.04) N m is within 2 % after about 1.5 s; an absolute Gamma = 0.05
+      (the order of magnitude one might guess) would give a slow pole at ~ -0.004 /s, i.e. a
+      time constant of ~ 250 s (``tests/test_euler_fl.py::test_gamma_effect``).
+    - ``adaptive``: use III.B (estimate A_hat) instead of III.A.
+    - ``adaptation_sign``: +1 is the correct law; -1 is the paper's printed sign, kept only to
+      demonstrate that it diverges.
+    - ``moment_bound_nm``: each component of A_hat is clipped to +- this (N m), so a bad
+      transient cannot wind the estimate up.
+    """
+
+    lambda_v: float = 16.0
+    lambda_p: float = 64.0
+    lam: float = 8.0
+    k_v: float = 8.0
+    gamma: tuple[float, float, float] | None = None
+    adaptive: bool = False
+    adaptation_sign: float = +1.0
+    moment_bound_nm: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("lambda_v", "lambda_p", "lam", "k_v", "moment_bound_nm"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        if self.gamma is not None and (
+            len(self.gamma) != 3 or not all(math.isfinite(g) and g > 0.0 for g in self.gamma)
+        ):
+            raise ValueError(f"gamma must be None or 3 positive finite numbers, got {self.gamma!r}")
+        if self.adaptation_sign not in (1.0, -1.0):
+            raise ValueError(f"adaptation_sign must be +1.0 or -1.0, got {self.adaptation_sign!r}")
+
+    def gamma_for(self, model: VehicleParams) -> F64Array:
+        """The (3,) diagonal of Gamma used with ``model`` (see ``gamma`` above)."""
+        if self.gamma is not None:
+            return np.array(self.gamma, dtype=np.float64)
+        return (0.5 * self.k_v * np.array(model.inertia, dtype=np.float64)) ** 2
+
+
+# --- layout of the kernel's arrays -------------------------------------------------------------
+# par: parameters (constant)
+_P_M, _P_G, _P_D, _P_I, _P_LV, _P_LP, _P_LAM, _P_KV, _P_GAM, _P_SIGN, _P_BOUND, _P_ADAPT = (
+    0, 1, 2, 3, 6, 7, 8, 9, 10, 13, 14, 15)
+_PAR_N = 16
+# st: state: filter (4 channels x (y, y', y'')), A_hat, last unwrapped yaw setpoint
+_S_F, _S_A, _S_YAW = 0, 12, 15
+_ST_N = 16
+# tel: telemetry of the last tick
+_T_REF = 0  # (4 channels x 5 derivatives): x, y, z, psi
+_T_YPR_D, _T_YPR_RATE_D, _T_YPR_ACC_D, _T_S, _T_A, _T_U, _T_U1D, _T_E = (
+    20, 23, 26, 29, 32, 35, 39, 40)
+_TEL_N = 43
+
+
+@njit(cache=True, inline="always")
+def _jmul(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float
+          ) -> tuple[float, float, float]:
+    return a0 * b0, a1 * b0 + a0 * b1, a2 * b0 + 2.0 * a1 * b1 + a0 * b2
+
+
+@njit(cache=True, inline="always")
+def _jdiv(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float
+          ) -> tuple[float, float, float]:
+    q0 = a0 / b0
+    q1 = (a1 - q0 * b1) / b0
+    return q0, q1, (a2 - 2.0 * q1 * b1 - q0 * b2) / b0
+
+
+@njit(cache=True, inline="always")
+def _jsqrt(x0: float, x1: float, x2: float) -> tuple[float, float, float]:
+    r0 = math.sqrt(x0)
+    r1 = x1 / (2.0 * r0)
+    return r0, r1, (x2 - 2.0 * r1 * r1) / (2.0 * r0)
+
+
+@njit(cache=True, inline="always")
+def _jsincos(x0: float, x1: float, x2: float
+             ) -> tuple[float, float, float, float, float, float]:
+    s, c = math.sin(x0), math.cos(x0)
+    return s, c * x1, c * x2 - s * x1 * x1, c, -s * x1, -s * x2 - c * x1 * x1
+
+
+@njit(cache=True, inline="always")
+def _jasin(x0: float, x1: float, x2: float) -> tuple[float, float, float]:
+    x0 = min(_ASIN_LIMIT, max(-_ASIN_LIMIT, x0))
+    q = 1.0 / (1.0 - x0 * x0)
+    g1 = math.sqrt(q)
+    return math.asin(x0), g1 * x1, g1 * x2 + x0 * q * g1 * x1 * x1
+
+
+@njit(cache=True)
+def desired_attitude_jets(a_ned: F64Array, j_ned: F64Array, s_ned: F64Array,
+                          psi: float, psi_dot: float, psi_ddot: float,
+                          g: float) -> F64Array:
+    """Desired pitch and roll and their first two derivatives (paper-notes item 8, exact).
+
+    Inputs: desired acceleration ``a_ned`` (m/s^2), its derivative ``j_ned`` (m/s^3) and second
+    derivative ``s_ned`` (m/s^4); desired yaw and its two derivatives. Returns (7,):
+    ``[theta, theta', theta'', phi, phi', phi'', |f|]`` with ``f = g e3 - a`` (so the desired
+    thrust is ``u1_d = m |f|``, N).
+    """
+    fx0, fx1, fx2 = -a_ned[0], -j_ned[0], -s_ned[0]
+    fy0, fy1, fy2 = -a_ned[1], -j_ned[1], -s_ned[1]
+    fz0, fz1, fz2 = g - a_ned[2], -j_ned[2], -s_ned[2]
+    xx = _jmul(fx0, fx1, fx2, fx0, fx1, fx2)
+    yy = _jmul(fy0, fy1, fy2, fy0, fy1, fy2)
+    zz = _jmul(fz0, fz1, fz2, fz0, fz1, fz2)
+    n0, n1, n2 = _jsqrt(xx[0] + yy[0] + zz[0], xx[1] + yy[1] + zz[1], xx[2] + yy[2] + zz[2])
+    a0, a1, a2 = _jdiv(fx0, fx1, fx2, n0, n1, n2)
+    b0, b1, b2 = _jdiv(fy0, fy1, fy2, n0, n1, n2)
+    sp0, sp1, sp2, cp0, cp1, cp2 = _jsincos(psi, psi_dot, psi_ddot)
+    t1 = _jmul(a0, a1, a2, sp0, sp1, sp2)
+    t2 = _jmul(b0, b1, b2, cp0, cp1, cp2)
+    ph0, ph1, ph2 = _jasin(t1[0] - t2[0], t1[1] - t2[1], t1[2] - t2[2])
+    _, _, _, cf0, cf1, cf2 = _jsincos(ph0, ph1, ph2)
+    t3 = _jmul(a0, a1, a2, cp0, cp1, cp2)
+    t4 = _jmul(b0, b1, b2, sp0, sp1, sp2)
+    q0, q1, q2 = _jdiv(t3[0] + t4[0], t3[1] + t4[1], t3[2] + t4[2], cf0, cf1, cf2)
+    th0, th1, th2 = _jasin(q0, q1, q2)
+    out = np.empty(7)
+    out[0], out[1], out[2] = th0, th1, th2
+    out[3], out[4], out[5] = ph0, ph1, ph2
+    out[6] = n0
+    return out
+
+
+@njit(cache=True)
+def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F64Array,
+                   sp_p: F64Array, sp_yaw: float, sp_v: F64Array, sp_yaw_rate: float,
+                   dt: float, foh: F64Array, par: F64Array, st: F64Array, tel: F64Array
+                   ) -> F64Array:
+    m, g, d = par[_P_M], par[_P_G], par[_P_D]
+    inertia = par[_P_I:_P_I + 3]
+    # 1. reference: the yaw setpoint is unwrapped against the previous one, so the filter takes
+    #    the short way across +-pi.
+    psi_in = st[_S_YAW] + wrap_pi(sp_yaw - st[_S_YAW])
+    st[_S_YAW] = psi_in
+    u_in = (sp_p[0], sp_p[1], sp_p[2], psi_in)
+    ud_in = (sp_v[0], sp_v[1], sp_v[2], sp_yaw_rate)
+    for c in range(4):
+        reference_derivatives(st[_S_F + 3 * c:_S_F + 3 * c + 3], u_in[c], ud_in[c],
+                              tel[_T_REF + 5 * c:_T_REF + 5 * c + 5])
+    ref = tel[_T_REF:_T_REF + 20]
+    acc = np.array([ref[2], ref[7], ref[12]])
+    jerk = np.array([ref[3], ref[8], ref[13]])
+    snap = np.array([ref[4], ref[9], ref[14]])
+    psi_d, psi_d1, psi_d2 = ref[15], ref[16], ref[17]
+    # 2. desired angles
+    jet = desired_attitude_jets(acc, jerk, snap, psi_d, psi_d1, psi_d2, g)
+    x1d = np.array([psi_d, jet[0], jet[3]])
+    x1d1 = np.array([psi_d1, jet[1], jet[4]])
+    x1d2 = np.array([psi_d2, jet[2], jet[5]])
+    # 3. altitude (NED; e = desired - measured)
+    ez = ref[10] - p_ned[2]
+    ezd = ref[11] - v_ned[2]
+    v1 = ref[12] + par[_P_LV] * ezd + par[_P_LP] * ez
+    ctc = max(math.cos(ypr[1]) * math.cos(ypr[2]), _MIN_TILT_COS)
+    u1 = max(0.0, m * (g - v1) / ctc)
+    # 4. angles: e = x1 - x1_d (yaw wrapped), s = e' + lam e
+    e = ypr - x1d
+    e[0] = wrap_pi(e[0])
+    ed = ypr_rate - x1d1
+    lam = par[_P_LAM]
+    s = ed + lam * e
+    M = M_matrix(ypr, inertia)
+    K = K_vector(ypr, ypr_rate, inertia)
+    A = st[_S_A:_S_A + 3]
+    tel[_T_A:_T_A + 3] = A
+    if par[_P_ADAPT] != 0.0:
+        w = x1d2 - lam * ed - par[_P_KV] * s
+        tau = M @ w + K - A
+        # A_hat' = sign Gamma M^-T s, M^-T = J^-1 N^T (W^-1 = N)
+        Nt_s = N_from_ypr(ypr).T @ s
+        bound = par[_P_BOUND]
+        for i in range(3):
+            ai = A[i] + dt * par[_P_SIGN] * par[_P_GAM + i] * Nt_s[i] / inertia[i]
+            A[i] = min(bound, max(-bound, ai))
+    else:
+        v = x1d2 - par[_P_LV] * ed - par[_P_LP] * e
+        tau = M @ v + K
+    u = np.empty(4)
+    u[0] = u1
+    u[1] = tau[0] / d
+    u[2] = tau[1] / d
+    u[3] = tau[2]
+    # 5. advance the reference to t + dt
+    for c in range(4):
+        reference_advance(st[_S_F + 3 * c:_S_F + 3 * c + 3], u_in[c], ud_in[c], foh)
+    tel[_T_YPR_D:_T_YPR_D + 3] = x1d
+    tel[_T_YPR_RATE_D:_T_YPR_RATE_D + 3] = x1d1
+    tel[_T_YPR_ACC_D:_T_YPR_ACC_D + 3] = x1d2
+    tel[_T_S:_T_S + 3] = s
+    tel[_T_U:_T_U + 4] = u
+    tel[_T_U1D] = m * jet[6]
+    tel[_T_E:_T_E + 3] = e
+    return u
+
+
+class EulerFLController:
+    """The paper's controller behind ``autopilot.control.base.Controller``.
+
+    ``EulerFLController(model, gains)``: ``model`` is the controller's belief of the vehicle
+    (mass, inertia, arm length), which may differ from the plant. ``update`` returns
+    ``u = [u1 (N), u2 (N), u3 (N), u4 (N m)]`` for ``[t, t + dt)``, computed from the reference
+    at ``t``; it then advances the reference filter to ``t + dt``. Measurement arrays should be
+    float64 (numba compiles one specialization per dtype).
+    """
+
+    name = "euler-fl"
+
+    def __init__(self, model: VehicleParams, gains: EulerFLGains | None = None) -> None:
+        self.model = model
+        self.gains = EulerFLGains() if gains is None else gains
+        gm = self.gains
+        par = np.zeros(_PAR_N)
+        par[_P_M], par[_P_G], par[_P_D] = model.mass, GRAVITY_M_S2, model.arm_length
+        par[_P_I:_P_I + 3] = model.inertia
+        par[_P_LV], par[_P_LP], par[_P_LAM], par[_P_KV] = gm.lambda_v, gm.lambda_p, gm.lam, gm.k_v
+        par[_P_GAM:_P_GAM + 3] = gm.gamma_for(model)
+        par[_P_SIGN] = gm.adaptation_sign
+        par[_P_BOUND] = gm.moment_bound_nm
+        par[_P_ADAPT] = 1.0 if gm.adaptive else 0.0
+        self._par = par
+        self._st = np.zeros(_ST_N)
+        self._tel = np.zeros(_TEL_N)
+        self._foh_dt = -1.0
+        self._foh = foh_matrices(0.002)
+        self._t = 0.0
+        self.reset(0.0, Measurement())
+
+    @property
+    def gamma(self) -> F64Array:
+        """The diagonal of Gamma in use (copy)."""
+        return self._par[_P_GAM:_P_GAM + 3].copy()
+
+    def reset(self, t: float, meas: Measurement) -> None:
+        """At rest at ``t``: reference filters at ``(meas.p_ned, meas.ypr[0])`` with zero
+        derivatives (zero initial conditions when starting at the origin), A_hat = 0."""
+        self._t = float(t)
+        self._st[:] = 0.0
+        p = np.asarray(meas.p_ned, dtype=np.float64)
+        for c in range(3):
+            self._st[_S_F + 3 * c] = p[c]
+        yaw = float(meas.ypr[0])
+        self._st[_S_F + 9] = yaw
+        self._st[_S_YAW] = yaw
+        self._tel[:] = 0.0
+
+    def update(self, t: float, dt: float, meas: Measurement, sp: Setpoint) -> F64Array:
+        """``u = [u1, u2, u3, u4]`` for ``[t, t + dt)`` (see the module docstring)."""
+        if dt != self._foh_dt:
+            self._foh = foh_matrices(dt)
+            self._foh_dt = dt
+        self._t = t
+        return _euler_fl_step(meas.ypr, meas.ypr_rate, meas.p_ned, meas.v_ned, sp.p_ned,
+                              float(sp.yaw), sp.v_ned, float(sp.yaw_rate), dt, self._foh,
+                              self._par, self._st, self._tel)
+
+    def telemetry(self) -> dict[str, F64Array | float]:
+        """Copies of the last tick's values (frames NED/FRD, SI):
+
+        ``ref_p_ned``, ``ref_v_ned``, ``ref_a_ned`` (3, filtered reference), ``ref_yaw`` (rad,
+        wrapped), ``ypr_desired`` ([psi_d, theta_d, phi_d]), ``ypr_rate_desired``,
+        ``ypr_accel_desired``, ``ypr_error`` (x1 - x1_d, yaw wrapped), ``s`` (composite error
+        e' + lam e, computed in both modes), ``wind_moment_estimate_frd`` (A_hat used in this
+        tick's u, N m), ``u`` (4), ``u1_desired`` (m |g e3 - a_d|, N).
+        """
+        tel = self._tel
+        ref = tel[_T_REF:_T_REF + 20].reshape(4, 5)
+        return {
+            "ref_p_ned": ref[:3, 0].copy(),
+            "ref_v_ned": ref[:3, 1].copy(),
+            "ref_a_ned": ref[:3, 2].copy(),
+            "ref_yaw": wrap_pi(float(ref[3, 0])),
+            "ypr_desired": tel[_T_YPR_D:_T_YPR_D + 3].copy(),
+            "ypr_rate_desired": tel[_T_YPR_RATE_D:_T_YPR_RATE_D + 3].copy(),
+            "ypr_accel_desired": tel[_T_YPR_ACC_D:_T_YPR_ACC_D + 3].copy(),
+            "ypr_error": tel[_T_E:_T_E + 3].copy(),
+            "s": tel[_T_S:_T_S + 3].copy(),
+            "wind_moment_estimate_frd": tel[_T_A:_T_A + 3].copy(),
+            "u": tel[_T_U:_T_U + 4].copy(),
+            "u1_desired": float(tel[_T_U1D]),
+        }
+
+    @property
+    def wind_moment_estimate_frd(self) -> F64Array:
+        """Current A_hat (after the last tick's adaptation step), N m, body FRD."""
+        return self._st[_S_A:_S_A + 3].copy()

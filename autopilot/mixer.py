@@ -1,0 +1,120 @@
+"""Mixer: the paper's inputs ``u = [u1, u2, u3, u4]`` -> normalized rotor commands.
+
+``u = B_u T`` with ``B_u = protocols.layout.paper_input_matrix`` and ``T`` the four rotor thrusts
+(N); the mixer solves ``T = B_u^-1 u``, then ``speed = sqrt(T / k_f)`` and
+``cmd = speed / max_speed`` (the inverse of ``protocols.layout.rotor_speed_from_command``).
+
+Saturation. Each thrust must stay in ``[k_f min_speed^2, k_f max_speed^2]``. Priorities, highest
+first: thrust ``u1`` (clipped only if it alone is infeasible), roll/pitch ``(u2, u3)``, yaw ``u4``.
+With ``T = T1(u1) + T23(u2, u3) + T4(u4)`` (linear), the mixer keeps ``T1``, then the largest
+fraction ``alpha`` of ``T23`` that fits with no yaw; if all of it fits, the largest fraction
+``beta`` of ``T4`` on top. So yaw is reduced first, then roll/pitch are scaled together (their
+ratio, i.e. the tilt direction, is kept), and u1 is kept whenever it is feasible.
+``MixResult.u_achieved = B_u T`` is what the rotors will actually produce.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from protocols.layout import paper_input_matrix
+from protocols.types import F64Array
+from protocols.vehicle import VehicleParams
+
+CHANNELS = ("u1", "u2", "u3", "u4")
+
+
+@dataclass(frozen=True)
+class MixResult:
+    """Outcome of one ``Mixer.mix``: commands in [0, 1], thrusts (N), what is produced and
+    which channels were limited (names from ``CHANNELS``; empty when not saturated)."""
+
+    rotor_cmd: F64Array  # (4,) normalized command, speed / max_speed
+    thrust_n: F64Array  # (4,) rotor thrusts, N
+    u_achieved: F64Array  # (4,) paper_input_matrix @ thrust_n
+    saturated: bool
+    limited: tuple[str, ...]
+
+
+@njit(cache=True, inline="always")
+def _max_fraction(base: F64Array, d: F64Array, lo: float, hi: float) -> float:
+    """Largest ``k`` in [0, 1] with ``lo <= base + k d <= hi`` (``base`` assumed feasible)."""
+    k = 1.0
+    for i in range(4):
+        if d[i] > 0.0:
+            k = min(k, (hi - base[i]) / d[i])
+        elif d[i] < 0.0:
+            k = min(k, (lo - base[i]) / d[i])
+    return max(0.0, k)
+
+
+@njit(cache=True)
+def _mix_kernel(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array
+                ) -> tuple[F64Array, F64Array, F64Array, int]:
+    """Returns (cmd, thrust, u_achieved, flags); flags bit i = channel i limited, -1 = not
+    finite. ``lim = [T_min, T_max, k_f, max_speed]``."""
+    lo, hi, k_f, max_speed = lim[0], lim[1], lim[2], lim[3]
+    for i in range(4):
+        if not math.isfinite(u[i]):
+            return u, u, u, -1
+    T = Binv @ u
+    flags = 0
+    tol = 1e-12 * hi
+    if T.min() < lo - tol or T.max() > hi + tol:
+        u1 = u[0]
+        if u1 > 4.0 * hi:
+            u1, flags = 4.0 * hi, flags | 1
+        elif u1 < 4.0 * lo:
+            u1, flags = 4.0 * lo, flags | 1
+        T1 = Binv[:, 0] * u1
+        T23 = Binv[:, 1] * u[1] + Binv[:, 2] * u[2]
+        T4 = Binv[:, 3] * u[3]
+        alpha = _max_fraction(T1, T23, lo, hi)
+        if alpha < 1.0:
+            T = T1 + alpha * T23
+            if u[1] != 0.0:
+                flags |= 2
+            if u[2] != 0.0:
+                flags |= 4
+            if u[3] != 0.0:
+                flags |= 8
+        else:
+            base = T1 + T23
+            beta = _max_fraction(base, T4, lo, hi)
+            T = base + beta * T4
+            if beta < 1.0:
+                flags |= 8
+    T = np.minimum(np.maximum(T, lo), hi)
+    cmd = np.sqrt(T / k_f) / max_speed
+    return cmd, T, B @ T, flags
+
+
+class Mixer:
+    """Inverts ``paper_input_matrix(model)`` with the saturation priorities of the module doc."""
+
+    def __init__(self, model: VehicleParams) -> None:
+        self.model = model
+        self.B = paper_input_matrix(model)
+        self.B_inv: F64Array = np.asarray(np.linalg.inv(self.B), dtype=np.float64)
+        r = model.rotor
+        self.thrust_min_n = r.thrust_coefficient * r.min_speed**2
+        self.thrust_max_n = r.max_thrust_n
+        self._lim = np.array([self.thrust_min_n, self.thrust_max_n, r.thrust_coefficient,
+                              r.max_speed])
+
+    def mix(self, u: F64Array) -> MixResult:
+        """Rotor commands for ``u = [u1 (N), u2 (N), u3 (N), u4 (N m)]``; ValueError on NaN/inf."""
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (4,):
+            raise ValueError(f"u must have shape (4,), got {u.shape}")
+        cmd, T, ua, flags = _mix_kernel(u, self.B, self.B_inv, self._lim)
+        if flags == 0:
+            return MixResult(cmd, T, ua, False, ())
+        if flags < 0:
+            raise ValueError(f"u must be finite, got {u!r}")
+        limited = tuple(CHANNELS[i] for i in range(4) if flags & (1 << i))
+        return MixResult(cmd, T, ua, True, limited)

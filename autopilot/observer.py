@@ -1,0 +1,62 @@
+"""The paper's open-loop x/y observer (section II.B, paper-notes item 11).
+
+x and y are never measured. The observer integrates the horizontal force equation with the
+MEASURED Euler angles and the COMMANDED thrust, and the controller's model mass::
+
+    m_model [x'', y''] = -(R(x1) e3)_xy u1
+
+Any model error, sensor bias or unmodelled force (A_x, A_y) makes it drift: comparing it with
+truth is part of the product, so no truth enters here. Over one tick the acceleration is held
+constant: ``p += v dt + a dt^2/2``, ``v += a dt`` (exact for a constant acceleration).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from protocols.kinematics import R_ned_frd_from_ypr
+from protocols.types import F64Array
+from protocols.vehicle import VehicleParams
+
+
+@njit(cache=True)
+def _observer_step(x: F64Array, dt: float, ypr: F64Array, u1_over_m: float) -> None:
+    """x = [px, py, vx, vy] (NED, m and m/s), advanced in place by dt (s)."""
+    R = R_ned_frd_from_ypr(ypr)
+    ax = -R[0, 2] * u1_over_m
+    ay = -R[1, 2] * u1_over_m
+    x[0] += x[2] * dt + 0.5 * ax * dt * dt
+    x[1] += x[3] * dt + 0.5 * ay * dt * dt
+    x[2] += ax * dt
+    x[3] += ay * dt
+
+
+class XYObserver:
+    """Open-loop x/y observer of the paper with the controller's model ``model`` (mass only)."""
+
+    def __init__(self, model: VehicleParams) -> None:
+        self.model = model
+        self._inv_m = 1.0 / model.mass
+        self._x = np.zeros(4)
+
+    def reset(self, p_ned_xy: tuple[float, float] | F64Array = (0.0, 0.0),
+              v_ned_xy: tuple[float, float] | F64Array = (0.0, 0.0)) -> None:
+        """Start from ``p_ned_xy`` (m) and ``v_ned_xy`` (m/s), NED."""
+        self._x[0:2] = np.asarray(p_ned_xy, dtype=np.float64)
+        self._x[2:4] = np.asarray(v_ned_xy, dtype=np.float64)
+
+    def update(self, dt: float, ypr: F64Array, u1_n: float) -> None:
+        """Integrate one tick of ``dt`` s with measured ``ypr`` (rad) and commanded u1 (N)."""
+        _observer_step(self._x, float(dt), np.asarray(ypr, dtype=np.float64),
+                       float(u1_n) * self._inv_m)
+
+    @property
+    def p_ned_xy(self) -> F64Array:
+        """Observed [x, y] (m, NED), a copy."""
+        return self._x[0:2].copy()
+
+    @property
+    def v_ned_xy(self) -> F64Array:
+        """Observed [vx, vy] (m/s, NED), a copy."""
+        return self._x[2:4].copy()
