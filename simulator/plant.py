@@ -1,0 +1,587 @@
+"""The simulator's plant: a 6-DOF quadrotor rigid body, rotors, aerodynamics and ground contact.
+
+Pure core: no sockets, clocks or files; time advances only through ``Plant.step(cmd, dt)``.
+
+Equations (paper (1)-(4), unequal inertias ``J = diag(Ix, Iy, Iz)`` everywhere)::
+
+    p_ned_dot   = v_ned
+    m v_ned_dot = m g e3 + R_ned_frd @ (0, 0, -u1) + A_force_ned                    (3), (4)
+    q_wxyz_dot  = 1/2 q (x) (0, omega_frd)                                           (1)
+    J omega_dot = -omega x (J omega) + tau_rotors + A_moment_frd + disturbance_frd   (3), (4)
+    w_i_dot     = (w_cmd_i - w_i) / time_constant      (w_i = w_cmd_i when time_constant == 0)
+
+with rotor thrusts ``T_i = k_f w_i^2`` and ``[u1, tau_x, tau_y, tau_z] = allocation_matrix @ T``
+(``protocols.layout``), air-relative velocity ``W = v_ned - wind_ned``, aerodynamic force
+``A_i = -1/2 rho C_i |W| W_i`` (world axes) and moments ``A_j = 1/2 rho C_j |W|^2`` (body axes),
+plus a constant disturbance moment (the paper's ``A_p, A_q, A_r``, scenario C: 0.02, 0.03, 0.04).
+
+State vector (17,) float64: ``p_ned[0:3]`` m, ``v_ned[3:6]`` m/s, ``q_wxyz[6:10]`` (body FRD ->
+world NED), ``omega_frd[10:13]`` rad/s, ``rotor_speed[13:17]`` rad/s.
+
+Integration: fixed-step RK4, ``n = ceil(dt * physics_rate)`` equal substeps per control interval
+with the commands held; the quaternion is renormalized after every substep. The cost of a
+substep does not depend on the flight state (resting and crashed vehicles cost no more).
+
+Kernels: ``step_kernel(buf, cmd, dt, armed, prm)`` integrates one whole control interval in one
+call; ``step_batch`` does the same for N vehicles (``Buf`` (N, BUF_SIZE), ``P`` (N, PARAM_SIZE)).
+``buf`` holds the state in ``buf[:17]``, then the outputs of the last step, the mode flags and
+scratch space, so a step allocates nothing; ``pack_params`` and ``initial_buffer`` build them.
+``Plant`` is the thin Python wrapper: one kernel call per ``step``.
+
+Ground contact (a kinematic constraint applied per substep, deterministic):
+
+- A resting vehicle (``on_ground``) keeps its position and attitude with zero velocity and body
+  rates; only its rotor speeds evolve. It lifts off in the first substep whose net vertical force
+  (weight, thrust, aero) points up, and is then integrated freely.
+- A substep that ends at or below ``ground_z_ned_m`` is a touchdown: the vehicle is put on the
+  ground plane with zero velocity and rates and its attitude kept (no sinking, bouncing or
+  sliding). If the vertical speed exceeds ``crash_speed_m_s`` or the tilt exceeds 60 deg it is a
+  crash: the state freezes (rotors stopped) and every later step leaves it unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from protocols.kinematics import (
+    N_from_ypr,
+    R_ned_frd_from_quat_wxyz,
+    quat_wxyz_derivative,
+    quat_wxyz_from_ypr,
+    ypr_from_quat_wxyz,
+)
+from protocols.layout import allocation_matrix
+from protocols.types import F64Array
+from protocols.vehicle import GRAVITY_M_S2, VehicleParams
+
+STATE_SIZE = 17
+CRASH_TILT_RAD = math.radians(60.0)
+"""A touchdown tilted more than this (angle between body z and world down) is a crash."""
+
+# Packed parameter vector, one per vehicle (see ``pack_params``).
+_P_MASS = 0
+_P_G = 1
+_P_INERTIA = 2  # 2, 3, 4: Ix, Iy, Iz
+_P_KF = 5
+_P_TAU_MOTOR = 6
+_P_RHO = 7
+_P_CF = 8  # 8, 9, 10
+_P_CM = 11  # 11, 12, 13
+_P_WIND = 14  # 14, 15, 16
+_P_DIST = 17  # 17, 18, 19
+_P_GROUND = 20
+_P_GROUND_Z = 21
+_P_CRASH_SPEED = 22
+_P_COS_CRASH_TILT = 23
+_P_B = 24  # 24..39: allocation matrix, row-major
+_P_MAX_SPEED = 40
+_P_MIN_SPEED = 41
+_P_RATE = 42
+PARAM_SIZE = 43
+
+# Per-vehicle buffer: state, then the outputs of the last step, then the mode flags.
+OUT = STATE_SIZE
+OUT_THRUST = OUT + 0  # total rotor thrust, N
+OUT_TORQUE = OUT + 1  # +1..+3: rotor torque FRD, N m
+OUT_ACCEL_NED = OUT + 4  # +4..+6: total acceleration, m/s^2
+OUT_SPECIFIC_FORCE = OUT + 7  # +7..+9: R^T (a - g e3), FRD, m/s^2
+OUT_IMPACT_SPEED = OUT + 10  # vertical speed at the crash touchdown, m/s (down positive)
+OUT_IMPACT_TILT = OUT + 11  # tilt at the crash touchdown, rad
+MODE_ON_GROUND = OUT + 12  # 1.0 while resting on the ground
+MODE_CRASHED = OUT + 13  # 1.0 once crashed
+MODE_CRASH_CODE = OUT + 14  # CRASH_*
+_SCRATCH = OUT + 15  # kernel scratch space (RK4 stages etc.), so a step allocates nothing
+_S_K1 = _SCRATCH
+_S_K2 = _S_K1 + STATE_SIZE
+_S_K3 = _S_K2 + STATE_SIZE
+_S_K4 = _S_K3 + STATE_SIZE
+_S_XS = _S_K4 + STATE_SIZE
+_S_BODY = _S_XS + STATE_SIZE
+_S_WRENCH = _S_BODY + 13
+_S_WCMD = _S_WRENCH + 4
+BUF_SIZE = _S_WCMD + 4
+CRASH_NONE = 0
+CRASH_SPEED = 1
+CRASH_TILT = 2
+
+# Kernel return codes.
+OK = 0
+BAD_COMMAND = 1
+BAD_DT = 2
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Simulation settings that are not properties of the vehicle. SI units, NED/FRD frames."""
+
+    physics_rate_hz: float = 1000.0  # RK4 substeps per second (upper bound on the step size)
+    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # air velocity, NED, m/s
+    # constant disturbance moment (A_p, A_q, A_r), FRD, N m; paper scenario C: 0.02, 0.03, 0.04
+    disturbance_moment_frd_nm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ground: bool = True  # model a flat ground plane
+    ground_z_ned_m: float = 0.0  # NED z of the ground plane, m (z > ground is below it)
+    crash_speed_m_s: float = 2.0  # touchdown vertical speed above this is a crash, m/s
+
+    def __post_init__(self) -> None:
+        if not (_is_real(self.physics_rate_hz) and self.physics_rate_hz > 0.0):
+            raise ValueError(
+                f"physics_rate_hz must be positive and finite: {self.physics_rate_hz!r}"
+            )
+        for name in ("wind_ned_m_s", "disturbance_moment_frd_nm"):
+            vec = getattr(self, name)
+            if len(vec) != 3 or not all(_is_real(v) for v in vec):
+                raise ValueError(f"{name} must be 3 finite numbers, got {vec!r}")
+        if not _is_real(self.ground_z_ned_m):
+            raise ValueError(f"ground_z_ned_m must be finite, got {self.ground_z_ned_m!r}")
+        if not (_is_real(self.crash_speed_m_s) and self.crash_speed_m_s > 0.0):
+            raise ValueError(
+                f"crash_speed_m_s must be positive and finite: {self.crash_speed_m_s!r}"
+            )
+
+
+def _is_real(v: object) -> bool:
+    return isinstance(v, int | float | np.floating | np.integer) and math.isfinite(float(v))
+
+
+def pack_params(vehicle: VehicleParams, config: PlantConfig) -> F64Array:
+    """(PARAM_SIZE,) float64 parameter vector of one vehicle for the kernels."""
+    p = np.zeros(PARAM_SIZE)
+    p[_P_MASS] = vehicle.mass
+    p[_P_G] = GRAVITY_M_S2
+    p[_P_INERTIA : _P_INERTIA + 3] = vehicle.inertia
+    p[_P_KF] = vehicle.rotor.thrust_coefficient
+    p[_P_TAU_MOTOR] = vehicle.rotor.time_constant
+    p[_P_RHO] = vehicle.aero.air_density
+    p[_P_CF : _P_CF + 3] = vehicle.aero.force_coefficients
+    p[_P_CM : _P_CM + 3] = vehicle.aero.moment_coefficients
+    p[_P_WIND : _P_WIND + 3] = config.wind_ned_m_s
+    p[_P_DIST : _P_DIST + 3] = config.disturbance_moment_frd_nm
+    p[_P_GROUND] = 1.0 if config.ground else 0.0
+    p[_P_GROUND_Z] = config.ground_z_ned_m
+    p[_P_CRASH_SPEED] = config.crash_speed_m_s
+    p[_P_COS_CRASH_TILT] = math.cos(CRASH_TILT_RAD)
+    p[_P_B : _P_B + 16] = allocation_matrix(vehicle).reshape(16)
+    p[_P_MAX_SPEED] = vehicle.rotor.max_speed
+    p[_P_MIN_SPEED] = vehicle.rotor.min_speed
+    p[_P_RATE] = config.physics_rate_hz
+    return p
+
+
+def initial_buffer(
+    vehicle: VehicleParams,
+    config: PlantConfig,
+    p_ned: object = (0.0, 0.0, 0.0),
+    v_ned: object = (0.0, 0.0, 0.0),
+    ypr: object = (0.0, 0.0, 0.0),
+    omega_frd: object = (0.0, 0.0, 0.0),
+    rotor_speed_rad_s: object = None,
+) -> F64Array:
+    """(BUF_SIZE,) kernel buffer of one vehicle: validated initial state, outputs and modes.
+
+    With ``config.ground`` a vehicle starting within 1 nm of the ground plane rests on it (its
+    velocity and rates are zeroed); one starting below it is an error.
+    """
+    tau_m = vehicle.rotor.time_constant
+    if tau_m > 0.0 and 1.0 / config.physics_rate_hz > tau_m:
+        raise ValueError(
+            f"physics step 1/{config.physics_rate_hz:g} s exceeds the motor time constant "
+            f"{tau_m:g} s; raise physics_rate_hz"
+        )
+    buf = np.zeros(BUF_SIZE)
+    x = buf[:STATE_SIZE]
+    x[0:3] = _vec("p_ned", p_ned, 3)
+    x[3:6] = _vec("v_ned", v_ned, 3)
+    x[6:10] = quat_wxyz_from_ypr(_vec("ypr", ypr, 3))
+    x[10:13] = _vec("omega_frd", omega_frd, 3)
+    if rotor_speed_rad_s is not None:
+        w = _vec("rotor_speed_rad_s", rotor_speed_rad_s, 4)
+        if np.any(w < 0.0):
+            raise ValueError(f"rotor speeds must be >= 0, got {rotor_speed_rad_s!r}")
+        x[13:17] = w
+    if config.ground:
+        gz = config.ground_z_ned_m
+        if x[2] > gz + 1e-9:
+            raise ValueError(f"initial p_ned z = {x[2]} m is below the ground at {gz} m")
+        if x[2] >= gz - 1e-9:
+            x[2] = gz
+            x[3:6] = 0.0
+            x[10:13] = 0.0
+            buf[MODE_ON_GROUND] = 1.0
+    refresh_outputs(buf, pack_params(vehicle, config))
+    return buf
+
+
+def _vec(name: str, value: object, n: int) -> F64Array:
+    a = np.array(value, dtype=np.float64).reshape(-1)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be {n} finite numbers, got {value!r}")
+    return a
+
+
+# --------------------------------------------------------------------------------------------
+# Kernels. One call integrates a whole control interval; nothing here touches Python objects.
+# --------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _derivative(
+    x: F64Array, w_cmd: F64Array, prm: F64Array, dx: F64Array, wrench: F64Array
+) -> None:
+    """Write ``dx = f(x)`` for the held rotor-speed command; ``wrench = [u1, tau_frd]``."""
+    # Attitude from the normalized quaternion (RK4 stages are slightly off the unit sphere).
+    qn = x[6:10] / math.sqrt(x[6] ** 2 + x[7] ** 2 + x[8] ** 2 + x[9] ** 2)
+    R = R_ned_frd_from_quat_wxyz(qn)
+
+    # Rotor thrusts T_i = k_f w_i^2 -> [u1, tau_x, tau_y, tau_z] = B @ T (protocols.layout).
+    kf = prm[_P_KF]
+    for j in range(4):
+        wrench[j] = 0.0
+    for i in range(4):
+        t_i = kf * x[13 + i] * x[13 + i]
+        for j in range(4):
+            wrench[j] += prm[_P_B + 4 * j + i] * t_i
+    u1 = wrench[0]
+
+    # Aerodynamics from the air-relative velocity W = v - wind.
+    wx = x[3] - prm[_P_WIND]
+    wy = x[4] - prm[_P_WIND + 1]
+    wz = x[5] - prm[_P_WIND + 2]
+    w2 = wx * wx + wy * wy + wz * wz
+    wn = math.sqrt(w2)
+    half_rho = 0.5 * prm[_P_RHO]
+
+    # (2), (3), (4): thrust along -z body, i.e. -u1 R[:, 2] in NED.
+    m = prm[_P_MASS]
+    dx[0] = x[3]
+    dx[1] = x[4]
+    dx[2] = x[5]
+    dx[3] = (-R[0, 2] * u1 - half_rho * prm[_P_CF] * wn * wx) / m
+    dx[4] = (-R[1, 2] * u1 - half_rho * prm[_P_CF + 1] * wn * wy) / m
+    dx[5] = prm[_P_G] + (-R[2, 2] * u1 - half_rho * prm[_P_CF + 2] * wn * wz) / m
+
+    # (1) in quaternion form.
+    qd = quat_wxyz_derivative(x[6:10], x[10:13])
+    for j in range(4):
+        dx[6 + j] = qd[j]
+
+    # (3): J omega_dot = -omega x (J omega) + tau, written out for diagonal J.
+    ix, iy, iz = prm[_P_INERTIA], prm[_P_INERTIA + 1], prm[_P_INERTIA + 2]
+    p, q, r = x[10], x[11], x[12]
+    ap = half_rho * prm[_P_CM] * w2 + prm[_P_DIST]
+    aq = half_rho * prm[_P_CM + 1] * w2 + prm[_P_DIST + 1]
+    ar = half_rho * prm[_P_CM + 2] * w2 + prm[_P_DIST + 2]
+    dx[10] = ((iy - iz) * q * r + wrench[1] + ap) / ix
+    dx[11] = ((iz - ix) * r * p + wrench[2] + aq) / iy
+    dx[12] = ((ix - iy) * p * q + wrench[3] + ar) / iz
+
+    # First-order motor lag (the speed is set directly when there is none).
+    tau_m = prm[_P_TAU_MOTOR]
+    for i in range(4):
+        dx[13 + i] = (w_cmd[i] - x[13 + i]) / tau_m if tau_m > 0.0 else 0.0
+
+
+@njit(cache=True)
+def _rk4_from_k1(
+    x: F64Array,
+    w_cmd: F64Array,
+    h: float,
+    prm: F64Array,
+    k1: F64Array,
+    k2: F64Array,
+    k3: F64Array,
+    k4: F64Array,
+    xs: F64Array,
+    wrench: F64Array,
+) -> None:
+    """One classical RK4 step of ``x`` (17,) in place, ``k1 = f(x)`` already evaluated; the
+    quaternion is renormalized afterwards."""
+    for j in range(STATE_SIZE):
+        xs[j] = x[j] + 0.5 * h * k1[j]
+    _derivative(xs, w_cmd, prm, k2, wrench)
+    for j in range(STATE_SIZE):
+        xs[j] = x[j] + 0.5 * h * k2[j]
+    _derivative(xs, w_cmd, prm, k3, wrench)
+    for j in range(STATE_SIZE):
+        xs[j] = x[j] + h * k3[j]
+    _derivative(xs, w_cmd, prm, k4, wrench)
+    for j in range(STATE_SIZE):
+        x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    qn = math.sqrt(x[6] ** 2 + x[7] ** 2 + x[8] ** 2 + x[9] ** 2)
+    for j in range(6, 10):
+        x[j] /= qn
+
+
+@njit(cache=True)
+def _outputs(buf: F64Array, w_cmd: F64Array, prm: F64Array, dx: F64Array, wrench: F64Array) -> None:
+    """Fill the output slots of ``buf`` at its current state."""
+    x = buf[:STATE_SIZE]
+    _derivative(x, w_cmd, prm, dx, wrench)
+    buf[OUT_THRUST] = wrench[0]
+    for j in range(3):
+        buf[OUT_TORQUE + j] = wrench[1 + j]
+    held = buf[MODE_ON_GROUND] != 0.0 or buf[MODE_CRASHED] != 0.0
+    for j in range(3):
+        buf[OUT_ACCEL_NED + j] = 0.0 if held else dx[3 + j]
+    R = R_ned_frd_from_quat_wxyz(x[6:10])
+    fx = buf[OUT_ACCEL_NED]
+    fy = buf[OUT_ACCEL_NED + 1]
+    fz = buf[OUT_ACCEL_NED + 2] - prm[_P_G]
+    for j in range(3):
+        buf[OUT_SPECIFIC_FORCE + j] = R[0, j] * fx + R[1, j] * fy + R[2, j] * fz
+
+
+@njit(cache=True)
+def _speed_command(cmd: F64Array, armed: bool, prm: F64Array, w_cmd: F64Array) -> None:
+    """Commanded rotor speeds, rad/s: exactly ``protocols.layout.rotor_speed_from_command``
+    (``clip(cmd * max_speed, min_speed, max_speed)``, a test pins the equality), 0 disarmed."""
+    mx = prm[_P_MAX_SPEED]
+    mn = prm[_P_MIN_SPEED]
+    for i in range(4):
+        w_cmd[i] = min(max(cmd[i] * mx, mn), mx) if armed else 0.0
+
+
+@njit(cache=True)
+def _integrate(buf: F64Array, w_cmd: F64Array, n_sub: int, h: float, prm: F64Array) -> None:
+    """Advance one vehicle by ``n_sub`` RK4 substeps of ``h`` s with the rotor command held."""
+    x = buf[:STATE_SIZE]
+    k1 = buf[_S_K1 : _S_K1 + STATE_SIZE]
+    k2 = buf[_S_K2 : _S_K2 + STATE_SIZE]
+    k3 = buf[_S_K3 : _S_K3 + STATE_SIZE]
+    k4 = buf[_S_K4 : _S_K4 + STATE_SIZE]
+    xs = buf[_S_XS : _S_XS + STATE_SIZE]
+    body = buf[_S_BODY : _S_BODY + 13]
+    wrench = buf[_S_WRENCH : _S_WRENCH + 4]
+    ground = prm[_P_GROUND] != 0.0
+    gz = prm[_P_GROUND_Z]
+    if buf[MODE_CRASHED] == 0.0 and prm[_P_TAU_MOTOR] <= 0.0:
+        for i in range(4):
+            x[13 + i] = w_cmd[i]  # no motor lag: the rotors follow the command at once
+    for _ in range(n_sub):
+        if buf[MODE_CRASHED] != 0.0:
+            break
+        _derivative(x, w_cmd, prm, k1, wrench)
+        if buf[MODE_ON_GROUND] != 0.0:
+            if k1[5] < 0.0:
+                buf[MODE_ON_GROUND] = 0.0  # net force points up: lift off in this substep
+            else:
+                # Resting: the ground holds the body; only the rotor speeds evolve.
+                for j in range(13):
+                    body[j] = x[j]
+                _rk4_from_k1(x, w_cmd, h, prm, k1, k2, k3, k4, xs, wrench)
+                for j in range(13):
+                    x[j] = body[j]
+                continue
+        _rk4_from_k1(x, w_cmd, h, prm, k1, k2, k3, k4, xs, wrench)
+        # Touchdown: the substep ended on or below the ground plane (moving down onto it).
+        if ground and (x[2] > gz or (x[2] == gz and x[5] >= 0.0)):
+            vz = x[5]
+            cos_tilt = 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8])  # R[2, 2]
+            x[2] = gz
+            for j in range(3):
+                x[3 + j] = 0.0
+                x[10 + j] = 0.0
+            buf[MODE_ON_GROUND] = 1.0
+            code = CRASH_NONE
+            if vz > prm[_P_CRASH_SPEED]:
+                code = CRASH_SPEED
+            elif cos_tilt < prm[_P_COS_CRASH_TILT]:
+                code = CRASH_TILT
+            if code != CRASH_NONE:
+                buf[MODE_CRASHED] = 1.0
+                buf[MODE_CRASH_CODE] = code
+                buf[OUT_IMPACT_SPEED] = vz
+                buf[OUT_IMPACT_TILT] = math.acos(min(1.0, max(-1.0, cos_tilt)))
+                for i in range(4):
+                    x[13 + i] = 0.0  # a crashed vehicle's rotors stop
+    _outputs(buf, w_cmd, prm, k1, wrench)
+
+
+@njit(cache=True)
+def _substeps(dt_s: float, rate_hz: float) -> int:
+    # A relative slack of 1e-9 keeps 0.002 s * 1000 Hz at 2 substeps despite rounding.
+    return max(1, math.ceil(dt_s * rate_hz * (1.0 - 1e-9)))
+
+
+@njit(cache=True)
+def step_kernel(buf: F64Array, cmd: F64Array, dt_s: float, armed: bool, prm: F64Array) -> int:
+    """One control interval of one vehicle, in place: ``ceil(dt * rate)`` equal RK4 substeps.
+
+    ``buf`` (BUF_SIZE,) from ``initial_buffer``, ``cmd`` (4,) normalized rotor commands,
+    ``prm`` from ``pack_params``. Returns OK, or BAD_COMMAND / BAD_DT with ``buf`` unchanged.
+    """
+    if not (math.isfinite(dt_s) and dt_s > 0.0):
+        return BAD_DT
+    for i in range(4):
+        if not math.isfinite(cmd[i]):
+            return BAD_COMMAND
+    w_cmd = buf[_S_WCMD : _S_WCMD + 4]
+    _speed_command(cmd, armed, prm, w_cmd)
+    n = _substeps(dt_s, prm[_P_RATE])
+    _integrate(buf, w_cmd, n, dt_s / n, prm)
+    return OK
+
+
+@njit(cache=True)
+def step_batch(Buf: F64Array, Cmd: F64Array, dt_s: float, armed: F64Array, P: F64Array) -> int:
+    """N vehicles, one control interval, in place: ``Buf`` (N, BUF_SIZE), ``Cmd`` (N, 4),
+    ``armed`` (N,) (nonzero = armed), ``P`` (N, PARAM_SIZE); vehicles may differ in parameters
+    but share ``dt_s``. Returns OK, or BAD_DT / BAD_COMMAND with nothing changed."""
+    if not (math.isfinite(dt_s) and dt_s > 0.0):
+        return BAD_DT
+    for k in range(Cmd.shape[0]):
+        for i in range(4):
+            if not math.isfinite(Cmd[k, i]):
+                return BAD_COMMAND
+    for k in range(Buf.shape[0]):
+        buf = Buf[k]
+        w_cmd = buf[_S_WCMD : _S_WCMD + 4]
+        _speed_command(Cmd[k], armed[k] != 0.0, P[k], w_cmd)
+        n = _substeps(dt_s, P[k, _P_RATE])
+        _integrate(buf, w_cmd, n, dt_s / n, P[k])
+    return OK
+
+
+@njit(cache=True)
+def refresh_outputs(buf: F64Array, prm: F64Array) -> None:
+    """Fill the output slots of ``buf`` at its state without integrating (rotors as they are)."""
+    w_cmd = buf[_S_WCMD : _S_WCMD + 4]
+    for i in range(4):
+        w_cmd[i] = buf[13 + i]
+    _outputs(buf, w_cmd, prm, buf[_S_K1 : _S_K1 + STATE_SIZE], buf[_S_WRENCH : _S_WRENCH + 4])
+
+
+# --------------------------------------------------------------------------------------------
+# Python wrapper
+# --------------------------------------------------------------------------------------------
+
+
+class Plant:
+    """One simulated quadrotor. ``step`` advances it by one control interval (one kernel call).
+
+    All properties return copies. Frames: NED world, FRD body; SI units.
+    """
+
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        config: PlantConfig = PlantConfig(),  # noqa: B008 (frozen, immutable default)
+        *,
+        p_ned: object = (0.0, 0.0, 0.0),
+        v_ned: object = (0.0, 0.0, 0.0),
+        ypr: object = (0.0, 0.0, 0.0),
+        omega_frd: object = (0.0, 0.0, 0.0),
+        rotor_speed_rad_s: object = None,
+    ) -> None:
+        self.vehicle = vehicle
+        self.config = config
+        self._prm = pack_params(vehicle, config)
+        self._buf = initial_buffer(vehicle, config, p_ned, v_ned, ypr, omega_frd, rotor_speed_rad_s)
+        self._x = self._buf[:STATE_SIZE]
+        self.t_s = 0.0
+
+    def step(self, rotor_cmd: object, dt_s: float, armed: bool = True) -> None:
+        """Advance by ``dt_s`` seconds in ``ceil(dt_s * physics_rate)`` equal RK4 substeps.
+
+        ``rotor_cmd``: 4 normalized commands (protocols.layout motor order), mapped to rotor
+        speed as ``protocols.layout.rotor_speed_from_command`` does (clipped to the speed
+        limits); speed command 0 when not ``armed``. Raises ``ValueError`` and changes nothing
+        on a non-finite command or a non-positive or non-finite ``dt_s``.
+        """
+        cmd = np.asarray(rotor_cmd, dtype=np.float64)
+        if cmd.shape != (4,):
+            raise ValueError(f"rotor_cmd must have 4 entries, got shape {cmd.shape}")
+        if not isinstance(dt_s, int | float):
+            raise ValueError(f"dt_s must be a number, got {dt_s!r}")
+        code = step_kernel(self._buf, cmd, float(dt_s), bool(armed), self._prm)
+        if code != OK:
+            what = (
+                "dt_s must be positive and finite" if code == BAD_DT else "rotor_cmd must be finite"
+            )
+            raise ValueError(f"{what}, got rotor_cmd={rotor_cmd!r}, dt_s={dt_s!r}")
+        self.t_s += dt_s
+
+    # --- state -----------------------------------------------------------------------------
+    @property
+    def state(self) -> F64Array:
+        """(17,) copy: p_ned, v_ned, q_wxyz, omega_frd, rotor_speed."""
+        return self._x.copy()
+
+    @property
+    def p_ned(self) -> F64Array:
+        return self._x[0:3].copy()
+
+    @property
+    def v_ned(self) -> F64Array:
+        return self._x[3:6].copy()
+
+    @property
+    def q_wxyz(self) -> F64Array:
+        """Attitude, body FRD -> world NED, unit quaternion (w, x, y, z)."""
+        return self._x[6:10].copy()
+
+    @property
+    def omega_frd(self) -> F64Array:
+        return self._x[10:13].copy()
+
+    @property
+    def rotor_speed_rad_s(self) -> F64Array:
+        return self._x[13:17].copy()
+
+    @property
+    def ypr(self) -> F64Array:
+        """[psi, theta, phi], rad."""
+        return ypr_from_quat_wxyz(self._x[6:10])
+
+    @property
+    def ypr_rate(self) -> F64Array:
+        """Time derivative of ``ypr``, rad/s: ``N(ypr) @ omega_frd`` (paper (1))."""
+        return N_from_ypr(self.ypr) @ self._x[10:13]
+
+    # --- outputs of the last step ------------------------------------------------------------
+    @property
+    def accel_ned(self) -> F64Array:
+        """Total acceleration at the end of the last step, m/s^2 (zero while on the ground)."""
+        return self._buf[OUT_ACCEL_NED : OUT_ACCEL_NED + 3].copy()
+
+    @property
+    def specific_force_frd(self) -> F64Array:
+        """Ideal accelerometer reading, FRD, m/s^2: ``R^T (a_ned - g e3)``."""
+        return self._buf[OUT_SPECIFIC_FORCE : OUT_SPECIFIC_FORCE + 3].copy()
+
+    @property
+    def thrust_n(self) -> float:
+        """Total rotor thrust at the end of the last step, N."""
+        return float(self._buf[OUT_THRUST])
+
+    @property
+    def torque_frd_nm(self) -> F64Array:
+        """Rotor torque (tau_x, tau_y, tau_z) at the end of the last step, FRD, N m."""
+        return self._buf[OUT_TORQUE : OUT_TORQUE + 3].copy()
+
+    @property
+    def on_ground(self) -> bool:
+        return bool(self._buf[MODE_ON_GROUND] != 0.0)
+
+    @property
+    def crashed(self) -> bool:
+        return bool(self._buf[MODE_CRASHED] != 0.0)
+
+    @property
+    def crash_reason(self) -> str:
+        """Why the vehicle crashed; empty unless ``crashed``."""
+        code = int(self._buf[MODE_CRASH_CODE])
+        if code == CRASH_SPEED:
+            return (
+                f"hard landing: touchdown at {self._buf[OUT_IMPACT_SPEED]:.2f} m/s vertical "
+                f"speed > {self.config.crash_speed_m_s:g} m/s"
+            )
+        if code == CRASH_TILT:
+            return (
+                f"tipped over: touchdown at {math.degrees(self._buf[OUT_IMPACT_TILT]):.1f} deg "
+                f"tilt > {math.degrees(CRASH_TILT_RAD):.0f} deg"
+            )
+        return ""
