@@ -1,0 +1,336 @@
+"""Sensor models computed from the plant's truth: IMU, magnetometer, barometer, GPS.
+
+Rules kept here:
+
+- Pure: no clocks, files or sockets. Time ``t_s`` is an argument; randomness only through the
+  ``numpy.random.Generator`` handed to ``SensorSuite``. Every call draws the same number of
+  normals whatever sensors are fresh, so a seed reproduces a run exactly.
+- Inputs are the plant's truth (NED world, FRD body, SI): ``p_ned``, ``v_ned``, ``q_wxyz`` (body
+  FRD -> world NED), ``omega_frd`` and ``specific_force_frd = R^T (a_ned - g e3)``, what an ideal
+  accelerometer reads (level at rest: ``(0, 0, -g)``).
+- Accelerometer and gyroscope are sampled at every call (every frame). White noise is a
+  continuous density ``N`` sampled over the interval ``dt`` since the previous call:
+  per-sample standard deviation ``N * sqrt(1 / dt)`` = density x sqrt(rate). Biases are random
+  walks ``b += K * sqrt(dt) * n`` (std after time t: ``K * sqrt(t)``) started from a turn-on
+  bias drawn once at ``reset``.
+- Magnetometer, barometer and GPS run at their own rates on a fixed time grid ``k / rate``;
+  a sample is fresh when ``t_s`` enters a new grid cell. Between fresh samples their last value
+  is held (what a register read returns), and ``fresh`` says which fields are new.
+- Barometer: ISA troposphere (``protocols.units``, the one place of the formula) at
+  ``home_alt_m - p_ned[2]`` metres AMSL.
+
+Default (realistic) values and where they come from are beside each field of ``SensorConfig``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from enum import IntFlag
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from protocols import units
+from protocols.kinematics import R_ned_frd_from_quat_wxyz
+from protocols.types import F64Array
+
+
+class Fresh(IntFlag):
+    """Which fields of a ``SensorSample`` were measured at its ``t_s`` (the rest are held)."""
+
+    ACCEL = 1
+    GYRO = 2
+    MAG = 4
+    BARO = 8  # abs_pressure_pa, pressure_alt_m, temperature_degc
+    GPS = 16
+
+
+_DEG = math.pi / 180.0
+_UG = 1.0e-6 * units.G0_M_S2  # one micro-g in m/s^2 (datasheets use standard gravity)
+
+# Earth field at PX4 SITL's default home (Zurich, 47.3977 N, 8.5456 E, 488 m), gauss, NED:
+# horizontal ~0.21 G, vertical ~0.43 G (inclination ~64 deg down, total ~0.48 G), as the World
+# Magnetic Model gives there (rounded). The east component 0.016 G puts the declination at
+# +4.4 deg; WMM2020 gives about +3 deg there (recalled, not recomputed here). The exact value
+# does not matter for SITL: the estimator's configured declination must match it (tested).
+ZURICH_MAG_FIELD_NED_GAUSS = (0.21, 0.016, 0.43)
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Noise, bias and rate parameters of the sensor suite (SI units, gauss for the field).
+
+    The default is realistic; ``SensorConfig.ideal()`` returns exact truth (for the paper).
+    """
+
+    # --- gyroscope: TDK InvenSense ICM-42688-P datasheet (DS-000347), Table 1 "Gyroscope
+    # specifications": rate noise spectral density 0.0028 deg/s/sqrt(Hz); zero-rate output
+    # (board level) +-0.5 deg/s, used here as the 1-sigma turn-on bias. The datasheet gives no
+    # bias instability / random walk; K below is of the order found for MEMS gyros of this
+    # class by Allan variance and to PX4's classic Gazebo IMU plugin default (3.8785e-5
+    # rad/s^2/sqrt(Hz), twice the ADIS16448 figure): 1-sigma drift ~0.06 deg/s after 10 min.
+    gyro_noise_density: float = 0.0028 * _DEG  # rad/s/sqrt(Hz)
+    gyro_bias_random_walk: float = 4.0e-5  # rad/s^2/sqrt(Hz) = rad/s/sqrt(s)
+    gyro_turn_on_bias_sigma: float = 0.5 * _DEG  # rad/s
+    # --- accelerometer: ICM-42688-P datasheet, Table 2 "Accelerometer specifications": noise
+    # spectral density 70 ug/sqrt(Hz). Zero-g offset +-20 mg board level; that raw value would
+    # tilt "level" by up to 1.1 deg (unobservable at rest), so the turn-on bias is the residual
+    # after the usual six-face calibration (~2 mg). Random walk: half of PX4's classic Gazebo
+    # IMU plugin default (6e-3 m/s^3/sqrt(Hz), twice the ADIS16448 figure), i.e. the ADIS value.
+    accel_noise_density: float = 70.0 * _UG  # m/s^2/sqrt(Hz)
+    accel_bias_random_walk: float = 3.0e-3  # m/s^3/sqrt(Hz)
+    accel_turn_on_bias_sigma: float = 2.0e-3 * units.G0_M_S2  # m/s^2
+    # --- magnetometer: ST LIS3MDL datasheet, Table 3 "Sensor characteristics": RMS noise
+    # 3.2 mgauss (X, Y) at +-4 gauss, ultra-high-performance mode (per sample, at its ODR).
+    # Turn-on bias: hard-iron residual after calibration; slow random walk (temperature).
+    mag_field_ned_gauss: tuple[float, float, float] = ZURICH_MAG_FIELD_NED_GAUSS
+    mag_noise_sigma_gauss: float = 3.2e-3  # gauss per sample
+    mag_bias_random_walk: float = 1.0e-5  # gauss/sqrt(s)
+    mag_turn_on_bias_sigma: float = 2.0e-3  # gauss
+    mag_rate_hz: float = 100.0
+    # --- barometer: TE MS5611-01BA03 datasheet, "Operating range / Resolution RMS" table: 0.012
+    # mbar (1.2 Pa, ~0.1 m) at OSR 4096 and 0.002 degC; absolute accuracy +-1.5 mbar, of which a
+    # third is used as the 1-sigma turn-on offset. The slow drift (self-heating, weather) is a
+    # random walk of ~0.8 Pa (~7 cm) per minute.
+    baro_noise_sigma_pa: float = 1.2  # Pa per sample
+    baro_bias_random_walk: float = 0.1  # Pa/sqrt(s)
+    baro_turn_on_bias_sigma_pa: float = 50.0  # Pa
+    temperature_noise_sigma_degc: float = 0.002
+    baro_rate_hz: float = 50.0
+    home_alt_m: float = units.DEFAULT_HOME.alt_m  # m AMSL of p_ned = 0 (PX4 SITL: 488 m)
+    # --- GPS: white noise on NED position and velocity, of the size a u-blox M8/M9 receiver
+    # reports in open sky (CEP ~1.5-2.5 m is mostly slow drift, not modelled: see the report).
+    gps_pos_sigma_ne_m: float = 0.5
+    gps_pos_sigma_d_m: float = 0.8
+    gps_vel_sigma_ne_m_s: float = 0.05
+    gps_vel_sigma_d_m_s: float = 0.08
+    gps_rate_hz: float = 10.0
+    # dt assumed for the first IMU sample (there is no previous call to measure it from).
+    imu_rate_hz: float = 500.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "mag_field_ned_gauss":
+                if len(v) != 3 or not all(math.isfinite(x) for x in v):
+                    raise ValueError("mag_field_ned_gauss must be three finite numbers")
+                continue
+            if not math.isfinite(v) or (v < 0.0 and f.name != "home_alt_m"):
+                raise ValueError(f"SensorConfig.{f.name} must be finite and >= 0, got {v}")
+            if f.name.endswith("_rate_hz") and v <= 0.0:
+                raise ValueError(f"SensorConfig.{f.name} must be > 0, got {v}")
+
+    @classmethod
+    def ideal(cls, **overrides: float) -> SensorConfig:
+        """No noise, no bias: every fresh field is exact truth (reproducing the paper)."""
+        zero: dict[str, Any] = {name: 0.0 for name in _NOISE_FIELDS}
+        zero.update(overrides)
+        return replace(cls(), **zero)
+
+
+_NOISE_FIELDS = tuple(
+    f.name
+    for f in fields(SensorConfig)
+    if any(k in f.name for k in ("noise", "random_walk", "bias_sigma", "_sigma_"))
+)
+"""Every noise and bias parameter: what ``SensorConfig.ideal`` sets to zero."""
+
+
+@dataclass(frozen=True, slots=True)
+class SensorSample:
+    """One call's measurements. FRD body, NED world, SI units (field in gauss).
+
+    Fields not set in ``fresh`` hold the value of their last fresh sample.
+    """
+
+    t_s: float
+    accel_frd_m_s2: F64Array  # specific force, m/s^2 (level at rest: (0, 0, -g))
+    gyro_frd_rad_s: F64Array
+    mag_frd_gauss: F64Array
+    abs_pressure_pa: float
+    pressure_alt_m: float  # ISA pressure altitude of abs_pressure_pa, m AMSL
+    temperature_degc: float
+    gps_p_ned_m: F64Array
+    gps_v_ned_m_s: F64Array
+    fresh: int  # bit set of ``Fresh`` (a plain int: IntFlag arithmetic is slow per step)
+
+
+# Layout of the normal draw of one call (fixed length: determinism does not depend on rates).
+_Z_GYRO, _Z_GYRO_RW, _Z_ACC, _Z_ACC_RW, _Z_MAG, _Z_MAG_RW = 0, 3, 6, 9, 12, 15
+_Z_BARO, _Z_BARO_RW, _Z_TEMP, _Z_GPS = 18, 19, 20, 21
+_NZ = 27
+# Bias state layout.
+_B_GYRO, _B_ACC, _B_MAG, _B_BARO = 0, 3, 6, 9
+_NB = 10
+# Parameter vector layout.
+(_P_GND, _P_GRW, _P_AND, _P_ARW, _P_MN, _P_MRW, _P_BN, _P_BRW, _P_TN,
+ _P_GPN, _P_GPD, _P_GVN, _P_GVD, _P_MF) = range(14)
+_NP = 17
+
+
+# Layout of the held-output buffer: accel, gyro, mag, gps position, gps velocity.
+_O_ACC, _O_GYRO, _O_MAG, _O_GPS_P, _O_GPS_V = 0, 3, 6, 9, 12
+_NO = 15
+
+
+@njit(cache=True)
+def _sample_kernel(
+    dt: float,
+    p_ned: F64Array,
+    v_ned: F64Array,
+    q_wxyz: F64Array,
+    omega_frd: F64Array,
+    f_frd: F64Array,
+    mag_fresh: bool,
+    gps_fresh: bool,
+    prm: F64Array,
+    z: F64Array,
+    bias: F64Array,
+    out: F64Array,
+) -> None:
+    """Advance the bias random walks by ``dt``; write the IMU sample and, when fresh, the mag
+    and GPS samples into the held-output buffer ``out``."""
+    sq = math.sqrt(dt)
+    isq = 1.0 / sq
+    for i in range(3):
+        bias[_B_GYRO + i] += prm[_P_GRW] * sq * z[_Z_GYRO_RW + i]
+        bias[_B_ACC + i] += prm[_P_ARW] * sq * z[_Z_ACC_RW + i]
+        bias[_B_MAG + i] += prm[_P_MRW] * sq * z[_Z_MAG_RW + i]
+    bias[_B_BARO] += prm[_P_BRW] * sq * z[_Z_BARO_RW]
+    for i in range(3):
+        out[_O_GYRO + i] = omega_frd[i] + bias[_B_GYRO + i] + prm[_P_GND] * isq * z[_Z_GYRO + i]
+        out[_O_ACC + i] = f_frd[i] + bias[_B_ACC + i] + prm[_P_AND] * isq * z[_Z_ACC + i]
+    if mag_fresh:
+        R = R_ned_frd_from_quat_wxyz(q_wxyz)
+        for i in range(3):  # m_frd = R^T m_ned
+            m = R[0, i] * prm[_P_MF] + R[1, i] * prm[_P_MF + 1] + R[2, i] * prm[_P_MF + 2]
+            out[_O_MAG + i] = m + bias[_B_MAG + i] + prm[_P_MN] * z[_Z_MAG + i]
+    if gps_fresh:
+        for i in range(3):
+            sp = prm[_P_GPD] if i == 2 else prm[_P_GPN]
+            sv = prm[_P_GVD] if i == 2 else prm[_P_GVN]
+            out[_O_GPS_P + i] = p_ned[i] + sp * z[_Z_GPS + i]
+            out[_O_GPS_V + i] = v_ned[i] + sv * z[_Z_GPS + 3 + i]
+
+
+_F_ACCEL_GYRO, _F_MAG, _F_BARO, _F_GPS = int(Fresh.ACCEL | Fresh.GYRO), 4, 8, 16
+
+
+class SensorSuite:
+    """IMU + magnetometer + barometer + GPS of one vehicle, driven by truth and an RNG.
+
+    ``sample`` must be called with strictly increasing ``t_s``. ``reset`` draws new turn-on
+    biases and forgets the schedule (the next call makes every sensor fresh).
+    """
+
+    def __init__(self, config: SensorConfig, rng: np.random.Generator) -> None:
+        self.config = config
+        self._rng = rng
+        c = config
+        prm = np.zeros(_NP)
+        prm[_P_GND], prm[_P_GRW] = c.gyro_noise_density, c.gyro_bias_random_walk
+        prm[_P_AND], prm[_P_ARW] = c.accel_noise_density, c.accel_bias_random_walk
+        prm[_P_MN], prm[_P_MRW] = c.mag_noise_sigma_gauss, c.mag_bias_random_walk
+        prm[_P_BN], prm[_P_BRW] = c.baro_noise_sigma_pa, c.baro_bias_random_walk
+        prm[_P_TN] = c.temperature_noise_sigma_degc
+        prm[_P_GPN], prm[_P_GPD] = c.gps_pos_sigma_ne_m, c.gps_pos_sigma_d_m
+        prm[_P_GVN], prm[_P_GVD] = c.gps_vel_sigma_ne_m_s, c.gps_vel_sigma_d_m_s
+        prm[_P_MF:_P_MF + 3] = c.mag_field_ned_gauss
+        self._prm = prm
+        self._bias = np.zeros(_NB)
+        self._out = np.zeros(_NO)
+        self._z = np.zeros(_NZ)
+        self.reset()
+
+    def reset(self) -> None:
+        """Draw turn-on biases (from the suite's RNG) and restart the sensor schedule."""
+        c = self.config
+        n = self._rng.standard_normal(_NB)
+        self._bias[_B_GYRO:_B_GYRO + 3] = c.gyro_turn_on_bias_sigma * n[0:3]
+        self._bias[_B_ACC:_B_ACC + 3] = c.accel_turn_on_bias_sigma * n[3:6]
+        self._bias[_B_MAG:_B_MAG + 3] = c.mag_turn_on_bias_sigma * n[6:9]
+        self._bias[_B_BARO] = c.baro_turn_on_bias_sigma_pa * n[9]
+        self._t_prev: float | None = None
+        self._tick = [-1, -1, -1]  # last grid index of mag, baro, gps
+        self._pressure_pa = math.nan
+        self._pressure_alt_m = math.nan
+        self._temperature_degc = math.nan
+        self._out[:] = math.nan
+
+    # Truth of the error states, for tests and logs (the autopilot never sees these).
+    @property
+    def gyro_bias_frd_rad_s(self) -> F64Array:
+        return self._bias[_B_GYRO:_B_GYRO + 3].copy()
+
+    @property
+    def accel_bias_frd_m_s2(self) -> F64Array:
+        return self._bias[_B_ACC:_B_ACC + 3].copy()
+
+    @property
+    def mag_bias_frd_gauss(self) -> F64Array:
+        return self._bias[_B_MAG:_B_MAG + 3].copy()
+
+    @property
+    def baro_bias_pa(self) -> float:
+        return float(self._bias[_B_BARO])
+
+    def _due(self, i: int, t_s: float, rate_hz: float) -> bool:
+        k = math.floor(t_s * rate_hz + 1e-9)
+        if k != self._tick[i]:
+            self._tick[i] = k
+            return True
+        return False
+
+    def sample(
+        self,
+        t_s: float,
+        p_ned: F64Array,
+        v_ned: F64Array,
+        q_wxyz: F64Array,
+        omega_frd: F64Array,
+        specific_force_frd: F64Array,
+    ) -> SensorSample:
+        """Measure the truth at time ``t_s`` (s). Arrays are float64, NED/FRD, SI."""
+        c = self.config
+        if self._t_prev is None:
+            dt = 1.0 / c.imu_rate_hz
+        else:
+            dt = t_s - self._t_prev
+            if not dt > 0.0:
+                raise ValueError(f"t_s must increase: {t_s} after {self._t_prev}")
+        self._t_prev = t_s
+        z = self._z
+        self._rng.standard_normal(out=z)
+        fresh = _F_ACCEL_GYRO
+        mag_fresh = self._due(0, t_s, c.mag_rate_hz)
+        gps_fresh = self._due(2, t_s, c.gps_rate_hz)
+        _sample_kernel(dt, p_ned, v_ned, q_wxyz, omega_frd, specific_force_frd, mag_fresh,
+                       gps_fresh, self._prm, z, self._bias, self._out)
+        if mag_fresh:
+            fresh |= _F_MAG
+        if gps_fresh:
+            fresh |= _F_GPS
+        if self._due(1, t_s, c.baro_rate_hz):
+            fresh |= _F_BARO
+            alt_amsl_m = c.home_alt_m - float(p_ned[2])
+            p = (units.isa_pressure_pa(alt_amsl_m) + float(self._bias[_B_BARO])
+                 + c.baro_noise_sigma_pa * float(z[_Z_BARO]))
+            self._pressure_pa = p
+            self._pressure_alt_m = units.isa_altitude_m(p)
+            self._temperature_degc = (units.kelvin_to_degc(units.isa_temperature_k(alt_amsl_m))
+                                      + c.temperature_noise_sigma_degc * float(z[_Z_TEMP]))
+        o = self._out.copy()
+        return SensorSample(
+            t_s=t_s,
+            accel_frd_m_s2=o[_O_ACC:_O_ACC + 3],
+            gyro_frd_rad_s=o[_O_GYRO:_O_GYRO + 3],
+            mag_frd_gauss=o[_O_MAG:_O_MAG + 3],
+            abs_pressure_pa=self._pressure_pa,
+            pressure_alt_m=self._pressure_alt_m,
+            temperature_degc=self._temperature_degc,
+            gps_p_ned_m=o[_O_GPS_P:_O_GPS_P + 3],
+            gps_v_ned_m_s=o[_O_GPS_V:_O_GPS_V + 3],
+            fresh=fresh,
+        )
