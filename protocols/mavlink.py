@@ -1,0 +1,750 @@
+"""MAVLink 2 codec shared by the simulator, the autopilot and the ground station. No IO.
+
+Bytes in, messages out (``MavCodec.parse``); values in, bytes out (``MavCodec.encode`` and the
+SI-in encoders). Sockets live in the processes. Rules this module keeps:
+
+- Messages are those of the project dialect ``protocols.dialect.eulerfl`` (common +
+  WIND_MOMENT_ESTIMATE); objects are pymavlink's generated message classes, so ground-station
+  code written for pymavlink reads them unchanged (``get_type()``, ``get_srcSystem()``, fields).
+- Outgoing frames are MAVLink 2, unsigned, with trailing zero bytes of the payload truncated
+  (at least one byte kept), exactly as pymavlink packs them. One sequence counter per codec.
+- Incoming: MAVLink 2 (signed or not; signatures are not checked) and MAVLink 1 frames. Bytes
+  that are not part of a frame with a good CRC are dropped and counted in ``stats``; ``parse``
+  never raises on its input and the next good frame after garbage is always found.
+  By default every ``parse`` call is one datagram (UDP): an incomplete frame at its end is
+  dropped. With ``stream=True`` (TCP, serial) the tail is kept for the next call.
+- The lockstep hot path (HIL_SENSOR, HIL_STATE_QUATERNION, HIL_ACTUATOR_CONTROLS, and HIL_GPS)
+  is packed and unpacked with precompiled ``struct.Struct`` and fastcrc, not pymavlink's
+  generic path; tests check it byte for byte against pymavlink's own encoder and decoder.
+- SI in, SI out: the encoders take SI values with frame and unit in the argument names and
+  convert with ``protocols.units`` only; ``decode_*`` return SI dataclasses whose fields carry
+  the same names. Integer wire fields saturate at their type's range.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+# pymavlink uses fastcrc too whenever it is importable (its generated x25crc checks for it).
+from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+
+from protocols import units
+from protocols.dialect import eulerfl as dialect
+from protocols.types import F64Array
+from protocols.units import DEFAULT_HOME, Home
+
+MavMessage = Any
+"""A pymavlink message object of the generated dialect (``dialect.MAVLink_message``)."""
+
+# --- constants from common.xml (re-exported so callers need not import the dialect) -----------
+
+MAV_MODE_FLAG_SAFETY_ARMED: int = dialect.MAV_MODE_FLAG_SAFETY_ARMED  # 128
+HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP: int = dialect.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP  # 1
+
+HIL_SENSOR_UPDATED_XACC: int = dialect.HIL_SENSOR_UPDATED_XACC
+HIL_SENSOR_UPDATED_YACC: int = dialect.HIL_SENSOR_UPDATED_YACC
+HIL_SENSOR_UPDATED_ZACC: int = dialect.HIL_SENSOR_UPDATED_ZACC
+HIL_SENSOR_UPDATED_XGYRO: int = dialect.HIL_SENSOR_UPDATED_XGYRO
+HIL_SENSOR_UPDATED_YGYRO: int = dialect.HIL_SENSOR_UPDATED_YGYRO
+HIL_SENSOR_UPDATED_ZGYRO: int = dialect.HIL_SENSOR_UPDATED_ZGYRO
+HIL_SENSOR_UPDATED_XMAG: int = dialect.HIL_SENSOR_UPDATED_XMAG
+HIL_SENSOR_UPDATED_YMAG: int = dialect.HIL_SENSOR_UPDATED_YMAG
+HIL_SENSOR_UPDATED_ZMAG: int = dialect.HIL_SENSOR_UPDATED_ZMAG
+HIL_SENSOR_UPDATED_ABS_PRESSURE: int = dialect.HIL_SENSOR_UPDATED_ABS_PRESSURE
+HIL_SENSOR_UPDATED_DIFF_PRESSURE: int = dialect.HIL_SENSOR_UPDATED_DIFF_PRESSURE
+HIL_SENSOR_UPDATED_PRESSURE_ALT: int = dialect.HIL_SENSOR_UPDATED_PRESSURE_ALT
+HIL_SENSOR_UPDATED_TEMPERATURE: int = dialect.HIL_SENSOR_UPDATED_TEMPERATURE
+HIL_SENSOR_UPDATED_RESET: int = dialect.HIL_SENSOR_UPDATED_RESET
+HIL_SENSOR_UPDATED_ACCEL = 0x7  # x, y, z acc
+HIL_SENSOR_UPDATED_GYRO = 0x38  # x, y, z gyro
+HIL_SENSOR_UPDATED_MAG = 0x1C0  # x, y, z mag
+HIL_SENSOR_UPDATED_BARO = 0x1A00  # abs pressure, pressure alt, temperature
+HIL_SENSOR_UPDATED_IMU = HIL_SENSOR_UPDATED_ACCEL | HIL_SENSOR_UPDATED_GYRO
+
+MAV_TYPE_QUADROTOR: int = dialect.MAV_TYPE_QUADROTOR
+MAV_AUTOPILOT_GENERIC: int = dialect.MAV_AUTOPILOT_GENERIC
+MAV_STATE_STANDBY: int = dialect.MAV_STATE_STANDBY
+
+MSG_ID_HEARTBEAT: int = dialect.MAVLINK_MSG_ID_HEARTBEAT
+MSG_ID_HIL_SENSOR: int = dialect.MAVLINK_MSG_ID_HIL_SENSOR
+MSG_ID_HIL_STATE_QUATERNION: int = dialect.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+MSG_ID_HIL_GPS: int = dialect.MAVLINK_MSG_ID_HIL_GPS
+MSG_ID_HIL_ACTUATOR_CONTROLS: int = dialect.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+MSG_ID_WIND_MOMENT_ESTIMATE: int = dialect.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE
+
+_STX_V2 = 0xFD
+_STX_V1 = 0xFE
+_IFLAG_SIGNED = 0x01
+_SIGNATURE_LEN = 13
+_HDR_V2 = struct.Struct("<BBBBBBBHB")
+_CRC_EXTRA_HIL_SENSOR: int = dialect.MAVLink_hil_sensor_message.crc_extra
+_CRC_EXTRA_HIL_STATE_QUATERNION: int = dialect.MAVLink_hil_state_quaternion_message.crc_extra
+_CRC_EXTRA_HIL_GPS: int = dialect.MAVLink_hil_gps_message.crc_extra
+_CRC_EXTRA_HIL_ACTUATOR_CONTROLS: int = dialect.MAVLink_hil_actuator_controls_message.crc_extra
+_CRC = struct.Struct("<H")
+
+
+def _floats(x: Sequence[float]) -> Sequence[float]:
+    """Python floats from a numpy array (iterating one element-wise is ~10x slower)."""
+    return x.tolist() if isinstance(x, np.ndarray) else x
+
+
+def _sat_i16(x: int) -> int:
+    return -32768 if x < -32768 else (32767 if x > 32767 else x)
+
+
+def _sat_u16(x: int) -> int:
+    return 0 if x < 0 else (65535 if x > 65535 else x)
+
+
+def _sat_i32(x: int) -> int:
+    return -(2**31) if x < -(2**31) else (2**31 - 1 if x > 2**31 - 1 else x)
+
+
+# --- the hot messages: payload layouts, checked against the generated classes at import -------
+
+# Wire (sorted) field order, arrays flattened; the generated ``unpacker`` must agree.
+_S_HIL_SENSOR = struct.Struct("<Q13fIB")
+_S_HIL_STATE_QUATERNION = struct.Struct("<Q4f3f3i3h2H3h")
+_S_HIL_GPS = struct.Struct("<Q3i3H3hH3BH")
+_S_HIL_ACTUATOR_CONTROLS = struct.Struct("<QQ16fB")
+
+_HOT_LAYOUTS: dict[int, tuple[struct.Struct, list[str]]] = {
+    MSG_ID_HIL_SENSOR: (_S_HIL_SENSOR, dialect.MAVLink_hil_sensor_message.ordered_fieldnames),
+    MSG_ID_HIL_STATE_QUATERNION: (
+        _S_HIL_STATE_QUATERNION,
+        dialect.MAVLink_hil_state_quaternion_message.ordered_fieldnames,
+    ),
+    MSG_ID_HIL_GPS: (_S_HIL_GPS, dialect.MAVLink_hil_gps_message.ordered_fieldnames),
+    MSG_ID_HIL_ACTUATOR_CONTROLS: (
+        _S_HIL_ACTUATOR_CONTROLS,
+        dialect.MAVLink_hil_actuator_controls_message.ordered_fieldnames,
+    ),
+}
+_HOT_WIRE_ORDER = {
+    MSG_ID_HIL_SENSOR: [
+        "time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag", "zmag",
+        "abs_pressure", "diff_pressure", "pressure_alt", "temperature", "fields_updated", "id",
+    ],
+    MSG_ID_HIL_STATE_QUATERNION: [
+        "time_usec", "attitude_quaternion", "rollspeed", "pitchspeed", "yawspeed", "lat", "lon",
+        "alt", "vx", "vy", "vz", "ind_airspeed", "true_airspeed", "xacc", "yacc", "zacc",
+    ],
+    MSG_ID_HIL_GPS: [
+        "time_usec", "lat", "lon", "alt", "eph", "epv", "vel", "vn", "ve", "vd", "cog",
+        "fix_type", "satellites_visible", "id", "yaw",
+    ],
+    MSG_ID_HIL_ACTUATOR_CONTROLS: ["time_usec", "flags", "controls", "mode"],
+}  # fmt: skip
+for _mid, (_s, _names) in _HOT_LAYOUTS.items():
+    _cls = dialect.mavlink_map[_mid]
+    if _s.size != _cls.unpacker.size or _names != _HOT_WIRE_ORDER[_mid]:
+        raise ImportError(f"protocols.mavlink: hot layout of {_cls.msgname} disagrees with dialect")
+
+
+# --- SI dataclasses ------------------------------------------------------------------------------
+
+
+@dataclass(slots=True)
+class HilSensor:
+    """HIL_SENSOR in SI: IMU (body FRD), magnetometer (gauss, body FRD), barometer."""
+
+    time_usec: int
+    accel_frd_m_s2: F64Array
+    gyro_frd_rad_s: F64Array
+    mag_frd_gauss: F64Array
+    abs_pressure_pa: float
+    pressure_alt_m: float
+    temperature_degc: float
+    fields_updated: int
+    diff_pressure_pa: float = 0.0
+    sensor_id: int = 0
+
+
+@dataclass(slots=True)
+class HilStateQuaternion:
+    """HIL_STATE_QUATERNION in SI: attitude (w, x, y, z; FRD -> NED), rates (FRD), NED state."""
+
+    time_usec: int
+    q_wxyz: F64Array
+    omega_frd_rad_s: F64Array
+    p_ned_m: F64Array
+    v_ned_m_s: F64Array
+    accel_frd_m_s2: F64Array
+    ind_airspeed_m_s: float = 0.0
+    true_airspeed_m_s: float = 0.0
+
+
+@dataclass(slots=True)
+class HilGps:
+    """HIL_GPS in SI: position as local NED about a home, velocity NED."""
+
+    time_usec: int
+    p_ned_m: F64Array
+    v_ned_m_s: F64Array
+    fix_type: int
+    satellites_visible: int
+    hdop: float
+    vdop: float
+    yaw_rad: float | None
+    gps_id: int = 0
+
+
+@dataclass(slots=True)
+class HilActuatorControls:
+    """HIL_ACTUATOR_CONTROLS: 16 normalized outputs, MAV_MODE_FLAG mode, flags."""
+
+    time_usec: int
+    controls: F64Array
+    mode: int
+    flags: int
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.mode & MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def lockstep(self) -> bool:
+        return bool(self.flags & HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP)
+
+
+@dataclass(slots=True)
+class WindMomentEstimate:
+    """WIND_MOMENT_ESTIMATE: adaptive estimate A_hat and true moment (NaN if unknown), N m FRD."""
+
+    time_usec: int
+    estimate_frd_n_m: F64Array
+    truth_frd_n_m: F64Array
+
+
+@dataclass(slots=True)
+class ParseStats:
+    """Counters of ``MavCodec.parse``. Every dropped byte is in ``bytes_dropped``."""
+
+    packets: int = 0
+    bytes_dropped: int = 0
+    bad_crc: int = 0
+    truncated: int = 0
+    unknown_msgid: int = 0
+    bad_header: int = 0
+    bad_payload: int = 0
+
+
+# --- the codec -----------------------------------------------------------------------------------
+
+
+class MavCodec:
+    """MAVLink 2 encoder and parser for one endpoint (``system_id``, ``component_id``). No IO."""
+
+    def __init__(
+        self, system_id: int, component_id: int, *, stream: bool = False, home: Home = DEFAULT_HOME
+    ) -> None:
+        self.system_id = system_id
+        self.home = home
+        self.component_id = component_id
+        self.stream = stream
+        # pymavlink's MAVLink object with no file: used for the generic pack/decode paths and
+        # as the holder of the sequence number shared by every encoder of this codec.
+        self.mav = dialect.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.stats = ParseStats()
+        self._tail = b""
+
+    # -- encoding ---------------------------------------------------------------------------------
+
+    def _next_seq(self) -> int:
+        seq: int = self.mav.seq
+        self.mav.seq = (seq + 1) & 0xFF
+        return seq
+
+    def encode(self, msg: MavMessage) -> bytes:
+        """Any dialect message object to one MAVLink 2 frame (pymavlink's generic packer)."""
+        buf: bytes = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) & 0xFF
+        return buf
+
+    def _frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
+        # MAVLink 2 drops trailing zero bytes of the payload but keeps at least one.
+        payload = payload.rstrip(b"\x00") or b"\x00"
+        seq = self.mav.seq
+        self.mav.seq = (seq + 1) & 0xFF
+        frame = (
+            _HDR_V2.pack(
+                _STX_V2, len(payload), 0, 0, seq, self.system_id, self.component_id,
+                msgid & 0xFFFF, msgid >> 16,
+            )
+            + payload
+        )  # fmt: skip
+        crc = _mcrf4xx(bytes((crc_extra,)), _mcrf4xx(frame[1:]))
+        return frame + _CRC.pack(crc)
+
+    def heartbeat(
+        self,
+        type: int = MAV_TYPE_QUADROTOR,
+        autopilot: int = MAV_AUTOPILOT_GENERIC,
+        base_mode: int = 0,
+        custom_mode: int = 0,
+        system_status: int = MAV_STATE_STANDBY,
+    ) -> bytes:
+        """HEARTBEAT (MAVLink version 3)."""
+        return self.encode(
+            self.mav.heartbeat_encode(type, autopilot, base_mode, custom_mode, system_status, 3)
+        )
+
+    def hil_sensor(
+        self,
+        time_usec: int,
+        accel_frd_m_s2: Sequence[float],
+        gyro_frd_rad_s: Sequence[float],
+        mag_frd_gauss: Sequence[float],
+        abs_pressure_pa: float,
+        pressure_alt_m: float,
+        temperature_degc: float,
+        fields_updated: int,
+        *,
+        diff_pressure_pa: float = 0.0,
+        sensor_id: int = 0,
+    ) -> bytes:
+        """HIL_SENSOR frame. The wire carries m/s^2, rad/s, gauss, hPa, m, degC."""
+        ax, ay, az = _floats(accel_frd_m_s2)
+        gx, gy, gz = _floats(gyro_frd_rad_s)
+        mx, my, mz = _floats(mag_frd_gauss)
+        payload = _S_HIL_SENSOR.pack(
+            time_usec, ax, ay, az, gx, gy, gz, mx, my, mz,
+            units.pa_to_hpa(abs_pressure_pa), units.pa_to_hpa(diff_pressure_pa),
+            pressure_alt_m, temperature_degc, fields_updated, sensor_id,
+        )  # fmt: skip
+        return self._frame(MSG_ID_HIL_SENSOR, _CRC_EXTRA_HIL_SENSOR, payload)
+
+    def hil_state_quaternion(
+        self,
+        time_usec: int,
+        q_wxyz: Sequence[float],
+        omega_frd_rad_s: Sequence[float],
+        p_ned_m: Sequence[float],
+        v_ned_m_s: Sequence[float],
+        accel_frd_m_s2: Sequence[float],
+        home: Home = DEFAULT_HOME,
+        *,
+        ind_airspeed_m_s: float = 0.0,
+        true_airspeed_m_s: float = 0.0,
+    ) -> bytes:
+        """HIL_STATE_QUATERNION frame: lat/lon degE7 and alt mm AMSL from ``p_ned_m`` about
+        ``home``; velocity NED cm/s; acceleration FRD mG; quaternion FRD -> NED (w, x, y, z)."""
+        qw, qx, qy, qz = _floats(q_wxyz)
+        wx, wy, wz = _floats(omega_frd_rad_s)
+        pn, pe, pd = _floats(p_ned_m)
+        vn, ve, vd = _floats(v_ned_m_s)
+        an, ae, ad = _floats(accel_frd_m_s2)
+        lat, lon, alt = units.ned_to_wire(pn, pe, pd, home)
+        m_s_to_cm_s, m_s2_to_mg = units.m_s_to_cm_s, units.m_s2_to_mg
+        payload = _S_HIL_STATE_QUATERNION.pack(
+            time_usec, qw, qx, qy, qz, wx, wy, wz, lat, lon, _sat_i32(alt),
+            _sat_i16(m_s_to_cm_s(vn)), _sat_i16(m_s_to_cm_s(ve)), _sat_i16(m_s_to_cm_s(vd)),
+            _sat_u16(m_s_to_cm_s(ind_airspeed_m_s)), _sat_u16(m_s_to_cm_s(true_airspeed_m_s)),
+            _sat_i16(m_s2_to_mg(an)), _sat_i16(m_s2_to_mg(ae)), _sat_i16(m_s2_to_mg(ad)),
+        )  # fmt: skip
+        return self._frame(MSG_ID_HIL_STATE_QUATERNION, _CRC_EXTRA_HIL_STATE_QUATERNION, payload)
+
+    def hil_gps(
+        self,
+        time_usec: int,
+        p_ned_m: Sequence[float],
+        v_ned_m_s: Sequence[float],
+        home: Home = DEFAULT_HOME,
+        *,
+        fix_type: int = 3,
+        satellites_visible: int = 10,
+        hdop: float = 1.0,
+        vdop: float = 1.0,
+        yaw_rad: float | None = None,
+        gps_id: int = 0,
+    ) -> bytes:
+        """HIL_GPS frame. eph/epv are HDOP/VDOP * 100; vel and cog follow from ``v_ned_m_s``
+        (cog in [0, 36000) cdeg); yaw 0 means unknown, north is sent as 36000."""
+        vn, ve, vd = _floats(v_ned_m_s)
+        pn, pe, pd = _floats(p_ned_m)
+        lat, lon, alt = units.ned_to_wire(pn, pe, pd, home)
+        cog = units.rad_to_cdeg(math.atan2(ve, vn)) % 36000
+        yaw = 0 if yaw_rad is None else (units.rad_to_cdeg(yaw_rad) % 36000 or 36000)
+        payload = _S_HIL_GPS.pack(
+            time_usec, lat, lon, _sat_i32(alt),
+            _sat_u16(round(hdop * 100.0)), _sat_u16(round(vdop * 100.0)),
+            _sat_u16(units.m_s_to_cm_s(math.hypot(vn, ve))),
+            _sat_i16(units.m_s_to_cm_s(vn)), _sat_i16(units.m_s_to_cm_s(ve)),
+            _sat_i16(units.m_s_to_cm_s(vd)),
+            cog, fix_type, satellites_visible, gps_id, yaw,
+        )  # fmt: skip
+        return self._frame(MSG_ID_HIL_GPS, _CRC_EXTRA_HIL_GPS, payload)
+
+    def hil_actuator_controls(
+        self, time_usec: int, controls: Sequence[float], mode: int, flags: int
+    ) -> bytes:
+        """HIL_ACTUATOR_CONTROLS frame: ``controls`` has 16 entries (fewer are zero-padded)."""
+        c = list(_floats(controls))
+        if len(c) < 16:
+            c.extend([0.0] * (16 - len(c)))
+        payload = _S_HIL_ACTUATOR_CONTROLS.pack(time_usec, flags, *c[:16], mode)
+        return self._frame(MSG_ID_HIL_ACTUATOR_CONTROLS, _CRC_EXTRA_HIL_ACTUATOR_CONTROLS, payload)
+
+    def wind_moment_estimate(
+        self,
+        time_usec: int,
+        estimate_frd_n_m: Sequence[float],
+        truth_frd_n_m: Sequence[float] | None = None,
+    ) -> bytes:
+        """WIND_MOMENT_ESTIMATE frame; ``truth_frd_n_m=None`` sends NaN (unknown)."""
+        truth = [math.nan] * 3 if truth_frd_n_m is None else [float(v) for v in truth_frd_n_m]
+        est = [float(v) for v in estimate_frd_n_m]
+        return self.encode(self.mav.wind_moment_estimate_encode(time_usec, est, truth))
+
+    # -- parsing ----------------------------------------------------------------------------------
+
+    def parse(self, data: bytes | bytearray | memoryview) -> list[MavMessage]:
+        """All good frames in ``data`` (plus the kept tail in stream mode), in order, as
+        pymavlink message objects.
+
+        Never raises on the content of ``data``; rejected bytes are counted in ``stats``.
+        """
+        return self._scan(data, _RX_TABLE)
+
+    def parse_si(self, data: bytes | bytearray | memoryview) -> list[Any]:
+        """Like ``parse``, but HIL_SENSOR, HIL_STATE_QUATERNION, HIL_GPS, HIL_ACTUATOR_CONTROLS
+        and WIND_MOMENT_ESTIMATE come out directly as SI dataclasses (``HilSensor`` ...;
+        positions about ``self.home``), without building pymavlink objects: the lockstep path.
+        Every other message is a pymavlink message object.
+        """
+        return self._scan(data, _RX_SI_TABLE)
+
+    def _scan(self, data: bytes | bytearray | memoryview, table: dict[int, Any]) -> list[Any]:
+        buf = data if type(data) is bytes else bytes(data)
+        if self._tail:
+            buf = self._tail + buf
+            self._tail = b""
+        out: list[Any] = []
+        stats = self.stats
+        home = self.home
+        n = len(buf)
+        i = 0
+        while i < n:
+            c = buf[i]
+            if c in (_STX_V2, _STX_V1):
+                j = i
+            else:  # resynchronise on the next start byte of either version
+                j2 = buf.find(b"\xfd", i)
+                j1 = buf.find(b"\xfe", i)
+                j = j1 if j2 < 0 else (j2 if j1 < 0 or j2 < j1 else j1)
+                if j < 0:
+                    stats.bytes_dropped += n - i
+                    return out
+                stats.bytes_dropped += j - i
+                i = j
+            v2 = buf[j] == _STX_V2
+            hlen = 10 if v2 else 6
+            if n - j < hlen + 2:
+                if self._incomplete(buf, j):
+                    return out
+                i = j + 1
+                continue
+            plen = buf[j + 1]
+            if v2:
+                iflags = buf[j + 2]
+                if iflags & ~_IFLAG_SIGNED:
+                    stats.bad_header += 1
+                    stats.bytes_dropped += 1
+                    i = j + 1
+                    continue
+                msgid = buf[j + 7] | (buf[j + 8] << 8) | (buf[j + 9] << 16)
+                total = 12 + plen + (_SIGNATURE_LEN if iflags & _IFLAG_SIGNED else 0)
+            else:
+                msgid = buf[j + 5]
+                total = 8 + plen
+            if n - j < total:
+                if self._incomplete(buf, j):
+                    return out
+                i = j + 1
+                continue
+            entry = table.get(msgid)
+            if entry is None:
+                stats.unknown_msgid += 1
+                stats.bytes_dropped += 1
+                i = j + 1
+                continue
+            crc_extra, fast = entry
+            pend = j + hlen + plen
+            if _mcrf4xx(crc_extra, _mcrf4xx(buf[j + 1 : pend])) != buf[pend] | (buf[pend + 1] << 8):
+                stats.bad_crc += 1
+                stats.bytes_dropped += 1
+                i = j + 1
+                continue
+            try:
+                if fast is not None:
+                    msg = fast(buf, j, hlen, plen, total, home)
+                else:
+                    msg = self.mav.decode(bytearray(buf[j : j + total]))
+            except Exception:  # a CRC-valid frame pymavlink cannot decode: drop it, go on
+                stats.bad_payload += 1
+                stats.bytes_dropped += total
+                i = j + total
+                continue
+            stats.packets += 1
+            out.append(msg)
+            i = j + total
+        return out
+
+    def _incomplete(self, buf: bytes, j: int) -> bool:
+        """An incomplete frame starts at ``j``: keep it (stream) or drop its first byte."""
+        if self.stream:
+            self._tail = buf[j:]
+            return True
+        self.stats.truncated += 1
+        self.stats.bytes_dropped += 1
+        return False
+
+
+# --- fast decoders: one struct.unpack, then an instance of pymavlink's own message class -------
+#
+# The instance is filled through ``__dict__`` from a template taken from a pymavlink-built
+# instance (skipping the generated ``__init__``s, which cost more than the whole unpack); tests
+# check that every attribute equals what ``MAVLink.decode`` produces for the same frame.
+
+_Header = dialect.MAVLink_header
+
+
+def _template(cls: Any, *args: Any) -> tuple[Any, dict[str, Any]]:
+    base = dict(cls(*args).__dict__)
+    for name in cls.fieldnames:
+        del base[name]
+    return cls, base
+
+
+def _new(
+    cls_tpl: tuple[Any, dict[str, Any]],
+    fields: Any,
+    buf: bytes,
+    j: int,
+    hlen: int,
+    plen: int,
+    total: int,
+) -> MavMessage:
+    """An instance of the template's class with ``fields`` (a mapping or (name, value) pairs)."""
+    cls, tpl = cls_tpl
+    msg = object.__new__(cls)
+    d = msg.__dict__
+    d.update(tpl)
+    d.update(fields)
+    pend = j + hlen + plen
+    if hlen == 10:
+        d["_header"] = _Header(
+            cls.id, buf[j + 2], buf[j + 3], plen, buf[j + 4], buf[j + 5], buf[j + 6]
+        )
+        d["_signed"] = total > plen + 12
+    else:
+        d["_header"] = _Header(cls.id, 0, 0, plen, buf[j + 2], buf[j + 3], buf[j + 4])
+    d["_msgbuf"] = bytearray(buf[j : j + total])
+    d["_payload"] = buf[j + hlen : pend]
+    d["_crc"] = buf[pend] | (buf[pend + 1] << 8)
+    return msg
+
+
+def _payload(buf: bytes, j: int, hlen: int, plen: int, size: int) -> bytes:
+    p = buf[j + hlen : j + hlen + plen]
+    if plen < size:  # MAVLink 2 truncated trailing zeros (or MAVLink 1 without extensions)
+        return p + bytes(size - plen)
+    return p[:size]  # extensions newer than our dialect are ignored
+
+
+_T_HIL_SENSOR = _template(dialect.MAVLink_hil_sensor_message, *([0] * 16))
+_T_HIL_STATE_QUATERNION = _template(
+    dialect.MAVLink_hil_state_quaternion_message, 0, [0.0] * 4, *([0] * 14)
+)
+_T_HIL_GPS = _template(dialect.MAVLink_hil_gps_message, *([0] * 15))
+_T_HIL_ACTUATOR_CONTROLS = _template(
+    dialect.MAVLink_hil_actuator_controls_message, 0, [0.0] * 16, 0, 0
+)
+_N_HIL_SENSOR = _HOT_WIRE_ORDER[MSG_ID_HIL_SENSOR]
+_N_HIL_STATE_QUATERNION_TAIL = _HOT_WIRE_ORDER[MSG_ID_HIL_STATE_QUATERNION][2:]
+_N_HIL_GPS = _HOT_WIRE_ORDER[MSG_ID_HIL_GPS]
+
+
+def _fast_hil_sensor(
+    buf: bytes, j: int, hlen: int, plen: int, total: int, home: Home
+) -> MavMessage:
+    t = _S_HIL_SENSOR.unpack(_payload(buf, j, hlen, plen, _S_HIL_SENSOR.size))
+    return _new(_T_HIL_SENSOR, zip(_N_HIL_SENSOR, t, strict=True), buf, j, hlen, plen, total)
+
+
+def _fast_hil_state_quaternion(
+    buf: bytes, j: int, hlen: int, plen: int, total: int, home: Home
+) -> MavMessage:
+    t = _S_HIL_STATE_QUATERNION.unpack(_payload(buf, j, hlen, plen, _S_HIL_STATE_QUATERNION.size))
+    fields = dict(zip(_N_HIL_STATE_QUATERNION_TAIL, t[5:], strict=True))
+    fields["time_usec"] = t[0]
+    fields["attitude_quaternion"] = list(t[1:5])
+    return _new(_T_HIL_STATE_QUATERNION, fields, buf, j, hlen, plen, total)
+
+
+def _fast_hil_gps(buf: bytes, j: int, hlen: int, plen: int, total: int, home: Home) -> MavMessage:
+    t = _S_HIL_GPS.unpack(_payload(buf, j, hlen, plen, _S_HIL_GPS.size))
+    return _new(_T_HIL_GPS, zip(_N_HIL_GPS, t, strict=True), buf, j, hlen, plen, total)
+
+
+def _fast_hil_actuator_controls(
+    buf: bytes, j: int, hlen: int, plen: int, total: int, home: Home
+) -> MavMessage:
+    t = _S_HIL_ACTUATOR_CONTROLS.unpack(_payload(buf, j, hlen, plen, _S_HIL_ACTUATOR_CONTROLS.size))
+    fields = {"time_usec": t[0], "flags": t[1], "controls": list(t[2:18]), "mode": t[18]}
+    return _new(_T_HIL_ACTUATOR_CONTROLS, fields, buf, j, hlen, plen, total)
+
+
+_FAST_DECODERS = {
+    MSG_ID_HIL_SENSOR: _fast_hil_sensor,
+    MSG_ID_HIL_STATE_QUATERNION: _fast_hil_state_quaternion,
+    MSG_ID_HIL_GPS: _fast_hil_gps,
+    MSG_ID_HIL_ACTUATOR_CONTROLS: _fast_hil_actuator_controls,
+}
+# msgid -> (CRC_EXTRA as one byte, fast decoder or None for pymavlink's generic decode)
+_RX_TABLE: dict[int, tuple[bytes, Any]] = {
+    mid: (bytes((cls.crc_extra,)), _FAST_DECODERS.get(mid))
+    for mid, cls in dialect.mavlink_map.items()
+}
+
+
+# --- wire values -> SI dataclasses ---------------------------------------------------------------
+#
+# One function per message from the payload tuple in wire order; ``decode_*`` (from a pymavlink
+# message) and ``parse_si`` (from bytes) both go through it.
+
+_f64 = np.float64
+
+
+def _hil_sensor_si(t: Sequence[Any]) -> HilSensor:
+    v = np.array(t[1:10], dtype=_f64)
+    return HilSensor(
+        t[0], v[0:3], v[3:6], v[6:9], units.hpa_to_pa(t[10]), t[12], t[13], t[14],
+        units.hpa_to_pa(t[11]), t[15],
+    )  # fmt: skip
+
+
+def _hil_state_quaternion_si(t: Sequence[Any], home: Home) -> HilStateQuaternion:
+    # Scalars are converted in Python and packed into one array (one numpy call, then views).
+    cm, mg = units.cm_s_to_m_s, units.mg_to_m_s2
+    n, e, d = units.wire_to_ned(t[8], t[9], t[10], home)
+    v = np.array(
+        (t[1], t[2], t[3], t[4], t[5], t[6], t[7], n, e, d, cm(t[11]), cm(t[12]), cm(t[13]),
+         mg(t[16]), mg(t[17]), mg(t[18])),
+        dtype=_f64,
+    )  # fmt: skip
+    return HilStateQuaternion(
+        t[0], v[0:4], v[4:7], v[7:10], v[10:13], v[13:16], cm(t[14]), cm(t[15])
+    )
+
+
+def _hil_gps_si(t: Sequence[Any], home: Home) -> HilGps:
+    cm = units.cm_s_to_m_s
+    n, e, d = units.wire_to_ned(t[1], t[2], t[3], home)
+    v = np.array((n, e, d, cm(t[7]), cm(t[8]), cm(t[9])), dtype=_f64)
+    return HilGps(
+        t[0], v[0:3], v[3:6], t[11], t[12], t[4] * 1.0e-2, t[5] * 1.0e-2,
+        None if t[14] == 0 else units.cdeg_to_rad(t[14] % 36000),
+        t[13],
+    )  # fmt: skip
+
+
+def _hil_actuator_controls_si(t: Sequence[Any]) -> HilActuatorControls:
+    return HilActuatorControls(t[0], np.array(t[2:18], dtype=_f64), t[18], t[1])
+
+
+def _wind_moment_estimate_si(t: Sequence[Any]) -> WindMomentEstimate:
+    v = np.array(t[1:7], dtype=_f64)
+    return WindMomentEstimate(t[0], v[0:3], v[3:6])
+
+
+_S_WIND_MOMENT_ESTIMATE = struct.Struct("<Q3f3f")
+
+
+def _si_decoder(layout: struct.Struct, to_si: Any, with_home: bool) -> Any:
+    size = layout.size
+    unpack = layout.unpack
+
+    if with_home:
+
+        def decode(buf: bytes, j: int, hlen: int, plen: int, total: int, home: Home) -> Any:
+            return to_si(unpack(_payload(buf, j, hlen, plen, size)), home)
+
+    else:
+
+        def decode(buf: bytes, j: int, hlen: int, plen: int, total: int, home: Home) -> Any:
+            return to_si(unpack(_payload(buf, j, hlen, plen, size)))
+
+    return decode
+
+
+_SI_DECODERS = {
+    MSG_ID_HIL_SENSOR: _si_decoder(_S_HIL_SENSOR, _hil_sensor_si, False),
+    MSG_ID_HIL_STATE_QUATERNION: _si_decoder(
+        _S_HIL_STATE_QUATERNION, _hil_state_quaternion_si, True
+    ),
+    MSG_ID_HIL_GPS: _si_decoder(_S_HIL_GPS, _hil_gps_si, True),
+    MSG_ID_HIL_ACTUATOR_CONTROLS: _si_decoder(
+        _S_HIL_ACTUATOR_CONTROLS, _hil_actuator_controls_si, False
+    ),
+    MSG_ID_WIND_MOMENT_ESTIMATE: _si_decoder(
+        _S_WIND_MOMENT_ESTIMATE, _wind_moment_estimate_si, False
+    ),
+}
+_RX_SI_TABLE: dict[int, tuple[bytes, Any]] = {
+    mid: (crc, _SI_DECODERS.get(mid, fast)) for mid, (crc, fast) in _RX_TABLE.items()
+}
+
+
+def decode_hil_sensor(msg: MavMessage) -> HilSensor:
+    """HIL_SENSOR message to SI (hPa -> Pa)."""
+    return _hil_sensor_si([getattr(msg, name) for name in _N_HIL_SENSOR])
+
+
+def decode_hil_state_quaternion(msg: MavMessage, home: Home = DEFAULT_HOME) -> HilStateQuaternion:
+    """HIL_STATE_QUATERNION message to SI; position as local NED about ``home``."""
+    m = msg
+    t = (
+        m.time_usec, *m.attitude_quaternion, m.rollspeed, m.pitchspeed, m.yawspeed, m.lat, m.lon,
+        m.alt, m.vx, m.vy, m.vz, m.ind_airspeed, m.true_airspeed, m.xacc, m.yacc, m.zacc,
+    )  # fmt: skip
+    return _hil_state_quaternion_si(t, home)
+
+
+def decode_hil_gps(msg: MavMessage, home: Home = DEFAULT_HOME) -> HilGps:
+    """HIL_GPS message to SI; position as local NED about ``home``; yaw None if 0 (unknown)."""
+    return _hil_gps_si([getattr(msg, name) for name in _N_HIL_GPS], home)
+
+
+def decode_hil_actuator_controls(msg: MavMessage) -> HilActuatorControls:
+    """HIL_ACTUATOR_CONTROLS message to a dataclass (controls as a float64 array of 16)."""
+    return _hil_actuator_controls_si((msg.time_usec, msg.flags, *msg.controls, msg.mode))
+
+
+def decode_wind_moment_estimate(msg: MavMessage) -> WindMomentEstimate:
+    """WIND_MOMENT_ESTIMATE message to a dataclass (N m, body FRD; truth NaN if unknown)."""
+    return _wind_moment_estimate_si((msg.time_usec, *msg.estimate, *msg.truth))
+
+
+__all__ = [
+    "HilActuatorControls",
+    "HilGps",
+    "HilSensor",
+    "HilStateQuaternion",
+    "MavCodec",
+    "MavMessage",
+    "ParseStats",
+    "WindMomentEstimate",
+    "decode_hil_actuator_controls",
+    "decode_hil_gps",
+    "decode_hil_sensor",
+    "decode_hil_state_quaternion",
+    "decode_wind_moment_estimate",
+]
