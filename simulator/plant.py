@@ -232,9 +232,14 @@ def _derivative(
     x: F64Array, w_cmd: F64Array, prm: F64Array, dx: F64Array, wrench: F64Array
 ) -> None:
     """Write ``dx = f(x)`` for the held rotor-speed command; ``wrench = [u1, tau_frd]``."""
-    # Attitude from the normalized quaternion (RK4 stages are slightly off the unit sphere).
-    qn = x[6:10] / math.sqrt(x[6] ** 2 + x[7] ** 2 + x[8] ** 2 + x[9] ** 2)
-    R = R_ned_frd_from_quat_wxyz(qn)
+    # Thrust direction: third column of R for the normalized quaternion (RK4 stages are slightly
+    # off the unit sphere). Off the diagonal's constant 1, every entry of R is quadratic in q,
+    # so R(q/|q|)[:, 2] = (R(q)[:, 2] - e3) / |q|^2 + e3 (no normalized copy needed).
+    R = R_ned_frd_from_quat_wxyz(x[6:10])
+    inv_n2 = 1.0 / (x[6] ** 2 + x[7] ** 2 + x[8] ** 2 + x[9] ** 2)
+    r02 = R[0, 2] * inv_n2
+    r12 = R[1, 2] * inv_n2
+    r22 = (R[2, 2] - 1.0) * inv_n2 + 1.0
 
     # Rotor thrusts T_i = k_f w_i^2 -> [u1, tau_x, tau_y, tau_z] = B @ T (protocols.layout).
     kf = prm[_P_KF]
@@ -259,9 +264,9 @@ def _derivative(
     dx[0] = x[3]
     dx[1] = x[4]
     dx[2] = x[5]
-    dx[3] = (-R[0, 2] * u1 - half_rho * prm[_P_CF] * wn * wx) / m
-    dx[4] = (-R[1, 2] * u1 - half_rho * prm[_P_CF + 1] * wn * wy) / m
-    dx[5] = prm[_P_G] + (-R[2, 2] * u1 - half_rho * prm[_P_CF + 2] * wn * wz) / m
+    dx[3] = (-r02 * u1 - half_rho * prm[_P_CF] * wn * wx) / m
+    dx[4] = (-r12 * u1 - half_rho * prm[_P_CF + 1] * wn * wy) / m
+    dx[5] = prm[_P_G] + (-r22 * u1 - half_rho * prm[_P_CF + 2] * wn * wz) / m
 
     # (1) in quaternion form.
     qd = quat_wxyz_derivative(x[6:10], x[10:13])

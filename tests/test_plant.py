@@ -97,8 +97,9 @@ def test_torque_free_body_conserves_energy_and_world_angular_momentum() -> None:
     e0, L0 = _rot_energy_and_momentum(plant, J)
     w_min = np.full(3, np.inf)
     w_max = np.full(3, -np.inf)
-    for _ in range(5000):
-        plant.step(np.zeros(4), DT, armed=False)
+    # 10 s, checked every 10 ms.
+    for _ in range(1000):
+        run(plant, np.zeros(4), 5 * DT, armed=False)
         e, L = _rot_energy_and_momentum(plant, J)
         w_min, w_max = np.minimum(w_min, plant.omega_frd), np.maximum(w_max, plant.omega_frd)
         assert e == pytest.approx(e0, rel=1e-10)
