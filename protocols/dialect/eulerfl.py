@@ -6317,6 +6317,7 @@ enums["MAV_COMPONENT"][251] = EnumEntry("MAV_COMPONENT_ENUM_END", """""")
 MAVLINK_MSG_ID_BAD_DATA = -1
 MAVLINK_MSG_ID_UNKNOWN = -2
 MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE = 42500
+MAVLINK_MSG_ID_EULERFL_CONTROL = 42501
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6569,6 +6570,53 @@ class MAVLink_wind_moment_estimate_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_wind_moment_estimate_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_eulerfl_control_message(MAVLink_message):
+    """
+    What the Euler-angle feedback-linearizing controller computed in
+    one control tick: its filtered reference, the desired angles, the
+    composite error and the paper's inputs u1..u4. Lets a ground
+    station rebuild the paper's figures from telemetry alone.
+    """
+
+    id = MAVLINK_MSG_ID_EULERFL_CONTROL
+    msgname = "EULERFL_CONTROL"
+    fieldnames = ["time_usec", "ref_p_ned", "ref_yaw", "ypr_desired", "s", "u", "p_obs_ned"]
+    ordered_fieldnames = ["time_usec", "ref_p_ned", "ref_yaw", "ypr_desired", "s", "u", "p_obs_ned"]
+    fieldtypes = ["uint64_t", "float", "float", "float", "float", "float", "float"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "ref_p_ned": "m", "ref_yaw": "rad", "ypr_desired": "rad", "s": "rad/s", "p_obs_ned": "m"}
+    native_format = bytearray(b"<Qffffff")
+    orders = [0, 1, 2, 3, 4, 5, 6]
+    lengths = [1, 3, 1, 3, 3, 4, 3]
+    array_lengths = [0, 3, 0, 3, 3, 4, 3]
+    crc_extra = 158
+    unpacker = struct.Struct("<Q3ff3f3f4f3f")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, ref_p_ned: Sequence[float], ref_yaw: float, ypr_desired: Sequence[float], s: Sequence[float], u: Sequence[float], p_obs_ned: Sequence[float]):
+        MAVLink_message.__init__(self, MAVLink_eulerfl_control_message.id, MAVLink_eulerfl_control_message.msgname)
+        self._fieldnames = MAVLink_eulerfl_control_message.fieldnames
+        self._instance_field = MAVLink_eulerfl_control_message.instance_field
+        self._instance_offset = MAVLink_eulerfl_control_message.instance_offset
+        self.time_usec = time_usec
+        self.ref_p_ned = ref_p_ned
+        self.ref_yaw = ref_yaw
+        self.ypr_desired = ypr_desired
+        self.s = s
+        self.u = u
+        self.p_obs_ned = p_obs_ned
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.ref_p_ned[0], self.ref_p_ned[1], self.ref_p_ned[2], self.ref_yaw, self.ypr_desired[0], self.ypr_desired[1], self.ypr_desired[2], self.s[0], self.s[1], self.s[2], self.u[0], self.u[1], self.u[2], self.u[3], self.p_obs_ned[0], self.p_obs_ned[1], self.p_obs_ned[2]), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_eulerfl_control_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16645,6 +16693,7 @@ setattr(MAVLink_heartbeat_message, "name", mavlink_msg_deprecated_name_property(
 
 mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE: MAVLink_wind_moment_estimate_message,
+    MAVLINK_MSG_ID_EULERFL_CONTROL: MAVLink_eulerfl_control_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17276,6 +17325,42 @@ class MAVLink(object):
 
         """
         self.send(self.wind_moment_estimate_encode(time_usec, estimate, truth), force_mavlink1=force_mavlink1)
+
+    def eulerfl_control_encode(self, time_usec: int, ref_p_ned: Sequence[float], ref_yaw: float, ypr_desired: Sequence[float], s: Sequence[float], u: Sequence[float], p_obs_ned: Sequence[float]) -> MAVLink_eulerfl_control_message:
+        """
+        What the Euler-angle feedback-linearizing controller computed in one
+        control tick: its filtered reference, the desired angles, the
+        composite error and the paper's inputs u1..u4. Lets a ground
+        station rebuild the paper's figures from telemetry alone.
+
+        time_usec                 : Timestamp of the control tick (in lockstep the simulator's time). [us] (type:uint64_t)
+        ref_p_ned                 : Filtered reference position (output of H_f), NED. [m] (type:float)
+        ref_yaw                   : Filtered reference yaw psi_d. [rad] (type:float)
+        ypr_desired               : Desired [psi_d, theta_d, phi_d] (yaw, pitch, roll) the controller tracks. [rad] (type:float)
+        s                         : Composite tracking error s = e_dot + lambda e of the angles [psi, theta, phi]. [rad/s] (type:float)
+        u                         : Controller output: u1 total thrust (N), u2 = tau_x/d (N), u3 = tau_y/d (N), u4 = tau_z (N.m). (type:float)
+        p_obs_ned                 : Autopilot's position belief: x, y from the open-loop observer, z from the altitude estimate, NED. [m] (type:float)
+
+        """
+        return MAVLink_eulerfl_control_message(time_usec, ref_p_ned, ref_yaw, ypr_desired, s, u, p_obs_ned)
+
+    def eulerfl_control_send(self, time_usec: int, ref_p_ned: Sequence[float], ref_yaw: float, ypr_desired: Sequence[float], s: Sequence[float], u: Sequence[float], p_obs_ned: Sequence[float], force_mavlink1: bool = False) -> None:
+        """
+        What the Euler-angle feedback-linearizing controller computed in one
+        control tick: its filtered reference, the desired angles, the
+        composite error and the paper's inputs u1..u4. Lets a ground
+        station rebuild the paper's figures from telemetry alone.
+
+        time_usec                 : Timestamp of the control tick (in lockstep the simulator's time). [us] (type:uint64_t)
+        ref_p_ned                 : Filtered reference position (output of H_f), NED. [m] (type:float)
+        ref_yaw                   : Filtered reference yaw psi_d. [rad] (type:float)
+        ypr_desired               : Desired [psi_d, theta_d, phi_d] (yaw, pitch, roll) the controller tracks. [rad] (type:float)
+        s                         : Composite tracking error s = e_dot + lambda e of the angles [psi, theta, phi]. [rad/s] (type:float)
+        u                         : Controller output: u1 total thrust (N), u2 = tau_x/d (N), u3 = tau_y/d (N), u4 = tau_z (N.m). (type:float)
+        p_obs_ned                 : Autopilot's position belief: x, y from the open-loop observer, z from the altitude estimate, NED. [m] (type:float)
+
+        """
+        self.send(self.eulerfl_control_encode(time_usec, ref_p_ned, ref_yaw, ypr_desired, s, u, p_obs_ned), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

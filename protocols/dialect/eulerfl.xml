@@ -16,5 +16,15 @@
       <field type="float[3]" name="estimate" units="N.m">Estimated moment A_hat about the body FRD axes x, y, z.</field>
       <field type="float[3]" name="truth" units="N.m" invalid="[NaN]">True moment about the body FRD axes x, y, z, if known. If unknown, NaN in every element.</field>
     </message>
+    <message id="42501" name="EULERFL_CONTROL">
+      <description>What the Euler-angle feedback-linearizing controller computed in one control tick: its filtered reference, the desired angles, the composite error and the paper's inputs u1..u4. Lets a ground station rebuild the paper's figures from telemetry alone.</description>
+      <field type="uint64_t" name="time_usec" units="us">Timestamp of the control tick (in lockstep the simulator's time).</field>
+      <field type="float[3]" name="ref_p_ned" units="m">Filtered reference position (output of H_f), NED.</field>
+      <field type="float" name="ref_yaw" units="rad">Filtered reference yaw psi_d.</field>
+      <field type="float[3]" name="ypr_desired" units="rad">Desired [psi_d, theta_d, phi_d] (yaw, pitch, roll) the controller tracks.</field>
+      <field type="float[3]" name="s" units="rad/s">Composite tracking error s = e_dot + lambda e of the angles [psi, theta, phi].</field>
+      <field type="float[4]" name="u">Controller output: u1 total thrust (N), u2 = tau_x/d (N), u3 = tau_y/d (N), u4 = tau_z (N.m).</field>
+      <field type="float[3]" name="p_obs_ned" units="m">Autopilot's position belief: x, y from the open-loop observer, z from the altitude estimate, NED.</field>
+    </message>
   </messages>
 </mavlink>
