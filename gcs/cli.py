@@ -31,7 +31,7 @@ def _print_summary(summary: dict[str, object]) -> None:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from gcs.reproduce import run_inprocess, write_outputs
 
-    spec = spec_from_args(args, default_rate_hz=500.0)
+    spec = spec_from_args(args, default_rate_hz=500.0, default_ground=False)
     result = run_inprocess(spec)
     out = write_outputs(result, args.out, figures=not args.no_figures)
     _print_summary(result.summary)

@@ -36,6 +36,7 @@ class FlightSpec:
     estimator: str = "truth"  # "truth" | "onboard"
     controller: str = "euler-fl"
     log_rate_hz: float = 100.0
+    ground: bool = True  # a ground plane at z = 0 (the paper has none: ``reproduce`` turns it off)
 
     def plant_vehicle(self) -> VehicleParams:
         return load_vehicle(self.vehicle)
@@ -90,9 +91,15 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sensors", choices=("ideal", "realistic"), default="ideal")
     p.add_argument("--estimator", choices=("truth", "onboard"), default="truth")
     p.add_argument("--controller", default="euler-fl", help="controller name (euler-fl)")
+    ground = p.add_mutually_exclusive_group()
+    ground.add_argument("--ground", dest="ground", action="store_true", default=None,
+                        help="a ground plane at z = 0: the vehicle starts resting on it")
+    ground.add_argument("--no-ground", dest="ground", action="store_false",
+                        help="no ground plane (the paper's setting; default of reproduce)")
 
 
-def spec_from_args(args: argparse.Namespace, default_rate_hz: float) -> FlightSpec:
+def spec_from_args(args: argparse.Namespace, default_rate_hz: float,
+                   default_ground: bool = True) -> FlightSpec:
     """Scenario defaults, overridden by explicit options; validates the vehicle now."""
     scale, moment, adaptive = SCENARIOS[args.scenario]
     spec = FlightSpec(
@@ -109,6 +116,7 @@ def spec_from_args(args: argparse.Namespace, default_rate_hz: float) -> FlightSp
         sensors=args.sensors,
         estimator=args.estimator,
         controller=args.controller,
+        ground=args.ground if args.ground is not None else default_ground,
     )
     if spec.physics_rate_hz < spec.control_rate_hz:
         spec = replace(spec, physics_rate_hz=spec.control_rate_hz)
