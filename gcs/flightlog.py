@@ -66,6 +66,19 @@ def _wrap(a: F64Array) -> F64Array:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def _settling_time(t: F64Array, est: F64Array, true: F64Array, tol: float) -> float | None:
+    """First time from which every component of ``est`` stays within ``tol`` (relative) of a
+    non-zero ``true``; None when the truth is zero or the estimate never settles."""
+    scale = np.abs(true)
+    if not np.all(scale > 0.0):
+        return None
+    outside = np.any(np.abs(est - true) > tol * scale, axis=1)
+    if not np.any(outside):
+        return float(t[0])
+    last = int(np.nonzero(outside)[0][-1])
+    return float(t[last + 1]) if last + 1 < len(t) else None
+
+
 def summarize(log: FlightLog, *, scenario: str, mode: str, control_rate_hz: float,
               wall_time_s: float, extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """The summary schema shared by every mode.
@@ -109,6 +122,7 @@ def summarize(log: FlightLog, *, scenario: str, mode: str, control_rate_hz: floa
         "wind_moment": {
             "true": [float(v) for v in log["wind_true_frd"][-1]],
             "estimate_final": [float(v) for v in log["wind_est_frd"][-1]],
+            "settled_5pct_s": _settling_time(t, log["wind_est_frd"], log["wind_true_frd"], 0.05),
         },
     }
     if extra:
