@@ -1,15 +1,24 @@
-"""The ground-station command line: ``reproduce`` (in-process), ``demo`` (two processes)."""
+"""The ground-station command line.
+
+``reproduce`` flies in one process; ``demo`` starts the simulator and the autopilot and flies
+them; ``fly`` flies a running autopilot; ``param``, ``arm``, ``disarm``, ``land`` and ``watch``
+talk to one; ``report`` rebuilds the outputs of a recorded flight (.tlog or flight.npz).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 from gcs.scenarios import add_flight_arguments, spec_from_args
 from gcs.trajectories import TrajectoryError
 from protocols.vehicle import VehicleConfigError
+
+if TYPE_CHECKING:
+    from gcs.client import GcsClient
 
 
 def _print_summary(summary: dict[str, object]) -> None:
@@ -39,6 +48,145 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd(name: str) -> Callable[[argparse.Namespace], int]:
+    """A flight command of ``gcs.sitl``, imported when run (keeps ``--help`` fast)."""
+
+    def run(args: argparse.Namespace) -> int:
+        from gcs import sitl
+
+        code: int = getattr(sitl, name)(args)
+        return code
+
+    return run
+
+
+def _client(args: argparse.Namespace) -> GcsClient:
+    from gcs.client import GcsClient
+
+    addr = None
+    if args.connect:
+        host, _, port = args.connect.rpartition(":")
+        if not host or not port.isdigit():
+            raise ValueError(f"--connect wants HOST:PORT, got {args.connect!r}")
+        addr = (host, int(port))
+    client = GcsClient(args.instance, host=args.host, autopilot_addr=addr, truth=False)
+    try:
+        client.wait_heartbeat(args.timeout)
+    except BaseException:
+        client.close()
+        raise
+    return client
+
+
+def cmd_param(args: argparse.Namespace) -> int:
+    with _client(args) as c:
+        if args.param_command == "list":
+            for name, value in c.param_list().items():
+                print(f"{name:16s} {value}")
+        elif args.param_command == "get":
+            value, _ = c.param_get(args.name)
+            print(f"{args.name} = {value}")
+        else:
+            value = c.param_set(args.name, args.value)
+            print(f"{args.name} = {value}")
+    return 0
+
+
+def _simple_command(args: argparse.Namespace, what: str) -> int:
+    with _client(args) as c:
+        if what == "arm":
+            c.arm(True)
+        elif what == "disarm":
+            c.arm(False, force=args.force)
+        else:
+            c.land()
+        print(f"{what}: accepted")
+    return 0
+
+
+def cmd_arm(args: argparse.Namespace) -> int:
+    return _simple_command(args, "arm")
+
+
+def cmd_disarm(args: argparse.Namespace) -> int:
+    return _simple_command(args, "disarm")
+
+
+def cmd_land(args: argparse.Namespace) -> int:
+    return _simple_command(args, "land")
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    import math
+    import time
+
+    tty = sys.stdout.isatty()
+    with _client(args) as c:
+        st = c.state
+        end = math.inf if args.seconds is None else time.monotonic() + args.seconds
+        next_print = 0.0
+        try:
+            while time.monotonic() < end:
+                c.poll(0.02)
+                if time.monotonic() < next_print:
+                    continue
+                next_print = time.monotonic() + (0.1 if tty else 1.0)
+                att = ("att ypr=(" + ",".join(f"{math.degrees(a):+7.2f}"
+                                             for a in st.attitude_ypr) + ") deg"
+                       if st.attitude_ypr else "att -")
+                pos = ("p=(" + ",".join(f"{v:+7.2f}" for v in st.p_ned) + ") m"
+                       if st.p_ned else "p -")
+                line = (f"t={st.vehicle_time_s:8.2f} s  {st.mode_name:9s} "
+                        f"{'ARMED' if st.armed else 'disarmed':8s} {att}  {pos}")
+                if tty:
+                    sys.stdout.write("\r" + line + "\x1b[K")
+                    sys.stdout.flush()
+                else:
+                    print(line, flush=True)
+        except KeyboardInterrupt:
+            pass
+        if tty:
+            print()
+    return 0
+
+
+def _connection_arguments(p: argparse.ArgumentParser, instance_default: int | None = 0) -> None:
+    p.add_argument("--instance", type=int, default=instance_default,
+                   help="SITL instance N: ports 14540+N (ours), 14580+N (autopilot), 24560+N "
+                        "(truth)" + ("" if instance_default is not None
+                                     else "; default: the first free one"))
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument("--connect", default=None, metavar="HOST:PORT",
+                   help="the autopilot's API address (default HOST:14580+N)")
+    p.add_argument("--timeout", type=float, default=5.0,
+                   help="seconds to wait for the autopilot's heartbeat")
+
+
+def _output_arguments(p: argparse.ArgumentParser, out_default: str) -> None:
+    p.add_argument("--out", default=out_default, help=f"output directory (default {out_default})")
+    p.add_argument("--rrd", default=None, help="Rerun recording (default OUT/flight.rrd)")
+    p.add_argument("--tlog", default=None, help="telemetry log (default OUT/flight.tlog)")
+    p.add_argument("--summary", default=None, help="summary (default OUT/summary.json)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+
+def _flying_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--log-rate", type=float, default=100.0,
+                   help="rate of the recorded telemetry, Hz of sim time (default 100)")
+    p.add_argument("--setpoint-lead", type=float, default=1.0,
+                   help="sim seconds of setpoints kept ahead of the autopilot (default 1)")
+    p.add_argument("--margin", type=float, default=1.0,
+                   help="least sim time between picking t0 and t0 (default 1 s; more at high "
+                        "speed)")
+    p.add_argument("--rrd-live", default=None, metavar="URL",
+                   help="also stream to a running Rerun viewer while flying "
+                        "(rerun+http://127.0.0.1:9876/proxy)")
+    p.add_argument("--spawn-viewer", action="store_true",
+                   help="start a Rerun viewer and stream to it while flying")
+    p.add_argument("--land-timeout", type=float, default=90.0,
+                   help="wall seconds to wait for landed and disarmed")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m gcs", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -48,6 +196,57 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", required=True, help="output directory")
     rep.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     rep.set_defaults(func=cmd_reproduce)
+
+    demo = sub.add_parser("demo", help="start the simulator and the autopilot, fly, stop them")
+    add_flight_arguments(demo)
+    demo.set_defaults(sensors="realistic", estimator="onboard")
+    demo.add_argument("--realtime", action="store_true",
+                      help="real time instead of lockstep (both processes)")
+    _connection_arguments(demo, instance_default=None)
+    _output_arguments(demo, "out/demo")
+    _flying_arguments(demo)
+    demo.set_defaults(func=_cmd("cmd_demo"), timeout=60.0)
+
+    fly = sub.add_parser("fly", help="fly a running autopilot (instance N)")
+    add_flight_arguments(fly)
+    fly.add_argument("--realtime", action="store_true",
+                     help="the SITL runs in real time (labels the summary's mode)")
+    _connection_arguments(fly)
+    _output_arguments(fly, "out/fly")
+    _flying_arguments(fly)
+    fly.set_defaults(func=_cmd("cmd_fly"))
+
+    par = sub.add_parser("param", help="list, get or set autopilot parameters")
+    _connection_arguments(par)
+    psub = par.add_subparsers(dest="param_command", required=True)
+    psub.add_parser("list", help="every parameter and its value")
+    pg = psub.add_parser("get", help="one parameter")
+    pg.add_argument("name")
+    ps = psub.add_parser("set", help="set one parameter")
+    ps.add_argument("name")
+    ps.add_argument("value", type=float)
+    par.set_defaults(func=cmd_param)
+
+    for name, help_text in (("arm", "arm the vehicle"), ("disarm", "disarm the vehicle"),
+                            ("land", "land where the vehicle is")):
+        c = sub.add_parser(name, help=help_text)
+        _connection_arguments(c)
+        if name == "disarm":
+            c.add_argument("--force", action="store_true", help="disarm in flight (PX4 21196)")
+        c.set_defaults(func={"arm": cmd_arm, "disarm": cmd_disarm, "land": cmd_land}[name])
+
+    watch = sub.add_parser("watch", help="live telemetry: mode, armed, attitude, position")
+    _connection_arguments(watch)
+    watch.add_argument("--seconds", type=float, default=None, help="stop after S wall seconds")
+    watch.set_defaults(func=cmd_watch)
+
+    rep2 = sub.add_parser("report", help="summary, figures and .rrd of a recorded flight")
+    rep2.add_argument("log", help="a .tlog written by demo/fly, or a flight.npz")
+    rep2.add_argument("--out", default=None, help="output directory (default: beside LOG)")
+    rep2.add_argument("--rrd", default=None, help="Rerun recording (default OUT/flight.rrd)")
+    rep2.add_argument("--no-rrd", action="store_true", help="skip the .rrd")
+    rep2.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    rep2.set_defaults(func=_cmd("cmd_report"))
     return parser
 
 
@@ -60,6 +259,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (VehicleConfigError, TrajectoryError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except RuntimeError as exc:  # GcsError, FlightError, ChildExited: said clearly, no trace
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -1,0 +1,451 @@
+"""Ground-station MAVLink client for one SITL instance (docs/PROTOCOL.md).
+
+The only module of the ground station with sockets. It binds, like MAVSDK, the API port
+14540+N (the autopilot sends there from 14580+N) and the truth port 24560+N (the simulator's
+ground truth), and sends to the autopilot's 14580+N as system 255 / component 190.
+
+Single-threaded: ``poll(timeout)`` drains both sockets, updates the vehicle state, logs every
+frame (both directions, both links) to an optional ``TlogWriter`` and hands each message to the
+``on_message`` listeners. Blocking helpers (``command``, ``param_*``, ``wait_*``) call ``poll``
+until their answer arrives, so telemetry keeps flowing while they wait.
+
+Clocks: ``vehicle_time_s`` is the autopilot's clock (``time_boot_ms``/``time_usec`` of its
+telemetry = simulator time); timeouts are wall-clock (``time.monotonic``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import selectors
+import socket
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from autopilot import params as pp
+from autopilot import px4_modes
+from gcs.tlog import LINK_API, LINK_TRUTH, TlogWriter
+from protocols import ports
+from protocols.dialect import eulerfl as mav
+from protocols.mavlink import MavCodec, MavMessage
+from protocols.types import F64Array
+
+GCS_SYSTEM_ID = 255
+GCS_COMPONENT_ID = int(mav.MAV_COMP_ID_MISSIONPLANNER)  # 190
+AUTOPILOT_COMPONENT_ID = int(mav.MAV_COMP_ID_AUTOPILOT1)
+SIMULATOR_COMPONENT_ID = int(mav.MAV_COMP_ID_USER1)  # 25
+
+RESULT_NAMES = {int(k): v.name for k, v in mav.enums["MAV_RESULT"].items()}
+
+# SET_POSITION_TARGET_LOCAL_NED: use position, velocity, yaw and yaw rate; ignore acceleration.
+POSITION_TARGET_TYPE_MASK = int(
+    mav.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+)
+
+_RCVBUF = 4 * 1024 * 1024  # the simulator may run 50x real time: absorb bursts
+
+
+class GcsError(RuntimeError):
+    """The autopilot did not answer, or refused; the message says which and why."""
+
+
+class CommandRefusedError(GcsError):
+    def __init__(self, command: int, result: int, text: str = "") -> None:
+        self.command = command
+        self.result = result
+        name = _command_name(command)
+        extra = f": {text}" if text else ""
+        super().__init__(f"{name} refused: {RESULT_NAMES.get(result, result)}{extra}")
+
+
+def _command_name(command: int) -> str:
+    entry = mav.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"command {command}"
+
+
+@dataclass
+class VehicleState:
+    """What the ground station knows of the vehicle (from HEARTBEAT, EXTENDED_SYS_STATE...)."""
+
+    heartbeat_wall_s: float | None = None
+    base_mode: int = 0
+    custom_mode: int = 0
+    system_status: int = 0
+    landed_state: int = int(mav.MAV_LANDED_STATE_UNDEFINED)
+    vehicle_time_s: float = 0.0  # newest autopilot clock seen, s (sim time)
+    vehicle_time_wall_s: float = 0.0  # when it was seen (monotonic)
+    attitude_ypr: tuple[float, float, float] | None = None
+    p_ned: tuple[float, float, float] | None = None
+    truth_time_s: float = 0.0
+    statustexts: list[tuple[float, int, str, int]] = field(default_factory=list)
+    """(vehicle time s, severity, text, source component) of every STATUSTEXT."""
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def mode(self) -> tuple[int, int]:
+        return px4_modes.decode_custom_mode(self.custom_mode)
+
+    @property
+    def mode_name(self) -> str:
+        return px4_modes.mode_name(*self.mode)
+
+    @property
+    def offboard(self) -> bool:
+        return self.mode[0] == px4_modes.MainMode.OFFBOARD
+
+
+Listener = Callable[[MavMessage, int], None]
+
+
+class GcsClient:
+    """MAVLink client of one SITL instance. Use as a context manager (closes the sockets)."""
+
+    def __init__(self, instance: int = 0, *, host: str = ports.LOCALHOST,
+                 autopilot_addr: tuple[str, int] | None = None, truth: bool = True,
+                 tlog: TlogWriter | None = None, heartbeat_period_s: float = 1.0,
+                 api_port: int | None = None, truth_port: int | None = None) -> None:
+        self.instance = instance
+        self.autopilot_addr = autopilot_addr or (host, ports.api_local_port(instance))
+        self.codec = MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+        self.tlog = tlog
+        self.state = VehicleState()
+        self.listeners: list[Listener] = []
+        self.heartbeat_period_s = heartbeat_period_s
+        self.target_system = 1
+        self.target_component = AUTOPILOT_COMPONENT_ID
+        self.rx_messages = 0
+        self._sel = selectors.DefaultSelector()
+        self._socks: list[socket.socket] = []
+        self._last_hb_sent = -math.inf
+        # replies the blocking helpers wait for
+        self._acks: list[MavMessage] = []
+        self._param_values: list[MavMessage] = []
+        try:
+            self.api_sock = self._bind(host, api_port if api_port is not None
+                                       else ports.api_remote_port(instance), LINK_API)
+            self.truth_sock = (self._bind(host, truth_port if truth_port is not None
+                                          else ports.truth_port(instance), LINK_TRUTH)
+                               if truth else None)
+        except OSError:
+            self.close()
+            raise
+
+    def _bind(self, host: str, port: int, link: int) -> socket.socket:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._socks.append(s)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            raise GcsError(f"cannot bind {host}:{port} ({exc.strerror}): another ground station "
+                           f"on instance {self.instance}?") from exc
+        s.setblocking(False)
+        self._sel.register(s, selectors.EVENT_READ, link)
+        return s
+
+    def close(self) -> None:
+        for s in self._socks:
+            with contextlib.suppress(KeyError, ValueError):
+                self._sel.unregister(s)
+            s.close()
+        self._socks.clear()
+        self._sel.close()
+
+    def __enter__(self) -> GcsClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- sending
+
+    def send(self, msg: MavMessage) -> None:
+        frame = self.codec.encode(msg)
+        self.api_sock.sendto(frame, self.autopilot_addr)
+        if self.tlog is not None:
+            self.tlog.write_frame(frame, LINK_API)
+
+    def send_heartbeat(self) -> None:
+        self.send(self.codec.mav.heartbeat_encode(
+            mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE, 3))
+        self._last_hb_sent = time.monotonic()
+
+    def send_position_target(self, time_boot_ms: int, p_ned: Sequence[float] | F64Array,
+                             v_ned: Sequence[float] | F64Array, yaw: float,
+                             yaw_rate: float) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED), stamped ``time_boot_ms``."""
+        self.send(self.codec.mav.set_position_target_local_ned_encode(
+            time_boot_ms, self.target_system, self.target_component, mav.MAV_FRAME_LOCAL_NED,
+            POSITION_TARGET_TYPE_MASK, float(p_ned[0]), float(p_ned[1]), float(p_ned[2]),
+            float(v_ned[0]), float(v_ned[1]), float(v_ned[2]), 0.0, 0.0, 0.0,
+            float(yaw), float(yaw_rate)))
+
+    # ---------------------------------------------------------------- receiving
+
+    def poll(self, timeout: float = 0.0) -> int:
+        """Wait up to ``timeout`` s for datagrams, then drain both sockets. Returns messages."""
+        now = time.monotonic()
+        if now - self._last_hb_sent >= self.heartbeat_period_s:
+            self.send_heartbeat()
+        n = 0
+        events = self._sel.select(timeout)
+        for key, _ in events:
+            sock: socket.socket = key.fileobj  # type: ignore[assignment]
+            link: int = key.data
+            for _ in range(10000):  # bounded drain
+                try:
+                    data = sock.recv(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except ConnectionRefusedError:  # ICMP from an earlier send: nobody listens yet
+                    continue
+                n += self._handle_datagram(data, link)
+        return n
+
+    def _handle_datagram(self, data: bytes, link: int) -> int:
+        msgs = self.codec.parse(data)
+        tlog = self.tlog
+        now = time.time()
+        for msg in msgs:
+            if tlog is not None:
+                tlog.write_frame(bytes(msg.get_msgbuf()), link, now)
+            self._update_state(msg, link)
+            for cb in self.listeners:
+                cb(msg, link)
+        self.rx_messages += len(msgs)
+        return len(msgs)
+
+    def _update_state(self, msg: MavMessage, link: int) -> None:
+        st = self.state
+        mid = msg.get_msgId()
+        if link == LINK_TRUTH:
+            if mid == mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+                st.truth_time_s = msg.time_usec * 1e-6
+            elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
+                st.statustexts.append((st.truth_time_s, msg.severity, _text(msg.text),
+                                       msg.get_srcComponent()))
+            return
+        t = _vehicle_time_s(msg, mid)
+        if t is not None and t > st.vehicle_time_s:
+            st.vehicle_time_s = t
+            st.vehicle_time_wall_s = time.monotonic()
+        if mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
+            if msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID or msg.type == mav.MAV_TYPE_GCS:
+                return
+            self.target_system = msg.get_srcSystem()
+            st.heartbeat_wall_s = time.monotonic()
+            st.base_mode = msg.base_mode
+            st.custom_mode = msg.custom_mode
+            st.system_status = msg.system_status
+        elif mid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
+            self._acks.append(msg)
+        elif mid == mav.MAVLINK_MSG_ID_PARAM_VALUE:
+            self._param_values.append(msg)
+        elif mid == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            st.landed_state = msg.landed_state
+        elif mid == mav.MAVLINK_MSG_ID_ATTITUDE:
+            st.attitude_ypr = (msg.yaw, msg.pitch, msg.roll)
+        elif mid == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            st.p_ned = (msg.x, msg.y, msg.z)
+        elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
+            st.statustexts.append((st.vehicle_time_s, msg.severity, _text(msg.text),
+                                   msg.get_srcComponent()))
+
+    # ---------------------------------------------------------------- waiting
+
+    def wait_until(self, predicate: Callable[[], bool], timeout_s: float,
+                   poll_s: float = 0.005) -> bool:
+        """Poll until ``predicate()`` holds (True) or ``timeout_s`` wall seconds pass (False)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if predicate():
+                return True
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            self.poll(min(poll_s, left))
+
+    def wait_heartbeat(self, timeout_s: float = 5.0) -> None:
+        self.state.heartbeat_wall_s = None
+        if not self.wait_until(lambda: self.state.heartbeat_wall_s is not None, timeout_s):
+            raise GcsError(f"no HEARTBEAT from the autopilot at {self.autopilot_addr[0]}:"
+                           f"{self.autopilot_addr[1]} within {timeout_s:g} s "
+                           f"(is it running on instance {self.instance}?)")
+
+    def wait_vehicle_time(self, t_s: float, timeout_s: float) -> bool:
+        """Wait until the autopilot's clock reaches ``t_s`` (sim time)."""
+        return self.wait_until(lambda: self.state.vehicle_time_s >= t_s, timeout_s)
+
+    # ---------------------------------------------------------------- commands
+
+    def command(self, command: int, params: Sequence[float] = (), *, timeout_s: float = 0.5,
+                retries: int = 5, check: bool = True) -> int:
+        """COMMAND_LONG, resent with confirmation 1, 2, ... until its COMMAND_ACK arrives.
+
+        Returns the MAV_RESULT. With ``check``, anything but ACCEPTED raises
+        ``CommandRefusedError``; no ACK after ``retries`` resends raises ``GcsError``.
+        IN_PROGRESS waits on for the final ACK without resending.
+        """
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        for confirmation in range(retries + 1):
+            self._acks = [a for a in self._acks if a.command != command]
+            self.send(self.codec.mav.command_long_encode(
+                self.target_system, self.target_component, command, confirmation, *p))
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline:
+                self.poll(min(0.005, max(0.0, deadline - time.monotonic())))
+                for ack in self._acks:
+                    if ack.command != command:
+                        continue
+                    self._acks.remove(ack)
+                    if ack.result == mav.MAV_RESULT_IN_PROGRESS:
+                        deadline = time.monotonic() + timeout_s
+                        break
+                    if check and ack.result != mav.MAV_RESULT_ACCEPTED:
+                        raise CommandRefusedError(command, ack.result, self._last_text())
+                    return int(ack.result)
+        raise GcsError(f"{_command_name(command)}: no COMMAND_ACK after {retries + 1} tries "
+                       f"({timeout_s:g} s each)")
+
+    def _last_text(self, within_s: float = 1.0) -> str:
+        """The newest autopilot STATUSTEXT, as the reason of a refusal."""
+        for t, _, text, comp in reversed(self.state.statustexts):
+            if comp == AUTOPILOT_COMPONENT_ID and self.state.vehicle_time_s - t <= within_s:
+                return text
+        return ""
+
+    def arm(self, arm: bool = True, *, force: bool = False, **kw: Any) -> int:
+        return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM,
+                            (1.0 if arm else 0.0, 21196.0 if force else 0.0), **kw)
+
+    def set_mode(self, main: int, sub: int = 0, **kw: Any) -> int:
+        """MAV_CMD_DO_SET_MODE with PX4 custom mode (base mode CUSTOM_MODE_ENABLED)."""
+        return self.command(mav.MAV_CMD_DO_SET_MODE,
+                            (float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main),
+                             float(sub)), **kw)
+
+    def set_offboard(self, **kw: Any) -> int:
+        return self.set_mode(px4_modes.MainMode.OFFBOARD, 0, **kw)
+
+    def land(self, **kw: Any) -> int:
+        return self.command(mav.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, math.nan,
+                                                   math.nan, math.nan), **kw)
+
+    def set_message_interval(self, msg_id: int, rate_hz: float, **kw: Any) -> int:
+        """Stream ``msg_id`` at ``rate_hz`` of sim time; 0 disables, < 0 restores the default."""
+        interval = -1.0 if rate_hz == 0 else (0.0 if rate_hz < 0 else 1e6 / rate_hz)
+        return self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), interval), **kw)
+
+    # ---------------------------------------------------------------- parameters
+
+    def param_list(self, timeout_s: float = 3.0) -> dict[str, pp.ParamValueT]:
+        """PARAM_REQUEST_LIST; missing indices re-requested by index. Name -> value."""
+        self._param_values.clear()
+        self.send(self.codec.mav.param_request_list_encode(self.target_system,
+                                                           self.target_component))
+        got: dict[int, tuple[str, pp.ParamValueT]] = {}
+        count: int | None = None
+        deadline = time.monotonic() + timeout_s
+        last_rx = time.monotonic()
+        while time.monotonic() < deadline:
+            self.poll(0.01)
+            while self._param_values:
+                m = self._param_values.pop(0)
+                count = m.param_count
+                got[m.param_index] = (pp.decode_param_id(m.param_id),
+                                      pp.value_from_wire(m.param_value, m.param_type))
+                last_rx = time.monotonic()
+            if count is not None and len(got) >= count:
+                break
+            if count is not None and time.monotonic() - last_rx > 0.2:
+                for i in range(count):
+                    if i not in got:
+                        self.send(self.codec.mav.param_request_read_encode(
+                            self.target_system, self.target_component, b"", i))
+                last_rx = time.monotonic()
+        if count is None:
+            raise GcsError(f"no PARAM_VALUE within {timeout_s:g} s")
+        if len(got) < count:
+            raise GcsError(f"parameter list incomplete: {len(got)} of {count}")
+        return {name: value for _, (name, value) in sorted(got.items())}
+
+    def _wait_param(self, name: str, timeout_s: float, resend: Callable[[], None],
+                    retries: int) -> MavMessage | None:
+        for _ in range(retries + 1):
+            resend()
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline:
+                self.poll(0.005)
+                for m in self._param_values:
+                    if pp.decode_param_id(m.param_id) == name:
+                        self._param_values.remove(m)
+                        return m
+        return None
+
+    def param_get(self, name: str, *, timeout_s: float = 0.5,
+                  retries: int = 3) -> tuple[pp.ParamValueT, int]:
+        """(value, MAV_PARAM_TYPE) of ``name``; GcsError if the autopilot does not know it."""
+        pid = pp.encode_param_id(name)
+        self._param_values.clear()
+        m = self._wait_param(name, timeout_s, lambda: self.send(
+            self.codec.mav.param_request_read_encode(self.target_system,
+                                                     self.target_component, pid, -1)), retries)
+        if m is None:
+            raise GcsError(f"parameter {name!r}: no answer (unknown to the autopilot?)")
+        return pp.value_from_wire(m.param_value, m.param_type), int(m.param_type)
+
+    def param_set(self, name: str, value: float, *, timeout_s: float = 0.5,
+                  retries: int = 3) -> pp.ParamValueT:
+        """Set ``name``; the autopilot's answer (its current value) must equal what was sent,
+        else GcsError (refused: out of range, read-only...). Returns the value now held."""
+        _, ptype = self.param_get(name, timeout_s=timeout_s, retries=retries)
+        if ptype == pp.INT32 and value != int(value):
+            raise GcsError(f"{name} is an integer parameter, got {value}")
+        wire = pp.wire_float(int(value) if ptype == pp.INT32 else value, ptype)
+        pid = pp.encode_param_id(name)
+        self._param_values.clear()
+        m = self._wait_param(name, timeout_s, lambda: self.send(
+            self.codec.mav.param_set_encode(self.target_system, self.target_component, pid,
+                                            wire, ptype)), retries)
+        if m is None:
+            raise GcsError(f"PARAM_SET {name}: no PARAM_VALUE answer")
+        now = pp.value_from_wire(m.param_value, m.param_type)
+        want = int(value) if ptype == pp.INT32 else pp.f32(float(value))
+        if now != want:
+            reason = self._last_text()
+            raise GcsError(f"PARAM_SET {name}={value} refused, value stays {now}"
+                           + (f": {reason}" if reason else ""))
+        return now
+
+
+def _text(raw: str | bytes) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("utf-8", errors="replace")
+    return raw.split("\0", 1)[0]
+
+
+_TIME_BOOT_MS = {
+    mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    mav.MAVLINK_MSG_ID_ATTITUDE_TARGET, mav.MAVLINK_MSG_ID_SYSTEM_TIME,
+}
+_TIME_USEC = {
+    mav.MAVLINK_MSG_ID_EULERFL_CONTROL, mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE,
+    mav.MAVLINK_MSG_ID_HIGHRES_IMU, mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+}
+
+
+def _vehicle_time_s(msg: MavMessage, mid: int) -> float | None:
+    """The autopilot clock a telemetry message carries (sim time, s), if any."""
+    if mid in _TIME_BOOT_MS:
+        return float(msg.time_boot_ms) * 1e-3
+    if mid in _TIME_USEC:
+        return float(msg.time_usec) * 1e-6
+    return None

@@ -1,0 +1,232 @@
+"""Telemetry of a two-process flight -> ``gcs.flightlog.FlightLog``. Pure: messages in, arrays out.
+
+Streams and what they fill (frames NED/FRD, SI, as ``gcs.flightlog.CHANNELS``):
+
+| stream (link)                        | channels                                              |
+|--------------------------------------|-------------------------------------------------------|
+| EULERFL_CONTROL (autopilot)          | the time base; ref_p_ned, ypr_desired, s, u, p_obs_ned |
+| HIL_STATE_QUATERNION (truth)         | p_true_ned, v_true_ned, ypr_true (linear in sim time)  |
+| ATTITUDE (autopilot)                 | ypr_est (linear)                                       |
+| WIND_MOMENT_ESTIMATE (autopilot)     | wind_est_frd (linear): the adaptive estimate           |
+| WIND_MOMENT_ESTIMATE (truth, 1 Hz)   | wind_true_frd (previous sample held: piecewise const) |
+
+The time base is the EULERFL_CONTROL stamps in ``[t0, t0 + duration]``, shifted to the
+trajectory time ``t - t0``. Angles are unwrapped before interpolation and wrapped after. Rows of
+a channel whose stream has no sample around them stay NaN (``rotor_cmd`` and ``u_achieved``
+have no telemetry stream and are NaN).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs.flightlog import FlightLog
+from gcs.tlog import LINK_TRUTH, read_tlog
+from protocols.dialect import eulerfl as mav
+from protocols.kinematics import ypr_from_quat_wxyz
+from protocols.mavlink import MavMessage, decode_hil_state_quaternion
+from protocols.types import F64Array
+
+
+def _wrap(a: F64Array) -> F64Array:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass
+class TelemetryCollector:
+    """Rows of every recorded stream, appended as messages arrive (``add``)."""
+
+    control: list[tuple[float, ...]] = field(default_factory=list)  # t, ref3, ypr_d3, s3, u4, obs3
+    truth: list[tuple[float, ...]] = field(default_factory=list)  # t, p3, v3, ypr3
+    attitude: list[tuple[float, ...]] = field(default_factory=list)  # t, ypr3
+    wind_est: list[tuple[float, ...]] = field(default_factory=list)  # t, est3
+    wind_true: list[tuple[float, ...]] = field(default_factory=list)  # t, truth3
+    setpoints: list[tuple[float, ...]] = field(default_factory=list)  # t stamp, p3 (sent by us)
+    events: list[tuple[float, str, str]] = field(default_factory=list)  # sim t, text, level
+
+    def add(self, msg: MavMessage, link: int) -> None:
+        mid = msg.get_msgId()
+        if link == LINK_TRUTH:
+            if mid == mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+                hs = decode_hil_state_quaternion(msg)
+                ypr = ypr_from_quat_wxyz(hs.q_wxyz)
+                self.truth.append((hs.time_usec * 1e-6, *hs.p_ned_m, *hs.v_ned_m_s, *ypr))
+            elif mid == mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE:
+                self.wind_true.append((msg.time_usec * 1e-6, *msg.truth))
+            elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
+                t = self.truth[-1][0] if self.truth else 0.0
+                self.events.append((t, "sim: " + _text(msg.text), _level(msg.severity)))
+            return
+        if mid == mav.MAVLINK_MSG_ID_EULERFL_CONTROL:
+            self.control.append((msg.time_usec * 1e-6, *msg.ref_p_ned, *msg.ypr_desired, *msg.s,
+                                 *msg.u, *msg.p_obs_ned))
+        elif mid == mav.MAVLINK_MSG_ID_ATTITUDE:
+            self.attitude.append((msg.time_boot_ms * 1e-3, msg.yaw, msg.pitch, msg.roll))
+        elif mid == mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE:
+            self.wind_est.append((msg.time_usec * 1e-6, *msg.estimate))
+        elif mid == mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
+            self.setpoints.append((msg.time_boot_ms * 1e-3, msg.x, msg.y, msg.z))
+        elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
+            t = self.control[-1][0] if self.control else 0.0
+            self.events.append((t, "autopilot: " + _text(msg.text), _level(msg.severity)))
+
+    def flight_window(self) -> tuple[float, float] | None:
+        """(t0, duration) from the setpoints we sent: first and last stamp (None if none)."""
+        if not self.setpoints:
+            return None
+        stamps = [r[0] for r in self.setpoints]
+        t0 = min(stamps)
+        return t0, max(stamps) - t0
+
+    def to_flightlog(self, t0_s: float, duration_s: float) -> FlightLog:
+        """Resample onto the EULERFL_CONTROL stamps in [t0, t0 + duration], time t - t0."""
+        ctl = _table(self.control, 17)
+        # A stamp may repeat (a resent frame): keep the last of each.
+        ctl = _sorted_unique(ctl)
+        tol = 1e-6
+        sel = (ctl[:, 0] >= t0_s - tol) & (ctl[:, 0] <= t0_s + duration_s + tol)
+        ctl = ctl[sel]
+        n = len(ctl)
+        if n == 0:
+            raise ValueError("no EULERFL_CONTROL telemetry in the flight window "
+                             f"[{t0_s:.3f}, {t0_s + duration_s:.3f}] s: is the autopilot "
+                             "streaming it?")
+        log = FlightLog.allocate(n)
+        d = log.data
+        t = ctl[:, 0]
+        d["t"][:, 0] = t - t0_s
+        d["ref_p_ned"][:] = ctl[:, 1:4]
+        d["ypr_desired"][:] = ctl[:, 4:7]
+        d["s"][:] = ctl[:, 7:10]
+        d["u"][:] = ctl[:, 10:14]
+        d["p_obs_ned"][:] = ctl[:, 14:17]
+        truth = _sorted_unique(_table(self.truth, 10))
+        d["p_true_ned"][:] = interp_linear(t, truth[:, 0], truth[:, 1:4])
+        d["v_true_ned"][:] = interp_linear(t, truth[:, 0], truth[:, 4:7])
+        d["ypr_true"][:] = interp_angles(t, truth[:, 0], truth[:, 7:10])
+        att = _sorted_unique(_table(self.attitude, 4))
+        d["ypr_est"][:] = interp_angles(t, att[:, 0], att[:, 1:4])
+        west = _sorted_unique(_table(self.wind_est, 4))
+        d["wind_est_frd"][:] = interp_linear(t, west[:, 0], west[:, 1:4])
+        wtrue = _sorted_unique(_table(self.wind_true, 4))
+        d["wind_true_frd"][:] = interp_previous(t, wtrue[:, 0], wtrue[:, 1:4])
+        log.n = n
+        return log
+
+    def events_in_window(self, t0_s: float) -> list[tuple[float, str, str]]:
+        return [(t - t0_s, text, level) for t, text, level in self.events]
+
+
+def _text(raw: str | bytes) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("utf-8", errors="replace")
+    return raw.split("\0", 1)[0]
+
+
+def _level(severity: int) -> str:
+    if severity <= mav.MAV_SEVERITY_CRITICAL:
+        return "CRITICAL"
+    if severity <= mav.MAV_SEVERITY_ERROR:
+        return "ERROR"
+    if severity <= mav.MAV_SEVERITY_WARNING:
+        return "WARN"
+    if severity <= mav.MAV_SEVERITY_INFO:
+        return "INFO"
+    return "DEBUG"
+
+
+def _table(rows: list[tuple[float, ...]], width: int) -> F64Array:
+    if not rows:
+        return np.empty((0, width))
+    return np.asarray(rows, dtype=np.float64).reshape(len(rows), width)
+
+
+def _sorted_unique(tab: F64Array) -> F64Array:
+    """Rows sorted by time (column 0), the last row kept for a repeated stamp."""
+    if len(tab) == 0:
+        return tab
+    order = np.argsort(tab[:, 0], kind="stable")
+    tab = tab[order]
+    keep = np.ones(len(tab), dtype=bool)
+    keep[:-1] = tab[1:, 0] != tab[:-1, 0]
+    return tab[keep]
+
+
+def _nan_outside(t: F64Array, ts: F64Array, out: F64Array, slack_s: float) -> F64Array:
+    """NaN where ``t`` lies outside the samples by more than ``slack_s``."""
+    out[(t < ts[0] - slack_s) | (t > ts[-1] + slack_s)] = np.nan
+    return out
+
+
+def interp_linear(t: F64Array, ts: F64Array, values: F64Array,
+                  slack_s: float = 0.05) -> F64Array:
+    """Each column of ``values`` (sampled at ``ts``, increasing) linearly at ``t``; NaN where
+    ``t`` is more than ``slack_s`` outside the samples."""
+    out = np.full((len(t), values.shape[1]), np.nan)
+    if len(ts) == 0:
+        return out
+    for i in range(values.shape[1]):
+        out[:, i] = np.interp(t, ts, values[:, i])
+    return _nan_outside(t, ts, out, slack_s)
+
+
+def interp_angles(t: F64Array, ts: F64Array, angles: F64Array,
+                  slack_s: float = 0.05) -> F64Array:
+    """Angles (rad) interpolated along the short way (unwrapped, then wrapped to +-pi)."""
+    if len(ts) == 0:
+        return np.full((len(t), angles.shape[1]), np.nan)
+    out = interp_linear(t, ts, np.unwrap(angles, axis=0), slack_s)
+    return _wrap(out)
+
+
+def interp_previous(t: F64Array, ts: F64Array, values: F64Array) -> F64Array:
+    """The newest sample at or before each ``t`` (the first one before the first sample)."""
+    out = np.full((len(t), values.shape[1]), np.nan)
+    if len(ts) == 0:
+        return out
+    idx = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 1)
+    out[:] = values[idx]
+    return out
+
+
+def observer_vs_truth(log: FlightLog) -> dict[str, Any]:
+    """The open-loop x/y observer against truth: error statistics, drift rate (least-squares
+    slope of the error over time, m/s) and final offset, per axis and horizontally."""
+    t = log["t"]
+    err = log["p_obs_ned"][:, 0:2] - log["p_true_ned"][:, 0:2]
+    ok = np.all(np.isfinite(err), axis=1)
+    t, err = t[ok], err[ok]
+    out: dict[str, Any] = {"samples": int(len(t))}
+    if len(t) < 2:
+        return out
+    for i, name in enumerate(("x", "y")):
+        e = err[:, i]
+        slope = float(np.polyfit(t, e, 1)[0])
+        out[name] = {"rms": float(np.sqrt(np.mean(e**2))), "mean": float(np.mean(e)),
+                     "max_abs": float(np.max(np.abs(e))), "final": float(e[-1]),
+                     "drift_m_s": slope}
+    h = np.hypot(err[:, 0], err[:, 1])
+    out["horizontal"] = {"rms": float(np.sqrt(np.mean(h**2))), "max": float(np.max(h)),
+                         "final": float(h[-1]), "drift_m_s": float(np.polyfit(t, h, 1)[0])}
+    return out
+
+
+def collect_tlog(path: str | Path) -> TelemetryCollector:
+    """Feed every record of a ``.tlog`` (ours: API link 0 both directions, truth link 1)."""
+    col = TelemetryCollector()
+    for rec in read_tlog(path):
+        col.add(rec.msg, rec.link)
+    return col
+
+
+def collect(messages: Iterable[tuple[MavMessage, int]]) -> TelemetryCollector:
+    col = TelemetryCollector()
+    for msg, link in messages:
+        col.add(msg, link)
+    return col

@@ -1,0 +1,401 @@
+"""Ground-station client and flight procedure against a fake autopilot on loopback.
+
+The fake (a thread with its own sockets on the instance's ports) runs a clock of sim time
+faster than real time, answers COMMAND_LONG with COMMAND_ACK, serves the parameter protocol
+from ``autopilot.params.ParamStore``, streams EULERFL_CONTROL/ATTITUDE and, on the truth port,
+HIL_STATE_QUATERNION of a vehicle that follows the active timestamped setpoint exactly. So the
+flight procedure's numbers are known: zero tracking error, t0 on the grid, exact counts.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from autopilot.params import ParamStore, decode_param_id
+from gcs.client import CommandRefusedError, GcsClient, GcsError
+from gcs.scenarios import FlightSpec
+from gcs.sitl import FlightError, FlyOptions, fly
+from gcs.telemetry_log import (
+    TelemetryCollector,
+    interp_angles,
+    interp_linear,
+    interp_previous,
+    observer_vs_truth,
+)
+from gcs.tlog import LINK_API, LINK_TRUTH, TlogWriter, read_tlog
+from gcs.trajectories import paper_helix
+from protocols import ports
+from protocols.dialect import eulerfl as mav
+from protocols.kinematics import quat_wxyz_from_ypr
+from protocols.mavlink import MavCodec
+
+
+class FakeAutopilot(threading.Thread):
+    """A minimal PX4-like autopilot on instance ``n`` (see the module docstring)."""
+
+    def __init__(self, n: int, *, reject_arms: int = 0, drop_commands: int = 0,
+                 dt_s: float = 0.01, steps_per_wall_ms: float = 1.0,
+                 deny_offboard: bool = False, wind: tuple[float, float, float] = (0, 0, 0)):
+        super().__init__(daemon=True)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((ports.LOCALHOST, ports.api_local_port(n)))
+        self.sock.settimeout(0.0005)
+        self.gcs = (ports.LOCALHOST, ports.api_remote_port(n))
+        self.truth = (ports.LOCALHOST, ports.truth_port(n))
+        self.codec = MavCodec(1, 1)
+        self.tcodec = MavCodec(1, 25)
+        self.params = ParamStore()
+        self.reject_arms = reject_arms
+        self.drop_commands = drop_commands
+        self.deny_offboard = deny_offboard
+        self.wind = wind
+        self.dt_us = int(round(dt_s * 1e6))
+        self.t_us = 0
+        self.armed = False
+        self.offboard = False
+        self.landing_at: int | None = None
+        self.setpoints: list[tuple[int, tuple[float, ...]]] = []  # (stamp us, p3 v3 yaw yawrate)
+        self.commands: list[tuple[int, int]] = []  # (command, confirmation) as received
+        self.intervals: dict[int, float] = {}
+        self.stop_flag = threading.Event()
+        self.p = np.zeros(3)
+        self.yaw = 0.0
+
+    # -- helpers
+    def send(self, msg: object, truth: bool = False) -> None:
+        codec = self.tcodec if truth else self.codec
+        frame = msg if isinstance(msg, bytes) else codec.encode(msg)
+        self.sock.sendto(frame, self.truth if truth else self.gcs)
+
+    def ack(self, command: int, result: int) -> None:
+        self.send(self.codec.mav.command_ack_encode(command, result))
+
+    def custom_mode(self) -> int:
+        return (6 << 16) if self.offboard else ((4 << 16) | (3 << 24))
+
+    # -- protocol
+    def handle(self, m: object) -> None:
+        t = m.get_type()  # type: ignore[attr-defined]
+        if t == "COMMAND_LONG":
+            self.commands.append((m.command, m.confirmation))  # type: ignore[attr-defined]
+            if self.drop_commands > 0:
+                self.drop_commands -= 1
+                return
+            self.command(m)
+        elif t == "PARAM_REQUEST_LIST":
+            for pv in self.params.list_values():
+                self.send(self.codec.mav.param_value_encode(
+                    pv.param_id_bytes, pv.param_value, pv.param_type, pv.param_count,
+                    pv.param_index))
+        elif t == "PARAM_REQUEST_READ":
+            pv = self.params.request_read(m.param_id, m.param_index)  # type: ignore[attr-defined]
+            if pv is not None:
+                self.send(self.codec.mav.param_value_encode(
+                    pv.param_id_bytes, pv.param_value, pv.param_type, pv.param_count,
+                    pv.param_index))
+        elif t == "PARAM_SET":
+            out = self.params.handle_param_set(m.param_id, m.param_value,  # type: ignore
+                                               m.param_type)  # type: ignore[attr-defined]
+            if out.reply is not None:
+                pv = out.reply
+                self.send(self.codec.mav.param_value_encode(
+                    pv.param_id_bytes, pv.param_value, pv.param_type, pv.param_count,
+                    pv.param_index))
+        elif t == "SET_POSITION_TARGET_LOCAL_NED":
+            stamp = m.time_boot_ms * 1000  # type: ignore[attr-defined]
+            self.setpoints.append((stamp if stamp > self.t_us else self.t_us, (
+                m.x, m.y, m.z, m.vx, m.vy, m.vz, m.yaw, m.yaw_rate)))  # type: ignore
+
+    def command(self, m: object) -> None:
+        c = m.command  # type: ignore[attr-defined]
+        if c == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            if m.param1 == 1:  # type: ignore[attr-defined]
+                if self.reject_arms > 0:
+                    self.reject_arms -= 1
+                    self.ack(c, mav.MAV_RESULT_TEMPORARILY_REJECTED)
+                    return
+                self.armed = True
+            else:
+                self.armed = False
+            self.ack(c, mav.MAV_RESULT_ACCEPTED)
+        elif c == mav.MAV_CMD_DO_SET_MODE:
+            if self.deny_offboard or not self.setpoints:
+                self.ack(c, mav.MAV_RESULT_DENIED if self.deny_offboard
+                         else mav.MAV_RESULT_TEMPORARILY_REJECTED)
+                return
+            self.offboard = m.param2 == 6  # type: ignore[attr-defined]
+            self.ack(c, mav.MAV_RESULT_ACCEPTED)
+        elif c == mav.MAV_CMD_NAV_LAND:
+            self.offboard = False
+            self.landing_at = self.t_us + 500_000
+            self.ack(c, mav.MAV_RESULT_ACCEPTED)
+        elif c == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self.intervals[int(m.param1)] = m.param2  # type: ignore[attr-defined]
+            self.ack(c, mav.MAV_RESULT_ACCEPTED)
+        else:
+            self.ack(c, mav.MAV_RESULT_UNSUPPORTED)
+
+    def active_setpoint(self) -> tuple[int, tuple[float, ...]] | None:
+        best = None
+        for s in self.setpoints:
+            if s[0] <= self.t_us and (best is None or s[0] >= best[0]):
+                best = s
+        return best
+
+    def step(self) -> None:
+        t_s = self.t_us * 1e-6
+        if self.offboard:
+            sp = self.active_setpoint()
+            if sp is not None:
+                h = (self.t_us - sp[0]) * 1e-6
+                v = sp[1]
+                self.p = np.array([v[0] + v[3] * h, v[1] + v[4] * h, v[2] + v[5] * h])
+                self.yaw = v[6] + v[7] * h
+        if self.landing_at is not None and self.t_us >= self.landing_at:
+            self.armed = False
+            self.landing_at = None
+        ypr = np.array([self.yaw, 0.0, 0.0])
+        ms = self.t_us // 1000
+        if self.t_us % 1_000_000 == 0:
+            base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+                mav.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+            self.send(self.codec.mav.heartbeat_encode(
+                mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, base, self.custom_mode(),
+                mav.MAV_STATE_ACTIVE, 3))
+            self.send(self.tcodec.mav.wind_moment_estimate_encode(
+                self.t_us, [math.nan] * 3, list(self.wind)), truth=True)
+        if self.t_us % 100_000 == 0:
+            self.send(self.codec.mav.extended_sys_state_encode(
+                0, mav.MAV_LANDED_STATE_IN_AIR if self.armed else mav.MAV_LANDED_STATE_ON_GROUND))
+            self.send(self.codec.mav.wind_moment_estimate_encode(
+                self.t_us, list(self.wind), [math.nan] * 3))
+        self.send(self.codec.mav.eulerfl_control_encode(
+            self.t_us, list(self.p), self.yaw, list(ypr), [0.0] * 3, [19.6, 0, 0, 0],
+            list(self.p + np.array([0.1 * t_s, -0.2 * t_s, 0.0]))))
+        self.send(self.codec.mav.attitude_encode(ms, 0.0, 0.0, self.yaw, 0.0, 0.0, 0.0))
+        self.send(self.codec.mav.local_position_ned_encode(ms, *self.p, 0.0, 0.0, 0.0))
+        self.send(self.tcodec.hil_state_quaternion(
+            self.t_us, quat_wxyz_from_ypr(ypr), np.zeros(3), self.p, np.zeros(3),
+            np.zeros(3)), truth=True)
+
+    def run(self) -> None:
+        next_wall = time.monotonic()
+        while not self.stop_flag.is_set():
+            try:
+                data = self.sock.recv(65535)
+                for m in self.codec.parse(data):
+                    self.handle(m)
+                continue
+            except (TimeoutError, BlockingIOError, ConnectionRefusedError):
+                pass
+            if time.monotonic() >= next_wall:
+                self.step()
+                self.t_us += self.dt_us
+                next_wall += 0.001 / 1.0
+
+    def stop(self) -> None:
+        self.stop_flag.set()
+        self.join(2.0)
+        self.sock.close()
+
+
+@pytest.fixture
+def instance() -> int:
+    return ports.find_free_instance(300)
+
+
+@pytest.fixture
+def fake(instance: int) -> Iterator[FakeAutopilot]:
+    ap = FakeAutopilot(instance)
+    ap.start()
+    yield ap
+    ap.stop()
+
+
+def test_heartbeat_commands_and_ack(instance: int, fake: FakeAutopilot) -> None:
+    with GcsClient(instance, truth=False) as c:
+        c.wait_heartbeat(3.0)
+        assert c.state.mode_name == "Hold" and not c.state.armed
+        assert c.arm(True) == mav.MAV_RESULT_ACCEPTED
+        assert c.wait_until(lambda: c.state.armed, 3.0)
+        with pytest.raises(CommandRefusedError, match="UNSUPPORTED"):
+            c.command(mav.MAV_CMD_DO_REPOSITION, timeout_s=0.3, retries=0)
+        assert c.state.vehicle_time_s > 0.0
+
+
+def test_command_retries_with_increasing_confirmation(instance: int) -> None:
+    ap = FakeAutopilot(instance, drop_commands=2)
+    ap.start()
+    try:
+        with GcsClient(instance, truth=False) as c:
+            c.wait_heartbeat(3.0)
+            assert c.arm(True, timeout_s=0.1, retries=3) == mav.MAV_RESULT_ACCEPTED
+        arm = [conf for cmd, conf in ap.commands if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM]
+        assert arm == [0, 1, 2]
+    finally:
+        ap.stop()
+
+
+def test_no_ack_raises_after_retries(instance: int) -> None:
+    ap = FakeAutopilot(instance, drop_commands=100)
+    ap.start()
+    try:
+        with GcsClient(instance, truth=False) as c:
+            c.wait_heartbeat(3.0)
+            t = time.monotonic()
+            with pytest.raises(GcsError, match="no COMMAND_ACK after 3 tries"):
+                c.arm(True, timeout_s=0.05, retries=2)
+            assert time.monotonic() - t < 1.0
+    finally:
+        ap.stop()
+
+
+def test_no_autopilot_is_a_clear_error(instance: int) -> None:
+    with GcsClient(instance, truth=False) as c, pytest.raises(GcsError, match="no HEARTBEAT"):
+        c.wait_heartbeat(0.2)
+
+
+def test_params_list_get_set(instance: int, fake: FakeAutopilot) -> None:
+    with GcsClient(instance, truth=False) as c:
+        c.wait_heartbeat(3.0)
+        values = c.param_list()
+        assert len(values) == fake.params.count
+        assert values["EFL_LAMBDA_V"] == pytest.approx(16.0)
+        assert values["MAV_SYS_ID"] == 1 and isinstance(values["MAV_SYS_ID"], int)
+        assert c.param_get("EFL_KV") == (pytest.approx(8.0), 9)
+        assert c.param_set("EFL_KV", 4.5) == pytest.approx(4.5)
+        assert fake.params.get("EFL_KV") == pytest.approx(4.5)
+        assert c.param_set("EFL_ADAPTIVE", 0) == 0  # INT32, bytewise on the wire
+        assert fake.params.get("EFL_ADAPTIVE") == 0
+        with pytest.raises(GcsError, match="refused"):
+            c.param_set("EFL_KV", -1.0)  # out of range: the autopilot keeps 4.5
+        with pytest.raises(GcsError, match="read-only|refused"):
+            c.param_set("MAV_SYS_ID", 7)
+        with pytest.raises(GcsError, match="unknown"):
+            c.param_get("NO_SUCH_PARAM", timeout_s=0.05, retries=1)
+        assert decode_param_id(b"EFL_KV\0\0") == "EFL_KV"
+
+
+def _spec(duration: float = 2.0) -> FlightSpec:
+    return replace(FlightSpec(), duration_s=duration, trajectory="paper-helix",
+                   control_rate_hz=100.0)
+
+
+def test_fly_against_fake_autopilot(instance: int, tmp_path: object) -> None:
+    ap = FakeAutopilot(instance, reject_arms=2, wind=(0.02, 0.03, 0.04))
+    ap.start()
+    try:
+        from pathlib import Path
+
+        tl = Path(str(tmp_path)) / "f.tlog"
+        with TlogWriter(tl) as tlog, GcsClient(instance, tlog=tlog) as c:
+            spec = _spec(2.0)
+            out = fly(c, spec, FlyOptions(log_rate_hz=100.0, lead_s=0.5, min_margin_s=0.5,
+                                          land_timeout_s=5.0))
+        assert not out.crashed and not out.offboard_lost and out.landed
+        assert out.late_start_s == 0.0
+        assert round(out.t0_s * 1000) % 100 == 0  # on the 100 ms grid
+        assert out.setpoints_sent == 101  # k = 0..100 at 50 Hz over 2 s
+        # the fake received every setpoint, stamped t0 + k/50 exactly
+        stamps = sorted(s[0] for s in ap.setpoints)
+        assert stamps[0] == round(out.t0_s * 1e6)
+        assert np.all(np.diff(stamps) == 20_000)
+        log = out.collector.to_flightlog(out.t0_s, out.duration_s)
+        t = log["t"]
+        assert t[0] == pytest.approx(0.0) and t[-1] == pytest.approx(2.0)
+        assert log.n == 201  # EULERFL_CONTROL every 10 ms of sim time
+        # the fake flies the setpoint exactly: reference = helix (FOH of 50 Hz setpoints) and
+        # truth = reference up to the wire's resolution (HIL_STATE_QUATERNION lat/lon are degE7:
+        # 1.1 cm steps; alt is mm)
+        helix = np.array([paper_helix(x).p_ned for x in t])
+        assert np.max(np.abs(log["ref_p_ned"] - helix)) < 1e-4
+        assert np.max(np.abs(log["ref_p_ned"][:, :2] - log["p_true_ned"][:, :2])) < 6e-3
+        assert np.max(np.abs(log["ref_p_ned"][:, 2] - log["p_true_ned"][:, 2])) < 6e-4
+        assert np.allclose(log["wind_true_frd"], [0.02, 0.03, 0.04], atol=1e-7)
+        ovt = observer_vs_truth(log)
+        # the fake's observer drifts at +0.1 m/s in x and -0.2 m/s in y (1 cm truth steps)
+        assert ovt["x"]["drift_m_s"] == pytest.approx(0.1, abs=0.005)
+        assert ovt["y"]["drift_m_s"] == pytest.approx(-0.2, abs=0.005)
+        # message intervals requested: EULERFL_CONTROL at the log rate
+        assert ap.intervals[mav.MAVLINK_MSG_ID_EULERFL_CONTROL] == pytest.approx(10_000.0)
+        # the tlog holds both directions and the truth link
+        links = {(r.link, r.msg.get_srcComponent()) for r in read_tlog(tl)}
+        assert (LINK_API, 190) in links and (LINK_API, 1) in links and (LINK_TRUTH, 25) in links
+        sent = [r for r in read_tlog(tl) if r.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        assert len(sent) == 101
+    finally:
+        ap.stop()
+
+
+def test_fly_offboard_denied_is_a_flight_error(instance: int) -> None:
+    ap = FakeAutopilot(instance, deny_offboard=True)
+    ap.start()
+    try:
+        with GcsClient(instance) as c, pytest.raises(FlightError, match="offboard.*DENIED"):
+            fly(c, _spec(1.0), FlyOptions(min_margin_s=0.5, land_timeout_s=1.0))
+    finally:
+        ap.stop()
+
+
+# ---------------------------------------------------------------- resampling (pure)
+
+
+def test_interp_linear_and_outside_is_nan() -> None:
+    ts = np.array([0.0, 1.0, 2.0])
+    v = np.array([[0.0, 10.0], [1.0, 20.0], [4.0, 30.0]])
+    out = interp_linear(np.array([0.5, 1.5, 2.04, 3.0]), ts, v)
+    assert out[0] == pytest.approx([0.5, 15.0])
+    assert out[1] == pytest.approx([2.5, 25.0])
+    assert out[2] == pytest.approx([4.0, 30.0])  # within the 50 ms slack: held
+    assert np.all(np.isnan(out[3]))
+
+
+def test_interp_angles_short_way_across_pi() -> None:
+    ts = np.array([0.0, 1.0])
+    a = np.array([[math.pi - 0.1], [-math.pi + 0.1]])
+    out = interp_angles(np.array([0.5]), ts, a)
+    assert abs(abs(out[0, 0]) - math.pi) < 1e-12  # through +-pi, not through 0
+
+
+def test_interp_previous_holds() -> None:
+    ts = np.array([0.0, 1.0])
+    v = np.array([[1.0], [2.0]])
+    assert interp_previous(np.array([-1.0, 0.0, 0.99, 1.0, 5.0]), ts, v)[:, 0].tolist() == [
+        1.0, 1.0, 1.0, 2.0, 2.0]
+
+
+def test_collector_resamples_truth_onto_control_stamps() -> None:
+    """Truth at 100 Hz offset by 5 ms from the control stamps: linear interpolation in sim
+    time recovers a linear motion exactly; repeated control stamps count once."""
+    ap = MavCodec(1, 1)
+    sim = MavCodec(1, 25)
+    col = TelemetryCollector()
+    for k in range(0, 300):
+        t_us = 5_000 + k * 10_000
+        z = -1.0 - 1.0 * t_us * 1e-6  # climbing 1 m/s; alt travels in mm
+        m = sim.parse(sim.hil_state_quaternion(t_us, [1, 0, 0, 0], [0, 0, 0], [0, 0, z],
+                                               [0, 0, -1.0], [0, 0, 0]))[0]
+        col.add(m, LINK_TRUTH)
+    for k in range(0, 290):
+        t_us = 10_000 * k
+        m = ap.parse(ap.encode(ap.mav.eulerfl_control_encode(
+            t_us, [0, 0, -1], 0.0, [0, 0, 0], [0, 0, 0], [1, 2, 3, 4], [0, 0, -1])))[0]
+        col.add(m, LINK_API)
+        if k == 100:
+            col.add(m, LINK_API)  # a duplicate
+    log = col.to_flightlog(0.5, 2.0)
+    assert log.n == 201
+    assert log["t"][0] == pytest.approx(0.0)
+    z = log["p_true_ned"][:, 2]
+    assert np.allclose(z, -1.0 - (log["t"] + 0.5), atol=5.1e-4)  # mm on the wire
+    assert np.allclose(log["v_true_ned"][:, 2], -1.0)
+    assert np.all(np.isnan(log["ypr_est"]))  # no ATTITUDE stream: NaN, not zeros
+    assert log["u"][0].tolist() == [1.0, 2.0, 3.0, 4.0]
