@@ -25,6 +25,7 @@ from gcs.scenarios import FlightSpec
 from gcs.sitl import FlightError, FlyOptions, fly
 from gcs.telemetry_log import (
     TelemetryCollector,
+    collect_tlog,
     interp_angles,
     interp_linear,
     interp_previous,
@@ -331,6 +332,13 @@ def test_fly_against_fake_autopilot(instance: int, tmp_path: object) -> None:
         assert (LINK_API, 190) in links and (LINK_API, 1) in links and (LINK_TRUTH, 25) in links
         sent = [r for r in read_tlog(tl) if r.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
         assert len(sent) == 101
+        # `report` rebuilds the same flight log from the tlog alone
+        col = collect_tlog(tl)
+        assert col.flight_window() == pytest.approx((out.t0_s, 2.0))
+        log2 = col.to_flightlog(*col.flight_window())  # type: ignore[misc]
+        assert log2.n == log.n
+        for name in ("t", "p_true_ned", "ref_p_ned", "p_obs_ned", "wind_true_frd", "ypr_est"):
+            assert np.array_equal(log2[name], log[name], equal_nan=True), name
     finally:
         ap.stop()
 
