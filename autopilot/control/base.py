@@ -47,6 +47,12 @@ class Setpoint:
     yaw: float = 0.0
     v_ned: F64Array = field(default_factory=_zeros3)
     yaw_rate: float = 0.0
+    attitude_ypr: F64Array | None = None
+    """Attitude setpoint (SET_ATTITUDE_TARGET): when set, ``[psi_d, theta_d, phi_d]`` (rad) go
+    straight to the attitude law (desired rates and accelerations zero), position/yaw above are
+    ignored and ``thrust_n`` is used as u1."""
+    thrust_n: float = 0.0
+    """Total thrust u1 (N) of an attitude setpoint; unused without ``attitude_ypr``."""
 
 
 class Controller(Protocol):

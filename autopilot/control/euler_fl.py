@@ -259,6 +259,49 @@ def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F6
     return u
 
 
+@njit(cache=True)
+def _euler_fl_attitude_step(ypr: F64Array, ypr_rate: F64Array, att_ypr: F64Array, u1: float,
+                            dt: float, par: F64Array, st: F64Array, tel: F64Array) -> F64Array:
+    """Attitude setpoint (SET_ATTITUDE_TARGET): the angle law of step 4 with ``x1_d`` given and
+    its rates and accelerations zero, ``u1`` given. The reference filter is not advanced."""
+    d = par[_P_D]
+    inertia = par[_P_I:_P_I + 3]
+    e = ypr - att_ypr
+    e[0] = wrap_pi(e[0])
+    ed = ypr_rate.copy()
+    lam = par[_P_LAM]
+    s = ed + lam * e
+    M = M_matrix(ypr, inertia)
+    K = K_vector(ypr, ypr_rate, inertia)
+    A = st[_S_A:_S_A + 3]
+    tel[_T_A:_T_A + 3] = A
+    if par[_P_ADAPT] != 0.0:
+        w = -lam * ed - par[_P_KV] * s
+        tau = M @ w + K - A
+        Nt_s = N_from_ypr(ypr).T @ s
+        bound = par[_P_BOUND]
+        for i in range(3):
+            ai = A[i] + dt * par[_P_SIGN] * par[_P_GAM + i] * Nt_s[i] / inertia[i]
+            A[i] = min(bound, max(-bound, ai))
+    else:
+        tau = M @ (-par[_P_LV] * ed - par[_P_LP] * e) + K
+    u = np.empty(4)
+    u[0] = max(0.0, u1)
+    u[1] = tau[0] / d
+    u[2] = tau[1] / d
+    u[3] = tau[2]
+    x1d = att_ypr.copy()
+    x1d[0] = wrap_pi(x1d[0])
+    tel[_T_YPR_D:_T_YPR_D + 3] = x1d
+    tel[_T_YPR_RATE_D:_T_YPR_RATE_D + 3] = 0.0
+    tel[_T_YPR_ACC_D:_T_YPR_ACC_D + 3] = 0.0
+    tel[_T_S:_T_S + 3] = s
+    tel[_T_U:_T_U + 4] = u
+    tel[_T_U1D] = u[0]
+    tel[_T_E:_T_E + 3] = e
+    return u
+
+
 class EulerFLController:
     """The paper's controller behind ``autopilot.control.base.Controller``.
 
@@ -272,9 +315,18 @@ class EulerFLController:
     name = "euler-fl"
 
     def __init__(self, model: VehicleParams, gains: EulerFLGains | None = None) -> None:
+        self._par = self._pack(model, EulerFLGains() if gains is None else gains)
+        self._st = np.zeros(_ST_N)
+        self._tel = np.zeros(_TEL_N)
+        self._foh_dt = -1.0
+        self._foh = foh_matrices(0.002)
+        self._t = 0.0
+        self.reset(0.0, Measurement())
+
+    def _pack(self, model: VehicleParams, gains: EulerFLGains) -> F64Array:
         self.model = model
-        self.gains = EulerFLGains() if gains is None else gains
-        gm = self.gains
+        self.gains = gains
+        gm = gains
         par = np.zeros(_PAR_N)
         par[_P_M], par[_P_G], par[_P_D] = model.mass, GRAVITY_M_S2, model.arm_length
         par[_P_I:_P_I + 3] = model.inertia
@@ -283,13 +335,14 @@ class EulerFLController:
         par[_P_SIGN] = gm.adaptation_sign
         par[_P_BOUND] = gm.moment_bound_nm
         par[_P_ADAPT] = 1.0 if gm.adaptive else 0.0
-        self._par = par
-        self._st = np.zeros(_ST_N)
-        self._tel = np.zeros(_TEL_N)
-        self._foh_dt = -1.0
-        self._foh = foh_matrices(0.002)
-        self._t = 0.0
-        self.reset(0.0, Measurement())
+        return par
+
+    def retune(self, model: VehicleParams, gains: EulerFLGains) -> None:
+        """New model and gains between ticks, keeping the reference filter and A_hat (a gain
+        change in flight must not restart the reference). A_hat is re-clipped to the new bound."""
+        self._par = self._pack(model, gains)
+        b = gains.moment_bound_nm
+        self._st[_S_A:_S_A + 3] = np.clip(self._st[_S_A:_S_A + 3], -b, b)
 
     @property
     def gamma(self) -> F64Array:
@@ -315,6 +368,10 @@ class EulerFLController:
             self._foh = foh_matrices(dt)
             self._foh_dt = dt
         self._t = t
+        if sp.attitude_ypr is not None:
+            return _euler_fl_attitude_step(meas.ypr, meas.ypr_rate,
+                                           np.asarray(sp.attitude_ypr, dtype=np.float64),
+                                           float(sp.thrust_n), dt, self._par, self._st, self._tel)
         return _euler_fl_step(meas.ypr, meas.ypr_rate, meas.p_ned, meas.v_ned, sp.p_ned,
                               float(sp.yaw), sp.v_ned, float(sp.yaw_rate), dt, self._foh,
                               self._par, self._st, self._tel)

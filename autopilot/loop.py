@@ -1,0 +1,421 @@
+"""The autopilot process: sockets, clocks and signals around ``AutopilotCore`` and ``GcsLink``.
+
+This is the only module of the autopilot that does IO. Links (docs/PROTOCOL.md):
+
+- sim link: an ephemeral UDP socket sending to the simulator at 4560+N; HIL_STATE_QUATERNION /
+  HIL_GPS / HIL_SENSOR in, one HIL_ACTUATOR_CONTROLS out per consumed HIL_SENSOR (lockstep).
+- GCS link bound on 18570+N (default peer 14550+N), API link bound on 14580+N (default peer
+  14540+N); both answer whoever talks to them and stream telemetry to every known peer.
+
+Lockstep (default): frames drive everything; a duplicate frame is answered with the last reply,
+an older one ignored, a newer one after a gap runs with the true dt. The sim clock stops when
+the simulator dies, so sensor loss is detected here on the wall clock (COM_SENS_TO).
+``--realtime``: the controller runs on time.monotonic at ``--rate`` with deadline scheduling;
+lateness and overruns are counted and written to ``--stats-out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import select
+import signal
+import socket
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+import numpy as np
+
+from autopilot.control import CONTROLLER_NAMES
+from autopilot.gcs_link import GcsLink
+from autopilot.params import ParamError
+from autopilot.state_machine import StatusText
+from autopilot.vehicle import ESTIMATORS, AutopilotConfig, AutopilotCore
+from protocols import ports
+from protocols.mavlink import (
+    HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    HilSensor,
+    HilStateQuaternion,
+    MavCodec,
+)
+from protocols.vehicle import VehicleConfigError, load_vehicle
+
+log = logging.getLogger("autopilot")
+SIM_LINK, GCS_LINK, API_LINK = 0, 1, 2
+WALL_HEARTBEAT_S = 1.0
+MAX_WAIT_S = 0.05  # select timeout: bounds the reaction time to a signal
+RECV_BYTES = 65535
+MAX_LATENESS_SAMPLES = 2_000_000
+
+
+class OptionError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise OptionError(message)
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(v) and v > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
+    return v
+
+
+def _instance(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= n <= ports.MAX_INSTANCE:
+        raise argparse.ArgumentTypeError(f"must be in [0, {ports.MAX_INSTANCE}], got {n}")
+    return n
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="python -m autopilot", description="EulerFL SITL autopilot (PX4-like).")
+    p.add_argument("--instance", type=_instance, default=0, help="SITL instance N (ports +N)")
+    p.add_argument("--bind", default=ports.LOCALHOST, help="address to bind and talk on")
+    p.add_argument("--vehicle", default="paper", help="vehicle preset name or .toml file")
+    p.add_argument("--model-scale", type=_positive, default=1.0,
+                   help="controller model = preset with m, I, d scaled by K")
+    p.add_argument("--controller", default="euler-fl", choices=CONTROLLER_NAMES)
+    ad = p.add_mutually_exclusive_group()
+    ad.add_argument("--adaptive", dest="adaptive", action="store_true", default=False)
+    ad.add_argument("--no-adaptive", dest="adaptive", action="store_false")
+    p.add_argument("--rate", type=_positive, default=250.0, help="control rate, Hz")
+    p.add_argument("--estimator", choices=ESTIMATORS, default="onboard")
+    p.add_argument("--realtime", action="store_true", help="run on the wall clock (no lockstep)")
+    p.add_argument("--params", type=Path, default=None, help="parameter file (load/save)")
+    p.add_argument("--stats-out", type=Path, default=None, help="write loop statistics (JSON)")
+    p.add_argument("--log-level", default="WARNING",
+                   choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"))
+    return p
+
+
+def _bind(host: str, port: int, what: str) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind((host, port))
+    except OSError as e:
+        s.close()
+        if e.errno in (98, 48):  # EADDRINUSE (Linux, BSD)
+            raise OptionError(f"UDP port {port} on {host} ({what}) is already in use; "
+                              "another instance? choose --instance N") from None
+        raise OptionError(f"cannot bind {what} to {host}:{port}: {e.strerror}") from None
+    s.setblocking(False)
+    return s
+
+
+class Loop:
+    """Sockets and clocks around the pure cores."""
+
+    def __init__(self, args: argparse.Namespace, core: AutopilotCore) -> None:
+        self.args = args
+        self.core = core
+        self.gcs = GcsLink(core)
+        host = args.bind
+        n = args.instance
+        self.sim_addr = (host, ports.simulator_port(n))
+        self.sim_sock = _bind(host, 0, "sim link")
+        self.gcs_sock = _bind(host, ports.gcs_local_port(n), "GCS link")
+        try:
+            self.api_sock = _bind(host, ports.api_local_port(n), "API link")
+        except OptionError:
+            self.gcs_sock.close()
+            self.sim_sock.close()
+            raise
+        self.socks = {SIM_LINK: self.sim_sock, GCS_LINK: self.gcs_sock, API_LINK: self.api_sock}
+        self.peers: dict[int, list[tuple[str, int]]] = {
+            GCS_LINK: [(host, ports.gcs_remote_port(n))],
+            API_LINK: [(host, ports.api_remote_port(n))],
+        }
+        self.sim_codec = MavCodec(core.config.sys_id, 1)
+        self.running = True
+        self.realtime = bool(args.realtime)
+        self.params_path: Path | None = args.params
+        self.last_reply = b""
+        self.frames = 0
+        self.duplicates = 0
+        self.stale = 0
+        self.send_errors = 0
+        self.last_frame_wall: float | None = None
+        self.last_wall_heartbeat = -math.inf
+        self.lateness_s: list[float] = []
+        self.overruns = 0
+        self.ticks = 0
+        self._mode_armed = MAV_MODE_FLAG_SAFETY_ARMED
+        self._flags = 0 if self.realtime else HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+
+    # --- sending ----------------------------------------------------------------------------
+    def _send(self, sock: socket.socket, data: bytes, addr: tuple[str, int]) -> None:
+        try:
+            sock.sendto(data, addr)
+        except OSError:  # nobody listening (ICMP unreachable), buffer full: telemetry is lossy
+            self.send_errors += 1
+
+    def _send_out(self, out: list[tuple[Any, bytes]]) -> None:
+        for dest, data in out:
+            if dest is None:
+                for link in (GCS_LINK, API_LINK):
+                    sock = self.socks[link]
+                    for addr in self.peers[link]:
+                        self._send(sock, data, addr)
+            else:
+                link, addr = dest
+                self._send(self.socks[link], data, addr)
+
+    def _learn(self, link: int, addr: tuple[str, int]) -> None:
+        peers = self.peers[link]
+        if addr not in peers:
+            peers.append(addr)
+            log.info("new peer on link %d: %s:%d", link, *addr)
+
+    def _save_params(self) -> None:
+        self.gcs.params_dirty = False
+        if self.params_path is None:
+            return
+        try:
+            self.core.params.save(self.params_path)
+        except OSError as e:
+            log.warning("cannot save parameters to %s: %s", self.params_path, e)
+
+    # --- receiving --------------------------------------------------------------------------
+    def _reply(self, cmd: np.ndarray, armed: bool) -> bytes:
+        return self.sim_codec.hil_actuator_controls(
+            self.core.t_us, cmd.tolist(), self._mode_armed if armed else 0, self._flags)
+
+    def _on_sim(self, data: bytes, addr: tuple[str, int]) -> None:
+        core = self.core
+        for m in self.sim_codec.parse_si(data):
+            if isinstance(m, HilSensor):
+                kind = core.classify(m.time_usec)
+                if kind == 1:
+                    self.duplicates += 1
+                    if self.last_reply and not self.realtime:
+                        self._send(self.sim_sock, self.last_reply, self.sim_addr)
+                    continue
+                if kind == 2:
+                    self.stale += 1
+                    continue
+                if kind == 3:
+                    log.warning("simulator clock restarted at %d us", m.time_usec)
+                    core.restart()
+                self.frames += 1
+                self.last_frame_wall = time.monotonic()
+                if self.realtime:
+                    core.on_sensor(m, control=False)
+                else:
+                    cmd, armed = core.on_sensor(m)
+                    self.last_reply = self._reply(cmd, armed)
+                    self._send(self.sim_sock, self.last_reply, self.sim_addr)
+                    self._send_out(self.gcs.poll())
+            elif isinstance(m, HilStateQuaternion):
+                core.on_truth(m)
+
+    def _drain(self, link: int) -> None:
+        sock = self.socks[link]
+        for _ in range(256):  # bounded: the other links get their turn
+            try:
+                data, addr = sock.recvfrom(RECV_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP port unreachable from an earlier send, etc.
+                continue
+            if link == SIM_LINK:
+                self._on_sim(data, addr)
+            else:
+                self._learn(link, addr)
+                self._send_out(self.gcs.handle(data, (link, addr)))
+                if self.gcs.params_dirty:
+                    self._save_params()
+
+    # --- housekeeping on the wall clock -------------------------------------------------------
+    def _wall(self, now: float) -> None:
+        core = self.core
+        lf = self.last_frame_wall
+        if lf is not None and not core.sensor_lost and now - lf > core.sens_to_s:
+            log.warning("no HIL_SENSOR for %.2f s: sensor timeout", now - lf)
+            core.on_sensor_timeout()
+            self._send_out(self.gcs.poll())
+        if (lf is None or now - lf > WALL_HEARTBEAT_S) and \
+                now - self.last_wall_heartbeat >= WALL_HEARTBEAT_S:
+            self.last_wall_heartbeat = now
+            hb = self.gcs.heartbeat()
+            self._send(self.sim_sock, hb, self.sim_addr)
+            self._send_out([(None, hb)])
+            if core.status_texts:
+                self._send_out(self.gcs.poll())
+        if self.gcs.param_list_pending and (lf is None or now - lf > 0.01):
+            self._send_out(self.gcs.poll())  # keep a list going while frames are not
+
+    # --- loops ------------------------------------------------------------------------------
+    def run(self) -> None:
+        if self.realtime:
+            self._run_realtime()
+        else:
+            self._run_lockstep()
+        self._on_exit()
+
+    def _run_lockstep(self) -> None:
+        sim, gcs, api = self.sim_sock, self.gcs_sock, self.api_sock
+        rlist = [sim, gcs, api]
+        fast_recv = sim.recvfrom
+        on_sim = self._on_sim
+        next_wall = 0.0
+        while self.running:
+            try:
+                ready, _, _ = select.select(rlist, [], [], MAX_WAIT_S)
+            except InterruptedError:
+                continue
+            if sim in ready:
+                # the hot path: keep reading frames while they come
+                for _ in range(64):
+                    try:
+                        data, addr = fast_recv(RECV_BYTES)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:
+                        continue
+                    on_sim(data, addr)
+            if gcs in ready:
+                self._drain(GCS_LINK)
+            if api in ready:
+                self._drain(API_LINK)
+            now = time.monotonic()
+            if now >= next_wall:
+                next_wall = now + 0.01
+                self._wall(now)
+
+    def _run_realtime(self) -> None:
+        core = self.core
+        period = 1.0 / self.args.rate
+        rlist = [self.sim_sock, self.gcs_sock, self.api_sock]
+        links = {self.sim_sock: SIM_LINK, self.gcs_sock: GCS_LINK, self.api_sock: API_LINK}
+        lat = self.lateness_s
+        next_t = time.monotonic() + period
+        while self.running:
+            now = time.monotonic()
+            wait = next_t - now
+            if wait > 0.0:
+                try:
+                    ready, _, _ = select.select(rlist, [], [], min(wait, MAX_WAIT_S))
+                except InterruptedError:
+                    ready = []
+                for s in ready:
+                    self._drain(links[s])
+                now = time.monotonic()
+                if now < next_t:
+                    self._wall(now)
+                    continue
+            late = now - next_t
+            if len(lat) < MAX_LATENESS_SAMPLES:
+                lat.append(late)
+            self.ticks += 1
+            if core.t_us >= 0 and not core.sensor_lost:
+                core.control_tick()
+                self._send(self.sim_sock, self._reply(core.rotor_cmd, core.armed), self.sim_addr)
+                self._send_out(self.gcs.poll())
+            next_t += period
+            if late > period:  # missed at least one whole deadline: skip, do not burst
+                self.overruns += 1
+                next_t = now + period
+            self._wall(now)
+
+    # --- exit -------------------------------------------------------------------------------
+    def stats(self) -> dict[str, Any]:
+        lat = np.array(self.lateness_s) if self.lateness_s else np.zeros(0)
+
+        def pct(q: float) -> float | None:
+            return float(np.percentile(lat, q) * 1e6) if lat.size else None
+
+        return {
+            "mode": "realtime" if self.realtime else "lockstep",
+            "rate_hz": self.args.rate,
+            "frames": self.frames,
+            "duplicates": self.duplicates,
+            "stale_frames": self.stale,
+            "restarts": self.core.restarts,
+            "control_ticks": self.core.ctrl_ticks if not self.realtime else self.ticks,
+            "overruns": self.overruns,
+            "lateness_us": {"p50": pct(50), "p99": pct(99),
+                            "max": float(lat.max() * 1e6) if lat.size else None},
+            "send_errors": self.send_errors,
+            "gcs_errors": self.gcs.errors,
+            "sim_parse": {"packets": self.sim_codec.stats.packets,
+                          "bytes_dropped": self.sim_codec.stats.bytes_dropped},
+        }
+
+    def _on_exit(self) -> None:
+        st = self.stats()
+        if self.realtime:
+            lu = st["lateness_us"]
+            text = (f"RT: {self.overruns} overruns, late p99 {lu['p99'] or 0:.0f} us, "
+                    f"max {lu['max'] or 0:.0f} us")
+            self.core.status_texts.append(StatusText(text[:50], 6))
+        self.core.status_texts.append(StatusText("Autopilot shutting down", 6))
+        self._send_out(self.gcs.poll())
+        if self.args.stats_out is not None:
+            try:
+                tmp = Path(str(self.args.stats_out) + ".tmp")
+                tmp.write_text(json.dumps(st, indent=1) + "\n")
+                os.replace(tmp, self.args.stats_out)
+            except OSError as e:
+                log.warning("cannot write %s: %s", self.args.stats_out, e)
+        for s in self.socks.values():
+            s.close()
+
+
+def _fail(msg: str) -> int:
+    print(f"autopilot: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+    except OptionError as e:
+        return _fail(str(e))
+    logging.basicConfig(level=getattr(logging, args.log_level),
+                        format="autopilot %(levelname)s: %(message)s")
+    try:
+        vehicle = load_vehicle(args.vehicle)
+        config = AutopilotConfig(vehicle, model_scale=args.model_scale,
+                                 controller=args.controller, adaptive=args.adaptive,
+                                 rate_hz=args.rate, estimator=args.estimator)
+        core = AutopilotCore(config)
+    except (VehicleConfigError, ValueError) as e:
+        return _fail(str(e))
+    if args.params is not None and args.params.exists():
+        try:
+            rep = core.params.load(args.params)
+        except ParamError as e:
+            return _fail(str(e))
+        for msg in rep.rejected:
+            log.warning("%s", msg)
+    try:
+        loop = Loop(args, core)
+    except OptionError as e:
+        return _fail(str(e))
+
+    def stop(signum: int, frame: object) -> None:
+        loop.running = False
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    log.info("instance %d: sim link -> %s:%d, GCS %d, API %d", args.instance, *loop.sim_addr,
+             ports.gcs_local_port(args.instance), ports.api_local_port(args.instance))
+    loop.run()
+    return 0
