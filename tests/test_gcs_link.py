@@ -1,0 +1,184 @@
+"""GcsLink with messages encoded by pymavlink's own dialect objects (no sockets)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from autopilot.gcs_link import PARAM_BURST, GcsLink
+from autopilot.params import REAL32, value_from_wire
+from autopilot.state_machine import State
+from autopilot.vehicle import AutopilotConfig, AutopilotCore
+from protocols.dialect import eulerfl
+from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
+from protocols.vehicle import load_vehicle
+
+SRC = ("gcs", 14550)
+
+
+class Gcs:
+    """A ground station: pymavlink's encoder (sys 255 / comp 190) and a parser for replies."""
+
+    def __init__(self) -> None:
+        self.mav = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.rx = MavCodec(255, 190)
+
+    def enc(self, msg: Any) -> bytes:
+        b: bytes = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return b
+
+    def parse(self, out: list[tuple[Any, bytes]]) -> list[Any]:
+        return [m for _, b in out for m in self.rx.parse(b)]
+
+
+def make() -> tuple[AutopilotCore, GcsLink, Gcs]:
+    core = AutopilotCore(AutopilotConfig(load_vehicle("paper"), estimator="truth"))
+    return core, GcsLink(core), Gcs()
+
+
+def feed(core: AutopilotCore, link: GcsLink, n: int, t0_us: int = 0) -> list[bytes]:
+    """n frames of a vehicle resting at the origin (truth estimator); telemetry returned."""
+    out: list[bytes] = []
+    z = np.zeros(3)
+    for k in range(n):
+        t = t0_us + k * 4000
+        core.on_truth(HilStateQuaternion(t, np.array([1.0, 0, 0, 0]), z, z, z, z))
+        core.on_sensor(HilSensor(t, np.array([0, 0, -9.81]), z, z, 95000.0, 488.0, 15.0, 0x1FFF))
+        out.extend(b for _, b in link.poll())
+    return out
+
+
+def cmd_long(g: Gcs, command: int, *p: float, confirmation: int = 0, target: int = 1) -> bytes:
+    p7 = list(p) + [0.0] * (7 - len(p))
+    return g.enc(mav.MAVLink_command_long_message(target, 1, command, confirmation, *p7))
+
+
+def acks(msgs: list[Any]) -> list[Any]:
+    return [m for m in msgs if m.get_type() == "COMMAND_ACK"]
+
+
+def test_heartbeat_fields() -> None:
+    core, link, g = make()
+    hb = g.rx.parse(link.heartbeat())[0]
+    assert hb.type == mav.MAV_TYPE_QUADROTOR and hb.autopilot == mav.MAV_AUTOPILOT_PX4
+    assert hb.system_status == mav.MAV_STATE_STANDBY
+    assert hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+    assert (hb.custom_mode >> 16) & 0xFF == 4 and hb.custom_mode >> 24 == 3  # AUTO / LOITER
+    assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+
+
+def test_command_acks_good_unknown_bad_and_retry_not_executed_twice() -> None:
+    core, link, g = make()
+    feed(core, link, 10)
+    arm = mav.MAV_CMD_COMPONENT_ARM_DISARM
+    a = acks(g.parse(link.handle(cmd_long(g, arm, 1), SRC)))
+    assert [(x.command, x.result) for x in a] == [(arm, mav.MAV_RESULT_ACCEPTED)]
+    assert a[0].target_system == 255 and a[0].target_component == 190
+    assert core.state is State.ARMED_IDLE
+    a = acks(g.parse(link.handle(cmd_long(g, 31999), SRC)))
+    assert a[0].result == mav.MAV_RESULT_UNSUPPORTED
+    a = acks(g.parse(link.handle(cmd_long(g, arm, math.nan), SRC)))
+    assert a[0].result == mav.MAV_RESULT_DENIED and core.armed
+    # disarm, then a retry (confirmation 1) of it after re-arming must not disarm again
+    disarm = cmd_long(g, arm, 0)
+    assert acks(g.parse(link.handle(disarm, SRC)))[0].result == mav.MAV_RESULT_ACCEPTED
+    assert not core.armed
+    retry = cmd_long(g, arm, 0, confirmation=1)
+    core.supervisor.state = State.ARMED_IDLE  # someone armed in between
+    a = acks(g.parse(link.handle(retry, SRC)))
+    assert a[0].result == mav.MAV_RESULT_ACCEPTED and core.armed
+
+
+def test_other_target_system_and_garbage_change_nothing() -> None:
+    core, link, g = make()
+    feed(core, link, 10)
+    assert link.handle(cmd_long(g, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=7), SRC) == []
+    assert not core.armed
+    assert link.handle(b"\xfd\x09garbage\x00\xff" * 10, SRC) == []
+    nan_sp = g.enc(mav.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, 1, 0, math.nan, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+    assert link.handle(nan_sp, SRC) == [] and core.queue.active is None
+
+
+def test_param_set_accepted_and_refused_with_param_value() -> None:
+    core, link, g = make()
+    msgs = g.parse(link.handle(g.enc(mav.MAVLink_param_set_message(
+        1, 1, b"MIS_TAKEOFF_ALT", 4.0, REAL32)), SRC))
+    pv = [m for m in msgs if m.get_type() == "PARAM_VALUE"]
+    assert len(pv) == 1 and pv[0].param_id == "MIS_TAKEOFF_ALT" and pv[0].param_value == 4.0
+    assert link.params_dirty and core.takeoff_alt_m == 4.0
+    link.params_dirty = False
+    msgs = g.parse(link.handle(g.enc(mav.MAVLink_param_set_message(
+        1, 1, b"MIS_TAKEOFF_ALT", 1000.0, REAL32)), SRC))  # out of range
+    pv = [m for m in msgs if m.get_type() == "PARAM_VALUE"]
+    assert pv[0].param_value == 4.0 and not link.params_dirty
+    msgs = g.parse(link.handle(g.enc(mav.MAVLink_param_set_message(
+        1, 1, b"EFL_KV", 0.0, REAL32)), SRC))  # the controller refuses a zero gain
+    assert [m.param_value for m in msgs if m.get_type() == "PARAM_VALUE"] == [8.0]
+
+
+def test_param_list_is_paced_and_complete() -> None:
+    core, link, g = make()
+    assert link.handle(g.enc(mav.MAVLink_param_request_list_message(1, 1)), SRC) == []
+    got: list[Any] = []
+    for _ in range(10):
+        out = [(d, b) for d, b in link.poll() if d == SRC]
+        assert len(out) <= PARAM_BURST
+        got += g.parse(out)
+    names = [m.param_id for m in got if m.get_type() == "PARAM_VALUE"]
+    assert len(names) == core.params.count == len(set(names))
+    sysid = [m for m in got if m.param_id == "MAV_SYS_ID"][0]
+    assert value_from_wire(sysid.param_value, sysid.param_type) == 1  # bytewise INT32
+
+
+def test_mission_count_zero_and_upload_unsupported() -> None:
+    core, link, g = make()
+    msgs = g.parse(link.handle(g.enc(mav.MAVLink_mission_request_list_message(1, 1, 0)), SRC))
+    assert [(m.get_type(), m.count) for m in msgs] == [("MISSION_COUNT", 0)]
+    msgs = g.parse(link.handle(g.enc(mav.MAVLink_mission_count_message(1, 1, 3, 0)), SRC))
+    assert msgs[0].get_type() == "MISSION_ACK" and msgs[0].type == mav.MAV_MISSION_UNSUPPORTED
+
+
+def _count(frames: list[bytes], g: Gcs, name: str) -> int:
+    return sum(1 for b in frames for m in g.rx.parse(b) if m.get_type() == name)
+
+
+def test_message_interval_changes_the_stream_rate() -> None:
+    core, link, g = make()
+    assert _count(feed(core, link, 250), g, "ATTITUDE") == 50  # 1 s at the default 50 Hz
+    a = acks(g.parse(link.handle(cmd_long(g, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                          mav.MAVLINK_MSG_ID_ATTITUDE, 100_000), SRC)))
+    assert a[0].result == mav.MAV_RESULT_ACCEPTED
+    # due at once (the change is at t = 0.996 s), then every 100 ms: 1.0, 1.096 ... 1.996
+    assert _count(feed(core, link, 250, 1_000_000), g, "ATTITUDE") == 11
+    link.handle(cmd_long(g, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                         mav.MAVLINK_MSG_ID_ATTITUDE, -1), SRC)
+    assert _count(feed(core, link, 250, 2_000_000), g, "ATTITUDE") == 0
+    ctl = eulerfl.MAVLINK_MSG_ID_EULERFL_CONTROL
+    assert link.intervals.interval_us(ctl) == 20_000  # 50 Hz default, settable
+    link.handle(cmd_long(g, mav.MAV_CMD_SET_MESSAGE_INTERVAL, ctl, 4000), SRC)
+    assert _count(feed(core, link, 250, 3_000_000), g, "EULERFL_CONTROL") == 250
+
+
+def test_request_message_autopilot_version() -> None:
+    core, link, g = make()
+    msgs = g.parse(link.handle(cmd_long(g, mav.MAV_CMD_REQUEST_MESSAGE,
+                                        mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION), SRC))
+    assert [m.get_type() for m in msgs] == ["COMMAND_ACK", "AUTOPILOT_VERSION"]
+    assert msgs[1].capabilities & mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+
+
+def test_statustext_and_wind_estimate_streamed() -> None:
+    core, link, g = make()
+    frames = feed(core, link, 5)
+    link.handle(cmd_long(g, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1), SRC)
+    frames += [b for _, b in link.poll()]
+    texts = [m.text for b in frames for m in g.rx.parse(b) if m.get_type() == "STATUSTEXT"]
+    assert "Armed" in texts
+    w = [m for b in frames for m in g.rx.parse(b) if m.get_type() == "WIND_MOMENT_ESTIMATE"]
+    assert w and all(math.isnan(x) for x in w[0].truth)
