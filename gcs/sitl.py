@@ -18,7 +18,9 @@ Trajectory time is ``t - t0`` over ``[0, duration]`` in every output.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import resource
 import sys
 import time
 from collections.abc import Callable
@@ -73,6 +75,7 @@ class FlightOutcome:
     landed: bool = False
     setpoints_sent: int = 0
     messages: int = 0
+    gcs_cpu_s: float = 0.0  # CPU time of the ground station from heartbeat to landed
     warnings: list[str] = field(default_factory=list)
 
 
@@ -213,6 +216,7 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
                 live.append(sample)
 
     client.listeners.append(on_message)
+    cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     try:
         # 1. heartbeat, running clock
         try:
@@ -232,7 +236,7 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
         margin = max(opts.min_margin_s, opts.margin_wall_s * speed)
         grid_ms = 100  # a multiple of every control period we fly (2, 4, 5, 10 ms)
         t0_ms = int(math.ceil((st.vehicle_time_s + margin) * 1000.0 / grid_ms)) * grid_ms
-        t0 = t0_ms / 1000.0
+        t0 = t0_ms * 1e-3  # the same float the collector computes from a stamp
         t0_box[0] = t0
         n_sp = int(round(spec.duration_s * SETPOINT_RATE_HZ))
         k = 0
@@ -296,10 +300,16 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
                                 crashed=bool(crash), crash_reason=crash[0] if crash else "",
                                 offboard_lost=not st.offboard and not crash,
                                 setpoints_sent=k, warnings=warnings)
-        # 5. land
+        # 5. land (without a ground plane there is nothing to land on: command it, do not wait)
         if not crash:
-            outcome.landed = _land(client, opts, warnings)
+            if spec.ground:
+                outcome.landed = _land(client, opts, warnings)
+            else:
+                with contextlib.suppress(GcsError):
+                    client.land()
         outcome.messages = client.rx_messages
+        cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+        outcome.gcs_cpu_s = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
         return outcome
     finally:
         client.listeners.remove(on_message)
@@ -407,6 +417,7 @@ def _finish(outcome: FlightOutcome, spec: FlightSpec, args: Any, paths: _Paths, 
         "crashed": outcome.crashed, "crash_reason": outcome.crash_reason,
         "offboard_lost": outcome.offboard_lost, "landed": outcome.landed,
         "setpoints_sent": outcome.setpoints_sent, "messages_received": outcome.messages,
+        "gcs_cpu_s": outcome.gcs_cpu_s,
         "rows": log.n, "warnings": outcome.warnings,
         "tlog": str(paths.tlog),
     })
@@ -484,6 +495,10 @@ def cmd_demo(args: Any) -> int:
     paths.out.mkdir(parents=True, exist_ok=True)
     mode = "realtime" if args.realtime else "lockstep"
     instance = args.instance if args.instance is not None else find_free_instance()
+    if not spec.ground:
+        print("warning: --no-ground: the vehicle falls while disarmed, before offboard starts; "
+              "it cannot fly like the in-process run (which controls from t = 0)",
+              file=sys.stderr)
     with TlogWriter(paths.tlog) as tlog, ProcessGroup(paths.out) as group:
         client = None
         for attempt in range(3):  # find_free_instance is racy: try the next one on a bind error

@@ -5,7 +5,8 @@ Streams and what they fill (frames NED/FRD, SI, as ``gcs.flightlog.CHANNELS``):
 | stream (link)                        | channels                                              |
 |--------------------------------------|-------------------------------------------------------|
 | EULERFL_CONTROL (autopilot)          | the time base; ref_p_ned, ypr_desired, s, u, p_obs_ned |
-| HIL_STATE_QUATERNION (truth)         | p_true_ned, v_true_ned, ypr_true (linear in sim time)  |
+| ODOMETRY (truth), else               | p_true_ned, v_true_ned, ypr_true (linear in sim time)  |
+| HIL_STATE_QUATERNION (truth)         | (the same, quantized by the wire to ~1 cm, 1 mm)       |
 | ATTITUDE (autopilot)                 | ypr_est (linear)                                       |
 | WIND_MOMENT_ESTIMATE (autopilot)     | wind_est_frd (linear): the adaptive estimate           |
 | WIND_MOMENT_ESTIMATE (truth, 1 Hz)   | wind_true_frd (previous sample held: piecewise const) |
@@ -44,6 +45,7 @@ class TelemetryCollector:
 
     control: list[tuple[float, ...]] = field(default_factory=list)  # t, ref3, ypr_d3, s3, u4, obs3
     truth: list[tuple[float, ...]] = field(default_factory=list)  # t, p3, v3, ypr3
+    odometry: list[tuple[float, ...]] = field(default_factory=list)  # t, p3, v3, ypr3 (floats)
     attitude: list[tuple[float, ...]] = field(default_factory=list)  # t, ypr3
     wind_est: list[tuple[float, ...]] = field(default_factory=list)  # t, est3
     wind_true: list[tuple[float, ...]] = field(default_factory=list)  # t, truth3
@@ -57,6 +59,10 @@ class TelemetryCollector:
                 hs = decode_hil_state_quaternion(msg)
                 ypr = ypr_from_quat_wxyz(hs.q_wxyz)
                 self.truth.append((hs.time_usec * 1e-6, *hs.p_ned_m, *hs.v_ned_m_s, *ypr))
+            elif mid == mav.MAVLINK_MSG_ID_ODOMETRY:
+                ypr = ypr_from_quat_wxyz(np.asarray(msg.q, dtype=np.float64))
+                self.odometry.append((msg.time_usec * 1e-6, msg.x, msg.y, msg.z, msg.vx, msg.vy,
+                                      msg.vz, *ypr))
             elif mid == mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE:
                 self.wind_true.append((msg.time_usec * 1e-6, *msg.truth))
             elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
@@ -106,7 +112,9 @@ class TelemetryCollector:
         d["s"][:] = ctl[:, 7:10]
         d["u"][:] = ctl[:, 10:14]
         d["p_obs_ned"][:] = ctl[:, 14:17]
-        truth = _sorted_unique(_table(self.truth, 10))
+        # ODOMETRY carries the truth as floats; HIL_STATE_QUATERNION's degE7/mm/cm/s quantize
+        # position to ~1 cm, which swamps the paper's sub-millimetre tracking errors.
+        truth = _sorted_unique(_table(self.odometry or self.truth, 10))
         d["p_true_ned"][:] = interp_linear(t, truth[:, 0], truth[:, 1:4])
         d["v_true_ned"][:] = interp_linear(t, truth[:, 0], truth[:, 4:7])
         d["ypr_true"][:] = interp_angles(t, truth[:, 0], truth[:, 7:10])

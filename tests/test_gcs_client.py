@@ -407,3 +407,30 @@ def test_collector_resamples_truth_onto_control_stamps() -> None:
     assert np.allclose(log["v_true_ned"][:, 2], -1.0)
     assert np.all(np.isnan(log["ypr_est"]))  # no ATTITUDE stream: NaN, not zeros
     assert log["u"][0].tolist() == [1.0, 2.0, 3.0, 4.0]
+
+
+def test_collector_prefers_odometry_floats_over_quantized_hil_state() -> None:
+    sim = MavCodec(1, 25)
+    col = TelemetryCollector()
+    ap = MavCodec(1, 1)
+    for k in range(3):
+        t_us = k * 10_000
+        x = 1e-4 * k  # 0.1 mm steps: invisible in degE7 latitude (1.1 cm)
+        col.add(sim.parse(sim.hil_state_quaternion(t_us, [1, 0, 0, 0], [0, 0, 0], [x, 0, -1],
+                                                   [0, 0, 0], [0, 0, 0]))[0], LINK_TRUTH)
+        col.add(sim.parse(sim.encode(sim.mav.odometry_encode(
+            t_us, mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_NED, x, 0.0, -1.0,
+            [1, 0, 0, 0], 0.01, 0, 0, 0, 0, 0, [math.nan] * 21, [math.nan] * 21)))[0],
+            LINK_TRUTH)
+        col.add(ap.parse(ap.encode(ap.mav.eulerfl_control_encode(
+            t_us, [0, 0, -1], 0.0, [0, 0, 0], [0, 0, 0], [1, 2, 3, 4], [0, 0, -1])))[0],
+            LINK_API)
+    log = col.to_flightlog(0.0, 0.02)
+    assert log["p_true_ned"][:, 0] == pytest.approx([0.0, 1e-4, 2e-4], abs=1e-9)
+    assert log["v_true_ned"][:, 0] == pytest.approx([0.01] * 3)
+    col.odometry.clear()
+    assert np.all(_table_x(col) == 0.0)  # the quantized stream alone cannot see the motion
+
+
+def _table_x(col: TelemetryCollector) -> np.ndarray:
+    return col.to_flightlog(0.0, 0.02)["p_true_ned"][:, 0]
