@@ -53,7 +53,7 @@ def run(estimator: str, rate: float, n: int) -> dict[str, float]:
     core.params.set("COM_OF_LOSS_T", 60.0)
     link = GcsLink(core)
     codec = MavCodec(1, 1)
-    warm = n // 5
+    warm = min(n // 2, int(3.5 * rate))  # the onboard estimator settles in 3 s of sim time
     t_parse = t_core = t_enc = t_poll = 0.0
     clock = time.perf_counter
     for k, d in enumerate(data):
@@ -91,7 +91,7 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=250.0, help="frame = control rate, Hz")
     ap.add_argument("--frames", type=int, default=5000)
     a = ap.parse_args()
-    n = max(a.frames, int(4.0 * a.rate) * 5 // 4)  # onboard needs 3 s to settle before arming
+    n = a.frames + int(3.5 * a.rate)  # onboard needs 3 s to settle before arming
     for est in ("truth", "onboard"):
         run(est, a.rate, 400)  # JIT / caches
         r = run(est, a.rate, n)
