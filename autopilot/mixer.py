@@ -57,10 +57,24 @@ def _mix_kernel(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array
                 ) -> tuple[F64Array, F64Array, F64Array, int]:
     """Returns (cmd, thrust, u_achieved, flags); flags bit i = channel i limited, -1 = not
     finite. ``lim = [T_min, T_max, k_f, max_speed]``."""
+    cmd = np.empty(4)
+    thrust = np.empty(4)
+    ua = np.empty(4)
+    flags = _mix_into(u, B, Binv, lim, cmd, thrust, ua)
+    if flags < 0:
+        return u, u, u, flags
+    return cmd, thrust, ua, flags
+
+
+@njit(cache=True)
+def _mix_into(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array,
+              cmd_out: F64Array, thrust_out: F64Array, ua_out: F64Array) -> int:
+    """``_mix_kernel`` writing into the (4,) outputs; returns the flags (outputs untouched
+    when -1)."""
     lo, hi, k_f, max_speed = lim[0], lim[1], lim[2], lim[3]
     for i in range(4):
         if not math.isfinite(u[i]):
-            return u, u, u, -1
+            return -1
     T = Binv @ u
     flags = 0
     tol = 1e-12 * hi
@@ -90,7 +104,28 @@ def _mix_kernel(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array
                 flags |= 8
     T = np.minimum(np.maximum(T, lo), hi)
     cmd = np.sqrt(T / k_f) / max_speed
-    return cmd, T, B @ T, flags
+    ua = B @ T
+    for i in range(4):
+        cmd_out[i] = cmd[i]
+        thrust_out[i] = T[i]
+        ua_out[i] = ua[i]
+    return flags
+
+
+# Layout of ``Mixer.workspace``: B, B^-1 (row-major), lim, then the outputs cmd, thrust, u_achieved.
+_WS_B, _WS_BINV, _WS_LIM, _WS_CMD, _WS_T, _WS_UA = 0, 16, 32, 36, 40, 44
+WS_U1_ACHIEVED = _WS_UA
+"""Index of the achieved u1 (N) in ``Mixer.workspace`` after ``mix_workspace``."""
+_WS_N = 48
+
+
+@njit(cache=True)
+def mix_workspace(u: F64Array, ws: F64Array) -> int:
+    """``_mix_into`` with every matrix and output in one workspace array (``Mixer.workspace``);
+    returns the flags (see ``Mixer.result_for``)."""
+    return _mix_into(u, ws[_WS_B:_WS_B + 16].reshape((4, 4)),
+                     ws[_WS_BINV:_WS_BINV + 16].reshape((4, 4)), ws[_WS_LIM:_WS_LIM + 4],
+                     ws[_WS_CMD:_WS_CMD + 4], ws[_WS_T:_WS_T + 4], ws[_WS_UA:_WS_UA + 4])
 
 
 class Mixer:
@@ -105,6 +140,19 @@ class Mixer:
         self.thrust_max_n = r.max_thrust_n
         self._lim = np.array([self.thrust_min_n, self.thrust_max_n, r.thrust_coefficient,
                               r.max_speed])
+        ws = np.zeros(_WS_N)
+        ws[_WS_B:_WS_B + 16] = self.B.reshape(16)
+        ws[_WS_BINV:_WS_BINV + 16] = self.B_inv.reshape(16)
+        ws[_WS_LIM:_WS_LIM + 4] = self._lim
+        self._ws = ws
+        self.workspace: F64Array = ws
+        """The kernel's workspace (layout above): for callers that run ``mix_workspace`` inside
+        their own kernel. Only the kernel writes it."""
+        # The results ``mix_inplace`` hands out, one per flags value, all sharing ws's outputs.
+        outs = (ws[_WS_CMD:_WS_CMD + 4], ws[_WS_T:_WS_T + 4], ws[_WS_UA:_WS_UA + 4])
+        self._reused = tuple(
+            MixResult(*outs, flags != 0, tuple(CHANNELS[i] for i in range(4) if flags & (1 << i)))
+            for flags in range(16))
 
     def mix(self, u: F64Array) -> MixResult:
         """Rotor commands for ``u = [u1 (N), u2 (N), u3 (N), u4 (N m)]``; ValueError on NaN/inf."""
@@ -118,3 +166,24 @@ class Mixer:
             raise ValueError(f"u must be finite, got {u!r}")
         limited = tuple(CHANNELS[i] for i in range(4) if flags & (1 << i))
         return MixResult(cmd, T, ua, True, limited)
+
+    def mix_inplace(self, u: F64Array) -> MixResult:
+        """``mix(u)`` without allocating, for a per-tick loop: the same numbers, in a
+        ``MixResult`` whose arrays this mixer owns and overwrites on the next ``mix_inplace``
+        (copy what must outlive the tick)."""
+        if type(u) is not np.ndarray or u.dtype != np.float64 or u.shape != (4,):
+            return self._mix_inplace_checked(u)
+        return self.result_for(mix_workspace(u, self._ws), u)
+
+    def result_for(self, flags: int, u: object = None) -> MixResult:
+        """The reused ``MixResult`` of ``mix_inplace`` for the flags ``mix_workspace`` returned
+        (ValueError for -1, a non-finite ``u``)."""
+        if flags < 0:
+            raise ValueError(f"u must be finite, got {u!r}")
+        return self._reused[flags]
+
+    def _mix_inplace_checked(self, u: object) -> MixResult:
+        a = np.asarray(u, dtype=np.float64)
+        if a.shape != (4,):
+            raise ValueError(f"u must have shape (4,), got {a.shape}")
+        return self.mix_inplace(np.ascontiguousarray(a))

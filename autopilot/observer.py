@@ -21,7 +21,7 @@ from protocols.vehicle import VehicleParams
 
 
 @njit(cache=True)
-def _observer_step(x: F64Array, dt: float, ypr: F64Array, u1_over_m: float) -> None:
+def observer_step(x: F64Array, dt: float, ypr: F64Array, u1_over_m: float) -> None:
     """x = [px, py, vx, vy] (NED, m and m/s), advanced in place by dt (s)."""
     R = R_ned_frd_from_ypr(ypr)
     ax = -R[0, 2] * u1_over_m
@@ -38,7 +38,13 @@ class XYObserver:
     def __init__(self, model: VehicleParams) -> None:
         self.model = model
         self._inv_m = 1.0 / model.mass
+        self.inv_mass: float = self._inv_m
+        """1 / model mass (1/kg): ``observer_step`` takes ``u1 * inv_mass``."""
         self._x = np.zeros(4)
+        self.state_view: F64Array = self._x.view()
+        """A view of the state ``[px, py, vx, vy]`` (m, m/s, NED), updated in place by every
+        ``update``: read it, never write it (it is not flagged read-only because numba's
+        dispatcher takes a slow path for read-only arrays)."""
 
     def reset(self, p_ned_xy: tuple[float, float] | F64Array = (0.0, 0.0),
               v_ned_xy: tuple[float, float] | F64Array = (0.0, 0.0)) -> None:
@@ -48,8 +54,9 @@ class XYObserver:
 
     def update(self, dt: float, ypr: F64Array, u1_n: float) -> None:
         """Integrate one tick of ``dt`` s with measured ``ypr`` (rad) and commanded u1 (N)."""
-        _observer_step(self._x, float(dt), np.asarray(ypr, dtype=np.float64),
-                       float(u1_n) * self._inv_m)
+        if type(ypr) is not np.ndarray:
+            ypr = np.asarray(ypr, dtype=np.float64)
+        observer_step(self._x, float(dt), ypr, float(u1_n) * self._inv_m)
 
     @property
     def p_ned_xy(self) -> F64Array:

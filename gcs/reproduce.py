@@ -2,6 +2,11 @@
 process, no sockets, for fast exact reproduction of the paper and for tests.
 
 The loop is the only place that reads a clock (to report the real-time factor).
+
+Per tick it allocates nothing: the setpoint is filled in place, the plant's outputs are read
+through its read-only views, ``FlightCore.step_inplace`` reuses its arrays, and a log row is one
+``np.concatenate`` of live views into a preallocated table whose column blocks are the log's
+channels (``benchmarks/bench_inprocess.py`` measures the cost per tick).
 """
 
 from __future__ import annotations
@@ -14,9 +19,10 @@ from typing import Any
 import numpy as np
 
 from autopilot.control import make_controller
+from autopilot.control.base import Setpoint
 from autopilot.core import FlightCore
 from gcs.figures import write_figures
-from gcs.flightlog import FlightLog, summarize, write_summary
+from gcs.flightlog import CHANNELS, FlightLog, summarize, write_summary
 from gcs.scenarios import FlightSpec
 from gcs.trajectories import get_trajectory
 from simulator.plant import Plant, PlantConfig
@@ -46,48 +52,54 @@ def run_inprocess(spec: FlightSpec) -> FlightResult:
     dt = 1.0 / spec.control_rate_hz
     n_steps = int(round(spec.duration_s * spec.control_rate_hz))
     decim = max(1, int(round(spec.control_rate_hz / spec.log_rate_hz)))
-    log = FlightLog.allocate(n_steps // decim + 2)
-    d = log.data
     ctrl = core.controller
+    views = getattr(ctrl, "telemetry_views", None)
+    tel_views = views() if views is not None else None
+    sp = Setpoint()
+    t_now = np.zeros(1)
+    p_true, v_true = plant.p_ned_view, plant.v_ned_view
+    ypr, ypr_rate, omega = plant.ypr_view, plant.ypr_rate_view, plant.omega_frd_view
+    step_core, step_plant = core.step_inplace, plant.step
 
     wall0 = time.perf_counter()
+    # The log: one table, each channel a block of its columns (in CHANNELS order).
+    table = np.full((n_steps // decim + 2, sum(w for w, _ in CHANNELS.values())), np.nan)
     row = 0
     for k in range(n_steps + 1):
         t = k * dt
-        ypr = plant.ypr
-        p_true = plant.p_ned
-        v_true = plant.v_ned
-        mix = core.step(t, dt, ypr, plant.ypr_rate, plant.omega_frd, p_true[2], v_true[2],
-                        trajectory(t))
+        trajectory(t, out=sp)
+        mix = step_core(t, dt, ypr, ypr_rate, omega, p_true[2], v_true[2], sp)
         if k % decim == 0 or k == n_steps:
-            tel = ctrl.telemetry()
-            d["t"][row, 0] = t
-            d["p_true_ned"][row] = p_true
-            d["v_true_ned"][row] = v_true
-            d["ypr_true"][row] = ypr
-            d["ref_p_ned"][row] = tel["ref_p_ned"]
-            d["ypr_desired"][row] = tel["ypr_desired"]
-            d["p_obs_ned"][row] = core.meas.p_ned  # the belief at t, before this tick's update
-            d["ypr_est"][row] = ypr
-            d["u"][row] = tel["u"]
-            d["u_achieved"][row] = mix.u_achieved
-            d["rotor_cmd"][row] = mix.rotor_cmd
-            d["wind_est_frd"][row] = tel["wind_moment_estimate_frd"]
-            d["wind_true_frd"][row] = wind_true
-            d["s"][row] = tel["s"]
+            tel = tel_views if tel_views is not None else ctrl.telemetry()
+            t_now[0] = t
+            np.concatenate((t_now, p_true, v_true, ypr, tel["ref_p_ned"], tel["ypr_desired"],
+                            core.meas.p_ned,  # the belief at t, before this tick's update
+                            ypr, tel["u"], mix.u_achieved, mix.rotor_cmd,
+                            tel["wind_moment_estimate_frd"], wind_true, tel["s"]),
+                           out=table[row])
             row += 1
         if k == n_steps:
             break
-        plant.step(mix.rotor_cmd, dt)
+        step_plant(mix.rotor_cmd, dt)
         if plant.crashed:
             break
+    log = FlightLog(_split_channels(table), row)
     wall = time.perf_counter() - wall0
-    log.n = row
     summary = summarize(log, scenario=spec.scenario, mode="in-process",
                         control_rate_hz=spec.control_rate_hz, wall_time_s=wall,
                         extra={"spec": _spec_dict(spec), "crashed": plant.crashed,
                                "crash_reason": plant.crash_reason})
     return FlightResult(log, summary)
+
+
+def _split_channels(table: np.ndarray) -> dict[str, np.ndarray]:
+    """The log's channels from the columns of ``table`` (contiguous copies)."""
+    data: dict[str, np.ndarray] = {}
+    col = 0
+    for name, (width, _) in CHANNELS.items():
+        data[name] = np.ascontiguousarray(table[:, col:col + width])
+        col += width
+    return data
 
 
 def _spec_dict(spec: FlightSpec) -> dict[str, Any]:

@@ -3,6 +3,9 @@
 Every trajectory is a function of time returning a ``Setpoint`` (position NED m, yaw rad, and
 their time derivatives as feedforward). The autopilot's reference filter ``H_f`` shapes them;
 none of these need to be smooth (``step`` is not).
+
+Each also takes ``out=``, a ``Setpoint`` to overwrite in place and return (a loop that asks for
+a setpoint every tick then allocates nothing; the numbers are the same).
 """
 
 from __future__ import annotations
@@ -12,13 +15,22 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
+from numba import njit
 
 from autopilot.control.base import Setpoint
 from protocols.types import F64Array
 
 TrajectoryFn = Callable[[float], Setpoint]
+
+
+class Trajectory(Protocol):
+    """A ``TrajectoryFn`` that can also fill a given ``Setpoint`` (see the module docstring)."""
+
+    def __call__(self, t: float, *, out: Setpoint | None = None) -> Setpoint: ...
+
 
 NAMED = ("paper-helix", "circle", "figure8", "hover", "step")
 
@@ -27,50 +39,81 @@ class TrajectoryError(ValueError):
     """A trajectory name or file is unknown or malformed."""
 
 
+@njit(cache=True)
+def _fill(p: F64Array, v: F64Array, px: float, py: float, pz: float, vx: float, vy: float,
+          vz: float) -> None:
+    p[0], p[1], p[2] = px, py, pz
+    v[0], v[1], v[2] = vx, vy, vz
+
+
 def _sp(p: tuple[float, float, float], yaw: float, v: tuple[float, float, float],
-        yaw_rate: float = 0.0) -> Setpoint:
-    return Setpoint(p_ned=np.array(p), yaw=yaw, v_ned=np.array(v), yaw_rate=yaw_rate)
+        yaw_rate: float = 0.0, out: Setpoint | None = None) -> Setpoint:
+    if out is None:
+        return Setpoint(p_ned=np.array(p), yaw=yaw, v_ned=np.array(v), yaw_rate=yaw_rate)
+    _fill(out.p_ned, out.v_ned, p[0], p[1], p[2], v[0], v[1], v[2])
+    return _scalars(out, yaw, yaw_rate)
 
 
-def paper_helix(t: float) -> Setpoint:
-    """Section IV: x = cos(t/2)/2, y = sin(t/2)/2, z = -1 - t/10 (a climb in NED), psi = pi/3."""
-    return _sp(
-        (0.5 * math.cos(0.5 * t), 0.5 * math.sin(0.5 * t), -1.0 - 0.1 * t),
-        math.pi / 3.0,
-        (-0.25 * math.sin(0.5 * t), 0.25 * math.cos(0.5 * t), -0.1),
-    )
+def _scalars(out: Setpoint, yaw: float, yaw_rate: float) -> Setpoint:
+    """Set the scalar fields of a filled ``out`` as a fresh position setpoint has them."""
+    out.yaw = yaw
+    out.yaw_rate = yaw_rate
+    out.attitude_ypr = None
+    out.thrust_n = 0.0
+    return out
 
 
-def circle(t: float, radius_m: float = 1.0, period_s: float = 20.0, alt_m: float = 1.5) -> Setpoint:
+@njit(cache=True)
+def _helix(t: float, p: F64Array, v: F64Array) -> None:
+    c, s = math.cos(0.5 * t), math.sin(0.5 * t)
+    p[0], p[1], p[2] = 0.5 * c, 0.5 * s, -1.0 - 0.1 * t
+    v[0], v[1], v[2] = -0.25 * s, 0.25 * c, -0.1
+
+
+def paper_helix(t: float, *, out: Setpoint | None = None) -> Setpoint:
+    """Section IV: x = cos(t/2)/2, y = sin(t/2)/2, z = -1 - t/10 (a climb in NED), psi = pi/3.
+
+    (The formula is the kernel ``_helix``: the paper's flight asks for it every tick.)"""
+    sp = Setpoint() if out is None else out
+    _helix(float(t), sp.p_ned, sp.v_ned)
+    return _scalars(sp, math.pi / 3.0, 0.0)
+
+
+def circle(t: float, radius_m: float = 1.0, period_s: float = 20.0, alt_m: float = 1.5, *,
+           out: Setpoint | None = None) -> Setpoint:
     """A level circle of ``radius_m`` about the origin at ``alt_m`` above it, yaw 0."""
     w = 2.0 * math.pi / period_s
     return _sp(
         (radius_m * math.cos(w * t), radius_m * math.sin(w * t), -alt_m),
         0.0,
         (-radius_m * w * math.sin(w * t), radius_m * w * math.cos(w * t), 0.0),
+        out=out,
     )
 
 
-def figure8(t: float, size_m: float = 1.0, period_s: float = 20.0, alt_m: float = 1.5) -> Setpoint:
+def figure8(t: float, size_m: float = 1.0, period_s: float = 20.0, alt_m: float = 1.5, *,
+            out: Setpoint | None = None) -> Setpoint:
     """A level figure eight (lemniscate of Gerono) of half-width ``size_m``, yaw 0."""
     w = 2.0 * math.pi / period_s
     return _sp(
         (size_m * math.sin(w * t), 0.5 * size_m * math.sin(2.0 * w * t), -alt_m),
         0.0,
         (size_m * w * math.cos(w * t), size_m * w * math.cos(2.0 * w * t), 0.0),
+        out=out,
     )
 
 
-def hover(t: float, alt_m: float = 1.5) -> Setpoint:
+def hover(t: float, alt_m: float = 1.5, *, out: Setpoint | None = None) -> Setpoint:
     """Hold ``alt_m`` above the origin, yaw 0."""
-    return _sp((0.0, 0.0, -alt_m), 0.0, (0.0, 0.0, 0.0))
+    return _sp((0.0, 0.0, -alt_m), 0.0, (0.0, 0.0, 0.0), out=out)
 
 
-def step(t: float, alt_m: float = 1.5, step_m: float = 1.0, t_step_s: float = 10.0) -> Setpoint:
+def step(t: float, alt_m: float = 1.5, step_m: float = 1.0, t_step_s: float = 10.0, *,
+         out: Setpoint | None = None) -> Setpoint:
     """Hover at ``alt_m``, then at ``t_step_s`` a 1 m step north and a 90 degree yaw step."""
     after = t >= t_step_s
     return _sp((step_m if after else 0.0, 0.0, -alt_m), math.pi / 2 if after else 0.0,
-               (0.0, 0.0, 0.0))
+               (0.0, 0.0, 0.0), out=out)
 
 
 @dataclass(frozen=True)
@@ -111,26 +154,26 @@ class CsvTrajectory:
             raise TrajectoryError(f"{path}: column t must be strictly increasing")
         return cls(table)
 
-    def __call__(self, t: float) -> Setpoint:
+    def __call__(self, t: float, *, out: Setpoint | None = None) -> Setpoint:
         tab = self.table
         if t <= tab[0, 0] or len(tab) == 1:
             r = tab[0]
-            return _sp((r[1], r[2], r[3]), r[4], (0.0, 0.0, 0.0))
+            return _sp((r[1], r[2], r[3]), r[4], (0.0, 0.0, 0.0), out=out)
         if t >= tab[-1, 0]:
             r = tab[-1]
-            return _sp((r[1], r[2], r[3]), r[4], (0.0, 0.0, 0.0))
+            return _sp((r[1], r[2], r[3]), r[4], (0.0, 0.0, 0.0), out=out)
         i = int(np.searchsorted(tab[:, 0], t, side="right")) - 1
         a, b = tab[i], tab[i + 1]
         w = (t - a[0]) / (b[0] - a[0])
         slope = (b[1:] - a[1:]) / (b[0] - a[0])
         val = a[1:] + w * (b[1:] - a[1:])
         return _sp((val[0], val[1], val[2]), float(val[3]),
-                   (slope[0], slope[1], slope[2]), float(slope[3]))
+                   (slope[0], slope[1], slope[2]), float(slope[3]), out=out)
 
 
-def get_trajectory(name: str) -> TrajectoryFn:
+def get_trajectory(name: str) -> Trajectory:
     """A named trajectory (see ``NAMED``) or a CSV file path."""
-    table: dict[str, TrajectoryFn] = {
+    table: dict[str, Trajectory] = {
         "paper-helix": paper_helix,
         "circle": circle,
         "figure8": figure8,

@@ -8,7 +8,9 @@ named ``ypr`` hold ``[psi, theta, phi]`` in radians, in that order.
 - ``W``: ``omega_frd = W(ypr) @ ypr_dot`` (the inverse of the paper's ``N`` in (1)).
 - ``N``: ``ypr_dot = N(ypr) @ omega_frd``, eq. (1). Singular at ``theta = +-pi/2``.
 
-All functions are numba-compiled and take float64 arrays; they allocate their result.
+All functions are numba-compiled and take float64 arrays; they allocate their result, except
+the ``*_into`` variants, which write the same numbers into a given ``out`` array (for kernels
+that must not allocate per call; the allocating forms call them, so each formula is written once).
 """
 
 from __future__ import annotations
@@ -101,23 +103,28 @@ def quat_wxyz_from_ypr(ypr: F64Array) -> F64Array:
 
 
 @njit(cache=True)
-def ypr_from_quat_wxyz(q: F64Array) -> F64Array:
-    """``[psi, theta, phi]`` from a unit quaternion (w, x, y, z); ``psi, phi`` in (-pi, pi]."""
+def ypr_from_quat_wxyz_into(q: F64Array, out: F64Array) -> None:
+    """``out[:] = ypr_from_quat_wxyz(q)`` without allocating."""
     w, x, y, z = q[0], q[1], q[2], q[3]
-    out = np.empty(3)
     out[2] = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     s = 2.0 * (w * y - z * x)
     s = min(1.0, max(-1.0, s))
     out[1] = math.asin(s)
     out[0] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+@njit(cache=True)
+def ypr_from_quat_wxyz(q: F64Array) -> F64Array:
+    """``[psi, theta, phi]`` from a unit quaternion (w, x, y, z); ``psi, phi`` in (-pi, pi]."""
+    out = np.empty(3)
+    ypr_from_quat_wxyz_into(q, out)
     return out
 
 
 @njit(cache=True)
-def R_ned_frd_from_quat_wxyz(q: F64Array) -> F64Array:
-    """Rotation matrix body FRD -> world NED from a unit quaternion (w, x, y, z)."""
+def R_ned_frd_from_quat_wxyz_into(q: F64Array, R: F64Array) -> None:
+    """``R[:, :] = R_ned_frd_from_quat_wxyz(q)`` into a given (3, 3) array, without allocating."""
     w, x, y, z = q[0], q[1], q[2], q[3]
-    R = np.empty((3, 3))
     R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
     R[0, 1] = 2.0 * (x * y - w * z)
     R[0, 2] = 2.0 * (x * z + w * y)
@@ -127,19 +134,33 @@ def R_ned_frd_from_quat_wxyz(q: F64Array) -> F64Array:
     R[2, 0] = 2.0 * (x * z - w * y)
     R[2, 1] = 2.0 * (y * z + w * x)
     R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
+@njit(cache=True)
+def R_ned_frd_from_quat_wxyz(q: F64Array) -> F64Array:
+    """Rotation matrix body FRD -> world NED from a unit quaternion (w, x, y, z)."""
+    R = np.empty((3, 3))
+    R_ned_frd_from_quat_wxyz_into(q, R)
     return R
+
+
+@njit(cache=True)
+def quat_wxyz_derivative_into(q: F64Array, omega_frd: F64Array, out: F64Array) -> None:
+    """``out[:] = quat_wxyz_derivative(q, omega_frd)`` without allocating (``out`` may be a
+    slice of a larger array, e.g. a state derivative)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    p, qq, r = omega_frd[0], omega_frd[1], omega_frd[2]
+    out[0] = 0.5 * (-x * p - y * qq - z * r)
+    out[1] = 0.5 * (w * p + y * r - z * qq)
+    out[2] = 0.5 * (w * qq + z * p - x * r)
+    out[3] = 0.5 * (w * r + x * qq - y * p)
 
 
 @njit(cache=True)
 def quat_wxyz_derivative(q: F64Array, omega_frd: F64Array) -> F64Array:
     """``q_dot = 0.5 * q (x) (0, omega_frd)`` for q body FRD -> world NED."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    p, qq, r = omega_frd[0], omega_frd[1], omega_frd[2]
     d = np.empty(4)
-    d[0] = 0.5 * (-x * p - y * qq - z * r)
-    d[1] = 0.5 * (w * p + y * r - z * qq)
-    d[2] = 0.5 * (w * qq + z * p - x * r)
-    d[3] = 0.5 * (w * r + x * qq - y * p)
+    quat_wxyz_derivative_into(q, omega_frd, d)
     return d
 
 

@@ -49,10 +49,10 @@ from numba import njit
 
 from protocols.kinematics import (
     N_from_ypr,
-    R_ned_frd_from_quat_wxyz,
-    quat_wxyz_derivative,
+    R_ned_frd_from_quat_wxyz_into,
+    quat_wxyz_derivative_into,
     quat_wxyz_from_ypr,
-    ypr_from_quat_wxyz,
+    ypr_from_quat_wxyz_into,
 )
 from protocols.layout import allocation_matrix
 from protocols.types import F64Array
@@ -103,10 +103,16 @@ _S_XS = _S_K4 + STATE_SIZE
 _S_BODY = _S_XS + STATE_SIZE
 _S_WRENCH = _S_BODY + 13
 _S_WCMD = _S_WRENCH + 4
-BUF_SIZE = _S_WCMD + 4
+_S_R = _S_WCMD + 4  # (3, 3) rotation matrix, row-major
+# More outputs of the last step (after the scratch space, so the offsets above stay put):
+OUT_YPR = _S_R + 9  # +0..+2: [psi, theta, phi], rad (``ypr_from_quat_wxyz`` of the state)
+OUT_YPR_RATE = OUT_YPR + 3  # +0..+2: d/dt ypr = N(ypr) @ omega_frd, rad/s (paper (1))
+BUF_SIZE = OUT_YPR_RATE + 3
 CRASH_NONE = 0
 CRASH_SPEED = 1
 CRASH_TILT = 2
+
+_F64 = np.dtype(np.float64)
 
 # Kernel return codes.
 OK = 0
@@ -229,13 +235,14 @@ def _vec(name: str, value: object, n: int) -> F64Array:
 
 @njit(cache=True)
 def _derivative(
-    x: F64Array, w_cmd: F64Array, prm: F64Array, dx: F64Array, wrench: F64Array
+    x: F64Array, w_cmd: F64Array, prm: F64Array, dx: F64Array, wrench: F64Array, R: F64Array
 ) -> None:
-    """Write ``dx = f(x)`` for the held rotor-speed command; ``wrench = [u1, tau_frd]``."""
+    """Write ``dx = f(x)`` for the held rotor-speed command; ``wrench = [u1, tau_frd]``;
+    ``R`` (3, 3) is scratch (left holding ``R_ned_frd_from_quat_wxyz(x[6:10])``)."""
     # Thrust direction: third column of R for the normalized quaternion (RK4 stages are slightly
     # off the unit sphere). Off the diagonal's constant 1, every entry of R is quadratic in q,
     # so R(q/|q|)[:, 2] = (R(q)[:, 2] - e3) / |q|^2 + e3 (no normalized copy needed).
-    R = R_ned_frd_from_quat_wxyz(x[6:10])
+    R_ned_frd_from_quat_wxyz_into(x[6:10], R)
     inv_n2 = 1.0 / (x[6] ** 2 + x[7] ** 2 + x[8] ** 2 + x[9] ** 2)
     r02 = R[0, 2] * inv_n2
     r12 = R[1, 2] * inv_n2
@@ -269,9 +276,7 @@ def _derivative(
     dx[5] = prm[_P_G] + (-r22 * u1 - half_rho * prm[_P_CF + 2] * wn * wz) / m
 
     # (1) in quaternion form.
-    qd = quat_wxyz_derivative(x[6:10], x[10:13])
-    for j in range(4):
-        dx[6 + j] = qd[j]
+    quat_wxyz_derivative_into(x[6:10], x[10:13], dx[6:10])
 
     # (3): J omega_dot = -omega x (J omega) + tau, written out for diagonal J.
     ix, iy, iz = prm[_P_INERTIA], prm[_P_INERTIA + 1], prm[_P_INERTIA + 2]
@@ -301,18 +306,19 @@ def _rk4_from_k1(
     k4: F64Array,
     xs: F64Array,
     wrench: F64Array,
+    R: F64Array,
 ) -> None:
     """One classical RK4 step of ``x`` (17,) in place, ``k1 = f(x)`` already evaluated; the
     quaternion is renormalized afterwards."""
     for j in range(STATE_SIZE):
         xs[j] = x[j] + 0.5 * h * k1[j]
-    _derivative(xs, w_cmd, prm, k2, wrench)
+    _derivative(xs, w_cmd, prm, k2, wrench, R)
     for j in range(STATE_SIZE):
         xs[j] = x[j] + 0.5 * h * k2[j]
-    _derivative(xs, w_cmd, prm, k3, wrench)
+    _derivative(xs, w_cmd, prm, k3, wrench, R)
     for j in range(STATE_SIZE):
         xs[j] = x[j] + h * k3[j]
-    _derivative(xs, w_cmd, prm, k4, wrench)
+    _derivative(xs, w_cmd, prm, k4, wrench, R)
     for j in range(STATE_SIZE):
         x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
     qn = math.sqrt(x[6] ** 2 + x[7] ** 2 + x[8] ** 2 + x[9] ** 2)
@@ -324,19 +330,27 @@ def _rk4_from_k1(
 def _outputs(buf: F64Array, w_cmd: F64Array, prm: F64Array, dx: F64Array, wrench: F64Array) -> None:
     """Fill the output slots of ``buf`` at its current state."""
     x = buf[:STATE_SIZE]
-    _derivative(x, w_cmd, prm, dx, wrench)
+    R = buf[_S_R : _S_R + 9].reshape((3, 3))
+    _derivative(x, w_cmd, prm, dx, wrench, R)
     buf[OUT_THRUST] = wrench[0]
     for j in range(3):
         buf[OUT_TORQUE + j] = wrench[1 + j]
     held = buf[MODE_ON_GROUND] != 0.0 or buf[MODE_CRASHED] != 0.0
     for j in range(3):
         buf[OUT_ACCEL_NED + j] = 0.0 if held else dx[3 + j]
-    R = R_ned_frd_from_quat_wxyz(x[6:10])
+    R_ned_frd_from_quat_wxyz_into(x[6:10], R)
     fx = buf[OUT_ACCEL_NED]
     fy = buf[OUT_ACCEL_NED + 1]
     fz = buf[OUT_ACCEL_NED + 2] - prm[_P_G]
     for j in range(3):
         buf[OUT_SPECIFIC_FORCE + j] = R[0, j] * fx + R[1, j] * fy + R[2, j] * fz
+    # Euler angles and their rates for the autopilot's ideal measurement (paper (1)); ``N @ w``
+    # as numpy's matmul computes it, so these equal ``N_from_ypr(ypr) @ omega_frd`` exactly.
+    ypr = buf[OUT_YPR : OUT_YPR + 3]
+    ypr_from_quat_wxyz_into(x[6:10], ypr)
+    ypr_dot = N_from_ypr(ypr) @ x[10:13]
+    for j in range(3):
+        buf[OUT_YPR_RATE + j] = ypr_dot[j]
 
 
 @njit(cache=True)
@@ -360,6 +374,7 @@ def _integrate(buf: F64Array, w_cmd: F64Array, n_sub: int, h: float, prm: F64Arr
     xs = buf[_S_XS : _S_XS + STATE_SIZE]
     body = buf[_S_BODY : _S_BODY + 13]
     wrench = buf[_S_WRENCH : _S_WRENCH + 4]
+    R = buf[_S_R : _S_R + 9].reshape((3, 3))
     ground = prm[_P_GROUND] != 0.0
     gz = prm[_P_GROUND_Z]
     if buf[MODE_CRASHED] == 0.0 and prm[_P_TAU_MOTOR] <= 0.0:
@@ -368,7 +383,7 @@ def _integrate(buf: F64Array, w_cmd: F64Array, n_sub: int, h: float, prm: F64Arr
     for _ in range(n_sub):
         if buf[MODE_CRASHED] != 0.0:
             break
-        _derivative(x, w_cmd, prm, k1, wrench)
+        _derivative(x, w_cmd, prm, k1, wrench, R)
         if buf[MODE_ON_GROUND] != 0.0:
             if k1[5] < 0.0:
                 buf[MODE_ON_GROUND] = 0.0  # net force points up: lift off in this substep
@@ -376,11 +391,11 @@ def _integrate(buf: F64Array, w_cmd: F64Array, n_sub: int, h: float, prm: F64Arr
                 # Resting: the ground holds the body; only the rotor speeds evolve.
                 for j in range(13):
                     body[j] = x[j]
-                _rk4_from_k1(x, w_cmd, h, prm, k1, k2, k3, k4, xs, wrench)
+                _rk4_from_k1(x, w_cmd, h, prm, k1, k2, k3, k4, xs, wrench, R)
                 for j in range(13):
                     x[j] = body[j]
                 continue
-        _rk4_from_k1(x, w_cmd, h, prm, k1, k2, k3, k4, xs, wrench)
+        _rk4_from_k1(x, w_cmd, h, prm, k1, k2, k3, k4, xs, wrench, R)
         # Touchdown: the substep ended on or below the ground plane (moving down onto it).
         if ground and (x[2] > gz or (x[2] == gz and x[5] >= 0.0)):
             vz = x[5]
@@ -468,6 +483,10 @@ class Plant:
     """One simulated quadrotor. ``step`` advances it by one control interval (one kernel call).
 
     All properties return copies. Frames: NED world, FRD body; SI units.
+
+    For a per-tick loop that must not allocate, ``p_ned_view``, ``v_ned_view``, ``ypr_view``,
+    ``ypr_rate_view`` and ``omega_frd_view`` are read-only views of the kernel buffer: the same
+    numbers as the properties, updated in place by every ``step`` (copy them to keep a value).
     """
 
     def __init__(
@@ -487,6 +506,13 @@ class Plant:
         self._buf = initial_buffer(vehicle, config, p_ned, v_ned, ypr, omega_frd, rotor_speed_rad_s)
         self._x = self._buf[:STATE_SIZE]
         self.t_s = 0.0
+        ro = self._buf.view()
+        ro.flags.writeable = False
+        self.p_ned_view: F64Array = ro[0:3]
+        self.v_ned_view: F64Array = ro[3:6]
+        self.omega_frd_view: F64Array = ro[10:13]
+        self.ypr_view: F64Array = ro[OUT_YPR : OUT_YPR + 3]
+        self.ypr_rate_view: F64Array = ro[OUT_YPR_RATE : OUT_YPR_RATE + 3]
 
     def step(self, rotor_cmd: object, dt_s: float, armed: bool = True) -> None:
         """Advance by ``dt_s`` seconds in ``ceil(dt_s * physics_rate)`` equal RK4 substeps.
@@ -496,12 +522,16 @@ class Plant:
         limits); speed command 0 when not ``armed``. Raises ``ValueError`` and changes nothing
         on a non-finite command or a non-positive or non-finite ``dt_s``.
         """
-        cmd = np.asarray(rotor_cmd, dtype=np.float64)
+        cmd = rotor_cmd
+        if type(cmd) is not np.ndarray or cmd.dtype is not _F64:  # (the common case is cheap)
+            cmd = np.asarray(rotor_cmd, dtype=np.float64)
         if cmd.shape != (4,):
             raise ValueError(f"rotor_cmd must have 4 entries, got shape {cmd.shape}")
-        if not isinstance(dt_s, int | float):
-            raise ValueError(f"dt_s must be a number, got {dt_s!r}")
-        code = step_kernel(self._buf, cmd, float(dt_s), bool(armed), self._prm)
+        if type(dt_s) is not float:
+            if not isinstance(dt_s, int | float):
+                raise ValueError(f"dt_s must be a number, got {dt_s!r}")
+            dt_s = float(dt_s)
+        code = step_kernel(self._buf, cmd, dt_s, armed is True or bool(armed), self._prm)
         if code != OK:
             what = (
                 "dt_s must be positive and finite" if code == BAD_DT else "rotor_cmd must be finite"
@@ -538,13 +568,13 @@ class Plant:
 
     @property
     def ypr(self) -> F64Array:
-        """[psi, theta, phi], rad."""
-        return ypr_from_quat_wxyz(self._x[6:10])
+        """[psi, theta, phi], rad (``ypr_from_quat_wxyz`` of the state, kept by the kernel)."""
+        return self._buf[OUT_YPR : OUT_YPR + 3].copy()
 
     @property
     def ypr_rate(self) -> F64Array:
         """Time derivative of ``ypr``, rad/s: ``N(ypr) @ omega_frd`` (paper (1))."""
-        return N_from_ypr(self.ypr) @ self._x[10:13]
+        return self._buf[OUT_YPR_RATE : OUT_YPR_RATE + 3].copy()
 
     # --- outputs of the last step ------------------------------------------------------------
     @property
@@ -573,7 +603,7 @@ class Plant:
 
     @property
     def crashed(self) -> bool:
-        return bool(self._buf[MODE_CRASHED] != 0.0)
+        return self._buf.item(MODE_CRASHED) != 0.0
 
     @property
     def crash_reason(self) -> str:

@@ -302,6 +302,20 @@ def _euler_fl_attitude_step(ypr: F64Array, ypr_rate: F64Array, att_ypr: F64Array
     return u
 
 
+@njit(cache=True)
+def euler_fl_tick(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F64Array,
+                   sp_p: F64Array, sp_yaw: float, sp_v: F64Array, sp_yaw_rate: float,
+                   dt: float, foh: F64Array, par: F64Array, st: F64Array, tel: F64Array,
+                   u_out: F64Array) -> None:
+    """``_euler_fl_step`` with u written into ``u_out`` (4,) instead of a new array: the kernel
+    of ``update_inplace``, and of ``autopilot.core.FlightCore``'s one-kernel tick, with the
+    arrays of ``EulerFLController.kernel_state``."""
+    u = _euler_fl_step(ypr, ypr_rate, p_ned, v_ned, sp_p, sp_yaw, sp_v, sp_yaw_rate, dt, foh,
+                       par, st, tel)
+    for i in range(4):
+        u_out[i] = u[i]
+
+
 class EulerFLController:
     """The paper's controller behind ``autopilot.control.base.Controller``.
 
@@ -321,7 +335,27 @@ class EulerFLController:
         self._foh_dt = -1.0
         self._foh = foh_matrices(0.002)
         self._t = 0.0
+        self._u = np.zeros(4)
+        self._tel_views: dict[str, F64Array] = self._views(self._tel)
         self.reset(0.0, Measurement())
+
+    @staticmethod
+    def _views(tel: F64Array) -> dict[str, F64Array]:
+        ro = tel.view()
+        ro.flags.writeable = False
+        ref = ro[_T_REF:_T_REF + 20].reshape(4, 5)
+        return {
+            "ref_p_ned": ref[:3, 0],
+            "ref_v_ned": ref[:3, 1],
+            "ref_a_ned": ref[:3, 2],
+            "ypr_desired": ro[_T_YPR_D:_T_YPR_D + 3],
+            "ypr_rate_desired": ro[_T_YPR_RATE_D:_T_YPR_RATE_D + 3],
+            "ypr_accel_desired": ro[_T_YPR_ACC_D:_T_YPR_ACC_D + 3],
+            "ypr_error": ro[_T_E:_T_E + 3],
+            "s": ro[_T_S:_T_S + 3],
+            "wind_moment_estimate_frd": ro[_T_A:_T_A + 3],
+            "u": ro[_T_U:_T_U + 4],
+        }
 
     def _pack(self, model: VehicleParams, gains: EulerFLGains) -> F64Array:
         self.model = model
@@ -375,6 +409,36 @@ class EulerFLController:
         return _euler_fl_step(meas.ypr, meas.ypr_rate, meas.p_ned, meas.v_ned, sp.p_ned,
                               float(sp.yaw), sp.v_ned, float(sp.yaw_rate), dt, self._foh,
                               self._par, self._st, self._tel)
+
+    def update_inplace(self, t: float, dt: float, meas: Measurement, sp: Setpoint) -> F64Array:
+        """``update`` without allocating: the same u, in an array that this controller owns and
+        the next tick overwrites (copy it to keep it; do not write it). Measurement and setpoint
+        arrays must be float64 (and, for the fastest call, writeable: numba's dispatcher takes a
+        slow path for read-only arrays)."""
+        if sp.attitude_ypr is not None:
+            self._u[:] = self.update(t, dt, meas, sp)
+            return self._u
+        foh, par, st, tel, u = self.kernel_state(t, dt)
+        euler_fl_tick(meas.ypr, meas.ypr_rate, meas.p_ned, meas.v_ned, sp.p_ned,
+                      float(sp.yaw), sp.v_ned, float(sp.yaw_rate), dt, foh, par, st, tel, u)
+        return u
+
+    def kernel_state(self, t: float, dt: float
+                     ) -> tuple[F64Array, F64Array, F64Array, F64Array, F64Array]:
+        """``(foh, par, st, tel, u)``: the arrays that ``euler_fl_tick`` takes for a position
+        setpoint tick at ``t`` over ``dt`` (the FOH matrices made current for ``dt``). For a
+        caller that runs this controller's kernel inside its own (``FlightCore``)."""
+        if dt != self._foh_dt:
+            self._foh = foh_matrices(dt)
+            self._foh_dt = dt
+        self._t = t
+        return self._foh, self._par, self._st, self._tel, self._u
+
+    def telemetry_views(self) -> dict[str, F64Array]:
+        """Read-only views of the array entries of ``telemetry()`` (all but ``ref_yaw`` and
+        ``u1_desired``), live: every tick updates them in place. For loggers that copy them
+        into their own rows each tick without building a dict of copies."""
+        return self._tel_views
 
     def telemetry(self) -> dict[str, F64Array | float]:
         """Copies of the last tick's values (frames NED/FRD, SI):
