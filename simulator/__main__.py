@@ -1,0 +1,154 @@
+"""``python -m simulator``: the SITL simulator process (docs/PROTOCOL.md).
+
+Bad options end with exit code 2 and one line on stderr; SIGINT/SIGTERM end with exit code 0
+and a one-line summary on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+from collections.abc import Sequence
+from typing import NoReturn
+
+import numpy as np
+
+from protocols.ports import MAX_INSTANCE
+from protocols.vehicle import VehicleConfigError, load_vehicle
+from simulator.core import MAX_IMU_RATE_HZ, SimulatorCore
+from simulator.loop import LoopOptions, PortInUseError, SimulatorLoop, open_sim_socket
+from simulator.plant import PlantConfig
+from simulator.sensors import SensorConfig
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _number(text)
+    if value <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return value
+
+
+def _imu_rate(text: str) -> float:
+    value = _positive(text)
+    if value > MAX_IMU_RATE_HZ:
+        raise argparse.ArgumentTypeError(f"at most {MAX_IMU_RATE_HZ:g} Hz, got {text!r}")
+    return value
+
+
+def _instance(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= value <= MAX_INSTANCE:
+        raise argparse.ArgumentTypeError(f"must be in [0, {MAX_INSTANCE}], got {text!r}")
+    return value
+
+
+def _vector3(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected three comma-separated numbers, got {text!r}")
+    a, b, c = (_number(p) for p in parts)
+    return (a, b, c)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _OneLineParser(prog="simulator", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--instance", type=_instance, default=0,
+                   help="SITL instance N: binds 4560+N, truth to 24560+N (default 0)")
+    p.add_argument("--bind", default="127.0.0.1", metavar="HOST", help="address to bind")
+    p.add_argument("--vehicle", default="paper", metavar="NAME|FILE.toml",
+                   help="vehicle preset name (paper, x500) or a .toml file")
+    p.add_argument("--wind-moment", type=_vector3, default=(0.0, 0.0, 0.0), metavar="Ap,Aq,Ar",
+                   help="constant disturbance moment, N m, body FRD (default 0,0,0)")
+    p.add_argument("--wind-ned", type=_vector3, default=(0.0, 0.0, 0.0), metavar="vn,ve,vd",
+                   help="air velocity, m/s, NED (default 0,0,0)")
+    p.add_argument("--physics-rate", type=_positive, default=1000.0, metavar="HZ",
+                   help="RK4 substep rate (default 1000)")
+    p.add_argument("--imu-rate", type=_imu_rate, default=250.0, metavar="HZ",
+                   help=f"frame (HIL_SENSOR) rate, up to {MAX_IMU_RATE_HZ:g} (default 250)")
+    p.add_argument("--sensors", choices=("ideal", "realistic"), default="realistic")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
+    ground = p.add_mutually_exclusive_group()
+    ground.add_argument("--ground", dest="ground", action="store_true", default=True,
+                        help="a ground plane at z = 0 (default)")
+    ground.add_argument("--no-ground", dest="ground", action="store_false")
+    p.add_argument("--realtime", action="store_true",
+                   help="pace frames to the wall clock, never wait for the autopilot")
+    p.add_argument("--speed-factor", type=_positive, default=None, metavar="F",
+                   help="lockstep: at most F x real time; real time: F x the wall clock")
+    p.add_argument("--resend-timeout", type=_positive, default=0.05, metavar="S",
+                   help="lockstep: resend a frame after S s of wall time (default 0.05)")
+    p.add_argument("--truth-rate", type=_positive, default=100.0, metavar="HZ",
+                   help="HIL_STATE_QUATERNION rate on the truth link, sim time (default 100)")
+    p.add_argument("--duration", type=_positive, default=None, metavar="S",
+                   help="stop after S s of sim time (default: run until killed)")
+    p.add_argument("--gps", action="store_true", help="send HIL_GPS at 10 Hz")
+    p.add_argument("--log-level", default="WARNING",
+                   choices=("DEBUG", "INFO", "WARNING", "ERROR"), type=str.upper)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
+                        format="simulator: %(levelname)s %(message)s")
+
+    def fail(message: str) -> int:
+        print(f"simulator: error: {message}", file=sys.stderr)
+        return 2
+
+    try:
+        vehicle = load_vehicle(args.vehicle)
+        plant_config = PlantConfig(physics_rate_hz=args.physics_rate,
+                                   wind_ned_m_s=args.wind_ned,
+                                   disturbance_moment_frd_nm=args.wind_moment,
+                                   ground=args.ground)
+        sensors = SensorConfig.ideal() if args.sensors == "ideal" else SensorConfig()
+        core = SimulatorCore(vehicle, plant_config, sensors, imu_rate_hz=args.imu_rate,
+                             truth_rate_hz=args.truth_rate, gps=args.gps,
+                             rng=np.random.default_rng(args.seed))
+    except (VehicleConfigError, ValueError) as exc:
+        return fail(str(exc).splitlines()[0])
+    try:
+        sock = open_sim_socket(args.bind, args.instance)
+    except PortInUseError as exc:
+        return fail(str(exc))
+    except OSError as exc:
+        return fail(f"cannot bind {args.bind}: {exc.strerror or exc}")
+
+    options = LoopOptions(instance=args.instance, bind_host=args.bind, realtime=args.realtime,
+                          speed_factor=args.speed_factor, resend_timeout_s=args.resend_timeout,
+                          duration_s=args.duration)
+    loop = SimulatorLoop(core, options, sock)
+    loop.install_signal_handlers()
+    try:
+        stats = loop.run()
+    finally:
+        loop.close()
+    print(stats.summary(core, args.realtime), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,304 @@
+"""The simulator process's IO loop: sockets and the wall clock around ``SimulatorCore``.
+
+Everything the vehicle does is in ``simulator.core``; this module only moves bytes and keeps
+time (docs/PROTOCOL.md):
+
+- Binds ``4560 + N`` (UDP) and waits for a packet from the autopilot; the sender's address is
+  where frames go. A packet from a new address (autopilot restarted) replaces it and the
+  current frame is sent there at once; so does a HEARTBEAT after a second of silence.
+- A frame's messages travel in one datagram (HIL_STATE_QUATERNION, [HIL_GPS], HIL_SENSOR,
+  concatenated in that order): one send and one receive per frame.
+- Lockstep: after sending frame t, wait for the HIL_ACTUATOR_CONTROLS of frame t (the core
+  ignores every other reply); no reply within ``resend_timeout_s`` of wall time -> resend the
+  same bytes. With ``speed_factor`` frames are also paced to at most that multiple of real time.
+- Real time: frame k goes out at wall time ``t0 + k dt / speed_factor``; the plant integrates
+  each interval with the newest controls received; it never waits for the autopilot. A frame
+  sent more than half a frame period after its deadline counts as late.
+- Truth (``24560 + N``): what ``SimulatorCore.truth_messages`` says is due, fire and forget.
+- SIGINT / SIGTERM stop the loop within one receive slice; sockets are closed and a one-line
+  summary is printed. State lives in memory only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import signal
+import socket
+import time
+from dataclasses import dataclass
+from types import FrameType
+
+from protocols.mavlink import HilActuatorControls
+from protocols.ports import simulator_port, truth_port
+from simulator.core import SimulatorCore
+
+log = logging.getLogger("simulator")
+
+_SLICE_S = 0.05  # longest blocking receive: bounds the reaction time to a signal
+_SILENCE_S = 1.0  # a HEARTBEAT after this much silence re-sends the current frame at once
+_RECV_BYTES = 65535
+
+
+class PortInUseError(OSError):
+    """The simulator's UDP port is bound by another process."""
+
+
+@dataclass(frozen=True)
+class LoopOptions:
+    instance: int = 0
+    bind_host: str = "127.0.0.1"
+    realtime: bool = False
+    speed_factor: float | None = None  # lockstep: pace at F x real time; real time: default 1
+    resend_timeout_s: float = 0.05
+    duration_s: float | None = None  # stop when sim time reaches this; None: until stopped
+
+
+@dataclass
+class LoopStats:
+    frames: int = 0  # frames sent for the first time
+    resends: int = 0
+    late: int = 0  # real time only
+    autopilot_changes: int = 0
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+
+    def summary(self, core: SimulatorCore, realtime: bool) -> str:
+        rtf = self.sim_s / self.wall_s if self.wall_s > 0.0 else math.nan
+        late = f", {self.late} late" if realtime else ""
+        return (
+            f"simulator: {self.sim_s:.3f} s sim, {self.frames} frames, {self.resends} resends, "
+            f"{core.stale_replies} stale replies{late}, {self.wall_s:.2f} s wall, "
+            f"{rtf:.1f}x real time"
+        )
+
+
+def open_sim_socket(host: str, instance: int) -> socket.socket:
+    """The bound HIL-link socket; ``PortInUseError`` when another process holds the port."""
+    port = simulator_port(instance)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        if exc.errno in (98, 48, 10048):  # EADDRINUSE on Linux, macOS, Windows
+            raise PortInUseError(
+                f"port {port} in use: is another instance running? use --instance"
+            ) from None
+        raise
+    return sock
+
+
+class SimulatorLoop:
+    """Runs a ``SimulatorCore`` against the autopilot over UDP until stopped."""
+
+    def __init__(self, core: SimulatorCore, options: LoopOptions,
+                 sock: socket.socket | None = None) -> None:
+        self.core = core
+        self.opt = options
+        self.sock = sock if sock is not None else open_sim_socket(options.bind_host,
+                                                                   options.instance)
+        self.truth_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        truth_host = "127.0.0.1" if options.bind_host in ("0.0.0.0", "") else options.bind_host
+        self.truth_addr = (truth_host, truth_port(options.instance))
+        self.autopilot: tuple[str, int] | None = None
+        self.stats = LoopStats()
+        self._stop = False
+        self._last_rx = 0.0  # wall time of the last packet from the autopilot
+        self._resend_now = False
+        self._end_usec = (
+            None if options.duration_s is None else round(options.duration_s * 1e6)
+        )
+
+    # -- control ----------------------------------------------------------------------------------
+
+    def stop(self, signum: int | None = None, frame: FrameType | None = None) -> None:
+        """Ask the loop to end (signal-handler compatible)."""
+        self._stop = True
+
+    def install_signal_handlers(self) -> None:
+        signal.signal(signal.SIGINT, self.stop)
+        signal.signal(signal.SIGTERM, self.stop)
+
+    def close(self) -> None:
+        self.sock.close()
+        self.truth_sock.close()
+
+    def run(self) -> LoopStats:
+        """Wait for the autopilot, then run frames until the duration or ``stop``."""
+        self.sock.settimeout(_SLICE_S)
+        t_start = time.monotonic()
+        try:
+            if self._wait_for_autopilot():
+                t_start = time.monotonic()
+                if self.opt.realtime:
+                    self._run_realtime()
+                else:
+                    self._run_lockstep()
+        finally:
+            self.stats.wall_s = time.monotonic() - t_start
+            self.stats.sim_s = self.core.t_s
+        return self.stats
+
+    # -- receiving --------------------------------------------------------------------------------
+
+    def _wait_for_autopilot(self) -> bool:
+        log.info("waiting for the autopilot on %s:%d", *self.sock.getsockname())
+        while not self._stop:
+            try:
+                data, addr = self.sock.recvfrom(_RECV_BYTES)
+            except TimeoutError:
+                continue
+            except OSError:  # ICMP errors of an earlier peer on some platforms
+                continue
+            if self.core.codec.parse_si(data):
+                self._set_autopilot(addr)
+                self._last_rx = time.monotonic()
+                self._resend_now = False
+                self._send_truth()  # "simulator started" and the state at t = 0
+                return True
+        return False
+
+    def _set_autopilot(self, addr: tuple[str, int]) -> None:
+        if self.autopilot is not None:
+            self.stats.autopilot_changes += 1
+            log.info("autopilot moved %s:%d -> %s:%d (restart?)", *self.autopilot, *addr)
+            self.core.post_event(f"autopilot at {addr[0]}:{addr[1]}")
+        else:
+            log.info("autopilot at %s:%d", *addr)
+        self.autopilot = addr
+
+    def _handle(self, data: bytes, addr: tuple[str, int], lockstep: bool) -> bool:
+        """Consume one datagram. Lockstep: True when it advanced the frame."""
+        msgs = self.core.codec.parse_si(data)
+        if not msgs:
+            return False
+        now = time.monotonic()
+        if addr != self.autopilot:
+            self._set_autopilot(addr)
+            self._resend_now = True
+        elif now - self._last_rx > _SILENCE_S:
+            self._resend_now = True  # back after silence (restarted behind the same address)
+        self._last_rx = now
+        advanced = False
+        core = self.core
+        for m in msgs:
+            if type(m) is HilActuatorControls:
+                if lockstep:
+                    advanced = core.apply_actuators(m) or advanced
+                else:
+                    core.hold_actuators(m)
+        return advanced
+
+    # -- sending ----------------------------------------------------------------------------------
+
+    def _send(self, datagram: bytes) -> None:
+        try:
+            self.sock.sendto(datagram, self.autopilot)  # type: ignore[arg-type]
+        except OSError as exc:  # e.g. the autopilot's host went away: keep resending
+            log.debug("send failed: %s", exc)
+
+    def _send_truth(self) -> None:
+        msgs = self.core.truth_messages(self.core.time_usec)
+        if msgs:
+            with contextlib.suppress(OSError):  # fire and forget
+                self.truth_sock.sendto(b"".join(msgs), self.truth_addr)
+
+    def _done(self) -> bool:
+        return self._stop or (self._end_usec is not None
+                              and self.core.time_usec >= self._end_usec)
+
+    # -- lockstep ---------------------------------------------------------------------------------
+
+    def _run_lockstep(self) -> None:
+        core, stats = self.core, self.stats
+        timeout = self.opt.resend_timeout_s
+        pace = self.opt.speed_factor
+        period = core.dt_s / pace if pace else 0.0
+        t0 = time.monotonic()
+        k0 = core.frame_index
+        recvfrom = self.sock.recvfrom
+        handle = self._handle
+        monotonic = time.monotonic
+        self.sock.settimeout(min(timeout, _SLICE_S))
+        while not self._done():
+            if pace:
+                delay = t0 + (core.frame_index - k0) * period - monotonic()
+                if delay > 0.0:
+                    time.sleep(delay)
+            datagram = b"".join(core.next_frame())
+            self._send(datagram)
+            sent_at = monotonic()
+            self._resend_now = False
+            stats.frames += 1
+            self._send_truth()
+            while True:
+                try:
+                    data, addr = recvfrom(_RECV_BYTES)
+                    if handle(data, addr, True):
+                        break
+                except TimeoutError:
+                    pass
+                except OSError as exc:  # ICMP errors of a vanished peer on some platforms
+                    log.debug("receive failed: %s", exc)
+                if self._stop:
+                    return
+                now = monotonic()
+                if self._resend_now or now - sent_at >= timeout:
+                    self._resend_now = False
+                    self._send(datagram)
+                    stats.resends += 1
+                    sent_at = now
+
+    # -- real time --------------------------------------------------------------------------------
+
+    def _run_realtime(self) -> None:
+        core, sock, stats = self.core, self.sock, self.stats
+        period = core.dt_s / (self.opt.speed_factor or 1.0)
+        late_s = 0.5 * period
+        t0 = time.monotonic()
+        k0 = core.frame_index
+        first = True
+        while not self._stop:
+            deadline = t0 + (core.frame_index - k0) * period
+            while True:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0 or self._stop:
+                    break
+                sock.settimeout(min(remaining, _SLICE_S))
+                try:
+                    data, addr = sock.recvfrom(_RECV_BYTES)
+                except (TimeoutError, BlockingIOError):
+                    continue
+                except OSError:
+                    continue
+                self._handle(data, addr, False)
+            self._drain_realtime()
+            if self._stop:
+                break
+            if -remaining > late_s:
+                stats.late += 1
+            if not first:
+                core.advance()
+                if self._done():
+                    break
+            first = False
+            self._send(b"".join(core.next_frame()))
+            stats.frames += 1
+            self._send_truth()
+
+    def _drain_realtime(self) -> None:
+        """Take every datagram already queued (the newest controls win), without waiting."""
+        self.sock.setblocking(False)
+        try:
+            while True:
+                try:
+                    data, addr = self.sock.recvfrom(_RECV_BYTES)
+                except (BlockingIOError, InterruptedError):
+                    return
+                except OSError:
+                    continue
+                self._handle(data, addr, False)
+        finally:
+            self.sock.settimeout(_SLICE_S)
