@@ -283,6 +283,25 @@ class MavCodec:
         crc = _mcrf4xx(bytes((crc_extra,)), _mcrf4xx(frame[1:]))
         return frame + _CRC.pack(crc)
 
+    def pack(self, cls: Any, *values: Any) -> bytes:
+        """Any dialect message class and its field values (in ``cls.fieldnames`` order, arrays
+        as sequences, char arrays as bytes) to one MAVLink 2 frame, with a precompiled struct.
+
+        Byte for byte what pymavlink's ``cls(*values).pack(mav)`` gives, at a few microseconds:
+        the telemetry streams use it (tests/test_mavlink_wire.py checks it against pymavlink).
+        """
+        layout = _PACK_LAYOUTS.get(cls)
+        if layout is None:
+            layout = _PACK_LAYOUTS[cls] = _pack_layout(cls)
+        packer, perm, lengths = layout
+        flat: list[Any] = []
+        for i, n in zip(perm, lengths, strict=True):
+            if n:
+                flat.extend(values[i])
+            else:
+                flat.append(values[i])
+        return self._frame(cls.id, cls.crc_extra, packer.pack(*flat))
+
     def heartbeat(
         self,
         type: int = MAV_TYPE_QUADROTOR,
@@ -514,6 +533,20 @@ class MavCodec:
 # check that every attribute equals what ``MAVLink.decode`` produces for the same frame.
 
 _Header = dialect.MAVLink_header
+
+
+_PACK_LAYOUTS: dict[Any, tuple[struct.Struct, tuple[int, ...], tuple[int, ...]]] = {}
+
+
+def _pack_layout(cls: Any) -> tuple[struct.Struct, tuple[int, ...], tuple[int, ...]]:
+    """(wire-order struct, index into ``fieldnames`` of each wire-order field, array lengths
+    (0 = scalar) in wire order). Char arrays are one ``Ns`` item, hence length 0."""
+    names = list(cls.fieldnames)
+    perm = tuple(names.index(n) for n in cls.ordered_fieldnames)
+    types = [cls.fieldtypes[i] for i in perm]
+    lengths = tuple(0 if t == "char" else int(n) for t, n in zip(types, cls.array_lengths,
+                                                                      strict=True))
+    return struct.Struct(cls.unpacker.format), perm, lengths
 
 
 def _template(cls: Any, *args: Any) -> tuple[Any, dict[str, Any]]:

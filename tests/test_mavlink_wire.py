@@ -393,3 +393,24 @@ def test_random_frames_from_valid_headers_never_raise(body, seed):
     s = c.stats
     assert s.packets + s.bytes_dropped >= 0  # counters exist and stayed ints
     assert isinstance(s.bytes_dropped, int)
+
+
+@pytest.mark.parametrize(
+    "name, values",
+    [
+        ("attitude", (1234, 0.1, -0.2, 0.3, 0.01, 0.02, 0.03)),
+        ("attitude_target", (99, 7, [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, 0.3, 0.5)),
+        ("eulerfl_control", (123456789, [1, 2, 3], 0.5, [0.1, 0.2, 0.3], [0, 0, 0],
+                             [19.6, 0, 0, 0], [1, 2, 3])),
+        ("statustext", (6, b"hello world", 0, 0)),
+        ("heartbeat", (2, 12, 81, 0, 3, 3)),
+        ("local_position_ned", (5, 1.0, 2.0, 3.0, 0.1, 0.2, 0.0)),
+        ("servo_output_raw", (7, 0, 1500, 1500, 1500, 1500, 0, 0, 0, 0,
+                              0, 0, 0, 0, 0, 0, 0, 0)),
+    ],
+)
+def test_generic_pack_matches_pymavlink_byte_for_byte(name: str, values: tuple) -> None:
+    cls = getattr(d, f"MAVLink_{name}_message")
+    ours, theirs = mv.MavCodec(1, 1), mv.MavCodec(1, 1)
+    for _ in range(2):  # sequence numbers advance alike
+        assert ours.pack(cls, *values) == theirs.encode(cls(*values))
