@@ -217,14 +217,15 @@ def build_parser() -> argparse.ArgumentParser:
     fly.set_defaults(func=_cmd("cmd_fly"))
 
     par = sub.add_parser("param", help="list, get or set autopilot parameters")
-    _connection_arguments(par)
     psub = par.add_subparsers(dest="param_command", required=True)
-    psub.add_parser("list", help="every parameter and its value")
+    pl = psub.add_parser("list", help="every parameter and its value")
     pg = psub.add_parser("get", help="one parameter")
     pg.add_argument("name")
     ps = psub.add_parser("set", help="set one parameter")
     ps.add_argument("name")
     ps.add_argument("value", type=float)
+    for p in (pl, pg, ps):
+        _connection_arguments(p)
     par.set_defaults(func=cmd_param)
 
     for name, help_text in (("arm", "arm the vehicle"), ("disarm", "disarm the vehicle"),
