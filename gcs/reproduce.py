@@ -45,7 +45,8 @@ def run_inprocess(spec: FlightSpec) -> FlightResult:
     plant = Plant(plant_vehicle, PlantConfig(physics_rate_hz=spec.physics_rate_hz,
                                              disturbance_moment_frd_nm=spec.wind_moment_frd_nm,
                                              ground=spec.ground))
-    core = FlightCore(make_controller(spec.controller, model, adaptive=spec.adaptive), model)
+    core = FlightCore(make_controller(spec.controller, model, adaptive=spec.adaptive,
+                                      gamma=spec.gamma), model)
     core.reset(0.0, plant.ypr, plant.p_ned)
     wind_true = np.array(spec.wind_moment_frd_nm, dtype=np.float64)
 

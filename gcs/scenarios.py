@@ -36,6 +36,7 @@ class FlightSpec:
     estimator: str = "truth"  # "truth" | "onboard"
     controller: str = "euler-fl"
     log_rate_hz: float = 100.0
+    gamma: tuple[float, float, float] | None = None  # adaptation gain; None: controller default
     ground: bool = True  # a ground plane at z = 0 (the paper has none: ``reproduce`` turns it off)
 
     def plant_vehicle(self) -> VehicleParams:
@@ -66,6 +67,19 @@ def _moment(text: str) -> tuple[float, float, float]:
     return (values[0], values[1], values[2])
 
 
+def _gamma(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    if len(parts) == 1:
+        parts = parts * 3
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected G or Gp,Gq,Gr numbers, got {text!r}") from None
+    if len(values) != 3 or not all(math.isfinite(v) and v > 0.0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected one or three positive numbers, got {text!r}")
+    return (values[0], values[1], values[2])
+
+
 def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     """The options every flying command takes (``reproduce``, ``demo``, ``fly``)."""
     p.add_argument("--scenario", choices=sorted(SCENARIOS), default="nominal",
@@ -85,6 +99,8 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     adapt.add_argument("--adaptive", dest="adaptive", action="store_true", default=None,
                        help="run the adaptive wind-moment estimator (default: on for wind)")
     adapt.add_argument("--no-adaptive", dest="adaptive", action="store_false")
+    p.add_argument("--gamma", type=_gamma, default=None, metavar="G|Gp,Gq,Gr",
+                   help="adaptation gain Gamma (default (Kv/2)^2 I^2 per axis, from the model)")
     p.add_argument("--trajectory", default="paper-helix",
                    help="paper-helix, circle, figure8, hover, step, or FILE.csv (t,x,y,z,yaw)")
     p.add_argument("--seed", type=int, default=0, help="seed of every noise source")
@@ -117,6 +133,7 @@ def spec_from_args(args: argparse.Namespace, default_rate_hz: float,
         estimator=args.estimator,
         controller=args.controller,
         ground=args.ground if args.ground is not None else default_ground,
+        gamma=args.gamma,
     )
     if spec.physics_rate_hz < spec.control_rate_hz:
         spec = replace(spec, physics_rate_hz=spec.control_rate_hz)

@@ -8,10 +8,14 @@ from protocols.vehicle import VehicleParams
 CONTROLLER_NAMES = ("euler-fl",)
 
 
-def make_controller(name: str, model: VehicleParams, *, adaptive: bool = False) -> Controller:
-    """The controller called ``name`` for the model ``model`` (the controller's belief)."""
+def make_controller(name: str, model: VehicleParams, *, adaptive: bool = False,
+                    gamma: tuple[float, float, float] | None = None) -> Controller:
+    """The controller called ``name`` for the model ``model`` (the controller's belief).
+
+    ``gamma``: the adaptation gain per axis; None takes the controller's default for the model.
+    """
     if name == "euler-fl":
         from autopilot.control.euler_fl import EulerFLController, EulerFLGains
 
-        return EulerFLController(model, EulerFLGains(adaptive=adaptive))
+        return EulerFLController(model, EulerFLGains(adaptive=adaptive, gamma=gamma))
     raise ValueError(f"unknown controller {name!r}; available: {CONTROLLER_NAMES}")
