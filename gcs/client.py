@@ -9,8 +9,9 @@ frame (both directions, both links) to an optional ``TlogWriter`` and hands each
 ``on_message`` listeners. Blocking helpers (``command``, ``param_*``, ``wait_*``) call ``poll``
 until their answer arrives, so telemetry keeps flowing while they wait.
 
-Clocks: ``vehicle_time_s`` is the autopilot's clock (``time_boot_ms``/``time_usec`` of its
-telemetry = simulator time); timeouts are wall-clock (``time.monotonic``).
+Clocks: ``vehicle_time_s`` is the autopilot's clock, which is the simulator's time: the newest
+``time_boot_ms``/``time_usec`` of its telemetry or of the truth stream; timeouts are wall-clock
+(``time.monotonic``).
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ class VehicleState:
     custom_mode: int = 0
     system_status: int = 0
     landed_state: int = int(mav.MAV_LANDED_STATE_UNDEFINED)
-    vehicle_time_s: float = 0.0  # newest autopilot clock seen, s (sim time)
+    vehicle_time_s: float = 0.0  # newest sim time seen on either link, s (the autopilot's clock)
     vehicle_time_wall_s: float = 0.0  # when it was seen (monotonic)
     attitude_ypr: tuple[float, float, float] | None = None
     p_ned: tuple[float, float, float] | None = None
@@ -121,6 +122,8 @@ class GcsClient:
         self.target_system = 1
         self.target_component = AUTOPILOT_COMPONENT_ID
         self.rx_messages = 0
+        self.last_command_tries = 0
+        self.last_command_latency = (0.0, 0.0)  # (sim s, wall s) from first send to the ACK
         self._sel = selectors.DefaultSelector()
         self._socks: list[socket.socket] = []
         self._last_hb_sent = -math.inf
@@ -226,8 +229,14 @@ class GcsClient:
         st = self.state
         mid = msg.get_msgId()
         if link == LINK_TRUTH:
-            if mid == mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+            if mid in (mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, mav.MAVLINK_MSG_ID_ODOMETRY):
                 st.truth_time_s = msg.time_usec * 1e-6
+                # The autopilot's clock is the simulator's time (PROTOCOL.md rule 6), and the
+                # truth stream comes every frame due, while the autopilot's own streams may be
+                # sparse on the ground: the fresher view of the same clock.
+                if st.truth_time_s > st.vehicle_time_s:
+                    st.vehicle_time_s = st.truth_time_s
+                    st.vehicle_time_wall_s = time.monotonic()
             elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
                 st.statustexts.append((st.truth_time_s, msg.severity, _text(msg.text),
                                        msg.get_srcComponent()))
@@ -294,7 +303,10 @@ class GcsClient:
         IN_PROGRESS waits on for the final ACK without resending.
         """
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        t_sent = self.state.vehicle_time_s
+        w_sent = time.monotonic()
         for confirmation in range(retries + 1):
+            self.last_command_tries = confirmation + 1
             self._acks = [a for a in self._acks if a.command != command]
             self.send(self.codec.mav.command_long_encode(
                 self.target_system, self.target_component, command, confirmation, *p))
@@ -308,6 +320,8 @@ class GcsClient:
                     if ack.result == mav.MAV_RESULT_IN_PROGRESS:
                         deadline = time.monotonic() + timeout_s
                         break
+                    self.last_command_latency = (self.state.vehicle_time_s - t_sent,
+                                                 time.monotonic() - w_sent)
                     if check and ack.result != mav.MAV_RESULT_ACCEPTED:
                         raise CommandRefusedError(command, ack.result, self._last_text())
                     return int(ack.result)

@@ -1,8 +1,9 @@
 """The flight procedure of a two-process SITL flight, shared by ``demo`` and ``fly``.
 
 1. Wait for the autopilot's HEARTBEAT and for its clock to run (sensor frames flowing).
-2. Set the message intervals of what we record (EULERFL_CONTROL, LOCAL_POSITION_NED and ATTITUDE
-   at the log rate, WIND_MOMENT_ESTIMATE, EXTENDED_SYS_STATE); switch off streams we do not use.
+2. Set the message intervals: a light 10 Hz clock on the ground, streams we do not use off;
+   EULERFL_CONTROL, LOCAL_POSITION_NED and ATTITUDE at the log rate once offboard is accepted
+   (before ``t0``).
 3. Arm, retrying while the autopilot answers TEMPORARILY_REJECTED (estimator not ready yet).
 4. Pick ``t0`` = the autopilot's clock + a margin (on the control grid), queue timestamped
    setpoints ``t0 + k / 50`` from ``gcs.trajectories`` (position, velocity, yaw, yaw rate), then
@@ -51,7 +52,7 @@ class FlightError(RuntimeError):
 class FlyOptions:
     log_rate_hz: float = 100.0
     lead_s: float = 1.0  # sim time of setpoints kept ahead of the autopilot's clock
-    margin_wall_s: float = 0.25  # t0 lies this much wall time (at the measured speed) ahead
+    margin_wall_s: float = 0.5  # t0 lies this much wall time (at the measured speed) ahead
     min_margin_s: float = 1.0  # ... and at least this much sim time
     heartbeat_timeout_s: float = 10.0
     arm_timeout_s: float = 20.0
@@ -107,17 +108,25 @@ def _speed(client: GcsClient, wall_s: float, check: Check | None) -> float:
     return max(st.vehicle_time_s - t_a, 0.0) / max(time.monotonic() - w_a, 1e-6)
 
 
-def _configure_streams(client: GcsClient, opts: FlyOptions, warnings: list[str]) -> None:
-    log = opts.log_rate_hz
+def _configure_streams(client: GcsClient, opts: FlyOptions, warnings: list[str],
+                       flying: bool) -> None:
+    """Before the flight only a light clock (10 Hz): on the ground a lockstep pair runs 50x real
+    time and full-rate telemetry would bury the ground station (its view of the autopilot's
+    clock, hence t0, would lag). At offboard (before t0) the recorded streams go to the log
+    rate."""
+    log = opts.log_rate_hz if flying else 10.0
     wanted = [
-        (mav.MAVLINK_MSG_ID_EULERFL_CONTROL, log, True),
+        (mav.MAVLINK_MSG_ID_EULERFL_CONTROL, log if flying else 0.0, flying),
         (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, log, False),
         (mav.MAVLINK_MSG_ID_ATTITUDE, log, False),
-        (mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE, min(log, 10.0), False),
-        (mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 10.0, False),
-        (mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 0.0, False),  # 0: off (not recorded)
-        (mav.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0, False),
     ]
+    if not flying:
+        wanted += [
+            (mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE, min(opts.log_rate_hz, 10.0), False),
+            (mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 10.0, False),
+            (mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 0.0, False),  # 0: off (not recorded)
+            (mav.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0, False),
+        ]
     for msg_id, hz, needed in wanted:
         name = mav.mavlink_map[msg_id].msgname
         try:
@@ -126,8 +135,10 @@ def _configure_streams(client: GcsClient, opts: FlyOptions, warnings: list[str])
             if needed:
                 raise FlightError(f"the autopilot refused to stream {name}: {exc}") from exc
             _warn(warnings, f"stream {name} at {hz:g} Hz: {exc}")
-        except GcsError as exc:
-            raise FlightError(str(exc)) from exc
+        except GcsError as exc:  # no ACK
+            if needed:
+                raise FlightError(str(exc)) from exc
+            _warn(warnings, f"stream {name} at {hz:g} Hz: {exc}")
 
 
 def _arm(client: GcsClient, opts: FlyOptions) -> None:
@@ -158,11 +169,12 @@ class _Progress:
         self.ref: tuple[float, ...] | None = None
         self.p: tuple[float, ...] | None = None
 
-    def show(self, t: float, rtf: float) -> None:
+    def show(self, t: float, rtf: float, col: TelemetryCollector) -> None:
         now = time.monotonic()
         if not self.enabled or now < self.next_wall:
             return
         self.next_wall = now + 0.1
+        self.p = col.latest_truth_p()
         pos = err = ""
         if self.p is not None:
             pos = f"p=({self.p[0]:+6.2f},{self.p[1]:+6.2f},{self.p[2]:+6.2f}) m"
@@ -189,16 +201,12 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
     t0_box = [math.inf]
     crash: list[str] = []
     live = opts.live
-    latest: dict[str, Any] = {}
 
     def on_message(msg: MavMessage, link: int) -> None:
         col.add(msg, link)
         mid = msg.get_msgId()
         if link == LINK_TRUTH:
-            if mid == mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION and col.truth:
-                progress.p = col.truth[-1][1:4]
-                latest["truth"] = col.truth[-1]
-            elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT and col.events:
+            if mid == mav.MAVLINK_MSG_ID_STATUSTEXT and col.events:
                 text = col.events[-1][1]
                 if "crash" in text.lower():
                     crash.append(text)
@@ -210,9 +218,9 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
                 sample: dict[str, Any] = {"t": row[0] - t0_box[0], "ref_p_ned": row[1:4],
                                           "ypr_desired": row[4:7], "s": row[7:10],
                                           "u": row[10:14], "p_obs_ned": row[14:17]}
-                tr = latest.get("truth")
-                if tr is not None:
-                    sample.update(p_true_ned=tr[1:4], v_true_ned=tr[4:7], ypr_true=tr[7:10])
+                p = col.latest_truth_p()
+                if p is not None:
+                    sample["p_true_ned"] = p
                 live.append(sample)
 
     client.listeners.append(on_message)
@@ -225,15 +233,18 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
         except FlightError as exc:
             raise FlightError(f"{exc} (is the autopilot running on instance "
                               f"{client.instance}?)") from exc
-        _configure_streams(client, opts, warnings)
+        _configure_streams(client, opts, warnings, flying=False)
         t_seen = st.vehicle_time_s
         _wait(client, lambda: st.vehicle_time_s > t_seen, opts.heartbeat_timeout_s, opts.check,
               "the autopilot's clock to run (is the simulator running?)")
         # 2. arm
         _arm(client, opts)
         # 3. t0 on the control grid, queue the first setpoints, offboard
-        speed = _speed(client, 0.05, opts.check)
-        margin = max(opts.min_margin_s, opts.margin_wall_s * speed)
+        arm_latency_s = client.last_command_latency[0]
+        speed = _speed(client, 0.3, opts.check)
+        # t0 must lie beyond the offboard command's round trip in sim time: measured on the
+        # arming command, and as wall time at the measured speed (lockstep may run 50x).
+        margin = max(opts.min_margin_s, opts.margin_wall_s * speed, 4.0 * arm_latency_s)
         grid_ms = 100  # a multiple of every control period we fly (2, 4, 5, 10 ms)
         t0_ms = int(math.ceil((st.vehicle_time_s + margin) * 1000.0 / grid_ms)) * grid_ms
         t0 = t0_ms * 1e-3  # the same float the collector computes from a stamp
@@ -257,10 +268,15 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
             client.set_offboard()
         except CommandRefusedError as exc:
             raise FlightError(f"offboard: {exc}") from exc
+        offboard_latency = client.last_command_latency
+        offboard_tries = client.last_command_tries
+        _configure_streams(client, opts, warnings, flying=True)
         late = st.vehicle_time_s - t0
         if late > 0:
-            _warn(warnings, f"offboard started {late:.3f} s after t0: the first {late:.3f} s "
-                  "differ from the in-process run (raise --margin)")
+            _warn(warnings, f"offboard started {late:.3f} s after t0 (its ACK took "
+                  f"{offboard_latency[0]:.3f} s sim, {offboard_latency[1]:.3f} s wall, "
+                  f"{offboard_tries} tries; ground speed measured {speed:.0f}x): the first "
+                  f"{late:.3f} s differ from the in-process run (raise --margin)")
         # 4. fly, paced by the autopilot's clock
         end = t0 + spec.duration_s
         wall_t0: float | None = None
@@ -282,8 +298,9 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
                 break
             if crash:
                 break
-            progress.show(now_t - t0, (now_t - last_t) / max(time.monotonic() - last_t_wall,
-                                                              1e-9) if now_t > t0 else 0.0)
+            rtf = ((now_t - last_t) / max(time.monotonic() - last_t_wall, 1e-9)
+                   if now_t > t0 else 0.0)
+            progress.show(now_t - t0, rtf, col)
             if now_t > last_t:
                 if time.monotonic() - last_t_wall > 0.5:
                     last_t, last_t_wall = now_t, time.monotonic()
@@ -431,7 +448,9 @@ def _finish(outcome: FlightOutcome, spec: FlightSpec, args: Any, paths: _Paths, 
     print(f"  observer drift: {json_short(summary['observer_vs_truth'])}")
     print(f"wrote {paths.summary}, {paths.tlog}, {paths.rrd}"
           + ("" if args.no_figures else f" and figures in {paths.out}"))
-    return 0 if not outcome.crashed and not outcome.offboard_lost else 1
+    # A late start means the summary is not comparable with the in-process run: say so.
+    ok = not (outcome.crashed or outcome.offboard_lost or outcome.late_start_s > 0.0)
+    return 0 if ok else 1
 
 
 def json_short(block: dict[str, Any]) -> str:

@@ -44,8 +44,9 @@ class TelemetryCollector:
     """Rows of every recorded stream, appended as messages arrive (``add``)."""
 
     control: list[tuple[float, ...]] = field(default_factory=list)  # t, ref3, ypr_d3, s3, u4, obs3
-    truth: list[tuple[float, ...]] = field(default_factory=list)  # t, p3, v3, ypr3
-    odometry: list[tuple[float, ...]] = field(default_factory=list)  # t, p3, v3, ypr3 (floats)
+    truth: list[tuple[float, ...]] = field(default_factory=list)  # (t,) of each HSQ
+    truth_wire: list[MavMessage] = field(default_factory=list)  # HIL_STATE_QUATERNION as sent
+    odometry: list[tuple[float, ...]] = field(default_factory=list)  # t, p3, v3, q_wxyz4
     attitude: list[tuple[float, ...]] = field(default_factory=list)  # t, ypr3
     wind_est: list[tuple[float, ...]] = field(default_factory=list)  # t, est3
     wind_true: list[tuple[float, ...]] = field(default_factory=list)  # t, truth3
@@ -55,14 +56,14 @@ class TelemetryCollector:
     def add(self, msg: MavMessage, link: int) -> None:
         mid = msg.get_msgId()
         if link == LINK_TRUTH:
+            # Raw wire values now, SI after the flight (``_truth_si``): this runs per message
+            # while the simulator may be waiting for CPU.
             if mid == mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
-                hs = decode_hil_state_quaternion(msg)
-                ypr = ypr_from_quat_wxyz(hs.q_wxyz)
-                self.truth.append((hs.time_usec * 1e-6, *hs.p_ned_m, *hs.v_ned_m_s, *ypr))
+                self.truth_wire.append(msg)
+                self.truth.append((msg.time_usec * 1e-6,))
             elif mid == mav.MAVLINK_MSG_ID_ODOMETRY:
-                ypr = ypr_from_quat_wxyz(np.asarray(msg.q, dtype=np.float64))
                 self.odometry.append((msg.time_usec * 1e-6, msg.x, msg.y, msg.z, msg.vx, msg.vy,
-                                      msg.vz, *ypr))
+                                      msg.vz, *msg.q))
             elif mid == mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE:
                 self.wind_true.append((msg.time_usec * 1e-6, *msg.truth))
             elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
@@ -114,7 +115,7 @@ class TelemetryCollector:
         d["p_obs_ned"][:] = ctl[:, 14:17]
         # ODOMETRY carries the truth as floats; HIL_STATE_QUATERNION's degE7/mm/cm/s quantize
         # position to ~1 cm, which swamps the paper's sub-millimetre tracking errors.
-        truth = _sorted_unique(_table(self.odometry or self.truth, 10))
+        truth = _sorted_unique(self._truth_si())
         d["p_true_ned"][:] = interp_linear(t, truth[:, 0], truth[:, 1:4])
         d["v_true_ned"][:] = interp_linear(t, truth[:, 0], truth[:, 4:7])
         d["ypr_true"][:] = interp_angles(t, truth[:, 0], truth[:, 7:10])
@@ -126,6 +127,34 @@ class TelemetryCollector:
         d["wind_true_frd"][:] = interp_previous(t, wtrue[:, 0], wtrue[:, 1:4])
         log.n = n
         return log
+
+    def _truth_si(self) -> F64Array:
+        """(n, 10) t, p_ned, v_ned, ypr from ODOMETRY if any, else HIL_STATE_QUATERNION."""
+        if self.odometry:
+            raw = _table(self.odometry, 11)
+            out = np.empty((len(raw), 10))
+            out[:, 0:7] = raw[:, 0:7]
+            for i in range(len(raw)):
+                out[i, 7:10] = ypr_from_quat_wxyz(np.ascontiguousarray(raw[i, 7:11]))
+            return out
+        out = np.empty((len(self.truth_wire), 10))
+        for i, m in enumerate(self.truth_wire):
+            hs = decode_hil_state_quaternion(m)
+            out[i, 0] = hs.time_usec * 1e-6
+            out[i, 1:4] = hs.p_ned_m
+            out[i, 4:7] = hs.v_ned_m_s
+            out[i, 7:10] = ypr_from_quat_wxyz(hs.q_wxyz)
+        return out
+
+    def latest_truth_p(self) -> tuple[float, float, float] | None:
+        """The newest true position (for live displays), or None."""
+        if self.odometry:
+            r = self.odometry[-1]
+            return (r[1], r[2], r[3])
+        if self.truth_wire:
+            p = decode_hil_state_quaternion(self.truth_wire[-1]).p_ned_m
+            return (float(p[0]), float(p[1]), float(p[2]))
+        return None
 
     def events_in_window(self, t0_s: float) -> list[tuple[float, str, str]]:
         return [(t - t0_s, text, level) for t, text, level in self.events]
