@@ -93,6 +93,9 @@ class MessageIntervals:
     defaults_us: Mapping[int, int] = field(default_factory=default_intervals_us)
     intervals_us: dict[int, int] = field(init=False)
     _next_us: dict[int, int] = field(init=False, default_factory=dict)
+    _earliest_us: float = field(init=False, default=-math.inf)
+    """No stream is due before this (us): ``due`` returns at once until then. Reset by
+    ``set_interval``; recomputed by ``due`` when it finds something due."""
 
     def __post_init__(self) -> None:
         self.defaults_us = dict(self.defaults_us)
@@ -114,6 +117,7 @@ class MessageIntervals:
         if interval_us < -1:
             raise ValueError(f"interval {interval_us} us: use -1, 0 or > 0")
         self._next_us.pop(msg_id, None)
+        self._earliest_us = -math.inf
         if interval_us == -1:
             self.intervals_us.pop(msg_id, None)
             return
@@ -129,12 +133,20 @@ class MessageIntervals:
         """
         t = _t_us(t_s)
         out: list[int] = []
+        if t < self._earliest_us:  # the common case: nothing due (one compare per tick)
+            return out
+        nxt_us = self._next_us
+        earliest = math.inf
         for msg_id, iv in self.intervals_us.items():
-            nxt = self._next_us.get(msg_id, t)
+            nxt = nxt_us.get(msg_id, t)
             if t >= nxt:
                 out.append(msg_id)
                 nxt += iv
-                self._next_us[msg_id] = nxt if nxt > t else t + iv
+                nxt = nxt if nxt > t else t + iv
+                nxt_us[msg_id] = nxt
+            if nxt < earliest:
+                earliest = nxt
+        self._earliest_us = earliest
         return out
 
 

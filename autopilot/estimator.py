@@ -318,6 +318,34 @@ def _healthy_kernel(S: F64Array, prm: F64Array) -> bool:
     )
 
 
+# Status bits of ``_step_kernel`` (above the rejection bits).
+STATUS_INITIALIZED = 8
+STATUS_HEALTHY = 16
+
+
+@njit(cache=True)
+def _step_kernel(
+    S: F64Array,
+    prm: F64Array,
+    t: float,
+    dt: float,
+    gyro: F64Array,
+    acc: F64Array,
+    mag: F64Array,
+    has_mag: bool,
+    palt: float,
+    has_baro: bool,
+) -> int:
+    """``_update_kernel`` and, in the same call, the ``initialized`` and ``healthy`` flags:
+    rejection bits | STATUS_INITIALIZED | STATUS_HEALTHY."""
+    st = _update_kernel(S, prm, t, dt, gyro, acc, mag, has_mag, palt, has_baro)
+    if S[_ATT_INIT] != 0.0 and S[_ALT_INIT] != 0.0:
+        st |= STATUS_INITIALIZED
+    if _healthy_kernel(S, prm):
+        st |= STATUS_HEALTHY
+    return st
+
+
 _NO_MAG = np.zeros(3)
 
 
@@ -375,6 +403,42 @@ class StateEstimator:
         )
         if rej:
             self.rejected_count += bin(rej).count("1")
+
+    def step(
+        self,
+        t_s: float,
+        dt_s: float,
+        gyro_frd_rad_s: F64Array,
+        accel_frd_m_s2: F64Array,
+        mag_frd_gauss: F64Array | None,
+        pressure_alt_m: float | None,
+    ) -> int:
+        """``update`` for a per-frame loop: the same numbers, one kernel call that also
+        returns the status (``STATUS_INITIALIZED | STATUS_HEALTHY`` bits, plus the rejection
+        bits). Arrays must be float64 (what ``MavCodec.parse_si`` gives); read the outputs
+        through the live ``*_view`` arrays instead of the copying properties."""
+        has_mag = mag_frd_gauss is not None
+        has_baro = pressure_alt_m is not None
+        st: int = _step_kernel(
+            self._S, self._prm, t_s, dt_s, gyro_frd_rad_s, accel_frd_m_s2,
+            mag_frd_gauss if has_mag else _NO_MAG, has_mag,  # type: ignore[arg-type]
+            pressure_alt_m if has_baro else 0.0, has_baro,  # type: ignore[arg-type]
+        )
+        if st & (REJECT_IMU | REJECT_MAG | REJECT_BARO):
+            self.rejected_count += bin(st & 7).count("1")
+        return st
+
+    def views(self) -> tuple[F64Array, F64Array, F64Array, F64Array]:
+        """Read-only live views ``(q_wxyz, ypr, ypr_rate, omega_frd)`` of the state: every
+        update changes them in place (the properties return copies)."""
+        ro = self._S.view()
+        ro.flags.writeable = False
+        return (ro[_Q:_Q + 4], ro[_YPR:_YPR + 3], ro[_YPRD:_YPRD + 3], ro[_W:_W + 3])
+
+    def z_vz(self) -> tuple[float, float]:
+        """``(z_ned_m, vz_ned_m_s)`` in one call."""
+        S = self._S
+        return float(S[_X]), float(S[_X + 1])
 
     # --- outputs (copies) ------------------------------------------------------------------
     @property

@@ -24,6 +24,7 @@ import os
 import select
 import signal
 import socket
+import struct
 import sys
 import time
 from collections.abc import Sequence
@@ -51,7 +52,14 @@ log = logging.getLogger("autopilot")
 SIM_LINK, GCS_LINK, API_LINK = 0, 1, 2
 WALL_HEARTBEAT_S = 1.0
 MAX_WAIT_S = 0.05  # select timeout: bounds the reaction time to a signal
+SIM_WAIT_S = 0.01  # lockstep: longest blocking receive on the sim link before housekeeping
+GCS_POLL_FRAMES = 8  # lockstep: the GCS and API sockets are read every this many frames ...
+GCS_POLL_S = 0.002  # ... or after this much wall time, whichever comes first
 RECV_BYTES = 65535
+MAX_DATAGRAM = 0  # > 0: pack consecutive frames for one peer into datagrams up to this size
+# 0 (one message per datagram) by default: fewer, larger datagrams let a ground station that
+# reads slower than the stream queue seconds of sim time in its socket buffer instead of dropping
+# old telemetry, and its view of the clock (and the offboard t0 it picks) then lags.
 MAX_LATENESS_SAMPLES = 2_000_000
 
 
@@ -158,6 +166,13 @@ class Loop:
         self.ticks = 0
         self._mode_armed = MAV_MODE_FLAG_SAFETY_ARMED
         self._flags = 0 if self.realtime else HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+        self._controls = [0.0] * 16  # HIL_ACTUATOR_CONTROLS.controls, rotors in [0:4]
+        try:
+            self.sim_sock.connect(self.sim_addr)
+        except OSError as e:
+            for sk in self.socks.values():
+                sk.close()
+            raise OptionError(f"cannot reach the simulator at {self.sim_addr}: {e}") from None
 
     # --- sending ----------------------------------------------------------------------------
     def _send(self, sock: socket.socket, data: bytes, addr: tuple[str, int]) -> None:
@@ -167,15 +182,33 @@ class Loop:
             self.send_errors += 1
 
     def _send_out(self, out: list[tuple[Any, bytes]]) -> None:
-        for dest, data in out:
-            if dest is None:
-                for link in (GCS_LINK, API_LINK):
-                    sock = self.socks[link]
-                    for addr in self.peers[link]:
-                        self._send(sock, data, addr)
-            else:
-                link, addr = dest
-                self._send(self.socks[link], data, addr)
+        """Send ``GcsLink`` output in order. With ``MAX_DATAGRAM > 0`` consecutive frames for
+        the same destination share a datagram (receivers parse every message of a datagram):
+        one ``sendto`` per peer instead of one per message."""
+        if not out:
+            return
+        run: list[bytes] = []
+        size = 0
+        dest: Any = out[0][0]
+        for d, data in out:
+            if d != dest or (run and size + len(data) > MAX_DATAGRAM):
+                self._send_to(dest, b"".join(run) if len(run) > 1 else run[0])
+                run = []
+                size = 0
+                dest = d
+            run.append(data)
+            size += len(data)
+        self._send_to(dest, b"".join(run) if len(run) > 1 else run[0])
+
+    def _send_to(self, dest: Any, data: bytes) -> None:
+        if dest is None:
+            for link in (GCS_LINK, API_LINK):
+                sock = self.socks[link]
+                for addr in self.peers[link]:
+                    self._send(sock, data, addr)
+        else:
+            link, addr = dest
+            self._send(self.socks[link], data, addr)
 
     def _learn(self, link: int, addr: tuple[str, int]) -> None:
         peers = self.peers[link]
@@ -194,18 +227,27 @@ class Loop:
 
     # --- receiving --------------------------------------------------------------------------
     def _reply(self, cmd: np.ndarray, armed: bool) -> bytes:
+        c = self._controls
+        c[0:4] = cmd.tolist()
         return self.sim_codec.hil_actuator_controls(
-            self.core.t_us, cmd.tolist(), self._mode_armed if armed else 0, self._flags)
+            self.core.t_us, c, self._mode_armed if armed else 0, self._flags)
 
-    def _on_sim(self, data: bytes, addr: tuple[str, int]) -> None:
+    def _send_sim(self, data: bytes) -> None:
+        try:
+            self.sim_sock.send(data)  # connected to the simulator (no address per call)
+        except OSError:  # simulator not (yet) listening: ICMP unreachable, refused
+            self.send_errors += 1
+
+    def _on_sim(self, data: bytes) -> None:
         core = self.core
         for m in self.sim_codec.parse_si(data):
-            if isinstance(m, HilSensor):
+            tm = type(m)
+            if tm is HilSensor:
                 kind = core.classify(m.time_usec)
                 if kind == 1:
                     self.duplicates += 1
                     if self.last_reply and not self.realtime:
-                        self._send(self.sim_sock, self.last_reply, self.sim_addr)
+                        self._send_sim(self.last_reply)
                     continue
                 if kind == 2:
                     self.stale += 1
@@ -219,10 +261,12 @@ class Loop:
                     core.on_sensor(m, control=False)
                 else:
                     cmd, armed = core.on_sensor(m)
-                    self.last_reply = self._reply(cmd, armed)
-                    self._send(self.sim_sock, self.last_reply, self.sim_addr)
-                    self._send_out(self.gcs.poll())
-            elif isinstance(m, HilStateQuaternion):
+                    self.last_reply = reply = self._reply(cmd, armed)
+                    self._send_sim(reply)
+                    out = self.gcs.poll()
+                    if out:
+                        self._send_out(out)
+            elif tm is HilStateQuaternion:
                 core.on_truth(m)
 
     def _drain(self, link: int) -> None:
@@ -235,7 +279,7 @@ class Loop:
             except OSError:  # ICMP port unreachable from an earlier send, etc.
                 continue
             if link == SIM_LINK:
-                self._on_sim(data, addr)
+                self._on_sim(data)
             else:
                 self._learn(link, addr)
                 self._send_out(self.gcs.handle(data, (link, addr)))
@@ -254,7 +298,7 @@ class Loop:
                 now - self.last_wall_heartbeat >= WALL_HEARTBEAT_S:
             self.last_wall_heartbeat = now
             hb = self.gcs.heartbeat()
-            self._send(self.sim_sock, hb, self.sim_addr)
+            self._send_sim(hb)
             self._send_out([(None, hb)])
             if core.status_texts:
                 self._send_out(self.gcs.poll())
@@ -269,32 +313,45 @@ class Loop:
             self._run_lockstep()
         self._on_exit()
 
+    def _blocking_sim_recv(self) -> None:
+        """Make the sim socket block in ``recv`` for at most ``SIM_WAIT_S``: one system call per
+        frame (a Python socket timeout would poll() before every recv)."""
+        sim = self.sim_sock
+        try:
+            sim.setblocking(True)
+            usec = round(SIM_WAIT_S * 1e6)
+            sim.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", 0, usec))
+        except (OSError, AttributeError, struct.error):  # no SO_RCVTIMEO: Python's timeout
+            sim.settimeout(SIM_WAIT_S)
+
     def _run_lockstep(self) -> None:
-        sim, gcs, api = self.sim_sock, self.gcs_sock, self.api_sock
-        rlist = [sim, gcs, api]
-        fast_recv = sim.recvfrom
+        """Frames drive the loop: a blocking receive on the sim link (no select per frame);
+        the GCS and API sockets are drained every ``GCS_POLL_FRAMES`` frames or
+        ``GCS_POLL_S`` of wall time, and whenever the sim link is quiet."""
+        self._blocking_sim_recv()
+        recv = self.sim_sock.recv
         on_sim = self._on_sim
+        drain = self._drain
+        monotonic = time.monotonic
         next_wall = 0.0
+        next_gcs = 0.0
+        k = 0
         while self.running:
             try:
-                ready, _, _ = select.select(rlist, [], [], MAX_WAIT_S)
-            except InterruptedError:
-                continue
-            if sim in ready:
-                # the hot path: keep reading frames while they come
-                for _ in range(64):
-                    try:
-                        data, addr = fast_recv(RECV_BYTES)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    except OSError:
-                        continue
-                    on_sim(data, addr)
-            if gcs in ready:
-                self._drain(GCS_LINK)
-            if api in ready:
-                self._drain(API_LINK)
-            now = time.monotonic()
+                data = recv(RECV_BYTES)
+            except OSError:  # SO_RCVTIMEO expired (EAGAIN), timeout, ICMP refused
+                data = None
+            if data is not None:
+                on_sim(data)
+                k += 1
+                if k < GCS_POLL_FRAMES:
+                    continue
+            k = 0
+            now = monotonic()
+            if data is None or now >= next_gcs:
+                next_gcs = now + GCS_POLL_S
+                drain(GCS_LINK)
+                drain(API_LINK)
             if now >= next_wall:
                 next_wall = now + 0.01
                 self._wall(now)
@@ -326,7 +383,7 @@ class Loop:
             self.ticks += 1
             if core.t_us >= 0 and not core.sensor_lost:
                 core.control_tick()
-                self._send(self.sim_sock, self._reply(core.rotor_cmd, core.armed), self.sim_addr)
+                self._send_sim(self._reply(core.rotor_cmd, core.armed))
                 self._send_out(self.gcs.poll())
             next_t += period
             if late > period:  # missed at least one whole deadline: skip, do not burst

@@ -29,6 +29,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from autopilot.control.base import Setpoint
 from protocols.kinematics import wrap_pi, ypr_from_quat_wxyz
@@ -58,6 +59,17 @@ class OffboardSetpoint:
     mask: int = 0  # POSITION_TARGET_TYPEMASK as received (ignored components resolved on use)
     attitude_ypr: F64Array | None = None
     thrust_frac: float = 0.0
+
+
+@njit(cache=True)
+def _foh_into(p_out: F64Array, v_out: F64Array, p: F64Array, v: F64Array, yaw: float,
+              yaw_rate: float, dt: float) -> float:
+    """First-order hold: ``p_out = p + v dt``, ``v_out = v``; returns ``wrap_pi(yaw +
+    yaw_rate dt)``. One call instead of a few numpy temporaries per tick."""
+    for k in range(3):
+        p_out[k] = p[k] + v[k] * dt
+        v_out[k] = v[k]
+    return wrap_pi(yaw + yaw_rate * dt)
 
 
 def _bad(*xs: float) -> bool:
@@ -196,9 +208,7 @@ class SetpointQueue:
         if a is None or a.attitude_ypr is not None:
             return False
         dt = (t_us - a.t_us) * 1e-6
-        out.p_ned[:] = a.p_ned + a.v_ned * dt
-        out.v_ned[:] = a.v_ned
-        out.yaw = wrap_pi(a.yaw + a.yaw_rate * dt)
+        out.yaw = _foh_into(out.p_ned, out.v_ned, a.p_ned, a.v_ned, a.yaw, a.yaw_rate, dt)
         out.yaw_rate = a.yaw_rate
         out.attitude_ypr = None
         return True

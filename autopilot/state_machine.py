@@ -477,7 +477,9 @@ class Supervisor:
 
     @property
     def armed(self) -> bool:
-        return self.state in ARMED_STATES
+        # == ``self.state in ARMED_STATES`` (every state but DISARMED), without hashing an Enum
+        # (a Python-level __hash__): read on every frame.
+        return self.state is not State.DISARMED
 
     @property
     def system_status(self) -> int:

@@ -34,12 +34,13 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 
 from autopilot.control import make_controller
 from autopilot.control.base import Setpoint
 from autopilot.control.euler_fl import EulerFLController, EulerFLGains
 from autopilot.core import FlightCore
-from autopilot.estimator import StateEstimator
+from autopilot.estimator import STATUS_HEALTHY, STATUS_INITIALIZED, StateEstimator
 from autopilot.observer import XYObserver
 from autopilot.offboard import SetpointQueue
 from autopilot.params import (
@@ -61,7 +62,7 @@ from autopilot.state_machine import (
     Supervisor,
     Timeouts,
 )
-from protocols.kinematics import N_from_ypr, ypr_from_quat_wxyz
+from protocols.kinematics import N_from_ypr, ypr_from_quat_wxyz, ypr_from_quat_wxyz_into
 from protocols.mavlink import (
     HIL_SENSOR_UPDATED_MAG,
     HIL_SENSOR_UPDATED_PRESSURE_ALT,
@@ -95,6 +96,15 @@ _SEV_WARNING = 4
 _SEV_INFO = 6
 
 _GAMMA_PARAMS = ("EFL_GAMMA_P", "EFL_GAMMA_Q", "EFL_GAMMA_R")
+_MAG_OR_BARO = HIL_SENSOR_UPDATED_MAG | HIL_SENSOR_UPDATED_PRESSURE_ALT
+
+
+@njit(cache=True)
+def _truth_attitude(q_wxyz: F64Array, omega_frd: F64Array, ypr: F64Array,
+                    ypr_rate: F64Array) -> None:
+    """``ypr`` from the true quaternion and ``ypr_rate = N(ypr) omega_frd`` (eq. 1), in place."""
+    ypr_from_quat_wxyz_into(q_wxyz, ypr)
+    ypr_rate[:] = N_from_ypr(ypr) @ omega_frd
 _MDL_PARAMS = ("MDL_MASS", "MDL_IXX", "MDL_IYY", "MDL_IZZ", "MDL_ARM")
 
 
@@ -177,6 +187,15 @@ class AutopilotCore:
         self._stale_controller = False
         self._landed_since: float | None = None
         self._facts = Facts(sensors_fresh=False)
+        # Supervisor polling: pending_events is a pure function of (state, facts) and, in
+        # OFFBOARD_LOST only, of the time; a poll that found nothing is not repeated until one
+        # of them changes (the facts object is replaced whenever a fact changes).
+        self._polled: tuple[State, Facts] | None = None
+        # Estimator outputs: live read-only views of its state once it is initialised (the
+        # attributes hold the last values, as copies, before that and after a restart).
+        self._est_views_live = False
+        self._truth_ypr = np.zeros(3)
+        self._truth_ypr_rate = np.zeros(3)
         mix = self.flight.mixer.mix(np.array([SAFE_THRUST_FRAC * model.hover_thrust_n, 0, 0, 0]))
         self._safe_cmd = mix.rotor_cmd.copy()
         self.ctrl_ticks = 0
@@ -271,7 +290,14 @@ class AutopilotCore:
         self.restarts += 1
         self._reset_clock()
         if self.estimator is not None:
+            if self._est_views_live:  # keep the last values, as before the views
+                self.q_wxyz = self.q_wxyz.copy()
+                self.ypr = self.ypr.copy()
+                self.ypr_rate = self.ypr_rate.copy()
+                self.omega_frd = self.omega_frd.copy()
+                self._est_views_live = False
             self.estimator.reset()
+        self._polled = None
         self.queue.clear()
         self.truth = None
         self.flight.observer.reset((0.0, 0.0), (0.0, 0.0))
@@ -289,26 +315,34 @@ class AutopilotCore:
         est = self.estimator
         if est is not None:
             fu = msg.fields_updated
-            est.update(self.t_s, dt_s, msg.gyro_frd_rad_s, msg.accel_frd_m_s2,
-                       msg.mag_frd_gauss if fu & HIL_SENSOR_UPDATED_MAG else None,
-                       msg.pressure_alt_m if fu & HIL_SENSOR_UPDATED_PRESSURE_ALT else None)
-            if not est.initialized:
+            if fu & _MAG_OR_BARO:
+                st = est.step(self.t_s, dt_s, msg.gyro_frd_rad_s, msg.accel_frd_m_s2,
+                              msg.mag_frd_gauss if fu & HIL_SENSOR_UPDATED_MAG else None,
+                              msg.pressure_alt_m if fu & HIL_SENSOR_UPDATED_PRESSURE_ALT
+                              else None)
+            else:
+                st = est.step(self.t_s, dt_s, msg.gyro_frd_rad_s, msg.accel_frd_m_s2, None,
+                              None)
+            if not st & STATUS_INITIALIZED:
                 return False
-            self.q_wxyz = est.q_wxyz
-            self.ypr = est.ypr
-            self.ypr_rate = est.ypr_rate
-            self.omega_frd = est.omega_frd
-            self.z = est.z_ned_m
-            self.vz = est.vz_ned_m_s
-            return est.healthy
+            if not self._est_views_live:
+                self.q_wxyz, self.ypr, self.ypr_rate, self.omega_frd = est.views()
+                self._est_views_live = True
+            self.z, self.vz = est.z_vz()
+            return bool(st & STATUS_HEALTHY)
         tr = self.truth
         if tr is None:
             return False
         self.q_wxyz = tr.q_wxyz
-        ypr = ypr_from_quat_wxyz(tr.q_wxyz)
-        self.ypr = ypr
-        self.omega_frd = tr.omega_frd_rad_s
-        self.ypr_rate = N_from_ypr(ypr) @ tr.omega_frd_rad_s
+        self.omega_frd = w = tr.omega_frd_rad_s
+        ypr = self._truth_ypr
+        if w.dtype == np.float64 and tr.q_wxyz.dtype == np.float64:
+            _truth_attitude(tr.q_wxyz, w, ypr, self._truth_ypr_rate)
+            self.ypr = ypr
+            self.ypr_rate = self._truth_ypr_rate
+        else:  # not from parse_si (a test's own arrays): the same numbers, the slow way
+            self.ypr = ypr = ypr_from_quat_wxyz(np.asarray(tr.q_wxyz, np.float64))
+            self.ypr_rate = N_from_ypr(ypr) @ np.asarray(w, np.float64)
         self.z = float(tr.p_ned_m[2])
         self.vz = float(tr.v_ned_m_s[2])
         return 0 <= self.t_us - self._last_truth_us <= self.sens_to_s * 1e6
@@ -451,9 +485,16 @@ class AutopilotCore:
         if self.sensor_lost:
             self.sensor_lost = False
         sup = self.supervisor
-        outcomes = sup.poll(t_s, self._update_facts(fresh))
-        if outcomes:
-            self.apply_outcomes(outcomes)
+        facts = self._update_facts(fresh)
+        st = sup.state
+        if (st is State.OFFBOARD_LOST or self._polled is None or self._polled[0] is not st
+                or self._polled[1] is not facts):
+            outcomes = sup.poll(t_s, facts)
+            if outcomes:
+                self.apply_outcomes(outcomes)
+                self._polled = None  # actions may change facts (landed, home): poll again
+            else:
+                self._polled = (st, facts)
         if control and t_us >= self._next_ctrl_us:
             self.control_tick()
         return self.rotor_cmd, sup.armed

@@ -7,12 +7,19 @@ pre-encoded from a hovering vehicle; the timed loop is exactly the loop's per-fr
 ``parse_si`` -> ``AutopilotCore.on_truth`` / ``classify`` / ``on_sensor`` -> encode
 HIL_ACTUATOR_CONTROLS -> ``GcsLink.poll`` (telemetry when due, default rates). Printed: us per
 frame for each stage and the total, for the onboard and truth estimators, flying offboard.
+
+``--clock cpu`` (default) times the stages with the thread's CPU clock, less its own cost per
+reading, so time the machine gives to other processes does not count (the machine is shared);
+``--clock wall`` uses ``perf_counter``. Sockets are not included (see the loop's own costs:
+one ``recv`` and one ``send`` per frame, one ``sendto`` per peer when telemetry is due).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import time
+from collections.abc import Callable
 
 from autopilot.gcs_link import GcsLink
 from autopilot.state_machine import Event
@@ -45,7 +52,17 @@ def frames(n: int, dt_us: int) -> list[bytes]:
     return out
 
 
-def run(estimator: str, rate: float, n: int) -> dict[str, float]:
+def _clock_overhead(clock: Callable[[], float]) -> float:
+    """The cost of one reading of ``clock`` (s): the smallest difference of two readings."""
+    best = math.inf
+    for _ in range(2000):
+        t0 = clock()
+        best = min(best, clock() - t0)
+    return best
+
+
+def run(estimator: str, rate: float, n: int, clock: Callable[[], float] = time.thread_time
+        ) -> dict[str, float]:
     dt_us = round(1e6 / rate)
     data = frames(n, dt_us)
     core = AutopilotCore(AutopilotConfig(load_vehicle("paper"), rate_hz=rate,
@@ -55,7 +72,7 @@ def run(estimator: str, rate: float, n: int) -> dict[str, float]:
     codec = MavCodec(1, 1)
     warm = min(n // 2, int(3.5 * rate))  # the onboard estimator settles in 3 s of sim time
     t_parse = t_core = t_enc = t_poll = 0.0
-    clock = time.perf_counter
+    controls = [0.0] * 16
     for k, d in enumerate(data):
         if k == warm:  # estimator settled by now? (onboard settles in 3 s: use enough frames)
             core.queue.submit_local_ned(core.t_us, 0, 1, 0, (0.0, 0.0, -1.0), (0, 0, 0), 0, 0)
@@ -71,7 +88,8 @@ def run(estimator: str, rate: float, n: int) -> dict[str, float]:
         assert isinstance(sensor, HilSensor) and core.classify(sensor.time_usec) == 0
         cmd, armed = core.on_sensor(sensor)
         t2 = clock()
-        codec.hil_actuator_controls(core.t_us, cmd.tolist(), 128 if armed else 0, 1)
+        controls[0:4] = cmd.tolist()  # as autopilot.loop does
+        codec.hil_actuator_controls(core.t_us, controls, 128 if armed else 0, 1)
         t3 = clock()
         link.poll()
         t4 = clock()
@@ -81,20 +99,28 @@ def run(estimator: str, rate: float, n: int) -> dict[str, float]:
         t_poll += t4 - t3
     m = n - warm
     assert core.armed or n < 1000, core.state
-    return {"parse": t_parse / m * 1e6, "core": t_core / m * 1e6, "encode": t_enc / m * 1e6,
-            "telemetry": t_poll / m * 1e6,
-            "total": (t_parse + t_core + t_enc + t_poll) / m * 1e6}
+    c = _clock_overhead(clock)
+    r = {"parse": t_parse / m - c, "core": t_core / m - c, "encode": t_enc / m - c,
+         "telemetry": t_poll / m - c}
+    r = {k: max(0.0, v) * 1e6 for k, v in r.items()}
+    r["total"] = sum(r.values())
+    return r
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--rate", type=float, default=250.0, help="frame = control rate, Hz")
     ap.add_argument("--frames", type=int, default=5000)
+    ap.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
+                    help="thread CPU time (default; robust on a shared machine) or wall time")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per estimator; the best is shown")
     a = ap.parse_args()
+    clock = time.thread_time if a.clock == "cpu" else time.perf_counter
     n = a.frames + int(3.5 * a.rate)  # onboard needs 3 s to settle before arming
     for est in ("truth", "onboard"):
-        run(est, a.rate, 400)  # JIT / caches
-        r = run(est, a.rate, n)
+        run(est, a.rate, 400, clock)  # JIT / caches
+        runs = [run(est, a.rate, n, clock) for _ in range(max(1, a.repeat))]
+        r = min(runs, key=lambda x: x["total"])
         print(f"{est:8s} {a.rate:.0f} Hz: " + ", ".join(f"{k} {v:.1f}" for k, v in r.items())
               + " us/frame")
 
