@@ -174,10 +174,11 @@ def _flying_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-rate", type=float, default=100.0,
                    help="rate of the recorded telemetry, Hz of sim time (default 100)")
     p.add_argument("--setpoint-lead", type=float, default=1.0,
-                   help="sim seconds of setpoints kept ahead of the autopilot (default 1)")
+                   help="least sim seconds of setpoints kept ahead of the autopilot (default 1;"
+                        " more at high speed: 3 s of wall time at the measured speed)")
     p.add_argument("--margin", type=float, default=1.0,
-                   help="least sim time between picking t0 and t0 (default 1 s; more at high "
-                        "speed)")
+                   help="least sim time between the offboard ACK and t0 (default 1 s; more at "
+                        "high speed: 0.1 s of wall time at the measured speed)")
     p.add_argument("--rrd-live", default=None, metavar="URL",
                    help="also stream to a running Rerun viewer while flying "
                         "(rerun+http://127.0.0.1:9876/proxy)")

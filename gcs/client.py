@@ -20,6 +20,7 @@ import contextlib
 import math
 import selectors
 import socket
+import struct
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -28,6 +29,7 @@ from typing import Any
 from autopilot import params as pp
 from autopilot import px4_modes
 from gcs.tlog import LINK_API, LINK_TRUTH, TlogWriter
+from protocols import mavlink as _wire
 from protocols import ports
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec, MavMessage
@@ -47,6 +49,16 @@ POSITION_TARGET_TYPE_MASK = int(
     | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
 )
 
+# A hold point: position and yaw; velocity and yaw rate ignored (= zero), acceleration ignored.
+HOLD_TYPE_MASK = int(
+    POSITION_TARGET_TYPE_MASK
+    | mav.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
+
+MAX_DATAGRAM = 1400  # bytes: setpoints go out many to a datagram (well under loopback's MTU)
 _RCVBUF = 4 * 1024 * 1024  # the simulator may run 50x real time: absorb bursts
 
 
@@ -124,6 +136,9 @@ class GcsClient:
         self.rx_messages = 0
         self.last_command_tries = 0
         self.last_command_latency = (0.0, 0.0)  # (sim s, wall s) from first send to the ACK
+        self.pump: Callable[[], None] | None = None
+        """Called after every ``poll``, so whatever must keep flowing (a setpoint stream ahead
+        of a clock running 50x real time) keeps flowing while a blocking helper waits."""
         self._sel = selectors.DefaultSelector()
         self._socks: list[socket.socket] = []
         self._last_hb_sent = -math.inf
@@ -182,13 +197,43 @@ class GcsClient:
 
     def send_position_target(self, time_boot_ms: int, p_ned: Sequence[float] | F64Array,
                              v_ned: Sequence[float] | F64Array, yaw: float,
-                             yaw_rate: float) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED), stamped ``time_boot_ms``."""
-        self.send(self.codec.mav.set_position_target_local_ned_encode(
-            time_boot_ms, self.target_system, self.target_component, mav.MAV_FRAME_LOCAL_NED,
-            POSITION_TARGET_TYPE_MASK, float(p_ned[0]), float(p_ned[1]), float(p_ned[2]),
-            float(v_ned[0]), float(v_ned[1]), float(v_ned[2]), 0.0, 0.0, 0.0,
-            float(yaw), float(yaw_rate)))
+                             yaw_rate: float, *, hold: bool = False) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED), stamped ``time_boot_ms``.
+
+        ``hold``: a hold point (``HOLD_TYPE_MASK``: velocity and yaw rate ignored, which means
+        zero), so that a log tells hold setpoints from the trajectory's."""
+        self.send_frames([self.position_target_frame(time_boot_ms, p_ned, v_ned, yaw, yaw_rate,
+                                                     hold=hold)])
+
+    def position_target_frame(self, time_boot_ms: int, p_ned: Sequence[float] | F64Array,
+                              v_ned: Sequence[float] | F64Array, yaw: float, yaw_rate: float,
+                              *, hold: bool = False) -> bytes:
+        """The frame ``send_position_target`` sends (for ``send_frames``)."""
+        return self.codec.pack(
+            mav.MAVLink_set_position_target_local_ned_message, time_boot_ms,
+            self.target_system, self.target_component, mav.MAV_FRAME_LOCAL_NED,
+            HOLD_TYPE_MASK if hold else POSITION_TARGET_TYPE_MASK,
+            float(p_ned[0]), float(p_ned[1]), float(p_ned[2]),
+            0.0 if hold else float(v_ned[0]), 0.0 if hold else float(v_ned[1]),
+            0.0 if hold else float(v_ned[2]), 0.0, 0.0, 0.0, float(yaw),
+            0.0 if hold else float(yaw_rate))
+
+    def send_frames(self, frames: Sequence[bytes]) -> None:
+        """Send frames to the autopilot packed into datagrams of up to ``MAX_DATAGRAM`` bytes
+        (it parses every message of a datagram). A burst of one datagram per setpoint would
+        overflow its socket buffer after a few hundred and lose setpoints and commands."""
+        run: list[bytes] = []
+        size = 0
+        for f in frames:
+            if run and size + len(f) > MAX_DATAGRAM:
+                self.api_sock.sendto(b"".join(run), self.autopilot_addr)
+                run, size = [], 0
+            run.append(f)
+            size += len(f)
+            if self.tlog is not None:
+                self.tlog.write_frame(f, LINK_API)
+        if run:
+            self.api_sock.sendto(b"".join(run), self.autopilot_addr)
 
     # ---------------------------------------------------------------- receiving
 
@@ -210,10 +255,12 @@ class GcsClient:
                 except ConnectionRefusedError:  # ICMP from an earlier send: nobody listens yet
                     continue
                 n += self._handle_datagram(data, link)
+        if self.pump is not None:
+            self.pump()
         return n
 
     def _handle_datagram(self, data: bytes, link: int) -> int:
-        msgs = self.codec.parse(data)
+        msgs = self.codec._scan(data, _GCS_RX_TABLE)  # = parse(), fast for every stream
         tlog = self.tlog
         now = time.time()
         for msg in msgs:
@@ -241,7 +288,7 @@ class GcsClient:
                 st.statustexts.append((st.truth_time_s, msg.severity, _text(msg.text),
                                        msg.get_srcComponent()))
             return
-        t = _vehicle_time_s(msg, mid)
+        t = vehicle_time_s(msg, mid)
         if t is not None and t > st.vehicle_time_s:
             st.vehicle_time_s = t
             st.vehicle_time_wall_s = time.monotonic()
@@ -352,6 +399,10 @@ class GcsClient:
         return self.command(mav.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, math.nan,
                                                    math.nan, math.nan), **kw)
 
+    def request_message(self, msg_id: int, **kw: Any) -> int:
+        """MAV_CMD_REQUEST_MESSAGE: the autopilot sends ``msg_id`` once, right after the ACK."""
+        return self.command(mav.MAV_CMD_REQUEST_MESSAGE, (float(msg_id),), **kw)
+
     def set_message_interval(self, msg_id: int, rate_hz: float, **kw: Any) -> int:
         """Stream ``msg_id`` at ``rate_hz`` of sim time; 0 disables, < 0 restores the default."""
         interval = -1.0 if rate_hz == 0 else (0.0 if rate_hz < 0 else 1e6 / rate_hz)
@@ -456,10 +507,64 @@ _TIME_USEC = {
 }
 
 
-def _vehicle_time_s(msg: MavMessage, mid: int) -> float | None:
+def vehicle_time_s(msg: MavMessage, mid: int) -> float | None:
     """The autopilot clock a telemetry message carries (sim time, s), if any."""
     if mid in _TIME_BOOT_MS:
         return float(msg.time_boot_ms) * 1e-3
     if mid in _TIME_USEC:
         return float(msg.time_usec) * 1e-6
     return None
+
+
+# ---------------------------------------------------------------- fast receive path
+#
+# In lockstep the pair runs 50-100x real time: at the log rate the recorded streams are tens of
+# thousands of messages per wall second, and pymavlink's generic ``decode`` (~30 us each) would
+# make the ground station the bottleneck (late ACKs, a lagging view of the clock). Every message
+# without char fields is decoded here with one precompiled ``struct.unpack`` into an instance of
+# pymavlink's own class, exactly as ``protocols.mavlink`` does for the HIL messages (same
+# attributes as ``MAVLink.decode``: tests/test_gcs_fast_rx.py checks it field by field).
+
+
+class _FastDecoder:
+    """One message class: wire payload -> pymavlink message object (no char fields)."""
+
+    def __init__(self, cls: Any) -> None:
+        self.layout = struct.Struct(cls.unpacker.format)
+        names = list(cls.fieldnames)
+        perm = [names.index(n) for n in cls.ordered_fieldnames]
+        spans: list[tuple[str, int, int]] = []  # (name, first item, array length or 0)
+        pos = 0
+        for i, n in zip(perm, cls.array_lengths, strict=True):
+            spans.append((names[i], pos, int(n)))
+            pos += max(1, int(n))
+        self.scalars = tuple((nm, a) for nm, a, n in spans if n == 0)
+        self.arrays = tuple((nm, a, a + n) for nm, a, n in spans if n > 0)
+        args = [([0] * int(cls.array_lengths[perm.index(k)]) if cls.array_lengths[perm.index(k)]
+                 else 0) for k in range(len(names))]
+        self.template = _wire._template(cls, *args)
+
+    def __call__(self, buf: bytes, j: int, hlen: int, plen: int, total: int,
+                 home: object) -> MavMessage:
+        t = self.layout.unpack(_wire._payload(buf, j, hlen, plen, self.layout.size))
+        fields: dict[str, Any] = {nm: t[a] for nm, a in self.scalars}
+        for nm, a, b in self.arrays:
+            fields[nm] = list(t[a:b])
+        return _wire._new(self.template, fields, buf, j, hlen, plen, total)
+
+
+def _gcs_rx_table() -> dict[int, tuple[bytes, Any]]:
+    table = dict(_wire._RX_TABLE)
+    for mid, (crc, fast) in table.items():
+        cls = mav.mavlink_map[mid]
+        if fast is None and "char" not in cls.fieldtypes:
+            table[mid] = (crc, _FastDecoder(cls))
+    return table
+
+
+_GCS_RX_TABLE = _gcs_rx_table()
+
+
+def fast_parse(codec: MavCodec, data: bytes) -> list[MavMessage]:
+    """``codec.parse(data)`` with the fast decoders (for tests and tools)."""
+    return codec._scan(data, _GCS_RX_TABLE)

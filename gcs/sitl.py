@@ -1,18 +1,27 @@
 """The flight procedure of a two-process SITL flight, shared by ``demo`` and ``fly``.
 
-1. Wait for the autopilot's HEARTBEAT and for its clock to run (sensor frames flowing).
-2. Set the message intervals: a light 10 Hz clock on the ground, streams we do not use off;
-   EULERFL_CONTROL, LOCAL_POSITION_NED and ATTITUDE at the log rate once offboard is accepted
-   (before ``t0``).
-3. Arm, retrying while the autopilot answers TEMPORARILY_REJECTED (estimator not ready yet).
-4. Pick ``t0`` = the autopilot's clock + a margin (on the control grid), queue timestamped
-   setpoints ``t0 + k / 50`` from ``gcs.trajectories`` (position, velocity, yaw, yaw rate), then
-   MAV_CMD_DO_SET_MODE offboard. Until ``t0`` the vehicle holds where it is, so the flight from
-   ``t0`` is the in-process run from ``t = 0`` (docs/PROTOCOL.md, "Timestamped setpoints").
-5. Keep ``lead_s`` of sim time of setpoints ahead of the autopilot's reported clock (paced by
-   the telemetry clock, not the wall clock: in lockstep the simulator runs many times faster
-   than real time) until ``t0 + duration``.
-6. MAV_CMD_NAV_LAND, wait for landed and disarmed.
+The flight must not depend on wall-clock latency: in lockstep the pair runs 10-100x real time,
+so a command round trip of 0.1 s wall is seconds of sim time. Hence:
+
+1. Wait for the autopilot's HEARTBEAT and for its clock to run (sensor frames flowing). On the
+   ground only a light 10 Hz clock is streamed; streams we do not record are off.
+2. Arm (retrying while TEMPORARILY_REJECTED), then read where the vehicle is from the
+   autopilot's own estimate (LOCAL_POSITION_NED, ATTITUDE yaw): what it resets its reference
+   filter to on entering offboard.
+3. HOLD there: a "now" setpoint, then setpoints stamped on the 20 ms grid kept ahead of the
+   clock (freshness counts from the newest stamp) by ``lead_s`` (see 5), pumped at every poll
+   (``GcsClient.pump``) while MAV_CMD_DO_SET_MODE offboard and the recorded streams'
+   intervals are requested, however long their round trips take.
+4. After the ACK, ``t0`` = the clock + a margin sized on the measured speed, on the 100 ms
+   grid; trajectory setpoints ``t0 + k / 50`` from ``gcs.trajectories`` replace the hold
+   stamps from t0 on (same stamp: the newer one replaces the queued one). The vehicle holds at
+   rest until t0, so the flight from ``t0`` is the in-process run from ``t = 0``.
+5. Fence: MAV_CMD_REQUEST_MESSAGE; the requested message carries the autopilot's clock when it
+   handled everything sent before it, which proves the first setpoints arrived before t0
+   (else a warning and exit code 1). Setpoints keep ``lead_s`` = max(``lead_s``, ``lead_wall_s``
+   x the peak measured speed) of sim time ahead of the clock, many to a datagram.
+6. Until ``t0 + duration``: paced by the telemetry clock, not the wall clock. Then
+   MAV_CMD_NAV_LAND, wait for landed and disarmed.
 
 Trajectory time is ``t - t0`` over ``[0, duration]`` in every output.
 """
@@ -31,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs.client import CommandRefusedError, GcsClient, GcsError
+from gcs.client import CommandRefusedError, GcsClient, GcsError, vehicle_time_s
 from gcs.flightlog import FlightLog, summarize, write_summary
 from gcs.scenarios import FlightSpec
 from gcs.telemetry_log import TelemetryCollector, observer_vs_truth
@@ -41,6 +50,7 @@ from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavMessage
 
 SETPOINT_RATE_HZ = 50.0
+MAX_BURST = 400  # setpoints per send (20 datagrams): the rest follows at the next poll
 Check = Callable[[], None]
 
 
@@ -51,9 +61,11 @@ class FlightError(RuntimeError):
 @dataclass
 class FlyOptions:
     log_rate_hz: float = 100.0
-    lead_s: float = 1.0  # sim time of setpoints kept ahead of the autopilot's clock
-    margin_wall_s: float = 0.5  # t0 lies this much wall time (at the measured speed) ahead
-    min_margin_s: float = 1.0  # ... and at least this much sim time
+    lead_s: float = 1.0  # least sim time of setpoints kept ahead of the autopilot's clock ...
+    lead_wall_s: float = 3.0  # ... and this much wall time at the peak measured speed (a ground
+    # station starved of CPU for a while on a loaded machine must not starve the autopilot)
+    margin_wall_s: float = 0.1  # t0 lies this much wall time (at the measured speed) past the
+    min_margin_s: float = 0.5  # clock after the offboard ACK, and at least this much sim time
     heartbeat_timeout_s: float = 10.0
     arm_timeout_s: float = 20.0
     land_timeout_s: float = 90.0  # wall
@@ -77,6 +89,7 @@ class FlightOutcome:
     setpoints_sent: int = 0
     messages: int = 0
     gcs_cpu_s: float = 0.0  # CPU time of the ground station from heartbeat to landed
+    timing: dict[str, float] = field(default_factory=dict)  # offboard entry, hold, fence...
     warnings: list[str] = field(default_factory=list)
 
 
@@ -96,36 +109,34 @@ def _wait(client: GcsClient, pred: Callable[[], bool], timeout_s: float, check: 
         client.poll(0.01)
 
 
-def _speed(client: GcsClient, wall_s: float, check: Check | None) -> float:
-    """Sim seconds per wall second of the autopilot's clock, measured over ``wall_s``."""
-    st = client.state
-    t_a, w_a = st.vehicle_time_s, time.monotonic()
-    end = w_a + wall_s
-    while time.monotonic() < end:
-        client.poll(0.005)
-        if check is not None:
-            check()
-    return max(st.vehicle_time_s - t_a, 0.0) / max(time.monotonic() - w_a, 1e-6)
-
-
 def _configure_streams(client: GcsClient, opts: FlyOptions, warnings: list[str],
-                       flying: bool) -> None:
-    """Before the flight only a light clock (10 Hz): on the ground a lockstep pair runs 50x real
-    time and full-rate telemetry would bury the ground station (its view of the autopilot's
-    clock, hence t0, would lag). At offboard (before t0) the recorded streams go to the log
-    rate."""
-    log = opts.log_rate_hz if flying else 10.0
+                       flying: bool, spec: FlightSpec) -> None:
+    """Request only what is recorded, at the rate it is recorded.
+
+    On the ground a light clock (10 Hz): a lockstep pair runs 50-100x real time and full-rate
+    telemetry would bury the ground station (late ACKs, a lagging view of the clock). Once
+    offboard is accepted (before t0): EULERFL_CONTROL and WIND_MOMENT_ESTIMATE on every control
+    tick, ATTITUDE at the log rate. Every tick, because a stream's phase is set by the sim time
+    at which its interval command is handled, which depends on wall-clock latency; sampled on
+    every tick the log is the same whatever that latency (``to_flightlog`` then keeps the
+    in-process run's log ticks). LOCAL_POSITION_NED (not recorded) stays at 10 Hz."""
+    tick = spec.control_rate_hz
     wanted = [
-        (mav.MAVLINK_MSG_ID_EULERFL_CONTROL, log if flying else 0.0, flying),
-        (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, log, False),
-        (mav.MAVLINK_MSG_ID_ATTITUDE, log, False),
+        (mav.MAVLINK_MSG_ID_EULERFL_CONTROL, tick if flying else 0.0, flying),
+        (mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE, tick if flying else 10.0, False),
+        (mav.MAVLINK_MSG_ID_ATTITUDE, opts.log_rate_hz if flying else 10.0, False),
     ]
     if not flying:
         wanted += [
-            (mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE, min(opts.log_rate_hz, 10.0), False),
+            (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0, False),
             (mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 10.0, False),
-            (mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 0.0, False),  # 0: off (not recorded)
+            # 0: off (not recorded)
+            (mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 0.0, False),
             (mav.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0, False),
+            (mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 0.0, False),
+            (mav.MAVLINK_MSG_ID_ATTITUDE_TARGET, 0.0, False),
+            (mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 0.0, False),
+            (mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 0.0, False),
         ]
     for msg_id, hz, needed in wanted:
         name = mav.mavlink_map[msg_id].msgname
@@ -191,9 +202,57 @@ class _Progress:
             sys.stderr.flush()
 
 
+class _SpeedMeter:
+    """Sim seconds per wall second of the autopilot's clock: the highest rate seen over windows
+    of ``window_s`` wall (a lead sized on the peak never starves when the pair speeds up)."""
+
+    def __init__(self, st: Any, window_s: float = 0.2, floor: float = 1.0) -> None:
+        self.st = st
+        self.window_s = window_s
+        self.peak = floor
+        self.current = floor
+        self._t, self._w = st.vehicle_time_s, time.monotonic()
+
+    def update(self) -> float:
+        now = time.monotonic()
+        if now - self._w >= self.window_s:
+            t = self.st.vehicle_time_s
+            self.current = max(t - self._t, 0.0) / (now - self._w)
+            self.peak = max(self.peak, self.current)
+            self._t, self._w = t, now
+        return self.peak
+
+
+class _AfterAck:
+    """The autopilot's clock on the first timestamped message that follows the ACK of
+    ``command``: an upper bound of its clock when it handled the command (and everything we
+    sent before it: one socket, in order). With MAV_CMD_REQUEST_MESSAGE the requested message
+    comes right after the ACK, so the bound is exact."""
+
+    def __init__(self, command: int) -> None:
+        self.command = command
+        self.acked = False
+        self.t_s: float | None = None
+
+    def __call__(self, msg: MavMessage, link: int) -> None:
+        if link == LINK_TRUTH or self.t_s is not None:
+            return
+        mid = msg.get_msgId()
+        if mid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
+            if msg.command == self.command:
+                self.acked = True
+        elif self.acked:
+            self.t_s = vehicle_time_s(msg, mid)
+
+
+def _grid_ceil_ms(t_s: float, grid_ms: int) -> int:
+    return int(math.ceil(t_s * 1000.0 / grid_ms - 1e-9)) * grid_ms
+
+
 def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
     """Fly ``spec.trajectory`` for ``spec.duration_s`` through ``client`` (see module doc)."""
     trajectory = get_trajectory(spec.trajectory)
+    trajectory(0.0)  # compiles / loads its numba kernel now (~2 s), not between t0 and t0 - 1 s
     col = TelemetryCollector()
     st = client.state
     warnings: list[str] = []
@@ -224,6 +283,7 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
                 live.append(sample)
 
     client.listeners.append(on_message)
+    meter = _SpeedMeter(st)
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     try:
         # 1. heartbeat, running clock
@@ -233,61 +293,122 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
         except FlightError as exc:
             raise FlightError(f"{exc} (is the autopilot running on instance "
                               f"{client.instance}?)") from exc
-        _configure_streams(client, opts, warnings, flying=False)
+        _configure_streams(client, opts, warnings, flying=False, spec=spec)
         t_seen = st.vehicle_time_s
         _wait(client, lambda: st.vehicle_time_s > t_seen, opts.heartbeat_timeout_s, opts.check,
               "the autopilot's clock to run (is the simulator running?)")
-        # 2. arm
+        # 2. arm, then where the vehicle is (the autopilot's own estimate: what it resets its
+        # reference filter to on entering offboard)
         _arm(client, opts)
-        # 3. t0 on the control grid, queue the first setpoints, offboard
-        arm_latency_s = client.last_command_latency[0]
-        speed = _speed(client, 0.3, opts.check)
-        # t0 must lie beyond the offboard command's round trip in sim time: measured on the
-        # arming command, and as wall time at the measured speed (lockstep may run 50x).
-        margin = max(opts.min_margin_s, opts.margin_wall_s * speed, 4.0 * arm_latency_s)
-        grid_ms = 100  # a multiple of every control period we fly (2, 4, 5, 10 ms)
-        t0_ms = int(math.ceil((st.vehicle_time_s + margin) * 1000.0 / grid_ms)) * grid_ms
-        t0 = t0_ms * 1e-3  # the same float the collector computes from a stamp
-        t0_box[0] = t0
-        n_sp = int(round(spec.duration_s * SETPOINT_RATE_HZ))
-        k = 0
+        st.p_ned = None
+        st.attitude_ypr = None
+        client.request_message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, check=False)
+        _wait(client, lambda: st.p_ned is not None and st.attitude_ypr is not None, 5.0,
+              opts.check, "LOCAL_POSITION_NED and ATTITUDE (the hold point)")
+        assert st.p_ned is not None and st.attitude_ypr is not None
+        hold_p = st.p_ned
+        hold_yaw = st.attitude_ypr[0]
+        # 3. HOLD there: one "now" setpoint, then stamped ones on the 20 ms grid kept ahead of
+        # the clock (freshness counts from the newest stamp), while offboard is requested and
+        # the recorded streams are configured, however long their round trips take.
+        grid_ms = int(round(1000.0 / SETPOINT_RATE_HZ))  # 20
+        hold_next_ms = [_grid_ceil_ms(st.vehicle_time_s, grid_ms)]
 
-        def stream(upto_s: float) -> None:
-            nonlocal k
-            while k <= n_sp and k / SETPOINT_RATE_HZ <= upto_s:
-                tk = k / SETPOINT_RATE_HZ
-                sp = trajectory(tk)
-                stamp_ms = t0_ms + int(round(tk * 1000.0))
-                client.send_position_target(stamp_ms, sp.p_ned, sp.v_ned, sp.yaw, sp.yaw_rate)
-                col.setpoints.append((stamp_ms * 1e-3, float(sp.p_ned[0]), float(sp.p_ned[1]),
-                                      float(sp.p_ned[2])))
-                k += 1
+        def lead_s() -> float:
+            return max(opts.lead_s, opts.lead_wall_s * meter.update())
 
-        stream(opts.lead_s)
+        def pump_hold() -> None:
+            upto_ms = (st.vehicle_time_s + lead_s()) * 1000.0
+            frames = []
+            while hold_next_ms[0] <= upto_ms and len(frames) < MAX_BURST:
+                frames.append(client.position_target_frame(
+                    hold_next_ms[0], hold_p, (0.0, 0.0, 0.0), hold_yaw, 0.0, hold=True))
+                hold_next_ms[0] += grid_ms
+            if frames:
+                client.send_frames(frames)
+
+        client.send_position_target(0, hold_p, (0.0, 0.0, 0.0), hold_yaw, 0.0, hold=True)
+        pump_hold()
+        client.pump = pump_hold
+        entry = _AfterAck(int(mav.MAV_CMD_DO_SET_MODE))
+        client.listeners.append(entry)
         try:
             client.set_offboard()
         except CommandRefusedError as exc:
             raise FlightError(f"offboard: {exc}") from exc
         offboard_latency = client.last_command_latency
         offboard_tries = client.last_command_tries
-        _configure_streams(client, opts, warnings, flying=True)
-        late = st.vehicle_time_s - t0
-        if late > 0:
-            _warn(warnings, f"offboard started {late:.3f} s after t0 (its ACK took "
-                  f"{offboard_latency[0]:.3f} s sim, {offboard_latency[1]:.3f} s wall, "
-                  f"{offboard_tries} tries; ground speed measured {speed:.0f}x): the first "
-                  f"{late:.3f} s differ from the in-process run (raise --margin)")
-        # 4. fly, paced by the autopilot's clock
+        _configure_streams(client, opts, warnings, flying=True, spec=spec)
+        client.listeners.remove(entry)
+        t_ack = entry.t_s if entry.t_s is not None else st.vehicle_time_s
+        # 4. t0 after the ACK, on the 100 ms grid, past the clock by a margin sized on the
+        # measured speed (the one-way trip of the first trajectory setpoints, not a command's
+        # round trip). Hold stamps at or after t0 are replaced by the trajectory's (same stamp:
+        # the newer setpoint replaces the queued one; the fence below proves they came in time).
+        speed = meter.update()
+        margin = max(opts.min_margin_s, opts.margin_wall_s * speed)
+        t0_ms = _grid_ceil_ms(st.vehicle_time_s + margin, 100)
+        t0 = t0_ms * 1e-3  # the same float the collector computes from a stamp
+        t0_box[0] = t0
+        n_sp = int(round(spec.duration_s * SETPOINT_RATE_HZ))
+        k = 0
         end = t0 + spec.duration_s
+
+        def stream(upto_s: float) -> None:
+            nonlocal k
+            frames = []
+            while k <= n_sp and k / SETPOINT_RATE_HZ <= upto_s and len(frames) < MAX_BURST:
+                tk = k / SETPOINT_RATE_HZ
+                sp = trajectory(tk)
+                stamp_ms = t0_ms + k * grid_ms
+                frames.append(client.position_target_frame(stamp_ms, sp.p_ned, sp.v_ned,
+                                                           sp.yaw, sp.yaw_rate))
+                col.setpoints.append((stamp_ms * 1e-3, float(sp.p_ned[0]), float(sp.p_ned[1]),
+                                      float(sp.p_ned[2])))
+                k += 1
+            if frames:
+                client.send_frames(frames)
+
+        def pump_flight() -> None:
+            stream(min(st.vehicle_time_s + lead_s(), end) - t0)
+            if k > n_sp and hold_next_ms[0] > t0_ms + n_sp * grid_ms:
+                # hold stamps sent past the end: the end point replaces them
+                last = trajectory(n_sp / SETPOINT_RATE_HZ)
+                client.send_frames([client.position_target_frame(
+                    ms, last.p_ned, (0.0, 0.0, 0.0), last.yaw, 0.0, hold=True)
+                    for ms in range(t0_ms + (n_sp + 1) * grid_ms, hold_next_ms[0], grid_ms)])
+                hold_next_ms[0] = 0
+
+        client.pump = pump_flight
+        stream(max(st.vehicle_time_s + lead_s(), t0) - t0)
+        # 5. proof that the first trajectory setpoints arrived before t0
+        fence = _AfterAck(int(mav.MAV_CMD_REQUEST_MESSAGE))
+        client.listeners.append(fence)
+        try:
+            t_sent = st.vehicle_time_s
+            client.request_message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, check=False)
+            fence_rtt = client.last_command_latency
+            fence_tries = client.last_command_tries
+            client.wait_until(lambda: fence.t_s is not None, 2.0)
+        finally:
+            client.listeners.remove(fence)
+        t_fence = fence.t_s if fence.t_s is not None else st.vehicle_time_s
+        late = t_fence - t0
+        if late >= 0:
+            _warn(warnings, f"the first setpoints may have arrived after t0: the autopilot "
+                  f"answered at {t_fence:.3f} s >= t0 = {t0:.3f} s (speed {speed:.0f}x, margin "
+                  f"{margin:.2f} s sim): the flight may differ from the in-process run")
+        if not st.offboard and st.heartbeat_wall_s is not None:
+            client.wait_until(lambda: st.offboard, 1.0)
+        hold_s = t0 - t_ack
+        # 6. fly, paced by the autopilot's clock (the pump streams; poll wakes it)
         wall_t0: float | None = None
-        wall_end: float | None = None
         last_t, last_t_wall = st.vehicle_time_s, time.monotonic()
         offboard_seen = False
         checks = 0
         while st.vehicle_time_s < end:
             client.poll(0.002)
             now_t = st.vehicle_time_s
-            stream(min(now_t + opts.lead_s, end) - t0)
             if wall_t0 is None and now_t >= t0:
                 wall_t0 = st.vehicle_time_wall_s
             if st.offboard:
@@ -298,18 +419,17 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
                 break
             if crash:
                 break
-            rtf = ((now_t - last_t) / max(time.monotonic() - last_t_wall, 1e-9)
-                   if now_t > t0 else 0.0)
+            rtf = meter.current if now_t > t0 else 0.0
             progress.show(now_t - t0, rtf, col)
             if now_t > last_t:
-                if time.monotonic() - last_t_wall > 0.5:
-                    last_t, last_t_wall = now_t, time.monotonic()
+                last_t, last_t_wall = now_t, time.monotonic()
             elif time.monotonic() - last_t_wall > opts.stall_timeout_s:
                 raise FlightError(f"the autopilot's clock stopped at {now_t:.3f} s "
                                   f"for {opts.stall_timeout_s:g} s")
             checks += 1
             if opts.check is not None and checks % 50 == 0:
                 opts.check()
+        client.pump = None
         wall_end = st.vehicle_time_wall_s
         progress.done()
         wall = (wall_end - wall_t0) if wall_t0 is not None else 0.0
@@ -317,7 +437,16 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
                                 crashed=bool(crash), crash_reason=crash[0] if crash else "",
                                 offboard_lost=not st.offboard and not crash,
                                 setpoints_sent=k, warnings=warnings)
-        # 5. land (without a ground plane there is nothing to land on: command it, do not wait)
+        outcome.timing = {
+            "offboard_ack_s": t_ack, "hold_s": hold_s, "t_fence_s": t_fence,
+            "fence_before_t0_s": t0 - t_fence, "speed_peak": meter.peak,
+            "margin_s": margin, "lead_s": lead_s(), "fence_sent_s": t_sent,
+            "fence_rtt_sim_s": fence_rtt[0], "fence_rtt_wall_s": fence_rtt[1],
+            "fence_tries": fence_tries,
+            "offboard_ack_latency_wall_s": offboard_latency[1],
+            "offboard_ack_latency_sim_s": offboard_latency[0], "offboard_tries": offboard_tries,
+        }
+        # 7. land (without a ground plane there is nothing to land on: command it, do not wait)
         if not crash:
             if spec.ground:
                 outcome.landed = _land(client, opts, warnings)
@@ -329,6 +458,7 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
         outcome.gcs_cpu_s = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
         return outcome
     finally:
+        client.pump = None
         client.listeners.remove(on_message)
 
 
@@ -376,8 +506,6 @@ def write_flight_outputs(log: FlightLog, summary: dict[str, Any], *, out_dir: Pa
                          summary_path: Path, rrd_path: Path | None,
                          events: list[tuple[float, str, str]], figures: bool = True) -> list[Path]:
     """summary.json, flight.npz, figures and the .rrd."""
-    from gcs.figures import write_figures
-
     written = []
     out_dir.mkdir(parents=True, exist_ok=True)
     summary_path.parent.mkdir(parents=True, exist_ok=True)
@@ -386,6 +514,8 @@ def write_flight_outputs(log: FlightLog, summary: dict[str, Any], *, out_dir: Pa
     log.save(out_dir / "flight.npz")
     written.append(out_dir / "flight.npz")
     if figures:
+        from gcs.figures import write_figures  # matplotlib: ~2 s to import
+
         written += write_figures(log, out_dir, title=f"({summary['scenario']}, {summary['mode']})")
     if rrd_path is not None:
         from gcs.rerun_log import write_rrd
@@ -427,7 +557,8 @@ def _fly_options(args: Any, check: Check | None) -> FlyOptions:
 
 def _finish(outcome: FlightOutcome, spec: FlightSpec, args: Any, paths: _Paths, mode: str,
             extra: dict[str, Any]) -> int:
-    log = outcome.collector.to_flightlog(outcome.t0_s, outcome.duration_s)
+    log = outcome.collector.to_flightlog(outcome.t0_s, outcome.duration_s,
+                                         spec.control_rate_hz, spec.log_rate_hz)
     extra = dict(extra)
     extra.update({
         "t0_s": outcome.t0_s, "late_start_s": outcome.late_start_s,
@@ -435,7 +566,7 @@ def _finish(outcome: FlightOutcome, spec: FlightSpec, args: Any, paths: _Paths, 
         "offboard_lost": outcome.offboard_lost, "landed": outcome.landed,
         "setpoints_sent": outcome.setpoints_sent, "messages_received": outcome.messages,
         "gcs_cpu_s": outcome.gcs_cpu_s,
-        "rows": log.n, "warnings": outcome.warnings,
+        "rows": log.n, "warnings": outcome.warnings, "timing": outcome.timing,
         "tlog": str(paths.tlog),
     })
     summary = flight_summary(log, spec, mode=mode, wall_time_s=outcome.wall_time_s, extra=extra)
@@ -502,8 +633,30 @@ def _client_with_truth(args: Any, tlog: Any, instance: int | None = None) -> Gcs
     return GcsClient(n, host=args.host, autopilot_addr=addr, truth=True, tlog=tlog)
 
 
+def _report_failsafe(client: GcsClient, group: Any, wait_s: float = 2.0) -> None:
+    """The simulator died: with no frames the autopilot's clock stops, and it must notice on
+    its wall clock (COM_SENS_TO) and fail safe. Listen for that (HEARTBEAT system_status
+    CRITICAL or worse, or a warning STATUSTEXT) and say what it did, before stopping it."""
+    st = client.state
+    n_texts = len(st.statustexts)
+    deadline = time.monotonic() + wait_s
+    seen: list[str] = []
+    while time.monotonic() < deadline and not seen:
+        if any(c.name == "autopilot" and c.proc.poll() is not None for c in group.children):
+            break
+        client.poll(0.02)
+        for _, sev, text, comp in st.statustexts[n_texts:]:
+            if comp == client.target_component and sev <= mav.MAV_SEVERITY_WARNING:
+                seen.append(f"STATUSTEXT {text!r}")
+        if st.system_status >= mav.MAV_STATE_CRITICAL:
+            seen.append(f"HEARTBEAT system_status {mav.enums['MAV_STATE'][st.system_status].name}"
+                        f", mode {st.mode_name}")
+    print("autopilot after the simulator died: " + ("; ".join(seen) if seen else
+          f"no failsafe reported within {wait_s:g} s"), file=sys.stderr)
+
+
 def cmd_demo(args: Any) -> int:
-    from gcs.processes import ProcessGroup, start_sitl
+    from gcs.processes import ChildExitedError, ProcessGroup, start_sitl
     from gcs.scenarios import spec_from_args
     from gcs.tlog import TlogWriter
     from protocols.ports import find_free_instance
@@ -515,9 +668,15 @@ def cmd_demo(args: Any) -> int:
     mode = "realtime" if args.realtime else "lockstep"
     instance = args.instance if args.instance is not None else find_free_instance()
     if not spec.ground:
-        print("warning: --no-ground: the vehicle falls while disarmed, before offboard starts; "
-              "it cannot fly like the in-process run (which controls from t = 0)",
-              file=sys.stderr)
+        # ValueError -> exit 2 (gcs.cli). The simulator integrates from its first frame, the
+        # autopilot controls only once armed and in offboard: with nothing to rest on the
+        # vehicle is seconds into a free fall by then.
+        raise ValueError("--no-ground cannot be flown in SITL: the simulator integrates from "
+                         "its first frame but the autopilot only controls once armed and in "
+                         "offboard, so with no ground plane the vehicle free-falls while "
+                         "disarmed (the in-process run controls from t = 0). Use --ground (the "
+                         "default), or `python -m gcs reproduce --no-ground` for the paper's "
+                         "setting")
     with TlogWriter(paths.tlog) as tlog, ProcessGroup(paths.out) as group:
         client = None
         for attempt in range(3):  # find_free_instance is racy: try the next one on a bind error
@@ -536,6 +695,10 @@ def cmd_demo(args: Any) -> int:
             opts = _fly_options(args, group.check)
             try:
                 outcome = fly(client, spec, opts)
+            except ChildExitedError as exc:
+                if exc.name == "simulator":
+                    _report_failsafe(client, group)
+                raise
             finally:
                 if opts.live is not None:
                     opts.live.close()
@@ -576,7 +739,7 @@ def cmd_report(args: Any) -> int:
             raise ValueError(f"{src}: no SET_POSITION_TARGET_LOCAL_NED sent in this log: "
                              "not a flight recorded by gcs demo/fly")
         t0, duration = window
-        log = col.to_flightlog(t0, duration)
+        log = col.to_flightlog(t0, duration, spec.control_rate_hz, spec.log_rate_hz)
         events = col.events_in_window(t0)
         extra["t0_s"] = t0
     mode = str(old.get("mode", "report"))

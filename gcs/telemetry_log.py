@@ -78,7 +78,9 @@ class TelemetryCollector:
         elif mid == mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE:
             self.wind_est.append((msg.time_usec * 1e-6, *msg.estimate))
         elif mid == mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
-            self.setpoints.append((msg.time_boot_ms * 1e-3, msg.x, msg.y, msg.z))
+            # hold points (velocity ignored: gcs.client.HOLD_TYPE_MASK) are not the trajectory
+            if not msg.type_mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE:
+                self.setpoints.append((msg.time_boot_ms * 1e-3, msg.x, msg.y, msg.z))
         elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
             t = self.control[-1][0] if self.control else 0.0
             self.events.append((t, "autopilot: " + _text(msg.text), _level(msg.severity)))
@@ -91,14 +93,25 @@ class TelemetryCollector:
         t0 = min(stamps)
         return t0, max(stamps) - t0
 
-    def to_flightlog(self, t0_s: float, duration_s: float) -> FlightLog:
-        """Resample onto the EULERFL_CONTROL stamps in [t0, t0 + duration], time t - t0."""
+    def to_flightlog(self, t0_s: float, duration_s: float, control_rate_hz: float | None = None,
+                     log_rate_hz: float | None = None) -> FlightLog:
+        """Resample onto the EULERFL_CONTROL stamps in [t0, t0 + duration], time t - t0.
+
+        With both rates, keep only the control ticks ``gcs.reproduce.run_inprocess`` logs: every
+        ``round(control / log)``-th tick from t0, and the last one (the ground station records
+        EULERFL_CONTROL on every tick, so the kept stamps do not depend on stream phases)."""
         ctl = _table(self.control, 17)
         # A stamp may repeat (a resent frame): keep the last of each.
         ctl = _sorted_unique(ctl)
         tol = 1e-6
         sel = (ctl[:, 0] >= t0_s - tol) & (ctl[:, 0] <= t0_s + duration_s + tol)
         ctl = ctl[sel]
+        if control_rate_hz is not None and log_rate_hz is not None and len(ctl):
+            decim = max(1, int(round(control_rate_hz / log_rate_hz)))
+            k = np.rint((ctl[:, 0] - t0_s) * control_rate_hz).astype(np.int64)
+            n_last = int(round(duration_s * control_rate_hz))
+            on_tick = np.abs((ctl[:, 0] - t0_s) * control_rate_hz - k) < 1e-3
+            ctl = ctl[on_tick & ((k % decim == 0) | (k == n_last))]
         n = len(ctl)
         if n == 0:
             raise ValueError("no EULERFL_CONTROL telemetry in the flight window "
@@ -106,8 +119,10 @@ class TelemetryCollector:
                              "streaming it?")
         log = FlightLog.allocate(n)
         d = log.data
-        t = ctl[:, 0]
-        d["t"][:, 0] = t - t0_s
+        # Every stream on the time axis t - t0, exact (stamps are integer us or ms): the same
+        # flight flown from another t0 resamples to the same numbers, bit for bit.
+        t = _rel(ctl[:, 0], t0_s)
+        d["t"][:, 0] = t
         d["ref_p_ned"][:] = ctl[:, 1:4]
         d["ypr_desired"][:] = ctl[:, 4:7]
         d["s"][:] = ctl[:, 7:10]
@@ -116,15 +131,16 @@ class TelemetryCollector:
         # ODOMETRY carries the truth as floats; HIL_STATE_QUATERNION's degE7/mm/cm/s quantize
         # position to ~1 cm, which swamps the paper's sub-millimetre tracking errors.
         truth = _sorted_unique(self._truth_si())
-        d["p_true_ned"][:] = interp_linear(t, truth[:, 0], truth[:, 1:4])
-        d["v_true_ned"][:] = interp_linear(t, truth[:, 0], truth[:, 4:7])
-        d["ypr_true"][:] = interp_angles(t, truth[:, 0], truth[:, 7:10])
+        tt = _rel(truth[:, 0], t0_s)
+        d["p_true_ned"][:] = interp_linear(t, tt, truth[:, 1:4])
+        d["v_true_ned"][:] = interp_linear(t, tt, truth[:, 4:7])
+        d["ypr_true"][:] = interp_angles(t, tt, truth[:, 7:10])
         att = _sorted_unique(_table(self.attitude, 4))
-        d["ypr_est"][:] = interp_angles(t, att[:, 0], att[:, 1:4])
+        d["ypr_est"][:] = interp_angles(t, _rel(att[:, 0], t0_s), att[:, 1:4])
         west = _sorted_unique(_table(self.wind_est, 4))
-        d["wind_est_frd"][:] = interp_linear(t, west[:, 0], west[:, 1:4])
+        d["wind_est_frd"][:] = interp_linear(t, _rel(west[:, 0], t0_s), west[:, 1:4])
         wtrue = _sorted_unique(_table(self.wind_true, 4))
-        d["wind_true_frd"][:] = interp_previous(t, wtrue[:, 0], wtrue[:, 1:4])
+        d["wind_true_frd"][:] = interp_previous(t, _rel(wtrue[:, 0], t0_s), wtrue[:, 1:4])
         log.n = n
         return log
 
@@ -182,6 +198,11 @@ def _table(rows: list[tuple[float, ...]], width: int) -> F64Array:
     if not rows:
         return np.empty((0, width))
     return np.asarray(rows, dtype=np.float64).reshape(len(rows), width)
+
+
+def _rel(t_s: F64Array, t0_s: float) -> F64Array:
+    """``t - t0`` through integer microseconds (exact for stamps in us or ms)."""
+    return (np.rint(t_s * 1e6) - round(t0_s * 1e6)) * 1e-6
 
 
 def _sorted_unique(tab: F64Array) -> F64Array:

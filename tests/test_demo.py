@@ -84,7 +84,9 @@ _PARENT = textwrap.dedent("""
 
 @pytest.mark.parametrize("how", ["sigint", "sigterm", "sighup", "sigkill", "exception"])
 def test_no_orphans_whatever_happens_to_the_parent(tmp_path: Path, how: str) -> None:
-    tail = {"exception": "raise RuntimeError('the flight failed')"}.get(how, "time.sleep(60)")
+    # (the exception comes after a pause: the test first checks that the children run)
+    tail = {"exception": "time.sleep(1.0); raise RuntimeError('the flight failed')"}.get(
+        how, "time.sleep(60)")
     code = _PARENT.format(repo=str(REPO), out=str(tmp_path), sleeper=SLEEPER, tail=tail)
     parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True)
@@ -152,3 +154,15 @@ def test_demo_end_to_end(tmp_path: Path) -> None:
     assert r2.returncode == 0, r2.stdout + r2.stderr
     rep = json.loads((tmp_path / "rep" / "summary.json").read_text())
     assert rep["errors"] == summary["errors"]
+
+
+def test_demo_no_ground_fails_fast_with_exit_2(tmp_path: Path) -> None:
+    """No processes are started: without a ground plane the vehicle would free-fall while
+    disarmed, so the flight could never match the in-process one."""
+    from gcs.cli import main
+
+    t = time.monotonic()
+    assert main(["demo", "--no-ground", "--duration", "1", "--out", str(tmp_path / "ng"),
+                 "--instance", "0", "--no-figures"]) == 2
+    assert time.monotonic() - t < 2.0
+    assert not (tmp_path / "ng" / "simulator.log").exists()

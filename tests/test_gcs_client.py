@@ -64,6 +64,7 @@ class FakeAutopilot(threading.Thread):
         self.offboard = False
         self.landing_at: int | None = None
         self.setpoints: list[tuple[int, tuple[float, ...]]] = []  # (stamp us, p3 v3 yaw yawrate)
+        self.trajectory_setpoints: list[tuple[int, tuple[float, ...]]] = []  # without holds
         self.commands: list[tuple[int, int]] = []  # (command, confirmation) as received
         self.intervals: dict[int, float] = {}
         self.stop_flag = threading.Event()
@@ -114,6 +115,8 @@ class FakeAutopilot(threading.Thread):
             stamp = m.time_boot_ms * 1000  # type: ignore[attr-defined]
             self.setpoints.append((stamp if stamp > self.t_us else self.t_us, (
                 m.x, m.y, m.z, m.vx, m.vy, m.vz, m.yaw, m.yaw_rate)))  # type: ignore
+            if not m.type_mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE:  # type: ignore
+                self.trajectory_setpoints.append(self.setpoints[-1])  # not a hold point
 
     def command(self, m: object) -> None:
         c = m.command  # type: ignore[attr-defined]
@@ -305,8 +308,8 @@ def test_fly_against_fake_autopilot(instance: int, tmp_path: object) -> None:
         assert out.late_start_s == 0.0
         assert round(out.t0_s * 1000) % 100 == 0  # on the 100 ms grid
         assert out.setpoints_sent == 101  # k = 0..100 at 50 Hz over 2 s
-        # the fake received every setpoint, stamped t0 + k/50 exactly
-        stamps = sorted(s[0] for s in ap.setpoints)
+        # the fake received every setpoint, stamped t0 + k/50 exactly (and hold points before)
+        stamps = sorted(s[0] for s in ap.trajectory_setpoints)
         assert stamps[0] == round(out.t0_s * 1e6)
         assert np.all(np.diff(stamps) == 20_000)
         log = out.collector.to_flightlog(out.t0_s, out.duration_s)
@@ -330,7 +333,8 @@ def test_fly_against_fake_autopilot(instance: int, tmp_path: object) -> None:
         # the tlog holds both directions and the truth link
         links = {(r.link, r.msg.get_srcComponent()) for r in read_tlog(tl)}
         assert (LINK_API, 190) in links and (LINK_API, 1) in links and (LINK_TRUTH, 25) in links
-        sent = [r for r in read_tlog(tl) if r.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        sent = [r for r in read_tlog(tl) if r.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+                and not r.msg.type_mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE]
         assert len(sent) == 101
         # `report` rebuilds the same flight log from the tlog alone
         col = collect_tlog(tl)
