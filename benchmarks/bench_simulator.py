@@ -3,10 +3,13 @@
 Run: ``.venv/bin/python benchmarks/bench_simulator.py [--frames N] [--repeats K]
 [--imu-rate HZ] [--sensors ideal|realistic] [--gps]``.
 
-Drives the core as the process loop does, with a fixed hover reply: ``next_frame()`` then
-``apply_actuators(reply)`` and ``truth_messages(t)``, and prints us per frame; then the parts on
-their own (plant step, sensor sample, each encoder, reply decode) at the same rates. Each figure
-is the best of K repeats (the machine is shared; the best is the least disturbed).
+Drives the core as the process loop does, with a fixed hover reply: the fused fast path
+(``datagram()``, ``truth_messages(t)``, the reply copied into ``rx_buffer``, ``lockstep_reply``:
+one kernel call per frame), then the API path on the Python core (``fast=False``: ``next_frame()``,
+``parse_si`` of the reply, ``apply_actuators``), which is what every frame cost before the fast
+path, split per call; then the parts on their own (plant step, sensor sample, each encoder,
+reply decode). Each figure is the best of K repeats (the machine is shared; the best is the least
+disturbed).
 """
 
 from __future__ import annotations
@@ -51,9 +54,10 @@ def main() -> None:
     hover[:4] = w_hover / vehicle.rotor.max_speed * 1.001  # a hair above: it lifts and flies
     ap_codec = MavCodec(1, 1)
 
-    def make() -> SimulatorCore:
+    def make(fast: bool = False) -> SimulatorCore:
         return SimulatorCore(vehicle, PlantConfig(physics_rate_hz=1000.0), sensors,
-                             imu_rate_hz=a.imu_rate, gps=a.gps, rng=np.random.default_rng(1))
+                             imu_rate_hz=a.imu_rate, gps=a.gps, rng=np.random.default_rng(1),
+                             fast=fast)
 
     # Whole frame, as the lockstep loop drives it: the reply arrives as bytes and is parsed
     # (its encoding is the autopilot's work, done here before the clock starts).
@@ -69,6 +73,16 @@ def main() -> None:
             core.truth_messages(core.time_usec)
             (msg,) = parse(reply)
             if not core.apply_actuators(msg):
+                raise RuntimeError("reply did not match")
+
+    def frames_fused() -> None:
+        core = make(fast=True)
+        rx = core.rx_buffer
+        for reply in replies:
+            core.datagram()
+            core.truth_messages(core.time_usec)
+            rx[: len(reply)] = reply
+            if core.lockstep_reply(len(reply)) != 1:
                 raise RuntimeError("reply did not match")
 
     # The same loop with a clock around each call (in context: caches as the real loop has them).
@@ -98,6 +112,8 @@ def main() -> None:
             split[:] = cur
 
     make()  # JIT warm-up (cached kernels load here)
+    frames_fused()
+    fused_us = _best_us(frames_fused, n, a.repeats)
     frames_us = _best_us(frames, n, a.repeats)
     for _ in range(a.repeats):
         frames_split()
@@ -172,10 +188,13 @@ def main() -> None:
     print(f"SimulatorCore, paper vehicle, imu {a.imu_rate:g} Hz, physics 1000 Hz "
           f"({math.ceil(1000.0 / a.imu_rate - 1e-9)} RK4 substeps/frame), sensors {a.sensors}, "
           f"gps {'on' if a.gps else 'off'}")
-    print(f"whole frame (next_frame + truth_messages + parse_si reply + apply_actuators): "
-          f"{frames_us:6.2f} us/frame = {1e6 / a.imu_rate / frames_us:,.0f}x real time "
-          f"(simulator side only, no sockets)")
-    print("in the loop (per call, best repeat):")
+    fast_note = " (with --gps the core takes the Python path)" if a.gps else ""
+    print(f"whole frame, fused fast path (datagram + truth_messages + lockstep_reply): "
+          f"{fused_us:6.2f} us/frame = {1e6 / a.imu_rate / fused_us:,.0f}x real time{fast_note}")
+    print(f"whole frame, Python path (next_frame + truth_messages + parse_si reply + "
+          f"apply_actuators): {frames_us:6.2f} us/frame = {1e6 / a.imu_rate / frames_us:,.0f}x "
+          f"real time; fused/Python = {fused_us / frames_us:.2f} (simulator side only, no sockets)")
+    print("Python path in the loop (per call, best repeat):")
     labels = ("next_frame (sample + encode)", "truth_messages", "parse_si of the reply",
               "apply_actuators (plant step)")
     for label, part_us in zip(labels, split.tolist(), strict=True):

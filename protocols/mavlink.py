@@ -33,6 +33,8 @@ import numpy as np
 
 # pymavlink uses fastcrc too whenever it is importable (its generated x25crc checks for it).
 from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+from numba import njit
+from numba.extending import register_jitable
 
 from protocols import units
 from protocols.dialect import eulerfl as dialect
@@ -282,6 +284,15 @@ class MavCodec:
         )  # fmt: skip
         crc = _mcrf4xx(bytes((crc_extra,)), _mcrf4xx(frame[1:]))
         return frame + _CRC.pack(crc)
+
+    def reframe(self, frame: bytes | bytearray | memoryview) -> bytes:
+        """An unsigned MAVLink 2 ``frame`` (from any codec) with this codec's header: its
+        sequence number, system and component id, and the CRC recomputed; the same bytes as
+        encoding the message again here, for the cost of a header (the simulator's truth link
+        re-sends the frame's HIL_STATE_QUATERNION this way)."""
+        msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+        plen = frame[1]
+        return self._frame(msgid, _RX_TABLE[msgid][0][0], bytes(frame[10 : 10 + plen]))
 
     def pack(self, cls: Any, *values: Any) -> bytes:
         """Any dialect message class and its field values (in ``cls.fieldnames`` order, arrays
@@ -734,6 +745,175 @@ _SI_DECODERS = {
 _RX_SI_TABLE: dict[int, tuple[bytes, Any]] = {
     mid: (crc, _SI_DECODERS.get(mid, fast)) for mid, (crc, fast) in _RX_TABLE.items()
 }
+
+
+# --- numba wire kernels: the simulator's fused lockstep frame (simulator.core) ------------------
+#
+# The same bytes as ``MavCodec.hil_state_quaternion`` / ``hil_sensor`` / ``_frame`` and the
+# same values as ``parse_si`` of one HIL_ACTUATOR_CONTROLS, written into / read from uint8
+# buffers inside a kernel (tests/test_fast_paths_sim.py checks byte for byte). Unit conversions
+# are ``protocols.units``' own functions compiled by numba; ``ned_to_wire`` is repeated here
+# (it takes a ``Home``) operation for operation. A value the Python encoder would reject or
+# saturate differently (non-finite, out of the int32 range) makes the kernel return
+# ``WIRE_BAD``: the caller then runs the Python encoder, which raises as it always did.
+
+WIRE_BAD = -1
+_WIRE_MAX = 2.0e9  # |rounded value| below this fits int32 before saturation; else Python path
+for _fn in (units.m_s_to_cm_s, units.m_s2_to_mg, units.pa_to_hpa):
+    register_jitable(_fn)
+_DEG_PER_RAD_K = 180.0 / math.pi  # == protocols.units._DEG_PER_RAD
+_EARTH_RADIUS_K = units.EARTH_RADIUS_M
+
+
+@njit(cache=True)
+def crc_x25_kernel(buf: Any, start: int, end: int, crc: int) -> int:
+    """CRC-16/MCRF4XX (MAVLink's X.25) of ``buf[start:end]`` continuing from ``crc``."""
+    for i in range(start, end):
+        tmp = (buf[i] ^ crc) & 0xFF
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return crc
+
+
+@njit(cache=True)
+def _put_uint(b: Any, o: int, v: int, n: int) -> None:
+    for i in range(n):
+        b[o + i] = (v >> (8 * i)) & 0xFF
+
+
+@njit(cache=True)
+def _put_f32(b: Any, o: int, x: float, f32: Any) -> bool:
+    """float32 little endian at ``o``; False where ``struct.pack('f')`` raises (overflow)."""
+    f32[0] = x
+    if math.isinf(f32[0]) and not math.isinf(x):
+        return False
+    u = f32.view(np.uint32)[0]
+    for i in range(4):
+        b[o + i] = (u >> (8 * i)) & 0xFF
+    return True
+
+
+@njit(cache=True)
+def _sat(v: int, lo: int, hi: int) -> int:
+    return lo if v < lo else (hi if v > hi else v)
+
+
+@njit(cache=True)
+def frame_kernel(b: Any, o: int, size: int, msgid: int, crc_extra: int, seq: int, sysid: int,
+                 compid: int) -> int:
+    """Frame the payload already in ``b[o + 10 : o + 10 + size]`` as ``MavCodec._frame`` does
+    (trailing zeros truncated, at least one byte kept); returns the frame's length."""
+    plen = size
+    while plen > 1 and b[o + 9 + plen] == 0:
+        plen -= 1
+    b[o] = _STX_V2
+    b[o + 1] = plen
+    b[o + 2] = 0
+    b[o + 3] = 0
+    b[o + 4] = seq & 0xFF
+    b[o + 5] = sysid
+    b[o + 6] = compid
+    _put_uint(b, o + 7, msgid, 3)
+    end = o + 10 + plen
+    crc = crc_x25_kernel(b, o + 1, end, 0xFFFF)
+    tmp = (crc_extra ^ crc) & 0xFF
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    b[end] = crc & 0xFF
+    b[end + 1] = crc >> 8
+    return 12 + plen
+
+
+@njit(cache=True)
+def hil_state_quaternion_kernel(b: Any, o: int, seq: int, sysid: int, compid: int, t_usec: int,
+                                x: Any, f_frd: Any, home: Any, f32: Any) -> int:
+    """``MavCodec.hil_state_quaternion(t_usec, x[6:10], x[10:13], x[0:3], x[3:6], f_frd,
+    home)`` (``x`` the plant state, ``home`` = (lat_deg, lon_deg, alt_m, m_per_rad_lon))
+    written at ``b[o:]``; its length, or WIRE_BAD."""
+    lat_f = (home[0] + x[0] * _DEG_PER_RAD_K / _EARTH_RADIUS_K) * 1.0e7
+    lon_f = (home[1] + x[1] * _DEG_PER_RAD_K / home[3]) * 1.0e7
+    alt_f = (home[2] - x[2]) * 1000.0
+    if not (abs(lat_f) < _WIRE_MAX and abs(lon_f) < _WIRE_MAX and abs(alt_f) < _WIRE_MAX):
+        return WIRE_BAD  # (NaN fails too)
+    for i in range(3):
+        if not (abs(x[3 + i]) < 1.0e15 and abs(f_frd[i]) < 1.0e15):
+            return WIRE_BAD
+    p = o + 10
+    _put_uint(b, p, t_usec, 8)
+    for i in range(7):
+        if not _put_f32(b, p + 8 + 4 * i, x[6 + i], f32):
+            return WIRE_BAD
+    _put_uint(b, p + 36, round(lat_f), 4)
+    _put_uint(b, p + 40, round(lon_f), 4)
+    _put_uint(b, p + 44, round(alt_f), 4)
+    for i in range(3):
+        _put_uint(b, p + 48 + 2 * i, _sat(units.m_s_to_cm_s(x[3 + i]), -32768, 32767), 2)
+    _put_uint(b, p + 54, 0, 4)  # ind_airspeed, true_airspeed
+    for i in range(3):
+        _put_uint(b, p + 58 + 2 * i, _sat(units.m_s2_to_mg(f_frd[i]), -32768, 32767), 2)
+    return frame_kernel(b, o, 64, MSG_ID_HIL_STATE_QUATERNION, _CRC_EXTRA_HIL_STATE_QUATERNION,
+                        seq, sysid, compid)
+
+
+@njit(cache=True)
+def hil_sensor_kernel(b: Any, o: int, seq: int, sysid: int, compid: int, t_usec: int,
+                      v: Any, abs_pressure_pa: float, pressure_alt_m: float,
+                      temperature_degc: float, fields_updated: int, f32: Any) -> int:
+    """``MavCodec.hil_sensor(t_usec, v[0:3], v[3:6], v[6:9], abs_pressure_pa, pressure_alt_m,
+    temperature_degc, fields_updated)`` at ``b[o:]``; its length, or WIRE_BAD."""
+    p = o + 10
+    _put_uint(b, p, t_usec, 8)
+    ok = True
+    for i in range(9):
+        ok &= _put_f32(b, p + 8 + 4 * i, v[i], f32)
+    ok &= _put_f32(b, p + 44, units.pa_to_hpa(abs_pressure_pa), f32)
+    ok &= _put_f32(b, p + 48, 0.0, f32)  # diff_pressure
+    ok &= _put_f32(b, p + 52, pressure_alt_m, f32)
+    ok &= _put_f32(b, p + 56, temperature_degc, f32)
+    if not ok:
+        return WIRE_BAD
+    _put_uint(b, p + 60, fields_updated, 4)
+    b[p + 64] = 0  # id
+    return frame_kernel(b, o, 65, MSG_ID_HIL_SENSOR, _CRC_EXTRA_HIL_SENSOR, seq, sysid, compid)
+
+
+@njit(cache=True)
+def hil_actuator_controls_kernel(b: Any, n: int, controls: Any,
+                                 f32: Any) -> tuple[bool, int, int, int]:
+    """When ``b[:n]`` is exactly one good MAVLink 2 HIL_ACTUATOR_CONTROLS frame (signed or
+    not): (True, time_usec, mode, flags) with ``controls[:16]`` set, the values ``parse_si``
+    gives; else (False, 0, 0, 0) and the caller parses it the general way."""
+    if n < 12 or b[0] != _STX_V2 or (b[2] & ~_IFLAG_SIGNED) != 0:
+        return False, 0, 0, 0
+    plen = b[1]
+    total = 12 + plen + (_SIGNATURE_LEN if b[2] & _IFLAG_SIGNED else 0)
+    msgid = b[7] | (b[8] << 8) | (b[9] << 16)
+    if total != n or msgid != MSG_ID_HIL_ACTUATOR_CONTROLS:
+        return False, 0, 0, 0
+    crc = crc_x25_kernel(b, 1, 10 + plen, 0xFFFF)
+    tmp = (_CRC_EXTRA_HIL_ACTUATOR_CONTROLS ^ crc) & 0xFF
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    if crc != (b[10 + plen] | (b[11 + plen] << 8)):
+        return False, 0, 0, 0
+    t = 0
+    fl = 0
+    for i in range(8):  # bytes past the (truncated) payload are zeros
+        if i < plen:
+            t |= int(b[10 + i]) << (8 * i)
+        if 8 + i < plen:
+            fl |= int(b[18 + i]) << (8 * i)
+    u32 = f32.view(np.uint32)
+    for k in range(16):
+        u = 0
+        for i in range(4):
+            j = 16 + 4 * k + i
+            if j < plen:
+                u |= int(b[10 + j]) << (8 * i)
+        u32[0] = u
+        controls[k] = f32[0]
+    mode = int(b[90]) if plen > 80 else 0
+    return True, t, mode, fl
 
 
 def decode_hil_sensor(msg: MavMessage) -> HilSensor:

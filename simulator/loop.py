@@ -7,7 +7,10 @@ time (docs/PROTOCOL.md):
   where frames go. A packet from a new address (autopilot restarted) replaces it and the
   current frame is sent there at once; so does a HEARTBEAT after a second of silence.
 - A frame's messages travel in one datagram (HIL_STATE_QUATERNION, [HIL_GPS], HIL_SENSOR,
-  concatenated in that order): one send and one receive per frame.
+  concatenated in that order): one send and one receive per frame. In lockstep the receive is
+  a blocking ``recv_into`` of the core's buffer with a kernel timeout (SO_RCVTIMEO: one system
+  call per datagram, no select/poll), and a reply that is one HIL_ACTUATOR_CONTROLS goes
+  straight to ``SimulatorCore.lockstep_reply`` (parse, step and next frame in one kernel call).
 - Lockstep: after sending frame t, wait for the HIL_ACTUATOR_CONTROLS of frame t (the core
   ignores every other reply); no reply within ``resend_timeout_s`` of wall time -> resend the
   same bytes. With ``speed_factor`` frames are also paced to at most that multiple of real time.
@@ -26,6 +29,7 @@ import logging
 import math
 import signal
 import socket
+import struct
 import time
 from dataclasses import dataclass
 from types import FrameType
@@ -193,7 +197,7 @@ class SimulatorLoop:
 
     # -- sending ----------------------------------------------------------------------------------
 
-    def _send(self, datagram: bytes) -> None:
+    def _send(self, datagram: bytes | memoryview) -> None:
         try:
             self.sock.sendto(datagram, self.autopilot)  # type: ignore[arg-type]
         except OSError as exc:  # e.g. the autopilot's host went away: keep resending
@@ -218,16 +222,22 @@ class SimulatorLoop:
         period = core.dt_s / pace if pace else 0.0
         t0 = time.monotonic()
         k0 = core.frame_index
-        recvfrom = self.sock.recvfrom
+        sock = self.sock
         handle = self._handle
         monotonic = time.monotonic
-        self.sock.settimeout(min(timeout, _SLICE_S))
+        recv_into = sock.recvfrom_into
+        rx = core.rx_buffer
+        fast = self._kernel_timeout(min(timeout, _SLICE_S))
+        if not fast:
+            sock.settimeout(min(timeout, _SLICE_S))
+        lockstep_reply = core.lockstep_reply
+        sendto = sock.sendto
         while not self._done():
             if pace:
                 delay = t0 + (core.frame_index - k0) * period - monotonic()
                 if delay > 0.0:
                     time.sleep(delay)
-            datagram = b"".join(core.next_frame())
+            datagram = core.datagram()
             self._send(datagram)
             sent_at = monotonic()
             self._resend_now = False
@@ -235,21 +245,51 @@ class SimulatorLoop:
             self._send_truth()
             while True:
                 try:
-                    data, addr = recvfrom(_RECV_BYTES)
-                    if handle(data, addr, True):
-                        break
-                except TimeoutError:
+                    n, addr = recv_into(rx)
+                except (TimeoutError, BlockingIOError):
                     pass
                 except OSError as exc:  # ICMP errors of a vanished peer on some platforms
                     log.debug("receive failed: %s", exc)
+                else:
+                    r = lockstep_reply(n)
+                    if r >= 0:  # a reply to this frame (1) or an old one (0)
+                        now = monotonic()
+                        if addr != self.autopilot:
+                            self._set_autopilot(addr)
+                            self._resend_now = True
+                        elif now - self._last_rx > _SILENCE_S:
+                            self._resend_now = True
+                        self._last_rx = now
+                        if r:
+                            break
+                    elif handle(bytes(rx[:n]), addr, True):
+                        break
                 if self._stop:
                     return
                 now = monotonic()
                 if self._resend_now or now - sent_at >= timeout:
                     self._resend_now = False
-                    self._send(datagram)
+                    try:
+                        sendto(datagram, self.autopilot)  # type: ignore[arg-type]
+                    except OSError as exc:
+                        log.debug("send failed: %s", exc)
                     stats.resends += 1
                     sent_at = now
+
+    def _kernel_timeout(self, timeout_s: float) -> bool:
+        """Blocking socket with SO_RCVTIMEO (one system call per receive); False where the
+        platform does not take it (then the socket's own timeout is used)."""
+        if not hasattr(socket, "SO_RCVTIMEO"):
+            return False
+        sec = int(timeout_s)
+        usec = max(1, round((timeout_s - sec) * 1e6))
+        try:
+            self.sock.settimeout(None)
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                                 struct.pack("@ll", sec, usec))
+        except OSError:
+            return False
+        return True
 
     # -- real time --------------------------------------------------------------------------------
 

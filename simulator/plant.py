@@ -539,6 +539,11 @@ class Plant:
             raise ValueError(f"{what}, got rotor_cmd={rotor_cmd!r}, dt_s={dt_s!r}")
         self.t_s += dt_s
 
+    def kernel_arrays(self) -> tuple[F64Array, F64Array]:
+        """(buffer, parameters) of ``step_kernel``, for a caller that fuses the step into its
+        own kernel (simulator.core). Advancing through them skips ``t_s``: add ``dt`` to it."""
+        return self._buf, self._prm
+
     # --- state -----------------------------------------------------------------------------
     @property
     def state(self) -> F64Array:

@@ -3,8 +3,12 @@
 Rules kept here:
 
 - Pure: no clocks, files or sockets. Time ``t_s`` is an argument; randomness only through the
-  ``numpy.random.Generator`` handed to ``SensorSuite``. Every call draws the same number of
-  normals whatever sensors are fresh, so a seed reproduces a run exactly.
+  ``numpy.random.Generator`` handed to ``SensorSuite``. Every call uses the same number of
+  normals (27) whatever sensors are fresh, so a seed reproduces a run exactly. The normals are
+  drawn ahead in blocks (``_Z_BLOCK_SAMPLES`` calls' worth, one ``standard_normal`` call) and
+  used in order: the values are exactly those of a draw per call (numpy fills a block
+  element by element from the same stream), but the Generator's own state runs ahead of the
+  suite's use, so do not share one Generator between the suite and anything else.
 - Inputs are the plant's truth (NED world, FRD body, SI): ``p_ned``, ``v_ned``, ``q_wxyz`` (body
   FRD -> world NED), ``omega_frd`` and ``specific_force_frd = R^T (a_ned - g e3)``, what an ideal
   accelerometer reads (level at rest: ``(0, 0, -g)``).
@@ -31,6 +35,7 @@ from typing import Any
 
 import numpy as np
 from numba import njit
+from numba.extending import register_jitable
 
 from protocols import units
 from protocols.kinematics import R_ned_frd_from_quat_wxyz
@@ -170,9 +175,31 @@ _NB = 10
 _NP = 17
 
 
-# Layout of the held-output buffer: accel, gyro, mag, gps position, gps velocity.
+# Layout of the held-output buffer: accel, gyro, mag, gps position, gps velocity, baro.
 _O_ACC, _O_GYRO, _O_MAG, _O_GPS_P, _O_GPS_V = 0, 3, 6, 9, 12
-_NO = 15
+_O_PRESSURE, _O_PRESSURE_ALT, _O_TEMPERATURE = 15, 16, 17
+_NO = 18
+# Schedule and scalar parameters (after the 17 noise parameters of ``prm``).
+_P_IMU_RATE, _P_MAG_RATE, _P_BARO_RATE, _P_GPS_RATE, _P_HOME_ALT = 17, 18, 19, 20, 21
+_NPW = 22
+# Suite state: previous t (NaN before the first call), last grid index of mag/baro/gps, next
+# unused normal in the block buffer.
+_S_T_PREV, _S_TICK_MAG, _S_TICK_BARO, _S_TICK_GPS, _S_ZPOS = 0, 1, 2, 3, 4
+_NS = 5
+_Z_BLOCK_SAMPLES = 64  # calls' worth of normals per draw from the Generator
+# One workspace array: prm | bias | out | state | block of normals (one kernel argument).
+_W_PRM, _W_BIAS, _W_OUT, _W_ST = 0, _NPW, _NPW + _NB, _NPW + _NB + _NO
+_W_Z = _W_ST + _NS
+_NW = _W_Z + _NZ * _Z_BLOCK_SAMPLES + _NB
+SAMPLE_BAD_DT = -1  # ``sample_kernel``: t_s did not increase
+# Where a fused kernel finds the held outputs in the workspace: accel, gyro, mag (9 values from
+# W_OUT), then pressure (Pa), pressure altitude (m), temperature (degC) at W_OUT + O_PRESSURE..
+W_OUT, O_PRESSURE = _W_OUT, _O_PRESSURE
+assert (_O_ACC, _O_GYRO, _O_MAG, _O_PRESSURE_ALT, _O_TEMPERATURE) == (0, 3, 6, 16, 17)
+
+for _fn in (units.isa_temperature_k, units.isa_pressure_pa, units.isa_altitude_m,
+            units.kelvin_to_degc):
+    register_jitable(_fn)
 
 
 @njit(cache=True)
@@ -218,18 +245,88 @@ def _sample_kernel(
 _F_ACCEL_GYRO, _F_MAG, _F_BARO, _F_GPS = int(Fresh.ACCEL | Fresh.GYRO), 4, 8, 16
 
 
+@njit(cache=True)
+def _due(st: F64Array, i: int, t_s: float, rate_hz: float) -> bool:
+    k = math.floor(t_s * rate_hz + 1e-9)
+    if k != st[i]:
+        st[i] = k
+        return True
+    return False
+
+
+@njit(cache=True)
+def sample_kernel(
+    t_s: float,
+    p_ned: F64Array,
+    v_ned: F64Array,
+    q_wxyz: F64Array,
+    omega_frd: F64Array,
+    f_frd: F64Array,
+    w: F64Array,
+) -> int:
+    """One ``SensorSuite.sample`` in place on the suite's workspace ``w``: schedule, bias
+    walks, held outputs, the next 27 normals of its block. Returns the ``Fresh`` bits, or
+    SAMPLE_BAD_DT (nothing changed). The caller keeps 27 unused normals in the block
+    (``SensorSuite.ensure_normals``; ``normals_left`` says how many there are)."""
+    zb = w[_W_Z:]
+    prm = w[_W_PRM:_W_PRM + _NPW]
+    st = w[_W_ST:_W_ST + _NS]
+    t_prev = st[_S_T_PREV]
+    if math.isnan(t_prev):
+        dt = 1.0 / prm[_P_IMU_RATE]
+    else:
+        dt = t_s - t_prev
+        if not dt > 0.0:
+            return SAMPLE_BAD_DT
+    st[_S_T_PREV] = t_s
+    zpos = int(st[_S_ZPOS])
+    z = zb[zpos:zpos + _NZ]
+    st[_S_ZPOS] = zpos + _NZ
+    bias = w[_W_BIAS:_W_BIAS + _NB]
+    out = w[_W_OUT:_W_OUT + _NO]
+    fresh = _F_ACCEL_GYRO
+    mag_fresh = _due(st, _S_TICK_MAG, t_s, prm[_P_MAG_RATE])
+    gps_fresh = _due(st, _S_TICK_GPS, t_s, prm[_P_GPS_RATE])
+    _sample_kernel(dt, p_ned, v_ned, q_wxyz, omega_frd, f_frd, mag_fresh, gps_fresh, prm, z,
+                   bias, out)
+    if mag_fresh:
+        fresh |= _F_MAG
+    if gps_fresh:
+        fresh |= _F_GPS
+    if _due(st, _S_TICK_BARO, t_s, prm[_P_BARO_RATE]):
+        fresh |= _F_BARO
+        alt_amsl_m = prm[_P_HOME_ALT] - p_ned[2]
+        p = units.isa_pressure_pa(alt_amsl_m) + bias[_B_BARO] + prm[_P_BN] * z[_Z_BARO]
+        out[_O_PRESSURE] = p
+        out[_O_PRESSURE_ALT] = units.isa_altitude_m(p)
+        out[_O_TEMPERATURE] = (units.kelvin_to_degc(units.isa_temperature_k(alt_amsl_m))
+                               + prm[_P_TN] * z[_Z_TEMP])
+    return fresh
+
+
+@njit(cache=True)
+def normals_left(w: F64Array) -> int:
+    """Unused normals in the block of the workspace ``w``."""
+    return len(w) - _W_Z - int(w[_W_ST + _S_ZPOS])
+
+
 class SensorSuite:
     """IMU + magnetometer + barometer + GPS of one vehicle, driven by truth and an RNG.
 
     ``sample`` must be called with strictly increasing ``t_s``. ``reset`` draws new turn-on
     biases and forgets the schedule (the next call makes every sensor fresh).
+
+    The whole suite state (parameters, biases, held outputs, schedule) lives in one float64
+    workspace and ``sample_kernel`` does one call's work in place, so a per-frame caller (the
+    simulator's fused frame kernel) can run it inside its own kernel; ``sample`` wraps it.
     """
 
     def __init__(self, config: SensorConfig, rng: np.random.Generator) -> None:
         self.config = config
         self._rng = rng
         c = config
-        prm = np.zeros(_NP)
+        self._w = np.zeros(_NW)
+        prm = self._w[_W_PRM:_W_PRM + _NPW]
         prm[_P_GND], prm[_P_GRW] = c.gyro_noise_density, c.gyro_bias_random_walk
         prm[_P_AND], prm[_P_ARW] = c.accel_noise_density, c.accel_bias_random_walk
         prm[_P_MN], prm[_P_MRW] = c.mag_noise_sigma_gauss, c.mag_bias_random_walk
@@ -238,26 +335,53 @@ class SensorSuite:
         prm[_P_GPN], prm[_P_GPD] = c.gps_pos_sigma_ne_m, c.gps_pos_sigma_d_m
         prm[_P_GVN], prm[_P_GVD] = c.gps_vel_sigma_ne_m_s, c.gps_vel_sigma_d_m_s
         prm[_P_MF:_P_MF + 3] = c.mag_field_ned_gauss
-        self._prm = prm
-        self._bias = np.zeros(_NB)
-        self._out = np.zeros(_NO)
-        self._z = np.zeros(_NZ)
+        prm[_P_IMU_RATE], prm[_P_MAG_RATE] = c.imu_rate_hz, c.mag_rate_hz
+        prm[_P_BARO_RATE], prm[_P_GPS_RATE] = c.baro_rate_hz, c.gps_rate_hz
+        prm[_P_HOME_ALT] = c.home_alt_m
+        self._bias = self._w[_W_BIAS:_W_BIAS + _NB]
+        self._out = self._w[_W_OUT:_W_OUT + _NO]
+        self._st = self._w[_W_ST:_W_ST + _NS]
+        # Block of normals, used in order from _st[_S_ZPOS]; always >= _NZ unused after refill.
+        self._zb = self._w[_W_Z:]
+        self._st[_S_ZPOS] = len(self._zb)  # empty: the first use draws a block
         self.reset()
+
+    def _normals(self, n: int) -> F64Array:
+        """The next ``n`` normals of the stream (refilling the block first when needed)."""
+        self.ensure_normals(n)
+        i = int(self._st[_S_ZPOS])
+        self._st[_S_ZPOS] = i + n
+        return self._zb[i:i + n]
+
+    def ensure_normals(self, n: int = _NZ) -> None:
+        """Keep at least ``n`` unused normals in the block: move the unused rest to the front
+        and draw the remainder from the Generator in one call."""
+        zb, st = self._zb, self._st
+        i = int(st[_S_ZPOS])
+        left = len(zb) - i
+        if left >= n:
+            return
+        zb[:left] = zb[i:]
+        self._rng.standard_normal(out=zb[left:])
+        st[_S_ZPOS] = 0
+
+    @property
+    def workspace(self) -> F64Array:
+        """The suite's state for ``sample_kernel`` (a fused per-frame kernel's argument)."""
+        return self._w
 
     def reset(self) -> None:
         """Draw turn-on biases (from the suite's RNG) and restart the sensor schedule."""
         c = self.config
-        n = self._rng.standard_normal(_NB)
+        n = self._normals(_NB)
         self._bias[_B_GYRO:_B_GYRO + 3] = c.gyro_turn_on_bias_sigma * n[0:3]
         self._bias[_B_ACC:_B_ACC + 3] = c.accel_turn_on_bias_sigma * n[3:6]
         self._bias[_B_MAG:_B_MAG + 3] = c.mag_turn_on_bias_sigma * n[6:9]
         self._bias[_B_BARO] = c.baro_turn_on_bias_sigma_pa * n[9]
-        self._t_prev: float | None = None
-        self._tick = [-1, -1, -1]  # last grid index of mag, baro, gps
-        self._pressure_pa = math.nan
-        self._pressure_alt_m = math.nan
-        self._temperature_degc = math.nan
+        self._st[_S_T_PREV] = math.nan
+        self._st[_S_TICK_MAG:_S_TICK_GPS + 1] = -1.0
         self._out[:] = math.nan
+        self.ensure_normals()
 
     # Truth of the error states, for tests and logs (the autopilot never sees these).
     @property
@@ -276,13 +400,6 @@ class SensorSuite:
     def baro_bias_pa(self) -> float:
         return float(self._bias[_B_BARO])
 
-    def _due(self, i: int, t_s: float, rate_hz: float) -> bool:
-        k = math.floor(t_s * rate_hz + 1e-9)
-        if k != self._tick[i]:
-            self._tick[i] = k
-            return True
-        return False
-
     def sample(
         self,
         t_s: float,
@@ -293,43 +410,20 @@ class SensorSuite:
         specific_force_frd: F64Array,
     ) -> SensorSample:
         """Measure the truth at time ``t_s`` (s). Arrays are float64, NED/FRD, SI."""
-        c = self.config
-        if self._t_prev is None:
-            dt = 1.0 / c.imu_rate_hz
-        else:
-            dt = t_s - self._t_prev
-            if not dt > 0.0:
-                raise ValueError(f"t_s must increase: {t_s} after {self._t_prev}")
-        self._t_prev = t_s
-        z = self._z
-        self._rng.standard_normal(out=z)
-        fresh = _F_ACCEL_GYRO
-        mag_fresh = self._due(0, t_s, c.mag_rate_hz)
-        gps_fresh = self._due(2, t_s, c.gps_rate_hz)
-        _sample_kernel(dt, p_ned, v_ned, q_wxyz, omega_frd, specific_force_frd, mag_fresh,
-                       gps_fresh, self._prm, z, self._bias, self._out)
-        if mag_fresh:
-            fresh |= _F_MAG
-        if gps_fresh:
-            fresh |= _F_GPS
-        if self._due(1, t_s, c.baro_rate_hz):
-            fresh |= _F_BARO
-            alt_amsl_m = c.home_alt_m - float(p_ned[2])
-            p = (units.isa_pressure_pa(alt_amsl_m) + float(self._bias[_B_BARO])
-                 + c.baro_noise_sigma_pa * float(z[_Z_BARO]))
-            self._pressure_pa = p
-            self._pressure_alt_m = units.isa_altitude_m(p)
-            self._temperature_degc = (units.kelvin_to_degc(units.isa_temperature_k(alt_amsl_m))
-                                      + c.temperature_noise_sigma_degc * float(z[_Z_TEMP]))
+        fresh = sample_kernel(float(t_s), p_ned, v_ned, q_wxyz, omega_frd, specific_force_frd,
+                              self._w)
+        if fresh == SAMPLE_BAD_DT:
+            raise ValueError(f"t_s must increase: {t_s} after {self._st[_S_T_PREV]}")
+        self.ensure_normals()
         o = self._out.copy()
         return SensorSample(
             t_s=t_s,
             accel_frd_m_s2=o[_O_ACC:_O_ACC + 3],
             gyro_frd_rad_s=o[_O_GYRO:_O_GYRO + 3],
             mag_frd_gauss=o[_O_MAG:_O_MAG + 3],
-            abs_pressure_pa=self._pressure_pa,
-            pressure_alt_m=self._pressure_alt_m,
-            temperature_degc=self._temperature_degc,
+            abs_pressure_pa=float(o[_O_PRESSURE]),
+            pressure_alt_m=float(o[_O_PRESSURE_ALT]),
+            temperature_degc=float(o[_O_TEMPERATURE]),
             gps_p_ned_m=o[_O_GPS_P:_O_GPS_P + 3],
             gps_v_ned_m_s=o[_O_GPS_V:_O_GPS_V + 3],
             fresh=fresh,

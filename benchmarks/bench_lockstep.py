@@ -1,0 +1,153 @@
+"""Lockstep real-time factor across the two real processes (simulator + autopilot over UDP).
+
+Run: ``.venv/bin/python benchmarks/bench_lockstep.py [--rates 250 500] [--sim-s 400 200]
+[--sensors realistic|ideal] [--estimator onboard|truth] [--repeats 1]``.
+
+For each rate it starts ``python -m simulator --imu-rate R --duration D`` and
+``python -m autopilot --rate R`` on a free instance (``protocols.ports.find_free_instance``),
+lets the simulator stop by itself, SIGINTs the autopilot, and reads the simulator's one-line
+summary (sim s, frames, wall s, real-time factor) and both processes' CPU time (``os.wait4``).
+No ground station: the autopilot stays disarmed and the vehicle rests on the ground, which costs
+the same per frame as flying (the plant's cost does not depend on the state).
+
+Each rate is run twice, with a short duration and the long one, and the difference of the two
+gives the steady-state figures without the start-up (imports, numba cache loads, the first
+frames): ``marginal x`` = extra sim s / extra wall s, and CPU us per frame of each process.
+The raw factor of the long run (what the simulator prints) is shown too. The machine is
+shared: compare figures from the same run window only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from protocols.ports import find_free_instance
+
+ROOT = Path(__file__).resolve().parents[1]
+_SUMMARY = re.compile(
+    r"simulator: (?P<sim>[\d.]+) s sim, (?P<frames>\d+) frames, (?P<resends>\d+) resends, "
+    r"(?P<stale>\d+) stale replies, (?P<wall>[\d.]+) s wall"
+)
+
+
+@dataclass
+class Run:
+    sim_s: float
+    frames: int
+    resends: int
+    wall_s: float
+    sim_cpu_s: float
+    ap_cpu_s: float
+    ap_frames: int
+
+    @property
+    def rtf(self) -> float:
+        return self.sim_s / self.wall_s
+
+
+def _wait(proc: subprocess.Popen[str], timeout_s: float) -> float:
+    """Reap ``proc`` (at most ``timeout_s`` s, then SIGKILL); its user + system CPU s."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        pid, status, ru = os.wait4(proc.pid, os.WNOHANG)
+        if pid:
+            proc.returncode = os.waitstatus_to_exitcode(status)
+            return ru.ru_utime + ru.ru_stime
+        if time.monotonic() > deadline:
+            proc.kill()
+            deadline = time.monotonic() + 5.0
+        time.sleep(0.02)
+
+
+def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str) -> Run:
+    py = sys.executable
+    inst = find_free_instance(start=500 + random.randrange(400))
+    with tempfile.TemporaryDirectory() as tmp:
+        stats_path = Path(tmp) / "ap.json"
+        sim = subprocess.Popen(
+            [py, "-m", "simulator", "--instance", str(inst), "--imu-rate", f"{rate_hz:g}",
+             "--sensors", sensors, "--duration", f"{sim_s:g}"],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        ap = subprocess.Popen(
+            [py, "-m", "autopilot", "--instance", str(inst), "--rate", f"{rate_hz:g}",
+             "--estimator", estimator, "--stats-out", str(stats_path)],
+            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        try:
+            sim_cpu = _wait(sim, timeout_s=60.0 + sim_s)
+            out = sim.stdout.read() if sim.stdout else ""
+            err = sim.stderr.read() if sim.stderr else ""
+        finally:
+            if ap.poll() is None:
+                ap.send_signal(signal.SIGINT)
+            ap_cpu = _wait(ap, timeout_s=10.0)
+            if sim.poll() is None:
+                sim.kill()
+        m = _SUMMARY.search(out)
+        if sim.returncode != 0 or m is None:
+            raise RuntimeError(f"simulator failed ({sim.returncode}): {out}{err}")
+        try:
+            ap_frames = int(json.loads(stats_path.read_text())["frames"])
+        except (OSError, ValueError, KeyError):
+            ap_frames = -1
+    return Run(float(m["sim"]), int(m["frames"]), int(m["resends"]), float(m["wall"]),
+               sim_cpu, ap_cpu, ap_frames)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rates", type=float, nargs="+", default=[250.0, 500.0])
+    ap.add_argument("--sim-s", type=float, nargs="+", default=None,
+                    help="sim seconds of the long run per rate (default 400 at 250 Hz, "
+                         "i.e. ~8 s wall at 50x; scaled by 250/rate)")
+    ap.add_argument("--short-s", type=float, default=None,
+                    help="sim seconds of the short run (default 1/20 of the long one)")
+    ap.add_argument("--sensors", choices=("realistic", "ideal"), default="realistic")
+    ap.add_argument("--estimator", choices=("onboard", "truth"), default="onboard")
+    ap.add_argument("--repeats", type=int, default=1, help="pairs of runs per rate (best kept)")
+    a = ap.parse_args()
+    sim_s = a.sim_s or [400.0 * 250.0 / r for r in a.rates]
+    if len(sim_s) != len(a.rates):
+        ap.error("--sim-s needs one value per rate")
+    print(f"lockstep, paper vehicle on the ground, sensors {a.sensors}, estimator {a.estimator}, "
+          f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
+    print(f"{'rate':>5s} {'sim s':>6s} {'frames':>7s} {'wall s':>7s} {'raw x':>6s} "
+          f"{'marginal x':>10s} {'us/frame':>9s} {'sim CPU us':>10s} {'ap CPU us':>9s} "
+          f"{'resends':>7s}")
+    for rate, long_s in zip(a.rates, sim_s, strict=True):
+        short_s = a.short_s or long_s / 20.0
+        best: tuple[float, Run, Run] | None = None
+        for _ in range(a.repeats):
+            short = run_once(rate, short_s, a.sensors, a.estimator)
+            long = run_once(rate, long_s, a.sensors, a.estimator)
+            marginal = (long.sim_s - short.sim_s) / max(1e-9, long.wall_s - short.wall_s)
+            if best is None or marginal > best[0]:
+                best = (marginal, short, long)
+        assert best is not None
+        marginal, short, long = best
+        df = max(1, long.frames - short.frames)
+        wall_us = (long.wall_s - short.wall_s) / df * 1e6
+        sim_cpu_us = (long.sim_cpu_s - short.sim_cpu_s) / df * 1e6
+        ap_cpu_us = (long.ap_cpu_s - short.ap_cpu_s) / df * 1e6
+        print(f"{rate:5g} {long.sim_s:6g} {long.frames:7d} {long.wall_s:7.2f} {long.rtf:6.1f} "
+              f"{marginal:10.1f} {wall_us:9.1f} {sim_cpu_us:10.1f} {ap_cpu_us:9.1f} "
+              f"{long.resends:7d}")
+    print("raw x: the simulator's own summary (includes the first frames' warm-up); marginal x, "
+          "us/frame and CPU us per frame: long run minus short run.")
+
+
+if __name__ == "__main__":
+    main()
