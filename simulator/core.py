@@ -169,6 +169,8 @@ def _frame_kernel(op: int, n_rx: int, u8: np.ndarray, buf: F64Array, prm: F64Arr
     return r
 
 
+_NAN21 = [math.nan] * 21  # ODOMETRY covariances: unknown
+
 class SimulatorCore:
     """One simulated vehicle behind the HIL link. Pure: no sockets, clocks or threads.
 
@@ -457,12 +459,24 @@ class SimulatorCore:
                     time_usec, x[6:10], x[10:13], x[0:3], x[3:6],
                     self.plant.specific_force_frd.tolist(), self.home,
                 ))  # fmt: skip
+            out.append(self._odometry(time_usec))
         if not self._wind_lo <= time_usec < self._wind_hi:
             self._wind_lo = time_usec // 1_000_000 * 1_000_000
             self._wind_hi = self._wind_lo + 1_000_000
             out.append(self.truth_codec.wind_moment_estimate(time_usec, self._nan3,
                                                              self._disturbance))
         return out
+
+    def _odometry(self, time_usec: int) -> bytes:
+        """ODOMETRY of the truth with float32 position and velocity (NED), beside the
+        HIL_STATE_QUATERNION whose degE7/mm/cm/s fields quantize them (PROTOCOL.md)."""
+        x = self.plant.state.tolist()
+        ned = dialect.MAV_FRAME_LOCAL_NED
+        return self.truth_codec.pack(
+            dialect.MAVLink_odometry_message, time_usec, ned, ned, x[0], x[1], x[2], x[6:10],
+            x[3], x[4], x[5], x[10], x[11], x[12], _NAN21, _NAN21, 0,
+            dialect.MAV_ESTIMATOR_TYPE_UNKNOWN, 100,
+        )
 
     def _statustext(self, severity: int, text: str) -> list[bytes]:
         raw = text.encode("utf-8", "replace")

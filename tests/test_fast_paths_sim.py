@@ -25,8 +25,10 @@ W_HOVER = (math.sqrt(VEHICLE.hover_thrust_n / 4.0 / VEHICLE.rotor.thrust_coeffic
 # Recorded with the per-call SensorSuite.sample and the Python encoders (commit a454eb9).
 SENSOR_STREAM_SHA256 = "d67d5b2ee739f6f2e37bdb3efca904e1bd10be8856435680342b683f42f14d84"
 CORE_STREAM_SHA256 = {
-    (250.0, "realistic"): "268a9d99c5d0c94e400e3f81d9e56961c2fa2881a859e1cdc091baa5c94732e4",
-    (500.0, "ideal"): "f4fed11dd041570c032f6fcce4e50d2a48c45623fa667994fb505e792d202475",
+    # re-recorded with the truth frames' sequence byte and checksum masked, from the tree just
+    # before ODOMETRY joined the truth link (the commit that matched the original recording)
+    (250.0, "realistic"): "abf095431807f6f8f2ebe2a545a72c0d38b78f3864ed9224fc9e4f283b181a11",
+    (500.0, "ideal"): "eb6456fceecbf82dafcf4eaa1f84ceace043f31c7f9ef645df643229ece91e0a",
 }
 
 
@@ -63,6 +65,11 @@ def test_block_draws_are_the_per_call_stream() -> None:
         np.testing.assert_array_equal(z, ref.standard_normal(27))
 
 
+def _msgid(frame: bytes) -> int:
+    """Message id of one MAVLink 2 frame (bytes 7..9 of the header)."""
+    return frame[7] | frame[8] << 8 | frame[9] << 16
+
+
 def _make(rate: float, sensors: str, fast: bool) -> SimulatorCore:
     cfg = SensorConfig.ideal() if sensors == "ideal" else SensorConfig()
     return SimulatorCore(VEHICLE, PlantConfig(), cfg, imu_rate_hz=rate,
@@ -81,7 +88,10 @@ def test_core_stream_equals_the_recorded_python_path(rate: float, sensors: str) 
     h = hashlib.sha256()
     for k in range(1500):
         h.update(bytes(core.datagram()))
-        h.update(b"".join(core.truth_messages(core.time_usec)))
+        # recorded before the truth link carried ODOMETRY (id 331): leave it out, and the truth
+        # frames' sequence byte and checksum, which the extra frames shift
+        h.update(b"".join(f[:4] + f[5:-2] for f in core.truth_messages(core.time_usec)
+                          if _msgid(f) != 331))
         reply = apc.hil_actuator_controls(core.time_usec, _controls(k), 129, 1)
         core.rx_buffer[: len(reply)] = reply
         assert core.lockstep_reply(len(reply)) == 1

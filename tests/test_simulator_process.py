@@ -150,7 +150,7 @@ def test_truth_messages_decode_to_the_plant_state() -> None:
                          SensorConfig.ideal(), imu_rate_hz=250.0, rng=np.random.default_rng(0))
     gcs = MavCodec(255, 190)
     texts: list[str] = []
-    states = winds = 0
+    states = winds = odometries = 0
     for _ in range(300):
         t = core.time_usec
         core.next_frame()
@@ -168,11 +168,19 @@ def test_truth_messages_decode_to_the_plant_state() -> None:
                     winds += 1
                     assert np.isnan(m.estimate_frd_n_m).all()
                     np.testing.assert_allclose(m.truth_frd_n_m, [0.02, 0.03, 0.04], rtol=1e-6)
+                elif m.get_type() == "ODOMETRY":  # the truth as float32, no degE7/mm steps
+                    odometries += 1
+                    assert m.time_usec == t
+                    x = core.plant.state
+                    np.testing.assert_allclose([m.x, m.y, m.z], x[0:3], atol=1e-6)
+                    np.testing.assert_allclose([m.vx, m.vy, m.vz], x[3:6], atol=1e-6)
+                    np.testing.assert_allclose(m.q, x[6:10], atol=1e-7)
                 else:
                     texts.append(m.text)
         core.apply_actuators(_reply(t, cmd=0.8))  # climbs: states are not all zero
     assert core.plant.p_ned[2] < -0.1
     assert states == 120 and winds == 2  # 1.2 s: 100 Hz grid; 1 Hz at t = 0 and 1 s
+    assert odometries == states
     assert texts[0].startswith("simulator started")
 
 
