@@ -125,6 +125,7 @@ def _configure_streams(client: GcsClient, opts: FlyOptions, warnings: list[str],
         (mav.MAVLINK_MSG_ID_EULERFL_CONTROL, tick if flying else 0.0, flying),
         (mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE, tick if flying else 10.0, False),
         (mav.MAVLINK_MSG_ID_ATTITUDE, opts.log_rate_hz if flying else 10.0, False),
+        (mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, tick if flying else 0.0, False),
     ]
     if not flying:
         wanted += [
@@ -136,7 +137,6 @@ def _configure_streams(client: GcsClient, opts: FlyOptions, warnings: list[str],
             (mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 0.0, False),
             (mav.MAVLINK_MSG_ID_ATTITUDE_TARGET, 0.0, False),
             (mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 0.0, False),
-            (mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 0.0, False),
         ]
     for msg_id, hz, needed in wanted:
         name = mav.mavlink_map[msg_id].msgname

@@ -10,11 +10,12 @@ Streams and what they fill (frames NED/FRD, SI, as ``gcs.flightlog.CHANNELS``):
 | ATTITUDE (autopilot)                 | ypr_est (linear)                                       |
 | WIND_MOMENT_ESTIMATE (autopilot)     | wind_est_frd (linear): the adaptive estimate           |
 | WIND_MOMENT_ESTIMATE (truth, 1 Hz)   | wind_true_frd (previous sample held: piecewise const) |
+| ACTUATOR_OUTPUT_STATUS (autopilot)   | rotor_cmd (previous sample held: the commands are ZOH) |
 
 The time base is the EULERFL_CONTROL stamps in ``[t0, t0 + duration]``, shifted to the
 trajectory time ``t - t0``. Angles are unwrapped before interpolation and wrapped after. Rows of
-a channel whose stream has no sample around them stay NaN (``rotor_cmd`` and ``u_achieved``
-have no telemetry stream and are NaN).
+a channel whose stream has no sample around them stay NaN (``u_achieved`` has no telemetry
+stream and is NaN).
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ class TelemetryCollector:
     attitude: list[tuple[float, ...]] = field(default_factory=list)  # t, ypr3
     wind_est: list[tuple[float, ...]] = field(default_factory=list)  # t, est3
     wind_true: list[tuple[float, ...]] = field(default_factory=list)  # t, truth3
+    rotors: list[tuple[float, ...]] = field(default_factory=list)  # t, rotor commands 0..3
     setpoints: list[tuple[float, ...]] = field(default_factory=list)  # t stamp, p3 (sent by us)
     events: list[tuple[float, str, str]] = field(default_factory=list)  # sim t, text, level
 
@@ -77,6 +79,8 @@ class TelemetryCollector:
             self.attitude.append((msg.time_boot_ms * 1e-3, msg.yaw, msg.pitch, msg.roll))
         elif mid == mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE:
             self.wind_est.append((msg.time_usec * 1e-6, *msg.estimate))
+        elif mid == mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
+            self.rotors.append((msg.time_usec * 1e-6, *msg.actuator[:4]))
         elif mid == mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
             # hold points (velocity ignored: gcs.client.HOLD_TYPE_MASK) are not the trajectory
             if not msg.type_mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE:
@@ -141,6 +145,9 @@ class TelemetryCollector:
         d["wind_est_frd"][:] = interp_linear(t, _rel(west[:, 0], t0_s), west[:, 1:4])
         wtrue = _sorted_unique(_table(self.wind_true, 4))
         d["wind_true_frd"][:] = interp_previous(t, _rel(wtrue[:, 0], t0_s), wtrue[:, 1:4])
+        if self.rotors:
+            rot = _sorted_unique(_table(self.rotors, 5))
+            d["rotor_cmd"][:] = interp_previous(t, _rel(rot[:, 0], t0_s), rot[:, 1:5])
         log.n = n
         return log
 

@@ -438,3 +438,21 @@ def test_collector_prefers_odometry_floats_over_quantized_hil_state() -> None:
 
 def _table_x(col: TelemetryCollector) -> np.ndarray:
     return col.to_flightlog(0.0, 0.02)["p_true_ned"][:, 0]
+
+
+def test_collector_fills_rotor_commands_from_actuator_output_status() -> None:
+    """Rotor commands are a zero-order hold: the sample at or before each control stamp."""
+    ap = MavCodec(1, 1)
+    col = TelemetryCollector()
+    for k in range(5):
+        t_us = 4_000 * k
+        col.add(ap.parse(ap.encode(ap.mav.eulerfl_control_encode(
+            t_us, [0, 0, -1], 0.0, [0, 0, 0], [0, 0, 0], [1, 2, 3, 4], [0, 0, -1])))[0],
+            LINK_API)
+        if k % 2 == 0:  # every other tick
+            act = [0.1 * k, 0.2, 0.3, 0.4] + [0.0] * 28
+            col.add(ap.parse(ap.encode(ap.mav.actuator_output_status_encode(t_us, 15, act)))[0],
+                    LINK_API)
+    rot = col.to_flightlog(0.0, 0.016)["rotor_cmd"]
+    assert rot[:, 0] == pytest.approx([0.0, 0.0, 0.2, 0.2, 0.4])
+    assert rot[:, 3] == pytest.approx([0.4] * 5)
