@@ -41,10 +41,14 @@ from autopilot.vehicle import ESTIMATORS, AutopilotConfig, AutopilotCore
 from protocols import ports
 from protocols.mavlink import (
     HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
+    LOCKSTEP_RX_FLOATS,
     MAV_MODE_FLAG_SAFETY_ARMED,
+    WIRE_BAD,
     HilSensor,
     HilStateQuaternion,
     MavCodec,
+    hil_actuator_controls_encode_kernel,
+    lockstep_frame_kernel,
 )
 from protocols.vehicle import VehicleConfigError, load_vehicle
 
@@ -167,6 +171,19 @@ class Loop:
         self._mode_armed = MAV_MODE_FLAG_SAFETY_ARMED
         self._flags = 0 if self.realtime else HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
         self._controls = [0.0] * 16  # HIL_ACTUATOR_CONTROLS.controls, rotors in [0:4]
+        # Lockstep fast path (``_on_sim_fast``): the datagram is received into ``_rx``, decoded
+        # by one kernel into ``_rx_f``, which the reused truth and sensor objects view, and the
+        # reply is encoded into ``_tx``.
+        self._rx_buf = bytearray(RECV_BYTES)
+        self._rx = np.frombuffer(self._rx_buf, np.uint8)  # the same memory, for the kernel
+        self._tx = np.zeros(128, np.uint8)
+        self._f32 = np.zeros(1, np.float32)
+        h = self.sim_codec.home
+        self._home = np.array([h.lat_deg, h.lon_deg, h.alt_m, h.m_per_rad_lon])
+        f = self._rx_f = np.zeros(LOCKSTEP_RX_FLOATS)
+        self._truth = HilStateQuaternion(0, f[0:4], f[4:7], f[7:10], f[10:13], f[13:16])
+        self._sensor = HilSensor(0, f[16:19], f[19:22], f[22:25], 0.0, 0.0, 0.0, 0)
+        self.fast_frames = 0
         try:
             self.sim_sock.connect(self.sim_addr)
         except OSError as e:
@@ -269,6 +286,50 @@ class Loop:
             elif tm is HilStateQuaternion:
                 core.on_truth(m)
 
+    def _on_sim_fast(self, n: int) -> bool:
+        """The lockstep frame in ``self._rx[:n]`` when it is the common one (HIL_STATE_QUATERNION
+        + HIL_SENSOR, good CRCs, a new frame): one decode kernel, the core, one encode kernel;
+        the same calls, values and bytes as ``_on_sim``. False (nothing done) otherwise."""
+        core = self.core
+        (ok, t_truth, t_us, fu, sid, abs_p, diff_p, palt, temp, ias,
+         tas) = lockstep_frame_kernel(self._rx, n, core.t_us, self._rx_f, self._home, self._f32)
+        if not ok:
+            return False
+        tr = self._truth
+        tr.time_usec = t_truth
+        tr.ind_airspeed_m_s = ias
+        tr.true_airspeed_m_s = tas
+        s = self._sensor
+        s.time_usec = t_us
+        s.abs_pressure_pa = abs_p
+        s.pressure_alt_m = palt
+        s.temperature_degc = temp
+        s.fields_updated = fu
+        s.diff_pressure_pa = diff_p
+        s.sensor_id = sid
+        self.sim_codec.stats.packets += 2
+        core.on_truth(tr)
+        self.frames += 1
+        self.fast_frames += 1
+        self.last_frame_wall = time.monotonic()
+        cmd, armed = core.on_sensor(s)
+        mav = self.sim_codec.mav
+        seq = mav.seq
+        k = hil_actuator_controls_encode_kernel(
+            self._tx, seq, self.sim_codec.system_id, self.sim_codec.component_id, core.t_us,
+            cmd, self._mode_armed if armed else 0, self._flags, self._f32)
+        if k == WIRE_BAD:
+            reply = self._reply(cmd, armed)  # raises as it always did
+        else:
+            mav.seq = (seq + 1) & 0xFF
+            reply = self._tx[:k].tobytes()
+        self.last_reply = reply
+        self._send_sim(reply)
+        out = self.gcs.poll()
+        if out:
+            self._send_out(out)
+        return True
+
     def _drain(self, link: int) -> None:
         sock = self.socks[link]
         for _ in range(256):  # bounded: the other links get their turn
@@ -329,8 +390,11 @@ class Loop:
         the GCS and API sockets are drained every ``GCS_POLL_FRAMES`` frames or
         ``GCS_POLL_S`` of wall time, and whenever the sim link is quiet."""
         self._blocking_sim_recv()
-        recv = self.sim_sock.recv
+        recv_into = self.sim_sock.recv_into
+        rx_buf = self._rx_buf
+        rx = self._rx
         on_sim = self._on_sim
+        on_sim_fast = self._on_sim_fast
         drain = self._drain
         monotonic = time.monotonic
         next_wall = 0.0
@@ -338,17 +402,18 @@ class Loop:
         k = 0
         while self.running:
             try:
-                data = recv(RECV_BYTES)
+                n = recv_into(rx_buf)
             except OSError:  # SO_RCVTIMEO expired (EAGAIN), timeout, ICMP refused
-                data = None
-            if data is not None:
-                on_sim(data)
+                n = -1
+            if n >= 0:
+                if not on_sim_fast(n):  # anything unusual: the general path, as before
+                    on_sim(rx[:n].tobytes())
                 k += 1
                 if k < GCS_POLL_FRAMES:
                     continue
             k = 0
             now = monotonic()
-            if data is None or now >= next_gcs:
+            if n < 0 or now >= next_gcs:
                 next_gcs = now + GCS_POLL_S
                 drain(GCS_LINK)
                 drain(API_LINK)

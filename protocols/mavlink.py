@@ -916,6 +916,128 @@ def hil_actuator_controls_kernel(b: Any, n: int, controls: Any,
     return True, t, mode, fl
 
 
+# --- numba wire kernels: the autopilot's lockstep frame (autopilot.loop) -----------------------
+#
+# The reader of one simulator datagram (HIL_STATE_QUATERNION then HIL_SENSOR, nothing else) gives
+# the values ``parse_si`` gives, operation for operation (``protocols.units``' own conversions,
+# ``geodetic_to_ned`` repeated here since it takes a ``Home``); tests/test_autopilot_fast_paths.py
+# checks it bit for bit. Anything else is the caller's to parse the general way.
+
+for _fn_rx in (units.cm_s_to_m_s, units.mg_to_m_s2, units.hpa_to_pa, units.dege7_to_deg,
+               units.mm_to_m):
+    register_jitable(_fn_rx)
+_RAD_PER_DEG_K = math.pi / 180.0  # math.radians(x) == x * (pi / 180) (CPython)
+LOCKSTEP_RX_FLOATS = 31
+"""Length of the float64 output of ``lockstep_frame_kernel`` (see there for the layout)."""
+
+
+@njit(cache=True)
+def _frame_ok(b: Any, o: int, n: int, msgid: int, crc_extra: int) -> int:
+    """Length of the good MAVLink 2 frame of ``msgid`` at ``b[o:n]`` (signed or not), or 0."""
+    if n - o < 12 or b[o] != _STX_V2 or (b[o + 2] & ~_IFLAG_SIGNED) != 0:
+        return 0
+    plen = int(b[o + 1])
+    total = 12 + plen + (_SIGNATURE_LEN if b[o + 2] & _IFLAG_SIGNED else 0)
+    if n - o < total or (b[o + 7] | (b[o + 8] << 8) | (b[o + 9] << 16)) != msgid:
+        return 0
+    crc = crc_x25_kernel(b, o + 1, o + 10 + plen, 0xFFFF)
+    tmp = (crc_extra ^ crc) & 0xFF
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    if crc != (b[o + 10 + plen] | (b[o + 11 + plen] << 8)):
+        return 0
+    return total
+
+
+@njit(cache=True)
+def _get_uint(b: Any, p: int, plen: int, i: int, n: int) -> int:
+    """Unsigned little-endian ``n`` bytes at payload offset ``i`` (zeros past ``plen``)."""
+    v = 0
+    for k in range(n):
+        if i + k < plen:
+            v |= int(b[p + i + k]) << (8 * k)
+    return v
+
+
+@njit(cache=True)
+def _get_int(b: Any, p: int, plen: int, i: int, n: int) -> int:
+    v = _get_uint(b, p, plen, i, n)
+    half = 1 << (8 * n - 1)
+    return v - 2 * half if v >= half else v
+
+
+@njit(cache=True)
+def _get_f32(b: Any, p: int, plen: int, i: int, f32: Any) -> float:
+    f32.view(np.uint32)[0] = _get_uint(b, p, plen, i, 4)
+    return float(f32[0])
+
+
+@njit(cache=True)
+def lockstep_frame_kernel(b: Any, n: int, last_t_usec: int, out: Any, home: Any, f32: Any
+                          ) -> tuple[bool, int, int, int, int, float, float, float, float,
+                                     float, float]:
+    """One simulator datagram ``b[:n]``: when it is exactly a good MAVLink 2
+    HIL_STATE_QUATERNION followed by a good HIL_SENSOR whose ``time_usec`` is newer than
+    ``last_t_usec``, the SI values ``parse_si`` gives, and nothing is written otherwise.
+
+    ``out`` (``LOCKSTEP_RX_FLOATS`` float64): [0:4] q_wxyz, [4:7] omega_frd, [7:10] p_ned
+    (about ``home`` = (lat_deg, lon_deg, alt_m, m_per_rad_lon)), [10:13] v_ned, [13:16] accel_frd
+    of the truth; [16:19] accel, [19:22] gyro, [22:25] mag of the sensor. Returns (ok,
+    truth time_usec, sensor time_usec, fields_updated, sensor id, abs_pressure_pa,
+    diff_pressure_pa, pressure_alt_m, temperature_degc, ind_airspeed_m_s, true_airspeed_m_s)."""
+    bad = (False, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    n1 = _frame_ok(b, 0, n, MSG_ID_HIL_STATE_QUATERNION, _CRC_EXTRA_HIL_STATE_QUATERNION)
+    if n1 == 0:
+        return bad
+    n2 = _frame_ok(b, n1, n, MSG_ID_HIL_SENSOR, _CRC_EXTRA_HIL_SENSOR)
+    if n2 == 0 or n1 + n2 != n:
+        return bad
+    p1, l1 = 10, min(int(b[1]), 64)
+    p2, l2 = n1 + 10, min(int(b[n1 + 1]), 65)
+    t1 = _get_uint(b, p1, l1, 0, 8)
+    t2 = _get_uint(b, p2, l2, 0, 8)
+    if t1 < 0 or t2 < 0 or t2 <= last_t_usec:  # (>= 2**63: the general way)
+        return bad
+    for k in range(7):  # q, rates
+        out[k] = _get_f32(b, p1, l1, 8 + 4 * k, f32)
+    lat = units.dege7_to_deg(_get_int(b, p1, l1, 36, 4))
+    lon = units.dege7_to_deg(_get_int(b, p1, l1, 40, 4))
+    alt = units.mm_to_m(_get_int(b, p1, l1, 44, 4))
+    out[7] = (lat - home[0]) * _RAD_PER_DEG_K * _EARTH_RADIUS_K
+    out[8] = (lon - home[1]) * _RAD_PER_DEG_K * home[3]
+    out[9] = home[2] - alt
+    for k in range(3):
+        out[10 + k] = units.cm_s_to_m_s(_get_int(b, p1, l1, 48 + 2 * k, 2))
+        out[13 + k] = units.mg_to_m_s2(_get_int(b, p1, l1, 58 + 2 * k, 2))
+    ias = units.cm_s_to_m_s(_get_uint(b, p1, l1, 54, 2))
+    tas = units.cm_s_to_m_s(_get_uint(b, p1, l1, 56, 2))
+    for k in range(9):
+        out[16 + k] = _get_f32(b, p2, l2, 8 + 4 * k, f32)
+    abs_p = units.hpa_to_pa(_get_f32(b, p2, l2, 44, f32))
+    diff_p = units.hpa_to_pa(_get_f32(b, p2, l2, 48, f32))
+    palt = _get_f32(b, p2, l2, 52, f32)
+    temp = _get_f32(b, p2, l2, 56, f32)
+    fu = _get_uint(b, p2, l2, 60, 4)
+    sid = _get_uint(b, p2, l2, 64, 1)
+    return True, t1, t2, fu, sid, abs_p, diff_p, palt, temp, ias, tas
+
+
+@njit(cache=True)
+def hil_actuator_controls_encode_kernel(b: Any, seq: int, sysid: int, compid: int, t_usec: int,
+                                        rotor: Any, mode: int, flags: int, f32: Any) -> int:
+    """``MavCodec.hil_actuator_controls(t_usec, rotor (then zeros to 16), mode, flags)`` at
+    ``b[0:]``; its length, or WIRE_BAD (a value ``struct.pack('f')`` refuses)."""
+    p = 10
+    _put_uint(b, p, t_usec, 8)
+    _put_uint(b, p + 8, flags, 8)
+    for k in range(16):
+        if not _put_f32(b, p + 16 + 4 * k, rotor[k] if k < rotor.shape[0] else 0.0, f32):
+            return WIRE_BAD
+    b[p + 80] = mode
+    return frame_kernel(b, 0, 81, MSG_ID_HIL_ACTUATOR_CONTROLS, _CRC_EXTRA_HIL_ACTUATOR_CONTROLS,
+                        seq, sysid, compid)
+
+
 def decode_hil_sensor(msg: MavMessage) -> HilSensor:
     """HIL_SENSOR message to SI (hPa -> Pa)."""
     return _hil_sensor_si([getattr(msg, name) for name in _N_HIL_SENSOR])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from autopilot.commands import MessageIntervals, _t_us
 from autopilot.estimator import STATUS_HEALTHY, STATUS_INITIALIZED, StateEstimator
@@ -134,3 +135,214 @@ def test_supervisor_poll_only_on_change_gives_the_same_flight() -> None:
     assert fast == plain
     states = [s for _, s, _ in fast]
     assert State.OFFBOARD_LOST in states and State.LANDING in states
+
+
+# --- the lockstep frame kernels (autopilot.loop._on_sim_fast) --------------------------------
+
+def _sim_datagrams(n: int, seed: int) -> list[bytes]:
+    """HIL_STATE_QUATERNION + HIL_SENSOR datagrams as the simulator sends them, random values."""
+    rng = np.random.default_rng(seed)
+    sim = MavCodec(1, 25)
+    out = []
+    for k in range(n):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        v = rng.normal(size=(6, 3)) * [[1.0], [300.0], [5.0], [9.0], [9.0], [1.0]]
+        m = (rng.normal(size=3) * 0.5).tolist()
+        out.append(sim.hil_state_quaternion(
+            k * 4000 + 7, q.tolist(), v[0].tolist(), v[1].tolist(), v[2].tolist(), v[3].tolist())
+            + sim.hil_sensor(k * 4000 + 7, v[4].tolist(), v[5].tolist(), m,
+                             95000.0 + rng.normal() * 100.0,
+                             488.0 + rng.normal(), 15.0 + rng.normal(),
+                             int(rng.integers(0, 1 << 13))))
+    # raw random payloads (any bits, truncated lengths, the sign bit of every integer)
+    for _ in range(n):
+        p1 = rng.integers(0, 256, 64, dtype=np.uint8).tobytes()
+        p2 = rng.integers(0, 256, 65, dtype=np.uint8).tobytes()
+        p1 = p1[:int(rng.integers(1, 65))]
+        p2 = p2[:int(rng.integers(1, 66))]
+        p1 = bytes(8) + p1[8:] if len(p1) >= 8 else bytes(len(p1))  # time_usec < 2**63: small
+        p2 = bytes([1]) + bytes(7) + p2[8:] if len(p2) >= 8 else bytes([1]) + bytes(len(p2) - 1)
+        out.append(sim._frame(115, eulerfl.MAVLink_hil_state_quaternion_message.crc_extra, p1)
+                   + sim._frame(107, eulerfl.MAVLink_hil_sensor_message.crc_extra, p2))
+    return out
+
+
+def _bits(x: object) -> bytes:
+    return np.asarray(x, np.float64).tobytes()
+
+
+def test_lockstep_frame_kernel_gives_parse_si_values_bit_for_bit() -> None:
+    from protocols.mavlink import LOCKSTEP_RX_FLOATS, lockstep_frame_kernel
+    from protocols.units import DEFAULT_HOME
+
+    h = DEFAULT_HOME
+    home = np.array([h.lat_deg, h.lon_deg, h.alt_m, h.m_per_rad_lon])
+    f32 = np.zeros(1, np.float32)
+    rx = MavCodec(1, 1)
+    for d in _sim_datagrams(300, 3):
+        tr, s = rx.parse_si(d)
+        out = np.zeros(LOCKSTEP_RX_FLOATS)
+        r = lockstep_frame_kernel(np.frombuffer(d, np.uint8), len(d), -1, out, home, f32)
+        ok, t1, t2, fu, sid, abs_p, diff_p, palt, temp, ias, tas = r
+        assert ok
+        assert (t1, t2, fu, sid) == (tr.time_usec, s.time_usec, s.fields_updated, s.sensor_id)
+        assert _bits(out[0:4]) == _bits(tr.q_wxyz)
+        assert _bits(out[4:7]) == _bits(tr.omega_frd_rad_s)
+        assert _bits(out[7:10]) == _bits(tr.p_ned_m)
+        assert _bits(out[10:13]) == _bits(tr.v_ned_m_s)
+        assert _bits(out[13:16]) == _bits(tr.accel_frd_m_s2)
+        assert _bits(out[16:19]) == _bits(s.accel_frd_m_s2)
+        assert _bits(out[19:22]) == _bits(s.gyro_frd_rad_s)
+        assert _bits(out[22:25]) == _bits(s.mag_frd_gauss)
+        assert _bits([abs_p, diff_p, palt, temp, ias, tas]) == _bits(
+            [s.abs_pressure_pa, s.diff_pressure_pa, s.pressure_alt_m, s.temperature_degc,
+             tr.ind_airspeed_m_s, tr.true_airspeed_m_s])
+
+
+def test_lockstep_frame_kernel_refuses_anything_else_and_writes_nothing() -> None:
+    from protocols.mavlink import LOCKSTEP_RX_FLOATS, lockstep_frame_kernel
+    from protocols.units import DEFAULT_HOME
+
+    h = DEFAULT_HOME
+    home = np.array([h.lat_deg, h.lon_deg, h.alt_m, h.m_per_rad_lon])
+    f32 = np.zeros(1, np.float32)
+    sim = MavCodec(1, 25)
+    z = [0.0, 0.0, 0.0]
+    q = [1.0, 0.0, 0.0, 0.0]
+    hsq = sim.hil_state_quaternion(8000, q, z, z, z, z)
+    hs = sim.hil_sensor(8000, z, z, z, 95000.0, 488.0, 15.0, 0x3F)
+    gps = sim.hil_gps(8000, z, z)
+    bad_crc = hs[:-1] + bytes([hs[-1] ^ 1])
+    cases = [hsq, hs, hsq + gps + hs, hs + hsq, hsq + bad_crc, hsq + hs + b"\x00",
+             hsq + hs[:-1], b"", hsq + hsq]
+    for d in cases:
+        out = np.full(LOCKSTEP_RX_FLOATS, 7.0)
+        r = lockstep_frame_kernel(np.frombuffer(d, np.uint8), len(d), -1, out, home, f32)
+        assert not r[0]
+        assert (out == 7.0).all()
+    good = np.frombuffer(hsq + hs, np.uint8)
+    out = np.full(LOCKSTEP_RX_FLOATS, 7.0)
+    assert lockstep_frame_kernel(good, len(good), 7999, out, home, f32)[0]
+    for last in (8000, 8001):  # a duplicate, an older frame: the general path decides
+        out = np.full(LOCKSTEP_RX_FLOATS, 7.0)
+        assert not lockstep_frame_kernel(good, len(good), last, out, home, f32)[0]
+        assert (out == 7.0).all()
+
+
+def test_hil_actuator_controls_encode_kernel_gives_the_codecs_bytes() -> None:
+    from protocols.mavlink import WIRE_BAD, hil_actuator_controls_encode_kernel
+
+    rng = np.random.default_rng(5)
+    a, b = MavCodec(1, 1), MavCodec(1, 1)
+    tx = np.zeros(128, np.uint8)
+    f32 = np.zeros(1, np.float32)
+    for k in range(300):
+        cmd = rng.uniform(-0.2, 1.2, 4)
+        if k % 7 == 0:
+            cmd[:] = 0.0  # all-zero payload tail: truncation
+        mode, flags = (128, 1) if k % 2 else (0, 0)
+        t = int(rng.integers(0, 1 << 62))
+        want = a.hil_actuator_controls(t, [*cmd.tolist(), *([0.0] * 12)], mode, flags)
+        n = hil_actuator_controls_encode_kernel(tx, b.mav.seq, 1, 1, t, cmd, mode, flags, f32)
+        b.mav.seq = (b.mav.seq + 1) & 0xFF
+        assert tx[:n].tobytes() == want
+    assert hil_actuator_controls_encode_kernel(tx, 0, 1, 1, 0, np.array([1e39, 0, 0, 0]), 0, 0,
+                                               f32) == WIRE_BAD
+
+
+@pytest.mark.parametrize("estimator", ["onboard", "truth"])
+def test_loop_fast_path_equals_the_general_path_frame_for_frame(estimator: str) -> None:
+    """Two loops on the same datagrams (hovering frames, one HIL_GPS frame, a duplicate, an
+    older frame, a gap): the fast one takes the kernels where it can; replies, counters and
+    the core's state agree after every datagram."""
+    from autopilot.loop import Loop, build_parser
+    from protocols.ports import find_free_instance
+
+    sim = MavCodec(1, 25)
+    q = [1.0, 0.0, 0.0, 0.0]
+    z = [0.0, 0.0, 0.0]
+    f = [0.0, 0.0, -9.81]
+    mag = [0.21, 0.016, 0.43]
+    data = []
+    for k in list(range(900)) + [899, 898, 905, 906]:
+        t = k * 4000
+        fu = 0x1FF | (0x1A00 if k % 5 == 0 else 0)
+        d = sim.hil_state_quaternion(t, q, z, [0.0, 0.0, -0.01 * (k % 3)], z, f)
+        if k == 300:
+            d += sim.hil_gps(t, z, z)
+        data.append(d + sim.hil_sensor(t, f, z, mag, 95000.0, 489.0, 15.0, fu))
+    loops = []
+    for _ in range(2):
+        n = find_free_instance()
+        args = build_parser().parse_args(["--instance", str(n)])
+        lp = Loop(args, AutopilotCore(AutopilotConfig(load_vehicle("paper"),
+                                                      estimator=estimator)))
+        lp.core.params.set("COM_OF_LOSS_T", 60.0)
+        loops.append(lp)
+    fast, slow = loops
+    try:
+        for k, d in enumerate(data):
+            if k == 800:
+                for lp in loops:
+                    lp.core.queue.submit_local_ned(lp.core.t_us, 0, 1, 0, (0.0, 0.0, -1.0),
+                                                   (0, 0, 0), 0, 0)
+                    for ev in (Event.SET_MODE_OFFBOARD, Event.ARM):
+                        c = lp.core
+                        c.apply_actions(c.supervisor.handle(ev, c.t_s, c.facts()).actions)
+            fast._rx[:len(d)] = np.frombuffer(d, np.uint8)
+            if not fast._on_sim_fast(len(d)):
+                fast._on_sim(fast._rx[:len(d)].tobytes())
+            slow._on_sim(d)
+            assert fast.last_reply == slow.last_reply, k
+            assert fast.core.rotor_cmd.tobytes() == slow.core.rotor_cmd.tobytes()
+            assert fast.core.ypr.tobytes() == slow.core.ypr.tobytes()
+            assert fast.core.state is slow.core.state
+        assert fast.stats() == slow.stats()
+        assert fast.core.armed and fast.core.ctrl_ticks > 90
+        assert fast.fast_frames == 900 - 1 + 2  # all but the HIL_GPS one, the duplicate, older
+        assert slow.fast_frames == 0
+    finally:
+        for lp in loops:
+            for s in lp.socks.values():
+                s.close()
+
+
+def test_loop_fast_path_in_closed_loop_with_the_simulator_core() -> None:
+    """The simulator's own datagrams (realistic sensors, 2 s of sim time at 250 Hz) through a
+    fast and a general loop, each closing the loop with its own simulator: the same frames,
+    replies and final plant state."""
+    from autopilot.loop import Loop, build_parser
+    from protocols.ports import find_free_instance
+    from simulator.core import SimulatorCore
+    from simulator.plant import PlantConfig
+    from simulator.sensors import SensorConfig
+
+    vehicle = load_vehicle("paper")
+    sims, loops = [], []
+    for _ in range(2):
+        sims.append(SimulatorCore(vehicle, PlantConfig(), SensorConfig(), imu_rate_hz=250.0,
+                                  rng=np.random.default_rng(11), fast=True))
+        args = build_parser().parse_args(["--instance", str(find_free_instance())])
+        loops.append(Loop(args, AutopilotCore(AutopilotConfig(vehicle))))
+    fast, slow = loops
+    try:
+        for _ in range(500):
+            dg = [bytes(s.datagram()) for s in sims]
+            assert dg[0] == dg[1]
+            fast._rx[:len(dg[0])] = np.frombuffer(dg[0], np.uint8)
+            assert fast._on_sim_fast(len(dg[0]))
+            slow._on_sim(dg[1])
+            assert fast.last_reply == slow.last_reply
+            for s, lp in zip(sims, loops, strict=True):
+                r = lp.last_reply
+                s.rx_buffer[:len(r)] = r
+                assert s.lockstep_reply(len(r)) == 1
+        assert fast.stats() == slow.stats()
+        np.testing.assert_array_equal(sims[0].plant.state, sims[1].plant.state)
+        assert fast.core.estimator is not None and slow.core.estimator is not None
+        np.testing.assert_array_equal(fast.core.estimator._S, slow.core.estimator._S)
+    finally:
+        for lp in loops:
+            for sk in lp.socks.values():
+                sk.close()
