@@ -17,6 +17,7 @@ lateness and overruns are counted and written to ``--stats-out``.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import math
@@ -57,6 +58,9 @@ SIM_LINK, GCS_LINK, API_LINK = 0, 1, 2
 WALL_HEARTBEAT_S = 1.0
 MAX_WAIT_S = 0.05  # select timeout: bounds the reaction time to a signal
 SIM_WAIT_S = 0.01  # lockstep: longest blocking receive on the sim link before housekeeping
+SPIN_S = 0.0004  # real time: sleep in select until this long before a deadline, then spin
+# (a select wake-up is 50-300 us late on a loaded VM; spinning the last 0.4 ms makes the tick
+# start within microseconds of its deadline, at the cost of 20 % of a core at 500 Hz)
 GCS_POLL_FRAMES = 8  # lockstep: the GCS and API sockets are read every this many frames ...
 GCS_POLL_S = 0.002  # ... or after this much wall time, whichever comes first
 RECV_BYTES = 65535
@@ -369,10 +373,32 @@ class Loop:
     # --- loops ------------------------------------------------------------------------------
     def run(self) -> None:
         if self.realtime:
+            warm_up(self.core.config)
+            self._warm_codec()
+        # Everything allocated so far (numba, numpy, pymavlink: ~10^6 objects) is permanent:
+        # moved out of the collector's reach, a full collection no longer walks it (one took
+        # ~15 ms, a missed deadline at 500 Hz).
+        gc.collect()
+        gc.freeze()
+        if self.realtime:
             self._run_realtime()
         else:
             self._run_lockstep()
         self._on_exit()
+
+    def _warm_codec(self) -> None:
+        """Call the frame decode and reply encode kernels once on a synthetic frame, with
+        throwaway buffers of the loop's own types (their first call loads them: ~10 ms)."""
+        codec = MavCodec(1, 25)
+        raw = (codec.hil_state_quaternion(1000, [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
+                                          [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -9.81])
+               + codec.hil_sensor(1000, [0.0, 0.0, -9.81], [0.0, 0.0, 0.0], [0.2, 0.0, 0.4],
+                                  95598.3, 488.0, 15.0, 0x1FFF))
+        rx = np.zeros_like(self._rx)
+        rx[: len(raw)] = np.frombuffer(raw, np.uint8)
+        lockstep_frame_kernel(rx, len(raw), -1, self._rx_f.copy(), self._home, self._f32.copy())
+        hil_actuator_controls_encode_kernel(self._tx.copy(), 0, 1, 1, 1000, np.zeros(4), 0,
+                                            self._flags, self._f32.copy())
 
     def _blocking_sim_recv(self) -> None:
         """Make the sim socket block in ``recv`` for at most ``SIM_WAIT_S``: one system call per
@@ -427,32 +453,42 @@ class Loop:
         rlist = [self.sim_sock, self.gcs_sock, self.api_sock]
         links = {self.sim_sock: SIM_LINK, self.gcs_sock: GCS_LINK, self.api_sock: API_LINK}
         lat = self.lateness_s
+        # one pass of the housekeeping before the first deadline: its first call loads code
+        # (the first HEARTBEAT, the first telemetry) and would make tick 0 late
+        self._wall(time.monotonic())
+        self._send_out(self.gcs.poll())
         next_t = time.monotonic() + period
         while self.running:
             now = time.monotonic()
             wait = next_t - now
             if wait > 0.0:
+                # far from the deadline: block in select; within SPIN_S of it: poll and spin
+                timeout = wait - SPIN_S if wait > SPIN_S else 0.0
                 try:
-                    ready, _, _ = select.select(rlist, [], [], min(wait, MAX_WAIT_S))
+                    ready, _, _ = select.select(rlist, [], [], min(timeout, MAX_WAIT_S))
                 except InterruptedError:
                     ready = []
                 for s in ready:
                     self._drain(links[s])
                 now = time.monotonic()
                 if now < next_t:
-                    self._wall(now)
+                    if next_t - now > SPIN_S:
+                        self._wall(now)
                     continue
             late = now - next_t
-            if len(lat) < MAX_LATENESS_SAMPLES:
-                lat.append(late)
-            self.ticks += 1
-            if core.t_us >= 0 and not core.sensor_lost:
+            # deadlines count while there is something to control: from the first sensor
+            # frame on, not while the loop waits for a simulator (or after losing it)
+            flying = core.t_us >= 0 and not core.sensor_lost
+            if flying:
+                if len(lat) < MAX_LATENESS_SAMPLES:
+                    lat.append(late)
+                self.ticks += 1
                 core.control_tick()
                 self._send_sim(self._reply(core.rotor_cmd, core.armed))
                 self._send_out(self.gcs.poll())
             next_t += period
             if late > period:  # missed at least one whole deadline: skip, do not burst
-                self.overruns += 1
+                self.overruns += int(flying)
                 next_t = now + period
             self._wall(now)
 
@@ -474,6 +510,9 @@ class Loop:
             "overruns": self.overruns,
             "lateness_us": {"p50": pct(50), "p99": pct(99),
                             "max": float(lat.max() * 1e6) if lat.size else None},
+            # the five latest ticks: (seconds since the first sensor frame, lateness us)
+            "worst_ticks": [(round(float(i) / self.args.rate, 3), round(float(lat[i]) * 1e6, 1))
+                            for i in np.argsort(lat)[-5:][::-1]] if self.realtime else [],
             "send_errors": self.send_errors,
             "gcs_errors": self.gcs.errors,
             "sim_parse": {"packets": self.sim_codec.stats.packets,
@@ -503,6 +542,34 @@ class Loop:
 def _fail(msg: str) -> int:
     print(f"autopilot: error: {msg}", file=sys.stderr)
     return 2
+
+
+def warm_up(config: AutopilotConfig, frames: int = 40) -> None:
+    """Fly a throwaway core on synthetic frames at rest, so that every compiled kernel of the
+    estimator, controller, mixer and observer is loaded before the first real-time deadline
+    (numba loads a cached kernel on its first call: 10-20 ms, a missed deadline at 500 Hz)."""
+    core = AutopilotCore(config)
+    codec = MavCodec(1, 25)
+    dt_us = max(1, int(round(1e6 / config.rate_hz)))
+    for k in range(1, frames + 1):
+        t = k * dt_us
+        raw = (codec.hil_state_quaternion(t, [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
+                                          [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -9.81])
+               + codec.hil_sensor(t, [0.0, 0.0, -9.81], [0.0, 0.0, 0.0], [0.21, 0.016, 0.43],
+                                  95598.3, 488.0, 15.0, 0x1FFF))
+        for msg in codec.parse_si(raw):
+            # writable copies, like the loop's own buffers: numba compiles (and loads) one
+            # specialisation for read-only arrays and another for writable ones
+            if isinstance(msg, HilStateQuaternion):
+                core.on_truth(HilStateQuaternion(
+                    msg.time_usec, np.array(msg.q_wxyz), np.array(msg.omega_frd_rad_s),
+                    np.array(msg.p_ned_m), np.array(msg.v_ned_m_s), np.array(msg.accel_frd_m_s2)))
+            elif isinstance(msg, HilSensor):
+                core.on_sensor(HilSensor(
+                    msg.time_usec, np.array(msg.accel_frd_m_s2), np.array(msg.gyro_frd_rad_s),
+                    np.array(msg.mag_frd_gauss), msg.abs_pressure_pa, msg.pressure_alt_m,
+                    msg.temperature_degc, msg.fields_updated), control=False)
+        core.control_tick()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

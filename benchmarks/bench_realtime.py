@@ -53,8 +53,8 @@ def main() -> int:
         print("autopilot wrote no statistics", file=sys.stderr)
         return 1
     st = json.loads(stats.read_text())
-    print(json.dumps({k: st[k] for k in st if k in ("ticks", "overruns", "lateness_us",
-                                                       "frames", "duplicates")}, indent=2))
+    print(json.dumps({k: st[k] for k in st if k in ("control_ticks", "overruns", "lateness_us",
+                                                       "worst_ticks", "frames")}, indent=2))
     return 0
 
 
