@@ -40,6 +40,7 @@ from autopilot.params import ParamError
 from autopilot.state_machine import StatusText
 from autopilot.vehicle import ESTIMATORS, AutopilotConfig, AutopilotCore
 from protocols import ports
+from protocols.cli_args import instance_number, positive_number
 from protocols.mavlink import (
     HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
     LOCKSTEP_RX_FLOATS,
@@ -80,38 +81,18 @@ class _Parser(argparse.ArgumentParser):
         raise OptionError(message)
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(v) and v > 0.0):
-        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
-    return v
-
-
-def _instance(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 0 <= n <= ports.MAX_INSTANCE:
-        raise argparse.ArgumentTypeError(f"must be in [0, {ports.MAX_INSTANCE}], got {n}")
-    return n
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python -m autopilot", description="EulerFL SITL autopilot (PX4-like).")
-    p.add_argument("--instance", type=_instance, default=0, help="SITL instance N (ports +N)")
+    p.add_argument("--instance", type=instance_number, default=0, help="SITL instance N (ports +N)")
     p.add_argument("--bind", default=ports.LOCALHOST, help="address to bind and talk on")
     p.add_argument("--vehicle", default="paper", help="vehicle preset name or .toml file")
-    p.add_argument("--model-scale", type=_positive, default=1.0,
+    p.add_argument("--model-scale", type=positive_number, default=1.0,
                    help="controller model = preset with m, I, d scaled by K")
     p.add_argument("--controller", default="euler-fl", choices=CONTROLLER_NAMES)
     ad = p.add_mutually_exclusive_group()
     ad.add_argument("--adaptive", dest="adaptive", action="store_true", default=False)
     ad.add_argument("--no-adaptive", dest="adaptive", action="store_false")
-    p.add_argument("--rate", type=_positive, default=250.0, help="control rate, Hz")
+    p.add_argument("--rate", type=positive_number, default=250.0, help="control rate, Hz")
     p.add_argument("--estimator", choices=ESTIMATORS, default="onboard")
     p.add_argument("--realtime", action="store_true", help="run on the wall clock (no lockstep)")
     p.add_argument("--params", type=Path, default=None, help="parameter file (load/save)")

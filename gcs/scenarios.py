@@ -10,6 +10,7 @@ import argparse
 import math
 from dataclasses import dataclass, replace
 
+from protocols.cli_args import positive_number, vector3
 from protocols.vehicle import VehicleParams, load_vehicle
 
 # name -> (model scale, true disturbance moment A_p, A_q, A_r in N m, adaptive estimator on)
@@ -46,27 +47,6 @@ class FlightSpec:
         return self.plant_vehicle().scaled(self.model_scale)
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
-    return value
-
-
-def _moment(text: str) -> tuple[float, float, float]:
-    parts = text.split(",")
-    try:
-        values = tuple(float(p) for p in parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected Ap,Aq,Ar numbers, got {text!r}") from None
-    if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        raise argparse.ArgumentTypeError(f"expected three finite numbers Ap,Aq,Ar, got {text!r}")
-    return (values[0], values[1], values[2])
-
-
 def _gamma(text: str) -> tuple[float, float, float]:
     parts = text.split(",")
     if len(parts) == 1:
@@ -84,16 +64,16 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     """The options every flying command takes (``reproduce``, ``demo``, ``fly``)."""
     p.add_argument("--scenario", choices=sorted(SCENARIOS), default="nominal",
                    help="paper scenario: sets model scale, wind moment and adaptation")
-    p.add_argument("--duration", type=_positive_float, default=60.0, help="flight time, s")
-    p.add_argument("--rate", type=_positive_float, default=None,
+    p.add_argument("--duration", type=positive_number, default=60.0, help="flight time, s")
+    p.add_argument("--rate", type=positive_number, default=None,
                    help="control rate, Hz (default 500 in-process, 250 in SITL)")
-    p.add_argument("--physics-rate", type=_positive_float, default=1000.0,
+    p.add_argument("--physics-rate", type=positive_number, default=1000.0,
                    help="plant integration rate, Hz (at least the control rate)")
     p.add_argument("--vehicle", default="paper",
                    help="vehicle preset name (paper, x500) or a .toml file")
-    p.add_argument("--model-scale", type=_positive_float, default=None,
+    p.add_argument("--model-scale", type=positive_number, default=None,
                    help="scale of the controller's model m, I, d (uncertain: 0.8)")
-    p.add_argument("--wind-moment", type=_moment, default=None, metavar="Ap,Aq,Ar",
+    p.add_argument("--wind-moment", type=vector3, default=None, metavar="Ap,Aq,Ar",
                    help="true constant disturbance moment, N m (wind: 0.02,0.03,0.04)")
     adapt = p.add_mutually_exclusive_group()
     adapt.add_argument("--adaptive", dest="adaptive", action="store_true", default=None,

@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
 import numpy as np
 
-from protocols.ports import MAX_INSTANCE
+from protocols.cli_args import instance_number, positive_number, vector3
 from protocols.vehicle import VehicleConfigError, load_vehicle
 from simulator.core import MAX_IMU_RATE_HZ, SimulatorCore
 from simulator.loop import LoopOptions, PortInUseError, SimulatorLoop, open_sim_socket
@@ -28,61 +27,26 @@ class _OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _number(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
-    return value
-
-
-def _positive(text: str) -> float:
-    value = _number(text)
-    if value <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
-    return value
-
-
 def _imu_rate(text: str) -> float:
-    value = _positive(text)
+    value = positive_number(text)
     if value > MAX_IMU_RATE_HZ:
         raise argparse.ArgumentTypeError(f"at most {MAX_IMU_RATE_HZ:g} Hz, got {text!r}")
     return value
 
 
-def _instance(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 0 <= value <= MAX_INSTANCE:
-        raise argparse.ArgumentTypeError(f"must be in [0, {MAX_INSTANCE}], got {text!r}")
-    return value
-
-
-def _vector3(text: str) -> tuple[float, float, float]:
-    parts = text.split(",")
-    if len(parts) != 3:
-        raise argparse.ArgumentTypeError(f"expected three comma-separated numbers, got {text!r}")
-    a, b, c = (_number(p) for p in parts)
-    return (a, b, c)
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = _OneLineParser(prog="simulator", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--instance", type=_instance, default=0,
+    p.add_argument("--instance", type=instance_number, default=0,
                    help="SITL instance N: binds 4560+N, truth to 24560+N (default 0)")
     p.add_argument("--bind", default="127.0.0.1", metavar="HOST", help="address to bind")
     p.add_argument("--vehicle", default="paper", metavar="NAME|FILE.toml",
                    help="vehicle preset name (paper, x500) or a .toml file")
-    p.add_argument("--wind-moment", type=_vector3, default=(0.0, 0.0, 0.0), metavar="Ap,Aq,Ar",
+    p.add_argument("--wind-moment", type=vector3, default=(0.0, 0.0, 0.0), metavar="Ap,Aq,Ar",
                    help="constant disturbance moment, N m, body FRD (default 0,0,0)")
-    p.add_argument("--wind-ned", type=_vector3, default=(0.0, 0.0, 0.0), metavar="vn,ve,vd",
+    p.add_argument("--wind-ned", type=vector3, default=(0.0, 0.0, 0.0), metavar="vn,ve,vd",
                    help="air velocity, m/s, NED (default 0,0,0)")
-    p.add_argument("--physics-rate", type=_positive, default=1000.0, metavar="HZ",
+    p.add_argument("--physics-rate", type=positive_number, default=1000.0, metavar="HZ",
                    help="RK4 substep rate (default 1000)")
     p.add_argument("--imu-rate", type=_imu_rate, default=250.0, metavar="HZ",
                    help=f"frame (HIL_SENSOR) rate, up to {MAX_IMU_RATE_HZ:g} (default 250)")
@@ -94,13 +58,13 @@ def build_parser() -> argparse.ArgumentParser:
     ground.add_argument("--no-ground", dest="ground", action="store_false")
     p.add_argument("--realtime", action="store_true",
                    help="pace frames to the wall clock, never wait for the autopilot")
-    p.add_argument("--speed-factor", type=_positive, default=None, metavar="F",
+    p.add_argument("--speed-factor", type=positive_number, default=None, metavar="F",
                    help="lockstep: at most F x real time; real time: F x the wall clock")
-    p.add_argument("--resend-timeout", type=_positive, default=0.05, metavar="S",
+    p.add_argument("--resend-timeout", type=positive_number, default=0.05, metavar="S",
                    help="lockstep: resend a frame after S s of wall time (default 0.05)")
-    p.add_argument("--truth-rate", type=_positive, default=100.0, metavar="HZ",
+    p.add_argument("--truth-rate", type=positive_number, default=100.0, metavar="HZ",
                    help="HIL_STATE_QUATERNION rate on the truth link, sim time (default 100)")
-    p.add_argument("--duration", type=_positive, default=None, metavar="S",
+    p.add_argument("--duration", type=positive_number, default=None, metavar="S",
                    help="stop after S s of sim time (default: run until killed)")
     p.add_argument("--gps", action="store_true", help="send HIL_GPS at 10 Hz")
     p.add_argument("--log-level", default="WARNING",

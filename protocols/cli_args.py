@@ -1,0 +1,48 @@
+"""Argument types shared by the command lines of the three processes: one check, one message.
+
+Each raises ``argparse.ArgumentTypeError`` with a one-line reason, so a bad option is a clear
+error (exit 2) before anything starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from protocols.ports import MAX_INSTANCE
+
+
+def finite_number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return value
+
+
+def positive_number(text: str) -> float:
+    value = finite_number(text)
+    if value <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
+    return value
+
+
+def instance_number(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= value <= MAX_INSTANCE:
+        raise argparse.ArgumentTypeError(f"must be in [0, {MAX_INSTANCE}], got {text!r}")
+    return value
+
+
+def vector3(text: str) -> tuple[float, float, float]:
+    """Three comma-separated finite numbers, e.g. ``0.02,0.03,0.04``."""
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected three comma-separated numbers, got {text!r}")
+    a, b, c = (finite_number(p) for p in parts)
+    return (a, b, c)
