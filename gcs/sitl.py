@@ -369,14 +369,23 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
             if frames:
                 client.send_frames(frames)
 
+        tail_next_ms = [t0_ms + (n_sp + 1) * grid_ms]
+        last = trajectory(n_sp / SETPOINT_RATE_HZ)
+
         def pump_flight() -> None:
             stream(min(st.vehicle_time_s + lead_s(), end) - t0)
-            if k > n_sp and hold_next_ms[0] > t0_ms + n_sp * grid_ms:
-                # hold stamps sent past the end: the end point replaces them
-                last = trajectory(n_sp / SETPOINT_RATE_HZ)
-                client.send_frames([client.position_target_frame(
-                    ms, last.p_ned, (0.0, 0.0, 0.0), last.yaw, 0.0, hold=True)
-                    for ms in range(t0_ms + (n_sp + 1) * grid_ms, hold_next_ms[0], grid_ms)])
+            if k > n_sp:
+                # After the trajectory: hold at its end point, stamped ahead of the clock, until
+                # the land command is through, so the stream never goes stale (COM_OF_LOSS_T)
+                # while a loaded ground station catches up; this also replaces any hold stamps
+                # sent past the end before t0.
+                upto_ms = max(hold_next_ms[0], int((st.vehicle_time_s + lead_s()) * 1e3))
+                frames = [client.position_target_frame(ms, last.p_ned, (0.0, 0.0, 0.0),
+                                                       last.yaw, 0.0, hold=True)
+                          for ms in range(tail_next_ms[0], upto_ms, grid_ms)][:MAX_BURST]
+                if frames:
+                    client.send_frames(frames)
+                    tail_next_ms[0] += len(frames) * grid_ms
                 hold_next_ms[0] = 0
 
         client.pump = pump_flight
@@ -413,7 +422,7 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
                 wall_t0 = st.vehicle_time_wall_s
             if st.offboard:
                 offboard_seen = True
-            elif offboard_seen and st.armed:
+            elif offboard_seen and st.armed and now_t < end:
                 _warn(warnings, f"left offboard at t={now_t - t0:.2f} s "
                       f"(mode {st.mode_name}): setpoint stream late?")
                 break
@@ -429,7 +438,6 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
             checks += 1
             if opts.check is not None and checks % 50 == 0:
                 opts.check()
-        client.pump = None
         wall_end = st.vehicle_time_wall_s
         progress.done()
         wall = (wall_end - wall_t0) if wall_t0 is not None else 0.0
@@ -446,13 +454,15 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
             "offboard_ack_latency_wall_s": offboard_latency[1],
             "offboard_ack_latency_sim_s": offboard_latency[0], "offboard_tries": offboard_tries,
         }
-        # 7. land (without a ground plane there is nothing to land on: command it, do not wait)
+        # 7. land (without a ground plane there is nothing to land on: command it, do not wait);
+        # the end-point hold keeps streaming until the land command is through
         if not crash:
             if spec.ground:
                 outcome.landed = _land(client, opts, warnings)
             else:
                 with contextlib.suppress(GcsError):
                     client.land()
+        client.pump = None
         outcome.messages = client.rx_messages
         cpu1 = resource.getrusage(resource.RUSAGE_SELF)
         outcome.gcs_cpu_s = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
