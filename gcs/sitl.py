@@ -51,6 +51,8 @@ from protocols.mavlink import MavMessage
 
 SETPOINT_RATE_HZ = 50.0
 MAX_BURST = 400  # setpoints per send (20 datagrams): the rest follows at the next poll
+UPFRONT_MAX_SETPOINTS = 12_000  # the autopilot queues 20000 (autopilot.offboard.MAX_QUEUED),
+# hold stamps included: a trajectory up to this size is sent ahead whole
 Check = Callable[[], None]
 
 
@@ -372,8 +374,13 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
         tail_next_ms = [t0_ms + (n_sp + 1) * grid_ms]
         last = trajectory(n_sp / SETPOINT_RATE_HZ)
 
+        # The whole trajectory goes out as fast as the bursts allow when the autopilot's queue
+        # holds it: the flight then cannot depend on how long this process is descheduled
+        # (under load, a lead of a few seconds of sim time ran out and setpoints came late).
+        whole = n_sp + 1 <= UPFRONT_MAX_SETPOINTS
+
         def pump_flight() -> None:
-            stream(min(st.vehicle_time_s + lead_s(), end) - t0)
+            stream((end if whole else min(st.vehicle_time_s + lead_s(), end)) - t0)
             if k > n_sp:
                 # After the trajectory: hold at its end point, stamped ahead of the clock, until
                 # the land command is through, so the stream never goes stale (COM_OF_LOSS_T)
