@@ -188,12 +188,37 @@ def desired_attitude_jets(a_ned: F64Array, j_ned: F64Array, s_ned: F64Array,
 
 
 @njit(cache=True)
+def _angle_torque(ypr: F64Array, ypr_rate: F64Array, x1d2: F64Array, e: F64Array,
+                  ed: F64Array, s: F64Array, dt: float, par: F64Array, st: F64Array,
+                  tel: F64Array) -> F64Array:
+    """Body torque of the angle law, (III.A) or the adaptive (9) with its update (11) of the
+    moment estimate A_hat in ``st`` (bounded), for desired accelerations ``x1d2``."""
+    inertia = par[_P_I:_P_I + 3]
+    M = M_matrix(ypr, inertia)
+    K = K_vector(ypr, ypr_rate, inertia)
+    A = st[_S_A:_S_A + 3]
+    tel[_T_A:_T_A + 3] = A
+    if par[_P_ADAPT] != 0.0:
+        w = x1d2 - par[_P_LAM] * ed - par[_P_KV] * s
+        tau = M @ w + K - A
+        # A_hat' = sign Gamma M^-T s, M^-T = J^-1 N^T (W^-1 = N)
+        Nt_s = N_from_ypr(ypr).T @ s
+        bound = par[_P_BOUND]
+        for i in range(3):
+            ai = A[i] + dt * par[_P_SIGN] * par[_P_GAM + i] * Nt_s[i] / inertia[i]
+            A[i] = min(bound, max(-bound, ai))
+    else:
+        v = x1d2 - par[_P_LV] * ed - par[_P_LP] * e
+        tau = M @ v + K
+    return tau
+
+
+@njit(cache=True)
 def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F64Array,
                    sp_p: F64Array, sp_yaw: float, sp_v: F64Array, sp_yaw_rate: float,
                    dt: float, foh: F64Array, par: F64Array, st: F64Array, tel: F64Array
                    ) -> F64Array:
     m, g, d = par[_P_M], par[_P_G], par[_P_D]
-    inertia = par[_P_I:_P_I + 3]
     # 1. reference: the yaw setpoint is unwrapped against the previous one, so the filter takes
     #    the short way across +-pi.
     psi_in = st[_S_YAW] + wrap_pi(sp_yaw - st[_S_YAW])
@@ -225,22 +250,7 @@ def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F6
     ed = ypr_rate - x1d1
     lam = par[_P_LAM]
     s = ed + lam * e
-    M = M_matrix(ypr, inertia)
-    K = K_vector(ypr, ypr_rate, inertia)
-    A = st[_S_A:_S_A + 3]
-    tel[_T_A:_T_A + 3] = A
-    if par[_P_ADAPT] != 0.0:
-        w = x1d2 - lam * ed - par[_P_KV] * s
-        tau = M @ w + K - A
-        # A_hat' = sign Gamma M^-T s, M^-T = J^-1 N^T (W^-1 = N)
-        Nt_s = N_from_ypr(ypr).T @ s
-        bound = par[_P_BOUND]
-        for i in range(3):
-            ai = A[i] + dt * par[_P_SIGN] * par[_P_GAM + i] * Nt_s[i] / inertia[i]
-            A[i] = min(bound, max(-bound, ai))
-    else:
-        v = x1d2 - par[_P_LV] * ed - par[_P_LP] * e
-        tau = M @ v + K
+    tau = _angle_torque(ypr, ypr_rate, x1d2, e, ed, s, dt, par, st, tel)
     u = np.empty(4)
     u[0] = u1
     u[1] = tau[0] / d
@@ -265,26 +275,12 @@ def _euler_fl_attitude_step(ypr: F64Array, ypr_rate: F64Array, att_ypr: F64Array
     """Attitude setpoint (SET_ATTITUDE_TARGET): the angle law of step 4 with ``x1_d`` given and
     its rates and accelerations zero, ``u1`` given. The reference filter is not advanced."""
     d = par[_P_D]
-    inertia = par[_P_I:_P_I + 3]
     e = ypr - att_ypr
     e[0] = wrap_pi(e[0])
     ed = ypr_rate.copy()
     lam = par[_P_LAM]
     s = ed + lam * e
-    M = M_matrix(ypr, inertia)
-    K = K_vector(ypr, ypr_rate, inertia)
-    A = st[_S_A:_S_A + 3]
-    tel[_T_A:_T_A + 3] = A
-    if par[_P_ADAPT] != 0.0:
-        w = -lam * ed - par[_P_KV] * s
-        tau = M @ w + K - A
-        Nt_s = N_from_ypr(ypr).T @ s
-        bound = par[_P_BOUND]
-        for i in range(3):
-            ai = A[i] + dt * par[_P_SIGN] * par[_P_GAM + i] * Nt_s[i] / inertia[i]
-            A[i] = min(bound, max(-bound, ai))
-    else:
-        tau = M @ (-par[_P_LV] * ed - par[_P_LP] * e) + K
+    tau = _angle_torque(ypr, ypr_rate, np.zeros(3), e, ed, s, dt, par, st, tel)
     u = np.empty(4)
     u[0] = max(0.0, u1)
     u[1] = tau[0] / d
