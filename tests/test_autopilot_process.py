@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import random
-import signal
 import subprocess
 import sys
 import time
@@ -14,28 +13,13 @@ from pathlib import Path
 import pytest
 
 os.environ["MAVLINK20"] = "1"
+from procs import start, stop
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set before the import)
 
 from protocols import ports  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.system
-
-
-def _start(args: list[str]) -> subprocess.Popen[bytes]:
-    return subprocess.Popen([sys.executable, *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
-
-
-def _stop(p: subprocess.Popen[bytes], timeout: float = 5.0) -> int:
-    if p.poll() is None:
-        p.send_signal(signal.SIGINT)
-    try:
-        return p.wait(timeout)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait()
-        return -999
 
 
 def _ack(conn: mavutil.mavfile, command: int, deadline: float) -> int | None:
@@ -51,8 +35,8 @@ def test_heartbeat_arm_disarm_and_clean_shutdown(tmp_path: Path) -> None:
     stats = tmp_path / "stats.json"
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports.gcs_remote_port(n)}",
                                       source_system=255, source_component=190)
-    sim = _start(["-m", "simulator", "--instance", str(n)])
-    ap = _start(["-m", "autopilot", "--instance", str(n), "--stats-out", str(stats),
+    sim = start(["-m", "simulator", "--instance", str(n)])
+    ap = start(["-m", "autopilot", "--instance", str(n), "--stats-out", str(stats),
                  "--params", str(tmp_path / "params.json")])
     try:
         hb = conn.wait_heartbeat(timeout=20)
@@ -79,8 +63,8 @@ def test_heartbeat_arm_disarm_and_clean_shutdown(tmp_path: Path) -> None:
         conn.mav.command_long_send(1, 1, arm, 0, 0, 0, 0, 0, 0, 0, 0)
         assert _ack(conn, arm, time.monotonic() + 5.0) == mavutil.mavlink.MAV_RESULT_ACCEPTED
     finally:
-        rc_ap = _stop(ap)
-        rc_sim = _stop(sim)
+        rc_ap = stop(ap)
+        rc_sim = stop(sim)
         conn.close()
     err = ap.stderr.read().decode() if ap.stderr else ""
     assert rc_ap == 0, err

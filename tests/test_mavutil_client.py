@@ -7,10 +7,7 @@ from __future__ import annotations
 import math
 import os
 import random
-import signal
 import socket
-import subprocess
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -19,6 +16,7 @@ from typing import Any
 import pytest
 
 os.environ["MAVLINK20"] = "1"
+from procs import start, stop
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set before the import)
 
 from protocols import ports  # noqa: E402
@@ -32,22 +30,6 @@ POS_ONLY = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY
             | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
             | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
             | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
-
-
-def _start(args: list[str]) -> subprocess.Popen[bytes]:
-    return subprocess.Popen([sys.executable, *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
-
-
-def _stop(p: subprocess.Popen[bytes], timeout: float = 5.0) -> int:
-    if p.poll() is None:
-        p.send_signal(signal.SIGINT)
-    try:
-        return p.wait(timeout)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait()
-        return -999
 
 
 def _wait(conn: Any, kind: str, pred: Callable[[Any], bool] = lambda m: True,
@@ -241,14 +223,14 @@ def test_mavutil_session_against_both_processes(tmp_path: Path) -> None:
                                       source_system=255, source_component=190)
     assert ports.gcs_remote_port(n) == 14550 + n
     conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)  # lockstep: bursts
-    sim = _start(["-m", "simulator", "--instance", str(n), "--sensors", "ideal"])
-    ap = _start(["-m", "autopilot", "--instance", str(n), "--estimator", "truth"])
+    sim = start(["-m", "simulator", "--instance", str(n), "--sensors", "ideal"])
+    ap = start(["-m", "autopilot", "--instance", str(n), "--estimator", "truth"])
     rec: dict[str, float] = {}
     try:
         _run(conn, rec)
     finally:
-        rc_ap = _stop(ap)
-        rc_sim = _stop(sim)
+        rc_ap = stop(ap)
+        rc_sim = stop(sim)
         conn.close()
     err = (ap.stderr.read().decode() if ap.stderr else "")[-2000:]
     assert rc_ap == 0, err
