@@ -62,10 +62,13 @@ SIM_WAIT_S = 0.01  # lockstep: longest blocking receive on the sim link before h
 SPIN_S = 0.0004  # real time: sleep in select until this long before a deadline, then spin
 # (a select wake-up is 50-300 us late on a loaded VM; spinning the last 0.4 ms makes the tick
 # start within microseconds of its deadline, at the cost of 20 % of a core at 500 Hz)
+LOCKSTEP_SPIN_S = 0.0002  # lockstep: poll the sim link this long before blocking in recv
+# (the next frame usually comes within 50-100 us; a blocking receive costs a wake-up through the
+# scheduler, 10-30 us a frame on a VM, a non-blocking poll that finds the datagram does not)
 GCS_POLL_FRAMES = 8  # lockstep: the GCS and API sockets are read every this many frames ...
 GCS_POLL_S = 0.002  # ... or after this much wall time, whichever comes first
 RECV_BYTES = 65535
-MAX_DATAGRAM = 0  # > 0: pack consecutive frames for one peer into datagrams up to this size
+MAX_DATAGRAM = 1400  # > 0: pack consecutive frames for one peer into datagrams up to this size
 # 0 (one message per datagram) by default: fewer, larger datagrams let a ground station that
 # reads slower than the stream queue seconds of sim time in its socket buffer instead of dropping
 # old telemetry, and its view of the clock (and the offboard t0 it picks) then lags.
@@ -398,6 +401,9 @@ class Loop:
         ``GCS_POLL_S`` of wall time, and whenever the sim link is quiet."""
         self._blocking_sim_recv()
         recv_into = self.sim_sock.recv_into
+        dontwait = getattr(socket, "MSG_DONTWAIT", 0)
+        spin_s = LOCKSTEP_SPIN_S if dontwait else 0.0
+        perf = time.perf_counter
         rx_buf = self._rx_buf
         rx = self._rx
         on_sim = self._on_sim
@@ -408,10 +414,24 @@ class Loop:
         next_gcs = 0.0
         k = 0
         while self.running:
-            try:
-                n = recv_into(rx_buf)
-            except OSError:  # SO_RCVTIMEO expired (EAGAIN), timeout, ICMP refused
-                n = -1
+            n = -2
+            if spin_s:
+                spin_end = perf() + spin_s
+                while True:
+                    try:
+                        n = recv_into(rx_buf, 0, dontwait)
+                        break
+                    except BlockingIOError:
+                        if perf() >= spin_end:
+                            break
+                    except OSError:  # ICMP refused: as below
+                        n = -1
+                        break
+            if n == -2:
+                try:
+                    n = recv_into(rx_buf)
+                except OSError:  # SO_RCVTIMEO expired (EAGAIN), timeout, ICMP refused
+                    n = -1
             if n >= 0:
                 if not on_sim_fast(n):  # anything unusual: the general path, as before
                     on_sim(rx[:n].tobytes())

@@ -1,14 +1,20 @@
 """Lockstep real-time factor across the two real processes (simulator + autopilot over UDP).
 
-Run: ``.venv/bin/python benchmarks/bench_lockstep.py [--rates 250 500] [--sim-s 400 200]
-[--sensors realistic|ideal] [--estimator onboard|truth] [--repeats 1]``.
+Run: ``.venv/bin/python benchmarks/bench_lockstep.py [--rates 250 500] [--sim-s 200 100]
+[--sensors realistic|ideal] [--estimator onboard|truth] [--ground-only] [--repeats 1]``.
 
 For each rate it starts ``python -m simulator --imu-rate R --duration D`` and
 ``python -m autopilot --rate R`` on a free instance (``protocols.ports.find_free_instance``),
-lets the simulator stop by itself, SIGINTs the autopilot, and reads the simulator's one-line
-summary (sim s, frames, wall s, real-time factor) and both processes' CPU time (``os.wait4``).
-No ground station: the autopilot stays disarmed and the vehicle rests on the ground, which costs
-the same per frame as flying (the plant's cost does not depend on the state).
+flies the paper flight through them, lets the simulator stop by itself, SIGINTs the autopilot,
+and reads the simulator's one-line summary (sim s, frames, wall s, real-time factor) and both
+processes' CPU time (``os.wait4``).
+
+The paper flight: this script is the ground station only for the setup. It arms, uploads the
+paper helix for the whole duration (stamped setpoints at 50 Hz, from 3 s of sim time after
+arming), switches to offboard, and closes its sockets: from then on only the two processes run
+(the autopilot keeps streaming its default telemetry to the standard ports, as PX4 does, with
+nobody listening). ``--ground-only`` skips the setup: the vehicle stays disarmed on the ground,
+which is cheaper per frame (the controller does not run).
 
 Each rate is run twice, with a short duration and the long one, and the difference of the two
 gives the steady-state figures without the start-up (imports, numba cache loads, the first
@@ -32,7 +38,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from gcs.client import GcsClient
+from gcs.trajectories import paper_helix
 from protocols.ports import find_free_instance
+
+SETPOINT_HZ = 50
+START_AFTER_ARM_S = 3.0
 
 ROOT = Path(__file__).resolve().parents[1]
 _SUMMARY = re.compile(
@@ -50,6 +61,7 @@ class Run:
     sim_cpu_s: float
     ap_cpu_s: float
     ap_frames: int
+    ap_ticks: int  # control ticks the autopilot flew (the controller ran)
 
     @property
     def rtf(self) -> float:
@@ -70,7 +82,42 @@ def _wait(proc: subprocess.Popen[str], timeout_s: float) -> float:
         time.sleep(0.02)
 
 
-def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str) -> Run:
+def take_off(instance: int, sim_s: float) -> None:
+    """Arm, upload the paper helix up to ``sim_s`` of sim time, enter offboard; then hang up."""
+    with GcsClient(instance, truth=False) as client:
+        client.wait_heartbeat(20.0)
+        st = client.state
+        deadline = time.monotonic() + 30.0
+        while True:  # the onboard estimator needs a few seconds of sim time before arming
+            try:
+                client.arm(True)
+                break
+            except Exception:
+                if time.monotonic() > deadline:
+                    raise
+                client.wait_until(lambda: False, 0.05)
+        t0_ms = int((st.vehicle_time_s + START_AFTER_ARM_S) * 1000.0)
+        grid_ms = 1000 // SETPOINT_HZ
+        p0 = paper_helix(0.0)
+        client.send_position_target(0, p0.p_ned, (0.0, 0.0, 0.0), p0.yaw, 0.0, hold=True)
+        frames = []
+        k = 0
+        while t0_ms + k * grid_ms <= sim_s * 1000.0:
+            sp = paper_helix(k / SETPOINT_HZ)
+            frames.append(client.position_target_frame(t0_ms + k * grid_ms, sp.p_ned, sp.v_ned,
+                                                       sp.yaw, sp.yaw_rate))
+            k += 1
+        for i in range(0, len(frames), 200):  # bursts the autopilot's socket buffer takes
+            client.send_frames(frames[i:i + 200])
+            client.poll(0.001)
+        client.set_offboard()
+        if not client.wait_until(lambda: st.armed and st.offboard, 5.0):
+            raise RuntimeError(f"not flying offboard after the setup (mode {st.mode_name}, "
+                               f"armed {st.armed})")
+
+
+def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str,
+             fly: bool = True) -> Run:
     py = sys.executable
     inst = find_free_instance(start=500 + random.randrange(400))
     with tempfile.TemporaryDirectory() as tmp:
@@ -86,6 +133,8 @@ def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str) -> Run:
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         try:
+            if fly:
+                take_off(inst, sim_s)
             sim_cpu = _wait(sim, timeout_s=60.0 + sim_s)
             out = sim.stdout.read() if sim.stdout else ""
             err = sim.stderr.read() if sim.stderr else ""
@@ -99,11 +148,12 @@ def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str) -> Run:
         if sim.returncode != 0 or m is None:
             raise RuntimeError(f"simulator failed ({sim.returncode}): {out}{err}")
         try:
-            ap_frames = int(json.loads(stats_path.read_text())["frames"])
+            ap_stats = json.loads(stats_path.read_text())
+            ap_frames, ap_ticks = int(ap_stats["frames"]), int(ap_stats["control_ticks"])
         except (OSError, ValueError, KeyError):
-            ap_frames = -1
+            ap_frames = ap_ticks = -1
     return Run(float(m["sim"]), int(m["frames"]), int(m["resends"]), float(m["wall"]),
-               sim_cpu, ap_cpu, ap_frames)
+               sim_cpu, ap_cpu, ap_frames, ap_ticks)
 
 
 def main() -> None:
@@ -111,28 +161,31 @@ def main() -> None:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rates", type=float, nargs="+", default=[250.0, 500.0])
     ap.add_argument("--sim-s", type=float, nargs="+", default=None,
-                    help="sim seconds of the long run per rate (default 400 at 250 Hz, "
-                         "i.e. ~8 s wall at 50x; scaled by 250/rate)")
+                    help="sim seconds of the long run per rate (default 200 at 250 Hz, "
+                         "i.e. ~4 s wall at 50x; scaled by 250/rate)")
     ap.add_argument("--short-s", type=float, default=None,
-                    help="sim seconds of the short run (default 1/20 of the long one)")
+                    help="sim seconds of the short run (default 1/10 of the long one)")
     ap.add_argument("--sensors", choices=("realistic", "ideal"), default="realistic")
     ap.add_argument("--estimator", choices=("onboard", "truth"), default="onboard")
+    ap.add_argument("--ground-only", action="store_true",
+                    help="no flight: the vehicle stays disarmed on the ground")
     ap.add_argument("--repeats", type=int, default=1, help="pairs of runs per rate (best kept)")
     a = ap.parse_args()
-    sim_s = a.sim_s or [400.0 * 250.0 / r for r in a.rates]
+    sim_s = a.sim_s or [200.0 * 250.0 / r for r in a.rates]
     if len(sim_s) != len(a.rates):
         ap.error("--sim-s needs one value per rate")
-    print(f"lockstep, paper vehicle on the ground, sensors {a.sensors}, estimator {a.estimator}, "
+    what = "on the ground, disarmed" if a.ground_only else "flying the paper helix"
+    print(f"lockstep, paper vehicle {what}, sensors {a.sensors}, estimator {a.estimator}, "
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
     print(f"{'rate':>5s} {'sim s':>6s} {'frames':>7s} {'wall s':>7s} {'raw x':>6s} "
           f"{'marginal x':>10s} {'us/frame':>9s} {'sim CPU us':>10s} {'ap CPU us':>9s} "
-          f"{'resends':>7s}")
+          f"{'resends':>7s} {'flown':>6s}")
     for rate, long_s in zip(a.rates, sim_s, strict=True):
-        short_s = a.short_s or long_s / 20.0
+        short_s = a.short_s or long_s / 10.0
         best: tuple[float, Run, Run] | None = None
         for _ in range(a.repeats):
-            short = run_once(rate, short_s, a.sensors, a.estimator)
-            long = run_once(rate, long_s, a.sensors, a.estimator)
+            short = run_once(rate, short_s, a.sensors, a.estimator, not a.ground_only)
+            long = run_once(rate, long_s, a.sensors, a.estimator, not a.ground_only)
             marginal = (long.sim_s - short.sim_s) / max(1e-9, long.wall_s - short.wall_s)
             if best is None or marginal > best[0]:
                 best = (marginal, short, long)
@@ -142,11 +195,13 @@ def main() -> None:
         wall_us = (long.wall_s - short.wall_s) / df * 1e6
         sim_cpu_us = (long.sim_cpu_s - short.sim_cpu_s) / df * 1e6
         ap_cpu_us = (long.ap_cpu_s - short.ap_cpu_s) / df * 1e6
+        flown = (long.ap_ticks - short.ap_ticks) / df
         print(f"{rate:5g} {long.sim_s:6g} {long.frames:7d} {long.wall_s:7.2f} {long.rtf:6.1f} "
               f"{marginal:10.1f} {wall_us:9.1f} {sim_cpu_us:10.1f} {ap_cpu_us:9.1f} "
-              f"{long.resends:7d}")
-    print("raw x: the simulator's own summary (includes the first frames' warm-up); marginal x, "
-          "us/frame and CPU us per frame: long run minus short run.")
+              f"{long.resends:7d} {flown:6.1%}")
+    print("raw x: the simulator's own summary (includes the setup and the first frames' "
+          "warm-up); marginal x, us/frame, CPU us per frame and flown (the share of those frames "
+          "on which the controller ran): long run minus short run.")
 
 
 if __name__ == "__main__":

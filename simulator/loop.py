@@ -43,6 +43,9 @@ log = logging.getLogger("simulator")
 _SLICE_S = 0.05  # longest blocking receive: bounds the reaction time to a signal
 _SILENCE_S = 1.0  # a HEARTBEAT after this much silence re-sends the current frame at once
 _RECV_BYTES = 65535
+_SPIN_S = 0.0002  # lockstep: poll for the reply this long before blocking in recv (a blocking
+# receive costs a wake-up through the scheduler, 10-30 us a frame on a VM; the reply usually
+# comes within 100 us)
 
 
 class PortInUseError(OSError):
@@ -232,6 +235,9 @@ class SimulatorLoop:
             sock.settimeout(min(timeout, _SLICE_S))
         lockstep_reply = core.lockstep_reply
         sendto = sock.sendto
+        dontwait = getattr(socket, "MSG_DONTWAIT", 0)
+        spin_s = _SPIN_S if dontwait else 0.0
+        perf = time.perf_counter
         while not self._done():
             if pace:
                 delay = t0 + (core.frame_index - k0) * period - monotonic()
@@ -243,9 +249,18 @@ class SimulatorLoop:
             self._resend_now = False
             stats.frames += 1
             self._send_truth()
+            spin_end = perf() + spin_s
             while True:
                 try:
-                    n, addr = recv_into(rx)
+                    if spin_s:
+                        try:
+                            n, addr = recv_into(rx, 0, dontwait)
+                        except BlockingIOError:
+                            if perf() < spin_end:
+                                continue
+                            n, addr = recv_into(rx)
+                    else:
+                        n, addr = recv_into(rx)
                 except (TimeoutError, BlockingIOError):
                     pass
                 except OSError as exc:  # ICMP errors of a vanished peer on some platforms
