@@ -68,10 +68,9 @@ LOCKSTEP_SPIN_S = 0.0002  # lockstep: poll the sim link this long before blockin
 GCS_POLL_FRAMES = 8  # lockstep: the GCS and API sockets are read every this many frames ...
 GCS_POLL_S = 0.002  # ... or after this much wall time, whichever comes first
 RECV_BYTES = 65535
-MAX_DATAGRAM = 1400  # > 0: pack consecutive frames for one peer into datagrams up to this size
-# 0 (one message per datagram) by default: fewer, larger datagrams let a ground station that
-# reads slower than the stream queue seconds of sim time in its socket buffer instead of dropping
-# old telemetry, and its view of the clock (and the offboard t0 it picks) then lags.
+MAX_DATAGRAM = 1400  # the messages one tick produces for one peer share datagrams up to this
+# size (as PX4's mavlink module packs its buffer): one sendto per peer instead of one per
+# message. Only one tick's messages are packed, so a datagram never holds older telemetry.
 MAX_LATENESS_SAMPLES = 2_000_000
 
 
