@@ -82,6 +82,16 @@ class FlightCore:
             controller, "update_inplace", controller.update)
         self._euler_fl = controller if isinstance(controller, EulerFLController) else None
 
+    def steady_controller(self) -> EulerFLController | None:
+        """The controller when ``step_inplace`` runs it as one kernel (``_euler_fl_core_tick``),
+        which ``autopilot.frame_path`` then may run inside its own; None otherwise."""
+        return self._euler_fl
+
+    @property
+    def meas_buffer(self) -> F64Array:
+        """The (15,) measurement buffer ``_euler_fl_core_tick`` fills."""
+        return self._meas_buf
+
     def reset(self, t: float, ypr: F64Array, p_ned: F64Array) -> None:
         """Start at rest at ``p_ned`` (the observer's known initial position)."""
         self.observer.reset(p_ned_xy=(float(p_ned[0]), float(p_ned[1])), v_ned_xy=(0.0, 0.0))

@@ -428,6 +428,11 @@ class StateEstimator:
             self.rejected_count += bin(st & 7).count("1")
         return st
 
+    def kernel_arrays(self) -> tuple[F64Array, F64Array]:
+        """``(state, parameters)``: the arrays ``_step_kernel`` takes, for a caller that runs
+        it inside its own kernel (``autopilot.frame_path``); only kernels write them."""
+        return self._S, self._prm
+
     def views(self) -> tuple[F64Array, F64Array, F64Array, F64Array]:
         """Read-only live views ``(q_wxyz, ypr, ypr_rate, omega_frd)`` of the state: every
         update changes them in place (the properties return copies)."""

@@ -34,6 +34,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
+from autopilot import frame_path as fp
 from autopilot.control import CONTROLLER_NAMES
 from autopilot.gcs_link import GcsLink
 from autopilot.params import ParamError
@@ -171,6 +172,7 @@ class Loop:
         self._truth = HilStateQuaternion(0, f[0:4], f[4:7], f[7:10], f[10:13], f[13:16])
         self._sensor = HilSensor(0, f[16:19], f[19:22], f[22:25], 0.0, 0.0, 0.0, 0)
         self.fast_frames = 0
+        self.steady_frames = 0  # of those, frames flown in one kernel call (frame_path)
         try:
             self.sim_sock.connect(self.sim_addr)
         except OSError as e:
@@ -275,13 +277,38 @@ class Loop:
 
     def _on_sim_fast(self, n: int) -> bool:
         """The lockstep frame in ``self._rx[:n]`` when it is the common one (HIL_STATE_QUATERNION
-        + HIL_SENSOR, good CRCs, a new frame): one decode kernel, the core, one encode kernel;
-        the same calls, values and bytes as ``_on_sim``. False (nothing done) otherwise."""
+        + HIL_SENSOR, good CRCs, a new frame): the same calls, values and bytes as ``_on_sim``,
+        in as few kernel calls as the core's state allows. False (nothing done) otherwise.
+
+        In steady flight (``AutopilotCore.steady_ready``) the whole frame is one kernel call
+        (``autopilot.frame_path``); otherwise, or when that kernel stops early, one decode
+        kernel, the core, one encode kernel."""
         core = self.core
-        (ok, t_truth, t_us, fu, sid, abs_p, diff_p, palt, temp, ias,
-         tas) = lockstep_frame_kernel(self._rx, n, core.t_us, self._rx_f, self._home, self._f32)
-        if not ok:
-            return False
+        codec = self.sim_codec
+        mav = codec.mav
+        steady = core.steady_ready()
+        if steady:
+            r = core.steady_frame(self._rx, n, self._rx_f, self._home, self._f32, self._tx,
+                                  mav.seq, codec.system_id, codec.component_id,
+                                  self._mode_armed, self._flags)
+            code = r[0]
+            if code == fp.NOT_DECODED:
+                return False
+            if code == fp.DECODED and core.activate_due(r[2]):
+                # a queued setpoint becomes active at this frame: activate it (what
+                # control_tick would do) and take the frame again
+                r = core.steady_frame(self._rx, n, self._rx_f, self._home, self._f32, self._tx,
+                                      mav.seq, codec.system_id, codec.component_id,
+                                      self._mode_armed, self._flags)
+                code = r[0]
+            (t_truth, t_us, fu, sid, abs_p, diff_p, palt, temp, ias, tas) = r[1:11]
+        else:
+            (ok, t_truth, t_us, fu, sid, abs_p, diff_p, palt, temp, ias,
+             tas) = lockstep_frame_kernel(self._rx, n, core.t_us, self._rx_f, self._home,
+                                          self._f32)
+            if not ok:
+                return False
+            code = fp.DECODED
         tr = self._truth
         tr.time_usec = t_truth
         tr.ind_airspeed_m_s = ias
@@ -294,17 +321,24 @@ class Loop:
         s.fields_updated = fu
         s.diff_pressure_pa = diff_p
         s.sensor_id = sid
-        self.sim_codec.stats.packets += 2
-        core.on_truth(tr)
+        codec.stats.packets += 2
         self.frames += 1
         self.fast_frames += 1
         self.last_frame_wall = time.monotonic()
-        cmd, armed = core.on_sensor(s)
-        mav = self.sim_codec.mav
+        k = WIRE_BAD
+        if code == fp.DECODED:
+            core.on_truth(tr)
+            cmd, armed = core.on_sensor(s)
+        else:
+            cmd, armed = core.steady_commit(r, tr, s)
+            if code == fp.FLOWN:
+                k = r[13]
+                self.steady_frames += 1
         seq = mav.seq
-        k = hil_actuator_controls_encode_kernel(
-            self._tx, seq, self.sim_codec.system_id, self.sim_codec.component_id, core.t_us,
-            cmd, self._mode_armed if armed else 0, self._flags, self._f32)
+        if k == WIRE_BAD:
+            k = hil_actuator_controls_encode_kernel(
+                self._tx, seq, codec.system_id, codec.component_id, core.t_us, cmd,
+                self._mode_armed if armed else 0, self._flags, self._f32)
         if k == WIRE_BAD:
             reply = self._reply(cmd, armed)  # raises as it always did
         else:
@@ -513,6 +547,8 @@ class Loop:
             # the five latest ticks: (seconds since the first sensor frame, lateness us)
             "worst_ticks": [(round(float(i) / self.args.rate, 3), round(float(lat[i]) * 1e6, 1))
                             for i in np.argsort(lat)[-5:][::-1]] if self.realtime else [],
+            "fast_frames": self.fast_frames,
+            "steady_frames": self.steady_frames,
             "send_errors": self.send_errors,
             "gcs_errors": self.gcs.errors,
             "sim_parse": {"packets": self.sim_codec.stats.packets,

@@ -72,6 +72,9 @@ def _foh_into(p_out: F64Array, v_out: F64Array, p: F64Array, v: F64Array, yaw: f
     return wrap_pi(yaw + yaw_rate * dt)
 
 
+_NO_STAMP_US = 2**62
+
+
 def _bad(*xs: float) -> bool:
     return not all(math.isfinite(x) for x in xs)
 
@@ -212,6 +215,10 @@ class SetpointQueue:
         out.yaw_rate = a.yaw_rate
         out.attitude_ypr = None
         return True
+
+    def next_stamp_us(self) -> int:
+        """The stamp of the next queued setpoint (us); a huge number when none is queued."""
+        return self._queue[0].t_us if self._queue else _NO_STAMP_US
 
     def fresh(self, t_us: int, timeout_us: int) -> bool:
         """A setpoint was received (or is stamped) within ``timeout_us`` of ``t_us``."""

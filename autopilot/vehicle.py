@@ -32,15 +32,24 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
-from numba import njit
 
+from autopilot import frame_path as fp
 from autopilot.control import make_controller
 from autopilot.control.base import Setpoint
 from autopilot.control.euler_fl import EulerFLController, EulerFLGains
 from autopilot.core import FlightCore
-from autopilot.estimator import STATUS_HEALTHY, STATUS_INITIALIZED, StateEstimator
+from autopilot.estimator import (
+    REJECT_BARO,
+    REJECT_IMU,
+    REJECT_MAG,
+    STATUS_HEALTHY,
+    STATUS_INITIALIZED,
+    StateEstimator,
+)
+from autopilot.frame_path import truth_attitude
 from autopilot.observer import XYObserver
 from autopilot.offboard import SetpointQueue
 from autopilot.params import (
@@ -62,7 +71,7 @@ from autopilot.state_machine import (
     Supervisor,
     Timeouts,
 )
-from protocols.kinematics import N_from_ypr, ypr_from_quat_wxyz, ypr_from_quat_wxyz_into
+from protocols.kinematics import N_from_ypr, ypr_from_quat_wxyz
 from protocols.mavlink import (
     HIL_SENSOR_UPDATED_MAG,
     HIL_SENSOR_UPDATED_PRESSURE_ALT,
@@ -99,12 +108,6 @@ _GAMMA_PARAMS = ("EFL_GAMMA_P", "EFL_GAMMA_Q", "EFL_GAMMA_R")
 _MAG_OR_BARO = HIL_SENSOR_UPDATED_MAG | HIL_SENSOR_UPDATED_PRESSURE_ALT
 
 
-@njit(cache=True)
-def _truth_attitude(q_wxyz: F64Array, omega_frd: F64Array, ypr: F64Array,
-                    ypr_rate: F64Array) -> None:
-    """``ypr`` from the true quaternion and ``ypr_rate = N(ypr) omega_frd`` (eq. 1), in place."""
-    ypr_from_quat_wxyz_into(q_wxyz, ypr)
-    ypr_rate[:] = N_from_ypr(ypr) @ omega_frd
 _MDL_PARAMS = ("MDL_MASS", "MDL_IXX", "MDL_IYY", "MDL_IZZ", "MDL_ARM")
 
 
@@ -199,6 +202,13 @@ class AutopilotCore:
         mix = self.flight.mixer.mix(np.array([SAFE_THRUST_FRAC * model.hover_thrust_n, 0, 0, 0]))
         self._safe_cmd = mix.rotor_cmd.copy()
         self.ctrl_ticks = 0
+        # steady_frame's argument buffers (autopilot.frame_path layouts)
+        self._fp_clock = np.zeros(fp.CK_N, np.int64)
+        self._fp_lim = np.zeros(fp.LM_N)
+        self._fp_lim[fp.LM_Z_TOL] = LANDED_Z_TOL_M
+        self._fp_lim[fp.LM_VZ_TOL] = LANDED_VZ_M_S
+        self._fp_out = np.zeros(fp.OUT_N)
+        self._fp_none = np.zeros(1)
 
     # --- parameters -------------------------------------------------------------------------
     def _read_params(self) -> None:
@@ -337,7 +347,7 @@ class AutopilotCore:
         self.omega_frd = w = tr.omega_frd_rad_s
         ypr = self._truth_ypr
         if w.dtype == np.float64 and tr.q_wxyz.dtype == np.float64:
-            _truth_attitude(tr.q_wxyz, w, ypr, self._truth_ypr_rate)
+            truth_attitude(tr.q_wxyz, w, ypr, self._truth_ypr_rate)
             self.ypr = ypr
             self.ypr_rate = self._truth_ypr_rate
         else:  # not from parse_si (a test's own arrays): the same numbers, the slow way
@@ -479,9 +489,15 @@ class AutopilotCore:
         t_us = msg.time_usec
         dt_us = t_us - self.t_us if self.t_us >= 0 else self.period_us
         self.t_us = t_us
-        self.t_s = t_s = t_us * 1e-6
+        self.t_s = t_us * 1e-6
         self.sensor = msg
         fresh = self._estimate(msg, dt_us * 1e-6)
+        return self._after_estimate(fresh, control)
+
+    def _after_estimate(self, fresh: bool, control: bool) -> tuple[F64Array, bool]:
+        """``on_sensor`` after the estimator: facts, supervisor, control."""
+        t_us = self.t_us
+        t_s = self.t_s
         if self.sensor_lost:
             self.sensor_lost = False
         sup = self.supervisor
@@ -498,6 +514,126 @@ class AutopilotCore:
         if control and t_us >= self._next_ctrl_us:
             self.control_tick()
         return self.rotor_cmd, sup.armed
+
+    # --- the steady-flight frame (autopilot.frame_path) --------------------------------------
+    def steady_ready(self) -> bool:
+        """The next frame may go through ``frame_path.steady_frame_kernel``: flying offboard
+        on a position setpoint, the supervisor quiescent for the current facts, no retune."""
+        if self.supervisor.state is not State.FLYING:
+            return False
+        f = self._facts
+        p = self._polled
+        if (p is None or p[0] is not State.FLYING or p[1] is not f or not f.sensors_fresh
+                or not f.setpoints_fresh or f.landed or f.takeoff_altitude_reached):
+            return False
+        if (self._retune_pending or self._att_mode or self.sensor_lost or self.t_us < 0
+                or self._last_ctrl_us < 0 or self.flight.steady_controller() is None):
+            return False
+        a = self.queue.active
+        if a is None or a.attitude_ypr is not None or self.queue.last_time_us is None:
+            return False
+        return self.estimator is None or self._est_views_live
+
+    def steady_frame(self, rx: Any, n: int, rx_f: F64Array, home: F64Array, f32: Any,
+                     tx: Any, seq: int, sysid: int, compid: int, mode: int,
+                     flags_word: int) -> tuple[Any, ...]:
+        """Run ``steady_frame_kernel`` on the datagram ``rx[:n]`` (call when ``steady_ready``);
+        its result tuple. Then: ``NOT_DECODED`` -> nothing happened; ``DECODED`` -> go on with
+        ``on_truth`` / ``on_sensor``; otherwise -> ``steady_commit``."""
+        q = self.queue
+        a = q.active
+        assert a is not None and q.last_time_us is not None
+        ctrl = self.flight.steady_controller()
+        assert ctrl is not None
+        foh, foh_dt, par, st, tel, u = ctrl.kernel_arrays()
+        ck = self._fp_clock
+        ck[fp.CK_LAST_T] = self.t_us
+        ck[fp.CK_NEXT_CTRL] = self._next_ctrl_us
+        ck[fp.CK_LAST_CTRL] = self._last_ctrl_us
+        ck[fp.CK_NEXT_STAMP] = q.next_stamp_us()
+        ck[fp.CK_LAST_SP] = q.last_time_us
+        ck[fp.CK_OF_LOSS] = self.of_loss_us
+        ck[fp.CK_ACTIVE_T] = a.t_us
+        lim = self._fp_lim
+        lim[fp.LM_HOME_Z] = self.home_z
+        lim[fp.LM_U1_LANDED] = LANDED_THRUST_FRAC * self.model.hover_thrust_n
+        lim[fp.LM_FOH_DT] = foh_dt
+        lim[fp.LM_SENS_TO_US] = self.sens_to_s * 1e6
+        obs = self.flight.observer
+        lim[fp.LM_INV_MASS] = obs.inv_mass
+        est = self.estimator
+        S, prm = (est.kernel_arrays() if est is not None else (self._fp_none, self._fp_none))
+        sp = self._sp
+        return fp.steady_frame_kernel(
+            rx, n, rx_f, home, f32, est is not None, S, prm, self._truth_ypr,
+            self._truth_ypr_rate, ck, lim, a.p_ned, a.v_ned, a.yaw, a.yaw_rate, sp.p_ned,
+            sp.v_ned, self.flight.meas_buffer, foh, par, st, tel, u, self.flight.mixer.workspace,
+            obs.state_view, self.rotor_cmd, self.u, self._fp_out, tx, seq, sysid, compid, mode,
+            flags_word)
+
+    def activate_due(self, t_us: int) -> bool:
+        """Before a steady frame at ``t_us``: activate the queued setpoints stamped at or
+        before it, as ``control_tick`` would at this frame (the supervisor's facts do not
+        depend on which setpoint is active, so doing it first changes nothing); True when one
+        was."""
+        q = self.queue
+        if t_us < q.next_stamp_us():
+            return False
+        q.advance(t_us)
+        return True
+
+    def steady_commit(self, r: tuple[Any, ...], truth: HilStateQuaternion,
+                      sensor: HilSensor) -> tuple[F64Array, bool]:
+        """The core's side of a ``steady_frame`` that returned ``ESTIMATED`` or ``FLOWN``
+        (``truth`` and ``sensor`` hold the decoded frame): what ``on_truth`` and ``on_sensor``
+        would have recorded, and for ``ESTIMATED`` the rest of ``on_sensor``."""
+        code, t_truth, t_us = r[0], r[1], r[2]
+        self.truth = truth
+        self._last_truth_us = t_truth
+        self.t_us = t_us
+        self.t_s = t_s = t_us * 1e-6
+        self.sensor = sensor
+        out = self._fp_out
+        est = self.estimator
+        if est is not None:
+            est_st = r[11]
+            if est_st & (REJECT_IMU | REJECT_MAG | REJECT_BARO):
+                est.rejected_count += bin(est_st & 7).count("1")
+            fresh = bool(est_st & STATUS_INITIALIZED) and bool(est_st & STATUS_HEALTHY)
+            if est_st & STATUS_INITIALIZED:
+                self.z = float(out[fp.OUT_Z])
+                self.vz = float(out[fp.OUT_VZ])
+        else:
+            self.q_wxyz = truth.q_wxyz
+            self.omega_frd = truth.omega_frd_rad_s
+            self.ypr = self._truth_ypr
+            self.ypr_rate = self._truth_ypr_rate
+            self.z = float(out[fp.OUT_Z])
+            self.vz = float(out[fp.OUT_VZ])
+            fresh = 0 <= t_us - t_truth <= self.sens_to_s * 1e6
+        if code != fp.FLOWN:
+            return self._after_estimate(fresh, True)
+        # the facts did not change (the kernel checked), so the supervisor is not polled;
+        # control_tick's bookkeeping for the tick the kernel ran:
+        self._landed_since = None
+        self._last_ctrl_us = t_us
+        nxt = self._next_ctrl_us + self.period_us
+        self._next_ctrl_us = nxt if nxt > t_us else t_us + self.period_us
+        sp = self._sp
+        a = self.queue.active
+        assert a is not None
+        sp.attitude_ypr = None
+        sp.yaw = float(out[fp.OUT_SP_YAW])
+        sp.yaw_rate = a.yaw_rate
+        fl = self.flight
+        ctrl = fl.steady_controller()
+        assert ctrl is not None
+        ctrl.ticked(t_s)
+        mix = fl.mixer.result_for(r[12], ctrl.kernel_arrays()[5])  # raises on a non-finite u
+        fl.last_mix = mix
+        self.ctrl_ticks += 1
+        self._saturation(mix.saturated, mix.limited, t_us)
+        return self.rotor_cmd, True
 
     def on_sensor_timeout(self) -> None:
         """The loop saw no HIL_SENSOR for COM_SENS_TO of wall time (a dead simulator stops the

@@ -15,6 +15,11 @@ from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
 from protocols.vehicle import load_vehicle
 
 
+def _comparable(stats: dict[str, object]) -> dict[str, object]:
+    """Loop statistics without the counters of which path each frame took."""
+    return {k: v for k, v in stats.items() if k not in ("fast_frames", "steady_frames")}
+
+
 def _frames(core: AutopilotCore, link: GcsLink | None, n: int, t0: int = 0) -> list[bytes]:
     out: list[bytes] = []
     z = np.zeros(3)
@@ -298,7 +303,7 @@ def test_loop_fast_path_equals_the_general_path_frame_for_frame(estimator: str) 
             assert fast.core.rotor_cmd.tobytes() == slow.core.rotor_cmd.tobytes()
             assert fast.core.ypr.tobytes() == slow.core.ypr.tobytes()
             assert fast.core.state is slow.core.state
-        assert fast.stats() == slow.stats()
+        assert _comparable(fast.stats()) == _comparable(slow.stats())
         assert fast.core.armed and fast.core.ctrl_ticks > 90
         assert fast.fast_frames == 900 - 1 + 2  # all but the HIL_GPS one, the duplicate, older
         assert slow.fast_frames == 0
@@ -338,7 +343,7 @@ def test_loop_fast_path_in_closed_loop_with_the_simulator_core() -> None:
                 r = lp.last_reply
                 s.rx_buffer[:len(r)] = r
                 assert s.lockstep_reply(len(r)) == 1
-        assert fast.stats() == slow.stats()
+        assert _comparable(fast.stats()) == _comparable(slow.stats())
         np.testing.assert_array_equal(sims[0].plant.state, sims[1].plant.state)
         assert fast.core.estimator is not None and slow.core.estimator is not None
         np.testing.assert_array_equal(fast.core.estimator._S, slow.core.estimator._S)

@@ -1,0 +1,110 @@
+"""The steady-flight frame kernel (autopilot.frame_path) flies exactly like the general path.
+
+Two autopilot loops, each closing the loop with its own simulator core, take the same flight:
+arm, offboard, a helix of stamped setpoints at 50 Hz (an activation every fifth frame), a
+setpoint stream that ends (hold, then landing), realistic sensors. One loop takes the steady
+kernel wherever it can, the other never does; every reply, the loops' counters, the estimator,
+controller and plant states must agree bit for bit, and the steady kernel must have flown most
+of the airborne frames.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from autopilot import frame_path as fp
+from autopilot.state_machine import Event, State
+from autopilot.vehicle import AutopilotConfig, AutopilotCore
+from protocols.vehicle import load_vehicle
+
+
+def _comparable(stats: dict[str, object]) -> dict[str, object]:
+    return {k: v for k, v in stats.items() if k not in ("fast_frames", "steady_frames")}
+
+
+@pytest.mark.parametrize("estimator", ["onboard", "truth"])
+def test_steady_kernel_flies_the_general_paths_flight_bit_for_bit(estimator: str) -> None:
+    from autopilot.loop import Loop, build_parser
+    from protocols.ports import find_free_instance
+    from simulator.core import SimulatorCore
+    from simulator.plant import PlantConfig
+    from simulator.sensors import SensorConfig
+
+    vehicle = load_vehicle("paper")
+    sims, loops = [], []
+    for _ in range(2):
+        sims.append(SimulatorCore(vehicle, PlantConfig(), SensorConfig(), imu_rate_hz=250.0,
+                                  rng=np.random.default_rng(5), fast=True))
+        args = build_parser().parse_args(["--instance", str(find_free_instance())])
+        core = AutopilotCore(AutopilotConfig(vehicle, estimator=estimator, adaptive=True))
+        core.params.set("COM_OF_LOSS_T", 0.5)
+        loops.append(Loop(args, core))
+    fast, slow = loops
+    slow.core.steady_ready = lambda: False  # type: ignore[method-assign]
+    lowest_z = 0.0
+    codes: dict[int, int] = {}
+    orig = fast.core.steady_frame
+
+    def counting(*a: object) -> tuple[object, ...]:
+        r = orig(*a)  # type: ignore[arg-type]
+        codes[int(r[0])] = codes.get(int(r[0]), 0) + 1  # type: ignore[call-overload]
+        return r
+
+    fast.core.steady_frame = counting  # type: ignore[method-assign]
+    try:
+        for k in range(2600):
+            if k == 800:  # the onboard estimator has settled: arm, offboard, a helix
+                for lp in loops:
+                    c = lp.core
+                    t0_ms = c.t_us // 1000 + 8
+                    for i in range(150):  # 3 s at 50 Hz
+                        ts = i * 0.02
+                        p = (0.5 * math.cos(ts), 0.5 * math.sin(ts), -1.0 - 0.2 * ts)
+                        v = (-0.5 * math.sin(ts), 0.5 * math.cos(ts), -0.2)
+                        c.queue.submit_local_ned(c.t_us, t0_ms + i * 20, 1, 0, p, v, 0.3, 0.0)
+                    for ev in (Event.SET_MODE_OFFBOARD, Event.ARM):
+                        c.apply_actions(c.supervisor.handle(ev, c.t_s, c.facts()).actions)
+            dg = [bytes(s.datagram()) for s in sims]
+            assert dg[0] == dg[1], k
+            fast._rx[:len(dg[0])] = np.frombuffer(dg[0], np.uint8)
+            assert fast._on_sim_fast(len(dg[0]))
+            slow._rx[:len(dg[1])] = np.frombuffer(dg[1], np.uint8)
+            assert slow._on_sim_fast(len(dg[1]))
+            assert fast.last_reply == slow.last_reply, k
+            assert fast.core.state is slow.core.state, k
+            for s, lp in zip(sims, loops, strict=True):
+                r = lp.last_reply
+                s.rx_buffer[:len(r)] = r
+                assert s.lockstep_reply(len(r)) == 1
+            for lp in loops:  # telemetry from the same state
+                lp.gcs.poll()
+            lowest_z = min(lowest_z, float(sims[0].plant.p_ned[2]))
+        fc, sc = fast.core, slow.core
+        assert _comparable(fast.stats()) == _comparable(slow.stats())
+        np.testing.assert_array_equal(sims[0].plant.state, sims[1].plant.state)
+        np.testing.assert_array_equal(fc.flight.observer.state_view, sc.flight.observer.state_view)
+        ctrl_f, ctrl_s = fc.flight.steady_controller(), sc.flight.steady_controller()
+        assert ctrl_f is not None and ctrl_s is not None
+        for a, b in zip(ctrl_f.kernel_arrays(), ctrl_s.kernel_arrays(), strict=True):
+            np.testing.assert_array_equal(a, b)
+        if estimator == "onboard":
+            assert fc.estimator is not None and sc.estimator is not None
+            np.testing.assert_array_equal(fc.estimator._S, sc.estimator._S)
+        assert (fc.z, fc.vz, fc.ctrl_ticks, fc.home_z) == (sc.z, sc.vz, sc.ctrl_ticks, sc.home_z)
+        np.testing.assert_array_equal(fc._sp.p_ned, sc._sp.p_ned)
+        assert (fc._sp.yaw, fc._sp.yaw_rate) == (sc._sp.yaw, sc._sp.yaw_rate)
+        assert lowest_z < -0.5  # it took off and flew the helix
+        # the flight went through offboard into hold or landing once the stream ended
+        assert sc.state in (State.OFFBOARD_LOST, State.LANDING, State.ARMED_IDLE,
+                            State.DISARMED), sc.state
+        # most airborne frames flew in the kernel; activations and the ends took the others
+        assert slow.steady_frames == 0
+        assert fast.steady_frames > 600, codes
+        assert codes.get(fp.DECODED, 0) > 0, codes
+    finally:
+        for lp in loops:
+            for sk in lp.socks.values():
+                sk.close()
