@@ -35,6 +35,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from autopilot import frame_path as fp
+from autopilot import px4_modes
 from autopilot.control import CONTROLLER_NAMES
 from autopilot.gcs_link import GcsLink
 from autopilot.params import ParamError
@@ -42,6 +43,7 @@ from autopilot.state_machine import StatusText
 from autopilot.vehicle import ESTIMATORS, AutopilotConfig, AutopilotCore
 from protocols import ports
 from protocols.cli_args import instance_number, positive_number
+from protocols.dialect import eulerfl as mav
 from protocols.mavlink import (
     HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
     LOCKSTEP_RX_FLOATS,
@@ -580,15 +582,47 @@ def _fail(msg: str) -> int:
     return 2
 
 
-def warm_up(config: AutopilotConfig, frames: int = 40) -> None:
-    """Fly a throwaway core on synthetic frames at rest, so that every compiled kernel of the
-    estimator, controller, mixer and observer is loaded before the first real-time deadline
-    (numba loads a cached kernel on its first call: 10-20 ms, a missed deadline at 500 Hz)."""
+def warm_up(config: AutopilotConfig) -> AutopilotCore:
+    """Fly a throwaway core and GCS link on synthetic frames, so that every compiled kernel and
+    first-call cost the real-time loop meets is paid before its first deadline (numba loads a
+    cached kernel on its first call: 10-40 ms, a missed deadline at 500 Hz): the estimator at
+    rest until it settles, then through MAVLink commands as a ground station sends them: arm,
+    offboard on a position setpoint, an attitude setpoint, land; telemetry polled every frame.
+    Measured before this flight existed: the first telemetry poll took 24 ms and the first
+    armed control tick 38 ms. Returns the throwaway core (for tests)."""
     core = AutopilotCore(config)
+    link = GcsLink(core)
     codec = MavCodec(1, 25)
+    gcs = MavCodec(255, 190)
+    src = (GCS_LINK, ("127.0.0.1", 0))
     dt_us = max(1, int(round(1e6 / config.rate_hz)))
-    for k in range(1, frames + 1):
+    settle = int(math.ceil(3.5e6 / dt_us))  # the onboard estimator settles in 3 s
+
+    def command(cmd: int, *params: float) -> bytes:
+        p = [*params, *([0.0] * (7 - len(params)))]
+        return gcs.pack(mav.MAVLink_command_long_message, 1, 1, cmd, 0, *p)
+
+    script = {
+        settle: [gcs.pack(mav.MAVLink_heartbeat_message, mav.MAV_TYPE_GCS,
+                          mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE, 3)],
+        settle + 1: [command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)],
+        settle + 20: [command(mav.MAV_CMD_DO_SET_MODE, float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                              float(px4_modes.MainMode.OFFBOARD))],
+        settle + 60: [command(mav.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan,
+                              math.nan, math.nan)],
+    }
+    for k in range(1, settle + 80):
         t = k * dt_us
+        t_ms = t // 1000
+        if settle + 2 <= k < settle + 40:  # a position setpoint stream, then an attitude one
+            script.setdefault(k, []).append(gcs.pack(
+                mav.MAVLink_set_position_target_local_ned_message, t_ms + 1, 1, 1,
+                mav.MAV_FRAME_LOCAL_NED, 0b0000_1100_0000, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0,
+                0.0, 0.0, 0.0, 0.0, 0.0))
+        elif settle + 40 <= k < settle + 60:
+            script.setdefault(k, []).append(gcs.pack(
+                mav.MAVLink_set_attitude_target_message, t_ms + 1, 1, 1, 0b0000_0111,
+                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.5, [0.0, 0.0, 0.0]))
         raw = (codec.hil_state_quaternion(t, [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
                                           [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -9.81])
                + codec.hil_sensor(t, [0.0, 0.0, -9.81], [0.0, 0.0, 0.0], [0.21, 0.016, 0.43],
@@ -605,7 +639,12 @@ def warm_up(config: AutopilotConfig, frames: int = 40) -> None:
                     msg.time_usec, np.array(msg.accel_frd_m_s2), np.array(msg.gyro_frd_rad_s),
                     np.array(msg.mag_frd_gauss), msg.abs_pressure_pa, msg.pressure_alt_m,
                     msg.temperature_degc, msg.fields_updated), control=False)
+        for data in script.get(k, ()):
+            link.handle(data, src)
         core.control_tick()
+        link.poll()
+    link.heartbeat()
+    return core
 
 
 def main(argv: Sequence[str] | None = None) -> int:
