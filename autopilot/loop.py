@@ -28,7 +28,7 @@ import socket
 import struct
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -394,6 +394,8 @@ class Loop:
         if self.realtime:
             warm_up(self.core.config)
             self._warm_codec()
+        else:
+            self._warm_up_lockstep()
         # Everything allocated so far (numba, numpy, pymavlink: ~10^6 objects) is permanent:
         # moved out of the collector's reach, a full collection no longer walks it (one took
         # ~15 ms, a missed deadline at 500 Hz).
@@ -404,6 +406,34 @@ class Loop:
         else:
             self._run_lockstep()
         self._on_exit()
+
+    def _warm_up_lockstep(self) -> None:
+        """``warm_up`` through this loop's own lockstep frame path (``_on_sim_fast``, the
+        steady-flight kernel included), on a throwaway core and GCS link, sending nothing: a
+        kernel then is not compiled or loaded in flight (a cold cache compiles the steady
+        kernel for ~7 s, a stalled clock for the ground station). The loop is left as new."""
+        core, gcs = self.core, self.gcs
+        mav = self.sim_codec.mav
+        seq, packets = mav.seq, self.sim_codec.stats.packets
+        self._send_sim = lambda data: None  # type: ignore[method-assign]
+        self._send_out = lambda out: None  # type: ignore[method-assign]
+
+        def frame(c: AutopilotCore, link: GcsLink, raw: bytes) -> None:
+            self.core, self.gcs = c, link
+            self._rx[:len(raw)] = np.frombuffer(raw, np.uint8)
+            if not self._on_sim_fast(len(raw)):
+                self._on_sim(raw)
+
+        try:
+            warm_up(core.config, frame)
+        finally:
+            del self._send_sim, self._send_out  # the methods again
+            self.core, self.gcs = core, gcs
+            mav.seq, self.sim_codec.stats.packets = seq, packets
+            self.last_reply = b""
+            self.frames = self.fast_frames = self.steady_frames = 0
+            self.duplicates = self.stale = 0
+            self.last_frame_wall = None
 
     def _warm_codec(self) -> None:
         """Call the frame decode and reply encode kernels once on a synthetic frame, with
@@ -582,12 +612,35 @@ def _fail(msg: str) -> int:
     return 2
 
 
-def warm_up(config: AutopilotConfig) -> AutopilotCore:
+def _general_frame(core: AutopilotCore, link: GcsLink, raw: bytes) -> None:
+    """One synthetic frame the way the real-time loop takes it: decoded, estimated, then the
+    control tick and the telemetry."""
+    for msg in MavCodec(1, 25).parse_si(raw):
+        # writable copies, like the loop's own buffers: numba compiles (and loads) one
+        # specialisation for read-only arrays and another for writable ones
+        if isinstance(msg, HilStateQuaternion):
+            core.on_truth(HilStateQuaternion(
+                msg.time_usec, np.array(msg.q_wxyz), np.array(msg.omega_frd_rad_s),
+                np.array(msg.p_ned_m), np.array(msg.v_ned_m_s), np.array(msg.accel_frd_m_s2)))
+        elif isinstance(msg, HilSensor):
+            core.on_sensor(HilSensor(
+                msg.time_usec, np.array(msg.accel_frd_m_s2), np.array(msg.gyro_frd_rad_s),
+                np.array(msg.mag_frd_gauss), msg.abs_pressure_pa, msg.pressure_alt_m,
+                msg.temperature_degc, msg.fields_updated), control=False)
+    core.control_tick()
+    link.poll()
+
+
+def warm_up(config: AutopilotConfig,
+            frame: Callable[[AutopilotCore, GcsLink, bytes], None] = _general_frame
+            ) -> AutopilotCore:
     """Fly a throwaway core and GCS link on synthetic frames, so that every compiled kernel and
     first-call cost the real-time loop meets is paid before its first deadline (numba loads a
     cached kernel on its first call: 10-40 ms, a missed deadline at 500 Hz): the estimator at
     rest until it settles, then through MAVLink commands as a ground station sends them: arm,
     offboard on a position setpoint, an attitude setpoint, land; telemetry polled every frame.
+    ``frame`` takes each synthetic frame (default: as the real-time loop does; the lockstep loop
+    passes its own frame path, so its steady-flight kernel is loaded too).
     Measured before this flight existed: the first telemetry poll took 24 ms and the first
     armed control tick 38 ms. Returns the throwaway core (for tests)."""
     core = AutopilotCore(config)
@@ -623,26 +676,13 @@ def warm_up(config: AutopilotConfig) -> AutopilotCore:
             script.setdefault(k, []).append(gcs.pack(
                 mav.MAVLink_set_attitude_target_message, t_ms + 1, 1, 1, 0b0000_0111,
                 [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.5, [0.0, 0.0, 0.0]))
-        raw = (codec.hil_state_quaternion(t, [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
-                                          [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -9.81])
-               + codec.hil_sensor(t, [0.0, 0.0, -9.81], [0.0, 0.0, 0.0], [0.21, 0.016, 0.43],
-                                  95598.3, 488.0, 15.0, 0x1FFF))
-        for msg in codec.parse_si(raw):
-            # writable copies, like the loop's own buffers: numba compiles (and loads) one
-            # specialisation for read-only arrays and another for writable ones
-            if isinstance(msg, HilStateQuaternion):
-                core.on_truth(HilStateQuaternion(
-                    msg.time_usec, np.array(msg.q_wxyz), np.array(msg.omega_frd_rad_s),
-                    np.array(msg.p_ned_m), np.array(msg.v_ned_m_s), np.array(msg.accel_frd_m_s2)))
-            elif isinstance(msg, HilSensor):
-                core.on_sensor(HilSensor(
-                    msg.time_usec, np.array(msg.accel_frd_m_s2), np.array(msg.gyro_frd_rad_s),
-                    np.array(msg.mag_frd_gauss), msg.abs_pressure_pa, msg.pressure_alt_m,
-                    msg.temperature_degc, msg.fields_updated), control=False)
         for data in script.get(k, ()):
             link.handle(data, src)
-        core.control_tick()
-        link.poll()
+        frame(core, link, codec.hil_state_quaternion(
+            t, [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
+            [0.0, 0.0, -9.81]) + codec.hil_sensor(
+            t, [0.0, 0.0, -9.81], [0.0, 0.0, 0.0], [0.21, 0.016, 0.43], 95598.3, 488.0, 15.0,
+            0x1FFF))
     link.heartbeat()
     return core
 

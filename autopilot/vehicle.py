@@ -18,8 +18,10 @@ rests); FAILSAFE -> ``SAFE_OUTPUT`` (level attitude, ``SAFE_THRUST_FRAC`` of hov
 feedback); DISARMED -> motors off (commands 0); ARMED_IDLE -> ``IDLE_CMD`` on every rotor.
 
 Entering OFFBOARD (``Do.TRACK_SETPOINTS``), TAKEOFF and arming reset the controller at rest at
-the current estimate (``FlightCore.reset``), as ``gcs.reproduce`` does at t = 0, so a
-trajectory stamped from t0 flies like the in-process run from t = 0.
+the current estimate (``FlightCore.reset``), as ``gcs.reproduce`` does at t = 0. OFFBOARD
+entered on the ground idles the rotors until a setpoint asks to climb (``TAKEOFF_TRIGGER_M``)
+and resets the controller at that tick: a trajectory stamped from t0 flies like the in-process
+run from t = 0, however long the vehicle waited on the ground before t0.
 
 Landed detection (PX4-like): within ``LANDED_Z_TOL_M`` of home, ``|vz| < LANDED_VZ_M_S`` and
 ``u1 < LANDED_THRUST_FRAC`` hover thrust, for ``LANDED_TIME_S``. In FAILSAFE (estimate not
@@ -84,6 +86,12 @@ from protocols.vehicle import GRAVITY_M_S2, VehicleConfigError, VehicleParams
 ESTIMATORS = ("truth", "onboard")
 IDLE_CMD = 0.1
 """Normalized rotor command while armed on the ground (motors spinning, far below lift-off)."""
+TAKEOFF_TRIGGER_M = 0.2
+TAKEOFF_TRIGGER_VZ_M_S = 0.3
+"""Offboard entered on the ground: the rotors idle (the controller does not run, so nothing
+integrates against the ground) until a setpoint asks to climb more than ``TAKEOFF_TRIGGER_M``
+above home or faster than ``TAKEOFF_TRIGGER_VZ_M_S``; the controller starts at rest at that tick
+(PX4's offboard takeoff handling works the same way)."""
 SAFE_THRUST_FRAC = 0.92
 """FAILSAFE thrust as a fraction of the model's hover thrust: ~0.8 m/s^2 net downwards."""
 LAND_SPEED_M_S = 0.5
@@ -188,6 +196,7 @@ class AutopilotCore:
         self._land_t0 = 0.0
         self._att_mode = False
         self._stale_controller = False
+        self._ground_idle = False  # offboard on the ground, waiting for a climb setpoint
         self._landed_since: float | None = None
         self._facts = Facts(sensors_fresh=False)
         # Supervisor polling: pending_events is a pure function of (state, facts) and, in
@@ -478,6 +487,7 @@ class AutopilotCore:
                 self._landed_since = None
             elif a is Do.TRACK_SETPOINTS:
                 self._reset_controller()
+                self._ground_idle = self._facts.landed
                 self.queue.set_base(self.belief_p_ned(), float(self.ypr[0]))
             elif a is Do.SAFE_OUTPUT:  # the state (FAILSAFE) selects the output
                 self._stale_controller = True
@@ -526,7 +536,8 @@ class AutopilotCore:
         if (p is None or p[0] is not State.FLYING or p[1] is not f or not f.sensors_fresh
                 or not f.setpoints_fresh or f.landed or f.takeoff_altitude_reached):
             return False
-        if (self._retune_pending or self._att_mode or self.sensor_lost or self.t_us < 0
+        if (self._retune_pending or self._att_mode or self._ground_idle or self.sensor_lost
+                or self.t_us < 0
                 or self._last_ctrl_us < 0 or self.flight.steady_controller() is None):
             return False
         a = self.queue.active
@@ -669,8 +680,7 @@ class AutopilotCore:
             self.u[:] = 0.0
             return
         if st is State.ARMED_IDLE:
-            self.rotor_cmd[:] = IDLE_CMD
-            self.u[:] = 0.0
+            self._idle()
             return
         if st is State.FAILSAFE:
             self.rotor_cmd[:] = self._safe_cmd
@@ -682,14 +692,27 @@ class AutopilotCore:
         sp.attitude_ypr = None
         if st is State.FLYING:
             if self.queue.evaluate(t_us, sp):
-                if self._att_mode:  # back from attitude control: restart the reference here
+                if self._ground_idle:
+                    if (sp.p_ned[2] > self.home_z - TAKEOFF_TRIGGER_M
+                            and sp.v_ned[2] > -TAKEOFF_TRIGGER_VZ_M_S):
+                        self._idle()
+                        return
+                    self._ground_idle = False  # take off: the controller starts here, at rest
+                    self._reset_controller()
+                elif self._att_mode:  # back from attitude control: restart the reference here
                     self._reset_controller()
             else:
                 a = self.queue.active
                 if a is not None and a.attitude_ypr is not None:
+                    if self._ground_idle:
+                        self._ground_idle = False
+                        self._reset_controller()
                     sp.attitude_ypr = a.attitude_ypr
                     sp.thrust_n = a.thrust_frac * 4.0 * self.model.rotor.max_thrust_n
                     self._att_mode = True
+                elif self._ground_idle:
+                    self._idle()
+                    return
                 else:
                     self._hold_setpoint(sp, self.queue._base_p, self.queue._base_yaw)
         elif st is State.LANDING:
@@ -708,6 +731,10 @@ class AutopilotCore:
         self.rotor_cmd[:] = mix.rotor_cmd
         self.u[:] = mix.u_achieved
         self._saturation(mix.saturated, mix.limited, t_us)
+
+    def _idle(self) -> None:
+        self.rotor_cmd[:] = IDLE_CMD
+        self.u[:] = 0.0
 
     @staticmethod
     def _hold_setpoint(sp: Setpoint, p: F64Array, yaw: float) -> None:

@@ -18,3 +18,36 @@ def test_warm_up_arms_flies_offboard_and_lands_through_the_gcs_link(estimator: s
     assert core.state is State.LANDING and core.armed
     assert core.ctrl_ticks == 60
     assert core.queue.active is not None and core.queue.active.attitude_ypr is not None
+
+
+@pytest.mark.parametrize("estimator", ["onboard", "truth"])
+def test_lockstep_warm_up_flies_the_steady_kernel_and_leaves_the_loop_as_new(
+        estimator: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    from autopilot import frame_path as fp
+    from autopilot.loop import Loop, build_parser
+    from autopilot.vehicle import AutopilotCore
+    from protocols.ports import find_free_instance
+
+    codes: list[int] = []
+    kernel = fp.steady_frame_kernel
+
+    def counting(*a: object) -> tuple[object, ...]:
+        r = kernel(*a)
+        codes.append(int(r[0]))  # type: ignore[call-overload]
+        return r  # type: ignore[no-any-return]
+
+    monkeypatch.setattr(fp, "steady_frame_kernel", counting)
+    args = build_parser().parse_args(["--instance", str(find_free_instance())])
+    lp = Loop(args, AutopilotCore(AutopilotConfig(load_vehicle("paper"), estimator=estimator)))
+    try:
+        core, gcs = lp.core, lp.gcs
+        lp._warm_up_lockstep()
+        assert codes.count(fp.FLOWN) >= 10  # the steady kernel flew (loaded, or compiled)
+        assert lp.core is core and lp.gcs is gcs
+        assert core.t_us == -1 and core.state is State.DISARMED and core.ctrl_ticks == 0
+        assert (lp.frames, lp.fast_frames, lp.steady_frames, lp.last_reply) == (0, 0, 0, b"")
+        assert lp.sim_codec.mav.seq == 0 and lp.sim_codec.stats.packets == 0
+        assert lp._send_sim.__func__ is Loop._send_sim  # type: ignore[attr-defined]
+    finally:
+        for s in lp.socks.values():
+            s.close()
