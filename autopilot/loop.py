@@ -303,6 +303,12 @@ class Loop:
                                       mav.seq, codec.system_id, codec.component_id,
                                       self._mode_armed, self._flags)
                 code = r[0]
+            if code == fp.FLOWN and r[13] > 0:
+                # the reply is ready: send it now, the bookkeeping below is off the critical
+                # path (the simulator steps meanwhile)
+                mav.seq = (mav.seq + 1) & 0xFF
+                self.last_reply = reply = self._tx[:r[13]].tobytes()
+                self._send_sim(reply)
             (t_truth, t_us, fu, sid, abs_p, diff_p, palt, temp, ias, tas) = r[1:11]
         else:
             (ok, t_truth, t_us, fu, sid, abs_p, diff_p, palt, temp, ias,
@@ -334,8 +340,12 @@ class Loop:
         else:
             cmd, armed = core.steady_commit(r, tr, s)
             if code == fp.FLOWN:
-                k = r[13]
                 self.steady_frames += 1
+                if r[13] > 0:  # sent above
+                    out = self.gcs.poll()
+                    if out:
+                        self._send_out(out)
+                    return True
         seq = mav.seq
         if k == WIRE_BAD:
             k = hil_actuator_controls_encode_kernel(
