@@ -16,7 +16,7 @@ import numpy as np
 
 from protocols.cli_args import instance_number, positive_number, vector3
 from protocols.vehicle import VehicleConfigError, load_vehicle
-from simulator.core import MAX_IMU_RATE_HZ, SimulatorCore
+from simulator.core import MAX_IMU_RATE_HZ, STAND_RELEASES, SimulatorCore
 from simulator.loop import LoopOptions, PortInUseError, SimulatorLoop, open_sim_socket
 from simulator.plant import PlantConfig
 from simulator.sensors import SensorConfig
@@ -56,6 +56,18 @@ def build_parser() -> argparse.ArgumentParser:
     ground.add_argument("--ground", dest="ground", action="store_true", default=True,
                         help="a ground plane at z = 0 (default)")
     ground.add_argument("--no-ground", dest="ground", action="store_false")
+    hold = p.add_mutually_exclusive_group()
+    hold.add_argument("--hold-until-armed", dest="hold", action="store_true", default=None,
+                      help="a test stand: the vehicle stays at rest at its initial pose (sensors "
+                           "read a vehicle at rest) until the first armed HIL_ACTUATOR_CONTROLS "
+                           "(default with --no-ground)")
+    hold.add_argument("--no-hold-until-armed", dest="hold", action="store_false",
+                      help="integrate from the first frame (with --no-ground: free fall while "
+                           "the autopilot is disarmed)")
+    p.add_argument("--stand-release", choices=STAND_RELEASES, default="armed",
+                   help="armed: the stand lets go on the first armed frame (default); liftoff: "
+                        "once armed thrust lifts the vehicle (an autopilot idling its rotors "
+                        "while armed is not dropped)")
     p.add_argument("--realtime", action="store_true",
                    help="pace frames to the wall clock, never wait for the autopilot")
     p.add_argument("--speed-factor", type=positive_number, default=None, metavar="F",
@@ -91,7 +103,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         sensors = SensorConfig.ideal() if args.sensors == "ideal" else SensorConfig()
         core = SimulatorCore(vehicle, plant_config, sensors, imu_rate_hz=args.imu_rate,
                              truth_rate_hz=args.truth_rate, gps=args.gps,
-                             rng=np.random.default_rng(args.seed))
+                             rng=np.random.default_rng(args.seed), hold_until_armed=args.hold,
+                             stand_release=args.stand_release)
     except (VehicleConfigError, ValueError) as exc:
         return fail(str(exc).splitlines()[0])
     try:

@@ -14,8 +14,14 @@ Rules kept here (docs/PROTOCOL.md, "Simulator <-> autopilot" and "Simulator -> g
   and that frame was produced; any other reply (stale, duplicate, early) changes nothing.
 - Real time: ``hold_actuators(msg)`` keeps the newest controls, ``advance()`` integrates one
   frame with them (never waiting for a reply).
+- Test stand (``hold_until_armed``, default with no ground plane): until the first frame
+  integrated with the armed flag held, the plant stays at its initial pose, at rest (sensors read
+  ``-g`` along body z, as on a stand); frames and sim time go on. Lockstep: released on the frame
+  whose reply first carries MAV_MODE_FLAG_SAFETY_ARMED, integrated with that reply's controls;
+  STATUSTEXT "stand released: armed at T s" on the truth link.
 - ``truth_messages(time_usec)`` is what is due on the truth link at that sim time:
-  STATUSTEXT for queued events ("simulator started", "takeoff", "touchdown", "crash: ..."),
+  STATUSTEXT for queued events ("simulator started", "on a stand: ...", "stand released: ...",
+  "takeoff", "touchdown", "crash: ..."),
   HIL_STATE_QUATERNION at ``truth_rate_hz`` and WIND_MOMENT_ESTIMATE (estimate NaN, truth = the
   plant's constant disturbance moment) at 1 Hz, each on its grid of sim time. The truth link has
   its own codec (its own sequence numbers).
@@ -41,6 +47,7 @@ import numpy as np
 from numba import njit
 
 from protocols.dialect import eulerfl as dialect
+from protocols.kinematics import R_ned_frd_from_quat_wxyz
 from protocols.mavlink import (
     HIL_SENSOR_UPDATED_BARO,
     HIL_SENSOR_UPDATED_IMU,
@@ -54,11 +61,13 @@ from protocols.mavlink import (
 )
 from protocols.types import F64Array
 from protocols.units import DEFAULT_HOME, Home
-from protocols.vehicle import VehicleParams
+from protocols.vehicle import GRAVITY_M_S2, VehicleParams
 from simulator.plant import (
     BAD_COMMAND,
     MODE_ON_GROUND,
+    OUT_ACCEL_NED,
     OUT_SPECIFIC_FORCE,
+    OUT_YPR_RATE,
     STATE_SIZE,
     Plant,
     PlantConfig,
@@ -77,6 +86,7 @@ from simulator.sensors import (
 SYSTEM_ID = 1
 COMPONENT_ID = dialect.MAV_COMP_ID_USER1  # 25
 MAX_IMU_RATE_HZ = 1000.0
+STAND_RELEASES = ("armed", "liftoff")  # when the hold-until-armed stand lets the vehicle go
 STATUSTEXT_CHUNK = 50  # bytes of text per STATUSTEXT (longer texts are chunked, MAVLink 2)
 
 _FRESH_MAG = int(Fresh.MAG)
@@ -86,10 +96,10 @@ _FRESH_GPS = int(Fresh.GPS)
 # --- the fused frame kernel ----------------------------------------------------------------------
 # Integer state: frame index, dt in us, next sequence number of the HIL codec, armed, frame
 # produced, lengths of the two messages in the byte buffer, system and component id, the
-# ``Fresh`` bits of the last sample.
+# ``Fresh`` bits of the last sample, held on the stand (``hold_until_armed``, not yet released).
 (_I_K, _I_DT_USEC, _I_SEQ, _I_ARMED, _I_PRODUCED, _I_HSQ_LEN, _I_SENSOR_LEN, _I_SYS, _I_COMP,
- _I_FRESH) = range(10)
-_NI = 10
+ _I_FRESH, _I_HELD) = range(11)
+_NI = 11
 # Float state: held rotor commands, dt in s, home (lat deg, lon deg, alt m, m per rad lon), the
 # 16 controls of the last parsed reply.
 _F_CMD, _F_DT, _F_HOME, _F_CTL = 0, 4, 5, 9
@@ -99,7 +109,7 @@ RX_BYTES = 65536  # then the receive buffer: a whole UDP datagram fits
 # Operations of one call, and result bits.
 OP_REPLY, OP_STEP, OP_PRODUCE = 1, 2, 4
 R_ADVANCED, R_STALE, R_NOT_FAST, R_PRODUCED = 1, 2, 4, 8
-R_GROUND_CHANGED, R_BAD_CONTROLS, R_WIRE_BAD, R_REFILL = 16, 32, 64, 128
+R_GROUND_CHANGED, R_BAD_CONTROLS, R_WIRE_BAD, R_REFILL, R_RELEASED = 16, 32, 64, 128, 256
 
 
 @njit(cache=True)
@@ -108,7 +118,9 @@ def _frame_kernel(op: int, n_rx: int, u8: np.ndarray, buf: F64Array, prm: F64Arr
     """One lockstep frame, in place. ``OP_REPLY``: ``u8[TX_BYTES:TX_BYTES + n_rx]`` must be one
     HIL_ACTUATOR_CONTROLS (else R_NOT_FAST, nothing changed) for the produced current frame
     (else R_STALE); its controls and armed flag are held. ``OP_STEP`` (implied by a matching
-    reply): integrate one frame (``SimulatorCore.advance``). ``OP_PRODUCE``: sample the sensors
+    reply): integrate one frame (``SimulatorCore.advance``); while held on the stand the state
+    stays put unless the held armed flag is set, which releases it (R_RELEASED) and this frame
+    is integrated. ``OP_PRODUCE``: sample the sensors
     and encode HIL_STATE_QUATERNION + HIL_SENSOR of the current frame into ``u8[:TX_BYTES]``."""
     r = 0
     if op & OP_REPLY:
@@ -124,19 +136,23 @@ def _frame_kernel(op: int, n_rx: int, u8: np.ndarray, buf: F64Array, prm: F64Arr
         r |= R_ADVANCED
         op |= OP_STEP
     if op & OP_STEP:
-        ground0 = buf[MODE_ON_GROUND]
-        cmd = fst[_F_CMD:_F_CMD + 4]
         armed = ist[_I_ARMED] != 0
-        if step_kernel(buf, cmd, fst[_F_DT], armed, prm) == BAD_COMMAND:
-            r |= R_BAD_CONTROLS
-            for i in range(4):
-                if not math.isfinite(cmd[i]):
-                    cmd[i] = 0.0
-            step_kernel(buf, cmd, fst[_F_DT], armed, prm)
+        if ist[_I_HELD] != 0 and armed:
+            ist[_I_HELD] = 0
+            r |= R_RELEASED
+        if ist[_I_HELD] == 0:
+            ground0 = buf[MODE_ON_GROUND]
+            cmd = fst[_F_CMD:_F_CMD + 4]
+            if step_kernel(buf, cmd, fst[_F_DT], armed, prm) == BAD_COMMAND:
+                r |= R_BAD_CONTROLS
+                for i in range(4):
+                    if not math.isfinite(cmd[i]):
+                        cmd[i] = 0.0
+                step_kernel(buf, cmd, fst[_F_DT], armed, prm)
+            if buf[MODE_ON_GROUND] != ground0:
+                r |= R_GROUND_CHANGED
         ist[_I_K] += 1
         ist[_I_PRODUCED] = 0
-        if buf[MODE_ON_GROUND] != ground0:
-            r |= R_GROUND_CHANGED
     if op & OP_PRODUCE:
         t_usec = ist[_I_K] * ist[_I_DT_USEC]
         x = buf[:STATE_SIZE]
@@ -178,6 +194,19 @@ class SimulatorCore:
     ``SensorSuite`` driven by ``rng`` (default ``default_rng(0)``); ``gps`` adds HIL_GPS frames.
     ``fast`` (default, not with ``gps``) runs each frame in ``_frame_kernel``; ``fast=False``
     takes the Python path (same bytes: the reference the fast path is tested against).
+
+    ``hold_until_armed`` (default: when ``plant_config`` has no ground plane) is a test stand:
+    the plant stays at its initial pose with zero velocity and rates, its sensors reading a
+    vehicle at rest (specific force ``R^T (-g e3)``), frame after frame, until the first frame
+    integrated with the armed flag held (lockstep: the frame whose reply first carries
+    MAV_MODE_FLAG_SAFETY_ARMED). That frame and every later one integrate normally (a disarm
+    later does not hold it again); the release is a STATUSTEXT on the truth link. Without it a
+    vehicle with no ground under it free-falls from the first frame, while the autopilot is
+    still disarmed. ``stand_release="liftoff"``: the stand is released instead in the first
+    physics substep in which the vehicle is armed and its net vertical force points up (a stand
+    supports, it does not pull down: the plant's resting-on-the-ground rule, without a ground
+    afterwards), so an autopilot that idles its rotors while armed on the ground (before its
+    first climb setpoint) is not dropped.
     """
 
     def __init__(
@@ -192,6 +221,8 @@ class SimulatorCore:
         rng: np.random.Generator | None = None,
         home: Home = DEFAULT_HOME,
         fast: bool = True,
+        hold_until_armed: bool | None = None,
+        stand_release: str = "armed",
     ) -> None:
         if not (math.isfinite(imu_rate_hz) and 0.0 < imu_rate_hz <= MAX_IMU_RATE_HZ):
             raise ValueError(f"imu rate must be in (0, {MAX_IMU_RATE_HZ:g}] Hz, got {imu_rate_hz}")
@@ -224,6 +255,20 @@ class SimulatorCore:
         self._fst[_F_HOME:_F_HOME + 4] = (home.lat_deg, home.lon_deg, home.alt_m,
                                           home.m_per_rad_lon)
         self._buf, self._prm = self.plant.kernel_arrays()
+        self.hold_until_armed = (not plant_config.ground if hold_until_armed is None
+                                 else bool(hold_until_armed))
+        self.release_time_usec: int | None = None
+        """Sim time of the frame that released the stand (integrated armed), once released."""
+        if stand_release not in STAND_RELEASES:
+            raise ValueError(f"stand_release must be one of {STAND_RELEASES}, got "
+                             f"{stand_release!r}")
+        self._liftoff_stand = self.hold_until_armed and stand_release == "liftoff"
+        if self._liftoff_stand:
+            self._buf[MODE_ON_GROUND] = 1.0  # rests (on the stand) until it lifts off
+            self._at_rest_outputs()
+        elif self.hold_until_armed:
+            self._ist[_I_HELD] = 1
+            self._at_rest_outputs()
         self._sw = self.sensors.workspace
         mv = memoryview(self._u8)  # type: ignore[arg-type]
         self._tx = mv[:TX_BYTES]
@@ -247,6 +292,44 @@ class SimulatorCore:
         self.post_event(
             f"simulator started: {vehicle.name}, {imu_rate_hz:g} Hz", dialect.MAV_SEVERITY_INFO
         )
+        if self._liftoff_stand:
+            self.post_event("on a stand: held at rest until lift-off", dialect.MAV_SEVERITY_INFO)
+        elif self.hold_until_armed:
+            self.post_event("on a stand: held at rest until armed", dialect.MAV_SEVERITY_INFO)
+
+    def _at_rest_outputs(self) -> None:
+        """The plant's step outputs of a vehicle held at rest: velocity and rates zero,
+        acceleration zero, specific force ``R^T (-g e3)`` (FRD)."""
+        buf = self._buf
+        buf[3:6] = 0.0
+        buf[10:13] = 0.0
+        buf[OUT_ACCEL_NED:OUT_ACCEL_NED + 3] = 0.0
+        R = R_ned_frd_from_quat_wxyz(buf[6:10])
+        buf[OUT_SPECIFIC_FORCE:OUT_SPECIFIC_FORCE + 3] = -GRAVITY_M_S2 * R[2, :]
+        buf[OUT_YPR_RATE:OUT_YPR_RATE + 3] = 0.0
+
+    @property
+    def held(self) -> bool:
+        """True while the stand holds the vehicle (``hold_until_armed``, not yet released)."""
+        if self._liftoff_stand:
+            return self.release_time_usec is None
+        return bool(self._ist[_I_HELD])
+
+    def warm_up(self) -> None:
+        """Run the frame kernel and the codecs once on throwaway copies, so that their first
+        call (numba loads the cached kernel: ~10 ms) is not a real-time frame. Nothing of this
+        core changes (state, sensors, sequence numbers, random numbers)."""
+        if self.fast:
+            _frame_kernel(OP_STEP | OP_PRODUCE, 0, self._u8.copy(), self._buf.copy(),
+                          self._prm.copy(), self._sw.copy(), self._ist.copy(), self._fst.copy(),
+                          self._f32.copy())
+        codec = MavCodec(SYSTEM_ID, COMPONENT_ID, home=self.home)
+        autopilot = MavCodec(SYSTEM_ID, 1, home=self.home)
+        codec.parse_si(autopilot.hil_actuator_controls(0, [0.0] * 16, 0, 0))
+        x = self.plant.state.tolist()
+        hsq = codec.hil_state_quaternion(0, x[6:10], x[10:13], x[0:3], x[3:6], [0.0] * 3,
+                                         self.home)
+        codec.reframe(hsq)
 
     # -- time -------------------------------------------------------------------------------------
 
@@ -359,17 +442,29 @@ class SimulatorCore:
             self._stepped(r)
             return
         pl = self.plant
-        try:
-            pl.step(self._cmd, self.dt_s, self._armed)
-        except ValueError:  # the kernel rejects non-finite commands before touching anything
-            self.bad_controls += 1
-            self._cmd[~np.isfinite(self._cmd)] = 0.0
-            pl.step(self._cmd, self.dt_s, self._armed)
+        released = 0
+        if self._ist[_I_HELD] and self._armed:
+            self._ist[_I_HELD] = 0
+            released = R_RELEASED
+        if self._ist[_I_HELD]:
+            pl.t_s += self.dt_s  # time passes on the stand
+        else:
+            try:
+                pl.step(self._cmd, self.dt_s, self._armed)
+            except ValueError:  # the kernel rejects non-finite commands before touching anything
+                self.bad_controls += 1
+                self._cmd[~np.isfinite(self._cmd)] = 0.0
+                pl.step(self._cmd, self.dt_s, self._armed)
         self._ist[_I_K] += 1
-        self._stepped(R_GROUND_CHANGED if pl.on_ground != self._on_ground else 0, python=True)
+        self._stepped((R_GROUND_CHANGED if pl.on_ground != self._on_ground else 0) | released,
+                      python=True)
 
     def _stepped(self, r: int, python: bool = False) -> None:
         """Bookkeeping after one integrated frame (``r``: the kernel's result bits)."""
+        if r & R_RELEASED:
+            self.release_time_usec = self._k * self.dt_usec
+            self.post_event(f"stand released: armed at {self._k * self.dt_usec * 1e-6:.3f} s",
+                            dialect.MAV_SEVERITY_INFO)
         self._k += 1
         self._frame = None
         self._datagram = None
@@ -378,7 +473,12 @@ class SimulatorCore:
             pl.t_s += self.dt_s  # as Plant.step counts it
             if r & R_BAD_CONTROLS:
                 self.bad_controls += 1
-        if r & R_GROUND_CHANGED:
+        if r & R_GROUND_CHANGED and self._liftoff_stand and self.release_time_usec is None:
+            self._on_ground = pl.on_ground  # False: lifted off the stand (no ground to land on)
+            self.release_time_usec = (self._k - 1) * self.dt_usec
+            self.post_event(f"stand released: lift-off at {self.release_time_usec * 1e-6:.3f} s",
+                            dialect.MAV_SEVERITY_INFO)
+        elif r & R_GROUND_CHANGED:
             on_ground = pl.on_ground
             if on_ground != self._on_ground:
                 self._on_ground = on_ground

@@ -15,8 +15,11 @@ time (docs/PROTOCOL.md):
   ignores every other reply); no reply within ``resend_timeout_s`` of wall time -> resend the
   same bytes. With ``speed_factor`` frames are also paced to at most that multiple of real time.
 - Real time: frame k goes out at wall time ``t0 + k dt / speed_factor``; the plant integrates
-  each interval with the newest controls received; it never waits for the autopilot. A frame
-  sent more than half a frame period after its deadline counts as late.
+  each interval with the newest controls received; it never waits for the autopilot. Paced as
+  the autopilot's real-time loop: ``select`` until ``_RT_SPIN_S`` before the deadline, then
+  non-blocking polls to it; the frame kernel and the codecs are warmed up and the collector's
+  heap frozen (``gc.freeze``) before ``t0``. A frame sent more than half a frame period after
+  its deadline counts as late.
 - Truth (``24560 + N``): what ``SimulatorCore.truth_messages`` says is due, fire and forget.
 - SIGINT / SIGTERM stop the loop within one receive slice; sockets are closed and a one-line
   summary is printed. State lives in memory only.
@@ -25,8 +28,10 @@ time (docs/PROTOCOL.md):
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import math
+import select
 import signal
 import socket
 import struct
@@ -46,6 +51,8 @@ _RECV_BYTES = 65535
 _SPIN_S = 0.0002  # lockstep: poll for the reply this long before blocking in recv (a blocking
 # receive costs a wake-up through the scheduler, 10-30 us a frame on a VM; the reply usually
 # comes within 100 us)
+_RT_SPIN_S = 0.0004  # real time: sleep in select until this long before a deadline, then spin
+# (as the autopilot's SPIN_S: a select wake-up is 50-300 us late on a loaded VM)
 
 
 class PortInUseError(OSError):
@@ -309,51 +316,72 @@ class SimulatorLoop:
     # -- real time --------------------------------------------------------------------------------
 
     def _run_realtime(self) -> None:
+        """Frame k at ``t0 + k period``, paced like the autopilot's real-time loop: block in
+        ``select`` until ``_RT_SPIN_S`` before the deadline, then poll the socket without
+        blocking and spin to it; every datagram that arrives while waiting is taken (the
+        newest controls win). The frame is integrated and encoded at the deadline (with the
+        controls held then) and counted late when it goes out more than half a period after.
+        A frame whose deadline has passed goes out at once (sim time keeps up with the wall
+        clock: after a stall the frames due follow back to back, each counted late)."""
         core, sock, stats = self.core, self.sock, self.stats
         period = core.dt_s / (self.opt.speed_factor or 1.0)
         late_s = 0.5 * period
-        t0 = time.monotonic()
-        k0 = core.frame_index
-        first = True
-        while not self._stop:
-            deadline = t0 + (core.frame_index - k0) * period
-            while True:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0.0 or self._stop:
+        spin_s = _RT_SPIN_S
+        # first calls load code (the frame kernel: ~10 ms, five frames at 500 Hz) and a full
+        # collection walks every object numba and pymavlink made (~15 ms): both before t0
+        core.warm_up()
+        gc.collect()
+        gc.freeze()
+        sock.setblocking(False)
+        rlist = [sock]
+        drain = self._drain_realtime
+        monotonic = time.monotonic
+        select_ = select.select
+        send = self._send
+        send_truth = self._send_truth
+        try:
+            t0 = monotonic()
+            n = 0  # frames sent by this loop: the next one is due at t0 + n period
+            first = True
+            while not self._stop:
+                deadline = t0 + n * period
+                drain()
+                now = monotonic()
+                while now < deadline and not self._stop:
+                    wait = deadline - now
+                    if wait > spin_s:  # far from the deadline: sleep in select (a signal
+                        # ends it: the handler runs, select resumes, PEP 475)
+                        select_(rlist, [], [], min(wait - spin_s, _SLICE_S))
+                    drain()  # within spin_s of it: poll and spin
+                    now = monotonic()
+                if self._stop:
                     break
-                sock.settimeout(min(remaining, _SLICE_S))
-                try:
-                    data, addr = sock.recvfrom(_RECV_BYTES)
-                except (TimeoutError, BlockingIOError):
-                    continue
-                except OSError:
-                    continue
-                self._handle(data, addr, False)
-            self._drain_realtime()
-            if self._stop:
-                break
-            if -remaining > late_s:
-                stats.late += 1
-            if not first:
-                core.advance()
-                if self._done():
-                    break
-            first = False
-            self._send(b"".join(core.next_frame()))
-            stats.frames += 1
-            self._send_truth()
+                if not first:
+                    core.advance()
+                    if self._done():
+                        break
+                first = False
+                datagram = core.datagram()
+                if monotonic() - deadline > late_s:
+                    stats.late += 1
+                send(datagram)
+                n += 1
+                stats.frames += 1
+                send_truth()
+        finally:
+            sock.settimeout(_SLICE_S)
+            gc.unfreeze()  # for a caller that goes on in this process (tests)
 
     def _drain_realtime(self) -> None:
-        """Take every datagram already queued (the newest controls win), without waiting."""
-        self.sock.setblocking(False)
-        try:
-            while True:
-                try:
-                    data, addr = self.sock.recvfrom(_RECV_BYTES)
-                except (BlockingIOError, InterruptedError):
-                    return
-                except OSError:
-                    continue
-                self._handle(data, addr, False)
-        finally:
-            self.sock.settimeout(_SLICE_S)
+        """Take every datagram already queued (the newest controls win), without waiting
+        (the socket is non-blocking in real time)."""
+        recvfrom = self.sock.recvfrom
+        handle = self._handle
+        while True:
+            try:
+                data, addr = recvfrom(_RECV_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP errors of a vanished peer on some platforms
+                continue
+            handle(data, addr, False)
