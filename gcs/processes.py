@@ -189,6 +189,8 @@ def simulator_argv(spec: FlightSpec, instance: int, realtime: bool,
             "--imu-rate", repr(spec.control_rate_hz), "--sensors", spec.sensors,
             "--seed", str(spec.seed), "--ground" if spec.ground else "--no-ground",
             "--truth-rate", repr(spec.log_rate_hz)]
+    if not spec.ground:  # on a stand until armed thrust lifts it: the autopilot idles its rotors
+        argv += ["--stand-release", "liftoff"]  # armed until its first climb setpoint
     if realtime:
         argv.append("--realtime")
     return argv

@@ -684,16 +684,8 @@ def cmd_demo(args: Any) -> int:
     paths.out.mkdir(parents=True, exist_ok=True)
     mode = "realtime" if args.realtime else "lockstep"
     instance = args.instance if args.instance is not None else find_free_instance()
-    if not spec.ground:
-        # ValueError -> exit 2 (gcs.cli). The simulator integrates from its first frame, the
-        # autopilot controls only once armed and in offboard: with nothing to rest on the
-        # vehicle is seconds into a free fall by then.
-        raise ValueError("--no-ground cannot be flown in SITL: the simulator integrates from "
-                         "its first frame but the autopilot only controls once armed and in "
-                         "offboard, so with no ground plane the vehicle free-falls while "
-                         "disarmed (the in-process run controls from t = 0). Use --ground (the "
-                         "default), or `python -m gcs reproduce --no-ground` for the paper's "
-                         "setting")
+    # --no-ground: the simulator holds the vehicle on a stand until armed thrust lifts it
+    # (simulator_argv), so it does not free-fall while the autopilot is disarmed or idling
     with TlogWriter(paths.tlog) as tlog, ProcessGroup(paths.out) as group:
         client = None
         for attempt in range(3):  # find_free_instance is racy: try the next one on a bind error

@@ -156,13 +156,9 @@ def test_demo_end_to_end(tmp_path: Path) -> None:
     assert rep["errors"] == summary["errors"]
 
 
-def test_demo_no_ground_fails_fast_with_exit_2(tmp_path: Path) -> None:
-    """No processes are started: without a ground plane the vehicle would free-fall while
-    disarmed, so the flight could never match the in-process one."""
-    from gcs.cli import main
-
-    t = time.monotonic()
-    assert main(["demo", "--no-ground", "--duration", "1", "--out", str(tmp_path / "ng"),
-                 "--instance", "0", "--no-figures"]) == 2
-    assert time.monotonic() - t < 2.0
-    assert not (tmp_path / "ng" / "simulator.log").exists()
+def test_no_ground_puts_the_simulator_on_a_stand_until_lift_off() -> None:
+    """--no-ground used to be refused (the vehicle free-fell while disarmed); the simulator now
+    holds it on a stand until armed thrust lifts it (tests/test_sim_stand.py)."""
+    sim = simulator_argv(FlightSpec(ground=False), 3, realtime=False)
+    assert "--no-ground" in sim and sim[sim.index("--stand-release") + 1] == "liftoff"
+    assert "--stand-release" not in simulator_argv(FlightSpec(ground=True), 3, realtime=False)
