@@ -56,6 +56,10 @@ UPFRONT_MAX_SETPOINTS = 12_000  # the autopilot queues 20000 (autopilot.offboard
 Check = Callable[[], None]
 
 
+DEMO_START_TIMEOUT_S = 600.0
+"""``gcs demo``: longest wait for its own autopilot's first HEARTBEAT and running clock."""
+
+
 class FlightError(RuntimeError):
     """The flight could not be flown (no autopilot, arming refused...)."""
 
@@ -69,6 +73,7 @@ class FlyOptions:
     margin_wall_s: float = 0.1  # t0 lies this much wall time (at the measured speed) past the
     min_margin_s: float = 0.5  # clock after the offboard ACK, and at least this much sim time
     heartbeat_timeout_s: float = 10.0
+    startup_note_s: float | None = None  # say why, when the first HEARTBEAT takes this long
     arm_timeout_s: float = 20.0
     land_timeout_s: float = 90.0  # wall
     stall_timeout_s: float = 10.0  # wall seconds without the autopilot's clock advancing
@@ -289,8 +294,20 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     try:
         # 1. heartbeat, running clock
+        t_wait = time.monotonic()
+        noted = [False]
+
+        def heartbeat_seen() -> bool:
+            if (not noted[0] and opts.startup_note_s is not None
+                    and time.monotonic() - t_wait > opts.startup_note_s):
+                noted[0] = True
+                print("waiting for the autopilot's first HEARTBEAT (it loads its kernels "
+                      "before it talks; a first run on a machine compiles them, a minute or "
+                      "two)", file=sys.stderr)
+            return st.heartbeat_wall_s is not None
+
         try:
-            _wait(client, lambda: st.heartbeat_wall_s is not None, opts.heartbeat_timeout_s,
+            _wait(client, heartbeat_seen, opts.heartbeat_timeout_s,
                   opts.check, f"the autopilot's HEARTBEAT on {client.autopilot_addr}")
         except FlightError as exc:
             raise FlightError(f"{exc} (is the autopilot running on instance "
@@ -702,6 +719,10 @@ def cmd_demo(args: Any) -> int:
                   f"logs in {paths.out}/", file=sys.stderr)
             start_sitl(group, spec, instance, args.realtime)
             opts = _fly_options(args, group.check)
+            # the demo started the processes and sees them die (group.check): wait for them
+            # as long as a first run's kernel compilation takes
+            opts.heartbeat_timeout_s = max(opts.heartbeat_timeout_s, DEMO_START_TIMEOUT_S)
+            opts.startup_note_s = 5.0
             try:
                 outcome = fly(client, spec, opts)
             except ChildExitedError as exc:
