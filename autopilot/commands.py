@@ -26,7 +26,10 @@ import math
 import struct
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
+import numpy as np
+from numba import njit
 from pymavlink.dialects.v20 import common as mav
 
 from autopilot import px4_modes
@@ -82,24 +85,83 @@ def _t_us(t_s: float) -> int:
     return round(t_s * 1e6)
 
 
-@dataclass
+_UNSET_US = -(1 << 62)
+"""``next`` of a stream that has none yet: due at the next call (``t >= _UNSET_US`` always,
+and ``_UNSET_US + interval <= t``, so the stream restarts from ``t`` as a new one does)."""
+_NEVER_US = 1 << 62
+"""Earliest due time when no stream is enabled."""
+
+
+SCHED_ORDER, SCHED_INTERVAL, SCHED_NEXT, SCHED_COUNT = 0, 1, 2, 3
+"""Rows of ``MessageIntervals.sched`` (``sched[SCHED_COUNT, 0]``: how many are enabled)."""
+
+
+@njit(cache=True)
+def schedule_due_kernel(sched: Any, t: int, due_slots: Any) -> tuple[int, int]:
+    """``MessageIntervals.due`` on its array ``sched``: the enabled slots (in table order) due
+    at ``t`` (us) into ``due_slots``, their next times advanced; returns (how many, the
+    earliest next time)."""
+    earliest = _NEVER_US
+    k = 0
+    for j in range(sched[SCHED_COUNT, 0]):
+        s = sched[SCHED_ORDER, j]
+        nxt = sched[SCHED_NEXT, s]
+        if t >= nxt:
+            due_slots[k] = s
+            k += 1
+            iv = sched[SCHED_INTERVAL, s]
+            nxt += iv
+            nxt = nxt if nxt > t else t + iv
+            sched[SCHED_NEXT, s] = nxt
+        if nxt < earliest:
+            earliest = nxt
+    return k, earliest
+
+
+@dataclass(eq=False)
 class MessageIntervals:
     """Message id -> interval (us) for the streams, and a pure scheduler over them.
 
     ``set_interval(id, -1)`` disables a stream, ``0`` restores its default, ``> 0`` sets it.
-    Only ids with a default (the streams we can produce) are accepted.
+    Only ids with a default (the streams we can produce) are accepted. ``intervals_us`` is the
+    current table (read it; change it with ``set_interval``): its order is the order of ``due``.
+
+    The schedule lives in one array, one column per stream of ``defaults_us`` (``slot_ids``),
+    so one kernel can run it (``schedule_due_kernel``, also inside ``autopilot.telemetry``'s
+    encoder): ``sched[SCHED_ORDER, :n_enabled]`` the enabled slots in table order,
+    ``sched[SCHED_INTERVAL]`` their intervals, ``sched[SCHED_NEXT]`` their next due times (us)
+    and ``sched[SCHED_COUNT, 0]`` = ``n_enabled``.
     """
 
     defaults_us: Mapping[int, int] = field(default_factory=default_intervals_us)
     intervals_us: dict[int, int] = field(init=False)
-    _next_us: dict[int, int] = field(init=False, default_factory=dict)
-    _earliest_us: float = field(init=False, default=-math.inf)
+    earliest_us: float = field(init=False, default=-math.inf)
     """No stream is due before this (us): ``due`` returns at once until then. Reset by
     ``set_interval``; recomputed by ``due`` when it finds something due."""
 
     def __post_init__(self) -> None:
         self.defaults_us = dict(self.defaults_us)
         self.intervals_us = dict(self.defaults_us)
+        self.slot_ids: list[int] = list(self.defaults_us)
+        self._slot = {m: i for i, m in enumerate(self.slot_ids)}
+        n = max(1, len(self.slot_ids))
+        self.sched = np.zeros((4, n), dtype=np.int64)
+        self.sched[SCHED_NEXT] = _UNSET_US
+        self.n_enabled = 0
+        self.due_slots = np.zeros(n, dtype=np.int64)
+        self._sync_order()
+
+    def slot(self, msg_id: int) -> int:
+        """The column of ``msg_id`` in ``sched`` (KeyError if not a stream we have)."""
+        return self._slot[msg_id]
+
+    def _sync_order(self) -> None:
+        slot, sched = self._slot, self.sched
+        for k, (m, iv) in enumerate(self.intervals_us.items()):
+            sched[SCHED_ORDER, k] = slot[m]
+            sched[SCHED_INTERVAL, slot[m]] = iv
+        self.n_enabled = len(self.intervals_us)
+        sched[SCHED_COUNT, 0] = self.n_enabled
 
     def supports(self, msg_id: int) -> bool:
         return msg_id in self.defaults_us
@@ -116,14 +178,17 @@ class MessageIntervals:
             raise KeyError(msg_id)
         if interval_us < -1:
             raise ValueError(f"interval {interval_us} us: use -1, 0 or > 0")
-        self._next_us.pop(msg_id, None)
-        self._earliest_us = -math.inf
+        s = self._slot[msg_id]
+        self.sched[SCHED_NEXT, s] = _UNSET_US
+        self.earliest_us = -math.inf
         if interval_us == -1:
             self.intervals_us.pop(msg_id, None)
-            return
-        self.intervals_us[msg_id] = self.defaults_us[msg_id] if interval_us == 0 else interval_us
-        if t_s is not None:
-            self._next_us[msg_id] = _t_us(t_s)
+        else:
+            self.intervals_us[msg_id] = (self.defaults_us[msg_id] if interval_us == 0
+                                         else interval_us)
+            if t_s is not None:
+                self.sched[SCHED_NEXT, s] = _t_us(t_s)
+        self._sync_order()
 
     def due(self, t_s: float) -> list[int]:
         """Ids of the messages to send at ``t_s`` (call once per loop tick, t non-decreasing).
@@ -132,22 +197,11 @@ class MessageIntervals:
         stream that fell more than one interval behind restarts from ``t_s`` (no bursts).
         """
         t = _t_us(t_s)
-        out: list[int] = []
-        if t < self._earliest_us:  # the common case: nothing due (one compare per tick)
-            return out
-        nxt_us = self._next_us
-        earliest = math.inf
-        for msg_id, iv in self.intervals_us.items():
-            nxt = nxt_us.get(msg_id, t)
-            if t >= nxt:
-                out.append(msg_id)
-                nxt += iv
-                nxt = nxt if nxt > t else t + iv
-                nxt_us[msg_id] = nxt
-            if nxt < earliest:
-                earliest = nxt
-        self._earliest_us = earliest
-        return out
+        if t < self.earliest_us:  # the common case: nothing due (one compare per tick)
+            return []
+        k, self.earliest_us = schedule_due_kernel(self.sched, t, self.due_slots)
+        ids = self.slot_ids
+        return [ids[s] for s in self.due_slots[:k].tolist()]
 
 
 # ---------------------------------------------------------------- dispatcher

@@ -28,7 +28,13 @@ from collections.abc import Hashable
 from typing import Any
 
 from autopilot import px4_modes
-from autopilot.commands import CommandContext, CommandResponse, SendMessage, dispatch, dispatch_int
+from autopilot.commands import (
+    CommandContext,
+    CommandResponse,
+    SendMessage,
+    dispatch,
+    dispatch_int,
+)
 from autopilot.params import encode_param_id
 from autopilot.state_machine import Action, Do, StatusText
 from autopilot.telemetry import Telemetry, autopilot_intervals
@@ -169,6 +175,11 @@ class GcsLink:
     def poll(self) -> Out:
         """Telemetry due at the core's time, queued STATUSTEXTs, paced parameter lists."""
         core = self.core
+        # Most frames: nothing due, nothing queued. (``t_s * 1e6 < earliest - 0.5`` implies
+        # ``_t_us(t_s) < earliest``, what ``due`` checks; at equality ``due`` decides.)
+        if (core.t_s * 1e6 < self.intervals.earliest_us - 0.5 and not core.status_texts
+                and not self._param_lists and core.restarts == self._restarts):
+            return []
         out: Out = []
         if core.restarts != self._restarts:
             self._restarts = core.restarts
@@ -177,8 +188,7 @@ class GcsLink:
             for st in core.drain_status_texts():
                 out.append((None, self.telemetry.statustext(st)))
         if core.t_us >= 0:
-            for b in self.telemetry.due():
-                out.append((None, b))
+            out += self.telemetry.due_pairs(None)
         if self._param_lists:
             out.extend(self._pace_params())
         return out

@@ -3,6 +3,16 @@
 ``Telemetry.due()`` returns the frames of every stream due at the core's time (the schedule is
 ``autopilot.commands.MessageIntervals``, in sim time); ``Telemetry.message(msg_id)`` builds one
 message on request (REQUEST_MESSAGE, AUTOPILOT_VERSION). Units are converted here, at the wire.
+
+Fast path (``Telemetry.fast``, on by default): the frequent streams due in a tick (ATTITUDE,
+ATTITUDE_QUATERNION, HIGHRES_IMU, LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED,
+ATTITUDE_TARGET, SERVO_OUTPUT_RAW, ACTUATOR_OUTPUT_STATUS, WIND_MOMENT_ESTIMATE,
+EULERFL_CONTROL) are encoded by one kernel call (``telemetry_tick_kernel``) straight from the
+core's and the controller's arrays into a preallocated buffer; the rest (HEARTBEAT, SYS_STATUS,
+EXTENDED_SYS_STATE) and any value the kernel refuses go through the builders below with the
+sequence number they would have had. The bytes, sequence numbers and order are those of the
+builders (``fast = False``); tests/test_telemetry_fast.py checks both against each other and
+against pymavlink.
 """
 
 from __future__ import annotations
@@ -12,14 +22,37 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from autopilot import px4_modes
-from autopilot.commands import CAPABILITIES, MessageIntervals, default_intervals_us
+from autopilot.commands import (
+    _NEVER_US,
+    CAPABILITIES,
+    SCHED_COUNT,
+    SCHED_NEXT,
+    SCHED_ORDER,
+    MessageIntervals,
+    _t_us,
+    default_intervals_us,
+    schedule_due_kernel,
+)
 from autopilot.state_machine import State, StatusText, landed_state
 from autopilot.vehicle import AutopilotCore
 from protocols.dialect import eulerfl as mav
-from protocols.kinematics import W_from_ypr, quat_wxyz_from_ypr
-from protocols.mavlink import MavCodec
+from protocols.kinematics import W_from_ypr, quat_wxyz_from_ypr, wrap_pi
+from protocols.mavlink import (
+    MavCodec,
+    actuator_output_status_encode_kernel,
+    attitude_encode_kernel,
+    attitude_quaternion_encode_kernel,
+    attitude_target_encode_kernel,
+    eulerfl_control_encode_kernel,
+    highres_imu_encode_kernel,
+    local_position_ned_encode_kernel,
+    position_target_local_ned_encode_kernel,
+    servo_output_raw_encode_kernel,
+    wind_moment_estimate_encode_kernel,
+)
 
 EULERFL_CONTROL_HZ = 50
 ACTUATOR_OUTPUT_STATUS_HZ = 10
@@ -58,13 +91,294 @@ _ZERO4 = [0.0, 0.0, 0.0, 0.0]
 _NAN3 = [math.nan] * 3
 
 
+# --- the fast path: one kernel per tick for the frequent streams -------------------------------
+
+(_K_PY, _K_ATTITUDE, _K_ATTITUDE_QUATERNION, _K_HIGHRES_IMU, _K_LOCAL_POSITION_NED,
+ _K_POSITION_TARGET, _K_ATTITUDE_TARGET, _K_SERVO_OUTPUT_RAW, _K_ACTUATOR_OUTPUT_STATUS,
+ _K_WIND_MOMENT_ESTIMATE, _K_EULERFL_CONTROL) = range(11)
+_KCODES: dict[int, int] = {
+    mav.MAVLINK_MSG_ID_ATTITUDE: _K_ATTITUDE,
+    mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: _K_ATTITUDE_QUATERNION,
+    mav.MAVLINK_MSG_ID_HIGHRES_IMU: _K_HIGHRES_IMU,
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _K_LOCAL_POSITION_NED,
+    mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: _K_POSITION_TARGET,
+    mav.MAVLINK_MSG_ID_ATTITUDE_TARGET: _K_ATTITUDE_TARGET,
+    mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: _K_SERVO_OUTPUT_RAW,
+    mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: _K_ACTUATOR_OUTPUT_STATUS,
+    mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE: _K_WIND_MOMENT_ESTIMATE,
+    mav.MAVLINK_MSG_ID_EULERFL_CONTROL: _K_EULERFL_CONTROL,
+}
+"""Streams the tick kernel encodes (msg id -> its code there); 0 = a builder."""
+_PT_MASK = int(mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+_PT_FRAME = int(mav.MAV_FRAME_LOCAL_NED)
+# ``meta`` (int64, bound once): the layout of the controller's telemetry array (``_tel_layout``),
+# our system and component id, then the code of each schedule slot (-1: no builder, nothing
+# sent; 0: a builder; > 0: the kernel).
+_L_REF, _L_REF_STRIDE, _L_YPR_D, _L_YPR_RATE_D, _L_S, _L_A, _L_U = range(7)
+_M_SYSID, _M_COMPID, _M_CODES = 7, 8, 9
+_MAX_STREAMS = 32
+_FRAME_MAX = 12 + 255
+# The workspace ``ws`` (int64) of the tick kernel, so that it allocates nothing: ``meta``
+# (bound once), the frames' ends (``outi``), scratch (due slots, PWM, a float32), float64s
+# (ATTITUDE_TARGET's body rates from the caller, 4 x the rotor's max thrust, scratch) and the
+# frame buffer (uint8).
+_W_OUT = _M_CODES + _MAX_STREAMS
+_W_SLOTS = _W_OUT + _MAX_STREAMS
+_W_PWM = _W_SLOTS + _MAX_STREAMS
+_W_F32 = _W_PWM + 4
+_W_F64 = _W_F32 + 1
+_WF_RATES, _WF_THRUST4, _WF_PVA, _WF_REF_P, _WF_P_OBS, _WF_NAN3 = 0, 3, 4, 13, 16, 19
+_W_BUF = _W_F64 + 22
+_W_N = _W_BUF + (_MAX_STREAMS * _FRAME_MAX + 7) // 8
+_F64 = np.dtype(np.float64)
+
+
+@njit(cache=True)
+def _clamp01(x: float) -> float:
+    """``min(1.0, max(0.0, x))`` of Python (NaN -> 0.0), comparison for comparison."""
+    m = x if x > 0.0 else 0.0
+    return m if m < 1.0 else 1.0
+
+
+@njit(cache=True)
+def telemetry_tick_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, q: Any,
+                          ypr: Any, omega: Any, acc: Any, gyro: Any, mag: Any,
+                          abs_pressure_pa: float, pressure_alt_m: float,
+                          temperature_degc: float, fields_updated: int, obs_x: Any, z: float,
+                          vz: float, tel: Any, rotor: Any,
+                          armed: bool) -> tuple[int, int, int, int, int]:
+    """One tick of ``Telemetry.due``: the schedule (``MessageIntervals.due`` on its ``sched``
+    at ``t`` us, advanced here), then the frames of the due streams one after the other in the
+    frame buffer of ``ws``, the i-th with sequence number ``seq + i``: ``ws[_W_OUT + i]`` is
+    where the frame ends, or ``-1 - slot`` for a stream the caller's builder encodes
+    (HEARTBEAT ..., and a value the encoder refuses). Returns (bytes written, frames, frames
+    left to the builders, the earliest next due, the earliest next due of a stream
+    ``telemetry_lite_kernel`` cannot encode).
+
+    The values are those the builders of ``Telemetry`` take, read from the same arrays:
+    ``q``, ``ypr``, ``omega`` (the core's attitude), the sensor's ``acc``, ``gyro``, ``mag``
+    and barometer (zeros without one), the observer state ``obs_x`` ([px, py, vx, vy]), ``z``,
+    ``vz``, the controller's telemetry array ``tel`` (layout in ``ws``), ``rotor`` (the
+    rotor command) and, in ``ws``, ATTITUDE_TARGET's body rates (numpy's ``W @ rates``, put
+    there by the caller as the builder computes them)."""
+    meta = ws
+    b = ws[_W_BUF:].view(np.uint8)
+    wf = ws[_W_F64:_W_BUF].view(np.float64)
+    at_rates = wf[_WF_RATES:_WF_RATES + 3]
+    due_slots = ws[_W_SLOTS:_W_SLOTS + _MAX_STREAMS]
+    if sched.shape[1] > _MAX_STREAMS:
+        return 0, 0, 0, 0, 0  # (the caller binds no kernel for more streams)
+    k, earliest = schedule_due_kernel(sched, t, due_slots)
+    sysid, compid = meta[_M_SYSID], meta[_M_COMPID]
+    time_boot_ms = t_usec // 1000
+    none = ypr[:0]  # zero-padding for the unused float arrays
+    ref = meta[_L_REF]
+    rs = meta[_L_REF_STRIDE]
+    o = 0
+    m = 0
+    nb = 0
+    for j in range(k):
+        slot = due_slots[j]
+        c = meta[_M_CODES + slot]
+        if c < 0:
+            continue
+        s = (seq + m) & 0xFF
+        ln = 0
+        if c == _K_ATTITUDE:
+            ln = attitude_encode_kernel(b, o, s, sysid, compid, time_boot_ms, ypr[2], ypr[1],
+                                        ypr[0], omega[0], omega[1], omega[2])
+        elif c == _K_ATTITUDE_QUATERNION:
+            ln = attitude_quaternion_encode_kernel(b, o, s, sysid, compid, time_boot_ms, q,
+                                                   omega[0], omega[1], omega[2], none)
+        elif c == _K_HIGHRES_IMU:
+            ln = highres_imu_encode_kernel(b, o, s, sysid, compid, t_usec, acc, gyro, mag,
+                                           abs_pressure_pa * 0.01, 0.0, pressure_alt_m,
+                                           temperature_degc, fields_updated, 0)
+        elif c == _K_LOCAL_POSITION_NED:
+            ln = local_position_ned_encode_kernel(b, o, s, sysid, compid, time_boot_ms,
+                                                  obs_x[0], obs_x[1], z, obs_x[2], obs_x[3],
+                                                  vz)
+        elif c == _K_POSITION_TARGET:
+            pva = wf[_WF_PVA:_WF_PVA + 9]
+            for i in range(3):
+                for d in range(3):
+                    pva[3 * d + i] = tel[ref + rs * i + d]
+            ln = position_target_local_ned_encode_kernel(
+                b, o, s, sysid, compid, time_boot_ms, _PT_FRAME, _PT_MASK, pva,
+                wrap_pi(tel[ref + rs * 3]), 0.0)
+        elif c == _K_ATTITUDE_TARGET:
+            yd = meta[_L_YPR_D]
+            thrust = tel[meta[_L_U]] / wf[_WF_THRUST4]
+            ln = attitude_target_encode_kernel(b, o, s, sysid, compid, time_boot_ms, 0,
+                                               quat_wxyz_from_ypr(tel[yd:yd + 3]), at_rates[0],
+                                               at_rates[1], at_rates[2], _clamp01(thrust))
+        elif c == _K_SERVO_OUTPUT_RAW:
+            pwm = ws[_W_PWM:_W_PWM + 4]
+            for i in range(4):
+                pwm[i] = int(1000 + 1000 * _clamp01(rotor[i])) if armed else 900
+            ln = servo_output_raw_encode_kernel(b, o, s, sysid, compid, t_usec & 0xFFFFFFFF, 0,
+                                                pwm)
+        elif c == _K_ACTUATOR_OUTPUT_STATUS:
+            ln = actuator_output_status_encode_kernel(b, o, s, sysid, compid, t_usec, 0b1111,
+                                                      rotor)
+        elif c == _K_WIND_MOMENT_ESTIMATE:
+            a = meta[_L_A]
+            nan3 = wf[_WF_NAN3:_WF_NAN3 + 3]
+            nan3[:] = np.nan
+            ln = wind_moment_estimate_encode_kernel(b, o, s, sysid, compid, t_usec,
+                                                    tel[a:a + 3], nan3)
+        elif c == _K_EULERFL_CONTROL:
+            ref_p = wf[_WF_REF_P:_WF_REF_P + 3]
+            for i in range(3):
+                ref_p[i] = tel[ref + rs * i]
+            p_obs = wf[_WF_P_OBS:_WF_P_OBS + 3]
+            p_obs[0] = obs_x[0]
+            p_obs[1] = obs_x[1]
+            p_obs[2] = z
+            yd, sv, u = meta[_L_YPR_D], meta[_L_S], meta[_L_U]
+            ln = eulerfl_control_encode_kernel(b, o, s, sysid, compid, t_usec, ref_p,
+                                               wrap_pi(tel[ref + rs * 3]), tel[yd:yd + 3],
+                                               tel[sv:sv + 3], tel[u:u + 4], p_obs)
+        if ln > 0:
+            o += ln
+            ws[_W_OUT + m] = o
+        else:
+            ws[_W_OUT + m] = -1 - slot
+            nb += 1
+        m += 1
+    return o, m, nb, earliest, _earliest_not_lite(ws, sched)
+
+
+@njit(cache=True)
+def _lite(code: int) -> bool:
+    """Streams ``telemetry_lite_kernel`` takes: LOCAL_POSITION_NED and those not sent."""
+    return code == _K_LOCAL_POSITION_NED or code < 0
+
+
+@njit(cache=True)
+def _earliest_not_lite(ws: Any, sched: Any) -> int:
+    e = _NEVER_US
+    for j in range(sched[SCHED_COUNT, 0]):
+        s = sched[SCHED_ORDER, j]
+        if not _lite(ws[_M_CODES + s]) and sched[SCHED_NEXT, s] < e:
+            e = sched[SCHED_NEXT, s]
+    return e
+
+
+@njit(cache=True)
+def telemetry_lite_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, obs_x: Any,
+                          z: float, vz: float) -> tuple[int, int, int, int, int]:
+    """``telemetry_tick_kernel`` for a tick where only LOCAL_POSITION_NED is due (the 30 Hz
+    stream, mostly on ticks of its own): the same frames from its few inputs, with fewer
+    arguments to pass. When a stream it does not encode is due it changes nothing and returns
+    frames = -1 (the caller then runs ``telemetry_tick_kernel``)."""
+    for j in range(sched[SCHED_COUNT, 0]):
+        s = sched[SCHED_ORDER, j]
+        if t >= sched[SCHED_NEXT, s] and not _lite(ws[_M_CODES + s]):
+            return 0, -1, 0, 0, 0
+    due_slots = ws[_W_SLOTS:_W_SLOTS + _MAX_STREAMS]
+    if sched.shape[1] > _MAX_STREAMS:
+        return 0, -1, 0, 0, 0
+    k, earliest = schedule_due_kernel(sched, t, due_slots)
+    b = ws[_W_BUF:].view(np.uint8)
+    o = 0
+    m = 0
+    nb = 0
+    for j in range(k):
+        slot = due_slots[j]
+        if ws[_M_CODES + slot] < 0:
+            continue
+        ln = local_position_ned_encode_kernel(b, o, (seq + m) & 0xFF, ws[_M_SYSID],
+                                              ws[_M_COMPID], t_usec // 1000, obs_x[0],
+                                              obs_x[1], z, obs_x[2], obs_x[3], vz)
+        if ln > 0:
+            o += ln
+            ws[_W_OUT + m] = o
+        else:
+            ws[_W_OUT + m] = -1 - slot
+            nb += 1
+        m += 1
+    return o, m, nb, earliest, _earliest_not_lite(ws, sched)
+
+
+def _alias(a: np.ndarray) -> np.ndarray:
+    """The same memory as the read-only view ``a``, without the flag, for the kernel to read
+    (numba's dispatcher takes a slow path for read-only arrays; the kernel never writes them).
+    ``a`` itself when it is not a C-contiguous view of a writable float64 array."""
+    base = a.base
+    if (a.flags.writeable or not a.flags.c_contiguous or not isinstance(base, np.ndarray)
+            or base.dtype != _F64 or base.ndim != 1 or not base.flags.writeable
+            or not base.flags.c_contiguous):
+        return a
+    off = (a.ctypes.data - base.ctypes.data) // 8
+    rw = base[off:off + a.shape[0]]
+    return rw if rw.ctypes.data == a.ctypes.data and rw.shape == a.shape else a
+
+
+def _tel_layout(controller: Any) -> tuple[np.ndarray, list[int]] | None:
+    """(the controller's telemetry array, its layout for the kernel) from its public live
+    views (``EulerFLController.telemetry_views``), or None (no such views: builders only)."""
+    views_fn = getattr(controller, "telemetry_views", None)
+    if views_fn is None:
+        return None
+    v = views_fn()
+    try:
+        base = v["u"].base
+        names = ("ref_p_ned", "ref_v_ned", "ref_a_ned", "ypr_desired", "ypr_rate_desired", "s",
+                 "wind_moment_estimate_frd", "u")
+        if not (isinstance(base, np.ndarray) and base.dtype == _F64 and base.ndim == 1
+                and base.flags.c_contiguous and all(v[k].base is base for k in names)):
+            return None
+        addr = base.ctypes.data
+
+        def off(k: str) -> int:
+            return int((v[k].ctypes.data - addr) // 8)
+
+        ref, stride = off("ref_p_ned"), int(v["ref_p_ned"].strides[0] // 8)
+        lay = [ref, stride, off("ypr_desired"), off("ypr_rate_desired"), off("s"),
+               off("wind_moment_estimate_frd"), off("u")]
+        ok = (off("ref_v_ned") == ref + 1 and off("ref_a_ned") == ref + 2
+              and all(v[k].strides == (8 * stride,) for k in names[:3])
+              and ref >= 0 and ref + 3 * stride < base.shape[0]
+              and all(v[k].strides == (8,) and 0 <= off(k) <= base.shape[0] - v[k].shape[0]
+                      for k in names[3:]))
+    except (KeyError, AttributeError):
+        return None
+    return (base, lay) if ok else None
+
+
+
+
 class Telemetry:
     """Builds the autopilot's telemetry from an ``AutopilotCore``."""
 
-    def __init__(self, core: AutopilotCore, codec: MavCodec, intervals: MessageIntervals) -> None:
+    def __init__(self, core: AutopilotCore, codec: MavCodec, intervals: MessageIntervals,
+                 *, fast: bool = True) -> None:
         self.core = core
         self.codec = codec
         self.intervals = intervals
+        self.fast = fast
+        """Encode the frequent streams with ``telemetry_tick_kernel`` (False: the builders
+        only; the same bytes, kept for comparison)."""
+        self._ws = np.zeros(_W_N, dtype=np.int64)
+        self._meta = self._ws[:_W_OUT]
+        self._outi = self._ws[_W_OUT:_W_F64]
+        self._wf = self._ws[_W_F64:_W_BUF].view(np.float64)
+        self._buf = self._ws[_W_BUF:].view(np.uint8)
+        self._buf_mv = self._buf.data
+        self._outi_mv = self._outi.data
+        self._zero3 = np.zeros(3)
+        self._ctrl: Any = None
+        self._iv: MessageIntervals | None = None
+        self._tel_arr: np.ndarray | None = None
+        self._lay: list[int] = []
+        self._at_slot = -1
+        self._next_us = np.zeros(1, dtype=np.int64)
+        self._model: Any = None
+        self._ro: tuple[Any, ...] = (None, None, None)  # read-only views and their aliases
+        self._rw: tuple[Any, ...] = (None, None, None)
+        self._not_lite_us = -math.inf  # (the lite kernel's window: see ``_due_fast``)
+        self._seen_us = math.nan
         self._builders: dict[int, Callable[[], bytes]] = {
             mav.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
             mav.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
@@ -85,15 +399,135 @@ class Telemetry:
     # --- scheduling -------------------------------------------------------------------------
     def due(self) -> list[bytes]:
         """Frames of every stream due now (call once per consumed frame)."""
+        return [b for _, b in self.due_pairs()]
+
+    def due_pairs(self, dest: Any = None) -> list[tuple[Any, bytes]]:
+        """``due`` as ``(dest, frame)`` pairs (``GcsLink.poll``'s output: one list, not two)."""
+        if self.fast:
+            # (``t_s * 1e6 < earliest - 0.5`` implies ``_t_us(t_s) < earliest``: nothing due)
+            if self.core.t_s * 1e6 < self.intervals.earliest_us - 0.5:
+                return []  # most frames: nothing due, nothing built
+            fast = self._due_fast(dest)
+            if fast is not None:
+                return fast
         ids = self.intervals.due(self.core.t_s)
         if not ids:  # most frames: nothing due, nothing built
             return []
-        out = []
         self._tel_cache = None
+        out: list[tuple[Any, bytes]] = []
         for msg_id in ids:
-            b = self.message(msg_id)
+            bld = self._builders.get(msg_id)
+            b = None if bld is None else bld()
             if b is not None:
-                out.append(b)
+                out.append((dest, b))
+        return out
+
+    def _bind(self) -> None:
+        """(Re)build ``meta`` for the current controller and schedule."""
+        c = self.core
+        iv = self.intervals
+        self._ctrl = ctrl = c.flight.controller
+        self._iv = iv
+        lt = _tel_layout(ctrl)
+        if lt is None:
+            self._tel_arr = None
+            return
+        tel, lay = lt
+        codes = [_KCODES.get(m, _K_PY if m in self._builders else -1) for m in iv.slot_ids]
+        if len(codes) > _MAX_STREAMS:
+            self._tel_arr = None
+            return
+        self._tel_arr = tel
+        meta = [*lay, self.codec.system_id, self.codec.component_id, *codes]
+        self._meta[:] = -1
+        self._meta[:len(meta)] = meta
+        at_id = mav.MAVLINK_MSG_ID_ATTITUDE_TARGET
+        self._at_slot = iv.slot(at_id) if iv.supports(at_id) else -1
+        self._next_us = iv.sched[SCHED_NEXT]
+        self._lay = lay
+
+    def _due_fast(self, dest: Any) -> list[tuple[Any, bytes]] | None:
+        """``due_pairs`` as one kernel call (schedule and the frequent streams); None when the
+        inputs are not what the kernel takes (nothing changed: the caller runs the builders)."""
+        c = self.core
+        iv = self.intervals
+        t = _t_us(c.t_s)
+        codec = self.codec
+        if t < self._not_lite_us and iv.earliest_us == self._seen_us and iv is self._iv:
+            # Only LOCAL_POSITION_NED can be due (unless the schedule changed since the last
+            # kernel call: then the kernel finds out, changes nothing, and we go on below).
+            seq0 = codec.mav.seq
+            total, n, nb, e, e2 = telemetry_lite_kernel(
+                self._ws, iv.sched, t, seq0, max(0, c.t_us), c.flight.observer.state_view, c.z,
+                c.vz)
+            if n >= 0:
+                iv.earliest_us = self._seen_us = e
+                self._not_lite_us = e2
+                return self._frames(total, n, nb, seq0, dest)
+        if c.flight.controller is not self._ctrl or iv is not self._iv:
+            self._bind()
+        tel = self._tel_arr
+        if tel is None:
+            return None
+        q, w, ypr, s = c.q_wxyz, c.omega_frd, c.ypr, c.sensor
+        try:  # float64 arrays, as the core keeps them (a test's own may not be)
+            if s is None:
+                acc = gyro = mag = self._zero3
+                pa = alt = temp = 0.0
+                fu = 0
+            else:
+                acc, gyro, mag = s.accel_frd_m_s2, s.gyro_frd_rad_s, s.mag_frd_gauss
+                pa, alt, temp = s.abs_pressure_pa, s.pressure_alt_m, s.temperature_degc
+                fu = s.fields_updated & 0xFFFF
+            if not (q.dtype is _F64 and w.dtype is _F64 and ypr.dtype is _F64
+                    and acc.dtype is _F64 and gyro.dtype is _F64 and mag.dtype is _F64):
+                return None
+        except AttributeError:
+            return None
+        if q is self._ro[0] and ypr is self._ro[1] and w is self._ro[2]:
+            q, ypr, w = self._rw
+        elif not q.flags.writeable:  # the estimator's live read-only views: see ``_alias``
+            self._ro = (q, ypr, w)
+            self._rw = q, ypr, w = _alias(q), _alias(ypr), _alias(w)
+        if c.model is not self._model:  # (4.0 * max_thrust_n: the builder's divisor)
+            self._model = c.model
+            self._wf[_WF_THRUST4] = 4.0 * float(c.model.rotor.max_thrust_n)
+        a_s = self._at_slot
+        if a_s >= 0 and t >= self._next_us[a_s]:  # due: numpy's product, as the builder's
+            y0, r0 = self._lay[_L_YPR_D], self._lay[_L_YPR_RATE_D]
+            self._wf[_WF_RATES:_WF_RATES + 3] = W_from_ypr(tel[y0:y0 + 3]) @ tel[r0:r0 + 3].copy()
+        seq0 = codec.mav.seq
+        # (scalars as they are: the kernel converts each as ``float``/``struct`` would)
+        total, n, nb, e, e2 = telemetry_tick_kernel(
+            self._ws, iv.sched, t, seq0, max(0, c.t_us), q, ypr, w, acc, gyro, mag, pa, alt,
+            temp, fu, c.flight.observer.state_view, c.z, c.vz, tel, c.rotor_cmd, c.armed)
+        iv.earliest_us = self._seen_us = e
+        self._not_lite_us = e2
+        return self._frames(total, n, nb, seq0, dest)
+
+    def _frames(self, total: int, n: int, nb: int, seq0: int,
+                dest: Any) -> list[tuple[Any, bytes]]:
+        """The kernel's ``n`` frames as ``(dest, frame)`` (``nb`` of them left to builders)."""
+        if n == 0:
+            return []
+        self._tel_cache = None
+        codec = self.codec
+        raw = self._buf_mv[:total].tobytes()
+        ends = self._outi_mv[:n].tolist()
+        codec.mav.seq = (seq0 + n) & 0xFF
+        if nb == 0:  # (the common case: every frame from the kernel)
+            return [(dest, raw[o:e]) for o, e in zip([0, *ends[:-1]], ends, strict=True)]
+        out: list[tuple[Any, bytes]] = []
+        o = 0
+        for i, end in enumerate(ends):
+            if end > 0:
+                b = raw[o:end]
+                o = end
+            else:  # HEARTBEAT, SYS_STATUS, ...: the builder, with this frame's sequence number
+                codec.mav.seq = (seq0 + i) & 0xFF
+                b = self._builders[self.intervals.slot_ids[-1 - end]]()
+            out.append((dest, b))
+        codec.mav.seq = (seq0 + n) & 0xFF  # (the builders moved it)
         return out
 
     def restart_schedule(self) -> None:
@@ -103,7 +537,9 @@ class Telemetry:
             iv.set_interval(msg_id, interval, self.core.t_s)
 
     def message(self, msg_id: int, args: tuple[float, ...] = ()) -> bytes | None:
-        """One message by id, None if we do not produce it."""
+        """One message by id, None if we do not produce it (on request: the current values,
+        not those of the last tick)."""
+        self._tel_cache = None
         b = self._builders.get(msg_id)
         if b is None:
             if msg_id == mav.MAVLINK_MSG_ID_MESSAGE_INTERVAL and args:

@@ -33,8 +33,10 @@ import numpy as np
 
 # pymavlink uses fastcrc too whenever it is importable (its generated x25crc checks for it).
 from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+from llvmlite import ir as llir
 from numba import njit
-from numba.extending import register_jitable
+from numba.core import types as nbtypes
+from numba.extending import intrinsic, register_jitable
 
 from protocols import units
 from protocols.dialect import eulerfl as dialect
@@ -1036,6 +1038,354 @@ def hil_actuator_controls_encode_kernel(b: Any, seq: int, sysid: int, compid: in
     b[p + 80] = mode
     return frame_kernel(b, 0, 81, MSG_ID_HIL_ACTUATOR_CONTROLS, _CRC_EXTRA_HIL_ACTUATOR_CONTROLS,
                         seq, sysid, compid)
+
+
+# --- numba wire kernels: the autopilot's telemetry streams (autopilot.telemetry) ---------------
+#
+# One encoder per frequent stream, the same bytes as ``MavCodec.pack`` of the message class with
+# the same field values (hence as pymavlink's ``cls(...).pack(mav)``): values in the generated
+# ``fieldnames`` order, written in wire order at ``b[o:]``, framed by ``frame_kernel`` (CRC with
+# crc_extra, trailing zeros truncated). They return the frame's length, or WIRE_BAD where
+# ``struct.pack`` would refuse a value (a float beyond float32, an integer outside its field):
+# the caller then packs it the general way, which raises as it always did. NaN and infinities
+# pass through as ``struct.pack('f')`` writes them. tests/test_telemetry_fast.py checks each
+# against pymavlink byte for byte.
+
+MSG_ID_ATTITUDE: int = dialect.MAVLINK_MSG_ID_ATTITUDE
+MSG_ID_ATTITUDE_QUATERNION: int = dialect.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+MSG_ID_HIGHRES_IMU: int = dialect.MAVLINK_MSG_ID_HIGHRES_IMU
+MSG_ID_LOCAL_POSITION_NED: int = dialect.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_ID_POSITION_TARGET_LOCAL_NED: int = dialect.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
+MSG_ID_ATTITUDE_TARGET: int = dialect.MAVLINK_MSG_ID_ATTITUDE_TARGET
+MSG_ID_SERVO_OUTPUT_RAW: int = dialect.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
+MSG_ID_ACTUATOR_OUTPUT_STATUS: int = dialect.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
+MSG_ID_EULERFL_CONTROL: int = dialect.MAVLINK_MSG_ID_EULERFL_CONTROL
+
+_TEL_CLASSES = {
+    MSG_ID_ATTITUDE: (dialect.MAVLink_attitude_message, "<Iffffff"),
+    MSG_ID_ATTITUDE_QUATERNION: (dialect.MAVLink_attitude_quaternion_message, "<Ifffffff4f"),
+    MSG_ID_HIGHRES_IMU: (dialect.MAVLink_highres_imu_message, "<QfffffffffffffHB"),
+    MSG_ID_LOCAL_POSITION_NED: (dialect.MAVLink_local_position_ned_message, "<Iffffff"),
+    MSG_ID_POSITION_TARGET_LOCAL_NED: (dialect.MAVLink_position_target_local_ned_message,
+                                       "<IfffffffffffHB"),
+    MSG_ID_ATTITUDE_TARGET: (dialect.MAVLink_attitude_target_message, "<I4fffffB"),
+    MSG_ID_SERVO_OUTPUT_RAW: (dialect.MAVLink_servo_output_raw_message, "<IHHHHHHHHBHHHHHHHH"),
+    MSG_ID_ACTUATOR_OUTPUT_STATUS: (dialect.MAVLink_actuator_output_status_message, "<QI32f"),
+    MSG_ID_WIND_MOMENT_ESTIMATE: (dialect.MAVLink_wind_moment_estimate_message, "<Q3f3f"),
+    MSG_ID_EULERFL_CONTROL: (dialect.MAVLink_eulerfl_control_message, "<Q3ff3f3f4f3f"),
+}
+for _cls_t, _fmt_t in _TEL_CLASSES.values():
+    if _cls_t.unpacker.format != _fmt_t:
+        raise ImportError(f"protocols.mavlink: layout of {_cls_t.msgname} disagrees with dialect")
+_CRC_EXTRA_ATTITUDE: int = dialect.MAVLink_attitude_message.crc_extra
+_CRC_EXTRA_ATTITUDE_QUATERNION: int = dialect.MAVLink_attitude_quaternion_message.crc_extra
+_CRC_EXTRA_HIGHRES_IMU: int = dialect.MAVLink_highres_imu_message.crc_extra
+_CRC_EXTRA_LOCAL_POSITION_NED: int = dialect.MAVLink_local_position_ned_message.crc_extra
+_CRC_EXTRA_POSITION_TARGET_LOCAL_NED: int = (
+    dialect.MAVLink_position_target_local_ned_message.crc_extra)
+_CRC_EXTRA_ATTITUDE_TARGET: int = dialect.MAVLink_attitude_target_message.crc_extra
+_CRC_EXTRA_SERVO_OUTPUT_RAW: int = dialect.MAVLink_servo_output_raw_message.crc_extra
+_CRC_EXTRA_ACTUATOR_OUTPUT_STATUS: int = dialect.MAVLink_actuator_output_status_message.crc_extra
+_CRC_EXTRA_WIND_MOMENT_ESTIMATE: int = dialect.MAVLink_wind_moment_estimate_message.crc_extra
+_CRC_EXTRA_EULERFL_CONTROL: int = dialect.MAVLink_eulerfl_control_message.crc_extra
+_U32_MAX = 0xFFFFFFFF
+_U16_MAX = 0xFFFF
+
+
+def _crc_table() -> np.ndarray:
+    """CRC-16/MCRF4XX of each byte value from 0 (``crc_x25_kernel`` a byte at a time)."""
+    t = np.zeros(256, dtype=np.int64)
+    for v in range(256):
+        crc = 0
+        for bit in range(8):
+            crc = (crc >> 1) ^ 0x8408 if (crc ^ (v >> bit)) & 1 else crc >> 1
+        t[v] = crc
+    return t
+
+
+_CRC_TABLE = _crc_table()
+
+
+@njit(cache=True)
+def _crc_table_kernel(buf: Any, start: int, end: int, crc: int) -> int:
+    """``crc_x25_kernel`` with a table (the same CRC, a few times faster)."""
+    for i in range(start, end):
+        crc = (crc >> 8) ^ _CRC_TABLE[(crc ^ buf[i]) & 0xFF]
+    return crc
+
+
+@njit(cache=True)
+def _frame_tel(b: Any, o: int, size: int, msgid: int, crc_extra: int, seq: int, sysid: int,
+               compid: int) -> int:
+    """``frame_kernel`` (the same bytes) with the table CRC."""
+    plen = size
+    while plen > 1 and b[o + 9 + plen] == 0:
+        plen -= 1
+    b[o] = _STX_V2
+    b[o + 1] = plen
+    b[o + 2] = 0
+    b[o + 3] = 0
+    b[o + 4] = seq & 0xFF
+    b[o + 5] = sysid
+    b[o + 6] = compid
+    _put_uint(b, o + 7, msgid, 3)
+    end = o + 10 + plen
+    crc = _crc_table_kernel(b, o + 1, end, 0xFFFF)
+    crc = (crc >> 8) ^ _CRC_TABLE[(crc ^ crc_extra) & 0xFF]
+    b[end] = crc & 0xFF
+    b[end + 1] = crc >> 8
+    return 12 + plen
+
+
+@intrinsic
+def _float32_bits(typingctx: Any, x: Any) -> Any:
+    """The bits of ``x`` rounded to float32 (``fptrunc``, as storing into a float32 array, then a
+    bit cast): ``_put_f32`` without a scratch array, so without a call that takes one."""
+    if not isinstance(x, nbtypes.Float):
+        return None
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        v = args[0]
+        if x.bitwidth != 32:
+            v = builder.fptrunc(v, llir.FloatType())
+        return builder.bitcast(v, llir.IntType(32))
+
+    return nbtypes.uint32(x), codegen
+
+
+@njit(cache=True)
+def _put_f32b(b: Any, o: int, x: float) -> bool:
+    """``_put_f32`` (the same bytes; False where ``struct.pack('f')`` raises)."""
+    u: int = _float32_bits(x)  # type: ignore[call-arg]  # (numba supplies typingctx)
+    if (u & 0x7FFFFFFF) == 0x7F800000 and not math.isinf(x):
+        return False
+    b[o] = u & 0xFF
+    b[o + 1] = (u >> 8) & 0xFF
+    b[o + 2] = (u >> 16) & 0xFF
+    b[o + 3] = (u >> 24) & 0xFF
+    return True
+
+
+@njit(cache=True)
+def _put_f32s(b: Any, o: int, x: Any, n: int) -> bool:
+    """``n`` float32 at ``b[o:]`` from ``x[:n]``, zeros past ``len(x)``; False as ``_put_f32``."""
+    ok = True
+    for k in range(n):
+        ok &= _put_f32b(b, o + 4 * k, x[k] if k < x.shape[0] else 0.0)
+    return ok
+
+
+@njit(cache=True)
+def _uint_ok(v: int, hi: int) -> bool:
+    return 0 <= v <= hi
+
+
+@njit(cache=True)
+def attitude_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
+                           time_boot_ms: int, roll: float, pitch: float, yaw: float,
+                           rollspeed: float, pitchspeed: float, yawspeed: float) -> int:
+    """ATTITUDE at ``b[o:]``; its length, or WIRE_BAD."""
+    if not _uint_ok(time_boot_ms, _U32_MAX):
+        return WIRE_BAD
+    p = o + 10
+    _put_uint(b, p, time_boot_ms, 4)
+    ok = _put_f32b(b, p + 4, roll)
+    ok &= _put_f32b(b, p + 8, pitch)
+    ok &= _put_f32b(b, p + 12, yaw)
+    ok &= _put_f32b(b, p + 16, rollspeed)
+    ok &= _put_f32b(b, p + 20, pitchspeed)
+    ok &= _put_f32b(b, p + 24, yawspeed)
+    if not ok:
+        return WIRE_BAD
+    return _frame_tel(b, o, 28, MSG_ID_ATTITUDE, _CRC_EXTRA_ATTITUDE, seq, sysid, compid)
+
+
+@njit(cache=True)
+def attitude_quaternion_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
+                                      time_boot_ms: int, q: Any, rollspeed: float,
+                                      pitchspeed: float, yawspeed: float,
+                                      repr_offset_q: Any) -> int:
+    """ATTITUDE_QUATERNION (``q`` = q1..q4, ``repr_offset_q`` 4, fewer are zero-padded) at
+    ``b[o:]``; its length, or WIRE_BAD."""
+    if not _uint_ok(time_boot_ms, _U32_MAX):
+        return WIRE_BAD
+    p = o + 10
+    _put_uint(b, p, time_boot_ms, 4)
+    ok = _put_f32s(b, p + 4, q, 4)
+    ok &= _put_f32b(b, p + 20, rollspeed)
+    ok &= _put_f32b(b, p + 24, pitchspeed)
+    ok &= _put_f32b(b, p + 28, yawspeed)
+    ok &= _put_f32s(b, p + 32, repr_offset_q, 4)
+    if not ok:
+        return WIRE_BAD
+    return _frame_tel(b, o, 48, MSG_ID_ATTITUDE_QUATERNION, _CRC_EXTRA_ATTITUDE_QUATERNION,
+                      seq, sysid, compid)
+
+
+@njit(cache=True)
+def highres_imu_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
+                              time_usec: int, acc: Any, gyro: Any, mag: Any,
+                              abs_pressure: float, diff_pressure: float, pressure_alt: float,
+                              temperature: float, fields_updated: int, sensor_id: int) -> int:
+    """HIGHRES_IMU (``acc``, ``gyro``, ``mag`` x, y, z; pressures in hPa, as on the wire) at
+    ``b[o:]``; its length, or WIRE_BAD."""
+    if (time_usec < 0 or not _uint_ok(fields_updated, _U16_MAX)
+            or not _uint_ok(sensor_id, 0xFF)):
+        return WIRE_BAD
+    p = o + 10
+    _put_uint(b, p, time_usec, 8)
+    ok = _put_f32s(b, p + 8, acc, 3)
+    ok &= _put_f32s(b, p + 20, gyro, 3)
+    ok &= _put_f32s(b, p + 32, mag, 3)
+    ok &= _put_f32b(b, p + 44, abs_pressure)
+    ok &= _put_f32b(b, p + 48, diff_pressure)
+    ok &= _put_f32b(b, p + 52, pressure_alt)
+    ok &= _put_f32b(b, p + 56, temperature)
+    if not ok:
+        return WIRE_BAD
+    _put_uint(b, p + 60, fields_updated, 2)
+    b[p + 62] = sensor_id
+    return _frame_tel(b, o, 63, MSG_ID_HIGHRES_IMU, _CRC_EXTRA_HIGHRES_IMU, seq, sysid, compid)
+
+
+@njit(cache=True)
+def local_position_ned_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
+                                     time_boot_ms: int, x: float, y: float, z: float,
+                                     vx: float, vy: float, vz: float) -> int:
+    """LOCAL_POSITION_NED at ``b[o:]``; its length, or WIRE_BAD."""
+    if not _uint_ok(time_boot_ms, _U32_MAX):
+        return WIRE_BAD
+    p = o + 10
+    _put_uint(b, p, time_boot_ms, 4)
+    ok = _put_f32b(b, p + 4, x)
+    ok &= _put_f32b(b, p + 8, y)
+    ok &= _put_f32b(b, p + 12, z)
+    ok &= _put_f32b(b, p + 16, vx)
+    ok &= _put_f32b(b, p + 20, vy)
+    ok &= _put_f32b(b, p + 24, vz)
+    if not ok:
+        return WIRE_BAD
+    return _frame_tel(b, o, 28, MSG_ID_LOCAL_POSITION_NED, _CRC_EXTRA_LOCAL_POSITION_NED,
+                      seq, sysid, compid)
+
+
+@njit(cache=True)
+def position_target_local_ned_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
+                                            time_boot_ms: int, coordinate_frame: int,
+                                            type_mask: int, pva: Any, yaw: float,
+                                            yaw_rate: float) -> int:
+    """POSITION_TARGET_LOCAL_NED (``pva`` = x, y, z, vx, vy, vz, afx, afy, afz) at ``b[o:]``;
+    its length, or WIRE_BAD."""
+    if (not _uint_ok(time_boot_ms, _U32_MAX) or not _uint_ok(type_mask, _U16_MAX)
+            or not _uint_ok(coordinate_frame, 0xFF)):
+        return WIRE_BAD
+    p = o + 10
+    _put_uint(b, p, time_boot_ms, 4)
+    ok = _put_f32s(b, p + 4, pva, 9)
+    ok &= _put_f32b(b, p + 40, yaw)
+    ok &= _put_f32b(b, p + 44, yaw_rate)
+    if not ok:
+        return WIRE_BAD
+    _put_uint(b, p + 48, type_mask, 2)
+    b[p + 50] = coordinate_frame
+    return _frame_tel(b, o, 51, MSG_ID_POSITION_TARGET_LOCAL_NED,
+                      _CRC_EXTRA_POSITION_TARGET_LOCAL_NED, seq, sysid, compid)
+
+
+@njit(cache=True)
+def attitude_target_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
+                                  time_boot_ms: int, type_mask: int, q: Any,
+                                  body_roll_rate: float, body_pitch_rate: float,
+                                  body_yaw_rate: float, thrust: float) -> int:
+    """ATTITUDE_TARGET at ``b[o:]``; its length, or WIRE_BAD."""
+    if not _uint_ok(time_boot_ms, _U32_MAX) or not _uint_ok(type_mask, 0xFF):
+        return WIRE_BAD
+    p = o + 10
+    _put_uint(b, p, time_boot_ms, 4)
+    ok = _put_f32s(b, p + 4, q, 4)
+    ok &= _put_f32b(b, p + 20, body_roll_rate)
+    ok &= _put_f32b(b, p + 24, body_pitch_rate)
+    ok &= _put_f32b(b, p + 28, body_yaw_rate)
+    ok &= _put_f32b(b, p + 32, thrust)
+    if not ok:
+        return WIRE_BAD
+    b[p + 36] = type_mask
+    return _frame_tel(b, o, 37, MSG_ID_ATTITUDE_TARGET, _CRC_EXTRA_ATTITUDE_TARGET, seq,
+                      sysid, compid)
+
+
+@njit(cache=True)
+def servo_output_raw_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
+                                   time_usec: int, port: int, servo: Any) -> int:
+    """SERVO_OUTPUT_RAW (``servo`` = servo1_raw.., zero-padded to 16) at ``b[o:]``; its
+    length, or WIRE_BAD."""
+    if not _uint_ok(time_usec, _U32_MAX) or not _uint_ok(port, 0xFF):
+        return WIRE_BAD
+    for k in range(servo.shape[0]):
+        if not _uint_ok(servo[k], _U16_MAX):
+            return WIRE_BAD
+    p = o + 10
+    _put_uint(b, p, time_usec, 4)
+    for k in range(16):
+        # wire order: servo1..8, port, servo9..16
+        q = p + 4 + 2 * k + (1 if k >= 8 else 0)
+        _put_uint(b, q, servo[k] if k < servo.shape[0] else 0, 2)
+    b[p + 20] = port
+    return _frame_tel(b, o, 37, MSG_ID_SERVO_OUTPUT_RAW, _CRC_EXTRA_SERVO_OUTPUT_RAW, seq,
+                      sysid, compid)
+
+
+@njit(cache=True)
+def actuator_output_status_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
+                                         time_usec: int, active: int, actuator: Any) -> int:
+    """ACTUATOR_OUTPUT_STATUS (``actuator`` zero-padded to 32) at ``b[o:]``; its length, or
+    WIRE_BAD."""
+    if time_usec < 0 or not _uint_ok(active, _U32_MAX):
+        return WIRE_BAD
+    p = o + 10
+    _put_uint(b, p, time_usec, 8)
+    _put_uint(b, p + 8, active, 4)
+    if not _put_f32s(b, p + 12, actuator, 32):
+        return WIRE_BAD
+    return _frame_tel(b, o, 140, MSG_ID_ACTUATOR_OUTPUT_STATUS,
+                      _CRC_EXTRA_ACTUATOR_OUTPUT_STATUS, seq, sysid, compid)
+
+
+@njit(cache=True)
+def wind_moment_estimate_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
+                                       time_usec: int, estimate: Any, truth: Any) -> int:
+    """WIND_MOMENT_ESTIMATE at ``b[o:]``; its length, or WIRE_BAD."""
+    if time_usec < 0:
+        return WIRE_BAD
+    p = o + 10
+    _put_uint(b, p, time_usec, 8)
+    ok = _put_f32s(b, p + 8, estimate, 3)
+    ok &= _put_f32s(b, p + 20, truth, 3)
+    if not ok:
+        return WIRE_BAD
+    return _frame_tel(b, o, 32, MSG_ID_WIND_MOMENT_ESTIMATE, _CRC_EXTRA_WIND_MOMENT_ESTIMATE,
+                      seq, sysid, compid)
+
+
+@njit(cache=True)
+def eulerfl_control_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
+                                  time_usec: int, ref_p_ned: Any, ref_yaw: float,
+                                  ypr_desired: Any, s: Any, u: Any, p_obs_ned: Any) -> int:
+    """EULERFL_CONTROL at ``b[o:]``; its length, or WIRE_BAD."""
+    if time_usec < 0:
+        return WIRE_BAD
+    p = o + 10
+    _put_uint(b, p, time_usec, 8)
+    ok = _put_f32s(b, p + 8, ref_p_ned, 3)
+    ok &= _put_f32b(b, p + 20, ref_yaw)
+    ok &= _put_f32s(b, p + 24, ypr_desired, 3)
+    ok &= _put_f32s(b, p + 36, s, 3)
+    ok &= _put_f32s(b, p + 48, u, 4)
+    ok &= _put_f32s(b, p + 64, p_obs_ned, 3)
+    if not ok:
+        return WIRE_BAD
+    return _frame_tel(b, o, 76, MSG_ID_EULERFL_CONTROL, _CRC_EXTRA_EULERFL_CONTROL, seq, sysid,
+                      compid)
 
 
 def decode_hil_sensor(msg: MavMessage) -> HilSensor:

@@ -1,0 +1,293 @@
+"""The telemetry fast path: numba encoders byte for byte against pymavlink, and ``GcsLink.poll``
+with the tick kernel byte for byte against the builders (``Telemetry.fast = False``)."""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+
+from autopilot.gcs_link import GcsLink
+from autopilot.state_machine import Event, StatusText
+from autopilot.telemetry import _KCODES, _tel_layout
+from autopilot.vehicle import AutopilotConfig, AutopilotCore
+from protocols import mavlink as mv
+from protocols.dialect import eulerfl as d
+from protocols.kinematics import wrap_pi
+from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
+from protocols.vehicle import load_vehicle
+
+# --- one encoder kernel against pymavlink ---------------------------------------------------------
+
+_NAN_NEG = -math.nan
+_NAN_PAYLOAD = struct.unpack("<d", struct.pack("<Q", 0x7FF0_0000_0000_0001))[0]  # signalling
+_SPECIAL = [0.0, -0.0, math.nan, _NAN_NEG, _NAN_PAYLOAD, math.inf, -math.inf, 1e-45, -1e-40,
+            3.4028234e38, -3.4028235e38, 1.0, -1.0, math.pi, 1e-300]
+_INT_MAX = {"uint8_t": 0xFF, "uint16_t": 0xFFFF, "uint32_t": 0xFFFFFFFF, "uint64_t": 2**63 - 1}
+
+
+def _float(rng: np.random.Generator) -> float:
+    if rng.random() < 0.3:
+        return float(_SPECIAL[int(rng.integers(len(_SPECIAL)))])
+    return float(rng.normal() * 10.0 ** rng.uniform(-3, 3))
+
+
+def _values(cls: Any, rng: np.random.Generator) -> list[Any]:
+    """Random field values (``fieldnames`` order), a random tail of them zero (truncation)."""
+    vals: list[Any] = []
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))  # (wire order)
+    for name, typ in zip(cls.fieldnames, cls.fieldtypes, strict=True):
+        n = lengths[name]
+        if typ == "float":
+            v: Any = [_float(rng) for _ in range(n)] if n else _float(rng)
+        else:
+            hi = _INT_MAX[typ]
+            v = int(rng.integers(0, hi, endpoint=True)) if rng.random() < 0.8 else 0
+            if name in ("time_usec", "time_boot_ms") and rng.random() < 0.5:
+                v = int(rng.integers(0, 10**9))
+        vals.append(v)
+    zero_from = int(rng.integers(len(vals) + 1)) if rng.random() < 0.5 else len(vals)
+    ordered = [cls.fieldnames.index(f) for f in cls.ordered_fieldnames]  # wire order
+    for i in ordered[zero_from:]:
+        vals[i] = [0.0] * len(vals[i]) if isinstance(vals[i], list) else type(vals[i])(0)
+    return vals
+
+
+def _a(x: list[float]) -> np.ndarray:
+    return np.array(x, dtype=np.float64)
+
+
+# message class, kernel, kernel arguments (after b, o, seq, sysid, compid) from the values
+CASES: list[tuple[Any, Callable[..., int], Callable[[list[Any]], tuple[Any, ...]]]] = [
+    (d.MAVLink_attitude_message, mv.attitude_encode_kernel,
+     lambda v: tuple(v)),
+    (d.MAVLink_attitude_quaternion_message, mv.attitude_quaternion_encode_kernel,
+     lambda v: (v[0], _a(v[1:5]), v[5], v[6], v[7], _a(v[8]))),
+    (d.MAVLink_highres_imu_message, mv.highres_imu_encode_kernel,
+     lambda v: (v[0], _a(v[1:4]), _a(v[4:7]), _a(v[7:10]), *v[10:16])),
+    (d.MAVLink_local_position_ned_message, mv.local_position_ned_encode_kernel,
+     lambda v: tuple(v)),
+    (d.MAVLink_position_target_local_ned_message, mv.position_target_local_ned_encode_kernel,
+     lambda v: (v[0], v[1], v[2], _a(v[3:12]), v[12], v[13])),
+    (d.MAVLink_attitude_target_message, mv.attitude_target_encode_kernel,
+     lambda v: (v[0], v[1], _a(v[2]), v[3], v[4], v[5], v[6])),
+    (d.MAVLink_servo_output_raw_message, mv.servo_output_raw_encode_kernel,
+     lambda v: (v[0], v[1], np.array(v[2:18], dtype=np.int64))),
+    (d.MAVLink_actuator_output_status_message, mv.actuator_output_status_encode_kernel,
+     lambda v: (v[0], v[1], _a(v[2]))),
+    (d.MAVLink_wind_moment_estimate_message, mv.wind_moment_estimate_encode_kernel,
+     lambda v: (v[0], _a(v[1]), _a(v[2]))),
+    (d.MAVLink_eulerfl_control_message, mv.eulerfl_control_encode_kernel,
+     lambda v: (v[0], _a(v[1]), v[2], _a(v[3]), _a(v[4]), _a(v[5]), _a(v[6]))),
+]  # fmt: skip
+_IDS = [c[0].msgname for c in CASES]
+
+
+def _ref(cls: Any, vals: list[Any], seq: int, sysid: int, compid: int) -> bytes:
+    m = d.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    m.seq = seq
+    out: bytes = cls(*vals).pack(m)
+    return out
+
+
+def test_every_kernel_encoded_stream_has_a_case() -> None:
+    assert {c[0].id for c in CASES} == set(_KCODES)
+
+
+@pytest.mark.parametrize(("cls", "kernel", "args"), CASES, ids=_IDS)
+def test_encoder_kernel_bytes_equal_pymavlink(cls: Any, kernel: Any, args: Any) -> None:
+    rng = np.random.default_rng(cls.id)
+    buf = np.full(600, 0xAA, dtype=np.uint8)
+    lengths = set()
+    for _ in range(300):
+        vals = _values(cls, rng)
+        seq, sysid, compid = (int(x) for x in rng.integers(0, 256, 3))
+        o = int(rng.integers(0, 300))
+        n = kernel(buf, o, seq, sysid, compid, *args(vals))
+        ref = _ref(cls, vals, seq, sysid, compid)
+        assert n == len(ref), vals
+        assert bytes(buf[o:o + n]) == ref, vals
+        lengths.add(n)
+    assert min(lengths) < 12 + cls.unpacker.size  # truncation was exercised
+    # all zero: one payload byte kept
+    zero = [[0.0] * len(v) if isinstance(v, list) else type(v)(0) for v in _values(cls, rng)]
+    n = kernel(buf, 0, 0, 1, 1, *args(zero))
+    assert n == 13 and bytes(buf[:n]) == _ref(cls, zero, 0, 1, 1)
+
+
+def test_actuator_kernel_pads_short_arrays_with_zeros() -> None:
+    buf = np.zeros(200, dtype=np.uint8)
+    rotor = [0.25, 0.5, -0.0, math.nan]
+    n = mv.actuator_output_status_encode_kernel(buf, 0, 9, 1, 1, 123, 0b1111, _a(rotor))
+    ref = _ref(d.MAVLink_actuator_output_status_message, [123, 0b1111, rotor + [0.0] * 28], 9,
+               1, 1)
+    assert bytes(buf[:n]) == ref
+
+
+@pytest.mark.parametrize(("cls", "kernel", "args"), CASES, ids=_IDS)
+def test_encoder_kernel_refuses_what_struct_refuses(cls: Any, kernel: Any, args: Any) -> None:
+    """A float beyond float32 or an integer outside its field: WIRE_BAD where pymavlink
+    raises (the fast path then runs the builder, which raises as before)."""
+    rng = np.random.default_rng(1)
+    buf = np.zeros(600, dtype=np.uint8)
+    floats = [i for i, t in enumerate(cls.fieldtypes) if t == "float"]
+    ints = [i for i, t in enumerate(cls.fieldtypes) if t != "float"]
+    bad_values: list[tuple[int, Any]] = [(i, -1) for i in ints]
+    bad_values += [(i, 2**32) for i in ints if cls.fieldtypes[i] != "uint64_t"]
+    bad_values += [(i, x) for i in floats[:1] + floats[-1:] for x in (1e39, -4e38)]
+    for bad_i, bad in bad_values:
+        vals = _values(cls, rng)
+        v = vals[bad_i]
+        vals[bad_i] = [bad] * len(v) if isinstance(v, list) else bad
+        assert kernel(buf, 0, 0, 1, 1, *args(vals)) == mv.WIRE_BAD, (bad_i, bad)
+        with pytest.raises((struct.error, OverflowError)):
+            _ref(cls, vals, 0, 1, 1)
+
+
+# --- GcsLink.poll: the tick kernel against the builders ------------------------------------------
+
+
+def _link(estimator: str, fast: bool) -> tuple[AutopilotCore, GcsLink]:
+    core = AutopilotCore(AutopilotConfig(load_vehicle("paper"), estimator=estimator))
+    core.params.set("COM_OF_LOSS_T", 60.0)
+    link = GcsLink(core)
+    link.telemetry.fast = fast
+    return core, link
+
+
+def _sim_frames(n: int, dt_us: int, nan_at: frozenset[int] = frozenset()) -> list[bytes]:
+    """A vehicle rocking and drifting (so that every field moves), as the simulator sends it."""
+    sim = MavCodec(1, 25)
+    out = []
+    for k in range(n):
+        t = k * dt_us
+        s = t * 1e-6
+        a = 0.05 * math.sin(3.0 * s)
+        q = [math.cos(a), math.sin(a) * 0.6, math.sin(a) * 0.8, 0.0]
+        w = [0.15 * math.cos(3.0 * s), -0.1 * math.sin(2.0 * s), 0.02]
+        p = [0.3 * math.sin(s), 0.2 * math.cos(s), -1.0 - 0.1 * math.sin(0.5 * s)]
+        v = [0.3 * math.cos(s), -0.2 * math.sin(s), -0.05 * math.cos(0.5 * s)]
+        f = [0.2 * math.sin(s), -0.1, -9.81 + 0.3 * math.cos(s)]
+        gyro = [math.nan, 0.0, 0.0] if k in nan_at else w
+        fu = 0x1FF | (0x1A00 if k % 5 == 0 else 0)
+        out.append(sim.hil_state_quaternion(t, q, w, p, v, f)
+                   + sim.hil_sensor(t, f, gyro, [0.21, 0.016, 0.43], 95000.0 + 10 * math.sin(s),
+                                    489.0 + 0.1 * math.cos(s), 15.0, fu))
+    return out
+
+
+def _fly(estimator: str, fast: bool, data: list[bytes]) -> tuple[list[Any], GcsLink]:
+    core, link = _link(estimator, fast)
+    rx = MavCodec(1, 1)
+    gcs = d.MAVLink(None, srcSystem=255, srcComponent=190)
+    out: list[Any] = []
+    n = len(data)
+
+    def cmd(command: int, *p: float) -> None:
+        p7 = list(p) + [0.0] * (7 - len(p))
+        msg = d.MAVLink_command_long_message(1, 1, command, 0, *p7).pack(gcs)
+        gcs.seq = (gcs.seq + 1) % 256
+        out.extend(link.handle(msg, "gcs"))
+
+    for k, frame in enumerate(data):
+        truth, sensor = rx.parse_si(frame)
+        core.on_truth(truth)
+        if core.classify(sensor.time_usec) == 0:
+            core.on_sensor(sensor)
+        if k == n // 4:
+            core.queue.submit_local_ned(core.t_us, 0, 1, 0, (0.2, -0.1, -2.0), (0, 0, 0), 0.3, 0)
+            for ev in (Event.SET_MODE_OFFBOARD, Event.ARM):
+                core.apply_actions(core.supervisor.handle(ev, core.t_s, core.facts()).actions)
+        if k == n // 3:  # a stream faster, one off, a request: sequence numbers interleave
+            cmd(d.MAV_CMD_SET_MESSAGE_INTERVAL, d.MAVLINK_MSG_ID_HIGHRES_IMU, 8000)
+            cmd(d.MAV_CMD_SET_MESSAGE_INTERVAL, d.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, -1)
+            cmd(d.MAV_CMD_REQUEST_MESSAGE, d.MAVLINK_MSG_ID_ATTITUDE_TARGET)
+        if k == n // 2:
+            cmd(d.MAV_CMD_SET_MESSAGE_INTERVAL, d.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 0)
+            cmd(d.MAV_CMD_SET_MESSAGE_INTERVAL, d.MAVLINK_MSG_ID_HEARTBEAT, 40_000)
+            core.status_texts.append(StatusText("telemetry test", 6))
+        if k % 97 == 0 and k % 2:
+            core.queue.submit_local_ned(core.t_us, 0, 1, 0, (0.2, -0.1, -2.0), (0, 0, 0), 0.3, 0)
+        out.extend(link.poll())
+    return out, link
+
+
+@pytest.mark.parametrize("estimator", ["truth", "onboard"])
+def test_poll_fast_path_bytes_equal_builders(estimator: str) -> None:
+    """Four seconds at 250 Hz (a rocking, drifting vehicle; offboard, armed; intervals changed
+    and a message requested mid-flight; NaN gyro samples): every frame of every poll, in order,
+    with its sequence number, is the builders' frame."""
+    data = _sim_frames(1000, 4000, nan_at=frozenset({700, 701, 850}))
+    slow, _ = _fly(estimator, False, data)
+    fast, link = _fly(estimator, True, data)
+    assert link.telemetry._tel_arr is not None  # the kernel path ran
+    assert len(fast) == len(slow) > 1000
+    for i, (a, b) in enumerate(zip(fast, slow, strict=True)):
+        assert a == b, (i, a, b)
+    rx = MavCodec(2, 1)
+    types = {m.get_type() for _, b in fast for m in rx.parse(b)}
+    assert {c[0].msgname for c in CASES} | {"HEARTBEAT", "SYS_STATUS", "STATUSTEXT"} <= types
+    seqs = [b[4] for _, b in fast if b[5] == 1]  # (our system id: every frame is ours)
+    assert all((y - x) % 256 == 1 for x, y in zip(seqs, seqs[1:], strict=False))
+
+
+def test_poll_fast_path_falls_back_to_builders_on_foreign_arrays() -> None:
+    """A truth message with float32 arrays (not what parse_si gives): the builders run, the
+    bytes are theirs."""
+    outs = []
+    for fast in (False, True):
+        core, link = _link("truth", fast)
+        out = []
+        z = np.zeros(3, dtype=np.float32)
+        for k in range(60):
+            t = k * 4000
+            q = np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32)
+            core.on_truth(HilStateQuaternion(t, q, np.array([0.01, 0, 0], np.float32), z, z, z))
+            core.on_sensor(HilSensor(t, np.array([0.0, 0.0, -9.81]), np.zeros(3), np.zeros(3),
+                                     95000.0, 488.0, 15.0, 0x1FFF))
+            out.extend(link.poll())
+        outs.append(out)
+    assert outs[0] == outs[1] and len(outs[0]) > 20
+
+
+def test_poll_value_beyond_float32_raises_as_the_builder() -> None:
+    data = _sim_frames(30, 4000)
+    errors = []
+    for fast in (False, True):
+        core, link = _link("truth", fast)
+        rx = MavCodec(1, 1)
+        for frame in data:
+            truth, sensor = rx.parse_si(frame)
+            core.on_truth(truth)
+            core.on_sensor(sensor)
+            link.poll()
+        core.flight.observer.state_view[0] = 1e39  # LOCAL_POSITION_NED x
+        seq = link.codec.mav.seq
+        with pytest.raises(OverflowError) as e:
+            for _ in range(40):
+                core.t_us += 4000
+                core.t_s = core.t_us * 1e-6
+                link.poll()
+        errors.append((str(e.value), core.t_us, (link.codec.mav.seq - seq) % 256))
+    assert errors[0] == errors[1]
+
+
+def test_tel_layout_needs_the_controllers_views() -> None:
+    _, link = _fly("truth", True, _sim_frames(400, 4000))  # flying: nothing is all zeros
+    ctrl = link.core.flight.controller
+    tel, lay = _tel_layout(ctrl) or (None, None)
+    assert tel is not None and lay is not None
+    tel_d = ctrl.telemetry()
+    assert np.all(tel_d["u"] != 0.0) and tel_d["ref_p_ned"][0] != 0.0
+    ref = [tel[lay[0] + lay[1] * k + j] for j in range(3) for k in range(3)]
+    assert ref == [*tel_d["ref_p_ned"], *tel_d["ref_v_ned"], *tel_d["ref_a_ned"]]
+    assert wrap_pi(tel[lay[0] + 3 * lay[1]]) == tel_d["ref_yaw"]
+    for name, i in (("ypr_desired", 2), ("ypr_rate_desired", 3), ("s", 4),
+                    ("wind_moment_estimate_frd", 5), ("u", 6)):
+        n = len(tel_d[name])
+        assert tel[lay[i]:lay[i] + n].tolist() == tel_d[name].tolist(), name
+    assert _tel_layout(object()) is None
