@@ -175,11 +175,13 @@ class GcsLink:
     def poll(self) -> Out:
         """Telemetry due at the core's time, queued STATUSTEXTs, paced parameter lists."""
         core = self.core
-        # Most frames: nothing due, nothing queued. (``t_s * 1e6 < earliest - 0.5`` implies
-        # ``_t_us(t_s) < earliest``, what ``due`` checks; at equality ``due`` decides.)
-        if (core.t_s * 1e6 < self.intervals.earliest_us - 0.5 and not core.status_texts
-                and not self._param_lists and core.restarts == self._restarts):
-            return []
+        if not core.status_texts and not self._param_lists and core.restarts == self._restarts:
+            # Most frames: nothing due (``t_s * 1e6 < earliest - 0.5`` implies
+            # ``_t_us(t_s) < earliest``, what ``due`` checks; at equality ``due`` decides), or
+            # only telemetry: its list is the output.
+            if core.t_s * 1e6 < self.intervals.earliest_us - 0.5 or core.t_us < 0:
+                return []
+            return self.telemetry.due_pairs(None)
         out: Out = []
         if core.restarts != self._restarts:
             self._restarts = core.restarts

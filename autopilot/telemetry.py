@@ -112,10 +112,10 @@ _KCODES: dict[int, int] = {
 _PT_MASK = int(mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 _PT_FRAME = int(mav.MAV_FRAME_LOCAL_NED)
 # ``meta`` (int64, bound once): the layout of the controller's telemetry array (``_tel_layout``),
-# our system and component id, then the code of each schedule slot (-1: no builder, nothing
-# sent; 0: a builder; > 0: the kernel).
+# our system and component id, ATTITUDE_TARGET's slot (-1: none), then the code of each
+# schedule slot (-1: no builder, nothing sent; 0: a builder; > 0: the kernel).
 _L_REF, _L_REF_STRIDE, _L_YPR_D, _L_YPR_RATE_D, _L_S, _L_A, _L_U = range(7)
-_M_SYSID, _M_COMPID, _M_CODES = 7, 8, 9
+_M_SYSID, _M_COMPID, _M_AT_SLOT, _M_CODES = 7, 8, 9, 10
 _MAX_STREAMS = 32
 _FRAME_MAX = 12 + 255
 # The workspace ``ws`` (int64) of the tick kernel, so that it allocates nothing: ``meta``
@@ -146,7 +146,7 @@ def telemetry_tick_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, q:
                           abs_pressure_pa: float, pressure_alt_m: float,
                           temperature_degc: float, fields_updated: int, obs_x: Any, z: float,
                           vz: float, tel: Any, rotor: Any,
-                          armed: bool) -> tuple[int, int, int, int, int]:
+                          armed: bool) -> tuple[int, int, int, int, int, int]:
     """One tick of ``Telemetry.due``: the schedule (``MessageIntervals.due`` on its ``sched``
     at ``t`` us, advanced here), then the frames of the due streams one after the other in the
     frame buffer of ``ws``, the i-th with sequence number ``seq + i``: ``ws[_W_OUT + i]`` is
@@ -167,7 +167,7 @@ def telemetry_tick_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, q:
     at_rates = wf[_WF_RATES:_WF_RATES + 3]
     due_slots = ws[_W_SLOTS:_W_SLOTS + _MAX_STREAMS]
     if sched.shape[1] > _MAX_STREAMS:
-        return 0, 0, 0, 0, 0  # (the caller binds no kernel for more streams)
+        return 0, 0, 0, 0, 0, 0  # (the caller binds no kernel for more streams)
     k, earliest = schedule_due_kernel(sched, t, due_slots)
     sysid, compid = meta[_M_SYSID], meta[_M_COMPID]
     time_boot_ms = t_usec // 1000
@@ -246,7 +246,8 @@ def telemetry_tick_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, q:
             ws[_W_OUT + m] = -1 - slot
             nb += 1
         m += 1
-    return o, m, nb, earliest, _earliest_not_lite(ws, sched)
+    e2, at_next = _earliest_not_lite(ws, sched)
+    return o, m, nb, earliest, e2, at_next
 
 
 @njit(cache=True)
@@ -256,18 +257,23 @@ def _lite(code: int) -> bool:
 
 
 @njit(cache=True)
-def _earliest_not_lite(ws: Any, sched: Any) -> int:
+def _earliest_not_lite(ws: Any, sched: Any) -> tuple[int, int]:
+    """(the earliest next due of a stream the lite kernel cannot encode, ATTITUDE_TARGET's next
+    due; ``_NEVER_US`` for none / disabled)."""
     e = _NEVER_US
+    at = _NEVER_US
     for j in range(sched[SCHED_COUNT, 0]):
         s = sched[SCHED_ORDER, j]
         if not _lite(ws[_M_CODES + s]) and sched[SCHED_NEXT, s] < e:
             e = sched[SCHED_NEXT, s]
-    return e
+        if s == ws[_M_AT_SLOT]:
+            at = sched[SCHED_NEXT, s]
+    return e, at
 
 
 @njit(cache=True)
 def telemetry_lite_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, obs_x: Any,
-                          z: float, vz: float) -> tuple[int, int, int, int, int]:
+                          z: float, vz: float) -> tuple[int, int, int, int, int, int]:
     """``telemetry_tick_kernel`` for a tick where only LOCAL_POSITION_NED is due (the 30 Hz
     stream, mostly on ticks of its own): the same frames from its few inputs, with fewer
     arguments to pass. When a stream it does not encode is due it changes nothing and returns
@@ -275,10 +281,10 @@ def telemetry_lite_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, ob
     for j in range(sched[SCHED_COUNT, 0]):
         s = sched[SCHED_ORDER, j]
         if t >= sched[SCHED_NEXT, s] and not _lite(ws[_M_CODES + s]):
-            return 0, -1, 0, 0, 0
+            return 0, -1, 0, 0, 0, 0
     due_slots = ws[_W_SLOTS:_W_SLOTS + _MAX_STREAMS]
     if sched.shape[1] > _MAX_STREAMS:
-        return 0, -1, 0, 0, 0
+        return 0, -1, 0, 0, 0, 0
     k, earliest = schedule_due_kernel(sched, t, due_slots)
     b = ws[_W_BUF:].view(np.uint8)
     o = 0
@@ -298,7 +304,8 @@ def telemetry_lite_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, ob
             ws[_W_OUT + m] = -1 - slot
             nb += 1
         m += 1
-    return o, m, nb, earliest, _earliest_not_lite(ws, sched)
+    e2, at_next = _earliest_not_lite(ws, sched)
+    return o, m, nb, earliest, e2, at_next
 
 
 def _alias(a: np.ndarray) -> np.ndarray:
@@ -313,6 +320,12 @@ def _alias(a: np.ndarray) -> np.ndarray:
     off = (a.ctypes.data - base.ctypes.data) // 8
     rw = base[off:off + a.shape[0]]
     return rw if rw.ctypes.data == a.ctypes.data and rw.shape == a.shape else a
+
+
+@njit(cache=True)
+def _w_from_ypr_into(ypr: Any, out: Any) -> None:
+    """``out[:] = W_from_ypr(ypr)`` without handing a new array back to Python."""
+    out[:, :] = W_from_ypr(ypr)
 
 
 def _tel_layout(controller: Any) -> tuple[np.ndarray, list[int]] | None:
@@ -379,6 +392,8 @@ class Telemetry:
         self._rw: tuple[Any, ...] = (None, None, None)
         self._not_lite_us = -math.inf  # (the lite kernel's window: see ``_due_fast``)
         self._seen_us = math.nan
+        self._at_next_us = -(1 << 62)
+        self._w = np.zeros((3, 3))
         self._builders: dict[int, Callable[[], bytes]] = {
             mav.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
             mav.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
@@ -438,7 +453,9 @@ class Telemetry:
             self._tel_arr = None
             return
         self._tel_arr = tel
-        meta = [*lay, self.codec.system_id, self.codec.component_id, *codes]
+        at_id = mav.MAVLINK_MSG_ID_ATTITUDE_TARGET
+        at_slot = iv.slot(at_id) if iv.supports(at_id) else -1
+        meta = [*lay, self.codec.system_id, self.codec.component_id, at_slot, *codes]
         self._meta[:] = -1
         self._meta[:len(meta)] = meta
         at_id = mav.MAVLINK_MSG_ID_ATTITUDE_TARGET
@@ -457,12 +474,13 @@ class Telemetry:
             # Only LOCAL_POSITION_NED can be due (unless the schedule changed since the last
             # kernel call: then the kernel finds out, changes nothing, and we go on below).
             seq0 = codec.mav.seq
-            total, n, nb, e, e2 = telemetry_lite_kernel(
+            total, n, nb, e, e2, e3 = telemetry_lite_kernel(
                 self._ws, iv.sched, t, seq0, max(0, c.t_us), c.flight.observer.state_view, c.z,
                 c.vz)
             if n >= 0:
                 iv.earliest_us = self._seen_us = e
                 self._not_lite_us = e2
+                self._at_next_us = e3
                 return self._frames(total, n, nb, seq0, dest)
         if c.flight.controller is not self._ctrl or iv is not self._iv:
             self._bind()
@@ -493,16 +511,20 @@ class Telemetry:
             self._model = c.model
             self._wf[_WF_THRUST4] = 4.0 * float(c.model.rotor.max_thrust_n)
         a_s = self._at_slot
-        if a_s >= 0 and t >= self._next_us[a_s]:  # due: numpy's product, as the builder's
+        if a_s >= 0 and t >= (self._at_next_us if iv.earliest_us == self._seen_us
+                              else self._next_us[a_s]):
+            # due: numpy's product W @ rates, as the builder's (W as W_from_ypr makes it)
             y0, r0 = self._lay[_L_YPR_D], self._lay[_L_YPR_RATE_D]
-            self._wf[_WF_RATES:_WF_RATES + 3] = W_from_ypr(tel[y0:y0 + 3]) @ tel[r0:r0 + 3].copy()
+            _w_from_ypr_into(tel[y0:y0 + 3], self._w)
+            np.matmul(self._w, tel[r0:r0 + 3].copy(), out=self._wf[_WF_RATES:_WF_RATES + 3])
         seq0 = codec.mav.seq
         # (scalars as they are: the kernel converts each as ``float``/``struct`` would)
-        total, n, nb, e, e2 = telemetry_tick_kernel(
+        total, n, nb, e, e2, e3 = telemetry_tick_kernel(
             self._ws, iv.sched, t, seq0, max(0, c.t_us), q, ypr, w, acc, gyro, mag, pa, alt,
             temp, fu, c.flight.observer.state_view, c.z, c.vz, tel, c.rotor_cmd, c.armed)
         iv.earliest_us = self._seen_us = e
         self._not_lite_us = e2
+        self._at_next_us = e3
         return self._frames(total, n, nb, seq0, dest)
 
     def _frames(self, total: int, n: int, nb: int, seq0: int,

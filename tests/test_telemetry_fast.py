@@ -11,9 +11,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+from autopilot.commands import SCHED_NEXT
 from autopilot.gcs_link import GcsLink
 from autopilot.state_machine import Event, StatusText
-from autopilot.telemetry import _KCODES, _tel_layout
+from autopilot.telemetry import _KCODES, _tel_layout, telemetry_lite_kernel
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
 from protocols import mavlink as mv
 from protocols.dialect import eulerfl as d
@@ -291,3 +292,23 @@ def test_tel_layout_needs_the_controllers_views() -> None:
         n = len(tel_d[name])
         assert tel[lay[i]:lay[i] + n].tolist() == tel_d[name].tolist(), name
     assert _tel_layout(object()) is None
+
+
+def test_lite_kernel_leaves_ticks_with_other_streams_to_the_full_kernel() -> None:
+    """The LOCAL_POSITION_NED-only kernel changes nothing when anything else is due."""
+    _, link = _fly("truth", True, _sim_frames(50, 4000))
+    tel, iv = link.telemetry, link.intervals
+    t = int(iv.sched[SCHED_NEXT, iv.slot(d.MAVLINK_MSG_ID_ATTITUDE)])  # ATTITUDE due
+    before = iv.sched.copy()
+    obs = link.core.flight.observer.state_view
+    r = telemetry_lite_kernel(tel._ws, iv.sched, t, 0, t, obs, 0.0, 0.0)
+    assert r[1] == -1 and np.array_equal(iv.sched, before)
+    lpn = iv.slot(d.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    iv.sched[SCHED_NEXT, :] = 10**15  # (a throwaway link) only LOCAL_POSITION_NED due at t
+    iv.sched[SCHED_NEXT, lpn] = t
+    total, n, nb, _, _, _ = telemetry_lite_kernel(tel._ws, iv.sched, t, 7, t, obs, -1.0, 0.5)
+    assert (n, nb) == (1, 0) and iv.sched[SCHED_NEXT, lpn] == t + iv.interval_us(
+        d.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    ref = _ref(d.MAVLink_local_position_ned_message,
+               [t // 1000, obs[0], obs[1], -1.0, obs[2], obs[3], 0.5], 7, 1, 1)
+    assert bytes(tel._buf[:total]) == ref
