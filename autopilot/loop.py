@@ -42,7 +42,7 @@ from autopilot.params import ParamError
 from autopilot.state_machine import StatusText
 from autopilot.vehicle import ESTIMATORS, AutopilotConfig, AutopilotCore
 from protocols import ports
-from protocols.cli_args import instance_number, positive_number
+from protocols.cli_args import instance_number, positive_number, rt_priority
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import (
     HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
@@ -55,6 +55,7 @@ from protocols.mavlink import (
     hil_actuator_controls_encode_kernel,
     lockstep_frame_kernel,
 )
+from protocols.realtime import request_fifo
 from protocols.vehicle import VehicleConfigError, load_vehicle
 
 log = logging.getLogger("autopilot")
@@ -68,6 +69,11 @@ SPIN_S = 0.0004  # real time: sleep in select until this long before a deadline,
 LOCKSTEP_SPIN_S = 0.0002  # lockstep: poll the sim link this long before blocking in recv
 # (the next frame usually comes within 50-100 us; a blocking receive costs a wake-up through the
 # scheduler, 10-30 us a frame on a VM, a non-blocking poll that finds the datagram does not)
+GC_GEN0_OBJECTS = 700  # real time: collect generation 0 after this many allocations (as
+GC_GEN1_EVERY = 10  # CPython's default threshold), generation 1 every tenth time,
+GC_MIN_SLACK_S = 0.001  # and only with this much time before the spin
+DRAIN_GUARD_S = 0.0006  # real time: no datagram is started this long before the spin (one
+# datagram of setpoints takes up to ~0.5 ms to parse)
 GCS_POLL_FRAMES = 8  # lockstep: the GCS and API sockets are read every this many frames ...
 GCS_POLL_S = 0.002  # ... or after this much wall time, whichever comes first
 RECV_BYTES = 65535
@@ -100,6 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=positive_number, default=250.0, help="control rate, Hz")
     p.add_argument("--estimator", choices=ESTIMATORS, default="onboard")
     p.add_argument("--realtime", action="store_true", help="run on the wall clock (no lockstep)")
+    p.add_argument("--rt-priority", type=rt_priority, default=0, metavar="N",
+                   help="with --realtime: run under SCHED_FIFO at priority N (1-99; Linux, "
+                        "needs root or CAP_SYS_NICE; default 0: normal scheduling)")
     p.add_argument("--params", type=Path, default=None, help="parameter file (load/save)")
     p.add_argument("--stats-out", type=Path, default=None, help="write loop statistics (JSON)")
     p.add_argument("--log-level", default="WARNING",
@@ -158,6 +167,7 @@ class Loop:
         self.lateness_s: list[float] = []
         self.overruns = 0
         self.ticks = 0
+        self._gc_runs = 0
         self._mode_armed = MAV_MODE_FLAG_SAFETY_ARMED
         self._flags = 0 if self.realtime else HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
         self._controls = [0.0] * 16  # HIL_ACTUATOR_CONTROLS.controls, rotors in [0:4]
@@ -363,9 +373,15 @@ class Loop:
             self._send_out(out)
         return True
 
-    def _drain(self, link: int) -> None:
+    def _drain(self, link: int, until: float | None = None) -> None:
+        """Take the datagrams queued on ``link`` (at most 256: the other links get their
+        turn); with ``until`` (monotonic s) none is started after that time, the rest wait for
+        the next pass (real time: a trajectory upload of thousands of setpoints is parsed
+        between deadlines, not through them)."""
         sock = self.socks[link]
-        for _ in range(256):  # bounded: the other links get their turn
+        for _ in range(256):
+            if until is not None and time.monotonic() >= until:
+                return
             try:
                 data, addr = sock.recvfrom(RECV_BYTES)
             except (BlockingIOError, InterruptedError):
@@ -412,7 +428,16 @@ class Loop:
         gc.collect()
         gc.freeze()
         if self.realtime:
+            why_not = request_fifo(self.args.rt_priority)
+            if why_not:
+                log.warning("--rt-priority %d: %s; running at normal priority",
+                            self.args.rt_priority, why_not)
+            # no automatic collection inside a tick: a burst of allocations (a trajectory
+            # upload: thousands of queued setpoints) set off a full collection of ~4 ms; the
+            # loop collects the youngest generations itself, in the slack before a deadline
+            gc.disable()
             self._run_realtime()
+            gc.enable()
         else:
             self._run_lockstep()
         self._on_exit()
@@ -545,11 +570,12 @@ class Loop:
                 except InterruptedError:
                     ready = []
                 for s in ready:
-                    self._drain(links[s])
+                    self._drain(links[s], next_t - SPIN_S - DRAIN_GUARD_S)
                 now = time.monotonic()
                 if now < next_t:
                     if next_t - now > SPIN_S:
                         self._wall(now)
+                        self._collect(next_t - SPIN_S - time.monotonic())
                     continue
             late = now - next_t
             # deadlines count while there is something to control: from the first sensor
@@ -568,6 +594,16 @@ class Loop:
                 next_t = now + period
             self._wall(now)
 
+    def _collect(self, slack_s: float) -> None:
+        """Real time (automatic collection off): collect the youngest generation when it is
+        due and there is ``slack_s`` before the spin, generation 1 every ``GC_GEN1_EVERY``
+        of those; generation 2 (the long-lived objects; the startup heap is frozen) never,
+        while flying."""
+        if slack_s < GC_MIN_SLACK_S or gc.get_count()[0] < GC_GEN0_OBJECTS:
+            return
+        self._gc_runs += 1
+        gc.collect(1 if self._gc_runs % GC_GEN1_EVERY == 0 else 0)
+
     # --- exit -------------------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
         lat = np.array(self.lateness_s) if self.lateness_s else np.zeros(0)
@@ -583,6 +619,7 @@ class Loop:
             "stale_frames": self.stale,
             "restarts": self.core.restarts,
             "control_ticks": self.core.ctrl_ticks if not self.realtime else self.ticks,
+            "flown_ticks": self.core.ctrl_ticks,  # ticks on which the controller ran
             "overruns": self.overruns,
             "lateness_us": {"p50": pct(50), "p99": pct(99),
                             "max": float(lat.max() * 1e6) if lat.size else None},
@@ -704,6 +741,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(str(e))
     logging.basicConfig(level=getattr(logging, args.log_level),
                         format="autopilot %(levelname)s: %(message)s")
+    if args.rt_priority and not args.realtime:
+        return _fail("--rt-priority applies to --realtime only (lockstep runs as fast as it "
+                     "can and needs no deadline)")
     try:
         vehicle = load_vehicle(args.vehicle)
         config = AutopilotConfig(vehicle, model_scale=args.model_scale,

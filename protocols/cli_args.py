@@ -46,3 +46,14 @@ def vector3(text: str) -> tuple[float, float, float]:
         raise argparse.ArgumentTypeError(f"expected three comma-separated numbers, got {text!r}")
     a, b, c = (finite_number(p) for p in parts)
     return (a, b, c)
+
+
+def rt_priority(text: str) -> int:
+    """``--rt-priority``: 0 (off) or a SCHED_FIFO priority in [1, 99]."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"must be 0 (off) or in [1, 99], got {text!r}")
+    return value

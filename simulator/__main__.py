@@ -14,7 +14,8 @@ from typing import NoReturn
 
 import numpy as np
 
-from protocols.cli_args import instance_number, positive_number, vector3
+from protocols.cli_args import instance_number, positive_number, rt_priority, vector3
+from protocols.realtime import request_fifo
 from protocols.vehicle import VehicleConfigError, load_vehicle
 from simulator.core import MAX_IMU_RATE_HZ, STAND_RELEASES, SimulatorCore
 from simulator.loop import LoopOptions, PortInUseError, SimulatorLoop, open_sim_socket
@@ -70,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "while armed is not dropped)")
     p.add_argument("--realtime", action="store_true",
                    help="pace frames to the wall clock, never wait for the autopilot")
+    p.add_argument("--rt-priority", type=rt_priority, default=0, metavar="N",
+                   help="with --realtime: run under SCHED_FIFO at priority N (1-99; Linux, "
+                        "needs root or CAP_SYS_NICE; default 0: normal scheduling)")
     p.add_argument("--speed-factor", type=positive_number, default=None, metavar="F",
                    help="lockstep: at most F x real time; real time: F x the wall clock")
     p.add_argument("--resend-timeout", type=positive_number, default=0.05, metavar="S",
@@ -94,6 +98,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"simulator: error: {message}", file=sys.stderr)
         return 2
 
+    if args.rt_priority and not args.realtime:
+        return fail("--rt-priority applies to --realtime only (lockstep runs as fast as it "
+                    "can and needs no deadline)")
     try:
         vehicle = load_vehicle(args.vehicle)
         plant_config = PlantConfig(physics_rate_hz=args.physics_rate,
@@ -119,6 +126,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                           duration_s=args.duration)
     loop = SimulatorLoop(core, options, sock)
     loop.install_signal_handlers()
+    if args.realtime:
+        why_not = request_fifo(args.rt_priority)
+        if why_not:
+            logging.getLogger("simulator").warning(
+                "--rt-priority %d: %s; running at normal priority", args.rt_priority, why_not)
     try:
         stats = loop.run()
     finally:
