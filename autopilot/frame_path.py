@@ -52,15 +52,27 @@ from protocols.types import F64Array
 
 NOT_DECODED, DECODED, ESTIMATED, FLOWN = 0, 1, 2, 3
 
-# ``clock`` (int64) layout, in: the core's clock and the queue's stamps, us
-CK_LAST_T, CK_NEXT_CTRL, CK_LAST_CTRL, CK_NEXT_STAMP, CK_LAST_SP, CK_OF_LOSS, CK_ACTIVE_T = range(7)
-CK_N = 7
-# ``lim`` (float64) layout, in: thresholds and the FOH step the controller is set up for
-LM_HOME_Z, LM_Z_TOL, LM_VZ_TOL, LM_U1_LANDED, LM_FOH_DT, LM_SENS_TO_US, LM_INV_MASS = range(7)
-LM_N = 7
-# ``out`` (float64) layout, out: the estimate and the setpoint's yaw
-OUT_Z, OUT_VZ, OUT_SP_YAW = range(3)
-OUT_N = 3
+# The kernel's two buffers (one argument each: every array argument costs the dispatcher an
+# unboxing, ~0.15 us). ``ck`` (int64): in, the core's clock and the queue's stamps (us) and the
+# reply's sequence number; out, the frame's integers.
+(CK_LAST_T, CK_NEXT_CTRL, CK_LAST_CTRL, CK_NEXT_STAMP, CK_LAST_SP, CK_OF_LOSS, CK_ACTIVE_T,
+ CK_SEQ, CK_SYSID, CK_COMPID, CK_MODE, CK_FLAGS,
+ CK_T_TRUTH, CK_T_US, CK_FU, CK_SID, CK_EST_ST, CK_MIX_FLAGS, CK_N_TX) = range(19)
+CK_N = 19
+# ``fb`` (float64): in, thresholds, the FOH step the controller is set up for and the active
+# setpoint; out, the frame's floats; and arrays the core reads as its own (views of ``fb``).
+(FB_HOME_Z, FB_Z_TOL, FB_VZ_TOL, FB_U1_LANDED, FB_FOH_DT, FB_SENS_TO_US, FB_INV_MASS,
+ FB_ACT_YAW, FB_ACT_YAW_RATE, FB_Z, FB_VZ, FB_SP_YAW,
+ FB_ABS_P, FB_DIFF_P, FB_PALT, FB_TEMP, FB_IAS, FB_TAS) = range(18)
+FB_ACT_P = 18  # (3) active setpoint position, NED m
+FB_ACT_V = 21  # (3) its velocity
+FB_SP_P = 24  # (3) the setpoint evaluated at this tick (the core's Setpoint.p_ned)
+FB_SP_V = 27  # (3) (Setpoint.v_ned)
+FB_TRUTH_YPR = 30  # (3) truth attitude (--estimator truth)
+FB_TRUTH_YPR_RATE = 33  # (3)
+FB_ROTOR_CMD = 36  # (4) the core's rotor_cmd
+FB_U = 40  # (4) the core's u (achieved)
+FB_N = 44
 
 
 @njit(cache=True)
@@ -74,38 +86,44 @@ def truth_attitude(q_wxyz: F64Array, omega_frd: F64Array, ypr: F64Array,
 
 @njit(cache=True)
 def steady_frame_kernel(
-    rx: Any, n: int, rx_f: F64Array, home: F64Array, f32: Any,
-    onboard: bool, S: F64Array, prm: F64Array, truth_ypr: F64Array, truth_ypr_rate: F64Array,
-    clock: Any, lim: F64Array,
-    act_p: F64Array, act_v: F64Array, act_yaw: float, act_yaw_rate: float,
-    sp_p: F64Array, sp_v: F64Array,
+    rx: Any, n: int, rx_f: F64Array, home: F64Array, f32: Any, tx: Any,
+    onboard: bool, S: F64Array, prm: F64Array, ck: Any, fb: F64Array,
     meas: F64Array, foh: F64Array, par: F64Array, st: F64Array, tel: F64Array, u: F64Array,
-    mix_ws: F64Array, obs_x: F64Array, rotor_cmd: F64Array, u_achieved: F64Array, out: F64Array,
-    tx: Any, seq: int, sysid: int, compid: int, mode: int, flags_word: int,
-) -> tuple[int, int, int, int, int, float, float, float, float, float, float, int, int, int]:
-    """One frame (see the module doc). Returns (code, truth time_usec, sensor time_usec,
-    fields_updated, sensor id, abs_pressure_pa, diff_pressure_pa, pressure_alt_m,
-    temperature_degc, ind_airspeed, true_airspeed, estimator status, mixer flags, reply length)."""
+    mix_ws: F64Array, obs_x: F64Array,
+) -> int:
+    """One frame (see the module doc); the return code, the frame's values in ``ck``/``fb``."""
     (ok, t_truth, t_us, fu, sid, abs_p, diff_p, palt, temp, ias,
-     tas) = lockstep_frame_kernel(rx, n, clock[CK_LAST_T], rx_f, home, f32)
+     tas) = lockstep_frame_kernel(rx, n, ck[CK_LAST_T], rx_f, home, f32)
     if not ok:
-        return (NOT_DECODED, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0)
-    dec = (t_truth, t_us, fu, sid, abs_p, diff_p, palt, temp, ias, tas)
+        return NOT_DECODED
+    ck[CK_T_TRUTH] = t_truth
+    ck[CK_T_US] = t_us
+    ck[CK_FU] = fu
+    ck[CK_SID] = sid
+    ck[CK_EST_ST] = 0
+    ck[CK_MIX_FLAGS] = 0
+    ck[CK_N_TX] = 0
+    fb[FB_ABS_P] = abs_p
+    fb[FB_DIFF_P] = diff_p
+    fb[FB_PALT] = palt
+    fb[FB_TEMP] = temp
+    fb[FB_IAS] = ias
+    fb[FB_TAS] = tas
     # what the Python path would do differently at this frame, before anything changes
-    last_t = clock[CK_LAST_T]
-    if (last_t < 0 or t_us < clock[CK_NEXT_CTRL] or clock[CK_LAST_CTRL] < 0
-            or t_us >= clock[CK_NEXT_STAMP]
-            or t_us - clock[CK_LAST_SP] > clock[CK_OF_LOSS]
-            or (t_us - clock[CK_LAST_CTRL]) * 1e-6 != lim[LM_FOH_DT]):
-        return (DECODED,) + dec + (0, 0, 0)
+    last_t = ck[CK_LAST_T]
+    if (last_t < 0 or t_us < ck[CK_NEXT_CTRL] or ck[CK_LAST_CTRL] < 0
+            or t_us >= ck[CK_NEXT_STAMP]
+            or t_us - ck[CK_LAST_SP] > ck[CK_OF_LOSS]
+            or (t_us - ck[CK_LAST_CTRL]) * 1e-6 != fb[FB_FOH_DT]):
+        return DECODED
     # estimate (AutopilotCore._estimate)
     t_s = t_us * 1e-6
     dt_s = (t_us - last_t) * 1e-6
-    est_st = 0
     if onboard:
         est_st = _step_kernel(S, prm, t_s, dt_s, rx_f[19:22], rx_f[16:19], rx_f[22:25],
                               (fu & HIL_SENSOR_UPDATED_MAG) != 0, palt,
                               (fu & HIL_SENSOR_UPDATED_PRESSURE_ALT) != 0)
+        ck[CK_EST_ST] = est_st
         fresh = (est_st & STATUS_INITIALIZED) != 0 and (est_st & STATUS_HEALTHY) != 0
         z = S[_X]
         vz = S[_X + 1]
@@ -113,33 +131,39 @@ def steady_frame_kernel(
         ypr_rate = S[_YPRD:_YPRD + 3]
         omega = S[_W:_W + 3]
     else:
-        truth_attitude(rx_f[0:4], rx_f[4:7], truth_ypr, truth_ypr_rate)
+        ypr = fb[FB_TRUTH_YPR:FB_TRUTH_YPR + 3]
+        ypr_rate = fb[FB_TRUTH_YPR_RATE:FB_TRUTH_YPR_RATE + 3]
+        truth_attitude(rx_f[0:4], rx_f[4:7], ypr, ypr_rate)
         d = t_us - t_truth
-        fresh = d >= 0 and d <= lim[LM_SENS_TO_US]
+        fresh = d >= 0 and d <= fb[FB_SENS_TO_US]
         z = rx_f[9]
         vz = rx_f[12]
-        ypr = truth_ypr
-        ypr_rate = truth_ypr_rate
         omega = rx_f[4:7]
-    out[OUT_Z] = z
-    out[OUT_VZ] = vz
+    fb[FB_Z] = z
+    fb[FB_VZ] = vz
     # the facts stay (sensors fresh, setpoints fresh, not landed, no takeoff)
-    if (not fresh or (abs(z - lim[LM_HOME_Z]) < lim[LM_Z_TOL] and abs(vz) < lim[LM_VZ_TOL]
-                      and u_achieved[0] < lim[LM_U1_LANDED])):
-        return (ESTIMATED,) + dec + (est_st, 0, 0)
+    if (not fresh or (abs(z - fb[FB_HOME_Z]) < fb[FB_Z_TOL] and abs(vz) < fb[FB_VZ_TOL]
+                      and fb[FB_U] < fb[FB_U1_LANDED])):
+        return ESTIMATED
     # control (AutopilotCore.control_tick, SetpointQueue.evaluate, FlightCore.step_inplace)
-    dt = (t_us - clock[CK_LAST_CTRL]) * 1e-6
-    yaw = _foh_into(sp_p, sp_v, act_p, act_v, act_yaw, act_yaw_rate,
-                    (t_us - clock[CK_ACTIVE_T]) * 1e-6)
-    out[OUT_SP_YAW] = yaw
+    dt = (t_us - ck[CK_LAST_CTRL]) * 1e-6
+    sp_p = fb[FB_SP_P:FB_SP_P + 3]
+    sp_v = fb[FB_SP_V:FB_SP_V + 3]
+    act_yaw_rate = fb[FB_ACT_YAW_RATE]
+    yaw = _foh_into(sp_p, sp_v, fb[FB_ACT_P:FB_ACT_P + 3], fb[FB_ACT_V:FB_ACT_V + 3],
+                    fb[FB_ACT_YAW], act_yaw_rate, (t_us - ck[CK_ACTIVE_T]) * 1e-6)
+    fb[FB_SP_YAW] = yaw
     mflags = _euler_fl_core_tick(meas, ypr, ypr_rate, omega, z, vz, sp_p, yaw, sp_v,
                                  act_yaw_rate, dt, foh, par, st, tel, u, mix_ws, obs_x,
-                                 lim[LM_INV_MASS])
+                                 fb[FB_INV_MASS])
+    ck[CK_MIX_FLAGS] = mflags
     if mflags < 0:  # u not finite: the caller raises, as the Python path does
-        return (FLOWN,) + dec + (est_st, mflags, 0)
+        return FLOWN
+    rotor_cmd = fb[FB_ROTOR_CMD:FB_ROTOR_CMD + 4]
     for i in range(4):
         rotor_cmd[i] = mix_ws[_WS_CMD + i]
-        u_achieved[i] = mix_ws[_WS_UA + i]
-    k = hil_actuator_controls_encode_kernel(tx, seq, sysid, compid, t_us, rotor_cmd, mode,
-                                            flags_word, f32)
-    return (FLOWN,) + dec + (est_st, mflags, k)
+        fb[FB_U + i] = mix_ws[_WS_UA + i]
+    ck[CK_N_TX] = hil_actuator_controls_encode_kernel(
+        tx, ck[CK_SEQ], ck[CK_SYSID], ck[CK_COMPID], t_us, rotor_cmd, ck[CK_MODE],
+        ck[CK_FLAGS], f32)
+    return FLOWN

@@ -74,6 +74,7 @@ GC_GEN1_EVERY = 10  # CPython's default threshold), generation 1 every tenth tim
 GC_MIN_SLACK_S = 0.001  # and only with this much time before the spin
 DRAIN_GUARD_S = 0.0006  # real time: no datagram is started this long before the spin (one
 # datagram of setpoints takes up to ~0.5 ms to parse)
+TURNAROUND_BINS = 500  # lockstep turnaround histogram: 2 us bins up to 1 ms, then one more
 GCS_POLL_FRAMES = 8  # lockstep: the GCS and API sockets are read every this many frames ...
 GCS_POLL_S = 0.002  # ... or after this much wall time, whichever comes first
 RECV_BYTES = 65535
@@ -168,6 +169,9 @@ class Loop:
         self.overruns = 0
         self.ticks = 0
         self._gc_runs = 0
+        self._t_sent = 0.0  # perf_counter after the latest send on the sim link
+        # lockstep turnaround (frame received -> reply sent), 2 us bins up to 1 ms
+        self.turnaround_hist = [0] * (TURNAROUND_BINS + 1)
         self._mode_armed = MAV_MODE_FLAG_SAFETY_ARMED
         self._flags = 0 if self.realtime else HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
         self._controls = [0.0] * 16  # HIL_ACTUATOR_CONTROLS.controls, rotors in [0:4]
@@ -255,6 +259,7 @@ class Loop:
             self.sim_sock.send(data)  # connected to the simulator (no address per call)
         except OSError:  # simulator not (yet) listening: ICMP unreachable, refused
             self.send_errors += 1
+        self._t_sent = time.perf_counter()
 
     def _on_sim(self, data: bytes) -> None:
         core = self.core
@@ -298,28 +303,30 @@ class Loop:
         core = self.core
         codec = self.sim_codec
         mav = codec.mav
-        steady = core.steady_ready()
-        if steady:
-            r = core.steady_frame(self._rx, n, self._rx_f, self._home, self._f32, self._tx,
-                                  mav.seq, codec.system_id, codec.component_id,
-                                  self._mode_armed, self._flags)
-            code = r[0]
+        if core.steady_ready():
+            code = core.steady_frame(self._rx, n, self._rx_f, self._home, self._f32, self._tx,
+                                     mav.seq, codec.system_id, codec.component_id,
+                                     self._mode_armed, self._flags)
             if code == fp.NOT_DECODED:
                 return False
-            if code == fp.DECODED and core.activate_due(r[2]):
+            ck = core.steady_ck
+            if code == fp.DECODED and core.activate_due(int(ck[fp.CK_T_US])):
                 # a queued setpoint becomes active at this frame: activate it (what
                 # control_tick would do) and take the frame again
-                r = core.steady_frame(self._rx, n, self._rx_f, self._home, self._f32, self._tx,
-                                      mav.seq, codec.system_id, codec.component_id,
-                                      self._mode_armed, self._flags)
-                code = r[0]
-            if code == fp.FLOWN and r[13] > 0:
+                code = core.steady_frame(self._rx, n, self._rx_f, self._home, self._f32,
+                                         self._tx, mav.seq, codec.system_id,
+                                         codec.component_id, self._mode_armed, self._flags)
+            n_tx = int(ck[fp.CK_N_TX])
+            if code == fp.FLOWN and n_tx > 0:
                 # the reply is ready: send it now, the bookkeeping below is off the critical
                 # path (the simulator steps meanwhile)
                 mav.seq = (mav.seq + 1) & 0xFF
-                self.last_reply = reply = self._tx[:r[13]].tobytes()
+                self.last_reply = reply = self._tx[:n_tx].tobytes()
                 self._send_sim(reply)
-            (t_truth, t_us, fu, sid, abs_p, diff_p, palt, temp, ias, tas) = r[1:11]
+            fb = core.steady_fb
+            t_truth, t_us, fu, sid = (int(ck[fp.CK_T_TRUTH]), int(ck[fp.CK_T_US]),
+                                      int(ck[fp.CK_FU]), int(ck[fp.CK_SID]))
+            abs_p, diff_p, palt, temp, ias, tas = fb[fp.FB_ABS_P:fp.FB_TAS + 1].tolist()
         else:
             (ok, t_truth, t_us, fu, sid, abs_p, diff_p, palt, temp, ias,
              tas) = lockstep_frame_kernel(self._rx, n, core.t_us, self._rx_f, self._home,
@@ -348,10 +355,10 @@ class Loop:
             core.on_truth(tr)
             cmd, armed = core.on_sensor(s)
         else:
-            cmd, armed = core.steady_commit(r, tr, s)
+            cmd, armed = core.steady_commit(code, tr, s)
             if code == fp.FLOWN:
                 self.steady_frames += 1
-                if r[13] > 0:  # sent above
+                if n_tx > 0:  # sent above
                     out = self.gcs.poll()
                     if out:
                         self._send_out(out)
@@ -510,6 +517,7 @@ class Loop:
         on_sim_fast = self._on_sim_fast
         drain = self._drain
         monotonic = time.monotonic
+        hist = self.turnaround_hist
         next_wall = 0.0
         next_gcs = 0.0
         k = 0
@@ -533,8 +541,12 @@ class Loop:
                 except OSError:  # SO_RCVTIMEO expired (EAGAIN), timeout, ICMP refused
                     n = -1
             if n >= 0:
+                t_rx = perf()
                 if not on_sim_fast(n):  # anything unusual: the general path, as before
                     on_sim(rx[:n].tobytes())
+                dt = self._t_sent - t_rx
+                if dt >= 0.0:
+                    hist[min(int(dt * 5e5), TURNAROUND_BINS)] += 1
                 k += 1
                 if k < GCS_POLL_FRAMES:
                     continue
@@ -628,6 +640,9 @@ class Loop:
                             for i in np.argsort(lat)[-5:][::-1]] if self.realtime else [],
             "fast_frames": self.fast_frames,
             "steady_frames": self.steady_frames,
+            # lockstep: from a frame's arrival to its reply leaving (the autopilot's share of
+            # the round trip; the rest is the simulator's step and the two UDP hops)
+            "turnaround_us": _hist_percentiles(self.turnaround_hist, 2.0),
             "send_errors": self.send_errors,
             "gcs_errors": self.gcs.errors,
             "sim_parse": {"packets": self.sim_codec.stats.packets,
@@ -652,6 +667,24 @@ class Loop:
                 log.warning("cannot write %s: %s", self.args.stats_out, e)
         for s in self.socks.values():
             s.close()
+
+
+def _hist_percentiles(hist: list[int], bin_us: float) -> dict[str, float | int | None]:
+    """p50 / p99 (upper bin edges, us) and the count of a histogram of ``bin_us`` bins (the
+    last bin: everything beyond)."""
+    n = sum(hist)
+    out: dict[str, float | int | None] = {"frames": n, "p50": None, "p99": None}
+    if n == 0:
+        return out
+    acc = 0
+    for i, c in enumerate(hist):
+        acc += c
+        if out["p50"] is None and acc >= 0.5 * n:
+            out["p50"] = (i + 1) * bin_us
+        if acc >= 0.99 * n:
+            out["p99"] = (i + 1) * bin_us
+            break
+    return out
 
 
 def _fail(msg: str) -> int:

@@ -176,15 +176,24 @@ class AutopilotCore:
         self.estimator = StateEstimator() if config.estimator == "onboard" else None
         self.status_texts: list[StatusText] = []
         self.period_us = max(1, round(1e6 / config.rate_hz))
-        self._sp = Setpoint()
+        # steady_frame's two buffers (autopilot.frame_path layouts); the setpoint of the tick,
+        # the truth attitude, rotor_cmd and u live in fb, so the kernel writes them in place
+        self._fp_ck = np.zeros(fp.CK_N, np.int64)
+        fb = self._fp_fb = np.zeros(fp.FB_N)
+        fb[fp.FB_Z_TOL] = LANDED_Z_TOL_M
+        fb[fp.FB_VZ_TOL] = LANDED_VZ_M_S
+        self._fp_act: object = None  # the active setpoint copied into fb
+        self._fp_none = np.zeros(1)
+        self._sp = Setpoint(p_ned=fb[fp.FB_SP_P:fp.FB_SP_P + 3],
+                            v_ned=fb[fp.FB_SP_V:fp.FB_SP_V + 3])
         self._retune_pending = False
         self.restarts = 0
         self._read_params()
         self._reset_clock()
         self.truth: HilStateQuaternion | None = None
         self.sensor: HilSensor | None = None
-        self.rotor_cmd = np.zeros(4)
-        self.u = np.zeros(4)
+        self.rotor_cmd = fb[fp.FB_ROTOR_CMD:fp.FB_ROTOR_CMD + 4]
+        self.u = fb[fp.FB_U:fp.FB_U + 4]
         self.saturated = False
         self.saturated_episode = False
         self._sat_clear_us = 0
@@ -206,18 +215,11 @@ class AutopilotCore:
         # Estimator outputs: live read-only views of its state once it is initialised (the
         # attributes hold the last values, as copies, before that and after a restart).
         self._est_views_live = False
-        self._truth_ypr = np.zeros(3)
-        self._truth_ypr_rate = np.zeros(3)
+        self._truth_ypr = fb[fp.FB_TRUTH_YPR:fp.FB_TRUTH_YPR + 3]
+        self._truth_ypr_rate = fb[fp.FB_TRUTH_YPR_RATE:fp.FB_TRUTH_YPR_RATE + 3]
         mix = self.flight.mixer.mix(np.array([SAFE_THRUST_FRAC * model.hover_thrust_n, 0, 0, 0]))
         self._safe_cmd = mix.rotor_cmd.copy()
         self.ctrl_ticks = 0
-        # steady_frame's argument buffers (autopilot.frame_path layouts)
-        self._fp_clock = np.zeros(fp.CK_N, np.int64)
-        self._fp_lim = np.zeros(fp.LM_N)
-        self._fp_lim[fp.LM_Z_TOL] = LANDED_Z_TOL_M
-        self._fp_lim[fp.LM_VZ_TOL] = LANDED_VZ_M_S
-        self._fp_out = np.zeros(fp.OUT_N)
-        self._fp_none = np.zeros(1)
 
     # --- parameters -------------------------------------------------------------------------
     def _read_params(self) -> None:
@@ -547,17 +549,18 @@ class AutopilotCore:
 
     def steady_frame(self, rx: Any, n: int, rx_f: F64Array, home: F64Array, f32: Any,
                      tx: Any, seq: int, sysid: int, compid: int, mode: int,
-                     flags_word: int) -> tuple[Any, ...]:
+                     flags_word: int) -> int:
         """Run ``steady_frame_kernel`` on the datagram ``rx[:n]`` (call when ``steady_ready``);
-        its result tuple. Then: ``NOT_DECODED`` -> nothing happened; ``DECODED`` -> go on with
-        ``on_truth`` / ``on_sensor``; otherwise -> ``steady_commit``."""
+        its code, the frame's values in ``steady_ck`` / ``steady_fb``. Then: ``NOT_DECODED`` ->
+        nothing happened; ``DECODED`` -> go on with ``on_truth`` / ``on_sensor``; otherwise ->
+        ``steady_commit``; ``FLOWN`` with ``ck[CK_N_TX] > 0``: the reply is ``tx[:n_tx]``."""
         q = self.queue
         a = q.active
         assert a is not None and q.last_time_us is not None
         ctrl = self.flight.steady_controller()
         assert ctrl is not None
         foh, foh_dt, par, st, tel, u = ctrl.kernel_arrays()
-        ck = self._fp_clock
+        ck = self._fp_ck
         ck[fp.CK_LAST_T] = self.t_us
         ck[fp.CK_NEXT_CTRL] = self._next_ctrl_us
         ck[fp.CK_LAST_CTRL] = self._last_ctrl_us
@@ -565,22 +568,41 @@ class AutopilotCore:
         ck[fp.CK_LAST_SP] = q.last_time_us
         ck[fp.CK_OF_LOSS] = self.of_loss_us
         ck[fp.CK_ACTIVE_T] = a.t_us
-        lim = self._fp_lim
-        lim[fp.LM_HOME_Z] = self.home_z
-        lim[fp.LM_U1_LANDED] = LANDED_THRUST_FRAC * self.model.hover_thrust_n
-        lim[fp.LM_FOH_DT] = foh_dt
-        lim[fp.LM_SENS_TO_US] = self.sens_to_s * 1e6
+        ck[fp.CK_SEQ] = seq
+        ck[fp.CK_SYSID] = sysid
+        ck[fp.CK_COMPID] = compid
+        ck[fp.CK_MODE] = mode
+        ck[fp.CK_FLAGS] = flags_word
+        fb = self._fp_fb
+        fb[fp.FB_HOME_Z] = self.home_z
+        fb[fp.FB_U1_LANDED] = LANDED_THRUST_FRAC * self.model.hover_thrust_n
+        fb[fp.FB_FOH_DT] = foh_dt
+        fb[fp.FB_SENS_TO_US] = self.sens_to_s * 1e6
         obs = self.flight.observer
-        lim[fp.LM_INV_MASS] = obs.inv_mass
+        fb[fp.FB_INV_MASS] = obs.inv_mass
+        if a is not self._fp_act:  # (an active setpoint does not change: copied once)
+            fb[fp.FB_ACT_P:fp.FB_ACT_P + 3] = a.p_ned
+            fb[fp.FB_ACT_V:fp.FB_ACT_V + 3] = a.v_ned
+            fb[fp.FB_ACT_YAW] = a.yaw
+            fb[fp.FB_ACT_YAW_RATE] = a.yaw_rate
+            self._fp_act = a
         est = self.estimator
         S, prm = (est.kernel_arrays() if est is not None else (self._fp_none, self._fp_none))
-        sp = self._sp
-        return fp.steady_frame_kernel(
-            rx, n, rx_f, home, f32, est is not None, S, prm, self._truth_ypr,
-            self._truth_ypr_rate, ck, lim, a.p_ned, a.v_ned, a.yaw, a.yaw_rate, sp.p_ned,
-            sp.v_ned, self.flight.meas_buffer, foh, par, st, tel, u, self.flight.mixer.workspace,
-            obs.state_view, self.rotor_cmd, self.u, self._fp_out, tx, seq, sysid, compid, mode,
-            flags_word)
+        code: int = fp.steady_frame_kernel(
+            rx, n, rx_f, home, f32, tx, est is not None, S, prm, ck, fb,
+            self.flight.meas_buffer, foh, par, st, tel, u, self.flight.mixer.workspace,
+            obs.state_view)
+        return code
+
+    @property
+    def steady_ck(self) -> Any:
+        """The int64 buffer of ``steady_frame`` (``frame_path.CK_*``)."""
+        return self._fp_ck
+
+    @property
+    def steady_fb(self) -> F64Array:
+        """The float64 buffer of ``steady_frame`` (``frame_path.FB_*``)."""
+        return self._fp_fb
 
     def activate_due(self, t_us: int) -> bool:
         """Before a steady frame at ``t_us``: activate the queued setpoints stamped at or
@@ -593,34 +615,36 @@ class AutopilotCore:
         q.advance(t_us)
         return True
 
-    def steady_commit(self, r: tuple[Any, ...], truth: HilStateQuaternion,
+    def steady_commit(self, code: int, truth: HilStateQuaternion,
                       sensor: HilSensor) -> tuple[F64Array, bool]:
         """The core's side of a ``steady_frame`` that returned ``ESTIMATED`` or ``FLOWN``
         (``truth`` and ``sensor`` hold the decoded frame): what ``on_truth`` and ``on_sensor``
         would have recorded, and for ``ESTIMATED`` the rest of ``on_sensor``."""
-        code, t_truth, t_us = r[0], r[1], r[2]
+        ck = self._fp_ck
+        fb = self._fp_fb
+        t_truth = int(ck[fp.CK_T_TRUTH])
+        t_us = int(ck[fp.CK_T_US])
         self.truth = truth
         self._last_truth_us = t_truth
         self.t_us = t_us
         self.t_s = t_s = t_us * 1e-6
         self.sensor = sensor
-        out = self._fp_out
         est = self.estimator
         if est is not None:
-            est_st = r[11]
+            est_st = int(ck[fp.CK_EST_ST])
             if est_st & (REJECT_IMU | REJECT_MAG | REJECT_BARO):
                 est.rejected_count += bin(est_st & 7).count("1")
             fresh = bool(est_st & STATUS_INITIALIZED) and bool(est_st & STATUS_HEALTHY)
             if est_st & STATUS_INITIALIZED:
-                self.z = float(out[fp.OUT_Z])
-                self.vz = float(out[fp.OUT_VZ])
+                self.z = float(fb[fp.FB_Z])
+                self.vz = float(fb[fp.FB_VZ])
         else:
             self.q_wxyz = truth.q_wxyz
             self.omega_frd = truth.omega_frd_rad_s
             self.ypr = self._truth_ypr
             self.ypr_rate = self._truth_ypr_rate
-            self.z = float(out[fp.OUT_Z])
-            self.vz = float(out[fp.OUT_VZ])
+            self.z = float(fb[fp.FB_Z])
+            self.vz = float(fb[fp.FB_VZ])
             fresh = 0 <= t_us - t_truth <= self.sens_to_s * 1e6
         if code != fp.FLOWN:
             return self._after_estimate(fresh, True)
@@ -631,16 +655,15 @@ class AutopilotCore:
         nxt = self._next_ctrl_us + self.period_us
         self._next_ctrl_us = nxt if nxt > t_us else t_us + self.period_us
         sp = self._sp
-        a = self.queue.active
-        assert a is not None
         sp.attitude_ypr = None
-        sp.yaw = float(out[fp.OUT_SP_YAW])
-        sp.yaw_rate = a.yaw_rate
+        sp.yaw = float(fb[fp.FB_SP_YAW])
+        sp.yaw_rate = float(fb[fp.FB_ACT_YAW_RATE])
         fl = self.flight
         ctrl = fl.steady_controller()
         assert ctrl is not None
         ctrl.ticked(t_s)
-        mix = fl.mixer.result_for(r[12], ctrl.kernel_arrays()[5])  # raises on a non-finite u
+        # raises on a non-finite u, as step_inplace does
+        mix = fl.mixer.result_for(int(ck[fp.CK_MIX_FLAGS]), ctrl.kernel_arrays()[5])
         fl.last_mix = mix
         self.ctrl_ticks += 1
         self._saturation(mix.saturated, mix.limited, t_us)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import random
 import re
@@ -48,7 +49,8 @@ START_AFTER_ARM_S = 3.0
 ROOT = Path(__file__).resolve().parents[1]
 _SUMMARY = re.compile(
     r"simulator: (?P<sim>[\d.]+) s sim, (?P<frames>\d+) frames, (?P<resends>\d+) resends, "
-    r"(?P<stale>\d+) stale replies, (?P<wall>[\d.]+) s wall"
+    r"(?P<stale>\d+) stale replies, (?P<wall>[\d.]+) s wall, [\d.]+x real time"
+    r"(, step p50 (?P<step>[\d.]+) us)?"
 )
 
 
@@ -62,6 +64,8 @@ class Run:
     ap_cpu_s: float
     ap_frames: int
     ap_ticks: int  # control ticks the autopilot flew (the controller ran)
+    sim_step_p50_us: float  # reply received -> next frame sent, in the simulator
+    ap_turn_p50_us: float  # frame received -> reply sent, in the autopilot
 
     @property
     def rtf(self) -> float:
@@ -150,10 +154,13 @@ def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str,
         try:
             ap_stats = json.loads(stats_path.read_text())
             ap_frames, ap_ticks = int(ap_stats["frames"]), int(ap_stats["control_ticks"])
-        except (OSError, ValueError, KeyError):
+            ap_turn = float(ap_stats["turnaround_us"]["p50"] or math.nan)
+        except (OSError, ValueError, KeyError, TypeError):
             ap_frames = ap_ticks = -1
+            ap_turn = math.nan
     return Run(float(m["sim"]), int(m["frames"]), int(m["resends"]), float(m["wall"]),
-               sim_cpu, ap_cpu, ap_frames, ap_ticks)
+               sim_cpu, ap_cpu, ap_frames, ap_ticks,
+               float(m["step"]) if m["step"] else math.nan, ap_turn)
 
 
 def main() -> None:
@@ -179,7 +186,7 @@ def main() -> None:
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
     print(f"{'rate':>5s} {'sim s':>6s} {'frames':>7s} {'wall s':>7s} {'raw x':>6s} "
           f"{'marginal x':>10s} {'us/frame':>9s} {'sim CPU us':>10s} {'ap CPU us':>9s} "
-          f"{'resends':>7s} {'flown':>6s}")
+          f"{'resends':>7s} {'flown':>6s} {'sim step':>8s} {'ap turn':>7s}")
     for rate, long_s in zip(a.rates, sim_s, strict=True):
         short_s = a.short_s or long_s / 10.0
         best: tuple[float, Run, Run] | None = None
@@ -198,10 +205,13 @@ def main() -> None:
         flown = (long.ap_ticks - short.ap_ticks) / df
         print(f"{rate:5g} {long.sim_s:6g} {long.frames:7d} {long.wall_s:7.2f} {long.rtf:6.1f} "
               f"{marginal:10.1f} {wall_us:9.1f} {sim_cpu_us:10.1f} {ap_cpu_us:9.1f} "
-              f"{long.resends:7d} {flown:6.1%}")
+              f"{long.resends:7d} {flown:6.1%} {long.sim_step_p50_us:8.0f} "
+              f"{long.ap_turn_p50_us:7.0f}")
     print("raw x: the simulator's own summary (includes the setup and the first frames' "
           "warm-up); marginal x, us/frame, CPU us per frame and flown (the share of those frames "
-          "on which the controller ran): long run minus short run.")
+          "on which the controller ran): long run minus short run. sim step, ap turn: p50 us of "
+          "each process's share of a frame's round trip (long run); the rest of us/frame is the "
+          "two UDP hops.")
 
 
 if __name__ == "__main__":

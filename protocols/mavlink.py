@@ -769,11 +769,10 @@ _EARTH_RADIUS_K = units.EARTH_RADIUS_M
 
 @njit(cache=True)
 def crc_x25_kernel(buf: Any, start: int, end: int, crc: int) -> int:
-    """CRC-16/MCRF4XX (MAVLink's X.25) of ``buf[start:end]`` continuing from ``crc``."""
+    """CRC-16/MCRF4XX (MAVLink's X.25) of ``buf[start:end]`` continuing from ``crc`` (a byte
+    at a time through ``_CRC_TABLE``; tests pin it to the bitwise form and to pymavlink)."""
     for i in range(start, end):
-        tmp = (buf[i] ^ crc) & 0xFF
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+        crc = (crc >> 8) ^ _CRC_TABLE[(crc ^ buf[i]) & 0xFF]
     return crc
 
 
@@ -785,14 +784,9 @@ def _put_uint(b: Any, o: int, v: int, n: int) -> None:
 
 @njit(cache=True)
 def _put_f32(b: Any, o: int, x: float, f32: Any) -> bool:
-    """float32 little endian at ``o``; False where ``struct.pack('f')`` raises (overflow)."""
-    f32[0] = x
-    if math.isinf(f32[0]) and not math.isinf(x):
-        return False
-    u = f32.view(np.uint32)[0]
-    for i in range(4):
-        b[o + i] = (u >> (8 * i)) & 0xFF
-    return True
+    """float32 little endian at ``o``; False where ``struct.pack('f')`` raises (overflow).
+    (``f32``, a float32 scratch array, is no longer needed: ``_put_f32b`` casts the bits.)"""
+    return _put_f32b(b, o, x)
 
 
 @njit(cache=True)
@@ -970,8 +964,9 @@ def _get_int(b: Any, p: int, plen: int, i: int, n: int) -> int:
 
 @njit(cache=True)
 def _get_f32(b: Any, p: int, plen: int, i: int, f32: Any) -> float:
-    f32.view(np.uint32)[0] = _get_uint(b, p, plen, i, 4)
-    return float(f32[0])
+    """The float32 at payload offset ``i`` (zeros past ``plen``), as a float (``f32`` unused:
+    a bit cast, ``_f32_from_bits``)."""
+    return float(_f32_from_bits(_get_uint(b, p, plen, i, 4)))  # type: ignore[call-arg]
 
 
 @njit(cache=True)
@@ -1151,6 +1146,21 @@ def _float32_bits(typingctx: Any, x: Any) -> Any:
         return builder.bitcast(v, llir.IntType(32))
 
     return nbtypes.uint32(x), codegen
+
+
+@intrinsic
+def _f32_from_bits(typingctx: Any, u: Any) -> Any:
+    """The float32 whose bits are the low 32 bits of the integer ``u`` (a bit cast)."""
+    if not isinstance(u, nbtypes.Integer):
+        return None
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        v = args[0]
+        if u.bitwidth != 32:  # type: ignore[attr-defined]
+            v = builder.trunc(v, llir.IntType(32))
+        return builder.bitcast(v, llir.FloatType())
+
+    return nbtypes.float32(u), codegen
 
 
 @njit(cache=True)

@@ -36,7 +36,7 @@ import signal
 import socket
 import struct
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import FrameType
 
 from protocols.mavlink import HilActuatorControls
@@ -48,6 +48,7 @@ log = logging.getLogger("simulator")
 _SLICE_S = 0.05  # longest blocking receive: bounds the reaction time to a signal
 _SILENCE_S = 1.0  # a HEARTBEAT after this much silence re-sends the current frame at once
 _RECV_BYTES = 65535
+_STEP_BINS = 500
 _SPIN_S = 0.0002  # lockstep: poll for the reply this long before blocking in recv (a blocking
 # receive costs a wake-up through the scheduler, 10-30 us a frame on a VM; the reply usually
 # comes within 100 us)
@@ -77,14 +78,28 @@ class LoopStats:
     autopilot_changes: int = 0
     wall_s: float = 0.0
     sim_s: float = 0.0
+    # lockstep: reply received -> next frame sent (the simulator's share of the round trip),
+    # 2 us bins up to 1 ms, then everything beyond
+    step_hist: list[int] = field(default_factory=lambda: [0] * (_STEP_BINS + 1))
+
+    def step_p50_us(self) -> float | None:
+        n = sum(self.step_hist)
+        acc = 0
+        for i, c in enumerate(self.step_hist):
+            acc += c
+            if n and acc >= 0.5 * n:
+                return (i + 1) * 2.0
+        return None
 
     def summary(self, core: SimulatorCore, realtime: bool) -> str:
         rtf = self.sim_s / self.wall_s if self.wall_s > 0.0 else math.nan
         late = f", {self.late} late" if realtime else ""
+        p50 = None if realtime else self.step_p50_us()
+        step = f", step p50 {p50:.0f} us" if p50 is not None else ""
         return (
             f"simulator: {self.sim_s:.3f} s sim, {self.frames} frames, {self.resends} resends, "
             f"{core.stale_replies} stale replies{late}, {self.wall_s:.2f} s wall, "
-            f"{rtf:.1f}x real time"
+            f"{rtf:.1f}x real time{step}"
         )
 
 
@@ -245,6 +260,8 @@ class SimulatorLoop:
         dontwait = getattr(socket, "MSG_DONTWAIT", 0)
         spin_s = _SPIN_S if dontwait else 0.0
         perf = time.perf_counter
+        hist = stats.step_hist
+        t_reply = -1.0
         while not self._done():
             if pace:
                 delay = t0 + (core.frame_index - k0) * period - monotonic()
@@ -252,6 +269,8 @@ class SimulatorLoop:
                     time.sleep(delay)
             datagram = core.datagram()
             self._send(datagram)
+            if t_reply >= 0.0:
+                hist[min(int((perf() - t_reply) * 5e5), _STEP_BINS)] += 1
             sent_at = monotonic()
             self._resend_now = False
             stats.frames += 1
@@ -273,6 +292,7 @@ class SimulatorLoop:
                 except OSError as exc:  # ICMP errors of a vanished peer on some platforms
                     log.debug("receive failed: %s", exc)
                 else:
+                    t_rx = perf()
                     r = lockstep_reply(n)
                     if r >= 0:  # a reply to this frame (1) or an old one (0)
                         now = monotonic()
@@ -283,8 +303,10 @@ class SimulatorLoop:
                             self._resend_now = True
                         self._last_rx = now
                         if r:
+                            t_reply = t_rx
                             break
                     elif handle(bytes(rx[:n]), addr, True):
+                        t_reply = t_rx
                         break
                 if self._stop:
                     return

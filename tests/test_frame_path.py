@@ -48,9 +48,9 @@ def test_steady_kernel_flies_the_general_paths_flight_bit_for_bit(estimator: str
     codes: dict[int, int] = {}
     orig = fast.core.steady_frame
 
-    def counting(*a: object) -> tuple[object, ...]:
+    def counting(*a: object) -> int:
         r = orig(*a)  # type: ignore[arg-type]
-        codes[int(r[0])] = codes.get(int(r[0]), 0) + 1  # type: ignore[call-overload]
+        codes[r] = codes.get(r, 0) + 1
         return r
 
     fast.core.steady_frame = counting  # type: ignore[method-assign]

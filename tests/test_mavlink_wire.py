@@ -414,3 +414,25 @@ def test_generic_pack_matches_pymavlink_byte_for_byte(name: str, values: tuple) 
     ours, theirs = mv.MavCodec(1, 1), mv.MavCodec(1, 1)
     for _ in range(2):  # sequence numbers advance alike
         assert ours.pack(cls, *values) == theirs.encode(cls(*values))
+
+
+def test_crc_x25_kernel_equals_the_bitwise_form_and_pymavlinks() -> None:
+    """The table CRC of every frame kernel against the bitwise X.25 and pymavlink's x25crc."""
+    import numpy as np
+    from pymavlink.mavutil import x25crc
+
+    from protocols.mavlink import crc_x25_kernel
+
+    def bitwise(data: bytes, crc: int) -> int:
+        for byte in data:
+            tmp = (byte ^ crc) & 0xFF
+            tmp = (tmp ^ (tmp << 4)) & 0xFF
+            crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+        return crc
+
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 2, 17, 255, 280):
+        data = rng.integers(0, 256, n, dtype=np.uint8)
+        want = bitwise(data.tobytes(), 0xFFFF)
+        assert crc_x25_kernel(data, 0, n, 0xFFFF) == want == x25crc(data.tobytes()).crc
+        assert crc_x25_kernel(data, 0, n, 0x1234) == bitwise(data.tobytes(), 0x1234)

@@ -31,10 +31,10 @@ def test_lockstep_warm_up_flies_the_steady_kernel_and_leaves_the_loop_as_new(
     codes: list[int] = []
     kernel = fp.steady_frame_kernel
 
-    def counting(*a: object) -> tuple[object, ...]:
-        r = kernel(*a)
-        codes.append(int(r[0]))  # type: ignore[call-overload]
-        return r  # type: ignore[no-any-return]
+    def counting(*a: object) -> int:
+        r: int = kernel(*a)
+        codes.append(r)
+        return r
 
     monkeypatch.setattr(fp, "steady_frame_kernel", counting)
     args = build_parser().parse_args(["--instance", str(find_free_instance())])
