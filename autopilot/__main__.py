@@ -2,6 +2,10 @@
 
 import sys
 
-from autopilot.loop import main
+from protocols.math_threads import one_math_thread
+
+one_math_thread()  # before numpy is imported
+
+from autopilot.loop import main  # noqa: E402
 
 sys.exit(main())

@@ -12,15 +12,29 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-import numpy as np
+from protocols.math_threads import one_math_thread
 
-from protocols.cli_args import instance_number, positive_number, rt_priority, vector3
-from protocols.realtime import request_fifo
-from protocols.vehicle import VehicleConfigError, load_vehicle
-from simulator.core import MAX_IMU_RATE_HZ, STAND_RELEASES, SimulatorCore
-from simulator.loop import LoopOptions, PortInUseError, SimulatorLoop, open_sim_socket
-from simulator.plant import PlantConfig
-from simulator.sensors import SensorConfig
+one_math_thread()  # before numpy is imported
+
+import numpy as np  # noqa: E402
+
+from protocols.cli_args import (  # noqa: E402
+    instance_number,
+    positive_number,
+    rt_priority,
+    vector3,
+)
+from protocols.realtime import request_fifo  # noqa: E402
+from protocols.vehicle import VehicleConfigError, load_vehicle  # noqa: E402
+from simulator.core import MAX_IMU_RATE_HZ, STAND_RELEASES, SimulatorCore  # noqa: E402
+from simulator.loop import (  # noqa: E402
+    LoopOptions,
+    PortInUseError,
+    SimulatorLoop,
+    open_sim_socket,
+)
+from simulator.plant import PlantConfig  # noqa: E402
+from simulator.sensors import SensorConfig  # noqa: E402
 
 
 class _OneLineParser(argparse.ArgumentParser):
