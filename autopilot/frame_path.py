@@ -57,8 +57,9 @@ NOT_DECODED, DECODED, ESTIMATED, FLOWN = 0, 1, 2, 3
 # reply's sequence number; out, the frame's integers.
 (CK_LAST_T, CK_NEXT_CTRL, CK_LAST_CTRL, CK_NEXT_STAMP, CK_LAST_SP, CK_OF_LOSS, CK_ACTIVE_T,
  CK_SEQ, CK_SYSID, CK_COMPID, CK_MODE, CK_FLAGS,
- CK_T_TRUTH, CK_T_US, CK_FU, CK_SID, CK_EST_ST, CK_MIX_FLAGS, CK_N_TX) = range(19)
-CK_N = 19
+ CK_T_TRUTH, CK_T_US, CK_FU, CK_SID, CK_EST_ST, CK_MIX_FLAGS, CK_N_TX,
+ CK_NXT_OK, CK_NEXT2_STAMP, CK_ACTIVATED) = range(22)
+CK_N = 22
 # ``fb`` (float64): in, thresholds, the FOH step the controller is set up for and the active
 # setpoint; out, the frame's floats; and arrays the core reads as its own (views of ``fb``).
 (FB_HOME_Z, FB_Z_TOL, FB_VZ_TOL, FB_U1_LANDED, FB_FOH_DT, FB_SENS_TO_US, FB_INV_MASS,
@@ -72,7 +73,10 @@ FB_TRUTH_YPR = 30  # (3) truth attitude (--estimator truth)
 FB_TRUTH_YPR_RATE = 33  # (3)
 FB_ROTOR_CMD = 36  # (4) the core's rotor_cmd
 FB_U = 40  # (4) the core's u (achieved)
-FB_N = 44
+FB_NXT_P = 44  # (3) the next queued setpoint, when activating it is plain (CK_NXT_OK)
+FB_NXT_V = 47  # (3)
+FB_NXT_YAW, FB_NXT_YAW_RATE = 50, 51
+FB_N = 52
 
 
 @njit(cache=True)
@@ -103,6 +107,7 @@ def steady_frame_kernel(
     ck[CK_EST_ST] = 0
     ck[CK_MIX_FLAGS] = 0
     ck[CK_N_TX] = 0
+    ck[CK_ACTIVATED] = 0
     fb[FB_ABS_P] = abs_p
     fb[FB_DIFF_P] = diff_p
     fb[FB_PALT] = palt
@@ -112,9 +117,13 @@ def steady_frame_kernel(
     # what the Python path would do differently at this frame, before anything changes
     last_t = ck[CK_LAST_T]
     if (last_t < 0 or t_us < ck[CK_NEXT_CTRL] or ck[CK_LAST_CTRL] < 0
-            or t_us >= ck[CK_NEXT_STAMP]
             or t_us - ck[CK_LAST_SP] > ck[CK_OF_LOSS]
             or (t_us - ck[CK_LAST_CTRL]) * 1e-6 != fb[FB_FOH_DT]):
+        return DECODED
+    # a queued setpoint due at this frame: taken here when it is the only one due and its
+    # activation is a plain assignment (the caller then activates it in the queue)
+    activate = t_us >= ck[CK_NEXT_STAMP]
+    if activate and (ck[CK_NXT_OK] == 0 or t_us >= ck[CK_NEXT2_STAMP]):
         return DECODED
     # estimate (AutopilotCore._estimate)
     t_s = t_us * 1e-6
@@ -146,6 +155,13 @@ def steady_frame_kernel(
                       and fb[FB_U] < fb[FB_U1_LANDED])):
         return ESTIMATED
     # control (AutopilotCore.control_tick, SetpointQueue.evaluate, FlightCore.step_inplace)
+    if activate:
+        for i in range(6):  # p, v, yaw, yaw rate of the next become the active setpoint's
+            fb[FB_ACT_P + i] = fb[FB_NXT_P + i]
+        fb[FB_ACT_YAW] = fb[FB_NXT_YAW]
+        fb[FB_ACT_YAW_RATE] = fb[FB_NXT_YAW_RATE]
+        ck[CK_ACTIVE_T] = ck[CK_NEXT_STAMP]
+        ck[CK_ACTIVATED] = 1
     dt = (t_us - ck[CK_LAST_CTRL]) * 1e-6
     sp_p = fb[FB_SP_P:FB_SP_P + 3]
     sp_v = fb[FB_SP_V:FB_SP_V + 3]

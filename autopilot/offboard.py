@@ -216,6 +216,18 @@ class SetpointQueue:
         out.attitude_ypr = None
         return True
 
+    def peek(self) -> tuple[OffboardSetpoint | None, int]:
+        """The next queued setpoint when activating it is a plain assignment (a position
+        setpoint with no component to continue from the previous one; None otherwise), and
+        the stamp of the one after it (a huge number when there is none)."""
+        q = self._queue
+        if not q:
+            return None, _NO_STAMP_US
+        sp = q[0]
+        plain = sp.attitude_ypr is None and not sp.mask & (IGNORE_X | IGNORE_Y | IGNORE_Z
+                                                           | IGNORE_YAW)
+        return (sp if plain else None), (q[1].t_us if len(q) > 1 else _NO_STAMP_US)
+
     def next_stamp_us(self) -> int:
         """The stamp of the next queued setpoint (us); a huge number when none is queued."""
         return self._queue[0].t_us if self._queue else _NO_STAMP_US

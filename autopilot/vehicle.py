@@ -183,6 +183,7 @@ class AutopilotCore:
         fb[fp.FB_Z_TOL] = LANDED_Z_TOL_M
         fb[fp.FB_VZ_TOL] = LANDED_VZ_M_S
         self._fp_act: object = None  # the active setpoint copied into fb
+        self._fp_nxt: object = None  # the next queued one copied into fb
         self._fp_none = np.zeros(1)
         self._sp = Setpoint(p_ned=fb[fp.FB_SP_P:fp.FB_SP_P + 3],
                             v_ned=fb[fp.FB_SP_V:fp.FB_SP_V + 3])
@@ -586,6 +587,16 @@ class AutopilotCore:
             fb[fp.FB_ACT_YAW] = a.yaw
             fb[fp.FB_ACT_YAW_RATE] = a.yaw_rate
             self._fp_act = a
+        nxt, stamp2 = q.peek()
+        ck[fp.CK_NXT_OK] = nxt is not None
+        if nxt is not None:
+            ck[fp.CK_NEXT2_STAMP] = stamp2
+            if nxt is not self._fp_nxt:  # (nor does a queued one, until it is replaced)
+                fb[fp.FB_NXT_P:fp.FB_NXT_P + 3] = nxt.p_ned
+                fb[fp.FB_NXT_V:fp.FB_NXT_V + 3] = nxt.v_ned
+                fb[fp.FB_NXT_YAW] = nxt.yaw
+                fb[fp.FB_NXT_YAW_RATE] = nxt.yaw_rate
+                self._fp_nxt = nxt
         est = self.estimator
         S, prm = (est.kernel_arrays() if est is not None else (self._fp_none, self._fp_none))
         code: int = fp.steady_frame_kernel(
@@ -650,6 +661,10 @@ class AutopilotCore:
             return self._after_estimate(fresh, True)
         # the facts did not change (the kernel checked), so the supervisor is not polled;
         # control_tick's bookkeeping for the tick the kernel ran:
+        if ck[fp.CK_ACTIVATED]:  # the kernel flew the next queued setpoint: activate it
+            q = self.queue
+            q.advance(t_us)
+            self._fp_act = q.active
         self._landed_since = None
         self._last_ctrl_us = t_us
         nxt = self._next_ctrl_us + self.period_us

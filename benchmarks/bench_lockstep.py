@@ -32,6 +32,7 @@ import os
 import random
 import re
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -187,17 +188,24 @@ def main() -> None:
     print(f"{'rate':>5s} {'sim s':>6s} {'frames':>7s} {'wall s':>7s} {'raw x':>6s} "
           f"{'marginal x':>10s} {'us/frame':>9s} {'sim CPU us':>10s} {'ap CPU us':>9s} "
           f"{'resends':>7s} {'flown':>6s} {'sim step':>8s} {'ap turn':>7s}")
+    spread: list[str] = []
     for rate, long_s in zip(a.rates, sim_s, strict=True):
         short_s = a.short_s or long_s / 10.0
         best: tuple[float, Run, Run] | None = None
+        all_marginal = []
         for _ in range(a.repeats):
             short = run_once(rate, short_s, a.sensors, a.estimator, not a.ground_only)
             long = run_once(rate, long_s, a.sensors, a.estimator, not a.ground_only)
             marginal = (long.sim_s - short.sim_s) / max(1e-9, long.wall_s - short.wall_s)
+            all_marginal.append(marginal)
             if best is None or marginal > best[0]:
                 best = (marginal, short, long)
         assert best is not None
         marginal, short, long = best
+        if a.repeats > 1:
+            spread.append(f"{rate:g} Hz: marginal x over {a.repeats} pairs: best "
+                          f"{max(all_marginal):.1f}, median {statistics.median(all_marginal):.1f}"
+                          f", worst {min(all_marginal):.1f}")
         df = max(1, long.frames - short.frames)
         wall_us = (long.wall_s - short.wall_s) / df * 1e6
         sim_cpu_us = (long.sim_cpu_s - short.sim_cpu_s) / df * 1e6
@@ -211,7 +219,9 @@ def main() -> None:
           "warm-up); marginal x, us/frame, CPU us per frame and flown (the share of those frames "
           "on which the controller ran): long run minus short run. sim step, ap turn: p50 us of "
           "each process's share of a frame's round trip (long run); the rest of us/frame is the "
-          "two UDP hops.")
+          "two UDP hops. With --repeats, the row is the best pair.")
+    for line in spread:
+        print(line)
 
 
 if __name__ == "__main__":

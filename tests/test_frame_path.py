@@ -1,7 +1,8 @@
 """The steady-flight frame kernel (autopilot.frame_path) flies exactly like the general path.
 
 Two autopilot loops, each closing the loop with its own simulator core, take the same flight:
-arm, offboard, a helix of stamped setpoints at 50 Hz (an activation every fifth frame), a
+arm, offboard, a helix of stamped setpoints at 50 Hz (an activation every fifth frame, in the
+kernel; every tenth setpoint continues its yaw from the previous one, through the queue), a
 setpoint stream that ends (hold, then landing), realistic sensors. One loop takes the steady
 kernel wherever it can, the other never does; every reply, the loops' counters, the estimator,
 controller and plant states must agree bit for bit, and the steady kernel must have flown most
@@ -64,7 +65,11 @@ def test_steady_kernel_flies_the_general_paths_flight_bit_for_bit(estimator: str
                         ts = i * 0.02
                         p = (0.5 * math.cos(ts), 0.5 * math.sin(ts), -1.0 - 0.2 * ts)
                         v = (-0.5 * math.sin(ts), 0.5 * math.cos(ts), -0.2)
-                        c.queue.submit_local_ned(c.t_us, t0_ms + i * 20, 1, 0, p, v, 0.3, 0.0)
+                        # every 10th ignores yaw (continued from the previous: the activation
+                        # is not a plain assignment, the Python path takes that frame)
+                        mask = 1024 if i % 10 == 5 else 0
+                        c.queue.submit_local_ned(c.t_us, t0_ms + i * 20, 1, mask, p, v, 0.3,
+                                                 0.0)
                     for ev in (Event.SET_MODE_OFFBOARD, Event.ARM):
                         c.apply_actions(c.supervisor.handle(ev, c.t_s, c.facts()).actions)
             dg = [bytes(s.datagram()) for s in sims]
@@ -103,7 +108,8 @@ def test_steady_kernel_flies_the_general_paths_flight_bit_for_bit(estimator: str
         # most airborne frames flew in the kernel; activations and the ends took the others
         assert slow.steady_frames == 0
         assert fast.steady_frames > 600, codes
-        assert codes.get(fp.DECODED, 0) > 0, codes
+        # the plain activations in the kernel, the continued ones (15) through the queue
+        assert 15 <= codes.get(fp.DECODED, 0) <= 20, codes
     finally:
         for lp in loops:
             for sk in lp.socks.values():
