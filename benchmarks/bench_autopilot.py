@@ -79,7 +79,9 @@ def run(estimator: str, rate: float, n: int, clock: Callable[[], float] = time.t
     controls = [0.0] * 16
     for k, d in enumerate(data):
         if k == warm:  # estimator settled by now? (onboard settles in 3 s: use enough frames)
-            core.queue.submit_local_ned(core.t_us, 0, 1, 0, (0.0, 0.0, -1.0), (0, 0, 0), 0, 0)
+            # 1 m above the frames' hovering vehicle: a climb, so the controller runs (offboard on
+            # the ground idles until a setpoint asks to climb)
+            core.queue.submit_local_ned(core.t_us, 0, 1, 0, (0.0, 0.0, -2.0), (0, 0, 0), 0, 0)
             for ev in (Event.SET_MODE_OFFBOARD, Event.ARM):
                 out = core.supervisor.handle(ev, core.t_s, core.facts())
                 core.apply_actions(out.actions)

@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from autopilot import px4_modes
 from gcs.client import CommandRefusedError, GcsClient, GcsError, vehicle_time_s
 from gcs.flightlog import FlightLog, summarize, write_summary
 from gcs.scenarios import FlightSpec
@@ -496,13 +497,27 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
         client.listeners.remove(on_message)
 
 
+def _landing_or_down(st: Any) -> bool:
+    """The heartbeat says the vehicle is landing (PX4 AUTO.LAND) or already disarmed."""
+    return (not st.armed or st.mode == (px4_modes.MainMode.AUTO, px4_modes.AutoSubMode.LAND))
+
+
 def _land(client: GcsClient, opts: FlyOptions, warnings: list[str]) -> bool:
     st = client.state
     try:
-        client.land()
-    except GcsError as exc:
+        # patient: on a loaded machine a ground station that reads slower than the telemetry
+        # streams loses datagrams, ACKs among them (10 tries of 1 s)
+        client.land(timeout_s=1.0, retries=9)
+    except CommandRefusedError as exc:
         _warn(warnings, f"land: {exc}")
         return False
+    except GcsError as exc:
+        # no ACK: taken all the same if the heartbeat shows the landing
+        client.wait_until(lambda: _landing_or_down(st), 2.0)
+        if not _landing_or_down(st):
+            _warn(warnings, f"land: {exc}")
+            return False
+        _warn(warnings, f"land: {exc}, but the vehicle is landing (mode {st.mode_name})")
     deadline = time.monotonic() + opts.land_timeout_s
     while time.monotonic() < deadline:
         client.poll(0.01)
