@@ -17,6 +17,7 @@ lateness and overruns are counted and written to ``--stats-out``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import json
 import logging
@@ -55,7 +56,7 @@ from protocols.mavlink import (
     hil_actuator_controls_encode_kernel,
     lockstep_frame_kernel,
 )
-from protocols.realtime import request_fifo
+from protocols.realtime import SpinBudget, request_fifo
 from protocols.vehicle import VehicleConfigError, load_vehicle
 
 log = logging.getLogger("autopilot")
@@ -66,7 +67,8 @@ SIM_WAIT_S = 0.01  # lockstep: longest blocking receive on the sim link before h
 SPIN_S = 0.0004  # real time: sleep in select until this long before a deadline, then spin
 # (a select wake-up is 50-300 us late on a loaded VM; spinning the last 0.4 ms makes the tick
 # start within microseconds of its deadline, at the cost of 20 % of a core at 500 Hz)
-LOCKSTEP_SPIN_S = 0.0002  # lockstep: poll the sim link this long before blocking in recv
+LOCKSTEP_SPIN_S = 0.0002  # lockstep: poll the sim link up to this long before blocking in recv
+# (protocols.realtime.SpinBudget: only while polling pays)
 # (the next frame usually comes within 50-100 us; a blocking receive costs a wake-up through the
 # scheduler, 10-30 us a frame on a VM, a non-blocking poll that finds the datagram does not)
 GC_GEN0_OBJECTS = 700  # real time: collect generation 0 after this many allocations (as
@@ -78,9 +80,14 @@ TURNAROUND_BINS = 500  # lockstep turnaround histogram: 2 us bins up to 1 ms, th
 GCS_POLL_FRAMES = 8  # lockstep: the GCS and API sockets are read every this many frames ...
 GCS_POLL_S = 0.002  # ... or after this much wall time, whichever comes first
 RECV_BYTES = 65535
-MAX_DATAGRAM = 1400  # the messages one tick produces for one peer share datagrams up to this
-# size (as PX4's mavlink module packs its buffer): one sendto per peer instead of one per
-# message. Only one tick's messages are packed, so a datagram never holds older telemetry.
+RCVBUF_BYTES = 4 * 1024 * 1024  # receive buffer of each link: a ground station sends a whole
+# trajectory at once (thousands of setpoints); with the default ~200 kB a loaded autopilot that
+# drained it too slowly dropped setpoints, and the commands sent behind them
+MAX_DATAGRAM = 1400  # telemetry of one tick to a peer that never talked to us shares
+# datagrams up to this size (as PX4's mavlink module packs its buffer). A peer that talks to us
+# gets one message per datagram: packed, a ground station that reads slower than the streams
+# (a loaded machine) queued seconds of telemetry in its socket buffer and its ACKs came too
+# late (3 of 4 demos beside two CPU hogs failed; 0 of 4 unpacked).
 MAX_LATENESS_SAMPLES = 2_000_000
 
 
@@ -128,6 +135,8 @@ def _bind(host: str, port: int, what: str) -> socket.socket:
                               "another instance? choose --instance N") from None
         raise OptionError(f"cannot bind {what} to {host}:{port}: {e.strerror}") from None
     s.setblocking(False)
+    with contextlib.suppress(OSError):  # capped by net.core.rmem_max; the default if refused
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
     return s
 
 
@@ -154,6 +163,10 @@ class Loop:
             GCS_LINK: [(host, ports.gcs_remote_port(n))],
             API_LINK: [(host, ports.api_remote_port(n))],
         }
+        self._heard: set[tuple[int, tuple[str, int]]] = set()  # peers that sent us something
+        self._heard_targets: list[tuple[socket.socket, tuple[str, int]]] = []
+        self._silent_targets: list[tuple[socket.socket, tuple[str, int]]] = []
+        self._retarget()
         self.sim_codec = MavCodec(core.config.sys_id, 1)
         self.running = True
         self.realtime = bool(args.realtime)
@@ -204,39 +217,64 @@ class Loop:
             self.send_errors += 1
 
     def _send_out(self, out: list[tuple[Any, bytes]]) -> None:
-        """Send ``GcsLink`` output in order. With ``MAX_DATAGRAM > 0`` consecutive frames for
-        the same destination share a datagram (receivers parse every message of a datagram):
-        one ``sendto`` per peer instead of one per message."""
+        """Send ``GcsLink`` output in order: replies to their peer; telemetry (destination
+        None) to every peer, one message per datagram to the peers that talk to us, and packed
+        into datagrams of up to ``MAX_DATAGRAM`` bytes for the peers that never did (the
+        default addresses, where often nobody listens: one ``sendto`` a tick instead of one a
+        message)."""
         if not out:
             return
+        heard = self._heard_targets
+        silent = self._silent_targets
+        send = self._send
         run: list[bytes] = []
         size = 0
-        dest: Any = out[0][0]
         for d, data in out:
-            if d != dest or (run and size + len(data) > MAX_DATAGRAM):
-                self._send_to(dest, b"".join(run) if len(run) > 1 else run[0])
-                run = []
-                size = 0
-                dest = d
-            run.append(data)
-            size += len(data)
-        self._send_to(dest, b"".join(run) if len(run) > 1 else run[0])
+            if d is None:
+                for sock, addr in heard:
+                    send(sock, data, addr)
+                if not silent:
+                    continue
+                if MAX_DATAGRAM <= 0:
+                    for sock, addr in silent:
+                        send(sock, data, addr)
+                    continue
+                if run and size + len(data) > MAX_DATAGRAM:
+                    self._send_silent(run)
+                    run = []
+                    size = 0
+                run.append(data)
+                size += len(data)
+            else:
+                link, addr = d
+                send(self.socks[link], data, addr)
+        if run:
+            self._send_silent(run)
 
-    def _send_to(self, dest: Any, data: bytes) -> None:
-        if dest is None:
-            for link in (GCS_LINK, API_LINK):
-                sock = self.socks[link]
-                for addr in self.peers[link]:
-                    self._send(sock, data, addr)
-        else:
-            link, addr = dest
-            self._send(self.socks[link], data, addr)
+    def _send_silent(self, run: list[bytes]) -> None:
+        data = b"".join(run) if len(run) > 1 else run[0]
+        for sock, addr in self._silent_targets:
+            self._send(sock, data, addr)
+
+    def _retarget(self) -> None:
+        """(socket, address) of every peer, split into those heard from and the silent."""
+        self._heard_targets = []
+        self._silent_targets = []
+        for link in (GCS_LINK, API_LINK):
+            for addr in self.peers[link]:
+                t = (self.socks[link], addr)
+                (self._heard_targets if (link, addr) in self._heard
+                 else self._silent_targets).append(t)
 
     def _learn(self, link: int, addr: tuple[str, int]) -> None:
+        if (link, addr) in self._heard:
+            return
+        self._heard.add((link, addr))
         peers = self.peers[link]
         if addr not in peers:
             peers.append(addr)
             log.info("new peer on link %d: %s:%d", link, *addr)
+        self._retarget()
 
     def _save_params(self) -> None:
         self.gcs.params_dirty = False
@@ -509,7 +547,8 @@ class Loop:
         self._blocking_sim_recv()
         recv_into = self.sim_sock.recv_into
         dontwait = getattr(socket, "MSG_DONTWAIT", 0)
-        spin_s = LOCKSTEP_SPIN_S if dontwait else 0.0
+        budget = self.spin_budget = SpinBudget(LOCKSTEP_SPIN_S if dontwait else 0.0)
+        record = budget.record
         perf = time.perf_counter
         rx_buf = self._rx_buf
         rx = self._rx
@@ -523,8 +562,10 @@ class Loop:
         k = 0
         while self.running:
             n = -2
+            t_wait = perf()
+            spin_s = budget.current_s
             if spin_s:
-                spin_end = perf() + spin_s
+                spin_end = t_wait + spin_s
                 while True:
                     try:
                         n = recv_into(rx_buf, 0, dontwait)
@@ -542,6 +583,7 @@ class Loop:
                     n = -1
             if n >= 0:
                 t_rx = perf()
+                record(t_rx - t_wait)
                 if not on_sim_fast(n):  # anything unusual: the general path, as before
                     on_sim(rx[:n].tobytes())
                 dt = self._t_sent - t_rx

@@ -269,8 +269,14 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
     crash: list[str] = []
     live = opts.live
 
+    wall_t0_box: list[float | None] = [None]  # wall time the vehicle's clock reached t0
+
     def on_message(msg: MavMessage, link: int) -> None:
         col.add(msg, link)
+        if wall_t0_box[0] is None and st.vehicle_time_s >= t0_box[0]:
+            # here, not in the flight loop below: at 50x a short flight can pass while this
+            # process waits for the fence's ACK
+            wall_t0_box[0] = st.vehicle_time_wall_s
         mid = msg.get_msgId()
         if link == LINK_TRUTH:
             if mid == mav.MAVLINK_MSG_ID_STATUSTEXT and col.events:
@@ -436,15 +442,12 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
             client.wait_until(lambda: st.offboard, 1.0)
         hold_s = t0 - t_ack
         # 6. fly, paced by the autopilot's clock (the pump streams; poll wakes it)
-        wall_t0: float | None = None
         last_t, last_t_wall = st.vehicle_time_s, time.monotonic()
         offboard_seen = False
         checks = 0
         while st.vehicle_time_s < end:
             client.poll(0.002)
             now_t = st.vehicle_time_s
-            if wall_t0 is None and now_t >= t0:
-                wall_t0 = st.vehicle_time_wall_s
             if st.offboard:
                 offboard_seen = True
             elif offboard_seen and st.armed and now_t < end:
@@ -465,6 +468,7 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
                 opts.check()
         wall_end = st.vehicle_time_wall_s
         progress.done()
+        wall_t0 = wall_t0_box[0]
         wall = (wall_end - wall_t0) if wall_t0 is not None else 0.0
         outcome = FlightOutcome(col, t0, spec.duration_s, wall, max(late, 0.0),
                                 crashed=bool(crash), crash_reason=crash[0] if crash else "",

@@ -28,3 +28,30 @@ def request_fifo(priority: int) -> str | None:
     except OSError as exc:
         return f"SCHED_FIFO refused: {exc.strerror}"
     return None
+
+
+class SpinBudget:
+    """How long a lockstep loop polls its socket before it blocks in ``recv``.
+
+    Polling pays when the peer answers within the budget (no wake-up through the scheduler);
+    on a machine with more runnable processes than cores the peer is often descheduled, and
+    polling only takes CPU from it (and from a ground station). So: ``spin_s`` while most of the
+    last ``window`` waits ended within ``spin_s``, 0 (block at once) otherwise; the waits are
+    timed either way, so the budget comes back when the machine does.
+    """
+
+    def __init__(self, spin_s: float, window: int = 256) -> None:
+        self.spin_s = spin_s
+        self.current_s = spin_s
+        self.window = window
+        self._n = 0
+        self._quick = 0
+
+    def record(self, wait_s: float) -> None:
+        """One wait (s, from the send to the peer's datagram) has ended."""
+        self._n += 1
+        if wait_s <= self.spin_s:
+            self._quick += 1
+        if self._n >= self.window:
+            self.current_s = self.spin_s if 2 * self._quick >= self._n else 0.0
+            self._n = self._quick = 0

@@ -41,6 +41,7 @@ from types import FrameType
 
 from protocols.mavlink import HilActuatorControls
 from protocols.ports import simulator_port, truth_port
+from protocols.realtime import SpinBudget
 from simulator.core import SimulatorCore
 
 log = logging.getLogger("simulator")
@@ -258,7 +259,8 @@ class SimulatorLoop:
         lockstep_reply = core.lockstep_reply
         sendto = sock.sendto
         dontwait = getattr(socket, "MSG_DONTWAIT", 0)
-        spin_s = _SPIN_S if dontwait else 0.0
+        budget = self.spin_budget = SpinBudget(_SPIN_S if dontwait else 0.0)
+        record = budget.record
         perf = time.perf_counter
         hist = stats.step_hist
         t_reply = -1.0
@@ -275,7 +277,9 @@ class SimulatorLoop:
             self._resend_now = False
             stats.frames += 1
             self._send_truth()
-            spin_end = perf() + spin_s
+            t_wait = perf()
+            spin_s = budget.current_s
+            spin_end = t_wait + spin_s
             while True:
                 try:
                     if spin_s:
@@ -293,6 +297,7 @@ class SimulatorLoop:
                     log.debug("receive failed: %s", exc)
                 else:
                     t_rx = perf()
+                    record(t_rx - t_wait)
                     r = lockstep_reply(n)
                     if r >= 0:  # a reply to this frame (1) or an old one (0)
                         now = monotonic()

@@ -43,3 +43,22 @@ def test_the_processes_refuse_a_priority_they_cannot_use(module: str, argv: list
     r = subprocess.run([sys.executable, "-m", module, *argv], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2 and why in r.stderr, r.stderr
+
+
+def test_spin_budget_follows_the_waits() -> None:
+    b = realtime.SpinBudget(0.0002, window=10)
+    assert b.current_s == 0.0002
+    for _ in range(10):  # most waits long: the peer is descheduled, polling does not pay
+        b.record(0.001)
+    assert b.current_s == 0.0
+    for _ in range(4):
+        b.record(0.00005)
+    for _ in range(6):
+        b.record(0.001)
+    assert b.current_s == 0.0  # 4 of 10 quick: still not
+    for _ in range(5):
+        b.record(0.00005)
+    for _ in range(5):
+        b.record(0.001)
+    assert b.current_s == 0.0002  # half quick: polling again
+    assert realtime.SpinBudget(0.0).current_s == 0.0
