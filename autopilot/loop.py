@@ -83,11 +83,15 @@ RECV_BYTES = 65535
 RCVBUF_BYTES = 4 * 1024 * 1024  # receive buffer of each link: a ground station sends a whole
 # trajectory at once (thousands of setpoints); with the default ~200 kB a loaded autopilot that
 # drained it too slowly dropped setpoints, and the commands sent behind them
-MAX_DATAGRAM = 1400  # telemetry of one tick to a peer that never talked to us shares
+MAX_DATAGRAM = 1400  # telemetry of one tick to a peer that is not talking to us shares
 # datagrams up to this size (as PX4's mavlink module packs its buffer). A peer that talks to us
 # gets one message per datagram: packed, a ground station that reads slower than the streams
 # (a loaded machine) queued seconds of telemetry in its socket buffer and its ACKs came too
-# late (3 of 4 demos beside two CPU hogs failed; 0 of 4 unpacked).
+# late (beside two CPU hogs, 2 of 4 demos failed packed; 0 of 4 and 1 of 4 unpacked).
+HEARD_TIMEOUT_S = 3.0  # a peer silent this long (wall) is not talking to us any more
+GCS_DRAIN_S = 0.002  # lockstep: longest pass over the GCS and API sockets (a whole trajectory
+# upload is parsed over several passes; one long pass stopped the frames for longer than the
+# wall-clock sensor timeout, COM_SENS_TO, and the vehicle disarmed in a failsafe)
 MAX_LATENESS_SAMPLES = 2_000_000
 
 
@@ -163,7 +167,8 @@ class Loop:
             GCS_LINK: [(host, ports.gcs_remote_port(n))],
             API_LINK: [(host, ports.api_remote_port(n))],
         }
-        self._heard: set[tuple[int, tuple[str, int]]] = set()  # peers that sent us something
+        # peers that sent us something -> wall time they last did
+        self._heard: dict[tuple[int, tuple[str, int]], float] = {}
         self._heard_targets: list[tuple[socket.socket, tuple[str, int]]] = []
         self._silent_targets: list[tuple[socket.socket, tuple[str, int]]] = []
         self._retarget()
@@ -256,6 +261,15 @@ class Loop:
         for sock, addr in self._silent_targets:
             self._send(sock, data, addr)
 
+    def _forget_quiet_peers(self, now: float) -> None:
+        """A peer not heard from for ``HEARD_TIMEOUT_S`` (a ground station sends a HEARTBEAT
+        every second) counts as silent again: its telemetry is packed."""
+        quiet = [k for k, t in self._heard.items() if now - t > HEARD_TIMEOUT_S]
+        if quiet:
+            for k in quiet:
+                del self._heard[k]
+            self._retarget()
+
     def _retarget(self) -> None:
         """(socket, address) of every peer, split into those heard from and the silent."""
         self._heard_targets = []
@@ -267,9 +281,11 @@ class Loop:
                  else self._silent_targets).append(t)
 
     def _learn(self, link: int, addr: tuple[str, int]) -> None:
-        if (link, addr) in self._heard:
+        key = (link, addr)
+        known = key in self._heard
+        self._heard[key] = time.monotonic()
+        if known:
             return
-        self._heard.add((link, addr))
         peers = self.peers[link]
         if addr not in peers:
             peers.append(addr)
@@ -443,6 +459,8 @@ class Loop:
 
     # --- housekeeping on the wall clock -------------------------------------------------------
     def _wall(self, now: float) -> None:
+        if self._heard:
+            self._forget_quiet_peers(now)
         core = self.core
         lf = self.last_frame_wall
         if lf is not None and not core.sensor_lost and now - lf > core.sens_to_s:
@@ -596,8 +614,8 @@ class Loop:
             now = monotonic()
             if n < 0 or now >= next_gcs:
                 next_gcs = now + GCS_POLL_S
-                drain(GCS_LINK)
-                drain(API_LINK)
+                drain(GCS_LINK, now + GCS_DRAIN_S)
+                drain(API_LINK, now + GCS_DRAIN_S)
             if now >= next_wall:
                 next_wall = now + 0.01
                 self._wall(now)
