@@ -117,8 +117,9 @@ def take_off(instance: int, sim_s: float) -> None:
             client.poll(0.001)
         client.set_offboard()
         if not client.wait_until(lambda: st.armed and st.offboard, 5.0):
+            texts = "; ".join(t[2] for t in st.statustexts[-8:])
             raise RuntimeError(f"not flying offboard after the setup (mode {st.mode_name}, "
-                               f"armed {st.armed})")
+                               f"armed {st.armed}; the autopilot said: {texts})")
 
 
 def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str,
