@@ -173,7 +173,8 @@ def main() -> None:
                     help="sim seconds of the long run per rate (default 200 at 250 Hz, "
                          "i.e. ~4 s wall at 50x; scaled by 250/rate)")
     ap.add_argument("--short-s", type=float, default=None,
-                    help="sim seconds of the short run (default 1/10 of the long one)")
+                    help="sim seconds of the short run (default a quarter of the long one, at "
+                         "least 30)")
     ap.add_argument("--sensors", choices=("realistic", "ideal"), default="realistic")
     ap.add_argument("--estimator", choices=("onboard", "truth"), default="onboard")
     ap.add_argument("--ground-only", action="store_true",
@@ -191,7 +192,8 @@ def main() -> None:
           f"{'resends':>7s} {'flown':>6s} {'sim step':>8s} {'ap turn':>7s}")
     spread: list[str] = []
     for rate, long_s in zip(a.rates, sim_s, strict=True):
-        short_s = a.short_s or long_s / 10.0
+        # long enough for the setup (arming waits for the estimator, the upload) to end in it
+        short_s = a.short_s or max(long_s / 4.0, 30.0)
         best: tuple[float, Run, Run] | None = None
         all_marginal = []
         for _ in range(a.repeats):
