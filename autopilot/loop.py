@@ -93,6 +93,8 @@ GCS_DRAIN_S = 0.002  # lockstep: longest pass over the GCS and API sockets (a wh
 # upload is parsed over several passes; one long pass stopped the frames for longer than the
 # wall-clock sensor timeout, COM_SENS_TO, and the vehicle disarmed in a failsafe)
 MAX_LATENESS_SAMPLES = 2_000_000
+PATH_COUNTERS = ("fast_frames", "steady_frames")
+"""Keys of ``Loop.stats`` that count which code path took the frames (not what happened)."""
 
 
 class OptionError(Exception):

@@ -17,7 +17,9 @@ from protocols.vehicle import load_vehicle
 
 def _comparable(stats: dict[str, object]) -> dict[str, object]:
     """Loop statistics without the counters of which path each frame took."""
-    return {k: v for k, v in stats.items() if k not in ("fast_frames", "steady_frames")}
+    from autopilot.loop import PATH_COUNTERS
+
+    return {k: v for k, v in stats.items() if k not in PATH_COUNTERS}
 
 
 def _frames(core: AutopilotCore, link: GcsLink | None, n: int, t0: int = 0) -> list[bytes]:

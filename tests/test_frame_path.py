@@ -23,7 +23,10 @@ from protocols.vehicle import load_vehicle
 
 
 def _comparable(stats: dict[str, object]) -> dict[str, object]:
-    return {k: v for k, v in stats.items() if k not in ("fast_frames", "steady_frames")}
+    """Loop statistics without the counters of which path each frame took."""
+    from autopilot.loop import PATH_COUNTERS
+
+    return {k: v for k, v in stats.items() if k not in PATH_COUNTERS}
 
 
 @pytest.mark.parametrize("estimator", ["onboard", "truth"])
