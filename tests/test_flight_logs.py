@@ -29,6 +29,9 @@ pytestmark = pytest.mark.system
 
 DURATION_S = 4.0
 RATE_HZ = 250.0
+# MAV_CMD_SET_MESSAGE_INTERVAL for ACTUATOR_OUTPUT_STATUS
+ROTOR_STREAM_CMD = (mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,  # type: ignore[attr-defined]
+                    mavutil.mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)  # type: ignore[attr-defined]
 
 
 @dataclass
@@ -44,6 +47,7 @@ class TlogStats:
     count: collections.Counter[tuple[str, int, int]] = field(default_factory=collections.Counter)
     acks: list[tuple[int, int]] = field(default_factory=list)
     ctrl_us: list[int] = field(default_factory=list)
+    rotor_us: list[int] = field(default_factory=list)
     setpoints: list[object] = field(default_factory=list)
 
 
@@ -68,6 +72,7 @@ def tlog(flight: Flight) -> TlogStats:
     conn = mavutil.mavlink_connection(str(flight.out / "flight.tlog"))
     conn.mav = eulerfl.MAVLink(conn)  # the project dialect: common + 42500/42501
     st = TlogStats()
+    rotor_requested = False
     try:
         while (m := conn.recv_match()) is not None:
             key = (m.get_type(), m.get_srcSystem(), m.get_srcComponent())
@@ -76,6 +81,11 @@ def tlog(flight: Flight) -> TlogStats:
                 st.acks.append((int(m.command), int(m.result)))
             elif key[0] == "EULERFL_CONTROL":
                 st.ctrl_us.append(int(m.time_usec))
+            elif key[0] == "ACTUATOR_OUTPUT_STATUS" and rotor_requested:
+                st.rotor_us.append(int(m.time_usec))
+            elif (key[0] == "COMMAND_LONG" and int(m.command) == ROTOR_STREAM_CMD[0]
+                  and int(m.param1) == ROTOR_STREAM_CMD[1] and m.param2 > 0):
+                rotor_requested = True  # the flight's rotor stream: what follows is at its rate
             elif key[0] == "SET_POSITION_TARGET_LOCAL_NED":
                 st.setpoints.append(m)
     finally:
@@ -168,15 +178,26 @@ def test_tlog_streams_and_counts(flight: Flight, tlog: TlogStats) -> None:
     assert c[("HIL_STATE_QUATERNION", *truth)] >= 100.0 * DURATION_S  # truth at 100 Hz
     assert c[("WIND_MOMENT_ESTIMATE", *ap)] >= RATE_HZ * DURATION_S
     assert c[("WIND_MOMENT_ESTIMATE", *truth)] >= DURATION_S  # 1 Hz truth
-    # EULERFL_CONTROL at the control rate: count = rate x the span it covers (+1)
+    # EULERFL_CONTROL at the control rate from the moment it is requested: one per tick, none
+    # missing, none repeated, so count = rate x the span it covers (+1)
     us = np.array(tlog.ctrl_us)
+    assert c[("EULERFL_CONTROL", *ap)] == len(us)
     assert len(us) >= RATE_HZ * DURATION_S
     span_s = (us.max() - us.min()) / 1e6
     assert len(us) == pytest.approx(RATE_HZ * span_s + 1, rel=0.02)
     assert np.all(np.diff(us) >= 0)
     assert len(np.unique(us)) == len(us)
-    # rotor commands at the control rate, truth ODOMETRY beside every HIL_STATE_QUATERNION
-    assert c[("ACTUATOR_OUTPUT_STATUS", *ap)] == pytest.approx(len(us), rel=0.02)
+    # ACTUATOR_OUTPUT_STATUS (rotor commands) likewise, from the moment the flight requests it:
+    # an ACK round trip after EULERFL_CONTROL (the interval commands go one after another while
+    # the lockstep pair idles on the ground before t0), so its start depends on wall-clock
+    # latency and it is counted over its own span. It ends with the control stream.
+    rotor = np.array(tlog.rotor_us)
+    assert len(rotor) >= RATE_HZ * DURATION_S
+    span_s = (rotor.max() - rotor.min()) / 1e6
+    assert len(rotor) == pytest.approx(RATE_HZ * span_s + 1, rel=0.02)
+    assert len(np.unique(rotor)) == len(rotor)
+    assert abs(int(rotor.max()) - int(us.max())) <= 0.02 * span_s * 1e6
+    # truth ODOMETRY beside every HIL_STATE_QUATERNION
     assert c[("ODOMETRY", *truth)] == c[("HIL_STATE_QUATERNION", *truth)]
     # the ground station's setpoints, from 255/190, local NED frame
     assert len(tlog.setpoints) >= DURATION_S * 10
