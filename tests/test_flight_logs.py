@@ -30,8 +30,8 @@ pytestmark = pytest.mark.system
 DURATION_S = 4.0
 RATE_HZ = 250.0
 # MAV_CMD_SET_MESSAGE_INTERVAL for ACTUATOR_OUTPUT_STATUS
-ROTOR_STREAM_CMD = (mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,  # type: ignore[attr-defined]
-                    mavutil.mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)  # type: ignore[attr-defined]
+ROTOR_STREAM_CMD = (mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    mavutil.mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)
 
 
 @dataclass
