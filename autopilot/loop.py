@@ -36,13 +36,13 @@ from typing import Any, NoReturn
 import numpy as np
 
 from autopilot import frame_path as fp
-from autopilot import px4_modes
+from autopilot import px4_modes, sim_io
 from autopilot.control import CONTROLLER_NAMES
 from autopilot.gcs_link import GcsLink
 from autopilot.params import ParamError
 from autopilot.state_machine import StatusText
 from autopilot.vehicle import ESTIMATORS, AutopilotConfig, AutopilotCore
-from protocols import ports
+from protocols import ports, udp_io
 from protocols.cli_args import instance_number, positive_number, rt_priority
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import (
@@ -209,6 +209,11 @@ class Loop:
         self._sensor = HilSensor(0, f[16:19], f[19:22], f[22:25], 0.0, 0.0, 0.0, 0)
         self.fast_frames = 0
         self.steady_frames = 0  # of those, frames flown in one kernel call (frame_path)
+        # Lockstep: the wait, the steady frame and its reply in one kernel call (sim_io), where
+        # the platform has the C calls (protocols.udp_io); False: the Python receive loop.
+        self.fused_io = udp_io.AVAILABLE
+        self._io = np.zeros(2, np.int64)
+        self._times, self._ts = udp_io.new_scratch(3)
         try:
             self.sim_sock.connect(self.sim_addr)
         except OSError as e:
@@ -348,21 +353,43 @@ class Loop:
             elif tm is HilStateQuaternion:
                 core.on_truth(m)
 
-    def _on_sim_fast(self, n: int) -> bool:
+    def _receive_frame(self, fd: int, spin_s: float) -> int:
+        """Lockstep: one datagram from the sim link's socket ``fd`` into ``_rx``, polled for up
+        to ``spin_s`` (``sim_io``). When the core is ready for a steady frame it is flown and
+        answered in the same kernel call (``_io[IO_CODE]``: the steady kernel's code, or
+        ``NOT_RUN``). Its length, or -1 (nothing received)."""
+        core = self.core
+        if core.steady_ready():
+            codec = self.sim_codec
+            args = core.steady_args(self._rx_f, self._home, self._f32, self._tx, codec.mav.seq,
+                                    codec.system_id, codec.component_id, self._mode_armed,
+                                    self._flags)
+            n: int = sim_io.receive_and_fly(fd, udp_io.MSG_DONTWAIT, spin_s, udp_io.CLOCK_ID,
+                                            self._times, self._ts, self._io, self._rx, *args)
+            return n
+        self._io[sim_io.IO_CODE] = sim_io.NOT_RUN
+        n = udp_io.wait_datagram(fd, self._rx, udp_io.MSG_DONTWAIT, spin_s, udp_io.CLOCK_ID,
+                                 self._times, self._ts)
+        return n
+
+    def _on_sim_fast(self, n: int, ran: int = sim_io.NOT_RUN) -> bool:
         """The lockstep frame in ``self._rx[:n]`` when it is the common one (HIL_STATE_QUATERNION
         + HIL_SENSOR, good CRCs, a new frame): the same calls, values and bytes as ``_on_sim``,
         in as few kernel calls as the core's state allows. False (nothing done) otherwise.
 
         In steady flight (``AutopilotCore.steady_ready``) the whole frame is one kernel call
         (``autopilot.frame_path``); otherwise, or when that kernel stops early, one decode
-        kernel, the core, one encode kernel."""
+        kernel, the core, one encode kernel. ``ran``: the steady kernel already ran on this
+        datagram in ``_receive_frame`` and returned this code (and sent the reply if it flew)."""
         core = self.core
         codec = self.sim_codec
         mav = codec.mav
-        if core.steady_ready():
+        code = ran
+        if code == sim_io.NOT_RUN and core.steady_ready():
             code = core.steady_frame(self._rx, n, self._rx_f, self._home, self._f32, self._tx,
                                      mav.seq, codec.system_id, codec.component_id,
                                      self._mode_armed, self._flags)
+        if code != sim_io.NOT_RUN:
             if code == fp.NOT_DECODED:
                 return False
             ck = core.steady_ck
@@ -372,13 +399,19 @@ class Loop:
                 code = core.steady_frame(self._rx, n, self._rx_f, self._home, self._f32,
                                          self._tx, mav.seq, codec.system_id,
                                          codec.component_id, self._mode_armed, self._flags)
+                ran = sim_io.NOT_RUN  # (its reply is sent from here)
             n_tx = int(ck[fp.CK_N_TX])
             if code == fp.FLOWN and n_tx > 0:
-                # the reply is ready: send it now, the bookkeeping below is off the critical
-                # path (the simulator steps meanwhile)
+                # the reply is ready: send it now (or it has been, by _receive_frame), the
+                # bookkeeping below is off the critical path (the simulator steps meanwhile)
                 mav.seq = (mav.seq + 1) & 0xFF
                 self.last_reply = reply = self._tx[:n_tx].tobytes()
-                self._send_sim(reply)
+                if ran == sim_io.NOT_RUN:
+                    self._send_sim(reply)
+                else:
+                    if self._io[sim_io.IO_SENT] < 0:
+                        self.send_errors += 1
+                    self._t_sent = float(self._times[sim_io.T_SENT])
             fb = core.steady_fb
             t_truth, t_us, fu, sid = (int(ck[fp.CK_T_TRUTH]), int(ck[fp.CK_T_US]),
                                       int(ck[fp.CK_FU]), int(ck[fp.CK_SID]))
@@ -515,18 +548,38 @@ class Loop:
         core, gcs = self.core, self.gcs
         mav = self.sim_codec.mav
         seq, packets = mav.seq, self.sim_codec.stats.packets
+        errors = self.send_errors
         self._send_sim = lambda data: None  # type: ignore[method-assign]
         self._send_out = lambda out: None  # type: ignore[method-assign]
+        # with fused IO the frames go through a socket pair, as the sim link's would
+        pair = (socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+                if self.fused_io and hasattr(socket, "AF_UNIX") else None)
+        if pair is not None and not self._blocking_sim_recv(pair[0]):
+            pair[0].close()
+            pair[1].close()
+            pair = None
 
         def frame(c: AutopilotCore, link: GcsLink, raw: bytes) -> None:
             self.core, self.gcs = c, link
-            self._rx[:len(raw)] = np.frombuffer(raw, np.uint8)
-            if not self._on_sim_fast(len(raw)):
+            if pair is not None:
+                pair[1].send(raw)
+                n = self._receive_frame(pair[0].fileno(), 0.0)
+                ran = int(self._io[sim_io.IO_CODE])
+                with contextlib.suppress(BlockingIOError):
+                    pair[1].recv(RECV_BYTES, socket.MSG_DONTWAIT)  # the reply, if it flew
+            if pair is None or n < 0:
+                self._rx[:len(raw)] = np.frombuffer(raw, np.uint8)
+                n, ran = len(raw), sim_io.NOT_RUN
+            if not self._on_sim_fast(n, ran):
                 self._on_sim(raw)
 
         try:
             warm_up(core.config, frame)
         finally:
+            if pair is not None:
+                pair[0].close()
+                pair[1].close()
+            self.send_errors = errors
             del self._send_sim, self._send_out  # the methods again
             self.core, self.gcs = core, gcs
             mav.seq, self.sim_codec.stats.packets = seq, packets
@@ -549,22 +602,25 @@ class Loop:
         hil_actuator_controls_encode_kernel(self._tx.copy(), 0, 1, 1, 1000, np.zeros(4), 0,
                                             self._flags, self._f32.copy())
 
-    def _blocking_sim_recv(self) -> None:
+    def _blocking_sim_recv(self, sim: socket.socket | None = None) -> bool:
         """Make the sim socket block in ``recv`` for at most ``SIM_WAIT_S``: one system call per
-        frame (a Python socket timeout would poll() before every recv)."""
-        sim = self.sim_sock
+        frame (a Python socket timeout would poll() before every recv). False where the
+        platform has no SO_RCVTIMEO (Python's timeout then; the socket is non-blocking)."""
+        sim = sim or self.sim_sock
         try:
             sim.setblocking(True)
             usec = round(SIM_WAIT_S * 1e6)
             sim.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", 0, usec))
         except (OSError, AttributeError, struct.error):  # no SO_RCVTIMEO: Python's timeout
             sim.settimeout(SIM_WAIT_S)
+            return False
+        return True
 
     def _run_lockstep(self) -> None:
         """Frames drive the loop: a blocking receive on the sim link (no select per frame);
         the GCS and API sockets are drained every ``GCS_POLL_FRAMES`` frames or
         ``GCS_POLL_S`` of wall time, and whenever the sim link is quiet."""
-        self._blocking_sim_recv()
+        blocking = self._blocking_sim_recv()
         recv_into = self.sim_sock.recv_into
         dontwait = getattr(socket, "MSG_DONTWAIT", 0)
         budget = self.spin_budget = SpinBudget(LOCKSTEP_SPIN_S if dontwait else 0.0)
@@ -580,31 +636,45 @@ class Loop:
         next_wall = 0.0
         next_gcs = 0.0
         k = 0
+        fused = self.fused_io and blocking and bool(dontwait)
+        receive = self._receive_frame
+        fd = self.sim_sock.fileno()
+        times, io = self._times, self._io
+        ran = sim_io.NOT_RUN
+        t_rx = 0.0
         while self.running:
-            n = -2
-            t_wait = perf()
-            spin_s = budget.current_s
-            if spin_s:
-                spin_end = t_wait + spin_s
-                while True:
-                    try:
-                        n = recv_into(rx_buf, 0, dontwait)
-                        break
-                    except BlockingIOError:
-                        if perf() >= spin_end:
+            if fused:  # the wait, and in steady flight the frame and its reply, in one call
+                n = receive(fd, budget.current_s)
+                if n >= 0:
+                    ran = int(io[sim_io.IO_CODE])
+                    t_rx = float(times[sim_io.T_RX])
+                    record(t_rx - float(times[sim_io.T_WAIT]))
+            else:
+                n = -2
+                t_wait = perf()
+                spin_s = budget.current_s
+                if spin_s:
+                    spin_end = t_wait + spin_s
+                    while True:
+                        try:
+                            n = recv_into(rx_buf, 0, dontwait)
                             break
-                    except OSError:  # ICMP refused: as below
+                        except BlockingIOError:
+                            if perf() >= spin_end:
+                                break
+                        except OSError:  # ICMP refused: as below
+                            n = -1
+                            break
+                if n == -2:
+                    try:
+                        n = recv_into(rx_buf)
+                    except OSError:  # SO_RCVTIMEO expired (EAGAIN), timeout, ICMP refused
                         n = -1
-                        break
-            if n == -2:
-                try:
-                    n = recv_into(rx_buf)
-                except OSError:  # SO_RCVTIMEO expired (EAGAIN), timeout, ICMP refused
-                    n = -1
+                if n >= 0:
+                    t_rx = perf()
+                    record(t_rx - t_wait)
             if n >= 0:
-                t_rx = perf()
-                record(t_rx - t_wait)
-                if not on_sim_fast(n):  # anything unusual: the general path, as before
+                if not on_sim_fast(n, ran):  # anything unusual: the general path, as before
                     on_sim(rx[:n].tobytes())
                 dt = self._t_sent - t_rx
                 if dt >= 0.0:

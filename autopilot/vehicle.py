@@ -555,6 +555,15 @@ class AutopilotCore:
         its code, the frame's values in ``steady_ck`` / ``steady_fb``. Then: ``NOT_DECODED`` ->
         nothing happened; ``DECODED`` -> go on with ``on_truth`` / ``on_sensor``; otherwise ->
         ``steady_commit``; ``FLOWN`` with ``ck[CK_N_TX] > 0``: the reply is ``tx[:n_tx]``."""
+        code: int = fp.steady_frame_kernel(
+            rx, n, *self.steady_args(rx_f, home, f32, tx, seq, sysid, compid, mode, flags_word))
+        return code
+
+    def steady_args(self, rx_f: F64Array, home: F64Array, f32: Any, tx: Any, seq: int,
+                    sysid: int, compid: int, mode: int, flags_word: int) -> tuple[Any, ...]:
+        """``steady_frame_kernel``'s arguments after ``rx, n``, its buffers loaded with the
+        core's state now (call when ``steady_ready``; valid until the core changes: a loop may
+        prepare them before the datagram arrives and run the kernel on it at once)."""
         q = self.queue
         a = q.active
         assert a is not None and q.last_time_us is not None
@@ -599,11 +608,8 @@ class AutopilotCore:
                 self._fp_nxt = nxt
         est = self.estimator
         S, prm = (est.kernel_arrays() if est is not None else (self._fp_none, self._fp_none))
-        code: int = fp.steady_frame_kernel(
-            rx, n, rx_f, home, f32, tx, est is not None, S, prm, ck, fb,
-            self.flight.meas_buffer, foh, par, st, tel, u, self.flight.mixer.workspace,
-            obs.state_view)
-        return code
+        return (rx_f, home, f32, tx, est is not None, S, prm, ck, fb, self.flight.meas_buffer,
+                foh, par, st, tel, u, self.flight.mixer.workspace, obs.state_view)
 
     @property
     def steady_ck(self) -> Any:

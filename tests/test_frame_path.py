@@ -37,17 +37,26 @@ def test_steady_kernel_flies_the_general_paths_flight_bit_for_bit(estimator: str
     from simulator.plant import PlantConfig
     from simulator.sensors import SensorConfig
 
+    import socket
+
+    from autopilot import sim_io
+    from protocols import udp_io
+
     vehicle = load_vehicle("paper")
     sims, loops = [], []
-    for _ in range(2):
+    for _ in range(3):
         sims.append(SimulatorCore(vehicle, PlantConfig(), SensorConfig(), imu_rate_hz=250.0,
                                   rng=np.random.default_rng(5), fast=True))
         args = build_parser().parse_args(["--instance", str(find_free_instance())])
         core = AutopilotCore(AutopilotConfig(vehicle, estimator=estimator, adaptive=True))
         core.params.set("COM_OF_LOSS_T", 0.5)
         loops.append(Loop(args, core))
-    fast, slow = loops
+    fast, slow, fused = loops
     slow.core.steady_ready = lambda: False  # type: ignore[method-assign]
+    # the third takes its frames through a socket pair and the loop's IO kernel (sim_io: the
+    # wait, the steady kernel and the reply in one call) where the platform has it
+    pair = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM) if udp_io.AVAILABLE else None
+    fused_flown = 0
     lowest_z = 0.0
     codes: dict[int, int] = {}
     orig = fast.core.steady_frame
@@ -76,13 +85,25 @@ def test_steady_kernel_flies_the_general_paths_flight_bit_for_bit(estimator: str
                     for ev in (Event.SET_MODE_OFFBOARD, Event.ARM):
                         c.apply_actions(c.supervisor.handle(ev, c.t_s, c.facts()).actions)
             dg = [bytes(s.datagram()) for s in sims]
-            assert dg[0] == dg[1], k
+            assert dg[0] == dg[1] == dg[2], k
             fast._rx[:len(dg[0])] = np.frombuffer(dg[0], np.uint8)
             assert fast._on_sim_fast(len(dg[0]))
             slow._rx[:len(dg[1])] = np.frombuffer(dg[1], np.uint8)
             assert slow._on_sim_fast(len(dg[1]))
-            assert fast.last_reply == slow.last_reply, k
-            assert fast.core.state is slow.core.state, k
+            if pair is not None:
+                pair[1].send(dg[2])
+                n = fused._receive_frame(pair[0].fileno(), 0.0)
+                assert n == len(dg[2])
+                ran = int(fused._io[sim_io.IO_CODE])
+                assert fused._on_sim_fast(n, ran)
+                if ran == fp.FLOWN:  # the IO kernel sent the reply itself
+                    fused_flown += 1
+                    assert pair[1].recv(4096) == fused.last_reply, k
+            else:
+                fused._rx[:len(dg[2])] = np.frombuffer(dg[2], np.uint8)
+                assert fused._on_sim_fast(len(dg[2]))
+            assert fast.last_reply == slow.last_reply == fused.last_reply, k
+            assert fast.core.state is slow.core.state is fused.core.state, k
             for s, lp in zip(sims, loops, strict=True):
                 r = lp.last_reply
                 s.rx_buffer[:len(r)] = r
@@ -92,6 +113,14 @@ def test_steady_kernel_flies_the_general_paths_flight_bit_for_bit(estimator: str
             lowest_z = min(lowest_z, float(sims[0].plant.p_ned[2]))
         fc, sc = fast.core, slow.core
         assert _comparable(fast.stats()) == _comparable(slow.stats())
+        # (send errors aside: the other two send to a simulator port where nobody listens,
+        # the fused loop's kernel sends its replies into the socket pair)
+        fu, sl = _comparable(fused.stats()), _comparable(slow.stats())
+        assert fu.pop("send_errors") <= sl.pop("send_errors")
+        assert fu == sl
+        assert fused.steady_frames == fast.steady_frames
+        assert pair is None or fused_flown > 600
+        np.testing.assert_array_equal(sims[2].plant.state, sims[1].plant.state)
         np.testing.assert_array_equal(sims[0].plant.state, sims[1].plant.state)
         np.testing.assert_array_equal(fc.flight.observer.state_view, sc.flight.observer.state_view)
         ctrl_f, ctrl_s = fc.flight.steady_controller(), sc.flight.steady_controller()
@@ -117,3 +146,6 @@ def test_steady_kernel_flies_the_general_paths_flight_bit_for_bit(estimator: str
         for lp in loops:
             for sk in lp.socks.values():
                 sk.close()
+        if pair is not None:
+            pair[0].close()
+            pair[1].close()

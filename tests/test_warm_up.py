@@ -37,12 +37,26 @@ def test_lockstep_warm_up_flies_the_steady_kernel_and_leaves_the_loop_as_new(
         return r
 
     monkeypatch.setattr(fp, "steady_frame_kernel", counting)
+    from autopilot import sim_io
+    from protocols import udp_io
+
+    fused = sim_io.receive_and_fly
+    fused_codes: list[int] = []
+
+    def counting_fused(*a: object) -> int:  # the same kernel, called from inside the IO kernel
+        n: int = fused(*a)
+        fused_codes.append(int(a[6][sim_io.IO_CODE]))  # type: ignore[index]
+        return n
+
+    monkeypatch.setattr(sim_io, "receive_and_fly", counting_fused)
     args = build_parser().parse_args(["--instance", str(find_free_instance())])
     lp = Loop(args, AutopilotCore(AutopilotConfig(load_vehicle("paper"), estimator=estimator)))
     try:
         core, gcs = lp.core, lp.gcs
         lp._warm_up_lockstep()
-        assert codes.count(fp.FLOWN) >= 10  # the steady kernel flew (loaded, or compiled)
+        # the steady kernel flew (loaded, or compiled): inside the IO kernel where the platform
+        # has it (the loop's lockstep path then), from Python otherwise
+        assert (fused_codes if udp_io.AVAILABLE else codes).count(fp.FLOWN) >= 10
         assert lp.core is core and lp.gcs is gcs
         assert core.t_us == -1 and core.state is State.DISARMED and core.ctrl_ticks == 0
         assert (lp.frames, lp.fast_frames, lp.steady_frames, lp.last_reply) == (0, 0, 0, b"")
