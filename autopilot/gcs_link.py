@@ -172,6 +172,15 @@ class GcsLink:
             pv.param_index))
 
     # --- output -----------------------------------------------------------------------------
+    def quiet_until_us(self) -> float:
+        """The core time (us) before which ``poll`` has nothing to send, as things stand (no
+        STATUSTEXT queued, no parameter list going, the schedule as it is): the next telemetry
+        due (-inf: something is pending now)."""
+        core = self.core
+        if core.status_texts or self._param_lists or core.restarts != self._restarts:
+            return -math.inf
+        return self.intervals.earliest_us - 0.5
+
     def poll(self) -> Out:
         """Telemetry due at the core's time, queued STATUSTEXTs, paced parameter lists."""
         core = self.core

@@ -77,6 +77,8 @@ GC_MIN_SLACK_S = 0.001  # and only with this much time before the spin
 DRAIN_GUARD_S = 0.0006  # real time: no datagram is started this long before the spin (one
 # datagram of setpoints takes up to ~0.5 ms to parse)
 TURNAROUND_BINS = 500  # lockstep turnaround histogram: 2 us bins up to 1 ms, then one more
+LOCKSTEP_PATHS = ("python", "kernel", "burst")
+BURST_MAX_FRAMES = 1000  # lockstep: most frames flown in one kernel call (sim_io.fly_burst)
 GCS_POLL_FRAMES = 8  # lockstep: the GCS and API sockets are read every this many frames ...
 GCS_POLL_S = 0.002  # ... or after this much wall time, whichever comes first
 RECV_BYTES = 65535
@@ -93,7 +95,7 @@ GCS_DRAIN_S = 0.002  # lockstep: longest pass over the GCS and API sockets (a wh
 # upload is parsed over several passes; one long pass stopped the frames for longer than the
 # wall-clock sensor timeout, COM_SENS_TO, and the vehicle disarmed in a failsafe)
 MAX_LATENESS_SAMPLES = 2_000_000
-PATH_COUNTERS = ("fast_frames", "steady_frames")
+PATH_COUNTERS = ("fast_frames", "steady_frames", "bursts", "burst_stops")
 """Keys of ``Loop.stats`` that count which code path took the frames (not what happened)."""
 
 
@@ -123,6 +125,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rt-priority", type=rt_priority, default=0, metavar="N",
                    help="with --realtime: run under SCHED_FIFO at priority N (1-99; Linux, "
                         "needs root or CAP_SYS_NICE; default 0: normal scheduling)")
+    p.add_argument("--lockstep-path", choices=LOCKSTEP_PATHS, default="burst",
+                   help="how lockstep frames are taken, for comparing and debugging (the same "
+                        "flight, bit for bit): 'python' (receive and send from Python), "
+                        "'kernel' (one frame per IO kernel call), 'burst' (default: steady "
+                        "frames in a row in one call; 'kernel' where the platform lacks it)")
     p.add_argument("--params", type=Path, default=None, help="parameter file (load/save)")
     p.add_argument("--stats-out", type=Path, default=None, help="write loop statistics (JSON)")
     p.add_argument("--log-level", default="WARNING",
@@ -211,9 +218,22 @@ class Loop:
         self.steady_frames = 0  # of those, frames flown in one kernel call (frame_path)
         # Lockstep: the wait, the steady frame and its reply in one kernel call (sim_io), where
         # the platform has the C calls (protocols.udp_io); False: the Python receive loop.
-        self.fused_io = udp_io.AVAILABLE
+        path = getattr(args, "lockstep_path", "burst")
+        self.fused_io = udp_io.AVAILABLE and path != "python"
         self._io = np.zeros(2, np.int64)
-        self._times, self._ts = udp_io.new_scratch(3)
+        self._times, self._ts = udp_io.new_scratch(sim_io.T_N)
+        # ... and in steady flight several frames in a row while Python has nothing to do
+        # (sim_io.fly_burst), up to this many (0: one frame per call)
+        self.burst_max_frames = BURST_MAX_FRAMES if path == "burst" else 0
+        self._bk = np.zeros(sim_io.BK_N, np.int64)
+        self._pk = np.zeros(1, np.uint8)
+        self._prev_ck = np.zeros(fp.CK_N, np.int64)
+        self._prev_fb = np.zeros(fp.FB_N)
+        self._burst_hist = np.zeros(TURNAROUND_BINS + 1, np.int64)  # the kernel's turnarounds
+        self._gcs_waiting = False  # a burst stopped for a datagram on the GCS or API socket
+        self.bursts = 0
+        self.burst_stops = [0] * len(sim_io.WHY_NAMES)  # why each burst ended
+        self.spin_budget = SpinBudget(LOCKSTEP_SPIN_S if udp_io.MSG_DONTWAIT else 0.0)
         try:
             self.sim_sock.connect(self.sim_addr)
         except OSError as e:
@@ -371,6 +391,95 @@ class Loop:
         n = udp_io.wait_datagram(fd, self._rx, udp_io.MSG_DONTWAIT, spin_s, udp_io.CLOCK_ID,
                                  self._times, self._ts)
         return n
+
+    def _take_frames(self, fd: int, spin_s: float, deadline: float) -> int:
+
+        """Lockstep with fused IO: the datagrams that arrive on the sim link's socket ``fd``
+        now, each taken as ``_on_sim_fast`` / ``_on_sim`` take it. In steady flight, while
+        Python has nothing to do (no telemetry due, nothing to report, no datagram waiting on
+        the GCS or API socket, the wall clock before ``deadline``), several frames in one
+        kernel call (``sim_io.fly_burst``): the same kernel, the same replies, each sent as it
+        is ready, and the core's bookkeeping once, for the last frame. How many datagrams were
+        taken (0: none came)."""
+        core = self.core
+        quiet = self.gcs.quiet_until_us()
+        if (self.burst_max_frames < 1 or not core.steady_ready() or quiet <= core.t_us + 1
+                or core.saturated_episode):
+            n = self._receive_frame(fd, spin_s)
+            if n < 0:
+                return 0
+            times = self._times
+            t_rx = float(times[sim_io.T_RX])
+            self.spin_budget.record(t_rx - float(times[sim_io.T_WAIT]))
+            if not self._on_sim_fast(n, int(self._io[sim_io.IO_CODE])):
+                self._on_sim(self._rx[:n].tobytes())
+            self._add_turnaround(t_rx)
+            return 1
+        codec = self.sim_codec
+        args = core.steady_args(self._rx_f, self._home, self._f32, self._tx, codec.mav.seq,
+                                codec.system_id, codec.component_id, self._mode_armed,
+                                self._flags)
+        bk, times, io = self._bk, self._times, self._io
+        bk[sim_io.BK_MAX_FRAMES] = self.burst_max_frames
+        bk[sim_io.BK_STOP_US] = min(math.floor(quiet), 1 << 62)
+        bk[sim_io.BK_PERIOD_US] = core.period_us
+        bk[sim_io.BK_FD_GCS] = self.gcs_sock.fileno()
+        bk[sim_io.BK_FD_API] = self.api_sock.fileno()
+        bk[sim_io.BK_PEEK_FLAGS] = socket.MSG_PEEK | udp_io.MSG_DONTWAIT
+        times[sim_io.T_DEADLINE] = deadline
+        n = sim_io.fly_burst(fd, udp_io.MSG_DONTWAIT, spin_s, udp_io.CLOCK_ID, times, self._ts,
+                             io, bk, self._burst_hist, self._pk, self._prev_ck, self._prev_fb,
+                             self._rx, *args)
+        self.bursts += 1
+        flown = int(bk[sim_io.BK_FLOWN])
+        why = int(bk[sim_io.BK_WHY])
+        self.burst_stops[why] += 1
+        self.spin_budget.record_counts(int(bk[sim_io.BK_WAITS]), int(bk[sim_io.BK_QUICK]))
+        self._gcs_waiting = why == sim_io.WHY_GCS
+        if why not in (sim_io.WHY_NO_DATAGRAM, sim_io.WHY_NOT_FLOWN, sim_io.WHY_SEND_FAILED):
+            # the last datagram was flown and answered in the kernel (its turnaround counted
+            # there): the frames before it, then its own bookkeeping
+            self._burst_before(flown - 1, core.steady_ck)
+            self._on_sim_fast(n, fp.FLOWN)
+            return flown
+        if why == sim_io.WHY_SEND_FAILED:  # flown, its reply not sent (or not encoded)
+            self._burst_before(flown, core.steady_ck)
+            self._on_sim_fast(n, fp.FLOWN)
+            self._add_turnaround(float(times[sim_io.T_RX]))
+            return flown + 1
+        if flown > 0:
+            # the kernel's record of the last frame it flew, committed as that frame; then the
+            # frame after it (decoded, perhaps estimated) as it stands
+            ck, fb = core.steady_ck, core.steady_fb
+            cur_ck, cur_fb = ck.copy(), fb.copy()
+            ck[:] = self._prev_ck
+            fb[:] = self._prev_fb
+            self._burst_before(flown - 1, ck)
+            self._on_sim_fast(0, fp.FLOWN)
+            ck[:] = cur_ck
+            fb[:] = cur_fb
+        if n < 0:
+            return flown
+        t_rx = float(times[sim_io.T_RX])
+        if not self._on_sim_fast(n, int(io[sim_io.IO_CODE])):
+            self._on_sim(self._rx[:n].tobytes())
+        self._add_turnaround(t_rx)
+        return flown + 1
+
+    def _burst_before(self, frames: int, ck: Any) -> None:
+        """The bookkeeping of ``frames`` flown in a burst before the one committed next (whose
+        kernel state ``ck`` holds)."""
+        self.core.steady_burst(int(ck[fp.CK_NEXT_CTRL]), frames)
+        self.sim_codec.mav.seq = int(ck[fp.CK_SEQ])
+        self.sim_codec.stats.packets += 2 * frames
+        self.frames += frames
+        self.fast_frames += frames
+        self.steady_frames += frames
+
+    def _add_turnaround(self, t_rx: float) -> None:
+        dt = self._t_sent - t_rx
+        if dt >= 0.0:
+            self.turnaround_hist[min(int(dt * 5e5), TURNAROUND_BINS)] += 1
 
     def _on_sim_fast(self, n: int, ran: int = sim_io.NOT_RUN) -> bool:
         """The lockstep frame in ``self._rx[:n]`` when it is the common one (HIL_STATE_QUATERNION
@@ -559,23 +668,32 @@ class Loop:
             pair[1].close()
             pair = None
 
+        burst = self.burst_max_frames
+        self.burst_max_frames = min(burst, 1)  # (a burst of one: the next frame comes later)
+
         def frame(c: AutopilotCore, link: GcsLink, raw: bytes) -> None:
             self.core, self.gcs = c, link
             if pair is not None:
                 pair[1].send(raw)
-                n = self._receive_frame(pair[0].fileno(), 0.0)
-                ran = int(self._io[sim_io.IO_CODE])
+                taken = self._take_frames(pair[0].fileno(), 0.0, math.inf)
                 with contextlib.suppress(BlockingIOError):
                     pair[1].recv(RECV_BYTES, socket.MSG_DONTWAIT)  # the reply, if it flew
-            if pair is None or n < 0:
-                self._rx[:len(raw)] = np.frombuffer(raw, np.uint8)
-                n, ran = len(raw), sim_io.NOT_RUN
-            if not self._on_sim_fast(n, ran):
+                if taken:
+                    return
+            self._rx[:len(raw)] = np.frombuffer(raw, np.uint8)
+            if not self._on_sim_fast(len(raw)):
                 self._on_sim(raw)
 
         try:
             warm_up(core.config, frame)
         finally:
+            self.burst_max_frames = burst
+            self.bursts = 0
+            self.burst_stops = [0] * len(sim_io.WHY_NAMES)
+            self._burst_hist[:] = 0
+            self.turnaround_hist = [0] * (TURNAROUND_BINS + 1)
+            self.spin_budget = SpinBudget(self.spin_budget.spin_s)
+            self._gcs_waiting = False
             if pair is not None:
                 pair[0].close()
                 pair[1].close()
@@ -637,18 +755,18 @@ class Loop:
         next_gcs = 0.0
         k = 0
         fused = self.fused_io and blocking and bool(dontwait)
-        receive = self._receive_frame
+        take = self._take_frames
         fd = self.sim_sock.fileno()
-        times, io = self._times, self._io
         ran = sim_io.NOT_RUN
         t_rx = 0.0
         while self.running:
-            if fused:  # the wait, and in steady flight the frame and its reply, in one call
-                n = receive(fd, budget.current_s)
-                if n >= 0:
-                    ran = int(io[sim_io.IO_CODE])
-                    t_rx = float(times[sim_io.T_RX])
-                    record(t_rx - float(times[sim_io.T_WAIT]))
+            if fused:  # the wait, and in steady flight the frames and their replies, in one call
+                got = take(fd, budget.current_s, next_wall)
+                if got:
+                    k += got
+                    if k < GCS_POLL_FRAMES and not self._gcs_waiting:
+                        continue
+                n = got - 1
             else:
                 n = -2
                 t_wait = perf()
@@ -673,7 +791,7 @@ class Loop:
                 if n >= 0:
                     t_rx = perf()
                     record(t_rx - t_wait)
-            if n >= 0:
+            if n >= 0 and not fused:
                 if not on_sim_fast(n, ran):  # anything unusual: the general path, as before
                     on_sim(rx[:n].tobytes())
                 dt = self._t_sent - t_rx
@@ -684,7 +802,8 @@ class Loop:
                     continue
             k = 0
             now = monotonic()
-            if n < 0 or now >= next_gcs:
+            if n < 0 or now >= next_gcs or self._gcs_waiting:
+                self._gcs_waiting = False
                 next_gcs = now + GCS_POLL_S
                 drain(GCS_LINK, now + GCS_DRAIN_S)
                 drain(API_LINK, now + GCS_DRAIN_S)
@@ -774,7 +893,11 @@ class Loop:
             "steady_frames": self.steady_frames,
             # lockstep: from a frame's arrival to its reply leaving (the autopilot's share of
             # the round trip; the rest is the simulator's step and the two UDP hops)
-            "turnaround_us": _hist_percentiles(self.turnaround_hist, 2.0),
+            "turnaround_us": _hist_percentiles(
+                [a + int(b) for a, b in zip(self.turnaround_hist, self._burst_hist,
+                                            strict=True)], 2.0),
+            "bursts": self.bursts,
+            "burst_stops": dict(zip(sim_io.WHY_NAMES, self.burst_stops, strict=True)),
             "send_errors": self.send_errors,
             "gcs_errors": self.gcs.errors,
             "sim_parse": {"packets": self.sim_codec.stats.packets,

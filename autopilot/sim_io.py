@@ -15,16 +15,28 @@ from typing import Any
 
 from numba import njit
 
-from autopilot.frame_path import CK_N_TX, FLOWN, steady_frame_kernel
+from autopilot.frame_path import (
+    CK_ACTIVATED,
+    CK_EST_ST,
+    CK_LAST_CTRL,
+    CK_LAST_T,
+    CK_MIX_FLAGS,
+    CK_N_TX,
+    CK_NEXT_CTRL,
+    CK_SEQ,
+    CK_T_US,
+    FLOWN,
+    steady_frame_kernel,
+)
 from protocols.types import F64Array
-from protocols.udp_io import c_send, clock_s, wait_datagram
+from protocols.udp_io import c_recv, c_send, clock_s, wait_datagram
 
 NOT_RUN = -1  # io[IO_CODE] when the steady kernel did not run (no datagram)
 IO_CODE, IO_SENT = 0, 1  # io: the kernel's code; send's result (0 when not sent)
 T_WAIT, T_RX, T_SENT = 0, 1, 2  # times: the wait began, the datagram arrived, the reply left
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def receive_and_fly(
     fd: int, dontwait: int, spin_s: float, clock_id: int, times: F64Array, ts: Any, io: Any,
     rx: Any, rx_f: F64Array, home: F64Array, f32: Any, tx: Any, onboard: bool, S: F64Array,
@@ -46,4 +58,101 @@ def receive_and_fly(
     if code == FLOWN and ck[CK_N_TX] > 0:
         io[IO_SENT] = c_send(fd, tx, 0, ck[CK_N_TX], 0)
         times[T_SENT] = clock_s(clock_id, ts)
+    return n
+
+
+# ``fly_burst``'s int64 parameters and results (``bk``).
+(BK_MAX_FRAMES, BK_STOP_US, BK_PERIOD_US, BK_FD_GCS, BK_FD_API, BK_PEEK_FLAGS,
+ BK_FLOWN, BK_WAITS, BK_QUICK, BK_WHY) = range(10)
+BK_N = 10
+T_DEADLINE = 3  # times: (in) the wall clock (``clock_id``) at which the loop wants control back
+T_N = 4
+# Why a burst ended (``bk[BK_WHY]``), after the frames it flew:
+(WHY_NO_DATAGRAM, WHY_NOT_FLOWN, WHY_SEND_FAILED, WHY_SETPOINT, WHY_REPORT, WHY_TELEMETRY,
+ WHY_MAX_FRAMES, WHY_DEADLINE, WHY_GCS) = range(9)
+WHY_NAMES = ("no_datagram", "not_flown", "send_failed", "setpoint", "report", "telemetry",
+             "max_frames", "deadline", "gcs")
+_REJECTS = 7  # the estimator's REJECT_IMU | REJECT_MAG | REJECT_BARO bits
+
+
+@njit(cache=True, nogil=True)
+def fly_burst(
+    fd: int, dontwait: int, spin_s: float, clock_id: int, times: F64Array, ts: Any, io: Any,
+    bk: Any, hist: Any, pk: Any, prev_ck: Any, prev_fb: F64Array,
+    rx: Any, rx_f: F64Array, home: F64Array, f32: Any, tx: Any, onboard: bool, S: F64Array,
+    prm: F64Array, ck: Any, fb: F64Array, meas: F64Array, foh: F64Array, par: F64Array,
+    st: F64Array, tel: F64Array, u: F64Array, mix_ws: F64Array, obs_x: F64Array,
+) -> int:
+    """``receive_and_fly`` frame after frame, for as long as the frames need nothing of Python.
+
+    After each flown frame (its reply sent, its turnaround added to ``hist``: 2 us bins, the
+    last one everything beyond), the kernel's state of that frame is kept in ``prev_ck`` /
+    ``prev_fb`` and the inputs of ``ck`` advance as the core's bookkeeping would advance them
+    (the core's clock and control deadlines, ``AutopilotCore.steady_commit``; the reply's
+    sequence number). It stops after a frame that Python must see: the steady kernel did not fly
+    it (``io[IO_CODE]`` says how far it got; ``prev_*`` hold the last flown frame), a queued
+    setpoint became active, the mixer saturated or the estimator rejected a measurement (the
+    core reports those), ``t_us`` reached ``bk[BK_STOP_US]`` (telemetry due), ``bk[BK_MAX_FRAMES]``
+    frames, the clock reached ``times[T_DEADLINE]``, or a datagram waits on the GCS or API socket
+    (peeked with ``bk[BK_PEEK_FLAGS]``). Returns the last datagram's length, or -1 when the wait
+    for one ended with nothing (``bk[BK_FLOWN]`` frames were flown before; ``bk[BK_WHY]``:
+    why it stopped; ``bk[BK_WAITS]``/``bk[BK_QUICK]``: waits, and those within ``spin_s``)."""
+    flown = 0
+    waits = 0
+    quick = 0
+    nbins = hist.size - 1
+    period = bk[BK_PERIOD_US]
+    n = -1
+    why = WHY_NO_DATAGRAM
+    while True:
+        n = receive_and_fly(fd, dontwait, spin_s, clock_id, times, ts, io, rx, rx_f, home, f32,
+                            tx, onboard, S, prm, ck, fb, meas, foh, par, st, tel, u, mix_ws,
+                            obs_x)
+        if n < 0:
+            break
+        waits += 1
+        if times[T_RX] - times[T_WAIT] <= spin_s:
+            quick += 1
+        if io[IO_CODE] != FLOWN:
+            why = WHY_NOT_FLOWN
+            break
+        t_us = ck[CK_T_US]
+        if ck[CK_N_TX] <= 0 or io[IO_SENT] < 0:
+            why = WHY_SEND_FAILED  # (or not encoded): not counted in BK_FLOWN
+            break
+        flown += 1
+        b = int((times[T_SENT] - times[T_RX]) * 5e5)
+        hist[b if b < nbins else nbins] += 1
+        if ck[CK_ACTIVATED] != 0:
+            why = WHY_SETPOINT
+            break
+        if ck[CK_MIX_FLAGS] != 0 or (ck[CK_EST_ST] & _REJECTS) != 0:
+            why = WHY_REPORT
+            break
+        if t_us >= bk[BK_STOP_US]:
+            why = WHY_TELEMETRY
+            break
+        if flown >= bk[BK_MAX_FRAMES]:
+            why = WHY_MAX_FRAMES
+            break
+        if times[T_SENT] >= times[T_DEADLINE]:
+            why = WHY_DEADLINE
+            break
+        if ((bk[BK_FD_GCS] >= 0 and c_recv(bk[BK_FD_GCS], pk, 0, 1, bk[BK_PEEK_FLAGS]) >= 0)
+                or (bk[BK_FD_API] >= 0
+                    and c_recv(bk[BK_FD_API], pk, 0, 1, bk[BK_PEEK_FLAGS]) >= 0)):
+            why = WHY_GCS
+            break
+        # the next frame's inputs, as the core's bookkeeping sets them after this one
+        prev_ck[:] = ck
+        prev_fb[:] = fb
+        ck[CK_LAST_T] = t_us
+        ck[CK_LAST_CTRL] = t_us
+        nxt = ck[CK_NEXT_CTRL] + period
+        ck[CK_NEXT_CTRL] = nxt if nxt > t_us else t_us + period
+        ck[CK_SEQ] = (ck[CK_SEQ] + 1) & 0xFF
+    bk[BK_FLOWN] = flown
+    bk[BK_WAITS] = waits
+    bk[BK_QUICK] = quick
+    bk[BK_WHY] = why
     return n

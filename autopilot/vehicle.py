@@ -632,6 +632,15 @@ class AutopilotCore:
         q.advance(t_us)
         return True
 
+    def steady_burst(self, next_ctrl_us: int, frames: int) -> None:
+        """Before ``steady_commit`` of the last of several steady frames that a loop flew in a
+        row without committing each one (``sim_io.fly_burst``): the control deadline that
+        frame started from, and the ``frames`` control ticks before it. (Everything else
+        ``steady_commit`` records is the latest frame's, the same whether the frames before it
+        were committed or not; a loop flies frames in a row only while that holds.)"""
+        self._next_ctrl_us = next_ctrl_us
+        self.ctrl_ticks += frames
+
     def steady_commit(self, code: int, truth: HilStateQuaternion,
                       sensor: HilSensor) -> tuple[F64Array, bool]:
         """The core's side of a ``steady_frame`` that returned ``ESTIMATED`` or ``FLOWN``

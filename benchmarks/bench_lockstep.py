@@ -123,7 +123,7 @@ def take_off(instance: int, sim_s: float) -> None:
 
 
 def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str,
-             fly: bool = True) -> Run:
+             fly: bool = True, ap_path: str = "burst") -> Run:
     py = sys.executable
     inst = find_free_instance(start=500 + random.randrange(400))
     with tempfile.TemporaryDirectory() as tmp:
@@ -135,7 +135,8 @@ def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str,
         )  # fmt: skip
         ap = subprocess.Popen(
             [py, "-m", "autopilot", "--instance", str(inst), "--rate", f"{rate_hz:g}",
-             "--estimator", estimator, "--stats-out", str(stats_path)],
+             "--estimator", estimator, "--stats-out", str(stats_path),
+             "--lockstep-path", ap_path],
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         try:
@@ -180,6 +181,8 @@ def main() -> None:
     ap.add_argument("--ground-only", action="store_true",
                     help="no flight: the vehicle stays disarmed on the ground")
     ap.add_argument("--repeats", type=int, default=1, help="pairs of runs per rate (best kept)")
+    ap.add_argument("--lockstep-path", choices=("python", "kernel", "burst"), default="burst",
+                    help="the autopilot's --lockstep-path (default burst, its default)")
     a = ap.parse_args()
     sim_s = a.sim_s or [200.0 * 250.0 / r for r in a.rates]
     if len(sim_s) != len(a.rates):
@@ -197,8 +200,10 @@ def main() -> None:
         best: tuple[float, Run, Run] | None = None
         all_marginal = []
         for _ in range(a.repeats):
-            short = run_once(rate, short_s, a.sensors, a.estimator, not a.ground_only)
-            long = run_once(rate, long_s, a.sensors, a.estimator, not a.ground_only)
+            short = run_once(rate, short_s, a.sensors, a.estimator, not a.ground_only,
+                             a.lockstep_path)
+            long = run_once(rate, long_s, a.sensors, a.estimator, not a.ground_only,
+                            a.lockstep_path)
             marginal = (long.sim_s - short.sim_s) / max(1e-9, long.wall_s - short.wall_s)
             all_marginal.append(marginal)
             if best is None or marginal > best[0]:

@@ -47,6 +47,20 @@ class SpinBudget:
         self._n = 0
         self._quick = 0
 
+    def record_counts(self, waits: int, quick: int) -> None:
+        """``waits`` waits, of which ``quick`` ended within ``spin_s`` (a loop that timed them
+        itself: ``record`` for each, in one call)."""
+        while waits > 0:
+            take = min(waits, self.window - self._n)
+            q = min(quick, take)
+            self._n += take
+            self._quick += q
+            waits -= take
+            quick -= q
+            if self._n >= self.window:
+                self.current_s = self.spin_s if 2 * self._quick >= self._n else 0.0
+                self._n = self._quick = 0
+
     def record(self, wait_s: float) -> None:
         """One wait (s, from the send to the peer's datagram) has ended."""
         self._n += 1

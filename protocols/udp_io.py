@@ -149,14 +149,14 @@ def _clock_gettime_typer(typingctx: Any, clock_id: Any, ts: Any) -> Any:
 _clock_gettime: Any = intrinsic(_clock_gettime_typer)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def clock_s(clock_id: int, ts: Any) -> float:
     """The clock ``clock_id`` in seconds; ``ts``: an int64 (2,) scratch array (a timespec)."""
     _clock_gettime(clock_id, ts)
     return ts[0] + ts[1] * 1e-9
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def wait_datagram(fd: int, buf: Any, dontwait: int, spin_s: float, clock_id: int,
                   times: Any, ts: Any) -> int:
     """Receive one datagram into ``buf``: poll (``recv`` with ``dontwait``) for up to ``spin_s``,

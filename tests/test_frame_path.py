@@ -31,16 +31,15 @@ def _comparable(stats: dict[str, object]) -> dict[str, object]:
 
 @pytest.mark.parametrize("estimator", ["onboard", "truth"])
 def test_steady_kernel_flies_the_general_paths_flight_bit_for_bit(estimator: str) -> None:
+    import socket
+
+    from autopilot import sim_io
     from autopilot.loop import Loop, build_parser
+    from protocols import udp_io
     from protocols.ports import find_free_instance
     from simulator.core import SimulatorCore
     from simulator.plant import PlantConfig
     from simulator.sensors import SensorConfig
-
-    import socket
-
-    from autopilot import sim_io
-    from protocols import udp_io
 
     vehicle = load_vehicle("paper")
     sims, loops = [], []

@@ -38,17 +38,26 @@ def test_lockstep_warm_up_flies_the_steady_kernel_and_leaves_the_loop_as_new(
 
     monkeypatch.setattr(fp, "steady_frame_kernel", counting)
     from autopilot import sim_io
+    from autopilot.loop import Loop as _Loop
     from protocols import udp_io
 
-    fused = sim_io.receive_and_fly
     fused_codes: list[int] = []
+    receive = _Loop._receive_frame
 
-    def counting_fused(*a: object) -> int:  # the same kernel, called from inside the IO kernel
-        n: int = fused(*a)
-        fused_codes.append(int(a[6][sim_io.IO_CODE]))  # type: ignore[index]
+    def counting_fused(self: _Loop, fd: int, spin_s: float) -> int:  # one frame in the IO kernel
+        n = receive(self, fd, spin_s)
+        fused_codes.append(int(self._io[sim_io.IO_CODE]))
         return n
 
-    monkeypatch.setattr(sim_io, "receive_and_fly", counting_fused)
+    monkeypatch.setattr(_Loop, "_receive_frame", counting_fused)
+    burst = sim_io.fly_burst
+
+    def counting_burst(*a: object) -> int:  # frames in a row (in the warm-up: one per call)
+        n: int = burst(*a)
+        fused_codes.extend([fp.FLOWN] * int(a[7][sim_io.BK_FLOWN]))  # type: ignore[index]
+        return n
+
+    monkeypatch.setattr(sim_io, "fly_burst", counting_burst)
     args = build_parser().parse_args(["--instance", str(find_free_instance())])
     lp = Loop(args, AutopilotCore(AutopilotConfig(load_vehicle("paper"), estimator=estimator)))
     try:
