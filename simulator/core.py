@@ -406,6 +406,20 @@ class SimulatorCore:
         self._ist[_I_SEQ] = self.codec.mav.seq
         r = _frame_kernel(OP_REPLY | OP_PRODUCE, nbytes, self._u8, self._buf, self._prm,
                           self._sw, self._ist, self._fst, self._f32)
+        return self.lockstep_replied(r)
+
+    def kernel_arrays(self) -> tuple[np.ndarray, F64Array, F64Array, F64Array, np.ndarray,
+                                     F64Array, np.ndarray]:
+        """``_frame_kernel``'s arrays (``u8, buf, prm, sw, ist, fst, f32``), for a loop that
+        calls it from its own IO kernel (``simulator.sim_io``; fast path only). The kernel's
+        integer state needs the codec's next sequence number (``ist[_I_SEQ] =
+        codec.mav.seq``) before an ``OP_PRODUCE``; ``lockstep_replied`` does the rest."""
+        return self._u8, self._buf, self._prm, self._sw, self._ist, self._fst, self._f32
+
+    def lockstep_replied(self, r: int) -> int:
+        """What ``lockstep_reply`` does after its kernel call, for a caller that made the call
+        ``_frame_kernel(OP_REPLY | OP_PRODUCE, ...)`` on ``kernel_arrays`` itself and got
+        ``r``: the same counters, events and next frame, the same return value."""
         if r & R_NOT_FAST:
             return -1
         self.codec.stats.packets += 1

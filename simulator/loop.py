@@ -11,6 +11,10 @@ time (docs/PROTOCOL.md):
   a blocking ``recv_into`` of the core's buffer with a kernel timeout (SO_RCVTIMEO: one system
   call per datagram, no select/poll), and a reply that is one HIL_ACTUATOR_CONTROLS goes
   straight to ``SimulatorCore.lockstep_reply`` (parse, step and next frame in one kernel call).
+  Where the platform has the C library's calls in kernels (``protocols.udp_io``: Linux) the
+  wait for the reply, that kernel and the next frame's send are one call
+  (``simulator.sim_io``, ``SimulatorLoop.fused_io``): the frame's Python bookkeeping runs after
+  it is out, while the autopilot flies it; every unusual datagram takes the Python path.
 - Lockstep: after sending frame t, wait for the HIL_ACTUATOR_CONTROLS of frame t (the core
   ignores every other reply); no reply within ``resend_timeout_s`` of wall time -> resend the
   same bytes. With ``speed_factor`` frames are also paced to at most that multiple of real time.
@@ -39,9 +43,11 @@ import time
 from dataclasses import dataclass, field
 from types import FrameType
 
+from protocols import udp_io
 from protocols.mavlink import HilActuatorControls
 from protocols.ports import simulator_port, truth_port
 from protocols.realtime import SpinBudget
+from simulator import sim_io
 from simulator.core import SimulatorCore
 
 log = logging.getLogger("simulator")
@@ -74,6 +80,7 @@ class LoopOptions:
 @dataclass
 class LoopStats:
     frames: int = 0  # frames sent for the first time
+    fused_frames: int = 0  # of those, sent by the lockstep IO kernel (sim_io)
     resends: int = 0
     late: int = 0  # real time only
     autopilot_changes: int = 0
@@ -140,6 +147,10 @@ class SimulatorLoop:
         self._end_usec = (
             None if options.duration_s is None else round(options.duration_s * 1e6)
         )
+        # Lockstep: the reply's wait, the step and the next frame's send in one kernel call
+        # (sim_io), where the platform has the C calls (protocols.udp_io); False: the Python
+        # receive loop.
+        self.fused_io = udp_io.AVAILABLE
 
     # -- control ----------------------------------------------------------------------------------
 
@@ -158,6 +169,8 @@ class SimulatorLoop:
     def run(self) -> LoopStats:
         """Wait for the autopilot, then run frames until the duration or ``stop``."""
         self.sock.settimeout(_SLICE_S)
+        if not self.opt.realtime:
+            self.warm_up()
         t_start = time.monotonic()
         try:
             if self._wait_for_autopilot():
@@ -170,6 +183,22 @@ class SimulatorLoop:
             self.stats.wall_s = time.monotonic() - t_start
             self.stats.sim_s = self.core.t_s
         return self.stats
+
+    def warm_up(self) -> None:
+        """Lockstep: load (or, with a cold numba cache, compile) the kernels of the frame path
+        before the first frame, so that they do not stall the flight while the autopilot's
+        sensor timeout runs: the core's frame kernel and codecs (``SimulatorCore.warm_up``)
+        and, with ``fused_io``, the IO kernel through a loopback socket pair
+        (``sim_io.warm_up``). Nothing of the core changes."""
+        self.core.warm_up()
+        if self._fused() and not sim_io.warm_up(self.core):
+            log.debug("lockstep IO kernel warm-up: no frame came back through the pair")
+
+    def _fused(self) -> bool:
+        """The lockstep loop can take the IO kernel (``sim_io``): asked for, the core's fast
+        path, an IPv4 socket."""
+        return (self.fused_io and udp_io.AVAILABLE and self.core.fast
+                and self.sock.family == socket.AF_INET)
 
     # -- receiving --------------------------------------------------------------------------------
 
@@ -242,6 +271,18 @@ class SimulatorLoop:
     # -- lockstep ---------------------------------------------------------------------------------
 
     def _run_lockstep(self) -> None:
+        timeout = self.opt.resend_timeout_s
+        fast = self._kernel_timeout(min(timeout, _SLICE_S))
+        if not fast:
+            self.sock.settimeout(min(timeout, _SLICE_S))
+        if fast and self._fused():
+            self._run_lockstep_fused()
+        else:
+            self._run_lockstep_python()
+
+    def _run_lockstep_python(self) -> None:
+        """The lockstep loop in Python: ``recvfrom_into`` (polled, then blocking), the core's
+        ``lockstep_reply`` (or ``_handle``), then the next frame's send."""
         core, stats = self.core, self.stats
         timeout = self.opt.resend_timeout_s
         pace = self.opt.speed_factor
@@ -253,9 +294,6 @@ class SimulatorLoop:
         monotonic = time.monotonic
         recv_into = sock.recvfrom_into
         rx = core.rx_buffer
-        fast = self._kernel_timeout(min(timeout, _SLICE_S))
-        if not fast:
-            sock.settimeout(min(timeout, _SLICE_S))
         lockstep_reply = core.lockstep_reply
         sendto = sock.sendto
         dontwait = getattr(socket, "MSG_DONTWAIT", 0)
@@ -313,6 +351,128 @@ class SimulatorLoop:
                     elif handle(bytes(rx[:n]), addr, True):
                         t_reply = t_rx
                         break
+                if self._stop:
+                    return
+                now = monotonic()
+                if self._resend_now or now - sent_at >= timeout:
+                    self._resend_now = False
+                    try:
+                        sendto(datagram, self.autopilot)  # type: ignore[arg-type]
+                    except OSError as exc:
+                        log.debug("send failed: %s", exc)
+                    stats.resends += 1
+                    sent_at = now
+
+    def _run_lockstep_fused(self) -> None:
+        """``_run_lockstep_python`` with the wait, the step and the send in one kernel call
+        (``sim_io.receive_step_send``): a plain reply from the autopilot's address (its
+        ``sockaddr`` bytes) is turned into the next frame, which the kernel sends at once;
+        the Python bookkeeping of that frame (``core.lockstep_replied``, the truth link, the
+        statistics) runs after it is out. Every other case takes the Python path's steps, in
+        its order: a datagram from another address (the frame kernel did not run: the core's
+        ``lockstep_reply`` on it, the address change), a stale reply, one the core's fast path
+        does not take (``_handle``), a frame the kernel did not send (past the run's end,
+        pacing, a value the kernels do not encode, a stop asked for: sent from here or not at
+        all, as there), resends after the timeout. A signal during the kernel's poll is seen
+        when it returns: a plain reply then still goes out (as if the signal had come just
+        after it)."""
+        core, stats = self.core, self.stats
+        timeout = self.opt.resend_timeout_s
+        pace = self.opt.speed_factor
+        period = core.dt_s / pace if pace else 0.0
+        t0 = time.monotonic()
+        k0 = core.frame_index
+        sock = self.sock
+        handle = self._handle
+        monotonic = time.monotonic
+        perf = time.perf_counter
+        rx = core.rx_buffer
+        lockstep_reply = core.lockstep_reply
+        lockstep_replied = core.lockstep_replied
+        sendto = sock.sendto
+        budget = self.spin_budget = SpinBudget(_SPIN_S)
+        record = budget.record
+        hist = stats.step_hist
+        mav = core.codec.mav
+        kernel = sim_io.receive_step_send
+        arrays = core.kernel_arrays()
+        times, ts, io, sa, sa_len, peer = sim_io.new_io()
+        fd = sock.fileno()
+        dontwait, clock_id = udp_io.MSG_DONTWAIT, udp_io.CLOCK_ID
+        end_usec = sim_io.NO_END if self._end_usec is None else self._end_usec
+        not_run, io_code, io_sent = sim_io.NOT_RUN, sim_io.IO_CODE, sim_io.IO_SENT
+        t_wait_i, t_rx_i, t_sent_i = sim_io.T_WAIT, sim_io.T_RX, sim_io.T_SENT
+        peer_of: tuple[str, int] | None = None
+        peer_len = -1
+        sent = False  # the kernel sent the current frame
+        t_reply = -1.0
+        while True:
+            if sent:  # out already: its bookkeeping
+                sent = False
+                if io[io_sent] < 0:
+                    log.debug("send failed")
+                sent_at = float(times[t_sent_i])
+                hist[min(int((sent_at - t_reply) * 5e5), _STEP_BINS)] += 1
+                datagram = core.datagram()  # (the frame's bytes, for a resend)
+                stats.fused_frames += 1
+            else:
+                if self._done():
+                    break
+                if pace:
+                    delay = t0 + (core.frame_index - k0) * period - monotonic()
+                    if delay > 0.0:
+                        time.sleep(delay)
+                datagram = core.datagram()
+                self._send(datagram)
+                if t_reply >= 0.0:
+                    hist[min(int((perf() - t_reply) * 5e5), _STEP_BINS)] += 1
+                sent_at = monotonic()
+            self._resend_now = False
+            stats.frames += 1
+            self._send_truth()
+            while True:
+                if self.autopilot is not peer_of:
+                    peer_of = self.autopilot
+                    peer_len = -1 if peer_of is None else sim_io.sockaddr_in(peer_of, peer)
+                n = kernel(fd, dontwait, budget.current_s, clock_id, times, ts, io, sa, sa_len,
+                           peer, peer_len, mav.seq, not (pace or self._stop), end_usec,
+                           *arrays)
+                if n >= 0:
+                    t_rx = float(times[t_rx_i])
+                    record(t_rx - float(times[t_wait_i]))
+                    code = int(io[io_code])
+                    if code == not_run:  # another sender: all of it as the Python path
+                        addr = sim_io.address_of(sa, int(sa_len[0]))
+                        r = lockstep_reply(n)
+                        if r >= 0:
+                            now = monotonic()
+                            if addr != self.autopilot:
+                                self._set_autopilot(addr)  # type: ignore[arg-type]
+                                self._resend_now = True
+                            elif now - self._last_rx > _SILENCE_S:
+                                self._resend_now = True
+                            self._last_rx = now
+                            if r:
+                                t_reply = t_rx
+                                break
+                        elif handle(bytes(rx[:n]), addr, True):  # type: ignore[arg-type]
+                            t_reply = t_rx
+                            break
+                    else:  # the autopilot's: the frame kernel ran on it
+                        r = lockstep_replied(code)
+                        if r >= 0:
+                            now = monotonic()
+                            if now - self._last_rx > _SILENCE_S:
+                                self._resend_now = True
+                            self._last_rx = now
+                            if r:
+                                t_reply = t_rx
+                                sent = io[io_sent] != 0
+                                break
+                        elif handle(bytes(rx[:n]), self.autopilot,  # type: ignore[arg-type]
+                                    True):
+                            t_reply = t_rx
+                            break
                 if self._stop:
                     return
                 now = monotonic()

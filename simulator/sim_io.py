@@ -1,0 +1,178 @@
+"""The simulator's lockstep turnaround in one kernel call: wait for the autopilot's reply, step
+the plant and send the next frame. IO (sockets and the clock, through ``protocols.udp_io``):
+``simulator.loop``'s lockstep loop only.
+
+``receive_step_send`` receives one datagram with ``recvfrom`` (polled for the loop's spin
+budget, then blocking for as long as the socket's SO_RCVTIMEO allows). When it comes from the
+autopilot's address (the sender's ``sockaddr`` bytes equal the ones the loop stored) it runs
+the core's frame kernel on it (``simulator.core._frame_kernel(OP_REPLY | OP_PRODUCE, ...)``,
+what ``SimulatorCore.lockstep_reply`` calls), and when that advanced the plant and produced the
+next frame without needing the Python encoders, and the new frame is not past the run's end,
+the frame goes to the autopilot with ``sendto`` before the call returns. The loop then does the
+bookkeeping (``SimulatorCore.lockstep_replied``: counters, events, sensor refills; truth link;
+statistics) while the autopilot flies the frame. Anything else returns to the loop's Python
+path with nothing changed (a datagram from another address: the frame kernel did not run) or
+with what ``lockstep_reply`` would have left (stale, not a lone HIL_ACTUATOR_CONTROLS, a value
+the kernels do not encode). Same kernel, same bytes: only where the frame is sent from changes.
+
+The kernel releases the GIL (``nogil``) for its wait, as a Python ``recv`` does.
+"""
+
+from __future__ import annotations
+
+import socket
+import struct
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from protocols import udp_io
+from protocols.mavlink import MavCodec
+from protocols.types import F64Array
+from protocols.udp_io import c_recvfrom, c_sendto, clock_s
+from simulator.core import (
+    _I_DT_USEC,
+    _I_HSQ_LEN,
+    _I_K,
+    _I_PRODUCED,
+    _I_SENSOR_LEN,
+    _I_SEQ,
+    OP_PRODUCE,
+    OP_REPLY,
+    R_ADVANCED,
+    R_NOT_FAST,
+    R_PRODUCED,
+    R_STALE,
+    R_WIRE_BAD,
+    TX_BYTES,
+    SimulatorCore,
+    _frame_kernel,
+)
+
+NOT_RUN = -1  # io[IO_CODE] when the frame kernel did not run (nothing received, another sender)
+IO_CODE, IO_SENT = 0, 1  # io: the frame kernel's result bits; sendto's result (0: not sent)
+T_WAIT, T_RX, T_SENT = 0, 1, 2  # times: the wait began, the datagram arrived, the frame left
+NO_END = 1 << 62  # end_usec of a run without --duration
+_PLAIN = R_ADVANCED | R_PRODUCED
+_NOT_PLAIN = R_NOT_FAST | R_STALE | R_WIRE_BAD
+
+
+@njit(cache=True, nogil=True)
+def wait_datagram_from(fd: int, buf: Any, offset: int, dontwait: int, spin_s: float,
+                       clock_id: int, times: F64Array, ts: Any, sa: Any, sa_len: Any) -> int:
+    """``udp_io.wait_datagram`` with ``recvfrom``: one datagram into ``buf[offset:]``, polled
+    for up to ``spin_s``, then a blocking receive; the sender's address in ``sa[:sa_len[0]]``.
+    Its length, or -1 (nothing). ``times[T_WAIT]``, ``times[T_RX]``: the wait began, ended."""
+    t0 = clock_s(clock_id, ts)
+    times[T_WAIT] = t0
+    size = buf.size - offset
+    n = -1
+    if spin_s > 0.0:
+        end = t0 + spin_s
+        while True:
+            sa_len[0] = sa.size
+            n = c_recvfrom(fd, buf, offset, size, dontwait, sa, sa_len)
+            if n >= 0 or clock_s(clock_id, ts) >= end:
+                break
+    if n < 0:
+        sa_len[0] = sa.size
+        n = c_recvfrom(fd, buf, offset, size, 0, sa, sa_len)
+    times[T_RX] = clock_s(clock_id, ts)
+    return n
+
+
+@njit(cache=True, nogil=True)
+def receive_step_send(
+    fd: int, dontwait: int, spin_s: float, clock_id: int, times: F64Array, ts: Any, io: Any,
+    sa: Any, sa_len: Any, peer: Any, peer_len: int, seq: int, send: bool, end_usec: int,
+    u8: Any, buf: F64Array, prm: F64Array, sw: F64Array, ist: Any, fst: F64Array, f32: Any,
+) -> int:
+    """One lockstep reply in, the next frame out. ``wait_datagram_from`` on ``fd`` into the
+    core's receive buffer; when the sender is ``peer[:peer_len]`` (byte for byte), the frame
+    kernel (``OP_REPLY | OP_PRODUCE``, the codec's next sequence number ``seq``) on it, its
+    result bits in ``io[IO_CODE]`` (else ``NOT_RUN``: nothing changed). When ``send`` and the
+    result is plain (advanced and produced; not stale, not a fallback, no value the kernels do
+    not encode) and the new frame's time is before ``end_usec``: ``sendto(peer)`` of it (the
+    result in ``io[IO_SENT]``, 0 when not sent; the time it left in ``times[T_SENT]``). The
+    datagram's length, or -1 (nothing received; nothing else done)."""
+    io[IO_CODE] = NOT_RUN
+    io[IO_SENT] = 0
+    n = wait_datagram_from(fd, u8, TX_BYTES, dontwait, spin_s, clock_id, times, ts, sa,
+                           sa_len)
+    if n < 0 or sa_len[0] != peer_len:
+        return n
+    for i in range(peer_len):
+        if sa[i] != peer[i]:
+            return n
+    ist[_I_SEQ] = seq
+    r = _frame_kernel(OP_REPLY | OP_PRODUCE, n, u8, buf, prm, sw, ist, fst, f32)
+    io[IO_CODE] = r
+    if (send and r & _PLAIN == _PLAIN and r & _NOT_PLAIN == 0
+            and ist[_I_K] * ist[_I_DT_USEC] < end_usec):
+        io[IO_SENT] = c_sendto(fd, u8, 0, ist[_I_HSQ_LEN] + ist[_I_SENSOR_LEN], 0, peer,
+                               peer_len)
+        times[T_SENT] = clock_s(clock_id, ts)
+    return n
+
+
+def sockaddr_in(addr: tuple[str, int], out: np.ndarray) -> int:
+    """``addr`` (an IPv4 host and port, as ``recvfrom`` gives them) as the ``sockaddr_in``
+    bytes the C library's ``recvfrom`` fills in, into ``out``; their length, or -1 (not a
+    numeric IPv4 address: never equal to a sender's)."""
+    try:
+        raw = (struct.pack("=H", socket.AF_INET) + struct.pack("!H", addr[1])
+               + socket.inet_aton(addr[0]) + bytes(8))
+    except (OSError, struct.error, TypeError, IndexError):
+        return -1
+    out[:len(raw)] = np.frombuffer(raw, np.uint8)
+    return len(raw)
+
+
+def address_of(sa: np.ndarray, n: int) -> tuple[str, int] | None:
+    """The ``(host, port)`` of the ``sockaddr_in`` in ``sa[:n]``, as Python's ``recvfrom``
+    gives it; None for anything else."""
+    if n < 8 or struct.unpack("=H", sa[0:2].tobytes())[0] != socket.AF_INET:
+        return None
+    return socket.inet_ntoa(sa[4:8].tobytes()), int.from_bytes(sa[2:4].tobytes(), "big")
+
+
+def new_io() -> tuple[F64Array, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``receive_step_send``'s scratch: ``times``, ``ts``, ``io``, ``sa``, ``sa_len`` and a
+    ``peer`` array for ``sockaddr_in``."""
+    times, ts = udp_io.new_scratch(3)
+    return (times, ts, np.zeros(2, np.int64), np.zeros(udp_io.SOCKADDR_BYTES, np.uint8),
+            np.zeros(1, np.uint32), np.zeros(udp_io.SOCKADDR_BYTES, np.uint8))
+
+
+def warm_up(core: SimulatorCore) -> bool:
+    """Call ``receive_step_send`` once, the whole way (a reply received, the plant stepped,
+    the frame sent), on copies of ``core``'s kernel arrays through a pair of loopback sockets,
+    so that its first call in flight does not load it (a cached kernel: ~10 ms) or compile it
+    (a cold cache: seconds, while the autopilot's sensor timeout runs). Nothing of ``core``
+    changes. True when the frame came back through the pair."""
+    arrays = [a.copy() for a in core.kernel_arrays()]
+    ist = arrays[4]
+    ist[_I_PRODUCED] = 1
+    t_usec = int(ist[_I_K] * ist[_I_DT_USEC])
+    reply = MavCodec(1, 1).hil_actuator_controls(t_usec, [0.0] * 16, 0, 0)
+    times, ts, io, sa, sa_len, peer = new_io()
+    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        a.bind(("127.0.0.1", 0))
+        b.bind(("127.0.0.1", 0))
+        a.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("@ll", 0, 200_000))
+        b.settimeout(0.2)
+        peer_len = sockaddr_in(b.getsockname(), peer)
+        b.sendto(reply, a.getsockname())
+        receive_step_send(a.fileno(), udp_io.MSG_DONTWAIT, 1e-4, udp_io.CLOCK_ID, times, ts,
+                          io, sa, sa_len, peer, peer_len, 0, True, NO_END, *arrays)
+        if io[IO_SENT] <= 0:
+            return False
+        return len(b.recv(65535)) == io[IO_SENT]
+    except OSError:
+        return False
+    finally:
+        a.close()
+        b.close()
