@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 from gcs.scenarios import add_flight_arguments, spec_from_args
 from gcs.trajectories import TrajectoryError
+from protocols.cli_args import non_negative_number
 from protocols.vehicle import VehicleConfigError
 
 if TYPE_CHECKING:
@@ -179,6 +180,11 @@ def _flying_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--margin", type=float, default=1.0,
                    help="least sim time between the offboard ACK and t0 (default 1 s; more at "
                         "high speed: 0.1 s of wall time at the measured speed)")
+    p.add_argument("--flow-lead", type=non_negative_number, default=0.5, metavar="S",
+                   help="lockstep: the simulator runs at most S sim seconds ahead of the "
+                        "telemetry this ground station has taken in (SIM_CLOCK_CONSUMED on the "
+                        "truth link), so a slow or starved ground station loses nothing; 0: "
+                        "as fast as the pair can (default 0.5)")
     p.add_argument("--rrd-live", default=None, metavar="URL",
                    help="also stream to a running Rerun viewer while flying "
                         "(rerun+http://127.0.0.1:9876/proxy)")

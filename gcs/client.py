@@ -60,6 +60,7 @@ HOLD_TYPE_MASK = int(
 
 MAX_DATAGRAM = 1400  # bytes: setpoints go out many to a datagram (well under loopback's MTU)
 _RCVBUF = 4 * 1024 * 1024  # the simulator may run 50x real time: absorb bursts
+FLOW_REPORT_S = 0.05  # flow control: SIM_CLOCK_CONSUMED at least this often (wall) while on
 
 
 class GcsError(RuntimeError):
@@ -94,6 +95,7 @@ class VehicleState:
     attitude_ypr: tuple[float, float, float] | None = None
     p_ned: tuple[float, float, float] | None = None
     truth_time_s: float = 0.0
+    autopilot_time_s: float = 0.0  # newest time on the autopilot's own streams, s
     statustexts: list[tuple[float, int, str, int]] = field(default_factory=list)
     """(vehicle time s, severity, text, source component) of every STATUSTEXT."""
 
@@ -123,7 +125,8 @@ class GcsClient:
     def __init__(self, instance: int = 0, *, host: str = ports.LOCALHOST,
                  autopilot_addr: tuple[str, int] | None = None, truth: bool = True,
                  tlog: TlogWriter | None = None, heartbeat_period_s: float = 1.0,
-                 api_port: int | None = None, truth_port: int | None = None) -> None:
+                 api_port: int | None = None, truth_port: int | None = None,
+                 flow_lead_s: float = 0.0) -> None:
         self.instance = instance
         self.autopilot_addr = autopilot_addr or (host, ports.api_local_port(instance))
         self.codec = MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)
@@ -131,6 +134,12 @@ class GcsClient:
         self.state = VehicleState()
         self.listeners: list[Listener] = []
         self.heartbeat_period_s = heartbeat_period_s
+        # Flow control of a lockstep simulator (SIM_CLOCK_CONSUMED on its truth link): > 0, it
+        # may run at most this much sim time ahead of what this client has taken in
+        self.flow_lead_s = flow_lead_s
+        self.truth_peer: tuple[str, int] | None = None  # the simulator's truth link
+        self._flow_sent_us = -1
+        self._flow_sent_wall = -math.inf
         self.target_system = 1
         self.target_component = AUTOPILOT_COMPONENT_ID
         self.rx_messages = 0
@@ -249,15 +258,44 @@ class GcsClient:
             link: int = key.data
             for _ in range(10000):  # bounded drain
                 try:
-                    data = sock.recv(65535)
+                    data, addr = sock.recvfrom(65535)
                 except (BlockingIOError, InterruptedError):
                     break
                 except ConnectionRefusedError:  # ICMP from an earlier send: nobody listens yet
                     continue
+                if link == LINK_TRUTH:
+                    self.truth_peer = addr
                 n += self._handle_datagram(data, link)
+        if self.flow_lead_s > 0.0:
+            self._report_consumed(now)
         if self.pump is not None:
             self.pump()
         return n
+
+    def _report_consumed(self, now: float) -> None:
+        """Flow control (``flow_lead_s``): tell the simulator, on its truth link, how far this
+        client has taken in the autopilot's streams (SIM_CLOCK_CONSUMED), when that moved on
+        or every ``FLOW_REPORT_S`` of wall time."""
+        peer = self.truth_peer
+        if peer is None or self.truth_sock is None:
+            return
+        t_us = round(self.state.autopilot_time_s * 1e6)
+        if t_us == self._flow_sent_us and now - self._flow_sent_wall < FLOW_REPORT_S:
+            return
+        self._flow_sent_us, self._flow_sent_wall = t_us, now
+        frame = self.codec.pack(mav.MAVLink_sim_clock_consumed_message, t_us,
+                                round(self.flow_lead_s * 1e6))
+        with contextlib.suppress(OSError):  # the simulator is gone: nothing to hold back
+            self.truth_sock.sendto(frame, peer)
+
+    def end_flow_control(self) -> None:
+        """Stop holding the simulator back (SIM_CLOCK_CONSUMED with no lead)."""
+        self.flow_lead_s = 0.0
+        if self.truth_peer is not None and self.truth_sock is not None:
+            frame = self.codec.pack(mav.MAVLink_sim_clock_consumed_message,
+                                    round(self.state.autopilot_time_s * 1e6), 0)
+            with contextlib.suppress(OSError):
+                self.truth_sock.sendto(frame, self.truth_peer)
 
     def _handle_datagram(self, data: bytes, link: int) -> int:
         msgs = self.codec._scan(data, _GCS_RX_TABLE)  # = parse(), fast for every stream
@@ -289,9 +327,11 @@ class GcsClient:
                                        msg.get_srcComponent()))
             return
         t = vehicle_time_s(msg, mid)
-        if t is not None and t > st.vehicle_time_s:
-            st.vehicle_time_s = t
-            st.vehicle_time_wall_s = time.monotonic()
+        if t is not None and t > st.autopilot_time_s:
+            st.autopilot_time_s = t
+            if t > st.vehicle_time_s:
+                st.vehicle_time_s = t
+                st.vehicle_time_wall_s = time.monotonic()
         if mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
             if msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID or msg.type == mav.MAV_TYPE_GCS:
                 return

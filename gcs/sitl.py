@@ -73,6 +73,8 @@ class FlyOptions:
     # station starved of CPU for a while on a loaded machine must not starve the autopilot)
     margin_wall_s: float = 0.1  # t0 lies this much wall time (at the measured speed) past the
     min_margin_s: float = 0.5  # clock after the offboard ACK, and at least this much sim time
+    # (and at least twice the flow lead: the simulator is at most that far ahead of our view)
+    flow_lead_s: float = 0.0  # lockstep flow control (GcsClient.flow_lead_s); 0: off
     heartbeat_timeout_s: float = 10.0
     startup_note_s: float | None = None  # say why, when the first HEARTBEAT takes this long
     arm_timeout_s: float = 20.0
@@ -297,6 +299,7 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
                 live.append(sample)
 
     client.listeners.append(on_message)
+    client.flow_lead_s = opts.flow_lead_s  # from here on the simulator waits for us
     meter = _SpeedMeter(st)
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     try:
@@ -372,7 +375,7 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
         # round trip). Hold stamps at or after t0 are replaced by the trajectory's (same stamp:
         # the newer setpoint replaces the queued one; the fence below proves they came in time).
         speed = meter.update()
-        margin = max(opts.min_margin_s, opts.margin_wall_s * speed)
+        margin = max(opts.min_margin_s, opts.margin_wall_s * speed, 2.0 * opts.flow_lead_s)
         t0_ms = _grid_ceil_ms(st.vehicle_time_s + margin, 100)
         t0 = t0_ms * 1e-3  # the same float the collector computes from a stamp
         t0_box[0] = t0
@@ -499,6 +502,8 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
     finally:
         client.pump = None
         client.listeners.remove(on_message)
+        if client.flow_lead_s > 0.0:
+            client.end_flow_control()
 
 
 def _landing_or_down(st: Any) -> bool:
@@ -604,7 +609,10 @@ def _fly_options(args: Any, check: Check | None) -> FlyOptions:
         live = RerunRecorder(None, spawn=args.spawn_viewer, connect_url=args.rrd_live,
                              recording_name="live")
     return FlyOptions(log_rate_hz=args.log_rate, lead_s=args.setpoint_lead,
-                      min_margin_s=args.margin, heartbeat_timeout_s=args.timeout,
+                      min_margin_s=args.margin,
+                      flow_lead_s=(0.0 if getattr(args, "realtime", False)
+                                   else getattr(args, "flow_lead", 0.0)),
+                      heartbeat_timeout_s=args.timeout,
                       land_timeout_s=args.land_timeout, progress=True, check=check, live=live)
 
 

@@ -29,6 +29,14 @@ def positive_number(text: str) -> float:
     return value
 
 
+def non_negative_number(text: str) -> float:
+    """A finite number >= 0 (argparse ``type``)."""
+    x = finite_number(text)
+    if x < 0.0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return x
+
+
 def instance_number(text: str) -> int:
     try:
         value = int(text)

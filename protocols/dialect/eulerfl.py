@@ -6318,6 +6318,7 @@ MAVLINK_MSG_ID_BAD_DATA = -1
 MAVLINK_MSG_ID_UNKNOWN = -2
 MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE = 42500
 MAVLINK_MSG_ID_EULERFL_CONTROL = 42501
+MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED = 42502
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6617,6 +6618,55 @@ class MAVLink_eulerfl_control_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_eulerfl_control_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_sim_clock_consumed_message(MAVLink_message):
+    """
+    Flow control of a lockstep simulation, from a ground station to
+    the simulator: the sender has taken in the vehicle's streams up to
+    time_usec, and asks the simulator not to run more than lead_usec
+    ahead of that (in lockstep the pair otherwise runs as fast as it
+    can, and a ground station that records every control tick falls
+    behind, its receive buffer overflows and telemetry is lost). The
+    simulator holds each frame past time_usec + lead_usec until a
+    newer SIM_CLOCK_CONSUMED allows it, for at most a short wall-clock
+    time per frame (the autopilot's sensor timeout must not expire); a
+    sender silent for a few seconds of wall time no longer holds it
+    back. lead_usec = 0 ends the flow control.
+    """
+
+    id = MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED
+    msgname = "SIM_CLOCK_CONSUMED"
+    fieldnames = ["time_usec", "lead_usec"]
+    ordered_fieldnames = ["time_usec", "lead_usec"]
+    fieldtypes = ["uint64_t", "uint32_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "lead_usec": "us"}
+    native_format = bytearray(b"<QI")
+    orders = [0, 1]
+    lengths = [1, 1]
+    array_lengths = [0, 0]
+    crc_extra = 215
+    unpacker = struct.Struct("<QI")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, lead_usec: int):
+        MAVLink_message.__init__(self, MAVLink_sim_clock_consumed_message.id, MAVLink_sim_clock_consumed_message.msgname)
+        self._fieldnames = MAVLink_sim_clock_consumed_message.fieldnames
+        self._instance_field = MAVLink_sim_clock_consumed_message.instance_field
+        self._instance_offset = MAVLink_sim_clock_consumed_message.instance_offset
+        self.time_usec = time_usec
+        self.lead_usec = lead_usec
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.lead_usec), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_sim_clock_consumed_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16694,6 +16744,7 @@ setattr(MAVLink_heartbeat_message, "name", mavlink_msg_deprecated_name_property(
 mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE: MAVLink_wind_moment_estimate_message,
     MAVLINK_MSG_ID_EULERFL_CONTROL: MAVLink_eulerfl_control_message,
+    MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED: MAVLink_sim_clock_consumed_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17361,6 +17412,48 @@ class MAVLink(object):
 
         """
         self.send(self.eulerfl_control_encode(time_usec, ref_p_ned, ref_yaw, ypr_desired, s, u, p_obs_ned), force_mavlink1=force_mavlink1)
+
+    def sim_clock_consumed_encode(self, time_usec: int, lead_usec: int) -> MAVLink_sim_clock_consumed_message:
+        """
+        Flow control of a lockstep simulation, from a ground station to the
+        simulator: the sender has taken in the vehicle's streams up to
+        time_usec, and asks the simulator not to run more than
+        lead_usec ahead of that (in lockstep the pair otherwise runs
+        as fast as it can, and a ground station that records every
+        control tick falls behind, its receive buffer overflows and
+        telemetry is lost). The simulator holds each frame past
+        time_usec + lead_usec until a newer SIM_CLOCK_CONSUMED allows
+        it, for at most a short wall-clock time per frame (the
+        autopilot's sensor timeout must not expire); a sender silent
+        for a few seconds of wall time no longer holds it back.
+        lead_usec = 0 ends the flow control.
+
+        time_usec                 : The vehicle's time (the simulator's, in lockstep) up to which the sender has taken in the vehicle's streams. [us] (type:uint64_t)
+        lead_usec                 : How far past time_usec the simulator may run. 0: no flow control from this sender. [us] (type:uint32_t)
+
+        """
+        return MAVLink_sim_clock_consumed_message(time_usec, lead_usec)
+
+    def sim_clock_consumed_send(self, time_usec: int, lead_usec: int, force_mavlink1: bool = False) -> None:
+        """
+        Flow control of a lockstep simulation, from a ground station to the
+        simulator: the sender has taken in the vehicle's streams up to
+        time_usec, and asks the simulator not to run more than
+        lead_usec ahead of that (in lockstep the pair otherwise runs
+        as fast as it can, and a ground station that records every
+        control tick falls behind, its receive buffer overflows and
+        telemetry is lost). The simulator holds each frame past
+        time_usec + lead_usec until a newer SIM_CLOCK_CONSUMED allows
+        it, for at most a short wall-clock time per frame (the
+        autopilot's sensor timeout must not expire); a sender silent
+        for a few seconds of wall time no longer holds it back.
+        lead_usec = 0 ends the flow control.
+
+        time_usec                 : The vehicle's time (the simulator's, in lockstep) up to which the sender has taken in the vehicle's streams. [us] (type:uint64_t)
+        lead_usec                 : How far past time_usec the simulator may run. 0: no flow control from this sender. [us] (type:uint32_t)
+
+        """
+        self.send(self.sim_clock_consumed_encode(time_usec, lead_usec), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

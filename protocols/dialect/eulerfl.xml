@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <mavlink>
-  <!-- Project dialect of the eulerfl SITL stack: MAVLink common plus one message.            -->
+  <!-- Project dialect of the eulerfl SITL stack: MAVLink common plus three messages.         -->
   <!-- common.xml, standard.xml and minimal.xml beside this file are verbatim copies of the     -->
   <!-- ones shipped with pymavlink 2.4.50, vendored so that the generated module (and its CRC   -->
   <!-- extras) depend on this directory only. Regenerate with `python -m protocols.dialect`.     -->
@@ -25,6 +25,11 @@
       <field type="float[3]" name="s" units="rad/s">Composite tracking error s = e_dot + lambda e of the angles [psi, theta, phi].</field>
       <field type="float[4]" name="u">Controller output: u1 total thrust (N), u2 = tau_x/d (N), u3 = tau_y/d (N), u4 = tau_z (N.m).</field>
       <field type="float[3]" name="p_obs_ned" units="m">Autopilot's position belief: x, y from the open-loop observer, z from the altitude estimate, NED.</field>
+    </message>
+    <message id="42502" name="SIM_CLOCK_CONSUMED">
+      <description>Flow control of a lockstep simulation, from a ground station to the simulator: the sender has taken in the vehicle's streams up to time_usec, and asks the simulator not to run more than lead_usec ahead of that (in lockstep the pair otherwise runs as fast as it can, and a ground station that records every control tick falls behind, its receive buffer overflows and telemetry is lost). The simulator holds each frame past time_usec + lead_usec until a newer SIM_CLOCK_CONSUMED allows it, for at most a short wall-clock time per frame (the autopilot's sensor timeout must not expire); a sender silent for a few seconds of wall time no longer holds it back. lead_usec = 0 ends the flow control.</description>
+      <field type="uint64_t" name="time_usec" units="us">The vehicle's time (the simulator's, in lockstep) up to which the sender has taken in the vehicle's streams.</field>
+      <field type="uint32_t" name="lead_usec" units="us">How far past time_usec the simulator may run. 0: no flow control from this sender.</field>
     </message>
   </messages>
 </mavlink>
