@@ -29,9 +29,11 @@ pytestmark = pytest.mark.system
 
 DURATION_S = 4.0
 RATE_HZ = 250.0
-# MAV_CMD_SET_MESSAGE_INTERVAL for ACTUATOR_OUTPUT_STATUS
-ROTOR_STREAM_CMD = (mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                    mavutil.mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)
+# the streams recorded at the control rate, from the MAV_CMD_SET_MESSAGE_INTERVAL that asks for
+# them at a rate (the autopilot streams them at its defaults until the ground station's first
+# interval command, at a moment that depends on wall-clock latency)
+TICK_STREAMS = {eulerfl.MAVLINK_MSG_ID_EULERFL_CONTROL: "EULERFL_CONTROL",
+                eulerfl.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: "ACTUATOR_OUTPUT_STATUS"}
 
 
 @dataclass
@@ -72,20 +74,21 @@ def tlog(flight: Flight) -> TlogStats:
     conn = mavutil.mavlink_connection(str(flight.out / "flight.tlog"))
     conn.mav = eulerfl.MAVLink(conn)  # the project dialect: common + 42500/42501
     st = TlogStats()
-    rotor_requested = False
+    requested: set[str] = set()
     try:
         while (m := conn.recv_match()) is not None:
             key = (m.get_type(), m.get_srcSystem(), m.get_srcComponent())
             st.count[key] += 1
             if key[0] == "COMMAND_ACK":
                 st.acks.append((int(m.command), int(m.result)))
-            elif key[0] == "EULERFL_CONTROL":
+            elif key[0] == "EULERFL_CONTROL" and key[0] in requested:
                 st.ctrl_us.append(int(m.time_usec))
-            elif key[0] == "ACTUATOR_OUTPUT_STATUS" and rotor_requested:
+            elif key[0] == "ACTUATOR_OUTPUT_STATUS" and key[0] in requested:
                 st.rotor_us.append(int(m.time_usec))
-            elif (key[0] == "COMMAND_LONG" and int(m.command) == ROTOR_STREAM_CMD[0]
-                  and int(m.param1) == ROTOR_STREAM_CMD[1] and m.param2 > 0):
-                rotor_requested = True  # the flight's rotor stream: what follows is at its rate
+            elif (key[0] == "COMMAND_LONG"
+                  and int(m.command) == mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+                  and int(m.param1) in TICK_STREAMS and m.param2 > 0):
+                requested.add(TICK_STREAMS[int(m.param1)])  # what follows is at its rate
             elif key[0] == "SET_POSITION_TARGET_LOCAL_NED":
                 st.setpoints.append(m)
     finally:
@@ -181,16 +184,14 @@ def test_tlog_streams_and_counts(flight: Flight, tlog: TlogStats) -> None:
     # EULERFL_CONTROL at the control rate from the moment it is requested: one per tick, none
     # missing, none repeated, so count = rate x the span it covers (+1)
     us = np.array(tlog.ctrl_us)
-    assert c[("EULERFL_CONTROL", *ap)] == len(us)
     assert len(us) >= RATE_HZ * DURATION_S
     span_s = (us.max() - us.min()) / 1e6
     assert len(us) == pytest.approx(RATE_HZ * span_s + 1, rel=0.02)
     assert np.all(np.diff(us) >= 0)
     assert len(np.unique(us)) == len(us)
-    # ACTUATOR_OUTPUT_STATUS (rotor commands) likewise, from the moment the flight requests it:
-    # an ACK round trip after EULERFL_CONTROL (the interval commands go one after another while
-    # the lockstep pair idles on the ground before t0), so its start depends on wall-clock
-    # latency and it is counted over its own span. It ends with the control stream.
+    # ACTUATOR_OUTPUT_STATUS (rotor commands) likewise: requested an ACK round trip after
+    # EULERFL_CONTROL (the interval commands go one after another while the lockstep pair idles
+    # on the ground before t0), so counted over its own span. It ends with the control stream.
     rotor = np.array(tlog.rotor_us)
     assert len(rotor) >= RATE_HZ * DURATION_S
     span_s = (rotor.max() - rotor.min()) / 1e6
