@@ -25,6 +25,9 @@ time (docs/PROTOCOL.md):
   heap frozen (``gc.freeze``) before ``t0``. A frame sent more than half a frame period after
   its deadline counts as late.
 - Truth (``24560 + N``): what ``SimulatorCore.truth_messages`` says is due, fire and forget.
+  Lockstep flow control (docs/PROTOCOL.md): a ground station may answer on that link with
+  SIM_CLOCK_CONSUMED; a frame stamped past its ``time_usec + lead_usec`` is then held (at most
+  ``FLOW_HOLD_S`` of wall time) until a newer report allows it.
 - SIGINT / SIGTERM stop the loop within one receive slice; sockets are closed and a one-line
   summary is printed. State lives in memory only.
 """
@@ -44,7 +47,8 @@ from dataclasses import dataclass, field
 from types import FrameType
 
 from protocols import udp_io
-from protocols.mavlink import HilActuatorControls
+from protocols.dialect import eulerfl as mav
+from protocols.mavlink import HilActuatorControls, MavCodec
 from protocols.ports import simulator_port, truth_port
 from protocols.realtime import SpinBudget
 from simulator import sim_io
@@ -53,6 +57,10 @@ from simulator.core import SimulatorCore
 log = logging.getLogger("simulator")
 
 _SLICE_S = 0.05  # longest blocking receive: bounds the reaction time to a signal
+FLOW_HOLD_S = 0.1  # flow control: longest hold of one frame for a ground station (wall; the
+# autopilot's wall-clock sensor timeout, COM_SENS_TO 0.5 s, must not expire)
+FLOW_SILENCE_S = 2.0  # a ground station silent this long (wall) no longer holds frames back
+NO_FLOW_LIMIT = sim_io.NO_END
 _SILENCE_S = 1.0  # a HEARTBEAT after this much silence re-sends the current frame at once
 _RECV_BYTES = 65535
 _STEP_BINS = 500
@@ -81,6 +89,8 @@ class LoopOptions:
 class LoopStats:
     frames: int = 0  # frames sent for the first time
     fused_frames: int = 0  # of those, sent by the lockstep IO kernel (sim_io)
+    flow_holds: int = 0  # frames held back for a ground station (flow control)
+    flow_hold_s: float = 0.0  # wall time they were held, in all
     resends: int = 0
     late: int = 0  # real time only
     autopilot_changes: int = 0
@@ -104,10 +114,12 @@ class LoopStats:
         late = f", {self.late} late" if realtime else ""
         p50 = None if realtime else self.step_p50_us()
         step = f", step p50 {p50:.0f} us" if p50 is not None else ""
+        held = (f", {self.flow_holds} frames held {self.flow_hold_s:.2f} s for the ground "
+                f"station" if self.flow_holds else "")
         return (
             f"simulator: {self.sim_s:.3f} s sim, {self.frames} frames, {self.resends} resends, "
             f"{core.stale_replies} stale replies{late}, {self.wall_s:.2f} s wall, "
-            f"{rtf:.1f}x real time{step}"
+            f"{rtf:.1f}x real time{step}{held}"
         )
 
 
@@ -137,6 +149,10 @@ class SimulatorLoop:
         self.sock = sock if sock is not None else open_sim_socket(options.bind_host,
                                                                    options.instance)
         self.truth_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.truth_sock.setblocking(False)  # (fire and forget; read for flow control)
+        self._flow_codec = MavCodec(core.codec.system_id, core.codec.component_id)
+        self._flow_until_usec = NO_FLOW_LIMIT  # latest SIM_CLOCK_CONSUMED: time + lead
+        self._flow_heard = -math.inf  # wall time it came
         truth_host = "127.0.0.1" if options.bind_host in ("0.0.0.0", "") else options.bind_host
         self.truth_addr = (truth_host, truth_port(options.instance))
         self.autopilot: tuple[str, int] | None = None
@@ -264,6 +280,49 @@ class SimulatorLoop:
             with contextlib.suppress(OSError):  # fire and forget
                 self.truth_sock.sendto(b"".join(msgs), self.truth_addr)
 
+    # -- flow control (lockstep) ------------------------------------------------------------------
+
+    def _read_flow(self) -> None:
+        """Take the SIM_CLOCK_CONSUMED reports queued on the truth socket (nothing else is
+        read there)."""
+        for _ in range(64):
+            try:
+                data = self.truth_sock.recv(_RECV_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP: nobody listened to an earlier truth datagram
+                continue
+            for m in self._flow_codec.parse(data):
+                if m.get_msgId() == mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED:
+                    lead = int(m.lead_usec)
+                    self._flow_until_usec = (min(int(m.time_usec) + lead, NO_FLOW_LIMIT)
+                                             if lead > 0 else NO_FLOW_LIMIT)
+                    self._flow_heard = time.monotonic()
+
+    def _flow_limit_usec(self, now: float) -> int:
+        """The latest frame time the ground station allows now (``NO_FLOW_LIMIT``: none)."""
+        if now - self._flow_heard > FLOW_SILENCE_S:
+            return NO_FLOW_LIMIT
+        return self._flow_until_usec
+
+    def _hold_for_ground_station(self) -> None:
+        """Before the current frame goes out: hold it while it is stamped past what the ground
+        station allows, for at most ``FLOW_HOLD_S``."""
+        t_usec = self.core.time_usec
+        now = time.monotonic()
+        if t_usec <= self._flow_limit_usec(now):
+            return
+        end = now + FLOW_HOLD_S
+        self.stats.flow_holds += 1
+        while not self._stop:
+            with contextlib.suppress(InterruptedError, OSError):
+                select.select([self.truth_sock], [], [], max(0.0, end - now))
+            self._read_flow()
+            now = time.monotonic()
+            if t_usec <= self._flow_limit_usec(now) or now >= end:
+                break
+        self.stats.flow_hold_s += now - (end - FLOW_HOLD_S)
+
     def _done(self) -> bool:
         return self._stop or (self._end_usec is not None
                               and self.core.time_usec >= self._end_usec)
@@ -307,6 +366,8 @@ class SimulatorLoop:
                 delay = t0 + (core.frame_index - k0) * period - monotonic()
                 if delay > 0.0:
                     time.sleep(delay)
+            self._read_flow()
+            self._hold_for_ground_station()
             datagram = core.datagram()
             self._send(datagram)
             if t_reply >= 0.0:
@@ -372,8 +433,9 @@ class SimulatorLoop:
         its order: a datagram from another address (the frame kernel did not run: the core's
         ``lockstep_reply`` on it, the address change), a stale reply, one the core's fast path
         does not take (``_handle``), a frame the kernel did not send (past the run's end,
-        pacing, a value the kernels do not encode, a stop asked for: sent from here or not at
-        all, as there), resends after the timeout. A signal during the kernel's poll is seen
+        pacing, past what a ground station's flow control allows, a value the kernels do not
+        encode, a stop asked for: sent from here or not at all, as there), resends after the
+        timeout. A signal during the kernel's poll is seen
         when it returns: a plain reply then still goes out (as if the signal had come just
         after it)."""
         core, stats = self.core, self.stats
@@ -422,6 +484,7 @@ class SimulatorLoop:
                     delay = t0 + (core.frame_index - k0) * period - monotonic()
                     if delay > 0.0:
                         time.sleep(delay)
+                self._hold_for_ground_station()
                 datagram = core.datagram()
                 self._send(datagram)
                 if t_reply >= 0.0:
@@ -430,13 +493,14 @@ class SimulatorLoop:
             self._resend_now = False
             stats.frames += 1
             self._send_truth()
+            self._read_flow()
             while True:
                 if self.autopilot is not peer_of:
                     peer_of = self.autopilot
                     peer_len = -1 if peer_of is None else sim_io.sockaddr_in(peer_of, peer)
                 n = kernel(fd, dontwait, budget.current_s, clock_id, times, ts, io, sa, sa_len,
-                           peer, peer_len, mav.seq, not (pace or self._stop), end_usec,
-                           *arrays)
+                           peer, peer_len, mav.seq, not (pace or self._stop),
+                           min(end_usec, self._flow_limit_usec(monotonic()) + 1), *arrays)
                 if n >= 0:
                     t_rx = float(times[t_rx_i])
                     record(t_rx - float(times[t_wait_i]))
