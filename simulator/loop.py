@@ -59,6 +59,7 @@ log = logging.getLogger("simulator")
 _SLICE_S = 0.05  # longest blocking receive: bounds the reaction time to a signal
 FLOW_HOLD_S = 0.1  # flow control: longest hold of one frame for a ground station (wall; the
 # autopilot's wall-clock sensor timeout, COM_SENS_TO 0.5 s, must not expire)
+FLOW_READ_FRAMES = 8  # flow control: the truth socket is read every this many frames
 FLOW_SILENCE_S = 2.0  # a ground station silent this long (wall) no longer holds frames back
 NO_FLOW_LIMIT = sim_io.NO_END
 _SILENCE_S = 1.0  # a HEARTBEAT after this much silence re-sends the current frame at once
@@ -153,6 +154,7 @@ class SimulatorLoop:
         self._flow_codec = MavCodec(core.codec.system_id, core.codec.component_id)
         self._flow_until_usec = NO_FLOW_LIMIT  # latest SIM_CLOCK_CONSUMED: time + lead
         self._flow_heard = -math.inf  # wall time it came
+        self._flow_calls = 0
         truth_host = "127.0.0.1" if options.bind_host in ("0.0.0.0", "") else options.bind_host
         self.truth_addr = (truth_host, truth_port(options.instance))
         self.autopilot: tuple[str, int] | None = None
@@ -282,9 +284,13 @@ class SimulatorLoop:
 
     # -- flow control (lockstep) ------------------------------------------------------------------
 
-    def _read_flow(self) -> None:
+    def _read_flow(self, now: bool = False) -> None:
         """Take the SIM_CLOCK_CONSUMED reports queued on the truth socket (nothing else is
-        read there)."""
+        read there): every ``FLOW_READ_FRAMES``-th call (a receive that finds nothing costs
+        more than a frame's bookkeeping should), or ``now``."""
+        self._flow_calls += 1
+        if not now and self._flow_calls % FLOW_READ_FRAMES:
+            return
         for _ in range(64):
             try:
                 data = self.truth_sock.recv(_RECV_BYTES)
@@ -312,12 +318,15 @@ class SimulatorLoop:
         now = time.monotonic()
         if t_usec <= self._flow_limit_usec(now):
             return
+        self._read_flow(now=True)  # (a newer report may be waiting)
+        if t_usec <= self._flow_limit_usec(now):
+            return
         end = now + FLOW_HOLD_S
         self.stats.flow_holds += 1
         while not self._stop:
             with contextlib.suppress(InterruptedError, OSError):
                 select.select([self.truth_sock], [], [], max(0.0, end - now))
-            self._read_flow()
+            self._read_flow(now=True)
             now = time.monotonic()
             if t_usec <= self._flow_limit_usec(now) or now >= end:
                 break
