@@ -110,11 +110,12 @@ class GcsLink:
             self._respond(msg, resp, src, out)
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
             core.queue.submit_local_ned(
-                max(0, core.t_us), msg.time_boot_ms, msg.coordinate_frame, msg.type_mask,
-                (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate)
+                max(0, core.t_us), self._stamp_ms(msg.time_boot_ms), msg.coordinate_frame,
+                msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), msg.yaw,
+                msg.yaw_rate)
         elif t == "SET_ATTITUDE_TARGET":
-            core.queue.submit_attitude(max(0, core.t_us), msg.time_boot_ms, msg.type_mask,
-                                       tuple(msg.q), msg.thrust)
+            core.queue.submit_attitude(max(0, core.t_us), self._stamp_ms(msg.time_boot_ms),
+                                       msg.type_mask, tuple(msg.q), msg.thrust)
         elif t == "PARAM_REQUEST_LIST":
             self._param_lists = [(a, i) for a, i in self._param_lists if a != src]
             self._param_lists.append((src, 0))
@@ -147,6 +148,13 @@ class GcsLink:
         return self.codec.encode(mav.MAVLink_mission_ack_message(
             msg.get_srcSystem(), msg.get_srcComponent(), result,
             getattr(msg, "mission_type", 0)))
+
+    def _stamp_ms(self, time_boot_ms: int) -> int:
+        """A setpoint's schedule stamp: its ``time_boot_ms`` with EFL_SP_STAMPED (it waits for
+        that time of the autopilot's clock), 0 (now) without: PX4 takes ``time_boot_ms`` as the
+        sender's own timestamp, and MAVSDK sends its uptime there, which may run ahead of a
+        simulator's clock."""
+        return time_boot_ms if self.core.params.get("EFL_SP_STAMPED") else 0
 
     def _refresh_ctx(self) -> None:
         self.ctx.t_s = self.core.t_s

@@ -229,6 +229,9 @@ def default_specs(vehicle: VehicleParams | None = None, sys_id: int = 1) -> tupl
         _c("MDL_ARM", d, 0.01, 10.0, "m", "Controller model: arm length d"),
         _c("COM_SENS_TO", 0.5, 0.01, 10.0, "s", "Sensor data older than this: sensor failsafe"),
         _c("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "Offboard setpoints older than this: hold"),
+        _i("EFL_SP_STAMPED", 0, 0, 1, "",
+           "1: a setpoint stamped (time_boot_ms) ahead of the autopilot's clock waits for that "
+           "time (timestamped trajectories); 0: every setpoint applies on receipt (PX4)"),
         _c("COM_OBL_HOLD_T", 5.0, 0.0, 300.0, "s", "Hold this long after offboard loss, then land"),
         _c("MIS_TAKEOFF_ALT", 2.5, 0.1, 100.0, "m", "Takeoff altitude above home"),
         _i("MAV_SYS_ID", sys_id, 1, 250, "", "MAVLink system id of this vehicle", ro=True),

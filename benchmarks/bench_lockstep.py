@@ -91,6 +91,7 @@ def take_off(instance: int, sim_s: float) -> None:
     """Arm, upload the paper helix up to ``sim_s`` of sim time, enter offboard; then hang up."""
     with GcsClient(instance, truth=False) as client:
         client.wait_heartbeat(20.0)
+        client.enable_stamped_setpoints()
         st = client.state
         deadline = time.monotonic() + 30.0
         while True:  # the onboard estimator needs a few seconds of sim time before arming

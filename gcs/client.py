@@ -506,6 +506,12 @@ class GcsClient:
             raise GcsError(f"parameter {name!r}: no answer (unknown to the autopilot?)")
         return pp.value_from_wire(m.param_value, m.param_type), int(m.param_type)
 
+    def enable_stamped_setpoints(self) -> None:
+        """Ask the autopilot to schedule setpoints by their ``time_boot_ms`` (EFL_SP_STAMPED=1:
+        one stamped ahead of its clock waits for that time), which timestamped trajectories
+        need; by default it applies every setpoint on receipt, as PX4 does."""
+        self.param_set("EFL_SP_STAMPED", 1)
+
     def param_set(self, name: str, value: float, *, timeout_s: float = 0.5,
                   retries: int = 3) -> pp.ParamValueT:
         """Set ``name``; the autopilot's answer (its current value) must equal what was sent,

@@ -323,6 +323,10 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
             raise FlightError(f"{exc} (is the autopilot running on instance "
                               f"{client.instance}?)") from exc
         _configure_streams(client, opts, warnings, flying=False, spec=spec)
+        try:  # the trajectory's setpoints are stamped: they must wait for their time
+            client.enable_stamped_setpoints()
+        except GcsError as exc:
+            raise FlightError(f"the autopilot does not take timestamped setpoints: {exc}") from exc
         t_seen = st.vehicle_time_s
         _wait(client, lambda: st.vehicle_time_s > t_seen, opts.heartbeat_timeout_s, opts.check,
               "the autopilot's clock to run (is the simulator running?)")

@@ -182,3 +182,37 @@ def test_statustext_and_wind_estimate_streamed() -> None:
     assert "Armed" in texts
     w = [m for b in frames for m in g.rx.parse(b) if m.get_type() == "WIND_MOMENT_ESTIMATE"]
     assert w and all(math.isnan(x) for x in w[0].truth)
+
+
+def _position_target(g: Gcs, time_boot_ms: int, x: float) -> bytes:
+    return g.enc(mav.MAVLink_set_position_target_local_ned_message(
+        time_boot_ms, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0b1001_1111_1000, x, 0.0, -1.0,
+        0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+
+def test_setpoint_time_boot_ms_is_the_senders_timestamp_unless_stamped_setpoints_are_on() -> None:
+    """PX4 takes a setpoint's time_boot_ms as the sender's timestamp (MAVSDK puts its own uptime
+    there, which may run ahead of a simulator's clock): by default a setpoint applies on
+    receipt whatever it says. With EFL_SP_STAMPED = 1 (set over the parameter protocol, as
+    ``gcs fly`` does) one stamped ahead of the autopilot's clock waits for that time."""
+    core, link, g = make()
+    feed(core, link, 10)  # the clock at 36 ms
+    assert link.handle(_position_target(g, 5_000, 1.0), SRC) == []
+    assert core.queue.active is not None and core.queue.active.p_ned[0] == 1.0
+    assert core.queue.queued == 0
+    msgs = g.parse(link.handle(g.enc(mav.MAVLink_param_set_message(
+        1, 1, b"EFL_SP_STAMPED", value_from_wire_int(1), mav.MAV_PARAM_TYPE_INT32)), SRC))
+    assert [m.param_value for m in msgs if m.get_type() == "PARAM_VALUE"]
+    assert core.params.get("EFL_SP_STAMPED") == 1
+    assert link.handle(_position_target(g, 5_000, 2.0), SRC) == []
+    assert core.queue.active.p_ned[0] == 1.0  # still the first: the second waits for 5 s
+    assert core.queue.queued == 1 and core.queue.next_stamp_us() == 5_000_000
+    assert link.handle(_position_target(g, 0, 3.0), SRC) == []  # 0: now, either way
+    assert core.queue.active.p_ned[0] == 3.0 and core.queue.queued == 1
+
+
+def value_from_wire_int(v: int) -> float:
+    """An INT32 parameter's value as PARAM_SET carries it (the int's bytes in the float)."""
+    import struct
+
+    return float(struct.unpack("<f", struct.pack("<i", v))[0])

@@ -1,0 +1,102 @@
+"""MAVSDK (the native binding, ``pip install mavsdk``), as a user would point it at PX4 SITL,
+against the real simulator and autopilot processes on loopback: it discovers a PX4 autopilot on
+the API port (14540 + N), reads telemetry, gets and sets parameters, arms and disarms, and flies
+offboard: a position setpoint 2 m up, then LAND until the autopilot disarms on the ground.
+
+The simulator runs lockstep paced at 4x real time (``--speed-factor 4``): MAVSDK streams its
+offboard setpoints on the wall clock (20 Hz), so at full lockstep speed they would be far apart
+in sim time; PX4 users pace their simulator the same way for MAVSDK."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import pytest
+from procs import start, stop
+
+from protocols.ports import api_remote_port, find_free_instance
+
+mavsdk = pytest.importorskip("mavsdk")
+pytestmark = pytest.mark.system
+
+
+def _until(cond: Callable[[], bool], timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.1)
+    return cond()
+
+
+@pytest.fixture(scope="module")
+def vehicle() -> Iterator[Any]:
+    from mavsdk import ComponentType, Configuration, Mavsdk
+
+    n = find_free_instance()
+    sim = start(["-m", "simulator", "--instance", str(n), "--sensors", "ideal",
+                 "--speed-factor", "4"])
+    ap = start(["-m", "autopilot", "--instance", str(n), "--estimator", "truth"])
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        assert int(m.add_any_connection(f"udpin://127.0.0.1:{api_remote_port(n)}")) == 0
+        system = m.first_autopilot(60.0)  # (a cold numba cache: the autopilot compiles first)
+        assert system is not None, "MAVSDK found no autopilot"
+        yield system
+    finally:
+        assert stop(ap) == 0
+        assert stop(sim) == 0
+
+
+def test_mavsdk_discovers_a_px4_autopilot_and_reads_its_telemetry(vehicle: Any) -> None:
+    from mavsdk import Autopilot
+    from mavsdk.plugins.telemetry import LandedState, Telemetry
+
+    assert vehicle.get_system_id() == 1
+    assert vehicle.autopilot_type() == Autopilot.PX4
+    tel = Telemetry(vehicle)
+    assert _until(lambda: tel.landed_state() == LandedState.ON_GROUND, 10.0)
+    assert not tel.armed()
+    pv = tel.position_velocity_ned()
+    assert abs(pv.position.down_m) < 0.05 and abs(pv.position.north_m) < 0.05
+    att = tel.attitude_euler()
+    assert abs(att.roll_deg) < 1.0 and abs(att.pitch_deg) < 1.0
+
+
+def test_mavsdk_gets_and_sets_parameters(vehicle: Any) -> None:
+    from mavsdk.plugins.param import Param
+
+    par = Param(vehicle)
+    assert par.get_param_float("COM_OF_LOSS_T") == pytest.approx(1.0)
+    par.set_param_float("MIS_TAKEOFF_ALT", 3.0)
+    assert par.get_param_float("MIS_TAKEOFF_ALT") == pytest.approx(3.0)
+    assert par.get_param_int("EFL_SP_STAMPED") == 0  # setpoints apply on receipt, as in PX4
+    with pytest.raises(Exception):  # noqa: B017 (MAVSDK's ParamError: out of range, refused)
+        par.set_param_float("MIS_TAKEOFF_ALT", 1000.0)
+    assert par.get_param_float("MIS_TAKEOFF_ALT") == pytest.approx(3.0)
+
+
+def test_mavsdk_arms_flies_offboard_and_lands(vehicle: Any) -> None:
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.offboard import Offboard, PositionNedYaw
+    from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
+
+    tel, act, off = Telemetry(vehicle), Action(vehicle), Offboard(vehicle)
+    act.arm()
+    assert _until(tel.armed, 5.0)
+    act.disarm()
+    assert _until(lambda: not tel.armed(), 5.0)
+    act.arm()
+    off.set_position_ned(PositionNedYaw(0.0, 0.0, -2.0, 0.0))
+    off.start()
+    assert _until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 5.0)
+    assert _until(lambda: tel.position_velocity_ned().position.down_m < -1.5, 30.0), \
+        tel.position_velocity_ned()
+    off.stop()
+    act.land()
+    assert _until(lambda: tel.flight_mode() == FlightMode.LAND, 5.0)
+    assert _until(lambda: not tel.armed(), 60.0)  # landed: the autopilot disarms
+    assert _until(lambda: tel.landed_state() == LandedState.ON_GROUND, 5.0)
+    assert abs(tel.position_velocity_ned().position.down_m) < 0.1
