@@ -1443,3 +1443,57 @@ __all__ = [
     "decode_hil_state_quaternion",
     "decode_wind_moment_estimate",
 ]
+
+
+# --- the simulator's truth link: its per-frame pair (HIL_STATE_QUATERNION re-framed, ODOMETRY) ---
+
+MSG_ID_ODOMETRY: int = dialect.MAVLINK_MSG_ID_ODOMETRY
+_CRC_EXTRA_ODOMETRY: int = dialect.MAVLink_odometry_message.crc_extra
+if dialect.MAVLink_odometry_message.unpacker.format != "<Qfff4fffffff21f21fBBBBb":
+    raise ImportError("protocols.mavlink: layout of ODOMETRY disagrees with dialect")
+_MAV_FRAME_LOCAL_NED_K: int = dialect.MAV_FRAME_LOCAL_NED
+_MAV_ESTIMATOR_TYPE_UNKNOWN_K: int = dialect.MAV_ESTIMATOR_TYPE_UNKNOWN
+
+
+@njit(cache=True)
+def reframe_kernel(b: Any, o: int, src: Any, s: int, seq: int, sysid: int, compid: int) -> int:
+    """``MavCodec.reframe`` of the unsigned MAVLink 2 HIL_STATE_QUATERNION frame at
+    ``src[s:]`` (with ``seq``, ``sysid``, ``compid``; the CRC recomputed) written at ``b[o:]``
+    (``b`` may be ``src``, not overlapping); its length, or WIRE_BAD (not an unsigned MAVLink 2
+    HIL_STATE_QUATERNION)."""
+    msgid = src[s + 7] | (src[s + 8] << 8) | (src[s + 9] << 16)
+    if (src[s] != _STX_V2 or src[s + 2] & _IFLAG_SIGNED
+            or msgid != MSG_ID_HIL_STATE_QUATERNION):
+        return WIRE_BAD
+    plen = src[s + 1]
+    for i in range(plen):
+        b[o + 10 + i] = src[s + 10 + i]
+    return _frame_tel(b, o, plen, MSG_ID_HIL_STATE_QUATERNION, _CRC_EXTRA_HIL_STATE_QUATERNION,
+                      seq, sysid, compid)
+
+
+@njit(cache=True)
+def odometry_truth_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
+                                 time_usec: int, x: Any) -> int:
+    """ODOMETRY as the simulator's truth link packs it (``SimulatorCore._odometry``: frame and
+    child frame MAV_FRAME_LOCAL_NED, ``x`` the plant state: position ``x[0:3]``, velocity
+    ``x[3:6]``, quaternion ``x[6:10]``, rates ``x[10:13]``; NaN covariances, reset counter 0,
+    MAV_ESTIMATOR_TYPE_UNKNOWN, quality 100) at ``b[o:]``; its length, or WIRE_BAD."""
+    if time_usec < 0:
+        return WIRE_BAD
+    p = o + 10
+    _put_uint(b, p, time_usec, 8)
+    ok = _put_f32s(b, p + 8, x[0:3], 3)
+    ok &= _put_f32s(b, p + 20, x[6:10], 4)
+    ok &= _put_f32s(b, p + 36, x[3:6], 3)
+    ok &= _put_f32s(b, p + 48, x[10:13], 3)
+    if not ok:
+        return WIRE_BAD
+    for k in range(42):
+        _put_f32b(b, p + 60 + 4 * k, math.nan)
+    b[p + 228] = _MAV_FRAME_LOCAL_NED_K
+    b[p + 229] = _MAV_FRAME_LOCAL_NED_K
+    b[p + 230] = 0
+    b[p + 231] = _MAV_ESTIMATOR_TYPE_UNKNOWN_K
+    b[p + 232] = 100
+    return _frame_tel(b, o, 233, MSG_ID_ODOMETRY, _CRC_EXTRA_ODOMETRY, seq, sysid, compid)

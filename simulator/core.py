@@ -431,6 +431,41 @@ class SimulatorCore:
         self._produced(r)
         return 1
 
+    def lockstep_burst_done(self, frames: int) -> None:
+        """What ``lockstep_replied`` does for ``frames`` plain results in a row (advanced and
+        produced, nothing else: no event, refill, bad controls), for a caller whose kernel ran
+        ``_frame_kernel(OP_REPLY | OP_PRODUCE, ...)`` on ``kernel_arrays`` that many times
+        (``simulator.sim_io.receive_step_burst``): the same counters, frame, sim time (added
+        frame by frame, as the plant counts it) and next frame."""
+        if frames <= 0:
+            return
+        self.codec.stats.packets += frames
+        self._armed = bool(self._ist[_I_ARMED])
+        self._k += frames
+        self._frame = None
+        pl = self.plant
+        t, dt = pl.t_s, self.dt_s
+        for _ in range(frames):
+            t += dt
+        pl.t_s = t
+        self._produced(R_ADVANCED | R_PRODUCED)
+
+    def truth_schedule(self) -> tuple[int, int, int, int, int, int] | None:
+        """The truth link's schedule for a kernel that sends its per-frame pair itself
+        (``simulator.sim_io.receive_step_burst``): the truth cell ``[lo, hi)``, its period, the
+        wind cell ``[lo, hi)`` and the truth codec's next sequence number; None while events
+        wait (only ``truth_messages`` sends those)."""
+        if self._events:
+            return None
+        return (self._truth_lo, self._truth_hi, self.truth_period_usec, self._wind_lo,
+                self._wind_hi, self.truth_codec.mav.seq)
+
+    def set_truth_schedule(self, lo: int, hi: int, seq: int) -> None:
+        """After such a kernel: the truth cell it moved to and the codec's next sequence
+        number (as ``truth_messages`` leaves them after the same pairs)."""
+        self._truth_lo, self._truth_hi = lo, hi
+        self.truth_codec.mav.seq = seq
+
     def apply_actuators(self, msg: HilActuatorControls) -> bool:
         """Lockstep reply. True when ``msg`` answers the current (produced) frame: the plant then
         advanced one frame with its controls. Otherwise nothing changes (stale/duplicate)."""

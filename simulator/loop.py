@@ -14,7 +14,12 @@ time (docs/PROTOCOL.md):
   Where the platform has the C library's calls in kernels (``protocols.udp_io``: Linux) the
   wait for the reply, that kernel and the next frame's send are one call
   (``simulator.sim_io``, ``SimulatorLoop.fused_io``): the frame's Python bookkeeping runs after
-  it is out, while the autopilot flies it; every unusual datagram takes the Python path.
+  it is out, while the autopilot flies it; every unusual datagram takes the Python path. By
+  default (``SimulatorLoop.bursts``) plain frames in a row stay in one kernel call
+  (``sim_io.receive_step_burst``: the truth link's per-frame pair sent from there too) for up
+  to ``BURST_DEADLINE_S`` of wall time, their bookkeeping once per burst; the frame that needs
+  Python (an event, the 1 Hz wind, a sensor refill, a flow report, ...) ends the burst and is
+  taken as one frame at a time.
 - Lockstep: after sending frame t, wait for the HIL_ACTUATOR_CONTROLS of frame t (the core
   ignores every other reply); no reply within ``resend_timeout_s`` of wall time -> resend the
   same bytes. With ``speed_factor`` frames are also paced to at most that multiple of real time.
@@ -46,6 +51,8 @@ import time
 from dataclasses import dataclass, field
 from types import FrameType
 
+import numpy as np
+
 from protocols import udp_io
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import HilActuatorControls, MavCodec
@@ -68,6 +75,9 @@ _STEP_BINS = 500
 _SPIN_S = 0.0002  # lockstep: poll for the reply this long before blocking in recv (a blocking
 # receive costs a wake-up through the scheduler, 10-30 us a frame on a VM; the reply usually
 # comes within 100 us)
+BURST_MAX_FRAMES = 4096  # lockstep bursts: most frames flown in one kernel call
+BURST_DEADLINE_S = 0.005  # and the wall time after which a burst gives control back (signals,
+# resends, the truth socket's flow-control reads)
 _RT_SPIN_S = 0.0004  # real time: sleep in select until this long before a deadline, then spin
 # (as the autopilot's SPIN_S: a select wake-up is 50-300 us late on a loaded VM)
 
@@ -90,6 +100,8 @@ class LoopOptions:
 class LoopStats:
     frames: int = 0  # frames sent for the first time
     fused_frames: int = 0  # of those, sent by the lockstep IO kernel (sim_io)
+    burst_frames: int = 0  # of those, flown in bursts (sim_io.receive_step_burst)
+    bursts: int = 0  # burst kernel calls that flew at least one frame
     flow_holds: int = 0  # frames held back for a ground station (flow control)
     flow_hold_s: float = 0.0  # wall time they were held, in all
     resends: int = 0
@@ -169,6 +181,12 @@ class SimulatorLoop:
         # (sim_io), where the platform has the C calls (protocols.udp_io); False: the Python
         # receive loop.
         self.fused_io = udp_io.AVAILABLE
+        # With fused_io: plain frames in a row in one kernel call (sim_io.receive_step_burst),
+        # their bookkeeping once per burst; False: one frame per kernel call.
+        self.bursts = True
+        self.burst_max_frames = BURST_MAX_FRAMES
+        self.burst_deadline_s = BURST_DEADLINE_S
+        self._burst_hist = np.zeros(_STEP_BINS + 1, np.int64)
 
     # -- control ----------------------------------------------------------------------------------
 
@@ -207,10 +225,13 @@ class SimulatorLoop:
         before the first frame, so that they do not stall the flight while the autopilot's
         sensor timeout runs: the core's frame kernel and codecs (``SimulatorCore.warm_up``)
         and, with ``fused_io``, the IO kernel through a loopback socket pair
-        (``sim_io.warm_up``). Nothing of the core changes."""
+        (``sim_io.warm_up``) and, with ``bursts``, the burst kernel
+        (``sim_io.warm_up_burst``). Nothing of the core changes."""
         self.core.warm_up()
         if self._fused() and not sim_io.warm_up(self.core):
             log.debug("lockstep IO kernel warm-up: no frame came back through the pair")
+        if self._fused() and self.bursts and not sim_io.warm_up_burst(self.core):
+            log.debug("lockstep burst kernel warm-up: no frame came back through the pair")
 
     def _fused(self) -> bool:
         """The lockstep loop can take the IO kernel (``sim_io``): asked for, the core's fast
@@ -344,7 +365,13 @@ class SimulatorLoop:
         if not fast:
             self.sock.settimeout(min(timeout, _SLICE_S))
         if fast and self._fused():
-            self._run_lockstep_fused()
+            try:
+                self._run_lockstep_fused()
+            finally:  # the step times of the frames the bursts flew
+                hist = self.stats.step_hist
+                for i in self._burst_hist.nonzero()[0]:
+                    hist[i] += int(self._burst_hist[i])
+                self._burst_hist[:] = 0
         else:
             self._run_lockstep_python()
 
@@ -446,7 +473,14 @@ class SimulatorLoop:
         encode, a stop asked for: sent from here or not at all, as there), resends after the
         timeout. A signal during the kernel's poll is seen
         when it returns: a plain reply then still goes out (as if the signal had come just
-        after it)."""
+        after it).
+
+        With ``bursts`` (not while pacing, a stop asked for or events wait for the truth link)
+        the kernel call is ``sim_io.receive_step_burst``: plain frames in a row, each one's
+        truth pair sent from the kernel, until a frame needs Python, nothing came, the frame
+        limit or ``burst_deadline_s`` of wall time; the bookkeeping of the frames it flew
+        (``core.lockstep_burst_done``, the truth schedule, counters, spin budget, flow-read
+        count) here, then the datagram that stopped it exactly as after ``receive_step_send``."""
         core, stats = self.core, self.stats
         timeout = self.opt.resend_timeout_s
         pace = self.opt.speed_factor
@@ -467,7 +501,19 @@ class SimulatorLoop:
         mav = core.codec.mav
         kernel = sim_io.receive_step_send
         arrays = core.kernel_arrays()
-        times, ts, io, sa, sa_len, peer = sim_io.new_io()
+        times, ts, io, sa, sa_len, peer, bk, bhist, truth_sa, pk, tb = sim_io.new_burst_io(
+            _STEP_BINS)
+        self._burst_hist = bhist
+        burst = sim_io.receive_step_burst
+        truth_len = sim_io.sockaddr_in(self.truth_addr, truth_sa)
+        bursts = self.bursts and truth_len > 0
+        bk[sim_io.BK_FD_TRUTH] = self.truth_sock.fileno()
+        bk[sim_io.BK_TRUTH_LEN] = truth_len
+        bk[sim_io.BK_PEEK_FLAGS] = socket.MSG_PEEK | udp_io.MSG_DONTWAIT
+        bk[sim_io.BK_FLOW_EVERY] = FLOW_READ_FRAMES
+        bk[sim_io.BK_MAX_FRAMES] = max(1, self.burst_max_frames)
+        deadline_s = self.burst_deadline_s
+        t_deadline_i, t_last_sent_i = sim_io.T_DEADLINE, sim_io.T_LAST_SENT
         fd = sock.fileno()
         dontwait, clock_id = udp_io.MSG_DONTWAIT, udp_io.CLOCK_ID
         end_usec = sim_io.NO_END if self._end_usec is None else self._end_usec
@@ -507,9 +553,35 @@ class SimulatorLoop:
                 if self.autopilot is not peer_of:
                     peer_of = self.autopilot
                     peer_len = -1 if peer_of is None else sim_io.sockaddr_in(peer_of, peer)
-                n = kernel(fd, dontwait, budget.current_s, clock_id, times, ts, io, sa, sa_len,
-                           peer, peer_len, mav.seq, not (pace or self._stop),
-                           min(end_usec, self._flow_limit_usec(monotonic()) + 1), *arrays)
+                limit = min(end_usec, self._flow_limit_usec(monotonic()) + 1)
+                sched = core.truth_schedule() if bursts and not (pace or self._stop) else None
+                if sched is not None:  # plain frames in a row, their bookkeeping here after
+                    (bk[sim_io.BK_TRUTH_LO], bk[sim_io.BK_TRUTH_HI], bk[sim_io.BK_TRUTH_PERIOD],
+                     bk[sim_io.BK_WIND_LO], bk[sim_io.BK_WIND_HI], bk[sim_io.BK_TRUTH_SEQ]) = sched
+                    bk[sim_io.BK_FLOW_CALLS] = self._flow_calls
+                    times[t_deadline_i] = monotonic() + deadline_s
+                    n = burst(fd, dontwait, budget.current_s, clock_id, times, ts, io, sa,
+                              sa_len, peer, peer_len, mav.seq, limit, bk, bhist, truth_sa, pk,
+                              tb, *arrays)
+                    flown = int(bk[sim_io.BK_FLOWN])
+                    if flown:
+                        core.lockstep_burst_done(flown)
+                        core.set_truth_schedule(int(bk[sim_io.BK_TRUTH_LO]),
+                                                int(bk[sim_io.BK_TRUTH_HI]),
+                                                int(bk[sim_io.BK_TRUTH_SEQ]))
+                        budget.record_counts(flown, int(bk[sim_io.BK_QUICK]))
+                        stats.frames += flown
+                        stats.fused_frames += flown
+                        stats.burst_frames += flown
+                        stats.bursts += 1
+                        self._flow_calls += flown
+                        self._last_rx = monotonic()
+                        sent_at = float(times[t_last_sent_i])
+                        datagram = core.datagram()  # (the frame's bytes, for a resend)
+                else:
+                    n = kernel(fd, dontwait, budget.current_s, clock_id, times, ts, io, sa,
+                               sa_len, peer, peer_len, mav.seq, not (pace or self._stop), limit,
+                               *arrays)
                 if n >= 0:
                     t_rx = float(times[t_rx_i])
                     record(t_rx - float(times[t_wait_i]))

@@ -296,11 +296,16 @@ class _FakeAutopilot(threading.Thread):
 
 
 def _fly(inst: int, socks: list[socket.socket], truth: socket.socket, fused: bool,
-         speed_factor: float | None = None) -> tuple[list[Any], SimulatorLoop, list[bytes]]:
+         speed_factor: float | None = None, bursts: bool = False,
+         ) -> tuple[list[Any], SimulatorLoop, list[bytes]]:
     core = _core(ground=True)
     loop = SimulatorLoop(core, LoopOptions(instance=inst, duration_s=N_FRAMES * core.dt_s,
                                            resend_timeout_s=0.25, speed_factor=speed_factor))
     loop.fused_io = fused
+    loop.bursts = bursts
+    # (loaded before the fake autopilot starts: its HEARTBEATs until the first frame, which
+    # the codec counts, do not depend on how long loading the kernels takes)
+    loop.warm_up()
     ap = _FakeAutopilot(socks, ("127.0.0.1", simulator_port(inst)), core.dt_usec)
     ap.start()
     try:
@@ -337,6 +342,7 @@ def test_loop_fused_and_python_paths_send_the_same_frames_and_end_in_the_same_st
         truth.bind(("127.0.0.1", truth_port(inst)))
         runs = [_fly(inst, socks, truth, fused) for fused in (True, False)]
         runs.append(_fly(inst, socks, truth, True, speed_factor=100.0))
+        runs.append(_fly(inst, socks, truth, True, bursts=True))
     finally:
         for s in [*socks, truth]:
             s.close()
@@ -354,7 +360,8 @@ def test_loop_fused_and_python_paths_send_the_same_frames_and_end_in_the_same_st
     assert b"takeoff" in texts and b"autopilot at" in texts
     # sent by the loop itself: frame 0, the 10 frames after a reply with a HEARTBEAT, frame 251
     # (its reply from another address); the rest by the kernel, except while pacing
-    for (result, loop, truths), fused_frames in zip(runs, (N_FRAMES - 12, 0, 0), strict=True):
+    for (result, loop, truths), fused_frames in zip(runs, (N_FRAMES - 12, 0, 0, N_FRAMES - 12),
+                                                    strict=True):
         assert result[0] == frames
         assert result[1] == state
         assert truths == ref_truth
@@ -363,6 +370,10 @@ def test_loop_fused_and_python_paths_send_the_same_frames_and_end_in_the_same_st
         assert loop.stats.autopilot_changes == 2
         assert loop.stats.fused_frames == fused_frames
         assert loop.stats.step_p50_us() is not None
+        assert sum(loop.stats.step_hist) == loop.stats.frames - 1  # (frame 0: no reply before)
+    burst_loop = runs[3][1]
+    assert burst_loop.stats.burst_frames > N_FRAMES // 2 and burst_loop.stats.bursts > 5
+    assert all(loop.stats.burst_frames == 0 for _, loop, _ in runs[:3])
 
 
 def test_loop_warms_the_io_kernel_up_before_it_waits_for_the_autopilot(
