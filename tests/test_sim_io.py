@@ -328,10 +328,11 @@ def _fly(inst: int, socks: list[socket.socket], truth: socket.socket, fused: boo
 
 
 def test_loop_fused_and_python_paths_send_the_same_frames_and_end_in_the_same_state() -> None:
-    """The loop flown with the IO kernel, with the Python path and with the IO kernel while
-    pacing, against the same fake autopilot: the same datagrams in the same order to the same
-    sockets (a takeoff, stale replies, replies with a HEARTBEAT, two address changes, a resend
-    after the timeout, the end of the run), the same truth link, the same final state."""
+    """The loop flown with the IO kernel one frame per call, with the Python path, with the IO
+    kernel while pacing and with bursts (``receive_step_burst``), against the same fake
+    autopilot: the same datagrams in the same order to the same sockets (a takeoff, stale
+    replies, replies with a HEARTBEAT, two address changes, a resend after the timeout, the
+    1 Hz wind at 1 s, the end of the run), the same truth link, the same final state."""
     inst = find_free_instance(start=40 + random.randrange(400))
     socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
     truth = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
