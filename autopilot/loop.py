@@ -85,9 +85,9 @@ RECV_BYTES = 65535
 RCVBUF_BYTES = 4 * 1024 * 1024  # receive buffer of each link: a ground station sends a whole
 # trajectory at once (thousands of setpoints); with the default ~200 kB a loaded autopilot that
 # drained it too slowly dropped setpoints, and the commands sent behind them
-MAX_DATAGRAM = 1400  # telemetry of one tick to a peer that is not talking to us shares
-# datagrams up to this size (as PX4's mavlink module packs its buffer). A peer that talks to us
-# gets one message per datagram: packed, a ground station that reads slower than the streams
+MAX_DATAGRAM = 1400  # telemetry to a peer that is not talking to us shares datagrams up to
+# this size, over ticks until the next housekeeping pass (as PX4's mavlink module packs its
+# buffer). A peer that talks to us gets one message per datagram: packed, a ground station that reads slower than the streams
 # (a loaded machine) queued seconds of telemetry in its socket buffer and its ACKs came too
 # late (beside two CPU hogs, 2 of 4 demos failed packed; 0 of 4 and 1 of 4 unpacked).
 HEARD_TIMEOUT_S = 3.0  # a peer silent this long (wall) is not talking to us any more
@@ -95,6 +95,8 @@ GCS_DRAIN_S = 0.002  # lockstep: longest pass over the GCS and API sockets (a wh
 # upload is parsed over several passes; one long pass stopped the frames for longer than the
 # wall-clock sensor timeout, COM_SENS_TO, and the vehicle disarmed in a failsafe)
 MAX_LATENESS_SAMPLES = 2_000_000
+MAX_CLOCK_TRACE = 1_000_000  # housekeeping passes kept (10 ms each in lockstep: ~3 hours)
+CLOCK_TRACE_OUT = 2000  # at most this many of them in the statistics
 PATH_COUNTERS = ("fast_frames", "steady_frames", "bursts", "burst_stops")
 """Keys of ``Loop.stats`` that count which code path took the frames (not what happened)."""
 
@@ -180,6 +182,11 @@ class Loop:
         self._heard: dict[tuple[int, tuple[str, int]], float] = {}
         self._heard_targets: list[tuple[socket.socket, tuple[str, int]]] = []
         self._silent_targets: list[tuple[socket.socket, tuple[str, int]]] = []
+        # telemetry for the silent peers, kept until a datagram is full or the next
+        # housekeeping pass (``_flush_silent``): a send to a port where nobody listens costs
+        # ~15 us of the loop's time (ICMP), and at 50x real time each tick had one per peer
+        self._silent_run: list[bytes] = []
+        self._silent_size = 0
         self._retarget()
         self.sim_codec = MavCodec(core.config.sys_id, 1)
         self.running = True
@@ -232,6 +239,9 @@ class Loop:
         self._burst_hist = np.zeros(TURNAROUND_BINS + 1, np.int64)  # the kernel's turnarounds
         self._gcs_waiting = False  # a burst stopped for a datagram on the GCS or API socket
         self.bursts = 0
+        # (wall time, the clock in us) at each housekeeping pass (every 10 ms of wall time in
+        # lockstep): how fast the clock ran when, for benchmarks (``stats()["clock_trace"]``)
+        self._clock_trace: list[tuple[float, int]] = []
         self.burst_stops = [0] * len(sim_io.WHY_NAMES)  # why each burst ended
         self.spin_budget = SpinBudget(LOCKSTEP_SPIN_S if udp_io.MSG_DONTWAIT else 0.0)
         try:
@@ -259,8 +269,7 @@ class Loop:
         heard = self._heard_targets
         silent = self._silent_targets
         send = self._send
-        run: list[bytes] = []
-        size = 0
+        run = self._silent_run
         for d, data in out:
             if d is None:
                 for sock, addr in heard:
@@ -271,22 +280,24 @@ class Loop:
                     for sock, addr in silent:
                         send(sock, data, addr)
                     continue
-                if run and size + len(data) > MAX_DATAGRAM:
-                    self._send_silent(run)
-                    run = []
-                    size = 0
+                if run and self._silent_size + len(data) > MAX_DATAGRAM:
+                    self._flush_silent()
                 run.append(data)
-                size += len(data)
+                self._silent_size += len(data)
             else:
                 link, addr = d
                 send(self.socks[link], data, addr)
-        if run:
-            self._send_silent(run)
 
-    def _send_silent(self, run: list[bytes]) -> None:
+    def _flush_silent(self) -> None:
+        """Send the telemetry kept for the silent peers (``_send_out``) in one datagram each."""
+        run = self._silent_run
+        if not run:
+            return
         data = b"".join(run) if len(run) > 1 else run[0]
         for sock, addr in self._silent_targets:
             self._send(sock, data, addr)
+        run.clear()
+        self._silent_size = 0
 
     def _forget_quiet_peers(self, now: float) -> None:
         """A peer not heard from for ``HEARD_TIMEOUT_S`` (a ground station sends a HEARTBEAT
@@ -299,6 +310,8 @@ class Loop:
 
     def _retarget(self) -> None:
         """(socket, address) of every peer, split into those heard from and the silent."""
+        if self._silent_run:
+            self._flush_silent()  # (to the peers it was kept for)
         self._heard_targets = []
         self._silent_targets = []
         for link in (GCS_LINK, API_LINK):
@@ -603,6 +616,8 @@ class Loop:
 
     # --- housekeeping on the wall clock -------------------------------------------------------
     def _wall(self, now: float) -> None:
+        if self.core.t_us >= 0 and len(self._clock_trace) < MAX_CLOCK_TRACE:
+            self._clock_trace.append((now, self.core.t_us))
         if self._heard:
             self._forget_quiet_peers(now)
         core = self.core
@@ -621,6 +636,7 @@ class Loop:
                 self._send_out(self.gcs.poll())
         if self.gcs.param_list_pending and (lf is None or now - lf > 0.01):
             self._send_out(self.gcs.poll())  # keep a list going while frames are not
+        self._flush_silent()
 
     # --- loops ------------------------------------------------------------------------------
     def run(self) -> None:
@@ -899,6 +915,8 @@ class Loop:
             "bursts": self.bursts,
             "burst_stops": dict(zip(sim_io.WHY_NAMES, self.burst_stops, strict=True)),
             "send_errors": self.send_errors,
+            # [wall s since the first, sim s] (evenly thinned to CLOCK_TRACE_OUT)
+            "clock_trace": _thinned_trace(self._clock_trace),
             "gcs_errors": self.gcs.errors,
             "sim_parse": {"packets": self.sim_codec.stats.packets,
                           "bytes_dropped": self.sim_codec.stats.bytes_dropped},
@@ -913,6 +931,7 @@ class Loop:
             self.core.status_texts.append(StatusText(text[:50], 6))
         self.core.status_texts.append(StatusText("Autopilot shutting down", 6))
         self._send_out(self.gcs.poll())
+        self._flush_silent()
         if self.args.stats_out is not None:
             try:
                 tmp = Path(str(self.args.stats_out) + ".tmp")
@@ -922,6 +941,17 @@ class Loop:
                 log.warning("cannot write %s: %s", self.args.stats_out, e)
         for s in self.socks.values():
             s.close()
+
+
+def _thinned_trace(trace: list[tuple[float, int]]) -> list[list[float]]:
+    if not trace:
+        return []
+    step = max(1, -(-len(trace) // CLOCK_TRACE_OUT))
+    w0 = trace[0][0]
+    picked = trace[::step]
+    if picked[-1] is not trace[-1]:
+        picked.append(trace[-1])
+    return [[round(w - w0, 6), t * 1e-6] for w, t in picked]
 
 
 def _hist_percentiles(hist: list[int], bin_us: float) -> dict[str, float | int | None]:

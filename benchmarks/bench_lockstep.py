@@ -67,6 +67,7 @@ class Run:
     ap_ticks: int  # control ticks the autopilot flew (the controller ran)
     sim_step_p50_us: float  # reply received -> next frame sent, in the simulator
     ap_turn_p50_us: float  # frame received -> reply sent, in the autopilot
+    flight_x: float  # sim s per wall s from 40 % to 95 % of the run (the autopilot's clock)
 
     @property
     def rtf(self) -> float:
@@ -124,14 +125,14 @@ def take_off(instance: int, sim_s: float) -> None:
 
 
 def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str,
-             fly: bool = True, ap_path: str = "burst") -> Run:
+             fly: bool = True, ap_path: str = "burst", sim_path: str = "burst") -> Run:
     py = sys.executable
     inst = find_free_instance(start=500 + random.randrange(400))
     with tempfile.TemporaryDirectory() as tmp:
         stats_path = Path(tmp) / "ap.json"
         sim = subprocess.Popen(
             [py, "-m", "simulator", "--instance", str(inst), "--imu-rate", f"{rate_hz:g}",
-             "--sensors", sensors, "--duration", f"{sim_s:g}"],
+             "--sensors", sensors, "--duration", f"{sim_s:g}", "--lockstep-path", sim_path],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         ap = subprocess.Popen(
@@ -159,12 +160,24 @@ def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str,
             ap_stats = json.loads(stats_path.read_text())
             ap_frames, ap_ticks = int(ap_stats["frames"]), int(ap_stats["control_ticks"])
             ap_turn = float(ap_stats["turnaround_us"]["p50"] or math.nan)
+            flight_x = _flight_x(ap_stats["clock_trace"], sim_s)
         except (OSError, ValueError, KeyError, TypeError):
             ap_frames = ap_ticks = -1
-            ap_turn = math.nan
+            ap_turn = flight_x = math.nan
     return Run(float(m["sim"]), int(m["frames"]), int(m["resends"]), float(m["wall"]),
                sim_cpu, ap_cpu, ap_frames, ap_ticks,
-               float(m["step"]) if m["step"] else math.nan, ap_turn)
+               float(m["step"]) if m["step"] else math.nan, ap_turn, flight_x)
+
+
+def _flight_x(trace: list[list[float]], sim_s: float) -> float:
+    """Sim seconds per wall second over the part of a run from 40 % to 95 % of its sim time, from
+    the autopilot's clock trace ([wall s, sim s] every 10 ms of wall time): the flight alone, none
+    of the setup (whose length in sim time varies from run to run)."""
+    inside = [(w, t) for w, t in trace if 0.4 * sim_s <= t <= 0.95 * sim_s]
+    if len(inside) < 2 or inside[-1][0] <= inside[0][0]:
+        return math.nan
+    (w0, t0), (w1, t1) = inside[0], inside[-1]
+    return (t1 - t0) / (w1 - w0)
 
 
 def main() -> None:
@@ -184,6 +197,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=1, help="pairs of runs per rate (best kept)")
     ap.add_argument("--lockstep-path", choices=("python", "kernel", "burst"), default="burst",
                     help="the autopilot's --lockstep-path (default burst, its default)")
+    ap.add_argument("--sim-lockstep-path", choices=("python", "kernel", "burst"),
+                    default="burst", help="the simulator's --lockstep-path (default burst)")
     a = ap.parse_args()
     sim_s = a.sim_s or [200.0 * 250.0 / r for r in a.rates]
     if len(sim_s) != len(a.rates):
@@ -193,20 +208,22 @@ def main() -> None:
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
     print(f"{'rate':>5s} {'sim s':>6s} {'frames':>7s} {'wall s':>7s} {'raw x':>6s} "
           f"{'marginal x':>10s} {'us/frame':>9s} {'sim CPU us':>10s} {'ap CPU us':>9s} "
-          f"{'resends':>7s} {'flown':>6s} {'sim step':>8s} {'ap turn':>7s}")
+          f"{'resends':>7s} {'flown':>6s} {'sim step':>8s} {'ap turn':>7s} {'flight x':>8s}")
     spread: list[str] = []
     for rate, long_s in zip(a.rates, sim_s, strict=True):
         # long enough for the setup (arming waits for the estimator, the upload) to end in it
         short_s = a.short_s or max(long_s / 4.0, 30.0)
         best: tuple[float, Run, Run] | None = None
         all_marginal = []
+        all_flight = []
         for _ in range(a.repeats):
             short = run_once(rate, short_s, a.sensors, a.estimator, not a.ground_only,
-                             a.lockstep_path)
+                             a.lockstep_path, a.sim_lockstep_path)
             long = run_once(rate, long_s, a.sensors, a.estimator, not a.ground_only,
-                            a.lockstep_path)
+                            a.lockstep_path, a.sim_lockstep_path)
             marginal = (long.sim_s - short.sim_s) / max(1e-9, long.wall_s - short.wall_s)
             all_marginal.append(marginal)
+            all_flight.append(long.flight_x)
             if best is None or marginal > best[0]:
                 best = (marginal, short, long)
         assert best is not None
@@ -214,7 +231,9 @@ def main() -> None:
         if a.repeats > 1:
             spread.append(f"{rate:g} Hz: marginal x over {a.repeats} pairs: best "
                           f"{max(all_marginal):.1f}, median {statistics.median(all_marginal):.1f}"
-                          f", worst {min(all_marginal):.1f}")
+                          f", worst {min(all_marginal):.1f}; flight x over {a.repeats} long "
+                          f"runs: best {max(all_flight):.1f}, median "
+                          f"{statistics.median(all_flight):.1f}, worst {min(all_flight):.1f}")
         df = max(1, long.frames - short.frames)
         wall_us = (long.wall_s - short.wall_s) / df * 1e6
         sim_cpu_us = (long.sim_cpu_s - short.sim_cpu_s) / df * 1e6
@@ -223,12 +242,14 @@ def main() -> None:
         print(f"{rate:5g} {long.sim_s:6g} {long.frames:7d} {long.wall_s:7.2f} {long.rtf:6.1f} "
               f"{marginal:10.1f} {wall_us:9.1f} {sim_cpu_us:10.1f} {ap_cpu_us:9.1f} "
               f"{long.resends:7d} {flown:6.1%} {long.sim_step_p50_us:8.0f} "
-              f"{long.ap_turn_p50_us:7.0f}")
+              f"{long.ap_turn_p50_us:7.0f} {long.flight_x:8.1f}")
     print("raw x: the simulator's own summary (includes the setup and the first frames' "
           "warm-up); marginal x, us/frame, CPU us per frame and flown (the share of those frames "
           "on which the controller ran): long run minus short run. sim step, ap turn: p50 us of "
           "each process's share of a frame's round trip (long run); the rest of us/frame is the "
-          "two UDP hops. With --repeats, the row is the best pair.")
+          "two UDP hops. flight x: sim s per wall s over 40-95 % of the long run, from the "
+          "autopilot's clock (the flight alone, no setup). With --repeats, the row is the best "
+          "pair.")
     for line in spread:
         print(line)
 

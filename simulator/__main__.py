@@ -92,6 +92,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lockstep: at most F x real time; real time: F x the wall clock")
     p.add_argument("--resend-timeout", type=positive_number, default=0.05, metavar="S",
                    help="lockstep: resend a frame after S s of wall time (default 0.05)")
+    p.add_argument("--lockstep-path", choices=("python", "kernel", "burst"), default="burst",
+                   help="how lockstep frames are taken, for comparing and debugging (the same "
+                        "flight, bit for bit): 'python' (receive, step and send from Python), "
+                        "'kernel' (one frame per IO kernel call), 'burst' (default: plain frames "
+                        "in a row in one call; 'python' where the platform lacks the IO kernels)")
     p.add_argument("--truth-rate", type=positive_number, default=100.0, metavar="HZ",
                    help="HIL_STATE_QUATERNION rate on the truth link, sim time (default 100)")
     p.add_argument("--duration", type=positive_number, default=None, metavar="S",
@@ -139,6 +144,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                           speed_factor=args.speed_factor, resend_timeout_s=args.resend_timeout,
                           duration_s=args.duration)
     loop = SimulatorLoop(core, options, sock)
+    loop.fused_io = loop.fused_io and args.lockstep_path != "python"
+    loop.bursts = args.lockstep_path == "burst"
     loop.install_signal_handlers()
     if args.realtime:
         why_not = request_fifo(args.rt_priority)
