@@ -99,8 +99,8 @@ SCHED_ORDER, SCHED_INTERVAL, SCHED_NEXT, SCHED_COUNT = 0, 1, 2, 3
 @njit(cache=True)
 def schedule_due_kernel(sched: Any, t: int, due_slots: Any) -> tuple[int, int]:
     """``MessageIntervals.due`` on its array ``sched``: the enabled slots (in table order) due
-    at ``t`` (us) into ``due_slots``, their next times advanced; returns (how many, the
-    earliest next time)."""
+    at ``t`` (us) into ``due_slots``, their next times advanced to the next multiple of their
+    interval after ``t``; returns (how many, the earliest next time)."""
     earliest = _NEVER_US
     k = 0
     for j in range(sched[SCHED_COUNT, 0]):
@@ -110,8 +110,7 @@ def schedule_due_kernel(sched: Any, t: int, due_slots: Any) -> tuple[int, int]:
             due_slots[k] = s
             k += 1
             iv = sched[SCHED_INTERVAL, s]
-            nxt += iv
-            nxt = nxt if nxt > t else t + iv
+            nxt = (t // iv + 1) * iv
             sched[SCHED_NEXT, s] = nxt
         if nxt < earliest:
             earliest = nxt
@@ -193,8 +192,10 @@ class MessageIntervals:
     def due(self, t_s: float) -> list[int]:
         """Ids of the messages to send at ``t_s`` (call once per loop tick, t non-decreasing).
 
-        Each stream is due first at its first call, then every interval on a fixed grid; a
-        stream that fell more than one interval behind restarts from ``t_s`` (no bursts).
+        Each stream is due first at its first call, then at the first call at or after each
+        multiple of its interval (a grid in the clock's time, the same whenever the stream was
+        set: streams of one rate, and the ground station's setpoints on its 20 ms grid, fall
+        on the same ticks); a stream that fell behind skips what it missed (no bursts).
         """
         t = _t_us(t_s)
         if t < self.earliest_us:  # the common case: nothing due (one compare per tick)

@@ -194,3 +194,27 @@ def test_scheduler_slow_loop_no_bursts_and_disable() -> None:
 def test_wind_moment_stream_optional() -> None:
     assert 42000 in default_intervals_us(42000)
     assert 42000 not in default_intervals_us()
+
+
+def test_streams_fall_on_their_intervals_grid_whenever_they_were_set() -> None:
+    """A stream's ticks are the multiples of its interval in the clock's time (after the first,
+    at the call that found it set): two streams of one rate set at different moments are due
+    on the same ticks afterwards, and so are the ground station's setpoints on a 20 ms grid;
+    the phase no longer depends on when (in wall-clock latency) the interval command came."""
+    mi = MessageIntervals()
+    for m in list(mi.intervals_us):
+        mi.set_interval(m, -1)
+    att, eul = mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+    ticks: dict[int, list[int]] = {att: [], eul: []}
+    for k in range(250):  # 1 s of 4 ms frames
+        t_us = k * 4000
+        if k == 3:
+            mi.set_interval(att, 20_000)
+        if k == 7:
+            mi.set_interval(eul, 20_000)
+        for m in mi.due(t_us * 1e-6):
+            ticks[m].append(t_us)
+    assert ticks[att][:3] == [12_000, 20_000, 40_000]  # at once, then on the 20 ms grid
+    assert ticks[eul][:3] == [28_000, 40_000, 60_000]
+    assert ticks[att][2:] == ticks[eul][1:]  # from then on the same ticks
+    assert all(t % 20_000 == 0 for t in ticks[att][1:])

@@ -154,8 +154,9 @@ def test_message_interval_changes_the_stream_rate() -> None:
     a = acks(g.parse(link.handle(cmd_long(g, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
                                           mav.MAVLINK_MSG_ID_ATTITUDE, 100_000), SRC)))
     assert a[0].result == mav.MAV_RESULT_ACCEPTED
-    # due at once (the change is at t = 0.996 s), then every 100 ms: 1.0, 1.096 ... 1.996
-    assert _count(feed(core, link, 250, 1_000_000), g, "ATTITUDE") == 11
+    # due at once (the change is at t = 0.996 s: sent at the next tick, 1.0 s), then on the
+    # stream's 100 ms grid: 1.1, 1.2 ... 1.9 (the frames 1.0 ... 1.996)
+    assert _count(feed(core, link, 250, 1_000_000), g, "ATTITUDE") == 10
     link.handle(cmd_long(g, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
                          mav.MAVLINK_MSG_ID_ATTITUDE, -1), SRC)
     assert _count(feed(core, link, 250, 2_000_000), g, "ATTITUDE") == 0

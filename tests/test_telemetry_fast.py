@@ -307,8 +307,9 @@ def test_lite_kernel_leaves_ticks_with_other_streams_to_the_full_kernel() -> Non
     iv.sched[SCHED_NEXT, :] = 10**15  # (a throwaway link) only LOCAL_POSITION_NED due at t
     iv.sched[SCHED_NEXT, lpn] = t
     total, n, nb, _, _, _ = telemetry_lite_kernel(tel._ws, iv.sched, t, 7, t, obs, -1.0, 0.5)
-    assert (n, nb) == (1, 0) and iv.sched[SCHED_NEXT, lpn] == t + iv.interval_us(
-        d.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    lpn_iv = iv.interval_us(d.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    # the stream's next time: the next multiple of its interval (its grid)
+    assert (n, nb) == (1, 0) and iv.sched[SCHED_NEXT, lpn] == (t // lpn_iv + 1) * lpn_iv
     ref = _ref(d.MAVLink_local_position_ned_message,
                [t // 1000, obs[0], obs[1], -1.0, obs[2], obs[3], 0.5], 7, 1, 1)
     assert bytes(tel._buf[:total]) == ref
