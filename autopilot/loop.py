@@ -87,9 +87,10 @@ RCVBUF_BYTES = 4 * 1024 * 1024  # receive buffer of each link: a ground station 
 # drained it too slowly dropped setpoints, and the commands sent behind them
 MAX_DATAGRAM = 1400  # telemetry to a peer that is not talking to us shares datagrams up to
 # this size, over ticks until the next housekeeping pass (as PX4's mavlink module packs its
-# buffer). A peer that talks to us gets one message per datagram: packed, a ground station that reads slower than the streams
-# (a loaded machine) queued seconds of telemetry in its socket buffer and its ACKs came too
-# late (beside two CPU hogs, 2 of 4 demos failed packed; 0 of 4 and 1 of 4 unpacked).
+# buffer). A peer that talks to us gets one message per datagram: packed, a ground station
+# that reads slower than the streams (a loaded machine) queued seconds of telemetry in its
+# socket buffer and its ACKs came too late (beside two CPU hogs, 2 of 4 demos failed packed;
+# 0 of 4 and 1 of 4 unpacked).
 HEARD_TIMEOUT_S = 3.0  # a peer silent this long (wall) is not talking to us any more
 GCS_DRAIN_S = 0.002  # lockstep: longest pass over the GCS and API sockets (a whole trajectory
 # upload is parsed over several passes; one long pass stopped the frames for longer than the
@@ -97,7 +98,7 @@ GCS_DRAIN_S = 0.002  # lockstep: longest pass over the GCS and API sockets (a wh
 MAX_LATENESS_SAMPLES = 2_000_000
 MAX_CLOCK_TRACE = 1_000_000  # housekeeping passes kept (10 ms each in lockstep: ~3 hours)
 CLOCK_TRACE_OUT = 2000  # at most this many of them in the statistics
-PATH_COUNTERS = ("fast_frames", "steady_frames", "bursts", "burst_stops")
+PATH_COUNTERS = ("fast_frames", "steady_frames", "bursts", "burst_stops", "burst_chained")
 """Keys of ``Loop.stats`` that count which code path took the frames (not what happened)."""
 
 
@@ -236,6 +237,8 @@ class Loop:
         self._pk = np.zeros(1, np.uint8)
         self._prev_ck = np.zeros(fp.CK_N, np.int64)
         self._prev_fb = np.zeros(fp.FB_N)
+        self._chain_i = np.zeros(sim_io.CH_LEN, np.int64)  # queued setpoints after the next
+        self._chain_f = np.zeros((sim_io.CHAIN_K, 8))
         self._burst_hist = np.zeros(TURNAROUND_BINS + 1, np.int64)  # the kernel's turnarounds
         self._gcs_waiting = False  # a burst stopped for a datagram on the GCS or API socket
         self.bursts = 0
@@ -243,6 +246,7 @@ class Loop:
         # lockstep): how fast the clock ran when, for benchmarks (``stats()["clock_trace"]``)
         self._clock_trace: list[tuple[float, int]] = []
         self.burst_stops = [0] * len(sim_io.WHY_NAMES)  # why each burst ended
+        self.burst_chained = 0  # queued setpoints activated inside bursts
         self.spin_budget = SpinBudget(LOCKSTEP_SPIN_S if udp_io.MSG_DONTWAIT else 0.0)
         try:
             self.sim_sock.connect(self.sim_addr)
@@ -440,13 +444,15 @@ class Loop:
         bk[sim_io.BK_FD_API] = self.api_sock.fileno()
         bk[sim_io.BK_PEEK_FLAGS] = socket.MSG_PEEK | udp_io.MSG_DONTWAIT
         times[sim_io.T_DEADLINE] = deadline
+        core.queue.fill_upcoming(self._chain_f, self._chain_i, sim_io.CHAIN_K)
         n = sim_io.fly_burst(fd, udp_io.MSG_DONTWAIT, spin_s, udp_io.CLOCK_ID, times, self._ts,
                              io, bk, self._burst_hist, self._pk, self._prev_ck, self._prev_fb,
-                             self._rx, *args)
+                             self._chain_i, self._chain_f, self._rx, *args)
         self.bursts += 1
         flown = int(bk[sim_io.BK_FLOWN])
         why = int(bk[sim_io.BK_WHY])
         self.burst_stops[why] += 1
+        self.burst_chained += int(bk[sim_io.BK_CHAINED])
         self.spin_budget.record_counts(int(bk[sim_io.BK_WAITS]), int(bk[sim_io.BK_QUICK]))
         self._gcs_waiting = why == sim_io.WHY_GCS
         if why not in (sim_io.WHY_NO_DATAGRAM, sim_io.WHY_NOT_FLOWN, sim_io.WHY_SEND_FAILED):
@@ -481,8 +487,9 @@ class Loop:
 
     def _burst_before(self, frames: int, ck: Any) -> None:
         """The bookkeeping of ``frames`` flown in a burst before the one committed next (whose
-        kernel state ``ck`` holds)."""
-        self.core.steady_burst(int(ck[fp.CK_NEXT_CTRL]), frames)
+        kernel state ``ck`` holds), and of the setpoints the burst activated."""
+        self.core.steady_burst(int(ck[fp.CK_NEXT_CTRL]), frames, int(ck[fp.CK_T_US]),
+                               int(self._bk[sim_io.BK_CHAINED]))
         self.sim_codec.mav.seq = int(ck[fp.CK_SEQ])
         self.sim_codec.stats.packets += 2 * frames
         self.frames += frames
@@ -706,6 +713,7 @@ class Loop:
             self.burst_max_frames = burst
             self.bursts = 0
             self.burst_stops = [0] * len(sim_io.WHY_NAMES)
+            self.burst_chained = 0
             self._burst_hist[:] = 0
             self.turnaround_hist = [0] * (TURNAROUND_BINS + 1)
             self.spin_budget = SpinBudget(self.spin_budget.spin_s)
@@ -914,6 +922,7 @@ class Loop:
                                             strict=True)], 2.0),
             "bursts": self.bursts,
             "burst_stops": dict(zip(sim_io.WHY_NAMES, self.burst_stops, strict=True)),
+            "burst_chained": self.burst_chained,
             "send_errors": self.send_errors,
             # [wall s since the first, sim s] (evenly thinned to CLOCK_TRACE_OUT)
             "clock_trace": _thinned_trace(self._clock_trace),

@@ -228,6 +228,26 @@ class SetpointQueue:
                                                            | IGNORE_YAW)
         return (sp if plain else None), (q[1].t_us if len(q) > 1 else _NO_STAMP_US)
 
+    def fill_upcoming(self, vals: F64Array, ints: np.ndarray, k: int) -> None:
+        """The queued setpoints after the next one (``peek``'s), up to ``k``, for a kernel that
+        activates several in a row (``autopilot.sim_io.fly_burst``): ``vals[i]`` = p (3), v (3),
+        yaw, yaw rate; ``ints`` = [count, the stamp after the last one given (a huge number
+        when none), stamps (k), 1 where the activation is plain (k)]."""
+        q = self._queue
+        n = min(k, max(0, len(q) - 1))
+        ints[0] = n
+        ints[1] = q[n + 1].t_us if len(q) > n + 1 else _NO_STAMP_US
+        for i in range(n):
+            sp = q[i + 1]
+            row = vals[i]
+            row[0:3] = sp.p_ned
+            row[3:6] = sp.v_ned
+            row[6] = sp.yaw
+            row[7] = sp.yaw_rate
+            ints[2 + i] = sp.t_us
+            ints[2 + k + i] = int(sp.attitude_ypr is None and not sp.mask & (
+                IGNORE_X | IGNORE_Y | IGNORE_Z | IGNORE_YAW))
+
     def next_stamp_us(self) -> int:
         """The stamp of the next queued setpoint (us); a huge number when none is queued."""
         return self._queue[0].t_us if self._queue else _NO_STAMP_US

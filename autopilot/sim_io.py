@@ -22,9 +22,13 @@ from autopilot.frame_path import (
     CK_LAST_T,
     CK_MIX_FLAGS,
     CK_N_TX,
+    CK_NEXT2_STAMP,
     CK_NEXT_CTRL,
+    CK_NEXT_STAMP,
+    CK_NXT_OK,
     CK_SEQ,
     CK_T_US,
+    FB_NXT_P,
     FLOWN,
     steady_frame_kernel,
 )
@@ -63,8 +67,13 @@ def receive_and_fly(
 
 # ``fly_burst``'s int64 parameters and results (``bk``).
 (BK_MAX_FRAMES, BK_STOP_US, BK_PERIOD_US, BK_FD_GCS, BK_FD_API, BK_PEEK_FLAGS,
- BK_FLOWN, BK_WAITS, BK_QUICK, BK_WHY) = range(10)
-BK_N = 10
+ BK_FLOWN, BK_WAITS, BK_QUICK, BK_WHY, BK_CHAINED) = range(11)
+BK_N = 11
+CHAIN_K = 8  # queued setpoints after the next one that a burst may activate in turn
+# ``chain_i`` (int64): [count, the stamp after them, stamps (CHAIN_K), plain (CHAIN_K)];
+# ``chain_f`` (CHAIN_K, 8): p (3), v (3), yaw, yaw rate (``SetpointQueue.fill_upcoming``)
+CH_N, CH_AFTER, CH_STAMP, CH_PLAIN = 0, 1, 2, 2 + CHAIN_K
+CH_LEN = 2 + 2 * CHAIN_K
 T_DEADLINE = 3  # times: (in) the wall clock (``clock_id``) at which the loop wants control back
 T_N = 4
 # Why a burst ended (``bk[BK_WHY]``), after the frames it flew:
@@ -78,10 +87,11 @@ _REJECTS = 7  # the estimator's REJECT_IMU | REJECT_MAG | REJECT_BARO bits
 @njit(cache=True, nogil=True)
 def fly_burst(
     fd: int, dontwait: int, spin_s: float, clock_id: int, times: F64Array, ts: Any, io: Any,
-    bk: Any, hist: Any, pk: Any, prev_ck: Any, prev_fb: F64Array,
-    rx: Any, rx_f: F64Array, home: F64Array, f32: Any, tx: Any, onboard: bool, S: F64Array,
-    prm: F64Array, ck: Any, fb: F64Array, meas: F64Array, foh: F64Array, par: F64Array,
-    st: F64Array, tel: F64Array, u: F64Array, mix_ws: F64Array, obs_x: F64Array,
+    bk: Any, hist: Any, pk: Any, prev_ck: Any, prev_fb: F64Array, chain_i: Any,
+    chain_f: F64Array, rx: Any, rx_f: F64Array, home: F64Array, f32: Any, tx: Any,
+    onboard: bool, S: F64Array, prm: F64Array, ck: Any, fb: F64Array, meas: F64Array,
+    foh: F64Array, par: F64Array, st: F64Array, tel: F64Array, u: F64Array, mix_ws: F64Array,
+    obs_x: F64Array,
 ) -> int:
     """``receive_and_fly`` frame after frame, for as long as the frames need nothing of Python.
 
@@ -89,9 +99,12 @@ def fly_burst(
     last one everything beyond), the kernel's state of that frame is kept in ``prev_ck`` /
     ``prev_fb`` and the inputs of ``ck`` advance as the core's bookkeeping would advance them
     (the core's clock and control deadlines, ``AutopilotCore.steady_commit``; the reply's
-    sequence number). It stops after a frame that Python must see: the steady kernel did not fly
-    it (``io[IO_CODE]`` says how far it got; ``prev_*`` hold the last flown frame), a queued
-    setpoint became active, the mixer saturated or the estimator rejected a measurement (the
+    sequence number). A queued setpoint that became active is followed, as the next one, by the
+    first of ``chain_i`` / ``chain_f`` not yet taken (``bk[BK_CHAINED]`` counts them; the caller
+    then activates the same in its queue). It stops after a frame that Python must see: the
+    steady kernel did not fly it (``io[IO_CODE]`` says how far it got; ``prev_*`` hold the last
+    flown frame), a queued setpoint became active with none left in the chain, the mixer
+    saturated or the estimator rejected a measurement (the
     core reports those), ``t_us`` reached ``bk[BK_STOP_US]`` (telemetry due), ``bk[BK_MAX_FRAMES]``
     frames, the clock reached ``times[T_DEADLINE]``, or a datagram waits on the GCS or API socket
     (peeked with ``bk[BK_PEEK_FLAGS]``). Returns the last datagram's length, or -1 when the wait
@@ -100,6 +113,7 @@ def fly_burst(
     flown = 0
     waits = 0
     quick = 0
+    chained = 0
     nbins = hist.size - 1
     period = bk[BK_PERIOD_US]
     n = -1
@@ -123,7 +137,7 @@ def fly_burst(
         flown += 1
         b = int((times[T_SENT] - times[T_RX]) * 5e5)
         hist[b if b < nbins else nbins] += 1
-        if ck[CK_ACTIVATED] != 0:
+        if ck[CK_ACTIVATED] != 0 and chained >= chain_i[CH_N]:
             why = WHY_SETPOINT
             break
         if ck[CK_MIX_FLAGS] != 0 or (ck[CK_EST_ST] & _REJECTS) != 0:
@@ -146,12 +160,22 @@ def fly_burst(
         # the next frame's inputs, as the core's bookkeeping sets them after this one
         prev_ck[:] = ck
         prev_fb[:] = fb
+        if ck[CK_ACTIVATED] != 0:  # the next queued setpoint: the chain's next
+            i = chained
+            chained += 1
+            for j in range(8):
+                fb[FB_NXT_P + j] = chain_f[i, j]  # p, v, yaw, yaw rate (FB_NXT_* in order)
+            ck[CK_NEXT_STAMP] = chain_i[CH_STAMP + i]
+            ck[CK_NXT_OK] = chain_i[CH_PLAIN + i]
+            ck[CK_NEXT2_STAMP] = (chain_i[CH_STAMP + i + 1] if i + 1 < chain_i[CH_N]
+                                  else chain_i[CH_AFTER])
         ck[CK_LAST_T] = t_us
         ck[CK_LAST_CTRL] = t_us
         nxt = ck[CK_NEXT_CTRL] + period
         ck[CK_NEXT_CTRL] = nxt if nxt > t_us else t_us + period
         ck[CK_SEQ] = (ck[CK_SEQ] + 1) & 0xFF
     bk[BK_FLOWN] = flown
+    bk[BK_CHAINED] = chained
     bk[BK_WAITS] = waits
     bk[BK_QUICK] = quick
     bk[BK_WHY] = why

@@ -632,14 +632,21 @@ class AutopilotCore:
         q.advance(t_us)
         return True
 
-    def steady_burst(self, next_ctrl_us: int, frames: int) -> None:
+    def steady_burst(self, next_ctrl_us: int, frames: int, t_us: int = -1,
+                     chained: int = 0) -> None:
         """Before ``steady_commit`` of the last of several steady frames that a loop flew in a
         row without committing each one (``sim_io.fly_burst``): the control deadline that
-        frame started from, and the ``frames`` control ticks before it. (Everything else
-        ``steady_commit`` records is the latest frame's, the same whether the frames before it
-        were committed or not; a loop flies frames in a row only while that holds.)"""
+        frame started from, and the ``frames`` control ticks before it; with ``chained``
+        queued setpoints activated in the kernel, the queue activates what is due at that
+        frame's ``t_us`` (the same ones: the kernel takes only plain activations, one per
+        frame). (Everything else ``steady_commit`` records is the latest frame's, the same
+        whether the frames before it were committed or not; a loop flies frames in a row only
+        while that holds.)"""
         self._next_ctrl_us = next_ctrl_us
         self.ctrl_ticks += frames
+        if chained:
+            self.queue.advance(t_us)
+        self._fp_nxt = None  # (the kernel loaded the chain's into fb: copy the queue's again)
 
     def steady_commit(self, code: int, truth: HilStateQuaternion,
                       sensor: HilSensor) -> tuple[F64Array, bool]:

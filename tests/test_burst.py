@@ -7,7 +7,8 @@ datagram the simulator sent is then fed, in order, to a second loop that takes o
 call in memory (``_on_sim_fast``, the path tests/test_frame_path.py checks against the general
 one). Every reply, the loops' counters and the estimator, controller and observer states must
 agree bit for bit, and the bursts must have flown most airborne frames and ended for each of
-the reasons the flight gives them (a non-plain setpoint, telemetry due, a plain activation).
+the reasons the flight gives them (a non-plain setpoint, telemetry due), and have activated most
+of the plain setpoints themselves (chained).
 """
 
 from __future__ import annotations
@@ -142,6 +143,8 @@ def test_bursts_fly_the_one_frame_paths_flight_bit_for_bit(estimator: str) -> No
         flown_in_bursts = burst.steady_frames - burst.bursts  # (each burst's last: committed)
         assert flown_in_bursts > 300, (burst.bursts, stops)
         assert stops["not_flown"] >= 10 and stops["telemetry"] >= 10, stops
+        # most plain activations inside the bursts (the next queued setpoints chained in turn)
+        assert st["burst_chained"] > 50, (st["burst_chained"], stops)
     finally:
         for lp in loops:
             for sk in lp.socks.values():
