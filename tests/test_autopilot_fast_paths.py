@@ -88,14 +88,14 @@ def test_estimator_step_equals_update_and_its_status_bits_equal_the_properties()
 
 
 def _reference_due(next_us: dict[int, int], intervals: dict[int, int], t: int) -> list[int]:
-    """MessageIntervals.due without the early-out (the plain form)."""
+    """MessageIntervals.due without the early-out (the plain form): due at the first call,
+    then at the first call at or after each multiple of the interval."""
     out = []
     for msg_id, iv in intervals.items():
         nxt = next_us.get(msg_id, t)
         if t >= nxt:
             out.append(msg_id)
-            nxt += iv
-            next_us[msg_id] = nxt if nxt > t else t + iv
+            next_us[msg_id] = (t // iv + 1) * iv
     return out
 
 
