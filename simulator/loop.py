@@ -267,18 +267,37 @@ class SimulatorLoop:
             log.info("autopilot at %s:%d", *addr)
         self.autopilot = addr
 
-    def _handle(self, data: bytes, addr: tuple[str, int], lockstep: bool) -> bool:
-        """Consume one datagram. Lockstep: True when it advanced the frame."""
-        msgs = self.core.codec.parse_si(data)
-        if not msgs:
-            return False
+    def _heard_from(self, addr: tuple[str, int]) -> None:
+        """A packet from ``addr``: a new autopilot address, or the same one back after silence
+        (restarted behind it), gets the current frame at once (``_resend_due``)."""
         now = time.monotonic()
         if addr != self.autopilot:
             self._set_autopilot(addr)
             self._resend_now = True
         elif now - self._last_rx > _SILENCE_S:
-            self._resend_now = True  # back after silence (restarted behind the same address)
+            self._resend_now = True
         self._last_rx = now
+
+    def _resend_due(self, datagram: bytes | memoryview, sent_at: float) -> float:
+        """Lockstep, while waiting for the reply: send the current frame again when a new or
+        returning autopilot asked for it or ``resend_timeout_s`` passed; when it last went."""
+        now = time.monotonic()
+        if not (self._resend_now or now - sent_at >= self.opt.resend_timeout_s):
+            return sent_at
+        self._resend_now = False
+        try:
+            self.sock.sendto(datagram, self.autopilot)  # type: ignore[arg-type]
+        except OSError as exc:
+            log.debug("send failed: %s", exc)
+        self.stats.resends += 1
+        return now
+
+    def _handle(self, data: bytes, addr: tuple[str, int], lockstep: bool) -> bool:
+        """Consume one datagram. Lockstep: True when it advanced the frame."""
+        msgs = self.core.codec.parse_si(data)
+        if not msgs:
+            return False
+        self._heard_from(addr)
         advanced = False
         core = self.core
         for m in msgs:
@@ -379,7 +398,6 @@ class SimulatorLoop:
         """The lockstep loop in Python: ``recvfrom_into`` (polled, then blocking), the core's
         ``lockstep_reply`` (or ``_handle``), then the next frame's send."""
         core, stats = self.core, self.stats
-        timeout = self.opt.resend_timeout_s
         pace = self.opt.speed_factor
         period = core.dt_s / pace if pace else 0.0
         t0 = time.monotonic()
@@ -390,7 +408,6 @@ class SimulatorLoop:
         recv_into = sock.recvfrom_into
         rx = core.rx_buffer
         lockstep_reply = core.lockstep_reply
-        sendto = sock.sendto
         dontwait = getattr(socket, "MSG_DONTWAIT", 0)
         budget = self.spin_budget = SpinBudget(_SPIN_S if dontwait else 0.0)
         record = budget.record
@@ -435,13 +452,7 @@ class SimulatorLoop:
                     record(t_rx - t_wait)
                     r = lockstep_reply(n)
                     if r >= 0:  # a reply to this frame (1) or an old one (0)
-                        now = monotonic()
-                        if addr != self.autopilot:
-                            self._set_autopilot(addr)
-                            self._resend_now = True
-                        elif now - self._last_rx > _SILENCE_S:
-                            self._resend_now = True
-                        self._last_rx = now
+                        self._heard_from(addr)
                         if r:
                             t_reply = t_rx
                             break
@@ -450,15 +461,7 @@ class SimulatorLoop:
                         break
                 if self._stop:
                     return
-                now = monotonic()
-                if self._resend_now or now - sent_at >= timeout:
-                    self._resend_now = False
-                    try:
-                        sendto(datagram, self.autopilot)  # type: ignore[arg-type]
-                    except OSError as exc:
-                        log.debug("send failed: %s", exc)
-                    stats.resends += 1
-                    sent_at = now
+                sent_at = self._resend_due(datagram, sent_at)
 
     def _run_lockstep_fused(self) -> None:
         """``_run_lockstep_python`` with the wait, the step and the send in one kernel call
@@ -482,7 +485,6 @@ class SimulatorLoop:
         (``core.lockstep_burst_done``, the truth schedule, counters, spin budget, flow-read
         count) here, then the datagram that stopped it exactly as after ``receive_step_send``."""
         core, stats = self.core, self.stats
-        timeout = self.opt.resend_timeout_s
         pace = self.opt.speed_factor
         period = core.dt_s / pace if pace else 0.0
         t0 = time.monotonic()
@@ -494,7 +496,6 @@ class SimulatorLoop:
         rx = core.rx_buffer
         lockstep_reply = core.lockstep_reply
         lockstep_replied = core.lockstep_replied
-        sendto = sock.sendto
         budget = self.spin_budget = SpinBudget(_SPIN_S)
         record = budget.record
         hist = stats.step_hist
@@ -590,13 +591,7 @@ class SimulatorLoop:
                         addr = sim_io.address_of(sa, int(sa_len[0]))
                         r = lockstep_reply(n)
                         if r >= 0:
-                            now = monotonic()
-                            if addr != self.autopilot:
-                                self._set_autopilot(addr)  # type: ignore[arg-type]
-                                self._resend_now = True
-                            elif now - self._last_rx > _SILENCE_S:
-                                self._resend_now = True
-                            self._last_rx = now
+                            self._heard_from(addr)  # type: ignore[arg-type]
                             if r:
                                 t_reply = t_rx
                                 break
@@ -606,10 +601,7 @@ class SimulatorLoop:
                     else:  # the autopilot's: the frame kernel ran on it
                         r = lockstep_replied(code)
                         if r >= 0:
-                            now = monotonic()
-                            if now - self._last_rx > _SILENCE_S:
-                                self._resend_now = True
-                            self._last_rx = now
+                            self._heard_from(self.autopilot)  # type: ignore[arg-type]
                             if r:
                                 t_reply = t_rx
                                 sent = io[io_sent] != 0
@@ -620,15 +612,7 @@ class SimulatorLoop:
                             break
                 if self._stop:
                     return
-                now = monotonic()
-                if self._resend_now or now - sent_at >= timeout:
-                    self._resend_now = False
-                    try:
-                        sendto(datagram, self.autopilot)  # type: ignore[arg-type]
-                    except OSError as exc:
-                        log.debug("send failed: %s", exc)
-                    stats.resends += 1
-                    sent_at = now
+                sent_at = self._resend_due(datagram, sent_at)
 
     def _kernel_timeout(self, timeout_s: float) -> bool:
         """Blocking socket with SO_RCVTIMEO (one system call per receive); False where the
