@@ -410,7 +410,6 @@ class Loop:
         return n
 
     def _take_frames(self, fd: int, spin_s: float, deadline: float) -> int:
-
         """Lockstep with fused IO: the datagrams that arrive on the sim link's socket ``fd``
         now, each taken as ``_on_sim_fast`` / ``_on_sim`` take it. In steady flight, while
         Python has nothing to do (no telemetry due, nothing to report, no datagram waiting on
