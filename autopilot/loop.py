@@ -443,7 +443,12 @@ class Loop:
         bk[sim_io.BK_FD_API] = self.api_sock.fileno()
         bk[sim_io.BK_PEEK_FLAGS] = socket.MSG_PEEK | udp_io.MSG_DONTWAIT
         times[sim_io.T_DEADLINE] = deadline
-        core.queue.fill_upcoming(self._chain_f, self._chain_i, sim_io.CHAIN_K)
+        if core.queue.next_stamp_us() < bk[sim_io.BK_STOP_US]:
+            # the next setpoint becomes active before telemetry ends the burst: the ones after
+            # it may be wanted (handing them over costs ~3 us each, so only then)
+            core.queue.fill_upcoming(self._chain_f, self._chain_i, sim_io.CHAIN_K)
+        else:
+            self._chain_i[sim_io.CH_N] = 0
         n = sim_io.fly_burst(fd, udp_io.MSG_DONTWAIT, spin_s, udp_io.CLOCK_ID, times, self._ts,
                              io, bk, self._burst_hist, self._pk, self._prev_ck, self._prev_fb,
                              self._chain_i, self._chain_f, self._rx, *args)
