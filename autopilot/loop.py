@@ -37,6 +37,7 @@ import numpy as np
 
 from autopilot import frame_path as fp
 from autopilot import px4_modes, sim_io
+from autopilot.commands import _NEVER_US
 from autopilot.control import CONTROLLER_NAMES
 from autopilot.gcs_link import GcsLink
 from autopilot.params import ParamError
@@ -98,7 +99,8 @@ GCS_DRAIN_S = 0.002  # lockstep: longest pass over the GCS and API sockets (a wh
 MAX_LATENESS_SAMPLES = 2_000_000
 MAX_CLOCK_TRACE = 1_000_000  # housekeeping passes kept (10 ms each in lockstep: ~3 hours)
 CLOCK_TRACE_OUT = 2000  # at most this many of them in the statistics
-PATH_COUNTERS = ("fast_frames", "steady_frames", "bursts", "burst_stops", "burst_chained")
+PATH_COUNTERS = ("fast_frames", "steady_frames", "bursts", "burst_stops", "burst_chained",
+                 "burst_telemetry_ticks")
 """Keys of ``Loop.stats`` that count which code path took the frames (not what happened)."""
 
 
@@ -185,9 +187,15 @@ class Loop:
         self._silent_targets: list[tuple[socket.socket, tuple[str, int]]] = []
         # telemetry for the silent peers, kept until a datagram is full or the next
         # housekeeping pass (``_flush_silent``): a send to a port where nobody listens costs
-        # ~15 us of the loop's time (ICMP), and at 50x real time each tick had one per peer
-        self._silent_run: list[bytes] = []
-        self._silent_size = 0
+        # ~15 us of the loop's time (ICMP), and at 50x real time each tick had one per peer.
+        # (A buffer, not a list: the burst kernel packs into it too, sim_io.fly_burst.)
+        self._silent = np.zeros(max(0, MAX_DATAGRAM), np.uint8)
+        self._silent_len = 0
+        # the peers for the burst kernel (sim_io.PEER_*; heard first, as _send_out sends),
+        # and whether every address is one it can send to (IPv4)
+        self._peers = np.zeros((0, sim_io.PEER_N), np.int64)
+        self._peer_sa = np.zeros((0, udp_io.SOCKADDR_BYTES), np.uint8)
+        self._peers_ok = False
         self._retarget()
         self.sim_codec = MavCodec(core.config.sys_id, 1)
         self.running = True
@@ -247,6 +255,11 @@ class Loop:
         self._clock_trace: list[tuple[float, int]] = []
         self.burst_stops = [0] * len(sim_io.WHY_NAMES)  # why each burst ended
         self.burst_chained = 0  # queued setpoints activated inside bursts
+        # the bursts send the ground links' telemetry themselves (sim_io.telemetry_tick_send)
+        self.burst_telemetry = True
+        self.burst_telemetry_ticks = 0  # telemetry ticks they took
+        z3 = np.zeros(3)
+        self._no_telemetry = (np.zeros(1, np.int64), np.zeros((1, 1), np.int64), (z3,) * 6, z3)
         self.spin_budget = SpinBudget(LOCKSTEP_SPIN_S if udp_io.MSG_DONTWAIT else 0.0)
         try:
             self.sim_sock.connect(self.sim_addr)
@@ -273,35 +286,35 @@ class Loop:
         heard = self._heard_targets
         silent = self._silent_targets
         send = self._send
-        run = self._silent_run
+        buf = self._silent
+        cap = buf.size
         for d, data in out:
             if d is None:
                 for sock, addr in heard:
                     send(sock, data, addr)
                 if not silent:
                     continue
-                if MAX_DATAGRAM <= 0:
+                if cap == 0:
                     for sock, addr in silent:
                         send(sock, data, addr)
                     continue
-                if run and self._silent_size + len(data) > MAX_DATAGRAM:
+                n = len(data)
+                if self._silent_len and self._silent_len + n > cap:
                     self._flush_silent()
-                run.append(data)
-                self._silent_size += len(data)
+                buf[self._silent_len:self._silent_len + n] = np.frombuffer(data, np.uint8)
+                self._silent_len += n
             else:
                 link, addr = d
                 send(self.socks[link], data, addr)
 
     def _flush_silent(self) -> None:
         """Send the telemetry kept for the silent peers (``_send_out``) in one datagram each."""
-        run = self._silent_run
-        if not run:
+        if not self._silent_len:
             return
-        data = b"".join(run) if len(run) > 1 else run[0]
+        data = self._silent[:self._silent_len].tobytes()
         for sock, addr in self._silent_targets:
             self._send(sock, data, addr)
-        run.clear()
-        self._silent_size = 0
+        self._silent_len = 0
 
     def _forget_quiet_peers(self, now: float) -> None:
         """A peer not heard from for ``HEARD_TIMEOUT_S`` (a ground station sends a HEARTBEAT
@@ -314,7 +327,7 @@ class Loop:
 
     def _retarget(self) -> None:
         """(socket, address) of every peer, split into those heard from and the silent."""
-        if self._silent_run:
+        if self._silent_len:
             self._flush_silent()  # (to the peers it was kept for)
         self._heard_targets = []
         self._silent_targets = []
@@ -323,6 +336,14 @@ class Loop:
                 t = (self.socks[link], addr)
                 (self._heard_targets if (link, addr) in self._heard
                  else self._silent_targets).append(t)
+        targets = self._heard_targets + self._silent_targets
+        self._peers = np.zeros((len(targets), sim_io.PEER_N), np.int64)
+        self._peer_sa = np.zeros((len(targets), udp_io.SOCKADDR_BYTES), np.uint8)
+        self._peers_ok = True
+        for i, (sock, addr) in enumerate(targets):
+            n = udp_io.sockaddr_in(addr, self._peer_sa[i])
+            self._peers_ok &= n > 0 and sock.family == socket.AF_INET
+            self._peers[i] = (sock.fileno(), n, int(i < len(self._heard_targets)))
 
     def _learn(self, link: int, addr: tuple[str, int]) -> None:
         key = (link, addr)
@@ -437,24 +458,46 @@ class Loop:
                                 self._flags)
         bk, times, io = self._bk, self._times, self._io
         bk[sim_io.BK_MAX_FRAMES] = self.burst_max_frames
-        bk[sim_io.BK_STOP_US] = min(math.floor(quiet), 1 << 62)
+        # (the first frame at which ``poll`` would find telemetry due)
+        bk[sim_io.BK_STOP_US] = _NEVER_US if quiet >= _NEVER_US else math.ceil(quiet)
         bk[sim_io.BK_PERIOD_US] = core.period_us
         bk[sim_io.BK_FD_GCS] = self.gcs_sock.fileno()
         bk[sim_io.BK_FD_API] = self.api_sock.fileno()
         bk[sim_io.BK_PEEK_FLAGS] = socket.MSG_PEEK | udp_io.MSG_DONTWAIT
         times[sim_io.T_DEADLINE] = deadline
-        if core.queue.next_stamp_us() < bk[sim_io.BK_STOP_US]:
+        # the ground links' telemetry sent by the kernel itself (else the burst stops for it)
+        tel = (self.gcs.telemetry.kernel_inputs()
+               if self._peers_ok and self.burst_telemetry else None)
+        if tel is None:
+            bk[sim_io.BK_TEL_ON] = 0
+            tws, sched, tin, tel_tm = self._no_telemetry
+        else:
+            tws, sched, tin, tel_tm = tel
+            bk[sim_io.BK_TEL_ON] = 1
+            bk[sim_io.BK_TEL_SEQ] = self.gcs.codec.mav.seq
+            bk[sim_io.BK_SILENT_LEN] = self._silent_len
+        if core.queue.next_stamp_us() < (bk[sim_io.BK_STOP_US] if tel is None else _NEVER_US):
             # the next setpoint becomes active before telemetry ends the burst: the ones after
             # it may be wanted (handing them over costs ~3 us each, so only then)
             core.queue.fill_upcoming(self._chain_f, self._chain_i, sim_io.CHAIN_K)
         else:
             self._chain_i[sim_io.CH_N] = 0
+        frame_args = (*args, tws, sched, tin, tel_tm, self._peers, self._peer_sa, self._silent)
         n = sim_io.fly_burst(fd, udp_io.MSG_DONTWAIT, spin_s, udp_io.CLOCK_ID, times, self._ts,
                              io, bk, self._burst_hist, self._pk, self._prev_ck, self._prev_fb,
-                             self._chain_i, self._chain_f, self._rx, *args)
+                             self._chain_i, self._chain_f, self._rx, *frame_args)
         self.bursts += 1
         flown = int(bk[sim_io.BK_FLOWN])
         why = int(bk[sim_io.BK_WHY])
+        if tel is not None:  # (before the last frame's ``poll``: it must find nothing due)
+            self._silent_len = int(bk[sim_io.BK_SILENT_LEN])
+            self.send_errors += int(bk[sim_io.BK_TEL_ERRORS])
+            ticks = int(bk[sim_io.BK_TEL_TICKS])
+            if ticks:
+                self.gcs.codec.mav.seq = int(bk[sim_io.BK_TEL_SEQ])
+                self.gcs.telemetry.kernel_ticked(int(bk[sim_io.BK_TEL_EARLIEST]),
+                                                 int(bk[sim_io.BK_TEL_NOT_LITE]))
+                self.burst_telemetry_ticks += ticks
         self.burst_stops[why] += 1
         self.burst_chained += int(bk[sim_io.BK_CHAINED])
         self.spin_budget.record_counts(int(bk[sim_io.BK_WAITS]), int(bk[sim_io.BK_QUICK]))
@@ -697,6 +740,9 @@ class Loop:
 
         burst = self.burst_max_frames
         self.burst_max_frames = min(burst, 1)  # (a burst of one: the next frame comes later)
+        peers, peer_sa = self._peers, self._peer_sa  # (the bursts' telemetry goes nowhere)
+        self._peers = peers[:0]
+        self._peer_sa = peer_sa[:0]
 
         def frame(c: AutopilotCore, link: GcsLink, raw: bytes) -> None:
             self.core, self.gcs = c, link
@@ -718,6 +764,8 @@ class Loop:
             self.bursts = 0
             self.burst_stops = [0] * len(sim_io.WHY_NAMES)
             self.burst_chained = 0
+            self.burst_telemetry_ticks = 0
+            self._peers, self._peer_sa = peers, peer_sa
             self._burst_hist[:] = 0
             self.turnaround_hist = [0] * (TURNAROUND_BINS + 1)
             self.spin_budget = SpinBudget(self.spin_budget.spin_s)
@@ -927,6 +975,7 @@ class Loop:
             "bursts": self.bursts,
             "burst_stops": dict(zip(sim_io.WHY_NAMES, self.burst_stops, strict=True)),
             "burst_chained": self.burst_chained,
+            "burst_telemetry_ticks": self.burst_telemetry_ticks,
             "send_errors": self.send_errors,
             # [wall s since the first, sim s] (evenly thinned to CLOCK_TRACE_OUT)
             "clock_trace": _thinned_trace(self._clock_trace),

@@ -39,7 +39,7 @@ from autopilot.commands import (
 from autopilot.state_machine import State, StatusText, landed_state
 from autopilot.vehicle import AutopilotCore
 from protocols.dialect import eulerfl as mav
-from protocols.kinematics import W_from_ypr, quat_wxyz_from_ypr, wrap_pi
+from protocols.kinematics import omega_from_ypr_rate_into, quat_wxyz_from_ypr, wrap_pi
 from protocols.mavlink import (
     MavCodec,
     actuator_output_status_encode_kernel,
@@ -112,16 +112,15 @@ _KCODES: dict[int, int] = {
 _PT_MASK = int(mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 _PT_FRAME = int(mav.MAV_FRAME_LOCAL_NED)
 # ``meta`` (int64, bound once): the layout of the controller's telemetry array (``_tel_layout``),
-# our system and component id, ATTITUDE_TARGET's slot (-1: none), then the code of each
-# schedule slot (-1: no builder, nothing sent; 0: a builder; > 0: the kernel).
+# our system and component id, then the code of each schedule slot (-1: no builder, nothing
+# sent; 0: a builder; > 0: the kernel).
 _L_REF, _L_REF_STRIDE, _L_YPR_D, _L_YPR_RATE_D, _L_S, _L_A, _L_U = range(7)
-_M_SYSID, _M_COMPID, _M_AT_SLOT, _M_CODES = 7, 8, 9, 10
+_M_SYSID, _M_COMPID, _M_CODES = 7, 8, 9
 _MAX_STREAMS = 32
 _FRAME_MAX = 12 + 255
 # The workspace ``ws`` (int64) of the tick kernel, so that it allocates nothing: ``meta``
 # (bound once), the frames' ends (``outi``), scratch (due slots, PWM, a float32), float64s
-# (ATTITUDE_TARGET's body rates from the caller, 4 x the rotor's max thrust, scratch) and the
-# frame buffer (uint8).
+# (scratch, 4 x the rotor's max thrust) and the frame buffer (uint8).
 _W_OUT = _M_CODES + _MAX_STREAMS
 _W_SLOTS = _W_OUT + _MAX_STREAMS
 _W_PWM = _W_SLOTS + _MAX_STREAMS
@@ -153,14 +152,14 @@ def telemetry_tick_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, q:
     where the frame ends, or ``-1 - slot`` for a stream the caller's builder encodes
     (HEARTBEAT ..., and a value the encoder refuses). Returns (bytes written, frames, frames
     left to the builders, the earliest next due, the earliest next due of a stream
-    ``telemetry_lite_kernel`` cannot encode).
+    ``telemetry_lite_kernel`` cannot encode, the earliest next due of a stream only a builder
+    encodes).
 
     The values are those the builders of ``Telemetry`` take, read from the same arrays:
     ``q``, ``ypr``, ``omega`` (the core's attitude), the sensor's ``acc``, ``gyro``, ``mag``
     and barometer (zeros without one), the observer state ``obs_x`` ([px, py, vx, vy]), ``z``,
-    ``vz``, the controller's telemetry array ``tel`` (layout in ``ws``), ``rotor`` (the
-    rotor command) and, in ``ws``, ATTITUDE_TARGET's body rates (numpy's ``W @ rates``, put
-    there by the caller as the builder computes them)."""
+    ``vz``, the controller's telemetry array ``tel`` (layout in ``ws``) and ``rotor`` (the
+    rotor command)."""
     meta = ws
     b = ws[_W_BUF:].view(np.uint8)
     wf = ws[_W_F64:_W_BUF].view(np.float64)
@@ -207,7 +206,8 @@ def telemetry_tick_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, q:
                 b, o, s, sysid, compid, time_boot_ms, _PT_FRAME, _PT_MASK, pva,
                 wrap_pi(tel[ref + rs * 3]), 0.0)
         elif c == _K_ATTITUDE_TARGET:
-            yd = meta[_L_YPR_D]
+            yd, yr = meta[_L_YPR_D], meta[_L_YPR_RATE_D]
+            omega_from_ypr_rate_into(tel[yd:yd + 3], tel[yr:yr + 3], at_rates)
             thrust = tel[meta[_L_U]] / wf[_WF_THRUST4]
             ln = attitude_target_encode_kernel(b, o, s, sysid, compid, time_boot_ms, 0,
                                                quat_wxyz_from_ypr(tel[yd:yd + 3]), at_rates[0],
@@ -246,8 +246,27 @@ def telemetry_tick_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, q:
             ws[_W_OUT + m] = -1 - slot
             nb += 1
         m += 1
-    e2, at_next = _earliest_not_lite(ws, sched)
-    return o, m, nb, earliest, e2, at_next
+    e2, e3 = _earliest_not_lite(ws, sched)
+    return o, m, nb, earliest, e2, e3
+
+
+@njit(cache=True)
+def tick_buffer(ws: Any) -> Any:
+    """The frame buffer (uint8) of a tick kernel's workspace ``ws``."""
+    return ws[_W_BUF:].view(np.uint8)
+
+
+@njit(cache=True)
+def tick_frame_end(ws: Any, i: int) -> int:
+    """Where the tick's ``i``-th frame ends in ``tick_buffer(ws)`` (< 0: left to a builder)."""
+    return ws[_W_OUT + i]
+
+
+@njit(cache=True)
+def builder_due_us(ws: Any, sched: Any) -> int:
+    """The earliest next due of a stream only a builder encodes (HEARTBEAT, SYS_STATUS, ...:
+    a tick kernel cannot take that tick alone); ``_NEVER_US`` for none."""
+    return _earliest_not_lite(ws, sched)[1]
 
 
 @njit(cache=True)
@@ -258,17 +277,19 @@ def _lite(code: int) -> bool:
 
 @njit(cache=True)
 def _earliest_not_lite(ws: Any, sched: Any) -> tuple[int, int]:
-    """(the earliest next due of a stream the lite kernel cannot encode, ATTITUDE_TARGET's next
-    due; ``_NEVER_US`` for none / disabled)."""
+    """(the earliest next due of a stream the lite kernel cannot encode, of a stream only a
+    builder encodes; ``_NEVER_US`` for none / disabled)."""
     e = _NEVER_US
-    at = _NEVER_US
+    py = _NEVER_US
     for j in range(sched[SCHED_COUNT, 0]):
         s = sched[SCHED_ORDER, j]
-        if not _lite(ws[_M_CODES + s]) and sched[SCHED_NEXT, s] < e:
-            e = sched[SCHED_NEXT, s]
-        if s == ws[_M_AT_SLOT]:
-            at = sched[SCHED_NEXT, s]
-    return e, at
+        c = ws[_M_CODES + s]
+        nxt = sched[SCHED_NEXT, s]
+        if not _lite(c) and nxt < e:
+            e = nxt
+        if c == _K_PY and nxt < py:
+            py = nxt
+    return e, py
 
 
 @njit(cache=True)
@@ -304,8 +325,8 @@ def telemetry_lite_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, ob
             ws[_W_OUT + m] = -1 - slot
             nb += 1
         m += 1
-    e2, at_next = _earliest_not_lite(ws, sched)
-    return o, m, nb, earliest, e2, at_next
+    e2, e3 = _earliest_not_lite(ws, sched)
+    return o, m, nb, earliest, e2, e3
 
 
 def _alias(a: np.ndarray) -> np.ndarray:
@@ -320,12 +341,6 @@ def _alias(a: np.ndarray) -> np.ndarray:
     off = (a.ctypes.data - base.ctypes.data) // 8
     rw = base[off:off + a.shape[0]]
     return rw if rw.ctypes.data == a.ctypes.data and rw.shape == a.shape else a
-
-
-@njit(cache=True)
-def _w_from_ypr_into(ypr: Any, out: Any) -> None:
-    """``out[:] = W_from_ypr(ypr)`` without handing a new array back to Python."""
-    out[:, :] = W_from_ypr(ypr)
 
 
 def _tel_layout(controller: Any) -> tuple[np.ndarray, list[int]] | None:
@@ -384,16 +399,11 @@ class Telemetry:
         self._ctrl: Any = None
         self._iv: MessageIntervals | None = None
         self._tel_arr: np.ndarray | None = None
-        self._lay: list[int] = []
-        self._at_slot = -1
-        self._next_us = np.zeros(1, dtype=np.int64)
         self._model: Any = None
         self._ro: tuple[Any, ...] = (None, None, None)  # read-only views and their aliases
         self._rw: tuple[Any, ...] = (None, None, None)
         self._not_lite_us = -math.inf  # (the lite kernel's window: see ``_due_fast``)
         self._seen_us = math.nan
-        self._at_next_us = -(1 << 62)
-        self._w = np.zeros((3, 3))
         self._builders: dict[int, Callable[[], bytes]] = {
             mav.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
             mav.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
@@ -453,15 +463,9 @@ class Telemetry:
             self._tel_arr = None
             return
         self._tel_arr = tel
-        at_id = mav.MAVLINK_MSG_ID_ATTITUDE_TARGET
-        at_slot = iv.slot(at_id) if iv.supports(at_id) else -1
-        meta = [*lay, self.codec.system_id, self.codec.component_id, at_slot, *codes]
+        meta = [*lay, self.codec.system_id, self.codec.component_id, *codes]
         self._meta[:] = -1
         self._meta[:len(meta)] = meta
-        at_id = mav.MAVLINK_MSG_ID_ATTITUDE_TARGET
-        self._at_slot = iv.slot(at_id) if iv.supports(at_id) else -1
-        self._next_us = iv.sched[SCHED_NEXT]
-        self._lay = lay
 
     def _due_fast(self, dest: Any) -> list[tuple[Any, bytes]] | None:
         """``due_pairs`` as one kernel call (schedule and the frequent streams); None when the
@@ -474,15 +478,37 @@ class Telemetry:
             # Only LOCAL_POSITION_NED can be due (unless the schedule changed since the last
             # kernel call: then the kernel finds out, changes nothing, and we go on below).
             seq0 = codec.mav.seq
-            total, n, nb, e, e2, e3 = telemetry_lite_kernel(
+            total, n, nb, e, e2, _ = telemetry_lite_kernel(
                 self._ws, iv.sched, t, seq0, max(0, c.t_us), c.flight.observer.state_view, c.z,
                 c.vz)
             if n >= 0:
-                iv.earliest_us = self._seen_us = e
-                self._not_lite_us = e2
-                self._at_next_us = e3
-                return self._frames(total, n, nb, seq0, dest)
-        if c.flight.controller is not self._ctrl or iv is not self._iv:
+                self.kernel_ticked(e, e2)
+                return self.tick_frames(total, n, nb, seq0, dest)
+        arrays = self._kernel_arrays()
+        if arrays is None:
+            return None
+        q, ypr, w, acc, gyro, mag, tel = arrays
+        s = c.sensor
+        if s is None:
+            pa = alt = temp = 0.0
+            fu = 0
+        else:
+            pa, alt, temp = s.abs_pressure_pa, s.pressure_alt_m, s.temperature_degc
+            fu = s.fields_updated & 0xFFFF
+        seq0 = codec.mav.seq
+        # (scalars as they are: the kernel converts each as ``float``/``struct`` would)
+        total, n, nb, e, e2, _ = telemetry_tick_kernel(
+            self._ws, iv.sched, t, seq0, max(0, c.t_us), q, ypr, w, acc, gyro, mag, pa, alt,
+            temp, fu, c.flight.observer.state_view, c.z, c.vz, tel, c.rotor_cmd, c.armed)
+        self.kernel_ticked(e, e2)
+        return self.tick_frames(total, n, nb, seq0, dest)
+
+    def _kernel_arrays(self) -> tuple[Any, ...] | None:
+        """The tick kernel's array inputs as the core holds them now (q, ypr, omega, the
+        sensor's acc, gyro, mag, the controller's telemetry array), its workspace bound to the
+        current controller and schedule; None when they are not what the kernel takes."""
+        c = self.core
+        if c.flight.controller is not self._ctrl or self.intervals is not self._iv:
             self._bind()
         tel = self._tel_arr
         if tel is None:
@@ -491,12 +517,8 @@ class Telemetry:
         try:  # float64 arrays, as the core keeps them (a test's own may not be)
             if s is None:
                 acc = gyro = mag = self._zero3
-                pa = alt = temp = 0.0
-                fu = 0
             else:
                 acc, gyro, mag = s.accel_frd_m_s2, s.gyro_frd_rad_s, s.mag_frd_gauss
-                pa, alt, temp = s.abs_pressure_pa, s.pressure_alt_m, s.temperature_degc
-                fu = s.fields_updated & 0xFFFF
             if not (q.dtype is _F64 and w.dtype is _F64 and ypr.dtype is _F64
                     and acc.dtype is _F64 and gyro.dtype is _F64 and mag.dtype is _F64):
                 return None
@@ -510,24 +532,30 @@ class Telemetry:
         if c.model is not self._model:  # (4.0 * max_thrust_n: the builder's divisor)
             self._model = c.model
             self._wf[_WF_THRUST4] = 4.0 * float(c.model.rotor.max_thrust_n)
-        a_s = self._at_slot
-        if a_s >= 0 and t >= (self._at_next_us if iv.earliest_us == self._seen_us
-                              else self._next_us[a_s]):
-            # due: numpy's product W @ rates, as the builder's (W as W_from_ypr makes it)
-            y0, r0 = self._lay[_L_YPR_D], self._lay[_L_YPR_RATE_D]
-            _w_from_ypr_into(tel[y0:y0 + 3], self._w)
-            np.matmul(self._w, tel[r0:r0 + 3].copy(), out=self._wf[_WF_RATES:_WF_RATES + 3])
-        seq0 = codec.mav.seq
-        # (scalars as they are: the kernel converts each as ``float``/``struct`` would)
-        total, n, nb, e, e2, e3 = telemetry_tick_kernel(
-            self._ws, iv.sched, t, seq0, max(0, c.t_us), q, ypr, w, acc, gyro, mag, pa, alt,
-            temp, fu, c.flight.observer.state_view, c.z, c.vz, tel, c.rotor_cmd, c.armed)
-        iv.earliest_us = self._seen_us = e
-        self._not_lite_us = e2
-        self._at_next_us = e3
-        return self._frames(total, n, nb, seq0, dest)
+        return q, ypr, w, acc, gyro, mag, tel
 
-    def _frames(self, total: int, n: int, nb: int, seq0: int,
+    def kernel_inputs(self) -> tuple[Any, Any, tuple[Any, ...], Any] | None:
+        """For a kernel that runs ``telemetry_tick_kernel`` itself, frame after frame, on the
+        core's live arrays (``autopilot.sim_io.fly_burst``): (the workspace, the schedule,
+        (q, ypr, omega, acc, gyro, mag), the controller's telemetry array); None when the
+        kernel cannot encode from them (or there is no sensor yet). Valid while the core keeps
+        the same arrays (steady flight); the caller reports each tick (``kernel_ticked``)."""
+        if not self.fast or self.core.sensor is None:
+            return None
+        arrays = self._kernel_arrays()
+        if arrays is None or not all(a.flags.c_contiguous and a.flags.writeable and a.ndim == 1
+                                     for a in arrays):
+            return None  # (one array type: the burst kernel is compiled for one signature)
+        return self._ws, self.intervals.sched, arrays[:6], arrays[6]
+
+    def kernel_ticked(self, earliest_us: int, not_lite_us: int) -> None:
+        """A tick kernel advanced the schedule: its earliest next due, and that of the streams
+        ``telemetry_lite_kernel`` cannot encode."""
+        self.intervals.earliest_us = self._seen_us = earliest_us
+        self._not_lite_us = not_lite_us
+        self._tel_cache = None
+
+    def tick_frames(self, total: int, n: int, nb: int, seq0: int,
                 dest: Any) -> list[tuple[Any, bytes]]:
         """The kernel's ``n`` frames as ``(dest, frame)`` (``nb`` of them left to builders)."""
         if n == 0:
@@ -666,8 +694,10 @@ class Telemetry:
         tel = self._tel()
         ypr_d = np.asarray(tel["ypr_desired"], dtype=np.float64)
         q = quat_wxyz_from_ypr(ypr_d).tolist()
-        rates = (W_from_ypr(ypr_d) @ np.asarray(tel["ypr_rate_desired"], dtype=np.float64)
-                 ).tolist()
+        out = np.empty(3)
+        omega_from_ypr_rate_into(ypr_d, np.asarray(tel["ypr_rate_desired"], dtype=np.float64),
+                                 out)
+        rates = out.tolist()
         u1 = float(np.asarray(tel["u"])[0])
         thrust = u1 / (4.0 * c.model.rotor.max_thrust_n)
         return self.codec.pack(

@@ -58,6 +58,19 @@ def W_from_ypr(ypr: F64Array) -> F64Array:
 
 
 @njit(cache=True)
+def omega_from_ypr_rate_into(ypr: F64Array, ypr_dot: F64Array, out: F64Array) -> None:
+    """``out[:] = W(ypr) @ ypr_dot``: the body rates (rad/s, FRD) of Euler rates ``ypr_dot``,
+    each row summed in this order (a BLAS product may fuse the terms differently; telemetry
+    needs the same bits from the kernel and from Python)."""
+    cth, sth = math.cos(ypr[1]), math.sin(ypr[1])
+    cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
+    d0, d1, d2 = ypr_dot[0], ypr_dot[1], ypr_dot[2]
+    out[0] = -sth * d0 + d2
+    out[1] = cth * sph * d0 + cph * d1
+    out[2] = cth * cph * d0 - sph * d1
+
+
+@njit(cache=True)
 def W_dot_from_ypr(ypr: F64Array, ypr_dot: F64Array) -> F64Array:
     """Time derivative of ``W(ypr)`` along ``ypr_dot``."""
     cth, sth = math.cos(ypr[1]), math.sin(ypr[1])

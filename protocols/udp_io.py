@@ -20,6 +20,7 @@ do).
 from __future__ import annotations
 
 import socket
+import struct
 import sys
 import time
 from typing import Any
@@ -176,6 +177,19 @@ def wait_datagram(fd: int, buf: Any, dontwait: int, spin_s: float, clock_id: int
         n = c_recv(fd, buf, 0, buf.size, 0)
     times[1] = clock_s(clock_id, ts)
     return n
+
+
+def sockaddr_in(addr: tuple[str, int], out: np.ndarray) -> int:
+    """``addr`` (an IPv4 host and port, as ``recvfrom`` gives them) as the ``sockaddr_in``
+    bytes the C library's ``recvfrom`` fills in, into ``out``; their length, or -1 (not a
+    numeric IPv4 address: never equal to a sender's)."""
+    try:
+        raw = (struct.pack("=H", socket.AF_INET) + struct.pack("!H", addr[1])
+               + socket.inet_aton(addr[0]) + bytes(8))
+    except (OSError, struct.error, TypeError, IndexError):
+        return -1
+    out[:len(raw)] = np.frombuffer(raw, np.uint8)
+    return len(raw)
 
 
 def new_scratch(n_times: int = 2) -> tuple[np.ndarray, np.ndarray]:

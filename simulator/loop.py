@@ -506,7 +506,7 @@ class SimulatorLoop:
             _STEP_BINS)
         self._burst_hist = bhist
         burst = sim_io.receive_step_burst
-        truth_len = sim_io.sockaddr_in(self.truth_addr, truth_sa)
+        truth_len = udp_io.sockaddr_in(self.truth_addr, truth_sa)
         bursts = self.bursts and truth_len > 0
         bk[sim_io.BK_FD_TRUTH] = self.truth_sock.fileno()
         bk[sim_io.BK_TRUTH_LEN] = truth_len
@@ -553,7 +553,7 @@ class SimulatorLoop:
             while True:
                 if self.autopilot is not peer_of:
                     peer_of = self.autopilot
-                    peer_len = -1 if peer_of is None else sim_io.sockaddr_in(peer_of, peer)
+                    peer_len = -1 if peer_of is None else udp_io.sockaddr_in(peer_of, peer)
                 limit = min(end_usec, self._flow_limit_usec(monotonic()) + 1)
                 sched = core.truth_schedule() if bursts and not (pace or self._stop) else None
                 if sched is not None:  # plain frames in a row, their bookkeeping here after

@@ -37,7 +37,7 @@ from numba import njit
 from protocols import udp_io
 from protocols.mavlink import MavCodec, odometry_truth_encode_kernel, reframe_kernel
 from protocols.types import F64Array
-from protocols.udp_io import c_recv, c_recvfrom, c_sendto, clock_s
+from protocols.udp_io import c_recv, c_recvfrom, c_sendto, clock_s, sockaddr_in
 from simulator.core import (
     _I_COMP,
     _I_DT_USEC,
@@ -123,19 +123,6 @@ def receive_step_send(
                                peer_len)
         times[T_SENT] = clock_s(clock_id, ts)
     return n
-
-
-def sockaddr_in(addr: tuple[str, int], out: np.ndarray) -> int:
-    """``addr`` (an IPv4 host and port, as ``recvfrom`` gives them) as the ``sockaddr_in``
-    bytes the C library's ``recvfrom`` fills in, into ``out``; their length, or -1 (not a
-    numeric IPv4 address: never equal to a sender's)."""
-    try:
-        raw = (struct.pack("=H", socket.AF_INET) + struct.pack("!H", addr[1])
-               + socket.inet_aton(addr[0]) + bytes(8))
-    except (OSError, struct.error, TypeError, IndexError):
-        return -1
-    out[:len(raw)] = np.frombuffer(raw, np.uint8)
-    return len(raw)
 
 
 def address_of(sa: np.ndarray, n: int) -> tuple[str, int] | None:

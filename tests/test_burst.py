@@ -6,9 +6,11 @@ simulator process does over UDP; the loop takes its frames with ``_take_frames``
 datagram the simulator sent is then fed, in order, to a second loop that takes one frame per
 call in memory (``_on_sim_fast``, the path tests/test_frame_path.py checks against the general
 one). Every reply, the loops' counters and the estimator, controller and observer states must
-agree bit for bit, and the bursts must have flown most airborne frames and ended for each of
-the reasons the flight gives them (a non-plain setpoint, telemetry due), and have activated most
-of the plain setpoints themselves (chained).
+agree bit for bit, and so must the telemetry each loop sent to a ground station it heard from
+(one message per datagram) and to its silent default peers (packed), though the bursts encode
+and send most of it in the kernel. The bursts must have flown most airborne frames and ended
+for each of the reasons the flight gives them (a non-plain setpoint, a stream only Python
+builds), and have activated most of the plain setpoints themselves (chained).
 """
 
 from __future__ import annotations
@@ -44,6 +46,51 @@ def _events(c: AutopilotCore) -> None:
         c.apply_actions(c.supervisor.handle(ev, c.t_s, c.facts()).actions)
 
 
+class _Listener:
+    """Datagrams arriving at a UDP port, read by a thread (a flight's telemetry overflows a
+    socket buffer that nobody reads)."""
+
+    def __init__(self, port: int = 0) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.5)
+        self.addr = self.sock.getsockname()
+        self.datagrams: list[bytes] = []
+        self.done = False
+        self.th = threading.Thread(target=self._run, daemon=True)
+        self.th.start()
+
+    def _run(self) -> None:
+        while True:
+            try:
+                self.datagrams.append(self.sock.recv(65535))
+            except TimeoutError:
+                if self.done:
+                    return
+            except OSError:
+                return
+
+    def close(self) -> list[bytes]:
+        """The datagrams, once none came for 0.5 s."""
+        self.done = True
+        self.th.join(30.0)
+        self.sock.close()
+        return self.datagrams
+
+
+def _listen(loop: object) -> list[_Listener]:
+    """A heard ground station (it "sent" to the GCS port) and the two silent default peers."""
+    from autopilot.loop import GCS_LINK
+
+    heard = _Listener()
+    loop._learn(GCS_LINK, heard.addr)  # type: ignore[attr-defined]
+    args = loop.args  # type: ignore[attr-defined]
+    from protocols.ports import api_remote_port, gcs_remote_port
+
+    return [heard, _Listener(gcs_remote_port(args.instance)),
+            _Listener(api_remote_port(args.instance))]
+
+
 def _comparable(stats: dict[str, object]) -> dict[str, object]:
     from autopilot.loop import PATH_COUNTERS
 
@@ -70,6 +117,7 @@ def test_bursts_fly_the_one_frame_paths_flight_bit_for_bit(estimator: str) -> No
         core.params.set("COM_OF_LOSS_T", 0.5)
         loops.append(Loop(args, core))
     burst, single = loops
+    listeners = [_listen(lp) for lp in loops]
     sim = SimulatorCore(vehicle, PlantConfig(), SensorConfig(), imu_rate_hz=250.0,
                         rng=np.random.default_rng(5), fast=True)
     ap_end, sim_end = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -120,6 +168,13 @@ def test_bursts_fly_the_one_frame_paths_flight_bit_for_bit(estimator: str) -> No
             assert single._on_sim_fast(len(dg))
             single_replies.append(single.last_reply)
         assert replies == single_replies
+        for lp in loops:
+            lp._flush_silent()
+        (b_heard, *b_silent), (s_heard, *s_silent) = ([x.close() for x in ls]
+                                                      for ls in listeners)
+        assert len(b_heard) > 1000 and b_heard == s_heard  # one message each, in order
+        for b, s in zip(b_silent, s_silent, strict=True):
+            assert len(b) > 50 and b"".join(b) == b"".join(s) == b"".join(b_heard)
         bc, sc = burst.core, single.core
         assert _comparable(burst.stats()) == _comparable(single.stats())
         assert bc.state is sc.state
@@ -142,10 +197,14 @@ def test_bursts_fly_the_one_frame_paths_flight_bit_for_bit(estimator: str) -> No
         assert burst.steady_frames == single.steady_frames > 600
         flown_in_bursts = burst.steady_frames - burst.bursts  # (each burst's last: committed)
         assert flown_in_bursts > 300, (burst.bursts, stops)
-        assert stops["not_flown"] >= 10 and stops["telemetry"] >= 10, stops
+        assert stops["not_flown"] >= 10 and stops["telemetry"] >= 1, stops
+        assert st["burst_telemetry_ticks"] > 100, st  # telemetry ticks the kernel sent
         # most plain activations inside the bursts (the next queued setpoints chained in turn)
         assert st["burst_chained"] > 50, (st["burst_chained"], stops)
     finally:
+        for ls in listeners:
+            for x in ls:
+                x.close()
         for lp in loops:
             for sk in lp.socks.values():
                 sk.close()

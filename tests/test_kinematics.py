@@ -118,3 +118,18 @@ def test_wrap_pi() -> None:
     assert wrap_pi(np.pi) == pytest.approx(-np.pi)
     assert wrap_pi(3.0 * np.pi / 2) == pytest.approx(-np.pi / 2)
     assert wrap_pi(-0.1) == pytest.approx(-0.1)
+
+
+def test_omega_from_ypr_rate_into_is_W_times_the_rates() -> None:
+    from protocols.kinematics import omega_from_ypr_rate_into
+
+    rng = np.random.default_rng(3)
+    out = np.empty(3)
+    for _ in range(20):
+        ypr = rng.uniform(-1.2, 1.2, 3)
+        rates = rng.normal(0.0, 2.0, 3)
+        omega_from_ypr_rate_into(ypr, rates, out)
+        np.testing.assert_allclose(out, W_from_ypr(ypr) @ rates, rtol=0, atol=1e-14)
+    # hand-derived: pure yaw rate at theta = 0, phi = 0 is a body z rate
+    omega_from_ypr_rate_into(np.zeros(3), np.array([0.5, 0.0, 0.0]), out)
+    np.testing.assert_array_equal(out, [0.0, 0.0, 0.5])

@@ -145,9 +145,9 @@ def test_bursts_are_one_frame_at_a_time_byte_for_byte(socks: list[socket.socket]
     ref_truth.append(first)
     tx.sendto(first, gs.getsockname())
     times, ts, io, sa, sa_len, peer, bk, hist, truth_sa, pk, tb = sim_io.new_burst_io(500)
-    peer_len = sim_io.sockaddr_in(ap0.getsockname(), peer)
+    peer_len = udp_io.sockaddr_in(ap0.getsockname(), peer)
     bk[sim_io.BK_FD_TRUTH] = tx.fileno()
-    bk[sim_io.BK_TRUTH_LEN] = sim_io.sockaddr_in(gs.getsockname(), truth_sa)
+    bk[sim_io.BK_TRUTH_LEN] = udp_io.sockaddr_in(gs.getsockname(), truth_sa)
     bk[sim_io.BK_PEEK_FLAGS] = socket.MSG_PEEK | udp_io.MSG_DONTWAIT
     bk[sim_io.BK_FLOW_EVERY] = sim_loop.FLOW_READ_FRAMES
     flow_calls = 0

@@ -92,7 +92,7 @@ class _Kernel:
     def __init__(self, sim: socket.socket, ap: socket.socket, core: SimulatorCore) -> None:
         self.fd, self.core = sim.fileno(), core
         self.times, self.ts, self.io, self.sa, self.sa_len, self.peer = sim_io.new_io()
-        self.peer_len = sim_io.sockaddr_in(ap.getsockname(), self.peer)
+        self.peer_len = udp_io.sockaddr_in(ap.getsockname(), self.peer)
         assert self.peer_len == 16
 
     def __call__(self, send: bool = True, end_usec: int = sim_io.NO_END) -> tuple[int, int]:
@@ -235,9 +235,9 @@ def test_sockaddr_round_trip_is_what_recvfrom_fills_in(
         link: tuple[socket.socket, socket.socket, socket.socket]) -> None:
     sim, ap, _ = link
     out = np.zeros(udp_io.SOCKADDR_BYTES, np.uint8)
-    assert sim_io.sockaddr_in(ap.getsockname(), out) == 16
+    assert udp_io.sockaddr_in(ap.getsockname(), out) == 16
     assert sim_io.address_of(out, 16) == ap.getsockname()
-    assert sim_io.sockaddr_in(("localhost", 5), out) == -1  # not numeric: never a sender's
+    assert udp_io.sockaddr_in(("localhost", 5), out) == -1  # not numeric: never a sender's
     assert sim_io.address_of(out, 2) is None
 
 
