@@ -465,6 +465,7 @@ class Loop:
         bk[sim_io.BK_FD_API] = self.api_sock.fileno()
         bk[sim_io.BK_PEEK_FLAGS] = socket.MSG_PEEK | udp_io.MSG_DONTWAIT
         times[sim_io.T_DEADLINE] = deadline
+        times[sim_io.T_QUICK] = self.spin_budget.spin_s
         # the ground links' telemetry sent by the kernel itself (else the burst stops for it)
         tel = (self.gcs.telemetry.kernel_inputs()
                if self._peers_ok and self.burst_telemetry else None)

@@ -98,7 +98,9 @@ CHAIN_K = 32  # queued setpoints after the next one that a burst may activate in
 CH_N, CH_AFTER, CH_STAMP, CH_PLAIN = 0, 1, 2, 2 + CHAIN_K
 CH_LEN = 2 + 2 * CHAIN_K
 T_DEADLINE = 3  # times: (in) the wall clock (``clock_id``) at which the loop wants control back
-T_N = 4
+T_QUICK = 4  # times: (in) a wait at most this long counts as quick (the spin budget's nominal
+# spin: measured against ``spin_s``, a budget at 0 would never count one, nor come back)
+T_N = 5
 # Why a burst ended (``bk[BK_WHY]``), after the frames it flew:
 (WHY_NO_DATAGRAM, WHY_NOT_FLOWN, WHY_SEND_FAILED, WHY_SETPOINT, WHY_REPORT, WHY_TELEMETRY,
  WHY_MAX_FRAMES, WHY_DEADLINE, WHY_GCS) = range(9)
@@ -198,8 +200,8 @@ def fly_burst(
     builder encodes or a value an encoder refuses), ``bk[BK_MAX_FRAMES]`` frames, the clock
     reached ``times[T_DEADLINE]``, or a datagram waits on the GCS or API socket (peeked with
     ``bk[BK_PEEK_FLAGS]``). Returns the last datagram's length, or -1 when the wait for one
-    ended with nothing (``bk[BK_FLOWN]`` frames were flown before; ``bk[BK_WHY]``:
-    why it stopped; ``bk[BK_WAITS]``/``bk[BK_QUICK]``: waits, and those within ``spin_s``)."""
+    ended with nothing (``bk[BK_FLOWN]`` frames were flown before; ``bk[BK_WHY]``: why it
+    stopped; ``bk[BK_WAITS]``/``bk[BK_QUICK]``: waits, and those within ``times[T_QUICK]``)."""
     flown = 0
     waits = 0
     quick = 0
@@ -220,7 +222,7 @@ def fly_burst(
         if n < 0:
             break
         waits += 1
-        if times[T_RX] - times[T_WAIT] <= spin_s:
+        if times[T_RX] - times[T_WAIT] <= times[T_QUICK]:
             quick += 1
         if io[IO_CODE] != FLOWN:
             why = WHY_NOT_FLOWN

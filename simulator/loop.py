@@ -561,6 +561,7 @@ class SimulatorLoop:
                      bk[sim_io.BK_WIND_LO], bk[sim_io.BK_WIND_HI], bk[sim_io.BK_TRUTH_SEQ]) = sched
                     bk[sim_io.BK_FLOW_CALLS] = self._flow_calls
                     times[t_deadline_i] = monotonic() + deadline_s
+                    times[sim_io.T_QUICK] = budget.spin_s
                     n = burst(fd, dontwait, budget.current_s, clock_id, times, ts, io, sa,
                               sa_len, peer, peer_len, mav.seq, limit, bk, bhist, truth_sa, pk,
                               tb, *arrays)

@@ -183,7 +183,9 @@ def warm_up(core: SimulatorCore) -> bool:
 BK_N = 16
 T_DEADLINE, T_LAST_SENT = 3, 4  # times: (in) when the loop wants control back; (out) when the
 # last frame the burst flew left
-T_N = 5
+T_QUICK = 5  # times: (in) a wait at most this long counts as quick (the spin budget's nominal
+# spin: measured against ``spin_s``, a budget at 0 would never count one, nor come back)
+T_N = 6
 # Why a burst ended (``bk[BK_WHY]``), after the frames it flew:
 (WHY_NO_DATAGRAM, WHY_NOT_PLAIN, WHY_WIND, WHY_FLOW_READ, WHY_MAX_FRAMES,
  WHY_DEADLINE) = range(6)
@@ -222,7 +224,7 @@ def receive_step_burst(
     or when a frame left after ``times[T_DEADLINE]`` (``NOTHING``: no datagram pending). Returns
     the last datagram's length, -1 or ``NOTHING``; ``bk[BK_FLOWN]`` frames were flown here before
     (the last one sent at ``times[T_LAST_SENT]``), ``bk[BK_WHY]`` says why it stopped,
-    ``bk[BK_WAITS]``/``bk[BK_QUICK]`` count their waits and those within ``spin_s``."""
+    ``bk[BK_WAITS]``/``bk[BK_QUICK]`` count their waits and those within ``times[T_QUICK]``."""
     flown = 0
     waits = 0
     quick = 0
@@ -264,7 +266,7 @@ def receive_step_burst(
             c_sendto(bk[BK_FD_TRUTH], tb, 0, n1 + n2, 0, truth_sa, bk[BK_TRUTH_LEN])
         flown += 1
         waits += 1
-        if times[T_RX] - times[T_WAIT] <= spin_s:
+        if times[T_RX] - times[T_WAIT] <= times[T_QUICK]:
             quick += 1
         b = int((times[T_SENT] - times[T_RX]) * 5e5)
         hist[b if b < nbins else nbins] += 1

@@ -170,14 +170,19 @@ def test_bursts_are_one_frame_at_a_time_byte_for_byte(socks: list[socket.socket]
             if calls == 9:  # a flow report waits on the truth socket
                 gs.sendto(b"report", tx.getsockname())
                 time.sleep(0.01)
+            # a wait counts as quick against T_QUICK (the budget's nominal spin), whatever
+            # this call's spin: a budget at 0 must see quick waits to come back
+            spin = 0.0 if calls % 3 == 0 else 1e-4
+            times[sim_io.T_QUICK] = 10.0 if calls % 2 == 0 else -1.0
             n = sim_io.receive_step_burst(
-                sim.fileno(), udp_io.MSG_DONTWAIT, 1e-4, udp_io.CLOCK_ID, times, ts, io, sa,
+                sim.fileno(), udp_io.MSG_DONTWAIT, spin, udp_io.CLOCK_ID, times, ts, io, sa,
                 sa_len, peer, peer_len, fused.codec.mav.seq, end_usec, bk, hist, truth_sa, pk,
                 tb, *fused.kernel_arrays())
             flown = int(bk[sim_io.BK_FLOWN])
             why = int(bk[sim_io.BK_WHY])
             why_seen.add(why)
             assert int(bk[sim_io.BK_WAITS]) == flown
+            assert int(bk[sim_io.BK_QUICK]) == (flown if calls % 2 == 0 else 0)
             # the reference: those frames one at a time, each with its truth
             for _ in range(flown):
                 assert _python_path(ref, _reply(codec, ref.frame_index, ref.time_usec)) == 1
