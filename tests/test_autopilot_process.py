@@ -39,7 +39,9 @@ def test_heartbeat_arm_disarm_and_clean_shutdown(tmp_path: Path) -> None:
     ap = start(["-m", "autopilot", "--instance", str(n), "--stats-out", str(stats),
                  "--params", str(tmp_path / "params.json")])
     try:
-        hb = conn.wait_heartbeat(timeout=20)
+        # (the first start on a fresh clone compiles the numba kernels before the first
+        # HEARTBEAT: 70-80 s when both processes compile at once on 2 cores; ~2 s cached)
+        hb = conn.wait_heartbeat(timeout=150)
         assert hb is not None, "no HEARTBEAT from the autopilot"
         assert hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
         assert hb.type == mavutil.mavlink.MAV_TYPE_QUADROTOR
