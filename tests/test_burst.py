@@ -10,7 +10,8 @@ agree bit for bit, and so must the telemetry each loop sent to a ground station 
 (one message per datagram) and to its silent default peers (packed), though the bursts encode
 and send most of it in the kernel. The bursts must have flown most airborne frames and ended
 for each of the reasons the flight gives them (a non-plain setpoint, a stream only Python
-builds), and have activated most of the plain setpoints themselves (chained).
+builds), and have activated most of the plain setpoints themselves (chained); a spin budget
+at 0 must come back to its nominal spin through the bursts' own waits.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import pytest
 from autopilot.state_machine import Event
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
 from protocols import udp_io
+from protocols.realtime import SpinBudget
 from protocols.vehicle import load_vehicle
 
 pytestmark = pytest.mark.skipif(not udp_io.AVAILABLE, reason="the IO kernels are Linux only")
@@ -118,6 +120,11 @@ def test_bursts_fly_the_one_frame_paths_flight_bit_for_bit(estimator: str) -> No
         loops.append(Loop(args, core))
     burst, single = loops
     listeners = [_listen(lp) for lp in loops]
+    # a spin budget that had dropped to 0 (the test's frames come with spin 0): the bursts'
+    # waits count as quick against its nominal spin, so it comes back
+    burst.spin_budget = SpinBudget(10.0)
+    burst.spin_budget.current_s = 0.0
+    budgets: set[float] = set()
     sim = SimulatorCore(vehicle, PlantConfig(), SensorConfig(), imu_rate_hz=250.0,
                         rng=np.random.default_rng(5), fast=True)
     ap_end, sim_end = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -153,6 +160,8 @@ def test_bursts_fly_the_one_frame_paths_flight_bit_for_bit(estimator: str) -> No
             burst.burst_max_frames = (EVENTS_AT - burst.frames if burst.frames < EVENTS_AT
                                       else 1000)  # (the events come before frame EVENTS_AT)
             burst._take_frames(fd, 0.0, math.inf)
+            if 1000 <= burst.frames <= 1500:  # steady flight: bursts
+                budgets.add(burst.spin_budget.current_s)
         assert not failure, failure
         assert burst.frames == FRAMES
         r = sim_end.recv(4096)  # the reply to the last frame
@@ -199,6 +208,7 @@ def test_bursts_fly_the_one_frame_paths_flight_bit_for_bit(estimator: str) -> No
         assert flown_in_bursts > 300, (burst.bursts, stops)
         assert stops["not_flown"] >= 10 and stops["telemetry"] >= 1, stops
         assert st["burst_telemetry_ticks"] > 100, st  # telemetry ticks the kernel sent
+        assert budgets == {10.0}, budgets
         # most plain activations inside the bursts (the next queued setpoints chained in turn)
         assert st["burst_chained"] > 50, (st["burst_chained"], stops)
     finally:
