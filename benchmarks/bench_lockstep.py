@@ -13,8 +13,16 @@ The paper flight: this script is the ground station only for the setup. It arms,
 paper helix for the whole duration (stamped setpoints at 50 Hz, from 3 s of sim time after
 arming), switches to offboard, and closes its sockets: from then on only the two processes run
 (the autopilot keeps streaming its default telemetry to the standard ports, as PX4 does, with
-nobody listening). ``--ground-only`` skips the setup: the vehicle stays disarmed on the ground,
-which is cheaper per frame (the controller does not run).
+nobody listening; for its first 3 s of wall time, ``HEARD_TIMEOUT_S``, it still counts the
+ground station as listening and sends it one datagram per message). ``--ground-only`` skips
+the setup: the vehicle stays disarmed on the ground, which is cheaper per frame (the controller
+does not run).
+
+Sensors: ideal by default, with the onboard estimator (``--estimator onboard``: its cost per
+frame is in the figures). With ``--sensors realistic`` the estimator's tilt drifts, as
+REPRODUCTION.md explains, and the vehicle crashes about 130 s into the flight: the 250 Hz long
+run of 200 s would then measure a crashed vehicle for its last third. The simulator's summary
+names a crash, and this script prints a line for each run that had one.
 
 Each rate is run twice, with a short duration and the long one, and the difference of the two
 gives the steady-state figures without the start-up (imports, numba cache loads, the first
@@ -53,6 +61,7 @@ _SUMMARY = re.compile(
     r"(?P<stale>\d+) stale replies, (?P<wall>[\d.]+) s wall, [\d.]+x real time"
     r"(, step p50 (?P<step>[\d.]+) us)?"
 )
+_CRASH = re.compile(r"CRASHED at (?P<t>[\d.]+) s")
 
 
 @dataclass
@@ -68,6 +77,7 @@ class Run:
     sim_step_p50_us: float  # reply received -> next frame sent, in the simulator
     ap_turn_p50_us: float  # frame received -> reply sent, in the autopilot
     flight_x: float  # sim s per wall s from 40 % to 95 % of the run (the autopilot's clock)
+    crash_s: float | None  # sim time of a crash the simulator reported
 
     @property
     def rtf(self) -> float:
@@ -154,6 +164,7 @@ def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str,
             if sim.poll() is None:
                 sim.kill()
         m = _SUMMARY.search(out)
+        crash = _CRASH.search(out)
         if sim.returncode != 0 or m is None:
             raise RuntimeError(f"simulator failed ({sim.returncode}): {out}{err}")
         try:
@@ -166,7 +177,8 @@ def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str,
             ap_turn = flight_x = math.nan
     return Run(float(m["sim"]), int(m["frames"]), int(m["resends"]), float(m["wall"]),
                sim_cpu, ap_cpu, ap_frames, ap_ticks,
-               float(m["step"]) if m["step"] else math.nan, ap_turn, flight_x)
+               float(m["step"]) if m["step"] else math.nan, ap_turn, flight_x,
+               float(crash["t"]) if crash else None)
 
 
 def _flight_x(trace: list[list[float]], sim_s: float) -> float:
@@ -190,7 +202,10 @@ def main() -> None:
     ap.add_argument("--short-s", type=float, default=None,
                     help="sim seconds of the short run (default a quarter of the long one, at "
                          "least 30)")
-    ap.add_argument("--sensors", choices=("realistic", "ideal"), default="realistic")
+    ap.add_argument("--sensors", choices=("realistic", "ideal"), default="ideal",
+                    help="the simulator's sensors (default ideal: with realistic ones the "
+                         "onboard estimator's tilt drifts and the vehicle crashes after about "
+                         "130 s, REPRODUCTION.md)")
     ap.add_argument("--estimator", choices=("onboard", "truth"), default="onboard")
     ap.add_argument("--ground-only", action="store_true",
                     help="no flight: the vehicle stays disarmed on the ground")
@@ -210,6 +225,7 @@ def main() -> None:
           f"{'marginal x':>10s} {'us/frame':>9s} {'sim CPU us':>10s} {'ap CPU us':>9s} "
           f"{'resends':>7s} {'flown':>6s} {'sim step':>8s} {'ap turn':>7s} {'flight x':>8s}")
     spread: list[str] = []
+    crashes: list[str] = []
     for rate, long_s in zip(a.rates, sim_s, strict=True):
         # long enough for the setup (arming waits for the estimator, the upload) to end in it
         short_s = a.short_s or max(long_s / 4.0, 30.0)
@@ -222,6 +238,9 @@ def main() -> None:
             long = run_once(rate, long_s, a.sensors, a.estimator, not a.ground_only,
                             a.lockstep_path, a.sim_lockstep_path)
             marginal = (long.sim_s - short.sim_s) / max(1e-9, long.wall_s - short.wall_s)
+            crashes += [f"{rate:g} Hz: the vehicle crashed at {r.crash_s:g} s of a {r.sim_s:g} s "
+                        f"run: its figures include a crashed vehicle (another cost per frame)"
+                        for r in (short, long) if r.crash_s is not None]
             all_marginal.append(marginal)
             all_flight.append(long.flight_x)
             if best is None or marginal > best[0]:
@@ -250,7 +269,7 @@ def main() -> None:
           "two UDP hops. flight x: sim s per wall s over 40-95 % of the long run, from the "
           "autopilot's clock (the flight alone, no setup). With --repeats, the row is the best "
           "pair.")
-    for line in spread:
+    for line in spread + crashes:
         print(line)
 
 

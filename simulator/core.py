@@ -259,6 +259,8 @@ class SimulatorCore:
                                  else bool(hold_until_armed))
         self.release_time_usec: int | None = None
         """Sim time of the frame that released the stand (integrated armed), once released."""
+        self.crash_time_usec: int | None = None
+        """Sim time of the frame on which the vehicle crashed (``plant.crash_reason``)."""
         if stand_release not in STAND_RELEASES:
             raise ValueError(f"stand_release must be one of {STAND_RELEASES}, got "
                              f"{stand_release!r}")
@@ -533,6 +535,7 @@ class SimulatorCore:
                 self._on_ground = on_ground
                 if pl.crashed and not self._crashed:
                     self._crashed = True
+                    self.crash_time_usec = (self._k - 1) * self.dt_usec
                     self.post_event(f"crash: {pl.crash_reason}", dialect.MAV_SEVERITY_CRITICAL)
                 elif not self._crashed:
                     self.post_event("touchdown" if on_ground else "takeoff",

@@ -129,10 +129,13 @@ class LoopStats:
         step = f", step p50 {p50:.0f} us" if p50 is not None else ""
         held = (f", {self.flow_holds} frames held {self.flow_hold_s:.2f} s for the ground "
                 f"station" if self.flow_holds else "")
+        tc = core.crash_time_usec
+        crash = (f", CRASHED at {tc * 1e-6:.3f} s ({core.plant.crash_reason})" if tc is not None
+                 else "")
         return (
             f"simulator: {self.sim_s:.3f} s sim, {self.frames} frames, {self.resends} resends, "
             f"{core.stale_replies} stale replies{late}, {self.wall_s:.2f} s wall, "
-            f"{rtf:.1f}x real time{step}{held}"
+            f"{rtf:.1f}x real time{step}{held}{crash}"
         )
 
 

@@ -279,3 +279,28 @@ def test_realtime_loop_paces_frames_and_takes_the_newest_controls() -> None:
     assert not core.held and core.release_time_usec is not None
     assert core.release_time_usec <= 5 * DT_USEC  # the first reply arrives within a frame
     assert core.plant.v_ned[2] < 0.0
+
+
+def test_a_crash_is_timed_and_in_the_summary_line() -> None:
+    """Dropped from 5 m with the rotors off: touchdown at sqrt(2 h / g) = 1.0096 s, 9.9 m/s,
+    a crash (over 2 m/s); its frame's time and reason end the simulator's summary line."""
+    from simulator.loop import LoopStats
+
+    core = _core(PlantConfig(ground=True, ground_z_ned_m=5.0), hold_until_armed=False)
+    gcs = MavCodec(255, 190)
+    texts: list[str] = []
+    assert core.crash_time_usec is None
+    for _ in range(400):
+        core.next_frame()
+        assert core.apply_actuators(_reply(core.time_usec, 0.0, armed=False))
+        texts += _texts(core, gcs)
+        if core.crash_time_usec is not None:
+            break
+    t_hit = math.sqrt(2.0 * 5.0 / GRAVITY_M_S2)
+    assert core.crash_time_usec is not None
+    assert abs(core.crash_time_usec * 1e-6 - t_hit) <= 2 * DT_USEC * 1e-6
+    assert any(t.startswith("crash: hard landing") for t in texts), texts
+    line = LoopStats(frames=core.frame_index, sim_s=core.time_usec * 1e-6,
+                     wall_s=1.0).summary(core, False)
+    assert f"CRASHED at {core.crash_time_usec * 1e-6:.3f} s (hard landing" in line, line
+    assert "CRASHED" not in LoopStats(sim_s=1.0, wall_s=1.0).summary(_core(), False)
