@@ -1,11 +1,20 @@
-"""Starting and stopping the real processes in system tests (one helper for every test file)."""
+"""Starting and stopping the real processes in system tests (one helper for every test file),
+and a fake autopilot that answers a real simulator loop on loopback."""
 
 from __future__ import annotations
 
+import select
 import signal
+import socket
 import subprocess
 import sys
+import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
+
+from protocols.dialect import eulerfl as dialect
+from protocols.mavlink import HilSensor, MavCodec
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,3 +35,39 @@ def stop(p: subprocess.Popen[bytes], timeout: float = 5.0) -> int:
         p.kill()
         p.wait()
         return -999
+
+
+class AnsweringAutopilot(threading.Thread):
+    """A fake autopilot on a loopback socket of its own: HEARTBEATs to ``sim_addr`` until the
+    first datagram comes, then each new HIL_SENSOR frame (by its time; a resend is not new)
+    answered once with ``reply(codec, time_usec)``. Keeps every datagram (``received``) and the
+    (monotonic time, frame time) of each frame it answered (``frames``); ``done.set()`` stops
+    it."""
+
+    def __init__(self, sim_addr: tuple[str, int],
+                 reply: Callable[[MavCodec, int], bytes]) -> None:
+        super().__init__(daemon=True)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sim_addr, self.reply = sim_addr, reply
+        self.received: list[bytes] = []
+        self.frames: list[tuple[float, int]] = []
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        codec = MavCodec(1, 1)
+        hb = codec.heartbeat(autopilot=dialect.MAV_AUTOPILOT_PX4)
+        last = -1
+        while not self.done.is_set():
+            if not self.received:
+                self.sock.sendto(hb, self.sim_addr)
+            if not select.select([self.sock], [], [], 0.02)[0]:
+                continue
+            data = self.sock.recv(65535)
+            self.received.append(data)
+            t = next(m.time_usec for m in codec.parse_si(data) if type(m) is HilSensor)
+            if t <= last:
+                continue
+            last = t
+            self.frames.append((time.monotonic(), t))
+            self.sock.sendto(self.reply(codec, t), self.sim_addr)

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from procs import AnsweringAutopilot
 
 from protocols import udp_io
 from protocols.dialect import eulerfl as dialect
@@ -247,35 +248,6 @@ def test_bursts_are_one_frame_at_a_time_byte_for_byte(socks: list[socket.socket]
 LOOP_FRAMES = 400
 
 
-class _LoopAutopilot(threading.Thread):
-    """Answers each new frame once; records every datagram."""
-
-    def __init__(self, sim_addr: tuple[str, int], dt_usec: int) -> None:
-        super().__init__(daemon=True)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sim_addr, self.dt_usec = sim_addr, dt_usec
-        self.received: list[bytes] = []
-        self.done = threading.Event()
-
-    def run(self) -> None:
-        codec = MavCodec(1, 1)
-        hb = codec.heartbeat(autopilot=dialect.MAV_AUTOPILOT_PX4)
-        last = -1
-        while not self.done.is_set():
-            if not self.received:
-                self.sock.sendto(hb, self.sim_addr)
-            if not select.select([self.sock], [], [], 0.02)[0]:
-                continue
-            data = self.sock.recv(65535)
-            self.received.append(data)
-            t = next(m.time_usec for m in codec.parse_si(data) if type(m) is HilSensor)
-            if t <= last:
-                continue
-            last = t
-            self.sock.sendto(_reply(codec, t // self.dt_usec, t), self.sim_addr)
-
-
 class _GroundStation(threading.Thread):
     """Records every truth datagram; every 15 ms reports the newest HIL_STATE_QUATERNION time
     it has as consumed, with a lead of 60 ms of sim time (the simulator runs ahead of it by
@@ -317,7 +289,9 @@ def _fly_held(inst: int, fused: bool) -> tuple[list[bytes], list[bytes], list[An
     loop.fused_io = fused
     loop.warm_up()
     gs = _GroundStation(inst)
-    ap = _LoopAutopilot(("127.0.0.1", simulator_port(inst)), core.dt_usec)
+    dt = core.dt_usec
+    ap = AnsweringAutopilot(("127.0.0.1", simulator_port(inst)),
+                            lambda codec, t: _reply(codec, t // dt, t))
     gs.start()
     ap.start()
     try:

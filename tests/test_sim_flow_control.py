@@ -7,16 +7,16 @@ reports on the truth link. Both lockstep paths (the IO kernel and Python)."""
 from __future__ import annotations
 
 import random
-import select
 import socket
 import threading
 import time
 
 import numpy as np
 import pytest
+from procs import AnsweringAutopilot
 
 from protocols.dialect import eulerfl as dialect
-from protocols.mavlink import HilSensor, MavCodec
+from protocols.mavlink import MavCodec
 from protocols.ports import find_free_instance, simulator_port, truth_port
 from protocols.vehicle import load_vehicle
 from simulator import loop as sim_loop
@@ -27,35 +27,6 @@ from simulator.sensors import SensorConfig
 
 N_FRAMES = 250  # 1 s of sim time at 250 Hz
 LIMIT_US = 200_000 + 100_000  # consumed 0.2 s, lead 0.1 s
-
-
-class _Autopilot(threading.Thread):
-    """Answers every new frame at once; records (wall time, frame time) of each."""
-
-    def __init__(self, sim_addr: tuple[str, int]) -> None:
-        super().__init__(daemon=True)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sim_addr = sim_addr
-        self.frames: list[tuple[float, int]] = []
-        self.done = threading.Event()
-
-    def run(self) -> None:
-        codec = MavCodec(1, 1)
-        hb = codec.heartbeat(autopilot=dialect.MAV_AUTOPILOT_PX4)
-        last = -1
-        while not self.done.is_set():
-            if not self.frames:
-                self.sock.sendto(hb, self.sim_addr)
-            if not select.select([self.sock], [], [], 0.02)[0]:
-                continue
-            data = self.sock.recv(65535)
-            t = next(m.time_usec for m in codec.parse_si(data) if type(m) is HilSensor)
-            if t <= last:
-                continue
-            last = t
-            self.frames.append((time.monotonic(), t))
-            self.sock.sendto(codec.hil_actuator_controls(t, [0.0] * 4, 0, 1), self.sim_addr)
 
 
 def _ground_station(inst: int, lead_usec_after: int | None, hold_s: float,
@@ -96,7 +67,8 @@ def test_frames_past_the_ground_stations_lead_are_held_then_released(
                          rng=np.random.default_rng(1))
     lp = SimulatorLoop(core, LoopOptions(instance=inst, duration_s=N_FRAMES * core.dt_s))
     lp.fused_io = fused
-    ap = _Autopilot(("127.0.0.1", simulator_port(inst)))
+    ap = AnsweringAutopilot(("127.0.0.1", simulator_port(inst)),
+                            lambda codec, t: codec.hil_actuator_controls(t, [0.0] * 4, 0, 1))
     stop = threading.Event()
     hold_s = 0.6
     gs = _ground_station(inst, 0 if release == "lead 0" else None, hold_s, stop)
