@@ -478,8 +478,9 @@ class Loop:
             bk[sim_io.BK_TEL_SEQ] = self.gcs.codec.mav.seq
             bk[sim_io.BK_SILENT_LEN] = self._silent_len
         if core.queue.next_stamp_us() < (bk[sim_io.BK_STOP_US] if tel is None else _NEVER_US):
-            # the next setpoint becomes active before telemetry ends the burst: the ones after
-            # it may be wanted (handing them over costs ~3 us each, so only then)
+            # the next setpoint may become active before the burst ends (with the kernel's
+            # telemetry, telemetry no longer ends it): the ones after it may be wanted
+            # (handing them over costs ~3 us each, so only then)
             core.queue.fill_upcoming(self._chain_f, self._chain_i, sim_io.CHAIN_K)
         else:
             self._chain_i[sim_io.CH_N] = 0
