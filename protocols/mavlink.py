@@ -749,19 +749,18 @@ _RX_SI_TABLE: dict[int, tuple[bytes, Any]] = {
 }
 
 
-# --- numba wire kernels: the simulator's fused lockstep frame (simulator.core) ------------------
+# --- numba wire kernels: the simulator's frame (simulator.frame) --------------------------------
 #
-# The same bytes as ``MavCodec.hil_state_quaternion`` / ``hil_sensor`` / ``_frame`` and the
-# same values as ``parse_si`` of one HIL_ACTUATOR_CONTROLS, written into / read from uint8
-# buffers inside a kernel (tests/test_fast_paths_sim.py checks byte for byte). Unit conversions
-# are ``protocols.units``' own functions compiled by numba; ``ned_to_wire`` is repeated here
-# (it takes a ``Home``) operation for operation. A value the Python encoder would reject or
-# saturate differently (non-finite, out of the int32 range) makes the kernel return
-# ``WIRE_BAD``: the caller then runs the Python encoder, which raises as it always did.
+# The same bytes as ``MavCodec.hil_state_quaternion`` / ``hil_gps`` / ``hil_sensor`` /
+# ``_frame`` and the same values as ``parse_si`` of HIL_ACTUATOR_CONTROLS, written into / read
+# from uint8 buffers inside a kernel (tests/test_mavlink_wire.py checks byte for byte). Unit
+# conversions are ``protocols.units``' own functions compiled by numba; ``ned_to_wire`` is
+# repeated here (it takes a ``Home``) operation for operation. A value the wire cannot carry
+# (non-finite, out of the int32 range, beyond float32) makes the kernel return ``WIRE_BAD``.
 
 WIRE_BAD = -1
-_WIRE_MAX = 2.0e9  # |rounded value| below this fits int32 before saturation; else Python path
-for _fn in (units.m_s_to_cm_s, units.m_s2_to_mg, units.pa_to_hpa):
+_WIRE_MAX = 2.0e9  # |rounded value| below this fits int32 before saturation
+for _fn in (units.m_s_to_cm_s, units.m_s2_to_mg, units.pa_to_hpa, units.rad_to_cdeg):
     register_jitable(_fn)
 _DEG_PER_RAD_K = 180.0 / math.pi  # == protocols.units._DEG_PER_RAD
 _EARTH_RADIUS_K = units.EARTH_RADIUS_M
@@ -783,10 +782,11 @@ def _put_uint(b: Any, o: int, v: int, n: int) -> None:
 
 
 @njit(cache=True)
-def _put_f32(b: Any, o: int, x: float, f32: Any) -> bool:
-    """float32 little endian at ``o``; False where ``struct.pack('f')`` raises (overflow).
-    (``f32``, a float32 scratch array, is no longer needed: ``_put_f32b`` casts the bits.)"""
-    return _put_f32b(b, o, x)
+def frame_crc_kernel(b: Any, o: int, plen: int, crc_extra: int) -> int:
+    """The checksum of the MAVLink 2 frame at ``b[o:]`` with a ``plen``-byte payload: X.25 of
+    its bytes after the start byte, then of ``crc_extra`` (``_mcrf4xx``)."""
+    crc = crc_x25_kernel(b, o + 1, o + 10 + plen, 0xFFFF)
+    return ((crc >> 8) ^ _CRC_TABLE[(crc ^ crc_extra) & 0xFF]) & 0xFFFF
 
 
 @njit(cache=True)
@@ -811,10 +811,7 @@ def frame_kernel(b: Any, o: int, size: int, msgid: int, crc_extra: int, seq: int
     b[o + 6] = compid
     _put_uint(b, o + 7, msgid, 3)
     end = o + 10 + plen
-    crc = crc_x25_kernel(b, o + 1, end, 0xFFFF)
-    tmp = (crc_extra ^ crc) & 0xFF
-    tmp = (tmp ^ (tmp << 4)) & 0xFF
-    crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    crc = frame_crc_kernel(b, o, plen, crc_extra)
     b[end] = crc & 0xFF
     b[end + 1] = crc >> 8
     return 12 + plen
@@ -822,7 +819,7 @@ def frame_kernel(b: Any, o: int, size: int, msgid: int, crc_extra: int, seq: int
 
 @njit(cache=True)
 def hil_state_quaternion_kernel(b: Any, o: int, seq: int, sysid: int, compid: int, t_usec: int,
-                                x: Any, f_frd: Any, home: Any, f32: Any) -> int:
+                                x: Any, f_frd: Any, home: Any) -> int:
     """``MavCodec.hil_state_quaternion(t_usec, x[6:10], x[10:13], x[0:3], x[3:6], f_frd,
     home)`` (``x`` the plant state, ``home`` = (lat_deg, lon_deg, alt_m, m_per_rad_lon))
     written at ``b[o:]``; its length, or WIRE_BAD."""
@@ -837,7 +834,7 @@ def hil_state_quaternion_kernel(b: Any, o: int, seq: int, sysid: int, compid: in
     p = o + 10
     _put_uint(b, p, t_usec, 8)
     for i in range(7):
-        if not _put_f32(b, p + 8 + 4 * i, x[6 + i], f32):
+        if not _put_f32(b, p + 8 + 4 * i, x[6 + i]):
             return WIRE_BAD
     _put_uint(b, p + 36, round(lat_f), 4)
     _put_uint(b, p + 40, round(lon_f), 4)
@@ -854,18 +851,18 @@ def hil_state_quaternion_kernel(b: Any, o: int, seq: int, sysid: int, compid: in
 @njit(cache=True)
 def hil_sensor_kernel(b: Any, o: int, seq: int, sysid: int, compid: int, t_usec: int,
                       v: Any, abs_pressure_pa: float, pressure_alt_m: float,
-                      temperature_degc: float, fields_updated: int, f32: Any) -> int:
+                      temperature_degc: float, fields_updated: int) -> int:
     """``MavCodec.hil_sensor(t_usec, v[0:3], v[3:6], v[6:9], abs_pressure_pa, pressure_alt_m,
     temperature_degc, fields_updated)`` at ``b[o:]``; its length, or WIRE_BAD."""
     p = o + 10
     _put_uint(b, p, t_usec, 8)
     ok = True
     for i in range(9):
-        ok &= _put_f32(b, p + 8 + 4 * i, v[i], f32)
-    ok &= _put_f32(b, p + 44, units.pa_to_hpa(abs_pressure_pa), f32)
-    ok &= _put_f32(b, p + 48, 0.0, f32)  # diff_pressure
-    ok &= _put_f32(b, p + 52, pressure_alt_m, f32)
-    ok &= _put_f32(b, p + 56, temperature_degc, f32)
+        ok &= _put_f32(b, p + 8 + 4 * i, v[i])
+    ok &= _put_f32(b, p + 44, units.pa_to_hpa(abs_pressure_pa))
+    ok &= _put_f32(b, p + 48, 0.0)  # diff_pressure
+    ok &= _put_f32(b, p + 52, pressure_alt_m)
+    ok &= _put_f32(b, p + 56, temperature_degc)
     if not ok:
         return WIRE_BAD
     _put_uint(b, p + 60, fields_updated, 4)
@@ -874,42 +871,68 @@ def hil_sensor_kernel(b: Any, o: int, seq: int, sysid: int, compid: int, t_usec:
 
 
 @njit(cache=True)
-def hil_actuator_controls_kernel(b: Any, n: int, controls: Any,
-                                 f32: Any) -> tuple[bool, int, int, int]:
-    """When ``b[:n]`` is exactly one good MAVLink 2 HIL_ACTUATOR_CONTROLS frame (signed or
-    not): (True, time_usec, mode, flags) with ``controls[:16]`` set, the values ``parse_si``
-    gives; else (False, 0, 0, 0) and the caller parses it the general way."""
-    if n < 12 or b[0] != _STX_V2 or (b[2] & ~_IFLAG_SIGNED) != 0:
-        return False, 0, 0, 0
-    plen = b[1]
-    total = 12 + plen + (_SIGNATURE_LEN if b[2] & _IFLAG_SIGNED else 0)
-    msgid = b[7] | (b[8] << 8) | (b[9] << 16)
-    if total != n or msgid != MSG_ID_HIL_ACTUATOR_CONTROLS:
-        return False, 0, 0, 0
-    crc = crc_x25_kernel(b, 1, 10 + plen, 0xFFFF)
-    tmp = (_CRC_EXTRA_HIL_ACTUATOR_CONTROLS ^ crc) & 0xFF
-    tmp = (tmp ^ (tmp << 4)) & 0xFF
-    crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    if crc != (b[10 + plen] | (b[11 + plen] << 8)):
-        return False, 0, 0, 0
-    t = 0
-    fl = 0
-    for i in range(8):  # bytes past the (truncated) payload are zeros
-        if i < plen:
-            t |= int(b[10 + i]) << (8 * i)
-        if 8 + i < plen:
-            fl |= int(b[18 + i]) << (8 * i)
-    u32 = f32.view(np.uint32)
-    for k in range(16):
-        u = 0
-        for i in range(4):
-            j = 16 + 4 * k + i
-            if j < plen:
-                u |= int(b[10 + j]) << (8 * i)
-        u32[0] = u
-        controls[k] = f32[0]
-    mode = int(b[90]) if plen > 80 else 0
-    return True, t, mode, fl
+def hil_gps_kernel(b: Any, o: int, seq: int, sysid: int, compid: int, t_usec: int,
+                   p_ned: Any, v_ned: Any, home: Any) -> int:
+    """``MavCodec.hil_gps(t_usec, p_ned, v_ned, home)`` with its defaults (3D fix, 10
+    satellites, HDOP = VDOP = 1, yaw unknown) at ``b[o:]``; its length, or WIRE_BAD."""
+    lat_f = (home[0] + p_ned[0] * _DEG_PER_RAD_K / _EARTH_RADIUS_K) * 1.0e7
+    lon_f = (home[1] + p_ned[1] * _DEG_PER_RAD_K / home[3]) * 1.0e7
+    alt_f = (home[2] - p_ned[2]) * 1000.0
+    if not (abs(lat_f) < _WIRE_MAX and abs(lon_f) < _WIRE_MAX and abs(alt_f) < _WIRE_MAX):
+        return WIRE_BAD  # (NaN fails too)
+    vn, ve, vd = v_ned[0], v_ned[1], v_ned[2]
+    if not (abs(vn) < 1.0e15 and abs(ve) < 1.0e15 and abs(vd) < 1.0e15):
+        return WIRE_BAD
+    p = o + 10
+    _put_uint(b, p, t_usec, 8)
+    _put_uint(b, p + 8, round(lat_f), 4)
+    _put_uint(b, p + 12, round(lon_f), 4)
+    _put_uint(b, p + 16, round(alt_f), 4)
+    _put_uint(b, p + 20, 100, 2)  # eph: HDOP 1.0 * 100
+    _put_uint(b, p + 22, 100, 2)  # epv
+    _put_uint(b, p + 24, _sat(units.m_s_to_cm_s(math.hypot(vn, ve)), 0, 65535), 2)
+    _put_uint(b, p + 26, _sat(units.m_s_to_cm_s(vn), -32768, 32767), 2)
+    _put_uint(b, p + 28, _sat(units.m_s_to_cm_s(ve), -32768, 32767), 2)
+    _put_uint(b, p + 30, _sat(units.m_s_to_cm_s(vd), -32768, 32767), 2)
+    _put_uint(b, p + 32, units.rad_to_cdeg(math.atan2(ve, vn)) % 36000, 2)
+    b[p + 34] = 3  # fix_type: 3D
+    b[p + 35] = 10  # satellites_visible
+    b[p + 36] = 0  # id
+    _put_uint(b, p + 37, 0, 2)  # yaw: unknown
+    return frame_kernel(b, o, 39, MSG_ID_HIL_GPS, _CRC_EXTRA_HIL_GPS, seq, sysid, compid)
+
+
+@njit(cache=True)
+def next_hil_actuator_controls_kernel(b: Any, i: int, end: int,
+                                      controls: Any) -> tuple[int, int, int, int]:
+    """The first good MAVLink 2 HIL_ACTUATOR_CONTROLS (signed or not) in ``b[i:end]``:
+    (the index just past it, time_usec, mode, flags) with ``controls[:16]`` set, the values
+    ``parse_si`` gives; (-1, 0, 0, 0) when there is none. Other complete MAVLink 2 frames are
+    stepped over by their length, anything else a byte at a time (MAVLink 1 is not read)."""
+    while i + 12 <= end:
+        if b[i] != _STX_V2 or (b[i + 2] & ~_IFLAG_SIGNED) != 0:
+            i += 1
+            continue
+        plen = int(b[i + 1])
+        total = 12 + plen + (_SIGNATURE_LEN if b[i + 2] & _IFLAG_SIGNED else 0)
+        if i + total > end:
+            i += 1
+            continue
+        if (b[i + 7] | (b[i + 8] << 8) | (b[i + 9] << 16)) != MSG_ID_HIL_ACTUATOR_CONTROLS:
+            i += total
+            continue
+        if frame_crc_kernel(b, i, plen, _CRC_EXTRA_HIL_ACTUATOR_CONTROLS) != (
+                b[i + 10 + plen] | (b[i + 11 + plen] << 8)):
+            i += 1
+            continue
+        p = i + 10
+        t = _get_uint(b, p, plen, 0, 8)
+        fl = _get_uint(b, p, plen, 8, 8)
+        for k in range(16):
+            controls[k] = float(_f32_from_bits(  # type: ignore[call-arg]
+                _get_uint(b, p, plen, 16 + 4 * k, 4)))
+        return i + total, t, _get_uint(b, p, plen, 80, 1), fl
+    return -1, 0, 0, 0
 
 
 # --- numba wire kernels: the autopilot's lockstep frame (autopilot.loop) -----------------------
@@ -936,11 +959,7 @@ def _frame_ok(b: Any, o: int, n: int, msgid: int, crc_extra: int) -> int:
     total = 12 + plen + (_SIGNATURE_LEN if b[o + 2] & _IFLAG_SIGNED else 0)
     if n - o < total or (b[o + 7] | (b[o + 8] << 8) | (b[o + 9] << 16)) != msgid:
         return 0
-    crc = crc_x25_kernel(b, o + 1, o + 10 + plen, 0xFFFF)
-    tmp = (crc_extra ^ crc) & 0xFF
-    tmp = (tmp ^ (tmp << 4)) & 0xFF
-    crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    if crc != (b[o + 10 + plen] | (b[o + 11 + plen] << 8)):
+    if frame_crc_kernel(b, o, plen, crc_extra) != (b[o + 10 + plen] | (b[o + 11 + plen] << 8)):
         return 0
     return total
 
@@ -1028,7 +1047,7 @@ def hil_actuator_controls_encode_kernel(b: Any, seq: int, sysid: int, compid: in
     _put_uint(b, p, t_usec, 8)
     _put_uint(b, p + 8, flags, 8)
     for k in range(16):
-        if not _put_f32(b, p + 16 + 4 * k, rotor[k] if k < rotor.shape[0] else 0.0, f32):
+        if not _put_f32(b, p + 16 + 4 * k, rotor[k] if k < rotor.shape[0] else 0.0):
             return WIRE_BAD
     b[p + 80] = mode
     return frame_kernel(b, 0, 81, MSG_ID_HIL_ACTUATOR_CONTROLS, _CRC_EXTRA_HIL_ACTUATOR_CONTROLS,
@@ -1101,41 +1120,10 @@ def _crc_table() -> np.ndarray:
 _CRC_TABLE = _crc_table()
 
 
-@njit(cache=True)
-def _crc_table_kernel(buf: Any, start: int, end: int, crc: int) -> int:
-    """``crc_x25_kernel`` with a table (the same CRC, a few times faster)."""
-    for i in range(start, end):
-        crc = (crc >> 8) ^ _CRC_TABLE[(crc ^ buf[i]) & 0xFF]
-    return crc
-
-
-@njit(cache=True)
-def _frame_tel(b: Any, o: int, size: int, msgid: int, crc_extra: int, seq: int, sysid: int,
-               compid: int) -> int:
-    """``frame_kernel`` (the same bytes) with the table CRC."""
-    plen = size
-    while plen > 1 and b[o + 9 + plen] == 0:
-        plen -= 1
-    b[o] = _STX_V2
-    b[o + 1] = plen
-    b[o + 2] = 0
-    b[o + 3] = 0
-    b[o + 4] = seq & 0xFF
-    b[o + 5] = sysid
-    b[o + 6] = compid
-    _put_uint(b, o + 7, msgid, 3)
-    end = o + 10 + plen
-    crc = _crc_table_kernel(b, o + 1, end, 0xFFFF)
-    crc = (crc >> 8) ^ _CRC_TABLE[(crc ^ crc_extra) & 0xFF]
-    b[end] = crc & 0xFF
-    b[end + 1] = crc >> 8
-    return 12 + plen
-
-
 @intrinsic
 def _float32_bits(typingctx: Any, x: Any) -> Any:
     """The bits of ``x`` rounded to float32 (``fptrunc``, as storing into a float32 array, then a
-    bit cast): ``_put_f32`` without a scratch array, so without a call that takes one."""
+    bit cast)."""
     if not isinstance(x, nbtypes.Float):
         return None
 
@@ -1164,8 +1152,9 @@ def _f32_from_bits(typingctx: Any, u: Any) -> Any:
 
 
 @njit(cache=True)
-def _put_f32b(b: Any, o: int, x: float) -> bool:
-    """``_put_f32`` (the same bytes; False where ``struct.pack('f')`` raises)."""
+def _put_f32(b: Any, o: int, x: float) -> bool:
+    """float32 little endian at ``o`` (rounded as ``struct.pack('f')``); False where
+    ``struct.pack('f')`` raises (a finite value beyond float32)."""
     u: int = _float32_bits(x)  # type: ignore[call-arg]  # (numba supplies typingctx)
     if (u & 0x7FFFFFFF) == 0x7F800000 and not math.isinf(x):
         return False
@@ -1181,7 +1170,7 @@ def _put_f32s(b: Any, o: int, x: Any, n: int) -> bool:
     """``n`` float32 at ``b[o:]`` from ``x[:n]``, zeros past ``len(x)``; False as ``_put_f32``."""
     ok = True
     for k in range(n):
-        ok &= _put_f32b(b, o + 4 * k, x[k] if k < x.shape[0] else 0.0)
+        ok &= _put_f32(b, o + 4 * k, x[k] if k < x.shape[0] else 0.0)
     return ok
 
 
@@ -1199,15 +1188,15 @@ def attitude_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
         return WIRE_BAD
     p = o + 10
     _put_uint(b, p, time_boot_ms, 4)
-    ok = _put_f32b(b, p + 4, roll)
-    ok &= _put_f32b(b, p + 8, pitch)
-    ok &= _put_f32b(b, p + 12, yaw)
-    ok &= _put_f32b(b, p + 16, rollspeed)
-    ok &= _put_f32b(b, p + 20, pitchspeed)
-    ok &= _put_f32b(b, p + 24, yawspeed)
+    ok = _put_f32(b, p + 4, roll)
+    ok &= _put_f32(b, p + 8, pitch)
+    ok &= _put_f32(b, p + 12, yaw)
+    ok &= _put_f32(b, p + 16, rollspeed)
+    ok &= _put_f32(b, p + 20, pitchspeed)
+    ok &= _put_f32(b, p + 24, yawspeed)
     if not ok:
         return WIRE_BAD
-    return _frame_tel(b, o, 28, MSG_ID_ATTITUDE, _CRC_EXTRA_ATTITUDE, seq, sysid, compid)
+    return frame_kernel(b, o, 28, MSG_ID_ATTITUDE, _CRC_EXTRA_ATTITUDE, seq, sysid, compid)
 
 
 @njit(cache=True)
@@ -1222,13 +1211,13 @@ def attitude_quaternion_encode_kernel(b: Any, o: int, seq: int, sysid: int, comp
     p = o + 10
     _put_uint(b, p, time_boot_ms, 4)
     ok = _put_f32s(b, p + 4, q, 4)
-    ok &= _put_f32b(b, p + 20, rollspeed)
-    ok &= _put_f32b(b, p + 24, pitchspeed)
-    ok &= _put_f32b(b, p + 28, yawspeed)
+    ok &= _put_f32(b, p + 20, rollspeed)
+    ok &= _put_f32(b, p + 24, pitchspeed)
+    ok &= _put_f32(b, p + 28, yawspeed)
     ok &= _put_f32s(b, p + 32, repr_offset_q, 4)
     if not ok:
         return WIRE_BAD
-    return _frame_tel(b, o, 48, MSG_ID_ATTITUDE_QUATERNION, _CRC_EXTRA_ATTITUDE_QUATERNION,
+    return frame_kernel(b, o, 48, MSG_ID_ATTITUDE_QUATERNION, _CRC_EXTRA_ATTITUDE_QUATERNION,
                       seq, sysid, compid)
 
 
@@ -1247,15 +1236,15 @@ def highres_imu_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
     ok = _put_f32s(b, p + 8, acc, 3)
     ok &= _put_f32s(b, p + 20, gyro, 3)
     ok &= _put_f32s(b, p + 32, mag, 3)
-    ok &= _put_f32b(b, p + 44, abs_pressure)
-    ok &= _put_f32b(b, p + 48, diff_pressure)
-    ok &= _put_f32b(b, p + 52, pressure_alt)
-    ok &= _put_f32b(b, p + 56, temperature)
+    ok &= _put_f32(b, p + 44, abs_pressure)
+    ok &= _put_f32(b, p + 48, diff_pressure)
+    ok &= _put_f32(b, p + 52, pressure_alt)
+    ok &= _put_f32(b, p + 56, temperature)
     if not ok:
         return WIRE_BAD
     _put_uint(b, p + 60, fields_updated, 2)
     b[p + 62] = sensor_id
-    return _frame_tel(b, o, 63, MSG_ID_HIGHRES_IMU, _CRC_EXTRA_HIGHRES_IMU, seq, sysid, compid)
+    return frame_kernel(b, o, 63, MSG_ID_HIGHRES_IMU, _CRC_EXTRA_HIGHRES_IMU, seq, sysid, compid)
 
 
 @njit(cache=True)
@@ -1267,15 +1256,15 @@ def local_position_ned_encode_kernel(b: Any, o: int, seq: int, sysid: int, compi
         return WIRE_BAD
     p = o + 10
     _put_uint(b, p, time_boot_ms, 4)
-    ok = _put_f32b(b, p + 4, x)
-    ok &= _put_f32b(b, p + 8, y)
-    ok &= _put_f32b(b, p + 12, z)
-    ok &= _put_f32b(b, p + 16, vx)
-    ok &= _put_f32b(b, p + 20, vy)
-    ok &= _put_f32b(b, p + 24, vz)
+    ok = _put_f32(b, p + 4, x)
+    ok &= _put_f32(b, p + 8, y)
+    ok &= _put_f32(b, p + 12, z)
+    ok &= _put_f32(b, p + 16, vx)
+    ok &= _put_f32(b, p + 20, vy)
+    ok &= _put_f32(b, p + 24, vz)
     if not ok:
         return WIRE_BAD
-    return _frame_tel(b, o, 28, MSG_ID_LOCAL_POSITION_NED, _CRC_EXTRA_LOCAL_POSITION_NED,
+    return frame_kernel(b, o, 28, MSG_ID_LOCAL_POSITION_NED, _CRC_EXTRA_LOCAL_POSITION_NED,
                       seq, sysid, compid)
 
 
@@ -1292,13 +1281,13 @@ def position_target_local_ned_encode_kernel(b: Any, o: int, seq: int, sysid: int
     p = o + 10
     _put_uint(b, p, time_boot_ms, 4)
     ok = _put_f32s(b, p + 4, pva, 9)
-    ok &= _put_f32b(b, p + 40, yaw)
-    ok &= _put_f32b(b, p + 44, yaw_rate)
+    ok &= _put_f32(b, p + 40, yaw)
+    ok &= _put_f32(b, p + 44, yaw_rate)
     if not ok:
         return WIRE_BAD
     _put_uint(b, p + 48, type_mask, 2)
     b[p + 50] = coordinate_frame
-    return _frame_tel(b, o, 51, MSG_ID_POSITION_TARGET_LOCAL_NED,
+    return frame_kernel(b, o, 51, MSG_ID_POSITION_TARGET_LOCAL_NED,
                       _CRC_EXTRA_POSITION_TARGET_LOCAL_NED, seq, sysid, compid)
 
 
@@ -1313,14 +1302,14 @@ def attitude_target_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: 
     p = o + 10
     _put_uint(b, p, time_boot_ms, 4)
     ok = _put_f32s(b, p + 4, q, 4)
-    ok &= _put_f32b(b, p + 20, body_roll_rate)
-    ok &= _put_f32b(b, p + 24, body_pitch_rate)
-    ok &= _put_f32b(b, p + 28, body_yaw_rate)
-    ok &= _put_f32b(b, p + 32, thrust)
+    ok &= _put_f32(b, p + 20, body_roll_rate)
+    ok &= _put_f32(b, p + 24, body_pitch_rate)
+    ok &= _put_f32(b, p + 28, body_yaw_rate)
+    ok &= _put_f32(b, p + 32, thrust)
     if not ok:
         return WIRE_BAD
     b[p + 36] = type_mask
-    return _frame_tel(b, o, 37, MSG_ID_ATTITUDE_TARGET, _CRC_EXTRA_ATTITUDE_TARGET, seq,
+    return frame_kernel(b, o, 37, MSG_ID_ATTITUDE_TARGET, _CRC_EXTRA_ATTITUDE_TARGET, seq,
                       sysid, compid)
 
 
@@ -1341,7 +1330,7 @@ def servo_output_raw_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid:
         q = p + 4 + 2 * k + (1 if k >= 8 else 0)
         _put_uint(b, q, servo[k] if k < servo.shape[0] else 0, 2)
     b[p + 20] = port
-    return _frame_tel(b, o, 37, MSG_ID_SERVO_OUTPUT_RAW, _CRC_EXTRA_SERVO_OUTPUT_RAW, seq,
+    return frame_kernel(b, o, 37, MSG_ID_SERVO_OUTPUT_RAW, _CRC_EXTRA_SERVO_OUTPUT_RAW, seq,
                       sysid, compid)
 
 
@@ -1357,7 +1346,7 @@ def actuator_output_status_encode_kernel(b: Any, o: int, seq: int, sysid: int, c
     _put_uint(b, p + 8, active, 4)
     if not _put_f32s(b, p + 12, actuator, 32):
         return WIRE_BAD
-    return _frame_tel(b, o, 140, MSG_ID_ACTUATOR_OUTPUT_STATUS,
+    return frame_kernel(b, o, 140, MSG_ID_ACTUATOR_OUTPUT_STATUS,
                       _CRC_EXTRA_ACTUATOR_OUTPUT_STATUS, seq, sysid, compid)
 
 
@@ -1373,7 +1362,7 @@ def wind_moment_estimate_encode_kernel(b: Any, o: int, seq: int, sysid: int, com
     ok &= _put_f32s(b, p + 20, truth, 3)
     if not ok:
         return WIRE_BAD
-    return _frame_tel(b, o, 32, MSG_ID_WIND_MOMENT_ESTIMATE, _CRC_EXTRA_WIND_MOMENT_ESTIMATE,
+    return frame_kernel(b, o, 32, MSG_ID_WIND_MOMENT_ESTIMATE, _CRC_EXTRA_WIND_MOMENT_ESTIMATE,
                       seq, sysid, compid)
 
 
@@ -1387,14 +1376,14 @@ def eulerfl_control_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: 
     p = o + 10
     _put_uint(b, p, time_usec, 8)
     ok = _put_f32s(b, p + 8, ref_p_ned, 3)
-    ok &= _put_f32b(b, p + 20, ref_yaw)
+    ok &= _put_f32(b, p + 20, ref_yaw)
     ok &= _put_f32s(b, p + 24, ypr_desired, 3)
     ok &= _put_f32s(b, p + 36, s, 3)
     ok &= _put_f32s(b, p + 48, u, 4)
     ok &= _put_f32s(b, p + 64, p_obs_ned, 3)
     if not ok:
         return WIRE_BAD
-    return _frame_tel(b, o, 76, MSG_ID_EULERFL_CONTROL, _CRC_EXTRA_EULERFL_CONTROL, seq, sysid,
+    return frame_kernel(b, o, 76, MSG_ID_EULERFL_CONTROL, _CRC_EXTRA_EULERFL_CONTROL, seq, sysid,
                       compid)
 
 
@@ -1468,7 +1457,7 @@ def reframe_kernel(b: Any, o: int, src: Any, s: int, seq: int, sysid: int, compi
     plen = src[s + 1]
     for i in range(plen):
         b[o + 10 + i] = src[s + 10 + i]
-    return _frame_tel(b, o, plen, MSG_ID_HIL_STATE_QUATERNION, _CRC_EXTRA_HIL_STATE_QUATERNION,
+    return frame_kernel(b, o, plen, MSG_ID_HIL_STATE_QUATERNION, _CRC_EXTRA_HIL_STATE_QUATERNION,
                       seq, sysid, compid)
 
 
@@ -1490,10 +1479,10 @@ def odometry_truth_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: i
     if not ok:
         return WIRE_BAD
     for k in range(42):
-        _put_f32b(b, p + 60 + 4 * k, math.nan)
+        _put_f32(b, p + 60 + 4 * k, math.nan)
     b[p + 228] = _MAV_FRAME_LOCAL_NED_K
     b[p + 229] = _MAV_FRAME_LOCAL_NED_K
     b[p + 230] = 0
     b[p + 231] = _MAV_ESTIMATOR_TYPE_UNKNOWN_K
     b[p + 232] = 100
-    return _frame_tel(b, o, 233, MSG_ID_ODOMETRY, _CRC_EXTRA_ODOMETRY, seq, sysid, compid)
+    return frame_kernel(b, o, 233, MSG_ID_ODOMETRY, _CRC_EXTRA_ODOMETRY, seq, sysid, compid)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NoReturn
 
 from protocols.math_threads import one_math_thread
@@ -26,7 +26,14 @@ from protocols.cli_args import (  # noqa: E402
 )
 from protocols.realtime import request_fifo  # noqa: E402
 from protocols.vehicle import VehicleConfigError, load_vehicle  # noqa: E402
-from simulator.core import MAX_IMU_RATE_HZ, STAND_RELEASES, SimulatorCore  # noqa: E402
+from simulator.core import (  # noqa: E402
+    MAX_IMU_RATE_HZ,
+    MAX_TRUTH_RATE_HZ,
+    MIN_IMU_RATE_HZ,
+    STAND_RELEASES,
+    FrameEncodeError,
+    SimulatorCore,
+)
 from simulator.loop import (  # noqa: E402
     LoopOptions,
     PortInUseError,
@@ -42,11 +49,25 @@ class _OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _imu_rate(text: str) -> float:
-    value = positive_number(text)
-    if value > MAX_IMU_RATE_HZ:
-        raise argparse.ArgumentTypeError(f"at most {MAX_IMU_RATE_HZ:g} Hz, got {text!r}")
-    return value
+MAX_DURATION_S = 1.0e7  # 116 days of sim time: frame times stay exact integers of us
+MAX_PHYSICS_RATE_HZ = 1.0e5
+MAX_SPEED_FACTOR = 1.0e4
+RESEND_TIMEOUT_RANGE_S = (1e-4, 60.0)
+
+
+def _in_range(lo: float, hi: float, unit: str, lo_open: bool = False) -> Callable[[str], float]:
+    """An option type: a finite number in [lo, hi] (``lo_open``: (lo, hi]), else a one-line
+    error naming the range."""
+    left = "(" if lo_open else "["
+
+    def parse(text: str) -> float:
+        value = positive_number(text)
+        if value > hi or value < lo or (lo_open and value == lo):
+            raise argparse.ArgumentTypeError(
+                f"must be in {left}{lo:g}, {hi:g}] {unit}, got {text!r}")
+        return value
+
+    return parse
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,10 +82,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="constant disturbance moment, N m, body FRD (default 0,0,0)")
     p.add_argument("--wind-ned", type=vector3, default=(0.0, 0.0, 0.0), metavar="vn,ve,vd",
                    help="air velocity, m/s, NED (default 0,0,0)")
-    p.add_argument("--physics-rate", type=positive_number, default=1000.0, metavar="HZ",
+    p.add_argument("--physics-rate", type=_in_range(1.0, MAX_PHYSICS_RATE_HZ, "Hz"),
+                   default=1000.0, metavar="HZ",
                    help="RK4 substep rate (default 1000)")
-    p.add_argument("--imu-rate", type=_imu_rate, default=250.0, metavar="HZ",
-                   help=f"frame (HIL_SENSOR) rate, up to {MAX_IMU_RATE_HZ:g} (default 250)")
+    p.add_argument("--imu-rate", type=_in_range(MIN_IMU_RATE_HZ, MAX_IMU_RATE_HZ, "Hz"),
+                   default=250.0, metavar="HZ",
+                   help=f"frame (HIL_SENSOR) rate, {MIN_IMU_RATE_HZ:g} to {MAX_IMU_RATE_HZ:g} "
+                        "(default 250)")
     p.add_argument("--sensors", choices=("ideal", "realistic"), default="realistic")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
     ground = p.add_mutually_exclusive_group()
@@ -88,19 +112,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rt-priority", type=rt_priority, default=0, metavar="N",
                    help="with --realtime: run under SCHED_FIFO at priority N (1-99; Linux, "
                         "needs root or CAP_SYS_NICE; default 0: normal scheduling)")
-    p.add_argument("--speed-factor", type=positive_number, default=None, metavar="F",
+    p.add_argument("--speed-factor", type=_in_range(0.0, MAX_SPEED_FACTOR, "x", lo_open=True),
+                   default=None, metavar="F",
                    help="lockstep: at most F x real time; real time: F x the wall clock")
-    p.add_argument("--resend-timeout", type=positive_number, default=0.05, metavar="S",
+    p.add_argument("--resend-timeout", type=_in_range(*RESEND_TIMEOUT_RANGE_S, "s"),
+                   default=0.05, metavar="S",
                    help="lockstep: resend a frame after S s of wall time (default 0.05)")
-    p.add_argument("--lockstep-path", choices=("python", "kernel", "burst"), default="burst",
-                   help="how lockstep frames are taken, for comparing and debugging (the same "
-                        "flight, bit for bit): 'python' (receive, step and send from Python), "
-                        "'kernel' (one frame per IO kernel call), 'burst' (default: plain frames "
-                        "in a row in one call; 'python' where the platform lacks the IO kernels)")
-    p.add_argument("--truth-rate", type=positive_number, default=100.0, metavar="HZ",
+    p.add_argument("--truth-rate", type=_in_range(0.0, MAX_TRUTH_RATE_HZ, "Hz", lo_open=True),
+                   default=100.0, metavar="HZ",
                    help="HIL_STATE_QUATERNION rate on the truth link, sim time (default 100)")
-    p.add_argument("--duration", type=positive_number, default=None, metavar="S",
-                   help="stop after S s of sim time (default: run until killed)")
+    p.add_argument("--duration", type=_in_range(0.0, MAX_DURATION_S, "s", lo_open=True),
+                   default=None, metavar="S",
+                   help="stop after S s of sim time, at most 1e7 (default: run until killed)")
     p.add_argument("--gps", action="store_true", help="send HIL_GPS at 10 Hz")
     p.add_argument("--log-level", default="WARNING",
                    choices=("DEBUG", "INFO", "WARNING", "ERROR"), type=str.upper)
@@ -143,9 +166,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     options = LoopOptions(instance=args.instance, bind_host=args.bind, realtime=args.realtime,
                           speed_factor=args.speed_factor, resend_timeout_s=args.resend_timeout,
                           duration_s=args.duration)
-    loop = SimulatorLoop(core, options, sock)
-    loop.fused_io = loop.fused_io and args.lockstep_path != "python"
-    loop.bursts = args.lockstep_path == "burst"
+    try:
+        loop = SimulatorLoop(core, options, sock)
+    except OSError as exc:
+        return fail(f"cannot open the truth link on {args.bind}: {exc.strerror or exc}")
     loop.install_signal_handlers()
     if args.realtime:
         why_not = request_fifo(args.rt_priority)
@@ -154,6 +178,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "--rt-priority %d: %s; running at normal priority", args.rt_priority, why_not)
     try:
         stats = loop.run()
+    except FrameEncodeError as exc:
+        return fail(str(exc))
     finally:
         loop.close()
     print(stats.summary(core, args.realtime), flush=True)

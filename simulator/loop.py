@@ -1,38 +1,33 @@
 """The simulator process's IO loop: sockets and the wall clock around ``SimulatorCore``.
 
-Everything the vehicle does is in ``simulator.core``; this module only moves bytes and keeps
-time (docs/PROTOCOL.md):
+Everything the vehicle does is in ``simulator.core`` / ``simulator.frame``; this module only
+moves bytes and keeps time (docs/PROTOCOL.md):
 
-- Binds ``4560 + N`` (UDP) and waits for a packet from the autopilot; the sender's address is
-  where frames go. A packet from a new address (autopilot restarted) replaces it and the
-  current frame is sent there at once; so does a HEARTBEAT after a second of silence.
-- A frame's messages travel in one datagram (HIL_STATE_QUATERNION, [HIL_GPS], HIL_SENSOR,
-  concatenated in that order): one send and one receive per frame. In lockstep the receive is
-  a blocking ``recv_into`` of the core's buffer with a kernel timeout (SO_RCVTIMEO: one system
-  call per datagram, no select/poll), and a reply that is one HIL_ACTUATOR_CONTROLS goes
-  straight to ``SimulatorCore.lockstep_reply`` (parse, step and next frame in one kernel call).
-  Where the platform has the C library's calls in kernels (``protocols.udp_io``: Linux) the
-  wait for the reply, that kernel and the next frame's send are one call
-  (``simulator.sim_io``, ``SimulatorLoop.fused_io``): the frame's Python bookkeeping runs after
-  it is out, while the autopilot flies it; every unusual datagram takes the Python path. By
-  default (``SimulatorLoop.bursts``) plain frames in a row stay in one kernel call
-  (``sim_io.receive_step_burst``: the truth link's per-frame pair sent from there too) for up
-  to ``BURST_DEADLINE_S`` of wall time, their bookkeeping once per burst; the frame that needs
-  Python (an event, the 1 Hz wind, a sensor refill, a flow report, ...) ends the burst and is
-  taken as one frame at a time.
-- Lockstep: after sending frame t, wait for the HIL_ACTUATOR_CONTROLS of frame t (the core
-  ignores every other reply); no reply within ``resend_timeout_s`` of wall time -> resend the
-  same bytes. With ``speed_factor`` frames are also paced to at most that multiple of real time.
+- Binds ``4560 + N`` (UDP) on ``--bind`` and waits for a valid MAVLink packet: its sender is
+  the autopilot, the one address frames go to and replies are taken from (the lock). Datagrams
+  from any other address are ignored and counted (``LoopStats.foreign``). The lock moves to a
+  new address only once the autopilot has been silent for ``LoopOptions.autopilot_silence_s``
+  of wall time (it died or restarted on another port); the current frame is then sent there
+  at once. The same address back after a second of silence also gets it at once.
+- A frame's messages travel in one datagram: one send and one receive per frame. Lockstep:
+  after sending frame t, wait for the HIL_ACTUATOR_CONTROLS of frame t; no reply within
+  ``resend_timeout_s`` of wall time -> resend the same bytes. With ``speed_factor`` frames are
+  also paced to at most that multiple of real time. Where the platform has the C library's
+  calls in kernels (``protocols.udp_io``: Linux) the wait, the frame and the next frame's send
+  are one call (``simulator.sim_io.serve``), frame after frame while nothing needs Python;
+  elsewhere Python's ``recvfrom_into`` around the same frame (``SimulatorCore.lockstep_reply``).
+  Either way the frame is ``simulator.frame.run_frame``; the loop does what it returns as an
+  event and what the kernel left unsent.
 - Real time: frame k goes out at wall time ``t0 + k dt / speed_factor``; the plant integrates
   each interval with the newest controls received; it never waits for the autopilot. Paced as
   the autopilot's real-time loop: ``select`` until ``_RT_SPIN_S`` before the deadline, then
-  non-blocking polls to it; the frame kernel and the codecs are warmed up and the collector's
-  heap frozen (``gc.freeze``) before ``t0``. A frame sent more than half a frame period after
-  its deadline counts as late.
-- Truth (``24560 + N``): what ``SimulatorCore.truth_messages`` says is due, fire and forget.
-  Lockstep flow control (docs/PROTOCOL.md): a ground station may answer on that link with
-  SIM_CLOCK_CONSUMED; a frame stamped past its ``time_usec + lead_usec`` is then held (at most
-  ``FLOW_HOLD_S`` of wall time) until a newer report allows it.
+  non-blocking polls to it. A frame sent more than half a frame period after its deadline
+  counts as late.
+- Truth (``24560 + N``): what ``SimulatorCore.truth_messages`` says is due, fire and forget,
+  from a socket bound on ``--bind`` and connected to the truth port (so it receives nothing
+  from anyone else). Lockstep flow control (docs/PROTOCOL.md): the ground station there may
+  answer with SIM_CLOCK_CONSUMED; a frame stamped past its ``time_usec + lead_usec`` is then
+  held (at most ``FLOW_HOLD_S`` of wall time) until a newer report allows it.
 - SIGINT / SIGTERM stop the loop within one receive slice; sockets are closed and a one-line
   summary is printed. State lives in memory only.
 """
@@ -51,11 +46,9 @@ import time
 from dataclasses import dataclass, field
 from types import FrameType
 
-import numpy as np
-
 from protocols import udp_io
 from protocols.dialect import eulerfl as mav
-from protocols.mavlink import HilActuatorControls, MavCodec
+from protocols.mavlink import MavCodec
 from protocols.ports import simulator_port, truth_port
 from protocols.realtime import SpinBudget
 from simulator import sim_io
@@ -69,15 +62,16 @@ FLOW_HOLD_S = 0.1  # flow control: longest hold of one frame for a ground statio
 FLOW_READ_FRAMES = 8  # flow control: the truth socket is read every this many frames
 FLOW_SILENCE_S = 2.0  # a ground station silent this long (wall) no longer holds frames back
 NO_FLOW_LIMIT = sim_io.NO_END
-_SILENCE_S = 1.0  # a HEARTBEAT after this much silence re-sends the current frame at once
+AUTOPILOT_SILENCE_S = 2.0  # the lock on the autopilot's address may move after this silence
+_SILENCE_S = 1.0  # the autopilot back after this much silence gets the current frame at once
 _RECV_BYTES = 65535
 _STEP_BINS = 500
 _SPIN_S = 0.0002  # lockstep: poll for the reply this long before blocking in recv (a blocking
 # receive costs a wake-up through the scheduler, 10-30 us a frame on a VM; the reply usually
 # comes within 100 us)
-BURST_MAX_FRAMES = 4096  # lockstep bursts: most frames flown in one kernel call
-BURST_DEADLINE_S = 0.005  # and the wall time after which a burst gives control back (signals,
-# resends, the truth socket's flow-control reads)
+BURST_MAX_FRAMES = 4096  # lockstep: most frames flown in one kernel call
+BURST_DEADLINE_S = 0.005  # and the wall time after which it gives control back (signals,
+# resends, flow-control reads)
 _RT_SPIN_S = 0.0004  # real time: sleep in select until this long before a deadline, then spin
 # (as the autopilot's SPIN_S: a select wake-up is 50-300 us late on a loaded VM)
 
@@ -94,19 +88,19 @@ class LoopOptions:
     speed_factor: float | None = None  # lockstep: pace at F x real time; real time: default 1
     resend_timeout_s: float = 0.05
     duration_s: float | None = None  # stop when sim time reaches this; None: until stopped
+    autopilot_silence_s: float = AUTOPILOT_SILENCE_S  # the lock may move after this silence
 
 
 @dataclass
 class LoopStats:
     frames: int = 0  # frames sent for the first time
-    fused_frames: int = 0  # of those, sent by the lockstep IO kernel (sim_io)
-    burst_frames: int = 0  # of those, flown in bursts (sim_io.receive_step_burst)
-    bursts: int = 0  # burst kernel calls that flew at least one frame
+    kernel_frames: int = 0  # of those, sent by the lockstep IO kernel (sim_io.serve)
     flow_holds: int = 0  # frames held back for a ground station (flow control)
     flow_hold_s: float = 0.0  # wall time they were held, in all
     resends: int = 0
     late: int = 0  # real time only
     autopilot_changes: int = 0
+    foreign: int = 0  # datagrams from another address than the autopilot's, ignored
     wall_s: float = 0.0
     sim_s: float = 0.0
     # lockstep: reply received -> next frame sent (the simulator's share of the round trip),
@@ -129,13 +123,15 @@ class LoopStats:
         step = f", step p50 {p50:.0f} us" if p50 is not None else ""
         held = (f", {self.flow_holds} frames held {self.flow_hold_s:.2f} s for the ground "
                 f"station" if self.flow_holds else "")
+        foreign = (f", {self.foreign} datagrams from other addresses ignored" if self.foreign
+                   else "")
         tc = core.crash_time_usec
         crash = (f", CRASHED at {tc * 1e-6:.3f} s ({core.plant.crash_reason})" if tc is not None
                  else "")
         return (
             f"simulator: {self.sim_s:.3f} s sim, {self.frames} frames, {self.resends} resends, "
             f"{core.stale_replies} stale replies{late}, {self.wall_s:.2f} s wall, "
-            f"{rtf:.1f}x real time{step}{held}{crash}"
+            f"{rtf:.1f}x real time{step}{held}{foreign}{crash}"
         )
 
 
@@ -164,14 +160,23 @@ class SimulatorLoop:
         self.opt = options
         self.sock = sock if sock is not None else open_sim_socket(options.bind_host,
                                                                    options.instance)
+        truth_host = "127.0.0.1" if options.bind_host in ("0.0.0.0", "") else options.bind_host
+        self.truth_addr = (truth_host, truth_port(options.instance))
         self.truth_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.truth_sock.bind((options.bind_host, 0))
+            # connected: it receives (flow control) from the truth port's ground station only
+            self.truth_sock.connect(self.truth_addr)
+        except OSError:
+            self.truth_sock.close()
+            if sock is None:
+                self.sock.close()
+            raise
         self.truth_sock.setblocking(False)  # (fire and forget; read for flow control)
         self._flow_codec = MavCodec(core.codec.system_id, core.codec.component_id)
         self._flow_until_usec = NO_FLOW_LIMIT  # latest SIM_CLOCK_CONSUMED: time + lead
         self._flow_heard = -math.inf  # wall time it came
         self._flow_calls = 0
-        truth_host = "127.0.0.1" if options.bind_host in ("0.0.0.0", "") else options.bind_host
-        self.truth_addr = (truth_host, truth_port(options.instance))
         self.autopilot: tuple[str, int] | None = None
         self.stats = LoopStats()
         self._stop = False
@@ -180,16 +185,11 @@ class SimulatorLoop:
         self._end_usec = (
             None if options.duration_s is None else round(options.duration_s * 1e6)
         )
-        # Lockstep: the reply's wait, the step and the next frame's send in one kernel call
-        # (sim_io), where the platform has the C calls (protocols.udp_io); False: the Python
-        # receive loop.
-        self.fused_io = udp_io.AVAILABLE
-        # With fused_io: plain frames in a row in one kernel call (sim_io.receive_step_burst),
-        # their bookkeeping once per burst; False: one frame per kernel call.
-        self.bursts = True
+        self.kernel_io = udp_io.AVAILABLE and self.sock.family == socket.AF_INET
+        """Lockstep through ``sim_io.serve`` (False: Python's sockets, the same frame)."""
         self.burst_max_frames = BURST_MAX_FRAMES
         self.burst_deadline_s = BURST_DEADLINE_S
-        self._burst_hist = np.zeros(_STEP_BINS + 1, np.int64)
+        self._ta = sim_io.Turnaround(_STEP_BINS)
 
     # -- control ----------------------------------------------------------------------------------
 
@@ -221,26 +221,20 @@ class SimulatorLoop:
         finally:
             self.stats.wall_s = time.monotonic() - t_start
             self.stats.sim_s = self.core.t_s
+            hist = self.stats.step_hist
+            for i in self._ta.hist.nonzero()[0]:  # the step times of the kernel's frames
+                hist[i] += int(self._ta.hist[i])
+            self._ta.hist[:] = 0
         return self.stats
 
     def warm_up(self) -> None:
-        """Lockstep: load (or, with a cold numba cache, compile) the kernels of the frame path
-        before the first frame, so that they do not stall the flight while the autopilot's
-        sensor timeout runs: the core's frame kernel and codecs (``SimulatorCore.warm_up``)
-        and, with ``fused_io``, the IO kernel through a loopback socket pair
-        (``sim_io.warm_up``) and, with ``bursts``, the burst kernel
-        (``sim_io.warm_up_burst``). Nothing of the core changes."""
+        """Lockstep: load (or, with a cold numba cache, compile) the frame's kernels before the
+        first frame, so that they do not stall the flight while the autopilot's sensor timeout
+        runs (``SimulatorCore.warm_up``, and with ``kernel_io`` ``sim_io.warm_up``). Nothing of
+        the core changes."""
         self.core.warm_up()
-        if self._fused() and not sim_io.warm_up(self.core):
+        if self.kernel_io and not sim_io.warm_up(self.core):
             log.debug("lockstep IO kernel warm-up: no frame came back through the pair")
-        if self._fused() and self.bursts and not sim_io.warm_up_burst(self.core):
-            log.debug("lockstep burst kernel warm-up: no frame came back through the pair")
-
-    def _fused(self) -> bool:
-        """The lockstep loop can take the IO kernel (``sim_io``): asked for, the core's fast
-        path, an IPv4 socket."""
-        return (self.fused_io and udp_io.AVAILABLE and self.core.fast
-                and self.sock.family == socket.AF_INET)
 
     # -- receiving --------------------------------------------------------------------------------
 
@@ -269,17 +263,40 @@ class SimulatorLoop:
         else:
             log.info("autopilot at %s:%d", *addr)
         self.autopilot = addr
+        self._ta.set_peer(addr)
 
-    def _heard_from(self, addr: tuple[str, int]) -> None:
-        """A packet from ``addr``: a new autopilot address, or the same one back after silence
-        (restarted behind it), gets the current frame at once (``_resend_due``)."""
+    def _heard_from_autopilot(self) -> None:
+        """A packet from the autopilot: back after silence (restarted behind the same
+        address), it gets the current frame at once (``_resend_due``)."""
         now = time.monotonic()
-        if addr != self.autopilot:
-            self._set_autopilot(addr)
-            self._resend_now = True
-        elif now - self._last_rx > _SILENCE_S:
+        if now - self._last_rx > _SILENCE_S:
             self._resend_now = True
         self._last_rx = now
+
+    def _from_other(self, addr: tuple[str, int] | None, n: int) -> None:
+        """A datagram of ``n`` bytes (in the core's ``rx_buffer``) from another address than the
+        autopilot's: ignored and counted, unless the autopilot has been silent for
+        ``autopilot_silence_s`` and it is valid MAVLink (the lock moves there)."""
+        silent = time.monotonic() - self._last_rx
+        if (addr is None or silent < self.opt.autopilot_silence_s
+                or not self.core.codec.parse_si(bytes(self.core.rx_buffer[:n]))):
+            self.stats.foreign += 1
+            return
+        self._set_autopilot(addr)
+        self._last_rx = time.monotonic()
+        self._resend_now = True
+
+    def _receive_python(self) -> tuple[int, tuple[str, int] | None]:
+        """One datagram into the core's ``rx_buffer`` with Python's socket (blocking up to
+        the socket's timeout): its length and sender, or (-1, None)."""
+        try:
+            n, addr = self.sock.recvfrom_into(self.core.rx_buffer)
+        except (TimeoutError, BlockingIOError, InterruptedError):
+            return -1, None
+        except OSError as exc:  # ICMP errors of a vanished peer on some platforms
+            log.debug("receive failed: %s", exc)
+            return -1, None
+        return n, addr
 
     def _resend_due(self, datagram: bytes | memoryview, sent_at: float) -> float:
         """Lockstep, while waiting for the reply: send the current frame again when a new or
@@ -288,28 +305,9 @@ class SimulatorLoop:
         if not (self._resend_now or now - sent_at >= self.opt.resend_timeout_s):
             return sent_at
         self._resend_now = False
-        try:
-            self.sock.sendto(datagram, self.autopilot)  # type: ignore[arg-type]
-        except OSError as exc:
-            log.debug("send failed: %s", exc)
+        self._send(datagram)
         self.stats.resends += 1
         return now
-
-    def _handle(self, data: bytes, addr: tuple[str, int], lockstep: bool) -> bool:
-        """Consume one datagram. Lockstep: True when it advanced the frame."""
-        msgs = self.core.codec.parse_si(data)
-        if not msgs:
-            return False
-        self._heard_from(addr)
-        advanced = False
-        core = self.core
-        for m in msgs:
-            if type(m) is HilActuatorControls:
-                if lockstep:
-                    advanced = core.apply_actuators(m) or advanced
-                else:
-                    core.hold_actuators(m)
-        return advanced
 
     # -- sending ----------------------------------------------------------------------------------
 
@@ -323,14 +321,15 @@ class SimulatorLoop:
         msgs = self.core.truth_messages(self.core.time_usec)
         if msgs:
             with contextlib.suppress(OSError):  # fire and forget
-                self.truth_sock.sendto(b"".join(msgs), self.truth_addr)
+                self.truth_sock.send(b"".join(msgs))
 
     # -- flow control (lockstep) ------------------------------------------------------------------
 
     def _read_flow(self, now: bool = False) -> None:
         """Take the SIM_CLOCK_CONSUMED reports queued on the truth socket (nothing else is
-        read there): every ``FLOW_READ_FRAMES``-th call (a receive that finds nothing costs
-        more than a frame's bookkeeping should), or ``now``."""
+        read there; connected, it gets the truth port's datagrams only): every
+        ``FLOW_READ_FRAMES``-th call (a receive that finds nothing costs more than a frame's
+        bookkeeping should), or ``now``."""
         self._flow_calls += 1
         if not now and self._flow_calls % FLOW_READ_FRAMES:
             return
@@ -382,245 +381,100 @@ class SimulatorLoop:
     # -- lockstep ---------------------------------------------------------------------------------
 
     def _run_lockstep(self) -> None:
-        timeout = self.opt.resend_timeout_s
-        fast = self._kernel_timeout(min(timeout, _SLICE_S))
-        if not fast:
-            self.sock.settimeout(min(timeout, _SLICE_S))
-        if fast and self._fused():
-            try:
-                self._run_lockstep_fused()
-            finally:  # the step times of the frames the bursts flew
-                hist = self.stats.step_hist
-                for i in self._burst_hist.nonzero()[0]:
-                    hist[i] += int(self._burst_hist[i])
-                self._burst_hist[:] = 0
-        else:
-            self._run_lockstep_python()
-
-    def _run_lockstep_python(self) -> None:
-        """The lockstep loop in Python: ``recvfrom_into`` (polled, then blocking), the core's
-        ``lockstep_reply`` (or ``_handle``), then the next frame's send."""
+        """Send the current frame (paced, held for the ground station), then wait for its
+        reply: ``_turnaround`` takes the datagrams, runs the frame on the autopilot's and, with
+        ``kernel_io``, sends the frames that follow from the kernel for as long as none needs
+        Python. What it returns: frames advanced (their events done here), the last one sent
+        or not (then the top of this loop sends it), its truth sent or not."""
         core, stats = self.core, self.stats
+        timeout = min(self.opt.resend_timeout_s, _SLICE_S)
+        kernel = self.kernel_io and self._kernel_timeout(timeout)
+        if not kernel:
+            self.sock.settimeout(timeout)
         pace = self.opt.speed_factor
         period = core.dt_s / pace if pace else 0.0
         t0 = time.monotonic()
         k0 = core.frame_index
-        sock = self.sock
-        handle = self._handle
-        monotonic = time.monotonic
-        recv_into = sock.recvfrom_into
-        rx = core.rx_buffer
-        lockstep_reply = core.lockstep_reply
-        dontwait = getattr(socket, "MSG_DONTWAIT", 0)
-        budget = self.spin_budget = SpinBudget(_SPIN_S if dontwait else 0.0)
-        record = budget.record
+        self.spin_budget = SpinBudget(_SPIN_S if kernel else 0.0)
         perf = time.perf_counter
-        hist = stats.step_hist
-        t_reply = -1.0
         while not self._done():
             if pace:
-                delay = t0 + (core.frame_index - k0) * period - monotonic()
+                delay = t0 + (core.frame_index - k0) * period - time.monotonic()
                 if delay > 0.0:
                     time.sleep(delay)
-            self._read_flow()
             self._hold_for_ground_station()
             datagram = core.datagram()
             self._send(datagram)
-            if t_reply >= 0.0:
-                hist[min(int((perf() - t_reply) * 5e5), _STEP_BINS)] += 1
-            sent_at = monotonic()
-            self._resend_now = False
-            stats.frames += 1
-            self._send_truth()
-            t_wait = perf()
-            spin_s = budget.current_s
-            spin_end = t_wait + spin_s
-            while True:
-                try:
-                    if spin_s:
-                        try:
-                            n, addr = recv_into(rx, 0, dontwait)
-                        except BlockingIOError:
-                            if perf() < spin_end:
-                                continue
-                            n, addr = recv_into(rx)
-                    else:
-                        n, addr = recv_into(rx)
-                except (TimeoutError, BlockingIOError):
-                    pass
-                except OSError as exc:  # ICMP errors of a vanished peer on some platforms
-                    log.debug("receive failed: %s", exc)
-                else:
-                    t_rx = perf()
-                    record(t_rx - t_wait)
-                    r = lockstep_reply(n)
-                    if r >= 0:  # a reply to this frame (1) or an old one (0)
-                        self._heard_from(addr)
-                        if r:
-                            t_reply = t_rx
-                            break
-                    elif handle(bytes(rx[:n]), addr, True):
-                        t_reply = t_rx
-                        break
-                if self._stop:
-                    return
-                sent_at = self._resend_due(datagram, sent_at)
-
-    def _run_lockstep_fused(self) -> None:
-        """``_run_lockstep_python`` with the wait, the step and the send in one kernel call
-        (``sim_io.receive_step_send``): a plain reply from the autopilot's address (its
-        ``sockaddr`` bytes) is turned into the next frame, which the kernel sends at once;
-        the Python bookkeeping of that frame (``core.lockstep_replied``, the truth link, the
-        statistics) runs after it is out. Every other case takes the Python path's steps, in
-        its order: a datagram from another address (the frame kernel did not run: the core's
-        ``lockstep_reply`` on it, the address change), a stale reply, one the core's fast path
-        does not take (``_handle``), a frame the kernel did not send (past the run's end,
-        pacing, past what a ground station's flow control allows, a value the kernels do not
-        encode, a stop asked for: sent from here or not at all, as there), resends after the
-        timeout. A signal during the kernel's poll is seen
-        when it returns: a plain reply then still goes out (as if the signal had come just
-        after it).
-
-        With ``bursts`` (not while pacing, a stop asked for or events wait for the truth link)
-        the kernel call is ``sim_io.receive_step_burst``: plain frames in a row, each one's
-        truth pair sent from the kernel, until a frame needs Python, nothing came, the frame
-        limit or ``burst_deadline_s`` of wall time; the bookkeeping of the frames it flew
-        (``core.lockstep_burst_done``, the truth schedule, counters, spin budget, flow-read
-        count) here, then the datagram that stopped it exactly as after ``receive_step_send``."""
-        core, stats = self.core, self.stats
-        pace = self.opt.speed_factor
-        period = core.dt_s / pace if pace else 0.0
-        t0 = time.monotonic()
-        k0 = core.frame_index
-        sock = self.sock
-        handle = self._handle
-        monotonic = time.monotonic
-        perf = time.perf_counter
-        rx = core.rx_buffer
-        lockstep_reply = core.lockstep_reply
-        lockstep_replied = core.lockstep_replied
-        budget = self.spin_budget = SpinBudget(_SPIN_S)
-        record = budget.record
-        hist = stats.step_hist
-        mav = core.codec.mav
-        kernel = sim_io.receive_step_send
-        arrays = core.kernel_arrays()
-        times, ts, io, sa, sa_len, peer, bk, bhist, truth_sa, pk, tb = sim_io.new_burst_io(
-            _STEP_BINS)
-        self._burst_hist = bhist
-        burst = sim_io.receive_step_burst
-        truth_len = udp_io.sockaddr_in(self.truth_addr, truth_sa)
-        bursts = self.bursts and truth_len > 0
-        bk[sim_io.BK_FD_TRUTH] = self.truth_sock.fileno()
-        bk[sim_io.BK_TRUTH_LEN] = truth_len
-        bk[sim_io.BK_PEEK_FLAGS] = socket.MSG_PEEK | udp_io.MSG_DONTWAIT
-        bk[sim_io.BK_FLOW_EVERY] = FLOW_READ_FRAMES
-        bk[sim_io.BK_MAX_FRAMES] = max(1, self.burst_max_frames)
-        deadline_s = self.burst_deadline_s
-        t_deadline_i, t_last_sent_i = sim_io.T_DEADLINE, sim_io.T_LAST_SENT
-        fd = sock.fileno()
-        dontwait, clock_id = udp_io.MSG_DONTWAIT, udp_io.CLOCK_ID
-        end_usec = sim_io.NO_END if self._end_usec is None else self._end_usec
-        not_run, io_code, io_sent = sim_io.NOT_RUN, sim_io.IO_CODE, sim_io.IO_SENT
-        t_wait_i, t_rx_i, t_sent_i = sim_io.T_WAIT, sim_io.T_RX, sim_io.T_SENT
-        peer_of: tuple[str, int] | None = None
-        peer_len = -1
-        sent = False  # the kernel sent the current frame
-        t_reply = -1.0
-        while True:
-            if sent:  # out already: its bookkeeping
-                sent = False
-                if io[io_sent] < 0:
-                    log.debug("send failed")
-                sent_at = float(times[t_sent_i])
-                hist[min(int((sent_at - t_reply) * 5e5), _STEP_BINS)] += 1
-                datagram = core.datagram()  # (the frame's bytes, for a resend)
-                stats.fused_frames += 1
-            else:
-                if self._done():
-                    break
-                if pace:
-                    delay = t0 + (core.frame_index - k0) * period - monotonic()
-                    if delay > 0.0:
-                        time.sleep(delay)
-                self._hold_for_ground_station()
-                datagram = core.datagram()
-                self._send(datagram)
-                if t_reply >= 0.0:
-                    hist[min(int((perf() - t_reply) * 5e5), _STEP_BINS)] += 1
-                sent_at = monotonic()
+            sent_at = time.monotonic()
             self._resend_now = False
             stats.frames += 1
             self._send_truth()
             self._read_flow()
             while True:
-                if self.autopilot is not peer_of:
-                    peer_of = self.autopilot
-                    peer_len = -1 if peer_of is None else udp_io.sockaddr_in(peer_of, peer)
-                limit = min(end_usec, self._flow_limit_usec(monotonic()) + 1)
-                sched = core.truth_schedule() if bursts and not (pace or self._stop) else None
-                if sched is not None:  # plain frames in a row, their bookkeeping here after
-                    (bk[sim_io.BK_TRUTH_LO], bk[sim_io.BK_TRUTH_HI], bk[sim_io.BK_TRUTH_PERIOD],
-                     bk[sim_io.BK_WIND_LO], bk[sim_io.BK_WIND_HI], bk[sim_io.BK_TRUTH_SEQ]) = sched
-                    bk[sim_io.BK_FLOW_CALLS] = self._flow_calls
-                    times[t_deadline_i] = monotonic() + deadline_s
-                    times[sim_io.T_QUICK] = budget.spin_s
-                    n = burst(fd, dontwait, budget.current_s, clock_id, times, ts, io, sa,
-                              sa_len, peer, peer_len, mav.seq, limit, bk, bhist, truth_sa, pk,
-                              tb, *arrays)
-                    flown = int(bk[sim_io.BK_FLOWN])
-                    if flown:
-                        core.lockstep_burst_done(flown)
-                        core.set_truth_schedule(int(bk[sim_io.BK_TRUTH_LO]),
-                                                int(bk[sim_io.BK_TRUTH_HI]),
-                                                int(bk[sim_io.BK_TRUTH_SEQ]))
-                        budget.record_counts(flown, int(bk[sim_io.BK_QUICK]))
-                        stats.frames += flown
-                        stats.fused_frames += flown
-                        stats.burst_frames += flown
-                        stats.bursts += 1
-                        self._flow_calls += flown
-                        self._last_rx = monotonic()
-                        sent_at = float(times[t_last_sent_i])
-                        datagram = core.datagram()  # (the frame's bytes, for a resend)
+                if kernel:
+                    frames, sent, truth_sent = self._turnaround_kernel(pace)
                 else:
-                    n = kernel(fd, dontwait, budget.current_s, clock_id, times, ts, io, sa,
-                               sa_len, peer, peer_len, mav.seq, not (pace or self._stop), limit,
-                               *arrays)
-                if n >= 0:
-                    t_rx = float(times[t_rx_i])
-                    record(t_rx - float(times[t_wait_i]))
-                    code = int(io[io_code])
-                    if code == not_run:  # another sender: all of it as the Python path
-                        addr = sim_io.address_of(sa, int(sa_len[0]))
-                        r = lockstep_reply(n)
-                        if r >= 0:
-                            self._heard_from(addr)  # type: ignore[arg-type]
-                            if r:
-                                t_reply = t_rx
-                                break
-                        elif handle(bytes(rx[:n]), addr, True):  # type: ignore[arg-type]
-                            t_reply = t_rx
-                            break
-                    else:  # the autopilot's: the frame kernel ran on it
-                        r = lockstep_replied(code)
-                        if r >= 0:
-                            self._heard_from(self.autopilot)  # type: ignore[arg-type]
-                            if r:
-                                t_reply = t_rx
-                                sent = io[io_sent] != 0
-                                break
-                        elif handle(bytes(rx[:n]), self.autopilot,  # type: ignore[arg-type]
-                                    True):
-                            t_reply = t_rx
-                            break
+                    frames, sent, truth_sent = self._turnaround_python()
                 if self._stop:
                     return
+                if frames and not sent:
+                    break  # the top of the loop sends it (or ends the run)
+                if frames:
+                    t_sent = float(self._ta.q["t_sent"]) if kernel else perf()
+                    sent_at = t_sent
+                    datagram = core.datagram()  # (for a resend)
+                    if not truth_sent:
+                        self._send_truth()
+                    self._read_flow()
+                    continue
                 sent_at = self._resend_due(datagram, sent_at)
+
+    def _turnaround_python(self) -> tuple[int, bool, bool]:
+        """One datagram with Python's socket; the autopilot's runs the frame
+        (``lockstep_reply``). Frames advanced (0 or 1); nothing sent."""
+        n, addr = self._receive_python()
+        if n < 0:
+            return 0, False, False
+        if addr != self.autopilot:
+            self._from_other(addr, n)
+            return 0, False, False
+        self._heard_from_autopilot()
+        return (1 if self.core.lockstep_reply(n) == 1 else 0), False, False
+
+    def _turnaround_kernel(self, pace: float | None) -> tuple[int, bool, bool]:
+        """``sim_io.serve``: frames advanced, the last one sent, its truth sent."""
+        core, stats, ta = self.core, self.stats, self._ta
+        q = ta.q
+        now = time.monotonic()
+        budget = self.spin_budget
+        q["spin_s"], q["quick_s"] = budget.current_s, budget.spin_s
+        q["end_usec"] = sim_io.NO_END if self._end_usec is None else self._end_usec
+        q["limit_usec"] = self._flow_limit_usec(now)
+        q["truth_ok"] = 0 if core.events_pending else 1
+        q["max_frames"] = 1 if (pace or self._stop) else max(1, self.burst_max_frames)
+        q["deadline"] = now + self.burst_deadline_s
+        q["flow_calls"], q["flow_every"] = self._flow_calls, FLOW_READ_FRAMES
+        q["fd"] = self.sock.fileno()
+        frames = ta.serve(core)
+        budget.record_counts(int(q["waits"]), int(q["quick"]))
+        r = int(q["r"])
+        sent, truth_sent = bool(q["sent"]), bool(q["truth_sent"])
+        if frames:
+            core.after_frames(r, frames)
+            n_sent = frames - (0 if sent else 1)
+            stats.frames += n_sent
+            stats.kernel_frames += n_sent
+            self._flow_calls += frames - 1  # (the loop counts the last frame's read itself)
+            self._heard_from_autopilot()
+        elif r != sim_io.NOT_RUN:
+            self._heard_from_autopilot()
+        if q["other"]:
+            self._from_other(ta.sender(), int(q["n"]))
+        return frames, sent, truth_sent
 
     def _kernel_timeout(self, timeout_s: float) -> bool:
         """Blocking socket with SO_RCVTIMEO (one system call per receive); False where the
-        platform does not take it (then the socket's own timeout is used)."""
+        platform does not take it."""
         if not hasattr(socket, "SO_RCVTIMEO"):
             return False
         sec = int(timeout_s)
@@ -657,8 +511,6 @@ class SimulatorLoop:
         drain = self._drain_realtime
         monotonic = time.monotonic
         select_ = select.select
-        send = self._send
-        send_truth = self._send_truth
         try:
             t0 = monotonic()
             n = 0  # frames sent by this loop: the next one is due at t0 + n period
@@ -684,10 +536,10 @@ class SimulatorLoop:
                 datagram = core.datagram()
                 if monotonic() - deadline > late_s:
                     stats.late += 1
-                send(datagram)
+                self._send(datagram)
                 n += 1
                 stats.frames += 1
-                send_truth()
+                self._send_truth()
         finally:
             sock.settimeout(_SLICE_S)
             gc.unfreeze()  # for a caller that goes on in this process (tests)
@@ -695,13 +547,12 @@ class SimulatorLoop:
     def _drain_realtime(self) -> None:
         """Take every datagram already queued (the newest controls win), without waiting
         (the socket is non-blocking in real time)."""
-        recvfrom = self.sock.recvfrom
-        handle = self._handle
         while True:
-            try:
-                data, addr = recvfrom(_RECV_BYTES)
-            except (BlockingIOError, InterruptedError):
+            n, addr = self._receive_python()
+            if n < 0:
                 return
-            except OSError:  # ICMP errors of a vanished peer on some platforms
+            if addr != self.autopilot:
+                self._from_other(addr, n)
                 continue
-            handle(data, addr, False)
+            self._heard_from_autopilot()
+            self.core.hold_reply(n)

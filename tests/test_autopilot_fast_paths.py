@@ -329,7 +329,7 @@ def test_loop_fast_path_in_closed_loop_with_the_simulator_core() -> None:
     sims, loops = [], []
     for _ in range(2):
         sims.append(SimulatorCore(vehicle, PlantConfig(), SensorConfig(), imu_rate_hz=250.0,
-                                  rng=np.random.default_rng(11), fast=True))
+                                  rng=np.random.default_rng(11)))
         args = build_parser().parse_args(["--instance", str(find_free_instance())])
         loops.append(Loop(args, AutopilotCore(AutopilotConfig(vehicle))))
     fast, slow = loops

@@ -126,7 +126,7 @@ def test_bursts_fly_the_one_frame_paths_flight_bit_for_bit(estimator: str) -> No
     burst.spin_budget.current_s = 0.0
     budgets: set[float] = set()
     sim = SimulatorCore(vehicle, PlantConfig(), SensorConfig(), imu_rate_hz=250.0,
-                        rng=np.random.default_rng(5), fast=True)
+                        rng=np.random.default_rng(5))
     ap_end, sim_end = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
     assert burst._blocking_sim_recv(ap_end)
     burst.sim_sock = ap_end  # the loop's own sends (the frames Python takes) go there too

@@ -45,7 +45,7 @@ def test_steady_kernel_flies_the_general_paths_flight_bit_for_bit(estimator: str
     sims, loops = [], []
     for _ in range(3):
         sims.append(SimulatorCore(vehicle, PlantConfig(), SensorConfig(), imu_rate_hz=250.0,
-                                  rng=np.random.default_rng(5), fast=True))
+                                  rng=np.random.default_rng(5)))
         args = build_parser().parse_args(["--instance", str(find_free_instance())])
         core = AutopilotCore(AutopilotConfig(vehicle, estimator=estimator, adaptive=True))
         core.params.set("COM_OF_LOSS_T", 0.5)

@@ -57,16 +57,16 @@ def _ground_station(inst: int, lead_usec_after: int | None, hold_s: float,
     return th
 
 
-@pytest.mark.parametrize("fused", [True, False])
+@pytest.mark.parametrize("kernel_io", [True, False], ids=["kernel", "python-sockets"])
 @pytest.mark.parametrize("release", ["lead 0", "silence"])
 def test_frames_past_the_ground_stations_lead_are_held_then_released(
-        fused: bool, release: str, monkeypatch: pytest.MonkeyPatch) -> None:
+        kernel_io: bool, release: str, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(sim_loop, "FLOW_SILENCE_S", 0.3)
     inst = find_free_instance(start=40 + random.randrange(400))
     core = SimulatorCore(load_vehicle("paper"), PlantConfig(), SensorConfig(),
                          rng=np.random.default_rng(1))
     lp = SimulatorLoop(core, LoopOptions(instance=inst, duration_s=N_FRAMES * core.dt_s))
-    lp.fused_io = fused
+    lp.kernel_io = kernel_io and lp.kernel_io
     ap = AnsweringAutopilot(("127.0.0.1", simulator_port(inst)),
                             lambda codec, t: codec.hil_actuator_controls(t, [0.0] * 4, 0, 1))
     stop = threading.Event()

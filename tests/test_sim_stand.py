@@ -119,8 +119,8 @@ def test_cli_holds_by_default_with_no_ground_only() -> None:
 
 
 def test_release_frame_and_bytes_agree_on_every_path() -> None:
-    """Kernel reply path (lockstep_reply), fast apply_actuators, Python path, real time: same
-    release frame, same datagrams, same state."""
+    """A reply received as bytes (lockstep_reply), a decoded one (apply_actuators), real time
+    (hold_actuators + advance): same release frame, same datagrams, same state."""
     ap = MavCodec(1, 1)
     arm_k = 17
 
@@ -130,7 +130,7 @@ def test_release_frame_and_bytes_agree_on_every_path() -> None:
         msg: HilActuatorControls = MavCodec(1, 25).parse_si(raw)[0]
         return msg
 
-    cores = [_core(fast=True), _core(fast=True), _core(fast=False), _core(fast=True)]
+    cores = [_core(), _core(), _core(), _core()]
     frames: list[list[bytes]] = [[] for _ in cores]
     for k in range(40):
         for i, core in enumerate(cores):
@@ -208,9 +208,8 @@ def test_process_no_ground_holds_until_armed_on_loopback() -> None:
     assert "stand released: armed at 0.160 s" in texts
 
 
-@pytest.mark.parametrize("fast", [True, False], ids=["kernel", "python"])
-def test_liftoff_stand_holds_armed_idle_and_lets_go_when_thrust_lifts(fast: bool) -> None:
-    core = _core(stand_release="liftoff", fast=fast)
+def test_liftoff_stand_holds_armed_idle_and_lets_go_when_thrust_lifts() -> None:
+    core = _core(stand_release="liftoff")
     gcs = MavCodec(255, 190)
     assert core.held and "on a stand: held at rest until lift-off" in _texts(core, gcs)
     x0 = core.plant.state

@@ -69,7 +69,7 @@ def test_first_frame_is_t0_with_three_messages_in_order() -> None:
     assert [type(m).__name__ for m in msgs] == ["HilStateQuaternion", "HilGps", "HilSensor"]
     assert all(m.time_usec == 0 for m in msgs)  # type: ignore[attr-defined]
     assert MavCodec(255, 190).parse(frames[0])[0].get_srcComponent() == COMPONENT_ID
-    assert core.next_frame() is frames  # unchanged until the frame advances (the resend)
+    assert core.next_frame() == frames  # unchanged until the frame advances (the resend)
     assert [type(m).__name__ for m in _decode(_core().next_frame())] == [
         "HilStateQuaternion", "HilSensor"]  # no HIL_GPS without gps=True
 

@@ -1,7 +1,7 @@
-"""The truth link's per-frame pair in numba (``protocols.mavlink.reframe_kernel``,
-``odometry_truth_encode_kernel``): byte for byte what the Python encoders give
-(``MavCodec.reframe`` of the frame's HIL_STATE_QUATERNION, ``SimulatorCore._odometry``), with
-the truth codec's sequence numbers (wrapping past 255)."""
+"""The truth link's messages (``simulator.frame``'s truth step: ``reframe_kernel``,
+``odometry_truth_encode_kernel``, ``wind_moment_estimate_encode_kernel``): byte for byte what
+the codec's and pymavlink's encoders give for the plant's state, with the truth link's own
+sequence numbers (wrapping past 255)."""
 
 from __future__ import annotations
 
@@ -9,53 +9,60 @@ import math
 
 import numpy as np
 
+from protocols.dialect import eulerfl as dialect
 from protocols.mavlink import (
-    MSG_ID_HIL_STATE_QUATERNION,
-    MSG_ID_ODOMETRY,
     WIRE_BAD,
     MavCodec,
     odometry_truth_encode_kernel,
     reframe_kernel,
 )
 from protocols.vehicle import load_vehicle
-from simulator.core import _I_ARMED, SYSTEM_ID, TX_BYTES, SimulatorCore
+from simulator.core import COMPONENT_ID, SYSTEM_ID, SimulatorCore
 from simulator.plant import PlantConfig
 from simulator.sensors import SensorConfig
 
-
-def _kernel_pair(core: SimulatorCore, seq: int) -> bytes:
-    u8 = core.kernel_arrays()[0]
-    out = np.zeros(TX_BYTES, np.uint8)
-    n1 = reframe_kernel(out, 0, u8, 0, seq, SYSTEM_ID, core.truth_codec.component_id)
-    assert n1 > 0
-    x = core.kernel_arrays()[1]
-    n2 = odometry_truth_encode_kernel(out, n1, (seq + 1) & 0xFF, SYSTEM_ID,
-                                      core.truth_codec.component_id, core.time_usec, x)
-    assert n2 > 0
-    return out[:n1 + n2].tobytes()
+_NAN21 = [math.nan] * 21
 
 
-def test_truth_pair_is_the_python_encoders_byte_for_byte() -> None:
-    """300 frames of a flight with changing commands (the truth codec's sequence numbers wrap
-    at 256): the kernels' pair equals ``truth_messages``' HIL_STATE_QUATERNION + ODOMETRY."""
-    core = SimulatorCore(load_vehicle("paper"), PlantConfig(ground=False), SensorConfig(),
-                         rng=np.random.default_rng(3), truth_rate_hz=1e6,
+def _reference(core: SimulatorCore, ref: MavCodec, wind: bool) -> bytes:
+    """HIL_STATE_QUATERNION + ODOMETRY [+ WIND_MOMENT_ESTIMATE] of the plant's state, encoded
+    by the codec (pymavlink's packing for ODOMETRY)."""
+    t = core.time_usec
+    x = core.plant.state.tolist()
+    ned = dialect.MAV_FRAME_LOCAL_NED
+    out = ref.hil_state_quaternion(t, x[6:10], x[10:13], x[0:3], x[3:6],
+                                   core.plant.specific_force_frd.tolist(), core.home)
+    out += ref.pack(dialect.MAVLink_odometry_message, t, ned, ned, x[0], x[1], x[2], x[6:10],
+                    x[3], x[4], x[5], x[10], x[11], x[12], _NAN21, _NAN21, 0,
+                    dialect.MAV_ESTIMATOR_TYPE_UNKNOWN, 100)
+    if wind:
+        out += ref.wind_moment_estimate(t, [math.nan] * 3, [0.01, -0.02, 0.03])
+    return out
+
+
+def test_truth_messages_are_the_reference_encoders_byte_for_byte() -> None:
+    """300 frames of a flight with changing commands at a truth rate of every frame (the
+    sequence numbers wrap at 256): each frame's truth messages after the events at t = 0 are
+    the reference encoding of the plant's state at that frame."""
+    core = SimulatorCore(load_vehicle("paper"),
+                         PlantConfig(ground=False, disturbance_moment_frd_nm=(0.01, -0.02, 0.03)),
+                         SensorConfig(), rng=np.random.default_rng(3), truth_rate_hz=1e6,
                          hold_until_armed=False)
-    core.truth_codec.mav.seq = 200
+    ref = MavCodec(SYSTEM_ID, COMPONENT_ID)
+    apc = MavCodec(1, 1)
     seqs: set[int] = set()
     for k in range(300):
         core.datagram()
         msgs = core.truth_messages(core.time_usec)
-        ids = [m[7] | (m[8] << 8) | (m[9] << 16) for m in msgs]
-        i = ids.index(MSG_ID_HIL_STATE_QUATERNION)  # after the events at t = 0; the 1 Hz wind
-        assert ids[i + 1] == MSG_ID_ODOMETRY  # after the pair
-        pair = msgs[i] + msgs[i + 1]
-        assert _kernel_pair(core, msgs[i][4]) == pair, k
-        seqs.add(msgs[i][4])
-        core._cmd[:] = [0.4 + 0.1 * math.sin(0.1 * k + j) for j in range(4)]
-        core._ist[_I_ARMED] = 1
-        core.advance()
-    assert {s & 1 for s in seqs} == {0, 1} and min(seqs) < 2 and max(seqs) > 253  # wrapped
+        if k == 0:
+            ref.mav.seq = msgs[-1][4]  # after the STATUSTEXTs at t = 0
+        assert msgs[-1] == _reference(core, ref, wind=k % 250 == 0), k
+        seqs.add(msgs[-1][4])
+        ctl = [0.4 + 0.1 * math.sin(0.1 * k + j) for j in range(4)] + [0.0] * 12
+        reply = apc.hil_actuator_controls(core.time_usec, ctl, 129, 1)
+        core.rx_buffer[:len(reply)] = reply
+        assert core.lockstep_reply(len(reply)) == 1
+    assert min(seqs) < 2 and max(seqs) > 253  # wrapped
     assert core.plant.state[2] != 0.0  # it moved
 
 
