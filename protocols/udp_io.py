@@ -8,7 +8,8 @@ Python, the wait is a loop of ``recv_into`` calls that each raise ``BlockingIOEr
 turnaround is a chain of Python calls before the reply is sent. ``wait_datagram`` polls in
 machine code and stamps the arrival with the clock ``time.perf_counter`` reads, so a loop can
 run its frame kernel on the datagram and send the reply in the same call, and do its Python
-bookkeeping after the reply is out, while the peer is busy.
+bookkeeping after the reply is out, while the peer is busy. ``wait_datagram_from`` is the one
+spin-then-block receive of both processes' kernels.
 
 ``AVAILABLE``: Linux only (where ``time.perf_counter`` reads CLOCK_MONOTONIC too, so the
 kernels' stamps and the loops' own compare); elsewhere the loops keep their Python paths.
@@ -158,25 +159,38 @@ def clock_s(clock_id: int, ts: Any) -> float:
 
 
 @njit(cache=True, nogil=True)
-def wait_datagram(fd: int, buf: Any, dontwait: int, spin_s: float, clock_id: int,
-                  times: Any, ts: Any) -> int:
-    """Receive one datagram into ``buf``: poll (``recv`` with ``dontwait``) for up to ``spin_s``,
-    then block in ``recv`` (for as long as the socket's SO_RCVTIMEO allows). Its length, or -1
+def wait_datagram_from(fd: int, buf: Any, offset: int, dontwait: int, spin_s: float,
+                       clock_id: int, times: Any, ts: Any, sa: Any, sa_len: Any) -> int:
+    """Receive one datagram into ``buf[offset:]``: poll (``recvfrom`` with ``dontwait``) for up
+    to ``spin_s``, then block (for as long as the socket's SO_RCVTIMEO allows); the sender's
+    address in ``sa[:sa_len[0]]`` (``SOCKADDR_BYTES``, uint32 (1,)). Its length, or -1
     (nothing: the timeout expired, a signal, an ICMP error). ``times[0]``: the clock when the
     wait began, ``times[1]``: when it ended (s, ``clock_id``)."""
     t0 = clock_s(clock_id, ts)
     times[0] = t0
+    size = buf.size - offset
     n = -1
     if spin_s > 0.0:
         end = t0 + spin_s
         while True:
-            n = c_recv(fd, buf, 0, buf.size, dontwait)
+            sa_len[0] = sa.size
+            n = c_recvfrom(fd, buf, offset, size, dontwait, sa, sa_len)
             if n >= 0 or clock_s(clock_id, ts) >= end:
                 break
     if n < 0:
-        n = c_recv(fd, buf, 0, buf.size, 0)
+        sa_len[0] = sa.size
+        n = c_recvfrom(fd, buf, offset, size, 0, sa, sa_len)
     times[1] = clock_s(clock_id, ts)
     return n
+
+
+@njit(cache=True, nogil=True)
+def wait_datagram(fd: int, buf: Any, dontwait: int, spin_s: float, clock_id: int,
+                  times: Any, ts: Any) -> int:
+    """``wait_datagram_from`` into ``buf``, the sender not kept."""
+    sa = np.empty(SOCKADDR_BYTES, np.uint8)
+    sa_len = np.empty(1, np.uint32)
+    return wait_datagram_from(fd, buf, 0, dontwait, spin_s, clock_id, times, ts, sa, sa_len)
 
 
 def sockaddr_in(addr: tuple[str, int], out: np.ndarray) -> int:

@@ -3,8 +3,8 @@ the frame (``simulator.frame.run_frame``), send the next frame and the truth lin
 and go on with the next reply for as long as nothing needs Python. IO (sockets and the clock,
 through ``protocols.udp_io``, Linux): ``simulator.loop``'s lockstep loop only.
 
-``serve`` receives one datagram with ``recvfrom`` (polled for the loop's spin budget, then
-blocking for as long as the socket's SO_RCVTIMEO allows). From another address than the
+``serve`` receives one datagram (``udp_io.wait_datagram_from``: polled for the loop's spin
+budget, then blocking for as long as the socket's SO_RCVTIMEO allows). From another address than the
 autopilot's (``peer``, its ``sockaddr`` bytes) nothing runs and the call returns. From the
 autopilot, ``run_frame(OP_REPLY | OP_PRODUCE)``; when that advanced the plant, the new frame
 goes out with ``sendto`` unless it is at or past the run's end or past what the ground station
@@ -30,7 +30,7 @@ from numba import njit
 
 from protocols import udp_io
 from protocols.mavlink import MavCodec
-from protocols.udp_io import c_recv, c_recvfrom, c_sendto, clock_s, sockaddr_in
+from protocols.udp_io import c_recv, c_sendto, clock_s, sockaddr_in, wait_datagram_from
 from simulator.core import SimulatorCore
 from simulator.frame import (
     OP_PRODUCE,
@@ -91,29 +91,7 @@ _STOP_EVENTS = R_GROUND_CHANGED | R_RELEASED  # a STATUSTEXT goes before the tru
 
 
 @njit(cache=True, nogil=True)
-def _wait_from(q: Any, u8: Any, sa: Any, sa_len: Any, ts: Any) -> int:
-    """One datagram into ``u8[RX_AT:]``: polled for up to ``q.spin_s``, then a blocking
-    receive; the sender's address in ``sa[:sa_len[0]]``. Its length, or -1 (nothing)."""
-    t0 = clock_s(q.clock_id, ts)
-    q.t_wait = t0
-    size = u8.size - RX_AT
-    n = -1
-    if q.spin_s > 0.0:
-        end = t0 + q.spin_s
-        while True:
-            sa_len[0] = sa.size
-            n = c_recvfrom(q.fd, u8, RX_AT, size, q.dontwait, sa, sa_len)
-            if n >= 0 or clock_s(q.clock_id, ts) >= end:
-                break
-    if n < 0:
-        sa_len[0] = sa.size
-        n = c_recvfrom(q.fd, u8, RX_AT, size, 0, sa, sa_len)
-    q.t_rx = clock_s(q.clock_id, ts)
-    return n
-
-
-@njit(cache=True, nogil=True)
-def serve(io: Any, sa: Any, sa_len: Any, peer: Any, truth_sa: Any, pk: Any, ts: Any,
+def serve(io: Any, sa: Any, sa_len: Any, peer: Any, truth_sa: Any, pk: Any, times: Any, ts: Any,
           hist: Any, fs: Any, u8: Any, buf: Any, prm: Any, sw: Any) -> int:
     """Lockstep frames until one needs Python (module docstring); ``io[0]`` (``IO``) holds
     the call's parameters and results, ``hist`` the step times (reply in -> frame out, 2 us
@@ -129,7 +107,9 @@ def serve(io: Any, sa: Any, sa_len: Any, peer: Any, truth_sa: Any, pk: Any, ts: 
     q.other = 0
     nbins = hist.size - 1
     while True:
-        n = _wait_from(q, u8, sa, sa_len, ts)
+        n = wait_datagram_from(q.fd, u8, RX_AT, q.dontwait, q.spin_s, q.clock_id, times, ts, sa,
+                               sa_len)
+        q.t_wait, q.t_rx = times[0], times[1]
         q.n = n
         if n < 0:
             q.why = WHY_NOTHING
@@ -203,7 +183,7 @@ class Turnaround:
         self.peer = np.zeros(udp_io.SOCKADDR_BYTES, np.uint8)
         self.truth_sa = np.zeros(udp_io.SOCKADDR_BYTES, np.uint8)
         self.pk = np.zeros(1, np.uint8)
-        self.ts = np.zeros(2, np.int64)
+        self.times, self.ts = udp_io.new_scratch(2)
         self.hist = np.zeros(step_bins + 1, np.int64)
         q = self.q
         q["dontwait"], q["clock_id"] = udp_io.MSG_DONTWAIT, udp_io.CLOCK_ID
@@ -230,7 +210,7 @@ class Turnaround:
 
     def serve(self, core: SimulatorCore) -> int:
         return int(serve(self.io, self.sa, self.sa_len, self.peer, self.truth_sa, self.pk,
-                         self.ts, self.hist, *core.kernel_state()))
+                         self.times, self.ts, self.hist, *core.kernel_state()))
 
 
 def warm_up(core: SimulatorCore) -> bool:
@@ -259,8 +239,8 @@ def warm_up(core: SimulatorCore) -> bool:
         q["truth_ok"], q["spin_s"], q["deadline"] = 1, 1e-4, math.inf
         rec[0]["truth_lo"], rec[0]["truth_hi"] = -1, 0  # the pair due
         b.sendto(reply, a.getsockname())
-        frames = serve(ta.io, ta.sa, ta.sa_len, ta.peer, ta.truth_sa, ta.pk, ta.ts, ta.hist,
-                       rec, u8, buf, prm, sw)
+        frames = serve(ta.io, ta.sa, ta.sa_len, ta.peer, ta.truth_sa, ta.pk, ta.times, ta.ts,
+                       ta.hist, rec, u8, buf, prm, sw)
         if frames != 1 or not q["sent"]:
             return False
         return len(b.recv(65535)) > 0 and len(c.recv(65535)) > 0

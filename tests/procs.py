@@ -42,14 +42,14 @@ class AnsweringAutopilot(threading.Thread):
     first datagram comes, then each new HIL_SENSOR frame (by its time; a resend is not new)
     answered once with ``reply(codec, time_usec)``. Keeps every datagram (``received``) and the
     (monotonic time, frame time) of each frame it answered (``frames``); ``done.set()`` stops
-    it."""
+    it, and so does the first frame at or past ``until_usec`` (not answered: it falls silent)."""
 
     def __init__(self, sim_addr: tuple[str, int],
-                 reply: Callable[[MavCodec, int], bytes]) -> None:
+                 reply: Callable[[MavCodec, int], bytes], until_usec: int | None = None) -> None:
         super().__init__(daemon=True)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
-        self.sim_addr, self.reply = sim_addr, reply
+        self.sim_addr, self.reply, self.until_usec = sim_addr, reply, until_usec
         self.received: list[bytes] = []
         self.frames: list[tuple[float, int]] = []
         self.done = threading.Event()
@@ -68,6 +68,9 @@ class AnsweringAutopilot(threading.Thread):
             t = next(m.time_usec for m in codec.parse_si(data) if type(m) is HilSensor)
             if t <= last:
                 continue
+            if self.until_usec is not None and t >= self.until_usec:
+                self.done.set()
+                return
             last = t
             self.frames.append((time.monotonic(), t))
             self.sock.sendto(self.reply(codec, t), self.sim_addr)

@@ -436,3 +436,86 @@ def test_crc_x25_kernel_equals_the_bitwise_form_and_pymavlinks() -> None:
         want = bitwise(data.tobytes(), 0xFFFF)
         assert crc_x25_kernel(data, 0, n, 0xFFFF) == want == x25crc(data.tobytes()).crc
         assert crc_x25_kernel(data, 0, n, 0x1234) == bitwise(data.tobytes(), 0x1234)
+
+
+# --- the simulator's frame kernels against the codec's encoders and parse_si ---------------------
+
+_HOME_K = np.array([u.DEFAULT_HOME.lat_deg, u.DEFAULT_HOME.lon_deg, u.DEFAULT_HOME.alt_m,
+                    u.DEFAULT_HOME.m_per_rad_lon])
+
+
+def test_frame_kernels_give_the_codecs_bytes() -> None:
+    """HIL_STATE_QUATERNION, HIL_SENSOR, HIL_GPS, WIND_MOMENT_ESTIMATE kernels: byte for byte
+    ``MavCodec``'s encoders over random values (zero-truncated tails, int16 saturation,
+    sequence numbers), and WIRE_BAD for what the wire cannot carry."""
+    rng = np.random.default_rng(0)
+    codec = mv.MavCodec(1, 25)
+    home = u.DEFAULT_HOME
+    b = np.zeros(512, np.uint8)
+    for it in range(400):
+        x = rng.normal(size=17) * 10.0 ** rng.integers(-3, 4)
+        if it % 7 == 0:
+            x[3:6] = 0.0  # zero truncation of the tail
+        if it % 11 == 0:
+            x[3:6] *= 1000.0  # int16 saturation
+        f = rng.normal(size=3) * 50.0
+        t = int(rng.integers(0, 2**40))
+        seq = int(rng.integers(0, 256))
+        codec.mav.seq = seq
+        ref = codec.hil_state_quaternion(t, x[6:10].tolist(), x[10:13].tolist(),
+                                         x[0:3].tolist(), x[3:6].tolist(), f.tolist(), home)
+        n = mv.hil_state_quaternion_kernel(b, 3, seq, 1, 25, t, x, f, _HOME_K)
+        assert bytes(b[3:3 + n]) == ref
+        v = rng.normal(size=9) if it % 5 else np.zeros(9)
+        args = (float(rng.uniform(9e4, 1e5)), float(rng.normal() * 100),
+                float(rng.normal() * 10), int(rng.integers(0, 2**13)))
+        codec.mav.seq = seq
+        ref = codec.hil_sensor(t, v[0:3].tolist(), v[3:6].tolist(), v[6:9].tolist(), *args)
+        n = mv.hil_sensor_kernel(b, 0, seq, 1, 25, t, v, *args[:3], args[3])
+        assert bytes(b[:n]) == ref
+        codec.mav.seq = seq
+        ref = codec.hil_gps(t, x[0:3].tolist(), x[3:6].tolist(), home)
+        n = mv.hil_gps_kernel(b, 0, seq, 1, 25, t, x[0:3], x[3:6], _HOME_K)
+        assert bytes(b[:n]) == ref, it
+        codec.mav.seq = seq
+        ref = codec.wind_moment_estimate(t, [math.nan] * 3, f.tolist())
+        n = mv.wind_moment_estimate_encode_kernel(b, 0, seq, 1, 25, t, np.full(3, math.nan), f)
+        assert bytes(b[:n]) == ref
+    x = np.zeros(17)
+    x[3] = math.nan
+    assert mv.hil_state_quaternion_kernel(b, 0, 0, 1, 25, 0, x, np.zeros(3), _HOME_K) < 0
+    assert mv.hil_sensor_kernel(b, 0, 0, 1, 25, 0, np.full(9, 1e39), 0.0, 0.0, 0.0, 0) < 0
+    assert mv.hil_gps_kernel(b, 0, 0, 1, 25, 0, np.array([1e12, 0, 0]), np.zeros(3),
+                             _HOME_K) < 0
+
+
+def _replies_in(data: bytes) -> list[tuple[int, int, int, list[float]]]:
+    """Every HIL_ACTUATOR_CONTROLS ``next_hil_actuator_controls_kernel`` reads in ``data``."""
+    b = np.frombuffer(data, np.uint8)
+    out, i, ctl = [], 0, np.zeros(16)
+    while True:
+        i, t, mode, flags = mv.next_hil_actuator_controls_kernel(b, i, len(b), ctl)
+        if i < 0:
+            return out
+        out.append((t, mode, flags, ctl.tolist()))
+
+
+def test_reply_reader_gives_parse_si_values_and_skips_the_rest() -> None:
+    rng = np.random.default_rng(1)
+    apc = mv.MavCodec(1, 1)
+    for it in range(200):
+        ctl = rng.normal(size=16)
+        if it % 3 == 0:
+            ctl[4:] = 0.0  # truncated payload
+        frame = apc.hil_actuator_controls(int(rng.integers(0, 2**40)), ctl.tolist(),
+                                          int(rng.integers(0, 256)), int(rng.integers(0, 4)))
+        (m,) = mv.MavCodec(1, 25).parse_si(frame)
+        want = (m.time_usec, m.mode, m.flags, m.controls.tolist())
+        assert _replies_in(frame) == [want]
+        # beside a HEARTBEAT, after garbage, twice: in order, the HEARTBEAT stepped over
+        data = bytes([0xFD, 3, 0]) + apc.heartbeat() + frame + frame
+        assert _replies_in(data) == [want, want]
+    good = apc.hil_actuator_controls(5, [0.5] * 16, 129, 1)
+    bad_crc = good[:-1] + bytes([good[-1] ^ 1])
+    assert _replies_in(bad_crc) == [] and _replies_in(good[:-1]) == []
+    assert _replies_in(apc.heartbeat()) == []

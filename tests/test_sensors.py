@@ -179,3 +179,38 @@ def test_realistic_turn_on_bias_is_drawn_and_applied() -> None:
     assert np.all(b != 0.0) and np.all(np.abs(b) < 5 * math.radians(0.5))
     gyro = np.mean([_rest(suite, k * 0.002).gyro_frd_rad_s for k in range(1, 2001)], axis=0)
     np.testing.assert_allclose(gyro, b, atol=2e-4)
+
+
+# Recorded with the per-call SensorSuite.sample and the Python encoders (commit a454eb9).
+SENSOR_STREAM_SHA256 = "d67d5b2ee739f6f2e37bdb3efca904e1bd10be8856435680342b683f42f14d84"
+
+
+def test_sensor_stream_equals_the_recorded_per_call_draws() -> None:
+    import hashlib
+
+    suite = SensorSuite(SensorConfig(), np.random.default_rng(5))
+    h = hashlib.sha256()
+    for k in range(1, 701):
+        p = np.array([0.1 * k, -0.05 * k, -0.02 * k])
+        v = np.array([1.0, -0.5, -0.2])
+        q = quat_wxyz_from_ypr(np.array([0.01 * k, 0.2 * math.sin(0.01 * k), -0.1]))
+        w = np.array([0.1, -0.2, 0.3 * math.cos(0.02 * k)])
+        f = np.array([0.3, -0.1, -9.7])
+        s = suite.sample(k * 0.004, p, v, q, w, f)
+        h.update(np.concatenate([s.accel_frd_m_s2, s.gyro_frd_rad_s, s.mag_frd_gauss,
+                                 [s.abs_pressure_pa, s.pressure_alt_m, s.temperature_degc],
+                                 s.gps_p_ned_m, s.gps_v_ned_m_s, [s.t_s, s.fresh]]).tobytes())
+        if k == 350:
+            suite.reset()  # draws from the same stream, as before
+    assert h.hexdigest() == SENSOR_STREAM_SHA256
+
+
+def test_block_draws_are_the_per_call_stream() -> None:
+    rng = np.random.default_rng(9)
+    ref = np.random.default_rng(9)
+    suite = SensorSuite(SensorConfig(), rng)
+    sigma = SensorConfig().gyro_turn_on_bias_sigma
+    np.testing.assert_array_equal(suite.gyro_bias_frd_rad_s, sigma * ref.standard_normal(10)[:3])
+    for _ in range(200):  # crosses several block refills
+        z = suite._normals(27).copy()
+        np.testing.assert_array_equal(z, ref.standard_normal(27))

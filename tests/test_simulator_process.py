@@ -312,3 +312,51 @@ def test_bad_options_exit_2_with_one_line() -> None:
                            capture_output=True, timeout=20)
         assert r.returncode == 2
         assert len(r.stderr.decode().strip().splitlines()) == 1, r.stderr
+
+
+@pytest.mark.system
+@pytest.mark.parametrize("option,value,valid", [
+    ("--duration", "1e308", "(0, 1e+07] s"),
+    ("--duration", "1e9", "(0, 1e+07] s"),
+    ("--imu-rate", "1e-9", "[1, 1000] Hz"),
+    ("--truth-rate", "1e308", "(0, 1e+06] Hz"),
+    ("--physics-rate", "1e308", "[1, 100000] Hz"),
+    ("--speed-factor", "1e308", "(0, 10000] x"),
+    ("--resend-timeout", "1e308", "[0.0001, 60] s"),
+])
+def test_out_of_range_options_exit_2_naming_the_valid_range(option: str, value: str,
+                                                              valid: str) -> None:
+    """Refused before anything starts (a generous timeout: the interpreter and numba load)."""
+    r = subprocess.run([sys.executable, "-m", "simulator", option, value], cwd=REPO,
+                       capture_output=True, timeout=120)
+    err = r.stderr.decode().strip()
+    assert r.returncode == 2, err
+    assert len(err.splitlines()) == 1 and option in err and valid in err, err
+
+
+def test_a_long_flight_keeps_bounded_memory() -> None:
+    """Frames 2000..6000 of a lockstep flight (truth link, events, sensor refills included)
+    allocate nothing that stays: what the core holds does not grow with the frames flown."""
+    import tracemalloc
+
+    core = _core(gps=True)
+    ap = MavCodec(1, 1)
+
+    def fly(n: int) -> None:
+        for _ in range(n):
+            core.datagram()
+            core.truth_messages(core.time_usec)
+            reply = ap.hil_actuator_controls(core.time_usec, [0.0] * 16, 0, 1)
+            core.rx_buffer[:len(reply)] = reply
+            assert core.lockstep_reply(len(reply)) == 1
+
+    fly(2000)
+    tracemalloc.start()
+    try:
+        before = tracemalloc.take_snapshot()
+        fly(4000)
+        after = tracemalloc.take_snapshot()
+    finally:
+        tracemalloc.stop()
+    grown = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
+    assert grown < 64 * 1024, grown
