@@ -190,6 +190,7 @@ class SimulatorLoop:
         self.burst_max_frames = BURST_MAX_FRAMES
         self.burst_deadline_s = BURST_DEADLINE_S
         self._ta = sim_io.Turnaround(_STEP_BINS)
+        self._ta.set_truth(self.truth_sock.fileno())
 
     # -- control ----------------------------------------------------------------------------------
 

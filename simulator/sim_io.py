@@ -10,10 +10,11 @@ autopilot, ``run_frame(OP_REPLY | OP_PRODUCE)``; when that advanced the plant, t
 goes out with ``sendto`` unless it is at or past the run's end or past what the ground station
 allows (``limit_usec``); then, unless the frame raised an event that puts a STATUSTEXT first on
 the truth link (or ``truth_ok`` is 0), ``run_frame(OP_TRUTH)`` and its messages are sent from
-the truth socket. It returns at the first frame that needs Python (not advanced, not sent, an
-event, a sensor refill), when nothing came, when a datagram waits on the truth socket (peeked
-every ``flow_every`` frames: flow control is Python's), after ``max_frames`` frames or once a
-frame left after ``deadline``. The state of the call is one record (``IO``).
+the truth socket (connected: ``send``). It returns at the first frame that needs Python (not
+advanced, not sent, an event, a sensor refill), when nothing came, when a datagram waits on the
+truth socket (peeked every ``flow_every`` frames: flow control is Python's), after
+``max_frames`` frames or once a frame left after ``deadline``. The state of the call is one
+record (``IO``).
 
 The kernel releases the GIL (``nogil``) for its waits, as a Python ``recv`` does.
 """
@@ -30,7 +31,7 @@ from numba import njit
 
 from protocols import udp_io
 from protocols.mavlink import MavCodec
-from protocols.udp_io import c_recv, c_sendto, clock_s, sockaddr_in, wait_datagram_from
+from protocols.udp_io import c_recv, c_send, c_sendto, clock_s, sockaddr_in, wait_datagram_from
 from simulator.core import SimulatorCore
 from simulator.frame import (
     OP_PRODUCE,
@@ -60,8 +61,7 @@ IO = np.dtype([
     ("dontwait", np.int64),  # MSG_DONTWAIT
     ("clock_id", np.int64),  # the clock of time.perf_counter / time.monotonic
     ("peer_len", np.int64),  # bytes of the autopilot's sockaddr in ``peer``
-    ("truth_fd", np.int64),  # the truth socket and its peer's sockaddr length (``truth_sa``)
-    ("truth_len", np.int64),
+    ("truth_fd", np.int64),  # the truth socket, connected to its ground station's port
     ("peek_flags", np.int64),  # MSG_PEEK | MSG_DONTWAIT
     ("flow_every", np.int64),  # peek at the truth socket every this many frames ...
     ("flow_calls", np.int64),  # ... counted from this (the loop's count of flow reads)
@@ -91,8 +91,8 @@ _STOP_EVENTS = R_GROUND_CHANGED | R_RELEASED  # a STATUSTEXT goes before the tru
 
 
 @njit(cache=True, nogil=True)
-def serve(io: Any, sa: Any, sa_len: Any, peer: Any, truth_sa: Any, pk: Any, times: Any, ts: Any,
-          hist: Any, fs: Any, u8: Any, buf: Any, prm: Any, sw: Any) -> int:
+def serve(io: Any, sa: Any, sa_len: Any, peer: Any, pk: Any, times: Any, ts: Any, hist: Any,
+          fs: Any, u8: Any, buf: Any, prm: Any, sw: Any) -> int:
     """Lockstep frames until one needs Python (module docstring); ``io[0]`` (``IO``) holds
     the call's parameters and results, ``hist`` the step times (reply in -> frame out, 2 us
     bins, the last everything beyond). Returns ``io[0].frames``."""
@@ -154,7 +154,7 @@ def serve(io: Any, sa: Any, sa_len: Any, peer: Any, truth_sa: Any, pk: Any, time
             q.why = WHY_EVENT
             break
         if tr & R_TRUTH:
-            c_sendto(q.truth_fd, u8, TRUTH_AT, s.truth_len, 0, truth_sa, q.truth_len)
+            c_send(q.truth_fd, u8, TRUTH_AT, s.truth_len, 0)
         q.truth_sent = 1
         if r & R_REFILL:
             q.why = WHY_EVENT
@@ -181,7 +181,6 @@ class Turnaround:
         self.sa = np.zeros(udp_io.SOCKADDR_BYTES, np.uint8)
         self.sa_len = np.zeros(1, np.uint32)
         self.peer = np.zeros(udp_io.SOCKADDR_BYTES, np.uint8)
-        self.truth_sa = np.zeros(udp_io.SOCKADDR_BYTES, np.uint8)
         self.pk = np.zeros(1, np.uint8)
         self.times, self.ts = udp_io.new_scratch(2)
         self.hist = np.zeros(step_bins + 1, np.int64)
@@ -196,9 +195,9 @@ class Turnaround:
         """The autopilot's address (None: nobody yet)."""
         self.q["peer_len"] = -1 if addr is None else sockaddr_in(addr, self.peer)
 
-    def set_truth(self, fd: int, addr: tuple[str, int]) -> None:
+    def set_truth(self, fd: int) -> None:
+        """The truth socket (connected)."""
         self.q["truth_fd"] = fd
-        self.q["truth_len"] = sockaddr_in(addr, self.truth_sa)
 
     def sender(self) -> tuple[str, int] | None:
         """The ``(host, port)`` of the last datagram's sender, as Python's ``recvfrom`` gives
@@ -209,8 +208,8 @@ class Turnaround:
         return socket.inet_ntoa(sa[4:8].tobytes()), int.from_bytes(sa[2:4].tobytes(), "big")
 
     def serve(self, core: SimulatorCore) -> int:
-        return int(serve(self.io, self.sa, self.sa_len, self.peer, self.truth_sa, self.pk,
-                         self.times, self.ts, self.hist, *core.kernel_state()))
+        return int(serve(self.io, self.sa, self.sa_len, self.peer, self.pk, self.times, self.ts,
+                         self.hist, *core.kernel_state()))
 
 
 def warm_up(core: SimulatorCore) -> bool:
@@ -224,23 +223,24 @@ def warm_up(core: SimulatorCore) -> bool:
     t_usec = int(rec[0]["k"] * rec[0]["dt_usec"])
     reply = MavCodec(1, 1).hil_actuator_controls(t_usec, [0.0] * 16, 0, 0)
     ta = Turnaround(1)
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]
-    a, b, c = socks
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(4)]
+    a, b, c, t = socks
     try:
         for s in socks:
             s.bind(("127.0.0.1", 0))
+        t.connect(c.getsockname())
         a.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("@ll", 0, 200_000))
         b.settimeout(0.2)
         c.settimeout(0.2)
         q = ta.q
         q["fd"] = a.fileno()
         ta.set_peer(b.getsockname())
-        ta.set_truth(c.fileno(), c.getsockname())
+        ta.set_truth(t.fileno())
         q["truth_ok"], q["spin_s"], q["deadline"] = 1, 1e-4, math.inf
         rec[0]["truth_lo"], rec[0]["truth_hi"] = -1, 0  # the pair due
         b.sendto(reply, a.getsockname())
-        frames = serve(ta.io, ta.sa, ta.sa_len, ta.peer, ta.truth_sa, ta.pk, ta.times, ta.ts,
-                       ta.hist, rec, u8, buf, prm, sw)
+        frames = serve(ta.io, ta.sa, ta.sa_len, ta.peer, ta.pk, ta.times, ta.ts, ta.hist, rec,
+                       u8, buf, prm, sw)
         if frames != 1 or not q["sent"]:
             return False
         return len(b.recv(65535)) > 0 and len(c.recv(65535)) > 0

@@ -135,3 +135,54 @@ def test_flow_control_from_a_stranger_holds_nothing(kernel_io: bool) -> None:
         stranger.close()
     assert [t for _, t in ap.frames] == [k * dt for k in range(N_FRAMES)]
     assert lp.stats.flow_holds == 0
+
+
+@pytest.mark.parametrize("kernel_io", [True, False], ids=["kernel", "python-sockets"])
+def test_the_loop_sends_what_the_core_computes_on_both_links(kernel_io: bool) -> None:
+    """A take-off flight through the loop: every frame the autopilot got (resends aside) and
+    every truth-link datagram (the ground station's port) are, byte for byte, what a core
+    driven in memory with the same replies produces (events, the 1 Hz wind included)."""
+    from protocols.ports import truth_port
+    from protocols.vehicle import load_vehicle as load
+
+    v = load("paper")
+    w = (v.hover_thrust_n / 4.0 / v.rotor.thrust_coefficient) ** 0.5 / v.rotor.max_speed
+    lp = _loop(kernel_io)
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    listener.bind(("127.0.0.1", truth_port(lp.opt.instance)))
+    listener.setblocking(False)
+
+    def reply(codec: MavCodec, t: int) -> bytes:
+        armed = t >= 20 * lp.core.dt_usec
+        return codec.hil_actuator_controls(t, [w * 1.05 if armed else 0.0] * 4 + [0.0] * 12,
+                                           129 if armed else 0, 1)
+
+    ap = AnsweringAutopilot(("127.0.0.1", simulator_port(lp.opt.instance)), reply)
+    ap.start()
+    try:
+        _run(lp, ap)
+        truth = []
+        while True:
+            try:
+                truth.append(listener.recv(65535))
+            except BlockingIOError:
+                break
+    finally:
+        listener.close()
+    frames = [d for i, d in enumerate(ap.received) if i == 0 or d != ap.received[i - 1]]
+    ref = SimulatorCore(load_vehicle("paper"), PlantConfig(), SensorConfig.ideal(),
+                        rng=np.random.default_rng(1))
+    codec = MavCodec(1, 1)
+    want_frames, want_truth = [], []
+    for _ in range(N_FRAMES):
+        want_frames.append(bytes(ref.datagram()))
+        msgs = ref.truth_messages(ref.time_usec)
+        if msgs:
+            want_truth.append(b"".join(msgs))
+        r = reply(codec, ref.time_usec)
+        ref.rx_buffer[:len(r)] = r
+        assert ref.lockstep_reply(len(r)) == 1
+    assert frames == want_frames
+    assert truth == want_truth
+    assert ref.plant.p_ned[2] < -0.01 and lp.core.plant.p_ned[2] == ref.plant.p_ned[2]
