@@ -451,8 +451,9 @@ class SimulatorLoop:
         q["spin_s"], q["quick_s"] = budget.current_s, budget.spin_s
         q["end_usec"] = sim_io.NO_END if self._end_usec is None else self._end_usec
         q["limit_usec"] = self._flow_limit_usec(now)
+        q["send"] = 0 if (pace or self._stop) else 1  # paced: the loop's top sends it
         q["truth_ok"] = 0 if core.events_pending else 1
-        q["max_frames"] = 1 if (pace or self._stop) else max(1, self.burst_max_frames)
+        q["max_frames"] = max(1, self.burst_max_frames)
         q["deadline"] = now + self.burst_deadline_s
         q["flow_calls"], q["flow_every"] = self._flow_calls, FLOW_READ_FRAMES
         q["fd"] = self.sock.fileno()

@@ -4,17 +4,17 @@ and go on with the next reply for as long as nothing needs Python. IO (sockets a
 through ``protocols.udp_io``, Linux): ``simulator.loop``'s lockstep loop only.
 
 ``serve`` receives one datagram (``udp_io.wait_datagram_from``: polled for the loop's spin
-budget, then blocking for as long as the socket's SO_RCVTIMEO allows). From another address than the
-autopilot's (``peer``, its ``sockaddr`` bytes) nothing runs and the call returns. From the
-autopilot, ``run_frame(OP_REPLY | OP_PRODUCE)``; when that advanced the plant, the new frame
-goes out with ``sendto`` unless it is at or past the run's end or past what the ground station
-allows (``limit_usec``); then, unless the frame raised an event that puts a STATUSTEXT first on
-the truth link (or ``truth_ok`` is 0), ``run_frame(OP_TRUTH)`` and its messages are sent from
-the truth socket (connected: ``send``). It returns at the first frame that needs Python (not
-advanced, not sent, an event, a sensor refill), when nothing came, when a datagram waits on the
-truth socket (peeked every ``flow_every`` frames: flow control is Python's), after
-``max_frames`` frames or once a frame left after ``deadline``. The state of the call is one
-record (``IO``).
+budget, then blocking for as long as the socket's SO_RCVTIMEO allows). From another address
+than the autopilot's (``peer``, its ``sockaddr`` bytes) nothing runs and the call returns. From
+the autopilot, ``run_frame(OP_REPLY | OP_PRODUCE)``; when that advanced the plant, the new frame
+goes out with ``sendto`` unless the loop keeps the sends (``send`` 0: pacing, a stop), or it is
+at or past the run's end or past what the ground station allows (``limit_usec``); then, unless
+the frame raised an event that puts a STATUSTEXT first on the truth link (or ``truth_ok`` is 0),
+``run_frame(OP_TRUTH)`` and its messages are sent from the truth socket (connected: ``send``).
+It returns at the first frame that needs Python (not advanced, not sent, an event, a sensor
+refill), when nothing came, when a datagram waits on the truth socket (peeked every
+``flow_every`` frames: flow control is Python's), after ``max_frames`` frames or once a frame
+left after ``deadline``. The state of the call is one record (``IO``).
 
 The kernel releases the GIL (``nogil``) for its waits, as a Python ``recv`` does.
 """
@@ -68,6 +68,7 @@ IO = np.dtype([
     ("max_frames", np.int64),
     ("end_usec", np.int64),  # frames at or past this are not sent (the run's end)
     ("limit_usec", np.int64),  # nor frames past this (the ground station's flow control)
+    ("send", np.int64),  # 1: the kernel may send frames (0: paced, or a stop asked for)
     ("truth_ok", np.int64),  # 1: the kernel may send the truth (no STATUSTEXT waits)
     ("spin_s", np.float64),  # poll this long before blocking
     ("quick_s", np.float64),  # a wait at most this long counts as quick (spin budget)
@@ -137,7 +138,8 @@ def serve(io: Any, sa: Any, sa_len: Any, peer: Any, pk: Any, times: Any, ts: Any
         q.truth_sent = 0
         q.frames += 1
         t_usec = s.k * s.dt_usec
-        if r & R_PRODUCED == 0 or t_usec >= q.end_usec or t_usec > q.limit_usec:
+        if (q.send == 0 or r & R_PRODUCED == 0 or t_usec >= q.end_usec
+                or t_usec > q.limit_usec):
             q.why = WHY_NOT_SENT
             break
         c_sendto(q.fd, u8, 0, s.frame_len, 0, peer, q.peer_len)
@@ -236,7 +238,7 @@ def warm_up(core: SimulatorCore) -> bool:
         q["fd"] = a.fileno()
         ta.set_peer(b.getsockname())
         ta.set_truth(t.fileno())
-        q["truth_ok"], q["spin_s"], q["deadline"] = 1, 1e-4, math.inf
+        q["send"], q["truth_ok"], q["spin_s"], q["deadline"] = 1, 1, 1e-4, math.inf
         rec[0]["truth_lo"], rec[0]["truth_hi"] = -1, 0  # the pair due
         b.sendto(reply, a.getsockname())
         frames = serve(ta.io, ta.sa, ta.sa_len, ta.peer, ta.pk, ta.times, ta.ts, ta.hist, rec,

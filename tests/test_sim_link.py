@@ -186,3 +186,22 @@ def test_the_loop_sends_what_the_core_computes_on_both_links(kernel_io: bool) ->
     assert frames == want_frames
     assert truth == want_truth
     assert ref.plant.p_ned[2] < -0.01 and lp.core.plant.p_ned[2] == ref.plant.p_ned[2]
+
+
+@pytest.mark.parametrize("kernel_io", [True, False], ids=["kernel", "python-sockets"])
+def test_speed_factor_paces_every_frame(kernel_io: bool) -> None:
+    """``--speed-factor 1``: frame k leaves no earlier than k dt of wall time after the first
+    (a lower bound: a slow machine only adds to it)."""
+
+    inst = find_free_instance(start=40 + random.randrange(400))
+    core = SimulatorCore(load_vehicle("paper"), PlantConfig(), SensorConfig.ideal())
+    lp = SimulatorLoop(core, LoopOptions(instance=inst, duration_s=100 * core.dt_s,
+                                         speed_factor=1.0))
+    lp.kernel_io = kernel_io and lp.kernel_io
+    ap = AnsweringAutopilot(("127.0.0.1", simulator_port(inst)),
+                            lambda codec, t: codec.hil_actuator_controls(t, [0.0] * 16, 0, 1))
+    ap.start()
+    _run(lp, ap)
+    (w0, t0), (w1, t1) = ap.frames[0], ap.frames[-1]
+    assert t1 - t0 == 99 * core.dt_usec
+    assert w1 - w0 >= 0.98 * (t1 - t0) * 1e-6
