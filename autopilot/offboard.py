@@ -24,9 +24,9 @@ setpoint one frame late).
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -74,31 +74,117 @@ def _foh_into(p_out: F64Array, v_out: F64Array, p: F64Array, v: F64Array, yaw: f
 
 _NO_STAMP_US = 2**62
 
+# A queued setpoint is one row of ``SetpointQueue.rows`` (float64; stamps apart, int64):
+_R_P, _R_V, _R_YAW, _R_YAW_RATE, _R_ATT, _R_THRUST, _R_KIND, _R_MASK = 0, 3, 6, 7, 8, 11, 12, 13
+_R_N = 14
+KIND_NONE, KIND_POSITION, KIND_ATTITUDE = 0, 1, 2
+
+QUEUE_DTYPE = np.dtype([
+    ("head", np.int64), ("tail", np.int64),  # the queued rows are rows[head:tail], by stamp
+    ("has_last", np.int64), ("last_time_us", np.int64),  # freshness reference (has_last: set)
+    ("act_kind", np.int64), ("act_t_us", np.int64), ("act_mask", np.int64),  # the active one
+    ("act_p", np.float64, (3,)), ("act_v", np.float64, (3,)), ("act_yaw", np.float64),
+    ("act_yaw_rate", np.float64), ("act_att", np.float64, (3,)), ("act_thrust", np.float64),
+    ("base_p", np.float64, (3,)), ("base_yaw", np.float64),  # what ignored components
+    # continue from while no position setpoint is active
+], align=True)
+"""The queue's state record (one element): the active setpoint (position or attitude, NED m,
+m/s, rad, rad/s; thrust as a fraction) and the bounds of the queued rows."""
+
+
+@njit(cache=True)
+def activate_row(qs: Any, t_us: int, row: F64Array) -> None:
+    """Make ``row`` (stamped ``t_us``) the active setpoint: a position component (or yaw) it
+    ignores continues from the previous active position setpoint evaluated at ``t_us`` (from
+    the base without one)."""
+    q = qs[0]
+    kind = int(row[_R_KIND])
+    mask = int(row[_R_MASK])
+    cont = kind == KIND_POSITION and (mask & (IGNORE_X | IGNORE_Y | IGNORE_Z | IGNORE_YAW)) != 0
+    if cont:
+        if q.act_kind == KIND_POSITION:
+            dt = (t_us - q.act_t_us) * 1e-6
+            for k in range(3):
+                if mask & (IGNORE_X << k):
+                    row[_R_P + k] = q.act_p[k] + q.act_v[k] * dt
+            if mask & IGNORE_YAW:
+                row[_R_YAW] = q.act_yaw + q.act_yaw_rate * dt
+        else:
+            for k in range(3):
+                if mask & (IGNORE_X << k):
+                    row[_R_P + k] = q.base_p[k]
+            if mask & IGNORE_YAW:
+                row[_R_YAW] = q.base_yaw
+        mask &= ~(IGNORE_X | IGNORE_Y | IGNORE_Z | IGNORE_YAW)
+    q.act_kind = kind
+    q.act_t_us = t_us
+    q.act_mask = mask
+    for k in range(3):
+        q.act_p[k] = row[_R_P + k]
+        q.act_v[k] = row[_R_V + k]
+        q.act_att[k] = row[_R_ATT + k]
+    q.act_yaw = row[_R_YAW]
+    q.act_yaw_rate = row[_R_YAW_RATE]
+    q.act_thrust = row[_R_THRUST]
+
+
+@njit(cache=True)
+def queue_advance(qs: Any, stamps: Any, rows: F64Array, t_us: int) -> int:
+    """Activate, in stamp order, every queued setpoint stamped at or before ``t_us``; how
+    many."""
+    q = qs[0]
+    n = 0
+    while q.head < q.tail and stamps[q.head] <= t_us:
+        activate_row(qs, stamps[q.head], rows[q.head])
+        q.head += 1
+        n += 1
+    return n
+
+
+@njit(cache=True)
+def queue_evaluate(qs: Any, stamps: Any, rows: F64Array, t_us: int, p_out: F64Array,
+                   v_out: F64Array) -> tuple[bool, float, float]:
+    """``SetpointQueue.evaluate``: (a position setpoint is active, yaw, yaw rate), its
+    position and velocity at ``t_us`` in ``p_out`` / ``v_out`` (first-order hold)."""
+    queue_advance(qs, stamps, rows, t_us)
+    q = qs[0]
+    if q.act_kind != KIND_POSITION:
+        return False, 0.0, 0.0
+    yaw = _foh_into(p_out, v_out, q.act_p, q.act_v, q.act_yaw, q.act_yaw_rate,
+                    (t_us - q.act_t_us) * 1e-6)
+    return True, yaw, q.act_yaw_rate
+
 
 def _bad(*xs: float) -> bool:
     return not all(math.isfinite(x) for x in xs)
 
 
 class SetpointQueue:
-    """Accepts, queues and evaluates offboard setpoints (see the module docstring)."""
+    """Accepts, queues and evaluates offboard setpoints (see the module docstring). Its state
+    is the record ``state`` (``QUEUE_DTYPE``) and the queued rows (``stamps``, ``rows``),
+    which the autopilot's frame (``autopilot.frame``) advances in its own kernel."""
 
     def __init__(self, max_queued: int = MAX_QUEUED) -> None:
         self.max_queued = max_queued
-        self._queue: list[OffboardSetpoint] = []  # sorted by t_s, all in the future when added
-        self._stamps: list[float] = []
-        self.active: OffboardSetpoint | None = None
-        self.last_time_us: int | None = None  # freshness reference
+        cap = max(1, max_queued)
+        self.state = np.zeros(1, QUEUE_DTYPE)
+        self.stamps = np.zeros(cap, np.int64)
+        self.rows = np.zeros((cap, _R_N))
+        self._q = self.state[0]
         self.rejected = 0
         self.accepted = 0
-        self._base_p = np.zeros(3)  # what an ignored component continues from, before any
-        self._base_yaw = 0.0
 
     # --- input ------------------------------------------------------------------------------
     def set_base(self, p_ned: F64Array, yaw: float) -> None:
         """Where ignored components continue from while no setpoint is active (the position at
         entry into offboard)."""
-        self._base_p[:] = p_ned
-        self._base_yaw = float(yaw)
+        self._q["base_p"][:] = p_ned
+        self._q["base_yaw"] = float(yaw)
+
+    @property
+    def base(self) -> tuple[F64Array, float]:
+        """``set_base``'s position (a live view) and yaw."""
+        return self._q["base_p"], float(self._q["base_yaw"])
 
     def _stamp(self, t_now_us: int, time_boot_ms: int) -> tuple[int, bool]:
         t_sp = time_boot_ms * 1000
@@ -106,21 +192,35 @@ class SetpointQueue:
             return t_now_us, False
         return t_sp, True
 
-    def _insert(self, sp: OffboardSetpoint, queued: bool) -> bool:
+    def _insert(self, t_sp: int, row: F64Array, queued: bool) -> bool:
+        q = self._q
         if queued:
-            i = bisect.bisect_left(self._stamps, sp.t_us)
-            if i < len(self._stamps) and self._stamps[i] == sp.t_us:
-                self._queue[i] = sp  # same stamp: the newer one replaces it
+            h, tl = int(q["head"]), int(q["tail"])
+            i = h + int(np.searchsorted(self.stamps[h:tl], t_sp))
+            if i < tl and self.stamps[i] == t_sp:
+                self.rows[i] = row  # same stamp: the newer one replaces it
             else:
-                if len(self._queue) >= self.max_queued:
+                if tl - h >= self.max_queued:
                     self.rejected += 1
                     return False
-                self._queue.insert(i, sp)
-                self._stamps.insert(i, sp.t_us)
+                if tl == self.stamps.size:  # move the queued rows to the front
+                    self.stamps[:tl - h] = self.stamps[h:tl].copy()
+                    self.rows[:tl - h] = self.rows[h:tl].copy()
+                    i -= h
+                    tl -= h
+                    h = 0
+                    q["head"] = 0
+                if i < tl:
+                    self.stamps[i + 1:tl + 1] = self.stamps[i:tl].copy()
+                    self.rows[i + 1:tl + 1] = self.rows[i:tl].copy()
+                self.stamps[i] = t_sp
+                self.rows[i] = row
+                q["tail"] = tl + 1
         else:
-            self._activate(sp)
-        if self.last_time_us is None or sp.t_us > self.last_time_us:
-            self.last_time_us = sp.t_us
+            activate_row(self.state, t_sp, row)
+        if not q["has_last"] or t_sp > q["last_time_us"]:
+            q["has_last"] = 1
+            q["last_time_us"] = t_sp
         self.accepted += 1
         return True
 
@@ -146,13 +246,15 @@ class SetpointQueue:
             self.rejected += 1
             return False
         t_sp, queued = self._stamp(t_now_us, time_boot_ms)
-        sp = OffboardSetpoint(t_sp, mask=type_mask)
+        row = np.zeros(_R_N)
         for k in range(3):
-            sp.p_ned[k] = 0.0 if type_mask & (IGNORE_X << k) else p[k]
-            sp.v_ned[k] = 0.0 if type_mask & (IGNORE_VX << k) else v[k]
-        sp.yaw = 0.0 if type_mask & IGNORE_YAW else float(yaw)
-        sp.yaw_rate = 0.0 if type_mask & IGNORE_YAW_RATE else float(yaw_rate)
-        return self._insert(sp, queued)
+            row[_R_P + k] = 0.0 if type_mask & (IGNORE_X << k) else p[k]
+            row[_R_V + k] = 0.0 if type_mask & (IGNORE_VX << k) else v[k]
+        row[_R_YAW] = 0.0 if type_mask & IGNORE_YAW else float(yaw)
+        row[_R_YAW_RATE] = 0.0 if type_mask & IGNORE_YAW_RATE else float(yaw_rate)
+        row[_R_KIND] = KIND_POSITION
+        row[_R_MASK] = type_mask
+        return self._insert(t_sp, row, queued)
 
     def submit_attitude(self, t_now_us: int, time_boot_ms: int, type_mask: int,
                         q_wxyz: tuple[float, float, float, float], thrust: float) -> bool:
@@ -169,100 +271,72 @@ class SetpointQueue:
             self.rejected += 1
             return False
         t_sp, queued = self._stamp(t_now_us, time_boot_ms)
-        sp = OffboardSetpoint(t_sp, mask=type_mask, attitude_ypr=ypr_from_quat_wxyz(q / n),
-                              thrust_frac=float(thrust))
-        return self._insert(sp, queued)
+        row = np.zeros(_R_N)
+        row[_R_ATT:_R_ATT + 3] = ypr_from_quat_wxyz(q / n)
+        row[_R_THRUST] = float(thrust)
+        row[_R_KIND] = KIND_ATTITUDE
+        row[_R_MASK] = type_mask
+        return self._insert(t_sp, row, queued)
 
     # --- evaluation -------------------------------------------------------------------------
-    def _continue(self, t_us: int) -> tuple[F64Array, float]:
-        """Position and yaw the current active setpoint gives at ``t_us`` (base without one)."""
-        a = self.active
-        if a is None or a.attitude_ypr is not None:
-            return self._base_p.copy(), self._base_yaw
-        dt = (t_us - a.t_us) * 1e-6
-        return a.p_ned + a.v_ned * dt, a.yaw + a.yaw_rate * dt
-
-    def _activate(self, sp: OffboardSetpoint) -> None:
-        if sp.attitude_ypr is None and sp.mask & (IGNORE_X | IGNORE_Y | IGNORE_Z | IGNORE_YAW):
-            p_prev, yaw_prev = self._continue(sp.t_us)
-            for k in range(3):
-                if sp.mask & (IGNORE_X << k):
-                    sp.p_ned[k] = p_prev[k]
-            if sp.mask & IGNORE_YAW:
-                sp.yaw = yaw_prev
-            sp.mask &= ~(IGNORE_X | IGNORE_Y | IGNORE_Z | IGNORE_YAW)
-        self.active = sp
+    @property
+    def active(self) -> OffboardSetpoint | None:
+        """A copy of the active setpoint (None before the first)."""
+        q = self._q
+        kind = int(q["act_kind"])
+        if kind == KIND_NONE:
+            return None
+        sp = OffboardSetpoint(int(q["act_t_us"]), q["act_p"].copy(), q["act_v"].copy(),
+                              float(q["act_yaw"]), float(q["act_yaw_rate"]), int(q["act_mask"]))
+        if kind == KIND_ATTITUDE:
+            sp.attitude_ypr = q["act_att"].copy()
+            sp.thrust_frac = float(q["act_thrust"])
+        return sp
 
     def advance(self, t_us: int) -> OffboardSetpoint | None:
         """Activate every queued setpoint whose stamp is at or before ``t_us``; the active one."""
-        q = self._queue
-        if q and q[0].t_us <= t_us:
-            n = bisect.bisect_right(self._stamps, t_us)
-            for sp in q[:n]:
-                self._activate(sp)
-            del q[:n]
-            del self._stamps[:n]
+        queue_advance(self.state, self.stamps, self.rows, t_us)
         return self.active
 
     def evaluate(self, t_us: int, out: Setpoint) -> bool:
         """Fill ``out`` with the active position setpoint at ``t_us`` (first-order hold).
         False (``out`` untouched) when there is none or it is an attitude setpoint."""
-        a = self.advance(t_us)
-        if a is None or a.attitude_ypr is not None:
+        p = np.empty(3)
+        v = np.empty(3)
+        ok, yaw, yaw_rate = queue_evaluate(self.state, self.stamps, self.rows, t_us, p, v)
+        if not ok:
             return False
-        dt = (t_us - a.t_us) * 1e-6
-        out.yaw = _foh_into(out.p_ned, out.v_ned, a.p_ned, a.v_ned, a.yaw, a.yaw_rate, dt)
-        out.yaw_rate = a.yaw_rate
+        out.p_ned[:] = p
+        out.v_ned[:] = v
+        out.yaw = yaw
+        out.yaw_rate = yaw_rate
         out.attitude_ypr = None
         return True
 
-    def peek(self) -> tuple[OffboardSetpoint | None, int]:
-        """The next queued setpoint when activating it is a plain assignment (a position
-        setpoint with no component to continue from the previous one; None otherwise), and
-        the stamp of the one after it (a huge number when there is none)."""
-        q = self._queue
-        if not q:
-            return None, _NO_STAMP_US
-        sp = q[0]
-        plain = sp.attitude_ypr is None and not sp.mask & (IGNORE_X | IGNORE_Y | IGNORE_Z
-                                                           | IGNORE_YAW)
-        return (sp if plain else None), (q[1].t_us if len(q) > 1 else _NO_STAMP_US)
-
-    def fill_upcoming(self, vals: F64Array, ints: np.ndarray, k: int) -> None:
-        """The queued setpoints after the next one (``peek``'s), up to ``k``, for a kernel that
-        activates several in a row (``autopilot.sim_io.fly_burst``): ``vals[i]`` = p (3), v (3),
-        yaw, yaw rate; ``ints`` = [count, the stamp after the last one given (a huge number
-        when none), stamps (k), 1 where the activation is plain (k)]."""
-        q = self._queue
-        n = min(k, max(0, len(q) - 1))
-        ints[0] = n
-        ints[1] = q[n + 1].t_us if len(q) > n + 1 else _NO_STAMP_US
-        for i in range(n):
-            sp = q[i + 1]
-            row = vals[i]
-            row[0:3] = sp.p_ned
-            row[3:6] = sp.v_ned
-            row[6] = sp.yaw
-            row[7] = sp.yaw_rate
-            ints[2 + i] = sp.t_us
-            ints[2 + k + i] = int(sp.attitude_ypr is None and not sp.mask & (
-                IGNORE_X | IGNORE_Y | IGNORE_Z | IGNORE_YAW))
-
     def next_stamp_us(self) -> int:
         """The stamp of the next queued setpoint (us); a huge number when none is queued."""
-        return self._queue[0].t_us if self._queue else _NO_STAMP_US
+        q = self._q
+        return int(self.stamps[q["head"]]) if q["tail"] > q["head"] else _NO_STAMP_US
+
+    @property
+    def last_time_us(self) -> int | None:
+        """The freshness reference (us): the newest received setpoint's time (None: none)."""
+        q = self._q
+        return int(q["last_time_us"]) if q["has_last"] else None
 
     def fresh(self, t_us: int, timeout_us: int) -> bool:
         """A setpoint was received (or is stamped) within ``timeout_us`` of ``t_us``."""
-        return self.last_time_us is not None and t_us - self.last_time_us <= timeout_us
+        q = self._q
+        return bool(q["has_last"]) and t_us - int(q["last_time_us"]) <= timeout_us
 
     @property
     def queued(self) -> int:
-        return len(self._queue)
+        return int(self._q["tail"] - self._q["head"])
 
     def clear(self) -> None:
-        """Forget everything (a restarted clock makes old stamps meaningless)."""
-        self._queue.clear()
-        self._stamps.clear()
-        self.active = None
-        self.last_time_us = None
+        """Forget everything but the base (a restarted clock makes old stamps meaningless)."""
+        q = self._q
+        base_p, base_yaw = q["base_p"].copy(), float(q["base_yaw"])
+        self.state[:] = np.zeros(1, QUEUE_DTYPE)
+        q["base_p"][:] = base_p
+        q["base_yaw"] = base_yaw

@@ -1,33 +1,33 @@
 """The autopilot's core per simulator frame: estimator, supervisor, setpoint, controller. Pure.
 
 ``AutopilotCore`` is what ``autopilot.loop`` drives. Time is the simulator's ``time_usec``
-(PROTOCOL.md 6); nothing here reads a clock or touches a socket. Per frame:
+(PROTOCOL.md 6); nothing here reads a clock or touches a socket. Every frame runs the compiled
+stages of ``autopilot.frame`` (estimate and facts, control deadline, setpoint of the state,
+controller, mixer, observer, reply); this class handles what they return as events: a
+supervisor poll and its actions, a controller reset, an attitude setpoint or a controller that
+is not a kernel, a STATUSTEXT. A frame comes in three ways, all through the same stages:
 
-1. ``on_truth(HilStateQuaternion)`` stores the truth (used by ``--estimator truth``).
-2. ``on_sensor(HilSensor) -> (rotor_cmd (4,), armed)``: the estimator runs on every frame
-   (``onboard``: ``autopilot.estimator.StateEstimator`` on the IMU, mag and baro; ``truth``: the
-   stored truth), the supervisor is polled with the facts, its actions are applied, and on the
-   first frame at or after each control deadline ``FlightCore.step`` runs with the setpoint of
-   the current state; between deadlines the previous commands are returned.
+1. ``lockstep_frame(rx, n)``: a lockstep datagram (HIL_STATE_QUATERNION + HIL_SENSOR) decoded
+   in the kernel; the reply (HIL_ACTUATOR_CONTROLS) in ``tx[:n]``.
+2. ``on_truth(HilStateQuaternion)`` then ``on_sensor(HilSensor) -> (rotor_cmd (4,), armed)``
+   (the general path: any datagram ``parse_si`` reads; a duplicate or restart ``classify``
+   finds); ``encode_reply()`` encodes the reply.
+3. Real time: ``on_sensor(msg, control=False)`` and ``control_tick()`` at each wall deadline.
 
-Setpoint per state: OFFBOARD (``FLYING``) -> the offboard queue's active setpoint at ``t``
-(first-order hold); HOLD / OFFBOARD_LOST -> the position and yaw frozen on entry; TAKEOFF ->
-``(x0, y0, home_z - MIS_TAKEOFF_ALT)``; LANDING -> x, y, yaw frozen, z ramping down at
-``LAND_SPEED_M_S`` to ``LAND_BELOW_GROUND_M`` below home (so the thrust falls once the vehicle
-rests); FAILSAFE -> ``SAFE_OUTPUT`` (level attitude, ``SAFE_THRUST_FRAC`` of hover thrust, no
-feedback); DISARMED -> motors off (commands 0); ARMED_IDLE -> ``IDLE_CMD`` on every rotor.
+Setpoint per state (``autopilot.frame.frame_select``): OFFBOARD (``FLYING``) -> the offboard
+queue's active setpoint at ``t`` (first-order hold); HOLD / OFFBOARD_LOST -> the position and
+yaw frozen on entry; TAKEOFF -> ``(x0, y0, home_z - MIS_TAKEOFF_ALT)``; LANDING -> x, y, yaw
+frozen, z ramping down at ``LAND_SPEED_M_S`` to ``LAND_BELOW_GROUND_M`` below home (so the
+thrust falls once the vehicle rests); FAILSAFE -> ``SAFE_OUTPUT`` (level attitude,
+``SAFE_THRUST_FRAC`` of hover thrust, no feedback); DISARMED -> motors off (commands 0);
+ARMED_IDLE -> ``IDLE_CMD`` on every rotor.
 
 Entering OFFBOARD (``Do.TRACK_SETPOINTS``), TAKEOFF and arming reset the controller at rest at
 the current estimate (``FlightCore.reset``), as ``gcs.reproduce`` does at t = 0. OFFBOARD
 entered on the ground idles the rotors until a setpoint asks to climb (``TAKEOFF_TRIGGER_M``)
 and resets the controller at that tick: a trajectory stamped from t0 flies like the in-process
-run from t = 0, however long the vehicle waited on the ground before t0.
-
-Landed detection (PX4-like): within ``LANDED_Z_TOL_M`` of home, ``|vz| < LANDED_VZ_M_S`` and
-``u1 < LANDED_THRUST_FRAC`` hover thrust, for ``LANDED_TIME_S``. In FAILSAFE (estimate not
-trusted) the accelerometer decides: specific force within ``LANDED_ACCEL_TOL`` of g and rates
-below ``LANDED_GYRO_RAD_S`` for ``LANDED_TIME_S`` (a resting vehicle reads g, a descending one
-reads its thrust/mass).
+run from t = 0, however long the vehicle waited on the ground before t0. Landed detection:
+``autopilot.frame._landed``.
 """
 
 from __future__ import annotations
@@ -38,20 +38,13 @@ from typing import Any
 
 import numpy as np
 
-from autopilot import frame_path as fp
+from autopilot import frame as fr
 from autopilot.control import make_controller
 from autopilot.control.base import Setpoint
 from autopilot.control.euler_fl import EulerFLController, EulerFLGains
 from autopilot.core import FlightCore
-from autopilot.estimator import (
-    REJECT_BARO,
-    REJECT_IMU,
-    REJECT_MAG,
-    STATUS_HEALTHY,
-    STATUS_INITIALIZED,
-    StateEstimator,
-)
-from autopilot.frame_path import truth_attitude
+from autopilot.estimator import StateEstimator
+from autopilot.frame import IDLE_CMD, LANDED_THRUST_FRAC, TAKEOFF_TRIGGER_M
 from autopilot.observer import XYObserver
 from autopilot.offboard import SetpointQueue
 from autopilot.params import (
@@ -62,6 +55,7 @@ from autopilot.params import (
     SetOutcome,
     decode_param_id,
     default_specs,
+    value_from_wire,
 )
 from autopilot.state_machine import (
     Action,
@@ -73,52 +67,34 @@ from autopilot.state_machine import (
     Supervisor,
     Timeouts,
 )
-from protocols.kinematics import N_from_ypr, ypr_from_quat_wxyz
 from protocols.mavlink import (
-    HIL_SENSOR_UPDATED_MAG,
-    HIL_SENSOR_UPDATED_PRESSURE_ALT,
+    HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
+    WIRE_BAD,
     HilSensor,
     HilStateQuaternion,
 )
 from protocols.types import F64Array
-from protocols.vehicle import GRAVITY_M_S2, VehicleConfigError, VehicleParams
+from protocols.units import DEFAULT_HOME
+from protocols.vehicle import VehicleConfigError, VehicleParams
+
+__all__ = ["ESTIMATORS", "IDLE_CMD", "TAKEOFF_TRIGGER_M", "AutopilotConfig", "AutopilotCore",
+           "autopilot_specs"]
 
 ESTIMATORS = ("truth", "onboard")
-IDLE_CMD = 0.1
-"""Normalized rotor command while armed on the ground (motors spinning, far below lift-off)."""
-TAKEOFF_TRIGGER_M = 0.2
-TAKEOFF_TRIGGER_VZ_M_S = 0.3
-"""Offboard entered on the ground: the rotors idle (the controller does not run, so nothing
-integrates against the ground) until a setpoint asks to climb more than ``TAKEOFF_TRIGGER_M``
-above home or faster than ``TAKEOFF_TRIGGER_VZ_M_S``; the controller starts at rest at that tick
-(PX4's offboard takeoff handling works the same way)."""
 SAFE_THRUST_FRAC = 0.92
 """FAILSAFE thrust as a fraction of the model's hover thrust: ~0.8 m/s^2 net downwards."""
-LAND_SPEED_M_S = 0.5
-LAND_BELOW_GROUND_M = 1.0
-LANDED_Z_TOL_M = 0.1
-LANDED_VZ_M_S = 0.1
-LANDED_THRUST_FRAC = 0.7
-LANDED_TIME_S = 1.0
-LANDED_ACCEL_TOL = 0.3  # m/s^2
-LANDED_GYRO_RAD_S = 0.05
-TAKEOFF_TOL_M = 0.1
-TAKEOFF_VZ_M_S = 0.2
-SATURATION_CLEAR_S = 1.0
-"""A saturation episode ends after this long without saturation (one STATUSTEXT per episode)."""
 RESTART_BACKSTEP_US = 1_000_000
 """A frame this much older than the last one means the simulator restarted its clock."""
+RX_BYTES = 65535  # the largest datagram ``lockstep_frame`` takes
 
 _SEV_WARNING = 4
 _SEV_INFO = 6
 
 _GAMMA_PARAMS = ("EFL_GAMMA_P", "EFL_GAMMA_Q", "EFL_GAMMA_R")
-_MAG_OR_BARO = HIL_SENSOR_UPDATED_MAG | HIL_SENSOR_UPDATED_PRESSURE_ALT
-
-
-_MDL_PARAMS = ("MDL_MASS", "MDL_IXX", "MDL_IYY", "MDL_IZZ", "MDL_ARM")
-
-
+_STATE_CODE = {State.DISARMED: fr.S_DISARMED, State.ARMED_IDLE: fr.S_ARMED_IDLE,
+               State.TAKEOFF: fr.S_TAKEOFF, State.FLYING: fr.S_FLYING, State.HOLD: fr.S_HOLD,
+               State.OFFBOARD_LOST: fr.S_OFFBOARD_LOST, State.LANDING: fr.S_LANDING,
+               State.FAILSAFE: fr.S_FAILSAFE}
 @dataclass(frozen=True)
 class AutopilotConfig:
     """What the command line sets. ``vehicle`` is the preset; the controller's model is
@@ -176,51 +152,70 @@ class AutopilotCore:
         self.estimator = StateEstimator() if config.estimator == "onboard" else None
         self.status_texts: list[StatusText] = []
         self.period_us = max(1, round(1e6 / config.rate_hz))
-        # steady_frame's two buffers (autopilot.frame_path layouts); the setpoint of the tick,
-        # the truth attitude, rotor_cmd and u live in fb, so the kernel writes them in place
-        self._fp_ck = np.zeros(fp.CK_N, np.int64)
-        fb = self._fp_fb = np.zeros(fp.FB_N)
-        fb[fp.FB_Z_TOL] = LANDED_Z_TOL_M
-        fb[fp.FB_VZ_TOL] = LANDED_VZ_M_S
-        self._fp_act: object = None  # the active setpoint copied into fb
-        self._fp_nxt: object = None  # the next queued one copied into fb
-        self._fp_none = np.zeros(1)
-        self._sp = Setpoint(p_ned=fb[fp.FB_SP_P:fp.FB_SP_P + 3],
-                            v_ned=fb[fp.FB_SP_V:fp.FB_SP_V + 3])
-        self._retune_pending = False
         self.restarts = 0
-        self._read_params()
-        self._reset_clock()
-        self.truth: HilStateQuaternion | None = None
-        self.sensor: HilSensor | None = None
-        self.rotor_cmd = fb[fp.FB_ROTOR_CMD:fp.FB_ROTOR_CMD + 4]
-        self.u = fb[fp.FB_U:fp.FB_U + 4]
-        self.saturated = False
-        self.saturated_episode = False
-        self._sat_clear_us = 0
-        self.sensor_lost = False
-        self.home_z = 0.0
-        self._hold_p = np.zeros(3)
-        self._hold_yaw = 0.0
-        self._land_z0 = 0.0
-        self._land_t0 = 0.0
-        self._att_mode = False
         self._stale_controller = False
-        self._ground_idle = False  # offboard on the ground, waiting for a climb setpoint
-        self._landed_since: float | None = None
-        self._facts = Facts(sensors_fresh=False)
-        # Supervisor polling: pending_events is a pure function of (state, facts) and, in
-        # OFFBOARD_LOST only, of the time; a poll that found nothing is not repeated until one
-        # of them changes (the facts object is replaced whenever a fact changes).
-        self._polled: tuple[State, Facts] | None = None
-        # Estimator outputs: live read-only views of its state once it is initialised (the
-        # attributes hold the last values, as copies, before that and after a restart).
-        self._est_views_live = False
-        self._truth_ypr = fb[fp.FB_TRUTH_YPR:fp.FB_TRUTH_YPR + 3]
-        self._truth_ypr_rate = fb[fp.FB_TRUTH_YPR_RATE:fp.FB_TRUTH_YPR_RATE + 3]
+        self.fs = fs = fr.new_frame_state(self.period_us)
+        """The frame's state record (``autopilot.frame.FRAME_DTYPE``)."""
+        r = self._r = fs[0]
+        r["onboard"] = self.estimator is not None
+        r["sysid"] = config.sys_id
+        r["reply_flags"] = HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+        self._rx_f = rx_f = r["rx_f"]
+        self.rotor_cmd: F64Array = r["rotor_cmd"]
+        self.u: F64Array = r["u"]
         mix = self.flight.mixer.mix(np.array([SAFE_THRUST_FRAC * model.hover_thrust_n, 0, 0, 0]))
-        self._safe_cmd = mix.rotor_cmd.copy()
-        self.ctrl_ticks = 0
+        r["safe_cmd"][:] = mix.rotor_cmd
+        self._sp = Setpoint(p_ned=r["sp_p"], v_ned=r["sp_v"])
+        self._truth = HilStateQuaternion(-1, rx_f[0:4], rx_f[4:7], rx_f[7:10], rx_f[10:13],
+                                         rx_f[13:16])
+        self._sensor = HilSensor(-1, rx_f[16:19], rx_f[19:22], rx_f[22:25], 0.0, 0.0, 0.0, 0)
+        self.tx = np.zeros(128, np.uint8)
+        """Where ``lockstep_frame`` and ``encode_reply`` encode the reply."""
+        self.rx = np.zeros(RX_BYTES, np.uint8)
+        """A datagram buffer for ``lockstep_frame`` (the loop receives into it)."""
+        self._f32 = np.zeros(1, np.float32)
+        h = DEFAULT_HOME
+        self.home = np.array([h.lat_deg, h.lon_deg, h.alt_m, h.m_per_rad_lon])
+        """The simulator's home (lat_deg, lon_deg, alt_m, m_per_rad_lon) the decoder uses."""
+        self._facts = Facts(sensors_fresh=False)
+        self._estimate_views(live=False)
+        self._read_params()
+        self._model_changed()
+        self._bind()
+
+    # --- the kernels' arguments -----------------------------------------------------------
+    def _bind(self) -> None:
+        """The stage kernels' array arguments, as the laws hold them now (call again after
+        anything that replaces an array: a retune, a Python step that made new FOH
+        matrices)."""
+        est = self.estimator
+        S, prm = est.kernel_arrays() if est is not None else (np.zeros(1), np.zeros(1))
+        q = self.queue
+        fl = self.flight
+        ctrl = fl.steady_controller()
+        if ctrl is not None:
+            foh, foh_dt, par, st, tel, u = ctrl.kernel_arrays()
+        else:
+            foh, foh_dt, par, st, tel, u = np.zeros(1), -1.0, *(np.zeros(1),) * 4
+        r = self._r
+        r["kernel_ctrl"] = ctrl is not None
+        r["foh_dt"] = foh_dt
+        r["inv_mass"] = fl.observer.inv_mass
+        self._est_args = (S, prm, q.state)
+        self._queue_args = (q.state, q.stamps, q.rows)
+        self._step_args = (S, fl.meas_buffer, foh, par, st, tel, u, fl.mixer.workspace,
+                           fl.observer.state_view)
+        self._frame_args = (self.home, self._f32, self.tx, S, prm, q.state, q.stamps, q.rows,
+                            *self._step_args[1:])
+
+    def frame_args(self) -> tuple[Any, ...]:
+        """``autopilot.frame.frame``'s arguments after ``fs, rx, n`` (valid until the next
+        event a frame returns: an IO kernel that runs ``frame`` itself takes them anew)."""
+        self._sync_state()
+        return self._frame_args
+
+    def _sync_state(self) -> None:
+        self._r["state"] = _STATE_CODE[self.supervisor.state]
 
     # --- parameters -------------------------------------------------------------------------
     def _read_params(self) -> None:
@@ -229,10 +224,19 @@ class AutopilotCore:
         self.of_loss_us = round(float(g("COM_OF_LOSS_T")) * 1e6)
         self.supervisor.timeouts.offboard_hold_s = float(g("COM_OBL_HOLD_T"))
         self.takeoff_alt_m = float(g("MIS_TAKEOFF_ALT"))
+        r = self._r
+        r["sens_to_us"] = self.sens_to_s * 1e6
+        r["of_loss_us"] = self.of_loss_us
+        r["takeoff_alt_m"] = self.takeoff_alt_m
+
+    def _model_changed(self) -> None:
+        r = self._r
+        r["u1_landed_n"] = LANDED_THRUST_FRAC * self.model.hover_thrust_n
+        r["safe_u1_n"] = SAFE_THRUST_FRAC * self.model.hover_thrust_n
 
     def _on_param_change(self, name: str, value: ParamValueT) -> None:
         if name.startswith(("EFL_", "MDL_")):
-            self._retune_pending = True
+            self._r["retune_pending"] = 1
         self._read_params()
 
     def _gains_and_model(self, override: dict[str, ParamValueT] | None = None
@@ -259,8 +263,6 @@ class AutopilotCore:
         with the current value in the reply, before anything changes."""
         name = decode_param_id(param_id)
         if name.startswith(("EFL_", "MDL_")) and name in self.params.values:
-            from autopilot.params import value_from_wire
-
             try:
                 cand = value_from_wire(param_value, param_type)
                 if math.isfinite(cand):
@@ -270,7 +272,7 @@ class AutopilotCore:
         return self.params.handle_param_set(param_id, param_value, param_type)
 
     def _retune(self) -> None:
-        self._retune_pending = False
+        self._r["retune_pending"] = 0
         try:
             gains, model = self._gains_and_model()
         except (ValueError, VehicleConfigError) as e:  # loaded from a file, say
@@ -286,14 +288,19 @@ class AutopilotCore:
             self.flight.observer = obs
         self.model = model
         self.flight.model = model
+        self._model_changed()
+        self._bind()
 
     # --- clock ------------------------------------------------------------------------------
-    def _reset_clock(self) -> None:
-        self.t_us = -1  # last consumed frame
-        self.t_s = 0.0
-        self._next_ctrl_us = 0
-        self._last_ctrl_us = -1
-        self._last_truth_us = -1
+    @property
+    def t_us(self) -> int:
+        """Time of the last consumed frame (us; -1 before the first)."""
+        return int(self._r["t_us"])
+
+    @property
+    def t_s(self) -> float:
+        t = int(self._r["t_us"])
+        return t * 1e-6 if t >= 0 else 0.0
 
     def classify(self, time_usec: int) -> int:
         """0 new frame, 1 duplicate of the last consumed, 2 older (ignore), 3 clock restarted."""
@@ -310,71 +317,126 @@ class AutopilotCore:
         """The simulator restarted (its clock went back): forget the clock, the estimate and
         the setpoints; keep parameters and the supervisor's state (it recovers via the table)."""
         self.restarts += 1
-        self._reset_clock()
+        r = self._r
+        r["t_us"] = -1
+        r["next_ctrl_us"] = 0
+        r["last_ctrl_us"] = -1
+        r["t_truth_us"] = -1
         if self.estimator is not None:
-            if self._est_views_live:  # keep the last values, as before the views
-                self.q_wxyz = self.q_wxyz.copy()
-                self.ypr = self.ypr.copy()
-                self.ypr_rate = self.ypr_rate.copy()
-                self.omega_frd = self.omega_frd.copy()
-                self._est_views_live = False
+            self._estimate_views(live=False)  # (the last values, held)
             self.estimator.reset()
-        self._polled = None
+        r["poll_state"] = -1
         self.queue.clear()
-        self.truth = None
         self.flight.observer.reset((0.0, 0.0), (0.0, 0.0))
         self.supervisor.entered_s = 0.0
-        self._landed_since = None
+        r["landed_timing"] = 0
         self._text("Simulator restarted: clock reset", _SEV_WARNING)
 
     # --- estimate ---------------------------------------------------------------------------
-    def on_truth(self, msg: HilStateQuaternion) -> None:
-        self.truth = msg
-        self._last_truth_us = msg.time_usec
-
-    def _estimate(self, msg: HilSensor, dt_s: float) -> bool:
-        """Run the estimator on one frame; True when the estimate is usable (fresh)."""
+    def _estimate_views(self, live: bool) -> None:
+        """Point ``q_wxyz``, ``ypr``, ``ypr_rate``, ``omega_frd`` at the estimate: the
+        estimator's live views (``live``), its last values held in the record (before it is
+        initialised, after a restart), or the truth."""
+        r = self._r
         est = self.estimator
-        if est is not None:
-            fu = msg.fields_updated
-            if fu & _MAG_OR_BARO:
-                st = est.step(self.t_s, dt_s, msg.gyro_frd_rad_s, msg.accel_frd_m_s2,
-                              msg.mag_frd_gauss if fu & HIL_SENSOR_UPDATED_MAG else None,
-                              msg.pressure_alt_m if fu & HIL_SENSOR_UPDATED_PRESSURE_ALT
-                              else None)
-            else:
-                st = est.step(self.t_s, dt_s, msg.gyro_frd_rad_s, msg.accel_frd_m_s2, None,
-                              None)
-            if not st & STATUS_INITIALIZED:
-                return False
-            if not self._est_views_live:
-                self.q_wxyz, self.ypr, self.ypr_rate, self.omega_frd = est.views()
-                self._est_views_live = True
-            self.z, self.vz = est.z_vz()
-            return bool(st & STATUS_HEALTHY)
-        tr = self.truth
-        if tr is None:
-            return False
-        self.q_wxyz = tr.q_wxyz
-        self.omega_frd = w = tr.omega_frd_rad_s
-        ypr = self._truth_ypr
-        if w.dtype == np.float64 and tr.q_wxyz.dtype == np.float64:
-            truth_attitude(tr.q_wxyz, w, ypr, self._truth_ypr_rate)
-            self.ypr = ypr
-            self.ypr_rate = self._truth_ypr_rate
-        else:  # not from parse_si (a test's own arrays): the same numbers, the slow way
-            self.ypr = ypr = ypr_from_quat_wxyz(np.asarray(tr.q_wxyz, np.float64))
-            self.ypr_rate = N_from_ypr(ypr) @ np.asarray(w, np.float64)
-        self.z = float(tr.p_ned_m[2])
-        self.vz = float(tr.v_ned_m_s[2])
-        return 0 <= self.t_us - self._last_truth_us <= self.sens_to_s * 1e6
+        if est is None:
+            rx_f = self._rx_f
+            self.q_wxyz, self.omega_frd = rx_f[0:4], rx_f[4:7]
+            self.ypr, self.ypr_rate = r["truth_ypr"], r["truth_ypr_rate"]
+        elif live:
+            self.q_wxyz, self.ypr, self.ypr_rate, self.omega_frd = est.views()
+            r["est_live"] = 1
+        else:
+            if r["est_live"]:
+                r["held_q"][:] = self.q_wxyz
+                r["held_ypr"][:] = self.ypr
+                r["held_ypr_rate"][:] = self.ypr_rate
+                r["held_omega"][:] = self.omega_frd
+            r["est_live"] = 0
+            self.q_wxyz, self.ypr = r["held_q"], r["held_ypr"]
+            self.ypr_rate, self.omega_frd = r["held_ypr_rate"], r["held_omega"]
 
-    q_wxyz: F64Array = np.array([1.0, 0.0, 0.0, 0.0])
-    ypr: F64Array = np.zeros(3)
-    ypr_rate: F64Array = np.zeros(3)
-    omega_frd: F64Array = np.zeros(3)
-    z: float = 0.0
-    vz: float = 0.0
+    def on_truth(self, msg: HilStateQuaternion) -> None:
+        rx_f = self._rx_f
+        rx_f[0:4] = msg.q_wxyz
+        rx_f[4:7] = msg.omega_frd_rad_s
+        rx_f[7:10] = msg.p_ned_m
+        rx_f[10:13] = msg.v_ned_m_s
+        rx_f[13:16] = msg.accel_frd_m_s2
+        r = self._r
+        r["t_truth_us"] = msg.time_usec
+        r["ias"] = msg.ind_airspeed_m_s
+        r["tas"] = msg.true_airspeed_m_s
+
+    @property
+    def truth(self) -> HilStateQuaternion | None:
+        """The last truth (views of the record), None before the first (or after a restart)."""
+        t = int(self._r["t_truth_us"])
+        if t < 0:
+            return None
+        tr = self._truth
+        tr.time_usec = t
+        tr.ind_airspeed_m_s = float(self._r["ias"])
+        tr.true_airspeed_m_s = float(self._r["tas"])
+        return tr
+
+    @property
+    def sensor(self) -> HilSensor | None:
+        """The last HIL_SENSOR (views of the record), None before the first."""
+        r = self._r
+        if not r["has_sensor"]:
+            return None
+        s = self._sensor
+        s.time_usec = int(r["t_us"])
+        s.abs_pressure_pa = float(r["abs_p"])
+        s.pressure_alt_m = float(r["palt"])
+        s.temperature_degc = float(r["temp"])
+        s.fields_updated = int(r["fu"])
+        s.diff_pressure_pa = float(r["diff_p"])
+        s.sensor_id = int(r["sid"])
+        return s
+
+    @property
+    def z(self) -> float:
+        return float(self._r["z"])
+
+    @property
+    def vz(self) -> float:
+        return float(self._r["vz"])
+
+    @property
+    def home_z(self) -> float:
+        """The home altitude (NED z, m): where the vehicle armed."""
+        return float(self._r["home_z"])
+
+    @home_z.setter
+    def home_z(self, value: float) -> None:
+        self._r["home_z"] = value
+
+    @property
+    def saturated(self) -> bool:
+        return bool(self._r["saturated"])
+
+    @property
+    def saturated_episode(self) -> bool:
+        return bool(self._r["sat_episode"])
+
+    @property
+    def sensor_lost(self) -> bool:
+        return bool(self._r["sensor_lost"])
+
+    @property
+    def ctrl_ticks(self) -> int:
+        return int(self._r["ctrl_ticks"])
+
+    @property
+    def ground_idle(self) -> bool:
+        """Offboard entered on the ground: idling until a setpoint asks to climb."""
+        return bool(self._r["ground_idle"])
+
+    @ground_idle.setter
+    def ground_idle(self, value: bool) -> None:
+        self._r["ground_idle"] = bool(value)
 
     @property
     def time_boot_ms(self) -> int:
@@ -396,52 +458,22 @@ class AutopilotCore:
         return p
 
     # --- facts and actions --------------------------------------------------------------------
-    def _landed(self, fresh: bool) -> bool:
-        st = self.supervisor.state
-        if st is State.DISARMED or st is State.ARMED_IDLE:
-            self._landed_since = None
-            return True
-        if st is State.FAILSAFE or not fresh:
-            s = self.sensor
-            ok = False
-            if s is not None:
-                f = s.accel_frd_m_s2
-                g = s.gyro_frd_rad_s
-                fn = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
-                gn = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
-                ok = abs(fn - GRAVITY_M_S2) < LANDED_ACCEL_TOL and gn < LANDED_GYRO_RAD_S
-        else:
-            ok = (abs(self.z - self.home_z) < LANDED_Z_TOL_M and abs(self.vz) < LANDED_VZ_M_S
-                  and self.u[0] < LANDED_THRUST_FRAC * self.model.hover_thrust_n)
-        if not ok:
-            self._landed_since = None
-            return False
-        if self._landed_since is None:
-            self._landed_since = self.t_s
-        return self.t_s - self._landed_since >= LANDED_TIME_S
-
     def facts(self) -> Facts:
         """The facts at the current time (what commands are dispatched with), refreshed:
         a setpoint received since the last frame counts."""
-        if self.queue.fresh(self.t_us, self.of_loss_us) != self._facts.setpoints_fresh:
-            f = self._facts
-            self._facts = Facts(f.sensors_fresh, not f.setpoints_fresh, f.landed,
-                                f.takeoff_altitude_reached)
-        return self._facts
+        r = self._r
+        if self.queue.fresh(self.t_us, self.of_loss_us) != bool(r["f_setpoints"]):
+            r["f_setpoints"] = not r["f_setpoints"]
+            r["poll_state"] = -1
+        return self._current_facts()
 
-    def _update_facts(self, fresh: bool) -> Facts:
-        st = self.supervisor.state
-        reached = False
-        if st is State.TAKEOFF:
-            reached = (abs(self.z - (self.home_z - self.takeoff_alt_m)) < TAKEOFF_TOL_M
-                       and abs(self.vz) < TAKEOFF_VZ_M_S)
+    def _current_facts(self) -> Facts:
+        r = self._r
         f = self._facts
-        sp_fresh = self.queue.fresh(self.t_us, self.of_loss_us)
-        landed = self._landed(fresh)
-        if (f.sensors_fresh != fresh or f.setpoints_fresh != sp_fresh or f.landed != landed
-                or f.takeoff_altitude_reached != reached):
-            f = Facts(fresh, sp_fresh, landed, reached)
-            self._facts = f
+        v = (bool(r["f_sensors"]), bool(r["f_setpoints"]), bool(r["f_landed"]),
+             bool(r["f_reached"]))
+        if (f.sensors_fresh, f.setpoints_fresh, f.landed, f.takeoff_altitude_reached) != v:
+            f = self._facts = Facts(*v)
         return f
 
     def _text(self, text: str, severity: int = _SEV_INFO) -> None:
@@ -449,10 +481,11 @@ class AutopilotCore:
 
     def _reset_controller(self) -> None:
         p = self.belief_p_ned()
-        if self.config.estimator == "truth" and self.truth is not None:
-            p[0:2] = self.truth.p_ned_m[0:2]
+        tr = self.truth
+        if self.config.estimator == "truth" and tr is not None:
+            p[0:2] = tr.p_ned_m[0:2]
         self.flight.reset(self.t_s, self.ypr, p)
-        self._att_mode = False
+        self._r["att_mode"] = 0
         self._stale_controller = False
 
     def apply_outcomes(self, outcomes: list[Outcome]) -> None:
@@ -461,357 +494,193 @@ class AutopilotCore:
 
     def apply_actions(self, actions: tuple[Action, ...] | list[Action]) -> None:
         """Apply the supervisor's (or a command's) actions; queue its STATUSTEXTs."""
+        r = self._r
         for a in actions:
             if isinstance(a, StatusText):
                 self.status_texts.append(a)
             elif a is Do.MOTORS_ARM:
-                self.home_z = self.z
+                r["home_z"] = self.z
                 self._reset_controller()
             elif a is Do.MOTORS_OFF:
                 self.rotor_cmd[:] = 0.0
                 self.u[:] = 0.0
             elif a is Do.HOLD_POSITION:
-                self._hold_p = self.belief_p_ned()
-                self._hold_yaw = float(self.ypr[0])
-                if self._att_mode:
+                self._hold_here()
+                if r["att_mode"]:
                     self._reset_controller()
             elif a is Do.START_TAKEOFF:
                 self._reset_controller()
-                self._hold_p = self.belief_p_ned()
-                self._hold_p[2] = self.home_z - self.takeoff_alt_m
-                self._hold_yaw = float(self.ypr[0])
+                self._hold_here()
+                r["hold_p"][2] = self.home_z - self.takeoff_alt_m
             elif a is Do.START_LANDING:
-                if self._att_mode or self._stale_controller:
+                if r["att_mode"] or self._stale_controller:
                     self._reset_controller()
-                self._hold_p = self.belief_p_ned()
-                self._hold_yaw = float(self.ypr[0])
-                self._land_z0 = self.z
-                self._land_t0 = self.t_s
-                self._landed_since = None
+                self._hold_here()
+                r["land_z0"] = self.z
+                r["land_t0"] = self.t_s
+                r["landed_timing"] = 0
             elif a is Do.TRACK_SETPOINTS:
                 self._reset_controller()
-                self._ground_idle = self._facts.landed
+                r["ground_idle"] = self._current_facts().landed
                 self.queue.set_base(self.belief_p_ned(), float(self.ypr[0]))
             elif a is Do.SAFE_OUTPUT:  # the state (FAILSAFE) selects the output
                 self._stale_controller = True
+        self._sync_state()
+
+    def _hold_here(self) -> None:
+        self._r["hold_p"][:] = self.belief_p_ned()
+        self._r["hold_yaw"] = float(self.ypr[0])
 
     # --- per frame ----------------------------------------------------------------------------
+    def lockstep_frame(self, rx: Any, n: int) -> int:
+        """The lockstep datagram ``rx[:n]`` when it is the plain one (HIL_STATE_QUATERNION +
+        HIL_SENSOR, good CRCs, a new frame), through every stage: the reply's length, the
+        reply in ``tx``. 0 (nothing done) otherwise: the caller parses it (``on_sensor``)."""
+        self._sync_state()
+        code = fr.frame(self.fs, rx, n, *self._frame_args)
+        if code == fr.NOT_DECODED:
+            return 0
+        if code != fr.DONE:
+            self.resume(code)
+        return int(self._r["n_tx"])
+
+    def resume(self, code: int) -> None:
+        """Continue a frame that ``autopilot.frame.frame`` stopped with ``code`` (not DONE or
+        NOT_DECODED): its events, the stages after, the reply."""
+        at = code & fr.AT_MASK
+        ev = code & ~fr.AT_MASK
+        if at == fr.AT_ESTIMATE:
+            self._estimated(ev)
+            self._control(True)
+        elif at == fr.AT_RETUNE:
+            self._retune()
+            self._select_and_step()
+        elif at == fr.AT_SELECT:
+            self._selected(ev)
+        else:
+            self._stepped(ev)
+        self.encode_reply()
+
     def on_sensor(self, msg: HilSensor, control: bool = True) -> tuple[F64Array, bool]:
         """Consume one HIL_SENSOR (a new frame: ``classify`` gave 0, or 3 after ``restart``).
         Returns the rotor commands for this frame and whether the motors are armed."""
-        t_us = msg.time_usec
-        dt_us = t_us - self.t_us if self.t_us >= 0 else self.period_us
-        self.t_us = t_us
-        self.t_s = t_us * 1e-6
-        self.sensor = msg
-        fresh = self._estimate(msg, dt_us * 1e-6)
-        return self._after_estimate(fresh, control)
+        rx_f = self._rx_f
+        rx_f[16:19] = msg.accel_frd_m_s2
+        rx_f[19:22] = msg.gyro_frd_rad_s
+        rx_f[22:25] = msg.mag_frd_gauss
+        r = self._r
+        r["has_sensor"] = 1
+        r["fu"] = msg.fields_updated
+        r["sid"] = msg.sensor_id
+        r["abs_p"] = msg.abs_pressure_pa
+        r["diff_p"] = msg.diff_pressure_pa
+        r["palt"] = msg.pressure_alt_m
+        r["temp"] = msg.temperature_degc
+        self._sync_state()
+        self._estimated(fr.frame_estimate(self.fs, msg.time_usec, *self._est_args))
+        if control:
+            self._control(True)
+        return self.rotor_cmd, self.supervisor.armed
 
-    def _after_estimate(self, fresh: bool, control: bool) -> tuple[F64Array, bool]:
-        """``on_sensor`` after the estimator: facts, supervisor, control."""
-        t_us = self.t_us
-        t_s = self.t_s
-        if self.sensor_lost:
-            self.sensor_lost = False
-        sup = self.supervisor
-        facts = self._update_facts(fresh)
-        st = sup.state
-        if (st is State.OFFBOARD_LOST or self._polled is None or self._polled[0] is not st
-                or self._polled[1] is not facts):
-            outcomes = sup.poll(t_s, facts)
+    def _estimated(self, ev: int) -> None:
+        """After ``frame_estimate``: its events (estimator initialised or rejecting a sample,
+        the supervisor to poll)."""
+        r = self._r
+        if ev & fr.EV_EST_INIT:
+            self._estimate_views(live=True)
+        if ev & fr.EV_REJECT and self.estimator is not None:
+            self.estimator.rejected_count += bin(int(r["est_st"]) & 7).count("1")
+        if ev & fr.EV_POLL:
+            st = self.supervisor.state
+            outcomes = self.supervisor.poll(self.t_s, self._current_facts())
             if outcomes:
-                self.apply_outcomes(outcomes)
-                self._polled = None  # actions may change facts (landed, home): poll again
+                self.apply_outcomes(outcomes)  # actions may change facts: poll again next
+                r["poll_state"] = -1
             else:
-                self._polled = (st, facts)
-        if control and t_us >= self._next_ctrl_us:
-            self.control_tick()
-        return self.rotor_cmd, sup.armed
+                r["poll_state"] = _STATE_CODE[st]
+            self._sync_state()
 
-    # --- the steady-flight frame (autopilot.frame_path) --------------------------------------
-    def steady_ready(self) -> bool:
-        """The next frame may go through ``frame_path.steady_frame_kernel``: flying offboard
-        on a position setpoint, the supervisor quiescent for the current facts, no retune."""
-        if self.supervisor.state is not State.FLYING:
-            return False
-        f = self._facts
-        p = self._polled
-        if (p is None or p[0] is not State.FLYING or p[1] is not f or not f.sensors_fresh
-                or not f.setpoints_fresh or f.landed or f.takeoff_altitude_reached):
-            return False
-        if (self._retune_pending or self._att_mode or self._ground_idle or self.sensor_lost
-                or self.t_us < 0
-                or self._last_ctrl_us < 0 or self.flight.steady_controller() is None):
-            return False
-        a = self.queue.active
-        if a is None or a.attitude_ypr is not None or self.queue.last_time_us is None:
-            return False
-        return self.estimator is None or self._est_views_live
+    def control_tick(self) -> None:
+        """Run the controller for the newest frame (lockstep: ``on_sensor`` at each control
+        deadline; real time: the loop at each wall deadline)."""
+        self._sync_state()
+        self._control(False)
 
-    def steady_frame(self, rx: Any, n: int, rx_f: F64Array, home: F64Array, f32: Any,
-                     tx: Any, seq: int, sysid: int, compid: int, mode: int,
-                     flags_word: int) -> int:
-        """Run ``steady_frame_kernel`` on the datagram ``rx[:n]`` (call when ``steady_ready``);
-        its code, the frame's values in ``steady_ck`` / ``steady_fb``. Then: ``NOT_DECODED`` ->
-        nothing happened; ``DECODED`` -> go on with ``on_truth`` / ``on_sensor``; otherwise ->
-        ``steady_commit``; ``FLOWN`` with ``ck[CK_N_TX] > 0``: the reply is ``tx[:n_tx]``."""
-        code: int = fp.steady_frame_kernel(
-            rx, n, *self.steady_args(rx_f, home, f32, tx, seq, sysid, compid, mode, flags_word))
-        return code
+    def _control(self, at_deadline: bool) -> None:
+        if fr.frame_tick_begin(self.fs, at_deadline) == fr.NO_TICK:
+            return
+        if self._r["retune_pending"]:
+            self._retune()
+        self._select_and_step()
 
-    def steady_args(self, rx_f: F64Array, home: F64Array, f32: Any, tx: Any, seq: int,
-                    sysid: int, compid: int, mode: int, flags_word: int) -> tuple[Any, ...]:
-        """``steady_frame_kernel``'s arguments after ``rx, n``, its buffers loaded with the
-        core's state now (call when ``steady_ready``; valid until the core changes: a loop may
-        prepare them before the datagram arrives and run the kernel on it at once)."""
-        q = self.queue
-        a = q.active
-        assert a is not None and q.last_time_us is not None
-        ctrl = self.flight.steady_controller()
-        assert ctrl is not None
-        foh, foh_dt, par, st, tel, u = ctrl.kernel_arrays()
-        ck = self._fp_ck
-        ck[fp.CK_LAST_T] = self.t_us
-        ck[fp.CK_NEXT_CTRL] = self._next_ctrl_us
-        ck[fp.CK_LAST_CTRL] = self._last_ctrl_us
-        ck[fp.CK_NEXT_STAMP] = q.next_stamp_us()
-        ck[fp.CK_LAST_SP] = q.last_time_us
-        ck[fp.CK_OF_LOSS] = self.of_loss_us
-        ck[fp.CK_ACTIVE_T] = a.t_us
-        ck[fp.CK_SEQ] = seq
-        ck[fp.CK_SYSID] = sysid
-        ck[fp.CK_COMPID] = compid
-        ck[fp.CK_MODE] = mode
-        ck[fp.CK_FLAGS] = flags_word
-        fb = self._fp_fb
-        fb[fp.FB_HOME_Z] = self.home_z
-        fb[fp.FB_U1_LANDED] = LANDED_THRUST_FRAC * self.model.hover_thrust_n
-        fb[fp.FB_FOH_DT] = foh_dt
-        fb[fp.FB_SENS_TO_US] = self.sens_to_s * 1e6
-        obs = self.flight.observer
-        fb[fp.FB_INV_MASS] = obs.inv_mass
-        if a is not self._fp_act:  # (an active setpoint does not change: copied once)
-            fb[fp.FB_ACT_P:fp.FB_ACT_P + 3] = a.p_ned
-            fb[fp.FB_ACT_V:fp.FB_ACT_V + 3] = a.v_ned
-            fb[fp.FB_ACT_YAW] = a.yaw
-            fb[fp.FB_ACT_YAW_RATE] = a.yaw_rate
-            self._fp_act = a
-        nxt, stamp2 = q.peek()
-        ck[fp.CK_NXT_OK] = nxt is not None
-        if nxt is not None:
-            ck[fp.CK_NEXT2_STAMP] = stamp2
-            if nxt is not self._fp_nxt:  # (nor does a queued one, until it is replaced)
-                fb[fp.FB_NXT_P:fp.FB_NXT_P + 3] = nxt.p_ned
-                fb[fp.FB_NXT_V:fp.FB_NXT_V + 3] = nxt.v_ned
-                fb[fp.FB_NXT_YAW] = nxt.yaw
-                fb[fp.FB_NXT_YAW_RATE] = nxt.yaw_rate
-                self._fp_nxt = nxt
-        est = self.estimator
-        S, prm = (est.kernel_arrays() if est is not None else (self._fp_none, self._fp_none))
-        return (rx_f, home, f32, tx, est is not None, S, prm, ck, fb, self.flight.meas_buffer,
-                foh, par, st, tel, u, self.flight.mixer.workspace, obs.state_view)
+    def _select_and_step(self) -> None:
+        ev = fr.frame_select(self.fs, *self._queue_args)
+        if ev == fr.STEP:
+            self._stepped(fr.frame_step(self.fs, *self._step_args))
+        elif ev != fr.OUTPUT:
+            self._selected(ev)
 
-    @property
-    def steady_ck(self) -> Any:
-        """The int64 buffer of ``steady_frame`` (``frame_path.CK_*``)."""
-        return self._fp_ck
-
-    @property
-    def steady_fb(self) -> F64Array:
-        """The float64 buffer of ``steady_frame`` (``frame_path.FB_*``)."""
-        return self._fp_fb
-
-    def activate_due(self, t_us: int) -> bool:
-        """Before a steady frame at ``t_us``: activate the queued setpoints stamped at or
-        before it, as ``control_tick`` would at this frame (the supervisor's facts do not
-        depend on which setpoint is active, so doing it first changes nothing); True when one
-        was."""
-        q = self.queue
-        if t_us < q.next_stamp_us():
-            return False
-        q.advance(t_us)
-        return True
-
-    def steady_burst(self, next_ctrl_us: int, frames: int, t_us: int = -1,
-                     chained: int = 0) -> None:
-        """Before ``steady_commit`` of the last of several steady frames that a loop flew in a
-        row without committing each one (``sim_io.fly_burst``): the control deadline that
-        frame started from, and the ``frames`` control ticks before it; with ``chained``
-        queued setpoints activated in the kernel, the queue activates what is due at that
-        frame's ``t_us`` (the same ones: the kernel takes only plain activations, one per
-        frame). (Everything else ``steady_commit`` records is the latest frame's, the same
-        whether the frames before it were committed or not; a loop flies frames in a row only
-        while that holds.)"""
-        self._next_ctrl_us = next_ctrl_us
-        self.ctrl_ticks += frames
-        if chained:
-            self.queue.advance(t_us)
-        self._fp_nxt = None  # (the kernel loaded the chain's into fb: copy the queue's again)
-
-    def steady_commit(self, code: int, truth: HilStateQuaternion,
-                      sensor: HilSensor) -> tuple[F64Array, bool]:
-        """The core's side of a ``steady_frame`` that returned ``ESTIMATED`` or ``FLOWN``
-        (``truth`` and ``sensor`` hold the decoded frame): what ``on_truth`` and ``on_sensor``
-        would have recorded, and for ``ESTIMATED`` the rest of ``on_sensor``."""
-        ck = self._fp_ck
-        fb = self._fp_fb
-        t_truth = int(ck[fp.CK_T_TRUTH])
-        t_us = int(ck[fp.CK_T_US])
-        self.truth = truth
-        self._last_truth_us = t_truth
-        self.t_us = t_us
-        self.t_s = t_s = t_us * 1e-6
-        self.sensor = sensor
-        est = self.estimator
-        if est is not None:
-            est_st = int(ck[fp.CK_EST_ST])
-            if est_st & (REJECT_IMU | REJECT_MAG | REJECT_BARO):
-                est.rejected_count += bin(est_st & 7).count("1")
-            fresh = bool(est_st & STATUS_INITIALIZED) and bool(est_st & STATUS_HEALTHY)
-            if est_st & STATUS_INITIALIZED:
-                self.z = float(fb[fp.FB_Z])
-                self.vz = float(fb[fp.FB_VZ])
-        else:
-            self.q_wxyz = truth.q_wxyz
-            self.omega_frd = truth.omega_frd_rad_s
-            self.ypr = self._truth_ypr
-            self.ypr_rate = self._truth_ypr_rate
-            self.z = float(fb[fp.FB_Z])
-            self.vz = float(fb[fp.FB_VZ])
-            fresh = 0 <= t_us - t_truth <= self.sens_to_s * 1e6
-        if code != fp.FLOWN:
-            return self._after_estimate(fresh, True)
-        # the facts did not change (the kernel checked), so the supervisor is not polled;
-        # control_tick's bookkeeping for the tick the kernel ran:
-        if ck[fp.CK_ACTIVATED]:  # the kernel flew the next queued setpoint: activate it
-            q = self.queue
-            q.advance(t_us)
-            self._fp_act = q.active
-        self._landed_since = None
-        self._last_ctrl_us = t_us
-        nxt = self._next_ctrl_us + self.period_us
-        self._next_ctrl_us = nxt if nxt > t_us else t_us + self.period_us
+    def _selected(self, ev: int) -> None:
+        """After ``frame_select`` asked for Python: reset the controller, step it here (an
+        attitude setpoint, a controller or step that is not a kernel), or both."""
+        if ev & fr.EV_RESET:
+            self._reset_controller()
         sp = self._sp
+        r = self._r
         sp.attitude_ypr = None
-        sp.yaw = float(fb[fp.FB_SP_YAW])
-        sp.yaw_rate = float(fb[fp.FB_ACT_YAW_RATE])
+        if ev & fr.EV_ATTITUDE:
+            a = self.queue.state[0]
+            sp.attitude_ypr = r["sp_att"]
+            sp.thrust_n = float(a["act_thrust"]) * 4.0 * self.model.rotor.max_thrust_n
+            r["att_mode"] = 1
+        elif not ev & fr.EV_PYSTEP:
+            self._stepped(fr.frame_step(self.fs, *self._step_args))
+            return
+        sp.yaw = float(r["sp_yaw"])
+        sp.yaw_rate = float(r["sp_yaw_rate"])
+        mix = self.flight.step_inplace(self.t_s, float(r["dt_s"]), self.ypr, self.ypr_rate,
+                                       self.omega_frd, self.z, self.vz, sp)
+        self.rotor_cmd[:] = mix.rotor_cmd
+        self.u[:] = mix.u_achieved
+        r["ctrl_ticks"] += 1
+        self._bind()  # (the step may have made the controller's FOH matrices anew)
+        if fr.saturation(self.fs, int(mix.saturated)):
+            self._saturation_text(mix.limited)
+
+    def _stepped(self, ev: int) -> None:
+        """After ``frame_step``: u not finite raises (nothing was written); a saturation
+        episode begins: its STATUSTEXT."""
         fl = self.flight
-        ctrl = fl.steady_controller()
-        assert ctrl is not None
-        ctrl.ticked(t_s)
-        # raises on a non-finite u, as step_inplace does
-        mix = fl.mixer.result_for(int(ck[fp.CK_MIX_FLAGS]), ctrl.kernel_arrays()[5])
+        mix = fl.mixer.result_for(int(self._r["mix_flags"]), self._step_args[6])
         fl.last_mix = mix
-        self.ctrl_ticks += 1
-        self._saturation(mix.saturated, mix.limited, t_us)
-        return self.rotor_cmd, True
+        if ev & fr.EV_SATURATION:
+            self._saturation_text(mix.limited)
+
+    def _saturation_text(self, limited: tuple[str, ...]) -> None:
+        self._text(f"Motor saturation: {','.join(limited)} limited", _SEV_WARNING)
+
+    def encode_reply(self) -> bytes:
+        """HIL_ACTUATOR_CONTROLS for the current frame (also in ``tx[:n]``)."""
+        n = fr.encode_reply(self.fs, self.tx, self._f32)
+        if n == WIRE_BAD:
+            raise ValueError(f"rotor commands not encodable: {self.rotor_cmd!r}")
+        return self.tx[:n].tobytes()
 
     def on_sensor_timeout(self) -> None:
         """The loop saw no HIL_SENSOR for COM_SENS_TO of wall time (a dead simulator stops the
         lockstep clock, so only the loop can tell)."""
-        if self.sensor_lost:
+        r = self._r
+        if r["sensor_lost"]:
             return
-        self.sensor_lost = True
+        r["sensor_lost"] = 1
         self._text("Sensor frames stopped", _SEV_WARNING)
-        f = self._facts
-        f = Facts(False, f.setpoints_fresh, f.landed, f.takeoff_altitude_reached)
-        self._facts = f
-        self.apply_outcomes(self.supervisor.poll(self.t_s, f))
+        r["f_sensors"] = 0
+        r["poll_state"] = -1
+        self.apply_outcomes(self.supervisor.poll(self.t_s, self._current_facts()))
         if self.supervisor.state is State.FAILSAFE:
-            self.rotor_cmd[:] = self._safe_cmd
+            self.rotor_cmd[:] = r["safe_cmd"]
             self.u[:] = 0.0
-            self.u[0] = SAFE_THRUST_FRAC * self.model.hover_thrust_n
-
-    def control_tick(self) -> None:
-        """Run the controller for the newest frame (lockstep: called by ``on_sensor`` at each
-        control deadline; real time: called by the loop at each wall deadline)."""
-        t_us = self.t_us
-        if t_us < 0 or t_us == self._last_ctrl_us:
-            return
-        dt_us = t_us - self._last_ctrl_us if self._last_ctrl_us >= 0 else self.period_us
-        self._last_ctrl_us = t_us
-        nxt = self._next_ctrl_us + self.period_us
-        self._next_ctrl_us = nxt if nxt > t_us else t_us + self.period_us
-        if self._retune_pending:
-            self._retune()
-        st = self.supervisor.state
-        if st is State.DISARMED:
-            self.rotor_cmd[:] = 0.0
-            self.u[:] = 0.0
-            return
-        if st is State.ARMED_IDLE:
-            self._idle()
-            return
-        if st is State.FAILSAFE:
-            self.rotor_cmd[:] = self._safe_cmd
-            self.u[:] = 0.0
-            self.u[0] = SAFE_THRUST_FRAC * self.model.hover_thrust_n
-            return
-        sp = self._sp
-        t_s = self.t_s
-        sp.attitude_ypr = None
-        if st is State.FLYING:
-            if self.queue.evaluate(t_us, sp):
-                if self._ground_idle:
-                    if (sp.p_ned[2] > self.home_z - TAKEOFF_TRIGGER_M
-                            and sp.v_ned[2] > -TAKEOFF_TRIGGER_VZ_M_S):
-                        self._idle()
-                        return
-                    self._ground_idle = False  # take off: the controller starts here, at rest
-                    self._reset_controller()
-                elif self._att_mode:  # back from attitude control: restart the reference here
-                    self._reset_controller()
-            else:
-                a = self.queue.active
-                if a is not None and a.attitude_ypr is not None:
-                    if self._ground_idle:
-                        self._ground_idle = False
-                        self._reset_controller()
-                    sp.attitude_ypr = a.attitude_ypr
-                    sp.thrust_n = a.thrust_frac * 4.0 * self.model.rotor.max_thrust_n
-                    self._att_mode = True
-                elif self._ground_idle:
-                    self._idle()
-                    return
-                else:
-                    self._hold_setpoint(sp, self.queue._base_p, self.queue._base_yaw)
-        elif st is State.LANDING:
-            self._hold_setpoint(sp, self._hold_p, self._hold_yaw)
-            z_end = self.home_z + LAND_BELOW_GROUND_M
-            z = min(self._land_z0 + LAND_SPEED_M_S * (t_s - self._land_t0), z_end)
-            sp.p_ned[2] = z
-            sp.v_ned[2] = LAND_SPEED_M_S if z < z_end else 0.0
-        else:  # TAKEOFF, HOLD, OFFBOARD_LOST
-            self._hold_setpoint(sp, self._hold_p, self._hold_yaw)
-        # step_inplace (when FlightCore has it) skips the allocations; its result is read here.
-        step = getattr(self.flight, "step_inplace", self.flight.step)
-        mix = step(t_s, dt_us * 1e-6, self.ypr, self.ypr_rate, self.omega_frd, self.z, self.vz,
-                   sp)
-        self.ctrl_ticks += 1
-        self.rotor_cmd[:] = mix.rotor_cmd
-        self.u[:] = mix.u_achieved
-        self._saturation(mix.saturated, mix.limited, t_us)
-
-    def _idle(self) -> None:
-        self.rotor_cmd[:] = IDLE_CMD
-        self.u[:] = 0.0
-
-    @staticmethod
-    def _hold_setpoint(sp: Setpoint, p: F64Array, yaw: float) -> None:
-        sp.p_ned[:] = p
-        sp.v_ned[:] = 0.0
-        sp.yaw = yaw
-        sp.yaw_rate = 0.0
-
-    def _saturation(self, saturated: bool, limited: tuple[str, ...], t_us: int) -> None:
-        self.saturated = saturated
-        if saturated:
-            if not self.saturated_episode:
-                self.saturated_episode = True
-                self._text(f"Motor saturation: {','.join(limited)} limited", _SEV_WARNING)
-            self._sat_clear_us = t_us + round(SATURATION_CLEAR_S * 1e6)
-        elif self.saturated_episode and t_us >= self._sat_clear_us:
-            self.saturated_episode = False
+            self.u[0] = r["safe_u1_n"]
 
     def drain_status_texts(self) -> list[StatusText]:
         out = self.status_texts

@@ -1,25 +1,19 @@
-"""The autopilot's per-frame fast paths give the same numbers and bytes as the plain forms."""
+"""The autopilot's wire kernels and per-frame kernels against their plain forms: the lockstep
+decoder against ``parse_si``, the reply encoder against the codec, the estimator's ``step``
+against ``update``, the scheduler's early out."""
 
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from autopilot.commands import MessageIntervals, _t_us
 from autopilot.estimator import STATUS_HEALTHY, STATUS_INITIALIZED, StateEstimator
 from autopilot.gcs_link import GcsLink
-from autopilot.state_machine import Event, State
+from autopilot.state_machine import Event
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
 from protocols.dialect import eulerfl
 from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
 from protocols.vehicle import load_vehicle
-
-
-def _comparable(stats: dict[str, object]) -> dict[str, object]:
-    """Loop statistics without the counters of which path each frame took."""
-    from autopilot.loop import PATH_COUNTERS
-
-    return {k: v for k, v in stats.items() if k not in PATH_COUNTERS}
 
 
 def _frames(core: AutopilotCore, link: GcsLink | None, n: int, t0: int = 0) -> list[bytes]:
@@ -118,33 +112,7 @@ def test_interval_scheduler_early_out_keeps_the_schedule() -> None:
         assert mi.due(t) == _reference_due(ref_next, mi.intervals_us, _t_us(t))
 
 
-def test_supervisor_poll_only_on_change_gives_the_same_flight() -> None:
-    """Skipping polls whose state and facts did not change (the fast path) against polling on
-    every frame: the same states at the same frames through setpoint loss, hold and landing."""
-
-    def run(force_poll: bool) -> list[tuple[int, State, tuple[float, ...]]]:
-        core = AutopilotCore(AutopilotConfig(load_vehicle("paper"), estimator="truth"))
-        core.params.set("COM_OF_LOSS_T", 0.5)
-        core.params.set("COM_OBL_HOLD_T", 1.0)
-        log = []
-        _frames(core, None, 10)
-        core.queue.submit_local_ned(core.t_us, 0, 1, 0, (0.0, 0.0, -1.0), (0, 0, 0), 0, 0)
-        for ev in (Event.SET_MODE_OFFBOARD, Event.ARM):
-            core.apply_actions(core.supervisor.handle(ev, core.t_s, core.facts()).actions)
-        for k in range(1500):
-            if force_poll:
-                core._polled = None
-            _frames(core, None, 1, 40_000 + k * 4000)
-            log.append((core.t_us, core.state, tuple(core.rotor_cmd.tolist())))
-        return log
-
-    fast, plain = run(False), run(True)
-    assert fast == plain
-    states = [s for _, s, _ in fast]
-    assert State.OFFBOARD_LOST in states and State.LANDING in states
-
-
-# --- the lockstep frame kernels (autopilot.loop._on_sim_fast) --------------------------------
+# --- the lockstep wire kernels (autopilot.frame.decode, encode_reply) -------------------------
 
 def _sim_datagrams(n: int, seed: int) -> list[bytes]:
     """HIL_STATE_QUATERNION + HIL_SENSOR datagrams as the simulator sends them, random values."""
@@ -257,99 +225,3 @@ def test_hil_actuator_controls_encode_kernel_gives_the_codecs_bytes() -> None:
     assert hil_actuator_controls_encode_kernel(tx, 0, 1, 1, 0, np.array([1e39, 0, 0, 0]), 0, 0,
                                                f32) == WIRE_BAD
 
-
-@pytest.mark.parametrize("estimator", ["onboard", "truth"])
-def test_loop_fast_path_equals_the_general_path_frame_for_frame(estimator: str) -> None:
-    """Two loops on the same datagrams (hovering frames, one HIL_GPS frame, a duplicate, an
-    older frame, a gap): the fast one takes the kernels where it can; replies, counters and
-    the core's state agree after every datagram."""
-    from autopilot.loop import Loop, build_parser
-    from protocols.ports import find_free_instance
-
-    sim = MavCodec(1, 25)
-    q = [1.0, 0.0, 0.0, 0.0]
-    z = [0.0, 0.0, 0.0]
-    f = [0.0, 0.0, -9.81]
-    mag = [0.21, 0.016, 0.43]
-    data = []
-    for k in list(range(900)) + [899, 898, 905, 906]:
-        t = k * 4000
-        fu = 0x1FF | (0x1A00 if k % 5 == 0 else 0)
-        d = sim.hil_state_quaternion(t, q, z, [0.0, 0.0, -0.01 * (k % 3)], z, f)
-        if k == 300:
-            d += sim.hil_gps(t, z, z)
-        data.append(d + sim.hil_sensor(t, f, z, mag, 95000.0, 489.0, 15.0, fu))
-    loops = []
-    for _ in range(2):
-        n = find_free_instance()
-        args = build_parser().parse_args(["--instance", str(n)])
-        lp = Loop(args, AutopilotCore(AutopilotConfig(load_vehicle("paper"),
-                                                      estimator=estimator)))
-        lp.core.params.set("COM_OF_LOSS_T", 60.0)
-        loops.append(lp)
-    fast, slow = loops
-    try:
-        for k, d in enumerate(data):
-            if k == 800:
-                for lp in loops:
-                    lp.core.queue.submit_local_ned(lp.core.t_us, 0, 1, 0, (0.0, 0.0, -1.0),
-                                                   (0, 0, 0), 0, 0)
-                    for ev in (Event.SET_MODE_OFFBOARD, Event.ARM):
-                        c = lp.core
-                        c.apply_actions(c.supervisor.handle(ev, c.t_s, c.facts()).actions)
-            fast._rx[:len(d)] = np.frombuffer(d, np.uint8)
-            if not fast._on_sim_fast(len(d)):
-                fast._on_sim(fast._rx[:len(d)].tobytes())
-            slow._on_sim(d)
-            assert fast.last_reply == slow.last_reply, k
-            assert fast.core.rotor_cmd.tobytes() == slow.core.rotor_cmd.tobytes()
-            assert fast.core.ypr.tobytes() == slow.core.ypr.tobytes()
-            assert fast.core.state is slow.core.state
-        assert _comparable(fast.stats()) == _comparable(slow.stats())
-        assert fast.core.armed and fast.core.ctrl_ticks > 90
-        assert fast.fast_frames == 900 - 1 + 2  # all but the HIL_GPS one, the duplicate, older
-        assert slow.fast_frames == 0
-    finally:
-        for lp in loops:
-            for s in lp.socks.values():
-                s.close()
-
-
-def test_loop_fast_path_in_closed_loop_with_the_simulator_core() -> None:
-    """The simulator's own datagrams (realistic sensors, 2 s of sim time at 250 Hz) through a
-    fast and a general loop, each closing the loop with its own simulator: the same frames,
-    replies and final plant state."""
-    from autopilot.loop import Loop, build_parser
-    from protocols.ports import find_free_instance
-    from simulator.core import SimulatorCore
-    from simulator.plant import PlantConfig
-    from simulator.sensors import SensorConfig
-
-    vehicle = load_vehicle("paper")
-    sims, loops = [], []
-    for _ in range(2):
-        sims.append(SimulatorCore(vehicle, PlantConfig(), SensorConfig(), imu_rate_hz=250.0,
-                                  rng=np.random.default_rng(11), fast=True))
-        args = build_parser().parse_args(["--instance", str(find_free_instance())])
-        loops.append(Loop(args, AutopilotCore(AutopilotConfig(vehicle))))
-    fast, slow = loops
-    try:
-        for _ in range(500):
-            dg = [bytes(s.datagram()) for s in sims]
-            assert dg[0] == dg[1]
-            fast._rx[:len(dg[0])] = np.frombuffer(dg[0], np.uint8)
-            assert fast._on_sim_fast(len(dg[0]))
-            slow._on_sim(dg[1])
-            assert fast.last_reply == slow.last_reply
-            for s, lp in zip(sims, loops, strict=True):
-                r = lp.last_reply
-                s.rx_buffer[:len(r)] = r
-                assert s.lockstep_reply(len(r)) == 1
-        assert _comparable(fast.stats()) == _comparable(slow.stats())
-        np.testing.assert_array_equal(sims[0].plant.state, sims[1].plant.state)
-        assert fast.core.estimator is not None and slow.core.estimator is not None
-        np.testing.assert_array_equal(fast.core.estimator._S, slow.core.estimator._S)
-    finally:
-        for lp in loops:
-            for sk in lp.socks.values():
-                sk.close()

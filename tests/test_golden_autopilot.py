@@ -30,7 +30,6 @@ from autopilot.gcs_link import GcsLink
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import (
-    HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
     HilSensor,
     HilStateQuaternion,
     MavCodec,
@@ -264,11 +263,10 @@ def fly(sc: Scenario, frame_factory: Callable[[AutopilotCore, GcsLink], Any]
     }
 
 
-def _loop_frames(core: AutopilotCore, link: GcsLink) -> Callable[[bytes], bytes | None]:
-    """The lockstep loop's frame: each message of the datagram to the core, the reply encoded
-    with the loop's codec (system id, component 1), lockstep flag set."""
+def general_frames(core: AutopilotCore, link: GcsLink) -> Callable[[bytes], bytes | None]:
+    """Each datagram parsed (``parse_si``), its messages to ``on_truth`` / ``on_sensor``, the
+    reply from ``encode_reply``: the loop's path for any datagram."""
     codec = MavCodec(core.config.sys_id, 1)
-    controls = [0.0] * 16
 
     def take(data: bytes) -> bytes | None:
         reply = None
@@ -281,12 +279,23 @@ def _loop_frames(core: AutopilotCore, link: GcsLink) -> Callable[[bytes], bytes 
                     core.restart()
                 elif kind != 0:
                     continue
-                cmd, armed = core.on_sensor(m)
-                controls[0:4] = cmd.tolist()
-                reply = codec.hil_actuator_controls(
-                    core.t_us, controls, mav.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0,
-                    HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP)
+                core.on_sensor(m)
+                reply = core.encode_reply()
         return reply
+
+    return take
+
+
+def lockstep_frames(core: AutopilotCore, link: GcsLink) -> Callable[[bytes], bytes | None]:
+    """Each datagram decoded and flown in the kernel (``lockstep_frame``): the loop's path
+    for the plain lockstep datagram."""
+
+    def take(data: bytes) -> bytes | None:
+        n = len(data)
+        core.rx[:n] = np.frombuffer(data, np.uint8)
+        k = core.lockstep_frame(core.rx, n)
+        assert k > 0
+        return core.tx[:k].tobytes()
 
     return take
 
@@ -298,9 +307,13 @@ def _load() -> dict[str, Any]:
 
 @pytest.mark.parametrize("name", sorted(SCENARIOS))
 def test_lockstep_frame_flies_the_golden_trace(name: str) -> None:
-    got = fly(SCENARIOS[name], _loop_frames)
-    want = _load()[name]
-    assert got == want
+    assert fly(SCENARIOS[name], lockstep_frames) == _load()[name]
+
+
+@pytest.mark.parametrize("name", ["onboard_offboard", "truth_attitude_stale",
+                                  "truth_sensor_loss"])
+def test_parsed_frames_fly_the_golden_trace(name: str) -> None:
+    assert fly(SCENARIOS[name], general_frames) == _load()[name]
 
 
 def test_golden_flights_do_what_their_scenarios_say() -> None:
@@ -325,7 +338,7 @@ if __name__ == "__main__":
     if sys.argv[1:] != ["--write"]:
         sys.exit("usage: python tests/test_golden_autopilot.py --write")
     GOLDEN.parent.mkdir(exist_ok=True)
-    rec = {name: fly(sc, _loop_frames) for name, sc in sorted(SCENARIOS.items())}
+    rec = {name: fly(sc, general_frames) for name, sc in sorted(SCENARIOS.items())}
     GOLDEN.write_text(json.dumps(rec, indent=1) + "\n")
     for name, r in rec.items():
         print(name, r["states"], r["final_p_ned"], r["crashed"])

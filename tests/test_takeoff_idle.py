@@ -44,7 +44,7 @@ def _offboard_on_the_ground(wait_frames: int, rule: bool = True
     for ev in (Event.ARM, Event.SET_MODE_OFFBOARD):
         core.apply_actions(core.supervisor.handle(ev, core.t_s, core.facts()).actions)
     assert core.state is State.FLYING
-    core._ground_idle = core._ground_idle and rule
+    core.ground_idle = core.ground_idle and rule
     idle = []
     for _ in range(wait_frames):
         idle.append(_frame(core, t))

@@ -270,8 +270,7 @@ def test_poll_value_beyond_float32_raises_as_the_builder() -> None:
         seq = link.codec.mav.seq
         with pytest.raises(OverflowError) as e:
             for _ in range(40):
-                core.t_us += 4000
-                core.t_s = core.t_us * 1e-6
+                core.fs[0]["t_us"] += 4000  # (the clock on, without a frame)
                 link.poll()
         errors.append((str(e.value), core.t_us, (link.codec.mav.seq - seq) % 256))
     assert errors[0] == errors[1]

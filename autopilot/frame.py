@@ -1,0 +1,441 @@
+"""The autopilot's per-frame computation, written once and compiled. Pure: no sockets, clocks.
+
+One simulator frame (HIL_STATE_QUATERNION + HIL_SENSOR) goes through four stages, each one
+kernel; ``frame`` runs them all on a datagram and encodes the reply:
+
+1. ``frame_estimate``: the new frame's clock, the estimate (``estimator._step_kernel`` on the
+   IMU, mag and baro, or the truth attitude), and the facts the supervisor needs (estimate
+   fresh, landed, takeoff altitude reached, setpoints fresh). ``EV_POLL`` when the supervisor
+   must look at this frame (a fact changed, a state that polls every frame, a state not
+   polled yet).
+2. ``frame_tick_begin``: the control deadline (the first frame at or after each deadline runs
+   the controller; the deadline then moves one period on, or past this frame).
+3. ``frame_select``: the setpoint of the supervisor's state (OFFBOARD: the queue's active
+   setpoint, queued ones activated at their stamp, first-order hold; HOLD / OFFBOARD_LOST /
+   TAKEOFF: the hold point; LANDING: the hold point with z ramping down; DISARMED, ARMED_IDLE,
+   FAILSAFE, offboard on the ground: a fixed output and no controller).
+4. ``frame_step``: controller, mixer, observer (``core._euler_fl_core_tick``), the saturation
+   episode.
+
+A stage returns an event code when Python must decide (a supervisor poll, a controller reset,
+an attitude setpoint, a controller that is not a kernel, a STATUSTEXT); ``AutopilotCore``
+handles it and continues with the next stage: the same kernels, whichever way a frame came
+in. The state is one record per core (``FRAME_DTYPE``), the setpoint queue's record
+(``offboard.QUEUE_DTYPE``) and each law's own arrays (estimator, controller, mixer, observer).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from autopilot.core import _euler_fl_core_tick
+from autopilot.estimator import (
+    _W,
+    _X,
+    _YPR,
+    _YPRD,
+    STATUS_HEALTHY,
+    STATUS_INITIALIZED,
+    _step_kernel,
+)
+from autopilot.mixer import _WS_CMD, _WS_UA
+from autopilot.offboard import KIND_ATTITUDE, queue_evaluate
+from protocols.kinematics import N_from_ypr, ypr_from_quat_wxyz_into
+from protocols.mavlink import (
+    HIL_SENSOR_UPDATED_MAG,
+    HIL_SENSOR_UPDATED_PRESSURE_ALT,
+    LOCKSTEP_RX_FLOATS,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    hil_actuator_controls_encode_kernel,
+    lockstep_frame_kernel,
+)
+from protocols.types import F64Array
+from protocols.vehicle import GRAVITY_M_S2
+
+# Supervisor states as the kernels see them (``state_machine.State``, in this order).
+(S_DISARMED, S_ARMED_IDLE, S_TAKEOFF, S_FLYING, S_HOLD, S_OFFBOARD_LOST, S_LANDING,
+ S_FAILSAFE) = range(8)
+
+IDLE_CMD = 0.1
+"""Normalized rotor command while armed on the ground (motors spinning, far below lift-off)."""
+TAKEOFF_TRIGGER_M = 0.2
+TAKEOFF_TRIGGER_VZ_M_S = 0.3
+"""Offboard entered on the ground: the rotors idle (the controller does not run, so nothing
+integrates against the ground) until a setpoint asks to climb more than ``TAKEOFF_TRIGGER_M``
+above home or faster than ``TAKEOFF_TRIGGER_VZ_M_S``; the controller starts at rest at that tick
+(PX4's offboard takeoff handling works the same way)."""
+LAND_SPEED_M_S = 0.5
+LAND_BELOW_GROUND_M = 1.0
+LANDED_Z_TOL_M = 0.1
+LANDED_VZ_M_S = 0.1
+LANDED_THRUST_FRAC = 0.7
+LANDED_TIME_S = 1.0
+LANDED_ACCEL_TOL = 0.3  # m/s^2
+LANDED_GYRO_RAD_S = 0.05
+TAKEOFF_TOL_M = 0.1
+TAKEOFF_VZ_M_S = 0.2
+SATURATION_CLEAR_S = 1.0
+"""A saturation episode ends after this long without saturation (one STATUSTEXT per episode)."""
+
+# Stage results. ``frame`` returns DONE (reply in tx[:n_tx]), NOT_DECODED (not the plain
+# datagram of a new frame: nothing written), or the stage it stopped after, with its events.
+DONE, NOT_DECODED = 0, 1
+AT_ESTIMATE, AT_RETUNE, AT_SELECT, AT_STEP = 0x10, 0x20, 0x30, 0x40
+AT_MASK = 0xF0
+# frame_estimate's events
+EV_POLL, EV_REJECT, EV_EST_INIT = 1, 2, 4
+# frame_tick_begin
+NO_TICK, TICK = 0, 1
+# frame_select: what comes next (OUTPUT: the output is set, no controller this tick)
+OUTPUT, STEP, EV_RESET, EV_PYSTEP, EV_ATTITUDE = 0, 1, 2, 4, 8
+# frame_step
+EV_SATURATION, EV_BAD_U = 1, 2
+
+FRAME_DTYPE = np.dtype([
+    # clock (us of the simulator's time_usec)
+    ("t_us", np.int64), ("period_us", np.int64), ("next_ctrl_us", np.int64),
+    ("last_ctrl_us", np.int64), ("dt_s", np.float64), ("t_truth_us", np.int64),
+    ("sens_to_us", np.float64), ("of_loss_us", np.int64),
+    # the frame as received: rx_f as ``lockstep_frame_kernel`` lays it out (truth, sensor)
+    ("rx_f", np.float64, (LOCKSTEP_RX_FLOATS,)), ("has_sensor", np.int64), ("fu", np.int64),
+    ("sid", np.int64), ("abs_p", np.float64), ("diff_p", np.float64), ("palt", np.float64),
+    ("temp", np.float64), ("ias", np.float64), ("tas", np.float64),
+    # estimate: z, vz (NED m, m/s); truth attitude; the estimator's status bits
+    ("onboard", np.int64), ("est_st", np.int64), ("est_live", np.int64), ("z", np.float64),
+    ("vz", np.float64), ("truth_ypr", np.float64, (3,)), ("truth_ypr_rate", np.float64, (3,)),
+    ("held_q", np.float64, (4,)), ("held_ypr", np.float64, (3,)),
+    ("held_ypr_rate", np.float64, (3,)), ("held_omega", np.float64, (3,)),
+    # supervisor: its state (S_*), the state of the last quiet poll (-1: poll), the facts
+    ("state", np.int64), ("poll_state", np.int64), ("f_sensors", np.int64),
+    ("f_setpoints", np.int64), ("f_landed", np.int64), ("f_reached", np.int64),
+    ("landed_timing", np.int64), ("landed_since_s", np.float64), ("sensor_lost", np.int64),
+    ("home_z", np.float64), ("takeoff_alt_m", np.float64), ("u1_landed_n", np.float64),
+    # setpoint modes: hold point, landing ramp, attitude mode, offboard on the ground
+    ("hold_p", np.float64, (3,)), ("hold_yaw", np.float64), ("land_z0", np.float64),
+    ("land_t0", np.float64), ("att_mode", np.int64), ("ground_idle", np.int64),
+    ("retune_pending", np.int64),
+    # the tick's setpoint (NED m, m/s, rad, rad/s; attitude ypr rad, thrust N)
+    ("sp_p", np.float64, (3,)), ("sp_v", np.float64, (3,)), ("sp_yaw", np.float64),
+    ("sp_yaw_rate", np.float64), ("sp_att", np.float64, (3,)),
+    # outputs: rotor commands (0..1), achieved u (N, N, N, N m), failsafe output
+    ("rotor_cmd", np.float64, (4,)), ("u", np.float64, (4,)), ("safe_cmd", np.float64, (4,)),
+    ("safe_u1_n", np.float64), ("mix_flags", np.int64), ("saturated", np.int64),
+    ("sat_episode", np.int64), ("sat_clear_us", np.int64), ("ctrl_ticks", np.int64),
+    # the controller kernel: 1 when it runs in frame_step; the FOH step it is set up for
+    ("kernel_ctrl", np.int64), ("foh_dt", np.float64), ("inv_mass", np.float64),
+    # the reply (HIL_ACTUATOR_CONTROLS): sequence, ids, flags, length of the last encoded
+    ("seq", np.int64), ("sysid", np.int64), ("compid", np.int64), ("reply_flags", np.int64),
+    ("n_tx", np.int64),
+], align=True)
+"""The frame's state record (one element per core): named fields, SI units."""
+
+
+def new_frame_state(period_us: int) -> np.ndarray:
+    """A record at rest: no frame yet, disarmed."""
+    fs = np.zeros(1, FRAME_DTYPE)
+    r = fs[0]
+    r["t_us"] = -1
+    r["period_us"] = period_us
+    r["last_ctrl_us"] = -1
+    r["t_truth_us"] = -1
+    r["rx_f"][0] = 1.0  # (a unit quaternion before the first truth)
+    r["held_q"][0] = 1.0
+    r["poll_state"] = -1
+    r["compid"] = 1
+    return fs
+
+
+@njit(cache=True)
+def truth_attitude(q_wxyz: F64Array, omega_frd: F64Array, ypr: F64Array,
+                   ypr_rate: F64Array) -> None:
+    """``ypr`` from the true quaternion and ``ypr_rate = N(ypr) omega_frd`` (eq. 1), in place
+    (``--estimator truth``)."""
+    ypr_from_quat_wxyz_into(q_wxyz, ypr)
+    ypr_rate[:] = N_from_ypr(ypr) @ omega_frd
+
+
+@njit(cache=True)
+def _landed(r: Any, fresh: bool, t_s: float) -> bool:
+    """Landed (PX4-like): on the ground states are landed; with a trusted estimate, within
+    ``LANDED_Z_TOL_M`` of home, ``|vz| < LANDED_VZ_M_S`` and ``u1 < LANDED_THRUST_FRAC`` of
+    hover thrust; in FAILSAFE or with a stale estimate, specific force within
+    ``LANDED_ACCEL_TOL`` of g and rates below ``LANDED_GYRO_RAD_S``; for ``LANDED_TIME_S``."""
+    st = r.state
+    if st in (S_DISARMED, S_ARMED_IDLE):
+        r.landed_timing = 0
+        return True
+    if st == S_FAILSAFE or not fresh:
+        f = r.rx_f[16:19]
+        g = r.rx_f[19:22]
+        fn = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+        gn = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
+        ok = (r.has_sensor != 0 and abs(fn - GRAVITY_M_S2) < LANDED_ACCEL_TOL
+              and gn < LANDED_GYRO_RAD_S)
+    else:
+        ok = (abs(r.z - r.home_z) < LANDED_Z_TOL_M and abs(r.vz) < LANDED_VZ_M_S
+              and r.u[0] < r.u1_landed_n)
+    if not ok:
+        r.landed_timing = 0
+        return False
+    if r.landed_timing == 0:
+        r.landed_timing = 1
+        r.landed_since_s = t_s
+    return t_s - r.landed_since_s >= LANDED_TIME_S
+
+
+@njit(cache=True)
+def frame_estimate(fs: Any, t_us: int, S: F64Array, prm: F64Array, qs: Any) -> int:
+    """Stage 1 for the frame at ``t_us`` whose values are in the record: clock, estimate,
+    facts. Returns its events (``EV_*``; 0: the supervisor need not look)."""
+    r = fs[0]
+    dt_us = t_us - r.t_us if r.t_us >= 0 else r.period_us
+    r.t_us = t_us
+    t_s = t_us * 1e-6
+    ev = 0
+    if r.onboard != 0:
+        fu = r.fu
+        est = _step_kernel(S, prm, t_s, dt_us * 1e-6, r.rx_f[19:22], r.rx_f[16:19],
+                           r.rx_f[22:25], (fu & HIL_SENSOR_UPDATED_MAG) != 0, r.palt,
+                           (fu & HIL_SENSOR_UPDATED_PRESSURE_ALT) != 0)
+        r.est_st = est
+        if est & 7:
+            ev |= EV_REJECT
+        fresh = False
+        if est & STATUS_INITIALIZED:
+            if r.est_live == 0:
+                r.est_live = 1
+                ev |= EV_EST_INIT
+            r.z = S[_X]
+            r.vz = S[_X + 1]
+            fresh = (est & STATUS_HEALTHY) != 0
+    elif r.t_truth_us >= 0:
+        truth_attitude(r.rx_f[0:4], r.rx_f[4:7], r.truth_ypr, r.truth_ypr_rate)
+        r.z = r.rx_f[9]
+        r.vz = r.rx_f[12]
+        d = t_us - r.t_truth_us
+        fresh = d >= 0 and d <= r.sens_to_us
+    else:
+        fresh = False
+    r.sensor_lost = 0
+    reached = (r.state == S_TAKEOFF and abs(r.z - (r.home_z - r.takeoff_alt_m)) < TAKEOFF_TOL_M
+               and abs(r.vz) < TAKEOFF_VZ_M_S)
+    q = qs[0]
+    sp_fresh = q.has_last != 0 and t_us - q.last_time_us <= r.of_loss_us
+    landed = _landed(r, fresh, t_s)
+    if (r.f_sensors != fresh or r.f_setpoints != sp_fresh or r.f_landed != landed
+            or r.f_reached != reached):
+        r.f_sensors = fresh
+        r.f_setpoints = sp_fresh
+        r.f_landed = landed
+        r.f_reached = reached
+        ev |= EV_POLL
+    elif r.state == S_OFFBOARD_LOST or r.poll_state != r.state:
+        ev |= EV_POLL
+    return ev
+
+
+@njit(cache=True)
+def frame_tick_begin(fs: Any, at_deadline: bool) -> int:
+    """Stage 2: TICK when the controller runs at this frame (``at_deadline``: only at or after
+    the control deadline), its step in ``dt_s`` and the next deadline set; NO_TICK."""
+    r = fs[0]
+    t_us = r.t_us
+    if at_deadline and t_us < r.next_ctrl_us:
+        return NO_TICK
+    if t_us < 0 or t_us == r.last_ctrl_us:
+        return NO_TICK
+    dt_us = t_us - r.last_ctrl_us if r.last_ctrl_us >= 0 else r.period_us
+    r.dt_s = dt_us * 1e-6
+    r.last_ctrl_us = t_us
+    nxt = r.next_ctrl_us + r.period_us
+    r.next_ctrl_us = nxt if nxt > t_us else t_us + r.period_us
+    return TICK
+
+
+@njit(cache=True)
+def _output(r: Any, cmd: float) -> None:
+    for i in range(4):
+        r.rotor_cmd[i] = cmd
+        r.u[i] = 0.0
+
+
+@njit(cache=True)
+def _hold(r: Any, p: F64Array, yaw: float) -> None:
+    for i in range(3):
+        r.sp_p[i] = p[i]
+        r.sp_v[i] = 0.0
+    r.sp_yaw = yaw
+    r.sp_yaw_rate = 0.0
+
+
+@njit(cache=True)
+def frame_select(fs: Any, qs: Any, stamps: Any, rows: F64Array) -> int:
+    """Stage 3: the setpoint of the supervisor's state into ``sp_*``. OUTPUT (the output is
+    set: no controller), STEP (run ``frame_step``), or for Python first: EV_RESET (restart the
+    controller at rest here, then step), EV_PYSTEP (a controller or a step ``frame_step``
+    does not run: Python steps), EV_ATTITUDE (the active setpoint is an attitude one, its ypr
+    in ``sp_att``: Python steps); EV_RESET with one of the others."""
+    r = fs[0]
+    st = r.state
+    if st == S_DISARMED:
+        _output(r, 0.0)
+        return OUTPUT
+    if st == S_ARMED_IDLE:
+        _output(r, IDLE_CMD)
+        return OUTPUT
+    if st == S_FAILSAFE:
+        for i in range(4):
+            r.rotor_cmd[i] = r.safe_cmd[i]
+            r.u[i] = 0.0
+        r.u[0] = r.safe_u1_n
+        return OUTPUT
+    ev = 0
+    if st == S_FLYING:
+        ok, yaw, yaw_rate = queue_evaluate(qs, stamps, rows, r.t_us, r.sp_p, r.sp_v)
+        q = qs[0]
+        if ok:
+            r.sp_yaw = yaw
+            r.sp_yaw_rate = yaw_rate
+            if r.ground_idle != 0:
+                if r.sp_p[2] > r.home_z - TAKEOFF_TRIGGER_M and r.sp_v[2] > -TAKEOFF_TRIGGER_VZ_M_S:
+                    _output(r, IDLE_CMD)
+                    return OUTPUT
+                r.ground_idle = 0  # take off: the controller starts here, at rest
+                ev = EV_RESET
+            elif r.att_mode != 0:  # back from attitude control: restart the reference here
+                ev = EV_RESET
+        elif q.act_kind == KIND_ATTITUDE:
+            if r.ground_idle != 0:
+                r.ground_idle = 0
+                ev = EV_RESET
+            for i in range(3):
+                r.sp_att[i] = q.act_att[i]
+            return ev | EV_ATTITUDE
+        elif r.ground_idle != 0:
+            _output(r, IDLE_CMD)
+            return OUTPUT
+        else:
+            _hold(r, q.base_p, q.base_yaw)
+    elif st == S_LANDING:
+        _hold(r, r.hold_p, r.hold_yaw)
+        z_end = r.home_z + LAND_BELOW_GROUND_M
+        z = min(r.land_z0 + LAND_SPEED_M_S * (r.t_us * 1e-6 - r.land_t0), z_end)
+        r.sp_p[2] = z
+        r.sp_v[2] = LAND_SPEED_M_S if z < z_end else 0.0
+    else:  # TAKEOFF, HOLD, OFFBOARD_LOST
+        _hold(r, r.hold_p, r.hold_yaw)
+    if r.kernel_ctrl == 0 or r.dt_s != r.foh_dt:
+        return ev | EV_PYSTEP
+    return ev | STEP
+
+
+@njit(cache=True)
+def saturation(fs: Any, flags: int) -> int:
+    """The saturation episode after a tick whose mixer returned ``flags``: EV_SATURATION when
+    one begins (one STATUSTEXT each), 0 otherwise."""
+    r = fs[0]
+    r.mix_flags = flags
+    r.saturated = flags != 0
+    if flags != 0:
+        r.sat_clear_us = r.t_us + int(round(SATURATION_CLEAR_S * 1e6))
+        if r.sat_episode == 0:
+            r.sat_episode = 1
+            return EV_SATURATION
+    elif r.sat_episode != 0 and r.t_us >= r.sat_clear_us:
+        r.sat_episode = 0
+    return 0
+
+
+@njit(cache=True)
+def frame_step(fs: Any, S: F64Array, meas: F64Array, foh: F64Array, par: F64Array,
+               st: F64Array, tel: F64Array, u: F64Array, mix_ws: F64Array,
+               obs_x: F64Array) -> int:
+    """Stage 4: the controller's tick on the setpoint, the mixer, the observer (the paper's
+    controller on a position setpoint); its events (EV_SATURATION, EV_BAD_U: u not finite,
+    nothing written)."""
+    r = fs[0]
+    if r.onboard != 0:  # (one call each: the record's arrays are of another numba type)
+        flags = _euler_fl_core_tick(meas, S[_YPR:_YPR + 3], S[_YPRD:_YPRD + 3], S[_W:_W + 3],
+                                    r.z, r.vz, r.sp_p, r.sp_yaw, r.sp_v, r.sp_yaw_rate,
+                                    r.dt_s, foh, par, st, tel, u, mix_ws, obs_x, r.inv_mass)
+    else:
+        flags = _euler_fl_core_tick(meas, r.truth_ypr, r.truth_ypr_rate, r.rx_f[4:7], r.z,
+                                    r.vz, r.sp_p, r.sp_yaw, r.sp_v, r.sp_yaw_rate, r.dt_s,
+                                    foh, par, st, tel, u, mix_ws, obs_x, r.inv_mass)
+    if flags < 0:
+        r.mix_flags = flags
+        return EV_BAD_U
+    for i in range(4):
+        r.rotor_cmd[i] = mix_ws[_WS_CMD + i]
+        r.u[i] = mix_ws[_WS_UA + i]
+    r.ctrl_ticks += 1
+    return saturation(fs, flags)
+
+
+@njit(cache=True)
+def encode_reply(fs: Any, tx: Any, f32: Any) -> int:
+    """HIL_ACTUATOR_CONTROLS for the current frame into ``tx`` (the rotor commands, the armed
+    flag, the record's flags and next sequence number); its length (``n_tx``), or WIRE_BAD."""
+    r = fs[0]
+    mode = MAV_MODE_FLAG_SAFETY_ARMED if r.state != S_DISARMED else 0
+    n = hil_actuator_controls_encode_kernel(tx, r.seq, r.sysid, r.compid, r.t_us, r.rotor_cmd,
+                                            mode, r.reply_flags, f32)
+    if n > 0:
+        r.seq = (r.seq + 1) & 0xFF
+    r.n_tx = n
+    return n
+
+
+@njit(cache=True)
+def decode(fs: Any, rx: Any, n: int, home: F64Array, f32: Any) -> int:
+    """The plain lockstep datagram ``rx[:n]`` of a new frame into the record; its time_usec,
+    or -1 (anything else: nothing written)."""
+    r = fs[0]
+    (ok, t_truth, t_us, fu, sid, abs_p, diff_p, palt, temp, ias,
+     tas) = lockstep_frame_kernel(rx, n, r.t_us, r.rx_f, home, f32)
+    if not ok:
+        return -1
+    r.t_truth_us = t_truth
+    r.has_sensor = 1
+    r.fu = fu
+    r.sid = sid
+    r.abs_p = abs_p
+    r.diff_p = diff_p
+    r.palt = palt
+    r.temp = temp
+    r.ias = ias
+    r.tas = tas
+    return t_us
+
+
+@njit(cache=True)
+def frame(fs: Any, rx: Any, n: int, home: F64Array, f32: Any, tx: Any, S: F64Array,
+          prm: F64Array, qs: Any, stamps: Any, rows: F64Array, meas: F64Array, foh: F64Array,
+          par: F64Array, st: F64Array, tel: F64Array, u: F64Array, mix_ws: F64Array,
+          obs_x: F64Array) -> int:
+    """One lockstep datagram through every stage and the reply (``tx[:n_tx]``): DONE;
+    NOT_DECODED; or the stage it stopped after (``AT_*``) with that stage's events, for
+    Python to continue from."""
+    t_us = decode(fs, rx, n, home, f32)
+    if t_us < 0:
+        return NOT_DECODED
+    ev = frame_estimate(fs, t_us, S, prm, qs)
+    if ev != 0:
+        return AT_ESTIMATE | ev
+    r = fs[0]
+    if frame_tick_begin(fs, True) == TICK:
+        if r.retune_pending != 0:
+            return AT_RETUNE
+        ev = frame_select(fs, qs, stamps, rows)
+        if ev != STEP and ev != OUTPUT:
+            return AT_SELECT | ev
+        if ev == STEP:
+            ev = frame_step(fs, S, meas, foh, par, st, tel, u, mix_ws, obs_x)
+            if ev != 0:
+                return AT_STEP | ev
+    encode_reply(fs, tx, f32)
+    return DONE
