@@ -7,7 +7,7 @@ commands. The observer integrates the thrust actually commanded to the rotors.
 ``step`` returns a fresh ``MixResult``; ``step_inplace`` is the same tick without allocating
 (for loops that run many ticks per second): its ``MixResult`` is owned by the mixer and
 overwritten by the next tick. With the paper's controller (``EulerFLController``) and a position
-setpoint, a tick is one kernel call, ``_euler_fl_core_tick``, that runs the controller's, the
+setpoint, a tick is one kernel call, ``euler_fl_core_tick``, that runs the controller's, the
 mixer's and the observer's own kernels in turn (no formula is copied; a call from Python costs
 about as much as the arithmetic of all three, so one call instead of four halves the tick).
 """
@@ -47,7 +47,7 @@ def _load_measurement(meas: F64Array, ypr: F64Array, ypr_rate: F64Array, omega_f
 
 
 @njit(cache=True)
-def _euler_fl_core_tick(meas: F64Array, ypr: F64Array, ypr_rate: F64Array, omega_frd: F64Array,
+def euler_fl_core_tick(meas: F64Array, ypr: F64Array, ypr_rate: F64Array, omega_frd: F64Array,
                         z_ned_m: float, vz_ned_m_s: float, sp_p: F64Array, sp_yaw: float,
                         sp_v: F64Array, sp_yaw_rate: float, dt: float, foh: F64Array,
                         par: F64Array, st: F64Array, tel: F64Array, u: F64Array,
@@ -82,14 +82,14 @@ class FlightCore:
             controller, "update_inplace", controller.update)
         self._euler_fl = controller if isinstance(controller, EulerFLController) else None
 
-    def steady_controller(self) -> EulerFLController | None:
-        """The controller when ``step_inplace`` runs it as one kernel (``_euler_fl_core_tick``),
-        which ``autopilot.frame_path`` then may run inside its own; None otherwise."""
+    def kernel_controller(self) -> EulerFLController | None:
+        """The controller when ``step_inplace`` runs it as one kernel (``euler_fl_core_tick``),
+        which ``autopilot.frame`` then runs inside its own; None otherwise."""
         return self._euler_fl
 
     @property
     def meas_buffer(self) -> F64Array:
-        """The (15,) measurement buffer ``_euler_fl_core_tick`` fills."""
+        """The (15,) measurement buffer ``euler_fl_core_tick`` fills."""
         return self._meas_buf
 
     def reset(self, t: float, ypr: F64Array, p_ned: F64Array) -> None:
@@ -123,7 +123,7 @@ class FlightCore:
         if c is not None and sp.attitude_ypr is None:
             foh, par, st, tel, u = c.kernel_state(t, dt)
             obs = self.observer
-            flags = _euler_fl_core_tick(
+            flags = euler_fl_core_tick(
                 self._meas_buf, ypr, ypr_rate, omega_frd, float(z_ned_m), float(vz_ned_m_s),
                 sp.p_ned, float(sp.yaw), sp.v_ned, float(sp.yaw_rate), dt, foh, par, st, tel, u,
                 self.mixer.workspace, obs.state_view, obs.inv_mass)

@@ -95,6 +95,9 @@ class EstimatorConfig:
 # State vector layout.
 _Q, _B, _W, _YPR, _YPRD = 0, 4, 7, 10, 13  # quaternion, gyro bias, omega out, ypr, ypr_rate
 _X, _P = 16, 19  # altitude state [z, vz, b_az] and its 3x3 covariance (row-major)
+S_OMEGA, S_YPR, S_YPR_RATE, S_Z, S_VZ = _W, _YPR, _YPRD, _X, _X + 1
+"""Where the outputs sit in the state array (``kernel_arrays``): omega_frd (3, rad/s), ypr
+(3, rad), ypr_rate (3, rad/s), z (NED m), vz (NED m/s)."""
 _REF = 28  # pressure-altitude reference, m AMSL
 _T_LAST, _T_IMU, _T_MAG, _T_BARO, _T_INIT = 29, 30, 31, 32, 33
 _ATT_INIT, _ALT_INIT, _SETTLED, _LAST_OK = 34, 35, 36, 37
@@ -318,13 +321,13 @@ def _healthy_kernel(S: F64Array, prm: F64Array) -> bool:
     )
 
 
-# Status bits of ``_step_kernel`` (above the rejection bits).
+# Status bits of ``step_kernel`` (above the rejection bits).
 STATUS_INITIALIZED = 8
 STATUS_HEALTHY = 16
 
 
 @njit(cache=True)
-def _step_kernel(
+def step_kernel(
     S: F64Array,
     prm: F64Array,
     t: float,
@@ -419,7 +422,7 @@ class StateEstimator:
         through the live ``*_view`` arrays instead of the copying properties."""
         has_mag = mag_frd_gauss is not None
         has_baro = pressure_alt_m is not None
-        st: int = _step_kernel(
+        st: int = step_kernel(
             self._S, self._prm, t_s, dt_s, gyro_frd_rad_s, accel_frd_m_s2,
             mag_frd_gauss if has_mag else _NO_MAG, has_mag,  # type: ignore[arg-type]
             pressure_alt_m if has_baro else 0.0, has_baro,  # type: ignore[arg-type]
@@ -429,8 +432,8 @@ class StateEstimator:
         return st
 
     def kernel_arrays(self) -> tuple[F64Array, F64Array]:
-        """``(state, parameters)``: the arrays ``_step_kernel`` takes, for a caller that runs
-        it inside its own kernel (``autopilot.frame_path``); only kernels write them."""
+        """``(state, parameters)``: the arrays ``step_kernel`` takes, for a caller that runs
+        it inside its own kernel (``autopilot.frame``); only kernels write them."""
         return self._S, self._prm
 
     def views(self) -> tuple[F64Array, F64Array, F64Array, F64Array]:

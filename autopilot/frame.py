@@ -3,7 +3,7 @@
 One simulator frame (HIL_STATE_QUATERNION + HIL_SENSOR) goes through four stages, each one
 kernel; ``frame`` runs them all on a datagram and encodes the reply:
 
-1. ``frame_estimate``: the new frame's clock, the estimate (``estimator._step_kernel`` on the
+1. ``frame_estimate``: the new frame's clock, the estimate (``estimator.step_kernel`` on the
    IMU, mag and baro, or the truth attitude), and the facts the supervisor needs (estimate
    fresh, landed, takeoff altitude reached, setpoints fresh). ``EV_POLL`` when the supervisor
    must look at this frame (a fact changed, a state that polls every frame, a state not
@@ -14,7 +14,7 @@ kernel; ``frame`` runs them all on a datagram and encodes the reply:
    setpoint, queued ones activated at their stamp, first-order hold; HOLD / OFFBOARD_LOST /
    TAKEOFF: the hold point; LANDING: the hold point with z ramping down; DISARMED, ARMED_IDLE,
    FAILSAFE, offboard on the ground: a fixed output and no controller).
-4. ``frame_step``: controller, mixer, observer (``core._euler_fl_core_tick``), the saturation
+4. ``frame_step``: controller, mixer, observer (``core.euler_fl_core_tick``), the saturation
    episode.
 
 A stage returns an event code when Python must decide (a supervisor poll, a controller reset,
@@ -32,17 +32,18 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from autopilot.core import _euler_fl_core_tick
+from autopilot.core import euler_fl_core_tick
 from autopilot.estimator import (
-    _W,
-    _X,
-    _YPR,
-    _YPRD,
+    S_OMEGA,
+    S_VZ,
+    S_YPR,
+    S_YPR_RATE,
+    S_Z,
     STATUS_HEALTHY,
     STATUS_INITIALIZED,
-    _step_kernel,
+    step_kernel,
 )
-from autopilot.mixer import _WS_CMD, _WS_UA
+from autopilot.mixer import WS_ROTOR_CMD, WS_U_ACHIEVED
 from autopilot.offboard import KIND_ATTITUDE, queue_evaluate
 from protocols.kinematics import N_from_ypr, ypr_from_quat_wxyz_into
 from protocols.mavlink import (
@@ -198,7 +199,7 @@ def frame_estimate(fs: Any, t_us: int, S: F64Array, prm: F64Array, qs: Any) -> i
     ev = 0
     if r.onboard != 0:
         fu = r.fu
-        est = _step_kernel(S, prm, t_s, dt_us * 1e-6, r.rx_f[19:22], r.rx_f[16:19],
+        est = step_kernel(S, prm, t_s, dt_us * 1e-6, r.rx_f[19:22], r.rx_f[16:19],
                            r.rx_f[22:25], (fu & HIL_SENSOR_UPDATED_MAG) != 0, r.palt,
                            (fu & HIL_SENSOR_UPDATED_PRESSURE_ALT) != 0)
         r.est_st = est
@@ -209,8 +210,8 @@ def frame_estimate(fs: Any, t_us: int, S: F64Array, prm: F64Array, qs: Any) -> i
             if r.est_live == 0:
                 r.est_live = 1
                 ev |= EV_EST_INIT
-            r.z = S[_X]
-            r.vz = S[_X + 1]
+            r.z = S[S_Z]
+            r.vz = S[S_VZ]
             fresh = (est & STATUS_HEALTHY) != 0
     elif r.t_truth_us >= 0:
         truth_attitude(r.rx_f[0:4], r.rx_f[4:7], r.truth_ypr, r.truth_ypr_rate)
@@ -359,19 +360,20 @@ def frame_step(fs: Any, S: F64Array, meas: F64Array, foh: F64Array, par: F64Arra
     nothing written)."""
     r = fs[0]
     if r.onboard != 0:  # (one call each: the record's arrays are of another numba type)
-        flags = _euler_fl_core_tick(meas, S[_YPR:_YPR + 3], S[_YPRD:_YPRD + 3], S[_W:_W + 3],
-                                    r.z, r.vz, r.sp_p, r.sp_yaw, r.sp_v, r.sp_yaw_rate,
-                                    r.dt_s, foh, par, st, tel, u, mix_ws, obs_x, r.inv_mass)
+        flags = euler_fl_core_tick(meas, S[S_YPR:S_YPR + 3], S[S_YPR_RATE:S_YPR_RATE + 3],
+                                   S[S_OMEGA:S_OMEGA + 3], r.z, r.vz, r.sp_p, r.sp_yaw,
+                                   r.sp_v, r.sp_yaw_rate, r.dt_s, foh, par, st, tel, u,
+                                   mix_ws, obs_x, r.inv_mass)
     else:
-        flags = _euler_fl_core_tick(meas, r.truth_ypr, r.truth_ypr_rate, r.rx_f[4:7], r.z,
-                                    r.vz, r.sp_p, r.sp_yaw, r.sp_v, r.sp_yaw_rate, r.dt_s,
-                                    foh, par, st, tel, u, mix_ws, obs_x, r.inv_mass)
+        flags = euler_fl_core_tick(meas, r.truth_ypr, r.truth_ypr_rate, r.rx_f[4:7], r.z,
+                                   r.vz, r.sp_p, r.sp_yaw, r.sp_v, r.sp_yaw_rate, r.dt_s,
+                                   foh, par, st, tel, u, mix_ws, obs_x, r.inv_mass)
     if flags < 0:
         r.mix_flags = flags
         return EV_BAD_U
     for i in range(4):
-        r.rotor_cmd[i] = mix_ws[_WS_CMD + i]
-        r.u[i] = mix_ws[_WS_UA + i]
+        r.rotor_cmd[i] = mix_ws[WS_ROTOR_CMD + i]
+        r.u[i] = mix_ws[WS_U_ACHIEVED + i]
     r.ctrl_ticks += 1
     return saturation(fs, flags)
 

@@ -115,6 +115,8 @@ def _mix_into(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array,
 # Layout of ``Mixer.workspace``: B, B^-1 (row-major), lim, then the outputs cmd, thrust, u_achieved.
 _WS_B, _WS_BINV, _WS_LIM, _WS_CMD, _WS_T, _WS_UA = 0, 16, 32, 36, 40, 44
 WS_U1_ACHIEVED = _WS_UA
+WS_ROTOR_CMD, WS_U_ACHIEVED = _WS_CMD, _WS_UA
+"""Where the rotor commands (4, 0..1) and the achieved u (4) sit after ``mix_workspace``."""
 """Index of the achieved u1 (N) in ``Mixer.workspace`` after ``mix_workspace``."""
 _WS_N = 48
 

@@ -536,7 +536,7 @@ class Telemetry:
 
     def kernel_inputs(self) -> tuple[Any, Any, tuple[Any, ...], Any] | None:
         """For a kernel that runs ``telemetry_tick_kernel`` itself, frame after frame, on the
-        core's live arrays (``autopilot.sim_io.fly_burst``): (the workspace, the schedule,
+        core's live arrays (``autopilot.sim_io.fly_frames``): (the workspace, the schedule,
         (q, ypr, omega, acc, gyro, mag), the controller's telemetry array); None when the
         kernel cannot encode from them (or there is no sensor yet). Valid while the core keeps
         the same arrays (steady flight); the caller reports each tick (``kernel_ticked``)."""

@@ -41,21 +41,18 @@ import numpy as np
 from autopilot import frame as fr
 from autopilot.control import make_controller
 from autopilot.control.base import Setpoint
-from autopilot.control.euler_fl import EulerFLController, EulerFLGains
+from autopilot.control.euler_fl import EulerFLGains
 from autopilot.core import FlightCore
 from autopilot.estimator import StateEstimator
 from autopilot.frame import IDLE_CMD, LANDED_THRUST_FRAC, TAKEOFF_TRIGGER_M
-from autopilot.observer import XYObserver
+from autopilot.frame_record import FrameRecord
 from autopilot.offboard import SetpointQueue
 from autopilot.params import (
-    ParamError,
     ParamSpec,
     ParamStore,
     ParamValueT,
     SetOutcome,
-    decode_param_id,
     default_specs,
-    value_from_wire,
 )
 from autopilot.state_machine import (
     Action,
@@ -67,11 +64,11 @@ from autopilot.state_machine import (
     Supervisor,
     Timeouts,
 )
+from autopilot.tuning import check_param_set, retune
 from protocols.mavlink import (
     HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
     WIRE_BAD,
     HilSensor,
-    HilStateQuaternion,
 )
 from protocols.types import F64Array
 from protocols.units import DEFAULT_HOME
@@ -83,8 +80,6 @@ __all__ = ["ESTIMATORS", "IDLE_CMD", "TAKEOFF_TRIGGER_M", "AutopilotConfig", "Au
 ESTIMATORS = ("truth", "onboard")
 SAFE_THRUST_FRAC = 0.92
 """FAILSAFE thrust as a fraction of the model's hover thrust: ~0.8 m/s^2 net downwards."""
-RESTART_BACKSTEP_US = 1_000_000
-"""A frame this much older than the last one means the simulator restarted its clock."""
 RX_BYTES = 65535  # the largest datagram ``lockstep_frame`` takes
 
 _SEV_WARNING = 4
@@ -135,7 +130,7 @@ def autopilot_specs(model: VehicleParams, adaptive: bool,
     return tuple(out)
 
 
-class AutopilotCore:
+class AutopilotCore(FrameRecord):
     """Estimator + supervisor + offboard queue + flight core, driven by simulator frames."""
 
     def __init__(self, config: AutopilotConfig) -> None:
@@ -154,21 +149,13 @@ class AutopilotCore:
         self.period_us = max(1, round(1e6 / config.rate_hz))
         self.restarts = 0
         self._stale_controller = False
-        self.fs = fs = fr.new_frame_state(self.period_us)
-        """The frame's state record (``autopilot.frame.FRAME_DTYPE``)."""
-        r = self._r = fs[0]
-        r["onboard"] = self.estimator is not None
+        super().__init__(self.period_us, self.estimator is not None)
+        r = self._r
         r["sysid"] = config.sys_id
         r["reply_flags"] = HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
-        self._rx_f = rx_f = r["rx_f"]
-        self.rotor_cmd: F64Array = r["rotor_cmd"]
-        self.u: F64Array = r["u"]
         mix = self.flight.mixer.mix(np.array([SAFE_THRUST_FRAC * model.hover_thrust_n, 0, 0, 0]))
         r["safe_cmd"][:] = mix.rotor_cmd
         self._sp = Setpoint(p_ned=r["sp_p"], v_ned=r["sp_v"])
-        self._truth = HilStateQuaternion(-1, rx_f[0:4], rx_f[4:7], rx_f[7:10], rx_f[10:13],
-                                         rx_f[13:16])
-        self._sensor = HilSensor(-1, rx_f[16:19], rx_f[19:22], rx_f[22:25], 0.0, 0.0, 0.0, 0)
         self.tx = np.zeros(128, np.uint8)
         """Where ``lockstep_frame`` and ``encode_reply`` encode the reply."""
         self.rx = np.zeros(RX_BYTES, np.uint8)
@@ -178,7 +165,7 @@ class AutopilotCore:
         self.home = np.array([h.lat_deg, h.lon_deg, h.alt_m, h.m_per_rad_lon])
         """The simulator's home (lat_deg, lon_deg, alt_m, m_per_rad_lon) the decoder uses."""
         self._facts = Facts(sensors_fresh=False)
-        self._estimate_views(live=False)
+        self.estimate_views(self.estimator, live=False)
         self._read_params()
         self._model_changed()
         self._bind()
@@ -192,7 +179,7 @@ class AutopilotCore:
         S, prm = est.kernel_arrays() if est is not None else (np.zeros(1), np.zeros(1))
         q = self.queue
         fl = self.flight
-        ctrl = fl.steady_controller()
+        ctrl = fl.kernel_controller()
         if ctrl is not None:
             foh, foh_dt, par, st, tel, u = ctrl.kernel_arrays()
         else:
@@ -239,208 +226,36 @@ class AutopilotCore:
             self._r["retune_pending"] = 1
         self._read_params()
 
-    def _gains_and_model(self, override: dict[str, ParamValueT] | None = None
-                         ) -> tuple[EulerFLGains, VehicleParams]:
-        """Gains and model from the parameters (with ``override``); raises ValueError."""
-        v = dict(self.params.values)
-        if override:
-            v.update(override)
-        gains = EulerFLGains(
-            lambda_v=float(v["EFL_LAMBDA_V"]), lambda_p=float(v["EFL_LAMBDA_P"]),
-            lam=float(v["EFL_LAM"]), k_v=float(v["EFL_KV"]),
-            gamma=(float(v["EFL_GAMMA_P"]), float(v["EFL_GAMMA_Q"]), float(v["EFL_GAMMA_R"])),
-            adaptive=bool(v["EFL_ADAPTIVE"]), moment_bound_nm=float(v["EFL_MOM_BOUND"]),
-        )
-        model = replace(self.model, mass=float(v["MDL_MASS"]),
-                        inertia=(float(v["MDL_IXX"]), float(v["MDL_IYY"]), float(v["MDL_IZZ"])),
-                        arm_length=float(v["MDL_ARM"]))
-        return gains, model
-
     def handle_param_set(self, param_id: bytes | str, param_value: float | bytes,
                          param_type: int) -> SetOutcome:
-        """PARAM_SET with the controller's own validation: a gain or model the controller
-        would refuse (zero gain, inertia violating the triangle inequality) is refused here,
-        with the current value in the reply, before anything changes."""
-        name = decode_param_id(param_id)
-        if name.startswith(("EFL_", "MDL_")) and name in self.params.values:
-            try:
-                cand = value_from_wire(param_value, param_type)
-                if math.isfinite(cand):
-                    self._gains_and_model({name: cand})
-            except (ValueError, VehicleConfigError, ParamError) as e:
-                return SetOutcome(False, self.params.value_message(name), str(e))
+        """PARAM_SET with the controller's own validation (``tuning.check_param_set``)."""
+        refused = check_param_set(self.params, self.model, param_id, param_value, param_type)
+        if refused is not None:
+            return refused
         return self.params.handle_param_set(param_id, param_value, param_type)
 
     def _retune(self) -> None:
         self._r["retune_pending"] = 0
         try:
-            gains, model = self._gains_and_model()
+            self.model = retune(self.params, self.flight, self.model)
         except (ValueError, VehicleConfigError) as e:  # loaded from a file, say
             self._text(f"Param rejected by controller: {e}"[:50], _SEV_WARNING)
             return
-        ctrl = self.flight.controller
-        if isinstance(ctrl, EulerFLController):
-            ctrl.retune(model, gains)
-        if model.mass != self.model.mass:
-            old = self.flight.observer
-            obs = XYObserver(model)
-            obs.reset(old.p_ned_xy, old.v_ned_xy)
-            self.flight.observer = obs
-        self.model = model
-        self.flight.model = model
         self._model_changed()
         self._bind()
-
-    # --- clock ------------------------------------------------------------------------------
-    @property
-    def t_us(self) -> int:
-        """Time of the last consumed frame (us; -1 before the first)."""
-        return int(self._r["t_us"])
-
-    @property
-    def t_s(self) -> float:
-        t = int(self._r["t_us"])
-        return t * 1e-6 if t >= 0 else 0.0
-
-    def classify(self, time_usec: int) -> int:
-        """0 new frame, 1 duplicate of the last consumed, 2 older (ignore), 3 clock restarted."""
-        last = self.t_us
-        if time_usec > last:
-            return 0
-        if time_usec == last:
-            return 1
-        if self.sensor_lost or time_usec + RESTART_BACKSTEP_US < last:
-            return 3
-        return 2
 
     def restart(self) -> None:
         """The simulator restarted (its clock went back): forget the clock, the estimate and
         the setpoints; keep parameters and the supervisor's state (it recovers via the table)."""
         self.restarts += 1
-        r = self._r
-        r["t_us"] = -1
-        r["next_ctrl_us"] = 0
-        r["last_ctrl_us"] = -1
-        r["t_truth_us"] = -1
+        self.reset_clock()
         if self.estimator is not None:
-            self._estimate_views(live=False)  # (the last values, held)
+            self.estimate_views(self.estimator, live=False)  # (the last values, held)
             self.estimator.reset()
-        r["poll_state"] = -1
         self.queue.clear()
         self.flight.observer.reset((0.0, 0.0), (0.0, 0.0))
         self.supervisor.entered_s = 0.0
-        r["landed_timing"] = 0
         self._text("Simulator restarted: clock reset", _SEV_WARNING)
-
-    # --- estimate ---------------------------------------------------------------------------
-    def _estimate_views(self, live: bool) -> None:
-        """Point ``q_wxyz``, ``ypr``, ``ypr_rate``, ``omega_frd`` at the estimate: the
-        estimator's live views (``live``), its last values held in the record (before it is
-        initialised, after a restart), or the truth."""
-        r = self._r
-        est = self.estimator
-        if est is None:
-            rx_f = self._rx_f
-            self.q_wxyz, self.omega_frd = rx_f[0:4], rx_f[4:7]
-            self.ypr, self.ypr_rate = r["truth_ypr"], r["truth_ypr_rate"]
-        elif live:
-            self.q_wxyz, self.ypr, self.ypr_rate, self.omega_frd = est.views()
-            r["est_live"] = 1
-        else:
-            if r["est_live"]:
-                r["held_q"][:] = self.q_wxyz
-                r["held_ypr"][:] = self.ypr
-                r["held_ypr_rate"][:] = self.ypr_rate
-                r["held_omega"][:] = self.omega_frd
-            r["est_live"] = 0
-            self.q_wxyz, self.ypr = r["held_q"], r["held_ypr"]
-            self.ypr_rate, self.omega_frd = r["held_ypr_rate"], r["held_omega"]
-
-    def on_truth(self, msg: HilStateQuaternion) -> None:
-        rx_f = self._rx_f
-        rx_f[0:4] = msg.q_wxyz
-        rx_f[4:7] = msg.omega_frd_rad_s
-        rx_f[7:10] = msg.p_ned_m
-        rx_f[10:13] = msg.v_ned_m_s
-        rx_f[13:16] = msg.accel_frd_m_s2
-        r = self._r
-        r["t_truth_us"] = msg.time_usec
-        r["ias"] = msg.ind_airspeed_m_s
-        r["tas"] = msg.true_airspeed_m_s
-
-    @property
-    def truth(self) -> HilStateQuaternion | None:
-        """The last truth (views of the record), None before the first (or after a restart)."""
-        t = int(self._r["t_truth_us"])
-        if t < 0:
-            return None
-        tr = self._truth
-        tr.time_usec = t
-        tr.ind_airspeed_m_s = float(self._r["ias"])
-        tr.true_airspeed_m_s = float(self._r["tas"])
-        return tr
-
-    @property
-    def sensor(self) -> HilSensor | None:
-        """The last HIL_SENSOR (views of the record), None before the first."""
-        r = self._r
-        if not r["has_sensor"]:
-            return None
-        s = self._sensor
-        s.time_usec = int(r["t_us"])
-        s.abs_pressure_pa = float(r["abs_p"])
-        s.pressure_alt_m = float(r["palt"])
-        s.temperature_degc = float(r["temp"])
-        s.fields_updated = int(r["fu"])
-        s.diff_pressure_pa = float(r["diff_p"])
-        s.sensor_id = int(r["sid"])
-        return s
-
-    @property
-    def z(self) -> float:
-        return float(self._r["z"])
-
-    @property
-    def vz(self) -> float:
-        return float(self._r["vz"])
-
-    @property
-    def home_z(self) -> float:
-        """The home altitude (NED z, m): where the vehicle armed."""
-        return float(self._r["home_z"])
-
-    @home_z.setter
-    def home_z(self, value: float) -> None:
-        self._r["home_z"] = value
-
-    @property
-    def saturated(self) -> bool:
-        return bool(self._r["saturated"])
-
-    @property
-    def saturated_episode(self) -> bool:
-        return bool(self._r["sat_episode"])
-
-    @property
-    def sensor_lost(self) -> bool:
-        return bool(self._r["sensor_lost"])
-
-    @property
-    def ctrl_ticks(self) -> int:
-        return int(self._r["ctrl_ticks"])
-
-    @property
-    def ground_idle(self) -> bool:
-        """Offboard entered on the ground: idling until a setpoint asks to climb."""
-        return bool(self._r["ground_idle"])
-
-    @ground_idle.setter
-    def ground_idle(self, value: bool) -> None:
-        self._r["ground_idle"] = bool(value)
-
-    @property
-    def time_boot_ms(self) -> int:
-        return max(0, self.t_us) // 1000
 
     @property
     def armed(self) -> bool:
@@ -564,18 +379,7 @@ class AutopilotCore:
     def on_sensor(self, msg: HilSensor, control: bool = True) -> tuple[F64Array, bool]:
         """Consume one HIL_SENSOR (a new frame: ``classify`` gave 0, or 3 after ``restart``).
         Returns the rotor commands for this frame and whether the motors are armed."""
-        rx_f = self._rx_f
-        rx_f[16:19] = msg.accel_frd_m_s2
-        rx_f[19:22] = msg.gyro_frd_rad_s
-        rx_f[22:25] = msg.mag_frd_gauss
-        r = self._r
-        r["has_sensor"] = 1
-        r["fu"] = msg.fields_updated
-        r["sid"] = msg.sensor_id
-        r["abs_p"] = msg.abs_pressure_pa
-        r["diff_p"] = msg.diff_pressure_pa
-        r["palt"] = msg.pressure_alt_m
-        r["temp"] = msg.temperature_degc
+        self.put_sensor(msg)
         self._sync_state()
         self._estimated(fr.frame_estimate(self.fs, msg.time_usec, *self._est_args))
         if control:
@@ -587,7 +391,7 @@ class AutopilotCore:
         the supervisor to poll)."""
         r = self._r
         if ev & fr.EV_EST_INIT:
-            self._estimate_views(live=True)
+            self.estimate_views(self.estimator, live=True)
         if ev & fr.EV_REJECT and self.estimator is not None:
             self.estimator.rejected_count += bin(int(r["est_st"]) & 7).count("1")
         if ev & fr.EV_POLL:

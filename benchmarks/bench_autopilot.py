@@ -3,10 +3,11 @@
 Run: ``.venv/bin/python benchmarks/bench_autopilot.py [--rate 250] [--frames 5000]``.
 
 Frames (HIL_STATE_QUATERNION + HIL_SENSOR in one datagram, as the simulator sends them) are
-pre-encoded from a hovering vehicle; the timed loop is exactly the loop's per-frame path:
-``parse_si`` -> ``AutopilotCore.on_truth`` / ``classify`` / ``on_sensor`` -> encode
-HIL_ACTUATOR_CONTROLS -> ``GcsLink.poll`` (telemetry when due, default rates). Printed: us per
-frame for each stage and the total, for the onboard and truth estimators, flying offboard.
+pre-encoded from a hovering vehicle; the timed loop is the lockstep loop's per-frame path:
+``AutopilotCore.lockstep_frame`` (decode, estimate, supervisor facts, setpoint, control, mix,
+observe, encode HIL_ACTUATOR_CONTROLS) -> ``GcsLink.poll`` (telemetry when due, default
+rates). Printed: us per frame for each stage and the total, for the onboard and truth
+estimators, flying offboard.
 
 ``--telemetry builders`` encodes every stream with ``Telemetry``'s builders (``fast = False``,
 the same bytes) instead of the tick kernel, to compare the two in one run window.
@@ -24,6 +25,8 @@ import math
 import time
 from collections.abc import Callable
 
+import numpy as np
+
 from autopilot.gcs_link import GcsLink
 from autopilot.state_machine import Event
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
@@ -31,7 +34,6 @@ from protocols.mavlink import (
     HIL_SENSOR_UPDATED_BARO,
     HIL_SENSOR_UPDATED_IMU,
     HIL_SENSOR_UPDATED_MAG,
-    HilSensor,
     MavCodec,
 )
 from protocols.vehicle import load_vehicle
@@ -73,10 +75,9 @@ def run(estimator: str, rate: float, n: int, clock: Callable[[], float] = time.t
     core.params.set("COM_OF_LOSS_T", 60.0)
     link = GcsLink(core)
     link.telemetry.fast = fast_telemetry
-    codec = MavCodec(1, 1)
     warm = min(n // 2, int(3.5 * rate))  # the onboard estimator settles in 3 s of sim time
-    t_parse = t_core = t_enc = t_poll = 0.0
-    controls = [0.0] * 16
+    t_frame = t_poll = 0.0
+    rx = core.rx
     for k, d in enumerate(data):
         if k == warm:  # estimator settled by now? (onboard settles in 3 s: use enough frames)
             # 1 m above the frames' hovering vehicle: a climb, so the controller runs (offboard on
@@ -85,29 +86,19 @@ def run(estimator: str, rate: float, n: int, clock: Callable[[], float] = time.t
             for ev in (Event.SET_MODE_OFFBOARD, Event.ARM):
                 out = core.supervisor.handle(ev, core.t_s, core.facts())
                 core.apply_actions(out.actions)
-            t_parse = t_core = t_enc = t_poll = 0.0
+            t_frame = t_poll = 0.0
+        rx[:len(d)] = np.frombuffer(d, np.uint8)
         t0 = clock()
-        msgs = codec.parse_si(d)
+        assert core.lockstep_frame(rx, len(d)) > 0
         t1 = clock()
-        truth, sensor = msgs
-        core.on_truth(truth)
-        assert isinstance(sensor, HilSensor) and core.classify(sensor.time_usec) == 0
-        cmd, armed = core.on_sensor(sensor)
-        t2 = clock()
-        controls[0:4] = cmd.tolist()  # as autopilot.loop does
-        codec.hil_actuator_controls(core.t_us, controls, 128 if armed else 0, 1)
-        t3 = clock()
         link.poll()
-        t4 = clock()
-        t_parse += t1 - t0
-        t_core += t2 - t1
-        t_enc += t3 - t2
-        t_poll += t4 - t3
+        t2 = clock()
+        t_frame += t1 - t0
+        t_poll += t2 - t1
     m = n - warm
     assert core.armed or n < 1000, core.state
     c = _clock_overhead(clock)
-    r = {"parse": t_parse / m - c, "core": t_core / m - c, "encode": t_enc / m - c,
-         "telemetry": t_poll / m - c}
+    r = {"frame": t_frame / m - c, "telemetry": t_poll / m - c}
     r = {k: max(0.0, v) * 1e6 for k, v in r.items()}
     r["total"] = sum(r.values())
     return r

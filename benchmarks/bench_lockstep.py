@@ -135,20 +135,19 @@ def take_off(instance: int, sim_s: float) -> None:
 
 
 def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str,
-             fly: bool = True, ap_path: str = "burst", sim_path: str = "burst") -> Run:
+             fly: bool = True) -> Run:
     py = sys.executable
     inst = find_free_instance(start=500 + random.randrange(400))
     with tempfile.TemporaryDirectory() as tmp:
         stats_path = Path(tmp) / "ap.json"
         sim = subprocess.Popen(
             [py, "-m", "simulator", "--instance", str(inst), "--imu-rate", f"{rate_hz:g}",
-             "--sensors", sensors, "--duration", f"{sim_s:g}", "--lockstep-path", sim_path],
+             "--sensors", sensors, "--duration", f"{sim_s:g}"],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         ap = subprocess.Popen(
             [py, "-m", "autopilot", "--instance", str(inst), "--rate", f"{rate_hz:g}",
-             "--estimator", estimator, "--stats-out", str(stats_path),
-             "--lockstep-path", ap_path],
+             "--estimator", estimator, "--stats-out", str(stats_path)],
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         try:
@@ -210,10 +209,6 @@ def main() -> None:
     ap.add_argument("--ground-only", action="store_true",
                     help="no flight: the vehicle stays disarmed on the ground")
     ap.add_argument("--repeats", type=int, default=1, help="pairs of runs per rate (best kept)")
-    ap.add_argument("--lockstep-path", choices=("python", "kernel", "burst"), default="burst",
-                    help="the autopilot's --lockstep-path (default burst, its default)")
-    ap.add_argument("--sim-lockstep-path", choices=("python", "kernel", "burst"),
-                    default="burst", help="the simulator's --lockstep-path (default burst)")
     a = ap.parse_args()
     sim_s = a.sim_s or [200.0 * 250.0 / r for r in a.rates]
     if len(sim_s) != len(a.rates):
@@ -233,10 +228,8 @@ def main() -> None:
         all_marginal = []
         all_flight = []
         for _ in range(a.repeats):
-            short = run_once(rate, short_s, a.sensors, a.estimator, not a.ground_only,
-                             a.lockstep_path, a.sim_lockstep_path)
-            long = run_once(rate, long_s, a.sensors, a.estimator, not a.ground_only,
-                            a.lockstep_path, a.sim_lockstep_path)
+            short = run_once(rate, short_s, a.sensors, a.estimator, not a.ground_only)
+            long = run_once(rate, long_s, a.sensors, a.estimator, not a.ground_only)
             marginal = (long.sim_s - short.sim_s) / max(1e-9, long.wall_s - short.wall_s)
             crashes += [f"{rate:g} Hz: the vehicle crashed at {r.crash_s:g} s of a {r.sim_s:g} s "
                         f"run: its figures include a crashed vehicle (another cost per frame)"

@@ -433,12 +433,8 @@ class EulerFLController:
     def kernel_arrays(self) -> tuple[F64Array, float, F64Array, F64Array, F64Array, F64Array]:
         """``(foh, foh_dt, par, st, tel, u)`` as the last ``kernel_state`` left them, changing
         nothing: for a caller whose kernel checks that the next tick's step is ``foh_dt``
-        (``autopilot.frame_path``), then reports the tick with ``ticked``."""
+        (``autopilot.frame``)."""
         return self._foh, self._foh_dt, self._par, self._st, self._tel, self._u
-
-    def ticked(self, t: float) -> None:
-        """A tick at ``t`` ran on ``kernel_arrays`` (what ``kernel_state`` records)."""
-        self._t = t
 
     def telemetry_views(self) -> dict[str, F64Array]:
         """Read-only views of the array entries of ``telemetry()`` (all but ``ref_yaw`` and

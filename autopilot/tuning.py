@@ -1,0 +1,74 @@
+"""The controller's parameters (EFL_* gains, MDL_* model) applied to a ``FlightCore``, checked
+as the controller would check them. Pure: no IO."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+from autopilot.control.euler_fl import EulerFLController, EulerFLGains
+from autopilot.core import FlightCore
+from autopilot.observer import XYObserver
+from autopilot.params import (
+    ParamError,
+    ParamStore,
+    ParamValueT,
+    SetOutcome,
+    decode_param_id,
+    value_from_wire,
+)
+from protocols.vehicle import VehicleConfigError, VehicleParams
+
+
+def gains_and_model(params: ParamStore, model: VehicleParams,
+                    override: dict[str, ParamValueT] | None = None
+                    ) -> tuple[EulerFLGains, VehicleParams]:
+    """Gains and model (``model`` with the MDL_* values) from the parameters, with
+    ``override``; raises ValueError (or VehicleConfigError) where the controller would."""
+    v = dict(params.values)
+    if override:
+        v.update(override)
+    gains = EulerFLGains(
+        lambda_v=float(v["EFL_LAMBDA_V"]), lambda_p=float(v["EFL_LAMBDA_P"]),
+        lam=float(v["EFL_LAM"]), k_v=float(v["EFL_KV"]),
+        gamma=(float(v["EFL_GAMMA_P"]), float(v["EFL_GAMMA_Q"]), float(v["EFL_GAMMA_R"])),
+        adaptive=bool(v["EFL_ADAPTIVE"]), moment_bound_nm=float(v["EFL_MOM_BOUND"]),
+    )
+    model = replace(model, mass=float(v["MDL_MASS"]),
+                    inertia=(float(v["MDL_IXX"]), float(v["MDL_IYY"]), float(v["MDL_IZZ"])),
+                    arm_length=float(v["MDL_ARM"]))
+    return gains, model
+
+
+def check_param_set(params: ParamStore, model: VehicleParams, param_id: bytes | str,
+                    param_value: float | bytes, param_type: int) -> SetOutcome | None:
+    """A PARAM_SET of a gain or model value the controller would refuse (zero gain, inertia
+    violating the triangle inequality): the refusal, with the current value in the reply,
+    before anything changes. None: the store decides."""
+    name = decode_param_id(param_id)
+    if not (name.startswith(("EFL_", "MDL_")) and name in params.values):
+        return None
+    try:
+        cand = value_from_wire(param_value, param_type)
+        if math.isfinite(cand):
+            gains_and_model(params, model, {name: cand})
+    except (ValueError, VehicleConfigError, ParamError) as e:
+        return SetOutcome(False, params.value_message(name), str(e))
+    return None
+
+
+def retune(params: ParamStore, flight: FlightCore, model: VehicleParams) -> VehicleParams:
+    """Apply the parameters' gains and model to ``flight`` (the controller retuned, a new
+    observer when the mass changed, keeping its state); the new model. Raises ValueError (or
+    VehicleConfigError) with nothing changed."""
+    gains, new = gains_and_model(params, model)
+    ctrl = flight.controller
+    if isinstance(ctrl, EulerFLController):
+        ctrl.retune(new, gains)
+    if new.mass != model.mass:
+        old = flight.observer
+        obs = XYObserver(new)
+        obs.reset(old.p_ned_xy, old.v_ned_xy)
+        flight.observer = obs
+    flight.model = new
+    return new
