@@ -44,7 +44,7 @@ from autopilot.estimator import (
     step_kernel,
 )
 from autopilot.mixer import WS_ROTOR_CMD, WS_U_ACHIEVED
-from autopilot.offboard import KIND_ATTITUDE, queue_evaluate
+from autopilot.offboard import KIND_ATTITUDE, queue_evaluate, queue_fresh
 from protocols.kinematics import N_from_ypr, ypr_from_quat_wxyz_into
 from protocols.mavlink import (
     HIL_SENSOR_UPDATED_MAG,
@@ -224,8 +224,7 @@ def frame_estimate(fs: Any, t_us: int, S: F64Array, prm: F64Array, qs: Any) -> i
     r.sensor_lost = 0
     reached = (r.state == S_TAKEOFF and abs(r.z - (r.home_z - r.takeoff_alt_m)) < TAKEOFF_TOL_M
                and abs(r.vz) < TAKEOFF_VZ_M_S)
-    q = qs[0]
-    sp_fresh = q.has_last != 0 and t_us - q.last_time_us <= r.of_loss_us
+    sp_fresh = queue_fresh(qs, t_us, r.of_loss_us)
     landed = _landed(r, fresh, t_s)
     if (r.f_sensors != fresh or r.f_setpoints != sp_fresh or r.f_landed != landed
             or r.f_reached != reached):

@@ -129,6 +129,13 @@ def activate_row(qs: Any, t_us: int, row: F64Array) -> None:
 
 
 @njit(cache=True)
+def queue_fresh(qs: Any, t_us: int, timeout_us: int) -> bool:
+    """A setpoint was received (or is stamped) within ``timeout_us`` of ``t_us``."""
+    q = qs[0]
+    return q.has_last != 0 and t_us - q.last_time_us <= timeout_us
+
+
+@njit(cache=True)
 def queue_advance(qs: Any, stamps: Any, rows: F64Array, t_us: int) -> int:
     """Activate, in stamp order, every queued setpoint stamped at or before ``t_us``; how
     many."""
@@ -326,8 +333,7 @@ class SetpointQueue:
 
     def fresh(self, t_us: int, timeout_us: int) -> bool:
         """A setpoint was received (or is stamped) within ``timeout_us`` of ``t_us``."""
-        q = self._q
-        return bool(q["has_last"]) and t_us - int(q["last_time_us"]) <= timeout_us
+        return bool(queue_fresh(self.state, t_us, timeout_us))
 
     @property
     def queued(self) -> int:

@@ -38,6 +38,7 @@ LOCKSTEP_SPIN_S = 0.0002  # lockstep: poll the sim link up to this long before b
 # (protocols.realtime.SpinBudget: only while polling pays; the next frame usually comes within
 # 50-100 us, and a blocking receive costs a wake-up through the scheduler, 10-30 us a frame
 # on a VM, where a non-blocking poll that finds the datagram does not)
+_NEVER_US = 1 << 62  # a frame time no run reaches (us)
 TURNAROUND_BINS = 500  # lockstep turnaround histogram: 2 us bins up to 1 ms, then one more
 BURST_MAX_FRAMES = 1000  # lockstep: most frames flown in one kernel call (sim_io.fly_frames)
 RECV_BYTES = 65535
@@ -141,13 +142,11 @@ class SimLink:
         ``time.monotonic`` instant, at the latest); how many were taken (0: none came)."""
         if self.fused:
             return self._take_fused(deadline)
-        t0 = time.perf_counter()
         try:
             n = self.sock.recv_into(self._rx_buf)
         except OSError:  # SO_RCVTIMEO expired (EAGAIN), timeout, ICMP refused
             return 0
         self.take_datagram(n, time.perf_counter())
-        self.spin_budget.record(time.perf_counter() - t0)
         return 1
 
     def take_datagram(self, n: int, t_rx: float) -> None:
@@ -164,11 +163,15 @@ class SimLink:
         core, gcs, bk, times = self.core, self.gcs, self._bk, self._times
         quiet = gcs.quiet_until_us()
         bk[sim_io.BK_MAX_FRAMES] = BURST_MAX_FRAMES
-        bk[sim_io.BK_STOP_US] = -(2**62) if quiet < -(2**62) else min(math.ceil(quiet), 2**62)
+        if quiet <= core.t_us + 1:  # something to send now: one frame, then Python polls
+            bk[sim_io.BK_STOP_US] = -_NEVER_US
+        else:  # (the first frame at which ``poll`` would find telemetry due)
+            bk[sim_io.BK_STOP_US] = _NEVER_US if quiet >= _NEVER_US else math.ceil(quiet)
         times[sim_io.T_DEADLINE] = deadline
         times[sim_io.T_QUICK] = self.spin_budget.spin_s
         targets = self.ground.burst_targets()
-        tel = gcs.telemetry.kernel_inputs() if targets is not None else None
+        tel = (gcs.telemetry.kernel_inputs()
+               if targets is not None and bk[sim_io.BK_STOP_US] > -_NEVER_US else None)
         if tel is None or targets is None:
             bk[sim_io.BK_TEL_ON] = 0
             tel, ground = self._no_telemetry, self._no_ground
