@@ -399,7 +399,7 @@ class Loop:
         frame for seconds, a stalled clock for the ground station). Where the platform has
         no socket pair, the frames are parsed as the general path takes them."""
         if hasattr(socket, "AF_UNIX"):
-            warm_up(self.core.config, _linked_frames)
+            warm_up(self.core.config, linked_frames)
         else:
             warm_up(self.core.config)
 
@@ -578,7 +578,7 @@ def _fail(msg: str) -> int:
     return 2
 
 
-def _general_frames(core: AutopilotCore, link: GcsLink) -> Callable[[bytes], None]:
+def general_frames(core: AutopilotCore, link: GcsLink) -> Callable[[bytes], None]:
     """Each synthetic frame the way the real-time loop takes it: decoded, estimated, then the
     control tick, the reply and the telemetry."""
     codec = MavCodec(1, 25)
@@ -596,13 +596,13 @@ def _general_frames(core: AutopilotCore, link: GcsLink) -> Callable[[bytes], Non
     return fly
 
 
-def _linked_frames(core: AutopilotCore, link: GcsLink) -> Callable[[bytes], None]:
+def linked_frames(core: AutopilotCore, link: GcsLink) -> Callable[[bytes], None]:
     """Each synthetic frame through a sim link of its own (``sim_link.warm_up_link``)."""
     return warm_up_link(core, link)
 
 
 def warm_up(config: AutopilotConfig,
-            frames: Callable[[AutopilotCore, GcsLink], Callable[[bytes], None]] = _general_frames
+            frames: Callable[[AutopilotCore, GcsLink], Callable[[bytes], None]] = general_frames
             ) -> AutopilotCore:
     """Fly a throwaway core and GCS link on synthetic frames, so that every compiled kernel and
     first-call cost the real-time loop meets is paid before its first deadline (numba loads a

@@ -25,12 +25,12 @@ def test_lockstep_warm_up_flies_through_a_sim_link_and_leaves_the_loop_as_new(
         estimator: str) -> None:
     """The lockstep warm-up flies the same flight through a throwaway sim link (its socket
     pair and IO kernel); the loop's own core, link and counters are untouched."""
-    from autopilot.loop import Loop, _linked_frames, build_parser
+    from autopilot.loop import Loop, build_parser, linked_frames
     from autopilot.vehicle import AutopilotCore
     from protocols.ports import find_free_instance
 
     config = AutopilotConfig(load_vehicle("paper"), rate_hz=500, estimator=estimator)
-    flown = warm_up(config, _linked_frames)
+    flown = warm_up(config, linked_frames)
     assert flown.state is State.LANDING and flown.ctrl_ticks == 60
     args = build_parser().parse_args(["--instance", str(find_free_instance()),
                                       "--estimator", estimator])
