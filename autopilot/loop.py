@@ -1,9 +1,11 @@
 """The autopilot process: sockets, clocks and signals around ``AutopilotCore`` and ``GcsLink``.
 
-This is the only module of the autopilot that does IO. Links (docs/PROTOCOL.md):
+With ``autopilot.sim_link`` (the sim link's socket, and ``sim_io``'s IO kernel) this is the
+autopilot's IO; everything else is pure. Links (docs/PROTOCOL.md):
 
-- sim link: an ephemeral UDP socket sending to the simulator at 4560+N; HIL_STATE_QUATERNION /
-  HIL_GPS / HIL_SENSOR in, one HIL_ACTUATOR_CONTROLS out per consumed HIL_SENSOR (lockstep).
+- sim link (``sim_link.SimLink``): an ephemeral UDP socket sending to the simulator at
+  4560+N; HIL_STATE_QUATERNION / HIL_GPS / HIL_SENSOR in, one HIL_ACTUATOR_CONTROLS out per
+  consumed HIL_SENSOR (lockstep).
 - GCS link bound on 18570+N (default peer 14550+N), API link bound on 14580+N (default peer
   14540+N); both answer whoever talks to them and stream telemetry to every known peer.
 
@@ -162,7 +164,7 @@ class Loop:
         self._silent = np.zeros(max(0, MAX_DATAGRAM), np.uint8)
         self._silent_len = 0
         self._ground_send_errors = 0
-        # the peers for the burst kernel (sim_io.PEER_*; heard first, as _send_out sends),
+        # the peers for the IO kernel (sim_io.PEER_*; heard first, as _send_out sends),
         # and whether every address is one it can send to (IPv4)
         self._peers = np.zeros((0, sim_io.PEER_N), np.int64)
         self._peer_sa = np.zeros((0, udp_io.SOCKADDR_BYTES), np.uint8)
