@@ -5,11 +5,19 @@
 loop (state-machine actions, messages to send). Rules:
 
 - Unknown command -> MAV_RESULT_UNSUPPORTED.
-- A required parameter that is NaN, infinite, fractional where an integer is meant, or out of
-  range -> MAV_RESULT_DENIED and nothing happens. Parameters MAVLink defines as "NaN: use the
-  default / current value" (takeoff and land yaw, position and altitude) may be NaN - MAVSDK's
-  takeoff sends them NaN - but never infinite. Those position fields are ignored: the vehicle
-  takes off above where it is (to MIS_TAKEOFF_ALT) and lands where it is.
+- Every refusal carries a reason (``CommandResponse.reason``; the link sends it in a
+  STATUSTEXT) and changes nothing.
+- A parameter the command acts on (arm's param1, a mode, a message id, an interval) that is
+  NaN, infinite, fractional where an integer is meant, or out of range -> MAV_RESULT_DENIED.
+- NaN means "unset": it is accepted where MAVLink defines NaN as "use the default / current
+  value" (takeoff and land yaw, latitude, longitude, altitude) and in a parameter this
+  autopilot does not act on (reserved or empty ones; land's abort altitude and precision-land
+  mode; takeoff's pitch and options): MAVSDK sends NaN for every parameter it leaves unset on
+  PX4. Infinity is refused everywhere. A value given where NaN is allowed must still be in
+  range: yaw within +-360 deg, latitude within +-90 deg, longitude within +-180 deg,
+  altitude within +-``MAX_ALT_M``, land's abort altitude >= 0, precision-land mode 0, 1 or 2.
+  The position fields are then ignored: the vehicle takes off above where it is (to
+  MIS_TAKEOFF_ALT) and lands where it is.
 - Retries: MAVLink senders resend a command with confirmation 1, 2, ... when no ACK arrived.
   A command from the same (system, component) with the same id and parameters, confirmation
   > 0, within ``RETRY_WINDOW_S`` of the first, is ACKed with the first result and not executed
@@ -42,6 +50,9 @@ TEMPORARILY_REJECTED = int(mav.MAV_RESULT_TEMPORARILY_REJECTED)
 
 FORCE_MAGIC = 21196.0
 RETRY_WINDOW_S = 5.0
+MAX_ALT_M = 100_000.0
+INT32_MAX = 2**31 - 1
+"""COMMAND_INT's "unset" for its integer x, y (MAVLink: INT32_MAX means "not given")."""
 
 MSG_PROTOCOL_VERSION: int | None = getattr(mav, "MAVLINK_MSG_ID_PROTOCOL_VERSION", None)
 """PROTOCOL_VERSION (300) is not in the installed pymavlink common dialect (2.4.50); while it is
@@ -225,6 +236,7 @@ class CommandResponse:
     result: int  # MAV_RESULT_*
     effects: tuple[Effect, ...] = ()
     retry: bool = False  # True: ACK repeated from a retry, nothing executed
+    reason: str = ""  # why it was refused ("" when accepted, or refused by the supervisor)
 
 
 @dataclass
@@ -289,39 +301,80 @@ def _int_in(x: float, lo: int, hi: int) -> int | None:
     return int(x)
 
 
+def _denied(reason: str) -> CommandResponse:
+    return CommandResponse(DENIED, reason=reason)
+
+
 def _from_outcome(out: Outcome) -> CommandResponse:
     return CommandResponse(out.result, out.actions)
 
 
+def _unset_or(x: float, lo: float, hi: float) -> bool:
+    """NaN ("unset"), or a finite number in [lo, hi]."""
+    return math.isnan(x) or (math.isfinite(x) and lo <= x <= hi)
+
+
+def _no_infinity(p: Sequence[float]) -> str:
+    bad = [i + 1 for i, x in enumerate(p) if math.isinf(x)]
+    return f"param{bad[0]} is infinite" if bad else ""
+
+
 def _arm_disarm(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
     arm = _int_in(p[0], 0, 1)
-    if arm is None or not _nan_or_finite(p[1]):
-        return CommandResponse(DENIED)
+    if arm is None:
+        return _denied(f"param1 {p[0]:g}: 0 or 1")
+    why = _no_infinity(p)
+    if why:
+        return _denied(why)
     force = p[1] == FORCE_MAGIC
     event = Event.ARM if arm else Event.DISARM
     return _from_outcome(ctx.supervisor.handle(event, ctx.t_s, ctx.facts, force=force))
 
 
 def _set_mode(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+    why = _no_infinity(p)
+    if why:
+        return _denied(why)
     mode = px4_modes.decode_do_set_mode(p[0], p[1], p[2])
     if mode is None:
-        return CommandResponse(DENIED)
+        return _denied(f"mode {p[0]:g}/{p[1]:g}/{p[2]:g} not flown")
     return _from_outcome(ctx.supervisor.set_mode(mode, ctx.t_s, ctx.facts))
 
 
-def _nav(event: Event) -> Handler:
-    def handler(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
-        if not all(_nan_or_finite(x) for x in p):
-            return CommandResponse(DENIED)
-        return _from_outcome(ctx.supervisor.handle(event, ctx.t_s, ctx.facts))
+def _position_refusal(p: Sequence[float]) -> str:
+    """params 4-7 of a takeoff or land: yaw (deg), latitude, longitude (deg), altitude (m)."""
+    for i, (lo, hi, what) in enumerate(((-360.0, 360.0, "yaw"), (-90.0, 90.0, "latitude"),
+                                        (-180.0, 180.0, "longitude"),
+                                        (-MAX_ALT_M, MAX_ALT_M, "altitude")), start=3):
+        if not _unset_or(p[i], lo, hi):
+            return f"param{i + 1} {what} {p[i]:g} out of range"
+    return ""
 
-    return handler
+
+def _land(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+    why = _no_infinity(p) or _position_refusal(p)
+    if why:
+        return _denied(why)
+    if not _unset_or(p[0], 0.0, MAX_ALT_M):
+        return _denied(f"param1 abort altitude {p[0]:g} out of range")
+    if not (math.isnan(p[1]) or _int_in(p[1], 0, 2) is not None):
+        return _denied(f"param2 precision-land mode {p[1]:g}: 0, 1 or 2")
+    return _from_outcome(ctx.supervisor.handle(Event.LAND, ctx.t_s, ctx.facts))
+
+
+def _takeoff(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+    why = _no_infinity(p) or _position_refusal(p)
+    if why:
+        return _denied(why)
+    return _from_outcome(ctx.supervisor.handle(Event.TAKEOFF, ctx.t_s, ctx.facts))
 
 
 def _set_message_interval(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
     msg_id = _int_in(p[0], 0, 0xFFFFFF)
-    if msg_id is None or not _finite(p[1]) or p[1] < -1 or not ctx.intervals.supports(msg_id):
-        return CommandResponse(DENIED)
+    if msg_id is None or not ctx.intervals.supports(msg_id):
+        return _denied(f"message id {p[0]:g} not streamed")
+    if not _finite(p[1]) or p[1] < -1 or p[1] > 2**31:
+        return _denied(f"interval {p[1]:g} us: -1, 0 or > 0")
     ctx.intervals.set_interval(msg_id, round(p[1]), ctx.t_s)
     return CommandResponse(ACCEPTED)
 
@@ -329,7 +382,7 @@ def _set_message_interval(p: Sequence[float], ctx: CommandContext) -> CommandRes
 def _get_message_interval(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
     msg_id = _int_in(p[0], 0, 0xFFFFFF)
     if msg_id is None:
-        return CommandResponse(DENIED)
+        return _denied(f"message id {p[0]:g} invalid")
     return CommandResponse(
         ACCEPTED, (SendMessage(int(mav.MAVLINK_MSG_ID_MESSAGE_INTERVAL), (float(msg_id),)),)
     )
@@ -338,13 +391,16 @@ def _get_message_interval(p: Sequence[float], ctx: CommandContext) -> CommandRes
 def _request_message(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
     msg_id = _int_in(p[0], 0, 0xFFFFFF)
     if msg_id is None or not (ctx.intervals.supports(msg_id) or msg_id in ctx.requestable):
-        return CommandResponse(DENIED)
+        return _denied(f"message id {p[0]:g} not available")
+    why = _no_infinity(p)
+    if why:
+        return _denied(why)
     return CommandResponse(ACCEPTED, (SendMessage(msg_id, tuple(p[1:])),))
 
 
 def _request_capabilities(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
     if _int_in(p[0], 0, 1) is None:
-        return CommandResponse(DENIED)
+        return _denied(f"param1 {p[0]:g}: 0 or 1")
     if p[0] == 0:
         return CommandResponse(ACCEPTED)  # param1 = 0: "do nothing"
     return CommandResponse(ACCEPTED, (SendMessage(int(mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)),))
@@ -352,17 +408,17 @@ def _request_capabilities(p: Sequence[float], ctx: CommandContext) -> CommandRes
 
 def _request_protocol_version(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
     if MSG_PROTOCOL_VERSION is None:
-        return CommandResponse(UNSUPPORTED)
+        return CommandResponse(UNSUPPORTED, reason="PROTOCOL_VERSION not in this dialect")
     if _int_in(p[0], 0, 1) is None:
-        return CommandResponse(DENIED)
+        return _denied(f"param1 {p[0]:g}: 0 or 1")
     return CommandResponse(ACCEPTED, (SendMessage(MSG_PROTOCOL_VERSION),))
 
 
 HANDLERS: dict[int, Handler] = {
     int(mav.MAV_CMD_COMPONENT_ARM_DISARM): _arm_disarm,
     int(mav.MAV_CMD_DO_SET_MODE): _set_mode,
-    int(mav.MAV_CMD_NAV_TAKEOFF): _nav(Event.TAKEOFF),
-    int(mav.MAV_CMD_NAV_LAND): _nav(Event.LAND),
+    int(mav.MAV_CMD_NAV_TAKEOFF): _takeoff,
+    int(mav.MAV_CMD_NAV_LAND): _land,
     int(mav.MAV_CMD_SET_MESSAGE_INTERVAL): _set_message_interval,
     int(mav.MAV_CMD_GET_MESSAGE_INTERVAL): _get_message_interval,
     int(mav.MAV_CMD_REQUEST_MESSAGE): _request_message,
@@ -393,9 +449,16 @@ def dispatch(
     if first is not None:
         return CommandResponse(first, (), retry=True)
     handler = HANDLERS.get(command)
-    resp = CommandResponse(UNSUPPORTED) if handler is None else handler(p, ctx)
+    resp = (CommandResponse(UNSUPPORTED, reason="unknown command") if handler is None
+            else handler(p, ctx))
     ctx.retries.remember(src, p, ctx.t_s, resp.result)
     return resp
+
+
+_GLOBAL_FRAMES = frozenset(int(getattr(mav, n)) for n in (
+    "MAV_FRAME_GLOBAL", "MAV_FRAME_GLOBAL_RELATIVE_ALT", "MAV_FRAME_GLOBAL_INT",
+    "MAV_FRAME_GLOBAL_RELATIVE_ALT_INT", "MAV_FRAME_GLOBAL_TERRAIN_ALT",
+    "MAV_FRAME_GLOBAL_TERRAIN_ALT_INT") if hasattr(mav, n))
 
 
 def dispatch_int(
@@ -411,9 +474,12 @@ def dispatch_int(
 ) -> CommandResponse:
     """Handle one COMMAND_INT: param1-4, x, y (lat/lon 1e7 or plain ints), z as params 1-7.
 
-    COMMAND_INT has no confirmation field, so it is never treated as a retry. The frame is
-    accepted as given: the commands here ignore their position fields.
+    COMMAND_INT has no confirmation field, so it is never treated as a retry. x, y are
+    degrees * 1e7 in the global frames, INT32_MAX "not given" (NaN); the commands here check
+    and then ignore their position fields.
     """
-    del frame
-    p = (*params4, float(x), float(y), z)
+    scale = 1e-7 if frame in _GLOBAL_FRAMES else 1.0
+    fx = math.nan if x == INT32_MAX else x * scale
+    fy = math.nan if y == INT32_MAX else y * scale
+    p = (*params4, fx, fy, z)
     return dispatch(command, p, source_system, source_component, 0, ctx)

@@ -8,16 +8,30 @@ queued by the core, and the paced rest of a parameter list. The loop does the IO
 Rules:
 - Messages for another system (target_system not ours and not 0) or component (not ours and not
   0) are ignored. Garbage bytes, bad CRCs, NaN fields: nothing changes, nothing raises.
+  ``valid`` is how many MAVLink messages the latest datagram held (the loop lets only a sender
+  of a valid message join its peer table, ``autopilot.peers``).
+- An exception inside a handler is caught: counted in ``errors``, its text in ``last_error``,
+  and reported in a STATUSTEXT (at most one per ``REPORT_INTERVAL_US`` of the autopilot's
+  clock); the datagram's other messages are still handled.
 - COMMAND_LONG/COMMAND_INT -> ``autopilot.commands.dispatch`` -> COMMAND_ACK to the sender;
   state-machine actions are applied to the core, ``SendMessage`` effects are answered after
-  the ACK (to the sender).
+  the ACK (to the sender). A refusal with a reason also sends that reason in a STATUSTEXT
+  (rate-limited as above).
 - PARAM_REQUEST_LIST -> PARAM_VALUE for every parameter, at most ``PARAM_BURST`` per call of
   ``poll`` (a socket buffer never sees the whole list at once); PARAM_REQUEST_READ -> one
-  PARAM_VALUE (unknown: no reply); PARAM_SET -> PARAM_VALUE with the current value (accepted
-  or not) broadcast; an accepted set raises ``params_dirty`` so the loop saves the file.
+  PARAM_VALUE (unknown: no reply); a refused PARAM_SET -> PARAM_VALUE with the current value
+  broadcast at once, and a STATUSTEXT saying why. An accepted PARAM_SET changes the value and
+  raises ``params_dirty``; with ``hold_param_replies`` (the loop, which saves the file) its
+  PARAM_VALUE is held until ``commit_params``: after a good save the held PARAM_VALUEs go out
+  (so an acknowledged value is on disk), after a failed one every unsaved value is set back,
+  the old values go out and a STATUSTEXT says why. Without it the reply goes out at once.
 - MISSION_REQUEST_LIST -> MISSION_COUNT 0; MISSION_COUNT (an upload) -> MISSION_ACK
   MAV_MISSION_UNSUPPORTED; MISSION_CLEAR_ALL -> MISSION_ACK ACCEPTED.
-- SET_POSITION_TARGET_LOCAL_NED / SET_ATTITUDE_TARGET -> the offboard queue (no reply).
+- SET_POSITION_TARGET_LOCAL_NED / SET_ATTITUDE_TARGET -> the offboard queue (no reply: MAVLink
+  has no ACK for setpoints). The queue's envelope follows the EFL_SP_MAX_* parameters. A
+  refused setpoint changes nothing; refusals are counted (``core.queue.rejected``,
+  ``core.queue.refusals`` by rule) and reported in a STATUSTEXT with the reason and the count
+  (at most one per ``REPORT_INTERVAL_US``, as PX4 rate-limits its messages).
 - SET_MODE (deprecated message, MAVProxy/QGC may send it) -> the supervisor.
 """
 
@@ -35,7 +49,8 @@ from autopilot.commands import (
     dispatch,
     dispatch_int,
 )
-from autopilot.params import encode_param_id
+from autopilot.offboard import SetpointEnvelope
+from autopilot.params import ParamError, ParamValueT, decode_param_id, encode_param_id
 from autopilot.state_machine import Action, Do, StatusText
 from autopilot.telemetry import Telemetry, autopilot_intervals
 from autopilot.vehicle import AutopilotCore
@@ -44,6 +59,11 @@ from protocols.mavlink import MavCodec
 
 PARAM_BURST = 8
 COMPONENT_ID = 1
+REPORT_INTERVAL_US = 1_000_000
+"""At most one STATUSTEXT of each kind (setpoint refused, handler error, command refused) per
+second of the autopilot's clock."""
+SEV_WARNING = int(mav.MAV_SEVERITY_WARNING)
+SEV_ERROR = int(mav.MAV_SEVERITY_ERROR)
 
 Addr = Hashable
 Out = list[tuple[Addr | None, bytes]]
@@ -63,8 +83,15 @@ class GcsLink:
         self.params_dirty = False
         self._param_lists: list[tuple[Addr, int]] = []  # (requester, next index)
         self._restarts = core.restarts
-        self.errors = 0
+        self.errors = 0  # exceptions caught in handlers
+        self.last_error = ""
         self.ignored = 0
+        self.valid = 0  # MAVLink messages in the latest datagram
+        self.hold_param_replies = False
+        self._held: list[str] = []  # accepted PARAM_SETs not yet saved, in order
+        self._unsaved: dict[str, ParamValueT] = {}  # their values before the first of them
+        self._reported: dict[str, int] = {}  # report kind -> core time (us) of the last one
+        self._envelope_version = -1
 
     # --- input ------------------------------------------------------------------------------
     def _for_us(self, msg: Any) -> bool:
@@ -75,17 +102,44 @@ class GcsLink:
     def handle(self, data: bytes, src: Addr) -> Out:
         """One datagram from ``src``. Never raises on its content."""
         out: Out = []
+        self.valid = 0
         try:
             msgs = self.rx.parse(data)
-        except Exception:  # noqa: BLE001 - the parser promises not to, but never trust input
-            self.errors += 1
+        except Exception as e:  # noqa: BLE001 - the parser promises not to, but never trust it
+            self._handler_error("parser", e)
             return out
         for msg in msgs:
             try:
+                if msg.get_type() != "BAD_DATA":
+                    self.valid += 1
                 self._handle_one(msg, src, out)
-            except Exception:  # noqa: BLE001 - a bad field must not take the autopilot down
-                self.errors += 1
+            except Exception as e:  # noqa: BLE001 - a bad field must not take the autopilot down
+                self._handler_error(type(msg).__name__.removeprefix("MAVLink_"), e)
         return out
+
+    def _handler_error(self, where: str, e: Exception) -> None:
+        self.errors += 1
+        self.last_error = f"{where}: {type(e).__name__}: {e}"
+        self._report("error", f"Link: {where} error ({self.errors} so far)", SEV_ERROR)
+
+    def _report(self, kind: str, text: str, severity: int) -> None:
+        """Queue a STATUSTEXT unless one of this kind went out within REPORT_INTERVAL_US."""
+        t = max(0, self.core.t_us)
+        last = self._reported.get(kind)
+        if last is not None and t - last < REPORT_INTERVAL_US:
+            return
+        self._reported[kind] = t
+        self.core.status_texts.append(StatusText(text[:50], severity))
+
+    def _setpoint_refused(self) -> None:
+        q = self.core.queue
+        self._report("setpoint", f"SP refused ({q.rejected}): {q.last_refusal}", SEV_WARNING)
+
+    def _refresh_envelope(self) -> None:
+        params = self.core.params
+        if params.version != self._envelope_version:
+            self._envelope_version = params.version
+            self.core.queue.envelope = SetpointEnvelope.from_params(params.get)
 
     def _handle_one(self, msg: Any, src: Addr, out: Out) -> None:
         t = msg.get_type()
@@ -109,13 +163,18 @@ class GcsLink:
                                 msg.get_srcComponent(), self.ctx)
             self._respond(msg, resp, src, out)
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
-            core.queue.submit_local_ned(
-                max(0, core.t_us), self._stamp_ms(msg.time_boot_ms), msg.coordinate_frame,
-                msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), msg.yaw,
-                msg.yaw_rate)
+            self._refresh_envelope()
+            if not core.queue.submit_local_ned(
+                    max(0, core.t_us), self._stamp_ms(msg.time_boot_ms), msg.coordinate_frame,
+                    msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), msg.yaw,
+                    msg.yaw_rate, (msg.afx, msg.afy, msg.afz)):
+                self._setpoint_refused()
         elif t == "SET_ATTITUDE_TARGET":
-            core.queue.submit_attitude(max(0, core.t_us), self._stamp_ms(msg.time_boot_ms),
-                                       msg.type_mask, tuple(msg.q), msg.thrust)
+            self._refresh_envelope()
+            if not core.queue.submit_attitude(max(0, core.t_us),
+                                              self._stamp_ms(msg.time_boot_ms), msg.type_mask,
+                                              tuple(msg.q), msg.thrust):
+                self._setpoint_refused()
         elif t == "PARAM_REQUEST_LIST":
             self._param_lists = [(a, i) for a, i in self._param_lists if a != src]
             self._param_lists.append((src, 0))
@@ -124,11 +183,17 @@ class GcsLink:
             if pv is not None:
                 out.append((src, self._param_value(pv)))
         elif t == "PARAM_SET":
+            name = decode_param_id(msg.param_id)
+            old = core.params.values.get(name)
             res = core.handle_param_set(msg.param_id, msg.param_value, msg.param_type)
             if res.accepted:
                 self.params_dirty = True
+                if self.hold_param_replies and old is not None:
+                    self._unsaved.setdefault(name, old)
+                    self._held.append(name)
+                    return
             elif res.error:
-                core.status_texts.append(StatusText(f"Param: {res.error}"[:50], 4))
+                core.status_texts.append(StatusText(f"Param: {res.error}"[:50], SEV_WARNING))
             if res.reply is not None:
                 out.append((None, self._param_value(res.reply)))
         elif t == "MISSION_REQUEST_LIST":
@@ -143,6 +208,32 @@ class GcsLink:
             if mode is not None:
                 outcome = core.supervisor.set_mode(mode, core.t_s, core.facts())
                 core.apply_actions(outcome.actions)
+
+    def commit_params(self, save_error: str = "") -> Out:
+        """The held PARAM_SET replies, once the loop saved the parameters (``save_error``: why
+        the save failed, "" when it did not): the saved values; or, after a failure, every
+        unsaved value set back, the old values and a STATUSTEXT."""
+        self.params_dirty = False
+        held, unsaved = self._held, self._unsaved
+        self._held, self._unsaved = [], {}
+        params = self.core.params
+        out: Out = []
+        if save_error:
+            for name, old in unsaved.items():
+                try:
+                    params.set(name, old)
+                except ParamError as e:  # (the old value was valid: not expected)
+                    self._handler_error("param revert", e)
+            text = f"Params not saved, kept old: {save_error}"
+            self.core.status_texts.append(StatusText(text[:50], SEV_ERROR))
+        for name in held:
+            out.append((None, self._param_value(params.value_message(name))))
+        return out
+
+    @property
+    def params_unsaved(self) -> bool:
+        """Accepted PARAM_SETs wait for ``commit_params``."""
+        return bool(self._held)
 
     def _mission_ack(self, msg: Any, result: int) -> bytes:
         return self.codec.encode(mav.MAVLink_mission_ack_message(
@@ -163,6 +254,9 @@ class GcsLink:
     def _respond(self, msg: Any, resp: CommandResponse, src: Addr, out: Out) -> None:
         out.append((src, self.codec.encode(mav.MAVLink_command_ack_message(
             msg.command, resp.result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))))
+        if resp.reason:
+            self._report(f"command {msg.command}", f"Cmd {msg.command}: {resp.reason}",
+                         SEV_WARNING)
         actions: list[Action] = []
         for e in resp.effects:
             if isinstance(e, SendMessage):

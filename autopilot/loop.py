@@ -41,10 +41,11 @@ from autopilot.commands import _NEVER_US
 from autopilot.control import CONTROLLER_NAMES
 from autopilot.gcs_link import GcsLink
 from autopilot.params import ParamError
+from autopilot.peers import PeerTable
 from autopilot.state_machine import StatusText
 from autopilot.vehicle import ESTIMATORS, AutopilotConfig, AutopilotCore
 from protocols import ports, udp_io
-from protocols.cli_args import instance_number, positive_number, rt_priority
+from protocols.cli_args import instance_number, number_in, rt_priority
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import (
     HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
@@ -92,7 +93,6 @@ MAX_DATAGRAM = 1400  # telemetry to a peer that is not talking to us shares data
 # that reads slower than the streams (a loaded machine) queued seconds of telemetry in its
 # socket buffer and its ACKs came too late (beside two CPU hogs, 2 of 4 demos failed packed;
 # 0 of 4 and 1 of 4 unpacked).
-HEARD_TIMEOUT_S = 3.0  # a peer silent this long (wall) is not talking to us any more
 GCS_DRAIN_S = 0.002  # lockstep: longest pass over the GCS and API sockets (a whole trajectory
 # upload is parsed over several passes; one long pass stopped the frames for longer than the
 # wall-clock sensor timeout, COM_SENS_TO, and the vehicle disarmed in a failsafe)
@@ -118,13 +118,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--instance", type=instance_number, default=0, help="SITL instance N (ports +N)")
     p.add_argument("--bind", default=ports.LOCALHOST, help="address to bind and talk on")
     p.add_argument("--vehicle", default="paper", help="vehicle preset name or .toml file")
-    p.add_argument("--model-scale", type=positive_number, default=1.0,
+    p.add_argument("--model-scale", type=number_in(0.01, 100.0), default=1.0,
                    help="controller model = preset with m, I, d scaled by K")
     p.add_argument("--controller", default="euler-fl", choices=CONTROLLER_NAMES)
     ad = p.add_mutually_exclusive_group()
     ad.add_argument("--adaptive", dest="adaptive", action="store_true", default=False)
     ad.add_argument("--no-adaptive", dest="adaptive", action="store_false")
-    p.add_argument("--rate", type=positive_number, default=250.0, help="control rate, Hz")
+    p.add_argument("--rate", type=number_in(1.0, 10_000.0), default=250.0,
+                   help="control rate, Hz (1-10000)")
     p.add_argument("--estimator", choices=ESTIMATORS, default="onboard")
     p.add_argument("--realtime", action="store_true", help="run on the wall clock (no lockstep)")
     p.add_argument("--rt-priority", type=rt_priority, default=0, metavar="N",
@@ -177,12 +178,10 @@ class Loop:
             self.sim_sock.close()
             raise
         self.socks = {SIM_LINK: self.sim_sock, GCS_LINK: self.gcs_sock, API_LINK: self.api_sock}
-        self.peers: dict[int, list[tuple[str, int]]] = {
-            GCS_LINK: [(host, ports.gcs_remote_port(n))],
-            API_LINK: [(host, ports.api_remote_port(n))],
-        }
-        # peers that sent us something -> wall time they last did
-        self._heard: dict[tuple[int, tuple[str, int]], float] = {}
+        # who receives telemetry: the default ports, and whoever sent a valid MAVLink message
+        self.peers = PeerTable({GCS_LINK: [(host, ports.gcs_remote_port(n))],
+                                API_LINK: [(host, ports.api_remote_port(n))]})
+        self.gcs.hold_param_replies = True  # (acknowledged once saved: ``_save_params``)
         self._heard_targets: list[tuple[socket.socket, tuple[str, int]]] = []
         self._silent_targets: list[tuple[socket.socket, tuple[str, int]]] = []
         # telemetry for the silent peers, kept until a datagram is full or the next
@@ -317,25 +316,18 @@ class Loop:
         self._silent_len = 0
 
     def _forget_quiet_peers(self, now: float) -> None:
-        """A peer not heard from for ``HEARD_TIMEOUT_S`` (a ground station sends a HEARTBEAT
-        every second) counts as silent again: its telemetry is packed."""
-        quiet = [k for k, t in self._heard.items() if now - t > HEARD_TIMEOUT_S]
-        if quiet:
-            for k in quiet:
-                del self._heard[k]
+        """Peers not heard for a while count as silent again (their telemetry is packed), and
+        joined ones not heard for longer leave the table (``autopilot.peers``)."""
+        if self.peers.expire(now):
             self._retarget()
 
     def _retarget(self) -> None:
         """(socket, address) of every peer, split into those heard from and the silent."""
         if self._silent_len:
             self._flush_silent()  # (to the peers it was kept for)
-        self._heard_targets = []
-        self._silent_targets = []
-        for link in (GCS_LINK, API_LINK):
-            for addr in self.peers[link]:
-                t = (self.socks[link], addr)
-                (self._heard_targets if (link, addr) in self._heard
-                 else self._silent_targets).append(t)
+        heard, silent = self.peers.split(time.monotonic())
+        self._heard_targets = [(self.socks[link], addr) for link, addr in heard]
+        self._silent_targets = [(self.socks[link], addr) for link, addr in silent]
         targets = self._heard_targets + self._silent_targets
         self._peers = np.zeros((len(targets), sim_io.PEER_N), np.int64)
         self._peer_sa = np.zeros((len(targets), udp_io.SOCKADDR_BYTES), np.uint8)
@@ -346,25 +338,24 @@ class Loop:
             self._peers[i] = (sock.fileno(), n, int(i < len(self._heard_targets)))
 
     def _learn(self, link: int, addr: tuple[str, int]) -> None:
-        key = (link, addr)
-        known = key in self._heard
-        self._heard[key] = time.monotonic()
-        if known:
-            return
-        peers = self.peers[link]
-        if addr not in peers:
-            peers.append(addr)
-            log.info("new peer on link %d: %s:%d", link, *addr)
-        self._retarget()
+        """``addr`` sent a valid MAVLink message on ``link``."""
+        joined = addr not in self.peers.peers(link)
+        if self.peers.heard(link, addr, time.monotonic()):
+            if joined:
+                log.info("new peer on link %d: %s:%d", link, *addr)
+            self._retarget()
 
     def _save_params(self) -> None:
-        self.gcs.params_dirty = False
-        if self.params_path is None:
-            return
-        try:
-            self.core.params.save(self.params_path)
-        except OSError as e:
-            log.warning("cannot save parameters to %s: %s", self.params_path, e)
+        """Save the parameters (with ``--params``), then send the PARAM_VALUEs of the sets
+        that waited for it; a failed save sets them back (``GcsLink.commit_params``)."""
+        error = ""
+        if self.params_path is not None:
+            try:
+                self.core.params.save(self.params_path)
+            except OSError as e:
+                error = e.strerror or str(e)
+                log.warning("cannot save parameters to %s: %s", self.params_path, error)
+        self._send_out(self.gcs.commit_params(error))
 
     # --- receiving --------------------------------------------------------------------------
     def _reply(self, cmd: np.ndarray, armed: bool) -> bytes:
@@ -655,27 +646,28 @@ class Loop:
         sock = self.socks[link]
         for _ in range(256):
             if until is not None and time.monotonic() >= until:
-                return
+                break
             try:
                 data, addr = sock.recvfrom(RECV_BYTES)
             except (BlockingIOError, InterruptedError):
-                return
+                break
             except OSError:  # ICMP port unreachable from an earlier send, etc.
                 continue
             if link == SIM_LINK:
                 self._on_sim(data)
             else:
-                self._learn(link, addr)
-                self._send_out(self.gcs.handle(data, (link, addr)))
-                if self.gcs.params_dirty:
-                    self._save_params()
+                out = self.gcs.handle(data, (link, addr))
+                if self.gcs.valid:  # only a sender of MAVLink joins the peers
+                    self._learn(link, addr)
+                self._send_out(out)
+        if self.gcs.params_dirty:  # one save for the pass's PARAM_SETs, then their replies
+            self._save_params()
 
     # --- housekeeping on the wall clock -------------------------------------------------------
     def _wall(self, now: float) -> None:
         if self.core.t_us >= 0 and len(self._clock_trace) < MAX_CLOCK_TRACE:
             self._clock_trace.append((now, self.core.t_us))
-        if self._heard:
-            self._forget_quiet_peers(now)
+        self._forget_quiet_peers(now)
         core = self.core
         lf = self.last_frame_wall
         if lf is not None and not core.sensor_lost and now - lf > core.sens_to_s:

@@ -14,18 +14,28 @@ setpoint one frame late).
   position component (or yaw) continues from the previous active setpoint evaluated at the new
   stamp (so a velocity-only stream integrates), an ignored velocity (or yaw rate) is zero.
   Acceleration bits are ignored (the reference filter makes its own); FORCE_SET is refused.
-- Refused without changing anything: frames other than MAV_FRAME_LOCAL_NED, a used field that
-  is NaN or infinite, a full queue (``max_queued``).
+- Refused without changing anything (counted in ``rejected`` and, by reason, ``refusals``; the
+  latest reason in ``last_refusal``): frames other than MAV_FRAME_LOCAL_NED, a used field that
+  is NaN or infinite, a used field beyond the envelope (``SetpointEnvelope``: the EFL_SP_MAX_*
+  parameters), a full queue (``max_queued``). A position setpoint is checked component by
+  component as it is sent: its used position against the horizontal distance from the local
+  origin (home) and the height above / depth below it, its used velocity's norm against the
+  speed, a used acceleration against the acceleration limit (accelerations are not flown, but
+  a value no vehicle can fly is still refused), yaw against ``YAW_LIMIT_RAD`` and yaw rate
+  against the yaw-rate limit.
 - Freshness (COM_OF_LOSS_T) counts from the newest received setpoint's time: its receive time
   for "now" setpoints, its stamp for queued ones.
 - SET_ATTITUDE_TARGET: quaternion -> desired ``ypr``, thrust 0..1 -> ``thrust_frac``; the
-  caller turns the fraction into newtons (4 x max rotor thrust of its model).
+  caller turns the fraction into newtons (4 x max rotor thrust of its model). Refused: a
+  quaternion whose norm is not within 0.5..1.5 or whose tilt (angle between body down and
+  world down) exceeds the envelope's tilt limit, thrust outside 0..1.
 """
 
 from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,6 +48,7 @@ from protocols.types import F64Array
 MAV_FRAME_LOCAL_NED = 1
 IGNORE_X, IGNORE_Y, IGNORE_Z = 1, 2, 4
 IGNORE_VX, IGNORE_VY, IGNORE_VZ = 8, 16, 32
+IGNORE_AX, IGNORE_AY, IGNORE_AZ = 64, 128, 256
 FORCE_SET = 512
 IGNORE_YAW, IGNORE_YAW_RATE = 1024, 2048
 ATT_IGNORE_THRUST = 64
@@ -73,17 +84,116 @@ def _foh_into(p_out: F64Array, v_out: F64Array, p: F64Array, v: F64Array, yaw: f
 
 
 _NO_STAMP_US = 2**62
+YAW_LIMIT_RAD = 8.0 * math.pi
+"""A yaw beyond four turns either way is refused: it is an angle, and far beyond that a float
+no longer resolves it."""
 
 
 def _bad(*xs: float) -> bool:
     return not all(math.isfinite(x) for x in xs)
 
 
+@dataclass(frozen=True)
+class SetpointEnvelope:
+    """What an offboard setpoint may ask for (SI; the EFL_SP_MAX_* parameters, ``from_params``).
+    Positions are about the local NED origin (home)."""
+
+    max_horizontal_m: float = 1000.0
+    max_up_m: float = 1000.0
+    max_down_m: float = 10.0
+    max_speed_m_s: float = 20.0
+    max_accel_m_s2: float = 50.0
+    max_yaw_rate_rad_s: float = 10.0
+    max_tilt_rad: float = 1.2
+
+    @classmethod
+    def from_params(cls, get: Callable[[str], float]) -> SetpointEnvelope:
+        """From a parameter getter (``ParamStore.get``)."""
+        return cls(float(get("EFL_SP_MAX_HOR")), float(get("EFL_SP_MAX_UP")),
+                   float(get("EFL_SP_MAX_DOWN")), float(get("EFL_SP_MAX_VEL")),
+                   float(get("EFL_SP_MAX_ACC")), float(get("EFL_SP_MAX_YAWR")),
+                   float(get("EFL_SP_MAX_TILT")))
+
+
+def local_ned_refusal(env: SetpointEnvelope, frame: int, type_mask: int, time_boot_ms: int,
+                      p: tuple[float, float, float], v: tuple[float, float, float],
+                      a: tuple[float, float, float], yaw: float, yaw_rate: float
+                      ) -> tuple[str, str]:
+    """Why a SET_POSITION_TARGET_LOCAL_NED is refused: (kind, reason), ("", "") when it is
+    accepted. ``kind`` names the rule (for counting), ``reason`` says it with the value."""
+    if frame != MAV_FRAME_LOCAL_NED:
+        return "frame", f"frame {frame}, only LOCAL_NED (1)"
+    if type_mask & FORCE_SET:
+        return "force", "FORCE_SET is not supported"
+    if time_boot_ms < 0:
+        return "stamp", f"time_boot_ms {time_boot_ms} < 0"
+    used_p = [k for k in range(3) if not type_mask & (IGNORE_X << k)]
+    used_v = [k for k in range(3) if not type_mask & (IGNORE_VX << k)]
+    used_a = [k for k in range(3) if not type_mask & (IGNORE_AX << k)]
+    scalars = [p[k] for k in used_p] + [v[k] for k in used_v] + [a[k] for k in used_a]
+    if not type_mask & IGNORE_YAW:
+        scalars.append(yaw)
+    if not type_mask & IGNORE_YAW_RATE:
+        scalars.append(yaw_rate)
+    if _bad(*scalars):
+        return "not finite", "a used field is NaN or infinite"
+    if 0 in used_p or 1 in used_p:
+        x = p[0] if 0 in used_p else 0.0
+        y = p[1] if 1 in used_p else 0.0
+        d = math.hypot(x, y)
+        if d > env.max_horizontal_m:
+            return "EFL_SP_MAX_HOR", f"{d:.3g} m from home > EFL_SP_MAX_HOR"
+    if 2 in used_p:
+        if -p[2] > env.max_up_m:
+            return "EFL_SP_MAX_UP", f"{-p[2]:.3g} m up > EFL_SP_MAX_UP"
+        if p[2] > env.max_down_m:
+            return "EFL_SP_MAX_DOWN", f"{p[2]:.3g} m down > EFL_SP_MAX_DOWN"
+    speed = math.sqrt(sum(v[k] * v[k] for k in used_v))
+    if speed > env.max_speed_m_s:
+        return "EFL_SP_MAX_VEL", f"speed {speed:.3g} m/s > EFL_SP_MAX_VEL"
+    accel = math.sqrt(sum(a[k] * a[k] for k in used_a))
+    if accel > env.max_accel_m_s2:
+        return "EFL_SP_MAX_ACC", f"accel {accel:.3g} m/s2 > EFL_SP_MAX_ACC"
+    if not type_mask & IGNORE_YAW and abs(yaw) > YAW_LIMIT_RAD:
+        return "yaw", f"yaw {yaw:.3g} rad beyond 4 turns"
+    if not type_mask & IGNORE_YAW_RATE and abs(yaw_rate) > env.max_yaw_rate_rad_s:
+        return "EFL_SP_MAX_YAWR", f"yaw rate {yaw_rate:.3g} > EFL_SP_MAX_YAWR"
+    return "", ""
+
+
+def attitude_refusal(env: SetpointEnvelope, type_mask: int, time_boot_ms: int,
+                     q_wxyz: tuple[float, float, float, float], thrust: float
+                     ) -> tuple[str, str]:
+    """Why a SET_ATTITUDE_TARGET is refused: (kind, reason), ("", "") when it is accepted."""
+    if type_mask & (ATT_IGNORE_ATTITUDE | ATT_IGNORE_THRUST):
+        return "mask", "attitude and thrust are both required"
+    if time_boot_ms < 0:
+        return "stamp", f"time_boot_ms {time_boot_ms} < 0"
+    if _bad(*q_wxyz, thrust):
+        return "not finite", "a used field is NaN or infinite"
+    if not 0.0 <= thrust <= 1.0:
+        return "thrust", f"thrust {thrust:.3g} outside 0..1"
+    w, x, y, z = q_wxyz
+    n2 = w * w + x * x + y * y + z * z
+    if not 0.25 < n2 < 2.25:
+        return "quaternion", f"quaternion norm {math.sqrt(n2):.3g} not ~1"
+    # body z in world z: R[2][2] = (w^2 - x^2 - y^2 + z^2) / |q|^2 = cos(tilt)
+    cos_tilt = (w * w - x * x - y * y + z * z) / n2
+    tilt = math.acos(max(-1.0, min(1.0, cos_tilt)))
+    if tilt > env.max_tilt_rad:
+        return "EFL_SP_MAX_TILT", f"tilt {tilt:.3g} rad > EFL_SP_MAX_TILT"
+    return "", ""
+
+
 class SetpointQueue:
     """Accepts, queues and evaluates offboard setpoints (see the module docstring)."""
 
-    def __init__(self, max_queued: int = MAX_QUEUED) -> None:
+    def __init__(self, max_queued: int = MAX_QUEUED,
+                 envelope: SetpointEnvelope | None = None) -> None:
         self.max_queued = max_queued
+        self.envelope = envelope if envelope is not None else SetpointEnvelope()
+        self.refusals: dict[str, int] = {}  # refused setpoints by rule
+        self.last_refusal = ""
         self._queue: list[OffboardSetpoint] = []  # sorted by t_s, all in the future when added
         self._stamps: list[float] = []
         self.active: OffboardSetpoint | None = None
@@ -113,8 +223,7 @@ class SetpointQueue:
                 self._queue[i] = sp  # same stamp: the newer one replaces it
             else:
                 if len(self._queue) >= self.max_queued:
-                    self.rejected += 1
-                    return False
+                    return self._refuse("queue full", f"queue full ({self.max_queued})")
                 self._queue.insert(i, sp)
                 self._stamps.insert(i, sp.t_us)
         else:
@@ -124,27 +233,22 @@ class SetpointQueue:
         self.accepted += 1
         return True
 
+    def _refuse(self, kind: str, reason: str) -> bool:
+        self.rejected += 1
+        self.refusals[kind] = self.refusals.get(kind, 0) + 1
+        self.last_refusal = reason
+        return False
+
     def submit_local_ned(self, t_now_us: int, time_boot_ms: int, frame: int, type_mask: int,
                          p: tuple[float, float, float], v: tuple[float, float, float],
-                         yaw: float, yaw_rate: float) -> bool:
-        """A SET_POSITION_TARGET_LOCAL_NED. True if accepted; refused ones change nothing."""
-        if frame != MAV_FRAME_LOCAL_NED or type_mask & FORCE_SET or time_boot_ms < 0:
-            self.rejected += 1
-            return False
-        used: list[float] = []
-        for k, bit in enumerate((IGNORE_X, IGNORE_Y, IGNORE_Z)):
-            if not type_mask & bit:
-                used.append(p[k])
-        for k, bit in enumerate((IGNORE_VX, IGNORE_VY, IGNORE_VZ)):
-            if not type_mask & bit:
-                used.append(v[k])
-        if not type_mask & IGNORE_YAW:
-            used.append(yaw)
-        if not type_mask & IGNORE_YAW_RATE:
-            used.append(yaw_rate)
-        if _bad(*used):
-            self.rejected += 1
-            return False
+                         yaw: float, yaw_rate: float,
+                         a: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> bool:
+        """A SET_POSITION_TARGET_LOCAL_NED (``a``: its acceleration, checked, not flown). True
+        if accepted; refused ones change nothing but the refusal counts."""
+        kind, reason = local_ned_refusal(self.envelope, frame, type_mask, time_boot_ms, p, v,
+                                         a, yaw, yaw_rate)
+        if kind:
+            return self._refuse(kind, reason)
         t_sp, queued = self._stamp(t_now_us, time_boot_ms)
         sp = OffboardSetpoint(t_sp, mask=type_mask)
         for k in range(3):
@@ -157,17 +261,11 @@ class SetpointQueue:
     def submit_attitude(self, t_now_us: int, time_boot_ms: int, type_mask: int,
                         q_wxyz: tuple[float, float, float, float], thrust: float) -> bool:
         """A SET_ATTITUDE_TARGET (attitude and thrust required; body rates are not used)."""
-        if type_mask & (ATT_IGNORE_ATTITUDE | ATT_IGNORE_THRUST) or time_boot_ms < 0:
-            self.rejected += 1
-            return False
-        if _bad(*q_wxyz, thrust) or not 0.0 <= thrust <= 1.0:
-            self.rejected += 1
-            return False
+        kind, reason = attitude_refusal(self.envelope, type_mask, time_boot_ms, q_wxyz, thrust)
+        if kind:
+            return self._refuse(kind, reason)
         q = np.array(q_wxyz, dtype=np.float64)
         n = float(np.linalg.norm(q))
-        if not 0.5 < n < 1.5:
-            self.rejected += 1
-            return False
         t_sp, queued = self._stamp(t_now_us, time_boot_ms)
         sp = OffboardSetpoint(t_sp, mask=type_mask, attitude_ypr=ypr_from_quat_wxyz(q / n),
                               thrust_frac=float(thrust))

@@ -38,6 +38,7 @@ from protocols.vehicle import VehicleParams
 REAL32 = int(mav.MAV_PARAM_TYPE_REAL32)
 INT32 = int(mav.MAV_PARAM_TYPE_INT32)
 PARAM_ID_LEN = 16
+FLT_MAX = 3.4028234663852886e38
 FILE_FORMAT = "eulerfl-params"
 FILE_VERSION = 1
 
@@ -135,6 +136,9 @@ class ParamSpec:
             raise ParamError(f"{self.name}: value {value!r} is not a number")
         if not math.isfinite(value):
             raise ParamError(f"{self.name}: value {value} is not finite")
+        if abs(value) > FLT_MAX:  # (a float32 cannot hold it; every range is far inside)
+            raise ParamError(f"{self.name}: value {value} outside [{self.min}, {self.max}] "
+                             f"{self.unit}".rstrip())
         if self.param_type == INT32:
             if value != int(value):
                 raise ParamError(f"{self.name}: INT32 parameter, got non-integer {value}")
@@ -234,6 +238,20 @@ def default_specs(vehicle: VehicleParams | None = None, sys_id: int = 1) -> tupl
            "time (timestamped trajectories); 0: every setpoint applies on receipt (PX4)"),
         _c("COM_OBL_HOLD_T", 5.0, 0.0, 300.0, "s", "Hold this long after offboard loss, then land"),
         _c("MIS_TAKEOFF_ALT", 2.5, 0.1, 100.0, "m", "Takeoff altitude above home"),
+        _c("EFL_SP_MAX_HOR", 1000.0, 1.0, 100000.0, "m",
+           "Offboard: farthest position setpoint from home, horizontally; beyond: refused"),
+        _c("EFL_SP_MAX_UP", 1000.0, 1.0, 100000.0, "m",
+           "Offboard: highest position setpoint above home; higher: refused"),
+        _c("EFL_SP_MAX_DOWN", 10.0, 0.0, 10000.0, "m",
+           "Offboard: lowest position setpoint below home; lower: refused"),
+        _c("EFL_SP_MAX_VEL", 20.0, 0.1, 1000.0, "m/s",
+           "Offboard: largest setpoint speed (norm of the used velocity); faster: refused"),
+        _c("EFL_SP_MAX_ACC", 50.0, 0.1, 1000.0, "m/s^2",
+           "Offboard: largest setpoint acceleration (norm of the used ones); larger: refused"),
+        _c("EFL_SP_MAX_YAWR", 10.0, 0.1, 100.0, "rad/s",
+           "Offboard: largest setpoint yaw rate; faster: refused"),
+        _c("EFL_SP_MAX_TILT", 1.2, 0.1, 1.5, "rad",
+           "Offboard: largest attitude-setpoint tilt from level; more: refused"),
         _i("MAV_SYS_ID", sys_id, 1, 250, "", "MAVLink system id of this vehicle", ro=True),
     )
 

@@ -18,6 +18,7 @@ against pymavlink.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable
 from typing import Any
 
@@ -420,6 +421,7 @@ class Telemetry:
             mav.MAVLINK_MSG_ID_EULERFL_CONTROL: self._eulerfl_control,
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
         }
+        self._builders = {k: _Saturating(self, b) for k, b in self._builders.items()}
 
     # --- scheduling -------------------------------------------------------------------------
     def due(self) -> list[bytes]:
@@ -744,6 +746,56 @@ class Telemetry:
             mav.MAVLink_autopilot_version_message,
             CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
             sys_id, [0] * 18)
+
+
+def _f32_or_inf(x: Any) -> Any:
+    """``x`` as a float32 field can carry it: a float the float32 conversion overflows is
+    +-inf (what the kernels' conversion gives), lists element by element, the rest as is."""
+    if isinstance(x, float):
+        if math.isfinite(x) and abs(x) > 3.4e38:
+            try:
+                struct.pack("<f", x)
+            except OverflowError:
+                return math.copysign(math.inf, x)
+        return x
+    if isinstance(x, list | tuple):
+        return [_f32_or_inf(v) for v in x]
+    return x
+
+
+class _SaturatingCodec:
+    """``pack`` with every overflowing float as +-inf; the rest is the codec's."""
+
+    def __init__(self, codec: MavCodec) -> None:
+        self._codec = codec
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._codec, name)
+
+    def pack(self, cls: Any, *values: Any) -> bytes:
+        return self._codec.pack(cls, *(_f32_or_inf(v) for v in values))
+
+
+class _Saturating:
+    """A builder that never raises on a float beyond float32: it is sent as +-inf (a
+    telemetry value must not take the autopilot down; a setpoint beyond the envelope is
+    refused before it gets here)."""
+
+    def __init__(self, tel: Telemetry, build: Callable[[], bytes]) -> None:
+        self._tel = tel
+        self._build = build
+
+    def __call__(self) -> bytes:
+        try:
+            return self._build()
+        except OverflowError:  # (the packer raised before the frame took a sequence number)
+            tel = self._tel
+            codec = tel.codec
+            tel.codec = _SaturatingCodec(codec)  # type: ignore[assignment]
+            try:
+                return self._build()
+            finally:
+                tel.codec = codec
 
 
 def is_airborne(state: State) -> bool:

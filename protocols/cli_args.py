@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 
 from protocols.ports import MAX_INSTANCE
 
@@ -27,6 +28,19 @@ def positive_number(text: str) -> float:
     if value <= 0.0:
         raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
     return value
+
+
+def number_in(lo: float, hi: float) -> Callable[[str], float]:
+    """An argparse ``type``: a finite number in [lo, hi] (a control rate of 1e308 Hz would
+    never finish its first period)."""
+    def parse(text: str) -> float:
+        value = finite_number(text)
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be in [{lo:g}, {hi:g}], got {text!r}")
+        return value
+
+    parse.__name__ = f"number in [{lo:g}, {hi:g}]"
+    return parse
 
 
 def non_negative_number(text: str) -> float:

@@ -102,13 +102,19 @@ class VehicleParams:
         )
 
 
+def _is_number(value: object) -> bool:
+    """A finite int or float; not a bool (TOML ``true`` is no mass of 1 kg)."""
+    return (isinstance(value, int | float) and not isinstance(value, bool)
+            and math.isfinite(value))
+
+
 def _positive(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
+    if not (_is_number(value) and value > 0.0):
         raise VehicleConfigError(f"{name} must be a positive finite number, got {value!r}")
 
 
 def _non_negative(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
+    if not (_is_number(value) and value >= 0.0):
         raise VehicleConfigError(f"{name} must be a finite number >= 0, got {value!r}")
 
 
@@ -123,6 +129,8 @@ def validate(p: VehicleParams) -> None:
     if ix + iy < iz or iy + iz < ix or iz + ix < iy:
         raise VehicleConfigError(f"inertia {p.inertia!r} violates the triangle inequality")
     _positive("arm_length", p.arm_length)
+    if not isinstance(p.name, str) or not isinstance(p.source, str):
+        raise VehicleConfigError("name and source must be strings")
     if p.layout not in LAYOUTS:
         raise VehicleConfigError(f"layout must be one of {LAYOUTS}, got {p.layout!r}")
     r = p.rotor
@@ -144,7 +152,7 @@ def validate(p: VehicleParams) -> None:
         ("aero.force_coefficients", a.force_coefficients),
         ("aero.moment_coefficients", a.moment_coefficients),
     ):
-        if len(vec) != 3 or not all(isinstance(v, int | float) and math.isfinite(v) for v in vec):
+        if len(vec) != 3 or not all(_is_number(v) for v in vec):
             raise VehicleConfigError(f"{name} must be 3 finite numbers, got {vec!r}")
 
 
@@ -189,12 +197,12 @@ def vehicle_from_dict(data: dict[str, object], default_name: str = "vehicle") ->
         if not isinstance(inertia, list | tuple):
             raise VehicleConfigError(f"inertia must be a list [Ix, Iy, Iz], got {inertia!r}")
         return VehicleParams(
-            name=str(data.get("name", default_name)),
-            source=str(data.get("source", "")),
+            name=data.get("name", default_name),  # type: ignore[arg-type]
+            source=data.get("source", ""),  # type: ignore[arg-type]
             mass=data["mass"],  # type: ignore[arg-type]
             inertia=tuple(inertia),
             arm_length=data["arm_length"],  # type: ignore[arg-type]
-            layout=str(data.get("layout", "plus")),
+            layout=data.get("layout", "plus"),  # type: ignore[arg-type]
             rotor=rotor,
             aero=aero,
         )
@@ -216,6 +224,8 @@ def load_vehicle(path_or_name: str | Path) -> VehicleParams:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise VehicleConfigError(f"{path}: not valid TOML: {exc}") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise VehicleConfigError(f"{path}: cannot read: {exc}") from exc
     try:
         return vehicle_from_dict(data, default_name=path.stem)
     except VehicleConfigError as exc:
