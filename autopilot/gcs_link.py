@@ -114,13 +114,13 @@ class GcsLink:
                     self.valid += 1
                 self._handle_one(msg, src, out)
             except Exception as e:  # noqa: BLE001 - a bad field must not take the autopilot down
-                self._handler_error(type(msg).__name__.removeprefix("MAVLink_"), e)
+                self._handler_error(str(msg.get_type()), e)
         return out
 
     def _handler_error(self, where: str, e: Exception) -> None:
         self.errors += 1
         self.last_error = f"{where}: {type(e).__name__}: {e}"
-        self._report("error", f"Link: {where} error ({self.errors} so far)", SEV_ERROR)
+        self._report("error", f"Link: {where} error ({self.errors})", SEV_ERROR)
 
     def _report(self, kind: str, text: str, severity: int) -> None:
         """Queue a STATUSTEXT unless one of this kind went out within REPORT_INTERVAL_US."""
