@@ -81,14 +81,52 @@ def test_disarm_in_flight_needs_force() -> None:
         (mav.MAV_CMD_SET_MESSAGE_INTERVAL, (mav.MAVLINK_MSG_ID_GPS_RAW_INT, 1000)),  # not ours
         (mav.MAV_CMD_REQUEST_MESSAGE, (1e9,)),
         (mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, (NAN,)),
+        (mav.MAV_CMD_NAV_LAND, (0, 0, 0, math.inf, NAN, NAN, NAN)),
+        (mav.MAV_CMD_NAV_LAND, (0, 0, 0, NAN, NAN, NAN, -math.inf)),
+        (mav.MAV_CMD_NAV_LAND, (-5, 0, 0, NAN, NAN, NAN, NAN)),  # abort altitude < 0
+        (mav.MAV_CMD_NAV_LAND, (0, 7, 0, NAN, NAN, NAN, NAN)),  # no precision-land mode 7
+        (mav.MAV_CMD_NAV_LAND, (0, 0.5, 0, NAN, NAN, NAN, NAN)),
+        (mav.MAV_CMD_NAV_LAND, (0, 0, 0, 1e9, NAN, NAN, NAN)),  # yaw, deg
+        (mav.MAV_CMD_NAV_LAND, (0, 0, 0, NAN, 91, NAN, NAN)),  # latitude
+        (mav.MAV_CMD_NAV_LAND, (0, 0, 0, NAN, NAN, 3e38, NAN)),  # longitude
+        (mav.MAV_CMD_NAV_LAND, (0, 0, 0, NAN, NAN, NAN, 1e30)),  # altitude
+        (mav.MAV_CMD_NAV_TAKEOFF, (NAN, 0, 0, NAN, -100, NAN, NAN)),
+        (mav.MAV_CMD_DO_SET_MODE, (1, 4, 3, math.inf)),
+        (mav.MAV_CMD_SET_MESSAGE_INTERVAL, (mav.MAVLINK_MSG_ID_ATTITUDE, 1e30)),
     ],
 )
 def test_bad_parameters_denied_and_nothing_changes(command: int, params: tuple[float, ...]) -> None:
     c = ctx()
     before = (c.supervisor.state, c.supervisor.ground_mode, dict(c.intervals.intervals_us))
     r = cmd(c, command, *params)
-    assert r.result == DENIED and r.effects == ()
+    assert r.result == DENIED and r.effects == () and r.reason
     assert (c.supervisor.state, c.supervisor.ground_mode, dict(c.intervals.intervals_us)) == before
+
+
+def test_land_in_the_air_with_unset_parameters() -> None:
+    """NaN is "unset": MAVSDK sends it in every parameter it leaves out (land: all but yaw),
+    the gcs sends (0, 0, 0, NaN, NaN, NaN, NaN); both land."""
+    for params in ((NAN,) * 7, (0, 0, 0, NAN, NAN, NAN, NAN), (10, 2, 0, 90, 47.4, 8.5, 400)):
+        c = ctx(AIR)
+        c.supervisor.state = State.FLYING
+        r = cmd(c, mav.MAV_CMD_NAV_LAND, *params)
+        assert r.result == ACCEPTED and c.supervisor.state is State.LANDING, params
+
+
+def test_command_int_position_in_degrees_e7_and_unset() -> None:
+    c = ctx(AIR)
+    c.supervisor.state = State.FLYING
+    r = dispatch_int(mav.MAV_CMD_NAV_LAND, mav.MAV_FRAME_GLOBAL_INT, (0, 0, 0, NAN),
+                     473977418, 85455939, 488.0, 255, 190, c)
+    assert r.result == ACCEPTED
+    c = ctx(AIR)
+    c.supervisor.state = State.FLYING
+    r = dispatch_int(mav.MAV_CMD_NAV_LAND, mav.MAV_FRAME_GLOBAL_INT, (0, 0, 0, NAN),
+                     2**31 - 1, 2**31 - 1, NAN, 255, 190, c)  # INT32_MAX: not given
+    assert r.result == ACCEPTED
+    r = dispatch_int(mav.MAV_CMD_NAV_LAND, mav.MAV_FRAME_LOCAL_NED, (0, 0, 0, NAN),
+                     473977418, 0, NAN, 255, 190, ctx(AIR))  # not degrees e7 there: out of range
+    assert r.result == DENIED and "latitude" in r.reason
 
 
 def test_unknown_command_unsupported() -> None:

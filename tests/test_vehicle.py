@@ -67,6 +67,12 @@ def test_scaled_model() -> None:
         (("mass = 2.0", "mass = 2.0\ncolour = 3"), "unknown key"),
         (("arm_length = 0.1\n", ""), "missing key 'arm_length'"),
         (("mass = 2.0", "mass = = 2"), "not valid TOML"),
+        (("mass = 2.0", "mass = true"), "mass must be a positive finite number, got True"),
+        (("mass = 2.0", "mass = \"2\""), "mass must be"),
+        (("inertia = [1.0, 1.0, 1.0]", "inertia = [true, 1.0, 1.0]"), "inertia Ix"),
+        (("max_speed = 1000.0", "max_speed = false"), "rotor.max_speed"),
+        (("layout = \"plus\"", "layout = 1"), "layout"),
+        (("name = \"t\"", "name = 3"), "name and source must be strings"),
     ],
 )
 def test_bad_presets_are_refused_clearly(tmp_path: Path, edit: tuple[str, str],
@@ -74,6 +80,13 @@ def test_bad_presets_are_refused_clearly(tmp_path: Path, edit: tuple[str, str],
     f = tmp_path / "v.toml"
     f.write_text(PAPER.replace(*edit))
     with pytest.raises(VehicleConfigError, match=message):
+        load_vehicle(f)
+
+
+def test_unreadable_file_is_a_clear_error(tmp_path: Path) -> None:
+    f = tmp_path / "v.toml"
+    f.write_bytes(b"mass = \xff\xfe 2.0\n")  # not UTF-8 (was: UnicodeDecodeError)
+    with pytest.raises(VehicleConfigError, match="cannot read"):
         load_vehicle(f)
 
 
