@@ -255,9 +255,11 @@ def test_poll_fast_path_falls_back_to_builders_on_foreign_arrays() -> None:
     assert outs[0] == outs[1] and len(outs[0]) > 20
 
 
-def test_poll_value_beyond_float32_raises_as_the_builder() -> None:
+def test_poll_value_beyond_float32_is_inf_as_the_builder() -> None:
+    """A value beyond float32 is sent as +-inf (the builders never raise), the same bytes
+    from the kernel path (which hands such a tick to the builders) and the builders."""
     data = _sim_frames(30, 4000)
-    errors = []
+    outs = []
     for fast in (False, True):
         core, link = _link("truth", fast)
         rx = MavCodec(1, 1)
@@ -267,14 +269,16 @@ def test_poll_value_beyond_float32_raises_as_the_builder() -> None:
             core.on_sensor(sensor)
             link.poll()
         core.flight.observer.state_view[0] = 1e39  # LOCAL_POSITION_NED x
-        seq = link.codec.mav.seq
-        with pytest.raises(OverflowError) as e:
-            for _ in range(40):
-                core.t_us += 4000
-                core.t_s = core.t_us * 1e-6
-                link.poll()
-        errors.append((str(e.value), core.t_us, (link.codec.mav.seq - seq) % 256))
-    assert errors[0] == errors[1]
+        out = []
+        for _ in range(40):
+            core.t_us += 4000
+            core.t_s = core.t_us * 1e-6
+            out.extend(link.poll())
+        outs.append(out)
+    assert outs[0] == outs[1]
+    lp = [m for _, b in outs[0] for m in MavCodec(255, 190).parse(b)
+          if m.get_type() == "LOCAL_POSITION_NED"]
+    assert lp and all(m.x == math.inf for m in lp)
 
 
 def test_tel_layout_needs_the_controllers_views() -> None:
