@@ -319,13 +319,14 @@ class Loop:
         """Peers not heard for a while count as silent again (their telemetry is packed), and
         joined ones not heard for longer leave the table (``autopilot.peers``)."""
         if self.peers.expire(now):
-            self._retarget()
+            self._retarget(now)
 
-    def _retarget(self) -> None:
-        """(socket, address) of every peer, split into those heard from and the silent."""
+    def _retarget(self, now: float | None = None) -> None:
+        """(socket, address) of every peer, split into those heard from and the silent (at
+        ``now``, monotonic s; default: the clock)."""
         if self._silent_len:
             self._flush_silent()  # (to the peers it was kept for)
-        heard, silent = self.peers.split(time.monotonic())
+        heard, silent = self.peers.split(time.monotonic() if now is None else now)
         self._heard_targets = [(self.socks[link], addr) for link, addr in heard]
         self._silent_targets = [(self.socks[link], addr) for link, addr in silent]
         targets = self._heard_targets + self._silent_targets
@@ -340,10 +341,11 @@ class Loop:
     def _learn(self, link: int, addr: tuple[str, int]) -> None:
         """``addr`` sent a valid MAVLink message on ``link``."""
         joined = addr not in self.peers.peers(link)
-        if self.peers.heard(link, addr, time.monotonic()):
+        now = time.monotonic()
+        if self.peers.heard(link, addr, now):
             if joined:
                 log.info("new peer on link %d: %s:%d", link, *addr)
-            self._retarget()
+            self._retarget(now)
 
     def _save_params(self) -> None:
         """Save the parameters (with ``--params``), then send the PARAM_VALUEs of the sets
