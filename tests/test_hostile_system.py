@@ -39,9 +39,17 @@ class Pair:
                          "--params", str(tmp / "no-such-dir" / "params.json")])
         # (a fresh clone compiles the kernels before the first HEARTBEAT: up to ~150 s)
         assert self.conn.wait_heartbeat(timeout=150) is not None, "no HEARTBEAT"
+        self.seen: list[Any] = []  # every message received since ``mark``
+
+    def mark(self) -> None:
+        self.seen = []
 
     def wait(self, pred: Any, timeout_s: float = 20.0, resend: Any = None) -> Any:
-        """The first message ``pred`` accepts, resending ``resend()`` every second."""
+        """The first message ``pred`` accepts (since ``mark``, or arriving within
+        ``timeout_s``), resending ``resend()`` every second."""
+        for m in self.seen:
+            if pred(m):
+                return m
         deadline = time.monotonic() + timeout_s
         next_send = 0.0
         while time.monotonic() < deadline:
@@ -49,11 +57,15 @@ class Pair:
                 resend()
                 next_send = time.monotonic() + 1.0
             m = self.conn.recv_match(blocking=True, timeout=0.2)
-            if m is not None and pred(m):
+            if m is None:
+                continue
+            self.seen.append(m)
+            if pred(m):
                 return m
         return None
 
     def command(self, cmd: int, *p: float) -> int | None:
+        self.mark()
         p7 = [*p, *([0.0] * (7 - len(p)))]
         m = self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd,
                       resend=lambda: self.conn.mav.command_long_send(1, 1, cmd, 0, *p7))
@@ -76,6 +88,7 @@ def pair(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Pair]:
 
 
 def test_unwritable_params_set_answers_the_old_value_and_says_why(pair: Pair) -> None:
+    pair.mark()
     pv = pair.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "EFL_KV",
                    resend=lambda: pair.conn.mav.param_set_send(1, 1, b"EFL_KV", 4.5,
                                                                M.MAV_PARAM_TYPE_REAL32))
@@ -90,12 +103,16 @@ def test_setpoint_x_3e38_is_refused_and_the_autopilot_keeps_answering(pair: Pair
         pair.setpoint(0.0)
     assert pair.command(M.MAV_CMD_DO_SET_MODE, float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
                         6.0) == M.MAV_RESULT_ACCEPTED
+    for _ in range(3):
+        pair.setpoint(3e38)
+    # still alive and answering (it was not: OverflowError in its telemetry), and it said why
+    r = pair.command(M.MAV_CMD_REQUEST_MESSAGE, float(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
+    assert r == M.MAV_RESULT_ACCEPTED and pair.ap.poll() is None
     st = pair.wait(lambda m: m.get_type() == "STATUSTEXT" and "SP refused" in m.text,
                    resend=lambda: pair.setpoint(3e38))
     assert st is not None and "EFL_SP_MAX_HOR" in st.text
-    # still alive and answering, still in offboard on the last good setpoint
-    assert pair.command(M.MAV_CMD_REQUEST_MESSAGE,
-                        float(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)) == M.MAV_RESULT_ACCEPTED
+    # still in offboard on the last good setpoint
+    pair.mark()
     lp = pair.wait(lambda m: m.get_type() == "POSITION_TARGET_LOCAL_NED")
     assert lp is not None and abs(lp.x) < 1.0
     assert pair.ap.poll() is None
@@ -119,6 +136,7 @@ def test_1000_source_ports_then_ground_stations_are_still_served(pair: Pair) -> 
     # the ground station on the default port: commands and parameters answered
     assert pair.command(M.MAV_CMD_REQUEST_MESSAGE,
                         float(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)) == M.MAV_RESULT_ACCEPTED
+    pair.mark()
     pv = pair.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "MIS_TAKEOFF_ALT",
                    resend=lambda: pair.conn.mav.param_request_read_send(
                        1, 1, b"MIS_TAKEOFF_ALT", -1))
