@@ -105,7 +105,15 @@ def test_setpoint_x_3e38_is_refused_and_the_autopilot_keeps_answering(pair: Pair
                         6.0) == M.MAV_RESULT_ACCEPTED
     for _ in range(3):
         pair.setpoint(3e38)
-    # still alive and answering (it was not: OverflowError in its telemetry), and it said why
+    # 20 s of the autopilot's clock later (20 HEARTBEATs) still alive and answering (it was
+    # not: OverflowError in its telemetry), and it said why
+    pair.mark()
+    beats = 0
+    while beats < 20 and pair.wait(lambda m: m.get_type() == "HEARTBEAT") is not None:
+        beats += 1
+        pair.seen = [m for m in pair.seen if m.get_type() != "HEARTBEAT"]
+    err = "" if pair.ap.poll() is None or pair.ap.stderr is None else pair.ap.stderr.read()
+    assert beats == 20, err[-2000:]
     r = pair.command(M.MAV_CMD_REQUEST_MESSAGE, float(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
     assert r == M.MAV_RESULT_ACCEPTED and pair.ap.poll() is None
     st = pair.wait(lambda m: m.get_type() == "STATUSTEXT" and "SP refused" in m.text,
