@@ -126,7 +126,7 @@ class GcsLink:
         """Queue a STATUSTEXT unless one of this kind went out within REPORT_INTERVAL_US."""
         t = max(0, self.core.t_us)
         last = self._reported.get(kind)
-        if last is not None and t - last < REPORT_INTERVAL_US:
+        if last is not None and 0 <= t - last < REPORT_INTERVAL_US:  # (a restarted clock: send)
             return
         self._reported[kind] = t
         self.core.status_texts.append(StatusText(text[:50], severity))

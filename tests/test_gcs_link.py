@@ -217,3 +217,22 @@ def value_from_wire_int(v: int) -> float:
     import struct
 
     return float(struct.unpack("<f", struct.pack("<i", v))[0])
+
+
+def test_valid_counts_mavlink_messages_only() -> None:
+    core, link, g = make()
+    link.handle(b"\xfd\x09garbage\x00\xff" * 10, SRC)
+    assert link.valid == 0
+    hb = g.enc(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
+                                             mav.MAV_STATE_ACTIVE, 3))
+    link.handle(hb + b"junk" + hb, SRC)
+    assert link.valid == 2
+
+
+def test_refused_command_says_why_in_a_statustext() -> None:
+    core, link, g = make()
+    feed(core, link, 10)
+    land = cmd_long(g, mav.MAV_CMD_NAV_LAND, 0, 7, 0, math.nan, math.nan, math.nan, math.nan)
+    assert acks(g.parse(link.handle(land, SRC)))[0].result == mav.MAV_RESULT_DENIED
+    texts = [m.text for m in g.parse(link.poll()) if m.get_type() == "STATUSTEXT"]
+    assert texts == ["Cmd 21: param2 precision-land mode 7: 0, 1 or 2"]
