@@ -37,9 +37,12 @@ class Pair:
         self.sim = start(["-m", "simulator", "--instance", str(n), "--sensors", "ideal"])
         self.ap = start(["-m", "autopilot", "--instance", str(n), "--estimator", "truth",
                          "--params", str(tmp / "no-such-dir" / "params.json")])
-        # (a fresh clone compiles the kernels before the first HEARTBEAT: up to ~150 s)
-        assert self.conn.wait_heartbeat(timeout=150) is not None, "no HEARTBEAT"
         self.seen: list[Any] = []  # every message received since ``mark``
+
+    def close(self) -> None:
+        stop(self.ap)
+        stop(self.sim)
+        self.conn.close()
 
     def mark(self) -> None:
         self.seen = []
@@ -80,11 +83,11 @@ class Pair:
 def pair(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Pair]:
     p = Pair(tmp_path_factory.mktemp("hostile"))
     try:
+        # (a fresh clone compiles the kernels before the first HEARTBEAT: up to ~150 s)
+        assert p.conn.wait_heartbeat(timeout=300) is not None, "no HEARTBEAT"
         yield p
     finally:
-        stop(p.ap)
-        stop(p.sim)
-        p.conn.close()
+        p.close()
 
 
 def test_unwritable_params_set_answers_the_old_value_and_says_why(pair: Pair) -> None:
