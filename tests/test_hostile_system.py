@@ -31,6 +31,7 @@ POS = 0b0000_1001_1111_1000  # position only (velocity, acceleration, yaw rate i
 
 class Pair:
     def __init__(self, tmp: Path) -> None:
+        mavutil.set_dialect("common")  # (a test that ran before may have left another one)
         self.n = n = ports.find_free_instance(random.randint(100, 400))
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports.gcs_remote_port(n)}",
                                                source_system=255, source_component=190)
