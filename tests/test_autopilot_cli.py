@@ -4,12 +4,14 @@ out-of-range options ended in tracebacks or ran)."""
 
 from __future__ import annotations
 
+import random
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from protocols import ports
 from protocols.vehicle import PRESET_DIR
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -17,8 +19,10 @@ pytestmark = pytest.mark.system
 
 
 def _run(*args: str) -> tuple[int, str]:
+    """(a free instance: a bad input taken would run, not fail on a port in use)"""
+    n = str(ports.find_free_instance(random.randint(100, 400)))
     try:
-        r = subprocess.run([sys.executable, "-m", "autopilot", "--instance", "250", *args],
+        r = subprocess.run([sys.executable, "-m", "autopilot", "--instance", n, *args],
                            cwd=ROOT, capture_output=True, timeout=120)
     except subprocess.TimeoutExpired:
         return -1, "still running: the bad input was taken"
@@ -40,7 +44,7 @@ def _vehicle(tmp_path: Path, edit: tuple[str, str] | None, raw: bytes | None = N
     (("--rate", "1e308"), "--rate"),
     (("--rate", "nan"), "--rate"),
     (("--model-scale", "1e308"), "--model-scale"),
-    (("--instance", "-1"), "--instance"),
+    (("--instance", "-1"), "--instance"),  # (the last --instance counts)
 ])
 def test_out_of_range_option(args: tuple[str, ...], words: str) -> None:
     rc, err = _run(*args)
