@@ -29,8 +29,9 @@ def _run(*args: str) -> tuple[int, str]:
     return r.returncode, r.stderr.decode()
 
 
-def _vehicle(tmp_path: Path, edit: tuple[str, str] | None, raw: bytes | None = None) -> str:
-    f = tmp_path / "v.toml"
+def _vehicle(tmp_path: Path, name: str, edit: tuple[str, str] | None,
+             raw: bytes | None = None) -> str:
+    f = tmp_path / name
     if raw is not None:
         f.write_bytes(raw)
     else:
@@ -54,8 +55,8 @@ def test_out_of_range_option(args: tuple[str, ...], words: str) -> None:
 def test_bad_vehicle_files(tmp_path: Path) -> None:
     mass = next(line for line in (PRESET_DIR / "paper.toml").read_text().splitlines()
                 if line.startswith("mass"))
-    for path in (_vehicle(tmp_path, (mass, "mass = true")),
-                 _vehicle(tmp_path, None, raw=b"mass = \xff\xfe\n"),
+    for path in (_vehicle(tmp_path, "bool.toml", (mass, "mass = true")),
+                 _vehicle(tmp_path, "binary.toml", None, raw=b"mass = \xff\xfe\n"),
                  str(tmp_path)):
         rc, err = _run("--vehicle", path)
         assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err, err
