@@ -94,13 +94,18 @@ def test_attitude_tilt_thrust_and_norm() -> None:
     assert attitude_refusal(ENV, 0, 0, (3e38, 0, 0, 0), 0.5)[0] == "quaternion"
 
 
+def _queue_bytes(q: SetpointQueue) -> bytes:
+    """The queue's whole state: its record, stamps and rows."""
+    return q.state.tobytes() + q.stamps.tobytes() + q.rows.tobytes()
+
+
 def test_queue_refusal_changes_nothing_and_is_counted() -> None:
     q = SetpointQueue()
     assert q.submit_local_ned(0, 0, 1, POS, (1.0, 2.0, -3.0), (0, 0, 0), 0.0, 0.0)
-    active = q.active
+    before = _queue_bytes(q)
     assert not q.submit_local_ned(0, 0, 1, POS, (1e9, 0.0, -3.0), (0, 0, 0), 0.0, 0.0)
     assert not q.submit_local_ned(0, 5, 1, POS, (1e9, 0.0, -3.0), (0, 0, 0), 0.0, 0.0)
-    assert q.active is active and q.queued == 0 and q.accepted == 1
+    assert _queue_bytes(q) == before and q.queued == 0 and q.accepted == 1
     assert q.rejected == 2 and q.refusals == {"EFL_SP_MAX_HOR": 2}
     assert "EFL_SP_MAX_HOR" in q.last_refusal
 
@@ -157,13 +162,15 @@ def _flying_offboard() -> tuple[AutopilotCore, GcsLink, Gcs]:
 @pytest.mark.parametrize("x", [3e38, 1e9])
 def test_far_setpoint_refused_with_statustext_and_flight_unchanged(x: float) -> None:
     core, link, g = _flying_offboard()
-    active = core.queue.active
+    before = _queue_bytes(core.queue)
     assert link.handle(_setpoint(g, x), SRC) == []
-    assert core.queue.active is active and core.queue.refusals == {"EFL_SP_MAX_HOR": 1}
+    assert _queue_bytes(core.queue) == before
+    assert core.queue.refusals == {"EFL_SP_MAX_HOR": 1}
     msgs = _frames(core, link, 300, g)  # every stream, EULERFL_CONTROL included, encodes
     texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
     assert any(t.startswith("SP refused (1): ") and "EFL_SP_MAX_HOR" in t for t in texts)
-    assert core.queue.active is active and link.errors == 0
+    active = core.queue.active
+    assert active is not None and active.p_ned[0] == 0.5 and link.errors == 0
     assert any(m.get_type() == "EULERFL_CONTROL" for m in msgs)
 
 
