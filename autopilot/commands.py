@@ -16,7 +16,7 @@ loop (state-machine actions, messages to send). Rules:
   again. A command with confirmation 0 is always new.
 - Arming: param1 1/0 arm/disarm; param2 = 21196 forces a disarm in flight (PX4). Force does not
   bypass the arming guards: without fresh sensor data there is nothing to fly on.
-- MAV_CMD_DO_SET_MODE decodes PX4 custom modes (``autopilot.px4_modes``); a mode we do not fly
+- MAV_CMD_DO_SET_MODE decodes PX4 custom modes (``autopilot.mode_map``); a mode we do not fly
   is DENIED.
 """
 
@@ -32,7 +32,7 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as mav
 
-from autopilot import px4_modes
+from autopilot import mode_map
 from autopilot.state_machine import Action, Event, Facts, Outcome, Supervisor
 
 ACCEPTED = int(mav.MAV_RESULT_ACCEPTED)
@@ -303,7 +303,7 @@ def _arm_disarm(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
 
 
 def _set_mode(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
-    mode = px4_modes.decode_do_set_mode(p[0], p[1], p[2])
+    mode = mode_map.decode_do_set_mode(p[0], p[1], p[2])
     if mode is None:
         return CommandResponse(DENIED)
     return _from_outcome(ctx.supervisor.set_mode(mode, ctx.t_s, ctx.facts))

@@ -27,7 +27,7 @@ import math
 from collections.abc import Hashable
 from typing import Any
 
-from autopilot import px4_modes
+from autopilot import mode_map
 from autopilot.commands import (
     CommandContext,
     CommandResponse,
@@ -35,12 +35,12 @@ from autopilot.commands import (
     dispatch,
     dispatch_int,
 )
-from autopilot.params import encode_param_id
 from autopilot.state_machine import Action, Do, StatusText
 from autopilot.telemetry import Telemetry, autopilot_intervals
 from autopilot.vehicle import AutopilotCore
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
+from protocols.param_wire import encode_param_id
 
 PARAM_BURST = 8
 COMPONENT_ID = 1
@@ -139,7 +139,7 @@ class GcsLink:
         elif t == "MISSION_CLEAR_ALL":
             out.append((src, self._mission_ack(msg, mav.MAV_MISSION_ACCEPTED)))
         elif t == "SET_MODE":
-            mode = px4_modes.decode_set_mode_message(msg.base_mode, msg.custom_mode)
+            mode = mode_map.decode_set_mode_message(msg.base_mode, msg.custom_mode)
             if mode is not None:
                 outcome = core.supervisor.set_mode(mode, core.t_s, core.facts())
                 core.apply_actions(outcome.actions)

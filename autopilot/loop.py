@@ -36,14 +36,14 @@ from typing import Any, NoReturn
 import numpy as np
 
 from autopilot import frame_path as fp
-from autopilot import px4_modes, sim_io
+from autopilot import sim_io
 from autopilot.commands import _NEVER_US
 from autopilot.control import CONTROLLER_NAMES
 from autopilot.gcs_link import GcsLink
 from autopilot.params import ParamError
 from autopilot.state_machine import StatusText
 from autopilot.vehicle import ESTIMATORS, AutopilotConfig, AutopilotCore
-from protocols import ports, udp_io
+from protocols import ports, px4_modes, udp_io
 from protocols.cli_args import instance_number, positive_number, rt_priority
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import (

@@ -1,18 +1,9 @@
-"""The parameter protocol core: parameters declared once, set/get/list, wire encoding, storage.
+"""The parameter protocol core: parameters declared once, set/get/list, storage.
 
 Pure: the only file IO is in ``ParamStore.save`` and ``ParamStore.load``, each given a path.
 
-Wire encoding (MAVLink parameter protocol, https://mavlink.io/en/services/parameter.html):
-- ``param_id``: 16 bytes, NUL-padded; a 16-character name has no terminating NUL.
-- ``param_value`` is a 4-byte float field for every type. REAL32 parameters carry their value.
-  INT32 parameters use the *bytewise* encoding PX4 uses and announces with
-  MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE: the little-endian bytes of the int32 are put in
-  the float field unchanged (int 1 travels as the float whose bit pattern is 0x00000001, a
-  denormal), *not* C-cast to 1.0 (ArduPilot's MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST).
-  ``wire_float`` gives the Python float to hand to pymavlink, ``wire_bytes`` the 4 bytes.
-  Caveat: int32 bit patterns that are signalling NaNs (0x7F800001..0x7FBFFFFF and
-  0xFF800001..0xFFBFFFFF) can be quieted by float conversion; every INT32 range declared here
-  is far from them (checked by ``ParamSpec``), so the float path is exact for our parameters.
+Wire encoding: ``protocols.param_wire``.
+
 - PARAM_SET: a value that is NaN/inf, out of [min, max], of the wrong type, read-only or for an
   unknown name is refused and nothing changes. For a known name the reply is the *current*
   value (MAVLink: "the recipient should broadcast the current value"); for an unknown name there
@@ -25,76 +16,31 @@ import contextlib
 import json
 import math
 import os
-import struct
 import tempfile
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pymavlink.dialects.v20 import common as mav
-
+from protocols.param_wire import (
+    INT32,
+    PARAM_ID_LEN,
+    REAL32,
+    SNAN_INT32_RANGES,
+    ParamValueT,
+    decode_param_id,
+    encode_param_id,
+    f32,
+    value_from_wire,
+    wire_float,
+)
 from protocols.vehicle import VehicleParams
 
-REAL32 = int(mav.MAV_PARAM_TYPE_REAL32)
-INT32 = int(mav.MAV_PARAM_TYPE_INT32)
-PARAM_ID_LEN = 16
 FILE_FORMAT = "eulerfl-params"
 FILE_VERSION = 1
-
-ParamValueT = float | int
 
 
 class ParamError(ValueError):
     """A parameter set or declaration was refused; the message says why."""
-
-
-def f32(x: float) -> float:
-    """``x`` rounded to IEEE single precision (what a REAL32 parameter can hold)."""
-    return float(struct.unpack("<f", struct.pack("<f", x))[0])
-
-
-SNAN_INT32_RANGES = ((-8388607, -4194305), (2139095041, 2143289343))
-"""int32 values whose bit patterns are signalling NaNs as float32 (0xFF800001..0xFFBFFFFF and
-0x7F800001..0x7FBFFFFF): a float round trip may quiet them, so no INT32 range may reach them."""
-
-
-def encode_param_id(name: str) -> bytes:
-    """16 bytes: the ASCII name, NUL-padded (no NUL when the name is exactly 16 chars)."""
-    raw = name.encode("ascii")
-    if len(raw) > PARAM_ID_LEN:
-        raise ParamError(f"param id {name!r} is longer than {PARAM_ID_LEN} characters")
-    return raw.ljust(PARAM_ID_LEN, b"\0")
-
-
-def decode_param_id(raw: bytes | str) -> str:
-    """The name in a received param_id (bytes or pymavlink's str), cut at the first NUL."""
-    if isinstance(raw, str):
-        raw = raw.encode("ascii", errors="replace")
-    return raw[:PARAM_ID_LEN].split(b"\0", 1)[0].decode("ascii", errors="replace")
-
-
-def wire_bytes(value: ParamValueT, param_type: int) -> bytes:
-    """The 4 little-endian bytes of the param_value field."""
-    if param_type == INT32:
-        return struct.pack("<i", int(value))
-    if param_type == REAL32:
-        return struct.pack("<f", float(value))
-    raise ParamError(f"unsupported param type {param_type}")
-
-
-def wire_float(value: ParamValueT, param_type: int) -> float:
-    """The param_value float to give pymavlink (bytewise for INT32)."""
-    return float(struct.unpack("<f", wire_bytes(value, param_type))[0])
-
-
-def value_from_wire(param_value: float | bytes, param_type: int) -> ParamValueT:
-    """Decode a received param_value (pymavlink float or the raw 4 bytes)."""
-    raw = param_value if isinstance(param_value, bytes) else struct.pack("<f", param_value)
-    if param_type == INT32:
-        return int(struct.unpack("<i", raw)[0])
-    if param_type == REAL32:
-        return float(struct.unpack("<f", raw)[0])
-    raise ParamError(f"unsupported param type {param_type}")
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ Rules this file keeps (read these before the table):
 6. Landing completes on ``landed_detected`` -> DISARMED (PX4 disarms after landing). A caller
    that wants PX4's COM_DISARM_LAND delay raises the event after that delay.
 7. ``system_status`` (MAV_STATE_*) and the PX4 mode reported in HEARTBEAT are functions of the
-   state (see ``system_status`` and ``autopilot.px4_modes.heartbeat_mode``), never stored.
+   state (see ``system_status`` and ``autopilot.mode_map.heartbeat_mode``), never stored.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ class Event(Enum):
 
 
 class Mode(Enum):
-    """Modes an operator can request (MAV_CMD_DO_SET_MODE, see ``autopilot.px4_modes``)."""
+    """Modes an operator can request (MAV_CMD_DO_SET_MODE, see ``autopilot.mode_map``)."""
 
     HOLD = "hold"
     OFFBOARD = "offboard"

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from autopilot import px4_modes
+from autopilot import mode_map
 from autopilot.commands import (
     _NEVER_US,
     CAPABILITIES,
@@ -610,7 +610,7 @@ class Telemetry:
     # constructor order; byte-identical to encoding the pymavlink message object) -------------
     def _heartbeat(self) -> bytes:
         sup = self.core.supervisor
-        base, custom = px4_modes.heartbeat_mode(sup.state, sup.ground_mode)
+        base, custom = mode_map.heartbeat_mode(sup.state, sup.ground_mode)
         return self.codec.pack(mav.MAVLink_heartbeat_message, mav.MAV_TYPE_QUADROTOR,
                                mav.MAV_AUTOPILOT_PX4, base, custom, sup.system_status, 3)
 

@@ -18,7 +18,7 @@ rests); FAILSAFE -> ``SAFE_OUTPUT`` (level attitude, ``SAFE_THRUST_FRAC`` of hov
 feedback); DISARMED -> motors off (commands 0); ARMED_IDLE -> ``IDLE_CMD`` on every rotor.
 
 Entering OFFBOARD (``Do.TRACK_SETPOINTS``), TAKEOFF and arming reset the controller at rest at
-the current estimate (``FlightCore.reset``), as ``gcs.reproduce`` does at t = 0. OFFBOARD
+the current estimate (``FlightCore.reset``), as ``gcs.lab.reproduce`` does at t = 0. OFFBOARD
 entered on the ground idles the rotors until a setpoint asks to climb (``TAKEOFF_TRIGGER_M``)
 and resets the controller at that tick: a trajectory stamped from t0 flies like the in-process
 run from t = 0, however long the vehicle waited on the ground before t0.
@@ -58,9 +58,7 @@ from autopilot.params import (
     ParamError,
     ParamSpec,
     ParamStore,
-    ParamValueT,
     SetOutcome,
-    decode_param_id,
     default_specs,
 )
 from autopilot.state_machine import (
@@ -80,6 +78,7 @@ from protocols.mavlink import (
     HilSensor,
     HilStateQuaternion,
 )
+from protocols.param_wire import ParamValueT, decode_param_id, value_from_wire
 from protocols.types import F64Array
 from protocols.vehicle import GRAVITY_M_S2, VehicleConfigError, VehicleParams
 
@@ -259,8 +258,6 @@ class AutopilotCore:
         with the current value in the reply, before anything changes."""
         name = decode_param_id(param_id)
         if name.startswith(("EFL_", "MDL_")) and name in self.params.values:
-            from autopilot.params import value_from_wire
-
             try:
                 cand = value_from_wire(param_value, param_type)
                 if math.isfinite(cand):

@@ -7,7 +7,7 @@ not a test. After a short warm-up flight (JIT caches), it flies, interleaved, K 
 - ``nominal`` and ``wind`` (adaptive) along the paper's helix: the paper's flights;
 - ``wind`` hovering instead: the same code on a different flight state.
 
-Each run is ``gcs.reproduce.run_inprocess``, the wall clock around its whole loop: setpoint,
+Each run is ``gcs.lab.reproduce.run_inprocess``, the wall clock around its whole loop: setpoint,
 plant, controller, mixer, observer and the 100 Hz log. The per-tick cost must not depend on the
 flight state, so helix and hover should cost the same per tick (the last column). Figures are
 the best of K (the machine is shared; the best is the least disturbed run), wall time and this
@@ -20,8 +20,8 @@ import argparse
 import time
 from dataclasses import replace
 
-from gcs.reproduce import run_inprocess
-from gcs.scenarios import SCENARIOS, FlightSpec
+from gcs.lab.reproduce import run_inprocess
+from gcs.lab.scenarios import SCENARIOS, FlightSpec
 
 
 def _spec(scenario: str, duration_s: float, trajectory: str = "paper-helix") -> FlightSpec:

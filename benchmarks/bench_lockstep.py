@@ -49,7 +49,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gcs.client import GcsClient
-from gcs.trajectories import paper_helix
+from gcs.lab.trajectories import paper_helix
 from protocols.ports import find_free_instance
 
 SETPOINT_HZ = 50

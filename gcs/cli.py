@@ -1,20 +1,20 @@
 """The ground-station command line.
 
-``reproduce`` flies in one process; ``demo`` starts the simulator and the autopilot and flies
-them; ``fly`` flies a running autopilot; ``param``, ``arm``, ``disarm``, ``land`` and ``watch``
-talk to one; ``report`` rebuilds the outputs of a recorded flight (.tlog or flight.npz).
+``param``, ``arm``, ``disarm``, ``land`` and ``watch`` talk to a running autopilot (here);
+``reproduce`` flies in one process, ``demo`` starts the simulator and the autopilot and flies
+them, ``fly`` flies a running autopilot, ``report`` rebuilds the outputs of a recorded flight
+(.tlog or flight.npz): those four are ``gcs.lab.commands``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
-from gcs.scenarios import add_flight_arguments, spec_from_args
-from gcs.trajectories import TrajectoryError
+from gcs.lab.scenarios import add_flight_arguments, add_flown_arguments
+from gcs.lab.trajectories import TrajectoryError
 from protocols.cli_args import non_negative_number
 from protocols.vehicle import VehicleConfigError
 
@@ -22,40 +22,13 @@ if TYPE_CHECKING:
     from gcs.client import GcsClient
 
 
-def _print_summary(summary: dict[str, object]) -> None:
-    errors = summary["errors"]
-    assert isinstance(errors, dict)
-    print(f"scenario {summary['scenario']} ({summary['mode']}): {summary['duration_s']:.1f} s "
-          f"flown in {summary['wall_time_s']:.2f} s wall, "
-          f"{summary['real_time_factor']:.0f}x real time")
-    for k, v in errors.items():
-        print(f"  error {k:5s}: rms {v['rms']:.3e}  max over last 10 s {v['max_final_10s']:.3e}")
-    obs = summary["observer"]
-    assert isinstance(obs, dict)
-    for k, v in obs.items():
-        print(f"  observer-truth {k}: rms {v['rms']:.3e}  final {v['final']:+.3e} m")
-    wind = summary["wind_moment"]
-    print(f"  wind moment: {json.dumps(wind)}")
-
-
-def cmd_reproduce(args: argparse.Namespace) -> int:
-    from gcs.reproduce import run_inprocess, write_outputs
-
-    spec = spec_from_args(args, default_rate_hz=500.0, default_ground=False)
-    result = run_inprocess(spec)
-    out = write_outputs(result, args.out, figures=not args.no_figures)
-    _print_summary(result.summary)
-    print(f"wrote {out}/summary.json" + ("" if args.no_figures else " and figures"))
-    return 0
-
-
 def _cmd(name: str) -> Callable[[argparse.Namespace], int]:
-    """A flight command of ``gcs.sitl``, imported when run (keeps ``--help`` fast)."""
+    """A flying command of ``gcs.lab.commands``, imported when run (keeps ``--help`` fast)."""
 
     def run(args: argparse.Namespace) -> int:
-        from gcs import sitl
+        from gcs.lab import commands
 
-        code: int = getattr(sitl, name)(args)
+        code: int = getattr(commands, name)(args)
         return code
 
     return run
@@ -202,7 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_flight_arguments(rep)
     rep.add_argument("--out", required=True, help="output directory")
     rep.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    rep.set_defaults(func=cmd_reproduce)
+    rep.set_defaults(func=_cmd("cmd_reproduce"))
 
     demo = sub.add_parser("demo", help="start the simulator and the autopilot, fly, stop them")
     add_flight_arguments(demo)
@@ -214,8 +187,10 @@ def build_parser() -> argparse.ArgumentParser:
     _flying_arguments(demo)
     demo.set_defaults(func=_cmd("cmd_demo"), timeout=60.0)
 
-    fly = sub.add_parser("fly", help="fly a running autopilot (instance N)")
-    add_flight_arguments(fly)
+    fly = sub.add_parser("fly", help="fly a running autopilot (instance N)",
+                         description="Fly a running pair: its vehicle, sensors, estimator, "
+                         "disturbance and model are the processes' own (their options).")
+    add_flown_arguments(fly)
     fly.add_argument("--realtime", action="store_true",
                      help="the SITL runs in real time (labels the summary's mode)")
     _connection_arguments(fly)

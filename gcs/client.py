@@ -26,11 +26,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from autopilot import params as pp
-from autopilot import px4_modes
 from gcs.tlog import LINK_API, LINK_TRUTH, TlogWriter
 from protocols import mavlink as _wire
-from protocols import ports
+from protocols import param_wire as pp
+from protocols import ports, px4_modes
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec, MavMessage
 from protocols.types import F64Array
@@ -58,6 +57,8 @@ HOLD_TYPE_MASK = int(
     | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 )
 
+MAX_SPEED = 2000.0  # sim s per wall s no pair reaches: a clock that jumps faster is not believed
+CLOCK_SLACK_S = 10.0  # sim s a clock may jump ahead beyond that speed (bursts, startup)
 MAX_DATAGRAM = 1400  # bytes: setpoints go out many to a datagram (well under loopback's MTU)
 _RCVBUF = 4 * 1024 * 1024  # the simulator may run 50x real time: absorb bursts
 FLOW_REPORT_S = 0.05  # flow control: SIM_CLOCK_CONSUMED at least this often (wall) while on
@@ -143,6 +144,9 @@ class GcsClient:
         self.target_system = 1
         self.target_component = AUTOPILOT_COMPONENT_ID
         self.rx_messages = 0
+        self.times_rejected = 0
+        """Messages dropped because their clock lies implausibly far ahead of the last one seen
+        (more than ``CLOCK_SLACK_S`` + ``MAX_SPEED`` x the wall time since): forged or broken."""
         self.last_command_tries = 0
         self.last_command_latency = (0.0, 0.0)  # (sim s, wall s) from first send to the ACK
         self.pump: Callable[[], None] | None = None
@@ -302,6 +306,9 @@ class GcsClient:
         tlog = self.tlog
         now = time.time()
         for msg in msgs:
+            if not self._plausible_time(msg, link):
+                self.times_rejected += 1
+                continue
             if tlog is not None:
                 tlog.write_frame(bytes(msg.get_msgbuf()), link, now)
             self._update_state(msg, link)
@@ -310,11 +317,25 @@ class GcsClient:
         self.rx_messages += len(msgs)
         return len(msgs)
 
+    def _plausible_time(self, msg: MavMessage, link: int) -> bool:
+        """False for a message whose clock (``vehicle_time_s``, or a truth ``time_usec``) is
+        further ahead of the newest clock seen than any pair runs in the wall time since."""
+        st = self.state
+        if st.vehicle_time_wall_s <= 0.0:
+            return True  # no clock seen yet: nothing to compare with
+        mid = msg.get_msgId()
+        t = (msg.time_usec * 1e-6 if link == LINK_TRUTH and mid in _TRUTH_CLOCK
+             else vehicle_time_s(msg, mid))
+        if t is None:
+            return True
+        wall_s = time.monotonic() - st.vehicle_time_wall_s
+        return t - st.vehicle_time_s <= CLOCK_SLACK_S + MAX_SPEED * wall_s
+
     def _update_state(self, msg: MavMessage, link: int) -> None:
         st = self.state
         mid = msg.get_msgId()
         if link == LINK_TRUTH:
-            if mid in (mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, mav.MAVLINK_MSG_ID_ODOMETRY):
+            if mid in _TRUTH_CLOCK:
                 st.truth_time_s = msg.time_usec * 1e-6
                 # The autopilot's clock is the simulator's time (PROTOCOL.md rule 6), and the
                 # truth stream comes every frame due, while the autopilot's own streams may be
@@ -450,16 +471,20 @@ class GcsClient:
 
     # ---------------------------------------------------------------- parameters
 
-    def param_list(self, timeout_s: float = 3.0) -> dict[str, pp.ParamValueT]:
-        """PARAM_REQUEST_LIST; missing indices re-requested by index. Name -> value."""
+    def param_list(self, timeout_s: float = 3.0,
+                   resend_s: float = 0.2) -> dict[str, pp.ParamValueT]:
+        """PARAM_REQUEST_LIST, resent every ``resend_s`` without an answer; once the count is
+        known, the missing indices re-requested with PARAM_REQUEST_READ (as QGroundControl
+        does). Name -> value in index order."""
         self._param_values.clear()
-        self.send(self.codec.mav.param_request_list_encode(self.target_system,
-                                                           self.target_component))
         got: dict[int, tuple[str, pp.ParamValueT]] = {}
         count: int | None = None
         deadline = time.monotonic() + timeout_s
-        last_rx = time.monotonic()
+        last_rx = -math.inf  # nothing asked yet: ask now
         while time.monotonic() < deadline:
+            if time.monotonic() - last_rx > resend_s:
+                self._request_params(count, got)
+                last_rx = time.monotonic()
             self.poll(0.01)
             while self._param_values:
                 m = self._param_values.pop(0)
@@ -469,17 +494,22 @@ class GcsClient:
                 last_rx = time.monotonic()
             if count is not None and len(got) >= count:
                 break
-            if count is not None and time.monotonic() - last_rx > 0.2:
-                for i in range(count):
-                    if i not in got:
-                        self.send(self.codec.mav.param_request_read_encode(
-                            self.target_system, self.target_component, b"", i))
-                last_rx = time.monotonic()
         if count is None:
             raise GcsError(f"no PARAM_VALUE within {timeout_s:g} s")
         if len(got) < count:
             raise GcsError(f"parameter list incomplete: {len(got)} of {count}")
         return {name: value for _, (name, value) in sorted(got.items())}
+
+    def _request_params(self, count: int | None, got: dict[int, Any]) -> None:
+        """The whole list while its size is unknown, else each missing index."""
+        if count is None:
+            self.send(self.codec.mav.param_request_list_encode(self.target_system,
+                                                               self.target_component))
+            return
+        for i in range(count):
+            if i not in got:
+                self.send(self.codec.mav.param_request_read_encode(
+                    self.target_system, self.target_component, b"", i))
 
     def _wait_param(self, name: str, timeout_s: float, resend: Callable[[], None],
                     retries: int) -> MavMessage | None:
@@ -551,6 +581,9 @@ _TIME_USEC = {
     mav.MAVLINK_MSG_ID_EULERFL_CONTROL, mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE,
     mav.MAVLINK_MSG_ID_HIGHRES_IMU, mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
 }
+
+
+_TRUTH_CLOCK = {mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, mav.MAVLINK_MSG_ID_ODOMETRY}
 
 
 def vehicle_time_s(msg: MavMessage, mid: int) -> float | None:

@@ -101,7 +101,7 @@ class TelemetryCollector:
                      log_rate_hz: float | None = None) -> FlightLog:
         """Resample onto the EULERFL_CONTROL stamps in [t0, t0 + duration], time t - t0.
 
-        With both rates, keep only the control ticks ``gcs.reproduce.run_inprocess`` logs: every
+        With both rates, keep only the control ticks ``gcs.lab.reproduce.run_inprocess`` logs: every
         ``round(control / log)``-th tick from t0, and the last one (the ground station records
         EULERFL_CONTROL on every tick, so the kept stamps do not depend on stream phases)."""
         ctl = _table(self.control, 17)
@@ -111,9 +111,8 @@ class TelemetryCollector:
         sel = (ctl[:, 0] >= t0_s - tol) & (ctl[:, 0] <= t0_s + duration_s + tol)
         ctl = ctl[sel]
         if control_rate_hz is not None and log_rate_hz is not None and len(ctl):
-            decim = max(1, int(round(control_rate_hz / log_rate_hz)))
+            decim, n_last = _log_ticks(duration_s, control_rate_hz, log_rate_hz)
             k = np.rint((ctl[:, 0] - t0_s) * control_rate_hz).astype(np.int64)
-            n_last = int(round(duration_s * control_rate_hz))
             on_tick = np.abs((ctl[:, 0] - t0_s) * control_rate_hz - k) < 1e-3
             ctl = ctl[on_tick & ((k % decim == 0) | (k == n_last))]
         n = len(ctl)
@@ -181,6 +180,19 @@ class TelemetryCollector:
 
     def events_in_window(self, t0_s: float) -> list[tuple[float, str, str]]:
         return [(t - t0_s, text, level) for t, text, level in self.events]
+
+
+def _log_ticks(duration_s: float, control_rate_hz: float, log_rate_hz: float) -> tuple[int, int]:
+    """(decimation, last tick): the control ticks ``k`` from t0 the in-process run logs are
+    every ``decimation``-th one and the last, ``0 <= k <= last``."""
+    return (max(1, int(round(control_rate_hz / log_rate_hz))),
+            int(round(duration_s * control_rate_hz)))
+
+
+def expected_rows(duration_s: float, control_rate_hz: float, log_rate_hz: float) -> int:
+    """The rows ``to_flightlog`` keeps from a flight whose telemetry all arrived."""
+    decim, n_last = _log_ticks(duration_s, control_rate_hz, log_rate_hz)
+    return n_last // decim + 1 + (1 if n_last % decim else 0)
 
 
 def _text(raw: str | bytes) -> str:

@@ -12,7 +12,7 @@ from autopilot.control import make_controller
 from autopilot.core import FlightCore
 from autopilot.state_machine import Do, Event, State
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
-from gcs.trajectories import paper_helix
+from gcs.lab.trajectories import paper_helix
 from protocols.mavlink import (
     HIL_SENSOR_UPDATED_BARO,
     HIL_SENSOR_UPDATED_IMU,
@@ -114,9 +114,9 @@ def test_disarmed_commands_zero() -> None:
 
 
 def test_offboard_flight_matches_inprocess_runner() -> None:
-    """A trajectory stamped from t0 flies exactly like gcs.reproduce's loop from t = 0."""
+    """A trajectory stamped from t0 flies exactly like gcs.lab.reproduce's loop from t = 0."""
     n = 750  # 3 s at 250 Hz
-    # in-process reference (gcs/reproduce.py's loop, no ground, truth measurements)
+    # in-process reference (gcs/lab/reproduce.py's loop, no ground, truth measurements)
     ref_plant = Plant(PAPER, PlantConfig(physics_rate_hz=1000.0, ground=False))
     ref = FlightCore(make_controller("euler-fl", PAPER), PAPER)
     ref.reset(0.0, ref_plant.ypr, ref_plant.p_ned)
@@ -245,7 +245,7 @@ def test_landing_disarms() -> None:
 
 def test_gain_param_retunes_between_ticks_and_bad_gain_refused() -> None:
     core = make()
-    from autopilot.params import REAL32
+    from protocols.param_wire import REAL32
 
     out = core.handle_param_set("EFL_LAMBDA_P", 0.0, REAL32)
     assert not out.accepted and out.reply is not None and out.reply.value == 64.0

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from gcs.processes import ChildExitedError, ProcessGroup, autopilot_argv, simulator_argv
-from gcs.scenarios import FlightSpec
+from gcs.lab.processes import ChildExitedError, ProcessGroup, autopilot_argv, simulator_argv
+from gcs.lab.scenarios import FlightSpec
 
 SLEEPER = [sys.executable, "-c", "import time; time.sleep(60)"]
 REPO = Path(__file__).resolve().parents[1]
@@ -73,7 +73,7 @@ def test_crashed_child_is_reported_with_its_stderr(tmp_path: Path) -> None:
 _PARENT = textwrap.dedent("""
     import sys, time
     sys.path.insert(0, {repo!r})
-    from gcs.processes import ProcessGroup
+    from gcs.lab.processes import ProcessGroup
     g = ProcessGroup({out!r}, grace_s=1.0)
     a = g.start("a", {sleeper!r})
     b = g.start("b", {sleeper!r})

@@ -20,9 +20,9 @@ from autopilot.core import FlightCore
 from autopilot.mixer import Mixer
 from autopilot.observer import XYObserver
 from gcs.flightlog import CHANNELS
-from gcs.reproduce import run_inprocess
-from gcs.scenarios import FlightSpec
-from gcs.trajectories import NAMED, CsvTrajectory, get_trajectory, paper_helix
+from gcs.lab.reproduce import run_inprocess
+from gcs.lab.scenarios import FlightSpec
+from gcs.lab.trajectories import NAMED, CsvTrajectory, get_trajectory, paper_helix
 from protocols.kinematics import (
     N_from_ypr,
     R_ned_frd_from_quat_wxyz,

@@ -19,10 +19,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from autopilot.params import ParamStore, decode_param_id
+from autopilot.params import ParamStore
 from gcs.client import CommandRefusedError, GcsClient, GcsError
-from gcs.scenarios import FlightSpec
-from gcs.sitl import FlightError, FlyOptions, fly
+from gcs.lab.flight import FlightError, FlyOptions, fly
+from gcs.lab.scenarios import FlightSpec
+from gcs.lab.trajectories import paper_helix
 from gcs.telemetry_log import (
     TelemetryCollector,
     collect_tlog,
@@ -32,7 +33,6 @@ from gcs.telemetry_log import (
     observer_vs_truth,
 )
 from gcs.tlog import LINK_API, LINK_TRUTH, TlogWriter, read_tlog
-from gcs.trajectories import paper_helix
 from protocols import ports
 from protocols.dialect import eulerfl as mav
 from protocols.kinematics import quat_wxyz_from_ypr
@@ -285,7 +285,6 @@ def test_params_list_get_set(instance: int, fake: FakeAutopilot) -> None:
             c.param_set("MAV_SYS_ID", 7)
         with pytest.raises(GcsError, match="unknown"):
             c.param_get("NO_SUCH_PARAM", timeout_s=0.05, retries=1)
-        assert decode_param_id(b"EFL_KV\0\0") == "EFL_KV"
 
 
 def _spec(duration: float = 2.0) -> FlightSpec:

@@ -9,11 +9,11 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from autopilot.gcs_link import PARAM_BURST, GcsLink
-from autopilot.params import REAL32, value_from_wire
 from autopilot.state_machine import State
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
 from protocols.dialect import eulerfl
 from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
+from protocols.param_wire import REAL32, value_from_wire
 from protocols.vehicle import load_vehicle
 
 SRC = ("gcs", 14550)

@@ -10,15 +10,13 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from autopilot.params import (
+from autopilot.params import ParamError, ParamSpec, ParamStore, default_specs
+from protocols.param_wire import (
     INT32,
     REAL32,
     SNAN_INT32_RANGES,
-    ParamError,
-    ParamSpec,
-    ParamStore,
+    ParamWireError,
     decode_param_id,
-    default_specs,
     encode_param_id,
     f32,
     value_from_wire,
@@ -115,7 +113,7 @@ def test_param_id_bytes() -> None:
     assert encode_param_id(sixteen) == sixteen.encode()  # no NUL at 16 chars
     assert decode_param_id(sixteen.encode()) == sixteen
     assert decode_param_id(b"EFL_KV\0garbage\0\0") == "EFL_KV"
-    with pytest.raises(ParamError):
+    with pytest.raises(ParamWireError):
         encode_param_id("X" * 17)
     with pytest.raises(ParamError):
         ParamSpec("lower_case", REAL32, 0.0, 0.0, 1.0, "", "")

@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from gcs.reproduce import run_inprocess
-from gcs.scenarios import FlightSpec
+from gcs.lab.reproduce import run_inprocess
+from gcs.lab.scenarios import FlightSpec
 from protocols.vehicle import GRAVITY_M_S2
 
 

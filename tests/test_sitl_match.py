@@ -31,8 +31,8 @@ from typing import Any
 
 import pytest
 
-from gcs.reproduce import run_inprocess
-from gcs.scenarios import SCENARIOS, FlightSpec
+from gcs.lab.reproduce import run_inprocess
+from gcs.lab.scenarios import SCENARIOS, FlightSpec
 from gcs.tlog import read_tlog
 from protocols import ports
 

@@ -6,7 +6,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
-from autopilot import px4_modes as pm
+from autopilot import mode_map
 from autopilot.state_machine import (
     ACCEPTED,
     DENIED,
@@ -25,6 +25,7 @@ from autopilot.state_machine import (
     step,
     system_status,
 )
+from protocols import px4_modes as pm
 
 OK = Facts(sensors_fresh=True, setpoints_fresh=True, landed=True)
 AIR = Facts(sensors_fresh=True, setpoints_fresh=True, landed=False)
@@ -138,7 +139,7 @@ def test_mavros_flow_offboard_selected_before_arming() -> None:
     sv = Supervisor()
     assert sv.set_mode(Mode.OFFBOARD, 0.0, OK).result == ACCEPTED
     assert sv.state is State.DISARMED
-    assert pm.heartbeat_mode(sv.state, sv.ground_mode)[1] == pm.encode_custom_mode(6, 0)
+    assert mode_map.heartbeat_mode(sv.state, sv.ground_mode)[1] == pm.encode_custom_mode(6, 0)
     sv.handle(Event.ARM, 0.1, OK)
     assert sv.state is State.FLYING
     sv.handle(Event.DISARM, 0.2, OK)  # landed -> allowed, ground mode back to hold
@@ -192,7 +193,7 @@ def test_custom_mode_round_trip(main: int, sub: int) -> None:
     ],
 )
 def test_heartbeat_read_by_pymavlink(state: State, name: str, base: int) -> None:
-    b, cm = pm.heartbeat_mode(state)
+    b, cm = mode_map.heartbeat_mode(state)
     assert b == base
     assert mavutil.interpret_px4_mode(b, cm) == name
 
@@ -211,22 +212,22 @@ def test_heartbeat_read_by_pymavlink(state: State, name: str, base: int) -> None
 )
 def test_do_set_mode_as_mavproxy_sends_it(px4_name: str, mode: Mode | None) -> None:
     base, main, sub = mavutil.px4_map[px4_name]
-    assert pm.decode_do_set_mode(base, main, sub) is mode
+    assert mode_map.decode_do_set_mode(base, main, sub) is mode
 
 
 def test_do_set_mode_as_mavsdk_sends_it() -> None:
     # MAVSDK make_command_px4_mode: param1 = CUSTOM_MODE_ENABLED | SAFETY_ARMED when armed.
-    assert pm.decode_do_set_mode(1 | 128, 6, 0) is Mode.OFFBOARD
-    assert pm.decode_do_set_mode(1, 4, 3) is Mode.HOLD
-    assert pm.decode_do_set_mode(0, 4, 3) is None  # custom mode flag missing
-    assert pm.decode_do_set_mode(float("nan"), 6, 0) is None
-    assert pm.decode_do_set_mode(1, 6.5, 0) is None
-    assert pm.decode_set_mode_message(1, pm.encode_custom_mode(4, 6)) is Mode.LAND
+    assert mode_map.decode_do_set_mode(1 | 128, 6, 0) is Mode.OFFBOARD
+    assert mode_map.decode_do_set_mode(1, 4, 3) is Mode.HOLD
+    assert mode_map.decode_do_set_mode(0, 4, 3) is None  # custom mode flag missing
+    assert mode_map.decode_do_set_mode(float("nan"), 6, 0) is None
+    assert mode_map.decode_do_set_mode(1, 6.5, 0) is None
+    assert mode_map.decode_set_mode_message(1, pm.encode_custom_mode(4, 6)) is Mode.LAND
 
 
 @pytest.mark.parametrize("state", list(State))
 def test_reported_mode_decodes_back_to_a_mode_that_keeps_the_state(state: State) -> None:
-    _, cm = pm.heartbeat_mode(state)
-    mode = pm.decode_set_mode_message(1, cm)
+    _, cm = mode_map.heartbeat_mode(state)
+    mode = mode_map.decode_set_mode_message(1, cm)
     assert mode is not None
     assert pm.mode_name(*pm.decode_custom_mode(cm)) in {"Hold", "Offboard", "Takeoff", "Land"}

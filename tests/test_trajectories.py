@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.trajectories import NAMED, CsvTrajectory, TrajectoryError, get_trajectory, paper_helix
+from gcs.lab.trajectories import NAMED, CsvTrajectory, TrajectoryError, get_trajectory, paper_helix
 
 
 def test_paper_helix_values_by_hand() -> None:

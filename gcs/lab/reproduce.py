@@ -23,8 +23,8 @@ from autopilot.control.base import Setpoint
 from autopilot.core import FlightCore
 from gcs.figures import write_figures
 from gcs.flightlog import CHANNELS, FlightLog, summarize, write_summary
-from gcs.scenarios import FlightSpec
-from gcs.trajectories import get_trajectory
+from gcs.lab.scenarios import FlightSpec
+from gcs.lab.trajectories import get_trajectory
 from simulator.plant import Plant, PlantConfig
 
 
@@ -88,7 +88,7 @@ def run_inprocess(spec: FlightSpec) -> FlightResult:
     wall = time.perf_counter() - wall0
     summary = summarize(log, scenario=spec.scenario, mode="in-process",
                         control_rate_hz=spec.control_rate_hz, wall_time_s=wall,
-                        extra={"spec": _spec_dict(spec), "crashed": plant.crashed,
+                        extra={"spec": spec.as_dict(), "crashed": plant.crashed,
                                "crash_reason": plant.crash_reason})
     return FlightResult(log, summary)
 
@@ -101,12 +101,6 @@ def _split_channels(table: np.ndarray) -> dict[str, np.ndarray]:
         data[name] = np.ascontiguousarray(table[:, col:col + width])
         col += width
     return data
-
-
-def _spec_dict(spec: FlightSpec) -> dict[str, Any]:
-    out: dict[str, Any] = dict(spec.__dict__)
-    out["wind_moment_frd_nm"] = list(spec.wind_moment_frd_nm)
-    return out
 
 
 def write_outputs(result: FlightResult, out_dir: str | Path, figures: bool = True) -> Path:

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
+from typing import Any
 
 from protocols.cli_args import positive_number, vector3
 from protocols.vehicle import VehicleParams, load_vehicle
@@ -40,6 +42,14 @@ class FlightSpec:
     gamma: tuple[float, float, float] | None = None  # adaptation gain; None: controller default
     ground: bool = True  # a ground plane at z = 0 (the paper has none: ``reproduce`` turns it off)
 
+    def as_dict(self, names: Iterable[str] | None = None) -> dict[str, Any]:
+        """The fields (those in ``names``, default all) as JSON-ready values."""
+        out: dict[str, Any] = {}
+        for name in names if names is not None else self.__dataclass_fields__:
+            value = getattr(self, name)
+            out[name] = list(value) if isinstance(value, tuple) else value
+        return out
+
     def plant_vehicle(self) -> VehicleParams:
         return load_vehicle(self.vehicle)
 
@@ -60,13 +70,31 @@ def _gamma(text: str) -> tuple[float, float, float]:
     return (values[0], values[1], values[2])
 
 
-def add_flight_arguments(p: argparse.ArgumentParser) -> None:
-    """The options every flying command takes (``reproduce``, ``demo``, ``fly``)."""
+FLOWN_FIELDS = ("scenario", "duration_s", "control_rate_hz", "trajectory", "log_rate_hz",
+                "ground")
+"""What the ground station applies to a flight: ``fly`` flies running processes, whose
+vehicle, sensors, estimator, disturbance and model were set when they started."""
+
+
+def add_flown_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of what the ground station flies (every flying command takes them)."""
     p.add_argument("--scenario", choices=sorted(SCENARIOS), default="nominal",
                    help="paper scenario: sets model scale, wind moment and adaptation")
     p.add_argument("--duration", type=positive_number, default=60.0, help="flight time, s")
     p.add_argument("--rate", type=positive_number, default=None,
                    help="control rate, Hz (default 500 in-process, 250 in SITL)")
+    p.add_argument("--trajectory", default="paper-helix",
+                   help="paper-helix, circle, figure8, hover, step, or FILE.csv (t,x,y,z,yaw)")
+    ground = p.add_mutually_exclusive_group()
+    ground.add_argument("--ground", dest="ground", action="store_true", default=None,
+                        help="a ground plane at z = 0: the vehicle starts resting on it")
+    ground.add_argument("--no-ground", dest="ground", action="store_false",
+                        help="no ground plane (the paper's setting; default of reproduce)")
+
+
+def add_flight_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of a flight this process sets up whole (``reproduce``, ``demo``)."""
+    add_flown_arguments(p)
     p.add_argument("--physics-rate", type=positive_number, default=1000.0,
                    help="plant integration rate, Hz (at least the control rate)")
     p.add_argument("--vehicle", default="paper",
@@ -81,39 +109,38 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     adapt.add_argument("--no-adaptive", dest="adaptive", action="store_false")
     p.add_argument("--gamma", type=_gamma, default=None, metavar="G|Gp,Gq,Gr",
                    help="adaptation gain Gamma (default (Kv/2)^2 I^2 per axis, from the model)")
-    p.add_argument("--trajectory", default="paper-helix",
-                   help="paper-helix, circle, figure8, hover, step, or FILE.csv (t,x,y,z,yaw)")
     p.add_argument("--seed", type=int, default=0, help="seed of every noise source")
     p.add_argument("--sensors", choices=("ideal", "realistic"), default="ideal")
     p.add_argument("--estimator", choices=("truth", "onboard"), default="truth")
     p.add_argument("--controller", default="euler-fl", help="controller name (euler-fl)")
-    ground = p.add_mutually_exclusive_group()
-    ground.add_argument("--ground", dest="ground", action="store_true", default=None,
-                        help="a ground plane at z = 0: the vehicle starts resting on it")
-    ground.add_argument("--no-ground", dest="ground", action="store_false",
-                        help="no ground plane (the paper's setting; default of reproduce)")
 
 
 def spec_from_args(args: argparse.Namespace, default_rate_hz: float,
                    default_ground: bool = True) -> FlightSpec:
     """Scenario defaults, overridden by explicit options; validates the vehicle now."""
     scale, moment, adaptive = SCENARIOS[args.scenario]
+    base = FlightSpec()
+
+    def given(name: str, default: Any) -> Any:  # an option this command has and was given
+        value = getattr(args, name, None)
+        return default if value is None else value
+
     spec = FlightSpec(
         scenario=args.scenario,
         duration_s=args.duration,
-        control_rate_hz=args.rate if args.rate is not None else default_rate_hz,
-        physics_rate_hz=args.physics_rate,
-        vehicle=args.vehicle,
-        model_scale=args.model_scale if args.model_scale is not None else scale,
-        wind_moment_frd_nm=args.wind_moment if args.wind_moment is not None else moment,
-        adaptive=args.adaptive if args.adaptive is not None else adaptive,
+        control_rate_hz=given("rate", default_rate_hz),
+        physics_rate_hz=given("physics_rate", base.physics_rate_hz),
+        vehicle=given("vehicle", base.vehicle),
+        model_scale=given("model_scale", scale),
+        wind_moment_frd_nm=given("wind_moment", moment),
+        adaptive=given("adaptive", adaptive),
         trajectory=args.trajectory,
-        seed=args.seed,
-        sensors=args.sensors,
-        estimator=args.estimator,
-        controller=args.controller,
-        ground=args.ground if args.ground is not None else default_ground,
-        gamma=args.gamma,
+        seed=given("seed", base.seed),
+        sensors=given("sensors", base.sensors),
+        estimator=given("estimator", base.estimator),
+        controller=given("controller", base.controller),
+        ground=given("ground", default_ground),
+        gamma=given("gamma", None),
     )
     if spec.physics_rate_hz < spec.control_rate_hz:
         spec = replace(spec, physics_rate_hz=spec.control_rate_hz)

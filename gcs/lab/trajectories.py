@@ -131,22 +131,12 @@ class CsvTrajectory:
         path = Path(path)
         if not path.is_file():
             raise TrajectoryError(f"no trajectory file {str(path)!r}")
-        with path.open(newline="") as f:
-            reader = csv.reader(f)
-            header = [h.strip() for h in next(reader, [])]
-            if header != ["t", "x", "y", "z", "yaw"]:
-                raise TrajectoryError(f"{path}: header must be t,x,y,z,yaw, got {','.join(header)}")
-            rows = []
-            for lineno, row in enumerate(reader, start=2):
-                if not row or all(not c.strip() for c in row):
-                    continue
-                try:
-                    values = [float(c) for c in row]
-                except ValueError as exc:
-                    raise TrajectoryError(f"{path}:{lineno}: not a number: {exc}") from exc
-                if len(values) != 5 or not all(math.isfinite(v) for v in values):
-                    raise TrajectoryError(f"{path}:{lineno}: need 5 finite numbers, got {row}")
-                rows.append(values)
+        try:
+            rows = _read_rows(path)
+        except csv.Error as exc:  # a field over csv.field_size_limit (128 kB), a NUL...
+            raise TrajectoryError(f"{path}: not a trajectory CSV: {exc}") from exc
+        except (OSError, UnicodeDecodeError) as exc:
+            raise TrajectoryError(f"{path}: cannot read: {exc}") from exc
         if not rows:
             raise TrajectoryError(f"{path}: no rows")
         table = np.array(rows)
@@ -169,6 +159,33 @@ class CsvTrajectory:
         val = a[1:] + w * (b[1:] - a[1:])
         return _sp((val[0], val[1], val[2]), float(val[3]),
                    (slope[0], slope[1], slope[2]), float(slope[3]), out=out)
+
+
+def _short(text: str, n: int = 80) -> str:
+    return text if len(text) <= n else f"{text[:n]}... ({len(text)} characters)"
+
+
+def _read_rows(path: Path) -> list[list[float]]:
+    """The numbers of a ``t,x,y,z,yaw`` CSV, one list of 5 per row (blank lines skipped)."""
+    with path.open(newline="") as f:
+        reader = csv.reader(f)
+        header = [h.strip() for h in next(reader, [])]
+        if header != ["t", "x", "y", "z", "yaw"]:
+            raise TrajectoryError(f"{path}: header must be t,x,y,z,yaw, got "
+                                  f"{_short(','.join(header))}")
+        rows = []
+        for lineno, row in enumerate(reader, start=2):
+            if not row or all(not c.strip() for c in row):
+                continue
+            try:
+                values = [float(c) for c in row]
+            except ValueError as exc:
+                raise TrajectoryError(f"{path}:{lineno}: not a number: {_short(str(exc))}") from exc
+            if len(values) != 5 or not all(math.isfinite(v) for v in values):
+                raise TrajectoryError(f"{path}:{lineno}: need 5 finite numbers, got "
+                                      f"{_short(','.join(row))}")
+            rows.append(values)
+    return rows
 
 
 def get_trajectory(name: str) -> Trajectory:

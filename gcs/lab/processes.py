@@ -33,7 +33,7 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import IO, Any
 
-from gcs.scenarios import FlightSpec
+from gcs.lab.scenarios import FlightSpec
 
 _PR_SET_PDEATHSIG = 1
 

@@ -1,5 +1,8 @@
 """PX4's custom_mode encoding, so standard tools read and set our modes as they do PX4's.
 
+The wire side only: which of these modes the vehicle flies and which one each of its states
+reports is the autopilot's (``autopilot.mode_map``); the ground station decodes and names them.
+
 ``custom_mode`` (HEARTBEAT.custom_mode, uint32) is PX4's ``union px4_custom_mode``: bytes 0-1
 reserved, byte 2 (bits 16-23) the main mode, byte 3 (bits 24-31) the sub mode (used by AUTO and
 POSCTL). Numbers checked against PX4-Autopilot ``src/modules/commander/px4_custom_mode.h``
@@ -24,8 +27,6 @@ import math
 from enum import IntEnum
 
 from pymavlink.dialects.v20 import common as mav
-
-from autopilot.state_machine import Mode, State
 
 
 class MainMode(IntEnum):
@@ -82,49 +83,6 @@ def decode_custom_mode(custom_mode: int) -> tuple[int, int]:
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
-# What each state reports. Ground states report the selected ground mode instead.
-_STATE_MODE: dict[State, tuple[MainMode, int]] = {
-    State.TAKEOFF: (MainMode.AUTO, AutoSubMode.TAKEOFF),
-    State.FLYING: (MainMode.OFFBOARD, 0),
-    State.HOLD: (MainMode.AUTO, AutoSubMode.LOITER),
-    State.OFFBOARD_LOST: (MainMode.AUTO, AutoSubMode.LOITER),
-    State.LANDING: (MainMode.AUTO, AutoSubMode.LAND),
-    # PX4 reports its DESCEND failsafe (no position estimate) as AUTO / LAND.
-    State.FAILSAFE: (MainMode.AUTO, AutoSubMode.LAND),
-}
-_GROUND_MODE: dict[Mode, tuple[MainMode, int]] = {
-    Mode.HOLD: (MainMode.AUTO, AutoSubMode.LOITER),
-    Mode.OFFBOARD: (MainMode.OFFBOARD, 0),
-    Mode.TAKEOFF: (MainMode.AUTO, AutoSubMode.TAKEOFF),
-    Mode.LAND: (MainMode.AUTO, AutoSubMode.LAND),
-}
-
-
-def px4_mode(state: State, ground_mode: Mode = Mode.HOLD) -> tuple[int, int]:
-    """(main, sub) PX4 mode reported for ``state`` (``ground_mode`` when on the ground)."""
-    if state in (State.DISARMED, State.ARMED_IDLE):
-        main, sub = _GROUND_MODE[ground_mode]
-    else:
-        main, sub = _STATE_MODE[state]
-    return int(main), int(sub)
-
-
-def heartbeat_mode(state: State, ground_mode: Mode = Mode.HOLD) -> tuple[int, int]:
-    """(base_mode, custom_mode) for HEARTBEAT, as PX4 sets them."""
-    main, sub = px4_mode(state, ground_mode)
-    base = F_CUSTOM | F_STABILIZE
-    if main == MainMode.AUTO:
-        base |= F_AUTO | F_GUIDED
-    if state is not State.DISARMED:
-        base |= F_ARMED
-    return base, encode_custom_mode(main, sub)
-
-
-_AUTO_SUB_TO_MODE: dict[int, Mode] = {
-    AutoSubMode.LOITER: Mode.HOLD,
-    AutoSubMode.TAKEOFF: Mode.TAKEOFF,
-    AutoSubMode.LAND: Mode.LAND,
-}
 _AUTO_NAMES: dict[int, str] = {
     AutoSubMode.READY: "Ready",
     AutoSubMode.TAKEOFF: "Takeoff",
@@ -146,13 +104,14 @@ _MAIN_NAMES: dict[int, str] = {
 }
 
 
-def mode_from_px4(main: int, sub: int) -> Mode | None:
-    """Our mode for a PX4 (main, sub); None if we do not fly that mode."""
-    if main == MainMode.OFFBOARD:
-        return Mode.OFFBOARD
+def heartbeat_base_mode(main: int, armed: bool) -> int:
+    """HEARTBEAT.base_mode as PX4 sets it for main mode ``main``."""
+    base = F_CUSTOM | F_STABILIZE
     if main == MainMode.AUTO:
-        return _AUTO_SUB_TO_MODE.get(sub)
-    return None
+        base |= F_AUTO | F_GUIDED
+    if armed:
+        base |= F_ARMED
+    return base
 
 
 def _byte_param(x: float) -> int | None:
@@ -161,23 +120,24 @@ def _byte_param(x: float) -> int | None:
     return int(x)
 
 
-def decode_do_set_mode(param1: float, param2: float, param3: float) -> Mode | None:
-    """Our mode for MAV_CMD_DO_SET_MODE(param1 base mode, param2 main, param3 sub).
+def decode_do_set_mode(param1: float, param2: float, param3: float) -> tuple[int, int] | None:
+    """(main, sub) requested by MAV_CMD_DO_SET_MODE(param1 base mode, param2 main, param3 sub).
 
-    None when the parameters are not PX4 custom-mode bytes (NaN, fractional, out of 0..255),
-    when CUSTOM_MODE_ENABLED is not set, or when we do not fly the requested mode.
+    None when the parameters are not PX4 custom-mode bytes (NaN, fractional, out of 0..255) or
+    when CUSTOM_MODE_ENABLED is not set.
     """
     base, main, sub = _byte_param(param1), _byte_param(param2), _byte_param(param3)
     if base is None or main is None or sub is None or not base & F_CUSTOM:
         return None
-    return mode_from_px4(main, sub)
+    return main, sub
 
 
-def decode_set_mode_message(base_mode: int, custom_mode: int) -> Mode | None:
-    """Our mode for the (deprecated) SET_MODE message, which QGC and MAVProxy may still send."""
+def decode_set_mode_message(base_mode: int, custom_mode: int) -> tuple[int, int] | None:
+    """(main, sub) requested by the (deprecated) SET_MODE message, which QGC and MAVProxy may
+    still send; None without CUSTOM_MODE_ENABLED."""
     if not base_mode & F_CUSTOM:
         return None
-    return mode_from_px4(*decode_custom_mode(custom_mode))
+    return decode_custom_mode(custom_mode)
 
 
 def mode_name(main: int, sub: int) -> str:

@@ -1,0 +1,617 @@
+"""The flight procedure of a two-process SITL flight, shared by ``demo`` and ``fly``.
+
+The flight must not depend on wall-clock latency: in lockstep the pair runs 10-100x real time,
+so a command round trip of 0.1 s wall is seconds of sim time. Hence:
+
+1. Wait for the autopilot's HEARTBEAT and for its clock to run (sensor frames flowing). On the
+   ground only a light 10 Hz clock is streamed; streams we do not record are off.
+2. Arm (retrying while TEMPORARILY_REJECTED), then read where the vehicle is from the
+   autopilot's own estimate (LOCAL_POSITION_NED, ATTITUDE yaw): what it resets its reference
+   filter to on entering offboard.
+3. HOLD there: a "now" setpoint, then setpoints stamped on the 20 ms grid kept ahead of the
+   clock (freshness counts from the newest stamp) by ``lead_s`` (see 5), pumped at every poll
+   (``GcsClient.pump``) while MAV_CMD_DO_SET_MODE offboard and the recorded streams'
+   intervals are requested, however long their round trips take.
+4. After the ACK, ``t0`` = the clock + a margin sized on the measured speed, on the 100 ms
+   grid; trajectory setpoints ``t0 + k / 50`` from ``gcs.lab.trajectories`` replace the hold
+   stamps from t0 on (same stamp: the newer one replaces the queued one). The vehicle holds at
+   rest until t0, so the flight from ``t0`` is the in-process run from ``t = 0``.
+5. Fence: MAV_CMD_REQUEST_MESSAGE; the requested message carries the autopilot's clock when it
+   handled everything sent before it, which proves the first setpoints arrived before t0
+   (else a warning and exit code 1). Setpoints keep ``lead_s`` = max(``lead_s``, ``lead_wall_s``
+   x the peak measured speed), at most ``MAX_LEAD_S``, of sim time ahead of the clock, many to
+   a datagram and at most ``MAX_BURST`` per pass. The speed is measured from the first clock
+   value seen, between the wall times at which new values were seen, and capped at
+   ``MAX_SPEED``: a clock that was already at 6000 s when the ground station started is not
+   6000 s flown in one window.
+6. Until ``t0 + duration``: paced by the telemetry clock, not the wall clock. Then
+   MAV_CMD_NAV_LAND, wait for landed and disarmed.
+
+Trajectory time is ``t - t0`` over ``[0, duration]`` in every output.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import resource
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from gcs.client import CommandRefusedError, GcsClient, GcsError, VehicleState, vehicle_time_s
+from gcs.lab.scenarios import FlightSpec
+from gcs.lab.trajectories import get_trajectory
+from gcs.telemetry_log import TelemetryCollector
+from gcs.tlog import LINK_TRUTH
+from protocols import px4_modes
+from protocols.dialect import eulerfl as mav
+from protocols.mavlink import MavMessage
+
+SETPOINT_RATE_HZ = 50.0
+GRID_MS = int(round(1000.0 / SETPOINT_RATE_HZ))  # 20: the setpoints' stamp grid
+MAX_BURST = 400  # setpoints encoded and sent per pass (20 datagrams): the rest at the next poll
+UPFRONT_MAX_SETPOINTS = 12_000  # the autopilot queues 20000 (autopilot.offboard.MAX_QUEUED),
+# hold stamps included: a trajectory up to this size is sent ahead whole
+MAX_LEAD_S = 300.0  # sim s of setpoints kept ahead at most (15000: within the queue)
+MAX_SPEED = 2000.0  # sim s per wall s: no pair runs faster; a faster reading is not believed
+Check = Callable[[], None]
+
+
+DEMO_START_TIMEOUT_S = 600.0
+"""``gcs demo``: longest wait for its own autopilot's first HEARTBEAT and running clock."""
+
+
+class FlightError(RuntimeError):
+    """The flight could not be flown (no autopilot, arming refused...)."""
+
+
+@dataclass
+class FlyOptions:
+    log_rate_hz: float = 100.0
+    lead_s: float = 1.0  # least sim time of setpoints kept ahead of the autopilot's clock ...
+    lead_wall_s: float = 3.0  # ... and this much wall time at the peak measured speed (a ground
+    # station starved of CPU for a while on a loaded machine must not starve the autopilot)
+    margin_wall_s: float = 0.1  # t0 lies this much wall time (at the measured speed) past the
+    min_margin_s: float = 0.5  # clock after the offboard ACK, and at least this much sim time
+    # (and at least twice the flow lead: the simulator is at most that far ahead of our view)
+    flow_lead_s: float = 0.0  # lockstep flow control (GcsClient.flow_lead_s); 0: off
+    heartbeat_timeout_s: float = 10.0
+    startup_note_s: float | None = None  # say why, when the first HEARTBEAT takes this long
+    arm_timeout_s: float = 20.0
+    land_timeout_s: float = 90.0  # wall
+    stall_timeout_s: float = 10.0  # wall seconds without the autopilot's clock advancing
+    progress: bool = False
+    check: Check | None = None  # raises when something we depend on died (demo: processes)
+    live: Any = None  # a gcs.rerun_log.RerunRecorder fed while flying
+
+
+@dataclass
+class FlightOutcome:
+    collector: TelemetryCollector
+    t0_s: float
+    duration_s: float
+    wall_time_s: float
+    late_start_s: float
+    crashed: bool = False
+    crash_reason: str = ""
+    offboard_lost: bool = False
+    landed: bool = False
+    setpoints_sent: int = 0
+    messages: int = 0
+    times_rejected: int = 0  # telemetry with an implausible clock, dropped (GcsClient)
+    gcs_cpu_s: float = 0.0  # CPU time of the ground station from heartbeat to landed
+    timing: dict[str, float] = field(default_factory=dict)  # offboard entry, hold, fence...
+    warnings: list[str] = field(default_factory=list)
+
+
+def _warn(out: list[str], text: str) -> None:
+    out.append(text)
+    print(f"warning: {text}", file=sys.stderr)
+
+
+def _wait(client: GcsClient, pred: Callable[[], bool], timeout_s: float, check: Check | None,
+          what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        if check is not None:
+            check()
+        if time.monotonic() > deadline:
+            raise FlightError(f"timed out after {timeout_s:g} s waiting for {what}")
+        client.poll(0.01)
+
+
+def _configure_streams(client: GcsClient, opts: FlyOptions, warnings: list[str],
+                       flying: bool, spec: FlightSpec) -> None:
+    """Request only what is recorded, at the rate it is recorded.
+
+    On the ground a light clock (10 Hz): a lockstep pair runs 50-100x real time and full-rate
+    telemetry would bury the ground station (late ACKs, a lagging view of the clock). Once
+    offboard is accepted (before t0): EULERFL_CONTROL and WIND_MOMENT_ESTIMATE on every control
+    tick, ATTITUDE at the log rate. Every tick, because a stream's phase is set by the sim time
+    at which its interval command is handled, which depends on wall-clock latency; sampled on
+    every tick the log is the same whatever that latency (``to_flightlog`` then keeps the
+    in-process run's log ticks). LOCAL_POSITION_NED (not recorded) stays at 10 Hz."""
+    tick = spec.control_rate_hz
+    wanted = [
+        (mav.MAVLINK_MSG_ID_EULERFL_CONTROL, tick if flying else 0.0, flying),
+        (mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE, tick if flying else 10.0, False),
+        (mav.MAVLINK_MSG_ID_ATTITUDE, opts.log_rate_hz if flying else 10.0, False),
+        (mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, tick if flying else 0.0, False),
+    ]
+    if not flying:
+        wanted += [
+            (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0, False),
+            (mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 10.0, False),
+            # 0: off (not recorded)
+            (mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 0.0, False),
+            (mav.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0, False),
+            (mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 0.0, False),
+            (mav.MAVLINK_MSG_ID_ATTITUDE_TARGET, 0.0, False),
+            (mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 0.0, False),
+        ]
+    for msg_id, hz, needed in wanted:
+        name = mav.mavlink_map[msg_id].msgname
+        try:
+            client.set_message_interval(msg_id, hz)
+        except CommandRefusedError as exc:
+            if needed:
+                raise FlightError(f"the autopilot refused to stream {name}: {exc}") from exc
+            _warn(warnings, f"stream {name} at {hz:g} Hz: {exc}")
+        except GcsError as exc:  # no ACK
+            if needed:
+                raise FlightError(str(exc)) from exc
+            _warn(warnings, f"stream {name} at {hz:g} Hz: {exc}")
+
+
+def _arm(client: GcsClient, opts: FlyOptions) -> None:
+    deadline = time.monotonic() + opts.arm_timeout_s
+    last = ""
+    while True:
+        if opts.check is not None:
+            opts.check()
+        try:
+            client.arm(True)
+            return
+        except CommandRefusedError as exc:
+            if exc.result != mav.MAV_RESULT_TEMPORARILY_REJECTED:
+                raise FlightError(f"arming: {exc}") from exc
+            last = str(exc)
+        if time.monotonic() > deadline:
+            raise FlightError(f"vehicle not ready to arm after {opts.arm_timeout_s:g} s ({last})")
+        client.wait_until(lambda: False, 0.2)
+
+
+class _Progress:
+    """One live line on stderr: sim time, position, tracking errors, real-time factor."""
+
+    def __init__(self, enabled: bool, duration_s: float) -> None:
+        self.enabled = enabled and sys.stderr.isatty()
+        self.duration_s = duration_s
+        self.next_wall = 0.0
+        self.ref: tuple[float, ...] | None = None
+        self.p: tuple[float, ...] | None = None
+
+    def show(self, t: float, rtf: float, col: TelemetryCollector) -> None:
+        now = time.monotonic()
+        if not self.enabled or now < self.next_wall:
+            return
+        self.next_wall = now + 0.1
+        self.p = col.latest_truth_p()
+        pos = err = ""
+        if self.p is not None:
+            pos = f"p=({self.p[0]:+6.2f},{self.p[1]:+6.2f},{self.p[2]:+6.2f}) m"
+            if self.ref is not None:
+                e = [self.ref[i] - self.p[i] for i in range(3)]
+                err = f"err=({e[0]:+.3f},{e[1]:+.3f},{e[2]:+.3f}) m"
+        sys.stderr.write(f"\r t={t:6.2f}/{self.duration_s:.1f} s  {pos}  {err}  "
+                         f"{rtf:5.1f}x \x1b[K")
+        sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+class SpeedMeter:
+    """Sim seconds per wall second of the autopilot's clock: the highest rate seen over windows
+    of ``window_s`` wall (a lead sized on the peak never starves when the pair speeds up).
+
+    Measured between the wall times at which the client saw new clock values, from the first
+    value seen on (before it the clock is unknown, not zero), and capped at ``MAX_SPEED``."""
+
+    def __init__(self, st: VehicleState, window_s: float = 0.2, floor: float = 1.0) -> None:
+        self.st = st
+        self.window_s = window_s
+        self.peak = floor
+        self.current = floor
+        self._t: float | None = None
+        self._w = 0.0
+
+    def update(self) -> float:
+        t, w = self.st.vehicle_time_s, self.st.vehicle_time_wall_s
+        if self._t is None:
+            if w > 0.0:  # the first clock value seen: the meter starts here
+                self._t, self._w = t, w
+            return self.peak
+        if w - self._w >= self.window_s:
+            self.current = min(max(t - self._t, 0.0) / (w - self._w), MAX_SPEED)
+            self.peak = max(self.peak, self.current)
+            self._t, self._w = t, w
+        return self.peak
+
+
+class _AfterAck:
+    """The autopilot's clock on the first timestamped message that follows the ACK of
+    ``command``: an upper bound of its clock when it handled the command (and everything we
+    sent before it: one socket, in order). With MAV_CMD_REQUEST_MESSAGE the requested message
+    comes right after the ACK, so the bound is exact."""
+
+    def __init__(self, command: int) -> None:
+        self.command = command
+        self.acked = False
+        self.t_s: float | None = None
+
+    def __call__(self, msg: MavMessage, link: int) -> None:
+        if link == LINK_TRUTH or self.t_s is not None:
+            return
+        mid = msg.get_msgId()
+        if mid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
+            if msg.command == self.command:
+                self.acked = True
+        elif self.acked:
+            self.t_s = vehicle_time_s(msg, mid)
+
+
+def _grid_ceil_ms(t_s: float, grid_ms: int) -> int:
+    return int(math.ceil(t_s * 1000.0 / grid_ms - 1e-9)) * grid_ms
+
+
+class _SetpointStream:
+    """The setpoints of one flight, stamped on the 20 ms grid: hold points before t0, the
+    trajectory from t0, its end point after it; each ``pump`` encodes at most ``MAX_BURST``."""
+
+    def __init__(self, client: GcsClient, spec: FlightSpec, col: TelemetryCollector,
+                 lead_s: Callable[[], float]) -> None:
+        self.client = client
+        self.st = client.state
+        self.col = col
+        self.lead_s = lead_s
+        self.trajectory = get_trajectory(spec.trajectory)
+        self.trajectory(0.0)  # compiles / loads its numba kernel now (~2 s), not near t0
+        self.n_sp = int(round(spec.duration_s * SETPOINT_RATE_HZ))
+        # the whole trajectory goes out as fast as the bursts allow when the autopilot's queue
+        # holds it: the flight then cannot depend on how long this process is descheduled
+        self.whole = self.n_sp + 1 <= UPFRONT_MAX_SETPOINTS
+        self.k = 0  # next trajectory setpoint
+        self.t0_ms = 0
+        self.hold_p: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.hold_yaw = 0.0
+        self.hold_next_ms = 0
+        self.tail_next_ms = 0
+        self.last = self.trajectory(self.n_sp / SETPOINT_RATE_HZ)
+
+    def _upto_ms(self) -> float:
+        return (self.st.vehicle_time_s + self.lead_s()) * 1000.0
+
+    def start_hold(self, p_ned: tuple[float, float, float], yaw: float) -> None:
+        """A "now" setpoint at ``p_ned``, then hold stamps ahead of the clock (``pump_hold``)."""
+        self.hold_p, self.hold_yaw = p_ned, yaw
+        self.hold_next_ms = _grid_ceil_ms(self.st.vehicle_time_s, GRID_MS)
+        self.client.send_position_target(0, p_ned, (0.0, 0.0, 0.0), yaw, 0.0, hold=True)
+        self.pump_hold()
+
+    def pump_hold(self) -> None:
+        self.hold_next_ms = self._hold_frames(self.hold_next_ms, self._upto_ms(),
+                                              self.hold_p, self.hold_yaw)
+
+    def _hold_frames(self, next_ms: int, upto_ms: float, p_ned: Any, yaw: float) -> int:
+        """Send hold stamps ``next_ms, next_ms + 20, ...`` up to ``upto_ms`` (at most
+        ``MAX_BURST``); returns the next stamp."""
+        n = max(0, min(MAX_BURST, int((upto_ms - next_ms) // GRID_MS) + 1))
+        frames = [self.client.position_target_frame(next_ms + i * GRID_MS, p_ned,
+                                                    (0.0, 0.0, 0.0), yaw, 0.0, hold=True)
+                  for i in range(n)]
+        if frames:
+            self.client.send_frames(frames)
+        return next_ms + n * GRID_MS
+
+    def start_trajectory(self, t0_ms: int) -> None:
+        self.t0_ms = t0_ms
+        self.tail_next_ms = t0_ms + (self.n_sp + 1) * GRID_MS
+        self.stream(max(self.st.vehicle_time_s + self.lead_s(), t0_ms * 1e-3) - t0_ms * 1e-3)
+
+    def stream(self, upto_s: float) -> None:
+        """Trajectory setpoints ``k / 50 <= upto_s`` (trajectory time), at most MAX_BURST."""
+        frames: list[bytes] = []
+        while (self.k <= self.n_sp and self.k / SETPOINT_RATE_HZ <= upto_s
+               and len(frames) < MAX_BURST):
+            sp = self.trajectory(self.k / SETPOINT_RATE_HZ)
+            stamp_ms = self.t0_ms + self.k * GRID_MS
+            frames.append(self.client.position_target_frame(stamp_ms, sp.p_ned, sp.v_ned,
+                                                            sp.yaw, sp.yaw_rate))
+            self.col.setpoints.append((stamp_ms * 1e-3, float(sp.p_ned[0]),
+                                       float(sp.p_ned[1]), float(sp.p_ned[2])))
+            self.k += 1
+        if frames:
+            self.client.send_frames(frames)
+
+    def pump_flight(self) -> None:
+        t0_s = self.t0_ms * 1e-3
+        end_s = t0_s + self.n_sp / SETPOINT_RATE_HZ
+        upto_s = end_s if self.whole else min(self.st.vehicle_time_s + self.lead_s(), end_s)
+        self.stream(upto_s - t0_s)
+        if self.k > self.n_sp:
+            # After the trajectory: hold at its end point, stamped ahead of the clock, until
+            # the land command is through, so the stream never goes stale (COM_OF_LOSS_T)
+            # while a loaded ground station catches up; this also replaces any hold stamps
+            # sent past the end before t0.
+            upto_ms = max(float(self.hold_next_ms), self._upto_ms())
+            self.tail_next_ms = self._hold_frames(self.tail_next_ms, upto_ms,
+                                                  self.last.p_ned, self.last.yaw)
+            self.hold_next_ms = 0
+
+
+class _Flight:
+    """One flight through ``client``: the state its listener, pumps and phases share."""
+
+    def __init__(self, client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> None:
+        self.client, self.spec, self.opts = client, spec, opts
+        self.st = client.state
+        self.col = TelemetryCollector()
+        self.warnings: list[str] = []
+        self.progress = _Progress(opts.progress, spec.duration_s)
+        self.meter = SpeedMeter(self.st)
+        self.setpoints = _SetpointStream(client, spec, self.col, self.lead_s)
+        self.t0_s = math.inf
+        self.wall_t0: float | None = None  # wall time the vehicle's clock reached t0
+        self.crash_reason = ""
+        self.timing: dict[str, float] = {}
+
+    def lead_s(self) -> float:
+        """Sim seconds of setpoints kept ahead of the autopilot's clock (see module doc, 5)."""
+        return min(max(self.opts.lead_s, self.opts.lead_wall_s * self.meter.update()),
+                   MAX_LEAD_S)
+
+    def on_message(self, msg: MavMessage, link: int) -> None:
+        col = self.col
+        col.add(msg, link)
+        if self.wall_t0 is None and self.st.vehicle_time_s >= self.t0_s:
+            # here, not in the flight loop: at 50x a short flight can pass while this
+            # process waits for the fence's ACK
+            self.wall_t0 = self.st.vehicle_time_wall_s
+        mid = msg.get_msgId()
+        if link == LINK_TRUTH:
+            if mid == mav.MAVLINK_MSG_ID_STATUSTEXT and col.events:
+                text = col.events[-1][1]
+                if "crash" in text.lower() and not self.crash_reason:
+                    self.crash_reason = text
+            return
+        if mid == mav.MAVLINK_MSG_ID_EULERFL_CONTROL and col.control:
+            row = col.control[-1]
+            self.progress.ref = row[1:4]
+            if self.opts.live is not None and row[0] >= self.t0_s:
+                self._live(row)
+
+    def _live(self, row: tuple[float, ...]) -> None:
+        sample: dict[str, Any] = {"t": row[0] - self.t0_s, "ref_p_ned": row[1:4],
+                                  "ypr_desired": row[4:7], "s": row[7:10], "u": row[10:14],
+                                  "p_obs_ned": row[14:17]}
+        p = self.col.latest_truth_p()
+        if p is not None:
+            sample["p_true_ned"] = p
+        self.opts.live.append(sample)
+
+    # ---------------------------------------------------------------- phases (module doc)
+
+    def wait_ready(self) -> None:
+        """1. The autopilot's HEARTBEAT, light streams, stamped setpoints, a running clock."""
+        client, opts, st = self.client, self.opts, self.st
+        t_wait = time.monotonic()
+        noted = False
+
+        def heartbeat_seen() -> bool:
+            nonlocal noted
+            if (not noted and opts.startup_note_s is not None
+                    and time.monotonic() - t_wait > opts.startup_note_s):
+                noted = True
+                print("waiting for the autopilot's first HEARTBEAT (it loads its kernels "
+                      "before it talks; a first run on a machine compiles them, a minute or "
+                      "two)", file=sys.stderr)
+            return st.heartbeat_wall_s is not None
+
+        try:
+            _wait(client, heartbeat_seen, opts.heartbeat_timeout_s,
+                  opts.check, f"the autopilot's HEARTBEAT on {client.autopilot_addr}")
+        except FlightError as exc:
+            raise FlightError(f"{exc} (is the autopilot running on instance "
+                              f"{client.instance}?)") from exc
+        _configure_streams(client, opts, self.warnings, flying=False, spec=self.spec)
+        try:  # the trajectory's setpoints are stamped: they must wait for their time
+            client.enable_stamped_setpoints()
+        except GcsError as exc:
+            raise FlightError(f"the autopilot does not take timestamped setpoints: {exc}") from exc
+        t_seen = st.vehicle_time_s
+        _wait(client, lambda: st.vehicle_time_s > t_seen, opts.heartbeat_timeout_s, opts.check,
+              "the autopilot's clock to run (is the simulator running?)")
+
+    def arm_and_hold(self) -> None:
+        """2-3. Arm; hold where the autopilot's own estimate puts the vehicle (what it resets
+        its reference filter to on entering offboard) while offboard is requested."""
+        client, st = self.client, self.st
+        _arm(client, self.opts)
+        st.p_ned = None
+        st.attitude_ypr = None
+        client.request_message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, check=False)
+        _wait(client, lambda: st.p_ned is not None and st.attitude_ypr is not None, 5.0,
+              self.opts.check, "LOCAL_POSITION_NED and ATTITUDE (the hold point)")
+        assert st.p_ned is not None and st.attitude_ypr is not None
+        self.setpoints.start_hold(st.p_ned, st.attitude_ypr[0])
+        client.pump = self.setpoints.pump_hold
+        entry = _AfterAck(int(mav.MAV_CMD_DO_SET_MODE))
+        client.listeners.append(entry)
+        try:
+            try:
+                client.set_offboard()
+            except CommandRefusedError as exc:
+                raise FlightError(f"offboard: {exc}") from exc
+            self.timing["offboard_ack_latency_sim_s"] = client.last_command_latency[0]
+            self.timing["offboard_ack_latency_wall_s"] = client.last_command_latency[1]
+            self.timing["offboard_tries"] = client.last_command_tries
+            _configure_streams(client, self.opts, self.warnings, flying=True, spec=self.spec)
+        finally:
+            client.listeners.remove(entry)
+        self.timing["offboard_ack_s"] = entry.t_s if entry.t_s is not None else st.vehicle_time_s
+
+    def start_trajectory(self) -> None:
+        """4. t0 after the ACK, on the 100 ms grid, past the clock by a margin sized on the
+        measured speed (the one-way trip of the first trajectory setpoints). Hold stamps at
+        or after t0 are replaced by the trajectory's (same stamp: the newer one replaces the
+        queued one; the fence proves they came in time)."""
+        speed = self.meter.update()
+        margin = max(self.opts.min_margin_s, self.opts.margin_wall_s * speed,
+                     2.0 * self.opts.flow_lead_s)
+        t0_ms = _grid_ceil_ms(self.st.vehicle_time_s + margin, 100)
+        self.t0_s = t0_ms * 1e-3  # the same float the collector computes from a stamp
+        self.timing.update(margin_s=margin, speed_at_t0=speed,
+                           hold_s=self.t0_s - self.timing["offboard_ack_s"])
+        self.client.pump = self.setpoints.pump_flight
+        self.setpoints.start_trajectory(t0_ms)
+
+    def fence(self) -> float:
+        """5. Proof that the first trajectory setpoints arrived before t0; returns how late
+        they may have been (0: in time)."""
+        client, st = self.client, self.st
+        fence = _AfterAck(int(mav.MAV_CMD_REQUEST_MESSAGE))
+        client.listeners.append(fence)
+        try:
+            t_sent = st.vehicle_time_s
+            client.request_message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, check=False)
+            self.timing.update(fence_sent_s=t_sent, fence_rtt_sim_s=client.last_command_latency[0],
+                               fence_rtt_wall_s=client.last_command_latency[1],
+                               fence_tries=client.last_command_tries)
+            client.wait_until(lambda: fence.t_s is not None, 2.0)
+        finally:
+            client.listeners.remove(fence)
+        t_fence = fence.t_s if fence.t_s is not None else st.vehicle_time_s
+        self.timing.update(t_fence_s=t_fence, fence_before_t0_s=self.t0_s - t_fence)
+        late = t_fence - self.t0_s
+        if late >= 0:
+            _warn(self.warnings, f"the first setpoints may have arrived after t0: the autopilot "
+                  f"answered at {t_fence:.3f} s >= t0 = {self.t0_s:.3f} s (speed "
+                  f"{self.timing['speed_at_t0']:.0f}x, margin {self.timing['margin_s']:.2f} s "
+                  "sim): the flight may differ from the in-process run")
+        if not st.offboard and st.heartbeat_wall_s is not None:
+            client.wait_until(lambda: st.offboard, 1.0)
+        return max(late, 0.0)
+
+    def fly_to_end(self) -> None:
+        """6. Until t0 + duration, paced by the autopilot's clock (the pump streams)."""
+        client, st, opts = self.client, self.st, self.opts
+        end = self.t0_s + self.spec.duration_s
+        last_t, last_t_wall = st.vehicle_time_s, time.monotonic()
+        offboard_seen = False
+        checks = 0
+        while st.vehicle_time_s < end and not self.crash_reason:
+            client.poll(0.002)
+            now_t = st.vehicle_time_s
+            if st.offboard:
+                offboard_seen = True
+            elif offboard_seen and st.armed and now_t < end:
+                _warn(self.warnings, f"left offboard at t={now_t - self.t0_s:.2f} s "
+                      f"(mode {st.mode_name}): setpoint stream late?")
+                break
+            self.progress.show(now_t - self.t0_s,
+                               self.meter.current if now_t > self.t0_s else 0.0, self.col)
+            if now_t > last_t:
+                last_t, last_t_wall = now_t, time.monotonic()
+            elif time.monotonic() - last_t_wall > opts.stall_timeout_s:
+                raise FlightError(f"the autopilot's clock stopped at {now_t:.3f} s "
+                                  f"for {opts.stall_timeout_s:g} s")
+            checks += 1
+            if opts.check is not None and checks % 50 == 0:
+                opts.check()
+        self.progress.done()
+
+    def outcome(self, late_s: float) -> FlightOutcome:
+        wall = (self.st.vehicle_time_wall_s - self.wall_t0) if self.wall_t0 is not None else 0.0
+        crashed = bool(self.crash_reason)
+        out = FlightOutcome(self.col, self.t0_s, self.spec.duration_s, wall, late_s,
+                            crashed=crashed, crash_reason=self.crash_reason,
+                            offboard_lost=not self.st.offboard and not crashed,
+                            setpoints_sent=self.setpoints.k, warnings=self.warnings)
+        self.timing.update(speed_peak=self.meter.peak, lead_s=self.lead_s())
+        out.timing = self.timing
+        return out
+
+
+def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
+    """Fly ``spec.trajectory`` for ``spec.duration_s`` through ``client`` (see module doc)."""
+    flight = _Flight(client, spec, opts)
+    client.listeners.append(flight.on_message)
+    client.flow_lead_s = opts.flow_lead_s  # from here on the simulator waits for us
+    cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+    try:
+        flight.wait_ready()
+        flight.arm_and_hold()
+        flight.start_trajectory()
+        late_s = flight.fence()
+        flight.fly_to_end()
+        outcome = flight.outcome(late_s)
+        # 7. land (without a ground plane there is nothing to land on: command it, do not wait);
+        # the end-point hold keeps streaming until the land command is through
+        if not outcome.crashed:
+            if spec.ground:
+                outcome.landed = _land(client, opts, outcome.warnings)
+            else:
+                with contextlib.suppress(GcsError):
+                    client.land()
+        client.pump = None
+        outcome.messages = client.rx_messages
+        outcome.times_rejected = client.times_rejected
+        cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+        outcome.gcs_cpu_s = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+        return outcome
+    finally:
+        client.pump = None
+        client.listeners.remove(flight.on_message)
+        if client.flow_lead_s > 0.0:
+            client.end_flow_control()
+
+
+def _landing_or_down(st: VehicleState) -> bool:
+    """The heartbeat says the vehicle is landing (PX4 AUTO.LAND) or already disarmed."""
+    return (not st.armed or st.mode == (px4_modes.MainMode.AUTO, px4_modes.AutoSubMode.LAND))
+
+
+def _land(client: GcsClient, opts: FlyOptions, warnings: list[str]) -> bool:
+    st = client.state
+    try:
+        # patient: on a loaded machine a ground station that reads slower than the telemetry
+        # streams loses datagrams, ACKs among them (10 tries of 1 s)
+        client.land(timeout_s=1.0, retries=9)
+    except CommandRefusedError as exc:
+        _warn(warnings, f"land: {exc}")
+        return False
+    except GcsError as exc:
+        # no ACK: taken all the same if the heartbeat shows the landing
+        client.wait_until(lambda: _landing_or_down(st), 2.0)
+        if not _landing_or_down(st):
+            _warn(warnings, f"land: {exc}")
+            return False
+        _warn(warnings, f"land: {exc}, but the vehicle is landing (mode {st.mode_name})")
+    deadline = time.monotonic() + opts.land_timeout_s
+    while time.monotonic() < deadline:
+        client.poll(0.01)
+        if opts.check is not None:
+            opts.check()
+        on_ground = st.landed_state in (mav.MAV_LANDED_STATE_ON_GROUND,
+                                        mav.MAV_LANDED_STATE_UNDEFINED)
+        if not st.armed and on_ground and st.heartbeat_wall_s is not None:
+            return True
+    _warn(warnings, f"not landed and disarmed after {opts.land_timeout_s:g} s "
+          f"(mode {st.mode_name}, armed {st.armed})")
+    return False
