@@ -9,20 +9,23 @@ flight procedure's numbers are known: zero tracking error, t0 on the grid, exact
 
 from __future__ import annotations
 
+import json
 import math
 import socket
 import threading
 import time
 from collections.abc import Iterator
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from autopilot.params import ParamStore
-from gcs.client import CommandRefusedError, GcsClient, GcsError
-from gcs.lab.flight import FlightError, FlyOptions, fly
-from gcs.lab.scenarios import FlightSpec
+from autopilot.params import ParamStore, ParamValue
+from gcs import cli
+from gcs.client import CommandRefusedError, GcsClient, GcsError, VehicleState
+from gcs.lab.flight import MAX_LEAD_S, MAX_SPEED, FlightError, FlyOptions, SpeedMeter, fly
+from gcs.lab.scenarios import FLOWN_FIELDS, FlightSpec
 from gcs.lab.trajectories import paper_helix
 from gcs.telemetry_log import (
     TelemetryCollector,
@@ -44,7 +47,9 @@ class FakeAutopilot(threading.Thread):
 
     def __init__(self, n: int, *, reject_arms: int = 0, drop_commands: int = 0,
                  dt_s: float = 0.01, steps_per_wall_ms: float = 1.0,
-                 deny_offboard: bool = False, wind: tuple[float, float, float] = (0, 0, 0)):
+                 deny_offboard: bool = False, wind: tuple[float, float, float] = (0, 0, 0),
+                 start_s: float = 0.0, drop_param_lists: int = 0, drop_param_every: int = 0,
+                 drop_control: tuple[float, float] | None = None):
         super().__init__(daemon=True)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((ports.LOCALHOST, ports.api_local_port(n)))
@@ -59,7 +64,12 @@ class FakeAutopilot(threading.Thread):
         self.deny_offboard = deny_offboard
         self.wind = wind
         self.dt_us = int(round(dt_s * 1e6))
-        self.t_us = 0
+        self.t_us = int(round(start_s * 1e6))  # a pair that ran before the ground station
+        self.drop_param_lists = drop_param_lists  # PARAM_REQUEST_LISTs ignored
+        self.drop_param_every = drop_param_every  # every n-th PARAM_VALUE lost (0: none)
+        self.param_values_sent = 0
+        # offboard, EULERFL_CONTROL lost in [a, b) of every second of sim time (rows lost)
+        self.drop_control = drop_control
         self.armed = False
         self.offboard = False
         self.landing_at: int | None = None
@@ -93,16 +103,15 @@ class FakeAutopilot(threading.Thread):
                 return
             self.command(m)
         elif t == "PARAM_REQUEST_LIST":
+            if self.drop_param_lists > 0:
+                self.drop_param_lists -= 1
+                return
             for pv in self.params.list_values():
-                self.send(self.codec.mav.param_value_encode(
-                    pv.param_id_bytes, pv.param_value, pv.param_type, pv.param_count,
-                    pv.param_index))
+                self.send_param_value(pv)
         elif t == "PARAM_REQUEST_READ":
             pv = self.params.request_read(m.param_id, m.param_index)  # type: ignore[attr-defined]
             if pv is not None:
-                self.send(self.codec.mav.param_value_encode(
-                    pv.param_id_bytes, pv.param_value, pv.param_type, pv.param_count,
-                    pv.param_index))
+                self.send_param_value(pv)
         elif t == "PARAM_SET":
             out = self.params.handle_param_set(m.param_id, m.param_value,  # type: ignore
                                                m.param_type)  # type: ignore[attr-defined]
@@ -117,6 +126,19 @@ class FakeAutopilot(threading.Thread):
                 m.x, m.y, m.z, m.vx, m.vy, m.vz, m.yaw, m.yaw_rate)))  # type: ignore
             if not m.type_mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE:  # type: ignore
                 self.trajectory_setpoints.append(self.setpoints[-1])  # not a hold point
+
+    def send_param_value(self, pv: ParamValue) -> None:
+        self.param_values_sent += 1
+        if self.drop_param_every and self.param_values_sent % self.drop_param_every == 0:
+            return  # lost on the link
+        self.send(self.codec.mav.param_value_encode(
+            pv.param_id_bytes, pv.param_value, pv.param_type, pv.param_count, pv.param_index))
+
+    def control_lost(self) -> bool:
+        if self.drop_control is None or not self.offboard:
+            return False
+        a, b = self.drop_control
+        return a <= (self.t_us % 1_000_000) * 1e-6 < b
 
     def command(self, m: object) -> None:
         c = m.command  # type: ignore[attr-defined]
@@ -181,9 +203,10 @@ class FakeAutopilot(threading.Thread):
                 0, mav.MAV_LANDED_STATE_IN_AIR if self.armed else mav.MAV_LANDED_STATE_ON_GROUND))
             self.send(self.codec.mav.wind_moment_estimate_encode(
                 self.t_us, list(self.wind), [math.nan] * 3))
-        self.send(self.codec.mav.eulerfl_control_encode(
-            self.t_us, list(self.p), self.yaw, list(ypr), [0.0] * 3, [19.6, 0, 0, 0],
-            list(self.p + np.array([0.1 * t_s, -0.2 * t_s, 0.0]))))
+        if not self.control_lost():
+            self.send(self.codec.mav.eulerfl_control_encode(
+                self.t_us, list(self.p), self.yaw, list(ypr), [0.0] * 3, [19.6, 0, 0, 0],
+                list(self.p + np.array([0.1 * t_s, -0.2 * t_s, 0.0]))))
         self.send(self.codec.mav.attitude_encode(ms, 0.0, 0.0, self.yaw, 0.0, 0.0, 0.0))
         self.send(self.codec.mav.local_position_ned_encode(ms, *self.p, 0.0, 0.0, 0.0))
         self.send(self.tcodec.hil_state_quaternion(
@@ -354,6 +377,116 @@ def test_fly_offboard_denied_is_a_flight_error(instance: int) -> None:
             fly(c, _spec(1.0), FlyOptions(min_margin_s=0.5, land_timeout_s=1.0))
     finally:
         ap.stop()
+
+
+def test_speed_meter_starts_at_the_first_clock_value_seen() -> None:
+    """The clock before the first value seen is unknown, not 0: a pair at 6000 s is not 6000
+    s flown in one window (issue 10, defect 4)."""
+    st = VehicleState()
+    meter = SpeedMeter(st, window_s=0.2)
+    assert meter.update() == 1.0  # nothing seen: the floor
+    st.vehicle_time_s, st.vehicle_time_wall_s = 6000.0, 100.0
+    assert meter.update() == 1.0  # the first value starts the meter
+    st.vehicle_time_s, st.vehicle_time_wall_s = 6002.5, 100.25
+    assert meter.update() == pytest.approx(10.0)  # 2.5 sim s in 0.25 wall s
+    st.vehicle_time_s, st.vehicle_time_wall_s = 1e9, 100.5
+    assert meter.update() == MAX_SPEED  # not believed beyond any pair's speed
+
+
+def test_fly_a_pair_that_ran_before_the_ground_station(instance: int) -> None:
+    """Issue 10, defect 4: the pair had run for a while (its clock at 600 s) before ``fly``:
+    the speed, the setpoint lead and the frames encoded stay those of a 10x pair."""
+    ap = FakeAutopilot(instance, start_s=600.0)
+    ap.start()
+    try:
+        with GcsClient(instance) as c:
+            out = fly(c, _spec(1.0), FlyOptions(lead_s=0.5, min_margin_s=0.5,
+                                                land_timeout_s=5.0))
+        assert out.timing["speed_peak"] < 100.0  # the fake runs 10x real time at most
+        assert out.timing["lead_s"] <= MAX_LEAD_S
+        assert out.late_start_s == 0.0 and out.landed and not out.offboard_lost
+        assert out.setpoints_sent == 51
+        assert out.t0_s > 600.0
+    finally:
+        ap.stop()
+
+
+def test_forged_future_truth_is_dropped_and_counted(instance: int, fake: FakeAutopilot) -> None:
+    """Issue 10, defect 4: truth datagrams with a future time_usec from anyone must not move
+    the ground station's view of the clock (its lead, its pumps)."""
+    with GcsClient(instance) as c:
+        assert c.wait_until(lambda: c.state.vehicle_time_s > 0.1, 5.0)
+        forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            codec = MavCodec(1, 25)
+            frame = codec.hil_state_quaternion(10**13, np.array([1.0, 0, 0, 0]), np.zeros(3),
+                                               np.zeros(3), np.zeros(3), np.zeros(3))
+            for _ in range(3):
+                forger.sendto(frame, (ports.LOCALHOST, ports.truth_port(instance)))
+            c.wait_until(lambda: False, 0.3)
+        finally:
+            forger.close()
+        assert c.state.vehicle_time_s < 1000.0
+        assert c.state.truth_time_s < 1000.0
+        assert c.times_rejected == 3
+
+
+@pytest.mark.parametrize("drop_lists,drop_every", [(1, 0), (2, 5)])
+def test_param_list_resends_until_complete(instance: int, drop_lists: int,
+                                           drop_every: int) -> None:
+    """Issue 10: PARAM_REQUEST_LIST lost (and every 5th PARAM_VALUE): the client resends it,
+    then fetches the missing indices with PARAM_REQUEST_READ."""
+    ap = FakeAutopilot(instance, drop_param_lists=drop_lists, drop_param_every=drop_every)
+    ap.start()
+    try:
+        with GcsClient(instance, truth=False) as c:
+            c.wait_heartbeat(3.0)
+            values = c.param_list(timeout_s=10.0)
+        assert list(values) == [s.name for s in ap.params.specs]
+    finally:
+        ap.stop()
+
+
+def _fly_cli(instance: int, out: Path, *extra: str) -> int:
+    return cli.main(["fly", "--instance", str(instance), "--duration", "2", "--rate", "100",
+                     "--log-rate", "100", "--setpoint-lead", "0.5", "--margin", "0.5",
+                     "--land-timeout", "5", "--no-figures", "--out", str(out), *extra])
+
+
+@pytest.mark.parametrize("drop", [None, (0.3, 0.6)])
+def test_fly_that_lost_rows_says_so_and_exits_1(instance: int, tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str],
+                                                drop: tuple[float, float] | None) -> None:
+    """Issue 10: rows lost (telemetry dropped, a ground station stopped) make ``gcs fly``
+    say so and exit 1; a whole record exits 0. summary.json lists only what fly applied."""
+    ap = FakeAutopilot(instance, drop_control=drop)
+    ap.start()
+    try:
+        code = _fly_cli(instance, tmp_path)
+    finally:
+        ap.stop()
+    assert code == (0 if drop is None else 1)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["rows_expected"] == 201
+    assert set(summary["spec"]) == set(FLOWN_FIELDS)
+    if drop is None:
+        assert summary["problems"] == [] and summary["rows"] == 201
+    else:
+        assert summary["rows"] < 201
+        assert any("rows lost" in p for p in summary["problems"])
+        assert "rows lost" in capsys.readouterr().err
+
+
+def test_fly_refuses_options_it_cannot_apply(instance: int,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 10/12: the running processes set the wind, model and sensors: ``fly`` refuses
+    those options instead of recording them as flown."""
+    for option, value in (("--wind-moment", "0.1,0,0"), ("--model-scale", "0.8"),
+                          ("--sensors", "ideal")):
+        with pytest.raises(SystemExit) as exc:
+            cli.main(["fly", "--instance", str(instance), option, value])
+        assert exc.value.code == 2
+        assert option in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------- resampling (pure)

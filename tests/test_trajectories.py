@@ -68,3 +68,28 @@ def test_unknown_trajectory_and_missing_file() -> None:
         get_trajectory("spiral")
     with pytest.raises(TrajectoryError, match="no trajectory file"):
         get_trajectory("/nonexistent/path.csv")
+
+
+@pytest.mark.parametrize("line,message", [
+    ("0," + "1" * 200_000 + ",0,0,0", "not a trajectory CSV: field larger than field limit"),
+    ("0,1,2,3," + "x" * 200, r"not a number: .*\.\.\. \(\d+ characters\)"),
+])
+def test_csv_huge_line_is_a_one_line_error(tmp_path: Path, line: str, message: str) -> None:
+    """Issue 10: a line over csv's 128 kB field limit raised ``_csv.Error``; messages quote a
+    long row shortened."""
+    path = tmp_path / "huge.csv"
+    path.write_text("t,x,y,z,yaw\n" + line + "\n")
+    with pytest.raises(TrajectoryError, match=message) as exc:
+        get_trajectory(str(path))
+    assert "\n" not in str(exc.value) and len(str(exc.value)) < 300
+
+
+def test_csv_huge_line_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from gcs import cli
+
+    path = tmp_path / "huge.csv"
+    path.write_text("t,x,y,z,yaw\n0," + "1" * 200_000 + ",0,0,0\n")
+    assert cli.main(["reproduce", "--trajectory", str(path), "--duration", "0.1",
+                     "--no-figures", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1
