@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test test-loaded lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -20,6 +20,13 @@ test: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 	$(BIN)/python -m pytest
+
+# The system tests (real processes on loopback) on one core shared with a busy loop: a test
+# whose verdict depends on the machine's speed fails here before it fails elsewhere.
+test-loaded: $(STAMP)
+	taskset -c 0 $(BIN)/python -c 'while True: pass' & hog=$$!; \
+	trap 'kill $$hog' EXIT; \
+	taskset -c 0 $(BIN)/python -m pytest -m system
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

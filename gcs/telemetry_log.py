@@ -21,10 +21,14 @@ stream and is NaN).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+import os
+import tempfile
+from array import array
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from types import SimpleNamespace
+from typing import IO, Any
 
 import numpy as np
 
@@ -40,20 +44,81 @@ def _wrap(a: F64Array) -> F64Array:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+_HSQ_FIELDS = ("time_usec", "attitude_quaternion", "rollspeed", "pitchspeed", "yawspeed", "lat",
+               "lon", "alt", "vx", "vy", "vz", "ind_airspeed", "true_airspeed", "xacc", "yacc",
+               "zacc")
+
+
+class RowLog:
+    """Rows of ``width`` floats, appended as they arrive. Past ``chunk_rows`` rows in memory
+    they go to an anonymous temporary file, so a flight of hours holds a bounded amount of
+    RAM while it flies; ``table()`` reads them back (after the flight)."""
+
+    def __init__(self, width: int, chunk_rows: int = 8192) -> None:
+        self.width = width
+        self.chunk_values = chunk_rows * width
+        self._buf = array("d")
+        self._file: IO[bytes] | None = None
+        self._rows_on_disk = 0
+        self._last: tuple[float, ...] | None = None
+
+    def append(self, row: tuple[float, ...]) -> None:
+        if len(row) != self.width:
+            raise ValueError(f"a row of {len(row)} values, this log has {self.width}")
+        self._buf.extend(row)
+        self._last = row
+        if len(self._buf) >= self.chunk_values:
+            if self._file is None:
+                self._file = tempfile.TemporaryFile()  # noqa: SIM115 (closed by close())
+            self._buf.tofile(self._file)
+            self._rows_on_disk += len(self._buf) // self.width
+            self._buf = array("d")
+
+    def __len__(self) -> int:
+        return self._rows_on_disk + len(self._buf) // self.width
+
+    def __bool__(self) -> bool:
+        return self._last is not None
+
+    def last(self) -> tuple[float, ...]:
+        """The newest row (IndexError if there is none)."""
+        if self._last is None:
+            raise IndexError("no rows")
+        return self._last
+
+    def table(self) -> F64Array:
+        """Every row, (n, width) float64."""
+        parts = []
+        if self._file is not None:
+            self._file.flush()
+            self._file.seek(0)
+            parts.append(np.fromfile(self._file, dtype=np.float64,
+                                     count=self._rows_on_disk * self.width))
+            self._file.seek(0, os.SEEK_END)
+        parts.append(np.frombuffer(self._buf, dtype=np.float64))
+        return np.concatenate(parts).reshape(-1, self.width)
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
 @dataclass
 class TelemetryCollector:
-    """Rows of every recorded stream, appended as messages arrive (``add``)."""
+    """Rows of every recorded stream, appended as messages arrive (``add``); beyond a few
+    thousand rows each stream's rows wait on disk (``RowLog``) until ``to_flightlog``."""
 
-    control: list[tuple[float, ...]] = field(default_factory=list)  # t, ref3, ypr_d3, s3, u4, obs3
-    truth: list[tuple[float, ...]] = field(default_factory=list)  # (t,) of each HSQ
-    truth_wire: list[MavMessage] = field(default_factory=list)  # HIL_STATE_QUATERNION as sent
-    odometry: list[tuple[float, ...]] = field(default_factory=list)  # t, p3, v3, q_wxyz4
-    attitude: list[tuple[float, ...]] = field(default_factory=list)  # t, ypr3
-    wind_est: list[tuple[float, ...]] = field(default_factory=list)  # t, est3
-    wind_true: list[tuple[float, ...]] = field(default_factory=list)  # t, truth3
-    rotors: list[tuple[float, ...]] = field(default_factory=list)  # t, rotor commands 0..3
-    setpoints: list[tuple[float, ...]] = field(default_factory=list)  # t stamp, p3 (sent by us)
+    control: RowLog = field(default_factory=lambda: RowLog(17))  # t, ref3, ypr_d3, s3, u4, obs3
+    truth_wire: RowLog = field(default_factory=lambda: RowLog(19))  # HIL_STATE_QUATERNION fields
+    odometry: RowLog = field(default_factory=lambda: RowLog(11))  # t, p3, v3, q_wxyz4
+    attitude: RowLog = field(default_factory=lambda: RowLog(4))  # t, ypr3
+    wind_est: RowLog = field(default_factory=lambda: RowLog(4))  # t, est3
+    wind_true: RowLog = field(default_factory=lambda: RowLog(4))  # t, truth3
+    rotors: RowLog = field(default_factory=lambda: RowLog(5))  # t, rotor commands 0..3
+    setpoints: RowLog = field(default_factory=lambda: RowLog(4))  # t stamp, p3 (sent by us)
     events: list[tuple[float, str, str]] = field(default_factory=list)  # sim t, text, level
+    truth_time_s: float = 0.0  # of the newest HIL_STATE_QUATERNION
 
     def add(self, msg: MavMessage, link: int) -> None:
         mid = msg.get_msgId()
@@ -61,16 +126,19 @@ class TelemetryCollector:
             # Raw wire values now, SI after the flight (``_truth_si``): this runs per message
             # while the simulator may be waiting for CPU.
             if mid == mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
-                self.truth_wire.append(msg)
-                self.truth.append((msg.time_usec * 1e-6,))
+                self.truth_wire.append((msg.time_usec, *msg.attitude_quaternion, msg.rollspeed,
+                                        msg.pitchspeed, msg.yawspeed, msg.lat, msg.lon,
+                                        msg.alt, msg.vx, msg.vy, msg.vz, msg.ind_airspeed,
+                                        msg.true_airspeed, msg.xacc, msg.yacc, msg.zacc))
+                self.truth_time_s = msg.time_usec * 1e-6
             elif mid == mav.MAVLINK_MSG_ID_ODOMETRY:
                 self.odometry.append((msg.time_usec * 1e-6, msg.x, msg.y, msg.z, msg.vx, msg.vy,
                                       msg.vz, *msg.q))
             elif mid == mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE:
                 self.wind_true.append((msg.time_usec * 1e-6, *msg.truth))
             elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
-                t = self.truth[-1][0] if self.truth else 0.0
-                self.events.append((t, "sim: " + _text(msg.text), _level(msg.severity)))
+                self.events.append((self.truth_time_s, "sim: " + _text(msg.text),
+                                    _level(msg.severity)))
             return
         if mid == mav.MAVLINK_MSG_ID_EULERFL_CONTROL:
             self.control.append((msg.time_usec * 1e-6, *msg.ref_p_ned, *msg.ypr_desired, *msg.s,
@@ -86,16 +154,22 @@ class TelemetryCollector:
             if not msg.type_mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE:
                 self.setpoints.append((msg.time_boot_ms * 1e-3, msg.x, msg.y, msg.z))
         elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
-            t = self.control[-1][0] if self.control else 0.0
+            t = self.control.last()[0] if self.control else 0.0
             self.events.append((t, "autopilot: " + _text(msg.text), _level(msg.severity)))
+
+    def close(self) -> None:
+        """Drop the rows' temporary files."""
+        for rows in (self.control, self.truth_wire, self.odometry, self.attitude,
+                     self.wind_est, self.wind_true, self.rotors, self.setpoints):
+            rows.close()
 
     def flight_window(self) -> tuple[float, float] | None:
         """(t0, duration) from the setpoints we sent: first and last stamp (None if none)."""
         if not self.setpoints:
             return None
-        stamps = [r[0] for r in self.setpoints]
-        t0 = min(stamps)
-        return t0, max(stamps) - t0
+        stamps = self.setpoints.table()[:, 0]
+        t0 = float(stamps.min())
+        return t0, float(stamps.max()) - t0
 
     def to_flightlog(self, t0_s: float, duration_s: float, control_rate_hz: float | None = None,
                      log_rate_hz: float | None = None) -> FlightLog:
@@ -104,7 +178,7 @@ class TelemetryCollector:
         With both rates, keep only the control ticks ``gcs.lab.reproduce.run_inprocess`` logs: every
         ``round(control / log)``-th tick from t0, and the last one (the ground station records
         EULERFL_CONTROL on every tick, so the kept stamps do not depend on stream phases)."""
-        ctl = _table(self.control, 17)
+        ctl = self.control.table()
         # A stamp may repeat (a resent frame): keep the last of each.
         ctl = _sorted_unique(ctl)
         tol = 1e-6
@@ -138,14 +212,14 @@ class TelemetryCollector:
         d["p_true_ned"][:] = interp_linear(t, tt, truth[:, 1:4])
         d["v_true_ned"][:] = interp_linear(t, tt, truth[:, 4:7])
         d["ypr_true"][:] = interp_angles(t, tt, truth[:, 7:10])
-        att = _sorted_unique(_table(self.attitude, 4))
+        att = _sorted_unique(self.attitude.table())
         d["ypr_est"][:] = interp_angles(t, _rel(att[:, 0], t0_s), att[:, 1:4])
-        west = _sorted_unique(_table(self.wind_est, 4))
+        west = _sorted_unique(self.wind_est.table())
         d["wind_est_frd"][:] = interp_linear(t, _rel(west[:, 0], t0_s), west[:, 1:4])
-        wtrue = _sorted_unique(_table(self.wind_true, 4))
+        wtrue = _sorted_unique(self.wind_true.table())
         d["wind_true_frd"][:] = interp_previous(t, _rel(wtrue[:, 0], t0_s), wtrue[:, 1:4])
         if self.rotors:
-            rot = _sorted_unique(_table(self.rotors, 5))
+            rot = _sorted_unique(self.rotors.table())
             d["rotor_cmd"][:] = interp_previous(t, _rel(rot[:, 0], t0_s), rot[:, 1:5])
         log.n = n
         return log
@@ -153,15 +227,16 @@ class TelemetryCollector:
     def _truth_si(self) -> F64Array:
         """(n, 10) t, p_ned, v_ned, ypr from ODOMETRY if any, else HIL_STATE_QUATERNION."""
         if self.odometry:
-            raw = _table(self.odometry, 11)
+            raw = self.odometry.table()
             out = np.empty((len(raw), 10))
             out[:, 0:7] = raw[:, 0:7]
             for i in range(len(raw)):
                 out[i, 7:10] = ypr_from_quat_wxyz(np.ascontiguousarray(raw[i, 7:11]))
             return out
-        out = np.empty((len(self.truth_wire), 10))
-        for i, m in enumerate(self.truth_wire):
-            hs = decode_hil_state_quaternion(m)
+        rows = self.truth_wire.table()
+        out = np.empty((len(rows), 10))
+        for i, row in enumerate(rows):
+            hs = decode_hil_state_quaternion(_hsq(row))
             out[i, 0] = hs.time_usec * 1e-6
             out[i, 1:4] = hs.p_ned_m
             out[i, 4:7] = hs.v_ned_m_s
@@ -171,10 +246,10 @@ class TelemetryCollector:
     def latest_truth_p(self) -> tuple[float, float, float] | None:
         """The newest true position (for live displays), or None."""
         if self.odometry:
-            r = self.odometry[-1]
+            r = self.odometry.last()
             return (r[1], r[2], r[3])
         if self.truth_wire:
-            p = decode_hil_state_quaternion(self.truth_wire[-1]).p_ned_m
+            p = decode_hil_state_quaternion(_hsq(self.truth_wire.last())).p_ned_m
             return (float(p[0]), float(p[1]), float(p[2]))
         return None
 
@@ -195,6 +270,15 @@ def expected_rows(duration_s: float, control_rate_hz: float, log_rate_hz: float)
     return n_last // decim + 1 + (1 if n_last % decim else 0)
 
 
+def _hsq(row: Sequence[float]) -> Any:
+    """A ``TelemetryCollector.truth_wire`` row as the HIL_STATE_QUATERNION fields, by name
+    (what ``decode_hil_state_quaternion`` reads); lat..zacc are the wire's integers."""
+    values: list[Any] = [int(row[0]), [float(q) for q in row[1:5]],
+                         float(row[5]), float(row[6]), float(row[7]),
+                         *(int(v) for v in row[8:19])]
+    return SimpleNamespace(**dict(zip(_HSQ_FIELDS, values, strict=True)))
+
+
 def _text(raw: str | bytes) -> str:
     if isinstance(raw, bytes):
         raw = raw.decode("utf-8", errors="replace")
@@ -211,12 +295,6 @@ def _level(severity: int) -> str:
     if severity <= mav.MAV_SEVERITY_INFO:
         return "INFO"
     return "DEBUG"
-
-
-def _table(rows: list[tuple[float, ...]], width: int) -> F64Array:
-    if not rows:
-        return np.empty((0, width))
-    return np.asarray(rows, dtype=np.float64).reshape(len(rows), width)
 
 
 def _rel(t_s: F64Array, t0_s: float) -> F64Array:

@@ -28,6 +28,7 @@ from gcs.lab.flight import MAX_LEAD_S, MAX_SPEED, FlightError, FlyOptions, Speed
 from gcs.lab.scenarios import FLOWN_FIELDS, FlightSpec
 from gcs.lab.trajectories import paper_helix
 from gcs.telemetry_log import (
+    RowLog,
     TelemetryCollector,
     collect_tlog,
     interp_angles,
@@ -564,7 +565,7 @@ def test_collector_prefers_odometry_floats_over_quantized_hil_state() -> None:
     log = col.to_flightlog(0.0, 0.02)
     assert log["p_true_ned"][:, 0] == pytest.approx([0.0, 1e-4, 2e-4], abs=1e-9)
     assert log["v_true_ned"][:, 0] == pytest.approx([0.01] * 3)
-    col.odometry.clear()
+    col.odometry = RowLog(11)
     assert np.all(_table_x(col) == 0.0)  # the quantized stream alone cannot see the motion
 
 
@@ -588,3 +589,48 @@ def test_collector_fills_rotor_commands_from_actuator_output_status() -> None:
     rot = col.to_flightlog(0.0, 0.016)["rotor_cmd"]
     assert rot[:, 0] == pytest.approx([0.0, 0.0, 0.2, 0.2, 0.4])
     assert rot[:, 3] == pytest.approx([0.4] * 5)
+
+
+def test_row_log_spills_to_disk_and_reads_back_every_row() -> None:
+    """Issue 10: a flight of hours must not keep every message in RAM: past its chunk the
+    rows wait in a temporary file, and come back whole and in order."""
+    rows = RowLog(3, chunk_rows=4)
+    assert not rows and len(rows) == 0 and rows.table().shape == (0, 3)
+    for i in range(10):
+        rows.append((float(i), 2.0 * i, -1.5 * i))
+        assert len(rows._buf) < 4 * 3  # never more than a chunk in memory
+    assert len(rows) == 10 and rows.last() == (9.0, 18.0, -13.5)
+    tab = rows.table()
+    assert np.array_equal(tab, [[i, 2.0 * i, -1.5 * i] for i in range(10)])
+    rows.append((10.0, 20.0, -15.0))  # appending after a read goes on at the end
+    assert np.array_equal(rows.table()[-2:, 0], [9.0, 10.0])
+    with pytest.raises(ValueError, match="2 values, this log has 3"):
+        rows.append((1.0, 2.0))
+    rows.close()
+
+
+def test_collector_of_a_long_flight_holds_a_chunk_per_stream() -> None:
+    """Rows beyond a chunk are on disk, and resample to the same log as rows kept in RAM."""
+    codec = MavCodec(1, 1)
+    tcodec = MavCodec(1, 25)
+    msgs = []
+    for k in range(3000):
+        t_us = k * 10_000
+        msgs.append((codec.parse(codec.encode(codec.mav.eulerfl_control_encode(
+            t_us, [0.01 * k, 0.0, -1.0], 0.0, [0.0] * 3, [0.0] * 3, [19.6, 0, 0, 0],
+            [0.0] * 3)))[0], LINK_API))
+        msgs.append((tcodec.parse(tcodec.hil_state_quaternion(
+            t_us, np.array([1.0, 0, 0, 0]), np.zeros(3), np.array([0.01 * k, 0.0, -1.0]),
+            np.zeros(3), np.zeros(3)))[0], LINK_TRUTH))
+    small, big = TelemetryCollector(), TelemetryCollector()
+    for name in ("control", "truth_wire"):
+        setattr(small, name, RowLog(getattr(big, name).width, chunk_rows=100))
+    for m, link in msgs:
+        small.add(m, link)
+        big.add(m, link)
+    assert len(small.control._buf) < 100 * 17 and small.control._rows_on_disk >= 2900
+    a, b = small.to_flightlog(1.0, 20.0), big.to_flightlog(1.0, 20.0)
+    assert a.n == b.n == 2001
+    for name in ("t", "ref_p_ned", "p_true_ned"):
+        assert np.array_equal(a[name], b[name], equal_nan=True)
+    small.close()

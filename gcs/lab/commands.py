@@ -101,6 +101,7 @@ def _finish(outcome: FlightOutcome, spec: FlightSpec, args: Any, paths: _Paths, 
     summary = flight_summary(log, spec, mode=mode, wall_time_s=outcome.wall_time_s, extra=extra,
                              spec_fields=spec_fields)
     events = outcome.collector.events_in_window(outcome.t0_s)
+    outcome.collector.close()
     write_flight_outputs(log, summary, out_dir=paths.out, summary_path=paths.summary,
                          rrd_path=paths.rrd, events=events, figures=not args.no_figures)
     print_summary(summary)

@@ -391,7 +391,7 @@ class _Flight:
                     self.crash_reason = text
             return
         if mid == mav.MAVLINK_MSG_ID_EULERFL_CONTROL and col.control:
-            row = col.control[-1]
+            row = col.control.last()
             self.progress.ref = row[1:4]
             if self.opts.live is not None and row[0] >= self.t0_s:
                 self._live(row)
