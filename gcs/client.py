@@ -545,11 +545,16 @@ class GcsClient:
     def param_set(self, name: str, value: float, *, timeout_s: float = 0.5,
                   retries: int = 3) -> pp.ParamValueT:
         """Set ``name``; the autopilot's answer (its current value) must equal what was sent,
-        else GcsError (refused: out of range, read-only...). Returns the value now held."""
+        else GcsError (refused: out of range, read-only...). Returns the value now held.
+        A value the parameter's type cannot hold is a ValueError, and nothing is sent."""
+        if not math.isfinite(value):
+            raise ValueError(f"{name}: value {value} is not finite")
         _, ptype = self.param_get(name, timeout_s=timeout_s, retries=retries)
-        if ptype == pp.INT32 and value != int(value):
-            raise GcsError(f"{name} is an integer parameter, got {value}")
-        wire = pp.wire_float(int(value) if ptype == pp.INT32 else value, ptype)
+        try:
+            wire = pp.wire_float(int(value) if ptype == pp.INT32 and value == int(value)
+                                 else value, ptype)
+        except pp.ParamWireError as exc:
+            raise ValueError(f"{name}: {exc}") from None
         pid = pp.encode_param_id(name)
         self._param_values.clear()
         m = self._wait_param(name, timeout_s, lambda: self.send(

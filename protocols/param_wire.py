@@ -16,6 +16,7 @@ MAVLink parameter protocol, https://mavlink.io/en/services/parameter.html:
 
 from __future__ import annotations
 
+import math
 import struct
 
 from pymavlink.dialects.v20 import common as mav
@@ -57,11 +58,19 @@ def decode_param_id(raw: bytes | str) -> str:
 
 
 def wire_bytes(value: ParamValueT, param_type: int) -> bytes:
-    """The 4 little-endian bytes of the param_value field."""
+    """The 4 little-endian bytes of the param_value field; ParamWireError for a value the
+    type cannot hold (NaN, infinite, beyond float32, a fraction or beyond int32 for INT32)."""
+    if not math.isfinite(value):
+        raise ParamWireError(f"value {value!r} is not a finite number")
     if param_type == INT32:
+        if value != int(value) or not -(2**31) <= value < 2**31:
+            raise ParamWireError(f"value {value!r} is not an int32 (INT32 parameter)")
         return struct.pack("<i", int(value))
     if param_type == REAL32:
-        return struct.pack("<f", float(value))
+        try:
+            return struct.pack("<f", float(value))
+        except OverflowError:
+            raise ParamWireError(f"value {value!r} is beyond float32 (REAL32 parameter)") from None
     raise ParamWireError(f"unsupported param type {param_type}")
 
 

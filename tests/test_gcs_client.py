@@ -311,6 +311,23 @@ def test_params_list_get_set(instance: int, fake: FakeAutopilot) -> None:
             c.param_get("NO_SUCH_PARAM", timeout_s=0.05, retries=1)
 
 
+@pytest.mark.parametrize("name,value,message", [
+    ("EFL_KV", 1e308, "beyond float32"), ("EFL_KV", math.nan, "not finite"),
+    ("EFL_ADAPTIVE", 2.0**40, "not an int32"), ("EFL_ADAPTIVE", 0.5, "not an int32"),
+])
+def test_param_set_of_a_value_its_type_cannot_hold_exits_2(
+        instance: int, fake: FakeAutopilot, capsys: pytest.CaptureFixture[str], name: str,
+        value: float, message: str) -> None:
+    """Issue 10: ``gcs param set X 1e308`` raised OverflowError (a traceback); now one line,
+    exit 2, nothing sent and nothing changed."""
+    before = fake.params.to_dict()
+    code = cli.main(["param", "set", name, repr(value), "--instance", str(instance),
+                     "--timeout", "5"])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and err.count("\n") == 1
+    assert fake.params.to_dict() == before
+
+
 def _spec(duration: float = 2.0) -> FlightSpec:
     return replace(FlightSpec(), duration_s=duration, trajectory="paper-helix",
                    control_rate_hz=100.0)
