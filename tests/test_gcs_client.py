@@ -24,7 +24,15 @@ import pytest
 from autopilot.params import ParamStore, ParamValue
 from gcs import cli
 from gcs.client import CommandRefusedError, GcsClient, GcsError, VehicleState
-from gcs.lab.flight import MAX_LEAD_S, MAX_SPEED, FlightError, FlyOptions, SpeedMeter, fly
+from gcs.lab.flight import (
+    MAX_LEAD_S,
+    MAX_SPEED,
+    FlightError,
+    FlyOptions,
+    SetpointStream,
+    SpeedMeter,
+    fly,
+)
 from gcs.lab.scenarios import FLOWN_FIELDS, FlightSpec
 from gcs.lab.trajectories import paper_helix
 from gcs.telemetry_log import (
@@ -427,6 +435,32 @@ def test_fly_a_pair_that_ran_before_the_ground_station(instance: int) -> None:
         assert out.t0_s > 600.0
     finally:
         ap.stop()
+
+
+@pytest.mark.parametrize("t0_ms", [300, 4700, 1000])
+def test_setpoint_stream_sends_the_last_setpoint_on_a_short_lead(instance: int,
+                                                                 t0_ms: int) -> None:
+    """With a lead shorter than the flight (a loaded pair at ~1x), the trajectory's last
+    setpoint was decided on (t0 + duration) - t0, which is 4.999... s for t0 = 4.7 s: it was
+    never sent and the end-point hold never began (found by ``make test-loaded``)."""
+    sent: list[bytes] = []
+    with GcsClient(instance, truth=False) as c:
+        c.send_frames = sent.extend  # type: ignore[method-assign]
+        spec = replace(FlightSpec(), duration_s=5.0, trajectory="hover")
+        stream = SetpointStream(c, spec, TelemetryCollector(), lambda: 0.5)
+        stream.start_hold((0.0, 0.0, -1.0), 0.0)
+        stream.start_trajectory(t0_ms)
+        codec = MavCodec(255, 190)
+        for k in range(120):  # the clock runs to past the end, 50 ms a pass
+            c.state.vehicle_time_s = t0_ms * 1e-3 + 0.05 * k
+            stream.pump_flight()
+        stamps = {m.time_boot_ms for f in sent for m in codec.parse(f)
+                  if not m.type_mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE}
+        holds = {m.time_boot_ms for f in sent for m in codec.parse(f)
+                 if m.type_mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE}
+    assert stamps == {t0_ms + 20 * k for k in range(251)}  # the last one too
+    assert stream.k == 251
+    assert max(holds) > t0_ms + 5000  # the end-point hold followed
 
 
 def test_forged_future_truth_is_dropped_and_counted(instance: int, fake: FakeAutopilot) -> None:

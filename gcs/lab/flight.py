@@ -270,9 +270,10 @@ def _grid_ceil_ms(t_s: float, grid_ms: int) -> int:
     return int(math.ceil(t_s * 1000.0 / grid_ms - 1e-9)) * grid_ms
 
 
-class _SetpointStream:
+class SetpointStream:
     """The setpoints of one flight, stamped on the 20 ms grid: hold points before t0, the
-    trajectory from t0, its end point after it; each ``pump`` encodes at most ``MAX_BURST``."""
+    trajectory from t0, its end point after it; each ``pump`` encodes at most ``MAX_BURST``.
+    How far to send is decided on the integer stamps (ms), not on float sums of times."""
 
     def __init__(self, client: GcsClient, spec: FlightSpec, col: TelemetryCollector,
                  lead_s: Callable[[], float]) -> None:
@@ -322,12 +323,12 @@ class _SetpointStream:
     def start_trajectory(self, t0_ms: int) -> None:
         self.t0_ms = t0_ms
         self.tail_next_ms = t0_ms + (self.n_sp + 1) * GRID_MS
-        self.stream(max(self.st.vehicle_time_s + self.lead_s(), t0_ms * 1e-3) - t0_ms * 1e-3)
+        self.stream(max(self._upto_ms(), float(t0_ms)))
 
-    def stream(self, upto_s: float) -> None:
-        """Trajectory setpoints ``k / 50 <= upto_s`` (trajectory time), at most MAX_BURST."""
+    def stream(self, upto_ms: float) -> None:
+        """Trajectory setpoints stamped ``t0 + k * 20 ms <= upto_ms``, at most MAX_BURST."""
         frames: list[bytes] = []
-        while (self.k <= self.n_sp and self.k / SETPOINT_RATE_HZ <= upto_s
+        while (self.k <= self.n_sp and self.t0_ms + self.k * GRID_MS <= upto_ms
                and len(frames) < MAX_BURST):
             sp = self.trajectory(self.k / SETPOINT_RATE_HZ)
             stamp_ms = self.t0_ms + self.k * GRID_MS
@@ -340,10 +341,7 @@ class _SetpointStream:
             self.client.send_frames(frames)
 
     def pump_flight(self) -> None:
-        t0_s = self.t0_ms * 1e-3
-        end_s = t0_s + self.n_sp / SETPOINT_RATE_HZ
-        upto_s = end_s if self.whole else min(self.st.vehicle_time_s + self.lead_s(), end_s)
-        self.stream(upto_s - t0_s)
+        self.stream(math.inf if self.whole else self._upto_ms())
         if self.k > self.n_sp:
             # After the trajectory: hold at its end point, stamped ahead of the clock, until
             # the land command is through, so the stream never goes stale (COM_OF_LOSS_T)
@@ -365,7 +363,7 @@ class _Flight:
         self.warnings: list[str] = []
         self.progress = _Progress(opts.progress, spec.duration_s)
         self.meter = SpeedMeter(self.st)
-        self.setpoints = _SetpointStream(client, spec, self.col, self.lead_s)
+        self.setpoints = SetpointStream(client, spec, self.col, self.lead_s)
         self.t0_s = math.inf
         self.wall_t0: float | None = None  # wall time the vehicle's clock reached t0
         self.crash_reason = ""
