@@ -101,7 +101,9 @@ def _setpoint(conn: Any, z: float) -> None:
 
 def _run(conn: Any, rec: dict[str, float]) -> None:  # noqa: PLR0915  (one scripted session)
     t = time.monotonic()
-    hb = conn.wait_heartbeat(timeout=20)
+    # generous: the processes load (or, on a fresh clone, compile) their kernels before they
+    # talk, minutes on one loaded core
+    hb = conn.wait_heartbeat(timeout=300)
     assert hb is not None, "no HEARTBEAT from the autopilot"
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
     assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4

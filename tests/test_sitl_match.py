@@ -88,13 +88,16 @@ def _free_instances(n: int, start: int) -> list[int]:
 def lockstep(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """nominal once, wind twice (determinism), run two at a time on free instances."""
     base = tmp_path_factory.mktemp("sitl_match")
-    inst = _free_instances(3, 60)
-    runs = {"nominal": ("nominal", inst[0]), "wind": ("wind", inst[1]),
-            "wind_again": ("wind", inst[2])}
-    cmds = {k: _demo_cmd(base / k, *_ideal(sc, DURATION_S, n)) for k, (sc, n) in runs.items()}
+    runs = {"nominal": "nominal", "wind": "wind", "wind_again": "wind"}
+
+    def cmds(*keys: str) -> list[list[str]]:  # instances free now, not when the fixture began
+        inst = _free_instances(len(keys), 60)
+        return [_demo_cmd(base / k, *_ideal(runs[k], DURATION_S, n))
+                for k, n in zip(keys, inst, strict=True)]
+
     t = time.monotonic()
-    done = _run_many([cmds["nominal"], cmds["wind"]])
-    done += _run_many([cmds["wind_again"]])
+    done = _run_many(cmds("nominal", "wind"))
+    done += _run_many(cmds("wind_again"))
     wall = time.monotonic() - t
     out: dict[str, Any] = {"wall_s": wall}
     for k, r in zip(runs, done, strict=True):
