@@ -180,9 +180,11 @@ def test_simulator_killed_mid_flight(tmp_path: Path) -> None:
     demo = subprocess.Popen(_demo_cmd(out, *_ideal("nominal", 60.0, n)), cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60.0
+        # generous: on one loaded core the demo takes a while to import and start them
+        deadline = time.monotonic() + 300.0
         sim = ap = None
         while time.monotonic() < deadline and (sim is None or ap is None):
+            assert demo.poll() is None, demo.communicate()
             for c in _children(demo.pid):
                 cl = _cmdline(c)
                 if "-m simulator" in cl:
@@ -192,6 +194,7 @@ def test_simulator_killed_mid_flight(tmp_path: Path) -> None:
             time.sleep(0.05)
         assert sim is not None and ap is not None, "demo did not start its processes"
         # mid-flight: setpoints are being sent (the tlog grows past the ground phase)
+        deadline = time.monotonic() + 300.0
         tlog = out / "flight.tlog"
         while time.monotonic() < deadline and (not tlog.exists() or tlog.stat().st_size < 300_000):
             assert demo.poll() is None, demo.communicate()
