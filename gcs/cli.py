@@ -190,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly = sub.add_parser("fly", help="fly a running autopilot (instance N)",
                          description="Fly a running pair: its vehicle, sensors, estimator, "
                          "disturbance and model are the processes' own (their options).")
-    add_flown_arguments(fly)
+    add_flown_arguments(fly, running_pair=True)
     fly.add_argument("--realtime", action="store_true",
                      help="the SITL runs in real time (labels the summary's mode)")
     _connection_arguments(fly)

@@ -76,10 +76,13 @@ FLOWN_FIELDS = ("scenario", "duration_s", "control_rate_hz", "trajectory", "log_
 vehicle, sensors, estimator, disturbance and model were set when they started."""
 
 
-def add_flown_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of what the ground station flies (every flying command takes them)."""
+def add_flown_arguments(p: argparse.ArgumentParser, running_pair: bool = False) -> None:
+    """The options of what the ground station flies (every flying command takes them);
+    ``running_pair``: the help of ``fly``, whose processes already run their scenario."""
     p.add_argument("--scenario", choices=sorted(SCENARIOS), default="nominal",
-                   help="paper scenario: sets model scale, wind moment and adaptation")
+                   help="the scenario the running pair was started with (names the summary)"
+                   if running_pair else
+                   "paper scenario: sets model scale, wind moment and adaptation")
     p.add_argument("--duration", type=positive_number, default=60.0, help="flight time, s")
     p.add_argument("--rate", type=positive_number, default=None,
                    help="control rate, Hz (default 500 in-process, 250 in SITL)")
@@ -87,9 +90,13 @@ def add_flown_arguments(p: argparse.ArgumentParser) -> None:
                    help="paper-helix, circle, figure8, hover, step, or FILE.csv (t,x,y,z,yaw)")
     ground = p.add_mutually_exclusive_group()
     ground.add_argument("--ground", dest="ground", action="store_true", default=None,
-                        help="a ground plane at z = 0: the vehicle starts resting on it")
+                        help="the pair has a ground plane: land and wait for landed (default)"
+                        if running_pair else
+                        "a ground plane at z = 0: the vehicle starts resting on it")
     ground.add_argument("--no-ground", dest="ground", action="store_false",
-                        help="no ground plane (the paper's setting; default of reproduce)")
+                        help="the pair has no ground plane: command land, do not wait"
+                        if running_pair else
+                        "no ground plane (the paper's setting; default of reproduce)")
 
 
 def add_flight_arguments(p: argparse.ArgumentParser) -> None:
