@@ -24,7 +24,7 @@ loop (state-machine actions, messages to send). Rules:
   again. A command with confirmation 0 is always new.
 - Arming: param1 1/0 arm/disarm; param2 = 21196 forces a disarm in flight (PX4). Force does not
   bypass the arming guards: without fresh sensor data there is nothing to fly on.
-- MAV_CMD_DO_SET_MODE decodes PX4 custom modes (``autopilot.px4_modes``); a mode we do not fly
+- MAV_CMD_DO_SET_MODE decodes PX4 custom modes (``autopilot.mode_map``); a mode we do not fly
   is DENIED.
 """
 
@@ -40,7 +40,7 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as mav
 
-from autopilot import px4_modes
+from autopilot import mode_map
 from autopilot.state_machine import Action, Event, Facts, Outcome, Supervisor
 
 ACCEPTED = int(mav.MAV_RESULT_ACCEPTED)
@@ -335,7 +335,7 @@ def _set_mode(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
     why = _no_infinity(p)
     if why:
         return _denied(why)
-    mode = px4_modes.decode_do_set_mode(p[0], p[1], p[2])
+    mode = mode_map.decode_do_set_mode(p[0], p[1], p[2])
     if mode is None:
         return _denied(f"mode {p[0]:g}/{p[1]:g}/{p[2]:g} not flown")
     return _from_outcome(ctx.supervisor.set_mode(mode, ctx.t_s, ctx.facts))

@@ -41,7 +41,7 @@ import math
 from collections.abc import Hashable
 from typing import Any
 
-from autopilot import px4_modes
+from autopilot import mode_map
 from autopilot.commands import (
     CommandContext,
     CommandResponse,
@@ -50,12 +50,13 @@ from autopilot.commands import (
     dispatch_int,
 )
 from autopilot.offboard import SetpointEnvelope
-from autopilot.params import ParamError, ParamValueT, decode_param_id, encode_param_id
+from autopilot.params import ParamError
 from autopilot.state_machine import Action, Do, StatusText
 from autopilot.telemetry import Telemetry, autopilot_intervals
 from autopilot.vehicle import AutopilotCore
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
+from protocols.param_wire import ParamValueT, decode_param_id, encode_param_id
 
 PARAM_BURST = 8
 COMPONENT_ID = 1
@@ -204,7 +205,7 @@ class GcsLink:
         elif t == "MISSION_CLEAR_ALL":
             out.append((src, self._mission_ack(msg, mav.MAV_MISSION_ACCEPTED)))
         elif t == "SET_MODE":
-            mode = px4_modes.decode_set_mode_message(msg.base_mode, msg.custom_mode)
+            mode = mode_map.decode_set_mode_message(msg.base_mode, msg.custom_mode)
             if mode is not None:
                 outcome = core.supervisor.set_mode(mode, core.t_s, core.facts())
                 core.apply_actions(outcome.actions)

@@ -36,7 +36,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from autopilot import px4_modes, sim_io
+from autopilot import sim_io
 from autopilot.control import CONTROLLER_NAMES
 from autopilot.gcs_link import GcsLink
 from autopilot.params import ParamError
@@ -44,7 +44,7 @@ from autopilot.peers import PeerTable
 from autopilot.sim_link import SimLink, warm_up_link
 from autopilot.state_machine import StatusText
 from autopilot.vehicle import ESTIMATORS, AutopilotConfig, AutopilotCore
-from protocols import ports, udp_io
+from protocols import ports, px4_modes, udp_io
 from protocols.cli_args import instance_number, number_in, rt_priority
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec

@@ -9,14 +9,8 @@ from dataclasses import replace
 from autopilot.control.euler_fl import EulerFLController, EulerFLGains
 from autopilot.core import FlightCore
 from autopilot.observer import XYObserver
-from autopilot.params import (
-    ParamError,
-    ParamStore,
-    ParamValueT,
-    SetOutcome,
-    decode_param_id,
-    value_from_wire,
-)
+from autopilot.params import ParamError, ParamStore, SetOutcome
+from protocols.param_wire import ParamValueT, decode_param_id, value_from_wire
 from protocols.vehicle import VehicleConfigError, VehicleParams
 
 

@@ -23,7 +23,7 @@ thrust falls once the vehicle rests); FAILSAFE -> ``SAFE_OUTPUT`` (level attitud
 ARMED_IDLE -> ``IDLE_CMD`` on every rotor.
 
 Entering OFFBOARD (``Do.TRACK_SETPOINTS``), TAKEOFF and arming reset the controller at rest at
-the current estimate (``FlightCore.reset``), as ``gcs.reproduce`` does at t = 0. OFFBOARD
+the current estimate (``FlightCore.reset``), as ``gcs.lab.reproduce`` does at t = 0. OFFBOARD
 entered on the ground idles the rotors until a setpoint asks to climb (``TAKEOFF_TRIGGER_M``)
 and resets the controller at that tick: a trajectory stamped from t0 flies like the in-process
 run from t = 0, however long the vehicle waited on the ground before t0. Landed detection:
@@ -50,7 +50,6 @@ from autopilot.offboard import SetpointQueue
 from autopilot.params import (
     ParamSpec,
     ParamStore,
-    ParamValueT,
     SetOutcome,
     default_specs,
 )
@@ -70,6 +69,7 @@ from protocols.mavlink import (
     WIRE_BAD,
     HilSensor,
 )
+from protocols.param_wire import ParamValueT
 from protocols.types import F64Array
 from protocols.units import DEFAULT_HOME
 from protocols.vehicle import VehicleConfigError, VehicleParams

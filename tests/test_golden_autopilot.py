@@ -25,9 +25,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from autopilot import px4_modes
 from autopilot.gcs_link import GcsLink
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
+from protocols import px4_modes
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import (
     HilSensor,

@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from autopilot import px4_modes
 from autopilot.gcs_link import GcsLink
 from autopilot.offboard import (
     IGNORE_AX,
@@ -32,6 +31,7 @@ from autopilot.offboard import (
 )
 from autopilot.params import REAL32
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
+from protocols import px4_modes
 from protocols.dialect import eulerfl
 from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
 from protocols.vehicle import load_vehicle

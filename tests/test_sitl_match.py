@@ -31,8 +31,8 @@ from typing import Any
 
 import pytest
 
-from gcs.reproduce import run_inprocess
-from gcs.scenarios import SCENARIOS, FlightSpec
+from gcs.lab.reproduce import run_inprocess
+from gcs.lab.scenarios import SCENARIOS, FlightSpec
 from gcs.tlog import read_tlog
 from protocols import ports
 
@@ -88,13 +88,16 @@ def _free_instances(n: int, start: int) -> list[int]:
 def lockstep(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """nominal once, wind twice (determinism), run two at a time on free instances."""
     base = tmp_path_factory.mktemp("sitl_match")
-    inst = _free_instances(3, 60)
-    runs = {"nominal": ("nominal", inst[0]), "wind": ("wind", inst[1]),
-            "wind_again": ("wind", inst[2])}
-    cmds = {k: _demo_cmd(base / k, *_ideal(sc, DURATION_S, n)) for k, (sc, n) in runs.items()}
+    runs = {"nominal": "nominal", "wind": "wind", "wind_again": "wind"}
+
+    def cmds(*keys: str) -> list[list[str]]:  # instances free now, not when the fixture began
+        inst = _free_instances(len(keys), 60)
+        return [_demo_cmd(base / k, *_ideal(runs[k], DURATION_S, n))
+                for k, n in zip(keys, inst, strict=True)]
+
     t = time.monotonic()
-    done = _run_many([cmds["nominal"], cmds["wind"]])
-    done += _run_many([cmds["wind_again"]])
+    done = _run_many(cmds("nominal", "wind"))
+    done += _run_many(cmds("wind_again"))
     wall = time.monotonic() - t
     out: dict[str, Any] = {"wall_s": wall}
     for k, r in zip(runs, done, strict=True):
@@ -177,9 +180,11 @@ def test_simulator_killed_mid_flight(tmp_path: Path) -> None:
     demo = subprocess.Popen(_demo_cmd(out, *_ideal("nominal", 60.0, n)), cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60.0
+        # generous: on one loaded core the demo takes a while to import and start them
+        deadline = time.monotonic() + 300.0
         sim = ap = None
         while time.monotonic() < deadline and (sim is None or ap is None):
+            assert demo.poll() is None, demo.communicate()
             for c in _children(demo.pid):
                 cl = _cmdline(c)
                 if "-m simulator" in cl:
@@ -189,6 +194,7 @@ def test_simulator_killed_mid_flight(tmp_path: Path) -> None:
             time.sleep(0.05)
         assert sim is not None and ap is not None, "demo did not start its processes"
         # mid-flight: setpoints are being sent (the tlog grows past the ground phase)
+        deadline = time.monotonic() + 300.0
         tlog = out / "flight.tlog"
         while time.monotonic() < deadline and (not tlog.exists() or tlog.stat().st_size < 300_000):
             assert demo.poll() is None, demo.communicate()
