@@ -31,7 +31,9 @@ an ideal accelerometer reads), the same quantity HIL_SENSOR carries.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -58,6 +60,15 @@ MIN_IMU_RATE_HZ = 1.0
 MAX_TRUTH_RATE_HZ = 1.0e6
 STAND_RELEASES = ("armed", "liftoff")  # when the hold-until-armed stand lets the vehicle go
 STATUSTEXT_CHUNK = 50  # bytes of text per STATUSTEXT (longer texts are chunked, MAVLink 2)
+
+
+# The record's integer fields as an int64 view, for Python's reads on every frame (an item of a
+# structured array costs ~1 us to read, an int64 array's ~0.2 us); the kernels use the names.
+_FIELDS: Mapping[str, tuple[Any, ...]] = fr.FRAME.fields or {}
+_INT_FIELD = {name: _FIELDS[name][1] // 8 for name in ("k", "produced", "frame_len", "truth_len")
+              if fr.FRAME[name] == np.int64}
+_K, _PRODUCED = _INT_FIELD["k"], _INT_FIELD["produced"]
+_FRAME_LEN, _TRUTH_LEN = _INT_FIELD["frame_len"], _INT_FIELD["truth_len"]
 
 
 class FrameEncodeError(RuntimeError):
@@ -134,6 +145,7 @@ class SimulatorCore:
         s["disturbance"] = plant_config.disturbance_moment_frd_nm
         s["nan3"] = math.nan
         self._s = s
+        self._ints = self.record.view(np.int64)
         self.hold_until_armed = (not plant_config.ground if hold_until_armed is None
                                  else bool(hold_until_armed))
         self.release_time_usec: int | None = None
@@ -156,6 +168,7 @@ class SimulatorCore:
         self._crashed = self.plant.crashed
         self._events: list[tuple[int, str]] = []
         self._text_id = 0
+        self._truth_done = 0  # R_TRUTH_DONE | R_TRUTH of the current frame, not yet taken
         self.post_event(
             f"simulator started: {vehicle.name}, {imu_rate_hz:g} Hz", dialect.MAV_SEVERITY_INFO
         )
@@ -215,12 +228,12 @@ class SimulatorCore:
     @property
     def frame_index(self) -> int:
         """Index ``k`` of the current frame (= frames integrated so far)."""
-        return int(self._s["k"])
+        return int(self._ints[_K])
 
     @property
     def time_usec(self) -> int:
         """Sim time of the current frame, us (the plant's state is at this time)."""
-        return int(self._s["k"]) * self.dt_usec
+        return int(self._ints[_K]) * self.dt_usec
 
     @property
     def t_s(self) -> float:
@@ -230,31 +243,35 @@ class SimulatorCore:
 
     def _run(self, op: int, n_rx: int = 0) -> int:
         """``run_frame(op)`` and what its result asks of Python."""
-        k0 = int(self._s["k"])
-        r = int(fr.run_frame(self.record, op, n_rx, self._u8, self._buf, self._prm, self._sw))
-        self.after_frames(r, int(self._s["k"]) - k0)
+        r: int = fr.run_frame(self.record, op, n_rx, self._u8, self._buf, self._prm, self._sw)
+        self.after_frames(r, 1 if r & fr.R_STEPPED else 0)
+        if r & fr.R_TRUTH_DONE:
+            self._truth_done = r & (fr.R_TRUTH_DONE | fr.R_TRUTH)
         return r
 
     def after_frames(self, r: int, frames: int) -> None:
         """Python's part of ``frames`` integrated frames whose last ``run_frame`` result was
         ``r`` (the earlier ones returned no event): sim time, events, normals, errors."""
-        pl = self.plant
-        t, dt = pl.t_s, self.dt_s
-        for _ in range(frames):
-            t += dt  # frame by frame, as Plant.step counts it
-        pl.t_s = t
         if frames:
-            self._stepped(r)
+            self._truth_done = 0  # a new frame: its truth not yet computed
+            pl = self.plant
+            t, dt = pl.t_s, self.dt_s
+            for _ in range(frames):
+                t += dt  # frame by frame, as Plant.step counts it
+            pl.t_s = t
+            if r & (fr.R_RELEASED | fr.R_GROUND_CHANGED):
+                self._stepped(r)
         if r & fr.R_REFILL:
             self.sensors.ensure_normals()
         if r & fr.R_WIRE_BAD:
+            pl = self.plant
             raise FrameEncodeError(
                 f"frame at t = {self.t_s:.3f} s: the plant's state cannot be sent (p_ned "
                 f"{pl.p_ned.tolist()}, v_ned {pl.v_ned.tolist()})")
 
     def _stepped(self, r: int) -> None:
         """Events of the frame just integrated (it was frame ``k - 1``)."""
-        t_usec = (int(self._s["k"]) - 1) * self.dt_usec
+        t_usec = (int(self._ints[_K]) - 1) * self.dt_usec
         pl = self.plant
         if r & fr.R_RELEASED:
             self.release_time_usec = t_usec
@@ -283,9 +300,9 @@ class SimulatorCore:
         """The current frame as one datagram (HIL_STATE_QUATERNION, [HIL_GPS], HIL_SENSOR;
         produced on the first call per frame): a view of the core's buffer, valid until the
         frame advances."""
-        if not self._s["produced"]:
+        if not self._ints[_PRODUCED]:
             self._run(fr.OP_PRODUCE)
-        return self._tx[: int(self._s["frame_len"])]
+        return self._tx[: int(self._ints[_FRAME_LEN])]
 
     def next_frame(self) -> list[bytes]:
         """The current frame's messages, each one MAVLink 2 frame."""
@@ -301,7 +318,10 @@ class SimulatorCore:
         """A datagram of ``nbytes`` received into ``rx_buffer``: 1 when a reply in it answered
         the current frame (the plant advanced one frame and the next frame is produced), 0 when
         its replies were all stale, -1 when it holds no HIL_ACTUATOR_CONTROLS."""
-        r = self._run(fr.OP_REPLY | fr.OP_PRODUCE, nbytes)
+        op = fr.OP_REPLY | fr.OP_PRODUCE
+        if not self._events:  # the truth's messages too (truth_messages sends them)
+            op |= fr.OP_TRUTH
+        r = self._run(op, nbytes)
         return 1 if r & fr.R_ADVANCED else (0 if r & fr.R_STALE else -1)
 
     def hold_reply(self, nbytes: int) -> bool:
@@ -358,8 +378,12 @@ class SimulatorCore:
                 out.extend(self._statustext(severity, text))
             self._events.clear()
             self._s["truth_seq"] = self.truth_codec.mav.seq
-        if self._run(fr.OP_PRODUCE | fr.OP_TRUTH) & fr.R_TRUTH:
-            out.append(bytes(self._truth_tx[: int(self._s["truth_len"])]))
+        done = self._truth_done  # (computed with the frame by lockstep_reply)
+        if not done & fr.R_TRUTH_DONE:
+            done = self._run(fr.OP_PRODUCE | fr.OP_TRUTH)
+        self._truth_done = 0
+        if done & fr.R_TRUTH:
+            out.append(bytes(self._truth_tx[: int(self._ints[_TRUTH_LEN])]))
         return out
 
     def _statustext(self, severity: int, text: str) -> list[bytes]:

@@ -21,7 +21,9 @@ Rules kept here (docs/PROTOCOL.md, "Simulator <-> autopilot"):
 - ``OP_PRODUCE``: the sensors are sampled once per frame; the frame is HIL_STATE_QUATERNION,
   HIL_GPS (``gps`` and the suite's GPS bit fresh), HIL_SENSOR with ``fields_updated`` from the
   suite's fresh bits, in one datagram at ``u8[:frame_len]``.
-- ``OP_TRUTH`` (after ``OP_PRODUCE``): what the truth link has due at the frame's time, at
+- ``OP_TRUTH`` (after ``OP_PRODUCE``, not after a step with an event: the event's STATUSTEXT
+  goes first on the truth link, then a call with ``OP_TRUTH`` alone): what the truth link has
+  due at the frame's time, at
   ``u8[TRUTH_AT:TRUTH_AT + truth_len]``: on the truth grid (cells ``[truth_lo, truth_hi)`` of
   ``truth_period`` us) the frame's HIL_STATE_QUATERNION re-framed with the truth link's
   sequence numbers and ODOMETRY (float32 NED position and velocity); on the 1 s grid
@@ -101,6 +103,7 @@ U8_BYTES = RX_AT + RX_BYTES
 OP_REPLY, OP_HOLD, OP_APPLY, OP_STEP, OP_PRODUCE, OP_TRUTH = 1, 2, 4, 8, 16, 32
 R_ADVANCED, R_STALE, R_NO_REPLY, R_PRODUCED, R_TRUTH = 1, 2, 4, 8, 16
 R_GROUND_CHANGED, R_RELEASED, R_REFILL, R_WIRE_BAD, R_STEPPED = 32, 64, 128, 256, 512
+R_TRUTH_DONE = 1024  # the truth step ran (R_TRUTH: and something was due)
 R_EVENTS = R_GROUND_CHANGED | R_RELEASED | R_REFILL | R_WIRE_BAD
 """Results Python must see: a STATUSTEXT to post, random numbers to draw, a frame it cannot
 send."""
@@ -240,7 +243,7 @@ def _truth(s: Record, u8: np.ndarray, buf: F64Array) -> int:
         n += m
         s.truth_seq = (s.truth_seq + 1) & 0xFF
     s.truth_len = n
-    return R_TRUTH if n else 0
+    return R_TRUTH_DONE | (R_TRUTH if n else 0)
 
 
 @njit(cache=True)
@@ -270,6 +273,6 @@ def run_frame(fs: np.ndarray, op: int, n_rx: int, u8: np.ndarray, buf: F64Array,
         r |= _produce(s, u8, buf, sw)
         if r & R_WIRE_BAD:
             return r
-    if op & OP_TRUTH and s.produced != 0:
-        r |= _truth(s, u8, buf)
+    if op & OP_TRUTH and s.produced != 0 and not r & (R_GROUND_CHANGED | R_RELEASED):
+        r |= _truth(s, u8, buf)  # (after an event its STATUSTEXT goes first: Python's call)
     return r
