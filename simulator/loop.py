@@ -43,6 +43,7 @@ import signal
 import socket
 import struct
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import FrameType
 
@@ -151,6 +152,65 @@ def open_sim_socket(host: str, instance: int) -> socket.socket:
     return sock
 
 
+class FlowControl:
+    """Lockstep flow control, the simulator's side (docs/PROTOCOL.md, "Ground station ->
+    simulator"): the SIM_CLOCK_CONSUMED reports on the truth socket (connected to the truth
+    port: nobody else's datagrams arrive there) and the frame time they allow."""
+
+    def __init__(self, sock: socket.socket, codec: MavCodec, stats: LoopStats) -> None:
+        self.sock, self.codec, self.stats = sock, codec, stats
+        self.until_usec = NO_FLOW_LIMIT  # latest report: time + lead
+        self.heard = -math.inf  # wall time it came
+        self.calls = 0  # reads asked for (every FLOW_READ_FRAMES-th one reads)
+
+    def read(self, now: bool = False) -> None:
+        """Take the reports queued on the truth socket (nothing else is read there): every
+        ``FLOW_READ_FRAMES``-th call (a receive that finds nothing costs more than a frame's
+        bookkeeping should), or ``now``."""
+        self.calls += 1
+        if not now and self.calls % FLOW_READ_FRAMES:
+            return
+        for _ in range(64):
+            try:
+                data = self.sock.recv(_RECV_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP: nobody listened to an earlier truth datagram
+                continue
+            for m in self.codec.parse(data):
+                if m.get_msgId() == mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED:
+                    lead = int(m.lead_usec)
+                    self.until_usec = (min(int(m.time_usec) + lead, NO_FLOW_LIMIT)
+                                       if lead > 0 else NO_FLOW_LIMIT)
+                    self.heard = time.monotonic()
+
+    def limit_usec(self, now: float) -> int:
+        """The latest frame time the ground station allows now (``NO_FLOW_LIMIT``: none)."""
+        if now - self.heard > FLOW_SILENCE_S:
+            return NO_FLOW_LIMIT
+        return self.until_usec
+
+    def hold(self, t_usec: int, stopped: Callable[[], bool]) -> None:
+        """Before a frame stamped ``t_usec`` goes out: hold it while it is past what the
+        ground station allows, for at most ``FLOW_HOLD_S`` (or until ``stopped()``)."""
+        now = time.monotonic()
+        if t_usec <= self.limit_usec(now):
+            return
+        self.read(now=True)  # (a newer report may be waiting)
+        if t_usec <= self.limit_usec(now):
+            return
+        end = now + FLOW_HOLD_S
+        self.stats.flow_holds += 1
+        while not stopped():
+            with contextlib.suppress(InterruptedError, OSError):
+                select.select([self.sock], [], [], max(0.0, end - now))
+            self.read(now=True)
+            now = time.monotonic()
+            if t_usec <= self.limit_usec(now) or now >= end:
+                break
+        self.stats.flow_hold_s += now - (end - FLOW_HOLD_S)
+
+
 class SimulatorLoop:
     """Runs a ``SimulatorCore`` against the autopilot over UDP until stopped."""
 
@@ -173,12 +233,11 @@ class SimulatorLoop:
                 self.sock.close()
             raise
         self.truth_sock.setblocking(False)  # (fire and forget; read for flow control)
-        self._flow_codec = MavCodec(core.codec.system_id, core.codec.component_id)
-        self._flow_until_usec = NO_FLOW_LIMIT  # latest SIM_CLOCK_CONSUMED: time + lead
-        self._flow_heard = -math.inf  # wall time it came
-        self._flow_calls = 0
         self.autopilot: tuple[str, int] | None = None
         self.stats = LoopStats()
+        self.flow = FlowControl(self.truth_sock,
+                                MavCodec(core.codec.system_id, core.codec.component_id),
+                                self.stats)
         self._stop = False
         self._last_rx = 0.0  # wall time of the last packet from the autopilot
         self._resend_now = False
@@ -324,57 +383,6 @@ class SimulatorLoop:
             with contextlib.suppress(OSError):  # fire and forget
                 self.truth_sock.send(b"".join(msgs))
 
-    # -- flow control (lockstep) ------------------------------------------------------------------
-
-    def _read_flow(self, now: bool = False) -> None:
-        """Take the SIM_CLOCK_CONSUMED reports queued on the truth socket (nothing else is
-        read there; connected, it gets the truth port's datagrams only): every
-        ``FLOW_READ_FRAMES``-th call (a receive that finds nothing costs more than a frame's
-        bookkeeping should), or ``now``."""
-        self._flow_calls += 1
-        if not now and self._flow_calls % FLOW_READ_FRAMES:
-            return
-        for _ in range(64):
-            try:
-                data = self.truth_sock.recv(_RECV_BYTES)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:  # ICMP: nobody listened to an earlier truth datagram
-                continue
-            for m in self._flow_codec.parse(data):
-                if m.get_msgId() == mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED:
-                    lead = int(m.lead_usec)
-                    self._flow_until_usec = (min(int(m.time_usec) + lead, NO_FLOW_LIMIT)
-                                             if lead > 0 else NO_FLOW_LIMIT)
-                    self._flow_heard = time.monotonic()
-
-    def _flow_limit_usec(self, now: float) -> int:
-        """The latest frame time the ground station allows now (``NO_FLOW_LIMIT``: none)."""
-        if now - self._flow_heard > FLOW_SILENCE_S:
-            return NO_FLOW_LIMIT
-        return self._flow_until_usec
-
-    def _hold_for_ground_station(self) -> None:
-        """Before the current frame goes out: hold it while it is stamped past what the ground
-        station allows, for at most ``FLOW_HOLD_S``."""
-        t_usec = self.core.time_usec
-        now = time.monotonic()
-        if t_usec <= self._flow_limit_usec(now):
-            return
-        self._read_flow(now=True)  # (a newer report may be waiting)
-        if t_usec <= self._flow_limit_usec(now):
-            return
-        end = now + FLOW_HOLD_S
-        self.stats.flow_holds += 1
-        while not self._stop:
-            with contextlib.suppress(InterruptedError, OSError):
-                select.select([self.truth_sock], [], [], max(0.0, end - now))
-            self._read_flow(now=True)
-            now = time.monotonic()
-            if t_usec <= self._flow_limit_usec(now) or now >= end:
-                break
-        self.stats.flow_hold_s += now - (end - FLOW_HOLD_S)
-
     def _done(self) -> bool:
         return self._stop or (self._end_usec is not None
                               and self.core.time_usec >= self._end_usec)
@@ -403,14 +411,14 @@ class SimulatorLoop:
                 delay = t0 + (core.frame_index - k0) * period - time.monotonic()
                 if delay > 0.0:
                     time.sleep(delay)
-            self._hold_for_ground_station()
+            self.flow.hold(core.time_usec, lambda: self._stop)
             datagram = core.datagram()
             self._send(datagram)
             sent_at = time.monotonic()
             self._resend_now = False
             stats.frames += 1
             self._send_truth()
-            self._read_flow()
+            self.flow.read()
             while True:
                 if kernel:
                     frames, sent, truth_sent = self._turnaround_kernel(pace)
@@ -426,7 +434,7 @@ class SimulatorLoop:
                     datagram = core.datagram()  # (for a resend)
                     if not truth_sent:
                         self._send_truth()
-                    self._read_flow()
+                    self.flow.read()
                     continue
                 sent_at = self._resend_due(datagram, sent_at)
 
@@ -450,12 +458,12 @@ class SimulatorLoop:
         budget = self.spin_budget
         q["spin_s"], q["quick_s"] = budget.current_s, budget.spin_s
         q["end_usec"] = sim_io.NO_END if self._end_usec is None else self._end_usec
-        q["limit_usec"] = self._flow_limit_usec(now)
+        q["limit_usec"] = self.flow.limit_usec(now)
         q["send"] = 0 if (pace or self._stop) else 1  # paced: the loop's top sends it
         q["truth_ok"] = 0 if core.events_pending else 1
         q["max_frames"] = max(1, self.burst_max_frames)
         q["deadline"] = now + self.burst_deadline_s
-        q["flow_calls"], q["flow_every"] = self._flow_calls, FLOW_READ_FRAMES
+        q["flow_calls"], q["flow_every"] = self.flow.calls, FLOW_READ_FRAMES
         q["fd"] = self.sock.fileno()
         frames = ta.serve(core)
         budget.record_counts(int(q["waits"]), int(q["quick"]))
@@ -466,7 +474,7 @@ class SimulatorLoop:
             n_sent = frames - (0 if sent else 1)
             stats.frames += n_sent
             stats.kernel_frames += n_sent
-            self._flow_calls += frames - 1  # (the loop counts the last frame's read itself)
+            self.flow.calls += frames - 1  # (the loop counts the last frame's read itself)
             self._heard_from_autopilot()
         elif r != sim_io.NOT_RUN:
             self._heard_from_autopilot()
