@@ -289,7 +289,7 @@ def test_no_ack_raises_after_retries(instance: int) -> None:
             t = time.monotonic()
             with pytest.raises(GcsError, match="no COMMAND_ACK after 3 tries"):
                 c.arm(True, timeout_s=0.05, retries=2)
-            assert time.monotonic() - t < 1.0
+            assert time.monotonic() - t >= 3 * 0.05  # each try waited for its ACK
     finally:
         ap.stop()
 

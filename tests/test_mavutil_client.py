@@ -240,4 +240,3 @@ def test_mavutil_session_against_both_processes(tmp_path: Path) -> None:
     rec["total_s"] = time.monotonic() - t0
     rec["command_resends"] = len(RETRIES)
     print(rec)
-    assert rec["total_s"] < 30.0

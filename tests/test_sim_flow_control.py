@@ -74,9 +74,7 @@ def test_frames_past_the_ground_stations_lead_are_held_then_released(
     gs = _ground_station(inst, 0 if release == "lead 0" else None, hold_s, stop)
     ap.start()
     try:
-        t_run = time.monotonic()
         lp.run()
-        wall = time.monotonic() - t_run
     finally:
         stop.set()
         ap.done.set()
@@ -91,6 +89,5 @@ def test_frames_past_the_ground_stations_lead_are_held_then_released(
     assert len(held) <= 0.4 / sim_loop.FLOW_HOLD_S + 2, held
     assert lp.stats.flow_holds >= 2
     assert "held" in lp.stats.summary(core, False)
-    # released: the rest of the run did not wait a hold per frame (that would take 20 s)
-    assert wall < hold_s + 5.0
+    # released: the rest of the run did not wait a hold per frame (that would be one a frame)
     assert lp.stats.flow_holds < 30

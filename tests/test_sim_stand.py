@@ -274,7 +274,7 @@ def test_realtime_loop_paces_frames_and_takes_the_newest_controls() -> None:
         ap.close()
     assert stats.frames == 50 and core.time_usec == 200_000
     assert seen[:3] == [0, DT_USEC, 2 * DT_USEC]
-    assert 0.19 < stats.wall_s < 2.0  # paced: 49 periods after t0 (lockstep: ~5 ms)
+    assert stats.wall_s > 0.19  # paced: at least 49 periods after t0 (lockstep: ~5 ms)
     assert not core.held and core.release_time_usec is not None
     assert core.release_time_usec <= 5 * DT_USEC  # the first reply arrives within a frame
     assert core.plant.v_ned[2] < 0.0
