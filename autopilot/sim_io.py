@@ -73,8 +73,8 @@ def telemetry_tick_send(bk: Any, fs: Any, tws: Any, sched: Any, tin: Any, tel_tm
     ``tel_tm``; the frame's scalars from the record ``fs``), then each frame to every peer
     heard from, one datagram each, and into ``silent`` for the silent ones (a datagram each
     when it is full; ``silent`` of size 0: one datagram per frame to them too). False, with
-    nothing sent and the schedule as it was, when an encoder refused a value (the builders
-    then take the tick, in Python)."""
+    nothing sent and the schedule as it was, when a stream only a Python builder encodes is
+    due (HEARTBEAT, ...: Python then takes the tick)."""
     r = fs[0]
     t_us = r.t_us
     saved = sched.copy()

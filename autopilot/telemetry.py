@@ -4,21 +4,22 @@
 ``autopilot.commands.MessageIntervals``, in sim time); ``Telemetry.message(msg_id)`` builds one
 message on request (REQUEST_MESSAGE, AUTOPILOT_VERSION). Units are converted here, at the wire.
 
-Fast path (``Telemetry.fast``, on by default): the frequent streams due in a tick (ATTITUDE,
-ATTITUDE_QUATERNION, HIGHRES_IMU, LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED,
-ATTITUDE_TARGET, SERVO_OUTPUT_RAW, ACTUATOR_OUTPUT_STATUS, WIND_MOMENT_ESTIMATE,
-EULERFL_CONTROL) are encoded by one kernel call (``telemetry_tick_kernel``) straight from the
-core's and the controller's arrays into a preallocated buffer; the rest (HEARTBEAT, SYS_STATUS,
-EXTENDED_SYS_STATE) and any value the kernel refuses go through the builders below with the
-sequence number they would have had. The bytes, sequence numbers and order are those of the
-builders (``fast = False``); tests/test_telemetry_fast.py checks both against each other and
-against pymavlink.
+One encoder per stream. The streams with an encode kernel (ATTITUDE, ATTITUDE_QUATERNION,
+HIGHRES_IMU, LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, ATTITUDE_TARGET, SERVO_OUTPUT_RAW,
+ACTUATOR_OUTPUT_STATUS, WIND_MOMENT_ESTIMATE, EULERFL_CONTROL) are encoded only by
+``_encode_stream``: a tick's due streams by one ``telemetry_tick_kernel`` call (the poll path,
+and ``autopilot.sim_io.fly_frames`` on the lockstep IO kernel's path), a requested one by
+``telemetry_message_kernel``, straight from the core's and the controller's arrays into a
+preallocated buffer. A value a field cannot hold is sent as +-inf (float) or saturated
+(integer), never refused. HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE and the messages sent on
+request only (AUTOPILOT_VERSION, MESSAGE_INTERVAL, STATUSTEXT) have builders (``MavCodec.pack``),
+called with the sequence number the tick gives them. tests/test_telemetry_fast.py decodes the
+wire bytes with pymavlink against the autopilot's state.
 """
 
 from __future__ import annotations
 
 import math
-import struct
 from collections.abc import Callable
 from typing import Any
 
@@ -78,21 +79,7 @@ def autopilot_intervals() -> MessageIntervals:
     return MessageIntervals(defaults_us=d)
 
 
-def _f(x: float) -> float:
-    return float(x)
-
-
-def _fl(x: Any) -> list[float]:
-    """Python floats of an array (``tolist`` is one call, not one per element)."""
-    return [float(v) for v in x] if not isinstance(x, np.ndarray) else x.astype(float).tolist()
-
-
-_ZERO3 = [0.0, 0.0, 0.0]
-_ZERO4 = [0.0, 0.0, 0.0, 0.0]
-_NAN3 = [math.nan] * 3
-
-
-# --- the fast path: one kernel per tick for the frequent streams -------------------------------
+# --- the encode kernels: the frequent streams, one kernel call per tick ---------------------
 
 (_K_PY, _K_ATTITUDE, _K_ATTITUDE_QUATERNION, _K_HIGHRES_IMU, _K_LOCAL_POSITION_NED,
  _K_POSITION_TARGET, _K_ATTITUDE_TARGET, _K_SERVO_OUTPUT_RAW, _K_ACTUATOR_OUTPUT_STATUS,
@@ -109,12 +96,12 @@ _KCODES: dict[int, int] = {
     mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE: _K_WIND_MOMENT_ESTIMATE,
     mav.MAVLINK_MSG_ID_EULERFL_CONTROL: _K_EULERFL_CONTROL,
 }
-"""Streams the tick kernel encodes (msg id -> its code there); 0 = a builder."""
+"""Streams the kernels encode (msg id -> its code there); ``_K_PY`` (0) = a builder."""
 _PT_MASK = int(mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 _PT_FRAME = int(mav.MAV_FRAME_LOCAL_NED)
 # ``meta`` (int64, bound once): the layout of the controller's telemetry array (``_tel_layout``),
-# our system and component id, then the code of each schedule slot (-1: no builder, nothing
-# sent; 0: a builder; > 0: the kernel).
+# our system and component id, then the code of each schedule slot (-1: nothing sent; 0: a
+# builder; > 0: the kernel).
 _L_REF, _L_REF_STRIDE, _L_YPR_D, _L_YPR_RATE_D, _L_S, _L_A, _L_U = range(7)
 _M_SYSID, _M_COMPID, _M_CODES = 7, 8, 9
 _MAX_STREAMS = 32
@@ -141,6 +128,86 @@ def _clamp01(x: float) -> float:
 
 
 @njit(cache=True)
+def _local_position_ned(ws: Any, o: int, s: int, t_usec: int, obs_x: Any, z: float,
+                        vz: float) -> int:
+    """LOCAL_POSITION_NED of the observer state ``obs_x`` ([px, py, vx, vy]), ``z`` and
+    ``vz`` at ``o`` in the frame buffer of ``ws``; its length."""
+    return local_position_ned_encode_kernel(ws[_W_BUF:].view(np.uint8), o, s, ws[_M_SYSID],
+                                            ws[_M_COMPID], t_usec // 1000, obs_x[0], obs_x[1],
+                                            z, obs_x[2], obs_x[3], vz)
+
+
+@njit(cache=True)
+def _encode_stream(ws: Any, c: int, o: int, s: int, t_usec: int, q: Any, ypr: Any, omega: Any,
+                   acc: Any, gyro: Any, mag: Any, abs_pressure_pa: float,
+                   pressure_alt_m: float, temperature_degc: float, fields_updated: int,
+                   obs_x: Any, z: float, vz: float, tel: Any, rotor: Any, armed: bool) -> int:
+    """The stream of kernel code ``c`` (> 0) with sequence number ``s`` at ``o`` in the frame
+    buffer of ``ws``; its length. Inputs as ``telemetry_tick_kernel``'s; MAVLink units here
+    (ms, hPa, PWM us, thrust as a fraction of 4 x the rotor's max thrust)."""
+    b = ws[_W_BUF:].view(np.uint8)
+    wf = ws[_W_F64:_W_BUF].view(np.float64)
+    sysid, compid = ws[_M_SYSID], ws[_M_COMPID]
+    time_boot_ms = t_usec // 1000
+    ref = ws[_L_REF]
+    rs = ws[_L_REF_STRIDE]
+    if c == _K_ATTITUDE:
+        return attitude_encode_kernel(b, o, s, sysid, compid, time_boot_ms, ypr[2], ypr[1],
+                                      ypr[0], omega[0], omega[1], omega[2])
+    if c == _K_ATTITUDE_QUATERNION:
+        return attitude_quaternion_encode_kernel(b, o, s, sysid, compid, time_boot_ms, q,
+                                                 omega[0], omega[1], omega[2], ypr[:0])
+    if c == _K_HIGHRES_IMU:
+        return highres_imu_encode_kernel(b, o, s, sysid, compid, t_usec, acc, gyro, mag,
+                                         abs_pressure_pa * 0.01, 0.0, pressure_alt_m,
+                                         temperature_degc, fields_updated, 0)
+    if c == _K_LOCAL_POSITION_NED:
+        return _local_position_ned(ws, o, s, t_usec, obs_x, z, vz)
+    if c == _K_POSITION_TARGET:
+        pva = wf[_WF_PVA:_WF_PVA + 9]
+        for i in range(3):
+            for d in range(3):
+                pva[3 * d + i] = tel[ref + rs * i + d]
+        return position_target_local_ned_encode_kernel(
+            b, o, s, sysid, compid, time_boot_ms, _PT_FRAME, _PT_MASK, pva,
+            wrap_pi(tel[ref + rs * 3]), 0.0)
+    if c == _K_ATTITUDE_TARGET:
+        at_rates = wf[_WF_RATES:_WF_RATES + 3]
+        yd, yr = ws[_L_YPR_D], ws[_L_YPR_RATE_D]
+        omega_from_ypr_rate_into(tel[yd:yd + 3], tel[yr:yr + 3], at_rates)
+        thrust = tel[ws[_L_U]] / wf[_WF_THRUST4]
+        return attitude_target_encode_kernel(b, o, s, sysid, compid, time_boot_ms, 0,
+                                             quat_wxyz_from_ypr(tel[yd:yd + 3]), at_rates[0],
+                                             at_rates[1], at_rates[2], _clamp01(thrust))
+    if c == _K_SERVO_OUTPUT_RAW:
+        pwm = ws[_W_PWM:_W_PWM + 4]
+        for i in range(4):
+            pwm[i] = int(1000 + 1000 * _clamp01(rotor[i])) if armed else 900
+        return servo_output_raw_encode_kernel(b, o, s, sysid, compid, t_usec & 0xFFFFFFFF, 0,
+                                              pwm)
+    if c == _K_ACTUATOR_OUTPUT_STATUS:
+        return actuator_output_status_encode_kernel(b, o, s, sysid, compid, t_usec, 0b1111,
+                                                    rotor)
+    if c == _K_WIND_MOMENT_ESTIMATE:
+        a = ws[_L_A]
+        nan3 = wf[_WF_NAN3:_WF_NAN3 + 3]
+        nan3[:] = np.nan
+        return wind_moment_estimate_encode_kernel(b, o, s, sysid, compid, t_usec, tel[a:a + 3],
+                                                  nan3)
+    ref_p = wf[_WF_REF_P:_WF_REF_P + 3]  # _K_EULERFL_CONTROL
+    for i in range(3):
+        ref_p[i] = tel[ref + rs * i]
+    p_obs = wf[_WF_P_OBS:_WF_P_OBS + 3]
+    p_obs[0] = obs_x[0]
+    p_obs[1] = obs_x[1]
+    p_obs[2] = z
+    yd, sv, u = ws[_L_YPR_D], ws[_L_S], ws[_L_U]
+    return eulerfl_control_encode_kernel(b, o, s, sysid, compid, t_usec, ref_p,
+                                         wrap_pi(tel[ref + rs * 3]), tel[yd:yd + 3],
+                                         tel[sv:sv + 3], tel[u:u + 4], p_obs)
+
+
+@njit(cache=True)
 def telemetry_tick_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, q: Any,
                           ypr: Any, omega: Any, acc: Any, gyro: Any, mag: Any,
                           abs_pressure_pa: float, pressure_alt_m: float,
@@ -150,105 +217,53 @@ def telemetry_tick_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, q:
     """One tick of ``Telemetry.due``: the schedule (``MessageIntervals.due`` on its ``sched``
     at ``t`` us, advanced here), then the frames of the due streams one after the other in the
     frame buffer of ``ws``, the i-th with sequence number ``seq + i``: ``ws[_W_OUT + i]`` is
-    where the frame ends, or ``-1 - slot`` for a stream the caller's builder encodes
-    (HEARTBEAT ..., and a value the encoder refuses). Returns (bytes written, frames, frames
-    left to the builders, the earliest next due, the earliest next due of a stream
+    where the frame ends, or ``-1 - slot`` for a stream a Python builder encodes (HEARTBEAT,
+    SYS_STATUS, EXTENDED_SYS_STATE). Returns (bytes written, frames, frames left to the
+    builders, the earliest next due, the earliest next due of a stream
     ``telemetry_lite_kernel`` cannot encode, the earliest next due of a stream only a builder
     encodes).
 
-    The values are those the builders of ``Telemetry`` take, read from the same arrays:
-    ``q``, ``ypr``, ``omega`` (the core's attitude), the sensor's ``acc``, ``gyro``, ``mag``
-    and barometer (zeros without one), the observer state ``obs_x`` ([px, py, vx, vy]), ``z``,
-    ``vz``, the controller's telemetry array ``tel`` (layout in ``ws``) and ``rotor`` (the
-    rotor command)."""
-    meta = ws
-    b = ws[_W_BUF:].view(np.uint8)
-    wf = ws[_W_F64:_W_BUF].view(np.float64)
-    at_rates = wf[_WF_RATES:_WF_RATES + 3]
+    The values: ``q``, ``ypr``, ``omega`` (the core's attitude), the sensor's ``acc``,
+    ``gyro``, ``mag`` and barometer (zeros without one), the observer state ``obs_x`` ([px,
+    py, vx, vy]), ``z``, ``vz``, the controller's telemetry array ``tel`` (layout in ``ws``)
+    and ``rotor`` (the rotor command)."""
     due_slots = ws[_W_SLOTS:_W_SLOTS + _MAX_STREAMS]
     if sched.shape[1] > _MAX_STREAMS:
         return 0, 0, 0, 0, 0, 0  # (the caller binds no kernel for more streams)
     k, earliest = schedule_due_kernel(sched, t, due_slots)
-    sysid, compid = meta[_M_SYSID], meta[_M_COMPID]
-    time_boot_ms = t_usec // 1000
-    none = ypr[:0]  # zero-padding for the unused float arrays
-    ref = meta[_L_REF]
-    rs = meta[_L_REF_STRIDE]
     o = 0
     m = 0
     nb = 0
     for j in range(k):
         slot = due_slots[j]
-        c = meta[_M_CODES + slot]
+        c = ws[_M_CODES + slot]
         if c < 0:
             continue
-        s = (seq + m) & 0xFF
-        ln = 0
-        if c == _K_ATTITUDE:
-            ln = attitude_encode_kernel(b, o, s, sysid, compid, time_boot_ms, ypr[2], ypr[1],
-                                        ypr[0], omega[0], omega[1], omega[2])
-        elif c == _K_ATTITUDE_QUATERNION:
-            ln = attitude_quaternion_encode_kernel(b, o, s, sysid, compid, time_boot_ms, q,
-                                                   omega[0], omega[1], omega[2], none)
-        elif c == _K_HIGHRES_IMU:
-            ln = highres_imu_encode_kernel(b, o, s, sysid, compid, t_usec, acc, gyro, mag,
-                                           abs_pressure_pa * 0.01, 0.0, pressure_alt_m,
-                                           temperature_degc, fields_updated, 0)
-        elif c == _K_LOCAL_POSITION_NED:
-            ln = local_position_ned_encode_kernel(b, o, s, sysid, compid, time_boot_ms,
-                                                  obs_x[0], obs_x[1], z, obs_x[2], obs_x[3],
-                                                  vz)
-        elif c == _K_POSITION_TARGET:
-            pva = wf[_WF_PVA:_WF_PVA + 9]
-            for i in range(3):
-                for d in range(3):
-                    pva[3 * d + i] = tel[ref + rs * i + d]
-            ln = position_target_local_ned_encode_kernel(
-                b, o, s, sysid, compid, time_boot_ms, _PT_FRAME, _PT_MASK, pva,
-                wrap_pi(tel[ref + rs * 3]), 0.0)
-        elif c == _K_ATTITUDE_TARGET:
-            yd, yr = meta[_L_YPR_D], meta[_L_YPR_RATE_D]
-            omega_from_ypr_rate_into(tel[yd:yd + 3], tel[yr:yr + 3], at_rates)
-            thrust = tel[meta[_L_U]] / wf[_WF_THRUST4]
-            ln = attitude_target_encode_kernel(b, o, s, sysid, compid, time_boot_ms, 0,
-                                               quat_wxyz_from_ypr(tel[yd:yd + 3]), at_rates[0],
-                                               at_rates[1], at_rates[2], _clamp01(thrust))
-        elif c == _K_SERVO_OUTPUT_RAW:
-            pwm = ws[_W_PWM:_W_PWM + 4]
-            for i in range(4):
-                pwm[i] = int(1000 + 1000 * _clamp01(rotor[i])) if armed else 900
-            ln = servo_output_raw_encode_kernel(b, o, s, sysid, compid, t_usec & 0xFFFFFFFF, 0,
-                                                pwm)
-        elif c == _K_ACTUATOR_OUTPUT_STATUS:
-            ln = actuator_output_status_encode_kernel(b, o, s, sysid, compid, t_usec, 0b1111,
-                                                      rotor)
-        elif c == _K_WIND_MOMENT_ESTIMATE:
-            a = meta[_L_A]
-            nan3 = wf[_WF_NAN3:_WF_NAN3 + 3]
-            nan3[:] = np.nan
-            ln = wind_moment_estimate_encode_kernel(b, o, s, sysid, compid, t_usec,
-                                                    tel[a:a + 3], nan3)
-        elif c == _K_EULERFL_CONTROL:
-            ref_p = wf[_WF_REF_P:_WF_REF_P + 3]
-            for i in range(3):
-                ref_p[i] = tel[ref + rs * i]
-            p_obs = wf[_WF_P_OBS:_WF_P_OBS + 3]
-            p_obs[0] = obs_x[0]
-            p_obs[1] = obs_x[1]
-            p_obs[2] = z
-            yd, sv, u = meta[_L_YPR_D], meta[_L_S], meta[_L_U]
-            ln = eulerfl_control_encode_kernel(b, o, s, sysid, compid, t_usec, ref_p,
-                                               wrap_pi(tel[ref + rs * 3]), tel[yd:yd + 3],
-                                               tel[sv:sv + 3], tel[u:u + 4], p_obs)
-        if ln > 0:
-            o += ln
-            ws[_W_OUT + m] = o
-        else:
+        if c == _K_PY:
             ws[_W_OUT + m] = -1 - slot
             nb += 1
+        else:
+            o += _encode_stream(ws, c, o, (seq + m) & 0xFF, t_usec, q, ypr, omega, acc, gyro,
+                                mag, abs_pressure_pa, pressure_alt_m, temperature_degc,
+                                fields_updated, obs_x, z, vz, tel, rotor, armed)
+            ws[_W_OUT + m] = o
         m += 1
     e2, e3 = _earliest_not_lite(ws, sched)
     return o, m, nb, earliest, e2, e3
+
+
+@njit(cache=True)
+def telemetry_message_kernel(ws: Any, c: int, seq: int, t_usec: int, q: Any, ypr: Any,
+                             omega: Any, acc: Any, gyro: Any, mag: Any,
+                             abs_pressure_pa: float, pressure_alt_m: float,
+                             temperature_degc: float, fields_updated: int, obs_x: Any,
+                             z: float, vz: float, tel: Any, rotor: Any, armed: bool) -> int:
+    """The one stream of kernel code ``c`` (> 0), on request, at the start of the frame buffer
+    of ``ws`` with sequence number ``seq``; its length. Inputs as ``telemetry_tick_kernel``'s;
+    the schedule is not touched."""
+    return _encode_stream(ws, c, 0, seq & 0xFF, t_usec, q, ypr, omega, acc, gyro, mag,
+                          abs_pressure_pa, pressure_alt_m, temperature_degc, fields_updated,
+                          obs_x, z, vz, tel, rotor, armed)
 
 
 @njit(cache=True)
@@ -308,26 +323,16 @@ def telemetry_lite_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, ob
     if sched.shape[1] > _MAX_STREAMS:
         return 0, -1, 0, 0, 0, 0
     k, earliest = schedule_due_kernel(sched, t, due_slots)
-    b = ws[_W_BUF:].view(np.uint8)
     o = 0
     m = 0
-    nb = 0
     for j in range(k):
-        slot = due_slots[j]
-        if ws[_M_CODES + slot] < 0:
+        if ws[_M_CODES + due_slots[j]] < 0:
             continue
-        ln = local_position_ned_encode_kernel(b, o, (seq + m) & 0xFF, ws[_M_SYSID],
-                                              ws[_M_COMPID], t_usec // 1000, obs_x[0],
-                                              obs_x[1], z, obs_x[2], obs_x[3], vz)
-        if ln > 0:
-            o += ln
-            ws[_W_OUT + m] = o
-        else:
-            ws[_W_OUT + m] = -1 - slot
-            nb += 1
+        o += _local_position_ned(ws, o, (seq + m) & 0xFF, t_usec, obs_x, z, vz)
+        ws[_W_OUT + m] = o
         m += 1
     e2, e3 = _earliest_not_lite(ws, sched)
-    return o, m, nb, earliest, e2, e3
+    return o, m, 0, earliest, e2, e3
 
 
 def _alias(a: np.ndarray) -> np.ndarray:
@@ -378,17 +383,28 @@ def _tel_layout(controller: Any) -> tuple[np.ndarray, list[int]] | None:
 
 
 
-class Telemetry:
-    """Builds the autopilot's telemetry from an ``AutopilotCore``."""
+_CONTROLLER_CODES = frozenset({_K_POSITION_TARGET, _K_ATTITUDE_TARGET, _K_WIND_MOMENT_ESTIMATE,
+                               _K_EULERFL_CONTROL})
+"""Streams read from the controller's telemetry array (not sent without its views)."""
 
-    def __init__(self, core: AutopilotCore, codec: MavCodec, intervals: MessageIntervals,
-                 *, fast: bool = True) -> None:
+
+def _f64(a: Any) -> Any:
+    """``a`` as a C-contiguous float64 array (itself when it is one, as the core keeps them)."""
+    if isinstance(a, np.ndarray) and a.dtype is _F64 and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+class Telemetry:
+    """The autopilot's telemetry from an ``AutopilotCore``: the streams with an encode kernel
+    through ``telemetry_tick_kernel`` / ``telemetry_message_kernel``, HEARTBEAT, SYS_STATUS,
+    EXTENDED_SYS_STATE, AUTOPILOT_VERSION, MESSAGE_INTERVAL and STATUSTEXT through the
+    builders below (no kernel encodes them)."""
+
+    def __init__(self, core: AutopilotCore, codec: MavCodec, intervals: MessageIntervals) -> None:
         self.core = core
         self.codec = codec
         self.intervals = intervals
-        self.fast = fast
-        """Encode the frequent streams with ``telemetry_tick_kernel`` (False: the builders
-        only; the same bytes, kept for comparison)."""
         self._ws = np.zeros(_W_N, dtype=np.int64)
         self._meta = self._ws[:_W_OUT]
         self._outi = self._ws[_W_OUT:_W_F64]
@@ -397,31 +413,21 @@ class Telemetry:
         self._buf_mv = self._buf.data
         self._outi_mv = self._outi.data
         self._zero3 = np.zeros(3)
+        self._no_tel = np.zeros(0)
         self._ctrl: Any = None
         self._iv: MessageIntervals | None = None
         self._tel_arr: np.ndarray | None = None
         self._model: Any = None
         self._ro: tuple[Any, ...] = (None, None, None)  # read-only views and their aliases
         self._rw: tuple[Any, ...] = (None, None, None)
-        self._not_lite_us = -math.inf  # (the lite kernel's window: see ``_due_fast``)
+        self._not_lite_us = -math.inf  # (the lite kernel's window: see ``due_pairs``)
         self._seen_us = math.nan
         self._builders: dict[int, Callable[[], bytes]] = {
             mav.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
             mav.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
             mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
-            mav.MAVLINK_MSG_ID_ATTITUDE: self._attitude,
-            mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._attitude_quaternion,
-            mav.MAVLINK_MSG_ID_HIGHRES_IMU: self._highres_imu,
-            mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._local_position_ned,
-            mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: self._position_target,
-            mav.MAVLINK_MSG_ID_ATTITUDE_TARGET: self._attitude_target,
-            mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: self._servo_output_raw,
-            mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: self._actuator_output_status,
-            mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE: self._wind_moment_estimate,
-            mav.MAVLINK_MSG_ID_EULERFL_CONTROL: self._eulerfl_control,
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
         }
-        self._builders = {k: _Saturating(self, b) for k, b in self._builders.items()}
 
     # --- scheduling -------------------------------------------------------------------------
     def due(self) -> list[bytes]:
@@ -429,75 +435,26 @@ class Telemetry:
         return [b for _, b in self.due_pairs()]
 
     def due_pairs(self, dest: Any = None) -> list[tuple[Any, bytes]]:
-        """``due`` as ``(dest, frame)`` pairs (``GcsLink.poll``'s output: one list, not two)."""
-        if self.fast:
-            # (``t_s * 1e6 < earliest - 0.5`` implies ``_t_us(t_s) < earliest``: nothing due)
-            if self.core.t_s * 1e6 < self.intervals.earliest_us - 0.5:
-                return []  # most frames: nothing due, nothing built
-            fast = self._due_fast(dest)
-            if fast is not None:
-                return fast
-        ids = self.intervals.due(self.core.t_s)
-        if not ids:  # most frames: nothing due, nothing built
-            return []
-        self._tel_cache = None
-        out: list[tuple[Any, bytes]] = []
-        for msg_id in ids:
-            bld = self._builders.get(msg_id)
-            b = None if bld is None else bld()
-            if b is not None:
-                out.append((dest, b))
-        return out
-
-    def _bind(self) -> None:
-        """(Re)build ``meta`` for the current controller and schedule."""
+        """``due`` as ``(dest, frame)`` pairs (``GcsLink.poll``'s output: one list, not two):
+        one kernel call for the schedule and the streams it encodes."""
         c = self.core
-        iv = self.intervals
-        self._ctrl = ctrl = c.flight.controller
-        self._iv = iv
-        lt = _tel_layout(ctrl)
-        if lt is None:
-            self._tel_arr = None
-            return
-        tel, lay = lt
-        codes = [_KCODES.get(m, _K_PY if m in self._builders else -1) for m in iv.slot_ids]
-        if len(codes) > _MAX_STREAMS:
-            self._tel_arr = None
-            return
-        self._tel_arr = tel
-        meta = [*lay, self.codec.system_id, self.codec.component_id, *codes]
-        self._meta[:] = -1
-        self._meta[:len(meta)] = meta
-
-    def _due_fast(self, dest: Any) -> list[tuple[Any, bytes]] | None:
-        """``due_pairs`` as one kernel call (schedule and the frequent streams); None when the
-        inputs are not what the kernel takes (nothing changed: the caller runs the builders)."""
-        c = self.core
+        # (``t_s * 1e6 < earliest - 0.5`` implies ``_t_us(t_s) < earliest``: nothing due)
+        if c.t_s * 1e6 < self.intervals.earliest_us - 0.5:
+            return []  # most frames: nothing due, nothing built
         iv = self.intervals
         t = _t_us(c.t_s)
-        codec = self.codec
+        seq0 = self.codec.mav.seq
         if t < self._not_lite_us and iv.earliest_us == self._seen_us and iv is self._iv:
             # Only LOCAL_POSITION_NED can be due (unless the schedule changed since the last
             # kernel call: then the kernel finds out, changes nothing, and we go on below).
-            seq0 = codec.mav.seq
             total, n, nb, e, e2, _ = telemetry_lite_kernel(
                 self._ws, iv.sched, t, seq0, max(0, c.t_us), c.flight.observer.state_view, c.z,
                 c.vz)
             if n >= 0:
                 self.kernel_ticked(e, e2)
                 return self.tick_frames(total, n, nb, seq0, dest)
-        arrays = self._kernel_arrays()
-        if arrays is None:
-            return None
-        q, ypr, w, acc, gyro, mag, tel = arrays
-        s = c.sensor
-        if s is None:
-            pa = alt = temp = 0.0
-            fu = 0
-        else:
-            pa, alt, temp = s.abs_pressure_pa, s.pressure_alt_m, s.temperature_degc
-            fu = s.fields_updated & 0xFFFF
-        seq0 = codec.mav.seq
+        q, ypr, w, acc, gyro, mag, tel = self._kernel_arrays()
+        pa, alt, temp, fu = self._baro()
         # (scalars as they are: the kernel converts each as ``float``/``struct`` would)
         total, n, nb, e, e2, _ = telemetry_tick_kernel(
             self._ws, iv.sched, t, seq0, max(0, c.t_us), q, ypr, w, acc, gyro, mag, pa, alt,
@@ -505,33 +462,54 @@ class Telemetry:
         self.kernel_ticked(e, e2)
         return self.tick_frames(total, n, nb, seq0, dest)
 
-    def _kernel_arrays(self) -> tuple[Any, ...] | None:
-        """The tick kernel's array inputs as the core holds them now (q, ypr, omega, the
-        sensor's acc, gyro, mag, the controller's telemetry array), its workspace bound to the
-        current controller and schedule; None when they are not what the kernel takes."""
+    def _baro(self) -> tuple[float, float, float, int]:
+        """The sensor's (abs pressure Pa, pressure altitude m, temperature degC, fields
+        updated); zeros without a sensor."""
+        s = self.core.sensor
+        if s is None:
+            return 0.0, 0.0, 0.0, 0
+        return s.abs_pressure_pa, s.pressure_alt_m, s.temperature_degc, s.fields_updated & 0xFFFF
+
+    def _bind(self) -> None:
+        """(Re)build ``meta`` for the current controller and schedule: the controller's
+        streams are not sent (code -1) when it has no telemetry views."""
+        c = self.core
+        iv = self.intervals
+        self._ctrl = ctrl = c.flight.controller
+        self._iv = iv
+        lt = _tel_layout(ctrl)
+        tel, lay = lt if lt is not None else (None, [0] * 7)
+        self._tel_arr = tel
+        codes = [_KCODES.get(m, _K_PY if m in self._builders else -1) for m in iv.slot_ids]
+        if tel is None:
+            codes = [-1 if k in _CONTROLLER_CODES else k for k in codes]
+        if len(codes) > _MAX_STREAMS:
+            raise ValueError(f"telemetry: {len(codes)} streams, at most {_MAX_STREAMS}")
+        meta = [*lay, self.codec.system_id, self.codec.component_id, *codes]
+        self._meta[:] = -1
+        self._meta[:len(meta)] = meta
+
+    def _kernel_arrays(self) -> tuple[Any, ...]:
+        """The kernels' array inputs as the core holds them now (q, ypr, omega, the sensor's
+        acc, gyro, mag, the controller's telemetry array), the workspace bound to the current
+        controller and schedule; arrays of another type are copied to float64."""
         c = self.core
         if c.flight.controller is not self._ctrl or self.intervals is not self._iv:
             self._bind()
-        tel = self._tel_arr
-        if tel is None:
-            return None
-        q, w, ypr, s = c.q_wxyz, c.omega_frd, c.ypr, c.sensor
-        try:  # float64 arrays, as the core keeps them (a test's own may not be)
-            if s is None:
-                acc = gyro = mag = self._zero3
-            else:
-                acc, gyro, mag = s.accel_frd_m_s2, s.gyro_frd_rad_s, s.mag_frd_gauss
-            if not (q.dtype is _F64 and w.dtype is _F64 and ypr.dtype is _F64
-                    and acc.dtype is _F64 and gyro.dtype is _F64 and mag.dtype is _F64):
-                return None
-        except AttributeError:
-            return None
+        tel = self._no_tel if self._tel_arr is None else self._tel_arr
+        s = c.sensor
+        if s is None:
+            acc = gyro = mag = self._zero3
+        else:
+            acc, gyro, mag = (_f64(s.accel_frd_m_s2), _f64(s.gyro_frd_rad_s),
+                              _f64(s.mag_frd_gauss))
+        q, ypr, w = _f64(c.q_wxyz), _f64(c.ypr), _f64(c.omega_frd)
         if q is self._ro[0] and ypr is self._ro[1] and w is self._ro[2]:
             q, ypr, w = self._rw
         elif not q.flags.writeable:  # the estimator's live read-only views: see ``_alias``
             self._ro = (q, ypr, w)
             self._rw = q, ypr, w = _alias(q), _alias(ypr), _alias(w)
-        if c.model is not self._model:  # (4.0 * max_thrust_n: the builder's divisor)
+        if c.model is not self._model:  # (the divisor of ATTITUDE_TARGET's thrust)
             self._model = c.model
             self._wf[_WF_THRUST4] = 4.0 * float(c.model.rotor.max_thrust_n)
         return q, ypr, w, acc, gyro, mag, tel
@@ -539,14 +517,15 @@ class Telemetry:
     def kernel_inputs(self) -> tuple[Any, Any, tuple[Any, ...], Any] | None:
         """For a kernel that runs ``telemetry_tick_kernel`` itself, frame after frame, on the
         core's live arrays (``autopilot.sim_io.fly_frames``): (the workspace, the schedule,
-        (q, ypr, omega, acc, gyro, mag), the controller's telemetry array); None when the
-        kernel cannot encode from them (or there is no sensor yet). Valid while the core keeps
-        the same arrays (steady flight); the caller reports each tick (``kernel_ticked``)."""
-        if not self.fast or self.core.sensor is None:
+        (q, ypr, omega, acc, gyro, mag), the controller's telemetry array); None when they are
+        not the core's own live arrays (or there is no sensor yet, or no telemetry views).
+        Valid while the core keeps the same arrays (steady flight); the caller reports each
+        tick (``kernel_ticked``)."""
+        if self.core.sensor is None:
             return None
         arrays = self._kernel_arrays()
-        if arrays is None or not all(a.flags.c_contiguous and a.flags.writeable and a.ndim == 1
-                                     for a in arrays):
+        if self._tel_arr is None or not all(
+                a.flags.c_contiguous and a.flags.writeable and a.ndim == 1 for a in arrays):
             return None  # (one array type: the burst kernel is compiled for one signature)
         return self._ws, self.intervals.sched, arrays[:6], arrays[6]
 
@@ -555,14 +534,12 @@ class Telemetry:
         ``telemetry_lite_kernel`` cannot encode."""
         self.intervals.earliest_us = self._seen_us = earliest_us
         self._not_lite_us = not_lite_us
-        self._tel_cache = None
 
     def tick_frames(self, total: int, n: int, nb: int, seq0: int,
-                dest: Any) -> list[tuple[Any, bytes]]:
+                    dest: Any) -> list[tuple[Any, bytes]]:
         """The kernel's ``n`` frames as ``(dest, frame)`` (``nb`` of them left to builders)."""
         if n == 0:
             return []
-        self._tel_cache = None
         codec = self.codec
         raw = self._buf_mv[:total].tobytes()
         ends = self._outi_mv[:n].tolist()
@@ -591,7 +568,9 @@ class Telemetry:
     def message(self, msg_id: int, args: tuple[float, ...] = ()) -> bytes | None:
         """One message by id, None if we do not produce it (on request: the current values,
         not those of the last tick)."""
-        self._tel_cache = None
+        code = _KCODES.get(msg_id)
+        if code is not None:
+            return self._kernel_message(code)
         b = self._builders.get(msg_id)
         if b is None:
             if msg_id == mav.MAVLINK_MSG_ID_MESSAGE_INTERVAL and args:
@@ -601,6 +580,20 @@ class Telemetry:
             return None
         return b()
 
+    def _kernel_message(self, code: int) -> bytes | None:
+        """The stream of kernel code ``code`` now, through ``telemetry_message_kernel``."""
+        c = self.core
+        q, ypr, w, acc, gyro, mag, tel = self._kernel_arrays()
+        if self._tel_arr is None and code in _CONTROLLER_CODES:
+            return None
+        pa, alt, temp, fu = self._baro()
+        seq0 = self.codec.mav.seq
+        n = telemetry_message_kernel(
+            self._ws, code, seq0, max(0, c.t_us), q, ypr, w, acc, gyro, mag, pa, alt, temp, fu,
+            c.flight.observer.state_view, c.z, c.vz, tel, c.rotor_cmd, c.armed)
+        self.codec.mav.seq = (seq0 + 1) & 0xFF
+        return self._buf_mv[:n].tobytes()
+
     def statustext(self, st: StatusText) -> bytes:
         text = st.text.encode("ascii", errors="replace")[:50]
         return self.codec.pack(mav.MAVLink_statustext_message, st.severity, text, 0, 0)
@@ -608,8 +601,8 @@ class Telemetry:
     def heartbeat(self) -> bytes:
         return self._heartbeat()
 
-    # --- builders: each returns one encoded frame (MavCodec.pack, fields in pymavlink's
-    # constructor order; byte-identical to encoding the pymavlink message object) -------------
+    # --- builders of the messages no kernel encodes: each returns one encoded frame
+    # (MavCodec.pack, fields in pymavlink's constructor order) ---------------------------------
     def _heartbeat(self) -> bytes:
         sup = self.core.supervisor
         base, custom = mode_map.heartbeat_mode(sup.state, sup.ground_mode)
@@ -634,168 +627,12 @@ class Telemetry:
         return self.codec.pack(mav.MAVLink_extended_sys_state_message,
                                mav.MAV_VTOL_STATE_UNDEFINED, landed_state(self.core.state))
 
-    def _attitude(self) -> bytes:
-        c = self.core
-        y = c.ypr.tolist()
-        w = c.omega_frd.tolist()
-        return self.codec.pack(mav.MAVLink_attitude_message, c.time_boot_ms, y[2], y[1], y[0],
-                               w[0], w[1], w[2])
-
-    def _attitude_quaternion(self) -> bytes:
-        c = self.core
-        q = c.q_wxyz.tolist()
-        w = c.omega_frd.tolist()
-        return self.codec.pack(mav.MAVLink_attitude_quaternion_message,
-                               c.time_boot_ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2], _ZERO4)
-
-    def _highres_imu(self) -> bytes:
-        c = self.core
-        s = c.sensor
-        if s is None:
-            a = g = m = _ZERO3
-            pa, alt, temp, fu = 0.0, 0.0, 0.0, 0
-        else:
-            a, g, m = (s.accel_frd_m_s2.tolist(), s.gyro_frd_rad_s.tolist(),
-                       s.mag_frd_gauss.tolist())
-            pa, alt, temp, fu = s.abs_pressure_pa, s.pressure_alt_m, s.temperature_degc, \
-                s.fields_updated
-        return self.codec.pack(
-            mav.MAVLink_highres_imu_message,
-            max(0, c.t_us), a[0], a[1], a[2], g[0], g[1], g[2], m[0], m[1], m[2],
-            _f(pa) * 0.01, 0.0, _f(alt), _f(temp), fu & 0xFFFF, 0)
-
-    def _local_position_ned(self) -> bytes:
-        c = self.core
-        obs = c.flight.observer
-        p = obs.p_ned_xy
-        v = obs.v_ned_xy
-        return self.codec.pack(mav.MAVLink_local_position_ned_message,
-                               c.time_boot_ms, _f(p[0]), _f(p[1]), _f(c.z), _f(v[0]), _f(v[1]),
-                               _f(c.vz))
-
-    _tel_cache: dict[str, Any] | None = None
-
-    def _tel(self) -> dict[str, Any]:
-        """The controller's telemetry, built once per ``due`` call."""
-        if self._tel_cache is None:
-            self._tel_cache = self.core.flight.controller.telemetry()
-        return self._tel_cache
-
-    def _position_target(self) -> bytes:
-        tel = self._tel()
-        p, v, a = _fl(tel["ref_p_ned"]), _fl(tel["ref_v_ned"]), _fl(tel["ref_a_ned"])
-        mask = 0  # position, velocity, acceleration and yaw of the filtered reference
-        mask |= mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-        return self.codec.pack(
-            mav.MAVLink_position_target_local_ned_message,
-            self.core.time_boot_ms, mav.MAV_FRAME_LOCAL_NED, mask, p[0], p[1], p[2],
-            v[0], v[1], v[2], a[0], a[1], a[2], _f(tel["ref_yaw"]), 0.0)
-
-    def _attitude_target(self) -> bytes:
-        c = self.core
-        tel = self._tel()
-        ypr_d = np.asarray(tel["ypr_desired"], dtype=np.float64)
-        q = quat_wxyz_from_ypr(ypr_d).tolist()
-        out = np.empty(3)
-        omega_from_ypr_rate_into(ypr_d, np.asarray(tel["ypr_rate_desired"], dtype=np.float64),
-                                 out)
-        rates = out.tolist()
-        u1 = float(np.asarray(tel["u"])[0])
-        thrust = u1 / (4.0 * c.model.rotor.max_thrust_n)
-        return self.codec.pack(
-            mav.MAVLink_attitude_target_message,
-            c.time_boot_ms, 0, q, rates[0], rates[1], rates[2], min(1.0, max(0.0, thrust)))
-
-    def _pwm(self) -> list[int]:
-        c = self.core
-        if not c.armed:
-            return [900] * 4
-        return [int(1000 + 1000 * min(1.0, max(0.0, x))) for x in c.rotor_cmd.tolist()]
-
-    def _servo_output_raw(self) -> bytes:
-        c = self.core
-        pwm = self._pwm()
-        return self.codec.pack(
-            mav.MAVLink_servo_output_raw_message,
-            max(0, c.t_us) & 0xFFFFFFFF, 0, *pwm, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
-
-    def _actuator_output_status(self) -> bytes:
-        c = self.core
-        act = c.rotor_cmd.tolist() + [0.0] * 28
-        return self.codec.pack(mav.MAVLink_actuator_output_status_message,
-                               max(0, c.t_us), 0b1111, act)
-
-    def _wind_moment_estimate(self) -> bytes:
-        c = self.core
-        est = _fl(self._tel()["wind_moment_estimate_frd"])
-        return self.codec.pack(mav.MAVLink_wind_moment_estimate_message,
-                               max(0, c.t_us), est, _NAN3)
-
-    def _eulerfl_control(self) -> bytes:
-        c = self.core
-        tel = self._tel()
-        p = c.belief_p_ned().tolist()
-        return self.codec.pack(
-            mav.MAVLink_eulerfl_control_message,
-            max(0, c.t_us), _fl(tel["ref_p_ned"]), _f(tel["ref_yaw"]), _fl(tel["ypr_desired"]),
-            _fl(tel["s"]), _fl(tel["u"]), p)
-
     def _autopilot_version(self) -> bytes:
         sys_id = int(self.core.params.get("MAV_SYS_ID"))
         return self.codec.pack(
             mav.MAVLink_autopilot_version_message,
             CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
             sys_id, [0] * 18)
-
-
-def _f32_or_inf(x: Any) -> Any:
-    """``x`` as a float32 field can carry it: a float the float32 conversion overflows is
-    +-inf (what the kernels' conversion gives), lists element by element, the rest as is."""
-    if isinstance(x, float):
-        if math.isfinite(x) and abs(x) > 3.4e38:
-            try:
-                struct.pack("<f", x)
-            except OverflowError:
-                return math.copysign(math.inf, x)
-        return x
-    if isinstance(x, list | tuple):
-        return [_f32_or_inf(v) for v in x]
-    return x
-
-
-class _SaturatingCodec:
-    """``pack`` with every overflowing float as +-inf; the rest is the codec's."""
-
-    def __init__(self, codec: MavCodec) -> None:
-        self._codec = codec
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._codec, name)
-
-    def pack(self, cls: Any, *values: Any) -> bytes:
-        return self._codec.pack(cls, *(_f32_or_inf(v) for v in values))
-
-
-class _Saturating:
-    """A builder that never raises on a float beyond float32: it is sent as +-inf (a
-    telemetry value must not take the autopilot down; a setpoint beyond the envelope is
-    refused before it gets here)."""
-
-    def __init__(self, tel: Telemetry, build: Callable[[], bytes]) -> None:
-        self._tel = tel
-        self._build = build
-
-    def __call__(self) -> bytes:
-        try:
-            return self._build()
-        except OverflowError:  # (the packer raised before the frame took a sequence number)
-            tel = self._tel
-            codec = tel.codec
-            tel.codec = _SaturatingCodec(codec)  # type: ignore[assignment]
-            try:
-                return self._build()
-            finally:
-                tel.codec = codec
 
 
 def is_airborne(state: State) -> bool:

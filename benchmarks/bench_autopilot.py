@@ -9,9 +9,6 @@ observe, encode HIL_ACTUATOR_CONTROLS) -> ``GcsLink.poll`` (telemetry when due, 
 rates). Printed: us per frame for each stage and the total, for the onboard and truth
 estimators, flying offboard.
 
-``--telemetry builders`` encodes every stream with ``Telemetry``'s builders (``fast = False``,
-the same bytes) instead of the tick kernel, to compare the two in one run window.
-
 ``--clock cpu`` (default) times the stages with the thread's CPU clock, less its own cost per
 reading, so time the machine gives to other processes does not count (the machine is shared);
 ``--clock wall`` uses ``perf_counter``. Sockets are not included (see the loop's own costs:
@@ -66,15 +63,14 @@ def _clock_overhead(clock: Callable[[], float]) -> float:
     return best
 
 
-def run(estimator: str, rate: float, n: int, clock: Callable[[], float] = time.thread_time,
-        fast_telemetry: bool = True) -> dict[str, float]:
+def run(estimator: str, rate: float, n: int,
+        clock: Callable[[], float] = time.thread_time) -> dict[str, float]:
     dt_us = round(1e6 / rate)
     data = frames(n, dt_us)
     core = AutopilotCore(AutopilotConfig(load_vehicle("paper"), rate_hz=rate,
                                          estimator=estimator))
     core.params.set("COM_OF_LOSS_T", 60.0)
     link = GcsLink(core)
-    link.telemetry.fast = fast_telemetry
     warm = min(n // 2, int(3.5 * rate))  # the onboard estimator settles in 3 s of sim time
     t_frame = t_poll = 0.0
     rx = core.rx
@@ -111,15 +107,12 @@ def main() -> None:
     ap.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
                     help="thread CPU time (default; robust on a shared machine) or wall time")
     ap.add_argument("--repeat", type=int, default=1, help="runs per estimator; the best is shown")
-    ap.add_argument("--telemetry", choices=("kernel", "builders"), default="kernel",
-                    help="telemetry encoding: the tick kernel (default) or the builders")
     a = ap.parse_args()
     clock = time.thread_time if a.clock == "cpu" else time.perf_counter
     n = a.frames + int(3.5 * a.rate)  # onboard needs 3 s to settle before arming
     for est in ("truth", "onboard"):
-        fast = a.telemetry == "kernel"
-        run(est, a.rate, 400, clock, fast)  # JIT / caches
-        runs = [run(est, a.rate, n, clock, fast) for _ in range(max(1, a.repeat))]
+        run(est, a.rate, 400, clock)  # JIT / caches
+        runs = [run(est, a.rate, n, clock) for _ in range(max(1, a.repeat))]
         r = min(runs, key=lambda x: x["total"])
         print(f"{est:8s} {a.rate:.0f} Hz: " + ", ".join(f"{k} {v:.1f}" for k, v in r.items())
               + " us/frame")

@@ -1059,11 +1059,10 @@ def hil_actuator_controls_encode_kernel(b: Any, seq: int, sysid: int, compid: in
 # One encoder per frequent stream, the same bytes as ``MavCodec.pack`` of the message class with
 # the same field values (hence as pymavlink's ``cls(...).pack(mav)``): values in the generated
 # ``fieldnames`` order, written in wire order at ``b[o:]``, framed by ``frame_kernel`` (CRC with
-# crc_extra, trailing zeros truncated). They return the frame's length, or WIRE_BAD where
-# ``struct.pack`` would refuse a value (a float beyond float32, an integer outside its field):
-# the caller then packs it the general way, which raises as it always did. NaN and infinities
-# pass through as ``struct.pack('f')`` writes them. tests/test_telemetry_fast.py checks each
-# against pymavlink byte for byte.
+# crc_extra, trailing zeros truncated). They return the frame's length and never refuse a
+# value: a float beyond float32 is sent as +-inf, an integer outside its field saturated to it
+# (a telemetry value must not take the autopilot down). NaN and infinities pass through as
+# ``struct.pack('f')`` writes them. tests/test_telemetry_fast.py checks each against pymavlink.
 
 MSG_ID_ATTITUDE: int = dialect.MAVLINK_MSG_ID_ATTITUDE
 MSG_ID_ATTITUDE_QUATERNION: int = dialect.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
@@ -1104,6 +1103,7 @@ _CRC_EXTRA_WIND_MOMENT_ESTIMATE: int = dialect.MAVLink_wind_moment_estimate_mess
 _CRC_EXTRA_EULERFL_CONTROL: int = dialect.MAVLink_eulerfl_control_message.crc_extra
 _U32_MAX = 0xFFFFFFFF
 _U16_MAX = 0xFFFF
+_U64_MAX = 2**63 - 1  # (the int64 range: the kernels' integers)
 
 
 def _crc_table() -> np.ndarray:
@@ -1175,27 +1175,37 @@ def _put_f32s(b: Any, o: int, x: Any, n: int) -> bool:
 
 
 @njit(cache=True)
-def _uint_ok(v: int, hi: int) -> bool:
-    return 0 <= v <= hi
+def _put_f32_sat(b: Any, o: int, x: float) -> None:
+    """float32 little endian at ``o``, rounded as ``struct.pack('f')``; a finite value beyond
+    float32 is +-inf (the rounding's own result: a telemetry value never fails the frame)."""
+    u: int = _float32_bits(x)  # type: ignore[call-arg]  # (numba supplies typingctx)
+    b[o] = u & 0xFF
+    b[o + 1] = (u >> 8) & 0xFF
+    b[o + 2] = (u >> 16) & 0xFF
+    b[o + 3] = (u >> 24) & 0xFF
+
+
+@njit(cache=True)
+def _put_f32s_sat(b: Any, o: int, x: Any, n: int) -> None:
+    """``n`` float32 at ``b[o:]`` from ``x[:n]``, zeros past ``len(x)``, as ``_put_f32_sat``."""
+    for k in range(n):
+        _put_f32_sat(b, o + 4 * k, x[k] if k < x.shape[0] else 0.0)
 
 
 @njit(cache=True)
 def attitude_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
                            time_boot_ms: int, roll: float, pitch: float, yaw: float,
                            rollspeed: float, pitchspeed: float, yawspeed: float) -> int:
-    """ATTITUDE at ``b[o:]``; its length, or WIRE_BAD."""
-    if not _uint_ok(time_boot_ms, _U32_MAX):
-        return WIRE_BAD
+    """ATTITUDE at ``b[o:]``; its length."""
+    time_boot_ms = _sat(time_boot_ms, 0, _U32_MAX)
     p = o + 10
     _put_uint(b, p, time_boot_ms, 4)
-    ok = _put_f32(b, p + 4, roll)
-    ok &= _put_f32(b, p + 8, pitch)
-    ok &= _put_f32(b, p + 12, yaw)
-    ok &= _put_f32(b, p + 16, rollspeed)
-    ok &= _put_f32(b, p + 20, pitchspeed)
-    ok &= _put_f32(b, p + 24, yawspeed)
-    if not ok:
-        return WIRE_BAD
+    _put_f32_sat(b, p + 4, roll)
+    _put_f32_sat(b, p + 8, pitch)
+    _put_f32_sat(b, p + 12, yaw)
+    _put_f32_sat(b, p + 16, rollspeed)
+    _put_f32_sat(b, p + 20, pitchspeed)
+    _put_f32_sat(b, p + 24, yawspeed)
     return frame_kernel(b, o, 28, MSG_ID_ATTITUDE, _CRC_EXTRA_ATTITUDE, seq, sysid, compid)
 
 
@@ -1205,18 +1215,15 @@ def attitude_quaternion_encode_kernel(b: Any, o: int, seq: int, sysid: int, comp
                                       pitchspeed: float, yawspeed: float,
                                       repr_offset_q: Any) -> int:
     """ATTITUDE_QUATERNION (``q`` = q1..q4, ``repr_offset_q`` 4, fewer are zero-padded) at
-    ``b[o:]``; its length, or WIRE_BAD."""
-    if not _uint_ok(time_boot_ms, _U32_MAX):
-        return WIRE_BAD
+    ``b[o:]``; its length."""
+    time_boot_ms = _sat(time_boot_ms, 0, _U32_MAX)
     p = o + 10
     _put_uint(b, p, time_boot_ms, 4)
-    ok = _put_f32s(b, p + 4, q, 4)
-    ok &= _put_f32(b, p + 20, rollspeed)
-    ok &= _put_f32(b, p + 24, pitchspeed)
-    ok &= _put_f32(b, p + 28, yawspeed)
-    ok &= _put_f32s(b, p + 32, repr_offset_q, 4)
-    if not ok:
-        return WIRE_BAD
+    _put_f32s_sat(b, p + 4, q, 4)
+    _put_f32_sat(b, p + 20, rollspeed)
+    _put_f32_sat(b, p + 24, pitchspeed)
+    _put_f32_sat(b, p + 28, yawspeed)
+    _put_f32s_sat(b, p + 32, repr_offset_q, 4)
     return frame_kernel(b, o, 48, MSG_ID_ATTITUDE_QUATERNION, _CRC_EXTRA_ATTITUDE_QUATERNION,
                       seq, sysid, compid)
 
@@ -1227,21 +1234,19 @@ def highres_imu_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
                               abs_pressure: float, diff_pressure: float, pressure_alt: float,
                               temperature: float, fields_updated: int, sensor_id: int) -> int:
     """HIGHRES_IMU (``acc``, ``gyro``, ``mag`` x, y, z; pressures in hPa, as on the wire) at
-    ``b[o:]``; its length, or WIRE_BAD."""
-    if (time_usec < 0 or not _uint_ok(fields_updated, _U16_MAX)
-            or not _uint_ok(sensor_id, 0xFF)):
-        return WIRE_BAD
+    ``b[o:]``; its length."""
+    time_usec = _sat(time_usec, 0, _U64_MAX)
+    fields_updated = _sat(fields_updated, 0, _U16_MAX)
+    sensor_id = _sat(sensor_id, 0, 0xFF)
     p = o + 10
     _put_uint(b, p, time_usec, 8)
-    ok = _put_f32s(b, p + 8, acc, 3)
-    ok &= _put_f32s(b, p + 20, gyro, 3)
-    ok &= _put_f32s(b, p + 32, mag, 3)
-    ok &= _put_f32(b, p + 44, abs_pressure)
-    ok &= _put_f32(b, p + 48, diff_pressure)
-    ok &= _put_f32(b, p + 52, pressure_alt)
-    ok &= _put_f32(b, p + 56, temperature)
-    if not ok:
-        return WIRE_BAD
+    _put_f32s_sat(b, p + 8, acc, 3)
+    _put_f32s_sat(b, p + 20, gyro, 3)
+    _put_f32s_sat(b, p + 32, mag, 3)
+    _put_f32_sat(b, p + 44, abs_pressure)
+    _put_f32_sat(b, p + 48, diff_pressure)
+    _put_f32_sat(b, p + 52, pressure_alt)
+    _put_f32_sat(b, p + 56, temperature)
     _put_uint(b, p + 60, fields_updated, 2)
     b[p + 62] = sensor_id
     return frame_kernel(b, o, 63, MSG_ID_HIGHRES_IMU, _CRC_EXTRA_HIGHRES_IMU, seq, sysid, compid)
@@ -1251,19 +1256,16 @@ def highres_imu_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
 def local_position_ned_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
                                      time_boot_ms: int, x: float, y: float, z: float,
                                      vx: float, vy: float, vz: float) -> int:
-    """LOCAL_POSITION_NED at ``b[o:]``; its length, or WIRE_BAD."""
-    if not _uint_ok(time_boot_ms, _U32_MAX):
-        return WIRE_BAD
+    """LOCAL_POSITION_NED at ``b[o:]``; its length."""
+    time_boot_ms = _sat(time_boot_ms, 0, _U32_MAX)
     p = o + 10
     _put_uint(b, p, time_boot_ms, 4)
-    ok = _put_f32(b, p + 4, x)
-    ok &= _put_f32(b, p + 8, y)
-    ok &= _put_f32(b, p + 12, z)
-    ok &= _put_f32(b, p + 16, vx)
-    ok &= _put_f32(b, p + 20, vy)
-    ok &= _put_f32(b, p + 24, vz)
-    if not ok:
-        return WIRE_BAD
+    _put_f32_sat(b, p + 4, x)
+    _put_f32_sat(b, p + 8, y)
+    _put_f32_sat(b, p + 12, z)
+    _put_f32_sat(b, p + 16, vx)
+    _put_f32_sat(b, p + 20, vy)
+    _put_f32_sat(b, p + 24, vz)
     return frame_kernel(b, o, 28, MSG_ID_LOCAL_POSITION_NED, _CRC_EXTRA_LOCAL_POSITION_NED,
                       seq, sysid, compid)
 
@@ -1274,17 +1276,15 @@ def position_target_local_ned_encode_kernel(b: Any, o: int, seq: int, sysid: int
                                             type_mask: int, pva: Any, yaw: float,
                                             yaw_rate: float) -> int:
     """POSITION_TARGET_LOCAL_NED (``pva`` = x, y, z, vx, vy, vz, afx, afy, afz) at ``b[o:]``;
-    its length, or WIRE_BAD."""
-    if (not _uint_ok(time_boot_ms, _U32_MAX) or not _uint_ok(type_mask, _U16_MAX)
-            or not _uint_ok(coordinate_frame, 0xFF)):
-        return WIRE_BAD
+    its length."""
+    time_boot_ms = _sat(time_boot_ms, 0, _U32_MAX)
+    type_mask = _sat(type_mask, 0, _U16_MAX)
+    coordinate_frame = _sat(coordinate_frame, 0, 0xFF)
     p = o + 10
     _put_uint(b, p, time_boot_ms, 4)
-    ok = _put_f32s(b, p + 4, pva, 9)
-    ok &= _put_f32(b, p + 40, yaw)
-    ok &= _put_f32(b, p + 44, yaw_rate)
-    if not ok:
-        return WIRE_BAD
+    _put_f32s_sat(b, p + 4, pva, 9)
+    _put_f32_sat(b, p + 40, yaw)
+    _put_f32_sat(b, p + 44, yaw_rate)
     _put_uint(b, p + 48, type_mask, 2)
     b[p + 50] = coordinate_frame
     return frame_kernel(b, o, 51, MSG_ID_POSITION_TARGET_LOCAL_NED,
@@ -1296,18 +1296,16 @@ def attitude_target_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: 
                                   time_boot_ms: int, type_mask: int, q: Any,
                                   body_roll_rate: float, body_pitch_rate: float,
                                   body_yaw_rate: float, thrust: float) -> int:
-    """ATTITUDE_TARGET at ``b[o:]``; its length, or WIRE_BAD."""
-    if not _uint_ok(time_boot_ms, _U32_MAX) or not _uint_ok(type_mask, 0xFF):
-        return WIRE_BAD
+    """ATTITUDE_TARGET at ``b[o:]``; its length."""
+    time_boot_ms = _sat(time_boot_ms, 0, _U32_MAX)
+    type_mask = _sat(type_mask, 0, 0xFF)
     p = o + 10
     _put_uint(b, p, time_boot_ms, 4)
-    ok = _put_f32s(b, p + 4, q, 4)
-    ok &= _put_f32(b, p + 20, body_roll_rate)
-    ok &= _put_f32(b, p + 24, body_pitch_rate)
-    ok &= _put_f32(b, p + 28, body_yaw_rate)
-    ok &= _put_f32(b, p + 32, thrust)
-    if not ok:
-        return WIRE_BAD
+    _put_f32s_sat(b, p + 4, q, 4)
+    _put_f32_sat(b, p + 20, body_roll_rate)
+    _put_f32_sat(b, p + 24, body_pitch_rate)
+    _put_f32_sat(b, p + 28, body_yaw_rate)
+    _put_f32_sat(b, p + 32, thrust)
     b[p + 36] = type_mask
     return frame_kernel(b, o, 37, MSG_ID_ATTITUDE_TARGET, _CRC_EXTRA_ATTITUDE_TARGET, seq,
                       sysid, compid)
@@ -1317,18 +1315,15 @@ def attitude_target_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: 
 def servo_output_raw_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
                                    time_usec: int, port: int, servo: Any) -> int:
     """SERVO_OUTPUT_RAW (``servo`` = servo1_raw.., zero-padded to 16) at ``b[o:]``; its
-    length, or WIRE_BAD."""
-    if not _uint_ok(time_usec, _U32_MAX) or not _uint_ok(port, 0xFF):
-        return WIRE_BAD
-    for k in range(servo.shape[0]):
-        if not _uint_ok(servo[k], _U16_MAX):
-            return WIRE_BAD
+    length."""
+    time_usec = _sat(time_usec, 0, _U32_MAX)
+    port = _sat(port, 0, 0xFF)
     p = o + 10
     _put_uint(b, p, time_usec, 4)
     for k in range(16):
         # wire order: servo1..8, port, servo9..16
         q = p + 4 + 2 * k + (1 if k >= 8 else 0)
-        _put_uint(b, q, servo[k] if k < servo.shape[0] else 0, 2)
+        _put_uint(b, q, _sat(servo[k], 0, _U16_MAX) if k < servo.shape[0] else 0, 2)
     b[p + 20] = port
     return frame_kernel(b, o, 37, MSG_ID_SERVO_OUTPUT_RAW, _CRC_EXTRA_SERVO_OUTPUT_RAW, seq,
                       sysid, compid)
@@ -1337,15 +1332,13 @@ def servo_output_raw_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid:
 @njit(cache=True)
 def actuator_output_status_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
                                          time_usec: int, active: int, actuator: Any) -> int:
-    """ACTUATOR_OUTPUT_STATUS (``actuator`` zero-padded to 32) at ``b[o:]``; its length, or
-    WIRE_BAD."""
-    if time_usec < 0 or not _uint_ok(active, _U32_MAX):
-        return WIRE_BAD
+    """ACTUATOR_OUTPUT_STATUS (``actuator`` zero-padded to 32) at ``b[o:]``; its length."""
+    time_usec = _sat(time_usec, 0, _U64_MAX)
+    active = _sat(active, 0, _U32_MAX)
     p = o + 10
     _put_uint(b, p, time_usec, 8)
     _put_uint(b, p + 8, active, 4)
-    if not _put_f32s(b, p + 12, actuator, 32):
-        return WIRE_BAD
+    _put_f32s_sat(b, p + 12, actuator, 32)
     return frame_kernel(b, o, 140, MSG_ID_ACTUATOR_OUTPUT_STATUS,
                       _CRC_EXTRA_ACTUATOR_OUTPUT_STATUS, seq, sysid, compid)
 
@@ -1353,15 +1346,12 @@ def actuator_output_status_encode_kernel(b: Any, o: int, seq: int, sysid: int, c
 @njit(cache=True)
 def wind_moment_estimate_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
                                        time_usec: int, estimate: Any, truth: Any) -> int:
-    """WIND_MOMENT_ESTIMATE at ``b[o:]``; its length, or WIRE_BAD."""
-    if time_usec < 0:
-        return WIRE_BAD
+    """WIND_MOMENT_ESTIMATE at ``b[o:]``; its length."""
+    time_usec = _sat(time_usec, 0, _U64_MAX)
     p = o + 10
     _put_uint(b, p, time_usec, 8)
-    ok = _put_f32s(b, p + 8, estimate, 3)
-    ok &= _put_f32s(b, p + 20, truth, 3)
-    if not ok:
-        return WIRE_BAD
+    _put_f32s_sat(b, p + 8, estimate, 3)
+    _put_f32s_sat(b, p + 20, truth, 3)
     return frame_kernel(b, o, 32, MSG_ID_WIND_MOMENT_ESTIMATE, _CRC_EXTRA_WIND_MOMENT_ESTIMATE,
                       seq, sysid, compid)
 
@@ -1370,19 +1360,16 @@ def wind_moment_estimate_encode_kernel(b: Any, o: int, seq: int, sysid: int, com
 def eulerfl_control_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
                                   time_usec: int, ref_p_ned: Any, ref_yaw: float,
                                   ypr_desired: Any, s: Any, u: Any, p_obs_ned: Any) -> int:
-    """EULERFL_CONTROL at ``b[o:]``; its length, or WIRE_BAD."""
-    if time_usec < 0:
-        return WIRE_BAD
+    """EULERFL_CONTROL at ``b[o:]``; its length."""
+    time_usec = _sat(time_usec, 0, _U64_MAX)
     p = o + 10
     _put_uint(b, p, time_usec, 8)
-    ok = _put_f32s(b, p + 8, ref_p_ned, 3)
-    ok &= _put_f32(b, p + 20, ref_yaw)
-    ok &= _put_f32s(b, p + 24, ypr_desired, 3)
-    ok &= _put_f32s(b, p + 36, s, 3)
-    ok &= _put_f32s(b, p + 48, u, 4)
-    ok &= _put_f32s(b, p + 64, p_obs_ned, 3)
-    if not ok:
-        return WIRE_BAD
+    _put_f32s_sat(b, p + 8, ref_p_ned, 3)
+    _put_f32_sat(b, p + 20, ref_yaw)
+    _put_f32s_sat(b, p + 24, ypr_desired, 3)
+    _put_f32s_sat(b, p + 36, s, 3)
+    _put_f32s_sat(b, p + 48, u, 4)
+    _put_f32s_sat(b, p + 64, p_obs_ned, 3)
     return frame_kernel(b, o, 76, MSG_ID_EULERFL_CONTROL, _CRC_EXTRA_EULERFL_CONTROL, seq, sysid,
                       compid)
 

@@ -193,18 +193,15 @@ def test_envelope_follows_its_parameters() -> None:
     assert core.queue.active is not None and core.queue.active.p_ned[0] == 4.0
 
 
-def test_telemetry_builders_carry_inf_instead_of_raising() -> None:
-    """The Python builders on a reference beyond float32 (whatever put it there)."""
+def test_telemetry_carries_inf_instead_of_raising() -> None:
+    """The telemetry encoders on a reference beyond float32 (whatever put it there)."""
     core, link, g = _flying_offboard()
     ctrl = core.flight.controller
-    honest = ctrl.telemetry
-
-    def huge() -> dict[str, Any]:
-        tel = dict(honest())
-        tel["ref_p_ned"] = np.array([1e39, -1e39, 0.0])
-        return tel
-
-    ctrl.telemetry = huge  # type: ignore[method-assign]
+    tel = ctrl.kernel_arrays()[4]  # the controller's telemetry array, which the views show
+    ref = ctrl.telemetry_views()["ref_p_ned"]
+    i, stride = (ref.ctypes.data - tel.ctypes.data) // 8, ref.strides[0] // 8
+    tel[i], tel[i + stride] = 1e39, -1e39
+    assert ref[0] == 1e39 and ref[1] == -1e39
     for msg_id in (eulerfl.MAVLINK_MSG_ID_EULERFL_CONTROL,
                    mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED):
         b = link.telemetry.message(msg_id)

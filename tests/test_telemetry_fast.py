@@ -1,5 +1,7 @@
-"""The telemetry fast path: numba encoders byte for byte against pymavlink, and ``GcsLink.poll``
-with the tick kernel byte for byte against the builders (``Telemetry.fast = False``)."""
+"""The telemetry encode kernels against pymavlink: each encoder byte for byte against
+pymavlink's encoder, and what ``GcsLink`` sends (a tick's streams, a requested message)
+decoded by pymavlink's parser, field by field against the autopilot's state, in MAVLink
+units."""
 
 from __future__ import annotations
 
@@ -130,34 +132,39 @@ def test_actuator_kernel_pads_short_arrays_with_zeros() -> None:
 
 
 @pytest.mark.parametrize(("cls", "kernel", "args"), CASES, ids=_IDS)
-def test_encoder_kernel_refuses_what_struct_refuses(cls: Any, kernel: Any, args: Any) -> None:
-    """A float beyond float32 or an integer outside its field: WIRE_BAD where pymavlink
-    raises (the fast path then runs the builder, which raises as before)."""
+def test_encoder_kernel_saturates_what_struct_refuses(cls: Any, kernel: Any, args: Any) -> None:
+    """A float beyond float32 is sent as +-inf, an integer outside its field saturated to it:
+    the bytes of pymavlink's encoder of those values (where pymavlink itself would raise)."""
     rng = np.random.default_rng(1)
     buf = np.zeros(600, dtype=np.uint8)
     floats = [i for i, t in enumerate(cls.fieldtypes) if t == "float"]
     ints = [i for i, t in enumerate(cls.fieldtypes) if t != "float"]
-    bad_values: list[tuple[int, Any]] = [(i, -1) for i in ints]
-    bad_values += [(i, 2**32) for i in ints if cls.fieldtypes[i] != "uint64_t"]
-    bad_values += [(i, x) for i in floats[:1] + floats[-1:] for x in (1e39, -4e38)]
-    for bad_i, bad in bad_values:
+    bad_values: list[tuple[int, Any, Any]] = [(i, -1, 0) for i in ints]
+    bad_values += [(i, 2**32, _INT_MAX[cls.fieldtypes[i]]) for i in ints
+                   if cls.fieldtypes[i] != "uint64_t"]
+    bad_values += [(i, x, math.copysign(math.inf, x)) for i in floats[:1] + floats[-1:]
+                   for x in (1e39, -4e38)]
+    for bad_i, bad, sent in bad_values:
         vals = _values(cls, rng)
         v = vals[bad_i]
         vals[bad_i] = [bad] * len(v) if isinstance(v, list) else bad
-        assert kernel(buf, 0, 0, 1, 1, *args(vals)) == mv.WIRE_BAD, (bad_i, bad)
         with pytest.raises((struct.error, OverflowError)):
             _ref(cls, vals, 0, 1, 1)
+        n = kernel(buf, 0, 0, 1, 1, *args(vals))
+        vals[bad_i] = [sent] * len(v) if isinstance(v, list) else sent
+        assert bytes(buf[:n]) == _ref(cls, vals, 0, 1, 1), (bad_i, bad)
+        m = MavCodec(255, 190).parse(bytes(buf[:n]))[0]
+        got = getattr(m, cls.fieldnames[bad_i])
+        assert (got[0] if isinstance(got, list) else got) == sent
 
 
-# --- GcsLink.poll: the tick kernel against the builders ------------------------------------------
+# --- GcsLink: what it sends, decoded by pymavlink, against the autopilot's state ----------------
 
 
-def _link(estimator: str, fast: bool) -> tuple[AutopilotCore, GcsLink]:
+def _link(estimator: str) -> tuple[AutopilotCore, GcsLink]:
     core = AutopilotCore(AutopilotConfig(load_vehicle("paper"), estimator=estimator))
     core.params.set("COM_OF_LOSS_T", 60.0)
-    link = GcsLink(core)
-    link.telemetry.fast = fast
-    return core, link
+    return core, GcsLink(core)
 
 
 def _sim_frames(n: int, dt_us: int, nan_at: frozenset[int] = frozenset()) -> list[bytes]:
@@ -181,18 +188,117 @@ def _sim_frames(n: int, dt_us: int, nan_at: frozenset[int] = frozenset()) -> lis
     return out
 
 
-def _fly(estimator: str, fast: bool, data: list[bytes]) -> tuple[list[Any], GcsLink]:
-    core, link = _link(estimator, fast)
+def _f32(x: Any) -> list[float]:
+    """What a float32 field carries of ``x`` (a float or a sequence)."""
+    return np.asarray(x, dtype=np.float64).astype(np.float32).astype(float).ravel().tolist()
+
+
+def _same(got: Any, want: Any) -> bool:
+    """A float32 field list ``got`` is ``want`` rounded to float32 (NaN for NaN)."""
+    g = np.asarray(got, dtype=float).ravel()
+    w = np.asarray(_f32(want))
+    return g.shape == w.shape and bool(np.all((g == w) | (np.isnan(g) & np.isnan(w))))
+
+
+def _quat_wxyz_of_ypr(y: float, p: float, r: float) -> list[float]:
+    """The ZYX (yaw, pitch, roll) quaternion, scalar first (the textbook formula)."""
+    cy, sy, cp, sp = math.cos(y / 2), math.sin(y / 2), math.cos(p / 2), math.sin(p / 2)
+    cr, sr = math.cos(r / 2), math.sin(r / 2)
+    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+
+
+def _check(m: Any, core: AutopilotCore) -> str:
+    """Assert that the decoded message ``m`` carries the autopilot's state now, in MAVLink
+    units (ms, hPa, PWM us, fractions); its type."""
+    kind: str = m.get_type()
+    t_us = max(0, core.t_us)
+    tel = core.flight.controller.telemetry()
+    obs = core.flight.observer
+    if "time_boot_ms" in m.fieldnames:
+        assert m.time_boot_ms == t_us // 1000, kind
+    if kind == "ATTITUDE":
+        y, p, r = core.ypr.tolist()
+        assert _same([m.roll, m.pitch, m.yaw], [r, p, y])
+        assert _same([m.rollspeed, m.pitchspeed, m.yawspeed], core.omega_frd)
+    elif kind == "ATTITUDE_QUATERNION":
+        assert _same([m.q1, m.q2, m.q3, m.q4], core.q_wxyz)
+        assert _same([m.rollspeed, m.pitchspeed, m.yawspeed], core.omega_frd)
+        assert m.repr_offset_q == [0.0] * 4
+    elif kind == "HIGHRES_IMU":
+        s = core.sensor
+        assert s is not None and m.time_usec == t_us
+        assert _same([m.xacc, m.yacc, m.zacc], s.accel_frd_m_s2)
+        assert _same([m.xgyro, m.ygyro, m.zgyro], s.gyro_frd_rad_s)
+        assert _same([m.xmag, m.ymag, m.zmag], s.mag_frd_gauss)
+        assert _same(m.abs_pressure, s.abs_pressure_pa * 0.01)  # Pa -> hPa
+        assert _same([m.pressure_alt, m.temperature], [s.pressure_alt_m, s.temperature_degc])
+        assert m.fields_updated == s.fields_updated & 0xFFFF and m.diff_pressure == 0.0
+    elif kind == "LOCAL_POSITION_NED":
+        assert _same([m.x, m.y, m.z], [*obs.p_ned_xy, core.z])
+        assert _same([m.vx, m.vy, m.vz], [*obs.v_ned_xy, core.vz])
+    elif kind == "POSITION_TARGET_LOCAL_NED":
+        assert m.coordinate_frame == d.MAV_FRAME_LOCAL_NED
+        assert m.type_mask == d.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+        assert _same([m.x, m.y, m.z], tel["ref_p_ned"])
+        assert _same([m.vx, m.vy, m.vz], tel["ref_v_ned"])
+        assert _same([m.afx, m.afy, m.afz], tel["ref_a_ned"])
+        assert _same(m.yaw, tel["ref_yaw"]) and m.yaw_rate == 0.0
+    elif kind == "ATTITUDE_TARGET":
+        y, p, r = np.asarray(tel["ypr_desired"]).tolist()
+        yd, pd, rd = np.asarray(tel["ypr_rate_desired"]).tolist()
+        rates = [rd - math.sin(p) * yd,  # body rates of the Euler rates (ZYX)
+                 math.cos(r) * pd + math.sin(r) * math.cos(p) * yd,
+                 -math.sin(r) * pd + math.cos(r) * math.cos(p) * yd]
+        assert np.allclose(m.q, _quat_wxyz_of_ypr(y, p, r), rtol=0, atol=1e-6)
+        got = [m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate]
+        assert np.allclose(got, rates, rtol=1e-6, atol=1e-7)
+        thrust = float(np.asarray(tel["u"])[0]) / (4.0 * core.model.rotor.max_thrust_n)
+        assert _same(m.thrust, min(1.0, max(0.0, thrust))) and m.type_mask == 0
+    elif kind == "SERVO_OUTPUT_RAW":
+        assert m.time_usec == t_us & 0xFFFFFFFF and m.port == 0
+        pwm = ([int(1000 + 1000 * min(1.0, max(0.0, x))) for x in core.rotor_cmd.tolist()]
+               if core.armed else [900] * 4)
+        servos = [getattr(m, f"servo{i}_raw") for i in range(1, 17)]
+        assert servos == pwm + [0] * 12
+    elif kind == "ACTUATOR_OUTPUT_STATUS":
+        assert m.time_usec == t_us and m.active == 0b1111
+        assert _same(m.actuator, [*core.rotor_cmd.tolist(), *[0.0] * 28])
+    elif kind == "WIND_MOMENT_ESTIMATE":
+        assert m.time_usec == t_us
+        assert _same(m.estimate, tel["wind_moment_estimate_frd"])
+        assert all(math.isnan(x) for x in m.truth)
+    elif kind == "EULERFL_CONTROL":
+        assert m.time_usec == t_us
+        assert _same(m.ref_p_ned, tel["ref_p_ned"]) and _same(m.ref_yaw, tel["ref_yaw"])
+        assert _same(m.ypr_desired, tel["ypr_desired"]) and _same(m.s, tel["s"])
+        assert _same(m.u, tel["u"]) and _same(m.p_obs_ned, core.belief_p_ned())
+    return kind
+
+
+def _fly(estimator: str, data: list[bytes]) -> tuple[list[Any], GcsLink, set[str]]:
+    """Fly ``data`` through a ``GcsLink``; every frame it sends is decoded and checked against
+    the state it was sent from. Returns (the frames, the link, the message types seen)."""
+    core, link = _link(estimator)
     rx = MavCodec(1, 1)
+    dec = MavCodec(255, 190)
     gcs = d.MAVLink(None, srcSystem=255, srcComponent=190)
     out: list[Any] = []
+    kinds: set[str] = set()
     n = len(data)
+
+    def sent(pairs: list[Any]) -> None:
+        for _, b in pairs:
+            msgs = dec.parse(b)
+            assert len(msgs) == 1, b  # one frame each, its CRC good
+            kinds.add(_check(msgs[0], core))
+        out.extend(pairs)
 
     def cmd(command: int, *p: float) -> None:
         p7 = list(p) + [0.0] * (7 - len(p))
         msg = d.MAVLink_command_long_message(1, 1, command, 0, *p7).pack(gcs)
         gcs.seq = (gcs.seq + 1) % 256
-        out.extend(link.handle(msg, "gcs"))
+        sent(link.handle(msg, "gcs"))
 
     for k, frame in enumerate(data):
         truth, sensor = rx.parse_si(frame)
@@ -206,82 +312,77 @@ def _fly(estimator: str, fast: bool, data: list[bytes]) -> tuple[list[Any], GcsL
         if k == n // 3:  # a stream faster, one off, a request: sequence numbers interleave
             cmd(d.MAV_CMD_SET_MESSAGE_INTERVAL, d.MAVLINK_MSG_ID_HIGHRES_IMU, 8000)
             cmd(d.MAV_CMD_SET_MESSAGE_INTERVAL, d.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, -1)
-            cmd(d.MAV_CMD_REQUEST_MESSAGE, d.MAVLINK_MSG_ID_ATTITUDE_TARGET)
+            for c in CASES:
+                cmd(d.MAV_CMD_REQUEST_MESSAGE, c[0].id)
         if k == n // 2:
             cmd(d.MAV_CMD_SET_MESSAGE_INTERVAL, d.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 0)
             cmd(d.MAV_CMD_SET_MESSAGE_INTERVAL, d.MAVLINK_MSG_ID_HEARTBEAT, 40_000)
             core.status_texts.append(StatusText("telemetry test", 6))
         if k % 97 == 0 and k % 2:
             core.queue.submit_local_ned(core.t_us, 0, 1, 0, (0.2, -0.1, -2.0), (0, 0, 0), 0.3, 0)
-        out.extend(link.poll())
-    return out, link
+        sent(link.poll())
+    return out, link, kinds
 
 
 @pytest.mark.parametrize("estimator", ["truth", "onboard"])
-def test_poll_fast_path_bytes_equal_builders(estimator: str) -> None:
+def test_poll_sends_the_autopilots_state(estimator: str) -> None:
     """Four seconds at 250 Hz (a rocking, drifting vehicle; offboard, armed; intervals changed
-    and a message requested mid-flight; NaN gyro samples): every frame of every poll, in order,
-    with its sequence number, is the builders' frame."""
+    and every kernel stream requested mid-flight; NaN gyro samples): every frame, from a tick
+    or a request, decodes to the autopilot's state at the time it was sent, every stream is
+    heard, and the sequence numbers run on without a gap."""
     data = _sim_frames(1000, 4000, nan_at=frozenset({700, 701, 850}))
-    slow, _ = _fly(estimator, False, data)
-    fast, link = _fly(estimator, True, data)
-    assert link.telemetry._tel_arr is not None  # the kernel path ran
-    assert len(fast) == len(slow) > 1000
-    for i, (a, b) in enumerate(zip(fast, slow, strict=True)):
-        assert a == b, (i, a, b)
-    rx = MavCodec(2, 1)
-    types = {m.get_type() for _, b in fast for m in rx.parse(b)}
-    assert {c[0].msgname for c in CASES} | {"HEARTBEAT", "SYS_STATUS", "STATUSTEXT"} <= types
-    seqs = [b[4] for _, b in fast if b[5] == 1]  # (our system id: every frame is ours)
+    out, link, kinds = _fly(estimator, data)
+    assert link.telemetry._tel_arr is not None  # the controller's live views were read
+    assert len(out) > 1000
+    assert {c[0].msgname for c in CASES} | {"HEARTBEAT", "SYS_STATUS", "STATUSTEXT",
+                                            "COMMAND_ACK"} <= kinds
+    seqs = [b[4] for _, b in out if b[5] == 1]  # (our system id: every frame is ours)
     assert all((y - x) % 256 == 1 for x, y in zip(seqs, seqs[1:], strict=False))
 
 
-def test_poll_fast_path_falls_back_to_builders_on_foreign_arrays() -> None:
-    """A truth message with float32 arrays (not what parse_si gives): the builders run, the
-    bytes are theirs."""
-    outs = []
-    for fast in (False, True):
-        core, link = _link("truth", fast)
-        out = []
-        z = np.zeros(3, dtype=np.float32)
-        for k in range(60):
-            t = k * 4000
-            q = np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32)
-            core.on_truth(HilStateQuaternion(t, q, np.array([0.01, 0, 0], np.float32), z, z, z))
-            core.on_sensor(HilSensor(t, np.array([0.0, 0.0, -9.81]), np.zeros(3), np.zeros(3),
-                                     95000.0, 488.0, 15.0, 0x1FFF))
-            out.extend(link.poll())
-        outs.append(out)
-    assert outs[0] == outs[1] and len(outs[0]) > 20
+def test_poll_encodes_foreign_arrays_as_float64() -> None:
+    """A truth message with float32 arrays (not what parse_si gives): copied to float64, sent
+    with their values."""
+    core, link = _link("truth")
+    dec = MavCodec(255, 190)
+    z = np.zeros(3, dtype=np.float32)
+    kinds = set()
+    for k in range(60):
+        t = k * 4000
+        q = np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32)
+        w = np.array([0.01 * k, 0, 0], np.float32)
+        core.on_truth(HilStateQuaternion(t, q, w, z, z, z))
+        core.on_sensor(HilSensor(t, np.array([0.0, 0.0, -9.81]), np.zeros(3), np.zeros(3),
+                                 95000.0, 488.0, 15.0, 0x1FFF))
+        for _, b in link.poll():
+            kinds.add(_check(dec.parse(b)[0], core))
+    assert {"ATTITUDE", "ATTITUDE_QUATERNION", "HIGHRES_IMU"} <= kinds
 
 
-def test_poll_value_beyond_float32_is_inf_as_the_builder() -> None:
-    """A value beyond float32 is sent as +-inf (the builders never raise), the same bytes
-    from the kernel path (which hands such a tick to the builders) and the builders."""
+def test_poll_value_beyond_float32_is_inf() -> None:
+    """A value beyond float32 is sent as +-inf (telemetry never raises)."""
     data = _sim_frames(30, 4000)
-    outs = []
-    for fast in (False, True):
-        core, link = _link("truth", fast)
-        rx = MavCodec(1, 1)
-        for frame in data:
-            truth, sensor = rx.parse_si(frame)
-            core.on_truth(truth)
-            core.on_sensor(sensor)
-            link.poll()
-        core.flight.observer.state_view[0] = 1e39  # LOCAL_POSITION_NED x
-        out = []
-        for _ in range(40):
-            core.fs[0]["t_us"] += 4000  # (the clock on, without a frame)
-            out.extend(link.poll())
-        outs.append(out)
-    assert outs[0] == outs[1]
-    lp = [m for _, b in outs[0] for m in MavCodec(255, 190).parse(b)
+    core, link = _link("truth")
+    rx = MavCodec(1, 1)
+    for frame in data:
+        truth, sensor = rx.parse_si(frame)
+        core.on_truth(truth)
+        core.on_sensor(sensor)
+        link.poll()
+    core.flight.observer.state_view[0] = 1e39  # LOCAL_POSITION_NED x
+    out = []
+    for _ in range(40):
+        core.fs[0]["t_us"] += 4000  # (the clock on, without a frame)
+        out.extend(link.poll())
+    lp = [m for _, b in out for m in MavCodec(255, 190).parse(b)
           if m.get_type() == "LOCAL_POSITION_NED"]
     assert lp and all(m.x == math.inf for m in lp)
+    req = link.telemetry.message(d.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    assert req is not None and MavCodec(255, 190).parse(req)[0].x == math.inf
 
 
 def test_tel_layout_needs_the_controllers_views() -> None:
-    _, link = _fly("truth", True, _sim_frames(400, 4000))  # flying: nothing is all zeros
+    _, link, _ = _fly("truth", _sim_frames(400, 4000))  # flying: nothing is all zeros
     ctrl = link.core.flight.controller
     tel, lay = _tel_layout(ctrl) or (None, None)
     assert tel is not None and lay is not None
@@ -299,7 +400,7 @@ def test_tel_layout_needs_the_controllers_views() -> None:
 
 def test_lite_kernel_leaves_ticks_with_other_streams_to_the_full_kernel() -> None:
     """The LOCAL_POSITION_NED-only kernel changes nothing when anything else is due."""
-    _, link = _fly("truth", True, _sim_frames(50, 4000))
+    _, link, _ = _fly("truth", _sim_frames(50, 4000))
     tel, iv = link.telemetry, link.intervals
     t = int(iv.sched[SCHED_NEXT, iv.slot(d.MAVLINK_MSG_ID_ATTITUDE)])  # ATTITUDE due
     before = iv.sched.copy()
