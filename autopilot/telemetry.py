@@ -351,7 +351,8 @@ def _alias(a: np.ndarray) -> np.ndarray:
 
 def _tel_layout(controller: Any) -> tuple[np.ndarray, list[int]] | None:
     """(the controller's telemetry array, its layout for the kernel) from its public live
-    views (``EulerFLController.telemetry_views``), or None (no such views: builders only)."""
+    views (``EulerFLController.telemetry_views``), or None (no such views: the controller's
+    streams are not sent)."""
     views_fn = getattr(controller, "telemetry_views", None)
     if views_fn is None:
         return None
