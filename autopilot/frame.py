@@ -378,13 +378,13 @@ def frame_step(fs: Any, S: F64Array, meas: F64Array, foh: F64Array, par: F64Arra
 
 
 @njit(cache=True)
-def encode_reply(fs: Any, tx: Any, f32: Any) -> int:
+def encode_reply(fs: Any, tx: Any) -> int:
     """HIL_ACTUATOR_CONTROLS for the current frame into ``tx`` (the rotor commands, the armed
     flag, the record's flags and next sequence number); its length (``n_tx``), or WIRE_BAD."""
     r = fs[0]
     mode = MAV_MODE_FLAG_SAFETY_ARMED if r.state != S_DISARMED else 0
     n = hil_actuator_controls_encode_kernel(tx, r.seq, r.sysid, r.compid, r.t_us, r.rotor_cmd,
-                                            mode, r.reply_flags, f32)
+                                            mode, r.reply_flags)
     if n > 0:
         r.seq = (r.seq + 1) & 0xFF
     r.n_tx = n
@@ -392,12 +392,12 @@ def encode_reply(fs: Any, tx: Any, f32: Any) -> int:
 
 
 @njit(cache=True)
-def decode(fs: Any, rx: Any, n: int, home: F64Array, f32: Any) -> int:
+def decode(fs: Any, rx: Any, n: int, home: F64Array) -> int:
     """The plain lockstep datagram ``rx[:n]`` of a new frame into the record; its time_usec,
     or -1 (anything else: nothing written)."""
     r = fs[0]
     (ok, t_truth, t_us, fu, sid, abs_p, diff_p, palt, temp, ias,
-     tas) = lockstep_frame_kernel(rx, n, r.t_us, r.rx_f, home, f32)
+     tas) = lockstep_frame_kernel(rx, n, r.t_us, r.rx_f, home)
     if not ok:
         return -1
     r.t_truth_us = t_truth
@@ -414,14 +414,14 @@ def decode(fs: Any, rx: Any, n: int, home: F64Array, f32: Any) -> int:
 
 
 @njit(cache=True)
-def frame(fs: Any, rx: Any, n: int, home: F64Array, f32: Any, tx: Any, S: F64Array,
+def frame(fs: Any, rx: Any, n: int, home: F64Array, tx: Any, S: F64Array,
           prm: F64Array, qs: Any, stamps: Any, rows: F64Array, meas: F64Array, foh: F64Array,
           par: F64Array, st: F64Array, tel: F64Array, u: F64Array, mix_ws: F64Array,
           obs_x: F64Array) -> int:
     """One lockstep datagram through every stage and the reply (``tx[:n_tx]``): DONE;
     NOT_DECODED; or the stage it stopped after (``AT_*``) with that stage's events, for
     Python to continue from."""
-    t_us = decode(fs, rx, n, home, f32)
+    t_us = decode(fs, rx, n, home)
     if t_us < 0:
         return NOT_DECODED
     ev = frame_estimate(fs, t_us, S, prm, qs)
@@ -438,5 +438,5 @@ def frame(fs: Any, rx: Any, n: int, home: F64Array, f32: Any, tx: Any, S: F64Arr
             ev = frame_step(fs, S, meas, foh, par, st, tel, u, mix_ws, obs_x)
             if ev != 0:
                 return AT_STEP | ev
-    encode_reply(fs, tx, f32)
+    encode_reply(fs, tx)
     return DONE

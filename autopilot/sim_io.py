@@ -166,7 +166,7 @@ def fly_frames(
             bk[BK_CODE] = code
             why = WHY_FRAME
             break
-        if c_send(fd, fargs[2], 0, r.n_tx, 0) < 0:
+        if c_send(fd, fargs[1], 0, r.n_tx, 0) < 0:
             bk[BK_SEND_ERRORS] += 1
         times[T_SENT] = clock_s(clock_id, ts)
         flown += 1

@@ -160,7 +160,6 @@ class AutopilotCore(FrameRecord):
         """Where ``lockstep_frame`` and ``encode_reply`` encode the reply."""
         self.rx = np.zeros(RX_BYTES, np.uint8)
         """A datagram buffer for ``lockstep_frame`` (the loop receives into it)."""
-        self._f32 = np.zeros(1, np.float32)
         h = DEFAULT_HOME
         self.home = np.array([h.lat_deg, h.lon_deg, h.alt_m, h.m_per_rad_lon])
         """The simulator's home (lat_deg, lon_deg, alt_m, m_per_rad_lon) the decoder uses."""
@@ -192,7 +191,7 @@ class AutopilotCore(FrameRecord):
         self._queue_args = (q.state, q.stamps, q.rows)
         self._step_args = (S, fl.meas_buffer, foh, par, st, tel, u, fl.mixer.workspace,
                            fl.observer.state_view)
-        self._frame_args = (self.home, self._f32, self.tx, S, prm, q.state, q.stamps, q.rows,
+        self._frame_args = (self.home, self.tx, S, prm, q.state, q.stamps, q.rows,
                             *self._step_args[1:])
 
     def frame_args(self) -> tuple[Any, ...]:
@@ -465,7 +464,7 @@ class AutopilotCore(FrameRecord):
 
     def encode_reply(self) -> bytes:
         """HIL_ACTUATOR_CONTROLS for the current frame (also in ``tx[:n]``)."""
-        n = fr.encode_reply(self.fs, self.tx, self._f32)
+        n = fr.encode_reply(self.fs, self.tx)
         if n == WIRE_BAD:
             raise ValueError(f"rotor commands not encodable: {self.rotor_cmd!r}")
         return self.tx[:n].tobytes()

@@ -982,14 +982,14 @@ def _get_int(b: Any, p: int, plen: int, i: int, n: int) -> int:
 
 
 @njit(cache=True)
-def _get_f32(b: Any, p: int, plen: int, i: int, f32: Any) -> float:
-    """The float32 at payload offset ``i`` (zeros past ``plen``), as a float (``f32`` unused:
-    a bit cast, ``_f32_from_bits``)."""
+def _get_f32(b: Any, p: int, plen: int, i: int) -> float:
+    """The float32 at payload offset ``i`` (zeros past ``plen``), as a float (a bit cast,
+    ``_f32_from_bits``)."""
     return float(_f32_from_bits(_get_uint(b, p, plen, i, 4)))  # type: ignore[call-arg]
 
 
 @njit(cache=True)
-def lockstep_frame_kernel(b: Any, n: int, last_t_usec: int, out: Any, home: Any, f32: Any
+def lockstep_frame_kernel(b: Any, n: int, last_t_usec: int, out: Any, home: Any
                           ) -> tuple[bool, int, int, int, int, float, float, float, float,
                                      float, float]:
     """One simulator datagram ``b[:n]``: when it is exactly a good MAVLink 2
@@ -1015,7 +1015,7 @@ def lockstep_frame_kernel(b: Any, n: int, last_t_usec: int, out: Any, home: Any,
     if t1 < 0 or t2 < 0 or t2 <= last_t_usec:  # (>= 2**63: the general way)
         return bad
     for k in range(7):  # q, rates
-        out[k] = _get_f32(b, p1, l1, 8 + 4 * k, f32)
+        out[k] = _get_f32(b, p1, l1, 8 + 4 * k)
     lat = units.dege7_to_deg(_get_int(b, p1, l1, 36, 4))
     lon = units.dege7_to_deg(_get_int(b, p1, l1, 40, 4))
     alt = units.mm_to_m(_get_int(b, p1, l1, 44, 4))
@@ -1028,11 +1028,11 @@ def lockstep_frame_kernel(b: Any, n: int, last_t_usec: int, out: Any, home: Any,
     ias = units.cm_s_to_m_s(_get_uint(b, p1, l1, 54, 2))
     tas = units.cm_s_to_m_s(_get_uint(b, p1, l1, 56, 2))
     for k in range(9):
-        out[16 + k] = _get_f32(b, p2, l2, 8 + 4 * k, f32)
-    abs_p = units.hpa_to_pa(_get_f32(b, p2, l2, 44, f32))
-    diff_p = units.hpa_to_pa(_get_f32(b, p2, l2, 48, f32))
-    palt = _get_f32(b, p2, l2, 52, f32)
-    temp = _get_f32(b, p2, l2, 56, f32)
+        out[16 + k] = _get_f32(b, p2, l2, 8 + 4 * k)
+    abs_p = units.hpa_to_pa(_get_f32(b, p2, l2, 44))
+    diff_p = units.hpa_to_pa(_get_f32(b, p2, l2, 48))
+    palt = _get_f32(b, p2, l2, 52)
+    temp = _get_f32(b, p2, l2, 56)
     fu = _get_uint(b, p2, l2, 60, 4)
     sid = _get_uint(b, p2, l2, 64, 1)
     return True, t1, t2, fu, sid, abs_p, diff_p, palt, temp, ias, tas
@@ -1040,7 +1040,7 @@ def lockstep_frame_kernel(b: Any, n: int, last_t_usec: int, out: Any, home: Any,
 
 @njit(cache=True)
 def hil_actuator_controls_encode_kernel(b: Any, seq: int, sysid: int, compid: int, t_usec: int,
-                                        rotor: Any, mode: int, flags: int, f32: Any) -> int:
+                                        rotor: Any, mode: int, flags: int) -> int:
     """``MavCodec.hil_actuator_controls(t_usec, rotor (then zeros to 16), mode, flags)`` at
     ``b[0:]``; its length, or WIRE_BAD (a value ``struct.pack('f')`` refuses)."""
     p = 10

@@ -153,12 +153,11 @@ def test_lockstep_frame_kernel_gives_parse_si_values_bit_for_bit() -> None:
 
     h = DEFAULT_HOME
     home = np.array([h.lat_deg, h.lon_deg, h.alt_m, h.m_per_rad_lon])
-    f32 = np.zeros(1, np.float32)
     rx = MavCodec(1, 1)
     for d in _sim_datagrams(300, 3):
         tr, s = rx.parse_si(d)
         out = np.zeros(LOCKSTEP_RX_FLOATS)
-        r = lockstep_frame_kernel(np.frombuffer(d, np.uint8), len(d), -1, out, home, f32)
+        r = lockstep_frame_kernel(np.frombuffer(d, np.uint8), len(d), -1, out, home)
         ok, t1, t2, fu, sid, abs_p, diff_p, palt, temp, ias, tas = r
         assert ok
         assert (t1, t2, fu, sid) == (tr.time_usec, s.time_usec, s.fields_updated, s.sensor_id)
@@ -181,7 +180,6 @@ def test_lockstep_frame_kernel_refuses_anything_else_and_writes_nothing() -> Non
 
     h = DEFAULT_HOME
     home = np.array([h.lat_deg, h.lon_deg, h.alt_m, h.m_per_rad_lon])
-    f32 = np.zeros(1, np.float32)
     sim = MavCodec(1, 25)
     z = [0.0, 0.0, 0.0]
     q = [1.0, 0.0, 0.0, 0.0]
@@ -193,15 +191,15 @@ def test_lockstep_frame_kernel_refuses_anything_else_and_writes_nothing() -> Non
              hsq + hs[:-1], b"", hsq + hsq]
     for d in cases:
         out = np.full(LOCKSTEP_RX_FLOATS, 7.0)
-        r = lockstep_frame_kernel(np.frombuffer(d, np.uint8), len(d), -1, out, home, f32)
+        r = lockstep_frame_kernel(np.frombuffer(d, np.uint8), len(d), -1, out, home)
         assert not r[0]
         assert (out == 7.0).all()
     good = np.frombuffer(hsq + hs, np.uint8)
     out = np.full(LOCKSTEP_RX_FLOATS, 7.0)
-    assert lockstep_frame_kernel(good, len(good), 7999, out, home, f32)[0]
+    assert lockstep_frame_kernel(good, len(good), 7999, out, home)[0]
     for last in (8000, 8001):  # a duplicate, an older frame: the general path decides
         out = np.full(LOCKSTEP_RX_FLOATS, 7.0)
-        assert not lockstep_frame_kernel(good, len(good), last, out, home, f32)[0]
+        assert not lockstep_frame_kernel(good, len(good), last, out, home)[0]
         assert (out == 7.0).all()
 
 
@@ -211,7 +209,6 @@ def test_hil_actuator_controls_encode_kernel_gives_the_codecs_bytes() -> None:
     rng = np.random.default_rng(5)
     a, b = MavCodec(1, 1), MavCodec(1, 1)
     tx = np.zeros(128, np.uint8)
-    f32 = np.zeros(1, np.float32)
     for k in range(300):
         cmd = rng.uniform(-0.2, 1.2, 4)
         if k % 7 == 0:
@@ -219,9 +216,9 @@ def test_hil_actuator_controls_encode_kernel_gives_the_codecs_bytes() -> None:
         mode, flags = (128, 1) if k % 2 else (0, 0)
         t = int(rng.integers(0, 1 << 62))
         want = a.hil_actuator_controls(t, [*cmd.tolist(), *([0.0] * 12)], mode, flags)
-        n = hil_actuator_controls_encode_kernel(tx, b.mav.seq, 1, 1, t, cmd, mode, flags, f32)
+        n = hil_actuator_controls_encode_kernel(tx, b.mav.seq, 1, 1, t, cmd, mode, flags)
         b.mav.seq = (b.mav.seq + 1) & 0xFF
         assert tx[:n].tobytes() == want
-    assert hil_actuator_controls_encode_kernel(tx, 0, 1, 1, 0, np.array([1e39, 0, 0, 0]), 0, 0,
-                                               f32) == WIRE_BAD
+    assert hil_actuator_controls_encode_kernel(tx, 0, 1, 1, 0, np.array([1e39, 0, 0, 0]), 0,
+                                               0) == WIRE_BAD
 

@@ -98,7 +98,7 @@ def test_no_orphans_whatever_happens_to_the_parent(tmp_path: Path, how: str) -> 
                "sigkill": signal.SIGKILL}.get(how)
         if sig is not None:
             parent.send_signal(sig)
-        parent.wait(timeout=10)
+        parent.wait(timeout=60)  # (bounds a failure only: a loaded machine is slow)
         # SIGKILL: no Python runs in the parent; the kernel's PDEATHSIG stops the children
         assert _wait_dead(pids) == [], f"orphans left after {how}"
     finally:

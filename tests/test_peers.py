@@ -98,6 +98,7 @@ def test_loop_peers_stay_bounded_under_1000_source_ports() -> None:
     g = mav.MAVLink(None, srcSystem=255, srcComponent=190)
     dest = ("127.0.0.1", ports.gcs_local_port(n))
     garbage_ports: set[int] = set()
+    heartbeat_ports: set[int] = set()  # (a closed sender's port may be reused by a later one)
     try:
         for _ in range(10):  # 10 x 100 senders (a socket buffer holds about 100 at once)
             socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(100)]
@@ -105,6 +106,7 @@ def test_loop_peers_stay_bounded_under_1000_source_ports() -> None:
                 s.bind(("127.0.0.1", 0))
                 if k % 2:
                     s.sendto(_heartbeat(g), dest)
+                    heartbeat_ports.add(s.getsockname()[1])
                 else:
                     s.sendto(b"\xfd\x09not mavlink" * 3, dest)
                     garbage_ports.add(s.getsockname()[1])
@@ -118,7 +120,8 @@ def test_loop_peers_stay_bounded_under_1000_source_ports() -> None:
         targets = loop._heard_targets + loop._silent_targets
         addrs = [a for _, a in targets]
         assert len(targets) <= 2 + 2 * loop.peers.max_joined  # (was: every sender, 1002)
-        assert not garbage_ports & {p for _, p in addrs}  # garbage never joins
+        # a port that only ever sent garbage never joins
+        assert not (garbage_ports - heartbeat_ports) & {p for _, p in addrs}
         assert ("127.0.0.1", ports.gcs_remote_port(n)) in addrs  # the default ground station
         assert ("127.0.0.1", ports.api_remote_port(n)) in addrs
         # the joined ones leave once they are not heard any more
