@@ -71,7 +71,10 @@ def test_crashed_child_is_reported_with_its_stderr(tmp_path: Path) -> None:
 
 
 _PARENT = textwrap.dedent("""
-    import sys, time
+    import signal, sys, time
+    # Ctrl-C as in a terminal: a shell without job control starts background jobs with SIGINT
+    # ignored, and Python then keeps it ignored
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     sys.path.insert(0, {repo!r})
     from gcs.lab.processes import ProcessGroup
     g = ProcessGroup({out!r}, grace_s=1.0)
