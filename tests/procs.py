@@ -12,6 +12,9 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import common
 
 from protocols.dialect import eulerfl as dialect
 from protocols.mavlink import HilSensor, MavCodec
@@ -74,3 +77,20 @@ class AnsweringAutopilot(threading.Thread):
             last = t
             self.frames.append((time.monotonic(), t))
             self.sock.sendto(self.reply(codec, t), self.sim_addr)
+
+
+class Gcs:
+    """A ground station in memory: pymavlink's encoder (sys 255 / comp 190) and a parser for
+    the autopilot's replies (``GcsLink.handle`` / ``poll`` output)."""
+
+    def __init__(self) -> None:
+        self.mav = common.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.rx = MavCodec(255, 190)
+
+    def enc(self, msg: Any) -> bytes:
+        b: bytes = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return b
+
+    def parse(self, out: list[tuple[Any, bytes]]) -> list[Any]:
+        return [m for _, b in out for m in self.rx.parse(b)]

@@ -6,33 +6,20 @@ import math
 from typing import Any
 
 import numpy as np
+from procs import Gcs
 from pymavlink.dialects.v20 import common as mav
 
 from autopilot.gcs_link import PARAM_BURST, GcsLink
 from autopilot.state_machine import State
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
 from protocols.dialect import eulerfl
-from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
+from protocols.mavlink import HilSensor, HilStateQuaternion
 from protocols.param_wire import REAL32, value_from_wire
 from protocols.vehicle import load_vehicle
 
 SRC = ("gcs", 14550)
 
 
-class Gcs:
-    """A ground station: pymavlink's encoder (sys 255 / comp 190) and a parser for replies."""
-
-    def __init__(self) -> None:
-        self.mav = mav.MAVLink(None, srcSystem=255, srcComponent=190)
-        self.rx = MavCodec(255, 190)
-
-    def enc(self, msg: Any) -> bytes:
-        b: bytes = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        return b
-
-    def parse(self, out: list[tuple[Any, bytes]]) -> list[Any]:
-        return [m for _, b in out for m in self.rx.parse(b)]
 
 
 def make() -> tuple[AutopilotCore, GcsLink, Gcs]:

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from procs import Gcs
 from pymavlink.dialects.v20 import common as mav
 
 from autopilot.gcs_link import GcsLink
@@ -33,7 +34,7 @@ from autopilot.params import REAL32
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
 from protocols import px4_modes
 from protocols.dialect import eulerfl
-from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
+from protocols.mavlink import HilSensor, HilStateQuaternion
 from protocols.vehicle import load_vehicle
 
 SRC = ("gcs", 14550)
@@ -113,18 +114,6 @@ def test_queue_refusal_changes_nothing_and_is_counted() -> None:
 # --- through the ground link ----------------------------------------------------------------
 
 
-class Gcs:
-    def __init__(self) -> None:
-        self.mav = mav.MAVLink(None, srcSystem=255, srcComponent=190)
-        self.rx = MavCodec(255, 190)
-
-    def enc(self, msg: Any) -> bytes:
-        b: bytes = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        return b
-
-    def parse(self, out: list[tuple[Any, bytes]]) -> list[Any]:
-        return [m for _, b in out for m in self.rx.parse(b)]
 
 
 def _frames(core: AutopilotCore, link: GcsLink, n: int, gcs: Gcs) -> list[Any]:
