@@ -1,4 +1,5 @@
-"""``python -m autopilot``: see ``autopilot.loop``."""
+"""``python -m autopilot``: see ``autopilot.loop``. The boot announcer (``autopilot.boot``)
+starts first, so that ground stations hear a HEARTBEAT while the kernels load."""
 
 import sys
 
@@ -6,6 +7,10 @@ from protocols.math_threads import one_math_thread
 
 one_math_thread()  # before numpy is imported
 
+from autopilot.boot import start_announcer  # noqa: E402  (light: no numpy, numba, dialect)
+
+_boot = start_announcer(sys.argv[1:])
+
 from autopilot.loop import main  # noqa: E402
 
-sys.exit(main())
+sys.exit(main(boot=_boot))

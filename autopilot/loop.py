@@ -19,7 +19,6 @@ lateness and overruns are counted and written to ``--stats-out``.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import gc
 import json
 import logging
@@ -37,6 +36,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from autopilot import sim_io
+from autopilot.boot import BootAnnouncer, OptionError, add_link_options, bind_udp
 from autopilot.control import CONTROLLER_NAMES
 from autopilot.gcs_link import GcsLink
 from autopilot.params import ParamError
@@ -45,7 +45,7 @@ from autopilot.sim_link import SimLink, warm_up_link
 from autopilot.state_machine import StatusText
 from autopilot.vehicle import ESTIMATORS, AutopilotConfig, AutopilotCore
 from protocols import ports, px4_modes, udp_io
-from protocols.cli_args import instance_number, number_in, rt_priority
+from protocols.cli_args import number_in, rt_priority
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
 from protocols.realtime import request_fifo
@@ -66,9 +66,6 @@ DRAIN_GUARD_S = 0.0006  # real time: no datagram is started this long before the
 GCS_POLL_FRAMES = 8  # lockstep: the GCS and API sockets are read every this many frames ...
 GCS_POLL_S = 0.002  # ... or after this much wall time, whichever comes first
 RECV_BYTES = 65535
-RCVBUF_BYTES = 4 * 1024 * 1024  # receive buffer of each link: a ground station sends a whole
-# trajectory at once (thousands of setpoints); with the default ~200 kB a loaded autopilot that
-# drained it too slowly dropped setpoints, and the commands sent behind them
 MAX_DATAGRAM = 1400  # telemetry to a peer that is not talking to us shares datagrams up to
 # this size, over ticks until the next housekeeping pass (as PX4's mavlink module packs its
 # buffer). A peer that talks to us gets one message per datagram: packed, a ground station
@@ -81,10 +78,6 @@ GCS_DRAIN_S = 0.002  # lockstep: longest pass over the GCS and API sockets (a wh
 MAX_LATENESS_SAMPLES = 2_000_000
 MAX_CLOCK_TRACE = 1_000_000  # housekeeping passes kept (10 ms each in lockstep: ~3 hours)
 CLOCK_TRACE_OUT = 2000  # at most this many of them in the statistics
-class OptionError(Exception):
-    pass
-
-
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         raise OptionError(message)
@@ -92,8 +85,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python -m autopilot", description="EulerFL SITL autopilot (PX4-like).")
-    p.add_argument("--instance", type=instance_number, default=0, help="SITL instance N (ports +N)")
-    p.add_argument("--bind", default=ports.LOCALHOST, help="address to bind and talk on")
+    add_link_options(p)
     p.add_argument("--vehicle", default="paper", help="vehicle preset name or .toml file")
     p.add_argument("--model-scale", type=number_in(0.01, 100.0), default=1.0,
                    help="controller model = preset with m, I, d scaled by K")
@@ -115,39 +107,30 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _bind(host: str, port: int, what: str) -> socket.socket:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind((host, port))
-    except OSError as e:
-        s.close()
-        if e.errno in (98, 48):  # EADDRINUSE (Linux, BSD)
-            raise OptionError(f"UDP port {port} on {host} ({what}) is already in use; "
-                              "another instance? choose --instance N") from None
-        raise OptionError(f"cannot bind {what} to {host}:{port}: {e.strerror}") from None
-    s.setblocking(False)
-    with contextlib.suppress(OSError):  # capped by net.core.rmem_max; the default if refused
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
-    return s
-
-
 class Loop:
     """Sockets and clocks around the pure cores."""
 
-    def __init__(self, args: argparse.Namespace, core: AutopilotCore) -> None:
+    def __init__(self, args: argparse.Namespace, core: AutopilotCore,
+                 boot: BootAnnouncer | None = None) -> None:
         self.args = args
         self.core = core
         self.gcs = GcsLink(core)
         host = args.bind
         n = args.instance
         self.sim_addr = (host, ports.simulator_port(n))
-        self.sim_sock = _bind(host, 0, "sim link")
-        self.gcs_sock = _bind(host, ports.gcs_local_port(n), "GCS link")
+        if boot is None or (boot.host, boot.instance) != (host, n):
+            if boot is not None:
+                boot.close()
+            boot = BootAnnouncer(host, n)  # bound, not started: nothing to announce
+        # the ground sockets are the boot announcer's (bound before the kernels loaded); it
+        # keeps announcing on them through the warm-up (``run``)
+        self._boot = boot
+        self.gcs_sock = boot.gcs_sock
+        self.api_sock = boot.api_sock
         try:
-            self.api_sock = _bind(host, ports.api_local_port(n), "API link")
+            self.sim_sock = bind_udp(host, 0, "sim link")
         except OptionError:
-            self.gcs_sock.close()
-            self.sim_sock.close()
+            boot.close()
             raise
         self.socks = {SIM_LINK: self.sim_sock, GCS_LINK: self.gcs_sock, API_LINK: self.api_sock}
         # who receives telemetry: the default ports, and whoever sent a valid MAVLink message
@@ -363,11 +346,19 @@ class Loop:
         self._flush_silent()
 
     # --- loops ------------------------------------------------------------------------------
+    def _stop(self, signum: int, frame: object) -> None:
+        self.running = False
+
     def run(self) -> None:
         if self.realtime:
             warm_up(self.core.config)
         else:
             self._warm_up_lockstep()
+        self._boot.stop()
+        # SIGINT/SIGTERM stop the loop at its next pass (parameters saved, statistics written);
+        # during the warm-up above they end the process at once: nothing has flown yet
+        signal.signal(signal.SIGINT, self._stop)
+        signal.signal(signal.SIGTERM, self._stop)
         # Everything allocated so far (numba, numpy, pymavlink: ~10^6 objects) is permanent:
         # moved out of the collector's reach, a full collection no longer walks it (one took
         # ~15 ms, a missed deadline at 500 Hz).
@@ -653,7 +644,9 @@ def warm_up(config: AutopilotConfig,
     return core
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, boot: BootAnnouncer | None = None) -> int:
+    """The autopilot process; ``boot``: the announcer ``python -m autopilot`` started before
+    importing this module (``autopilot.boot``)."""
     try:
         args = build_parser().parse_args(argv)
     except OptionError as e:
@@ -679,16 +672,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         for msg in rep.rejected:
             log.warning("%s", msg)
     try:
-        loop = Loop(args, core)
+        loop = Loop(args, core, boot)
     except OptionError as e:
         return _fail(str(e))
 
-    def stop(signum: int, frame: object) -> None:
-        loop.running = False
-
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
     log.info("instance %d: sim link -> %s:%d, GCS %d, API %d", args.instance, *loop.sim_addr,
              ports.gcs_local_port(args.instance), ports.api_local_port(args.instance))
-    loop.run()
+    try:
+        loop.run()
+    except KeyboardInterrupt:  # Ctrl-C during the warm-up: nothing flew, nothing to save
+        return 130
     return 0

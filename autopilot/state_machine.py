@@ -156,8 +156,14 @@ def always(_: Ctx) -> bool:
     return True
 
 
+def prearm_ok(facts: Facts) -> bool:
+    """The vehicle can arm now (the arm command's guard; HEARTBEAT says STANDBY, not BOOT, and
+    SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK health bit is set, only when it holds)."""
+    return facts.sensors_fresh
+
+
 def sensors_stale(c: Ctx) -> bool:
-    return not c.facts.sensors_fresh
+    return not prearm_ok(c.facts)
 
 
 def not_landed(c: Ctx) -> bool:
@@ -411,11 +417,12 @@ def _build_table() -> dict[tuple[State, Event], list[Row]]:
 TABLE: dict[tuple[State, Event], list[Row]] = _build_table()
 
 
-def system_status(state: State) -> int:
-    """MAV_STATE_* for HEARTBEAT.system_status (PX4: STANDBY disarmed, ACTIVE armed, CRITICAL
-    when armed in a failsafe)."""
+def system_status(state: State, facts: Facts) -> int:
+    """MAV_STATE_* for HEARTBEAT.system_status: disarmed, BOOT until the vehicle can arm
+    (``prearm_ok``: a ground station that waits for STANDBY can arm at once), then STANDBY;
+    ACTIVE armed, CRITICAL when armed in a failsafe (as PX4)."""
     if state is State.DISARMED:
-        return int(mav.MAV_STATE_STANDBY)
+        return int(mav.MAV_STATE_STANDBY if prearm_ok(facts) else mav.MAV_STATE_BOOT)
     if state in (State.FAILSAFE, State.OFFBOARD_LOST):
         return int(mav.MAV_STATE_CRITICAL)
     return int(mav.MAV_STATE_ACTIVE)
@@ -480,10 +487,6 @@ class Supervisor:
         # == ``self.state in ARMED_STATES`` (every state but DISARMED), without hashing an Enum
         # (a Python-level __hash__): read on every frame.
         return self.state is not State.DISARMED
-
-    @property
-    def system_status(self) -> int:
-        return system_status(self.state)
 
     def handle(self, event: Event, t_s: float, facts: Facts, *, force: bool = False) -> Outcome:
         out, self.ground_mode = step(

@@ -38,7 +38,7 @@ from autopilot.commands import (
     default_intervals_us,
     schedule_due_kernel,
 )
-from autopilot.state_machine import State, StatusText, landed_state
+from autopilot.state_machine import State, StatusText, landed_state, prearm_ok, system_status
 from autopilot.vehicle import AutopilotCore
 from protocols.dialect import eulerfl as mav
 from protocols.kinematics import omega_from_ypr_rate_into, quat_wxyz_from_ypr, wrap_pi
@@ -69,6 +69,7 @@ _CONTROL = (_S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
             | _S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
 _MOTORS = _S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 _AHRS = _S.MAV_SYS_STATUS_AHRS
+_PREARM = _S.MAV_SYS_STATUS_PREARM_CHECK  # health bit: can arm now (MAVSDK's is_armable)
 
 
 def autopilot_intervals() -> MessageIntervals:
@@ -607,17 +608,20 @@ class Telemetry:
     def _heartbeat(self) -> bytes:
         sup = self.core.supervisor
         base, custom = mode_map.heartbeat_mode(sup.state, sup.ground_mode)
+        status = system_status(sup.state, self.core.facts())
         return self.codec.pack(mav.MAVLink_heartbeat_message, mav.MAV_TYPE_QUADROTOR,
-                               mav.MAV_AUTOPILOT_PX4, base, custom, sup.system_status, 3)
+                               mav.MAV_AUTOPILOT_PX4, base, custom, status, 3)
 
     def _sys_status(self) -> bytes:
         c = self.core
-        present = _SENSORS | _CONTROL | _MOTORS | _AHRS
-        enabled = present if c.armed else (_SENSORS | _AHRS)
+        present = _SENSORS | _CONTROL | _MOTORS | _AHRS | _PREARM
+        enabled = present if c.armed else (_SENSORS | _AHRS | _PREARM)
         health = present
         f = c.facts()
         if not f.sensors_fresh:
             health &= ~(_SENSORS | _AHRS)
+        if not c.armed and not prearm_ok(f):  # (the spec: always healthy when armed)
+            health &= ~_PREARM
         if c.saturated:
             health &= ~_MOTORS
         return self.codec.pack(mav.MAVLink_sys_status_message,

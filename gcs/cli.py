@@ -34,6 +34,10 @@ def _cmd(name: str) -> Callable[[argparse.Namespace], int]:
     return run
 
 
+def _say(text: str) -> None:
+    print(f"autopilot: {text}", file=sys.stderr, flush=True)
+
+
 def _client(args: argparse.Namespace) -> GcsClient:
     from gcs.client import GcsClient
 
@@ -45,7 +49,7 @@ def _client(args: argparse.Namespace) -> GcsClient:
         addr = (host, int(port))
     client = GcsClient(args.instance, host=args.host, autopilot_addr=addr, truth=False)
     try:
-        client.wait_heartbeat(args.timeout)
+        client.wait_heartbeat(args.timeout, on_text=_say)
     except BaseException:
         client.close()
         raise
@@ -133,7 +137,8 @@ def _connection_arguments(p: argparse.ArgumentParser, instance_default: int | No
     p.add_argument("--connect", default=None, metavar="HOST:PORT",
                    help="the autopilot's API address (default HOST:14580+N)")
     p.add_argument("--timeout", type=float, default=5.0,
-                   help="seconds to wait for the autopilot's heartbeat")
+                   help="seconds to wait for the autopilot's heartbeat (while it says it is "
+                        "loading, as long as its heartbeats keep coming)")
 
 
 def _output_arguments(p: argparse.ArgumentParser, out_default: str) -> None:

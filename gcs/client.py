@@ -38,6 +38,8 @@ GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = int(mav.MAV_COMP_ID_MISSIONPLANNER)  # 190
 AUTOPILOT_COMPONENT_ID = int(mav.MAV_COMP_ID_AUTOPILOT1)
 SIMULATOR_COMPONENT_ID = int(mav.MAV_COMP_ID_USER1)  # 25
+LOAD_LIMIT_S = 600.0  # longest wait for an autopilot that says it is loading (a first run on a
+# slow machine compiles its kernels for minutes)
 
 RESULT_NAMES = {int(k): v.name for k, v in mav.enums["MAV_RESULT"].items()}
 
@@ -389,12 +391,54 @@ class GcsClient:
                 return False
             self.poll(min(poll_s, left))
 
-    def wait_heartbeat(self, timeout_s: float = 5.0) -> None:
-        self.state.heartbeat_wall_s = None
-        if not self.wait_until(lambda: self.state.heartbeat_wall_s is not None, timeout_s):
-            raise GcsError(f"no HEARTBEAT from the autopilot at {self.autopilot_addr[0]}:"
-                           f"{self.autopilot_addr[1]} within {timeout_s:g} s "
-                           f"(is it running on instance {self.instance}?)")
+    @property
+    def autopilot_loading(self) -> bool:
+        """The autopilot's HEARTBEAT says MAV_STATE_BOOT and carries no mode: it is loading its
+        kernels and answers nothing else yet (``autopilot.boot``)."""
+        st = self.state
+        return (st.heartbeat_wall_s is not None and st.system_status == mav.MAV_STATE_BOOT
+                and not st.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+
+    def wait_heartbeat(self, timeout_s: float = 5.0, load_limit_s: float = LOAD_LIMIT_S,
+                       on_text: Callable[[str], None] | None = None,
+                       check: Callable[[], None] | None = None) -> None:
+        """The autopilot's first HEARTBEAT within ``timeout_s``; then, while it is loading
+        (``autopilot_loading``), as long as its heartbeats keep coming (none missing for
+        ``timeout_s``) and for at most ``load_limit_s``, until it answers. ``on_text`` gets
+        each STATUSTEXT that arrives meanwhile (what it is waiting for); ``check`` is called
+        on every poll (it may raise). ``GcsError`` when the autopilot is not there."""
+        st = self.state
+        st.heartbeat_wall_s = None
+        where = (f"the autopilot at {self.autopilot_addr[0]}:{self.autopilot_addr[1]} "
+                 f"(is it running on instance {self.instance}?)")
+
+        def heard() -> bool:
+            if check is not None:
+                check()
+            return st.heartbeat_wall_s is not None
+
+        if not self.wait_until(heard, timeout_s):
+            raise GcsError(f"no HEARTBEAT from {where} within {timeout_s:g} s")
+        seen = len(st.statustexts)
+        t0 = time.monotonic()
+
+        def loaded_or_silent() -> bool:
+            nonlocal seen
+            if check is not None:
+                check()
+            if on_text is not None:
+                for _, _, text, _ in st.statustexts[seen:]:
+                    on_text(text)
+            seen = len(st.statustexts)
+            hb = st.heartbeat_wall_s
+            return not self.autopilot_loading or (hb is not None
+                                                   and time.monotonic() - hb > timeout_s)
+
+        if not self.wait_until(loaded_or_silent, load_limit_s):
+            raise GcsError(f"{where} was still loading after {time.monotonic() - t0:.0f} s")
+        if self.autopilot_loading:
+            raise GcsError(f"{where} stopped sending HEARTBEAT for {timeout_s:g} s while "
+                           "loading")
 
     def wait_vehicle_time(self, t_s: float, timeout_s: float) -> bool:
         """Wait until the autopilot's clock reaches ``t_s`` (sim time)."""

@@ -40,6 +40,8 @@ from numba.extending import intrinsic, register_jitable
 
 from protocols import units
 from protocols.dialect import eulerfl as dialect
+from protocols.mavframe import STX_V2 as _STX_V2
+from protocols.mavframe import frame_v2
 from protocols.types import F64Array
 from protocols.units import DEFAULT_HOME, Home
 
@@ -82,16 +84,13 @@ MSG_ID_HIL_GPS: int = dialect.MAVLINK_MSG_ID_HIL_GPS
 MSG_ID_HIL_ACTUATOR_CONTROLS: int = dialect.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 MSG_ID_WIND_MOMENT_ESTIMATE: int = dialect.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE
 
-_STX_V2 = 0xFD
 _STX_V1 = 0xFE
 _IFLAG_SIGNED = 0x01
 _SIGNATURE_LEN = 13
-_HDR_V2 = struct.Struct("<BBBBBBBHB")
 _CRC_EXTRA_HIL_SENSOR: int = dialect.MAVLink_hil_sensor_message.crc_extra
 _CRC_EXTRA_HIL_STATE_QUATERNION: int = dialect.MAVLink_hil_state_quaternion_message.crc_extra
 _CRC_EXTRA_HIL_GPS: int = dialect.MAVLink_hil_gps_message.crc_extra
 _CRC_EXTRA_HIL_ACTUATOR_CONTROLS: int = dialect.MAVLink_hil_actuator_controls_message.crc_extra
-_CRC = struct.Struct("<H")
 
 
 def _floats(x: Sequence[float]) -> Sequence[float]:
@@ -273,19 +272,9 @@ class MavCodec:
         return buf
 
     def _frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
-        # MAVLink 2 drops trailing zero bytes of the payload but keeps at least one.
-        payload = payload.rstrip(b"\x00") or b"\x00"
         seq = self.mav.seq
         self.mav.seq = (seq + 1) & 0xFF
-        frame = (
-            _HDR_V2.pack(
-                _STX_V2, len(payload), 0, 0, seq, self.system_id, self.component_id,
-                msgid & 0xFFFF, msgid >> 16,
-            )
-            + payload
-        )  # fmt: skip
-        crc = _mcrf4xx(bytes((crc_extra,)), _mcrf4xx(frame[1:]))
-        return frame + _CRC.pack(crc)
+        return frame_v2(msgid, crc_extra, payload, seq, self.system_id, self.component_id)
 
     def reframe(self, frame: bytes | bytearray | memoryview) -> bytes:
         """An unsigned MAVLink 2 ``frame`` (from any codec) with this codec's header: its

@@ -52,7 +52,7 @@ def test_heartbeat_fields() -> None:
     core, link, g = make()
     hb = g.rx.parse(link.heartbeat())[0]
     assert hb.type == mav.MAV_TYPE_QUADROTOR and hb.autopilot == mav.MAV_AUTOPILOT_PX4
-    assert hb.system_status == mav.MAV_STATE_STANDBY
+    assert hb.system_status == mav.MAV_STATE_BOOT  # no sensor data yet: it cannot arm
     assert hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
     assert (hb.custom_mode >> 16) & 0xFF == 4 and hb.custom_mode >> 24 == 3  # AUTO / LOITER

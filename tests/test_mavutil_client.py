@@ -105,6 +105,10 @@ def _run(conn: Any, rec: dict[str, float]) -> None:  # noqa: PLR0915  (one scrip
     # talk, minutes on one loaded core
     hb = conn.wait_heartbeat(timeout=300)
     assert hb is not None, "no HEARTBEAT from the autopilot"
+    # MAV_STATE_BOOT (no mode while its kernels load, then its mode) until it can arm
+    while hb is not None and hb.system_status == M.MAV_STATE_BOOT:
+        hb = conn.wait_heartbeat(timeout=300)
+    assert hb is not None, "the autopilot stopped talking while booting"
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
     assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
     assert hb.system_status == M.MAV_STATE_STANDBY

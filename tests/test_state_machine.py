@@ -22,6 +22,7 @@ from autopilot.state_machine import (
     Timeouts,
     is_fresh,
     landed_state,
+    prearm_ok,
     step,
     system_status,
 )
@@ -108,7 +109,8 @@ def test_failsafe_then_recovery_lands() -> None:
     sv.poll(3.0, Facts(landed=False, takeoff_altitude_reached=True))
     assert sv.state is State.HOLD
     outs = sv.poll(4.0, Facts(sensors_fresh=False, landed=False))
-    assert sv.state is State.FAILSAFE and sv.system_status == mav.MAV_STATE_CRITICAL
+    assert sv.state is State.FAILSAFE
+    assert system_status(sv.state, Facts(sensors_fresh=False)) == mav.MAV_STATE_CRITICAL
     assert Do.SAFE_OUTPUT in outs[0].actions
     assert any(
         isinstance(a, StatusText) and a.severity == mav.MAV_SEVERITY_CRITICAL
@@ -117,9 +119,9 @@ def test_failsafe_then_recovery_lands() -> None:
     assert sv.poll(4.5, Facts(sensors_fresh=False, landed=False)) == []  # no repeat
     assert sv.set_mode(Mode.OFFBOARD, 4.6, AIR).result == TEMPORARILY_REJECTED
     sv.poll(5.0, Facts(sensors_fresh=True, landed=False))
-    assert sv.state is State.LANDING and sv.system_status == mav.MAV_STATE_ACTIVE
+    assert sv.state is State.LANDING and system_status(sv.state, OK) == mav.MAV_STATE_ACTIVE
     sv.poll(9.0, Facts(sensors_fresh=True, landed=True))
-    assert sv.state is State.DISARMED and sv.system_status == mav.MAV_STATE_STANDBY
+    assert sv.state is State.DISARMED and system_status(sv.state, OK) == mav.MAV_STATE_STANDBY
 
 
 def test_offboard_loss_holds_then_lands_after_hold_time() -> None:
@@ -128,7 +130,8 @@ def test_offboard_loss_holds_then_lands_after_hold_time() -> None:
     sv.set_mode(Mode.OFFBOARD, 0.5, OK)
     assert sv.state is State.FLYING
     sv.poll(10.0, NO_SP)
-    assert sv.state is State.OFFBOARD_LOST and sv.system_status == mav.MAV_STATE_CRITICAL
+    assert sv.state is State.OFFBOARD_LOST
+    assert system_status(sv.state, NO_SP) == mav.MAV_STATE_CRITICAL
     sv.poll(14.9, NO_SP)
     assert sv.state is State.OFFBOARD_LOST
     sv.poll(15.0, NO_SP)
@@ -147,9 +150,15 @@ def test_mavros_flow_offboard_selected_before_arming() -> None:
 
 
 def test_system_and_landed_state_derived() -> None:
-    assert system_status(State.DISARMED) == mav.MAV_STATE_STANDBY
-    assert system_status(State.FLYING) == mav.MAV_STATE_ACTIVE
-    assert system_status(State.FAILSAFE) == mav.MAV_STATE_CRITICAL
+    stale = Facts(sensors_fresh=False)
+    assert system_status(State.DISARMED, OK) == mav.MAV_STATE_STANDBY
+    assert system_status(State.DISARMED, stale) == mav.MAV_STATE_BOOT  # cannot arm yet
+    assert system_status(State.FLYING, OK) == mav.MAV_STATE_ACTIVE
+    assert system_status(State.FAILSAFE, stale) == mav.MAV_STATE_CRITICAL
+    assert not prearm_ok(stale) and prearm_ok(OK)
+    # the one rule: the arm command is refused exactly when prearm_ok is false
+    assert Supervisor().handle(Event.ARM, 0.0, stale).result != ACCEPTED
+    assert Supervisor().handle(Event.ARM, 0.0, OK).result == ACCEPTED
     assert landed_state(State.ARMED_IDLE) == mav.MAV_LANDED_STATE_ON_GROUND
     assert landed_state(State.TAKEOFF) == mav.MAV_LANDED_STATE_TAKEOFF
     assert landed_state(State.HOLD) == mav.MAV_LANDED_STATE_IN_AIR

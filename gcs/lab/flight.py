@@ -41,7 +41,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from gcs.client import CommandRefusedError, GcsClient, GcsError, VehicleState, vehicle_time_s
+from gcs.client import (
+    LOAD_LIMIT_S,
+    CommandRefusedError,
+    GcsClient,
+    GcsError,
+    VehicleState,
+    vehicle_time_s,
+)
 from gcs.lab.scenarios import FlightSpec
 from gcs.lab.trajectories import get_trajectory
 from gcs.telemetry_log import TelemetryCollector
@@ -79,7 +86,8 @@ class FlyOptions:
     # (and at least twice the flow lead: the simulator is at most that far ahead of our view)
     flow_lead_s: float = 0.0  # lockstep flow control (GcsClient.flow_lead_s); 0: off
     heartbeat_timeout_s: float = 10.0
-    startup_note_s: float | None = None  # say why, when the first HEARTBEAT takes this long
+    startup_note_s: float | None = None  # say what a loading autopilot waits for after this long
+    load_limit_s: float = LOAD_LIMIT_S  # longest wait for an autopilot that says it is loading
     arm_timeout_s: float = 20.0
     land_timeout_s: float = 90.0  # wall
     stall_timeout_s: float = 10.0  # wall seconds without the autopilot's clock advancing
@@ -167,7 +175,12 @@ def _configure_streams(client: GcsClient, opts: FlyOptions, warnings: list[str],
 
 
 def _arm(client: GcsClient, opts: FlyOptions) -> None:
+    """Arm once the heartbeat says the vehicle can (STANDBY, not BOOT: SYS_STATUS's pre-arm
+    bit); a temporary refusal is retried until ``arm_timeout_s``."""
     deadline = time.monotonic() + opts.arm_timeout_s
+    st = client.state
+    _wait(client, lambda: st.system_status != mav.MAV_STATE_BOOT, opts.arm_timeout_s,
+          opts.check, "the vehicle to be ready to arm (its HEARTBEAT says MAV_STATE_BOOT)")
     last = ""
     while True:
         if opts.check is not None:
@@ -409,24 +422,16 @@ class _Flight:
         """1. The autopilot's HEARTBEAT, light streams, stamped setpoints, a running clock."""
         client, opts, st = self.client, self.opts, self.st
         t_wait = time.monotonic()
-        noted = False
 
-        def heartbeat_seen() -> bool:
-            nonlocal noted
-            if (not noted and opts.startup_note_s is not None
-                    and time.monotonic() - t_wait > opts.startup_note_s):
-                noted = True
-                print("waiting for the autopilot's first HEARTBEAT (it loads its kernels "
-                      "before it talks; a first run on a machine compiles them, a minute or "
-                      "two)", file=sys.stderr)
-            return st.heartbeat_wall_s is not None
+        def say(text: str) -> None:  # what a loading autopilot is waiting for, if it takes long
+            if opts.startup_note_s is None or time.monotonic() - t_wait > opts.startup_note_s:
+                print(f"autopilot: {text}", file=sys.stderr, flush=True)
 
         try:
-            _wait(client, heartbeat_seen, opts.heartbeat_timeout_s,
-                  opts.check, f"the autopilot's HEARTBEAT on {client.autopilot_addr}")
-        except FlightError as exc:
-            raise FlightError(f"{exc} (is the autopilot running on instance "
-                              f"{client.instance}?)") from exc
+            client.wait_heartbeat(opts.heartbeat_timeout_s, opts.load_limit_s, on_text=say,
+                                  check=opts.check)
+        except GcsError as exc:
+            raise FlightError(str(exc)) from exc
         _configure_streams(client, opts, self.warnings, flying=False, spec=self.spec)
         try:  # the trajectory's setpoints are stamped: they must wait for their time
             client.enable_stamped_setpoints()

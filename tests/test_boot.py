@@ -1,0 +1,139 @@
+"""The autopilot talks while it loads (autopilot.boot): the two messages it packs itself, the
+announcer on its sockets, and the process: BOOT heartbeats first, a ground station that waits
+through the loading, STANDBY only once the vehicle can arm."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from autopilot import boot
+from protocols import ports
+from protocols.dialect import eulerfl as mav
+from protocols.mavlink import MavCodec
+from tests.procs import ROOT, start, stop
+
+
+def _parse(data: bytes) -> list[object]:
+    return list(MavCodec(255, 190).parse(data))
+
+
+def test_boot_messages_are_the_codecs_bytes() -> None:
+    # the constants are the dialect's ...
+    assert boot.HEARTBEAT_ID == mav.MAVLINK_MSG_ID_HEARTBEAT
+    assert boot.HEARTBEAT_CRC_EXTRA == mav.MAVLink_heartbeat_message.crc_extra
+    assert boot.STATUSTEXT_ID == mav.MAVLINK_MSG_ID_STATUSTEXT
+    assert boot.STATUSTEXT_CRC_EXTRA == mav.MAVLink_statustext_message.crc_extra
+    assert (boot.MAV_TYPE_QUADROTOR, boot.MAV_AUTOPILOT_PX4, boot.MAV_STATE_BOOT,
+            boot.MAV_SEVERITY_INFO) == (mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4,
+                                         mav.MAV_STATE_BOOT, mav.MAV_SEVERITY_INFO)
+    # ... and the frames are byte for byte what the project codec packs
+    codec = MavCodec(1, 1)
+    codec.mav.seq = 7
+    want = codec.pack(mav.MAVLink_heartbeat_message, mav.MAV_TYPE_QUADROTOR,
+                      mav.MAV_AUTOPILOT_PX4, 0, 0, mav.MAV_STATE_BOOT, 3)
+    assert boot.boot_heartbeat(7) == want
+    codec.mav.seq = 200
+    want = codec.pack(mav.MAVLink_statustext_message, mav.MAV_SEVERITY_INFO,
+                      b"Booting: loading compiled kernels", 0, 0)
+    assert boot.boot_statustext("Booting: loading compiled kernels", 200) == want
+    long = boot.boot_statustext("x" * 80, 0)  # cut to the field's 50 characters
+    (msg,) = _parse(long)
+    assert msg.text == "x" * 50  # type: ignore[attr-defined]
+
+
+def test_kernel_cache_cold(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    assert boot.kernel_cache_cold(tmp_path)
+    (tmp_path / "__pycache__").mkdir()
+    (tmp_path / "__pycache__" / "frame.frame-417.py311.nbi").write_bytes(b"")
+    assert not boot.kernel_cache_cold(tmp_path)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "elsewhere"))
+    assert boot.kernel_cache_cold(tmp_path)
+
+
+def _listener(port: int) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind((ports.LOCALHOST, port))
+    s.settimeout(30.0)
+    return s
+
+
+def test_announcer_sends_boot_heartbeats_and_hands_over_its_sockets() -> None:
+    n = ports.find_free_instance(300)
+    rx = _listener(ports.api_remote_port(n))
+    ann = boot.BootAnnouncer(ports.LOCALHOST, n, text="Booting: test").start()
+    try:
+        got: list[object] = []
+        while not any(m.get_type() == "STATUSTEXT" for m in got):  # type: ignore[attr-defined]
+            got += _parse(rx.recv(2048))
+        hb = next(m for m in got if m.get_type() == "HEARTBEAT")  # type: ignore[attr-defined]
+        assert hb.system_status == mav.MAV_STATE_BOOT and hb.base_mode == 0  # type: ignore[attr-defined]
+        assert hb.custom_mode == 0  # type: ignore[attr-defined]
+        ann.stop()
+        # the sockets stay bound to the autopilot's ports for the loop
+        assert ann.gcs_sock.getsockname()[1] == ports.gcs_local_port(n)
+        assert ann.api_sock.getsockname()[1] == ports.api_local_port(n)
+        # a datagram sent meanwhile waits in the socket for the loop
+        rx.sendto(b"hello", (ports.LOCALHOST, ports.api_local_port(n)))
+        ann.api_sock.settimeout(5.0)
+        assert ann.api_sock.recv(64) == b"hello"
+    finally:
+        ann.close()
+        rx.close()
+
+
+def test_start_announcer_gives_up_quietly_on_what_main_reports() -> None:
+    assert boot.start_announcer(["--instance", "-3"]) is None  # main says why, exit 2
+    n = ports.find_free_instance(310)
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind((ports.LOCALHOST, ports.gcs_local_port(n)))
+    try:
+        assert boot.start_announcer(["--instance", str(n)]) is None
+    finally:
+        taken.close()
+    with pytest.raises(boot.OptionError, match="already in use"):
+        s = boot.bind_udp(ports.LOCALHOST, 0, "x")
+        try:
+            boot.bind_udp(ports.LOCALHOST, s.getsockname()[1], "x")
+        finally:
+            s.close()
+
+
+@pytest.mark.system
+def test_process_talks_first_and_a_ground_station_waits_through_loading(tmp_path: Path) -> None:
+    """The first datagram from a starting autopilot is a BOOT heartbeat without a mode; `gcs
+    param get` started at the same moment waits through the loading and gets its answer; the
+    loop's heartbeat says BOOT while no sensor data came (it cannot arm), never STANDBY."""
+    n = ports.find_free_instance(320)
+    rx = _listener(ports.gcs_remote_port(n))
+    rx.settimeout(300.0)  # generous: a first run compiles the kernels on a loaded machine
+    ap = start(["-m", "autopilot", "--instance", str(n)])
+    try:
+        first = _parse(rx.recv(2048))[0]
+        assert first.get_type() == "HEARTBEAT"  # type: ignore[attr-defined]
+        assert first.system_status == mav.MAV_STATE_BOOT  # type: ignore[attr-defined]
+        assert not first.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED  # type: ignore[attr-defined]
+        got = subprocess.run(
+            [sys.executable, "-m", "gcs", "param", "get", "MAV_SYS_ID", "--instance", str(n)],
+            cwd=ROOT, capture_output=True, text=True, timeout=900)
+        assert got.returncode == 0, got.stderr
+        assert got.stdout.split() == ["MAV_SYS_ID", "=", "1.0"]
+        # the loop is up now (it answered): its heartbeats carry a mode, and say BOOT while
+        # the vehicle cannot arm (no simulator: no sensor data)
+        deadline = time.monotonic() + 300.0
+        loop_hbs = []
+        while len(loop_hbs) < 2 and time.monotonic() < deadline:
+            for m in _parse(rx.recv(2048)):
+                if m.get_type() == "HEARTBEAT" and m.base_mode & 1:  # type: ignore[attr-defined]
+                    loop_hbs.append(m)
+        assert len(loop_hbs) == 2
+        assert all(m.system_status == mav.MAV_STATE_BOOT for m in loop_hbs)  # type: ignore[attr-defined]
+    finally:
+        assert stop(ap) in (0, 130)
+        rx.close()
