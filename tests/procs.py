@@ -40,6 +40,21 @@ def stop(p: subprocess.Popen[bytes], timeout: float = 5.0) -> int:
         return -999
 
 
+def wait_autopilot(conn: Any, timeout: float = 300.0, ready: bool = False) -> Any:
+    """pymavlink's ``wait_heartbeat`` until the autopilot's loop runs (a heartbeat with a mode:
+    while it loads, ``autopilot.boot`` sends MAV_STATE_BOOT ones without), and with ``ready``
+    until it can arm (MAV_STATE_BOOT no more); the heartbeat, or None after ``timeout``
+    (generous: a first run compiles the kernels, minutes on a loaded machine)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        hb = conn.wait_heartbeat(timeout=max(0.1, deadline - time.monotonic()))
+        if hb is None or not hb.base_mode & common.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            continue
+        if not ready or hb.system_status != common.MAV_STATE_BOOT:
+            return hb
+    return None
+
+
 class AnsweringAutopilot(threading.Thread):
     """A fake autopilot on a loopback socket of its own: HEARTBEATs to ``sim_addr`` until the
     first datagram comes, then each new HIL_SENSOR frame (by its time; a resend is not new)

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 os.environ["MAVLINK20"] = "1"
-from procs import start, stop
+from procs import start, stop, wait_autopilot
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set before the import)
 
 from protocols import ports  # noqa: E402
@@ -39,23 +39,18 @@ def test_heartbeat_arm_disarm_and_clean_shutdown(tmp_path: Path) -> None:
     ap = start(["-m", "autopilot", "--instance", str(n), "--stats-out", str(stats),
                  "--params", str(tmp_path / "params.json")])
     try:
-        # (the first start on a fresh clone compiles the numba kernels before the first
-        # HEARTBEAT: 70-80 s when both processes compile at once on 2 cores; ~2 s cached)
-        hb = conn.wait_heartbeat(timeout=150)
+        hb = wait_autopilot(conn)
         assert hb is not None, "no HEARTBEAT from the autopilot"
         assert hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
         assert hb.type == mavutil.mavlink.MAV_TYPE_QUADROTOR
         assert conn.flightmode == "LOITER"  # pymavlink decodes PX4 modes: AUTO / LOITER
+        # BOOT until it can arm (the onboard estimator settles in 3 s of sim time), then the
+        # first arm command is accepted: no retries
+        hb = wait_autopilot(conn, ready=True)
+        assert hb is not None and hb.system_status == mavutil.mavlink.MAV_STATE_STANDBY
         arm = mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
-        deadline = time.monotonic() + 20.0
-        result = None
-        while time.monotonic() < deadline:  # the onboard estimator settles in 3 s of sim time
-            conn.mav.command_long_send(1, 1, arm, 0, 1, 0, 0, 0, 0, 0, 0)
-            result = _ack(conn, arm, min(deadline, time.monotonic() + 1.0))
-            if result == mavutil.mavlink.MAV_RESULT_ACCEPTED:
-                break
-            time.sleep(0.2)
-        assert result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        conn.mav.command_long_send(1, 1, arm, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert _ack(conn, arm, time.monotonic() + 30.0) == mavutil.mavlink.MAV_RESULT_ACCEPTED
         conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
         assert conn.wait_heartbeat(timeout=5).base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         conn.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 3.0,

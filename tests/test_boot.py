@@ -11,12 +11,12 @@ import time
 from pathlib import Path
 
 import pytest
+from procs import ROOT, start, stop
 
 from autopilot import boot
 from protocols import ports
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
-from tests.procs import ROOT, start, stop
 
 
 def _parse(data: bytes) -> list[object]:
@@ -26,9 +26,9 @@ def _parse(data: bytes) -> list[object]:
 def test_boot_messages_are_the_codecs_bytes() -> None:
     # the constants are the dialect's ...
     assert boot.HEARTBEAT_ID == mav.MAVLINK_MSG_ID_HEARTBEAT
-    assert boot.HEARTBEAT_CRC_EXTRA == mav.MAVLink_heartbeat_message.crc_extra
+    assert mav.MAVLink_heartbeat_message.crc_extra == boot.HEARTBEAT_CRC_EXTRA
     assert boot.STATUSTEXT_ID == mav.MAVLINK_MSG_ID_STATUSTEXT
-    assert boot.STATUSTEXT_CRC_EXTRA == mav.MAVLink_statustext_message.crc_extra
+    assert mav.MAVLink_statustext_message.crc_extra == boot.STATUSTEXT_CRC_EXTRA
     assert (boot.MAV_TYPE_QUADROTOR, boot.MAV_AUTOPILOT_PX4, boot.MAV_STATE_BOOT,
             boot.MAV_SEVERITY_INFO) == (mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4,
                                          mav.MAV_STATE_BOOT, mav.MAV_SEVERITY_INFO)
@@ -123,7 +123,7 @@ def test_process_talks_first_and_a_ground_station_waits_through_loading(tmp_path
             [sys.executable, "-m", "gcs", "param", "get", "MAV_SYS_ID", "--instance", str(n)],
             cwd=ROOT, capture_output=True, text=True, timeout=900)
         assert got.returncode == 0, got.stderr
-        assert got.stdout.split() == ["MAV_SYS_ID", "=", "1.0"]
+        assert got.stdout.split() == ["MAV_SYS_ID", "=", "1"]
         # the loop is up now (it answered): its heartbeats carry a mode, and say BOOT while
         # the vehicle cannot arm (no simulator: no sensor data)
         deadline = time.monotonic() + 300.0

@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 
 os.environ["MAVLINK20"] = "1"
-from procs import start, stop
+from procs import start, stop, wait_autopilot
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set before the import)
 
 from protocols import ports  # noqa: E402
@@ -84,8 +84,7 @@ class Pair:
 def pair(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Pair]:
     p = Pair(tmp_path_factory.mktemp("hostile"))
     try:
-        # (a fresh clone compiles the kernels before the first HEARTBEAT: up to ~150 s)
-        assert p.conn.wait_heartbeat(timeout=300) is not None, "no HEARTBEAT"
+        assert wait_autopilot(p.conn) is not None, "no HEARTBEAT"
         yield p
     finally:
         p.close()

@@ -42,8 +42,14 @@ def vehicle() -> Iterator[Any]:
     m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
         assert int(m.add_any_connection(f"udpin://127.0.0.1:{api_remote_port(n)}")) == 0
-        system = m.first_autopilot(60.0)  # (a cold numba cache: the autopilot compiles first)
+        system = m.first_autopilot(60.0)  # (its boot heartbeats come within a second)
         assert system is not None, "MAVSDK found no autopilot"
+        from mavsdk.plugins.telemetry import Telemetry
+
+        # ready to fly as MAVSDK reads it: SYS_STATUS's pre-arm health bit (generous: a cold
+        # numba cache compiles the kernels first, minutes on a loaded machine)
+        tel = Telemetry(system)
+        assert _until(lambda: tel.health().is_armable, 600.0), "never armable"
         yield system
     finally:
         assert stop(ap) == 0

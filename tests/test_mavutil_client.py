@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 
 os.environ["MAVLINK20"] = "1"
-from procs import start, stop
+from procs import start, stop, wait_autopilot
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set before the import)
 
 from protocols import ports  # noqa: E402
@@ -103,12 +103,8 @@ def _run(conn: Any, rec: dict[str, float]) -> None:  # noqa: PLR0915  (one scrip
     t = time.monotonic()
     # generous: the processes load (or, on a fresh clone, compile) their kernels before they
     # talk, minutes on one loaded core
-    hb = conn.wait_heartbeat(timeout=300)
+    hb = wait_autopilot(conn, ready=True)  # MAV_STATE_BOOT until it can arm
     assert hb is not None, "no HEARTBEAT from the autopilot"
-    # MAV_STATE_BOOT (no mode while its kernels load, then its mode) until it can arm
-    while hb is not None and hb.system_status == M.MAV_STATE_BOOT:
-        hb = conn.wait_heartbeat(timeout=300)
-    assert hb is not None, "the autopilot stopped talking while booting"
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
     assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
     assert hb.system_status == M.MAV_STATE_STANDBY
