@@ -17,6 +17,7 @@ Preset keys (SI; see ``protocols/presets/*.toml``)::
     max_speed = ...           # rad/s, speed at command 1.0
     min_speed = 0.0           # rad/s, lowest speed while armed
     time_constant = 0.0       # s, first-order motor lag; 0 means none
+    drag_coefficient = 0.0    # kg/rad (N per m/s per rad/s): rotor drag, see RotorParams
     [aero]
     air_density = 1.225       # kg/m^3
     force_coefficients = [Cx, Cy, Cz]   # m^2: A_i = -1/2 rho C_i |W| W_i (world axes)
@@ -48,6 +49,10 @@ class RotorParams:
     max_speed: float  # rad/s
     min_speed: float = 0.0  # rad/s
     time_constant: float = 0.0  # s; 0 = no motor lag
+    drag_coefficient: float = 0.0
+    """k_d, kg/rad = N/(m/s)/(rad/s): the induced and blade-flapping drag of one rotor,
+    linear in the air-relative velocity in its plane, ``F_i = -k_d w_i P v_rel_frd`` with
+    ``P = I - e3 e3^T`` (FRD). 0 = none (the paper's model)."""
 
     @property
     def max_thrust_n(self) -> float:
@@ -139,6 +144,7 @@ def validate(p: VehicleParams) -> None:
     _positive("rotor.max_speed", r.max_speed)
     _non_negative("rotor.min_speed", r.min_speed)
     _non_negative("rotor.time_constant", r.time_constant)
+    _non_negative("rotor.drag_coefficient", r.drag_coefficient)
     if r.min_speed >= r.max_speed:
         raise VehicleConfigError("rotor.min_speed must be below rotor.max_speed")
     if 4.0 * r.max_thrust_n <= p.mass * GRAVITY_M_S2:
@@ -158,7 +164,8 @@ def validate(p: VehicleParams) -> None:
 
 _TOP_KEYS = {"name", "source", "mass", "inertia", "arm_length", "layout", "rotor", "aero"}
 _ROTOR_KEYS = {
-    "thrust_coefficient", "torque_coefficient", "max_speed", "min_speed", "time_constant"
+    "thrust_coefficient", "torque_coefficient", "max_speed", "min_speed", "time_constant",
+    "drag_coefficient",
 }
 _AERO_KEYS = {"air_density", "force_coefficients", "moment_coefficients"}
 
@@ -187,6 +194,7 @@ def vehicle_from_dict(data: dict[str, object], default_name: str = "vehicle") ->
             max_speed=rotor_t["max_speed"],
             min_speed=rotor_t.get("min_speed", 0.0),
             time_constant=rotor_t.get("time_constant", 0.0),
+            drag_coefficient=rotor_t.get("drag_coefficient", 0.0),
         )
         aero = AeroParams(
             air_density=aero_t.get("air_density", 1.225),

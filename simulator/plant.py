@@ -5,7 +5,7 @@ Pure core: no sockets, clocks or files; time advances only through ``Plant.step(
 Equations (paper (1)-(4), unequal inertias ``J = diag(Ix, Iy, Iz)`` everywhere)::
 
     p_ned_dot   = v_ned
-    m v_ned_dot = m g e3 + R_ned_frd @ (0, 0, -u1) + A_force_ned                    (3), (4)
+    m v_ned_dot = m g e3 + R_ned_frd @ (0, 0, -u1) + A_force_ned + D_ned            (3), (4)
     q_wxyz_dot  = 1/2 q (x) (0, omega_frd)                                           (1)
     J omega_dot = -omega x (J omega) + tau_rotors + A_moment_frd + disturbance_frd   (3), (4)
     w_i_dot     = (w_cmd_i - w_i) / time_constant      (w_i = w_cmd_i when time_constant == 0)
@@ -14,6 +14,16 @@ with rotor thrusts ``T_i = k_f w_i^2`` and ``[u1, tau_x, tau_y, tau_z] = allocat
 (``protocols.layout``), air-relative velocity ``W = v_ned - wind_ned``, aerodynamic force
 ``A_i = -1/2 rho C_i |W| W_i`` (world axes) and moments ``A_j = 1/2 rho C_j |W|^2`` (body axes),
 plus a constant disturbance moment (the paper's ``A_p, A_q, A_r``, scenario C: 0.02, 0.03, 0.04).
+
+Rotor drag (not in the paper; ``RotorParams.drag_coefficient`` k_d, 0 in the paper preset): each
+rotor's induced and blade-flapping drag, linear in the air-relative velocity in the rotor
+plane, lumped over the four rotors (all in the body x-y plane, through the centre of mass)::
+
+    D_frd = -k_d (w_1 + w_2 + w_3 + w_4) P R^T W,   P = I - e3 e3^T (FRD)
+    D_ned = R D_frd = -k_d sum(w_i) (W - (r3 . W) r3),   r3 = R[:, 2] (body z in NED)
+
+It has no moment (the rotor-plane velocity ``omega x r_i`` of each rotor is left out), and it
+reaches the accelerometer: the specific force is ``R^T (a_ned - g e3)`` of the total force.
 
 State vector (17,) float64: ``p_ned[0:3]`` m, ``v_ned[3:6]`` m/s, ``q_wxyz[6:10]`` (body FRD ->
 world NED), ``omega_frd[10:13]`` rad/s, ``rotor_speed[13:17]`` rad/s.
@@ -81,7 +91,8 @@ _P_B = 24  # 24..39: allocation matrix, row-major
 _P_MAX_SPEED = 40
 _P_MIN_SPEED = 41
 _P_RATE = 42
-PARAM_SIZE = 43
+_P_KD = 43  # rotor drag coefficient k_d, kg/rad
+PARAM_SIZE = 44
 
 # Per-vehicle buffer: state, then the outputs of the last step, then the mode flags.
 OUT = STATE_SIZE
@@ -174,6 +185,7 @@ def pack_params(vehicle: VehicleParams, config: PlantConfig) -> F64Array:
     p[_P_MAX_SPEED] = vehicle.rotor.max_speed
     p[_P_MIN_SPEED] = vehicle.rotor.min_speed
     p[_P_RATE] = config.physics_rate_hz
+    p[_P_KD] = vehicle.rotor.drag_coefficient
     return p
 
 
@@ -274,6 +286,14 @@ def _derivative(
     dx[3] = (-r02 * u1 - half_rho * prm[_P_CF] * wn * wx) / m
     dx[4] = (-r12 * u1 - half_rho * prm[_P_CF + 1] * wn * wy) / m
     dx[5] = prm[_P_G] + (-r22 * u1 - half_rho * prm[_P_CF + 2] * wn * wz) / m
+    kd = prm[_P_KD]
+    if kd > 0.0:
+        # Rotor drag: -k_d sum(w_i) times W's part in the rotor plane (W - (r3 . W) r3).
+        c = kd * (abs(x[13]) + abs(x[14]) + abs(x[15]) + abs(x[16])) / m
+        w3 = r02 * wx + r12 * wy + r22 * wz
+        dx[3] -= c * (wx - w3 * r02)
+        dx[4] -= c * (wy - w3 * r12)
+        dx[5] -= c * (wz - w3 * r22)
 
     # (1) in quaternion form.
     quat_wxyz_derivative_into(x[6:10], x[10:13], dx[6:10])

@@ -28,6 +28,7 @@ DT = 0.002  # 500 Hz control
 AIR = PlantConfig(ground=False)
 PAPER = load_vehicle("paper")
 X500 = load_vehicle("x500")
+X500_NO_ROTOR_DRAG = replace(X500, rotor=replace(X500.rotor, drag_coefficient=0.0))
 
 
 def hover_speed(v: VehicleParams, thrust_ratio: float = 1.0) -> float:
@@ -236,7 +237,7 @@ def test_motor_lag_reaches_63_percent_at_one_time_constant() -> None:
 
 def test_drag_decelerates_with_the_quadratic_law() -> None:
     cx = 0.1
-    v = replace(X500, aero=AeroParams(force_coefficients=(cx, 0.3, 0.3)))
+    v = replace(X500_NO_ROTOR_DRAG, aero=AeroParams(force_coefficients=(cx, 0.3, 0.3)))
     u0 = 10.0
     plant = Plant(
         v, AIR, p_ned=(0, 0, -10), v_ned=(u0, 0, 0), rotor_speed_rad_s=[hover_speed(v)] * 4
@@ -256,7 +257,8 @@ def test_drag_decelerates_with_the_quadratic_law() -> None:
 def test_wind_pushes_downwind_and_aero_moments_act_in_body_axes() -> None:
     cy, cq = 0.2, 0.01
     v = replace(
-        X500, aero=AeroParams(force_coefficients=(0.0, cy, 0.0), moment_coefficients=(0.0, cq, 0.0))
+        X500_NO_ROTOR_DRAG,
+        aero=AeroParams(force_coefficients=(0.0, cy, 0.0), moment_coefficients=(0.0, cq, 0.0)),
     )
     wind = 5.0  # m/s towards east
     cfg = PlantConfig(ground=False, wind_ned_m_s=(0.0, wind, 0.0))
@@ -269,6 +271,110 @@ def test_wind_pushes_downwind_and_aero_moments_act_in_body_axes() -> None:
     q_dot_expected = 0.5 * rho * cq * wind * wind / v.inertia[1]
     assert plant.omega_frd[1] / dt == pytest.approx(q_dot_expected, rel=1e-3)
     assert plant.omega_frd[0] == 0.0 and plant.omega_frd[2] == 0.0
+
+
+def with_rotor_drag(v: VehicleParams, k_d: float) -> VehicleParams:
+    return replace(v, rotor=replace(v.rotor, drag_coefficient=k_d))
+
+
+@pytest.mark.parametrize("yaw", [0.0, math.pi / 2], ids=["north", "east"])
+def test_rotor_drag_force_by_hand(yaw: float) -> None:
+    """Level: D = -k_d sum(w) (W_n, W_e, 0) whatever the heading (P drops the body z part)."""
+    v = with_rotor_drag(PAPER, 1e-4)
+    w = [600.0, 700.0, 800.0, 900.0]  # sum 3000 rad/s: k_d sum(w) = 0.3 N/(m/s)
+    cfg = PlantConfig(ground=False, wind_ned_m_s=(1.0, 1.0, 0.0))
+    plant = Plant(v, cfg, p_ned=(0, 0, -10), v_ned=(3.0, -2.0, 1.0), ypr=(yaw, 0.0, 0.0),
+                  rotor_speed_rad_s=w)  # W = v - wind = (2, -3, 1)
+    drag_ned = np.array([-0.3 * 2.0, -0.3 * -3.0, 0.0])  # (-0.6, 0.9, 0) N
+    no_drag = Plant(PAPER, cfg, p_ned=(0, 0, -10), v_ned=(3.0, -2.0, 1.0), ypr=(yaw, 0.0, 0.0),
+                    rotor_speed_rad_s=w)
+    np.testing.assert_allclose((plant.accel_ned - no_drag.accel_ned) * v.mass, drag_ned,
+                               atol=1e-12)
+    R = R_ned_frd_from_quat_wxyz(plant.q_wxyz)
+    np.testing.assert_allclose((plant.specific_force_frd - no_drag.specific_force_frd) * v.mass,
+                               R.T @ drag_ned, atol=1e-12)
+
+
+def test_rotor_drag_in_any_attitude_is_the_rotor_plane_part_of_W() -> None:
+    k_d = 2e-4
+    v = with_rotor_drag(X500, k_d)
+    w = np.array([650.0, 700.0, 720.0, 810.0])
+    cfg = PlantConfig(ground=False, wind_ned_m_s=(-2.0, 4.0, 0.5))
+    kw = dict(p_ned=(0, 0, -10), v_ned=(3.0, -1.0, 2.0), ypr=(0.4, 0.3, -0.5),
+              rotor_speed_rad_s=w)
+    plant, no_drag = Plant(v, cfg, **kw), Plant(X500_NO_ROTOR_DRAG, cfg, **kw)
+    R = R_ned_frd_from_quat_wxyz(plant.q_wxyz)
+    W_frd = R.T @ (np.array([3.0, -1.0, 2.0]) - np.array([-2.0, 4.0, 0.5]))
+    drag_frd = -k_d * w.sum() * np.array([W_frd[0], W_frd[1], 0.0])
+    np.testing.assert_allclose((plant.accel_ned - no_drag.accel_ned) * v.mass, R @ drag_frd,
+                               atol=1e-12)
+
+
+def _wind_hover_tilt(v: VehicleParams, wind_m_s: float) -> tuple[float, float]:
+    """Hover in a steady horizontal wind: thrust m g cos(a) along body -z, tilt a into the wind
+    with tan(a) = k_d sum(w) |wind| / (m g), each rotor at w = sqrt(m g cos(a) / (4 k_f)).
+    Returns (a, w) by fixed-point iteration."""
+    mg, kf, kd = v.hover_thrust_n, v.rotor.thrust_coefficient, v.rotor.drag_coefficient
+    a = 0.0
+    for _ in range(100):
+        w = math.sqrt(mg * math.cos(a) / (4.0 * kf))
+        a = math.atan(kd * 4.0 * w * wind_m_s / mg)
+    return a, math.sqrt(mg * math.cos(a) / (4.0 * kf))
+
+
+def test_hover_in_a_steady_wind_holds_at_the_predicted_tilt() -> None:
+    v = with_rotor_drag(X500, 3e-4)
+    wind = 5.0  # m/s towards north: lean into it, nose up (pitch > 0)
+    a, w = _wind_hover_tilt(v, wind)
+    assert 0.05 < a < 0.5
+    cfg = PlantConfig(ground=False, wind_ned_m_s=(wind, 0.0, 0.0))
+    plant = Plant(v, cfg, p_ned=(0, 0, -10), ypr=(0.0, a, 0.0), rotor_speed_rad_s=[w] * 4)
+    np.testing.assert_allclose(plant.accel_ned, 0.0, atol=1e-12)
+    run(plant, np.full(4, w / v.rotor.max_speed), 5.0)
+    np.testing.assert_allclose(plant.p_ned, [0.0, 0.0, -10.0], atol=1e-9)
+    # 10 % less tilt: the wind wins and carries the vehicle north.
+    plant = Plant(v, cfg, p_ned=(0, 0, -10), ypr=(0.0, 0.9 * a, 0.0), rotor_speed_rad_s=[w] * 4)
+    assert plant.accel_ned[0] > 0.01
+
+
+def test_level_vehicle_in_wind_drifts_to_the_wind_speed_with_time_constant_m_over_c() -> None:
+    """Level, hover thrust, no torque: v_n(t) = wind (1 - exp(-t / tau)), tau = m / (k_d sum w)."""
+    v = with_rotor_drag(X500, 3e-4)
+    wind = 4.0
+    w_h = hover_speed(v)
+    plant = Plant(v, PlantConfig(ground=False, wind_ned_m_s=(wind, 0.0, 0.0)), p_ned=(0, 0, -10),
+                  rotor_speed_rad_s=[w_h] * 4)
+    tau = v.mass / (v.rotor.drag_coefficient * 4.0 * w_h)
+    cmd = hover_cmd(v)
+    for step in range(1, 2001):
+        plant.step(cmd, DT)
+        if step % 500 == 0:
+            t = step * DT
+            assert plant.v_ned[0] == pytest.approx(wind * -math.expm1(-t / tau), rel=1e-9)
+    np.testing.assert_allclose(plant.v_ned[1:], 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("k_d", [0.0, 3e-4], ids=["off", "on"])
+def test_accelerometer_in_level_flight_at_constant_velocity_reads_the_rotor_drag(
+        k_d: float) -> None:
+    """Steady flight at 5 m/s north in still air: level without drag, leaning forward (pitch
+    -a) with it. The accelerometer reads thrust and drag only: (0, 0, -g) without drag, a
+    nonzero x with it (the drag, which is what makes velocity observable)."""
+    v = with_rotor_drag(X500, k_d)
+    speed = 5.0
+    a, w = _wind_hover_tilt(v, speed) if k_d else (0.0, hover_speed(v))
+    plant = Plant(v, AIR, p_ned=(0, 0, -10), v_ned=(speed, 0.0, 0.0), ypr=(0.0, -a, 0.0),
+                  rotor_speed_rad_s=[w] * 4)
+    np.testing.assert_allclose(plant.accel_ned, 0.0, atol=1e-12)  # constant velocity
+    f = plant.specific_force_frd
+    if k_d == 0.0:
+        np.testing.assert_array_equal(f[:2], 0.0)
+        assert f[2] == pytest.approx(-G, rel=1e-12)
+    else:
+        # f_x = D_x / m = -k_d sum(w) (speed cos a) / m: the body x component of W.
+        assert f[0] == pytest.approx(-k_d * 4 * w * speed * math.cos(a) / v.mass, rel=1e-9)
+        assert f[0] < -0.1
+        assert abs(f[1]) < 1e-12
 
 
 def test_disturbance_moment_gives_omega_dot_equal_A_over_I() -> None:

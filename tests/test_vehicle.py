@@ -46,6 +46,11 @@ def test_x500_preset_has_unequal_inertia_and_cites_a_source() -> None:
     assert v.rotor.torque_per_thrust_m == pytest.approx(0.016)
 
 
+def test_rotor_drag_coefficients_of_the_presets() -> None:
+    assert load_vehicle("paper").rotor.drag_coefficient == 0.0  # the paper's model has none
+    assert load_vehicle("x500").rotor.drag_coefficient == 8.06428e-5  # PX4 gz x500 model.sdf
+
+
 def test_scaled_model() -> None:
     v = load_vehicle("paper").scaled(0.8)
     assert v.mass == pytest.approx(1.6)
@@ -73,6 +78,14 @@ def test_scaled_model() -> None:
         (("max_speed = 1000.0", "max_speed = false"), "rotor.max_speed"),
         (("layout = \"plus\"", "layout = 1"), "layout"),
         (("name = \"t\"", "name = 3"), "name and source must be strings"),
+        (("max_speed = 1000.0", "max_speed = 1000.0\ndrag_coefficient = true"),
+         "rotor.drag_coefficient"),
+        (("max_speed = 1000.0", "max_speed = 1000.0\ndrag_coefficient = -1e-4"),
+         "rotor.drag_coefficient must be a finite number >= 0"),
+        (("max_speed = 1000.0", "max_speed = 1000.0\ndrag_coefficient = nan"),
+         "rotor.drag_coefficient"),
+        (("max_speed = 1000.0", "max_speed = 1000.0\ndrag_coefficient = \"1e-4\""),
+         "rotor.drag_coefficient"),
     ],
 )
 def test_bad_presets_are_refused_clearly(tmp_path: Path, edit: tuple[str, str],
