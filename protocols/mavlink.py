@@ -392,21 +392,26 @@ class MavCodec:
         *,
         fix_type: int = 3,
         satellites_visible: int = 10,
-        hdop: float = 1.0,
-        vdop: float = 1.0,
+        eph_cm: int = 100,
+        epv_cm: int = 100,
         yaw_rad: float | None = None,
         gps_id: int = 0,
     ) -> bytes:
-        """HIL_GPS frame. eph/epv are HDOP/VDOP * 100; vel and cog follow from ``v_ned_m_s``
-        (cog in [0, 36000) cdeg); yaw 0 means unknown, north is sent as 36000."""
-        vn, ve, vd = _floats(v_ned_m_s)
-        pn, pe, pd = _floats(p_ned_m)
-        lat, lon, alt = units.ned_to_wire(pn, pe, pd, home)
-        cog = units.rad_to_cdeg(math.atan2(ve, vn)) % 36000
+        """HIL_GPS frame. ``eph_cm``/``epv_cm``: 1-sigma horizontal (one axis) / vertical
+        position accuracy, cm (65535: unknown); vel and cog follow from ``v_ned_m_s`` (cog in
+        [0, 36000) cdeg); yaw 0 means unknown, north is sent as 36000. Without a fix
+        (``fix_type`` 0 or 1) position, velocity and cog are sent as 0 and ``p_ned_m``,
+        ``v_ned_m_s`` are not read (they may be NaN)."""
+        fix = fix_type >= 2
+        vn, ve, vd = _floats(v_ned_m_s) if fix else (0.0, 0.0, 0.0)
+        lat = lon = alt = cog = 0
+        if fix:
+            pn, pe, pd = _floats(p_ned_m)
+            lat, lon, alt = units.ned_to_wire(pn, pe, pd, home)
+            cog = units.rad_to_cdeg(math.atan2(ve, vn)) % 36000
         yaw = 0 if yaw_rad is None else (units.rad_to_cdeg(yaw_rad) % 36000 or 36000)
         payload = _S_HIL_GPS.pack(
-            time_usec, lat, lon, _sat_i32(alt),
-            _sat_u16(round(hdop * 100.0)), _sat_u16(round(vdop * 100.0)),
+            time_usec, lat, lon, _sat_i32(alt), _sat_u16(eph_cm), _sat_u16(epv_cm),
             _sat_u16(units.m_s_to_cm_s(math.hypot(vn, ve))),
             _sat_i16(units.m_s_to_cm_s(vn)), _sat_i16(units.m_s_to_cm_s(ve)),
             _sat_i16(units.m_s_to_cm_s(vd)),
@@ -872,31 +877,38 @@ def hil_sensor_kernel(b: Any, o: int, seq: int, sysid: int, compid: int, t_usec:
 
 @njit(cache=True)
 def hil_gps_kernel(b: Any, o: int, seq: int, sysid: int, compid: int, t_usec: int,
-                   p_ned: Any, v_ned: Any, home: Any) -> int:
-    """``MavCodec.hil_gps(t_usec, p_ned, v_ned, home)`` with its defaults (3D fix, 10
-    satellites, HDOP = VDOP = 1, yaw unknown) at ``b[o:]``; its length, or WIRE_BAD."""
-    lat_f = (home[0] + p_ned[0] * _DEG_PER_RAD_K / _EARTH_RADIUS_K) * 1.0e7
-    lon_f = (home[1] + p_ned[1] * _DEG_PER_RAD_K / home[3]) * 1.0e7
-    alt_f = (home[2] - p_ned[2]) * 1000.0
-    if not (abs(lat_f) < _WIRE_MAX and abs(lon_f) < _WIRE_MAX and abs(alt_f) < _WIRE_MAX):
-        return WIRE_BAD  # (NaN fails too)
-    vn, ve, vd = v_ned[0], v_ned[1], v_ned[2]
-    if not (abs(vn) < 1.0e15 and abs(ve) < 1.0e15 and abs(vd) < 1.0e15):
-        return WIRE_BAD
+                   p_ned: Any, v_ned: Any, home: Any, fix_type: int, satellites_visible: int,
+                   eph_cm: int, epv_cm: int) -> int:
+    """``MavCodec.hil_gps(t_usec, p_ned, v_ned, home, fix_type=..., satellites_visible=...,
+    eph_cm=..., epv_cm=...)`` (yaw unknown, id 0) at ``b[o:]``; its length, or WIRE_BAD.
+    Without a fix (``fix_type`` < 2) position, velocity and cog are 0 and ``p_ned``, ``v_ned``
+    are not read."""
     p = o + 10
     _put_uint(b, p, t_usec, 8)
-    _put_uint(b, p + 8, round(lat_f), 4)
-    _put_uint(b, p + 12, round(lon_f), 4)
-    _put_uint(b, p + 16, round(alt_f), 4)
-    _put_uint(b, p + 20, 100, 2)  # eph: HDOP 1.0 * 100
-    _put_uint(b, p + 22, 100, 2)  # epv
-    _put_uint(b, p + 24, _sat(units.m_s_to_cm_s(math.hypot(vn, ve)), 0, 65535), 2)
-    _put_uint(b, p + 26, _sat(units.m_s_to_cm_s(vn), -32768, 32767), 2)
-    _put_uint(b, p + 28, _sat(units.m_s_to_cm_s(ve), -32768, 32767), 2)
-    _put_uint(b, p + 30, _sat(units.m_s_to_cm_s(vd), -32768, 32767), 2)
-    _put_uint(b, p + 32, units.rad_to_cdeg(math.atan2(ve, vn)) % 36000, 2)
-    b[p + 34] = 3  # fix_type: 3D
-    b[p + 35] = 10  # satellites_visible
+    if fix_type >= 2:
+        lat_f = (home[0] + p_ned[0] * _DEG_PER_RAD_K / _EARTH_RADIUS_K) * 1.0e7
+        lon_f = (home[1] + p_ned[1] * _DEG_PER_RAD_K / home[3]) * 1.0e7
+        alt_f = (home[2] - p_ned[2]) * 1000.0
+        if not (abs(lat_f) < _WIRE_MAX and abs(lon_f) < _WIRE_MAX and abs(alt_f) < _WIRE_MAX):
+            return WIRE_BAD  # (NaN fails too)
+        vn, ve, vd = v_ned[0], v_ned[1], v_ned[2]
+        if not (abs(vn) < 1.0e15 and abs(ve) < 1.0e15 and abs(vd) < 1.0e15):
+            return WIRE_BAD
+        _put_uint(b, p + 8, round(lat_f), 4)
+        _put_uint(b, p + 12, round(lon_f), 4)
+        _put_uint(b, p + 16, round(alt_f), 4)
+        _put_uint(b, p + 24, _sat(units.m_s_to_cm_s(math.hypot(vn, ve)), 0, 65535), 2)
+        _put_uint(b, p + 26, _sat(units.m_s_to_cm_s(vn), -32768, 32767), 2)
+        _put_uint(b, p + 28, _sat(units.m_s_to_cm_s(ve), -32768, 32767), 2)
+        _put_uint(b, p + 30, _sat(units.m_s_to_cm_s(vd), -32768, 32767), 2)
+        _put_uint(b, p + 32, units.rad_to_cdeg(math.atan2(ve, vn)) % 36000, 2)
+    else:
+        for i in range(8, 34):
+            b[p + i] = 0  # lat, lon, alt, vel, vn, ve, vd, cog: no measurement
+    _put_uint(b, p + 20, _sat(eph_cm, 0, 65535), 2)
+    _put_uint(b, p + 22, _sat(epv_cm, 0, 65535), 2)
+    b[p + 34] = _sat(fix_type, 0, 255)
+    b[p + 35] = _sat(satellites_visible, 0, 255)
     b[p + 36] = 0  # id
     _put_uint(b, p + 37, 0, 2)  # yaw: unknown
     return frame_kernel(b, o, 39, MSG_ID_HIL_GPS, _CRC_EXTRA_HIL_GPS, seq, sysid, compid)

@@ -19,8 +19,9 @@ Rules kept here (docs/PROTOCOL.md, "Simulator <-> autopilot"):
 - The test stand (``held``): until the first frame integrated with the armed flag held, the
   plant stays put (``R_RELEASED`` on the frame that releases it, which is integrated).
 - ``OP_PRODUCE``: the sensors are sampled once per frame; the frame is HIL_STATE_QUATERNION,
-  HIL_GPS (``gps`` and the suite's GPS bit fresh), HIL_SENSOR with ``fields_updated`` from the
-  suite's fresh bits, in one datagram at ``u8[:frame_len]``.
+  HIL_GPS (``gps`` and the suite's GPS bit fresh: ``time_usec`` the frame's, the suite's GPS
+  sample of the truth ``latency`` earlier, its fix type, satellites, eph/epv), HIL_SENSOR with
+  ``fields_updated`` from the suite's fresh bits, in one datagram at ``u8[:frame_len]``.
 - ``OP_TRUTH`` (after ``OP_PRODUCE``, not after a step with an event: the event's STATUSTEXT
   goes first on the truth link, then a call with ``OP_TRUTH`` alone): what the truth link has
   due at the frame's time, at
@@ -57,7 +58,16 @@ from protocols.mavlink import (
 )
 from protocols.types import F64Array
 from simulator.plant import BAD_COMMAND, MODE_ON_GROUND, OUT_SPECIFIC_FORCE, STATE_SIZE, step_kernel
-from simulator.sensors import O_PRESSURE, W_OUT, Fresh, normals_left, sample_kernel
+from simulator.sensors import (
+    N_OUT,
+    O_GPS_FIX,
+    O_GPS_P,
+    O_PRESSURE,
+    W_OUT,
+    Fresh,
+    needs_normals,
+    sample_kernel,
+)
 
 FRAME = np.dtype([
     ("k", np.int64),  # index of the current frame
@@ -112,7 +122,6 @@ Record = Any  # one element of a FRAME array, in a kernel: its fields are attrib
 _FRESH_MAG = int(Fresh.MAG)
 _FRESH_BARO = int(Fresh.BARO)
 _FRESH_GPS = int(Fresh.GPS)
-_NEED_NORMALS = 27  # one sample's normals (``sensors._NZ``)
 
 
 @njit(cache=True)
@@ -184,7 +193,7 @@ def _produce(s: Record, u8: np.ndarray, buf: F64Array, sw: F64Array) -> int:
     x = buf[:STATE_SIZE]
     f_frd = buf[OUT_SPECIFIC_FORCE:OUT_SPECIFIC_FORCE + 3]
     fresh = sample_kernel(t_usec * 1e-6, x[0:3], x[3:6], x[6:10], x[10:13], f_frd, sw)
-    r = R_REFILL if normals_left(sw) < _NEED_NORMALS else 0
+    r = R_REFILL if needs_normals(sw) else 0
     s.produced = 1
     s.fresh = fresh
     fields = HIL_SENSOR_UPDATED_IMU
@@ -198,9 +207,12 @@ def _produce(s: Record, u8: np.ndarray, buf: F64Array, sw: F64Array) -> int:
         return r | R_WIRE_BAD
     s.hsq_len = n
     seq += 1
-    out = sw[W_OUT:W_OUT + O_PRESSURE + 3]
+    out = sw[W_OUT:W_OUT + N_OUT]
     if s.gps != 0 and fresh & _FRESH_GPS:
-        m = hil_gps_kernel(u8, n, seq, s.sys, s.comp, t_usec, out[9:12], out[12:15], s.home)
+        g = O_GPS_FIX
+        m = hil_gps_kernel(u8, n, seq, s.sys, s.comp, t_usec, out[O_GPS_P:O_GPS_P + 3],
+                           out[O_GPS_P + 3:O_GPS_P + 6], s.home, int(out[g]), int(out[g + 1]),
+                           int(out[g + 2]), int(out[g + 3]))
         if m < 0:
             return r | R_WIRE_BAD
         n += m

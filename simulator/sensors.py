@@ -22,8 +22,23 @@ Rules kept here:
   is held (what a register read returns), and ``fresh`` says which fields are new.
 - Barometer: ISA troposphere (``protocols.units``, the one place of the formula) at
   ``home_alt_m - p_ned[2]`` metres AMSL.
+- GPS, as a receiver behaves: a sample fresh at ``t`` (its grid, ``gps_rate_hz``) is the truth
+  of ``t - gps_latency_s`` (linear between the two calls around it, from a ring buffer of the
+  last calls' truth kept in the workspace) plus white noise on position and velocity plus a
+  position bias that wanders as a first-order Gauss-Markov process per axis (stationary
+  1-sigma ``gps_bias_sigma_*``, time constant ``gps_bias_time_constant_s``; exact
+  discretisation ``b' = a b + sigma sqrt(1 - a^2) n``, ``a = exp(-dt / tau)``, ``dt`` between
+  GPS samples; drawn from its stationary law at ``reset``). With it come the fix type (3D;
+  0 inside the loss window ``[gps_loss_start_s, gps_loss_start_s + gps_loss_duration_s)``,
+  where position and velocity are NaN: no measurement), the satellites visible (0 in the
+  loss) and eph/epv, the 1-sigma accuracy of one horizontal axis / the vertical in cm
+  (``sqrt(white^2 + bias^2)`` of the configured sigmas; 65535, unknown, in the loss). The
+  white noise uses the call's normals like the other sensors; the bias has a stream of its
+  own (a Generator spawned from the suite's at construction), so the GPS settings never move
+  the other sensors' noise of a seed.
 
-Default (realistic) values and where they come from are beside each field of ``SensorConfig``.
+Default (realistic) values and where they come from are beside each field of ``SensorConfig``;
+``GPS_RECEIVERS`` holds the GPS figures of the receiver classes one can choose.
 """
 
 from __future__ import annotations
@@ -61,6 +76,42 @@ _UG = 1.0e-6 * units.G0_M_S2  # one micro-g in m/s^2 (datasheets use standard gr
 # +4.4 deg; WMM2020 gives about +3 deg there (recalled, not recomputed here). The exact value
 # does not matter for SITL: the estimator's configured declination must match it (tested).
 ZURICH_MAG_FIELD_NED_GAUSS = (0.21, 0.016, 0.43)
+
+
+MAX_GPS_LATENCY_S = 1.0
+GPS_ACCURACY_UNKNOWN = 65535
+"""eph/epv of a sample without a fix (MAVLink's UINT16_MAX: unknown)."""
+
+GPS_RECEIVERS: dict[str, dict[str, Any]] = {
+    # u-blox NEO-M9N datasheet (UBX-19014285): horizontal position accuracy 1.5 m CEP (PVT, 24 h
+    # static), velocity 0.05 m/s (50 %). CEP 1.5 m is a 1-sigma of 1.27 m per axis, nearly all
+    # of it slow (multipath, ionosphere): 0.3 m of it white here, 1.2 m the Gauss-Markov bias;
+    # the vertical about 1.7x the horizontal (the datasheet gives none). Time constant of the
+    # slow error: minutes (satellite geometry); 300 s assumed.
+    "m9n": dict(gps_pos_sigma_ne_m=0.3, gps_pos_sigma_d_m=0.5, gps_bias_sigma_ne_m=1.2,
+                gps_bias_sigma_d_m=2.0, gps_bias_time_constant_s=300.0,
+                gps_vel_sigma_ne_m_s=0.05, gps_vel_sigma_d_m_s=0.08),
+    # u-blox ZED-F9P datasheet (UBX-17051259), RTK fixed: 0.01 m + 1 ppm CEP horizontal (and
+    # R50 vertical), velocity 0.05 m/s: centimetre white noise, a centimetre slow error.
+    "rtk": dict(gps_pos_sigma_ne_m=0.01, gps_pos_sigma_d_m=0.015, gps_bias_sigma_ne_m=0.01,
+                gps_bias_sigma_d_m=0.02, gps_bias_time_constant_s=60.0,
+                gps_vel_sigma_ne_m_s=0.05, gps_vel_sigma_d_m_s=0.08),
+}
+"""GPS figures of receiver classes (``SensorConfig.with_gps_receiver``); the default
+``SensorConfig`` is "m9n"."""
+
+
+def _accuracy_cm(white_m: float, bias_m: float) -> int:
+    return min(GPS_ACCURACY_UNKNOWN - 1, round(100.0 * math.hypot(white_m, bias_m)))
+
+
+def _is_real(v: object) -> bool:
+    """A finite number; not a bool."""
+    return (isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+            and math.isfinite(v))
+
+
+_M9N = GPS_RECEIVERS["m9n"]
 
 
 @dataclass(frozen=True)
@@ -105,13 +156,22 @@ class SensorConfig:
     temperature_noise_sigma_degc: float = 0.002
     baro_rate_hz: float = 50.0
     home_alt_m: float = units.DEFAULT_HOME.alt_m  # m AMSL of p_ned = 0 (PX4 SITL: 488 m)
-    # --- GPS: white noise on NED position and velocity, of the size a u-blox M8/M9 receiver
-    # reports in open sky (CEP ~1.5-2.5 m is mostly slow drift, not modelled: see the report).
-    gps_pos_sigma_ne_m: float = 0.5
-    gps_pos_sigma_d_m: float = 0.8
-    gps_vel_sigma_ne_m_s: float = 0.05
-    gps_vel_sigma_d_m_s: float = 0.08
+    # --- GPS: a standalone u-blox NEO-M9N class receiver in open sky (GPS_RECEIVERS["m9n"],
+    # where the source of each figure is given). Latency and rate as PX4 and ArduPilot SITL model
+    # them (gazebo GPS plugin gps_delay 0.12 s, ArduPilot SIM_GPS_LAG_MS 100 ms; 5-10 Hz).
+    gps_pos_sigma_ne_m: float = _M9N["gps_pos_sigma_ne_m"]  # white, per sample, m
+    gps_pos_sigma_d_m: float = _M9N["gps_pos_sigma_d_m"]
+    # Gauss-Markov position bias, stationary 1-sigma, m
+    gps_bias_sigma_ne_m: float = _M9N["gps_bias_sigma_ne_m"]
+    gps_bias_sigma_d_m: float = _M9N["gps_bias_sigma_d_m"]
+    gps_bias_time_constant_s: float = _M9N["gps_bias_time_constant_s"]
+    gps_vel_sigma_ne_m_s: float = _M9N["gps_vel_sigma_ne_m_s"]  # white, per sample, m/s
+    gps_vel_sigma_d_m_s: float = _M9N["gps_vel_sigma_d_m_s"]
     gps_rate_hz: float = 10.0
+    gps_latency_s: float = 0.15  # a sample sent at t is the truth of t - latency
+    gps_satellites: int = 10  # satellites visible with a fix (PX4 SITL sends 10)
+    gps_loss_start_s: float = 0.0  # loss window [start, start + duration), sim time, s
+    gps_loss_duration_s: float = 0.0  # 0: no loss
     # dt assumed for the first IMU sample (there is no previous call to measure it from).
     imu_rate_hz: float = 500.0
 
@@ -119,20 +179,48 @@ class SensorConfig:
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name == "mag_field_ned_gauss":
-                if len(v) != 3 or not all(math.isfinite(x) for x in v):
+                if len(v) != 3 or not all(_is_real(x) for x in v):
                     raise ValueError("mag_field_ned_gauss must be three finite numbers")
                 continue
-            if not math.isfinite(v) or (v < 0.0 and f.name != "home_alt_m"):
-                raise ValueError(f"SensorConfig.{f.name} must be finite and >= 0, got {v}")
+            if not _is_real(v) or (v < 0.0 and f.name != "home_alt_m"):
+                raise ValueError(f"SensorConfig.{f.name} must be finite and >= 0, got {v!r}")
             if f.name.endswith("_rate_hz") and v <= 0.0:
                 raise ValueError(f"SensorConfig.{f.name} must be > 0, got {v}")
+        if not self.gps_bias_time_constant_s > 0.0:
+            raise ValueError("SensorConfig.gps_bias_time_constant_s must be > 0, got "
+                             f"{self.gps_bias_time_constant_s}")
+        if self.gps_latency_s > MAX_GPS_LATENCY_S:
+            raise ValueError(f"SensorConfig.gps_latency_s must be in [0, {MAX_GPS_LATENCY_S:g}] "
+                             f"s, got {self.gps_latency_s}")
+        if not (isinstance(self.gps_satellites, int | np.integer)
+                and 0 <= self.gps_satellites <= 255):
+            raise ValueError(f"SensorConfig.gps_satellites must be an integer in [0, 255], got "
+                             f"{self.gps_satellites!r}")
 
     @classmethod
     def ideal(cls, **overrides: float) -> SensorConfig:
-        """No noise, no bias: every fresh field is exact truth (reproducing the paper)."""
+        """No noise, no bias, no GPS latency: every fresh field is exact truth (reproducing the
+        paper)."""
         zero: dict[str, Any] = {name: 0.0 for name in _NOISE_FIELDS}
+        zero["gps_latency_s"] = 0.0
         zero.update(overrides)
         return replace(cls(), **zero)
+
+    def with_gps_receiver(self, name: str) -> SensorConfig:
+        """This configuration with the GPS figures of ``GPS_RECEIVERS[name]``."""
+        if name not in GPS_RECEIVERS:
+            raise ValueError(f"GPS receiver must be one of {sorted(GPS_RECEIVERS)}, got {name!r}")
+        return replace(self, **GPS_RECEIVERS[name])
+
+    @property
+    def gps_eph_cm(self) -> int:
+        """1-sigma accuracy of one horizontal position axis, cm (HIL_GPS eph; not a DOP)."""
+        return _accuracy_cm(self.gps_pos_sigma_ne_m, self.gps_bias_sigma_ne_m)
+
+    @property
+    def gps_epv_cm(self) -> int:
+        """1-sigma accuracy of the vertical position, cm (HIL_GPS epv; not a DOP)."""
+        return _accuracy_cm(self.gps_pos_sigma_d_m, self.gps_bias_sigma_d_m)
 
 
 _NOISE_FIELDS = tuple(
@@ -157,9 +245,13 @@ class SensorSample:
     abs_pressure_pa: float
     pressure_alt_m: float  # ISA pressure altitude of abs_pressure_pa, m AMSL
     temperature_degc: float
-    gps_p_ned_m: F64Array
+    gps_p_ned_m: F64Array  # of t_s - gps_latency_s; NaN without a fix
     gps_v_ned_m_s: F64Array
     fresh: int  # bit set of ``Fresh`` (a plain int: IntFlag arithmetic is slow per step)
+    gps_fix_type: int = 0  # 3: 3D fix, 0: none (the loss window)
+    gps_satellites: int = 0
+    gps_eph_cm: int = GPS_ACCURACY_UNKNOWN  # 1-sigma of one horizontal axis, cm
+    gps_epv_cm: int = GPS_ACCURACY_UNKNOWN  # 1-sigma vertical, cm
 
 
 # Layout of the normal draw of one call (fixed length: determinism does not depend on rates).
@@ -175,31 +267,138 @@ _NB = 10
 _NP = 17
 
 
-# Layout of the held-output buffer: accel, gyro, mag, gps position, gps velocity, baro.
+# Layout of the held-output buffer: accel, gyro, mag, gps position, gps velocity, baro, then
+# the GPS fix type, satellites, eph and epv (cm).
 _O_ACC, _O_GYRO, _O_MAG, _O_GPS_P, _O_GPS_V = 0, 3, 6, 9, 12
 _O_PRESSURE, _O_PRESSURE_ALT, _O_TEMPERATURE = 15, 16, 17
-_NO = 18
-# Schedule and scalar parameters (after the 17 noise parameters of ``prm``).
+_O_GPS_FIX, _O_GPS_SATS, _O_GPS_EPH, _O_GPS_EPV = 18, 19, 20, 21
+_NO = 22
+# Schedule and scalar parameters (after the 17 noise parameters of ``prm``), then the GPS's.
 _P_IMU_RATE, _P_MAG_RATE, _P_BARO_RATE, _P_GPS_RATE, _P_HOME_ALT = 17, 18, 19, 20, 21
-_NPW = 22
+(_P_GPS_BIAS_NE, _P_GPS_BIAS_D, _P_GPS_TAU, _P_GPS_LATENCY, _P_GPS_SATS, _P_GPS_EPH,
+ _P_GPS_EPV, _P_GPS_LOSS_T0, _P_GPS_LOSS_T1) = range(22, 31)
+_NPW = 31
 # Suite state: previous t (NaN before the first call), last grid index of mag/baro/gps, next
-# unused normal in the block buffer.
+# unused normal in the block buffer; next unused normal of the GPS bias block, the ring's
+# newest entry and its number of entries, the GPS samples whose delayed truth was older than
+# the ring held, the time of the last GPS sample (NaN before the first).
 _S_T_PREV, _S_TICK_MAG, _S_TICK_BARO, _S_TICK_GPS, _S_ZPOS = 0, 1, 2, 3, 4
-_NS = 5
+_S_GZPOS, _S_RING_HEAD, _S_RING_COUNT, _S_GPS_SHORT, _S_T_GPS = 5, 6, 7, 8, 9
+_NS = 10
 _Z_BLOCK_SAMPLES = 64  # calls' worth of normals per draw from the Generator
-# One workspace array: prm | bias | out | state | block of normals (one kernel argument).
+_NGZ = 3  # normals of the GPS bias stream per GPS sample
+_NGB = 3  # GPS bias, NED, m
+_RING = 7  # one ring entry: t, p_ned, v_ned
+# One workspace array: prm | bias | out | state | GPS bias | block of normals | block of the GPS
+# bias's normals | ring of truth (one kernel argument).
 _W_PRM, _W_BIAS, _W_OUT, _W_ST = 0, _NPW, _NPW + _NB, _NPW + _NB + _NO
-_W_Z = _W_ST + _NS
-_NW = _W_Z + _NZ * _Z_BLOCK_SAMPLES + _NB
+_W_GBIAS = _W_ST + _NS
+_W_Z = _W_GBIAS + _NGB
+_W_GZ = _W_Z + _NZ * _Z_BLOCK_SAMPLES + _NB
+_W_RING = _W_GZ + _NGZ * _Z_BLOCK_SAMPLES + _NGB
 SAMPLE_BAD_DT = -1  # ``sample_kernel``: t_s did not increase
 # Where a fused kernel finds the held outputs in the workspace: accel, gyro, mag (9 values from
-# W_OUT), then pressure (Pa), pressure altitude (m), temperature (degC) at W_OUT + O_PRESSURE..
-W_OUT, O_PRESSURE = _W_OUT, _O_PRESSURE
+# W_OUT), GPS position and velocity (O_GPS_P..+6), then pressure (Pa), pressure altitude (m),
+# temperature (degC) at W_OUT + O_PRESSURE.., then the GPS fix type, satellites, eph, epv
+# (O_GPS_FIX..+4).
+W_OUT, O_PRESSURE, O_GPS_P, O_GPS_FIX = _W_OUT, _O_PRESSURE, _O_GPS_P, _O_GPS_FIX
+N_OUT = _NO
 assert (_O_ACC, _O_GYRO, _O_MAG, _O_PRESSURE_ALT, _O_TEMPERATURE) == (0, 3, 6, 16, 17)
 
 for _fn in (units.isa_temperature_k, units.isa_pressure_pa, units.isa_altitude_m,
             units.kelvin_to_degc):
     register_jitable(_fn)
+
+
+@njit(cache=True)
+def _ring_push(w: F64Array, t_s: float, p_ned: F64Array, v_ned: F64Array) -> None:
+    """Keep the call's truth as the ring's newest entry (the oldest goes when it is full)."""
+    ring = w[_W_RING:]
+    n = len(ring) // _RING
+    st = w[_W_ST:_W_ST + _NS]
+    head = (int(st[_S_RING_HEAD]) + 1) % n
+    st[_S_RING_HEAD] = head
+    st[_S_RING_COUNT] = min(n, int(st[_S_RING_COUNT]) + 1)
+    e = ring[head * _RING:(head + 1) * _RING]
+    e[0] = t_s
+    for i in range(3):
+        e[1 + i] = p_ned[i]
+        e[4 + i] = v_ned[i]
+
+
+@njit(cache=True)
+def _ring_at(w: F64Array, t_s: float, pv: F64Array) -> None:
+    """``pv`` (6,) = truth p_ned, v_ned at ``t_s``: linear between the ring's two entries
+    around it (an entry within 1 ns is taken as it is); the newest entry for a later time, the
+    oldest for an earlier one (before the first call the vehicle is taken as at the first;
+    a full ring that does not reach back is counted in ``_S_GPS_SHORT``)."""
+    ring = w[_W_RING:]
+    n = len(ring) // _RING
+    st = w[_W_ST:_W_ST + _NS]
+    head = int(st[_S_RING_HEAD])
+    count = int(st[_S_RING_COUNT])
+    newer = head
+    j = head
+    for k in range(count):
+        j = (head - k) % n
+        t_j = ring[j * _RING]
+        if t_j <= t_s + 1e-9:
+            if k == 0 or t_s - t_j <= 1e-9:
+                for i in range(6):
+                    pv[i] = ring[j * _RING + 1 + i]
+                return
+            f = (t_s - t_j) / (ring[newer * _RING] - t_j)
+            for i in range(6):
+                a = ring[j * _RING + 1 + i]
+                pv[i] = a + f * (ring[newer * _RING + 1 + i] - a)
+            return
+        newer = j
+    if count == n:
+        st[_S_GPS_SHORT] += 1
+    for i in range(6):
+        pv[i] = ring[j * _RING + 1 + i]
+
+
+@njit(cache=True)
+def _gps_sample(w: F64Array, t_s: float, z: F64Array) -> None:
+    """The GPS sample due at ``t_s`` into the held outputs: the truth of ``t_s - latency``
+    from the ring, white noise from the call's normals ``z``, the Gauss-Markov bias advanced
+    by the time since the last GPS sample (normals from the GPS bias block), fix and
+    accuracy; NaN position and velocity, fix 0, no satellites inside the loss window."""
+    prm = w[_W_PRM:_W_PRM + _NPW]
+    st = w[_W_ST:_W_ST + _NS]
+    out = w[_W_OUT:_W_OUT + _NO]
+    gb = w[_W_GBIAS:_W_GBIAS + _NGB]
+    t_last = st[_S_T_GPS]
+    st[_S_T_GPS] = t_s
+    if not math.isnan(t_last):
+        a = math.exp(-(t_s - t_last) / prm[_P_GPS_TAU])
+        b = math.sqrt(max(0.0, 1.0 - a * a))
+        zpos = int(st[_S_GZPOS])
+        gz = w[_W_GZ + zpos:_W_GZ + zpos + _NGZ]
+        st[_S_GZPOS] = zpos + _NGZ
+        for i in range(3):
+            sigma = prm[_P_GPS_BIAS_D] if i == 2 else prm[_P_GPS_BIAS_NE]
+            gb[i] = a * gb[i] + sigma * b * gz[i]
+    if prm[_P_GPS_LOSS_T0] <= t_s + 1e-9 and t_s + 1e-9 < prm[_P_GPS_LOSS_T1]:
+        for i in range(6):
+            out[_O_GPS_P + i] = math.nan
+        out[_O_GPS_FIX] = 0.0
+        out[_O_GPS_SATS] = 0.0
+        out[_O_GPS_EPH] = GPS_ACCURACY_UNKNOWN
+        out[_O_GPS_EPV] = GPS_ACCURACY_UNKNOWN
+        return
+    pv = out[_O_GPS_P:_O_GPS_P + 6]
+    _ring_at(w, t_s - prm[_P_GPS_LATENCY], pv)
+    for i in range(3):
+        sp = prm[_P_GPD] if i == 2 else prm[_P_GPN]
+        sv = prm[_P_GVD] if i == 2 else prm[_P_GVN]
+        pv[i] += gb[i] + sp * z[_Z_GPS + i]
+        pv[3 + i] += sv * z[_Z_GPS + 3 + i]
+    out[_O_GPS_FIX] = 3.0
+    out[_O_GPS_SATS] = prm[_P_GPS_SATS]
+    out[_O_GPS_EPH] = prm[_P_GPS_EPH]
+    out[_O_GPS_EPV] = prm[_P_GPS_EPV]
 
 
 @njit(cache=True)
@@ -211,14 +410,13 @@ def _sample_kernel(
     omega_frd: F64Array,
     f_frd: F64Array,
     mag_fresh: bool,
-    gps_fresh: bool,
     prm: F64Array,
     z: F64Array,
     bias: F64Array,
     out: F64Array,
 ) -> None:
     """Advance the bias random walks by ``dt``; write the IMU sample and, when fresh, the mag
-    and GPS samples into the held-output buffer ``out``."""
+    sample into the held-output buffer ``out``."""
     sq = math.sqrt(dt)
     isq = 1.0 / sq
     for i in range(3):
@@ -234,12 +432,6 @@ def _sample_kernel(
         for i in range(3):  # m_frd = R^T m_ned
             m = R[0, i] * prm[_P_MF] + R[1, i] * prm[_P_MF + 1] + R[2, i] * prm[_P_MF + 2]
             out[_O_MAG + i] = m + bias[_B_MAG + i] + prm[_P_MN] * z[_Z_MAG + i]
-    if gps_fresh:
-        for i in range(3):
-            sp = prm[_P_GPD] if i == 2 else prm[_P_GPN]
-            sv = prm[_P_GVD] if i == 2 else prm[_P_GVN]
-            out[_O_GPS_P + i] = p_ned[i] + sp * z[_Z_GPS + i]
-            out[_O_GPS_V + i] = v_ned[i] + sv * z[_Z_GPS + 3 + i]
 
 
 _F_ACCEL_GYRO, _F_MAG, _F_BARO, _F_GPS = int(Fresh.ACCEL | Fresh.GYRO), 4, 8, 16
@@ -265,9 +457,10 @@ def sample_kernel(
     w: F64Array,
 ) -> int:
     """One ``SensorSuite.sample`` in place on the suite's workspace ``w``: schedule, bias
-    walks, held outputs, the next 27 normals of its block. Returns the ``Fresh`` bits, or
-    SAMPLE_BAD_DT (nothing changed). The caller keeps 27 unused normals in the block
-    (``SensorSuite.ensure_normals``; ``normals_left`` says how many there are)."""
+    walks, the truth ring, held outputs, the next 27 normals of its block (and 3 of the GPS
+    bias block on a GPS sample). Returns the ``Fresh`` bits, or SAMPLE_BAD_DT (nothing
+    changed). The caller keeps a call's normals unused in both blocks
+    (``SensorSuite.ensure_normals``; ``needs_normals`` says when they run short)."""
     zb = w[_W_Z:]
     prm = w[_W_PRM:_W_PRM + _NPW]
     st = w[_W_ST:_W_ST + _NS]
@@ -286,12 +479,12 @@ def sample_kernel(
     out = w[_W_OUT:_W_OUT + _NO]
     fresh = _F_ACCEL_GYRO
     mag_fresh = _due(st, _S_TICK_MAG, t_s, prm[_P_MAG_RATE])
-    gps_fresh = _due(st, _S_TICK_GPS, t_s, prm[_P_GPS_RATE])
-    _sample_kernel(dt, p_ned, v_ned, q_wxyz, omega_frd, f_frd, mag_fresh, gps_fresh, prm, z,
-                   bias, out)
+    _sample_kernel(dt, p_ned, v_ned, q_wxyz, omega_frd, f_frd, mag_fresh, prm, z, bias, out)
     if mag_fresh:
         fresh |= _F_MAG
-    if gps_fresh:
+    _ring_push(w, t_s, p_ned, v_ned)
+    if _due(st, _S_TICK_GPS, t_s, prm[_P_GPS_RATE]):
+        _gps_sample(w, t_s, z)
         fresh |= _F_GPS
     if _due(st, _S_TICK_BARO, t_s, prm[_P_BARO_RATE]):
         fresh |= _F_BARO
@@ -305,27 +498,39 @@ def sample_kernel(
 
 
 @njit(cache=True)
-def normals_left(w: F64Array) -> int:
-    """Unused normals in the block of the workspace ``w``."""
-    return len(w) - _W_Z - int(w[_W_ST + _S_ZPOS])
+def needs_normals(w: F64Array) -> bool:
+    """True when a block of the workspace ``w`` holds fewer normals than one call may use
+    (``SensorSuite.ensure_normals`` refills them)."""
+    main_left = _W_GZ - _W_Z - int(w[_W_ST + _S_ZPOS])
+    gps_left = _W_RING - _W_GZ - int(w[_W_ST + _S_GZPOS])
+    return main_left < _NZ or gps_left < _NGZ
 
 
 class SensorSuite:
     """IMU + magnetometer + barometer + GPS of one vehicle, driven by truth and an RNG.
 
     ``sample`` must be called with strictly increasing ``t_s``. ``reset`` draws new turn-on
-    biases and forgets the schedule (the next call makes every sensor fresh).
+    biases and forgets the schedule and the truth ring (the next call makes every sensor
+    fresh).
 
-    The whole suite state (parameters, biases, held outputs, schedule) lives in one float64
-    workspace and ``sample_kernel`` does one call's work in place, so a per-frame caller (the
-    simulator's fused frame kernel) can run it inside its own kernel; ``sample`` wraps it.
+    The whole suite state (parameters, biases, held outputs, schedule, the ring of the last
+    calls' truth for the GPS latency) lives in one float64 workspace and ``sample_kernel`` does
+    one call's work in place, so a per-frame caller (the simulator's fused frame kernel) can
+    run it inside its own kernel; ``sample`` wraps it. The ring holds
+    ``ceil(1.5 gps_latency_s imu_rate_hz) + 4`` calls: enough when calls come at most at
+    ``imu_rate_hz`` (``gps_latency_shortfalls`` counts GPS samples it could not reach back
+    for).
+
+    The GPS bias draws from ``rng.spawn(1)[0]`` (which leaves ``rng``'s own stream as it is).
     """
 
     def __init__(self, config: SensorConfig, rng: np.random.Generator) -> None:
         self.config = config
         self._rng = rng
+        self._gps_rng = rng.spawn(1)[0]
         c = config
-        self._w = np.zeros(_NW)
+        n_ring = math.ceil(1.5 * c.gps_latency_s * c.imu_rate_hz) + 4
+        self._w = np.zeros(_W_RING + _RING * n_ring)
         prm = self._w[_W_PRM:_W_PRM + _NPW]
         prm[_P_GND], prm[_P_GRW] = c.gyro_noise_density, c.gyro_bias_random_walk
         prm[_P_AND], prm[_P_ARW] = c.accel_noise_density, c.accel_bias_random_walk
@@ -338,32 +543,54 @@ class SensorSuite:
         prm[_P_IMU_RATE], prm[_P_MAG_RATE] = c.imu_rate_hz, c.mag_rate_hz
         prm[_P_BARO_RATE], prm[_P_GPS_RATE] = c.baro_rate_hz, c.gps_rate_hz
         prm[_P_HOME_ALT] = c.home_alt_m
+        prm[_P_GPS_BIAS_NE], prm[_P_GPS_BIAS_D] = c.gps_bias_sigma_ne_m, c.gps_bias_sigma_d_m
+        prm[_P_GPS_TAU], prm[_P_GPS_LATENCY] = c.gps_bias_time_constant_s, c.gps_latency_s
+        prm[_P_GPS_SATS] = c.gps_satellites
+        prm[_P_GPS_EPH], prm[_P_GPS_EPV] = c.gps_eph_cm, c.gps_epv_cm
+        prm[_P_GPS_LOSS_T0] = c.gps_loss_start_s
+        prm[_P_GPS_LOSS_T1] = c.gps_loss_start_s + c.gps_loss_duration_s
         self._bias = self._w[_W_BIAS:_W_BIAS + _NB]
+        self._gps_bias = self._w[_W_GBIAS:_W_GBIAS + _NGB]
         self._out = self._w[_W_OUT:_W_OUT + _NO]
         self._st = self._w[_W_ST:_W_ST + _NS]
-        # Block of normals, used in order from _st[_S_ZPOS]; always >= _NZ unused after refill.
-        self._zb = self._w[_W_Z:]
+        # Blocks of normals, used in order from _st[_S_ZPOS] / _st[_S_GZPOS]; after a refill
+        # each holds at least one call's worth unused.
+        self._zb = self._w[_W_Z:_W_GZ]
+        self._gzb = self._w[_W_GZ:_W_RING]
         self._st[_S_ZPOS] = len(self._zb)  # empty: the first use draws a block
+        self._st[_S_GZPOS] = len(self._gzb)
         self.reset()
 
     def _normals(self, n: int) -> F64Array:
         """The next ``n`` normals of the stream (refilling the block first when needed)."""
-        self.ensure_normals(n)
+        self._refill(self._zb, _S_ZPOS, self._rng, n)
         i = int(self._st[_S_ZPOS])
         self._st[_S_ZPOS] = i + n
         return self._zb[i:i + n]
 
+    def _gps_normals(self, n: int) -> F64Array:
+        """The next ``n`` normals of the GPS bias stream."""
+        self._refill(self._gzb, _S_GZPOS, self._gps_rng, n)
+        i = int(self._st[_S_GZPOS])
+        self._st[_S_GZPOS] = i + n
+        return self._gzb[i:i + n]
+
     def ensure_normals(self, n: int = _NZ) -> None:
-        """Keep at least ``n`` unused normals in the block: move the unused rest to the front
-        and draw the remainder from the Generator in one call."""
-        zb, st = self._zb, self._st
-        i = int(st[_S_ZPOS])
+        """Keep at least ``n`` unused normals in the block (and a GPS sample's in the GPS bias
+        block): move the unused rest to the front and draw the remainder from the Generator in
+        one call."""
+        self._refill(self._zb, _S_ZPOS, self._rng, n)
+        self._refill(self._gzb, _S_GZPOS, self._gps_rng, _NGZ)
+
+    def _refill(self, zb: F64Array, pos: int, rng: np.random.Generator, n: int) -> None:
+        st = self._st
+        i = int(st[pos])
         left = len(zb) - i
         if left >= n:
             return
         zb[:left] = zb[i:]
-        self._rng.standard_normal(out=zb[left:])
-        st[_S_ZPOS] = 0
+        rng.standard_normal(out=zb[left:])
+        st[pos] = 0
 
     @property
     def workspace(self) -> F64Array:
@@ -378,9 +605,17 @@ class SensorSuite:
         self._bias[_B_ACC:_B_ACC + 3] = c.accel_turn_on_bias_sigma * n[3:6]
         self._bias[_B_MAG:_B_MAG + 3] = c.mag_turn_on_bias_sigma * n[6:9]
         self._bias[_B_BARO] = c.baro_turn_on_bias_sigma_pa * n[9]
+        g = self._gps_normals(_NGB)  # the Gauss-Markov bias, from its stationary law
+        self._gps_bias[0:2] = c.gps_bias_sigma_ne_m * g[0:2]
+        self._gps_bias[2] = c.gps_bias_sigma_d_m * g[2]
         self._st[_S_T_PREV] = math.nan
         self._st[_S_TICK_MAG:_S_TICK_GPS + 1] = -1.0
+        self._st[_S_RING_HEAD] = -1.0
+        self._st[_S_RING_COUNT] = 0.0
+        self._st[_S_T_GPS] = math.nan
         self._out[:] = math.nan
+        self._out[_O_GPS_FIX:_O_GPS_SATS + 1] = 0.0  # no GPS sample yet: no fix
+        self._out[_O_GPS_EPH:_O_GPS_EPV + 1] = GPS_ACCURACY_UNKNOWN
         self.ensure_normals()
 
     # Truth of the error states, for tests and logs (the autopilot never sees these).
@@ -399,6 +634,17 @@ class SensorSuite:
     @property
     def baro_bias_pa(self) -> float:
         return float(self._bias[_B_BARO])
+
+    @property
+    def gps_bias_ned_m(self) -> F64Array:
+        """The GPS position bias (Gauss-Markov), NED, m."""
+        return self._gps_bias.copy()
+
+    @property
+    def gps_latency_shortfalls(self) -> int:
+        """GPS samples whose delayed truth was older than the ring held (calls faster than
+        ``imu_rate_hz``): they carry the oldest truth kept."""
+        return int(self._st[_S_GPS_SHORT])
 
     def sample(
         self,
@@ -427,4 +673,8 @@ class SensorSuite:
             gps_p_ned_m=o[_O_GPS_P:_O_GPS_P + 3],
             gps_v_ned_m_s=o[_O_GPS_V:_O_GPS_V + 3],
             fresh=fresh,
+            gps_fix_type=int(o[_O_GPS_FIX]),
+            gps_satellites=int(o[_O_GPS_SATS]),
+            gps_eph_cm=int(o[_O_GPS_EPH]),
+            gps_epv_cm=int(o[_O_GPS_EPV]),
         )

@@ -143,6 +143,23 @@ def test_hil_gps_bytes_equal_pymavlink(t, p, v, yaw):
     assert frame == ref.pack(ref_mav(1, 200))
 
 
+@pytest.mark.parametrize("fix, sats, eph, epv", [(3, 12, 127, 212), (3, 0, 1, 2),
+                                                 (0, 0, 65535, 65535), (1, 2, 65535, 65535)])
+def test_hil_gps_fix_satellites_and_accuracy_round_trip(fix: int, sats: int, eph: int,
+                                                        epv: int) -> None:
+    """The fields the receiver model sets reach pymavlink's decoder as given; without a fix
+    the position and velocity fields are 0 (the NaN given is not read)."""
+    p, v = ([10.0, -20.0, -30.0], [1.0, 2.0, 3.0]) if fix >= 2 else ([math.nan] * 3,) * 2
+    frame = mv.MavCodec(1, 25).hil_gps(7, p, v, fix_type=fix, satellites_visible=sats,
+                                       eph_cm=eph, epv_cm=epv)
+    m = ref_mav().decode(bytearray(frame))
+    assert (m.fix_type, m.satellites_visible, m.eph, m.epv) == (fix, sats, eph, epv)
+    if fix >= 2:
+        assert (m.vn, m.ve, m.vd) == (100, 200, 300) and m.lat != 0
+    else:
+        assert (m.lat, m.lon, m.alt, m.vel, m.vn, m.ve, m.vd, m.cog) == (0,) * 8
+
+
 def test_heartbeat_and_generic_encode_equal_pymavlink():
     c = mv.MavCodec(1, 1)
     hb = c.heartbeat(base_mode=mv.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -473,9 +490,12 @@ def test_frame_kernels_give_the_codecs_bytes() -> None:
         ref = codec.hil_sensor(t, v[0:3].tolist(), v[3:6].tolist(), v[6:9].tolist(), *args)
         n = mv.hil_sensor_kernel(b, 0, seq, 1, 25, t, v, *args[:3], args[3])
         assert bytes(b[:n]) == ref
+        fix, sats, eph, epv = [(3, 10, 100, 100), (3, 17, 130, 210), (0, 0, 65535, 65535),
+                               (1, 3, 7000, 80000)][it % 4]
         codec.mav.seq = seq
-        ref = codec.hil_gps(t, x[0:3].tolist(), x[3:6].tolist(), home)
-        n = mv.hil_gps_kernel(b, 0, seq, 1, 25, t, x[0:3], x[3:6], _HOME_K)
+        ref = codec.hil_gps(t, x[0:3].tolist(), x[3:6].tolist(), home, fix_type=fix,
+                            satellites_visible=sats, eph_cm=eph, epv_cm=epv)
+        n = mv.hil_gps_kernel(b, 0, seq, 1, 25, t, x[0:3], x[3:6], _HOME_K, fix, sats, eph, epv)
         assert bytes(b[:n]) == ref, it
         codec.mav.seq = seq
         ref = codec.wind_moment_estimate(t, [math.nan] * 3, f.tolist())
@@ -486,7 +506,9 @@ def test_frame_kernels_give_the_codecs_bytes() -> None:
     assert mv.hil_state_quaternion_kernel(b, 0, 0, 1, 25, 0, x, np.zeros(3), _HOME_K) < 0
     assert mv.hil_sensor_kernel(b, 0, 0, 1, 25, 0, np.full(9, 1e39), 0.0, 0.0, 0.0, 0) < 0
     assert mv.hil_gps_kernel(b, 0, 0, 1, 25, 0, np.array([1e12, 0, 0]), np.zeros(3),
-                             _HOME_K) < 0
+                             _HOME_K, 3, 10, 100, 100) < 0
+    nan3 = np.full(3, math.nan)  # without a fix the position is not read
+    assert mv.hil_gps_kernel(b, 0, 0, 1, 25, 0, nan3, nan3, _HOME_K, 0, 0, 65535, 65535) > 0
 
 
 def _replies_in(data: bytes) -> list[tuple[int, int, int, list[float]]]:

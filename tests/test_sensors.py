@@ -181,14 +181,18 @@ def test_realistic_turn_on_bias_is_drawn_and_applied() -> None:
     np.testing.assert_allclose(gyro, b, atol=2e-4)
 
 
-# Recorded with the per-call SensorSuite.sample and the Python encoders (commit a454eb9).
+# Recorded with the per-call SensorSuite.sample and the Python encoders (commit a454eb9), whose
+# GPS was white noise of 0.5 m / 0.8 m on the truth of the sample time: the same GPS settings
+# (no bias, no latency) give the same stream.
 SENSOR_STREAM_SHA256 = "d67d5b2ee739f6f2e37bdb3efca904e1bd10be8856435680342b683f42f14d84"
+WHITE_GPS = dict(gps_pos_sigma_ne_m=0.5, gps_pos_sigma_d_m=0.8, gps_bias_sigma_ne_m=0.0,
+                 gps_bias_sigma_d_m=0.0, gps_latency_s=0.0)
 
 
 def test_sensor_stream_equals_the_recorded_per_call_draws() -> None:
     import hashlib
 
-    suite = SensorSuite(SensorConfig(), np.random.default_rng(5))
+    suite = SensorSuite(SensorConfig(**WHITE_GPS), np.random.default_rng(5))
     h = hashlib.sha256()
     for k in range(1, 701):
         p = np.array([0.1 * k, -0.05 * k, -0.02 * k])
