@@ -7,8 +7,9 @@ bit for bit.
 The scenarios: ground contact with realistic sensors (idle, arm, a hover-ish climb, a tilt,
 a descent to touchdown, odd replies in between: stale, duplicate, a NaN command, a reply
 beside a HEARTBEAT in one datagram), the test stand with ideal sensors at 500 Hz, a
-lift-off stand, a crash (motors cut at height), HIL_GPS frames, and the real-time path
-(held controls, one integration per frame, replies only now and then).
+lift-off stand, a crash (motors cut at height), HIL_GPS frames (a white-noise GPS without
+latency, and the default receiver with a loss window), and the real-time path (held controls,
+one integration per frame, replies only now and then).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import json
 import math
 import os
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +30,10 @@ from protocols.vehicle import load_vehicle
 from simulator.core import SimulatorCore
 from simulator.plant import PlantConfig
 from simulator.sensors import SensorConfig
+
+WHITE_GPS = dict(gps_pos_sigma_ne_m=0.5, gps_pos_sigma_d_m=0.8, gps_bias_sigma_ne_m=0.0,
+                 gps_bias_sigma_d_m=0.0, gps_latency_s=0.0)
+"""White noise on the truth of the sample time: the GPS before the receiver model."""
 
 GOLDEN = Path(__file__).parent / "golden"
 VEHICLE = load_vehicle("paper")
@@ -86,7 +92,12 @@ SCENARIOS: dict[str, dict[str, object]] = {
     "crash_ideal_250": dict(script=_cut_at_height, frames=1100, rate=250.0, sensors="ideal",
                             seed=0, ground=True),
     "gps_realistic_250": dict(script=_hover_climb_tilt, frames=800, rate=250.0,
-                              sensors="realistic", seed=11, ground=True, gps=True),
+                              sensors="realistic", seed=11, ground=True, gps=True,
+                              sensor_settings=WHITE_GPS),
+    "gps_receiver_loss_250": dict(script=_hover_climb_tilt, frames=800, rate=250.0,
+                                  sensors="realistic", seed=12, ground=True, gps=True,
+                                  sensor_settings=dict(gps_loss_start_s=1.5,
+                                                       gps_loss_duration_s=0.6)),
     "realtime_realistic_250": dict(script=_hover_climb_tilt, frames=1000, rate=250.0,
                                    sensors="realistic", seed=5, ground=True, realtime=True),
 }
@@ -137,6 +148,7 @@ def _fly(name: str) -> dict[str, object]:
     sc = SCENARIOS[name]
     script: Callable[[int], tuple[list[float], int]] = sc["script"]  # type: ignore[assignment]
     sensors = SensorConfig.ideal() if sc["sensors"] == "ideal" else SensorConfig()
+    sensors = replace(sensors, **sc.get("sensor_settings", {}))  # type: ignore[arg-type]
     core = SimulatorCore(VEHICLE, PlantConfig(ground=bool(sc["ground"])), sensors,
                          imu_rate_hz=float(sc["rate"]),  # type: ignore[arg-type]
                          gps=bool(sc.get("gps", False)),
