@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 from collections.abc import Callable, Sequence
-from typing import NoReturn
+from dataclasses import replace
+from typing import Any, NoReturn
 
 from protocols.math_threads import one_math_thread
 
@@ -41,7 +43,7 @@ from simulator.loop import (  # noqa: E402
     open_sim_socket,
 )
 from simulator.plant import PlantConfig  # noqa: E402
-from simulator.sensors import SensorConfig  # noqa: E402
+from simulator.sensors import GPS_RECEIVERS, MAX_GPS_LATENCY_S, SensorConfig  # noqa: E402
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -53,6 +55,8 @@ MAX_DURATION_S = 1.0e7  # 116 days of sim time: frame times stay exact integers 
 MAX_PHYSICS_RATE_HZ = 1.0e5
 MAX_SPEED_FACTOR = 1.0e4
 RESEND_TIMEOUT_RANGE_S = (1e-4, 60.0)
+MAX_WIND_M_S = 100.0  # per NED component
+GPS_RATE_RANGE_HZ = (1.0, 50.0)
 
 
 def _in_range(lo: float, hi: float, unit: str, lo_open: bool = False) -> Callable[[str], float]:
@@ -70,6 +74,33 @@ def _in_range(lo: float, hi: float, unit: str, lo_open: bool = False) -> Callabl
     return parse
 
 
+def _wind(text: str) -> tuple[float, float, float]:
+    """``--wind-ned``: three finite numbers, each within +-MAX_WIND_M_S."""
+    v = vector3(text)
+    if any(abs(x) > MAX_WIND_M_S for x in v):
+        raise argparse.ArgumentTypeError(
+            f"each component must be in [-{MAX_WIND_M_S:g}, {MAX_WIND_M_S:g}] m/s, got {text!r}")
+    return v
+
+
+def gps_loss(text: str) -> tuple[float, float]:
+    """``--gps-loss START,DURATION``: sim seconds, START >= 0, DURATION > 0, the window ending
+    within MAX_DURATION_S."""
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected START,DURATION in s, got {text!r}")
+    try:
+        start, duration = (float(x) for x in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START,DURATION in s, got {text!r}") from None
+    if not (math.isfinite(start) and math.isfinite(duration) and start >= 0.0
+            and duration > 0.0 and start + duration <= MAX_DURATION_S):
+        raise argparse.ArgumentTypeError(
+            f"START must be >= 0 and DURATION > 0 s, ending by {MAX_DURATION_S:g} s, got "
+            f"{text!r}")
+    return start, duration
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _OneLineParser(prog="simulator", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -80,8 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vehicle preset name (paper, x500) or a .toml file")
     p.add_argument("--wind-moment", type=vector3, default=(0.0, 0.0, 0.0), metavar="Ap,Aq,Ar",
                    help="constant disturbance moment, N m, body FRD (default 0,0,0)")
-    p.add_argument("--wind-ned", type=vector3, default=(0.0, 0.0, 0.0), metavar="vn,ve,vd",
-                   help="air velocity, m/s, NED (default 0,0,0)")
+    p.add_argument("--wind-ned", type=_wind, default=(0.0, 0.0, 0.0), metavar="vn,ve,vd",
+                   help="steady wind (air velocity), m/s, NED, each within +-100; acts through "
+                        "the air-relative velocity (rotor drag, aerodynamics) (default 0,0,0)")
     p.add_argument("--physics-rate", type=_in_range(1.0, MAX_PHYSICS_RATE_HZ, "Hz"),
                    default=1000.0, metavar="HZ",
                    help="RK4 substep rate (default 1000)")
@@ -124,10 +156,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=_in_range(0.0, MAX_DURATION_S, "s", lo_open=True),
                    default=None, metavar="S",
                    help="stop after S s of sim time, at most 1e7 (default: run until killed)")
-    p.add_argument("--gps", action="store_true", help="send HIL_GPS at 10 Hz")
+    p.add_argument("--gps", action="store_true",
+                   help="send HIL_GPS (docs/PROTOCOL.md: time_usec the frame's, the position "
+                        "and velocity of time_usec - latency)")
+    p.add_argument("--gps-receiver", choices=sorted(GPS_RECEIVERS), default="m9n",
+                   help="realistic GPS noise of a receiver class: m9n (standalone u-blox M9N, "
+                        "~1.3 m per axis, default) or rtk (centimetres); --sensors ideal: exact")
+    p.add_argument("--gps-rate", type=_in_range(*GPS_RATE_RANGE_HZ, "Hz"), default=10.0,
+                   metavar="HZ", help="GPS sample rate (default 10)")
+    p.add_argument("--gps-latency", type=_in_range(0.0, MAX_GPS_LATENCY_S, "s"), default=None,
+                   metavar="S", help="GPS latency: a sample sent at t is the truth of t - S "
+                                     "(default 0.15 with realistic sensors, 0 ideal)")
+    p.add_argument("--gps-loss", type=gps_loss, default=None, metavar="START,DURATION",
+                   help="no GPS fix in [START, START + DURATION) s of sim time: HIL_GPS still "
+                        "sent, fix_type 0, no satellites")
     p.add_argument("--log-level", default="WARNING",
                    choices=("DEBUG", "INFO", "WARNING", "ERROR"), type=str.upper)
     return p
+
+
+def sensor_config(args: argparse.Namespace) -> SensorConfig:
+    """The sensor suite's configuration of the parsed options."""
+    sensors = (SensorConfig.ideal() if args.sensors == "ideal"
+               else SensorConfig().with_gps_receiver(args.gps_receiver))
+    gps: dict[str, Any] = {"gps_rate_hz": args.gps_rate}
+    if args.gps_latency is not None:
+        gps["gps_latency_s"] = args.gps_latency
+    if args.gps_loss is not None:
+        gps["gps_loss_start_s"], gps["gps_loss_duration_s"] = args.gps_loss
+    return replace(sensors, **gps)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -149,7 +206,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                    wind_ned_m_s=args.wind_ned,
                                    disturbance_moment_frd_nm=args.wind_moment,
                                    ground=args.ground)
-        sensors = SensorConfig.ideal() if args.sensors == "ideal" else SensorConfig()
+        sensors = sensor_config(args)
         core = SimulatorCore(vehicle, plant_config, sensors, imu_rate_hz=args.imu_rate,
                              truth_rate_hz=args.truth_rate, gps=args.gps,
                              rng=np.random.default_rng(args.seed), hold_until_armed=args.hold,

@@ -193,3 +193,45 @@ def test_hil_gps_time_is_the_frame_and_its_position_the_truth_latency_earlier() 
         assert g.p_ned_m[2] == pytest.approx(0.5 * GRAVITY_M_S2 * td * td, abs=1e-3)
         assert g.v_ned_m_s[2] == pytest.approx(GRAVITY_M_S2 * td, abs=0.01)
     assert [g.fix_type for g in seen].count(0) == 3  # 0.8, 0.9, 1.0 s
+
+
+# --- the simulator's options ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--gps-loss", "5"], "START,DURATION"),
+    (["--gps-loss", "5,0"], "DURATION > 0"),
+    (["--gps-loss=-1,2"], "START must be >= 0"),
+    (["--gps-loss", "nan,2"], "START must be >= 0"),
+    (["--gps-loss", "1e7,1"], "ending by"),
+    (["--gps-latency", "2"], "[0, 1] s"),
+    (["--gps-latency", "nan"], "finite"),
+    (["--gps-rate", "0.5"], "[1, 50] Hz"),
+    (["--gps-receiver", "zed"], "invalid choice"),
+    (["--wind-ned", "1e9,0,0"], "[-100, 100] m/s"),
+    (["--wind-ned", "1,2"], "three"),
+    (["--wind-ned", "1,inf,2"], "finite"),
+])
+def test_bad_gps_and_wind_options_exit_2_with_one_line(
+        args: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from simulator.__main__ import build_parser
+
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(args)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+
+
+def test_gps_options_reach_the_sensor_configuration() -> None:
+    from simulator.__main__ import build_parser, sensor_config
+
+    cfg = sensor_config(build_parser().parse_args([]))
+    assert cfg == SensorConfig()  # m9n, 10 Hz, 0.15 s, no loss
+    cfg = sensor_config(build_parser().parse_args(
+        ["--gps-receiver", "rtk", "--gps-rate", "5", "--gps-latency", "0.1",
+         "--gps-loss", "30,10"]))
+    assert cfg == replace(SensorConfig().with_gps_receiver("rtk"), gps_rate_hz=5.0,
+                          gps_latency_s=0.1, gps_loss_start_s=30.0, gps_loss_duration_s=10.0)
+    ideal = sensor_config(build_parser().parse_args(["--sensors", "ideal", "--gps-loss", "1,2"]))
+    assert ideal == SensorConfig.ideal(gps_loss_start_s=1.0, gps_loss_duration_s=2.0)
