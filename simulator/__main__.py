@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import replace
@@ -42,6 +41,7 @@ from simulator.loop import (  # noqa: E402
     SimulatorLoop,
     open_sim_socket,
 )
+from simulator.options import MAX_SIM_TIME_S, gps_loss, wind_ned  # noqa: E402
 from simulator.plant import PlantConfig  # noqa: E402
 from simulator.sensors import GPS_RECEIVERS, MAX_GPS_LATENCY_S, SensorConfig  # noqa: E402
 
@@ -51,11 +51,10 @@ class _OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-MAX_DURATION_S = 1.0e7  # 116 days of sim time: frame times stay exact integers of us
+MAX_DURATION_S = MAX_SIM_TIME_S
 MAX_PHYSICS_RATE_HZ = 1.0e5
 MAX_SPEED_FACTOR = 1.0e4
 RESEND_TIMEOUT_RANGE_S = (1e-4, 60.0)
-MAX_WIND_M_S = 100.0  # per NED component
 GPS_RATE_RANGE_HZ = (1.0, 50.0)
 
 
@@ -74,33 +73,6 @@ def _in_range(lo: float, hi: float, unit: str, lo_open: bool = False) -> Callabl
     return parse
 
 
-def _wind(text: str) -> tuple[float, float, float]:
-    """``--wind-ned``: three finite numbers, each within +-MAX_WIND_M_S."""
-    v = vector3(text)
-    if any(abs(x) > MAX_WIND_M_S for x in v):
-        raise argparse.ArgumentTypeError(
-            f"each component must be in [-{MAX_WIND_M_S:g}, {MAX_WIND_M_S:g}] m/s, got {text!r}")
-    return v
-
-
-def gps_loss(text: str) -> tuple[float, float]:
-    """``--gps-loss START,DURATION``: sim seconds, START >= 0, DURATION > 0, the window ending
-    within MAX_DURATION_S."""
-    parts = text.split(",")
-    if len(parts) != 2:
-        raise argparse.ArgumentTypeError(f"expected START,DURATION in s, got {text!r}")
-    try:
-        start, duration = (float(x) for x in parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected START,DURATION in s, got {text!r}") from None
-    if not (math.isfinite(start) and math.isfinite(duration) and start >= 0.0
-            and duration > 0.0 and start + duration <= MAX_DURATION_S):
-        raise argparse.ArgumentTypeError(
-            f"START must be >= 0 and DURATION > 0 s, ending by {MAX_DURATION_S:g} s, got "
-            f"{text!r}")
-    return start, duration
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = _OneLineParser(prog="simulator", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -111,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vehicle preset name (paper, x500) or a .toml file")
     p.add_argument("--wind-moment", type=vector3, default=(0.0, 0.0, 0.0), metavar="Ap,Aq,Ar",
                    help="constant disturbance moment, N m, body FRD (default 0,0,0)")
-    p.add_argument("--wind-ned", type=_wind, default=(0.0, 0.0, 0.0), metavar="vn,ve,vd",
+    p.add_argument("--wind-ned", type=wind_ned, default=(0.0, 0.0, 0.0), metavar="vn,ve,vd",
                    help="steady wind (air velocity), m/s, NED, each within +-100; acts through "
                         "the air-relative velocity (rotor drag, aerodynamics) (default 0,0,0)")
     p.add_argument("--physics-rate", type=_in_range(1.0, MAX_PHYSICS_RATE_HZ, "Hz"),

@@ -203,7 +203,7 @@ def test_hil_gps_time_is_the_frame_and_its_position_the_truth_latency_earlier() 
     (["--gps-loss", "5,0"], "DURATION > 0"),
     (["--gps-loss=-1,2"], "START must be >= 0"),
     (["--gps-loss", "nan,2"], "START must be >= 0"),
-    (["--gps-loss", "1e7,1"], "ending by"),
+    (["--gps-loss", "1e7,1"], "ending by 1e+07 s"),
     (["--gps-latency", "2"], "[0, 1] s"),
     (["--gps-latency", "nan"], "finite"),
     (["--gps-rate", "0.5"], "[1, 50] Hz"),
@@ -235,3 +235,42 @@ def test_gps_options_reach_the_sensor_configuration() -> None:
                           gps_latency_s=0.1, gps_loss_start_s=30.0, gps_loss_duration_s=10.0)
     ideal = sensor_config(build_parser().parse_args(["--sensors", "ideal", "--gps-loss", "1,2"]))
     assert ideal == SensorConfig.ideal(gps_loss_start_s=1.0, gps_loss_duration_s=2.0)
+
+
+def test_scenario_wind_and_gps_loss_reach_the_simulator_the_runners_start() -> None:
+    """``--wind-ned`` and ``--gps-loss`` of demo/reproduce are FlightSpec fields; the two-process
+    runner passes them to ``python -m simulator``, whose parser reads them back as given."""
+    import argparse
+
+    from gcs.lab.processes import simulator_argv
+    from gcs.lab.scenarios import FlightSpec, add_flight_arguments, spec_from_args
+    from simulator.__main__ import build_parser, sensor_config
+
+    p = argparse.ArgumentParser()
+    add_flight_arguments(p)
+    spec = spec_from_args(p.parse_args(["--wind-ned", "5,-1.5,0.25", "--gps-loss", "30,10",
+                                        "--sensors", "realistic"]), default_rate_hz=250.0)
+    assert spec.wind_ned_m_s == (5.0, -1.5, 0.25) and spec.gps_loss == (30.0, 10.0)
+    assert FlightSpec().wind_ned_m_s == (0.0, 0.0, 0.0) and FlightSpec().gps_loss is None
+    argv = simulator_argv(spec, 0, realtime=False)
+    assert argv[1:3] == ["-m", "simulator"]
+    sim = build_parser().parse_args(argv[3:])
+    assert sim.wind_ned == spec.wind_ned_m_s
+    cfg = sensor_config(sim)
+    assert (cfg.gps_loss_start_s, cfg.gps_loss_duration_s) == (30.0, 10.0)
+    assert "--gps-loss" not in " ".join(simulator_argv(FlightSpec(), 0, realtime=False))
+
+
+def test_in_process_runner_flies_the_scenario_wind_through_the_rotor_drag() -> None:
+    """x500 (rotor drag) hovering 3 s in a 5 m/s north wind: the paper's open x/y loop drifts
+    north; without wind it stays; a GPS loss is refused (no GPS in process)."""
+    from gcs.lab.reproduce import run_inprocess
+    from gcs.lab.scenarios import FlightSpec
+
+    base = FlightSpec(vehicle="x500", trajectory="hover", duration_s=3.0, ground=False)
+    calm = run_inprocess(base).log
+    windy = run_inprocess(replace(base, wind_ned_m_s=(5.0, 0.0, 0.0))).log
+    n_calm, n_windy = calm["p_true_ned"][-1, 0], windy["p_true_ned"][-1, 0]
+    assert abs(n_calm) < 0.01 < 0.5 < n_windy
+    with pytest.raises(ValueError, match="no GPS"):
+        run_inprocess(replace(base, gps_loss=(1.0, 1.0)))

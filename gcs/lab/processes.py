@@ -189,6 +189,10 @@ def simulator_argv(spec: FlightSpec, instance: int, realtime: bool,
             "--imu-rate", repr(spec.control_rate_hz), "--sensors", spec.sensors,
             "--seed", str(spec.seed), "--ground" if spec.ground else "--no-ground",
             "--truth-rate", repr(spec.log_rate_hz)]
+    wn, we, wd = spec.wind_ned_m_s
+    argv.append(f"--wind-ned={wn!r},{we!r},{wd!r}")
+    if spec.gps_loss is not None:
+        argv.append(f"--gps-loss={spec.gps_loss[0]!r},{spec.gps_loss[1]!r}")
     if not spec.ground:  # on a stand until armed thrust lifts it: the autopilot idles its rotors
         argv += ["--stand-release", "liftoff"]  # armed until its first climb setpoint
     if realtime:

@@ -39,11 +39,15 @@ def run_inprocess(spec: FlightSpec) -> FlightResult:
     if spec.sensors != "ideal" or spec.estimator != "truth":
         raise ValueError("the in-process runner measures from truth: use --sensors ideal "
                          "--estimator truth, or fly the two-process SITL (gcs demo)")
+    if spec.gps_loss is not None:
+        raise ValueError("the in-process runner has no GPS: --gps-loss flies through the two "
+                         "processes (gcs demo)")
     trajectory = get_trajectory(spec.trajectory)
     plant_vehicle = spec.plant_vehicle()
     model = spec.model_vehicle()
     plant = Plant(plant_vehicle, PlantConfig(physics_rate_hz=spec.physics_rate_hz,
                                              disturbance_moment_frd_nm=spec.wind_moment_frd_nm,
+                                             wind_ned_m_s=spec.wind_ned_m_s,
                                              ground=spec.ground))
     core = FlightCore(make_controller(spec.controller, model, adaptive=spec.adaptive,
                                       gamma=spec.gamma), model)

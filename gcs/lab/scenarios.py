@@ -14,6 +14,7 @@ from typing import Any
 
 from protocols.cli_args import positive_number, vector3
 from protocols.vehicle import VehicleParams, load_vehicle
+from simulator.options import gps_loss, wind_ned
 
 # name -> (model scale, true disturbance moment A_p, A_q, A_r in N m, adaptive estimator on)
 SCENARIOS: dict[str, tuple[float, tuple[float, float, float], bool]] = {
@@ -41,6 +42,8 @@ class FlightSpec:
     log_rate_hz: float = 100.0
     gamma: tuple[float, float, float] | None = None  # adaptation gain; None: controller default
     ground: bool = True  # a ground plane at z = 0 (the paper has none: ``reproduce`` turns it off)
+    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # steady wind, NED, m/s
+    gps_loss: tuple[float, float] | None = None  # (start, duration) of no GPS fix, sim s
 
     def as_dict(self, names: Iterable[str] | None = None) -> dict[str, Any]:
         """The fields (those in ``names``, default all) as JSON-ready values."""
@@ -114,6 +117,11 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     adapt.add_argument("--adaptive", dest="adaptive", action="store_true", default=None,
                        help="run the adaptive wind-moment estimator (default: on for wind)")
     adapt.add_argument("--no-adaptive", dest="adaptive", action="store_false")
+    p.add_argument("--wind-ned", type=wind_ned, default=None, metavar="vn,ve,vd",
+                   help="steady wind, m/s, NED: acts through rotor drag and aerodynamics "
+                        "(default 0,0,0)")
+    p.add_argument("--gps-loss", type=gps_loss, default=None, metavar="START,DURATION",
+                   help="two processes: no GPS fix in [START, START + DURATION) s of sim time")
     p.add_argument("--gamma", type=_gamma, default=None, metavar="G|Gp,Gq,Gr",
                    help="adaptation gain Gamma (default (Kv/2)^2 I^2 per axis, from the model)")
     p.add_argument("--seed", type=int, default=0, help="seed of every noise source")
@@ -148,6 +156,8 @@ def spec_from_args(args: argparse.Namespace, default_rate_hz: float,
         controller=given("controller", base.controller),
         ground=given("ground", default_ground),
         gamma=given("gamma", None),
+        wind_ned_m_s=given("wind_ned", base.wind_ned_m_s),
+        gps_loss=given("gps_loss", None),
     )
     if spec.physics_rate_hz < spec.control_rate_hz:
         spec = replace(spec, physics_rate_hz=spec.control_rate_hz)
