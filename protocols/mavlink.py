@@ -902,13 +902,27 @@ def hil_gps_kernel(b: Any, o: int, seq: int, sysid: int, compid: int, t_usec: in
     return frame_kernel(b, o, 39, MSG_ID_HIL_GPS, _CRC_EXTRA_HIL_GPS, seq, sysid, compid)
 
 
+def _crc_extra_by_id() -> np.ndarray:
+    """CRC_EXTRA of every dialect message by id, -1 where no message has that id."""
+    t = np.full(max(dialect.mavlink_map) + 1, -1, np.int16)
+    for mid, cls in dialect.mavlink_map.items():
+        t[mid] = cls.crc_extra
+    return t
+
+
+_CRC_EXTRA_BY_ID = _crc_extra_by_id()
+
+
 @njit(cache=True)
 def next_hil_actuator_controls_kernel(b: Any, i: int, end: int,
                                       controls: Any) -> tuple[int, int, int, int]:
     """The first good MAVLink 2 HIL_ACTUATOR_CONTROLS (signed or not) in ``b[i:end]``:
     (the index just past it, time_usec, mode, flags) with ``controls[:16]`` set, the values
-    ``parse_si`` gives; (-1, 0, 0, 0) when there is none. Other complete MAVLink 2 frames are
-    stepped over by their length, anything else a byte at a time (MAVLink 1 is not read)."""
+    ``parse_si`` gives; (-1, 0, 0, 0) when there is none. As ``MavCodec.parse`` scans: a good
+    MAVLink 2 frame of another dialect message is stepped over by its length, anything else
+    (a bad CRC, an unknown id, an incomplete frame, garbage) a byte at a time; MAVLink 1 is
+    not read."""
+    n_ids = _CRC_EXTRA_BY_ID.shape[0]
     while i + 12 <= end:
         if b[i] != _STX_V2 or (b[i + 2] & ~_IFLAG_SIGNED) != 0:
             i += 1
@@ -918,12 +932,14 @@ def next_hil_actuator_controls_kernel(b: Any, i: int, end: int,
         if i + total > end:
             i += 1
             continue
-        if (b[i + 7] | (b[i + 8] << 8) | (b[i + 9] << 16)) != MSG_ID_HIL_ACTUATOR_CONTROLS:
-            i += total
-            continue
-        if frame_crc_kernel(b, i, plen, _CRC_EXTRA_HIL_ACTUATOR_CONTROLS) != (
+        msgid = b[i + 7] | (b[i + 8] << 8) | (b[i + 9] << 16)
+        extra = int(_CRC_EXTRA_BY_ID[msgid]) if msgid < n_ids else -1
+        if extra < 0 or frame_crc_kernel(b, i, plen, extra) != (
                 b[i + 10 + plen] | (b[i + 11 + plen] << 8)):
             i += 1
+            continue
+        if msgid != MSG_ID_HIL_ACTUATOR_CONTROLS:
+            i += total
             continue
         p = i + 10
         t = _get_uint(b, p, plen, 0, 8)
