@@ -80,9 +80,11 @@ class ParamSpec:
         """The value as stored (f32-rounded / int), or ParamError saying why it is refused."""
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ParamError(f"{self.name}: value {value!r} is not a number")
-        if not math.isfinite(value):
+        # (an int is finite; compared exactly with FLT_MAX: one beyond the float range would
+        # not convert for math.isfinite; a float32 cannot hold it; every range is far inside)
+        if isinstance(value, float) and not math.isfinite(value):
             raise ParamError(f"{self.name}: value {value} is not finite")
-        if abs(value) > FLT_MAX:  # (a float32 cannot hold it; every range is far inside)
+        if abs(value) > FLT_MAX:
             raise ParamError(f"{self.name}: value {value} outside [{self.min}, {self.max}] "
                              f"{self.unit}".rstrip())
         if self.param_type == INT32:
@@ -332,7 +334,7 @@ class ParamStore:
         A file that is not a parameter file raises ParamError and changes nothing."""
         try:
             doc = json.loads(Path(path).read_text())
-        except (OSError, ValueError) as e:
+        except (OSError, ValueError, RecursionError) as e:  # (RecursionError: nested deeply)
             raise ParamError(f"{path}: cannot read parameter file: {e}") from e
         if not isinstance(doc, dict) or doc.get("format") != FILE_FORMAT:
             raise ParamError(f"{path}: not a {FILE_FORMAT} file")

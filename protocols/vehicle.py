@@ -141,6 +141,14 @@ def validate(p: VehicleParams) -> None:
     _non_negative("rotor.time_constant", r.time_constant)
     if r.min_speed >= r.max_speed:
         raise VehicleConfigError("rotor.min_speed must be below rotor.max_speed")
+    try:
+        max_thrust_n = r.max_thrust_n
+    except OverflowError:  # (float ** raises where * would give inf)
+        max_thrust_n = math.inf
+    if not math.isfinite(4.0 * max_thrust_n):
+        raise VehicleConfigError(
+            f"rotor.thrust_coefficient * rotor.max_speed^2 must be finite, got "
+            f"{r.thrust_coefficient!r} * {r.max_speed!r}^2")
     if 4.0 * r.max_thrust_n <= p.mass * GRAVITY_M_S2:
         raise VehicleConfigError(
             f"rotors cannot lift the vehicle: 4 x {r.max_thrust_n:.3f} N <= m g = "
@@ -222,7 +230,7 @@ def load_vehicle(path_or_name: str | Path) -> VehicleParams:
         raise VehicleConfigError(f"no vehicle file {str(path_or_name)!r} (presets: {names})")
     try:
         data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:  # (RecursionError: nested deeply)
         raise VehicleConfigError(f"{path}: not valid TOML: {exc}") from exc
     except (OSError, UnicodeDecodeError) as exc:
         raise VehicleConfigError(f"{path}: cannot read: {exc}") from exc

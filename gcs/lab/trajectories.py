@@ -142,6 +142,13 @@ class CsvTrajectory:
         table = np.array(rows)
         if np.any(np.diff(table[:, 0]) <= 0.0):
             raise TrajectoryError(f"{path}: column t must be strictly increasing")
+        with np.errstate(over="ignore", invalid="ignore"):
+            dt = np.diff(table[:, 0])
+            slope = np.diff(table[:, 1:], axis=0) / dt[:, None]
+        bad = np.flatnonzero(~(np.isfinite(dt) & np.isfinite(slope).all(axis=1)))
+        if bad.size:  # the setpoints between two rows would not be finite numbers
+            raise TrajectoryError(f"{path}: rows {bad[0] + 1} and {bad[0] + 2} of the data are "
+                                  "too far apart for their times (a slope beyond float64)")
         return cls(table)
 
     def __call__(self, t: float, *, out: Setpoint | None = None) -> Setpoint:
