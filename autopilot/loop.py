@@ -515,6 +515,14 @@ class Loop:
             # [wall s since the first, sim s] (evenly thinned to CLOCK_TRACE_OUT)
             "clock_trace": _thinned_trace(self._clock_trace),
             "gcs_errors": self.gcs.errors,
+            # offboard setpoints the queue took and refused (by rule: autopilot.offboard)
+            "setpoints": {"accepted": self.core.queue.accepted,
+                          "refused": self.core.queue.rejected,
+                          "refused_by_rule": dict(sorted(self.core.queue.refusals.items()))},
+            # the ground links' peer table (autopilot.peers): newcomers refused by a full
+            # link, joined peers pushed out by a newcomer, joined peers that left unheard
+            "peers": {"joins_refused": self.peers.refused, "evicted": self.peers.evicted,
+                      "expired": self.peers.expired},
             "sim_parse": {"packets": self.sim.codec.stats.packets,
                           "bytes_dropped": self.sim.codec.stats.bytes_dropped},
         }
