@@ -28,6 +28,10 @@ moves bytes and keeps time (docs/PROTOCOL.md):
   from anyone else). Lockstep flow control (docs/PROTOCOL.md): the ground station there may
   answer with SIM_CLOCK_CONSUMED; a frame stamped past its ``time_usec + lead_usec`` is then
   held (at most ``FLOW_HOLD_S`` of wall time) until a newer report allows it.
+- A crash is announced on the truth link when it happens ("crash: ...") and again every
+  ``CRASH_REPEAT_S`` of wall time while the simulator runs ("crashed at T s: ..."), also while
+  lockstep waits for an autopilot that is gone: a ground station that starts after the crash
+  learns it within that time.
 - SIGINT / SIGTERM stop the loop within one receive slice; sockets are closed and a one-line
   summary is printed. State lives in memory only.
 """
@@ -73,6 +77,7 @@ _SPIN_S = 0.0002  # lockstep: poll for the reply this long before blocking in re
 BURST_MAX_FRAMES = 4096  # lockstep: most frames flown in one kernel call
 BURST_DEADLINE_S = 0.005  # and the wall time after which it gives control back (signals,
 # resends, flow-control reads)
+CRASH_REPEAT_S = 1.0  # a crash is announced again this often (wall) on the truth link
 _RT_SPIN_S = 0.0004  # real time: sleep in select until this long before a deadline, then spin
 # (as the autopilot's SPIN_S: a select wake-up is 50-300 us late on a loaded VM)
 
@@ -250,6 +255,7 @@ class SimulatorLoop:
         self.burst_deadline_s = BURST_DEADLINE_S
         self._ta = sim_io.Turnaround(_STEP_BINS)
         self._ta.set_truth(self.truth_sock.fileno())
+        self._crash_said = -math.inf  # wall time the crash was last announced
 
     # -- control ----------------------------------------------------------------------------------
 
@@ -383,6 +389,23 @@ class SimulatorLoop:
             with contextlib.suppress(OSError):  # fire and forget
                 self.truth_sock.send(b"".join(msgs))
 
+    def _remind_crash(self) -> None:
+        """Announce the crash again on the truth link when ``CRASH_REPEAT_S`` passed since
+        it was last announced (the core announced it first, with the frame that crashed)."""
+        tc = self.core.crash_time_usec
+        if tc is None:
+            return
+        now = time.monotonic()
+        if self._crash_said == -math.inf:
+            self._crash_said = now  # (the core's own "crash: ..." is going out now)
+            return
+        if now - self._crash_said < CRASH_REPEAT_S:
+            return
+        self._crash_said = now
+        self.core.post_event(f"crashed at {tc * 1e-6:.3f} s: {self.core.plant.crash_reason}",
+                             mav.MAV_SEVERITY_CRITICAL)
+        self._send_truth()
+
     def _done(self) -> bool:
         return self._stop or (self._end_usec is not None
                               and self.core.time_usec >= self._end_usec)
@@ -420,6 +443,7 @@ class SimulatorLoop:
             self._send_truth()
             self.flow.read()
             while True:
+                self._remind_crash()
                 if kernel:
                     frames, sent, truth_sent = self._turnaround_kernel(pace)
                 else:
@@ -550,6 +574,7 @@ class SimulatorLoop:
                 n += 1
                 stats.frames += 1
                 self._send_truth()
+                self._remind_crash()
         finally:
             sock.settimeout(_SLICE_S)
             gc.unfreeze()  # for a caller that goes on in this process (tests)

@@ -440,6 +440,8 @@ class _Flight:
         """2-3. Arm; hold where the autopilot's own estimate puts the vehicle (what it resets
         its reference filter to on entering offboard) while offboard is requested."""
         client, st = self.client, self.st
+        if self.crash_reason:  # (the simulator repeats a crash for who joins later)
+            raise FlightError(f"the vehicle crashed before this flight: {self.crash_reason}")
         _arm(client, self.opts)
         st.p_ned = None
         st.attitude_ypr = None
