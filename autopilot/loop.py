@@ -79,8 +79,7 @@ GCS_DRAIN_S = 0.002  # lockstep: longest pass over the GCS and API sockets (a wh
 # upload is parsed over several passes; one long pass stopped the frames for longer than the
 # wall-clock sensor timeout, COM_SENS_TO, and the vehicle disarmed in a failsafe)
 MAX_LATENESS_SAMPLES = 2_000_000
-MAX_CLOCK_TRACE = 1_000_000  # housekeeping passes kept (10 ms each in lockstep: ~3 hours)
-CLOCK_TRACE_OUT = 2000  # at most this many of them in the statistics
+CLOCK_TRACE_OUT = 2000  # at most this many clock samples in the statistics (and the last)
 class OptionError(Exception):
     pass
 
@@ -179,7 +178,7 @@ class Loop:
         self._gc_runs = 0
         # (wall time, the clock in us) at each housekeeping pass (every 10 ms of wall time in
         # lockstep): how fast the clock ran when, for benchmarks (``stats()["clock_trace"]``)
-        self._clock_trace: list[tuple[float, int]] = []
+        self._clock_trace = ClockTrace(CLOCK_TRACE_OUT)
         self.sim = SimLink(core, self.gcs, self.sim_sock, self, self.realtime,
                            (self.gcs_sock.fileno(), self.api_sock.fileno()))
         try:
@@ -341,8 +340,8 @@ class Loop:
 
     # --- housekeeping on the wall clock -------------------------------------------------------
     def _wall(self, now: float) -> None:
-        if self.core.t_us >= 0 and len(self._clock_trace) < MAX_CLOCK_TRACE:
-            self._clock_trace.append((now, self.core.t_us))
+        if self.core.t_us >= 0:
+            self._clock_trace.add(now, self.core.t_us)
         self._forget_quiet_peers(now)
         core = self.core
         lf = self.last_frame_wall
@@ -513,7 +512,7 @@ class Loop:
             "burst_telemetry_ticks": self.sim.burst_telemetry_ticks,
             "send_errors": self.send_errors,
             # [wall s since the first, sim s] (evenly thinned to CLOCK_TRACE_OUT)
-            "clock_trace": _thinned_trace(self._clock_trace),
+            "clock_trace": self._clock_trace.rows(),
             "gcs_errors": self.gcs.errors,
             "sim_parse": {"packets": self.sim.codec.stats.packets,
                           "bytes_dropped": self.sim.codec.stats.bytes_dropped},
@@ -540,15 +539,51 @@ class Loop:
             s.close()
 
 
-def _thinned_trace(trace: list[tuple[float, int]]) -> list[list[float]]:
-    if not trace:
-        return []
-    step = max(1, -(-len(trace) // CLOCK_TRACE_OUT))
-    w0 = trace[0][0]
-    picked = trace[::step]
-    if picked[-1] is not trace[-1]:
-        picked.append(trace[-1])
-    return [[round(w - w0, 6), t * 1e-6] for w, t in picked]
+class ClockTrace:
+    """(wall s, clock us) samples of a whole run in bounded memory: every ``stride``-th sample
+    is kept, at most ``2 n`` of them; when full, every other kept one is dropped and the
+    stride doubles. So the kept samples are evenly spaced over the run (the first always
+    among them), between ``n`` and ``2 n`` of them once the run is long, and the newest
+    sample is kept beside them."""
+
+    def __init__(self, n: int) -> None:
+        self.n = max(1, n)
+        self.wall_s = np.zeros(2 * self.n)
+        self.t_us = np.zeros(2 * self.n, np.int64)
+        self.kept = 0
+        self.stride = 1
+        self.seen = 0
+        self.last: tuple[float, int] | None = None
+
+    def add(self, wall_s: float, t_us: int) -> None:
+        if self.seen % self.stride == 0:
+            if self.kept == self.wall_s.size:
+                self.wall_s[:self.n] = self.wall_s[::2]
+                self.t_us[:self.n] = self.t_us[::2]
+                self.kept = self.n
+                self.stride *= 2
+            if self.seen % self.stride == 0:
+                self.wall_s[self.kept] = wall_s
+                self.t_us[self.kept] = t_us
+                self.kept += 1
+        self.seen += 1
+        self.last = (wall_s, t_us)
+
+    def rows(self) -> list[list[float]]:
+        """[wall s since the first sample, clock s]: at most ``n`` evenly thinned rows, and
+        the newest sample."""
+        if self.last is None:
+            return []
+        step = max(1, -(-self.kept // self.n))
+        w0 = float(self.wall_s[0])
+        out = [[round(float(w) - w0, 6), int(t) * 1e-6]
+               for w, t in zip(self.wall_s[:self.kept:step], self.t_us[:self.kept:step],
+                               strict=True)]
+        last_picked = (self.kept - 1) // step * step * self.stride  # (its index in the run)
+        if last_picked != self.seen - 1:
+            w, t = self.last
+            out.append([round(w - w0, 6), t * 1e-6])
+        return out
 
 
 def _hist_percentiles(hist: list[int], bin_us: float) -> dict[str, float | int | None]:

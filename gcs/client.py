@@ -403,7 +403,7 @@ class GcsClient:
     # ---------------------------------------------------------------- commands
 
     def command(self, command: int, params: Sequence[float] = (), *, timeout_s: float = 0.5,
-                retries: int = 5, check: bool = True) -> int:
+                retries: int = 9, check: bool = True) -> int:
         """COMMAND_LONG, resent with confirmation 1, 2, ... until its COMMAND_ACK arrives.
 
         Returns the MAV_RESULT. With ``check``, anything but ACCEPTED raises
@@ -475,7 +475,8 @@ class GcsClient:
                    resend_s: float = 0.2) -> dict[str, pp.ParamValueT]:
         """PARAM_REQUEST_LIST, resent every ``resend_s`` without an answer; once the count is
         known, the missing indices re-requested with PARAM_REQUEST_READ (as QGroundControl
-        does). Name -> value in index order."""
+        does). Gives up after ``timeout_s`` without a new value (a lossy link that answers
+        slowly but steadily completes). Name -> value in index order."""
         self._param_values.clear()
         got: dict[int, tuple[str, pp.ParamValueT]] = {}
         count: int | None = None
@@ -489,6 +490,8 @@ class GcsClient:
             while self._param_values:
                 m = self._param_values.pop(0)
                 count = m.param_count
+                if m.param_index not in got:
+                    deadline = time.monotonic() + timeout_s
                 got[m.param_index] = (pp.decode_param_id(m.param_id),
                                       pp.value_from_wire(m.param_value, m.param_type))
                 last_rx = time.monotonic()
@@ -525,7 +528,7 @@ class GcsClient:
         return None
 
     def param_get(self, name: str, *, timeout_s: float = 0.5,
-                  retries: int = 3) -> tuple[pp.ParamValueT, int]:
+                  retries: int = 9) -> tuple[pp.ParamValueT, int]:
         """(value, MAV_PARAM_TYPE) of ``name``; GcsError if the autopilot does not know it."""
         pid = pp.encode_param_id(name)
         self._param_values.clear()
@@ -543,7 +546,7 @@ class GcsClient:
         self.param_set("EFL_SP_STAMPED", 1)
 
     def param_set(self, name: str, value: float, *, timeout_s: float = 0.5,
-                  retries: int = 3) -> pp.ParamValueT:
+                  retries: int = 9) -> pp.ParamValueT:
         """Set ``name``; the autopilot's answer (its current value) must equal what was sent,
         else GcsError (refused: out of range, read-only...). Returns the value now held.
         A value the parameter's type cannot hold is a ValueError, and nothing is sent."""
