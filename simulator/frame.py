@@ -15,6 +15,9 @@ Rules kept here (docs/PROTOCOL.md, "Simulator <-> autopilot"):
   ``OP_APPLY``: the same rule for the reply already in ``ctl``/``reply_t``/``reply_mode``.
 - Real time (``OP_HOLD``): every HIL_ACTUATOR_CONTROLS in the datagram is held, the newest
   last; ``OP_STEP`` integrates one frame with what is held.
+- Real time: controls held ``lapse_frames`` frames ago or more (``lapse_frames`` > 0) are
+  dropped before the step: commands 0 and disarmed (motors off), counted in ``lapses``. In
+  lockstep the frame advances only with a reply, so they never age.
 - Non-finite rotor commands are taken as 0 (motor off) and counted (``bad_controls``).
 - The test stand (``held``): until the first frame integrated with the armed flag held, the
   plant stays put (``R_RELEASED`` on the frame that releases it, which is integrated).
@@ -85,6 +88,9 @@ FRAME = np.dtype([
     ("replies", np.int64),  # counters: replies taken, stale replies, non-finite commands
     ("stale", np.int64),
     ("bad_controls", np.int64),
+    ("held_k", np.int64),  # the frame at which the held controls came
+    ("lapse_frames", np.int64),  # real time: controls this many frames old are dropped (0: never)
+    ("lapses", np.int64),  # counter: times they were
     ("cmd", np.float64, (4,)),  # held rotor commands, normalised
     ("ctl", np.float64, (16,)),  # controls of the last reply read
     ("home", np.float64, (4,)),  # lat deg, lon deg, alt m AMSL, m per rad of longitude
@@ -133,6 +139,19 @@ def _hold(s: Record, mode: int) -> None:
     for j in range(4):
         s.cmd[j] = s.ctl[j]
     s.armed = 1 if mode & MAV_MODE_FLAG_SAFETY_ARMED else 0
+    s.held_k = s.k
+
+
+@njit(cache=True)
+def _lapse(s: Record) -> None:
+    """Real time: controls ``lapse_frames`` old are dropped (motors off, disarmed): the
+    vehicle of a dead autopilot falls instead of flying on its last command."""
+    if s.lapse_frames <= 0 or s.k - s.held_k < s.lapse_frames or s.armed == 0:
+        return
+    for j in range(4):
+        s.cmd[j] = 0.0
+    s.armed = 0
+    s.lapses += 1
 
 
 @njit(cache=True)
@@ -158,6 +177,7 @@ def _take(s: Record, u8: np.ndarray, n_rx: int, lockstep: bool) -> int:
 def _step(s: Record, buf: F64Array, prm: F64Array) -> int:
     """Integrate one frame with the held commands (or stay put on the stand)."""
     r = 0
+    _lapse(s)
     armed = s.armed != 0
     if s.held != 0 and armed:
         s.held = 0

@@ -64,6 +64,9 @@ FLOW_READ_FRAMES = 8  # flow control: the truth socket is read every this many f
 FLOW_SILENCE_S = 2.0  # a ground station silent this long (wall) no longer holds frames back
 NO_FLOW_LIMIT = sim_io.NO_END
 AUTOPILOT_SILENCE_S = 2.0  # the lock on the autopilot's address may move after this silence
+# (lockstep: the clock is held and the silence reported once it lasts this long)
+CONTROLS_TIMEOUT_S = 0.5  # real time: controls older than this (sim s) are dropped, motors
+# off (simulator.frame, ``lapse_frames``): a dead autopilot's vehicle falls
 _SILENCE_S = 1.0  # the autopilot back after this much silence gets the current frame at once
 _RECV_BYTES = 65535
 _STEP_BINS = 500
@@ -90,6 +93,7 @@ class LoopOptions:
     resend_timeout_s: float = 0.05
     duration_s: float | None = None  # stop when sim time reaches this; None: until stopped
     autopilot_silence_s: float = AUTOPILOT_SILENCE_S  # the lock may move after this silence
+    controls_timeout_s: float = CONTROLS_TIMEOUT_S  # real time: older controls -> motors off
 
 
 @dataclass
@@ -101,6 +105,8 @@ class LoopStats:
     resends: int = 0
     late: int = 0  # real time only
     autopilot_changes: int = 0
+    autopilot_silences: int = 0  # lockstep: the autopilot fell silent, the clock was held
+    controls_lapses: int = 0  # real time: controls timed out, motors off
     foreign: int = 0  # datagrams from another address than the autopilot's, ignored
     wall_s: float = 0.0
     sim_s: float = 0.0
@@ -126,13 +132,17 @@ class LoopStats:
                 f"station" if self.flow_holds else "")
         foreign = (f", {self.foreign} datagrams from other addresses ignored" if self.foreign
                    else "")
+        silent = (f", autopilot silent {self.autopilot_silences} times (clock held)"
+                  if self.autopilot_silences else "")
+        lapses = (f", controls timed out {self.controls_lapses} times (motors off)"
+                  if self.controls_lapses else "")
         tc = core.crash_time_usec
         crash = (f", CRASHED at {tc * 1e-6:.3f} s ({core.plant.crash_reason})" if tc is not None
                  else "")
         return (
             f"simulator: {self.sim_s:.3f} s sim, {self.frames} frames, {self.resends} resends, "
             f"{core.stale_replies} stale replies{late}, {self.wall_s:.2f} s wall, "
-            f"{rtf:.1f}x real time{step}{held}{foreign}{crash}"
+            f"{rtf:.1f}x real time{step}{held}{foreign}{silent}{lapses}{crash}"
         )
 
 
@@ -240,6 +250,8 @@ class SimulatorLoop:
                                 self.stats)
         self._stop = False
         self._last_rx = 0.0  # wall time of the last packet from the autopilot
+        self._silence_reported = False  # lockstep: this silence was reported
+        self._lapses = 0  # real time: the frame record's ``lapses`` last seen
         self._resend_now = False
         self._end_usec = (
             None if options.duration_s is None else round(options.duration_s * 1e6)
@@ -332,6 +344,25 @@ class SimulatorLoop:
         if now - self._last_rx > _SILENCE_S:
             self._resend_now = True
         self._last_rx = now
+        if self._silence_reported:
+            self._silence_reported = False
+            log.warning("autopilot answering again at t = %.3f s", self.core.t_s)
+            self.core.post_event(f"autopilot back: clock runs from {self.core.t_s:.3f} s")
+
+    def _check_silence(self) -> None:
+        """Lockstep, waiting for a reply: an autopilot silent for ``autopilot_silence_s``
+        (killed, stopped, restarting) is reported once (a log warning, a STATUSTEXT on the truth
+        link, ``LoopStats.autopilot_silences``); the clock stays at the current frame, which is
+        resent until an autopilot answers it."""
+        silent = time.monotonic() - self._last_rx
+        if self._silence_reported or silent < self.opt.autopilot_silence_s:
+            return
+        self._silence_reported = True
+        self.stats.autopilot_silences += 1
+        text = f"autopilot silent {silent:.1f} s: clock held at {self.core.t_s:.3f} s"
+        log.warning("%s", text)
+        self.core.post_event(text, mav.MAV_SEVERITY_WARNING)
+        self._send_truth()
 
     def _from_other(self, addr: tuple[str, int] | None, n: int) -> None:
         """A datagram of ``n`` bytes (in the core's ``rx_buffer``) from another address than the
@@ -437,6 +468,7 @@ class SimulatorLoop:
                     self.flow.read()
                     continue
                 sent_at = self._resend_due(datagram, sent_at)
+                self._check_silence()
 
     def _turnaround_python(self) -> tuple[int, bool, bool]:
         """One datagram with Python's socket; the autopilot's runs the frame
@@ -517,6 +549,8 @@ class SimulatorLoop:
         gc.collect()
         gc.freeze()
         sock.setblocking(False)
+        self.core.record[0]["lapse_frames"] = max(
+            1, math.ceil(self.opt.controls_timeout_s / core.dt_s - 1e-9))
         rlist = [sock]
         drain = self._drain_realtime
         monotonic = time.monotonic
@@ -540,6 +574,7 @@ class SimulatorLoop:
                     break
                 if not first:
                     core.advance()
+                    self._check_lapse()
                     if self._done():
                         break
                 first = False
@@ -553,6 +588,19 @@ class SimulatorLoop:
         finally:
             sock.settimeout(_SLICE_S)
             gc.unfreeze()  # for a caller that goes on in this process (tests)
+
+    def _check_lapse(self) -> None:
+        """Real time: the frame dropped the autopilot's controls (``simulator.frame``,
+        ``lapse_frames``): reported once per lapse (a log warning, a STATUSTEXT, the stats)."""
+        lapses = int(self.core.record[0]["lapses"])
+        if lapses == self._lapses:
+            return
+        self._lapses = lapses
+        self.stats.controls_lapses += 1
+        text = (f"no controls for {self.opt.controls_timeout_s:g} s: motors off at "
+                f"{self.core.t_s:.3f} s")
+        log.warning("%s", text)
+        self.core.post_event(text, mav.MAV_SEVERITY_WARNING)
 
     def _drain_realtime(self) -> None:
         """Take every datagram already queued (the newest controls win), without waiting
