@@ -250,7 +250,7 @@ class SimulatorLoop:
                                 self.stats)
         self._stop = False
         self._last_rx = 0.0  # wall time of the last packet from the autopilot
-        self._silence_reported = False  # lockstep: this silence was reported
+        self._silence_reported: float | None = None  # lockstep: the clock (s) a silence held
         self._lapses = 0  # real time: the frame record's ``lapses`` last seen
         self._resend_now = False
         self._end_usec = (
@@ -344,10 +344,11 @@ class SimulatorLoop:
         if now - self._last_rx > _SILENCE_S:
             self._resend_now = True
         self._last_rx = now
-        if self._silence_reported:
-            self._silence_reported = False
-            log.warning("autopilot answering again at t = %.3f s", self.core.t_s)
-            self.core.post_event(f"autopilot back: clock runs from {self.core.t_s:.3f} s")
+        if self._silence_reported is not None:
+            text = f"autopilot back: clock runs from {self._silence_reported:.3f} s"
+            self._silence_reported = None
+            log.warning("%s", text)
+            self.core.post_event(text)
 
     def _check_silence(self) -> None:
         """Lockstep, waiting for a reply: an autopilot silent for ``autopilot_silence_s``
@@ -355,9 +356,9 @@ class SimulatorLoop:
         link, ``LoopStats.autopilot_silences``); the clock stays at the current frame, which is
         resent until an autopilot answers it."""
         silent = time.monotonic() - self._last_rx
-        if self._silence_reported or silent < self.opt.autopilot_silence_s:
+        if self._silence_reported is not None or silent < self.opt.autopilot_silence_s:
             return
-        self._silence_reported = True
+        self._silence_reported = self.core.t_s
         self.stats.autopilot_silences += 1
         text = f"autopilot silent {silent:.1f} s: clock held at {self.core.t_s:.3f} s"
         log.warning("%s", text)
