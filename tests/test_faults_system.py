@@ -62,6 +62,7 @@ class Station:
         self.clock_s = -1.0
         self.texts: list[tuple[float, str]] = []
         self.hb: Any = None
+        self.states: list[tuple[int, int, int, bool]] = []  # (main, sub mode, status, armed)
         self.p_ned: tuple[float, float, float] | None = None
 
     def close(self) -> None:
@@ -79,6 +80,9 @@ class Station:
             self.texts.append((self.clock_s, m.text))
         elif kind == "HEARTBEAT" and m.get_srcComponent() == 1:
             self.hb = m
+            state = (*self.main_mode(), int(m.system_status), self.armed)
+            if not self.states or self.states[-1] != state:
+                self.states.append(state)
         elif kind == "LOCAL_POSITION_NED":
             self.p_ned = (m.x, m.y, m.z)
         return m
@@ -399,6 +403,10 @@ def _fly(args: list[str], out: Path, timeout_s: float = 60.0) -> list[str]:
 
 
 @pytest.mark.system
+@pytest.mark.xfail(strict=True, reason="the simulator announces a crash once: a ground station "
+                   "that joins later cannot read it (issue 10; the crash state readable by "
+                   "late-joining ground stations lands from another branch, then this passes "
+                   "and the mark goes)")
 def test_fly_after_a_restarted_autopilot_of_a_crashed_vehicle_does_not_exit_0(
         instance: int, tmp_path: Path) -> None:
     """The autopilot restarted mid-flight (the vehicle fell and crashed), then ``gcs fly``:
@@ -512,14 +520,21 @@ def test_setpoints_stopping_in_offboard_hold_then_land(instance: int, tmp_path: 
                            1, 1, M.MAV_CMD_DO_SET_MODE, 0, flag, offboard, 0, 0, 0, 0, 0),
                        every_s=0.2)
         t_last = st.clock_s  # the last setpoint went out here (give or take a round trip)
-        assert st.wait(lambda: st.text_at("Landed: disarmed", k) is not None, 120.0), \
-            st.texts[k:]
+        assert st.wait(lambda: st.text_at("Landed: disarmed", k) is not None, START_S), \
+            (st.texts[k:], st.clock_s, st.p_ned, st.main_mode(), st.armed)
         t_lost = st.text_at("Offboard setpoints lost: holding, then land", k)
         t_land = st.text_at("Offboard lost: landing", k)
         assert t_lost is not None and t_land is not None, st.texts[k:]
         assert t_lost >= t_last + 1.0 - 0.05  # COM_OF_LOSS_T after the last setpoint
         assert abs((t_land - t_lost) - 3.0) < 0.1  # COM_OBL_HOLD_T, to the stream's grain
-        assert not st.armed
+        assert st.wait(lambda: not st.armed)
+        auto, loiter, land = (px4_modes.MainMode.AUTO, px4_modes.AutoSubMode.LOITER,
+                              px4_modes.AutoSubMode.LAND)
+        states = st.states[st.states.index((px4_modes.MainMode.OFFBOARD, 0,
+                                            M.MAV_STATE_ACTIVE, True)):]
+        assert [s for s in states if s[:2] != (px4_modes.MainMode.OFFBOARD, 0)][:2] == [
+            (auto, loiter, M.MAV_STATE_CRITICAL, True), (auto, land, M.MAV_STATE_ACTIVE, True)
+        ], states
     finally:
         st.close()
         stop(ap)
