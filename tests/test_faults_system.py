@@ -36,8 +36,11 @@ from autopilot.loop import CLOCK_TRACE_OUT, Loop, build_parser  # noqa: E402
 from autopilot.params import FILE_FORMAT, FILE_VERSION  # noqa: E402
 from autopilot.vehicle import AutopilotConfig, AutopilotCore  # noqa: E402
 from protocols import ports, px4_modes  # noqa: E402
-from protocols.mavlink import MavCodec  # noqa: E402
+from protocols.mavlink import HilActuatorControls, MavCodec  # noqa: E402
 from protocols.vehicle import load_vehicle  # noqa: E402
+from simulator.core import SimulatorCore  # noqa: E402
+from simulator.plant import PlantConfig  # noqa: E402
+from simulator.sensors import SensorConfig  # noqa: E402
 
 M = mavutil.mavlink
 POS = 0b0000_1001_1111_1000  # position only
@@ -273,6 +276,43 @@ def test_sensor_timeout_is_com_sens_to_of_wall_time(tmp_path: Path) -> None:
     finally:
         for s in loop.socks.values():
             s.close()
+
+
+def _held(core: SimulatorCore) -> tuple[list[float], bool, int]:
+    cmd, armed = core.controls
+    return cmd.tolist(), armed, int(core.record[0]["lapses"])
+
+
+@pytest.mark.parametrize("lapse_frames", [0, 5])
+def test_real_time_controls_lapse_after_lapse_frames(lapse_frames: int) -> None:
+    """The simulator's frame (real time: controls held, frames stepped): with
+    ``lapse_frames`` = 5, controls held 5 frames ago are dropped before the sixth step
+    (commands 0, disarmed, counted once); new controls are taken again. With 0 (lockstep's
+    setting) they are never dropped."""
+    core = SimulatorCore(load_vehicle("paper"), PlantConfig(), SensorConfig.ideal(),
+                         rng=np.random.default_rng(1))
+    core.record[0]["lapse_frames"] = lapse_frames
+    armed = int(M.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def hold(u: float) -> None:
+        core.hold_actuators(HilActuatorControls(core.time_usec, np.full(16, u), armed, 0))
+
+    hold(0.6)
+    for _ in range(5):
+        assert _held(core) == ([0.6] * 4, True, 0)
+        core.advance()
+    if lapse_frames == 0:
+        for _ in range(100):
+            core.advance()
+        assert _held(core) == ([0.6] * 4, True, 0)
+        return
+    core.advance()
+    assert _held(core) == ([0.0] * 4, False, 1)
+    core.advance()
+    assert _held(core) == ([0.0] * 4, False, 1)  # (counted once)
+    hold(0.5)
+    core.advance()
+    assert _held(core) == ([0.5] * 4, True, 1)
 
 
 # ------------------------------------------------------------------------------ processes
