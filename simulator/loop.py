@@ -17,12 +17,15 @@ moves bytes and keeps time (docs/PROTOCOL.md):
   are one call (``simulator.sim_io.serve``), frame after frame while nothing needs Python;
   elsewhere Python's ``recvfrom_into`` around the same frame (``SimulatorCore.lockstep_reply``).
   Either way the frame is ``simulator.frame.run_frame``; the loop does what it returns as an
-  event and what the kernel left unsent.
+  event and what the kernel left unsent. An autopilot silent for ``autopilot_silence_s`` holds
+  the clock at the unanswered frame; that is said once (log, truth STATUSTEXT, the summary's
+  count) and again when an autopilot answers.
 - Real time: frame k goes out at wall time ``t0 + k dt / speed_factor``; the plant integrates
   each interval with the newest controls received; it never waits for the autopilot. Paced as
   the autopilot's real-time loop: ``select`` until ``_RT_SPIN_S`` before the deadline, then
   non-blocking polls to it. A frame sent more than half a frame period after its deadline
-  counts as late.
+  counts as late. Controls older than ``controls_timeout_s`` of sim time are dropped by the
+  frame (motors off: a dead autopilot's vehicle falls), said once per lapse.
 - Truth (``24560 + N``): what ``SimulatorCore.truth_messages`` says is due, fire and forget,
   from a socket bound on ``--bind`` and connected to the truth port (so it receives nothing
   from anyone else). Lockstep flow control (docs/PROTOCOL.md): the ground station there may
