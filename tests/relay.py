@@ -15,6 +15,9 @@ Rules (per direction, for each datagram in the order it arrives, one draw of the
 The client side is whoever sent the latest datagram to the listening port; the target's
 datagrams go back to it. ``tap(direction, data)``, when given, sees every datagram as it
 arrived (before the faults), in the relay's thread.
+
+``RelayedPair`` starts a real simulator and autopilot with a relay on the sim link and one
+on the ground link, and runs ``python -m gcs`` commands through the ground relay.
 """
 
 from __future__ import annotations
