@@ -33,12 +33,27 @@ Rules:
   ``core.queue.refusals`` by rule) and reported in a STATUSTEXT with the reason and the count
   (at most one per ``REPORT_INTERVAL_US``, as PX4 rate-limits its messages).
 - SET_MODE (deprecated message, MAVProxy/QGC may send it) -> the supervisor.
+- Signing (``signing`` set: a ``protocols.signing.Signing`` with the key): every message is
+  checked before anything reads it (``Signing.check``: signed with the key, newer than the
+  last of its stream, a new stream within the spec's minute). A refused message is dropped
+  unanswered (as the spec and PX4 do), counted by reason (``signing.refused``, and their total
+  in SYS_STATUS ``errors_count1``) and reported in a STATUSTEXT ``Signing: N refused (reason)``
+  (at most one per ``REPORT_INTERVAL_US``). Only RADIO_STATUS passes unsigned, and it makes
+  nobody a peer (``valid`` counts authenticated messages only). Heartbeats and read-only
+  requests (PARAM_REQUEST_*, MISSION_REQUEST_LIST, REQUEST_MESSAGE) need a signature too, as
+  on PX4 and ArduPilot: a sender without the key gets nothing. Everything this link sends
+  (``handle``, ``poll``, ``commit_params``, ``heartbeat``) is signed, one timestamp a frame.
+- SETUP_SIGNING (it passed the check, so it is signed with the current key): the new key is
+  saved through ``save_key`` (the loop writes the key file atomically) and used from the next
+  message on; a save that fails keeps the old key; an all-zero key (disable) is refused. Without
+  a key, SETUP_SIGNING is ignored (signing is started with ``--signing-key`` only). Each
+  outcome is said in a STATUSTEXT that never holds the key.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Hashable
+from collections.abc import Callable, Hashable
 from typing import Any
 
 from autopilot import mode_map
@@ -57,6 +72,7 @@ from autopilot.vehicle import AutopilotCore
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
 from protocols.param_wire import ParamValueT, decode_param_id, encode_param_id
+from protocols.signing import KEY_BYTES, MAX_TIMESTAMP, Signing, is_signed
 
 PARAM_BURST = 8
 COMPONENT_ID = 1
@@ -65,6 +81,7 @@ REPORT_INTERVAL_US = 1_000_000
 second of the autopilot's clock."""
 SEV_WARNING = int(mav.MAV_SEVERITY_WARNING)
 SEV_ERROR = int(mav.MAV_SEVERITY_ERROR)
+SEV_INFO = int(mav.MAV_SEVERITY_INFO)
 
 Addr = Hashable
 Out = list[tuple[Addr | None, bytes]]
@@ -73,8 +90,16 @@ Out = list[tuple[Addr | None, bytes]]
 class GcsLink:
     """MAVLink services of the autopilot for its ground-station links (GCS and API)."""
 
-    def __init__(self, core: AutopilotCore, codec: MavCodec | None = None) -> None:
+    def __init__(self, core: AutopilotCore, codec: MavCodec | None = None, *,
+                 signing: Signing | None = None,
+                 save_key: Callable[[bytes], str] | None = None) -> None:
+        """``signing``: check what comes in and sign what goes out (module docstring);
+        ``save_key(key)``: store a key set by SETUP_SIGNING, "" when saved, else why not
+        (None: the new key lasts until the process ends)."""
         self.core = core
+        self.signing = signing
+        self.save_key = save_key
+        self.key_changes = 0  # keys set by SETUP_SIGNING
         self.sys_id = int(core.params.get("MAV_SYS_ID"))
         self.codec = codec if codec is not None else MavCodec(self.sys_id, COMPONENT_ID)
         self.rx = MavCodec(self.sys_id, COMPONENT_ID)  # parser state separate from the encoder
@@ -109,14 +134,62 @@ class GcsLink:
         except Exception as e:  # noqa: BLE001 - the parser promises not to, but never trust it
             self._handler_error("parser", e)
             return out
+        sig = self.signing
         for msg in msgs:
             try:
                 if msg.get_type() != "BAD_DATA":
+                    if sig is not None:
+                        buf = msg.get_msgbuf()
+                        why = sig.check(buf, msg.get_msgId())
+                        if why:
+                            self._signing_refused(why)
+                            continue
+                        if not is_signed(buf):  # (RADIO_STATUS: let through, not a peer)
+                            self._handle_one(msg, src, out)
+                            continue
                     self.valid += 1
                 self._handle_one(msg, src, out)
             except Exception as e:  # noqa: BLE001 - a bad field must not take the autopilot down
                 self._handler_error(str(msg.get_type()), e)
-        return out
+        return out if sig is None else sig.sign_pairs(out)
+
+    def _signing_refused(self, why: str) -> None:
+        sig = self.signing
+        assert sig is not None
+        total = sig.refused_total
+        self.telemetry.signing_refusals = total
+        self._report("signing", f"Signing: {total} refused ({why})", SEV_WARNING)
+
+    def _setup_signing(self, msg: Any) -> None:
+        """SETUP_SIGNING that passed the check (module docstring)."""
+        sig = self.signing
+        if sig is None:
+            self._report("setup_signing", "SETUP_SIGNING ignored: signing is off", SEV_WARNING)
+            return
+        key = bytes(msg.secret_key)
+        if len(key) != KEY_BYTES or not any(key):
+            self._report("setup_signing", "SETUP_SIGNING refused: cannot disable signing",
+                         SEV_WARNING)
+            return
+        error = self.save_key(key) if self.save_key is not None else ""
+        if error:
+            text = f"Signing key not saved, kept old: {error}"
+            self.core.status_texts.append(StatusText(text[:50], SEV_ERROR))
+            return
+        sig.change_key(key)
+        sig.timestamp = max(sig.timestamp, min(int(msg.initial_timestamp), MAX_TIMESTAMP))
+        self.key_changes += 1
+        where = "saved" if self.save_key is not None else "until restart"
+        self.core.status_texts.append(StatusText(f"Signing key changed ({where})", SEV_INFO))
+
+    def signing_stats(self) -> dict[str, Any] | None:
+        """Counters of the signing checks (None with signing off); never the key."""
+        sig = self.signing
+        if sig is None:
+            return None
+        return {"refused": dict(sig.refused), "refused_total": sig.refused_total,
+                "accepted_signed": sig.accepted, "accepted_unsigned": sig.unsigned_accepted,
+                "streams": len(sig.streams), "key_changes": self.key_changes}
 
     def _handler_error(self, where: str, e: Exception) -> None:
         self.errors += 1
@@ -204,6 +277,8 @@ class GcsLink:
             out.append((src, self._mission_ack(msg, mav.MAV_MISSION_UNSUPPORTED)))
         elif t == "MISSION_CLEAR_ALL":
             out.append((src, self._mission_ack(msg, mav.MAV_MISSION_ACCEPTED)))
+        elif t == "SETUP_SIGNING":
+            self._setup_signing(msg)
         elif t == "SET_MODE":
             mode = mode_map.decode_set_mode_message(msg.base_mode, msg.custom_mode)
             if mode is not None:
@@ -229,7 +304,7 @@ class GcsLink:
             self.core.status_texts.append(StatusText(text[:50], SEV_ERROR))
         for name in held:
             out.append((None, self._param_value(params.value_message(name))))
-        return out
+        return out if self.signing is None else self.signing.sign_pairs(out)
 
     @property
     def params_unsaved(self) -> bool:
@@ -286,6 +361,12 @@ class GcsLink:
 
     def poll(self) -> Out:
         """Telemetry due at the core's time, queued STATUSTEXTs, paced parameter lists."""
+        if self.signing is None:
+            return self._poll()
+        out = self._poll()
+        return self.signing.sign_pairs(out) if out else out
+
+    def _poll(self) -> Out:
         core = self.core
         if not core.status_texts and not self._param_lists and core.restarts == self._restarts:
             # Most frames: nothing due (``t_s * 1e6 < earliest - 0.5`` implies
@@ -327,7 +408,8 @@ class GcsLink:
         return bool(self._param_lists)
 
     def heartbeat(self) -> bytes:
-        return self.telemetry.heartbeat()
+        hb = self.telemetry.heartbeat()
+        return hb if self.signing is None else self.signing.sign(hb)
 
 
 def finite(*xs: float) -> bool:

@@ -49,6 +49,7 @@ from protocols.cli_args import instance_number, number_in, rt_priority
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
 from protocols.realtime import request_fifo
+from protocols.signing import KEY_FILE_ENV, KeyFileError, Signing, load_key, write_key
 from protocols.vehicle import VehicleConfigError, load_vehicle
 
 log = logging.getLogger("autopilot")
@@ -110,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "needs root or CAP_SYS_NICE; default 0: normal scheduling)")
     p.add_argument("--params", type=Path, default=None, help="parameter file (load/save)")
     p.add_argument("--stats-out", type=Path, default=None, help="write loop statistics (JSON)")
+    p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                   help="MAVLink 2 signing on the ground links with the 32-byte key in FILE "
+                        f"(64 hex digits; default: the file ${KEY_FILE_ENV} names, if set)")
     p.add_argument("--log-level", default="WARNING",
                    choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"))
     return p
@@ -134,10 +138,13 @@ def _bind(host: str, port: int, what: str) -> socket.socket:
 class Loop:
     """Sockets and clocks around the pure cores."""
 
-    def __init__(self, args: argparse.Namespace, core: AutopilotCore) -> None:
+    def __init__(self, args: argparse.Namespace, core: AutopilotCore,
+                 signing: Signing | None = None) -> None:
         self.args = args
         self.core = core
-        self.gcs = GcsLink(core)
+        key_path = getattr(args, "signing_key", None)
+        self.gcs = GcsLink(core, signing=signing, save_key=None if key_path is None
+                           else lambda key: _save_key(key_path, key))
         host = args.bind
         n = args.instance
         self.sim_addr = (host, ports.simulator_port(n))
@@ -298,7 +305,7 @@ class Loop:
         """The peers for the IO kernel's own telemetry (``sim_io.PEER_*`` rows, their
         addresses, the silent peers' buffer and its length); None when it cannot send to
         them all (not IPv4)."""
-        if not self._peers_ok:
+        if not self._peers_ok or self.gcs.signing is not None:  # (signed in Python: GcsLink)
             return None
         return self._peers, self._peer_sa, self._silent, self._silent_len
 
@@ -515,6 +522,7 @@ class Loop:
             # [wall s since the first, sim s] (evenly thinned to CLOCK_TRACE_OUT)
             "clock_trace": _thinned_trace(self._clock_trace),
             "gcs_errors": self.gcs.errors,
+            "signing": self.gcs.signing_stats(),  # (refusals by reason; None: signing off)
             "sim_parse": {"packets": self.sim.codec.stats.packets,
                           "bytes_dropped": self.sim.codec.stats.bytes_dropped},
         }
@@ -567,6 +575,26 @@ def _hist_percentiles(hist: list[int], bin_us: float) -> dict[str, float | int |
             out["p99"] = (i + 1) * bin_us
             break
     return out
+
+
+def _save_key(path: Path, key: bytes) -> str:
+    """Write a key set by SETUP_SIGNING to the key file: "" when saved, else why not."""
+    try:
+        write_key(path, key)
+    except OSError as e:
+        log.warning("cannot save the signing key to %s: %s", path, e.strerror or e)
+        return e.strerror or str(e)
+    return ""
+
+
+def signing_from_option(path: Path | None) -> tuple[Path | None, Signing | None]:
+    """The key file (``--signing-key``, else ``$EULERFL_SIGNING_KEY_FILE``) and the signing
+    state of its key (None, None: signing off). Raises ``KeyFileError``."""
+    if path is None and os.environ.get(KEY_FILE_ENV):
+        path = Path(os.environ[KEY_FILE_ENV])
+    if path is None:
+        return None, None
+    return path, Signing(load_key(path), time.time)
 
 
 def _fail(msg: str) -> int:
@@ -664,6 +692,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail("--rt-priority applies to --realtime only (lockstep runs as fast as it "
                      "can and needs no deadline)")
     try:
+        args.signing_key, signing = signing_from_option(args.signing_key)
+    except KeyFileError as e:
+        return _fail(str(e))
+    try:
         vehicle = load_vehicle(args.vehicle)
         config = AutopilotConfig(vehicle, model_scale=args.model_scale,
                                  controller=args.controller, adaptive=args.adaptive,
@@ -679,7 +711,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for msg in rep.rejected:
             log.warning("%s", msg)
     try:
-        loop = Loop(args, core)
+        loop = Loop(args, core, signing)
     except OptionError as e:
         return _fail(str(e))
 

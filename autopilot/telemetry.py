@@ -423,6 +423,9 @@ class Telemetry:
         self._rw: tuple[Any, ...] = (None, None, None)
         self._not_lite_us = -math.inf  # (the lite kernel's window: see ``due_pairs``)
         self._seen_us = math.nan
+        self.signing_refusals = 0
+        """Messages the ground link refused for their signature (``autopilot.gcs_link``):
+        sent in SYS_STATUS ``errors_count1`` (saturated at 65535)."""
         self._builders: dict[int, Callable[[], bytes]] = {
             mav.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
             mav.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
@@ -621,8 +624,8 @@ class Telemetry:
         if c.saturated:
             health &= ~_MOTORS
         return self.codec.pack(mav.MAVLink_sys_status_message,
-                               present, enabled, health, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0, 0,
-                               0, 0)
+                               present, enabled, health, 0, 65535, -1, -1, 0, 0,
+                               min(self.signing_refusals, 65535), 0, 0, 0, 0, 0, 0)
 
     def _extended_sys_state(self) -> bytes:
         return self.codec.pack(mav.MAVLink_extended_sys_state_message,
