@@ -722,5 +722,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, stop)
     log.info("instance %d: sim link -> %s:%d, GCS %d, API %d", args.instance, *loop.sim_addr,
              ports.gcs_local_port(args.instance), ports.api_local_port(args.instance))
+    if signing is not None:
+        log.info("MAVLink 2 signing on the ground links, key from %s", args.signing_key)
     loop.run()
     return 0

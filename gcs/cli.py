@@ -9,6 +9,7 @@ them, ``fly`` flies a running autopilot, ``report`` rebuilds the outputs of a re
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
@@ -16,6 +17,7 @@ from typing import TYPE_CHECKING
 from gcs.lab.scenarios import add_flight_arguments, add_flown_arguments
 from gcs.lab.trajectories import TrajectoryError
 from protocols.cli_args import non_negative_number
+from protocols.signing import KEY_FILE_ENV, load_key
 from protocols.vehicle import VehicleConfigError
 
 if TYPE_CHECKING:
@@ -35,7 +37,7 @@ def _cmd(name: str) -> Callable[[argparse.Namespace], int]:
 
 
 def _client(args: argparse.Namespace) -> GcsClient:
-    from gcs.client import GcsClient
+    from gcs.client import GcsClient, client_signing
 
     addr = None
     if args.connect:
@@ -43,7 +45,8 @@ def _client(args: argparse.Namespace) -> GcsClient:
         if not host or not port.isdigit():
             raise ValueError(f"--connect wants HOST:PORT, got {args.connect!r}")
         addr = (host, int(port))
-    client = GcsClient(args.instance, host=args.host, autopilot_addr=addr, truth=False)
+    client = GcsClient(args.instance, host=args.host, autopilot_addr=addr, truth=False,
+                       signing=client_signing(args.signing_key))
     try:
         client.wait_heartbeat(args.timeout)
     except BaseException:
@@ -134,6 +137,25 @@ def _connection_arguments(p: argparse.ArgumentParser, instance_default: int | No
                    help="the autopilot's API address (default HOST:14580+N)")
     p.add_argument("--timeout", type=float, default=5.0,
                    help="seconds to wait for the autopilot's heartbeat")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing with the 32-byte key in FILE (64 hex digits): sign "
+                        "what is sent, accept only what is signed with it (default: the file "
+                        f"${KEY_FILE_ENV} names, if set; demo passes it to its autopilot)")
+
+
+def _signing_key_file(args: argparse.Namespace) -> None:
+    """``--signing-key``, else ``$EULERFL_SIGNING_KEY_FILE``, checked now (a bad file is a
+    one-line error before anything starts); ``demo`` hands it to the autopilot it starts
+    through the same variable."""
+    if not hasattr(args, "signing_key"):
+        return
+    if args.signing_key is None and os.environ.get(KEY_FILE_ENV):
+        args.signing_key = os.environ[KEY_FILE_ENV]
+    if args.signing_key is None:
+        return
+    load_key(args.signing_key)  # (KeyFileError: a ValueError, exit 2)
+    if args.command == "demo":
+        os.environ[KEY_FILE_ENV] = os.path.abspath(args.signing_key)
 
 
 def _output_arguments(p: argparse.ArgumentParser, out_default: str) -> None:
@@ -237,6 +259,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _signing_key_file(args)
         code: int = args.func(args)
         return code
     except (VehicleConfigError, TrajectoryError, ValueError) as exc:

@@ -9,6 +9,11 @@ frame (both directions, both links) to an optional ``TlogWriter`` and hands each
 ``on_message`` listeners. Blocking helpers (``command``, ``param_*``, ``wait_*``) call ``poll``
 until their answer arrives, so telemetry keeps flowing while they wait.
 
+Signing (``signing``: a ``protocols.signing.Signing`` with the key): every frame sent to the
+autopilot is signed, and every message on the API link must pass ``Signing.check`` (signed with
+the key, not replayed, a new stream within a minute) or it is dropped and counted in
+``signing_refused`` before anything reads it. The truth link (the simulator) is not signed.
+
 Clocks: ``vehicle_time_s`` is the autopilot's clock, which is the simulator's time: the newest
 ``time_boot_ms``/``time_usec`` of its telemetry or of the truth stream; timeouts are wall-clock
 (``time.monotonic``).
@@ -32,6 +37,7 @@ from protocols import param_wire as pp
 from protocols import ports, px4_modes
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec, MavMessage
+from protocols.signing import Signing, load_key
 from protocols.types import F64Array
 
 GCS_SYSTEM_ID = 255
@@ -127,8 +133,10 @@ class GcsClient:
                  autopilot_addr: tuple[str, int] | None = None, truth: bool = True,
                  tlog: TlogWriter | None = None, heartbeat_period_s: float = 1.0,
                  api_port: int | None = None, truth_port: int | None = None,
-                 flow_lead_s: float = 0.0) -> None:
+                 flow_lead_s: float = 0.0, signing: Signing | None = None) -> None:
         self.instance = instance
+        self.signing = signing
+        self.signing_refused = 0  # API-link messages dropped by ``signing.check``
         self.autopilot_addr = autopilot_addr or (host, ports.api_local_port(instance))
         self.codec = MavCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)
         self.tlog = tlog
@@ -199,6 +207,8 @@ class GcsClient:
 
     def send(self, msg: MavMessage) -> None:
         frame = self.codec.encode(msg)
+        if self.signing is not None:
+            frame = self.signing.sign(frame)
         self.api_sock.sendto(frame, self.autopilot_addr)
         if self.tlog is not None:
             self.tlog.write_frame(frame, LINK_API)
@@ -237,6 +247,8 @@ class GcsClient:
         overflow its socket buffer after a few hundred and lose setpoints and commands."""
         run: list[bytes] = []
         size = 0
+        if self.signing is not None:
+            frames = self.signing.sign_each(frames)
         for f in frames:
             if run and size + len(f) > MAX_DATAGRAM:
                 self.api_sock.sendto(b"".join(run), self.autopilot_addr)
@@ -303,6 +315,11 @@ class GcsClient:
 
     def _handle_datagram(self, data: bytes, link: int) -> int:
         msgs = self.codec._scan(data, _GCS_RX_TABLE)  # = parse(), fast for every stream
+        if self.signing is not None and link == LINK_API and msgs:
+            check = self.signing.check
+            kept = [m for m in msgs if not check(m.get_msgbuf(), m.get_msgId())]
+            self.signing_refused += len(msgs) - len(kept)
+            msgs = kept
         tlog = self.tlog
         now = time.time()
         for msg in msgs:
@@ -569,6 +586,14 @@ class GcsClient:
             raise GcsError(f"PARAM_SET {name}={value} refused, value stays {now}"
                            + (f": {reason}" if reason else ""))
         return now
+
+
+def client_signing(key_file: str | None) -> Signing | None:
+    """The signing state of a client with the key in ``key_file`` (None: no key, signing off;
+    ``protocols.signing.KeyFileError`` when the file cannot be read or holds no key)."""
+    if key_file is None:
+        return None
+    return Signing(load_key(key_file), time.time)
 
 
 def _text(raw: str | bytes) -> str:

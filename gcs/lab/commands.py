@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from gcs.client import GcsClient, GcsError
+from gcs.client import GcsClient, GcsError, client_signing
 from gcs.flightlog import FlightLog
 from gcs.lab.flight import (
     DEMO_START_TIMEOUT_S,
@@ -145,7 +145,8 @@ def _client_with_truth(args: Any, tlog: Any, instance: int | None = None) -> Gcs
             raise ValueError(f"--connect wants HOST:PORT, got {args.connect!r}")
         addr = (host, int(port))
     n = args.instance if instance is None else instance
-    return GcsClient(n, host=args.host, autopilot_addr=addr, truth=True, tlog=tlog)
+    return GcsClient(n, host=args.host, autopilot_addr=addr, truth=True, tlog=tlog,
+                     signing=client_signing(getattr(args, "signing_key", None)))
 
 
 def _report_failsafe(client: GcsClient, group: Any, wait_s: float = 2.0) -> None:
