@@ -10,6 +10,7 @@ import json
 import math
 import os
 import random
+import socket
 import stat
 import time
 from collections.abc import Callable, Iterator
@@ -255,11 +256,12 @@ def feed(core: AutopilotCore, link: GcsLink, n: int, t0_us: int = 0) -> list[byt
     return out
 
 
-def decode_signed(frames: list[bytes], key: bytes = KEY) -> list[Any]:
-    """pymavlink's decode with the key: raises on anything not signed with it."""
+def decode_signed(frames: list[bytes], key: bytes = KEY, t_unix: float = T0_UNIX) -> list[Any]:
+    """pymavlink's decode with the key (its local clock at ``t_unix``): raises on anything not
+    signed with it."""
     rx = mav.MAVLink(None)
     rx.signing.secret_key = key
-    rx.signing.timestamp = ts_of(T0_UNIX)
+    rx.signing.timestamp = ts_of(t_unix)
     out = []
     for f in frames:
         while f:
@@ -433,6 +435,36 @@ def test_without_a_key_nothing_is_checked_or_signed() -> None:
     out = link.handle(arm(Sender(None)) + arm(Sender(OTHER_KEY)), SRC)
     assert link.valid == 2 and core.state is State.ARMED_IDLE
     assert all(not sg.is_signed(b) for _, b in out)
+
+
+# --- the ground station's client with a key (its own sockets on loopback, no processes) ------
+
+def test_gcs_client_signs_what_it_sends_and_drops_what_is_not_signed_with_the_key() -> None:
+    from gcs.client import GcsClient
+    from gcs.tlog import LINK_API
+
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ap.bind(("127.0.0.1", 0))
+    ap.settimeout(5.0)
+    n = ports.find_free_instance(random.randint(400, 600))
+    with GcsClient(n, autopilot_addr=ap.getsockname(), truth=False,
+                   signing=sg.Signing(KEY, time.time)) as c:
+        c.send_heartbeat()
+        c.send_frames([c.codec.pack(mav.MAVLink_command_long_message, 1, 1, 400, 0, 1, 0, 0, 0,
+                                    0, 0, 0)] * 3)
+        got = [ap.recv(65535) for _ in range(2)]
+        msgs = decode_signed(got, t_unix=time.time())
+        assert [m.get_type() for m in msgs] == ["HEARTBEAT"] + ["COMMAND_LONG"] * 3
+        codec = MavCodec(1, 1)
+        good = sg.Signing(KEY, time.time, link_id=1)
+        assert c._handle_datagram(good.sign(codec.heartbeat(autopilot=mav.MAV_AUTOPILOT_PX4)),
+                                  LINK_API) == 1
+        assert c.state.heartbeat_wall_s is not None
+        forged = sg.Signing(OTHER_KEY, time.time, link_id=1)
+        texts = [codec.pack(mav.MAVLink_statustext_message, 4, b"x", 0, 0) for _ in range(3)]
+        assert c._handle_datagram(texts[0] + forged.sign(texts[1]), LINK_API) == 0
+        assert c.signing_refused == 2 and c.state.statustexts == []
+    ap.close()
 
 
 # --- a real autopilot with a key (system) ----------------------------------------------------
