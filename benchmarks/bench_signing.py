@@ -60,7 +60,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
     pairs = {False: link(False), True: link(True)}
-    for signed, (core, gcs) in pairs.items():
+    for core, gcs in pairs.values():
         fly(core, gcs, 500, 0)  # warm-up: kernels loaded, streams running
     best: dict[bool, float] = {False: 0.0, True: 0.0}
     t0 = 500 * DT_US
