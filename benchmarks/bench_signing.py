@@ -1,6 +1,7 @@
 """The cost of MAVLink 2 signing on the autopilot's telemetry, signed against unsigned in one run.
 
-Run: ``.venv/bin/python benchmarks/bench_signing.py [--frames 20000] [--rounds 3]``.
+Run: ``.venv/bin/python benchmarks/bench_signing.py [--frames 20000] [--rounds 3]
+[--lockstep-sim-s 60]``.
 
 Two ground links on two cores resting at the origin (truth estimator), one without a key and
 one with (``protocols.signing.Signing``), each polled once per frame at 250 Hz of sim time with
@@ -11,18 +12,29 @@ frame is then signed in Python (``Signing.sign_pairs``: CRC with fastcrc, SHA-25
 and the lockstep IO kernel leaves its telemetry to Python (``Loop.burst_targets``). CPU time
 (``time.process_time``): the machine is shared. Rounds alternate the two, the best of each is
 printed. Sockets are not included.
+
+``--lockstep-sim-s S`` also runs the two real processes in lockstep, the vehicle on the ground
+(disarmed: the controller idle, the default streams to the default ports), S sim seconds
+without a key, then with one, and prints the simulator's real-time factor of each: the whole
+cost in the loop, the IO kernel's own telemetry sending off included.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from autopilot.gcs_link import GcsLink
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
 from protocols.mavlink import HilSensor, HilStateQuaternion
+from protocols.ports import find_free_instance
 from protocols.signing import Signing
 from protocols.vehicle import load_vehicle
 
@@ -58,6 +70,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=20000)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--lockstep-sim-s", type=float, default=0.0)
     args = ap.parse_args()
     pairs = {False: link(False), True: link(True)}
     for core, gcs in pairs.values():
@@ -88,6 +101,40 @@ def main() -> None:
     print(f"  signed / unsigned: {best[True] / best[False]:.2f}")
     print(f"  signing alone: {sign_us:.2f} us a message ({len(out)} telemetry frames, "
           f"{sum(len(b) for _, b in out) / len(out):.0f} bytes on average)")
+    if args.lockstep_sim_s > 0:
+        plain = lockstep_factor(args.lockstep_sim_s, signed=False)
+        signed = lockstep_factor(args.lockstep_sim_s, signed=True)
+        print(f"lockstep, on the ground, {args.lockstep_sim_s:g} sim s (real-time factor):")
+        print(f"  unsigned: {plain:.1f}x  signed: {signed:.1f}x  "
+              f"signed / unsigned: {signed / plain:.2f}")
+
+
+_SUMMARY = re.compile(r"simulator: (?P<sim>[\d.]+) s sim, .*?(?P<wall>[\d.]+) s wall")
+
+
+def lockstep_factor(sim_s: float, signed: bool) -> float:
+    """Sim s per wall s of a simulator + autopilot pair (the simulator's summary line)."""
+    py = sys.executable
+    n = find_free_instance()
+    root = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory() as tmp:
+        key = Path(tmp) / "key"
+        key.write_text(KEY.hex())
+        sim = subprocess.Popen([py, "-m", "simulator", "--instance", str(n), "--sensors",
+                                "ideal", "--duration", f"{sim_s:g}"], cwd=root,
+                               stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        ap = subprocess.Popen([py, "-m", "autopilot", "--instance", str(n), "--estimator",
+                               "truth", *(["--signing-key", str(key)] if signed else [])],
+                              cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            out, _ = sim.communicate(timeout=600 + 10 * sim_s)
+        finally:
+            ap.terminate()
+            ap.wait(10)
+    m = _SUMMARY.search(out)
+    if m is None:
+        raise RuntimeError(f"no simulator summary: {out[-500:]}")
+    return float(m["sim"]) / float(m["wall"])
 
 
 def fly_once(core: AutopilotCore, gcs: GcsLink, t_us: int) -> list[tuple[object, bytes]]:
