@@ -235,6 +235,40 @@ def test_autopilot_bad_key_file_is_one_line_and_exit_2(tmp_path: Path, content: 
     assert err.count("\n") == 1 and err.startswith("autopilot: error:") and str(p) in err
 
 
+def test_key_file_from_the_environment_when_no_option(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    from autopilot.loop import signing_from_option
+
+    p = tmp_path / "key"
+    p.write_text(KEY_HEX)
+    monkeypatch.delenv(sg.KEY_FILE_ENV, raising=False)
+    assert signing_from_option(None) == (None, None)
+    monkeypatch.setenv(sg.KEY_FILE_ENV, str(p))
+    path, signing = signing_from_option(None)
+    assert path == p and signing is not None and signing.key == KEY
+    assert KEY_HEX not in repr(signing)
+    other = tmp_path / "other"
+    other.write_text(OTHER_KEY.hex())
+    path, signing = signing_from_option(other)  # the option wins
+    assert path == other and signing is not None and signing.key == OTHER_KEY
+    monkeypatch.setenv(sg.KEY_FILE_ENV, str(tmp_path / "missing"))
+    with pytest.raises(sg.KeyFileError):
+        signing_from_option(None)
+
+
+def test_gcs_bad_key_file_is_one_line_and_exit_2(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    from gcs import cli
+
+    p = tmp_path / "key"
+    p.write_text("0" * 63)
+    for argv in (["arm", "--signing-key", str(p)], ["param", "list", "--signing-key", str(p)],
+                 ["fly", "--signing-key", str(p)], ["watch", "--signing-key", str(p)]):
+        assert cli.main([*argv, "--instance", "97", "--timeout", "0.1"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and str(p) in err, argv
+
+
 # --- the autopilot's ground link with a key -------------------------------------------------
 
 def make(save_key: Callable[[bytes], str] | None = None
