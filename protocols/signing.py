@@ -14,8 +14,8 @@ Rules this module keeps:
 2. ``check`` accepts a frame only if (in this order) it is signed, its signature is the key's,
    and its timestamp is newer than the last accepted one of its stream (link id, system,
    component); the first frame of a stream must be at most ``NEW_STREAM_WINDOW`` (one minute,
-   the spec's) older than the local timestamp. A refusal changes no state: a forged frame
-   never moves a stream's timestamp (pymavlink's ``check_signature`` records the timestamp
+   the spec's) older than the local timestamp. A refusal records nothing of the frame: a
+   forged frame never moves a stream's timestamp (pymavlink's ``check_signature`` records the timestamp
    before comparing the signature, so one forged frame with a far-future timestamp locks out
    the real sender; this verifier compares first).
 3. The only message accepted unsigned is RADIO_STATUS (``UNSIGNED_OK``), the spec's example
@@ -201,7 +201,7 @@ class Signing:
     # --- receiving --------------------------------------------------------------------------
     def verdict(self, frame: bytes | bytearray, msg_id: int) -> str:
         """Why ``frame`` (one whole MAVLink frame with a good CRC, message ``msg_id``) is
-        refused (a ``REASONS`` entry), or ``OK``; nothing changes on a refusal (rule 2)."""
+        refused (a ``REASONS`` entry), or ``OK``; a refused frame records nothing (rule 2)."""
         sig = signature_fields(frame)
         if sig is None:
             return OK if msg_id in UNSIGNED_OK else UNSIGNED
