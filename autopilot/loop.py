@@ -49,6 +49,7 @@ from protocols.cli_args import number_in, rt_priority
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
 from protocols.realtime import request_fifo
+from protocols.signing import KEY_FILE_ENV, KeyFileError, Signing, load_key, write_key
 from protocols.vehicle import VehicleConfigError, load_vehicle
 
 log = logging.getLogger("autopilot")
@@ -77,6 +78,8 @@ GCS_DRAIN_S = 0.002  # lockstep: longest pass over the GCS and API sockets (a wh
 # wall-clock sensor timeout, COM_SENS_TO, and the vehicle disarmed in a failsafe)
 MAX_LATENESS_SAMPLES = 2_000_000
 CLOCK_TRACE_OUT = 2000  # at most this many clock samples in the statistics (and the last)
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         raise OptionError(message)
@@ -101,6 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "needs root or CAP_SYS_NICE; default 0: normal scheduling)")
     p.add_argument("--params", type=Path, default=None, help="parameter file (load/save)")
     p.add_argument("--stats-out", type=Path, default=None, help="write loop statistics (JSON)")
+    p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                   help="MAVLink 2 signing on the ground links with the 32-byte key in FILE "
+                        f"(64 hex digits; default: the file ${KEY_FILE_ENV} names, if set)")
     p.add_argument("--log-level", default="WARNING",
                    choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"))
     return p
@@ -110,10 +116,12 @@ class Loop:
     """Sockets and clocks around the pure cores."""
 
     def __init__(self, args: argparse.Namespace, core: AutopilotCore,
-                 boot: BootAnnouncer | None = None) -> None:
+                 signing: Signing | None = None, boot: BootAnnouncer | None = None) -> None:
         self.args = args
         self.core = core
-        self.gcs = GcsLink(core)
+        key_path = getattr(args, "signing_key", None)
+        self.gcs = GcsLink(core, signing=signing, save_key=None if key_path is None
+                           else lambda key: _save_key(key_path, key))
         host = args.bind
         n = args.instance
         self.sim_addr = (host, ports.simulator_port(n))
@@ -280,7 +288,7 @@ class Loop:
         """The peers for the IO kernel's own telemetry (``sim_io.PEER_*`` rows, their
         addresses, the silent peers' buffer and its length); None when it cannot send to
         them all (not IPv4)."""
-        if not self._peers_ok:
+        if not self._peers_ok or self.gcs.signing is not None:  # (signed in Python: GcsLink)
             return None
         return self._peers, self._peer_sa, self._silent, self._silent_len
 
@@ -513,6 +521,7 @@ class Loop:
             # link, joined peers pushed out by a newcomer, joined peers that left unheard
             "peers": {"joins_refused": self.peers.refused, "evicted": self.peers.evicted,
                       "expired": self.peers.expired},
+            "signing": self.gcs.signing_stats(),  # (refusals by reason; None: signing off)
             "sim_parse": {"packets": self.sim.codec.stats.packets,
                           "bytes_dropped": self.sim.codec.stats.bytes_dropped},
         }
@@ -601,6 +610,26 @@ def _hist_percentiles(hist: list[int], bin_us: float) -> dict[str, float | int |
             out["p99"] = (i + 1) * bin_us
             break
     return out
+
+
+def _save_key(path: Path, key: bytes) -> str:
+    """Write a key set by SETUP_SIGNING to the key file: "" when saved, else why not."""
+    try:
+        write_key(path, key)
+    except OSError as e:
+        log.warning("cannot save the signing key to %s: %s", path, e.strerror or e)
+        return e.strerror or str(e)
+    return ""
+
+
+def signing_from_option(path: Path | None) -> tuple[Path | None, Signing | None]:
+    """The key file (``--signing-key``, else ``$EULERFL_SIGNING_KEY_FILE``) and the signing
+    state of its key (None, None: signing off). Raises ``KeyFileError``."""
+    if path is None and os.environ.get(KEY_FILE_ENV):
+        path = Path(os.environ[KEY_FILE_ENV])
+    if path is None:
+        return None, None
+    return path, Signing(load_key(path), time.time)
 
 
 def _fail(msg: str) -> int:
@@ -700,6 +729,10 @@ def main(argv: Sequence[str] | None = None, boot: BootAnnouncer | None = None) -
         return _fail("--rt-priority applies to --realtime only (lockstep runs as fast as it "
                      "can and needs no deadline)")
     try:
+        args.signing_key, signing = signing_from_option(args.signing_key)
+    except KeyFileError as e:
+        return _fail(str(e))
+    try:
         vehicle = load_vehicle(args.vehicle)
         config = AutopilotConfig(vehicle, model_scale=args.model_scale,
                                  controller=args.controller, adaptive=args.adaptive,
@@ -715,12 +748,14 @@ def main(argv: Sequence[str] | None = None, boot: BootAnnouncer | None = None) -
         for msg in rep.rejected:
             log.warning("%s", msg)
     try:
-        loop = Loop(args, core, boot)
+        loop = Loop(args, core, signing, boot)
     except OptionError as e:
         return _fail(str(e))
 
     log.info("instance %d: sim link -> %s:%d, GCS %d, API %d", args.instance, *loop.sim_addr,
              ports.gcs_local_port(args.instance), ports.api_local_port(args.instance))
+    if signing is not None:
+        log.info("MAVLink 2 signing on the ground links, key from %s", args.signing_key)
     try:
         loop.run()
     except KeyboardInterrupt:  # Ctrl-C during the warm-up: nothing flew, nothing to save
