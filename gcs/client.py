@@ -4,10 +4,15 @@ The only module of the ground station with sockets. It binds, like MAVSDK, the A
 14540+N (the autopilot sends there from 14580+N) and the truth port 24560+N (the simulator's
 ground truth), and sends to the autopilot's 14580+N as system 255 / component 190.
 
-Single-threaded: ``poll(timeout)`` drains both sockets, updates the vehicle state, logs every
-frame (both directions, both links) to an optional ``TlogWriter`` and hands each message to the
-``on_message`` listeners. Blocking helpers (``command``, ``param_*``, ``wait_*``) call ``poll``
-until their answer arrives, so telemetry keeps flowing while they wait.
+Single-threaded: ``poll(timeout)`` drains both sockets into one buffer and hands the run of
+datagrams to the compiled batch decoder (``gcs.rxbatch``): it checks the frames and the clocks,
+builds the ``.tlog`` records of every frame (written in one call per run to an optional
+``TlogWriter``, both directions, both links) and decodes the recorded streams into columns,
+which go to the ``batch_listeners`` (stream name -> structured rows); every other message
+becomes a pymavlink object, updates the vehicle state and goes to the ``listeners``. A datagram
+that is not plain good MAVLink 2 (garbage, MAVLink 1, signed) is parsed the general way, in
+its place. Blocking helpers (``command``, ``param_*``, ``wait_*``) call ``poll`` until their
+answer arrives, so telemetry keeps flowing while they wait.
 
 Clocks: ``vehicle_time_s`` is the autopilot's clock, which is the simulator's time: the newest
 ``time_boot_ms``/``time_usec`` of its telemetry or of the truth stream; timeouts are wall-clock
@@ -26,6 +31,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
+from gcs import rxbatch as rx
 from gcs.tlog import LINK_API, LINK_TRUTH, TlogWriter
 from protocols import mavlink as _wire
 from protocols import param_wire as pp
@@ -57,10 +65,13 @@ HOLD_TYPE_MASK = int(
     | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 )
 
-MAX_SPEED = 2000.0  # sim s per wall s no pair reaches: a clock that jumps faster is not believed
-CLOCK_SLACK_S = 10.0  # sim s a clock may jump ahead beyond that speed (bursts, startup)
+MAX_SPEED = rx.MAX_SPEED  # sim s per wall s no pair reaches: a faster clock is not believed
+CLOCK_SLACK_S = rx.CLOCK_SLACK_S  # sim s a clock may jump ahead beyond that (bursts, startup)
 MAX_DATAGRAM = 1400  # bytes: setpoints go out many to a datagram (well under loopback's MTU)
 _RCVBUF = 4 * 1024 * 1024  # the simulator may run 50x real time: absorb bursts
+_RX_BYTES = 1 << 20  # datagrams received per run of the batch decoder, at most ...
+_RX_DATAGRAMS = 4096  # ... and at most this many
+_MAX_DATAGRAM_IN = 65535
 FLOW_REPORT_S = 0.05  # flow control: SIM_CLOCK_CONSUMED at least this often (wall) while on
 
 
@@ -118,6 +129,7 @@ class VehicleState:
 
 
 Listener = Callable[[MavMessage, int], None]
+BatchListener = Callable[[dict[str, np.ndarray]], None]
 
 
 class GcsClient:
@@ -134,6 +146,20 @@ class GcsClient:
         self.tlog = tlog
         self.state = VehicleState()
         self.listeners: list[Listener] = []
+        self.batch_listeners: list[BatchListener] = []
+        """Called with the rows of the recorded streams of each run of datagrams (name ->
+        (k, width) float64 in the columns of ``gcs.rxbatch.STREAMS``; views valid during the
+        call); those messages do not go to ``listeners``."""
+        self.ack_clock_s: dict[int, float | None] = {}
+        """Command -> the autopilot's clock on the first timestamped message after the first
+        COMMAND_ACK of that command since its entry was removed (None until one came): an
+        upper bound of the clock at which the autopilot handled it (and everything sent before
+        it: one socket, in order). Pop an entry to wait for the next ACK."""
+        self._acks_waiting: list[int] = []
+        self._scanner = rx.BatchScanner()
+        self._rx = np.zeros(_RX_BYTES + _MAX_DATAGRAM_IN, dtype=np.uint8)
+        self._rx_view = memoryview(self._rx)  # type: ignore[arg-type]
+        self._dgrams = np.zeros((_RX_DATAGRAMS, 3), dtype=np.int64)
         self.heartbeat_period_s = heartbeat_period_s
         # Flow control of a lockstep simulator (SIM_CLOCK_CONSUMED on its truth link): > 0, it
         # may run at most this much sim time ahead of what this client has taken in
@@ -256,25 +282,126 @@ class GcsClient:
         if now - self._last_hb_sent >= self.heartbeat_period_s:
             self.send_heartbeat()
         n = 0
-        events = self._sel.select(timeout)
-        for key, _ in events:
-            sock: socket.socket = key.fileobj  # type: ignore[assignment]
-            link: int = key.data
-            for _ in range(10000):  # bounded drain
-                try:
-                    data, addr = sock.recvfrom(65535)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except ConnectionRefusedError:  # ICMP from an earlier send: nobody listens yet
-                    continue
-                if link == LINK_TRUTH:
-                    self.truth_peer = addr
-                n += self._handle_datagram(data, link)
+        ready = [(key.fileobj, key.data) for key, _ in self._sel.select(timeout)]
+        for _ in range(64):  # bounded drain: runs of up to _RX_DATAGRAMS datagrams
+            nd = 0
+            for sock, link in ready:
+                if nd < _RX_DATAGRAMS:
+                    nd = self._receive(sock, link, nd)  # type: ignore[arg-type]
+            if nd == 0:
+                break
+            n += self._handle_run(nd)
+            if nd < _RX_DATAGRAMS:
+                break
         if self.flow_lead_s > 0.0:
             self._report_consumed(now)
         if self.pump is not None:
             self.pump()
         return n
+
+    def _receive(self, sock: socket.socket, link: int, nd: int) -> int:
+        """Datagrams of ``sock`` appended to the run buffer (``nd`` datagrams in it so far)
+        until the socket is empty or the run full. Returns the datagrams in the run."""
+        view, dg = self._rx_view, self._dgrams
+        off = int(dg[nd - 1, 0] + dg[nd - 1, 1]) if nd else 0
+        truth = link == LINK_TRUTH
+        while nd < _RX_DATAGRAMS and off <= _RX_BYTES:
+            try:
+                if truth:
+                    size, addr = sock.recvfrom_into(view[off:], _MAX_DATAGRAM_IN)
+                    self.truth_peer = addr
+                else:
+                    size = sock.recv_into(view[off:], _MAX_DATAGRAM_IN)
+            except (BlockingIOError, InterruptedError):
+                break
+            except ConnectionRefusedError:  # ICMP from an earlier send: nobody listens yet
+                continue
+            dg[nd, 0], dg[nd, 1], dg[nd, 2] = off, size, link
+            off += size
+            nd += 1
+        return nd
+
+    def _handle_run(self, nd: int) -> int:
+        """The run of ``nd`` datagrams in the buffer through the batch decoder (module doc)."""
+        sc = self._scanner
+        clock = sc.clock
+        now = time.monotonic()
+        self._state_to_clock(now)
+        wall_us = int(time.time() * 1e6)
+        dgrams = self._dgrams[:nd]
+        d = 0
+        n = 0
+        while d < nd:
+            sc.reset()
+            exit_code, d_next = sc.scan(self._rx, dgrams, d, wall_us)
+            n += sc.accepted()
+            self.times_rejected += int(clock[rx.C_REJECTED])
+            clock[rx.C_REJECTED] = 0.0
+            self._take(sc, now)
+            d = d_next
+            if exit_code == rx.GENERAL:
+                off, size, link = (int(v) for v in dgrams[d])
+                n += self._handle_datagram(bytes(self._rx_view[off:off + size]), link)
+                self._state_to_clock(now)
+                d += 1
+        self.rx_messages += n
+        return n
+
+    def _state_to_clock(self, now: float) -> None:
+        st, clock = self.state, self._scanner.clock
+        clock[rx.C_VEHICLE_S] = st.vehicle_time_s
+        clock[rx.C_AUTOPILOT_S] = st.autopilot_time_s
+        clock[rx.C_TRUTH_S] = st.truth_time_s
+        clock[rx.C_SINCE_WALL_S] = (now - st.vehicle_time_wall_s
+                                    if st.vehicle_time_wall_s > 0.0 else -1.0)
+
+    def _take(self, sc: rx.BatchScanner, now: float) -> None:
+        """The outputs of one kernel call: tlog records, stream rows, the other messages."""
+        st, clock = self.state, sc.clock
+        if self.tlog is not None and sc.accepted():
+            self.tlog.write_records(sc.tlog_bytes(), sc.accepted())
+        if clock[rx.C_FIRST_API_S] >= 0.0:
+            self._acks_done(float(clock[rx.C_FIRST_API_S]))
+        streams = sc.streams()
+        if streams:
+            att = streams.get("attitude")  # t, yaw, pitch, roll
+            if att is not None:
+                _, yaw, pitch, roll = att[-1].tolist()
+                st.attitude_ypr = (yaw, pitch, roll)
+            for bcb in self.batch_listeners:
+                bcb(streams)
+        frames, clocks = sc.listed()
+        if len(frames):
+            buf = self._rx_view
+            rows = frames.tolist()
+            after = clocks.tolist()
+            for (start, total, _, link, _), (t_v, t_a, t_t, t_after) in zip(rows, after,
+                                                                            strict=True):
+                msgs = self.codec._scan(bytes(buf[start:start + total]), _GCS_RX_TABLE)
+                if not msgs:
+                    continue
+                msg = msgs[0]
+                st.vehicle_time_s, st.autopilot_time_s, st.truth_time_s = t_v, t_a, t_t
+                self._update_state(msg, link, clocks=False)
+                if (link == LINK_API and msg.get_msgId() == mav.MAVLINK_MSG_ID_COMMAND_ACK
+                        and msg.command not in self.ack_clock_s):
+                    self.ack_clock_s[msg.command] = t_after if t_after >= 0.0 else None
+                    if t_after < 0.0:
+                        self._acks_waiting.append(msg.command)
+                for cb in self.listeners:
+                    cb(msg, link)
+        st.vehicle_time_s = float(clock[rx.C_VEHICLE_S])
+        st.autopilot_time_s = float(clock[rx.C_AUTOPILOT_S])
+        st.truth_time_s = float(clock[rx.C_TRUTH_S])
+        if clock[rx.C_MOVED]:
+            st.vehicle_time_wall_s = now
+
+    def _acks_done(self, t_s: float) -> None:
+        """A timestamped autopilot message at ``t_s`` came after the ACKs still waiting."""
+        for command in self._acks_waiting:
+            if self.ack_clock_s.get(command, 0.0) is None:
+                self.ack_clock_s[command] = t_s
+        self._acks_waiting.clear()
 
     def _report_consumed(self, now: float) -> None:
         """Flow control (``flow_lead_s``): tell the simulator, on its truth link, how far this
@@ -302,6 +429,7 @@ class GcsClient:
                 self.truth_sock.sendto(frame, self.truth_peer)
 
     def _handle_datagram(self, data: bytes, link: int) -> int:
+        """A datagram the batch decoder leaves to the general parser: message by message."""
         msgs = self.codec._scan(data, _GCS_RX_TABLE)  # = parse(), fast for every stream
         tlog = self.tlog
         now = time.time()
@@ -311,10 +439,17 @@ class GcsClient:
                 continue
             if tlog is not None:
                 tlog.write_frame(bytes(msg.get_msgbuf()), link, now)
+            mid = msg.get_msgId()
+            if link == LINK_API:
+                t = vehicle_time_s(msg, mid)
+                if t is not None:
+                    self._acks_done(t)
+                elif mid == mav.MAVLINK_MSG_ID_COMMAND_ACK and msg.command not in self.ack_clock_s:
+                    self.ack_clock_s[msg.command] = None
+                    self._acks_waiting.append(msg.command)
             self._update_state(msg, link)
             for cb in self.listeners:
                 cb(msg, link)
-        self.rx_messages += len(msgs)
         return len(msgs)
 
     def _plausible_time(self, msg: MavMessage, link: int) -> bool:
@@ -331,11 +466,15 @@ class GcsClient:
         wall_s = time.monotonic() - st.vehicle_time_wall_s
         return t - st.vehicle_time_s <= CLOCK_SLACK_S + MAX_SPEED * wall_s
 
-    def _update_state(self, msg: MavMessage, link: int) -> None:
+    def _update_state(self, msg: MavMessage, link: int, clocks: bool = True) -> None:
+        """The vehicle state from one message; ``clocks=False``: all but the clocks (the
+        batch decoder tracks those)."""
         st = self.state
         mid = msg.get_msgId()
         if link == LINK_TRUTH:
             if mid in _TRUTH_CLOCK:
+                if not clocks:
+                    return
                 st.truth_time_s = msg.time_usec * 1e-6
                 # The autopilot's clock is the simulator's time (PROTOCOL.md rule 6), and the
                 # truth stream comes every frame due, while the autopilot's own streams may be
@@ -347,7 +486,7 @@ class GcsClient:
                 st.statustexts.append((st.truth_time_s, msg.severity, _text(msg.text),
                                        msg.get_srcComponent()))
             return
-        t = vehicle_time_s(msg, mid)
+        t = vehicle_time_s(msg, mid) if clocks else None
         if t is not None and t > st.autopilot_time_s:
             st.autopilot_time_s = t
             if t > st.vehicle_time_s:
@@ -577,18 +716,9 @@ def _text(raw: str | bytes) -> str:
     return raw.split("\0", 1)[0]
 
 
-_TIME_BOOT_MS = {
-    mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
-    mav.MAVLINK_MSG_ID_ATTITUDE_TARGET, mav.MAVLINK_MSG_ID_SYSTEM_TIME,
-}
-_TIME_USEC = {
-    mav.MAVLINK_MSG_ID_EULERFL_CONTROL, mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE,
-    mav.MAVLINK_MSG_ID_HIGHRES_IMU, mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
-}
-
-
-_TRUTH_CLOCK = {mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, mav.MAVLINK_MSG_ID_ODOMETRY}
+_TIME_BOOT_MS = rx.TIME_BOOT_MS
+_TIME_USEC = rx.TIME_USEC
+_TRUTH_CLOCK = rx.TRUTH_CLOCK
 
 
 def vehicle_time_s(msg: MavMessage, mid: int) -> float | None:

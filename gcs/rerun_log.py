@@ -307,6 +307,34 @@ class RerunRecorder:
         if self._k == self._cap:
             self.flush()
 
+    def append_block(self, block: Mapping[str, npt.ArrayLike]) -> None:
+        """Rows at once: ``block["t"]`` (k,) s plus any channels of ``CHANNELS`` as (k, width)
+        arrays; absent ones NaN. Sent with what is buffered (one ``send_columns`` per entity)."""
+        if self._closed:
+            raise RuntimeError("RerunRecorder is closed")
+        if "t" not in block:
+            raise ValueError("block needs 't'")
+        t = np.asarray(block["t"], dtype=np.float64).reshape(-1)
+        k = len(t)
+        data = {}
+        for name, (w, _) in CHANNELS.items():
+            if name == "t":
+                data[name] = t[:, None].copy()
+            elif name in block:
+                arr = np.asarray(block[name], dtype=np.float64)
+                if arr.shape != (k, w):
+                    raise ValueError(f"channel {name!r}: expected shape {(k, w)}, "
+                                     f"got {arr.shape}")
+                data[name] = arr.copy()
+            else:
+                data[name] = np.full((k, w), np.nan)
+        unknown = set(block) - set(CHANNELS)
+        if unknown:
+            raise KeyError(f"unknown channels {sorted(unknown)}")
+        self.flush()
+        self.rows += k
+        _send_block(self._rec, t, data, self._last_points)
+
     def log_event(self, t: float, text: str, level: str = "INFO") -> None:
         """An event at sim time ``t`` (s), sent at once (events are rare)."""
         if self._closed:

@@ -33,6 +33,7 @@ from typing import IO, Any
 import numpy as np
 
 from gcs.flightlog import FlightLog
+from gcs.rxbatch import STREAMS, decode_frames
 from gcs.tlog import LINK_TRUTH, read_tlog
 from protocols.dialect import eulerfl as mav
 from protocols.kinematics import ypr_from_quat_wxyz
@@ -68,11 +69,25 @@ class RowLog:
         self._buf.extend(row)
         self._last = row
         if len(self._buf) >= self.chunk_values:
-            if self._file is None:
-                self._file = tempfile.TemporaryFile()  # noqa: SIM115 (closed by close())
-            self._buf.tofile(self._file)
-            self._rows_on_disk += len(self._buf) // self.width
-            self._buf = array("d")
+            self._spill()
+
+    def extend(self, rows: F64Array) -> None:
+        """Rows (k, width) at once."""
+        if rows.ndim != 2 or rows.shape[1] != self.width:
+            raise ValueError(f"rows of shape {rows.shape}, this log has {self.width} columns")
+        if len(rows) == 0:
+            return
+        self._buf.frombytes(np.ascontiguousarray(rows, dtype=np.float64).tobytes())
+        self._last = tuple(rows[-1].tolist())
+        if len(self._buf) >= self.chunk_values:
+            self._spill()
+
+    def _spill(self) -> None:
+        if self._file is None:
+            self._file = tempfile.TemporaryFile()  # noqa: SIM115 (closed by close())
+        self._buf.tofile(self._file)
+        self._rows_on_disk += len(self._buf) // self.width
+        self._buf = array("d")
 
     def __len__(self) -> int:
         return self._rows_on_disk + len(self._buf) // self.width
@@ -85,6 +100,19 @@ class RowLog:
         if self._last is None:
             raise IndexError("no rows")
         return self._last
+
+    def rows_from(self, first: int) -> F64Array:
+        """Rows ``first`` to the newest, (k, width) float64."""
+        mem = np.frombuffer(self._buf, dtype=np.float64).reshape(-1, self.width)
+        if first >= self._rows_on_disk:
+            return mem[first - self._rows_on_disk:].copy()
+        assert self._file is not None
+        self._file.flush()
+        self._file.seek(first * self.width * 8)
+        disk = np.fromfile(self._file, dtype=np.float64,
+                           count=(self._rows_on_disk - first) * self.width)
+        self._file.seek(0, os.SEEK_END)
+        return np.concatenate([disk.reshape(-1, self.width), mem])
 
     def table(self) -> F64Array:
         """Every row, (n, width) float64."""
@@ -104,6 +132,9 @@ class RowLog:
             self._file = None
 
 
+_STREAM_KEYS = frozenset((s.link, s.msg_id) for s in STREAMS)
+
+
 @dataclass
 class TelemetryCollector:
     """Rows of every recorded stream, appended as messages arrive (``add``); beyond a few
@@ -121,41 +152,35 @@ class TelemetryCollector:
     truth_time_s: float = 0.0  # of the newest HIL_STATE_QUATERNION
 
     def add(self, msg: MavMessage, link: int) -> None:
+        """One message: a recorded stream's (``gcs.rxbatch.STREAMS``) decoded by the batch
+        decoder and appended (``add_batch``); a STATUSTEXT as an event."""
         mid = msg.get_msgId()
-        if link == LINK_TRUTH:
-            # Raw wire values now, SI after the flight (``_truth_si``): this runs per message
-            # while the simulator may be waiting for CPU.
-            if mid == mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
-                self.truth_wire.append((msg.time_usec, *msg.attitude_quaternion, msg.rollspeed,
-                                        msg.pitchspeed, msg.yawspeed, msg.lat, msg.lon,
-                                        msg.alt, msg.vx, msg.vy, msg.vz, msg.ind_airspeed,
-                                        msg.true_airspeed, msg.xacc, msg.yacc, msg.zacc))
-                self.truth_time_s = msg.time_usec * 1e-6
-            elif mid == mav.MAVLINK_MSG_ID_ODOMETRY:
-                self.odometry.append((msg.time_usec * 1e-6, msg.x, msg.y, msg.z, msg.vx, msg.vy,
-                                      msg.vz, *msg.q))
-            elif mid == mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE:
-                self.wind_true.append((msg.time_usec * 1e-6, *msg.truth))
-            elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
+        if (link, mid) in _STREAM_KEYS:
+            self.add_batch(decode_frames(bytes(msg.get_msgbuf()), link))
+        elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
+            if link == LINK_TRUTH:
                 self.events.append((self.truth_time_s, "sim: " + _text(msg.text),
                                     _level(msg.severity)))
-            return
-        if mid == mav.MAVLINK_MSG_ID_EULERFL_CONTROL:
-            self.control.append((msg.time_usec * 1e-6, *msg.ref_p_ned, *msg.ypr_desired, *msg.s,
-                                 *msg.u, *msg.p_obs_ned))
-        elif mid == mav.MAVLINK_MSG_ID_ATTITUDE:
-            self.attitude.append((msg.time_boot_ms * 1e-3, msg.yaw, msg.pitch, msg.roll))
-        elif mid == mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE:
-            self.wind_est.append((msg.time_usec * 1e-6, *msg.estimate))
-        elif mid == mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
-            self.rotors.append((msg.time_usec * 1e-6, *msg.actuator[:4]))
-        elif mid == mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
-            # hold points (velocity ignored: gcs.client.HOLD_TYPE_MASK) are not the trajectory
-            if not msg.type_mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE:
-                self.setpoints.append((msg.time_boot_ms * 1e-3, msg.x, msg.y, msg.z))
-        elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
-            t = self.control.last()[0] if self.control else 0.0
-            self.events.append((t, "autopilot: " + _text(msg.text), _level(msg.severity)))
+            else:
+                t = self.control.last()[0] if self.control else 0.0
+                self.events.append((t, "autopilot: " + _text(msg.text), _level(msg.severity)))
+
+    def add_batch(self, streams: dict[str, F64Array]) -> None:
+        """Rows of the recorded streams (name -> (k, width) in the columns of
+        ``gcs.rxbatch.STREAMS``, as ``BatchScanner.streams`` gives them), appended to the
+        stream's ``RowLog``. Truth rows stay raw wire values here and become SI after the
+        flight (``_truth_si``)."""
+        for name, rows in streams.items():
+            if name == "setpoints":
+                # hold points (velocity ignored: gcs.client.HOLD_TYPE_MASK) are not the
+                # trajectory; the last column is the type mask
+                mask = rows[:, 4].astype(np.int64)
+                rows = rows[(mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE) == 0, :4]
+            if len(rows) == 0:
+                continue
+            getattr(self, name).extend(rows)
+            if name == "truth_wire":
+                self.truth_time_s = float(rows[-1, 0]) * 1e-6
 
     def close(self) -> None:
         """Drop the rows' temporary files."""

@@ -65,6 +65,14 @@ class TlogWriter:
         self._f.write(_TS.pack(usec) + frame)
         self.records += 1
 
+    def write_records(self, records: bytes | memoryview, count: int) -> None:
+        """``count`` whole records already laid out (timestamp and link, frame), in one write
+        (``gcs.rxbatch`` builds them)."""
+        if self._f is None:
+            raise ValueError("TlogWriter is closed")
+        self._f.write(records)
+        self.records += count
+
     def write_datagram(self, data: bytes, link: int = LINK_API,
                        t_wall_s: float | None = None) -> int:
         """Every complete frame in one UDP datagram, each as its own record (one timestamp).

@@ -41,7 +41,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from gcs.client import CommandRefusedError, GcsClient, GcsError, VehicleState, vehicle_time_s
+import numpy as np
+
+from gcs.client import CommandRefusedError, GcsClient, GcsError, VehicleState
 from gcs.lab.scenarios import FlightSpec
 from gcs.lab.trajectories import get_trajectory
 from gcs.telemetry_log import TelemetryCollector
@@ -246,24 +248,19 @@ class SpeedMeter:
 
 class _AfterAck:
     """The autopilot's clock on the first timestamped message that follows the ACK of
-    ``command``: an upper bound of its clock when it handled the command (and everything we
-    sent before it: one socket, in order). With MAV_CMD_REQUEST_MESSAGE the requested message
-    comes right after the ACK, so the bound is exact."""
+    ``command`` (``GcsClient.ack_clock_s``): an upper bound of its clock when it handled the
+    command (and everything we sent before it: one socket, in order). With
+    MAV_CMD_REQUEST_MESSAGE the requested message comes right after the ACK, so the bound is
+    exact."""
 
-    def __init__(self, command: int) -> None:
+    def __init__(self, client: GcsClient, command: int) -> None:
+        self.client = client
         self.command = command
-        self.acked = False
-        self.t_s: float | None = None
+        client.ack_clock_s.pop(command, None)
 
-    def __call__(self, msg: MavMessage, link: int) -> None:
-        if link == LINK_TRUTH or self.t_s is not None:
-            return
-        mid = msg.get_msgId()
-        if mid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
-            if msg.command == self.command:
-                self.acked = True
-        elif self.acked:
-            self.t_s = vehicle_time_s(msg, mid)
+    @property
+    def t_s(self) -> float | None:
+        return self.client.ack_clock_s.get(self.command)
 
 
 def _grid_ceil_ms(t_s: float, grid_ms: int) -> int:
@@ -374,13 +371,28 @@ class _Flight:
         return min(max(self.opts.lead_s, self.opts.lead_wall_s * self.meter.update()),
                    MAX_LEAD_S)
 
-    def on_message(self, msg: MavMessage, link: int) -> None:
+    def on_batch(self, streams: dict[str, Any]) -> None:
+        """The recorded streams' rows of one run of datagrams (``GcsClient.batch_listeners``)."""
         col = self.col
-        col.add(msg, link)
+        n_control = len(col.control)
+        col.add_batch(streams)
+        self._clock_seen()
+        if "control" in streams and col.control:
+            self.progress.ref = col.control.last()[1:4]
+            if self.opts.live is not None:
+                self._live(col.control.rows_from(n_control))
+
+    def _clock_seen(self) -> None:
         if self.wall_t0 is None and self.st.vehicle_time_s >= self.t0_s:
             # here, not in the flight loop: at 50x a short flight can pass while this
             # process waits for the fence's ACK
             self.wall_t0 = self.st.vehicle_time_wall_s
+
+    def on_message(self, msg: MavMessage, link: int) -> None:
+        col = self.col
+        n_control = len(col.control)
+        col.add(msg, link)
+        self._clock_seen()
         mid = msg.get_msgId()
         if link == LINK_TRUTH:
             if mid == mav.MAVLINK_MSG_ID_STATUSTEXT and col.events:
@@ -389,19 +401,23 @@ class _Flight:
                     self.crash_reason = text
             return
         if mid == mav.MAVLINK_MSG_ID_EULERFL_CONTROL and col.control:
-            row = col.control.last()
-            self.progress.ref = row[1:4]
-            if self.opts.live is not None and row[0] >= self.t0_s:
-                self._live(row)
+            self.progress.ref = col.control.last()[1:4]
+            if self.opts.live is not None:
+                self._live(col.control.rows_from(n_control))
 
-    def _live(self, row: tuple[float, ...]) -> None:
-        sample: dict[str, Any] = {"t": row[0] - self.t0_s, "ref_p_ned": row[1:4],
-                                  "ypr_desired": row[4:7], "s": row[7:10], "u": row[10:14],
-                                  "p_obs_ned": row[14:17]}
+    def _live(self, rows: Any) -> None:
+        """Control rows (``TelemetryCollector.control`` layout) from t0 on to the live viewer,
+        with the newest true position."""
+        rows = rows[rows[:, 0] >= self.t0_s]
+        if len(rows) == 0:
+            return
+        block: dict[str, Any] = {"t": rows[:, 0] - self.t0_s, "ref_p_ned": rows[:, 1:4],
+                                 "ypr_desired": rows[:, 4:7], "s": rows[:, 7:10],
+                                 "u": rows[:, 10:14], "p_obs_ned": rows[:, 14:17]}
         p = self.col.latest_truth_p()
         if p is not None:
-            sample["p_true_ned"] = p
-        self.opts.live.append(sample)
+            block["p_true_ned"] = np.tile(p, (len(rows), 1))
+        self.opts.live.append_block(block)
 
     # ---------------------------------------------------------------- phases (module doc)
 
@@ -449,19 +465,15 @@ class _Flight:
         assert st.p_ned is not None and st.attitude_ypr is not None
         self.setpoints.start_hold(st.p_ned, st.attitude_ypr[0])
         client.pump = self.setpoints.pump_hold
-        entry = _AfterAck(int(mav.MAV_CMD_DO_SET_MODE))
-        client.listeners.append(entry)
+        entry = _AfterAck(client, int(mav.MAV_CMD_DO_SET_MODE))
         try:
-            try:
-                client.set_offboard()
-            except CommandRefusedError as exc:
-                raise FlightError(f"offboard: {exc}") from exc
-            self.timing["offboard_ack_latency_sim_s"] = client.last_command_latency[0]
-            self.timing["offboard_ack_latency_wall_s"] = client.last_command_latency[1]
-            self.timing["offboard_tries"] = client.last_command_tries
-            _configure_streams(client, self.opts, self.warnings, flying=True, spec=self.spec)
-        finally:
-            client.listeners.remove(entry)
+            client.set_offboard()
+        except CommandRefusedError as exc:
+            raise FlightError(f"offboard: {exc}") from exc
+        self.timing["offboard_ack_latency_sim_s"] = client.last_command_latency[0]
+        self.timing["offboard_ack_latency_wall_s"] = client.last_command_latency[1]
+        self.timing["offboard_tries"] = client.last_command_tries
+        _configure_streams(client, self.opts, self.warnings, flying=True, spec=self.spec)
         self.timing["offboard_ack_s"] = entry.t_s if entry.t_s is not None else st.vehicle_time_s
 
     def start_trajectory(self) -> None:
@@ -483,17 +495,13 @@ class _Flight:
         """5. Proof that the first trajectory setpoints arrived before t0; returns how late
         they may have been (0: in time)."""
         client, st = self.client, self.st
-        fence = _AfterAck(int(mav.MAV_CMD_REQUEST_MESSAGE))
-        client.listeners.append(fence)
-        try:
-            t_sent = st.vehicle_time_s
-            client.request_message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, check=False)
-            self.timing.update(fence_sent_s=t_sent, fence_rtt_sim_s=client.last_command_latency[0],
-                               fence_rtt_wall_s=client.last_command_latency[1],
-                               fence_tries=client.last_command_tries)
-            client.wait_until(lambda: fence.t_s is not None, 2.0)
-        finally:
-            client.listeners.remove(fence)
+        fence = _AfterAck(client, int(mav.MAV_CMD_REQUEST_MESSAGE))
+        t_sent = st.vehicle_time_s
+        client.request_message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, check=False)
+        self.timing.update(fence_sent_s=t_sent, fence_rtt_sim_s=client.last_command_latency[0],
+                           fence_rtt_wall_s=client.last_command_latency[1],
+                           fence_tries=client.last_command_tries)
+        client.wait_until(lambda: fence.t_s is not None, 2.0)
         t_fence = fence.t_s if fence.t_s is not None else st.vehicle_time_s
         self.timing.update(t_fence_s=t_fence, fence_before_t0_s=self.t0_s - t_fence)
         late = t_fence - self.t0_s
@@ -550,6 +558,7 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
     """Fly ``spec.trajectory`` for ``spec.duration_s`` through ``client`` (see module doc)."""
     flight = _Flight(client, spec, opts)
     client.listeners.append(flight.on_message)
+    client.batch_listeners.append(flight.on_batch)
     client.flow_lead_s = opts.flow_lead_s  # from here on the simulator waits for us
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     try:
@@ -576,6 +585,7 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
     finally:
         client.pump = None
         client.listeners.remove(flight.on_message)
+        client.batch_listeners.remove(flight.on_batch)
         if client.flow_lead_s > 0.0:
             client.end_flow_control()
 

@@ -1,0 +1,84 @@
+"""The ground station against the two processes alone: ``gcs demo``'s real-time factor beside
+bench_lockstep's processes-only figure, measured in the same run.
+
+Run: ``.venv/bin/python benchmarks/bench_gcs.py [--rates 250 500] [--duration 60 30]
+[--repeats 1]``.
+
+For each rate, one after the other on the same machine:
+
+- processes alone: ``bench_lockstep.run_once`` (simulator + autopilot, the paper helix uploaded
+  at the start, nobody listening afterwards); its ``flight x`` is sim s per wall s over 40-95 %
+  of the run from the autopilot's clock trace: the flight, none of the setup.
+- ``python -m gcs demo --rate R --duration D --sensors ideal --estimator truth`` with its whole
+  recording (.tlog, .rrd, summary.json, flight.npz, figures); its summary's
+  ``real_time_factor`` is the flight's sim time over the wall time from t0 to the end of the
+  flight (the setup and the outputs written after it are not in it).
+
+Both sides fly with ideal sensors and the truth estimator (``make demo``'s flight). The ratio
+``demo / alone`` is what the ground station costs the pair: 1.0 means it keeps up completely.
+The machine is shared: compare the two columns of one row, not rows of different runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_lockstep import ROOT, run_once  # noqa: E402
+
+
+def demo_rtf(rate_hz: float, duration_s: float) -> tuple[float, float, float]:
+    """(real-time factor of the flight, whole command's wall s, ground-station CPU s in the
+    flight) of one ``gcs demo`` with every output."""
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.monotonic()
+        proc = subprocess.run(
+            [sys.executable, "-m", "gcs", "demo", "--rate", f"{rate_hz:g}",
+             "--duration", f"{duration_s:g}", "--sensors", "ideal", "--estimator", "truth",
+             "--out", tmp],
+            cwd=ROOT, capture_output=True, text=True, check=False,
+        )  # fmt: skip
+        wall = time.monotonic() - t
+        summary_path = Path(tmp) / "summary.json"
+        if proc.returncode != 0 or not summary_path.is_file():
+            raise RuntimeError(f"gcs demo failed ({proc.returncode}): {proc.stderr[-2000:]}")
+        s = json.loads(summary_path.read_text())
+        return float(s["real_time_factor"]), wall, float(s["gcs_cpu_s"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rates", type=float, nargs="+", default=[250.0, 500.0])
+    ap.add_argument("--duration", type=float, nargs="+", default=None,
+                    help="sim seconds flown per rate (default 60 at 250 Hz, scaled by 250/rate)")
+    ap.add_argument("--repeats", type=int, default=1, help="runs of each per rate (best kept)")
+    a = ap.parse_args()
+    durations = a.duration or [60.0 * 250.0 / r for r in a.rates]
+    if len(durations) != len(a.rates):
+        ap.error("--duration needs one value per rate")
+    print(f"gcs demo against the processes alone, sensors ideal, estimator truth, "
+          f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
+    print(f"{'rate':>5s} {'sim s':>6s} {'alone x':>8s} {'demo x':>7s} {'demo/alone':>10s} "
+          f"{'demo wall s':>11s} {'gcs CPU s':>9s}")
+    for rate, dur in zip(a.rates, durations, strict=True):
+        alone = max(run_once(rate, dur + 10.0, "ideal", "truth").flight_x
+                    for _ in range(a.repeats))
+        runs = [demo_rtf(rate, dur) for _ in range(a.repeats)]
+        demo, wall, cpu = max(runs)
+        print(f"{rate:5g} {dur:6g} {alone:8.1f} {demo:7.1f} {demo / alone:10.2f} "
+              f"{wall:11.2f} {cpu:9.2f}")
+    print("alone x: bench_lockstep's flight x (40-95 % of the run); demo x: summary.json's "
+          "real_time_factor (t0 to the end of the flight); demo wall s: the whole command "
+          "(start-up, setup, flight, outputs).")
+
+
+if __name__ == "__main__":
+    main()
