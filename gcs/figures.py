@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -22,11 +23,26 @@ def _save(fig: plt.Figure, path: Path) -> Path:
     return path
 
 
+MAX_POINTS = 20_000
+"""Points per curve at most: a longer log is drawn every k-th row (a flight of hours stays a
+few MB in memory; the paper's flights are drawn whole)."""
+
+
+def _thinned(log: FlightLog, max_points: int) -> FlightLog:
+    """Every k-th row of ``log`` (and its last), k the least that keeps ``max_points``."""
+    step = max(1, -(-log.n // max_points))
+    if step == 1:
+        return log
+    idx = np.unique(np.append(np.arange(0, log.n, step), log.n - 1))
+    return FlightLog({k: np.asarray(v[idx]) for k, v in log.data.items()}, len(idx))
+
+
 def write_figures(log: FlightLog, out_dir: str | Path, title: str = "") -> list[Path]:
     """Write angles, angle errors, positions, position errors, controls, wind estimate,
     observer error and the 3D path into ``out_dir``; return the paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    log = _thinned(log, MAX_POINTS)
     t = log["t"]
     paths = []
 

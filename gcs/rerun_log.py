@@ -1,9 +1,10 @@
 """Rerun recordings of a flight: one ``.rrd`` per flight, on a ``sim_time`` duration timeline.
 
 Two front ends share one entity layout (``SERIES``, ``PATHS``, ``VEHICLE``) and one sender
-(``_send_block``): ``write_rrd`` sends a whole ``FlightLog`` at once, ``RerunRecorder`` buffers
-telemetry sample by sample and sends it in blocks. Every block is columnar (``send_columns``),
-so a 60 s flight at 100 Hz is a few dozen calls, not thousands of ``rr.log``.
+(``_send_block``): ``write_rrd`` sends a ``FlightLog`` a chunk of rows at a time (the file sink
+writes each as it goes), ``RerunRecorder`` takes telemetry sample by sample or in blocks and
+sends it in blocks. Every block is columnar (``send_columns``), so a 60 s flight at 100 Hz is a
+few dozen calls, not thousands of ``rr.log``.
 
 Entity layout (frames NED/FRD, SI units, as in ``gcs.flightlog.CHANNELS``)::
 
@@ -232,10 +233,13 @@ def _close_stream(rec: rr.RecordingStream) -> None:
     rec.disconnect()  # closes the file (writes its footer) and any viewer connection
 
 
-def _log_arrays(log: FlightLog) -> dict[str, F64Array]:
-    """(n, width) array per channel; channels the log lacks are NaN."""
-    return {k: (log.data[k][: log.n] if k in log.data else np.full((log.n, w), np.nan))
-            for k, (w, _) in CHANNELS.items()}
+def _chunk_arrays(chunk: Mapping[str, F64Array]) -> dict[str, F64Array]:
+    """(k, width) array per channel of a chunk of a log (``FlightLog.chunks``), copied out of
+    the log (the SDK may keep what it is sent); channels the log lacks are NaN."""
+    k = len(chunk["t"])
+    return {name: (np.array(chunk[name], dtype=np.float64).reshape(k, w) if name in chunk
+                   else np.full((k, w), np.nan))
+            for name, (w, _) in CHANNELS.items()}
 
 
 def write_rrd(log: FlightLog, path: str | Path, *,
@@ -248,11 +252,14 @@ def write_rrd(log: FlightLog, path: str | Path, *,
     """
     if log.n == 0:
         raise ValueError("write_rrd: the flight log has no rows")
-    data = _log_arrays(log)
     rec, out = _open_stream(path=path, spawn=False, connect_url=None,
                             recording_name=recording_name, application_id=application_id)
+    last_points: dict[str, F64Array] = {}
     try:
-        _send_block(rec, data["t"][:, 0], data, {})
+        for chunk in log.chunks():  # a chunk of rows at a time: memory bounded by the chunk
+            data = _chunk_arrays(chunk)
+            _send_block(rec, data["t"][:, 0], data, last_points)
+            rec.flush()
         _send_events(rec, events)
     finally:
         _close_stream(rec)

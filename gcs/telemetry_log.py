@@ -32,12 +32,19 @@ from typing import IO, Any
 
 import numpy as np
 
-from gcs.flightlog import FlightLog
-from gcs.rxbatch import STREAMS, decode_frames
-from gcs.tlog import LINK_TRUTH, read_tlog
+from gcs.flightlog import CHUNK_ROWS, FlightLog
+from gcs.rxbatch import (
+    GENERAL,
+    MSG_TABLE,
+    STREAMS,
+    BatchScanner,
+    decode_frames,
+    tlog_records_kernel,
+)
+from gcs.tlog import LINK_TRUTH
 from protocols.dialect import eulerfl as mav
 from protocols.kinematics import ypr_from_quat_wxyz
-from protocols.mavlink import MavMessage, decode_hil_state_quaternion
+from protocols.mavlink import MavCodec, MavMessage, decode_hil_state_quaternion
 from protocols.types import F64Array
 
 
@@ -114,6 +121,32 @@ class RowLog:
         self._file.seek(0, os.SEEK_END)
         return np.concatenate([disk.reshape(-1, self.width), mem])
 
+    def replace_last(self, row: F64Array) -> None:
+        """Overwrite the newest row."""
+        if self._last is None:
+            raise IndexError("no rows")
+        if len(self._buf):
+            self._buf[-self.width:] = array("d", row.tolist())
+        else:
+            assert self._file is not None
+            self._file.seek(-self.width * 8, os.SEEK_END)
+            self._file.write(np.ascontiguousarray(row, dtype=np.float64).tobytes())
+            self._file.seek(0, os.SEEK_END)
+        self._last = tuple(row.tolist())
+
+    def view(self) -> F64Array:
+        """Every row, (n, width), without reading them into memory: the rows in memory go to
+        the file, which is mapped read-only (a copy when there is no file yet)."""
+        if self._file is None:
+            return np.frombuffer(self._buf, dtype=np.float64).reshape(-1, self.width).copy()
+        if len(self._buf):
+            self._spill()
+        self._file.flush()
+        if self._rows_on_disk == 0:
+            return np.empty((0, self.width))
+        return np.memmap(self._file, dtype=np.float64, mode="r",
+                         shape=(self._rows_on_disk, self.width))
+
     def table(self) -> F64Array:
         """Every row, (n, width) float64."""
         parts = []
@@ -150,20 +183,25 @@ class TelemetryCollector:
     setpoints: RowLog = field(default_factory=lambda: RowLog(4))  # t stamp, p3 (sent by us)
     events: list[tuple[float, str, str]] = field(default_factory=list)  # sim t, text, level
     truth_time_s: float = 0.0  # of the newest HIL_STATE_QUATERNION
+    out_of_order: int = 0  # rows older than their stream's newest, dropped (``add_batch``)
 
-    def add(self, msg: MavMessage, link: int) -> None:
+    def add(self, msg: MavMessage, link: int, t_s: float | None = None) -> None:
         """One message: a recorded stream's (``gcs.rxbatch.STREAMS``) decoded by the batch
-        decoder and appended (``add_batch``); a STATUSTEXT as an event."""
+        decoder and appended (``add_batch``); a STATUSTEXT as an event at sim time ``t_s``
+        (default: the newest truth time for the simulator's, the newest control stamp for the
+        autopilot's)."""
         mid = msg.get_msgId()
         if (link, mid) in _STREAM_KEYS:
             self.add_batch(decode_frames(bytes(msg.get_msgbuf()), link))
         elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
             if link == LINK_TRUTH:
-                self.events.append((self.truth_time_s, "sim: " + _text(msg.text),
-                                    _level(msg.severity)))
+                t = self.truth_time_s if t_s is None else t_s
+                self.events.append((t, "sim: " + _text(msg.text), _level(msg.severity)))
             else:
-                t = self.control.last()[0] if self.control else 0.0
-                self.events.append((t, "autopilot: " + _text(msg.text), _level(msg.severity)))
+                if t_s is None:
+                    t_s = self.control.last()[0] if self.control else 0.0
+                self.events.append((t_s, "autopilot: " + _text(msg.text),
+                                    _level(msg.severity)))
 
     def add_batch(self, streams: dict[str, F64Array]) -> None:
         """Rows of the recorded streams (name -> (k, width) in the columns of
@@ -176,11 +214,35 @@ class TelemetryCollector:
                 # trajectory; the last column is the type mask
                 mask = rows[:, 4].astype(np.int64)
                 rows = rows[(mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE) == 0, :4]
+            log: RowLog = getattr(self, name)
+            rows = self._in_time_order(log, rows)
             if len(rows) == 0:
                 continue
-            getattr(self, name).extend(rows)
+            log.extend(rows)
             if name == "truth_wire":
                 self.truth_time_s = float(rows[-1, 0]) * 1e-6
+
+    def _in_time_order(self, log: RowLog, rows: F64Array) -> F64Array:
+        """``rows`` to append to ``log`` so that its stamps (column 0) strictly increase: of a
+        repeated stamp (a resent frame) the newest row is kept (replacing ``log``'s newest row
+        when it has that stamp); a row older than a stamp already taken is dropped and counted
+        in ``out_of_order``."""
+        t = rows[:, 0]
+        prev = log.last()[0] if log else -math.inf
+        seen = np.maximum.accumulate(np.concatenate(([prev], t)))[:-1]
+        late = t < seen
+        if np.any(late):
+            self.out_of_order += int(np.count_nonzero(late))
+            rows, t = rows[~late], t[~late]
+        if len(rows) == 0:
+            return rows
+        keep = np.ones(len(rows), dtype=bool)
+        keep[:-1] = t[1:] != t[:-1]
+        rows = rows[keep]
+        if rows[0, 0] == prev:
+            log.replace_last(rows[0])
+            rows = rows[1:]
+        return rows
 
     def close(self) -> None:
         """Drop the rows' temporary files."""
@@ -197,70 +259,106 @@ class TelemetryCollector:
         return t0, float(stamps.max()) - t0
 
     def to_flightlog(self, t0_s: float, duration_s: float, control_rate_hz: float | None = None,
-                     log_rate_hz: float | None = None) -> FlightLog:
+                     log_rate_hz: float | None = None,
+                     directory: str | Path | None = None) -> FlightLog:
         """Resample onto the EULERFL_CONTROL stamps in [t0, t0 + duration], time t - t0.
 
         With both rates, keep only the control ticks ``gcs.lab.reproduce.run_inprocess`` logs: every
         ``round(control / log)``-th tick from t0, and the last one (the ground station records
-        EULERFL_CONTROL on every tick, so the kept stamps do not depend on stream phases)."""
-        ctl = self.control.table()
-        # A stamp may repeat (a resent frame): keep the last of each.
-        ctl = _sorted_unique(ctl)
+        EULERFL_CONTROL on every tick, so the kept stamps do not depend on stream phases).
+
+        A chunk of ``CHUNK_ROWS`` control rows at a time, each stream read (memory-mapped)
+        around the chunk's times only: memory bounded by the chunk, not the flight. With
+        ``directory``, the log's channels are memory-mapped ``.npy`` files there."""
+        ctl = self.control.view()
         tol = 1e-6
-        sel = (ctl[:, 0] >= t0_s - tol) & (ctl[:, 0] <= t0_s + duration_s + tol)
-        ctl = ctl[sel]
-        if control_rate_hz is not None and log_rate_hz is not None and len(ctl):
-            decim, n_last = _log_ticks(duration_s, control_rate_hz, log_rate_hz)
-            k = np.rint((ctl[:, 0] - t0_s) * control_rate_hz).astype(np.int64)
-            on_tick = np.abs((ctl[:, 0] - t0_s) * control_rate_hz - k) < 1e-3
-            ctl = ctl[on_tick & ((k % decim == 0) | (k == n_last))]
-        n = len(ctl)
+        t_ctl = ctl[:, 0]
+        lo = int(np.searchsorted(t_ctl, t0_s - tol, side="left"))
+        hi = int(np.searchsorted(t_ctl, t0_s + duration_s + tol, side="right"))
+        decim = None
+        if control_rate_hz is not None and log_rate_hz is not None:
+            decim = _log_ticks(duration_s, control_rate_hz, log_rate_hz)
+        spans = [(a, min(hi, a + CHUNK_ROWS)) for a in range(lo, hi, CHUNK_ROWS)]
+        keep = [self._kept(t_ctl[a:b], t0_s, control_rate_hz, decim) for a, b in spans]
+        n = sum(int(np.count_nonzero(k)) for k in keep)
         if n == 0:
             raise ValueError("no EULERFL_CONTROL telemetry in the flight window "
                              f"[{t0_s:.3f}, {t0_s + duration_s:.3f}] s: is the autopilot "
                              "streaming it?")
-        log = FlightLog.allocate(n)
-        d = log.data
-        # Every stream on the time axis t - t0, exact (stamps are integer us or ms): the same
-        # flight flown from another t0 resamples to the same numbers, bit for bit.
-        t = _rel(ctl[:, 0], t0_s)
-        d["t"][:, 0] = t
-        d["ref_p_ned"][:] = ctl[:, 1:4]
-        d["ypr_desired"][:] = ctl[:, 4:7]
-        d["s"][:] = ctl[:, 7:10]
-        d["u"][:] = ctl[:, 10:14]
-        d["p_obs_ned"][:] = ctl[:, 14:17]
-        # ODOMETRY carries the truth as floats; HIL_STATE_QUATERNION's degE7/mm/cm/s quantize
-        # position to ~1 cm, which swamps the paper's sub-millimetre tracking errors.
-        truth = _sorted_unique(self._truth_si())
-        tt = _rel(truth[:, 0], t0_s)
-        d["p_true_ned"][:] = interp_linear(t, tt, truth[:, 1:4])
-        d["v_true_ned"][:] = interp_linear(t, tt, truth[:, 4:7])
-        d["ypr_true"][:] = interp_angles(t, tt, truth[:, 7:10])
-        att = _sorted_unique(self.attitude.table())
-        d["ypr_est"][:] = interp_angles(t, _rel(att[:, 0], t0_s), att[:, 1:4])
-        west = _sorted_unique(self.wind_est.table())
-        d["wind_est_frd"][:] = interp_linear(t, _rel(west[:, 0], t0_s), west[:, 1:4])
-        wtrue = _sorted_unique(self.wind_true.table())
-        d["wind_true_frd"][:] = interp_previous(t, _rel(wtrue[:, 0], t0_s), wtrue[:, 1:4])
-        if self.rotors:
-            rot = _sorted_unique(self.rotors.table())
-            d["rotor_cmd"][:] = interp_previous(t, _rel(rot[:, 0], t0_s), rot[:, 1:5])
+        log = FlightLog.allocate(n, directory)
+        streams = {"truth": self._truth_view(), "attitude": self.attitude.view(),
+                   "wind_est": self.wind_est.view(), "wind_true": self.wind_true.view(),
+                   "rotors": self.rotors.view()}
+        row = 0
+        for (a, b), k in zip(spans, keep, strict=True):
+            part = np.asarray(ctl[a:b][k])
+            if len(part):
+                self._fill(log, row, part, t0_s, streams)
+                row += len(part)
         log.n = n
         return log
 
-    def _truth_si(self) -> F64Array:
-        """(n, 10) t, p_ned, v_ned, ypr from ODOMETRY if any, else HIL_STATE_QUATERNION."""
+    @staticmethod
+    def _kept(t: F64Array, t0_s: float, control_rate_hz: float | None,
+              decim: tuple[int, int] | None) -> np.ndarray:
+        """Which control stamps ``t`` (in the window) the log keeps."""
+        if decim is None or control_rate_hz is None:
+            return np.ones(len(t), dtype=bool)
+        every, n_last = decim
+        x = (np.asarray(t) - t0_s) * control_rate_hz
+        k = np.rint(x).astype(np.int64)
+        return (np.abs(x - k) < 1e-3) & ((k % every == 0) | (k == n_last))
+
+    def _fill(self, log: FlightLog, row: int, ctl: F64Array, t0_s: float,
+              streams: dict[str, F64Array]) -> None:
+        """Rows ``row, row + 1, ...`` of ``log`` from control rows ``ctl`` and the streams
+        around their times. Every stream on the time axis t - t0, exact (stamps are integer
+        us or ms): the same flight flown from another t0 resamples to the same numbers."""
+        d = log.data
+        r = slice(row, row + len(ctl))
+        t = _rel(ctl[:, 0], t0_s)
+        d["t"][r, 0] = t
+        d["ref_p_ned"][r] = ctl[:, 1:4]
+        d["ypr_desired"][r] = ctl[:, 4:7]
+        d["s"][r] = ctl[:, 7:10]
+        d["u"][r] = ctl[:, 10:14]
+        d["p_obs_ned"][r] = ctl[:, 14:17]
+        t_lo, t_hi = float(ctl[0, 0]), float(ctl[-1, 0])
+        # ODOMETRY carries the truth as floats; HIL_STATE_QUATERNION's degE7/mm/cm/s quantize
+        # position to ~1 cm, which swamps the paper's sub-millimetre tracking errors.
+        scale = 1.0 if self.odometry else 1e6  # HIL_STATE_QUATERNION rows keep time in us
+        truth = self._truth_si(_around(streams["truth"], t_lo * scale, t_hi * scale,
+                                       _AROUND_S * scale))
+        tt = _rel(truth[:, 0], t0_s)
+        d["p_true_ned"][r] = interp_linear(t, tt, truth[:, 1:4])
+        d["v_true_ned"][r] = interp_linear(t, tt, truth[:, 4:7])
+        d["ypr_true"][r] = interp_angles(t, tt, truth[:, 7:10])
+        att = _around(streams["attitude"], t_lo, t_hi)
+        d["ypr_est"][r] = interp_angles(t, _rel(att[:, 0], t0_s), att[:, 1:4])
+        west = _around(streams["wind_est"], t_lo, t_hi)
+        d["wind_est_frd"][r] = interp_linear(t, _rel(west[:, 0], t0_s), west[:, 1:4])
+        wtrue = _around(streams["wind_true"], t_lo, t_hi)
+        d["wind_true_frd"][r] = interp_previous(t, _rel(wtrue[:, 0], t0_s), wtrue[:, 1:4])
+        rot = _around(streams["rotors"], t_lo, t_hi)
+        if len(rot):
+            d["rotor_cmd"][r] = interp_previous(t, _rel(rot[:, 0], t0_s), rot[:, 1:5])
+
+    def _truth_view(self) -> F64Array:
+        return self.odometry.view() if self.odometry else self.truth_wire.view()
+
+    def _truth_si(self, raw: F64Array | None = None) -> F64Array:
+        """(n, 10) t, p_ned, v_ned, ypr of the truth rows ``raw`` (default: all): ODOMETRY's
+        if there are any, else HIL_STATE_QUATERNION's."""
+        if raw is None:
+            raw = self._truth_view()
         if self.odometry:
-            raw = self.odometry.table()
             out = np.empty((len(raw), 10))
             out[:, 0:7] = raw[:, 0:7]
             for i in range(len(raw)):
                 out[i, 7:10] = ypr_from_quat_wxyz(np.ascontiguousarray(raw[i, 7:11]))
             return out
-        rows = self.truth_wire.table()
-        out = np.empty((len(rows), 10))
-        for i, row in enumerate(rows):
+        out = np.empty((len(raw), 10))
+        for i, row in enumerate(raw):
             hs = decode_hil_state_quaternion(_hsq(row))
             out[i, 0] = hs.time_usec * 1e-6
             out[i, 1:4] = hs.p_ned_m
@@ -327,6 +425,18 @@ def _rel(t_s: F64Array, t0_s: float) -> F64Array:
     return (np.rint(t_s * 1e6) - round(t0_s * 1e6)) * 1e-6
 
 
+_AROUND_S = 0.05  # = the interpolation's slack: samples this far outside a chunk still count
+
+
+def _around(tab: F64Array, t_lo: float, t_hi: float, slack: float = _AROUND_S) -> F64Array:
+    """The rows of ``tab`` (time in column 0, increasing) that interpolation at times in
+    [t_lo, t_hi] uses: those inside, widened by ``slack``, and one more on each side."""
+    t = tab[:, 0]
+    a = max(0, int(np.searchsorted(t, t_lo - slack, side="left")) - 1)
+    b = min(len(t), int(np.searchsorted(t, t_hi + slack, side="right")) + 1)
+    return np.asarray(tab[a:b])
+
+
 def _sorted_unique(tab: F64Array) -> F64Array:
     """Rows sorted by time (column 0), the last row kept for a repeated stamp."""
     if len(tab) == 0:
@@ -375,34 +485,52 @@ def interp_previous(t: F64Array, ts: F64Array, values: F64Array) -> F64Array:
     return out
 
 
-def observer_vs_truth(log: FlightLog) -> dict[str, Any]:
-    """The open-loop x/y observer against truth: error statistics, drift rate (least-squares
-    slope of the error over time, m/s) and final offset, per axis and horizontally."""
-    t = log["t"]
-    err = log["p_obs_ned"][:, 0:2] - log["p_true_ned"][:, 0:2]
-    ok = np.all(np.isfinite(err), axis=1)
-    t, err = t[ok], err[ok]
-    out: dict[str, Any] = {"samples": int(len(t))}
-    if len(t) < 2:
-        return out
-    for i, name in enumerate(("x", "y")):
-        e = err[:, i]
-        slope = float(np.polyfit(t, e, 1)[0])
-        out[name] = {"rms": float(np.sqrt(np.mean(e**2))), "mean": float(np.mean(e)),
-                     "max_abs": float(np.max(np.abs(e))), "final": float(e[-1]),
-                     "drift_m_s": slope}
-    h = np.hypot(err[:, 0], err[:, 1])
-    out["horizontal"] = {"rms": float(np.sqrt(np.mean(h**2))), "max": float(np.max(h)),
-                         "final": float(h[-1]), "drift_m_s": float(np.polyfit(t, h, 1)[0])}
-    return out
-
-
-def collect_tlog(path: str | Path) -> TelemetryCollector:
-    """Feed every record of a ``.tlog`` (ours: API link 0 both directions, truth link 1)."""
+def collect_tlog(path: str | Path, chunk_bytes: int = 1 << 22) -> TelemetryCollector:
+    """Feed every record of a ``.tlog`` (ours: API link 0 both directions, truth link 1),
+    ``chunk_bytes`` of the file at a time, through the batch decoder (``gcs.rxbatch``: the
+    recorded streams as columns, the rest as messages)."""
     col = TelemetryCollector()
-    for rec in read_tlog(path):
-        col.add(rec.msg, rec.link)
+    sc = BatchScanner(check_clock=False)
+    codec = MavCodec(0, 0)
+    dgrams = np.zeros((sc.frames.shape[0], 3), dtype=np.int64)
+    with Path(path).open("rb") as f:
+        tail = b""
+        while True:
+            block = f.read(chunk_bytes)
+            final = not block
+            data = np.frombuffer(tail + block, dtype=np.uint8)
+            pos = 0
+            while True:
+                k, used = tlog_records_kernel(data[pos:], len(data) - pos, final, MSG_TABLE,
+                                              dgrams)
+                _feed(col, sc, codec, data[pos:], dgrams[:k])
+                pos += int(used)
+                if k < len(dgrams):
+                    break
+            tail = data[pos:].tobytes()
+            if final:
+                break
     return col
+
+
+def _feed(col: TelemetryCollector, sc: BatchScanner, codec: MavCodec, buf: np.ndarray,
+          dgrams: np.ndarray) -> None:
+    """Frames ``dgrams`` (offset, length, link) of ``buf`` into ``col``."""
+    d = 0
+    while d < len(dgrams):
+        sc.reset()
+        code, d = sc.scan(buf, dgrams, d, 0)
+        col.add_batch(sc.streams())
+        frames, clocks = sc.listed()
+        for (start, total, _, link, _), (_, t_ap, t_truth, _) in zip(
+                frames.tolist(), clocks.tolist(), strict=True):
+            for msg in codec.parse(buf[start:start + total].tobytes()):
+                col.add(msg, link, t_truth if link == LINK_TRUTH else t_ap)
+        if code == GENERAL:
+            off, size, link = (int(v) for v in dgrams[d])
+            for msg in codec.parse(buf[off:off + size].tobytes()):
+                col.add(msg, link)
+            d += 1
 
 
 def collect(messages: Iterable[tuple[MavMessage, int]]) -> TelemetryCollector:

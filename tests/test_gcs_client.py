@@ -24,6 +24,7 @@ import pytest
 from autopilot.params import ParamStore, ParamValue
 from gcs import cli
 from gcs.client import CommandRefusedError, GcsClient, GcsError, VehicleState
+from gcs.flightlog import observer_vs_truth
 from gcs.lab.flight import (
     MAX_LEAD_S,
     MAX_SPEED,
@@ -42,7 +43,6 @@ from gcs.telemetry_log import (
     interp_angles,
     interp_linear,
     interp_previous,
-    observer_vs_truth,
 )
 from gcs.tlog import LINK_API, LINK_TRUTH, TlogWriter, read_tlog
 from protocols import ports

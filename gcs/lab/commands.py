@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -80,8 +81,17 @@ def _finish(outcome: FlightOutcome, spec: FlightSpec, args: Any, paths: _Paths, 
     """Write the outputs; exit code 1 when the record is not the flight asked for (crash,
     offboard lost, late start, rows lost, ended short: each said on stderr and in the
     summary's ``problems``), else 0."""
-    log = outcome.collector.to_flightlog(outcome.t0_s, outcome.duration_s,
-                                         spec.control_rate_hz, spec.log_rate_hz)
+    with tempfile.TemporaryDirectory(prefix=".flightlog-", dir=paths.out) as tmp:
+        # the resampled log lives in memory-mapped files: a flight of hours fits
+        log = outcome.collector.to_flightlog(outcome.t0_s, outcome.duration_s,
+                                             spec.control_rate_hz, spec.log_rate_hz,
+                                             directory=tmp)
+        return _write_outputs(log, outcome, spec, args, paths, mode, extra, spec_fields)
+
+
+def _write_outputs(log: FlightLog, outcome: FlightOutcome, spec: FlightSpec, args: Any,
+                   paths: _Paths, mode: str, extra: dict[str, Any],
+                   spec_fields: tuple[str, ...] | None) -> int:
     problems = flight_problems(log, spec, crashed=outcome.crashed,
                                crash_reason=outcome.crash_reason,
                                offboard_lost=outcome.offboard_lost,

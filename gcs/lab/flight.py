@@ -391,7 +391,8 @@ class _Flight:
     def on_message(self, msg: MavMessage, link: int) -> None:
         col = self.col
         n_control = len(col.control)
-        col.add(msg, link)
+        col.add(msg, link, self.st.truth_time_s if link == LINK_TRUTH
+                else self.st.autopilot_time_s)
         self._clock_seen()
         mid = msg.get_msgId()
         if link == LINK_TRUTH:

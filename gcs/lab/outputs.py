@@ -9,9 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from gcs.flightlog import FlightLog, summarize, write_summary
+from gcs.flightlog import FlightLog, observer_vs_truth, summarize, write_summary
 from gcs.lab.scenarios import FlightSpec
-from gcs.telemetry_log import expected_rows, observer_vs_truth
+from gcs.telemetry_log import expected_rows
 
 
 def print_summary(summary: dict[str, Any]) -> None:
