@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import math
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from gcs import rxbatch as rx
-from gcs.tlog import LINK_API, LINK_TRUTH
+from gcs.telemetry_log import collect_tlog
+from gcs.tlog import LINK_API, LINK_TRUTH, TlogWriter
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
 
@@ -148,3 +150,25 @@ def test_tlog_records_kernel_finds_records_and_skips_a_corrupt_one() -> None:
     assert dg[1, 2] == LINK_TRUTH
     k, used = rx.tlog_records_kernel(arr, len(arr) - 5, False, rx.MSG_TABLE, dg)
     assert k == 1 and used == 8 + len(good) + 2  # the incomplete record waits
+
+
+def test_tlog_replay_a_few_bytes_at_a_time_equals_the_whole_file(tmp_path: Path) -> None:
+    ap, sim = MavCodec(1, 1), MavCodec(1, 25)
+    path = tmp_path / "f.tlog"
+    with TlogWriter(path) as w:
+        for k in range(50):
+            w.write_frame(ap.pack(mav.MAVLink_eulerfl_control_message, k * 4000, [k, 0, -1],
+                                  0.0, [0, 0, 0], [0, 0, 0], [19.6, 0, 0, 0], [0, 0, -1]),
+                          LINK_API, 1.0)
+            w.write_frame(sim.hil_state_quaternion(k * 4000, [1, 0, 0, 0], [0, 0, 0],
+                                                   [0, 0, -1], [0, 0, 0], [0, 0, -9.8]),
+                          LINK_TRUTH, 1.0)
+            if k == 20:
+                w.write_frame(sim.encode(sim.mav.statustext_encode(6, b"takeoff")),
+                              LINK_TRUTH, 1.0)
+    whole = collect_tlog(path)
+    bits = collect_tlog(path, chunk_bytes=37)
+    assert len(whole.control) == len(bits.control) == 50
+    assert np.array_equal(whole.control.table(), bits.control.table())
+    assert np.array_equal(whole.truth_wire.table(), bits.truth_wire.table())
+    assert whole.events == bits.events == [(0.08, "sim: takeoff", "INFO")]
