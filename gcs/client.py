@@ -409,9 +409,11 @@ class GcsClient:
     def wait_heartbeat(self, timeout_s: float = 5.0) -> None:
         self.state.heartbeat_wall_s = None
         if not self.wait_until(lambda: self.state.heartbeat_wall_s is not None, timeout_s):
+            refused = (f"; {self.signing_refused} messages refused: not signed with this key"
+                       if self.signing_refused else "")
             raise GcsError(f"no HEARTBEAT from the autopilot at {self.autopilot_addr[0]}:"
                            f"{self.autopilot_addr[1]} within {timeout_s:g} s "
-                           f"(is it running on instance {self.instance}?)")
+                           f"(is it running on instance {self.instance}?{refused})")
 
     def wait_vehicle_time(self, t_s: float, timeout_s: float) -> bool:
         """Wait until the autopilot's clock reaches ``t_s`` (sim time)."""

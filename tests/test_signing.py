@@ -608,8 +608,8 @@ def test_signed_client_arms_sets_a_parameter_and_reads_signed_telemetry(pair: Pa
 
 @pytest.mark.system
 def test_gcs_param_set_with_the_key_end_to_end(pair: Pair) -> None:
-    def gcs(*argv: str) -> tuple[int, str, str]:
-        p = start(["-m", "gcs", *argv, "--instance", str(pair.n), "--timeout", "30"])
+    def gcs(*argv: str, timeout: str = "30") -> tuple[int, str, str]:
+        p = start(["-m", "gcs", *argv, "--instance", str(pair.n), "--timeout", timeout])
         out, err = p.communicate(timeout=120)
         return p.returncode, out.decode(), err.decode()
 
@@ -622,8 +622,8 @@ def test_gcs_param_set_with_the_key_end_to_end(pair: Pair) -> None:
     assert code == 2 and err.count("\n") == 1 and "signing key" in err
     other = pair.tmp / "other.key"
     other.write_text(OTHER_KEY.hex())
-    code, out, err = gcs("param", "get", "EFL_KV", "--signing-key", str(other), "--timeout", "3")
-    assert code != 0  # a client with another key hears nothing it accepts
+    code, out, err = gcs("param", "get", "EFL_KV", "--signing-key", str(other), timeout="3")
+    assert code != 0 and "not signed with this key" in err  # it hears nothing it accepts
 
 
 @pytest.mark.system
