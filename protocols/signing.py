@@ -15,9 +15,9 @@ Rules this module keeps:
    and its timestamp is newer than the last accepted one of its stream (link id, system,
    component); the first frame of a stream must be at most ``NEW_STREAM_WINDOW`` (one minute,
    the spec's) older than the local timestamp. A refusal records nothing of the frame: a
-   forged frame never moves a stream's timestamp (pymavlink's ``check_signature`` records the timestamp
-   before comparing the signature, so one forged frame with a far-future timestamp locks out
-   the real sender; this verifier compares first).
+   forged frame never moves a stream's timestamp (pymavlink's ``check_signature`` records the
+   timestamp before comparing the signature, so one forged frame with a far-future timestamp
+   locks out the real sender; this verifier compares first).
 3. The only message accepted unsigned is RADIO_STATUS (``UNSIGNED_OK``), the spec's example
    of a message a radio injects without the key; the verdict says it was not authenticated.
 4. The local timestamp is never behind the wall clock, advances to every accepted timestamp
