@@ -574,7 +574,9 @@ class GcsClient:
             return st.heartbeat_wall_s is not None
 
         if not self.wait_until(heard, timeout_s):
-            raise GcsError(f"no HEARTBEAT from {where} within {timeout_s:g} s")
+            refused = (f"; {self.signing_refused} messages refused: not signed with this key"
+                       if self.signing_refused else "")
+            raise GcsError(f"no HEARTBEAT from {where} within {timeout_s:g} s{refused}")
         seen = len(st.statustexts)
         t0 = time.monotonic()
 
