@@ -14,8 +14,9 @@ kernel; ``frame`` runs them all on a datagram and encodes the reply:
    setpoint, queued ones activated at their stamp, first-order hold; HOLD / OFFBOARD_LOST /
    TAKEOFF: the hold point; LANDING: the hold point with z ramping down; DISARMED, ARMED_IDLE,
    FAILSAFE, offboard on the ground: a fixed output and no controller).
-4. ``frame_step``: controller, mixer, observer (``core.euler_fl_core_tick``), the saturation
-   episode.
+4. ``frame_step``: controller, mixer, observer (``core.euler_fl_core_tick``, the x/y loop
+   closed on the record's navigation estimate ``nav_*`` when the controller closes it), the
+   saturation episode.
 
 A stage returns an event code when Python must decide (a supervisor poll, a controller reset,
 an attitude setpoint, a controller that is not a kernel, a STATUSTEXT); ``AutopilotCore``
@@ -32,7 +33,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from autopilot.core import euler_fl_core_tick
+from autopilot.core import XY_SRC_INDEX, euler_fl_core_tick
 from autopilot.estimator import (
     S_OMEGA,
     S_VZ,
@@ -110,6 +111,9 @@ FRAME_DTYPE = np.dtype([
     ("vz", np.float64), ("truth_ypr", np.float64, (3,)), ("truth_ypr_rate", np.float64, (3,)),
     ("held_q", np.float64, (4,)), ("held_ypr", np.float64, (3,)),
     ("held_ypr_rate", np.float64, (3,)), ("held_omega", np.float64, (3,)),
+    # navigation estimate (NED m, m/s; nav_valid 1 when usable): the truth with
+    # ``--estimator truth``, the onboard estimator's otherwise; what the closed x/y loop uses
+    ("nav_p_ned", np.float64, (3,)), ("nav_v_ned", np.float64, (3,)), ("nav_valid", np.int64),
     # supervisor: its state (S_*), the state of the last quiet poll (-1: poll), the facts
     ("state", np.int64), ("poll_state", np.int64), ("f_sensors", np.int64),
     ("f_setpoints", np.int64), ("f_landed", np.int64), ("f_reached", np.int64),
@@ -124,6 +128,8 @@ FRAME_DTYPE = np.dtype([
     ("sp_yaw_rate", np.float64), ("sp_att", np.float64, (3,)),
     # outputs: rotor commands (0..1), achieved u (N, N, N, N m), failsafe output
     ("rotor_cmd", np.float64, (4,)), ("u", np.float64, (4,)), ("safe_cmd", np.float64, (4,)),
+    # the x/y loop: where the last tick's x/y came from (core.XY_SRC_*)
+    ("xy_src", np.int64),
     ("safe_u1_n", np.float64), ("mix_flags", np.int64), ("saturated", np.int64),
     ("sat_episode", np.int64), ("sat_clear_us", np.int64), ("ctrl_ticks", np.int64),
     # the controller kernel: 1 when it runs in frame_step; the FOH step it is set up for
@@ -219,6 +225,10 @@ def frame_estimate(fs: Any, t_us: int, S: F64Array, prm: F64Array, qs: Any) -> i
         r.vz = r.rx_f[12]
         d = t_us - r.t_truth_us
         fresh = d >= 0 and d <= r.sens_to_us
+        for i in range(3):  # ideal measurements: the navigation estimate is the truth
+            r.nav_p_ned[i] = r.rx_f[7 + i]
+            r.nav_v_ned[i] = r.rx_f[10 + i]
+        r.nav_valid = 1 if fresh else 0
     else:
         fresh = False
     r.sensor_lost = 0
@@ -362,14 +372,17 @@ def frame_step(fs: Any, S: F64Array, meas: F64Array, foh: F64Array, par: F64Arra
         flags = euler_fl_core_tick(meas, S[S_YPR:S_YPR + 3], S[S_YPR_RATE:S_YPR_RATE + 3],
                                    S[S_OMEGA:S_OMEGA + 3], r.z, r.vz, r.sp_p, r.sp_yaw,
                                    r.sp_v, r.sp_yaw_rate, r.dt_s, foh, par, st, tel, u,
-                                   mix_ws, obs_x, r.inv_mass)
+                                   mix_ws, obs_x, r.inv_mass, r.nav_p_ned, r.nav_v_ned,
+                                   r.nav_valid)
     else:
         flags = euler_fl_core_tick(meas, r.truth_ypr, r.truth_ypr_rate, r.rx_f[4:7], r.z,
                                    r.vz, r.sp_p, r.sp_yaw, r.sp_v, r.sp_yaw_rate, r.dt_s,
-                                   foh, par, st, tel, u, mix_ws, obs_x, r.inv_mass)
+                                   foh, par, st, tel, u, mix_ws, obs_x, r.inv_mass,
+                                   r.nav_p_ned, r.nav_v_ned, r.nav_valid)
     if flags < 0:
         r.mix_flags = flags
         return EV_BAD_U
+    r.xy_src = int(meas[XY_SRC_INDEX])
     for i in range(4):
         r.rotor_cmd[i] = mix_ws[WS_ROTOR_CMD + i]
         r.u[i] = mix_ws[WS_U_ACHIEVED + i]

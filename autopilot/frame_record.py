@@ -35,6 +35,11 @@ class FrameRecord:
         """Rotor commands of the current frame (0..1; a live view)."""
         self.u: F64Array = r["u"]
         """Achieved u of the last tick (u1..u3 N, u4 N m; a live view)."""
+        self.nav_p_ned: F64Array = r["nav_p_ned"]
+        """Navigation estimate of the position (m, NED; a live view): the truth with
+        ``--estimator truth``, the onboard estimator's otherwise; valid when ``nav_valid``."""
+        self.nav_v_ned: F64Array = r["nav_v_ned"]
+        """Navigation estimate of the velocity (m/s, NED; a live view)."""
         self._truth = HilStateQuaternion(-1, rx_f[0:4], rx_f[4:7], rx_f[7:10], rx_f[10:13],
                                          rx_f[13:16])
         self._sensor = HilSensor(-1, rx_f[16:19], rx_f[19:22], rx_f[22:25], 0.0, 0.0, 0.0, 0)
@@ -165,6 +170,16 @@ class FrameRecord:
     @home_z.setter
     def home_z(self, value: float) -> None:
         self._r["home_z"] = value
+
+    @property
+    def nav_valid(self) -> int:
+        """1 when the navigation estimate (``nav_p_ned``, ``nav_v_ned``) is usable, else 0."""
+        return int(self._r["nav_valid"])
+
+    @property
+    def xy_source(self) -> int:
+        """Where the last control tick's x/y came from (``autopilot.core.XY_SRC_*``)."""
+        return int(self._r["xy_src"])
 
     @property
     def saturated(self) -> bool:

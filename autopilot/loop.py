@@ -38,6 +38,7 @@ import numpy as np
 
 from autopilot import sim_io
 from autopilot.control import CONTROLLER_NAMES
+from autopilot.control.euler_fl import XY_LOOP_DEFAULT, XY_LOOPS
 from autopilot.gcs_link import GcsLink
 from autopilot.params import ParamError
 from autopilot.peers import PeerTable
@@ -104,6 +105,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=number_in(1.0, 10_000.0), default=250.0,
                    help="control rate, Hz (1-10000)")
     p.add_argument("--estimator", choices=ESTIMATORS, default="onboard")
+    p.add_argument("--xy-loop", choices=XY_LOOPS, default=None,
+                   help="x/y: open (the paper: never fed back) or closed (outer loop on the "
+                        "navigation estimate); default: "
+                        + ", ".join(f"{v} with --estimator {k}" for k, v in
+                                    XY_LOOP_DEFAULT.items()))
     p.add_argument("--realtime", action="store_true", help="run on the wall clock (no lockstep)")
     p.add_argument("--rt-priority", type=rt_priority, default=0, metavar="N",
                    help="with --realtime: run under SCHED_FIFO at priority N (1-99; Linux, "
@@ -667,7 +673,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         vehicle = load_vehicle(args.vehicle)
         config = AutopilotConfig(vehicle, model_scale=args.model_scale,
                                  controller=args.controller, adaptive=args.adaptive,
-                                 rate_hz=args.rate, estimator=args.estimator)
+                                 rate_hz=args.rate, estimator=args.estimator,
+                                 xy_loop=args.xy_loop)
         core = AutopilotCore(config)
     except (VehicleConfigError, ValueError) as e:
         return _fail(str(e))

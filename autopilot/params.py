@@ -172,6 +172,13 @@ def default_specs(vehicle: VehicleParams | None = None, sys_id: int = 1) -> tupl
             "EFL_ADAPTIVE", 1, 0, 1, "", "1: adaptive moment estimator on, 0: plain linearizing law"
         ),
         _c("EFL_MOM_BOUND", 1.0, 0.0, 100.0, "N m", "Bound on each estimated aerodynamic moment"),
+        _i("EFL_XY_LOOP", 0, 0, 1, "",
+           "0: x/y open loop (the paper), 1: outer x/y loop closed on the navigation estimate; "
+           "set only while landed"),
+        _c("EFL_XY_KP", 4.0, 0.0, 100.0, "1/s^2",
+           "Outer x/y loop: position gain k_p (4 with EFL_XY_KV 4: double pole at -2 rad/s)"),
+        _c("EFL_XY_KV", 4.0, 0.0, 100.0, "1/s", "Outer x/y loop: velocity gain k_v"),
+        _c("EFL_XY_TILT", 0.6, 0.05, 1.2, "rad", "Outer x/y loop: tilt limit of its acceleration"),
         _c("MDL_MASS", m, 0.01, 1000.0, "kg", "Controller model: mass"),
         _c("MDL_IXX", ix, 1e-6, 100.0, "kg m^2", "Controller model: inertia about body x (FRD)"),
         _c("MDL_IYY", iy, 1e-6, 100.0, "kg m^2", "Controller model: inertia about body y (FRD)"),

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from autopilot.control.euler_fl import EulerFLController, EulerFLGains
+from autopilot.control.euler_fl import XY_LOOPS, EulerFLController, EulerFLGains
 from autopilot.core import FlightCore
 from autopilot.observer import XYObserver
 from autopilot.params import ParamError, ParamStore, SetOutcome
@@ -27,6 +27,8 @@ def gains_and_model(params: ParamStore, model: VehicleParams,
         lam=float(v["EFL_LAM"]), k_v=float(v["EFL_KV"]),
         gamma=(float(v["EFL_GAMMA_P"]), float(v["EFL_GAMMA_Q"]), float(v["EFL_GAMMA_R"])),
         adaptive=bool(v["EFL_ADAPTIVE"]), moment_bound_nm=float(v["EFL_MOM_BOUND"]),
+        xy_loop=XY_LOOPS[int(v["EFL_XY_LOOP"])], xy_kp=float(v["EFL_XY_KP"]),
+        xy_kv=float(v["EFL_XY_KV"]), xy_tilt_max=float(v["EFL_XY_TILT"]),
     )
     model = replace(model, mass=float(v["MDL_MASS"]),
                     inertia=(float(v["MDL_IXX"]), float(v["MDL_IYY"]), float(v["MDL_IZZ"])),
@@ -34,16 +36,25 @@ def gains_and_model(params: ParamStore, model: VehicleParams,
     return gains, model
 
 
+LANDED_ONLY = ("EFL_XY_LOOP",)
+"""Parameters a PARAM_SET changes only while the vehicle is landed: switching the x/y loop in
+flight would step the desired acceleration by the feedback on the whole accumulated error."""
+
+
 def check_param_set(params: ParamStore, model: VehicleParams, param_id: bytes | str,
-                    param_value: float | bytes, param_type: int) -> SetOutcome | None:
+                    param_value: float | bytes, param_type: int,
+                    landed: bool = True) -> SetOutcome | None:
     """A PARAM_SET of a gain or model value the controller would refuse (zero gain, inertia
-    violating the triangle inequality): the refusal, with the current value in the reply,
-    before anything changes. None: the store decides."""
+    violating the triangle inequality), or of a ``LANDED_ONLY`` one while not ``landed``: the
+    refusal, with the current value in the reply, before anything changes. None: the store
+    decides."""
     name = decode_param_id(param_id)
     if not (name.startswith(("EFL_", "MDL_")) and name in params.values):
         return None
     try:
         cand = value_from_wire(param_value, param_type)
+        if name in LANDED_ONLY and not landed and cand != params.values[name]:
+            raise ParamError(f"{name} can be changed only while landed")
         if math.isfinite(cand):
             gains_and_model(params, model, {name: cand})
     except (ValueError, VehicleConfigError, ParamError) as e:

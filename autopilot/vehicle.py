@@ -41,7 +41,7 @@ import numpy as np
 from autopilot import frame as fr
 from autopilot.control import make_controller
 from autopilot.control.base import Setpoint
-from autopilot.control.euler_fl import EulerFLGains
+from autopilot.control.euler_fl import XY_LOOPS, EulerFLGains, default_xy_loop
 from autopilot.core import FlightCore
 from autopilot.estimator import StateEstimator
 from autopilot.frame import IDLE_CMD, LANDED_THRUST_FRAC, TAKEOFF_TRIGGER_M
@@ -102,19 +102,28 @@ class AutopilotConfig:
     rate_hz: float = 250.0
     estimator: str = "onboard"
     sys_id: int = 1
+    xy_loop: str | None = None
+    """``open`` | ``closed``; None: ``euler_fl.default_xy_loop(estimator)``."""
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+        if self.xy_loop is not None and self.xy_loop not in XY_LOOPS:
+            raise ValueError(f"xy_loop must be one of {XY_LOOPS}, got {self.xy_loop!r}")
+
+    @property
+    def xy_loop_mode(self) -> str:
+        """The x/y mode this configuration flies (its own, or the estimator's default)."""
+        return self.xy_loop if self.xy_loop is not None else default_xy_loop(self.estimator)
         if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 10_000.0):
             raise ValueError(f"control rate must be in [1, 10000] Hz, got {self.rate_hz!r}")
 
 
 def autopilot_specs(model: VehicleParams, adaptive: bool,
-                    sys_id: int = 1) -> tuple[ParamSpec, ...]:
+                    sys_id: int = 1, xy_loop: str = "open") -> tuple[ParamSpec, ...]:
     """``params.default_specs`` with the defaults the controller really uses: EFL_GAMMA_* from
-    ``EulerFLGains.gamma_for(model)``, EFL_MOM_BOUND from the gains, EFL_ADAPTIVE from the
-    configuration."""
+    ``EulerFLGains.gamma_for(model)``, EFL_MOM_BOUND from the gains, EFL_ADAPTIVE and
+    EFL_XY_LOOP from the configuration."""
     gains = EulerFLGains(adaptive=adaptive)
     gamma = gains.gamma_for(model)
     out = []
@@ -126,6 +135,8 @@ def autopilot_specs(model: VehicleParams, adaptive: bool,
             s = replace(s, default=gains.moment_bound_nm)
         elif s.name == "EFL_ADAPTIVE":
             s = replace(s, default=1 if adaptive else 0)
+        elif s.name == "EFL_XY_LOOP":
+            s = replace(s, default=XY_LOOPS.index(xy_loop))
         out.append(s)
     return tuple(out)
 
@@ -137,10 +148,12 @@ class AutopilotCore(FrameRecord):
         self.config = config
         self.plant_preset = config.vehicle
         model = config.vehicle.scaled(config.model_scale)
-        self.params = ParamStore(autopilot_specs(model, config.adaptive, config.sys_id))
+        self.params = ParamStore(autopilot_specs(model, config.adaptive, config.sys_id,
+                                                 config.xy_loop_mode))
         self.params.on_change(self._on_param_change)
         self.model = model
-        controller = make_controller(config.controller, model, adaptive=config.adaptive)
+        controller = make_controller(config.controller, model, adaptive=config.adaptive,
+                                     xy_loop=config.xy_loop_mode)
         self.flight = FlightCore(controller, model)
         self.supervisor = Supervisor(Timeouts(float(self.params.get("COM_OBL_HOLD_T"))))
         self.queue = SetpointQueue()
@@ -228,7 +241,8 @@ class AutopilotCore(FrameRecord):
     def handle_param_set(self, param_id: bytes | str, param_value: float | bytes,
                          param_type: int) -> SetOutcome:
         """PARAM_SET with the controller's own validation (``tuning.check_param_set``)."""
-        refused = check_param_set(self.params, self.model, param_id, param_value, param_type)
+        refused = check_param_set(self.params, self.model, param_id, param_value, param_type,
+                                  landed=not self.armed or self._current_facts().landed)
         if refused is not None:
             return refused
         return self.params.handle_param_set(param_id, param_value, param_type)
@@ -265,9 +279,10 @@ class AutopilotCore(FrameRecord):
         return self.supervisor.state
 
     def belief_p_ned(self) -> F64Array:
-        """Position belief: observer x, y and the estimated z (m, NED)."""
+        """Position belief: x, y from ``FlightCore.position_xy`` (the navigation estimate with
+        the x/y loop closed, else the observer) and the estimated z (m, NED)."""
         p = np.empty(3)
-        p[0:2] = self.flight.observer.p_ned_xy
+        p[0:2] = self.flight.position_xy(self.nav_p_ned, self.nav_valid)
         p[2] = self.z
         return p
 
@@ -442,7 +457,8 @@ class AutopilotCore(FrameRecord):
         sp.yaw = float(r["sp_yaw"])
         sp.yaw_rate = float(r["sp_yaw_rate"])
         mix = self.flight.step_inplace(self.t_s, float(r["dt_s"]), self.ypr, self.ypr_rate,
-                                       self.omega_frd, self.z, self.vz, sp)
+                                       self.omega_frd, self.z, self.vz, sp, self.nav_p_ned,
+                                       self.nav_v_ned, self.nav_valid)
         self.rotor_cmd[:] = mix.rotor_cmd
         self.u[:] = mix.u_achieved
         r["ctrl_ticks"] += 1

@@ -26,8 +26,40 @@ Per tick (``update``), one numba kernel does, in the paper's notation (NED, ``x1
    clipped to ``+-moment_bound_nm`` per component.
 
 The yaw error is wrapped to [-pi, pi). M and K come from ``autopilot.control.model`` with the
-controller's model (its belief; it may differ from the plant). x and y are open loop, exactly as
-in the paper: ``meas.p_ned[:2]`` is not used.
+controller's model (its belief; it may differ from the plant).
+
+x and y (``EulerFLGains.xy_loop``):
+
+- ``"open"``: exactly the paper: ``a_d`` is the filtered reference's acceleration and
+  ``meas.p_ned[:2]``, ``meas.v_ned[:2]`` are not used.
+- ``"closed"``: an outer position loop around step 2. With the navigation estimate ``p, v``
+  (``meas.p_ned[:2]``, ``meas.v_ned[:2]``; ``autopilot.core`` chooses where they come from)
+  and ``e = x_d - p``::
+
+      f   = k_v (x_d' - v) + k_p (x_d - p)         (PD feedback, m/s^2)
+      a_d = x_d'' + f                              (horizontal components)
+
+  The jets of ``a_d`` need ``f'`` and ``f''``: with ``e2 = x_d'' - a`` and ``e3 = x_d''' - a'``,
+  where ``a``, ``a'`` are the vehicle's horizontal acceleration and jerk as the model gives them
+  from the measured attitude, its rate and this tick's thrust (``a = -(R e3)_xy u1 / m``,
+  ``a'`` from jets of ``R e3`` on ``(ypr, ypr')``, ``u1`` held over the tick)::
+
+      f'  = k_v e2 + k_p e'
+      f'' = k_v e3 + k_p e2
+
+  These are the time derivatives of ``f`` along the flight itself (dynamic extension), so the
+  angle law keeps its own error dynamics whatever the outer loop asks: linearised about hover
+  the closed loop has the poles of both loops, uncoupled, ``{-w, -w}`` of the PD and
+  ``{-8, -8}`` of the angles. (Derivatives taken along the outer loop's ideal dynamics instead,
+  ``v' = a_d``, are wrong exactly while the attitude has not caught up: a 1 m offset then
+  settles in 5.2 s instead of 2.9 s.) ``tests/test_xy_loop.py`` checks the desired angles'
+  derivatives against finite differences and the step response against
+  ``(1 + w t) exp(-w t)``. The horizontal ``a_d`` is then limited
+  to the tilt ``|a_d,xy| <= (g - a_d,z) tan(tilt_max)``; when the limit acts, ``a_d,xy`` and
+  its two derivatives are scaled by the same factor (the factor's own derivative is neglected).
+  There is no integral term. With a double pole at ``-w`` (``k_v = 2 w``, ``k_p = w^2``) the
+  error from a position offset ``e0`` at rest is ``e(t) = e0 (1 + w t) exp(-w t)``: no
+  overshoot, within 2 % after ``w t = 5.83``.
 """
 
 from __future__ import annotations
@@ -49,6 +81,18 @@ _ASIN_LIMIT = math.sin(math.radians(85.0))
 """asin arguments are clipped to +-sin(85 deg) so an extreme reference cannot produce NaN."""
 _MIN_TILT_COS = 0.1
 """Floor of cos(theta) cos(phi) in the altitude law (|tilt| beyond ~84 deg): u1 stays finite."""
+_MIN_LIFT_M_S2 = 0.1
+"""Floor of g - a_d,z in the tilt limit of the closed x/y loop (a commanded free fall)."""
+XY_LOOPS = ("open", "closed")
+"""The x/y modes: ``open`` is the paper (x/y never fed back), ``closed`` the outer loop."""
+XY_LOOP_DEFAULT = {"truth": "open", "onboard": "open"}
+"""The x/y mode a flight gets when it does not say, per estimator (the autopilot's
+``--estimator``; realistic sensors fly with ``onboard``). The one place that decides it."""
+
+
+def default_xy_loop(estimator: str) -> str:
+    """The x/y mode of a flight with ``estimator`` that does not choose one."""
+    return XY_LOOP_DEFAULT[estimator]
 
 
 @dataclass(frozen=True)
@@ -70,6 +114,10 @@ class EulerFLGains:
       demonstrate that it diverges.
     - ``moment_bound_nm``: each component of A_hat is clipped to +- this (N m), so a bad
       transient cannot wind the estimate up.
+    - ``xy_loop``: ``"open"`` (the paper) or ``"closed"`` (the outer x/y loop, module docstring).
+    - ``xy_kp`` (1/s^2), ``xy_kv`` (1/s): the outer loop's PD gains. 4 and 4 put a double pole
+      at -2 rad/s, a quarter of the attitude loop's -8.
+    - ``xy_tilt_max``: tilt limit of the outer loop's horizontal acceleration, rad (0.6: 34 deg).
     """
 
     lambda_v: float = 16.0
@@ -80,9 +128,17 @@ class EulerFLGains:
     adaptive: bool = False
     adaptation_sign: float = +1.0
     moment_bound_nm: float = 0.5
+    xy_loop: str = "open"
+    xy_kp: float = 4.0
+    xy_kv: float = 4.0
+    xy_tilt_max: float = 0.6
 
     def __post_init__(self) -> None:
-        for name in ("lambda_v", "lambda_p", "lam", "k_v", "moment_bound_nm"):
+        if self.xy_loop not in XY_LOOPS:
+            raise ValueError(f"xy_loop must be one of {XY_LOOPS}, got {self.xy_loop!r}")
+        if not (math.isfinite(self.xy_tilt_max) and 0.0 < self.xy_tilt_max < 1.5):
+            raise ValueError(f"xy_tilt_max must be in (0, 1.5) rad, got {self.xy_tilt_max!r}")
+        for name in ("lambda_v", "lambda_p", "lam", "k_v", "moment_bound_nm", "xy_kp", "xy_kv"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name} must be a positive finite number, got {v!r}")
@@ -104,7 +160,8 @@ class EulerFLGains:
 # par: parameters (constant)
 _P_M, _P_G, _P_D, _P_I, _P_LV, _P_LP, _P_LAM, _P_KV, _P_GAM, _P_SIGN, _P_BOUND, _P_ADAPT = (
     0, 1, 2, 3, 6, 7, 8, 9, 10, 13, 14, 15)
-_PAR_N = 16
+_P_XY, _P_XKP, _P_XKV, _P_XTAN = 16, 17, 18, 19  # closed x/y loop: on, k_p, k_v, tan(tilt_max)
+_PAR_N = 20
 # st: state: filter (4 channels x (y, y', y'')), A_hat, last unwrapped yaw setpoint
 _S_F, _S_A, _S_YAW = 0, 12, 15
 _ST_N = 16
@@ -112,7 +169,8 @@ _ST_N = 16
 _T_REF = 0  # (4 channels x 5 derivatives): x, y, z, psi
 _T_YPR_D, _T_YPR_RATE_D, _T_YPR_ACC_D, _T_S, _T_A, _T_U, _T_U1D, _T_E = (
     20, 23, 26, 29, 32, 35, 39, 40)
-_TEL_N = 43
+_T_AFB, _T_XSAT = 43, 45  # closed x/y loop: horizontal feedback f (2, m/s^2), tilt limit acted
+_TEL_N = 46
 
 
 @njit(cache=True, inline="always")
@@ -187,6 +245,64 @@ def desired_attitude_jets(a_ned: F64Array, j_ned: F64Array, s_ned: F64Array,
     return out
 
 
+@njit(cache=True, inline="always")
+def xy_loop_closed(par: F64Array) -> bool:
+    """Whether the controller parameters ``par`` close the x/y loop."""
+    return par[_P_XY] != 0.0
+
+
+@njit(cache=True)
+def _thrust_accel_jets(ypr: F64Array, ypr_rate: F64Array, u1_over_m: float
+                       ) -> tuple[float, float, float, float]:
+    """``(a_x, a_x', a_y, a_y')`` of ``a = -(R e3) u1 / m`` (m/s^2, m/s^3) for the attitude
+    ``ypr`` moving at ``ypr_rate``, u1 constant; ``R e3 = (c psi s th c ph + s psi s ph,
+    s psi s th c ph - c psi s ph, c th c ph)``."""
+    sy0, sy1, _, cy0, cy1, _ = _jsincos(ypr[0], ypr_rate[0], 0.0)
+    st0, st1, _, _, _, _ = _jsincos(ypr[1], ypr_rate[1], 0.0)
+    sp0, sp1, _, cp0, cp1, _ = _jsincos(ypr[2], ypr_rate[2], 0.0)
+    stcp = _jmul(st0, st1, 0.0, cp0, cp1, 0.0)
+    t1 = _jmul(cy0, cy1, 0.0, stcp[0], stcp[1], 0.0)
+    t2 = _jmul(sy0, sy1, 0.0, sp0, sp1, 0.0)
+    t3 = _jmul(sy0, sy1, 0.0, stcp[0], stcp[1], 0.0)
+    t4 = _jmul(cy0, cy1, 0.0, sp0, sp1, 0.0)
+    return (-(t1[0] + t2[0]) * u1_over_m, -(t1[1] + t2[1]) * u1_over_m,
+            -(t3[0] - t4[0]) * u1_over_m, -(t3[1] - t4[1]) * u1_over_m)
+
+
+@njit(cache=True)
+def xy_feedback(acc: F64Array, jerk: F64Array, snap: F64Array, ref: F64Array, p_ned: F64Array,
+                v_ned: F64Array, ypr: F64Array, ypr_rate: F64Array, u1_over_m: float, g: float,
+                par: F64Array, tel: F64Array) -> None:
+    """The closed x/y loop (module docstring): add the PD feedback ``f`` and its derivatives
+    along the flight to the horizontal desired acceleration ``acc`` (m/s^2), jerk and snap, in
+    place, then limit the tilt. ``ref`` is the reference's (4 x 5) block; ``u1_over_m`` this
+    tick's thrust over the model mass (m/s^2)."""
+    kp, kv = par[_P_XKP], par[_P_XKV]
+    ax, ax1, ay, ay1 = _thrust_accel_jets(ypr, ypr_rate, u1_over_m)
+    a = (ax, ay)
+    a1 = (ax1, ay1)
+    for i in range(2):
+        e = ref[5 * i] - p_ned[i]
+        e1 = ref[5 * i + 1] - v_ned[i]
+        e2 = ref[5 * i + 2] - a[i]
+        e3 = ref[5 * i + 3] - a1[i]
+        f = kv * e1 + kp * e
+        acc[i] += f
+        jerk[i] += kv * e2 + kp * e1
+        snap[i] += kv * e3 + kp * e2
+        tel[_T_AFB + i] = f
+    limit = max(g - acc[2], _MIN_LIFT_M_S2) * par[_P_XTAN]
+    n = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1])
+    sat = n > limit
+    if sat:
+        c = limit / n
+        for i in range(2):
+            acc[i] *= c
+            jerk[i] *= c
+            snap[i] *= c
+    tel[_T_XSAT] = 1.0 if sat else 0.0
+
+
 @njit(cache=True)
 def _angle_torque(ypr: F64Array, ypr_rate: F64Array, x1d2: F64Array, e: F64Array,
                   ed: F64Array, s: F64Array, dt: float, par: F64Array, st: F64Array,
@@ -233,17 +349,19 @@ def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F6
     jerk = np.array([ref[3], ref[8], ref[13]])
     snap = np.array([ref[4], ref[9], ref[14]])
     psi_d, psi_d1, psi_d2 = ref[15], ref[16], ref[17]
-    # 2. desired angles
-    jet = desired_attitude_jets(acc, jerk, snap, psi_d, psi_d1, psi_d2, g)
-    x1d = np.array([psi_d, jet[0], jet[3]])
-    x1d1 = np.array([psi_d1, jet[1], jet[4]])
-    x1d2 = np.array([psi_d2, jet[2], jet[5]])
-    # 3. altitude (NED; e = desired - measured)
+    # 3. altitude (NED; e = desired - measured), first: the closed x/y loop takes this u1
     ez = ref[10] - p_ned[2]
     ezd = ref[11] - v_ned[2]
     v1 = ref[12] + par[_P_LV] * ezd + par[_P_LP] * ez
     ctc = max(math.cos(ypr[1]) * math.cos(ypr[2]), _MIN_TILT_COS)
     u1 = max(0.0, m * (g - v1) / ctc)
+    if par[_P_XY] != 0.0:
+        xy_feedback(acc, jerk, snap, ref, p_ned, v_ned, ypr, ypr_rate, u1 / m, g, par, tel)
+    # 2. desired angles
+    jet = desired_attitude_jets(acc, jerk, snap, psi_d, psi_d1, psi_d2, g)
+    x1d = np.array([psi_d, jet[0], jet[3]])
+    x1d1 = np.array([psi_d1, jet[1], jet[4]])
+    x1d2 = np.array([psi_d2, jet[2], jet[5]])
     # 4. angles: e = x1 - x1_d (yaw wrapped), s = e' + lam e
     e = ypr - x1d
     e[0] = wrap_pi(e[0])
@@ -351,6 +469,7 @@ class EulerFLController:
             "s": ro[_T_S:_T_S + 3],
             "wind_moment_estimate_frd": ro[_T_A:_T_A + 3],
             "u": ro[_T_U:_T_U + 4],
+            "xy_feedback_ned": ro[_T_AFB:_T_AFB + 2],
         }
 
     def _pack(self, model: VehicleParams, gains: EulerFLGains) -> F64Array:
@@ -365,6 +484,9 @@ class EulerFLController:
         par[_P_SIGN] = gm.adaptation_sign
         par[_P_BOUND] = gm.moment_bound_nm
         par[_P_ADAPT] = 1.0 if gm.adaptive else 0.0
+        par[_P_XY] = 1.0 if gm.xy_loop == "closed" else 0.0
+        par[_P_XKP], par[_P_XKV] = gm.xy_kp, gm.xy_kv
+        par[_P_XTAN] = math.tan(gm.xy_tilt_max)
         return par
 
     def retune(self, model: VehicleParams, gains: EulerFLGains) -> None:
@@ -466,6 +588,8 @@ class EulerFLController:
             "wind_moment_estimate_frd": tel[_T_A:_T_A + 3].copy(),
             "u": tel[_T_U:_T_U + 4].copy(),
             "u1_desired": float(tel[_T_U1D]),
+            "xy_feedback_ned": tel[_T_AFB:_T_AFB + 2].copy(),
+            "xy_tilt_limited": float(tel[_T_XSAT]),
         }
 
     @property

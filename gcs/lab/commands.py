@@ -28,7 +28,7 @@ from gcs.lab.outputs import (
     print_summary,
     write_flight_outputs,
 )
-from gcs.lab.scenarios import FLOWN_FIELDS, FlightSpec, spec_from_args
+from gcs.lab.scenarios import FLOWN_FIELDS, XY_LOOPS, FlightSpec, spec_from_args
 from gcs.telemetry_log import collect_tlog, expected_rows
 from gcs.tlog import TlogWriter
 from protocols.dialect import eulerfl as mav
@@ -37,7 +37,7 @@ from protocols.dialect import eulerfl as mav
 def cmd_reproduce(args: Any) -> int:
     from gcs.lab.reproduce import run_inprocess, write_outputs
 
-    spec = spec_from_args(args, default_rate_hz=500.0, default_ground=False)
+    spec = spec_from_args(args, default_rate_hz=500.0, default_ground=False, default_xy="open")
     result = run_inprocess(spec)
     out = write_outputs(result, args.out, figures=not args.no_figures)
     print_summary(result.summary)
@@ -122,6 +122,8 @@ def cmd_fly(args: Any) -> int:
         client = _client_with_truth(args, tlog)
         with client:
             opts = _fly_options(args, None)
+            spec = replace(spec, xy_loop=_set_xy_loop(client, getattr(args, "xy_loop", None),
+                                                      opts.heartbeat_timeout_s))
             try:
                 outcome = fly(client, spec, opts)
             finally:
@@ -129,6 +131,16 @@ def cmd_fly(args: Any) -> int:
                     opts.live.close()
     return _finish(outcome, spec, args, paths, "realtime" if args.realtime else "lockstep",
                    {"instance": args.instance}, spec_fields=FLOWN_FIELDS)
+
+
+def _set_xy_loop(client: GcsClient, want: str | None, timeout_s: float) -> str:
+    """The running autopilot's x/y loop (EFL_XY_LOOP), set to ``want`` first when given (the
+    autopilot takes it only while landed); the mode it flies."""
+    client.wait_heartbeat(timeout_s)
+    if want is not None:
+        client.param_set("EFL_XY_LOOP", XY_LOOPS.index(want))
+    value, _ = client.param_get("EFL_XY_LOOP")
+    return XY_LOOPS[int(value)]
 
 
 def _with_log_rate(spec: FlightSpec, rate: float) -> FlightSpec:

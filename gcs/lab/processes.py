@@ -203,7 +203,7 @@ def autopilot_argv(spec: FlightSpec, instance: int, realtime: bool,
             "--model-scale", repr(spec.model_scale),
             "--adaptive" if spec.adaptive else "--no-adaptive",
             "--rate", repr(spec.control_rate_hz), "--estimator", spec.estimator,
-            "--controller", spec.controller]
+            "--controller", spec.controller, "--xy-loop", spec.xy_loop]
     if realtime:
         argv.append("--realtime")
     return argv

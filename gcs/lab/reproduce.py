@@ -46,7 +46,7 @@ def run_inprocess(spec: FlightSpec) -> FlightResult:
                                              disturbance_moment_frd_nm=spec.wind_moment_frd_nm,
                                              ground=spec.ground))
     core = FlightCore(make_controller(spec.controller, model, adaptive=spec.adaptive,
-                                      gamma=spec.gamma), model)
+                                      gamma=spec.gamma, xy_loop=spec.xy_loop), model)
     core.reset(0.0, plant.ypr, plant.p_ned)
     wind_true = np.array(spec.wind_moment_frd_nm, dtype=np.float64)
 
@@ -69,12 +69,13 @@ def run_inprocess(spec: FlightSpec) -> FlightResult:
     for k in range(n_steps + 1):
         t = k * dt
         trajectory(t, out=sp)
-        mix = step_core(t, dt, ypr, ypr_rate, omega, p_true[2], v_true[2], sp)
+        mix = step_core(t, dt, ypr, ypr_rate, omega, p_true[2], v_true[2], sp, p_true, v_true,
+                        1)  # (ideal measurements: the navigation estimate is the truth)
         if k % decim == 0 or k == n_steps:
             tel = tel_views if tel_views is not None else ctrl.telemetry()
             t_now[0] = t
             np.concatenate((t_now, p_true, v_true, ypr, tel["ref_p_ned"], tel["ypr_desired"],
-                            core.meas.p_ned,  # the belief at t, before this tick's update
+                            core.observer_belief_view,  # at t, before this tick's update
                             ypr, tel["u"], mix.u_achieved, mix.rotor_cmd,
                             tel["wind_moment_estimate_frd"], wind_true, tel["s"]),
                            out=table[row])

@@ -12,6 +12,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from typing import Any
 
+from autopilot.control.euler_fl import XY_LOOPS, default_xy_loop
 from protocols.cli_args import positive_number, vector3
 from protocols.vehicle import VehicleParams, load_vehicle
 
@@ -41,6 +42,7 @@ class FlightSpec:
     log_rate_hz: float = 100.0
     gamma: tuple[float, float, float] | None = None  # adaptation gain; None: controller default
     ground: bool = True  # a ground plane at z = 0 (the paper has none: ``reproduce`` turns it off)
+    xy_loop: str = "open"  # "open" (the paper) | "closed" (outer x/y loop on the nav estimate)
 
     def as_dict(self, names: Iterable[str] | None = None) -> dict[str, Any]:
         """The fields (those in ``names``, default all) as JSON-ready values."""
@@ -71,7 +73,7 @@ def _gamma(text: str) -> tuple[float, float, float]:
 
 
 FLOWN_FIELDS = ("scenario", "duration_s", "control_rate_hz", "trajectory", "log_rate_hz",
-                "ground")
+                "ground", "xy_loop")
 """What the ground station applies to a flight: ``fly`` flies running processes, whose
 vehicle, sensors, estimator, disturbance and model were set when they started."""
 
@@ -97,6 +99,13 @@ def add_flown_arguments(p: argparse.ArgumentParser, running_pair: bool = False) 
                         help="the pair has no ground plane: command land, do not wait"
                         if running_pair else
                         "no ground plane (the paper's setting; default of reproduce)")
+    p.add_argument("--xy-loop", choices=XY_LOOPS, default=None,
+                   help="set the running autopilot's x/y loop (EFL_XY_LOOP) before arming; "
+                        "default: leave it as it is"
+                   if running_pair else
+                   "x/y open (the paper: never fed back) or closed (outer loop on the "
+                   "navigation estimate); default: reproduce open, else per estimator "
+                   "(autopilot.control.euler_fl.XY_LOOP_DEFAULT)")
 
 
 def add_flight_arguments(p: argparse.ArgumentParser) -> None:
@@ -123,8 +132,10 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def spec_from_args(args: argparse.Namespace, default_rate_hz: float,
-                   default_ground: bool = True) -> FlightSpec:
-    """Scenario defaults, overridden by explicit options; validates the vehicle now."""
+                   default_ground: bool = True, default_xy: str | None = None) -> FlightSpec:
+    """Scenario defaults, overridden by explicit options; validates the vehicle now.
+    ``default_xy``: the x/y mode without ``--xy-loop`` (None: ``default_xy_loop`` of the
+    estimator)."""
     scale, moment, adaptive = SCENARIOS[args.scenario]
     base = FlightSpec()
 
@@ -149,6 +160,8 @@ def spec_from_args(args: argparse.Namespace, default_rate_hz: float,
         ground=given("ground", default_ground),
         gamma=given("gamma", None),
     )
+    xy_default = default_xy if default_xy is not None else default_xy_loop(spec.estimator)
+    spec = replace(spec, xy_loop=given("xy_loop", xy_default))
     if spec.physics_rate_hz < spec.control_rate_hz:
         spec = replace(spec, physics_rate_hz=spec.control_rate_hz)
     spec.model_vehicle()  # raises VehicleConfigError with a clear message
