@@ -8,8 +8,11 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
+from gcs.comparison import series  # noqa: E402
 from gcs.flightlog import FlightLog, _wrap  # noqa: E402
+from protocols.types import F64Array  # noqa: E402
 
 ANGLES = ("psi", "theta", "phi")
 AXES = ("x", "y", "z")
@@ -112,5 +115,37 @@ def write_figures(log: FlightLog, out_dir: str | Path, title: str = "") -> list[
     ax3.legend(loc="best", fontsize=8)
     ax3.set_title(f"Path {title}")
     paths.append(_save(fig, out / "path3d.png"))
+    paths.append(_comparison_figure(log, out, title))
     return paths
+
+
+def _comparison_figure(log: FlightLog, out: Path, title: str) -> Path:
+    """observer_vs_estimate.png: per axis x, y, z, the observer's and the navigation
+    estimate's error against truth, the estimate's +-3 sigma band (when it publishes its
+    covariance) and the tracking error of the truth (``gcs.comparison.series``)."""
+    t = log["t"]
+
+    def channel(name: str) -> F64Array | None:
+        return log[name] if name in log.data else None
+
+    s = series(t, log["p_true_ned"], log["v_true_ned"], log["ref_p_ned"], log["p_obs_ned"],
+               channel("p_nav_ned"), None, channel("p_nav_var_ned"))
+    fig, axs = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for i, name in enumerate(AXES):
+        ax = axs[i]
+        if i < 2:
+            ax.plot(t, s["observer_error"][:, i], color="C0", label="observer - truth")
+        est = s.get("estimate_error")
+        if est is not None and np.any(np.isfinite(est[:, i])):
+            ax.plot(t, est[:, i], color="C1", label="estimate - truth")
+            s3 = s.get("estimate_sigma3")
+            if s3 is not None and np.any(np.isfinite(s3[:, i])):
+                ax.fill_between(t, -s3[:, i], s3[:, i], color="C1", alpha=0.2,
+                                label="estimate 3 sigma")
+        ax.plot(t, s["tracking_error"][:, i], "--", color="C2", label="reference - truth")
+        ax.set_ylabel(f"{name} [m]")
+        ax.legend(loc="best", fontsize=8)
+    axs[0].set_title(f"Observer, estimate and truth {title}")
+    axs[-1].set_xlabel("t [s]")
+    return _save(fig, out / "observer_vs_estimate.png")
 

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.comparison import compare
 from protocols.types import F64Array
 
 # channel name -> (width, meaning). Frames NED/FRD, SI units.
@@ -32,6 +33,9 @@ CHANNELS: dict[str, tuple[int, str]] = {
     "wind_est_frd": (3, "adaptive estimate A_hat of the wind moments, N m"),
     "wind_true_frd": (3, "true disturbance moment, N m"),
     "s": (3, "composite tracking error s = e_dot + lambda e, rad/s"),
+    "p_nav_ned": (3, "navigation estimate of the position (EKF; truth with ideal sensors), m"),
+    "v_nav_ned": (3, "navigation estimate of the velocity, m/s"),
+    "p_nav_var_ned": (3, "the estimate's own position variances (covariance diagonal), m^2"),
 }
 
 
@@ -125,9 +129,20 @@ def summarize(log: FlightLog, *, scenario: str, mode: str, control_rate_hz: floa
             "settled_5pct_s": _settling_time(t, log["wind_est_frd"], log["wind_true_frd"], 0.05),
         },
     }
+    summary["comparison"] = compare_log(log)
     if extra:
         summary.update(extra)
     return summary
+
+
+def compare_log(log: FlightLog) -> dict[str, Any]:
+    """``gcs.comparison.compare`` of the log's truth, reference, observer and estimate."""
+    def channel(name: str) -> F64Array | None:
+        return log[name] if name in log.data else None
+
+    return compare(log["t"], log["p_true_ned"], log["v_true_ned"], log["ref_p_ned"],
+                   log["p_obs_ned"], channel("p_nav_ned"), channel("v_nav_ned"),
+                   channel("p_nav_var_ned"))
 
 
 def write_summary(summary: dict[str, Any], path: str | Path) -> None:

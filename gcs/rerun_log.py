@@ -17,6 +17,7 @@ Entity layout (frames NED/FRD, SI units, as in ``gcs.flightlog.CHANNELS``)::
     /rotors/{0,1,2,3}                               Scalars, normalized commands
     /wind/{p,q,r}/{estimate,true}                   Scalars, disturbance moment FRD, N m
     /observer_error/{x,y}                           Scalars, p_obs - p_true, m
+    /estimate_error/{x,y,z}/{error,sigma3_upper,sigma3_lower}  Scalars, p_nav - p_true, +-3 sigma
     /events                                         TextLog (text, level)
 
 The paths are drawn as one short segment per sample; the blueprint's 3D view shows everything
@@ -37,14 +38,18 @@ import numpy.typing as npt
 import rerun as rr
 import rerun.blueprint as rrb
 
+from gcs.comparison import series
 from gcs.flightlog import CHANNELS, FlightLog
 from protocols.kinematics import quat_wxyz_from_ypr
 from protocols.types import F64Array
 
 TIMELINE = "sim_time"
 
-# Derived channel (not in the FlightLog): observer minus truth, NED, m.
+# Derived channels (not in the FlightLog, from gcs.comparison.series): observer minus truth,
+# estimate minus truth and its +-3 sigma, NED, m.
 _OBS_ERR = "observer_error_ned"
+_EST_ERR = "estimate_error_ned"
+_EST_S3 = "estimate_sigma3_ned"
 
 _RGB = ((228, 26, 28), (77, 175, 74), (55, 126, 184), (152, 78, 163))  # per axis / per index
 
@@ -83,7 +88,8 @@ def _build_series() -> tuple[Series, ...]:
 
     group("angles", ("psi", "theta", "phi"), {"true": "ypr_true", "desired": "ypr_desired"}, "")
     group("position", ("x", "y", "z"),
-          {"true": "p_true_ned", "desired": "ref_p_ned", "observed": "p_obs_ned"}, "")
+          {"true": "p_true_ned", "desired": "ref_p_ned", "observed": "p_obs_ned",
+           "estimate": "p_nav_ned"}, "")
     for i in range(4):
         out.append(Series(f"/controls/u{i + 1}", "u", i, f"u{i + 1}", _RGB[i], 2.0))
     for i in range(4):
@@ -93,6 +99,12 @@ def _build_series() -> tuple[Series, ...]:
     for i, ax in enumerate(("x", "y")):
         out.append(Series(f"/observer_error/{ax}", _OBS_ERR, i, f"observer error {ax}",
                           _RGB[i], 2.0))
+    for i, ax in enumerate(("x", "y", "z")):
+        out.append(Series(f"/estimate_error/{ax}/error", _EST_ERR, i, f"estimate error {ax}",
+                          _RGB[i], 2.0))
+        for name in ("upper", "lower"):
+            out.append(Series(f"/estimate_error/{ax}/sigma3_{name}", f"{_EST_S3}_{name}", i,
+                              f"{ax} 3 sigma {name}", _shade(_RGB[i], 0.45), 1.0))
     return tuple(out)
 
 
@@ -101,6 +113,7 @@ SERIES: tuple[Series, ...] = _build_series()
 PATHS: dict[str, tuple[str, tuple[int, int, int]]] = {
     "/world/path/true": ("p_true_ned", (40, 110, 220)),
     "/world/path/observer": ("p_obs_ned", (60, 170, 60)),
+    "/world/path/estimate": ("p_nav_ned", (150, 60, 170)),
     "/world/path/setpoint": ("ref_p_ned", (240, 140, 30)),
 }
 VEHICLE = "/world/vehicle"
@@ -133,6 +146,7 @@ def blueprint() -> rrb.Blueprint:
                 rrb.TimeSeriesView(origin="/rotors", name="Rotor commands (normalized)"),
                 rrb.TimeSeriesView(origin="/wind", name="Wind moment FRD (N m)"),
                 rrb.TimeSeriesView(origin="/observer_error", name="Observer error (m)"),
+                rrb.TimeSeriesView(origin="/estimate_error", name="Estimate error, 3 sigma (m)"),
                 grid_columns=2,
             ),
             column_shares=[1, 1],
@@ -166,7 +180,16 @@ def _send_block(rec: rr.RecordingStream, t: F64Array, data: Mapping[str, F64Arra
         return
     idx = [rr.TimeColumn(TIMELINE, duration=t)]
     cols = dict(data)
-    cols[_OBS_ERR] = data["p_obs_ned"][:, :2] - data["p_true_ned"][:, :2]
+    nan3 = np.full((k, 3), np.nan)
+    for name in ("p_nav_ned", "v_nav_ned", "p_nav_var_ned"):
+        cols.setdefault(name, nan3)
+    cmp = series(t, data["p_true_ned"], data["v_true_ned"], data["ref_p_ned"],
+                 data["p_obs_ned"], data.get("p_nav_ned", nan3), None,
+                 data.get("p_nav_var_ned", nan3))
+    cols[_OBS_ERR] = cmp["observer_error"]
+    cols[_EST_ERR] = cmp["estimate_error"]
+    cols[f"{_EST_S3}_upper"] = cmp["estimate_sigma3"]
+    cols[f"{_EST_S3}_lower"] = -cmp["estimate_sigma3"]
     for s in SERIES:
         rec.send_columns(s.path, indexes=idx,
                          columns=rr.Scalars.columns(scalars=cols[s.channel][:, s.col]))

@@ -11,6 +11,8 @@ Streams and what they fill (frames NED/FRD, SI, as ``gcs.flightlog.CHANNELS``):
 | WIND_MOMENT_ESTIMATE (autopilot)     | wind_est_frd (linear): the adaptive estimate           |
 | WIND_MOMENT_ESTIMATE (truth, 1 Hz)   | wind_true_frd (previous sample held: piecewise const) |
 | ACTUATOR_OUTPUT_STATUS (autopilot)   | rotor_cmd (previous sample held: the commands are ZOH) |
+| ODOMETRY (autopilot), else           | p_nav_ned, v_nav_ned, p_nav_var_ned (linear): the     |
+| LOCAL_POSITION_NED (autopilot)       | navigation estimate (no variances from this one)       |
 
 The time base is the EULERFL_CONTROL stamps in ``[t0, t0 + duration]``, shifted to the
 trajectory time ``t - t0``. Angles are unwrapped before interpolation and wrapped after. Rows of
@@ -117,6 +119,8 @@ class TelemetryCollector:
     wind_true: RowLog = field(default_factory=lambda: RowLog(4))  # t, truth3
     rotors: RowLog = field(default_factory=lambda: RowLog(5))  # t, rotor commands 0..3
     setpoints: RowLog = field(default_factory=lambda: RowLog(4))  # t stamp, p3 (sent by us)
+    nav: RowLog = field(default_factory=lambda: RowLog(7))  # LOCAL_POSITION_NED: t, p3, v3
+    nav_odometry: RowLog = field(default_factory=lambda: RowLog(10))  # t, p3, v3, var3
     events: list[tuple[float, str, str]] = field(default_factory=list)  # sim t, text, level
     truth_time_s: float = 0.0  # of the newest HIL_STATE_QUATERNION
 
@@ -149,6 +153,13 @@ class TelemetryCollector:
             self.wind_est.append((msg.time_usec * 1e-6, *msg.estimate))
         elif mid == mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
             self.rotors.append((msg.time_usec * 1e-6, *msg.actuator[:4]))
+        elif mid == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            self.nav.append((msg.time_boot_ms * 1e-3, msg.x, msg.y, msg.z, msg.vx, msg.vy,
+                             msg.vz))
+        elif mid == mav.MAVLINK_MSG_ID_ODOMETRY:
+            c = msg.pose_covariance  # (row-major upper triangle of 6x6: xx, yy, zz at 0, 6, 11)
+            self.nav_odometry.append((msg.time_usec * 1e-6, msg.x, msg.y, msg.z, msg.vx,
+                                      msg.vy, msg.vz, c[0], c[6], c[11]))
         elif mid == mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
             # hold points (velocity ignored: gcs.client.HOLD_TYPE_MASK) are not the trajectory
             if not msg.type_mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE:
@@ -160,7 +171,8 @@ class TelemetryCollector:
     def close(self) -> None:
         """Drop the rows' temporary files."""
         for rows in (self.control, self.truth_wire, self.odometry, self.attitude,
-                     self.wind_est, self.wind_true, self.rotors, self.setpoints):
+                     self.wind_est, self.wind_true, self.rotors, self.setpoints, self.nav,
+                     self.nav_odometry):
             rows.close()
 
     def flight_window(self) -> tuple[float, float] | None:
@@ -221,8 +233,24 @@ class TelemetryCollector:
         if self.rotors:
             rot = _sorted_unique(self.rotors.table())
             d["rotor_cmd"][:] = interp_previous(t, _rel(rot[:, 0], t0_s), rot[:, 1:5])
+        self._fill_nav(d, t, t0_s)
         log.n = n
         return log
+
+    def _fill_nav(self, d: dict[str, F64Array], t: F64Array, t0_s: float) -> None:
+        """The navigation estimate's channels: from the autopilot's ODOMETRY (with its
+        position variances) when it sends it, else LOCAL_POSITION_NED; NaN without either."""
+        if self.nav_odometry:
+            od = _sorted_unique(self.nav_odometry.table())
+            tt = _rel(od[:, 0], t0_s)
+            d["p_nav_ned"][:] = interp_linear(t, tt, od[:, 1:4])
+            d["v_nav_ned"][:] = interp_linear(t, tt, od[:, 4:7])
+            d["p_nav_var_ned"][:] = interp_linear(t, tt, od[:, 7:10])
+        elif self.nav:
+            lp = _sorted_unique(self.nav.table())
+            tt = _rel(lp[:, 0], t0_s)
+            d["p_nav_ned"][:] = interp_linear(t, tt, lp[:, 1:4])
+            d["v_nav_ned"][:] = interp_linear(t, tt, lp[:, 4:7])
 
     def _truth_si(self) -> F64Array:
         """(n, 10) t, p_ned, v_ned, ypr from ODOMETRY if any, else HIL_STATE_QUATERNION."""

@@ -49,6 +49,7 @@ def run_inprocess(spec: FlightSpec) -> FlightResult:
                                       gamma=spec.gamma, xy_loop=spec.xy_loop), model)
     core.reset(0.0, plant.ypr, plant.p_ned)
     wind_true = np.array(spec.wind_moment_frd_nm, dtype=np.float64)
+    no_var = np.full(3, np.nan)  # (the truth as estimate publishes no covariance)
 
     dt = 1.0 / spec.control_rate_hz
     n_steps = int(round(spec.duration_s * spec.control_rate_hz))
@@ -77,7 +78,8 @@ def run_inprocess(spec: FlightSpec) -> FlightResult:
             np.concatenate((t_now, p_true, v_true, ypr, tel["ref_p_ned"], tel["ypr_desired"],
                             core.observer_belief_view,  # at t, before this tick's update
                             ypr, tel["u"], mix.u_achieved, mix.rotor_cmd,
-                            tel["wind_moment_estimate_frd"], wind_true, tel["s"]),
+                            tel["wind_moment_estimate_frd"], wind_true, tel["s"],
+                            p_true, v_true, no_var),  # (the estimate: the truth)
                            out=table[row])
             row += 1
         if k == n_steps:
