@@ -3,10 +3,18 @@ derivable by hand."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from gcs.comparison import compare, series
+from gcs.flightlog import compare_log
+from gcs.telemetry_log import TelemetryCollector
+from gcs.tlog import LINK_API, LINK_TRUTH
+from protocols.dialect import eulerfl as mav
+
+LINK_AUTOPILOT = LINK_API  # (the autopilot's messages: any link but the truth one)
 
 T = np.linspace(0.0, 10.0, 101)
 
@@ -70,3 +78,48 @@ def test_shapes_are_checked() -> None:
     f = _flight()
     with pytest.raises(ValueError, match="p_est"):
         compare(**f, p_est=np.zeros((3, 3)))
+
+
+def _control(t_us: int) -> object:
+    return mav.MAVLink_eulerfl_control_message(
+        time_usec=t_us, ref_p_ned=[0.0, 0.0, -1.0], ref_yaw=0.0, ypr_desired=[0.0, 0.0, 0.0],
+        s=[0.0, 0.0, 0.0], u=[19.6, 0.0, 0.0, 0.0], p_obs_ned=[0.1, 0.0, -1.0])
+
+
+def _odometry(link_t_us: int, x: float, var: float) -> object:
+    cov = [math.nan] * 21
+    cov[0], cov[6], cov[11] = var, var, 4.0 * var
+    return mav.MAVLink_odometry_message(
+        time_usec=link_t_us, frame_id=mav.MAV_FRAME_LOCAL_NED,
+        child_frame_id=mav.MAV_FRAME_BODY_FRD, x=x, y=0.0, z=-1.0, q=[1.0, 0.0, 0.0, 0.0],
+        vx=0.5, vy=0.0, vz=0.0, rollspeed=0.0, pitchspeed=0.0, yawspeed=0.0,
+        pose_covariance=cov, velocity_covariance=[math.nan] * 21, reset_counter=0,
+        estimator_type=mav.MAV_ESTIMATOR_TYPE_GPS_INS, quality=100)
+
+
+def test_the_ground_station_reads_the_estimate_and_its_covariance() -> None:
+    """The autopilot's ODOMETRY (not the truth link's) fills the estimate channels, with the
+    pose covariance's diagonal as variances; LOCAL_POSITION_NED does without variances."""
+    col = TelemetryCollector()
+    for k in range(11):
+        t_us = k * 100_000
+        col.add(_control(t_us), LINK_AUTOPILOT)  # type: ignore[arg-type]
+        col.add(_odometry(t_us, 0.01 * k, 0.04), LINK_AUTOPILOT)  # type: ignore[arg-type]
+        col.add(_odometry(t_us, 0.0, 0.0), LINK_TRUTH)  # type: ignore[arg-type]
+    log = col.to_flightlog(0.0, 1.0)
+    assert np.allclose(log["p_nav_ned"][:, 0], 0.01 * np.arange(11))
+    assert np.allclose(log["v_nav_ned"][:, 0], 0.5)
+    assert np.allclose(log["p_nav_var_ned"], [0.04, 0.04, 0.16])
+    assert np.allclose(log["p_true_ned"][:, 0], 0.0)
+    est = compare_log(log)["estimate_vs_truth"]
+    assert est["x"]["final"] == pytest.approx(0.1)
+    assert est["within_3sigma"]["x"] == 1.0  # |0.1| <= 3 * 0.2
+    lp = TelemetryCollector()
+    for k in range(11):
+        lp.add(_control(k * 100_000), LINK_AUTOPILOT)  # type: ignore[arg-type]
+        lp.add(_odometry(k * 100_000, 0.0, 0.0), LINK_TRUTH)  # type: ignore[arg-type]
+        lp.add(mav.MAVLink_local_position_ned_message(  # type: ignore[arg-type]
+            time_boot_ms=k * 100, x=0.2, y=0.0, z=-1.0, vx=0.0, vy=0.0, vz=0.0), LINK_AUTOPILOT)
+    log = lp.to_flightlog(0.0, 1.0)
+    assert np.allclose(log["p_nav_ned"][:, 0], 0.2)
+    assert np.all(np.isnan(log["p_nav_var_ned"]))
