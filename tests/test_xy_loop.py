@@ -251,3 +251,33 @@ def test_selection_per_flight_and_defaults() -> None:
     assert onboard.xy_loop == default_xy_loop("onboard")
     assert AutopilotConfig(PAPER, estimator="onboard").xy_loop_mode == default_xy_loop("onboard")
     assert ap_loop.main(["--xy-loop", "sideways"]) == 2
+
+
+def test_the_mode_is_refused_in_flight_and_nothing_changes() -> None:
+    """EFL_XY_LOOP over PARAM_SET while armed and not landed: refused, the reply carries the
+    current value, the controller keeps its mode (the switch waits for the ground)."""
+    from autopilot.state_machine import Event, State
+
+    core = AutopilotCore(AutopilotConfig(PAPER, estimator="truth"))
+    core.params.set("COM_OF_LOSS_T", 60.0)
+    sim = MavCodec(1, 25)
+
+    def frame(k: int) -> None:
+        data = (sim.hil_state_quaternion(k * 2000, [1.0, 0, 0, 0], [0.0] * 3, [0.0, 0.0, -1.0],
+                                         [0.0] * 3, [0.0, 0.0, -9.81])
+                + sim.hil_sensor(k * 2000, [0.0, 0.0, -9.81], [0.0] * 3, [0.21, 0.016, 0.43],
+                                 95000.0, 488.0, 15.0, 0x1FFF))
+        core.rx[:len(data)] = np.frombuffer(data, np.uint8)
+        core.lockstep_frame(core.rx, len(data))
+
+    for k in range(5):
+        frame(k)
+    core.queue.submit_local_ned(core.t_us, 0, 1, 0, (0.0, 0.0, -3.0), (0, 0, 0), 0, 0)
+    for ev in (Event.ARM, Event.SET_MODE_OFFBOARD):
+        core.apply_actions(core.supervisor.handle(ev, core.t_s, core.facts()).actions)
+    for k in range(5, 10):
+        frame(k)
+    assert core.state is State.FLYING and not core.facts().landed
+    out = core.handle_param_set("EFL_XY_LOOP", wire_float(1, INT32), INT32)
+    assert not out.accepted and out.reply is not None and out.reply.value == 0
+    assert core.params.get("EFL_XY_LOOP") == 0 and not core.flight.xy_closed()
