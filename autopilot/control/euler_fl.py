@@ -51,8 +51,8 @@ x and y (``EulerFLGains.xy_loop``):
   angle law keeps its own error dynamics whatever the outer loop asks: linearised about hover
   the closed loop has the poles of both loops, uncoupled, ``{-w, -w}`` of the PD and
   ``{-8, -8}`` of the angles. (Derivatives taken along the outer loop's ideal dynamics instead,
-  ``v' = a_d``, are wrong exactly while the attitude has not caught up: a 1 m offset then
-  settles in 5.2 s instead of 2.9 s.) ``tests/test_xy_loop.py`` checks the desired angles'
+  ``v' = a_d``, are wrong exactly while the attitude has not caught up: at the start of a
+  1 m step their pitch rate was off by its whole value, 1.4 rad/s.) ``tests/test_xy_loop.py`` checks the desired angles'
   derivatives against finite differences and the step response against
   ``(1 + w t) exp(-w t)``. The horizontal ``a_d`` is then limited
   to the tilt ``|a_d,xy| <= (g - a_d,z) tan(tilt_max)``; when the limit acts, ``a_d,xy`` and
