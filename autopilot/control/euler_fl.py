@@ -52,11 +52,11 @@ x and y (``EulerFLGains.xy_loop``):
   the closed loop has the poles of both loops, uncoupled, ``{-w, -w}`` of the PD and
   ``{-8, -8}`` of the angles. (Derivatives taken along the outer loop's ideal dynamics instead,
   ``v' = a_d``, are wrong exactly while the attitude has not caught up: at the start of a
-  1 m step their pitch rate was off by its whole value, 1.4 rad/s.) ``tests/test_xy_loop.py`` checks the desired angles'
-  derivatives against finite differences and the step response against
-  ``(1 + w t) exp(-w t)``. The horizontal ``a_d`` is then limited
-  to the tilt ``|a_d,xy| <= (g - a_d,z) tan(tilt_max)``; when the limit acts, ``a_d,xy`` and
-  its two derivatives are scaled by the same factor (the factor's own derivative is neglected).
+  1 m step their pitch rate was off by its whole value, 1.4 rad/s.) ``tests/test_xy_loop.py``
+  checks the desired angles' derivatives against finite differences and the step response
+  against the linear model of both loops. The horizontal ``a_d`` is then limited to the tilt
+  ``|a_d,xy| <= (g - a_d,z) tan(tilt_max)``; when the limit acts, ``a_d,xy`` and its two
+  derivatives are scaled by the same factor (the factor's own derivative is neglected).
   There is no integral term. With a double pole at ``-w`` (``k_v = 2 w``, ``k_p = w^2``) the
   error from a position offset ``e0`` at rest is ``e(t) = e0 (1 + w t) exp(-w t)``: no
   overshoot, within 2 % after ``w t = 5.83``.
