@@ -204,7 +204,8 @@ def _reference_run(spec: FlightSpec) -> dict[str, np.ndarray]:
                     "p_obs_ned": core.meas.p_ned.copy(), "ypr_est": ypr, "u": tel["u"],
                     "u_achieved": mix.u_achieved, "rotor_cmd": mix.rotor_cmd,
                     "wind_est_frd": tel["wind_moment_estimate_frd"],
-                    "wind_true_frd": np.array(spec.wind_moment_frd_nm), "s": tel["s"]}
+                    "wind_true_frd": np.array(spec.wind_moment_frd_nm), "s": tel["s"],
+                    "p_nav_ned": p, "v_nav_ned": v, "p_nav_var_ned": np.full(3, np.nan)}
             for name, val in vals.items():
                 rows[name].append(np.asarray(val, dtype=np.float64))
         if k == n:
@@ -223,4 +224,4 @@ def test_run_inprocess_log_equals_the_reference_loop(scenario: str) -> None:
     ref = _reference_run(spec)
     assert log.n == len(ref["t"]) == math.floor(1.5 * 100) + 1
     for name in CHANNELS:
-        assert np.array_equal(log.data[name][: log.n], ref[name]), name
+        assert np.array_equal(log.data[name][: log.n], ref[name], equal_nan=True), name
