@@ -93,6 +93,12 @@ STREAMS: tuple[Stream, ...] = (
     # t s, the true moment 3
     Stream("wind_true", LINK_TRUTH, mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE,
            (col("time_usec", 1e-6), col("truth"))),
+    # the autopilot's navigation estimate: t s, p_ned 3, v_ned 3, the position variances
+    # (pose_covariance: the row-major upper triangle of 6x6, xx, yy, zz at 0, 6, 11)
+    Stream("nav_odometry", LINK_API, mav.MAVLINK_MSG_ID_ODOMETRY,
+           (col("time_usec", 1e-6), col("x"), col("y"), col("z"), col("vx"), col("vy"),
+            col("vz"), col("pose_covariance", 1.0, 0, 1), col("pose_covariance", 1.0, 6, 1),
+            col("pose_covariance", 1.0, 11, 1))),
 )
 STREAM_INDEX = {s.name: k for k, s in enumerate(STREAMS)}
 

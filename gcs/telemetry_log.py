@@ -11,6 +11,8 @@ Streams and what they fill (frames NED/FRD, SI, as ``gcs.flightlog.CHANNELS``):
 | WIND_MOMENT_ESTIMATE (autopilot)     | wind_est_frd (linear): the adaptive estimate           |
 | WIND_MOMENT_ESTIMATE (truth, 1 Hz)   | wind_true_frd (previous sample held: piecewise const) |
 | ACTUATOR_OUTPUT_STATUS (autopilot)   | rotor_cmd (previous sample held: the commands are ZOH) |
+| ODOMETRY (autopilot), else           | p_nav_ned, v_nav_ned, p_nav_var_ned (linear): the     |
+| LOCAL_POSITION_NED (autopilot)       | navigation estimate (no variances from this one)       |
 
 The time base is the EULERFL_CONTROL stamps in ``[t0, t0 + duration]``, shifted to the
 trajectory time ``t - t0``. Angles are unwrapped before interpolation and wrapped after. Rows of
@@ -181,6 +183,8 @@ class TelemetryCollector:
     wind_true: RowLog = field(default_factory=lambda: RowLog(4))  # t, truth3
     rotors: RowLog = field(default_factory=lambda: RowLog(5))  # t, rotor commands 0..3
     setpoints: RowLog = field(default_factory=lambda: RowLog(4))  # t stamp, p3 (sent by us)
+    nav: RowLog = field(default_factory=lambda: RowLog(7))  # LOCAL_POSITION_NED: t, p3, v3
+    nav_odometry: RowLog = field(default_factory=lambda: RowLog(10))  # t, p3, v3, var3
     events: list[tuple[float, str, str]] = field(default_factory=list)  # sim t, text, level
     truth_time_s: float = 0.0  # of the newest HIL_STATE_QUATERNION
     out_of_order: int = 0  # rows older than their stream's newest, dropped (``add_batch``)
@@ -193,6 +197,10 @@ class TelemetryCollector:
         mid = msg.get_msgId()
         if (link, mid) in _STREAM_KEYS:
             self.add_batch(decode_frames(bytes(msg.get_msgbuf()), link))
+        elif mid == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED and link != LINK_TRUTH:
+            # (the client reads it too: a general message, not a batch stream; ~10 Hz)
+            self.nav.append((msg.time_boot_ms * 1e-3, msg.x, msg.y, msg.z, msg.vx, msg.vy,
+                             msg.vz))
         elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
             if link == LINK_TRUTH:
                 t = self.truth_time_s if t_s is None else t_s
@@ -247,7 +255,8 @@ class TelemetryCollector:
     def close(self) -> None:
         """Drop the rows' temporary files."""
         for rows in (self.control, self.truth_wire, self.odometry, self.attitude,
-                     self.wind_est, self.wind_true, self.rotors, self.setpoints):
+                     self.wind_est, self.wind_true, self.rotors, self.setpoints, self.nav,
+                     self.nav_odometry):
             rows.close()
 
     def flight_window(self) -> tuple[float, float] | None:
@@ -288,7 +297,8 @@ class TelemetryCollector:
         log = FlightLog.allocate(n, directory)
         streams = {"truth": self._truth_view(), "attitude": self.attitude.view(),
                    "wind_est": self.wind_est.view(), "wind_true": self.wind_true.view(),
-                   "rotors": self.rotors.view()}
+                   "rotors": self.rotors.view(),
+                   "nav": self.nav_odometry.view() if self.nav_odometry else self.nav.view()}
         row = 0
         for (a, b), k in zip(spans, keep, strict=True):
             part = np.asarray(ctl[a:b][k])
@@ -342,6 +352,15 @@ class TelemetryCollector:
         rot = _around(streams["rotors"], t_lo, t_hi)
         if len(rot):
             d["rotor_cmd"][r] = interp_previous(t, _rel(rot[:, 0], t0_s), rot[:, 1:5])
+        # the navigation estimate: ODOMETRY (with its position variances) when the autopilot
+        # sends it, else LOCAL_POSITION_NED; NaN without either
+        nav = _around(streams["nav"], t_lo, t_hi)
+        if len(nav):
+            tn = _rel(nav[:, 0], t0_s)
+            d["p_nav_ned"][r] = interp_linear(t, tn, nav[:, 1:4])
+            d["v_nav_ned"][r] = interp_linear(t, tn, nav[:, 4:7])
+            if nav.shape[1] >= 10:
+                d["p_nav_var_ned"][r] = interp_linear(t, tn, nav[:, 7:10])
 
     def _truth_view(self) -> F64Array:
         return self.odometry.view() if self.odometry else self.truth_wire.view()
@@ -435,17 +454,6 @@ def _around(tab: F64Array, t_lo: float, t_hi: float, slack: float = _AROUND_S) -
     a = max(0, int(np.searchsorted(t, t_lo - slack, side="left")) - 1)
     b = min(len(t), int(np.searchsorted(t, t_hi + slack, side="right")) + 1)
     return np.asarray(tab[a:b])
-
-
-def _sorted_unique(tab: F64Array) -> F64Array:
-    """Rows sorted by time (column 0), the last row kept for a repeated stamp."""
-    if len(tab) == 0:
-        return tab
-    order = np.argsort(tab[:, 0], kind="stable")
-    tab = tab[order]
-    keep = np.ones(len(tab), dtype=bool)
-    keep[:-1] = tab[1:, 0] != tab[:-1, 0]
-    return tab[keep]
 
 
 def _nan_outside(t: F64Array, ts: F64Array, out: F64Array, slack_s: float) -> F64Array:
