@@ -9,7 +9,6 @@ import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 
 from gcs.comparison import series  # noqa: E402
 from gcs.flightlog import FlightLog, _wrap  # noqa: E402
