@@ -344,7 +344,18 @@ def test_simulator_killed_mid_flight_failsafe_then_a_new_simulator_is_taken(
         assert st.wait(lambda: st.text_at("Sensor frames stopped", k) is not None), st.texts
         assert st.wait(lambda: st.hb.system_status == M.MAV_STATE_CRITICAL and st.armed)
         assert st.text_at("Failsafe: sensor data lost", k) is not None, st.texts
-        assert st.clock_s - t_kill < 1.0  # (the clock stopped with the frames)
+        # the clock stopped with the frames: two more HEARTBEATs (sent on the wall clock
+        # while no frame comes), no telemetry of a later time
+        t_stopped = st.clock_s
+        beats = 0
+
+        def two_beats() -> bool:
+            nonlocal beats
+            m = st.pump()
+            beats += m is not None and m.get_type() == "HEARTBEAT"
+            return beats >= 2
+
+        assert st.wait(two_beats) and st.clock_s == t_stopped >= t_kill
         k = len(st.texts)
         sim2 = start(["-m", "simulator", "--instance", str(n), "--sensors", "ideal"])
         assert st.wait(lambda: st.text_at("Landed: disarmed", k) is not None, START_S), \
