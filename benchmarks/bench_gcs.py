@@ -17,13 +17,21 @@ For each rate, one after the other on the same machine:
 Both sides fly with ideal sensors and the truth estimator (``make demo``'s flight). The ratio
 ``demo / alone`` is what the ground station costs the pair: 1.0 means it keeps up completely.
 The machine is shared: compare the two columns of one row, not rows of different runs.
+
+``--receive N`` also measures the receive path alone, in this process: N control ticks of the
+recorded streams (EULERFL_CONTROL, WIND_MOMENT_ESTIMATE, ACTUATOR_OUTPUT_STATUS on the API
+port, ODOMETRY on the truth port, one datagram each) sent over loopback in bursts of 400 to a
+``GcsClient`` with a .tlog and a ``TelemetryCollector``, and the CPU time (not wall) of its
+``poll`` calls per datagram, after a warm-up.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import socket
 import subprocess
 import sys
 import tempfile
@@ -53,17 +61,75 @@ def demo_rtf(rate_hz: float, duration_s: float) -> tuple[float, float, float]:
         return float(s["real_time_factor"]), wall, float(s["gcs_cpu_s"])
 
 
+def receive_cpu_us(ticks: int) -> float:
+    """CPU us per datagram of ``GcsClient.poll`` taking in the recorded streams (module doc)."""
+    from gcs.client import GcsClient
+    from gcs.telemetry_log import TelemetryCollector
+    from gcs.tlog import TlogWriter
+    from protocols import ports
+    from protocols.dialect import eulerfl as mav
+    from protocols.mavlink import MavCodec
+
+    ap, sim = MavCodec(1, 1), MavCodec(1, 25)
+    frames: list[tuple[bytes, int]] = []
+    for k in range(ticks):
+        t_us = 1_000_000 + k * 4000
+        frames += [
+            (ap.pack(mav.MAVLink_eulerfl_control_message, t_us, [0.001 * k, 0.0, -1.0], 0.0,
+                     [0.0] * 3, [0.0] * 3, [19.6, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0]), 0),
+            (ap.encode(ap.mav.wind_moment_estimate_encode(t_us, [0.01, 0.0, 0.0],
+                                                          [math.nan] * 3)), 0),
+            (ap.encode(ap.mav.actuator_output_status_encode(t_us, 15, [0.5] * 4 + [0.0] * 28)),
+             0),
+            (sim.encode(sim.mav.odometry_encode(
+                t_us, 1, 1, 0.001 * k, 0.0, -1.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0,
+                0.0, [math.nan] * 21, [math.nan] * 21)), 1),
+        ]
+    inst = ports.find_free_instance(start=900)
+    col = TelemetryCollector()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    burst, warm = 400, 800
+    with tempfile.TemporaryDirectory() as tmp, TlogWriter(Path(tmp) / "r.tlog") as tlog, \
+            GcsClient(inst, tlog=tlog, heartbeat_period_s=math.inf) as client:
+        client.listeners.append(col.add)
+        client.batch_listeners.append(col.add_batch)
+        dst = [(ports.LOCALHOST, ports.api_remote_port(inst)),
+               (ports.LOCALHOST, ports.truth_port(inst))]
+        cpu = 0.0
+        sent = 0
+        for i in range(0, len(frames), burst):
+            for f, link in frames[i:i + burst]:
+                tx.sendto(f, dst[link])
+            sent += len(frames[i:i + burst])
+            c0 = time.process_time()
+            while client.rx_messages < sent:
+                client.poll(0.01)
+            if i >= warm:
+                cpu += time.process_time() - c0
+    tx.close()
+    col.close()
+    return cpu / max(1, len(frames) - warm) * 1e6
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rates", type=float, nargs="+", default=[250.0, 500.0])
+    ap.add_argument("--rates", type=float, nargs="*", default=[250.0, 500.0],
+                    help="control rates flown (none: only --receive)")
     ap.add_argument("--duration", type=float, nargs="+", default=None,
                     help="sim seconds flown per rate (default 60 at 250 Hz, scaled by 250/rate)")
     ap.add_argument("--repeats", type=int, default=1, help="runs of each per rate (best kept)")
+    ap.add_argument("--receive", type=int, default=0, metavar="N",
+                    help="also the receive path alone: N control ticks (see above)")
     a = ap.parse_args()
+    if a.receive:
+        print(f"receive path: {receive_cpu_us(a.receive):.2f} CPU us per datagram "
+              f"({4 * a.receive} datagrams)")
     durations = a.duration or [60.0 * 250.0 / r for r in a.rates]
     if len(durations) != len(a.rates):
         ap.error("--duration needs one value per rate")
+    if not a.rates:
+        return
     print(f"gcs demo against the processes alone, sensors ideal, estimator truth, "
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
     print(f"{'rate':>5s} {'sim s':>6s} {'alone x':>8s} {'demo x':>7s} {'demo/alone':>10s} "
