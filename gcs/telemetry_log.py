@@ -16,6 +16,11 @@ The time base is the EULERFL_CONTROL stamps in ``[t0, t0 + duration]``, shifted 
 trajectory time ``t - t0``. Angles are unwrapped before interpolation and wrapped after. Rows of
 a channel whose stream has no sample around them stay NaN (``u_achieved`` has no telemetry
 stream and is NaN).
+
+Memory: the streams arrive as columns (``add_batch``, from ``gcs.rxbatch``), are kept in time
+order as they arrive, and past a chunk wait in temporary files (``RowLog``); the resampling
+reads them memory-mapped a chunk of control rows at a time (``to_flightlog``), so a flight of
+hours needs the memory of a chunk, not of the flight.
 """
 
 from __future__ import annotations
@@ -435,17 +440,6 @@ def _around(tab: F64Array, t_lo: float, t_hi: float, slack: float = _AROUND_S) -
     a = max(0, int(np.searchsorted(t, t_lo - slack, side="left")) - 1)
     b = min(len(t), int(np.searchsorted(t, t_hi + slack, side="right")) + 1)
     return np.asarray(tab[a:b])
-
-
-def _sorted_unique(tab: F64Array) -> F64Array:
-    """Rows sorted by time (column 0), the last row kept for a repeated stamp."""
-    if len(tab) == 0:
-        return tab
-    order = np.argsort(tab[:, 0], kind="stable")
-    tab = tab[order]
-    keep = np.ones(len(tab), dtype=bool)
-    keep[:-1] = tab[1:, 0] != tab[:-1, 0]
-    return tab[keep]
 
 
 def _nan_outside(t: F64Array, ts: F64Array, out: F64Array, slack_s: float) -> F64Array:
