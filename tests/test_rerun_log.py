@@ -200,3 +200,32 @@ def test_recorder_rejects_bad_samples(tmp_path: Path) -> None:
     rec.close()
     with pytest.raises(RuntimeError):
         rec.append({"t": 1.0})
+
+
+def test_write_rrd_a_chunk_at_a_time_is_the_whole_recording(tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch
+                                                            ) -> None:
+    """A flight of hours goes out a chunk of rows at a time: 300 rows in chunks of 64 give
+    the recording of one block, paths joined across the chunks."""
+    import gcs.flightlog
+
+    log = _synthetic_log()
+    whole = _Readback(write_rrd(log, tmp_path / "whole.rrd", events=EVENT_LIST))
+    monkeypatch.setattr(gcs.flightlog, "CHUNK_ROWS", 64)
+    rb = _Readback(write_rrd(log, tmp_path / "chunks.rrd", events=EVENT_LIST))
+    _check_recording(rb, log, len(EVENT_LIST))
+    for s in SERIES:
+        np.testing.assert_array_equal(rb.scalars(s.path), whole.scalars(s.path), err_msg=s.path)
+
+
+def test_recorder_blocks_match_write_rrd(tmp_path: Path) -> None:
+    log = _synthetic_log()
+    with RerunRecorder(tmp_path / "blocks.rrd", recording_name="live",
+                       application_id="eulerfl-live") as rec:
+        for a in range(0, N, 70):
+            rec.append_block({k: (log.data[k][a:a + 70, 0] if k == "t" else log.data[k][a:a + 70])
+                              for k in CHANNELS})
+        rec.log_event(float(log["t"][-1]), "landed", "INFO")
+        assert rec.rows == N
+    rb = _Readback(tmp_path / "blocks.rrd")
+    _check_recording(rb, log, 1)
