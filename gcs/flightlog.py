@@ -70,8 +70,10 @@ class FlightLog:
         arr = self.data[name][: self.n]
         return arr[:, 0] if arr.shape[1] == 1 else arr
 
-    def chunks(self, rows: int = CHUNK_ROWS) -> Iterator[dict[str, F64Array]]:
-        """The log ``rows`` rows at a time: channel -> (k, width) view (``t`` as (k,))."""
+    def chunks(self, rows: int | None = None) -> Iterator[dict[str, F64Array]]:
+        """The log ``rows`` (default ``CHUNK_ROWS``) rows at a time: channel -> (k, width)
+        view (``t`` as (k,))."""
+        rows = CHUNK_ROWS if rows is None else rows
         for a in range(0, self.n, rows):
             b = min(self.n, a + rows)
             yield {k: (v[a:b, 0] if v.shape[1] == 1 else v[a:b]) for k, v in self.data.items()}
