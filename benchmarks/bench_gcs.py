@@ -41,6 +41,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_lockstep import ROOT, run_once  # noqa: E402
 
+RX_BURST = 400
+
 
 def demo_rtf(rate_hz: float, duration_s: float) -> tuple[float, float, float]:
     """(real-time factor of the flight, whole command's wall s, ground-station CPU s in the
@@ -88,7 +90,7 @@ def receive_cpu_us(ticks: int) -> float:
     inst = ports.find_free_instance(start=900)
     col = TelemetryCollector()
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    burst, warm = 400, 800
+    burst, warm = RX_BURST, 800
     with tempfile.TemporaryDirectory() as tmp, TlogWriter(Path(tmp) / "r.tlog") as tlog, \
             GcsClient(inst, tlog=tlog, heartbeat_period_s=math.inf) as client:
         client.listeners.append(col.add)

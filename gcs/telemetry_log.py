@@ -234,6 +234,8 @@ class TelemetryCollector:
         in ``out_of_order``."""
         t = rows[:, 0]
         prev = log.last()[0] if log else -math.inf
+        if t[0] > prev and (len(t) == 1 or bool((t[1:] > t[:-1]).all())):
+            return rows  # the usual case: already in order
         seen = np.maximum.accumulate(np.concatenate(([prev], t)))[:-1]
         late = t < seen
         if np.any(late):
