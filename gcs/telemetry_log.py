@@ -18,6 +18,11 @@ The time base is the EULERFL_CONTROL stamps in ``[t0, t0 + duration]``, shifted 
 trajectory time ``t - t0``. Angles are unwrapped before interpolation and wrapped after. Rows of
 a channel whose stream has no sample around them stay NaN (``u_achieved`` has no telemetry
 stream and is NaN).
+
+Memory: the streams arrive as columns (``add_batch``, from ``gcs.rxbatch``), are kept in time
+order as they arrive, and past a chunk wait in temporary files (``RowLog``); the resampling
+reads them memory-mapped a chunk of control rows at a time (``to_flightlog``), so a flight of
+hours needs the memory of a chunk, not of the flight.
 """
 
 from __future__ import annotations
@@ -237,6 +242,8 @@ class TelemetryCollector:
         in ``out_of_order``."""
         t = rows[:, 0]
         prev = log.last()[0] if log else -math.inf
+        if t[0] > prev and (len(t) == 1 or bool((t[1:] > t[:-1]).all())):
+            return rows  # the usual case: already in order
         seen = np.maximum.accumulate(np.concatenate(([prev], t)))[:-1]
         late = t < seen
         if np.any(late):
