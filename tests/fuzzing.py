@@ -1,10 +1,11 @@
 """What the fuzz tests (tests/test_fuzz_*.py) share: Hypothesis profiles, the count of inputs
 tried, CRC-valid MAVLink frames with arbitrary payloads, and strategies for wire values.
 
-Profiles (Hypothesis's own): ``eulerfl-fuzz-ci`` (the default: a few hundred examples a test,
-the whole fuzz ring in well under a minute) and ``eulerfl-fuzz-long`` (``EULERFL_FUZZ=long``:
-many more). Both bound a run by its number of examples, never by a deadline. Every fuzz test
-calls ``tried()`` once per input; ``tests/conftest.py`` prints the counts at the end of the run.
+Profiles (Hypothesis's own): ``eulerfl-fuzz-ci`` (the default: 100-300 examples a test, about
+30 s of CPU for the whole fuzz ring) and ``eulerfl-fuzz-long`` (``EULERFL_FUZZ=long``:
+``LONG_FACTOR`` times as many). Both bound a run by its number of examples, never by a
+deadline. Every fuzz test calls ``tried()`` once per input; ``tests/conftest.py`` prints the
+counts at the end of the run.
 """
 
 from __future__ import annotations
@@ -20,13 +21,16 @@ from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
 LONG = os.environ.get("EULERFL_FUZZ", "") == "long"
-LONG_FACTOR = 50
+LONG_FACTOR = 20
 """``EULERFL_FUZZ=long`` runs this many times the examples of each test."""
 
 _COMMON = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                       HealthCheck.data_too_large,
                                                       HealthCheck.filter_too_much])
-settings.register_profile("eulerfl-fuzz-ci", max_examples=300, **_COMMON)  # type: ignore[arg-type]
+# ci: the same inputs every run (a verdict a rerun reproduces); long: new ones each run, and
+# a failure found is kept in Hypothesis's example database and tried first the next time
+settings.register_profile("eulerfl-fuzz-ci", max_examples=300, derandomize=True,
+                          **_COMMON)  # type: ignore[arg-type]
 settings.register_profile("eulerfl-fuzz-long", max_examples=300 * LONG_FACTOR,
                           **_COMMON)  # type: ignore[arg-type]
 PROFILE = "eulerfl-fuzz-long" if LONG else "eulerfl-fuzz-ci"

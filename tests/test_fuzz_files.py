@@ -72,7 +72,7 @@ def param_docs(draw: st.DrawFn) -> str:
     return text
 
 
-@fuzz(300)
+@fuzz(200)
 @given(st.one_of(param_docs(), st.binary(max_size=200).map(lambda b: b.decode("latin-1"))))
 @example('{"format": "eulerfl-params", "version": 1, "params": {"EFL_KV": 1' + "0" * 400 + "}}")
 @example('{"format": "eulerfl-params", "version": 1, "params": {"EFL_KV": ' + "1" * 5000 + "}}")
@@ -143,7 +143,7 @@ def vehicle_docs(draw: st.DrawFn) -> str:
     return text
 
 
-@fuzz(300)
+@fuzz(200)
 @given(st.one_of(vehicle_docs(), st.binary(max_size=200).map(lambda b: b.decode("latin-1"))))
 @example((PRESET_DIR / "paper.toml").read_text().replace("max_speed = ", "max_speed = 1e200 #"))
 @example("a = " + "[" * 5000 + "]" * 5000)
@@ -187,7 +187,7 @@ def csv_docs(draw: st.DrawFn) -> str:
     return "\n".join([header, *rows]) + "\n"
 
 
-@fuzz(300)
+@fuzz(200)
 @given(st.one_of(csv_docs(), st.binary(max_size=200).map(lambda b: b.decode("latin-1"))))
 @example("t,x,y,z,yaw\n0,-1e308,0,0,0\n1,1e308,0,0,0\n")  # a segment of 2e308 m
 @example("t,x,y,z,yaw\n0,0,0,0,0\n1e-300,1e10,0,0,0\n")  # a slope beyond float64

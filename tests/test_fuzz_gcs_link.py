@@ -165,11 +165,17 @@ def _make(prelude: str) -> tuple[AutopilotCore, GcsLink, Gcs]:
     return core, link, g
 
 
-def _vehicle(core: AutopilotCore, link: GcsLink) -> tuple[Any, ...]:
-    """Everything a refused command must leave as it was."""
-    return (core.supervisor.state, core.armed, dict(core.params.values),
-            dict(link.intervals.intervals_us), link.intervals.sched.tobytes(),
-            core._r.tobytes() if hasattr(core, "_r") else b"")
+def _vehicle(core: AutopilotCore, link: GcsLink) -> dict[str, Any]:
+    """Everything a refused command must leave as it was (the frame record by field)."""
+    r = core._r
+    fields = {f"record.{name}": r[name].tobytes() for name in r.dtype.names or ()}
+    return {"state": core.supervisor.state, "armed": core.armed,
+            "params": dict(core.params.values), "intervals": dict(link.intervals.intervals_us),
+            "sched": link.intervals.sched.tobytes(), **fields}
+
+
+def _changed(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    return [k for k in a if a[k] != b[k]]
 
 
 def _queue(core: AutopilotCore) -> tuple[bytes, ...]:
@@ -207,6 +213,8 @@ def _params_in_range(core: AutopilotCore) -> None:
 
 def _check_one(core: AutopilotCore, link: GcsLink, g: Gcs, msg: Any) -> None:
     data = g.enc(msg)
+    core.facts()  # (refreshes the record's cached facts, as a command's dispatch does: a
+    # setpoint accepted just before is fresh now, a change the command did not make)
     before_v, before_q = _vehicle(core, link), _queue(core)
     rejected, accepted = core.queue.rejected, core.queue.accepted
     out = link.handle(data, SRC)
@@ -221,11 +229,12 @@ def _check_one(core: AutopilotCore, link: GcsLink, g: Gcs, msg: Any) -> None:
     elif t in ("COMMAND_LONG", "COMMAND_INT"):
         acks = [m for m in replies if m.get_type() == "COMMAND_ACK"]
         if not acks or acks[0].result != mav.MAV_RESULT_ACCEPTED:
-            assert _vehicle(core, link) == before_v
+            assert not _changed(before_v, _vehicle(core, link)), (
+                _changed(before_v, _vehicle(core, link)), msg)
         event(f"{t}: {'no ACK' if not acks else 'ACK ' + str(acks[0].result)}")
         assert _queue(core) == before_q
     elif t == "PARAM_SET":
-        changed = {k for k, v in core.params.values.items() if before_v[2][k] != v}
+        changed = {k for k, v in core.params.values.items() if before_v["params"][k] != v}
         pv = [m for m in replies if m.get_type() == "PARAM_VALUE"]
         event(f"PARAM_SET: {'changed' if changed else 'unchanged'}")
         if not changed and pv:  # refused: the reply carries the value kept
@@ -285,7 +294,7 @@ def test_random_bytes_and_frames_with_any_payload(prelude: str, data: bytes) -> 
     link.handle(data, SRC)
     assert link.errors == 0, link.last_error
     if link.valid == 0:
-        assert (_vehicle(core, link), _queue(core)) == (before_v, before_q)
+        assert not _changed(before_v, _vehicle(core, link)) and _queue(core) == before_q
     _params_in_range(core)
     _in_envelope(core)
     _telemetry_ok(core, link, 100_000)

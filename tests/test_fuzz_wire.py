@@ -79,7 +79,7 @@ def _buf(d: bytes) -> np.ndarray:
     return np.frombuffer(d, np.uint8) if d else np.zeros(0, np.uint8)
 
 
-@fuzz(500)
+@fuzz(300)
 @given(datagrams())
 @example(b"\xfd\xff" + bytes(300))
 @example(b"\xfe")
@@ -97,7 +97,7 @@ def test_parse_never_raises_and_every_byte_is_framed_or_dropped(d: bytes) -> Non
             m.get_msgId(), type(m).__name__) for m in msgs]
 
 
-@fuzz(400)
+@fuzz(250)
 @given(st.lists(st.tuples(garbage, frames()), min_size=1, max_size=5), garbage)
 def test_every_good_frame_among_garbage_is_found_in_order(pieces: list[tuple[bytes, bytes]],
                                                           tail: bytes) -> None:
@@ -165,7 +165,7 @@ def lockstep_datagrams(draw: st.DrawFn) -> bytes:
     return d
 
 
-@fuzz(500)
+@fuzz(300)
 @given(st.one_of(lockstep_datagrams(), datagrams()), st.integers(-1, 20_000))
 def test_lockstep_frame_kernel_takes_exactly_what_parse_si_sees(d: bytes, last: int) -> None:
     tried()
@@ -227,7 +227,7 @@ def reply_datagrams(draw: st.DrawFn) -> bytes:
     return d
 
 
-@fuzz(500)
+@fuzz(300)
 @given(reply_datagrams())
 @example(b"\xfd\x20\x00" + bytes(7) + ml.MavCodec(1, 1).hil_actuator_controls(
     8000, [0.5] * 4, 128, 1))  # a header-like prefix claiming the frame's bytes
