@@ -380,9 +380,9 @@ def _set_message_interval(p: Sequence[float], ctx: CommandContext) -> CommandRes
 
 
 def _get_message_interval(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
-    msg_id = _int_in(p[0], 0, 0xFFFFFF)
+    msg_id = _int_in(p[0], 0, 0xFFFF)  # (MESSAGE_INTERVAL.message_id is a uint16)
     if msg_id is None:
-        return _denied(f"message id {p[0]:g} invalid")
+        return _denied(f"message id {p[0]:g} invalid (0-65535)")
     return CommandResponse(
         ACCEPTED, (SendMessage(int(mav.MAVLINK_MSG_ID_MESSAGE_INTERVAL), (float(msg_id),)),)
     )

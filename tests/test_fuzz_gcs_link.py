@@ -219,7 +219,7 @@ def _check_one(core: AutopilotCore, link: GcsLink, g: Gcs, msg: Any) -> None:
     rejected, accepted = core.queue.rejected, core.queue.accepted
     out = link.handle(data, SRC)
     replies = g.parse(out)
-    assert link.errors == 0, link.last_error
+    assert link.errors == 0, (link.last_error, msg.to_dict())
     t = msg.get_type()
     if t in ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET"):
         if core.queue.rejected > rejected or core.queue.accepted == accepted:
@@ -260,6 +260,8 @@ def _telemetry_ok(core: AutopilotCore, link: GcsLink, t0_us: int) -> None:
     0, 1, 1, 1, 0b0000_1001_1111_1000, 3e38, 0, -2, 0, 0, 0, 0, 0, 0, 0, 0)])
 @example("armed", [mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_NAV_LAND, 0,
                                                     *([math.nan] * 7))])
+@example("ground", [mav.MAVLink_command_long_message(  # MESSAGE_INTERVAL cannot carry the id:
+    1, 1, mav.MAV_CMD_GET_MESSAGE_INTERVAL, 0, 70_000.0, *([0.0] * 6))])  # struct.error
 def test_every_handled_message_with_any_values(prelude: str, msgs: list[Any]) -> None:
     tried()
     core, link, g = _make(prelude)
