@@ -228,6 +228,8 @@ class TelemetryCollector:
                 mask = rows[:, 4].astype(np.int64)
                 rows = rows[(mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE) == 0, :4]
             log: RowLog = getattr(self, name)
+            if len(rows) == 0:  # (hold points only)
+                continue
             rows = self._in_time_order(log, rows)
             if len(rows) == 0:
                 continue
