@@ -80,21 +80,27 @@ def test_shapes_are_checked() -> None:
         compare(**f, p_est=np.zeros((3, 3)))
 
 
+def _packed(msg: object) -> object:
+    """The message packed (the recorder decodes a stream from its wire bytes)."""
+    msg.pack(mav.MAVLink(None, 1, 1))  # type: ignore[attr-defined]
+    return msg
+
+
 def _control(t_us: int) -> object:
-    return mav.MAVLink_eulerfl_control_message(
+    return _packed(mav.MAVLink_eulerfl_control_message(
         time_usec=t_us, ref_p_ned=[0.0, 0.0, -1.0], ref_yaw=0.0, ypr_desired=[0.0, 0.0, 0.0],
-        s=[0.0, 0.0, 0.0], u=[19.6, 0.0, 0.0, 0.0], p_obs_ned=[0.1, 0.0, -1.0])
+        s=[0.0, 0.0, 0.0], u=[19.6, 0.0, 0.0, 0.0], p_obs_ned=[0.1, 0.0, -1.0]))
 
 
 def _odometry(link_t_us: int, x: float, var: float) -> object:
     cov = [math.nan] * 21
     cov[0], cov[6], cov[11] = var, var, 4.0 * var
-    return mav.MAVLink_odometry_message(
+    return _packed(mav.MAVLink_odometry_message(
         time_usec=link_t_us, frame_id=mav.MAV_FRAME_LOCAL_NED,
         child_frame_id=mav.MAV_FRAME_BODY_FRD, x=x, y=0.0, z=-1.0, q=[1.0, 0.0, 0.0, 0.0],
         vx=0.5, vy=0.0, vz=0.0, rollspeed=0.0, pitchspeed=0.0, yawspeed=0.0,
         pose_covariance=cov, velocity_covariance=[math.nan] * 21, reset_counter=0,
-        estimator_type=mav.MAV_ESTIMATOR_TYPE_GPS_INS, quality=100)
+        estimator_type=mav.MAV_ESTIMATOR_TYPE_GPS_INS, quality=100))
 
 
 def test_the_ground_station_reads_the_estimate_and_its_covariance() -> None:

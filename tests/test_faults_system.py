@@ -454,10 +454,6 @@ def _fly(args: list[str], out: Path, timeout_s: float = 60.0) -> list[str]:
 
 
 @pytest.mark.system
-@pytest.mark.xfail(strict=True, reason="the simulator announces a crash once: a ground station "
-                   "that joins later cannot read it (issue 10; the crash state readable by "
-                   "late-joining ground stations lands from another branch, then this passes "
-                   "and the mark goes)")
 def test_fly_after_a_restarted_autopilot_of_a_crashed_vehicle_does_not_exit_0(
         instance: int, tmp_path: Path) -> None:
     """The autopilot restarted mid-flight (the vehicle fell and crashed), then ``gcs fly``:
