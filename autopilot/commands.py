@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -41,7 +41,15 @@ from numba import njit
 from pymavlink.dialects.v20 import common as mav
 
 from autopilot import mode_map
-from autopilot.state_machine import Action, Event, Facts, Outcome, Supervisor
+from autopilot.state_machine import (
+    Action,
+    Event,
+    Facts,
+    GoTo,
+    Outcome,
+    SetMissionCurrent,
+    Supervisor,
+)
 
 ACCEPTED = int(mav.MAV_RESULT_ACCEPTED)
 DENIED = int(mav.MAV_RESULT_DENIED)
@@ -65,6 +73,7 @@ CAPABILITIES = int(
     | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
 )
 """AUTOPILOT_VERSION.capabilities this autopilot announces (bytewise parameters, as PX4)."""
 
@@ -282,6 +291,12 @@ class CommandContext:
     requestable: frozenset[int] = frozenset({int(mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)})
     """Messages REQUEST_MESSAGE may ask for besides the streams."""
     retries: RetryCache = field(default_factory=RetryCache)
+    mission_count: Callable[[], int] = lambda: 0
+    """How many mission items are stored (the mission commands check their item number)."""
+    int_frame: int | None = None
+    """The MAV_FRAME_* of the COMMAND_INT being dispatched (None: a COMMAND_LONG)."""
+    home_alt_m: Callable[[], float] = lambda: 0.0
+    """The home's altitude, m AMSL (a relative-altitude reposition is above it)."""
 
 
 Handler = Callable[[Sequence[float], "CommandContext"], CommandResponse]
@@ -414,6 +429,71 @@ def _request_protocol_version(p: Sequence[float], ctx: CommandContext) -> Comman
     return CommandResponse(ACCEPTED, (SendMessage(MSG_PROTOCOL_VERSION),))
 
 
+def _mission_item_param(x: float, ctx: CommandContext) -> int | None:
+    return _int_in(x, 0, ctx.mission_count() - 1)
+
+
+def _mission_start(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+    """MAV_CMD_MISSION_START: param1 first item (NaN or 0 with nothing else: the current
+    item), param2 last item (not acted on; NaN, or an item number). AUTO.MISSION."""
+    why = _no_infinity(p)
+    if why:
+        return _denied(why)
+    n = ctx.mission_count()
+    if n == 0:
+        return _denied("no mission")
+    first = None if math.isnan(p[0]) else _mission_item_param(p[0], ctx)
+    if first is None and not math.isnan(p[0]):
+        return _denied(f"param1 first item {p[0]:g}: 0..{n - 1}")
+    if not (math.isnan(p[1]) or _int_in(p[1], -1, n - 1) is not None):
+        return _denied(f"param2 last item {p[1]:g}: -1..{n - 1}")
+    facts = ctx.facts
+    effects: tuple[Action, ...] = ()
+    if first is not None:
+        effects = (SetMissionCurrent(first),)
+        facts = replace(facts, mission_ready=True)
+    out = ctx.supervisor.handle(Event.SET_MODE_MISSION, ctx.t_s, facts)
+    if not out.accepted:
+        return _from_outcome(out)
+    return CommandResponse(out.result, (*effects, *out.actions))
+
+
+def _set_mission_current(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+    """MAV_CMD_DO_SET_MISSION_CURRENT: param1 the item number."""
+    seq = _mission_item_param(p[0], ctx)
+    if seq is None:
+        return _denied(f"param1 item {p[0]:g}: 0..{ctx.mission_count() - 1}")
+    return CommandResponse(ACCEPTED, (SetMissionCurrent(seq),))
+
+
+def _return_to_launch(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+    why = _no_infinity(p)
+    if why:
+        return _denied(why)
+    return _from_outcome(ctx.supervisor.handle(Event.SET_MODE_RTL, ctx.t_s, ctx.facts))
+
+
+_RELATIVE_FRAMES = frozenset(int(getattr(mav, n)) for n in (
+    "MAV_FRAME_GLOBAL_RELATIVE_ALT", "MAV_FRAME_GLOBAL_RELATIVE_ALT_INT"))
+
+
+def _reposition(p: Sequence[float], ctx: CommandContext) -> CommandResponse:
+    """MAV_CMD_DO_REPOSITION: param4 yaw (deg, NaN: keep), param5/6 latitude/longitude
+    (deg, NaN: here), param7 altitude (m AMSL; above home in a GLOBAL_RELATIVE_ALT
+    COMMAND_INT; NaN: the present one); speed and flags (params 1-3) not acted on."""
+    why = _no_infinity(p) or _position_refusal(p)
+    if why:
+        return _denied(why)
+    out = ctx.supervisor.handle(Event.REPOSITION, ctx.t_s, ctx.facts)
+    if not out.accepted:
+        return _from_outcome(out)
+    alt = p[6]
+    if ctx.int_frame in _RELATIVE_FRAMES and math.isfinite(alt):
+        alt = ctx.home_alt_m() + alt
+    yaw = math.radians(p[3]) if math.isfinite(p[3]) else math.nan
+    return CommandResponse(out.result, (*out.actions, GoTo(p[4], p[5], alt, yaw)))
+
+
 HANDLERS: dict[int, Handler] = {
     int(mav.MAV_CMD_COMPONENT_ARM_DISARM): _arm_disarm,
     int(mav.MAV_CMD_DO_SET_MODE): _set_mode,
@@ -424,6 +504,10 @@ HANDLERS: dict[int, Handler] = {
     int(mav.MAV_CMD_REQUEST_MESSAGE): _request_message,
     int(mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES): _request_capabilities,
     int(mav.MAV_CMD_REQUEST_PROTOCOL_VERSION): _request_protocol_version,
+    int(mav.MAV_CMD_MISSION_START): _mission_start,
+    int(mav.MAV_CMD_DO_SET_MISSION_CURRENT): _set_mission_current,
+    int(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH): _return_to_launch,
+    int(mav.MAV_CMD_DO_REPOSITION): _reposition,
 }
 
 
@@ -482,4 +566,8 @@ def dispatch_int(
     fx = math.nan if x == INT32_MAX else x * scale
     fy = math.nan if y == INT32_MAX else y * scale
     p = (*params4, fx, fy, z)
-    return dispatch(command, p, source_system, source_component, 0, ctx)
+    ctx.int_frame = frame
+    try:
+        return dispatch(command, p, source_system, source_component, 0, ctx)
+    finally:
+        ctx.int_frame = None

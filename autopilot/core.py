@@ -28,6 +28,8 @@ from protocols.vehicle import VehicleParams
 
 # The measurement's arrays are views of one (15,) buffer, filled by one kernel call per tick.
 _M_YPR, _M_YPR_RATE, _M_OMEGA, _M_P, _M_V = 0, 3, 6, 9, 12
+MEAS_P_NED = _M_P
+"""Where the position the controller flies on (NED m) starts in ``FlightCore.meas_buffer``."""
 
 
 @njit(cache=True)

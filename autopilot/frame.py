@@ -12,8 +12,10 @@ kernel; ``frame`` runs them all on a datagram and encodes the reply:
    the controller; the deadline then moves one period on, or past this frame).
 3. ``frame_select``: the setpoint of the supervisor's state (OFFBOARD: the queue's active
    setpoint, queued ones activated at their stamp, first-order hold; HOLD / OFFBOARD_LOST /
-   TAKEOFF: the hold point; LANDING: the hold point with z ramping down; DISARMED, ARMED_IDLE,
-   FAILSAFE, offboard on the ground: a fixed output and no controller).
+   TAKEOFF: the hold point; MISSION / RTL / a reposition in HOLD: the hold point moving along
+   a leg to its target, EV_ARRIVED once the position the controller flies on is within the
+   target's acceptance radius for its hold time; LANDING: the hold point with z ramping down;
+   DISARMED, ARMED_IDLE, FAILSAFE, offboard on the ground: a fixed output and no controller).
 4. ``frame_step``: controller, mixer, observer (``core.euler_fl_core_tick``), the saturation
    episode.
 
@@ -32,7 +34,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from autopilot.core import euler_fl_core_tick
+from autopilot.core import MEAS_P_NED, euler_fl_core_tick
 from autopilot.estimator import (
     S_OMEGA,
     S_VZ,
@@ -59,7 +61,7 @@ from protocols.vehicle import GRAVITY_M_S2
 
 # Supervisor states as the kernels see them (``state_machine.State``, in this order).
 (S_DISARMED, S_ARMED_IDLE, S_TAKEOFF, S_FLYING, S_HOLD, S_OFFBOARD_LOST, S_LANDING,
- S_FAILSAFE) = range(8)
+ S_FAILSAFE, S_MISSION, S_RTL) = range(10)
 
 IDLE_CMD = 0.1
 """Normalized rotor command while armed on the ground (motors spinning, far below lift-off)."""
@@ -78,6 +80,8 @@ LANDED_TIME_S = 1.0
 LANDED_ACCEL_TOL = 0.3  # m/s^2
 LANDED_GYRO_RAD_S = 0.05
 TAKEOFF_TOL_M = 0.1
+MC_ALT_RAD_M = 0.8
+"""A target is reached only within this height of it (PX4's NAV_MC_ALT_RAD default)."""
 TAKEOFF_VZ_M_S = 0.2
 SATURATION_CLEAR_S = 1.0
 """A saturation episode ends after this long without saturation (one STATUSTEXT per episode)."""
@@ -85,14 +89,15 @@ SATURATION_CLEAR_S = 1.0
 # Stage results. ``frame`` returns DONE (reply in tx[:n_tx]), NOT_DECODED (not the plain
 # datagram of a new frame: nothing written), or the stage it stopped after, with its events.
 DONE, NOT_DECODED = 0, 1
-AT_ESTIMATE, AT_RETUNE, AT_SELECT, AT_STEP = 0x10, 0x20, 0x30, 0x40
-AT_MASK = 0xF0
+AT_ESTIMATE, AT_RETUNE, AT_SELECT, AT_STEP = 0x100, 0x200, 0x300, 0x400
+AT_MASK = 0xF00
 # frame_estimate's events
 EV_POLL, EV_REJECT, EV_EST_INIT = 1, 2, 4
 # frame_tick_begin
 NO_TICK, TICK = 0, 1
-# frame_select: what comes next (OUTPUT: the output is set, no controller this tick)
-OUTPUT, STEP, EV_RESET, EV_PYSTEP, EV_ATTITUDE = 0, 1, 2, 4, 8
+# frame_select: what comes next (OUTPUT: the output is set, no controller this tick);
+# EV_ARRIVED: the hold point's target was reached (and held) with ``nav_check`` set
+OUTPUT, STEP, EV_RESET, EV_PYSTEP, EV_ATTITUDE, EV_ARRIVED = 0, 1, 2, 4, 8, 16
 # frame_step
 EV_SATURATION, EV_BAD_U = 1, 2
 
@@ -119,6 +124,12 @@ FRAME_DTYPE = np.dtype([
     ("hold_p", np.float64, (3,)), ("hold_yaw", np.float64), ("land_z0", np.float64),
     ("land_t0", np.float64), ("att_mode", np.int64), ("ground_idle", np.int64),
     ("retune_pending", np.int64),
+    # a leg: the hold point moving from leg_p0 to hold_p at leg_speed (m/s) from leg_t0 (s);
+    # nav_check: report arrival within acc_rad_m (horizontal) and MC_ALT_RAD_M, held for
+    # arrive_hold_s, of the position the controller flies on
+    ("leg", np.int64), ("leg_p0", np.float64, (3,)), ("leg_t0", np.float64),
+    ("leg_speed", np.float64), ("nav_check", np.int64), ("acc_rad_m", np.float64),
+    ("arrive_hold_s", np.float64), ("arrive_timing", np.int64), ("arrive_since_s", np.float64),
     # the tick's setpoint (NED m, m/s, rad, rad/s; attitude ypr rad, thrust N)
     ("sp_p", np.float64, (3,)), ("sp_v", np.float64, (3,)), ("sp_yaw", np.float64),
     ("sp_yaw_rate", np.float64), ("sp_att", np.float64, (3,)),
@@ -273,7 +284,54 @@ def _hold(r: Any, p: F64Array, yaw: float) -> None:
 
 
 @njit(cache=True)
-def frame_select(fs: Any, qs: Any, stamps: Any, rows: F64Array) -> int:
+def _along_leg(r: Any, t_s: float) -> None:
+    """The hold point of a leg at ``t_s``: ``leg_p0`` moving straight to ``hold_p`` at
+    ``leg_speed`` (the velocity as its feed-forward), then ``hold_p``; the leg ends there."""
+    d0 = r.hold_p[0] - r.leg_p0[0]
+    d1 = r.hold_p[1] - r.leg_p0[1]
+    d2 = r.hold_p[2] - r.leg_p0[2]
+    length = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    s = r.leg_speed * (t_s - r.leg_t0)
+    if s >= length or length <= 0.0:
+        r.leg = 0
+        _hold(r, r.hold_p, r.hold_yaw)
+        return
+    f = s / length
+    k = r.leg_speed / length
+    r.sp_p[0] = r.leg_p0[0] + f * d0
+    r.sp_p[1] = r.leg_p0[1] + f * d1
+    r.sp_p[2] = r.leg_p0[2] + f * d2
+    r.sp_v[0] = k * d0
+    r.sp_v[1] = k * d1
+    r.sp_v[2] = k * d2
+    r.sp_yaw = r.hold_yaw
+    r.sp_yaw_rate = 0.0
+
+
+@njit(cache=True)
+def _arrived(r: Any, nav_p: F64Array, t_s: float) -> bool:
+    """The leg is over and ``nav_p`` (the position the controller flies on) has been within
+    ``acc_rad_m`` horizontally and ``MC_ALT_RAD_M`` vertically of ``hold_p`` for
+    ``arrive_hold_s``; the check then ends (``nav_check`` 0)."""
+    dx = nav_p[0] - r.hold_p[0]
+    dy = nav_p[1] - r.hold_p[1]
+    inside = (r.leg == 0 and dx * dx + dy * dy <= r.acc_rad_m * r.acc_rad_m
+              and abs(nav_p[2] - r.hold_p[2]) <= MC_ALT_RAD_M)
+    if not inside:
+        r.arrive_timing = 0
+        return False
+    if r.arrive_timing == 0:
+        r.arrive_timing = 1
+        r.arrive_since_s = t_s
+    if t_s - r.arrive_since_s < r.arrive_hold_s:
+        return False
+    r.nav_check = 0
+    r.arrive_timing = 0
+    return True
+
+
+@njit(cache=True)
+def frame_select(fs: Any, qs: Any, stamps: Any, rows: F64Array, nav_p: F64Array) -> int:
     """Stage 3: the setpoint of the supervisor's state into ``sp_*``. OUTPUT (the output is
     set: no controller), STEP (run ``frame_step``), or for Python first: EV_RESET (restart the
     controller at rest here, then step), EV_PYSTEP (a controller or a step ``frame_step``
@@ -326,8 +384,16 @@ def frame_select(fs: Any, qs: Any, stamps: Any, rows: F64Array) -> int:
         z = min(r.land_z0 + LAND_SPEED_M_S * (r.t_us * 1e-6 - r.land_t0), z_end)
         r.sp_p[2] = z
         r.sp_v[2] = LAND_SPEED_M_S if z < z_end else 0.0
-    else:  # TAKEOFF, HOLD, OFFBOARD_LOST
+    elif r.leg == 0 and r.nav_check == 0:  # TAKEOFF, HOLD, OFFBOARD_LOST, MISSION, RTL
         _hold(r, r.hold_p, r.hold_yaw)
+    else:  # a leg (MISSION, RTL, a reposition in HOLD) and its target
+        t_s = r.t_us * 1e-6
+        if r.leg != 0:
+            _along_leg(r, t_s)
+        else:
+            _hold(r, r.hold_p, r.hold_yaw)
+        if r.nav_check != 0 and _arrived(r, nav_p, t_s):
+            ev |= EV_ARRIVED
     if r.kernel_ctrl == 0 or r.dt_s != r.foh_dt:
         return ev | EV_PYSTEP
     return ev | STEP
@@ -431,7 +497,7 @@ def frame(fs: Any, rx: Any, n: int, home: F64Array, tx: Any, S: F64Array,
     if frame_tick_begin(fs, True) == TICK:
         if r.retune_pending != 0:
             return AT_RETUNE
-        ev = frame_select(fs, qs, stamps, rows)
+        ev = frame_select(fs, qs, stamps, rows, meas[MEAS_P_NED:MEAS_P_NED + 3])
         if ev != STEP and ev != OUTPUT:
             return AT_SELECT | ev
         if ev == STEP:

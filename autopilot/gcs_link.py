@@ -25,8 +25,11 @@ Rules:
   PARAM_VALUE is held until ``commit_params``: after a good save the held PARAM_VALUEs go out
   (so an acknowledged value is on disk), after a failed one every unsaved value is set back,
   the old values go out and a STATUSTEXT says why. Without it the reply goes out at once.
-- MISSION_REQUEST_LIST -> MISSION_COUNT 0; MISSION_COUNT (an upload) -> MISSION_ACK
-  MAV_MISSION_UNSUPPORTED; MISSION_CLEAR_ALL -> MISSION_ACK ACCEPTED.
+- Mission messages (MISSION_COUNT, _ITEM(_INT), _REQUEST(_INT), _REQUEST_LIST, _CLEAR_ALL,
+  _SET_CURRENT, _ACK) -> ``autopilot.mission.MissionProtocol`` (the core's ``mission``): its
+  replies to the sender, an upload's resends to the upload's peer, the core's
+  MISSION_CURRENT / MISSION_ITEM_REACHED broadcast; MISSION_CURRENT at least once a second
+  while a mission is stored.
 - SET_POSITION_TARGET_LOCAL_NED / SET_ATTITUDE_TARGET -> the offboard queue (no reply: MAVLink
   has no ACK for setpoints). The queue's envelope follows the EFL_SP_MAX_* parameters. A
   refused setpoint changes nothing; refusals are counted (``core.queue.rejected``,
@@ -51,7 +54,7 @@ from autopilot.commands import (
 )
 from autopilot.offboard import SetpointEnvelope
 from autopilot.params import ParamError
-from autopilot.state_machine import Action, Do, StatusText
+from autopilot.state_machine import Action, Do, GoTo, SetMissionCurrent, StatusText
 from autopilot.telemetry import Telemetry, autopilot_intervals
 from autopilot.vehicle import AutopilotCore
 from protocols.dialect import eulerfl as mav
@@ -65,6 +68,13 @@ REPORT_INTERVAL_US = 1_000_000
 second of the autopilot's clock."""
 SEV_WARNING = int(mav.MAV_SEVERITY_WARNING)
 SEV_ERROR = int(mav.MAV_SEVERITY_ERROR)
+MISSION_CURRENT_INTERVAL_US = 1_000_000
+"""MISSION_CURRENT goes out at least this often while a mission is stored (and at once on a
+change)."""
+MISSION_MESSAGES = frozenset({
+    "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
+    "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
+    "MISSION_ACK"})
 
 Addr = Hashable
 Out = list[tuple[Addr | None, bytes]]
@@ -80,6 +90,8 @@ class GcsLink:
         self.rx = MavCodec(self.sys_id, COMPONENT_ID)  # parser state separate from the encoder
         self.intervals = autopilot_intervals()
         self.ctx = CommandContext(core.supervisor, self.intervals)
+        self.ctx.mission_count = lambda: core.mission.count
+        self.ctx.home_alt_m = core.home_alt_m
         self.telemetry = Telemetry(core, self.codec, self.intervals)
         self.params_dirty = False
         self._param_lists: list[tuple[Addr, int]] = []  # (requester, next index)
@@ -93,6 +105,7 @@ class GcsLink:
         self._unsaved: dict[str, ParamValueT] = {}  # their values before the first of them
         self._reported: dict[str, int] = {}  # report kind -> core time (us) of the last one
         self._envelope_version = -1
+        self._mission_current_us = -MISSION_CURRENT_INTERVAL_US  # last MISSION_CURRENT sent
 
     # --- input ------------------------------------------------------------------------------
     def _for_us(self, msg: Any) -> bool:
@@ -197,13 +210,8 @@ class GcsLink:
                 core.status_texts.append(StatusText(f"Param: {res.error}"[:50], SEV_WARNING))
             if res.reply is not None:
                 out.append((None, self._param_value(res.reply)))
-        elif t == "MISSION_REQUEST_LIST":
-            out.append((src, self.codec.encode(mav.MAVLink_mission_count_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type))))
-        elif t == "MISSION_COUNT":
-            out.append((src, self._mission_ack(msg, mav.MAV_MISSION_UNSUPPORTED)))
-        elif t == "MISSION_CLEAR_ALL":
-            out.append((src, self._mission_ack(msg, mav.MAV_MISSION_ACCEPTED)))
+        elif t in MISSION_MESSAGES:
+            self._mission_message(msg, src, out)
         elif t == "SET_MODE":
             mode = mode_map.decode_set_mode_message(msg.base_mode, msg.custom_mode)
             if mode is not None:
@@ -236,10 +244,51 @@ class GcsLink:
         """Accepted PARAM_SETs wait for ``commit_params``."""
         return bool(self._held)
 
-    def _mission_ack(self, msg: Any, result: int) -> bytes:
-        return self.codec.encode(mav.MAVLink_mission_ack_message(
-            msg.get_srcSystem(), msg.get_srcComponent(), result,
-            getattr(msg, "mission_type", 0)))
+    # --- missions (``autopilot.mission``) ---------------------------------------------------
+    def _mission_message(self, msg: Any, src: Addr, out: Out) -> None:
+        """A mission-protocol message: its replies to the sender; a refused
+        MISSION_SET_CURRENT says why in a STATUSTEXT; the upload's peer address noted for the
+        resends ``_mission_poll`` makes."""
+        mp = self.core.mission
+        self.core.mission_active = True
+        version = mp.version
+        replies = mp.handle(msg, max(0, self.core.t_us))
+        if mp.upload is not None:
+            mp.upload_peer_addr = src
+        if msg.get_type() == "MISSION_SET_CURRENT" and not replies:
+            self._report("mission", f"Mission: no item {msg.seq}", SEV_WARNING)
+        for m in replies:
+            out.append((src, self.codec.encode(m)))
+        if mp.version != version:
+            self.core.mission_changed()
+
+    def _mission_poll(self) -> Out:
+        """An upload's resends (to its peer), the MISSION_CURRENT / MISSION_ITEM_REACHED the
+        core queued (broadcast), MISSION_CURRENT at ``MISSION_CURRENT_INTERVAL_US`` while a
+        mission is stored."""
+        core = self.core
+        mp = core.mission
+        out: Out = []
+        t = max(0, core.t_us)
+        for m in mp.poll(t):
+            out.append((mp.upload_peer_addr, self.codec.encode(m)))
+        sent_current = False
+        for m in core.drain_mission_out():
+            sent_current |= m.get_type() == "MISSION_CURRENT"
+            out.append((None, self.codec.encode(m)))
+        if mp.count and (sent_current or not 0 <= t - self._mission_current_us
+                         < MISSION_CURRENT_INTERVAL_US):
+            if not sent_current:
+                out.append((None, self.codec.encode(mp.current_message())))
+            self._mission_current_us = t
+        return out
+
+    def _mission_due(self) -> bool:
+        core = self.core
+        mp = core.mission
+        return bool(core.mission_out or mp.upload is not None or (
+            mp.count and not 0 <= core.t_us - self._mission_current_us
+            < MISSION_CURRENT_INTERVAL_US))
 
     def _stamp_ms(self, time_boot_ms: int) -> int:
         """A setpoint's schedule stamp: its ``time_boot_ms`` with EFL_SP_STAMPED (it waits for
@@ -264,7 +313,7 @@ class GcsLink:
                 b = self.telemetry.message(e.msg_id, e.args)
                 if b is not None:
                     out.append((src, b))
-            elif isinstance(e, Do | StatusText):
+            elif isinstance(e, Do | StatusText | GoTo | SetMissionCurrent):
                 actions.append(e)
         if actions:
             self.core.apply_actions(actions)
@@ -280,14 +329,16 @@ class GcsLink:
         STATUSTEXT queued, no parameter list going, the schedule as it is): the next telemetry
         due (-inf: something is pending now)."""
         core = self.core
-        if core.status_texts or self._param_lists or core.restarts != self._restarts:
+        if (core.status_texts or self._param_lists or core.restarts != self._restarts
+                or core.mission_active):
             return -math.inf
         return self.intervals.earliest_us - 0.5
 
     def poll(self) -> Out:
         """Telemetry due at the core's time, queued STATUSTEXTs, paced parameter lists."""
         core = self.core
-        if not core.status_texts and not self._param_lists and core.restarts == self._restarts:
+        if (not core.status_texts and not self._param_lists and core.restarts == self._restarts
+                and not (core.mission_active and self._mission_due())):
             # Most frames: nothing due (``t_s * 1e6 < earliest - 0.5`` implies
             # ``_t_us(t_s) < earliest``, what ``due`` checks; at equality ``due`` decides), or
             # only telemetry: its list is the output.
@@ -305,6 +356,8 @@ class GcsLink:
             out += self.telemetry.due_pairs(None)
         if self._param_lists:
             out.extend(self._pace_params())
+        if core.mission_active:
+            out.extend(self._mission_poll())
         return out
 
     def _pace_params(self) -> Out:

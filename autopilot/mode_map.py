@@ -19,17 +19,23 @@ _STATE_MODE: dict[State, tuple[MainMode, int]] = {
     State.LANDING: (MainMode.AUTO, AutoSubMode.LAND),
     # PX4 reports its DESCEND failsafe (no position estimate) as AUTO / LAND.
     State.FAILSAFE: (MainMode.AUTO, AutoSubMode.LAND),
+    State.MISSION: (MainMode.AUTO, AutoSubMode.MISSION),
+    State.RTL: (MainMode.AUTO, AutoSubMode.RTL),
 }
 _GROUND_MODE: dict[Mode, tuple[MainMode, int]] = {
     Mode.HOLD: (MainMode.AUTO, AutoSubMode.LOITER),
     Mode.OFFBOARD: (MainMode.OFFBOARD, 0),
     Mode.TAKEOFF: (MainMode.AUTO, AutoSubMode.TAKEOFF),
     Mode.LAND: (MainMode.AUTO, AutoSubMode.LAND),
+    Mode.MISSION: (MainMode.AUTO, AutoSubMode.MISSION),
+    Mode.RTL: (MainMode.AUTO, AutoSubMode.RTL),
 }
 _AUTO_SUB_TO_MODE: dict[int, Mode] = {
     AutoSubMode.LOITER: Mode.HOLD,
     AutoSubMode.TAKEOFF: Mode.TAKEOFF,
     AutoSubMode.LAND: Mode.LAND,
+    AutoSubMode.MISSION: Mode.MISSION,
+    AutoSubMode.RTL: Mode.RTL,
 }
 
 

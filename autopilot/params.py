@@ -199,6 +199,16 @@ def default_specs(vehicle: VehicleParams | None = None, sys_id: int = 1) -> tupl
         _c("EFL_SP_MAX_TILT", 1.2, 0.1, 1.5, "rad",
            "Offboard: largest attitude-setpoint tilt from level; more: refused"),
         _i("MAV_SYS_ID", sys_id, 1, 250, "", "MAVLink system id of this vehicle", ro=True),
+        _c("NAV_ACC_RAD", 2.0, 0.05, 200.0, "m",
+           "Mission/RTL: a target is reached within this horizontal distance (a waypoint's "
+           "own acceptance radius, param2 > 0, overrides it)"),
+        _c("RTL_RETURN_ALT", 5.0, 0.0, 1000.0, "m",
+           "RTL: climb to this height above home before flying home (if below it)"),
+        _c("MPC_XY_CRUISE", 2.0, 0.1, 50.0, "m/s",
+           "Mission, RTL, reposition: horizontal speed along a leg (DO_CHANGE_SPEED sets it "
+           "for the rest of a mission)"),
+        _c("MPC_Z_V_AUTO_UP", 1.0, 0.1, 20.0, "m/s", "Mission, RTL: climb speed along a leg"),
+        _c("MPC_Z_V_AUTO_DN", 0.7, 0.1, 20.0, "m/s", "Mission, RTL: descent speed along a leg"),
     )
 
 

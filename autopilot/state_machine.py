@@ -29,6 +29,16 @@ Rules this file keeps (read these before the table):
    - Offboard setpoint stream lost (COM_OF_LOSS_T) -> OFFBOARD_LOST: hold position; after
      COM_OBL_HOLD_T without a new mode request -> LANDING (PX4's hold-then-land behaviour).
    - Crash -> DISARMED, motors off, from any armed state.
+6a. Missions (PX4's AUTO.MISSION): MISSION needs a stored mission with an item left
+   (``Facts.mission_ready``); entered in the air or armed on the ground (``Do.START_MISSION``:
+   the caller flies the current item, climbing first when on the ground). The caller raises
+   MISSION_DONE at the end (-> HOLD, PX4's AUTO.LOITER), MISSION_LAND for a NAV_LAND item
+   (-> LANDING), MISSION_RTL for a NAV_RETURN_TO_LAUNCH item (-> RTL). Selected while
+   disarmed it is the ground mode only (arming does not start it; MISSION_START does).
+6b. RTL (PX4's AUTO.RTL, MAV_CMD_NAV_RETURN_TO_LAUNCH): in the air only; ``Do.START_RTL``
+   climbs to RTL_RETURN_ALT above home if below, flies home; the caller raises RTL_HOME there
+   (-> LANDING). REPOSITION (MAV_CMD_DO_REPOSITION) in the air -> HOLD at a new point (the
+   command adds the ``GoTo`` to the accepted row's actions); on the ground it is DENIED.
 6. Landing completes on ``landed_detected`` -> DISARMED (PX4 disarms after landing). A caller
    that wants PX4's COM_DISARM_LAND delay raises the event after that delay.
 7. ``system_status`` (MAV_STATE_*) and the PX4 mode reported in HEARTBEAT are functions of the
@@ -60,6 +70,8 @@ class State(Enum):
     OFFBOARD_LOST = "offboard_lost"  # holding after setpoint loss; lands after COM_OBL_HOLD_T
     LANDING = "landing"  # descending to touch down
     FAILSAFE = "failsafe"  # sensor data lost: safe motor output, descending
+    MISSION = "mission"  # flying the stored mission's current item (AUTO.MISSION)
+    RTL = "rtl"  # returning to launch: climb, fly home, then LANDING (AUTO.RTL)
 
 
 class Event(Enum):
@@ -71,6 +83,13 @@ class Event(Enum):
     SET_MODE_HOLD = "set_mode_hold"
     SET_MODE_LAND = "set_mode_land"
     SET_MODE_TAKEOFF = "set_mode_takeoff"
+    SET_MODE_MISSION = "set_mode_mission"  # DO_SET_MODE AUTO.MISSION, MAV_CMD_MISSION_START
+    SET_MODE_RTL = "set_mode_rtl"  # DO_SET_MODE AUTO.RTL, MAV_CMD_NAV_RETURN_TO_LAUNCH
+    REPOSITION = "reposition"  # MAV_CMD_DO_REPOSITION
+    MISSION_DONE = "mission_done"  # the last item reached
+    MISSION_LAND = "mission_land"  # a NAV_LAND item: land
+    MISSION_RTL = "mission_rtl"  # a NAV_RETURN_TO_LAUNCH item: return
+    RTL_HOME = "rtl_home"  # RTL arrived above home
     TAKEOFF_DONE = "takeoff_done"  # takeoff altitude reached
     SENSOR_TIMEOUT = "sensor_timeout"
     SENSOR_RECOVERED = "sensor_recovered"
@@ -87,6 +106,8 @@ class Mode(Enum):
     OFFBOARD = "offboard"
     TAKEOFF = "takeoff"
     LAND = "land"
+    MISSION = "mission"
+    RTL = "rtl"
 
 
 MODE_EVENTS: dict[Mode, Event] = {
@@ -94,16 +115,20 @@ MODE_EVENTS: dict[Mode, Event] = {
     Mode.OFFBOARD: Event.SET_MODE_OFFBOARD,
     Mode.TAKEOFF: Event.SET_MODE_TAKEOFF,
     Mode.LAND: Event.SET_MODE_LAND,
+    Mode.MISSION: Event.SET_MODE_MISSION,
+    Mode.RTL: Event.SET_MODE_RTL,
 }
 
 COMMAND_EVENTS = frozenset(
-    {Event.ARM, Event.DISARM, Event.TAKEOFF, Event.LAND, *MODE_EVENTS.values()}
+    {Event.ARM, Event.DISARM, Event.TAKEOFF, Event.LAND, Event.REPOSITION,
+     *MODE_EVENTS.values()}
 )
 """Events that come from a MAVLink command and must be ACKed."""
 
 ARMED_STATES = frozenset(set(State) - {State.DISARMED})
 AIRBORNE_STATES = frozenset(
-    {State.TAKEOFF, State.FLYING, State.HOLD, State.OFFBOARD_LOST, State.LANDING, State.FAILSAFE}
+    {State.TAKEOFF, State.FLYING, State.HOLD, State.OFFBOARD_LOST, State.LANDING, State.FAILSAFE,
+     State.MISSION, State.RTL}
 )
 
 
@@ -117,6 +142,19 @@ class Do(Enum):
     START_TAKEOFF = "start_takeoff"
     START_LANDING = "start_landing"
     TRACK_SETPOINTS = "track_setpoints"  # follow the offboard stream
+    START_MISSION = "start_mission"  # fly the mission's current item
+    START_RTL = "start_rtl"  # climb to RTL_RETURN_ALT if below, fly home
+
+
+@dataclass(frozen=True)
+class GoTo:
+    """Fly to a point and hold there (MAV_CMD_DO_REPOSITION): latitude, longitude (deg),
+    altitude (m AMSL), yaw (rad); NaN: keep the present one."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    yaw_rad: float
 
 
 @dataclass(frozen=True)
@@ -127,7 +165,15 @@ class StatusText:
     severity: int
 
 
-Action = Do | StatusText
+@dataclass(frozen=True)
+class SetMissionCurrent:
+    """Make mission item ``seq`` the current one (MAV_CMD_DO_SET_MISSION_CURRENT,
+    MAV_CMD_MISSION_START's first item); in MISSION the vehicle flies to it."""
+
+    seq: int
+
+
+Action = Do | StatusText | GoTo | SetMissionCurrent
 
 
 @dataclass(frozen=True)
@@ -138,6 +184,7 @@ class Facts:
     setpoints_fresh: bool = False
     landed: bool = True
     takeoff_altitude_reached: bool = False
+    mission_ready: bool = False  # a mission is stored and its current item not yet flown
 
 
 @dataclass(frozen=True)
@@ -176,6 +223,10 @@ def forced(c: Ctx) -> bool:
     return c.force
 
 
+def no_mission(c: Ctx) -> bool:
+    return not c.facts.mission_ready
+
+
 def offboard_selected(c: Ctx) -> bool:
     return c.ground_mode is Mode.OFFBOARD and c.facts.setpoints_fresh
 
@@ -204,6 +255,8 @@ _DENY_ARM_SENSORS = Row(
     (_txt("Arming denied: sensor data not fresh", _CRIT),),
 )
 _DENY_OFFBOARD = _txt("Offboard denied: no setpoint stream", _WARN)
+_DENY_MISSION = _txt("Mission denied: no mission to fly", _WARN)
+_DENY_GROUND = _txt("Denied: on the ground (take off first)", _WARN)
 _DISARM_DENIED = (_txt("Disarm denied: in flight, not forced", _CRIT),)
 _CRASHED = Row(
     always, State.DISARMED, ACCEPTED, (Do.MOTORS_OFF, _txt("Crash detected: motors off", _EMERG))
@@ -248,6 +301,12 @@ def _in_air_common(state: State) -> dict[Event, list[Row]]:
         ],
         Event.SENSOR_TIMEOUT: [_TO_FAILSAFE],
         Event.CRASH: [_CRASHED],
+        Event.SET_MODE_MISSION: [
+            Row(no_mission, state, DENIED, (_DENY_MISSION,)),
+            Row(always, State.MISSION, ACCEPTED, (Do.START_MISSION,)),
+        ],
+        Event.SET_MODE_RTL: [Row(always, State.RTL, ACCEPTED, (Do.START_RTL,))],
+        Event.REPOSITION: [Row(always, State.HOLD, ACCEPTED, (Do.HOLD_POSITION,))],
     }
 
 
@@ -301,6 +360,9 @@ def _build_table() -> dict[tuple[State, Event], list[Row]]:
                 Row(no_setpoints, State.DISARMED, TEMPORARILY_REJECTED, (_DENY_OFFBOARD,)),
                 Row(always, State.DISARMED, ACCEPTED, (), Mode.OFFBOARD),
             ],
+            Event.SET_MODE_MISSION: [Row(always, State.DISARMED, ACCEPTED, (), Mode.MISSION)],
+            Event.SET_MODE_RTL: [Row(always, State.DISARMED, DENIED, (_DENY_GROUND,))],
+            Event.REPOSITION: [Row(always, State.DISARMED, DENIED, (_DENY_GROUND,))],
         },
     )
     put(
@@ -326,6 +388,14 @@ def _build_table() -> dict[tuple[State, Event], list[Row]]:
                 Row(no_setpoints, State.ARMED_IDLE, TEMPORARILY_REJECTED, (_DENY_OFFBOARD,)),
                 Row(always, State.FLYING, ACCEPTED, (Do.TRACK_SETPOINTS,)),
             ],
+            Event.SET_MODE_MISSION: [
+                Row(sensors_stale, State.ARMED_IDLE, TEMPORARILY_REJECTED,
+                    (_txt("Mission denied: sensor data not fresh", _CRIT),)),
+                Row(no_mission, State.ARMED_IDLE, DENIED, (_DENY_MISSION,)),
+                Row(always, State.MISSION, ACCEPTED, (Do.START_MISSION,)),
+            ],
+            Event.SET_MODE_RTL: [Row(always, State.ARMED_IDLE, DENIED, (_DENY_GROUND,))],
+            Event.REPOSITION: [Row(always, State.ARMED_IDLE, DENIED, (_DENY_GROUND,))],
             Event.SENSOR_TIMEOUT: [
                 Row(
                     always,
@@ -368,6 +438,24 @@ def _build_table() -> dict[tuple[State, Event], list[Row]]:
         )
     ]
 
+    put(State.MISSION, _in_air_common(State.MISSION))
+    t[(State.MISSION, Event.SET_MODE_MISSION)] = [Row(always, State.MISSION, ACCEPTED)]
+    t[(State.MISSION, Event.MISSION_DONE)] = [
+        Row(always, State.HOLD, ACCEPTED, (Do.HOLD_POSITION, _txt("Mission finished: holding")))
+    ]
+    t[(State.MISSION, Event.MISSION_LAND)] = [
+        Row(always, State.LANDING, ACCEPTED, (Do.START_LANDING, _txt("Mission: landing")))
+    ]
+    t[(State.MISSION, Event.MISSION_RTL)] = [
+        Row(always, State.RTL, ACCEPTED, (Do.START_RTL, _txt("Mission: returning to launch")))
+    ]
+
+    put(State.RTL, _in_air_common(State.RTL))
+    t[(State.RTL, Event.SET_MODE_RTL)] = [Row(always, State.RTL, ACCEPTED)]
+    t[(State.RTL, Event.RTL_HOME)] = [
+        Row(always, State.LANDING, ACCEPTED, (Do.START_LANDING, _txt("RTL: home, landing")))
+    ]
+
     put(State.LANDING, _in_air_common(State.LANDING))
     t[(State.LANDING, Event.LAND)] = [Row(always, State.LANDING, ACCEPTED)]
     t[(State.LANDING, Event.SET_MODE_LAND)] = [Row(always, State.LANDING, ACCEPTED)]
@@ -383,7 +471,7 @@ def _build_table() -> dict[tuple[State, Event], list[Row]]:
             Event.DISARM: _disarm_rows(State.FAILSAFE),
             **{
                 e: [Row(always, State.FAILSAFE, TEMPORARILY_REJECTED, (busy,))]
-                for e in (Event.TAKEOFF, Event.LAND, *MODE_EVENTS.values())
+                for e in (Event.TAKEOFF, Event.LAND, Event.REPOSITION, *MODE_EVENTS.values())
             },
             Event.SENSOR_RECOVERED: [
                 Row(

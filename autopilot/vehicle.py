@@ -46,6 +46,15 @@ from autopilot.core import FlightCore
 from autopilot.estimator import StateEstimator
 from autopilot.frame import IDLE_CMD, LANDED_THRUST_FRAC, TAKEOFF_TRIGGER_M
 from autopilot.frame_record import FrameRecord
+from autopilot.mission import (
+    DO_CHANGE_SPEED,
+    NAV_LAND,
+    NAV_LOITER_TIME,
+    NAV_RTL,
+    NAV_WAYPOINT,
+    MissionProtocol,
+    item_target_ned,
+)
 from autopilot.offboard import SetpointQueue
 from autopilot.params import (
     ParamSpec,
@@ -56,14 +65,18 @@ from autopilot.params import (
 from autopilot.state_machine import (
     Action,
     Do,
+    Event,
     Facts,
+    GoTo,
     Outcome,
+    SetMissionCurrent,
     State,
     StatusText,
     Supervisor,
     Timeouts,
 )
 from autopilot.tuning import check_param_set, retune
+from protocols.dialect.eulerfl import MISSION_STATE_COMPLETE
 from protocols.mavlink import (
     HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
     WIRE_BAD,
@@ -71,7 +84,7 @@ from protocols.mavlink import (
 )
 from protocols.param_wire import ParamValueT
 from protocols.types import F64Array
-from protocols.units import DEFAULT_HOME
+from protocols.units import DEFAULT_HOME, geodetic_to_ned
 from protocols.vehicle import VehicleConfigError, VehicleParams
 
 __all__ = ["ESTIMATORS", "IDLE_CMD", "TAKEOFF_TRIGGER_M", "AutopilotConfig", "AutopilotCore",
@@ -89,7 +102,8 @@ _GAMMA_PARAMS = ("EFL_GAMMA_P", "EFL_GAMMA_Q", "EFL_GAMMA_R")
 _STATE_CODE = {State.DISARMED: fr.S_DISARMED, State.ARMED_IDLE: fr.S_ARMED_IDLE,
                State.TAKEOFF: fr.S_TAKEOFF, State.FLYING: fr.S_FLYING, State.HOLD: fr.S_HOLD,
                State.OFFBOARD_LOST: fr.S_OFFBOARD_LOST, State.LANDING: fr.S_LANDING,
-               State.FAILSAFE: fr.S_FAILSAFE}
+               State.FAILSAFE: fr.S_FAILSAFE, State.MISSION: fr.S_MISSION,
+               State.RTL: fr.S_RTL}
 @dataclass(frozen=True)
 class AutopilotConfig:
     """What the command line sets. ``vehicle`` is the preset; the controller's model is
@@ -164,6 +178,19 @@ class AutopilotCore(FrameRecord):
         self.home = np.array([h.lat_deg, h.lon_deg, h.alt_m, h.m_per_rad_lon])
         """The simulator's home (lat_deg, lon_deg, alt_m, m_per_rad_lon) the decoder uses."""
         self._facts = Facts(sensors_fresh=False)
+        self.origin = DEFAULT_HOME
+        """The local NED frame's geodetic origin (the simulator's home)."""
+        self.home_ned = np.zeros(3)
+        """The home position (NED m, the navigation estimate where the vehicle armed)."""
+        self.mission = MissionProtocol(config.sys_id)
+        self.mission_out: list[Any] = []
+        """MISSION_CURRENT / MISSION_ITEM_REACHED to broadcast (the link drains it)."""
+        self.mission_active = False
+        """A mission message was ever handled: the link then polls the mission protocol."""
+        self._nav_climb = False  # mission started on the ground: climbing before item 1
+        self._land_item = -1  # a NAV_LAND item being landed: reached when landed
+        self._rtl_phase = 0  # 1 climbing to RTL_RETURN_ALT, 2 flying home
+        self._speed_xy = self._speed_up = self._speed_dn = 0.0  # mission leg speeds, m/s
         self.estimate_views(self.estimator, live=False)
         self._read_params()
         self._model_changed()
@@ -188,7 +215,7 @@ class AutopilotCore(FrameRecord):
         r["foh_dt"] = foh_dt
         r["inv_mass"] = fl.observer.inv_mass
         self._est_args = (S, prm, q.state)
-        self._queue_args = (q.state, q.stamps, q.rows)
+        self._queue_args = (q.state, q.stamps, q.rows, fl.meas.p_ned)
         self._step_args = (S, fl.meas_buffer, foh, par, st, tel, u, fl.mixer.workspace,
                            fl.observer.state_view)
         self._frame_args = (self.home, self.tx, S, prm, q.state, q.stamps, q.rows,
@@ -210,6 +237,8 @@ class AutopilotCore(FrameRecord):
         self.of_loss_us = round(float(g("COM_OF_LOSS_T")) * 1e6)
         self.supervisor.timeouts.offboard_hold_s = float(g("COM_OBL_HOLD_T"))
         self.takeoff_alt_m = float(g("MIS_TAKEOFF_ALT"))
+        self.nav_acc_rad_m = float(g("NAV_ACC_RAD"))
+        self.rtl_return_alt_m = float(g("RTL_RETURN_ALT"))
         r = self._r
         r["sens_to_us"] = self.sens_to_s * 1e6
         r["of_loss_us"] = self.of_loss_us
@@ -284,9 +313,12 @@ class AutopilotCore(FrameRecord):
     def _current_facts(self) -> Facts:
         r = self._r
         f = self._facts
+        mp = self.mission
         v = (bool(r["f_sensors"]), bool(r["f_setpoints"]), bool(r["f_landed"]),
-             bool(r["f_reached"]))
-        if (f.sensors_fresh, f.setpoints_fresh, f.landed, f.takeoff_altitude_reached) != v:
+             bool(r["f_reached"]),
+             bool(mp.items) and mp.state != MISSION_STATE_COMPLETE)
+        if (f.sensors_fresh, f.setpoints_fresh, f.landed, f.takeoff_altitude_reached,
+                f.mission_ready) != v:
             f = self._facts = Facts(*v)
         return f
 
@@ -305,6 +337,12 @@ class AutopilotCore(FrameRecord):
     def apply_outcomes(self, outcomes: list[Outcome]) -> None:
         for out in outcomes:
             self.apply_actions(out.actions)
+        if self._land_item >= 0 and self.supervisor.state is not State.LANDING:
+            if self.supervisor.state is State.DISARMED:  # the mission's NAV_LAND: landed
+                self.mission_out += self.mission.reached(self._land_item)
+                self.mission.advance()
+                self.mission_out.append(self.mission.current_message())
+            self._land_item = -1
 
     def apply_actions(self, actions: tuple[Action, ...] | list[Action]) -> None:
         """Apply the supervisor's (or a command's) actions; queue its STATUSTEXTs."""
@@ -315,6 +353,7 @@ class AutopilotCore(FrameRecord):
             elif a is Do.MOTORS_ARM:
                 r["home_z"] = self.z
                 self._reset_controller()
+                self.home_ned[:] = self.belief_p_ned()
             elif a is Do.MOTORS_OFF:
                 self.rotor_cmd[:] = 0.0
                 self.u[:] = 0.0
@@ -339,11 +378,225 @@ class AutopilotCore(FrameRecord):
                 self.queue.set_base(self.belief_p_ned(), float(self.ypr[0]))
             elif a is Do.SAFE_OUTPUT:  # the state (FAILSAFE) selects the output
                 self._stale_controller = True
+            elif a is Do.START_MISSION:
+                self._start_mission()
+            elif a is Do.START_RTL:
+                self._start_rtl()
+            elif isinstance(a, GoTo):
+                self._goto(a)
+            elif isinstance(a, SetMissionCurrent):
+                if self.mission.set_current(a.seq):
+                    if Do.START_MISSION in actions:  # (MISSION_START: that flies it)
+                        self.mission_out.append(self.mission.current_message())
+                    else:
+                        self.mission_changed()
         self._sync_state()
 
     def _hold_here(self) -> None:
-        self._r["hold_p"][:] = self.belief_p_ned()
-        self._r["hold_yaw"] = float(self.ypr[0])
+        r = self._r
+        r["hold_p"][:] = self.belief_p_ned()
+        r["hold_yaw"] = float(self.ypr[0])
+        r["leg"] = 0
+        r["nav_check"] = 0
+        self._nav_climb = False
+        self._rtl_phase = 0
+
+    # --- missions, RTL, reposition: legs the frame flies (``frame._along_leg``) ------------
+    def _nav_p(self) -> F64Array:
+        """The position the controller flies on (NED m; today x, y from the observer)."""
+        return np.array(self.flight.meas.p_ned, dtype=np.float64)
+
+    def _leg_to(self, target: tuple[float, float, float], acc_rad_m: float, hold_s: float,
+                check: bool = True, yaw: float = math.nan) -> None:
+        """Fly a straight leg from the position now to ``target`` (NED m) at the leg speeds;
+        with ``check``, EV_ARRIVED once within ``acc_rad_m`` for ``hold_s``."""
+        r = self._r
+        here = self._nav_p()
+        r["leg_p0"][:] = here
+        r["hold_p"][:] = target
+        if math.isfinite(yaw):
+            r["hold_yaw"] = yaw
+        d = np.asarray(target) - here
+        h = math.hypot(d[0], d[1])
+        length = math.sqrt(h * h + d[2] * d[2])
+        speed = math.inf
+        if h > 0.0:
+            speed = self._speed_xy * length / h
+        if d[2] != 0.0:
+            vz = self._speed_up if d[2] < 0.0 else self._speed_dn
+            speed = min(speed, vz * length / abs(d[2]))
+        r["leg_speed"] = speed if math.isfinite(speed) else 1.0
+        r["leg_t0"] = self.t_s
+        r["leg"] = 1
+        r["nav_check"] = int(check)
+        r["acc_rad_m"] = acc_rad_m
+        r["arrive_hold_s"] = hold_s
+        r["arrive_timing"] = 0
+
+    def _leg_speeds(self) -> None:
+        g = self.params.get
+        self._speed_xy = float(g("MPC_XY_CRUISE"))
+        self._speed_up = float(g("MPC_Z_V_AUTO_UP"))
+        self._speed_dn = float(g("MPC_Z_V_AUTO_DN"))
+
+    def _start_mission(self) -> None:
+        """Fly the current item; on the ground first climb to its altitude (at least
+        MIS_TAKEOFF_ALT), as PX4 takes off before a mission's first waypoint."""
+        r = self._r
+        on_ground = self._current_facts().landed
+        if on_ground or r["att_mode"] or self._stale_controller:
+            self._reset_controller()
+        self._hold_here()
+        self._leg_speeds()
+        self.mission.restart_pass()
+        self._fly_item(climb_first=on_ground)
+
+    def _fly_item(self, climb_first: bool = False) -> None:
+        """Set up the leg of the current item (DO_CHANGE_SPEED applied and passed; a
+        NAV_RETURN_TO_LAUNCH item hands over to RTL), or end the mission."""
+        mp = self.mission
+        sup = self.supervisor
+        while True:
+            if not mp.items:
+                self.apply_actions(sup.handle(Event.MISSION_DONE, self.t_s, self.facts()).actions)
+                return
+            item = mp.items[mp.current]
+            if item.command == DO_CHANGE_SPEED:
+                self._change_speed(int(item.param1), item.param2)
+            elif item.command == NAV_RTL:
+                self.mission_out += mp.reached(item.seq)
+                mp.advance()
+                self.mission_out.append(mp.current_message())
+                self.apply_actions(sup.handle(Event.MISSION_RTL, self.t_s, self.facts()).actions)
+                return
+            else:
+                break
+            self.mission_out += mp.reached(item.seq)
+            if not mp.advance():
+                self.mission_out.append(mp.current_message())
+                self.apply_actions(sup.handle(Event.MISSION_DONE, self.t_s, self.facts()).actions)
+                return
+        self.mission_out.append(mp.current_message())
+        here = self._nav_p()
+        target = item_target_ned(item, self.origin, tuple(self.home_ned),
+                                 (float(here[0]), float(here[1]), float(here[2])))
+        acc = self.nav_acc_rad_m
+        hold = 0.0
+        if item.command in (NAV_WAYPOINT, NAV_LOITER_TIME):
+            hold = item.param1
+            if item.command == NAV_WAYPOINT and item.param2 > 0.0:
+                acc = item.param2
+        if climb_first:
+            z = min(target[2], self.home_z - self.takeoff_alt_m)
+            self._nav_climb = True
+            self._leg_to((float(here[0]), float(here[1]), z), self.nav_acc_rad_m, 0.0)
+            return
+        self._leg_to(target, acc, hold)
+
+    def _change_speed(self, kind: int, speed_m_s: float) -> None:
+        if speed_m_s <= 0.0:  # -1, -2: no change
+            return
+        if kind in (0, 1):
+            self._speed_xy = speed_m_s
+        elif kind == 2:
+            self._speed_up = speed_m_s
+        else:
+            self._speed_dn = speed_m_s
+
+    def _arrived(self) -> None:
+        """The frame reported the target reached (EV_ARRIVED): the next item, RTL's next
+        phase."""
+        st = self.supervisor.state
+        mp = self.mission
+        if st is State.MISSION and mp.items:
+            if self._nav_climb:
+                self._nav_climb = False
+                self._fly_item()
+                return
+            item = mp.items[mp.current]
+            if item.command == NAV_LAND:
+                self._land_item = item.seq
+                xy = self._r["hold_p"][0:2].copy()
+                self.apply_actions(self.supervisor.handle(Event.MISSION_LAND, self.t_s,
+                                                          self.facts()).actions)
+                self._land_at(xy)
+                return
+            self.mission_out += mp.reached(item.seq)
+            if mp.advance():
+                self._fly_item()
+            else:
+                self.mission_out.append(mp.current_message())
+                self.apply_actions(self.supervisor.handle(Event.MISSION_DONE, self.t_s,
+                                                          self.facts()).actions)
+        elif st is State.RTL:
+            if self._rtl_phase == 1:
+                self._rtl_home()
+            else:
+                self._rtl_phase = 0
+                self.apply_actions(self.supervisor.handle(Event.RTL_HOME, self.t_s,
+                                                          self.facts()).actions)
+                self._land_at(self.home_ned[0:2])
+
+    def _land_at(self, xy_ned: F64Array) -> None:
+        """In LANDING: descend onto ``xy_ned`` (the landing's hold point) rather than where
+        the acceptance radius let the vehicle arrive."""
+        if self.supervisor.state is State.LANDING:
+            self._r["hold_p"][0:2] = xy_ned
+
+    def _start_rtl(self) -> None:
+        """RTL: climb to RTL_RETURN_ALT above home when below it, then fly home at that
+        height (or the present one, when higher), then land."""
+        r = self._r
+        if r["att_mode"] or self._stale_controller:
+            self._reset_controller()
+        self._hold_here()
+        self._leg_speeds()
+        here = self._nav_p()
+        z_rtl = self.home_z - self.rtl_return_alt_m
+        if here[2] > z_rtl + fr.MC_ALT_RAD_M:
+            self._rtl_phase = 1
+            self._leg_to((float(here[0]), float(here[1]), z_rtl), self.nav_acc_rad_m, 0.0)
+        else:
+            self._rtl_home()
+
+    def _rtl_home(self) -> None:
+        self._rtl_phase = 2
+        z = float(self._nav_p()[2])
+        self._leg_to((float(self.home_ned[0]), float(self.home_ned[1]), z), self.nav_acc_rad_m,
+                     0.0)
+
+    def _goto(self, g: GoTo) -> None:
+        """MAV_CMD_DO_REPOSITION: a leg to the point, held there (no arrival report)."""
+        here = self._nav_p()
+        n, e, d = geodetic_to_ned(g.lat_deg, g.lon_deg, g.alt_m, self.origin)
+        target = (n if math.isfinite(n) else float(here[0]),
+                  e if math.isfinite(e) else float(here[1]),
+                  d if math.isfinite(d) else float(here[2]))
+        self._leg_speeds()
+        self._leg_to(target, self.nav_acc_rad_m, 0.0, check=False, yaw=g.yaw_rad)
+
+    def home_alt_m(self) -> float:
+        """The home position's altitude, m AMSL."""
+        return self.origin.alt_m - float(self.home_ned[2])
+
+    def mission_changed(self) -> None:
+        """The stored mission or its current item changed from the ground: MISSION_CURRENT
+        at once; in MISSION fly to the (new) current item, or hold when none is left."""
+        self.mission_active = True
+        mp = self.mission
+        if self.supervisor.state is State.MISSION:
+            if mp.items:
+                mp.restart_pass()
+                self._fly_item()
+            else:
+                self.apply_actions(self.supervisor.handle(Event.MISSION_DONE, self.t_s,
+                                                          self.facts()).actions)
+        self.mission_out.append(mp.current_message())
+
+    def drain_mission_out(self) -> list[Any]:
+        out = self.mission_out
+        self.mission_out = []
+        return out
 
     # --- per frame ----------------------------------------------------------------------------
     def lockstep_frame(self, rx: Any, n: int) -> int:
@@ -428,6 +681,8 @@ class AutopilotCore(FrameRecord):
         attitude setpoint, a controller or step that is not a kernel), or both."""
         if ev & fr.EV_RESET:
             self._reset_controller()
+        if ev & fr.EV_ARRIVED:
+            self._arrived()
         sp = self._sp
         r = self._r
         sp.attitude_ypr = None

@@ -73,7 +73,7 @@ def test_disarm_in_flight_needs_force() -> None:
         (ARM, (1, math.inf)),
         (mav.MAV_CMD_DO_SET_MODE, (1, NAN, 0)),
         (mav.MAV_CMD_DO_SET_MODE, (1, 300, 0)),
-        (mav.MAV_CMD_DO_SET_MODE, (1, 4, 4)),  # mission: a mode we do not fly
+        (mav.MAV_CMD_DO_SET_MODE, (1, 4, 8)),  # follow target: a mode we do not fly
         (mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, math.inf)),
         (mav.MAV_CMD_SET_MESSAGE_INTERVAL, (NAN, 1000)),
         (mav.MAV_CMD_SET_MESSAGE_INTERVAL, (mav.MAVLINK_MSG_ID_ATTITUDE, -5)),

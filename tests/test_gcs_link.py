@@ -123,11 +123,13 @@ def test_param_list_is_paced_and_complete() -> None:
     assert value_from_wire(sysid.param_value, sysid.param_type) == 1  # bytewise INT32
 
 
-def test_mission_count_zero_and_upload_unsupported() -> None:
+def test_mission_messages_go_to_the_mission_protocol() -> None:
     core, link, g = make()
     msgs = g.parse(link.handle(g.enc(mav.MAVLink_mission_request_list_message(1, 1, 0)), SRC))
     assert [(m.get_type(), m.count) for m in msgs] == [("MISSION_COUNT", 0)]
     msgs = g.parse(link.handle(g.enc(mav.MAVLink_mission_count_message(1, 1, 3, 0)), SRC))
+    assert [(m.get_type(), m.seq) for m in msgs] == [("MISSION_REQUEST_INT", 0)]
+    msgs = g.parse(link.handle(g.enc(mav.MAVLink_mission_count_message(1, 1, 3, 1)), SRC))
     assert msgs[0].get_type() == "MISSION_ACK" and msgs[0].type == mav.MAV_MISSION_UNSUPPORTED
 
 

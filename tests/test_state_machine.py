@@ -190,6 +190,8 @@ def test_custom_mode_round_trip(main: int, sub: int) -> None:
         (State.OFFBOARD_LOST, "LOITER", 1 | 4 | 8 | 16 | 128),
         (State.LANDING, "LAND", 1 | 4 | 8 | 16 | 128),
         (State.FAILSAFE, "LAND", 1 | 4 | 8 | 16 | 128),
+        (State.MISSION, "MISSION", 1 | 4 | 8 | 16 | 128),
+        (State.RTL, "RTL", 1 | 4 | 8 | 16 | 128),
     ],
 )
 def test_heartbeat_read_by_pymavlink(state: State, name: str, base: int) -> None:
@@ -205,9 +207,9 @@ def test_heartbeat_read_by_pymavlink(state: State, name: str, base: int) -> None
         ("LOITER", Mode.HOLD),
         ("LAND", Mode.LAND),
         ("TAKEOFF", Mode.TAKEOFF),
-        ("MISSION", None),
+        ("MISSION", Mode.MISSION),
         ("POSCTL", None),
-        ("RTL", None),
+        ("RTL", Mode.RTL),
     ],
 )
 def test_do_set_mode_as_mavproxy_sends_it(px4_name: str, mode: Mode | None) -> None:
@@ -230,4 +232,5 @@ def test_reported_mode_decodes_back_to_a_mode_that_keeps_the_state(state: State)
     _, cm = mode_map.heartbeat_mode(state)
     mode = mode_map.decode_set_mode_message(1, cm)
     assert mode is not None
-    assert pm.mode_name(*pm.decode_custom_mode(cm)) in {"Hold", "Offboard", "Takeoff", "Land"}
+    names = {"Hold", "Offboard", "Takeoff", "Land", "Mission", "Return"}
+    assert pm.mode_name(*pm.decode_custom_mode(cm)) in names
