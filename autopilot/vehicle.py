@@ -561,7 +561,7 @@ class AutopilotCore(FrameRecord):
 
     def _rtl_home(self) -> None:
         self._rtl_phase = 2
-        z = float(self._nav_p()[2])
+        z = min(float(self._nav_p()[2]), self.home_z - self.rtl_return_alt_m)
         self._leg_to((float(self.home_ned[0]), float(self.home_ned[1]), z), self.nav_acc_rad_m,
                      0.0)
 
