@@ -119,7 +119,7 @@ def item_from_msg(msg: Any) -> tuple[Item | None, int]:
     """An ``Item`` from a MISSION_ITEM_INT or MISSION_ITEM, and ACCEPTED; or None and the
     MAV_MISSION_* error of its first bad field (``check_item``)."""
     frame, command = int(msg.frame), int(msg.command)
-    p = tuple(_wire_float(v) for v in (msg.param1, msg.param2, msg.param3, msg.param4))
+    p1, p2, p3, p4 = (_wire_float(v) for v in (msg.param1, msg.param2, msg.param3, msg.param4))
     z = _wire_float(msg.z)
     if msg.get_type() == "MISSION_ITEM_INT":
         x, y = int(msg.x), int(msg.y)
@@ -140,7 +140,7 @@ def item_from_msg(msg: Any) -> tuple[Item | None, int]:
                 return None, int(mav.MAV_MISSION_INVALID_PARAM5_X if abs(fx * s) >= 2**31
                                  else mav.MAV_MISSION_INVALID_PARAM6_Y)
             x, y = round(fx * s), round(fy * s)
-    item = Item(int(msg.seq), frame, command, *p, x, y, z, int(msg.autocontinue))
+    item = Item(int(msg.seq), frame, command, p1, p2, p3, p4, x, y, z, int(msg.autocontinue))
     err = check_item(item)
     return (item, ACCEPTED) if err == ACCEPTED else (None, err)
 
@@ -172,12 +172,12 @@ def check_item(item: Item) -> int:
         if not (math.isfinite(p2) and (p2 in (-1.0, -2.0) or 0.0 < p2 <= MAX_SPEED_M_S)):
             return int(mav.MAV_MISSION_INVALID_PARAM2)
     if c in POSITION_COMMANDS:
-        if not (c == NAV_LAND and item.x == _LAND_HERE and item.y == _LAND_HERE):
-            if item.is_global:
-                if not -90 * GLOBAL_SCALE <= item.x <= 90 * GLOBAL_SCALE:
-                    return int(mav.MAV_MISSION_INVALID_PARAM5_X)
-                if not -180 * GLOBAL_SCALE <= item.y <= 180 * GLOBAL_SCALE:
-                    return int(mav.MAV_MISSION_INVALID_PARAM6_Y)
+        land_here = c == NAV_LAND and item.x == _LAND_HERE and item.y == _LAND_HERE
+        if item.is_global and not land_here:
+            if not -90 * GLOBAL_SCALE <= item.x <= 90 * GLOBAL_SCALE:
+                return int(mav.MAV_MISSION_INVALID_PARAM5_X)
+            if not -180 * GLOBAL_SCALE <= item.y <= 180 * GLOBAL_SCALE:
+                return int(mav.MAV_MISSION_INVALID_PARAM6_Y)
         if not (math.isfinite(item.z) and abs(item.z) <= MAX_ALT_M):
             return int(mav.MAV_MISSION_INVALID_PARAM7)
     return ACCEPTED

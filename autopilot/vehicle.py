@@ -384,12 +384,11 @@ class AutopilotCore(FrameRecord):
                 self._start_rtl()
             elif isinstance(a, GoTo):
                 self._goto(a)
-            elif isinstance(a, SetMissionCurrent):
-                if self.mission.set_current(a.seq):
-                    if Do.START_MISSION in actions:  # (MISSION_START: that flies it)
-                        self.mission_out.append(self.mission.current_message())
-                    else:
-                        self.mission_changed()
+            elif isinstance(a, SetMissionCurrent) and self.mission.set_current(a.seq):
+                if Do.START_MISSION in actions:  # (MISSION_START: that flies it)
+                    self.mission_out.append(self.mission.current_message())
+                else:
+                    self.mission_changed()
         self._sync_state()
 
     def _hold_here(self) -> None:
@@ -478,7 +477,8 @@ class AutopilotCore(FrameRecord):
                 return
         self.mission_out.append(mp.current_message())
         here = self._nav_p()
-        target = item_target_ned(item, self.origin, tuple(self.home_ned),
+        h = self.home_ned
+        target = item_target_ned(item, self.origin, (float(h[0]), float(h[1]), float(h[2])),
                                  (float(here[0]), float(here[1]), float(here[2])))
         acc = self.nav_acc_rad_m
         hold = 0.0
