@@ -41,7 +41,7 @@ Rules:
 from __future__ import annotations
 
 import math
-from collections.abc import Hashable
+from collections.abc import Callable, Hashable
 from typing import Any
 
 from autopilot import mode_map
@@ -106,6 +106,11 @@ class GcsLink:
         self._reported: dict[str, int] = {}  # report kind -> core time (us) of the last one
         self._envelope_version = -1
         self._mission_current_us = -MISSION_CURRENT_INTERVAL_US  # last MISSION_CURRENT sent
+        self.link_clock_s: Callable[[], float] | None = None
+        """The clock of the ground stations' side (the loop sets ``time.monotonic``): mission
+        transfer retries and timeouts run on it, because a ground station answers in wall
+        time while a lockstep simulator's clock may run many times faster. None: the core's
+        clock (in-process flights and tests)."""
 
     # --- input ------------------------------------------------------------------------------
     def _for_us(self, msg: Any) -> bool:
@@ -252,7 +257,7 @@ class GcsLink:
         mp = self.core.mission
         self.core.mission_active = True
         version = mp.version
-        replies = mp.handle(msg, max(0, self.core.t_us))
+        replies = mp.handle(msg, self._link_us())
         if mp.upload is not None:
             mp.upload_peer_addr = src
         if msg.get_type() == "MISSION_SET_CURRENT" and not replies:
@@ -269,9 +274,9 @@ class GcsLink:
         core = self.core
         mp = core.mission
         out: Out = []
-        t = max(0, core.t_us)
-        for m in mp.poll(t):
+        for m in mp.poll(self._link_us()):
             out.append((mp.upload_peer_addr, self.codec.encode(m)))
+        t = max(0, core.t_us)
         sent_current = False
         for m in core.drain_mission_out():
             sent_current |= m.get_type() == "MISSION_CURRENT"
@@ -283,12 +288,32 @@ class GcsLink:
             self._mission_current_us = t
         return out
 
+    def _link_us(self) -> int:
+        clock = self.link_clock_s
+        return max(0, self.core.t_us) if clock is None else round(clock() * 1e6)
+
+    @property
+    def mission_transfer_pending(self) -> bool:
+        """An upload is running: ``poll`` must be called for its resends even without
+        frames."""
+        return self.core.mission.upload is not None
+
     def _mission_due(self) -> bool:
         core = self.core
         mp = core.mission
         return bool(core.mission_out or mp.upload is not None or (
             mp.count and not 0 <= core.t_us - self._mission_current_us
             < MISSION_CURRENT_INTERVAL_US))
+
+    def _mission_quiet_us(self) -> float:
+        """The core time (us) before which the mission has nothing to send."""
+        core = self.core
+        mp = core.mission
+        if core.mission_out or mp.upload is not None:
+            return -math.inf
+        if mp.count:
+            return self._mission_current_us + MISSION_CURRENT_INTERVAL_US - 0.5
+        return math.inf
 
     def _stamp_ms(self, time_boot_ms: int) -> int:
         """A setpoint's schedule stamp: its ``time_boot_ms`` with EFL_SP_STAMPED (it waits for
@@ -329,9 +354,10 @@ class GcsLink:
         STATUSTEXT queued, no parameter list going, the schedule as it is): the next telemetry
         due (-inf: something is pending now)."""
         core = self.core
-        if (core.status_texts or self._param_lists or core.restarts != self._restarts
-                or core.mission_active):
+        if core.status_texts or self._param_lists or core.restarts != self._restarts:
             return -math.inf
+        if core.mission_active:
+            return min(self.intervals.earliest_us - 0.5, self._mission_quiet_us())
         return self.intervals.earliest_us - 0.5
 
     def poll(self) -> Out:

@@ -138,6 +138,7 @@ class Loop:
         self.args = args
         self.core = core
         self.gcs = GcsLink(core)
+        self.gcs.link_clock_s = time.monotonic  # (mission transfers: the ground's time base)
         host = args.bind
         n = args.instance
         self.sim_addr = (host, ports.simulator_port(n))
@@ -358,7 +359,8 @@ class Loop:
             self._send_out([(None, hb)])
             if core.status_texts:
                 self._send_out(self.gcs.poll())
-        if self.gcs.param_list_pending and (lf is None or now - lf > 0.01):
+        if (self.gcs.param_list_pending or self.gcs.mission_transfer_pending) and (
+                lf is None or now - lf > 0.01):
             self._send_out(self.gcs.poll())  # keep a list going while frames are not
         self._flush_silent()
 

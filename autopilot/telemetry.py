@@ -49,15 +49,21 @@ from protocols.mavlink import (
     attitude_quaternion_encode_kernel,
     attitude_target_encode_kernel,
     eulerfl_control_encode_kernel,
+    global_position_int_encode_kernel,
     highres_imu_encode_kernel,
     local_position_ned_encode_kernel,
     position_target_local_ned_encode_kernel,
     servo_output_raw_encode_kernel,
     wind_moment_estimate_encode_kernel,
 )
+from protocols.units import ned_to_wire
 
 EULERFL_CONTROL_HZ = 50
 ACTUATOR_OUTPUT_STATUS_HZ = 10
+GLOBAL_POSITION_INT_HZ = 10
+HOME_POSITION_INTERVAL_US = 2_000_000  # (PX4 streams it at 0.5 Hz)
+GLOBAL_STREAMS = (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_HOME_POSITION)
+"""The streams of the global frame (a map's vehicle and home)."""
 FLIGHT_SW_VERSION = (1 << 24) | (0 << 16) | (0 << 8) | 0xFF  # 1.0.0 official (PX4 layout)
 
 _S = mav  # MAV_SYS_STATUS_SENSOR_* constants
@@ -76,6 +82,8 @@ def autopilot_intervals() -> MessageIntervals:
     d = default_intervals_us(mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE)
     d[mav.MAVLINK_MSG_ID_EULERFL_CONTROL] = 1_000_000 // EULERFL_CONTROL_HZ
     d[mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS] = 1_000_000 // ACTUATOR_OUTPUT_STATUS_HZ
+    d[mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] = 1_000_000 // GLOBAL_POSITION_INT_HZ
+    d[mav.MAVLINK_MSG_ID_HOME_POSITION] = HOME_POSITION_INTERVAL_US
     return MessageIntervals(defaults_us=d)
 
 
@@ -83,7 +91,7 @@ def autopilot_intervals() -> MessageIntervals:
 
 (_K_PY, _K_ATTITUDE, _K_ATTITUDE_QUATERNION, _K_HIGHRES_IMU, _K_LOCAL_POSITION_NED,
  _K_POSITION_TARGET, _K_ATTITUDE_TARGET, _K_SERVO_OUTPUT_RAW, _K_ACTUATOR_OUTPUT_STATUS,
- _K_WIND_MOMENT_ESTIMATE, _K_EULERFL_CONTROL) = range(11)
+ _K_WIND_MOMENT_ESTIMATE, _K_EULERFL_CONTROL, _K_GLOBAL_POSITION_INT) = range(12)
 _KCODES: dict[int, int] = {
     mav.MAVLINK_MSG_ID_ATTITUDE: _K_ATTITUDE,
     mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: _K_ATTITUDE_QUATERNION,
@@ -95,6 +103,7 @@ _KCODES: dict[int, int] = {
     mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: _K_ACTUATOR_OUTPUT_STATUS,
     mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE: _K_WIND_MOMENT_ESTIMATE,
     mav.MAVLINK_MSG_ID_EULERFL_CONTROL: _K_EULERFL_CONTROL,
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _K_GLOBAL_POSITION_INT,
 }
 """Streams the kernels encode (msg id -> its code there); ``_K_PY`` (0) = a builder."""
 _PT_MASK = int(mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
@@ -115,7 +124,10 @@ _W_PWM = _W_SLOTS + _MAX_STREAMS
 _W_F32 = _W_PWM + 4
 _W_F64 = _W_F32 + 1
 _WF_RATES, _WF_THRUST4, _WF_PVA, _WF_REF_P, _WF_P_OBS, _WF_NAN3 = 0, 3, 4, 13, 16, 19
-_W_BUF = _W_F64 + 22
+# the local frame's origin (lat deg, lon deg, alt m AMSL, m per rad of longitude), the home's
+# z (NED m), GLOBAL_POSITION_INT's position and velocity (NED m, m/s)
+_WF_ORIGIN, _WF_HOME_Z, _WF_GP, _WF_GV = 22, 26, 27, 30
+_W_BUF = _W_F64 + 33
 _W_N = _W_BUF + (_MAX_STREAMS * _FRAME_MAX + 7) // 8
 _F64 = np.dtype(np.float64)
 
@@ -194,6 +206,14 @@ def _encode_stream(ws: Any, c: int, o: int, s: int, t_usec: int, q: Any, ypr: An
         nan3[:] = np.nan
         return wind_moment_estimate_encode_kernel(b, o, s, sysid, compid, t_usec, tel[a:a + 3],
                                                   nan3)
+    if c == _K_GLOBAL_POSITION_INT:  # (the position LOCAL_POSITION_NED reports, geodetic)
+        gp = wf[_WF_GP:_WF_GP + 3]
+        gv = wf[_WF_GV:_WF_GV + 3]
+        gp[0], gp[1], gp[2] = obs_x[0], obs_x[1], z
+        gv[0], gv[1], gv[2] = obs_x[2], obs_x[3], vz
+        return global_position_int_encode_kernel(b, o, s, sysid, compid, time_boot_ms, gp, gv,
+                                                 wf[_WF_HOME_Z], ypr[0],
+                                                 wf[_WF_ORIGIN:_WF_ORIGIN + 4])
     ref_p = wf[_WF_REF_P:_WF_REF_P + 3]  # _K_EULERFL_CONTROL
     for i in range(3):
         ref_p[i] = tel[ref + rs * i]
@@ -428,7 +448,9 @@ class Telemetry:
             mav.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
             mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
+            mav.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
         }
+        self._wf[_WF_ORIGIN:_WF_ORIGIN + 4] = core.home
 
     # --- scheduling -------------------------------------------------------------------------
     def due(self) -> list[bytes]:
@@ -510,6 +532,7 @@ class Telemetry:
         elif not q.flags.writeable:  # the estimator's live read-only views: see ``_alias``
             self._ro = (q, ypr, w)
             self._rw = q, ypr, w = _alias(q), _alias(ypr), _alias(w)
+        self._wf[_WF_HOME_Z] = c.home_z
         if c.model is not self._model:  # (the divisor of ATTITUDE_TARGET's thrust)
             self._model = c.model
             self._wf[_WF_THRUST4] = 4.0 * float(c.model.rotor.max_thrust_n)
@@ -627,6 +650,15 @@ class Telemetry:
     def _extended_sys_state(self) -> bytes:
         return self.codec.pack(mav.MAVLink_extended_sys_state_message,
                                mav.MAV_VTOL_STATE_UNDEFINED, landed_state(self.core.state))
+
+    def _home_position(self) -> bytes:
+        """HOME_POSITION: where the vehicle armed (the navigation estimate then), geodetic
+        and local NED; no approach vector."""
+        c = self.core
+        n, e, d = (float(x) for x in c.home_ned)
+        lat, lon, alt = ned_to_wire(n, e, d, c.origin)
+        return self.codec.pack(mav.MAVLink_home_position_message, lat, lon, alt, n, e, d,
+                               [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, max(0, c.t_us))
 
     def _autopilot_version(self) -> bytes:
         sys_id = int(self.core.params.get("MAV_SYS_ID"))

@@ -1068,6 +1068,7 @@ MSG_ID_ATTITUDE: int = dialect.MAVLINK_MSG_ID_ATTITUDE
 MSG_ID_ATTITUDE_QUATERNION: int = dialect.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
 MSG_ID_HIGHRES_IMU: int = dialect.MAVLINK_MSG_ID_HIGHRES_IMU
 MSG_ID_LOCAL_POSITION_NED: int = dialect.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_ID_GLOBAL_POSITION_INT: int = dialect.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 MSG_ID_POSITION_TARGET_LOCAL_NED: int = dialect.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
 MSG_ID_ATTITUDE_TARGET: int = dialect.MAVLINK_MSG_ID_ATTITUDE_TARGET
 MSG_ID_SERVO_OUTPUT_RAW: int = dialect.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
@@ -1094,6 +1095,7 @@ _CRC_EXTRA_ATTITUDE: int = dialect.MAVLink_attitude_message.crc_extra
 _CRC_EXTRA_ATTITUDE_QUATERNION: int = dialect.MAVLink_attitude_quaternion_message.crc_extra
 _CRC_EXTRA_HIGHRES_IMU: int = dialect.MAVLink_highres_imu_message.crc_extra
 _CRC_EXTRA_LOCAL_POSITION_NED: int = dialect.MAVLink_local_position_ned_message.crc_extra
+_CRC_EXTRA_GLOBAL_POSITION_INT: int = dialect.MAVLink_global_position_int_message.crc_extra
 _CRC_EXTRA_POSITION_TARGET_LOCAL_NED: int = (
     dialect.MAVLink_position_target_local_ned_message.crc_extra)
 _CRC_EXTRA_ATTITUDE_TARGET: int = dialect.MAVLink_attitude_target_message.crc_extra
@@ -1268,6 +1270,47 @@ def local_position_ned_encode_kernel(b: Any, o: int, seq: int, sysid: int, compi
     _put_f32_sat(b, p + 24, vz)
     return frame_kernel(b, o, 28, MSG_ID_LOCAL_POSITION_NED, _CRC_EXTRA_LOCAL_POSITION_NED,
                       seq, sysid, compid)
+
+
+@njit(cache=True)
+def _put_int_sat(b: Any, o: int, v: float, limit: int, n: int) -> None:
+    """``round(v)`` saturated to +-``limit`` (NaN: 0) as an ``n``-byte signed integer."""
+    k = 0
+    if v >= limit:
+        k = limit
+    elif v <= -limit:
+        k = -limit
+    elif v == v:
+        k = round(v)
+    _put_uint(b, o, k, n)
+
+
+@njit(cache=True)
+def global_position_int_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
+                                      time_boot_ms: int, p_ned: Any, v_ned: Any,
+                                      home_z_ned: float, yaw_rad: float, origin: Any) -> int:
+    """GLOBAL_POSITION_INT of the local NED position ``p_ned`` and velocity ``v_ned`` (m,
+    m/s) about ``origin`` (lat deg, lon deg, alt m AMSL, m per rad of longitude: the
+    flat-earth model of ``protocols.units``), relative altitude above ``home_z_ned``, heading
+    from ``yaw_rad`` at ``b[o:]``; its length. Values a field cannot hold saturate."""
+    lat = (origin[0] + p_ned[0] * _DEG_PER_RAD_K / _EARTH_RADIUS_K) * 1.0e7
+    lon = (origin[1] + p_ned[1] * _DEG_PER_RAD_K / origin[3]) * 1.0e7
+    alt = (origin[2] - p_ned[2]) * 1000.0
+    rel = (home_z_ned - p_ned[2]) * 1000.0
+    p = o + 10
+    _put_uint(b, p, _sat(time_boot_ms, 0, _U32_MAX), 4)
+    _put_int_sat(b, p + 4, lat, 2147483647, 4)
+    _put_int_sat(b, p + 8, lon, 2147483647, 4)
+    _put_int_sat(b, p + 12, alt, 2147483647, 4)
+    _put_int_sat(b, p + 16, rel, 2147483647, 4)
+    for k in range(3):
+        _put_int_sat(b, p + 20 + 2 * k, v_ned[k] * 100.0, 32767, 2)
+    hdg = 65535
+    if math.isfinite(yaw_rad):
+        hdg = round(yaw_rad * (18000.0 / math.pi)) % 36000  # (units.rad_to_cdeg)
+    _put_uint(b, p + 26, hdg, 2)
+    return frame_kernel(b, o, 28, MSG_ID_GLOBAL_POSITION_INT, _CRC_EXTRA_GLOBAL_POSITION_INT,
+                        seq, sysid, compid)
 
 
 @njit(cache=True)

@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 
 from autopilot.gcs_link import GcsLink
+from autopilot.telemetry import GLOBAL_STREAMS
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
 from protocols import px4_modes
 from protocols.dialect import eulerfl as mav
@@ -219,6 +220,8 @@ def fly(sc: Scenario, frame_factory: Callable[[AutopilotCore, GcsLink], Any]
     for name, value in sc.params.items():
         assert core.params.set(name, value)
     link = GcsLink(core)
+    for msg_id in GLOBAL_STREAMS:  # (recorded before the global-frame streams existed)
+        link.intervals.set_interval(msg_id, -1)
     take = frame_factory(core, link)
     gcs = MavCodec(255, 190)
     replies = hashlib.sha256()

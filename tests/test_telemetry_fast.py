@@ -98,7 +98,8 @@ def _ref(cls: Any, vals: list[Any], seq: int, sysid: int, compid: int) -> bytes:
 
 
 def test_every_kernel_encoded_stream_has_a_case() -> None:
-    assert {c[0].id for c in CASES} == set(_KCODES)
+    # (GLOBAL_POSITION_INT's kernel takes NED metres: tests/test_mission_telemetry.py)
+    assert {c[0].id for c in CASES} == set(_KCODES) - {d.MAVLINK_MSG_ID_GLOBAL_POSITION_INT}
 
 
 @pytest.mark.parametrize(("cls", "kernel", "args"), CASES, ids=_IDS)
