@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 os.environ["MAVLINK20"] = "1"
@@ -105,9 +106,9 @@ def test_mavwp_upload_download_round_trip(tmp_path: Path) -> None:
             sent = wp.wp(seq)
             assert (m.seq, m.frame, m.command) == (seq, sent.frame, sent.command)
             assert (m.param1, m.param2, m.z) == pytest.approx((sent.param1, sent.param2, sent.z))
-            if sent.frame == M.MAV_FRAME_GLOBAL_RELATIVE_ALT:  # float deg -> degE7
-                assert m.x == pytest.approx(sent.x * 1e7, abs=2)
-                assert m.y == pytest.approx(sent.y * 1e7, abs=2)
+            if sent.frame == M.MAV_FRAME_GLOBAL_RELATIVE_ALT:  # float32 deg -> degE7
+                assert m.x == round(float(np.float32(sent.x)) * 1e7)
+                assert m.y == round(float(np.float32(sent.y)) * 1e7)
         cur = _recv(conn, ["MISSION_CURRENT"])
         assert cur.seq == 0 and cur.total == 6
         conn.mav.mission_clear_all_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
