@@ -16,7 +16,10 @@ is not a kernel, a STATUSTEXT. A frame comes in three ways, all through the same
 
 Setpoint per state (``autopilot.frame.frame_select``): OFFBOARD (``FLYING``) -> the offboard
 queue's active setpoint at ``t`` (first-order hold); HOLD / OFFBOARD_LOST -> the position and
-yaw frozen on entry; TAKEOFF -> ``(x0, y0, home_z - MIS_TAKEOFF_ALT)``; LANDING -> x, y, yaw
+yaw frozen on entry; TAKEOFF -> ``(x0, y0, home_z - MIS_TAKEOFF_ALT)``; MISSION / RTL / a
+reposition in HOLD -> a leg from the present position to the target (``autopilot.frame``'s
+``_along_leg``; the mission's items, RTL's climb and return: ``_fly_item``, ``_start_rtl``,
+advanced on the frame's EV_ARRIVED); LANDING -> x, y, yaw
 frozen, z ramping down at ``LAND_SPEED_M_S`` to ``LAND_BELOW_GROUND_M`` below home (so the
 thrust falls once the vehicle rests); FAILSAFE -> ``SAFE_OUTPUT`` (level attitude,
 ``SAFE_THRUST_FRAC`` of hover thrust, no feedback); DISARMED -> motors off (commands 0);

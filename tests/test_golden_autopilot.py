@@ -220,7 +220,7 @@ def fly(sc: Scenario, frame_factory: Callable[[AutopilotCore, GcsLink], Any]
     for name, value in sc.params.items():
         assert core.params.set(name, value)
     link = GcsLink(core)
-    for msg_id in GLOBAL_STREAMS:  # (recorded before the global-frame streams existed)
+    for msg_id in GLOBAL_STREAMS:  # (the golden flights are pinned without these streams)
         link.intervals.set_interval(msg_id, -1)
     take = frame_factory(core, link)
     gcs = MavCodec(255, 190)
