@@ -49,6 +49,8 @@ XY_SRC_OPEN, XY_SRC_NAV, XY_SRC_OBSERVER = 0, 1, 2
 """Source of the controller's x/y: open loop (observer, unused), the navigation estimate, the
 shifted observer (closed loop without a valid estimate)."""
 _NO_NAV = np.zeros(3)
+MEAS_P_NED = _M_P
+"""Where the position the controller flies on (NED m) starts in ``FlightCore.meas_buffer``."""
 
 
 @njit(cache=True)
