@@ -20,6 +20,7 @@ squared of the position (``e' P^-1 e`` with the diagonal P: 3 for a consistent e
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -29,32 +30,76 @@ from protocols.types import F64Array
 _AXES = ("x", "y", "z")
 
 
-def _stats(t: F64Array, e: F64Array) -> dict[str, float] | None:
-    """rms, max |e|, mean, final and drift (least-squares slope, per s) of ``e`` (n,)."""
-    ok = np.isfinite(e)
-    if np.count_nonzero(ok) < 2:
-        return None
-    tt, ee = t[ok], e[ok]
-    return {"rms": float(np.sqrt(np.mean(ee ** 2))), "max_abs": float(np.max(np.abs(ee))),
-            "mean": float(np.mean(ee)), "final": float(ee[-1]),
-            "drift_per_s": float(np.polyfit(tt, ee, 1)[0])}
+class _Stats:
+    """rms, max |e|, mean, final and drift (least-squares slope, per s) of a series ``e``
+    taken a chunk at a time (running sums: memory bounded by the chunk); NaN samples left
+    out."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.t0 = math.nan  # time origin of the slope's sums (the first sample's time)
+        self.s_e = self.s_ee = self.s_t = self.s_tt = self.s_te = 0.0
+        self.max_abs = 0.0
+        self.final = math.nan
+
+    def add(self, t: F64Array, e: F64Array) -> None:
+        ok = np.isfinite(e)
+        if not np.any(ok):
+            return
+        tt, ee = t[ok], e[ok]
+        if self.n == 0:
+            self.t0 = float(tt[0])
+        tt = tt - self.t0
+        self.n += len(ee)
+        self.s_e += float(np.sum(ee))
+        self.s_ee += float(np.sum(ee * ee))
+        self.s_t += float(np.sum(tt))
+        self.s_tt += float(np.sum(tt * tt))
+        self.s_te += float(np.sum(tt * ee))
+        self.max_abs = max(self.max_abs, float(np.max(np.abs(ee))))
+        self.final = float(ee[-1])
+
+    def result(self) -> dict[str, float] | None:
+        n = self.n
+        if n < 2:
+            return None
+        den = n * self.s_tt - self.s_t * self.s_t
+        slope = (n * self.s_te - self.s_t * self.s_e) / den if den > 0.0 else 0.0
+        return {"rms": math.sqrt(self.s_ee / n), "max_abs": self.max_abs,
+                "mean": self.s_e / n, "final": self.final, "drift_per_s": slope}
 
 
-def _block(t: F64Array, err: F64Array, axes: tuple[str, ...]) -> dict[str, Any]:
-    """Per-axis statistics of ``err`` (n, len(axes)) and of its horizontal norm."""
-    out: dict[str, Any] = {}
-    for i, name in enumerate(axes):
-        s = _stats(t, err[:, i])
-        if s is not None:
-            out[name] = s
-    h = _stats(t, np.hypot(err[:, 0], err[:, 1]))
-    if h is not None:
-        out["horizontal"] = h
-    return out
+class _Block:
+    """Per-axis ``_Stats`` of an error (n, len(axes)) and of its horizontal norm."""
+
+    def __init__(self, axes: tuple[str, ...]) -> None:
+        self.axes = axes
+        self.stats = [_Stats() for _ in axes]
+        self.horizontal = _Stats()
+
+    def add(self, t: F64Array, err: F64Array) -> None:
+        for i, st in enumerate(self.stats):
+            st.add(t, err[:, i])
+        self.horizontal.add(t, np.hypot(err[:, 0], err[:, 1]))
+
+    def result(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name, st in zip(self.axes, self.stats, strict=True):
+            r = st.result()
+            if r is not None:
+                out[name] = r
+        h = self.horizontal.result()
+        if h is not None:
+            out["horizontal"] = h
+        return out
 
 
-def _present(a: F64Array | None) -> bool:
-    return a is not None and bool(np.any(np.isfinite(a)))
+def _present(a: F64Array | None, chunk_rows: int = 65536) -> bool:
+    """Any finite value in ``a`` (read a chunk at a time)."""
+    if a is None:
+        return False
+    return any(bool(np.any(np.isfinite(a[i:i + chunk_rows])))
+               for i in range(0, len(a), chunk_rows))
 
 
 def series(t: F64Array, p_true: F64Array, v_true: F64Array, p_ref: F64Array, p_obs: F64Array,
@@ -83,30 +128,58 @@ def series(t: F64Array, p_true: F64Array, v_true: F64Array, p_ref: F64Array, p_o
     return out
 
 
+CHUNK_ROWS = 65536  # rows taken at a time by ``compare`` (memory bounded by the chunk)
+
+
 def compare(t: F64Array, p_true: F64Array, v_true: F64Array, p_ref: F64Array, p_obs: F64Array,
             p_est: F64Array | None = None, v_est: F64Array | None = None,
-            p_var: F64Array | None = None) -> dict[str, Any]:
+            p_var: F64Array | None = None, chunk_rows: int = CHUNK_ROWS) -> dict[str, Any]:
     """The summary block: ``tracking`` (reference - truth), ``observer_vs_truth`` (x, y,
     horizontal), and when the estimate is there ``estimate_vs_truth`` (position per axis and
     horizontal, ``velocity``, and with variances ``within_3sigma`` per axis and
-    ``nees_position_mean``). Each statistic: rms, max_abs, mean, final, drift_per_s."""
-    s = series(t, p_true, v_true, p_ref, p_obs, p_est, v_est, p_var)
-    out: dict[str, Any] = {
-        "tracking": _block(t, s["tracking_error"], _AXES),
-        "observer_vs_truth": _block(t, s["observer_error"], _AXES[:2]),
-    }
-    if _present(p_est):
-        est: dict[str, Any] = _block(t, s["estimate_error"], _AXES)
-        if _present(v_est):
-            est["velocity"] = _block(t, s["estimate_velocity_error"], _AXES)
-        if _present(p_var):
-            e = s["estimate_error"]
-            var = np.asarray(p_var, dtype=np.float64)
-            ok = np.all(np.isfinite(e), axis=1) & np.all(np.isfinite(var) & (var > 0.0), axis=1)
-            if np.any(ok):
-                inside = np.abs(e[ok]) <= s["estimate_sigma3"][ok]
-                est["within_3sigma"] = {name: float(np.mean(inside[:, i]))
-                                        for i, name in enumerate(_AXES)}
-                est["nees_position_mean"] = float(np.mean(np.sum(e[ok] ** 2 / var[ok], axis=1)))
+    ``nees_position_mean``). Each statistic: rms, max_abs, mean, final, drift_per_s. The inputs
+    (arrays or memory-mapped channels) are read ``chunk_rows`` at a time."""
+    t = np.asarray(t).reshape(-1)
+    has_est, has_vel, has_var = _present(p_est), _present(v_est), _present(p_var)
+    tracking, observer = _Block(_AXES), _Block(_AXES[:2])
+    est_pos, est_vel = _Block(_AXES), _Block(_AXES)
+    inside = np.zeros(3)
+    n_ok = 0
+    nees_sum = 0.0
+    for a in range(0, len(t), max(1, chunk_rows)):
+        b = min(len(t), a + max(1, chunk_rows))
+
+        def part(x: F64Array | None, a: int = a, b: int = b) -> F64Array | None:
+            return None if x is None else np.asarray(x[a:b], dtype=np.float64)
+
+        tc = t[a:b]
+        s = series(tc, part(p_true), part(v_true), part(p_ref), part(p_obs),  # type: ignore[arg-type]
+                   part(p_est), part(v_est), part(p_var))
+        tracking.add(tc, s["tracking_error"])
+        observer.add(tc, s["observer_error"])
+        if has_est:
+            est_pos.add(tc, s["estimate_error"])
+            if has_vel:
+                est_vel.add(tc, s["estimate_velocity_error"])
+            if has_var:
+                e = s["estimate_error"]
+                var = part(p_var)
+                assert var is not None
+                ok = (np.all(np.isfinite(e), axis=1)
+                      & np.all(np.isfinite(var) & (var > 0.0), axis=1))
+                if np.any(ok):
+                    inside += np.sum(np.abs(e[ok]) <= s["estimate_sigma3"][ok], axis=0)
+                    n_ok += int(np.count_nonzero(ok))
+                    nees_sum += float(np.sum(e[ok] ** 2 / var[ok]))
+    out: dict[str, Any] = {"tracking": tracking.result(),
+                           "observer_vs_truth": observer.result()}
+    if has_est:
+        est: dict[str, Any] = est_pos.result()
+        if has_vel:
+            est["velocity"] = est_vel.result()
+        if n_ok:
+            est["within_3sigma"] = {name: float(inside[i] / n_ok)
+                                    for i, name in enumerate(_AXES)}
+            est["nees_position_mean"] = nees_sum / n_ok
         out["estimate_vs_truth"] = est
     return out

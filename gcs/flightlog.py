@@ -316,7 +316,7 @@ def compare_log(log: FlightLog) -> dict[str, Any]:
 
     return compare(log["t"], log["p_true_ned"], log["v_true_ned"], log["ref_p_ned"],
                    log["p_obs_ned"], channel("p_nav_ned"), channel("v_nav_ned"),
-                   channel("p_nav_var_ned"))
+                   channel("p_nav_var_ned"), chunk_rows=CHUNK_ROWS)
 
 
 def write_summary(summary: dict[str, Any], path: str | Path) -> None:

@@ -129,3 +129,34 @@ def test_the_ground_station_reads_the_estimate_and_its_covariance() -> None:
     log = lp.to_flightlog(0.0, 1.0)
     assert np.allclose(log["p_nav_ned"][:, 0], 0.2)
     assert np.all(np.isnan(log["p_nav_var_ned"]))
+
+
+def test_the_statistics_do_not_depend_on_the_chunk_they_are_read_in() -> None:
+    """``compare`` reads its inputs a chunk at a time (a flight of hours, memory-mapped): the
+    same numbers, to rounding, from chunks of 7 rows as from one chunk, and the slope is
+    np.polyfit's."""
+    f = _flight()
+    rng = np.random.default_rng(3)
+    p_est = f["p_true"] + 0.05 * rng.standard_normal((len(T), 3))
+    p_est[10:15] = np.nan  # a gap straddling chunk edges
+    var = np.full((len(T), 3), 0.05 ** 2)
+    args = (f["t"], f["p_true"], f["v_true"], f["p_ref"], f["p_obs"], p_est, f["v_true"], var)
+    whole = compare(*args, chunk_rows=10_000)
+    small = compare(*args, chunk_rows=7)
+
+    def flat(d: object, key: str = "") -> dict[str, float]:
+        if isinstance(d, dict):
+            out: dict[str, float] = {}
+            for k, v in d.items():
+                out.update(flat(v, f"{key}/{k}"))
+            return out
+        return {key: float(d)}  # type: ignore[arg-type]
+
+    a, b = flat(whole), flat(small)
+    assert a.keys() == b.keys() and len(a) > 40
+    for k in a:
+        assert b[k] == pytest.approx(a[k], rel=1e-9, abs=1e-12), k
+    e = p_est[:, 0] - f["p_true"][:, 0]
+    ok = np.isfinite(e)
+    slope = np.polyfit(T[ok], e[ok], 1)[0]
+    assert whole["estimate_vs_truth"]["x"]["drift_per_s"] == pytest.approx(slope, abs=1e-12)
