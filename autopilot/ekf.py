@@ -1,0 +1,859 @@
+"""Error-state extended Kalman filter: IMU prediction, GPS, barometer and magnetometer fusion.
+
+Rules kept here (``autopilot.estimator``'s, where they apply):
+
+- Pure: ``step(t_s, dt_s, ...)`` takes time as an argument; one numba kernel call per frame
+  (``ekf_step_kernel``) on two float64 arrays, the state ``E`` and the parameters ``prm``.
+- Nominal state (16): quaternion (w, x, y, z) body FRD -> NED, velocity NED (m/s), position NED
+  about home (m), gyro bias FRD (rad/s), accelerometer bias FRD (m/s^2). Error state (15):
+  attitude error dtheta in body axes (``q_true = q (x) exp(dtheta)``), dv, dp, db_g, db_a, with
+  covariance P (15 x 15). Jacobians: ``autopilot.ekf_generated`` (derived by
+  ``autopilot.ekf_derive`` with sympy from the models written there; tests compare them with
+  finite differences of the functions here).
+- Prediction from each IMU sample (gyro, specific force, the frame's dt): the nominal model of
+  ``ekf_derive``; ``P <- F P F' + G Q G'`` with Q from the noise densities (gyro, accel) and
+  the bias random walks.
+- Fusion (sequential scalar updates, then the error is injected into the nominal state):
+  barometric height ``-(pressure_alt - reference)`` (the reference is the first sample, so z = 0
+  at the initialisation altitude); magnetometer heading: the field rotated to NED with the
+  estimate, its horizontal direction against the declination, fused as the 3-2-1 yaw (so the
+  inclination and vertical disturbances never tilt the estimate); GPS velocity (N, E, D) and
+  horizontal position (N, E) with a 3D fix (``fix_type >= 3``), noise ``max(parameter, eph)``
+  for the position. Height comes from the barometer (EKF2's default height source); GPS
+  altitude is not fused.
+- Measurement delay: a GPS sample is of its time of validity ``time_usec - gps_delay_s``. The
+  filter keeps a ring buffer of the last ``NBUF`` frames (their IMU, magnetometer and
+  barometer inputs and the state and P after each); a delayed sample is fused into the state of
+  the newest frame at or before its time of validity, and the frames after it are run again
+  from the buffer (prediction and their own fusions). The result equals the filter that got the
+  sample at its time of validity (tested). A sample older than the buffer, or not newer than
+  the last fused one, is rejected (``n_gps_old``). Why re-propagation and not EKF2's delayed
+  horizon with an output predictor: the estimate the controller uses is the filter's own (no
+  second, complementary-filtered state), and at 10 Hz GPS and 0.15 s delay it costs ~1.5
+  extra predictions per frame.
+- Gating: each group (GPS position, GPS velocity, baro, heading) has a test ratio ``max_i
+  y_i^2 / (gate^2 S_i)`` (``S_i`` the innovation variance, gate in standard deviations); a
+  group above 1 is not fused and counted. The ratios are kept for ESTIMATOR_STATUS.
+- Rejection: a non-finite ``t``/``dt``, gyro or accelerometer sample rejects the whole update
+  (state unchanged, REJECT_IMU, ``healthy`` false until the next good one); a non-finite
+  magnetometer, barometer or GPS sample only drops that sample (REJECT_MAG / REJECT_BARO /
+  REJECT_GPS). Nothing non-finite ever enters the state.
+- Initialisation: roll and pitch from the first finite accelerometer sample, yaw from the
+  tilt-compensated magnetometer, height reference from the barometer (the last sample of
+  each, held); position 0 with a large variance until GPS pulls it in.
+- ``healthy``: initialised, ``settle_time_s`` since, the last update accepted, IMU, mag and
+  baro younger than their stale timeouts. ``nav_valid``: healthy, and a GPS sample fused within
+  ``gps_timeout_s``. ``nav_lost``: GPS was fused once, and not within ``gps_timeout_s`` (lost
+  or rejected): the supervisor lands. Meanwhile the filter dead-reckons on the IMU.
+  ``diverged``: one group's samples failed the gate without a pass for ``diverge_time_s``.
+- Outputs at ``autopilot.estimator``'s offsets (``S_OMEGA``, ``S_YPR``, ``S_YPR_RATE``, ``S_Z``,
+  ``S_VZ``; q at 0), so the frame's controller stage reads either estimator's array alike.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numba import njit
+
+from autopilot.ekf_generated import (
+    baro_jacobian,
+    gps_pos_jacobian,
+    gps_vel_jacobian,
+    heading_jacobian,
+    noise_jacobian,
+    transition_jacobian,
+)
+from autopilot.estimator import (
+    REJECT_BARO,
+    REJECT_IMU,
+    REJECT_MAG,
+    S_OMEGA,
+    S_VZ,
+    S_YPR,
+    S_YPR_RATE,
+    S_Z,
+    STATUS_HEALTHY,
+    STATUS_INITIALIZED,
+    ZURICH_MAG_DECLINATION_RAD,
+)
+from protocols.kinematics import (
+    N_from_ypr,
+    R_ned_frd_from_quat_wxyz_into,
+    quat_wxyz_from_ypr,
+    wrap_pi,
+)
+from protocols.types import F64Array
+from protocols.vehicle import GRAVITY_M_S2
+
+NX, NE = 16, 15  # nominal state, error state
+
+
+@dataclass(frozen=True)
+class EkfConfig:
+    """Noise model, gates and timeouts of the EKF. SI units; gates in standard deviations."""
+
+    gyro_noise: float = 3.0e-4  # rad/s/sqrt(Hz)
+    accel_noise: float = 5.0e-3  # m/s^2/sqrt(Hz)
+    gyro_bias_rw: float = 1.0e-4  # rad/s^2/sqrt(Hz)
+    accel_bias_rw: float = 6.0e-3  # m/s^3/sqrt(Hz)
+    gps_pos_noise_m: float = 0.5  # lower bound of the GPS position 1-sigma (eph is used above)
+    gps_vel_noise_m_s: float = 0.1
+    baro_noise_m: float = 0.15
+    heading_noise_rad: float = 0.05
+    gps_delay_s: float = 0.15  # time_usec - this = the GPS sample's time of validity
+    gps_pos_gate: float = 5.0
+    gps_vel_gate: float = 5.0
+    baro_gate: float = 5.0
+    heading_gate: float = 5.0
+    gps_timeout_s: float = 5.0  # no GPS fused this long: nav not valid (lost)
+    diverge_time_s: float = 5.0  # a group failing its gate this long: diverged
+    settle_time_s: float = 3.0
+    tilt_sigma0_rad: float = 0.05
+    yaw_sigma0_rad: float = 0.6
+    vel_sigma0_m_s: float = 0.5
+    pos_sigma0_m: float = 10.0
+    gyro_bias_sigma0_rad_s: float = 0.01
+    accel_bias_sigma0_m_s2: float = 0.05
+    mag_declination_rad: float = ZURICH_MAG_DECLINATION_RAD
+    imu_timeout_s: float = 0.05
+    mag_timeout_s: float = 0.5
+    baro_timeout_s: float = 0.5
+    gravity_m_s2: float = GRAVITY_M_S2
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not math.isfinite(v):
+                raise ValueError(f"EkfConfig.{f.name} must be finite, got {v}")
+            if f.name != "mag_declination_rad" and v < 0.0:
+                raise ValueError(f"EkfConfig.{f.name} must be >= 0, got {v}")
+        if self.gps_delay_s > MAX_DELAY_S:
+            raise ValueError(f"EkfConfig.gps_delay_s must be <= {MAX_DELAY_S}, "
+                             f"got {self.gps_delay_s}")
+
+
+NBUF = 160
+"""Frames in the ring buffer (0.64 s at 250 Hz, 0.32 s at 500 Hz)."""
+MAX_DELAY_S = 0.5
+
+# --- layout of the state array E ------------------------------------------------------------
+_OQ, _OBG = 0, 4  # outputs: q (w, x, y, z), gyro bias; then S_OMEGA, S_YPR, S_YPR_RATE, S_Z, S_VZ
+_X = 20  # nominal state: q 20, v 24, p 27, b_g 30, b_a 33
+_XQ, _XV, _XP, _XBG, _XBA = _X, _X + 4, _X + 7, _X + 10, _X + 13
+_P = _X + NX  # P, 15 x 15 row-major
+_DX = _P + NE * NE  # the accumulated error of a fusion group
+_F = _DX + NE  # scratch: F, G, F P, H, R
+_G = _F + NE * NE
+_FP = _G + NE * 12
+_H = _FP + NE * NE
+_RM = _H + NE
+_K = _RM + 9  # bookkeeping
+(_T_LAST, _T_IMU, _T_MAG, _T_BARO, _T_INIT, _T_GPS_FUSED, _T_GPS_TOV, _ATT_INIT, _LAST_OK,
+ _AIDED, _REF, _HAS_MAG, _HAS_BARO, _MAG0, _MAG1, _MAG2, _PALT) = range(_K, _K + 17)
+_RATIO = _K + 17  # test ratios: GPS position, GPS velocity, baro, heading
+_INNOV = _RATIO + 4  # last innovations: pos N, E; vel N, E, D; height; heading
+_FAIL0 = _INNOV + 7  # per group: first failure since the last pass (NaN: passing)
+_FAIL1 = _FAIL0 + 4  # per group: the last failure
+_N = _FAIL1 + 4  # counters
+(N_PRED, N_REPLAY, N_GPS_FUSED, N_REJ_POS, N_REJ_VEL, N_REJ_BARO, N_REJ_MAG, N_GPS_OLD,
+ N_BAD_GPS, N_BAD_MAG, N_BAD_BARO, N_BAD_IMU) = range(12)
+_BUF_N, _BUF_HEAD = _N + 12, _N + 13
+_RING = _N + 14
+# a ring slot: t, dt, gyro, accel, has_mag, mag, has_baro, palt, then x and P after the frame
+_SL_T, _SL_DT, _SL_GYRO, _SL_ACC, _SL_HM, _SL_MAG, _SL_HB, _SL_PALT, _SL_X = (
+    0, 1, 2, 5, 8, 9, 12, 13, 14)
+_SL_P = _SL_X + NX
+_SL = _SL_P + NE * NE
+EKF_NS = _RING + NBUF * _SL
+"""Length of the EKF's state array."""
+S_P_NED, S_V_NED, S_COV = _XP, _XV, _P
+"""Where the position (3, NED m), velocity (3, NED m/s) and P (15 x 15) sit in the array."""
+S_RATIOS, S_COUNTS = _RATIO, _N
+"""Test ratios (GPS position, GPS velocity, baro height, heading) and the counters (N_*)."""
+
+# --- parameters -----------------------------------------------------------------------------
+(_QG, _QA, _QBG, _QBA, _RGP, _RGV, _RB, _RH, _DELAY, _GP, _GV, _GB, _GH, _TOUT, _TDIV,
+ _SETTLE, _S0T, _S0Y, _S0V, _S0P, _S0BG, _S0BA, _DECL, _TO_IMU, _TO_MAG, _TO_BARO,
+ _GRAV) = range(27)
+_NPRM = 27
+
+# --- status bits (the estimator's below 32) -------------------------------------------------
+REJECT_GPS = 32
+GATE_GPS_POS, GATE_GPS_VEL, GATE_BARO, GATE_MAG = 64, 128, 256, 512
+GPS_FUSED = 1024
+NAV_VALID = 2048
+DIVERGED = 4096
+NAV_LOST = 8192
+GPS_OLD = 16384
+_G_POS, _G_VEL, _G_BARO, _G_MAG = 0, 1, 2, 3
+_GATE_BIT = (GATE_GPS_POS, GATE_GPS_VEL, GATE_BARO, GATE_MAG)
+
+
+@njit(cache=True)
+def _finite3(v: F64Array) -> bool:
+    return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
+
+
+@njit(cache=True)
+def quat_step(q: F64Array, r0: float, r1: float, r2: float, out: F64Array) -> None:
+    """``out = normalise(q (x) dq(r))``, w >= 0, with ``dq`` of ``ekf_derive`` (the series to
+    |r|^4; the exact form above |r| = 0.05 rad, where the series' error would exceed 1e-12)."""
+    t2 = r0 * r0 + r1 * r1 + r2 * r2
+    if t2 < 0.0025:
+        c = 1.0 - t2 / 8.0 + t2 * t2 / 384.0
+        s = 0.5 - t2 / 48.0 + t2 * t2 / 3840.0
+    else:
+        a = math.sqrt(t2)
+        c = math.cos(0.5 * a)
+        s = math.sin(0.5 * a) / a
+    dw, dx, dy, dz = c, s * r0, s * r1, s * r2
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    nw = qw * dw - qx * dx - qy * dy - qz * dz
+    nx = qw * dx + qx * dw + qy * dz - qz * dy
+    ny = qw * dy - qx * dz + qy * dw + qz * dx
+    nz = qw * dz + qx * dy - qy * dx + qz * dw
+    inv = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    if nw < 0.0:
+        inv = -inv
+    out[0] = nw * inv
+    out[1] = nx * inv
+    out[2] = ny * inv
+    out[3] = nz * inv
+
+
+@njit(cache=True)
+def nominal_predict(x: F64Array, gyro: F64Array, acc: F64Array, dt: float, g: float,
+                    out: F64Array, R: F64Array) -> None:
+    """The nominal prediction of ``ekf_derive`` (x and out: the 16 nominal states; ``R`` a
+    (3, 3) scratch): ``out`` may be ``x``."""
+    w0 = gyro[0] - x[10]
+    w1 = gyro[1] - x[11]
+    w2 = gyro[2] - x[12]
+    f0 = acc[0] - x[13]
+    f1 = acc[1] - x[14]
+    f2 = acc[2] - x[15]
+    R_ned_frd_from_quat_wxyz_into(x[0:4], R)
+    h = 0.5 * dt * dt
+    for i in range(3):
+        a = R[i, 0] * f0 + R[i, 1] * f1 + R[i, 2] * f2 + (g if i == 2 else 0.0)
+        v = x[4 + i]
+        out[7 + i] = x[7 + i] + v * dt + a * h
+        out[4 + i] = v + a * dt
+    quat_step(x[0:4], w0 * dt, w1 * dt, w2 * dt, out[0:4])
+    for i in range(10, 16):
+        out[i] = x[i]
+
+
+@njit(cache=True)
+def inject(x: F64Array, dx: F64Array) -> None:
+    """``x <- x (+) dx``: ``q (x) exp(dtheta)`` (exact exponential), the rest added."""
+    quat_step(x[0:4], dx[0], dx[1], dx[2], x[0:4])
+    for i in range(3, 15):
+        x[i + 1] += dx[i]
+
+
+@njit(cache=True)
+def heading(q: F64Array) -> float:
+    """The 3-2-1 Euler yaw of q (rad)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+@njit(cache=True)
+def _predict_cov(E: F64Array, prm: F64Array, x: F64Array, gyro: F64Array, acc: F64Array,
+                 dt: float) -> None:
+    """``P <- F P F' + G Q G'`` about the nominal ``x`` at the start of the step."""
+    F = E[_F:_F + NE * NE].reshape(NE, NE)
+    G = E[_G:_G + NE * 12].reshape(NE, 12)
+    A = E[_FP:_FP + NE * NE].reshape(NE, NE)
+    P = E[_P:_P + NE * NE].reshape(NE, NE)
+    r0, r1, r2 = (gyro[0] - x[10]) * dt, (gyro[1] - x[11]) * dt, (gyro[2] - x[12]) * dt
+    f0, f1, f2 = acc[0] - x[13], acc[1] - x[14], acc[2] - x[15]
+    transition_jacobian(x[0], x[1], x[2], x[3], r0, r1, r2, f0, f1, f2, dt, F)
+    noise_jacobian(x[0], x[1], x[2], x[3], r0, r1, r2, f0, f1, f2, dt, G)
+    for i in range(NE):  # A = F P
+        for j in range(NE):
+            A[i, j] = 0.0
+        for k in range(NE):
+            fik = F[i, k]
+            if fik != 0.0:
+                for j in range(NE):
+                    A[i, j] += fik * P[k, j]
+    for i in range(NE):  # P = A F' (upper triangle, mirrored)
+        for j in range(i, NE):
+            s = 0.0
+            for k in range(NE):
+                fjk = F[j, k]
+                if fjk != 0.0:
+                    s += A[i, k] * fjk
+            P[i, j] = s
+    qg = prm[_QG] * prm[_QG] / dt
+    qa = prm[_QA] * prm[_QA] / dt
+    qbg = prm[_QBG] * prm[_QBG] * dt
+    qba = prm[_QBA] * prm[_QBA] * dt
+    for k in range(12):
+        qk = qg if k < 3 else (qa if k < 6 else (qbg if k < 9 else qba))
+        for i in range(NE):
+            gi = G[i, k]
+            if gi != 0.0:
+                gq = gi * qk
+                for j in range(i, NE):
+                    P[i, j] += gq * G[j, k]
+    for i in range(NE):
+        for j in range(i + 1, NE):
+            P[j, i] = P[i, j]
+
+
+@njit(cache=True)
+def _fuse1(E: F64Array, y: float, r: float) -> None:
+    """One scalar measurement with H in ``E[_H]``, innovation ``y`` (against the state before
+    the group: the group's accumulated error is taken off) and noise variance ``r``."""
+    P = E[_P:_P + NE * NE].reshape(NE, NE)
+    H = E[_H:_H + NE]
+    PH = E[_FP:_FP + NE]
+    dx = E[_DX:_DX + NE]
+    ye = y
+    for i in range(NE):
+        ye -= H[i] * dx[i]
+    for i in range(NE):
+        s = 0.0
+        for j in range(NE):
+            if H[j] != 0.0:
+                s += P[i, j] * H[j]
+        PH[i] = s
+    S = r
+    for i in range(NE):
+        S += H[i] * PH[i]
+    inv = 1.0 / S
+    for i in range(NE):
+        dx[i] += PH[i] * inv * ye
+    for i in range(NE):
+        ki = PH[i] * inv
+        for j in range(i, NE):
+            P[i, j] -= ki * PH[j]
+    for i in range(NE):
+        if P[i, i] < 1e-12:
+            P[i, i] = 1e-12
+        for j in range(i + 1, NE):
+            P[j, i] = P[i, j]
+
+
+@njit(cache=True)
+def _innov_var(E: F64Array, r: float) -> float:
+    """``H P H' + r`` for the H in ``E[_H]``."""
+    P = E[_P:_P + NE * NE].reshape(NE, NE)
+    H = E[_H:_H + NE]
+    s = r
+    for i in range(NE):
+        if H[i] != 0.0:
+            for j in range(NE):
+                s += H[i] * P[i, j] * H[j]
+    return s
+
+
+@njit(cache=True)
+def _row(E: F64Array, rows: int, i: int) -> None:
+    """Row ``i`` of the (rows x 15) Jacobian in the scratch ``E[_F:]`` into ``E[_H]``."""
+    o = _F + i * NE
+    E[_H:_H + NE] = E[o:o + NE]
+
+
+@njit(cache=True)
+def _jac(E: F64Array, rows: int) -> F64Array:
+    """The scratch for a (rows x 15) measurement Jacobian."""
+    return E[_F:_F + rows * NE].reshape(rows, NE)
+
+
+@njit(cache=True)
+def _gate(E: F64Array, grp: int, ratio: float, t: float, live: bool) -> bool:
+    """Keep the group's test ratio, track its failures (``live``); True: fuse."""
+    E[_RATIO + grp] = ratio
+    ok = ratio <= 1.0
+    if live:
+        if ok:
+            E[_FAIL0 + grp] = math.nan
+        else:
+            if math.isnan(E[_FAIL0 + grp]):
+                E[_FAIL0 + grp] = t
+            E[_FAIL1 + grp] = t
+    return ok
+
+
+@njit(cache=True)
+def _end_group(E: F64Array) -> None:
+    dx = E[_DX:_DX + NE]
+    inject(E[_X:_X + NX], dx)
+    dx[:] = 0.0
+
+
+@njit(cache=True)
+def _fuse_baro(E: F64Array, prm: F64Array, palt: float, t: float, live: bool) -> int:
+    y = -(palt - E[_REF]) - E[_XP + 2]
+    r = prm[_RB] * prm[_RB]
+    baro_jacobian(_jac(E, 1))
+    _row(E, 1, 0)
+    s = _innov_var(E, r)
+    E[_INNOV + 5] = y
+    g = prm[_GB]
+    if not _gate(E, _G_BARO, y * y / (g * g * s), t, live):
+        return GATE_BARO
+    _fuse1(E, y, r)
+    _end_group(E)
+    return 0
+
+
+@njit(cache=True)
+def _fuse_mag(E: F64Array, prm: F64Array, mag: F64Array, t: float, live: bool) -> int:
+    q = E[_XQ:_XQ + 4]
+    R = E[_RM:_RM + 9].reshape(3, 3)
+    R_ned_frd_from_quat_wxyz_into(q, R)
+    if abs(R[2, 0]) > 0.87:  # |sin(theta)| (pitch beyond ~60 deg: the yaw is ill-defined)
+        return 0
+    hx = R[0, 0] * mag[0] + R[0, 1] * mag[1] + R[0, 2] * mag[2]
+    hy = R[1, 0] * mag[0] + R[1, 1] * mag[1] + R[1, 2] * mag[2]
+    if hx * hx + hy * hy < 1e-12:
+        return 0
+    y = wrap_pi(prm[_DECL] - math.atan2(hy, hx))
+    Hm = E[_H:_H + NE].reshape(1, NE)
+    heading_jacobian(q[0], q[1], q[2], q[3], Hm)
+    r = prm[_RH] * prm[_RH]
+    s = _innov_var(E, r)
+    E[_INNOV + 6] = y
+    g = prm[_GH]
+    if not _gate(E, _G_MAG, y * y / (g * g * s), t, live):
+        return GATE_MAG
+    _fuse1(E, y, r)
+    _end_group(E)
+    return 0
+
+
+@njit(cache=True)
+def _fuse_gps(E: F64Array, prm: F64Array, p: F64Array, v: F64Array, eph: float,
+              t: float) -> int:
+    """GPS velocity, then horizontal position, each gated as a group."""
+    st = 0
+    rv = prm[_RGV] * prm[_RGV]
+    sp = prm[_RGP]
+    if math.isfinite(eph) and eph > sp:
+        sp = eph
+    rp = sp * sp
+    ratio = 0.0
+    gps_vel_jacobian(_jac(E, 3))
+    for i in range(3):
+        _row(E, 3, i)
+        y = v[i] - E[_XV + i]
+        E[_INNOV + 2 + i] = y
+        ratio = max(ratio, y * y / (prm[_GV] * prm[_GV] * _innov_var(E, rv)))
+    if _gate(E, _G_VEL, ratio, t, True):
+        for i in range(3):
+            _row(E, 3, i)
+            _fuse1(E, v[i] - E[_XV + i], rv)
+        _end_group(E)
+        st |= GPS_FUSED
+    else:
+        st |= GATE_GPS_VEL
+    ratio = 0.0
+    gps_pos_jacobian(_jac(E, 2))
+    for i in range(2):
+        _row(E, 2, i)
+        y = p[i] - E[_XP + i]
+        E[_INNOV + i] = y
+        ratio = max(ratio, y * y / (prm[_GP] * prm[_GP] * _innov_var(E, rp)))
+    if _gate(E, _G_POS, ratio, t, True):
+        for i in range(2):
+            _row(E, 2, i)
+            _fuse1(E, p[i] - E[_XP + i], rp)
+        _end_group(E)
+        st |= GPS_FUSED
+    else:
+        st |= GATE_GPS_POS
+    return st
+
+
+@njit(cache=True)
+def _frame_update(E: F64Array, prm: F64Array, t: float, dt: float, gyro: F64Array,
+                  acc: F64Array, has_mag: bool, mag: F64Array, has_baro: bool, palt: float,
+                  live: bool) -> int:
+    """Prediction over ``dt`` and the frame's baro and heading fusions; the gate bits."""
+    x = E[_X:_X + NX]
+    _predict_cov(E, prm, x, gyro, acc, dt)
+    nominal_predict(x, gyro, acc, dt, prm[_GRAV], x, E[_RM:_RM + 9].reshape(3, 3))
+    P = E[_P:_P + NE * NE].reshape(NE, NE)
+    for i in range(6, 9):  # bound the dead-reckoned position variance ((1 km)^2)
+        if P[i, i] > 1e6:
+            s = math.sqrt(1e6 / P[i, i])
+            for j in range(NE):
+                P[i, j] *= s
+                P[j, i] *= s
+    st = 0
+    if has_baro:
+        st |= _fuse_baro(E, prm, palt, t, live)
+    if has_mag:
+        st |= _fuse_mag(E, prm, mag, t, live)
+    return st
+
+
+@njit(cache=True)
+def _slot(E: F64Array, back: int) -> int:
+    """Start of the ring slot ``back`` frames before the newest."""
+    k = (int(E[_BUF_HEAD]) - back) % NBUF
+    return _RING + k * _SL
+
+
+@njit(cache=True)
+def _push(E: F64Array, t: float, dt: float, gyro: F64Array, acc: F64Array, has_mag: bool,
+          mag: F64Array, has_baro: bool, palt: float) -> None:
+    E[_BUF_HEAD] = (int(E[_BUF_HEAD]) + 1) % NBUF
+    E[_BUF_N] = min(E[_BUF_N] + 1.0, float(NBUF))
+    o = _slot(E, 0)
+    E[o + _SL_T] = t
+    E[o + _SL_DT] = dt
+    for i in range(3):
+        E[o + _SL_GYRO + i] = gyro[i]
+        E[o + _SL_ACC + i] = acc[i]
+        E[o + _SL_MAG + i] = mag[i] if has_mag else 0.0
+    E[o + _SL_HM] = 1.0 if has_mag else 0.0
+    E[o + _SL_HB] = 1.0 if has_baro else 0.0
+    E[o + _SL_PALT] = palt if has_baro else 0.0
+    _save(E, o)
+
+
+@njit(cache=True)
+def _save(E: F64Array, o: int) -> None:
+    E[o + _SL_X:o + _SL_X + NX] = E[_X:_X + NX]
+    E[o + _SL_P:o + _SL_P + NE * NE] = E[_P:_P + NE * NE]
+
+
+@njit(cache=True)
+def _gps(E: F64Array, prm: F64Array, t: float, tov: float, p: F64Array, v: F64Array,
+         eph: float) -> int:
+    """A GPS sample of time of validity ``tov`` at frame time ``t``: fused into the buffered
+    state at ``tov`` and the frames after it run again; its status bits."""
+    n = int(E[_BUF_N])
+    if tov <= E[_T_GPS_TOV] or n == 0:
+        return GPS_OLD
+    back = 0
+    while back < n and E[_slot(E, back) + _SL_T] > tov + 1e-7:
+        back += 1
+    if back == n:
+        return GPS_OLD
+    o = _slot(E, back)
+    if back > 0:
+        E[_X:_X + NX] = E[o + _SL_X:o + _SL_X + NX]
+        E[_P:_P + NE * NE] = E[o + _SL_P:o + _SL_P + NE * NE]
+    st = _fuse_gps(E, prm, p, v, eph, t)
+    _save(E, o)
+    for b in range(back - 1, -1, -1):
+        o = _slot(E, b)
+        _frame_update(E, prm, E[o + _SL_T], E[o + _SL_DT], E[o + _SL_GYRO:o + _SL_GYRO + 3],
+                      E[o + _SL_ACC:o + _SL_ACC + 3], E[o + _SL_HM] != 0.0,
+                      E[o + _SL_MAG:o + _SL_MAG + 3], E[o + _SL_HB] != 0.0, E[o + _SL_PALT],
+                      False)
+        _save(E, o)
+        E[_N + N_REPLAY] += 1.0
+    if st & GPS_FUSED:
+        E[_T_GPS_TOV] = tov
+    return st
+
+
+@njit(cache=True)
+def _init(E: F64Array, prm: F64Array, t: float, acc: F64Array) -> None:
+    """Attitude from ``acc`` and the held magnetometer sample, height reference from the held
+    barometer sample, P from the initial sigmas."""
+    theta = math.atan2(acc[0], math.sqrt(acc[1] * acc[1] + acc[2] * acc[2]))
+    phi = math.atan2(-acc[1], -acc[2])
+    ypr = np.array([0.0, theta, phi])
+    R = E[_RM:_RM + 9].reshape(3, 3)
+    R_ned_frd_from_quat_wxyz_into(quat_wxyz_from_ypr(ypr), R)
+    m0, m1, m2 = E[_MAG0], E[_MAG1], E[_MAG2]
+    hx = R[0, 0] * m0 + R[0, 1] * m1 + R[0, 2] * m2
+    hy = R[1, 0] * m0 + R[1, 1] * m1 + R[1, 2] * m2
+    ypr[0] = wrap_pi(prm[_DECL] - math.atan2(hy, hx))
+    q = E[_XQ:_XQ + 4]
+    q[:] = quat_wxyz_from_ypr(ypr)
+    if q[0] < 0.0:
+        for i in range(4):
+            q[i] = -q[i]
+    E[_XV:_XBA + 3] = 0.0
+    E[_REF] = E[_PALT]
+    P = E[_P:_P + NE * NE].reshape(NE, NE)
+    P[:, :] = 0.0
+    for i in range(3):
+        P[i, i] = prm[_S0T] ** 2
+        P[3 + i, 3 + i] = prm[_S0V] ** 2
+        P[6 + i, 6 + i] = prm[_S0P] ** 2
+        P[9 + i, 9 + i] = prm[_S0BG] ** 2
+        P[12 + i, 12 + i] = prm[_S0BA] ** 2
+    # yaw about world down, in body axes R' e3: P += (s_yaw^2 - s_tilt^2) d d'
+    R = E[_RM:_RM + 9].reshape(3, 3)
+    R_ned_frd_from_quat_wxyz_into(q, R)
+    extra = prm[_S0Y] ** 2 - prm[_S0T] ** 2
+    for i in range(3):
+        for j in range(3):
+            P[i, j] += extra * R[2, i] * R[2, j]
+    P[8, 8] = prm[_RB] ** 2
+    E[_ATT_INIT] = 1.0
+    E[_T_INIT] = t
+    E[_BUF_N] = 0.0
+
+
+@njit(cache=True)
+def _outputs(E: F64Array, gyro: F64Array) -> None:
+    x = E[_X:_X + NX]
+    for i in range(4):
+        E[_OQ + i] = x[i]
+    for i in range(3):
+        E[_OBG + i] = x[10 + i]
+        E[S_OMEGA + i] = gyro[i] - x[10 + i]
+    w, qx, qy, qz = x[0], x[1], x[2], x[3]
+    E[S_YPR + 2] = math.atan2(2.0 * (w * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    s = min(1.0, max(-1.0, 2.0 * (w * qy - qz * qx)))
+    E[S_YPR + 1] = math.asin(s)
+    E[S_YPR] = heading(x[0:4])
+    if abs(math.cos(E[S_YPR + 1])) > 1e-6:
+        N = N_from_ypr(E[S_YPR:S_YPR + 3])
+        for i in range(3):
+            E[S_YPR_RATE + i] = (N[i, 0] * E[S_OMEGA] + N[i, 1] * E[S_OMEGA + 1]
+                                 + N[i, 2] * E[S_OMEGA + 2])
+    E[S_Z] = x[9]
+    E[S_VZ] = x[6]
+
+
+@njit(cache=True)
+def _status(E: F64Array, prm: F64Array) -> int:
+    t = E[_T_LAST]
+    st = 0
+    if E[_ATT_INIT] != 0.0:
+        st |= STATUS_INITIALIZED
+    healthy = (E[_ATT_INIT] != 0.0 and t - E[_T_INIT] >= prm[_SETTLE] and E[_LAST_OK] != 0.0
+               and t - E[_T_IMU] <= prm[_TO_IMU] and t - E[_T_MAG] <= prm[_TO_MAG]
+               and t - E[_T_BARO] <= prm[_TO_BARO])
+    if healthy:
+        st |= STATUS_HEALTHY
+    if E[_AIDED] != 0.0:
+        if t - E[_T_GPS_FUSED] <= prm[_TOUT]:
+            if healthy:
+                st |= NAV_VALID
+        else:
+            st |= NAV_LOST
+    for g in range(4):
+        if not math.isnan(E[_FAIL0 + g]) and E[_FAIL1 + g] - E[_FAIL0 + g] >= prm[_TDIV]:
+            st |= DIVERGED
+    return st
+
+
+@njit(cache=True)
+def ekf_step_kernel(E: F64Array, prm: F64Array, t: float, dt: float, gyro: F64Array,
+                    acc: F64Array, mag: F64Array, has_mag: bool, palt: float, has_baro: bool,
+                    gps_t: float, gps_p: F64Array, gps_v: F64Array, gps_eph: float,
+                    has_gps: bool) -> int:
+    """One frame in place on ``E``: IMU sample (FRD, rad/s, m/s^2) over ``dt`` ending at ``t``
+    (s), when fresh a magnetometer sample (FRD, gauss), a pressure altitude (m AMSL) and a GPS
+    sample (its time_usec in s, position NED about home m, velocity NED m/s, eph = 1-sigma
+    horizontal accuracy m; only with a 3D fix). Returns the status bits (REJECT_*, GATE_*,
+    STATUS_INITIALIZED, STATUS_HEALTHY, GPS_FUSED, NAV_VALID, NAV_LOST, DIVERGED, GPS_OLD)."""
+    if not (math.isfinite(t) and math.isfinite(dt) and dt > 0.0 and _finite3(gyro)
+            and _finite3(acc)):
+        E[_LAST_OK] = 0.0
+        E[_N + N_BAD_IMU] += 1.0
+        if math.isfinite(t):
+            E[_T_LAST] = max(E[_T_LAST], t)
+        return REJECT_IMU | _status(E, prm)
+    E[_T_LAST] = max(E[_T_LAST], t)
+    st = 0
+    if has_mag and not _finite3(mag):
+        st |= REJECT_MAG
+        E[_N + N_BAD_MAG] += 1.0
+        has_mag = False
+    if has_baro and not math.isfinite(palt):
+        st |= REJECT_BARO
+        E[_N + N_BAD_BARO] += 1.0
+        has_baro = False
+    if has_gps and not (math.isfinite(gps_t) and _finite3(gps_p) and _finite3(gps_v)):
+        st |= REJECT_GPS
+        E[_N + N_BAD_GPS] += 1.0
+        has_gps = False
+    E[_LAST_OK] = 1.0
+    E[_T_IMU] = t
+    if has_mag:
+        E[_T_MAG] = t
+        E[_HAS_MAG] = 1.0
+        E[_MAG0], E[_MAG1], E[_MAG2] = mag[0], mag[1], mag[2]
+    if has_baro:
+        E[_T_BARO] = t
+        E[_HAS_BARO] = 1.0
+        E[_PALT] = palt
+    if E[_ATT_INIT] == 0.0:
+        fn = acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2]
+        if E[_HAS_MAG] != 0.0 and E[_HAS_BARO] != 0.0 and fn > 1e-12:
+            _init(E, prm, t, acc)
+            _push(E, t, dt, gyro, acc, False, mag, False, palt)
+            _outputs(E, gyro)
+        return st | _status(E, prm)
+    st |= _frame_update(E, prm, t, dt, gyro, acc, has_mag, mag, has_baro, palt, True)
+    E[_N + N_PRED] += 1.0
+    _push(E, t, dt, gyro, acc, has_mag, mag, has_baro, palt)
+    if has_gps:
+        g = _gps(E, prm, t, gps_t - prm[_DELAY], gps_p, gps_v, gps_eph)
+        st |= g
+        if g & GPS_FUSED:
+            E[_AIDED] = 1.0
+            E[_T_GPS_FUSED] = t
+            E[_N + N_GPS_FUSED] += 1.0
+        if g & GPS_OLD:
+            E[_N + N_GPS_OLD] += 1.0
+    if st & GATE_GPS_POS:
+        E[_N + N_REJ_POS] += 1.0
+    if st & GATE_GPS_VEL:
+        E[_N + N_REJ_VEL] += 1.0
+    if st & GATE_BARO:
+        E[_N + N_REJ_BARO] += 1.0
+    if st & GATE_MAG:
+        E[_N + N_REJ_MAG] += 1.0
+    _outputs(E, gyro)
+    return st | _status(E, prm)
+
+
+def ekf_params(c: EkfConfig, out: F64Array | None = None) -> F64Array:
+    """The parameter array of ``c`` (written into ``out`` when given: a bound kernel keeps
+    its array)."""
+    prm = np.zeros(_NPRM) if out is None else out
+    vals = {_QG: c.gyro_noise, _QA: c.accel_noise, _QBG: c.gyro_bias_rw,
+            _QBA: c.accel_bias_rw, _RGP: c.gps_pos_noise_m, _RGV: c.gps_vel_noise_m_s,
+            _RB: c.baro_noise_m, _RH: c.heading_noise_rad, _DELAY: c.gps_delay_s,
+            _GP: c.gps_pos_gate, _GV: c.gps_vel_gate, _GB: c.baro_gate, _GH: c.heading_gate,
+            _TOUT: c.gps_timeout_s, _TDIV: c.diverge_time_s, _SETTLE: c.settle_time_s,
+            _S0T: c.tilt_sigma0_rad, _S0Y: c.yaw_sigma0_rad, _S0V: c.vel_sigma0_m_s,
+            _S0P: c.pos_sigma0_m, _S0BG: c.gyro_bias_sigma0_rad_s,
+            _S0BA: c.accel_bias_sigma0_m_s2, _DECL: c.mag_declination_rad,
+            _TO_IMU: c.imu_timeout_s, _TO_MAG: c.mag_timeout_s, _TO_BARO: c.baro_timeout_s,
+            _GRAV: c.gravity_m_s2}
+    for k, v in vals.items():
+        prm[k] = v
+    return prm
+
+
+_NO3 = np.zeros(3)
+
+
+class Ekf:
+    """The error-state EKF: attitude, velocity, position, gyro and accelerometer biases."""
+
+    def __init__(self, config: EkfConfig | None = None) -> None:
+        self.config = config if config is not None else EkfConfig()
+        self._prm = ekf_params(self.config)
+        self._E = np.zeros(EKF_NS)
+        self.reset()
+
+    def configure(self, config: EkfConfig) -> None:
+        """New noise model, gates or timeouts, in place (the state is kept)."""
+        self.config = config
+        ekf_params(config, self._prm)
+
+    def reset(self) -> None:
+        """Forget everything: the next accelerometer sample after a magnetometer and a
+        barometer sample re-initialises."""
+        E = self._E
+        E[:] = 0.0
+        E[_OQ] = 1.0
+        E[_XQ] = 1.0
+        for k in (_T_LAST, _T_IMU, _T_MAG, _T_BARO, _T_INIT, _T_GPS_FUSED, _T_GPS_TOV):
+            E[k] = -math.inf
+        E[_FAIL0:_FAIL0 + 4] = math.nan
+        E[_BUF_HEAD] = NBUF - 1
+        self.rejected_count = 0
+        """Updates (or mag/baro samples) rejected as non-finite, as the frame counts them."""
+
+    def step(self, t_s: float, dt_s: float, gyro_frd_rad_s: F64Array,
+             accel_frd_m_s2: F64Array, mag_frd_gauss: F64Array | None = None,
+             pressure_alt_m: float | None = None, gps: tuple[float, F64Array, F64Array, float]
+             | None = None) -> int:
+        """One frame (``ekf_step_kernel``); ``gps`` = (time_usec in s, p_ned m, v_ned m/s,
+        eph m) of a sample with a 3D fix, None when none is fresh. The status bits."""
+        has_mag = mag_frd_gauss is not None
+        has_baro = pressure_alt_m is not None
+        f = np.float64
+        g_t, g_p, g_v, g_e = (gps if gps is not None else (0.0, _NO3, _NO3, 0.0))
+        st: int = ekf_step_kernel(
+            self._E, self._prm, float(t_s), float(dt_s), np.asarray(gyro_frd_rad_s, f),
+            np.asarray(accel_frd_m_s2, f),
+            np.asarray(mag_frd_gauss, f) if has_mag else _NO3, has_mag,
+            float(pressure_alt_m) if has_baro else 0.0, has_baro,  # type: ignore[arg-type]
+            float(g_t), np.asarray(g_p, f), np.asarray(g_v, f), float(g_e), gps is not None)
+        self.rejected_count += bin(st & 7).count("1")
+        return st
+
+    def kernel_arrays(self) -> tuple[F64Array, F64Array]:
+        """``(state, parameters)``: the arrays ``ekf_step_kernel`` takes."""
+        return self._E, self._prm
+
+    def views(self) -> tuple[F64Array, F64Array, F64Array, F64Array]:
+        """Read-only live views ``(q_wxyz, ypr, ypr_rate, omega_frd)``."""
+        ro = self._E.view()
+        ro.flags.writeable = False
+        return (ro[_OQ:_OQ + 4], ro[S_YPR:S_YPR + 3], ro[S_YPR_RATE:S_YPR_RATE + 3],
+                ro[S_OMEGA:S_OMEGA + 3])
+
+    def z_vz(self) -> tuple[float, float]:
+        return float(self._E[S_Z]), float(self._E[S_VZ])
+
+    @property
+    def q_wxyz(self) -> F64Array:
+        return self._E[_XQ:_XQ + 4].copy()
+
+    @property
+    def ypr(self) -> F64Array:
+        return self._E[S_YPR:S_YPR + 3].copy()
+
+    @property
+    def p_ned_m(self) -> F64Array:
+        return self._E[_XP:_XP + 3].copy()
+
+    @property
+    def v_ned_m_s(self) -> F64Array:
+        return self._E[_XV:_XV + 3].copy()
+
+    @property
+    def gyro_bias_frd_rad_s(self) -> F64Array:
+        return self._E[_XBG:_XBG + 3].copy()
+
+    @property
+    def accel_bias_frd_m_s2(self) -> F64Array:
+        return self._E[_XBA:_XBA + 3].copy()
+
+    @property
+    def nominal(self) -> F64Array:
+        """A copy of the nominal state (16)."""
+        return self._E[_X:_X + NX].copy()
+
+    @property
+    def P(self) -> F64Array:
+        """A copy of the error covariance (15 x 15)."""
+        return self._E[_P:_P + NE * NE].reshape(NE, NE).copy()
+
+    @property
+    def test_ratios(self) -> F64Array:
+        """Last test ratios: GPS position, GPS velocity, baro height, heading."""
+        return self._E[_RATIO:_RATIO + 4].copy()
+
+    def count(self, which: int) -> int:
+        """Counter ``N_*``."""
+        return int(self._E[_N + which])
+
+    @property
+    def initialized(self) -> bool:
+        return bool(self._E[_ATT_INIT] != 0.0)
+
+    def status(self) -> int:
+        """The status bits at the last call's time (STATUS_HEALTHY, NAV_VALID, ...)."""
+        return int(_status(self._E, self._prm))
+
+    @property
+    def healthy(self) -> bool:
+        return bool(self.status() & STATUS_HEALTHY)
+
+    def state_vector(self) -> F64Array:
+        return self._E.copy()
