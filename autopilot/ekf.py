@@ -16,8 +16,11 @@ Rules kept here (``autopilot.estimator``'s, where they apply):
 - Fusion (sequential scalar updates, then the error is injected into the nominal state):
   barometric height ``-(pressure_alt - reference)`` (the reference is the first sample, so z = 0
   at the initialisation altitude); magnetometer heading: the field rotated to NED with the
-  estimate, its horizontal direction against the declination, fused as the 3-2-1 yaw (so the
-  inclination and vertical disturbances never tilt the estimate); GPS velocity (N, E, D) and
+  estimate, its horizontal direction against the declination (the vertical field only enters
+  through the tilt of the estimate it is rotated with), fused with its whole Jacobian: through
+  the inclination the heading depends on the tilt, and a filter that ignores that (a yaw-only
+  or a Schmidt consider-update of the heading) is not consistent (tests/test_ekf.py's NEES:
+  tilt and gyro-bias errors of 5-10 sigma); GPS velocity (N, E, D) and
   horizontal position (N, E) with a 3D fix (``fix_type >= 3``), noise ``max(parameter, eph)``
   for the position. Height comes from the barometer (EKF2's default height source); GPS
   altitude is not fused.
@@ -62,7 +65,7 @@ from autopilot.ekf_generated import (
     baro_jacobian,
     gps_pos_jacobian,
     gps_vel_jacobian,
-    heading_jacobian,
+    mag_heading_jacobian,
     noise_jacobian,
     transition_jacobian,
 )
@@ -384,8 +387,27 @@ def _gate(E: F64Array, grp: int, ratio: float, t: float, live: bool) -> bool:
 
 @njit(cache=True)
 def _end_group(E: F64Array) -> None:
+    """Inject the group's error into the nominal state, and move P to the error about the new
+    nominal: ``P <- G P G'`` with ``G = I - [dtheta / 2]x`` on the attitude block."""
     dx = E[_DX:_DX + NE]
     inject(E[_X:_X + NX], dx)
+    P = E[_P:_P + NE * NE].reshape(NE, NE)
+    a0, a1, a2 = 0.5 * dx[0], 0.5 * dx[1], 0.5 * dx[2]
+    tmp = E[_FP:_FP + 3 * NE].reshape(3, NE)
+    for k in range(NE):  # rows 0-2 of G P, G = [[1, a2, -a1], [-a2, 1, a0], [a1, -a0, 1]]
+        p0, p1, p2 = P[0, k], P[1, k], P[2, k]
+        tmp[0, k] = p0 + a2 * p1 - a1 * p2
+        tmp[1, k] = -a2 * p0 + p1 + a0 * p2
+        tmp[2, k] = a1 * p0 - a0 * p1 + p2
+    for k in range(3, NE):
+        for i in range(3):
+            P[i, k] = tmp[i, k]
+            P[k, i] = tmp[i, k]
+    for i in range(3):
+        t0, t1, t2 = tmp[i, 0], tmp[i, 1], tmp[i, 2]
+        P[i, 0] = t0 + a2 * t1 - a1 * t2
+        P[i, 1] = -a2 * t0 + t1 + a0 * t2
+        P[i, 2] = a1 * t0 - a0 * t1 + t2
     dx[:] = 0.0
 
 
@@ -407,18 +429,19 @@ def _fuse_baro(E: F64Array, prm: F64Array, palt: float, t: float, live: bool) ->
 
 @njit(cache=True)
 def _fuse_mag(E: F64Array, prm: F64Array, mag: F64Array, t: float, live: bool) -> int:
+    """The heading of the field rotated to NED against the declination, with its whole
+    Jacobian (through the inclination the heading depends on the tilt too)."""
     q = E[_XQ:_XQ + 4]
     R = E[_RM:_RM + 9].reshape(3, 3)
     R_ned_frd_from_quat_wxyz_into(q, R)
-    if abs(R[2, 0]) > 0.87:  # |sin(theta)| (pitch beyond ~60 deg: the yaw is ill-defined)
-        return 0
     hx = R[0, 0] * mag[0] + R[0, 1] * mag[1] + R[0, 2] * mag[2]
     hy = R[1, 0] * mag[0] + R[1, 1] * mag[1] + R[1, 2] * mag[2]
-    if hx * hx + hy * hy < 1e-12:
-        return 0
+    hz = R[2, 0] * mag[0] + R[2, 1] * mag[1] + R[2, 2] * mag[2]
+    if hx * hx + hy * hy < 0.01 * (hx * hx + hy * hy + hz * hz):
+        return 0  # (the field nearly along down in the estimate: no heading)
     y = wrap_pi(prm[_DECL] - math.atan2(hy, hx))
-    Hm = E[_H:_H + NE].reshape(1, NE)
-    heading_jacobian(q[0], q[1], q[2], q[3], Hm)
+    H = E[_H:_H + NE]
+    mag_heading_jacobian(q[0], q[1], q[2], q[3], mag[0], mag[1], mag[2], H.reshape(1, NE))
     r = prm[_RH] * prm[_RH]
     s = _innov_var(E, r)
     E[_INNOV + 6] = y

@@ -21,9 +21,9 @@ error state dx = [dtheta (body, q_true = q (x) exp(dtheta)), dv, dp, db_g, db_a]
   n = [gyro sample noise (rad/s), accel sample noise (m/s^2), gyro bias step (rad/s),
   accel bias step (m/s^2)] added to w_m, f_m, b_g, b_a.
 - Measurements: GPS horizontal position ``p[0:2]``, GPS velocity ``v``, barometric height
-  ``p[2]``, magnetometer heading: the 3-2-1 Euler yaw ``atan2(2 (w z + x y), 1 - 2 (y^2 +
-  z^2))`` of q (the unnormalised ``q (x) e``: its norm is 1 to second order) (the measured heading is the magnetometer's, tilt-compensated with the
-  estimate's roll and pitch, so only the horizontal field enters it).
+  ``p[2]``, magnetometer heading: ``atan2(h_y, h_x)`` of the measured field rotated to NED,
+  ``h = R(q) m`` (with the unnormalised ``q (x) e``: its norm is 1 to second order). Through
+  the inclination this heading depends on the tilt too; the Jacobian keeps that.
 """
 
 from __future__ import annotations
@@ -46,12 +46,9 @@ Error state: [dtheta (body), dv NED, dp NED, db_g FRD, db_a FRD].
 
 from __future__ import annotations
 
-import math
-
 from numba import njit
 
 from protocols.types import F64Array
-
 '''
 
 
@@ -115,9 +112,9 @@ def derive() -> dict[str, tuple[list[sp.Symbol], sp.Matrix]]:
     G = err.jacobian(nse).subs(zero)
 
     # measurements, as functions of x (+) dx
-    qt = _qmul(q, e)
-    yaw = sp.atan2(2 * (qt[0] * qt[3] + qt[1] * qt[2]), 1 - 2 * (qt[2] ** 2 + qt[3] ** 2))
-    H_yaw = sp.Matrix([[yaw]]).jacobian(eps).subs(zero)
+    m = sp.Matrix(sp.symbols("mx my mz", real=True))
+    h = _R(_qmul(q, e)) * m
+    H_mag = sp.Matrix([[sp.atan2(h[1], h[0])]]).jacobian(eps).subs(zero)
     pos = sp.Matrix([dp[0], dp[1]])  # (p + dp) - p
     vel = sp.Matrix([dv[0], dv[1], dv[2]])
     hgt = sp.Matrix([dp[2]])
@@ -125,7 +122,7 @@ def derive() -> dict[str, tuple[list[sp.Symbol], sp.Matrix]]:
     return {
         "transition_jacobian": (args_f, F),
         "noise_jacobian": (args_f, G),
-        "heading_jacobian": (q, H_yaw),
+        "mag_heading_jacobian": ([*q, *m], H_mag),
         "gps_pos_jacobian": ([], pos.jacobian(eps)),
         "gps_vel_jacobian": ([], vel.jacobian(eps)),
         "baro_jacobian": ([], hgt.jacobian(eps)),
@@ -137,24 +134,19 @@ _DOCS = {
                            "r = (gyro - b_g) dt (rad), f = accel - b_a (m/s^2), dt (s).",
     "noise_jacobian": "G (15 x 12): the error-state change per unit of [gyro sample noise, "
                       "accel sample noise, gyro bias step, accel bias step]; arguments as F's.",
-    "heading_jacobian": "H (1 x 15) of the 3-2-1 Euler yaw of q.",
+    "mag_heading_jacobian": "H (1 x 15) of the heading atan2(h_y, h_x) of the field m (FRD) "
+                            "rotated to NED, h = R(q) m.",
     "gps_pos_jacobian": "H (2 x 15) of the GPS north, east position.",
     "gps_vel_jacobian": "H (3 x 15) of the GPS NED velocity.",
     "baro_jacobian": "H (1 x 15) of the barometric height (NED down position).",
 }
-_ARGNAMES = {"transition_jacobian": "qw, qx, qy, qz, rx, ry, rz, fx, fy, fz, dt",
-             "noise_jacobian": "qw, qx, qy, qz, rx, ry, rz, fx, fy, fz, dt",
-             "heading_jacobian": "qw, qx, qy, qz"}
-
-
 def render() -> str:
     """The generated module's text."""
     out = [HEADER.format(version=sp.__version__)]
     printer = PythonCodePrinter({"fully_qualified_modules": True,
                                                     "standard": "python3"})
     for name, (args, M) in derive().items():
-        a = _ARGNAMES.get(name, "")
-        sig = ", ".join([f"{s.strip()}: float" for s in a.split(",") if s.strip()] + ["out: F64Array"])
+        sig = ", ".join([f"{s.name}: float" for s in args] + ["out: F64Array"])
         out.append("\n\n@njit(cache=True)\n")
         out.append(f"def {name}({sig}) -> None:\n")
         out.append(f'    """{_DOCS[name]}"""\n')

@@ -9,12 +9,9 @@ Error state: [dtheta (body), dv NED, dp NED, db_g FRD, db_a FRD].
 
 from __future__ import annotations
 
-import math
-
 from numba import njit
 
 from protocols.types import F64Array
-
 
 
 @njit(cache=True)
@@ -263,20 +260,37 @@ def noise_jacobian(qw: float, qx: float, qy: float, qz: float, rx: float, ry: fl
 
 
 @njit(cache=True)
-def heading_jacobian(qw: float, qx: float, qy: float, qz: float, out: F64Array) -> None:
-    """H (1 x 15) of the 3-2-1 Euler yaw of q."""
+def mag_heading_jacobian(qw: float, qx: float, qy: float, qz: float, mx: float, my: float, mz: float, out: F64Array) -> None:
+    """H (1 x 15) of the heading atan2(h_y, h_x) of the field m (FRD) rotated to NED, h = R(q) m."""
     t0 = qw*qz
     t1 = qx*qy
     t2 = t0 + t1
-    t3 = qy**2
-    t4 = qz**2
-    t5 = 2*t3 + 2*t4 - 1
-    t6 = 1/(4*t2**2 + t5**2)
+    t3 = 2*mx
+    t4 = t2*t3
+    t5 = qw*qx - qy*qz
+    t6 = 2*mz
+    t7 = qx**2
+    t8 = qz**2
+    t9 = 2*t8 - 1
+    t10 = 2*t7 + t9
+    t11 = my*t10 - t4 + t5*t6
+    t12 = qw*qy + qx*qz
+    t13 = t0 - t1
+    t14 = 2*my
+    t15 = qy**2
+    t16 = mx*(2*t15 + t9) - t12*t6 + t13*t14
+    t17 = 1/(t11**2 + t16**2)
+    t18 = -t11
+    t19 = qw**2 - t8
+    t20 = t15 + t19 - t7
+    t21 = -t15 + t19 + t7
+    t22 = -t16
     for i in range(1):
         for j in range(15):
             out[i, j] = 0.0
-    out[0, 1] = 2*t6*(2*t2*(qw*qy + qx*qz) - t5*(qw*qx - qy*qz))
-    out[0, 2] = t6*(4*t2*(t0 - t1) - t5*(qw**2 - qx**2 + t3 - t4))
+    out[0, 0] = t17*(t16*(mz*t20 + t14*t5) - 2*t18*(my*t12 + mz*t13))
+    out[0, 1] = t17*(-2*t16*(mx*t5 + mz*t2) + t18*(-mz*t21 + t12*t3))
+    out[0, 2] = (t22*(mx*t20 - t14*t2) + (my*t21 + t13*t3)*(-my*t10 + t4 - t5*t6))/(t18**2 + t22**2)
 
 
 @njit(cache=True)

@@ -1,0 +1,288 @@
+"""The EKF on seeded synthetic flights: consistency (NEES), convergence, the GPS delay, gating,
+rejection of non-finite inputs. The truth and its IMU, GPS, barometer and magnetometer samples
+are generated here from known kinematics with the noise the filter assumes."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.stats import chi2
+
+from autopilot import ekf as ek
+from autopilot.ekf import Ekf, EkfConfig
+from protocols.vehicle import GRAVITY_M_S2
+
+G = GRAVITY_M_S2
+MAG_NED = np.array([0.21, 0.016, 0.43])
+DECL = math.atan2(MAG_NED[1], MAG_NED[0])
+DT = 0.004
+HOME_ALT = 488.0
+GPS_EVERY, BARO_EVERY, MAG_EVERY = 25, 5, 10  # frames: 10, 50, 25 Hz at 250 Hz
+CFG = EkfConfig(gps_delay_s=0.0, mag_declination_rad=DECL)
+
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
+
+
+def _qexp(r: np.ndarray) -> np.ndarray:
+    a = float(np.linalg.norm(r))
+    if a < 1e-15:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    return np.concatenate([[math.cos(a / 2)], math.sin(a / 2) * r / a])
+
+
+def _R(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+@dataclass
+class Frame:
+    t: float
+    gyro: np.ndarray
+    acc: np.ndarray
+    mag: np.ndarray | None
+    palt: float | None
+    gps: tuple[float, np.ndarray, np.ndarray, float] | None
+    truth: np.ndarray  # q, v, p, b_g, b_a (16)
+
+
+def flight(seed: int, seconds: float, cfg: EkfConfig = CFG, p0: tuple[float, ...] = (0, 0, 0),
+           yaw0: float = 0.3) -> list[Frame]:
+    """A smooth 3D flight: body rates and NED acceleration are chosen functions of time; the
+    truth integrates them exactly per frame (rates and specific force constant over a frame);
+    sensors: the filter's noise model (white IMU noise of the configured densities, bias
+    random walks, GPS/baro/heading white noise of the configured sigmas)."""
+    rng = np.random.default_rng(seed)
+    q = _qexp(np.array([0.0, 0.0, yaw0]))
+    v = np.zeros(3)
+    p = np.array(p0, dtype=float)
+    bg = rng.normal(0, cfg.gyro_bias_sigma0_rad_s, 3)
+    ba = rng.normal(0, cfg.accel_bias_sigma0_m_s2, 3) * 0.5
+    out: list[Frame] = []
+    sg, sa = cfg.gyro_noise / math.sqrt(DT), cfg.accel_noise / math.sqrt(DT)
+    for k in range(1, int(round(seconds / DT)) + 1):
+        t = k * DT
+        s = min(1.0, t / 5.0)  # at rest first, then moving
+        w = s * np.array([0.3 * math.sin(0.7 * t), 0.3 * math.cos(0.6 * t),
+                          0.2 * math.sin(0.25 * t)])
+        a = s * np.array([0.8 * math.sin(0.4 * t), 0.6 * math.cos(0.3 * t) - 0.6 * (s < 1.0),
+                          0.3 * math.sin(0.5 * t)])
+        R = _R(q)
+        f = R.T @ (a - np.array([0, 0, G]))
+        gyro = w + bg + rng.normal(0, sg, 3)
+        acc = f + ba + rng.normal(0, sa, 3)
+        # the truth over this frame (rate and specific force of the frame's end, held over it)
+        p = p + v * DT + 0.5 * a * DT * DT
+        v = v + a * DT
+        q = _qmul(q, _qexp(w * DT))
+        q /= np.linalg.norm(q)
+        q = q if q[0] >= 0 else -q
+        bg = bg + rng.normal(0, cfg.gyro_bias_rw * math.sqrt(DT), 3)
+        ba = ba + rng.normal(0, cfg.accel_bias_rw * math.sqrt(DT), 3)
+        mag = palt = gps = None
+        if k % MAG_EVERY == 0:  # the field turned about down by the heading noise
+            d = rng.normal(0, cfg.heading_noise_rad)
+            c, sn = math.cos(d), math.sin(d)
+            m = np.array([c * MAG_NED[0] - sn * MAG_NED[1], sn * MAG_NED[0] + c * MAG_NED[1],
+                          MAG_NED[2]])
+            mag = _R(q).T @ m
+        if k % BARO_EVERY == 0:
+            palt = HOME_ALT - p[2] + rng.normal(0, cfg.baro_noise_m)
+        if k % GPS_EVERY == 0:
+            gps = (t + cfg.gps_delay_s,
+                   p + np.array([*rng.normal(0, cfg.gps_pos_noise_m, 2), 0.0]),
+                   v + rng.normal(0, cfg.gps_vel_noise_m_s, 3), cfg.gps_pos_noise_m)
+        out.append(Frame(t, gyro, acc, mag, palt, gps, np.concatenate([q, v, p, bg, ba])))
+    return out
+
+
+def _err(truth: np.ndarray, est: np.ndarray) -> np.ndarray:
+    """The error state taking the estimate to the truth (15)."""
+    qe = _qmul(est[0:4] * np.array([1, -1, -1, -1]), truth[0:4])
+    qe = qe if qe[0] >= 0 else -qe
+    return np.concatenate([2.0 * qe[1:4], truth[4:] - est[4:]])
+
+
+def _run(f: Ekf, frames: list[Frame], delay_frames: int = 0) -> list[int]:
+    """Feed ``frames``; each GPS sample ``delay_frames`` frames after its time of validity."""
+    sts = []
+    late: dict[int, tuple[float, np.ndarray, np.ndarray, float]] = {}
+    for k, fr in enumerate(frames):
+        if fr.gps is not None:
+            late[k + delay_frames] = fr.gps
+        sts.append(f.step(fr.t, DT, fr.gyro, fr.acc, fr.mag, fr.palt, late.pop(k, None)))
+    return sts
+
+
+def _baro_ref(frames: list[Frame]) -> float:
+    """The filter's height reference (z = 0): the barometer sample it holds when it
+    initialises, at the first frame by which both a magnetometer and a barometer sample came."""
+    ref = None
+    mag = False
+    for fr in frames:
+        ref = fr.palt if fr.palt is not None else ref
+        mag = mag or fr.mag is not None
+        if mag and ref is not None:
+            return ref
+    raise AssertionError("never initialised")
+
+
+def test_nees_averaged_over_seeds_is_inside_its_95_percent_interval() -> None:
+    seeds = range(16)
+    checks = (10.0, 15.0, 20.0)
+    nees = {c: [] for c in checks}
+    for seed in seeds:
+        frames = flight(seed, max(checks))
+        f = Ekf(CFG)
+        shift = None
+        for fr in frames:
+            f.step(fr.t, DT, fr.gyro, fr.acc, fr.mag, fr.palt, fr.gps)
+            if shift is None and f.initialized:
+                shift = HOME_ALT - _baro_ref(frames)  # truth z of the filter's z = 0
+            c = round(fr.t, 6)
+            if c in nees:
+                truth = fr.truth.copy()
+                truth[9] -= shift
+                e = _err(truth, f.nominal)
+                nees[c].append(float(e @ np.linalg.solve(f.P, e)))
+    m = len(seeds)
+    lo, hi = chi2.ppf(0.025, 15 * m) / m, chi2.ppf(0.975, 15 * m) / m
+    for c, vals in nees.items():
+        assert lo <= np.mean(vals) <= hi, (c, np.mean(vals), lo, hi)
+
+
+def test_converges_from_a_wrong_yaw_and_position() -> None:
+    frames = flight(3, 30.0, p0=(30.0, -20.0, 0.0))
+    first = next(i for i, fr in enumerate(frames) if fr.mag is not None)
+    wrong = _qexp(np.array([0.0, 0.0, 0.8]))  # the first field sample 0.8 rad off in yaw
+    frames[first].mag = _R(wrong).T @ frames[first].mag
+    f = Ekf(CFG)
+    f.step(frames[0].t, DT, frames[0].gyro, frames[0].acc, frames[0].mag, frames[0].palt)
+    for fr in frames[1:first + 2]:
+        f.step(fr.t, DT, fr.gyro, fr.acc, fr.mag, fr.palt, fr.gps)
+    yaw_err0 = abs(_err(frames[first + 1].truth, f.nominal)[2])
+    assert yaw_err0 > 0.5 and np.linalg.norm(f.p_ned_m[0:2] - [30, -20]) > 30
+    _run(f, frames[first + 2:])
+    e = _err(frames[-1].truth, f.nominal)
+    assert np.linalg.norm(e[0:3]) < 0.03
+    assert np.linalg.norm(e[6:8]) < 0.5
+    assert f.status() & ek.NAV_VALID
+
+
+def test_delayed_gps_gives_the_estimate_of_gps_at_its_time_of_validity() -> None:
+    delay = 0.15
+    frames = flight(4, 12.0)
+    for fr in frames[-60:]:  # (samples the late filter would get after the end)
+        fr.gps = None
+    now = Ekf(CFG)  # gets each sample at its time of validity
+    _run(now, frames)
+    late_cfg = replace(CFG, gps_delay_s=delay)
+    late = Ekf(late_cfg)  # gets each sample 0.15 s later, stamped time_usec = arrival
+    dframes = [replace(fr, gps=None if fr.gps is None else (fr.gps[0] + delay, *fr.gps[1:]))
+               for fr in frames]
+    sts = _run(late, dframes, delay_frames=round(delay / DT))
+    assert sum(bool(s & ek.GPS_FUSED) for s in sts) > 30
+    np.testing.assert_allclose(late.nominal, now.nominal, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(late.P, now.P, rtol=0, atol=1e-12)
+    assert late.count(ek.N_REPLAY) > 0
+    # the same late samples taken as current (no delay configured) give another estimate
+    naive = Ekf(CFG)
+    _run(naive, dframes, delay_frames=round(delay / DT))
+    assert np.abs(naive.nominal[4:10] - now.nominal[4:10]).max() > 1e-3
+
+
+def test_gps_older_than_the_buffer_is_rejected_and_counted() -> None:
+    frames = flight(5, 6.0)
+    f = Ekf(CFG)
+    _run(f, frames)
+    before = f.nominal
+    n = f.count(ek.N_GPS_OLD)
+    st = f.step(frames[-1].t + DT, DT, frames[-1].gyro, frames[-1].acc, None, None,
+                (frames[-1].t - 1.0, np.zeros(3), np.zeros(3), 0.5))
+    assert st & ek.GPS_OLD and f.count(ek.N_GPS_OLD) == n + 1
+    assert not st & ek.GPS_FUSED
+    assert np.abs(f.nominal[4:10] - before[4:10]).max() < 0.01
+
+
+def test_gating_rejects_an_outlier_and_counts_it() -> None:
+    frames = flight(6, 15.0)
+    k = next(i for i, fr in enumerate(frames) if fr.t > 12.0 and fr.gps is not None)
+    t, p, v, eph = frames[k].gps
+    frames[k].gps = (t, p + np.array([40.0, 0.0, 0.0]), v, eph)
+    f = Ekf(CFG)
+    sts = _run(f, frames)
+    assert sts[k] & ek.GATE_GPS_POS and not sts[k] & ek.GATE_GPS_VEL
+    assert f.count(ek.N_REJ_POS) == 1
+    assert f.test_ratios[0] <= 1.0  # (the next samples pass again)
+    e = _err(frames[-1].truth, f.nominal)
+    assert np.linalg.norm(e[6:8]) < 0.5
+    assert not sts[-1] & ek.DIVERGED
+
+
+def test_gps_rejected_for_longer_than_the_divergence_time_is_diverged_and_lost() -> None:
+    cfg = replace(CFG, diverge_time_s=2.0, gps_timeout_s=3.0)
+    frames = flight(7, 14.0, cfg)
+    for fr in frames:
+        if fr.gps is not None and fr.t > 8.0:
+            fr.gps = (fr.gps[0], fr.gps[1] + np.array([80.0, 0.0, 0.0]), *fr.gps[2:])
+    f = Ekf(cfg)
+    sts = _run(f, frames)
+    t = np.array([fr.t for fr in frames])
+    div = np.array([bool(s & ek.DIVERGED) for s in sts])
+    lost = np.array([bool(s & ek.NAV_LOST) for s in sts])
+    assert not div[t < 9.9].any() and div[t > 10.2].all()
+    # velocity still fuses: GPS is not lost, only its position is rejected
+    assert not lost.any()
+
+
+def test_gps_loss_dead_reckons_then_nav_is_lost() -> None:
+    cfg = replace(CFG, gps_timeout_s=2.0)
+    frames = flight(8, 12.0, cfg)
+    for fr in frames:
+        if fr.t > 8.0:
+            fr.gps = None
+    f = Ekf(cfg)
+    sts = _run(f, frames)
+    t = np.array([fr.t for fr in frames])
+    valid = np.array([bool(s & ek.NAV_VALID) for s in sts])
+    lost = np.array([bool(s & ek.NAV_LOST) for s in sts])
+    assert valid[(t > 5) & (t < 9.9)].all() and not valid[t > 10.1].any()
+    assert lost[t > 10.1].all() and not lost[t < 9.9].any()
+    e = _err(frames[-1].truth, f.nominal)
+    assert np.linalg.norm(e[6:8]) < 3.0  # dead-reckoned 4 s
+
+
+def test_non_finite_inputs_are_rejected_with_the_state_unchanged() -> None:
+    frames = flight(9, 6.0)
+    a, b = Ekf(CFG), Ekf(CFG)
+    _run(a, frames)
+    _run(b, frames)
+    fr = frames[-1]
+    t = fr.t + DT
+    nan3 = np.array([np.nan, 0.0, 0.0])
+    before = a.state_vector()
+    for bad in ((nan3, fr.acc), (fr.gyro, nan3)):
+        st = a.step(t, DT, *bad, fr.mag, fr.palt)
+        assert st & ek.REJECT_IMU
+        np.testing.assert_array_equal(a.nominal, before[ek._X:ek._X + 16])
+        np.testing.assert_array_equal(a.P, b.P)
+    assert a.step(math.nan, DT, fr.gyro, fr.acc) & ek.REJECT_IMU
+    assert not a.healthy
+    np.testing.assert_array_equal(a.nominal, b.nominal)
+    # a bad mag / baro / GPS sample only drops that sample
+    st = a.step(t, DT, fr.gyro, fr.acc, nan3, math.inf, (t, nan3, np.zeros(3), 0.5))
+    assert st & ek.REJECT_MAG and st & ek.REJECT_BARO and st & ek.REJECT_GPS
+    b.step(t, DT, fr.gyro, fr.acc, None, None, None)
+    np.testing.assert_array_equal(a.nominal, b.nominal)
+    np.testing.assert_array_equal(a.P, b.P)
+    assert a.count(ek.N_BAD_GPS) == 1 and a.count(ek.N_BAD_IMU) == 3
+    assert np.isfinite(a.state_vector()[ek._X:ek._DX]).all()
