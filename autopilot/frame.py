@@ -4,8 +4,9 @@ One simulator frame (HIL_STATE_QUATERNION + HIL_SENSOR) goes through four stages
 kernel; ``frame`` runs them all on a datagram and encodes the reply:
 
 1. ``frame_estimate``: the new frame's clock, the estimate (``estimator.step_kernel`` on the
-   IMU, mag and baro, or the truth attitude), and the facts the supervisor needs (estimate
-   fresh, landed, takeoff altitude reached, setpoints fresh). ``EV_POLL`` when the supervisor
+   IMU, mag and baro, ``ekf.ekf_step_kernel`` on those and the HIL_GPS, or the truth
+   attitude), and the facts the supervisor needs (estimate fresh, landed, takeoff altitude
+   reached, setpoints fresh, navigation not lost, estimator not diverging). ``EV_POLL`` when the supervisor
    must look at this frame (a fact changed, a state that polls every frame, a state not
    polled yet).
 2. ``frame_tick_begin``: the control deadline (the first frame at or after each deadline runs
@@ -33,6 +34,7 @@ import numpy as np
 from numba import njit
 
 from autopilot.core import euler_fl_core_tick
+from autopilot.ekf import DIVERGED, NAV_LOST, NAV_VALID, S_P_NED, S_V_NED, ekf_step_kernel
 from autopilot.estimator import (
     S_OMEGA,
     S_VZ,
@@ -49,6 +51,7 @@ from protocols.kinematics import N_from_ypr, ypr_from_quat_wxyz_into
 from protocols.mavlink import (
     HIL_SENSOR_UPDATED_MAG,
     HIL_SENSOR_UPDATED_PRESSURE_ALT,
+    LOCKSTEP_GPS,
     LOCKSTEP_RX_FLOATS,
     MAV_MODE_FLAG_SAFETY_ARMED,
     hil_actuator_controls_encode_kernel,
@@ -110,9 +113,14 @@ FRAME_DTYPE = np.dtype([
     ("vz", np.float64), ("truth_ypr", np.float64, (3,)), ("truth_ypr_rate", np.float64, (3,)),
     ("held_q", np.float64, (4,)), ("held_ypr", np.float64, (3,)),
     ("held_ypr_rate", np.float64, (3,)), ("held_omega", np.float64, (3,)),
+    # the EKF (``--estimator ekf``, with ``onboard``): a HIL_GPS in rx_f not yet taken; its
+    # horizontal navigation solution (NED m, m/s; nav_valid 1 while GPS-aided and healthy)
+    ("ekf", np.int64), ("gps_new", np.int64), ("nav_p_ned", np.float64, (3,)),
+    ("nav_v_ned", np.float64, (3,)), ("nav_valid", np.int64),
     # supervisor: its state (S_*), the state of the last quiet poll (-1: poll), the facts
     ("state", np.int64), ("poll_state", np.int64), ("f_sensors", np.int64),
     ("f_setpoints", np.int64), ("f_landed", np.int64), ("f_reached", np.int64),
+    ("f_nav", np.int64), ("f_est", np.int64),
     ("landed_timing", np.int64), ("landed_since_s", np.float64), ("sensor_lost", np.int64),
     ("home_z", np.float64), ("takeoff_alt_m", np.float64), ("u1_landed_n", np.float64),
     # setpoint modes: hold point, landing ramp, attitude mode, offboard on the ground
@@ -147,6 +155,8 @@ def new_frame_state(period_us: int) -> np.ndarray:
     r["held_q"][0] = 1.0
     r["poll_state"] = -1
     r["compid"] = 1
+    r["f_nav"] = 1
+    r["f_est"] = 1
     return fs
 
 
@@ -197,11 +207,29 @@ def frame_estimate(fs: Any, t_us: int, S: F64Array, prm: F64Array, qs: Any) -> i
     r.t_us = t_us
     t_s = t_us * 1e-6
     ev = 0
+    nav_ok = True
+    est_ok = True
     if r.onboard != 0:
         fu = r.fu
-        est = step_kernel(S, prm, t_s, dt_us * 1e-6, r.rx_f[19:22], r.rx_f[16:19],
-                           r.rx_f[22:25], (fu & HIL_SENSOR_UPDATED_MAG) != 0, r.palt,
-                           (fu & HIL_SENSOR_UPDATED_PRESSURE_ALT) != 0)
+        if r.ekf != 0:
+            g = LOCKSTEP_GPS
+            rx = r.rx_f
+            est = ekf_step_kernel(S, prm, t_s, dt_us * 1e-6, rx[19:22], rx[16:19], rx[22:25],
+                                  (fu & HIL_SENSOR_UPDATED_MAG) != 0, r.palt,
+                                  (fu & HIL_SENSOR_UPDATED_PRESSURE_ALT) != 0, rx[g + 8] * 1e-6,
+                                  rx[g:g + 3], rx[g + 3:g + 6], rx[g + 6],
+                                  r.gps_new != 0 and rx[g + 9] >= 3.0)
+            r.gps_new = 0
+            for i in range(3):
+                r.nav_p_ned[i] = S[S_P_NED + i]
+                r.nav_v_ned[i] = S[S_V_NED + i]
+            r.nav_valid = (est & NAV_VALID) != 0
+            nav_ok = (est & NAV_LOST) == 0
+            est_ok = (est & DIVERGED) == 0
+        else:
+            est = step_kernel(S, prm, t_s, dt_us * 1e-6, r.rx_f[19:22], r.rx_f[16:19],
+                              r.rx_f[22:25], (fu & HIL_SENSOR_UPDATED_MAG) != 0, r.palt,
+                              (fu & HIL_SENSOR_UPDATED_PRESSURE_ALT) != 0)
         r.est_st = est
         if est & 7:
             ev |= EV_REJECT
@@ -227,11 +255,13 @@ def frame_estimate(fs: Any, t_us: int, S: F64Array, prm: F64Array, qs: Any) -> i
     sp_fresh = queue_fresh(qs, t_us, r.of_loss_us)
     landed = _landed(r, fresh, t_s)
     if (r.f_sensors != fresh or r.f_setpoints != sp_fresh or r.f_landed != landed
-            or r.f_reached != reached):
+            or r.f_reached != reached or r.f_nav != nav_ok or r.f_est != est_ok):
         r.f_sensors = fresh
         r.f_setpoints = sp_fresh
         r.f_landed = landed
         r.f_reached = reached
+        r.f_nav = nav_ok
+        r.f_est = est_ok
         ev |= EV_POLL
     elif r.state == S_OFFBOARD_LOST or r.poll_state != r.state:
         ev |= EV_POLL
@@ -401,6 +431,8 @@ def decode(fs: Any, rx: Any, n: int, home: F64Array) -> int:
     if not ok:
         return -1
     r.t_truth_us = t_truth
+    if r.rx_f[LOCKSTEP_GPS + 10] != 0.0:
+        r.gps_new = 1
     r.has_sensor = 1
     r.fu = fu
     r.sid = sid

@@ -9,8 +9,9 @@ and copies a parsed message in (``on_truth``, ``put_sensor``).
 from __future__ import annotations
 
 from autopilot import frame as fr
+from autopilot.ekf import Ekf
 from autopilot.estimator import StateEstimator
-from protocols.mavlink import HilSensor, HilStateQuaternion
+from protocols.mavlink import LOCKSTEP_GPS, HilGps, HilSensor, HilStateQuaternion
 from protocols.types import F64Array
 
 RESTART_BACKSTEP_US = 1_000_000
@@ -25,11 +26,16 @@ class FrameRecord:
     ypr_rate: F64Array
     omega_frd: F64Array
 
-    def __init__(self, period_us: int, onboard: bool) -> None:
+    def __init__(self, period_us: int, onboard: bool, ekf: bool = False) -> None:
         self.fs = fs = fr.new_frame_state(period_us)
         """The record (one element; ``autopilot.frame.FRAME_DTYPE``)."""
         r = self._r = fs[0]
-        r["onboard"] = onboard
+        r["onboard"] = onboard or ekf
+        r["ekf"] = ekf
+        self.nav_p_ned: F64Array = r["nav_p_ned"]
+        """The EKF's position (NED m about home; a live view; zeros without the EKF)."""
+        self.nav_v_ned: F64Array = r["nav_v_ned"]
+        """The EKF's velocity (NED m/s; a live view)."""
         self._rx_f = rx_f = r["rx_f"]
         self.rotor_cmd: F64Array = r["rotor_cmd"]
         """Rotor commands of the current frame (0..1; a live view)."""
@@ -71,7 +77,7 @@ class FrameRecord:
         return 2
 
 
-    def estimate_views(self, est: StateEstimator | None, live: bool) -> None:
+    def estimate_views(self, est: StateEstimator | Ekf | None, live: bool) -> None:
         """Point ``q_wxyz``, ``ypr``, ``ypr_rate``, ``omega_frd`` at the estimate: the
         estimator ``est``'s live views (``live``), its last values held in the record (before it is
         initialised, after a restart), or the truth."""
@@ -120,6 +126,23 @@ class FrameRecord:
         r["diff_p"] = msg.diff_pressure_pa
         r["palt"] = msg.pressure_alt_m
         r["temp"] = msg.temperature_degc
+
+    def put_gps(self, msg: HilGps) -> None:
+        """Copy a parsed HIL_GPS into the record (the next ``frame_estimate`` takes it)."""
+        g = LOCKSTEP_GPS
+        rx_f = self._rx_f
+        rx_f[g:g + 3] = msg.p_ned_m
+        rx_f[g + 3:g + 6] = msg.v_ned_m_s
+        rx_f[g + 6] = msg.hdop
+        rx_f[g + 7] = msg.vdop
+        rx_f[g + 8] = float(msg.time_usec)
+        rx_f[g + 9] = float(msg.fix_type)
+        self._r["gps_new"] = 1
+
+    @property
+    def nav_valid(self) -> bool:
+        """The EKF is GPS-aided and healthy (its x/y and vx/vy can be flown on)."""
+        return bool(self._r["nav_valid"])
 
     @property
     def truth(self) -> HilStateQuaternion | None:

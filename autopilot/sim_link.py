@@ -29,7 +29,7 @@ from autopilot import sim_io
 from autopilot.gcs_link import GcsLink
 from autopilot.vehicle import AutopilotCore
 from protocols import udp_io
-from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
+from protocols.mavlink import HilGps, HilSensor, HilStateQuaternion, MavCodec
 from protocols.realtime import SpinBudget
 
 log = logging.getLogger("autopilot")
@@ -256,6 +256,8 @@ class SimLink:
                     self._after_frame()
             elif tm is HilStateQuaternion:
                 core.on_truth(m)
+            elif tm is HilGps:
+                core.put_gps(m)
 
 
 class _Nowhere:

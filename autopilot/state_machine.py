@@ -28,6 +28,13 @@ Rules this file keeps (read these before the table):
      it, and the operator can leave LANDING for HOLD or OFFBOARD deliberately.
    - Offboard setpoint stream lost (COM_OF_LOSS_T) -> OFFBOARD_LOST: hold position; after
      COM_OBL_HOLD_T without a new mode request -> LANDING (PX4's hold-then-land behaviour).
+   - Navigation lost (``Facts.nav_ok`` false: the EKF fused GPS once and has not for
+     EKF_GPS_TOUT, GPS lost or rejected) in TAKEOFF, FLYING, HOLD or OFFBOARD_LOST ->
+     LANDING, STATUSTEXT CRITICAL. Meanwhile the EKF dead-reckons x/y on the IMU (its
+     ``nav_valid`` is 0); the landing holds the x/y of its entry, as the controller sees it.
+   - Estimator diverging (``Facts.estimate_ok`` false: one of its measurement groups failed
+     the innovation gate for EKF_DIV_T without a pass) in the same states -> LANDING,
+     STATUSTEXT CRITICAL. Without the EKF both facts are always true.
    - Crash -> DISARMED, motors off, from any armed state.
 6. Landing completes on ``landed_detected`` -> DISARMED (PX4 disarms after landing). A caller
    that wants PX4's COM_DISARM_LAND delay raises the event after that delay.
@@ -77,6 +84,8 @@ class Event(Enum):
     SETPOINT_TIMEOUT = "setpoint_timeout"
     HOLD_TIMEOUT = "hold_timeout"  # COM_OBL_HOLD_T elapsed in OFFBOARD_LOST
     LANDED_DETECTED = "landed_detected"
+    NAV_LOST = "nav_lost"  # GPS lost or rejected for EKF_GPS_TOUT
+    ESTIMATE_DIVERGED = "estimate_diverged"  # innovations beyond the gate for EKF_DIV_T
     CRASH = "crash"
 
 
@@ -138,6 +147,8 @@ class Facts:
     setpoints_fresh: bool = False
     landed: bool = True
     takeoff_altitude_reached: bool = False
+    nav_ok: bool = True
+    estimate_ok: bool = True
 
 
 @dataclass(frozen=True)
@@ -214,6 +225,14 @@ _TO_FAILSAFE = Row(
     ACCEPTED,
     (Do.SAFE_OUTPUT, _txt("Failsafe: sensor data lost, descending", _CRIT)),
 )
+
+
+NAV_STATES = frozenset({State.TAKEOFF, State.FLYING, State.HOLD, State.OFFBOARD_LOST})
+"""States that leave for LANDING when navigation is lost or the estimator diverges."""
+_NAV_LOST_LAND = Row(always, State.LANDING, ACCEPTED,
+                     (Do.START_LANDING, _txt("GPS lost: landing (x/y dead-reckoned)", _CRIT)))
+_DIVERGED_LAND = Row(always, State.LANDING, ACCEPTED,
+                     (Do.START_LANDING, _txt("Estimator diverging: landing", _CRIT)))
 
 
 def _disarm_rows(state: State) -> list[Row]:
@@ -405,6 +424,9 @@ def _build_table() -> dict[tuple[State, Event], list[Row]]:
             Event.CRASH: [_CRASHED],
         },
     )
+    for st in NAV_STATES:
+        t[(st, Event.NAV_LOST)] = [_NAV_LOST_LAND]
+        t[(st, Event.ESTIMATE_DIVERGED)] = [_DIVERGED_LAND]
     return t
 
 
@@ -506,6 +528,10 @@ class Supervisor:
                 events.append(Event.SENSOR_RECOVERED)
         elif s in ARMED_STATES and not facts.sensors_fresh:
             events.append(Event.SENSOR_TIMEOUT)
+        if s in NAV_STATES and not facts.nav_ok:
+            events.append(Event.NAV_LOST)
+        if s in NAV_STATES and not facts.estimate_ok:
+            events.append(Event.ESTIMATE_DIVERGED)
         if s is State.TAKEOFF and facts.takeoff_altitude_reached:
             events.append(Event.TAKEOFF_DONE)
         if s is State.FLYING and not facts.setpoints_fresh:

@@ -8,6 +8,7 @@ from dataclasses import replace
 
 from autopilot.control.euler_fl import EulerFLController, EulerFLGains
 from autopilot.core import FlightCore
+from autopilot.ekf import EkfConfig
 from autopilot.observer import XYObserver
 from autopilot.params import ParamError, ParamStore, SetOutcome
 from protocols.param_wire import ParamValueT, decode_param_id, value_from_wire
@@ -66,3 +67,15 @@ def retune(params: ParamStore, flight: FlightCore, model: VehicleParams) -> Vehi
         flight.observer = obs
     flight.model = new
     return new
+
+
+def ekf_config(params: ParamStore, base: EkfConfig | None = None) -> EkfConfig:
+    """The EKF's configuration: ``base`` (default ``EkfConfig()``) with the EKF_* parameters."""
+    v = params.values
+    return replace(
+        base if base is not None else EkfConfig(),
+        gps_delay_s=float(v["EKF_GPS_DELAY"]), gps_pos_gate=float(v["EKF_GPS_P_GATE"]),
+        gps_vel_gate=float(v["EKF_GPS_V_GATE"]), baro_gate=float(v["EKF_BARO_GATE"]),
+        heading_gate=float(v["EKF_HDG_GATE"]), gps_pos_noise_m=float(v["EKF_GPS_P_NOISE"]),
+        gps_vel_noise_m_s=float(v["EKF_GPS_V_NOISE"]), gps_timeout_s=float(v["EKF_GPS_TOUT"]),
+        diverge_time_s=float(v["EKF_DIV_T"]))

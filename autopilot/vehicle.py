@@ -43,6 +43,7 @@ from autopilot.control import make_controller
 from autopilot.control.base import Setpoint
 from autopilot.control.euler_fl import EulerFLGains
 from autopilot.core import FlightCore
+from autopilot.ekf import Ekf
 from autopilot.estimator import StateEstimator
 from autopilot.frame import IDLE_CMD, LANDED_THRUST_FRAC, TAKEOFF_TRIGGER_M
 from autopilot.frame_record import FrameRecord
@@ -63,7 +64,7 @@ from autopilot.state_machine import (
     Supervisor,
     Timeouts,
 )
-from autopilot.tuning import check_param_set, retune
+from autopilot.tuning import check_param_set, ekf_config, retune
 from protocols.mavlink import (
     HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
     WIRE_BAD,
@@ -77,7 +78,7 @@ from protocols.vehicle import VehicleConfigError, VehicleParams
 __all__ = ["ESTIMATORS", "IDLE_CMD", "TAKEOFF_TRIGGER_M", "AutopilotConfig", "AutopilotCore",
            "autopilot_specs"]
 
-ESTIMATORS = ("truth", "onboard")
+ESTIMATORS = ("truth", "onboard", "ekf")
 SAFE_THRUST_FRAC = 0.92
 """FAILSAFE thrust as a fraction of the model's hover thrust: ~0.8 m/s^2 net downwards."""
 RX_BYTES = 65535  # the largest datagram ``lockstep_frame`` takes
@@ -144,12 +145,17 @@ class AutopilotCore(FrameRecord):
         self.flight = FlightCore(controller, model)
         self.supervisor = Supervisor(Timeouts(float(self.params.get("COM_OBL_HOLD_T"))))
         self.queue = SetpointQueue()
-        self.estimator = StateEstimator() if config.estimator == "onboard" else None
+        self.estimator: StateEstimator | Ekf | None = None
+        if config.estimator == "onboard":
+            self.estimator = StateEstimator()
+        elif config.estimator == "ekf":
+            self.estimator = Ekf(ekf_config(self.params))
         self.status_texts: list[StatusText] = []
         self.period_us = max(1, round(1e6 / config.rate_hz))
         self.restarts = 0
         self._stale_controller = False
-        super().__init__(self.period_us, self.estimator is not None)
+        super().__init__(self.period_us, self.estimator is not None,
+                         ekf=config.estimator == "ekf")
         r = self._r
         r["sysid"] = config.sys_id
         r["reply_flags"] = HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
@@ -223,6 +229,8 @@ class AutopilotCore(FrameRecord):
     def _on_param_change(self, name: str, value: ParamValueT) -> None:
         if name.startswith(("EFL_", "MDL_")):
             self._r["retune_pending"] = 1
+        if name.startswith("EKF_") and isinstance(self.estimator, Ekf):
+            self.estimator.configure(ekf_config(self.params, self.estimator.config))
         self._read_params()
 
     def handle_param_set(self, param_id: bytes | str, param_value: float | bytes,
@@ -285,8 +293,9 @@ class AutopilotCore(FrameRecord):
         r = self._r
         f = self._facts
         v = (bool(r["f_sensors"]), bool(r["f_setpoints"]), bool(r["f_landed"]),
-             bool(r["f_reached"]))
-        if (f.sensors_fresh, f.setpoints_fresh, f.landed, f.takeoff_altitude_reached) != v:
+             bool(r["f_reached"]), bool(r["f_nav"]), bool(r["f_est"]))
+        if (f.sensors_fresh, f.setpoints_fresh, f.landed, f.takeoff_altitude_reached,
+                f.nav_ok, f.estimate_ok) != v:
             f = self._facts = Facts(*v)
         return f
 

@@ -946,8 +946,10 @@ for _fn_rx in (units.cm_s_to_m_s, units.mg_to_m_s2, units.hpa_to_pa, units.dege7
                units.mm_to_m):
     register_jitable(_fn_rx)
 _RAD_PER_DEG_K = math.pi / 180.0  # math.radians(x) == x * (pi / 180) (CPython)
-LOCKSTEP_RX_FLOATS = 31
+LOCKSTEP_RX_FLOATS = 42
 """Length of the float64 output of ``lockstep_frame_kernel`` (see there for the layout)."""
+LOCKSTEP_GPS = 31
+"""Where the HIL_GPS values start in that output (see ``lockstep_frame_kernel``)."""
 
 
 @njit(cache=True)
@@ -993,27 +995,51 @@ def lockstep_frame_kernel(b: Any, n: int, last_t_usec: int, out: Any, home: Any
                           ) -> tuple[bool, int, int, int, int, float, float, float, float,
                                      float, float]:
     """One simulator datagram ``b[:n]``: when it is exactly a good MAVLink 2
-    HIL_STATE_QUATERNION followed by a good HIL_SENSOR whose ``time_usec`` is newer than
-    ``last_t_usec``, the SI values ``parse_si`` gives, and nothing is written otherwise.
+    HIL_STATE_QUATERNION, optionally a good HIL_GPS, then a good HIL_SENSOR whose
+    ``time_usec`` is newer than ``last_t_usec``, the SI values ``parse_si`` gives, and nothing
+    is written otherwise.
 
     ``out`` (``LOCKSTEP_RX_FLOATS`` float64): [0:4] q_wxyz, [4:7] omega_frd, [7:10] p_ned
     (about ``home`` = (lat_deg, lon_deg, alt_m, m_per_rad_lon)), [10:13] v_ned, [13:16] accel_frd
-    of the truth; [16:19] accel, [19:22] gyro, [22:25] mag of the sensor. Returns (ok,
-    truth time_usec, sensor time_usec, fields_updated, sensor id, abs_pressure_pa,
-    diff_pressure_pa, pressure_alt_m, temperature_degc, ind_airspeed_m_s, true_airspeed_m_s)."""
+    of the truth; [16:19] accel, [19:22] gyro, [22:25] mag of the sensor; from
+    ``LOCKSTEP_GPS`` (31) the HIL_GPS: [31:34] p_ned about ``home``, [34:37] v_ned, [37] eph,
+    [38] epv (m: the wire's cm), [39] time_usec, [40] fix_type, [41] 1.0 when the datagram
+    had one (0.0 and the rest as it was otherwise). Returns (ok, truth time_usec, sensor
+    time_usec, fields_updated, sensor id, abs_pressure_pa, diff_pressure_pa, pressure_alt_m,
+    temperature_degc, ind_airspeed_m_s, true_airspeed_m_s)."""
     bad = (False, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     n1 = _frame_ok(b, 0, n, MSG_ID_HIL_STATE_QUATERNION, _CRC_EXTRA_HIL_STATE_QUATERNION)
     if n1 == 0:
         return bad
-    n2 = _frame_ok(b, n1, n, MSG_ID_HIL_SENSOR, _CRC_EXTRA_HIL_SENSOR)
-    if n2 == 0 or n1 + n2 != n:
+    ng = _frame_ok(b, n1, n, MSG_ID_HIL_GPS, _CRC_EXTRA_HIL_GPS)
+    n2 = _frame_ok(b, n1 + ng, n, MSG_ID_HIL_SENSOR, _CRC_EXTRA_HIL_SENSOR)
+    if n2 == 0 or n1 + ng + n2 != n:
         return bad
     p1, l1 = 10, min(int(b[1]), 64)
-    p2, l2 = n1 + 10, min(int(b[n1 + 1]), 65)
+    p2, l2 = n1 + ng + 10, min(int(b[n1 + ng + 1]), 65)
     t1 = _get_uint(b, p1, l1, 0, 8)
     t2 = _get_uint(b, p2, l2, 0, 8)
-    if t1 < 0 or t2 < 0 or t2 <= last_t_usec:  # (>= 2**63: the general way)
+    tg = _get_uint(b, n1 + 10, min(int(b[n1 + 1]), 39), 0, 8) if ng else 0
+    if t1 < 0 or t2 < 0 or tg < 0 or t2 <= last_t_usec:  # (>= 2**63: the general way)
         return bad
+    if ng:
+        pg, lg = n1 + 10, min(int(b[n1 + 1]), 39)
+        lat = units.dege7_to_deg(_get_int(b, pg, lg, 8, 4))
+        lon = units.dege7_to_deg(_get_int(b, pg, lg, 12, 4))
+        alt = units.mm_to_m(_get_int(b, pg, lg, 16, 4))
+        g = LOCKSTEP_GPS
+        out[g] = (lat - home[0]) * _RAD_PER_DEG_K * _EARTH_RADIUS_K
+        out[g + 1] = (lon - home[1]) * _RAD_PER_DEG_K * home[3]
+        out[g + 2] = home[2] - alt
+        for k in range(3):
+            out[g + 3 + k] = units.cm_s_to_m_s(_get_int(b, pg, lg, 26 + 2 * k, 2))
+        out[g + 6] = _get_uint(b, pg, lg, 20, 2) * 1.0e-2
+        out[g + 7] = _get_uint(b, pg, lg, 22, 2) * 1.0e-2
+        out[g + 8] = float(tg)
+        out[g + 9] = float(_get_uint(b, pg, lg, 34, 1))
+        out[g + 10] = 1.0
+    else:
+        out[LOCKSTEP_GPS + 10] = 0.0
     for k in range(7):  # q, rates
         out[k] = _get_f32(b, p1, l1, 8 + 4 * k)
     lat = units.dege7_to_deg(_get_int(b, p1, l1, 36, 4))
