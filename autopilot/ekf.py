@@ -163,8 +163,8 @@ _FAIL1 = _FAIL0 + 4  # per group: the last failure
 _N = _FAIL1 + 4  # counters
 (N_PRED, N_REPLAY, N_GPS_FUSED, N_REJ_POS, N_REJ_VEL, N_REJ_BARO, N_REJ_MAG, N_GPS_OLD,
  N_BAD_GPS, N_BAD_MAG, N_BAD_BARO, N_BAD_IMU) = range(12)
-_BUF_N, _BUF_HEAD = _N + 12, _N + 13
-_RING = _N + 14
+_BUF_N, _BUF_HEAD, _STATUS = _N + 12, _N + 13, _N + 14
+_RING = _N + 15
 # a ring slot: t, dt, gyro, accel, has_mag, mag, has_baro, palt, then x and P after the frame
 _SL_T, _SL_DT, _SL_GYRO, _SL_ACC, _SL_HM, _SL_MAG, _SL_HB, _SL_PALT, _SL_X = (
     0, 1, 2, 5, 8, 9, 12, 13, 14)
@@ -174,8 +174,9 @@ EKF_NS = _RING + NBUF * _SL
 """Length of the EKF's state array."""
 S_P_NED, S_V_NED, S_COV = _XP, _XV, _P
 """Where the position (3, NED m), velocity (3, NED m/s) and P (15 x 15) sit in the array."""
-S_RATIOS, S_COUNTS = _RATIO, _N
-"""Test ratios (GPS position, GPS velocity, baro height, heading) and the counters (N_*)."""
+S_RATIOS, S_COUNTS, S_STATUS, S_Q = _RATIO, _N, _STATUS, _XQ
+"""Test ratios (GPS position, GPS velocity, baro height, heading), the counters (N_*), the last
+step's status bits, the nominal quaternion."""
 
 # --- parameters -----------------------------------------------------------------------------
 (_QG, _QA, _QBG, _QBA, _RGP, _RGV, _RB, _RH, _DELAY, _GP, _GV, _GB, _GH, _TOUT, _TDIV,
@@ -684,7 +685,9 @@ def ekf_step_kernel(E: F64Array, prm: F64Array, t: float, dt: float, gyro: F64Ar
         E[_N + N_BAD_IMU] += 1.0
         if math.isfinite(t):
             E[_T_LAST] = max(E[_T_LAST], t)
-        return REJECT_IMU | _status(E, prm)
+        st = REJECT_IMU | _status(E, prm)
+        E[_STATUS] = st
+        return st
     E[_T_LAST] = max(E[_T_LAST], t)
     st = 0
     if has_mag and not _finite3(mag):
@@ -715,7 +718,9 @@ def ekf_step_kernel(E: F64Array, prm: F64Array, t: float, dt: float, gyro: F64Ar
             _init(E, prm, t, acc)
             _push(E, t, dt, gyro, acc, False, mag, False, palt)
             _outputs(E, gyro)
-        return st | _status(E, prm)
+        st |= _status(E, prm)
+        E[_STATUS] = st
+        return st
     st |= _frame_update(E, prm, t, dt, gyro, acc, has_mag, mag, has_baro, palt, True)
     E[_N + N_PRED] += 1.0
     _push(E, t, dt, gyro, acc, has_mag, mag, has_baro, palt)
@@ -737,7 +742,9 @@ def ekf_step_kernel(E: F64Array, prm: F64Array, t: float, dt: float, gyro: F64Ar
     if st & GATE_MAG:
         E[_N + N_REJ_MAG] += 1.0
     _outputs(E, gyro)
-    return st | _status(E, prm)
+    st |= _status(E, prm)
+    E[_STATUS] = st
+    return st
 
 
 def ekf_params(c: EkfConfig, out: F64Array | None = None) -> F64Array:

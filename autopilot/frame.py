@@ -6,9 +6,9 @@ kernel; ``frame`` runs them all on a datagram and encodes the reply:
 1. ``frame_estimate``: the new frame's clock, the estimate (``estimator.step_kernel`` on the
    IMU, mag and baro, ``ekf.ekf_step_kernel`` on those and the HIL_GPS, or the truth
    attitude), and the facts the supervisor needs (estimate fresh, landed, takeoff altitude
-   reached, setpoints fresh, navigation not lost, estimator not diverging). ``EV_POLL`` when the supervisor
-   must look at this frame (a fact changed, a state that polls every frame, a state not
-   polled yet).
+   reached, setpoints fresh, navigation not lost, estimator not diverging). ``EV_POLL`` when
+   the supervisor must look at this frame (a fact changed, a state that polls every frame, a
+   state not polled yet).
 2. ``frame_tick_begin``: the control deadline (the first frame at or after each deadline runs
    the controller; the deadline then moves one period on, or past this frame).
 3. ``frame_select``: the setpoint of the supervisor's state (OFFBOARD: the queue's active

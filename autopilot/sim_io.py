@@ -69,19 +69,20 @@ def telemetry_tick_send(bk: Any, fs: Any, tws: Any, sched: Any, tin: Any, tel_tm
     """What ``GcsLink.poll`` and ``Loop._send_out`` do with the telemetry of the frame just
     flown (no STATUSTEXT, no parameter list, no builder's stream due), in the kernel:
     ``telemetry_tick_kernel`` on the core's values (``Telemetry.kernel_inputs``: the
-    workspace ``tws``, the schedule ``sched``, ``tin`` = (q, ypr, omega, acc, gyro, mag) and
-    ``tel_tm``; the frame's scalars from the record ``fs``), then each frame to every peer
-    heard from, one datagram each, and into ``silent`` for the silent ones (a datagram each
-    when it is full; ``silent`` of size 0: one datagram per frame to them too). False, with
-    nothing sent and the schedule as it was, when a stream only a Python builder encodes is
-    due (HEARTBEAT, ...: Python then takes the tick)."""
+    workspace ``tws``, the schedule ``sched``, ``tin`` = (q, ypr, omega, acc, gyro, mag, the
+    EKF's array) and ``tel_tm``; the frame's scalars from the record ``fs``), then each frame
+    to every peer heard from, one datagram each, and into ``silent`` for the silent ones (a
+    datagram each when it is full; ``silent`` of size 0: one datagram per frame to them
+    too). False, with nothing sent and the schedule as it was, when a stream only a Python
+    builder encodes is due (HEARTBEAT, ...: Python then takes the tick)."""
     r = fs[0]
     t_us = r.t_us
     saved = sched.copy()
     seq = bk[BK_TEL_SEQ]
     _, m, nb, e, e2, _ = telemetry_tick_kernel(
         tws, sched, t_us, seq, t_us, tin[0], tin[1], tin[2], tin[3], tin[4], tin[5],
-        r.abs_p, r.palt, r.temp, r.fu & 0xFFFF, obs_x, r.z, r.vz, tel_tm, r.rotor_cmd, True)
+        r.abs_p, r.palt, r.temp, r.fu & 0xFFFF, obs_x, r.z, r.vz, tel_tm, r.rotor_cmd, True,
+        tin[6])
     if nb > 0:
         sched[:, :] = saved
         return False

@@ -105,7 +105,7 @@ class SimLink:
         self._pk = np.zeros(1, np.uint8)
         self._times, self._ts = udp_io.new_scratch(sim_io.T_N)
         z3 = np.zeros(3)
-        self._no_telemetry = (np.zeros(1, np.int64), np.zeros((1, 1), np.int64), (z3,) * 6, z3)
+        self._no_telemetry = (np.zeros(1, np.int64), np.zeros((1, 1), np.int64), (z3,) * 7, z3)
         self._no_ground = (z3, np.zeros((0, sim_io.PEER_N), np.int64),
                            np.zeros((0, udp_io.SOCKADDR_BYTES), np.uint8), np.zeros(0, np.uint8))
 

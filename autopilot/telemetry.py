@@ -6,12 +6,15 @@ message on request (REQUEST_MESSAGE, AUTOPILOT_VERSION). Units are converted her
 
 One encoder per stream. The streams with an encode kernel (ATTITUDE, ATTITUDE_QUATERNION,
 HIGHRES_IMU, LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, ATTITUDE_TARGET, SERVO_OUTPUT_RAW,
-ACTUATOR_OUTPUT_STATUS, WIND_MOMENT_ESTIMATE, EULERFL_CONTROL) are encoded only by
+ACTUATOR_OUTPUT_STATUS, WIND_MOMENT_ESTIMATE, EULERFL_CONTROL, and with the EKF ODOMETRY and
+ESTIMATOR_STATUS) are encoded only by
 ``_encode_stream``: a tick's due streams by one ``telemetry_tick_kernel`` call (the poll path,
 and ``autopilot.sim_io.fly_frames`` on the lockstep IO kernel's path), a requested one by
 ``telemetry_message_kernel``, straight from the core's and the controller's arrays into a
 preallocated buffer. A value a field cannot hold is sent as +-inf (float) or saturated
-(integer), never refused. HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE and the messages sent on
+(integer), never refused. LOCAL_POSITION_NED carries the EKF's x, y, vx, vy when it runs, the
+open-loop observer's otherwise (EULERFL_CONTROL always carries the observer's position).
+HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE and the messages sent on
 request only (AUTOPILOT_VERSION, MESSAGE_INTERVAL, STATUSTEXT) have builders (``MavCodec.pack``),
 called with the sequence number the tick gives them. tests/test_telemetry_fast.py decodes the
 wire bytes with pymavlink against the autopilot's state.
@@ -38,6 +41,20 @@ from autopilot.commands import (
     default_intervals_us,
     schedule_due_kernel,
 )
+from autopilot.ekf import (
+    EKF_NS,
+    GATE_GPS_POS,
+    NAV_VALID,
+    S_COV,
+    S_P_NED,
+    S_Q,
+    S_RATIOS,
+    S_STATUS,
+    S_V_NED,
+    STATUS_HEALTHY,
+    STATUS_INITIALIZED,
+    Ekf,
+)
 from autopilot.state_machine import State, StatusText, landed_state
 from autopilot.vehicle import AutopilotCore
 from protocols.dialect import eulerfl as mav
@@ -48,9 +65,11 @@ from protocols.mavlink import (
     attitude_encode_kernel,
     attitude_quaternion_encode_kernel,
     attitude_target_encode_kernel,
+    estimator_status_encode_kernel,
     eulerfl_control_encode_kernel,
     highres_imu_encode_kernel,
     local_position_ned_encode_kernel,
+    odometry_encode_kernel,
     position_target_local_ned_encode_kernel,
     servo_output_raw_encode_kernel,
     wind_moment_estimate_encode_kernel,
@@ -58,6 +77,9 @@ from protocols.mavlink import (
 
 EULERFL_CONTROL_HZ = 50
 ACTUATOR_OUTPUT_STATUS_HZ = 10
+ODOMETRY_HZ = 10
+ESTIMATOR_STATUS_HZ = 5
+"""(Sent only while the EKF runs.)"""
 FLIGHT_SW_VERSION = (1 << 24) | (0 << 16) | (0 << 8) | 0xFF  # 1.0.0 official (PX4 layout)
 
 _S = mav  # MAV_SYS_STATUS_SENSOR_* constants
@@ -76,6 +98,8 @@ def autopilot_intervals() -> MessageIntervals:
     d = default_intervals_us(mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE)
     d[mav.MAVLINK_MSG_ID_EULERFL_CONTROL] = 1_000_000 // EULERFL_CONTROL_HZ
     d[mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS] = 1_000_000 // ACTUATOR_OUTPUT_STATUS_HZ
+    d[mav.MAVLINK_MSG_ID_ODOMETRY] = 1_000_000 // ODOMETRY_HZ
+    d[mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS] = 1_000_000 // ESTIMATOR_STATUS_HZ
     return MessageIntervals(defaults_us=d)
 
 
@@ -83,7 +107,7 @@ def autopilot_intervals() -> MessageIntervals:
 
 (_K_PY, _K_ATTITUDE, _K_ATTITUDE_QUATERNION, _K_HIGHRES_IMU, _K_LOCAL_POSITION_NED,
  _K_POSITION_TARGET, _K_ATTITUDE_TARGET, _K_SERVO_OUTPUT_RAW, _K_ACTUATOR_OUTPUT_STATUS,
- _K_WIND_MOMENT_ESTIMATE, _K_EULERFL_CONTROL) = range(11)
+ _K_WIND_MOMENT_ESTIMATE, _K_EULERFL_CONTROL, _K_ODOMETRY, _K_ESTIMATOR_STATUS) = range(13)
 _KCODES: dict[int, int] = {
     mav.MAVLINK_MSG_ID_ATTITUDE: _K_ATTITUDE,
     mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: _K_ATTITUDE_QUATERNION,
@@ -95,6 +119,8 @@ _KCODES: dict[int, int] = {
     mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: _K_ACTUATOR_OUTPUT_STATUS,
     mav.MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE: _K_WIND_MOMENT_ESTIMATE,
     mav.MAVLINK_MSG_ID_EULERFL_CONTROL: _K_EULERFL_CONTROL,
+    mav.MAVLINK_MSG_ID_ODOMETRY: _K_ODOMETRY,
+    mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS: _K_ESTIMATOR_STATUS,
 }
 """Streams the kernels encode (msg id -> its code there); ``_K_PY`` (0) = a builder."""
 _PT_MASK = int(mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
@@ -129,19 +155,76 @@ def _clamp01(x: float) -> float:
 
 @njit(cache=True)
 def _local_position_ned(ws: Any, o: int, s: int, t_usec: int, obs_x: Any, z: float,
-                        vz: float) -> int:
-    """LOCAL_POSITION_NED of the observer state ``obs_x`` ([px, py, vx, vy]), ``z`` and
-    ``vz`` at ``o`` in the frame buffer of ``ws``; its length."""
-    return local_position_ned_encode_kernel(ws[_W_BUF:].view(np.uint8), o, s, ws[_M_SYSID],
-                                            ws[_M_COMPID], t_usec // 1000, obs_x[0], obs_x[1],
-                                            z, obs_x[2], obs_x[3], vz)
+                        vz: float, ekf: Any) -> int:
+    """LOCAL_POSITION_NED at ``o`` in the frame buffer of ``ws``; its length: x, y, vx, vy of
+    the EKF's state array ``ekf`` when it runs (``EKF_NS`` long), else of the open-loop
+    observer state ``obs_x`` ([px, py, vx, vy]); ``z``, ``vz`` of the estimate."""
+    b = ws[_W_BUF:].view(np.uint8)
+    if ekf.shape[0] >= EKF_NS:
+        return local_position_ned_encode_kernel(b, o, s, ws[_M_SYSID], ws[_M_COMPID],
+                                                t_usec // 1000, ekf[S_P_NED], ekf[S_P_NED + 1],
+                                                z, ekf[S_V_NED], ekf[S_V_NED + 1], vz)
+    return local_position_ned_encode_kernel(b, o, s, ws[_M_SYSID], ws[_M_COMPID],
+                                            t_usec // 1000, obs_x[0], obs_x[1], z, obs_x[2],
+                                            obs_x[3], vz)
+
+
+_POSE = (6, 7, 8, 0, 1, 2)  # the error states of ODOMETRY's pose (x, y, z, roll, pitch, yaw)
+_TWIST = (3, 4, 5, 9, 10, 11)  # of its twist (vx, vy, vz, and the rates' error: the gyro bias)
+
+
+@njit(cache=True)
+def _odometry(ws: Any, o: int, s: int, t_usec: int, omega: Any, ekf: Any) -> int:
+    """ODOMETRY of the EKF: its position, quaternion, velocity, the bias-corrected rates, the
+    covariances from its P (attitude as its body-axes error; the rates' as the gyro bias')."""
+    P = ekf[S_COV:S_COV + 225].reshape(15, 15)
+    pc = np.empty(21)
+    vc = np.empty(21)
+    k = 0
+    for i in range(6):
+        for j in range(i, 6):
+            pc[k] = P[_POSE[i], _POSE[j]]
+            vc[k] = P[_TWIST[i], _TWIST[j]]
+            k += 1
+    st = int(ekf[S_STATUS])
+    quality = 100 if st & NAV_VALID else (50 if st & STATUS_HEALTHY else 0)
+    return odometry_encode_kernel(ws[_W_BUF:].view(np.uint8), o, s, ws[_M_SYSID],
+                                  ws[_M_COMPID], t_usec, ekf[S_P_NED:S_P_NED + 3],
+                                  ekf[S_Q:S_Q + 4], ekf[S_V_NED:S_V_NED + 3], omega, pc, vc,
+                                  quality)
+
+
+@njit(cache=True)
+def _estimator_status(ws: Any, o: int, s: int, t_usec: int, ekf: Any) -> int:
+    """ESTIMATOR_STATUS of the EKF: its test ratios, accuracies and flags."""
+    r = np.zeros(6)
+    r[0] = ekf[S_RATIOS + 1]  # velocity
+    r[1] = ekf[S_RATIOS]  # horizontal position
+    r[2] = ekf[S_RATIOS + 2]  # vertical position (baro)
+    r[3] = ekf[S_RATIOS + 3]  # magnetometer heading
+    P = ekf[S_COV:S_COV + 225].reshape(15, 15)
+    st = int(ekf[S_STATUS])
+    flags = 0
+    if st & STATUS_INITIALIZED:
+        flags |= 1  # ESTIMATOR_ATTITUDE
+    if st & STATUS_HEALTHY:
+        flags |= 2 | 4 | 32  # VELOCITY_HORIZ, VELOCITY_VERT, POS_VERT_ABS
+    if st & NAV_VALID:
+        flags |= 8 | 16 | 256 | 512  # POS_HORIZ_REL, _ABS, PRED_POS_HORIZ_REL, _ABS
+    if st & GATE_GPS_POS:
+        flags |= 1024  # ESTIMATOR_GPS_GLITCH
+    return estimator_status_encode_kernel(ws[_W_BUF:].view(np.uint8), o, s, ws[_M_SYSID],
+                                          ws[_M_COMPID], t_usec, r,
+                                          math.sqrt(max(0.0, P[6, 6] + P[7, 7])),
+                                          math.sqrt(max(0.0, P[8, 8])), flags)
 
 
 @njit(cache=True)
 def _encode_stream(ws: Any, c: int, o: int, s: int, t_usec: int, q: Any, ypr: Any, omega: Any,
                    acc: Any, gyro: Any, mag: Any, abs_pressure_pa: float,
                    pressure_alt_m: float, temperature_degc: float, fields_updated: int,
-                   obs_x: Any, z: float, vz: float, tel: Any, rotor: Any, armed: bool) -> int:
+                   obs_x: Any, z: float, vz: float, tel: Any, rotor: Any, armed: bool,
+                   ekf: Any) -> int:
     """The stream of kernel code ``c`` (> 0) with sequence number ``s`` at ``o`` in the frame
     buffer of ``ws``; its length. Inputs as ``telemetry_tick_kernel``'s; MAVLink units here
     (ms, hPa, PWM us, thrust as a fraction of 4 x the rotor's max thrust)."""
@@ -162,7 +245,11 @@ def _encode_stream(ws: Any, c: int, o: int, s: int, t_usec: int, q: Any, ypr: An
                                          abs_pressure_pa * 0.01, 0.0, pressure_alt_m,
                                          temperature_degc, fields_updated, 0)
     if c == _K_LOCAL_POSITION_NED:
-        return _local_position_ned(ws, o, s, t_usec, obs_x, z, vz)
+        return _local_position_ned(ws, o, s, t_usec, obs_x, z, vz, ekf)
+    if c == _K_ODOMETRY:
+        return _odometry(ws, o, s, t_usec, omega, ekf)
+    if c == _K_ESTIMATOR_STATUS:
+        return _estimator_status(ws, o, s, t_usec, ekf)
     if c == _K_POSITION_TARGET:
         pva = wf[_WF_PVA:_WF_PVA + 9]
         for i in range(3):
@@ -212,8 +299,8 @@ def telemetry_tick_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, q:
                           ypr: Any, omega: Any, acc: Any, gyro: Any, mag: Any,
                           abs_pressure_pa: float, pressure_alt_m: float,
                           temperature_degc: float, fields_updated: int, obs_x: Any, z: float,
-                          vz: float, tel: Any, rotor: Any,
-                          armed: bool) -> tuple[int, int, int, int, int, int]:
+                          vz: float, tel: Any, rotor: Any, armed: bool,
+                          ekf: Any) -> tuple[int, int, int, int, int, int]:
     """One tick of ``Telemetry.due``: the schedule (``MessageIntervals.due`` on its ``sched``
     at ``t`` us, advanced here), then the frames of the due streams one after the other in the
     frame buffer of ``ws``, the i-th with sequence number ``seq + i``: ``ws[_W_OUT + i]`` is
@@ -225,8 +312,9 @@ def telemetry_tick_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, q:
 
     The values: ``q``, ``ypr``, ``omega`` (the core's attitude), the sensor's ``acc``,
     ``gyro``, ``mag`` and barometer (zeros without one), the observer state ``obs_x`` ([px,
-    py, vx, vy]), ``z``, ``vz``, the controller's telemetry array ``tel`` (layout in ``ws``)
-    and ``rotor`` (the rotor command)."""
+    py, vx, vy]), ``z``, ``vz``, the controller's telemetry array ``tel`` (layout in ``ws``),
+    ``rotor`` (the rotor command) and the EKF's state array ``ekf`` (any shorter array when it
+    does not run: LOCAL_POSITION_NED then carries the observer's x, y)."""
     due_slots = ws[_W_SLOTS:_W_SLOTS + _MAX_STREAMS]
     if sched.shape[1] > _MAX_STREAMS:
         return 0, 0, 0, 0, 0, 0  # (the caller binds no kernel for more streams)
@@ -245,7 +333,7 @@ def telemetry_tick_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, q:
         else:
             o += _encode_stream(ws, c, o, (seq + m) & 0xFF, t_usec, q, ypr, omega, acc, gyro,
                                 mag, abs_pressure_pa, pressure_alt_m, temperature_degc,
-                                fields_updated, obs_x, z, vz, tel, rotor, armed)
+                                fields_updated, obs_x, z, vz, tel, rotor, armed, ekf)
             ws[_W_OUT + m] = o
         m += 1
     e2, e3 = _earliest_not_lite(ws, sched)
@@ -257,13 +345,14 @@ def telemetry_message_kernel(ws: Any, c: int, seq: int, t_usec: int, q: Any, ypr
                              omega: Any, acc: Any, gyro: Any, mag: Any,
                              abs_pressure_pa: float, pressure_alt_m: float,
                              temperature_degc: float, fields_updated: int, obs_x: Any,
-                             z: float, vz: float, tel: Any, rotor: Any, armed: bool) -> int:
+                             z: float, vz: float, tel: Any, rotor: Any, armed: bool,
+                             ekf: Any) -> int:
     """The one stream of kernel code ``c`` (> 0), on request, at the start of the frame buffer
     of ``ws`` with sequence number ``seq``; its length. Inputs as ``telemetry_tick_kernel``'s;
     the schedule is not touched."""
     return _encode_stream(ws, c, 0, seq & 0xFF, t_usec, q, ypr, omega, acc, gyro, mag,
                           abs_pressure_pa, pressure_alt_m, temperature_degc, fields_updated,
-                          obs_x, z, vz, tel, rotor, armed)
+                          obs_x, z, vz, tel, rotor, armed, ekf)
 
 
 @njit(cache=True)
@@ -310,7 +399,7 @@ def _earliest_not_lite(ws: Any, sched: Any) -> tuple[int, int]:
 
 @njit(cache=True)
 def telemetry_lite_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, obs_x: Any,
-                          z: float, vz: float) -> tuple[int, int, int, int, int, int]:
+                          z: float, vz: float, ekf: Any) -> tuple[int, int, int, int, int, int]:
     """``telemetry_tick_kernel`` for a tick where only LOCAL_POSITION_NED is due (the 30 Hz
     stream, mostly on ticks of its own): the same frames from its few inputs, with fewer
     arguments to pass. When a stream it does not encode is due it changes nothing and returns
@@ -328,7 +417,7 @@ def telemetry_lite_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, ob
     for j in range(k):
         if ws[_M_CODES + due_slots[j]] < 0:
             continue
-        o += _local_position_ned(ws, o, (seq + m) & 0xFF, t_usec, obs_x, z, vz)
+        o += _local_position_ned(ws, o, (seq + m) & 0xFF, t_usec, obs_x, z, vz, ekf)
         ws[_W_OUT + m] = o
         m += 1
     e2, e3 = _earliest_not_lite(ws, sched)
@@ -387,6 +476,8 @@ def _tel_layout(controller: Any) -> tuple[np.ndarray, list[int]] | None:
 _CONTROLLER_CODES = frozenset({_K_POSITION_TARGET, _K_ATTITUDE_TARGET, _K_WIND_MOMENT_ESTIMATE,
                                _K_EULERFL_CONTROL})
 """Streams read from the controller's telemetry array (not sent without its views)."""
+_EKF_CODES = frozenset({_K_ODOMETRY, _K_ESTIMATOR_STATUS})
+"""Streams of the EKF (not sent without it)."""
 
 
 def _f64(a: Any) -> Any:
@@ -415,6 +506,7 @@ class Telemetry:
         self._outi_mv = self._outi.data
         self._zero3 = np.zeros(3)
         self._no_tel = np.zeros(0)
+        self._no_ekf = np.zeros(1)
         self._ctrl: Any = None
         self._iv: MessageIntervals | None = None
         self._tel_arr: np.ndarray | None = None
@@ -450,7 +542,7 @@ class Telemetry:
             # kernel call: then the kernel finds out, changes nothing, and we go on below).
             total, n, nb, e, e2, _ = telemetry_lite_kernel(
                 self._ws, iv.sched, t, seq0, max(0, c.t_us), c.flight.observer.state_view, c.z,
-                c.vz)
+                c.vz, self._ekf_array())
             if n >= 0:
                 self.kernel_ticked(e, e2)
                 return self.tick_frames(total, n, nb, seq0, dest)
@@ -459,9 +551,17 @@ class Telemetry:
         # (scalars as they are: the kernel converts each as ``float``/``struct`` would)
         total, n, nb, e, e2, _ = telemetry_tick_kernel(
             self._ws, iv.sched, t, seq0, max(0, c.t_us), q, ypr, w, acc, gyro, mag, pa, alt,
-            temp, fu, c.flight.observer.state_view, c.z, c.vz, tel, c.rotor_cmd, c.armed)
+            temp, fu, c.flight.observer.state_view, c.z, c.vz, tel, c.rotor_cmd, c.armed,
+            self._ekf_array())
         self.kernel_ticked(e, e2)
         return self.tick_frames(total, n, nb, seq0, dest)
+
+    def _ekf_array(self) -> Any:
+        """The EKF's state array when the core runs it, else a placeholder (length 1)."""
+        est = getattr(self.core, "estimator", None)
+        if isinstance(est, Ekf):
+            return est.kernel_arrays()[0]
+        return self._no_ekf
 
     def _baro(self) -> tuple[float, float, float, int]:
         """The sensor's (abs pressure Pa, pressure altitude m, temperature degC, fields
@@ -484,6 +584,8 @@ class Telemetry:
         codes = [_KCODES.get(m, _K_PY if m in self._builders else -1) for m in iv.slot_ids]
         if tel is None:
             codes = [-1 if k in _CONTROLLER_CODES else k for k in codes]
+        if self._ekf_array() is self._no_ekf:
+            codes = [-1 if k in _EKF_CODES else k for k in codes]
         if len(codes) > _MAX_STREAMS:
             raise ValueError(f"telemetry: {len(codes)} streams, at most {_MAX_STREAMS}")
         meta = [*lay, self.codec.system_id, self.codec.component_id, *codes]
@@ -518,7 +620,8 @@ class Telemetry:
     def kernel_inputs(self) -> tuple[Any, Any, tuple[Any, ...], Any] | None:
         """For a kernel that runs ``telemetry_tick_kernel`` itself, frame after frame, on the
         core's live arrays (``autopilot.sim_io.fly_frames``): (the workspace, the schedule,
-        (q, ypr, omega, acc, gyro, mag), the controller's telemetry array); None when they are
+        (q, ypr, omega, acc, gyro, mag, the EKF's array), the controller's telemetry array);
+        None when they are
         not the core's own live arrays (or there is no sensor yet, or no telemetry views).
         Valid while the core keeps the same arrays (steady flight); the caller reports each
         tick (``kernel_ticked``)."""
@@ -528,7 +631,7 @@ class Telemetry:
         if self._tel_arr is None or not all(
                 a.flags.c_contiguous and a.flags.writeable and a.ndim == 1 for a in arrays):
             return None  # (one array type: the burst kernel is compiled for one signature)
-        return self._ws, self.intervals.sched, arrays[:6], arrays[6]
+        return self._ws, self.intervals.sched, (*arrays[:6], self._ekf_array()), arrays[6]
 
     def kernel_ticked(self, earliest_us: int, not_lite_us: int) -> None:
         """A tick kernel advanced the schedule: its earliest next due, and that of the streams
@@ -591,7 +694,8 @@ class Telemetry:
         seq0 = self.codec.mav.seq
         n = telemetry_message_kernel(
             self._ws, code, seq0, max(0, c.t_us), q, ypr, w, acc, gyro, mag, pa, alt, temp, fu,
-            c.flight.observer.state_view, c.z, c.vz, tel, c.rotor_cmd, c.armed)
+            c.flight.observer.state_view, c.z, c.vz, tel, c.rotor_cmd, c.armed,
+            self._ekf_array())
         self.codec.mav.seq = (seq0 + 1) & 0xFF
         return self._buf_mv[:n].tobytes()
 

@@ -187,8 +187,8 @@ def test_lockstep_frame_kernel_refuses_anything_else_and_writes_nothing() -> Non
     hs = sim.hil_sensor(8000, z, z, z, 95000.0, 488.0, 15.0, 0x3F)
     gps = sim.hil_gps(8000, z, z)
     bad_crc = hs[:-1] + bytes([hs[-1] ^ 1])
-    cases = [hsq, hs, hsq + gps + gps + hs, hsq + hs + gps, hs + hsq, hsq + bad_crc, hsq + hs + b"\x00",
-             hsq + hs[:-1], b"", hsq + hsq]
+    cases = [hsq, hs, hsq + gps + gps + hs, hsq + hs + gps, hs + hsq, hsq + bad_crc,
+             hsq + hs + b"\x00", hsq + hs[:-1], b"", hsq + hsq]
     for d in cases:
         out = np.full(LOCKSTEP_RX_FLOATS, 7.0)
         r = lockstep_frame_kernel(np.frombuffer(d, np.uint8), len(d), -1, out, home)

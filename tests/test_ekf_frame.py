@@ -107,3 +107,45 @@ def test_nav_facts_change_nothing_on_the_ground_or_when_true() -> None:
     sv = _flying()
     assert sv.poll(1.0, Facts(setpoints_fresh=True, landed=False)) == []
     assert sv.handle(Event.NAV_LOST, 1.0, Facts()).state is State.LANDING
+
+
+def test_telemetry_of_the_ekf_local_position_odometry_estimator_status() -> None:
+    from autopilot.ekf import S_COV
+    from autopilot.telemetry import Telemetry, autopilot_intervals
+    from protocols.dialect import eulerfl as mav
+
+    core = AutopilotCore(AutopilotConfig(load_vehicle("paper"), estimator="ekf"))
+    core.params.set("EKF_GPS_DELAY", 0.0)
+    for d in _datagrams(MavCodec(1, 25), 1500, gps_until_s=10.0):
+        b = np.frombuffer(d, np.uint8)
+        core.rx[:len(b)] = b
+        core.lockstep_frame(core.rx, len(b))
+    core.flight.observer.state_view[:] = (5.0, 6.0, 0.5, 0.25)  # (not what LPN now carries)
+    tel = Telemetry(core, MavCodec(1, 1), autopilot_intervals())
+    rx = MavCodec(255, 190)
+    est = core.estimator
+    E = est.kernel_arrays()[0]
+    lpn = rx.parse(tel.message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED))[0]
+    assert abs(lpn.x - core.nav_p_ned[0]) < 1e-6 and abs(lpn.vy - core.nav_v_ned[1]) < 1e-6
+    assert abs(lpn.x - 5.0) > 1.0
+    ctl = rx.parse(tel.message(mav.MAVLINK_MSG_ID_EULERFL_CONTROL))[0]  # keeps the observer
+    assert list(ctl.p_obs_ned[:2]) == [5.0, 6.0]
+    od = rx.parse(tel.message(mav.MAVLINK_MSG_ID_ODOMETRY))[0]
+    assert od.frame_id == mav.MAV_FRAME_LOCAL_NED and od.quality == 100
+    np.testing.assert_allclose(od.q, est.q_wxyz, atol=1e-6)
+    P = E[S_COV:S_COV + 225].reshape(15, 15)
+    assert od.pose_covariance[0] == np.float32(P[6, 6])  # x-x
+    assert od.pose_covariance[5] == np.float32(P[6, 2])  # x-yaw
+    assert od.velocity_covariance[6] == np.float32(P[4, 4])  # vy-vy
+    es = rx.parse(tel.message(mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS))[0]
+    assert es.flags & 1 and es.flags & 16 and not es.flags & 1024
+    assert es.pos_horiz_ratio == np.float32(est.test_ratios[0])
+    assert es.mag_ratio == np.float32(est.test_ratios[3])
+    assert 0.0 < es.pos_horiz_accuracy < 1.0
+    # without the EKF: LOCAL_POSITION_NED is the observer's, the EKF's streams are not sent
+    core2 = AutopilotCore(AutopilotConfig(load_vehicle("paper"), estimator="onboard"))
+    core2.flight.observer.state_view[:] = (5.0, 6.0, 0.5, 0.25)
+    tel2 = Telemetry(core2, MavCodec(1, 1), autopilot_intervals())
+    assert rx.parse(tel2.message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED))[0].x == 5.0
+    due = [rx.parse(b)[0].get_msgId() for b in tel2.due()]
+    assert mav.MAVLINK_MSG_ID_ODOMETRY not in due
