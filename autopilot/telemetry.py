@@ -125,6 +125,7 @@ _KCODES: dict[int, int] = {
 """Streams the kernels encode (msg id -> its code there); ``_K_PY`` (0) = a builder."""
 _PT_MASK = int(mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 _PT_FRAME = int(mav.MAV_FRAME_LOCAL_NED)
+_EST_GPS_INS = int(mav.MAV_ESTIMATOR_TYPE_GPS_INS)
 # ``meta`` (int64, bound once): the layout of the controller's telemetry array (``_tel_layout``),
 # our system and component id, then the code of each schedule slot (-1: nothing sent; 0: a
 # builder; > 0: the kernel).
@@ -189,8 +190,9 @@ def _odometry(ws: Any, o: int, s: int, t_usec: int, omega: Any, ekf: Any) -> int
     st = int(ekf[S_STATUS])
     quality = 100 if st & NAV_VALID else (50 if st & STATUS_HEALTHY else 0)
     return odometry_encode_kernel(ws[_W_BUF:].view(np.uint8), o, s, ws[_M_SYSID],
-                                  ws[_M_COMPID], t_usec, ekf[S_P_NED:S_P_NED + 3],
-                                  ekf[S_Q:S_Q + 4], ekf[S_V_NED:S_V_NED + 3], omega, pc, vc,
+                                  ws[_M_COMPID], t_usec, _PT_FRAME, _PT_FRAME,
+                                  ekf[S_P_NED:S_P_NED + 3], ekf[S_Q:S_Q + 4],
+                                  ekf[S_V_NED:S_V_NED + 3], omega, pc, vc, 0, _EST_GPS_INS,
                                   quality)
 
 

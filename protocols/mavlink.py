@@ -1476,33 +1476,30 @@ def reframe_kernel(b: Any, o: int, src: Any, s: int, seq: int, sysid: int, compi
 
 MSG_ID_ESTIMATOR_STATUS: int = dialect.MAVLINK_MSG_ID_ESTIMATOR_STATUS
 _CRC_EXTRA_ESTIMATOR_STATUS: int = dialect.MAVLink_estimator_status_message.crc_extra
-_MAV_ESTIMATOR_TYPE_GPS_INS_K: int = dialect.MAV_ESTIMATOR_TYPE_GPS_INS
 
 
 @njit(cache=True)
 def odometry_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int, time_usec: int,
-                           p_ned: Any, q_wxyz: Any, v_ned: Any, omega_frd: Any, pose_cov: Any,
-                           vel_cov: Any, quality: int) -> int:
-    """ODOMETRY of an estimate: frame MAV_FRAME_LOCAL_NED, child frame MAV_FRAME_LOCAL_NED
-    (velocity NED as LOCAL_POSITION_NED), position ``p_ned`` (m), ``q_wxyz``, ``v_ned``
-    (m/s), ``omega_frd`` (rad/s), ``pose_cov`` and ``vel_cov`` (21 each: the upper triangle,
-    row-major, of the 6 x 6 covariances), reset counter 0, MAV_ESTIMATOR_TYPE_GPS_INS, quality
-    (%) at ``b[o:]``; its length, or WIRE_BAD."""
-    if time_usec < 0:
-        return WIRE_BAD
+                           frame_id: int, child_frame_id: int, p_ned: Any, q_wxyz: Any,
+                           v_ned: Any, omega_frd: Any, pose_cov: Any, vel_cov: Any,
+                           reset_counter: int, estimator_type: int, quality: int) -> int:
+    """ODOMETRY of an estimate: its frames (MAV_FRAME_*), position ``p_ned`` (m), ``q_wxyz``,
+    velocity ``v_ned`` (m/s), ``omega_frd`` (rad/s), ``pose_cov`` and ``vel_cov`` (21 each: the
+    upper triangle, row-major, of the 6 x 6 covariances), reset counter, MAV_ESTIMATOR_TYPE,
+    quality (%) at ``b[o:]``; its length. Integers outside their field are saturated."""
     p = o + 10
-    _put_uint(b, p, time_usec, 8)
+    _put_uint(b, p, max(time_usec, 0), 8)
     _put_f32s_sat(b, p + 8, p_ned, 3)
     _put_f32s_sat(b, p + 20, q_wxyz, 4)
     _put_f32s_sat(b, p + 36, v_ned, 3)
     _put_f32s_sat(b, p + 48, omega_frd, 3)
     _put_f32s_sat(b, p + 60, pose_cov, 21)
     _put_f32s_sat(b, p + 144, vel_cov, 21)
-    b[p + 228] = _MAV_FRAME_LOCAL_NED_K
-    b[p + 229] = _MAV_FRAME_LOCAL_NED_K
-    b[p + 230] = 0
-    b[p + 231] = _MAV_ESTIMATOR_TYPE_GPS_INS_K
-    b[p + 232] = _sat(quality, 0, 100)
+    b[p + 228] = _sat(frame_id, 0, 255)
+    b[p + 229] = _sat(child_frame_id, 0, 255)
+    b[p + 230] = _sat(reset_counter, 0, 255)
+    b[p + 231] = _sat(estimator_type, 0, 255)
+    b[p + 232] = _sat(quality, 0, 127)
     return frame_kernel(b, o, 233, MSG_ID_ODOMETRY, _CRC_EXTRA_ODOMETRY, seq, sysid, compid)
 
 
@@ -1512,11 +1509,9 @@ def estimator_status_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid:
                                    pos_vert_accuracy_m: float, flags: int) -> int:
     """ESTIMATOR_STATUS: ``ratios`` = (vel, pos_horiz, pos_vert, mag, hagl, tas) test
     ratios, the 1-sigma accuracies (m) and the ESTIMATOR_STATUS_FLAGS at ``b[o:]``; its
-    length, or WIRE_BAD."""
-    if time_usec < 0:
-        return WIRE_BAD
+    length. Integers outside their field are saturated."""
     p = o + 10
-    _put_uint(b, p, time_usec, 8)
+    _put_uint(b, p, max(time_usec, 0), 8)
     _put_f32s_sat(b, p + 8, ratios, 6)
     _put_f32_sat(b, p + 32, pos_horiz_accuracy_m)
     _put_f32_sat(b, p + 36, pos_vert_accuracy_m)

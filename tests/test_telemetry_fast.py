@@ -30,7 +30,7 @@ _NAN_NEG = -math.nan
 _NAN_PAYLOAD = struct.unpack("<d", struct.pack("<Q", 0x7FF0_0000_0000_0001))[0]  # signalling
 _SPECIAL = [0.0, -0.0, math.nan, _NAN_NEG, _NAN_PAYLOAD, math.inf, -math.inf, 1e-45, -1e-40,
             3.4028234e38, -3.4028235e38, 1.0, -1.0, math.pi, 1e-300]
-_INT_MAX = {"uint8_t": 0xFF, "uint16_t": 0xFFFF, "uint32_t": 0xFFFFFFFF, "uint64_t": 2**63 - 1}
+_INT_MAX = {"int8_t": 0x7F, "uint8_t": 0xFF, "uint16_t": 0xFFFF, "uint32_t": 0xFFFFFFFF, "uint64_t": 2**63 - 1}
 
 
 def _float(rng: np.random.Generator) -> float:
@@ -86,6 +86,11 @@ CASES: list[tuple[Any, Callable[..., int], Callable[[list[Any]], tuple[Any, ...]
      lambda v: (v[0], _a(v[1]), _a(v[2]))),
     (d.MAVLink_eulerfl_control_message, mv.eulerfl_control_encode_kernel,
      lambda v: (v[0], _a(v[1]), v[2], _a(v[3]), _a(v[4]), _a(v[5]), _a(v[6]))),
+    (d.MAVLink_odometry_message, mv.odometry_encode_kernel,
+     lambda v: (v[0], v[1], v[2], _a(v[3:6]), _a(v[6]), _a(v[7:10]), _a(v[10:13]), _a(v[13]),
+                _a(v[14]), v[15], v[16], v[17])),
+    (d.MAVLink_estimator_status_message, mv.estimator_status_encode_kernel,
+     lambda v: (v[0], _a(v[2:8]), v[8], v[9], v[1])),
 ]  # fmt: skip
 _IDS = [c[0].msgname for c in CASES]
 
@@ -139,7 +144,8 @@ def test_encoder_kernel_saturates_what_struct_refuses(cls: Any, kernel: Any, arg
     buf = np.zeros(600, dtype=np.uint8)
     floats = [i for i, t in enumerate(cls.fieldtypes) if t == "float"]
     ints = [i for i, t in enumerate(cls.fieldtypes) if t != "float"]
-    bad_values: list[tuple[int, Any, Any]] = [(i, -1, 0) for i in ints]
+    bad_values: list[tuple[int, Any, Any]] = [(i, -1, 0) for i in ints
+                                              if cls.fieldtypes[i] != "int8_t"]
     bad_values += [(i, 2**32, _INT_MAX[cls.fieldtypes[i]]) for i in ints
                    if cls.fieldtypes[i] != "uint64_t"]
     bad_values += [(i, x, math.copysign(math.inf, x)) for i in floats[:1] + floats[-1:]
@@ -334,8 +340,9 @@ def test_poll_sends_the_autopilots_state(estimator: str) -> None:
     out, link, kinds = _fly(estimator, data)
     assert link.telemetry._tel_arr is not None  # the controller's live views were read
     assert len(out) > 1000
-    assert {c[0].msgname for c in CASES} | {"HEARTBEAT", "SYS_STATUS", "STATUSTEXT",
-                                            "COMMAND_ACK"} <= kinds
+    ekf_only = {"ODOMETRY", "ESTIMATOR_STATUS"}  # (sent with --estimator ekf)
+    assert {c[0].msgname for c in CASES} - ekf_only | {"HEARTBEAT", "SYS_STATUS", "STATUSTEXT",
+                                                       "COMMAND_ACK"} <= kinds
     seqs = [b[4] for _, b in out if b[5] == 1]  # (our system id: every frame is ours)
     assert all((y - x) % 256 == 1 for x, y in zip(seqs, seqs[1:], strict=False))
 
@@ -405,12 +412,13 @@ def test_lite_kernel_leaves_ticks_with_other_streams_to_the_full_kernel() -> Non
     t = int(iv.sched[SCHED_NEXT, iv.slot(d.MAVLINK_MSG_ID_ATTITUDE)])  # ATTITUDE due
     before = iv.sched.copy()
     obs = link.core.flight.observer.state_view
-    r = telemetry_lite_kernel(tel._ws, iv.sched, t, 0, t, obs, 0.0, 0.0)
+    r = telemetry_lite_kernel(tel._ws, iv.sched, t, 0, t, obs, 0.0, 0.0, np.zeros(1))
     assert r[1] == -1 and np.array_equal(iv.sched, before)
     lpn = iv.slot(d.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
     iv.sched[SCHED_NEXT, :] = 10**15  # (a throwaway link) only LOCAL_POSITION_NED due at t
     iv.sched[SCHED_NEXT, lpn] = t
-    total, n, nb, _, _, _ = telemetry_lite_kernel(tel._ws, iv.sched, t, 7, t, obs, -1.0, 0.5)
+    total, n, nb, _, _, _ = telemetry_lite_kernel(tel._ws, iv.sched, t, 7, t, obs, -1.0, 0.5,
+                                                  np.zeros(1))
     lpn_iv = iv.interval_us(d.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
     # the stream's next time: the next multiple of its interval (its grid)
     assert (n, nb) == (1, 0) and iv.sched[SCHED_NEXT, lpn] == (t // lpn_iv + 1) * lpn_iv
