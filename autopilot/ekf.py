@@ -272,28 +272,31 @@ def _predict_cov(E: F64Array, prm: F64Array, x: F64Array, gyro: F64Array, acc: F
     """``P <- F P F' + G Q G'`` about the nominal ``x`` at the start of the step."""
     F = E[_F:_F + NE * NE].reshape(NE, NE)
     G = E[_G:_G + NE * 12].reshape(NE, 12)
-    A = E[_FP:_FP + NE * NE].reshape(NE, NE)
-    P = E[_P:_P + NE * NE].reshape(NE, NE)
     r0, r1, r2 = (gyro[0] - x[10]) * dt, (gyro[1] - x[11]) * dt, (gyro[2] - x[12]) * dt
     f0, f1, f2 = acc[0] - x[13], acc[1] - x[14], acc[2] - x[15]
     transition_jacobian(x[0], x[1], x[2], x[3], r0, r1, r2, f0, f1, f2, dt, F)
     noise_jacobian(x[0], x[1], x[2], x[3], r0, r1, r2, f0, f1, f2, dt, G)
+    # (flat indices into E: a 2-D view of a slice costs a stride lookup per access)
     for i in range(NE):  # A = F P
+        ai = _FP + i * NE
         for j in range(NE):
-            A[i, j] = 0.0
+            E[ai + j] = 0.0
         for k in range(NE):
-            fik = F[i, k]
+            fik = E[_F + i * NE + k]
             if fik != 0.0:
+                pk = _P + k * NE
                 for j in range(NE):
-                    A[i, j] += fik * P[k, j]
-    for i in range(NE):  # P = A F' (upper triangle, mirrored)
-        for j in range(i, NE):
+                    E[ai + j] += fik * E[pk + j]
+    for j in range(NE):  # P = A F' (upper triangle), then mirrored
+        fj = _F + j * NE
+        for i in range(j + 1):
             s = 0.0
+            ai = _FP + i * NE
             for k in range(NE):
-                fjk = F[j, k]
+                fjk = E[fj + k]
                 if fjk != 0.0:
-                    s += A[i, k] * fjk
-            P[i, j] = s
+                    s += E[ai + k] * fjk
+            E[_P + i * NE + j] = s
     qg = prm[_QG] * prm[_QG] / dt
     qa = prm[_QA] * prm[_QA] / dt
     qbg = prm[_QBG] * prm[_QBG] * dt
@@ -301,14 +304,15 @@ def _predict_cov(E: F64Array, prm: F64Array, x: F64Array, gyro: F64Array, acc: F
     for k in range(12):
         qk = qg if k < 3 else (qa if k < 6 else (qbg if k < 9 else qba))
         for i in range(NE):
-            gi = G[i, k]
+            gi = E[_G + i * 12 + k]
             if gi != 0.0:
                 gq = gi * qk
+                pi = _P + i * NE
                 for j in range(i, NE):
-                    P[i, j] += gq * G[j, k]
+                    E[pi + j] += gq * E[_G + j * 12 + k]
     for i in range(NE):
         for j in range(i + 1, NE):
-            P[j, i] = P[i, j]
+            E[_P + j * NE + i] = E[_P + i * NE + j]
 
 
 @njit(cache=True)
