@@ -110,7 +110,7 @@ def test_fly_frames_answers_each_frame_and_leaves_an_event_to_python() -> None:
         times, ts = udp_io.new_scratch(sim_io.T_N)
         times[sim_io.T_DEADLINE] = np.inf
         z3 = np.zeros(3)
-        tel = (np.zeros(1, np.int64), np.zeros((1, 1), np.int64), (z3,) * 6, z3)
+        tel = (np.zeros(1, np.int64), np.zeros((1, 1), np.int64), (z3,) * 7, z3)
         ground = (z3, np.zeros((0, sim_io.PEER_N), np.int64),
                   np.zeros((0, udp_io.SOCKADDR_BYTES), np.uint8), np.zeros(0, np.uint8))
         hist = np.zeros(501, np.int64)
