@@ -30,7 +30,8 @@ _NAN_NEG = -math.nan
 _NAN_PAYLOAD = struct.unpack("<d", struct.pack("<Q", 0x7FF0_0000_0000_0001))[0]  # signalling
 _SPECIAL = [0.0, -0.0, math.nan, _NAN_NEG, _NAN_PAYLOAD, math.inf, -math.inf, 1e-45, -1e-40,
             3.4028234e38, -3.4028235e38, 1.0, -1.0, math.pi, 1e-300]
-_INT_MAX = {"int8_t": 0x7F, "uint8_t": 0xFF, "uint16_t": 0xFFFF, "uint32_t": 0xFFFFFFFF, "uint64_t": 2**63 - 1}
+_INT_MAX = {"int8_t": 0x7F, "uint8_t": 0xFF, "uint16_t": 0xFFFF, "uint32_t": 0xFFFFFFFF,
+            "uint64_t": 2**63 - 1}
 
 
 def _float(rng: np.random.Generator) -> float:
