@@ -29,7 +29,7 @@ from autopilot import sim_io
 from autopilot.gcs_link import GcsLink
 from autopilot.vehicle import AutopilotCore
 from protocols import udp_io
-from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
+from protocols.mavlink import HilGps, HilSensor, HilStateQuaternion, MavCodec
 from protocols.realtime import SpinBudget
 
 log = logging.getLogger("autopilot")
@@ -105,7 +105,7 @@ class SimLink:
         self._pk = np.zeros(1, np.uint8)
         self._times, self._ts = udp_io.new_scratch(sim_io.T_N)
         z3 = np.zeros(3)
-        self._no_telemetry = (np.zeros(1, np.int64), np.zeros((1, 1), np.int64), (z3,) * 6, z3)
+        self._no_telemetry = (np.zeros(1, np.int64), np.zeros((1, 1), np.int64), (z3,) * 7, z3)
         self._no_ground = (z3, np.zeros((0, sim_io.PEER_N), np.int64),
                            np.zeros((0, udp_io.SOCKADDR_BYTES), np.uint8), np.zeros(0, np.uint8))
 
@@ -256,6 +256,8 @@ class SimLink:
                     self._after_frame()
             elif tm is HilStateQuaternion:
                 core.on_truth(m)
+            elif tm is HilGps:
+                core.put_gps(m)
 
 
 class _Nowhere:

@@ -85,9 +85,11 @@ _MIN_LIFT_M_S2 = 0.1
 """Floor of g - a_d,z in the tilt limit of the closed x/y loop (a commanded free fall)."""
 XY_LOOPS = ("open", "closed")
 """The x/y modes: ``open`` is the paper (x/y never fed back), ``closed`` the outer loop."""
-XY_LOOP_DEFAULT = {"truth": "open", "onboard": "open"}
+XY_LOOP_DEFAULT = {"truth": "open", "onboard": "open", "ekf": "closed"}
 """The x/y mode a flight gets when it does not say, per estimator (the autopilot's
-``--estimator``; realistic sensors fly with ``onboard``). The one place that decides it."""
+``--estimator``): open on the paper's ideal measurements (truth) and on the attitude/altitude
+filter that measures no x/y (onboard); closed on the EKF, which fuses GPS. The one place that
+decides it."""
 
 
 def default_xy_loop(estimator: str) -> str:
