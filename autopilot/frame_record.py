@@ -32,10 +32,6 @@ class FrameRecord:
         r = self._r = fs[0]
         r["onboard"] = onboard or ekf
         r["ekf"] = ekf
-        self.nav_p_ned: F64Array = r["nav_p_ned"]
-        """The EKF's position (NED m about home; a live view; zeros without the EKF)."""
-        self.nav_v_ned: F64Array = r["nav_v_ned"]
-        """The EKF's velocity (NED m/s; a live view)."""
         self._rx_f = rx_f = r["rx_f"]
         self.rotor_cmd: F64Array = r["rotor_cmd"]
         """Rotor commands of the current frame (0..1; a live view)."""
@@ -43,7 +39,7 @@ class FrameRecord:
         """Achieved u of the last tick (u1..u3 N, u4 N m; a live view)."""
         self.nav_p_ned: F64Array = r["nav_p_ned"]
         """Navigation estimate of the position (m, NED; a live view): the truth with
-        ``--estimator truth``, the onboard estimator's otherwise; valid when ``nav_valid``."""
+        ``--estimator truth``, the EKF's with ``--estimator ekf``; valid when ``nav_valid``."""
         self.nav_v_ned: F64Array = r["nav_v_ned"]
         """Navigation estimate of the velocity (m/s, NED; a live view)."""
         self._truth = HilStateQuaternion(-1, rx_f[0:4], rx_f[4:7], rx_f[7:10], rx_f[10:13],
@@ -145,11 +141,6 @@ class FrameRecord:
         self._r["gps_new"] = 1
 
     @property
-    def nav_valid(self) -> bool:
-        """The EKF is GPS-aided and healthy (its x/y and vx/vy can be flown on)."""
-        return bool(self._r["nav_valid"])
-
-    @property
     def truth(self) -> HilStateQuaternion | None:
         """The last truth (views of the record), None before the first (or after a restart)."""
         t = int(self._r["t_truth_us"])
@@ -196,7 +187,8 @@ class FrameRecord:
 
     @property
     def nav_valid(self) -> int:
-        """1 when the navigation estimate (``nav_p_ned``, ``nav_v_ned``) is usable, else 0."""
+        """1 when the navigation estimate (``nav_p_ned``, ``nav_v_ned``) is usable (truth fresh;
+        the EKF GPS-aided and healthy), else 0."""
         return int(self._r["nav_valid"])
 
     @property
