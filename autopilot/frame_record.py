@@ -9,8 +9,9 @@ and copies a parsed message in (``on_truth``, ``put_sensor``).
 from __future__ import annotations
 
 from autopilot import frame as fr
+from autopilot.ekf import Ekf
 from autopilot.estimator import StateEstimator
-from protocols.mavlink import HilSensor, HilStateQuaternion
+from protocols.mavlink import LOCKSTEP_GPS, HilGps, HilSensor, HilStateQuaternion
 from protocols.types import F64Array
 
 RESTART_BACKSTEP_US = 1_000_000
@@ -25,11 +26,12 @@ class FrameRecord:
     ypr_rate: F64Array
     omega_frd: F64Array
 
-    def __init__(self, period_us: int, onboard: bool) -> None:
+    def __init__(self, period_us: int, onboard: bool, ekf: bool = False) -> None:
         self.fs = fs = fr.new_frame_state(period_us)
         """The record (one element; ``autopilot.frame.FRAME_DTYPE``)."""
         r = self._r = fs[0]
-        r["onboard"] = onboard
+        r["onboard"] = onboard or ekf
+        r["ekf"] = ekf
         self._rx_f = rx_f = r["rx_f"]
         self.rotor_cmd: F64Array = r["rotor_cmd"]
         """Rotor commands of the current frame (0..1; a live view)."""
@@ -37,7 +39,7 @@ class FrameRecord:
         """Achieved u of the last tick (u1..u3 N, u4 N m; a live view)."""
         self.nav_p_ned: F64Array = r["nav_p_ned"]
         """Navigation estimate of the position (m, NED; a live view): the truth with
-        ``--estimator truth``, the onboard estimator's otherwise; valid when ``nav_valid``."""
+        ``--estimator truth``, the EKF's with ``--estimator ekf``; valid when ``nav_valid``."""
         self.nav_v_ned: F64Array = r["nav_v_ned"]
         """Navigation estimate of the velocity (m/s, NED; a live view)."""
         self._truth = HilStateQuaternion(-1, rx_f[0:4], rx_f[4:7], rx_f[7:10], rx_f[10:13],
@@ -76,7 +78,7 @@ class FrameRecord:
         return 2
 
 
-    def estimate_views(self, est: StateEstimator | None, live: bool) -> None:
+    def estimate_views(self, est: StateEstimator | Ekf | None, live: bool) -> None:
         """Point ``q_wxyz``, ``ypr``, ``ypr_rate``, ``omega_frd`` at the estimate: the
         estimator ``est``'s live views (``live``), its last values held in the record (before it is
         initialised, after a restart), or the truth."""
@@ -126,6 +128,18 @@ class FrameRecord:
         r["palt"] = msg.pressure_alt_m
         r["temp"] = msg.temperature_degc
 
+    def put_gps(self, msg: HilGps) -> None:
+        """Copy a parsed HIL_GPS into the record (the next ``frame_estimate`` takes it)."""
+        g = LOCKSTEP_GPS
+        rx_f = self._rx_f
+        rx_f[g:g + 3] = msg.p_ned_m
+        rx_f[g + 3:g + 6] = msg.v_ned_m_s
+        rx_f[g + 6] = msg.hdop
+        rx_f[g + 7] = msg.vdop
+        rx_f[g + 8] = float(msg.time_usec)
+        rx_f[g + 9] = float(msg.fix_type)
+        self._r["gps_new"] = 1
+
     @property
     def truth(self) -> HilStateQuaternion | None:
         """The last truth (views of the record), None before the first (or after a restart)."""
@@ -173,7 +187,8 @@ class FrameRecord:
 
     @property
     def nav_valid(self) -> int:
-        """1 when the navigation estimate (``nav_p_ned``, ``nav_v_ned``) is usable, else 0."""
+        """1 when the navigation estimate (``nav_p_ned``, ``nav_v_ned``) is usable (truth fresh;
+        the EKF GPS-aided and healthy), else 0."""
         return int(self._r["nav_valid"])
 
     @property
