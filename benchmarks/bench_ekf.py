@@ -51,7 +51,7 @@ def _frames(n: int) -> list[np.ndarray]:
         t = k * 4000
         d = sim.hil_state_quaternion(t, [1.0, 0, 0, 0], z, z, z, f)
         if k % 25 == 0:
-            d += sim.hil_gps(t, z, z, hdop=0.5)
+            d += sim.hil_gps(t, z, z, eph_cm=50)
         d += sim.hil_sensor(t, f, z, MAG.tolist(), 95000.0, 488.0, 15.0, 0x1FFF)
         out.append(np.frombuffer(d, np.uint8))
     return out

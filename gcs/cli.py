@@ -36,8 +36,14 @@ def _cmd(name: str) -> Callable[[argparse.Namespace], int]:
     return run
 
 
+_said: list[str] = []
+
+
 def _say(text: str) -> None:
-    print(f"autopilot: {text}", file=sys.stderr, flush=True)
+    """A loading autopilot's STATUSTEXT on stderr, once (it repeats it every few seconds)."""
+    if not _said or _said[-1] != text:
+        _said.append(text)
+        print(f"autopilot: {text}", file=sys.stderr, flush=True)
 
 
 def _client(args: argparse.Namespace) -> GcsClient:

@@ -24,7 +24,7 @@ def test_lockstep_kernel_decodes_hil_gps_as_parse_si() -> None:
     z = [0.0, 0.0, 0.0]
     hsq = sim.hil_state_quaternion(8000, [1.0, 0, 0, 0], z, z, z, z)
     hs = sim.hil_sensor(8000, z, z, z, 95000.0, 488.0, 15.0, 0x3F)
-    gps = sim.hil_gps(7900, [12.5, -3.25, -1.5], [1.5, -0.25, 0.5], hdop=0.8, vdop=1.3)
+    gps = sim.hil_gps(7900, [12.5, -3.25, -1.5], [1.5, -0.25, 0.5], eph_cm=80, epv_cm=130)
     d = hsq + gps + hs
     out = np.full(LOCKSTEP_RX_FLOATS, 7.0)
     r = lockstep_frame_kernel(np.frombuffer(d, np.uint8), len(d), -1, out, HOME)
@@ -47,7 +47,7 @@ def _datagrams(sim: MavCodec, n: int, gps_until_s: float) -> list[bytes]:
         t = k * 4000
         d = sim.hil_state_quaternion(t, [1.0, 0, 0, 0], z, z, z, [0.0, 0.0, -GRAVITY_M_S2])
         if k % 25 == 0 and t * 1e-6 < gps_until_s:
-            d += sim.hil_gps(t, z, z, hdop=0.5)
+            d += sim.hil_gps(t, z, z, eph_cm=50)
         d += sim.hil_sensor(t, [0.0, 0.0, -GRAVITY_M_S2], z, MAG_NED.tolist(), 95000.0, 488.0,
                             15.0, 0x1FFF)
         out.append(d)

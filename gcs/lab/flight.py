@@ -439,8 +439,13 @@ class _Flight:
         client, opts, st = self.client, self.opts, self.st
         t_wait = time.monotonic()
 
+        said: list[str] = []
+
         def say(text: str) -> None:  # what a loading autopilot is waiting for, if it takes long
+            if said and said[-1] == text:  # (it repeats its text every few seconds)
+                return
             if opts.startup_note_s is None or time.monotonic() - t_wait > opts.startup_note_s:
+                said.append(text)
                 print(f"autopilot: {text}", file=sys.stderr, flush=True)
 
         try:

@@ -191,6 +191,8 @@ def simulator_argv(spec: FlightSpec, instance: int, realtime: bool,
             "--truth-rate", repr(spec.log_rate_hz)]
     wn, we, wd = spec.wind_ned_m_s
     argv.append(f"--wind-ned={wn!r},{we!r},{wd!r}")
+    if spec.estimator == "ekf":  # the EKF fuses GPS: the simulator sends HIL_GPS
+        argv += ["--gps", "--gps-receiver", spec.gps_receiver]
     if spec.gps_loss is not None:
         argv.append(f"--gps-loss={spec.gps_loss[0]!r},{spec.gps_loss[1]!r}")
     if not spec.ground:  # on a stand until armed thrust lifts it: the autopilot idles its rotors

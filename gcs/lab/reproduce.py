@@ -39,9 +39,9 @@ def run_inprocess(spec: FlightSpec) -> FlightResult:
     if spec.sensors != "ideal" or spec.estimator != "truth":
         raise ValueError("the in-process runner measures from truth: use --sensors ideal "
                          "--estimator truth, or fly the two-process SITL (gcs demo)")
-    if spec.gps_loss is not None:
-        raise ValueError("the in-process runner has no GPS: --gps-loss flies through the two "
-                         "processes (gcs demo)")
+    if spec.gps_loss is not None or spec.gps_receiver != "m9n":
+        raise ValueError("the in-process runner has no GPS: --gps-loss and --gps-receiver fly "
+                         "through the two processes (gcs demo)")
     trajectory = get_trajectory(spec.trajectory)
     plant_vehicle = spec.plant_vehicle()
     model = spec.model_vehicle()

@@ -16,6 +16,7 @@ from autopilot.control.euler_fl import XY_LOOPS, default_xy_loop
 from protocols.cli_args import positive_number, vector3
 from protocols.vehicle import VehicleParams, load_vehicle
 from simulator.options import gps_loss, wind_ned
+from simulator.sensors import GPS_RECEIVERS
 
 # name -> (model scale, true disturbance moment A_p, A_q, A_r in N m, adaptive estimator on)
 SCENARIOS: dict[str, tuple[float, tuple[float, float, float], bool]] = {
@@ -38,13 +39,14 @@ class FlightSpec:
     trajectory: str = "paper-helix"
     seed: int = 0
     sensors: str = "ideal"  # "ideal" | "realistic"
-    estimator: str = "truth"  # "truth" | "onboard"
+    estimator: str = "truth"  # "truth" | "onboard" | "ekf" (fuses the simulator's GPS)
     controller: str = "euler-fl"
     log_rate_hz: float = 100.0
     gamma: tuple[float, float, float] | None = None  # adaptation gain; None: controller default
     ground: bool = True  # a ground plane at z = 0 (the paper has none: ``reproduce`` turns it off)
     wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # steady wind, NED, m/s
     gps_loss: tuple[float, float] | None = None  # (start, duration) of no GPS fix, sim s
+    gps_receiver: str = "m9n"  # the simulator's GPS receiver class (simulator.sensors)
     xy_loop: str = "open"  # "open" (the paper) | "closed" (outer x/y loop on the nav estimate)
 
     def as_dict(self, names: Iterable[str] | None = None) -> dict[str, Any]:
@@ -129,13 +131,18 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wind-ned", type=wind_ned, default=None, metavar="vn,ve,vd",
                    help="steady wind, m/s, NED: acts through rotor drag and aerodynamics "
                         "(default 0,0,0)")
+    p.add_argument("--gps-receiver", choices=sorted(GPS_RECEIVERS), default=None,
+                   help="two processes: the simulator's GPS receiver class, m9n (standalone, "
+                        "~1.3 m per axis; default) or rtk (centimetres)")
     p.add_argument("--gps-loss", type=gps_loss, default=None, metavar="START,DURATION",
                    help="two processes: no GPS fix in [START, START + DURATION) s of sim time")
     p.add_argument("--gamma", type=_gamma, default=None, metavar="G|Gp,Gq,Gr",
                    help="adaptation gain Gamma (default (Kv/2)^2 I^2 per axis, from the model)")
     p.add_argument("--seed", type=int, default=0, help="seed of every noise source")
     p.add_argument("--sensors", choices=("ideal", "realistic"), default="ideal")
-    p.add_argument("--estimator", choices=("truth", "onboard"), default="truth")
+    p.add_argument("--estimator", choices=("truth", "onboard", "ekf"), default="truth",
+                   help="truth: the paper's ideal measurements; onboard: attitude and altitude "
+                        "filter (no x/y); ekf: the EKF on IMU, GPS, baro and magnetometer")
     p.add_argument("--controller", default="euler-fl", help="controller name (euler-fl)")
 
 
@@ -169,6 +176,7 @@ def spec_from_args(args: argparse.Namespace, default_rate_hz: float,
         gamma=given("gamma", None),
         wind_ned_m_s=given("wind_ned", base.wind_ned_m_s),
         gps_loss=given("gps_loss", None),
+        gps_receiver=given("gps_receiver", base.gps_receiver),
     )
     xy_default = default_xy if default_xy is not None else default_xy_loop(spec.estimator)
     spec = replace(spec, xy_loop=given("xy_loop", xy_default))
