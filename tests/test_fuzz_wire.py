@@ -173,15 +173,19 @@ def test_lockstep_frame_kernel_takes_exactly_what_parse_si_sees(d: bytes, last: 
     r = ml.lockstep_frame_kernel(_buf(d), len(d), last, out, HOME)
     codec = ml.MavCodec(1, 1)
     si = codec.parse_si(d)
-    expect = (len(si) == 2 and isinstance(si[0], ml.HilStateQuaternion)
-              and isinstance(si[1], ml.HilSensor) and codec.stats.bytes_dropped == 0
-              and _v2_pair(d) and si[1].time_usec > last
-              and si[0].time_usec < 2**63 and si[1].time_usec < 2**63)
+    # HIL_STATE_QUATERNION, [HIL_GPS], HIL_SENSOR: the simulator's frame
+    gps = len(si) == 3 and isinstance(si[1], ml.HilGps)
+    expect = (len(si) in (2, 3) and isinstance(si[0], ml.HilStateQuaternion)
+              and isinstance(si[-1], ml.HilSensor) and (len(si) == 2 or gps)
+              and codec.stats.bytes_dropped == 0
+              and _v2_frames(d, len(si)) and si[-1].time_usec > last
+              and si[0].time_usec < 2**63 and si[-1].time_usec < 2**63
+              and (not gps or si[1].time_usec < 2**63))
     assert r[0] == expect
     if not r[0]:
         assert (out == 7.0).all()  # nothing written
         return
-    tr, s = si
+    tr, s = si[0], si[-1]
     ok, t1, t2, fu, sid, abs_p, diff_p, palt, temp, ias, tas = r
     assert (t1, t2, fu, sid) == (tr.time_usec, s.time_usec, s.fields_updated, s.sensor_id)
     assert _same(out[0:16], np.concatenate([tr.q_wxyz, tr.omega_frd_rad_s, tr.p_ned_m,
@@ -193,12 +197,15 @@ def test_lockstep_frame_kernel_takes_exactly_what_parse_si_sees(d: bytes, last: 
                   tr.ind_airspeed_m_s, tr.true_airspeed_m_s])
 
 
-def _v2_pair(d: bytes) -> bool:
-    """``d`` is two MAVLink 2 frames back to back (``parse_si`` also reads MAVLink 1)."""
-    if len(d) < 12 or d[0] != 0xFD:
-        return False
-    n1 = 12 + d[1] + (13 if d[2] & 1 else 0)
-    return n1 < len(d) and d[n1] == 0xFD
+def _v2_frames(d: bytes, k: int) -> bool:
+    """``d`` starts with ``k`` MAVLink 2 frames back to back (``parse_si`` also reads
+    MAVLink 1)."""
+    o = 0
+    for _ in range(k):
+        if o + 12 > len(d) or d[o] != 0xFD:
+            return False
+        o += 12 + d[o + 1] + (13 if d[o + 2] & 1 else 0)
+    return True
 
 
 @st.composite
