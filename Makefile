@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python -m gcs demo --out out/demo --sensors ideal --estimator truth
+	$(BIN)/python -m gcs demo --out out/demo --sensors realistic --estimator ekf
 
 test: $(STAMP)
 	$(BIN)/ruff check .

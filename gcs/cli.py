@@ -212,7 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="start the simulator and the autopilot, fly, stop them")
     add_flight_arguments(demo)
-    demo.set_defaults(sensors="realistic", estimator="onboard")
+    demo.set_defaults(sensors="realistic", estimator="ekf")
     demo.add_argument("--realtime", action="store_true",
                       help="real time instead of lockstep (both processes)")
     _connection_arguments(demo, instance_default=None)

@@ -37,6 +37,10 @@ def _stream_frames() -> dict[str, tuple[bytes, int]]:
         "odometry": (sim.encode(s.odometry_encode(
             5_000_000, 1, 1, 0.1, 0.2, -1.0, [0.5, 0.5, -0.5, 0.5], 0.0, 0.1, 0.0, 0.0, 0.0,
             0.0, [math.nan] * 21, [math.nan] * 21)), LINK_TRUTH),
+        "nav_odometry": (ap.encode(m.odometry_encode(  # the autopilot's EKF, covariances
+            5_000_000, 1, 8, 0.3, -0.4, -1.2, [1.0, 0.0, 0.0, 0.0], 0.5, -0.25, 0.1, 0.0, 0.0,
+            0.0, [0.04] + [0.0] * 5 + [0.09] + [0.0] * 4 + [0.25] + [0.0] * 9,
+            [math.nan] * 21)), LINK_API),
         "truth_wire": (sim.hil_state_quaternion(
             6_000_000, [1.0, 0.0, 0.0, 0.0], [0.1, -0.2, 0.3], [1.0, -2.0, -3.0],
             [0.5, -0.5, 1.0], [0.0, 0.0, -9.8]), LINK_TRUTH),
