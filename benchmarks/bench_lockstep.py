@@ -1,7 +1,7 @@
 """Lockstep real-time factor across the two real processes (simulator + autopilot over UDP).
 
 Run: ``.venv/bin/python benchmarks/bench_lockstep.py [--rates 250 500] [--sim-s 200 100]
-[--sensors realistic|ideal] [--estimator onboard|truth] [--ground-only] [--repeats 1]``.
+[--sensors realistic|ideal] [--estimator onboard|truth|ekf] [--ground-only] [--repeats 1]``.
 
 For each rate it starts ``python -m simulator --imu-rate R --duration D`` and
 ``python -m autopilot --rate R`` on a free instance (``protocols.ports.find_free_instance``),
@@ -142,7 +142,8 @@ def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str,
         stats_path = Path(tmp) / "ap.json"
         sim = subprocess.Popen(
             [py, "-m", "simulator", "--instance", str(inst), "--imu-rate", f"{rate_hz:g}",
-             "--sensors", sensors, "--duration", f"{sim_s:g}"],
+             "--sensors", sensors, "--duration", f"{sim_s:g}",
+             *(["--gps"] if estimator == "ekf" else [])],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         ap = subprocess.Popen(
@@ -205,7 +206,8 @@ def main() -> None:
                     help="the simulator's sensors (default ideal: with realistic ones the "
                          "onboard estimator's tilt drifts and the vehicle crashes after about "
                          "130 s, REPRODUCTION.md)")
-    ap.add_argument("--estimator", choices=("onboard", "truth"), default="onboard")
+    ap.add_argument("--estimator", choices=("onboard", "truth", "ekf"), default="onboard",
+                    help="the autopilot's estimator (ekf: the simulator sends HIL_GPS)")
     ap.add_argument("--ground-only", action="store_true",
                     help="no flight: the vehicle stays disarmed on the ground")
     ap.add_argument("--repeats", type=int, default=1, help="pairs of runs per rate (best kept)")
