@@ -40,10 +40,11 @@ def fly(case: list[str], seed: int, args: argparse.Namespace, out: Path) -> dict
     if "ekf" in case:
         cmd += ["--gps-receiver", args.receiver]
     t0 = time.monotonic()
+    (out / "summary.json").unlink(missing_ok=True)
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     wall = time.monotonic() - t0
     summary_path = out / "summary.json"
-    if not summary_path.exists():
+    if r.returncode not in (0, 1) or not summary_path.exists():
         return {"failed": r.stderr.strip().splitlines()[-1:] or ["no summary"], "wall_s": wall}
     s = json.loads(summary_path.read_text())
     c = s["comparison"]
@@ -74,9 +75,9 @@ def main() -> None:
           f"{args.receiver}; errors in m (truth against the reference; EKF against truth)")
     print("case | h rms (mean / worst) | h max (worst) | z rms (worst) | EKF h rms | NEES | "
           "observer final (mean) | crashed | failed")
-    for name, case in CASES.items():
-        rows = [fly(case, seed, args, Path(args.out) / f"{name.split(',')[0]}-{k}-{seed}")
-                for k, seed in enumerate(range(args.seeds))]
+    for c, (name, case) in enumerate(CASES.items()):
+        rows = [fly(case, seed, args, Path(args.out) / f"case{c}-seed{seed}")
+                for seed in range(args.seeds)]
         ok = [r for r in rows if "failed" not in r]
 
         def col(key: str, rows: list[dict[str, object]] = ok) -> np.ndarray:
