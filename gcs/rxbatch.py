@@ -34,7 +34,7 @@ from numba import njit
 
 from gcs.tlog import LINK_API, LINK_TRUTH
 from protocols.dialect import eulerfl as mav
-from protocols.mavlink import frame_crc_kernel
+from protocols.mavlink import frame_crc_kernel, payload_uint
 from protocols.types import F64Array
 
 CLOCK_SLACK_S = 10.0  # sim s a clock may jump ahead beyond MAX_SPEED (bursts, startup)
@@ -248,21 +248,11 @@ FULL = 2  # an output is full: take the outputs and call again from the returned
 
 
 @njit(cache=True)
-def _uint_le(b: Any, p: int, plen: int, i: int, n: int) -> int:
-    """Unsigned little-endian ``n`` bytes at payload offset ``i`` (zeros past ``plen``)."""
-    v = 0
-    for k in range(n):
-        if i + k < plen:
-            v |= int(b[p + i + k]) << (8 * k)
-    return v
-
-
-@njit(cache=True)
 def _value(b: Any, p: int, plen: int, off: int, code: int, scratch: Any) -> float:
     """The payload value at ``off`` (zeros past ``plen``) of value code ``code``
     (``_V_CODES`` + size) as a float64."""
     size = code % 10
-    v = _uint_le(b, p, plen, off, size)
+    v = payload_uint(b, p, plen, off, size)
     if code < 10:
         return float(v)
     if code < 20:
@@ -335,7 +325,7 @@ def scan_kernel(b: Any, dgrams: Any, d: int, table: Any, clock: Any, wall_us: in
             p = o + 10
             timed = table[msgid, T_TIME_API if link == LINK_API else T_TIME_TRUTH] == 1
             if timed:
-                raw = _uint_le(b, p, plen, table[msgid, T_TIME_OFF], table[msgid, T_TIME_SIZE])
+                raw = payload_uint(b, p, plen, table[msgid, T_TIME_OFF], table[msgid, T_TIME_SIZE])
                 t = float(raw) * (1e-3 if table[msgid, T_TIME_MS] == 1 else 1e-6)
                 if (clock[C_CHECK] == 1.0 and clock[C_SINCE_WALL_S] >= 0.0
                         and t - clock[C_VEHICLE_S]

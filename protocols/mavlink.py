@@ -993,6 +993,11 @@ def _get_uint(b: Any, p: int, plen: int, i: int, n: int) -> int:
     return v
 
 
+payload_uint = _get_uint
+"""Unsigned little-endian ``n`` bytes at payload offset ``i`` of the frame whose payload
+starts at ``b[p]`` (zeros past ``plen``): for decoders outside this module (gcs.rxbatch)."""
+
+
 @njit(cache=True)
 def _get_int(b: Any, p: int, plen: int, i: int, n: int) -> int:
     v = _get_uint(b, p, plen, i, n)
