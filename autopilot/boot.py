@@ -4,10 +4,11 @@ Loading the compiled kernels takes about 3 s with a warm cache and a minute or t
 machine's first run (numba compiles them). PX4 announces itself while it starts; so does this
 autopilot. ``python -m autopilot`` starts a ``BootAnnouncer`` before it imports anything heavy
 (the generated dialect alone takes ~1 s to import): it binds the two ground ports, sends a
-HEARTBEAT every second (MAV_STATE_BOOT, base_mode 0: no mode yet) to the ground stations' default
-ports and a STATUSTEXT that says what it is waiting for, until the loop takes the sockets over
-after its warm-up. Datagrams that arrive meanwhile stay queued in the sockets and are answered
-then. After that the loop's own heartbeat says MAV_STATE_BOOT (with its mode) until the vehicle
+HEARTBEAT every second (MAV_STATE_BOOT, base_mode 0: no mode yet) to the ground stations'
+default ports and a STATUSTEXT that says what it is waiting for, until the loop takes the
+sockets over after its warm-up. With signing (``--signing-key``) it stays silent: the first
+heartbeat is then the loop's, signed. Datagrams that arrive meanwhile stay queued in the
+sockets and are answered then. After that the loop's own heartbeat says MAV_STATE_BOOT (with its mode) until the vehicle
 can arm, then STANDBY (``state_machine.system_status``).
 
 This module imports only the standard library, fastcrc and the light ``protocols`` modules.
@@ -78,6 +79,7 @@ MAV_SEVERITY_INFO = 6
 MAVLINK_VERSION = 3
 
 PERIOD_S = 1.0  # a HEARTBEAT every second, as the loop sends them
+SIGNING_KEY_ENV = "EULERFL_SIGNING_KEY_FILE"  # (protocols.signing.KEY_FILE_ENV; a test checks)
 TEXT_PERIOD_S = 10.0  # the STATUSTEXT again every this many seconds while loading
 
 
@@ -186,10 +188,14 @@ def start_announcer(argv: Sequence[str]) -> BootAnnouncer | None:
     why, with the full parser)."""
     p = argparse.ArgumentParser(add_help=False, exit_on_error=False)
     add_link_options(p)
+    p.add_argument("--signing-key", default=None)
     try:
         args, _ = p.parse_known_args(list(argv))
     except (argparse.ArgumentError, SystemExit, ValueError):
         return None
+    if args.signing_key is not None or os.environ.get(SIGNING_KEY_ENV):
+        return None  # with signing, the first heartbeat is the loop's, signed (unsigned ones
+        # would be refused by a signed ground station, and would say nothing it can trust)
     cold = kernel_cache_cold()
     text = loading_text(cold)
     try:

@@ -88,8 +88,18 @@ def test_announcer_sends_boot_heartbeats_and_hands_over_its_sockets() -> None:
         rx.close()
 
 
-def test_start_announcer_gives_up_quietly_on_what_main_reports() -> None:
+def test_start_announcer_gives_up_quietly_on_what_main_reports(
+        monkeypatch: pytest.MonkeyPatch) -> None:
     assert boot.start_announcer(["--instance", "-3"]) is None  # main says why, exit 2
+    # with signing the loop's signed heartbeat is the first (unsigned ones would be refused)
+    from protocols.signing import KEY_FILE_ENV
+
+    assert boot.SIGNING_KEY_ENV == KEY_FILE_ENV
+    n0 = ports.find_free_instance(305)
+    assert boot.start_announcer(["--instance", str(n0), "--signing-key", "k.key"]) is None
+    monkeypatch.setenv(KEY_FILE_ENV, "k.key")
+    assert boot.start_announcer(["--instance", str(n0)]) is None
+    monkeypatch.delenv(KEY_FILE_ENV)
     n = ports.find_free_instance(310)
     taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     taken.bind((ports.LOCALHOST, ports.gcs_local_port(n)))

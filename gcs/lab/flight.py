@@ -68,6 +68,10 @@ MAX_SPEED = 2000.0  # sim s per wall s: no pair runs faster; a faster reading is
 Check = Callable[[], None]
 
 
+CRASH_LISTEN_S = 2.0
+"""Wall seconds a flight listens to the truth link before it arms: twice the period at which
+a crashed vehicle's simulator repeats the crash."""
+
 DEMO_START_TIMEOUT_S = 600.0
 """``gcs demo``: longest wait for its own autopilot's first HEARTBEAT and running clock."""
 
@@ -461,6 +465,13 @@ class _Flight:
         t_seen = st.vehicle_time_s
         _wait(client, lambda: st.vehicle_time_s > t_seen, opts.heartbeat_timeout_s, opts.check,
               "the autopilot's clock to run (is the simulator running?)")
+        # a crashed vehicle's simulator repeats the crash on the truth link every second of
+        # wall time (simulator.loop.CRASH_REPEAT_S): listen that long before arming, so a
+        # flight shorter than that in wall time still knows
+        t_listen = time.monotonic()
+        _wait(client, lambda: bool(self.crash_reason)
+              or time.monotonic() - t_listen >= CRASH_LISTEN_S, CRASH_LISTEN_S + 1.0,
+              opts.check, "the truth link")
 
     def arm_and_hold(self) -> None:
         """2-3. Arm; hold where the autopilot's own estimate puts the vehicle (what it resets
