@@ -8,8 +8,8 @@ HEARTBEAT every second (MAV_STATE_BOOT, base_mode 0: no mode yet) to the ground 
 default ports and a STATUSTEXT that says what it is waiting for, until the loop takes the
 sockets over after its warm-up. With signing (``--signing-key``) it stays silent: the first
 heartbeat is then the loop's, signed. Datagrams that arrive meanwhile stay queued in the
-sockets and are answered then. After that the loop's own heartbeat says MAV_STATE_BOOT (with its mode) until the vehicle
-can arm, then STANDBY (``state_machine.system_status``).
+sockets and are answered then. After that the loop's own heartbeat says MAV_STATE_BOOT (with
+its mode) until the vehicle can arm, then STANDBY (``state_machine.system_status``).
 
 This module imports only the standard library, fastcrc and the light ``protocols`` modules.
 The two messages it sends are packed here with their wire layout from common.xml;
