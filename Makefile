@@ -22,11 +22,12 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 # The system tests (real processes on loopback) on one core shared with a busy loop: a test
-# whose verdict depends on the machine's speed fails here before it fails elsewhere.
+# whose verdict depends on the machine's speed fails here before it fails elsewhere. Those
+# known to (marked wallclock, listed in RELIABILITY.md) are left out until they are mended.
 test-loaded: $(STAMP)
 	taskset -c 0 $(BIN)/python -c 'while True: pass' & hog=$$!; \
 	trap 'kill $$hog' EXIT; \
-	taskset -c 0 $(BIN)/python -m pytest -m system
+	taskset -c 0 $(BIN)/python -m pytest -m 'system and not wallclock'
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -379,6 +379,7 @@ def test_simulator_killed_mid_flight_failsafe_then_a_new_simulator_is_taken(
 
 
 @pytest.mark.system
+@pytest.mark.wallclock  # failed on one busy core (make test-loaded): RELIABILITY.md
 def test_autopilot_killed_mid_flight_lockstep_holds_the_clock_and_takes_a_new_one(
         instance: int, tmp_path: Path) -> None:
     """kill -9 of the autopilot in the air, lockstep: the simulator holds its clock (it

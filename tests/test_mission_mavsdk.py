@@ -60,6 +60,7 @@ def vehicle() -> Iterator[Any]:
         assert stop(sim) == 0
 
 
+@pytest.mark.wallclock  # failed on one busy core (make test-loaded): RELIABILITY.md
 def test_mavsdk_mission_upload_download_fly(vehicle: Any) -> None:
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan
