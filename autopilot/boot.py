@@ -202,7 +202,7 @@ def start_announcer(argv: Sequence[str]) -> BootAnnouncer | None:
         ann = BootAnnouncer(args.bind, args.instance, text=text)
     except (OptionError, OSError, ValueError):
         return None
-    if cold:
+    if cold and sys.stderr.isatty():  # (a person at a terminal; a pipe gets the STATUSTEXT)
         print(f"autopilot: {text[len('Booting: '):]}; heartbeats say MAV_STATE_BOOT meanwhile",
               file=sys.stderr, flush=True)
     return ann.start()
