@@ -42,6 +42,10 @@ class VehicleConfigError(ValueError):
     """A vehicle preset is missing, malformed or physically impossible."""
 
 
+MODEL_SCALE_NAMES = ("m", "Ix", "Iy", "Iz", "d")
+"""The model parameters a model scale multiplies, in the order of ``VehicleParams.scaled_each``."""
+
+
 @dataclass(frozen=True)
 class RotorParams:
     thrust_coefficient: float  # N/(rad/s)^2
@@ -96,14 +100,23 @@ class VehicleParams:
 
         The paper's parametric-uncertainty case is ``k = 0.8`` (-20 % on m, Ix, Iy, Iz, d).
         """
-        if not (math.isfinite(k) and k > 0.0):
-            raise VehicleConfigError(f"model scale must be a positive finite number, got {k!r}")
+        return self.scaled_each((k, k, k, k, k), name=f"{self.name} (model x{k:g})")
+
+    def scaled_each(self, k: tuple[float, float, float, float, float],
+                    name: str | None = None) -> VehicleParams:
+        """The controller's model with each of m, Ix, Iy, Iz, d scaled by its own factor
+        (``MODEL_SCALE_NAMES`` order): the model error of one Monte Carlo draw."""
+        if len(k) != len(MODEL_SCALE_NAMES) or not all(
+                _is_number(v) and v > 0.0 for v in k):
+            raise VehicleConfigError("model scales must be five positive finite numbers "
+                                     f"({', '.join(MODEL_SCALE_NAMES)}), got {k!r}")
         return replace(
             self,
-            name=f"{self.name} (model x{k:g})",
-            mass=self.mass * k,
-            inertia=(self.inertia[0] * k, self.inertia[1] * k, self.inertia[2] * k),
-            arm_length=self.arm_length * k,
+            name=name if name is not None else
+            f"{self.name} (model x{','.join(f'{v:g}' for v in k)})",
+            mass=self.mass * k[0],
+            inertia=(self.inertia[0] * k[1], self.inertia[1] * k[2], self.inertia[2] * k[3]),
+            arm_length=self.arm_length * k[4],
         )
 
 

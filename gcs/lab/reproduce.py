@@ -48,7 +48,8 @@ def run_inprocess(spec: FlightSpec) -> FlightResult:
     plant = Plant(plant_vehicle, PlantConfig(physics_rate_hz=spec.physics_rate_hz,
                                              disturbance_moment_frd_nm=spec.wind_moment_frd_nm,
                                              wind_ned_m_s=spec.wind_ned_m_s,
-                                             ground=spec.ground))
+                                             ground=spec.ground),
+                  p_ned=spec.initial_p_ned_m, ypr=spec.initial_ypr_rad)
     core = FlightCore(make_controller(spec.controller, model, adaptive=spec.adaptive,
                                       gamma=spec.gamma, xy_loop=spec.xy_loop), model)
     core.reset(0.0, plant.ypr, plant.p_ned)

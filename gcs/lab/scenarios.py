@@ -48,6 +48,11 @@ class FlightSpec:
     gps_loss: tuple[float, float] | None = None  # (start, duration) of no GPS fix, sim s
     gps_receiver: str = "m9n"  # the simulator's GPS receiver class (simulator.sensors)
     xy_loop: str = "open"  # "open" (the paper) | "closed" (outer x/y loop on the nav estimate)
+    # The model error per parameter (m, Ix, Iy, Iz, d: protocols.vehicle.MODEL_SCALE_NAMES);
+    # None: ``model_scale`` on all five. A Monte Carlo draw sets it.
+    model_scales: tuple[float, float, float, float, float] | None = None
+    initial_p_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the plant at t = 0
+    initial_ypr_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def as_dict(self, names: Iterable[str] | None = None) -> dict[str, Any]:
         """The fields (those in ``names``, default all) as JSON-ready values."""
@@ -61,6 +66,8 @@ class FlightSpec:
         return load_vehicle(self.vehicle)
 
     def model_vehicle(self) -> VehicleParams:
+        if self.model_scales is not None:
+            return self.plant_vehicle().scaled_each(self.model_scales)
         return self.plant_vehicle().scaled(self.model_scale)
 
 
