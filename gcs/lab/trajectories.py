@@ -64,56 +64,114 @@ def _scalars(out: Setpoint, yaw: float, yaw_rate: float) -> Setpoint:
 
 
 @njit(cache=True)
-def _helix(t: float, p: F64Array, v: F64Array) -> None:
+def _helix(t: float, p: F64Array, v: F64Array) -> float:
     c, s = math.cos(0.5 * t), math.sin(0.5 * t)
     p[0], p[1], p[2] = 0.5 * c, 0.5 * s, -1.0 - 0.1 * t
     v[0], v[1], v[2] = -0.25 * s, 0.25 * c, -0.1
+    return math.pi / 3.0
+
+
+@njit(cache=True)
+def _circle(t: float, radius_m: float, period_s: float, alt_m: float, p: F64Array,
+            v: F64Array) -> float:
+    w = 2.0 * math.pi / period_s
+    _fill(p, v, radius_m * math.cos(w * t), radius_m * math.sin(w * t), -alt_m,
+          -radius_m * w * math.sin(w * t), radius_m * w * math.cos(w * t), 0.0)
+    return 0.0
+
+
+@njit(cache=True)
+def _figure8(t: float, size_m: float, period_s: float, alt_m: float, p: F64Array,
+             v: F64Array) -> float:
+    w = 2.0 * math.pi / period_s
+    _fill(p, v, size_m * math.sin(w * t), 0.5 * size_m * math.sin(2.0 * w * t), -alt_m,
+          size_m * w * math.cos(w * t), size_m * w * math.cos(2.0 * w * t), 0.0)
+    return 0.0
+
+
+@njit(cache=True)
+def _hover(alt_m: float, p: F64Array, v: F64Array) -> float:
+    _fill(p, v, 0.0, 0.0, -alt_m, 0.0, 0.0, 0.0)
+    return 0.0
+
+
+@njit(cache=True)
+def _step(t: float, alt_m: float, step_m: float, t_step_s: float, p: F64Array,
+          v: F64Array) -> float:
+    after = t >= t_step_s
+    _fill(p, v, step_m if after else 0.0, 0.0, -alt_m, 0.0, 0.0, 0.0)
+    return math.pi / 2 if after else 0.0
+
+
+ALT_M = 1.5
+"""Altitude of the level trajectories (circle, figure8, hover, step), m above the origin."""
+SIZE_M = 1.0
+"""Radius of the circle, half-width of the figure eight, north step of ``step``, m."""
+PERIOD_S = 20.0
+"""Period of the circle and the figure eight, s."""
+T_STEP_S = 10.0
+"""Time of ``step``'s step, s."""
+
+KERNEL_CODES = {"paper-helix": 0, "circle": 1, "figure8": 2, "hover": 3, "step": 4}
+"""The named trajectories as codes of ``named_setpoint`` (with their default parameters)."""
+
+
+@njit(cache=True)
+def named_setpoint(code: int, t: float, p: F64Array, v: F64Array) -> float:
+    """The named trajectory ``code`` (``KERNEL_CODES``, default parameters) at ``t`` s: fills
+    the position ``p`` (m, NED) and velocity ``v`` (m/s) and returns the yaw (rad; every named
+    trajectory's yaw rate is 0). For compiled loops that fly many vehicles; the functions
+    below are the same kernels. An unknown code gives NaN."""
+    if code == 0:
+        return _helix(t, p, v)
+    if code == 1:
+        return _circle(t, SIZE_M, PERIOD_S, ALT_M, p, v)
+    if code == 2:
+        return _figure8(t, SIZE_M, PERIOD_S, ALT_M, p, v)
+    if code == 3:
+        return _hover(ALT_M, p, v)
+    if code == 4:
+        return _step(t, ALT_M, SIZE_M, T_STEP_S, p, v)
+    _fill(p, v, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
+    return math.nan
 
 
 def paper_helix(t: float, *, out: Setpoint | None = None) -> Setpoint:
     """Section IV: x = cos(t/2)/2, y = sin(t/2)/2, z = -1 - t/10 (a climb in NED), psi = pi/3.
 
-    (The formula is the kernel ``_helix``: the paper's flight asks for it every tick.)"""
+    (Each formula here is a kernel, ``named_setpoint`` of compiled loops calls the same.)"""
     sp = Setpoint() if out is None else out
-    _helix(float(t), sp.p_ned, sp.v_ned)
-    return _scalars(sp, math.pi / 3.0, 0.0)
+    return _scalars(sp, _helix(float(t), sp.p_ned, sp.v_ned), 0.0)
 
 
-def circle(t: float, radius_m: float = 1.0, period_s: float = 20.0, alt_m: float = 1.5, *,
-           out: Setpoint | None = None) -> Setpoint:
+def circle(t: float, radius_m: float = SIZE_M, period_s: float = PERIOD_S,
+           alt_m: float = ALT_M, *, out: Setpoint | None = None) -> Setpoint:
     """A level circle of ``radius_m`` about the origin at ``alt_m`` above it, yaw 0."""
-    w = 2.0 * math.pi / period_s
-    return _sp(
-        (radius_m * math.cos(w * t), radius_m * math.sin(w * t), -alt_m),
-        0.0,
-        (-radius_m * w * math.sin(w * t), radius_m * w * math.cos(w * t), 0.0),
-        out=out,
-    )
+    sp = Setpoint() if out is None else out
+    yaw = _circle(float(t), float(radius_m), float(period_s), float(alt_m), sp.p_ned, sp.v_ned)
+    return _scalars(sp, yaw, 0.0)
 
 
-def figure8(t: float, size_m: float = 1.0, period_s: float = 20.0, alt_m: float = 1.5, *,
-            out: Setpoint | None = None) -> Setpoint:
+def figure8(t: float, size_m: float = SIZE_M, period_s: float = PERIOD_S,
+            alt_m: float = ALT_M, *, out: Setpoint | None = None) -> Setpoint:
     """A level figure eight (lemniscate of Gerono) of half-width ``size_m``, yaw 0."""
-    w = 2.0 * math.pi / period_s
-    return _sp(
-        (size_m * math.sin(w * t), 0.5 * size_m * math.sin(2.0 * w * t), -alt_m),
-        0.0,
-        (size_m * w * math.cos(w * t), size_m * w * math.cos(2.0 * w * t), 0.0),
-        out=out,
-    )
+    sp = Setpoint() if out is None else out
+    yaw = _figure8(float(t), float(size_m), float(period_s), float(alt_m), sp.p_ned, sp.v_ned)
+    return _scalars(sp, yaw, 0.0)
 
 
-def hover(t: float, alt_m: float = 1.5, *, out: Setpoint | None = None) -> Setpoint:
+def hover(t: float, alt_m: float = ALT_M, *, out: Setpoint | None = None) -> Setpoint:
     """Hold ``alt_m`` above the origin, yaw 0."""
-    return _sp((0.0, 0.0, -alt_m), 0.0, (0.0, 0.0, 0.0), out=out)
+    sp = Setpoint() if out is None else out
+    return _scalars(sp, _hover(float(alt_m), sp.p_ned, sp.v_ned), 0.0)
 
 
-def step(t: float, alt_m: float = 1.5, step_m: float = 1.0, t_step_s: float = 10.0, *,
-         out: Setpoint | None = None) -> Setpoint:
+def step(t: float, alt_m: float = ALT_M, step_m: float = SIZE_M, t_step_s: float = T_STEP_S,
+         *, out: Setpoint | None = None) -> Setpoint:
     """Hover at ``alt_m``, then at ``t_step_s`` a 1 m step north and a 90 degree yaw step."""
-    after = t >= t_step_s
-    return _sp((step_m if after else 0.0, 0.0, -alt_m), math.pi / 2 if after else 0.0,
-               (0.0, 0.0, 0.0), out=out)
+    sp = Setpoint() if out is None else out
+    yaw = _step(float(t), float(alt_m), float(step_m), float(t_step_s), sp.p_ned, sp.v_ned)
+    return _scalars(sp, yaw, 0.0)
 
 
 @dataclass(frozen=True)
