@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from gcs.campaign.batch import build_fleet, fly_batch, metrics_of, new_tally, tel_index
+from gcs.campaign.batch import MAX_THREADS, build_fleet, fly_batch, metrics_of, new_tally, tel_index
 from gcs.campaign.batch_kernels import TRACE_CHANNELS, TRACE_COLUMNS, Trace, fly_fleet
 from gcs.campaign.metrics import METRICS, metrics_from_summary
 from gcs.flightlog import CHANNELS
@@ -74,7 +74,7 @@ def test_each_run_is_its_own_flight_whatever_its_neighbours() -> None:
              replace(_paper("nominal", 1.0), control_rate_hz=250.0, xy_loop="closed"),
              replace(_paper("nominal"), model_scales=(1.3, 0.7, 0.7, 1.3, 1.0), ground=True,
                      trajectory="step")]
-    batch = fly_batch(specs, threads=2)
+    batch = fly_batch(specs, threads=min(2, MAX_THREADS))
     alone = [fly_batch([s], threads=1).run(0) for s in specs]
     for i in range(len(specs)):
         assert batch.run(i) == alone[i]

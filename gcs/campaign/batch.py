@@ -42,7 +42,7 @@ from gcs.campaign.metrics import ERROR_AXES, METRICS, OBSERVER_AXES, BatchResult
 from gcs.flightlog import CHANNELS, FlightLog
 from gcs.lab.scenarios import FlightSpec
 from gcs.lab.trajectories import KERNEL_CODES
-from protocols.vehicle import load_vehicle
+from protocols.vehicle import VehicleParams, load_vehicle
 from simulator.plant import Plant, PlantConfig
 
 MAX_THREADS: int = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]
@@ -118,12 +118,18 @@ def build_fleet(specs: Sequence[FlightSpec], t_end_s: Sequence[float] | None = N
     sets up its plant and flight core; ``t_end_s``: each run's last row, when known (default:
     its duration), for the summary's last-10-s window. Raises ValueError naming the run."""
     rows: list[tuple[np.ndarray, ...]] = []
+    inv_mass = np.empty(len(specs))
+    plants: dict[str, VehicleParams] = {}  # (a preset is read once, not once per run)
     for i, spec in enumerate(specs):
         try:
             check_spec(spec)
-            rows.append(_vehicle_rows(spec))
+            if spec.vehicle not in plants:
+                plants[spec.vehicle] = spec.plant_vehicle()
+            model = spec.model_vehicle()
+            rows.append(_vehicle_rows(spec, plants[spec.vehicle], model))
         except ValueError as exc:
             raise ValueError(f"run {i}: {exc}") from exc
+        inv_mass[i] = 1.0 / model.mass
     buf, prm, par, st, tel, u, foh, ws, obs_x, meas = (np.stack(c) for c in zip(*rows, strict=True))
     n_steps = np.array([int(round(s.duration_s * s.control_rate_hz)) for s in specs])
     dt = np.array([1.0 / s.control_rate_hz for s in specs])
@@ -131,7 +137,7 @@ def build_fleet(specs: Sequence[FlightSpec], t_end_s: Sequence[float] | None = N
     return Fleet(
         plant_buf=buf, plant_prm=prm, par=par, st=st, tel=tel, u=u, foh=foh, mix_ws=ws,
         obs_x=obs_x, meas=meas, sp=np.zeros((len(specs), 6)),
-        inv_mass=np.array([1.0 / s.model_vehicle().mass for s in specs]),
+        inv_mass=inv_mass,
         wind_true_frd=np.array([s.wind_moment_frd_nm for s in specs], dtype=np.float64),
         dt=dt, n_steps=n_steps,
         decim=np.array([max(1, int(round(s.control_rate_hz / s.log_rate_hz))) for s in specs]),
@@ -139,11 +145,11 @@ def build_fleet(specs: Sequence[FlightSpec], t_end_s: Sequence[float] | None = N
         t_final_from=t_end - FINAL_WINDOW_S)
 
 
-def _vehicle_rows(spec: FlightSpec) -> tuple[np.ndarray, ...]:
+def _vehicle_rows(spec: FlightSpec, vehicle: VehicleParams, model: VehicleParams
+                  ) -> tuple[np.ndarray, ...]:
     """One run's (plant_buf, plant_prm, par, st, tel, u, foh, mix_ws, obs_x, meas), set up as
-    ``run_inprocess`` sets up its flight."""
-    model = spec.model_vehicle()
-    plant = Plant(spec.plant_vehicle(),
+    ``run_inprocess`` sets up its flight (``vehicle``, ``model``: the spec's plant and model)."""
+    plant = Plant(vehicle,
                   PlantConfig(physics_rate_hz=spec.physics_rate_hz,
                               disturbance_moment_frd_nm=spec.wind_moment_frd_nm,
                               wind_ned_m_s=spec.wind_ned_m_s, ground=spec.ground),
