@@ -86,11 +86,14 @@ def test_each_run_is_its_own_flight_whatever_its_neighbours() -> None:
 
 def test_a_crash_in_the_middle_stops_alone() -> None:
     good = _paper("wind")
-    res = fly_batch([good, CRASH, good])
+    res = fly_batch([good, CRASH, good], trace_runs=[1])
     crash = res.run(1)
     assert crash["crashed"] == 1.0 and crash["nonfinite"] == 0.0
     assert crash["t_end_s"] < CRASH.duration_s
-    _assert_metrics(crash, _solo(CRASH))  # (its last-10-s window ends at its crash)
+    ref = run_inprocess(CRASH)
+    _assert_metrics(crash, metrics_from_summary(ref.summary))  # (its window ends at its crash)
+    assert res.traces[1].n == ref.log.n
+    np.testing.assert_array_equal(res.traces[1]["p_true_ned"], ref.log["p_true_ned"])
     want = _solo(good)
     _assert_metrics(res.run(0), want)
     _assert_metrics(res.run(2), want)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from functools import lru_cache
 
 import numba
 import numpy as np
@@ -165,30 +166,25 @@ def _vehicle_rows(spec: FlightSpec, vehicle: VehicleParams, model: VehicleParams
             core.meas_buffer)
 
 
-_TEL_INDEX: list[TelIndex] = []
-
-
+@lru_cache(maxsize=1)
 def tel_index() -> TelIndex:
     """Where the flight core's arrays hold the logged values: each view the controller and the
     core hand out, located by filling their arrays with their own indices."""
-    if not _TEL_INDEX:
-        model = load_vehicle("paper")
-        core = FlightCore(make_controller("euler-fl", model), model)
-        ctrl = core.kernel_controller()
-        assert ctrl is not None
-        tel = ctrl.kernel_state(0.0, 0.002)[3]
-        tel[:] = np.arange(tel.size)
-        core.meas_buffer[:] = np.arange(core.meas_buffer.size)
-        views = ctrl.telemetry_views()
+    model = load_vehicle("paper")
+    core = FlightCore(make_controller("euler-fl", model), model)
+    ctrl = core.kernel_controller()
+    assert ctrl is not None
+    tel = ctrl.kernel_state(0.0, 0.002)[3]
+    tel[:] = np.arange(tel.size)
+    core.meas_buffer[:] = np.arange(core.meas_buffer.size)
+    views = ctrl.telemetry_views()
 
-        def at(view: np.ndarray) -> np.ndarray:
-            return np.asarray(view, dtype=np.int64).copy()
+    def at(view: np.ndarray) -> np.ndarray:
+        return np.asarray(view, dtype=np.int64).copy()
 
-        _TEL_INDEX.append(TelIndex(
-            ref_p_ned=at(views["ref_p_ned"]), ypr_desired=at(views["ypr_desired"]),
-            u=at(views["u"]), wind_est_frd=at(views["wind_moment_estimate_frd"]),
-            s=at(views["s"]), obs_belief=at(core.observer_belief_view)))
-    return _TEL_INDEX[0]
+    return TelIndex(ref_p_ned=at(views["ref_p_ned"]), ypr_desired=at(views["ypr_desired"]),
+                    u=at(views["u"]), wind_est_frd=at(views["wind_moment_estimate_frd"]),
+                    s=at(views["s"]), obs_belief=at(core.observer_belief_view))
 
 
 def new_tally(n: int) -> Tally:
