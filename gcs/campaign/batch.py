@@ -7,7 +7,8 @@ up by the same classes (``Plant``, ``FlightCore``), their kernel arrays stacked 
 it keeps the summary's statistics as running sums and extremes, so
 ``fly_batch([spec]).run(0)`` equals ``metrics_from_summary(run_inprocess(spec).summary)``:
 every metric bit for bit except the ``rms`` values, whose sums of squares are added in another
-order (numpy's pairwise sums per log chunk against one running sum), within 1e-12 relative.
+order (numpy's pairwise sums per log chunk; here one compensated running sum, as close to the
+exact sum), within 1e-12 relative.
 
 A run that stops early (a crash, a non-finite value) ends its summary's last-10-s window at
 its own last row, which is known only after the flight: those runs are flown a second time with
@@ -190,7 +191,8 @@ def tel_index() -> TelIndex:
 def new_tally(n: int) -> Tally:
     """The kernel's results for ``n`` runs before they fly."""
     sq_n = ERROR_QUANTITIES + OBSERVER_QUANTITIES
-    return Tally(sq=np.zeros((n, sq_n)), max_final=np.full((n, ERROR_QUANTITIES), -math.inf),
+    return Tally(sq=np.zeros((n, sq_n)), sq_comp=np.zeros((n, sq_n)),
+                 max_final=np.full((n, ERROR_QUANTITIES), -math.inf),
                  max_obs=np.full((n, OBSERVER_QUANTITIES), -math.inf),
                  final_obs=np.full((n, OBSERVER_QUANTITIES), math.nan),
                  rows=np.zeros(n, dtype=np.int64), t_end=np.zeros(n),
@@ -201,7 +203,8 @@ def new_tally(n: int) -> Tally:
 def metrics_of(tally: Tally) -> dict[str, np.ndarray]:
     """``METRICS`` from the kernel's sums, as ``gcs.flightlog.summarize`` reports them."""
     rows = np.maximum(tally.rows, 1)
-    rms = np.where(tally.rows > 0, np.sqrt(tally.sq / rows[:, None]).T, math.nan)
+    rms = np.where(tally.rows > 0, np.sqrt((tally.sq + tally.sq_comp) / rows[:, None]).T,
+                   math.nan)
     out: dict[str, np.ndarray] = {}
     for j, axis in enumerate(ERROR_AXES):
         out[f"errors.{axis}.rms"] = rms[j]

@@ -94,6 +94,7 @@ class Tally(NamedTuple):
     """Per-vehicle results the kernel accumulates (zeros and -inf before the flight)."""
 
     sq: F64Array  # (N, 8) sums of squares: 6 errors, then the observer's x, y
+    sq_comp: F64Array  # (N, 8) their running compensations (Neumaier): the sum is sq + sq_comp
     max_final: F64Array  # (N, 6) max |error| over rows with t >= t_final_from (-inf: none)
     max_obs: F64Array  # (N, 2) max |observer error|
     final_obs: F64Array  # (N, 2) the last row's observer error
@@ -178,6 +179,18 @@ def _wrap(a: float) -> float:
 
 
 @njit(cache=True)
+def _add(total: F64Array, comp: F64Array, j: int, x: float) -> None:
+    """``total[j] += x`` compensated (Neumaier): ``total[j] + comp[j]`` is the sum within a
+    rounding or two, whatever the number of rows (numpy's pairwise sums are as close)."""
+    t = total[j] + x
+    if abs(total[j]) >= abs(x):
+        comp[j] += (total[j] - t) + x
+    else:
+        comp[j] += (x - t) + total[j]
+    total[j] = t
+
+
+@njit(cache=True)
 def _tally_row(i: int, t: float, t_fin: float, buf: F64Array, tel: F64Array, meas: F64Array,
                ix: TelIndex, out: Tally) -> None:
     """Add one log row's quantities (``gcs.flightlog.SUMMARY_QUANTITIES``) to vehicle ``i``."""
@@ -187,12 +200,12 @@ def _tally_row(i: int, t: float, t_fin: float, buf: F64Array, tel: F64Array, mea
             e = _wrap(tel[ix.ypr_desired[j]] - buf[OUT_YPR + j])
         else:
             e = tel[ix.ref_p_ned[j - 3]] - buf[j - 3]
-        out.sq[i, j] += e * e
+        _add(out.sq[i], out.sq_comp[i], j, e * e)
         if final:
             out.max_final[i, j] = max(out.max_final[i, j], abs(e))
     for j in range(OBSERVER_QUANTITIES):
         e = meas[ix.obs_belief[j]] - buf[j]
-        out.sq[i, ERROR_QUANTITIES + j] += e * e
+        _add(out.sq[i], out.sq_comp[i], ERROR_QUANTITIES + j, e * e)
         out.max_obs[i, j] = max(out.max_obs[i, j], abs(e))
         out.final_obs[i, j] = e
     out.rows[i] += 1
