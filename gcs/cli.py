@@ -12,7 +12,7 @@ import argparse
 import os
 import sys
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from gcs.lab.scenarios import add_flight_arguments, add_flown_arguments
 from gcs.lab.trajectories import TrajectoryError
@@ -263,7 +263,112 @@ def build_parser() -> argparse.ArgumentParser:
     rep2.add_argument("--no-rrd", action="store_true", help="skip the .rrd")
     rep2.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     rep2.set_defaults(func=_cmd("cmd_report"))
+    _campaign_parser(sub)
     return parser
+
+
+def _campaign_parser(sub: Any) -> None:
+    from protocols.cli_args import positive_number
+
+    camp = sub.add_parser(
+        "campaign", help="Monte Carlo campaign: many flights with drawn model error, wind and "
+        "initial state; percentiles, failure rate, worst runs (docs/campaigns.md)",
+        description="Fly RUNS flights, each drawn from its own seed (a child of SEED), and "
+        "write OUT/campaign.json, OUT/runs.parquet, figures and the worst runs' .rrd.")
+    camp.add_argument("--runs", type=int, default=100, help="number of runs (default 100)")
+    camp.add_argument("--duration", type=positive_number, default=None,
+                      help="flight time of each run, s (default: the config's, else 10)")
+    camp.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    camp.add_argument("--out", default=None, help="output directory (required)")
+    camp.add_argument("--config", default=None, metavar="FILE.toml",
+                      help="the distributions (docs/campaigns.md)")
+    camp.add_argument("--set", dest="settings", action="append", default=[],
+                      metavar="NAME=LO:HI",
+                      help="a distribution over the config, e.g. model_scale=0.7:1.3, "
+                           "wind_moment_frd_nm.p=0:0.04, trajectory=paper-helix,circle, "
+                           "adaptive=on|off|both (repeatable)")
+    camp.add_argument("--workers", type=int, default=None, metavar="K",
+                      help="local worker processes (default: one per core; 0: this process)")
+    camp.add_argument("--dask-scheduler", default=None, metavar="ADDRESS",
+                      help="fly on an existing Dask cluster (tcp://host:8786)")
+    camp.add_argument("--chunk-runs", type=int, default=None, metavar="N",
+                      help="runs per task (default: about four tasks per worker)")
+    camp.add_argument("--fail-angle", type=positive_number, default=0.1, metavar="RAD",
+                      help="failed: an angle error over the last 10 s above this (default 0.1)")
+    camp.add_argument("--fail-xy", type=positive_number, default=0.5, metavar="M",
+                      help="failed: an x or y error over the last 10 s above this (default 0.5)")
+    camp.add_argument("--fail-z", type=positive_number, default=0.2, metavar="M",
+                      help="failed: a z error over the last 10 s above this (default 0.2)")
+    camp.add_argument("--worst", type=int, default=3,
+                      help="worst runs traced in the figures and the .rrd (default 3)")
+    camp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    camp.add_argument("--no-rrd", action="store_true", help="skip the worst runs' .rrd")
+    csub = camp.add_subparsers(dest="campaign_command", required=False)
+    rp = csub.add_parser("replay", help="fly one run of a campaign again and compare")
+    rp.add_argument("dir", help="the campaign's output directory (its campaign.json)")
+    rp.add_argument("run", type=int, help="run index")
+    rp.add_argument("--sitl", action="store_true",
+                    help="through the simulator and autopilot processes (default: in process)")
+    rp.add_argument("--out", dest="replay_out", default=None,
+                    help="the flight's outputs (default DIR/replay-RUN)")
+    rp.add_argument("--rtol", type=float, default=None,
+                    help="relative tolerance (default 1e-6 in process, 0.05 with --sitl)")
+    rp.add_argument("--atol", type=float, default=None,
+                    help="absolute tolerance (default 1e-9 in process, 5e-3 with --sitl)")
+    rp.add_argument("--no-figures", dest="replay_no_figures", action="store_true",
+                    help="skip the flight's PNG figures")
+    camp.set_defaults(func=cmd_campaign)
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from gcs.campaign import campaign as cp
+    from gcs.campaign.results import FailureCriterion
+
+    if args.campaign_command == "replay":
+        doc = cp.load_campaign(args.dir)
+        run = cp.replay_run(doc, args.run)
+        out = Path(args.replay_out or Path(args.dir) / f"replay-{args.run}")
+        base = cp.SITL_TOLERANCE if args.sitl else cp.IN_PROCESS_TOLERANCE
+        tol = cp.Tolerance(rtol=base.rtol if args.rtol is None else args.rtol,
+                           atol=base.atol if args.atol is None else args.atol)
+        if args.sitl:
+            why = cp.sitl_refusal(run.spec)
+            if why is not None:
+                raise ValueError(f"run {args.run} cannot fly through the two processes: {why}"
+                                 "; replay it in process (without --sitl)")
+            argv = cp.demo_argv(run.spec, out)
+            if args.replay_no_figures:
+                argv.append("--no-figures")
+            code = main(argv)
+            if code not in (0, 1):
+                return code
+            flown = cp.summary_metrics(out)
+        else:
+            flown = cp.replay_inprocess(run.spec, out, figures=not args.replay_no_figures)
+        stored = doc["runs"][args.run]["metrics"]
+        bad = tol.differences(stored, flown)
+        cp.print_comparison(stored, flown, bad)
+        verdict = f"{len(bad)} metric(s) differ" if bad else "the same"
+        how = "through the two processes" if args.sitl else "in process"
+        print(f"run {args.run} replayed {how} into {out}: {verdict} "
+              f"(|replay - campaign| <= {tol.atol:g} + {tol.rtol:g} |campaign|)")
+        return 1 if bad else 0
+    if args.out is None:
+        raise ValueError("campaign: --out DIR is required")
+    if args.worst < 0:
+        raise ValueError(f"--worst must be 0 or more, got {args.worst}")
+    dist = cp.distribution(args.config, args.settings, args.duration)
+    criterion = FailureCriterion(angle_rad=args.fail_angle, xy_m=args.fail_xy, z_m=args.fail_z)
+    outputs = cp.fly_campaign(dist, args.seed, args.runs, Path(args.out), criterion=criterion,
+                              workers=args.workers, scheduler=args.dask_scheduler,
+                              chunk_runs=args.chunk_runs, figures=not args.no_figures,
+                              worst=args.worst, rrd=not args.no_rrd)
+    cp.print_report(outputs.document)
+    print(f"wrote {', '.join(str(f) for f in outputs.files[:2])}"
+          + (f" and {len(outputs.files) - 2} more" if len(outputs.files) > 2 else ""))
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

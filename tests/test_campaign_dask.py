@@ -1,0 +1,51 @@
+"""A campaign on a Dask LocalCluster of two worker processes, one of which is killed mid-campaign
+by the chunk it runs: the chunk runs again elsewhere and the result is one machine's."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.campaign.distributions import Distribution, distribution_from_dict
+from gcs.campaign.metrics import METRICS
+from gcs.campaign.run import Chunk, ChunkResult, fly_chunk, run_campaign
+
+pytestmark = pytest.mark.system
+
+DIST = {"model_scale": {"m": [0.8, 1.2], "Iz": [0.8, 1.2]},
+        "wind_moment_frd_nm": {"q": [0.0, 0.06]}, "adaptive": [False, True],
+        "duration_s": 0.5}
+
+
+def _killing_task(marker: Path, victim: int):  # noqa: ANN202 (a closure shipped to workers)
+    def task(dist: Distribution, seed: int, chunk: Chunk) -> ChunkResult:
+        if chunk.index == victim and not marker.exists():
+            marker.write_text(str(os.getpid()))
+            os._exit(1)  # the worker process dies in the middle of its chunk
+        return fly_chunk(dist, seed, chunk)
+
+    return task
+
+
+def test_a_killed_worker_costs_its_chunk_and_the_result_is_one_machines(tmp_path: Path) -> None:
+    from dask.distributed import Client, LocalCluster
+
+    dist = distribution_from_dict(DIST)
+    here = run_campaign(dist, 21, 6, workers=0, chunk_runs=2)
+    marker = tmp_path / "killed"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        pids_before = set(client.run(os.getpid).values())
+        there = run_campaign(dist, 21, 6, scheduler=cluster.scheduler_address, chunk_runs=2,
+                             task=_killing_task(marker, victim=1))
+    assert marker.exists() and int(marker.read_text()) in pids_before
+    assert there.execution["chunks"] == 3 and there.execution["duplicate_results_ignored"] == 0
+    np.testing.assert_array_equal(there.seeds, here.seeds)
+    for m in METRICS:
+        np.testing.assert_array_equal(there.metrics[m], here.metrics[m], err_msg=m)
+    for p, v in here.params.items():
+        assert list(there.params[p]) == list(v)
+    assert there.vehicle_steps == here.vehicle_steps == 6 * 250
