@@ -11,7 +11,7 @@ import pytest
 
 from gcs.campaign.distributions import Distribution, distribution_from_dict
 from gcs.campaign.metrics import METRICS
-from gcs.campaign.run import Chunk, ChunkResult, fly_chunk, run_campaign
+from gcs.campaign.run import Chunk, ChunkResult, fly_chunk, local_cluster, run_campaign
 
 pytestmark = pytest.mark.system
 
@@ -21,23 +21,22 @@ DIST = {"model_scale": {"m": [0.8, 1.2], "Iz": [0.8, 1.2]},
 
 
 def _killing_task(marker: Path, victim: int):  # noqa: ANN202 (a closure shipped to workers)
-    def task(dist: Distribution, seed: int, chunk: Chunk) -> ChunkResult:
+    def task(dist: Distribution, seed: int, chunk: Chunk, threads: int | None) -> ChunkResult:
         if chunk.index == victim and not marker.exists():
             marker.write_text(str(os.getpid()))
             os._exit(1)  # the worker process dies in the middle of its chunk
-        return fly_chunk(dist, seed, chunk)
+        return fly_chunk(dist, seed, chunk, threads)
 
     return task
 
 
 def test_a_killed_worker_costs_its_chunk_and_the_result_is_one_machines(tmp_path: Path) -> None:
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
     dist = distribution_from_dict(DIST)
-    here = run_campaign(dist, 21, 6, workers=0, chunk_runs=2)
+    here = run_campaign(dist, 21, 6, workers=0, chunk_runs=2)  # (its kernels: loaded here)
     marker = tmp_path / "killed"
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+    with local_cluster(2) as cluster, Client(cluster) as client:
         pids_before = set(client.run(os.getpid).values())
         there = run_campaign(dist, 21, 6, scheduler=cluster.scheduler_address, chunk_runs=2,
                              task=_killing_task(marker, victim=1))

@@ -26,7 +26,7 @@ import sys
 import time
 import uuid
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -69,10 +69,12 @@ class ChunkResult:
     wall_time_s: float
 
 
-def fly_chunk(dist: Distribution, campaign_seed: int, chunk: Chunk) -> ChunkResult:
-    """Fly the chunk's runs in one batch (a pure function of the three arguments)."""
+def fly_chunk(dist: Distribution, campaign_seed: int, chunk: Chunk,
+              threads: int | None = None) -> ChunkResult:
+    """Fly the chunk's runs in one batch on ``threads`` threads (``fly_batch``'s); its
+    numbers are a pure function of the first three arguments."""
     runs = [campaign_run(dist, campaign_seed, i) for i in range(chunk.start, chunk.stop)]
-    result = fly_batch([r.spec for r in runs])
+    result = fly_batch([r.spec for r in runs], threads=threads)
     return ChunkResult(chunk=chunk, seeds=[r.seed for r in runs],
                        params={p: [r.params[p] for r in runs] for p in PARAMETERS},
                        metrics={m: np.asarray(result.metrics[m], dtype=np.float64)
@@ -81,7 +83,8 @@ def fly_chunk(dist: Distribution, campaign_seed: int, chunk: Chunk) -> ChunkResu
                        wall_time_s=float(result.wall_time_s))
 
 
-ChunkTask = Callable[[Distribution, int, Chunk], ChunkResult]
+ChunkTask = Callable[[Distribution, int, Chunk, int | None], ChunkResult]
+"""``fly_chunk``'s signature: (distribution, campaign seed, chunk, threads)."""
 
 
 @dataclass
@@ -137,7 +140,7 @@ def _progress(total: int, show: bool) -> Any:
 def _results_here(task: ChunkTask, dist: Distribution, seed: int,
                   todo: list[Chunk]) -> Iterator[ChunkResult]:
     for c in todo:
-        yield task(dist, seed, c)
+        yield task(dist, seed, c, None)  # (the batch on every core of this machine)
 
 
 def _results_dask(client: Any, task: ChunkTask, dist: Distribution, seed: int,
@@ -145,7 +148,8 @@ def _results_dask(client: Any, task: ChunkTask, dist: Distribution, seed: int,
     from dask.distributed import as_completed
 
     token = uuid.uuid4().hex[:12]  # this campaign's task keys: apart from any other's
-    futures = [client.submit(task, dist, seed, c, key=f"campaign-{token}-chunk-{c.index}",
+    # one thread per task: a worker's parallelism is its task slots (nthreads)
+    futures = [client.submit(task, dist, seed, c, 1, key=f"campaign-{token}-chunk-{c.index}",
                              retries=retries, pure=False) for c in todo]
     try:
         for fut in as_completed(futures):
@@ -154,6 +158,26 @@ def _results_dask(client: Any, task: ChunkTask, dist: Distribution, seed: int,
             yield r
     finally:
         client.cancel(futures)
+
+
+def local_cluster(n_workers: int) -> Any:
+    """A ``dask.distributed.LocalCluster`` of ``n_workers`` worker processes, one thread each.
+
+    On Linux the workers are forked from this process (dask's default spawns them): they start
+    with its modules and loaded kernels instead of importing and loading them again each."""
+    import dask
+    from dask.distributed import LocalCluster
+
+    method = "fork" if sys.platform.startswith("linux") else "spawn"
+    with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+        return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                            dashboard_address=None)
+
+
+def warm_up(dist: Distribution, campaign_seed: int) -> None:
+    """Fly run 0 for two control ticks here: its kernels loaded once, before workers fork."""
+    spec = campaign_run(dist, campaign_seed, 0).spec
+    fly_batch([replace(spec, duration_s=2.0 / spec.control_rate_hz)])
 
 
 def run_campaign(dist: Distribution, campaign_seed: int, runs: int, *,
@@ -181,14 +205,14 @@ def run_campaign(dist: Distribution, campaign_seed: int, runs: int, *,
         if scheduler is None and n_workers == 0:
             where["where"] = "this process"
         else:
-            from dask.distributed import Client, LocalCluster
+            from dask.distributed import Client
 
             if scheduler is not None:
                 client = Client(scheduler)
                 where["where"] = f"dask scheduler {scheduler}"
             else:
-                cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1,
-                                       processes=True, dashboard_address=None)
+                warm_up(dist, campaign_seed)
+                cluster = local_cluster(n_workers)
                 client = Client(cluster)
                 where["where"] = f"local dask cluster of {n_workers} worker processes"
             where["workers"] = len(client.scheduler_info().get("workers", {}))
