@@ -22,7 +22,7 @@ from gcs.campaign.distributions import (
     run_seed,
 )
 from gcs.campaign.metrics import METRICS
-from gcs.campaign.results import FailureCriterion, percentiles
+from gcs.campaign.results import FailureCriterion, percentiles, rank_correlations
 from gcs.campaign.run import Chunk, Collector, chunks, fly_chunk, run_campaign
 from gcs.cli import main
 
@@ -142,6 +142,25 @@ def test_percentiles_and_failure_by_hand() -> None:
     assert crit.score(m)[1] == pytest.approx(1.2)
 
 
+def test_rank_correlation_names_the_driving_parameter() -> None:
+    dist = distribution_from_dict({"model_scale": {"m": [0.5, 1.5], "d": [0.5, 1.5]}})
+    n = 5
+    col = Collector(dist, 0, n)
+    col.result.params["model_scale.m"][:] = [0.6, 0.9, 1.0, 1.2, 1.4]
+    col.result.params["model_scale.d"][:] = [1.0, 0.6, 1.4, 0.9, 1.2]
+    for m in METRICS:
+        col.result.metrics[m][:] = 0.0
+    col.result.metrics["errors.x.max_final_10s"][:] = [0.01, 0.02, 0.03, 0.3, 0.9]
+    col.result.metrics["crashed"][4] = 1.0
+    rc = rank_correlations(col.result, FailureCriterion())
+    assert rc["failure_score"]["model_scale.m"] == pytest.approx(1.0)
+    assert rc["x_max_final_10s"]["model_scale.m"] == pytest.approx(1.0)
+    # d's ranks 3 1 5 2 4 against 1 2 3 4 5: Spearman 1 - 6 * (4 + 1 + 4 + 4 + 1) / 120
+    assert rc["x_max_final_10s"]["model_scale.d"] == pytest.approx(1 - 6 * 14 / 120)
+    assert "model_scale.Ix" not in rc["failure_score"]  # (fixed: not drawn)
+    assert rc["z_max_final_10s"]["model_scale.m"] is None  # (z does not vary)
+
+
 def _tiny(tmp_path: Path, *extra: str) -> tuple[Path, dict]:
     cfg = tmp_path / "c.toml"
     cfg.write_text('trajectory = ["paper-helix"]\nadaptive = [false, true]\n'
@@ -184,6 +203,8 @@ def test_campaign_files_schema_and_percentiles(tmp_path: Path) -> None:
     for f in ("histograms.png", "cdfs.png", "worst_runs.png"):
         assert (out / f).stat().st_size > 1000
     assert len(doc["worst_runs"]) == 3
+    assert set(doc["rank_correlations"]["failure_score"]) == {
+        "model_scale.m", "model_scale.d", "wind_moment_frd_nm.r", "adaptive"}
     assert all((out / "worst" / f"run-{i}.rrd").is_file() for i in doc["worst_runs"])
 
 

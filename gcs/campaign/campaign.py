@@ -99,6 +99,11 @@ def print_report(doc: dict[str, Any], file: Any = None) -> None:
         cells = " ".join(f"{p[k]:10.3g}" if p[k] is not None else f"{'-':>10s}"
                          for k in ("p5", "p50", "p95", "p99", "max"))
         print(f"  {name:28s} {cells}", file=file)
+    for target, row in doc["rank_correlations"].items():
+        ranked = sorted(((abs(r), p, r) for p, r in row.items() if r is not None), reverse=True)
+        if ranked:
+            print(f"  {target} rises most with: "
+                  + ", ".join(f"{p} ({r:+.2f})" for _, p, r in ranked[:3]), file=file)
 
 
 def load_campaign(directory: str | Path) -> dict[str, Any]:

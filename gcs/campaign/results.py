@@ -75,6 +75,46 @@ def worst_runs(result: CampaignResult, criterion: FailureCriterion, k: int) -> l
     return order[:k]
 
 
+def _ranks(v: np.ndarray) -> np.ndarray:
+    from scipy.stats import rankdata
+
+    return np.asarray(rankdata(v), dtype=np.float64)  # (ties: their mean rank)
+
+
+def targets(result: CampaignResult, criterion: FailureCriterion) -> dict[str, np.ndarray]:
+    """What the drawn parameters are ranked against: the failure score, the largest final
+    angle error, the final x, y, z errors and the observer's final horizontal drift."""
+    m = result.metrics
+    return {
+        "failure_score": criterion.score(m),
+        "angle_max_final_10s": np.max(np.vstack([m[f"errors.{a}.max_final_10s"]
+                                                 for a in ANGLES]), axis=0),
+        **{f"{a}_max_final_10s": m[f"errors.{a}.max_final_10s"] for a in ("x", "y", "z")},
+        "observer_drift_final": np.hypot(m["observer.x.final"], m["observer.y.final"]),
+    }
+
+
+def rank_correlations(result: CampaignResult,
+                      criterion: FailureCriterion) -> dict[str, dict[str, float | None]]:
+    """Spearman's rank correlation of each drawn number (not fixed) with each target,
+    over the runs where the target is not NaN (a crash's inf score ranks last); None where
+    the target does not vary."""
+    drawn = {p: result.params[p].astype(np.float64) for p in PARAMETERS if p != "trajectory"}
+    drawn = {p: v for p, v in drawn.items() if np.ptp(v) > 0.0}
+    out: dict[str, dict[str, float | None]] = {}
+    for name, y in targets(result, criterion).items():
+        keep = ~np.isnan(y)
+        ry = _ranks(y[keep])
+        row: dict[str, float | None] = {}
+        for p, x in drawn.items():
+            rx = _ranks(x[keep])
+            sx, sy = rx.std(), ry.std()
+            row[p] = (float(np.mean((rx - rx.mean()) * (ry - ry.mean())) / (sx * sy))
+                      if sx > 0 and sy > 0 else None)
+        out[name] = row
+    return out
+
+
 def campaign_document(result: CampaignResult, criterion: FailureCriterion,
                       worst: list[int]) -> dict[str, Any]:
     """The content of campaign.json."""
@@ -105,6 +145,7 @@ def campaign_document(result: CampaignResult, criterion: FailureCriterion,
         "wall_time_s": wall,
         "execution": result.execution,
         "worst_runs": worst,
+        "rank_correlations": rank_correlations(result, criterion),
     }
 
 
