@@ -146,6 +146,7 @@ def _results_here(task: ChunkTask, dist: Distribution, seed: int,
 def _results_dask(client: Any, task: ChunkTask, dist: Distribution, seed: int,
                   todo: list[Chunk], retries: int) -> Iterator[ChunkResult]:
     from dask.distributed import as_completed
+    from distributed.scheduler import KilledWorker
 
     token = uuid.uuid4().hex[:12]  # this campaign's task keys: apart from any other's
     # one thread per task: a worker's parallelism is its task slots (nthreads)
@@ -153,7 +154,11 @@ def _results_dask(client: Any, task: ChunkTask, dist: Distribution, seed: int,
                              retries=retries, pure=False) for c in todo]
     try:
         for fut in as_completed(futures):
-            r: ChunkResult = fut.result()
+            try:
+                r: ChunkResult = fut.result()
+            except KilledWorker as exc:
+                raise RuntimeError(f"campaign: a chunk's workers died too often ({exc})") \
+                    from None
             fut.release()
             yield r
     finally:
