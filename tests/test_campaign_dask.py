@@ -1,5 +1,6 @@
-"""A campaign on a Dask LocalCluster of two worker processes, one of which is killed mid-campaign
-by the chunk it runs: the chunk runs again elsewhere and the result is one machine's."""
+"""System tests of campaigns: a Dask LocalCluster of two worker processes, one of which is killed
+mid-campaign by the chunk it runs (the chunk runs again elsewhere and the result is one
+machine's), and a run replayed through the simulator and autopilot processes."""
 
 from __future__ import annotations
 
@@ -48,3 +49,18 @@ def test_a_killed_worker_costs_its_chunk_and_the_result_is_one_machines(tmp_path
     for p, v in here.params.items():
         assert list(there.params[p]) == list(v)
     assert there.vehicle_steps == here.vehicle_steps == 6 * 250
+
+
+def test_replay_through_the_two_processes_matches(tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    from gcs.cli import main
+
+    out = tmp_path / "camp"
+    assert main(["campaign", "--runs", "2", "--duration", "2", "--seed", "1", "--out", str(out),
+                 "--workers", "0", "--set", "model_scale=0.9", "--set",
+                 "wind_moment_frd_nm.r=0:0.04", "--set", "adaptive=on", "--set", "ground=true",
+                 "--no-figures", "--no-rrd"]) == 0
+    capsys.readouterr()
+    assert main(["campaign", "replay", str(out), "1", "--sitl", "--no-figures"]) == 0
+    text = capsys.readouterr().out
+    assert "through the two processes" in text and ": the same" in text
