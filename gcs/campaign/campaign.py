@@ -57,9 +57,9 @@ def fly_campaign(dist: Distribution, seed: int, runs: int, out: Path, *,
                  progress: bool = True) -> CampaignOutputs:
     """Fly the campaign and write campaign.json, runs.parquet and (``figures``) the figures
     and (``rrd``) worst/run-<i>.rrd of the ``worst`` runs into ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
     result = run_campaign(dist, seed, runs, workers=workers, scheduler=scheduler,
                           chunk_runs=chunk_runs, progress=progress)
+    out.mkdir(parents=True, exist_ok=True)  # (after the flying: a failed campaign writes nothing)
     worst_ids = worst_runs(result, criterion, worst)
     doc = campaign_document(result, criterion, worst_ids)
     files = [out / "campaign.json", out / "runs.parquet"]

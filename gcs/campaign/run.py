@@ -35,6 +35,10 @@ from gcs.campaign.batch import fly_batch
 from gcs.campaign.distributions import PARAMETERS, Distribution, campaign_run
 from gcs.campaign.metrics import METRICS
 
+SCHEDULER_CONNECT_TIMEOUT_S = 30.0
+"""How long ``--dask-scheduler`` waits for the scheduler to answer (a generous wait: a cluster
+may be starting)."""
+
 
 @dataclass(frozen=True)
 class Chunk:
@@ -213,7 +217,11 @@ def run_campaign(dist: Distribution, campaign_seed: int, runs: int, *,
             from dask.distributed import Client
 
             if scheduler is not None:
-                client = Client(scheduler)
+                try:
+                    client = Client(scheduler, timeout=SCHEDULER_CONNECT_TIMEOUT_S)
+                except (OSError, TimeoutError) as exc:
+                    raise RuntimeError(f"cannot reach the Dask scheduler {scheduler}: "
+                                       f"{exc}") from None
                 where["where"] = f"dask scheduler {scheduler}"
             else:
                 warm_up(dist, campaign_seed)
