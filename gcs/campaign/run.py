@@ -184,9 +184,10 @@ def local_cluster(n_workers: int) -> Any:
 
 
 def warm_up(dist: Distribution, campaign_seed: int) -> None:
-    """Fly run 0 for two control ticks here: its kernels loaded once, before workers fork."""
+    """Fly run 0 for two control ticks here, on one thread: its kernels loaded once, before
+    the workers fork (a parallel threading layer is not started for it)."""
     spec = campaign_run(dist, campaign_seed, 0).spec
-    fly_batch([replace(spec, duration_s=2.0 / spec.control_rate_hz)])
+    fly_batch([replace(spec, duration_s=2.0 / spec.control_rate_hz)], threads=1)
 
 
 def run_campaign(dist: Distribution, campaign_seed: int, runs: int, *,
