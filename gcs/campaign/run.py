@@ -185,7 +185,7 @@ def local_cluster(n_workers: int) -> Any:
 
 def warm_up(dist: Distribution, campaign_seed: int) -> None:
     """Fly run 0 for two control ticks here, on one thread: its kernels loaded once, before
-    the workers fork (a parallel threading layer is not started for it)."""
+    the workers fork (one thread: no parallel pool is asked for before the fork)."""
     spec = campaign_run(dist, campaign_seed, 0).spec
     fly_batch([replace(spec, duration_s=2.0 / spec.control_rate_hz)], threads=1)
 
