@@ -36,18 +36,9 @@ def _cmd(name: str) -> Callable[[argparse.Namespace], int]:
     return run
 
 
-_said: list[str] = []
-
-
-def _say(text: str) -> None:
-    """A loading autopilot's STATUSTEXT on stderr, once (it repeats it every few seconds)."""
-    if not _said or _said[-1] != text:
-        _said.append(text)
-        print(f"autopilot: {text}", file=sys.stderr, flush=True)
-
-
 def _client(args: argparse.Namespace) -> GcsClient:
     from gcs.client import GcsClient, client_signing
+    from gcs.progress import StartupStatus
 
     addr = None
     if args.connect:
@@ -58,7 +49,8 @@ def _client(args: argparse.Namespace) -> GcsClient:
     client = GcsClient(args.instance, host=args.host, autopilot_addr=addr, truth=False,
                        signing=client_signing(args.signing_key))
     try:
-        client.wait_heartbeat(args.timeout, on_text=_say)
+        with StartupStatus(state=client.state) as status:  # what a loading autopilot says meanwhile
+            client.wait_heartbeat(args.timeout, on_text=status.say)
     except BaseException:
         client.close()
         raise
@@ -198,6 +190,9 @@ def _flying_arguments(p: argparse.ArgumentParser) -> None:
                    help="start a Rerun viewer and stream to it while flying")
     p.add_argument("--land-timeout", type=float, default=90.0,
                    help="wall seconds to wait for landed and disarmed")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no live progress line on stderr (there is none when stderr is not a "
+                        "terminal)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -52,6 +52,7 @@ from gcs.client import (
 )
 from gcs.lab.scenarios import FlightSpec
 from gcs.lab.trajectories import get_trajectory
+from gcs.progress import FlightProgress, StartupStatus
 from gcs.telemetry_log import TelemetryCollector
 from gcs.tlog import LINK_TRUTH
 from protocols import px4_modes
@@ -202,38 +203,6 @@ def _arm(client: GcsClient, opts: FlyOptions) -> None:
         client.wait_until(lambda: False, 0.2)
 
 
-class _Progress:
-    """One live line on stderr: sim time, position, tracking errors, real-time factor."""
-
-    def __init__(self, enabled: bool, duration_s: float) -> None:
-        self.enabled = enabled and sys.stderr.isatty()
-        self.duration_s = duration_s
-        self.next_wall = 0.0
-        self.ref: tuple[float, ...] | None = None
-        self.p: tuple[float, ...] | None = None
-
-    def show(self, t: float, rtf: float, col: TelemetryCollector) -> None:
-        now = time.monotonic()
-        if not self.enabled or now < self.next_wall:
-            return
-        self.next_wall = now + 0.1
-        self.p = col.latest_truth_p()
-        pos = err = ""
-        if self.p is not None:
-            pos = f"p=({self.p[0]:+6.2f},{self.p[1]:+6.2f},{self.p[2]:+6.2f}) m"
-            if self.ref is not None:
-                e = [self.ref[i] - self.p[i] for i in range(3)]
-                err = f"err=({e[0]:+.3f},{e[1]:+.3f},{e[2]:+.3f}) m"
-        sys.stderr.write(f"\r t={t:6.2f}/{self.duration_s:.1f} s  {pos}  {err}  "
-                         f"{rtf:5.1f}x \x1b[K")
-        sys.stderr.flush()
-
-    def done(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
-
-
 class SpeedMeter:
     """Sim seconds per wall second of the autopilot's clock: the highest rate seen over windows
     of ``window_s`` wall (a lead sized on the peak never starves when the pair speeds up).
@@ -374,7 +343,7 @@ class _Flight:
         self.st = client.state
         self.col = TelemetryCollector()
         self.warnings: list[str] = []
-        self.progress = _Progress(opts.progress, spec.duration_s)
+        self.progress = FlightProgress(opts.progress, spec.duration_s, state=self.st)
         self.meter = SpeedMeter(self.st)
         self.setpoints = SetpointStream(client, spec, self.col, self.lead_s)
         self.t0_s = math.inf
@@ -441,22 +410,15 @@ class _Flight:
     def wait_ready(self) -> None:
         """1. The autopilot's HEARTBEAT, light streams, stamped setpoints, a running clock."""
         client, opts, st = self.client, self.opts, self.st
-        t_wait = time.monotonic()
-
-        said: list[str] = []
-
-        def say(text: str) -> None:  # what a loading autopilot is waiting for, if it takes long
-            if said and said[-1] == text:  # (it repeats its text every few seconds)
-                return
-            if opts.startup_note_s is None or time.monotonic() - t_wait > opts.startup_note_s:
-                said.append(text)
-                print(f"autopilot: {text}", file=sys.stderr, flush=True)
-
+        # what a loading autopilot is waiting for (gcs.progress)
+        status = StartupStatus(opts.progress, opts.startup_note_s, state=st)
         try:
-            client.wait_heartbeat(opts.heartbeat_timeout_s, opts.load_limit_s, on_text=say,
-                                  check=opts.check)
+            client.wait_heartbeat(opts.heartbeat_timeout_s, opts.load_limit_s,
+                                  on_text=status.say, check=opts.check)
         except GcsError as exc:
             raise FlightError(str(exc)) from exc
+        finally:
+            status.close()
         _configure_streams(client, opts, self.warnings, flying=False, spec=self.spec)
         try:  # the trajectory's setpoints are stamped: they must wait for their time
             client.enable_stamped_setpoints()
