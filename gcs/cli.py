@@ -261,9 +261,37 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def process_options() -> set[str]:
+    """The options of a flight set up whole (``reproduce``, ``demo``) that ``fly`` does not
+    take: the running processes were started with them (their own command lines)."""
+    full = argparse.ArgumentParser(add_help=False)
+    flown = argparse.ArgumentParser(add_help=False)
+    add_flight_arguments(full)
+    add_flown_arguments(flown, running_pair=True)
+    return set(full._option_string_actions) - set(flown._option_string_actions)
+
+
+def _refuse_process_options(parser: argparse.ArgumentParser, command: str,
+                            unknown: list[str]) -> None:
+    """Exit 2 on options this command does not take; for ``fly``, saying which belong to
+    the processes."""
+    if not unknown:
+        return
+    if command == "fly":
+        theirs = process_options()
+        given = [u.split("=", 1)[0] for u in unknown if u.split("=", 1)[0] in theirs]
+        if given:
+            parser.exit(2, f"error: gcs fly: {', '.join(given)} set the running simulator and "
+                           "autopilot: give them to python -m simulator / python -m autopilot "
+                           "when starting them (gcs fly flies the pair as it was started), or "
+                           "use gcs demo\n")
+    parser.error(f"unrecognized arguments: {' '.join(unknown)}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    _refuse_process_options(parser, args.command, unknown)
     try:
         _signing_key_file(args)
         code: int = args.func(args)

@@ -1,0 +1,181 @@
+"""System test: MAVProxy driven non-interactively (``mavproxy.py --master udp:... --cmd "..."
+--non-interactive``), as a user scripts it against PX4 SITL, on the autopilot's ground-station
+port; what it did is checked through the autopilot's own state, read by pymavlink on the
+offboard-API port: the mission file ``wp load`` uploaded (downloaded back, item by item), the
+heartbeat's armed flag and PX4 mode after ``arm throttle`` and ``mode MISSION`` (the vehicle
+climbs to its takeoff item and MISSION_ITEM_REACHED says so), then ``mode LOITER`` (Hold).
+
+One MAVProxy per step, each stopped once its effect is seen: its ``--cmd`` commands go out
+without waiting for each other (a ``mode MISSION`` sent while ``wp load`` is still uploading
+would be refused for want of a mission). Waits are generous, for processes to start and for
+the sim to reach a state; no verdict depends on how fast that happens."""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+os.environ["MAVLINK20"] = "1"
+from procs import start, stop, wait_autopilot
+from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set before the import)
+
+from protocols import ports, px4_modes  # noqa: E402
+from protocols.units import ned_to_geodetic  # noqa: E402
+
+MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or \
+    shutil.which("mavproxy.py")
+pytestmark = [pytest.mark.system,
+              pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed (dev extra)")]
+M = mavutil.mavlink
+WAIT_S = 60.0  # generous: MAVProxy's start-up (~3 s), a reply, a state reached on a busy core
+TAKEOFF_ALT_M = 2.0
+
+
+def _mission_file(path: Path) -> list[tuple[int, float, float, float]]:
+    """QGroundControl's WPL 110 text: takeoff, two waypoints, loiter time; the rows
+    (command, lat deg, lon deg, alt m) as written."""
+    rows = [(M.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, TAKEOFF_ALT_M)]
+    for n, e in ((3.0, 0.0), (3.0, 3.0), (0.0, 3.0)):
+        lat, lon, _ = ned_to_geodetic(n, e, 0.0)
+        rows.append((M.MAV_CMD_NAV_WAYPOINT if n else M.MAV_CMD_NAV_LOITER_TIME, lat, lon,
+                     TAKEOFF_ALT_M))
+    lines = ["QGC WPL 110"]
+    for i, (cmd, lat, lon, alt) in enumerate(rows):
+        p1 = 30.0 if cmd == M.MAV_CMD_NAV_LOITER_TIME else 0.0
+        lines.append(f"{i}\t0\t{M.MAV_FRAME_GLOBAL_RELATIVE_ALT}\t{cmd}\t{p1}\t0.5\t0\t0\t"
+                     f"{lat:.7f}\t{lon:.7f}\t{alt}\t1")
+    path.write_text("\n".join(lines) + "\n")
+    return rows
+
+
+class _Vehicle:
+    """The autopilot's state as pymavlink reads it on the offboard-API port."""
+
+    def __init__(self, conn: Any) -> None:
+        self.conn = conn
+        self.hb: Any = None
+        self.reached: set[int] = set()
+
+    def poll(self) -> None:
+        m = self.conn.recv_match(blocking=True, timeout=0.1)
+        if m is None or m.get_srcSystem() != 1 or m.get_srcComponent() != 1:
+            return
+        if m.get_type() == "HEARTBEAT":
+            self.hb = m
+        elif m.get_type() == "MISSION_ITEM_REACHED":
+            self.reached.add(int(m.seq))
+
+    def until(self, cond: Callable[[], bool], what: str) -> None:
+        deadline = time.monotonic() + WAIT_S
+        while not cond():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"not seen within {WAIT_S:g} s: {what}")
+            self.poll()
+
+    @property
+    def armed(self) -> bool:
+        return self.hb is not None and bool(self.hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def mode_is(self, sub: px4_modes.AutoSubMode) -> bool:
+        return self.hb is not None and px4_modes.decode_custom_mode(self.hb.custom_mode) == (
+            px4_modes.MainMode.AUTO, sub)
+
+    def download(self) -> list[Any]:
+        """The stored mission (MISSION_REQUEST_LIST, MISSION_REQUEST_INT per item)."""
+        conn = self.conn
+        count = None
+        while count is None:
+            conn.mav.mission_request_list_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
+            m = conn.recv_match(type="MISSION_COUNT", blocking=True, timeout=1.0)
+            count = None if m is None else int(m.count)
+        items = []
+        for seq in range(count):
+            while True:  # (a request lost on a busy loopback: ask again)
+                conn.mav.mission_request_int_send(1, 1, seq, M.MAV_MISSION_TYPE_MISSION)
+                m = conn.recv_match(type="MISSION_ITEM_INT", blocking=True, timeout=1.0)
+                if m is not None and m.seq == seq:
+                    items.append(m)
+                    break
+        conn.mav.mission_ack_send(1, 1, M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_MISSION)
+        return items
+
+
+@pytest.fixture()
+def sitl() -> Iterator[tuple[int, _Vehicle]]:
+    n = ports.find_free_instance(random.randint(541, 580))
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports.api_remote_port(n)}",
+                                      source_system=254, source_component=190)
+    conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+    sim = start(["-m", "simulator", "--instance", str(n), "--sensors", "ideal"])
+    ap = start(["-m", "autopilot", "--instance", str(n), "--estimator", "truth"])
+    try:
+        assert wait_autopilot(conn, ready=True) is not None  # (a cold cache compiles first)
+        yield n, _Vehicle(conn)
+    finally:
+        rc_ap, rc_sim = stop(ap), stop(sim)
+        conn.close()
+    assert rc_ap == 0 and rc_sim == 0
+
+
+class _MavProxy:
+    """``mavproxy.py --master udp:127.0.0.1:GCS_PORT --cmd CMDS --non-interactive``, its state
+    files in ``state_dir``; stopped (SIGINT, then killed) on leaving."""
+
+    def __init__(self, instance: int, cmds: str, state_dir: Path) -> None:
+        assert MAVPROXY is not None
+        self.proc = subprocess.Popen(
+            [MAVPROXY, f"--master=udp:127.0.0.1:{ports.gcs_remote_port(instance)}",
+             f"--cmd={cmds}", "--non-interactive", f"--state-basedir={state_dir}",
+             "--default-modules=wp,arm,mode,cmdlong"],
+            cwd=state_dir, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True)
+
+    def __enter__(self) -> _MavProxy:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.communicate(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.communicate()
+
+
+def test_mavproxy_loads_a_mission_arms_and_switches_modes(
+        sitl: tuple[int, _Vehicle], tmp_path: Path) -> None:
+    n, vehicle = sitl
+    mission = tmp_path / "mission.txt"
+    rows = _mission_file(mission)
+
+    with _MavProxy(n, f"wp load {mission}", tmp_path):
+        vehicle.until(lambda: len(vehicle.download()) == len(rows),
+                      "the mission MAVProxy loaded, on the vehicle")
+    got = vehicle.download()
+    for seq, (m, (cmd, lat, lon, alt)) in enumerate(zip(got, rows, strict=True)):
+        assert (m.seq, m.command, m.frame) == (seq, cmd, M.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+        assert m.z == pytest.approx(alt)
+        assert abs(m.x - lat * 1e7) <= 1 and abs(m.y - lon * 1e7) <= 1  # (float32 deg: 1e-7)
+
+    with _MavProxy(n, "arm throttle; mode MISSION", tmp_path):
+        vehicle.until(lambda: vehicle.armed and vehicle.mode_is(px4_modes.AutoSubMode.MISSION),
+                      "armed in AUTO.MISSION")
+        vehicle.until(lambda: 0 in vehicle.reached, "MISSION_ITEM_REACHED of the takeoff")
+
+    with _MavProxy(n, "mode LOITER", tmp_path):
+        vehicle.until(lambda: vehicle.mode_is(px4_modes.AutoSubMode.LOITER),
+                      "AUTO.LOITER (Hold) after MAVProxy's mode LOITER")
+    assert vehicle.armed
+
