@@ -68,6 +68,7 @@ class FakeAutopilot(threading.Thread):
         self.codec = MavCodec(1, 1)
         self.tcodec = MavCodec(1, 25)
         self.params = ParamStore()
+        self.params.set("EFL_ADAPTIVE", 0)  # as python -m autopilot without --adaptive
         self.reject_arms = reject_arms
         self.drop_commands = drop_commands
         self.deny_offboard = deny_offboard

@@ -29,7 +29,13 @@ from gcs.lab.outputs import (
     print_summary,
     write_flight_outputs,
 )
-from gcs.lab.scenarios import FLOWN_FIELDS, XY_LOOPS, FlightSpec, spec_from_args
+from gcs.lab.scenarios import (
+    FLOWN_FIELDS,
+    XY_LOOPS,
+    FlightSpec,
+    scenario_disagreements,
+    spec_from_args,
+)
 from gcs.telemetry_log import collect_tlog, expected_rows
 from gcs.tlog import TlogWriter
 from protocols.dialect import eulerfl as mav
@@ -135,6 +141,7 @@ def cmd_fly(args: Any) -> int:
             opts = _fly_options(args, None)
             spec = replace(spec, xy_loop=_set_xy_loop(client, getattr(args, "xy_loop", None),
                                                       opts.heartbeat_timeout_s))
+            _check_scenario(client, spec.scenario, opts.heartbeat_timeout_s)
             try:
                 outcome = fly(client, spec, opts)
             finally:
@@ -152,6 +159,32 @@ def _set_xy_loop(client: GcsClient, want: str | None, timeout_s: float) -> str:
         client.param_set("EFL_XY_LOOP", XY_LOOPS.index(want))
     value, _ = client.param_get("EFL_XY_LOOP")
     return XY_LOOPS[int(value)]
+
+
+def _check_scenario(client: GcsClient, scenario: str, timeout_s: float) -> None:
+    """``--scenario`` against what the running pair flies (``scenario_disagreements``): a
+    ``ValueError`` (exit code 2, nothing flown) when they differ, so that the summary never
+    names a scenario the pair does not fly."""
+    wind: list[Any] = []
+
+    def on_batch(streams: dict[str, Any]) -> None:
+        rows = streams.get("wind_true")
+        if rows is not None and len(rows):
+            wind.append(rows[-1, 1:4])
+
+    client.batch_listeners.append(on_batch)
+    try:
+        if not client.wait_until(lambda: bool(wind), timeout_s):
+            raise GcsError(f"no true wind moment (WIND_MOMENT_ESTIMATE) on the truth link "
+                           f"within {timeout_s:g} s: is the simulator running?")
+    finally:
+        client.batch_listeners.remove(on_batch)
+    adaptive, _ = client.param_get("EFL_ADAPTIVE")
+    wrong = scenario_disagreements(scenario, wind[-1], bool(adaptive))
+    if wrong:
+        raise ValueError(f"--scenario {scenario}: the running pair does not fly it: "
+                         + "; ".join(wrong) + " (start the simulator and the autopilot with "
+                         "the scenario's options, or name the scenario they fly)")
 
 
 def _with_log_rate(spec: FlightSpec, rate: float) -> FlightSpec:

@@ -83,6 +83,29 @@ FLOWN_FIELDS = ("scenario", "duration_s", "control_rate_hz", "trajectory", "log_
 vehicle, sensors, estimator, disturbance and model were set when they started."""
 
 
+WIND_MOMENT_TOL_NM = 1e-6  # the truth link's float32 against a scenario's moment
+
+
+def scenario_disagreements(scenario: str, wind_true_frd_nm: Iterable[float],
+                           adaptive: bool) -> list[str]:
+    """What a running pair flies that ``scenario`` does not: the true disturbance moment
+    (A_p, A_q, A_r in N m, the simulator's truth link; NaN: unknown, not compared) and whether
+    the autopilot adapts (EFL_ADAPTIVE). The autopilot's model scale is not visible from
+    outside and is not compared. Empty: they agree."""
+    _, moment, adapt = SCENARIOS[scenario]
+    wind = tuple(float(v) for v in wind_true_frd_nm)
+    out: list[str] = []
+    if all(math.isfinite(v) for v in wind) and any(
+            abs(a - b) > WIND_MOMENT_TOL_NM for a, b in zip(wind, moment, strict=True)):
+        out.append("the simulator's true wind moment is ("
+                   + ", ".join(f"{v:g}" for v in wind) + f") N m, {scenario}'s is ("
+                   + ", ".join(f"{v:g}" for v in moment) + ")")
+    if adaptive != adapt:
+        out.append(f"the autopilot's EFL_ADAPTIVE is {int(adaptive)}, {scenario}'s is "
+                   f"{int(adapt)}")
+    return out
+
+
 def add_flown_arguments(p: argparse.ArgumentParser, running_pair: bool = False) -> None:
     """The options of what the ground station flies (every flying command takes them);
     ``running_pair``: the help of ``fly``, whose processes already run their scenario."""
