@@ -7,12 +7,27 @@ heartbeats meanwhile. With a warm numba cache the loop is up in seconds; on a ma
 run (or with ``--cold``: a fresh NUMBA_CACHE_DIR) the kernels compile first.
 
     python benchmarks/bench_boot.py [--repeats 3] [--cold]
+
+``--make-demo``: a new user's first ``make demo`` instead. A scratch ``git clone`` of this
+repository's committed HEAD (no ``.venv``, no numba cache: every ``*.nbi``/``*.nbc`` removed),
+``make demo`` run in a pseudo-terminal as a person's shell runs it; prints the wall time from
+``make demo`` to the start of ``gcs demo`` (the venv install), to the autopilot's first
+HEARTBEAT (the boot announcer's, from the demo's .tlog), to its first heartbeat with a mode
+(its loop runs), to the end, and what the terminal showed meanwhile: each line as it
+appeared (redraws of a live line that differ only in their numbers folded into one, with
+the times of the first and the last).
+
+    python benchmarks/bench_boot.py --make-demo [--keep]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import pty
+import re
+import select
+import shutil
 import socket
 import subprocess
 import sys
@@ -62,11 +77,108 @@ def one_start(instance: int, env: dict[str, str]) -> tuple[float, float, float]:
     return first, up, gap
 
 
+ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]|\x1b[()][A-Za-z0-9]")
+
+
+def _screen_lines(chunks: list[tuple[float, bytes]]) -> list[tuple[float, float, str]]:
+    """(first seen s, last seen s, text) of each line the terminal showed, in order; lines
+    that differ only in digits and spinner glyphs (a live line's redraws) folded together."""
+    out: list[tuple[float, float, str]] = []
+    keys: list[str] = []
+    buf = ""
+    for t, data in chunks:
+        buf += data.decode("utf-8", errors="replace")
+        parts = re.split(r"[\r\n]|\x1b\[\d*A|\x1b\[2K", buf)
+        buf = parts.pop()
+        for raw in parts:
+            text = ANSI.sub("", raw).strip()
+            if not text:
+                continue
+            key = re.sub(r"[\d.]+|[\u2800-\u28ff]", "#", text)
+            if keys and keys[-1] == key:
+                out[-1] = (out[-1][0], t, text)
+            else:
+                keys.append(key)
+                out.append((t, t, text))
+    return out
+
+
+def make_demo(keep: bool) -> None:
+    """A fresh clone's first ``make demo`` (module doc, ``--make-demo``)."""
+    from gcs.tlog import read_tlog
+
+    scratch = Path(tempfile.mkdtemp(prefix="bench-boot-"))
+    repo = scratch / "repo"
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(repo)], check=True)
+    for cached in [*repo.rglob("*.nbi"), *repo.rglob("*.nbc")]:
+        cached.unlink()
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "VIRTUAL_ENV")}
+    env.update(TERM="xterm-256color", COLUMNS="120", LINES="40")
+    master, slave = pty.openpty()
+    t0_wall, t0 = time.time(), time.monotonic()
+    proc = subprocess.Popen(["make", "demo"], cwd=repo, env=env, stdin=slave, stdout=slave,
+                         stderr=slave, close_fds=True)
+    os.close(slave)
+    chunks: list[tuple[float, bytes]] = []
+    while True:
+        r, _, _ = select.select([master], [], [], 1.0)
+        if r:
+            try:
+                data = os.read(master, 65536)
+            except OSError:  # EIO: the terminal's last writer is gone
+                break
+            if not data:
+                break
+            chunks.append((time.monotonic() - t0, data))
+        elif proc.poll() is not None:
+            break
+    code = proc.wait()
+    end = time.monotonic() - t0
+    os.close(master)
+    lines = _screen_lines(chunks)
+    demo_start = next((a for a, _, text in lines if text.startswith("SITL instance")), None)
+    first = up = None
+    tlog = repo / "out" / "demo" / "flight.tlog"
+    if tlog.is_file():
+        for rec in read_tlog(tlog):
+            m = rec.msg
+            if rec.link != 0 or m.get_type() != "HEARTBEAT" or m.get_srcSystem() != 1:
+                continue
+            if first is None:
+                first = rec.t_wall_s - t0_wall
+            if m.base_mode & CUSTOM_MODE_ENABLED:
+                up = rec.t_wall_s - t0_wall
+                break
+
+    def s(v: float | None) -> str:
+        return "-" if v is None else f"{v:.1f} s"
+
+    print(f"fresh clone's first make demo ({os.cpu_count()} CPUs, load "
+          f"{os.getloadavg()[0]:.2f} at the end), exit code {code}")
+    print(f"  gcs demo starts (venv installed): {s(demo_start)}")
+    print(f"  first HEARTBEAT (MAV_STATE_BOOT):  {s(first)}")
+    print(f"  loop up (heartbeat with a mode):   {s(up)}")
+    print(f"  make demo done:                    {s(end)}")
+    print("what the terminal showed (first s - last s: line):")
+    for a, b, text in lines:
+        print(f"  {a:7.1f} - {b:7.1f}: {text[:150]}")
+    if keep:
+        print(f"kept {scratch}")
+    else:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--cold", action="store_true", help="a fresh numba cache for each start")
+    ap.add_argument("--make-demo", action="store_true",
+                    help="a fresh clone's first make demo instead (see the module doc)")
+    ap.add_argument("--keep", action="store_true", help="--make-demo: keep the scratch clone")
     args = ap.parse_args()
+    if args.make_demo:
+        make_demo(args.keep)
+        return
     n = ports.find_free_instance(700)
     print(f"autopilot start, {'cold' if args.cold else 'warm'} cache, instance {n}")
     print("  first HEARTBEAT s | loop up s | longest heartbeat gap s")
