@@ -40,8 +40,10 @@ class _Mode(Protocol):
 
 
 def stderr_console(file: TextIO | None = None) -> Console:
-    """The console the live lines are drawn on (stderr unless ``file``)."""
-    return Console(file=file if file is not None else sys.stderr, highlight=False)
+    """The console the live lines are drawn on (stderr unless ``file``): a terminal when the
+    file is one, whatever the environment says (FORCE_COLOR does not draw into a pipe)."""
+    out = file if file is not None else sys.stderr
+    return Console(file=out, force_terminal=out.isatty(), highlight=False)
 
 
 def tracking_error_text(ref: tuple[float, ...] | None, p: tuple[float, ...] | None) -> str:

@@ -8,10 +8,17 @@ from __future__ import annotations
 import io
 import re
 
+import pytest
 from rich.console import Console
 
 from gcs.cli import build_parser
-from gcs.progress import BootText, FlightProgress, StartupStatus, tracking_error_text
+from gcs.progress import (
+    BootText,
+    FlightProgress,
+    StartupStatus,
+    stderr_console,
+    tracking_error_text,
+)
 
 ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 
@@ -132,3 +139,9 @@ def test_boot_text_follows_the_state_before_the_first_text() -> None:
     assert str(boot.__rich__()) == "autopilot: Booting: loading compiled kernels  (3 s)"
     boot.text = "Booting: compiling kernels, first run (1-2 min)"  # what ``say`` sets
     assert boot.current() == "Booting: compiling kernels, first run (1-2 min)"
+
+
+def test_the_default_console_is_no_terminal_in_a_pipe_even_with_force_color(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("FORCE_COLOR", "1")
+    assert not stderr_console(io.StringIO()).is_terminal

@@ -568,6 +568,7 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
         outcome.gcs_cpu_s = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
         return outcome
     finally:
+        flight.progress.done()
         client.pump = None
         client.listeners.remove(flight.on_message)
         client.batch_listeners.remove(flight.on_batch)
