@@ -74,6 +74,7 @@ class FlightProgress:
         self._wall0: float | None = None
         self._progress: Progress | None = None
         self._task = TaskID(0)
+        self._last: tuple[float, float, _Positions] | None = None
 
     def _start(self) -> Progress:
         progress = Progress(
@@ -90,12 +91,14 @@ class FlightProgress:
         progress.start()
         return progress
 
-    def show(self, t_s: float, rtf: float, col: _Positions) -> None:
-        """The flight at trajectory time ``t_s`` (sim s), at ``rtf`` sim s per wall s."""
+    def show(self, t_s: float, rtf: float, col: _Positions, final: bool = False) -> None:
+        """The flight at trajectory time ``t_s`` (sim s), at ``rtf`` sim s per wall s
+        (``final``: drawn however soon after the last)."""
         if not self.enabled:
             return
+        self._last = (t_s, rtf, col)
         now = self.clock()
-        if now < self._next_wall:
+        if now < self._next_wall and not final:
             return
         self._next_wall = now + REDRAW_S
         if self._progress is None:
@@ -110,8 +113,10 @@ class FlightProgress:
         self._progress.refresh()
 
     def done(self) -> None:
-        """The line stays as it was last drawn; what follows goes below it."""
+        """The line stays, with the last values shown; what follows goes below it."""
         if self._progress is not None:
+            if self._last is not None:
+                self.show(*self._last, final=True)
             self._progress.stop()
             self._progress = None
 

@@ -73,9 +73,10 @@ def test_flight_line_is_redrawn_at_most_every_tenth_of_a_second() -> None:
     prog.show(1.0, 10.0, _Col(None))
     clock.t += 0.05
     prog.show(2.0, 10.0, _Col(None))  # too soon: not drawn
-    prog.done()
     text = ANSI.sub("", buf.getvalue())
     assert "t=  1.00/10.0 s" in text and "t=  2.00" not in text
+    prog.done()  # the last values shown on leaving
+    assert "t=  2.00/10.0 s" in ANSI.sub("", buf.getvalue())
 
 
 def test_no_flight_line_in_a_pipe_or_when_turned_off() -> None:
