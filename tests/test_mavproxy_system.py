@@ -1,17 +1,23 @@
-"""System test: MAVProxy driven non-interactively (``mavproxy.py --master udp:... --cmd "..."
---non-interactive``), as a user scripts it against PX4 SITL, on the autopilot's ground-station
-port; what it did is checked through the autopilot's own state, read by pymavlink on the
-offboard-API port: the mission file ``wp load`` uploaded (downloaded back, item by item), the
-heartbeat's armed flag and PX4 mode after ``arm throttle`` and ``mode MISSION`` (the vehicle
-climbs to its takeoff item and MISSION_ITEM_REACHED says so), then ``mode LOITER`` (Hold).
+"""System test: MAVProxy driven by a script, as a user drives PX4 SITL with it: ``mavproxy.py
+--master udp:127.0.0.1:PORT`` on the autopilot's ground-station port, its console fed line by
+line: ``wp load FILE``, ``arm throttle``, ``long DO_SET_MODE 1 4 4`` (AUTO.MISSION), ``long
+NAV_RETURN_TO_LAUNCH``. What it did is checked through the autopilot's own state, read by
+pymavlink on the offboard-API port: the mission file downloaded back item by item, the
+heartbeat's armed flag and PX4 mode, the MISSION_ITEM_REACHED of the takeoff item (the vehicle
+is in the air: RTL is taken), then the heartbeat's AUTO.RTL.
 
-One MAVProxy per step, each stopped once its effect is seen: its ``--cmd`` commands go out
-without waiting for each other (a ``mode MISSION`` sent while ``wp load`` is still uploading
-would be refused for want of a mission). Waits are generous, for processes to start and for
-the sim to reach a state; no verdict depends on how fast that happens."""
+MAVProxy 1.8.75's ``mode NAME`` cannot switch a PX4 vehicle (with pymavlink 2.4.50 it hands
+pymavlink's ``px4_map`` tuple to ``set_mode``: "required argument is not a float"), hence the
+mode command as PX4 decodes it, through MAVProxy's ``long``. Its ``--cmd`` option is no way to
+drive it either: it runs those commands before MAVProxy has heard a heartbeat, so from a
+listening UDP port they go nowhere. Each line is sent once the effect of the one before is
+seen on the vehicle (a mission start sent while ``wp load`` still uploads would be refused for
+want of a mission). Waits are generous, for processes to start and for the sim to reach a
+state; no verdict depends on how fast that happens."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import shutil
@@ -19,11 +25,13 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 os.environ["MAVLINK20"] = "1"
@@ -66,6 +74,8 @@ class _Vehicle:
         self.conn = conn
         self.hb: Any = None
         self.reached: set[int] = set()
+        self.texts: list[str] = []
+        self.said: list[str] = []  # what MAVProxy printed (shown when a wait fails)
 
     def poll(self) -> None:
         m = self.conn.recv_match(blocking=True, timeout=0.1)
@@ -75,12 +85,21 @@ class _Vehicle:
             self.hb = m
         elif m.get_type() == "MISSION_ITEM_REACHED":
             self.reached.add(int(m.seq))
+        elif m.get_type() in ("STATUSTEXT", "COMMAND_ACK"):
+            self.texts.append(str(m))
 
     def until(self, cond: Callable[[], bool], what: str) -> None:
+        """Poll until ``cond()``; else fail naming ``what``, the last heartbeat, the
+        autopilot's texts and what MAVProxy printed (``said``)."""
         deadline = time.monotonic() + WAIT_S
         while not cond():
             if time.monotonic() > deadline:
-                raise AssertionError(f"not seen within {WAIT_S:g} s: {what}")
+                mode = None if self.hb is None else (
+                    px4_modes.decode_custom_mode(self.hb.custom_mode), self.hb.base_mode)
+                raise AssertionError(
+                    f"not seen within {WAIT_S:g} s: {what}; heartbeat mode {mode}; "
+                    f"autopilot said {self.texts[-8:]}; MAVProxy said:\n"
+                    + "\n".join(self.said[-30:]))
             self.poll()
 
     @property
@@ -129,29 +148,58 @@ def sitl() -> Iterator[tuple[int, _Vehicle]]:
 
 
 class _MavProxy:
-    """``mavproxy.py --master udp:127.0.0.1:GCS_PORT --cmd CMDS --non-interactive``, its state
-    files in ``state_dir``; stopped (SIGINT, then killed) on leaving."""
+    """``mavproxy.py --master udp:127.0.0.1:GCS_PORT`` (it listens where the autopilot sends,
+    as with PX4 SITL's 14550), its state files in ``state_dir``, its console fed by ``send``;
+    stopped (EOF, SIGINT, then killed) on leaving. Only the modules the test uses: with the
+    default set, the fence, rally and parameter downloads run beside the upload (once, on a
+    loaded machine, the upload stalled after MAVProxy's MISSION_COUNT)."""
 
-    def __init__(self, instance: int, cmds: str, state_dir: Path) -> None:
+    def __init__(self, instance: int, state_dir: Path) -> None:
         assert MAVPROXY is not None
         self.proc = subprocess.Popen(
             [MAVPROXY, f"--master=udp:127.0.0.1:{ports.gcs_remote_port(instance)}",
-             f"--cmd={cmds}", "--non-interactive", f"--state-basedir={state_dir}",
-             "--default-modules=wp,arm,mode,cmdlong"],
-            cwd=state_dir, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+             f"--state-basedir={state_dir}", "--default-modules=wp,arm,mode,cmdlong"],
+            cwd=state_dir, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT, text=True)
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip())
+
+    def wait_for(self, text: str) -> None:
+        """Until MAVProxy has printed a line containing ``text``."""
+        deadline = time.monotonic() + WAIT_S
+        while not any(text in line for line in self.lines):
+            assert self.proc.poll() is None, "MAVProxy exited:\n" + "\n".join(self.lines)
+            assert time.monotonic() < deadline, \
+                f"MAVProxy did not say {text!r} within {WAIT_S:g} s:\n" + "\n".join(self.lines)
+            time.sleep(0.05)
+
+    def send(self, command: str) -> None:
+        """One line typed at MAVProxy's console."""
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
 
     def __enter__(self) -> _MavProxy:
         return self
 
     def __exit__(self, *exc: object) -> None:
+        with contextlib.suppress(OSError):
+            assert self.proc.stdin is not None
+            self.proc.stdin.close()
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
         try:
-            self.proc.communicate(timeout=10.0)
+            self.proc.wait(timeout=10.0)
         except subprocess.TimeoutExpired:
             self.proc.kill()
-            self.proc.communicate()
+            self.proc.wait()
+        self._reader.join(5.0)
 
 
 def test_mavproxy_loads_a_mission_arms_and_switches_modes(
@@ -159,23 +207,31 @@ def test_mavproxy_loads_a_mission_arms_and_switches_modes(
     n, vehicle = sitl
     mission = tmp_path / "mission.txt"
     rows = _mission_file(mission)
-
-    with _MavProxy(n, f"wp load {mission}", tmp_path):
+    with _MavProxy(n, tmp_path) as mavproxy:
+        vehicle.said = mavproxy.lines
+        mavproxy.wait_for("online system 1")  # its heartbeat heard: modes mapped (PX4's)
+        mavproxy.send(f"wp load {mission}")
         vehicle.until(lambda: len(vehicle.download()) == len(rows),
                       "the mission MAVProxy loaded, on the vehicle")
-    got = vehicle.download()
-    for seq, (m, (cmd, lat, lon, alt)) in enumerate(zip(got, rows, strict=True)):
-        assert (m.seq, m.command, m.frame) == (seq, cmd, M.MAV_FRAME_GLOBAL_RELATIVE_ALT)
-        assert m.z == pytest.approx(alt)
-        assert abs(m.x - lat * 1e7) <= 1 and abs(m.y - lon * 1e7) <= 1  # (float32 deg: 1e-7)
+        got = vehicle.download()
+        for seq, (m, (cmd, lat, lon, alt)) in enumerate(zip(got, rows, strict=True)):
+            assert (m.seq, m.command, m.frame) == (seq, cmd, M.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+            assert m.z == pytest.approx(alt)
+            # within float32 resolution of the file's degrees (pymavlink's loader holds them
+            # in a float MISSION_ITEM)
+            assert abs(m.x - lat * 1e7) <= 1e7 * float(np.spacing(np.float32(lat)))
+            assert abs(m.y - lon * 1e7) <= 1e7 * float(np.spacing(np.float32(lon)))
 
-    with _MavProxy(n, "arm throttle; mode MISSION", tmp_path):
-        vehicle.until(lambda: vehicle.armed and vehicle.mode_is(px4_modes.AutoSubMode.MISSION),
-                      "armed in AUTO.MISSION")
+        mavproxy.send("arm throttle")
+        vehicle.until(lambda: vehicle.armed, "armed after MAVProxy's arm throttle")
+        # PX4's AUTO.MISSION: MAV_CMD_DO_SET_MODE, custom mode enabled, main AUTO, sub MISSION
+        mavproxy.send(f"long DO_SET_MODE 1 {px4_modes.MainMode.AUTO:d} "
+                      f"{px4_modes.AutoSubMode.MISSION:d}")
+        vehicle.until(lambda: vehicle.mode_is(px4_modes.AutoSubMode.MISSION),
+                      "AUTO.MISSION after MAVProxy's long DO_SET_MODE")
         vehicle.until(lambda: 0 in vehicle.reached, "MISSION_ITEM_REACHED of the takeoff")
 
-    with _MavProxy(n, "mode LOITER", tmp_path):
-        vehicle.until(lambda: vehicle.mode_is(px4_modes.AutoSubMode.LOITER),
-                      "AUTO.LOITER (Hold) after MAVProxy's mode LOITER")
-    assert vehicle.armed
-
+        mavproxy.send("long NAV_RETURN_TO_LAUNCH")  # (in the air: from the takeoff on)
+        vehicle.until(lambda: vehicle.mode_is(px4_modes.AutoSubMode.RTL),
+                      "AUTO.RTL (Return) after MAVProxy's long NAV_RETURN_TO_LAUNCH")
+        assert vehicle.armed
