@@ -36,6 +36,7 @@ from gcs.lab.scenarios import (
     scenario_disagreements,
     spec_from_args,
 )
+from gcs.progress import StartupStatus
 from gcs.telemetry_log import collect_tlog, expected_rows
 from gcs.tlog import TlogWriter
 from protocols.dialect import eulerfl as mav
@@ -140,7 +141,7 @@ def cmd_fly(args: Any) -> int:
         with client:
             opts = _fly_options(args, None)
             spec = replace(spec, xy_loop=_set_xy_loop(client, getattr(args, "xy_loop", None),
-                                                      opts.heartbeat_timeout_s))
+                                                      opts.heartbeat_timeout_s, opts.progress))
             _check_scenario(client, spec.scenario, opts.heartbeat_timeout_s)
             try:
                 outcome = fly(client, spec, opts)
@@ -151,10 +152,12 @@ def cmd_fly(args: Any) -> int:
                    {"instance": args.instance}, spec_fields=FLOWN_FIELDS)
 
 
-def _set_xy_loop(client: GcsClient, want: str | None, timeout_s: float) -> str:
+def _set_xy_loop(client: GcsClient, want: str | None, timeout_s: float,
+                 live: bool = True) -> str:
     """The running autopilot's x/y loop (EFL_XY_LOOP), set to ``want`` first when given (the
     autopilot takes it only while landed); the mode it flies."""
-    client.wait_heartbeat(timeout_s)
+    with StartupStatus(live, state=client.state) as status:  # what a loading autopilot says
+        client.wait_heartbeat(timeout_s, on_text=status.say)
     if want is not None:
         client.param_set("EFL_XY_LOOP", XY_LOOPS.index(want))
     value, _ = client.param_get("EFL_XY_LOOP")
