@@ -61,13 +61,13 @@ def test_fly_refuses_a_scenario_the_pair_does_not_fly(
         tmp_path: Path, capsys: pytest.CaptureFixture[str], scenario: str,
         wind: tuple[float, float, float]) -> None:
     """A windless pair flown as ``--scenario wind`` (or a windy one as nominal): exit 2
-    before arming, and no summary that names it."""
+    before anything is changed (no arming, no x/y loop set), and no summary that names it."""
     n = ports.find_free_instance(330)
     ap = FakeAutopilot(n, wind=wind)
     ap.start()
     try:
         code = cli.main(["fly", "--instance", str(n), "--scenario", scenario, "--duration", "2",
-                         "--no-figures", "--out", str(tmp_path)])
+                         "--xy-loop", "closed", "--no-figures", "--out", str(tmp_path)])
     finally:
         ap.stop()
     assert code == 2
@@ -76,3 +76,4 @@ def test_fly_refuses_a_scenario_the_pair_does_not_fly(
     assert "true wind moment" in err
     assert not (tmp_path / "summary.json").exists()
     assert not ap.armed and mav.MAV_CMD_COMPONENT_ARM_DISARM not in [c for c, _ in ap.commands]
+    assert ap.params.get("EFL_XY_LOOP") == 0  # (--xy-loop closed not applied: nothing changed)

@@ -140,9 +140,10 @@ def cmd_fly(args: Any) -> int:
         client = _client_with_truth(args, tlog)
         with client:
             opts = _fly_options(args, None)
-            spec = replace(spec, xy_loop=_set_xy_loop(client, getattr(args, "xy_loop", None),
-                                                      opts.heartbeat_timeout_s, opts.progress))
-            _check_scenario(client, spec.scenario, opts.heartbeat_timeout_s)
+            with StartupStatus(opts.progress, state=client.state) as status:
+                client.wait_heartbeat(opts.heartbeat_timeout_s, on_text=status.say)
+            _check_scenario(client, spec.scenario, opts.heartbeat_timeout_s)  # (changes nothing)
+            spec = replace(spec, xy_loop=_set_xy_loop(client, getattr(args, "xy_loop", None)))
             try:
                 outcome = fly(client, spec, opts)
             finally:
@@ -152,12 +153,9 @@ def cmd_fly(args: Any) -> int:
                    {"instance": args.instance}, spec_fields=FLOWN_FIELDS)
 
 
-def _set_xy_loop(client: GcsClient, want: str | None, timeout_s: float,
-                 live: bool = True) -> str:
+def _set_xy_loop(client: GcsClient, want: str | None) -> str:
     """The running autopilot's x/y loop (EFL_XY_LOOP), set to ``want`` first when given (the
     autopilot takes it only while landed); the mode it flies."""
-    with StartupStatus(live, state=client.state) as status:  # what a loading autopilot says
-        client.wait_heartbeat(timeout_s, on_text=status.say)
     if want is not None:
         client.param_set("EFL_XY_LOOP", XY_LOOPS.index(want))
     value, _ = client.param_get("EFL_XY_LOOP")
