@@ -2,15 +2,15 @@
 starting autopilot says while the ground station waits for it.
 
 Both are for a person at a terminal. When stderr is not a terminal (a pipe, a test, a CI log)
-the flight's line is off and the autopilot's words are plain lines, each once; ``--no-progress``
-turns the flight's line off at a terminal too.
+the flight's line is off and the autopilot's words are plain lines, each once; with
+``--no-progress`` a terminal gets the same.
 
 - ``FlightProgress``: sim time / duration (a bar), wall time since the first shown sample,
   real-time factor, flight mode, tracking error (reference minus true position, NED, m).
   Redrawn at most ``REDRAW_S`` apart, by the flight loop's own calls (no thread).
 - ``StartupStatus``: the autopilot's latest STATUSTEXT while it boots (its first run compiles
-  the kernels: a minute or two), with a spinner and the seconds waited so far, redrawn by
-  rich's thread while the caller blocks in its poll.
+  the kernels: a minute or two on a quiet machine, over ten on a loaded one), with a spinner
+  and the seconds waited so far, redrawn by rich's thread while the caller blocks in its poll.
 """
 
 from __future__ import annotations
