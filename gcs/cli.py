@@ -36,18 +36,9 @@ def _cmd(name: str) -> Callable[[argparse.Namespace], int]:
     return run
 
 
-_said: list[str] = []
-
-
-def _say(text: str) -> None:
-    """A loading autopilot's STATUSTEXT on stderr, once (it repeats it every few seconds)."""
-    if not _said or _said[-1] != text:
-        _said.append(text)
-        print(f"autopilot: {text}", file=sys.stderr, flush=True)
-
-
 def _client(args: argparse.Namespace) -> GcsClient:
     from gcs.client import GcsClient, client_signing
+    from gcs.progress import StartupStatus
 
     addr = None
     if args.connect:
@@ -58,7 +49,8 @@ def _client(args: argparse.Namespace) -> GcsClient:
     client = GcsClient(args.instance, host=args.host, autopilot_addr=addr, truth=False,
                        signing=client_signing(args.signing_key))
     try:
-        client.wait_heartbeat(args.timeout, on_text=_say)
+        with StartupStatus(state=client.state) as status:  # what a loading autopilot says meanwhile
+            client.wait_heartbeat(args.timeout, on_text=status.say)
     except BaseException:
         client.close()
         raise
@@ -198,6 +190,9 @@ def _flying_arguments(p: argparse.ArgumentParser) -> None:
                    help="start a Rerun viewer and stream to it while flying")
     p.add_argument("--land-timeout", type=float, default=90.0,
                    help="wall seconds to wait for landed and disarmed")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no live progress line on stderr (there is none when stderr is not a "
+                        "terminal)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -369,11 +364,37 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     print(f"wrote {', '.join(str(f) for f in outputs.files[:2])}"
           + (f" and {len(outputs.files) - 2} more" if len(outputs.files) > 2 else ""))
     return 0
+def process_options() -> set[str]:
+    """The options of a flight set up whole (``reproduce``, ``demo``) that ``fly`` does not
+    take: the running processes were started with them (their own command lines)."""
+    full = argparse.ArgumentParser(add_help=False)
+    flown = argparse.ArgumentParser(add_help=False)
+    add_flight_arguments(full)
+    add_flown_arguments(flown, running_pair=True)
+    return set(full._option_string_actions) - set(flown._option_string_actions)
+
+
+def _refuse_process_options(parser: argparse.ArgumentParser, command: str,
+                            unknown: list[str]) -> None:
+    """Exit 2 on options this command does not take; for ``fly``, saying which belong to
+    the processes."""
+    if not unknown:
+        return
+    if command == "fly":
+        theirs = process_options()
+        given = [u.split("=", 1)[0] for u in unknown if u.split("=", 1)[0] in theirs]
+        if given:
+            parser.exit(2, f"error: gcs fly: {', '.join(given)} set the running simulator and "
+                           "autopilot: give them to python -m simulator / python -m autopilot "
+                           "when starting them (gcs fly flies the pair as it was started), or "
+                           "use gcs demo\n")
+    parser.error(f"unrecognized arguments: {' '.join(unknown)}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    _refuse_process_options(parser, args.command, unknown)
     try:
         _signing_key_file(args)
         code: int = args.func(args)

@@ -29,7 +29,14 @@ from gcs.lab.outputs import (
     print_summary,
     write_flight_outputs,
 )
-from gcs.lab.scenarios import FLOWN_FIELDS, XY_LOOPS, FlightSpec, spec_from_args
+from gcs.lab.scenarios import (
+    FLOWN_FIELDS,
+    XY_LOOPS,
+    FlightSpec,
+    scenario_disagreements,
+    spec_from_args,
+)
+from gcs.progress import StartupStatus
 from gcs.telemetry_log import collect_tlog, expected_rows
 from gcs.tlog import TlogWriter
 from protocols.dialect import eulerfl as mav
@@ -73,7 +80,8 @@ def _fly_options(args: Any, check: Check | None) -> FlyOptions:
                       flow_lead_s=(0.0 if getattr(args, "realtime", False)
                                    else getattr(args, "flow_lead", 0.0)),
                       heartbeat_timeout_s=args.timeout,
-                      land_timeout_s=args.land_timeout, progress=True, check=check, live=live)
+                      land_timeout_s=args.land_timeout, progress=not args.no_progress,
+                      check=check, live=live)
 
 
 def _finish(outcome: FlightOutcome, spec: FlightSpec, args: Any, paths: _Paths, mode: str,
@@ -132,8 +140,10 @@ def cmd_fly(args: Any) -> int:
         client = _client_with_truth(args, tlog)
         with client:
             opts = _fly_options(args, None)
-            spec = replace(spec, xy_loop=_set_xy_loop(client, getattr(args, "xy_loop", None),
-                                                      opts.heartbeat_timeout_s))
+            with StartupStatus(opts.progress, state=client.state) as status:
+                client.wait_heartbeat(opts.heartbeat_timeout_s, on_text=status.say)
+            _check_scenario(client, spec.scenario, opts.heartbeat_timeout_s)  # (changes nothing)
+            spec = replace(spec, xy_loop=_set_xy_loop(client, getattr(args, "xy_loop", None)))
             try:
                 outcome = fly(client, spec, opts)
             finally:
@@ -143,14 +153,39 @@ def cmd_fly(args: Any) -> int:
                    {"instance": args.instance}, spec_fields=FLOWN_FIELDS)
 
 
-def _set_xy_loop(client: GcsClient, want: str | None, timeout_s: float) -> str:
+def _set_xy_loop(client: GcsClient, want: str | None) -> str:
     """The running autopilot's x/y loop (EFL_XY_LOOP), set to ``want`` first when given (the
     autopilot takes it only while landed); the mode it flies."""
-    client.wait_heartbeat(timeout_s)
     if want is not None:
         client.param_set("EFL_XY_LOOP", XY_LOOPS.index(want))
     value, _ = client.param_get("EFL_XY_LOOP")
     return XY_LOOPS[int(value)]
+
+
+def _check_scenario(client: GcsClient, scenario: str, timeout_s: float) -> None:
+    """``--scenario`` against what the running pair flies (``scenario_disagreements``): a
+    ``ValueError`` (exit code 2, nothing flown) when they differ, so that the summary never
+    names a scenario the pair does not fly."""
+    wind: list[Any] = []
+
+    def on_batch(streams: dict[str, Any]) -> None:
+        rows = streams.get("wind_true")
+        if rows is not None and len(rows):
+            wind.append(rows[-1, 1:4])
+
+    client.batch_listeners.append(on_batch)
+    try:
+        if not client.wait_until(lambda: bool(wind), timeout_s):
+            raise GcsError(f"no true wind moment (WIND_MOMENT_ESTIMATE) on the truth link "
+                           f"within {timeout_s:g} s: is the simulator running?")
+    finally:
+        client.batch_listeners.remove(on_batch)
+    adaptive, _ = client.param_get("EFL_ADAPTIVE")
+    wrong = scenario_disagreements(scenario, wind[-1], bool(adaptive))
+    if wrong:
+        raise ValueError(f"--scenario {scenario}: the running pair does not fly it: "
+                         + "; ".join(wrong) + " (start the simulator and the autopilot with "
+                         "the scenario's options, or name the scenario they fly)")
 
 
 def _with_log_rate(spec: FlightSpec, rate: float) -> FlightSpec:
