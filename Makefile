@@ -10,6 +10,9 @@ $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[dev]'
+	# MAVProxy for its system test, without its map, camera and terrain modules' dependencies
+	# (vtk, opencv: about 1 GB); its console needs only those in the dev extra.
+	$(BIN)/pip install -q --no-deps 'MAVProxy>=1.8.70'
 	touch $(STAMP)
 
 demo: $(STAMP)
