@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 
 from gcs.lab.scenarios import add_flight_arguments, add_flown_arguments
 from gcs.lab.trajectories import TrajectoryError
-from protocols.cli_args import non_negative_number
+from protocols.cli_args import non_negative_number, positive_number
 from protocols.signing import KEY_FILE_ENV, load_key
 from protocols.vehicle import VehicleConfigError
 
@@ -198,6 +198,9 @@ def _flying_arguments(p: argparse.ArgumentParser) -> None:
                    help="start a Rerun viewer and stream to it while flying")
     p.add_argument("--land-timeout", type=float, default=90.0,
                    help="wall seconds to wait for landed and disarmed")
+    p.add_argument("--stall-timeout", type=positive_number, default=10.0, metavar="S",
+                   help="give up (exit 1) when the autopilot's clock has not advanced for S "
+                        "wall seconds in flight (default 10)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -19,6 +19,15 @@ autopilot is signed, and every message on the API link must pass ``Signing.check
 the key, not replayed, a new stream within a minute) or it is dropped and counted in
 ``signing_refused`` before anything reads it. The truth link (the simulator) is not signed.
 
+The truth link locks onto its simulator as the simulator locks onto its autopilot: the sender
+of the first datagram on 24560+N that holds a valid MAVLink message is the simulator
+(``truth_peer``, where flow control goes); datagrams from any other address are dropped before
+anything reads them and counted in ``truth_foreign``. The lock moves only once the simulator
+has been silent for ``TRUTH_SILENCE_S`` of wall time (a restarted simulator sends from a new
+port), and only to a sender of valid MAVLink. ``request_simulator_state`` asks the simulator
+for its state (docs/PROTOCOL.md): it answers on the truth link with its crash, if any, and a
+COMMAND_ACK.
+
 Clocks: ``vehicle_time_s`` is the autopilot's clock, which is the simulator's time: the newest
 ``time_boot_ms``/``time_usec`` of its telemetry or of the truth stream; timeouts are wall-clock
 (``time.monotonic``).
@@ -81,6 +90,8 @@ _RX_BYTES = 1 << 20  # datagrams received per run of the batch decoder, at most 
 _RX_DATAGRAMS = 4096  # ... and at most this many
 _MAX_DATAGRAM_IN = 65535
 FLOW_REPORT_S = 0.05  # flow control: SIM_CLOCK_CONSUMED at least this often (wall) while on
+TRUTH_SILENCE_S = 2.0  # the truth link's lock may move after its simulator was this long silent
+STATE_RESEND_S = 0.5  # request_simulator_state: the request again after this long unanswered
 
 
 class GcsError(RuntimeError):
@@ -147,7 +158,8 @@ class GcsClient:
                  autopilot_addr: tuple[str, int] | None = None, truth: bool = True,
                  tlog: TlogWriter | None = None, heartbeat_period_s: float = 1.0,
                  api_port: int | None = None, truth_port: int | None = None,
-                 flow_lead_s: float = 0.0, signing: Signing | None = None) -> None:
+                 flow_lead_s: float = 0.0, signing: Signing | None = None,
+                 simulator_addr: tuple[str, int] | None = None) -> None:
         self.instance = instance
         self.signing = signing
         self.signing_refused = 0  # API-link messages dropped by ``signing.check``
@@ -174,7 +186,13 @@ class GcsClient:
         # Flow control of a lockstep simulator (SIM_CLOCK_CONSUMED on its truth link): > 0, it
         # may run at most this much sim time ahead of what this client has taken in
         self.flow_lead_s = flow_lead_s
-        self.truth_peer: tuple[str, int] | None = None  # the simulator's truth link
+        self.truth_peer: tuple[str, int] | None = None  # the simulator's truth link (locked)
+        self.truth_foreign = 0
+        """Truth-port datagrams from another address than ``truth_peer``'s, dropped."""
+        self._truth_heard = -math.inf  # wall time of the last datagram from ``truth_peer``
+        self.simulator_addr = simulator_addr or (host, ports.simulator_port(instance))
+        """Where ``request_simulator_state`` asks (the simulator's HIL port)."""
+        self.simulator_answers = 0  # COMMAND_ACKs of state requests on the truth link
         self._flow_sent_us = -1
         self._flow_sent_wall = -math.inf
         self.target_system = 1
@@ -323,7 +341,9 @@ class GcsClient:
             try:
                 if truth:
                     size, addr = sock.recvfrom_into(view[off:], _MAX_DATAGRAM_IN)
-                    self.truth_peer = addr
+                    if not self._from_truth_peer(addr, view[off:off + size]):
+                        self.truth_foreign += 1
+                        continue
                 else:
                     size = sock.recv_into(view[off:], _MAX_DATAGRAM_IN)
             except (BlockingIOError, InterruptedError):
@@ -334,6 +354,17 @@ class GcsClient:
             off += size
             nd += 1
         return nd
+
+    def _from_truth_peer(self, addr: tuple[str, int], data: memoryview) -> bool:
+        """Whether a truth-port datagram is the simulator's (module doc: the lock)."""
+        now = time.monotonic()
+        if addr != self.truth_peer:
+            if (self.truth_peer is not None and now - self._truth_heard < TRUTH_SILENCE_S
+                    or not self.codec._scan(bytes(data), _GCS_RX_TABLE)):
+                return False
+            self.truth_peer = addr
+        self._truth_heard = now
+        return True
 
     def _handle_run(self, nd: int) -> int:
         """The run of ``nd`` datagrams in the buffer through the batch decoder (module doc)."""
@@ -442,6 +473,34 @@ class GcsClient:
             with contextlib.suppress(OSError):
                 self.truth_sock.sendto(frame, self.truth_peer)
 
+    def request_simulator_state(self, timeout_s: float, check: Callable[[], None] | None = None
+                                ) -> bool:
+        """Ask the simulator for its state (COMMAND_LONG MAV_CMD_REQUEST_MESSAGE from the truth
+        port to its HIL port, resent every ``STATE_RESEND_S``) and take in its answer on the
+        truth link: its crash STATUSTEXT, if any, reaches the listeners before the COMMAND_ACK
+        that ends the wait. False when no answer came within ``timeout_s`` (no simulator, or
+        no truth link)."""
+        if self.truth_sock is None:
+            return False
+        frame = self.codec.pack(mav.MAVLink_command_long_message, 1, SIMULATOR_COMPONENT_ID,
+                                mav.MAV_CMD_REQUEST_MESSAGE, 0,
+                                float(mav.MAVLINK_MSG_ID_STATUSTEXT), 0, 0, 0, 0, 0, 0)
+        answers = self.simulator_answers
+        deadline = time.monotonic() + timeout_s
+        next_send = -math.inf
+        while self.simulator_answers == answers:
+            now = time.monotonic()
+            if now > deadline:
+                return False
+            if now >= next_send:
+                with contextlib.suppress(OSError):  # (nobody there yet: ICMP)
+                    self.truth_sock.sendto(frame, self.simulator_addr)
+                next_send = now + STATE_RESEND_S
+            if check is not None:
+                check()
+            self.poll(0.01)
+        return True
+
     def _handle_datagram(self, data: bytes, link: int) -> int:
         """A datagram the batch decoder leaves to the general parser: message by message."""
         msgs = self.codec._scan(data, _GCS_RX_TABLE)  # = parse(), fast for every stream
@@ -504,6 +563,9 @@ class GcsClient:
             elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
                 st.statustexts.append((st.truth_time_s, msg.severity, _text(msg.text),
                                        msg.get_srcComponent()))
+            elif (mid == mav.MAVLINK_MSG_ID_COMMAND_ACK
+                  and msg.command == mav.MAV_CMD_REQUEST_MESSAGE):
+                self.simulator_answers += 1
             return
         t = vehicle_time_s(msg, mid) if clocks else None
         if t is not None and t > st.autopilot_time_s:

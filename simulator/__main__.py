@@ -36,6 +36,7 @@ from simulator.core import (  # noqa: E402
     SimulatorCore,
 )
 from simulator.loop import (  # noqa: E402
+    CONTROLS_TIMEOUT_S,
     LoopOptions,
     PortInUseError,
     SimulatorLoop,
@@ -55,6 +56,7 @@ MAX_DURATION_S = MAX_SIM_TIME_S
 MAX_PHYSICS_RATE_HZ = 1.0e5
 MAX_SPEED_FACTOR = 1.0e4
 RESEND_TIMEOUT_RANGE_S = (1e-4, 60.0)
+CONTROLS_TIMEOUT_RANGE_S = (1e-3, 60.0)
 GPS_RATE_RANGE_HZ = (1.0, 50.0)
 
 
@@ -122,6 +124,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resend-timeout", type=_in_range(*RESEND_TIMEOUT_RANGE_S, "s"),
                    default=0.05, metavar="S",
                    help="lockstep: resend a frame after S s of wall time (default 0.05)")
+    p.add_argument("--controls-timeout", type=_in_range(*CONTROLS_TIMEOUT_RANGE_S, "s"),
+                   default=CONTROLS_TIMEOUT_S, metavar="S",
+                   help="real time: controls older than S s of sim time are dropped, motors "
+                        f"off (a dead autopilot's vehicle falls; default {CONTROLS_TIMEOUT_S:g})")
     p.add_argument("--truth-rate", type=_in_range(0.0, MAX_TRUTH_RATE_HZ, "Hz", lo_open=True),
                    default=100.0, metavar="HZ",
                    help="HIL_STATE_QUATERNION rate on the truth link, sim time (default 100)")
@@ -194,7 +200,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     options = LoopOptions(instance=args.instance, bind_host=args.bind, realtime=args.realtime,
                           speed_factor=args.speed_factor, resend_timeout_s=args.resend_timeout,
-                          duration_s=args.duration)
+                          duration_s=args.duration, controls_timeout_s=args.controls_timeout)
     try:
         loop = SimulatorLoop(core, options, sock)
     except OSError as exc:

@@ -31,10 +31,14 @@ moves bytes and keeps time (docs/PROTOCOL.md):
   from anyone else). Lockstep flow control (docs/PROTOCOL.md): the ground station there may
   answer with SIM_CLOCK_CONSUMED; a frame stamped past its ``time_usec + lead_usec`` is then
   held (at most ``FLOW_HOLD_S`` of wall time) until a newer report allows it.
-- A crash is announced on the truth link when it happens ("crash: ...") and again every
-  ``CRASH_REPEAT_S`` of wall time while the simulator runs ("crashed at T s: ..."), also while
-  lockstep waits for an autopilot that is gone: a ground station that starts after the crash
-  learns it within that time.
+- A crash is announced on the truth link when it happens ("crash: ..."). The simulator's state
+  is answered on request: a COMMAND_LONG MAV_CMD_REQUEST_MESSAGE from the truth port's ground
+  station (its sender is the address the truth socket is connected to) on the HIL port gets,
+  at once and in one truth datagram, "crashed at T s: <reason>" when the vehicle crashed,
+  "autopilot silent N s: clock held at T s" while lockstep holds the clock, the truth due,
+  then a COMMAND_ACK (ACCEPTED) of the request. So a ground station that starts late learns
+  the crash from its first contact, also while lockstep waits for an autopilot that is gone.
+  A request is not a foreign datagram and never takes the lock.
 - SIGINT / SIGTERM stop the loop within one receive slice; sockets are closed and a one-line
   summary is printed. State lives in memory only.
 """
@@ -83,7 +87,6 @@ _SPIN_S = 0.0002  # lockstep: poll for the reply this long before blocking in re
 BURST_MAX_FRAMES = 4096  # lockstep: most frames flown in one kernel call
 BURST_DEADLINE_S = 0.005  # and the wall time after which it gives control back (signals,
 # resends, flow-control reads)
-CRASH_REPEAT_S = 1.0  # a crash is announced again this often (wall) on the truth link
 _RT_SPIN_S = 0.0004  # real time: sleep in select until this long before a deadline, then spin
 # (as the autopilot's SPIN_S: a select wake-up is 50-300 us late on a loaded VM)
 
@@ -116,6 +119,7 @@ class LoopStats:
     autopilot_silences: int = 0  # lockstep: the autopilot fell silent, the clock was held
     controls_lapses: int = 0  # real time: controls timed out, motors off
     foreign: int = 0  # datagrams from another address than the autopilot's, ignored
+    state_requests: int = 0  # the truth port's ground station asked for the state (answered)
     wall_s: float = 0.0
     sim_s: float = 0.0
     # lockstep: reply received -> next frame sent (the simulator's share of the round trip),
@@ -270,7 +274,6 @@ class SimulatorLoop:
         self.burst_deadline_s = BURST_DEADLINE_S
         self._ta = sim_io.Turnaround(_STEP_BINS)
         self._ta.set_truth(self.truth_sock.fileno())
-        self._crash_said = -math.inf  # wall time the crash was last announced
 
     # -- control ----------------------------------------------------------------------------------
 
@@ -328,6 +331,9 @@ class SimulatorLoop:
                 continue
             except OSError:  # ICMP errors of an earlier peer on some platforms
                 continue
+            if addr == self.truth_addr:
+                self._answer_state(data)
+                continue
             if self.core.codec.parse_si(data):
                 self._set_autopilot(addr)
                 self._last_rx = time.monotonic()
@@ -377,7 +383,11 @@ class SimulatorLoop:
     def _from_other(self, addr: tuple[str, int] | None, n: int) -> None:
         """A datagram of ``n`` bytes (in the core's ``rx_buffer``) from another address than the
         autopilot's: ignored and counted, unless the autopilot has been silent for
-        ``autopilot_silence_s`` and it is valid MAVLink (the lock moves there)."""
+        ``autopilot_silence_s`` and it is valid MAVLink (the lock moves there). From the truth
+        port's ground station it is a state request (``_answer_state``)."""
+        if addr == self.truth_addr:
+            self._answer_state(bytes(self.core.rx_buffer[:n]))
+            return
         silent = time.monotonic() - self._last_rx
         if (addr is None or silent < self.opt.autopilot_silence_s
                 or not self.core.codec.parse_si(bytes(self.core.rx_buffer[:n]))):
@@ -424,22 +434,34 @@ class SimulatorLoop:
             with contextlib.suppress(OSError):  # fire and forget
                 self.truth_sock.send(b"".join(msgs))
 
-    def _remind_crash(self) -> None:
-        """Announce the crash again on the truth link when ``CRASH_REPEAT_S`` passed since
-        it was last announced (the core announced it first, with the frame that crashed)."""
-        tc = self.core.crash_time_usec
-        if tc is None:
-            return
-        now = time.monotonic()
-        if self._crash_said == -math.inf:
-            self._crash_said = now  # (the core's own "crash: ..." is going out now)
-            return
-        if now - self._crash_said < CRASH_REPEAT_S:
-            return
-        self._crash_said = now
-        self.core.post_event(f"crashed at {tc * 1e-6:.3f} s: {self.core.plant.crash_reason}",
-                             mav.MAV_SEVERITY_CRITICAL)
-        self._send_truth()
+    def _answer_state(self, data: bytes) -> None:
+        """A datagram from the truth port's ground station on the HIL port: each COMMAND_LONG
+        MAV_CMD_REQUEST_MESSAGE in it is answered on the truth link at once, in one datagram:
+        the crash ("crashed at T s: <reason>"), the held clock ("autopilot silent N s: clock
+        held at T s"), the truth due, then its COMMAND_ACK. Anything else is ignored."""
+        core = self.core
+        for m in self.flow.codec.parse(data):
+            if (m.get_msgId() != mav.MAVLINK_MSG_ID_COMMAND_LONG
+                    or m.command != mav.MAV_CMD_REQUEST_MESSAGE):
+                continue
+            self.stats.state_requests += 1
+            tc = core.crash_time_usec
+            if tc is not None:
+                core.post_event(f"crashed at {tc * 1e-6:.3f} s: {core.plant.crash_reason}",
+                                mav.MAV_SEVERITY_CRITICAL)
+            if self._silence_reported is not None:
+                silent = time.monotonic() - self._last_rx
+                core.post_event(f"autopilot silent {silent:.1f} s: clock held at "
+                                f"{self._silence_reported:.3f} s", mav.MAV_SEVERITY_WARNING)
+            out = core.truth_messages(core.time_usec)
+            codec, rec = core.truth_codec, core.record[0]
+            codec.mav.seq = int(rec["truth_seq"])
+            out.append(codec.encode(codec.mav.command_ack_encode(
+                m.command, mav.MAV_RESULT_ACCEPTED, 0, 0, m.get_srcSystem(),
+                m.get_srcComponent())))
+            rec["truth_seq"] = codec.mav.seq
+            with contextlib.suppress(OSError):  # (the ground station went away)
+                self.truth_sock.send(b"".join(out))
 
     def _done(self) -> bool:
         return self._stop or (self._end_usec is not None
@@ -478,7 +500,6 @@ class SimulatorLoop:
             self._send_truth()
             self.flow.read()
             while True:
-                self._remind_crash()
                 if kernel:
                     frames, sent, truth_sent = self._turnaround_kernel(pace)
                 else:
@@ -613,7 +634,6 @@ class SimulatorLoop:
                 n += 1
                 stats.frames += 1
                 self._send_truth()
-                self._remind_crash()
         finally:
             sock.settimeout(_SLICE_S)
             gc.unfreeze()  # for a caller that goes on in this process (tests)

@@ -1,6 +1,6 @@
 """System test: a vehicle that crashed before a ground station started is reported crashed to
-it (the simulator announces a crash again every ``CRASH_REPEAT_S`` of wall time, also while
-lockstep waits for an autopilot that is gone), and ``gcs fly`` against it exits non-zero
+it (the simulator answers a state request from the truth port with its crash, at once, also
+while lockstep waits for an autopilot that is gone), and ``gcs fly`` against it exits non-zero
 saying so (issue 10: "the next gcs fly exits 0 with crashed=false")."""
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import pytest
 from procs import ROOT, AnsweringAutopilot, start, stop
 
 from protocols import ports
+from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
 
 pytestmark = pytest.mark.system
@@ -38,20 +39,32 @@ def test_a_crash_before_the_ground_station_started_is_reported_to_it(tmp_path: P
     try:
         ap.start()
         assert ap.done.wait(300.0), "the fake autopilot's flight did not end"
-        # a ground station starts now: the crash is long past, and no frame runs any more
+        # a ground station starts now: the crash is long past, and no frame runs any more; it
+        # asks the simulator for its state (from the truth port, to the HIL port)
         truth = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         truth.bind(("127.0.0.1", ports.truth_port(n)))
         texts: list[str] = []
         rx = MavCodec(255, 190)
-        deadline = time.monotonic() + 20.0
+        request = rx.encode(rx.mav.command_long_encode(
+            1, 25, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_STATUSTEXT, 0, 0, 0, 0, 0,
+            0))
+        acked = False
+        deadline = time.monotonic() + 60.0  # (bounds a failure: the answer is at once)
+        next_ask = 0.0
         try:
-            while time.monotonic() < deadline and not any("crash" in t for t in texts):
-                if select.select([truth], [], [], 0.2)[0]:
+            while time.monotonic() < deadline and not acked:
+                if time.monotonic() >= next_ask:
+                    truth.sendto(request, ("127.0.0.1", ports.simulator_port(n)))
+                    next_ask = time.monotonic() + 0.5
+                if select.select([truth], [], [], 0.1)[0]:
                     for m in rx.parse(truth.recv(65535)):
                         if m.get_type() == "STATUSTEXT":
                             texts.append(m.text)
+                        elif m.get_type() == "COMMAND_ACK":
+                            acked = m.command == mav.MAV_CMD_REQUEST_MESSAGE
         finally:
             truth.close()
+        assert acked, texts
         said = [t for t in texts if "crash" in t]
         assert said and said[0].startswith("crashed at "), texts
         # the autopilot restarted: ``gcs fly`` against the crashed vehicle exits non-zero

@@ -9,11 +9,13 @@ vehicle's clock; the wall-clock waits only bound a failure (and the kill or stop
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import random
 import re
+import select
 import signal
 import socket
 import subprocess
@@ -162,39 +164,68 @@ def _close(*procs: subprocess.Popen[bytes]) -> None:
 
 
 class Truth:
-    """The truth link's listener (the simulator sends it to 24560+N): its STATUSTEXTs, and the
-    sim time of the newest HIL_STATE_QUATERNION / the truth position."""
+    """The truth link's listener on 24560+N: the simulator's STATUSTEXTs, and the sim time of
+    the newest HIL_STATE_QUATERNION / the truth position. It takes in every datagram queued
+    at each ``pump`` and holds the simulator to what it has read (flow control,
+    SIM_CLOCK_CONSUMED with a lead of ``LEAD_US``), so that a slow reader loses nothing;
+    ``ask`` requests the simulator's state (its crash, a held clock) from its HIL port."""
+
+    LEAD_US = 500_000
 
     def __init__(self, n: int) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", ports.truth_port(n)))
-        self.sock.settimeout(0.1)
+        self.sock.setblocking(False)
+        self.sim = ("127.0.0.1", ports.simulator_port(n))
+        self.peer: tuple[str, int] | None = None  # the simulator's truth socket
         self.codec = MavCodec(255, 190)
         self.texts: list[tuple[float, str]] = []
         self.t_s = -1.0
         self.z_ned = math.nan
 
-    def pump(self) -> None:
-        try:
-            data = self.sock.recv(65535)
-        except (TimeoutError, OSError):
+    def pump(self, timeout_s: float = 0.05) -> None:
+        if not select.select([self.sock], [], [], timeout_s)[0]:
             return
-        for m in self.codec.parse(data):
-            kind = m.get_type()
-            if kind == "HIL_STATE_QUATERNION":
-                self.t_s = m.time_usec * 1e-6
-            elif kind == "ODOMETRY":
-                self.z_ned = m.z
-            elif kind == "STATUSTEXT":
-                self.texts.append((self.t_s, m.text))
+        while True:
+            try:
+                data, self.peer = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue
+            for m in self.codec.parse(data):
+                kind = m.get_type()
+                if kind == "HIL_STATE_QUATERNION":
+                    self.t_s = m.time_usec * 1e-6
+                elif kind == "ODOMETRY":
+                    self.z_ned = m.z
+                elif kind == "STATUSTEXT":
+                    self.texts.append((self.t_s, m.text))
+        if self.peer is not None and self.t_s >= 0.0:
+            with contextlib.suppress(OSError):
+                self.sock.sendto(self.codec.encode(self.codec.mav.sim_clock_consumed_encode(
+                    round(self.t_s * 1e6), self.LEAD_US)), self.peer)
+
+    def ask(self) -> None:
+        with contextlib.suppress(OSError):
+            self.sock.sendto(self.codec.encode(self.codec.mav.command_long_encode(
+                1, 25, M.MAV_CMD_REQUEST_MESSAGE, 0, M.MAVLINK_MSG_ID_STATUSTEXT, 0, 0, 0, 0, 0,
+                0)), self.sim)
 
     def wait_text(self, part: str, timeout_s: float = 60.0,
-                  also: Callable[[], None] | None = None) -> tuple[float, str] | None:
+                  also: Callable[[], None] | None = None,
+                  ask: bool = False) -> tuple[float, str] | None:
+        """The first STATUSTEXT containing ``part``; with ``ask``, the state is requested
+        every half second while waiting (a state, not an event: it is answered each time)."""
         deadline = time.monotonic() + timeout_s
+        next_ask = 0.0
         while time.monotonic() < deadline:
             for t, s in self.texts:
                 if part in s:
                     return t, s
+            if ask and time.monotonic() >= next_ask:
+                self.ask()
+                next_ask = time.monotonic() + 0.5
             self.pump()
             if also is not None:
                 also()
@@ -379,15 +410,14 @@ def test_simulator_killed_mid_flight_failsafe_then_a_new_simulator_is_taken(
 
 
 @pytest.mark.system
-@pytest.mark.wallclock  # failed on one busy core (make test-loaded): RELIABILITY.md
-@pytest.mark.xfail(strict=False, reason="its verdict depends on wall-clock timing "
-                   "(RELIABILITY.md, Not done yet)")
 def test_autopilot_killed_mid_flight_lockstep_holds_the_clock_and_takes_a_new_one(
         instance: int, tmp_path: Path) -> None:
     """kill -9 of the autopilot in the air, lockstep: the simulator holds its clock (it
     resends the frame), says so on the truth link and in its summary; a restarted autopilot
     gets that frame and the clock runs on from there. The new autopilot is disarmed: the
-    vehicle, frozen in the air while the clock was held, falls and crashes."""
+    vehicle, frozen in the air while the clock was held, falls and crashes. The silence is
+    a state the simulator answers when asked (the report itself comes after 2 s of wall
+    time: a killed process is a wall-time fact), so the wait for it only bounds a failure."""
     n = instance
     truth = Truth(n)
     sim = start(["-m", "simulator", "--instance", str(n), "--sensors", "ideal"])
@@ -397,7 +427,7 @@ def test_autopilot_killed_mid_flight_lockstep_holds_the_clock_and_takes_a_new_on
     try:
         st.arm_and_take_off()
         _kill(ap)
-        silent = truth.wait_text("autopilot silent", also=st.pump)
+        silent = truth.wait_text("autopilot silent", START_S, also=st.pump, ask=True)
         assert silent is not None, truth.texts
         m = re.search(r"clock held at ([0-9.]+) s", silent[1])
         assert m is not None
@@ -409,7 +439,7 @@ def test_autopilot_killed_mid_flight_lockstep_holds_the_clock_and_takes_a_new_on
         back = truth.wait_text("autopilot back", START_S)
         assert back is not None, truth.texts
         assert f"clock runs from {held_s:.3f} s" in back[1]
-        crash = truth.wait_text("crash", 120.0)
+        crash = truth.wait_text("crash", START_S)
         assert crash is not None and crash[0] > held_s, truth.texts
     finally:
         st.close()
@@ -418,7 +448,9 @@ def test_autopilot_killed_mid_flight_lockstep_holds_the_clock_and_takes_a_new_on
         stop(sim)
         _close(ap, sim)
     out = sim.stdout.read().decode() if sim.stdout else ""
-    assert "autopilot silent 1 times (clock held)" in out and "CRASHED" in out, out
+    # (at least once: an autopilot starved of CPU for 2 s on a busy machine is silent too)
+    assert re.search(r"autopilot silent [1-9][0-9]* times \(clock held\)", out), out
+    assert "CRASHED" in out, out
 
 
 @pytest.mark.system
@@ -457,8 +489,6 @@ def _fly(args: list[str], out: Path, timeout_s: float = 60.0) -> list[str]:
 
 
 @pytest.mark.system
-@pytest.mark.xfail(strict=False, reason="its verdict depends on wall-clock timing "
-                   "(RELIABILITY.md, Not done yet)")
 def test_fly_after_a_restarted_autopilot_of_a_crashed_vehicle_does_not_exit_0(
         instance: int, tmp_path: Path) -> None:
     """The autopilot restarted mid-flight (the vehicle fell and crashed), then ``gcs fly``:
@@ -472,9 +502,9 @@ def test_fly_after_a_restarted_autopilot_of_a_crashed_vehicle_does_not_exit_0(
     try:
         st.arm_and_take_off()
         _kill(ap)
-        assert truth.wait_text("autopilot silent", also=st.pump) is not None
+        assert truth.wait_text("autopilot silent", START_S, also=st.pump, ask=True) is not None
         ap2 = start(["-m", "autopilot", "--instance", str(n), "--estimator", "truth"])
-        assert truth.wait_text("crash", START_S) is not None, truth.texts
+        assert truth.wait_text("crash", START_S, ask=True) is not None, truth.texts
         st.close()
         truth.close()
         r = subprocess.run(_fly(["--instance", str(n)], tmp_path), cwd=ROOT,

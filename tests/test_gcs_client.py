@@ -9,6 +9,7 @@ flight procedure's numbers are known: zero tracking error, t0 on the grid, exact
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import socket
@@ -65,6 +66,11 @@ class FakeAutopilot(threading.Thread):
         self.sock.settimeout(0.0005)
         self.gcs = (ports.LOCALHOST, ports.api_remote_port(n))
         self.truth = (ports.LOCALHOST, ports.truth_port(n))
+        # the simulator's HIL port: the ground station's state requests (answered on the truth
+        # link from ``sock``, as the simulator answers from its truth socket)
+        self.sim_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sim_sock.bind((ports.LOCALHOST, ports.simulator_port(n)))
+        self.sim_sock.setblocking(False)
         self.codec = MavCodec(1, 1)
         self.tcodec = MavCodec(1, 25)
         self.params = ParamStore()
@@ -105,6 +111,12 @@ class FakeAutopilot(threading.Thread):
     # -- protocol
     def handle(self, m: object) -> None:
         t = m.get_type()  # type: ignore[attr-defined]
+        if (t == "COMMAND_LONG" and m.target_component == 25  # type: ignore[attr-defined]
+                and m.command == mav.MAV_CMD_REQUEST_MESSAGE):  # type: ignore[attr-defined]
+            # the simulator's state request: nothing crashed
+            self.send(self.tcodec.mav.command_ack_encode(m.command,  # type: ignore
+                                                         mav.MAV_RESULT_ACCEPTED), truth=True)
+            return
         if t == "COMMAND_LONG":
             self.commands.append((m.command, m.confirmation))  # type: ignore[attr-defined]
             if self.drop_commands > 0:
@@ -225,6 +237,9 @@ class FakeAutopilot(threading.Thread):
     def run(self) -> None:
         next_wall = time.monotonic()
         while not self.stop_flag.is_set():
+            with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
+                for m in self.tcodec.parse(self.sim_sock.recv(65535)):
+                    self.handle(m)
             try:
                 data = self.sock.recv(65535)
                 for m in self.codec.parse(data):
@@ -241,6 +256,7 @@ class FakeAutopilot(threading.Thread):
         self.stop_flag.set()
         self.join(2.0)
         self.sock.close()
+        self.sim_sock.close()
 
 
 @pytest.fixture
@@ -465,19 +481,17 @@ def test_setpoint_stream_sends_the_last_setpoint_on_a_short_lead(instance: int,
 
 def test_forged_future_truth_is_dropped_and_counted(instance: int, fake: FakeAutopilot) -> None:
     """Issue 10, defect 4: truth datagrams with a future time_usec from anyone must not move
-    the ground station's view of the clock (its lead, its pumps)."""
+    the ground station's view of the clock (its lead, its pumps). Sent from the simulator's
+    own address (the truth link's lock: from any other they are dropped before their clock
+    is read, ``tests/test_truth_lock.py``)."""
     with GcsClient(instance) as c:
         assert c.wait_until(lambda: c.state.vehicle_time_s > 0.1, 5.0)
-        forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            codec = MavCodec(1, 25)
-            frame = codec.hil_state_quaternion(10**13, np.array([1.0, 0, 0, 0]), np.zeros(3),
-                                               np.zeros(3), np.zeros(3), np.zeros(3))
-            for _ in range(3):
-                forger.sendto(frame, (ports.LOCALHOST, ports.truth_port(instance)))
-            c.wait_until(lambda: False, 0.3)
-        finally:
-            forger.close()
+        codec = MavCodec(1, 25)
+        frame = codec.hil_state_quaternion(10**13, np.array([1.0, 0, 0, 0]), np.zeros(3),
+                                           np.zeros(3), np.zeros(3), np.zeros(3))
+        for _ in range(3):
+            fake.sock.sendto(frame, (ports.LOCALHOST, ports.truth_port(instance)))
+        c.wait_until(lambda: False, 0.3)
         assert c.state.vehicle_time_s < 1000.0
         assert c.state.truth_time_s < 1000.0
         assert c.times_rejected == 3

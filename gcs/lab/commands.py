@@ -73,7 +73,8 @@ def _fly_options(args: Any, check: Check | None) -> FlyOptions:
                       flow_lead_s=(0.0 if getattr(args, "realtime", False)
                                    else getattr(args, "flow_lead", 0.0)),
                       heartbeat_timeout_s=args.timeout,
-                      land_timeout_s=args.land_timeout, progress=True, check=check, live=live)
+                      land_timeout_s=args.land_timeout, stall_timeout_s=args.stall_timeout,
+                      progress=True, check=check, live=live)
 
 
 def _finish(outcome: FlightOutcome, spec: FlightSpec, args: Any, paths: _Paths, mode: str,

@@ -68,10 +68,6 @@ MAX_SPEED = 2000.0  # sim s per wall s: no pair runs faster; a faster reading is
 Check = Callable[[], None]
 
 
-CRASH_LISTEN_S = 2.0
-"""Wall seconds a flight listens to the truth link before it arms: twice the period at which
-a crashed vehicle's simulator repeats the crash."""
-
 DEMO_START_TIMEOUT_S = 600.0
 """``gcs demo``: longest wait for its own autopilot's first HEARTBEAT and running clock."""
 
@@ -115,6 +111,7 @@ class FlightOutcome:
     setpoints_sent: int = 0
     messages: int = 0
     times_rejected: int = 0  # telemetry with an implausible clock, dropped (GcsClient)
+    truth_foreign: int = 0  # truth-port datagrams from another address than the simulator's
     gcs_cpu_s: float = 0.0  # CPU time of the ground station from heartbeat to landed
     timing: dict[str, float] = field(default_factory=dict)  # offboard entry, hold, fence...
     warnings: list[str] = field(default_factory=list)
@@ -465,19 +462,18 @@ class _Flight:
         t_seen = st.vehicle_time_s
         _wait(client, lambda: st.vehicle_time_s > t_seen, opts.heartbeat_timeout_s, opts.check,
               "the autopilot's clock to run (is the simulator running?)")
-        # a crashed vehicle's simulator repeats the crash on the truth link every second of
-        # wall time (simulator.loop.CRASH_REPEAT_S): listen that long before arming, so a
-        # flight shorter than that in wall time still knows
-        t_listen = time.monotonic()
-        _wait(client, lambda: bool(self.crash_reason)
-              or time.monotonic() - t_listen >= CRASH_LISTEN_S, CRASH_LISTEN_S + 1.0,
-              opts.check, "the truth link")
+        # the simulator answers with its crash, if any, before the ACK of the request: a
+        # vehicle that crashed before this flight is known before arming
+        if client.truth_sock is not None and not client.request_simulator_state(
+                opts.heartbeat_timeout_s, opts.check):
+            raise FlightError(f"the simulator did not answer on the truth link within "
+                              f"{opts.heartbeat_timeout_s:g} s (is it running?)")
 
     def arm_and_hold(self) -> None:
         """2-3. Arm; hold where the autopilot's own estimate puts the vehicle (what it resets
         its reference filter to on entering offboard) while offboard is requested."""
         client, st = self.client, self.st
-        if self.crash_reason:  # (the simulator repeats a crash for who joins later)
+        if self.crash_reason:  # (the simulator's answer to the state request said so)
             raise FlightError(f"the vehicle crashed before this flight: {self.crash_reason}")
         _arm(client, self.opts)
         st.p_ned = None
@@ -602,6 +598,10 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
         client.pump = None
         outcome.messages = client.rx_messages
         outcome.times_rejected = client.times_rejected
+        outcome.truth_foreign = client.truth_foreign
+        if client.truth_foreign:
+            _warn(outcome.warnings, f"{client.truth_foreign} datagrams from other addresses "
+                  f"than the simulator's on the truth link ignored")
         cpu1 = resource.getrusage(resource.RUSAGE_SELF)
         outcome.gcs_cpu_s = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
         return outcome
