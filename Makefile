@@ -22,12 +22,11 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 # The system tests (real processes on loopback) on one core shared with a busy loop: a test
-# whose verdict depends on the machine's speed fails here before it fails elsewhere. Those
-# known to (marked wallclock, listed in RELIABILITY.md) are left out until they are mended.
+# whose verdict depends on the machine's speed fails here before it fails elsewhere.
 test-loaded: $(STAMP)
 	taskset -c 0 $(BIN)/python -c 'while True: pass' & hog=$$!; \
 	trap 'kill $$hog' EXIT; \
-	taskset -c 0 $(BIN)/python -m pytest -m 'system and not wallclock'
+	taskset -c 0 $(BIN)/python -m pytest -m system
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -91,6 +91,7 @@ _RX_DATAGRAMS = 4096  # ... and at most this many
 _MAX_DATAGRAM_IN = 65535
 FLOW_REPORT_S = 0.05  # flow control: SIM_CLOCK_CONSUMED at least this often (wall) while on
 TRUTH_SILENCE_S = 2.0  # the truth link's lock may move after its simulator was this long silent
+TRY_GUARD = 20.0  # a command try lasts at most this many times its timeout (wall)
 STATE_RESEND_S = 0.5  # request_simulator_state: the request again after this long unanswered
 
 
@@ -673,9 +674,17 @@ class GcsClient:
         Returns the MAV_RESULT. With ``check``, anything but ACCEPTED raises
         ``CommandRefusedError``; no ACK after ``retries`` resends raises ``GcsError``.
         IN_PROGRESS waits on for the final ACK without resending.
+
+        A try lasts ``timeout_s`` of wall time and, while the vehicle's clock runs, until that
+        clock advanced ``timeout_s`` too (at most ``TRY_GUARD`` x ``timeout_s`` of wall time):
+        on a machine so busy that the pair runs slower than real time, the links and the
+        autopilot get the same vehicle time to answer as on a fast one, so the verdict "no
+        ACK" does not depend on the machine's speed; a stopped clock ends a try on the wall
+        clock.
         """
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        t_sent = self.state.vehicle_time_s
+        st = self.state
+        t_sent = st.vehicle_time_s
         w_sent = time.monotonic()
         for confirmation in range(retries + 1):
             self.last_command_tries = confirmation + 1
@@ -683,14 +692,16 @@ class GcsClient:
             self.send(self.codec.mav.command_long_encode(
                 self.target_system, self.target_component, command, confirmation, *p))
             deadline = time.monotonic() + timeout_s
-            while time.monotonic() < deadline:
-                self.poll(min(0.005, max(0.0, deadline - time.monotonic())))
+            t_try = st.vehicle_time_s
+            while not self._try_over(deadline, timeout_s, t_try):
+                self.poll(0.005)
                 for ack in self._acks:
                     if ack.command != command:
                         continue
                     self._acks.remove(ack)
                     if ack.result == mav.MAV_RESULT_IN_PROGRESS:
                         deadline = time.monotonic() + timeout_s
+                        t_try = st.vehicle_time_s
                         break
                     self.last_command_latency = (self.state.vehicle_time_s - t_sent,
                                                  time.monotonic() - w_sent)
@@ -699,6 +710,18 @@ class GcsClient:
                     return int(ack.result)
         raise GcsError(f"{_command_name(command)}: no COMMAND_ACK after {retries + 1} tries "
                        f"({timeout_s:g} s each)")
+
+    def _try_over(self, deadline: float, timeout_s: float, t_try_s: float) -> bool:
+        """A command try that began at vehicle time ``t_try_s`` and may end at wall time
+        ``deadline`` is over (``command``'s docstring)."""
+        now = time.monotonic()
+        if now < deadline:
+            return False
+        if now >= deadline + (TRY_GUARD - 1.0) * timeout_s:
+            return True
+        st = self.state
+        running = now - st.vehicle_time_wall_s < timeout_s if st.vehicle_time_wall_s else False
+        return not running or st.vehicle_time_s - t_try_s >= timeout_s
 
     def _last_text(self, within_s: float = 1.0) -> str:
         """The newest autopilot STATUSTEXT, as the reason of a refusal."""

@@ -14,10 +14,17 @@ Rules (per direction, for each datagram in the order it arrives, one draw of the
 
 The client side is whoever sent the latest datagram to the listening port; the target's
 datagrams go back to it. ``tap(direction, data)``, when given, sees every datagram as it
-arrived (before the faults), in the relay's thread.
+arrived (before the faults), in the relay's thread. Each pass takes every datagram queued on
+both sockets, so that the relay's own speed adds no losses to its draws (a relay that took
+one datagram per wake-up fell behind the telemetry of a lockstep pair on a busy core, and the
+kernel dropped what overflowed its socket: losses beyond the rate, ACKs among them).
 
 ``RelayedPair`` starts a real simulator and autopilot with a relay on the sim link and one
-on the ground link, and runs ``python -m gcs`` commands through the ground relay.
+on the ground link, both served by one thread (``RelayGroup``) that takes everything queued on
+the ground relay before it passes the next lockstep frame: the pair's clock cannot outrun the
+ground link's relay however little CPU the relay gets (the medium is the test's, and it must
+not starve the link in wall time while the vehicle's clock, which judges setpoint freshness,
+runs on). It runs ``python -m gcs`` commands through the ground relay.
 """
 
 from __future__ import annotations
@@ -44,6 +51,8 @@ from protocols import ports
 
 UP, DOWN = 0, 1  # client -> target, target -> client
 HOLD_S = 0.05  # a held datagram goes out after this much wall time at the latest
+_RCVBUF = 4 * 1024 * 1024  # (bursts of setpoints and telemetry)
+_PASS_MAX = 4096  # datagrams taken from one socket in one pass, at most
 
 
 @dataclass
@@ -72,6 +81,9 @@ class Relay(threading.Thread):
         self.outer.bind((host, listen_port))
         self.inner = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.inner.bind((host, 0))
+        for sock in (self.outer, self.inner):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF)
+            sock.setblocking(False)
         self.port = self.outer.getsockname()[1]
         self.client: tuple[str, int] | None = None
         self.counts = (Counts(), Counts())
@@ -122,25 +134,37 @@ class Relay(threading.Thread):
 
     # -- the thread ------------------------------------------------------------------------------
 
-    def run(self) -> None:
-        socks = [self.outer, self.inner]
-        while not self._done.is_set():
-            ready = select.select(socks, [], [], 0.01)[0]
-            for s in ready:
+    @property
+    def sockets(self) -> list[socket.socket]:
+        return [self.outer, self.inner]
+
+    def pump(self) -> int:
+        """One pass: every datagram queued on both sockets through ``relay``, then the held
+        ones that waited ``hold_s``. Returns the datagrams taken."""
+        taken = 0
+        for sock, direction in ((self.outer, UP), (self.inner, DOWN)):
+            for _ in range(_PASS_MAX):
                 try:
-                    data, addr = s.recvfrom(65535)
+                    data, addr = sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
                 except OSError:  # ICMP of an earlier send
                     continue
-                if s is self.outer:
+                if direction == UP:
                     self.client = addr
-                    self.relay(UP, data)
-                else:
-                    self.relay(DOWN, data)
-            now = time.monotonic()
-            for d in (UP, DOWN):
-                held = self._held[d]
-                if held is not None and now - held[1] >= self.hold_s:
-                    self._release(d)
+                self.relay(direction, data)
+                taken += 1
+        now = time.monotonic()
+        for d in (UP, DOWN):
+            held = self._held[d]
+            if held is not None and now - held[1] >= self.hold_s:
+                self._release(d)
+        return taken
+
+    def run(self) -> None:
+        while not self._done.is_set():
+            select.select(self.sockets, [], [], 0.01)
+            self.pump()
 
     def close(self) -> None:
         self._done.set()
@@ -161,6 +185,36 @@ class Relay(threading.Thread):
         return (f"up {up.received} in, {up.dropped} dropped, {up.duplicated} duplicated, "
                 f"{up.reordered} reordered; down {down.received} in, {down.dropped} dropped, "
                 f"{down.duplicated} duplicated, {down.reordered} reordered")
+
+
+class RelayGroup(threading.Thread):
+    """One thread serving ``relays`` in priority order: each pass takes everything queued on
+    the first (up to 8 of its passes), then the others' datagrams (module doc: the ground
+    relay before the sim relay's lockstep frames)."""
+
+    def __init__(self, relays: Sequence[Relay]) -> None:
+        super().__init__(daemon=True)
+        self.relays = list(relays)
+        self._done = threading.Event()
+
+    def run(self) -> None:
+        socks = [s for r in self.relays for s in r.sockets]
+        first, rest = self.relays[0], self.relays[1:]
+        while not self._done.is_set():
+            select.select(socks, [], [], 0.01)
+            for _ in range(8):  # until it is empty (bounded: the others are served too)
+                if not first.pump():
+                    break
+            for r in rest:
+                r.pump()
+
+    def close(self) -> None:
+        self._done.set()
+        if self.is_alive():
+            self.join(5.0)
+        for r in self.relays:
+            r.outer.close()
+            r.inner.close()
 
 
 class RelayedPair:
@@ -189,8 +243,8 @@ class RelayedPair:
                                            "params": {"COM_SENS_TO": sens_to_s}}))
         self.stats = tmp / "ap-stats.json"
         self.sim_args, self.ap_args = list(sim_args), list(ap_args)
-        self.sim_relay.start()
-        self.ground_relay.start()
+        self.relays = RelayGroup([self.ground_relay, self.sim_relay])
+        self.relays.start()
         self.sim = self.start_simulator()
         self.ap = self.start_autopilot()
 
@@ -224,8 +278,7 @@ class RelayedPair:
             if p.poll() is None:
                 p.kill()
                 p.wait()
-        self.sim_relay.close()
-        self.ground_relay.close()
+        self.relays.close()
 
 
 def sim_summary(out: str) -> dict[str, float]:

@@ -82,7 +82,6 @@ CASES = [(0.01, 2.0), (0.05, 2.0), (0.20, 1.0)]
 @pytest.mark.system
 @pytest.mark.parametrize("rig,duration_s", CASES, indirect=["rig"],
                          ids=[f"{int(r * 100)}pct" for r, _ in CASES])
-@pytest.mark.wallclock  # failed on one busy core (make test-loaded): RELIABILITY.md
 def test_lossy_links_parameters_commands_and_flight(rig: RelayedPair, duration_s: float,
                                                     tmp_path: Path) -> None:
     # the parameter list and a set, through the ground relay (the first call waits for the

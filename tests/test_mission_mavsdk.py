@@ -2,11 +2,22 @@
 and autopilot processes: a 6-waypoint mission uploaded, downloaded back, flown in AUTO.MISSION
 (arm, ``start_mission``: the vehicle climbs to the first waypoint's altitude and flies each),
 its progress followed to the end (MISSION_CURRENT / MISSION_ITEM_REACHED as MAVSDK reads them),
-then the hold PX4 ends a mission in, RTL and the landing's disarm."""
+then the hold PX4 ends a mission in, RTL and the landing's disarm.
+
+The upload and the download run with the lockstep clock held (``ClockHold``: flow control on
+the truth link, docs/PROTOCOL.md): MAVSDK's mission timeouts are wall time, the autopilot's
+re-requests and its transfer timeout are its clock's (as PX4's in lockstep SITL), and a pair
+running 50x real time beside a MAVSDK starved of CPU on a busy core abandoned the upload
+within a tenth of a wall second. Held, each frame waits up to the simulator's flow-control
+hold (0.1 s of wall time), so the autopilot's clock runs about 50 times slower than real time
+and both sides' timeouts are wall-clock scale."""
 
 from __future__ import annotations
 
+import contextlib
 import math
+import socket
+import threading
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -14,7 +25,8 @@ from typing import Any
 import pytest
 from procs import start, stop
 
-from protocols.ports import api_remote_port, find_free_instance
+from protocols.mavlink import MavCodec
+from protocols.ports import api_remote_port, find_free_instance, truth_port
 from protocols.units import ned_to_geodetic
 
 mavsdk = pytest.importorskip("mavsdk")
@@ -42,6 +54,58 @@ def _arm(act: Any) -> bool:
     return True
 
 
+class ClockHold(threading.Thread):
+    """The truth port's listener of instance ``n``: while ``held`` is set it asks the simulator
+    (SIM_CLOCK_CONSUMED, every 20 ms of wall time) to run no further than the newest truth
+    time it has read plus 1 us; cleared, it sends lead 0 (no flow control) once."""
+
+    def __init__(self, n: int) -> None:
+        super().__init__(daemon=True)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", truth_port(n)))
+        self.sock.settimeout(0.02)
+        self.codec = MavCodec(255, 190)
+        self.held = threading.Event()
+        self.done = threading.Event()
+        self.peer: tuple[str, int] | None = None
+        self.t_us = 0
+
+    def _report(self, lead_us: int) -> None:
+        if self.peer is not None:
+            with contextlib.suppress(OSError):
+                self.sock.sendto(self.codec.encode(self.codec.mav.sim_clock_consumed_encode(
+                    self.t_us, lead_us)), self.peer)
+
+    def run(self) -> None:
+        was_held = False
+        while not self.done.is_set():
+            try:
+                data, self.peer = self.sock.recvfrom(65535)
+                for m in self.codec.parse(data):
+                    if m.get_type() == "HIL_STATE_QUATERNION":
+                        self.t_us = max(self.t_us, int(m.time_usec))
+            except (TimeoutError, OSError):
+                pass
+            if self.held.is_set():
+                self._report(1)
+            elif was_held:
+                self._report(0)
+            was_held = self.held.is_set()
+
+    @contextlib.contextmanager
+    def holding(self) -> Iterator[None]:
+        self.held.set()
+        try:
+            yield
+        finally:
+            self.held.clear()
+
+    def close(self) -> None:
+        self.done.set()
+        self.join(2.0)
+        self.sock.close()
+
+
 @pytest.fixture(scope="module")
 def vehicle() -> Iterator[Any]:
     from mavsdk import ComponentType, Configuration, Mavsdk
@@ -49,19 +113,21 @@ def vehicle() -> Iterator[Any]:
     n = find_free_instance(521)
     sim = start(["-m", "simulator", "--instance", str(n), "--sensors", "ideal"])
     ap = start(["-m", "autopilot", "--instance", str(n), "--estimator", "truth"])
+    hold = ClockHold(n)
+    hold.start()
     m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
         assert int(m.add_any_connection(f"udpin://127.0.0.1:{api_remote_port(n)}")) == 0
         system = m.first_autopilot(300.0)  # (a cold numba cache: the autopilot compiles first)
         assert system is not None, "MAVSDK found no autopilot"
-        yield system
+        yield system, hold
     finally:
+        hold.close()
         assert stop(ap) == 0
         assert stop(sim) == 0
 
 
-@pytest.mark.wallclock  # failed on one busy core (make test-loaded): RELIABILITY.md
-def test_mavsdk_mission_upload_download_fly(vehicle: Any) -> None:
+def test_mavsdk_mission_upload_download_fly(vehicle: tuple[Any, ClockHold]) -> None:
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan
     from mavsdk.plugins.telemetry import FlightMode, Telemetry
@@ -72,9 +138,12 @@ def test_mavsdk_mission_upload_download_fly(vehicle: Any) -> None:
         items.append(MissionItem(lat, lon, 2.0, 1.5, False, math.nan, math.nan,
                                  MissionItem.CameraAction.NONE, math.nan, math.nan, 0.4,
                                  math.nan, math.nan, MissionItem.VehicleAction.NONE))
-    mission, act, tel = Mission(vehicle), Action(vehicle), Telemetry(vehicle)
-    mission.upload_mission(MissionPlan(items))
-    back = mission.download_mission()
+    system, hold = vehicle
+    mission, act, tel = Mission(system), Action(system), Telemetry(system)
+    assert _until(lambda: hold.peer is not None, 60.0)  # (the truth stream runs)
+    with hold.holding():
+        mission.upload_mission(MissionPlan(items))
+        back = mission.download_mission()
     assert len(back.mission_items) == 6
     for a, b in zip(items, back.mission_items, strict=True):
         assert b.latitude_deg == pytest.approx(a.latitude_deg, abs=1e-7)
