@@ -171,9 +171,11 @@ class Truth:
     ``ask`` requests the simulator's state (its crash, a held clock) from its HIL port."""
 
     LEAD_US = 500_000
+    PUMP_MAX = 1000  # datagrams taken per ``pump``, at most (then the report goes out)
 
     def __init__(self, n: int) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.sock.bind(("127.0.0.1", ports.truth_port(n)))
         self.sock.setblocking(False)
         self.sim = ("127.0.0.1", ports.simulator_port(n))
@@ -183,16 +185,19 @@ class Truth:
         self.t_s = -1.0
         self.z_ned = math.nan
 
-    def pump(self, timeout_s: float = 0.05) -> None:
+    def pump(self, timeout_s: float = 0.05) -> int:
+        """Take what is queued (up to ``PUMP_MAX`` datagrams), then report; the datagrams."""
         if not select.select([self.sock], [], [], timeout_s)[0]:
-            return
-        while True:
+            return 0
+        taken = 0
+        while taken < self.PUMP_MAX:
             try:
                 data, self.peer = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
                 continue
+            taken += 1
             for m in self.codec.parse(data):
                 kind = m.get_type()
                 if kind == "HIL_STATE_QUATERNION":
@@ -205,6 +210,15 @@ class Truth:
             with contextlib.suppress(OSError):
                 self.sock.sendto(self.codec.encode(self.codec.mav.sim_clock_consumed_encode(
                     round(self.t_s * 1e6), self.LEAD_US)), self.peer)
+        return taken
+
+    def drain(self) -> int:
+        """Pump until nothing is queued (bounded: 30 s of wall time); the index of the next
+        text (what comes from now on)."""
+        deadline = time.monotonic() + 30.0
+        while self.pump(0.01) and time.monotonic() < deadline:
+            pass
+        return len(self.texts)
 
     def ask(self) -> None:
         with contextlib.suppress(OSError):
@@ -214,13 +228,14 @@ class Truth:
 
     def wait_text(self, part: str, timeout_s: float = 60.0,
                   also: Callable[[], None] | None = None,
-                  ask: bool = False) -> tuple[float, str] | None:
-        """The first STATUSTEXT containing ``part``; with ``ask``, the state is requested
-        every half second while waiting (a state, not an event: it is answered each time)."""
+                  ask: bool = False, after: int = 0) -> tuple[float, str] | None:
+        """The first STATUSTEXT containing ``part`` (from index ``after``); with ``ask``, the
+        state is requested every half second while waiting (a state, not an event: it is
+        answered each time)."""
         deadline = time.monotonic() + timeout_s
         next_ask = 0.0
         while time.monotonic() < deadline:
-            for t, s in self.texts:
+            for t, s in self.texts[after:]:
                 if part in s:
                     return t, s
             if ask and time.monotonic() >= next_ask:
@@ -426,8 +441,9 @@ def test_autopilot_killed_mid_flight_lockstep_holds_the_clock_and_takes_a_new_on
     st = Station(n)
     try:
         st.arm_and_take_off()
+        k = truth.drain()  # (an autopilot still loading may have been silent before)
         _kill(ap)
-        silent = truth.wait_text("autopilot silent", START_S, also=st.pump, ask=True)
+        silent = truth.wait_text("autopilot silent", START_S, also=st.pump, ask=True, after=k)
         assert silent is not None, truth.texts
         m = re.search(r"clock held at ([0-9.]+) s", silent[1])
         assert m is not None
@@ -436,10 +452,10 @@ def test_autopilot_killed_mid_flight_lockstep_holds_the_clock_and_takes_a_new_on
             truth.pump()
         assert truth.t_s <= held_s + 1e-9
         ap2 = start(["-m", "autopilot", "--instance", str(n), "--estimator", "truth"])
-        back = truth.wait_text("autopilot back", START_S)
+        back = truth.wait_text("autopilot back", START_S, after=k)
         assert back is not None, truth.texts
         assert f"clock runs from {held_s:.3f} s" in back[1]
-        crash = truth.wait_text("crash", START_S)
+        crash = truth.wait_text("crash", START_S, ask=True, after=k)
         assert crash is not None and crash[0] > held_s, truth.texts
     finally:
         st.close()
@@ -501,10 +517,12 @@ def test_fly_after_a_restarted_autopilot_of_a_crashed_vehicle_does_not_exit_0(
     st = Station(n)
     try:
         st.arm_and_take_off()
+        k = truth.drain()
         _kill(ap)
-        assert truth.wait_text("autopilot silent", START_S, also=st.pump, ask=True) is not None
+        assert truth.wait_text("autopilot silent", START_S, also=st.pump, ask=True,
+                               after=k) is not None
         ap2 = start(["-m", "autopilot", "--instance", str(n), "--estimator", "truth"])
-        assert truth.wait_text("crash", START_S, ask=True) is not None, truth.texts
+        assert truth.wait_text("crash", START_S, ask=True, after=k) is not None, truth.texts
         st.close()
         truth.close()
         r = subprocess.run(_fly(["--instance", str(n)], tmp_path), cwd=ROOT,
