@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from gcs.lab.scenarios import add_flight_arguments, add_flown_arguments
 from gcs.lab.trajectories import TrajectoryError
-from protocols.cli_args import non_negative_number
+from protocols.cli_args import non_negative_number, positive_number
 from protocols.signing import KEY_FILE_ENV, load_key
 from protocols.vehicle import VehicleConfigError
 
@@ -193,6 +193,9 @@ def _flying_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true",
                    help="no live progress line on stderr (there is none when stderr is not a "
                         "terminal)")
+    p.add_argument("--stall-timeout", type=positive_number, default=10.0, metavar="S",
+                   help="give up (exit 1) when the autopilot's clock has not advanced for S "
+                        "wall seconds in flight (default 10)")
 
 
 def build_parser() -> argparse.ArgumentParser:
