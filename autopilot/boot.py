@@ -6,12 +6,15 @@ autopilot. ``python -m autopilot`` starts a ``BootAnnouncer`` before it imports 
 (the generated dialect alone takes ~1 s to import): it binds the two ground ports, sends a
 HEARTBEAT every second (MAV_STATE_BOOT, base_mode 0: no mode yet) to the ground stations'
 default ports and a STATUSTEXT that says what it is waiting for, until the loop takes the
-sockets over after its warm-up. With signing (``--signing-key``) it stays silent: the first
-heartbeat is then the loop's, signed. Datagrams that arrive meanwhile stay queued in the
+sockets over after its warm-up. With signing (``--signing-key`` or the environment's key file)
+it opens the signing state first (``signing_from_option``: the key and its stored timestamp)
+and signs what it sends with it; the loop then takes that same state over, so the timestamps
+of the one stream go on increasing. Datagrams that arrive meanwhile stay queued in the
 sockets and are answered then. After that the loop's own heartbeat says MAV_STATE_BOOT (with
 its mode) until the vehicle can arm, then STANDBY (``state_machine.system_status``).
 
-This module imports only the standard library, fastcrc and the light ``protocols`` modules.
+This module imports only the standard library, fastcrc and the light ``protocols`` modules
+(``protocols.signing`` loads the dialect only to sign its messages, never these two).
 The two messages it sends are packed here with their wire layout from common.xml;
 tests/test_boot.py checks them byte for byte against the project codec.
 """
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import os
 import socket
 import struct
@@ -32,6 +36,9 @@ from pathlib import Path
 from protocols import ports
 from protocols.cli_args import instance_number
 from protocols.mavframe import frame_v2
+from protocols.signing import KEY_FILE_ENV, KeyFileError, Signing, open_signing
+
+log = logging.getLogger("autopilot.boot")
 
 
 class OptionError(Exception):
@@ -79,7 +86,6 @@ MAV_SEVERITY_INFO = 6
 MAVLINK_VERSION = 3
 
 PERIOD_S = 1.0  # a HEARTBEAT every second, as the loop sends them
-SIGNING_KEY_ENV = "EULERFL_SIGNING_KEY_FILE"  # (protocols.signing.KEY_FILE_ENV; a test checks)
 TEXT_PERIOD_S = 10.0  # the STATUSTEXT again every this many seconds while loading
 
 
@@ -120,9 +126,12 @@ class BootAnnouncer:
     ``stop``. The loop then owns the sockets (``gcs_sock``, ``api_sock``)."""
 
     def __init__(self, host: str, instance: int, *, system_id: int = 1,
-                 component_id: int = 1, text: str = "") -> None:
+                 component_id: int = 1, text: str = "", signing: Signing | None = None,
+                 key_path: Path | None = None) -> None:
         self.host = host
         self.instance = instance
+        self.signing = signing  # (what it sends is signed with it; the loop takes it over)
+        self.key_path = key_path
         self.gcs_sock = bind_udp(host, ports.gcs_local_port(instance), "GCS link")
         try:
             self.api_sock = bind_udp(host, ports.api_local_port(instance), "API link")
@@ -159,7 +168,9 @@ class BootAnnouncer:
         self.gcs_sock.close()
         self.api_sock.close()
 
-    def _send(self, data: bytes) -> None:
+    def _send(self, data: bytes, crc_extra: int) -> None:
+        if self.signing is not None:
+            data = self.signing.sign_frame(data, crc_extra)
         for sock, addr in self._targets:
             with contextlib.suppress(OSError):  # nobody listening yet: ICMP, ignored
                 sock.sendto(data, addr)
@@ -170,12 +181,12 @@ class BootAnnouncer:
         said_at = -TEXT_PERIOD_S
         while True:
             now = time.monotonic()
-            self._send(boot_heartbeat(self._seq, *self._ids))
+            self._send(boot_heartbeat(self._seq, *self._ids), HEARTBEAT_CRC_EXTRA)
             self._seq = (self._seq + 1) & 0xFF
             with self._lock:
                 text = self._text
             if text and (text != said or now - said_at >= TEXT_PERIOD_S):
-                self._send(boot_statustext(text, self._seq, *self._ids))
+                self._send(boot_statustext(text, self._seq, *self._ids), STATUSTEXT_CRC_EXTRA)
                 self._seq = (self._seq + 1) & 0xFF
                 said, said_at = text, now
             if self._stop.wait(PERIOD_S):
@@ -193,16 +204,34 @@ def start_announcer(argv: Sequence[str]) -> BootAnnouncer | None:
         args, _ = p.parse_known_args(list(argv))
     except (argparse.ArgumentError, SystemExit, ValueError):
         return None
-    if args.signing_key is not None or os.environ.get(SIGNING_KEY_ENV):
-        return None  # with signing, the first heartbeat is the loop's, signed (unsigned ones
-        # would be refused by a signed ground station, and would say nothing it can trust)
+    try:
+        key_path, signing = signing_from_option(
+            None if args.signing_key is None else Path(args.signing_key))
+    except KeyFileError:
+        return None
     cold = kernel_cache_cold()
     text = loading_text(cold)
     try:
-        ann = BootAnnouncer(args.bind, args.instance, text=text)
+        ann = BootAnnouncer(args.bind, args.instance, text=text, signing=signing,
+                            key_path=key_path)
     except (OptionError, OSError, ValueError):
         return None
     if cold and sys.stderr.isatty():  # (a person at a terminal; a pipe gets the STATUSTEXT)
         print(f"autopilot: {text[len('Booting: '):]}; heartbeats say MAV_STATE_BOOT meanwhile",
               file=sys.stderr, flush=True)
     return ann.start()
+
+
+def signing_from_option(path: Path | None, boot: BootAnnouncer | None = None
+                        ) -> tuple[Path | None, Signing | None]:
+    """The key file (``--signing-key``, else ``$EULERFL_SIGNING_KEY_FILE``) and the signing
+    state of its key, its timestamp kept beside it across restarts
+    (``protocols.signing.open_signing``); (None, None): signing off. The state ``boot`` opened
+    for the same file is taken over, not opened again. Raises ``KeyFileError``."""
+    if path is None and os.environ.get(KEY_FILE_ENV):
+        path = Path(os.environ[KEY_FILE_ENV])
+    if path is None:
+        return None, None
+    if boot is not None and boot.signing is not None and boot.key_path == path:
+        return path, boot.signing
+    return path, open_signing(path, time.time, log.warning)

@@ -38,7 +38,8 @@ Rules:
 - SET_MODE (deprecated message, MAVProxy/QGC may send it) -> the supervisor.
 - Signing (``signing`` set: a ``protocols.signing.Signing`` with the key): every message is
   checked before anything reads it (``Signing.check``: signed with the key, newer than the
-  last of its stream, a new stream within the spec's minute). A refused message is dropped
+  last of its stream, a new stream within the spec's minute and newer than the timestamp
+  stored before this start: ``protocols.signing``, rule 6). A refused message is dropped
   unanswered (as the spec and PX4 do), counted by reason (``signing.refused``, and their total
   in SYS_STATUS ``errors_count1``) and reported in a STATUSTEXT ``Signing: N refused (reason)``
   (at most one per ``REPORT_INTERVAL_US``). Only RADIO_STATUS passes unsigned, and it makes
@@ -75,7 +76,7 @@ from autopilot.vehicle import AutopilotCore
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
 from protocols.param_wire import ParamValueT, decode_param_id, encode_param_id
-from protocols.signing import KEY_BYTES, MAX_TIMESTAMP, Signing, is_signed
+from protocols.signing import KEY_BYTES, Signing, is_signed
 
 PARAM_BURST = 8
 COMPONENT_ID = 1
@@ -195,7 +196,7 @@ class GcsLink:
             self.core.status_texts.append(StatusText(text[:50], SEV_ERROR))
             return
         sig.change_key(key)
-        sig.timestamp = max(sig.timestamp, min(int(msg.initial_timestamp), MAX_TIMESTAMP))
+        sig.raise_timestamp(int(msg.initial_timestamp))
         self.key_changes += 1
         where = "saved" if self.save_key is not None else "until restart"
         self.core.status_texts.append(StatusText(f"Signing key changed ({where})", SEV_INFO))

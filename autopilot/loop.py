@@ -36,7 +36,13 @@ from typing import Any, NoReturn
 import numpy as np
 
 from autopilot import sim_io
-from autopilot.boot import BootAnnouncer, OptionError, add_link_options, bind_udp
+from autopilot.boot import (
+    BootAnnouncer,
+    OptionError,
+    add_link_options,
+    bind_udp,
+    signing_from_option,
+)
 from autopilot.control import CONTROLLER_NAMES
 from autopilot.control.euler_fl import XY_LOOP_DEFAULT, XY_LOOPS
 from autopilot.gcs_link import GcsLink
@@ -50,7 +56,7 @@ from protocols.cli_args import number_in, rt_priority
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
 from protocols.realtime import request_fifo
-from protocols.signing import KEY_FILE_ENV, KeyFileError, Signing, load_key, write_key
+from protocols.signing import KEY_FILE_ENV, KeyFileError, Signing, write_key
 from protocols.vehicle import VehicleConfigError, load_vehicle
 
 log = logging.getLogger("autopilot")
@@ -630,16 +636,6 @@ def _save_key(path: Path, key: bytes) -> str:
     return ""
 
 
-def signing_from_option(path: Path | None) -> tuple[Path | None, Signing | None]:
-    """The key file (``--signing-key``, else ``$EULERFL_SIGNING_KEY_FILE``) and the signing
-    state of its key (None, None: signing off). Raises ``KeyFileError``."""
-    if path is None and os.environ.get(KEY_FILE_ENV):
-        path = Path(os.environ[KEY_FILE_ENV])
-    if path is None:
-        return None, None
-    return path, Signing(load_key(path), time.time)
-
-
 def _fail(msg: str) -> int:
     print(f"autopilot: error: {msg}", file=sys.stderr)
     return 2
@@ -737,7 +733,7 @@ def main(argv: Sequence[str] | None = None, boot: BootAnnouncer | None = None) -
         return _fail("--rt-priority applies to --realtime only (lockstep runs as fast as it "
                      "can and needs no deadline)")
     try:
-        args.signing_key, signing = signing_from_option(args.signing_key)
+        args.signing_key, signing = signing_from_option(args.signing_key, boot)
     except KeyFileError as e:
         return _fail(str(e))
     try:

@@ -88,13 +88,52 @@ def test_announcer_sends_boot_heartbeats_and_hands_over_its_sockets() -> None:
         rx.close()
 
 
+KEY = bytes(range(1, 33))
+
+
+def test_announcer_with_a_key_signs_what_it_sends_and_the_loop_takes_its_state_over(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from protocols.signing import KEY_FILE_ENV, Signing
+
+    monkeypatch.delenv(KEY_FILE_ENV, raising=False)
+    key_file = tmp_path / "k.key"
+    key_file.write_text(KEY.hex())
+    n = ports.find_free_instance(330)
+    rx = _listener(ports.gcs_remote_port(n))
+    ann = boot.start_announcer(["--instance", str(n), "--signing-key", str(key_file)])
+    assert ann is not None and ann.signing is not None
+    try:
+        ground = mav.MAVLink(None, 255, 190)  # pymavlink, checking signatures with the key
+        ground.signing.secret_key = KEY
+        got: list[object] = []
+        while not any(m.get_type() == "STATUSTEXT" for m in got):  # type: ignore[attr-defined]
+            data = rx.recv(2048)
+            assert Signing(KEY, time.time).check(data, data[7]) == ""
+            got += ground.parse_buffer(data) or []
+        hb = next(m for m in got if m.get_type() == "HEARTBEAT")  # type: ignore[attr-defined]
+        assert hb.get_signed() and hb.system_status == mav.MAV_STATE_BOOT  # type: ignore[attr-defined]
+        assert hb.base_mode == 0  # type: ignore[attr-defined]
+        assert ground.signing.goodsig_count == len(got) and ground.signing.badsig_count == 0
+        ann.stop()
+        # the loop signs on with the announcer's state: one stream, increasing timestamps
+        path, signing = boot.signing_from_option(key_file, ann)
+        assert path == key_file and signing is ann.signing
+        other = tmp_path / "other.key"
+        other.write_text(KEY.hex())
+        assert boot.signing_from_option(other, ann)[1] is not ann.signing
+    finally:
+        ann.close()
+        rx.close()
+    # with a key that cannot be read, nothing is announced (main says why, exit 2)
+    assert boot.start_announcer(["--instance", str(n), "--signing-key",
+                                 str(tmp_path / "missing.key")]) is None
+
+
 def test_start_announcer_gives_up_quietly_on_what_main_reports(
         monkeypatch: pytest.MonkeyPatch) -> None:
     assert boot.start_announcer(["--instance", "-3"]) is None  # main says why, exit 2
-    # with signing the loop's signed heartbeat is the first (unsigned ones would be refused)
     from protocols.signing import KEY_FILE_ENV
 
-    assert boot.SIGNING_KEY_ENV == KEY_FILE_ENV
     n0 = ports.find_free_instance(305)
     assert boot.start_announcer(["--instance", str(n0), "--signing-key", "k.key"]) is None
     monkeypatch.setenv(KEY_FILE_ENV, "k.key")
