@@ -41,7 +41,7 @@ import rerun.blueprint as rrb
 
 from gcs.comparison import series
 from gcs.flightlog import CHANNELS, FlightLog
-from protocols.kinematics import quat_wxyz_from_ypr
+from protocols.kinematics import quat_wxyz_from_ypr_rows
 from protocols.types import F64Array
 
 TIMELINE = "sim_time"
@@ -201,12 +201,8 @@ def _send_block(rec: rr.RecordingStream, t: F64Array, data: Mapping[str, F64Arra
         rec.send_columns(path, indexes=idx,
                          columns=rr.LineStrips3D.columns(strips=segments).partition([1] * k))
         last_points[path] = p[-1].copy()
-    ypr = np.ascontiguousarray(data["ypr_true"])
-    q_xyzw = np.empty((k, 4))
-    for i in range(k):
-        q = quat_wxyz_from_ypr(ypr[i])
-        q_xyzw[i, :3] = q[1:]  # Rerun quaternions are x, y, z, w
-        q_xyzw[i, 3] = q[0]
+    q_wxyz = quat_wxyz_from_ypr_rows(np.ascontiguousarray(data["ypr_true"]))
+    q_xyzw = np.roll(q_wxyz, -1, axis=1)  # Rerun quaternions are x, y, z, w
     rec.send_columns(VEHICLE, indexes=idx,
                      columns=rr.Transform3D.columns(translation=data["p_true_ned"],
                                                     quaternion=q_xyzw))

@@ -50,7 +50,7 @@ from gcs.rxbatch import (
 )
 from gcs.tlog import LINK_TRUTH
 from protocols.dialect import eulerfl as mav
-from protocols.kinematics import ypr_from_quat_wxyz
+from protocols.kinematics import ypr_from_quat_wxyz_rows
 from protocols.mavlink import MavCodec, MavMessage, decode_hil_state_quaternion
 from protocols.types import F64Array
 
@@ -379,19 +379,21 @@ class TelemetryCollector:
         if there are any, else HIL_STATE_QUATERNION's."""
         if raw is None:
             raw = self._truth_view()
-        if self.odometry:
-            out = np.empty((len(raw), 10))
-            out[:, 0:7] = raw[:, 0:7]
-            for i in range(len(raw)):
-                out[i, 7:10] = ypr_from_quat_wxyz(np.ascontiguousarray(raw[i, 7:11]))
-            return out
         out = np.empty((len(raw), 10))
-        for i, row in enumerate(raw):
+        if len(raw) == 0:
+            return out
+        if self.odometry:
+            out[:, 0:7] = raw[:, 0:7]
+            out[:, 7:10] = ypr_from_quat_wxyz_rows(np.ascontiguousarray(raw[:, 7:11]))
+            return out
+        q = np.empty((len(raw), 4))
+        for i, row in enumerate(raw):  # (the wire's geodetic position: one row at a time)
             hs = decode_hil_state_quaternion(_hsq(row))
             out[i, 0] = hs.time_usec * 1e-6
             out[i, 1:4] = hs.p_ned_m
             out[i, 4:7] = hs.v_ned_m_s
-            out[i, 7:10] = ypr_from_quat_wxyz(hs.q_wxyz)
+            q[i] = hs.q_wxyz
+        out[:, 7:10] = ypr_from_quat_wxyz_rows(q)
         return out
 
     def latest_truth_p(self) -> tuple[float, float, float] | None:

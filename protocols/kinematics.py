@@ -102,16 +102,31 @@ def N_from_ypr(ypr: F64Array) -> F64Array:
 
 
 @njit(cache=True)
-def quat_wxyz_from_ypr(ypr: F64Array) -> F64Array:
-    """Unit quaternion (w, x, y, z), body FRD -> world NED, from ``[psi, theta, phi]``."""
+def quat_wxyz_from_ypr_into(ypr: F64Array, q: F64Array) -> None:
+    """``q[:] = quat_wxyz_from_ypr(ypr)`` without allocating."""
     cy, sy = math.cos(0.5 * ypr[0]), math.sin(0.5 * ypr[0])
     cp, sp = math.cos(0.5 * ypr[1]), math.sin(0.5 * ypr[1])
     cr, sr = math.cos(0.5 * ypr[2]), math.sin(0.5 * ypr[2])
-    q = np.empty(4)
     q[0] = cr * cp * cy + sr * sp * sy
     q[1] = sr * cp * cy - cr * sp * sy
     q[2] = cr * sp * cy + sr * cp * sy
     q[3] = cr * cp * sy - sr * sp * cy
+
+
+@njit(cache=True)
+def quat_wxyz_from_ypr(ypr: F64Array) -> F64Array:
+    """Unit quaternion (w, x, y, z), body FRD -> world NED, from ``[psi, theta, phi]``."""
+    q = np.empty(4)
+    quat_wxyz_from_ypr_into(ypr, q)
+    return q
+
+
+@njit(cache=True)
+def quat_wxyz_from_ypr_rows(ypr: F64Array) -> F64Array:
+    """``quat_wxyz_from_ypr`` of each row of ``ypr`` (n, 3): (n, 4)."""
+    q = np.empty((ypr.shape[0], 4))
+    for i in range(ypr.shape[0]):
+        quat_wxyz_from_ypr_into(ypr[i], q[i])
     return q
 
 
@@ -131,6 +146,15 @@ def ypr_from_quat_wxyz(q: F64Array) -> F64Array:
     """``[psi, theta, phi]`` from a unit quaternion (w, x, y, z); ``psi, phi`` in (-pi, pi]."""
     out = np.empty(3)
     ypr_from_quat_wxyz_into(q, out)
+    return out
+
+
+@njit(cache=True)
+def ypr_from_quat_wxyz_rows(q: F64Array) -> F64Array:
+    """``ypr_from_quat_wxyz`` of each row of ``q`` (n, 4, w x y z): (n, 3)."""
+    out = np.empty((q.shape[0], 3))
+    for i in range(q.shape[0]):
+        ypr_from_quat_wxyz_into(q[i], out[i])
     return out
 
 

@@ -229,3 +229,26 @@ def test_recorder_blocks_match_write_rrd(tmp_path: Path) -> None:
         assert rec.rows == N
     rb = _Readback(tmp_path / "blocks.rrd")
     _check_recording(rb, log, 1)
+
+
+def test_row_kernels_are_the_one_row_formulas() -> None:
+    """The truth's angles at the end of a flight and the recording's quaternions come from the
+    kinematics' own formulas, compiled over the rows."""
+    from protocols.kinematics import (
+        quat_wxyz_from_ypr,
+        quat_wxyz_from_ypr_rows,
+        ypr_from_quat_wxyz,
+        ypr_from_quat_wxyz_rows,
+    )
+
+    rng = np.random.default_rng(3)
+    ypr = rng.uniform(-1.4, 1.4, (50, 3))
+    q = quat_wxyz_from_ypr_rows(ypr)
+    assert q.shape == (50, 4)
+    for i in range(50):
+        np.testing.assert_array_equal(q[i], quat_wxyz_from_ypr(ypr[i]))
+    back = ypr_from_quat_wxyz_rows(q)
+    for i in range(50):
+        np.testing.assert_array_equal(back[i], ypr_from_quat_wxyz(q[i]))
+    np.testing.assert_allclose(back, ypr, atol=1e-12)
+    assert ypr_from_quat_wxyz_rows(np.empty((0, 4))).shape == (0, 3)
