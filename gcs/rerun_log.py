@@ -2,8 +2,10 @@
 
 Two front ends share one entity layout (``SERIES``, ``PATHS``, ``VEHICLE``) and one sender
 (``_send_block``): ``write_rrd`` sends a ``FlightLog`` a chunk of rows at a time (the file sink
-writes each as it goes), ``RerunRecorder`` takes telemetry sample by sample or in blocks and
-sends it in blocks. Every block is columnar (``send_columns``), so a 60 s flight at 100 Hz is a
+writes each as it goes), ``RerunRecorder`` takes telemetry sample by sample or in blocks, or a
+flight's resampled log a block at a time while it flies (``append_log``: ``gcs fly`` and
+``gcs demo`` write their ``.rrd`` so, ``gcs.lab.outputs.RrdWhileFlying``), and sends it in
+blocks. Every block is columnar (``send_columns``), so a 60 s flight at 100 Hz is a
 few dozen calls, not thousands of ``rr.log``.
 
 Entity layout (frames NED/FRD, SI units, as in ``gcs.flightlog.CHANNELS``)::
@@ -287,19 +289,26 @@ def write_rrd(log: FlightLog, path: str | Path, *,
 
 
 class RerunRecorder:
-    """Incremental recording for live flights: ``append`` one telemetry sample at a time.
+    """Incremental recording for live flights: ``append`` one telemetry sample at a time,
+    ``append_block`` rows at once, ``append_log`` a block of a resampled log
+    (``gcs.telemetry_log.LiveResampler``: the flight's ``.rrd`` written while it flies).
 
     Rows are buffered and sent as columns every ``flush_rows`` samples, on ``flush()`` and at
-    ``close()``. ``path`` saves an ``.rrd``; ``spawn`` starts a viewer and streams to it;
-    ``connect_url`` (``rerun+http://host:port/proxy``) streams to a running viewer. Any
-    combination works; at least one is needed. Usable as a context manager.
+    ``close()``; every ``sync_blocks`` blocks sent, the recording waits until its sinks have
+    them (the file then holds every block but the last few). ``path`` saves an ``.rrd``;
+    ``spawn`` starts a viewer and streams to it; ``connect_url``
+    (``rerun+http://host:port/proxy``) streams to a running viewer. Any combination works; at
+    least one is needed. Usable as a context manager.
     """
 
     def __init__(self, path: str | Path | None = None, spawn: bool = False,
                  connect_url: str | None = None, *, recording_name: str = "flight",
-                 application_id: str = "eulerfl", flush_rows: int = 50) -> None:
+                 application_id: str = "eulerfl", flush_rows: int = 50,
+                 sync_blocks: int = 4) -> None:
         if flush_rows < 1:
             raise ValueError("flush_rows must be >= 1")
+        if sync_blocks < 1:
+            raise ValueError("sync_blocks must be >= 1")
         self._rec, self.path = _open_stream(path=path, spawn=spawn, connect_url=connect_url,
                                             recording_name=recording_name,
                                             application_id=application_id)
@@ -308,7 +317,10 @@ class RerunRecorder:
         self._k = 0
         self._last_points: dict[str, F64Array] = {}
         self._closed = False
+        self._sync_blocks = sync_blocks
         self.rows = 0  # samples appended so far
+        self.blocks = 0  # blocks sent
+        self.synced_blocks = 0  # blocks the sinks had when the recording last waited for them
 
     def append(self, sample: Mapping[str, npt.ArrayLike]) -> None:
         """One sample: ``sample["t"]`` (s) plus any channels of ``CHANNELS``; absent ones NaN."""
@@ -359,7 +371,24 @@ class RerunRecorder:
             raise KeyError(f"unknown channels {sorted(unknown)}")
         self.flush()
         self.rows += k
+        self._send(t, data)
+
+    def append_log(self, log: FlightLog) -> None:
+        """Every row of ``log`` (a block of a resampled flight), as ``write_rrd`` sends it."""
+        if self._closed:
+            raise RuntimeError("RerunRecorder is closed")
+        self.flush()
+        for chunk in log.chunks():
+            data = _chunk_arrays(chunk)
+            self.rows += len(data["t"])
+            self._send(data["t"][:, 0], data)
+
+    def _send(self, t: F64Array, data: Mapping[str, F64Array]) -> None:
         _send_block(self._rec, t, data, self._last_points)
+        self.blocks += 1
+        if self.blocks - self.synced_blocks >= self._sync_blocks:
+            self._rec.flush()  # (blocks until the sinks have what was sent)
+            self.synced_blocks = self.blocks
 
     def log_event(self, t: float, text: str, level: str = "INFO") -> None:
         """An event at sim time ``t`` (s), sent at once (events are rare)."""
@@ -376,7 +405,7 @@ class RerunRecorder:
             for arr in self._buf.values():
                 arr.fill(np.nan)
             self._k = 0
-            _send_block(self._rec, block["t"][:, 0], block, self._last_points)
+            self._send(block["t"][:, 0], block)
 
     def close(self) -> None:
         """Flush, then close the file / viewer connection. Safe to call twice."""

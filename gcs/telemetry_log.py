@@ -22,7 +22,9 @@ stream and is NaN).
 Memory: the streams arrive as columns (``add_batch``, from ``gcs.rxbatch``), are kept in time
 order as they arrive, and past a chunk wait in temporary files (``RowLog``); the resampling
 reads them memory-mapped a chunk of control rows at a time (``to_flightlog``), so a flight of
-hours needs the memory of a chunk, not of the flight.
+hours needs the memory of a chunk, not of the flight. ``LiveResampler`` resamples the same
+rows the same way while the flight goes on, a block at a time (the ``.rrd`` written while
+flying).
 """
 
 from __future__ import annotations
@@ -304,10 +306,7 @@ class TelemetryCollector:
                              f"[{t0_s:.3f}, {t0_s + duration_s:.3f}] s: is the autopilot "
                              "streaming it?")
         log = FlightLog.allocate(n, directory)
-        streams = {"truth": self._truth_view(), "attitude": self.attitude.view(),
-                   "wind_est": self.wind_est.view(), "wind_true": self.wind_true.view(),
-                   "rotors": self.rotors.view(),
-                   "nav": self.nav_odometry.view() if self.nav_odometry else self.nav.view()}
+        streams = self._stream_views()
         row = 0
         for (a, b), k in zip(spans, keep, strict=True):
             part = np.asarray(ctl[a:b][k])
@@ -316,6 +315,21 @@ class TelemetryCollector:
                 row += len(part)
         log.n = n
         return log
+
+    def _stream_views(self) -> dict[str, F64Array]:
+        """Every stream ``_fill`` reads, as ``RowLog.view`` gives it (memory-mapped)."""
+        return {"truth": self._truth_view(), "attitude": self.attitude.view(),
+                "wind_est": self.wind_est.view(), "wind_true": self.wind_true.view(),
+                "rotors": self.rotors.view(),
+                "nav": self.nav_odometry.view() if self.nav_odometry else self.nav.view()}
+
+    def newest_truth_s(self) -> float:
+        """Sim time of the newest truth row (-inf: none yet)."""
+        if self.odometry:
+            return self.odometry.last()[0]
+        if self.truth_wire:
+            return self.truth_wire.last()[0] * 1e-6
+        return -math.inf
 
     @staticmethod
     def _kept(t: F64Array, t0_s: float, control_rate_hz: float | None,
@@ -408,6 +422,75 @@ class TelemetryCollector:
 
     def events_in_window(self, t0_s: float) -> list[tuple[float, str, str]]:
         return [(t - t0_s, text, level) for t, text, level in self.events]
+
+
+LIVE_LAG_S = 1.0
+"""``LiveResampler`` resamples the control rows that every stream has passed by this much sim
+time (the streams' samples after them are then in, as after the flight)."""
+LIVE_BLOCK_ROWS = 1000
+"""``LiveResampler.ready`` works once this many control rows came since it last did."""
+
+
+class LiveResampler:
+    """``TelemetryCollector.to_flightlog`` while flying, a block at a time: ``ready`` resamples
+    the control rows of the window ``[t0, t0 + duration]`` that the control stamps and the
+    truth have passed by ``lag_s`` (None: not yet, or fewer than ``block_rows`` new rows since
+    it last looked), ``rest`` the rows left at the end. The rows and their values are those of
+    ``to_flightlog`` (the same ``_fill`` on the same streams); each block is a small in-memory
+    ``FlightLog``: memory bounded by the block, not the flight."""
+
+    def __init__(self, col: TelemetryCollector, t0_s: float, duration_s: float,
+                 control_rate_hz: float | None = None, log_rate_hz: float | None = None, *,
+                 lag_s: float = LIVE_LAG_S, block_rows: int = LIVE_BLOCK_ROWS) -> None:
+        if not (math.isfinite(t0_s) and math.isfinite(duration_s)):
+            raise ValueError("LiveResampler: t0 and the duration must be finite")
+        self.col = col
+        self.t0_s = t0_s
+        self.duration_s = duration_s
+        self.control_rate_hz = control_rate_hz
+        self.decim = (None if control_rate_hz is None or log_rate_hz is None
+                      else _log_ticks(duration_s, control_rate_hz, log_rate_hz))
+        self.lag_s = lag_s
+        self.block_rows = block_rows
+        self.rows = 0  # rows resampled so far
+        self._next = 0  # the first control row not yet resampled
+        self._looked = 0  # control rows there were when ``ready`` last worked
+
+    def ready(self) -> FlightLog | None:
+        n = len(self.col.control)
+        if n - self._looked < self.block_rows:
+            return None
+        self._looked = n
+        return self._take(final=False)
+
+    def rest(self) -> FlightLog | None:
+        return self._take(final=True)
+
+    def _take(self, final: bool) -> FlightLog | None:
+        col = self.col
+        if not col.control:
+            return None
+        tol = 1e-6
+        ctl = col.control.view()
+        t = ctl[:, 0]
+        lo = int(np.searchsorted(t, self.t0_s - tol, side="left"))
+        hi = int(np.searchsorted(t, self.t0_s + self.duration_s + tol, side="right"))
+        if not final:
+            passed = min(float(t[-1]), col.newest_truth_s()) - self.lag_s
+            hi = min(hi, int(np.searchsorted(t, passed, side="right")))
+        a = max(lo, self._next)
+        if hi <= a:
+            return None
+        self._next = hi
+        part = np.asarray(ctl[a:hi])
+        part = part[col._kept(part[:, 0], self.t0_s, self.control_rate_hz, self.decim)]
+        if len(part) == 0:
+            return None
+        log = FlightLog.allocate(len(part))
+        col._fill(log, 0, part, self.t0_s, col._stream_views())
+        log.n = len(part)
+        self.rows += log.n
+        return log
 
 
 def _log_ticks(duration_s: float, control_rate_hz: float, log_rate_hz: float) -> tuple[int, int]:

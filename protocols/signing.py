@@ -226,7 +226,7 @@ def open_signing(key_path: str | os.PathLike[str], wall_clock: Callable[[], floa
 
 
 def _write_atomic(p: Path, text: str) -> None:
-    tmp = p.with_name(p.name + ".tmp")
+    tmp = p.with_name(f"{p.name}.{os.getpid()}.tmp")  # (one per process: two never share it)
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     try:
         with os.fdopen(fd, "w") as f:

@@ -123,7 +123,8 @@ def test_timestamp_file_round_trip_missing_corrupt_and_unwritable(tmp_path: Path
     ts = sg.signature_fields(frame)[1]  # type: ignore[index]
     assert stored is not None and stored >= ts and warnings == []
     assert (ts_file.stat().st_mode & 0o777) == 0o600
-    assert not (tmp_path / "signing.key.timestamp.tmp").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["signing.key",
+                                                          "signing.key.timestamp"]
     assert sg.open_signing(key_file, clock, warnings.append).restored == stored
     # a corrupt file: one clear warning, and the clock now as the bound (refuse the past)
     for junk in (b"", b"twelve\n", b"-5\n", b"1.5\n", str(1 << 48).encode(), b"\xff\xfe",

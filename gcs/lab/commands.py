@@ -23,6 +23,7 @@ from gcs.lab.flight import (
     fly,
 )
 from gcs.lab.outputs import (
+    RrdWhileFlying,
     flight_problems,
     flight_summary,
     json_short,
@@ -77,7 +78,8 @@ def _fly_options(args: Any, check: Check | None) -> FlyOptions:
 
 
 def _finish(outcome: FlightOutcome, spec: FlightSpec, args: Any, paths: _Paths, mode: str,
-            extra: dict[str, Any], spec_fields: tuple[str, ...] | None = None) -> int:
+            extra: dict[str, Any], spec_fields: tuple[str, ...] | None = None,
+            rrd: RrdWhileFlying | None = None) -> int:
     """Write the outputs; exit code 1 when the record is not the flight asked for (crash,
     offboard lost, late start, rows lost, ended short: each said on stderr and in the
     summary's ``problems``), else 0."""
@@ -86,12 +88,12 @@ def _finish(outcome: FlightOutcome, spec: FlightSpec, args: Any, paths: _Paths, 
         log = outcome.collector.to_flightlog(outcome.t0_s, outcome.duration_s,
                                              spec.control_rate_hz, spec.log_rate_hz,
                                              directory=tmp)
-        return _write_outputs(log, outcome, spec, args, paths, mode, extra, spec_fields)
+        return _write_outputs(log, outcome, spec, args, paths, mode, extra, spec_fields, rrd)
 
 
 def _write_outputs(log: FlightLog, outcome: FlightOutcome, spec: FlightSpec, args: Any,
                    paths: _Paths, mode: str, extra: dict[str, Any],
-                   spec_fields: tuple[str, ...] | None) -> int:
+                   spec_fields: tuple[str, ...] | None, rrd: RrdWhileFlying | None) -> int:
     problems = flight_problems(log, spec, crashed=outcome.crashed,
                                crash_reason=outcome.crash_reason,
                                offboard_lost=outcome.offboard_lost,
@@ -111,9 +113,12 @@ def _write_outputs(log: FlightLog, outcome: FlightOutcome, spec: FlightSpec, arg
     summary = flight_summary(log, spec, mode=mode, wall_time_s=outcome.wall_time_s, extra=extra,
                              spec_fields=spec_fields)
     events = outcome.collector.events_in_window(outcome.t0_s)
+    if rrd is not None:  # (written while flying: the rest and the events, then closed)
+        rrd.close(events)
     outcome.collector.close()
     write_flight_outputs(log, summary, out_dir=paths.out, summary_path=paths.summary,
-                         rrd_path=paths.rrd, events=events, figures=not args.no_figures)
+                         rrd_path=None if rrd is not None else paths.rrd, events=events,
+                         figures=not args.no_figures)
     print_summary(summary)
     print(f"  observer drift: {json_short(summary['observer_vs_truth'])}")
     print(f"wrote {paths.summary}, {paths.tlog}, {paths.rrd}"
@@ -134,13 +139,17 @@ def cmd_fly(args: Any) -> int:
             opts = _fly_options(args, None)
             spec = replace(spec, xy_loop=_set_xy_loop(client, getattr(args, "xy_loop", None),
                                                       opts.heartbeat_timeout_s))
+            opts.record = rrd = RrdWhileFlying(paths.rrd, spec)
             try:
                 outcome = fly(client, spec, opts)
+            except BaseException:
+                rrd.close()  # (the file closed: what flew until then)
+                raise
             finally:
                 if opts.live is not None:
                     opts.live.close()
     return _finish(outcome, spec, args, paths, "realtime" if args.realtime else "lockstep",
-                   {"instance": args.instance}, spec_fields=FLOWN_FIELDS)
+                   {"instance": args.instance}, spec_fields=FLOWN_FIELDS, rrd=rrd)
 
 
 def _set_xy_loop(client: GcsClient, want: str | None, timeout_s: float) -> str:
@@ -225,10 +234,12 @@ def cmd_demo(args: Any) -> int:
             # as long as a first run's kernel compilation takes
             opts.heartbeat_timeout_s = max(opts.heartbeat_timeout_s, DEMO_START_TIMEOUT_S)
             opts.startup_note_s = 5.0
+            opts.record = rrd = RrdWhileFlying(paths.rrd, spec)
             try:
                 outcome = fly(client, spec, opts)
-            except ChildExitedError as exc:
-                if exc.name == "simulator":
+            except BaseException as exc:
+                rrd.close()  # (the file closed: what flew until then)
+                if isinstance(exc, ChildExitedError) and exc.name == "simulator":
                     _report_failsafe(client, group)
                 raise
             finally:
@@ -236,7 +247,7 @@ def cmd_demo(args: Any) -> int:
                     opts.live.close()
             codes = group.stop_all()
     return _finish(outcome, spec, args, paths, mode,
-                   {"instance": instance, "exit_codes": codes})
+                   {"instance": instance, "exit_codes": codes}, rrd=rrd)
 
 
 def cmd_report(args: Any) -> int:

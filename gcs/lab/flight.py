@@ -99,6 +99,9 @@ class FlyOptions:
     progress: bool = False
     check: Check | None = None  # raises when something we depend on died (demo: processes)
     live: Any = None  # a gcs.rerun_log.RerunRecorder fed while flying
+    record: Callable[[TelemetryCollector, float], None] | None = None  # called with the
+    # collector and t0 (inf before it is set) after each telemetry batch: the .rrd written
+    # while flying (gcs.lab.outputs.RrdWhileFlying)
 
 
 @dataclass
@@ -393,6 +396,8 @@ class _Flight:
         n_control = len(col.control)
         col.add_batch(streams)
         self._clock_seen()
+        if self.opts.record is not None:
+            self.opts.record(col, self.t0_s)
         if "control" in streams and col.control:
             self.progress.ref = col.control.last()[1:4]
             if self.opts.live is not None:
@@ -410,6 +415,8 @@ class _Flight:
         col.add(msg, link, self.st.truth_time_s if link == LINK_TRUTH
                 else self.st.autopilot_time_s)
         self._clock_seen()
+        if self.opts.record is not None:
+            self.opts.record(col, self.t0_s)
         mid = msg.get_msgId()
         if link == LINK_TRUTH:
             if mid == mav.MAVLINK_MSG_ID_STATUSTEXT and col.events:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -11,7 +12,7 @@ import numpy as np
 
 from gcs.flightlog import FlightLog, observer_vs_truth, summarize, write_summary
 from gcs.lab.scenarios import FlightSpec
-from gcs.telemetry_log import expected_rows
+from gcs.telemetry_log import LiveResampler, TelemetryCollector, expected_rows
 
 
 def print_summary(summary: dict[str, Any]) -> None:
@@ -83,6 +84,51 @@ def write_flight_outputs(log: FlightLog, summary: dict[str, Any], *, out_dir: Pa
         ok_events = [(float(t), text, level) for t, text, level in events if np.isfinite(t)]
         written.append(write_rrd(log, rrd_path, events=ok_events))
     return written
+
+
+class RrdWhileFlying:
+    """The flight's ``.rrd``, written while it flies (``FlyOptions.record``): from t0 on, the
+    rows ``LiveResampler`` has ready after each batch of telemetry go to a file recording
+    (``RerunRecorder.append_log``), which waits for the file every few blocks; ``close`` sends
+    the rest and the events and closes the file. Its rows are those of the flight's log
+    (``to_flightlog``), and memory holds a block of them, not the flight."""
+
+    def __init__(self, path: Path, spec: FlightSpec) -> None:
+        from gcs.rerun_log import RerunRecorder  # rerun: ~1 s to import
+
+        self.path = path
+        self.spec = spec
+        self.recorder = RerunRecorder(path, recording_name="flight")
+        self.resampler: LiveResampler | None = None
+        self.closed = False
+
+    def __call__(self, col: TelemetryCollector, t0_s: float) -> None:
+        if self.resampler is None:
+            if not math.isfinite(t0_s):
+                return
+            self.resampler = LiveResampler(col, t0_s, self.spec.duration_s,
+                                           self.spec.control_rate_hz, self.spec.log_rate_hz)
+        log = self.resampler.ready()
+        if log is not None:
+            self.recorder.append_log(log)
+
+    def close(self, events: Iterable[tuple[float, str, str]] = ()) -> Path:
+        """The rows left and ``events`` (``(t_s, text, level)``, t from t0) sent, the file
+        closed (safe to call twice: the second does nothing)."""
+        if self.closed:
+            return self.path
+        self.closed = True
+        try:
+            if self.resampler is not None:
+                log = self.resampler.rest()
+                if log is not None:
+                    self.recorder.append_log(log)
+            for t, text, level in events:
+                if np.isfinite(t):
+                    self.recorder.log_event(float(t), text, level)
+        finally:
+            self.recorder.close()
+        return self.path
 
 
 def json_short(block: dict[str, Any]) -> str:
