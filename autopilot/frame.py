@@ -123,7 +123,9 @@ FRAME_DTYPE = np.dtype([
     # ``--estimator truth``, the EKF's horizontal solution with ``--estimator ekf`` (1 while
     # GPS-aided and healthy); what the closed x/y loop uses. ``gps_new``: a HIL_GPS in rx_f
     # not yet taken by the EKF
-    ("ekf", np.int64), ("gps_new", np.int64), ("nav_p_ned", np.float64, (3,)),
+    # ``gps_seen``: a HIL_GPS was ever received (its values stay in rx_f: GPS_RAW_INT)
+    ("ekf", np.int64), ("gps_new", np.int64), ("gps_seen", np.int64),
+    ("nav_p_ned", np.float64, (3,)),
     ("nav_v_ned", np.float64, (3,)), ("nav_valid", np.int64),
     # supervisor: its state (S_*), the state of the last quiet poll (-1: poll), the facts
     ("state", np.int64), ("poll_state", np.int64), ("f_sensors", np.int64),
@@ -511,6 +513,7 @@ def decode(fs: Any, rx: Any, n: int, home: F64Array) -> int:
     r.t_truth_us = t_truth
     if r.rx_f[LOCKSTEP_GPS + 10] != 0.0:
         r.gps_new = 1
+        r.gps_seen = 1
     r.has_sensor = 1
     r.fu = fu
     r.sid = sid

@@ -138,7 +138,20 @@ class FrameRecord:
         rx_f[g + 7] = msg.vdop
         rx_f[g + 8] = float(msg.time_usec)
         rx_f[g + 9] = float(msg.fix_type)
+        rx_f[g + 11] = float(msg.satellites_visible)
         self._r["gps_new"] = 1
+        self._r["gps_seen"] = 1
+
+    def gps_fix(self) -> HilGps | None:
+        """The last HIL_GPS received (SI, position about the origin; a copy), None before
+        the first."""
+        if not self._r["gps_seen"]:
+            return None
+        g = LOCKSTEP_GPS
+        rx_f = self._rx_f
+        return HilGps(int(rx_f[g + 8]), rx_f[g:g + 3].copy(), rx_f[g + 3:g + 6].copy(),
+                      int(rx_f[g + 9]), int(rx_f[g + 11]), float(rx_f[g + 6]),
+                      float(rx_f[g + 7]), None)
 
     @property
     def truth(self) -> HilStateQuaternion | None:

@@ -46,11 +46,12 @@ from autopilot.sim_link import SimLink, warm_up_link
 from autopilot.state_machine import StatusText
 from autopilot.vehicle import ESTIMATORS, AutopilotConfig, AutopilotCore
 from protocols import ports, px4_modes, udp_io
-from protocols.cli_args import number_in, rt_priority
+from protocols.cli_args import HOME_HELP, home_option, number_in, rt_priority
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import HilSensor, HilStateQuaternion, MavCodec
 from protocols.realtime import request_fifo
 from protocols.signing import KEY_FILE_ENV, KeyFileError, Signing, load_key, write_key
+from protocols.units import home_from
 from protocols.vehicle import VehicleConfigError, load_vehicle
 
 log = logging.getLogger("autopilot")
@@ -113,6 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                    help="MAVLink 2 signing on the ground links with the 32-byte key in FILE "
                         f"(64 hex digits; default: the file ${KEY_FILE_ENV} names, if set)")
+    p.add_argument("--home", type=home_option, default=None, metavar="LAT,LON,ALT",
+                   help=HOME_HELP)
     p.add_argument("--log-level", default="WARNING",
                    choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"))
     return p
@@ -745,7 +748,7 @@ def main(argv: Sequence[str] | None = None, boot: BootAnnouncer | None = None) -
         config = AutopilotConfig(vehicle, model_scale=args.model_scale,
                                  controller=args.controller, adaptive=args.adaptive,
                                  rate_hz=args.rate, estimator=args.estimator,
-                                 xy_loop=args.xy_loop)
+                                 xy_loop=args.xy_loop, home=home_from(args.home, os.environ))
         core = AutopilotCore(config)
     except (VehicleConfigError, ValueError) as e:
         return _fail(str(e))

@@ -79,9 +79,7 @@ class SimLink:
         self.sock = sock
         self.ground = ground
         self.realtime = realtime
-        self.codec = MavCodec(core.config.sys_id, 1)
-        core.home[:] = (self.codec.home.lat_deg, self.codec.home.lon_deg, self.codec.home.alt_m,
-                        self.codec.home.m_per_rad_lon)
+        self.codec = MavCodec(core.config.sys_id, 1, home=core.origin)
         if realtime:
             core.fs[0]["reply_flags"] = 0  # (lockstep: HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP)
         self.frames = 0

@@ -75,14 +75,16 @@ from protocols.mavlink import (
     servo_output_raw_encode_kernel,
     wind_moment_estimate_encode_kernel,
 )
-from protocols.units import ned_to_wire
+from protocols.units import m_s_to_cm_s, ned_to_wire
 
 EULERFL_CONTROL_HZ = 50
 ACTUATOR_OUTPUT_STATUS_HZ = 10
 GLOBAL_POSITION_INT_HZ = 10
 HOME_POSITION_INTERVAL_US = 2_000_000  # (PX4 streams it at 0.5 Hz)
-GLOBAL_STREAMS = (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_HOME_POSITION)
-"""The streams of the global frame (a map's vehicle and home)."""
+GPS_RAW_INT_HZ = 5  # (PX4's default on a normal link)
+GLOBAL_STREAMS = (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_HOME_POSITION,
+                  mav.MAVLINK_MSG_ID_GPS_RAW_INT)
+"""The streams of the global frame (a map's vehicle and home, the GPS receiver's fix)."""
 ODOMETRY_HZ = 10
 ESTIMATOR_STATUS_HZ = 5
 """(Sent only while the EKF runs.)"""
@@ -107,6 +109,7 @@ def autopilot_intervals() -> MessageIntervals:
     d[mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS] = 1_000_000 // ACTUATOR_OUTPUT_STATUS_HZ
     d[mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] = 1_000_000 // GLOBAL_POSITION_INT_HZ
     d[mav.MAVLINK_MSG_ID_HOME_POSITION] = HOME_POSITION_INTERVAL_US
+    d[mav.MAVLINK_MSG_ID_GPS_RAW_INT] = 1_000_000 // GPS_RAW_INT_HZ
     d[mav.MAVLINK_MSG_ID_ODOMETRY] = 1_000_000 // ODOMETRY_HZ
     d[mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS] = 1_000_000 // ESTIMATOR_STATUS_HZ
     return MessageIntervals(defaults_us=d)
@@ -548,6 +551,7 @@ class Telemetry:
             mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
             mav.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
+            mav.MAVLINK_MSG_ID_GPS_RAW_INT: self._gps_raw_int,
         }
         self._wf[_WF_ORIGIN:_WF_ORIGIN + 4] = core.home
 
@@ -774,12 +778,41 @@ class Telemetry:
         return self.codec.pack(mav.MAVLink_home_position_message, lat, lon, alt, n, e, d,
                                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, max(0, c.t_us))
 
+    def _gps_raw_int(self) -> bytes:
+        """GPS_RAW_INT: the last HIL_GPS fix received, at the wire: position about the origin
+        (degE7, mm AMSL), eph/epv (cm, as received), ground speed (cm/s) and course over
+        ground (cdeg, 0..35999) of its NED velocity, its satellites; fix type 1 (NO_FIX) for a
+        receiver without a fix. Before the first fix: NO_GPS and the spec's unknown values."""
+        fix = self.core.gps_fix()
+        if fix is None:
+            return self.codec.pack(mav.MAVLink_gps_raw_int_message, 0, mav.GPS_FIX_TYPE_NO_GPS,
+                                   0, 0, 0, _U16_UNKNOWN, _U16_UNKNOWN, _U16_UNKNOWN,
+                                   _U16_UNKNOWN, 255, *_GPS_EXT)
+        lat, lon, alt = ned_to_wire(fix.p_ned_m[0], fix.p_ned_m[1], fix.p_ned_m[2],
+                                    self.core.origin)
+        vn, ve = float(fix.v_ned_m_s[0]), float(fix.v_ned_m_s[1])
+        vel = min(m_s_to_cm_s(math.hypot(vn, ve)), _U16_UNKNOWN - 1)
+        cog = round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0) % 36000
+        return self.codec.pack(mav.MAVLink_gps_raw_int_message, fix.time_usec,
+                               max(int(mav.GPS_FIX_TYPE_NO_FIX), fix.fix_type), lat, lon, alt,
+                               _u16(fix.hdop * 100.0), _u16(fix.vdop * 100.0), vel, cog,
+                               min(fix.satellites_visible, 254), *_GPS_EXT)
+
     def _autopilot_version(self) -> bytes:
         sys_id = int(self.core.params.get("MAV_SYS_ID"))
         return self.codec.pack(
             mav.MAVLink_autopilot_version_message,
             CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
             sys_id, [0] * 18)
+
+
+_U16_UNKNOWN = 65535  # a uint16 field's "unknown" (GPS_RAW_INT)
+_GPS_EXT = (0, 0, 0, 0, 0, 0)  # GPS_RAW_INT's extensions: alt_ellipsoid, accuracies, yaw unknown
+
+
+def _u16(x: float) -> int:
+    """``x`` rounded into uint16, 65535 (unknown) when not finite or too large."""
+    return round(x) if math.isfinite(x) and 0.0 <= x < _U16_UNKNOWN else _U16_UNKNOWN
 
 
 def is_airborne(state: State) -> bool:

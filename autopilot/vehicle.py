@@ -88,7 +88,7 @@ from protocols.mavlink import (
 )
 from protocols.param_wire import ParamValueT
 from protocols.types import F64Array
-from protocols.units import DEFAULT_HOME, geodetic_to_ned
+from protocols.units import DEFAULT_HOME, Home, geodetic_to_ned
 from protocols.vehicle import VehicleConfigError, VehicleParams
 
 __all__ = ["ESTIMATORS", "IDLE_CMD", "TAKEOFF_TRIGGER_M", "AutopilotConfig", "AutopilotCore",
@@ -122,6 +122,8 @@ class AutopilotConfig:
     sys_id: int = 1
     xy_loop: str | None = None
     """``open`` | ``closed``; None: ``euler_fl.default_xy_loop(estimator)``."""
+    home: Home = DEFAULT_HOME
+    """The local NED frame's geodetic origin (the simulator's home: ``units.home_from``)."""
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATORS:
@@ -196,11 +198,10 @@ class AutopilotCore(FrameRecord):
         """Where ``lockstep_frame`` and ``encode_reply`` encode the reply."""
         self.rx = np.zeros(RX_BYTES, np.uint8)
         """A datagram buffer for ``lockstep_frame`` (the loop receives into it)."""
-        h = DEFAULT_HOME
-        self.home = np.array([h.lat_deg, h.lon_deg, h.alt_m, h.m_per_rad_lon])
+        self.home = config.home.as_array()
         """The simulator's home (lat_deg, lon_deg, alt_m, m_per_rad_lon) the decoder uses."""
         self._facts = Facts(sensors_fresh=False)
-        self.origin = DEFAULT_HOME
+        self.origin = config.home
         """The local NED frame's geodetic origin (the simulator's home)."""
         self.home_ned = np.zeros(3)
         """The home position (NED m, the navigation estimate where the vehicle armed)."""

@@ -11,6 +11,7 @@ import math
 from collections.abc import Callable
 
 from protocols.ports import MAX_INSTANCE
+from protocols.units import Home, parse_home
 
 
 def finite_number(text: str) -> float:
@@ -79,3 +80,16 @@ def rt_priority(text: str) -> int:
     if not 0 <= value <= 99:
         raise argparse.ArgumentTypeError(f"must be 0 (off) or in [1, 99], got {text!r}")
     return value
+
+
+HOME_HELP = ("home of the local NED frame, LAT,LON,ALT (deg, deg, m AMSL); default: "
+             "$PX4_HOME_LAT, $PX4_HOME_LON, $PX4_HOME_ALT where set, else PX4 SITL's "
+             "(47.397742, 8.545594, 488). Simulator and autopilot need the same one")
+
+
+def home_option(text: str) -> Home:
+    """``--home LAT,LON,ALT`` (``protocols.units.parse_home``)."""
+    try:
+        return parse_home(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None

@@ -963,7 +963,7 @@ for _fn_rx in (units.cm_s_to_m_s, units.mg_to_m_s2, units.hpa_to_pa, units.dege7
                units.mm_to_m):
     register_jitable(_fn_rx)
 _RAD_PER_DEG_K = math.pi / 180.0  # math.radians(x) == x * (pi / 180) (CPython)
-LOCKSTEP_RX_FLOATS = 42
+LOCKSTEP_RX_FLOATS = 43
 """Length of the float64 output of ``lockstep_frame_kernel`` (see there for the layout)."""
 LOCKSTEP_GPS = 31
 """Where the HIL_GPS values start in that output (see ``lockstep_frame_kernel``)."""
@@ -1026,9 +1026,9 @@ def lockstep_frame_kernel(b: Any, n: int, last_t_usec: int, out: Any, home: Any
     of the truth; [16:19] accel, [19:22] gyro, [22:25] mag of the sensor; from
     ``LOCKSTEP_GPS`` (31) the HIL_GPS: [31:34] p_ned about ``home``, [34:37] v_ned, [37] eph,
     [38] epv (m: the wire's cm), [39] time_usec, [40] fix_type, [41] 1.0 when the datagram
-    had one (0.0 and the rest as it was otherwise). Returns (ok, truth time_usec, sensor
-    time_usec, fields_updated, sensor id, abs_pressure_pa, diff_pressure_pa, pressure_alt_m,
-    temperature_degc, ind_airspeed_m_s, true_airspeed_m_s)."""
+    had one (0.0 and the rest as it was otherwise), [42] satellites_visible. Returns (ok,
+    truth time_usec, sensor time_usec, fields_updated, sensor id, abs_pressure_pa,
+    diff_pressure_pa, pressure_alt_m, temperature_degc, ind_airspeed_m_s, true_airspeed_m_s)."""
     bad = (False, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     n1 = _frame_ok(b, 0, n, MSG_ID_HIL_STATE_QUATERNION, _CRC_EXTRA_HIL_STATE_QUATERNION)
     if n1 == 0:
@@ -1060,6 +1060,7 @@ def lockstep_frame_kernel(b: Any, n: int, last_t_usec: int, out: Any, home: Any
         out[g + 8] = float(tg)
         out[g + 9] = float(_get_uint(b, pg, lg, 34, 1))
         out[g + 10] = 1.0
+        out[g + 11] = float(_get_uint(b, pg, lg, 35, 1))
     else:
         out[LOCKSTEP_GPS + 10] = 0.0
     for k in range(7):  # q, rates

@@ -28,8 +28,11 @@ element-wise on numpy arrays.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import overload
+
+import numpy as np
 
 from protocols.types import F64Array
 
@@ -193,11 +196,22 @@ def isa_altitude_m(pressure_pa: float) -> float:
 # --- geodetic <-> local NED ----------------------------------------------------------------------
 
 
+HOME_LAT_MAX_DEG = 85.0
+"""Largest |latitude| of a home: the flat-earth model's longitude scale ``R cos(lat)`` vanishes
+at the poles."""
+HOME_ALT_RANGE_M = (-500.0, 10_000.0)
+"""Home altitudes, m AMSL: the barometer's ISA troposphere model holds below 11 km."""
+HOME_ENV = ("PX4_HOME_LAT", "PX4_HOME_LON", "PX4_HOME_ALT")
+"""The environment variables PX4 SITL reads for its home (deg, deg, m AMSL)."""
+
+
 @dataclass(frozen=True, slots=True)
 class Home:
     """Origin of the local NED frame: WGS-84 latitude/longitude in degrees, altitude m AMSL.
 
-    The default is PX4 SITL's home (Zurich, ETH Hoenggerberg).
+    The default is PX4 SITL's home (Zurich, ETH Hoenggerberg). Simulator and autopilot take
+    theirs from the same source (``home_from``), so the simulator's GPS and the autopilot's
+    global frame agree. ValueError when a value is not finite or out of range.
     """
 
     lat_deg: float = 47.397742
@@ -207,11 +221,55 @@ class Home:
     """East metres per radian of longitude at the home latitude (derived)."""
 
     def __post_init__(self) -> None:
+        lo, hi = HOME_ALT_RANGE_M
+        for name, v, vlo, vhi in (("latitude", self.lat_deg, -HOME_LAT_MAX_DEG, HOME_LAT_MAX_DEG),
+                                  ("longitude", self.lon_deg, -180.0, 180.0),
+                                  ("altitude", self.alt_m, lo, hi)):
+            if not (isinstance(v, int | float) and math.isfinite(v) and vlo <= v <= vhi):
+                raise ValueError(f"home {name} must be in [{vlo:g}, {vhi:g}], got {v!r}")
         lon_scale = EARTH_RADIUS_M * math.cos(math.radians(self.lat_deg))
         object.__setattr__(self, "m_per_rad_lon", lon_scale)
 
+    def as_array(self) -> F64Array:
+        """(lat_deg, lon_deg, alt_m, m_per_rad_lon), the layout the wire kernels take."""
+        return np.array([self.lat_deg, self.lon_deg, self.alt_m, self.m_per_rad_lon])
+
 
 DEFAULT_HOME = Home()
+
+
+def parse_home(text: str) -> Home:
+    """``LAT,LON,ALT`` (deg, deg, m AMSL) as a Home; ValueError (one line) if malformed."""
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise ValueError(f"home must be LAT,LON,ALT (deg, deg, m AMSL), got {text!r}")
+    try:
+        lat, lon, alt = (float(x) for x in parts)
+    except ValueError:
+        raise ValueError(f"home must be three numbers LAT,LON,ALT, got {text!r}") from None
+    return Home(lat, lon, alt)
+
+
+def home_from(option: Home | None, environ: Mapping[str, str]) -> Home:
+    """The home a process flies about: ``option`` (a command line's) when given, else PX4
+    SITL's ``PX4_HOME_LAT`` / ``PX4_HOME_LON`` / ``PX4_HOME_ALT`` (each one unset: the
+    default's), else ``DEFAULT_HOME``. ValueError (one line) for a value that is not a number
+    or out of range."""
+    if option is not None:
+        return option
+    values = [DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg, DEFAULT_HOME.alt_m]
+    for i, name in enumerate(HOME_ENV):
+        text = environ.get(name)
+        if text is None or not text.strip():
+            continue
+        try:
+            values[i] = float(text)
+        except ValueError:
+            raise ValueError(f"{name} must be a number, got {text!r}") from None
+    try:
+        return Home(*values)
+    except ValueError as e:
+        raise ValueError(f"{e} (from {', '.join(HOME_ENV)})") from None
 
 
 def ned_to_geodetic(

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import replace
@@ -20,12 +21,15 @@ one_math_thread()  # before numpy is imported
 import numpy as np  # noqa: E402
 
 from protocols.cli_args import (  # noqa: E402
+    HOME_HELP,
+    home_option,
     instance_number,
     positive_number,
     rt_priority,
     vector3,
 )
 from protocols.realtime import request_fifo  # noqa: E402
+from protocols.units import home_from  # noqa: E402
 from protocols.vehicle import VehicleConfigError, load_vehicle  # noqa: E402
 from simulator.core import (  # noqa: E402
     MAX_IMU_RATE_HZ,
@@ -142,6 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gps-loss", type=gps_loss, default=None, metavar="START,DURATION",
                    help="no GPS fix in [START, START + DURATION) s of sim time: HIL_GPS still "
                         "sent, fix_type 0, no satellites")
+    p.add_argument("--home", type=home_option, default=None, metavar="LAT,LON,ALT",
+                   help=HOME_HELP)
     p.add_argument("--log-level", default="WARNING",
                    choices=("DEBUG", "INFO", "WARNING", "ERROR"), type=str.upper)
     return p
@@ -178,9 +184,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                                    wind_ned_m_s=args.wind_ned,
                                    disturbance_moment_frd_nm=args.wind_moment,
                                    ground=args.ground)
-        sensors = sensor_config(args)
+        home = home_from(args.home, os.environ)
+        sensors = replace(sensor_config(args), home_alt_m=home.alt_m)
         core = SimulatorCore(vehicle, plant_config, sensors, imu_rate_hz=args.imu_rate,
-                             truth_rate_hz=args.truth_rate, gps=args.gps,
+                             truth_rate_hz=args.truth_rate, gps=args.gps, home=home,
                              rng=np.random.default_rng(args.seed), hold_until_armed=args.hold,
                              stand_release=args.stand_release)
     except (VehicleConfigError, ValueError) as exc:

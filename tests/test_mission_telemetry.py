@@ -61,7 +61,8 @@ def test_home_position_is_where_the_vehicle_armed() -> None:
 
 def test_global_streams_are_on_by_default() -> None:
     _, link = _core()
-    assert [link.intervals.interval_us(m) for m in GLOBAL_STREAMS] == [100_000, 2_000_000]
+    assert [link.intervals.interval_us(m) for m in GLOBAL_STREAMS] == [100_000, 2_000_000,
+                                                                       200_000]
 
 
 def test_global_position_int_kernel_bytes_equal_pymavlink() -> None:
