@@ -15,7 +15,9 @@ kernel; ``frame`` runs them all on a datagram and encodes the reply:
    setpoint, queued ones activated at their stamp, first-order hold; HOLD / OFFBOARD_LOST /
    TAKEOFF: the hold point; MISSION / RTL / a reposition in HOLD: the hold point moving along
    a leg to its target, EV_ARRIVED once the position the controller flies on is within the
-   target's acceptance radius for its hold time; LANDING: the hold point with z ramping down;
+   target's acceptance radius for its hold time; POSCTL: the hold point moving with the
+   velocity the MANUAL_CONTROL sticks command (``posctl_setpoint``), still when they are
+   centred; LANDING: the hold point with z ramping down;
    DISARMED, ARMED_IDLE, FAILSAFE, offboard on the ground: a fixed output and no controller).
 4. ``frame_step``: controller, mixer, observer (``core.euler_fl_core_tick``, the x/y loop
    closed on the record's navigation estimate ``nav_*`` when the controller closes it), the
@@ -65,7 +67,7 @@ from protocols.vehicle import GRAVITY_M_S2
 
 # Supervisor states as the kernels see them (``state_machine.State``, in this order).
 (S_DISARMED, S_ARMED_IDLE, S_TAKEOFF, S_FLYING, S_HOLD, S_OFFBOARD_LOST, S_LANDING,
- S_FAILSAFE, S_MISSION, S_RTL) = range(10)
+ S_FAILSAFE, S_MISSION, S_RTL, S_POSCTL) = range(11)
 
 IDLE_CMD = 0.1
 """Normalized rotor command while armed on the ground (motors spinning, far below lift-off)."""
@@ -87,6 +89,10 @@ TAKEOFF_TOL_M = 0.1
 MC_ALT_RAD_M = 0.8
 """A target is reached only within this height of it (PX4's NAV_MC_ALT_RAD default)."""
 TAKEOFF_VZ_M_S = 0.2
+POSCTL_LEASH_M = 2.0
+"""Position mode: the hold point stays within this distance (horizontal, and vertical) of the
+position the controller flies on, so that centred sticks stop the vehicle near where it is
+even when it lagged behind the commanded velocity."""
 SATURATION_CLEAR_S = 1.0
 """A saturation episode ends after this long without saturation (one STATUSTEXT per episode)."""
 
@@ -130,7 +136,7 @@ FRAME_DTYPE = np.dtype([
     # supervisor: its state (S_*), the state of the last quiet poll (-1: poll), the facts
     ("state", np.int64), ("poll_state", np.int64), ("f_sensors", np.int64),
     ("f_setpoints", np.int64), ("f_landed", np.int64), ("f_reached", np.int64),
-    ("f_nav", np.int64), ("f_est", np.int64),
+    ("f_nav", np.int64), ("f_est", np.int64), ("f_manual", np.int64),
     ("landed_timing", np.int64), ("landed_since_s", np.float64), ("sensor_lost", np.int64),
     ("home_z", np.float64), ("takeoff_alt_m", np.float64), ("u1_landed_n", np.float64),
     # setpoint modes: hold point, landing ramp, attitude mode, offboard on the ground
@@ -143,6 +149,11 @@ FRAME_DTYPE = np.dtype([
     ("leg", np.int64), ("leg_p0", np.float64, (3,)), ("leg_t0", np.float64),
     ("leg_speed", np.float64), ("nav_check", np.int64), ("acc_rad_m", np.float64),
     ("arrive_hold_s", np.float64), ("arrive_timing", np.int64), ("arrive_since_s", np.float64),
+    # position mode: the sticks (forward, right, up, yaw right in [-1, 1], ``autopilot.manual``)
+    # accepted last at man_t_us (-1: never), fresh for man_loss_us (COM_RC_LOSS_T); the
+    # velocities at full stick (MPC_VEL_MANUAL, MPC_Z_VEL_MAX_UP, _DN m/s; MPC_MAN_Y_MAX rad/s)
+    ("man_sticks", np.float64, (4,)), ("man_t_us", np.int64), ("man_loss_us", np.int64),
+    ("man_limits", np.float64, (4,)),
     # the tick's setpoint (NED m, m/s, rad, rad/s; attitude ypr rad, thrust N)
     ("sp_p", np.float64, (3,)), ("sp_v", np.float64, (3,)), ("sp_yaw", np.float64),
     ("sp_yaw_rate", np.float64), ("sp_att", np.float64, (3,)),
@@ -175,6 +186,7 @@ def new_frame_state(period_us: int) -> np.ndarray:
     r["compid"] = 1
     r["f_nav"] = 1
     r["f_est"] = 1
+    r["man_t_us"] = -1
     return fs
 
 
@@ -214,6 +226,13 @@ def _landed(r: Any, fresh: bool, t_s: float) -> bool:
         r.landed_timing = 1
         r.landed_since_s = t_s
     return t_s - r.landed_since_s >= LANDED_TIME_S
+
+
+@njit(cache=True)
+def manual_fresh(fs: Any, t_us: int) -> bool:
+    """Sticks were accepted no longer than ``man_loss_us`` (COM_RC_LOSS_T) before ``t_us``."""
+    r = fs[0]
+    return r.man_t_us >= 0 and 0 <= t_us - r.man_t_us <= r.man_loss_us
 
 
 @njit(cache=True)
@@ -276,14 +295,17 @@ def frame_estimate(fs: Any, t_us: int, S: F64Array, prm: F64Array, qs: Any) -> i
                and abs(r.vz) < TAKEOFF_VZ_M_S)
     sp_fresh = queue_fresh(qs, t_us, r.of_loss_us)
     landed = _landed(r, fresh, t_s)
+    man_fresh = manual_fresh(fs, t_us)
     if (r.f_sensors != fresh or r.f_setpoints != sp_fresh or r.f_landed != landed
-            or r.f_reached != reached or r.f_nav != nav_ok or r.f_est != est_ok):
+            or r.f_reached != reached or r.f_nav != nav_ok or r.f_est != est_ok
+            or r.f_manual != man_fresh):
         r.f_sensors = fresh
         r.f_setpoints = sp_fresh
         r.f_landed = landed
         r.f_reached = reached
         r.f_nav = nav_ok
         r.f_est = est_ok
+        r.f_manual = man_fresh
         ev |= EV_POLL
     elif r.state == S_OFFBOARD_LOST or r.poll_state != r.state:
         ev |= EV_POLL
@@ -372,6 +394,48 @@ def _arrived(r: Any, nav_p: F64Array, t_s: float) -> bool:
 
 
 @njit(cache=True)
+def posctl_setpoint(r: Any, nav_p: F64Array) -> None:
+    """Position mode's setpoint for this tick (``dt_s``): the velocity the sticks command
+    (forward / right at the hold yaw, up, yaw rate: ``man_sticks`` times ``man_limits``), the
+    hold point and yaw moved by it over ``dt_s``, the hold point then kept within
+    ``POSCTL_LEASH_M`` of ``nav_p`` (horizontally and vertically) and no lower than home.
+    Centred sticks: a velocity of zero, the hold point still (position hold)."""
+    s = r.man_sticks
+    lim = r.man_limits
+    dt = r.dt_s
+    c = math.cos(r.hold_yaw)
+    sn = math.sin(r.hold_yaw)
+    fwd = s[0] * lim[0]
+    right = s[1] * lim[0]
+    vn = c * fwd - sn * right
+    ve = sn * fwd + c * right
+    vd = -s[2] * (lim[1] if s[2] > 0.0 else lim[2])
+    yaw_rate = s[3] * lim[3]
+    r.hold_p[0] += vn * dt
+    r.hold_p[1] += ve * dt
+    r.hold_p[2] += vd * dt
+    dx = r.hold_p[0] - nav_p[0]
+    dy = r.hold_p[1] - nav_p[1]
+    h = math.sqrt(dx * dx + dy * dy)
+    if h > POSCTL_LEASH_M:
+        r.hold_p[0] = nav_p[0] + dx * (POSCTL_LEASH_M / h)
+        r.hold_p[1] = nav_p[1] + dy * (POSCTL_LEASH_M / h)
+    dz = r.hold_p[2] - nav_p[2]
+    if abs(dz) > POSCTL_LEASH_M:
+        r.hold_p[2] = nav_p[2] + math.copysign(POSCTL_LEASH_M, dz)
+    if r.hold_p[2] > r.home_z:
+        r.hold_p[2] = r.home_z
+        vd = min(vd, 0.0)
+    y = r.hold_yaw + yaw_rate * dt
+    r.hold_yaw = math.atan2(math.sin(y), math.cos(y))
+    _hold(r, r.hold_p, r.hold_yaw)
+    r.sp_v[0] = vn
+    r.sp_v[1] = ve
+    r.sp_v[2] = vd
+    r.sp_yaw_rate = yaw_rate
+
+
+@njit(cache=True)
 def frame_select(fs: Any, qs: Any, stamps: Any, rows: F64Array, nav_p: F64Array) -> int:
     """Stage 3: the setpoint of the supervisor's state into ``sp_*``. OUTPUT (the output is
     set: no controller), STEP (run ``frame_step``), or for Python first: EV_RESET (restart the
@@ -425,6 +489,8 @@ def frame_select(fs: Any, qs: Any, stamps: Any, rows: F64Array, nav_p: F64Array)
         z = min(r.land_z0 + LAND_SPEED_M_S * (r.t_us * 1e-6 - r.land_t0), z_end)
         r.sp_p[2] = z
         r.sp_v[2] = LAND_SPEED_M_S if z < z_end else 0.0
+    elif st == S_POSCTL:
+        posctl_setpoint(r, nav_p)
     elif r.leg == 0 and r.nav_check == 0:  # TAKEOFF, HOLD, OFFBOARD_LOST, MISSION, RTL
         _hold(r, r.hold_p, r.hold_yaw)
     else:  # a leg (MISSION, RTL, a reposition in HOLD) and its target

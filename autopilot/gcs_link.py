@@ -261,6 +261,11 @@ class GcsLink:
                     msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), msg.yaw,
                     msg.yaw_rate, (msg.afx, msg.afy, msg.afz)):
                 self._setpoint_refused()
+        elif t == "MANUAL_CONTROL":
+            if msg.target in (0, self.sys_id) and not core.manual_control(msg.x, msg.y, msg.z,
+                                                                          msg.r):
+                self._report("manual", f"MANUAL_CONTROL refused ({core.manual_refused}): "
+                             "axis out of range", SEV_WARNING)
         elif t == "SET_ATTITUDE_TARGET":
             self._refresh_envelope()
             if not core.queue.submit_attitude(max(0, core.t_us),

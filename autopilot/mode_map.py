@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from autopilot.state_machine import Mode, State
 from protocols import px4_modes
-from protocols.px4_modes import AutoSubMode, MainMode
+from protocols.px4_modes import AutoSubMode, MainMode, PosctlSubMode
 
 # What each state reports. Ground states report the selected ground mode instead.
 _STATE_MODE: dict[State, tuple[MainMode, int]] = {
@@ -21,6 +21,7 @@ _STATE_MODE: dict[State, tuple[MainMode, int]] = {
     State.FAILSAFE: (MainMode.AUTO, AutoSubMode.LAND),
     State.MISSION: (MainMode.AUTO, AutoSubMode.MISSION),
     State.RTL: (MainMode.AUTO, AutoSubMode.RTL),
+    State.POSCTL: (MainMode.POSCTL, PosctlSubMode.POSCTL),
 }
 _GROUND_MODE: dict[Mode, tuple[MainMode, int]] = {
     Mode.HOLD: (MainMode.AUTO, AutoSubMode.LOITER),
@@ -29,6 +30,7 @@ _GROUND_MODE: dict[Mode, tuple[MainMode, int]] = {
     Mode.LAND: (MainMode.AUTO, AutoSubMode.LAND),
     Mode.MISSION: (MainMode.AUTO, AutoSubMode.MISSION),
     Mode.RTL: (MainMode.AUTO, AutoSubMode.RTL),
+    Mode.POSCTL: (MainMode.POSCTL, PosctlSubMode.POSCTL),
 }
 _AUTO_SUB_TO_MODE: dict[int, Mode] = {
     AutoSubMode.LOITER: Mode.HOLD,
@@ -61,6 +63,8 @@ def mode_from_px4(main: int, sub: int) -> Mode | None:
         return Mode.OFFBOARD
     if main == MainMode.AUTO:
         return _AUTO_SUB_TO_MODE.get(sub)
+    if main == MainMode.POSCTL and sub == PosctlSubMode.POSCTL:
+        return Mode.POSCTL
     return None
 
 

@@ -231,6 +231,13 @@ def default_specs(vehicle: VehicleParams | None = None, sys_id: int = 1) -> tupl
            "for the rest of a mission)"),
         _c("MPC_Z_V_AUTO_UP", 1.0, 0.1, 20.0, "m/s", "Mission, RTL: climb speed along a leg"),
         _c("MPC_Z_V_AUTO_DN", 0.7, 0.1, 20.0, "m/s", "Mission, RTL: descent speed along a leg"),
+        _c("COM_RC_LOSS_T", 0.5, 0.1, 35.0, "s",
+           "Position mode: MANUAL_CONTROL silent this long: manual control lost, hold"),
+        _c("MPC_VEL_MANUAL", 5.0, 0.5, 20.0, "m/s",
+           "Position mode: horizontal velocity at full stick (x forward, y right)"),
+        _c("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0, "m/s", "Position mode: climb rate at full stick"),
+        _c("MPC_Z_VEL_MAX_DN", 1.0, 0.5, 4.0, "m/s", "Position mode: descent rate at full stick"),
+        _c("MPC_MAN_Y_MAX", 150.0, 0.0, 400.0, "deg/s", "Position mode: yaw rate at full stick"),
     )
 
 

@@ -46,6 +46,13 @@ Rules this file keeps (read these before the table):
    climbs to RTL_RETURN_ALT above home if below, flies home; the caller raises RTL_HOME there
    (-> LANDING). REPOSITION (MAV_CMD_DO_REPOSITION) in the air -> HOLD at a new point (the
    command adds the ``GoTo`` to the accepted row's actions); on the ground it is DENIED.
+6c. Position mode (PX4's POSCTL, driven by MANUAL_CONTROL sticks): needs a fresh stick stream
+   (``Facts.manual_fresh``: MANUAL_CONTROL accepted within COM_RC_LOSS_T), as PX4 refuses
+   POSCTL without manual control; in the air -> POSCTL (``Do.HOLD_POSITION``: the hold point
+   starts here and moves with the sticks' velocity, ``autopilot.frame.posctl_setpoint``); on
+   the ground it is the ground mode (take off with MAV_CMD_NAV_TAKEOFF, then select it). The
+   sticks lost for COM_RC_LOSS_T in POSCTL -> HOLD (MANUAL_LOST, STATUSTEXT CRITICAL): the
+   vehicle holds where it is until a mode is requested.
 6. Landing completes on ``landed_detected`` -> DISARMED (PX4 disarms after landing). A caller
    that wants PX4's COM_DISARM_LAND delay raises the event after that delay.
 7. ``system_status`` (MAV_STATE_*) and the PX4 mode reported in HEARTBEAT are functions of the
@@ -79,6 +86,7 @@ class State(Enum):
     FAILSAFE = "failsafe"  # sensor data lost: safe motor output, descending
     MISSION = "mission"  # flying the stored mission's current item (AUTO.MISSION)
     RTL = "rtl"  # returning to launch: climb, fly home, then LANDING (AUTO.RTL)
+    POSCTL = "posctl"  # position mode: holding, moved by the MANUAL_CONTROL sticks (POSCTL)
 
 
 class Event(Enum):
@@ -92,6 +100,8 @@ class Event(Enum):
     SET_MODE_TAKEOFF = "set_mode_takeoff"
     SET_MODE_MISSION = "set_mode_mission"  # DO_SET_MODE AUTO.MISSION, MAV_CMD_MISSION_START
     SET_MODE_RTL = "set_mode_rtl"  # DO_SET_MODE AUTO.RTL, MAV_CMD_NAV_RETURN_TO_LAUNCH
+    SET_MODE_POSCTL = "set_mode_posctl"  # DO_SET_MODE POSCTL
+    MANUAL_LOST = "manual_lost"  # no MANUAL_CONTROL for COM_RC_LOSS_T in POSCTL
     REPOSITION = "reposition"  # MAV_CMD_DO_REPOSITION
     MISSION_DONE = "mission_done"  # the last item reached
     MISSION_LAND = "mission_land"  # a NAV_LAND item: land
@@ -117,6 +127,7 @@ class Mode(Enum):
     LAND = "land"
     MISSION = "mission"
     RTL = "rtl"
+    POSCTL = "posctl"
 
 
 MODE_EVENTS: dict[Mode, Event] = {
@@ -126,6 +137,7 @@ MODE_EVENTS: dict[Mode, Event] = {
     Mode.LAND: Event.SET_MODE_LAND,
     Mode.MISSION: Event.SET_MODE_MISSION,
     Mode.RTL: Event.SET_MODE_RTL,
+    Mode.POSCTL: Event.SET_MODE_POSCTL,
 }
 
 COMMAND_EVENTS = frozenset(
@@ -137,7 +149,7 @@ COMMAND_EVENTS = frozenset(
 ARMED_STATES = frozenset(set(State) - {State.DISARMED})
 AIRBORNE_STATES = frozenset(
     {State.TAKEOFF, State.FLYING, State.HOLD, State.OFFBOARD_LOST, State.LANDING, State.FAILSAFE,
-     State.MISSION, State.RTL}
+     State.MISSION, State.RTL, State.POSCTL}
 )
 
 
@@ -196,6 +208,7 @@ class Facts:
     mission_ready: bool = False  # a mission is stored and its current item not yet flown
     nav_ok: bool = True  # the navigation estimate is GPS-aided (or was never needed)
     estimate_ok: bool = True  # no measurement group beyond its gate for EKF_DIV_T
+    manual_fresh: bool = False  # MANUAL_CONTROL accepted within COM_RC_LOSS_T
 
 
 @dataclass(frozen=True)
@@ -244,6 +257,10 @@ def no_mission(c: Ctx) -> bool:
     return not c.facts.mission_ready
 
 
+def no_manual(c: Ctx) -> bool:
+    return not c.facts.manual_fresh
+
+
 def offboard_selected(c: Ctx) -> bool:
     return c.ground_mode is Mode.OFFBOARD and c.facts.setpoints_fresh
 
@@ -273,6 +290,7 @@ _DENY_ARM_SENSORS = Row(
 )
 _DENY_OFFBOARD = _txt("Offboard denied: no setpoint stream", _WARN)
 _DENY_MISSION = _txt("Mission denied: no mission to fly", _WARN)
+_DENY_POSCTL = _txt("Position mode denied: no manual control", _WARN)
 _DENY_GROUND = _txt("Denied: on the ground (take off first)", _WARN)
 _DISARM_DENIED = (_txt("Disarm denied: in flight, not forced", _CRIT),)
 _CRASHED = Row(
@@ -286,7 +304,8 @@ _TO_FAILSAFE = Row(
 )
 
 
-NAV_STATES = frozenset({State.TAKEOFF, State.FLYING, State.HOLD, State.OFFBOARD_LOST})
+NAV_STATES = frozenset({State.TAKEOFF, State.FLYING, State.HOLD, State.OFFBOARD_LOST,
+                        State.POSCTL})
 """States that leave for LANDING when navigation is lost or the estimator diverges."""
 _NAV_LOST_LAND = Row(always, State.LANDING, ACCEPTED,
                      (Do.START_LANDING, _txt("GPS lost: landing (x/y dead-reckoned)", _CRIT)))
@@ -332,6 +351,10 @@ def _in_air_common(state: State) -> dict[Event, list[Row]]:
         ],
         Event.SET_MODE_RTL: [Row(always, State.RTL, ACCEPTED, (Do.START_RTL,))],
         Event.REPOSITION: [Row(always, State.HOLD, ACCEPTED, (Do.HOLD_POSITION,))],
+        Event.SET_MODE_POSCTL: [
+            Row(no_manual, state, TEMPORARILY_REJECTED, (_DENY_POSCTL,)),
+            Row(always, State.POSCTL, ACCEPTED, (Do.HOLD_POSITION,)),
+        ],
     }
 
 
@@ -386,6 +409,10 @@ def _build_table() -> dict[tuple[State, Event], list[Row]]:
                 Row(always, State.DISARMED, ACCEPTED, (), Mode.OFFBOARD),
             ],
             Event.SET_MODE_MISSION: [Row(always, State.DISARMED, ACCEPTED, (), Mode.MISSION)],
+            Event.SET_MODE_POSCTL: [
+                Row(no_manual, State.DISARMED, TEMPORARILY_REJECTED, (_DENY_POSCTL,)),
+                Row(always, State.DISARMED, ACCEPTED, (), Mode.POSCTL),
+            ],
             Event.SET_MODE_RTL: [Row(always, State.DISARMED, DENIED, (_DENY_GROUND,))],
             Event.REPOSITION: [Row(always, State.DISARMED, DENIED, (_DENY_GROUND,))],
         },
@@ -421,6 +448,10 @@ def _build_table() -> dict[tuple[State, Event], list[Row]]:
             ],
             Event.SET_MODE_RTL: [Row(always, State.ARMED_IDLE, DENIED, (_DENY_GROUND,))],
             Event.REPOSITION: [Row(always, State.ARMED_IDLE, DENIED, (_DENY_GROUND,))],
+            Event.SET_MODE_POSCTL: [
+                Row(no_manual, State.ARMED_IDLE, TEMPORARILY_REJECTED, (_DENY_POSCTL,)),
+                Row(always, State.ARMED_IDLE, ACCEPTED, (), Mode.POSCTL),
+            ],
             Event.SENSOR_TIMEOUT: [
                 Row(
                     always,
@@ -479,6 +510,13 @@ def _build_table() -> dict[tuple[State, Event], list[Row]]:
     t[(State.RTL, Event.SET_MODE_RTL)] = [Row(always, State.RTL, ACCEPTED)]
     t[(State.RTL, Event.RTL_HOME)] = [
         Row(always, State.LANDING, ACCEPTED, (Do.START_LANDING, _txt("RTL: home, landing")))
+    ]
+
+    put(State.POSCTL, _in_air_common(State.POSCTL))
+    t[(State.POSCTL, Event.SET_MODE_POSCTL)] = [Row(always, State.POSCTL, ACCEPTED)]
+    t[(State.POSCTL, Event.MANUAL_LOST)] = [
+        Row(always, State.HOLD, ACCEPTED,
+            (Do.HOLD_POSITION, _txt("Manual control lost: holding", _CRIT)))
     ]
 
     put(State.LANDING, _in_air_common(State.LANDING))
@@ -627,6 +665,8 @@ class Supervisor:
             events.append(Event.TAKEOFF_DONE)
         if s is State.FLYING and not facts.setpoints_fresh:
             events.append(Event.SETPOINT_TIMEOUT)
+        if s is State.POSCTL and not facts.manual_fresh:
+            events.append(Event.MANUAL_LOST)
         if s is State.OFFBOARD_LOST and t_s - self.entered_s >= self.timeouts.offboard_hold_s:
             events.append(Event.HOLD_TIMEOUT)
         if s in (State.LANDING, State.FAILSAFE) and facts.landed:

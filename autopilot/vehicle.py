@@ -50,6 +50,7 @@ from autopilot.ekf import Ekf
 from autopilot.estimator import StateEstimator
 from autopilot.frame import IDLE_CMD, LANDED_THRUST_FRAC, TAKEOFF_TRIGGER_M
 from autopilot.frame_record import FrameRecord
+from autopilot.manual import sticks_from_manual_control
 from autopilot.mission import (
     DO_CHANGE_SPEED,
     NAV_LAND,
@@ -107,7 +108,7 @@ _STATE_CODE = {State.DISARMED: fr.S_DISARMED, State.ARMED_IDLE: fr.S_ARMED_IDLE,
                State.TAKEOFF: fr.S_TAKEOFF, State.FLYING: fr.S_FLYING, State.HOLD: fr.S_HOLD,
                State.OFFBOARD_LOST: fr.S_OFFBOARD_LOST, State.LANDING: fr.S_LANDING,
                State.FAILSAFE: fr.S_FAILSAFE, State.MISSION: fr.S_MISSION,
-               State.RTL: fr.S_RTL}
+               State.RTL: fr.S_RTL, State.POSCTL: fr.S_POSCTL}
 @dataclass(frozen=True)
 class AutopilotConfig:
     """What the command line sets. ``vehicle`` is the preset; the controller's model is
@@ -214,6 +215,8 @@ class AutopilotCore(FrameRecord):
         self._land_item = -1  # a NAV_LAND item being landed: reached when landed
         self._rtl_phase = 0  # 1 climbing to RTL_RETURN_ALT, 2 flying home
         self._speed_xy = self._speed_up = self._speed_dn = 0.0  # mission leg speeds, m/s
+        self.manual_refused = 0
+        """MANUAL_CONTROL messages refused (an axis out of range or not finite)."""
         self.estimate_views(self.estimator, live=False)
         self._read_params()
         self._model_changed()
@@ -266,6 +269,9 @@ class AutopilotCore(FrameRecord):
         r["sens_to_us"] = self.sens_to_s * 1e6
         r["of_loss_us"] = self.of_loss_us
         r["takeoff_alt_m"] = self.takeoff_alt_m
+        r["man_loss_us"] = round(float(g("COM_RC_LOSS_T")) * 1e6)
+        r["man_limits"][:] = (float(g("MPC_VEL_MANUAL")), float(g("MPC_Z_VEL_MAX_UP")),
+                              float(g("MPC_Z_VEL_MAX_DN")), math.radians(float(g("MPC_MAN_Y_MAX"))))
 
     def _model_changed(self) -> None:
         r = self._r
@@ -335,6 +341,9 @@ class AutopilotCore(FrameRecord):
         if self.queue.fresh(self.t_us, self.of_loss_us) != bool(r["f_setpoints"]):
             r["f_setpoints"] = not r["f_setpoints"]
             r["poll_state"] = -1
+        if fr.manual_fresh(self.fs, self.t_us) != bool(r["f_manual"]):
+            r["f_manual"] = not r["f_manual"]
+            r["poll_state"] = -1
         return self._current_facts()
 
     def _current_facts(self) -> Facts:
@@ -344,11 +353,24 @@ class AutopilotCore(FrameRecord):
         v = (bool(r["f_sensors"]), bool(r["f_setpoints"]), bool(r["f_landed"]),
              bool(r["f_reached"]),
              bool(mp.items) and mp.state != MISSION_STATE_COMPLETE,
-             bool(r["f_nav"]), bool(r["f_est"]))
+             bool(r["f_nav"]), bool(r["f_est"]), bool(r["f_manual"]))
         if (f.sensors_fresh, f.setpoints_fresh, f.landed, f.takeoff_altitude_reached,
-                f.mission_ready, f.nav_ok, f.estimate_ok) != v:
+                f.mission_ready, f.nav_ok, f.estimate_ok, f.manual_fresh) != v:
             f = self._facts = Facts(*v)
         return f
+
+    def manual_control(self, x: float, y: float, z: float, r: float) -> bool:
+        """MANUAL_CONTROL's axes (``autopilot.manual``): the sticks position mode flies from
+        now, fresh for COM_RC_LOSS_T; False (counted in ``manual_refused``, the sticks
+        before kept) when an axis is out of range or not finite."""
+        sticks = sticks_from_manual_control(x, y, z, r)
+        if sticks is None:
+            self.manual_refused += 1
+            return False
+        rec = self._r
+        rec["man_sticks"][:] = sticks
+        rec["man_t_us"] = max(0, self.t_us)
+        return True
 
     def _text(self, text: str, severity: int = _SEV_INFO) -> None:
         self.status_texts.append(StatusText(text[:50], severity))

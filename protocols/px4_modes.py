@@ -13,7 +13,8 @@ build MAV_CMD_DO_SET_MODE) and against pymavlink ``mavutil.px4_map`` /
 
 HEARTBEAT.base_mode follows PX4's ``MavlinkStreamHeartbeat``: always CUSTOM_MODE_ENABLED;
 SAFETY_ARMED when armed; STABILIZE when attitude is controlled (all our modes); AUTO | GUIDED |
-STABILIZE in the AUTO_* modes (hold, takeoff, land and the failsafe descent); offboard sets
+STABILIZE in the AUTO_* modes (hold, takeoff, land and the failsafe descent); MANUAL_INPUT |
+GUIDED | STABILIZE in POSCTL (sticks drive a position-controlled vehicle); offboard sets
 STABILIZE only.
 
 MAV_CMD_DO_SET_MODE: param1 base mode (must include CUSTOM_MODE_ENABLED; other bits, such as
@@ -69,6 +70,7 @@ F_ARMED = int(mav.MAV_MODE_FLAG_SAFETY_ARMED)
 F_STABILIZE = int(mav.MAV_MODE_FLAG_STABILIZE_ENABLED)
 F_AUTO = int(mav.MAV_MODE_FLAG_AUTO_ENABLED)
 F_GUIDED = int(mav.MAV_MODE_FLAG_GUIDED_ENABLED)
+F_MANUAL = int(mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
 
 
 def encode_custom_mode(main: int, sub: int = 0) -> int:
@@ -109,6 +111,8 @@ def heartbeat_base_mode(main: int, armed: bool) -> int:
     base = F_CUSTOM | F_STABILIZE
     if main == MainMode.AUTO:
         base |= F_AUTO | F_GUIDED
+    elif main == MainMode.POSCTL:
+        base |= F_MANUAL | F_GUIDED
     if armed:
         base |= F_ARMED
     return base

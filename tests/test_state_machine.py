@@ -217,7 +217,7 @@ def test_heartbeat_read_by_pymavlink(state: State, name: str, base: int) -> None
         ("LAND", Mode.LAND),
         ("TAKEOFF", Mode.TAKEOFF),
         ("MISSION", Mode.MISSION),
-        ("POSCTL", None),
+        ("POSCTL", Mode.POSCTL),
         ("RTL", Mode.RTL),
     ],
 )
@@ -241,5 +241,5 @@ def test_reported_mode_decodes_back_to_a_mode_that_keeps_the_state(state: State)
     _, cm = mode_map.heartbeat_mode(state)
     mode = mode_map.decode_set_mode_message(1, cm)
     assert mode is not None
-    names = {"Hold", "Offboard", "Takeoff", "Land", "Mission", "Return"}
+    names = {"Hold", "Offboard", "Takeoff", "Land", "Mission", "Return", "Position"}
     assert pm.mode_name(*pm.decode_custom_mode(cm)) in names
