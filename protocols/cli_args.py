@@ -82,9 +82,10 @@ def rt_priority(text: str) -> int:
     return value
 
 
-HOME_HELP = ("home of the local NED frame, LAT,LON,ALT (deg, deg, m AMSL); default: "
-             "$PX4_HOME_LAT, $PX4_HOME_LON, $PX4_HOME_ALT where set, else PX4 SITL's "
-             "(47.397742, 8.545594, 488). Simulator and autopilot need the same one")
+HOME_HELP = ("home of the local NED frame, LAT,LON,ALT (deg, deg, m AMSL; a negative LAT as "
+             "--home=-33.9,151.2,100); default: $PX4_HOME_LAT, $PX4_HOME_LON, $PX4_HOME_ALT "
+             "where set, else PX4 SITL's (47.397742, 8.545594, 488). Simulator and autopilot "
+             "need the same one")
 
 
 def home_option(text: str) -> Home:
