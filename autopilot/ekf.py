@@ -4,10 +4,21 @@ Rules kept here (``autopilot.estimator``'s, where they apply):
 
 - Pure: ``step(t_s, dt_s, ...)`` takes time as an argument; one numba kernel call per frame
   (``ekf_step_kernel``) on two float64 arrays, the state ``E`` and the parameters ``prm``.
-- Nominal state (16): quaternion (w, x, y, z) body FRD -> NED, velocity NED (m/s), position NED
-  about home (m), gyro bias FRD (rad/s), accelerometer bias FRD (m/s^2). Error state (15):
-  attitude error dtheta in body axes (``q_true = q (x) exp(dtheta)``), dv, dp, db_g, db_a, with
-  covariance P (15 x 15). Jacobians: ``autopilot.ekf_generated`` (derived by
+- Nominal state (19): quaternion (w, x, y, z) body FRD -> NED, velocity NED (m/s), position NED
+  about home (m), gyro bias FRD (rad/s), accelerometer bias FRD (m/s^2), the GPS receiver's
+  horizontal position error (N, E, m) and the barometer's height error (m, up). Error state
+  (18): attitude error dtheta in body axes (``q_true = q (x) exp(dtheta)``), dv, dp, db_g,
+  db_a, db_gps, db_baro, with covariance P (18 x 18).
+- The sensors' slow errors are states because they are not white: a receiver's position error
+  wanders over minutes (multipath, ionosphere), and fused as white noise at 10 Hz it averages
+  down in the filter while it does not in the truth, which made the filter ~50x overconfident
+  in position. The GPS error is a first-order Gauss-Markov process (time constant
+  ``gps_bias_tau_s``; stationary variance the ``gps_bias_share`` of the receiver's accuracy
+  ``max(gps_pos_noise_m, eph)^2``, the rest is the white per-sample noise). The barometer's
+  height error is a random walk (``baro_bias_rw_m``, drift of temperature and weather) starting
+  at 0 (the height reference is the first sample). Neither is observable in flight (no GPS
+  height fused, no second position source): they make P honest, the estimate follows GPS and
+  the barometer as before. Jacobians: ``autopilot.ekf_generated`` (derived by
   ``autopilot.ekf_derive`` with sympy from the models written there; tests compare them with
   finite differences of the functions here).
 - Prediction from each IMU sample (gyro, specific force, the frame's dt): the nominal model of
@@ -21,8 +32,8 @@ Rules kept here (``autopilot.estimator``'s, where they apply):
   the inclination the heading depends on the tilt, and a filter that ignores that (a yaw-only
   or a Schmidt consider-update of the heading) is not consistent (tests/test_ekf.py's NEES:
   tilt and gyro-bias errors of 5-10 sigma); GPS velocity (N, E, D) and
-  horizontal position (N, E) with a 3D fix (``fix_type >= 3``), noise ``max(parameter, eph)``
-  for the position. Height comes from the barometer (EKF2's default height source); GPS
+  horizontal position (N, E; the measurement is position + GPS error) with a 3D fix
+  (``fix_type >= 3``). Height comes from the barometer (EKF2's default height source); GPS
   altitude is not fused.
 - Measurement delay: a GPS sample is of its time of validity ``time_usec - gps_delay_s``. The
   filter keeps a ring buffer of the last ``NBUF`` frames (their IMU, magnetometer and
@@ -37,6 +48,14 @@ Rules kept here (``autopilot.estimator``'s, where they apply):
 - Gating: each group (GPS position, GPS velocity, baro, heading) has a test ratio ``max_i
   y_i^2 / (gate^2 S_i)`` (``S_i`` the innovation variance, gate in standard deviations); a
   group above 1 is not fused and counted. The ratios are kept for ESTIMATOR_STATUS.
+- Reset to GPS after an outage (EKF2's velocity and position reset after a timeout): the
+  first sample of a GPS velocity or position group after nothing of it was fused for
+  ``gps_timeout_s``, when it fails its gate, resets the velocity, or the horizontal position,
+  to the sample (the position to ``gps - b_gps``, its error then ``-(b_gps error) - white
+  noise``, which sets its P rows), counted in ``N_GPS_RESET``, bit GPS_RESET. So after an
+  outage the filter takes GPS again however far it dead-reckoned. Unlike EKF2, a GPS that is
+  present and rejected is not reset to: its failures started while the group was fused, and
+  after ``diverge_time_s`` they are a divergence (the supervisor lands).
 - Rejection: a non-finite ``t``/``dt``, gyro or accelerometer sample rejects the whole update
   (state unchanged, REJECT_IMU, ``healthy`` false until the next good one); a non-finite
   magnetometer, barometer or GPS sample only drops that sample (REJECT_MAG / REJECT_BARO /
@@ -47,7 +66,8 @@ Rules kept here (``autopilot.estimator``'s, where they apply):
 - ``healthy``: initialised, ``settle_time_s`` since, the last update accepted, IMU, mag and
   baro younger than their stale timeouts. ``nav_valid``: healthy, and a GPS sample fused within
   ``gps_timeout_s``. ``nav_lost``: GPS was fused once, and not within ``gps_timeout_s`` (lost
-  or rejected): the supervisor lands. Meanwhile the filter dead-reckons on the IMU.
+  or rejected): the supervisor lands. Meanwhile the filter dead-reckons on the IMU; the first
+  sample after that is fused or resets the filter to it, and nav is valid again.
   ``diverged``: one group's samples failed the gate without a pass for ``diverge_time_s``.
 - Outputs at ``autopilot.estimator``'s offsets (``S_OMEGA``, ``S_YPR``, ``S_YPR_RATE``, ``S_Z``,
   ``S_VZ``; q at 0), so the frame's controller stage reads either estimator's array alike.
@@ -91,7 +111,8 @@ from protocols.kinematics import (
 from protocols.types import F64Array
 from protocols.vehicle import GRAVITY_M_S2
 
-NX, NE = 16, 15  # nominal state, error state
+NX, NE = 19, 18  # nominal state, error state
+NW = 15  # process noises: gyro, accel, gyro bias, accel bias (3 each), GPS error (2), baro (1)
 
 
 @dataclass(frozen=True)
@@ -103,6 +124,11 @@ class EkfConfig:
     gyro_bias_rw: float = 1.0e-4  # rad/s^2/sqrt(Hz)
     accel_bias_rw: float = 6.0e-3  # m/s^3/sqrt(Hz)
     gps_pos_noise_m: float = 0.5  # lower bound of the GPS position 1-sigma (eph is used above)
+    # share of the GPS position variance that is the receiver's slow error (the rest white):
+    # 0.94 is the m9n class of simulator.sensors.GPS_RECEIVERS (1.2 m of 1.24 m)
+    gps_bias_share: float = 0.94
+    gps_bias_tau_s: float = 300.0  # its correlation time
+    baro_bias_rw_m: float = 0.01  # m/sqrt(s), the barometer's height drift
     gps_vel_noise_m_s: float = 0.1
     baro_noise_m: float = 0.15
     heading_noise_rad: float = 0.05
@@ -133,6 +159,9 @@ class EkfConfig:
                 raise ValueError(f"EkfConfig.{f.name} must be finite, got {v}")
             if f.name != "mag_declination_rad" and v < 0.0:
                 raise ValueError(f"EkfConfig.{f.name} must be >= 0, got {v}")
+        if not (0.0 <= self.gps_bias_share < 1.0 and self.gps_bias_tau_s > 0.0):
+            raise ValueError("EkfConfig.gps_bias_share must be in [0, 1) and gps_bias_tau_s "
+                             f"> 0, got {self.gps_bias_share}, {self.gps_bias_tau_s}")
         if self.gps_delay_s > MAX_DELAY_S:
             raise ValueError(f"EkfConfig.gps_delay_s must be <= {MAX_DELAY_S}, "
                              f"got {self.gps_delay_s}")
@@ -144,27 +173,30 @@ MAX_DELAY_S = 0.5
 
 # --- layout of the state array E ------------------------------------------------------------
 _OQ, _OBG = 0, 4  # outputs: q (w, x, y, z), gyro bias; then S_OMEGA, S_YPR, S_YPR_RATE, S_Z, S_VZ
-_X = 20  # nominal state: q 20, v 24, p 27, b_g 30, b_a 33
-_XQ, _XV, _XP, _XBG, _XBA = _X, _X + 4, _X + 7, _X + 10, _X + 13
-_P = _X + NX  # P, 15 x 15 row-major
+_X = 20  # nominal state: q 20, v 24, p 27, b_g 30, b_a 33, b_gps 36, b_baro 38
+_XQ, _XV, _XP, _XBG, _XBA, _XBGPS, _XBB = _X, _X + 4, _X + 7, _X + 10, _X + 13, _X + 16, _X + 18
+_P = _X + NX  # P, NE x NE row-major
 _DX = _P + NE * NE  # the accumulated error of a fusion group
 _F = _DX + NE  # scratch: F, G, F P, H, R
 _G = _F + NE * NE
-_FP = _G + NE * 12
+_FP = _G + NE * NW
 _H = _FP + NE * NE
 _RM = _H + NE
 _K = _RM + 9  # bookkeeping
 (_T_LAST, _T_IMU, _T_MAG, _T_BARO, _T_INIT, _T_GPS_FUSED, _T_GPS_TOV, _ATT_INIT, _LAST_OK,
- _AIDED, _REF, _HAS_MAG, _HAS_BARO, _MAG0, _MAG1, _MAG2, _PALT) = range(_K, _K + 17)
-_RATIO = _K + 17  # test ratios: GPS position, GPS velocity, baro, heading
+ _AIDED, _REF, _HAS_MAG, _HAS_BARO, _MAG0, _MAG1, _MAG2, _PALT, _T_VEL_OK, _T_POS_OK,
+ _GPS_BVAR) = range(_K, _K + 20)
+# (_T_VEL_OK, _T_POS_OK: the last fusion of each GPS group; _GPS_BVAR: the GPS error's
+# stationary variance, m^2, from the last sample's accuracy)
+_RATIO = _K + 20  # test ratios: GPS position, GPS velocity, baro, heading
 _INNOV = _RATIO + 4  # last innovations: pos N, E; vel N, E, D; height; heading
 _FAIL0 = _INNOV + 7  # per group: first failure since the last pass (NaN: passing)
 _FAIL1 = _FAIL0 + 4  # per group: the last failure
 _N = _FAIL1 + 4  # counters
 (N_PRED, N_REPLAY, N_GPS_FUSED, N_REJ_POS, N_REJ_VEL, N_REJ_BARO, N_REJ_MAG, N_GPS_OLD,
- N_BAD_GPS, N_BAD_MAG, N_BAD_BARO, N_BAD_IMU) = range(12)
-_BUF_N, _BUF_HEAD, _STATUS = _N + 12, _N + 13, _N + 14
-_RING = _N + 15
+ N_BAD_GPS, N_BAD_MAG, N_BAD_BARO, N_BAD_IMU, N_GPS_RESET) = range(13)
+_BUF_N, _BUF_HEAD, _STATUS = _N + 13, _N + 14, _N + 15
+_RING = _N + 16
 # a ring slot: t, dt, gyro, accel, has_mag, mag, has_baro, palt, then x and P after the frame
 _SL_T, _SL_DT, _SL_GYRO, _SL_ACC, _SL_HM, _SL_MAG, _SL_HB, _SL_PALT, _SL_X = (
     0, 1, 2, 5, 8, 9, 12, 13, 14)
@@ -173,7 +205,7 @@ _SL = _SL_P + NE * NE
 EKF_NS = _RING + NBUF * _SL
 """Length of the EKF's state array."""
 S_P_NED, S_V_NED, S_COV = _XP, _XV, _P
-"""Where the position (3, NED m), velocity (3, NED m/s) and P (15 x 15) sit in the array."""
+"""Where the position (3, NED m), velocity (3, NED m/s) and P (NE x NE) sit in the array."""
 S_RATIOS, S_COUNTS, S_STATUS, S_Q = _RATIO, _N, _STATUS, _XQ
 """Test ratios (GPS position, GPS velocity, baro height, heading), the counters (N_*), the last
 step's status bits, the nominal quaternion."""
@@ -181,8 +213,8 @@ step's status bits, the nominal quaternion."""
 # --- parameters -----------------------------------------------------------------------------
 (_QG, _QA, _QBG, _QBA, _RGP, _RGV, _RB, _RH, _DELAY, _GP, _GV, _GB, _GH, _TOUT, _TDIV,
  _SETTLE, _S0T, _S0Y, _S0V, _S0P, _S0BG, _S0BA, _DECL, _TO_IMU, _TO_MAG, _TO_BARO,
- _GRAV) = range(27)
-_NPRM = 27
+ _GRAV, _GPS_SHARE, _GPS_TAU, _QBB) = range(30)
+_NPRM = 30
 
 # --- status bits (the estimator's below 32) -------------------------------------------------
 REJECT_GPS = 32
@@ -192,6 +224,7 @@ NAV_VALID = 2048
 DIVERGED = 4096
 NAV_LOST = 8192
 GPS_OLD = 16384
+GPS_RESET = 32768
 _G_POS, _G_VEL, _G_BARO, _G_MAG = 0, 1, 2, 3
 _GATE_BIT = (GATE_GPS_POS, GATE_GPS_VEL, GATE_BARO, GATE_MAG)
 
@@ -230,9 +263,9 @@ def quat_step(q: F64Array, r0: float, r1: float, r2: float, out: F64Array) -> No
 
 @njit(cache=True)
 def nominal_predict(x: F64Array, gyro: F64Array, acc: F64Array, dt: float, g: float,
-                    out: F64Array, R: F64Array) -> None:
-    """The nominal prediction of ``ekf_derive`` (x and out: the 16 nominal states; ``R`` a
-    (3, 3) scratch): ``out`` may be ``x``."""
+                    phi: float, out: F64Array, R: F64Array) -> None:
+    """The nominal prediction of ``ekf_derive`` (x and out: the 19 nominal states; ``phi =
+    exp(-dt / tau)`` of the GPS error; ``R`` a (3, 3) scratch): ``out`` may be ``x``."""
     w0 = gyro[0] - x[10]
     w1 = gyro[1] - x[11]
     w2 = gyro[2] - x[12]
@@ -249,13 +282,16 @@ def nominal_predict(x: F64Array, gyro: F64Array, acc: F64Array, dt: float, g: fl
     quat_step(x[0:4], w0 * dt, w1 * dt, w2 * dt, out[0:4])
     for i in range(10, 16):
         out[i] = x[i]
+    out[16] = phi * x[16]
+    out[17] = phi * x[17]
+    out[18] = x[18]
 
 
 @njit(cache=True)
 def inject(x: F64Array, dx: F64Array) -> None:
     """``x <- x (+) dx``: ``q (x) exp(dtheta)`` (exact exponential), the rest added."""
     quat_step(x[0:4], dx[0], dx[1], dx[2], x[0:4])
-    for i in range(3, 15):
+    for i in range(3, NE):
         x[i + 1] += dx[i]
 
 
@@ -268,14 +304,14 @@ def heading(q: F64Array) -> float:
 
 @njit(cache=True)
 def _predict_cov(E: F64Array, prm: F64Array, x: F64Array, gyro: F64Array, acc: F64Array,
-                 dt: float) -> None:
+                 dt: float, phi: float) -> None:
     """``P <- F P F' + G Q G'`` about the nominal ``x`` at the start of the step."""
     F = E[_F:_F + NE * NE].reshape(NE, NE)
-    G = E[_G:_G + NE * 12].reshape(NE, 12)
+    G = E[_G:_G + NE * NW].reshape(NE, NW)
     r0, r1, r2 = (gyro[0] - x[10]) * dt, (gyro[1] - x[11]) * dt, (gyro[2] - x[12]) * dt
     f0, f1, f2 = acc[0] - x[13], acc[1] - x[14], acc[2] - x[15]
-    transition_jacobian(x[0], x[1], x[2], x[3], r0, r1, r2, f0, f1, f2, dt, F)
-    noise_jacobian(x[0], x[1], x[2], x[3], r0, r1, r2, f0, f1, f2, dt, G)
+    transition_jacobian(x[0], x[1], x[2], x[3], r0, r1, r2, f0, f1, f2, dt, phi, F)
+    noise_jacobian(x[0], x[1], x[2], x[3], r0, r1, r2, f0, f1, f2, dt, phi, G)
     # (flat indices into E: a 2-D view of a slice costs a stride lookup per access)
     for i in range(NE):  # A = F P
         ai = _FP + i * NE
@@ -301,15 +337,22 @@ def _predict_cov(E: F64Array, prm: F64Array, x: F64Array, gyro: F64Array, acc: F
     qa = prm[_QA] * prm[_QA] / dt
     qbg = prm[_QBG] * prm[_QBG] * dt
     qba = prm[_QBA] * prm[_QBA] * dt
-    for k in range(12):
-        qk = qg if k < 3 else (qa if k < 6 else (qbg if k < 9 else qba))
+    qgps = E[_GPS_BVAR] * (1.0 - phi * phi)  # exact discrete Gauss-Markov step
+    qbb = prm[_QBB] * prm[_QBB] * dt
+    for k in range(NW):
+        if k < 6:
+            qk = qg if k < 3 else qa
+        elif k < 12:
+            qk = qbg if k < 9 else qba
+        else:
+            qk = qgps if k < 14 else qbb
         for i in range(NE):
-            gi = E[_G + i * 12 + k]
+            gi = E[_G + i * NW + k]
             if gi != 0.0:
                 gq = gi * qk
                 pi = _P + i * NE
                 for j in range(i, NE):
-                    E[pi + j] += gq * E[_G + j * 12 + k]
+                    E[pi + j] += gq * E[_G + j * NW + k]
     for i in range(NE):
         for j in range(i + 1, NE):
             E[_P + j * NE + i] = E[_P + i * NE + j]
@@ -364,14 +407,14 @@ def _innov_var(E: F64Array, r: float) -> float:
 
 @njit(cache=True)
 def _row(E: F64Array, rows: int, i: int) -> None:
-    """Row ``i`` of the (rows x 15) Jacobian in the scratch ``E[_F:]`` into ``E[_H]``."""
+    """Row ``i`` of the (rows x NE) Jacobian in the scratch ``E[_F:]`` into ``E[_H]``."""
     o = _F + i * NE
     E[_H:_H + NE] = E[o:o + NE]
 
 
 @njit(cache=True)
 def _jac(E: F64Array, rows: int) -> F64Array:
-    """The scratch for a (rows x 15) measurement Jacobian."""
+    """The scratch for a (rows x NE) measurement Jacobian."""
     return E[_F:_F + rows * NE].reshape(rows, NE)
 
 
@@ -418,7 +461,7 @@ def _end_group(E: F64Array) -> None:
 
 @njit(cache=True)
 def _fuse_baro(E: F64Array, prm: F64Array, palt: float, t: float, live: bool) -> int:
-    y = -(palt - E[_REF]) - E[_XP + 2]
+    y = -(palt - E[_REF]) - (E[_XP + 2] - E[_XBB])
     r = prm[_RB] * prm[_RB]
     baro_jacobian(_jac(E, 1))
     _row(E, 1, 0)
@@ -461,13 +504,18 @@ def _fuse_mag(E: F64Array, prm: F64Array, mag: F64Array, t: float, live: bool) -
 @njit(cache=True)
 def _fuse_gps(E: F64Array, prm: F64Array, p: F64Array, v: F64Array, eph: float,
               t: float) -> int:
-    """GPS velocity, then horizontal position, each gated as a group."""
+    """GPS velocity, then horizontal position, each gated as a group (or reset to the sample,
+    ``_reset_vel`` / ``_reset_pos``)."""
     st = 0
     rv = prm[_RGV] * prm[_RGV]
     sp = prm[_RGP]
     if math.isfinite(eph) and eph > sp:
         sp = eph
-    rp = sp * sp
+    share = prm[_GPS_SHARE]
+    rp = (1.0 - share) * sp * sp
+    E[_GPS_BVAR] = share * sp * sp
+    if E[_AIDED] == 0.0:  # the receiver's error, not correlated with anything yet
+        _set_gps_error_var(E)
     ratio = 0.0
     gps_vel_jacobian(_jac(E, 3))
     for i in range(3):
@@ -475,30 +523,87 @@ def _fuse_gps(E: F64Array, prm: F64Array, p: F64Array, v: F64Array, eph: float,
         y = v[i] - E[_XV + i]
         E[_INNOV + 2 + i] = y
         ratio = max(ratio, y * y / (prm[_GV] * prm[_GV] * _innov_var(E, rv)))
+    fresh = math.isnan(E[_FAIL0 + _G_VEL])  # (no failure streak before this sample)
     if _gate(E, _G_VEL, ratio, t, True):
         for i in range(3):
             _row(E, 3, i)
             _fuse1(E, v[i] - E[_XV + i], rv)
         _end_group(E)
+        E[_T_VEL_OK] = t
         st |= GPS_FUSED
+    elif fresh and t - E[_T_VEL_OK] > prm[_TOUT]:
+        _reset_vel(E, v, rv)
+        E[_FAIL0 + _G_VEL] = math.nan
+        E[_T_VEL_OK] = t
+        st |= GPS_FUSED | GPS_RESET
     else:
         st |= GATE_GPS_VEL
     ratio = 0.0
     gps_pos_jacobian(_jac(E, 2))
     for i in range(2):
         _row(E, 2, i)
-        y = p[i] - E[_XP + i]
+        y = p[i] - (E[_XP + i] + E[_XBGPS + i])
         E[_INNOV + i] = y
         ratio = max(ratio, y * y / (prm[_GP] * prm[_GP] * _innov_var(E, rp)))
+    fresh = math.isnan(E[_FAIL0 + _G_POS])
     if _gate(E, _G_POS, ratio, t, True):
         for i in range(2):
             _row(E, 2, i)
-            _fuse1(E, p[i] - E[_XP + i], rp)
+            _fuse1(E, p[i] - (E[_XP + i] + E[_XBGPS + i]), rp)
         _end_group(E)
+        E[_T_POS_OK] = t
         st |= GPS_FUSED
+    elif fresh and t - E[_T_POS_OK] > prm[_TOUT]:
+        _reset_pos(E, p, rp)
+        E[_FAIL0 + _G_POS] = math.nan
+        E[_T_POS_OK] = t
+        st |= GPS_FUSED | GPS_RESET
     else:
         st |= GATE_GPS_POS
     return st
+
+
+@njit(cache=True)
+def _set_gps_error_var(E: F64Array) -> None:
+    """The GPS error's P rows: its stationary variance, no correlation."""
+    P = E[_P:_P + NE * NE].reshape(NE, NE)
+    for i in range(15, 17):
+        P[i, :] = 0.0
+        P[:, i] = 0.0
+        P[i, i] = E[_GPS_BVAR]
+
+
+@njit(cache=True)
+def _reset_vel(E: F64Array, v: F64Array, rv: float) -> None:
+    """The velocity set to the GPS sample's: its error is the sample's noise (variance rv),
+    uncorrelated with the rest."""
+    P = E[_P:_P + NE * NE].reshape(NE, NE)
+    for i in range(3):
+        E[_XV + i] = v[i]
+    for i in range(3, 6):
+        P[i, :] = 0.0
+        P[:, i] = 0.0
+        P[i, i] = rv
+    E[_N + N_GPS_RESET] += 1.0
+
+
+@njit(cache=True)
+def _reset_pos(E: F64Array, p: F64Array, rp: float) -> None:
+    """The horizontal position set to the sample less the GPS error estimate: its error is
+    ``-(the GPS error's error) - white noise``, so its P rows are the GPS error's negated, and
+    its variance theirs plus ``rp``."""
+    P = E[_P:_P + NE * NE].reshape(NE, NE)
+    for i in range(2):
+        E[_XP + i] = p[i] - E[_XBGPS + i]
+    for i in range(2):
+        for k in range(NE):
+            if k != 6 and k != 7:
+                P[6 + i, k] = -P[15 + i, k]
+                P[k, 6 + i] = P[6 + i, k]
+    for i in range(2):
+        for j in range(2):
+            P[6 + i, 6 + j] = P[15 + i, 15 + j] + (rp if i == j else 0.0)
+    E[_N + N_GPS_RESET] += 1.0
 
 
 @njit(cache=True)
@@ -507,8 +612,9 @@ def _frame_update(E: F64Array, prm: F64Array, t: float, dt: float, gyro: F64Arra
                   live: bool) -> int:
     """Prediction over ``dt`` and the frame's baro and heading fusions; the gate bits."""
     x = E[_X:_X + NX]
-    _predict_cov(E, prm, x, gyro, acc, dt)
-    nominal_predict(x, gyro, acc, dt, prm[_GRAV], x, E[_RM:_RM + 9].reshape(3, 3))
+    phi = math.exp(-dt / prm[_GPS_TAU])
+    _predict_cov(E, prm, x, gyro, acc, dt, phi)
+    nominal_predict(x, gyro, acc, dt, prm[_GRAV], phi, x, E[_RM:_RM + 9].reshape(3, 3))
     P = E[_P:_P + NE * NE].reshape(NE, NE)
     for i in range(6, 9):  # bound the dead-reckoned position variance ((1 km)^2)
         if P[i, i] > 1e6:
@@ -605,7 +711,7 @@ def _init(E: F64Array, prm: F64Array, t: float, acc: F64Array) -> None:
     if q[0] < 0.0:
         for i in range(4):
             q[i] = -q[i]
-    E[_XV:_XBA + 3] = 0.0
+    E[_XV:_XBB + 1] = 0.0
     E[_REF] = E[_PALT]
     P = E[_P:_P + NE * NE].reshape(NE, NE)
     P[:, :] = 0.0
@@ -615,6 +721,9 @@ def _init(E: F64Array, prm: F64Array, t: float, acc: F64Array) -> None:
         P[6 + i, 6 + i] = prm[_S0P] ** 2
         P[9 + i, 9 + i] = prm[_S0BG] ** 2
         P[12 + i, 12 + i] = prm[_S0BA] ** 2
+    E[_GPS_BVAR] = prm[_GPS_SHARE] * prm[_RGP] ** 2
+    _set_gps_error_var(E)  # (set again from the first GPS sample's accuracy)
+    # (the baro error starts at 0: the height reference is the sample z = 0 is of)
     # yaw about world down, in body axes R' e3: P += (s_yaw^2 - s_tilt^2) d d'
     R = E[_RM:_RM + 9].reshape(3, 3)
     R_ned_frd_from_quat_wxyz_into(q, R)
@@ -764,7 +873,8 @@ def ekf_params(c: EkfConfig, out: F64Array | None = None) -> F64Array:
             _S0P: c.pos_sigma0_m, _S0BG: c.gyro_bias_sigma0_rad_s,
             _S0BA: c.accel_bias_sigma0_m_s2, _DECL: c.mag_declination_rad,
             _TO_IMU: c.imu_timeout_s, _TO_MAG: c.mag_timeout_s, _TO_BARO: c.baro_timeout_s,
-            _GRAV: c.gravity_m_s2}
+            _GRAV: c.gravity_m_s2, _GPS_SHARE: c.gps_bias_share, _GPS_TAU: c.gps_bias_tau_s,
+            _QBB: c.baro_bias_rw_m}
     for k, v in vals.items():
         prm[k] = v
     return prm
@@ -794,7 +904,8 @@ class Ekf:
         E[:] = 0.0
         E[_OQ] = 1.0
         E[_XQ] = 1.0
-        for k in (_T_LAST, _T_IMU, _T_MAG, _T_BARO, _T_INIT, _T_GPS_FUSED, _T_GPS_TOV):
+        for k in (_T_LAST, _T_IMU, _T_MAG, _T_BARO, _T_INIT, _T_GPS_FUSED, _T_GPS_TOV,
+                  _T_VEL_OK, _T_POS_OK):
             E[k] = -math.inf
         E[_FAIL0:_FAIL0 + 4] = math.nan
         E[_BUF_HEAD] = NBUF - 1
@@ -851,6 +962,16 @@ class Ekf:
         return self._E[_XV:_XV + 3].copy()
 
     @property
+    def gps_error_ne_m(self) -> F64Array:
+        """The GPS receiver's horizontal position error (N, E), m."""
+        return self._E[_XBGPS:_XBGPS + 2].copy()
+
+    @property
+    def baro_error_m(self) -> float:
+        """The barometer's height error (up), m."""
+        return float(self._E[_XBB])
+
+    @property
     def gyro_bias_frd_rad_s(self) -> F64Array:
         return self._E[_XBG:_XBG + 3].copy()
 
@@ -860,12 +981,12 @@ class Ekf:
 
     @property
     def nominal(self) -> F64Array:
-        """A copy of the nominal state (16)."""
+        """A copy of the nominal state (19)."""
         return self._E[_X:_X + NX].copy()
 
     @property
     def P(self) -> F64Array:
-        """A copy of the error covariance (15 x 15)."""
+        """A copy of the error covariance (18 x 18)."""
         return self._E[_P:_P + NE * NE].reshape(NE, NE).copy()
 
     @property

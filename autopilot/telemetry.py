@@ -45,6 +45,7 @@ from autopilot.ekf import (
     EKF_NS,
     GATE_GPS_POS,
     NAV_VALID,
+    NE,
     S_COV,
     S_P_NED,
     S_Q,
@@ -192,7 +193,7 @@ _TWIST = (3, 4, 5, 9, 10, 11)  # of its twist (vx, vy, vz, and the rates' error:
 def _odometry(ws: Any, o: int, s: int, t_usec: int, omega: Any, ekf: Any) -> int:
     """ODOMETRY of the EKF: its position, quaternion, velocity, the bias-corrected rates, the
     covariances from its P (attitude as its body-axes error; the rates' as the gyro bias')."""
-    P = ekf[S_COV:S_COV + 225].reshape(15, 15)
+    P = ekf[S_COV:S_COV + NE * NE].reshape(NE, NE)
     pc = np.empty(21)
     vc = np.empty(21)
     k = 0
@@ -218,7 +219,7 @@ def _estimator_status(ws: Any, o: int, s: int, t_usec: int, ekf: Any) -> int:
     r[1] = ekf[S_RATIOS]  # horizontal position
     r[2] = ekf[S_RATIOS + 2]  # vertical position (baro)
     r[3] = ekf[S_RATIOS + 3]  # magnetometer heading
-    P = ekf[S_COV:S_COV + 225].reshape(15, 15)
+    P = ekf[S_COV:S_COV + NE * NE].reshape(NE, NE)
     st = int(ekf[S_STATUS])
     flags = 0
     if st & STATUS_INITIALIZED:

@@ -52,7 +52,7 @@ class Frame:
     mag: np.ndarray | None
     palt: float | None
     gps: tuple[float, np.ndarray, np.ndarray, float] | None
-    truth: np.ndarray  # q, v, p, b_g, b_a (16)
+    truth: np.ndarray  # q, v, p, b_g, b_a, GPS error (N, E), baro height error (19)
 
 
 def flight(seed: int, seconds: float, cfg: EkfConfig = CFG, p0: tuple[float, ...] = (0, 0, 0),
@@ -60,13 +60,20 @@ def flight(seed: int, seconds: float, cfg: EkfConfig = CFG, p0: tuple[float, ...
     """A smooth 3D flight: body rates and NED acceleration are chosen functions of time; the
     truth integrates them exactly per frame (rates and specific force constant over a frame);
     sensors: the filter's noise model (white IMU noise of the configured densities, bias
-    random walks, GPS/baro/heading white noise of the configured sigmas)."""
+    random walks, GPS/baro/heading white noise of the configured sigmas, the GPS position's
+    Gauss-Markov error, drawn from its stationary law, and the barometer's random walk)."""
     rng = np.random.default_rng(seed)
     q = _qexp(np.array([0.0, 0.0, yaw0]))
     v = np.zeros(3)
     p = np.array(p0, dtype=float)
     bg = rng.normal(0, cfg.gyro_bias_sigma0_rad_s, 3)
     ba = rng.normal(0, cfg.accel_bias_sigma0_m_s2, 3) * 0.5
+    s_gps = cfg.gps_pos_noise_m  # (the samples' eph)
+    s_white, s_err = (math.sqrt(1.0 - cfg.gps_bias_share) * s_gps,
+                      math.sqrt(cfg.gps_bias_share) * s_gps)
+    b_gps = rng.normal(0, s_err, 2)
+    phi = math.exp(-DT / cfg.gps_bias_tau_s)
+    b_baro = 0.0
     out: list[Frame] = []
     sg, sa = cfg.gyro_noise / math.sqrt(DT), cfg.accel_noise / math.sqrt(DT)
     for k in range(1, int(round(seconds / DT)) + 1):
@@ -88,6 +95,8 @@ def flight(seed: int, seconds: float, cfg: EkfConfig = CFG, p0: tuple[float, ...
         q = q if q[0] >= 0 else -q
         bg = bg + rng.normal(0, cfg.gyro_bias_rw * math.sqrt(DT), 3)
         ba = ba + rng.normal(0, cfg.accel_bias_rw * math.sqrt(DT), 3)
+        b_gps = phi * b_gps + rng.normal(0, s_err * math.sqrt(1.0 - phi * phi), 2)
+        b_baro += rng.normal(0, cfg.baro_bias_rw_m * math.sqrt(DT))
         mag = palt = gps = None
         if k % MAG_EVERY == 0:  # the field turned about down by the heading noise
             d = rng.normal(0, cfg.heading_noise_rad)
@@ -96,17 +105,18 @@ def flight(seed: int, seconds: float, cfg: EkfConfig = CFG, p0: tuple[float, ...
                           MAG_NED[2]])
             mag = _R(q).T @ m
         if k % BARO_EVERY == 0:
-            palt = HOME_ALT - p[2] + rng.normal(0, cfg.baro_noise_m)
+            palt = HOME_ALT - p[2] + b_baro + rng.normal(0, cfg.baro_noise_m)
         if k % GPS_EVERY == 0:
             gps = (t + cfg.gps_delay_s,
-                   p + np.array([*rng.normal(0, cfg.gps_pos_noise_m, 2), 0.0]),
-                   v + rng.normal(0, cfg.gps_vel_noise_m_s, 3), cfg.gps_pos_noise_m)
-        out.append(Frame(t, gyro, acc, mag, palt, gps, np.concatenate([q, v, p, bg, ba])))
+                   p + np.array([*(b_gps + rng.normal(0, s_white, 2)), 0.0]),
+                   v + rng.normal(0, cfg.gps_vel_noise_m_s, 3), s_gps)
+        out.append(Frame(t, gyro, acc, mag, palt, gps,
+                         np.concatenate([q, v, p, bg, ba, b_gps, [b_baro]])))
     return out
 
 
 def _err(truth: np.ndarray, est: np.ndarray) -> np.ndarray:
-    """The error state taking the estimate to the truth (15)."""
+    """The error state taking the estimate to the truth (18)."""
     qe = _qmul(est[0:4] * np.array([1, -1, -1, -1]), truth[0:4])
     qe = qe if qe[0] >= 0 else -qe
     return np.concatenate([2.0 * qe[1:4], truth[4:] - est[4:]])
@@ -138,7 +148,7 @@ def _baro_ref(frames: list[Frame]) -> float:
 
 def test_nees_averaged_over_seeds_is_inside_its_95_percent_interval() -> None:
     seeds = range(16)
-    checks = (10.0, 15.0, 20.0)
+    checks = (15.0, 20.0)  # (at 10 s, 5 s into the motion, the gyro biases are still converging)
     nees = {c: [] for c in checks}
     for seed in seeds:
         frames = flight(seed, max(checks))
@@ -155,7 +165,8 @@ def test_nees_averaged_over_seeds_is_inside_its_95_percent_interval() -> None:
                 e = _err(truth, f.nominal)
                 nees[c].append(float(e @ np.linalg.solve(f.P, e)))
     m = len(seeds)
-    lo, hi = chi2.ppf(0.025, 15 * m) / m, chi2.ppf(0.975, 15 * m) / m
+    n = ek.NE
+    lo, hi = chi2.ppf(0.025, n * m) / m, chi2.ppf(0.975, n * m) / m
     for c, vals in nees.items():
         assert lo <= np.mean(vals) <= hi, (c, np.mean(vals), lo, hi)
 
@@ -174,7 +185,10 @@ def test_converges_from_a_wrong_yaw_and_position() -> None:
     _run(f, frames[first + 2:])
     e = _err(frames[-1].truth, f.nominal)
     assert np.linalg.norm(e[0:3]) < 0.03
-    assert np.linalg.norm(e[6:8]) < 0.5
+    # what GPS sees, position + its error, converges; the split between the two is the
+    # GPS error's prior (0.48 m), and the position is within 3 sigma of it
+    assert np.linalg.norm(e[6:8] + e[15:17]) < 0.5
+    assert np.all(np.abs(e[6:8]) < 3.0 * np.sqrt(np.diag(f.P)[6:8]))
     assert f.status() & ek.NAV_VALID
 
 
@@ -224,7 +238,7 @@ def test_gating_rejects_an_outlier_and_counts_it() -> None:
     assert f.count(ek.N_REJ_POS) == 1
     assert f.test_ratios[0] <= 1.0  # (the next samples pass again)
     e = _err(frames[-1].truth, f.nominal)
-    assert np.linalg.norm(e[6:8]) < 0.5
+    assert np.linalg.norm(e[6:8] + e[15:17]) < 0.5  # (position + GPS error: what GPS sees)
     assert not sts[-1] & ek.DIVERGED
 
 
@@ -240,8 +254,10 @@ def test_gps_rejected_for_longer_than_the_divergence_time_is_diverged_and_lost()
     div = np.array([bool(s & ek.DIVERGED) for s in sts])
     lost = np.array([bool(s & ek.NAV_LOST) for s in sts])
     assert not div[t < 9.9].any() and div[t > 10.2].all()
-    # velocity still fuses: GPS is not lost, only its position is rejected
+    # velocity still fuses: GPS is not lost, only its position is rejected; a GPS rejected
+    # while present is never reset to
     assert not lost.any()
+    assert f.count(ek.N_GPS_RESET) == 0 and not any(s & ek.GPS_RESET for s in sts)
 
 
 def test_gps_loss_dead_reckons_then_nav_is_lost() -> None:
@@ -261,6 +277,41 @@ def test_gps_loss_dead_reckons_then_nav_is_lost() -> None:
     assert np.linalg.norm(e[6:8]) < 3.0  # dead-reckoned 4 s
 
 
+def test_after_an_outage_a_rejected_gps_resets_position_and_velocity_and_nav_is_valid() -> None:
+    """GPS absent 8-14 s while the accelerometer reads 0.5 m/s^2 too much north (a disturbance
+    the filter does not model): 6 s of dead reckoning put it ~9 m and ~3 m/s off, beyond the
+    gates. The first sample after the outage resets the velocity to the sample and the
+    position to the sample less the GPS error estimate, exactly; the filter then tracks."""
+    cfg = replace(CFG, gps_timeout_s=2.0)
+    frames = flight(11, 20.0, cfg)
+    for fr in frames:
+        if 8.0 < fr.t <= 14.0:
+            fr.gps = None
+            R = _R(fr.truth[0:4])
+            fr.acc = fr.acc + R.T @ np.array([0.5, 0.0, 0.0])
+    k = next(i for i, fr in enumerate(frames) if fr.t > 14.0 and fr.gps is not None)
+    f = Ekf(cfg)
+    sts = _run(f, frames[:k])
+    assert sts[-1] & ek.NAV_LOST and not sts[-1] & ek.NAV_VALID
+    off = frames[k - 1].truth[7:9] - f.p_ned_m[0:2]
+    assert abs(off[0]) > 5.0  # (~9 m north off, about 0.25 t^2)
+    fr = frames[k]
+    st = f.step(fr.t, DT, fr.gyro, fr.acc, fr.mag, fr.palt, fr.gps)
+    assert st & ek.GPS_RESET and st & ek.GPS_FUSED and st & ek.NAV_VALID
+    assert f.count(ek.N_GPS_RESET) == 2  # velocity and position
+    np.testing.assert_array_equal(f.v_ned_m_s, fr.gps[2])
+    np.testing.assert_array_equal(f.p_ned_m[0:2], fr.gps[1][0:2] - f.gps_error_ne_m)
+    P = f.P
+    rp = (1.0 - cfg.gps_bias_share) * cfg.gps_pos_noise_m ** 2
+    assert P[6, 6] == P[15, 15] + rp and P[6, 15] == -P[15, 15]
+    assert P[3, 3] == cfg.gps_vel_noise_m_s ** 2 and P[3, 0] == 0.0
+    sts = _run(f, frames[k + 1:])
+    assert f.count(ek.N_GPS_RESET) == 2 and sts[-1] & ek.NAV_VALID
+    assert not any(s & ek.GATE_GPS_POS for s in sts[250:])  # (fusing again after 1 s)
+    e = _err(frames[-1].truth, f.nominal)
+    assert np.linalg.norm(e[6:8]) < 1.0 and np.linalg.norm(e[3:6]) < 0.3
+
+
 def test_non_finite_inputs_are_rejected_with_the_state_unchanged() -> None:
     frames = flight(9, 6.0)
     a, b = Ekf(CFG), Ekf(CFG)
@@ -273,7 +324,7 @@ def test_non_finite_inputs_are_rejected_with_the_state_unchanged() -> None:
     for bad in ((nan3, fr.acc), (fr.gyro, nan3)):
         st = a.step(t, DT, *bad, fr.mag, fr.palt)
         assert st & ek.REJECT_IMU
-        np.testing.assert_array_equal(a.nominal, before[ek._X:ek._X + 16])
+        np.testing.assert_array_equal(a.nominal, before[ek._X:ek._X + ek.NX])
         np.testing.assert_array_equal(a.P, b.P)
     assert a.step(math.nan, DT, fr.gyro, fr.acc) & ek.REJECT_IMU
     assert not a.healthy

@@ -110,7 +110,7 @@ def test_nav_facts_change_nothing_on_the_ground_or_when_true() -> None:
 
 
 def test_telemetry_of_the_ekf_local_position_odometry_estimator_status() -> None:
-    from autopilot.ekf import S_COV
+    from autopilot.ekf import NE, S_COV
     from autopilot.telemetry import Telemetry, autopilot_intervals
     from protocols.dialect import eulerfl as mav
 
@@ -133,7 +133,7 @@ def test_telemetry_of_the_ekf_local_position_odometry_estimator_status() -> None
     od = rx.parse(tel.message(mav.MAVLINK_MSG_ID_ODOMETRY))[0]
     assert od.frame_id == mav.MAV_FRAME_LOCAL_NED and od.quality == 100
     np.testing.assert_allclose(od.q, est.q_wxyz, atol=1e-6)
-    P = E[S_COV:S_COV + 225].reshape(15, 15)
+    P = E[S_COV:S_COV + NE * NE].reshape(NE, NE)
     assert od.pose_covariance[0] == np.float32(P[6, 6])  # x-x
     assert od.pose_covariance[5] == np.float32(P[6, 2])  # x-yaw
     assert od.velocity_covariance[6] == np.float32(P[4, 4])  # vy-vy

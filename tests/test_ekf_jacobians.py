@@ -43,12 +43,16 @@ def _state(rng: np.random.Generator) -> np.ndarray:
     q /= np.linalg.norm(q)
     q = q if q[0] >= 0 else -q
     return np.concatenate([q, rng.normal(size=3), rng.normal(size=3) * 10,
-                           rng.normal(size=3) * 0.01, rng.normal(size=3) * 0.1])
+                           rng.normal(size=3) * 0.01, rng.normal(size=3) * 0.1,
+                           rng.normal(size=2), rng.normal(size=1) * 0.1])
+
+
+PHI = 0.97  # the GPS error's decay over the step (exaggerated: exp(-dt / tau) is ~1 - 1e-5)
 
 
 def _predict(x: np.ndarray, gyro: np.ndarray, acc: np.ndarray, dt: float) -> np.ndarray:
-    out = np.empty(16)
-    ekf.nominal_predict(x, gyro, acc, dt, 9.80665, out, np.empty((3, 3)))
+    out = np.empty(ekf.NX)
+    ekf.nominal_predict(x, gyro, acc, dt, 9.80665, PHI, out, np.empty((3, 3)))
     return out
 
 
@@ -64,26 +68,30 @@ def test_transition_and_noise_jacobians_match_finite_differences(seed: int) -> N
     gyro = rng.normal(size=3) * 2.0  # rad/s: |r| ~ 0.01-0.02 rad per step
     acc = rng.normal(size=3) * 5.0 + np.array([0, 0, -9.8])
     dt = 0.004
-    F = np.empty((15, 15))
-    G = np.empty((15, 12))
+    ne, nw = ekf.NE, ekf.NW
+    F = np.empty((ne, ne))
+    G = np.empty((ne, nw))
     r = (gyro - x[10:13]) * dt
     f = acc - x[13:16]
-    ekf_generated.transition_jacobian(*x[0:4], *r, *f, dt, F)
-    ekf_generated.noise_jacobian(*x[0:4], *r, *f, dt, G)
+    ekf_generated.transition_jacobian(*x[0:4], *r, *f, dt, PHI, F)
+    ekf_generated.noise_jacobian(*x[0:4], *r, *f, dt, PHI, G)
     f0 = _predict(x, gyro, acc, dt)
     h = 1e-6
-    Fn = np.empty((15, 15))
-    for i in range(15):
-        e = np.zeros(15)
+    Fn = np.empty((ne, ne))
+    for i in range(ne):
+        e = np.zeros(ne)
         e[i] = h
         Fn[:, i] = (_minus(_predict(_plus(x, e), gyro, acc, dt), f0)
                     - _minus(_predict(_plus(x, -e), gyro, acc, dt), f0)) / (2 * h)
     np.testing.assert_allclose(F, Fn, atol=1e-8, rtol=1e-6)
-    Gn = np.empty((15, 12))
-    for k in range(12):
-        dg, da, dx = np.zeros(3), np.zeros(3), np.zeros(16)
-        vec = [dg, da, dx[10:13], dx[13:16]][k // 3]
-        vec[k % 3] = h
+    Gn = np.empty((ne, nw))
+    for k in range(nw):
+        dg, da, dx = np.zeros(3), np.zeros(3), np.zeros(ekf.NX)
+        if k < 12:
+            vec = [dg, da, dx[10:13], dx[13:16]][k // 3]
+            vec[k % 3] = h
+        else:  # the GPS error's and the baro offset's steps
+            dx[16 + k - 12] = h
         if k < 6:
             up = _predict(x, gyro + dg, acc + da, dt)
             dn = _predict(x, gyro - dg, acc - da, dt)
@@ -107,20 +115,21 @@ def test_measurement_jacobians_match_finite_differences(seed: int) -> None:
 
     models = {
         "mag_heading_jacobian": (1, mag_heading),
-        "gps_pos_jacobian": (2, lambda s: s[7:9]),
+        "gps_pos_jacobian": (2, lambda s: s[7:9] + s[16:18]),
         "gps_vel_jacobian": (3, lambda s: s[4:7]),
-        "baro_jacobian": (1, lambda s: s[9:10]),
+        "baro_jacobian": (1, lambda s: s[9:10] - s[18:19]),
     }
     h = 1e-6
+    ne = ekf.NE
     for name, (rows, fn) in models.items():
-        H = np.empty((rows, 15))
+        H = np.empty((rows, ne))
         if name == "mag_heading_jacobian":
             ekf_generated.mag_heading_jacobian(*x[0:4], *m, H)
         else:
             getattr(ekf_generated, name)(H)
-        Hn = np.empty((rows, 15))
-        for i in range(15):
-            e = np.zeros(15)
+        Hn = np.empty((rows, ne))
+        for i in range(ne):
+            e = np.zeros(ne)
             e[i] = h
             Hn[:, i] = (fn(_plus(x, e)) - fn(_plus(x, -e))) / (2 * h)
         np.testing.assert_allclose(H, Hn, atol=1e-8, rtol=1e-6, err_msg=name)
