@@ -1,98 +1,227 @@
 """Realistic flight through the two processes: the EKF with the x/y loop closed against the
 paper's open-loop observer, over seeds, with and without a steady wind, and a GPS outage.
 
-Each case is ``python -m gcs demo`` (simulator + autopilot in lockstep, realistic sensors) on
-the paper's helix; the table gives, per case, over the seeds: the horizontal tracking error of
-the truth (rms and max), the altitude error rms, the EKF's horizontal error against truth and
-its mean NEES, the open-loop observer's final drift, crashes, and the lockstep speed.
+Each flight is ``python -m gcs demo`` (simulator + autopilot in lockstep, realistic sensors)
+on the paper's helix. Cases (``--cases``, default all, in this order):
+
+- ``closed``: EKF, x/y loop closed, the ``--vehicle`` preset (default the paper's).
+- ``wind``: the same on ``x500`` with a steady 5 m/s wind from the south (``--wind-ned
+  5,0,0``): the paper's preset has no rotor drag coefficient, so a wind does nothing to it but
+  through the paper's A_i terms; x500 has PX4's.
+- ``open``: the paper's onboard filter and open-loop observer (``--xy-loop open``), the
+  ``--vehicle`` preset, the same sensors.
+- ``open-wind``: the paper's open loop in the wind case's conditions (x500, 5 m/s).
+- ``gps-loss``: ``closed`` with the GPS lost for 10 s from 20 s in (``--gps-loss 20,10``).
+
+Each flight's figures go to ``<out>/results.jsonl`` as soon as it ends (one JSON line: case,
+seed, and the figures below), so a run cut short keeps what it flew; the flights are ordered
+seed by seed (every case of seed 0, then of seed 1, ...). ``--report`` prints the table of an
+existing ``results.jsonl`` without flying.
+
+Per case, over the seeds: the truth's horizontal tracking error against the reference (rms:
+mean and worst; max: worst), its altitude error rms (worst), crashes; the estimate against
+truth: horizontal position rms, velocity rms (3D), attitude rms (the autopilot's ATTITUDE
+against the truth's, all three angles, rad), the mean position NEES averaged over the seeds
+against its 95 % chi-square interval (``chi2(0.025 / 0.975, 3 N) / N`` for N seeds: the time
+mean of each flight taken as one draw), the open-loop observer's final drift, the GPS-loss
+case's end (landed or not, the estimate's final error against truth), and the lockstep
+real-time factor of the flight (the EKF flights against the onboard-filter flights of the same
+run: the EKF's cost).
 
     python benchmarks/real_flight.py [--seeds 3] [--duration 60] [--receiver m9n|rtk]
-        [--vehicle paper] [--out out/real_flight]
+        [--vehicle paper] [--cases closed wind open open-wind gps-loss] [--out out/real_flight]
+        [--report]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from scipy.stats import chi2
 
 ROOT = Path(__file__).resolve().parents[1]
+WIND = ["--wind-ned", "5,0,0"]
 
-CASES: dict[str, list[str]] = {
-    "ekf, closed": ["--estimator", "ekf", "--xy-loop", "closed"],
-    "ekf, closed, wind 5 m/s N": ["--estimator", "ekf", "--xy-loop", "closed",
-                                  "--wind-ned", "5,0,0"],
-    "onboard, open (the paper's observer)": ["--estimator", "onboard", "--xy-loop", "open"],
-    "ekf, closed, GPS lost 10 s at 20 s": ["--estimator", "ekf", "--xy-loop", "closed",
-                                           "--gps-loss", "20,10"],
+CASES: dict[str, tuple[str, list[str]]] = {
+    # name: (vehicle, None for --vehicle; arguments)
+    "closed": ("", ["--estimator", "ekf", "--xy-loop", "closed"]),
+    "wind": ("x500", ["--estimator", "ekf", "--xy-loop", "closed", *WIND]),
+    "open": ("", ["--estimator", "onboard", "--xy-loop", "open"]),
+    "open-wind": ("x500", ["--estimator", "onboard", "--xy-loop", "open", *WIND]),
+    "gps-loss": ("", ["--estimator", "ekf", "--xy-loop", "closed", "--gps-loss", "20,10"]),
+}
+LABELS = {
+    "closed": "EKF, closed",
+    "wind": "EKF, closed, x500, wind 5 m/s N",
+    "open": "onboard filter, open (the paper)",
+    "open-wind": "onboard filter, open, x500, wind 5 m/s N",
+    "gps-loss": "EKF, closed, GPS lost 10 s at 20 s",
 }
 
 
-def fly(case: list[str], seed: int, args: argparse.Namespace, out: Path) -> dict[str, object]:
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _attitude_rms(npz: Path) -> float | None:
+    """rms over the flight of the autopilot's attitude estimate against truth (the three
+    angles, rad), rows where both are finite."""
+    with np.load(npz) as z:
+        e = _wrap(z["ypr_est"] - z["ypr_true"])
+    ok = np.all(np.isfinite(e), axis=1)
+    return float(np.sqrt(np.mean(e[ok] ** 2) * 3.0)) if np.any(ok) else None
+
+
+def fly(case: str, seed: int, args: argparse.Namespace, out: Path) -> dict[str, Any]:
+    vehicle, extra = CASES[case]
     cmd = [sys.executable, "-m", "gcs", "demo", "--sensors", "realistic", "--vehicle",
-           args.vehicle, "--duration", str(args.duration), "--seed", str(seed), "--ground",
-           "--no-figures", "--out", str(out), *case]
-    if "ekf" in case:
+           vehicle or args.vehicle, "--duration", str(args.duration), "--seed", str(seed),
+           "--ground", "--no-figures", "--out", str(out), *extra]
+    if "ekf" in extra:
         cmd += ["--gps-receiver", args.receiver]
     t0 = time.monotonic()
     (out / "summary.json").unlink(missing_ok=True)
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-    wall = time.monotonic() - t0
+    row: dict[str, Any] = {"case": case, "seed": seed, "wall_s": time.monotonic() - t0,
+                           "cmd": " ".join(cmd[1:])}
     summary_path = out / "summary.json"
     if r.returncode not in (0, 1) or not summary_path.exists():
-        return {"failed": r.stderr.strip().splitlines()[-1:] or ["no summary"], "wall_s": wall}
+        row["failed"] = (r.stderr.strip().splitlines()[-1:] or ["no summary"])[0]
+        return row
     s = json.loads(summary_path.read_text())
     c = s["comparison"]
     est = c.get("estimate_vs_truth", {})
-    return {
+    vel = est.get("velocity", {})
+    npz = out / "flight.npz"
+    row.update({
         "rc": r.returncode,
         "crashed": bool(s.get("crashed", False)),
+        "landed": bool(s.get("landed", False)),
         "h_rms": c["tracking"]["horizontal"]["rms"],
         "h_max": c["tracking"]["horizontal"]["max_abs"],
+        "h_final": c["tracking"]["horizontal"]["final"],
         "z_rms": c["tracking"]["z"]["rms"],
         "est_h_rms": est.get("horizontal", {}).get("rms"),
+        "est_h_max": est.get("horizontal", {}).get("max_abs"),
+        "est_h_final": est.get("horizontal", {}).get("final"),
+        "est_v_rms": (math.sqrt(sum(vel[a]["rms"] ** 2 for a in "xyz"))
+                      if all(a in vel for a in "xyz") else None),
+        "est_att_rms": _attitude_rms(npz) if npz.exists() else None,
         "nees": est.get("nees_position_mean"),
+        "within_3sigma": est.get("within_3sigma"),
         "obs_final": c["observer_vs_truth"]["horizontal"]["final"],
         "speed": s.get("real_time_factor"),
         "problems": s.get("problems", []),
-    }
+    })
+    return row
+
+
+def _col(rows: list[dict[str, Any]], key: str) -> np.ndarray:
+    return np.array([float(r[key]) for r in rows if r.get(key) is not None])
+
+
+def report(rows: list[dict[str, Any]]) -> None:
+    """The table of ``rows`` (``fly``'s), one line per case, then the EKF figures."""
+    def f(a: np.ndarray, fn: Any, fmt: str = ".3f") -> str:
+        return format(fn(a), fmt) if len(a) else "-"
+
+    print("case | seeds | h rms mean / worst | h max worst | z rms worst | crashed | "
+          "observer final mean | speed x (mean)")
+    for case in CASES:
+        rs = [r for r in rows if r["case"] == case]
+        if not rs:
+            continue
+        ok = [r for r in rs if "failed" not in r]
+        fail = f" ({len(rs) - len(ok)} failed: {rs[0].get('failed', '')})" if len(ok) < len(rs) \
+            else ""
+        if not ok:
+            print(f"{LABELS[case]} | {len(rs)}{fail}")
+            continue
+        h, hm, z, o, sp = (_col(ok, k) for k in ("h_rms", "h_max", "z_rms", "obs_final",
+                                                  "speed"))
+        print(f"{LABELS[case]} | {len(ok)}{fail} | {f(h, np.mean)} / {f(h, np.max)} | "
+              f"{f(hm, np.max)} | {f(z, np.max)} | {sum(bool(r['crashed']) for r in ok)} | "
+              f"{f(o, np.mean, '.1f')} | {f(sp, np.mean, '.2f')}")
+    print()
+    print("case | EKF h rms mean (worst) | v rms mean | attitude rms mean (rad) | "
+          "NEES mean over seeds [95 % interval] | within 3 sigma x, y, z | end")
+    for case in CASES:
+        ok = [r for r in rows if r["case"] == case and "failed" not in r]
+        if not ok or CASES[case][1][1] != "ekf":
+            continue
+        e, v, a, n = (_col(ok, k) for k in ("est_h_rms", "est_v_rms", "est_att_rms", "nees"))
+        m = len(n)
+        iv = (f"[{chi2.ppf(0.025, 3 * m) / m:.2f}, {chi2.ppf(0.975, 3 * m) / m:.2f}]" if m
+              else "")
+        w3 = [r["within_3sigma"] for r in ok if r.get("within_3sigma")]
+        w = ", ".join(f"{np.mean([x[k] for x in w3]):.3f}" for k in "xyz") if w3 else "-"
+        end = ""
+        if case == "gps-loss":
+            ef = _col(ok, "est_h_final")
+            hf = _col(ok, "h_final")
+            end = (f"landed {sum(bool(r['landed']) for r in ok)} of {len(ok)}; EKF final "
+                   f"{f(ef, np.mean)} m (worst {f(ef, np.max)}), EKF max "
+                   f"{f(_col(ok, 'est_h_max'), np.max)} m; truth - reference final "
+                   f"{f(hf, np.mean, '.1f')} m")
+        print(f"{LABELS[case]} | {f(e, np.mean)} ({f(e, np.max)}) | {f(v, np.mean)} | "
+              f"{f(a, np.mean, '.4f')} | {f(n, np.mean, '.2f')} {iv} | {w} | {end}")
+    ekf_sp = _col([r for r in rows if "failed" not in r and CASES[r["case"]][1][1] == "ekf"],
+                  "speed")
+    onb_sp = _col([r for r in rows if "failed" not in r and CASES[r["case"]][1][1] != "ekf"],
+                  "speed")
+    if len(ekf_sp) and len(onb_sp):
+        print(f"\nlockstep real-time factor of the flights: EKF {np.mean(ekf_sp):.2f} "
+              f"(n={len(ekf_sp)}), onboard filter {np.mean(onb_sp):.2f} (n={len(onb_sp)}), "
+              f"ratio {np.mean(ekf_sp) / np.mean(onb_sp):.2f}")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--receiver", default="m9n")
+    ap.add_argument("--receiver", default="m9n", choices=("m9n", "rtk"))
     ap.add_argument("--vehicle", default="paper")
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     ap.add_argument("--out", default="out/real_flight")
+    ap.add_argument("--report", action="store_true",
+                    help="print the table of <out>/results.jsonl, fly nothing")
     args = ap.parse_args()
-    print(f"{args.seeds} seeds x {args.duration:g} s, vehicle {args.vehicle}, GPS "
-          f"{args.receiver}; errors in m (truth against the reference; EKF against truth)")
-    print("case | h rms (mean / worst) | h max (worst) | z rms (worst) | EKF h rms | NEES | "
-          "observer final (mean) | crashed | failed")
-    for c, (name, case) in enumerate(CASES.items()):
-        rows = [fly(case, seed, args, Path(args.out) / f"case{c}-seed{seed}")
-                for seed in range(args.seeds)]
-        ok = [r for r in rows if "failed" not in r]
-
-        def col(key: str, rows: list[dict[str, object]] = ok) -> np.ndarray:
-            return np.array([float(r[key]) for r in rows if r.get(key) is not None])
-
-        if not ok:
-            print(f"{name} | all {len(rows)} failed: {rows[0]['failed']}")
-            continue
-        h, hm, z, e, n, o = (col(k) for k in ("h_rms", "h_max", "z_rms", "est_h_rms", "nees",
-                                               "obs_final"))
-        fmt = lambda a, f: f(a) if len(a) else float("nan")  # noqa: E731
-        print(f"{name} | {fmt(h, np.mean):.3f} / {fmt(h, np.max):.3f} | {fmt(hm, np.max):.3f} | "
-              f"{fmt(z, np.max):.3f} | {fmt(e, np.mean):.3f} | {fmt(n, np.mean):.2f} | "
-              f"{fmt(o, np.mean):.1f} | {sum(bool(r['crashed']) for r in ok)} | "
-              f"{len(rows) - len(ok)}")
+    out = Path(args.out)
+    results = out / "results.jsonl"
+    if args.report:
+        if not results.exists():
+            print(f"real_flight: no {results}", file=sys.stderr)
+            raise SystemExit(2)
+        report([json.loads(line) for line in results.read_text().splitlines() if line])
+        return
+    if args.seeds < 1 or not args.duration > 0.0:
+        print("real_flight: --seeds must be >= 1 and --duration > 0", file=sys.stderr)
+        raise SystemExit(2)
+    out.mkdir(parents=True, exist_ok=True)
+    results.unlink(missing_ok=True)
+    print(f"{args.seeds} seeds x {args.duration:g} s, vehicle {args.vehicle} (wind cases "
+          f"x500), GPS {args.receiver}; errors in m (truth against the reference; the "
+          "estimate against truth)", flush=True)
+    rows = []
+    for seed in range(args.seeds):
+        for case in args.cases:
+            row = fly(case, seed, args, out / f"{case}-seed{seed}")
+            rows.append(row)
+            with results.open("a") as fh:
+                fh.write(json.dumps(row) + "\n")
+            print(f"  {case} seed {seed}: " + (row.get("failed") or
+                  f"h rms {row['h_rms']:.3f} m, EKF {row['est_h_rms']}, NEES {row['nees']}, "
+                  f"crashed {row['crashed']}, x{row['speed']}"), flush=True)
+    print()
+    report(rows)
 
 
 if __name__ == "__main__":

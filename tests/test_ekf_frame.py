@@ -39,8 +39,10 @@ def test_lockstep_kernel_decodes_hil_gps_as_parse_si() -> None:
     assert o[10] == 0.0 and o[8] == 7900.0
 
 
-def _datagrams(sim: MavCodec, n: int, gps_until_s: float) -> list[bytes]:
-    """At rest at home, level, north: 250 Hz frames, GPS at 10 Hz until ``gps_until_s``."""
+def _datagrams(sim: MavCodec, n: int, gps_until_s: float, gps_back_s: float = math.inf,
+               p_back_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> list[bytes]:
+    """At rest at home, level, north: 250 Hz frames, GPS at 10 Hz until ``gps_until_s``, and
+    from ``gps_back_s`` on again, then at ``p_back_ned``."""
     z = [0.0, 0.0, 0.0]
     out = []
     for k in range(1, n + 1):
@@ -48,6 +50,8 @@ def _datagrams(sim: MavCodec, n: int, gps_until_s: float) -> list[bytes]:
         d = sim.hil_state_quaternion(t, [1.0, 0, 0, 0], z, z, z, [0.0, 0.0, -GRAVITY_M_S2])
         if k % 25 == 0 and t * 1e-6 < gps_until_s:
             d += sim.hil_gps(t, z, z, eph_cm=50)
+        elif k % 25 == 0 and t * 1e-6 >= gps_back_s:
+            d += sim.hil_gps(t, list(p_back_ned), z, eph_cm=50)
         d += sim.hil_sensor(t, [0.0, 0.0, -GRAVITY_M_S2], z, MAG_NED.tolist(), 95000.0, 488.0,
                             15.0, 0x1FFF)
         out.append(d)
@@ -74,6 +78,33 @@ def test_estimator_ekf_fills_the_navigation_fields_and_loses_nav_after_the_timeo
     assert np.abs(core.nav_p_ned).max() < 0.5 and np.abs(core.nav_v_ned).max() < 0.2
     assert abs(core.z) < 0.3 and math.isfinite(core.vz)
     assert abs(core.ypr[0]) < 0.05  # north, from the field's declination
+
+
+def test_gps_back_after_the_timeout_far_from_the_dead_reckoning_resets_and_nav_is_valid() -> None:
+    """GPS at home until 6 s, none until 8 s (lost after EKF_GPS_TOUT, 1 s), then 20 m north:
+    beyond the gate of a filter that dead-reckoned 2 s at rest. The first sample resets the
+    position to it (less the GPS error estimate, near 0 at rest), and navigation is valid."""
+    from autopilot.ekf import N_GPS_RESET, Ekf
+
+    core = AutopilotCore(AutopilotConfig(load_vehicle("paper"), estimator="ekf"))
+    core.params.set("EKF_GPS_DELAY", 0.0)
+    core.params.set("EKF_GPS_TOUT", 1.0)
+    sim = MavCodec(1, 25)
+    valid, nav_ok = [], []
+    for d in _datagrams(sim, 2500, gps_until_s=6.0, gps_back_s=8.0, p_back_ned=(20.0, 0, 0)):
+        b = np.frombuffer(d, np.uint8)
+        core.rx[:len(b)] = b
+        assert core.lockstep_frame(core.rx, len(b)) > 0
+        valid.append(core.nav_valid)
+        nav_ok.append(core.facts().nav_ok)
+    t = np.arange(1, 2501) * 0.004
+    assert not any(valid[i] for i in np.flatnonzero((t > 7.2) & (t < 7.99)))
+    assert not any(nav_ok[i] for i in np.flatnonzero((t > 7.2) & (t < 7.99)))
+    assert all(valid[i] for i in np.flatnonzero(t >= 8.0))
+    assert all(nav_ok[i] for i in np.flatnonzero(t >= 8.0))
+    assert isinstance(core.estimator, Ekf)
+    assert core.estimator.count(N_GPS_RESET) == 1  # the position (the velocity passes)
+    assert abs(core.nav_p_ned[0] - 20.0) < 0.2 and abs(core.nav_p_ned[1]) < 0.2
 
 
 def _flying() -> Supervisor:
