@@ -48,14 +48,16 @@ Rules kept here (``autopilot.estimator``'s, where they apply):
 - Gating: each group (GPS position, GPS velocity, baro, heading) has a test ratio ``max_i
   y_i^2 / (gate^2 S_i)`` (``S_i`` the innovation variance, gate in standard deviations); a
   group above 1 is not fused and counted. The ratios are kept for ESTIMATOR_STATUS.
-- Reset to GPS after an outage (EKF2's velocity and position reset after a timeout): the
-  first sample of a GPS velocity or position group after nothing of it was fused for
-  ``gps_timeout_s``, when it fails its gate, resets the velocity, or the horizontal position,
-  to the sample (the position to ``gps - b_gps``, its error then ``-(b_gps error) - white
-  noise``, which sets its P rows), counted in ``N_GPS_RESET``, bit GPS_RESET. So after an
-  outage the filter takes GPS again however far it dead-reckoned. Unlike EKF2, a GPS that is
-  present and rejected is not reset to: its failures started while the group was fused, and
-  after ``diverge_time_s`` they are a divergence (the supervisor lands).
+- Reset to GPS (EKF2's velocity and position reset after a timeout): the first sample of a
+  GPS velocity or position group after nothing of it was fused for ``gps_timeout_s``, when it
+  fails its gate, resets the velocity, or the horizontal position, to the sample (the
+  position to ``gps - b_gps``, its error then ``-(b_gps error) - white noise``, which sets
+  its P rows), counted in ``N_GPS_RESET``, bit GPS_RESET, the position's step kept
+  (``S_RESET_D_NE``). So after an outage the filter takes GPS again however far it
+  dead-reckoned. A GPS present and rejected is a divergence first (after
+  ``diverge_time_s``: the supervisor lands) and is reset to after ``gps_reject_reset_s`` of
+  continuous rejection (EKF2 resets after its timeout alone), so the landing ends where GPS
+  says.
 - Rejection: a non-finite ``t``/``dt``, gyro or accelerometer sample rejects the whole update
   (state unchanged, REJECT_IMU, ``healthy`` false until the next good one); a non-finite
   magnetometer, barometer or GPS sample only drops that sample (REJECT_MAG / REJECT_BARO /
@@ -129,6 +131,9 @@ class EkfConfig:
     gps_bias_share: float = 0.94
     gps_bias_tau_s: float = 300.0  # its correlation time
     baro_bias_rw_m: float = 0.01  # m/sqrt(s), the barometer's height drift
+    # a GPS group rejected this long while present is reset to (after the divergence
+    # failsafe's diverge_time_s: the vehicle lands, and where GPS says)
+    gps_reject_reset_s: float = 10.0
     gps_vel_noise_m_s: float = 0.1
     baro_noise_m: float = 0.15
     heading_noise_rad: float = 0.05
@@ -185,10 +190,11 @@ _RM = _H + NE
 _K = _RM + 9  # bookkeeping
 (_T_LAST, _T_IMU, _T_MAG, _T_BARO, _T_INIT, _T_GPS_FUSED, _T_GPS_TOV, _ATT_INIT, _LAST_OK,
  _AIDED, _REF, _HAS_MAG, _HAS_BARO, _MAG0, _MAG1, _MAG2, _PALT, _T_VEL_OK, _T_POS_OK,
- _GPS_BVAR) = range(_K, _K + 20)
+ _GPS_BVAR, _RESET_DN, _RESET_DE) = range(_K, _K + 22)
 # (_T_VEL_OK, _T_POS_OK: the last fusion of each GPS group; _GPS_BVAR: the GPS error's
 # stationary variance, m^2, from the last sample's accuracy)
-_RATIO = _K + 20  # test ratios: GPS position, GPS velocity, baro, heading
+# (_RESET_DN, _RESET_DE: the last position reset's step of the estimate, N, E, m)
+_RATIO = _K + 22  # test ratios: GPS position, GPS velocity, baro, heading
 _INNOV = _RATIO + 4  # last innovations: pos N, E; vel N, E, D; height; heading
 _FAIL0 = _INNOV + 7  # per group: first failure since the last pass (NaN: passing)
 _FAIL1 = _FAIL0 + 4  # per group: the last failure
@@ -207,14 +213,18 @@ EKF_NS = _RING + NBUF * _SL
 S_P_NED, S_V_NED, S_COV = _XP, _XV, _P
 """Where the position (3, NED m), velocity (3, NED m/s) and P (NE x NE) sit in the array."""
 S_RATIOS, S_COUNTS, S_STATUS, S_Q = _RATIO, _N, _STATUS, _XQ
+S_RESET_D_NE = _RESET_DN
+"""The last GPS position reset's step of the estimate (N, E, m; with the count
+``S_COUNTS + N_GPS_RESET``): what a hold setpoint moves by to keep the vehicle still across
+a reset, as PX4's ``vehicle_local_position.delta_xy``."""
 """Test ratios (GPS position, GPS velocity, baro height, heading), the counters (N_*), the last
 step's status bits, the nominal quaternion."""
 
 # --- parameters -----------------------------------------------------------------------------
 (_QG, _QA, _QBG, _QBA, _RGP, _RGV, _RB, _RH, _DELAY, _GP, _GV, _GB, _GH, _TOUT, _TDIV,
  _SETTLE, _S0T, _S0Y, _S0V, _S0P, _S0BG, _S0BA, _DECL, _TO_IMU, _TO_MAG, _TO_BARO,
- _GRAV, _GPS_SHARE, _GPS_TAU, _QBB) = range(30)
-_NPRM = 30
+ _GRAV, _GPS_SHARE, _GPS_TAU, _QBB, _RRESET) = range(31)
+_NPRM = 31
 
 # --- status bits (the estimator's below 32) -------------------------------------------------
 REJECT_GPS = 32
@@ -531,7 +541,8 @@ def _fuse_gps(E: F64Array, prm: F64Array, p: F64Array, v: F64Array, eph: float,
         _end_group(E)
         E[_T_VEL_OK] = t
         st |= GPS_FUSED
-    elif fresh and t - E[_T_VEL_OK] > prm[_TOUT]:
+    elif ((fresh and t - E[_T_VEL_OK] > prm[_TOUT])
+          or (not fresh and t - E[_FAIL0 + _G_VEL] >= prm[_RRESET])):
         _reset_vel(E, v, rv)
         E[_FAIL0 + _G_VEL] = math.nan
         E[_T_VEL_OK] = t
@@ -553,7 +564,8 @@ def _fuse_gps(E: F64Array, prm: F64Array, p: F64Array, v: F64Array, eph: float,
         _end_group(E)
         E[_T_POS_OK] = t
         st |= GPS_FUSED
-    elif fresh and t - E[_T_POS_OK] > prm[_TOUT]:
+    elif ((fresh and t - E[_T_POS_OK] > prm[_TOUT])
+          or (not fresh and t - E[_FAIL0 + _G_POS] >= prm[_RRESET])):
         _reset_pos(E, p, rp)
         E[_FAIL0 + _G_POS] = math.nan
         E[_T_POS_OK] = t
@@ -594,7 +606,9 @@ def _reset_pos(E: F64Array, p: F64Array, rp: float) -> None:
     its variance theirs plus ``rp``."""
     P = E[_P:_P + NE * NE].reshape(NE, NE)
     for i in range(2):
-        E[_XP + i] = p[i] - E[_XBGPS + i]
+        new = p[i] - E[_XBGPS + i]
+        E[_RESET_DN + i] = new - E[_XP + i]
+        E[_XP + i] = new
     for i in range(2):
         for k in range(NE):
             if k != 6 and k != 7:
@@ -874,7 +888,7 @@ def ekf_params(c: EkfConfig, out: F64Array | None = None) -> F64Array:
             _S0BA: c.accel_bias_sigma0_m_s2, _DECL: c.mag_declination_rad,
             _TO_IMU: c.imu_timeout_s, _TO_MAG: c.mag_timeout_s, _TO_BARO: c.baro_timeout_s,
             _GRAV: c.gravity_m_s2, _GPS_SHARE: c.gps_bias_share, _GPS_TAU: c.gps_bias_tau_s,
-            _QBB: c.baro_bias_rw_m}
+            _QBB: c.baro_bias_rw_m, _RRESET: c.gps_reject_reset_s}
     for k, v in vals.items():
         prm[k] = v
     return prm

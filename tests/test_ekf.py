@@ -260,6 +260,31 @@ def test_gps_rejected_for_longer_than_the_divergence_time_is_diverged_and_lost()
     assert f.count(ek.N_GPS_RESET) == 0 and not any(s & ek.GPS_RESET for s in sts)
 
 
+def test_gps_rejected_for_the_reject_reset_time_is_reset_to() -> None:
+    """Position rejected from 8 s (80 m off): diverged after 2 s, reset to the sample after
+    4 s of continuous rejection (the first failure at the first sample after 8 s), then
+    fused: not diverged, the estimate where GPS says."""
+    cfg = replace(CFG, diverge_time_s=2.0, gps_timeout_s=3.0, gps_reject_reset_s=4.0)
+    frames = flight(7, 16.0, cfg)
+    off = np.array([80.0, 0.0, 0.0])
+    for fr in frames:
+        if fr.gps is not None and fr.t > 8.0:
+            fr.gps = (fr.gps[0], fr.gps[1] + off, *fr.gps[2:])
+    first = next(fr.t for fr in frames if fr.gps is not None and fr.t > 8.0)
+    f = Ekf(cfg)
+    sts = _run(f, frames)
+    t = np.array([fr.t for fr in frames])
+    div = np.array([bool(s & ek.DIVERGED) for s in sts])
+    reset = [i for i, s in enumerate(sts) if s & ek.GPS_RESET]
+    assert len(reset) == 1 and abs(t[reset[0]] - (first + 4.0)) < 1e-6
+    assert div[(t > first + 2.01) & (t < first + 3.99)].all() and not div[t > first + 4.1].any()
+    assert f.count(ek.N_GPS_RESET) == 1
+    d = f.state_vector()[ek.S_RESET_D_NE:ek.S_RESET_D_NE + 2]
+    assert abs(d[0] - 80.0) < 2.0 and abs(d[1]) < 2.0
+    e = _err(frames[-1].truth, f.nominal)
+    assert abs(e[6] + e[15] + 80.0) < 0.5  # (position + GPS error: what the offset GPS sees)
+
+
 def test_gps_loss_dead_reckons_then_nav_is_lost() -> None:
     cfg = replace(CFG, gps_timeout_s=2.0)
     frames = flight(8, 12.0, cfg)
