@@ -8,10 +8,11 @@ on the paper's helix. Cases (``--cases``, default all, in this order):
 - ``wind``: the same on ``x500`` with a steady 5 m/s wind from the south (``--wind-ned
   5,0,0``): the paper's preset has no rotor drag coefficient, so a wind does nothing to it but
   through the paper's A_i terms; x500 has PX4's.
+- ``gps-loss``: ``closed`` with the GPS lost for 10 s from 20 s in (``--gps-loss 20,10``),
+  flown ``--gps-loss-duration`` s (default 60: the failsafe has landed the vehicle by 26 s).
 - ``open``: the paper's onboard filter and open-loop observer (``--xy-loop open``), the
   ``--vehicle`` preset, the same sensors.
 - ``open-wind``: the paper's open loop in the wind case's conditions (x500, 5 m/s).
-- ``gps-loss``: ``closed`` with the GPS lost for 10 s from 20 s in (``--gps-loss 20,10``).
 
 Each flight's figures go to ``<out>/results.jsonl`` as soon as it ends (one JSON line: case,
 seed, and the figures below), so a run cut short keeps what it flew; the flights are ordered
@@ -29,8 +30,8 @@ real-time factor of the flight (the EKF flights against the onboard-filter fligh
 run: the EKF's cost).
 
     python benchmarks/real_flight.py [--seeds 3] [--duration 60] [--receiver m9n|rtk]
-        [--vehicle paper] [--cases closed wind open open-wind gps-loss] [--out out/real_flight]
-        [--report]
+        [--vehicle paper] [--cases closed wind gps-loss open open-wind]
+        [--gps-loss-duration 60] [--out out/real_flight] [--report]
 """
 
 from __future__ import annotations
@@ -51,19 +52,19 @@ ROOT = Path(__file__).resolve().parents[1]
 WIND = ["--wind-ned", "5,0,0"]
 
 CASES: dict[str, tuple[str, list[str]]] = {
-    # name: (vehicle, None for --vehicle; arguments)
+    # name: (vehicle, "" for --vehicle; arguments)
     "closed": ("", ["--estimator", "ekf", "--xy-loop", "closed"]),
     "wind": ("x500", ["--estimator", "ekf", "--xy-loop", "closed", *WIND]),
+    "gps-loss": ("", ["--estimator", "ekf", "--xy-loop", "closed", "--gps-loss", "20,10"]),
     "open": ("", ["--estimator", "onboard", "--xy-loop", "open"]),
     "open-wind": ("x500", ["--estimator", "onboard", "--xy-loop", "open", *WIND]),
-    "gps-loss": ("", ["--estimator", "ekf", "--xy-loop", "closed", "--gps-loss", "20,10"]),
 }
 LABELS = {
     "closed": "EKF, closed",
     "wind": "EKF, closed, x500, wind 5 m/s N",
+    "gps-loss": "EKF, closed, GPS lost 10 s at 20 s",
     "open": "onboard filter, open (the paper)",
     "open-wind": "onboard filter, open, x500, wind 5 m/s N",
-    "gps-loss": "EKF, closed, GPS lost 10 s at 20 s",
 }
 
 
@@ -82,8 +83,9 @@ def _attitude_rms(npz: Path) -> float | None:
 
 def fly(case: str, seed: int, args: argparse.Namespace, out: Path) -> dict[str, Any]:
     vehicle, extra = CASES[case]
+    duration = args.gps_loss_duration if case == "gps-loss" else args.duration
     cmd = [sys.executable, "-m", "gcs", "demo", "--sensors", "realistic", "--vehicle",
-           vehicle or args.vehicle, "--duration", str(args.duration), "--seed", str(seed),
+           vehicle or args.vehicle, "--duration", str(duration), "--seed", str(seed),
            "--ground", "--no-figures", "--out", str(out), *extra]
     if "ekf" in extra:
         cmd += ["--gps-receiver", args.receiver]
@@ -187,6 +189,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--gps-loss-duration", type=float, default=60.0)
     ap.add_argument("--receiver", default="m9n", choices=("m9n", "rtk"))
     ap.add_argument("--vehicle", default="paper")
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
@@ -202,8 +205,9 @@ def main() -> None:
             raise SystemExit(2)
         report([json.loads(line) for line in results.read_text().splitlines() if line])
         return
-    if args.seeds < 1 or not args.duration > 0.0:
-        print("real_flight: --seeds must be >= 1 and --duration > 0", file=sys.stderr)
+    if args.seeds < 1 or not (args.duration > 0.0 and args.gps_loss_duration > 30.0):
+        print("real_flight: --seeds must be >= 1, --duration > 0, --gps-loss-duration > 30",
+              file=sys.stderr)
         raise SystemExit(2)
     out.mkdir(parents=True, exist_ok=True)
     results.unlink(missing_ok=True)
