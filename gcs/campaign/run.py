@@ -134,11 +134,40 @@ class Collector:
         return True
 
 
-def _progress(total: int, show: bool) -> Any:
-    from tqdm import tqdm
+class _RunBar:
+    """The campaign's progress bar on stderr (rich, as the flights' line: ``gcs.progress``),
+    drawn only for a person at a terminal."""
 
-    return tqdm(total=total, unit="run", file=sys.stderr, dynamic_ncols=True,
-                disable=not (show and sys.stderr.isatty()))
+    def __init__(self, total: int, show: bool) -> None:
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self._bar: Any = None
+        if show and sys.stderr.isatty():
+            self._bar = Progress(TextColumn("campaign"), BarColumn(), MofNCompleteColumn(),
+                                 TextColumn("runs"), TimeElapsedColumn(), TimeRemainingColumn(),
+                                 console=Console(file=sys.stderr), transient=False)
+            self._task = self._bar.add_task("runs", total=total)
+
+    def __enter__(self) -> _RunBar:
+        if self._bar is not None:
+            self._bar.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+    def update(self, n: int) -> None:
+        if self._bar is not None:
+            self._bar.advance(self._task, n)
 
 
 def _results_here(task: ChunkTask, dist: Distribution, seed: int,
@@ -233,7 +262,7 @@ def run_campaign(dist: Distribution, campaign_seed: int, runs: int, *,
         wall0 = time.perf_counter()
         results = (_results_here(task, dist, campaign_seed, todo) if client is None
                    else _results_dask(client, task, dist, campaign_seed, todo, retries))
-        with _progress(runs, progress) as bar:
+        with _RunBar(runs, progress) as bar:
             for r in results:
                 if collector.add(r):
                     bar.update(r.chunk.stop - r.chunk.start)
