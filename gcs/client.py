@@ -61,8 +61,10 @@ GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = int(mav.MAV_COMP_ID_MISSIONPLANNER)  # 190
 AUTOPILOT_COMPONENT_ID = int(mav.MAV_COMP_ID_AUTOPILOT1)
 SIMULATOR_COMPONENT_ID = int(mav.MAV_COMP_ID_USER1)  # 25
-LOAD_LIMIT_S = 600.0  # longest wait for an autopilot that says it is loading (a first run on a
+LOAD_LIMIT_S = 1800.0  # longest wait for an autopilot that says it is loading (a first run on a
 # slow machine compiles its kernels for minutes)
+
+SET_ANSWERS = 3  # PARAM_VALUEs of another value, each to a new PARAM_SET, that make a refusal
 
 RESULT_NAMES = {int(k): v.name for k, v in mav.enums["MAV_RESULT"].items()}
 
@@ -846,19 +848,24 @@ class GcsClient:
         except pp.ParamWireError as exc:
             raise ValueError(f"{name}: {exc}") from None
         pid = pp.encode_param_id(name)
-        self._param_values.clear()
-        m = self._wait_param(name, timeout_s, lambda: self.send(
-            self.codec.mav.param_set_encode(self.target_system, self.target_component, pid,
-                                            wire, ptype)), retries)
-        if m is None:
-            raise GcsError(f"PARAM_SET {name}: no PARAM_VALUE answer")
-        now = pp.value_from_wire(m.param_value, m.param_type)
         want = int(value) if ptype == pp.INT32 else pp.f32(float(value))
-        if now != want:
-            reason = self._last_text()
-            raise GcsError(f"PARAM_SET {name}={value} refused, value stays {now}"
-                           + (f": {reason}" if reason else ""))
-        return now
+        now: pp.ParamValueT = want
+        # A PARAM_VALUE of the old value is a refusal only when it answers the PARAM_SET: on a
+        # link that delays and duplicates, a late answer to the read above can come first, so
+        # the set is sent again, and refused only when SET_ANSWERS answers in a row disagree.
+        for _ in range(SET_ANSWERS):
+            self._param_values.clear()
+            m = self._wait_param(name, timeout_s, lambda: self.send(
+                self.codec.mav.param_set_encode(self.target_system, self.target_component, pid,
+                                                wire, ptype)), retries)
+            if m is None:
+                raise GcsError(f"PARAM_SET {name}: no PARAM_VALUE answer")
+            now = pp.value_from_wire(m.param_value, m.param_type)
+            if now == want:
+                return now
+        reason = self._last_text()
+        raise GcsError(f"PARAM_SET {name}={value} refused, value stays {now}"
+                       + (f": {reason}" if reason else ""))
 
 
 def client_signing(key_file: str | None) -> Signing | None:

@@ -79,7 +79,8 @@ def tlog(flight: Flight) -> TlogStats:
         while (m := conn.recv_match()) is not None:
             key = (m.get_type(), m.get_srcSystem(), m.get_srcComponent())
             st.count[key] += 1
-            if key[0] == "COMMAND_ACK":
+            if key[0] == "COMMAND_ACK" and key[2] == 1:  # the autopilot's (the simulator
+                # answers the ground station's state request on the truth link too)
                 st.acks.append((int(m.command), int(m.result)))
             elif key[0] == "EULERFL_CONTROL" and key[0] in requested:
                 st.ctrl_us.append(int(m.time_usec))

@@ -69,7 +69,7 @@ MAX_SPEED = 2000.0  # sim s per wall s: no pair runs faster; a faster reading is
 Check = Callable[[], None]
 
 
-DEMO_START_TIMEOUT_S = 600.0
+DEMO_START_TIMEOUT_S = 1800.0
 """``gcs demo``: longest wait for its own autopilot's first HEARTBEAT and running clock."""
 
 
