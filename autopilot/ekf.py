@@ -23,7 +23,12 @@ Rules kept here (``autopilot.estimator``'s, where they apply):
   tilt and gyro-bias errors of 5-10 sigma); GPS velocity (N, E, D) and
   horizontal position (N, E) with a 3D fix (``fix_type >= 3``), noise ``max(parameter, eph)``
   for the position. Height comes from the barometer (EKF2's default height source); GPS
-  altitude is not fused.
+  altitude is not fused. An external position source (vision, motion capture: the simulator's
+  ``--vision``, VISION_POSITION_ESTIMATE from a ground link; ``ekf_put_vision``) is fused as
+  PX4's EKF2 does with EKF2_EV_CTRL: horizontal position (N, E), vertical position, yaw
+  (``ev_ctrl`` bits 1, 2, 8), noise ``max(EKF2_EVP_NOISE, reported)``, its own gates, delayed
+  by EKF2_EV_DELAY through the same buffer as GPS (``_vision``); a fused horizontal vision
+  position aids navigation as GPS does (``nav_valid``, ``nav_lost`` count either).
 - Measurement delay: a GPS sample is of its time of validity ``time_usec - gps_delay_s``. The
   filter keeps a ring buffer of the last ``NBUF`` frames (their IMU, magnetometer and
   barometer inputs and the state and P after each); a delayed sample is fused into the state of
@@ -68,6 +73,7 @@ from autopilot.ekf_generated import (
     mag_heading_jacobian,
     noise_jacobian,
     transition_jacobian,
+    yaw_jacobian,
 )
 from autopilot.estimator import (
     REJECT_BARO,
@@ -92,6 +98,13 @@ from protocols.types import F64Array
 from protocols.vehicle import GRAVITY_M_S2
 
 NX, NE = 16, 15  # nominal state, error state
+
+EV_CTRL_HPOS, EV_CTRL_VPOS, EV_CTRL_VEL, EV_CTRL_YAW = 1, 2, 4, 8
+"""EKF2_EV_CTRL bits (PX4's): horizontal position, vertical position, velocity, yaw."""
+EV_CTRL_SUPPORTED = EV_CTRL_HPOS | EV_CTRL_VPOS | EV_CTRL_YAW
+"""The bits this filter fuses (VISION_POSITION_ESTIMATE carries no velocity)."""
+MAX_EV_POS_M = 1.0e5
+"""A vision position farther than this from home on any axis (m) is refused as absurd."""
 
 
 @dataclass(frozen=True)
@@ -125,6 +138,12 @@ class EkfConfig:
     mag_timeout_s: float = 0.5
     baro_timeout_s: float = 0.5
     gravity_m_s2: float = GRAVITY_M_S2
+    ev_ctrl: int = EV_CTRL_HPOS | EV_CTRL_YAW  # EKF2_EV_CTRL: which vision parts are fused
+    ev_delay_s: float = 0.05  # EKF2_EV_DELAY: a vision sample's stamp - this = its validity
+    ev_pos_noise_m: float = 0.1  # EKF2_EVP_NOISE: lower bound of the vision position 1-sigma
+    ev_yaw_noise_rad: float = 0.05  # EKF2_EVA_NOISE: lower bound of the vision yaw 1-sigma
+    ev_pos_gate: float = 5.0  # EKF2_EVP_GATE
+    ev_yaw_gate: float = 5.0  # EKF2_EVA_GATE
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -136,6 +155,12 @@ class EkfConfig:
         if self.gps_delay_s > MAX_DELAY_S:
             raise ValueError(f"EkfConfig.gps_delay_s must be <= {MAX_DELAY_S}, "
                              f"got {self.gps_delay_s}")
+        if self.ev_delay_s > MAX_DELAY_S:
+            raise ValueError(f"EkfConfig.ev_delay_s must be <= {MAX_DELAY_S}, "
+                             f"got {self.ev_delay_s}")
+        if int(self.ev_ctrl) != self.ev_ctrl or int(self.ev_ctrl) & ~EV_CTRL_SUPPORTED:
+            raise ValueError("EkfConfig.ev_ctrl must be a bitmask of 1 (horizontal position), "
+                             f"2 (vertical position), 8 (yaw), got {self.ev_ctrl}")
 
 
 NBUF = 160
@@ -170,8 +195,23 @@ _SL_T, _SL_DT, _SL_GYRO, _SL_ACC, _SL_HM, _SL_MAG, _SL_HB, _SL_PALT, _SL_X = (
     0, 1, 2, 5, 8, 9, 12, 13, 14)
 _SL_P = _SL_X + NX
 _SL = _SL_P + NE * NE
-EKF_NS = _RING + NBUF * _SL
+# The external (vision) position source, after the ring: the sample put in and not yet taken
+# (new, stamp s, p NED m, yaw rad, variances of p and yaw), bookkeeping (time of validity of
+# the last fused sample, frame time of the last horizontal fusion, test ratios of position
+# and yaw, innovations N, E, D, yaw), counters, then one vision slot per ring slot (parts
+# fused: EV_CTRL bits, p, yaw, the position and yaw variances used).
+_V = _RING + NBUF * _SL
+_VI_NEW, _VI_T, _VI_P, _VI_YAW, _VI_VAR, _VI_VYAW = _V, _V + 1, _V + 2, _V + 5, _V + 6, _V + 9
+_V_TOV, _V_FUSED_T, _V_RATIO, _V_INNOV = _V + 10, _V + 11, _V + 12, _V + 14
+_V_N = _V + 18
+(NV_FUSED, NV_REJ_POS, NV_REJ_YAW, NV_OLD, NV_BAD) = range(5)
+_VRING = _V_N + 5
+_VS_PARTS, _VS_P, _VS_YAW, _VS_RP, _VS_RY = 0, 1, 4, 5, 8
+_VSL = 9
+EKF_NS = _VRING + NBUF * _VSL
 """Length of the EKF's state array."""
+S_VIS_RATIOS, S_VIS_COUNTS = _V_RATIO, _V_N
+"""Vision test ratios (position, yaw) and counters (NV_*)."""
 S_P_NED, S_V_NED, S_COV = _XP, _XV, _P
 """Where the position (3, NED m), velocity (3, NED m/s) and P (15 x 15) sit in the array."""
 S_RATIOS, S_COUNTS, S_STATUS, S_Q = _RATIO, _N, _STATUS, _XQ
@@ -182,7 +222,8 @@ step's status bits, the nominal quaternion."""
 (_QG, _QA, _QBG, _QBA, _RGP, _RGV, _RB, _RH, _DELAY, _GP, _GV, _GB, _GH, _TOUT, _TDIV,
  _SETTLE, _S0T, _S0Y, _S0V, _S0P, _S0BG, _S0BA, _DECL, _TO_IMU, _TO_MAG, _TO_BARO,
  _GRAV) = range(27)
-_NPRM = 27
+_EVCTRL, _EVDELAY, _REVP, _REVY, _GEVP, _GEVY = range(27, 33)
+_NPRM = 33
 
 # --- status bits (the estimator's below 32) -------------------------------------------------
 REJECT_GPS = 32
@@ -192,6 +233,7 @@ NAV_VALID = 2048
 DIVERGED = 4096
 NAV_LOST = 8192
 GPS_OLD = 16384
+VIS_FUSED, GATE_VIS_POS, GATE_VIS_YAW, REJECT_VIS, VIS_OLD = 32768, 65536, 131072, 262144, 524288
 _G_POS, _G_VEL, _G_BARO, _G_MAG = 0, 1, 2, 3
 _GATE_BIT = (GATE_GPS_POS, GATE_GPS_VEL, GATE_BARO, GATE_MAG)
 
@@ -546,6 +588,7 @@ def _push(E: F64Array, t: float, dt: float, gyro: F64Array, acc: F64Array, has_m
     E[o + _SL_HM] = 1.0 if has_mag else 0.0
     E[o + _SL_HB] = 1.0 if has_baro else 0.0
     E[o + _SL_PALT] = palt if has_baro else 0.0
+    E[_vslot(E, 0) + _VS_PARTS] = 0.0
     _save(E, o)
 
 
@@ -580,11 +623,166 @@ def _gps(E: F64Array, prm: F64Array, t: float, tov: float, p: F64Array, v: F64Ar
                       E[o + _SL_ACC:o + _SL_ACC + 3], E[o + _SL_HM] != 0.0,
                       E[o + _SL_MAG:o + _SL_MAG + 3], E[o + _SL_HB] != 0.0, E[o + _SL_PALT],
                       False)
+        _fuse_vision(E, prm, b, False)
         _save(E, o)
         E[_N + N_REPLAY] += 1.0
     if st & GPS_FUSED:
         E[_T_GPS_TOV] = tov
     return st
+
+
+@njit(cache=True)
+def ekf_put_vision(E: F64Array, t_s: float, p_ned: F64Array, yaw: float, var_p: F64Array,
+                   var_yaw: float) -> bool:
+    """Hand the EKF an external (vision) sample for its next frame: its stamp ``t_s`` (s of
+    the autopilot's clock; validity ``t_s - ev_delay_s``), position NED about home (m), yaw
+    (rad, NaN: none), the source's variances (m^2, rad^2; NaN: unknown, the parameters are
+    used). A non-finite or absurd (beyond ``MAX_EV_POS_M``, ``|yaw| > 2 pi``) position, stamp
+    or variance is refused and counted (``NV_BAD``): False, nothing else changes."""
+    ok = (math.isfinite(t_s) and _finite3(p_ned)
+          and not (math.isinf(yaw) or abs(yaw) > 2.0 * math.pi))
+    for i in range(3):
+        ok = (ok and abs(p_ned[i]) <= MAX_EV_POS_M
+              and not (math.isinf(var_p[i]) or var_p[i] < 0.0))
+    ok = ok and not (math.isinf(var_yaw) or var_yaw < 0.0)
+    if not ok:
+        E[_V_N + NV_BAD] += 1.0
+        return False
+    E[_VI_NEW] = 1.0
+    E[_VI_T] = t_s
+    for i in range(3):
+        E[_VI_P + i] = p_ned[i]
+        E[_VI_VAR + i] = var_p[i]
+    E[_VI_YAW] = yaw
+    E[_VI_VYAW] = var_yaw
+    return True
+
+
+@njit(cache=True)
+def _vslot(E: F64Array, back: int) -> int:
+    """Start of the vision slot beside the ring slot ``back`` frames before the newest."""
+    k = (int(E[_BUF_HEAD]) - back) % NBUF
+    return _VRING + k * _VSL
+
+
+@njit(cache=True)
+def _ev_pos_row(E: F64Array, i: int) -> None:
+    """H of the vision position axis ``i`` (NED) into ``E[_H]``: the GPS position rows (north,
+    east) and the barometer's (down) of ``ekf_generated``."""
+    if i < 2:
+        gps_pos_jacobian(_jac(E, 2))
+        _row(E, 2, i)
+    else:
+        baro_jacobian(_jac(E, 1))
+        _row(E, 1, 0)
+
+
+@njit(cache=True)
+def _fuse_vision(E: F64Array, prm: F64Array, back: int, live: bool) -> int:
+    """The vision sample kept beside the ring slot ``back`` (none: 0) fused into the current
+    state: its position axes as one gated group, then its yaw (gated alone). Status bits."""
+    o = _vslot(E, back)
+    parts = int(E[o + _VS_PARTS])
+    if parts == 0:
+        return 0
+    st = 0
+    if parts & (EV_CTRL_HPOS | EV_CTRL_VPOS):
+        i0 = 0 if parts & EV_CTRL_HPOS else 2
+        i1 = 3 if parts & EV_CTRL_VPOS else 2
+        g2 = prm[_GEVP] * prm[_GEVP]
+        ratio = 0.0
+        for i in range(i0, i1):
+            _ev_pos_row(E, i)
+            y = E[o + _VS_P + i] - E[_XP + i]
+            E[_V_INNOV + i] = y
+            ratio = max(ratio, y * y / (g2 * _innov_var(E, E[o + _VS_RP + i])))
+        E[_V_RATIO] = ratio
+        if ratio <= 1.0:
+            for i in range(i0, i1):
+                _ev_pos_row(E, i)
+                _fuse1(E, E[o + _VS_P + i] - E[_XP + i], E[o + _VS_RP + i])
+            _end_group(E)
+            st |= VIS_FUSED
+        else:
+            st |= GATE_VIS_POS
+    if parts & EV_CTRL_YAW:
+        q = E[_XQ:_XQ + 4]
+        y = wrap_pi(E[o + _VS_YAW] - heading(q))
+        yaw_jacobian(q[0], q[1], q[2], q[3], E[_H:_H + NE].reshape(1, NE))
+        r = E[o + _VS_RY]
+        E[_V_INNOV + 3] = y
+        ratio = y * y / (prm[_GEVY] * prm[_GEVY] * _innov_var(E, r))
+        E[_V_RATIO + 1] = ratio
+        if ratio <= 1.0:
+            _fuse1(E, y, r)
+            _end_group(E)
+            st |= VIS_FUSED
+        else:
+            st |= GATE_VIS_YAW
+    return st
+
+
+@njit(cache=True)
+def _vision(E: F64Array, prm: F64Array, t: float) -> int:
+    """The vision sample put in (``ekf_put_vision``), at frame time ``t``: the parts
+    EKF2_EV_CTRL asks for (yaw only when the sample has one), noise ``max(parameter,
+    reported)``, fused into the buffered state at its time of validity and the frames after
+    it run again (their own vision samples fused again), as a GPS sample is. Refused as old
+    (``VIS_OLD``): not newer than the last fused vision sample, older than the last fused GPS
+    sample (a replay from there would drop that GPS fusion), older than the buffer, or a
+    second sample in one frame. Status bits."""
+    E[_VI_NEW] = 0.0
+    parts = int(prm[_EVCTRL]) & EV_CTRL_SUPPORTED
+    if math.isnan(E[_VI_YAW]):
+        parts &= ~EV_CTRL_YAW
+    if parts == 0:
+        return 0
+    tov = E[_VI_T] - prm[_EVDELAY]
+    n = int(E[_BUF_N])
+    back = 0
+    while back < n and E[_slot(E, back) + _SL_T] > tov + 1e-7:
+        back += 1
+    vo = _vslot(E, back)
+    if (n == 0 or back == n or tov <= E[_V_TOV] or tov < E[_T_GPS_TOV]
+            or E[vo + _VS_PARTS] != 0.0):
+        E[_V_N + NV_OLD] += 1.0
+        return VIS_OLD
+    E[vo + _VS_PARTS] = float(parts)
+    E[vo + _VS_YAW] = E[_VI_YAW]
+    for i in range(3):
+        E[vo + _VS_P + i] = E[_VI_P + i]
+        rp = prm[_REVP] * prm[_REVP]
+        vr = E[_VI_VAR + i]
+        E[vo + _VS_RP + i] = vr if vr > rp else rp  # (NaN: the parameter)
+    ry = prm[_REVY] * prm[_REVY]
+    E[vo + _VS_RY] = E[_VI_VYAW] if E[_VI_VYAW] > ry else ry
+    o = _slot(E, back)
+    if back > 0:
+        E[_X:_X + NX] = E[o + _SL_X:o + _SL_X + NX]
+        E[_P:_P + NE * NE] = E[o + _SL_P:o + _SL_P + NE * NE]
+    st = _fuse_vision(E, prm, back, True)
+    _save(E, o)
+    for b in range(back - 1, -1, -1):
+        o = _slot(E, b)
+        _frame_update(E, prm, E[o + _SL_T], E[o + _SL_DT], E[o + _SL_GYRO:o + _SL_GYRO + 3],
+                      E[o + _SL_ACC:o + _SL_ACC + 3], E[o + _SL_HM] != 0.0,
+                      E[o + _SL_MAG:o + _SL_MAG + 3], E[o + _SL_HB] != 0.0, E[o + _SL_PALT],
+                      False)
+        _fuse_vision(E, prm, b, False)
+        _save(E, o)
+        E[_N + N_REPLAY] += 1.0
+    if st & VIS_FUSED:
+        E[_V_TOV] = tov
+        E[_V_N + NV_FUSED] += 1.0
+        if parts & EV_CTRL_HPOS and not st & GATE_VIS_POS:
+            E[_AIDED] = 1.0
+            E[_V_FUSED_T] = t
+    if st & GATE_VIS_POS:
+        E[_V_N + NV_REJ_POS] += 1.0
+    if st & GATE_VIS_YAW:
+        E[_V_N + NV_REJ_YAW] += 1.0
+    return st
+
 
 
 @njit(cache=True)
@@ -662,7 +860,7 @@ def _status(E: F64Array, prm: F64Array) -> int:
     if healthy:
         st |= STATUS_HEALTHY
     if E[_AIDED] != 0.0:
-        if t - E[_T_GPS_FUSED] <= prm[_TOUT]:
+        if t - max(E[_T_GPS_FUSED], E[_V_FUSED_T]) <= prm[_TOUT]:
             if healthy:
                 st |= NAV_VALID
         else:
@@ -737,6 +935,8 @@ def ekf_step_kernel(E: F64Array, prm: F64Array, t: float, dt: float, gyro: F64Ar
             E[_N + N_GPS_FUSED] += 1.0
         if g & GPS_OLD:
             E[_N + N_GPS_OLD] += 1.0
+    if E[_VI_NEW] != 0.0:
+        st |= _vision(E, prm, t)
     if st & GATE_GPS_POS:
         E[_N + N_REJ_POS] += 1.0
     if st & GATE_GPS_VEL:
@@ -764,7 +964,9 @@ def ekf_params(c: EkfConfig, out: F64Array | None = None) -> F64Array:
             _S0P: c.pos_sigma0_m, _S0BG: c.gyro_bias_sigma0_rad_s,
             _S0BA: c.accel_bias_sigma0_m_s2, _DECL: c.mag_declination_rad,
             _TO_IMU: c.imu_timeout_s, _TO_MAG: c.mag_timeout_s, _TO_BARO: c.baro_timeout_s,
-            _GRAV: c.gravity_m_s2}
+            _GRAV: c.gravity_m_s2, _EVCTRL: c.ev_ctrl, _EVDELAY: c.ev_delay_s,
+            _REVP: c.ev_pos_noise_m, _REVY: c.ev_yaw_noise_rad, _GEVP: c.ev_pos_gate,
+            _GEVY: c.ev_yaw_gate}
     for k, v in vals.items():
         prm[k] = v
     return prm
@@ -794,7 +996,8 @@ class Ekf:
         E[:] = 0.0
         E[_OQ] = 1.0
         E[_XQ] = 1.0
-        for k in (_T_LAST, _T_IMU, _T_MAG, _T_BARO, _T_INIT, _T_GPS_FUSED, _T_GPS_TOV):
+        for k in (_T_LAST, _T_IMU, _T_MAG, _T_BARO, _T_INIT, _T_GPS_FUSED, _T_GPS_TOV, _V_TOV,
+                  _V_FUSED_T):
             E[k] = -math.inf
         E[_FAIL0:_FAIL0 + 4] = math.nan
         E[_BUF_HEAD] = NBUF - 1
@@ -819,6 +1022,25 @@ class Ekf:
             float(g_t), np.asarray(g_p, f), np.asarray(g_v, f), float(g_e), gps is not None)
         self.rejected_count += bin(st & 7).count("1")
         return st
+
+    def put_vision(self, t_s: float, p_ned_m: F64Array, yaw_rad: float = math.nan,
+                   var_p_m2: F64Array | None = None, var_yaw_rad2: float = math.nan) -> bool:
+        """An external position (and yaw) sample for the next ``step`` (``ekf_put_vision``):
+        stamp (s), p NED about home (m), yaw (rad, NaN: none), variances (NaN: unknown).
+        False: refused (non-finite or absurd), counted in ``vision_count(NV_BAD)``."""
+        f = np.float64
+        vp = np.full(3, math.nan) if var_p_m2 is None else np.asarray(var_p_m2, f)
+        return bool(ekf_put_vision(self._E, float(t_s), np.asarray(p_ned_m, f), float(yaw_rad),
+                                   vp, float(var_yaw_rad2)))
+
+    @property
+    def vision_test_ratios(self) -> F64Array:
+        """Last vision test ratios: position, yaw."""
+        return self._E[_V_RATIO:_V_RATIO + 2].copy()
+
+    def vision_count(self, which: int) -> int:
+        """Vision counter ``NV_*``."""
+        return int(self._E[_V_N + which])
 
     def kernel_arrays(self) -> tuple[F64Array, F64Array]:
         """``(state, parameters)``: the arrays ``ekf_step_kernel`` takes."""

@@ -23,7 +23,9 @@ error state dx = [dtheta (body, q_true = q (x) exp(dtheta)), dv, dp, db_g, db_a]
 - Measurements: GPS horizontal position ``p[0:2]``, GPS velocity ``v``, barometric height
   ``p[2]``, magnetometer heading: ``atan2(h_y, h_x)`` of the measured field rotated to NED,
   ``h = R(q) m`` (with the unnormalised ``q (x) e``: its norm is 1 to second order). Through
-  the inclination this heading depends on the tilt too; the Jacobian keeps that.
+  the inclination this heading depends on the tilt too; the Jacobian keeps that. An external
+  (vision) position reuses the GPS position and barometer rows (``p``); its yaw is the 3-2-1
+  Euler yaw ``atan2(2 (w z + x y), 1 - 2 (y^2 + z^2))`` of ``q (x) e`` (unnormalised, as above).
 """
 
 from __future__ import annotations
@@ -118,6 +120,9 @@ def derive() -> dict[str, tuple[list[sp.Symbol], sp.Matrix]]:
     pos = sp.Matrix([dp[0], dp[1]])  # (p + dp) - p
     vel = sp.Matrix([dv[0], dv[1], dv[2]])
     hgt = sp.Matrix([dp[2]])
+    qe = _qmul(q, e)
+    yaw = sp.atan2(2 * (qe[0] * qe[3] + qe[1] * qe[2]), 1 - 2 * (qe[2] ** 2 + qe[3] ** 2))
+    H_yaw = sp.Matrix([[yaw]]).jacobian(eps).subs(zero)
     args_f = [*q, *r, *f, dt]
     return {
         "transition_jacobian": (args_f, F),
@@ -126,6 +131,7 @@ def derive() -> dict[str, tuple[list[sp.Symbol], sp.Matrix]]:
         "gps_pos_jacobian": ([], pos.jacobian(eps)),
         "gps_vel_jacobian": ([], vel.jacobian(eps)),
         "baro_jacobian": ([], hgt.jacobian(eps)),
+        "yaw_jacobian": (q, H_yaw),
     }
 
 
@@ -139,6 +145,7 @@ _DOCS = {
     "gps_pos_jacobian": "H (2 x 15) of the GPS north, east position.",
     "gps_vel_jacobian": "H (3 x 15) of the GPS NED velocity.",
     "baro_jacobian": "H (1 x 15) of the barometric height (NED down position).",
+    "yaw_jacobian": "H (1 x 15) of the 3-2-1 Euler yaw of q (an external source's heading).",
 }
 def render() -> str:
     """The generated module's text."""

@@ -321,3 +321,20 @@ def baro_jacobian(out: F64Array) -> None:
         for j in range(15):
             out[i, j] = 0.0
     out[0, 8] = 1
+
+
+@njit(cache=True)
+def yaw_jacobian(qw: float, qx: float, qy: float, qz: float, out: F64Array) -> None:
+    """H (1 x 15) of the 3-2-1 Euler yaw of q (an external source's heading)."""
+    t0 = qw*qz
+    t1 = qx*qy
+    t2 = t0 + t1
+    t3 = qy**2
+    t4 = qz**2
+    t5 = 2*t3 + 2*t4 - 1
+    t6 = 1/(4*t2**2 + t5**2)
+    for i in range(1):
+        for j in range(15):
+            out[i, j] = 0.0
+    out[0, 1] = 2*t6*(2*t2*(qw*qy + qx*qz) - t5*(qw*qx - qy*qz))
+    out[0, 2] = t6*(4*t2*(t0 - t1) - t5*(qw**2 - qx**2 + t3 - t4))

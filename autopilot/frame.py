@@ -4,7 +4,8 @@ One simulator frame (HIL_STATE_QUATERNION + HIL_SENSOR) goes through four stages
 kernel; ``frame`` runs them all on a datagram and encodes the reply:
 
 1. ``frame_estimate``: the new frame's clock, the estimate (``estimator.step_kernel`` on the
-   IMU, mag and baro, ``ekf.ekf_step_kernel`` on those and the HIL_GPS, or the truth
+   IMU, mag and baro, ``ekf.ekf_step_kernel`` on those, the HIL_GPS and the
+   VISION_POSITION_ESTIMATE (``ekf.ekf_put_vision``), or the truth
    attitude), and the facts the supervisor needs (estimate fresh, landed, takeoff altitude
    reached, setpoints fresh, navigation not lost, estimator not diverging). ``EV_POLL`` when
    the supervisor must look at this frame (a fact changed, a state that polls every frame, a
@@ -37,7 +38,15 @@ import numpy as np
 from numba import njit
 
 from autopilot.core import MEAS_P_NED, XY_SRC_INDEX, euler_fl_core_tick
-from autopilot.ekf import DIVERGED, NAV_LOST, NAV_VALID, S_P_NED, S_V_NED, ekf_step_kernel
+from autopilot.ekf import (
+    DIVERGED,
+    NAV_LOST,
+    NAV_VALID,
+    S_P_NED,
+    S_V_NED,
+    ekf_put_vision,
+    ekf_step_kernel,
+)
 from autopilot.estimator import (
     S_OMEGA,
     S_VZ,
@@ -56,6 +65,7 @@ from protocols.mavlink import (
     HIL_SENSOR_UPDATED_PRESSURE_ALT,
     LOCKSTEP_GPS,
     LOCKSTEP_RX_FLOATS,
+    LOCKSTEP_VISION,
     MAV_MODE_FLAG_SAFETY_ARMED,
     hil_actuator_controls_encode_kernel,
     lockstep_frame_kernel,
@@ -122,8 +132,9 @@ FRAME_DTYPE = np.dtype([
     # navigation estimate (NED m, m/s; nav_valid 1 when usable): the truth with
     # ``--estimator truth``, the EKF's horizontal solution with ``--estimator ekf`` (1 while
     # GPS-aided and healthy); what the closed x/y loop uses. ``gps_new``: a HIL_GPS in rx_f
-    # not yet taken by the EKF
-    ("ekf", np.int64), ("gps_new", np.int64), ("nav_p_ned", np.float64, (3,)),
+    # not yet taken by the EKF; ``vis_new``: a VISION_POSITION_ESTIMATE there
+    ("ekf", np.int64), ("gps_new", np.int64), ("vis_new", np.int64),
+    ("nav_p_ned", np.float64, (3,)),
     ("nav_v_ned", np.float64, (3,)), ("nav_valid", np.int64),
     # supervisor: its state (S_*), the state of the last quiet poll (-1: poll), the facts
     ("state", np.int64), ("poll_state", np.int64), ("f_sensors", np.int64),
@@ -230,6 +241,11 @@ def frame_estimate(fs: Any, t_us: int, S: F64Array, prm: F64Array, qs: Any) -> i
         if r.ekf != 0:
             g = LOCKSTEP_GPS
             rx = r.rx_f
+            if r.vis_new != 0:
+                v = LOCKSTEP_VISION
+                ekf_put_vision(S, rx[v + 4] * 1e-6, rx[v:v + 3], rx[v + 3], rx[v + 5:v + 8],
+                               rx[v + 8])
+                r.vis_new = 0
             est = ekf_step_kernel(S, prm, t_s, dt_us * 1e-6, rx[19:22], rx[16:19], rx[22:25],
                                   (fu & HIL_SENSOR_UPDATED_MAG) != 0, r.palt,
                                   (fu & HIL_SENSOR_UPDATED_PRESSURE_ALT) != 0, rx[g + 8] * 1e-6,
@@ -511,6 +527,8 @@ def decode(fs: Any, rx: Any, n: int, home: F64Array) -> int:
     r.t_truth_us = t_truth
     if r.rx_f[LOCKSTEP_GPS + 10] != 0.0:
         r.gps_new = 1
+    if r.rx_f[LOCKSTEP_VISION + 9] != 0.0:
+        r.vis_new = 1
     r.has_sensor = 1
     r.fu = fu
     r.sid = sid

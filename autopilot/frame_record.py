@@ -8,10 +8,20 @@ and copies a parsed message in (``on_truth``, ``put_sensor``).
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 from autopilot import frame as fr
 from autopilot.ekf import Ekf
 from autopilot.estimator import StateEstimator
-from protocols.mavlink import LOCKSTEP_GPS, HilGps, HilSensor, HilStateQuaternion
+from protocols.mavlink import (
+    LOCKSTEP_GPS,
+    LOCKSTEP_VISION,
+    VISION_COV_INDEX,
+    HilGps,
+    HilSensor,
+    HilStateQuaternion,
+)
 from protocols.types import F64Array
 
 RESTART_BACKSTEP_US = 1_000_000
@@ -139,6 +149,21 @@ class FrameRecord:
         rx_f[g + 8] = float(msg.time_usec)
         rx_f[g + 9] = float(msg.fix_type)
         self._r["gps_new"] = 1
+
+    def put_vision(self, msg: Any) -> None:
+        """Copy a parsed VISION_POSITION_ESTIMATE (pymavlink's object) into the record, as
+        ``protocols.mavlink.lockstep_frame_kernel`` lays it out (the next ``frame_estimate``
+        hands it to the EKF, which validates it)."""
+        v = LOCKSTEP_VISION
+        rx_f = self._rx_f
+        rx_f[v:v + 3] = (msg.x, msg.y, msg.z)
+        rx_f[v + 3] = msg.yaw
+        rx_f[v + 4] = float(msg.usec)
+        cov = list(msg.covariance)
+        unknown = len(cov) < 21 or math.isnan(cov[0])
+        for k, i in enumerate(VISION_COV_INDEX):
+            rx_f[v + 5 + k] = math.nan if unknown else cov[i]
+        self._r["vis_new"] = 1
 
     @property
     def truth(self) -> HilStateQuaternion | None:

@@ -36,6 +36,10 @@ Rules:
   ``core.queue.refusals`` by rule) and reported in a STATUSTEXT with the reason and the count
   (at most one per ``REPORT_INTERVAL_US``, as PX4 rate-limits its messages).
 - SET_MODE (deprecated message, MAVProxy/QGC may send it) -> the supervisor.
+- VISION_POSITION_ESTIMATE (a motion-capture or VIO bridge; x, y, z NED m about home, yaw
+  rad, covariance) -> the EKF (``Ekf.put_vision``), stamped at reception; a non-finite or
+  absurd sample is refused, counted (``vision_refused``) and reported in a STATUSTEXT (rate
+  limited as above); without the EKF it is counted in ``vision_ignored``.
 - Signing (``signing`` set: a ``protocols.signing.Signing`` with the key): every message is
   checked before anything reads it (``Signing.check``: signed with the key, newer than the
   last of its stream, a new stream within the spec's minute). A refused message is dropped
@@ -59,6 +63,8 @@ import math
 from collections.abc import Callable, Hashable
 from typing import Any
 
+import numpy as np
+
 from autopilot import mode_map
 from autopilot.commands import (
     CommandContext,
@@ -67,13 +73,14 @@ from autopilot.commands import (
     dispatch,
     dispatch_int,
 )
+from autopilot.ekf import Ekf
 from autopilot.offboard import SetpointEnvelope
 from autopilot.params import ParamError
 from autopilot.state_machine import Action, Do, GoTo, SetMissionCurrent, StatusText
 from autopilot.telemetry import Telemetry, autopilot_intervals
 from autopilot.vehicle import AutopilotCore
 from protocols.dialect import eulerfl as mav
-from protocols.mavlink import MavCodec
+from protocols.mavlink import VISION_COV_INDEX, MavCodec
 from protocols.param_wire import ParamValueT, decode_param_id, encode_param_id
 from protocols.signing import KEY_BYTES, MAX_TIMESTAMP, Signing, is_signed
 
@@ -124,6 +131,8 @@ class GcsLink:
         self.errors = 0  # exceptions caught in handlers
         self.last_error = ""
         self.ignored = 0
+        self.vision_refused = 0  # VISION_POSITION_ESTIMATEs refused as non-finite or absurd
+        self.vision_ignored = 0  # ... received while the estimator is not the EKF
         self.valid = 0  # MAVLink messages in the latest datagram
         self.hold_param_replies = False
         self._held: list[str] = []  # accepted PARAM_SETs not yet saved, in order
@@ -223,6 +232,24 @@ class GcsLink:
         self._reported[kind] = t
         self.core.status_texts.append(StatusText(text[:50], severity))
 
+    def _vision(self, msg: Any) -> None:
+        """A VISION_POSITION_ESTIMATE (a mocap or VIO bridge): handed to the EKF stamped with
+        the autopilot's clock at reception (there is no time synchronisation with the sender;
+        EKF2_EV_DELAY is the bridge's latency). Refused (non-finite, absurd; counted) with a
+        STATUSTEXT; ignored (counted) without the EKF."""
+        est = self.core.estimator
+        if not isinstance(est, Ekf):
+            self.vision_ignored += 1
+            return
+        cov = list(msg.covariance)
+        unknown = len(cov) < 21 or math.isnan(cov[0])
+        var = [math.nan if unknown else float(cov[i]) for i in VISION_COV_INDEX]
+        if not est.put_vision(max(0, self.core.t_us) * 1e-6, np.array([msg.x, msg.y, msg.z]),
+                              float(msg.yaw), np.array(var[0:3]), var[3]):
+            self.vision_refused += 1
+            self._report("vision", f"Vision: {self.vision_refused} refused (non-finite or "
+                         "absurd)", SEV_WARNING)
+
     def _setpoint_refused(self) -> None:
         q = self.core.queue
         self._report("setpoint", f"SP refused ({q.rejected}): {q.last_refusal}", SEV_WARNING)
@@ -292,6 +319,8 @@ class GcsLink:
             self._mission_message(msg, src, out)
         elif t == "SETUP_SIGNING":
             self._setup_signing(msg)
+        elif t == "VISION_POSITION_ESTIMATE":
+            self._vision(msg)
         elif t == "SET_MODE":
             mode = mode_map.decode_set_mode_message(msg.base_mode, msg.custom_mode)
             if mode is not None:

@@ -56,6 +56,8 @@ class ParamSpec:
     unit: str
     description: str
     read_only: bool = False
+    bits: int = 0
+    """An INT32 bitmask's allowed bits (0: not a bitmask): a value with another bit is refused."""
 
     def __post_init__(self) -> None:
         n = self.name
@@ -91,6 +93,9 @@ class ParamSpec:
             if value != int(value):
                 raise ParamError(f"{self.name}: INT32 parameter, got non-integer {value}")
             v: ParamValueT = int(value)
+            if self.bits and int(v) & ~self.bits:
+                raise ParamError(f"{self.name}: bits {int(v) & ~self.bits} not supported "
+                                 f"(allowed: {self.bits})")
         else:
             v = f32(float(value))
         if not self.min <= v <= self.max:
@@ -205,6 +210,14 @@ def default_specs(vehicle: VehicleParams | None = None, sys_id: int = 1) -> tupl
            "EKF: GPS lost or rejected this long in flight: land"),
         _c("EKF_DIV_T", 5.0, 0.1, 60.0, "s",
            "EKF: innovations beyond the gate this long without a pass: diverged, land"),
+        ParamSpec("EKF2_EV_CTRL", INT32, 9, 0, 11, "",
+                  "EKF: external vision fusion, bitmask: 1 horizontal position, 2 vertical "
+                  "position, 8 yaw (PX4's bits; 4, velocity, is not supported); 0: ignored",
+                  bits=11),
+        _c("EKF2_EV_DELAY", 50.0, 0.0, 300.0, "ms",
+           "EKF: vision measurement delay (time of validity = the sample's stamp - this)"),
+        _c("EKF2_EVP_NOISE", 0.1, 0.01, 10.0, "m",
+           "EKF: vision position noise, lower bound of the reported variance's sigma"),
         _c("MIS_TAKEOFF_ALT", 2.5, 0.1, 100.0, "m", "Takeoff altitude above home"),
         _c("EFL_SP_MAX_HOR", 1000.0, 1.0, 100000.0, "m",
            "Offboard: farthest position setpoint from home, horizontally; beyond: refused"),

@@ -29,6 +29,7 @@ from autopilot import sim_io
 from autopilot.gcs_link import GcsLink
 from autopilot.vehicle import AutopilotCore
 from protocols import udp_io
+from protocols.dialect import eulerfl as mav
 from protocols.mavlink import HilGps, HilSensor, HilStateQuaternion, MavCodec
 from protocols.realtime import SpinBudget
 
@@ -258,6 +259,8 @@ class SimLink:
                 core.on_truth(m)
             elif tm is HilGps:
                 core.put_gps(m)
+            elif tm is mav.MAVLink_vision_position_estimate_message:
+                core.put_vision(m)
 
 
 class _Nowhere:

@@ -51,6 +51,7 @@ from autopilot.ekf import (
     S_RATIOS,
     S_STATUS,
     S_V_NED,
+    S_VIS_RATIOS,
     STATUS_HEALTHY,
     STATUS_INITIALIZED,
     Ekf,
@@ -215,7 +216,7 @@ def _estimator_status(ws: Any, o: int, s: int, t_usec: int, ekf: Any) -> int:
     """ESTIMATOR_STATUS of the EKF: its test ratios, accuracies and flags."""
     r = np.zeros(6)
     r[0] = ekf[S_RATIOS + 1]  # velocity
-    r[1] = ekf[S_RATIOS]  # horizontal position
+    r[1] = max(ekf[S_RATIOS], ekf[S_VIS_RATIOS])  # horizontal position: GPS or vision
     r[2] = ekf[S_RATIOS + 2]  # vertical position (baro)
     r[3] = ekf[S_RATIOS + 3]  # magnetometer heading
     P = ekf[S_COV:S_COV + 225].reshape(15, 15)

@@ -81,7 +81,8 @@ def retune(params: ParamStore, flight: FlightCore, model: VehicleParams) -> Vehi
 
 
 def ekf_config(params: ParamStore, base: EkfConfig | None = None) -> EkfConfig:
-    """The EKF's configuration: ``base`` (default ``EkfConfig()``) with the EKF_* parameters."""
+    """The EKF's configuration: ``base`` (default ``EkfConfig()``) with the EKF_* and EKF2_EV*
+    parameters."""
     v = params.values
     return replace(
         base if base is not None else EkfConfig(),
@@ -89,4 +90,5 @@ def ekf_config(params: ParamStore, base: EkfConfig | None = None) -> EkfConfig:
         gps_vel_gate=float(v["EKF_GPS_V_GATE"]), baro_gate=float(v["EKF_BARO_GATE"]),
         heading_gate=float(v["EKF_HDG_GATE"]), gps_pos_noise_m=float(v["EKF_GPS_P_NOISE"]),
         gps_vel_noise_m_s=float(v["EKF_GPS_V_NOISE"]), gps_timeout_s=float(v["EKF_GPS_TOUT"]),
-        diverge_time_s=float(v["EKF_DIV_T"]))
+        diverge_time_s=float(v["EKF_DIV_T"]), ev_ctrl=int(v["EKF2_EV_CTRL"]),
+        ev_delay_s=float(v["EKF2_EV_DELAY"]) * 1e-3, ev_pos_noise_m=float(v["EKF2_EVP_NOISE"]))

@@ -274,7 +274,7 @@ class AutopilotCore(FrameRecord):
     def _on_param_change(self, name: str, value: ParamValueT) -> None:
         if name.startswith(("EFL_", "MDL_")):
             self._r["retune_pending"] = 1
-        if name.startswith("EKF_") and isinstance(self.estimator, Ekf):
+        if name.startswith(("EKF_", "EKF2_")) and isinstance(self.estimator, Ekf):
             self.estimator.configure(ekf_config(self.params, self.estimator.config))
         self._read_params()
 

@@ -90,6 +90,12 @@ _SIGNATURE_LEN = 13
 _CRC_EXTRA_HIL_SENSOR: int = dialect.MAVLink_hil_sensor_message.crc_extra
 _CRC_EXTRA_HIL_STATE_QUATERNION: int = dialect.MAVLink_hil_state_quaternion_message.crc_extra
 _CRC_EXTRA_HIL_GPS: int = dialect.MAVLink_hil_gps_message.crc_extra
+MSG_ID_VISION_POSITION_ESTIMATE: int = dialect.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE
+_CRC_EXTRA_VISION_POSITION_ESTIMATE: int = (
+    dialect.MAVLink_vision_position_estimate_message.crc_extra)
+VISION_COV_INDEX = (0, 6, 11, 20)
+"""Where VISION_POSITION_ESTIMATE's covariance (the upper triangle of the 6 x 6 of x, y, z,
+roll, pitch, yaw, row-major) holds the variances of x, y, z and yaw; NaN at 0: unknown."""
 _CRC_EXTRA_HIL_ACTUATOR_CONTROLS: int = dialect.MAVLink_hil_actuator_controls_message.crc_extra
 
 
@@ -903,6 +909,32 @@ def hil_gps_kernel(b: Any, o: int, seq: int, sysid: int, compid: int, t_usec: in
     return frame_kernel(b, o, 39, MSG_ID_HIL_GPS, _CRC_EXTRA_HIL_GPS, seq, sysid, compid)
 
 
+@njit(cache=True)
+def vision_position_estimate_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
+                                    usec: int, p_ned: Any, yaw: float, var: Any) -> int:
+    """VISION_POSITION_ESTIMATE at ``b[o:]``: ``usec``, x, y, z = ``p_ned`` (m), roll and
+    pitch NaN (not measured), ``yaw`` (rad, NaN: none), the covariance's x, y, z, yaw
+    variances ``var[0:4]`` (``VISION_COV_INDEX``; NaN at 0: unknown), the rest 0,
+    reset_counter 0; its length, or WIRE_BAD (a value beyond float32)."""
+    p = o + 10
+    _put_uint(b, p, usec, 8)
+    ok = True
+    for i in range(3):
+        ok &= _put_f32(b, p + 8 + 4 * i, p_ned[i])
+    ok &= _put_f32(b, p + 20, math.nan)
+    ok &= _put_f32(b, p + 24, math.nan)
+    ok &= _put_f32(b, p + 28, yaw)
+    for i in range(21):
+        _put_uint(b, p + 32 + 4 * i, 0, 4)
+    for k in range(4):
+        ok &= _put_f32(b, p + 32 + 4 * VISION_COV_INDEX[k], var[k])
+    b[p + 116] = 0
+    if not ok:
+        return WIRE_BAD
+    return frame_kernel(b, o, 117, MSG_ID_VISION_POSITION_ESTIMATE,
+                        _CRC_EXTRA_VISION_POSITION_ESTIMATE, seq, sysid, compid)
+
+
 def _crc_extra_by_id() -> np.ndarray:
     """CRC_EXTRA of every dialect message by id, -1 where no message has that id."""
     t = np.full(max(dialect.mavlink_map) + 1, -1, np.int16)
@@ -963,10 +995,12 @@ for _fn_rx in (units.cm_s_to_m_s, units.mg_to_m_s2, units.hpa_to_pa, units.dege7
                units.mm_to_m):
     register_jitable(_fn_rx)
 _RAD_PER_DEG_K = math.pi / 180.0  # math.radians(x) == x * (pi / 180) (CPython)
-LOCKSTEP_RX_FLOATS = 42
+LOCKSTEP_RX_FLOATS = 52
 """Length of the float64 output of ``lockstep_frame_kernel`` (see there for the layout)."""
 LOCKSTEP_GPS = 31
 """Where the HIL_GPS values start in that output (see ``lockstep_frame_kernel``)."""
+LOCKSTEP_VISION = 42
+"""Where the VISION_POSITION_ESTIMATE values start in that output."""
 
 
 @njit(cache=True)
@@ -1026,24 +1060,43 @@ def lockstep_frame_kernel(b: Any, n: int, last_t_usec: int, out: Any, home: Any
     of the truth; [16:19] accel, [19:22] gyro, [22:25] mag of the sensor; from
     ``LOCKSTEP_GPS`` (31) the HIL_GPS: [31:34] p_ned about ``home``, [34:37] v_ned, [37] eph,
     [38] epv (m: the wire's cm), [39] time_usec, [40] fix_type, [41] 1.0 when the datagram
-    had one (0.0 and the rest as it was otherwise). Returns (ok, truth time_usec, sensor
-    time_usec, fields_updated, sensor id, abs_pressure_pa, diff_pressure_pa, pressure_alt_m,
-    temperature_degc, ind_airspeed_m_s, true_airspeed_m_s)."""
+    had one (0.0 and the rest as it was otherwise); from ``LOCKSTEP_VISION`` (42) an optional
+    VISION_POSITION_ESTIMATE between them: [42:45] x, y, z (m, NED), [45] yaw (rad), [46] usec,
+    [47:51] the variances of x, y, z, yaw (NaN: unknown), [51] 1.0 when the datagram had one.
+    Returns (ok, truth time_usec, sensor time_usec, fields_updated, sensor id, abs_pressure_pa,
+    diff_pressure_pa, pressure_alt_m, temperature_degc, ind_airspeed_m_s, true_airspeed_m_s)."""
     bad = (False, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     n1 = _frame_ok(b, 0, n, MSG_ID_HIL_STATE_QUATERNION, _CRC_EXTRA_HIL_STATE_QUATERNION)
     if n1 == 0:
         return bad
     ng = _frame_ok(b, n1, n, MSG_ID_HIL_GPS, _CRC_EXTRA_HIL_GPS)
-    n2 = _frame_ok(b, n1 + ng, n, MSG_ID_HIL_SENSOR, _CRC_EXTRA_HIL_SENSOR)
-    if n2 == 0 or n1 + ng + n2 != n:
+    nv = _frame_ok(b, n1 + ng, n, MSG_ID_VISION_POSITION_ESTIMATE,
+                   _CRC_EXTRA_VISION_POSITION_ESTIMATE)
+    n2 = _frame_ok(b, n1 + ng + nv, n, MSG_ID_HIL_SENSOR, _CRC_EXTRA_HIL_SENSOR)
+    if n2 == 0 or n1 + ng + nv + n2 != n:
         return bad
     p1, l1 = 10, min(int(b[1]), 64)
-    p2, l2 = n1 + ng + 10, min(int(b[n1 + ng + 1]), 65)
+    p2, l2 = n1 + ng + nv + 10, min(int(b[n1 + ng + nv + 1]), 65)
     t1 = _get_uint(b, p1, l1, 0, 8)
     t2 = _get_uint(b, p2, l2, 0, 8)
     tg = _get_uint(b, n1 + 10, min(int(b[n1 + 1]), 39), 0, 8) if ng else 0
-    if t1 < 0 or t2 < 0 or tg < 0 or t2 <= last_t_usec:  # (>= 2**63: the general way)
+    pv, lv = n1 + ng + 10, min(int(b[n1 + ng + 1]), 117)
+    tv = _get_uint(b, pv, lv, 0, 8) if nv else 0
+    if t1 < 0 or t2 < 0 or tg < 0 or tv < 0 or t2 <= last_t_usec:  # (>= 2**63: general way)
         return bad
+    v = LOCKSTEP_VISION
+    if nv:
+        for k in range(3):
+            out[v + k] = _get_f32(b, pv, lv, 8 + 4 * k)
+        out[v + 3] = _get_f32(b, pv, lv, 28)
+        out[v + 4] = float(tv)
+        unknown = math.isnan(_get_f32(b, pv, lv, 32))
+        for k in range(4):
+            out[v + 5 + k] = (math.nan if unknown
+                              else _get_f32(b, pv, lv, 32 + 4 * VISION_COV_INDEX[k]))
+        out[v + 9] = 1.0
+    else:
+        out[v + 9] = 0.0
     if ng:
         pg, lg = n1 + 10, min(int(b[n1 + 1]), 39)
         lat = units.dege7_to_deg(_get_int(b, pg, lg, 8, 4))

@@ -43,7 +43,12 @@ from simulator.loop import (  # noqa: E402
 )
 from simulator.options import MAX_SIM_TIME_S, gps_loss, wind_ned  # noqa: E402
 from simulator.plant import PlantConfig  # noqa: E402
-from simulator.sensors import GPS_RECEIVERS, MAX_GPS_LATENCY_S, SensorConfig  # noqa: E402
+from simulator.sensors import (  # noqa: E402
+    GPS_RECEIVERS,
+    MAX_GPS_LATENCY_S,
+    MAX_VISION_HZ,
+    SensorConfig,
+)
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -142,6 +147,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gps-loss", type=gps_loss, default=None, metavar="START,DURATION",
                    help="no GPS fix in [START, START + DURATION) s of sim time: HIL_GPS still "
                         "sent, fix_type 0, no satellites")
+    p.add_argument("--vision", type=_in_range(0.0, MAX_VISION_HZ, "Hz", lo_open=True),
+                   default=None, metavar="HZ",
+                   help="send VISION_POSITION_ESTIMATE at HZ (an indoor position source: "
+                        "motion capture, VIO; docs/PROTOCOL.md; default: none)")
+    p.add_argument("--vision-latency", type=_in_range(0.0, MAX_GPS_LATENCY_S, "s"),
+                   default=None, metavar="S",
+                   help="vision latency: a sample sent at t is of t - S (default 0.05, 0 ideal)")
+    p.add_argument("--vision-noise", type=_in_range(0.0, 10.0, "m"), default=None, metavar="M",
+                   help="vision position white noise, 1-sigma per axis (default 0.02, 0 ideal)")
     p.add_argument("--log-level", default="WARNING",
                    choices=("DEBUG", "INFO", "WARNING", "ERROR"), type=str.upper)
     return p
@@ -156,6 +170,12 @@ def sensor_config(args: argparse.Namespace) -> SensorConfig:
         gps["gps_latency_s"] = args.gps_latency
     if args.gps_loss is not None:
         gps["gps_loss_start_s"], gps["gps_loss_duration_s"] = args.gps_loss
+    if args.vision is not None:
+        gps["vision_sample_hz"] = args.vision
+    if args.vision_latency is not None:
+        gps["vision_latency_s"] = args.vision_latency
+    if args.vision_noise is not None:
+        gps["vision_pos_sigma_m"] = args.vision_noise
     return replace(sensors, **gps)
 
 

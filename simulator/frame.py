@@ -23,7 +23,9 @@ Rules kept here (docs/PROTOCOL.md, "Simulator <-> autopilot"):
   plant stays put (``R_RELEASED`` on the frame that releases it, which is integrated).
 - ``OP_PRODUCE``: the sensors are sampled once per frame; the frame is HIL_STATE_QUATERNION,
   HIL_GPS (``gps`` and the suite's GPS bit fresh: ``time_usec`` the frame's, the suite's GPS
-  sample of the truth ``latency`` earlier, its fix type, satellites, eph/epv), HIL_SENSOR with
+  sample of the truth ``latency`` earlier, its fix type, satellites, eph/epv),
+  VISION_POSITION_ESTIMATE (the suite's vision bit fresh: ``usec`` the frame's, its sample's
+  position, yaw NaN, the variances of its noise, yaw's NaN), HIL_SENSOR with
   ``fields_updated`` from the suite's fresh bits, in one datagram at ``u8[:frame_len]``.
 - ``OP_TRUTH`` (after ``OP_PRODUCE``, not after a step with an event: the event's STATUSTEXT
   goes first on the truth link, then a call with ``OP_TRUTH`` alone): what the truth link has
@@ -57,6 +59,7 @@ from protocols.mavlink import (
     next_hil_actuator_controls_kernel,
     odometry_truth_encode_kernel,
     reframe_kernel,
+    vision_position_estimate_kernel,
     wind_moment_estimate_encode_kernel,
 )
 from protocols.types import F64Array
@@ -67,6 +70,8 @@ from simulator.sensors import (
     O_GPS_P,
     O_PRESSURE,
     W_OUT,
+    W_VIS_P,
+    W_VIS_SIGMA,
     Fresh,
     needs_normals,
     sample_kernel,
@@ -106,9 +111,11 @@ FRAME = np.dtype([
     ("home", np.float64, (4,)),  # lat deg, lon deg, alt m AMSL, m per rad of longitude
     ("disturbance", np.float64, (3,)),  # the plant's constant disturbance moment, FRD, N m
     ("nan3", np.float64, (3,)),  # WIND_MOMENT_ESTIMATE's estimate: unknown
+    ("vis_var", np.float64, (4,)),  # scratch: VISION_POSITION_ESTIMATE's variances x, y, z, yaw
 ])
 
-TX_BYTES = 256  # the frame: HIL_STATE_QUATERNION + HIL_GPS + HIL_SENSOR <= 76 + 51 + 77 bytes
+TX_BYTES = 384  # the frame: HIL_STATE_QUATERNION + HIL_GPS + VISION_POSITION_ESTIMATE +
+# HIL_SENSOR <= 76 + 51 + 129 + 77 bytes
 TRUTH_AT = TX_BYTES
 TRUTH_BYTES = 512  # HIL_STATE_QUATERNION + ODOMETRY + WIND_MOMENT_ESTIMATE <= 76 + 245 + 44
 RX_AT = TRUTH_AT + TRUTH_BYTES  # then the receive buffer: a whole UDP datagram fits
@@ -128,6 +135,7 @@ Record = Any  # one element of a FRAME array, in a kernel: its fields are attrib
 _FRESH_MAG = int(Fresh.MAG)
 _FRESH_BARO = int(Fresh.BARO)
 _FRESH_GPS = int(Fresh.GPS)
+_FRESH_VISION = int(Fresh.VISION)
 
 
 @njit(cache=True)
@@ -233,6 +241,16 @@ def _produce(s: Record, u8: np.ndarray, buf: F64Array, sw: F64Array) -> int:
         m = hil_gps_kernel(u8, n, seq, s.sys, s.comp, t_usec, out[O_GPS_P:O_GPS_P + 3],
                            out[O_GPS_P + 3:O_GPS_P + 6], s.home, int(out[g]), int(out[g + 1]),
                            int(out[g + 2]), int(out[g + 3]))
+        if m < 0:
+            return r | R_WIRE_BAD
+        n += m
+        seq += 1
+    if fresh & _FRESH_VISION:
+        for i in range(3):
+            s.vis_var[i] = sw[W_VIS_SIGMA] * sw[W_VIS_SIGMA]
+        s.vis_var[3] = math.nan
+        m = vision_position_estimate_kernel(u8, n, seq, s.sys, s.comp, t_usec,
+                                            sw[W_VIS_P:W_VIS_P + 3], math.nan, s.vis_var)
         if m < 0:
             return r | R_WIRE_BAD
         n += m

@@ -1,4 +1,4 @@
-"""Sensor models computed from the plant's truth: IMU, magnetometer, barometer, GPS.
+"""Sensor models computed from the plant's truth: IMU, magnetometer, barometer, GPS, vision.
 
 Rules kept here:
 
@@ -37,6 +37,11 @@ Rules kept here:
   own (a Generator spawned from the suite's at construction), so the GPS settings never move
   the other sensors' noise of a seed.
 
+- Vision (an external position source, ``vision_sample_hz`` > 0): a sample fresh at ``t`` (its
+  grid) is the truth position of ``t - vision_latency_s`` (the GPS's ring) plus white noise of
+  ``vision_pos_sigma_m`` per axis, from a stream of its own (``rng.spawn``, after the GPS's):
+  switching it on changes no other sensor's values of a seed.
+
 Default (realistic) values and where they come from are beside each field of ``SensorConfig``;
 ``GPS_RECEIVERS`` holds the GPS figures of the receiver classes one can choose.
 """
@@ -65,6 +70,7 @@ class Fresh(IntFlag):
     MAG = 4
     BARO = 8  # abs_pressure_pa, pressure_alt_m, temperature_degc
     GPS = 16
+    VISION = 32
 
 
 _DEG = math.pi / 180.0
@@ -79,6 +85,7 @@ ZURICH_MAG_FIELD_NED_GAUSS = (0.21, 0.016, 0.43)
 
 
 MAX_GPS_LATENCY_S = 1.0
+MAX_VISION_HZ = 250.0
 GPS_ACCURACY_UNKNOWN = 65535
 """eph/epv of a sample without a fix (MAVLink's UINT16_MAX: unknown)."""
 
@@ -172,6 +179,13 @@ class SensorConfig:
     gps_satellites: int = 10  # satellites visible with a fix (PX4 SITL sends 10)
     gps_loss_start_s: float = 0.0  # loss window [start, start + duration), sim time, s
     gps_loss_duration_s: float = 0.0  # 0: no loss
+    # --- external position source (vision / motion capture, indoor): the truth position of
+    # ``t - vision_latency_s`` plus white noise per axis, at ``vision_sample_hz`` (0: none).
+    # Motion-capture systems give ~1 mm at 100-250 Hz with 5-20 ms latency; visual-inertial
+    # odometry a few cm at 30 Hz with 30-100 ms; the default is between the two.
+    vision_sample_hz: float = 0.0
+    vision_latency_s: float = 0.05
+    vision_pos_sigma_m: float = 0.02  # white, per sample and axis, m
     # dt assumed for the first IMU sample (there is no previous call to measure it from).
     imu_rate_hz: float = 500.0
 
@@ -189,6 +203,10 @@ class SensorConfig:
         if not self.gps_bias_time_constant_s > 0.0:
             raise ValueError("SensorConfig.gps_bias_time_constant_s must be > 0, got "
                              f"{self.gps_bias_time_constant_s}")
+        if self.vision_latency_s > MAX_GPS_LATENCY_S or self.vision_sample_hz > MAX_VISION_HZ:
+            raise ValueError(f"SensorConfig.vision_latency_s must be in [0, {MAX_GPS_LATENCY_S:g}]"
+                             f" s and vision_sample_hz in [0, {MAX_VISION_HZ:g}] Hz, got "
+                             f"{self.vision_latency_s}, {self.vision_sample_hz}")
         if self.gps_latency_s > MAX_GPS_LATENCY_S:
             raise ValueError(f"SensorConfig.gps_latency_s must be in [0, {MAX_GPS_LATENCY_S:g}] "
                              f"s, got {self.gps_latency_s}")
@@ -203,6 +221,7 @@ class SensorConfig:
         paper)."""
         zero: dict[str, Any] = {name: 0.0 for name in _NOISE_FIELDS}
         zero["gps_latency_s"] = 0.0
+        zero["vision_latency_s"] = 0.0
         zero.update(overrides)
         return replace(cls(), **zero)
 
@@ -248,6 +267,7 @@ class SensorSample:
     gps_p_ned_m: F64Array  # of t_s - gps_latency_s; NaN without a fix
     gps_v_ned_m_s: F64Array
     fresh: int  # bit set of ``Fresh`` (a plain int: IntFlag arithmetic is slow per step)
+    vision_p_ned_m: F64Array | None = None  # of t_s - vision_latency_s (Fresh.VISION)
     gps_fix_type: int = 0  # 3: 3D fix, 0: none (the loss window)
     gps_satellites: int = 0
     gps_eph_cm: int = GPS_ACCURACY_UNKNOWN  # 1-sigma of one horizontal axis, cm
@@ -295,7 +315,15 @@ _W_PRM, _W_BIAS, _W_OUT, _W_ST = 0, _NPW, _NPW + _NB, _NPW + _NB + _NO
 _W_GBIAS = _W_ST + _NS
 _W_Z = _W_GBIAS + _NGB
 _W_GZ = _W_Z + _NZ * _Z_BLOCK_SAMPLES + _NB
-_W_RING = _W_GZ + _NGZ * _Z_BLOCK_SAMPLES + _NGB
+# The vision source: rate, latency, sigma, grid index, next unused normal of its block,
+# the sample (p_ned, m), then its block of normals (a stream of its own).
+_W_VIS = _W_GZ + _NGZ * _Z_BLOCK_SAMPLES + _NGB
+_V_RATE, _V_LAT, _V_SIG, _V_TICK, _V_ZPOS, _V_OUT, _V_Z = 0, 1, 2, 3, 4, 5, 8
+_NVZ = 3  # normals per vision sample
+_W_RING = _W_VIS + _V_Z + _NVZ * _Z_BLOCK_SAMPLES
+W_VIS_P, W_VIS_SIGMA = _W_VIS + _V_OUT, _W_VIS + _V_SIG
+"""Where a fused kernel finds the latest vision sample (p_ned, m) and the vision noise's
+1-sigma (m) in the workspace."""
 SAMPLE_BAD_DT = -1  # ``sample_kernel``: t_s did not increase
 # Where a fused kernel finds the held outputs in the workspace: accel, gyro, mag (9 values from
 # W_OUT), GPS position and velocity (O_GPS_P..+6), then pressure (Pa), pressure altitude (m),
@@ -434,7 +462,20 @@ def _sample_kernel(
             out[_O_MAG + i] = m + bias[_B_MAG + i] + prm[_P_MN] * z[_Z_MAG + i]
 
 
-_F_ACCEL_GYRO, _F_MAG, _F_BARO, _F_GPS = int(Fresh.ACCEL | Fresh.GYRO), 4, 8, 16
+_F_ACCEL_GYRO, _F_MAG, _F_BARO, _F_GPS, _F_VISION = int(Fresh.ACCEL | Fresh.GYRO), 4, 8, 16, 32
+
+
+@njit(cache=True)
+def _vision_sample(w: F64Array, t_s: float) -> None:
+    """The vision sample due at ``t_s``: the truth position of ``t_s - latency`` from the
+    ring, white noise from the vision block's next normals."""
+    vis = w[_W_VIS:_W_RING]
+    pv = np.empty(6)
+    _ring_at(w, t_s - vis[_V_LAT], pv)
+    zpos = int(vis[_V_ZPOS])
+    vis[_V_ZPOS] = zpos + _NVZ
+    for i in range(3):
+        vis[_V_OUT + i] = pv[i] + vis[_V_SIG] * vis[_V_Z + zpos + i]
 
 
 @njit(cache=True)
@@ -486,6 +527,10 @@ def sample_kernel(
     if _due(st, _S_TICK_GPS, t_s, prm[_P_GPS_RATE]):
         _gps_sample(w, t_s, z)
         fresh |= _F_GPS
+    vis = w[_W_VIS:_W_RING]
+    if vis[_V_RATE] > 0.0 and _due(vis, _V_TICK, t_s, vis[_V_RATE]):
+        _vision_sample(w, t_s)
+        fresh |= _F_VISION
     if _due(st, _S_TICK_BARO, t_s, prm[_P_BARO_RATE]):
         fresh |= _F_BARO
         alt_amsl_m = prm[_P_HOME_ALT] - p_ned[2]
@@ -502,8 +547,9 @@ def needs_normals(w: F64Array) -> bool:
     """True when a block of the workspace ``w`` holds fewer normals than one call may use
     (``SensorSuite.ensure_normals`` refills them)."""
     main_left = _W_GZ - _W_Z - int(w[_W_ST + _S_ZPOS])
-    gps_left = _W_RING - _W_GZ - int(w[_W_ST + _S_GZPOS])
-    return main_left < _NZ or gps_left < _NGZ
+    gps_left = _W_VIS - _W_GZ - int(w[_W_ST + _S_GZPOS])
+    vis_left = _NVZ * _Z_BLOCK_SAMPLES - int(w[_W_VIS + _V_ZPOS])
+    return main_left < _NZ or gps_left < _NGZ or vis_left < _NVZ
 
 
 class SensorSuite:
@@ -528,8 +574,10 @@ class SensorSuite:
         self.config = config
         self._rng = rng
         self._gps_rng = rng.spawn(1)[0]
+        self._vis_rng = rng.spawn(1)[0]
         c = config
-        n_ring = math.ceil(1.5 * c.gps_latency_s * c.imu_rate_hz) + 4
+        lat = max(c.gps_latency_s, c.vision_latency_s if c.vision_sample_hz > 0.0 else 0.0)
+        n_ring = math.ceil(1.5 * lat * c.imu_rate_hz) + 4
         self._w = np.zeros(_W_RING + _RING * n_ring)
         prm = self._w[_W_PRM:_W_PRM + _NPW]
         prm[_P_GND], prm[_P_GRW] = c.gyro_noise_density, c.gyro_bias_random_walk
@@ -556,7 +604,12 @@ class SensorSuite:
         # Blocks of normals, used in order from _st[_S_ZPOS] / _st[_S_GZPOS]; after a refill
         # each holds at least one call's worth unused.
         self._zb = self._w[_W_Z:_W_GZ]
-        self._gzb = self._w[_W_GZ:_W_RING]
+        self._gzb = self._w[_W_GZ:_W_VIS]
+        self._vis = self._w[_W_VIS:_W_RING]
+        self._vis[_V_RATE], self._vis[_V_LAT] = c.vision_sample_hz, c.vision_latency_s
+        self._vis[_V_SIG] = c.vision_pos_sigma_m
+        self._vzb = self._vis[_V_Z:]
+        self._vis[_V_ZPOS] = len(self._vzb)
         self._st[_S_ZPOS] = len(self._zb)  # empty: the first use draws a block
         self._st[_S_GZPOS] = len(self._gzb)
         self.reset()
@@ -581,9 +634,11 @@ class SensorSuite:
         one call."""
         self._refill(self._zb, _S_ZPOS, self._rng, n)
         self._refill(self._gzb, _S_GZPOS, self._gps_rng, _NGZ)
+        self._refill(self._vzb, _V_ZPOS, self._vis_rng, _NVZ, self._vis)
 
-    def _refill(self, zb: F64Array, pos: int, rng: np.random.Generator, n: int) -> None:
-        st = self._st
+    def _refill(self, zb: F64Array, pos: int, rng: np.random.Generator, n: int,
+                st: F64Array | None = None) -> None:
+        st = self._st if st is None else st
         i = int(st[pos])
         left = len(zb) - i
         if left >= n:
@@ -613,6 +668,8 @@ class SensorSuite:
         self._st[_S_RING_HEAD] = -1.0
         self._st[_S_RING_COUNT] = 0.0
         self._st[_S_T_GPS] = math.nan
+        self._vis[_V_TICK] = -1.0
+        self._vis[_V_OUT:_V_OUT + 3] = math.nan
         self._out[:] = math.nan
         self._out[_O_GPS_FIX:_O_GPS_SATS + 1] = 0.0  # no GPS sample yet: no fix
         self._out[_O_GPS_EPH:_O_GPS_EPV + 1] = GPS_ACCURACY_UNKNOWN
@@ -677,4 +734,5 @@ class SensorSuite:
             gps_satellites=int(o[_O_GPS_SATS]),
             gps_eph_cm=int(o[_O_GPS_EPH]),
             gps_epv_cm=int(o[_O_GPS_EPV]),
+            vision_p_ned_m=self._vis[_V_OUT:_V_OUT + 3].copy(),
         )

@@ -144,6 +144,7 @@ def test_schedule_and_held_values() -> None:
         Fresh.MAG: 100,
         Fresh.BARO: 50,
         Fresh.GPS: 10,
+        Fresh.VISION: 0,  # (off by default)
     }
     with pytest.raises(ValueError):
         _rest(suite, 0.5)
