@@ -20,7 +20,10 @@ Rules kept here (``autopilot.estimator``'s, where they apply):
   through the tilt of the estimate it is rotated with), fused with its whole Jacobian: through
   the inclination the heading depends on the tilt, and a filter that ignores that (a yaw-only
   or a Schmidt consider-update of the heading) is not consistent (tests/test_ekf.py's NEES:
-  tilt and gyro-bias errors of 5-10 sigma); GPS velocity (N, E, D) and
+  tilt and gyro-bias errors of 5-10 sigma). ``mag_type`` (EKF2_MAG_TYPE) chooses: 0 that
+  (the default), 1 PX4's "magnetic heading" (the same innovation as a yaw-only measurement,
+  for a field disturbed near the vehicle: it cannot tilt the estimate), 6 the field only
+  initialises the yaw (indoors, with yaw from vision). GPS velocity (N, E, D) and
   horizontal position (N, E) with a 3D fix (``fix_type >= 3``), noise ``max(parameter, eph)``
   for the position. Height comes from the barometer (EKF2's default height source); GPS
   altitude is not fused. An external position source (vision, motion capture: the simulator's
@@ -103,6 +106,13 @@ EV_CTRL_HPOS, EV_CTRL_VPOS, EV_CTRL_VEL, EV_CTRL_YAW = 1, 2, 4, 8
 """EKF2_EV_CTRL bits (PX4's): horizontal position, vertical position, velocity, yaw."""
 EV_CTRL_SUPPORTED = EV_CTRL_HPOS | EV_CTRL_VPOS | EV_CTRL_YAW
 """The bits this filter fuses (VISION_POSITION_ESTIMATE carries no velocity)."""
+MAG_TYPE_AUTO, MAG_TYPE_HEADING, MAG_TYPE_INIT = 0, 1, 6
+"""EKF2_MAG_TYPE values (PX4's): the heading with its whole Jacobian (through the inclination
+it corrects the tilt too); the heading as a yaw-only measurement (PX4's "magnetic heading": a
+disturbed field cannot tilt the estimate, at the price of consistency, see the docstring);
+the field initialises the yaw and is not fused after (indoors, where steel disturbs it; yaw
+from vision)."""
+MAG_TYPES = (MAG_TYPE_AUTO, MAG_TYPE_HEADING, MAG_TYPE_INIT)
 MAX_EV_POS_M = 1.0e5
 """A vision position farther than this from home on any axis (m) is refused as absurd."""
 
@@ -144,6 +154,7 @@ class EkfConfig:
     ev_yaw_noise_rad: float = 0.05  # EKF2_EVA_NOISE: lower bound of the vision yaw 1-sigma
     ev_pos_gate: float = 5.0  # EKF2_EVP_GATE
     ev_yaw_gate: float = 5.0  # EKF2_EVA_GATE
+    mag_type: int = MAG_TYPE_AUTO  # EKF2_MAG_TYPE: how the magnetometer's heading is fused
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -158,6 +169,9 @@ class EkfConfig:
         if self.ev_delay_s > MAX_DELAY_S:
             raise ValueError(f"EkfConfig.ev_delay_s must be <= {MAX_DELAY_S}, "
                              f"got {self.ev_delay_s}")
+        if self.mag_type not in MAG_TYPES:
+            raise ValueError(f"EkfConfig.mag_type must be one of {MAG_TYPES} (automatic, "
+                             f"heading, init only), got {self.mag_type}")
         if int(self.ev_ctrl) != self.ev_ctrl or int(self.ev_ctrl) & ~EV_CTRL_SUPPORTED:
             raise ValueError("EkfConfig.ev_ctrl must be a bitmask of 1 (horizontal position), "
                              f"2 (vertical position), 8 (yaw), got {self.ev_ctrl}")
@@ -222,8 +236,8 @@ step's status bits, the nominal quaternion."""
 (_QG, _QA, _QBG, _QBA, _RGP, _RGV, _RB, _RH, _DELAY, _GP, _GV, _GB, _GH, _TOUT, _TDIV,
  _SETTLE, _S0T, _S0Y, _S0V, _S0P, _S0BG, _S0BA, _DECL, _TO_IMU, _TO_MAG, _TO_BARO,
  _GRAV) = range(27)
-_EVCTRL, _EVDELAY, _REVP, _REVY, _GEVP, _GEVY = range(27, 33)
-_NPRM = 33
+_EVCTRL, _EVDELAY, _REVP, _REVY, _GEVP, _GEVY, _MAGTYPE = range(27, 34)
+_NPRM = 34
 
 # --- status bits (the estimator's below 32) -------------------------------------------------
 REJECT_GPS = 32
@@ -477,7 +491,10 @@ def _fuse_baro(E: F64Array, prm: F64Array, palt: float, t: float, live: bool) ->
 @njit(cache=True)
 def _fuse_mag(E: F64Array, prm: F64Array, mag: F64Array, t: float, live: bool) -> int:
     """The heading of the field rotated to NED against the declination, with its whole
-    Jacobian (through the inclination the heading depends on the tilt too)."""
+    Jacobian (through the inclination the heading depends on the tilt too); with EKF2_MAG_TYPE
+    heading, as a yaw-only measurement (the Euler yaw's Jacobian); init only: not fused."""
+    if prm[_MAGTYPE] == MAG_TYPE_INIT:
+        return 0
     q = E[_XQ:_XQ + 4]
     R = E[_RM:_RM + 9].reshape(3, 3)
     R_ned_frd_from_quat_wxyz_into(q, R)
@@ -488,7 +505,10 @@ def _fuse_mag(E: F64Array, prm: F64Array, mag: F64Array, t: float, live: bool) -
         return 0  # (the field nearly along down in the estimate: no heading)
     y = wrap_pi(prm[_DECL] - math.atan2(hy, hx))
     H = E[_H:_H + NE]
-    mag_heading_jacobian(q[0], q[1], q[2], q[3], mag[0], mag[1], mag[2], H.reshape(1, NE))
+    if prm[_MAGTYPE] == MAG_TYPE_HEADING:
+        yaw_jacobian(q[0], q[1], q[2], q[3], H.reshape(1, NE))
+    else:
+        mag_heading_jacobian(q[0], q[1], q[2], q[3], mag[0], mag[1], mag[2], H.reshape(1, NE))
     r = prm[_RH] * prm[_RH]
     s = _innov_var(E, r)
     E[_INNOV + 6] = y
@@ -966,7 +986,7 @@ def ekf_params(c: EkfConfig, out: F64Array | None = None) -> F64Array:
             _TO_IMU: c.imu_timeout_s, _TO_MAG: c.mag_timeout_s, _TO_BARO: c.baro_timeout_s,
             _GRAV: c.gravity_m_s2, _EVCTRL: c.ev_ctrl, _EVDELAY: c.ev_delay_s,
             _REVP: c.ev_pos_noise_m, _REVY: c.ev_yaw_noise_rad, _GEVP: c.ev_pos_gate,
-            _GEVY: c.ev_yaw_gate}
+            _GEVY: c.ev_yaw_gate, _MAGTYPE: c.mag_type}
     for k, v in vals.items():
         prm[k] = v
     return prm

@@ -58,6 +58,8 @@ class ParamSpec:
     read_only: bool = False
     bits: int = 0
     """An INT32 bitmask's allowed bits (0: not a bitmask): a value with another bit is refused."""
+    choices: tuple[int, ...] = ()
+    """An INT32's allowed values within its range (empty: every one)."""
 
     def __post_init__(self) -> None:
         n = self.name
@@ -93,6 +95,9 @@ class ParamSpec:
             if value != int(value):
                 raise ParamError(f"{self.name}: INT32 parameter, got non-integer {value}")
             v: ParamValueT = int(value)
+            if self.choices and int(v) not in self.choices:
+                raise ParamError(f"{self.name}: value {int(v)} not supported (one of "
+                                 f"{', '.join(str(c) for c in self.choices)})")
             if self.bits and int(v) & ~self.bits:
                 raise ParamError(f"{self.name}: bits {int(v) & ~self.bits} not supported "
                                  f"(allowed: {self.bits})")
@@ -214,6 +219,10 @@ def default_specs(vehicle: VehicleParams | None = None, sys_id: int = 1) -> tupl
                   "EKF: external vision fusion, bitmask: 1 horizontal position, 2 vertical "
                   "position, 8 yaw (PX4's bits; 4, velocity, is not supported); 0: ignored",
                   bits=11),
+        ParamSpec("EKF2_MAG_TYPE", INT32, 0, 0, 6, "",
+                  "EKF: magnetometer: 0 heading with its tilt coupling, 1 heading as yaw only, "
+                  "6 initial yaw only (PX4's values; the others are not supported)",
+                  choices=(0, 1, 6)),
         _c("EKF2_EV_DELAY", 50.0, 0.0, 300.0, "ms",
            "EKF: vision measurement delay (time of validity = the sample's stamp - this)"),
         _c("EKF2_EVP_NOISE", 0.1, 0.01, 10.0, "m",

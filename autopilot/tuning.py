@@ -91,4 +91,5 @@ def ekf_config(params: ParamStore, base: EkfConfig | None = None) -> EkfConfig:
         heading_gate=float(v["EKF_HDG_GATE"]), gps_pos_noise_m=float(v["EKF_GPS_P_NOISE"]),
         gps_vel_noise_m_s=float(v["EKF_GPS_V_NOISE"]), gps_timeout_s=float(v["EKF_GPS_TOUT"]),
         diverge_time_s=float(v["EKF_DIV_T"]), ev_ctrl=int(v["EKF2_EV_CTRL"]),
-        ev_delay_s=float(v["EKF2_EV_DELAY"]) * 1e-3, ev_pos_noise_m=float(v["EKF2_EVP_NOISE"]))
+        ev_delay_s=float(v["EKF2_EV_DELAY"]) * 1e-3, ev_pos_noise_m=float(v["EKF2_EVP_NOISE"]),
+        mag_type=int(v["EKF2_MAG_TYPE"]))

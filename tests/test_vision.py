@@ -19,6 +19,7 @@ from autopilot.tuning import ekf_config
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
 from protocols import mavlink as mv
 from protocols.dialect import eulerfl as mav
+from protocols.kinematics import R_ned_frd_from_quat_wxyz
 from protocols.mavlink import LOCKSTEP_RX_FLOATS, LOCKSTEP_VISION, MavCodec
 from protocols.units import DEFAULT_HOME
 from protocols.vehicle import GRAVITY_M_S2, load_vehicle
@@ -351,3 +352,60 @@ def test_the_simulators_vision_is_the_delayed_truth_and_moves_no_other_sensor() 
 def test_the_ground_link_covariance_and_mav_ids() -> None:
     assert mav.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE == mv.MSG_ID_VISION_POSITION_ESTIMATE
     assert mv.VISION_COV_INDEX == (0, 6, 11, 20)
+
+
+def _att_change(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    """The rotation vector (body) taking qa to qb (small angles)."""
+    w, x, y, z = qa * np.array([1, -1, -1, -1])
+    bw, bx, by, bz = qb
+    v = np.array([w * bx + x * bw + y * bz - z * by, w * by - x * bz + y * bw + z * bx,
+                  w * bz + x * by - y * bx + z * bw])
+    return 2.0 * v
+
+
+def test_mag_type_heading_fuses_the_heading_as_yaw_only() -> None:
+    cfg = replace(CFG, mag_type=ek.MAG_TYPE_HEADING)
+    a, b = Ekf(cfg), Ekf(cfg)
+    t = _rest(a, 30)
+    _rest(b, 30)
+    t += DT
+    c, sn = math.cos(0.05), math.sin(0.05)  # the field turned 0.05 rad about down
+    m = np.array([c * MAG_NED[0] - sn * MAG_NED[1], sn * MAG_NED[0] + c * MAG_NED[1],
+                  MAG_NED[2]])
+    a.step(t, DT, Z3, G3, None, 488.0, None)  # the prior of b's heading fusion
+    st = b.step(t, DT, Z3, G3, m, 488.0, None)
+    assert not st & ek.GATE_MAG
+    q, P = a.q_wxyz, a.P
+    Hm = np.empty((1, 15))
+    ekf_generated.yaw_jacobian(*q, Hm)
+    h = R_ned_frd_from_quat_wxyz(q) @ m
+    y = math.remainder(cfg.mag_declination_rad - math.atan2(h[1], h[0]), 2 * math.pi)
+    K = P @ Hm[0] / (Hm[0] @ P @ Hm[0] + cfg.heading_noise_rad ** 2)
+    np.testing.assert_allclose(_att_change(q, b.q_wxyz), K[0:3] * y, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(b.p_ned_m - a.p_ned_m, K[6:9] * y, rtol=1e-6, atol=1e-12)
+    auto = Ekf(CFG)  # the default fuses the heading with its tilt coupling: another update
+    _rest(auto, 30)
+    auto.step(t, DT, Z3, G3, m, 488.0, None)
+    assert np.abs(auto.q_wxyz - b.q_wxyz).max() > 1e-6
+
+
+def test_mag_type_init_takes_the_initial_yaw_and_fuses_no_heading_after() -> None:
+    cfg = replace(CFG, mag_type=ek.MAG_TYPE_INIT)
+    a, b = Ekf(cfg), Ekf(cfg)
+    t = _rest(a, 5)
+    _rest(b, 5)
+    assert a.initialized and abs(a.ypr[0]) < 1e-6  # yaw from the field at initialisation
+    off = np.array([0.05, -0.04, 0.0])  # a disturbed field: ignored after initialisation
+    for _ in range(100):
+        t += DT
+        a.step(t, DT, Z3, G3, MAG_NED + off, 488.0, None)
+        b.step(t, DT, Z3, G3, MAG_NED, 488.0, None)
+    np.testing.assert_array_equal(a.nominal, b.nominal)
+    np.testing.assert_array_equal(a.P, b.P)
+    ps = ParamStore(default_specs())
+    with pytest.raises(ParamError, match="not supported"):
+        ps.set("EKF2_MAG_TYPE", 2)
+    ps.set("EKF2_MAG_TYPE", 6)
+    assert ekf_config(ps).mag_type == ek.MAG_TYPE_INIT
+    with pytest.raises(ValueError, match="mag_type"):
+        EkfConfig(mag_type=5)

@@ -1,0 +1,49 @@
+"""Indoor flight through the two processes in lockstep (system test: real processes): the
+simulator sends VISION_POSITION_ESTIMATE at 30 Hz (0.05 s latency, 2 cm noise) and no GPS; the
+autopilot's EKF fuses it (EKF2_EV_* defaults), the x/y loop closes on it, and the vehicle
+hovers 10 s: the estimate stays within centimetres of the truth, the vehicle within 0.5 m of
+its setpoint, and the GPS-loss failsafe never fires."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from protocols import ports
+from tests.procs import start, stop, wait_autopilot
+
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.system
+
+
+def test_vision_without_gps_holds_a_hover(tmp_path: Path) -> None:
+    n = ports.find_free_instance(77)
+    sim = start(["-m", "simulator", "--instance", str(n), "--vision", "30", "--imu-rate", "250",
+                 "--seed", "3"])
+    ap = start(["-m", "autopilot", "--instance", str(n), "--rate", "250", "--estimator", "ekf"])
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports.gcs_remote_port(n)}",
+                                      source_system=255, source_component=190)
+    try:
+        assert wait_autopilot(conn, ready=True) is not None  # (a cold cache compiles first)
+        conn.close()
+        r = subprocess.run([sys.executable, "-m", "gcs", "fly", "--instance", str(n),
+                            "--trajectory", "hover", "--duration", "10", "--rate", "250",
+                            "--no-figures", "--out", str(tmp_path / "fly")],
+                           cwd=REPO, capture_output=True, text=True, timeout=900)
+    finally:
+        stop(ap)
+        stop(sim)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((tmp_path / "fly" / "summary.json").read_text())
+    assert not s["crashed"]
+    c = s["comparison"]
+    # the EKF on vision alone: 1.1 cm rms, 1.9 cm max against truth (seed 3); the vehicle's
+    # own offset (0.29 m rms, 0.34 m max, mostly x) is the x/y loop's, as large with RTK GPS
+    assert c["estimate_vs_truth"]["horizontal"]["max_abs"] < 0.05, c["estimate_vs_truth"]
+    assert c["tracking"]["horizontal"]["max_abs"] < 0.5, c["tracking"]
+    assert "GPS lost" not in r.stdout + r.stderr
