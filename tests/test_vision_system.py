@@ -47,3 +47,12 @@ def test_vision_without_gps_holds_a_hover(tmp_path: Path) -> None:
     assert c["estimate_vs_truth"]["horizontal"]["max_abs"] < 0.05, c["estimate_vs_truth"]
     assert c["tracking"]["horizontal"]["max_abs"] < 0.5, c["tracking"]
     assert "GPS lost" not in r.stdout + r.stderr
+
+
+@pytest.mark.parametrize("args", [["--vision", "0"], ["--vision", "nan"], ["--vision", "1000"],
+                                  ["--vision-latency", "2"], ["--vision-noise", "-1"]])
+def test_bad_vision_options_exit_2_with_one_line(args: list[str]) -> None:
+    r = subprocess.run([sys.executable, "-m", "simulator", *args], cwd=REPO,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and args[0] in r.stderr, r.stderr
