@@ -33,7 +33,7 @@ def test_vision_without_gps_holds_a_hover(tmp_path: Path) -> None:
         conn.close()
         r = subprocess.run([sys.executable, "-m", "gcs", "fly", "--instance", str(n),
                             "--trajectory", "hover", "--duration", "10", "--rate", "250",
-                            "--no-figures", "--out", str(tmp_path / "fly")],
+                            "--no-figures", "--timeout", "120", "--out", str(tmp_path / "fly")],
                            cwd=REPO, capture_output=True, text=True, timeout=900)
     finally:
         stop(ap)
