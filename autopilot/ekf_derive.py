@@ -29,7 +29,10 @@ db_g, db_a, db_gps, db_baro]):
   height as a down position ``p[2] - b_baro`` (``b_baro`` the barometer's height error, up),
   magnetometer heading: ``atan2(h_y, h_x)`` of the measured field rotated to NED,
   ``h = R(q) m`` (with the unnormalised ``q (x) e``: its norm is 1 to second order). Through
-  the inclination this heading depends on the tilt too; the Jacobian keeps that.
+  the inclination this heading depends on the tilt too; the Jacobian keeps that. An external
+  (vision) position measures the true position ``p`` (N, E and D: neither the GPS error nor
+  the barometer's drift); its yaw is the 3-2-1 Euler yaw
+  ``atan2(2 (w z + x y), 1 - 2 (y^2 + z^2))`` of ``q (x) e`` (unnormalised, as above).
 """
 
 from __future__ import annotations
@@ -127,6 +130,11 @@ def derive() -> dict[str, tuple[list[sp.Symbol], sp.Matrix]]:
     pos = sp.Matrix([dp[0] + dbgps[0], dp[1] + dbgps[1]])  # (p + dp + b + db) - (p + b)
     vel = sp.Matrix([dv[0], dv[1], dv[2]])
     hgt = sp.Matrix([dp[2] - dbb])
+    ev_hpos = sp.Matrix([dp[0], dp[1]])  # (p + dp) - p: the true position
+    ev_vpos = sp.Matrix([dp[2]])
+    qe = _qmul(q, e)
+    yaw = sp.atan2(2 * (qe[0] * qe[3] + qe[1] * qe[2]), 1 - 2 * (qe[2] ** 2 + qe[3] ** 2))
+    H_yaw = sp.Matrix([[yaw]]).jacobian(eps).subs(zero)
     args_f = [*q, *r, *f, dt, phi]
     return {
         "transition_jacobian": (args_f, F),
@@ -135,6 +143,9 @@ def derive() -> dict[str, tuple[list[sp.Symbol], sp.Matrix]]:
         "gps_pos_jacobian": ([], pos.jacobian(eps)),
         "gps_vel_jacobian": ([], vel.jacobian(eps)),
         "baro_jacobian": ([], hgt.jacobian(eps)),
+        "vision_hpos_jacobian": ([], ev_hpos.jacobian(eps)),
+        "vision_vpos_jacobian": ([], ev_vpos.jacobian(eps)),
+        "yaw_jacobian": (q, H_yaw),
     }
 
 
@@ -150,7 +161,14 @@ _DOCS = {
     "gps_pos_jacobian": "H (2 x 18) of the GPS north, east position (position + GPS error).",
     "gps_vel_jacobian": "H (3 x 18) of the GPS NED velocity.",
     "baro_jacobian": "H (1 x 18) of the barometric height as a down position (p_D - b_baro).",
+    "vision_hpos_jacobian": "H (2 x 18) of an external (vision) north, east position: the "
+                            "true position (no GPS error).",
+    "vision_vpos_jacobian": "H (1 x 18) of an external (vision) down position: the true "
+                            "position (no barometer drift).",
+    "yaw_jacobian": "H (1 x 18) of the 3-2-1 Euler yaw of q (an external source's heading).",
 }
+
+
 def render() -> str:
     """The generated module's text."""
     out = [HEADER.format(version=sp.__version__)]

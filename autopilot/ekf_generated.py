@@ -330,3 +330,39 @@ def baro_jacobian(out: F64Array) -> None:
             out[i, j] = 0.0
     out[0, 8] = 1
     out[0, 17] = -1
+
+
+@njit(cache=True)
+def vision_hpos_jacobian(out: F64Array) -> None:
+    """H (2 x 18) of an external (vision) north, east position: the true position (no GPS error)."""
+    for i in range(2):
+        for j in range(18):
+            out[i, j] = 0.0
+    out[0, 6] = 1
+    out[1, 7] = 1
+
+
+@njit(cache=True)
+def vision_vpos_jacobian(out: F64Array) -> None:
+    """H (1 x 18) of an external (vision) down position: the true position (no barometer drift)."""
+    for i in range(1):
+        for j in range(18):
+            out[i, j] = 0.0
+    out[0, 8] = 1
+
+
+@njit(cache=True)
+def yaw_jacobian(qw: float, qx: float, qy: float, qz: float, out: F64Array) -> None:
+    """H (1 x 18) of the 3-2-1 Euler yaw of q (an external source's heading)."""
+    t0 = qw*qz
+    t1 = qx*qy
+    t2 = t0 + t1
+    t3 = qy**2
+    t4 = qz**2
+    t5 = 2*t3 + 2*t4 - 1
+    t6 = 1/(4*t2**2 + t5**2)
+    for i in range(1):
+        for j in range(18):
+            out[i, j] = 0.0
+    out[0, 1] = 2*t6*(2*t2*(qw*qy + qx*qz) - t5*(qw*qx - qy*qz))
+    out[0, 2] = t6*(4*t2*(t0 - t1) - t5*(qw**2 - qx**2 + t3 - t4))
