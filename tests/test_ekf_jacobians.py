@@ -4,6 +4,8 @@ functions (``autopilot.ekf``)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -113,11 +115,18 @@ def test_measurement_jacobians_match_finite_differences(seed: int) -> None:
         h = R @ m
         return np.array([np.arctan2(h[1], h[0])])
 
+    def yaw(s: np.ndarray) -> np.ndarray:  # about the yaw of x: no wrap at +-pi
+        return np.array([math.remainder(ekf.heading(s[0:4]) - ekf.heading(x[0:4]),
+                                        2 * math.pi)])
+
     models = {
         "mag_heading_jacobian": (1, mag_heading),
         "gps_pos_jacobian": (2, lambda s: s[7:9] + s[16:18]),
         "gps_vel_jacobian": (3, lambda s: s[4:7]),
         "baro_jacobian": (1, lambda s: s[9:10] - s[18:19]),
+        "vision_hpos_jacobian": (2, lambda s: s[7:9]),
+        "vision_vpos_jacobian": (1, lambda s: s[9:10]),
+        "yaw_jacobian": (1, yaw),
     }
     h = 1e-6
     ne = ekf.NE
@@ -125,6 +134,8 @@ def test_measurement_jacobians_match_finite_differences(seed: int) -> None:
         H = np.empty((rows, ne))
         if name == "mag_heading_jacobian":
             ekf_generated.mag_heading_jacobian(*x[0:4], *m, H)
+        elif name == "yaw_jacobian":
+            ekf_generated.yaw_jacobian(*x[0:4], H)
         else:
             getattr(ekf_generated, name)(H)
         Hn = np.empty((rows, ne))
