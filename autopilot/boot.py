@@ -117,7 +117,7 @@ def kernel_cache_cold(package_dir: Path | None = None) -> bool:
 
 
 def loading_text(cold: bool) -> str:
-    return ("Booting: compiling kernels, first run (1-2 min, more on a busy machine)" if cold
+    return ("Booting: compiling kernels, first run (minutes)" if cold
             else "Booting: loading compiled kernels")
 
 

@@ -101,9 +101,9 @@ def test_startup_status_in_a_pipe_prints_each_new_text_once_after_the_quiet_time
     with StartupStatus(True, quiet_s=5.0, console=console, clock=clock) as status:
         status.say("Booting: loading compiled kernels")  # a warm start: said nothing
         clock.t += 6.0
-        status.say("Booting: compiling kernels, first run (1-2 min, more on a busy machine)")
-        status.say("Booting: compiling kernels, first run (1-2 min, more on a busy machine)")  # (repeated: once)
-    assert buf.getvalue() == "autopilot: Booting: compiling kernels, first run (1-2 min, more on a busy machine)\n"
+        status.say("Booting: compiling kernels, first run (minutes)")
+        status.say("Booting: compiling kernels, first run (minutes)")  # (repeated: once)
+    assert buf.getvalue() == "autopilot: Booting: compiling kernels, first run (minutes)\n"
 
 
 def test_startup_status_at_a_terminal_shows_the_text_and_the_seconds_waited() -> None:
@@ -111,9 +111,9 @@ def test_startup_status_at_a_terminal_shows_the_text_and_the_seconds_waited() ->
     clock = _Clock()
     with StartupStatus(True, quiet_s=5.0, console=console, clock=clock) as status:
         clock.t += 42.0
-        status.say("Booting: compiling kernels, first run (1-2 min, more on a busy machine)")
+        status.say("Booting: compiling kernels, first run (minutes)")
     text = ANSI.sub("", buf.getvalue())
-    assert "autopilot: Booting: compiling kernels, first run (1-2 min, more on a busy machine)  (42 s)" in text
+    assert "autopilot: Booting: compiling kernels, first run (minutes)  (42 s)" in text
 
 
 def test_fly_and_demo_take_no_progress() -> None:
@@ -138,8 +138,8 @@ def test_boot_text_follows_the_state_before_the_first_text() -> None:
     st.statustexts.append((0.0, 6, "Booting: loading compiled kernels", 1))
     clock.t += 3.0
     assert str(boot.__rich__()) == "autopilot: Booting: loading compiled kernels  (3 s)"
-    boot.text = "Booting: compiling kernels, first run (1-2 min, more on a busy machine)"  # what ``say`` sets
-    assert boot.current() == "Booting: compiling kernels, first run (1-2 min, more on a busy machine)"
+    boot.text = "Booting: compiling kernels, first run (minutes)"  # what ``say`` sets
+    assert boot.current() == "Booting: compiling kernels, first run (minutes)"
 
 
 def test_the_default_console_is_no_terminal_in_a_pipe_even_with_force_color(
