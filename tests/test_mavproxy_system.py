@@ -136,7 +136,10 @@ def sitl() -> Iterator[tuple[int, _Vehicle]]:
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports.api_remote_port(n)}",
                                       source_system=254, source_component=190)
     conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-    sim = start(["-m", "simulator", "--instance", str(n), "--sensors", "ideal"])
+    # Paced to the wall clock, as with PX4 SITL for a wall-clock tool: MAVProxy's mission
+    # upload waits in wall time, the autopilot's mission-transfer timeout in the vehicle's.
+    sim = start(["-m", "simulator", "--instance", str(n), "--sensors", "ideal",
+                 "--speed-factor", "1"])
     ap = start(["-m", "autopilot", "--instance", str(n), "--estimator", "truth"])
     try:
         assert wait_autopilot(conn, ready=True) is not None  # (a cold cache compiles first)
