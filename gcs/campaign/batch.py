@@ -1,14 +1,14 @@
 """The batched flight: N runs, each its own ``FlightSpec``, flown at once by one compiled kernel.
 
 Each run is ``gcs.lab.reproduce.run_inprocess`` of its spec (ideal measurements from the plant's
-truth, the paper's controller, a named trajectory): the vehicle's plant and flight core are set
-up by the same classes (``Plant``, ``FlightCore``), their kernel arrays stacked as rows, and
-``batch_kernels.fly_fleet`` steps every row with the same per-vehicle kernels. Instead of a log
-it keeps the summary's statistics as running sums and extremes, so
-``fly_batch([spec]).run(0)`` equals ``metrics_from_summary(run_inprocess(spec).summary)``:
-every metric bit for bit except the ``rms`` values, whose sums of squares are added in another
-order (numpy's pairwise sums per log chunk; here one compensated running sum, as close to the
-exact sum), within 1e-12 relative.
+truth with the spec's white measurement noise, the paper's controller, a named trajectory): the
+vehicle's plant and flight core are set up by the same classes (``Plant``, ``FlightCore``),
+their kernel arrays stacked as rows, and ``batch_kernels.fly_fleet`` steps every row with the
+same per-vehicle kernels. Instead of a log it keeps the summary's statistics as running sums
+and extremes, so ``fly_batch([spec]).run(0)`` equals
+``metrics_from_summary(run_inprocess(spec).summary)``: every metric bit for bit except the
+``rms`` values, whose sums of squares are added in another order (numpy's pairwise sums per log
+chunk; here one compensated running sum, as close to the exact sum), within 1e-12 relative.
 
 A run that stops early (a crash, a non-finite value) ends its summary's last-10-s window at
 its own last row, which is known only after the flight: those runs are flown a second time with
@@ -42,6 +42,8 @@ from gcs.campaign.batch_kernels import (
 )
 from gcs.campaign.metrics import ERROR_AXES, METRICS, OBSERVER_AXES, BatchResult
 from gcs.flightlog import CHANNELS, FlightLog
+from gcs.lab.measurement_noise import CHANNELS as NOISE_CHANNELS
+from gcs.lab.measurement_noise import noise_key, sigmas
 from gcs.lab.scenarios import FlightSpec
 from gcs.lab.trajectories import KERNEL_CODES
 from protocols.vehicle import VehicleParams, load_vehicle
@@ -113,6 +115,7 @@ def check_spec(spec: FlightSpec) -> None:
         value = getattr(spec, name)
         if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
             raise ValueError(f"{name} must be positive and finite, got {value!r}")
+    sigmas(spec.sensor_noise)
 
 
 def build_fleet(specs: Sequence[FlightSpec], t_end_s: Sequence[float] | None = None) -> Fleet:
@@ -139,6 +142,9 @@ def build_fleet(specs: Sequence[FlightSpec], t_end_s: Sequence[float] | None = N
     return Fleet(
         plant_buf=buf, plant_prm=prm, par=par, st=st, tel=tel, u=u, foh=foh, mix_ws=ws,
         obs_x=obs_x, meas=meas, sp=np.zeros((len(specs), 6)),
+        noise_key=np.array([noise_key(s.seed) for s in specs], dtype=np.uint64),
+        noise_sigma=np.stack([sigmas(s.sensor_noise) for s in specs]),
+        measured=np.zeros((len(specs), NOISE_CHANNELS)),
         inv_mass=inv_mass,
         wind_true_frd=np.array([s.wind_moment_frd_nm for s in specs], dtype=np.float64),
         dt=dt, n_steps=n_steps,

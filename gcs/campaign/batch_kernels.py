@@ -4,8 +4,10 @@
 Per vehicle and control tick ``k`` (``t = k dt``), in ``run_inprocess``'s order:
 
 1. the setpoint: ``gcs.lab.trajectories.named_setpoint`` (the named trajectories' own kernels);
-2. the autopilot's tick: ``autopilot.core.euler_fl_core_tick`` (measurement from the plant's
-   truth, the paper's controller with its adaptive estimator, the mixer, the x/y observer);
+2. the measurement: the plant's truth plus the run's white noise
+   (``gcs.lab.measurement_noise.measure``, zero noise: the truth);
+   the autopilot's tick: ``autopilot.core.euler_fl_core_tick`` on it (the paper's controller
+   with its adaptive estimator, the mixer, the x/y observer);
    a non-finite ``u`` (flags -1) stops the vehicle, flagged ``NONFINITE``;
 3. on a log row (``k % decim == 0`` or the last tick) the summary's quantities are added to
    the vehicle's running sums and extremes (``Tally``), with ``gcs.flightlog.summarize``'s
@@ -31,11 +33,13 @@ from numba import njit, prange
 
 from autopilot.core import euler_fl_core_tick
 from autopilot.mixer import WS_ROTOR_CMD, WS_U_ACHIEVED
+from gcs.lab import measurement_noise as mn
 from gcs.lab.trajectories import named_setpoint
 from protocols.types import F64Array
 from simulator.plant import MODE_CRASHED, OUT_YPR, OUT_YPR_RATE, STATE_SIZE, step_kernel
 
 I64Array = npt.NDArray[np.int64]
+U64Array = npt.NDArray[np.uint64]
 
 RAN, CRASHED, NONFINITE = 0, 1, 2
 """``Tally.status``: flew its whole duration, stopped by a crash, stopped by a non-finite value."""
@@ -81,6 +85,9 @@ class Fleet(NamedTuple):
     obs_x: F64Array  # (N, 4) observer state
     meas: F64Array  # (N, 23) measurement buffer
     sp: F64Array  # (N, 6) setpoint scratch: p_ned, v_ned
+    noise_key: U64Array  # (N,) the measurement noise's key (measurement_noise.noise_key)
+    noise_sigma: F64Array  # (N, 4) its standard deviations (FlightSpec.sensor_noise)
+    measured: F64Array  # (N, measurement_noise.CHANNELS) the tick's measurement scratch
     inv_mass: F64Array  # (N,) 1 / model mass, 1/kg
     wind_true_frd: F64Array  # (N, 3) the plant's disturbance moment (logged), N m
     dt: F64Array  # (N,) control interval, s
@@ -130,6 +137,8 @@ def fly_one(i: int, f: Fleet, out: Tally, tr: Trace, ix: TelIndex) -> None:
     sp_p, sp_v = f.sp[i, 0:3], f.sp[i, 3:6]
     p, v, omega = buf[0:3], buf[3:6], buf[10:13]
     ypr, ypr_rate = buf[OUT_YPR:OUT_YPR + 3], buf[OUT_YPR_RATE:OUT_YPR_RATE + 3]
+    key, sigma, mz = f.noise_key[i], f.noise_sigma[i], f.measured[i]
+    m_ypr, m_ypr_rate = mz[mn.OUT_YPR:mn.OUT_YPR + 3], mz[mn.OUT_YPR_RATE:mn.OUT_YPR_RATE + 3]
     cmd = ws[WS_ROTOR_CMD:WS_ROTOR_CMD + 4]
     dt, n_steps, decim, code = f.dt[i], f.n_steps[i], f.decim[i], f.trajectory[i]
     inv_mass, t_fin = f.inv_mass[i], f.t_final_from[i]
@@ -139,15 +148,17 @@ def fly_one(i: int, f: Fleet, out: Tally, tr: Trace, ix: TelIndex) -> None:
     for k in range(n_steps + 1):
         t = k * dt
         yaw = named_setpoint(code, t, sp_p, sp_v)
-        flags = euler_fl_core_tick(meas, ypr, ypr_rate, omega, p[2], v[2], sp_p, yaw, sp_v, 0.0,
-                                   dt, foh, par, st, tel, u, ws, obs_x, inv_mass, p, v, 1)
+        mn.measure(key, k, sigma, ypr, ypr_rate, p[2], v[2], mz)
+        flags = euler_fl_core_tick(meas, m_ypr, m_ypr_rate, omega, mz[mn.OUT_Z], mz[mn.OUT_VZ],
+                                   sp_p, yaw, sp_v, 0.0, dt, foh, par, st, tel, u, ws, obs_x,
+                                   inv_mass, p, v, 1)
         if flags < 0:
             status = NONFINITE
             break
         if k % decim == 0 or k == n_steps:
             _tally_row(i, t, t_fin, buf, tel, meas, ix, out)
         if row >= 0 and (k % tr.decim[i] == 0 or k == n_steps):
-            _trace_row(tr.table[row], t, buf, tel, meas, ws, f.wind_true_frd[i], ix)
+            _trace_row(tr.table[row], t, buf, m_ypr, tel, meas, ws, f.wind_true_frd[i], ix)
             row += 1
             out.trace_rows[i] += 1
         if k == n_steps:
@@ -227,9 +238,10 @@ def _copy(row: F64Array, c: int, src: F64Array) -> int:
 
 
 @njit(cache=True)
-def _trace_row(row: F64Array, t: float, buf: F64Array, tel: F64Array, meas: F64Array,
-               ws: F64Array, wind_true: F64Array, ix: TelIndex) -> None:
-    """``run_inprocess``'s log row (``TRACE_CHANNELS``) of the tick at ``t``."""
+def _trace_row(row: F64Array, t: float, buf: F64Array, m_ypr: F64Array, tel: F64Array,
+               meas: F64Array, ws: F64Array, wind_true: F64Array, ix: TelIndex) -> None:
+    """``run_inprocess``'s log row (``TRACE_CHANNELS``) of the tick at ``t`` (``m_ypr``: the
+    measured attitude)."""
     p, v, ypr = buf[0:3], buf[3:6], buf[OUT_YPR:OUT_YPR + 3]
     row[0] = t
     c = _copy(row, 1, p)
@@ -238,7 +250,7 @@ def _trace_row(row: F64Array, t: float, buf: F64Array, tel: F64Array, meas: F64A
     c = _put(row, c, tel, ix.ref_p_ned)
     c = _put(row, c, tel, ix.ypr_desired)
     c = _put(row, c, meas, ix.obs_belief)
-    c = _copy(row, c, ypr)  # (the attitude estimate: the truth)
+    c = _copy(row, c, m_ypr)  # (the attitude estimate: the measurement)
     c = _put(row, c, tel, ix.u)
     c = _copy(row, c, ws[WS_U_ACHIEVED:WS_U_ACHIEVED + 4])
     c = _copy(row, c, ws[WS_ROTOR_CMD:WS_ROTOR_CMD + 4])

@@ -185,6 +185,11 @@ def sitl_refusal(spec: FlightSpec) -> str | None:
     if any(v != 0.0 for v in (*spec.initial_p_ned_m, *spec.initial_ypr_rad)):
         return "its initial position or attitude is not zero and the simulator process " \
                "starts at rest at the origin"
+    if any(v != 0.0 for v in spec.sensor_noise):
+        return ("its measurements have white noise (sensor_noise = "
+                + ", ".join(f"{v:.4g}" for v in spec.sensor_noise) + ") and the two processes "
+                "fly the simulator's ideal sensors without it (its realistic sensors are "
+                "another model: biases, random walks, rates, delays)")
     return None
 
 

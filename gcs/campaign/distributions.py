@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.lab.measurement_noise import SENSOR_NOISE_NAMES
 from gcs.lab.scenarios import FlightSpec
 from gcs.lab.trajectories import NAMED
 from protocols.vehicle import MODEL_SCALE_NAMES
@@ -32,8 +33,13 @@ RANGED: dict[str, tuple[str, ...]] = {
     "wind_ned_m_s": ("n", "e", "d"),  # steady translational wind, m/s, NED
     "initial_p_ned_m": ("n", "e", "d"),  # the plant's position at t = 0, m, NED
     "initial_ypr_rad": ("yaw", "pitch", "roll"),  # the plant's attitude at t = 0, rad
+    "sensor_noise": SENSOR_NOISE_NAMES,  # white measurement noise's standard deviations
 }
 """The drawn groups and their components: each component a uniform range."""
+
+DRAWN_LAST = ("sensor_noise",)
+"""Groups drawn after the choices (``adaptive``, ``trajectory``), so that a distribution
+without them draws every run as before they existed."""
 
 FIXED: dict[str, tuple[float, float, float]] = {
     # name -> (default, least, greatest): the same for every run
@@ -49,6 +55,7 @@ DEFAULT_RANGES: dict[str, dict[str, tuple[float, float]]] = {
     "wind_ned_m_s": {k: (0.0, 0.0) for k in RANGED["wind_ned_m_s"]},
     "initial_p_ned_m": {k: (0.0, 0.0) for k in RANGED["initial_p_ned_m"]},
     "initial_ypr_rad": {k: (0.0, 0.0) for k in RANGED["initial_ypr_rad"]},
+    "sensor_noise": {k: (0.0, 0.0) for k in RANGED["sensor_noise"]},
 }
 
 LIMITS: dict[str, tuple[float, float]] = {
@@ -58,12 +65,14 @@ LIMITS: dict[str, tuple[float, float]] = {
     "wind_ned_m_s": (-50.0, 50.0),
     "initial_p_ned_m": (-1000.0, 1000.0),
     "initial_ypr_rad": (-math.pi / 2 + 1e-3, math.pi / 2 - 1e-3),
+    "sensor_noise": (0.0, 10.0),
 }
 
 PARAMETERS: tuple[str, ...] = (
-    *(f"{g}.{c}" for g, comps in RANGED.items() for c in comps),
+    *(f"{g}.{c}" for g, comps in RANGED.items() if g not in DRAWN_LAST for c in comps),
     "adaptive",  # 1.0: the adaptive wind-moment estimator runs
     "trajectory",  # a name of ``NAMED``
+    *(f"{g}.{c}" for g in DRAWN_LAST for c in RANGED[g]),
 )
 """A run's drawn parameters (the campaign table's columns), in the order they are drawn."""
 
@@ -231,17 +240,21 @@ def draw(dist: Distribution, seed: int) -> dict[str, Any]:
     """One run's parameters (``PARAMETERS``) from a Generator on ``seed`` alone."""
     rng = np.random.default_rng(seed)
     out: dict[str, Any] = {}
-    for group, comps in RANGED.items():
-        for comp in comps:
+    for name in PARAMETERS:
+        if name == "adaptive":
+            out[name] = float(dist.adaptive[int(rng.integers(len(dist.adaptive)))])
+        elif name == "trajectory":
+            out[name] = dist.trajectories[int(rng.integers(len(dist.trajectories)))]
+        else:
+            group, _, comp = name.partition(".")
             lo, hi = dist.ranges[group][comp]
-            out[f"{group}.{comp}"] = float(rng.uniform(lo, hi))
-    out["adaptive"] = float(dist.adaptive[int(rng.integers(len(dist.adaptive)))])
-    out["trajectory"] = dist.trajectories[int(rng.integers(len(dist.trajectories)))]
+            out[name] = float(rng.uniform(lo, hi))
     return out
 
 
 def spec_of(dist: Distribution, params: dict[str, Any], seed: int) -> FlightSpec:
-    """The flight of one run's drawn ``params`` (ideal measurements, x/y open: the paper)."""
+    """The flight of one run's drawn ``params`` (measurements from the truth with the drawn
+    white noise, x/y open: the paper's); its noise is keyed by ``seed``."""
     def vec(group: str) -> tuple[float, ...]:
         return tuple(float(params[f"{group}.{c}"]) for c in RANGED[group])
 
@@ -250,6 +263,7 @@ def spec_of(dist: Distribution, params: dict[str, Any], seed: int) -> FlightSpec
     wn, we, wd = vec("wind_ned_m_s")
     pn, pe, pd = vec("initial_p_ned_m")
     yaw, pitch, roll = vec("initial_ypr_rad")
+    s_angle, s_rate, s_z, s_vz = vec("sensor_noise")
     return FlightSpec(scenario="campaign", duration_s=dist.duration_s,
                       control_rate_hz=dist.control_rate_hz,
                       physics_rate_hz=dist.physics_rate_hz, log_rate_hz=dist.log_rate_hz,
@@ -257,7 +271,7 @@ def spec_of(dist: Distribution, params: dict[str, Any], seed: int) -> FlightSpec
                       adaptive=bool(params["adaptive"]), trajectory=str(params["trajectory"]),
                       seed=seed, ground=dist.ground, wind_ned_m_s=(wn, we, wd),
                       initial_p_ned_m=(pn, pe, pd), initial_ypr_rad=(yaw, pitch, roll),
-                      xy_loop="open")
+                      sensor_noise=(s_angle, s_rate, s_z, s_vz), xy_loop="open")
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,16 @@ from autopilot.control.base import Setpoint
 from autopilot.core import FlightCore
 from gcs.figures import write_figures
 from gcs.flightlog import CHANNELS, FlightLog, summarize, write_summary
+from gcs.lab.measurement_noise import CHANNELS as NOISE_CHANNELS
+from gcs.lab.measurement_noise import (
+    OUT_VZ,
+    OUT_YPR,
+    OUT_YPR_RATE,
+    OUT_Z,
+    measure,
+    noise_key,
+    sigmas,
+)
 from gcs.lab.scenarios import FlightSpec
 from gcs.lab.trajectories import get_trajectory
 from simulator.plant import Plant, PlantConfig
@@ -35,13 +45,16 @@ class FlightResult:
 
 
 def run_inprocess(spec: FlightSpec) -> FlightResult:
-    """Fly ``spec`` with ideal measurements from the plant's truth (the paper's setting)."""
+    """Fly ``spec`` with ideal measurements from the plant's truth (the paper's setting), plus
+    the white noise of ``spec.sensor_noise`` on the angles, rates, z and vz the controller
+    measures (``gcs.lab.measurement_noise.measure``, keyed by ``spec.seed``)."""
     if spec.sensors != "ideal" or spec.estimator != "truth":
         raise ValueError("the in-process runner measures from truth: use --sensors ideal "
                          "--estimator truth, or fly the two-process SITL (gcs demo)")
     if spec.gps_loss is not None or spec.gps_receiver != "m9n":
         raise ValueError("the in-process runner has no GPS: --gps-loss and --gps-receiver fly "
                          "through the two processes (gcs demo)")
+    sigma = sigmas(spec.sensor_noise)
     trajectory = get_trajectory(spec.trajectory)
     plant_vehicle = spec.plant_vehicle()
     model = spec.model_vehicle()
@@ -67,6 +80,9 @@ def run_inprocess(spec: FlightSpec) -> FlightResult:
     p_true, v_true = plant.p_ned_view, plant.v_ned_view
     ypr, ypr_rate, omega = plant.ypr_view, plant.ypr_rate_view, plant.omega_frd_view
     step_core, step_plant = core.step_inplace, plant.step
+    key = noise_key(spec.seed)
+    measured = np.zeros(NOISE_CHANNELS)  # the tick's measurement: the truth plus its noise
+    m_ypr, m_ypr_rate = measured[OUT_YPR:OUT_YPR + 3], measured[OUT_YPR_RATE:OUT_YPR_RATE + 3]
 
     wall0 = time.perf_counter()
     # The log: one table, each channel a block of its columns (in CHANNELS order).
@@ -75,14 +91,15 @@ def run_inprocess(spec: FlightSpec) -> FlightResult:
     for k in range(n_steps + 1):
         t = k * dt
         trajectory(t, out=sp)
-        mix = step_core(t, dt, ypr, ypr_rate, omega, p_true[2], v_true[2], sp, p_true, v_true,
-                        1)  # (ideal measurements: the navigation estimate is the truth)
+        measure(key, k, sigma, ypr, ypr_rate, p_true[2], v_true[2], measured)
+        mix = step_core(t, dt, m_ypr, m_ypr_rate, omega, measured[OUT_Z], measured[OUT_VZ], sp,
+                        p_true, v_true, 1)  # (the navigation estimate is the truth)
         if k % decim == 0 or k == n_steps:
             tel = tel_views if tel_views is not None else ctrl.telemetry()
             t_now[0] = t
             np.concatenate((t_now, p_true, v_true, ypr, tel["ref_p_ned"], tel["ypr_desired"],
                             core.observer_belief_view,  # at t, before this tick's update
-                            ypr, tel["u"], mix.u_achieved, mix.rotor_cmd,
+                            m_ypr, tel["u"], mix.u_achieved, mix.rotor_cmd,
                             tel["wind_moment_estimate_frd"], wind_true, tel["s"],
                             p_true, v_true, no_var),  # (the estimate: the truth)
                            out=table[row])

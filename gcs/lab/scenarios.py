@@ -53,6 +53,10 @@ class FlightSpec:
     model_scales: tuple[float, float, float, float, float] | None = None
     initial_p_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the plant at t = 0
     initial_ypr_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # The in-process flight's white measurement noise, standard deviations of the measured
+    # angles (rad), their rates (rad/s), z (m) and vz (m/s) (gcs.lab.measurement_noise,
+    # keyed by ``seed``); zero: the truth (the paper's setting).
+    sensor_noise: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
     def as_dict(self, names: Iterable[str] | None = None) -> dict[str, Any]:
         """The fields (those in ``names``, default all) as JSON-ready values."""
