@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.campaign.distributions import Distribution, distribution_from_dict
+from gcs.campaign.batch import MAX_THREADS, fly_batch
+from gcs.campaign.distributions import Distribution, campaign_run, distribution_from_dict
 from gcs.campaign.metrics import METRICS
 from gcs.campaign.run import Chunk, ChunkResult, fly_chunk, local_cluster, run_campaign
 
@@ -49,6 +50,22 @@ def test_a_killed_worker_costs_its_chunk_and_the_result_is_one_machines(tmp_path
     for p, v in here.params.items():
         assert list(there.params[p]) == list(v)
     assert there.vehicle_steps == here.vehicle_steps == 6 * 250
+
+
+def test_workers_start_safe_after_this_process_ran_a_parallel_kernel() -> None:
+    """numba terminates a forked child of a process that ran a parallel kernel (GNU OpenMP is
+    not fork-safe) when the child runs one: the workers are spawned, none dies."""
+    from dask.distributed import Client
+
+    dist = distribution_from_dict(DIST)
+    fly_batch([campaign_run(dist, 3, i).spec for i in range(2)], threads=MAX_THREADS)
+    with local_cluster(2) as cluster, Client(cluster) as client:
+        before = client.run(os.getpid)
+        there = run_campaign(dist, 3, 4, scheduler=cluster.scheduler_address, chunk_runs=1)
+        after = client.run(os.getpid)
+    assert after == before  # (a worker that died was restarted under another pid)
+    np.testing.assert_array_equal(there.metrics["t_end_s"], np.full(4, 0.5))
+    assert there.execution["chunk_cpu_time_s"] > 0.0
 
 
 def test_replay_through_the_two_processes_matches(tmp_path: Path,

@@ -7,8 +7,8 @@ come back (``as_completed``), each chunk's rows once (``Collector``).
 
 Where the chunks run:
 - ``workers=0``: in this process, one after the other;
-- default: a ``dask.distributed.LocalCluster`` of ``workers`` worker processes (one thread
-  each) on this machine;
+- default: a ``dask.distributed.LocalCluster`` of ``workers`` spawned worker processes (one
+  thread each) on this machine;
 - ``scheduler=ADDRESS``: an existing Dask cluster.
 
 A lost worker costs only its chunk: the scheduler runs the chunks that were on it again on
@@ -71,6 +71,8 @@ class ChunkResult:
     metrics: dict[str, np.ndarray]
     vehicle_steps: int
     wall_time_s: float
+    cpu_time_s: float = 0.0
+    """The CPU time of the process while it flew the chunk (its threads, its worker's own)."""
 
 
 def fly_chunk(dist: Distribution, campaign_seed: int, chunk: Chunk,
@@ -78,13 +80,15 @@ def fly_chunk(dist: Distribution, campaign_seed: int, chunk: Chunk,
     """Fly the chunk's runs in one batch on ``threads`` threads (``fly_batch``'s); its
     numbers are a pure function of the first three arguments."""
     runs = [campaign_run(dist, campaign_seed, i) for i in range(chunk.start, chunk.stop)]
+    cpu0 = time.process_time()
     result = fly_batch([r.spec for r in runs], threads=threads)
+    cpu = time.process_time() - cpu0
     return ChunkResult(chunk=chunk, seeds=[r.seed for r in runs],
                        params={p: [r.params[p] for r in runs] for p in PARAMETERS},
                        metrics={m: np.asarray(result.metrics[m], dtype=np.float64)
                                 for m in METRICS},
                        vehicle_steps=int(result.vehicle_steps),
-                       wall_time_s=float(result.wall_time_s))
+                       wall_time_s=float(result.wall_time_s), cpu_time_s=cpu)
 
 
 ChunkTask = Callable[[Distribution, int, Chunk, int | None], ChunkResult]
@@ -117,6 +121,10 @@ class Collector:
             metrics={m: np.full(runs, np.nan) for m in METRICS})
         self.done: set[int] = set()
         self.duplicates = 0
+        self.chunk_wall_time_s = 0.0
+        """The chunks' own flying time (``ChunkResult.wall_time_s``), summed."""
+        self.chunk_cpu_time_s = 0.0
+        """Their CPU time (``ChunkResult.cpu_time_s``), summed."""
 
     def add(self, r: ChunkResult) -> bool:
         """Put ``r``'s rows in the table; False (and nothing changed) for a chunk already in."""
@@ -130,6 +138,8 @@ class Collector:
         for m, arr in r.metrics.items():
             self.result.metrics[m][rows] = arr
         self.result.vehicle_steps += r.vehicle_steps
+        self.chunk_wall_time_s += r.wall_time_s
+        self.chunk_cpu_time_s += r.cpu_time_s
         self.done.add(r.chunk.index)
         return True
 
@@ -201,22 +211,30 @@ def _results_dask(client: Any, task: ChunkTask, dist: Distribution, seed: int,
 def local_cluster(n_workers: int) -> Any:
     """A ``dask.distributed.LocalCluster`` of ``n_workers`` worker processes, one thread each.
 
-    On Linux the workers are forked from this process (dask's default spawns them): they start
-    with its modules and loaded kernels instead of importing and loading them again each."""
+    The workers are spawned, fresh interpreters, never forked from this process: numba's
+    OpenMP threading layer (GNU libgomp) is not fork-safe, and numba terminates a forked child
+    of a process that has run a parallel kernel when the child runs one (``fly_fleet``), even on
+    one thread. ``warm_workers`` then loads the kernels in each."""
     import dask
     from dask.distributed import LocalCluster
 
-    method = "fork" if sys.platform.startswith("linux") else "spawn"
-    with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+    with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
         return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                             dashboard_address=None)
 
 
 def warm_up(dist: Distribution, campaign_seed: int) -> None:
-    """Fly run 0 for two control ticks here, on one thread: its kernels loaded once, before
-    the workers fork (one thread: no parallel pool is asked for before the fork)."""
+    """Fly run 0 for two control ticks here, on one thread: the batch's kernels loaded (from
+    numba's cache, or compiled) before the first chunk."""
     spec = campaign_run(dist, campaign_seed, 0).spec
     fly_batch([replace(spec, duration_s=2.0 / spec.control_rate_hz)], threads=1)
+
+
+def warm_workers(client: Any, dist: Distribution, campaign_seed: int) -> None:
+    """``warm_up`` on every worker of ``client``'s cluster at once, before the campaign's clock
+    starts: each worker's first chunk then flies instead of loading kernels (a worker that
+    joins later loads them in its first chunk)."""
+    client.run(warm_up, dist, campaign_seed)
 
 
 def run_campaign(dist: Distribution, campaign_seed: int, runs: int, *,
@@ -254,10 +272,10 @@ def run_campaign(dist: Distribution, campaign_seed: int, runs: int, *,
                                        f"{exc}") from None
                 where["where"] = f"dask scheduler {scheduler}"
             else:
-                warm_up(dist, campaign_seed)
                 cluster = local_cluster(n_workers)
                 client = Client(cluster)
                 where["where"] = f"local dask cluster of {n_workers} worker processes"
+            warm_workers(client, dist, campaign_seed)
             where["workers"] = len(client.scheduler_info().get("workers", {}))
         wall0 = time.perf_counter()
         results = (_results_here(task, dist, campaign_seed, todo) if client is None
@@ -277,5 +295,7 @@ def run_campaign(dist: Distribution, campaign_seed: int, runs: int, *,
         raise RuntimeError(f"campaign: {missing} chunk(s) of {len(todo)} came back with no "
                            "result")
     where["duplicate_results_ignored"] = collector.duplicates
+    where["chunk_wall_time_s"] = collector.chunk_wall_time_s
+    where["chunk_cpu_time_s"] = collector.chunk_cpu_time_s
     collector.result.execution = where
     return collector.result
