@@ -23,16 +23,14 @@ from gcs.campaign.distributions import (
     distribution_from_dict,
     draw,
 )
-from gcs.campaign.metrics import METRICS, metrics_from_summary
+from gcs.campaign.metrics import metrics_from_summary
 from gcs.cli import main
 from gcs.flightlog import CHANNELS
 from gcs.lab.measurement_noise import CHANNELS as NOISE_CHANNELS
 from gcs.lab.measurement_noise import draws, measure, noise_key, sigmas
 from gcs.lab.reproduce import run_inprocess
 from gcs.lab.scenarios import SCENARIOS, FlightSpec
-
-RMS_RTOL = 1e-12
-"""The rms values: the same squares summed in another order (tests/test_batch.py)."""
+from tests.test_batch import _assert_metrics
 
 SIGMA = (0.004, 0.02, 0.01, 0.03)
 """angle rad, rate rad/s, z m, vz m/s: a few times an MEMS IMU's and a baro's white noise."""
@@ -42,15 +40,6 @@ def _wind(duration_s: float = 2.0, **kw: object) -> FlightSpec:
     _, moment, adaptive = SCENARIOS["wind"]
     return replace(FlightSpec(scenario="wind", duration_s=duration_s, wind_moment_frd_nm=moment,
                               adaptive=adaptive, ground=False), **kw)
-
-
-def _same_metrics(got: dict[str, float], want: dict[str, float]) -> None:
-    for name in METRICS:
-        if name.endswith(".rms"):
-            assert got[name] == pytest.approx(want[name], rel=RMS_RTOL, abs=0.0), name
-        else:
-            assert got[name] == want[name] or (math.isnan(got[name]) and math.isnan(want[name])), (
-                name, got[name], want[name])
 
 
 def test_the_normals_have_mean_0_std_1_and_no_correlation() -> None:
@@ -118,7 +107,7 @@ def test_a_noisy_run_is_the_same_alone_and_in_a_batch_of_any_order() -> None:
     specs = [_wind(seed=10 + i, sensor_noise=s) for i, s in enumerate(sigmas_)]
     ref = run_inprocess(specs[0])
     res = fly_batch(specs, trace_runs=[0], trace_rate_hz=specs[0].log_rate_hz)
-    _same_metrics(res.run(0), metrics_from_summary(ref.summary))
+    _assert_metrics(res.run(0), metrics_from_summary(ref.summary))
     for name in CHANNELS:  # the whole log, bit for bit
         np.testing.assert_array_equal(res.traces[0][name], ref.log[name], err_msg=name)
     flipped = fly_batch(specs[::-1], threads=1)

@@ -44,10 +44,10 @@ from gcs.campaign.metrics import ERROR_AXES, METRICS, OBSERVER_AXES, BatchResult
 from gcs.flightlog import CHANNELS, FlightLog
 from gcs.lab.measurement_noise import CHANNELS as NOISE_CHANNELS
 from gcs.lab.measurement_noise import noise_key, sigmas
+from gcs.lab.reproduce import build_flight
 from gcs.lab.scenarios import FlightSpec
 from gcs.lab.trajectories import KERNEL_CODES
 from protocols.vehicle import VehicleParams, load_vehicle
-from simulator.plant import Plant, PlantConfig
 
 MAX_THREADS: int = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]
 """The most threads ``fly_batch`` runs (numba's pool: the CPUs, or ``NUMBA_NUM_THREADS``)."""
@@ -157,14 +157,7 @@ def _vehicle_rows(spec: FlightSpec, vehicle: VehicleParams, model: VehicleParams
                   ) -> tuple[np.ndarray, ...]:
     """One run's (plant_buf, plant_prm, par, st, tel, u, foh, mix_ws, obs_x, meas), set up as
     ``run_inprocess`` sets up its flight (``vehicle``, ``model``: the spec's plant and model)."""
-    plant = Plant(vehicle,
-                  PlantConfig(physics_rate_hz=spec.physics_rate_hz,
-                              disturbance_moment_frd_nm=spec.wind_moment_frd_nm,
-                              wind_ned_m_s=spec.wind_ned_m_s, ground=spec.ground),
-                  p_ned=spec.initial_p_ned_m, ypr=spec.initial_ypr_rad)
-    core = FlightCore(make_controller(spec.controller, model, adaptive=spec.adaptive,
-                                      gamma=spec.gamma, xy_loop=spec.xy_loop), model)
-    core.reset(0.0, plant.ypr, plant.p_ned)
+    plant, core = build_flight(spec, vehicle, model)
     ctrl = core.kernel_controller()
     assert ctrl is not None  # (check_spec: the paper's controller)
     foh, par, st, tel, u = ctrl.kernel_state(0.0, 1.0 / spec.control_rate_hz)

@@ -35,6 +35,7 @@ from gcs.lab.measurement_noise import (
 )
 from gcs.lab.scenarios import FlightSpec
 from gcs.lab.trajectories import get_trajectory
+from protocols.vehicle import VehicleParams
 from simulator.plant import Plant, PlantConfig
 
 
@@ -42,6 +43,21 @@ from simulator.plant import Plant, PlantConfig
 class FlightResult:
     log: FlightLog
     summary: dict[str, Any]
+
+
+def build_flight(spec: FlightSpec, vehicle: VehicleParams, model: VehicleParams
+                 ) -> tuple[Plant, FlightCore]:
+    """``spec``'s plant (of ``vehicle``, at its initial state) and flight core (its controller
+    on ``model``), reset at t = 0: the set-up of ``run_inprocess`` and of each run of the
+    batched flight (``gcs.campaign.batch``)."""
+    plant = Plant(vehicle, PlantConfig(physics_rate_hz=spec.physics_rate_hz,
+                                       disturbance_moment_frd_nm=spec.wind_moment_frd_nm,
+                                       wind_ned_m_s=spec.wind_ned_m_s, ground=spec.ground),
+                  p_ned=spec.initial_p_ned_m, ypr=spec.initial_ypr_rad)
+    core = FlightCore(make_controller(spec.controller, model, adaptive=spec.adaptive,
+                                      gamma=spec.gamma, xy_loop=spec.xy_loop), model)
+    core.reset(0.0, plant.ypr, plant.p_ned)
+    return plant, core
 
 
 def run_inprocess(spec: FlightSpec) -> FlightResult:
@@ -56,16 +72,7 @@ def run_inprocess(spec: FlightSpec) -> FlightResult:
                          "through the two processes (gcs demo)")
     sigma = sigmas(spec.sensor_noise)
     trajectory = get_trajectory(spec.trajectory)
-    plant_vehicle = spec.plant_vehicle()
-    model = spec.model_vehicle()
-    plant = Plant(plant_vehicle, PlantConfig(physics_rate_hz=spec.physics_rate_hz,
-                                             disturbance_moment_frd_nm=spec.wind_moment_frd_nm,
-                                             wind_ned_m_s=spec.wind_ned_m_s,
-                                             ground=spec.ground),
-                  p_ned=spec.initial_p_ned_m, ypr=spec.initial_ypr_rad)
-    core = FlightCore(make_controller(spec.controller, model, adaptive=spec.adaptive,
-                                      gamma=spec.gamma, xy_loop=spec.xy_loop), model)
-    core.reset(0.0, plant.ypr, plant.p_ned)
+    plant, core = build_flight(spec, spec.plant_vehicle(), spec.model_vehicle())
     wind_true = np.array(spec.wind_moment_frd_nm, dtype=np.float64)
     no_var = np.full(3, np.nan)  # (the truth as estimate publishes no covariance)
 
