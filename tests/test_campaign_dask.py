@@ -10,8 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.campaign.batch import MAX_THREADS, fly_batch
-from gcs.campaign.distributions import Distribution, campaign_run, distribution_from_dict
+from gcs.campaign.distributions import Distribution, distribution_from_dict
 from gcs.campaign.metrics import METRICS
 from gcs.campaign.run import Chunk, ChunkResult, fly_chunk, local_cluster, run_campaign
 
@@ -36,13 +35,20 @@ def test_a_killed_worker_costs_its_chunk_and_the_result_is_one_machines(tmp_path
     from dask.distributed import Client
 
     dist = distribution_from_dict(DIST)
-    here = run_campaign(dist, 21, 6, workers=0, chunk_runs=2)  # (its kernels: loaded here)
+    # (flown here by the parallel kernel: this process has used GNU OpenMP, and numba
+    # terminates a forked child of it that runs a parallel kernel: the workers are spawned)
+    here = run_campaign(dist, 21, 6, workers=0, chunk_runs=2)
     marker = tmp_path / "killed"
     with local_cluster(2) as cluster, Client(cluster) as client:
         pids_before = set(client.run(os.getpid).values())
         there = run_campaign(dist, 21, 6, scheduler=cluster.scheduler_address, chunk_runs=2,
                              task=_killing_task(marker, victim=1))
+        pids_after = set(client.run(os.getpid).values())
     assert marker.exists() and int(marker.read_text()) in pids_before
+    # only the killed worker is gone: the other flew its chunks in its first process (its
+    # restart may not have joined yet)
+    assert pids_before - pids_after == {int(marker.read_text())}
+    assert there.execution["chunk_cpu_time_s"] > 0.0
     assert there.execution["chunks"] == 3 and there.execution["duplicate_results_ignored"] == 0
     np.testing.assert_array_equal(there.seeds, here.seeds)
     for m in METRICS:
@@ -50,22 +56,6 @@ def test_a_killed_worker_costs_its_chunk_and_the_result_is_one_machines(tmp_path
     for p, v in here.params.items():
         assert list(there.params[p]) == list(v)
     assert there.vehicle_steps == here.vehicle_steps == 6 * 250
-
-
-def test_workers_start_safe_after_this_process_ran_a_parallel_kernel() -> None:
-    """numba terminates a forked child of a process that ran a parallel kernel (GNU OpenMP is
-    not fork-safe) when the child runs one: the workers are spawned, none dies."""
-    from dask.distributed import Client
-
-    dist = distribution_from_dict(DIST)
-    fly_batch([campaign_run(dist, 3, i).spec for i in range(2)], threads=MAX_THREADS)
-    with local_cluster(2) as cluster, Client(cluster) as client:
-        before = client.run(os.getpid)
-        there = run_campaign(dist, 3, 4, scheduler=cluster.scheduler_address, chunk_runs=1)
-        after = client.run(os.getpid)
-    assert after == before  # (a worker that died was restarted under another pid)
-    np.testing.assert_array_equal(there.metrics["t_end_s"], np.full(4, 0.5))
-    assert there.execution["chunk_cpu_time_s"] > 0.0
 
 
 def test_replay_through_the_two_processes_matches(tmp_path: Path,
