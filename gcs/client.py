@@ -95,6 +95,8 @@ FLOW_REPORT_S = 0.05  # flow control: SIM_CLOCK_CONSUMED at least this often (wa
 TRUTH_SILENCE_S = 2.0  # the truth link's lock may move after its simulator was this long silent
 TRY_GUARD = 20.0  # a command try lasts at most this many times its timeout (wall)
 STATE_RESEND_S = 0.5  # request_simulator_state: the request again after this long unanswered
+GATHER_S = 0.001  # poll drains at most this often (wall): the datagrams between gather in the
+# socket buffers, and one run of many costs the decoder far less than many runs of a few
 
 
 class GcsError(RuntimeError):
@@ -162,7 +164,8 @@ class GcsClient:
                  tlog: TlogWriter | None = None, heartbeat_period_s: float = 1.0,
                  api_port: int | None = None, truth_port: int | None = None,
                  flow_lead_s: float = 0.0, signing: Signing | None = None,
-                 simulator_addr: tuple[str, int] | None = None) -> None:
+                 simulator_addr: tuple[str, int] | None = None,
+                 gather_s: float = GATHER_S) -> None:
         self.instance = instance
         self.signing = signing
         self.signing_refused = 0  # API-link messages dropped by ``signing.check``
@@ -186,6 +189,10 @@ class GcsClient:
         self._rx_view = memoryview(self._rx)  # type: ignore[arg-type]
         self._dgrams = np.zeros((_RX_DATAGRAMS, 3), dtype=np.int64)
         self.heartbeat_period_s = heartbeat_period_s
+        self.gather_s = gather_s
+        """Wall s between drains at least (``poll``): a run of telemetry that arrives sooner
+        waits in the socket buffers for the rest of it (0: every datagram at once)."""
+        self._drained_wall = -math.inf
         # Flow control of a lockstep simulator (SIM_CLOCK_CONSUMED on its truth link): > 0, it
         # may run at most this much sim time ahead of what this client has taken in
         self.flow_lead_s = flow_lead_s
@@ -318,6 +325,12 @@ class GcsClient:
             self.send_heartbeat()
         n = 0
         ready = [(key.fileobj, key.data) for key, _ in self._sel.select(timeout)]
+        if ready:
+            wait = self._drained_wall + self.gather_s - time.monotonic()
+            if wait > 0.0:
+                time.sleep(wait)
+                ready = [(key.fileobj, key.data) for key, _ in self._sel.select(0.0)]
+            self._drained_wall = time.monotonic()
         for _ in range(64):  # bounded drain: runs of up to _RX_DATAGRAMS datagrams
             nd = 0
             for sock, link in ready:
