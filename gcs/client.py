@@ -40,22 +40,25 @@ import math
 import selectors
 import socket
 import struct
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from gcs import rxbatch as rx
 from gcs.tlog import LINK_API, LINK_TRUTH, TlogWriter
 from protocols import mavlink as _wire
 from protocols import param_wire as pp
-from protocols import ports, px4_modes
+from protocols import ports, px4_modes, udp_io
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec, MavMessage
 from protocols.signing import Signing, load_key
 from protocols.types import F64Array
+from protocols.udp_io import c_recv, c_recvfrom
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = int(mav.MAV_COMP_ID_MISSIONPLANNER)  # 190
@@ -97,6 +100,44 @@ TRY_GUARD = 20.0  # a command try lasts at most this many times its timeout (wal
 STATE_RESEND_S = 0.5  # request_simulator_state: the request again after this long unanswered
 GATHER_S = 0.001  # poll drains at most this often (wall): the datagrams between gather in the
 # socket buffers, and one run of many costs the decoder far less than many runs of a few
+
+
+@njit(cache=True, nogil=True)
+def drain_kernel(fd: int, buf: Any, off: int, limit: int, dgrams: Any, nd: int, link: int,
+                 sender_len: int, peer_sa: Any, sa: Any, sa_len: Any) -> tuple[int, int, int]:
+    """Datagrams of the non-blocking socket ``fd`` received into ``buf`` from ``off`` (each
+    with room for ``_MAX_DATAGRAM_IN`` bytes) and listed in ``dgrams`` from row ``nd``
+    (offset, length, ``link``), until a receive finds nothing (or fails: the caller's receive
+    after it tells which), the rows are full or the offset passes ``limit``. ``sender_len`` >=
+    0: only datagrams from ``peer_sa[:sender_len]`` are listed (0: none); one from any other
+    sender stops the run, received at the returned offset but not listed, its sender in
+    ``sa[:sa_len[0]]``. Returns (rows listed, the next offset, the other sender's datagram's
+    length or -1)."""
+    while nd < dgrams.shape[0] and off <= limit:
+        if sender_len < 0:
+            n = c_recv(fd, buf, off, _MAX_DATAGRAM_IN, 0)
+        else:
+            sa_len[0] = sa.size
+            n = c_recvfrom(fd, buf, off, _MAX_DATAGRAM_IN, 0, sa, sa_len)
+        if n < 0:
+            return nd, off, -1
+        if sender_len >= 0:
+            same = int(sa_len[0]) == sender_len and sender_len > 0
+            for i in range(sender_len):
+                same = same and sa[i] == peer_sa[i]
+            if not same:
+                return nd, off, n
+        dgrams[nd, 0], dgrams[nd, 1], dgrams[nd, 2] = off, n, link
+        off += n
+        nd += 1
+    return nd, off, -1
+
+
+def _sockaddr_host_port(sa: np.ndarray, n: int) -> tuple[str, int] | None:
+    """The (IPv4 host, port) of the ``sockaddr_in`` bytes ``sa[:n]`` (None: not one)."""
+    if n < 8 or int.from_bytes(bytes(sa[:2]), sys.byteorder) != socket.AF_INET:
+        return None
+    return socket.inet_ntoa(bytes(sa[4:8])), int.from_bytes(bytes(sa[2:4]), "big")
 
 
 class GcsError(RuntimeError):
@@ -200,6 +241,10 @@ class GcsClient:
         self.truth_foreign = 0
         """Truth-port datagrams from another address than ``truth_peer``'s, dropped."""
         self._truth_heard = -math.inf  # wall time of the last datagram from ``truth_peer``
+        self._truth_sa = np.zeros(udp_io.SOCKADDR_BYTES, np.uint8)  # its sockaddr ...
+        self._truth_sa_len = 0  # ... and length (0: no peer yet)
+        self._sa = np.zeros(udp_io.SOCKADDR_BYTES, np.uint8)  # a datagram's sender
+        self._sa_len = np.zeros(1, np.uint32)
         self.simulator_addr = simulator_addr or (host, ports.simulator_port(instance))
         """Where ``request_simulator_state`` asks (the simulator's HIL port)."""
         self.simulator_answers = 0  # COMMAND_ACKs of state requests on the truth link
@@ -349,10 +394,31 @@ class GcsClient:
 
     def _receive(self, sock: socket.socket, link: int, nd: int) -> int:
         """Datagrams of ``sock`` appended to the run buffer (``nd`` datagrams in it so far)
-        until the socket is empty or the run full. Returns the datagrams in the run."""
+        until the socket is empty or the run full: through ``drain_kernel`` (one call for the
+        run of datagrams), each datagram from another sender than the truth link's locked peer
+        judged here (``_from_truth_peer``), the last receive here too (it tells an ICMP error
+        from an empty socket). Returns the datagrams in the run."""
         view, dg = self._rx_view, self._dgrams
         off = int(dg[nd - 1, 0] + dg[nd - 1, 1]) if nd else 0
         truth = link == LINK_TRUTH
+        if udp_io.AVAILABLE:
+            fd = sock.fileno()
+            while nd < _RX_DATAGRAMS and off <= _RX_BYTES:
+                n0 = nd
+                nd, off, other = drain_kernel(fd, self._rx, off, _RX_BYTES, dg, nd, link,
+                                              self._truth_sa_len if truth else -1,
+                                              self._truth_sa, self._sa, self._sa_len)
+                if truth and nd > n0:
+                    self._truth_heard = time.monotonic()
+                if other < 0:
+                    break
+                addr = _sockaddr_host_port(self._sa, int(self._sa_len[0]))
+                if addr is None or not self._from_truth_peer(addr, view[off:off + other]):
+                    self.truth_foreign += 1
+                    continue
+                dg[nd, 0], dg[nd, 1], dg[nd, 2] = off, other, link
+                off += other
+                nd += 1
         while nd < _RX_DATAGRAMS and off <= _RX_BYTES:
             try:
                 if truth:
@@ -379,6 +445,8 @@ class GcsClient:
                     or not self.codec._scan(bytes(data), _GCS_RX_TABLE)):
                 return False
             self.truth_peer = addr
+            n = udp_io.sockaddr_in(addr, self._truth_sa)
+            self._truth_sa_len = max(0, n)  # (the kernel lists the peer's datagrams)
         self._truth_heard = now
         return True
 
