@@ -14,7 +14,10 @@ For each rate, one after the other on the same machine:
   ``real_time_factor`` is the flight's sim time over the wall time from t0 to the end of the
   flight (the setup and the outputs written after it are not in it).
 
-Both sides fly with ideal sensors and the truth estimator (``make demo``'s flight). The ratio
+Both sides fly with ideal sensors and the truth estimator (``make demo``'s flight). CPU
+seconds, which mean something on a loaded machine too: the ground station's in its flight, the
+pair's alone (simulator + autopilot, start to exit) and the whole demo's (all three, start to
+exit: ``RUSAGE_CHILDREN``). The ratio
 ``demo / alone`` is what the ground station costs the pair: 1.0 means it keeps up completely.
 The machine is shared: compare the two columns of one row, not rows of different runs.
 
@@ -31,6 +34,7 @@ import argparse
 import json
 import math
 import os
+import resource
 import socket
 import subprocess
 import sys
@@ -44,10 +48,17 @@ from bench_lockstep import ROOT, run_once  # noqa: E402
 RX_BURST = 400
 
 
-def demo_rtf(rate_hz: float, duration_s: float) -> tuple[float, float, float]:
+def _children_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def demo_rtf(rate_hz: float, duration_s: float) -> tuple[float, float, float, float]:
     """(real-time factor of the flight, whole command's wall s, ground-station CPU s in the
-    flight) of one ``gcs demo`` with every output."""
+    flight, CPU s of the whole command: the ground station, the simulator and the autopilot
+    from start to exit) of one ``gcs demo`` with every output."""
     with tempfile.TemporaryDirectory() as tmp:
+        cpu0 = _children_cpu_s()
         t = time.monotonic()
         proc = subprocess.run(
             [sys.executable, "-m", "gcs", "demo", "--rate", f"{rate_hz:g}",
@@ -56,11 +67,12 @@ def demo_rtf(rate_hz: float, duration_s: float) -> tuple[float, float, float]:
             cwd=ROOT, capture_output=True, text=True, check=False,
         )  # fmt: skip
         wall = time.monotonic() - t
+        cpu = _children_cpu_s() - cpu0
         summary_path = Path(tmp) / "summary.json"
         if proc.returncode != 0 or not summary_path.is_file():
             raise RuntimeError(f"gcs demo failed ({proc.returncode}): {proc.stderr[-2000:]}")
         s = json.loads(summary_path.read_text())
-        return float(s["real_time_factor"]), wall, float(s["gcs_cpu_s"])
+        return float(s["real_time_factor"]), wall, float(s["gcs_cpu_s"]), cpu
 
 
 def receive_cpu_us(ticks: int) -> float:
@@ -135,17 +147,20 @@ def main() -> None:
     print(f"gcs demo against the processes alone, sensors ideal, estimator truth, "
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
     print(f"{'rate':>5s} {'sim s':>6s} {'alone x':>8s} {'demo x':>7s} {'demo/alone':>10s} "
-          f"{'demo wall s':>11s} {'gcs CPU s':>9s}")
+          f"{'demo wall s':>11s} {'gcs CPU s':>9s} {'pair CPU s':>10s} {'demo CPU s':>10s}")
     for rate, dur in zip(a.rates, durations, strict=True):
-        alone = max(run_once(rate, dur + 10.0, "ideal", "truth").flight_x
-                    for _ in range(a.repeats))
+        alone_runs = [run_once(rate, dur + 10.0, "ideal", "truth") for _ in range(a.repeats)]
+        best = max(alone_runs, key=lambda r: r.flight_x)
         runs = [demo_rtf(rate, dur) for _ in range(a.repeats)]
-        demo, wall, cpu = max(runs)
-        print(f"{rate:5g} {dur:6g} {alone:8.1f} {demo:7.1f} {demo / alone:10.2f} "
-              f"{wall:11.2f} {cpu:9.2f}")
+        demo, wall, cpu, demo_cpu = max(runs)
+        print(f"{rate:5g} {dur:6g} {best.flight_x:8.1f} {demo:7.1f} {demo / best.flight_x:10.2f} "
+              f"{wall:11.2f} {cpu:9.2f} {best.sim_cpu_s + best.ap_cpu_s:10.2f} {demo_cpu:10.2f}")
     print("alone x: bench_lockstep's flight x (40-95 % of the run); demo x: summary.json's "
           "real_time_factor (t0 to the end of the flight); demo wall s: the whole command "
-          "(start-up, setup, flight, outputs).")
+          "(start-up, setup, flight, outputs); gcs CPU s: the ground station's in its flight "
+          "(summary.json's gcs_cpu_s); pair CPU s: the simulator's and the autopilot's alone, "
+          "start to exit, 10 s more sim than the demo's flight; demo CPU s: the whole "
+          "command's three processes, start to exit.")
 
 
 if __name__ == "__main__":
