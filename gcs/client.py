@@ -4,8 +4,11 @@ The only module of the ground station with sockets. It binds, like MAVSDK, the A
 14540+N (the autopilot sends there from 14580+N) and the truth port 24560+N (the simulator's
 ground truth), and sends to the autopilot's 14580+N as system 255 / component 190.
 
-Single-threaded: ``poll(timeout)`` drains both sockets into one buffer and hands the run of
-datagrams to the compiled batch decoder (``gcs.rxbatch``): it checks the frames and the clocks,
+Single-threaded: ``poll(timeout)`` drains both sockets into one buffer, at most every
+``GATHER_S`` of wall time (a lockstep pair's telemetry waits in the socket buffers meanwhile:
+one run of many datagrams costs far less than a wake-up per datagram), with a compiled receive
+loop (``drain_kernel``), and hands the run of datagrams to the compiled batch decoder
+(``gcs.rxbatch``): it checks the frames and the clocks,
 builds the ``.tlog`` records of every frame (written in one call per run to an optional
 ``TlogWriter``, both directions, both links) and decodes the recorded streams into columns,
 which go to the ``batch_listeners`` (stream name -> structured rows); every other message
