@@ -23,9 +23,10 @@ The machine is shared: compare the two columns of one row, not rows of different
 
 ``--receive N`` also measures the receive path alone, in this process: N control ticks of the
 recorded streams (EULERFL_CONTROL, WIND_MOMENT_ESTIMATE, ACTUATOR_OUTPUT_STATUS on the API
-port, ODOMETRY on the truth port, one datagram each) sent over loopback in bursts of 400 to a
+port, ODOMETRY on the truth port, one datagram each) sent over loopback in bursts of 400
+(``--burst``: 4 is one control tick's telemetry, what a wake-up per tick takes in) to a
 ``GcsClient`` with a .tlog and a ``TelemetryCollector``, and the CPU time (not wall) of its
-``poll`` calls per datagram, after a warm-up.
+``poll`` calls per datagram, after a warm-up: a run's fixed cost shows as the difference.
 """
 
 from __future__ import annotations
@@ -75,7 +76,7 @@ def demo_rtf(rate_hz: float, duration_s: float) -> tuple[float, float, float, fl
         return float(s["real_time_factor"]), wall, float(s["gcs_cpu_s"]), cpu
 
 
-def receive_cpu_us(ticks: int) -> float:
+def receive_cpu_us(ticks: int, burst: int = RX_BURST) -> float:
     """CPU us per datagram of ``GcsClient.poll`` taking in the recorded streams (module doc)."""
     from gcs.client import GcsClient
     from gcs.telemetry_log import TelemetryCollector
@@ -102,7 +103,7 @@ def receive_cpu_us(ticks: int) -> float:
     inst = ports.find_free_instance(start=900)
     col = TelemetryCollector()
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    burst, warm = RX_BURST, 800
+    warm = 800
     with tempfile.TemporaryDirectory() as tmp, TlogWriter(Path(tmp) / "r.tlog") as tlog, \
             GcsClient(inst, tlog=tlog, heartbeat_period_s=math.inf) as client:
         client.listeners.append(col.add)
@@ -135,10 +136,12 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=1, help="runs of each per rate (best kept)")
     ap.add_argument("--receive", type=int, default=0, metavar="N",
                     help="also the receive path alone: N control ticks (see above)")
+    ap.add_argument("--burst", type=int, nargs="+", default=[RX_BURST], metavar="B",
+                    help=f"--receive: datagrams per burst (default {RX_BURST})")
     a = ap.parse_args()
-    if a.receive:
-        print(f"receive path: {receive_cpu_us(a.receive):.2f} CPU us per datagram "
-              f"({4 * a.receive} datagrams)")
+    for burst in a.burst if a.receive else []:
+        print(f"receive path, bursts of {burst}: {receive_cpu_us(a.receive, burst):.2f} CPU us "
+              f"per datagram ({4 * a.receive} datagrams)")
     durations = a.duration or [60.0 * 250.0 / r for r in a.rates]
     if len(durations) != len(a.rates):
         ap.error("--duration needs one value per rate")
