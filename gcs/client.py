@@ -4,8 +4,11 @@ The only module of the ground station with sockets. It binds, like MAVSDK, the A
 14540+N (the autopilot sends there from 14580+N) and the truth port 24560+N (the simulator's
 ground truth), and sends to the autopilot's 14580+N as system 255 / component 190.
 
-Single-threaded: ``poll(timeout)`` drains both sockets into one buffer and hands the run of
-datagrams to the compiled batch decoder (``gcs.rxbatch``): it checks the frames and the clocks,
+Single-threaded: ``poll(timeout)`` drains both sockets into one buffer, at most every
+``GATHER_S`` of wall time (a lockstep pair's telemetry waits in the socket buffers meanwhile:
+one run of many datagrams costs far less than a wake-up per datagram), with a compiled receive
+loop (``drain_kernel``), and hands the run of datagrams to the compiled batch decoder
+(``gcs.rxbatch``): it checks the frames and the clocks,
 builds the ``.tlog`` records of every frame (written in one call per run to an optional
 ``TlogWriter``, both directions, both links) and decodes the recorded streams into columns,
 which go to the ``batch_listeners`` (stream name -> structured rows); every other message
@@ -40,22 +43,25 @@ import math
 import selectors
 import socket
 import struct
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from gcs import rxbatch as rx
 from gcs.tlog import LINK_API, LINK_TRUTH, TlogWriter
 from protocols import mavlink as _wire
 from protocols import param_wire as pp
-from protocols import ports, px4_modes
+from protocols import ports, px4_modes, udp_io
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec, MavMessage
 from protocols.signing import Signing, load_key
 from protocols.types import F64Array
+from protocols.udp_io import c_recv, c_recvfrom
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = int(mav.MAV_COMP_ID_MISSIONPLANNER)  # 190
@@ -95,6 +101,46 @@ FLOW_REPORT_S = 0.05  # flow control: SIM_CLOCK_CONSUMED at least this often (wa
 TRUTH_SILENCE_S = 2.0  # the truth link's lock may move after its simulator was this long silent
 TRY_GUARD = 20.0  # a command try lasts at most this many times its timeout (wall)
 STATE_RESEND_S = 0.5  # request_simulator_state: the request again after this long unanswered
+GATHER_S = 0.001  # poll drains at most this often (wall): the datagrams between gather in the
+# socket buffers, and one run of many costs the decoder far less than many runs of a few
+
+
+@njit(cache=True, nogil=True)
+def drain_kernel(fd: int, buf: Any, off: int, limit: int, dgrams: Any, nd: int, link: int,
+                 sender_len: int, peer_sa: Any, sa: Any, sa_len: Any) -> tuple[int, int, int]:
+    """Datagrams of the non-blocking socket ``fd`` received into ``buf`` from ``off`` (each
+    with room for ``_MAX_DATAGRAM_IN`` bytes) and listed in ``dgrams`` from row ``nd``
+    (offset, length, ``link``), until a receive finds nothing (or fails: the caller's receive
+    after it tells which), the rows are full or the offset passes ``limit``. ``sender_len`` >=
+    0: only datagrams from ``peer_sa[:sender_len]`` are listed (0: none); one from any other
+    sender stops the run, received at the returned offset but not listed, its sender in
+    ``sa[:sa_len[0]]``. Returns (rows listed, the next offset, the other sender's datagram's
+    length or -1)."""
+    while nd < dgrams.shape[0] and off <= limit:
+        if sender_len < 0:
+            n = c_recv(fd, buf, off, _MAX_DATAGRAM_IN, 0)
+        else:
+            sa_len[0] = sa.size
+            n = c_recvfrom(fd, buf, off, _MAX_DATAGRAM_IN, 0, sa, sa_len)
+        if n < 0:
+            return nd, off, -1
+        if sender_len >= 0:
+            same = int(sa_len[0]) == sender_len and sender_len > 0
+            for i in range(sender_len):
+                same = same and sa[i] == peer_sa[i]
+            if not same:
+                return nd, off, n
+        dgrams[nd, 0], dgrams[nd, 1], dgrams[nd, 2] = off, n, link
+        off += n
+        nd += 1
+    return nd, off, -1
+
+
+def _sockaddr_host_port(sa: np.ndarray, n: int) -> tuple[str, int] | None:
+    """The (IPv4 host, port) of the ``sockaddr_in`` bytes ``sa[:n]`` (None: not one)."""
+    if n < 8 or int.from_bytes(bytes(sa[:2]), sys.byteorder) != socket.AF_INET:
+        return None
+    return socket.inet_ntoa(bytes(sa[4:8])), int.from_bytes(bytes(sa[2:4]), "big")
 
 
 class GcsError(RuntimeError):
@@ -162,7 +208,8 @@ class GcsClient:
                  tlog: TlogWriter | None = None, heartbeat_period_s: float = 1.0,
                  api_port: int | None = None, truth_port: int | None = None,
                  flow_lead_s: float = 0.0, signing: Signing | None = None,
-                 simulator_addr: tuple[str, int] | None = None) -> None:
+                 simulator_addr: tuple[str, int] | None = None,
+                 gather_s: float = GATHER_S) -> None:
         self.instance = instance
         self.signing = signing
         self.signing_refused = 0  # API-link messages dropped by ``signing.check``
@@ -186,6 +233,10 @@ class GcsClient:
         self._rx_view = memoryview(self._rx)  # type: ignore[arg-type]
         self._dgrams = np.zeros((_RX_DATAGRAMS, 3), dtype=np.int64)
         self.heartbeat_period_s = heartbeat_period_s
+        self.gather_s = gather_s
+        """Wall s between drains at least (``poll``): a run of telemetry that arrives sooner
+        waits in the socket buffers for the rest of it (0: every datagram at once)."""
+        self._drained_wall = -math.inf
         # Flow control of a lockstep simulator (SIM_CLOCK_CONSUMED on its truth link): > 0, it
         # may run at most this much sim time ahead of what this client has taken in
         self.flow_lead_s = flow_lead_s
@@ -193,6 +244,10 @@ class GcsClient:
         self.truth_foreign = 0
         """Truth-port datagrams from another address than ``truth_peer``'s, dropped."""
         self._truth_heard = -math.inf  # wall time of the last datagram from ``truth_peer``
+        self._truth_sa = np.zeros(udp_io.SOCKADDR_BYTES, np.uint8)  # its sockaddr ...
+        self._truth_sa_len = 0  # ... and length (0: no peer yet)
+        self._sa = np.zeros(udp_io.SOCKADDR_BYTES, np.uint8)  # a datagram's sender
+        self._sa_len = np.zeros(1, np.uint32)
         self.simulator_addr = simulator_addr or (host, ports.simulator_port(instance))
         """Where ``request_simulator_state`` asks (the simulator's HIL port)."""
         self.simulator_answers = 0  # COMMAND_ACKs of state requests on the truth link
@@ -318,6 +373,12 @@ class GcsClient:
             self.send_heartbeat()
         n = 0
         ready = [(key.fileobj, key.data) for key, _ in self._sel.select(timeout)]
+        if ready:
+            wait = self._drained_wall + self.gather_s - time.monotonic()
+            if wait > 0.0:
+                time.sleep(wait)
+                ready = [(key.fileobj, key.data) for key, _ in self._sel.select(0.0)]
+            self._drained_wall = time.monotonic()
         for _ in range(64):  # bounded drain: runs of up to _RX_DATAGRAMS datagrams
             nd = 0
             for sock, link in ready:
@@ -336,10 +397,31 @@ class GcsClient:
 
     def _receive(self, sock: socket.socket, link: int, nd: int) -> int:
         """Datagrams of ``sock`` appended to the run buffer (``nd`` datagrams in it so far)
-        until the socket is empty or the run full. Returns the datagrams in the run."""
+        until the socket is empty or the run full: through ``drain_kernel`` (one call for the
+        run of datagrams), each datagram from another sender than the truth link's locked peer
+        judged here (``_from_truth_peer``), the last receive here too (it tells an ICMP error
+        from an empty socket). Returns the datagrams in the run."""
         view, dg = self._rx_view, self._dgrams
         off = int(dg[nd - 1, 0] + dg[nd - 1, 1]) if nd else 0
         truth = link == LINK_TRUTH
+        if udp_io.AVAILABLE:
+            fd = sock.fileno()
+            while nd < _RX_DATAGRAMS and off <= _RX_BYTES:
+                n0 = nd
+                nd, off, other = drain_kernel(fd, self._rx, off, _RX_BYTES, dg, nd, link,
+                                              self._truth_sa_len if truth else -1,
+                                              self._truth_sa, self._sa, self._sa_len)
+                if truth and nd > n0:
+                    self._truth_heard = time.monotonic()
+                if other < 0:
+                    break
+                addr = _sockaddr_host_port(self._sa, int(self._sa_len[0]))
+                if addr is None or not self._from_truth_peer(addr, view[off:off + other]):
+                    self.truth_foreign += 1
+                    continue
+                dg[nd, 0], dg[nd, 1], dg[nd, 2] = off, other, link
+                off += other
+                nd += 1
         while nd < _RX_DATAGRAMS and off <= _RX_BYTES:
             try:
                 if truth:
@@ -366,6 +448,8 @@ class GcsClient:
                     or not self.codec._scan(bytes(data), _GCS_RX_TABLE)):
                 return False
             self.truth_peer = addr
+            n = udp_io.sockaddr_in(addr, self._truth_sa)
+            self._truth_sa_len = max(0, n)  # (the kernel lists the peer's datagrams)
         self._truth_heard = now
         return True
 
