@@ -9,51 +9,23 @@ in sim time; PX4 users pace their simulator the same way for MAVSDK."""
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from procs import start, stop
+from mavsdk_sitl import mavsdk_vehicle, until
 
-from protocols.ports import api_remote_port, find_free_instance
+from protocols.ports import find_free_instance
 
 mavsdk = pytest.importorskip("mavsdk")
 pytestmark = pytest.mark.system
 
 
-def _until(cond: Callable[[], bool], timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.1)
-    return cond()
-
-
 @pytest.fixture(scope="module")
 def vehicle() -> Iterator[Any]:
-    from mavsdk import ComponentType, Configuration, Mavsdk
-
-    n = find_free_instance()
-    sim = start(["-m", "simulator", "--instance", str(n), "--sensors", "ideal",
-                 "--speed-factor", "4"])
-    ap = start(["-m", "autopilot", "--instance", str(n), "--estimator", "truth"])
-    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    try:
-        assert int(m.add_any_connection(f"udpin://127.0.0.1:{api_remote_port(n)}")) == 0
-        system = m.first_autopilot(60.0)  # (its boot heartbeats come within a second)
-        assert system is not None, "MAVSDK found no autopilot"
-        from mavsdk.plugins.telemetry import Telemetry
-
-        # ready to fly as MAVSDK reads it: SYS_STATUS's pre-arm health bit (generous: a cold
-        # numba cache compiles the kernels first, minutes on a loaded machine)
-        tel = Telemetry(system)
-        assert _until(lambda: tel.health().is_armable, 600.0), "never armable"
+    with mavsdk_vehicle(find_free_instance(), ["--sensors", "ideal", "--speed-factor", "4"],
+                        ["--estimator", "truth"]) as system:
         yield system
-    finally:
-        assert stop(ap) == 0
-        assert stop(sim) == 0
 
 
 def test_mavsdk_discovers_a_px4_autopilot_and_reads_its_telemetry(vehicle: Any) -> None:
@@ -63,7 +35,7 @@ def test_mavsdk_discovers_a_px4_autopilot_and_reads_its_telemetry(vehicle: Any) 
     assert vehicle.get_system_id() == 1
     assert vehicle.autopilot_type() == Autopilot.PX4
     tel = Telemetry(vehicle)
-    assert _until(lambda: tel.landed_state() == LandedState.ON_GROUND, 10.0)
+    assert until(lambda: tel.landed_state() == LandedState.ON_GROUND, 10.0)
     assert not tel.armed()
     pv = tel.position_velocity_ned()
     assert abs(pv.position.down_m) < 0.05 and abs(pv.position.north_m) < 0.05
@@ -91,18 +63,18 @@ def test_mavsdk_arms_flies_offboard_and_lands(vehicle: Any) -> None:
 
     tel, act, off = Telemetry(vehicle), Action(vehicle), Offboard(vehicle)
     act.arm()
-    assert _until(tel.armed, 5.0)
+    assert until(tel.armed, 5.0)
     act.disarm()
-    assert _until(lambda: not tel.armed(), 5.0)
+    assert until(lambda: not tel.armed(), 5.0)
     act.arm()
     off.set_position_ned(PositionNedYaw(0.0, 0.0, -2.0, 0.0))
     off.start()
-    assert _until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 5.0)
-    assert _until(lambda: tel.position_velocity_ned().position.down_m < -1.5, 30.0), \
+    assert until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 5.0)
+    assert until(lambda: tel.position_velocity_ned().position.down_m < -1.5, 30.0), \
         tel.position_velocity_ned()
     off.stop()
     act.land()
-    assert _until(lambda: tel.flight_mode() == FlightMode.LAND, 5.0)
-    assert _until(lambda: not tel.armed(), 60.0)  # landed: the autopilot disarms
-    assert _until(lambda: tel.landed_state() == LandedState.ON_GROUND, 5.0)
+    assert until(lambda: tel.flight_mode() == FlightMode.LAND, 5.0)
+    assert until(lambda: not tel.armed(), 60.0)  # landed: the autopilot disarms
+    assert until(lambda: tel.landed_state() == LandedState.ON_GROUND, 5.0)
     assert abs(tel.position_velocity_ned().position.down_m) < 0.1

@@ -18,40 +18,19 @@ import contextlib
 import math
 import socket
 import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from procs import start, stop
+from mavsdk_sitl import mavsdk_vehicle, try_arm, until
 
 from protocols.mavlink import MavCodec
-from protocols.ports import api_remote_port, find_free_instance, truth_port
+from protocols.ports import find_free_instance, truth_port
 from protocols.units import ned_to_geodetic
 
 mavsdk = pytest.importorskip("mavsdk")
 pytestmark = pytest.mark.system
 WAYPOINTS_NE = [(0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0), (-1.0, 1.0), (0.0, 0.0)]
-
-
-def _until(cond: Callable[[], bool], timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.1)
-    return cond()
-
-
-def _arm(act: Any) -> bool:
-    from mavsdk.plugins.action import ActionError
-
-    try:
-        act.arm()
-    except ActionError:
-        time.sleep(0.5)
-        return False
-    return True
 
 
 class ClockHold(threading.Thread):
@@ -107,24 +86,16 @@ class ClockHold(threading.Thread):
 
 
 @pytest.fixture(scope="module")
-def vehicle() -> Iterator[Any]:
-    from mavsdk import ComponentType, Configuration, Mavsdk
-
+def vehicle() -> Iterator[tuple[Any, ClockHold]]:
     n = find_free_instance(521)
-    sim = start(["-m", "simulator", "--instance", str(n), "--sensors", "ideal"])
-    ap = start(["-m", "autopilot", "--instance", str(n), "--estimator", "truth"])
     hold = ClockHold(n)
     hold.start()
-    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
-        assert int(m.add_any_connection(f"udpin://127.0.0.1:{api_remote_port(n)}")) == 0
-        system = m.first_autopilot(300.0)  # (a cold numba cache: the autopilot compiles first)
-        assert system is not None, "MAVSDK found no autopilot"
-        yield system, hold
+        with mavsdk_vehicle(n, ["--sensors", "ideal"], ["--estimator", "truth"],
+                            armable=False) as system:
+            yield system, hold
     finally:
         hold.close()
-        assert stop(ap) == 0
-        assert stop(sim) == 0
 
 
 def test_mavsdk_mission_upload_download_fly(vehicle: tuple[Any, ClockHold]) -> None:
@@ -140,7 +111,7 @@ def test_mavsdk_mission_upload_download_fly(vehicle: tuple[Any, ClockHold]) -> N
                                  math.nan, math.nan, MissionItem.VehicleAction.NONE))
     system, hold = vehicle
     mission, act, tel = Mission(system), Action(system), Telemetry(system)
-    assert _until(lambda: hold.peer is not None, 60.0)  # (the truth stream runs)
+    assert until(lambda: hold.peer is not None, 60.0)  # (the truth stream runs)
     with hold.holding():
         mission.upload_mission(MissionPlan(items))
         back = mission.download_mission()
@@ -149,15 +120,15 @@ def test_mavsdk_mission_upload_download_fly(vehicle: tuple[Any, ClockHold]) -> N
         assert b.latitude_deg == pytest.approx(a.latitude_deg, abs=1e-7)
         assert b.longitude_deg == pytest.approx(a.longitude_deg, abs=1e-7)
         assert b.relative_altitude_m == pytest.approx(2.0)
-    assert _until(lambda: _arm(act), 60.0)  # (refused until the sensor data are fresh)
-    assert _until(tel.armed, 10.0)
+    assert until(lambda: try_arm(act), 60.0)  # (refused until the sensor data are fresh)
+    assert until(tel.armed, 10.0)
     mission.start_mission()
-    assert _until(lambda: tel.flight_mode() == FlightMode.MISSION, 10.0)
-    assert _until(mission.is_mission_finished, 120.0), mission.mission_progress()
+    assert until(lambda: tel.flight_mode() == FlightMode.MISSION, 10.0)
+    assert until(mission.is_mission_finished, 120.0), mission.mission_progress()
     progress = mission.mission_progress()
     assert (progress.current, progress.total) == (6, 6)
-    assert _until(lambda: tel.flight_mode() == FlightMode.HOLD, 10.0)  # PX4: AUTO.LOITER
+    assert until(lambda: tel.flight_mode() == FlightMode.HOLD, 10.0)  # PX4: AUTO.LOITER
     act.return_to_launch()
-    assert _until(lambda: not tel.armed(), 120.0)  # RTL lands and disarms
+    assert until(lambda: not tel.armed(), 120.0)  # RTL lands and disarms
     p = tel.position_velocity_ned().position
     assert math.hypot(p.north_m, p.east_m) < 0.6 and abs(p.down_m) < 0.1

@@ -14,13 +14,15 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from procs import start, stop
+from mavsdk_sitl import mavsdk_vehicle
+from mavsdk_sitl import try_arm as _arm
+from mavsdk_sitl import until as _until
 
-from protocols.ports import api_remote_port, find_free_instance
+from protocols.ports import find_free_instance
 
 mavsdk = pytest.importorskip("mavsdk")
 pytestmark = pytest.mark.system
@@ -29,47 +31,13 @@ HOME_ARG = ",".join(f"{x:g}" for x in HOME)
 R = 6_378_137.0  # the flat-earth model's radius, m
 
 
-def _until(cond: Callable[[], bool], timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.1)
-    return cond()
-
-
-def _arm(act: Any) -> bool:
-    from mavsdk.plugins.action import ActionError
-
-    try:
-        act.arm()
-    except ActionError:
-        time.sleep(0.5)
-        return False
-    return True
-
-
 @pytest.fixture(scope="module")
 def vehicle() -> Iterator[Any]:
-    from mavsdk import ComponentType, Configuration, Mavsdk
-    from mavsdk.plugins.telemetry import Telemetry
-
-    n = find_free_instance(531)
-    sim = start(["-m", "simulator", "--instance", str(n), "--sensors", "ideal", "--gps",
-                 "--speed-factor", "4", f"--home={HOME_ARG}"])
-    ap = start(["-m", "autopilot", "--instance", str(n), "--estimator", "truth",
-                f"--home={HOME_ARG}"])
-    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    try:
-        assert int(m.add_any_connection(f"udpin://127.0.0.1:{api_remote_port(n)}")) == 0
-        system = m.first_autopilot(60.0)
-        assert system is not None, "MAVSDK found no autopilot"
-        tel = Telemetry(system)
-        assert _until(lambda: tel.health().is_armable, 600.0), "never armable"
+    with mavsdk_vehicle(find_free_instance(531),
+                        ["--sensors", "ideal", "--gps", "--speed-factor", "4",
+                         f"--home={HOME_ARG}"],
+                        ["--estimator", "truth", f"--home={HOME_ARG}"]) as system:
         yield system
-    finally:
-        assert stop(ap) == 0
-        assert stop(sim) == 0
 
 
 def _take_off(act: Any, tel: Any) -> None:
