@@ -13,6 +13,10 @@ $(STAMP): pyproject.toml
 	# MAVProxy for its system test, without its map, camera and terrain modules' dependencies
 	# (vtk, opencv: about 1 GB); its console needs only those in the dev extra.
 	$(BIN)/pip install -q --no-deps 'MAVProxy>=1.8.70'
+	@echo "compiling the simulator's and the autopilot's kernels into numba's cache" \
+	      "(once per machine: a minute or two, longer on a busy machine)"
+	$(BIN)/python -m simulator --warm-cache & sim=$$!; \
+	$(BIN)/python -m autopilot --warm-cache; ap=$$?; wait $$sim && exit $$ap
 	touch $(STAMP)
 
 demo: $(STAMP)

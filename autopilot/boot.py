@@ -24,14 +24,16 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import math
 import os
 import socket
 import struct
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any, TextIO
 
 from protocols import ports
 from protocols.cli_args import instance_number
@@ -87,6 +89,7 @@ MAVLINK_VERSION = 3
 
 PERIOD_S = 1.0  # a HEARTBEAT every second, as the loop sends them
 TEXT_PERIOD_S = 10.0  # the STATUSTEXT again every this many seconds while loading
+ECHO_PERIOD_S = 10.0  # the compiling's progress on a terminal's stderr: a line this often
 
 
 def boot_heartbeat(seq: int, system_id: int = 1, component_id: int = 1) -> bytes:
@@ -121,6 +124,76 @@ def loading_text(cold: bool) -> str:
             else "Booting: loading compiled kernels")
 
 
+KERNEL_PACKAGES = ("autopilot", "protocols")  # the packages whose numba kernels the loop loads
+GROUP_CHARS = 12  # a kernel group's name, cut to this (the text fits STATUSTEXT's 50)
+
+
+def compile_text(k: int, n: int, group: str, elapsed_s: float) -> str:
+    """``Booting: compiling 37/152 (ekf), 64 s``: the ``k``-th of ``n`` kernels is being
+    compiled, of the module ``group``, ``elapsed_s`` seconds since the compiling began."""
+    return f"Booting: compiling {k}/{max(k, n)} ({group[:GROUP_CHARS]}), {elapsed_s:.0f} s"
+
+
+class CompileWatch:
+    """numba's compile events (``numba:compile``: a kernel compiled, not loaded from the
+    cache) said through ``say`` as ``compile_text``: k the kernels whose compiling has
+    begun, n the kernels (numba dispatchers) of the loaded ``KERNEL_PACKAGES`` modules, the
+    group the module of the kernel begun last. A warm cache fires no event: nothing said.
+    Said at most every ``every_s`` seconds (the announcer sends a text once a second)."""
+
+    def __init__(self, say: Callable[[str], None], clock: Callable[[], float] = time.monotonic,
+                 every_s: float = 0.5) -> None:
+        from numba.core import event  # (numba: only once the announcer runs)
+        from numba.core.dispatcher import Dispatcher
+
+        self._event = event
+        self._dispatcher_type = Dispatcher
+        self.say = say
+        self.clock = clock
+        self.every_s = every_s
+        self.begun: set[int] = set()
+        self.t0: float | None = None
+        self._said_at = -math.inf
+        self._n_modules = -1
+        self._n = 0
+        outer = self
+
+        class _Listener(event.Listener):
+            def on_start(self, ev: Any) -> None:
+                outer.on_compile(ev.data["dispatcher"])
+
+            def on_end(self, ev: Any) -> None:
+                pass
+
+        self._listener = _Listener()
+        event.register("numba:compile", self._listener)
+
+    def kernels(self) -> int:
+        """The number of kernels in the loaded ``KERNEL_PACKAGES`` modules (recounted when
+        modules were imported since)."""
+        mods = [m for name, m in list(sys.modules.items())
+                if m is not None and name.split(".", 1)[0] in KERNEL_PACKAGES]
+        if len(mods) != self._n_modules:
+            self._n_modules = len(mods)
+            self._n = sum(isinstance(v, self._dispatcher_type)
+                          for m in mods for v in list(vars(m).values()))
+        return self._n
+
+    def on_compile(self, dispatcher: Any) -> None:
+        now = self.clock()
+        if self.t0 is None:
+            self.t0 = now
+        self.begun.add(id(dispatcher))
+        if now - self._said_at < self.every_s:
+            return
+        self._said_at = now
+        group = getattr(dispatcher.py_func, "__module__", "").rsplit(".", 1)[-1]
+        self.say(compile_text(len(self.begun), self.kernels(), group, now - self.t0))
+
+    def close(self) -> None:
+        self._event.unregister("numba:compile", self._listener)
+
+
 class BootAnnouncer:
     """The ground sockets, bound, and a thread that announces the boot on them until
     ``stop``. The loop then owns the sockets (``gcs_sock``, ``api_sock``)."""
@@ -146,6 +219,7 @@ class BootAnnouncer:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="boot-announcer", daemon=True)
+        self._watch: CompileWatch | None = None
         self.sent = 0  # datagrams sent (for tests)
 
     def start(self) -> BootAnnouncer:
@@ -157,8 +231,26 @@ class BootAnnouncer:
         with self._lock:
             self._text = text
 
+    def watch_compiles(self, echo: TextIO | None = None) -> None:
+        """Say the kernels' compiling as it goes (``CompileWatch``), also on ``echo`` (every
+        ``ECHO_PERIOD_S``), until ``stop``."""
+        echoed_at = -math.inf
+
+        def say(text: str) -> None:
+            nonlocal echoed_at
+            self.say(text)
+            now = time.monotonic()
+            if echo is not None and now - echoed_at >= ECHO_PERIOD_S:
+                echoed_at = now
+                print(f"autopilot: {text[len('Booting: '):]}", file=echo, flush=True)
+
+        self._watch = CompileWatch(say)
+
     def stop(self) -> None:
         """Stop announcing (the sockets stay open: the loop owns them now)."""
+        if self._watch is not None:
+            self._watch.close()
+            self._watch = None
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join()
@@ -195,14 +287,17 @@ class BootAnnouncer:
 
 def start_announcer(argv: Sequence[str]) -> BootAnnouncer | None:
     """The announcer for the ports ``argv`` chooses, started and with its first STATUSTEXT
-    (also on stderr); None when the options or the ports are not usable (``main`` then says
-    why, with the full parser)."""
+    (also on stderr), watching the kernels compile; None with ``--warm-cache`` and when the
+    options or the ports are not usable (``main`` then says why, with the full parser)."""
     p = argparse.ArgumentParser(add_help=False, exit_on_error=False)
     add_link_options(p)
     p.add_argument("--signing-key", default=None)
+    p.add_argument("--warm-cache", action="store_true")
     try:
         args, _ = p.parse_known_args(list(argv))
     except (argparse.ArgumentError, SystemExit, ValueError):
+        return None
+    if args.warm_cache:  # (it binds no port and flies nothing: no one to announce to)
         return None
     try:
         key_path, signing = signing_from_option(
@@ -216,10 +311,13 @@ def start_announcer(argv: Sequence[str]) -> BootAnnouncer | None:
                             key_path=key_path)
     except (OptionError, OSError, ValueError):
         return None
-    if cold and sys.stderr.isatty():  # (a person at a terminal; a pipe gets the STATUSTEXT)
+    tty = sys.stderr.isatty()  # (a person at a terminal; a pipe gets the STATUSTEXTs)
+    if cold and tty:
         print(f"autopilot: {text[len('Booting: '):]}; heartbeats say MAV_STATE_BOOT meanwhile",
               file=sys.stderr, flush=True)
-    return ann.start()
+    ann.start()
+    ann.watch_compiles(sys.stderr if tty else None)
+    return ann
 
 
 def signing_from_option(path: Path | None, boot: BootAnnouncer | None = None

@@ -38,6 +38,7 @@ import numpy as np
 from autopilot import sim_io
 from autopilot.boot import (
     BootAnnouncer,
+    CompileWatch,
     OptionError,
     add_link_options,
     bind_udp,
@@ -124,6 +125,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=HOME_HELP)
     p.add_argument("--log-level", default="WARNING",
                    choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"))
+    p.add_argument("--warm-cache", action="store_true",
+                   help="compile every kernel the loop runs into numba's cache (a machine's "
+                        "first run: minutes), then exit; binds no port (make's install step)")
     return p
 
 
@@ -723,6 +727,27 @@ def warm_up(config: AutopilotConfig,
     return core
 
 
+def warm_cache(config: AutopilotConfig) -> int:
+    """``--warm-cache``: ``warm_up`` as both loops run it (lockstep through its sim link,
+    real time on the general path), the compiling's progress on stderr every 10 s."""
+    t0 = time.monotonic()
+
+    def say(text: str) -> None:
+        print(f"autopilot: {text.removeprefix('Booting: ')}", file=sys.stderr, flush=True)
+
+    watch = CompileWatch(say, every_s=10.0)
+    try:
+        if hasattr(socket, "AF_UNIX"):
+            warm_up(config, linked_frames)
+        warm_up(config)
+    finally:
+        watch.close()
+    how = f"{len(watch.begun)} compiled" if watch.begun else "all in the cache already"
+    print(f"autopilot: kernels ready in numba's cache ({how}) in {time.monotonic() - t0:.0f} s",
+          file=sys.stderr, flush=True)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None, boot: BootAnnouncer | None = None) -> int:
     """The autopilot process; ``boot``: the announcer ``python -m autopilot`` started before
     importing this module (``autopilot.boot``)."""
@@ -745,6 +770,8 @@ def main(argv: Sequence[str] | None = None, boot: BootAnnouncer | None = None) -
                                  controller=args.controller, adaptive=args.adaptive,
                                  rate_hz=args.rate, estimator=args.estimator,
                                  xy_loop=args.xy_loop, home=home_from(args.home, os.environ))
+        if args.warm_cache:
+            return warm_cache(config)
         core = AutopilotCore(config)
     except (VehicleConfigError, ValueError) as e:
         return _fail(str(e))

@@ -9,9 +9,12 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from protocols.ports import MAX_INSTANCE
-from protocols.units import Home, parse_home
+
+if TYPE_CHECKING:  # (protocols.units imports numpy: kept off the boot announcer's path)
+    from protocols.units import Home
 
 
 def finite_number(text: str) -> float:
@@ -90,6 +93,8 @@ HOME_HELP = ("home of the local NED frame, LAT,LON,ALT (deg, deg, m AMSL; a nega
 
 def home_option(text: str) -> Home:
     """``--home LAT,LON,ALT`` (``protocols.units.parse_home``)."""
+    from protocols.units import parse_home
+
     try:
         return parse_home(text)
     except ValueError as e:

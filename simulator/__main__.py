@@ -20,6 +20,7 @@ one_math_thread()  # before numpy is imported
 
 import numpy as np  # noqa: E402
 
+from protocols import udp_io  # noqa: E402
 from protocols.cli_args import (  # noqa: E402
     HOME_HELP,
     home_option,
@@ -31,6 +32,7 @@ from protocols.cli_args import (  # noqa: E402
 from protocols.realtime import request_fifo  # noqa: E402
 from protocols.units import home_from  # noqa: E402
 from protocols.vehicle import VehicleConfigError, load_vehicle  # noqa: E402
+from simulator import sim_io  # noqa: E402
 from simulator.core import (  # noqa: E402
     MAX_IMU_RATE_HZ,
     MAX_TRUTH_RATE_HZ,
@@ -170,6 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vision position white noise, 1-sigma per axis (default 0.02, 0 ideal)")
     p.add_argument("--log-level", default="WARNING",
                    choices=("DEBUG", "INFO", "WARNING", "ERROR"), type=str.upper)
+    p.add_argument("--warm-cache", action="store_true",
+                   help="compile the frame and IO kernels into numba's cache (a machine's first "
+                        "run: a minute or two), then exit; binds no port (make's install step)")
     return p
 
 
@@ -218,6 +223,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                              stand_release=args.stand_release)
     except (VehicleConfigError, ValueError) as exc:
         return fail(str(exc).splitlines()[0])
+    if args.warm_cache:  # (what SimulatorLoop.warm_up runs, on copies of the core's state)
+        core.warm_up()
+        if udp_io.AVAILABLE:
+            sim_io.warm_up(core)
+        print("simulator: kernels ready in numba's cache", file=sys.stderr)
+        return 0
     try:
         sock = open_sim_socket(args.bind, args.instance)
     except PortInUseError as exc:

@@ -145,7 +145,8 @@ def test_start_announcer_gives_up_quietly_on_what_main_reports(
     try:
         assert boot.start_announcer(["--instance", str(n)]) is None
     finally:
-        taken.close()
+        for s in taken:
+            s.close()
     with pytest.raises(boot.OptionError, match="already in use"):
         s = boot.bind_udp(ports.LOCALHOST, 0, "x")
         try:
@@ -186,3 +187,64 @@ def test_process_talks_first_and_a_ground_station_waits_through_loading(tmp_path
     finally:
         assert stop(ap) in (0, 130)
         rx.close()
+
+
+def test_compile_text_fits_a_statustext() -> None:
+    assert boot.compile_text(37, 152, "ekf", 64.4) == "Booting: compiling 37/152 (ekf), 64 s"
+    longest = boot.compile_text(999, 999, "x" * 40, 9999.0)
+    assert len(longest) <= 50 and "(xxxxxxxxxxxx)" in longest
+    assert boot.compile_text(5, 3, "frame", 1.0).startswith("Booting: compiling 5/5 ")
+
+
+def test_compile_watch_says_each_kernel_compiled_until_closed() -> None:
+    import numba
+
+    said: list[str] = []
+    clock = iter([10.0, 11.0, 11.2, 13.0])
+    watch = boot.CompileWatch(said.append, clock=lambda: next(clock), every_s=0.5)
+    try:
+        @numba.njit(cache=False)
+        def twice(x: float) -> float:
+            return 2.0 * x
+
+        @numba.njit(cache=False)
+        def thrice(x: float) -> float:
+            return twice(x) + x
+
+        assert thrice(1.0) == 3.0  # compiles thrice, and twice inside it
+        assert len(watch.begun) == 2
+        # the first at once; the second 1 s later; its group is this module
+        assert said[0].startswith("Booting: compiling 1/") and said[0].endswith("0 s")
+        assert said[1].startswith("Booting: compiling 2/")
+        assert "(test_boot), 1 s" in said[1]
+        n = int(said[1].split("/")[1].split()[0])
+        assert n == watch.kernels() > 0  # the loaded autopilot and protocols kernels
+        assert thrice(2.0) == 6.0  # (compiled already: no event)
+        assert len(said) == 2
+    finally:
+        watch.close()
+
+    @numba.njit(cache=False)
+    def later(x: float) -> float:
+        return x
+
+    assert later(1.0) == 1.0
+    assert len(said) == 2 and len(watch.begun) == 2  # closed: not heard
+
+
+@pytest.mark.system
+def test_warm_cache_compiles_the_kernels_and_exits_without_binding_a_port() -> None:
+    n = ports.find_free_instance(340)
+    taken = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    for s, port in zip(taken, (ports.gcs_local_port(n), ports.simulator_port(n)), strict=True):
+        s.bind((ports.LOCALHOST, port))  # a flying instance's ports
+    try:
+        for proc in ("autopilot", "simulator"):
+            got = subprocess.run([sys.executable, "-m", proc, "--warm-cache", "--instance",
+                                  str(n)], cwd=ROOT, capture_output=True, text=True,
+                                 timeout=1800)
+            assert got.returncode == 0, got.stderr
+            assert f"{proc}: kernels ready in numba's cache" in got.stderr
+    finally:
+        for s in taken:
+            s.close()
