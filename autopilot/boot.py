@@ -136,9 +136,11 @@ def compile_text(k: int, n: int, group: str, elapsed_s: float) -> str:
 
 class CompileWatch:
     """numba's compile events (``numba:compile``: a kernel compiled, not loaded from the
-    cache) said through ``say`` as ``compile_text``: k the kernels whose compiling has
-    begun, n the kernels (numba dispatchers) of the loaded ``KERNEL_PACKAGES`` modules, the
-    group the module of the kernel begun last. A warm cache fires no event: nothing said.
+    cache) said through ``say`` as ``compile_text``: k the ``KERNEL_PACKAGES`` kernels whose
+    compiling has begun, n the kernels (numba dispatchers) of the loaded ``KERNEL_PACKAGES``
+    modules (not all of which the loop calls), the group the module of the one begun last;
+    numba's own overloads compiled meanwhile only advance the seconds. A warm cache fires no
+    event: nothing said.
     Said at most every ``every_s`` seconds (the announcer sends a text once a second)."""
 
     def __init__(self, say: Callable[[str], None], clock: Callable[[], float] = time.monotonic,
@@ -151,7 +153,8 @@ class CompileWatch:
         self.say = say
         self.clock = clock
         self.every_s = every_s
-        self.begun: set[int] = set()
+        self.begun: set[int] = set()  # (ids of the KERNEL_PACKAGES kernels compiled)
+        self.group = ""
         self.t0: float | None = None
         self._said_at = -math.inf
         self._n_modules = -1
@@ -183,12 +186,14 @@ class CompileWatch:
         now = self.clock()
         if self.t0 is None:
             self.t0 = now
-        self.begun.add(id(dispatcher))
-        if now - self._said_at < self.every_s:
+        module = getattr(dispatcher.py_func, "__module__", None) or ""
+        if module.split(".", 1)[0] in KERNEL_PACKAGES:  # (not numba's own overloads)
+            self.begun.add(id(dispatcher))
+            self.group = module.rsplit(".", 1)[-1]
+        if now - self._said_at < self.every_s or not self.begun:
             return
         self._said_at = now
-        group = getattr(dispatcher.py_func, "__module__", "").rsplit(".", 1)[-1]
-        self.say(compile_text(len(self.begun), self.kernels(), group, now - self.t0))
+        self.say(compile_text(len(self.begun), self.kernels(), self.group, now - self.t0))
 
     def close(self) -> None:
         self._event.unregister("numba:compile", self._listener)

@@ -6,7 +6,10 @@ its first heartbeat with a mode (the loop runs and answers), and the longest gap
 heartbeats meanwhile. With a warm numba cache the loop is up in seconds; on a machine's first
 run (or with ``--cold``: a fresh NUMBA_CACHE_DIR) the kernels compile first.
 
-    python benchmarks/bench_boot.py [--repeats 3] [--cold]
+    python benchmarks/bench_boot.py [--repeats 3] [--cold] [--first-only] [--against DIR]
+
+``--first-only`` stops each start at its first HEARTBEAT; ``--against DIR`` alternates each
+start with one of another checkout's autopilot (a clone of main: before and after in one run).
 
 ``--make-demo``: a new user's first ``make demo`` instead. A scratch ``git clone`` of this
 repository's committed HEAD (no ``.venv``, no numba cache: every ``*.nbi``/``*.nbc`` removed),
@@ -44,14 +47,15 @@ from protocols.mavlink import MavCodec  # noqa: E402
 CUSTOM_MODE_ENABLED = 1
 
 
-def one_start(instance: int, env: dict[str, str]) -> tuple[float, float, float]:
+def one_start(instance: int, env: dict[str, str], first_only: bool = False,
+              cwd: Path = ROOT) -> tuple[float, float | None, float]:
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind((ports.LOCALHOST, ports.gcs_remote_port(instance)))
     rx.settimeout(600.0)
     codec = MavCodec(255, 190)
     t0 = time.monotonic()
     p = subprocess.Popen([sys.executable, "-m", "autopilot", "--instance", str(instance)],
-                         cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                         cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = up = None
     last = t0
     gap = 0.0
@@ -64,6 +68,8 @@ def one_start(instance: int, env: dict[str, str]) -> tuple[float, float, float]:
                     continue
                 if first is None:
                     first = now - t0
+                    if first_only:
+                        return first, None, 0.0
                 else:
                     gap = max(gap, now - last)
                 last = now
@@ -175,6 +181,11 @@ def main() -> None:
     ap.add_argument("--make-demo", action="store_true",
                     help="a fresh clone's first make demo instead (see the module doc)")
     ap.add_argument("--keep", action="store_true", help="--make-demo: keep the scratch clone")
+    ap.add_argument("--first-only", action="store_true",
+                    help="stop each start at its first HEARTBEAT (the loop's time not measured)")
+    ap.add_argument("--against", type=Path, default=None, metavar="CHECKOUT",
+                    help="alternate each start with one of CHECKOUT's autopilot (another "
+                         "checkout, e.g. a clone of main: before/after in one run)")
     args = ap.parse_args()
     if args.make_demo:
         make_demo(args.keep)
@@ -182,13 +193,16 @@ def main() -> None:
     n = ports.find_free_instance(700)
     print(f"autopilot start, {'cold' if args.cold else 'warm'} cache, instance {n}")
     print("  first HEARTBEAT s | loop up s | longest heartbeat gap s")
+    trees = [ROOT] if args.against is None else [args.against.resolve(), ROOT]
     for _ in range(args.repeats):
-        env = dict(os.environ)
-        with tempfile.TemporaryDirectory() as cache:
-            if args.cold:
-                env["NUMBA_CACHE_DIR"] = cache
-            first, up, gap = one_start(n, env)
-        print(f"  {first:17.2f} | {up:9.2f} | {gap:.2f}")
+        for tree in trees:
+            env = dict(os.environ)
+            with tempfile.TemporaryDirectory() as cache:
+                if args.cold:
+                    env["NUMBA_CACHE_DIR"] = cache
+                first, up, gap = one_start(n, env, args.first_only, tree)
+            loop = "-" if up is None else f"{up:.2f}"
+            print(f"  {first:17.2f} | {loop:>9s} | {gap:.2f}  {tree}")
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ through the loading, STANDBY only once the vehicle can arm."""
 
 from __future__ import annotations
 
+import itertools
 import socket
 import subprocess
 import sys
@@ -145,8 +146,7 @@ def test_start_announcer_gives_up_quietly_on_what_main_reports(
     try:
         assert boot.start_announcer(["--instance", str(n)]) is None
     finally:
-        for s in taken:
-            s.close()
+        taken.close()
     with pytest.raises(boot.OptionError, match="already in use"):
         s = boot.bind_udp(ports.LOCALHOST, 0, "x")
         try:
@@ -196,11 +196,13 @@ def test_compile_text_fits_a_statustext() -> None:
     assert boot.compile_text(5, 3, "frame", 1.0).startswith("Booting: compiling 5/5 ")
 
 
-def test_compile_watch_says_each_kernel_compiled_until_closed() -> None:
+def test_compile_watch_says_each_kernel_compiled_until_closed(
+        monkeypatch: pytest.MonkeyPatch) -> None:
     import numba
 
     said: list[str] = []
-    clock = iter([10.0, 11.0, 11.2, 13.0])
+    monkeypatch.setattr(boot, "KERNEL_PACKAGES", (*boot.KERNEL_PACKAGES, "test_boot"))
+    clock = itertools.chain([10.0, 11.0], itertools.repeat(11.2))
     watch = boot.CompileWatch(said.append, clock=lambda: next(clock), every_s=0.5)
     try:
         @numba.njit(cache=False)
@@ -216,7 +218,7 @@ def test_compile_watch_says_each_kernel_compiled_until_closed() -> None:
         # the first at once; the second 1 s later; its group is this module
         assert said[0].startswith("Booting: compiling 1/") and said[0].endswith("0 s")
         assert said[1].startswith("Booting: compiling 2/")
-        assert "(test_boot), 1 s" in said[1]
+        assert "(test_boot), 1 s" in said[1]  # (this module's kernels counted as the loop's)
         n = int(said[1].split("/")[1].split()[0])
         assert n == watch.kernels() > 0  # the loaded autopilot and protocols kernels
         assert thrice(2.0) == 6.0  # (compiled already: no event)
