@@ -28,6 +28,7 @@ from rich.spinner import Spinner
 from rich.text import Text
 
 REDRAW_S = 0.1  # wall seconds between redraws of the flight's line
+PLAIN_EVERY_S = 10.0  # wall seconds between two plain lines of what the autopilot says
 
 
 class _Positions(Protocol):
@@ -158,7 +159,8 @@ class StartupStatus:
 
     At a terminal (and ``live``): one status line with a spinner and the seconds waited,
     from the start; gone when the wait ends. Elsewhere: each new text once, as a line
-    ``autopilot: TEXT``, and only once ``quiet_s`` wall seconds have passed (None: at once):
+    ``autopilot: TEXT``, at most one line every ``PLAIN_EVERY_S`` (the texts between are
+    skipped), and only once ``quiet_s`` wall seconds have passed (None: at once):
     a warm start says nothing. ``state`` (a ``gcs.client.VehicleState``): the status line
     also shows the texts and heartbeats that came before the first ``say``."""
 
@@ -171,6 +173,7 @@ class StartupStatus:
         self.clock = clock
         self.t0 = clock()
         self.said: list[str] = []
+        self._plain_at: float | None = None  # when a plain line was last written
         self._waited = BootText(clock, state)
         self._live: Live | None = None
         if self.live:
@@ -188,6 +191,10 @@ class StartupStatus:
             self._waited.text = text
             self._live.refresh()
         elif self.quiet_s is None or self.clock() - self.t0 > self.quiet_s:
+            now = self.clock()
+            if self._plain_at is not None and now - self._plain_at < PLAIN_EVERY_S:
+                return  # (a compile's progress changes every second: a line every 10 s)
+            self._plain_at = now
             self.said.append(text)
             self.console.file.write(f"autopilot: {text}\n")
             self.console.file.flush()

@@ -103,7 +103,12 @@ def test_startup_status_in_a_pipe_prints_each_new_text_once_after_the_quiet_time
         clock.t += 6.0
         status.say("Booting: compiling kernels, first run (minutes)")
         status.say("Booting: compiling kernels, first run (minutes)")  # (repeated: once)
-    assert buf.getvalue() == "autopilot: Booting: compiling kernels, first run (minutes)\n"
+        clock.t += 1.0
+        status.say("Booting: compiling 1/231 (sim_io), 0 s")  # progress: a line per 10 s
+        clock.t += 9.5
+        status.say("Booting: compiling 9/231 (frame), 10 s")
+    assert buf.getvalue() == ("autopilot: Booting: compiling kernels, first run (minutes)\n"
+                              "autopilot: Booting: compiling 9/231 (frame), 10 s\n")
 
 
 def test_startup_status_at_a_terminal_shows_the_text_and_the_seconds_waited() -> None:
