@@ -630,6 +630,7 @@ class GcsClient:
         on every poll (it may raise). ``GcsError`` when the autopilot is not there."""
         st = self.state
         st.heartbeat_wall_s = None
+        seen = len(st.statustexts)  # (the boot text comes with the first heartbeat)
         where = (f"the autopilot at {self.autopilot_addr[0]}:{self.autopilot_addr[1]} "
                  f"(is it running on instance {self.instance}?)")
 
@@ -642,7 +643,6 @@ class GcsClient:
             refused = (f"; {self.signing_refused} messages refused: not signed with this key"
                        if self.signing_refused else "")
             raise GcsError(f"no HEARTBEAT from {where} within {timeout_s:g} s{refused}")
-        seen = len(st.statustexts)
         t0 = time.monotonic()
 
         def loaded_or_silent() -> bool:
