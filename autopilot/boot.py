@@ -13,6 +13,11 @@ of the one stream go on increasing. Datagrams that arrive meanwhile stay queued 
 sockets and are answered then. After that the loop's own heartbeat says MAV_STATE_BOOT (with
 its mode) until the vehicle can arm, then STANDBY (``state_machine.system_status``).
 
+While numba compiles (a cold cache), ``CompileWatch`` turns its compile events into the text
+``Booting: compiling k/n (group), t s``, sent as the STATUSTEXT (and every 10 s on a
+terminal's stderr). ``--warm-cache`` announces nothing: it compiles the kernels into numba's
+cache and exits (``autopilot.loop.warm_cache``; make's install step runs it).
+
 This module imports only the standard library, fastcrc and the light ``protocols`` modules
 (``protocols.signing`` loads the dialect only to sign its messages, never these two).
 The two messages it sends are packed here with their wire layout from common.xml;
