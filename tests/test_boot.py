@@ -4,6 +4,7 @@ through the loading, STANDBY only once the vehicle can arm."""
 
 from __future__ import annotations
 
+import itertools
 import socket
 import subprocess
 import sys
@@ -186,3 +187,85 @@ def test_process_talks_first_and_a_ground_station_waits_through_loading(tmp_path
     finally:
         assert stop(ap) in (0, 130)
         rx.close()
+
+
+def test_compile_text_fits_a_statustext() -> None:
+    assert boot.compile_text(37, 152, "ekf", 64.4) == "Booting: compiling 37/152 (ekf), 64 s"
+    longest = boot.compile_text(999, 999, "x" * 40, 9999.0)
+    assert len(longest) <= 50 and "(xxxxxxxxxxxx)" in longest
+    assert boot.compile_text(5, 3, "frame", 1.0).startswith("Booting: compiling 5/5 ")
+
+
+def test_compile_watch_says_each_kernel_compiled_until_closed(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import numba
+
+    said: list[str] = []
+    monkeypatch.setattr(boot, "KERNEL_PACKAGES", (*boot.KERNEL_PACKAGES, "test_boot"))
+    clock = itertools.chain([10.0, 11.0], itertools.repeat(11.2))
+    watch = boot.CompileWatch(said.append, clock=lambda: next(clock), every_s=0.5)
+    try:
+        @numba.njit(cache=False)
+        def twice(x: float) -> float:
+            return 2.0 * x
+
+        @numba.njit(cache=False)
+        def thrice(x: float) -> float:
+            return twice(x) + x
+
+        assert thrice(1.0) == 3.0  # compiles thrice, and twice inside it
+        assert len(watch.begun) == 2
+        # the first at once; the second 1 s later; its group is this module
+        assert said[0].startswith("Booting: compiling 1/") and said[0].endswith("0 s")
+        assert said[1].startswith("Booting: compiling 2/")
+        assert "(test_boot), 1 s" in said[1]  # (this module's kernels counted as the loop's)
+        n = int(said[1].split("/")[1].split()[0])
+        assert n == watch.kernels() > 0  # the loaded autopilot and protocols kernels
+        assert thrice(2.0) == 6.0  # (compiled already: no event)
+        assert len(said) == 2
+    finally:
+        watch.close()
+
+    @numba.njit(cache=False)
+    def later(x: float) -> float:
+        return x
+
+    assert later(1.0) == 1.0
+    assert len(said) == 2 and len(watch.begun) == 2  # closed: not heard
+
+
+@pytest.mark.system
+def test_warm_cache_compiles_the_kernels_and_exits_without_binding_a_port() -> None:
+    n = ports.find_free_instance(340)
+    taken = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    for s, port in zip(taken, (ports.gcs_local_port(n), ports.simulator_port(n)), strict=True):
+        s.bind((ports.LOCALHOST, port))  # a flying instance's ports
+    try:
+        for proc in ("autopilot", "simulator"):
+            got = subprocess.run([sys.executable, "-m", proc, "--warm-cache", "--instance",
+                                  str(n)], cwd=ROOT, capture_output=True, text=True,
+                                 timeout=1800)
+            assert got.returncode == 0, got.stderr
+            assert f"{proc}: kernels ready in numba's cache" in got.stderr
+    finally:
+        for s in taken:
+            s.close()
+
+
+def test_ground_station_hears_the_boot_text_that_came_with_the_first_heartbeat() -> None:
+    from gcs.client import GcsClient, GcsError
+
+    n = ports.find_free_instance(350)
+    with GcsClient(n, truth=False) as client:
+        ann = boot.BootAnnouncer(ports.LOCALHOST, n, text="Booting: compiling 3/9 (ekf), 4 s")
+        ann.start()
+        try:
+            deadline = time.monotonic() + 30.0
+            while ann.sent < 4 and time.monotonic() < deadline:  # both messages, both links
+                time.sleep(0.01)
+            said: list[str] = []
+            with pytest.raises(GcsError, match="still loading"):  # (it loads for ever)
+                client.wait_heartbeat(5.0, load_limit_s=0.5, on_text=said.append)
+            assert said[:1] == ["Booting: compiling 3/9 (ekf), 4 s"]  # (then its repeats)
+        finally:
+            ann.close()
