@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from protocols.layout import paper_input_matrix
+from protocols.smallmat import mat4_vec_into
 from protocols.types import F64Array
 from protocols.vehicle import VehicleParams
 
@@ -41,7 +42,8 @@ class MixResult:
 
 
 @njit(cache=True, inline="always")
-def _max_fraction(base: F64Array, d: F64Array, lo: float, hi: float) -> float:
+def _max_fraction(base: tuple[float, float, float, float], d: tuple[float, float, float, float],
+                  lo: float, hi: float) -> float:
     """Largest ``k`` in [0, 1] with ``lo <= base + k d <= hi`` (``base`` assumed feasible)."""
     k = 1.0
     for i in range(4):
@@ -50,6 +52,19 @@ def _max_fraction(base: F64Array, d: F64Array, lo: float, hi: float) -> float:
         elif d[i] < 0.0:
             k = min(k, (lo - base[i]) / d[i])
     return max(0.0, k)
+
+
+@njit(cache=True, inline="always")
+def _column(M: F64Array, j: int, s: float) -> tuple[float, float, float, float]:
+    """``M[:, j] * s`` of a (4, 4) ``M``."""
+    return M[0, j] * s, M[1, j] * s, M[2, j] * s, M[3, j] * s
+
+
+@njit(cache=True, inline="always")
+def _axpy(a: tuple[float, float, float, float], k: float, b: tuple[float, float, float, float]
+          ) -> tuple[float, float, float, float]:
+    """``a + k b`` of 4-vectors."""
+    return a[0] + k * b[0], a[1] + k * b[1], a[2] + k * b[2], a[3] + k * b[3]
 
 
 @njit(cache=True)
@@ -75,21 +90,22 @@ def _mix_into(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array,
     for i in range(4):
         if not math.isfinite(u[i]):
             return -1
-    T = Binv @ u
+    mat4_vec_into(Binv, u, thrust_out)  # T = B^-1 u
+    T = (thrust_out[0], thrust_out[1], thrust_out[2], thrust_out[3])
     flags = 0
     tol = 1e-12 * hi
-    if T.min() < lo - tol or T.max() > hi + tol:
+    if min(T[0], T[1], T[2], T[3]) < lo - tol or max(T[0], T[1], T[2], T[3]) > hi + tol:
         u1 = u[0]
         if u1 > 4.0 * hi:
             u1, flags = 4.0 * hi, flags | 1
         elif u1 < 4.0 * lo:
             u1, flags = 4.0 * lo, flags | 1
-        T1 = Binv[:, 0] * u1
-        T23 = Binv[:, 1] * u[1] + Binv[:, 2] * u[2]
-        T4 = Binv[:, 3] * u[3]
+        T1 = _column(Binv, 0, u1)
+        T23 = _axpy(_column(Binv, 1, u[1]), 1.0, _column(Binv, 2, u[2]))
+        T4 = _column(Binv, 3, u[3])
         alpha = _max_fraction(T1, T23, lo, hi)
         if alpha < 1.0:
-            T = T1 + alpha * T23
+            T = _axpy(T1, alpha, T23)
             if u[1] != 0.0:
                 flags |= 2
             if u[2] != 0.0:
@@ -97,18 +113,16 @@ def _mix_into(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array,
             if u[3] != 0.0:
                 flags |= 8
         else:
-            base = T1 + T23
+            base = (T1[0] + T23[0], T1[1] + T23[1], T1[2] + T23[2], T1[3] + T23[3])
             beta = _max_fraction(base, T4, lo, hi)
-            T = base + beta * T4
+            T = _axpy(base, beta, T4)
             if beta < 1.0:
                 flags |= 8
-    T = np.minimum(np.maximum(T, lo), hi)
-    cmd = np.sqrt(T / k_f) / max_speed
-    ua = B @ T
     for i in range(4):
-        cmd_out[i] = cmd[i]
-        thrust_out[i] = T[i]
-        ua_out[i] = ua[i]
+        t_i = min(max(T[i], lo), hi)
+        thrust_out[i] = t_i
+        cmd_out[i] = math.sqrt(t_i / k_f) / max_speed
+    mat4_vec_into(B, thrust_out, ua_out)
     return flags
 
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from protocols.kinematics import R_ned_frd_from_ypr
+from protocols.kinematics import R_ned_frd_e3_from_ypr
 from protocols.types import F64Array
 from protocols.vehicle import VehicleParams
 
@@ -23,9 +23,9 @@ from protocols.vehicle import VehicleParams
 @njit(cache=True)
 def observer_step(x: F64Array, dt: float, ypr: F64Array, u1_over_m: float) -> None:
     """x = [px, py, vx, vy] (NED, m and m/s), advanced in place by dt (s)."""
-    R = R_ned_frd_from_ypr(ypr)
-    ax = -R[0, 2] * u1_over_m
-    ay = -R[1, 2] * u1_over_m
+    r02, r12, _ = R_ned_frd_e3_from_ypr(ypr)
+    ax = -r02 * u1_over_m
+    ay = -r12 * u1_over_m
     x[0] += x[2] * dt + 0.5 * ax * dt * dt
     x[1] += x[3] * dt + 0.5 * ay * dt * dt
     x[2] += ax * dt

@@ -23,37 +23,59 @@ from numba import njit
 from protocols.types import F64Array
 
 
-@njit(cache=True)
-def R_ned_frd_from_ypr(ypr: F64Array) -> F64Array:
-    """Rotation matrix body FRD -> world NED from ``[psi, theta, phi]`` (paper, section II.A)."""
+@njit(cache=True, inline="always")
+def R_ned_frd_e3_from_ypr(ypr: F64Array) -> tuple[float, float, float]:
+    """The third column of ``R_ned_frd_from_ypr(ypr)`` (the body z axis in NED), as scalars."""
     cps, sps = math.cos(ypr[0]), math.sin(ypr[0])
     cth, sth = math.cos(ypr[1]), math.sin(ypr[1])
     cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
-    R = np.empty((3, 3))
+    return cph * cps * sth + sph * sps, cph * sth * sps - cps * sph, cth * cph
+
+
+@njit(cache=True)
+def R_ned_frd_from_ypr_into(ypr: F64Array, R: F64Array) -> None:
+    """``R[:, :] = R_ned_frd_from_ypr(ypr)`` into a given (3, 3) array, without allocating."""
+    cps, sps = math.cos(ypr[0]), math.sin(ypr[0])
+    cth, sth = math.cos(ypr[1]), math.sin(ypr[1])
+    cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
     R[0, 0] = cth * cps
     R[0, 1] = cps * sth * sph - cph * sps
-    R[0, 2] = cph * cps * sth + sph * sps
     R[1, 0] = cth * sps
     R[1, 1] = sth * sph * sps + cph * cps
-    R[1, 2] = cph * sth * sps - cps * sph
     R[2, 0] = -sth
     R[2, 1] = cth * sph
-    R[2, 2] = cth * cph
+    R[0, 2], R[1, 2], R[2, 2] = R_ned_frd_e3_from_ypr(ypr)
+
+
+@njit(cache=True)
+def R_ned_frd_from_ypr(ypr: F64Array) -> F64Array:
+    """Rotation matrix body FRD -> world NED from ``[psi, theta, phi]`` (paper, section II.A)."""
+    R = np.empty((3, 3))
+    R_ned_frd_from_ypr_into(ypr, R)
     return R
+
+
+@njit(cache=True)
+def W_from_ypr_into(ypr: F64Array, W: F64Array) -> None:
+    """``W[:, :] = W_from_ypr(ypr)`` into a given (3, 3) array, without allocating."""
+    cth, sth = math.cos(ypr[1]), math.sin(ypr[1])
+    cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
+    W[0, 0] = -sth
+    W[0, 1] = 0.0
+    W[0, 2] = 1.0
+    W[1, 0] = cth * sph
+    W[1, 1] = cph
+    W[1, 2] = 0.0
+    W[2, 0] = cth * cph
+    W[2, 1] = -sph
+    W[2, 2] = 0.0
 
 
 @njit(cache=True)
 def W_from_ypr(ypr: F64Array) -> F64Array:
     """``W`` with ``omega_frd = W @ ypr_dot``; ``W = N^-1`` (paper-notes, conventions)."""
-    cth, sth = math.cos(ypr[1]), math.sin(ypr[1])
-    cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
-    W = np.zeros((3, 3))
-    W[0, 0] = -sth
-    W[0, 2] = 1.0
-    W[1, 0] = cth * sph
-    W[1, 1] = cph
-    W[2, 0] = cth * cph
-    W[2, 1] = -sph
+    W = np.empty((3, 3))
+    W_from_ypr_into(ypr, W)
     return W
 
 
@@ -71,33 +93,52 @@ def omega_from_ypr_rate_into(ypr: F64Array, ypr_dot: F64Array, out: F64Array) ->
 
 
 @njit(cache=True)
-def W_dot_from_ypr(ypr: F64Array, ypr_dot: F64Array) -> F64Array:
-    """Time derivative of ``W(ypr)`` along ``ypr_dot``."""
+def W_dot_from_ypr_into(ypr: F64Array, ypr_dot: F64Array, Wd: F64Array) -> None:
+    """``Wd[:, :] = W_dot_from_ypr(ypr, ypr_dot)`` into a given (3, 3) array, without
+    allocating."""
     cth, sth = math.cos(ypr[1]), math.sin(ypr[1])
     cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
     thd, phd = ypr_dot[1], ypr_dot[2]
-    Wd = np.zeros((3, 3))
     Wd[0, 0] = -cth * thd
+    Wd[0, 1] = 0.0
+    Wd[0, 2] = 0.0
     Wd[1, 0] = -sth * thd * sph + cth * cph * phd
     Wd[1, 1] = -sph * phd
+    Wd[1, 2] = 0.0
     Wd[2, 0] = -sth * thd * cph - cth * sph * phd
     Wd[2, 1] = -cph * phd
+    Wd[2, 2] = 0.0
+
+
+@njit(cache=True)
+def W_dot_from_ypr(ypr: F64Array, ypr_dot: F64Array) -> F64Array:
+    """Time derivative of ``W(ypr)`` along ``ypr_dot``."""
+    Wd = np.empty((3, 3))
+    W_dot_from_ypr_into(ypr, ypr_dot, Wd)
     return Wd
 
 
 @njit(cache=True)
-def N_from_ypr(ypr: F64Array) -> F64Array:
-    """``N`` of eq. (1): ``ypr_dot = N @ omega_frd``. Singular at ``theta = +-pi/2``."""
+def N_from_ypr_into(ypr: F64Array, N: F64Array) -> None:
+    """``N[:, :] = N_from_ypr(ypr)`` into a given (3, 3) array, without allocating."""
     cth, tth = math.cos(ypr[1]), math.tan(ypr[1])
     cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
-    N = np.zeros((3, 3))
+    N[0, 0] = 0.0
     N[0, 1] = sph / cth
     N[0, 2] = cph / cth
+    N[1, 0] = 0.0
     N[1, 1] = cph
     N[1, 2] = -sph
     N[2, 0] = 1.0
     N[2, 1] = sph * tth
     N[2, 2] = cph * tth
+
+
+@njit(cache=True)
+def N_from_ypr(ypr: F64Array) -> F64Array:
+    """``N`` of eq. (1): ``ypr_dot = N @ omega_frd``. Singular at ``theta = +-pi/2``."""
+    N = np.empty((3, 3))
+    N_from_ypr_into(ypr, N)
     return N
 
 

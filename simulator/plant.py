@@ -58,13 +58,14 @@ import numpy as np
 from numba import njit
 
 from protocols.kinematics import (
-    N_from_ypr,
+    N_from_ypr_into,
     R_ned_frd_from_quat_wxyz_into,
     quat_wxyz_derivative_into,
     quat_wxyz_from_ypr,
     ypr_from_quat_wxyz_into,
 )
 from protocols.layout import allocation_matrix
+from protocols.smallmat import mat3_vec_into
 from protocols.types import F64Array
 from protocols.vehicle import GRAVITY_M_S2, VehicleParams
 
@@ -114,7 +115,7 @@ _S_XS = _S_K4 + STATE_SIZE
 _S_BODY = _S_XS + STATE_SIZE
 _S_WRENCH = _S_BODY + 13
 _S_WCMD = _S_WRENCH + 4
-_S_R = _S_WCMD + 4  # (3, 3) rotation matrix, row-major
+_S_R = _S_WCMD + 4  # (3, 3) scratch matrix, row-major (the rotation matrix, then N)
 # More outputs of the last step (after the scratch space, so the offsets above stay put):
 OUT_YPR = _S_R + 9  # +0..+2: [psi, theta, phi], rad (``ypr_from_quat_wxyz`` of the state)
 OUT_YPR_RATE = OUT_YPR + 3  # +0..+2: d/dt ypr = N(ypr) @ omega_frd, rad/s (paper (1))
@@ -365,12 +366,11 @@ def _outputs(buf: F64Array, w_cmd: F64Array, prm: F64Array, dx: F64Array, wrench
     for j in range(3):
         buf[OUT_SPECIFIC_FORCE + j] = R[0, j] * fx + R[1, j] * fy + R[2, j] * fz
     # Euler angles and their rates for the autopilot's ideal measurement (paper (1)); ``N @ w``
-    # as numpy's matmul computes it, so these equal ``N_from_ypr(ypr) @ omega_frd`` exactly.
+    # in the order of numpy's matmul, so these equal ``N_from_ypr(ypr) @ omega_frd`` exactly.
     ypr = buf[OUT_YPR : OUT_YPR + 3]
     ypr_from_quat_wxyz_into(x[6:10], ypr)
-    ypr_dot = N_from_ypr(ypr) @ x[10:13]
-    for j in range(3):
-        buf[OUT_YPR_RATE + j] = ypr_dot[j]
+    N_from_ypr_into(ypr, R)  # (R is scratch from here on)
+    mat3_vec_into(R, x[10:13], buf[OUT_YPR_RATE : OUT_YPR_RATE + 3])
 
 
 @njit(cache=True)

@@ -71,9 +71,10 @@ import numpy as np
 from numba import njit
 
 from autopilot.control.base import Measurement, Setpoint
-from autopilot.control.model import K_vector, M_matrix
+from autopilot.control.model import K_vector_into, M_matrix_into
 from autopilot.control.reference import foh_matrices, reference_advance, reference_derivatives
-from protocols.kinematics import N_from_ypr, wrap_pi
+from protocols.kinematics import N_from_ypr_into, wrap_pi
+from protocols.smallmat import mat3_t_vec_into, mat3_vec_into
 from protocols.types import F64Array
 from protocols.vehicle import GRAVITY_M_S2, VehicleParams
 
@@ -172,7 +173,12 @@ _T_REF = 0  # (4 channels x 5 derivatives): x, y, z, psi
 _T_YPR_D, _T_YPR_RATE_D, _T_YPR_ACC_D, _T_S, _T_A, _T_U, _T_U1D, _T_E = (
     20, 23, 26, 29, 32, 35, 39, 40)
 _T_AFB, _T_XSAT = 43, 45  # closed x/y loop: horizontal feedback f (2, m/s^2), tilt limit acted
-_TEL_N = 46
+# the kernel's scratch after the telemetry (no telemetry; a tick allocates nothing): M (3, 3),
+# a (3, 3) work matrix, K, the desired acceleration, jerk and snap, the attitude jets (7),
+# e', the law's vector (v or x1r'' - k_v s), M times it, N^T s, the torque
+_W_M, _W_MAT, _W_K, _W_ACC, _W_JERK, _W_SNAP, _W_JET, _W_ED, _W_V, _W_MV, _W_NTS, _W_TAU = (
+    46, 55, 64, 67, 70, 73, 76, 83, 86, 89, 92, 95)
+_TEL_N = 98
 
 
 @njit(cache=True, inline="always")
@@ -222,6 +228,16 @@ def desired_attitude_jets(a_ned: F64Array, j_ned: F64Array, s_ned: F64Array,
     ``[theta, theta', theta'', phi, phi', phi'', |f|]`` with ``f = g e3 - a`` (so the desired
     thrust is ``u1_d = m |f|``, N).
     """
+    out = np.empty(7)
+    desired_attitude_jets_into(a_ned, j_ned, s_ned, psi, psi_dot, psi_ddot, g, out)
+    return out
+
+
+@njit(cache=True)
+def desired_attitude_jets_into(a_ned: F64Array, j_ned: F64Array, s_ned: F64Array,
+                               psi: float, psi_dot: float, psi_ddot: float, g: float,
+                               out: F64Array) -> None:
+    """``out[:7] = desired_attitude_jets(...)`` without allocating."""
     fx0, fx1, fx2 = -a_ned[0], -j_ned[0], -s_ned[0]
     fy0, fy1, fy2 = -a_ned[1], -j_ned[1], -s_ned[1]
     fz0, fz1, fz2 = g - a_ned[2], -j_ned[2], -s_ned[2]
@@ -240,11 +256,9 @@ def desired_attitude_jets(a_ned: F64Array, j_ned: F64Array, s_ned: F64Array,
     t4 = _jmul(b0, b1, b2, sp0, sp1, sp2)
     q0, q1, q2 = _jdiv(t3[0] + t4[0], t3[1] + t4[1], t3[2] + t4[2], cf0, cf1, cf2)
     th0, th1, th2 = _jasin(q0, q1, q2)
-    out = np.empty(7)
     out[0], out[1], out[2] = th0, th1, th2
     out[3], out[4], out[5] = ph0, ph1, ph2
     out[6] = n0
-    return out
 
 
 @njit(cache=True, inline="always")
@@ -308,34 +322,52 @@ def xy_feedback(acc: F64Array, jerk: F64Array, snap: F64Array, ref: F64Array, p_
 @njit(cache=True)
 def _angle_torque(ypr: F64Array, ypr_rate: F64Array, x1d2: F64Array, e: F64Array,
                   ed: F64Array, s: F64Array, dt: float, par: F64Array, st: F64Array,
-                  tel: F64Array) -> F64Array:
-    """Body torque of the angle law, (III.A) or the adaptive (9) with its update (11) of the
-    moment estimate A_hat in ``st`` (bounded), for desired accelerations ``x1d2``."""
+                  tel: F64Array, tau: F64Array) -> None:
+    """Body torque ``tau`` (3,) of the angle law, (III.A) or the adaptive (9) with its update
+    (11) of the moment estimate A_hat in ``st`` (bounded), for desired accelerations ``x1d2``.
+    Uses ``tel``'s scratch (none of ``tau``, ``x1d2``, ``e``, ``ed``, ``s`` may be in it but
+    ``_W_ED``, ``_W_TAU``)."""
     inertia = par[_P_I:_P_I + 3]
-    M = M_matrix(ypr, inertia)
-    K = K_vector(ypr, ypr_rate, inertia)
+    M = tel[_W_M:_W_M + 9].reshape((3, 3))
+    work = tel[_W_MAT:_W_MAT + 9].reshape((3, 3))
+    K = tel[_W_K:_W_K + 3]
+    w = tel[_W_V:_W_V + 3]
+    Mw = tel[_W_MV:_W_MV + 3]
+    M_matrix_into(ypr, inertia, M)
+    K_vector_into(ypr, ypr_rate, inertia, work, K)
     A = st[_S_A:_S_A + 3]
-    tel[_T_A:_T_A + 3] = A
+    for i in range(3):
+        tel[_T_A + i] = A[i]
     if par[_P_ADAPT] != 0.0:
-        w = x1d2 - par[_P_LAM] * ed - par[_P_KV] * s
-        tau = M @ w + K - A
+        lam, kv = par[_P_LAM], par[_P_KV]
+        for i in range(3):
+            w[i] = x1d2[i] - lam * ed[i] - kv * s[i]
+        mat3_vec_into(M, w, Mw)
+        for i in range(3):
+            tau[i] = Mw[i] + K[i] - A[i]
         # A_hat' = sign Gamma M^-T s, M^-T = J^-1 N^T (W^-1 = N)
-        Nt_s = N_from_ypr(ypr).T @ s
+        N = work
+        Nt_s = tel[_W_NTS:_W_NTS + 3]
+        N_from_ypr_into(ypr, N)
+        mat3_t_vec_into(N, s, Nt_s)
         bound = par[_P_BOUND]
         for i in range(3):
             ai = A[i] + dt * par[_P_SIGN] * par[_P_GAM + i] * Nt_s[i] / inertia[i]
             A[i] = min(bound, max(-bound, ai))
     else:
-        v = x1d2 - par[_P_LV] * ed - par[_P_LP] * e
-        tau = M @ v + K
-    return tau
+        lv, lp = par[_P_LV], par[_P_LP]
+        for i in range(3):
+            w[i] = x1d2[i] - lv * ed[i] - lp * e[i]
+        mat3_vec_into(M, w, Mw)
+        for i in range(3):
+            tau[i] = Mw[i] + K[i]
 
 
 @njit(cache=True)
 def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F64Array,
                    sp_p: F64Array, sp_yaw: float, sp_v: F64Array, sp_yaw_rate: float,
-                   dt: float, foh: F64Array, par: F64Array, st: F64Array, tel: F64Array
-                   ) -> F64Array:
+                   dt: float, foh: F64Array, par: F64Array, st: F64Array, tel: F64Array,
+                   u: F64Array) -> None:
     m, g, d = par[_P_M], par[_P_G], par[_P_D]
     # 1. reference: the yaw setpoint is unwrapped against the previous one, so the filter takes
     #    the short way across +-pi.
@@ -347,9 +379,13 @@ def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F6
         reference_derivatives(st[_S_F + 3 * c:_S_F + 3 * c + 3], u_in[c], ud_in[c],
                               tel[_T_REF + 5 * c:_T_REF + 5 * c + 5])
     ref = tel[_T_REF:_T_REF + 20]
-    acc = np.array([ref[2], ref[7], ref[12]])
-    jerk = np.array([ref[3], ref[8], ref[13]])
-    snap = np.array([ref[4], ref[9], ref[14]])
+    acc = tel[_W_ACC:_W_ACC + 3]
+    jerk = tel[_W_JERK:_W_JERK + 3]
+    snap = tel[_W_SNAP:_W_SNAP + 3]
+    for i in range(3):
+        acc[i] = ref[5 * i + 2]
+        jerk[i] = ref[5 * i + 3]
+        snap[i] = ref[5 * i + 4]
     psi_d, psi_d1, psi_d2 = ref[15], ref[16], ref[17]
     # 3. altitude (NED; e = desired - measured), first: the closed x/y loop takes this u1
     ez = ref[10] - p_ned[2]
@@ -360,18 +396,27 @@ def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F6
     if par[_P_XY] != 0.0:
         xy_feedback(acc, jerk, snap, ref, p_ned, v_ned, ypr, ypr_rate, u1 / m, g, par, tel)
     # 2. desired angles
-    jet = desired_attitude_jets(acc, jerk, snap, psi_d, psi_d1, psi_d2, g)
-    x1d = np.array([psi_d, jet[0], jet[3]])
-    x1d1 = np.array([psi_d1, jet[1], jet[4]])
-    x1d2 = np.array([psi_d2, jet[2], jet[5]])
+    jet = tel[_W_JET:_W_JET + 7]
+    desired_attitude_jets_into(acc, jerk, snap, psi_d, psi_d1, psi_d2, g, jet)
+    x1d = tel[_T_YPR_D:_T_YPR_D + 3]
+    x1d1 = tel[_T_YPR_RATE_D:_T_YPR_RATE_D + 3]
+    x1d2 = tel[_T_YPR_ACC_D:_T_YPR_ACC_D + 3]
+    x1d[0], x1d[1], x1d[2] = psi_d, jet[0], jet[3]
+    x1d1[0], x1d1[1], x1d1[2] = psi_d1, jet[1], jet[4]
+    x1d2[0], x1d2[1], x1d2[2] = psi_d2, jet[2], jet[5]
     # 4. angles: e = x1 - x1_d (yaw wrapped), s = e' + lam e
-    e = ypr - x1d
-    e[0] = wrap_pi(e[0])
-    ed = ypr_rate - x1d1
+    e = tel[_T_E:_T_E + 3]
+    ed = tel[_W_ED:_W_ED + 3]
+    s = tel[_T_S:_T_S + 3]
     lam = par[_P_LAM]
-    s = ed + lam * e
-    tau = _angle_torque(ypr, ypr_rate, x1d2, e, ed, s, dt, par, st, tel)
-    u = np.empty(4)
+    for i in range(3):
+        e[i] = ypr[i] - x1d[i]
+    e[0] = wrap_pi(e[0])
+    for i in range(3):
+        ed[i] = ypr_rate[i] - x1d1[i]
+        s[i] = ed[i] + lam * e[i]
+    tau = tel[_W_TAU:_W_TAU + 3]
+    _angle_torque(ypr, ypr_rate, x1d2, e, ed, s, dt, par, st, tel, tau)
     u[0] = u1
     u[1] = tau[0] / d
     u[2] = tau[1] / d
@@ -379,14 +424,9 @@ def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F6
     # 5. advance the reference to t + dt
     for c in range(4):
         reference_advance(st[_S_F + 3 * c:_S_F + 3 * c + 3], u_in[c], ud_in[c], foh)
-    tel[_T_YPR_D:_T_YPR_D + 3] = x1d
-    tel[_T_YPR_RATE_D:_T_YPR_RATE_D + 3] = x1d1
-    tel[_T_YPR_ACC_D:_T_YPR_ACC_D + 3] = x1d2
-    tel[_T_S:_T_S + 3] = s
-    tel[_T_U:_T_U + 4] = u
+    for i in range(4):
+        tel[_T_U + i] = u[i]
     tel[_T_U1D] = m * jet[6]
-    tel[_T_E:_T_E + 3] = e
-    return u
 
 
 @njit(cache=True)
@@ -400,7 +440,8 @@ def _euler_fl_attitude_step(ypr: F64Array, ypr_rate: F64Array, att_ypr: F64Array
     ed = ypr_rate.copy()
     lam = par[_P_LAM]
     s = ed + lam * e
-    tau = _angle_torque(ypr, ypr_rate, np.zeros(3), e, ed, s, dt, par, st, tel)
+    tau = np.empty(3)
+    _angle_torque(ypr, ypr_rate, np.zeros(3), e, ed, s, dt, par, st, tel, tau)
     u = np.empty(4)
     u[0] = max(0.0, u1)
     u[1] = tau[0] / d
@@ -426,10 +467,8 @@ def euler_fl_tick(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F64
     """``_euler_fl_step`` with u written into ``u_out`` (4,) instead of a new array: the kernel
     of ``update_inplace``, and of ``autopilot.core.FlightCore``'s one-kernel tick, with the
     arrays of ``EulerFLController.kernel_state``."""
-    u = _euler_fl_step(ypr, ypr_rate, p_ned, v_ned, sp_p, sp_yaw, sp_v, sp_yaw_rate, dt, foh,
-                       par, st, tel)
-    for i in range(4):
-        u_out[i] = u[i]
+    _euler_fl_step(ypr, ypr_rate, p_ned, v_ned, sp_p, sp_yaw, sp_v, sp_yaw_rate, dt, foh,
+                   par, st, tel, u_out)
 
 
 class EulerFLController:
@@ -526,9 +565,11 @@ class EulerFLController:
             return _euler_fl_attitude_step(meas.ypr, meas.ypr_rate,
                                            np.asarray(sp.attitude_ypr, dtype=np.float64),
                                            float(sp.thrust_n), dt, self._par, self._st, self._tel)
-        return _euler_fl_step(meas.ypr, meas.ypr_rate, meas.p_ned, meas.v_ned, sp.p_ned,
-                              float(sp.yaw), sp.v_ned, float(sp.yaw_rate), dt, self._foh,
-                              self._par, self._st, self._tel)
+        u = np.empty(4)
+        euler_fl_tick(meas.ypr, meas.ypr_rate, meas.p_ned, meas.v_ned, sp.p_ned,
+                      float(sp.yaw), sp.v_ned, float(sp.yaw_rate), dt, self._foh,
+                      self._par, self._st, self._tel, u)
+        return u
 
     def update_inplace(self, t: float, dt: float, meas: Measurement, sp: Setpoint) -> F64Array:
         """``update`` without allocating: the same u, in an array that this controller owns and

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from protocols.kinematics import W_dot_from_ypr, W_from_ypr
+from protocols.kinematics import W_dot_from_ypr_into, W_from_ypr_into
 from protocols.types import F64Array
 from protocols.vehicle import VehicleParams
 
@@ -27,32 +27,47 @@ def inertia_vector(vehicle: VehicleParams) -> F64Array:
 
 
 @njit(cache=True)
-def M_matrix(ypr: F64Array, inertia: F64Array) -> F64Array:
-    """``M(x1) = J W(x1)`` (kg m^2), eq. (5)."""
-    W = W_from_ypr(ypr)
-    M = np.empty((3, 3))
+def M_matrix_into(ypr: F64Array, inertia: F64Array, M: F64Array) -> None:
+    """``M[:, :] = M_matrix(ypr, inertia)`` into a given (3, 3) array, without allocating."""
+    W_from_ypr_into(ypr, M)
     for i in range(3):
         for j in range(3):
-            M[i, j] = inertia[i] * W[i, j]
+            M[i, j] = inertia[i] * M[i, j]
+
+
+@njit(cache=True)
+def M_matrix(ypr: F64Array, inertia: F64Array) -> F64Array:
+    """``M(x1) = J W(x1)`` (kg m^2), eq. (5)."""
+    M = np.empty((3, 3))
+    M_matrix_into(ypr, inertia, M)
     return M
+
+
+@njit(cache=True)
+def K_vector_into(ypr: F64Array, ypr_dot: F64Array, inertia: F64Array, work: F64Array,
+                  K: F64Array) -> None:
+    """``K[:] = K_vector(ypr, ypr_dot, inertia)`` without allocating; ``work`` is a (3, 3)
+    scratch array."""
+    d0, d1, d2 = ypr_dot[0], ypr_dot[1], ypr_dot[2]
+    W_from_ypr_into(ypr, work)
+    w0 = ((0.0 + work[0, 0] * d0) + work[0, 1] * d1) + work[0, 2] * d2
+    w1 = ((0.0 + work[1, 0] * d0) + work[1, 1] * d1) + work[1, 2] * d2
+    w2 = ((0.0 + work[2, 0] * d0) + work[2, 1] * d1) + work[2, 2] * d2
+    W_dot_from_ypr_into(ypr, ypr_dot, work)
+    wdx0 = ((0.0 + work[0, 0] * d0) + work[0, 1] * d1) + work[0, 2] * d2
+    wdx1 = ((0.0 + work[1, 0] * d0) + work[1, 1] * d1) + work[1, 2] * d2
+    wdx2 = ((0.0 + work[2, 0] * d0) + work[2, 1] * d1) + work[2, 2] * d2
+    hx = inertia[0] * w0
+    hy = inertia[1] * w1
+    hz = inertia[2] * w2
+    K[0] = inertia[0] * wdx0 + (w1 * hz - w2 * hy)
+    K[1] = inertia[1] * wdx1 + (w2 * hx - w0 * hz)
+    K[2] = inertia[2] * wdx2 + (w0 * hy - w1 * hx)
 
 
 @njit(cache=True)
 def K_vector(ypr: F64Array, ypr_dot: F64Array, inertia: F64Array) -> F64Array:
     """``K(x1, x1') = J W' x1' + omega x (J omega)`` (N m), ``omega = W x1'`` (rad/s, FRD)."""
-    W = W_from_ypr(ypr)
-    Wd = W_dot_from_ypr(ypr, ypr_dot)
-    w = np.zeros(3)
-    wdx = np.zeros(3)
-    for i in range(3):
-        for j in range(3):
-            w[i] += W[i, j] * ypr_dot[j]
-            wdx[i] += Wd[i, j] * ypr_dot[j]
-    hx = inertia[0] * w[0]
-    hy = inertia[1] * w[1]
-    hz = inertia[2] * w[2]
     K = np.empty(3)
-    K[0] = inertia[0] * wdx[0] + (w[1] * hz - w[2] * hy)
-    K[1] = inertia[1] * wdx[1] + (w[2] * hx - w[0] * hz)
-    K[2] = inertia[2] * wdx[2] + (w[0] * hy - w[1] * hx)
+    K_vector_into(ypr, ypr_dot, inertia, np.empty((3, 3)), K)
     return K

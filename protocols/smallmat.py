@@ -1,0 +1,66 @@
+"""Allocation-free 3x3 and 4x4 matrix-vector products for the per-tick kernels, each in the
+order of the BLAS call that numba (and numpy) makes for the same ``@``, so that replacing ``@``
+by one of these keeps every result bit for bit (the golden traces pin them).
+
+The orders (OpenBLAS's ``dgemv`` kernels as numba calls them, checked against ``@`` in
+``tests/test_smallmat.py``; ``p_j = M[i, j] x[j]``, ``fma(a, b, c) = a b + c`` rounded once):
+
+- ``M @ x``, ``M`` (3, 3) C-contiguous: ``fma(M[i, 2], x[2], fma(M[i, 0], x[0], p_1))``;
+- ``M.T @ x``, ``M`` (3, 3) C-contiguous: ``((0 + p_0) + p_1) + p_2`` (column by column);
+- ``M @ x``, ``M`` (4, 4) C-contiguous: ``(p_0 + p_2) + (p_1 + p_3)``.
+
+A ``@`` inside a kernel is a BLAS call and allocates its result (about 0.1 us for a 3x3);
+these are a few multiply-adds into a given ``out``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
+
+from protocols.types import F64Array
+
+
+@intrinsic
+def _fma_intrinsic(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        d = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@njit(cache=True, inline="always")
+def fma(a: float, b: float, c: float) -> float:
+    """``a * b + c`` with one rounding (the fused multiply-add a BLAS kernel uses)."""
+    return _fma_intrinsic(a, b, c)  # type: ignore[call-arg]
+
+
+@njit(cache=True, inline="always")
+def mat3_vec_into(M: F64Array, x: F64Array, out: F64Array) -> None:
+    """``out[:] = M @ x`` for a C-contiguous (3, 3) ``M``, bit for bit (``out`` not ``x``)."""
+    x0, x1, x2 = x[0], x[1], x[2]
+    for i in range(3):
+        out[i] = fma(M[i, 2], x2, fma(M[i, 0], x0, M[i, 1] * x1))
+
+
+@njit(cache=True, inline="always")
+def mat3_t_vec_into(M: F64Array, x: F64Array, out: F64Array) -> None:
+    """``out[:] = M.T @ x`` for a C-contiguous (3, 3) ``M``, bit for bit (``out`` not ``x``)."""
+    x0, x1, x2 = x[0], x[1], x[2]
+    for i in range(3):
+        out[i] = ((0.0 + M[0, i] * x0) + M[1, i] * x1) + M[2, i] * x2
+
+
+@njit(cache=True, inline="always")
+def mat4_vec_into(M: F64Array, x: F64Array, out: F64Array) -> None:
+    """``out[:] = M @ x`` for a C-contiguous (4, 4) ``M``, bit for bit (``out`` not ``x``)."""
+    x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
+    for i in range(4):
+        out[i] = (M[i, 0] * x0 + M[i, 2] * x2) + (M[i, 1] * x1 + M[i, 3] * x3)
