@@ -175,7 +175,8 @@ def main() -> None:
     ap.add_argument("--profile", action="store_true")
     args = ap.parse_args()
     fly_batch(specs(2, 0.02), threads=1)  # compile or load the kernels
-    print(f"load average before: {os.getloadavg()[0]:.2f} (cpus: {os.cpu_count()})")
+    print(f"load average before: {os.getloadavg()[0]:.2f} (cpus: {os.cpu_count()}, "
+          f"threading layer: {numba.threading_layer()})")
     for n in (int(s) for s in args.sizes.split(",")):
         duration = args.duration_10000 if n >= 10000 else args.duration
         for threads in (int(s) for s in args.threads.split(",")):

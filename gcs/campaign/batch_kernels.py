@@ -18,13 +18,21 @@ Per vehicle and control tick ``k`` (``t = k dt``), in ``run_inprocess``'s order:
 Vehicles share nothing: ``fly_fleet`` runs them in a ``prange`` (each thread a chunk of whole
 flights), so run ``i``'s numbers do not depend on its neighbours, on the chunking or on the
 number of threads.
+
+Threading layer: numba's default on Linux is GNU OpenMP when libgomp loads, and a process
+that forks after its pool started (the campaign's local workers are forked) cannot run a
+parallel region in the child. This module asks for a fork-safe layer (``forksafe``: TBB if
+installed, else numba's ``workqueue``) unless ``NUMBA_THREADING_LAYER`` says otherwise; the
+choice takes effect at the first parallel call.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from typing import NamedTuple
 
+import numba
 import numpy as np
 import numpy.typing as npt
 from numba import njit, prange
@@ -36,6 +44,9 @@ from protocols.types import F64Array
 from simulator.plant import MODE_CRASHED, OUT_YPR, OUT_YPR_RATE, STATE_SIZE, step_kernel
 
 I64Array = npt.NDArray[np.int64]
+
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "forksafe"  # type: ignore[attr-defined]
 
 RAN, CRASHED, NONFINITE = 0, 1, 2
 """``Tally.status``: flew its whole duration, stopped by a crash, stopped by a non-finite value."""
