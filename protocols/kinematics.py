@@ -199,19 +199,25 @@ def ypr_from_quat_wxyz_rows(q: F64Array) -> F64Array:
     return out
 
 
+@njit(cache=True, inline="always")
+def R_ned_frd_e3_from_quat_wxyz(q: F64Array) -> tuple[float, float, float]:
+    """The third column of ``R_ned_frd_from_quat_wxyz(q)`` (the body z axis in NED), as
+    scalars."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
+
+
 @njit(cache=True)
 def R_ned_frd_from_quat_wxyz_into(q: F64Array, R: F64Array) -> None:
     """``R[:, :] = R_ned_frd_from_quat_wxyz(q)`` into a given (3, 3) array, without allocating."""
     w, x, y, z = q[0], q[1], q[2], q[3]
     R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
     R[0, 1] = 2.0 * (x * y - w * z)
-    R[0, 2] = 2.0 * (x * z + w * y)
     R[1, 0] = 2.0 * (x * y + w * z)
     R[1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    R[1, 2] = 2.0 * (y * z - w * x)
     R[2, 0] = 2.0 * (x * z - w * y)
     R[2, 1] = 2.0 * (y * z + w * x)
-    R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+    R[0, 2], R[1, 2], R[2, 2] = R_ned_frd_e3_from_quat_wxyz(q)
 
 
 @njit(cache=True)

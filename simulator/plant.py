@@ -59,6 +59,7 @@ from numba import njit
 
 from protocols.kinematics import (
     N_from_ypr_into,
+    R_ned_frd_e3_from_quat_wxyz,
     R_ned_frd_from_quat_wxyz_into,
     quat_wxyz_derivative_into,
     quat_wxyz_from_ypr,
@@ -247,29 +248,29 @@ def _vec(name: str, value: object, n: int) -> F64Array:
 
 
 @njit(cache=True)
-def _derivative(
-    x: F64Array, w_cmd: F64Array, prm: F64Array, dx: F64Array, wrench: F64Array, R: F64Array
-) -> None:
-    """Write ``dx = f(x)`` for the held rotor-speed command; ``wrench = [u1, tau_frd]``;
-    ``R`` (3, 3) is scratch (left holding ``R_ned_frd_from_quat_wxyz(x[6:10])``)."""
+def _derivative(x: F64Array, w_cmd: F64Array, prm: F64Array, dx: F64Array, wrench: F64Array
+                ) -> None:
+    """Write ``dx = f(x)`` for the held rotor-speed command; ``wrench = [u1, tau_frd]``."""
     # Thrust direction: third column of R for the normalized quaternion (RK4 stages are slightly
     # off the unit sphere). Off the diagonal's constant 1, every entry of R is quadratic in q,
     # so R(q/|q|)[:, 2] = (R(q)[:, 2] - e3) / |q|^2 + e3 (no normalized copy needed).
-    R_ned_frd_from_quat_wxyz_into(x[6:10], R)
+    R02, R12, R22 = R_ned_frd_e3_from_quat_wxyz(x[6:10])
     inv_n2 = 1.0 / (x[6] ** 2 + x[7] ** 2 + x[8] ** 2 + x[9] ** 2)
-    r02 = R[0, 2] * inv_n2
-    r12 = R[1, 2] * inv_n2
-    r22 = (R[2, 2] - 1.0) * inv_n2 + 1.0
+    r02 = R02 * inv_n2
+    r12 = R12 * inv_n2
+    r22 = (R22 - 1.0) * inv_n2 + 1.0
 
-    # Rotor thrusts T_i = k_f w_i^2 -> [u1, tau_x, tau_y, tau_z] = B @ T (protocols.layout).
+    # Rotor thrusts T_i = k_f w_i^2 -> [u1, tau_x, tau_y, tau_z] = B @ T (protocols.layout),
+    # summed rotor by rotor in scalars (the arrays all alias one buffer).
     kf = prm[_P_KF]
-    for j in range(4):
-        wrench[j] = 0.0
+    u1 = tx = ty = tz = 0.0
     for i in range(4):
         t_i = kf * x[13 + i] * x[13 + i]
-        for j in range(4):
-            wrench[j] += prm[_P_B + 4 * j + i] * t_i
-    u1 = wrench[0]
+        u1 += prm[_P_B + i] * t_i
+        tx += prm[_P_B + 4 + i] * t_i
+        ty += prm[_P_B + 8 + i] * t_i
+        tz += prm[_P_B + 12 + i] * t_i
+    wrench[0], wrench[1], wrench[2], wrench[3] = u1, tx, ty, tz
 
     # Aerodynamics from the air-relative velocity W = v - wind.
     wx = x[3] - prm[_P_WIND]
@@ -305,9 +306,9 @@ def _derivative(
     ap = half_rho * prm[_P_CM] * w2 + prm[_P_DIST]
     aq = half_rho * prm[_P_CM + 1] * w2 + prm[_P_DIST + 1]
     ar = half_rho * prm[_P_CM + 2] * w2 + prm[_P_DIST + 2]
-    dx[10] = ((iy - iz) * q * r + wrench[1] + ap) / ix
-    dx[11] = ((iz - ix) * r * p + wrench[2] + aq) / iy
-    dx[12] = ((ix - iy) * p * q + wrench[3] + ar) / iz
+    dx[10] = ((iy - iz) * q * r + tx + ap) / ix
+    dx[11] = ((iz - ix) * r * p + ty + aq) / iy
+    dx[12] = ((ix - iy) * p * q + tz + ar) / iz
 
     # First-order motor lag (the speed is set directly when there is none).
     tau_m = prm[_P_TAU_MOTOR]
@@ -327,19 +328,18 @@ def _rk4_from_k1(
     k4: F64Array,
     xs: F64Array,
     wrench: F64Array,
-    R: F64Array,
 ) -> None:
     """One classical RK4 step of ``x`` (17,) in place, ``k1 = f(x)`` already evaluated; the
     quaternion is renormalized afterwards."""
     for j in range(STATE_SIZE):
         xs[j] = x[j] + 0.5 * h * k1[j]
-    _derivative(xs, w_cmd, prm, k2, wrench, R)
+    _derivative(xs, w_cmd, prm, k2, wrench)
     for j in range(STATE_SIZE):
         xs[j] = x[j] + 0.5 * h * k2[j]
-    _derivative(xs, w_cmd, prm, k3, wrench, R)
+    _derivative(xs, w_cmd, prm, k3, wrench)
     for j in range(STATE_SIZE):
         xs[j] = x[j] + h * k3[j]
-    _derivative(xs, w_cmd, prm, k4, wrench, R)
+    _derivative(xs, w_cmd, prm, k4, wrench)
     for j in range(STATE_SIZE):
         x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
     qn = math.sqrt(x[6] ** 2 + x[7] ** 2 + x[8] ** 2 + x[9] ** 2)
@@ -352,7 +352,7 @@ def _outputs(buf: F64Array, w_cmd: F64Array, prm: F64Array, dx: F64Array, wrench
     """Fill the output slots of ``buf`` at its current state."""
     x = buf[:STATE_SIZE]
     R = buf[_S_R : _S_R + 9].reshape((3, 3))
-    _derivative(x, w_cmd, prm, dx, wrench, R)
+    _derivative(x, w_cmd, prm, dx, wrench)
     buf[OUT_THRUST] = wrench[0]
     for j in range(3):
         buf[OUT_TORQUE + j] = wrench[1 + j]
@@ -394,7 +394,6 @@ def _integrate(buf: F64Array, w_cmd: F64Array, n_sub: int, h: float, prm: F64Arr
     xs = buf[_S_XS : _S_XS + STATE_SIZE]
     body = buf[_S_BODY : _S_BODY + 13]
     wrench = buf[_S_WRENCH : _S_WRENCH + 4]
-    R = buf[_S_R : _S_R + 9].reshape((3, 3))
     ground = prm[_P_GROUND] != 0.0
     gz = prm[_P_GROUND_Z]
     if buf[MODE_CRASHED] == 0.0 and prm[_P_TAU_MOTOR] <= 0.0:
@@ -403,7 +402,7 @@ def _integrate(buf: F64Array, w_cmd: F64Array, n_sub: int, h: float, prm: F64Arr
     for _ in range(n_sub):
         if buf[MODE_CRASHED] != 0.0:
             break
-        _derivative(x, w_cmd, prm, k1, wrench, R)
+        _derivative(x, w_cmd, prm, k1, wrench)
         if buf[MODE_ON_GROUND] != 0.0:
             if k1[5] < 0.0:
                 buf[MODE_ON_GROUND] = 0.0  # net force points up: lift off in this substep
@@ -411,11 +410,11 @@ def _integrate(buf: F64Array, w_cmd: F64Array, n_sub: int, h: float, prm: F64Arr
                 # Resting: the ground holds the body; only the rotor speeds evolve.
                 for j in range(13):
                     body[j] = x[j]
-                _rk4_from_k1(x, w_cmd, h, prm, k1, k2, k3, k4, xs, wrench, R)
+                _rk4_from_k1(x, w_cmd, h, prm, k1, k2, k3, k4, xs, wrench)
                 for j in range(13):
                     x[j] = body[j]
                 continue
-        _rk4_from_k1(x, w_cmd, h, prm, k1, k2, k3, k4, xs, wrench, R)
+        _rk4_from_k1(x, w_cmd, h, prm, k1, k2, k3, k4, xs, wrench)
         # Touchdown: the substep ended on or below the ground plane (moving down onto it).
         if ground and (x[2] > gz or (x[2] == gz and x[5] >= 0.0)):
             vz = x[5]
