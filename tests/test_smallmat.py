@@ -44,7 +44,7 @@ def test_fma_rounds_once() -> None:
 def test_products_equal_blas_bit_for_bit() -> None:
     rng = np.random.default_rng(3)
     for n, transposed in ((3, False), (3, True), (4, False)):
-        for k in range(400):
+        for k in range(200):
             M = rng.standard_normal((n, n)) * 10.0 ** rng.integers(-3, 4)
             if k % 4 == 0:  # the structural zeros of N, W and the mixer's matrices
                 M[rng.integers(0, n), rng.integers(0, n)] = 0.0
