@@ -102,6 +102,11 @@ class VehicleParams:
         """
         return self.scaled_each((k, k, k, k, k), name=f"{self.name} (model x{k:g})")
 
+    def with_rotor_drag(self, drag_coefficient: float) -> VehicleParams:
+        """The same vehicle with the rotor drag coefficient k_d (kg/rad) set, validated; the
+        paper's own flights take the paper preset with 0 (the paper's model has none)."""
+        return replace(self, rotor=replace(self.rotor, drag_coefficient=drag_coefficient))
+
     def scaled_each(self, k: tuple[float, float, float, float, float],
                     name: str | None = None) -> VehicleParams:
         """The controller's model with each of m, Ix, Iy, Iz, d scaled by its own factor

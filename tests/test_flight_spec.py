@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import pytest
 
+import gcs.lab.reproduce
+from gcs.cli import build_parser
+from gcs.lab.commands import cmd_reproduce
 from gcs.lab.reproduce import run_inprocess
-from gcs.lab.scenarios import FlightSpec
+from gcs.lab.scenarios import PAPER_DRAG_COEFFICIENT, FlightSpec, spec_from_args
 from protocols.vehicle import MODEL_SCALE_NAMES, VehicleConfigError, load_vehicle
 
 
@@ -45,3 +48,33 @@ def test_inprocess_flight_starts_at_the_initial_state() -> None:
     log = run_inprocess(spec).log
     assert log["p_true_ned"][0] == pytest.approx([1.0, -2.0, -3.0])
     assert log["ypr_true"][0][0] == pytest.approx(0.1)
+
+
+class _FlownError(Exception):
+    """The spec ``gcs reproduce`` handed to the in-process runner."""
+
+
+def test_reproduce_flies_the_paper_without_rotor_drag(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert load_vehicle("paper").rotor.drag_coefficient > 0.0  # (the preset has some)
+
+    def runner(spec: FlightSpec) -> None:
+        raise _FlownError(spec)
+
+    monkeypatch.setattr(gcs.lab.reproduce, "run_inprocess", runner)
+    for scenario in ("nominal", "uncertain", "wind"):
+        args = build_parser().parse_args(["reproduce", "--out", "x", "--scenario", scenario])
+        with pytest.raises(_FlownError) as flown:
+            cmd_reproduce(args)
+        spec = flown.value.args[0]
+        assert spec.drag_coefficient == PAPER_DRAG_COEFFICIENT == 0.0
+        assert spec.plant_vehicle().rotor.drag_coefficient == 0.0
+
+
+def test_the_paper_flights_default_to_no_drag_the_sitl_flights_to_the_preset() -> None:
+    paper = load_vehicle("paper")
+    assert FlightSpec().plant_vehicle().rotor.drag_coefficient == 0.0  # (campaigns: the paper)
+    assert FlightSpec().plant_vehicle() == paper.with_rotor_drag(0.0)
+    demo = spec_from_args(build_parser().parse_args(["demo", "--out", "x"]), 250.0)
+    assert demo.drag_coefficient is None
+    assert demo.plant_vehicle() == paper  # what the simulator process loads
+    assert FlightSpec(drag_coefficient=1e-4).plant_vehicle().rotor.drag_coefficient == 1e-4

@@ -28,6 +28,7 @@ import pytest
 from autopilot.gcs_link import GcsLink
 from autopilot.telemetry import GLOBAL_STREAMS
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
+from gcs.lab.scenarios import PAPER_DRAG_COEFFICIENT
 from protocols import px4_modes
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import (
@@ -211,7 +212,7 @@ def fly(sc: Scenario, frame_factory: Callable[[AutopilotCore, GcsLink], Any]
         ) -> dict[str, Any]:
     """Fly ``sc``; the digests and the summary. ``frame_factory(core, link)`` returns the
     frame taker: ``take(datagram) -> reply bytes or None``."""
-    vehicle = load_vehicle("paper")
+    vehicle = load_vehicle("paper").with_rotor_drag(PAPER_DRAG_COEFFICIENT)  # (the paper's)
     sensors = SensorConfig.ideal() if sc.sensors == "ideal" else SensorConfig()
     sim = SimulatorCore(vehicle, PlantConfig(), sensors, imu_rate_hz=sc.imu_hz,
                         rng=np.random.default_rng(sc.seed))

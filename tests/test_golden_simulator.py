@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gcs.lab.scenarios import PAPER_DRAG_COEFFICIENT
 from protocols.mavlink import HilActuatorControls, MavCodec
 from protocols.vehicle import load_vehicle
 from simulator.core import SimulatorCore
@@ -36,7 +37,7 @@ WHITE_GPS = dict(gps_pos_sigma_ne_m=0.5, gps_pos_sigma_d_m=0.8, gps_bias_sigma_n
 """White noise on the truth of the sample time: the GPS before the receiver model."""
 
 GOLDEN = Path(__file__).parent / "golden"
-VEHICLE = load_vehicle("paper")
+VEHICLE = load_vehicle("paper").with_rotor_drag(PAPER_DRAG_COEFFICIENT)  # the paper's model
 W_HOVER = (math.sqrt(VEHICLE.hover_thrust_n / 4.0 / VEHICLE.rotor.thrust_coefficient)
            / VEHICLE.rotor.max_speed)
 ARMED = 129  # MAV_MODE_FLAG_SAFETY_ARMED | CUSTOM_MODE_ENABLED

@@ -26,7 +26,8 @@ from simulator.plant import (
 
 DT = 0.002  # 500 Hz control
 AIR = PlantConfig(ground=False)
-PAPER = load_vehicle("paper")
+PAPER = load_vehicle("paper").with_rotor_drag(0.0)  # the paper's model: no rotor drag
+PAPER_PRESET = load_vehicle("paper")  # with its rotor drag (protocols/presets/paper.toml)
 X500 = load_vehicle("x500")
 X500_NO_ROTOR_DRAG = replace(X500, rotor=replace(X500.rotor, drag_coefficient=0.0))
 
@@ -293,6 +294,25 @@ def test_rotor_drag_force_by_hand(yaw: float) -> None:
     R = R_ned_frd_from_quat_wxyz(plant.q_wxyz)
     np.testing.assert_allclose((plant.specific_force_frd - no_drag.specific_force_frd) * v.mass,
                                R.T @ drag_ned, atol=1e-12)
+
+
+def test_paper_preset_rotor_drag_by_hand() -> None:
+    """The paper preset's k_d = 2.8017e-4 kg/rad, level at hover speed (w_h = sqrt(m g /
+    (4 k_f)) = 639.3 rad/s) flying 5 m/s north in still air: D = -4 k_d w_h 5 = -3.58 N north,
+    -1.79 m/s^2; in a 5 m/s wind from the south it holds still at a tilt of atan(D / m g)."""
+    v = PAPER_PRESET
+    w_h = hover_speed(v)
+    assert w_h == pytest.approx(639.34, abs=0.01)
+    plant = Plant(v, AIR, p_ned=(0, 0, -10), v_ned=(5.0, 0.0, 0.0), rotor_speed_rad_s=[w_h] * 4)
+    np.testing.assert_allclose(plant.accel_ned * v.mass,
+                               [-4.0 * 2.8017e-4 * w_h * 5.0, 0.0, 0.0], atol=1e-12)
+    assert plant.accel_ned[0] == pytest.approx(-1.791, abs=1e-3)
+    a, w = _wind_hover_tilt(v, 5.0)
+    # (w a little below w_h: the thrust is m g cos a)
+    assert a == pytest.approx(math.atan(3.583 / 19.62), abs=2e-3)
+    held = Plant(v, PlantConfig(ground=False, wind_ned_m_s=(5.0, 0.0, 0.0)), p_ned=(0, 0, -10),
+                 ypr=(0.0, a, 0.0), rotor_speed_rad_s=[w] * 4)
+    np.testing.assert_allclose(held.accel_ned, 0.0, atol=1e-12)
 
 
 def test_rotor_drag_in_any_attitude_is_the_rotor_plane_part_of_W() -> None:

@@ -47,8 +47,26 @@ def test_x500_preset_has_unequal_inertia_and_cites_a_source() -> None:
 
 
 def test_rotor_drag_coefficients_of_the_presets() -> None:
-    assert load_vehicle("paper").rotor.drag_coefficient == 0.0  # the paper's model has none
-    assert load_vehicle("x500").rotor.drag_coefficient == 8.06428e-5  # PX4 gz x500 model.sdf
+    x500, paper = load_vehicle("x500"), load_vehicle("paper")
+    assert x500.rotor.drag_coefficient == 8.06428e-5  # PX4 gz x500 model.sdf
+    # paper: x500's scaled by k_d = c k_f / R, R in proportion to the arm (paper.toml)
+    scaled = (x500.rotor.drag_coefficient * paper.rotor.thrust_coefficient
+              / x500.rotor.thrust_coefficient * x500.arm_length / paper.arm_length)
+    assert paper.rotor.drag_coefficient == pytest.approx(scaled, rel=1e-4)
+    assert paper.rotor.drag_coefficient == 2.8017e-4
+    # lumped at hover, 4 k_d w_h / m (1/s): 0.36 for the paper's, 0.12 for x500
+    w_h = np.sqrt(paper.hover_thrust_n / 4.0 / paper.rotor.thrust_coefficient)
+    assert 4.0 * paper.rotor.drag_coefficient * w_h / paper.mass == pytest.approx(0.358,
+                                                                                  abs=1e-3)
+
+
+def test_with_rotor_drag_sets_only_the_drag_and_validates() -> None:
+    paper = load_vehicle("paper")
+    v = paper.with_rotor_drag(0.0)
+    assert v.rotor.drag_coefficient == 0.0
+    assert v.with_rotor_drag(paper.rotor.drag_coefficient) == paper
+    with pytest.raises(VehicleConfigError, match="rotor.drag_coefficient"):
+        paper.with_rotor_drag(-1e-4)
 
 
 def test_scaled_model() -> None:

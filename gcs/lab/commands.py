@@ -32,6 +32,7 @@ from gcs.lab.outputs import (
 )
 from gcs.lab.scenarios import (
     FLOWN_FIELDS,
+    PAPER_DRAG_COEFFICIENT,
     XY_LOOPS,
     FlightSpec,
     scenario_disagreements,
@@ -46,7 +47,8 @@ from protocols.dialect import eulerfl as mav
 def cmd_reproduce(args: Any) -> int:
     from gcs.lab.reproduce import run_inprocess, write_outputs
 
-    spec = spec_from_args(args, default_rate_hz=500.0, default_ground=False, default_xy="open")
+    spec = spec_from_args(args, default_rate_hz=500.0, default_ground=False, default_xy="open",
+                          drag_coefficient=PAPER_DRAG_COEFFICIENT)
     result = run_inprocess(spec)
     out = write_outputs(result, args.out, figures=not args.no_figures)
     print_summary(result.summary)
@@ -59,14 +61,15 @@ class _Paths:
     out: Path
     summary: Path
     tlog: Path
-    rrd: Path
+    rrd: Path | None  # None: no Rerun recording (--no-rrd)
 
 
 def _paths(args: Any) -> _Paths:
     out = Path(args.out)
+    rrd = None if getattr(args, "no_rrd", False) else (
+        Path(args.rrd) if args.rrd else out / "flight.rrd")
     return _Paths(out, Path(args.summary) if args.summary else out / "summary.json",
-                  Path(args.tlog) if args.tlog else out / "flight.tlog",
-                  Path(args.rrd) if args.rrd else out / "flight.rrd")
+                  Path(args.tlog) if args.tlog else out / "flight.tlog", rrd)
 
 
 def _fly_options(args: Any, check: Check | None) -> FlyOptions:
@@ -129,7 +132,7 @@ def _write_outputs(log: FlightLog, outcome: FlightOutcome, spec: FlightSpec, arg
                          figures=not args.no_figures)
     print_summary(summary)
     print(f"  observer drift: {json_short(summary['observer_vs_truth'])}")
-    print(f"wrote {paths.summary}, {paths.tlog}, {paths.rrd}"
+    print(f"wrote {paths.summary}, {paths.tlog}" + ("" if paths.rrd is None else f", {paths.rrd}")
           + ("" if args.no_figures else f" and figures in {paths.out}"))
     for text in problems:
         print(f"error: {text}", file=sys.stderr)
@@ -149,11 +152,12 @@ def cmd_fly(args: Any) -> int:
                 client.wait_heartbeat(opts.heartbeat_timeout_s, on_text=status.say)
             _check_scenario(client, spec.scenario, opts.heartbeat_timeout_s)  # (changes nothing)
             spec = replace(spec, xy_loop=_set_xy_loop(client, getattr(args, "xy_loop", None)))
-            opts.record = rrd = RrdWhileFlying(paths.rrd, spec)
+            opts.record = rrd = (None if paths.rrd is None else RrdWhileFlying(paths.rrd, spec))
             try:
                 outcome = fly(client, spec, opts)
             except BaseException:
-                rrd.close()  # (the file closed: what flew until then)
+                if rrd is not None:
+                    rrd.close()  # (the file closed: what flew until then)
                 raise
             finally:
                 if opts.live is not None:
@@ -237,6 +241,16 @@ def _report_failsafe(client: GcsClient, group: Any, wait_s: float = 2.0) -> None
           f"no failsafe reported within {wait_s:g} s"), file=sys.stderr)
 
 
+def _params_file(args: Any) -> Path | None:
+    """``--params``: the autopilot's parameter file, which must exist (a ValueError, exit 2)."""
+    if getattr(args, "params", None) is None:
+        return None
+    path = Path(args.params)
+    if not path.is_file():
+        raise ValueError(f"--params: no such parameter file: {path}")
+    return path.resolve()
+
+
 def cmd_demo(args: Any) -> int:
     from gcs.lab.processes import ChildExitedError, ProcessGroup, start_sitl
     from protocols.ports import find_free_instance
@@ -263,17 +277,18 @@ def cmd_demo(args: Any) -> int:
         with client:
             print(f"SITL instance {instance} ({mode}): simulator and autopilot starting, "
                   f"logs in {paths.out}/", file=sys.stderr)
-            start_sitl(group, spec, instance, args.realtime)
+            start_sitl(group, spec, instance, args.realtime, params=_params_file(args))
             opts = _fly_options(args, group.check)
             # the demo started the processes and sees them die (group.check): wait for them
             # as long as a first run's kernel compilation takes
             opts.heartbeat_timeout_s = max(opts.heartbeat_timeout_s, DEMO_START_TIMEOUT_S)
             opts.startup_note_s = 5.0
-            opts.record = rrd = RrdWhileFlying(paths.rrd, spec)
+            opts.record = rrd = (None if paths.rrd is None else RrdWhileFlying(paths.rrd, spec))
             try:
                 outcome = fly(client, spec, opts)
             except BaseException as exc:
-                rrd.close()  # (the file closed: what flew until then)
+                if rrd is not None:
+                    rrd.close()  # (the file closed: what flew until then)
                 if isinstance(exc, ChildExitedError) and exc.name == "simulator":
                     _report_failsafe(client, group)
                 raise

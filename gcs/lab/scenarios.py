@@ -26,6 +26,13 @@ SCENARIOS: dict[str, tuple[float, tuple[float, float, float], bool]] = {
 }
 
 
+PAPER_DRAG_COEFFICIENT = 0.0
+"""The rotor drag k_d (kg/rad) of the paper's own flights (``reproduce``, the campaigns, the
+golden traces), whatever the preset says: the paper's model has none, its translational
+aerodynamics are only the A_i terms. The two-process flights (``demo``, ``fly``) fly the
+preset's (``FlightSpec.drag_coefficient`` None), which is where the realistic sensors are."""
+
+
 @dataclass(frozen=True)
 class FlightSpec:
     scenario: str = "nominal"
@@ -53,6 +60,9 @@ class FlightSpec:
     model_scales: tuple[float, float, float, float, float] | None = None
     initial_p_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the plant at t = 0
     initial_ypr_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # The plant's rotor drag k_d, kg/rad: the paper's 0 by default; None: the preset's (the
+    # two-process flights, whose simulator loads the preset itself).
+    drag_coefficient: float | None = PAPER_DRAG_COEFFICIENT
 
     def as_dict(self, names: Iterable[str] | None = None) -> dict[str, Any]:
         """The fields (those in ``names``, default all) as JSON-ready values."""
@@ -63,7 +73,10 @@ class FlightSpec:
         return out
 
     def plant_vehicle(self) -> VehicleParams:
-        return load_vehicle(self.vehicle)
+        vehicle = load_vehicle(self.vehicle)
+        if self.drag_coefficient is None:
+            return vehicle
+        return vehicle.with_rotor_drag(self.drag_coefficient)
 
     def model_vehicle(self) -> VehicleParams:
         if self.model_scales is not None:
@@ -177,10 +190,12 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def spec_from_args(args: argparse.Namespace, default_rate_hz: float,
-                   default_ground: bool = True, default_xy: str | None = None) -> FlightSpec:
+                   default_ground: bool = True, default_xy: str | None = None,
+                   drag_coefficient: float | None = None) -> FlightSpec:
     """Scenario defaults, overridden by explicit options; validates the vehicle now.
     ``default_xy``: the x/y mode without ``--xy-loop`` (None: ``default_xy_loop`` of the
-    estimator)."""
+    estimator); ``drag_coefficient``: the plant's rotor drag (``PAPER_DRAG_COEFFICIENT`` for
+    the paper's flights; None: the preset's)."""
     scale, moment, adaptive = SCENARIOS[args.scenario]
     base = FlightSpec()
 
@@ -207,6 +222,7 @@ def spec_from_args(args: argparse.Namespace, default_rate_hz: float,
         wind_ned_m_s=given("wind_ned", base.wind_ned_m_s),
         gps_loss=given("gps_loss", None),
         gps_receiver=given("gps_receiver", base.gps_receiver),
+        drag_coefficient=drag_coefficient,
     )
     xy_default = default_xy if default_xy is not None else default_xy_loop(spec.estimator)
     spec = replace(spec, xy_loop=given("xy_loop", xy_default))
