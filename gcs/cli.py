@@ -164,6 +164,7 @@ def _signing_key_file(args: argparse.Namespace) -> None:
 def _output_arguments(p: argparse.ArgumentParser, out_default: str) -> None:
     p.add_argument("--out", default=out_default, help=f"output directory (default {out_default})")
     p.add_argument("--rrd", default=None, help="Rerun recording (default OUT/flight.rrd)")
+    p.add_argument("--no-rrd", action="store_true", help="skip the Rerun recording")
     p.add_argument("--tlog", default=None, help="telemetry log (default OUT/flight.tlog)")
     p.add_argument("--summary", default=None, help="summary (default OUT/summary.json)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -213,6 +214,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(sensors="realistic", estimator="ekf")
     demo.add_argument("--realtime", action="store_true",
                       help="real time instead of lockstep (both processes)")
+    demo.add_argument("--params", default=None, metavar="FILE",
+                      help="the autopilot's parameter file, applied at start (python -m "
+                           "autopilot --params: its JSON format; PARAM_SETs are saved to it)")
     _connection_arguments(demo, instance_default=None)
     _output_arguments(demo, "out/demo")
     _flying_arguments(demo)

@@ -203,24 +203,27 @@ def simulator_argv(spec: FlightSpec, instance: int, realtime: bool,
 
 
 def autopilot_argv(spec: FlightSpec, instance: int, realtime: bool,
-                   python: str = sys.executable) -> list[str]:
-    """``python -m autopilot`` for ``spec``."""
+                   python: str = sys.executable, params: Path | None = None) -> list[str]:
+    """``python -m autopilot`` for ``spec`` (``params``: its ``--params`` file)."""
     argv = [python, "-m", "autopilot", "--instance", str(instance), "--vehicle", spec.vehicle,
             "--model-scale", repr(spec.model_scale),
             "--adaptive" if spec.adaptive else "--no-adaptive",
             "--rate", repr(spec.control_rate_hz), "--estimator", spec.estimator,
             "--controller", spec.controller, "--xy-loop", spec.xy_loop]
+    if params is not None:
+        argv += ["--params", str(params)]
     if realtime:
         argv.append("--realtime")
     return argv
 
 
 def start_sitl(group: ProcessGroup, spec: FlightSpec, instance: int, realtime: bool,
-               settle_s: float = 0.3) -> None:
-    """Simulator first (it binds 4560+N), then the autopilot. Raises ``ChildExitedError`` if either
-    dies at once (bad options, port in use)."""
+               settle_s: float = 0.3, params: Path | None = None) -> None:
+    """Simulator first (it binds 4560+N), then the autopilot (``params``: its parameter file,
+    applied at start). Raises ``ChildExitedError`` if either dies at once (bad options, port in
+    use)."""
     group.start("simulator", simulator_argv(spec, instance, realtime))
-    group.start("autopilot", autopilot_argv(spec, instance, realtime))
+    group.start("autopilot", autopilot_argv(spec, instance, realtime, params=params))
     deadline = time.monotonic() + settle_s
     while time.monotonic() < deadline:
         group.check()
