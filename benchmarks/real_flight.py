@@ -63,7 +63,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.stats import chi2
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -92,11 +91,12 @@ LABELS = {
 RECEIVER_PARAMS: dict[str, dict[str, float]] = {
     # The autopilot's parameters a PX4 user changes for the receiver class. m9n: the defaults.
     # rtk: EKF_GPS_P_NOISE (PX4's EKF2_GPS_P_NOISE, a floor under the receiver's reported eph,
-    # 0.5 m by default) down to its minimum, 0.01 m, so that the receiver's own centimetre eph
-    # is what the EKF fuses (PX4 user guide, RTK GPS: lower EKF2_GPS_P_NOISE and
-    # EKF2_GPS_V_NOISE for RTK). A name the autopilot does not declare is an error.
+    # 0.5 m by default) down to 0.015 m, the RTK receiver's own 1-sigma per axis (1.4 cm:
+    # simulator.sensors.GPS_RECEIVERS["rtk"]), so that the EKF fuses what the receiver reports
+    # (PX4 user guide, RTK GPS: lower EKF2_GPS_P_NOISE for RTK). A name the autopilot does not
+    # declare, or a value outside its range, is an error before anything flies.
     "m9n": {},
-    "rtk": {"EKF_GPS_P_NOISE": 0.01},
+    "rtk": {"EKF_GPS_P_NOISE": 0.015},
 }
 
 
@@ -223,7 +223,7 @@ def report(rows: list[dict[str, Any]]) -> None:
     receivers = sorted({r.get("receiver", "m9n") for r in rows})
     for k, receiver in enumerate(receivers):
         rs = [r for r in rows if r.get("receiver", "m9n") == receiver]
-        params = next((r["params"] for r in rs if r.get("params")), {})
+        params: dict[str, float] = next((r["params"] for r in rs if r.get("params")), {})
         print(("\n" if k else "") + f"GPS receiver {receiver}"
               + (f" (autopilot {', '.join(f'{n}={v:g}' for n, v in params.items())})"
                  if params else "") + f": {len(rs)} flights")
@@ -233,6 +233,8 @@ def report(rows: list[dict[str, Any]]) -> None:
 def report_receiver(rows: list[dict[str, Any]]) -> None:
     """The table of ``rows`` (``fly``'s, one receiver), one line per case, then the EKF
     figures."""
+    from scipy.stats import chi2  # (seconds to import: only for the table)
+
     def f(a: np.ndarray, fn: Any, fmt: str = ".3f") -> str:
         return format(fn(a), fmt) if len(a) else "-"
 
@@ -315,11 +317,11 @@ def main() -> None:
             print(f"real_flight: no {results}", file=sys.stderr)
             raise SystemExit(2)
         try:
-            rows = [json.loads(line) for line in results.read_text().splitlines() if line]
+            done = [json.loads(line) for line in results.read_text().splitlines() if line]
         except ValueError as exc:
             print(f"real_flight: {results}: not JSON lines: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
-        report(rows)
+        report(done)
         return
     if (args.seeds < 1 or not (args.duration > 0.0 and args.gps_loss_duration > 30.0)
             or not 1 <= args.jobs <= 10

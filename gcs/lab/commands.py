@@ -257,6 +257,7 @@ def cmd_demo(args: Any) -> int:
 
     spec = spec_from_args(args, default_rate_hz=250.0)
     spec = _with_log_rate(spec, args.log_rate)
+    params = _params_file(args)
     paths = _paths(args)
     paths.out.mkdir(parents=True, exist_ok=True)
     mode = "realtime" if args.realtime else "lockstep"
@@ -277,7 +278,7 @@ def cmd_demo(args: Any) -> int:
         with client:
             print(f"SITL instance {instance} ({mode}): simulator and autopilot starting, "
                   f"logs in {paths.out}/", file=sys.stderr)
-            start_sitl(group, spec, instance, args.realtime, params=_params_file(args))
+            start_sitl(group, spec, instance, args.realtime, params=params)
             opts = _fly_options(args, group.check)
             # the demo started the processes and sees them die (group.check): wait for them
             # as long as a first run's kernel compilation takes
