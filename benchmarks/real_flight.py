@@ -29,7 +29,10 @@ Each flight's figures go to ``<out>/results.jsonl`` as soon as it ends (one JSON
 seed, receiver, and the figures below), so a run cut short keeps what it flew; the flights are
 started seed by seed (every case of seed 0, then of seed 1, ...). A run replaces the rows of
 its receiver in ``results.jsonl`` and keeps the others' (the m9n and the rtk runs into one
-``--out``). ``--report`` prints the table of an existing ``results.jsonl`` without flying, one
+``--out``). A flight that ends without a summary (it never flew: on a cold start the
+autopilot compiles its kernels after its first heartbeat, and the ground station's first
+commands can go unanswered) is flown once more, the first error kept in its row
+(``retried_after``). ``--report`` prints the table of an existing ``results.jsonl`` without flying, one
 block per receiver.
 
 Per case, over the seeds: the truth's horizontal tracking error against the reference (rms:
@@ -347,7 +350,12 @@ def main() -> None:
     rows: list[dict[str, Any]] = []
 
     def one(case: str, seed: int) -> None:
-        row = fly(case, seed, args, out / f"{case}-{args.receiver}-seed{seed}", instances)
+        where = out / f"{case}-{args.receiver}-seed{seed}"
+        row = fly(case, seed, args, where, instances)
+        if "failed" in row:  # (no summary: it did not fly; a cold start's compile is one cause)
+            first = row["failed"]
+            row = fly(case, seed, args, where, instances)
+            row["retried_after"] = first
         with lock:
             rows.append(row)
             with results.open("a") as fh:
