@@ -32,8 +32,8 @@ its receiver in ``results.jsonl`` and keeps the others' (the m9n and the rtk run
 ``--out``). A flight that ends without a summary (it never flew: on a cold start the
 autopilot compiles its kernels after its first heartbeat, and the ground station's first
 commands can go unanswered) is flown once more, the first error kept in its row
-(``retried_after``). ``--report`` prints the table of an existing ``results.jsonl`` without flying, one
-block per receiver.
+(``retried_after``). ``--report`` prints the table of an existing ``results.jsonl`` without
+flying, one block per receiver.
 
 Per case, over the seeds: the truth's horizontal tracking error against the reference (rms:
 mean and worst; max: worst), its altitude error rms (worst), crashes; the estimate against
