@@ -12,6 +12,7 @@ from autopilot.control import make_controller
 from autopilot.core import FlightCore
 from autopilot.state_machine import Do, Event, State
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
+from gcs.lab.scenarios import PAPER_DRAG_COEFFICIENT
 from gcs.lab.trajectories import paper_helix
 from protocols.mavlink import (
     HIL_SENSOR_UPDATED_BARO,
@@ -24,7 +25,7 @@ from protocols.vehicle import load_vehicle
 from simulator.plant import Plant, PlantConfig
 from simulator.sensors import Fresh, SensorConfig, SensorSuite
 
-PAPER = load_vehicle("paper")
+PAPER = load_vehicle("paper").with_rotor_drag(PAPER_DRAG_COEFFICIENT)  # the paper's model
 RATE = 250.0
 DT_US = 4000
 

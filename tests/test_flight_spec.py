@@ -68,6 +68,10 @@ def test_reproduce_flies_the_paper_without_rotor_drag(monkeypatch: pytest.Monkey
         spec = flown.value.args[0]
         assert spec.drag_coefficient == PAPER_DRAG_COEFFICIENT == 0.0
         assert spec.plant_vehicle().rotor.drag_coefficient == 0.0
+    args = build_parser().parse_args(["reproduce", "--out", "x", "--vehicle", "x500"])
+    with pytest.raises(_FlownError) as flown:
+        cmd_reproduce(args)
+    assert flown.value.args[0].plant_vehicle() == load_vehicle("x500")  # (its own drag)
 
 
 def test_the_paper_flights_default_to_no_drag_the_sitl_flights_to_the_preset() -> None:

@@ -267,7 +267,8 @@ def test_in_process_runner_flies_the_scenario_wind_through_the_rotor_drag() -> N
     from gcs.lab.reproduce import run_inprocess
     from gcs.lab.scenarios import FlightSpec
 
-    base = FlightSpec(vehicle="x500", trajectory="hover", duration_s=3.0, ground=False)
+    base = FlightSpec(vehicle="x500", trajectory="hover", duration_s=3.0, ground=False,
+                      drag_coefficient=None)  # (x500's own rotor drag)
     calm = run_inprocess(base).log
     windy = run_inprocess(replace(base, wind_ned_m_s=(5.0, 0.0, 0.0))).log
     n_calm, n_windy = calm["p_true_ned"][-1, 0], windy["p_true_ned"][-1, 0]

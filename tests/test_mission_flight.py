@@ -17,6 +17,7 @@ from autopilot import mode_map
 from autopilot.gcs_link import GcsLink
 from autopilot.state_machine import State
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
+from gcs.lab.scenarios import PAPER_DRAG_COEFFICIENT
 from protocols import px4_modes
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
@@ -36,7 +37,7 @@ class Flight:
     answers the mission protocol from ``items`` and records what it receives."""
 
     def __init__(self) -> None:
-        vehicle = load_vehicle("paper")
+        vehicle = load_vehicle("paper").with_rotor_drag(PAPER_DRAG_COEFFICIENT)  # (the paper's)
         self.sim = SimulatorCore(vehicle, PlantConfig(), SensorConfig.ideal(), imu_rate_hz=HZ,
                                  rng=np.random.default_rng(3))
         self.core = AutopilotCore(AutopilotConfig(vehicle, rate_hz=HZ, estimator="truth"))

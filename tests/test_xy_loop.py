@@ -19,7 +19,7 @@ from autopilot.tuning import check_param_set
 from autopilot.vehicle import AutopilotConfig, AutopilotCore, autopilot_specs
 from gcs.cli import build_parser
 from gcs.lab.reproduce import run_inprocess
-from gcs.lab.scenarios import FlightSpec, spec_from_args
+from gcs.lab.scenarios import PAPER_DRAG_COEFFICIENT, FlightSpec, spec_from_args
 from protocols.mavlink import MavCodec
 from protocols.param_wire import INT32, REAL32, wire_float
 from protocols.vehicle import load_vehicle
@@ -59,9 +59,11 @@ def test_open_loop_drifts_and_closed_loop_holds_the_helix() -> None:
 def _step(step_m: float, vehicle: str = "paper", seconds: float = 6.0, rate_hz: float = 500.0
           ) -> tuple[np.ndarray, ...]:
     """Hover at rest at x = 0 with the reference at rest at x = step_m (a step of the x
-    setpoint past the reference filter): t, x, theta_d, theta_d', theta_d''."""
+    setpoint past the reference filter): t, x, theta_d, theta_d', theta_d''. The plant
+    without rotor drag, as the linear model has it (the paper's)."""
     veh = load_vehicle(vehicle)
-    plant = Plant(veh, PlantConfig(ground=False), p_ned=(0.0, 0.0, -1.0))
+    plant = Plant(veh.with_rotor_drag(PAPER_DRAG_COEFFICIENT), PlantConfig(ground=False),
+                  p_ned=(0.0, 0.0, -1.0))
     core = FlightCore(make_controller("euler-fl", veh, xy_loop="closed"), veh)
     target = np.array([step_m, 0.0, -1.0])
     core.reset(0.0, plant.ypr, target)

@@ -47,8 +47,10 @@ from protocols.dialect import eulerfl as mav
 def cmd_reproduce(args: Any) -> int:
     from gcs.lab.reproduce import run_inprocess, write_outputs
 
+    # the paper's vehicle as the paper models it (no rotor drag); another preset as it is
+    paper = args.vehicle == FlightSpec.vehicle
     spec = spec_from_args(args, default_rate_hz=500.0, default_ground=False, default_xy="open",
-                          drag_coefficient=PAPER_DRAG_COEFFICIENT)
+                          drag_coefficient=PAPER_DRAG_COEFFICIENT if paper else None)
     result = run_inprocess(spec)
     out = write_outputs(result, args.out, figures=not args.no_figures)
     print_summary(result.summary)

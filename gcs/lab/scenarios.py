@@ -60,8 +60,9 @@ class FlightSpec:
     model_scales: tuple[float, float, float, float, float] | None = None
     initial_p_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the plant at t = 0
     initial_ypr_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    # The plant's rotor drag k_d, kg/rad: the paper's 0 by default; None: the preset's (the
-    # two-process flights, whose simulator loads the preset itself).
+    # The plant's rotor drag k_d, kg/rad: the paper's 0 by default (the paper's flights and
+    # the campaigns); None: the preset's (the two-process flights, whose simulator loads the
+    # preset itself, and ``reproduce`` of another preset than the paper's).
     drag_coefficient: float | None = PAPER_DRAG_COEFFICIENT
 
     def as_dict(self, names: Iterable[str] | None = None) -> dict[str, Any]:
