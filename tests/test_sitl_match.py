@@ -49,7 +49,7 @@ def _spec(scenario: str) -> FlightSpec:
     scale, moment, adaptive = SCENARIOS[scenario]
     return FlightSpec(scenario=scenario, duration_s=DURATION_S, control_rate_hz=250.0,
                       model_scale=scale, wind_moment_frd_nm=moment, adaptive=adaptive,
-                      ground=True)
+                      ground=True, drag_coefficient=None)  # (the preset's, as the demo flies)
 
 
 def _demo_cmd(out: Path, *extra: str) -> list[str]:
