@@ -21,9 +21,22 @@ REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.system
 
 
+def _paper_without_rotor_drag(tmp_path: Path) -> Path:
+    """The paper preset as the paper models it (no rotor drag: the bound above was measured
+    so, and the outer loop does not model the drag), as a preset file for ``--vehicle``."""
+    text = (REPO / "protocols" / "presets" / "paper.toml").read_text()
+    lines = [("drag_coefficient = 0.0" if ln.startswith("drag_coefficient") else ln)
+             for ln in text.splitlines()]
+    assert "drag_coefficient = 0.0" in lines
+    path = tmp_path / "paper-no-drag.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
 def test_closed_loop_holds_the_helix_through_the_two_processes(tmp_path: Path) -> None:
     out = tmp_path / "closed"
     cmd = [sys.executable, "-m", "gcs", "demo", "--out", str(out), "--no-figures",
+           "--vehicle", str(_paper_without_rotor_drag(tmp_path)),
            "--scenario", "uncertain", "--wind-moment", "0.02,0.03,0.04", "--adaptive",
            "--duration", "20", "--rate", "250", "--sensors", "ideal", "--estimator", "truth",
            "--ground", "--xy-loop", "closed", "--instance", str(ports.find_free_instance(70))]
