@@ -26,14 +26,18 @@ Rules kept here (``autopilot.estimator``'s, where they apply):
   the bias random walks.
 - Fusion (sequential scalar updates, then the error is injected into the nominal state):
   barometric height ``-(pressure_alt - reference)`` (the reference is the first sample, so z = 0
-  at the initialisation altitude); magnetometer heading: the field rotated to NED with the
-  estimate, its horizontal direction against the declination (the vertical field only enters
-  through the tilt of the estimate it is rotated with), fused with its whole Jacobian: through
-  the inclination the heading depends on the tilt, and a filter that ignores that (a yaw-only
-  or a Schmidt consider-update of the heading) is not consistent (tests/test_ekf.py's NEES:
-  tilt and gyro-bias errors of 5-10 sigma). ``mag_type`` (EKF2_MAG_TYPE) chooses: 0 that
-  (the default), 1 PX4's "magnetic heading" (the same innovation as a yaw-only measurement,
-  for a field disturbed near the vehicle: it cannot tilt the estimate), 6 the field only
+  at the initialisation altitude); magnetometer heading: the measured field rotated to NED
+  with the estimate, its horizontal direction against the declination. Its Jacobian is taken
+  at the field the filter predicts in the body (the earth field of ``mag_declination_rad``
+  and ``mag_inclination_rad``, the simulator's), not at the noisy sample: with the sample, H's
+  tilt term carries the same horizontal noise as the innovation, ``H y`` has a non-zero mean
+  (``m_D sigma^2 / m_H^3``) and a hover spent it on the tilt (0.056 rad after 100 s at rest
+  with the LIS3MDL's 3.2 mG). ``mag_type`` (EKF2_MAG_TYPE) chooses how it is fused: 1, PX4's
+  "magnetic heading" (the default), corrects the yaw and not the tilt or the accelerometer
+  bias (a disturbed field cannot tilt the estimate, and a hover cannot tell tilt from a
+  horizontal accelerometer bias), with its whole Jacobian in S and P updated in Joseph form
+  for that gain, so the filter stays consistent (``_fuse1_heading``); 0 corrects every state
+  through the whole Jacobian (through the inclination the tilt too); 6: the field only
   initialises the yaw (indoors, with yaw from vision). GPS velocity (N, E, D) and
   horizontal position (N, E; the measurement is position + GPS error) with a 3D fix
   (``fix_type >= 3``). Height comes from the barometer (EKF2's default height source); GPS
@@ -127,6 +131,9 @@ from protocols.kinematics import (
 from protocols.types import F64Array
 from protocols.vehicle import GRAVITY_M_S2
 
+ZURICH_MAG_INCLINATION_RAD = math.atan2(0.43, math.hypot(0.21, 0.016))
+"""Inclination (rad, down) of the simulator's earth field (``ZURICH_MAG_FIELD_NED_GAUSS`` of
+``simulator.sensors``, whose declination is ``ZURICH_MAG_DECLINATION_RAD``; tested equal)."""
 NX, NE = 19, 18  # nominal state, error state
 NW = 15  # process noises: gyro, accel, gyro bias, accel bias (3 each), GPS error (2), baro (1)
 
@@ -135,11 +142,11 @@ EV_CTRL_HPOS, EV_CTRL_VPOS, EV_CTRL_VEL, EV_CTRL_YAW = 1, 2, 4, 8
 EV_CTRL_SUPPORTED = EV_CTRL_HPOS | EV_CTRL_VPOS | EV_CTRL_YAW
 """The bits this filter fuses (VISION_POSITION_ESTIMATE carries no velocity)."""
 MAG_TYPE_AUTO, MAG_TYPE_HEADING, MAG_TYPE_INIT = 0, 1, 6
-"""EKF2_MAG_TYPE values (PX4's): the heading with its whole Jacobian (through the inclination
-it corrects the tilt too); the heading as a yaw-only measurement (PX4's "magnetic heading": a
-disturbed field cannot tilt the estimate, at the price of consistency, see the docstring);
-the field initialises the yaw and is not fused after (indoors, where steel disturbs it; yaw
-from vision)."""
+"""EKF2_MAG_TYPE values (PX4's): the heading correcting every state (through the inclination
+the tilt too); the heading correcting the yaw and not the tilt or the accelerometer bias
+(PX4's "magnetic heading", the default: a disturbed field cannot tilt the estimate); the field
+initialises the yaw and is not fused after (indoors, where steel disturbs it; yaw from
+vision)."""
 MAG_TYPES = (MAG_TYPE_AUTO, MAG_TYPE_HEADING, MAG_TYPE_INIT)
 MAX_EV_POS_M = 1.0e5
 """A vision position farther than this from home on any axis (m) is refused as absurd."""
@@ -180,6 +187,7 @@ class EkfConfig:
     gyro_bias_sigma0_rad_s: float = 0.01
     accel_bias_sigma0_m_s2: float = 0.05
     mag_declination_rad: float = ZURICH_MAG_DECLINATION_RAD
+    mag_inclination_rad: float = ZURICH_MAG_INCLINATION_RAD
     imu_timeout_s: float = 0.05
     mag_timeout_s: float = 0.5
     baro_timeout_s: float = 0.5
@@ -190,7 +198,7 @@ class EkfConfig:
     ev_yaw_noise_rad: float = 0.05  # EKF2_EVA_NOISE: lower bound of the vision yaw 1-sigma
     ev_pos_gate: float = 5.0  # EKF2_EVP_GATE
     ev_yaw_gate: float = 5.0  # EKF2_EVA_GATE
-    mag_type: int = MAG_TYPE_AUTO  # EKF2_MAG_TYPE: how the magnetometer's heading is fused
+    mag_type: int = MAG_TYPE_HEADING  # EKF2_MAG_TYPE: how the magnetometer's heading is fused
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -283,8 +291,8 @@ step's status bits, the nominal quaternion."""
 (_QG, _QA, _QBG, _QBA, _RGP, _RGV, _RB, _RH, _DELAY, _GP, _GV, _GB, _GH, _TOUT, _TDIV,
  _SETTLE, _S0T, _S0Y, _S0V, _S0P, _S0BG, _S0BA, _DECL, _TO_IMU, _TO_MAG, _TO_BARO,
  _GRAV, _GPS_SHARE, _GPS_TAU, _QBB, _RRESET) = range(31)
-_EVCTRL, _EVDELAY, _REVP, _REVY, _GEVP, _GEVY, _MAGTYPE = range(31, 38)
-_NPRM = 38
+_EVCTRL, _EVDELAY, _REVP, _REVY, _GEVP, _GEVY, _MAGTYPE, _INCL = range(31, 39)
+_NPRM = 39
 
 # --- status bits (the estimator's below 32) -------------------------------------------------
 REJECT_GPS = 32
@@ -549,9 +557,13 @@ def _fuse_baro(E: F64Array, prm: F64Array, palt: float, t: float, live: bool) ->
 
 @njit(cache=True)
 def _fuse_mag(E: F64Array, prm: F64Array, mag: F64Array, t: float, live: bool) -> int:
-    """The heading of the field rotated to NED against the declination, with its whole
-    Jacobian (through the inclination the heading depends on the tilt too); with EKF2_MAG_TYPE
-    heading, as a yaw-only measurement (the Euler yaw's Jacobian); init only: not fused."""
+    """The heading of the measured field rotated to NED against the declination. Its Jacobian
+    is that of the field the filter predicts in the body, ``R' m_earth`` (declination and
+    inclination): the measured field's noise must not enter H, since ``H y`` then has a
+    non-zero mean (the tilt term of H carries the horizontal noise that y carries) and a
+    hover spends it on the tilt. EKF2_MAG_TYPE heading (the default): the update corrects
+    neither the tilt nor the accelerometer bias (``_fuse1_heading``); automatic: every state;
+    init only: not fused."""
     if prm[_MAGTYPE] == MAG_TYPE_INIT:
         return 0
     q = E[_XQ:_XQ + 4]
@@ -563,20 +575,70 @@ def _fuse_mag(E: F64Array, prm: F64Array, mag: F64Array, t: float, live: bool) -
     if hx * hx + hy * hy < 0.01 * (hx * hx + hy * hy + hz * hz):
         return 0  # (the field nearly along down in the estimate: no heading)
     y = wrap_pi(prm[_DECL] - math.atan2(hy, hx))
+    ci = math.cos(prm[_INCL])
+    mn, me, md = ci * math.cos(prm[_DECL]), ci * math.sin(prm[_DECL]), math.sin(prm[_INCL])
+    b0 = R[0, 0] * mn + R[1, 0] * me + R[2, 0] * md  # the predicted body field, R' m_earth
+    b1 = R[0, 1] * mn + R[1, 1] * me + R[2, 1] * md
+    b2 = R[0, 2] * mn + R[1, 2] * me + R[2, 2] * md
     H = E[_H:_H + NE]
-    if prm[_MAGTYPE] == MAG_TYPE_HEADING:
-        yaw_jacobian(q[0], q[1], q[2], q[3], H.reshape(1, NE))
-    else:
-        mag_heading_jacobian(q[0], q[1], q[2], q[3], mag[0], mag[1], mag[2], H.reshape(1, NE))
+    mag_heading_jacobian(q[0], q[1], q[2], q[3], b0, b1, b2, H.reshape(1, NE))
     r = prm[_RH] * prm[_RH]
     s = _innov_var(E, r)
     E[_INNOV + 6] = y
     g = prm[_GH]
     if not _gate(E, _G_MAG, y * y / (g * g * s), t, live):
         return GATE_MAG
-    _fuse1(E, y, r)
+    if prm[_MAGTYPE] == MAG_TYPE_HEADING:
+        _fuse1_heading(E, y, r, R[2, 0], R[2, 1], R[2, 2])
+    else:
+        _fuse1(E, y, r)
     _end_group(E)
     return 0
+
+
+@njit(cache=True)
+def _fuse1_heading(E: F64Array, y: float, r: float, d0: float, d1: float, d2: float) -> None:
+    """The heading (H in ``E[_H]``, innovation ``y``, noise ``r``) as PX4's EKF2 fuses a
+    magnetic heading: into the yaw, not the tilt. The gain is the Kalman gain ``P H' / S`` with
+    its attitude part projected on the yaw axis (world down in body axes, ``d``) and its
+    accelerometer-bias part zero (tilt and horizontal accelerometer bias are one unobservable
+    direction in a hover: a heading error spent on either ends in the tilt). S keeps the whole
+    H (the innovation does depend on the tilt through the inclination), and P is updated for
+    that gain in Joseph form, ``(I - K H) P (I - K H)' + K r K' = P - K b' - b K' + S K K'``
+    with ``b = P H'``: exact for any gain, so the filter stays consistent (a yaw-only
+    Jacobian, or a zeroed gain with ``P - K H P``, is not)."""
+    P = E[_P:_P + NE * NE].reshape(NE, NE)
+    H = E[_H:_H + NE]
+    b = E[_FP:_FP + NE]
+    K = E[_FP + NE:_FP + 2 * NE]
+    dx = E[_DX:_DX + NE]
+    ye = y
+    for i in range(NE):
+        ye -= H[i] * dx[i]
+    for i in range(NE):
+        s = 0.0
+        for j in range(NE):
+            if H[j] != 0.0:
+                s += P[i, j] * H[j]
+        b[i] = s
+    S = r
+    for i in range(NE):
+        S += H[i] * b[i]
+    for i in range(NE):
+        K[i] = b[i] / S
+    kd = K[0] * d0 + K[1] * d1 + K[2] * d2
+    K[0], K[1], K[2] = kd * d0, kd * d1, kd * d2
+    K[12] = K[13] = K[14] = 0.0
+    for i in range(NE):
+        dx[i] += K[i] * ye
+    for i in range(NE):
+        for j in range(i, NE):
+            P[i, j] += S * K[i] * K[j] - K[i] * b[j] - b[i] * K[j]
+    for i in range(NE):
+        if P[i, i] < 1e-12:
+            P[i, i] = 1e-12
+        for j in range(i + 1, NE):
+            P[j, i] = P[i, j]
 
 
 @njit(cache=True)
@@ -1117,7 +1179,8 @@ def ekf_params(c: EkfConfig, out: F64Array | None = None) -> F64Array:
             _GRAV: c.gravity_m_s2, _GPS_SHARE: c.gps_bias_share, _GPS_TAU: c.gps_bias_tau_s,
             _QBB: c.baro_bias_rw_m, _RRESET: c.gps_reject_reset_s, _EVCTRL: c.ev_ctrl,
             _EVDELAY: c.ev_delay_s, _REVP: c.ev_pos_noise_m, _REVY: c.ev_yaw_noise_rad,
-            _GEVP: c.ev_pos_gate, _GEVY: c.ev_yaw_gate, _MAGTYPE: c.mag_type}
+            _GEVP: c.ev_pos_gate, _GEVY: c.ev_yaw_gate, _MAGTYPE: c.mag_type,
+            _INCL: c.mag_inclination_rad}
     for k, v in vals.items():
         prm[k] = v
     return prm

@@ -219,8 +219,9 @@ def default_specs(vehicle: VehicleParams | None = None, sys_id: int = 1) -> tupl
                   "EKF: external vision fusion, bitmask: 1 horizontal position, 2 vertical "
                   "position, 8 yaw (PX4's bits; 4, velocity, is not supported); 0: ignored",
                   bits=11),
-        ParamSpec("EKF2_MAG_TYPE", INT32, 0, 0, 6, "",
-                  "EKF: magnetometer: 0 heading with its tilt coupling, 1 heading as yaw only, "
+        ParamSpec("EKF2_MAG_TYPE", INT32, 1, 0, 6, "",
+                  "EKF: magnetometer: 0 heading correcting every state (the tilt too), 1 heading "
+                  "correcting the yaw only, "
                   "6 initial yaw only (PX4's values; the others are not supported)",
                   choices=(0, 1, 6)),
         _c("EKF2_EV_DELAY", 50.0, 0.0, 300.0, "ms",

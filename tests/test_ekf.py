@@ -171,6 +171,47 @@ def test_nees_averaged_over_seeds_is_inside_its_95_percent_interval() -> None:
         assert lo <= np.mean(vals) <= hi, (c, np.mean(vals), lo, hi)
 
 
+def _level_tilt_after(seconds: float, yaw_rate: float, cfg: EkfConfig, seed: int = 0) -> float:
+    """The tilt error (rad) of the filter after ``seconds`` level and still or turning about
+    down at ``yaw_rate``, with unbiased sensors: white IMU noise, a 3-axis magnetometer
+    noise of the LIS3MDL's 3.2 mG (the simulator's), GPS at rest."""
+    rng = np.random.default_rng(seed)
+    n = int(round(seconds / DT))
+    sg, sa = cfg.gyro_noise / math.sqrt(DT), cfg.accel_noise / math.sqrt(DT)
+    gyro = rng.normal(0.0, sg, (n, 3)) + np.array([0.0, 0.0, yaw_rate])
+    acc = rng.normal(0.0, sa, (n, 3)) + np.array([0.0, 0.0, -G])
+    nmag = rng.normal(0.0, 3.2e-3, (n, 3))
+    f = Ekf(cfg)
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    for k in range(1, n + 1):
+        t = k * DT
+        q = _qexp(np.array([0.0, 0.0, 1.06 + yaw_rate * t]))
+        mag = _R(q).T @ MAG_NED + nmag[k - 1] if k % 4 == 0 else None
+        palt = HOME_ALT + 0.1 * rng.standard_normal() if k % BARO_EVERY == 0 else None
+        gps = ((t, 0.3 * rng.standard_normal(3), 0.05 * rng.standard_normal(3), 1.24)
+               if k % GPS_EVERY == 0 else None)
+        f.step(t, DT, gyro[k - 1], acc[k - 1], mag, palt, gps)
+    e = _err(np.concatenate([q, np.zeros(15)]), f.nominal)
+    d = _R(q).T @ np.array([0.0, 0.0, 1.0])  # (the yaw axis in body axes)
+    return float(np.linalg.norm(e[0:3] - d * (d @ e[0:3])))
+
+
+def test_the_heading_fusion_leaves_a_level_tilt_still() -> None:
+    """Still and in a slow turn, unbiased sensors: the tilt error stays at the noise's
+    (~0.5 mrad). With the heading's Jacobian at the noisy field sample it was 0.008 rad
+    after 20 s (0.056 after 100 s)."""
+    for rate in (0.0, 0.05):
+        assert _level_tilt_after(20.0, rate, EkfConfig(gps_delay_s=0.0)) < 0.003, rate
+
+
+def test_the_filter_field_is_the_simulator_field() -> None:
+    from simulator.sensors import ZURICH_MAG_FIELD_NED_GAUSS
+
+    m, c = ZURICH_MAG_FIELD_NED_GAUSS, EkfConfig()
+    assert c.mag_declination_rad == math.atan2(m[1], m[0])
+    assert c.mag_inclination_rad == math.atan2(m[2], math.hypot(m[0], m[1]))
+
+
 def test_converges_from_a_wrong_yaw_and_position() -> None:
     frames = flight(3, 30.0, p0=(30.0, -20.0, 0.0))
     first = next(i for i, fr in enumerate(frames) if fr.mag is not None)

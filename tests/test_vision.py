@@ -375,7 +375,7 @@ def _att_change(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     return 2.0 * v
 
 
-def test_mag_type_heading_fuses_the_heading_as_yaw_only() -> None:
+def test_mag_type_heading_fuses_the_heading_into_the_yaw_only() -> None:
     cfg = replace(CFG, mag_type=ek.MAG_TYPE_HEADING)
     a, b = Ekf(cfg), Ekf(cfg)
     t = _rest(a, 30)
@@ -388,14 +388,18 @@ def test_mag_type_heading_fuses_the_heading_as_yaw_only() -> None:
     st = b.step(t, DT, Z3, G3, m, 488.0, None)
     assert not st & ek.GATE_MAG
     q, P = a.q_wxyz, a.P
-    Hm = np.empty((1, ek.NE))
-    ekf_generated.yaw_jacobian(*q, Hm)
-    h = R_ned_frd_from_quat_wxyz(q) @ m
+    R = R_ned_frd_from_quat_wxyz(q)
+    Hm = np.empty((1, ek.NE))  # (at the predicted body field, R' MAG_NED)
+    ekf_generated.mag_heading_jacobian(*q, *(R.T @ MAG_NED), Hm)
+    h = R @ m
     y = math.remainder(cfg.mag_declination_rad - math.atan2(h[1], h[0]), 2 * math.pi)
     K = P @ Hm[0] / (Hm[0] @ P @ Hm[0] + cfg.heading_noise_rad ** 2)
-    np.testing.assert_allclose(_att_change(q, b.q_wxyz), K[0:3] * y, rtol=1e-6, atol=1e-12)
+    d = R[2]  # (world down in body axes: the yaw axis)
+    np.testing.assert_allclose(_att_change(q, b.q_wxyz), d * (d @ K[0:3]) * y, rtol=1e-6,
+                               atol=1e-12)
     np.testing.assert_allclose(b.p_ned_m - a.p_ned_m, K[6:9] * y, rtol=1e-6, atol=1e-12)
-    auto = Ekf(CFG)  # the default fuses the heading with its tilt coupling: another update
+    np.testing.assert_array_equal(b.accel_bias_frd_m_s2, a.accel_bias_frd_m_s2)
+    auto = Ekf(replace(CFG, mag_type=ek.MAG_TYPE_AUTO))  # every state, the tilt too
     _rest(auto, 30)
     auto.step(t, DT, Z3, G3, m, 488.0, None)
     assert np.abs(auto.q_wxyz - b.q_wxyz).max() > 1e-6
