@@ -4,88 +4,89 @@ Rules kept here (``autopilot.estimator``'s, where they apply):
 
 - Pure: ``step(t_s, dt_s, ...)`` takes time as an argument; one numba kernel call per frame
   (``ekf_step_kernel``) on two float64 arrays, the state ``E`` and the parameters ``prm``.
-- Nominal state (19): quaternion (w, x, y, z) body FRD -> NED, velocity NED (m/s), position NED
+- Nominal state (20): quaternion (w, x, y, z) body FRD -> NED, velocity NED (m/s), position NED
   about home (m), gyro bias FRD (rad/s), accelerometer bias FRD (m/s^2), the GPS receiver's
-  horizontal position error (N, E, m) and the barometer's height error (m, up). Error state
-  (18): attitude error dtheta in body axes (``q_true = q (x) exp(dtheta)``), dv, dp, db_g,
-  db_a, db_gps, db_baro, with covariance P (18 x 18).
+  horizontal position error (N, E, m), the barometer's height error (m, up) and the GPS receiver's
+  down position error (m). Error state (19): attitude error dtheta in body axes (``q_true = q (x)
+  exp(dtheta)``), dv, dp, db_g, db_a, db_gps (N, E), db_baro, db_gps_d, with covariance P (19 x 19).
 - The sensors' slow errors are states because they are not white: a receiver's position error
-  wanders over minutes (multipath, ionosphere), and fused as white noise at 10 Hz it averages
-  down in the filter while it does not in the truth, which made the filter ~50x overconfident
-  in position. The GPS error is a first-order Gauss-Markov process (time constant
-  ``gps_bias_tau_s``; stationary variance the ``gps_bias_share`` of the receiver's accuracy
-  ``max(gps_pos_noise_m, eph)^2``, the rest is the white per-sample noise). The barometer's
-  height error is a random walk (``baro_bias_rw_m``, drift of temperature and weather) starting
-  at 0 (the height reference is the first sample). Neither is observable in flight (no GPS
-  height fused, no second position source): they make P honest, the estimate follows GPS and
-  the barometer as before. Jacobians: ``autopilot.ekf_generated`` (derived by
-  ``autopilot.ekf_derive`` with sympy from the models written there; tests compare them with
-  finite differences of the functions here).
+  wanders over minutes (multipath, ionosphere), and fused as white noise at 10 Hz it averages down
+  in the filter while it does not in the truth, which made the filter ~50x overconfident in
+  position. The GPS error is a first-order Gauss-Markov process per axis (time constant
+  ``gps_bias_tau_s``; stationary variance the ``gps_bias_share`` of the receiver's accuracy,
+  ``max(gps_pos_noise_m, eph)^2`` horizontally, ``max(1.5 gps_pos_noise_m, epv)^2`` vertically as
+  EKF2's floor, the rest is the white per-sample noise). The barometer's height error is a random
+  walk (``baro_bias_rw_m``, drift of temperature and weather); z = 0 is the height at the
+  initialisation (known, PX4's origin: the vehicle boots at home), and the barometer's reference
+  sample's noise is its first error. GPS height (``gps_hgt``, EKF2_GPS_CTRL bit 1; the barometer
+  stays the height reference, EKF2_HGT_REF baro) measures the position plus the GPS down error:
+  beside the barometer it makes the barometer's drift observable, as far as the receiver's slow
+  error allows (an RTK receiver's centimetres: well; a standalone receiver's ~2 m: barely, and the
+  filter knows it). The horizontal GPS error is not observable without a second position source: its
+  state makes P honest. Jacobians: ``autopilot.ekf_generated`` (derived by ``autopilot.ekf_derive``
+  with sympy from the models written there; tests compare them with finite differences of the
+  functions here).
 - Prediction from each IMU sample (gyro, specific force, the frame's dt): the nominal model of
-  ``ekf_derive``; ``P <- F P F' + G Q G'`` with Q from the noise densities (gyro, accel) and
-  the bias random walks.
-- Fusion (sequential scalar updates, then the error is injected into the nominal state):
-  barometric height ``-(pressure_alt - reference)`` (the reference is the first sample, so z = 0
-  at the initialisation altitude); magnetometer heading: the measured field rotated to NED
-  with the estimate, its horizontal direction against the declination. Its Jacobian is taken
-  at the field the filter predicts in the body (the earth field of ``mag_declination_rad``
-  and ``mag_inclination_rad``, the simulator's), not at the noisy sample: with the sample, H's
-  tilt term carries the same horizontal noise as the innovation, ``H y`` has a non-zero mean
-  (``m_D sigma^2 / m_H^3``) and a hover spent it on the tilt (0.056 rad after 100 s at rest
-  with the LIS3MDL's 3.2 mG). ``mag_type`` (EKF2_MAG_TYPE) chooses how it is fused: 1, PX4's
-  "magnetic heading" (the default), corrects the yaw and not the tilt or the accelerometer
-  bias (a disturbed field cannot tilt the estimate, and a hover cannot tell tilt from a
-  horizontal accelerometer bias), with its whole Jacobian in S and P updated in Joseph form
-  for that gain, so the filter stays consistent (``_fuse1_heading``); 0 corrects every state
-  through the whole Jacobian (through the inclination the tilt too); 6: the field only
-  initialises the yaw (indoors, with yaw from vision). GPS velocity (N, E, D) and
-  horizontal position (N, E; the measurement is position + GPS error) with a 3D fix
-  (``fix_type >= 3``). Height comes from the barometer (EKF2's default height source); GPS
-  altitude is not fused. An external position source (vision, motion capture: the simulator's
-  ``--vision``, VISION_POSITION_ESTIMATE from a ground link; ``ekf_put_vision``) is fused as
-  PX4's EKF2 does with EKF2_EV_CTRL: horizontal position (N, E), vertical position, yaw
-  (``ev_ctrl`` bits 1, 2, 8), noise ``max(EKF2_EVP_NOISE, reported)``, its own gates, delayed
-  by EKF2_EV_DELAY through the same buffer as GPS (``_vision``); a fused horizontal vision
-  position aids navigation as GPS does (``nav_valid``, ``nav_lost`` count either). Vision
-  measures the true position: neither the GPS error nor the barometer's drift is in its
-  measurement (its own Jacobians, ``vision_hpos_jacobian``, ``vision_vpos_jacobian``), so
-  beside GPS or the barometer it makes those errors observable.
-- Measurement delay: a GPS sample is of its time of validity ``time_usec - gps_delay_s``. The
-  filter keeps a ring buffer of the last ``NBUF`` frames (their IMU, magnetometer and
-  barometer inputs and the state and P after each); a delayed sample is fused into the state of
-  the newest frame at or before its time of validity, and the frames after it are run again
-  from the buffer (prediction and their own fusions). The result equals the filter that got the
-  sample at its time of validity (tested). A sample older than the buffer, or not newer than
-  the last fused one, is rejected (``n_gps_old``). Why re-propagation and not EKF2's delayed
-  horizon with an output predictor: the estimate the controller uses is the filter's own (no
-  second, complementary-filtered state), and at 10 Hz GPS and 0.15 s delay it costs ~1.5
-  extra predictions per frame.
-- Gating: each group (GPS position, GPS velocity, baro, heading) has a test ratio ``max_i
-  y_i^2 / (gate^2 S_i)`` (``S_i`` the innovation variance, gate in standard deviations); a
-  group above 1 is not fused and counted. The ratios are kept for ESTIMATOR_STATUS.
-- Reset to GPS (EKF2's velocity and position reset after a timeout): the first sample of a
-  GPS velocity or position group after nothing of it was fused for ``gps_timeout_s``, when it
-  fails its gate, resets the velocity, or the horizontal position, to the sample (the
-  position to ``gps - b_gps``, its error then ``-(b_gps error) - white noise``, which sets
-  its P rows), counted in ``N_GPS_RESET``, bit GPS_RESET, the position's step kept
-  (``S_RESET_D_NE``). So after an outage the filter takes GPS again however far it
-  dead-reckoned. A GPS present and rejected is a divergence first (after
-  ``diverge_time_s``: the supervisor lands) and is reset to after ``gps_reject_reset_s`` of
-  continuous rejection (EKF2 resets after its timeout alone), so the landing ends where GPS
-  says.
-- Rejection: a non-finite ``t``/``dt``, gyro or accelerometer sample rejects the whole update
-  (state unchanged, REJECT_IMU, ``healthy`` false until the next good one); a non-finite
-  magnetometer, barometer or GPS sample only drops that sample (REJECT_MAG / REJECT_BARO /
-  REJECT_GPS). Nothing non-finite ever enters the state.
+  ``ekf_derive``; ``P <- F P F' + G Q G'`` with Q from the noise densities (gyro, accel) and the
+  bias random walks.
+- Fusion (sequential scalar updates, then the error is injected into the nominal state): barometric
+  height ``-(pressure_alt - reference)`` (the reference is the first sample, so z = 0 at the
+  initialisation altitude); magnetometer heading: the measured field rotated to NED with the
+  estimate, its horizontal direction against the declination. Its Jacobian is taken at the field the
+  filter predicts in the body (the earth field of ``mag_declination_rad`` and
+  ``mag_inclination_rad``, the simulator's), not at the noisy sample: with the sample, H's tilt term
+  carries the same horizontal noise as the innovation, ``H y`` has a non-zero mean (``m_D sigma^2 /
+  m_H^3``) and a hover spent it on the tilt (0.056 rad after 100 s at rest with the LIS3MDL's 3.2
+  mG). ``mag_type`` (EKF2_MAG_TYPE) chooses how it is fused: 1, PX4's "magnetic heading" (the
+  default), corrects the yaw and not the tilt or the accelerometer bias (a disturbed field cannot
+  tilt the estimate, and a hover cannot tell tilt from a horizontal accelerometer bias), with its
+  whole Jacobian in S and P updated in Joseph form for that gain, so the filter stays consistent
+  (``_fuse1_heading``); 0 corrects every state through the whole Jacobian (through the inclination
+  the tilt too); 6: the field only initialises the yaw (indoors, with yaw from vision). GPS velocity
+  (N, E, D) and position (N, E and, with ``gps_hgt``, D; the measurement is position + GPS error,
+  one gated group) with a 3D fix (``fix_type >= 3``). An external position source (vision, motion
+  capture: the simulator's ``--vision``, VISION_POSITION_ESTIMATE from a ground link;
+  ``ekf_put_vision``) is fused as PX4's EKF2 does with EKF2_EV_CTRL: horizontal position (N, E),
+  vertical position, yaw (``ev_ctrl`` bits 1, 2, 8), noise ``max(EKF2_EVP_NOISE, reported)``, its
+  own gates, delayed by EKF2_EV_DELAY through the same buffer as GPS (``_vision``); a fused
+  horizontal vision position aids navigation as GPS does (``nav_valid``, ``nav_lost`` count either).
+  Vision measures the true position: neither the GPS error nor the barometer's drift is in its
+  measurement (its own Jacobians, ``vision_hpos_jacobian``, ``vision_vpos_jacobian``), so beside GPS
+  or the barometer it makes those errors observable.
+- Measurement delay: a GPS sample is of its time of validity ``time_usec - gps_delay_s``. The filter
+  keeps a ring buffer of the last ``NBUF`` frames (their IMU, magnetometer and barometer inputs and
+  the state and P after each); a delayed sample is fused into the state of the newest frame at or
+  before its time of validity, and the frames after it are run again from the buffer (prediction and
+  their own fusions). The result equals the filter that got the sample at its time of validity
+  (tested). A sample older than the buffer, or not newer than the last fused one, is rejected
+  (``n_gps_old``). Why re-propagation and not EKF2's delayed horizon with an output predictor: the
+  estimate the controller uses is the filter's own (no second, complementary-filtered state), and at
+  10 Hz GPS and 0.15 s delay it costs ~1.5 extra predictions per frame.
+- Gating: each group (GPS position, GPS velocity, baro, heading) has a test ratio ``max_i y_i^2 /
+  (gate^2 S_i)`` (``S_i`` the innovation variance, gate in standard deviations); a group above 1 is
+  not fused and counted. The ratios are kept for ESTIMATOR_STATUS.
+- Reset to GPS (EKF2's velocity and position reset after a timeout): the first sample of a GPS
+  velocity or position group after nothing of it was fused for ``gps_timeout_s``, when it fails its
+  gate, resets the velocity, or the horizontal position, to the sample (the position to ``gps -
+  b_gps``, its error then ``-(b_gps error) - white noise``, which sets its P rows), counted in
+  ``N_GPS_RESET``, bit GPS_RESET, the position's step kept (``S_RESET_D_NE``). So after an outage
+  the filter takes GPS again however far it dead-reckoned. A GPS present and rejected is a
+  divergence first (after ``diverge_time_s``: the supervisor lands) and is reset to after
+  ``gps_reject_reset_s`` of continuous rejection (EKF2 resets after its timeout alone), so the
+  landing ends where GPS says.
+- Rejection: a non-finite ``t``/``dt``, gyro or accelerometer sample rejects the whole update (state
+  unchanged, REJECT_IMU, ``healthy`` false until the next good one); a non-finite magnetometer,
+  barometer or GPS sample only drops that sample (REJECT_MAG / REJECT_BARO / REJECT_GPS). Nothing
+  non-finite ever enters the state.
 - Initialisation: roll and pitch from the first finite accelerometer sample, yaw from the
-  tilt-compensated magnetometer, height reference from the barometer (the last sample of
-  each, held); position 0 with a large variance until GPS pulls it in.
-- ``healthy``: initialised, ``settle_time_s`` since, the last update accepted, IMU, mag and
-  baro younger than their stale timeouts. ``nav_valid``: healthy, and a GPS sample fused within
-  ``gps_timeout_s``. ``nav_lost``: GPS was fused once, and not within ``gps_timeout_s`` (lost
-  or rejected): the supervisor lands. Meanwhile the filter dead-reckons on the IMU; the first
-  sample after that is fused or resets the filter to it, and nav is valid again.
-  ``diverged``: one group's samples failed the gate without a pass for ``diverge_time_s``.
+  tilt-compensated magnetometer, height reference from the barometer (the last sample of each,
+  held); position 0 with a large variance until GPS pulls it in.
+- ``healthy``: initialised, ``settle_time_s`` since, the last update accepted, IMU, mag and baro
+  younger than their stale timeouts. ``nav_valid``: healthy, and a GPS sample fused within
+  ``gps_timeout_s``. ``nav_lost``: GPS was fused once, and not within ``gps_timeout_s`` (lost or
+  rejected): the supervisor lands. Meanwhile the filter dead-reckons on the IMU; the first sample
+  after that is fused or resets the filter to it, and nav is valid again. ``diverged``: one group's
+  samples failed the gate without a pass for ``diverge_time_s``.
 - Outputs at ``autopilot.estimator``'s offsets (``S_OMEGA``, ``S_YPR``, ``S_YPR_RATE``, ``S_Z``,
   ``S_VZ``; q at 0), so the frame's controller stage reads either estimator's array alike.
 """
@@ -100,6 +101,7 @@ from numba import njit
 
 from autopilot.ekf_generated import (
     baro_jacobian,
+    gps_hgt_jacobian,
     gps_pos_jacobian,
     gps_vel_jacobian,
     mag_heading_jacobian,
@@ -134,8 +136,9 @@ from protocols.vehicle import GRAVITY_M_S2
 ZURICH_MAG_INCLINATION_RAD = math.atan2(0.43, math.hypot(0.21, 0.016))
 """Inclination (rad, down) of the simulator's earth field (``ZURICH_MAG_FIELD_NED_GAUSS`` of
 ``simulator.sensors``, whose declination is ``ZURICH_MAG_DECLINATION_RAD``; tested equal)."""
-NX, NE = 19, 18  # nominal state, error state
-NW = 15  # process noises: gyro, accel, gyro bias, accel bias (3 each), GPS error (2), baro (1)
+NX, NE = 20, 19  # nominal state, error state
+NW = 16  # process noises: gyro, accel, gyro bias, accel bias (3 each), GPS error (2), baro (1),
+# GPS down error (1)
 
 EV_CTRL_HPOS, EV_CTRL_VPOS, EV_CTRL_VEL, EV_CTRL_YAW = 1, 2, 4, 8
 """EKF2_EV_CTRL bits (PX4's): horizontal position, vertical position, velocity, yaw."""
@@ -199,6 +202,8 @@ class EkfConfig:
     ev_pos_gate: float = 5.0  # EKF2_EVP_GATE
     ev_yaw_gate: float = 5.0  # EKF2_EVA_GATE
     mag_type: int = MAG_TYPE_HEADING  # EKF2_MAG_TYPE: how the magnetometer's heading is fused
+    gps_hgt: int = 1  # EKF2_GPS_CTRL bit 1: 1 fuses the GPS height (the barometer stays the
+    # reference: its drift becomes observable), 0 not
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -219,6 +224,8 @@ class EkfConfig:
         if self.mag_type not in MAG_TYPES:
             raise ValueError(f"EkfConfig.mag_type must be one of {MAG_TYPES} (automatic, "
                              f"heading, init only), got {self.mag_type}")
+        if self.gps_hgt not in (0, 1):
+            raise ValueError(f"EkfConfig.gps_hgt must be 0 or 1, got {self.gps_hgt}")
         if int(self.ev_ctrl) != self.ev_ctrl or int(self.ev_ctrl) & ~EV_CTRL_SUPPORTED:
             raise ValueError("EkfConfig.ev_ctrl must be a bitmask of 1 (horizontal position), "
                              f"2 (vertical position), 8 (yaw), got {self.ev_ctrl}")
@@ -230,8 +237,9 @@ MAX_DELAY_S = 0.5
 
 # --- layout of the state array E ------------------------------------------------------------
 _OQ, _OBG = 0, 4  # outputs: q (w, x, y, z), gyro bias; then S_OMEGA, S_YPR, S_YPR_RATE, S_Z, S_VZ
-_X = 20  # nominal state: q 20, v 24, p 27, b_g 30, b_a 33, b_gps 36, b_baro 38
+_X = 20  # nominal state: q 20, v 24, p 27, b_g 30, b_a 33, b_gps 36, b_baro 38, b_gps_d 39
 _XQ, _XV, _XP, _XBG, _XBA, _XBGPS, _XBB = _X, _X + 4, _X + 7, _X + 10, _X + 13, _X + 16, _X + 18
+_XBGD = _X + 19
 _P = _X + NX  # P, NE x NE row-major
 _DX = _P + NE * NE  # the accumulated error of a fusion group
 _F = _DX + NE  # scratch: F, G, F P, H, R
@@ -242,11 +250,13 @@ _RM = _H + NE
 _K = _RM + 9  # bookkeeping
 (_T_LAST, _T_IMU, _T_MAG, _T_BARO, _T_INIT, _T_GPS_FUSED, _T_GPS_TOV, _ATT_INIT, _LAST_OK,
  _AIDED, _REF, _HAS_MAG, _HAS_BARO, _MAG0, _MAG1, _MAG2, _PALT, _T_VEL_OK, _T_POS_OK,
- _GPS_BVAR, _RESET_DN, _RESET_DE) = range(_K, _K + 22)
+ _GPS_BVAR, _RESET_DN, _RESET_DE, _GPS_BVAR_D, _GPS_INNOV_D) = range(_K, _K + 24)
 # (_T_VEL_OK, _T_POS_OK: the last fusion of each GPS group; _GPS_BVAR: the GPS error's
 # stationary variance, m^2, from the last sample's accuracy)
-# (_RESET_DN, _RESET_DE: the last position reset's step of the estimate, N, E, m)
-_RATIO = _K + 22  # test ratios: GPS position, GPS velocity, baro, heading
+# (_RESET_DN, _RESET_DE: the last position reset's step of the estimate, N, E, m;
+# _GPS_BVAR_D: the GPS down error's stationary variance, m^2; _GPS_INNOV_D: the last GPS
+# height innovation, m down)
+_RATIO = _K + 24  # test ratios: GPS position, GPS velocity, baro, heading
 _INNOV = _RATIO + 4  # last innovations: pos N, E; vel N, E, D; height; heading
 _FAIL0 = _INNOV + 7  # per group: first failure since the last pass (NaN: passing)
 _FAIL1 = _FAIL0 + 4  # per group: the last failure
@@ -291,8 +301,8 @@ step's status bits, the nominal quaternion."""
 (_QG, _QA, _QBG, _QBA, _RGP, _RGV, _RB, _RH, _DELAY, _GP, _GV, _GB, _GH, _TOUT, _TDIV,
  _SETTLE, _S0T, _S0Y, _S0V, _S0P, _S0BG, _S0BA, _DECL, _TO_IMU, _TO_MAG, _TO_BARO,
  _GRAV, _GPS_SHARE, _GPS_TAU, _QBB, _RRESET) = range(31)
-_EVCTRL, _EVDELAY, _REVP, _REVY, _GEVP, _GEVY, _MAGTYPE, _INCL = range(31, 39)
-_NPRM = 39
+_EVCTRL, _EVDELAY, _REVP, _REVY, _GEVP, _GEVY, _MAGTYPE, _INCL, _GPSHGT = range(31, 40)
+_NPRM = 40
 
 # --- status bits (the estimator's below 32) -------------------------------------------------
 REJECT_GPS = 32
@@ -365,6 +375,7 @@ def nominal_predict(x: F64Array, gyro: F64Array, acc: F64Array, dt: float, g: fl
     out[16] = phi * x[16]
     out[17] = phi * x[17]
     out[18] = x[18]
+    out[19] = phi * x[19]
 
 
 @njit(cache=True)
@@ -418,6 +429,7 @@ def _predict_cov(E: F64Array, prm: F64Array, x: F64Array, gyro: F64Array, acc: F
     qbg = prm[_QBG] * prm[_QBG] * dt
     qba = prm[_QBA] * prm[_QBA] * dt
     qgps = E[_GPS_BVAR] * (1.0 - phi * phi)  # exact discrete Gauss-Markov step
+    qgpsd = E[_GPS_BVAR_D] * (1.0 - phi * phi)
     qbb = prm[_QBB] * prm[_QBB] * dt
     for k in range(NW):
         if k < 6:
@@ -425,7 +437,7 @@ def _predict_cov(E: F64Array, prm: F64Array, x: F64Array, gyro: F64Array, acc: F
         elif k < 12:
             qk = qbg if k < 9 else qba
         else:
-            qk = qgps if k < 14 else qbb
+            qk = qgps if k < 14 else (qbb if k == 14 else qgpsd)
         for i in range(NE):
             gi = E[_G + i * NW + k]
             if gi != 0.0:
@@ -643,17 +655,28 @@ def _fuse1_heading(E: F64Array, y: float, r: float, d0: float, d1: float, d2: fl
 
 @njit(cache=True)
 def _fuse_gps(E: F64Array, prm: F64Array, p: F64Array, v: F64Array, eph: float,
-              t: float) -> int:
-    """GPS velocity, then horizontal position, each gated as a group (or reset to the sample,
-    ``_reset_vel`` / ``_reset_pos``)."""
+              epv: float, t: float) -> int:
+    """GPS velocity, then position (horizontal and, with ``gps_hgt``, the height), each
+    gated as a group (or reset to the sample, ``_reset_vel`` / ``_reset_pos``, horizontal).
+    The height's 1-sigma is ``max(1.5 gps_pos_noise_m, epv)`` (EKF2's vertical floor), shared
+    between the white noise and the GPS down error as the horizontal's; an unknown epv
+    (NaN) is 1.5 times the horizontal's."""
     st = 0
     rv = prm[_RGV] * prm[_RGV]
     sp = prm[_RGP]
     if math.isfinite(eph) and eph > sp:
         sp = eph
+    spd = 1.5 * prm[_RGP]
+    if math.isfinite(epv):
+        if epv > spd:
+            spd = epv
+    else:
+        spd = 1.5 * sp
     share = prm[_GPS_SHARE]
     rp = (1.0 - share) * sp * sp
+    rpd = (1.0 - share) * spd * spd
     E[_GPS_BVAR] = share * sp * sp
+    E[_GPS_BVAR_D] = share * spd * spd
     if E[_AIDED] == 0.0:  # the receiver's error, not correlated with anything yet
         _set_gps_error_var(E)
     ratio = 0.0
@@ -686,11 +709,21 @@ def _fuse_gps(E: F64Array, prm: F64Array, p: F64Array, v: F64Array, eph: float,
         y = p[i] - (E[_XP + i] + E[_XBGPS + i])
         E[_INNOV + i] = y
         ratio = max(ratio, y * y / (prm[_GP] * prm[_GP] * _innov_var(E, rp)))
+    hgt = prm[_GPSHGT] != 0.0
+    if hgt:
+        gps_hgt_jacobian(E[_H:_H + NE].reshape(1, NE))
+        y = p[2] - (E[_XP + 2] + E[_XBGD])
+        E[_GPS_INNOV_D] = y
+        ratio = max(ratio, y * y / (prm[_GP] * prm[_GP] * _innov_var(E, rpd)))
     fresh = math.isnan(E[_FAIL0 + _G_POS])
     if _gate(E, _G_POS, ratio, t, True):
+        gps_pos_jacobian(_jac(E, 2))
         for i in range(2):
             _row(E, 2, i)
             _fuse1(E, p[i] - (E[_XP + i] + E[_XBGPS + i]), rp)
+        if hgt:
+            gps_hgt_jacobian(E[_H:_H + NE].reshape(1, NE))
+            _fuse1(E, p[2] - (E[_XP + 2] + E[_XBGD]), rpd)
         _end_group(E)
         E[_T_POS_OK] = t
         st |= GPS_FUSED
@@ -707,12 +740,12 @@ def _fuse_gps(E: F64Array, prm: F64Array, p: F64Array, v: F64Array, eph: float,
 
 @njit(cache=True)
 def _set_gps_error_var(E: F64Array) -> None:
-    """The GPS error's P rows: its stationary variance, no correlation."""
+    """The GPS error's P rows (N, E, D): its stationary variance, no correlation."""
     P = E[_P:_P + NE * NE].reshape(NE, NE)
-    for i in range(15, 17):
+    for i in (15, 16, 18):
         P[i, :] = 0.0
         P[:, i] = 0.0
-        P[i, i] = E[_GPS_BVAR]
+        P[i, i] = E[_GPS_BVAR] if i < 18 else E[_GPS_BVAR_D]
 
 
 @njit(cache=True)
@@ -808,7 +841,7 @@ def _save(E: F64Array, o: int) -> None:
 
 @njit(cache=True)
 def _gps(E: F64Array, prm: F64Array, t: float, tov: float, p: F64Array, v: F64Array,
-         eph: float) -> int:
+         eph: float, epv: float) -> int:
     """A GPS sample of time of validity ``tov`` at frame time ``t``: fused into the buffered
     state at ``tov`` and the frames after it run again; its status bits."""
     n = int(E[_BUF_N])
@@ -823,7 +856,7 @@ def _gps(E: F64Array, prm: F64Array, t: float, tov: float, p: F64Array, v: F64Ar
     if back > 0:
         E[_X:_X + NX] = E[o + _SL_X:o + _SL_X + NX]
         E[_P:_P + NE * NE] = E[o + _SL_P:o + _SL_P + NE * NE]
-    st = _fuse_gps(E, prm, p, v, eph, t)
+    st = _fuse_gps(E, prm, p, v, eph, epv, t)
     _save(E, o)
     for b in range(back - 1, -1, -1):
         o = _slot(E, b)
@@ -1012,7 +1045,7 @@ def _init(E: F64Array, prm: F64Array, t: float, acc: F64Array) -> None:
     if q[0] < 0.0:
         for i in range(4):
             q[i] = -q[i]
-    E[_XV:_XBB + 1] = 0.0
+    E[_XV:_XBGD + 1] = 0.0
     E[_REF] = E[_PALT]
     P = E[_P:_P + NE * NE].reshape(NE, NE)
     P[:, :] = 0.0
@@ -1023,8 +1056,8 @@ def _init(E: F64Array, prm: F64Array, t: float, acc: F64Array) -> None:
         P[9 + i, 9 + i] = prm[_S0BG] ** 2
         P[12 + i, 12 + i] = prm[_S0BA] ** 2
     E[_GPS_BVAR] = prm[_GPS_SHARE] * prm[_RGP] ** 2
+    E[_GPS_BVAR_D] = prm[_GPS_SHARE] * (1.5 * prm[_RGP]) ** 2
     _set_gps_error_var(E)  # (set again from the first GPS sample's accuracy)
-    # (the baro error starts at 0: the height reference is the sample z = 0 is of)
     # yaw about world down, in body axes R' e3: P += (s_yaw^2 - s_tilt^2) d d'
     R = E[_RM:_RM + 9].reshape(3, 3)
     R_ned_frd_from_quat_wxyz_into(q, R)
@@ -1032,7 +1065,10 @@ def _init(E: F64Array, prm: F64Array, t: float, acc: F64Array) -> None:
     for i in range(3):
         for j in range(3):
             P[i, j] += extra * R[2, i] * R[2, j]
-    P[8, 8] = prm[_RB] ** 2
+    # z = 0 is the height of the initialisation (PX4's origin): known; the barometer's
+    # reference sample there has its noise, the barometer's first error
+    P[8, 8] = 0.0
+    P[17, 17] = prm[_RB] ** 2
     E[_ATT_INIT] = 1.0
     E[_T_INIT] = t
     E[_BUF_N] = 0.0
@@ -1087,12 +1123,14 @@ def _status(E: F64Array, prm: F64Array) -> int:
 def ekf_step_kernel(E: F64Array, prm: F64Array, t: float, dt: float, gyro: F64Array,
                     acc: F64Array, mag: F64Array, has_mag: bool, palt: float, has_baro: bool,
                     gps_t: float, gps_p: F64Array, gps_v: F64Array, gps_eph: float,
+                    gps_epv: float,
                     has_gps: bool) -> int:
     """One frame in place on ``E``: IMU sample (FRD, rad/s, m/s^2) over ``dt`` ending at ``t``
     (s), when fresh a magnetometer sample (FRD, gauss), a pressure altitude (m AMSL) and a GPS
     sample (its time_usec in s, position NED about home m, velocity NED m/s, eph = 1-sigma
-    horizontal accuracy m; only with a 3D fix). Returns the status bits (REJECT_*, GATE_*,
-    STATUS_INITIALIZED, STATUS_HEALTHY, GPS_FUSED, NAV_VALID, NAV_LOST, DIVERGED, GPS_OLD)."""
+    horizontal accuracy m, epv the vertical's (NaN: unknown); only with a 3D fix). Returns the
+    status bits (REJECT_*, GATE_*, STATUS_INITIALIZED, STATUS_HEALTHY, GPS_FUSED, NAV_VALID,
+    NAV_LOST, DIVERGED, GPS_OLD)."""
     if not (math.isfinite(t) and math.isfinite(dt) and dt > 0.0 and _finite3(gyro)
             and _finite3(acc)):
         E[_LAST_OK] = 0.0
@@ -1139,7 +1177,7 @@ def ekf_step_kernel(E: F64Array, prm: F64Array, t: float, dt: float, gyro: F64Ar
     E[_N + N_PRED] += 1.0
     _push(E, t, dt, gyro, acc, has_mag, mag, has_baro, palt)
     if has_gps:
-        g = _gps(E, prm, t, gps_t - prm[_DELAY], gps_p, gps_v, gps_eph)
+        g = _gps(E, prm, t, gps_t - prm[_DELAY], gps_p, gps_v, gps_eph, gps_epv)
         st |= g
         if g & GPS_FUSED:
             E[_AIDED] = 1.0
@@ -1180,7 +1218,7 @@ def ekf_params(c: EkfConfig, out: F64Array | None = None) -> F64Array:
             _QBB: c.baro_bias_rw_m, _RRESET: c.gps_reject_reset_s, _EVCTRL: c.ev_ctrl,
             _EVDELAY: c.ev_delay_s, _REVP: c.ev_pos_noise_m, _REVY: c.ev_yaw_noise_rad,
             _GEVP: c.ev_pos_gate, _GEVY: c.ev_yaw_gate, _MAGTYPE: c.mag_type,
-            _INCL: c.mag_inclination_rad}
+            _INCL: c.mag_inclination_rad, _GPSHGT: c.gps_hgt}
     for k, v in vals.items():
         prm[k] = v
     return prm
@@ -1220,20 +1258,24 @@ class Ekf:
 
     def step(self, t_s: float, dt_s: float, gyro_frd_rad_s: F64Array,
              accel_frd_m_s2: F64Array, mag_frd_gauss: F64Array | None = None,
-             pressure_alt_m: float | None = None, gps: tuple[float, F64Array, F64Array, float]
-             | None = None) -> int:
+             pressure_alt_m: float | None = None,
+             gps: tuple[float, F64Array, F64Array, float]
+             | tuple[float, F64Array, F64Array, float, float] | None = None) -> int:
         """One frame (``ekf_step_kernel``); ``gps`` = (time_usec in s, p_ned m, v_ned m/s,
-        eph m) of a sample with a 3D fix, None when none is fresh. The status bits."""
+        eph m[, epv m]) of a sample with a 3D fix (epv left out: unknown), None when none is
+        fresh. The status bits."""
         has_mag = mag_frd_gauss is not None
         has_baro = pressure_alt_m is not None
         f = np.float64
-        g_t, g_p, g_v, g_e = (gps if gps is not None else (0.0, _NO3, _NO3, 0.0))
+        g_t, g_p, g_v, g_e = (gps[0:4] if gps is not None else (0.0, _NO3, _NO3, 0.0))
+        g_ev = gps[4] if gps is not None and len(gps) > 4 else math.nan
         st: int = ekf_step_kernel(
             self._E, self._prm, float(t_s), float(dt_s), np.asarray(gyro_frd_rad_s, f),
             np.asarray(accel_frd_m_s2, f),
             np.asarray(mag_frd_gauss, f) if has_mag else _NO3, has_mag,
             float(pressure_alt_m) if has_baro else 0.0, has_baro,  # type: ignore[arg-type]
-            float(g_t), np.asarray(g_p, f), np.asarray(g_v, f), float(g_e), gps is not None)
+            float(g_t), np.asarray(g_p, f), np.asarray(g_v, f), float(g_e), float(g_ev),
+            gps is not None)
         self.rejected_count += bin(st & 7).count("1")
         return st
 
@@ -1292,6 +1334,11 @@ class Ekf:
         return self._E[_XBGPS:_XBGPS + 2].copy()
 
     @property
+    def gps_error_d_m(self) -> float:
+        """The GPS receiver's down position error, m."""
+        return float(self._E[_XBGD])
+
+    @property
     def baro_error_m(self) -> float:
         """The barometer's height error (up), m."""
         return float(self._E[_XBB])
@@ -1306,12 +1353,12 @@ class Ekf:
 
     @property
     def nominal(self) -> F64Array:
-        """A copy of the nominal state (19)."""
+        """A copy of the nominal state (20)."""
         return self._E[_X:_X + NX].copy()
 
     @property
     def P(self) -> F64Array:
-        """A copy of the error covariance (18 x 18)."""
+        """A copy of the error covariance (19 x 19)."""
         return self._E[_P:_P + NE * NE].reshape(NE, NE).copy()
 
     @property

@@ -269,7 +269,7 @@ def frame_estimate(fs: Any, t_us: int, S: F64Array, prm: F64Array, qs: Any) -> i
             est = ekf_step_kernel(S, prm, t_s, dt_us * 1e-6, rx[19:22], rx[16:19], rx[22:25],
                                   (fu & HIL_SENSOR_UPDATED_MAG) != 0, r.palt,
                                   (fu & HIL_SENSOR_UPDATED_PRESSURE_ALT) != 0, rx[g + 8] * 1e-6,
-                                  rx[g:g + 3], rx[g + 3:g + 6], rx[g + 6],
+                                  rx[g:g + 3], rx[g + 3:g + 6], rx[g + 6], rx[g + 7],
                                   r.gps_new != 0 and rx[g + 9] >= 3.0)
             r.gps_new = 0
             for i in range(3):

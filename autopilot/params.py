@@ -211,6 +211,9 @@ def default_specs(vehicle: VehicleParams | None = None, sys_id: int = 1) -> tupl
         _c("EKF_GPS_P_NOISE", 0.5, 0.01, 100.0, "m",
            "EKF: GPS position noise, lower bound of the reported eph"),
         _c("EKF_GPS_V_NOISE", 0.1, 0.01, 10.0, "m/s", "EKF: GPS velocity noise"),
+        _i("EKF_GPS_HGT", 1, 0, 1, "",
+           "EKF: 1 fuses the GPS height (EKF2_GPS_CTRL bit 1; the barometer stays the reference "
+           "and its drift is estimated), noise max(epv, 1.5 EKF_GPS_P_NOISE); 0 not"),
         _c("EKF_GPS_TOUT", 5.0, 0.1, 60.0, "s",
            "EKF: GPS lost or rejected this long in flight: land"),
         _c("EKF_DIV_T", 5.0, 0.1, 60.0, "s",

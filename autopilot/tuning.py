@@ -81,7 +81,7 @@ def retune(params: ParamStore, flight: FlightCore, model: VehicleParams) -> Vehi
 
 
 def ekf_config(params: ParamStore, base: EkfConfig | None = None) -> EkfConfig:
-    """The EKF's configuration: ``base`` (default ``EkfConfig()``) with the EKF_* and EKF2_EV*
+    """The EKF's configuration: ``base`` (default ``EkfConfig()``) with the EKF_* and EKF2_*
     parameters."""
     v = params.values
     return replace(
@@ -92,4 +92,4 @@ def ekf_config(params: ParamStore, base: EkfConfig | None = None) -> EkfConfig:
         gps_vel_noise_m_s=float(v["EKF_GPS_V_NOISE"]), gps_timeout_s=float(v["EKF_GPS_TOUT"]),
         diverge_time_s=float(v["EKF_DIV_T"]), ev_ctrl=int(v["EKF2_EV_CTRL"]),
         ev_delay_s=float(v["EKF2_EV_DELAY"]) * 1e-3, ev_pos_noise_m=float(v["EKF2_EVP_NOISE"]),
-        mag_type=int(v["EKF2_MAG_TYPE"]))
+        mag_type=int(v["EKF2_MAG_TYPE"]), gps_hgt=int(v["EKF_GPS_HGT"]))

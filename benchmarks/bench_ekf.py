@@ -37,7 +37,7 @@ def _kernel_rate(n: int, gps_every: int) -> float:
             t += DT
             k = round(t / DT)
             ekf_step_kernel(E, prm, t, DT, z3, acc, MAG, k % 2 == 0, 488.0, k % 5 == 0, t, z3,
-                            z3, 0.5, gps_every > 0 and k % gps_every == 0)
+                            z3, 0.5, 0.75, gps_every > 0 and k % gps_every == 0)
         best = max(best, n / (time.perf_counter() - t0))
     return best
 

@@ -51,8 +51,8 @@ class Frame:
     acc: np.ndarray
     mag: np.ndarray | None
     palt: float | None
-    gps: tuple[float, np.ndarray, np.ndarray, float] | None
-    truth: np.ndarray  # q, v, p, b_g, b_a, GPS error (N, E), baro height error (19)
+    gps: tuple[float, np.ndarray, np.ndarray, float, float] | None
+    truth: np.ndarray  # q, v, p, b_g, b_a, GPS error (N, E), baro height error, GPS D error (20)
 
 
 def flight(seed: int, seconds: float, cfg: EkfConfig = CFG, p0: tuple[float, ...] = (0, 0, 0),
@@ -72,6 +72,10 @@ def flight(seed: int, seconds: float, cfg: EkfConfig = CFG, p0: tuple[float, ...
     s_white, s_err = (math.sqrt(1.0 - cfg.gps_bias_share) * s_gps,
                       math.sqrt(cfg.gps_bias_share) * s_gps)
     b_gps = rng.normal(0, s_err, 2)
+    s_gps_d = 1.5 * s_gps  # (the samples' epv)
+    sd_white, sd_err = (math.sqrt(1.0 - cfg.gps_bias_share) * s_gps_d,
+                        math.sqrt(cfg.gps_bias_share) * s_gps_d)
+    b_gps_d = rng.normal(0, sd_err)
     phi = math.exp(-DT / cfg.gps_bias_tau_s)
     b_baro = 0.0
     out: list[Frame] = []
@@ -96,6 +100,7 @@ def flight(seed: int, seconds: float, cfg: EkfConfig = CFG, p0: tuple[float, ...
         bg = bg + rng.normal(0, cfg.gyro_bias_rw * math.sqrt(DT), 3)
         ba = ba + rng.normal(0, cfg.accel_bias_rw * math.sqrt(DT), 3)
         b_gps = phi * b_gps + rng.normal(0, s_err * math.sqrt(1.0 - phi * phi), 2)
+        b_gps_d = phi * b_gps_d + rng.normal(0, sd_err * math.sqrt(1.0 - phi * phi))
         b_baro += rng.normal(0, cfg.baro_bias_rw_m * math.sqrt(DT))
         mag = palt = gps = None
         if k % MAG_EVERY == 0:  # the field turned about down by the heading noise
@@ -108,10 +113,11 @@ def flight(seed: int, seconds: float, cfg: EkfConfig = CFG, p0: tuple[float, ...
             palt = HOME_ALT - p[2] + b_baro + rng.normal(0, cfg.baro_noise_m)
         if k % GPS_EVERY == 0:
             gps = (t + cfg.gps_delay_s,
-                   p + np.array([*(b_gps + rng.normal(0, s_white, 2)), 0.0]),
-                   v + rng.normal(0, cfg.gps_vel_noise_m_s, 3), s_gps)
+                   p + np.array([*(b_gps + rng.normal(0, s_white, 2)),
+                                 b_gps_d + rng.normal(0, sd_white)]),
+                   v + rng.normal(0, cfg.gps_vel_noise_m_s, 3), s_gps, s_gps_d)
         out.append(Frame(t, gyro, acc, mag, palt, gps,
-                         np.concatenate([q, v, p, bg, ba, b_gps, [b_baro]])))
+                         np.concatenate([q, v, p, bg, ba, b_gps, [b_baro, b_gps_d]])))
     return out
 
 
@@ -125,7 +131,7 @@ def _err(truth: np.ndarray, est: np.ndarray) -> np.ndarray:
 def _run(f: Ekf, frames: list[Frame], delay_frames: int = 0) -> list[int]:
     """Feed ``frames``; each GPS sample ``delay_frames`` frames after its time of validity."""
     sts = []
-    late: dict[int, tuple[float, np.ndarray, np.ndarray, float]] = {}
+    late: dict[int, tuple[float, np.ndarray, np.ndarray, float, float]] = {}
     for k, fr in enumerate(frames):
         if fr.gps is not None:
             late[k + delay_frames] = fr.gps
@@ -157,11 +163,13 @@ def test_nees_averaged_over_seeds_is_inside_its_95_percent_interval() -> None:
         for fr in frames:
             f.step(fr.t, DT, fr.gyro, fr.acc, fr.mag, fr.palt, fr.gps)
             if shift is None and f.initialized:
-                shift = HOME_ALT - _baro_ref(frames)  # truth z of the filter's z = 0
+                # the barometer's error in the filter's frame (z = 0: the initialisation's
+                # height, home's): its reference sample's error taken off
+                shift = HOME_ALT - _baro_ref(frames)
             c = round(fr.t, 6)
             if c in nees:
                 truth = fr.truth.copy()
-                truth[9] -= shift
+                truth[18] += shift
                 e = _err(truth, f.nominal)
                 nees[c].append(float(e @ np.linalg.solve(f.P, e)))
     m = len(seeds)
@@ -191,7 +199,7 @@ def _level_tilt_after(seconds: float, yaw_rate: float, cfg: EkfConfig, seed: int
         gps = ((t, 0.3 * rng.standard_normal(3), 0.05 * rng.standard_normal(3), 1.24)
                if k % GPS_EVERY == 0 else None)
         f.step(t, DT, gyro[k - 1], acc[k - 1], mag, palt, gps)
-    e = _err(np.concatenate([q, np.zeros(15)]), f.nominal)
+    e = _err(np.concatenate([q, np.zeros(ek.NX - 4)]), f.nominal)
     d = _R(q).T @ np.array([0.0, 0.0, 1.0])  # (the yaw axis in body axes)
     return float(np.linalg.norm(e[0:3] - d * (d @ e[0:3])))
 
@@ -271,8 +279,8 @@ def test_gps_older_than_the_buffer_is_rejected_and_counted() -> None:
 def test_gating_rejects_an_outlier_and_counts_it() -> None:
     frames = flight(6, 15.0)
     k = next(i for i, fr in enumerate(frames) if fr.t > 12.0 and fr.gps is not None)
-    t, p, v, eph = frames[k].gps
-    frames[k].gps = (t, p + np.array([40.0, 0.0, 0.0]), v, eph)
+    t, p, v, eph, epv = frames[k].gps
+    frames[k].gps = (t, p + np.array([40.0, 0.0, 0.0]), v, eph, epv)
     f = Ekf(CFG)
     sts = _run(f, frames)
     assert sts[k] & ek.GATE_GPS_POS and not sts[k] & ek.GATE_GPS_VEL

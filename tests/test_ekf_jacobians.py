@@ -46,7 +46,7 @@ def _state(rng: np.random.Generator) -> np.ndarray:
     q = q if q[0] >= 0 else -q
     return np.concatenate([q, rng.normal(size=3), rng.normal(size=3) * 10,
                            rng.normal(size=3) * 0.01, rng.normal(size=3) * 0.1,
-                           rng.normal(size=2), rng.normal(size=1) * 0.1])
+                           rng.normal(size=2), rng.normal(size=1) * 0.1, rng.normal(size=1)])
 
 
 PHI = 0.97  # the GPS error's decay over the step (exaggerated: exp(-dt / tau) is ~1 - 1e-5)
@@ -92,7 +92,7 @@ def test_transition_and_noise_jacobians_match_finite_differences(seed: int) -> N
         if k < 12:
             vec = [dg, da, dx[10:13], dx[13:16]][k // 3]
             vec[k % 3] = h
-        else:  # the GPS error's and the baro offset's steps
+        else:  # the GPS error's, the baro offset's and the GPS down error's steps
             dx[16 + k - 12] = h
         if k < 6:
             up = _predict(x, gyro + dg, acc + da, dt)
@@ -123,6 +123,7 @@ def test_measurement_jacobians_match_finite_differences(seed: int) -> None:
         "mag_heading_jacobian": (1, mag_heading),
         "gps_pos_jacobian": (2, lambda s: s[7:9] + s[16:18]),
         "gps_vel_jacobian": (3, lambda s: s[4:7]),
+        "gps_hgt_jacobian": (1, lambda s: s[9:10] + s[19:20]),
         "baro_jacobian": (1, lambda s: s[9:10] - s[18:19]),
         "vision_hpos_jacobian": (2, lambda s: s[7:9]),
         "vision_vpos_jacobian": (1, lambda s: s[9:10]),
