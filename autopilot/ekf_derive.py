@@ -123,13 +123,13 @@ def derive() -> dict[str, tuple[list[sp.Symbol], sp.Matrix]]:
     perr = dp + dv * dt + (a1 - a0) * dt * dt / 2
     err = sp.Matrix.vstack(th, verr, perr, dbg + nbg, dba + nba, phi * dbgps + ngps,
                            sp.Matrix([dbb + nb]), sp.Matrix([phi * dbgd + ngd]))
-    F = err.jacobian(eps).subs(zero)
-    G = err.jacobian(nse).subs(zero)
+    F = err.jacobian(eps).xreplace(zero)
+    G = err.jacobian(nse).xreplace(zero)
 
     # measurements, as functions of x (+) dx
     m = sp.Matrix(sp.symbols("mx my mz", real=True))
     h = _R(_qmul(q, e)) * m
-    H_mag = sp.Matrix([[sp.atan2(h[1], h[0])]]).jacobian(eps).subs(zero)
+    H_mag = sp.Matrix([[sp.atan2(h[1], h[0])]]).jacobian(eps).xreplace(zero)
     pos = sp.Matrix([dp[0] + dbgps[0], dp[1] + dbgps[1]])  # (p + dp + b + db) - (p + b)
     vel = sp.Matrix([dv[0], dv[1], dv[2]])
     hgt = sp.Matrix([dp[2] - dbb])
@@ -138,7 +138,7 @@ def derive() -> dict[str, tuple[list[sp.Symbol], sp.Matrix]]:
     ev_vpos = sp.Matrix([dp[2]])
     qe = _qmul(q, e)
     yaw = sp.atan2(2 * (qe[0] * qe[3] + qe[1] * qe[2]), 1 - 2 * (qe[2] ** 2 + qe[3] ** 2))
-    H_yaw = sp.Matrix([[yaw]]).jacobian(eps).subs(zero)
+    H_yaw = sp.Matrix([[yaw]]).jacobian(eps).xreplace(zero)
     args_f = [*q, *r, *f, dt, phi]
     return {
         "transition_jacobian": (args_f, F),
