@@ -206,7 +206,7 @@ def _level_tilt_after(seconds: float, yaw_rate: float, cfg: EkfConfig, seed: int
 
 def test_the_heading_fusion_leaves_a_level_tilt_still() -> None:
     """Still and in a slow turn, unbiased sensors: the tilt error stays at the noise's
-    (~0.5 mrad). With the heading's Jacobian at the noisy field sample it was 0.008 rad
+    (~0.5 mrad). With the heading's Jacobian at the noisy field sample it was 0.0074 rad
     after 20 s (0.056 after 100 s)."""
     for rate in (0.0, 0.05):
         assert _level_tilt_after(20.0, rate, EkfConfig(gps_delay_s=0.0)) < 0.003, rate
