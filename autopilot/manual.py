@@ -10,7 +10,8 @@ an in-process caller) refuses the whole message: the previous sticks stay.
 ``sticks_from_manual_control`` gives the normalized sticks (forward, right, up, yaw right),
 each in [-1, 1]; ``autopilot.frame``'s position-mode kernel (``posctl_setpoint``) scales them
 by MPC_VEL_MANUAL, MPC_Z_VEL_MAX_UP / _DN and MPC_MAN_Y_MAX into the velocity the hold point
-moves with.
+moves with. Armed on the ground in position mode, an up stick above ``TAKEOFF_STICK_UP`` takes
+off (``autopilot.state_machine`` rule 6c).
 """
 
 from __future__ import annotations
@@ -20,6 +21,9 @@ import math
 STICK_MAX = 1000
 AXIS_UNUSED = 32767  # INT16_MAX: the axis is not sent
 Z_CENTRE = 500
+TAKEOFF_STICK_UP = 0.3
+"""Up stick (normalized, [-1, 1]) above which position mode takes off from the ground: 65 %
+throttle, as PX4's FlightTaskManualAltitude::_checkTakeoff (stick z < -0.3 in its NED sign)."""
 
 
 def _axis(v: float) -> float | None:

@@ -50,9 +50,12 @@ Rules this file keeps (read these before the table):
    (``Facts.manual_fresh``: MANUAL_CONTROL accepted within COM_RC_LOSS_T), as PX4 refuses
    POSCTL without manual control; in the air -> POSCTL (``Do.HOLD_POSITION``: the hold point
    starts here and moves with the sticks' velocity, ``autopilot.frame.posctl_setpoint``); on
-   the ground it is the ground mode (take off with MAV_CMD_NAV_TAKEOFF, then select it). The
-   sticks lost for COM_RC_LOSS_T in POSCTL -> HOLD (MANUAL_LOST, STATUSTEXT CRITICAL): the
-   vehicle holds where it is until a mode is requested.
+   the ground it is the ground mode, kept by arming. Armed on the ground in it, the throttle
+   stick above ``autopilot.manual.TAKEOFF_STICK_UP`` (``Facts.manual_climb``, PX4's 65 %
+   throttle) takes off (MANUAL_TAKEOFF -> POSCTL, ``Do.MANUAL_TAKEOFF``: the controller starts
+   at rest on the ground and the sticks' climb rate lifts the hold point); below it the
+   motors idle. The sticks lost for COM_RC_LOSS_T in POSCTL -> HOLD (MANUAL_LOST, STATUSTEXT
+   CRITICAL): the vehicle holds where it is until a mode is requested.
 6. Landing completes on ``landed_detected`` -> DISARMED (PX4 disarms after landing). A caller
    that wants PX4's COM_DISARM_LAND delay raises the event after that delay.
 7. ``system_status`` (MAV_STATE_*) and the PX4 mode reported in HEARTBEAT are functions of the
@@ -102,6 +105,7 @@ class Event(Enum):
     SET_MODE_RTL = "set_mode_rtl"  # DO_SET_MODE AUTO.RTL, MAV_CMD_NAV_RETURN_TO_LAUNCH
     SET_MODE_POSCTL = "set_mode_posctl"  # DO_SET_MODE POSCTL
     MANUAL_LOST = "manual_lost"  # no MANUAL_CONTROL for COM_RC_LOSS_T in POSCTL
+    MANUAL_TAKEOFF = "manual_takeoff"  # throttle up, armed on the ground in POSCTL
     REPOSITION = "reposition"  # MAV_CMD_DO_REPOSITION
     MISSION_DONE = "mission_done"  # the last item reached
     MISSION_LAND = "mission_land"  # a NAV_LAND item: land
@@ -160,6 +164,7 @@ class Do(Enum):
     MOTORS_OFF = "motors_off"
     SAFE_OUTPUT = "safe_output"  # level attitude, descent thrust, no position feedback
     HOLD_POSITION = "hold_position"  # freeze the setpoint at the current position estimate
+    MANUAL_TAKEOFF = "manual_takeoff"  # controller at rest here, position mode's hold point
     START_TAKEOFF = "start_takeoff"
     START_LANDING = "start_landing"
     TRACK_SETPOINTS = "track_setpoints"  # follow the offboard stream
@@ -209,6 +214,7 @@ class Facts:
     nav_ok: bool = True  # the navigation estimate is GPS-aided (or was never needed)
     estimate_ok: bool = True  # no measurement group beyond its gate for EKF_DIV_T
     manual_fresh: bool = False  # MANUAL_CONTROL accepted within COM_RC_LOSS_T
+    manual_climb: bool = False  # its throttle above autopilot.manual.TAKEOFF_STICK_UP
 
 
 @dataclass(frozen=True)
@@ -263,6 +269,10 @@ def no_manual(c: Ctx) -> bool:
 
 def offboard_selected(c: Ctx) -> bool:
     return c.ground_mode is Mode.OFFBOARD and c.facts.setpoints_fresh
+
+
+def posctl_selected(c: Ctx) -> bool:
+    return c.ground_mode is Mode.POSCTL
 
 
 @dataclass(frozen=True)
@@ -382,6 +392,7 @@ def _build_table() -> dict[tuple[State, Event], list[Row]]:
                     ACCEPTED,
                     (Do.MOTORS_ARM, Do.TRACK_SETPOINTS, _txt("Armed")),
                 ),
+                Row(posctl_selected, State.ARMED_IDLE, ACCEPTED, (Do.MOTORS_ARM, _txt("Armed"))),
                 Row(always, State.ARMED_IDLE, ACCEPTED, (Do.MOTORS_ARM, _txt("Armed")), Mode.HOLD),
             ],
             Event.DISARM: [Row(always, State.DISARMED, ACCEPTED)],
@@ -451,6 +462,10 @@ def _build_table() -> dict[tuple[State, Event], list[Row]]:
             Event.SET_MODE_POSCTL: [
                 Row(no_manual, State.ARMED_IDLE, TEMPORARILY_REJECTED, (_DENY_POSCTL,)),
                 Row(always, State.ARMED_IDLE, ACCEPTED, (), Mode.POSCTL),
+            ],
+            Event.MANUAL_TAKEOFF: [
+                Row(always, State.POSCTL, ACCEPTED,
+                    (Do.MANUAL_TAKEOFF, _txt("Position mode: taking off")))
             ],
             Event.SENSOR_TIMEOUT: [
                 Row(
@@ -667,6 +682,9 @@ class Supervisor:
             events.append(Event.SETPOINT_TIMEOUT)
         if s is State.POSCTL and not facts.manual_fresh:
             events.append(Event.MANUAL_LOST)
+        if (s is State.ARMED_IDLE and self.ground_mode is Mode.POSCTL and facts.manual_fresh
+                and facts.manual_climb and facts.sensors_fresh):
+            events.append(Event.MANUAL_TAKEOFF)
         if s is State.OFFBOARD_LOST and t_s - self.entered_s >= self.timeouts.offboard_hold_s:
             events.append(Event.HOLD_TIMEOUT)
         if s in (State.LANDING, State.FAILSAFE) and facts.landed:

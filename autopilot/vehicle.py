@@ -50,7 +50,7 @@ from autopilot.ekf import Ekf
 from autopilot.estimator import StateEstimator
 from autopilot.frame import IDLE_CMD, LANDED_THRUST_FRAC, TAKEOFF_TRIGGER_M
 from autopilot.frame_record import FrameRecord
-from autopilot.manual import sticks_from_manual_control
+from autopilot.manual import TAKEOFF_STICK_UP, sticks_from_manual_control
 from autopilot.mission import (
     DO_CHANGE_SPEED,
     NAV_LAND,
@@ -353,9 +353,10 @@ class AutopilotCore(FrameRecord):
         v = (bool(r["f_sensors"]), bool(r["f_setpoints"]), bool(r["f_landed"]),
              bool(r["f_reached"]),
              bool(mp.items) and mp.state != MISSION_STATE_COMPLETE,
-             bool(r["f_nav"]), bool(r["f_est"]), bool(r["f_manual"]))
+             bool(r["f_nav"]), bool(r["f_est"]), bool(r["f_manual"]),
+             bool(r["man_sticks"][2] > TAKEOFF_STICK_UP))
         if (f.sensors_fresh, f.setpoints_fresh, f.landed, f.takeoff_altitude_reached,
-                f.mission_ready, f.nav_ok, f.estimate_ok, f.manual_fresh) != v:
+                f.mission_ready, f.nav_ok, f.estimate_ok, f.manual_fresh, f.manual_climb) != v:
             f = self._facts = Facts(*v)
         return f
 
@@ -368,6 +369,8 @@ class AutopilotCore(FrameRecord):
             self.manual_refused += 1
             return False
         rec = self._r
+        if (sticks[2] > TAKEOFF_STICK_UP) != (rec["man_sticks"][2] > TAKEOFF_STICK_UP):
+            rec["poll_state"] = -1  # (Facts.manual_climb changed: the supervisor looks)
         rec["man_sticks"][:] = sticks
         rec["man_t_us"] = max(0, self.t_us)
         return True
@@ -411,6 +414,9 @@ class AutopilotCore(FrameRecord):
                 self._hold_here()
                 if r["att_mode"]:
                     self._reset_controller()
+            elif a is Do.MANUAL_TAKEOFF:
+                self._reset_controller()
+                self._hold_here()
             elif a is Do.START_TAKEOFF:
                 self._reset_controller()
                 self._hold_here()
