@@ -41,6 +41,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numba import njit
 
+from protocols.geomag import home_magnetic_field
 from protocols.kinematics import (
     N_from_ypr,
     R_ned_frd_from_quat_wxyz,
@@ -49,12 +50,13 @@ from protocols.kinematics import (
     ypr_from_quat_wxyz,
 )
 from protocols.types import F64Array
+from protocols.units import DEFAULT_HOME
 from protocols.vehicle import GRAVITY_M_S2
 
-# Declination of the simulator's default field at PX4 SITL home (simulator.sensors
-# ZURICH_MAG_FIELD_NED_GAUSS = (0.21, 0.016, 0.43) G): atan2(0.016, 0.21). Kept as a number so the
-# autopilot does not import the simulator; a test checks that the two agree.
-ZURICH_MAG_DECLINATION_RAD = math.atan2(0.016, 0.21)
+# Declination at PX4 SITL's default home (Zurich) by the World Magnetic Model
+# (``protocols.geomag``), the simulator's default field (simulator.sensors
+# ZURICH_MAG_FIELD_NED_GAUSS) there; a flight elsewhere takes it at its own home.
+ZURICH_MAG_DECLINATION_RAD = home_magnetic_field(DEFAULT_HOME).declination_rad
 
 
 @dataclass(frozen=True)

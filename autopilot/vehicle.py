@@ -46,8 +46,8 @@ from autopilot.control import make_controller
 from autopilot.control.base import Setpoint
 from autopilot.control.euler_fl import XY_LOOPS, EulerFLGains, default_xy_loop
 from autopilot.core import FlightCore
-from autopilot.ekf import Ekf
-from autopilot.estimator import StateEstimator
+from autopilot.ekf import Ekf, EkfConfig
+from autopilot.estimator import EstimatorConfig, StateEstimator
 from autopilot.frame import IDLE_CMD, LANDED_THRUST_FRAC, TAKEOFF_TRIGGER_M
 from autopilot.frame_record import FrameRecord
 from autopilot.manual import TAKEOFF_STICK_UP, sticks_from_manual_control
@@ -82,6 +82,7 @@ from autopilot.state_machine import (
 )
 from autopilot.tuning import check_param_set, ekf_config, retune
 from protocols.dialect.eulerfl import MISSION_STATE_COMPLETE
+from protocols.geomag import home_magnetic_field
 from protocols.mavlink import (
     HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
     WIRE_BAD,
@@ -179,10 +180,12 @@ class AutopilotCore(FrameRecord):
         self.supervisor = Supervisor(Timeouts(float(self.params.get("COM_OBL_HOLD_T"))))
         self.queue = SetpointQueue()
         self.estimator: StateEstimator | Ekf | None = None
+        declination_rad = home_magnetic_field(config.home).declination_rad  # (WMM at home)
         if config.estimator == "onboard":
-            self.estimator = StateEstimator()
+            self.estimator = StateEstimator(EstimatorConfig(mag_declination_rad=declination_rad))
         elif config.estimator == "ekf":
-            self.estimator = Ekf(ekf_config(self.params))
+            self.estimator = Ekf(ekf_config(self.params,
+                                            EkfConfig(mag_declination_rad=declination_rad)))
         self.status_texts: list[StatusText] = []
         self.period_us = max(1, round(1e6 / config.rate_hz))
         self.restarts = 0

@@ -28,8 +28,9 @@ from protocols.cli_args import (  # noqa: E402
     rt_priority,
     vector3,
 )
+from protocols.geomag import home_magnetic_field  # noqa: E402
 from protocols.realtime import request_fifo  # noqa: E402
-from protocols.units import home_from  # noqa: E402
+from protocols.units import Home, home_from  # noqa: E402
 from protocols.vehicle import VehicleConfigError, load_vehicle  # noqa: E402
 from simulator.core import (  # noqa: E402
     MAX_IMU_RATE_HZ,
@@ -191,6 +192,14 @@ def sensor_config(args: argparse.Namespace) -> SensorConfig:
     return replace(sensors, **gps)
 
 
+def sensor_config_at(args: argparse.Namespace, home: Home) -> SensorConfig:
+    """``sensor_config`` at ``home``: the barometer's home altitude and the World Magnetic
+    Model's field there (``protocols.geomag``; the autopilot takes its declination at the
+    same home)."""
+    return replace(sensor_config(args), home_alt_m=home.alt_m,
+                   mag_field_ned_gauss=home_magnetic_field(home).field_ned_gauss)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -211,7 +220,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                    disturbance_moment_frd_nm=args.wind_moment,
                                    ground=args.ground)
         home = home_from(args.home, os.environ)
-        sensors = replace(sensor_config(args), home_alt_m=home.alt_m)
+        sensors = sensor_config_at(args, home)
         core = SimulatorCore(vehicle, plant_config, sensors, imu_rate_hz=args.imu_rate,
                              truth_rate_hz=args.truth_rate, gps=args.gps, home=home,
                              rng=np.random.default_rng(args.seed), hold_until_armed=args.hold,

@@ -58,6 +58,7 @@ from numba import njit
 from numba.extending import register_jitable
 
 from protocols import units
+from protocols.geomag import home_magnetic_field
 from protocols.kinematics import R_ned_frd_from_quat_wxyz
 from protocols.types import F64Array
 
@@ -76,12 +77,10 @@ class Fresh(IntFlag):
 _DEG = math.pi / 180.0
 _UG = 1.0e-6 * units.G0_M_S2  # one micro-g in m/s^2 (datasheets use standard gravity)
 
-# Earth field at PX4 SITL's default home (Zurich, 47.3977 N, 8.5456 E, 488 m), gauss, NED:
-# horizontal ~0.21 G, vertical ~0.43 G (inclination ~64 deg down, total ~0.48 G), as the World
-# Magnetic Model gives there (rounded). The east component 0.016 G puts the declination at
-# +4.4 deg; WMM2020 gives about +3 deg there (recalled, not recomputed here). The exact value
-# does not matter for SITL: the estimator's configured declination must match it (tested).
-ZURICH_MAG_FIELD_NED_GAUSS = (0.21, 0.016, 0.43)
+# Earth field at PX4 SITL's default home (Zurich, 47.3977 N, 8.5456 E, 488 m), gauss, NED, by
+# the World Magnetic Model (``protocols.geomag``): about (0.215, 0.013, 0.432) G, declination
+# +3.4 deg, inclination 63.5 deg. ``python -m simulator`` takes the field at its ``--home``.
+ZURICH_MAG_FIELD_NED_GAUSS = home_magnetic_field(units.DEFAULT_HOME).field_ned_gauss
 
 
 MAX_GPS_LATENCY_S = 1.0

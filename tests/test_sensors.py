@@ -193,7 +193,8 @@ WHITE_GPS = dict(gps_pos_sigma_ne_m=0.5, gps_pos_sigma_d_m=0.8, gps_bias_sigma_n
 def test_sensor_stream_equals_the_recorded_per_call_draws() -> None:
     import hashlib
 
-    suite = SensorSuite(SensorConfig(**WHITE_GPS), np.random.default_rng(5))
+    suite = SensorSuite(SensorConfig(**WHITE_GPS, mag_field_ned_gauss=(0.21, 0.016, 0.43)),
+                        np.random.default_rng(5))  # (the field the digest was recorded with)
     h = hashlib.sha256()
     for k in range(1, 701):
         p = np.array([0.1 * k, -0.05 * k, -0.02 * k])
