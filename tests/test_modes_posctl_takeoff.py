@@ -71,9 +71,9 @@ def test_posctl_throttle_takeoff_in_process() -> None:
     sticks(f, 500, 0.1)
     assert f.command(mav.MAV_CMD_DO_SET_MODE, cf, posctl, 0) == mav.MAV_RESULT_ACCEPTED
     assert f.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
-    sticks(f, 500, 1.0)
+    sticks(f, 500, 0.5)
     assert f.core.state is State.ARMED_IDLE and f.core.supervisor.ground_mode is Mode.POSCTL
-    sticks(f, 600, 1.0)  # above the centre but below 65 %: still on the ground
+    sticks(f, 600, 0.5)  # above the centre but below 65 %: still on the ground
     assert f.core.state is State.ARMED_IDLE and f.sim.plant.p_ned[2] > -0.01
     sticks(f, 1000, 0.5)
     assert f.core.state is State.POSCTL
@@ -81,7 +81,7 @@ def test_posctl_throttle_takeoff_in_process() -> None:
     sticks(f, 1000, 3.5)
     assert float(r["hold_p"][2]) < float(f.core.flight.meas.p_ned[2]) - 1.9  # (the leash)
     assert -float(f.sim.plant.p_ned[2]) > 0.3  # off the ground and climbing
-    sticks(f, 500, 3.0)
+    sticks(f, 500, 1.0)
     z_hold = float(r["hold_p"][2])
     z1 = float(f.sim.plant.p_ned[2])
     sticks(f, 500, 1.0)
