@@ -46,11 +46,11 @@ from autopilot.control import make_controller
 from autopilot.control.base import Setpoint
 from autopilot.control.euler_fl import XY_LOOPS, EulerFLGains, default_xy_loop
 from autopilot.core import FlightCore
-from autopilot.ekf import Ekf
-from autopilot.estimator import StateEstimator
+from autopilot.ekf import Ekf, EkfConfig
+from autopilot.estimator import EstimatorConfig, StateEstimator
 from autopilot.frame import IDLE_CMD, LANDED_THRUST_FRAC, TAKEOFF_TRIGGER_M
 from autopilot.frame_record import FrameRecord
-from autopilot.manual import sticks_from_manual_control
+from autopilot.manual import TAKEOFF_STICK_UP, sticks_from_manual_control
 from autopilot.mission import (
     DO_CHANGE_SPEED,
     NAV_LAND,
@@ -82,6 +82,7 @@ from autopilot.state_machine import (
 )
 from autopilot.tuning import check_param_set, ekf_config, retune
 from protocols.dialect.eulerfl import MISSION_STATE_COMPLETE
+from protocols.geomag import home_magnetic_field
 from protocols.mavlink import (
     HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
     WIRE_BAD,
@@ -179,10 +180,12 @@ class AutopilotCore(FrameRecord):
         self.supervisor = Supervisor(Timeouts(float(self.params.get("COM_OBL_HOLD_T"))))
         self.queue = SetpointQueue()
         self.estimator: StateEstimator | Ekf | None = None
+        declination_rad = home_magnetic_field(config.home).declination_rad  # (WMM at home)
         if config.estimator == "onboard":
-            self.estimator = StateEstimator()
+            self.estimator = StateEstimator(EstimatorConfig(mag_declination_rad=declination_rad))
         elif config.estimator == "ekf":
-            self.estimator = Ekf(ekf_config(self.params))
+            self.estimator = Ekf(ekf_config(self.params,
+                                            EkfConfig(mag_declination_rad=declination_rad)))
         self.status_texts: list[StatusText] = []
         self.period_us = max(1, round(1e6 / config.rate_hz))
         self.restarts = 0
@@ -353,9 +356,10 @@ class AutopilotCore(FrameRecord):
         v = (bool(r["f_sensors"]), bool(r["f_setpoints"]), bool(r["f_landed"]),
              bool(r["f_reached"]),
              bool(mp.items) and mp.state != MISSION_STATE_COMPLETE,
-             bool(r["f_nav"]), bool(r["f_est"]), bool(r["f_manual"]))
+             bool(r["f_nav"]), bool(r["f_est"]), bool(r["f_manual"]),
+             bool(r["man_sticks"][2] > TAKEOFF_STICK_UP))
         if (f.sensors_fresh, f.setpoints_fresh, f.landed, f.takeoff_altitude_reached,
-                f.mission_ready, f.nav_ok, f.estimate_ok, f.manual_fresh) != v:
+                f.mission_ready, f.nav_ok, f.estimate_ok, f.manual_fresh, f.manual_climb) != v:
             f = self._facts = Facts(*v)
         return f
 
@@ -368,6 +372,8 @@ class AutopilotCore(FrameRecord):
             self.manual_refused += 1
             return False
         rec = self._r
+        if (sticks[2] > TAKEOFF_STICK_UP) != (rec["man_sticks"][2] > TAKEOFF_STICK_UP):
+            rec["poll_state"] = -1  # (Facts.manual_climb changed: the supervisor looks)
         rec["man_sticks"][:] = sticks
         rec["man_t_us"] = max(0, self.t_us)
         return True
@@ -411,6 +417,9 @@ class AutopilotCore(FrameRecord):
                 self._hold_here()
                 if r["att_mode"]:
                     self._reset_controller()
+            elif a is Do.MANUAL_TAKEOFF:
+                self._reset_controller()
+                self._hold_here()
             elif a is Do.START_TAKEOFF:
                 self._reset_controller()
                 self._hold_here()
