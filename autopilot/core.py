@@ -51,6 +51,9 @@ shifted observer (closed loop without a valid estimate)."""
 _NO_NAV = np.zeros(3)
 MEAS_P_NED = _M_P
 """Where the position the controller flies on (NED m) starts in ``FlightCore.meas_buffer``."""
+MEAS_SHIFT = _M_SHIFT
+"""Where the fallback's shift (estimate - observer: x, y m, then vx, vy m/s) starts in
+``FlightCore.meas_buffer``."""
 
 
 @njit(cache=True)
@@ -216,9 +219,13 @@ class FlightCore:
         return p
 
     def position_xy(self, nav_p_ned: F64Array, nav_valid: int) -> F64Array:
-        """The horizontal position (m, NED) a hold point or a controller reset starts from:
-        the navigation estimate when the x/y loop is closed and it is valid, else the
-        observer (copy)."""
+        """The horizontal position (m, NED) a hold point or a controller reset starts from, the
+        one the controller flies on (``_load_measurement``): with the x/y loop closed the
+        navigation estimate when it is valid, else the observer with the fallback's shift;
+        with it open the observer (copy)."""
         if self.xy_closed() and nav_valid:
             return np.array(nav_p_ned[0:2], dtype=np.float64)
-        return self.observer.p_ned_xy
+        p = self.observer.p_ned_xy
+        if self.xy_closed():
+            p = p + self._meas_buf[_M_SHIFT:_M_SHIFT + 2]
+        return p

@@ -7,7 +7,9 @@ kernel; ``frame`` runs them all on a datagram and encodes the reply:
    IMU, mag and baro, ``ekf.ekf_step_kernel`` on those, the HIL_GPS and the
    VISION_POSITION_ESTIMATE (``ekf.ekf_put_vision``), or the truth
    attitude), and the facts the supervisor needs (estimate fresh, landed, takeoff altitude
-   reached, setpoints fresh, navigation not lost, estimator not diverging). ``EV_POLL`` when
+   reached, setpoints fresh, navigation not lost, estimator not diverging); a step of the
+   position the closed x/y loop flies on (an EKF reset, the estimate back after the
+   observer's dead reckoning) moves the setpoints generated from it (``xy_reset``). ``EV_POLL`` when
    the supervisor must look at this frame (a fact changed, a state that polls every frame, a
    state not polled yet).
 2. ``frame_tick_begin``: the control deadline (the first frame at or after each deadline runs
@@ -39,12 +41,23 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from autopilot.core import MEAS_P_NED, XY_SRC_INDEX, euler_fl_core_tick
+from autopilot.control.euler_fl import shift_reference_xy
+from autopilot.core import (
+    MEAS_P_NED,
+    MEAS_SHIFT,
+    XY_SRC_INDEX,
+    XY_SRC_NAV,
+    XY_SRC_OBSERVER,
+    euler_fl_core_tick,
+)
 from autopilot.ekf import (
     DIVERGED,
+    N_GPS_RESET,
     NAV_LOST,
     NAV_VALID,
+    S_COUNTS,
     S_P_NED,
+    S_RESET_D_NE,
     S_V_NED,
     ekf_put_vision,
     ekf_step_kernel,
@@ -171,6 +184,11 @@ FRAME_DTYPE = np.dtype([
     ("rotor_cmd", np.float64, (4,)), ("u", np.float64, (4,)), ("safe_cmd", np.float64, (4,)),
     # the x/y loop: where the last tick's x/y came from (core.XY_SRC_*)
     ("xy_src", np.int64),
+    # steps of the position the closed x/y loop flies on (``xy_reset``): hold_abs 1 when
+    # hold_p is a target in the world (a mission item, home, a reposition; not moved by a
+    # step); the EKF's reset count and step last seen; the steps taken (count, last N, E m)
+    ("hold_abs", np.int64), ("xy_reset_n", np.float64), ("xy_reset_d", np.float64, (2,)),
+    ("xy_step_n", np.int64), ("xy_step_ne", np.float64, (2,)),
     ("safe_u1_n", np.float64), ("mix_flags", np.int64), ("saturated", np.int64),
     ("sat_episode", np.int64), ("sat_clear_us", np.int64), ("ctrl_ticks", np.int64),
     # the controller kernel: 1 when it runs in frame_step; the FOH step it is set up for
@@ -239,6 +257,67 @@ def _landed(r: Any, fresh: bool, t_s: float) -> bool:
 
 
 @njit(cache=True)
+def _shift_xy(fs: Any, qs: Any, st: F64Array, dn: float, de: float) -> None:
+    """Move every position setpoint the autopilot generated from the estimate by (dn, de)
+    (NED m): the hold point unless it is a target in the world (``hold_abs``), a leg's start,
+    the offboard queue's base, the controller's reference filter (its x and y; so the x/y
+    error it feeds back is unchanged at this instant, and a world target that did not move
+    is approached through the filter, not as a step)."""
+    r = fs[0]
+    if r.hold_abs == 0:
+        r.hold_p[0] += dn
+        r.hold_p[1] += de
+    if r.leg != 0:
+        r.leg_p0[0] += dn
+        r.leg_p0[1] += de
+    q = qs[0]
+    q.base_p[0] += dn
+    q.base_p[1] += de
+    if r.kernel_ctrl != 0:
+        shift_reference_xy(st, dn, de)
+    r.xy_step_n += 1
+    r.xy_step_ne[0] = dn
+    r.xy_step_ne[1] = de
+
+
+@njit(cache=True)
+def xy_reset(fs: Any, S: F64Array, qs: Any, meas: F64Array, st: F64Array,
+             obs_x: F64Array) -> None:
+    """Keep the vehicle still across a step of the position the closed x/y loop flies on
+    (PX4's position controller with ``xy_reset_counter`` / ``delta_xy``): the setpoints of
+    ``_shift_xy`` move with the step. Two steps exist:
+
+    - the loop flew on the navigation estimate and still does, and the EKF reset its
+      horizontal position (its reset count ``N_GPS_RESET`` moved and the step
+      ``S_RESET_D_NE`` changed; the count also moves for a velocity reset, which leaves the
+      step as it was): the step is the EKF's;
+    - the loop flew on the shifted observer (the estimate not valid) and the estimate is valid
+      again (after a reset or not): the step is the estimate less the observer's position
+      with its shift (``core``'s fallback), which then continues from the estimate.
+
+    The open x/y loop (the paper) flies on no x/y estimate: nothing moves."""
+    r = fs[0]
+    if r.ekf != 0:
+        n = S[S_COUNTS + N_GPS_RESET]
+        if n != r.xy_reset_n:
+            dn = S[S_RESET_D_NE]
+            de = S[S_RESET_D_NE + 1]
+            moved = dn != r.xy_reset_d[0] or de != r.xy_reset_d[1]
+            r.xy_reset_n = n
+            r.xy_reset_d[0] = dn
+            r.xy_reset_d[1] = de
+            if moved and r.xy_src == XY_SRC_NAV and r.nav_valid != 0:
+                _shift_xy(fs, qs, st, dn, de)
+    if r.xy_src == XY_SRC_OBSERVER and r.nav_valid != 0:
+        dn = r.nav_p_ned[0] - (obs_x[0] + meas[MEAS_SHIFT])
+        de = r.nav_p_ned[1] - (obs_x[1] + meas[MEAS_SHIFT + 1])
+        meas[MEAS_SHIFT] = r.nav_p_ned[0] - obs_x[0]
+        meas[MEAS_SHIFT + 1] = r.nav_p_ned[1] - obs_x[1]
+        r.xy_src = XY_SRC_NAV
+        _shift_xy(fs, qs, st, dn, de)
+
+
+@njit(cache=True)
 def manual_fresh(fs: Any, t_us: int) -> bool:
     """Sticks were accepted no longer than ``man_loss_us`` (COM_RC_LOSS_T) before ``t_us``."""
     r = fs[0]
@@ -246,9 +325,11 @@ def manual_fresh(fs: Any, t_us: int) -> bool:
 
 
 @njit(cache=True)
-def frame_estimate(fs: Any, t_us: int, S: F64Array, prm: F64Array, qs: Any) -> int:
+def frame_estimate(fs: Any, t_us: int, S: F64Array, prm: F64Array, qs: Any, meas: F64Array,
+                   st: F64Array, obs_x: F64Array) -> int:
     """Stage 1 for the frame at ``t_us`` whose values are in the record: clock, estimate,
-    facts. Returns its events (``EV_*``; 0: the supervisor need not look)."""
+    the internal setpoints moved with a step of the estimate (``xy_reset``), facts. Returns
+    its events (``EV_*``; 0: the supervisor need not look)."""
     r = fs[0]
     dt_us = t_us - r.t_us if r.t_us >= 0 else r.period_us
     r.t_us = t_us
@@ -305,6 +386,7 @@ def frame_estimate(fs: Any, t_us: int, S: F64Array, prm: F64Array, qs: Any) -> i
         r.nav_valid = 1 if fresh else 0
     else:
         fresh = False
+    xy_reset(fs, S, qs, meas, st, obs_x)
     r.sensor_lost = 0
     reached = (r.state == S_TAKEOFF and abs(r.z - (r.home_z - r.takeoff_alt_m)) < TAKEOFF_TOL_M
                and abs(r.vz) < TAKEOFF_VZ_M_S)
@@ -620,7 +702,7 @@ def frame(fs: Any, rx: Any, n: int, home: F64Array, tx: Any, S: F64Array,
     t_us = decode(fs, rx, n, home)
     if t_us < 0:
         return NOT_DECODED
-    ev = frame_estimate(fs, t_us, S, prm, qs)
+    ev = frame_estimate(fs, t_us, S, prm, qs, meas, st, obs_x)
     if ev != 0:
         return AT_ESTIMATE | ev
     r = fs[0]

@@ -240,7 +240,7 @@ class AutopilotCore(FrameRecord):
         r["kernel_ctrl"] = ctrl is not None
         r["foh_dt"] = foh_dt
         r["inv_mass"] = fl.observer.inv_mass
-        self._est_args = (S, prm, q.state)
+        self._est_args = (S, prm, q.state, fl.meas_buffer, st, fl.observer.state_view)
         self._queue_args = (q.state, q.stamps, q.rows, fl.meas.p_ned)
         self._step_args = (S, fl.meas_buffer, foh, par, st, tel, u, fl.mixer.workspace,
                            fl.observer.state_view)
@@ -445,6 +445,7 @@ class AutopilotCore(FrameRecord):
         r = self._r
         r["hold_p"][:] = self.belief_p_ned()
         r["hold_yaw"] = float(self.ypr[0])
+        r["hold_abs"] = 0
         r["leg"] = 0
         r["nav_check"] = 0
         self._nav_climb = False
@@ -456,13 +457,17 @@ class AutopilotCore(FrameRecord):
         return np.array(self.flight.meas.p_ned, dtype=np.float64)
 
     def _leg_to(self, target: tuple[float, float, float], acc_rad_m: float, hold_s: float,
-                check: bool = True, yaw: float = math.nan) -> None:
+                check: bool = True, yaw: float = math.nan, world: bool = True) -> None:
         """Fly a straight leg from the position now to ``target`` (NED m) at the leg speeds;
-        with ``check``, EV_ARRIVED once within ``acc_rad_m`` for ``hold_s``."""
+        with ``check``, EV_ARRIVED once within ``acc_rad_m`` for ``hold_s``. ``world``: the
+        target is a point in the world (a mission item, home, a reposition), which a reset
+        of the estimate does not move (``frame.xy_reset``); else it was taken from the
+        estimate (a climb where the vehicle is)."""
         r = self._r
         here = self._nav_p()
         r["leg_p0"][:] = here
         r["hold_p"][:] = target
+        r["hold_abs"] = int(world)
         if math.isfinite(yaw):
             r["hold_yaw"] = yaw
         d = np.asarray(target) - here
@@ -539,7 +544,8 @@ class AutopilotCore(FrameRecord):
         if climb_first:
             z = min(target[2], self.home_z - self.takeoff_alt_m)
             self._nav_climb = True
-            self._leg_to((float(here[0]), float(here[1]), z), self.nav_acc_rad_m, 0.0)
+            self._leg_to((float(here[0]), float(here[1]), z), self.nav_acc_rad_m, 0.0,
+                         world=False)
             return
         self._leg_to(target, acc, hold)
 
@@ -592,6 +598,7 @@ class AutopilotCore(FrameRecord):
         the acceptance radius let the vehicle arrive."""
         if self.supervisor.state is State.LANDING:
             self._r["hold_p"][0:2] = xy_ned
+            self._r["hold_abs"] = 1
 
     def _start_rtl(self) -> None:
         """RTL: climb to RTL_RETURN_ALT above home when below it, then fly home at that
@@ -605,7 +612,8 @@ class AutopilotCore(FrameRecord):
         z_rtl = self.home_z - self.rtl_return_alt_m
         if here[2] > z_rtl + fr.MC_ALT_RAD_M:
             self._rtl_phase = 1
-            self._leg_to((float(here[0]), float(here[1]), z_rtl), self.nav_acc_rad_m, 0.0)
+            self._leg_to((float(here[0]), float(here[1]), z_rtl), self.nav_acc_rad_m, 0.0,
+                         world=False)
         else:
             self._rtl_home()
 

@@ -155,8 +155,13 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="S", help="GPS latency: a sample sent at t is the truth of t - S "
                                      "(default 0.15 with realistic sensors, 0 ideal)")
     p.add_argument("--gps-loss", type=gps_loss, default=None, metavar="START,DURATION",
-                   help="no GPS fix in [START, START + DURATION) s of sim time: HIL_GPS still "
-                        "sent, fix_type 0, no satellites")
+                   help="no GPS fix in [START, START + DURATION) s after the first armed frame "
+                        "(--gps-loss-from start: of sim time): HIL_GPS still sent, fix_type 0, "
+                        "no satellites")
+    p.add_argument("--gps-loss-from", choices=("arming", "start"), default="arming",
+                   help="what --gps-loss counts from: the first frame integrated armed "
+                        "(default; the loss falls in the flight however long the arming "
+                        "took) or the simulator's t = 0")
     p.add_argument("--home", type=home_option, default=None, metavar="LAT,LON,ALT",
                    help=HOME_HELP)
     p.add_argument("--vision", type=_in_range(0.0, MAX_VISION_HZ, "Hz", lo_open=True),
@@ -182,6 +187,7 @@ def sensor_config(args: argparse.Namespace) -> SensorConfig:
         gps["gps_latency_s"] = args.gps_latency
     if args.gps_loss is not None:
         gps["gps_loss_start_s"], gps["gps_loss_duration_s"] = args.gps_loss
+        gps["gps_loss_after_arming"] = args.gps_loss_from == "arming"
     if args.vision is not None:
         gps["vision_sample_hz"] = args.vision
     if args.vision_latency is not None:

@@ -73,6 +73,7 @@ from simulator.sensors import (
     W_VIS_P,
     W_VIS_SIGMA,
     Fresh,
+    gps_loss_on_arming,
     needs_normals,
     sample_kernel,
 )
@@ -220,6 +221,8 @@ def _produce(s: Record, u8: np.ndarray, buf: F64Array, sw: F64Array) -> int:
     t_usec = s.k * s.dt_usec
     x = buf[:STATE_SIZE]
     f_frd = buf[OUT_SPECIFIC_FORCE:OUT_SPECIFIC_FORCE + 3]
+    if s.armed != 0 and s.k > 0:  # (the frame before this one was integrated armed)
+        gps_loss_on_arming(sw, (s.k - 1) * s.dt_usec * 1e-6)
     fresh = sample_kernel(t_usec * 1e-6, x[0:3], x[3:6], x[6:10], x[10:13], f_frd, sw)
     r = R_REFILL if needs_normals(sw) else 0
     s.produced = 1

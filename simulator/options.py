@@ -28,8 +28,8 @@ def wind_ned(text: str) -> tuple[float, float, float]:
 
 
 def gps_loss(text: str) -> tuple[float, float]:
-    """``--gps-loss START,DURATION``: sim seconds, START >= 0, DURATION > 0, the window ending
-    by MAX_SIM_TIME_S."""
+    """``--gps-loss START,DURATION``: seconds (after arming, or of sim time: the simulator's
+    ``--gps-loss-from``), START >= 0, DURATION > 0, the window ending by MAX_SIM_TIME_S."""
     parts = text.split(",")
     if len(parts) != 2:
         raise argparse.ArgumentTypeError(f"expected START,DURATION in s, got {text!r}")

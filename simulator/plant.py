@@ -45,8 +45,13 @@ Ground contact (a kinematic constraint applied per substep, deterministic):
   (weight, thrust, aero) points up, and is then integrated freely.
 - A substep that ends at or below ``ground_z_ned_m`` is a touchdown: the vehicle is put on the
   ground plane with zero velocity and rates and its attitude kept (no sinking, bouncing or
-  sliding). If the vertical speed exceeds ``crash_speed_m_s`` or the tilt exceeds 60 deg it is a
-  crash: the state freezes (rotors stopped) and every later step leaves it unchanged.
+  sliding). The step of a touchdown reports as its specific force the mean over the step,
+  ``R^T (dv / dt - g e3)`` with ``dv`` its velocity change (``OUT_CONTACT_DV``), so an
+  accelerometer reading held over the step integrates to the velocity the contact took: the
+  touchdown's impulse is felt. Every other step (in the air, at rest on the ground) reports
+  the specific force at its end, as before. If the vertical speed exceeds
+  ``crash_speed_m_s`` or the tilt exceeds 60 deg it is a crash: the state freezes (rotors
+  stopped) and every later step leaves it unchanged.
 """
 
 from __future__ import annotations
@@ -118,7 +123,9 @@ _S_R = _S_WCMD + 4  # (3, 3) rotation matrix, row-major
 # More outputs of the last step (after the scratch space, so the offsets above stay put):
 OUT_YPR = _S_R + 9  # +0..+2: [psi, theta, phi], rad (``ypr_from_quat_wxyz`` of the state)
 OUT_YPR_RATE = OUT_YPR + 3  # +0..+2: d/dt ypr = N(ypr) @ omega_frd, rad/s (paper (1))
-BUF_SIZE = OUT_YPR_RATE + 3
+# +0..+2: a step with a touchdown: its velocity change, NED m/s; 0 in any other step
+OUT_CONTACT_DV = OUT_YPR_RATE + 3
+BUF_SIZE = OUT_CONTACT_DV + 3
 CRASH_NONE = 0
 CRASH_SPEED = 1
 CRASH_TILT = 2
@@ -400,6 +407,10 @@ def _integrate(buf: F64Array, w_cmd: F64Array, n_sub: int, h: float, prm: F64Arr
     if buf[MODE_CRASHED] == 0.0 and prm[_P_TAU_MOTOR] <= 0.0:
         for i in range(4):
             x[13 + i] = w_cmd[i]  # no motor lag: the rotors follow the command at once
+    dv = buf[OUT_CONTACT_DV : OUT_CONTACT_DV + 3]
+    for j in range(3):
+        dv[j] = x[3 + j]  # (the step's initial velocity until the end of the step)
+    contact = False
     for _ in range(n_sub):
         if buf[MODE_CRASHED] != 0.0:
             break
@@ -421,6 +432,7 @@ def _integrate(buf: F64Array, w_cmd: F64Array, n_sub: int, h: float, prm: F64Arr
             vz = x[5]
             cos_tilt = 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8])  # R[2, 2]
             x[2] = gz
+            contact = True
             for j in range(3):
                 x[3 + j] = 0.0
                 x[10 + j] = 0.0
@@ -438,6 +450,24 @@ def _integrate(buf: F64Array, w_cmd: F64Array, n_sub: int, h: float, prm: F64Arr
                 for i in range(4):
                     x[13 + i] = 0.0  # a crashed vehicle's rotors stop
     _outputs(buf, w_cmd, prm, k1, wrench)
+    if contact:
+        for j in range(3):
+            dv[j] = x[3 + j] - dv[j]
+        _mean_specific_force(buf, dv, n_sub * h, prm[_P_G])
+    else:
+        dv[:] = 0.0
+
+
+@njit(cache=True)
+def _mean_specific_force(buf: F64Array, dv_ned: F64Array, dt_s: float, g: float) -> None:
+    """The step's specific force as its mean, ``R^T (dv / dt - g e3)`` (FRD, m/s^2), for a
+    step of ``dt_s`` whose velocity changed by ``dv_ned`` (NED m/s), ``R`` at its end."""
+    R = buf[_S_R : _S_R + 9].reshape((3, 3))
+    fx = dv_ned[0] / dt_s
+    fy = dv_ned[1] / dt_s
+    fz = dv_ned[2] / dt_s - g
+    for j in range(3):
+        buf[OUT_SPECIFIC_FORCE + j] = R[0, j] * fx + R[1, j] * fy + R[2, j] * fz
 
 
 @njit(cache=True)

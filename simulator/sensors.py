@@ -29,7 +29,10 @@ Rules kept here:
   1-sigma ``gps_bias_sigma_*``, time constant ``gps_bias_time_constant_s``; exact
   discretisation ``b' = a b + sigma sqrt(1 - a^2) n``, ``a = exp(-dt / tau)``, ``dt`` between
   GPS samples; drawn from its stationary law at ``reset``). With it come the fix type (3D;
-  0 inside the loss window ``[gps_loss_start_s, gps_loss_start_s + gps_loss_duration_s)``,
+  0 inside the loss window ``[gps_loss_start_s, gps_loss_start_s + gps_loss_duration_s)``
+  of simulator time, or with ``gps_loss_after_arming`` of the time since the first armed
+  frame (``gps_loss_on_arming``: the simulator's ``--gps-loss``, so the loss falls in the
+  flight however long the vehicle waited on the ground),
   where position and velocity are NaN: no measurement), the satellites visible (0 in the
   loss) and eph/epv, the 1-sigma accuracy of one horizontal axis / the vertical in cm
   (``sqrt(white^2 + bias^2)`` of the configured sigmas; 65535, unknown, in the loss). The
@@ -179,6 +182,7 @@ class SensorConfig:
     gps_satellites: int = 10  # satellites visible with a fix (PX4 SITL sends 10)
     gps_loss_start_s: float = 0.0  # loss window [start, start + duration), sim time, s
     gps_loss_duration_s: float = 0.0  # 0: no loss
+    gps_loss_after_arming: bool = False  # the window counted from the first armed frame
     # --- external position source (vision / motion capture, indoor): the truth position of
     # ``t - vision_latency_s`` plus white noise per axis, at ``vision_sample_hz`` (0: none).
     # Motion-capture systems give ~1 mm at 100-250 Hz with 5-20 ms latency; visual-inertial
@@ -192,6 +196,11 @@ class SensorConfig:
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name == "gps_loss_after_arming":
+                if not isinstance(v, bool):
+                    raise ValueError(f"SensorConfig.gps_loss_after_arming must be a bool, got "
+                                     f"{v!r}")
+                continue
             if f.name == "mag_field_ned_gauss":
                 if len(v) != 3 or not all(_is_real(x) for x in v):
                     raise ValueError("mag_field_ned_gauss must be three finite numbers")
@@ -297,7 +306,9 @@ _NO = 22
 _P_IMU_RATE, _P_MAG_RATE, _P_BARO_RATE, _P_GPS_RATE, _P_HOME_ALT = 17, 18, 19, 20, 21
 (_P_GPS_BIAS_NE, _P_GPS_BIAS_D, _P_GPS_TAU, _P_GPS_LATENCY, _P_GPS_SATS, _P_GPS_EPH,
  _P_GPS_EPV, _P_GPS_LOSS_T0, _P_GPS_LOSS_T1) = range(22, 31)
-_NPW = 31
+# the loss window counted from arming (1.0) or not; its start and duration, s
+_P_GPS_LOSS_ARM, _P_GPS_LOSS_START, _P_GPS_LOSS_DUR = 31, 32, 33
+_NPW = 34
 # Suite state: previous t (NaN before the first call), last grid index of mag/baro/gps, next
 # unused normal in the block buffer; next unused normal of the GPS bias block, the ring's
 # newest entry and its number of entries, the GPS samples whose delayed truth was older than
@@ -488,6 +499,16 @@ def _due(st: F64Array, i: int, t_s: float, rate_hz: float) -> bool:
 
 
 @njit(cache=True)
+def gps_loss_on_arming(w: F64Array, t_s: float) -> None:
+    """A frame at ``t_s`` (simulator time, s) integrated armed: with the loss window counted
+    from arming, the first such frame places it at ``t_s + start``; nothing otherwise."""
+    prm = w[_W_PRM:_W_PRM + _NPW]
+    if prm[_P_GPS_LOSS_ARM] != 0.0 and math.isinf(prm[_P_GPS_LOSS_T0]):
+        prm[_P_GPS_LOSS_T0] = t_s + prm[_P_GPS_LOSS_START]
+        prm[_P_GPS_LOSS_T1] = prm[_P_GPS_LOSS_T0] + prm[_P_GPS_LOSS_DUR]
+
+
+@njit(cache=True)
 def sample_kernel(
     t_s: float,
     p_ned: F64Array,
@@ -595,8 +616,11 @@ class SensorSuite:
         prm[_P_GPS_TAU], prm[_P_GPS_LATENCY] = c.gps_bias_time_constant_s, c.gps_latency_s
         prm[_P_GPS_SATS] = c.gps_satellites
         prm[_P_GPS_EPH], prm[_P_GPS_EPV] = c.gps_eph_cm, c.gps_epv_cm
-        prm[_P_GPS_LOSS_T0] = c.gps_loss_start_s
-        prm[_P_GPS_LOSS_T1] = c.gps_loss_start_s + c.gps_loss_duration_s
+        prm[_P_GPS_LOSS_ARM] = 1.0 if c.gps_loss_after_arming else 0.0
+        prm[_P_GPS_LOSS_START] = c.gps_loss_start_s
+        prm[_P_GPS_LOSS_DUR] = c.gps_loss_duration_s
+        self._prm = prm
+        self._gps_loss_window()
         self._bias = self._w[_W_BIAS:_W_BIAS + _NB]
         self._gps_bias = self._w[_W_GBIAS:_W_GBIAS + _NGB]
         self._out = self._w[_W_OUT:_W_OUT + _NO]
@@ -673,7 +697,21 @@ class SensorSuite:
         self._out[:] = math.nan
         self._out[_O_GPS_FIX:_O_GPS_SATS + 1] = 0.0  # no GPS sample yet: no fix
         self._out[_O_GPS_EPH:_O_GPS_EPV + 1] = GPS_ACCURACY_UNKNOWN
+        self._gps_loss_window()
         self.ensure_normals()
+
+    def _gps_loss_window(self) -> None:
+        """The loss window in simulator time; counted from arming: none until
+        ``gps_loss_on_arming`` places it."""
+        prm = self._prm
+        t0 = math.inf if prm[_P_GPS_LOSS_ARM] != 0.0 else prm[_P_GPS_LOSS_START]
+        prm[_P_GPS_LOSS_T0] = t0
+        prm[_P_GPS_LOSS_T1] = t0 + prm[_P_GPS_LOSS_DUR]
+
+    @property
+    def gps_loss_window_s(self) -> tuple[float, float]:
+        """The GPS loss window ``[start, end)`` in simulator time, s (inf, inf: not placed)."""
+        return float(self._prm[_P_GPS_LOSS_T0]), float(self._prm[_P_GPS_LOSS_T1])
 
     # Truth of the error states, for tests and logs (the autopilot never sees these).
     @property

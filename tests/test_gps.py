@@ -232,9 +232,11 @@ def test_gps_options_reach_the_sensor_configuration() -> None:
         ["--gps-receiver", "rtk", "--gps-rate", "5", "--gps-latency", "0.1",
          "--gps-loss", "30,10"]))
     assert cfg == replace(SensorConfig().with_gps_receiver("rtk"), gps_rate_hz=5.0,
-                          gps_latency_s=0.1, gps_loss_start_s=30.0, gps_loss_duration_s=10.0)
+                          gps_latency_s=0.1, gps_loss_start_s=30.0, gps_loss_duration_s=10.0,
+                          gps_loss_after_arming=True)
     ideal = sensor_config(build_parser().parse_args(["--sensors", "ideal", "--gps-loss", "1,2"]))
-    assert ideal == SensorConfig.ideal(gps_loss_start_s=1.0, gps_loss_duration_s=2.0)
+    assert ideal == SensorConfig.ideal(gps_loss_start_s=1.0, gps_loss_duration_s=2.0,
+                                       gps_loss_after_arming=True)
 
 
 def test_scenario_wind_and_gps_loss_reach_the_simulator_the_runners_start() -> None:

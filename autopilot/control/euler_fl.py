@@ -272,6 +272,15 @@ def _thrust_accel_jets(ypr: F64Array, ypr_rate: F64Array, u1_over_m: float
 
 
 @njit(cache=True)
+def shift_reference_xy(st: F64Array, dn: float, de: float) -> None:
+    """Move the reference filter's x and y in the kernel state ``st`` by (dn, de) (NED m),
+    their derivatives unchanged (the filter has unit DC gain: a setpoint moved by the same
+    amount then gives the same trajectory, moved)."""
+    st[_S_F] += dn
+    st[_S_F + 3] += de
+
+
+@njit(cache=True)
 def xy_feedback(acc: F64Array, jerk: F64Array, snap: F64Array, ref: F64Array, p_ned: F64Array,
                 v_ned: F64Array, ypr: F64Array, ypr_rate: F64Array, u1_over_m: float, g: float,
                 par: F64Array, tel: F64Array) -> None:
