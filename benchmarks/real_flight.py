@@ -8,11 +8,9 @@ on the paper's helix. Cases (``--cases``, default all, in this order):
 - ``wind``: the same on ``x500`` with a steady 5 m/s wind from the south (``--wind-ned
   5,0,0``): the paper's preset has no rotor drag coefficient, so a wind does nothing to it but
   through the paper's A_i terms; x500 has PX4's.
-- ``gps-loss``: ``closed`` with the GPS lost for 10 s from 20 s of simulator time
-  (``--gps-loss 20,10``), flown ``--gps-loss-duration`` s (default 60). The window is the
-  simulator's time, and the flight starts (``summary.json`` ``t0_s``) when the ground station
-  has armed it, 7-37 s in on a loaded machine: a flight with ``t0_s`` past 30 s lost the GPS
-  on the ground and shows nothing of the outage (``t0_s`` is in each results row).
+- ``gps-loss``: ``closed`` with the GPS lost for 10 s from 20 s after arming
+  (``--gps-loss 20,10``: the simulator counts it from its first armed frame), flown
+  ``--gps-loss-duration`` s (default 60).
 - ``open``: the paper's onboard filter and open-loop observer (``--xy-loop open``), the
   ``--vehicle`` preset, the same sensors.
 - ``open-wind``: the paper's open loop in the wind case's conditions (x500, 5 m/s).
