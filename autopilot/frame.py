@@ -257,12 +257,14 @@ def _landed(r: Any, fresh: bool, t_s: float) -> bool:
 
 
 @njit(cache=True)
-def _shift_xy(fs: Any, qs: Any, st: F64Array, dn: float, de: float) -> None:
+def _shift_xy(fs: Any, qs: Any, st: F64Array, dn: float, de: float, dvn: float,
+              dve: float) -> None:
     """Move every position setpoint the autopilot generated from the estimate by (dn, de)
     (NED m): the hold point unless it is a target in the world (``hold_abs``), a leg's start,
-    the offboard queue's base, the controller's reference filter (its x and y; so the x/y
-    error it feeds back is unchanged at this instant, and a world target that did not move
-    is approached through the filter, not as a step)."""
+    the offboard queue's base, the controller's reference filter (its x and y, and their
+    rates by the velocity's step (dvn, dve) m/s; so the x/y errors it feeds back are
+    unchanged at this instant, the filter brings the reference back to the setpoint, and a
+    world target that did not move is approached through the filter, not as a step)."""
     r = fs[0]
     if r.hold_abs == 0:
         r.hold_p[0] += dn
@@ -274,7 +276,7 @@ def _shift_xy(fs: Any, qs: Any, st: F64Array, dn: float, de: float) -> None:
     q.base_p[0] += dn
     q.base_p[1] += de
     if r.kernel_ctrl != 0:
-        shift_reference_xy(st, dn, de)
+        shift_reference_xy(st, dn, de, dvn, dve)
     r.xy_step_n += 1
     r.xy_step_ne[0] = dn
     r.xy_step_ne[1] = de
@@ -290,10 +292,14 @@ def xy_reset(fs: Any, S: F64Array, qs: Any, meas: F64Array, st: F64Array,
     - the loop flew on the navigation estimate and still does, and the EKF reset its
       horizontal position (its reset count ``N_GPS_RESET`` moved and the step
       ``S_RESET_D_NE`` changed; the count also moves for a velocity reset, which leaves the
-      step as it was): the step is the EKF's;
+      step as it was): the step is the EKF's (a position step; the EKF publishes no velocity
+      step);
     - the loop flew on the shifted observer (the estimate not valid) and the estimate is valid
       again (after a reset or not): the step is the estimate less the observer's position
-      with its shift (``core``'s fallback), which then continues from the estimate.
+      and velocity with its shift (``core``'s fallback), which then continues from the
+      estimate. The velocity's step moves the reference's rate: the vehicle drifted while
+      the observer dead-reckoned, and a step of the velocity error would ask for a step of
+      tilt (which saturates the paper's vehicle).
 
     The open x/y loop (the paper) flies on no x/y estimate: nothing moves."""
     r = fs[0]
@@ -307,14 +313,16 @@ def xy_reset(fs: Any, S: F64Array, qs: Any, meas: F64Array, st: F64Array,
             r.xy_reset_d[0] = dn
             r.xy_reset_d[1] = de
             if moved and r.xy_src == XY_SRC_NAV and r.nav_valid != 0:
-                _shift_xy(fs, qs, st, dn, de)
+                _shift_xy(fs, qs, st, dn, de, 0.0, 0.0)
     if r.xy_src == XY_SRC_OBSERVER and r.nav_valid != 0:
-        dn = r.nav_p_ned[0] - (obs_x[0] + meas[MEAS_SHIFT])
-        de = r.nav_p_ned[1] - (obs_x[1] + meas[MEAS_SHIFT + 1])
-        meas[MEAS_SHIFT] = r.nav_p_ned[0] - obs_x[0]
-        meas[MEAS_SHIFT + 1] = r.nav_p_ned[1] - obs_x[1]
+        d = np.empty(4)
+        for i in range(2):
+            d[i] = r.nav_p_ned[i] - (obs_x[i] + meas[MEAS_SHIFT + i])
+            d[2 + i] = r.nav_v_ned[i] - (obs_x[2 + i] + meas[MEAS_SHIFT + 2 + i])
+            meas[MEAS_SHIFT + i] = r.nav_p_ned[i] - obs_x[i]
+            meas[MEAS_SHIFT + 2 + i] = r.nav_v_ned[i] - obs_x[2 + i]
         r.xy_src = XY_SRC_NAV
-        _shift_xy(fs, qs, st, dn, de)
+        _shift_xy(fs, qs, st, d[0], d[1], d[2], d[3])
 
 
 @njit(cache=True)

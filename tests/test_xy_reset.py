@@ -135,17 +135,19 @@ def test_a_gps_reset_while_vision_is_fused_shifts_by_the_ekfs_step() -> None:
 
 
 def test_an_open_xy_loop_moves_nothing_and_a_world_target_stays() -> None:
-    """The paper's open loop flies on no x/y estimate: no shift. A hold point that is a
-    target in the world (``hold_abs``) stays while the reference filter moves."""
+    """The paper's open loop flies on no x/y estimate: no shift. From the shifted observer
+    (shift 0) to the estimate: the step of position and velocity moves the reference filter's
+    x, y and rates; a hold point that is a target in the world (``hold_abs``) stays."""
     fs = fr.new_frame_state(4000)
     r = fs[0]
     q = SetpointQueue()
     st = np.zeros(16)
     meas = np.zeros(23)
-    obs = np.array([1.0, 2.0, 0.0, 0.0])
+    obs = np.array([1.0, 2.0, 0.5, 0.25])
     r["hold_p"][:] = (3.0, 4.0, -5.0)
     r["nav_valid"] = 1
     r["nav_p_ned"][:] = (11.0, 12.0, -5.0)
+    r["nav_v_ned"][:] = (1.5, -0.75, 0.0)
     r["xy_src"] = XY_SRC_OPEN
     fr.xy_reset(fs, np.zeros(1), q.state, meas, st, obs)
     assert r["xy_step_n"] == 0 and list(r["hold_p"]) == [3.0, 4.0, -5.0]
@@ -155,6 +157,7 @@ def test_an_open_xy_loop_moves_nothing_and_a_world_target_stays() -> None:
     fr.xy_reset(fs, np.zeros(1), q.state, meas, st, obs)
     assert r["xy_step_n"] == 1 and list(r["xy_step_ne"]) == [10.0, 10.0]
     assert list(r["hold_p"]) == [3.0, 4.0, -5.0]
-    assert (st[0], st[3]) == (10.0, 10.0)
+    assert (st[0], st[3]) == (10.0, 10.0)  # the reference's x, y
+    assert (st[1], st[4]) == (1.0, -1.0)  # and rates: the velocity's step
     assert list(q.state[0]["base_p"][:2]) == [10.0, 10.0]
-    assert list(meas[15:17]) == [10.0, 10.0]
+    assert list(meas[15:19]) == [10.0, 10.0, 1.0, -1.0]

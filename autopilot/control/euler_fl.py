@@ -272,12 +272,16 @@ def _thrust_accel_jets(ypr: F64Array, ypr_rate: F64Array, u1_over_m: float
 
 
 @njit(cache=True)
-def shift_reference_xy(st: F64Array, dn: float, de: float) -> None:
-    """Move the reference filter's x and y in the kernel state ``st`` by (dn, de) (NED m),
-    their derivatives unchanged (the filter has unit DC gain: a setpoint moved by the same
-    amount then gives the same trajectory, moved)."""
+def shift_reference_xy(st: F64Array, dn: float, de: float, dvn: float, dve: float) -> None:
+    """Move the reference filter's x and y in the kernel state ``st`` by (dn, de) (NED m) and
+    their rates by (dvn, dve) (m/s), the accelerations unchanged. A position shift alone with
+    the setpoint moved by as much gives the same trajectory, moved (unit DC gain); a rate
+    shift makes the reference start at the vehicle's new velocity and the filter bring it
+    back to its setpoint smoothly."""
     st[_S_F] += dn
+    st[_S_F + 1] += dvn
     st[_S_F + 3] += de
+    st[_S_F + 4] += dve
 
 
 @njit(cache=True)
