@@ -8,6 +8,7 @@ setpoints)."""
 from __future__ import annotations
 
 import math
+from functools import cache
 
 import numpy as np
 
@@ -50,6 +51,7 @@ def _frames(n: int, vision: bool) -> list[bytes]:
     return out
 
 
+@cache  # (one flight per case for the tests that read it; nothing mutates it)
 def _fly(vision: bool) -> tuple[AutopilotCore, np.ndarray, list[State]]:
     """HOLD from 5 s (home 20 m below, so no landing completes), closed x/y loop on the EKF;
     per frame: (t s, hold N, E, reference filter N, E, the position flown on N, E)."""
