@@ -286,6 +286,19 @@ def _thrust_accel_jets(ypr: F64Array, ypr_rate: F64Array, u1_over_m: float
 
 
 @njit(cache=True)
+def shift_reference_xy(st: F64Array, dn: float, de: float, dvn: float, dve: float) -> None:
+    """Move the reference filter's x and y in the kernel state ``st`` by (dn, de) (NED m) and
+    their rates by (dvn, dve) (m/s), the accelerations unchanged. A position shift alone with
+    the setpoint moved by as much gives the same trajectory, moved (unit DC gain); a rate
+    shift makes the reference start at the vehicle's new velocity and the filter bring it
+    back to its setpoint smoothly."""
+    st[_S_F] += dn
+    st[_S_F + 1] += dvn
+    st[_S_F + 3] += de
+    st[_S_F + 4] += dve
+
+
+@njit(cache=True)
 def xy_feedback(acc: F64Array, jerk: F64Array, snap: F64Array, ref: F64Array, p_ned: F64Array,
                 v_ned: F64Array, ypr: F64Array, ypr_rate: F64Array, u1_over_m: float, g: float,
                 par: F64Array, tel: F64Array) -> None:
