@@ -184,6 +184,7 @@ class FlowControl:
         self.until_usec = NO_FLOW_LIMIT  # latest report: time + lead
         self.heard = -math.inf  # wall time it came
         self.calls = 0  # reads asked for (every FLOW_READ_FRAMES-th one reads)
+        self.clock: Callable[[], float] = time.monotonic  # wall clock (s) of holds and silence
 
     def read(self, now: bool = False) -> None:
         """Take the reports queued on the truth socket (nothing else is read there): every
@@ -204,7 +205,7 @@ class FlowControl:
                     lead = int(m.lead_usec)
                     self.until_usec = (min(int(m.time_usec) + lead, NO_FLOW_LIMIT)
                                        if lead > 0 else NO_FLOW_LIMIT)
-                    self.heard = time.monotonic()
+                    self.heard = self.clock()
 
     def limit_usec(self, now: float) -> int:
         """The latest frame time the ground station allows now (``NO_FLOW_LIMIT``: none)."""
@@ -215,7 +216,7 @@ class FlowControl:
     def hold(self, t_usec: int, stopped: Callable[[], bool]) -> None:
         """Before a frame stamped ``t_usec`` goes out: hold it while it is past what the
         ground station allows, for at most ``FLOW_HOLD_S`` (or until ``stopped()``)."""
-        now = time.monotonic()
+        now = self.clock()
         if t_usec <= self.limit_usec(now):
             return
         self.read(now=True)  # (a newer report may be waiting)
@@ -227,7 +228,7 @@ class FlowControl:
             with contextlib.suppress(InterruptedError, OSError):
                 select.select([self.sock], [], [], max(0.0, end - now))
             self.read(now=True)
-            now = time.monotonic()
+            now = self.clock()
             if t_usec <= self.limit_usec(now) or now >= end:
                 break
         self.stats.flow_hold_s += now - (end - FLOW_HOLD_S)
@@ -539,7 +540,7 @@ class SimulatorLoop:
         budget = self.spin_budget
         q["spin_s"], q["quick_s"] = budget.current_s, budget.spin_s
         q["end_usec"] = sim_io.NO_END if self._end_usec is None else self._end_usec
-        q["limit_usec"] = self.flow.limit_usec(now)
+        q["limit_usec"] = self.flow.limit_usec(self.flow.clock())
         q["send"] = 0 if (pace or self._stop) else 1  # paced: the loop's top sends it
         q["truth_ok"] = 0 if core.events_pending else 1
         q["max_frames"] = max(1, self.burst_max_frames)
