@@ -215,6 +215,7 @@ class Facts:
     estimate_ok: bool = True  # no measurement group beyond its gate for EKF_DIV_T
     manual_fresh: bool = False  # MANUAL_CONTROL accepted within COM_RC_LOSS_T
     manual_climb: bool = False  # its throttle above autopilot.manual.TAKEOFF_STICK_UP
+    position_ok: bool = True  # a closed x/y loop on the EKF has a valid position (or none needed)
 
 
 @dataclass(frozen=True)
@@ -235,12 +236,19 @@ def always(_: Ctx) -> bool:
 
 def prearm_ok(facts: Facts) -> bool:
     """The vehicle can arm now (the arm command's guard; HEARTBEAT says STANDBY, not BOOT, and
-    SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK health bit is set, only when it holds)."""
-    return facts.sensors_fresh
+    SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK health bit is set, only when it holds): fresh
+    sensor data and, when the x/y loop is closed on the EKF, a valid position estimate (PX4
+    refuses to arm in a position mode without one: a closed loop on an unaided estimate runs
+    away)."""
+    return facts.sensors_fresh and facts.position_ok
 
 
 def sensors_stale(c: Ctx) -> bool:
-    return not prearm_ok(c.facts)
+    return not c.facts.sensors_fresh
+
+
+def no_position(c: Ctx) -> bool:
+    return not c.facts.position_ok
 
 
 def not_landed(c: Ctx) -> bool:
@@ -297,6 +305,12 @@ _DENY_ARM_SENSORS = Row(
     State.DISARMED,
     TEMPORARILY_REJECTED,
     (_txt("Arming denied: sensor data not fresh", _CRIT),),
+)
+_DENY_ARM_POSITION = Row(
+    no_position,
+    State.DISARMED,
+    TEMPORARILY_REJECTED,
+    (_txt("Arming denied: no position estimate (GPS)", _CRIT),),
 )
 _DENY_OFFBOARD = _txt("Offboard denied: no setpoint stream", _WARN)
 _DENY_MISSION = _txt("Mission denied: no mission to fly", _WARN)
@@ -380,6 +394,7 @@ def _build_table() -> dict[tuple[State, Event], list[Row]]:
         {
             Event.ARM: [
                 _DENY_ARM_SENSORS,
+                _DENY_ARM_POSITION,
                 Row(
                     not_landed,
                     State.DISARMED,

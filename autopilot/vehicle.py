@@ -357,9 +357,11 @@ class AutopilotCore(FrameRecord):
              bool(r["f_reached"]),
              bool(mp.items) and mp.state != MISSION_STATE_COMPLETE,
              bool(r["f_nav"]), bool(r["f_est"]), bool(r["f_manual"]),
-             bool(r["man_sticks"][2] > TAKEOFF_STICK_UP))
+             bool(r["man_sticks"][2] > TAKEOFF_STICK_UP),
+             not (r["ekf"] and self.flight.xy_closed()) or bool(r["nav_valid"]))
         if (f.sensors_fresh, f.setpoints_fresh, f.landed, f.takeoff_altitude_reached,
-                f.mission_ready, f.nav_ok, f.estimate_ok, f.manual_fresh, f.manual_climb) != v:
+                f.mission_ready, f.nav_ok, f.estimate_ok, f.manual_fresh, f.manual_climb,
+                f.position_ok) != v:
             f = self._facts = Facts(*v)
         return f
 

@@ -102,6 +102,19 @@ def test_refused_arm_says_why_and_changes_nothing() -> None:
     assert Do.MOTORS_ARM not in out.actions
 
 
+def test_arming_without_a_position_estimate_is_refused_and_says_why() -> None:
+    """A closed x/y loop on an EKF without a valid position (no GPS) would run away: the arm
+    command is refused, the heartbeat says BOOT, and it arms once the position is there."""
+    no_pos = Facts(position_ok=False)
+    sv = Supervisor()
+    out = sv.handle(Event.ARM, 1.0, no_pos)
+    assert out.result == TEMPORARILY_REJECTED and sv.state is State.DISARMED and not sv.armed
+    texts = [a.text for a in out.actions if isinstance(a, StatusText)]
+    assert texts == ["Arming denied: no position estimate (GPS)"]
+    assert not prearm_ok(no_pos) and system_status(State.DISARMED, no_pos) == mav.MAV_STATE_BOOT
+    assert sv.handle(Event.ARM, 2.0, OK).result == ACCEPTED
+
+
 def test_failsafe_then_recovery_lands() -> None:
     sv = Supervisor()
     sv.handle(Event.ARM, 0.0, OK)
