@@ -124,6 +124,7 @@ from autopilot.estimator import (
     STATUS_INITIALIZED,
     ZURICH_MAG_DECLINATION_RAD,
 )
+from protocols.geomag import home_magnetic_field
 from protocols.kinematics import (
     N_from_ypr,
     R_ned_frd_from_quat_wxyz_into,
@@ -131,11 +132,13 @@ from protocols.kinematics import (
     wrap_pi,
 )
 from protocols.types import F64Array
+from protocols.units import DEFAULT_HOME
 from protocols.vehicle import GRAVITY_M_S2
 
-ZURICH_MAG_INCLINATION_RAD = math.atan2(0.43, math.hypot(0.21, 0.016))
-"""Inclination (rad, down) of the simulator's earth field (``ZURICH_MAG_FIELD_NED_GAUSS`` of
-``simulator.sensors``, whose declination is ``ZURICH_MAG_DECLINATION_RAD``; tested equal)."""
+ZURICH_MAG_INCLINATION_RAD = home_magnetic_field(DEFAULT_HOME).inclination_rad
+"""Inclination (rad, down) of the simulator's earth field at the default home (the World
+Magnetic Model's, ``protocols.geomag``, as ``simulator.sensors.ZURICH_MAG_FIELD_NED_GAUSS``;
+a flight elsewhere takes both angles at its own home; tested equal)."""
 NX, NE = 20, 19  # nominal state, error state
 NW = 16  # process noises: gyro, accel, gyro bias, accel bias (3 each), GPS error (2), baro (1),
 # GPS down error (1)

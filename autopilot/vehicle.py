@@ -180,12 +180,13 @@ class AutopilotCore(FrameRecord):
         self.supervisor = Supervisor(Timeouts(float(self.params.get("COM_OBL_HOLD_T"))))
         self.queue = SetpointQueue()
         self.estimator: StateEstimator | Ekf | None = None
-        declination_rad = home_magnetic_field(config.home).declination_rad  # (WMM at home)
+        field = home_magnetic_field(config.home)  # (WMM at home, as the simulator's)
+        declination_rad = field.declination_rad
         if config.estimator == "onboard":
             self.estimator = StateEstimator(EstimatorConfig(mag_declination_rad=declination_rad))
         elif config.estimator == "ekf":
-            self.estimator = Ekf(ekf_config(self.params,
-                                            EkfConfig(mag_declination_rad=declination_rad)))
+            self.estimator = Ekf(ekf_config(self.params, EkfConfig(
+                mag_declination_rad=declination_rad, mag_inclination_rad=field.inclination_rad)))
         self.status_texts: list[StatusText] = []
         self.period_us = max(1, round(1e6 / config.rate_hz))
         self.restarts = 0

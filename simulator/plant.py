@@ -462,6 +462,7 @@ def _mean_specific_force(buf: F64Array, dv_ned: F64Array, dt_s: float, g: float)
     """The step's specific force as its mean, ``R^T (dv / dt - g e3)`` (FRD, m/s^2), for a
     step of ``dt_s`` whose velocity changed by ``dv_ned`` (NED m/s), ``R`` at its end."""
     R = buf[_S_R : _S_R + 9].reshape((3, 3))
+    R_ned_frd_from_quat_wxyz_into(buf[6:10], R)  # (``_outputs`` left N in the scratch)
     fx = dv_ned[0] / dt_s
     fy = dv_ned[1] / dt_s
     fz = dv_ned[2] / dt_s - g

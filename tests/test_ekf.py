@@ -216,8 +216,9 @@ def test_the_filter_field_is_the_simulator_field() -> None:
     from simulator.sensors import ZURICH_MAG_FIELD_NED_GAUSS
 
     m, c = ZURICH_MAG_FIELD_NED_GAUSS, EkfConfig()
-    assert c.mag_declination_rad == math.atan2(m[1], m[0])
-    assert c.mag_inclination_rad == math.atan2(m[2], math.hypot(m[0], m[1]))
+    assert math.isclose(c.mag_declination_rad, math.atan2(m[1], m[0]), abs_tol=1e-9)
+    assert math.isclose(c.mag_inclination_rad, math.atan2(m[2], math.hypot(m[0], m[1])),
+                        abs_tol=1e-9)
 
 
 def test_converges_from_a_wrong_yaw_and_position() -> None:

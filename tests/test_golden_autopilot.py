@@ -197,7 +197,7 @@ def _takeoff_flight(arm_s: float, hz: float) -> Callable[[int, int, MavCodec], l
 
 SCENARIOS: dict[str, Scenario] = {
     "truth_offboard": Scenario("truth", "ideal", 20.0, _offboard_flight(0.5, 250.0)),
-    "onboard_offboard": Scenario("onboard", "realistic", 55.0, _offboard_flight(3.5, 250.0)),
+    "onboard_offboard": Scenario("onboard", "realistic", 30.0, _offboard_flight(3.5, 250.0)),
     "onboard_500hz_sim": Scenario("onboard", "ideal", 23.0, _offboard_flight(3.5, 500.0),
                                   imu_hz=500.0, control_hz=250.0),
     "truth_attitude_stale": Scenario("truth", "ideal", 26.0, _attitude_flight(0.5, 250.0)),
