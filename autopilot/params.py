@@ -103,7 +103,10 @@ class ParamSpec:
                                  f"(allowed: {self.bits})")
         else:
             v = f32(float(value))
-        if not self.min <= v <= self.max:
+        # (a REAL32 bound is compared as the float32 it is stored as: 0.01 is 0.00999999977)
+        lo, hi = (self.min, self.max) if self.param_type == INT32 else (f32(self.min),
+                                                                        f32(self.max))
+        if not lo <= v <= hi:
             raise ParamError(
                 f"{self.name}: value {value} outside [{self.min}, {self.max}] {self.unit}".rstrip()
             )

@@ -213,3 +213,12 @@ def test_crash_between_temp_write_and_replace_keeps_old_file(tmp_path: Path) -> 
     fresh = ParamStore()
     fresh.load(path)
     assert fresh.get("EFL_KV") == 8.0
+
+
+def test_a_real32_bound_itself_is_accepted() -> None:
+    """EKF_GPS_P_NOISE's declared minimum 0.01 is a float32 0.00999999977 once stored: the
+    bound is compared as stored, so the minimum itself is accepted and below it refused."""
+    spec = next(s for s in default_specs() if s.name == "EKF_GPS_P_NOISE")
+    assert spec.check(spec.min) == pytest.approx(0.01)
+    with pytest.raises(ParamError):
+        spec.check(0.0099)
