@@ -92,7 +92,8 @@ def test_params_file_loads_or_is_refused_with_param_error(text: str) -> None:
         assert "\n" not in msg
     for spec in SPECS:
         v = store.values[spec.name]
-        assert math.isfinite(v) and spec.min <= v <= spec.max, (spec.name, v)
+        assert math.isfinite(v) and (float(np.float32(spec.min)) <= v
+                                       <= float(np.float32(spec.max))), (spec.name, v)
         if spec.name not in rep.applied:
             assert v == before[spec.name]
 

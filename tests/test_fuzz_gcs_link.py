@@ -208,7 +208,8 @@ def _in_envelope(core: AutopilotCore) -> None:
 def _params_in_range(core: AutopilotCore) -> None:
     for spec in core.params.specs:
         v = core.params.values[spec.name]
-        assert math.isfinite(v) and spec.min <= v <= spec.max, (spec.name, v)
+        assert math.isfinite(v) and (float(np.float32(spec.min)) <= v
+                                       <= float(np.float32(spec.max))), (spec.name, v)
 
 
 def _check_one(core: AutopilotCore, link: GcsLink, g: Gcs, msg: Any) -> None:
