@@ -458,8 +458,25 @@ def _fuse1(E: F64Array, y: float, r: float) -> None:
     """One scalar measurement with H in ``E[_H]``, innovation ``y`` (against the state before
     the group: the group's accumulated error is taken off) and noise variance ``r``."""
     P = E[_P:_P + NE * NE].reshape(NE, NE)
-    H = E[_H:_H + NE]
     PH = E[_FP:_FP + NE]
+    dx = E[_DX:_DX + NE]
+    ye, S = _innovation_terms(E, y, r, PH)
+    inv = 1.0 / S
+    for i in range(NE):
+        dx[i] += PH[i] * inv * ye
+    for i in range(NE):
+        ki = PH[i] * inv
+        for j in range(i, NE):
+            P[i, j] -= ki * PH[j]
+    _floor_and_mirror(P)
+
+
+@njit(cache=True)
+def _innovation_terms(E: F64Array, y: float, r: float, PH: F64Array) -> tuple[float, float]:
+    """For the H in ``E[_H]``: ``PH = P H'`` (into ``PH``), the innovation with the group's
+    accumulated error taken off and ``S = H P H' + r``."""
+    P = E[_P:_P + NE * NE].reshape(NE, NE)
+    H = E[_H:_H + NE]
     dx = E[_DX:_DX + NE]
     ye = y
     for i in range(NE):
@@ -473,13 +490,12 @@ def _fuse1(E: F64Array, y: float, r: float) -> None:
     S = r
     for i in range(NE):
         S += H[i] * PH[i]
-    inv = 1.0 / S
-    for i in range(NE):
-        dx[i] += PH[i] * inv * ye
-    for i in range(NE):
-        ki = PH[i] * inv
-        for j in range(i, NE):
-            P[i, j] -= ki * PH[j]
+    return ye, S
+
+
+@njit(cache=True)
+def _floor_and_mirror(P: F64Array) -> None:
+    """P's diagonal floored at 1e-12 and its upper triangle (the one updated) mirrored."""
     for i in range(NE):
         if P[i, i] < 1e-12:
             P[i, i] = 1e-12
@@ -623,22 +639,10 @@ def _fuse1_heading(E: F64Array, y: float, r: float, d0: float, d1: float, d2: fl
     with ``b = P H'``: exact for any gain, so the filter stays consistent (a yaw-only
     Jacobian, or a zeroed gain with ``P - K H P``, is not)."""
     P = E[_P:_P + NE * NE].reshape(NE, NE)
-    H = E[_H:_H + NE]
     b = E[_FP:_FP + NE]
     K = E[_FP + NE:_FP + 2 * NE]
     dx = E[_DX:_DX + NE]
-    ye = y
-    for i in range(NE):
-        ye -= H[i] * dx[i]
-    for i in range(NE):
-        s = 0.0
-        for j in range(NE):
-            if H[j] != 0.0:
-                s += P[i, j] * H[j]
-        b[i] = s
-    S = r
-    for i in range(NE):
-        S += H[i] * b[i]
+    ye, S = _innovation_terms(E, y, r, b)
     for i in range(NE):
         K[i] = b[i] / S
     kd = K[0] * d0 + K[1] * d1 + K[2] * d2
@@ -649,11 +653,7 @@ def _fuse1_heading(E: F64Array, y: float, r: float, d0: float, d1: float, d2: fl
     for i in range(NE):
         for j in range(i, NE):
             P[i, j] += S * K[i] * K[j] - K[i] * b[j] - b[i] * K[j]
-    for i in range(NE):
-        if P[i, i] < 1e-12:
-            P[i, i] = 1e-12
-        for j in range(i + 1, NE):
-            P[j, i] = P[i, j]
+    _floor_and_mirror(P)
 
 
 @njit(cache=True)
