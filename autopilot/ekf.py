@@ -213,7 +213,7 @@ class EkfConfig:
             v = getattr(self, f.name)
             if not math.isfinite(v):
                 raise ValueError(f"EkfConfig.{f.name} must be finite, got {v}")
-            if f.name != "mag_declination_rad" and v < 0.0:
+            if f.name not in ("mag_declination_rad", "mag_inclination_rad") and v < 0.0:
                 raise ValueError(f"EkfConfig.{f.name} must be >= 0, got {v}")
         if not (0.0 <= self.gps_bias_share < 1.0 and self.gps_bias_tau_s > 0.0):
             raise ValueError("EkfConfig.gps_bias_share must be in [0, 1) and gps_bias_tau_s "

@@ -85,4 +85,8 @@ def test_simulator_and_autopilot_agree_at_a_non_default_home() -> None:
         assert isinstance(core.estimator, kind)
         decl = core.estimator.config.mag_declination_rad
         assert decl == pytest.approx(math.atan2(e, n), abs=1e-12)
+        if estimator == "ekf":  # the southern hemisphere's field points up: a negative dip
+            incl = core.estimator.config.mag_inclination_rad
+            assert incl == pytest.approx(home_magnetic_field(SYDNEY).inclination_rad)
+            assert incl < 0.0
         assert math.degrees(decl) == pytest.approx(12.8, abs=0.2)
