@@ -13,9 +13,10 @@ from scipy.stats import chi2
 from autopilot import ekf as ek
 from autopilot.ekf import Ekf, EkfConfig
 from protocols.vehicle import GRAVITY_M_S2
+from simulator.sensors import ZURICH_MAG_FIELD_NED_GAUSS
 
 G = GRAVITY_M_S2
-MAG_NED = np.array([0.21, 0.016, 0.43])
+MAG_NED = np.array(ZURICH_MAG_FIELD_NED_GAUSS)  # the simulator's default field
 DECL = math.atan2(MAG_NED[1], MAG_NED[0])
 DT = 0.004
 HOME_ALT = 488.0

@@ -23,14 +23,13 @@ from protocols.kinematics import R_ned_frd_from_quat_wxyz
 from protocols.mavlink import LOCKSTEP_RX_FLOATS, LOCKSTEP_VISION, MavCodec
 from protocols.units import DEFAULT_HOME
 from protocols.vehicle import GRAVITY_M_S2, load_vehicle
-from simulator.sensors import Fresh, SensorConfig, SensorSuite
+from simulator.sensors import ZURICH_MAG_FIELD_NED_GAUSS, Fresh, SensorConfig, SensorSuite
 from tests.test_ekf import DT, flight
 
-CFG = EkfConfig(gps_delay_s=0.0, ev_delay_s=0.0, ev_ctrl=ek.EV_CTRL_HPOS,
-                mag_declination_rad=math.atan2(0.016, 0.21))
+CFG = EkfConfig(gps_delay_s=0.0, ev_delay_s=0.0, ev_ctrl=ek.EV_CTRL_HPOS)
 H = DEFAULT_HOME
 HOME = np.array([H.lat_deg, H.lon_deg, H.alt_m, H.m_per_rad_lon])
-MAG_NED = np.array([0.21, 0.016, 0.43])
+MAG_NED = np.array(ZURICH_MAG_FIELD_NED_GAUSS)  # the simulator's default field
 G3 = np.array([0.0, 0.0, -GRAVITY_M_S2])
 Z3 = np.zeros(3)
 
