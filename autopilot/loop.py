@@ -76,12 +76,10 @@ DRAIN_GUARD_S = 0.0006  # real time: no datagram is started this long before the
 GCS_POLL_FRAMES = 8  # lockstep: the GCS and API sockets are read every this many frames ...
 GCS_POLL_S = 0.002  # ... or after this much wall time, whichever comes first
 RECV_BYTES = 65535
-MAX_DATAGRAM = 1400  # telemetry to a peer that is not talking to us shares datagrams up to
-# this size, over ticks until the next housekeeping pass (as PX4's mavlink module packs its
-# buffer). A peer that talks to us gets one message per datagram: packed, a ground station
-# that reads slower than the streams (a loaded machine) queued seconds of telemetry in its
-# socket buffer and its ACKs came too late (beside two CPU hogs, 2 of 4 demos failed packed;
-# 0 of 4 and 1 of 4 unpacked).
+MAX_DATAGRAM = 1400  # telemetry shares datagrams up to this size (as PX4's mavlink module packs
+# its buffer): one tick's messages for a peer that talks to us (nothing waits for a later
+# tick, so a command's ACK never queues behind held telemetry), over ticks until the next
+# housekeeping pass for a peer that is not talking to us.
 GCS_DRAIN_S = 0.002  # lockstep: longest pass over the GCS and API sockets (a whole trajectory
 # upload is parsed over several passes; one long pass stopped the frames for longer than the
 # wall-clock sensor timeout, COM_SENS_TO, and the vehicle disarmed in a failsafe)
@@ -216,10 +214,10 @@ class Loop:
 
     def _send_out(self, out: list[tuple[Any, bytes]]) -> None:
         """Send ``GcsLink`` output in order: replies to their peer; telemetry (destination
-        None) to every peer, one message per datagram to the peers that talk to us, and packed
-        into datagrams of up to ``MAX_DATAGRAM`` bytes for the peers that never did (the
-        default addresses, where often nobody listens: one ``sendto`` a tick instead of one a
-        message)."""
+        None) to every peer, the messages of one call packed into datagrams of up to
+        ``MAX_DATAGRAM`` bytes (a reply goes after the telemetry before it), and for the peers
+        that never talked to us (the default addresses, where often nobody listens) packed
+        over ticks until the next housekeeping pass."""
         if not out:
             return
         heard = self._heard_targets
@@ -227,24 +225,40 @@ class Loop:
         send = self._send
         buf = self._silent
         cap = buf.size
+        run: list[bytes] = []  # telemetry for the heard peers, not sent yet
+        size = 0
         for d, data in out:
             if d is None:
-                for sock, addr in heard:
-                    send(sock, data, addr)
+                n = len(data)
+                if heard:
+                    if run and (cap == 0 or size + n > cap):
+                        self._send_heard(b"".join(run))
+                        run, size = [], 0
+                    run.append(data)
+                    size += n
                 if not silent:
                     continue
                 if cap == 0:
                     for sock, addr in silent:
                         send(sock, data, addr)
                     continue
-                n = len(data)
                 if self._silent_len and self._silent_len + n > cap:
                     self._flush_silent()
                 buf[self._silent_len:self._silent_len + n] = np.frombuffer(data, np.uint8)
                 self._silent_len += n
             else:
+                if run:
+                    self._send_heard(b"".join(run))
+                    run, size = [], 0
                 link, addr = d
                 send(self.socks[link], data, addr)
+        if run:
+            self._send_heard(b"".join(run))
+
+    def _send_heard(self, data: bytes) -> None:
+        """One datagram of telemetry to every peer that talks to us."""
+        for sock, addr in self._heard_targets:
+            self._send(sock, data, addr)
 
     def _flush_silent(self) -> None:
         """Send the telemetry kept for the silent peers (``_send_out``) in one datagram each."""

@@ -64,17 +64,28 @@ def _flush_silent(bk: Any, peers: Any, peer_sa: Any, silent: Any) -> None:
 
 
 @njit(cache=True, nogil=True)
+def _send_heard(bk: Any, peers: Any, peer_sa: Any, buf: Any, o: int, n: int, cap: int) -> None:
+    """``buf[o:o + n]`` in one datagram to every peer heard from (``cap`` 0: to every peer)."""
+    for p in range(peers.shape[0]):
+        if ((peers[p, PEER_HEARD] != 0 or cap == 0)
+                and c_sendto(peers[p, PEER_FD], buf, o, n, 0, peer_sa[p],
+                             peers[p, PEER_SA_LEN]) < 0):
+            bk[BK_TEL_ERRORS] += 1
+
+
+@njit(cache=True, nogil=True)
 def telemetry_tick_send(bk: Any, fs: Any, tws: Any, sched: Any, tin: Any, tel_tm: F64Array,
                         obs_x: F64Array, peers: Any, peer_sa: Any, silent: Any) -> bool:
     """What ``GcsLink.poll`` and ``Loop._send_out`` do with the telemetry of the frame just
     flown (no STATUSTEXT, no parameter list, no builder's stream due), in the kernel:
     ``telemetry_tick_kernel`` on the core's values (``Telemetry.kernel_inputs``: the
     workspace ``tws``, the schedule ``sched``, ``tin`` = (q, ypr, omega, acc, gyro, mag, the
-    EKF's array) and ``tel_tm``; the frame's scalars from the record ``fs``), then each frame
-    to every peer heard from, one datagram each, and into ``silent`` for the silent ones (a
-    datagram each when it is full; ``silent`` of size 0: one datagram per frame to them
-    too). False, with nothing sent and the schedule as it was, when a stream only a Python
-    builder encodes is due (HEARTBEAT, ...: Python then takes the tick)."""
+    EKF's array) and ``tel_tm``; the frame's scalars from the record ``fs``), then the tick's
+    frames to every peer heard from, as many to a datagram as ``silent.size`` bytes hold (one
+    tick's, never older telemetry), and into ``silent`` for the silent ones (a datagram each
+    when it is full). ``silent`` of size 0: one datagram per frame to every peer. False, with
+    nothing sent and the schedule as it was, when a stream only a Python builder encodes is
+    due (HEARTBEAT, ...: Python then takes the tick)."""
     r = fs[0]
     t_us = r.t_us
     saved = sched.copy()
@@ -97,14 +108,13 @@ def telemetry_tick_send(bk: Any, fs: Any, tws: Any, sched: Any, tin: Any, tel_tm
     for p in range(peers.shape[0]):
         packed |= peers[p, PEER_HEARD] == 0 and cap > 0
     o = 0
+    start = 0  # the heard peers' datagram: buf[start:o]
     for i in range(m):
         end = tick_frame_end(tws, i)
         ln = end - o
-        for p in range(peers.shape[0]):
-            if ((peers[p, PEER_HEARD] != 0 or cap == 0)
-                    and c_sendto(peers[p, PEER_FD], buf, o, ln, 0, peer_sa[p],
-                                 peers[p, PEER_SA_LEN]) < 0):
-                bk[BK_TEL_ERRORS] += 1
+        if o > start and end - start > cap:
+            _send_heard(bk, peers, peer_sa, buf, start, o - start, cap)
+            start = o
         if packed:
             sl = bk[BK_SILENT_LEN]
             if sl > 0 and sl + ln > cap:
@@ -113,6 +123,8 @@ def telemetry_tick_send(bk: Any, fs: Any, tws: Any, sched: Any, tin: Any, tel_tm
             silent[sl:sl + ln] = buf[o:end]
             bk[BK_SILENT_LEN] = sl + ln
         o = end
+    if o > start:
+        _send_heard(bk, peers, peer_sa, buf, start, o - start, cap)
     return True
 
 
