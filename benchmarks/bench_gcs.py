@@ -35,18 +35,25 @@ import argparse
 import json
 import math
 import os
+import re
 import resource
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import numpy as np  # noqa: E402
 from bench_lockstep import ROOT, run_once  # noqa: E402
 
+from protocols.dialect import eulerfl as mav_ids  # noqa: E402
+
 RX_BURST = 400
+SHORT_S = 20.0  # sim s of the short processes-alone run (the marginal CPU per sim s)
 
 
 def _children_cpu_s() -> float:
@@ -54,30 +61,161 @@ def _children_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def demo_rtf(rate_hz: float, duration_s: float) -> tuple[float, float, float, float]:
-    """(real-time factor of the flight, whole command's wall s, ground-station CPU s in the
-    flight, CPU s of the whole command: the ground station, the simulator and the autopilot
-    from start to exit) of one ``gcs demo`` with every output."""
+def _cpu_ns(pid: int) -> int | None:
+    """CPU time of ``pid`` so far, ns (``/proc/<pid>/schedstat``: every thread), None: gone."""
+    try:
+        return int(Path(f"/proc/{pid}/schedstat").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _role(pid: int) -> str | None:
+    """"gcs", "simulator" or "autopilot" from the command line of ``pid`` (None: other)."""
+    try:
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return None
+    for i, a in enumerate(argv[:-1]):
+        if a == b"-m" and argv[i + 1] in (b"gcs", b"simulator", b"autopilot"):
+            return argv[i + 1].decode()
+    return None
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+class CpuSampler:
+    """Each process's CPU time, sampled every ``period_s`` of wall time (``time.time``) in a
+    thread: the ground station (``root``) and the processes it starts, by role."""
+
+    def __init__(self, root: int, period_s: float = 0.005) -> None:
+        self.root = root
+        self.period_s = period_s
+        self.pids: dict[str, int] = {"gcs": root}
+        self.samples: list[tuple[float, dict[str, int]]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        last_scan = -math.inf
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if len(self.pids) < 3 and now - last_scan > 0.05:
+                last_scan = now
+                for c in _children(self.root):
+                    role = _role(c)
+                    if role is not None and role != "gcs":
+                        self.pids.setdefault(role, c)
+            t = time.time()
+            row = {role: ns for role, pid in list(self.pids.items())
+                   if (ns := _cpu_ns(pid)) is not None}
+            self.samples.append((t, row))
+            self._stop.wait(self.period_s)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def cpu_s(self, role: str, t0_wall: float, t1_wall: float) -> float:
+        """CPU s of ``role`` between the wall times (linear between samples); nan: unseen."""
+        pts = [(t, row[role]) for t, row in self.samples if role in row]
+        if len(pts) < 2 or not pts[0][0] <= t0_wall < t1_wall <= pts[-1][0]:
+            return math.nan
+        ts = np.array([t for t, _ in pts])
+        ns = np.array([v for _, v in pts], dtype=np.float64)
+        a, b = np.interp([t0_wall, t1_wall], ts, ns)
+        return float(b - a) * 1e-9
+
+
+def flight_wall_window(tlog: Path, t0_s: float, duration_s: float) -> tuple[float, float]:
+    """Wall times (``time.time`` s) at which the ground station recorded the EULERFL_CONTROL
+    stamped t0 and the last one up to t0 + duration (the .tlog's record stamps)."""
+    from gcs.rxbatch import MSG_TABLE, tlog_records_kernel
+
+    data = np.fromfile(tlog, dtype=np.uint8)
+    dg = np.zeros((len(data) // 20 + 1, 3), dtype=np.int64)
+    k, _ = tlog_records_kernel(data, len(data), True, MSG_TABLE, dg)
+    j = dg[:k, 0]
+    msgid = (data[j + 7].astype(np.int64) | (data[j + 8].astype(np.int64) << 8)
+             | (data[j + 9].astype(np.int64) << 16))
+    ctl = j[(msgid == mav_ids.MAVLINK_MSG_ID_EULERFL_CONTROL) & (dg[:k, 2] == 0)]
+    if len(ctl) == 0:
+        raise RuntimeError(f"{tlog}: no EULERFL_CONTROL")
+    pay = ctl[:, None] + 10 + np.arange(8)
+    t_us = data[pay].astype(np.uint64) @ (np.uint64(1) << (np.arange(8, dtype=np.uint64) * 8))
+    stamp = (data[(ctl - 8)[:, None] + np.arange(8)].astype(np.uint64)
+             @ (np.uint64(1) << (np.arange(7, -1, -1, dtype=np.uint64) * 8)))
+    t_s = t_us.astype(np.float64) * 1e-6
+    inside = np.flatnonzero((t_s >= t0_s - 1e-6) & (t_s <= t0_s + duration_s + 1e-6))
+    if len(inside) < 2:
+        raise RuntimeError(f"{tlog}: the flight window has no EULERFL_CONTROL")
+    w = (stamp & ~np.uint64(3)).astype(np.float64) * 1e-6
+    return float(w[inside[0]]), float(w[inside[-1]])
+
+
+@dataclass
+class DemoRun:
+    rtf: float  # summary.json's real_time_factor (t0 to the end of the flight)
+    wall_s: float  # the whole command
+    gcs_cpu_s: float  # summary.json's gcs_cpu_s (heartbeat to landed)
+    cpu_s: float  # the whole command's three processes, start to exit
+    flight_cpu_s: dict[str, float]  # CPU s of each process over the flight's wall window
+    flight_s: float  # sim s of the flight
+    held_frames: int  # frames the simulator held back for the ground station
+    held_s: float  # wall s it held them
+    timing: dict[str, float]  # summary.json's timing (the ground station's receive path too)
+
+
+_HELD = re.compile(r"(\d+) frames held ([\d.]+) s for the ground station")
+
+
+def demo_run(rate_hz: float, duration_s: float) -> DemoRun:
+    """One ``gcs demo`` with every output, its CPU time per process sampled (``CpuSampler``)."""
     with tempfile.TemporaryDirectory() as tmp:
         cpu0 = _children_cpu_s()
         t = time.monotonic()
-        proc = subprocess.run(
+        proc = subprocess.Popen(
             [sys.executable, "-m", "gcs", "demo", "--rate", f"{rate_hz:g}",
              "--duration", f"{duration_s:g}", "--sensors", "ideal", "--estimator", "truth",
-             "--out", tmp],
-            cwd=ROOT, capture_output=True, text=True, check=False,
+             "--no-progress", "--out", tmp],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
+        sampler = CpuSampler(proc.pid)
+        try:
+            _, stderr = proc.communicate()
+        finally:
+            sampler.stop()
         wall = time.monotonic() - t
         cpu = _children_cpu_s() - cpu0
         summary_path = Path(tmp) / "summary.json"
         if proc.returncode != 0 or not summary_path.is_file():
-            raise RuntimeError(f"gcs demo failed ({proc.returncode}): {proc.stderr[-2000:]}")
+            raise RuntimeError(f"gcs demo failed ({proc.returncode}): {stderr[-2000:]}")
         s = json.loads(summary_path.read_text())
-        return float(s["real_time_factor"]), wall, float(s["gcs_cpu_s"]), cpu
+        w0, w1 = flight_wall_window(Path(tmp) / "flight.tlog", float(s["t0_s"]), duration_s)
+        held = _HELD.search((Path(tmp) / "simulator.log").read_text())
+        return DemoRun(float(s["real_time_factor"]), wall, float(s["gcs_cpu_s"]), cpu,
+                       {r: sampler.cpu_s(r, w0, w1) for r in ("gcs", "simulator", "autopilot")},
+                       duration_s, int(held[1]) if held else 0,
+                       float(held[2]) if held else 0.0,
+                       {k: float(v) for k, v in s.get("timing", {}).items()
+                        if isinstance(v, (int, float))})
 
 
-def receive_cpu_us(ticks: int, burst: int = RX_BURST) -> float:
-    """CPU us per datagram of ``GcsClient.poll`` taking in the recorded streams (module doc)."""
+def receive_cpu_us(ticks: int, burst: int = RX_BURST, packed: bool = False) -> float:
+    """CPU us per message of ``GcsClient.poll`` taking in the recorded streams (module doc);
+    ``packed``: a tick's three autopilot messages in one datagram, as the autopilot sends them
+    to a ground station that talks to it."""
     from gcs.client import GcsClient
     from gcs.telemetry_log import TelemetryCollector
     from gcs.tlog import TlogWriter
@@ -113,7 +251,11 @@ def receive_cpu_us(ticks: int, burst: int = RX_BURST) -> float:
         cpu = 0.0
         sent = 0
         for i in range(0, len(frames), burst):
-            for f, link in frames[i:i + burst]:
+            part = frames[i:i + burst]
+            if packed:  # (4 frames a tick: three autopilot messages, then the truth's)
+                part = [(b"".join(f for f, _ in part[j:j + 3]), 0) if j % 4 == 0 else part[j]
+                        for j in range(len(part)) if j % 4 in (0, 3)]
+            for f, link in part:
                 tx.sendto(f, dst[link])
             sent += len(frames[i:i + burst])
             c0 = time.process_time()
@@ -140,8 +282,11 @@ def main() -> None:
                     help=f"--receive: datagrams per burst (default {RX_BURST})")
     a = ap.parse_args()
     for burst in a.burst if a.receive else []:
-        print(f"receive path, bursts of {burst}: {receive_cpu_us(a.receive, burst):.2f} CPU us "
-              f"per datagram ({4 * a.receive} datagrams)")
+        one = receive_cpu_us(a.receive, burst)
+        packed = receive_cpu_us(a.receive, burst, packed=True)
+        print(f"receive path, bursts of {burst} messages: {one:.2f} CPU us per message one "
+              f"a datagram, {packed:.2f} with a tick's autopilot messages packed "
+              f"({4 * a.receive} messages)")
     durations = a.duration or [60.0 * 250.0 / r for r in a.rates]
     if len(durations) != len(a.rates):
         ap.error("--duration needs one value per rate")
@@ -151,20 +296,39 @@ def main() -> None:
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
     print(f"{'rate':>5s} {'sim s':>6s} {'alone x':>8s} {'demo x':>7s} {'demo/alone':>10s} "
           f"{'demo wall s':>11s} {'gcs CPU s':>9s} {'pair CPU s':>10s} {'demo CPU s':>10s}")
+    per_sim: list[str] = []
     for rate, dur in zip(a.rates, durations, strict=True):
         alone_runs = [run_once(rate, dur + 10.0, "ideal", "truth") for _ in range(a.repeats)]
         best = max(alone_runs, key=lambda r: r.flight_x)
-        runs = [demo_rtf(rate, dur) for _ in range(a.repeats)]
-        demo, wall, cpu, demo_cpu = max(runs)
-        print(f"{rate:5g} {dur:6g} {best.flight_x:8.1f} {demo:7.1f} {demo / best.flight_x:10.2f} "
-              f"{wall:11.2f} {cpu:9.2f} {best.sim_cpu_s + best.ap_cpu_s:10.2f} {demo_cpu:10.2f}")
+        short = run_once(rate, SHORT_S, "ideal", "truth")
+        pair_marginal = ((best.sim_cpu_s - short.sim_cpu_s, best.ap_cpu_s - short.ap_cpu_s)
+                         if best.sim_s > short.sim_s else (math.nan, math.nan))
+        d_sim = best.sim_s - short.sim_s
+        runs = [demo_run(rate, dur) for _ in range(a.repeats)]
+        run = max(runs, key=lambda r: r.rtf)
+        print(f"{rate:5g} {dur:6g} {best.flight_x:8.1f} {run.rtf:7.1f} "
+              f"{run.rtf / best.flight_x:10.2f} {run.wall_s:11.2f} {run.gcs_cpu_s:9.2f} "
+              f"{best.sim_cpu_s + best.ap_cpu_s:10.2f} {run.cpu_s:10.2f}")
+        f = run.flight_cpu_s
+        ms = [1e3 * pair_marginal[0] / d_sim, 1e3 * pair_marginal[1] / d_sim,
+              *(1e3 * f[r] / run.flight_s for r in ("simulator", "autopilot", "gcs"))]
+        per_sim.append(f"{rate:5g} {ms[0]:9.2f} {ms[1]:8.2f} {ms[2]:9.2f} {ms[3]:8.2f} "
+                       f"{ms[4]:8.2f} {run.held_frames:8d} {run.held_s:7.2f}")
     print("alone x: bench_lockstep's flight x (40-95 % of the run); demo x: summary.json's "
           "real_time_factor (t0 to the end of the flight); demo wall s: the whole command "
           "(start-up, setup, flight, outputs); gcs CPU s: the ground station's in its flight "
           "(summary.json's gcs_cpu_s); pair CPU s: the simulator's and the autopilot's alone, "
           "start to exit, 10 s more sim than the demo's flight; demo CPU s: the whole "
           "command's three processes, start to exit.")
-
+    print()
+    print("CPU ms per sim s (load-independent): the pair alone (long run minus a "
+          f"{SHORT_S:g} s run), each process of the demo over its flight (sampled)")
+    print(f"{'rate':>5s} {'alone sim':>9s} {'alone ap':>8s} {'demo sim':>9s} {'demo ap':>8s} "
+          f"{'demo gcs':>8s} {'held':>8s} {'held s':>7s}")
+    for line in per_sim:
+        print(line)
+    print("held: frames the simulator held back for the ground station in the demo (flow "
+          "control), and the wall seconds it held them.")
 
 if __name__ == "__main__":
     main()
