@@ -98,11 +98,17 @@ _RX_BYTES = 1 << 20  # datagrams received per run of the batch decoder, at most 
 _RX_DATAGRAMS = 4096  # ... and at most this many
 _MAX_DATAGRAM_IN = 65535
 FLOW_REPORT_S = 0.05  # flow control: SIM_CLOCK_CONSUMED at least this often (wall) while on
+FLOW_STEP = 0.25  # ... and when what was taken in moved on by this share of the lead
 TRUTH_SILENCE_S = 2.0  # the truth link's lock may move after its simulator was this long silent
 TRY_GUARD = 20.0  # a command try lasts at most this many times its timeout (wall)
 STATE_RESEND_S = 0.5  # request_simulator_state: the request again after this long unanswered
 GATHER_S = 0.001  # poll drains at most this often (wall): the datagrams between gather in the
-# socket buffers, and one run of many costs the decoder far less than many runs of a few
+# socket buffers, and one run of many costs the decoder far less than many runs of a few ...
+GATHER_SIM_S = 0.02  # ... and, while the vehicle's clock runs slowly (a loaded machine), not
+GATHER_MAX_S = 0.005  # before a run holds this much of it (sim s), waiting up to this (wall s):
+# a run costs ~0.1-0.2 ms of Python whatever it holds, so runs of a tick or two would cost the
+# ground station more CPU per sim second than the two processes it records
+SPEED_WINDOW_S = 0.05  # wall s over which the clock's speed is measured for the gather
 
 
 @njit(cache=True, nogil=True)
@@ -237,6 +243,8 @@ class GcsClient:
         """Wall s between drains at least (``poll``): a run of telemetry that arrives sooner
         waits in the socket buffers for the rest of it (0: every datagram at once)."""
         self._drained_wall = -math.inf
+        self.clock_speed = 0.0  # sim s per wall s of the vehicle's clock, latest window (0: none)
+        self._speed_mark = (0.0, -math.inf)  # (vehicle time s, wall s) where the window began
         # Flow control of a lockstep simulator (SIM_CLOCK_CONSUMED on its truth link): > 0, it
         # may run at most this much sim time ahead of what this client has taken in
         self.flow_lead_s = flow_lead_s
@@ -374,7 +382,7 @@ class GcsClient:
         n = 0
         ready = [(key.fileobj, key.data) for key, _ in self._sel.select(timeout)]
         if ready:
-            wait = self._drained_wall + self.gather_s - time.monotonic()
+            wait = self._drained_wall + self.gather_wall_s() - time.monotonic()
             if wait > 0.0:
                 time.sleep(wait)
                 ready = [(key.fileobj, key.data) for key, _ in self._sel.select(0.0)]
@@ -389,11 +397,31 @@ class GcsClient:
             n += self._handle_run(nd)
             if nd < _RX_DATAGRAMS:
                 break
+        if n:
+            self._measure_speed()
         if self.flow_lead_s > 0.0:
             self._report_consumed(now)
         if self.pump is not None:
             self.pump()
         return n
+
+    def gather_wall_s(self) -> float:
+        """Wall s between drains now: ``gather_s``, longer (up to ``GATHER_MAX_S``) while the
+        vehicle's clock runs so slowly that ``gather_s`` holds less than ``GATHER_SIM_S`` of it;
+        0 stays 0 (every datagram at once)."""
+        g = self.gather_s
+        if g <= 0.0 or self.clock_speed <= 0.0:
+            return g
+        return max(g, min(GATHER_SIM_S / self.clock_speed, GATHER_MAX_S))
+
+    def _measure_speed(self) -> None:
+        """``clock_speed`` over the latest ``SPEED_WINDOW_S`` of wall time."""
+        t, w = self.state.vehicle_time_s, self.state.vehicle_time_wall_s
+        t0, w0 = self._speed_mark
+        if w - w0 >= SPEED_WINDOW_S:
+            if math.isfinite(w0):
+                self.clock_speed = max(0.0, t - t0) / (w - w0)
+            self._speed_mark = (t, w)
 
     def _receive(self, sock: socket.socket, link: int, nd: int) -> int:
         """Datagrams of ``sock`` appended to the run buffer (``nd`` datagrams in it so far)
@@ -537,17 +565,24 @@ class GcsClient:
 
     def _report_consumed(self, now: float) -> None:
         """Flow control (``flow_lead_s``): tell the simulator, on its truth link, how far this
-        client has taken in the autopilot's streams (SIM_CLOCK_CONSUMED), when that moved on
-        or every ``FLOW_REPORT_S`` of wall time."""
+        client has taken in the autopilot's streams (SIM_CLOCK_CONSUMED) once that moved on by
+        ``FLOW_STEP`` of the lead since the last report, or the simulator's clock (the truth
+        stream's) came within half the lead of the limit it was given, and at least every
+        ``FLOW_REPORT_S`` of wall time: each report costs the simulator a pass through Python,
+        and at a few sim s per wall s a report per poll was one every few frames."""
         peer = self.truth_peer
         if peer is None or self.truth_sock is None:
             return
-        t_us = round(self.state.autopilot_time_s * 1e6)
-        if t_us == self._flow_sent_us and now - self._flow_sent_wall < FLOW_REPORT_S:
+        st = self.state
+        t_us = round(st.autopilot_time_s * 1e6)
+        lead_us = round(self.flow_lead_s * 1e6)
+        sent = self._flow_sent_us
+        due = t_us != sent and (t_us - sent >= FLOW_STEP * lead_us
+                                or st.truth_time_s * 1e6 >= sent + 0.5 * lead_us)
+        if not due and now - self._flow_sent_wall < FLOW_REPORT_S:
             return
         self._flow_sent_us, self._flow_sent_wall = t_us, now
-        frame = self.codec.pack(mav.MAVLink_sim_clock_consumed_message, t_us,
-                                round(self.flow_lead_s * 1e6))
+        frame = self.codec.pack(mav.MAVLink_sim_clock_consumed_message, t_us, lead_us)
         with contextlib.suppress(OSError):  # the simulator is gone: nothing to hold back
             self.truth_sock.sendto(frame, peer)
 

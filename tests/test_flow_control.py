@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import socket
 import time
+from typing import Any
 
 import pytest
 
@@ -69,3 +70,82 @@ def test_client_reports_what_it_took_in_to_the_truth_link_peer(lead_s: float) ->
         assert client.flow_lead_s == 0.0
     ap.close()
     sim_truth.close()
+
+
+def test_reports_come_per_quarter_lead_taken_in_or_when_the_simulator_nears_its_limit() -> None:
+    """The autopilot's clock steps 10 ms a poll (a lead of 1 s: a report per 250 ms taken in,
+    or per FLOW_REPORT_S of wall time), until the truth says the simulator is half way to the
+    limit it was given: then the next step is reported at once."""
+    n = find_free_instance()
+    sim_truth = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ap.bind((ports.LOCALHOST, ports.api_local_port(n)))
+    sim_truth.bind((ports.LOCALHOST, 0))
+    sim_truth.settimeout(0.2)
+    tcodec, acodec = MavCodec(1, 25), MavCodec(1, 1)
+
+    def truth(t_us: int) -> None:
+        sim_truth.sendto(tcodec.hil_state_quaternion(t_us, [1.0, 0.0, 0.0, 0.0], [0.0] * 3,
+                                                     [0.0] * 3, [0.0] * 3, [0.0, 0.0, -9.81]),
+                         (ports.LOCALHOST, ports.truth_port(n)))
+
+    def reports() -> list[Any]:
+        return [m for m in _recv_all(sim_truth)
+                if m.get_msgId() == mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED]  # type: ignore[attr-defined]
+
+    with GcsClient(n, flow_lead_s=1.0, gather_s=0.0) as client:
+        gcs_api = (ports.LOCALHOST, ports.api_remote_port(n))
+        truth(1_000_000)
+        t = time.monotonic()
+        for k in range(30):  # 1.01 ... 1.30 s taken in
+            ap.sendto(acodec.pack(mav.MAVLink_attitude_message, 1010 + 10 * k, 0.0, 0.0, 0.0,
+                                  0.0, 0.0, 0.0), gcs_api)
+            client.wait_until(lambda k=k: client.state.autopilot_time_s >= 1.0099 + 0.01 * k,
+                              5.0)
+        polled_s = time.monotonic() - t
+        got = reports()
+        assert got and got[0].time_usec == 1_010_000  # the first one at once
+        # per 250 ms taken in (0.29 s: one more), or per FLOW_REPORT_S: not one a poll (30)
+        assert len(got) <= 2 + polled_s / FLOW_REPORT_S
+        # a step of 10 ms (less than a quarter lead), within FLOW_REPORT_S: reported only
+        # once the simulator's clock is more than half a lead past the last report
+        st = client.state
+        now = time.monotonic()
+        client._flow_sent_wall = now
+        base = client._flow_sent_us
+        st.autopilot_time_s = (base + 10_000) * 1e-6
+        st.truth_time_s = (base + 400_000) * 1e-6
+        client._report_consumed(now)
+        assert reports() == []
+        st.truth_time_s = (base + 600_000) * 1e-6
+        client._report_consumed(now)
+        assert [m.time_usec for m in reports()] == [base + 10_000]
+    ap.close()
+    sim_truth.close()
+
+
+@pytest.mark.parametrize(("speed", "gather_s", "want_s"), [
+    (0.0, 0.001, 0.001),  # no clock seen yet: gather_s
+    (200.0, 0.001, 0.001),  # fast: 1 ms holds 0.2 s of sim time
+    (5.0, 0.001, 0.004),  # slow: GATHER_SIM_S (0.02 s) of sim time
+    (1.0, 0.001, 0.005),  # real time: at most GATHER_MAX_S
+    (5.0, 0.0, 0.0),  # 0: every datagram at once
+])
+def test_the_gather_holds_enough_sim_time(speed: float, gather_s: float, want_s: float) -> None:
+    with GcsClient(find_free_instance(), truth=False, gather_s=gather_s) as client:
+        client.clock_speed = speed
+        assert client.gather_wall_s() == pytest.approx(want_s)
+
+
+def test_clock_speed_is_measured_over_a_wall_window() -> None:
+    with GcsClient(find_free_instance(), truth=False) as client:
+        st = client.state
+        st.vehicle_time_s, st.vehicle_time_wall_s = 10.0, 100.0
+        client._measure_speed()
+        assert client.clock_speed == 0.0  # the window's start
+        st.vehicle_time_s, st.vehicle_time_wall_s = 10.5, 100.01
+        client._measure_speed()
+        assert client.clock_speed == 0.0  # shorter than SPEED_WINDOW_S: not yet
+        st.vehicle_time_s, st.vehicle_time_wall_s = 12.0, 100.1
+        client._measure_speed()
+        assert client.clock_speed == pytest.approx(20.0)
