@@ -104,8 +104,8 @@ TRY_GUARD = 20.0  # a command try lasts at most this many times its timeout (wal
 STATE_RESEND_S = 0.5  # request_simulator_state: the request again after this long unanswered
 GATHER_S = 0.001  # poll drains at most this often (wall): the datagrams between gather in the
 # socket buffers, and one run of many costs the decoder far less than many runs of a few ...
-GATHER_SIM_S = 0.02  # ... and, while the vehicle's clock runs slowly (a loaded machine), not
-GATHER_MAX_S = 0.005  # before a run holds this much of it (sim s), waiting up to this (wall s):
+GATHER_SIM_S = 0.05  # ... and, while the vehicle's clock runs slowly (a loaded machine), not
+GATHER_MAX_S = 0.01  # before a run holds this much of it (sim s), waiting up to this (wall s):
 # a run costs ~0.1-0.2 ms of Python whatever it holds, so runs of a tick or two would cost the
 # ground station more CPU per sim second than the two processes it records
 SPEED_WINDOW_S = 0.05  # wall s over which the clock's speed is measured for the gather
@@ -274,6 +274,7 @@ class GcsClient:
         of a clock running 50x real time) keeps flowing while a blocking helper waits."""
         self._sel = selectors.DefaultSelector()
         self._socks: list[socket.socket] = []
+        self._ready_all: list[tuple[socket.socket, int]] = []  # every socket, with its link
         self._last_hb_sent = -math.inf
         # replies the blocking helpers wait for
         self._acks: list[MavMessage] = []
@@ -299,6 +300,7 @@ class GcsClient:
                            f"on instance {self.instance}?") from exc
         s.setblocking(False)
         self._sel.register(s, selectors.EVENT_READ, link)
+        self._ready_all.append((s, link))
         return s
 
     def close(self) -> None:
@@ -307,6 +309,7 @@ class GcsClient:
                 self._sel.unregister(s)
             s.close()
         self._socks.clear()
+        self._ready_all.clear()
         self._sel.close()
 
     def __enter__(self) -> GcsClient:
@@ -380,18 +383,19 @@ class GcsClient:
         if now - self._last_hb_sent >= self.heartbeat_period_s:
             self.send_heartbeat()
         n = 0
-        ready = [(key.fileobj, key.data) for key, _ in self._sel.select(timeout)]
+        ready: Sequence[tuple[Any, int]] = [(key.fileobj, key.data)
+                                            for key, _ in self._sel.select(timeout)]
         if ready:
             wait = self._drained_wall + self.gather_wall_s() - time.monotonic()
             if wait > 0.0:
                 time.sleep(wait)
-                ready = [(key.fileobj, key.data) for key, _ in self._sel.select(0.0)]
+                ready = self._ready_all  # (a receive that finds nothing is cheaper than a select)
             self._drained_wall = time.monotonic()
         for _ in range(64):  # bounded drain: runs of up to _RX_DATAGRAMS datagrams
             nd = 0
             for sock, link in ready:
                 if nd < _RX_DATAGRAMS:
-                    nd = self._receive(sock, link, nd)  # type: ignore[arg-type]
+                    nd = self._receive(sock, link, nd)
             if nd == 0:
                 break
             n += self._handle_run(nd)
