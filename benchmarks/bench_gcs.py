@@ -2,7 +2,7 @@
 bench_lockstep's processes-only figure, measured in the same run.
 
 Run: ``.venv/bin/python benchmarks/bench_gcs.py [--rates 250 500] [--duration 60 30]
-[--repeats 1]``.
+[--repeats 1] [--receive N [--burst 40 400]]`` (Linux: it reads ``/proc``).
 
 For each rate, one after the other on the same machine:
 
@@ -15,18 +15,28 @@ For each rate, one after the other on the same machine:
   flight (the setup and the outputs written after it are not in it).
 
 Both sides fly with ideal sensors and the truth estimator (``make demo``'s flight). CPU
-seconds, which mean something on a loaded machine too: the ground station's in its flight, the
-pair's alone (simulator + autopilot, start to exit) and the whole demo's (all three, start to
-exit: ``RUSAGE_CHILDREN``). The ratio
+seconds: the ground station's in its flight, the pair's alone (simulator + autopilot, start to
+exit) and the whole demo's (all three, start to exit: ``RUSAGE_CHILDREN``). The ratio
 ``demo / alone`` is what the ground station costs the pair: 1.0 means it keeps up completely.
 The machine is shared: compare the two columns of one row, not rows of different runs.
 
+A second table gives CPU ms per sim s of each process: the pair alone's from a long run minus
+a ``SHORT_S`` run (the setup cancels), and each of the demo's three processes over its flight
+(``CpuSampler`` reads ``/proc/<pid>/schedstat`` every 5 ms; the flight's wall window is where
+the ground station recorded the EULERFL_CONTROL stamped t0 and the last one, from the
+``.tlog``'s stamps), with the frames the simulator held back for the ground station (flow
+control) and for how long. These figures do not depend on how much CPU the machine leaves the
+processes, but they do depend on the speed: work done per pass of wall time (a receive run of
+the ground station, the autopilot's housekeeping) costs more per sim s at a few x than at 100x.
+
 ``--receive N`` also measures the receive path alone, in this process: N control ticks of the
 recorded streams (EULERFL_CONTROL, WIND_MOMENT_ESTIMATE, ACTUATOR_OUTPUT_STATUS on the API
-port, ODOMETRY on the truth port, one datagram each) sent over loopback in bursts of 400
-(``--burst``: 4 is one control tick's telemetry, what a wake-up per tick takes in) to a
-``GcsClient`` with a .tlog and a ``TelemetryCollector``, and the CPU time (not wall) of its
-``poll`` calls per datagram, after a warm-up: a run's fixed cost shows as the difference.
+port, ODOMETRY on the truth port) sent over loopback in bursts of 400 messages (``--burst``, a
+multiple of 4: 4 is one control tick's telemetry, what a wake-up per tick takes in), one
+datagram each and again with a tick's three autopilot messages in one datagram (as the
+autopilot sends them), to a ``GcsClient`` with a .tlog and a ``TelemetryCollector``, and the
+CPU time (not wall) of its ``poll`` calls per message, after a warm-up: a run's fixed cost
+shows as the difference between the burst sizes.
 """
 
 from __future__ import annotations
