@@ -15,9 +15,10 @@ import math
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -59,7 +60,9 @@ class FakeAutopilot(threading.Thread):
                  dt_s: float = 0.01, steps_per_wall_ms: float = 1.0,
                  deny_offboard: bool = False, wind: tuple[float, float, float] = (0, 0, 0),
                  start_s: float = 0.0, drop_param_lists: int = 0, drop_param_every: int = 0,
-                 drop_control: tuple[float, float] | None = None):
+                 drop_control: tuple[float, float] | None = None,
+                 drop_datagram: Callable[[list[Any]], bool] | None = None,
+                 drop_ack: Callable[[FakeAutopilot, int], bool] | None = None):
         super().__init__(daemon=True)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((ports.LOCALHOST, ports.api_local_port(n)))
@@ -86,6 +89,8 @@ class FakeAutopilot(threading.Thread):
         self.param_values_sent = 0
         # offboard, EULERFL_CONTROL lost in [a, b) of every second of sim time (rows lost)
         self.drop_control = drop_control
+        self.drop_datagram = drop_datagram  # (the messages of a received datagram): lost
+        self.drop_ack = drop_ack  # (self, command): the COMMAND_ACK about to be sent is lost
         self.armed = False
         self.offboard = False
         self.landing_at: int | None = None
@@ -104,6 +109,8 @@ class FakeAutopilot(threading.Thread):
         self.sock.sendto(frame, self.truth if truth else self.gcs)
 
     def ack(self, command: int, result: int) -> None:
+        if self.drop_ack is not None and self.drop_ack(self, command):
+            return
         self.send(self.codec.mav.command_ack_encode(command, result))
 
     def custom_mode(self) -> int:
@@ -242,9 +249,10 @@ class FakeAutopilot(threading.Thread):
                 for m in self.tcodec.parse(self.sim_sock.recv(65535)):
                     self.handle(m)
             try:
-                data = self.sock.recv(65535)
-                for m in self.codec.parse(data):
-                    self.handle(m)
+                msgs = self.codec.parse(self.sock.recv(65535))
+                if self.drop_datagram is None or not self.drop_datagram(msgs):
+                    for m in msgs:
+                        self.handle(m)
                 continue
             except (TimeoutError, BlockingIOError, ConnectionRefusedError):
                 pass
@@ -373,8 +381,9 @@ def test_fly_against_fake_autopilot(instance: int, tmp_path: object) -> None:
         assert out.late_start_s == 0.0
         assert round(out.t0_s * 1000) % 100 == 0  # on the 100 ms grid
         assert out.setpoints_sent == 101  # k = 0..100 at 50 Hz over 2 s
-        # the fake received every setpoint, stamped t0 + k/50 exactly (and hold points before)
-        stamps = sorted(s[0] for s in ap.trajectory_setpoints)
+        # the fake received every setpoint, stamped t0 + k/50 exactly (and hold points before);
+        # the first ones twice (again with the fence)
+        stamps = sorted({s[0] for s in ap.trajectory_setpoints})
         assert stamps[0] == round(out.t0_s * 1e6)
         assert np.all(np.diff(stamps) == 20_000)
         log = out.collector.to_flightlog(out.t0_s, out.duration_s)
@@ -400,7 +409,8 @@ def test_fly_against_fake_autopilot(instance: int, tmp_path: object) -> None:
         assert (LINK_API, 190) in links and (LINK_API, 1) in links and (LINK_TRUTH, 25) in links
         sent = [r for r in read_tlog(tl) if r.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
                 and not r.msg.type_mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE]
-        assert len(sent) == 101
+        assert len({r.msg.time_boot_ms for r in sent}) == 101
+        assert len(sent) == 101 + out.timing["fence_setpoints"] * out.timing["fence_tries"]
         # `report` rebuilds the same flight log from the tlog alone
         col = collect_tlog(tl)
         assert col.flight_window() == pytest.approx((out.t0_s, 2.0))
@@ -408,6 +418,58 @@ def test_fly_against_fake_autopilot(instance: int, tmp_path: object) -> None:
         assert log2.n == log.n
         for name in ("t", "p_true_ned", "ref_p_ned", "p_obs_ned", "wind_true_frd", "ypr_est"):
             assert np.array_equal(log2[name], log[name], equal_nan=True), name
+    finally:
+        ap.stop()
+
+
+def _trajectory_stamps_ms(msgs: list[Any]) -> list[int]:
+    return [m.time_boot_ms for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+            and not m.type_mask & mav.POSITION_TARGET_TYPEMASK_VX_IGNORE]
+
+
+@pytest.mark.parametrize("lost", ["setpoints", "ack"])
+def test_fly_resends_the_first_setpoints_with_the_fence_until_answered_before_t0(
+        instance: int, lost: str) -> None:
+    """A lossy link: the first trajectory setpoints lost twice (the upload and the fence's
+    first datagram), or the fence's first ACK lost. The setpoints travel with the fence's
+    command in one datagram, resent until an ACK comes, within the first half of the margin:
+    the vehicle has them before t0 and the fence proves it (no late start). (Before, the
+    setpoints were sent once and the fence alone retried, 0.5 s later: a lost setpoint
+    datagram went unseen, a lost ACK reported a late start.)"""
+    seen: dict[str, int] = {"t0_ms": -1, "dropped": 0}
+
+    def drop_datagram(msgs: list[Any]) -> bool:
+        stamps = _trajectory_stamps_ms(msgs)
+        if lost != "setpoints" or not stamps:
+            return False
+        if seen["t0_ms"] < 0:
+            seen["t0_ms"] = min(stamps)  # the first trajectory setpoint: t0
+        if seen["t0_ms"] in stamps and seen["dropped"] < 2:
+            seen["dropped"] += 1
+            return True
+        return False
+
+    def drop_ack(fake: FakeAutopilot, command: int) -> bool:
+        if (lost != "ack" or command != mav.MAV_CMD_REQUEST_MESSAGE
+                or not fake.trajectory_setpoints or seen["dropped"]):
+            return False
+        seen["dropped"] += 1
+        return True
+
+    ap = FakeAutopilot(instance, drop_datagram=drop_datagram, drop_ack=drop_ack)
+    ap.start()
+    try:
+        with GcsClient(instance) as c:
+            out = fly(c, _spec(1.0), FlyOptions(lead_s=0.5, min_margin_s=0.5,
+                                                land_timeout_s=5.0))
+        assert seen["dropped"] == (2 if lost == "setpoints" else 1)
+        assert out.late_start_s == 0.0 and out.landed and not out.warnings, out.warnings
+        assert out.timing["fence_tries"] >= 2
+        assert (mav.MAV_CMD_REQUEST_MESSAGE, 1) in ap.commands  # the second try, answered
+        stamps = sorted({s[0] for s in ap.trajectory_setpoints})
+        t0_us = round(out.t0_s * 1e6)
+        first = [t0_us + 20_000 * k for k in range(int(out.timing["fence_setpoints"]))]
+        assert stamps[:len(first)] == first  # t0 and the first ones after it arrived
     finally:
         ap.stop()
 

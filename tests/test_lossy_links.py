@@ -109,10 +109,10 @@ def test_lossy_links_parameters_commands_and_flight(rig: RelayedPair, duration_s
     assert summary["landed"], r.stderr
     lost = summary["rows_expected"] - summary["rows"]
     assert lost >= 0
-    # only telemetry may be missing, and then fly says so and exits 1; a lost first setpoint
-    # may start the flight late, which fly reports too (a lossy link's consequence)
-    assert all("rows lost" in p or "record ends" in p or "after t0" in p
-               for p in problems), problems
+    # only telemetry may be missing, and then fly says so and exits 1 (the first setpoints
+    # travel with the fence's command, resent until answered before t0: no late start)
+    assert all("rows lost" in p or "record ends" in p for p in problems), problems
+    assert summary["late_start_s"] == 0.0, problems
     assert (lost > 0) == any("rows lost" in p for p in problems)
     assert r.returncode == (1 if problems else 0), r.stderr
     for p in problems:

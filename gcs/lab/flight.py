@@ -16,9 +16,11 @@ so a command round trip of 0.1 s wall is seconds of sim time. Hence:
    grid; trajectory setpoints ``t0 + k / 50`` from ``gcs.lab.trajectories`` replace the hold
    stamps from t0 on (same stamp: the newer one replaces the queued one). The vehicle holds at
    rest until t0, so the flight from ``t0`` is the in-process run from ``t = 0``.
-5. Fence: MAV_CMD_REQUEST_MESSAGE; the requested message carries the autopilot's clock when it
-   handled everything sent before it, which proves the first setpoints arrived before t0
-   (else a warning and exit code 1). Setpoints keep ``lead_s`` = max(``lead_s``, ``lead_wall_s``
+5. Fence: the first trajectory setpoints and MAV_CMD_REQUEST_MESSAGE in one datagram, resent
+   over the first half of the margin until its ACK comes (a lossy link loses setpoints, and
+   MAVLink has no ACK for them); the requested message carries the autopilot's clock when it
+   handled that datagram, which proves the first setpoints arrived before t0 (else a warning
+   and exit code 1). Setpoints keep ``lead_s`` = max(``lead_s``, ``lead_wall_s``
    x the peak measured speed), at most ``MAX_LEAD_S``, of sim time ahead of the clock, many to
    a datagram and at most ``MAX_BURST`` per pass. The speed is measured from the first clock
    value seen, between the wall times at which new values were seen, and capped at
@@ -45,6 +47,7 @@ import numpy as np
 
 from gcs.client import (
     LOAD_LIMIT_S,
+    MAX_DATAGRAM,
     CommandRefusedError,
     GcsClient,
     GcsError,
@@ -58,6 +61,7 @@ from gcs.tlog import LINK_TRUTH
 from protocols import px4_modes
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavMessage
+from protocols.signing import SIGNATURE_BYTES
 
 SETPOINT_RATE_HZ = 50.0
 GRID_MS = int(round(1000.0 / SETPOINT_RATE_HZ))  # 20: the setpoints' stamp grid
@@ -66,6 +70,9 @@ UPFRONT_MAX_SETPOINTS = 12_000  # the autopilot queues 20000 (autopilot.offboard
 # hold stamps included: a trajectory up to this size is sent ahead whole
 MAX_LEAD_S = 300.0  # sim s of setpoints kept ahead at most (15000: within the queue)
 MAX_SPEED = 2000.0  # sim s per wall s: no pair runs faster; a faster reading is not believed
+FENCE_TRIES = 8  # sends of the fence's datagram before t0 at most (20 % loss each way: a try
+# fails with probability 0.36, eight in a row once in ~3500 flights)
+FENCE_WALL_S = 0.5  # a fence try lasts at most this much wall time while the clock stands
 Check = Callable[[], None]
 
 
@@ -322,6 +329,17 @@ class SetpointStream:
         if frames:
             self.client.send_frames(frames)
 
+    def first_frames(self, n: int) -> list[bytes]:
+        """The frames of the first ``n`` trajectory setpoints (stamps ``t0, t0 + 20 ms, ...``),
+        encoded again: the same stamps and values as ``stream`` sent, so a copy that arrives
+        twice replaces its queued twin with itself."""
+        out = []
+        for k in range(min(n, self.n_sp + 1)):
+            sp = self.trajectory(k / SETPOINT_RATE_HZ)
+            out.append(self.client.position_target_frame(self.t0_ms + k * GRID_MS, sp.p_ned,
+                                                         sp.v_ned, sp.yaw, sp.yaw_rate))
+        return out
+
     def pump_flight(self) -> None:
         self.stream(math.inf if self.whole else self._upto_ms())
         if self.k > self.n_sp:
@@ -481,14 +499,44 @@ class _Flight:
 
     def fence(self) -> float:
         """5. Proof that the first trajectory setpoints arrived before t0; returns how late
-        they may have been (0: in time)."""
+        they may have been (0: in time).
+
+        The first setpoints that fit and MAV_CMD_REQUEST_MESSAGE go out in one datagram: its
+        ACK proves that datagram was handled, setpoints and all, and the requested message
+        that follows carries the autopilot's clock then. MAVLink has no ACK for setpoints, so
+        on a lossy link the datagram is resent, ``FENCE_TRIES`` times at most, spaced over the
+        first half of the margin (sim time, or ``FENCE_WALL_S`` of wall time while the clock
+        stands), until an ACK comes: a copy that arrives later is its own twin (same stamps).
+        None is sent past the half margin, so no copy can come after its stamps' time and
+        start the trajectory anew. Without an ACK by then the command alone goes on through
+        ``GcsClient.command``'s retries: the bound it gives is late (a warning)."""
         client, st = self.client, self.st
-        fence = _AfterAck(client, int(mav.MAV_CMD_REQUEST_MESSAGE))
-        t_sent = st.vehicle_time_s
-        client.request_message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, check=False)
-        self.timing.update(fence_sent_s=t_sent, fence_rtt_sim_s=client.last_command_latency[0],
-                           fence_rtt_wall_s=client.last_command_latency[1],
-                           fence_tries=client.last_command_tries)
+        cmd = int(mav.MAV_CMD_REQUEST_MESSAGE)
+        fence = _AfterAck(client, cmd)
+        half_margin_s = 0.5 * self.timing["margin_s"]
+        frames = self._fence_frames()
+        t_sent, w_sent = st.vehicle_time_s, time.monotonic()
+        tries, next_s, next_wall = 0, -math.inf, -math.inf
+        while (cmd not in client.ack_clock_s and tries < FENCE_TRIES
+               and st.vehicle_time_s < self.t0_s - half_margin_s):
+            if st.vehicle_time_s >= next_s or time.monotonic() >= next_wall:
+                client.send_frames(frames + [self._fence_command(tries)])
+                tries += 1
+                next_s = st.vehicle_time_s + half_margin_s / FENCE_TRIES
+                next_wall = time.monotonic() + FENCE_WALL_S
+            client.poll(0.002)
+            if self.opts.check is not None:
+                self.opts.check()
+        if cmd in client.ack_clock_s:
+            self.timing.update(fence_rtt_sim_s=st.vehicle_time_s - t_sent,
+                               fence_rtt_wall_s=time.monotonic() - w_sent)
+        else:
+            client.request_message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, check=False)
+            tries += client.last_command_tries
+            self.timing.update(fence_rtt_sim_s=client.last_command_latency[0],
+                               fence_rtt_wall_s=client.last_command_latency[1])
+        self.timing.update(fence_sent_s=t_sent, fence_tries=tries,
+                           fence_setpoints=len(frames))
         client.wait_until(lambda: fence.t_s is not None, 2.0)
         t_fence = fence.t_s if fence.t_s is not None else st.vehicle_time_s
         self.timing.update(t_fence_s=t_fence, fence_before_t0_s=self.t0_s - t_fence)
@@ -501,6 +549,24 @@ class _Flight:
         if not st.offboard and st.heartbeat_wall_s is not None:
             client.wait_until(lambda: st.offboard, 1.0)
         return max(late, 0.0)
+
+    def _fence_command(self, confirmation: int) -> bytes:
+        """MAV_CMD_REQUEST_MESSAGE LOCAL_POSITION_NED, the fence's command frame."""
+        c = self.client
+        return c.codec.pack(mav.MAVLink_command_long_message, c.target_system,
+                            c.target_component, mav.MAV_CMD_REQUEST_MESSAGE, confirmation,
+                            float(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED), 0.0, 0.0, 0.0, 0.0,
+                            0.0, 0.0)
+
+    def _fence_frames(self) -> list[bytes]:
+        """The first trajectory setpoints that fit in one datagram with the fence's command
+        (``GcsClient.send_frames`` packs frames into datagrams of ``MAX_DATAGRAM`` bytes;
+        each frame grows by a signature when the link is signed)."""
+        extra = SIGNATURE_BYTES if self.client.signing is not None else 0
+        room = MAX_DATAGRAM - (len(self._fence_command(0)) + extra)
+        frames = self.setpoints.first_frames(1)
+        each = len(frames[0]) + extra
+        return self.setpoints.first_frames(max(1, room // each))
 
     def fly_to_end(self) -> None:
         """6. Until t0 + duration, paced by the autopilot's clock (the pump streams)."""
