@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import socket
 import time
+from typing import Any
 
 import pytest
 
+import gcs.client
 from gcs.client import FLOW_REPORT_S, GcsClient
 from protocols import ports
 from protocols.dialect import eulerfl as mav
@@ -27,8 +29,24 @@ def _recv_all(sock: socket.socket) -> list[object]:
         out += codec.parse(data)
 
 
+class _Clock:
+    """``gcs.client``'s ``time`` with a wall clock that moves only when told (``now``): the
+    flow control's rate limit is checked on this clock, not on how fast the test runs."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+        self.sleep = time.sleep
+        self.time = time.time
+
+    def monotonic(self) -> float:
+        return self.now
+
+
 @pytest.mark.parametrize("lead_s", [0.5, 0.0])
-def test_client_reports_what_it_took_in_to_the_truth_link_peer(lead_s: float) -> None:
+def test_client_reports_what_it_took_in_to_the_truth_link_peer(
+        lead_s: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    clock = _Clock()
+    monkeypatch.setattr(gcs.client, "time", clock)
     n = find_free_instance()
     sim_truth = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the simulator's truth link
     ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the autopilot's API link
@@ -39,33 +57,45 @@ def test_client_reports_what_it_took_in_to_the_truth_link_peer(lead_s: float) ->
     with GcsClient(n, flow_lead_s=lead_s) as client:
         gcs_api = (ports.LOCALHOST, ports.api_remote_port(n))
         truth_port = (ports.LOCALHOST, ports.truth_port(n))
-        # the truth stream runs ahead (4.0 s); the autopilot's own streams are at 2.5 s
+        # the autopilot's own streams are at 2.5 s; the truth stream runs ahead (4.0 s) and
+        # comes second (the truth link's peer, where reports go, is known from it on)
+        ap.sendto(acodec.pack(mav.MAVLink_attitude_message, 2500, 0.0, 0.0, 0.0, 0.0,
+                              0.0, 0.0), gcs_api)
         sim_truth.sendto(tcodec.hil_state_quaternion(4_000_000, [1.0, 0.0, 0.0, 0.0],
                                                      [0.0] * 3, [0.0] * 3, [0.0] * 3,
                                                      [0.0, 0.0, -9.81]), truth_port)
-        ap.sendto(acodec.pack(mav.MAVLink_attitude_message, 2500, 0.0, 0.0, 0.0, 0.0, 0.0,
-                              0.0), gcs_api)
-        t = time.monotonic()
-        for _ in range(20):
+        deadline = time.monotonic() + 30.0  # (a bound on a failure only)
+        while ((client.state.vehicle_time_s != 4.0 or client.state.autopilot_time_s != 2.5)
+               and time.monotonic() < deadline):
             client.poll(0.01)
-        polled_s = time.monotonic() - t
         assert client.state.vehicle_time_s == pytest.approx(4.0)
         assert client.state.autopilot_time_s == pytest.approx(2.5)
-        got = [m for m in _recv_all(sim_truth)
-               if m.get_msgId() == mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED]  # type: ignore[attr-defined]
+        for _ in range(20):  # the clocks stand, the wall clock too: nothing new to say
+            client.poll(0.0)
+        got = _consumed(sim_truth)
         if lead_s == 0.0:
             assert got == []  # off: nothing sent
             return
-        assert got, "no SIM_CLOCK_CONSUMED"
-        # the autopilot's clock, not the truth's: what was taken in of what is recorded
-        assert got[-1].time_usec == 2_500_000  # type: ignore[attr-defined]
-        assert got[-1].lead_usec == 500_000  # type: ignore[attr-defined]
-        # only when it moves on, or every FLOW_REPORT_S: not at every poll
-        assert len(got) <= 2 + polled_s / FLOW_REPORT_S
+        # once, when the clock moved on: not at every poll
+        assert [(m.time_usec, m.lead_usec) for m in got] == [(2_500_000, 500_000)]
+        # the autopilot's clock, not the truth's: what was taken in of what is recorded; again
+        # once FLOW_REPORT_S of wall time passed, and only then
+        clock.now += 0.999 * FLOW_REPORT_S
+        client.poll(0.0)
+        assert _consumed(sim_truth) == []
+        clock.now += 0.002 * FLOW_REPORT_S
+        for _ in range(5):
+            client.poll(0.0)
+        assert [(m.time_usec, m.lead_usec) for m in _consumed(sim_truth)] == [
+            (2_500_000, 500_000)]
         client.end_flow_control()
-        end = [m for m in _recv_all(sim_truth)
-               if m.get_msgId() == mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED]  # type: ignore[attr-defined]
-        assert end and end[-1].lead_usec == 0  # type: ignore[attr-defined]
+        end = _consumed(sim_truth)
+        assert end and end[-1].lead_usec == 0
         assert client.flow_lead_s == 0.0
     ap.close()
     sim_truth.close()
+
+
+def _consumed(sock: socket.socket) -> list[Any]:
+    return [m for m in _recv_all(sock)
+            if m.get_msgId() == mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED]  # type: ignore[attr-defined]
