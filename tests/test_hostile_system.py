@@ -142,8 +142,10 @@ def test_1000_source_ports_then_ground_stations_are_still_served(pair: Pair) -> 
         s.sendto(hb, dest)  # a valid message from each of 1000 ports, which then close
         s.close()
         garbage.sendto(b"\xfd\x09not mavlink at all", dest)
-        if k % 50 == 49:
-            time.sleep(0.01)  # (the autopilot's socket buffer holds a few hundred)
+        if k % 50 == 49:  # the autopilot's socket buffer holds a few hundred: an ACK after
+            # each hundred datagrams says it took them in (one socket, in order)
+            assert pair.command(M.MAV_CMD_REQUEST_MESSAGE,
+                                float(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)) is not None
     # the ground station on the default port: commands and parameters answered
     assert pair.command(M.MAV_CMD_REQUEST_MESSAGE,
                         float(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)) == M.MAV_RESULT_ACCEPTED
@@ -163,11 +165,28 @@ def test_1000_source_ports_then_ground_stations_are_still_served(pair: Pair) -> 
                                    M.MAV_STATE_ACTIVE)
             got = new.recv_match(type="ATTITUDE", blocking=True, timeout=0.5)
         assert got is not None, "a new ground station got no telemetry"
+        # the sender of garbage never joined: it speaks again; the new ground station's
+        # command after it is answered (the garbage was taken in), then three more ATTITUDEs
+        # come, from later passes of the autopilot's loop: a peer would have been sent
+        # those too, so its socket holds nothing (an order of events, not a wait)
+        garbage.sendto(b"\xfd\x09not mavlink at all", dest)
+        ack = None
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and ack is None:
+            new.mav.command_long_send(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                      float(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION), 0, 0, 0, 0,
+                                      0, 0)
+            ack = new.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+        assert ack is not None, "the new ground station's command was not answered"
+        attitudes = 0
+        while time.monotonic() < deadline and attitudes < 3:
+            if new.recv_match(type="ATTITUDE", blocking=True, timeout=0.5) is not None:
+                attitudes += 1
+        assert attitudes == 3
     finally:
         new.close()
-    # the sender of garbage never joined: no telemetry for it
-    garbage.settimeout(2.0)
-    with pytest.raises(TimeoutError):
+    garbage.setblocking(False)
+    with pytest.raises(BlockingIOError):
         garbage.recv(65535)
     garbage.close()
     assert pair.ap.poll() is None
