@@ -436,14 +436,18 @@ def test_fly_resends_the_first_setpoints_with_the_fence_until_answered_before_t0
     the vehicle has them before t0 and the fence proves it (no late start). (Before, the
     setpoints were sent once and the fence alone retried, 0.5 s later: a lost setpoint
     datagram went unseen, a lost ACK reported a late start.)"""
-    seen: dict[str, int] = {"t0_ms": -1, "dropped": 0}
+    seen: dict[str, int] = {"t0_ms": -1, "dropped": 0, "together": 0}
 
     def drop_datagram(msgs: list[Any]) -> bool:
         stamps = _trajectory_stamps_ms(msgs)
-        if lost != "setpoints" or not stamps:
+        if not stamps:
             return False
         if seen["t0_ms"] < 0:
             seen["t0_ms"] = min(stamps)  # the first trajectory setpoint: t0
+        if seen["t0_ms"] in stamps and msgs[-1].get_type() == "COMMAND_LONG":
+            seen["together"] += 1  # the fence: its command after the setpoints it proves
+        if lost != "setpoints":
+            return False
         if seen["t0_ms"] in stamps and seen["dropped"] < 2:
             seen["dropped"] += 1
             return True
@@ -464,7 +468,7 @@ def test_fly_resends_the_first_setpoints_with_the_fence_until_answered_before_t0
                                                 land_timeout_s=5.0))
         assert seen["dropped"] == (2 if lost == "setpoints" else 1)
         assert out.late_start_s == 0.0 and out.landed and not out.warnings, out.warnings
-        assert out.timing["fence_tries"] >= 2
+        assert out.timing["fence_tries"] >= 2 and seen["together"] == out.timing["fence_tries"]
         assert (mav.MAV_CMD_REQUEST_MESSAGE, 1) in ap.commands  # the second try, answered
         stamps = sorted({s[0] for s in ap.trajectory_setpoints})
         t0_us = round(out.t0_s * 1e6)

@@ -564,9 +564,13 @@ class _Flight:
         each frame grows by a signature when the link is signed)."""
         extra = SIGNATURE_BYTES if self.client.signing is not None else 0
         room = MAX_DATAGRAM - (len(self._fence_command(0)) + extra)
-        frames = self.setpoints.first_frames(1)
-        each = len(frames[0]) + extra
-        return self.setpoints.first_frames(max(1, room // each))
+        frames: list[bytes] = []
+        for f in self.setpoints.first_frames(MAX_DATAGRAM // 16):  # (MAVLink 2 trims zeros)
+            if frames and len(f) + extra > room:
+                break
+            frames.append(f)
+            room -= len(f) + extra
+        return frames
 
     def fly_to_end(self) -> None:
         """6. Until t0 + duration, paced by the autopilot's clock (the pump streams)."""
