@@ -109,12 +109,14 @@ def test_setpoint_x_3e38_is_refused_and_the_autopilot_keeps_answering(pair: Pair
     for _ in range(3):
         pair.setpoint(3e38)
     # 20 s of the autopilot's clock later (20 HEARTBEATs) still alive and answering (it was
-    # not: OverflowError in its telemetry), and it said why
+    # not: OverflowError in its telemetry), and it said why; a good setpoint with every beat
+    # keeps offboard (COM_OF_LOSS_T), however fast the pair runs
     pair.mark()
     beats = 0
     while beats < 20 and pair.wait(lambda m: m.get_type() == "HEARTBEAT") is not None:
         beats += 1
         pair.seen = [m for m in pair.seen if m.get_type() != "HEARTBEAT"]
+        pair.setpoint(0.0)
     err = "" if pair.ap.poll() is None or pair.ap.stderr is None else pair.ap.stderr.read()
     assert beats == 20, err[-2000:]
     r = pair.command(M.MAV_CMD_REQUEST_MESSAGE, float(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
@@ -124,7 +126,8 @@ def test_setpoint_x_3e38_is_refused_and_the_autopilot_keeps_answering(pair: Pair
     assert st is not None and "EFL_SP_MAX_HOR" in st.text
     # still in offboard on the last good setpoint
     pair.mark()
-    lp = pair.wait(lambda m: m.get_type() == "POSITION_TARGET_LOCAL_NED")
+    lp = pair.wait(lambda m: m.get_type() == "POSITION_TARGET_LOCAL_NED",
+                   resend=lambda: pair.setpoint(0.0))
     assert lp is not None and abs(lp.x) < 1.0
     assert pair.ap.poll() is None
 
