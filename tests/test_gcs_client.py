@@ -34,6 +34,7 @@ from gcs.lab.flight import (
     FlyOptions,
     SetpointStream,
     SpeedMeter,
+    _Flight,
     fly,
 )
 from gcs.lab.scenarios import FLOWN_FIELDS, FlightSpec
@@ -51,6 +52,7 @@ from protocols import ports
 from protocols.dialect import eulerfl as mav
 from protocols.kinematics import quat_wxyz_from_ypr
 from protocols.mavlink import MavCodec
+from protocols.signing import Signing
 
 
 class FakeAutopilot(threading.Thread):
@@ -476,6 +478,32 @@ def test_fly_resends_the_first_setpoints_with_the_fence_until_answered_before_t0
         assert stamps[:len(first)] == first  # t0 and the first ones after it arrived
     finally:
         ap.stop()
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_fence_is_one_datagram_with_its_command_last(signed: bool) -> None:
+    """The fence's setpoints and command fit one datagram as ``send_frames`` packs them,
+    signed or not (a signature adds 13 bytes to every frame)."""
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind((ports.LOCALHOST, 0))
+    sink.settimeout(5.0)
+    signing = Signing(bytes(range(1, 33)), time.time) if signed else None
+    with GcsClient(0, truth=False, api_port=0, autopilot_addr=sink.getsockname(),
+                   signing=signing) as c:
+        flight = _Flight(c, _spec(1.0), FlyOptions())
+        flight.setpoints.t0_ms = 1000
+        frames = flight._fence_frames()
+        c.send_frames([*frames, flight._fence_command(0)])
+        data = sink.recv(65535)
+        sink.setblocking(False)
+        with pytest.raises(BlockingIOError):
+            sink.recv(65535)  # nothing in a second datagram
+    msgs = MavCodec(1, 1).parse(data)
+    assert [m.get_type() for m in msgs] == ["SET_POSITION_TARGET_LOCAL_NED"] * len(frames) + [
+        "COMMAND_LONG"]
+    assert [m.time_boot_ms for m in msgs[:-1]] == [1000 + 20 * k for k in range(len(frames))]
+    assert len(frames) == (17 if signed else 20)
+    sink.close()
 
 
 def test_fly_offboard_denied_is_a_flight_error(instance: int) -> None:
