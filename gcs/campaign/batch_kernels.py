@@ -141,37 +141,42 @@ def fly_fleet(fleet: Fleet, tally: Tally, trace: Trace, ix: TelIndex) -> None:
 
 @njit(cache=True)
 def fly_one(i: int, f: Fleet, out: Tally, tr: Trace, ix: TelIndex) -> None:
-    """Vehicle ``i``'s whole flight (the module docstring's steps)."""
-    buf, prm = f.plant_buf[i], f.plant_prm[i]
-    par, st, tel, u, foh = f.par[i], f.st[i], f.tel[i], f.u[i], f.foh[i]
-    ws, obs_x, meas = f.mix_ws[i], f.obs_x[i], f.meas[i]
-    sp_p, sp_v = f.sp[i, 0:3], f.sp[i, 3:6]
+    """Vehicle ``i``'s whole flight (the module docstring's steps), on copies of its rows that
+    only this call holds (``_Own``), written back at the end."""
+    o = _own(i, f, out, ix)
+    buf, prm, cmd = o.plant_buf, o.plant_prm, o.mix_ws[WS_ROTOR_CMD:WS_ROTOR_CMD + 4]
+    sp_p, sp_v = o.sp[0:3], o.sp[3:6]
     p, v, omega = buf[0:3], buf[3:6], buf[10:13]
     ypr, ypr_rate = buf[OUT_YPR:OUT_YPR + 3], buf[OUT_YPR_RATE:OUT_YPR_RATE + 3]
-    key, sigma, mz = f.noise_key[i], f.noise_sigma[i], f.measured[i]
+    mz = o.measured
     m_ypr, m_ypr_rate = mz[mn.OUT_YPR:mn.OUT_YPR + 3], mz[mn.OUT_YPR_RATE:mn.OUT_YPR_RATE + 3]
-    cmd = ws[WS_ROTOR_CMD:WS_ROTOR_CMD + 4]
-    dt, n_steps, decim, code = f.dt[i], f.n_steps[i], f.decim[i], f.trajectory[i]
+    key, dt, n_steps, decim, code = f.noise_key[i], f.dt[i], f.n_steps[i], f.decim[i], \
+        f.trajectory[i]
     inv_mass, t_fin = f.inv_mass[i], f.t_final_from[i]
-    row = tr.row0[i]
+    row, tr_decim = tr.row0[i], tr.decim[i]
     status = RAN
-    ticks = 0
+    ticks = rows = traced = 0
+    t_end = 0.0
     for k in range(n_steps + 1):
         t = k * dt
         yaw = named_setpoint(code, t, sp_p, sp_v)
-        mn.measure(key, k, sigma, ypr, ypr_rate, p[2], v[2], mz)
-        flags = euler_fl_core_tick(meas, m_ypr, m_ypr_rate, omega, mz[mn.OUT_Z], mz[mn.OUT_VZ],
-                                   sp_p, yaw, sp_v, 0.0, dt, foh, par, st, tel, u, ws, obs_x,
-                                   inv_mass, p, v, 1)
+        mn.measure(key, k, o.noise_sigma, ypr, ypr_rate, p[2], v[2], mz)
+        flags = euler_fl_core_tick(o.meas, m_ypr, m_ypr_rate, omega, mz[mn.OUT_Z],
+                                   mz[mn.OUT_VZ], sp_p, yaw, sp_v, 0.0, dt, o.foh, o.par, o.st,
+                                   o.tel, o.u, o.mix_ws, o.obs_x, inv_mass, p, v, 1)
         if flags < 0:
             status = NONFINITE
             break
         if k % decim == 0 or k == n_steps:
-            _tally_row(i, t, t_fin, buf, tel, meas, ix, out)
-        if row >= 0 and (k % tr.decim[i] == 0 or k == n_steps):
-            _trace_row(tr.table[row], t, buf, m_ypr, tel, meas, ws, f.wind_true_frd[i], ix)
+            _tally_row(t >= t_fin, buf, o.tel, o.meas, o.ix, o.sq, o.sq_comp, o.max_final,
+                       o.max_obs, o.final_obs)
+            rows += 1
+            t_end = t
+        if row >= 0 and (k % tr_decim == 0 or k == n_steps):
+            _trace_row(tr.table[row], t, buf, m_ypr, o.tel, o.meas, o.mix_ws, o.wind_true_frd,
+                       o.ix)
             row += 1
-            out.trace_rows[i] += 1
+            traced += 1
         if k == n_steps:
             break
         step_kernel(buf, cmd, dt, True, prm)
@@ -182,8 +187,72 @@ def fly_one(i: int, f: Fleet, out: Tally, tr: Trace, ix: TelIndex) -> None:
         if not _finite(buf[:STATE_SIZE]):
             status = NONFINITE
             break
+    _give_back(i, o, f, out)
+    out.rows[i] += rows
+    if rows:
+        out.t_end[i] = t_end
+    out.trace_rows[i] += traced
     out.ticks[i] = ticks
     out.status[i] = status
+
+
+class _Own(NamedTuple):
+    """One vehicle's rows of ``Fleet`` and ``Tally`` and the shared ``TelIndex``, copied into
+    arrays of their own: a view of a shared array takes a reference on that array's one
+    counter, which every thread would then update at each of the kernels' many views
+    (``fly_fleet``'s threads stalled on it); copies give each flight counters of its own."""
+
+    plant_buf: F64Array
+    plant_prm: F64Array
+    par: F64Array
+    st: F64Array
+    tel: F64Array
+    u: F64Array
+    foh: F64Array
+    mix_ws: F64Array
+    obs_x: F64Array
+    meas: F64Array
+    sp: F64Array
+    noise_sigma: F64Array
+    measured: F64Array
+    wind_true_frd: F64Array
+    sq: F64Array
+    sq_comp: F64Array
+    max_final: F64Array
+    max_obs: F64Array
+    final_obs: F64Array
+    ix: TelIndex
+
+
+@njit(cache=True)
+def _own(i: int, f: Fleet, out: Tally, ix: TelIndex) -> _Own:
+    return _Own(f.plant_buf[i].copy(), f.plant_prm[i].copy(), f.par[i].copy(), f.st[i].copy(),
+                f.tel[i].copy(), f.u[i].copy(), f.foh[i].copy(), f.mix_ws[i].copy(),
+                f.obs_x[i].copy(), f.meas[i].copy(), f.sp[i].copy(), f.noise_sigma[i].copy(),
+                f.measured[i].copy(), f.wind_true_frd[i].copy(), out.sq[i].copy(),
+                out.sq_comp[i].copy(), out.max_final[i].copy(), out.max_obs[i].copy(),
+                out.final_obs[i].copy(),
+                TelIndex(ix.ref_p_ned.copy(), ix.ypr_desired.copy(), ix.u.copy(),
+                         ix.wind_est_frd.copy(), ix.s.copy(), ix.obs_belief.copy()))
+
+
+@njit(cache=True)
+def _give_back(i: int, o: _Own, f: Fleet, out: Tally) -> None:
+    """The flown state and the tallies back into vehicle ``i``'s rows."""
+    f.plant_buf[i] = o.plant_buf
+    f.st[i] = o.st
+    f.tel[i] = o.tel
+    f.u[i] = o.u
+    f.mix_ws[i] = o.mix_ws
+    f.obs_x[i] = o.obs_x
+    f.meas[i] = o.meas
+    f.sp[i] = o.sp
+    f.measured[i] = o.measured
+    out.sq[i] = o.sq
+    out.sq_comp[i] = o.sq_comp
+    out.max_final[i] = o.max_final
+    out.max_obs[i] = o.max_obs
+    out.final_obs[i] = o.final_obs
 
 
 @njit(cache=True)
@@ -213,25 +282,24 @@ def _add(total: F64Array, comp: F64Array, j: int, x: float) -> None:
 
 
 @njit(cache=True)
-def _tally_row(i: int, t: float, t_fin: float, buf: F64Array, tel: F64Array, meas: F64Array,
-               ix: TelIndex, out: Tally) -> None:
-    """Add one log row's quantities (``gcs.flightlog.SUMMARY_QUANTITIES``) to vehicle ``i``."""
-    final = t >= t_fin
+def _tally_row(final: bool, buf: F64Array, tel: F64Array, meas: F64Array, ix: TelIndex,
+               sq: F64Array, sq_comp: F64Array, max_final: F64Array, max_obs: F64Array,
+               final_obs: F64Array) -> None:
+    """Add one log row's quantities (``gcs.flightlog.SUMMARY_QUANTITIES``) to a vehicle's
+    ``Tally`` rows (``final``: the row is in the last-10-s window)."""
     for j in range(ERROR_QUANTITIES):
         if j < 3:
             e = _wrap(tel[ix.ypr_desired[j]] - buf[OUT_YPR + j])
         else:
             e = tel[ix.ref_p_ned[j - 3]] - buf[j - 3]
-        _add(out.sq[i], out.sq_comp[i], j, e * e)
+        _add(sq, sq_comp, j, e * e)
         if final:
-            out.max_final[i, j] = max(out.max_final[i, j], abs(e))
+            max_final[j] = max(max_final[j], abs(e))
     for j in range(OBSERVER_QUANTITIES):
         e = meas[ix.obs_belief[j]] - buf[j]
-        _add(out.sq[i], out.sq_comp[i], ERROR_QUANTITIES + j, e * e)
-        out.max_obs[i, j] = max(out.max_obs[i, j], abs(e))
-        out.final_obs[i, j] = e
-    out.rows[i] += 1
-    out.t_end[i] = t
+        _add(sq, sq_comp, ERROR_QUANTITIES + j, e * e)
+        max_obs[j] = max(max_obs[j], abs(e))
+        final_obs[j] = e
 
 
 @njit(cache=True)
