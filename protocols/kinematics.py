@@ -200,11 +200,16 @@ def ypr_from_quat_wxyz_rows(q: F64Array) -> F64Array:
 
 
 @njit(cache=True, inline="always")
+def R_ned_frd_e3_from_wxyz(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``R_ned_frd_e3_from_quat_wxyz`` of the quaternion's four components as scalars."""
+    return 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
+
+
+@njit(cache=True, inline="always")
 def R_ned_frd_e3_from_quat_wxyz(q: F64Array) -> tuple[float, float, float]:
     """The third column of ``R_ned_frd_from_quat_wxyz(q)`` (the body z axis in NED), as
     scalars."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
+    return R_ned_frd_e3_from_wxyz(q[0], q[1], q[2], q[3])
 
 
 @njit(cache=True)
@@ -228,16 +233,21 @@ def R_ned_frd_from_quat_wxyz(q: F64Array) -> F64Array:
     return R
 
 
+@njit(cache=True, inline="always")
+def quat_wxyz_derivative_scalars(w: float, x: float, y: float, z: float, p: float, qq: float,
+                                 r: float) -> tuple[float, float, float, float]:
+    """``quat_wxyz_derivative`` of scalars: the quaternion (w, x, y, z) and the body rates
+    (p, q, r) rad/s FRD, for kernels that keep their state in one flat array."""
+    return (0.5 * (-x * p - y * qq - z * r), 0.5 * (w * p + y * r - z * qq),
+            0.5 * (w * qq + z * p - x * r), 0.5 * (w * r + x * qq - y * p))
+
+
 @njit(cache=True)
 def quat_wxyz_derivative_into(q: F64Array, omega_frd: F64Array, out: F64Array) -> None:
     """``out[:] = quat_wxyz_derivative(q, omega_frd)`` without allocating (``out`` may be a
     slice of a larger array, e.g. a state derivative)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    p, qq, r = omega_frd[0], omega_frd[1], omega_frd[2]
-    out[0] = 0.5 * (-x * p - y * qq - z * r)
-    out[1] = 0.5 * (w * p + y * r - z * qq)
-    out[2] = 0.5 * (w * qq + z * p - x * r)
-    out[3] = 0.5 * (w * r + x * qq - y * p)
+    out[0], out[1], out[2], out[3] = quat_wxyz_derivative_scalars(
+        q[0], q[1], q[2], q[3], omega_frd[0], omega_frd[1], omega_frd[2])
 
 
 @njit(cache=True)

@@ -64,9 +64,9 @@ from numba import njit
 
 from protocols.kinematics import (
     N_from_ypr_into,
-    R_ned_frd_e3_from_quat_wxyz,
+    R_ned_frd_e3_from_wxyz,
     R_ned_frd_from_quat_wxyz_into,
-    quat_wxyz_derivative_into,
+    quat_wxyz_derivative_scalars,
     quat_wxyz_from_ypr,
     ypr_from_quat_wxyz_into,
 )
@@ -254,118 +254,122 @@ def _vec(name: str, value: object, n: int) -> F64Array:
 # --------------------------------------------------------------------------------------------
 
 
-@njit(cache=True)
-def _derivative(x: F64Array, w_cmd: F64Array, prm: F64Array, dx: F64Array, wrench: F64Array
-                ) -> None:
-    """Write ``dx = f(x)`` for the held rotor-speed command; ``wrench = [u1, tau_frd]``."""
+@njit(cache=True, inline="always")
+def _derivative(buf: F64Array, xo: int, dxo: int, prm: F64Array) -> None:
+    """Write ``dx = f(x)`` for the held rotor-speed command (``buf[_S_WCMD:]``): the state ``x``
+    at ``buf[xo:xo + 17]``, ``dx`` into ``buf[dxo:dxo + 17]``, the wrench ``[u1, tau_frd]``
+    into ``buf[_S_WRENCH:]``. Offsets into the one buffer, not views of it: a view costs a
+    reference count update on the buffer, and this runs four times per substep."""
     # Thrust direction: third column of R for the normalized quaternion (RK4 stages are slightly
     # off the unit sphere). Off the diagonal's constant 1, every entry of R is quadratic in q,
     # so R(q/|q|)[:, 2] = (R(q)[:, 2] - e3) / |q|^2 + e3 (no normalized copy needed).
-    R02, R12, R22 = R_ned_frd_e3_from_quat_wxyz(x[6:10])
-    inv_n2 = 1.0 / (x[6] ** 2 + x[7] ** 2 + x[8] ** 2 + x[9] ** 2)
+    qw, qx, qy, qz = buf[xo + 6], buf[xo + 7], buf[xo + 8], buf[xo + 9]
+    R02, R12, R22 = R_ned_frd_e3_from_wxyz(qw, qx, qy, qz)
+    inv_n2 = 1.0 / (qw ** 2 + qx ** 2 + qy ** 2 + qz ** 2)
     r02 = R02 * inv_n2
     r12 = R12 * inv_n2
     r22 = (R22 - 1.0) * inv_n2 + 1.0
 
     # Rotor thrusts T_i = k_f w_i^2 -> [u1, tau_x, tau_y, tau_z] = B @ T (protocols.layout),
-    # summed rotor by rotor in scalars (the arrays all alias one buffer).
+    # summed rotor by rotor in scalars.
     kf = prm[_P_KF]
     u1 = tx = ty = tz = 0.0
     for i in range(4):
-        t_i = kf * x[13 + i] * x[13 + i]
+        t_i = kf * buf[xo + 13 + i] * buf[xo + 13 + i]
         u1 += prm[_P_B + i] * t_i
         tx += prm[_P_B + 4 + i] * t_i
         ty += prm[_P_B + 8 + i] * t_i
         tz += prm[_P_B + 12 + i] * t_i
-    wrench[0], wrench[1], wrench[2], wrench[3] = u1, tx, ty, tz
+    buf[_S_WRENCH] = u1
+    buf[_S_WRENCH + 1] = tx
+    buf[_S_WRENCH + 2] = ty
+    buf[_S_WRENCH + 3] = tz
 
     # Aerodynamics from the air-relative velocity W = v - wind.
-    wx = x[3] - prm[_P_WIND]
-    wy = x[4] - prm[_P_WIND + 1]
-    wz = x[5] - prm[_P_WIND + 2]
+    vx, vy, vz = buf[xo + 3], buf[xo + 4], buf[xo + 5]
+    wx = vx - prm[_P_WIND]
+    wy = vy - prm[_P_WIND + 1]
+    wz = vz - prm[_P_WIND + 2]
     w2 = wx * wx + wy * wy + wz * wz
     wn = math.sqrt(w2)
     half_rho = 0.5 * prm[_P_RHO]
 
     # (2), (3), (4): thrust along -z body, i.e. -u1 R[:, 2] in NED.
     m = prm[_P_MASS]
-    dx[0] = x[3]
-    dx[1] = x[4]
-    dx[2] = x[5]
-    dx[3] = (-r02 * u1 - half_rho * prm[_P_CF] * wn * wx) / m
-    dx[4] = (-r12 * u1 - half_rho * prm[_P_CF + 1] * wn * wy) / m
-    dx[5] = prm[_P_G] + (-r22 * u1 - half_rho * prm[_P_CF + 2] * wn * wz) / m
+    ax = (-r02 * u1 - half_rho * prm[_P_CF] * wn * wx) / m
+    ay = (-r12 * u1 - half_rho * prm[_P_CF + 1] * wn * wy) / m
+    az = prm[_P_G] + (-r22 * u1 - half_rho * prm[_P_CF + 2] * wn * wz) / m
     kd = prm[_P_KD]
     if kd > 0.0:
         # Rotor drag: -k_d sum(w_i) times W's part in the rotor plane (W - (r3 . W) r3).
-        c = kd * (abs(x[13]) + abs(x[14]) + abs(x[15]) + abs(x[16])) / m
+        c = kd * (abs(buf[xo + 13]) + abs(buf[xo + 14]) + abs(buf[xo + 15])
+                  + abs(buf[xo + 16])) / m
         w3 = r02 * wx + r12 * wy + r22 * wz
-        dx[3] -= c * (wx - w3 * r02)
-        dx[4] -= c * (wy - w3 * r12)
-        dx[5] -= c * (wz - w3 * r22)
+        ax -= c * (wx - w3 * r02)
+        ay -= c * (wy - w3 * r12)
+        az -= c * (wz - w3 * r22)
+    buf[dxo] = vx
+    buf[dxo + 1] = vy
+    buf[dxo + 2] = vz
+    buf[dxo + 3] = ax
+    buf[dxo + 4] = ay
+    buf[dxo + 5] = az
 
     # (1) in quaternion form.
-    quat_wxyz_derivative_into(x[6:10], x[10:13], dx[6:10])
+    p, q, r = buf[xo + 10], buf[xo + 11], buf[xo + 12]
+    buf[dxo + 6], buf[dxo + 7], buf[dxo + 8], buf[dxo + 9] = quat_wxyz_derivative_scalars(
+        qw, qx, qy, qz, p, q, r)
 
     # (3): J omega_dot = -omega x (J omega) + tau, written out for diagonal J.
     ix, iy, iz = prm[_P_INERTIA], prm[_P_INERTIA + 1], prm[_P_INERTIA + 2]
-    p, q, r = x[10], x[11], x[12]
     ap = half_rho * prm[_P_CM] * w2 + prm[_P_DIST]
     aq = half_rho * prm[_P_CM + 1] * w2 + prm[_P_DIST + 1]
     ar = half_rho * prm[_P_CM + 2] * w2 + prm[_P_DIST + 2]
-    dx[10] = ((iy - iz) * q * r + tx + ap) / ix
-    dx[11] = ((iz - ix) * r * p + ty + aq) / iy
-    dx[12] = ((ix - iy) * p * q + tz + ar) / iz
+    buf[dxo + 10] = ((iy - iz) * q * r + tx + ap) / ix
+    buf[dxo + 11] = ((iz - ix) * r * p + ty + aq) / iy
+    buf[dxo + 12] = ((ix - iy) * p * q + tz + ar) / iz
 
     # First-order motor lag (the speed is set directly when there is none).
     tau_m = prm[_P_TAU_MOTOR]
     for i in range(4):
-        dx[13 + i] = (w_cmd[i] - x[13 + i]) / tau_m if tau_m > 0.0 else 0.0
+        buf[dxo + 13 + i] = (buf[_S_WCMD + i] - buf[xo + 13 + i]) / tau_m if tau_m > 0.0 else 0.0
 
 
-@njit(cache=True)
-def _rk4_from_k1(
-    x: F64Array,
-    w_cmd: F64Array,
-    h: float,
-    prm: F64Array,
-    k1: F64Array,
-    k2: F64Array,
-    k3: F64Array,
-    k4: F64Array,
-    xs: F64Array,
-    wrench: F64Array,
-) -> None:
-    """One classical RK4 step of ``x`` (17,) in place, ``k1 = f(x)`` already evaluated; the
-    quaternion is renormalized afterwards."""
+@njit(cache=True, inline="always")
+def _rk4_from_k1(buf: F64Array, h: float, prm: F64Array) -> None:
+    """One classical RK4 step of the state ``buf[:17]`` in place, ``k1 = f(x)`` already in
+    ``buf[_S_K1:]`` (the stages and the trial state in the buffer's scratch); the quaternion is
+    renormalized afterwards."""
     for j in range(STATE_SIZE):
-        xs[j] = x[j] + 0.5 * h * k1[j]
-    _derivative(xs, w_cmd, prm, k2, wrench)
+        buf[_S_XS + j] = buf[j] + 0.5 * h * buf[_S_K1 + j]
+    _derivative(buf, _S_XS, _S_K2, prm)
     for j in range(STATE_SIZE):
-        xs[j] = x[j] + 0.5 * h * k2[j]
-    _derivative(xs, w_cmd, prm, k3, wrench)
+        buf[_S_XS + j] = buf[j] + 0.5 * h * buf[_S_K2 + j]
+    _derivative(buf, _S_XS, _S_K3, prm)
     for j in range(STATE_SIZE):
-        xs[j] = x[j] + h * k3[j]
-    _derivative(xs, w_cmd, prm, k4, wrench)
+        buf[_S_XS + j] = buf[j] + h * buf[_S_K3 + j]
+    _derivative(buf, _S_XS, _S_K4, prm)
     for j in range(STATE_SIZE):
-        x[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-    qn = math.sqrt(x[6] ** 2 + x[7] ** 2 + x[8] ** 2 + x[9] ** 2)
+        buf[j] += h / 6.0 * (buf[_S_K1 + j] + 2.0 * buf[_S_K2 + j] + 2.0 * buf[_S_K3 + j]
+                             + buf[_S_K4 + j])
+    qn = math.sqrt(buf[6] ** 2 + buf[7] ** 2 + buf[8] ** 2 + buf[9] ** 2)
     for j in range(6, 10):
-        x[j] /= qn
+        buf[j] /= qn
 
 
 @njit(cache=True)
-def _outputs(buf: F64Array, w_cmd: F64Array, prm: F64Array, dx: F64Array, wrench: F64Array) -> None:
-    """Fill the output slots of ``buf`` at its current state."""
+def _outputs(buf: F64Array, prm: F64Array) -> None:
+    """Fill the output slots of ``buf`` at its current state (rotor command in
+    ``buf[_S_WCMD:]``)."""
     x = buf[:STATE_SIZE]
     R = buf[_S_R : _S_R + 9].reshape((3, 3))
-    _derivative(x, w_cmd, prm, dx, wrench)
-    buf[OUT_THRUST] = wrench[0]
+    _derivative(buf, 0, _S_K1, prm)
+    buf[OUT_THRUST] = buf[_S_WRENCH]
     for j in range(3):
-        buf[OUT_TORQUE + j] = wrench[1 + j]
+        buf[OUT_TORQUE + j] = buf[_S_WRENCH + 1 + j]
     held = buf[MODE_ON_GROUND] != 0.0 or buf[MODE_CRASHED] != 0.0
     for j in range(3):
-        buf[OUT_ACCEL_NED + j] = 0.0 if held else dx[3 + j]
+        buf[OUT_ACCEL_NED + j] = 0.0 if held else buf[_S_K1 + 3 + j]
     R_ned_frd_from_quat_wxyz_into(x[6:10], R)
     fx = buf[OUT_ACCEL_NED]
     fy = buf[OUT_ACCEL_NED + 1]
@@ -380,61 +384,54 @@ def _outputs(buf: F64Array, w_cmd: F64Array, prm: F64Array, dx: F64Array, wrench
     mat3_vec_into(R, x[10:13], buf[OUT_YPR_RATE : OUT_YPR_RATE + 3])
 
 
-@njit(cache=True)
-def _speed_command(cmd: F64Array, armed: bool, prm: F64Array, w_cmd: F64Array) -> None:
-    """Commanded rotor speeds, rad/s: exactly ``protocols.layout.rotor_speed_from_command``
-    (``clip(cmd * max_speed, min_speed, max_speed)``, a test pins the equality), 0 disarmed."""
+@njit(cache=True, inline="always")
+def _speed_command(cmd: F64Array, armed: bool, prm: F64Array, buf: F64Array) -> None:
+    """Commanded rotor speeds, rad/s, into ``buf[_S_WCMD:]``: exactly
+    ``protocols.layout.rotor_speed_from_command`` (``clip(cmd * max_speed, min_speed,
+    max_speed)``, a test pins the equality), 0 disarmed."""
     mx = prm[_P_MAX_SPEED]
     mn = prm[_P_MIN_SPEED]
     for i in range(4):
-        w_cmd[i] = min(max(cmd[i] * mx, mn), mx) if armed else 0.0
+        buf[_S_WCMD + i] = min(max(cmd[i] * mx, mn), mx) if armed else 0.0
 
 
 @njit(cache=True)
-def _integrate(buf: F64Array, w_cmd: F64Array, n_sub: int, h: float, prm: F64Array) -> None:
-    """Advance one vehicle by ``n_sub`` RK4 substeps of ``h`` s with the rotor command held."""
-    x = buf[:STATE_SIZE]
-    k1 = buf[_S_K1 : _S_K1 + STATE_SIZE]
-    k2 = buf[_S_K2 : _S_K2 + STATE_SIZE]
-    k3 = buf[_S_K3 : _S_K3 + STATE_SIZE]
-    k4 = buf[_S_K4 : _S_K4 + STATE_SIZE]
-    xs = buf[_S_XS : _S_XS + STATE_SIZE]
-    body = buf[_S_BODY : _S_BODY + 13]
-    wrench = buf[_S_WRENCH : _S_WRENCH + 4]
+def _integrate(buf: F64Array, n_sub: int, h: float, prm: F64Array) -> None:
+    """Advance one vehicle by ``n_sub`` RK4 substeps of ``h`` s with the rotor command
+    (``buf[_S_WCMD:]``) held."""
     ground = prm[_P_GROUND] != 0.0
     gz = prm[_P_GROUND_Z]
     if buf[MODE_CRASHED] == 0.0 and prm[_P_TAU_MOTOR] <= 0.0:
         for i in range(4):
-            x[13 + i] = w_cmd[i]  # no motor lag: the rotors follow the command at once
-    dv = buf[OUT_CONTACT_DV : OUT_CONTACT_DV + 3]
+            buf[13 + i] = buf[_S_WCMD + i]  # no motor lag: the rotors follow the command at once
     for j in range(3):
-        dv[j] = x[3 + j]  # (the step's initial velocity until the end of the step)
+        buf[OUT_CONTACT_DV + j] = buf[3 + j]  # (the step's initial velocity until its end)
     contact = False
     for _ in range(n_sub):
         if buf[MODE_CRASHED] != 0.0:
             break
-        _derivative(x, w_cmd, prm, k1, wrench)
+        _derivative(buf, 0, _S_K1, prm)
         if buf[MODE_ON_GROUND] != 0.0:
-            if k1[5] < 0.0:
+            if buf[_S_K1 + 5] < 0.0:
                 buf[MODE_ON_GROUND] = 0.0  # net force points up: lift off in this substep
             else:
                 # Resting: the ground holds the body; only the rotor speeds evolve.
                 for j in range(13):
-                    body[j] = x[j]
-                _rk4_from_k1(x, w_cmd, h, prm, k1, k2, k3, k4, xs, wrench)
+                    buf[_S_BODY + j] = buf[j]
+                _rk4_from_k1(buf, h, prm)
                 for j in range(13):
-                    x[j] = body[j]
+                    buf[j] = buf[_S_BODY + j]
                 continue
-        _rk4_from_k1(x, w_cmd, h, prm, k1, k2, k3, k4, xs, wrench)
+        _rk4_from_k1(buf, h, prm)
         # Touchdown: the substep ended on or below the ground plane (moving down onto it).
-        if ground and (x[2] > gz or (x[2] == gz and x[5] >= 0.0)):
-            vz = x[5]
-            cos_tilt = 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8])  # R[2, 2]
-            x[2] = gz
+        if ground and (buf[2] > gz or (buf[2] == gz and buf[5] >= 0.0)):
+            vz = buf[5]
+            cos_tilt = 1.0 - 2.0 * (buf[7] * buf[7] + buf[8] * buf[8])  # R[2, 2]
+            buf[2] = gz
             contact = True
             for j in range(3):
-                x[3 + j] = 0.0
-                x[10 + j] = 0.0
+                buf[3 + j] = 0.0
+                buf[10 + j] = 0.0
             buf[MODE_ON_GROUND] = 1.0
             code = CRASH_NONE
             if vz > prm[_P_CRASH_SPEED]:
@@ -447,14 +444,16 @@ def _integrate(buf: F64Array, w_cmd: F64Array, n_sub: int, h: float, prm: F64Arr
                 buf[OUT_IMPACT_SPEED] = vz
                 buf[OUT_IMPACT_TILT] = math.acos(min(1.0, max(-1.0, cos_tilt)))
                 for i in range(4):
-                    x[13 + i] = 0.0  # a crashed vehicle's rotors stop
-    _outputs(buf, w_cmd, prm, k1, wrench)
+                    buf[13 + i] = 0.0  # a crashed vehicle's rotors stop
+    _outputs(buf, prm)
     if contact:
+        dv = buf[OUT_CONTACT_DV : OUT_CONTACT_DV + 3]
         for j in range(3):
-            dv[j] = x[3 + j] - dv[j]
+            dv[j] = buf[3 + j] - dv[j]
         _mean_specific_force(buf, dv, n_sub * h, prm[_P_G])
     else:
-        dv[:] = 0.0
+        for j in range(3):
+            buf[OUT_CONTACT_DV + j] = 0.0
 
 
 @njit(cache=True)
@@ -488,10 +487,9 @@ def step_kernel(buf: F64Array, cmd: F64Array, dt_s: float, armed: bool, prm: F64
     for i in range(4):
         if not math.isfinite(cmd[i]):
             return BAD_COMMAND
-    w_cmd = buf[_S_WCMD : _S_WCMD + 4]
-    _speed_command(cmd, armed, prm, w_cmd)
+    _speed_command(cmd, armed, prm, buf)
     n = _substeps(dt_s, prm[_P_RATE])
-    _integrate(buf, w_cmd, n, dt_s / n, prm)
+    _integrate(buf, n, dt_s / n, prm)
     return OK
 
 
@@ -508,20 +506,18 @@ def step_batch(Buf: F64Array, Cmd: F64Array, dt_s: float, armed: F64Array, P: F6
                 return BAD_COMMAND
     for k in range(Buf.shape[0]):
         buf = Buf[k]
-        w_cmd = buf[_S_WCMD : _S_WCMD + 4]
-        _speed_command(Cmd[k], armed[k] != 0.0, P[k], w_cmd)
+        _speed_command(Cmd[k], armed[k] != 0.0, P[k], buf)
         n = _substeps(dt_s, P[k, _P_RATE])
-        _integrate(buf, w_cmd, n, dt_s / n, P[k])
+        _integrate(buf, n, dt_s / n, P[k])
     return OK
 
 
 @njit(cache=True)
 def refresh_outputs(buf: F64Array, prm: F64Array) -> None:
     """Fill the output slots of ``buf`` at its state without integrating (rotors as they are)."""
-    w_cmd = buf[_S_WCMD : _S_WCMD + 4]
     for i in range(4):
-        w_cmd[i] = buf[13 + i]
-    _outputs(buf, w_cmd, prm, buf[_S_K1 : _S_K1 + STATE_SIZE], buf[_S_WRENCH : _S_WRENCH + 4])
+        buf[_S_WCMD + i] = buf[13 + i]
+    _outputs(buf, prm)
 
 
 # --------------------------------------------------------------------------------------------
