@@ -154,15 +154,15 @@ def profile(n: int = 200_000) -> None:
             ("one 3x3 @ 3 inside a kernel", _matvec)]
     for name, fn in rows:
         print(f"  {name:52s} {_per_call_ns(fn, n):8.0f} ns")
+    if not numba.config.NRT_STATS:  # type: ignore[attr-defined]
+        print("  array allocations per vehicle-step: run with NUMBA_NRT_STATS=1 to count them")
+        return
     from numba.core.runtime import rtsys
 
     before = rtsys.get_allocation_stats().alloc
     res = fly_batch(specs(1, 1.0), threads=1)
     allocs = rtsys.get_allocation_stats().alloc - before
-    if allocs:
-        print(f"  array allocations per vehicle-step: {allocs / res.vehicle_steps:.1f}")
-    else:
-        print("  array allocations per vehicle-step: run with NUMBA_NRT_STATS=1 to count them")
+    print(f"  array allocations per vehicle-step: {allocs / res.vehicle_steps:.2f}")
 
 
 def main() -> None:
