@@ -144,11 +144,15 @@ def fly_one(i: int, f: Fleet, out: Tally, tr: Trace, ix: TelIndex) -> None:
     """Vehicle ``i``'s whole flight (the module docstring's steps), on copies of its rows that
     only this call holds (``_Own``), written back at the end."""
     o = _own(i, f, out, ix)
-    buf, prm, cmd = o.plant_buf, o.plant_prm, o.mix_ws[WS_ROTOR_CMD:WS_ROTOR_CMD + 4]
+    buf, prm, par, st, tel, u, foh = o.plant_buf, o.plant_prm, o.par, o.st, o.tel, o.u, o.foh
+    ws, obs_x, meas, sigma, mz, wind = o.mix_ws, o.obs_x, o.meas, o.noise_sigma, o.measured, \
+        o.wind_true_frd
+    sq, sq_comp, max_final, max_obs, final_obs, own_ix = o.sq, o.sq_comp, o.max_final, \
+        o.max_obs, o.final_obs, o.ix
+    cmd = ws[WS_ROTOR_CMD:WS_ROTOR_CMD + 4]
     sp_p, sp_v = o.sp[0:3], o.sp[3:6]
     p, v, omega = buf[0:3], buf[3:6], buf[10:13]
     ypr, ypr_rate = buf[OUT_YPR:OUT_YPR + 3], buf[OUT_YPR_RATE:OUT_YPR_RATE + 3]
-    mz = o.measured
     m_ypr, m_ypr_rate = mz[mn.OUT_YPR:mn.OUT_YPR + 3], mz[mn.OUT_YPR_RATE:mn.OUT_YPR_RATE + 3]
     key, dt, n_steps, decim, code = f.noise_key[i], f.dt[i], f.n_steps[i], f.decim[i], \
         f.trajectory[i]
@@ -160,21 +164,20 @@ def fly_one(i: int, f: Fleet, out: Tally, tr: Trace, ix: TelIndex) -> None:
     for k in range(n_steps + 1):
         t = k * dt
         yaw = named_setpoint(code, t, sp_p, sp_v)
-        mn.measure(key, k, o.noise_sigma, ypr, ypr_rate, p[2], v[2], mz)
-        flags = euler_fl_core_tick(o.meas, m_ypr, m_ypr_rate, omega, mz[mn.OUT_Z],
-                                   mz[mn.OUT_VZ], sp_p, yaw, sp_v, 0.0, dt, o.foh, o.par, o.st,
-                                   o.tel, o.u, o.mix_ws, o.obs_x, inv_mass, p, v, 1)
+        mn.measure(key, k, sigma, ypr, ypr_rate, p[2], v[2], mz)
+        flags = euler_fl_core_tick(meas, m_ypr, m_ypr_rate, omega, mz[mn.OUT_Z], mz[mn.OUT_VZ],
+                                   sp_p, yaw, sp_v, 0.0, dt, foh, par, st, tel, u, ws, obs_x,
+                                   inv_mass, p, v, 1)
         if flags < 0:
             status = NONFINITE
             break
         if k % decim == 0 or k == n_steps:
-            _tally_row(t >= t_fin, buf, o.tel, o.meas, o.ix, o.sq, o.sq_comp, o.max_final,
-                       o.max_obs, o.final_obs)
+            _tally_row(t >= t_fin, buf, tel, meas, own_ix, sq, sq_comp, max_final, max_obs,
+                       final_obs)
             rows += 1
             t_end = t
         if row >= 0 and (k % tr_decim == 0 or k == n_steps):
-            _trace_row(tr.table[row], t, buf, m_ypr, o.tel, o.meas, o.mix_ws, o.wind_true_frd,
-                       o.ix)
+            _trace_row(tr.table[row], t, buf, m_ypr, tel, meas, ws, wind, own_ix)
             row += 1
             traced += 1
         if k == n_steps:
