@@ -6,12 +6,16 @@ autopilot. ``python -m autopilot`` starts a ``BootAnnouncer`` before it imports 
 (the generated dialect alone takes ~1 s to import): it binds the two ground ports, sends a
 HEARTBEAT every second (MAV_STATE_BOOT, base_mode 0: no mode yet) to the ground stations'
 default ports and a STATUSTEXT that says what it is waiting for, until the loop takes the
-sockets over after its warm-up. With signing (``--signing-key`` or the environment's key file)
-it opens the signing state first (``signing_from_option``: the key and its stored timestamp)
-and signs what it sends with it; the loop then takes that same state over, so the timestamps
-of the one stream go on increasing. Datagrams that arrive meanwhile stay queued in the
-sockets and are answered then. After that the loop's own heartbeat says MAV_STATE_BOOT (with
-its mode) until the vehicle can arm, then STANDBY (``state_machine.system_status``).
+sockets over after its warm-up. The sending is done by a small child process that shares the
+two sockets (``BootAnnouncer``: numba's compiler holds the GIL for seconds, a thread could
+not send meanwhile); it exits when the loop takes over, and when this process dies it says so
+(``ENDED_TEXT``) and exits. With signing (``--signing-key`` or the environment's key file)
+the signing state is opened first (``signing_from_option``: the key and its stored timestamp)
+and what is sent is signed with it, in the child with the same key and link id; the loop then
+takes that state over with the child's last timestamp, so the timestamps of the one stream go
+on increasing. Datagrams that arrive meanwhile stay queued in the sockets and are answered
+then. After that the loop's own heartbeat says MAV_STATE_BOOT (with its mode) until the
+vehicle can arm, then STANDBY (``state_machine.system_status``).
 
 While numba compiles (a cold cache), ``CompileWatch`` turns its compile events into the text
 ``Booting: compiling k/n (group), t s``, sent as the STATUSTEXT (and every 10 s on a
@@ -28,13 +32,16 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import logging
 import math
 import os
+import select
+import signal
 import socket
 import struct
+import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -43,7 +50,13 @@ from typing import Any, TextIO
 from protocols import ports
 from protocols.cli_args import instance_number
 from protocols.mavframe import frame_v2
-from protocols.signing import KEY_FILE_ENV, KeyFileError, Signing, open_signing
+from protocols.signing import (
+    KEY_FILE_ENV,
+    KeyFileError,
+    Signing,
+    TimestampFile,
+    open_signing,
+)
 
 log = logging.getLogger("autopilot.boot")
 
@@ -89,6 +102,7 @@ _STATUSTEXT = struct.Struct("<B50sHB")  # severity, text, id, chunk_seq
 MAV_TYPE_QUADROTOR = 2
 MAV_AUTOPILOT_PX4 = 12
 MAV_STATE_BOOT = 1
+MAV_SEVERITY_CRITICAL = 2
 MAV_SEVERITY_INFO = 6
 MAVLINK_VERSION = 3
 
@@ -104,10 +118,11 @@ def boot_heartbeat(seq: int, system_id: int = 1, component_id: int = 1) -> bytes
     return frame_v2(HEARTBEAT_ID, HEARTBEAT_CRC_EXTRA, payload, seq, system_id, component_id)
 
 
-def boot_statustext(text: str, seq: int, system_id: int = 1, component_id: int = 1) -> bytes:
-    """STATUSTEXT (INFO) of ``text`` (ASCII, cut to 50 characters)."""
+def boot_statustext(text: str, seq: int, system_id: int = 1, component_id: int = 1,
+                    severity: int = MAV_SEVERITY_INFO) -> bytes:
+    """STATUSTEXT of ``text`` (ASCII, cut to 50 characters)."""
     raw = text.encode("ascii", errors="replace")[:50]
-    payload = _STATUSTEXT.pack(MAV_SEVERITY_INFO, raw, 0, 0)
+    payload = _STATUSTEXT.pack(severity, raw, 0, 0)
     return frame_v2(STATUSTEXT_ID, STATUSTEXT_CRC_EXTRA, payload, seq, system_id, component_id)
 
 
@@ -204,9 +219,140 @@ class CompileWatch:
         self._event.unregister("numba:compile", self._listener)
 
 
+class Announcement:
+    """What a booting autopilot sends and when, no IO: a HEARTBEAT every ``PERIOD_S`` (each
+    one ``PERIOD_S`` after the last, or at once when that time has passed by a whole period),
+    the STATUSTEXT at once when it changes and again with a heartbeat every
+    ``TEXT_PERIOD_S``; each frame signed with ``signing`` if given. ``state`` and
+    ``from_state`` carry it from one process to the other (``BootAnnouncer``)."""
+
+    def __init__(self, system_id: int = 1, component_id: int = 1, text: str = "",
+                 signing: Signing | None = None) -> None:
+        self.ids = (system_id, component_id)
+        self.signing = signing
+        self.seq = 0
+        self.next_s = -math.inf  # (monotonic s of the next heartbeat; a shared clock)
+        self.text = text
+        self.said = ""
+        self.said_at_s = -math.inf
+
+    def say(self, text: str) -> None:
+        self.text = text.replace("\n", " ")
+
+    def due(self, now_s: float) -> list[bytes]:
+        """The frames to send at ``now_s`` (monotonic s)."""
+        out: list[bytes] = []
+        beat = now_s >= self.next_s
+        if beat:
+            out.append(self._frame(boot_heartbeat(self.seq, *self.ids), HEARTBEAT_CRC_EXTRA))
+            late = now_s - self.next_s >= PERIOD_S
+            self.next_s = now_s + PERIOD_S if late else self.next_s + PERIOD_S
+        if self.text and (self.text != self.said or
+                          (beat and now_s - self.said_at_s >= TEXT_PERIOD_S)):
+            out.append(self._frame(boot_statustext(self.text, self.seq, *self.ids),
+                                   STATUSTEXT_CRC_EXTRA))
+            self.said, self.said_at_s = self.text, now_s
+        return out
+
+    def ended(self) -> bytes:
+        """The last frame: the process it announced has ended while it booted."""
+        return self._frame(boot_statustext(ENDED_TEXT, self.seq, *self.ids,
+                                           severity=MAV_SEVERITY_CRITICAL),
+                           STATUSTEXT_CRC_EXTRA)
+
+    def _frame(self, frame: bytes, crc_extra: int) -> bytes:
+        self.seq = (self.seq + 1) & 0xFF
+        return frame if self.signing is None else self.signing.sign_frame(frame, crc_extra)
+
+    def state(self) -> dict[str, Any]:
+        """Everything but the signing key and its store (the key goes as hex, ``key``)."""
+        sig = self.signing
+        return {"ids": list(self.ids), "seq": self.seq, "next_s": self.next_s,
+                "text": self.text, "said": self.said, "said_at_s": self.said_at_s,
+                "key": None if sig is None else sig.key.hex(),
+                "link_id": 0 if sig is None else sig.link_id,
+                "timestamp": 0 if sig is None else sig.timestamp}
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any], store: Callable[[int], None] | None
+                   ) -> Announcement:
+        """The announcement ``state`` describes, its signing (if any) continuing the same
+        stream: the same key and link id, timestamps above the last one sent, the bound kept
+        by ``store`` (``protocols.signing`` rule 6)."""
+        signing = None
+        if state["key"] is not None:
+            signing = Signing(bytes.fromhex(state["key"]), time.time, int(state["link_id"]),
+                              restored=int(state["timestamp"]), store=store)
+        system_id, component_id = (int(i) for i in state["ids"])
+        ann = cls(system_id, component_id, str(state["text"]), signing)
+        ann.seq = int(state["seq"])
+        ann.next_s = float(state["next_s"])
+        ann.said = str(state["said"])
+        ann.said_at_s = float(state["said_at_s"])
+        return ann
+
+
+ENDED_TEXT = "Autopilot process ended while booting"
+CHILD_START_LIMIT_S = 120.0  # the announcing child's Python starts within this (else: none)
+STOP_LIMIT_S = 10.0  # the child answers "stop" within this (else it is killed)
+
+
+class _Lines:
+    """Lines from a pipe's read end, each waited for at most a given time."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.buf = b""
+
+    def read(self, timeout_s: float | None) -> str | None:
+        """The next line; "" when none came within ``timeout_s``; None at the end (the
+        writer closed the pipe, or died)."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while b"\n" not in self.buf:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if not select.select([self.fd], [], [], left)[0]:
+                return ""
+            try:
+                data = os.read(self.fd, 4096)
+            except OSError:
+                data = b""
+            if not data:
+                return None
+            self.buf += data
+        line, _, self.buf = self.buf.partition(b"\n")
+        return line.decode("utf-8", errors="replace")
+
+
+def _send_all(targets: Sequence[tuple[socket.socket, tuple[str, int]]],
+              frames: Sequence[bytes]) -> None:
+    for data in frames:
+        for sock, addr in targets:
+            with contextlib.suppress(OSError):  # nobody listening yet: ICMP, ignored
+                sock.sendto(data, addr)
+
+
+_CHILD = ("import sys; sys.path.insert(0, {root!r}); "
+          "from autopilot.boot import announcer_main; announcer_main(sys.argv[1:])")
+
+
 class BootAnnouncer:
-    """The ground sockets, bound, and a thread that announces the boot on them until
-    ``stop``. The loop then owns the sockets (``gcs_sock``, ``api_sock``)."""
+    """The ground sockets, bound, and a child process that announces the boot on them
+    (``Announcement``) until ``stop``; the loop then owns the sockets (``gcs_sock``,
+    ``api_sock``).
+
+    A child, not a thread: numba's compiler holds the GIL for seconds at a time, and a thread
+    of the compiling process cannot send meanwhile. ``start`` sends the first heartbeat at
+    once, then starts ``python -c ... announcer_main`` (stdlib, fastcrc and
+    ``protocols.signing`` only: about 0.3 s), the two sockets and two pipes passed to it, and
+    keeps announcing itself until the child says it is ready; the announcement's state
+    (sequence number, the next heartbeat's time, the text, the signing key and timestamp)
+    then goes to the child over the pipe. The child sleeps in ``select`` on that pipe between
+    heartbeats: a text to say, ``stop`` (it answers with its last sequence number and
+    signing timestamp, which the signing state here takes over, and exits), or the pipe's end
+    when this process dies however it dies (SIGKILL included: the kernel closes the pipe),
+    on which it sends ``ENDED_TEXT`` (CRITICAL) once and exits. It ignores SIGINT (a
+    terminal's Ctrl-C reaches the whole process group; this process's exit ends it) and stays
+    in this process's group, so a group kill reaches it too."""
 
     def __init__(self, host: str, instance: int, *, system_id: int = 1,
                  component_id: int = 1, text: str = "", signing: Signing | None = None,
@@ -223,23 +369,71 @@ class BootAnnouncer:
             raise
         self._targets = [(self.gcs_sock, (host, ports.gcs_remote_port(instance))),
                          (self.api_sock, (host, ports.api_remote_port(instance)))]
-        self._ids = (system_id, component_id)
-        self._seq = 0
-        self._text = text
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="boot-announcer", daemon=True)
+        self._ann = Announcement(system_id, component_id, text, signing)
+        self._child: subprocess.Popen[bytes] | None = None
+        self._ctrl = -1  # (the write end of the pipe to the child)
+        self._reply = _Lines(-1)  # (the read end of the child's answers)
         self._watch: CompileWatch | None = None
-        self.sent = 0  # datagrams sent (for tests)
+        self.next_seq = 0  # the sequence number after the announcer's last frame
+
+    @property
+    def child_pid(self) -> int | None:
+        return None if self._child is None else self._child.pid
 
     def start(self) -> BootAnnouncer:
-        self._thread.start()
+        """The first heartbeat (and text) now; then the child, announcing from then on."""
+        self._send_due()
+        ctrl_r, ctrl_w = os.pipe()
+        reply_r, reply_w = os.pipe()
+        sock_fds = [s.fileno() for s, _ in self._targets]
+        cfg = {"ctrl_fd": ctrl_r, "reply_fd": reply_w, "socket_fds": sock_fds,
+               "targets": [list(a) for _, a in self._targets],
+               "key_path": None if self.key_path is None else str(self.key_path)}
+        root = str(Path(__file__).resolve().parents[1])
+        try:
+            child = subprocess.Popen(
+                [sys.executable, "-c", _CHILD.format(root=root), json.dumps(cfg)],
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                pass_fds=(ctrl_r, reply_w, *sock_fds))
+        except OSError as e:
+            log.warning("no boot announcer: %s", e)
+            for fd in (ctrl_r, ctrl_w, reply_r, reply_w):
+                os.close(fd)
+            return self
+        os.close(ctrl_r)
+        os.close(reply_w)
+        self._reply = _Lines(reply_r)
+        deadline = time.monotonic() + CHILD_START_LIMIT_S
+        while True:  # (announcing here until the child can)
+            line = self._reply.read(max(0.0, min(self._ann.next_s, deadline)
+                                        - time.monotonic()))
+            if line == "ready":
+                break
+            self._send_due()
+            if line is None or time.monotonic() >= deadline:
+                log.warning("the boot announcer did not start; heartbeats come with the loop")
+                child.kill()
+                child.wait()
+                os.close(ctrl_w)
+                os.close(reply_r)
+                return self
+        self._child, self._ctrl = child, ctrl_w
+        self._tell("go " + json.dumps(self._ann.state()))
         return self
+
+    def _send_due(self) -> None:
+        _send_all(self._targets, self._ann.due(time.monotonic()))
+        self.next_seq = self._ann.seq
+
+    def _tell(self, line: str) -> None:
+        with contextlib.suppress(OSError):  # (the child has ended: nothing announces now)
+            os.write(self._ctrl, (line + "\n").encode("utf-8", errors="replace"))
 
     def say(self, text: str) -> None:
         """The STATUSTEXT to send from now on (sent at once, then every TEXT_PERIOD_S)."""
-        with self._lock:
-            self._text = text
+        self._ann.say(text)
+        if self._child is not None:
+            self._tell("text " + self._ann.text)
 
     def watch_compiles(self, echo: TextIO | None = None) -> None:
         """Say the kernels' compiling as it goes (``CompileWatch``), also on ``echo`` (every
@@ -257,42 +451,67 @@ class BootAnnouncer:
         self._watch = CompileWatch(say)
 
     def stop(self) -> None:
-        """Stop announcing (the sockets stay open: the loop owns them now)."""
+        """Stop announcing: the child answers with its last sequence number and signing
+        timestamp (taken over here) and exits. The sockets stay open: the loop owns them."""
         if self._watch is not None:
             self._watch.close()
             self._watch = None
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join()
+        child, self._child = self._child, None
+        if child is None:
+            return
+        self._tell("stop")
+        line = self._reply.read(STOP_LIMIT_S)
+        if line:
+            got = json.loads(line)
+            self.next_seq = int(got["seq"])
+            if self.signing is not None:
+                self.signing.raise_timestamp(int(got["timestamp"]))
+        os.close(self._ctrl)
+        os.close(self._reply.fd)
+        try:
+            child.wait(STOP_LIMIT_S)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
 
     def close(self) -> None:
         self.stop()
         self.gcs_sock.close()
         self.api_sock.close()
 
-    def _send(self, data: bytes, crc_extra: int) -> None:
-        if self.signing is not None:
-            data = self.signing.sign_frame(data, crc_extra)
-        for sock, addr in self._targets:
-            with contextlib.suppress(OSError):  # nobody listening yet: ICMP, ignored
-                sock.sendto(data, addr)
-                self.sent += 1
 
-    def _run(self) -> None:
-        said = ""
-        said_at = -TEXT_PERIOD_S
-        while True:
-            now = time.monotonic()
-            self._send(boot_heartbeat(self._seq, *self._ids), HEARTBEAT_CRC_EXTRA)
-            self._seq = (self._seq + 1) & 0xFF
-            with self._lock:
-                text = self._text
-            if text and (text != said or now - said_at >= TEXT_PERIOD_S):
-                self._send(boot_statustext(text, self._seq, *self._ids), STATUSTEXT_CRC_EXTRA)
-                self._seq = (self._seq + 1) & 0xFF
-                said, said_at = text, now
-            if self._stop.wait(PERIOD_S):
-                return
+def announcer_main(argv: Sequence[str]) -> None:
+    """The announcing child (``BootAnnouncer``): ``argv[0]`` is its JSON configuration (the
+    pipes' and sockets' descriptors, the targets, the key file whose timestamp bound it
+    keeps)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    cfg = json.loads(argv[0])
+    socks = [socket.socket(fileno=fd) for fd in cfg["socket_fds"]]
+    targets = [(s, (str(a[0]), int(a[1]))) for s, a in zip(socks, cfg["targets"], strict=True)]
+    os.write(cfg["reply_fd"], b"ready\n")
+    ctrl = _Lines(cfg["ctrl_fd"])
+    first = ctrl.read(None)
+    if not first or not first.startswith("go "):
+        return  # (the parent ended before handing over: it was announcing itself)
+    key_path = cfg["key_path"]
+    store = None
+    if key_path is not None:
+        store = TimestampFile(key_path, lambda text: print(f"autopilot: {text}",
+                                                           file=sys.stderr, flush=True))
+    ann = Announcement.from_state(json.loads(first[3:]), store)
+    while True:
+        _send_all(targets, ann.due(time.monotonic()))
+        line = ctrl.read(max(0.0, ann.next_s - time.monotonic()))
+        if line is None:
+            _send_all(targets, [ann.ended()])
+            return
+        if line == "stop":
+            done = {"seq": ann.seq, "timestamp": 0 if ann.signing is None
+                    else ann.signing.timestamp}
+            os.write(cfg["reply_fd"], (json.dumps(done) + "\n").encode())
+            return
+        if line.startswith("text "):
+            ann.say(line[len("text "):])
 
 
 def start_announcer(argv: Sequence[str]) -> BootAnnouncer | None:

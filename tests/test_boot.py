@@ -260,9 +260,6 @@ def test_ground_station_hears_the_boot_text_that_came_with_the_first_heartbeat()
         ann = boot.BootAnnouncer(ports.LOCALHOST, n, text="Booting: compiling 3/9 (ekf), 4 s")
         ann.start()
         try:
-            deadline = time.monotonic() + 30.0
-            while ann.sent < 4 and time.monotonic() < deadline:  # both messages, both links
-                time.sleep(0.01)
             said: list[str] = []
             with pytest.raises(GcsError, match="still loading"):  # (it loads for ever)
                 client.wait_heartbeat(5.0, load_limit_s=0.5, on_text=said.append)
