@@ -1,15 +1,19 @@
-"""How soon a starting autopilot talks, and how soon it answers.
+"""How soon a starting autopilot talks, how soon it answers, and the longest silence between.
 
-Starts ``python -m autopilot`` (no simulator) ``--repeats`` times and prints, for each start,
-the wall time from the spawn to its first HEARTBEAT (the boot announcer's, MAV_STATE_BOOT), to
-its first heartbeat with a mode (the loop runs and answers), and the longest gap between two
-heartbeats meanwhile. With a warm numba cache the loop is up in seconds; on a machine's first
-run (or with ``--cold``: a fresh NUMBA_CACHE_DIR) the kernels compile first.
+Starts ``python -m autopilot`` (no simulator) and prints, for each start, the wall time from
+the spawn to its first HEARTBEAT (the boot announcer's, MAV_STATE_BOOT), to its first
+heartbeat with a mode (the loop runs and answers), the number of heartbeats and the longest
+gap between two of them meanwhile (the handover from the announcer to the loop included); at
+the end the largest gap on each cache. By default each checkout starts once on a cold numba
+cache (a fresh ``NUMBA_CACHE_DIR``: every kernel compiles, minutes) and then ``--repeats``
+times on the cache that start filled (warm).
 
-    python benchmarks/bench_boot.py [--repeats 3] [--cold] [--first-only] [--against DIR]
+    python benchmarks/bench_boot.py [--repeats 2] [--warm-only] [--first-only] [--against DIR]
 
-``--first-only`` stops each start at its first HEARTBEAT; ``--against DIR`` alternates each
-start with one of another checkout's autopilot (a clone of main: before and after in one run).
+``--warm-only`` skips the cold start (the checkout's own cache); ``--first-only`` stops each
+start at its first HEARTBEAT; ``--against DIR`` runs the same for another checkout's
+autopilot first (a clone of main: before and after in one run). A start whose process exits
+before its loop is up ends the benchmark with its exit code and its last line on stderr.
 
 ``--make-demo``: a new user's first ``make demo`` instead. A scratch ``git clone`` of this
 repository's committed HEAD (no ``.venv``, no numba cache: every ``*.nbi``/``*.nbc`` removed),
@@ -37,6 +41,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import IO, NamedTuple
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -45,42 +50,71 @@ from protocols import ports  # noqa: E402
 from protocols.mavlink import MavCodec  # noqa: E402
 
 CUSTOM_MODE_ENABLED = 1
+START_LIMIT_S = 3600.0  # a cold start's compile on a loaded machine: minutes
+
+
+class BootGap(NamedTuple):
+    first_s: float  # spawn to the first HEARTBEAT
+    up_s: float | None  # spawn to the first heartbeat with a mode (None: not waited for)
+    gap_s: float  # the longest time between two heartbeats
+    beats: int  # heartbeats heard
 
 
 def one_start(instance: int, env: dict[str, str], first_only: bool = False,
-              cwd: Path = ROOT) -> tuple[float, float | None, float]:
+              cwd: Path = ROOT) -> BootGap:
+    with tempfile.TemporaryFile() as err:
+        return _one_start(instance, env, first_only, cwd, err)
+
+
+def _one_start(instance: int, env: dict[str, str], first_only: bool, cwd: Path,
+               err: IO[bytes]) -> BootGap:
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind((ports.LOCALHOST, ports.gcs_remote_port(instance)))
-    rx.settimeout(600.0)
+    rx.settimeout(1.0)
     codec = MavCodec(255, 190)
     t0 = time.monotonic()
     p = subprocess.Popen([sys.executable, "-m", "autopilot", "--instance", str(instance)],
-                         cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                         cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=err)
     first = up = None
     last = t0
     gap = 0.0
+    beats = 0
     try:
         while up is None:
-            data = rx.recv(4096)
+            try:
+                data = rx.recv(4096)
+            except TimeoutError:
+                if p.poll() is not None:
+                    err.seek(0)
+                    lines = err.read().decode(errors="replace").strip().splitlines()
+                    raise SystemExit(f"the autopilot in {cwd} exited with code {p.returncode}"
+                                     f" while booting: {lines[-1] if lines else '(no stderr)'}"
+                                     ) from None
+                if time.monotonic() - t0 > START_LIMIT_S:
+                    raise SystemExit(f"the autopilot in {cwd} did not start its loop within "
+                                     f"{START_LIMIT_S:g} s") from None
+                continue
             now = time.monotonic()
             for m in codec.parse(data):
                 if m.get_type() != "HEARTBEAT":
                     continue
+                beats += 1
                 if first is None:
                     first = now - t0
                     if first_only:
-                        return first, None, 0.0
+                        return BootGap(first, None, 0.0, 1)
                 else:
                     gap = max(gap, now - last)
                 last = now
                 if m.base_mode & CUSTOM_MODE_ENABLED:
                     up = now - t0
     finally:
-        p.terminate()
+        if p.poll() is None:
+            p.terminate()
         p.wait()
         rx.close()
     assert first is not None
-    return first, up, gap
+    return BootGap(first, up, gap, beats)
 
 
 ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]|\x1b[()][A-Za-z0-9]")
@@ -176,33 +210,42 @@ def make_demo(keep: bool) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--cold", action="store_true", help="a fresh numba cache for each start")
+    ap.add_argument("--repeats", type=int, default=2, help="warm starts per checkout")
+    ap.add_argument("--warm-only", action="store_true",
+                    help="no cold start: the checkout's own numba cache")
     ap.add_argument("--make-demo", action="store_true",
                     help="a fresh clone's first make demo instead (see the module doc)")
     ap.add_argument("--keep", action="store_true", help="--make-demo: keep the scratch clone")
     ap.add_argument("--first-only", action="store_true",
                     help="stop each start at its first HEARTBEAT (the loop's time not measured)")
     ap.add_argument("--against", type=Path, default=None, metavar="CHECKOUT",
-                    help="alternate each start with one of CHECKOUT's autopilot (another "
-                         "checkout, e.g. a clone of main: before/after in one run)")
+                    help="the same for CHECKOUT's autopilot first (another checkout, e.g. a "
+                         "clone of main: before/after in one run)")
     args = ap.parse_args()
     if args.make_demo:
         make_demo(args.keep)
         return
     n = ports.find_free_instance(700)
-    print(f"autopilot start, {'cold' if args.cold else 'warm'} cache, instance {n}")
-    print("  first HEARTBEAT s | loop up s | longest heartbeat gap s")
+    print(f"autopilot start, instance {n}, {os.cpu_count()} CPUs, load "
+          f"{os.getloadavg()[0]:.2f}")
+    print("  cache | first HEARTBEAT s | loop up s | heartbeats | longest heartbeat gap s")
     trees = [ROOT] if args.against is None else [args.against.resolve(), ROOT]
-    for _ in range(args.repeats):
-        for tree in trees:
+    for tree in trees:
+        largest: dict[str, float] = {}
+        with tempfile.TemporaryDirectory() as cache:
             env = dict(os.environ)
-            with tempfile.TemporaryDirectory() as cache:
-                if args.cold:
-                    env["NUMBA_CACHE_DIR"] = cache
-                first, up, gap = one_start(n, env, args.first_only, tree)
-            loop = "-" if up is None else f"{up:.2f}"
-            print(f"  {first:17.2f} | {loop:>9s} | {gap:.2f}  {tree}")
+            runs = ["warm"] * args.repeats
+            if not args.warm_only:
+                env["NUMBA_CACHE_DIR"] = cache  # (empty: the first start compiles into it)
+                runs.insert(0, "cold")
+            for which in runs:
+                r = one_start(n, env, args.first_only, tree)
+                largest[which] = max(largest.get(which, 0.0), r.gap_s)
+                loop = "-" if r.up_s is None else f"{r.up_s:.2f}"
+                print(f"  {which:5s} | {r.first_s:17.2f} | {loop:>9s} | {r.beats:10d} | "
+                      f"{r.gap_s:.2f}  {tree}", flush=True)
+        print(f"largest heartbeat gap in {tree}: "
+              + ", ".join(f"{k} cache {v:.2f} s" for k, v in largest.items()), flush=True)
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ through the loading, STANDBY only once the vehicle can arm."""
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import socket
 import subprocess
@@ -107,18 +108,31 @@ def test_announcer_with_a_key_signs_what_it_sends_and_the_loop_takes_its_state_o
         ground = mav.MAVLink(None, 255, 190)  # pymavlink, checking signatures with the key
         ground.signing.secret_key = KEY
         got: list[object] = []
-        while not any(m.get_type() == "STATUSTEXT" for m in got):  # type: ignore[attr-defined]
+        stamps: list[int] = []
+        # the first heartbeat comes from this process, the next ones from the announcing
+        # child: one stream of timestamps
+        while sum(m.get_type() == "HEARTBEAT" for m in got) < 3:  # type: ignore[attr-defined]
             data = rx.recv(2048)
             assert Signing(KEY, time.time).check(data, data[7]) == ""
+            stamps.append(int.from_bytes(data[-12:-6], "little"))
             got += ground.parse_buffer(data) or []
+        assert stamps == sorted(set(stamps))
+        assert any(m.get_type() == "STATUSTEXT" for m in got)  # type: ignore[attr-defined]
         hb = next(m for m in got if m.get_type() == "HEARTBEAT")  # type: ignore[attr-defined]
         assert hb.get_signed() and hb.system_status == mav.MAV_STATE_BOOT  # type: ignore[attr-defined]
         assert hb.base_mode == 0  # type: ignore[attr-defined]
         assert ground.signing.goodsig_count == len(got) and ground.signing.badsig_count == 0
-        ann.stop()
+        ann.stop()  # (the child has exited: whatever it sent is in rx's buffer)
+        rx.setblocking(False)
+        with contextlib.suppress(BlockingIOError):
+            while data := rx.recv(2048):
+                stamps.append(int.from_bytes(data[-12:-6], "little"))
+                got += ground.parse_buffer(data) or []
         # the loop signs on with the announcer's state: one stream, increasing timestamps
         path, signing = boot.signing_from_option(key_file, ann)
         assert path == key_file and signing is ann.signing
+        assert signing.timestamp >= stamps[-1]  # (the child's last one, handed back)
+        assert ann.next_seq == (got[-1].get_seq() + 1) & 0xFF  # type: ignore[attr-defined]
         other = tmp_path / "other.key"
         other.write_text(KEY.hex())
         assert boot.signing_from_option(other, ann)[1] is not ann.signing
