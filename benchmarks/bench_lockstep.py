@@ -45,6 +45,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,7 +86,10 @@ class Run:
 
 
 def _wait(proc: subprocess.Popen[str], timeout_s: float) -> float:
-    """Reap ``proc`` (at most ``timeout_s`` s, then SIGKILL); its user + system CPU s."""
+    """Reap ``proc`` (at most ``timeout_s`` s, then SIGKILL); its user + system CPU s (NaN
+    when ``poll`` reaped it already)."""
+    if proc.returncode is not None:
+        return math.nan
     deadline = time.monotonic() + timeout_s
     while True:
         pid, status, ru = os.wait4(proc.pid, os.WNOHANG)
@@ -98,10 +102,24 @@ def _wait(proc: subprocess.Popen[str], timeout_s: float) -> float:
         time.sleep(0.02)
 
 
-def take_off(instance: int, sim_s: float) -> None:
-    """Arm, upload the paper helix up to ``sim_s`` of sim time, enter offboard; then hang up."""
+def running(procs: dict[str, subprocess.Popen[str]]) -> Callable[[], None]:
+    """A ``check`` for the client's waits: ``RuntimeError`` with the exit code and the last
+    line on stderr of a process of ``procs`` that has ended (a crash while it boots is
+    reported as itself, not as the heartbeats' silence)."""
+    def check() -> None:
+        for name, p in procs.items():
+            if p.poll() is not None:
+                lines = (p.stderr.read() if p.stderr else "").strip().splitlines()
+                raise RuntimeError(f"the {name} exited with code {p.returncode}: "
+                                   f"{lines[-1] if lines else '(nothing on stderr)'}")
+    return check
+
+
+def take_off(instance: int, sim_s: float, check: Callable[[], None] | None = None) -> None:
+    """Arm, upload the paper helix up to ``sim_s`` of sim time, enter offboard; then hang up.
+    ``check``: called while waiting for the autopilot (``running``)."""
     with GcsClient(instance, truth=False) as client:
-        client.wait_heartbeat(20.0)
+        client.wait_heartbeat(20.0, check=check)
         client.enable_stamped_setpoints()
         st = client.state
         deadline = time.monotonic() + 30.0
@@ -153,7 +171,7 @@ def run_once(rate_hz: float, sim_s: float, sensors: str, estimator: str,
         )  # fmt: skip
         try:
             if fly:
-                take_off(inst, sim_s)
+                take_off(inst, sim_s, running({"simulator": sim, "autopilot": ap}))
             sim_cpu = _wait(sim, timeout_s=60.0 + sim_s)
             out = sim.stdout.read() if sim.stdout else ""
             err = sim.stderr.read() if sim.stderr else ""

@@ -709,9 +709,11 @@ class GcsClient:
                        check: Callable[[], None] | None = None) -> None:
         """The autopilot's first HEARTBEAT within ``timeout_s``; then, while it is loading
         (``autopilot_loading``), as long as its heartbeats keep coming (none missing for
-        ``timeout_s``) and for at most ``load_limit_s``, until it answers. ``on_text`` gets
-        each STATUSTEXT that arrives meanwhile (what it is waiting for); ``check`` is called
-        on every poll (it may raise). ``GcsError`` when the autopilot is not there."""
+        ``timeout_s``; without ``check``, no CRITICAL STATUSTEXT: its process ended) and for at
+        most ``load_limit_s``, until it answers. ``on_text`` gets each STATUSTEXT that arrives
+        meanwhile (what it is waiting for); ``check`` is called on every poll (it may raise:
+        the caller's test that the process it started still runs). ``GcsError`` when the
+        autopilot is not there."""
         st = self.state
         st.heartbeat_wall_s = None
         seen = len(st.statustexts)  # (the boot text comes with the first heartbeat)
@@ -729,20 +731,29 @@ class GcsClient:
             raise GcsError(f"no HEARTBEAT from {where} within {timeout_s:g} s{refused}")
         t0 = time.monotonic()
 
+        # a CRITICAL text while loading: its process ended (autopilot.boot); with ``check``
+        # (the caller started the process) its exit and stderr are the better news
+        ended = ""
+
         def loaded_or_silent() -> bool:
-            nonlocal seen
+            nonlocal seen, ended
             if check is not None:
                 check()
-            if on_text is not None:
-                for _, _, text, _ in st.statustexts[seen:]:
+            for _, severity, text, _ in st.statustexts[seen:]:
+                if on_text is not None:
                     on_text(text)
+                if (severity <= mav.MAV_SEVERITY_CRITICAL and self.autopilot_loading
+                        and check is None):
+                    ended = text
             seen = len(st.statustexts)
             hb = st.heartbeat_wall_s
-            return not self.autopilot_loading or (hb is not None
-                                                   and time.monotonic() - hb > timeout_s)
+            return bool(ended) or not self.autopilot_loading or (
+                hb is not None and time.monotonic() - hb > timeout_s)
 
         if not self.wait_until(loaded_or_silent, load_limit_s):
             raise GcsError(f"{where} was still loading after {time.monotonic() - t0:.0f} s")
+        if ended:
+            raise GcsError(f"{where} stopped while loading: {ended}")
         if self.autopilot_loading:
             raise GcsError(f"{where} stopped sending HEARTBEAT for {timeout_s:g} s while "
                            "loading")

@@ -8,7 +8,7 @@ fast and a slow machine) in a process that started its announcer with ``start_an
 
 The bound on the gap, ``MAX_GAP_S``, is the announcer's period (1 s) plus 2 s for scheduling:
 the announcing child sleeps in ``select`` and needs a few milliseconds of CPU per second; an
-announcer thread in the held process misses the whole hold (``HOLD_S``, 6 s).
+announcer thread in the held process misses the whole hold (``HOLD_S``, 5 s).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from protocols import ports
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
 
-HOLD_S = 6  # the GIL held this long, twice the bound below
+HOLD_S = 5  # the GIL held this long, more than the bound below
 MAX_GAP_S = boot.PERIOD_S + 2.0
 START_LIMIT_S = 120.0  # generous: Python's start on a loaded machine
 
@@ -98,7 +98,7 @@ def _gone(pid: int) -> bool:
 def test_heartbeats_come_every_period_while_the_gil_is_held(tmp_path: Path) -> None:
     n = ports.find_free_instance(360)
     rx = _listener(n)
-    proc = _holder(tmp_path, n, HOLD_S, 1)
+    proc = _holder(tmp_path, n, HOLD_S, 0)
     try:
         got = _receive_until_quiet(rx, proc)
         out, err = proc.communicate(timeout=60)
@@ -145,3 +145,28 @@ def test_the_announcer_says_the_autopilot_ended_and_exits_when_it_dies(tmp_path:
     while not _gone(child) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert _gone(child)
+
+
+@pytest.mark.system
+def test_a_ground_station_hears_at_once_that_the_booting_autopilot_died(tmp_path: Path) -> None:
+    """No ``stopped sending HEARTBEAT for 60 s``: the announcer's last word ends the wait."""
+    from gcs.client import GcsClient, GcsError
+
+    n = ports.find_free_instance(380)
+    with GcsClient(n, truth=False) as client:
+        proc = _holder(tmp_path, n, 600, 0)
+        said: list[str] = []
+
+        def on_text(text: str) -> None:  # (the boot text: the client is waiting on the load)
+            said.append(text)
+            if proc.poll() is None:
+                os.kill(proc.pid, signal.SIGKILL)
+
+        try:
+            with pytest.raises(GcsError, match=f"stopped while loading: {boot.ENDED_TEXT}$"):
+                client.wait_heartbeat(60.0, on_text=on_text)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate(timeout=60)
+    assert said[0].startswith("Booting: ") and said[-1] == boot.ENDED_TEXT
