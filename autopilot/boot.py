@@ -265,7 +265,8 @@ class Announcement:
         return frame if self.signing is None else self.signing.sign_frame(frame, crc_extra)
 
     def state(self) -> dict[str, Any]:
-        """Everything but the signing key and its store (the key goes as hex, ``key``)."""
+        """What another process needs to go on with it (JSON): the schedule, the text, the
+        sequence number, and the signing key (hex), link id and timestamp (not its store)."""
         sig = self.signing
         return {"ids": list(self.ids), "seq": self.seq, "next_s": self.next_s,
                 "text": self.text, "said": self.said, "said_at_s": self.said_at_s,

@@ -191,7 +191,7 @@ def test_process_talks_first_and_a_ground_station_waits_through_loading(tmp_path
         # the loop is up now (it answered): its heartbeats carry a mode, and say BOOT while
         # the vehicle cannot arm (no simulator: no sensor data)
         deadline = time.monotonic() + 300.0
-        loop_hbs = []
+        loop_hbs: list[object] = []
         while len(loop_hbs) < 2 and time.monotonic() < deadline:
             for m in _parse(rx.recv(2048)):
                 if m.get_type() == "HEARTBEAT" and m.base_mode & 1:  # type: ignore[attr-defined]
@@ -280,3 +280,30 @@ def test_ground_station_hears_the_boot_text_that_came_with_the_first_heartbeat()
             assert said[:1] == ["Booting: compiling 3/9 (ekf), 4 s"]  # (then its repeats)
         finally:
             ann.close()
+
+
+def test_announcement_keeps_its_period_says_a_new_text_at_once_and_travels_as_json() -> None:
+    import json
+
+    ann = boot.Announcement(text="Booting: a")
+
+    def kinds(now_s: float) -> list[str]:
+        return [m.get_type() for m in _parse(b"".join(ann.due(now_s)))]  # type: ignore[attr-defined]
+
+    assert kinds(100.0) == ["HEARTBEAT", "STATUSTEXT"]
+    assert kinds(100.5) == []
+    assert kinds(101.2) == ["HEARTBEAT"]  # (due at 101: the next at 102, not 102.2)
+    assert ann.next_s == 102.0
+    ann.say("Booting: b")
+    assert kinds(101.3) == ["STATUSTEXT"]  # a new text at once, between heartbeats
+    assert kinds(104.5) == ["HEARTBEAT"]  # late by more than a period: from now on
+    assert ann.next_s == 105.5
+    assert kinds(111.4) == ["HEARTBEAT", "STATUSTEXT"]  # the text again after 10 s
+    twin = boot.Announcement.from_state(json.loads(json.dumps(ann.state())), None)
+    twin.say("Booting: c")
+    ann.say("Booting: c")
+    assert twin.due(112.0) == ann.due(112.0) != []  # (the same bytes: sequence, text)
+    assert twin.due(112.5) == ann.due(112.5) != []  # (the same schedule)
+    (msg,) = _parse(ann.ended())
+    assert msg.severity == mav.MAV_SEVERITY_CRITICAL  # type: ignore[attr-defined]
+    assert msg.text == boot.ENDED_TEXT  # type: ignore[attr-defined]

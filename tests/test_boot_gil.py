@@ -38,7 +38,7 @@ HOLDER = textwrap.dedent("""
     import ctypes, os, sys
     from autopilot.boot import start_announcer
     ann = start_announcer(["--instance", sys.argv[1]])
-    print(getattr(ann, "child_pid", None) or -1, flush=True)  # (None: a thread announces)
+    print(getattr(ann, "child_pid", None) or -1, flush=True)  # (-1: no announcing child)
     ctypes.PyDLL(None).sleep(int(sys.argv[2]))  # (the GIL held meanwhile, as numba's compiler does)
     ann.say("Booting: done holding")
     ctypes.PyDLL(None).sleep(int(sys.argv[3]))
