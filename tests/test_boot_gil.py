@@ -159,7 +159,9 @@ def test_a_ground_station_hears_at_once_that_the_booting_autopilot_died(tmp_path
 
         def on_text(text: str) -> None:  # (the boot text: the client is waiting on the load)
             said.append(text)
-            if proc.poll() is None:
+            if len(said) == 1:
+                assert proc.stdout is not None
+                assert int(proc.stdout.readline()) > 0  # (the child announces now)
                 os.kill(proc.pid, signal.SIGKILL)
 
         try:
