@@ -4,6 +4,7 @@ through the loading, STANDBY only once the vehicle can arm."""
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import socket
 import subprocess
@@ -107,18 +108,31 @@ def test_announcer_with_a_key_signs_what_it_sends_and_the_loop_takes_its_state_o
         ground = mav.MAVLink(None, 255, 190)  # pymavlink, checking signatures with the key
         ground.signing.secret_key = KEY
         got: list[object] = []
-        while not any(m.get_type() == "STATUSTEXT" for m in got):  # type: ignore[attr-defined]
+        stamps: list[int] = []
+        # the first heartbeat comes from this process, the next ones from the announcing
+        # child: one stream of timestamps
+        while sum(m.get_type() == "HEARTBEAT" for m in got) < 3:  # type: ignore[attr-defined]
             data = rx.recv(2048)
             assert Signing(KEY, time.time).check(data, data[7]) == ""
+            stamps.append(int.from_bytes(data[-12:-6], "little"))
             got += ground.parse_buffer(data) or []
+        assert stamps == sorted(set(stamps))
+        assert any(m.get_type() == "STATUSTEXT" for m in got)  # type: ignore[attr-defined]
         hb = next(m for m in got if m.get_type() == "HEARTBEAT")  # type: ignore[attr-defined]
         assert hb.get_signed() and hb.system_status == mav.MAV_STATE_BOOT  # type: ignore[attr-defined]
         assert hb.base_mode == 0  # type: ignore[attr-defined]
         assert ground.signing.goodsig_count == len(got) and ground.signing.badsig_count == 0
-        ann.stop()
+        ann.stop()  # (the child has exited: whatever it sent is in rx's buffer)
+        rx.setblocking(False)
+        with contextlib.suppress(BlockingIOError):
+            while data := rx.recv(2048):
+                stamps.append(int.from_bytes(data[-12:-6], "little"))
+                got += ground.parse_buffer(data) or []
         # the loop signs on with the announcer's state: one stream, increasing timestamps
         path, signing = boot.signing_from_option(key_file, ann)
         assert path == key_file and signing is ann.signing
+        assert signing.timestamp >= stamps[-1]  # (the child's last one, handed back)
+        assert ann.next_seq == (got[-1].get_seq() + 1) & 0xFF  # type: ignore[attr-defined]
         other = tmp_path / "other.key"
         other.write_text(KEY.hex())
         assert boot.signing_from_option(other, ann)[1] is not ann.signing
@@ -177,7 +191,7 @@ def test_process_talks_first_and_a_ground_station_waits_through_loading(tmp_path
         # the loop is up now (it answered): its heartbeats carry a mode, and say BOOT while
         # the vehicle cannot arm (no simulator: no sensor data)
         deadline = time.monotonic() + 300.0
-        loop_hbs = []
+        loop_hbs: list[object] = []
         while len(loop_hbs) < 2 and time.monotonic() < deadline:
             for m in _parse(rx.recv(2048)):
                 if m.get_type() == "HEARTBEAT" and m.base_mode & 1:  # type: ignore[attr-defined]
@@ -260,12 +274,36 @@ def test_ground_station_hears_the_boot_text_that_came_with_the_first_heartbeat()
         ann = boot.BootAnnouncer(ports.LOCALHOST, n, text="Booting: compiling 3/9 (ekf), 4 s")
         ann.start()
         try:
-            deadline = time.monotonic() + 30.0
-            while ann.sent < 4 and time.monotonic() < deadline:  # both messages, both links
-                time.sleep(0.01)
             said: list[str] = []
             with pytest.raises(GcsError, match="still loading"):  # (it loads for ever)
                 client.wait_heartbeat(5.0, load_limit_s=0.5, on_text=said.append)
             assert said[:1] == ["Booting: compiling 3/9 (ekf), 4 s"]  # (then its repeats)
         finally:
             ann.close()
+
+
+def test_announcement_keeps_its_period_says_a_new_text_at_once_and_travels_as_json() -> None:
+    import json
+
+    ann = boot.Announcement(text="Booting: a")
+
+    def kinds(now_s: float) -> list[str]:
+        return [m.get_type() for m in _parse(b"".join(ann.due(now_s)))]  # type: ignore[attr-defined]
+
+    assert kinds(100.0) == ["HEARTBEAT", "STATUSTEXT"]
+    assert kinds(100.5) == []
+    assert kinds(101.2) == ["HEARTBEAT"]  # (due at 101: the next at 102, not 102.2)
+    assert ann.next_s == 102.0
+    ann.say("Booting: b")
+    assert kinds(101.3) == ["STATUSTEXT"]  # a new text at once, between heartbeats
+    assert kinds(104.5) == ["HEARTBEAT"]  # late by more than a period: from now on
+    assert ann.next_s == 105.5
+    assert kinds(111.4) == ["HEARTBEAT", "STATUSTEXT"]  # the text again after 10 s
+    twin = boot.Announcement.from_state(json.loads(json.dumps(ann.state())), None)
+    twin.say("Booting: c")
+    ann.say("Booting: c")
+    assert twin.due(112.0) == ann.due(112.0) != []  # (the same bytes: sequence, text)
+    assert twin.due(112.5) == ann.due(112.5) != []  # (the same schedule)
+    (msg,) = _parse(ann.ended())
+    assert msg.severity == mav.MAV_SEVERITY_CRITICAL  # type: ignore[attr-defined]
+    assert msg.text == boot.ENDED_TEXT  # type: ignore[attr-defined]
