@@ -11,7 +11,8 @@ autopilot's IO; everything else is pure. Links (docs/PROTOCOL.md):
 
 Lockstep (default): frames drive everything; a duplicate frame is answered with the last reply,
 an older one ignored, a newer one after a gap runs with the true dt. The sim clock stops when
-the simulator dies, so sensor loss is detected here on the wall clock (COM_SENS_TO).
+the simulator dies, so sensor loss is detected here on the wall clock (COM_SENS_TO), from the
+newest frame or the simulator's HEARTBEAT (sent while a ground station holds its clock).
 ``--realtime``: the controller runs on time.monotonic at ``--rate`` with deadline scheduling;
 lateness and overruns are counted and written to ``--stats-out``.
 """
@@ -356,8 +357,10 @@ class Loop:
         self._forget_quiet_peers(now)
         core = self.core
         lf = self.last_frame_wall
-        if lf is not None and not core.sensor_lost and now - lf > core.sens_to_s:
-            log.warning("no HIL_SENSOR for %.2f s: sensor timeout", now - lf)
+        held = self.sim.held_wall
+        alive = lf if held is None or lf is None else max(lf, held)
+        if alive is not None and not core.sensor_lost and now - alive > core.sens_to_s:
+            log.warning("no HIL_SENSOR for %.2f s: sensor timeout", now - alive)
             core.on_sensor_timeout()
             self._send_out(self.gcs.poll())
         if (lf is None or now - lf > WALL_HEARTBEAT_S) and \

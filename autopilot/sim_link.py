@@ -89,6 +89,8 @@ class SimLink:
         self.send_errors = 0
         self.last_reply = b""
         self.last_frame_wall: float | None = None
+        self.held_wall: float | None = None  # the simulator's last HEARTBEAT (lockstep: it
+        # holds its clock for a ground station, SIM_CLOCK_HOLD; alive, no sensor timeout)
         self.turnaround_hist = np.zeros(TURNAROUND_BINS + 1, np.int64)
         self.bursts = 0
         self.burst_stops = [0] * len(sim_io.WHY_NAMES)
@@ -259,6 +261,8 @@ class SimLink:
                 core.put_gps(m)
             elif tm is mav.MAVLink_vision_position_estimate_message:
                 core.put_vision(m)
+            elif tm is mav.MAVLink_heartbeat_message and not self.realtime:
+                self.held_wall = time.monotonic()
 
 
 class _Nowhere:

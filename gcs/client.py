@@ -176,6 +176,8 @@ class VehicleState:
     p_ned: tuple[float, float, float] | None = None
     truth_time_s: float = 0.0
     autopilot_time_s: float = 0.0  # newest time on the autopilot's own streams, s
+    clock_held_s: float | None = None  # a held lockstep clock stands here (the simulator's
+    # SIM_CLOCK_HOLD: the last frame it sent), s; None: not known to be held
     statustexts: list[tuple[float, int, str, int]] = field(default_factory=list)
     """(vehicle time s, severity, text, source component) of every STATUSTEXT."""
 
@@ -253,6 +255,10 @@ class GcsClient:
         self.simulator_answers = 0  # COMMAND_ACKs of state requests on the truth link
         self._flow_sent_us = -1
         self._flow_sent_wall = -math.inf
+        self.clock_hold_s: float | None = None
+        """A lockstep simulator's clock held here (SIM_CLOCK_HOLD, ``hold_clock``), sim s."""
+        self._hold_sent_wall = -math.inf
+        self._held_floor_s = -math.inf  # the simulator's SIM_CLOCK_HOLD counts above this
         self.target_system = 1
         self.target_component = AUTOPILOT_COMPONENT_ID
         self.rx_messages = 0
@@ -391,6 +397,8 @@ class GcsClient:
                 break
         if self.flow_lead_s > 0.0:
             self._report_consumed(now)
+        if self.clock_hold_s is not None and now - self._hold_sent_wall >= FLOW_REPORT_S:
+            self._send_hold()
         if self.pump is not None:
             self.pump()
         return n
@@ -560,6 +568,29 @@ class GcsClient:
             with contextlib.suppress(OSError):
                 self.truth_sock.sendto(frame, self.truth_peer)
 
+    def hold_clock(self, t_s: float | None) -> None:
+        """Hold a lockstep simulator's clock at ``t_s`` (sim s): SIM_CLOCK_HOLD on its truth
+        link, repeated every ``FLOW_REPORT_S`` while this client polls, so that no frame
+        stamped past ``t_s`` goes out; None releases it. ``state.clock_held_s`` is then where
+        the simulator says its clock stands, once it says so past the previous hold."""
+        st = self.state
+        self._held_floor_s = (self.clock_hold_s if self.clock_hold_s is not None
+                              and t_s is not None and t_s > self.clock_hold_s else -math.inf)
+        st.clock_held_s = None
+        self.clock_hold_s = t_s
+        self._send_hold()
+
+    def _send_hold(self) -> None:
+        self._hold_sent_wall = time.monotonic()
+        peer = self.truth_peer
+        if peer is None or self.truth_sock is None:
+            return
+        t = self.clock_hold_s
+        frame = self.codec.pack(mav.MAVLink_sim_clock_hold_message,
+                                0 if t is None else round(t * 1e6), 0 if t is None else 1)
+        with contextlib.suppress(OSError):  # the simulator is gone: nothing to hold
+            self.truth_sock.sendto(frame, peer)
+
     def request_simulator_state(self, timeout_s: float, check: Callable[[], None] | None = None
                                 ) -> bool:
         """Ask the simulator for its state (COMMAND_LONG MAV_CMD_REQUEST_MESSAGE from the truth
@@ -653,6 +684,10 @@ class GcsClient:
             elif (mid == mav.MAVLINK_MSG_ID_COMMAND_ACK
                   and msg.command == mav.MAV_CMD_REQUEST_MESSAGE):
                 self.simulator_answers += 1
+            elif mid == mav.MAVLINK_MSG_ID_SIM_CLOCK_HOLD:
+                t_held = msg.time_usec * 1e-6
+                if msg.hold and self.clock_hold_s is not None and t_held > self._held_floor_s:
+                    st.clock_held_s = t_held
             return
         t = vehicle_time_s(msg, mid) if clocks else None
         if t is not None and t > st.autopilot_time_s:

@@ -133,6 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed-factor", type=_in_range(0.0, MAX_SPEED_FACTOR, "x", lo_open=True),
                    default=None, metavar="F",
                    help="lockstep: at most F x real time; real time: F x the wall clock")
+    p.add_argument("--paused", action="store_true",
+                   help="lockstep: hold the clock at its first frame until a ground station "
+                        "moves or releases the hold (SIM_CLOCK_HOLD: gcs demo/fly pace it so, "
+                        "for a deterministic flight)")
     p.add_argument("--resend-timeout", type=_in_range(*RESEND_TIMEOUT_RANGE_S, "s"),
                    default=0.05, metavar="S",
                    help="lockstep: resend a frame after S s of wall time (default 0.05)")
@@ -253,7 +257,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     options = LoopOptions(instance=args.instance, bind_host=args.bind, realtime=args.realtime,
                           speed_factor=args.speed_factor, resend_timeout_s=args.resend_timeout,
-                          duration_s=args.duration, controls_timeout_s=args.controls_timeout)
+                          duration_s=args.duration, controls_timeout_s=args.controls_timeout,
+                          paused=args.paused)
     try:
         loop = SimulatorLoop(core, options, sock)
     except OSError as exc:

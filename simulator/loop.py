@@ -30,7 +30,12 @@ moves bytes and keeps time (docs/PROTOCOL.md):
   from a socket bound on ``--bind`` and connected to the truth port (so it receives nothing
   from anyone else). Lockstep flow control (docs/PROTOCOL.md): the ground station there may
   answer with SIM_CLOCK_CONSUMED; a frame stamped past its ``time_usec + lead_usec`` is then
-  held (at most ``FLOW_HOLD_S`` of wall time) until a newer report allows it.
+  held (at most ``FLOW_HOLD_S`` of wall time) until a newer report allows it. It may hold the
+  clock (SIM_CLOCK_HOLD: no frame past its ``time_usec`` for as long as it repeats the hold),
+  and ``LoopOptions.paused`` starts the clock held at its first frame until a ground station
+  moves or releases the hold. While held so, the simulator's HEARTBEAT goes to the autopilot
+  and SIM_CLOCK_HOLD (the time it stands at) to the ground station every
+  ``FLOW_KEEPALIVE_S``.
 - A crash is announced on the truth link when it happens ("crash: ..."). The simulator's state
   is answered on request: a COMMAND_LONG MAV_CMD_REQUEST_MESSAGE from the truth port's ground
   station (its sender is the address the truth socket is connected to) on the HIL port gets,
@@ -73,6 +78,9 @@ FLOW_HOLD_S = 0.1  # flow control: longest hold of one frame for a ground statio
 # autopilot's wall-clock sensor timeout, COM_SENS_TO 0.5 s, must not expire)
 FLOW_READ_FRAMES = 8  # flow control: the truth socket is read every this many frames
 FLOW_SILENCE_S = 2.0  # a ground station silent this long (wall) no longer holds frames back
+FLOW_KEEPALIVE_S = 0.1  # while a SIM_CLOCK_HOLD holds the clock: the simulator's HEARTBEAT to
+# the autopilot (its wall-clock sensor timeout, COM_SENS_TO 0.5 s) and SIM_CLOCK_HOLD to the
+# ground station this often (wall)
 NO_FLOW_LIMIT = sim_io.NO_END
 AUTOPILOT_SILENCE_S = 2.0  # the lock on the autopilot's address may move after this silence
 # (lockstep: the clock is held and the silence reported once it lasts this long)
@@ -105,6 +113,8 @@ class LoopOptions:
     duration_s: float | None = None  # stop when sim time reaches this; None: until stopped
     autopilot_silence_s: float = AUTOPILOT_SILENCE_S  # the lock may move after this silence
     controls_timeout_s: float = CONTROLS_TIMEOUT_S  # real time: older controls -> motors off
+    paused: bool = False  # lockstep: the clock held at its first frame until a ground station
+    # moves or releases the hold (SIM_CLOCK_HOLD)
 
 
 @dataclass
@@ -176,15 +186,26 @@ def open_sim_socket(host: str, instance: int) -> socket.socket:
 
 class FlowControl:
     """Lockstep flow control, the simulator's side (docs/PROTOCOL.md, "Ground station ->
-    simulator"): the SIM_CLOCK_CONSUMED reports on the truth socket (connected to the truth
-    port: nobody else's datagrams arrive there) and the frame time they allow."""
+    simulator"): the SIM_CLOCK_CONSUMED and SIM_CLOCK_HOLD reports on the truth socket
+    (connected to the truth port: nobody else's datagrams arrive there) and the frame time they
+    allow. A SIM_CLOCK_CONSUMED limit holds a frame for at most ``FLOW_HOLD_S``; a
+    SIM_CLOCK_HOLD holds it for as long as the ground station repeats it, and ``keepalive``
+    is called every ``FLOW_KEEPALIVE_S`` meanwhile. ``paused``: held at time 0 until the first
+    SIM_CLOCK_HOLD (no silence releases it before)."""
 
-    def __init__(self, sock: socket.socket, codec: MavCodec, stats: LoopStats) -> None:
+    def __init__(self, sock: socket.socket, codec: MavCodec, stats: LoopStats,
+                 paused: bool = False) -> None:
         self.sock, self.codec, self.stats = sock, codec, stats
         self.until_usec = NO_FLOW_LIMIT  # latest report: time + lead
         self.heard = -math.inf  # wall time it came
+        self.hold_usec = 0 if paused else NO_FLOW_LIMIT  # latest SIM_CLOCK_HOLD's time
+        self.hold_heard = math.inf if paused else -math.inf  # wall time it came
         self.calls = 0  # reads asked for (every FLOW_READ_FRAMES-th one reads)
         self.clock: Callable[[], float] = time.monotonic  # wall clock (s) of holds and silence
+        self.keepalive: Callable[[int], None] = lambda t_usec: None
+        """Called with the held frame's time every ``FLOW_KEEPALIVE_S`` of a clock hold."""
+        self.other: tuple[socket.socket, Callable[[], None]] | None = None
+        """A socket watched while a frame is held, and what takes its datagrams then."""
 
     def read(self, now: bool = False) -> None:
         """Take the reports queued on the truth socket (nothing else is read there): every
@@ -201,37 +222,62 @@ class FlowControl:
             except OSError:  # ICMP: nobody listened to an earlier truth datagram
                 continue
             for m in self.codec.parse(data):
-                if m.get_msgId() == mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED:
+                mid = m.get_msgId()
+                if mid == mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED:
                     lead = int(m.lead_usec)
                     self.until_usec = (min(int(m.time_usec) + lead, NO_FLOW_LIMIT)
                                        if lead > 0 else NO_FLOW_LIMIT)
                     self.heard = self.clock()
+                elif mid == mav.MAVLINK_MSG_ID_SIM_CLOCK_HOLD:
+                    self.hold_usec = (min(int(m.time_usec), NO_FLOW_LIMIT) if m.hold
+                                      else NO_FLOW_LIMIT)
+                    self.hold_heard = self.clock()
+
+    def hold_limit_usec(self, now: float) -> int:
+        """The latest frame time a SIM_CLOCK_HOLD (or the pause) allows now."""
+        if now - self.hold_heard > FLOW_SILENCE_S:
+            return NO_FLOW_LIMIT
+        return self.hold_usec
 
     def limit_usec(self, now: float) -> int:
         """The latest frame time the ground station allows now (``NO_FLOW_LIMIT``: none)."""
-        if now - self.heard > FLOW_SILENCE_S:
-            return NO_FLOW_LIMIT
-        return self.until_usec
+        lead = NO_FLOW_LIMIT if now - self.heard > FLOW_SILENCE_S else self.until_usec
+        return min(lead, self.hold_limit_usec(now))
 
     def hold(self, t_usec: int, stopped: Callable[[], bool]) -> None:
         """Before a frame stamped ``t_usec`` goes out: hold it while it is past what the
-        ground station allows, for at most ``FLOW_HOLD_S`` (or until ``stopped()``)."""
+        ground station allows: for at most ``FLOW_HOLD_S`` for a SIM_CLOCK_CONSUMED limit,
+        for as long as the hold lasts for a SIM_CLOCK_HOLD (``keepalive`` every
+        ``FLOW_KEEPALIVE_S``), or until ``stopped()``."""
         now = self.clock()
         if t_usec <= self.limit_usec(now):
             return
         self.read(now=True)  # (a newer report may be waiting)
         if t_usec <= self.limit_usec(now):
             return
+        start = now
         end = now + FLOW_HOLD_S
+        alive_at = now  # the next keepalive of a clock hold
         self.stats.flow_holds += 1
         while not stopped():
+            clock_held = t_usec > self.hold_limit_usec(now)
+            if clock_held and now >= alive_at:
+                self.keepalive(t_usec)
+                alive_at = now + FLOW_KEEPALIVE_S
+            wake = alive_at if clock_held else end
+            socks = [self.sock] if self.other is None else [self.sock, self.other[0]]
+            ready: list[socket.socket] = []
             with contextlib.suppress(InterruptedError, OSError):
-                select.select([self.sock], [], [], max(0.0, end - now))
+                ready = select.select(socks, [], [], max(0.0, wake - now))[0]
+            if self.other is not None and self.other[0] in ready:
+                self.other[1]()
             self.read(now=True)
             now = self.clock()
-            if t_usec <= self.limit_usec(now) or now >= end:
+            if t_usec <= self.limit_usec(now):
                 break
-        self.stats.flow_hold_s += now - (end - FLOW_HOLD_S)
+            if now >= end and t_usec <= self.hold_limit_usec(now):
+                break
+        self.stats.flow_hold_s += now - start
 
 
 class SimulatorLoop:
@@ -260,7 +306,9 @@ class SimulatorLoop:
         self.stats = LoopStats()
         self.flow = FlowControl(self.truth_sock,
                                 MavCodec(core.codec.system_id, core.codec.component_id),
-                                self.stats)
+                                self.stats, paused=options.paused and not options.realtime)
+        self.flow.keepalive = self._clock_held
+        self.flow.other = (self.sock, self._while_held)
         self._stop = False
         self._last_rx = 0.0  # wall time of the last packet from the autopilot
         self._silence_reported: float | None = None  # lockstep: the clock (s) a silence held
@@ -463,6 +511,35 @@ class SimulatorLoop:
             rec["truth_seq"] = codec.mav.seq
             with contextlib.suppress(OSError):  # (the ground station went away)
                 self.truth_sock.send(b"".join(out))
+
+    def _clock_held(self, t_usec: int) -> None:
+        """A SIM_CLOCK_HOLD holds the frame stamped ``t_usec``: the simulator's HEARTBEAT to
+        the autopilot (alive, its clock standing: no sensor timeout) and SIM_CLOCK_HOLD with
+        the time of the last frame sent (where the clock stands) to the ground station."""
+        codec = self.flow.codec
+        self._send(codec.pack(mav.MAVLink_heartbeat_message, mav.MAV_TYPE_GENERIC,
+                              mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE, 3))
+        t_sent = max(t_usec - self.core.dt_usec, 0)
+        with contextlib.suppress(OSError):  # fire and forget
+            self.truth_sock.send(codec.pack(mav.MAVLink_sim_clock_hold_message, t_sent, 1))
+
+    def _while_held(self) -> None:
+        """Lockstep, a frame held for the ground station: the datagrams queued on the HIL
+        port. A state request is answered (``_answer_state``); the autopilot's datagrams
+        answer no frame now (the next one is not sent yet); others are counted."""
+        for _ in range(64):
+            try:
+                data, addr = self.sock.recvfrom(_RECV_BYTES, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError, TimeoutError):
+                return
+            except OSError:  # ICMP errors of an earlier peer on some platforms
+                continue
+            if addr == self.truth_addr:
+                self._answer_state(data)
+            elif addr == self.autopilot:
+                self._heard_from_autopilot()
+            else:
+                self.stats.foreign += 1
 
     def _done(self) -> bool:
         return self._stop or (self._end_usec is not None

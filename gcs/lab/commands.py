@@ -85,6 +85,7 @@ def _fly_options(args: Any, check: Check | None) -> FlyOptions:
                       min_margin_s=args.margin,
                       flow_lead_s=(0.0 if getattr(args, "realtime", False)
                                    else getattr(args, "flow_lead", 0.0)),
+                      hold_clock=not getattr(args, "realtime", False),
                       heartbeat_timeout_s=args.timeout,
                       land_timeout_s=args.land_timeout, stall_timeout_s=args.stall_timeout,
                       progress=not args.no_progress, check=check, live=live)

@@ -28,6 +28,17 @@ so a command round trip of 0.1 s wall is seconds of sim time. Hence:
    MAV_CMD_NAV_LAND, wait for landed and disarmed.
 
 Trajectory time is ``t - t0`` over ``[0, duration]`` in every output.
+
+In lockstep (``FlyOptions.hold_clock``) the ground station paces the clock while it sets the
+flight up, so that every run of the same command flies the same frames, realistic sensors and
+all: it holds the simulator's clock (SIM_CLOCK_HOLD, docs/PROTOCOL.md) at ``HOLD_AHEAD_S``
+past the clock it first sees (a simulator started ``--paused`` stands at 0 until then), waits
+until the simulator says where it stands and the autopilot has taken that frame, and does 1-5
+there: everything it sends arrives between the same two frames. While the autopilot refuses
+to arm for a reason that passes (its estimator not ready yet), the hold moves on by
+``ARM_STEP_S`` of sim time and it asks again; t0 is ``T0_AFTER_ARM_S`` after the hold at which
+it armed, the whole trajectory is sent (when the autopilot's queue holds it) and fenced before
+the clock is released. Without the hold (real time) the steps run on a moving clock as above.
 """
 
 from __future__ import annotations
@@ -66,6 +77,10 @@ UPFRONT_MAX_SETPOINTS = 12_000  # the autopilot queues 20000 (autopilot.offboard
 # hold stamps included: a trajectory up to this size is sent ahead whole
 MAX_LEAD_S = 300.0  # sim s of setpoints kept ahead at most (15000: within the queue)
 MAX_SPEED = 2000.0  # sim s per wall s: no pair runs faster; a faster reading is not believed
+HOLD_AHEAD_S = 0.5  # the first clock hold lies this far past the clock first seen (sim s) ...
+HOLD_GRID_MS = 100  # ... on this grid (every supported frame period divides it)
+ARM_STEP_S = 0.5  # not ready to arm at a hold: the next hold this much sim time later
+T0_AFTER_ARM_S = 1.0  # a held flight's t0: this much sim time after the hold it armed at
 Check = Callable[[], None]
 
 
@@ -90,7 +105,10 @@ class FlyOptions:
     heartbeat_timeout_s: float = 10.0
     startup_note_s: float | None = None  # say what a loading autopilot waits for after this long
     load_limit_s: float = LOAD_LIMIT_S  # longest wait for an autopilot that says it is loading
-    arm_timeout_s: float = 20.0
+    arm_timeout_s: float = 20.0  # wall, without the clock hold
+    hold_clock: bool = False  # lockstep: hold the simulator's clock while setting up (module doc)
+    ready_within_s: float = 120.0  # with the hold: sim s from the first hold within which the
+    # vehicle must be ready to arm (its estimator: a GPS fix, the EKF's position)
     land_timeout_s: float = 90.0  # wall
     stall_timeout_s: float = 10.0  # wall seconds without the autopilot's clock advancing
     progress: bool = False
@@ -350,6 +368,7 @@ class _Flight:
         self.wall_t0: float | None = None  # wall time the vehicle's clock reached t0
         self.crash_reason = ""
         self.timing: dict[str, float] = {}
+        self.t_hold: float | None = None  # where the held clock stands (sim s); None: not held
 
     def lead_s(self) -> float:
         """Sim seconds of setpoints kept ahead of the autopilot's clock (see module doc, 5)."""
@@ -423,14 +442,18 @@ class _Flight:
             raise FlightError(str(exc)) from exc
         finally:
             status.close()
+        if opts.hold_clock:
+            first_ms = _grid_ceil_ms(st.vehicle_time_s + HOLD_AHEAD_S, HOLD_GRID_MS)
+            self.hold_at(first_ms * 1e-3)
         _configure_streams(client, opts, self.warnings, flying=False, spec=self.spec)
         try:  # the trajectory's setpoints are stamped: they must wait for their time
             client.enable_stamped_setpoints()
         except GcsError as exc:
             raise FlightError(f"the autopilot does not take timestamped setpoints: {exc}") from exc
-        t_seen = st.vehicle_time_s
-        _wait(client, lambda: st.vehicle_time_s > t_seen, opts.heartbeat_timeout_s, opts.check,
-              "the autopilot's clock to run (is the simulator running?)")
+        if self.t_hold is None:
+            t_seen = st.vehicle_time_s
+            _wait(client, lambda: st.vehicle_time_s > t_seen, opts.heartbeat_timeout_s,
+                  opts.check, "the autopilot's clock to run (is the simulator running?)")
         # the simulator answers with its crash, if any, before the ACK of the request: a
         # vehicle that crashed before this flight is known before arming
         if client.truth_sock is not None and not client.request_simulator_state(
@@ -438,16 +461,75 @@ class _Flight:
             raise FlightError(f"the simulator did not answer on the truth link within "
                               f"{opts.heartbeat_timeout_s:g} s (is it running?)")
 
+    def hold_at(self, t_s: float) -> float:
+        """Hold the lockstep clock at ``t_s`` (``GcsClient.hold_clock``) and wait until the
+        simulator says where it stands and the autopilot's clock is there (a requested
+        message's time: it has taken the last frame, so what is sent now is handled before
+        the next one). Returns that time; a clock already past ``t_s`` when the hold came
+        stands later, with a warning (the flight then depends on wall-clock latency)."""
+        client, st, opts = self.client, self.st, self.opts
+        client.hold_clock(t_s)
+        _wait(client, lambda: st.clock_held_s is not None, opts.heartbeat_timeout_s,
+              opts.check, f"the simulator to hold its clock at {t_s:.3f} s (SIM_CLOCK_HOLD: a "
+              "lockstep simulator on its truth link?)")
+        held = st.clock_held_s
+        assert held is not None
+        held_ms = round(held * 1e6) // 1000
+        deadline = time.monotonic() + opts.heartbeat_timeout_s
+        while True:  # (the autopilot may not have taken the simulator's last frame yet)
+            after = _AfterAck(client, int(mav.MAV_CMD_REQUEST_MESSAGE))
+            client.request_message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, check=False)
+            client.wait_until(lambda a=after: a.t_s is not None, 2.0)  # type: ignore[misc]
+            if after.t_s is not None and round(after.t_s * 1e3) >= held_ms:
+                break
+            if opts.check is not None:
+                opts.check()
+            if time.monotonic() > deadline:
+                raise FlightError(f"the autopilot's clock did not reach the held {held:.3f} s")
+        if held > t_s + 1e-6:
+            _warn(self.warnings, f"the clock was at {held:.3f} s when the hold at {t_s:.3f} s "
+                  "came (start the simulator with --paused): the flight depends on wall-clock "
+                  "latency")
+        self.t_hold = held
+        return held
+
+    def arm_held(self) -> None:
+        """Arm at the held clock; a refusal for a passing reason (TEMPORARILY_REJECTED: the
+        estimator not ready yet) moves the hold on by ``ARM_STEP_S`` of sim time and asks
+        again, up to ``ready_within_s`` after the first hold."""
+        assert self.t_hold is not None
+        client, opts = self.client, self.opts
+        last_s = self.t_hold + opts.ready_within_s
+        while True:
+            if opts.check is not None:
+                opts.check()
+            try:
+                client.arm(True)
+                return
+            except CommandRefusedError as exc:
+                if exc.result != mav.MAV_RESULT_TEMPORARILY_REJECTED:
+                    raise FlightError(f"arming: {exc}") from exc
+                why = str(exc)
+            t_next = _grid_ceil_ms(self.t_hold + ARM_STEP_S, HOLD_GRID_MS) * 1e-3
+            if t_next > last_s:
+                raise FlightError(f"vehicle not ready to arm by {self.t_hold:.1f} s of sim "
+                                  f"time ({why})")
+            self.hold_at(t_next)
+
     def arm_and_hold(self) -> None:
         """2-3. Arm; hold where the autopilot's own estimate puts the vehicle (what it resets
         its reference filter to on entering offboard) while offboard is requested."""
         client, st = self.client, self.st
         if self.crash_reason:  # (the simulator's answer to the state request said so)
             raise FlightError(f"the vehicle crashed before this flight: {self.crash_reason}")
-        _arm(client, self.opts)
+        if self.t_hold is not None:
+            self.arm_held()
+        else:
+            _arm(client, self.opts)
         st.p_ned = None
         st.attitude_ypr = None
         client.request_message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, check=False)
+        client.request_message(mav.MAVLINK_MSG_ID_ATTITUDE, check=False)
         _wait(client, lambda: st.p_ned is not None and st.attitude_ypr is not None, 5.0,
               self.opts.check, "LOCAL_POSITION_NED and ATTITUDE (the hold point)")
         assert st.p_ned is not None and st.attitude_ypr is not None
@@ -470,14 +552,22 @@ class _Flight:
         or after t0 are replaced by the trajectory's (same stamp: the newer one replaces the
         queued one; the fence proves they came in time)."""
         speed = self.meter.update()
-        margin = max(self.opts.min_margin_s, self.opts.margin_wall_s * speed,
-                     2.0 * self.opts.flow_lead_s)
-        t0_ms = _grid_ceil_ms(self.st.vehicle_time_s + margin, 100)
+        if self.t_hold is not None:  # (held: nothing moves until the fence is through)
+            margin = T0_AFTER_ARM_S
+            t0_ms = _grid_ceil_ms(self.t_hold + margin, HOLD_GRID_MS)
+        else:
+            margin = max(self.opts.min_margin_s, self.opts.margin_wall_s * speed,
+                         2.0 * self.opts.flow_lead_s)
+            t0_ms = _grid_ceil_ms(self.st.vehicle_time_s + margin, 100)
         self.t0_s = t0_ms * 1e-3  # the same float the collector computes from a stamp
         self.timing.update(margin_s=margin, speed_at_t0=speed,
                            hold_s=self.t0_s - self.timing["offboard_ack_s"])
         self.client.pump = self.setpoints.pump_flight
         self.setpoints.start_trajectory(t0_ms)
+        sp = self.setpoints
+        if self.t_hold is not None and sp.whole:  # all of it sent while the clock stands
+            _wait(self.client, lambda: sp.k > sp.n_sp, self.opts.heartbeat_timeout_s,
+                  self.opts.check, "the trajectory's setpoints to be sent")
 
     def fence(self) -> float:
         """5. Proof that the first trajectory setpoints arrived before t0; returns how late
@@ -498,6 +588,9 @@ class _Flight:
                   f"answered at {t_fence:.3f} s >= t0 = {self.t0_s:.3f} s (speed "
                   f"{self.timing['speed_at_t0']:.0f}x, margin {self.timing['margin_s']:.2f} s "
                   "sim): the flight may differ from the in-process run")
+        if self.t_hold is not None:
+            self.timing["clock_held_s"] = self.t_hold
+            client.hold_clock(None)  # everything is in: the clock runs
         if not st.offboard and st.heartbeat_wall_s is not None:
             client.wait_until(lambda: st.offboard, 1.0)
         return max(late, 0.0)
@@ -579,6 +672,8 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
         client.pump = None
         client.listeners.remove(flight.on_message)
         client.batch_listeners.remove(flight.on_batch)
+        if client.clock_hold_s is not None:
+            client.hold_clock(None)
         if client.flow_lead_s > 0.0:
             client.end_flow_control()
 

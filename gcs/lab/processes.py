@@ -199,6 +199,8 @@ def simulator_argv(spec: FlightSpec, instance: int, realtime: bool,
         argv += ["--stand-release", "liftoff"]  # armed until its first climb setpoint
     if realtime:
         argv.append("--realtime")
+    else:  # the ground station runs the clock (gcs.lab.flight: held while it sets up)
+        argv.append("--paused")
     return argv
 
 

@@ -1,5 +1,5 @@
 """The project's MAVLink dialect: ``eulerfl.xml`` (common + WIND_MOMENT_ESTIMATE 42500,
-EULERFL_CONTROL 42501, SIM_CLOCK_CONSUMED 42502).
+EULERFL_CONTROL 42501, SIM_CLOCK_CONSUMED 42502, SIM_CLOCK_HOLD 42503).
 
 ``eulerfl.py`` beside this file is generated from the XML by pymavlink's mavgen (MAVLink 2.0,
 Python) and committed; ``tests/test_mavlink_wire.py`` regenerates it and checks that it has not

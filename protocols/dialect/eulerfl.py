@@ -6319,6 +6319,7 @@ MAVLINK_MSG_ID_UNKNOWN = -2
 MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE = 42500
 MAVLINK_MSG_ID_EULERFL_CONTROL = 42501
 MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED = 42502
+MAVLINK_MSG_ID_SIM_CLOCK_HOLD = 42503
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6667,6 +6668,57 @@ class MAVLink_sim_clock_consumed_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_sim_clock_consumed_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_sim_clock_hold_message(MAVLink_message):
+    """
+    A hold of a lockstep simulation's clock (a pause, as a paused
+    Gazebo world). From a ground station to the simulator, on the
+    truth link: hold=1 asks that no frame stamped past time_usec be
+    sent, for as long as the sender repeats this message (a sender
+    silent for a few seconds of wall time no longer holds it); hold=0
+    releases it. While a frame is held this way the simulator sends
+    its own HEARTBEAT to the autopilot every 0.1 s of wall time (the
+    simulator is alive, its clock stands), and this message back to
+    the ground station with hold=1 and time_usec the time of the last
+    frame it sent: the clock the vehicle stands at. A ground station
+    that holds the clock while it sets a flight up (parameters,
+    arming, mode, the first setpoints) makes everything it sends
+    arrive between the same two frames on every run.
+    """
+
+    id = MAVLINK_MSG_ID_SIM_CLOCK_HOLD
+    msgname = "SIM_CLOCK_HOLD"
+    fieldnames = ["time_usec", "hold"]
+    ordered_fieldnames = ["time_usec", "hold"]
+    fieldtypes = ["uint64_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us"}
+    native_format = bytearray(b"<QB")
+    orders = [0, 1]
+    lengths = [1, 1]
+    array_lengths = [0, 0]
+    crc_extra = 124
+    unpacker = struct.Struct("<QB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, hold: int):
+        MAVLink_message.__init__(self, MAVLink_sim_clock_hold_message.id, MAVLink_sim_clock_hold_message.msgname)
+        self._fieldnames = MAVLink_sim_clock_hold_message.fieldnames
+        self._instance_field = MAVLink_sim_clock_hold_message.instance_field
+        self._instance_offset = MAVLink_sim_clock_hold_message.instance_offset
+        self.time_usec = time_usec
+        self.hold = hold
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.hold), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_sim_clock_hold_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16745,6 +16797,7 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_WIND_MOMENT_ESTIMATE: MAVLink_wind_moment_estimate_message,
     MAVLINK_MSG_ID_EULERFL_CONTROL: MAVLink_eulerfl_control_message,
     MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED: MAVLink_sim_clock_consumed_message,
+    MAVLINK_MSG_ID_SIM_CLOCK_HOLD: MAVLink_sim_clock_hold_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17454,6 +17507,52 @@ class MAVLink(object):
 
         """
         self.send(self.sim_clock_consumed_encode(time_usec, lead_usec), force_mavlink1=force_mavlink1)
+
+    def sim_clock_hold_encode(self, time_usec: int, hold: int) -> MAVLink_sim_clock_hold_message:
+        """
+        A hold of a lockstep simulation's clock (a pause, as a paused Gazebo
+        world). From a ground station to the simulator, on the truth
+        link: hold=1 asks that no frame stamped past time_usec be
+        sent, for as long as the sender repeats this message (a sender
+        silent for a few seconds of wall time no longer holds it);
+        hold=0 releases it. While a frame is held this way the
+        simulator sends its own HEARTBEAT to the autopilot every 0.1 s
+        of wall time (the simulator is alive, its clock stands), and
+        this message back to the ground station with hold=1 and
+        time_usec the time of the last frame it sent: the clock the
+        vehicle stands at. A ground station that holds the clock while
+        it sets a flight up (parameters, arming, mode, the first
+        setpoints) makes everything it sends arrive between the same
+        two frames on every run.
+
+        time_usec                 : To the simulator: frames stamped past this are held. From the simulator: the time of the last frame sent (the clock stands there). [us] (type:uint64_t)
+        hold                      : 1: hold (from the simulator: held), 0: release. (type:uint8_t)
+
+        """
+        return MAVLink_sim_clock_hold_message(time_usec, hold)
+
+    def sim_clock_hold_send(self, time_usec: int, hold: int, force_mavlink1: bool = False) -> None:
+        """
+        A hold of a lockstep simulation's clock (a pause, as a paused Gazebo
+        world). From a ground station to the simulator, on the truth
+        link: hold=1 asks that no frame stamped past time_usec be
+        sent, for as long as the sender repeats this message (a sender
+        silent for a few seconds of wall time no longer holds it);
+        hold=0 releases it. While a frame is held this way the
+        simulator sends its own HEARTBEAT to the autopilot every 0.1 s
+        of wall time (the simulator is alive, its clock stands), and
+        this message back to the ground station with hold=1 and
+        time_usec the time of the last frame it sent: the clock the
+        vehicle stands at. A ground station that holds the clock while
+        it sets a flight up (parameters, arming, mode, the first
+        setpoints) makes everything it sends arrive between the same
+        two frames on every run.
+
+        time_usec                 : To the simulator: frames stamped past this are held. From the simulator: the time of the last frame sent (the clock stands there). [us] (type:uint64_t)
+        hold                      : 1: hold (from the simulator: held), 0: release. (type:uint8_t)
+
+        """
+        self.send(self.sim_clock_hold_encode(time_usec, hold), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

@@ -31,5 +31,10 @@
       <field type="uint64_t" name="time_usec" units="us">The vehicle's time (the simulator's, in lockstep) up to which the sender has taken in the vehicle's streams.</field>
       <field type="uint32_t" name="lead_usec" units="us">How far past time_usec the simulator may run. 0: no flow control from this sender.</field>
     </message>
+    <message id="42503" name="SIM_CLOCK_HOLD">
+      <description>A hold of a lockstep simulation's clock (a pause, as a paused Gazebo world). From a ground station to the simulator, on the truth link: hold=1 asks that no frame stamped past time_usec be sent, for as long as the sender repeats this message (a sender silent for a few seconds of wall time no longer holds it); hold=0 releases it. While a frame is held this way the simulator sends its own HEARTBEAT to the autopilot every 0.1 s of wall time (the simulator is alive, its clock stands), and this message back to the ground station with hold=1 and time_usec the time of the last frame it sent: the clock the vehicle stands at. A ground station that holds the clock while it sets a flight up (parameters, arming, mode, the first setpoints) makes everything it sends arrive between the same two frames on every run.</description>
+      <field type="uint64_t" name="time_usec" units="us">To the simulator: frames stamped past this are held. From the simulator: the time of the last frame sent (the clock stands there).</field>
+      <field type="uint8_t" name="hold">1: hold (from the simulator: held), 0: release.</field>
+    </message>
   </messages>
 </mavlink>
