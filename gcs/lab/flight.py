@@ -81,6 +81,8 @@ HOLD_AHEAD_S = 0.5  # the first clock hold lies this far past the clock first se
 HOLD_GRID_MS = 100  # ... on this grid (every supported frame period divides it)
 ARM_STEP_S = 0.5  # not ready to arm at a hold: the next hold this much sim time later
 T0_AFTER_ARM_S = 1.0  # a held flight's t0: this much sim time after the hold it armed at
+HOLD_ANSWER_S = 2.0  # wall: no truth link, or no SIM_CLOCK_HOLD back within this long (a
+# simulator that does not hold its clock): the flight is set up on a running clock, said so
 Check = Callable[[], None]
 
 
@@ -443,8 +445,7 @@ class _Flight:
         finally:
             status.close()
         if opts.hold_clock:
-            first_ms = _grid_ceil_ms(st.vehicle_time_s + HOLD_AHEAD_S, HOLD_GRID_MS)
-            self.hold_at(first_ms * 1e-3)
+            self._first_hold()
         _configure_streams(client, opts, self.warnings, flying=False, spec=self.spec)
         try:  # the trajectory's setpoints are stamped: they must wait for their time
             client.enable_stamped_setpoints()
@@ -460,6 +461,24 @@ class _Flight:
                 opts.heartbeat_timeout_s, opts.check):
             raise FlightError(f"the simulator did not answer on the truth link within "
                               f"{opts.heartbeat_timeout_s:g} s (is it running?)")
+
+    def _first_hold(self) -> None:
+        """The first clock hold, ``HOLD_AHEAD_S`` past the clock seen; without a truth link or
+        an answer to the hold within ``HOLD_ANSWER_S`` (no simulator that holds its clock) a
+        warning, the hold released, and the flight set up on the running clock."""
+        client, st = self.client, self.st
+        client.wait_until(lambda: client.truth_peer is not None, HOLD_ANSWER_S)
+        why = "no truth link from the simulator"
+        if client.truth_peer is not None:
+            first_ms = _grid_ceil_ms(st.vehicle_time_s + HOLD_AHEAD_S, HOLD_GRID_MS)
+            client.hold_clock(first_ms * 1e-3)
+            if client.wait_until(lambda: st.clock_held_s is not None, HOLD_ANSWER_S):
+                self.hold_at(first_ms * 1e-3)
+                return
+            why = "the simulator did not hold its clock (SIM_CLOCK_HOLD)"
+            client.hold_clock(None)
+        _warn(self.warnings, f"{why}: the flight is set up on a running clock and depends "
+              "on wall-clock latency")
 
     def hold_at(self, t_s: float) -> float:
         """Hold the lockstep clock at ``t_s`` (``GcsClient.hold_clock``) and wait until the
