@@ -574,8 +574,10 @@ class GcsClient:
         stamped past ``t_s`` goes out; None releases it. ``state.clock_held_s`` is then where
         the simulator says its clock stands, once it says so past the previous hold."""
         st = self.state
-        self._held_floor_s = (self.clock_hold_s if self.clock_hold_s is not None
-                              and t_s is not None and t_s > self.clock_hold_s else -math.inf)
+        before = max(self.clock_hold_s if self.clock_hold_s is not None else -math.inf,
+                     st.clock_held_s if st.clock_held_s is not None else -math.inf)
+        # moved on: a SIM_CLOCK_HOLD of the previous hold still on its way is not this one's
+        self._held_floor_s = before if t_s is not None and t_s > before else -math.inf
         st.clock_held_s = None
         self.clock_hold_s = t_s
         self._send_hold()
