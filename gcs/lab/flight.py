@@ -77,6 +77,10 @@ from protocols.signing import SIGNATURE_BYTES
 SETPOINT_RATE_HZ = 50.0
 GRID_MS = int(round(1000.0 / SETPOINT_RATE_HZ))  # 20: the setpoints' stamp grid
 MAX_BURST = 400  # setpoints encoded and sent per pass (20 datagrams): the rest at the next poll
+HOLD_STAMP_MS = 200  # hold stamps after the first of a run lie on this grid (a multiple of
+# GRID_MS: every one of them is on the trajectory's grid too, so a trajectory or tail stamp
+# replaces it): a tail kept a lead of up to MAX_LEAD_S ahead costs the autopilot 10x fewer
+# setpoints to parse than on the 20 ms grid
 UPFRONT_MAX_SETPOINTS = 12_000  # the autopilot queues 20000 (autopilot.offboard.MAX_QUEUED),
 # hold stamps included: a trajectory up to this size is sent ahead whole
 MAX_LEAD_S = 300.0  # sim s of setpoints kept ahead at most (15000: within the queue)
@@ -281,7 +285,8 @@ def _grid_ceil_ms(t_s: float, grid_ms: int) -> int:
 
 class SetpointStream:
     """The setpoints of one flight, stamped on the 20 ms grid: hold points before t0, the
-    trajectory from t0, its end point after it; each ``pump`` encodes at most ``MAX_BURST``.
+    trajectory from t0, its end point after it (hold points on the ``HOLD_STAMP_MS`` grid after
+    the first of a run); each ``pump`` encodes at most ``MAX_BURST``.
     How far to send is decided on the integer stamps (ms), not on float sums of times."""
 
     def __init__(self, client: GcsClient, spec: FlightSpec, col: TelemetryCollector,
@@ -319,15 +324,18 @@ class SetpointStream:
                                               self.hold_p, self.hold_yaw)
 
     def _hold_frames(self, next_ms: int, upto_ms: float, p_ned: Any, yaw: float) -> int:
-        """Send hold stamps ``next_ms, next_ms + 20, ...`` up to ``upto_ms`` (at most
-        ``MAX_BURST``); returns the next stamp."""
-        n = max(0, min(MAX_BURST, int((upto_ms - next_ms) // GRID_MS) + 1))
-        frames = [self.client.position_target_frame(next_ms + i * GRID_MS, p_ned,
-                                                    (0.0, 0.0, 0.0), yaw, 0.0, hold=True)
-                  for i in range(n)]
+        """Send hold stamps from ``next_ms`` up to ``upto_ms`` (at most ``MAX_BURST``): the
+        first at ``next_ms``, the next ones on the ``HOLD_STAMP_MS`` grid; returns the next
+        stamp. A hold's velocity is zero, so its first-order hold is the same point between
+        sparse stamps as between stamps 20 ms apart."""
+        frames = []
+        while next_ms <= upto_ms and len(frames) < MAX_BURST:
+            frames.append(self.client.position_target_frame(next_ms, p_ned, (0.0, 0.0, 0.0),
+                                                            yaw, 0.0, hold=True))
+            next_ms = (next_ms // HOLD_STAMP_MS + 1) * HOLD_STAMP_MS
         if frames:
             self.client.send_frames(frames)
-        return next_ms + n * GRID_MS
+        return next_ms
 
     def start_trajectory(self, t0_ms: int) -> None:
         self.t0_ms = t0_ms
