@@ -194,6 +194,16 @@ def default_specs(vehicle: VehicleParams | None = None, sys_id: int = 1) -> tupl
            "Outer x/y loop: position gain k_p (4 with EFL_XY_KV 4: double pole at -2 rad/s)"),
         _c("EFL_XY_KV", 4.0, 0.0, 100.0, "1/s", "Outer x/y loop: velocity gain k_v"),
         _c("EFL_XY_TILT", 0.6, 0.05, 1.2, "rad", "Outer x/y loop: tilt limit of its acceleration"),
+        _c("EFL_XY_KI", 1.0, 0.0, 100.0, "1/s^2",
+           "Outer x/y loop: integral gain on the velocity error e' + (KP/KV) e (PX4: "
+           "MPC_XY_VEL_I_ACC), 0 disables; 1 with EFL_XY_KP, EFL_XY_KV 4, 4: poles -0.25, "
+           "-1.88 +- 0.75j rad/s"),
+        _c("EFL_XY_I_MAX", 2.0, 0.01, 20.0, "m/s^2", "Outer x/y loop: bound of its integral"),
+        _c("EFL_Z_KI", 16.0, 0.0, 10000.0, "1/s^2",
+           "Closed loop: altitude integral gain on e_z' + (LAMBDA_P/LAMBDA_V) e_z into the "
+           "altitude law (PX4: MPC_Z_VEL_I_ACC), 0 disables; 16 with EFL_LAMBDA_V, _P 16, 64: "
+           "poles -0.98, -7.5 +- 3.0j rad/s"),
+        _c("EFL_Z_I_MAX", 3.0, 0.01, 20.0, "m/s^2", "Closed loop: bound of the altitude integral"),
         _c("MDL_MASS", m, 0.01, 1000.0, "kg", "Controller model: mass"),
         _c("MDL_IXX", ix, 1e-6, 100.0, "kg m^2", "Controller model: inertia about body x (FRD)"),
         _c("MDL_IYY", iy, 1e-6, 100.0, "kg m^2", "Controller model: inertia about body y (FRD)"),

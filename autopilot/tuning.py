@@ -30,6 +30,8 @@ def gains_and_model(params: ParamStore, model: VehicleParams,
         adaptive=bool(v["EFL_ADAPTIVE"]), moment_bound_nm=float(v["EFL_MOM_BOUND"]),
         xy_loop=XY_LOOPS[int(v["EFL_XY_LOOP"])], xy_kp=float(v["EFL_XY_KP"]),
         xy_kv=float(v["EFL_XY_KV"]), xy_tilt_max=float(v["EFL_XY_TILT"]),
+        xy_ki=float(v["EFL_XY_KI"]), xy_i_max=float(v["EFL_XY_I_MAX"]),
+        z_ki=float(v["EFL_Z_KI"]), z_i_max=float(v["EFL_Z_I_MAX"]),
     )
     model = replace(model, mass=float(v["MDL_MASS"]),
                     inertia=(float(v["MDL_IXX"]), float(v["MDL_IYY"]), float(v["MDL_IZZ"])),

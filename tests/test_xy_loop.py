@@ -12,7 +12,7 @@ import pytest
 from autopilot import loop as ap_loop
 from autopilot.control import make_controller
 from autopilot.control.base import Setpoint
-from autopilot.control.euler_fl import EulerFLGains, default_xy_loop
+from autopilot.control.euler_fl import EulerFLController, EulerFLGains, default_xy_loop
 from autopilot.core import XY_SRC_NAV, XY_SRC_OBSERVER, XY_SRC_OPEN, FlightCore
 from autopilot.params import ParamStore
 from autopilot.tuning import check_param_set
@@ -56,15 +56,18 @@ def test_open_loop_drifts_and_closed_loop_holds_the_helix() -> None:
     assert obs_closed.max() > 0.05  # the comparison the mission is about stays meaningful
 
 
-def _step(step_m: float, vehicle: str = "paper", seconds: float = 6.0, rate_hz: float = 500.0
-          ) -> tuple[np.ndarray, ...]:
+def _step(step_m: float, vehicle: str = "paper", seconds: float = 6.0, rate_hz: float = 500.0,
+          integral: bool = True) -> tuple[np.ndarray, ...]:
     """Hover at rest at x = 0 with the reference at rest at x = step_m (a step of the x
     setpoint past the reference filter): t, x, theta_d, theta_d', theta_d''. The plant
-    without rotor drag, as the linear model has it (the paper's)."""
+    without rotor drag, as the linear model has it (the paper's). ``integral``: the default
+    integrals, else none (the PD alone)."""
     veh = load_vehicle(vehicle)
     plant = Plant(veh.with_rotor_drag(PAPER_DRAG_COEFFICIENT), PlantConfig(ground=False),
                   p_ned=(0.0, 0.0, -1.0))
-    core = FlightCore(make_controller("euler-fl", veh, xy_loop="closed"), veh)
+    gains = EulerFLGains(xy_loop="closed") if integral else EulerFLGains(
+        xy_loop="closed", xy_ki=0.0, z_ki=0.0)
+    core = FlightCore(EulerFLController(veh, gains), veh)
     target = np.array([step_m, 0.0, -1.0])
     core.reset(0.0, plant.ypr, target)
     core.observer.reset((0.0, 0.0))
@@ -117,8 +120,9 @@ def test_a_step_gives_the_response_of_the_gains_and_the_angle_loop() -> None:
     """A 1 cm step of x (small enough that no rotor saturates on the paper's vehicle): the
     error follows the linear model of both loops within 0.5 % of the step, does not overshoot
     (double poles), and settles to 2 % in 3.2 s; the outer loop alone, ``(1 + W t)
-    exp(-W t)``, would take 5.83 / W = 2.92 s: the attitude transient adds the rest."""
-    t, x, *_ = _step(0.01)
+    exp(-W t)``, would take 5.83 / W = 2.92 s: the attitude transient adds the rest. The
+    integrals off (the linear model is the PD's)."""
+    t, x, *_ = _step(0.01, integral=False)
     e = 1.0 - x / 0.01
     lin = _linear_error(t)
     assert np.max(np.abs(e - lin)) < 5e-3

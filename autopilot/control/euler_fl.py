@@ -57,9 +57,29 @@ x and y (``EulerFLGains.xy_loop``):
   against the linear model of both loops. The horizontal ``a_d`` is then limited to the tilt
   ``|a_d,xy| <= (g - a_d,z) tan(tilt_max)``; when the limit acts, ``a_d,xy`` and its two
   derivatives are scaled by the same factor (the factor's own derivative is neglected).
-  There is no integral term. With a double pole at ``-w`` (``k_v = 2 w``, ``k_p = w^2``) the
-  error from a position offset ``e0`` at rest is ``e(t) = e0 (1 + w t) exp(-w t)``: no
-  overshoot, within 2 % after ``w t = 5.83``.
+  Without the integral (``xy_ki = 0``), with a double pole at ``-w`` (``k_v = 2 w``,
+  ``k_p = w^2``) the error from a position offset ``e0`` at rest is
+  ``e(t) = e0 (1 + w t) exp(-w t)``: no overshoot, within 2 % after ``w t = 5.83``.
+
+  Integrals (closed loop only; PX4's velocity-loop integrators MPC_XY_VEL_I_ACC and
+  MPC_Z_VEL_I_ACC): a steady force (the wind through the rotor drag, a model's mass error)
+  would leave a steady offset ``a / k_p`` in x/y and ``a / lambda_p`` in z. The PD
+  ``k_v e' + k_p e = k_v e_v`` is the cascade of a position loop ``v_sp = x_d' + (k_p/k_v) e``
+  and a velocity loop of gain ``k_v`` on ``e_v = v_sp - v = e' + (k_p/k_v) e``; as PX4 does,
+  the integral is that of the velocity error: ``I' = k_i e_v``, and the feedback
+  ``f = k_v e' + k_p e + I``, so its jets gain ``k_i e_v`` and ``k_i e_v'``. The altitude law's
+  desired acceleration becomes ``v1 = z_d'' + I_z + lambda_v e_z' + lambda_p e_z`` (the
+  paper's law stays the inner loop) with ``I_z' = k_i,z (e_z' + (lambda_p/lambda_v) e_z)``.
+  About hover each error then obeys ``e^(3) + k_v e'' + (k_p + k_i) e' + k_i (k_p/k_v) e = 0``
+  (EulerFLGains for the poles); a step of the setpoint does not overshoot by the integral's
+  winding (the integral of the position error would have to: its final value 0 needs
+  ``int e dt = 0``; here ``int e dt = e(0) k_v/k_p``). The
+  integrals advance after this tick's u (explicit Euler), each component clipped to its bound,
+  and freeze while the thrust is at a limit (``u1 <= 0``: also the landing's reference below
+  the ground; ``u1 >=`` the four rotors' most) and, for x/y, while the tilt limit acts. They
+  are zero at every controller reset (each takeoff; the controller does not run on the
+  ground before one) and stay as they are when the position the loop flies on steps
+  (``shift_reference_xy``): they hold a force, which the step does not change.
 """
 
 from __future__ import annotations
@@ -121,6 +141,17 @@ class EulerFLGains:
     - ``xy_kp`` (1/s^2), ``xy_kv`` (1/s): the outer loop's PD gains. 4 and 4 put a double pole
       at -2 rad/s, a quarter of the attitude loop's -8.
     - ``xy_tilt_max``: tilt limit of the outer loop's horizontal acceleration, rad (0.6: 34 deg).
+    - ``xy_ki`` (1/s^2), ``xy_i_max`` (m/s^2): the closed loop's x/y integral gain on the
+      velocity error and its bound (PX4's MPC_XY_VEL_I_ACC and its limit); 0 disables. The
+      characteristic polynomial ``p (p + 2)^2 + k_i (p + 1)`` (``k_p = k_v = 4``) keeps the
+      PD's double pole near -2 and moves the integral's pole from 0 towards the zero at -1:
+      1 gives -0.25 (a time constant of 4 s) and -1.88 +- 0.75j (damping 0.93); 2 would give
+      -0.46 and damping 0.85, but on the paper's vehicle, whose rotors saturate in a 0.3 m
+      step already with the PD alone, 2 turns that step into a growing oscillation and 1
+      does not (``tests/test_integral.py``).
+    - ``z_ki`` (1/s^2), ``z_i_max`` (m/s^2): the same for the altitude (MPC_Z_VEL_I_ACC); 0
+      disables. 16 with ``lambda_v, lambda_p = 16, 64`` is the x/y choice at 4 times the
+      bandwidth (``p -> p/4``, ``k_i -> 16 k_i``): -0.98 and -7.5 +- 3.0j (damping 0.93).
     """
 
     lambda_v: float = 16.0
@@ -135,6 +166,10 @@ class EulerFLGains:
     xy_kp: float = 4.0
     xy_kv: float = 4.0
     xy_tilt_max: float = 0.6
+    xy_ki: float = 1.0
+    xy_i_max: float = 2.0
+    z_ki: float = 16.0
+    z_i_max: float = 3.0
 
     def __post_init__(self) -> None:
         if self.xy_loop not in XY_LOOPS:
@@ -142,6 +177,14 @@ class EulerFLGains:
         if not (math.isfinite(self.xy_tilt_max) and 0.0 < self.xy_tilt_max < 1.5):
             raise ValueError(f"xy_tilt_max must be in (0, 1.5) rad, got {self.xy_tilt_max!r}")
         for name in ("lambda_v", "lambda_p", "lam", "k_v", "moment_bound_nm", "xy_kp", "xy_kv"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        for name in ("xy_ki", "z_ki"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        for name in ("xy_i_max", "z_i_max"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name} must be a positive finite number, got {v!r}")
@@ -164,21 +207,25 @@ class EulerFLGains:
 _P_M, _P_G, _P_D, _P_I, _P_LV, _P_LP, _P_LAM, _P_KV, _P_GAM, _P_SIGN, _P_BOUND, _P_ADAPT = (
     0, 1, 2, 3, 6, 7, 8, 9, 10, 13, 14, 15)
 _P_XY, _P_XKP, _P_XKV, _P_XTAN = 16, 17, 18, 19  # closed x/y loop: on, k_p, k_v, tan(tilt_max)
-_PAR_N = 20
-# st: state: filter (4 channels x (y, y', y'')), A_hat, last unwrapped yaw setpoint
-_S_F, _S_A, _S_YAW = 0, 12, 15
-_ST_N = 16
+# closed loop's integrals: x/y k_i and bound, z k_i and bound, the largest u1 (4 rotors, N)
+_P_XKI, _P_XIMAX, _P_ZKI, _P_ZIMAX, _P_U1MAX = 20, 21, 22, 23, 24
+_PAR_N = 25
+# st: state: filter (4 channels x (y, y', y'')), A_hat, last unwrapped yaw setpoint, the closed
+# loop's integrals (x, y, z; m/s^2)
+_S_F, _S_A, _S_YAW, _S_INT = 0, 12, 15, 16
+_ST_N = 19
 # tel: telemetry of the last tick
 _T_REF = 0  # (4 channels x 5 derivatives): x, y, z, psi
 _T_YPR_D, _T_YPR_RATE_D, _T_YPR_ACC_D, _T_S, _T_A, _T_U, _T_U1D, _T_E = (
     20, 23, 26, 29, 32, 35, 39, 40)
 _T_AFB, _T_XSAT = 43, 45  # closed x/y loop: horizontal feedback f (2, m/s^2), tilt limit acted
+_T_INT = 46  # closed loop: the integrals used in this tick's u (x, y, z; m/s^2)
 # the kernel's scratch after the telemetry (no telemetry; a tick allocates nothing): M (3, 3),
 # a (3, 3) work matrix, K, the desired acceleration, jerk and snap, the attitude jets (7),
 # e', the law's vector (v or x1r'' - k_v s), M times it, N^T s, the torque
 _W_M, _W_MAT, _W_K, _W_ACC, _W_JERK, _W_SNAP, _W_JET, _W_ED, _W_V, _W_MV, _W_NTS, _W_TAU = (
-    46, 55, 64, 67, 70, 73, 76, 83, 86, 89, 92, 95)
-_TEL_N = 98
+    49, 58, 67, 70, 73, 76, 79, 86, 89, 92, 95, 98)
+_TEL_N = 101
 
 
 @njit(cache=True, inline="always")
@@ -288,7 +335,8 @@ def _thrust_accel_jets(ypr: F64Array, ypr_rate: F64Array, u1_over_m: float
 @njit(cache=True)
 def shift_reference_xy(st: F64Array, dn: float, de: float, dvn: float, dve: float) -> None:
     """Move the reference filter's x and y in the kernel state ``st`` by (dn, de) (NED m) and
-    their rates by (dvn, dve) (m/s), the accelerations unchanged. A position shift alone with
+    their rates by (dvn, dve) (m/s), the accelerations unchanged, the closed loop's integrals
+    kept (a force the step of the estimate does not change). A position shift alone with
     the setpoint moved by as much gives the same trajectory, moved (unit DC gain); a rate
     shift makes the reference start at the vehicle's new velocity and the filter bring it
     back to its setpoint smoothly."""
@@ -301,28 +349,37 @@ def shift_reference_xy(st: F64Array, dn: float, de: float, dvn: float, dve: floa
 @njit(cache=True)
 def xy_feedback(acc: F64Array, jerk: F64Array, snap: F64Array, ref: F64Array, p_ned: F64Array,
                 v_ned: F64Array, ypr: F64Array, ypr_rate: F64Array, u1_over_m: float, g: float,
-                par: F64Array, tel: F64Array) -> None:
-    """The closed x/y loop (module docstring): add the PD feedback ``f`` and its derivatives
+                dt: float, hold: bool, par: F64Array, st: F64Array, tel: F64Array) -> None:
+    """The closed x/y loop (module docstring): add the PID feedback ``f`` and its derivatives
     along the flight to the horizontal desired acceleration ``acc`` (m/s^2), jerk and snap, in
-    place, then limit the tilt. ``ref`` is the reference's (4 x 5) block; ``u1_over_m`` this
-    tick's thrust over the model mass (m/s^2)."""
-    kp, kv = par[_P_XKP], par[_P_XKV]
+    place, limit the tilt, then advance the integral in ``st`` over ``dt`` (s) unless the tilt
+    limit acted or ``hold`` (the thrust is at a limit). ``ref`` is the reference's (4 x 5)
+    block; ``u1_over_m`` this tick's thrust over the model mass (m/s^2)."""
+    kp, kv, ki = par[_P_XKP], par[_P_XKV], par[_P_XKI]
+    r = kp / kv  # e_v = e' + r e: the velocity error of the equivalent cascade
     ax, ax1, ay, ay1 = _thrust_accel_jets(ypr, ypr_rate, u1_over_m)
     a = (ax, ay)
     a1 = (ax1, ay1)
+    e0 = (ref[0] - p_ned[0], ref[5] - p_ned[1])
+    e1 = (ref[1] - v_ned[0], ref[6] - v_ned[1])
     for i in range(2):
-        e = ref[5 * i] - p_ned[i]
-        e1 = ref[5 * i + 1] - v_ned[i]
-        e2 = ref[5 * i + 2] - a[i]
-        e3 = ref[5 * i + 3] - a1[i]
-        f = kv * e1 + kp * e
+        f = kv * e1[i] + kp * e0[i] + st[_S_INT + i]
         acc[i] += f
-        jerk[i] += kv * e2 + kp * e1
-        snap[i] += kv * e3 + kp * e2
         tel[_T_AFB + i] = f
+        tel[_T_INT + i] = st[_S_INT + i]
     limit = max(g - acc[2], _MIN_LIFT_M_S2) * par[_P_XTAN]
     n = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1])
     sat = n > limit
+    integrate = ki != 0.0 and not sat and not hold
+    for i in range(2):
+        e2 = ref[5 * i + 2] - a[i]
+        e3 = ref[5 * i + 3] - a1[i]
+        if integrate:  # the integral's derivatives: k_i e_v, k_i e_v'
+            jerk[i] += kv * e2 + kp * e1[i] + ki * (e1[i] + r * e0[i])
+            snap[i] += kv * e3 + kp * e2 + ki * (e2 + r * e1[i])
+        else:
+            jerk[i] += kv * e2 + kp * e1[i]
+            snap[i] += kv * e3 + kp * e2
     if sat:
         c = limit / n
         for i in range(2):
@@ -330,6 +387,11 @@ def xy_feedback(acc: F64Array, jerk: F64Array, snap: F64Array, ref: F64Array, p_
             jerk[i] *= c
             snap[i] *= c
     tel[_T_XSAT] = 1.0 if sat else 0.0
+    if integrate:
+        bound = par[_P_XIMAX]
+        for i in range(2):
+            ii = st[_S_INT + i] + dt * ki * (e1[i] + r * e0[i])
+            st[_S_INT + i] = min(bound, max(-bound, ii))
 
 
 @njit(cache=True)
@@ -404,10 +466,22 @@ def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F6
     ez = ref[10] - p_ned[2]
     ezd = ref[11] - v_ned[2]
     v1 = ref[12] + par[_P_LV] * ezd + par[_P_LP] * ez
+    closed = par[_P_XY] != 0.0
+    if closed:  # the altitude integral (closed loop only, module docstring)
+        v1 += st[_S_INT + 2]
+        tel[_T_INT + 2] = st[_S_INT + 2]
     ctc = max(math.cos(ypr[1]) * math.cos(ypr[2]), _MIN_TILT_COS)
-    u1 = max(0.0, m * (g - v1) / ctc)
-    if par[_P_XY] != 0.0:
-        xy_feedback(acc, jerk, snap, ref, p_ned, v_ned, ypr, ypr_rate, u1 / m, g, par, tel)
+    u1 = m * (g - v1) / ctc
+    hold = u1 <= 0.0 or u1 >= par[_P_U1MAX]  # the thrust at a limit: the integrals freeze
+    u1 = max(0.0, u1)
+    if closed:
+        xy_feedback(acc, jerk, snap, ref, p_ned, v_ned, ypr, ypr_rate, u1 / m, g, dt, hold,
+                    par, st, tel)
+        zki = par[_P_ZKI]
+        if zki != 0.0 and not hold:
+            bound = par[_P_ZIMAX]
+            iz = st[_S_INT + 2] + dt * zki * (ezd + par[_P_LP] / par[_P_LV] * ez)
+            st[_S_INT + 2] = min(bound, max(-bound, iz))
     # 2. desired angles
     jet = tel[_W_JET:_W_JET + 7]
     desired_attitude_jets_into(acc, jerk, snap, psi_d, psi_d1, psi_d2, g, jet)
@@ -524,6 +598,7 @@ class EulerFLController:
             "wind_moment_estimate_frd": ro[_T_A:_T_A + 3],
             "u": ro[_T_U:_T_U + 4],
             "xy_feedback_ned": ro[_T_AFB:_T_AFB + 2],
+            "integral_ned": ro[_T_INT:_T_INT + 3],
         }
 
     def _pack(self, model: VehicleParams, gains: EulerFLGains) -> F64Array:
@@ -541,14 +616,30 @@ class EulerFLController:
         par[_P_XY] = 1.0 if gm.xy_loop == "closed" else 0.0
         par[_P_XKP], par[_P_XKV] = gm.xy_kp, gm.xy_kv
         par[_P_XTAN] = math.tan(gm.xy_tilt_max)
+        par[_P_XKI], par[_P_XIMAX] = gm.xy_ki, gm.xy_i_max
+        par[_P_ZKI], par[_P_ZIMAX] = gm.z_ki, gm.z_i_max
+        par[_P_U1MAX] = 4.0 * model.rotor.max_thrust_n
         return par
 
     def retune(self, model: VehicleParams, gains: EulerFLGains) -> None:
         """New model and gains between ticks, keeping the reference filter and A_hat (a gain
-        change in flight must not restart the reference). A_hat is re-clipped to the new bound."""
+        change in flight must not restart the reference). A_hat is re-clipped to the new bound,
+        the closed loop's integrals to theirs; an integral whose gain is now 0 (or the x/y
+        loop open) is cleared."""
         self._par = self._pack(model, gains)
         b = gains.moment_bound_nm
         self._st[_S_A:_S_A + 3] = np.clip(self._st[_S_A:_S_A + 3], -b, b)
+        closed = gains.xy_loop == "closed"
+        ixy = self._st[_S_INT:_S_INT + 2]
+        ixy[:] = np.clip(ixy, -gains.xy_i_max, gains.xy_i_max) if closed and gains.xy_ki else 0.0
+        iz = self._st[_S_INT + 2]
+        self._st[_S_INT + 2] = (min(gains.z_i_max, max(-gains.z_i_max, iz))
+                                if closed and gains.z_ki else 0.0)
+
+    @property
+    def closed_loop_integral_ned(self) -> F64Array:
+        """The closed loop's integrals (x, y, z; NED m/s^2) the next tick uses (copy)."""
+        return self._st[_S_INT:_S_INT + 3].copy()
 
     @property
     def gamma(self) -> F64Array:
@@ -557,7 +648,8 @@ class EulerFLController:
 
     def reset(self, t: float, meas: Measurement) -> None:
         """At rest at ``t``: reference filters at ``(meas.p_ned, meas.ypr[0])`` with zero
-        derivatives (zero initial conditions when starting at the origin), A_hat = 0."""
+        derivatives (zero initial conditions when starting at the origin), A_hat = 0, the
+        closed loop's integrals 0 (every takeoff starts here)."""
         self._t = float(t)
         self._st[:] = 0.0
         p = np.asarray(meas.p_ned, dtype=np.float64)
@@ -646,6 +738,7 @@ class EulerFLController:
             "u1_desired": float(tel[_T_U1D]),
             "xy_feedback_ned": tel[_T_AFB:_T_AFB + 2].copy(),
             "xy_tilt_limited": float(tel[_T_XSAT]),
+            "integral_ned": tel[_T_INT:_T_INT + 3].copy(),
         }
 
     @property
