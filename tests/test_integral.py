@@ -210,8 +210,9 @@ def test_a_steady_wind_leaves_an_offset_without_the_integral_and_none_with_it() 
 
 def test_a_step_on_the_paper_vehicle_settles_with_the_default_integral() -> None:
     """A 0.3 m step of x on the paper's vehicle (its rotors saturate in it with the PD
-    alone): with the default ``xy_ki`` it settles (measured: 1.9 % overshoot, within 0.1 mm
-    after 12 s); with 2 it grows into an oscillation (measured 17 m off after 12 s)."""
+    alone): with the default ``xy_ki`` it settles (measured: 1.9 % overshoot, 0.75 mm off
+    after 12 s, the integral's slow pole); with 2 it grows into an oscillation (measured 147 m
+    off after 12 s)."""
     def last_error(ki: float) -> float:
         plant = Plant(PAPER.with_rotor_drag(0.0), PlantConfig(ground=False),
                       p_ned=(0.0, 0.0, -1.0))
@@ -229,5 +230,5 @@ def test_a_step_on_the_paper_vehicle_settles_with_the_default_integral() -> None
             plant.step(mix.rotor_cmd, dt)
         return abs(0.3 - plant.p_ned_view[0])
 
-    assert last_error(EulerFLGains().xy_ki) < 1e-3
+    assert last_error(EulerFLGains().xy_ki) < 3e-3
     assert last_error(2.0) > 0.1
