@@ -46,9 +46,10 @@ def _horizontal_error(spec: FlightSpec) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 def test_open_loop_drifts_and_closed_loop_holds_the_helix() -> None:
     """Ideal measurements, model -20 %, wind moments, 60 s of the helix: open loop leaves
-    0.13 m of horizontal error (measured), closed loop holds it within 3 mm (measured 1.5 mm:
-    a steady offset, the model's mass error in the feedback's derivative terms; no integral
-    term); the observer, which the closed loop does not use, still drifts from truth."""
+    0.13 m of horizontal error (measured), closed loop holds it within 3 mm (measured 1.4 mm
+    with the default integrals, the model's mass error in the feedback's derivative terms
+    along the helix); the observer, which the closed loop does not use, still drifts from
+    truth."""
     _, h_open, _ = _horizontal_error(_uncertain_wind("open"))
     _, h_closed, obs_closed = _horizontal_error(_uncertain_wind("closed"))
     assert h_open.max() > 0.08

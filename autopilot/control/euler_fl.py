@@ -71,9 +71,10 @@ x and y (``EulerFLGains.xy_loop``):
   desired acceleration becomes ``v1 = z_d'' + I_z + lambda_v e_z' + lambda_p e_z`` (the
   paper's law stays the inner loop) with ``I_z' = k_i,z (e_z' + (lambda_p/lambda_v) e_z)``.
   About hover each error then obeys ``e^(3) + k_v e'' + (k_p + k_i) e' + k_i (k_p/k_v) e = 0``
-  (EulerFLGains for the poles); a step of the setpoint does not overshoot by the integral's
-  winding (the integral of the position error would have to: its final value 0 needs
-  ``int e dt = 0``; here ``int e dt = e(0) k_v/k_p``). The
+  (EulerFLGains for the poles). A step of the setpoint overshoots little (2 % with the
+  defaults, ``tests/test_integral.py``): the integral returns to 0 with ``int e dt =
+  e(0) k_v/k_p``, where one of the position error would need ``int e dt = 0``, an overshoot
+  as large as the step's area (12 % measured with such an integral, ``k_i = 1``). The
   integrals advance after this tick's u (explicit Euler), each component clipped to its bound,
   and freeze while the thrust is at a limit (``u1 <= 0``: also the landing's reference below
   the ground; ``u1 >=`` the four rotors' most) and, for x/y, while the tilt limit acts. They
