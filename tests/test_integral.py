@@ -20,6 +20,7 @@ from autopilot.control.euler_fl import (
     _TEL_N,
     EulerFLController,
     EulerFLGains,
+    shift_reference_xy,
     xy_feedback,
 )
 from autopilot.core import FlightCore
@@ -103,6 +104,29 @@ def test_the_integral_freezes_at_the_limits_and_is_bounded() -> None:
     off = _par(EulerFLGains(xy_loop="closed", xy_ki=0.0))
     _, jerk, _, _ = _feedback(off, st, small, (0.0, 0.0), (0.0, 0.0))
     assert st[_S_INT] == 0.3 and jerk[0] == 0.0
+
+
+def test_a_step_of_the_estimate_keeps_the_integral_and_the_feedback() -> None:
+    """An EKF reset by (20, -5) m moves the reference filter with it (``shift_reference_xy``,
+    as ``frame.xy_reset`` does): the errors, so the feedback, and the integral (a force) are
+    what they would have been without the step."""
+    par = _par(EulerFLGains(xy_loop="closed"))
+    st = np.zeros(_ST_N)
+    st[_S_INT], st[_S_INT + 1] = 0.4, -0.2
+    st[0:3] = (1.0, 0.1, 0.0)  # x: the reference filter's state (value, rate, acceleration)
+    st[3:6] = (2.0, -0.1, 0.0)
+    shifted = st.copy()
+    shift_reference_xy(shifted, 20.0, -5.0, 0.0, 0.0)
+    assert np.array_equal(shifted[_S_INT:_S_INT + 2], st[_S_INT:_S_INT + 2])
+    ref = _ref((1.0, 0.1, 0.0, 0.0, 0.0), (2.0, -0.1, 0.0, 0.0, 0.0))
+    ref_shifted = _ref((21.0, 0.1, 0.0, 0.0, 0.0), (-3.0, -0.1, 0.0, 0.0, 0.0))
+    assert shifted[0] == ref_shifted[0] and shifted[3] == ref_shifted[5]
+    a = _feedback(par, st, ref, (0.9, 2.05), (0.0, 0.0))
+    b = _feedback(par, shifted, ref_shifted, (20.9, -2.95), (0.0, 0.0))
+    for x, y in zip(a[:3], b[:3], strict=True):
+        np.testing.assert_allclose(x, y, atol=1e-12)
+    np.testing.assert_allclose(st[_S_INT:_S_INT + 2], shifted[_S_INT:_S_INT + 2], atol=1e-12)
+    assert st[_S_INT] != 0.4  # it integrated (e_v != 0)
 
 
 def _hover_tick(ctrl: EulerFLController, z: float, vz: float, n: int) -> np.ndarray:
