@@ -541,6 +541,22 @@ class _Flight:
         out.timing = self.timing
         return out
 
+    def crash_after_landing(self, outcome: FlightOutcome) -> None:
+        """8. A crash on the way down or at touchdown (a tip-over, a hard landing: also after
+        a failsafe took the vehicle out of offboard) into ``outcome``: the simulator's crash
+        STATUSTEXT heard while landing, else its answer to a state request ("crashed at T s:
+        ..."), which a lost datagram does not hide. A crashed vehicle has not landed."""
+        client = self.client
+        if not self.crash_reason and client.truth_sock is not None and \
+                not client.request_simulator_state(self.opts.heartbeat_timeout_s,
+                                                   self.opts.check):
+            _warn(outcome.warnings, f"the simulator did not answer on the truth link within "
+                  f"{self.opts.heartbeat_timeout_s:g} s after the landing: a crash at "
+                  "touchdown would not be known")
+        if self.crash_reason:
+            outcome.crashed, outcome.crash_reason = True, self.crash_reason
+            outcome.offboard_lost = outcome.landed = False
+
 
 def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
     """Fly ``spec.trajectory`` for ``spec.duration_s`` through ``client`` (see module doc)."""
@@ -564,6 +580,7 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
             else:
                 with contextlib.suppress(GcsError):
                     client.land()
+            flight.crash_after_landing(outcome)
         client.pump = None
         outcome.messages = client.rx_messages
         outcome.times_rejected = client.times_rejected

@@ -25,6 +25,8 @@ def print_summary(summary: dict[str, Any]) -> None:
     for k, v in summary["observer"].items():
         print(f"  observer-truth {k}: rms {v['rms']:.3e}  final {v['final']:+.3e} m")
     print(f"  wind moment: {json.dumps(summary['wind_moment'])}")
+    if summary.get("crashed"):
+        print(f"  CRASHED: {summary.get('crash_reason') or 'the simulator said so'}")
 
 
 def flight_summary(log: FlightLog, spec: FlightSpec, *, mode: str, wall_time_s: float,
