@@ -59,9 +59,9 @@ Rules kept here (``autopilot.estimator``'s, where they apply):
   before its time of validity, and the frames after it are run again from the buffer (prediction and
   their own fusions). The result equals the filter that got the sample at its time of validity
   (tested). A sample older than the buffer, or not newer than the last fused one, is rejected
-  (``n_gps_old``). Why re-propagation and not EKF2's delayed horizon with an output predictor: the
-  estimate the controller uses is the filter's own (no second, complementary-filtered state), and at
-  10 Hz GPS and 0.15 s delay it costs ~1.5 extra predictions per frame.
+  (``n_gps_old``). Why re-propagation and not EKF2's delayed horizon: the filter's state is of
+  the frame's time, and at 10 Hz GPS and 0.15 s delay it costs ~1.5 extra predictions per frame
+  (the controller's horizontal position and velocity are its output predictor's, below).
 - Gating: each group (GPS position, GPS velocity, baro, heading) has a test ratio ``max_i y_i^2 /
   (gate^2 S_i)`` (``S_i`` the innovation variance, gate in standard deviations); a group above 1 is
   not fused and counted. The ratios are kept for ESTIMATOR_STATUS.
@@ -87,6 +87,18 @@ Rules kept here (``autopilot.estimator``'s, where they apply):
   rejected): the supervisor lands. Meanwhile the filter dead-reckons on the IMU; the first sample
   after that is fused or resets the filter to it, and nav is valid again. ``diverged``: one group's
   samples failed the gate without a pass for ``diverge_time_s``.
+- Output predictor (EKF2's, EKF2_TAU_POS / EKF2_TAU_VEL): the horizontal position and velocity
+  the controller flies on (``S_NAV_P_NE``, ``S_NAV_V_NE``) follow the filter's IMU prediction
+  at once and its GPS and vision corrections with the time constants ``output_tau_pos_s`` and
+  ``output_tau_vel_s``: each correction of a frame goes into an offset of the output from the
+  state, which decays as ``exp(-dt / tau)``. After a reset the filter's corrections are
+  samples of the receiver's white noise (0.1-0.2 m each at 10 Hz on an M9N); published as
+  steps, each is a step of the desired tilt through the x/y loop's gains. A reset itself is
+  published as a step (its step is the one ``S_RESET_D_NE`` reports), and so is the first
+  correction after the navigation was not valid (the x/y loop flew on the observer and moves
+  its setpoints by the estimate it finds, ``frame.xy_reset``): on those frames the offset takes
+  nothing in. Tau 0: the output is the state. The filter's own state stays
+  what LOCAL_POSITION_NED and ODOMETRY report.
 - Outputs at ``autopilot.estimator``'s offsets (``S_OMEGA``, ``S_YPR``, ``S_YPR_RATE``, ``S_Z``,
   ``S_VZ``; q at 0), so the frame's controller stage reads either estimator's array alike.
 """
@@ -207,6 +219,9 @@ class EkfConfig:
     mag_type: int = MAG_TYPE_HEADING  # EKF2_MAG_TYPE: how the magnetometer's heading is fused
     gps_hgt: int = 1  # EKF2_GPS_CTRL bit 1: 1 fuses the GPS height (the barometer stays the
     # reference: its drift becomes observable), 0 not
+    output_tau_pos_s: float = 0.25  # EKF2_TAU_POS: the output predictor's position time
+    # constant (s; 0: the controller flies on the filter's state)
+    output_tau_vel_s: float = 0.25  # EKF2_TAU_VEL: its velocity time constant (s)
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -286,7 +301,9 @@ _V_N = _V + 18
 _VRING = _V_N + 5
 _VS_PARTS, _VS_P, _VS_YAW, _VS_RP, _VS_RY = 0, 1, 4, 5, 8
 _VSL = 9
-EKF_NS = _VRING + NBUF * _VSL
+_OUT = _VRING + NBUF * _VSL  # the output predictor: its offsets from the state (p N, E; v N, E)
+_OUT_OFS, _OUT_P, _OUT_V = _OUT, _OUT + 4, _OUT + 6  # then the outputs (p N, E; v N, E)
+EKF_NS = _OUT + 8
 """Length of the EKF's state array."""
 S_VIS_RATIOS, S_VIS_COUNTS = _V_RATIO, _V_N
 """Vision test ratios (position, yaw) and counters (NV_*)."""
@@ -297,6 +314,9 @@ S_RESET_D_NE = _RESET_DN
 """The last GPS position reset's step of the estimate (N, E, m; with the count
 ``S_COUNTS + N_GPS_RESET``): what a hold setpoint moves by to keep the vehicle still across
 a reset, as PX4's ``vehicle_local_position.delta_xy``."""
+S_NAV_P_NE, S_NAV_V_NE = _OUT_P, _OUT_V
+"""The output predictor's horizontal position (N, E, m) and velocity (N, E, m/s): what the
+closed x/y loop flies on."""
 """Test ratios (GPS position, GPS velocity, baro height, heading), the counters (N_*), the last
 step's status bits, the nominal quaternion."""
 
@@ -305,7 +325,8 @@ step's status bits, the nominal quaternion."""
  _SETTLE, _S0T, _S0Y, _S0V, _S0P, _S0BG, _S0BA, _DECL, _TO_IMU, _TO_MAG, _TO_BARO,
  _GRAV, _GPS_SHARE, _GPS_TAU, _QBB, _RRESET) = range(31)
 _EVCTRL, _EVDELAY, _REVP, _REVY, _GEVP, _GEVY, _MAGTYPE, _INCL, _GPSHGT = range(31, 40)
-_NPRM = 40
+_TAUP, _TAUV = 40, 41
+_NPRM = 42
 
 # --- status bits (the estimator's below 32) -------------------------------------------------
 REJECT_GPS = 32
@@ -1078,6 +1099,25 @@ def _init(E: F64Array, prm: F64Array, t: float, acc: F64Array) -> None:
 
 
 @njit(cache=True)
+def _nav_output(E: F64Array, prm: F64Array, dt: float, pn: float, pe: float, vn: float,
+                ve: float, reset: bool) -> None:
+    """The output predictor over a frame of ``dt`` s (module doc): the state's horizontal
+    position and velocity less their values after the frame's prediction (``pn``, ``pe``,
+    ``vn``, ``ve``: this frame's corrections) go into the offsets, unless the frame reset
+    the state; the offsets decay; the outputs are the state plus the offsets."""
+    pred = (pn, pe, vn, ve)
+    for i in range(4):
+        k = (_XP + i) if i < 2 else (_XV + i - 2)
+        tau = prm[_TAUP] if i < 2 else prm[_TAUV]
+        o = E[_OUT_OFS + i]
+        if not reset:
+            o -= E[k] - pred[i]
+        o = o * math.exp(-dt / tau) if tau > 0.0 else 0.0
+        E[_OUT_OFS + i] = o
+        E[_OUT_P + i] = E[k] + o
+
+
+@njit(cache=True)
 def _outputs(E: F64Array, gyro: F64Array) -> None:
     x = E[_X:_X + NX]
     for i in range(4):
@@ -1173,12 +1213,16 @@ def ekf_step_kernel(E: F64Array, prm: F64Array, t: float, dt: float, gyro: F64Ar
             _init(E, prm, t, acc)
             _push(E, t, dt, gyro, acc, False, mag, False, palt)
             _outputs(E, gyro)
+            _nav_output(E, prm, dt, E[_XP], E[_XP + 1], E[_XV], E[_XV + 1], True)
         st |= _status(E, prm)
         E[_STATUS] = st
         return st
     st |= _frame_update(E, prm, t, dt, gyro, acc, has_mag, mag, has_baro, palt, True)
     E[_N + N_PRED] += 1.0
     _push(E, t, dt, gyro, acc, has_mag, mag, has_baro, palt)
+    n_reset = E[_N + N_GPS_RESET]
+    aided = (int(E[_STATUS]) & NAV_VALID) != 0  # (the last frame's)
+    pn, pe, vn, ve = E[_XP], E[_XP + 1], E[_XV], E[_XV + 1]  # predicted: before GPS, vision
     if has_gps:
         g = _gps(E, prm, t, gps_t - prm[_DELAY], gps_p, gps_v, gps_eph, gps_epv)
         st |= g
@@ -1199,6 +1243,7 @@ def ekf_step_kernel(E: F64Array, prm: F64Array, t: float, dt: float, gyro: F64Ar
     if st & GATE_MAG:
         E[_N + N_REJ_MAG] += 1.0
     _outputs(E, gyro)
+    _nav_output(E, prm, dt, pn, pe, vn, ve, E[_N + N_GPS_RESET] != n_reset or not aided)
     st |= _status(E, prm)
     E[_STATUS] = st
     return st
@@ -1221,7 +1266,8 @@ def ekf_params(c: EkfConfig, out: F64Array | None = None) -> F64Array:
             _QBB: c.baro_bias_rw_m, _RRESET: c.gps_reject_reset_s, _EVCTRL: c.ev_ctrl,
             _EVDELAY: c.ev_delay_s, _REVP: c.ev_pos_noise_m, _REVY: c.ev_yaw_noise_rad,
             _GEVP: c.ev_pos_gate, _GEVY: c.ev_yaw_gate, _MAGTYPE: c.mag_type,
-            _INCL: c.mag_inclination_rad, _GPSHGT: c.gps_hgt}
+            _INCL: c.mag_inclination_rad, _GPSHGT: c.gps_hgt, _TAUP: c.output_tau_pos_s,
+            _TAUV: c.output_tau_vel_s}
     for k, v in vals.items():
         prm[k] = v
     return prm
@@ -1326,6 +1372,16 @@ class Ekf:
     @property
     def p_ned_m(self) -> F64Array:
         return self._E[_XP:_XP + 3].copy()
+
+    @property
+    def nav_p_ne_m(self) -> F64Array:
+        """The output predictor's horizontal position (N, E, m): what the x/y loop flies on."""
+        return self._E[_OUT_P:_OUT_P + 2].copy()
+
+    @property
+    def nav_v_ne_m_s(self) -> F64Array:
+        """The output predictor's horizontal velocity (N, E, m/s)."""
+        return self._E[_OUT_V:_OUT_V + 2].copy()
 
     @property
     def v_ned_m_s(self) -> F64Array:

@@ -56,6 +56,8 @@ from autopilot.ekf import (
     NAV_LOST,
     NAV_VALID,
     S_COUNTS,
+    S_NAV_P_NE,
+    S_NAV_V_NE,
     S_P_NED,
     S_RESET_D_NE,
     S_V_NED,
@@ -149,7 +151,8 @@ FRAME_DTYPE = np.dtype([
     ("held_q", np.float64, (4,)), ("held_ypr", np.float64, (3,)),
     ("held_ypr_rate", np.float64, (3,)), ("held_omega", np.float64, (3,)),
     # navigation estimate (NED m, m/s; nav_valid 1 when usable): the truth with
-    # ``--estimator truth``, the EKF's horizontal solution with ``--estimator ekf`` (1 while
+    # ``--estimator truth``, with ``--estimator ekf`` the EKF's output predictor's horizontal
+    # position and velocity and its state's down ones (1 while
     # GPS-aided and healthy); what the closed x/y loop uses. ``gps_new``: a HIL_GPS in rx_f
     # not yet taken by the EKF; ``vis_new``: a VISION_POSITION_ESTIMATE there
     # ``gps_seen``: a HIL_GPS was ever received (its values stay in rx_f: GPS_RAW_INT)
@@ -361,9 +364,11 @@ def frame_estimate(fs: Any, t_us: int, S: F64Array, prm: F64Array, qs: Any, meas
                                   rx[g:g + 3], rx[g + 3:g + 6], rx[g + 6], rx[g + 7],
                                   r.gps_new != 0 and rx[g + 9] >= 3.0)
             r.gps_new = 0
-            for i in range(3):
-                r.nav_p_ned[i] = S[S_P_NED + i]
-                r.nav_v_ned[i] = S[S_V_NED + i]
+            for i in range(2):  # the output predictor's (ekf module doc)
+                r.nav_p_ned[i] = S[S_NAV_P_NE + i]
+                r.nav_v_ned[i] = S[S_NAV_V_NE + i]
+            r.nav_p_ned[2] = S[S_P_NED + 2]
+            r.nav_v_ned[2] = S[S_V_NED + 2]
             r.nav_valid = (est & NAV_VALID) != 0
             nav_ok = (est & NAV_LOST) == 0
             est_ok = (est & DIVERGED) == 0

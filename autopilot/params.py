@@ -234,6 +234,11 @@ def default_specs(vehicle: VehicleParams | None = None, sys_id: int = 1) -> tupl
            "EKF: vision measurement delay (time of validity = the sample's stamp - this)"),
         _c("EKF2_EVP_NOISE", 0.1, 0.01, 10.0, "m",
            "EKF: vision position noise, lower bound of the reported variance's sigma"),
+        _c("EKF2_TAU_POS", 0.25, 0.0, 1.0, "s",
+           "EKF: output predictor, time constant of the horizontal position the x/y loop flies "
+           "on toward the filter's (0: the filter's own)"),
+        _c("EKF2_TAU_VEL", 0.25, 0.0, 1.0, "s",
+           "EKF: output predictor, time constant of the horizontal velocity (0: the filter's)"),
         _c("MIS_TAKEOFF_ALT", 2.5, 0.1, 100.0, "m", "Takeoff altitude above home"),
         _c("EFL_SP_MAX_HOR", 1000.0, 1.0, 100000.0, "m",
            "Offboard: farthest position setpoint from home, horizontally; beyond: refused"),

@@ -92,4 +92,5 @@ def ekf_config(params: ParamStore, base: EkfConfig | None = None) -> EkfConfig:
         gps_vel_noise_m_s=float(v["EKF_GPS_V_NOISE"]), gps_timeout_s=float(v["EKF_GPS_TOUT"]),
         diverge_time_s=float(v["EKF_DIV_T"]), ev_ctrl=int(v["EKF2_EV_CTRL"]),
         ev_delay_s=float(v["EKF2_EV_DELAY"]) * 1e-3, ev_pos_noise_m=float(v["EKF2_EVP_NOISE"]),
-        mag_type=int(v["EKF2_MAG_TYPE"]), gps_hgt=int(v["EKF_GPS_HGT"]))
+        mag_type=int(v["EKF2_MAG_TYPE"]), gps_hgt=int(v["EKF_GPS_HGT"]),
+        output_tau_pos_s=float(v["EKF2_TAU_POS"]), output_tau_vel_s=float(v["EKF2_TAU_VEL"]))
