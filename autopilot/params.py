@@ -194,10 +194,11 @@ def default_specs(vehicle: VehicleParams | None = None, sys_id: int = 1) -> tupl
            "Outer x/y loop: position gain k_p (4 with EFL_XY_KV 4: double pole at -2 rad/s)"),
         _c("EFL_XY_KV", 4.0, 0.0, 100.0, "1/s", "Outer x/y loop: velocity gain k_v"),
         _c("EFL_XY_TILT", 0.6, 0.05, 1.2, "rad", "Outer x/y loop: tilt limit of its acceleration"),
-        _c("EFL_XY_KI", 1.0, 0.0, 100.0, "1/s^2",
+        _c("EFL_XY_KI", 0.0, 0.0, 100.0, "1/s^2",
            "Outer x/y loop: integral gain on the velocity error e' + (KP/KV) e (PX4: "
-           "MPC_XY_VEL_I_ACC), 0 disables; 1 with EFL_XY_KP, EFL_XY_KV 4, 4: poles -0.25, "
-           "-1.88 +- 0.75j rad/s"),
+           "MPC_XY_VEL_I_ACC), 0 (the default) disables; 1 with EFL_XY_KP, EFL_XY_KV 4, 4: "
+           "poles -0.25, -1.88 +- 0.75j rad/s (removes a steady wind's offset on x500; on "
+           "the paper vehicle, whose rotors saturate, it made one of 9 RTK flights unstable)"),
         _c("EFL_XY_I_MAX", 2.0, 0.01, 20.0, "m/s^2", "Outer x/y loop: bound of its integral"),
         _c("EFL_Z_KI", 16.0, 0.0, 10000.0, "1/s^2",
            "Closed loop: altitude integral gain on e_z' + (LAMBDA_P/LAMBDA_V) e_z into the "

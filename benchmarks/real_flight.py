@@ -101,6 +101,14 @@ RECEIVER_PARAMS: dict[str, dict[str, float]] = {
 }
 
 
+CASE_PARAMS: dict[str, dict[str, float]] = {
+    # The autopilot's parameters a case sets beside the receiver's: the wind case flies the
+    # x/y integral (PX4's MPC_XY_VEL_I_ACC), off by default, that removes the steady offset the
+    # wind's rotor drag leaves.
+    "wind": {"EFL_XY_KI": 1.0},
+}
+
+
 def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -165,7 +173,7 @@ def fly(case: str, seed: int, args: argparse.Namespace, out: Path,
     params: dict[str, float] = {}
     if "ekf" in extra:
         cmd += ["--gps-receiver", args.receiver]
-        params = RECEIVER_PARAMS[args.receiver]
+        params = {**RECEIVER_PARAMS[args.receiver], **CASE_PARAMS.get(case, {})}
         if params:
             write_params(out / "autopilot-params.json", params)
             cmd += ["--params", str(out / "autopilot-params.json")]

@@ -37,6 +37,7 @@ class _LandingClient:
         self.listeners: list[Any] = []
         self.batch_listeners: list[Any] = []
         self.flow_lead_s = 0.0
+        self.clock_hold_s: float | None = None  # no clock held (GcsClient.clock_hold_s)
         self.pump: Any = None
         self.rx_messages = self.times_rejected = self.truth_foreign = 0
         self.crash_while_landing, self.crashed = crash_while_landing, crashed

@@ -110,7 +110,7 @@ def test_a_step_of_the_estimate_keeps_the_integral_and_the_feedback() -> None:
     """An EKF reset by (20, -5) m moves the reference filter with it (``shift_reference_xy``,
     as ``frame.xy_reset`` does): the errors, so the feedback, and the integral (a force) are
     what they would have been without the step."""
-    par = _par(EulerFLGains(xy_loop="closed"))
+    par = _par(EulerFLGains(xy_loop="closed", xy_ki=1.0))
     st = np.zeros(_ST_N)
     st[_S_INT], st[_S_INT + 1] = 0.4, -0.2
     st[0:3] = (1.0, 0.1, 0.0)  # x: the reference filter's state (value, rate, acceleration)
@@ -165,13 +165,13 @@ def _meas_at(z: float) -> Measurement:
 
 
 def test_retune_keeps_clips_or_clears_the_integrals_and_reset_clears_them() -> None:
-    ctrl = EulerFLController(PAPER, EulerFLGains(xy_loop="closed"))
+    ctrl = EulerFLController(PAPER, EulerFLGains(xy_loop="closed", xy_ki=1.0))
     ctrl.reset(0.0, _meas_at(-1.0))
     st = ctrl.kernel_arrays()[3]
     st[_S_INT:_S_INT + 3] = (1.5, -1.5, 2.5)
-    ctrl.retune(PAPER, EulerFLGains(xy_loop="closed", xy_i_max=1.0))
+    ctrl.retune(PAPER, EulerFLGains(xy_loop="closed", xy_ki=1.0, xy_i_max=1.0))
     assert ctrl.closed_loop_integral_ned == pytest.approx([1.0, -1.0, 2.5])
-    ctrl.retune(PAPER, EulerFLGains(xy_loop="closed", z_ki=0.0))
+    ctrl.retune(PAPER, EulerFLGains(xy_loop="closed", xy_ki=1.0, z_ki=0.0))
     assert ctrl.closed_loop_integral_ned == pytest.approx([1.0, -1.0, 0.0])
     ctrl.reset(0.0, _meas_at(-1.0))
     assert np.all(ctrl.closed_loop_integral_ned == 0.0)
@@ -190,8 +190,8 @@ def test_the_parameters_give_the_gains_and_refuse_out_of_range() -> None:
     d = EulerFLGains()
     assert (gains.xy_ki, gains.xy_i_max, gains.z_ki, gains.z_i_max) == (
         d.xy_ki, d.xy_i_max, d.z_ki, d.z_i_max)
-    assert params.handle_param_set("EFL_XY_KI", 0.0, REAL32).accepted
-    assert gains_and_model(params, PAPER)[0].xy_ki == 0.0
+    assert params.handle_param_set("EFL_XY_KI", 1.0, REAL32).accepted
+    assert gains_and_model(params, PAPER)[0].xy_ki == 1.0
     for name, value in (("EFL_XY_KI", -0.1), ("EFL_Z_KI", math.nan), ("EFL_XY_I_MAX", 0.0),
                         ("EFL_Z_I_MAX", 100.0)):
         assert not params.handle_param_set(name, value, REAL32).accepted
@@ -224,17 +224,18 @@ def _hover_in_wind(gains: EulerFLGains, seconds: float = 30.0) -> np.ndarray:
 def test_a_steady_wind_leaves_an_offset_without_the_integral_and_none_with_it() -> None:
     """The drag of the wind (k_d n_rotors omega (v - w), ~0.6 m/s^2 on x500 at hover) pushes
     the vehicle downwind (+x): without the integrals it stands off by a / k_p (measured
-    0.31 m, 0.6 mm in z); with the defaults the last 5 s of 30 s are within 5 mm (the
-    integral's slow pole, -0.25 rad/s, has brought it from 0.31 m to 0.6 mm, measured)."""
+    0.31 m, 0.6 mm in z); with ``xy_ki`` 1 and the default ``z_ki`` the last 5 s of 30 s are
+    within 5 mm (the integral's slow pole, -0.25 rad/s, has brought it from 0.31 m to 0.6 mm,
+    measured)."""
     off = _hover_in_wind(EulerFLGains(xy_loop="closed", xy_ki=0.0, z_ki=0.0))
-    on = _hover_in_wind(EulerFLGains(xy_loop="closed"))
+    on = _hover_in_wind(EulerFLGains(xy_loop="closed", xy_ki=1.0))
     assert off[0] < -0.25  # downwind of the setpoint: e = x_d - x < 0
     assert np.all(np.abs(on) < 5e-3)
 
 
-def test_a_step_on_the_paper_vehicle_settles_with_the_default_integral() -> None:
+def test_a_step_on_the_paper_vehicle_settles_with_an_integral_of_1() -> None:
     """A 0.3 m step of x on the paper's vehicle (its rotors saturate in it with the PD
-    alone): with the default ``xy_ki`` it settles (measured: 1.9 % overshoot, 0.75 mm off
+    alone): with ``xy_ki`` 1 it settles (measured: 1.9 % overshoot, 0.75 mm off
     after 12 s, the integral's slow pole); with 2 it grows into an oscillation (measured 147 m
     off after 12 s)."""
     def last_error(ki: float) -> float:
@@ -254,5 +255,5 @@ def test_a_step_on_the_paper_vehicle_settles_with_the_default_integral() -> None
             plant.step(mix.rotor_cmd, dt)
         return abs(0.3 - plant.p_ned_view[0])
 
-    assert last_error(EulerFLGains().xy_ki) < 3e-3
+    assert last_error(1.0) < 3e-3
     assert last_error(2.0) > 0.1

@@ -167,7 +167,7 @@ class EulerFLGains:
     xy_kp: float = 4.0
     xy_kv: float = 4.0
     xy_tilt_max: float = 0.6
-    xy_ki: float = 1.0
+    xy_ki: float = 0.0
     xy_i_max: float = 2.0
     z_ki: float = 16.0
     z_i_max: float = 3.0

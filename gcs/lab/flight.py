@@ -328,7 +328,7 @@ class SetpointStream:
         first at ``next_ms``, the next ones on the ``HOLD_STAMP_MS`` grid; returns the next
         stamp. A hold's velocity is zero, so its first-order hold is the same point between
         sparse stamps as between stamps 20 ms apart."""
-        frames = []
+        frames: list[bytes] = []
         while next_ms <= upto_ms and len(frames) < MAX_BURST:
             frames.append(self.client.position_target_frame(next_ms, p_ned, (0.0, 0.0, 0.0),
                                                             yaw, 0.0, hold=True))
