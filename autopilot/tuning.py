@@ -58,8 +58,8 @@ def check_param_set(params: ParamStore, model: VehicleParams, param_id: bytes | 
         cand = value_from_wire(param_value, param_type)
         if name in LANDED_ONLY and not landed and cand != params.values[name]:
             raise ParamError(f"{name} can be changed only while landed")
-        if math.isfinite(cand):
-            gains_and_model(params, model, {name: cand})
+        if math.isfinite(cand):  # in its range first: the gains index tables by some
+            gains_and_model(params, model, {name: params.spec(name).check(cand)})
     except (ValueError, VehicleConfigError, ParamError) as e:
         return SetOutcome(False, params.value_message(name), str(e))
     return None

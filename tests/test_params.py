@@ -222,3 +222,18 @@ def test_a_real32_bound_itself_is_accepted() -> None:
     assert spec.check(spec.min) == pytest.approx(0.01)
     with pytest.raises(ParamError):
         spec.check(0.0099)
+
+
+@pytest.mark.parametrize("wire", [-0.0, wire_float(-2**31, INT32), wire_float(2, INT32),
+                                  wire_float(-1, INT32)])
+def test_an_out_of_range_xy_loop_is_refused_before_the_gains_are_built(wire: float) -> None:
+    """EFL_XY_LOOP indexes the x/y loop's names: an INT32 value outside 0..1 on the wire
+    (-0.0 is the bit pattern of -2^31, which a fuzzer sent) is refused with the parameter's
+    range, the value unchanged, not an IndexError from building the gains."""
+    from autopilot.tuning import check_param_set
+    vehicle = load_vehicle("paper")
+    params = ParamStore(default_specs(vehicle))
+    before = params.values["EFL_XY_LOOP"]
+    out = check_param_set(params, vehicle, "EFL_XY_LOOP", wire, INT32)
+    assert out is not None and not out.accepted
+    assert params.values["EFL_XY_LOOP"] == before
