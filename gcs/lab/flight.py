@@ -220,15 +220,10 @@ def _arm(client: GcsClient, opts: FlyOptions) -> None:
           opts.check, "the vehicle to be ready to arm (its HEARTBEAT says MAV_STATE_BOOT)")
     last = ""
     while True:
-        if opts.check is not None:
-            opts.check()
-        try:
-            client.arm(True)
+        refused = _try_arm(client, opts)
+        if refused is None:
             return
-        except CommandRefusedError as exc:
-            if exc.result != mav.MAV_RESULT_TEMPORARILY_REJECTED:
-                raise FlightError(f"arming: {exc}") from exc
-            last = str(exc)
+        last = refused
         if time.monotonic() > deadline:
             raise FlightError(f"vehicle not ready to arm after {opts.arm_timeout_s:g} s ({last})")
         client.wait_until(lambda: False, 0.2)
@@ -277,6 +272,20 @@ class _AfterAck:
     @property
     def t_s(self) -> float | None:
         return self.client.ack_clock_s.get(self.command)
+
+
+def _try_arm(client: GcsClient, opts: FlyOptions) -> str | None:
+    """One arming try: None when armed, the refusal's text when the vehicle is not ready yet
+    (MAV_RESULT_TEMPORARILY_REJECTED); any other refusal is a FlightError."""
+    if opts.check is not None:
+        opts.check()
+    try:
+        client.arm(True)
+        return None
+    except CommandRefusedError as exc:
+        if exc.result != mav.MAV_RESULT_TEMPORARILY_REJECTED:
+            raise FlightError(f"arming: {exc}") from exc
+        return str(exc)
 
 
 def _grid_ceil_ms(t_s: float, grid_ms: int) -> int:
@@ -546,15 +555,10 @@ class _Flight:
         client, opts = self.client, self.opts
         last_s = self.t_hold + opts.ready_within_s
         while True:
-            if opts.check is not None:
-                opts.check()
-            try:
-                client.arm(True)
+            refused = _try_arm(client, opts)
+            if refused is None:
                 return
-            except CommandRefusedError as exc:
-                if exc.result != mav.MAV_RESULT_TEMPORARILY_REJECTED:
-                    raise FlightError(f"arming: {exc}") from exc
-                why = str(exc)
+            why = refused
             t_next = _grid_ceil_ms(self.t_hold + ARM_STEP_S, HOLD_GRID_MS) * 1e-3
             if t_next > last_s:
                 raise FlightError(f"vehicle not ready to arm by {self.t_hold:.1f} s of sim "
