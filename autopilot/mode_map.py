@@ -41,18 +41,24 @@ _AUTO_SUB_TO_MODE: dict[int, Mode] = {
 }
 
 
-def px4_mode(state: State, ground_mode: Mode = Mode.HOLD) -> tuple[int, int]:
-    """(main, sub) PX4 mode reported for ``state`` (``ground_mode`` when on the ground)."""
+def px4_mode(state: State, ground_mode: Mode = Mode.HOLD,
+             landing_mode: Mode = Mode.LAND) -> tuple[int, int]:
+    """(main, sub) PX4 mode reported for ``state`` (``ground_mode`` when on the ground;
+    ``landing_mode`` while LANDING: RTL's and a mission's own descent keep their mode, as in
+    PX4)."""
     if state in (State.DISARMED, State.ARMED_IDLE):
         main, sub = _GROUND_MODE[ground_mode]
+    elif state is State.LANDING:
+        main, sub = _GROUND_MODE[landing_mode]
     else:
         main, sub = _STATE_MODE[state]
     return int(main), int(sub)
 
 
-def heartbeat_mode(state: State, ground_mode: Mode = Mode.HOLD) -> tuple[int, int]:
+def heartbeat_mode(state: State, ground_mode: Mode = Mode.HOLD,
+                   landing_mode: Mode = Mode.LAND) -> tuple[int, int]:
     """(base_mode, custom_mode) for HEARTBEAT, as PX4 sets them."""
-    main, sub = px4_mode(state, ground_mode)
+    main, sub = px4_mode(state, ground_mode, landing_mode)
     base = px4_modes.heartbeat_base_mode(main, armed=state is not State.DISARMED)
     return base, px4_modes.encode_custom_mode(main, sub)
 

@@ -29,9 +29,10 @@ Rules this file keeps (read these before the table):
    - Offboard setpoint stream lost (COM_OF_LOSS_T) -> OFFBOARD_LOST: hold position; after
      COM_OBL_HOLD_T without a new mode request -> LANDING (PX4's hold-then-land behaviour).
    - Navigation lost (``Facts.nav_ok`` false: the EKF fused GPS once and has not for
-     EKF_GPS_TOUT, GPS lost or rejected) in TAKEOFF, FLYING, HOLD or OFFBOARD_LOST ->
-     LANDING, STATUSTEXT CRITICAL. Meanwhile the EKF dead-reckons x/y on the IMU (its
-     ``nav_valid`` is 0); the landing holds the x/y of its entry, as the controller sees it.
+     EKF_GPS_TOUT, GPS lost or rejected) in TAKEOFF, FLYING, HOLD, OFFBOARD_LOST, POSCTL,
+     MISSION or RTL -> LANDING, STATUSTEXT CRITICAL. Meanwhile the EKF dead-reckons x/y on
+     the IMU (its ``nav_valid`` is 0); the landing holds the x/y of its entry, as the
+     controller sees it.
    - Estimator diverging (``Facts.estimate_ok`` false: one of its measurement groups failed
      the innovation gate for EKF_DIV_T without a pass) in the same states -> LANDING,
      STATUSTEXT CRITICAL. Without the EKF both facts are always true.
@@ -329,7 +330,7 @@ _TO_FAILSAFE = Row(
 
 
 NAV_STATES = frozenset({State.TAKEOFF, State.FLYING, State.HOLD, State.OFFBOARD_LOST,
-                        State.POSCTL})
+                        State.POSCTL, State.MISSION, State.RTL})
 """States that leave for LANDING when navigation is lost or the estimator diverges."""
 _NAV_LOST_LAND = Row(always, State.LANDING, ACCEPTED,
                      (Do.START_LANDING, _txt("GPS lost: landing (x/y dead-reckoned)", _CRIT)))
@@ -651,6 +652,10 @@ class Timeouts:
     offboard_hold_s: float = 5.0
 
 
+_LANDING_MODES = {Event.RTL_HOME: Mode.RTL, Event.MISSION_LAND: Mode.MISSION}
+"""The events whose landing reports the mode that started it (``Supervisor.landing_mode``)."""
+
+
 @dataclass
 class Supervisor:
     """The state machine with its memory: current state, when it was entered, ground mode."""
@@ -659,6 +664,9 @@ class Supervisor:
     state: State = State.DISARMED
     ground_mode: Mode = Mode.HOLD
     entered_s: float = 0.0
+    # The mode LANDING reports: PX4 stays in AUTO.RTL through the descent its RTL ends with,
+    # and in AUTO.MISSION through a NAV_LAND item's; any other landing is AUTO.LAND.
+    landing_mode: Mode = Mode.LAND
 
     @property
     def armed(self) -> bool:
@@ -671,6 +679,8 @@ class Supervisor:
             self.state, event, facts, force=force, ground_mode=self.ground_mode
         )
         if out.state is not self.state:
+            if out.state is State.LANDING:
+                self.landing_mode = _LANDING_MODES.get(event, Mode.LAND)
             self.entered_s = t_s
             self.state = out.state
         return out

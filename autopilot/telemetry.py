@@ -746,7 +746,7 @@ class Telemetry:
     # (MavCodec.pack, fields in pymavlink's constructor order) ---------------------------------
     def _heartbeat(self) -> bytes:
         sup = self.core.supervisor
-        base, custom = mode_map.heartbeat_mode(sup.state, sup.ground_mode)
+        base, custom = mode_map.heartbeat_mode(sup.state, sup.ground_mode, sup.landing_mode)
         status = system_status(sup.state, self.core.facts())
         return self.codec.pack(mav.MAVLink_heartbeat_message, mav.MAV_TYPE_QUADROTOR,
                                mav.MAV_AUTOPILOT_PX4, base, custom, status, 3)

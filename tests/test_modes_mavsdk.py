@@ -78,9 +78,16 @@ def test_mavsdk_takeoff_hold_goto_return_to_launch(vehicle: Any) -> None:
     pos = tel.position()
     assert pos.latitude_deg == pytest.approx(lat, abs=0.3 / R * 180 / math.pi * 2)
     assert pos.relative_altitude_m == pytest.approx(1.5, abs=0.3)
-    act.return_to_launch()
-    assert _until(lambda: tel.flight_mode() == FlightMode.RETURN_TO_LAUNCH, 10.0)
-    assert _until(lambda: not tel.armed(), 120.0)  # RTL lands and disarms
+    seen: list[Any] = []  # every mode MAVSDK reads, not only the one a poll happens to see
+    sub = tel.subscribe_flight_mode(lambda mode, _: seen.append(mode))
+    try:
+        act.return_to_launch()
+        assert _until(lambda: FlightMode.RETURN_TO_LAUNCH in seen, 10.0), seen
+        assert _until(lambda: not tel.armed(), 120.0)  # RTL lands and disarms
+    finally:
+        tel.unsubscribe_flight_mode(sub)
+    # PX4 stays in AUTO.RTL through the descent that ends its RTL (it is not AUTO.LAND)
+    assert FlightMode.LAND not in seen[seen.index(FlightMode.RETURN_TO_LAUNCH):], seen
     p = tel.position_velocity_ned().position
     assert math.hypot(p.north_m, p.east_m) < 0.6 and abs(p.down_m) < 0.1
 

@@ -256,3 +256,29 @@ def test_reported_mode_decodes_back_to_a_mode_that_keeps_the_state(state: State)
     assert mode is not None
     names = {"Hold", "Offboard", "Takeoff", "Land", "Mission", "Return", "Position"}
     assert pm.mode_name(*pm.decode_custom_mode(cm)) in names
+
+
+def _reported(sv: Supervisor) -> str:
+    b, cm = mode_map.heartbeat_mode(sv.state, sv.ground_mode, sv.landing_mode)
+    return str(mavutil.interpret_px4_mode(b, cm))
+
+
+def test_rtl_and_mission_landings_keep_their_mode_other_landings_report_land() -> None:
+    # PX4 stays in AUTO.RTL through the descent its RTL ends with, and in AUTO.MISSION through
+    # a NAV_LAND item's; a LAND request or a failsafe landing is AUTO.LAND.
+    sv = Supervisor(state=State.HOLD)
+    assert sv.set_mode(Mode.RTL, 1.0, AIR).result == ACCEPTED
+    assert _reported(sv) == "RTL"
+    sv.handle(Event.RTL_HOME, 2.0, AIR)
+    assert sv.state is State.LANDING and _reported(sv) == "RTL"
+    sv.handle(Event.LANDED_DETECTED, 3.0, OK)
+    assert sv.state is State.DISARMED
+    sv = Supervisor(state=State.HOLD, landing_mode=Mode.RTL)  # (an earlier RTL's landing)
+    sv.handle(Event.LAND, 1.0, AIR)
+    assert sv.state is State.LANDING and _reported(sv) == "LAND"
+    sv = Supervisor(state=State.MISSION)
+    sv.handle(Event.MISSION_LAND, 1.0, AIR)
+    assert sv.state is State.LANDING and _reported(sv) == "MISSION"
+    sv = Supervisor(state=State.RTL, landing_mode=Mode.RTL)
+    sv.poll(1.0, Facts(sensors_fresh=True, setpoints_fresh=True, landed=False, nav_ok=False))
+    assert sv.state is State.LANDING and _reported(sv) == "LAND"
