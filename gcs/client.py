@@ -263,10 +263,16 @@ class GcsClient:
         self.simulator_answers = 0  # COMMAND_ACKs of state requests on the truth link
         self._flow_sent_us = -1
         self._flow_sent_wall = -math.inf
+        self._flow_end_us: int | None = None
+        """After ``end_flow_control``: the last limit the simulator was given (us), while the
+        vehicle's clock has not been seen past it: the end report repeats until it has."""
         self.clock_hold_s: float | None = None
         """A lockstep simulator's clock held here (SIM_CLOCK_HOLD, ``hold_clock``), sim s."""
         self._hold_sent_wall = -math.inf
         self._held_floor_s = -math.inf  # the simulator's SIM_CLOCK_HOLD counts above this
+        self._released_s: float | None = None
+        """The clock hold released last (sim s), while the vehicle's clock has not been seen
+        past it: the release (SIM_CLOCK_HOLD, hold 0) repeats until it has (``hold_clock``)."""
         self.target_system = 1
         self.target_component = AUTOPILOT_COMPONENT_ID
         self.rx_messages = 0
@@ -411,7 +417,10 @@ class GcsClient:
             self._measure_speed()
         if self.flow_lead_s > 0.0:
             self._report_consumed(now)
-        if self.clock_hold_s is not None and now - self._hold_sent_wall >= FLOW_REPORT_S:
+        elif self._flow_end_pending() and now - self._flow_sent_wall >= FLOW_REPORT_S:
+            self._send_flow_end(now)
+        if ((self.clock_hold_s is not None or self._release_pending())
+                and now - self._hold_sent_wall >= FLOW_REPORT_S):
             self._send_hold()
         if self.pump is not None:
             self.pump()
@@ -599,8 +608,26 @@ class GcsClient:
             self.truth_sock.sendto(frame, peer)
 
     def end_flow_control(self) -> None:
-        """Stop holding the simulator back (SIM_CLOCK_CONSUMED with no lead)."""
+        """Stop holding the simulator back (SIM_CLOCK_CONSUMED with no lead), repeated every
+        ``FLOW_REPORT_S`` while this client polls until the vehicle's clock is seen past the
+        last limit given (a lost end report costs one period, not the simulator's
+        ``FLOW_SILENCE_S`` of frames held)."""
+        if self.flow_lead_s > 0.0 and self._flow_sent_us >= 0:
+            self._flow_end_us = self._flow_sent_us + round(self.flow_lead_s * 1e6)
         self.flow_lead_s = 0.0
+        self._send_flow_end(time.monotonic())
+
+    def _flow_end_pending(self) -> bool:
+        """An end report not yet proven: the vehicle's clock not seen past the last limit."""
+        if self._flow_end_us is None:
+            return False
+        if self.state.vehicle_time_s * 1e6 > self._flow_end_us:
+            self._flow_end_us = None
+            return False
+        return True
+
+    def _send_flow_end(self, now: float) -> None:
+        self._flow_sent_wall = now
         if self.truth_peer is not None and self.truth_sock is not None:
             frame = self.codec.pack(mav.MAVLink_sim_clock_consumed_message,
                                     round(self.state.autopilot_time_s * 1e6), 0)
@@ -610,16 +637,29 @@ class GcsClient:
     def hold_clock(self, t_s: float | None) -> None:
         """Hold a lockstep simulator's clock at ``t_s`` (sim s): SIM_CLOCK_HOLD on its truth
         link, repeated every ``FLOW_REPORT_S`` while this client polls, so that no frame
-        stamped past ``t_s`` goes out; None releases it. ``state.clock_held_s`` is then where
+        stamped past ``t_s`` goes out; None releases it, and the release repeats the same way
+        until the vehicle's clock is seen past where it stood (a lost release costs one
+        period, not the simulator's ``FLOW_SILENCE_S``). ``state.clock_held_s`` is then where
         the simulator says its clock stands, once it says so past the previous hold."""
         st = self.state
         before = max(self.clock_hold_s if self.clock_hold_s is not None else -math.inf,
                      st.clock_held_s if st.clock_held_s is not None else -math.inf)
+        self._released_s = before if t_s is None and math.isfinite(before) else None
         # moved on: a SIM_CLOCK_HOLD of the previous hold still on its way is not this one's
         self._held_floor_s = before if t_s is not None and t_s > before else -math.inf
         st.clock_held_s = None
         self.clock_hold_s = t_s
         self._send_hold()
+
+    def _release_pending(self) -> bool:
+        """A released hold whose release is not yet proven: the vehicle's clock not seen past
+        where the hold stood."""
+        if self._released_s is None:
+            return False
+        if self.state.vehicle_time_s > self._released_s:
+            self._released_s = None
+            return False
+        return True
 
     def _send_hold(self) -> None:
         self._hold_sent_wall = time.monotonic()

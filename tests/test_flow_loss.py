@@ -1,0 +1,144 @@
+"""Flow control and the clock hold on a lossy truth link: a report the ground station sends
+once and that is lost must not leave the simulator waiting on its silence rule
+(``simulator.loop.FLOW_SILENCE_S``, 2 s of wall time per lost datagram). The release of a
+clock hold (SIM_CLOCK_HOLD, hold 0) and the end of flow control (SIM_CLOCK_CONSUMED, lead 0)
+repeat every ``FLOW_REPORT_S`` until the vehicle's clock is seen past where they left the
+simulator, as the hold and the reports themselves do.
+
+Each test drops the first copy deterministically (the fake simulator never acts on it) and
+moves the client's wall clock by hand, so no verdict depends on the machine's speed."""
+
+from __future__ import annotations
+
+import socket
+import time
+from typing import Any
+
+import pytest
+
+import gcs.client
+from gcs.client import FLOW_REPORT_S, GcsClient
+from protocols import ports
+from protocols.dialect import eulerfl as mav
+from protocols.mavlink import MavCodec
+from protocols.ports import find_free_instance
+
+
+class _Clock:
+    """``gcs.client``'s ``time`` with a wall clock that moves only when told (``now``)."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+        self.sleep = time.sleep
+        self.time = time.time
+
+    def monotonic(self) -> float:
+        return self.now
+
+
+def _received(sock: socket.socket, msg_id: int, expect: int = 0) -> list[Any]:
+    """The messages of type ``msg_id`` that reached ``sock`` (the fake simulator's truth link):
+    waiting for ``expect`` of them (a bound on a failure only), then those already queued."""
+    codec = MavCodec(1, 25)
+    out: list[Any] = []
+    deadline = time.monotonic() + 10.0
+    while True:
+        waiting = len(out) < expect and time.monotonic() < deadline
+        try:
+            data = sock.recv(65535) if waiting else sock.recv(65535, socket.MSG_DONTWAIT)
+        except (BlockingIOError, TimeoutError):
+            if waiting:
+                continue
+            return out
+        out += [m for m in codec.parse(data) if m.get_msgId() == msg_id]
+
+
+def _truth_at(sim: socket.socket, client: GcsClient, n: int, t_usec: int) -> None:
+    """The fake simulator's truth stream at ``t_usec``, taken in by ``client``."""
+    sim.sendto(MavCodec(1, 25).hil_state_quaternion(t_usec, [1.0, 0.0, 0.0, 0.0], [0.0] * 3,
+                                                    [0.0] * 3, [0.0] * 3, [0.0, 0.0, -9.81]),
+               (ports.LOCALHOST, ports.truth_port(n)))
+    deadline = time.monotonic() + 30.0  # (a bound on a failure only)
+    while client.state.vehicle_time_s != t_usec * 1e-6 and time.monotonic() < deadline:
+        client.poll(0.01)
+    assert client.state.vehicle_time_s == pytest.approx(t_usec * 1e-6)
+
+
+@pytest.fixture
+def sim() -> Any:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the simulator's truth socket
+    s.bind((ports.LOCALHOST, 0))
+    s.settimeout(0.1)
+    yield s
+    s.close()
+
+
+def test_a_lost_clock_release_is_repeated_until_the_clock_moves_past_the_hold(
+        sim: socket.socket, monkeypatch: pytest.MonkeyPatch) -> None:
+    clock = _Clock()
+    monkeypatch.setattr(gcs.client, "time", clock)
+    n = find_free_instance()
+    with GcsClient(n) as client:
+        _truth_at(sim, client, n, 1_000_000)
+        client.hold_clock(1.0)
+        client.hold_clock(None)
+        sent = [(m.time_usec, m.hold)
+                for m in _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_HOLD, 2)]
+        assert sent == [(1_000_000, 1), (0, 0)]  # the release: lost on the way
+        for _ in range(3):
+            client.poll(0.0)
+        assert _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_HOLD) == []  # (once a period)
+        clock.now += 1.5 * FLOW_REPORT_S
+        client.poll(0.0)
+        again = _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_HOLD, 1)
+        assert [(m.time_usec, m.hold) for m in again] == [(0, 0)]
+        # the clock past the hold: the release took, nothing more to say
+        _truth_at(sim, client, n, 1_004_000)
+        _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_HOLD)
+        clock.now += 10 * FLOW_REPORT_S
+        for _ in range(3):
+            client.poll(0.0)
+            clock.now += 1.5 * FLOW_REPORT_S
+        assert _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_HOLD) == []
+
+
+def test_a_lost_end_of_flow_control_is_repeated_until_the_clock_passes_the_last_limit(
+        sim: socket.socket, monkeypatch: pytest.MonkeyPatch) -> None:
+    clock = _Clock()
+    monkeypatch.setattr(gcs.client, "time", clock)
+    n = find_free_instance()
+    with GcsClient(n, flow_lead_s=0.5) as client:
+        _truth_at(sim, client, n, 200_000)
+        reports = _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED, 1)
+        assert [(m.time_usec, m.lead_usec) for m in reports] == [(0, 500_000)]  # limit 0.5 s
+        client.end_flow_control()
+        ends = _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED, 1)
+        assert [m.lead_usec for m in ends] == [0]  # lost on the way
+        clock.now += 1.5 * FLOW_REPORT_S
+        client.poll(0.0)
+        assert [m.lead_usec for m in _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED, 1)] \
+            == [0]
+        # the clock past the last limit (0.5 s): the end took
+        _truth_at(sim, client, n, 600_000)
+        _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED)
+        for _ in range(3):
+            clock.now += 1.5 * FLOW_REPORT_S
+            client.poll(0.0)
+        assert _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED) == []
+
+
+def test_a_client_that_never_held_the_clock_sends_no_release(
+        sim: socket.socket, monkeypatch: pytest.MonkeyPatch) -> None:
+    clock = _Clock()
+    monkeypatch.setattr(gcs.client, "time", clock)
+    n = find_free_instance()
+    with GcsClient(n) as client:
+        _truth_at(sim, client, n, 1_000_000)
+        client.end_flow_control()  # (flow control was never on: one report, as before)
+        assert [m.lead_usec for m in _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED, 1)] \
+            == [0]
+        for _ in range(3):
+            clock.now += 1.5 * FLOW_REPORT_S
+            client.poll(0.0)
+        assert _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_HOLD) == []
+        assert _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED) == []
