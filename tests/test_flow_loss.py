@@ -11,6 +11,7 @@ moves the client's wall clock by hand, so no verdict depends on the machine's sp
 from __future__ import annotations
 
 import socket
+import threading
 import time
 from typing import Any
 
@@ -18,6 +19,8 @@ import pytest
 
 import gcs.client
 from gcs.client import FLOW_REPORT_S, GcsClient
+from gcs.lab import flight
+from gcs.lab.scenarios import FlightSpec
 from protocols import ports
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
@@ -142,3 +145,51 @@ def test_a_client_that_never_held_the_clock_sends_no_release(
             client.poll(0.0)
         assert _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_HOLD) == []
         assert _received(sim, mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED) == []
+
+
+def test_a_stalled_flight_says_what_the_simulator_and_the_autopilot_answer(
+        sim: socket.socket, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The clock stands (a fake simulator that answers state requests, no autopilot): the
+    stall's error carries the simulator's answer and says the autopilot answered nothing."""
+    monkeypatch.setattr(flight, "STALL_ASK_TRIES", 1)
+    n = find_free_instance()
+    hil = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the simulator's HIL port
+    hil.bind((ports.LOCALHOST, 0))
+    hil.settimeout(0.05)
+    stop = threading.Event()
+    tcodec = MavCodec(1, 25)
+
+    def answer() -> None:  # as simulator.loop's _answer_state: a text, then the ACK
+        while not stop.is_set():
+            try:
+                data = hil.recv(65535)
+            except TimeoutError:
+                continue
+            for m in tcodec.parse(data):
+                if m.get_msgId() == mav.MAVLINK_MSG_ID_COMMAND_LONG:
+                    text = b"autopilot silent 9.0 s: clock held at 12.620 s"
+                    sim.sendto(tcodec.encode(tcodec.mav.statustext_encode(
+                        mav.MAV_SEVERITY_WARNING, text)) + tcodec.encode(
+                            tcodec.mav.command_ack_encode(m.command, mav.MAV_RESULT_ACCEPTED,
+                                                          0, 0, 255, 190)),
+                        (ports.LOCALHOST, ports.truth_port(n)))
+
+    t = threading.Thread(target=answer)
+    t.start()
+    try:
+        with GcsClient(n, simulator_addr=hil.getsockname()) as client:
+            _truth_at(sim, client, n, 12_612_000)
+            f = flight._Flight(client, FlightSpec(duration_s=20.0),
+                               flight.FlyOptions(stall_timeout_s=0.2))
+            client.listeners.append(f.on_message)
+            f.t0_s = 1.5
+            with pytest.raises(flight.FlightError) as err:
+                f.fly_to_end()
+    finally:
+        stop.set()
+        t.join()
+        hil.close()
+    text = str(err.value)
+    assert text.startswith("the autopilot's clock stopped at 12.612 s for 0.2 s")
+    assert "autopilot silent 9.0 s: clock held at 12.620 s" in text
+    assert "the autopilot did not answer a command (1 tries of 0.5 s)" in text

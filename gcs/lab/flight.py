@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from gcs.client import (
+    AUTOPILOT_COMPONENT_ID,
     LOAD_LIMIT_S,
     MAX_DATAGRAM,
     CommandRefusedError,
@@ -94,6 +95,8 @@ ARM_STEP_S = 0.5  # not ready to arm at a hold: the next hold this much sim time
 T0_AFTER_ARM_S = 1.0  # a held flight's t0: this much sim time after the hold it armed at
 HOLD_ANSWER_S = 2.0  # wall: no truth link, or no SIM_CLOCK_HOLD back within this long (a
 # simulator that does not hold its clock): the flight is set up on a running clock, said so
+STALL_ASK_S = 2.0  # wall: a stalled flight asks the simulator for its state this long ...
+STALL_ASK_TRIES = 4  # ... and the autopilot for a message this many times (0.5 s each)
 Check = Callable[[], None]
 
 
@@ -718,11 +721,36 @@ class _Flight:
                 last_t, last_t_wall = now_t, time.monotonic()
             elif time.monotonic() - last_t_wall > opts.stall_timeout_s:
                 raise FlightError(f"the autopilot's clock stopped at {now_t:.3f} s "
-                                  f"for {opts.stall_timeout_s:g} s")
+                                  f"for {opts.stall_timeout_s:g} s ({self._stall_report()})")
             checks += 1
             if opts.check is not None and checks % 50 == 0:
                 opts.check()
         self.progress.done()
+
+    def _stall_report(self) -> str:
+        """What each process of a stalled pair says when asked (for the error, not a verdict):
+        the simulator's answer to a state request (its clock, "autopilot silent N s: clock
+        held at T s" when the autopilot stopped answering its frames), and whether the
+        autopilot answers a command (a process that answers neither is stuck, not waiting)."""
+        client, st = self.client, self.st
+        n_texts = len(st.statustexts)
+        t_truth = st.truth_time_s
+        if client.truth_sock is None:
+            sim = "no truth link"
+        elif client.request_simulator_state(STALL_ASK_S):
+            said = [text for _, _, text, comp in st.statustexts[n_texts:]
+                    if comp != AUTOPILOT_COMPONENT_ID]
+            sim = (f"the simulator answers, its truth at {max(t_truth, st.truth_time_s):.3f} s"
+                   + (": " + "; ".join(said) if said else ""))
+        else:
+            sim = f"the simulator did not answer a state request within {STALL_ASK_S:g} s"
+        try:
+            client.request_message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, timeout_s=0.5,
+                                   retries=STALL_ASK_TRIES - 1, check=False)
+            ap = "the autopilot answers commands"
+        except GcsError:
+            ap = f"the autopilot did not answer a command ({STALL_ASK_TRIES} tries of 0.5 s)"
+        return f"{sim}; {ap}"
 
     def outcome(self, late_s: float) -> FlightOutcome:
         wall = (self.st.vehicle_time_wall_s - self.wall_t0) if self.wall_t0 is not None else 0.0
