@@ -87,6 +87,7 @@ AUTOPILOT_SILENCE_S = 2.0  # the lock on the autopilot's address may move after 
 CONTROLS_TIMEOUT_S = 0.5  # real time: controls older than this (sim s) are dropped, motors
 # off (simulator.frame, ``lapse_frames``): a dead autopilot's vehicle falls
 _SILENCE_S = 1.0  # the autopilot back after this much silence gets the current frame at once
+REPLY_WAIT_SAID_S = 0.5  # lockstep: the summary says the longest wait for a reply from this
 _RECV_BYTES = 65535
 _STEP_BINS = 500
 _SPIN_S = 0.0002  # lockstep: poll for the reply this long before blocking in recv (a blocking
@@ -130,6 +131,8 @@ class LoopStats:
     controls_lapses: int = 0  # real time: controls timed out, motors off
     foreign: int = 0  # datagrams from another address than the autopilot's, ignored
     state_requests: int = 0  # the truth port's ground station asked for the state (answered)
+    reply_wait_s: float = 0.0  # lockstep: the longest wait for a frame's reply (wall, its
+    reply_wait_at_s: float = 0.0  # resends included), and the frame's sim time
     wall_s: float = 0.0
     sim_s: float = 0.0
     # lockstep: reply received -> next frame sent (the simulator's share of the round trip),
@@ -158,13 +161,16 @@ class LoopStats:
                   if self.autopilot_silences else "")
         lapses = (f", controls timed out {self.controls_lapses} times (motors off)"
                   if self.controls_lapses else "")
+        waited = (f", waited {self.reply_wait_s:.2f} s for the reply at "
+                  f"{self.reply_wait_at_s:.3f} s" if self.reply_wait_s >= REPLY_WAIT_SAID_S
+                  else "")
         tc = core.crash_time_usec
         crash = (f", CRASHED at {tc * 1e-6:.3f} s ({core.plant.crash_reason})" if tc is not None
                  else "")
         return (
             f"simulator: {self.sim_s:.3f} s sim, {self.frames} frames, {self.resends} resends, "
             f"{core.stale_replies} stale replies{late}, {self.wall_s:.2f} s wall, "
-            f"{rtf:.1f}x real time{step}{held}{foreign}{silent}{lapses}{crash}"
+            f"{rtf:.1f}x real time{step}{held}{waited}{foreign}{silent}{lapses}{crash}"
         )
 
 
@@ -572,7 +578,7 @@ class SimulatorLoop:
             self.flow.hold(core.time_usec, lambda: self._stop)
             datagram = core.datagram()
             self._send(datagram)
-            sent_at = time.monotonic()
+            sent_at = first_sent = time.monotonic()
             self._resend_now = False
             stats.frames += 1
             self._send_truth()
@@ -588,7 +594,7 @@ class SimulatorLoop:
                     break  # the top of the loop sends it (or ends the run)
                 if frames:
                     t_sent = float(self._ta.q["t_sent"]) if kernel else perf()
-                    sent_at = t_sent
+                    sent_at = first_sent = t_sent
                     datagram = core.datagram()  # (for a resend)
                     if not truth_sent:
                         self._send_truth()
@@ -596,6 +602,9 @@ class SimulatorLoop:
                     continue
                 sent_at = self._resend_due(datagram, sent_at)
                 self._check_silence()
+                waited = time.monotonic() - first_sent
+                if waited > stats.reply_wait_s:
+                    stats.reply_wait_s, stats.reply_wait_at_s = waited, core.t_s
 
     def _turnaround_python(self) -> tuple[int, bool, bool]:
         """One datagram with Python's socket; the autopilot's runs the frame

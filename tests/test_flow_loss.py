@@ -10,12 +10,15 @@ moves the client's wall clock by hand, so no verdict depends on the machine's sp
 
 from __future__ import annotations
 
+import random
 import socket
 import threading
 import time
 from typing import Any
 
+import numpy as np
 import pytest
+from procs import AnsweringAutopilot
 
 import gcs.client
 from gcs.client import FLOW_REPORT_S, GcsClient
@@ -25,6 +28,12 @@ from protocols import ports
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
 from protocols.ports import find_free_instance
+from protocols.vehicle import load_vehicle
+from simulator import loop as sim_loop
+from simulator.core import SimulatorCore
+from simulator.loop import LoopOptions, SimulatorLoop
+from simulator.plant import PlantConfig
+from simulator.sensors import SensorConfig
 
 
 class _Clock:
@@ -193,3 +202,41 @@ def test_a_stalled_flight_says_what_the_simulator_and_the_autopilot_answer(
     assert text.startswith("the autopilot's clock stopped at 12.612 s for 0.2 s")
     assert "autopilot silent 9.0 s: clock held at 12.620 s" in text
     assert "the autopilot did not answer a command (1 tries of 0.5 s)" in text
+
+
+@pytest.mark.parametrize("kernel_io", [True, False], ids=["kernel", "python-sockets"])
+def test_the_simulators_summary_says_how_long_it_waited_for_a_reply_and_at_which_frame(
+        kernel_io: bool) -> None:
+    """An autopilot that falls silent at frame ``T`` (no reply, no resend answered): the
+    simulator's one-line summary (its log in ``gcs demo``) names the wait and the frame, so a
+    stalled pair's log tells whose answer was missing."""
+    inst = find_free_instance(start=40 + random.randrange(400))
+    core = SimulatorCore(load_vehicle("paper"), PlantConfig(), SensorConfig(),
+                         rng=np.random.default_rng(1))
+    t_silent = 20 * core.dt_usec
+    lp = SimulatorLoop(core, LoopOptions(instance=inst))
+    lp.kernel_io = kernel_io and lp.kernel_io
+    ap = AnsweringAutopilot(("127.0.0.1", ports.simulator_port(inst)),
+                            lambda codec, t: codec.hil_actuator_controls(t, [0.0] * 4, 0, 1),
+                            until_usec=t_silent)
+    done = threading.Event()
+
+    def stop_when_said() -> None:  # (the stop follows the simulator's own counter)
+        while not done.wait(0.01):
+            if lp.stats.reply_wait_s >= sim_loop.REPLY_WAIT_SAID_S:
+                lp.stop()
+                return
+
+    watcher = threading.Thread(target=stop_when_said, daemon=True)
+    ap.start()
+    watcher.start()
+    try:
+        lp.run()
+    finally:
+        done.set()
+        ap.done.set()
+        ap.join(2.0)
+        watcher.join(2.0)
+        lp.close()
+    assert lp.stats.reply_wait_at_s == pytest.approx(t_silent * 1e-6)
+    assert f"for the reply at {t_silent * 1e-6:.3f} s" in lp.stats.summary(core, False)
