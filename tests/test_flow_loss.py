@@ -1,12 +1,18 @@
-"""Flow control and the clock hold on a lossy truth link: a report the ground station sends
-once and that is lost must not leave the simulator waiting on its silence rule
-(``simulator.loop.FLOW_SILENCE_S``, 2 s of wall time per lost datagram). The release of a
-clock hold (SIM_CLOCK_HOLD, hold 0) and the end of flow control (SIM_CLOCK_CONSUMED, lead 0)
-repeat every ``FLOW_REPORT_S`` until the vehicle's clock is seen past where they left the
-simulator, as the hold and the reports themselves do.
+"""The lockstep waits on a lossy or stalled link (RELIABILITY.md, "Lockstep waits and lost
+datagrams").
 
-Each test drops the first copy deterministically (the fake simulator never acts on it) and
-moves the client's wall clock by hand, so no verdict depends on the machine's speed."""
+- A report the ground station sent once and that is lost must not leave the simulator waiting
+  on its silence rule (``simulator.loop.FLOW_SILENCE_S``, 2 s of wall time): the release of a
+  clock hold (SIM_CLOCK_HOLD, hold 0) and the end of flow control (SIM_CLOCK_CONSUMED, lead 0)
+  repeat every ``FLOW_REPORT_S`` until the vehicle's clock is seen past where they left the
+  simulator, as the hold and the reports themselves do. Each test drops the first copy (the
+  fake simulator never acts on it) and moves the client's wall clock by hand.
+- A stalled pair says what it waits for: ``gcs fly``'s stall error carries the simulator's
+  answer to a state request and whether the autopilot answers a command; the simulator's
+  summary names its longest wait for a reply and the frame.
+
+No verdict depends on the machine's speed: the waits only bound a failure, and the stall and
+the silent autopilot are the tests' own (a clock that never moves, an autopilot that stops)."""
 
 from __future__ import annotations
 

@@ -734,13 +734,12 @@ class _Flight:
         autopilot answers a command (a process that answers neither is stuck, not waiting)."""
         client, st = self.client, self.st
         n_texts = len(st.statustexts)
-        t_truth = st.truth_time_s
         if client.truth_sock is None:
             sim = "no truth link"
         elif client.request_simulator_state(STALL_ASK_S):
             said = [text for _, _, text, comp in st.statustexts[n_texts:]
                     if comp != AUTOPILOT_COMPONENT_ID]
-            sim = (f"the simulator answers, its truth at {max(t_truth, st.truth_time_s):.3f} s"
+            sim = (f"the simulator answers, its truth at {st.truth_time_s:.3f} s"
                    + (": " + "; ".join(said) if said else ""))
         else:
             sim = f"the simulator did not answer a state request within {STALL_ASK_S:g} s"
