@@ -11,10 +11,14 @@ autopilot's IO; everything else is pure. Links (docs/PROTOCOL.md):
 
 Lockstep (default): frames drive everything; a duplicate frame is answered with the last reply,
 an older one ignored, a newer one after a gap runs with the true dt. The sim clock stops when
-the simulator dies, so sensor loss is detected here on the wall clock (COM_SENS_TO), from the
-newest frame or the simulator's HEARTBEAT (sent while a ground station holds its clock).
+the simulator dies, so sensor loss is detected here on the wall clock, from the newest frame
+or the simulator's HEARTBEAT (sent while a ground station holds its clock): after COM_SENS_TO
+once the simulator's port refuses a probe (it died), or after ``SIM_GONE_S`` without that
+proof. A simulator only starved of CPU stops the clock with its frames, so no vehicle time
+passes and nothing fails safe (as PX4 in lockstep).
 ``--realtime``: the controller runs on time.monotonic at ``--rate`` with deadline scheduling;
-lateness and overruns are counted and written to ``--stats-out``.
+lateness and overruns are counted and written to ``--stats-out``; sensor loss is COM_SENS_TO of
+wall time without a frame (the vehicle flies on meanwhile).
 """
 
 from __future__ import annotations
@@ -65,6 +69,9 @@ from protocols.vehicle import VehicleConfigError, load_vehicle
 log = logging.getLogger("autopilot")
 SIM_LINK, GCS_LINK, API_LINK = 0, 1, 2
 WALL_HEARTBEAT_S = 1.0
+SIM_GONE_S = 10.0  # lockstep: a simulator silent this long (wall s) is lost even if its host
+# does not refuse the probe (``SimLink.port_closed``); the clock stands meanwhile, so the
+# failsafe comes at the same vehicle time
 MAX_WAIT_S = 0.05  # select timeout: bounds the reaction time to a signal
 SPIN_S = 0.0004  # real time: sleep in select until this long before a deadline, then spin
 # (a select wake-up is 50-300 us late on a loaded VM; spinning the last 0.4 ms makes the tick
@@ -373,7 +380,9 @@ class Loop:
         lf = self.last_frame_wall
         held = self.sim.held_wall
         alive = lf if held is None or lf is None else max(lf, held)
-        if alive is not None and not core.sensor_lost and now - alive > core.sens_to_s:
+        if alive is not None and not core.sensor_lost and now - alive > core.sens_to_s and (
+                self.realtime or now - alive > SIM_GONE_S
+                or self.sim.port_closed(self.gcs.heartbeat, now)):
             log.warning("no HIL_SENSOR for %.2f s: sensor timeout", now - alive)
             core.on_sensor_timeout()
             self._send_out(self.gcs.poll())

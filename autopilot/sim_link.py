@@ -13,6 +13,7 @@ taken by ``on_datagram``.
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import math
 import socket
@@ -43,6 +44,7 @@ _NEVER_US = 1 << 62  # a frame time no run reaches (us)
 TURNAROUND_BINS = 500  # lockstep turnaround histogram: 2 us bins up to 1 ms, then one more
 BURST_MAX_FRAMES = 1000  # lockstep: most frames flown in one kernel call (sim_io.fly_frames)
 RECV_BYTES = 65535
+PROBE_S = 0.1  # lockstep: a silent simulator's port is probed at most this often (wall s)
 
 
 class Ground(Protocol):
@@ -91,6 +93,7 @@ class SimLink:
         self.last_frame_wall: float | None = None
         self.held_wall: float | None = None  # the simulator's last HEARTBEAT (lockstep: it
         # holds its clock for a ground station, SIM_CLOCK_HOLD; alive, no sensor timeout)
+        self._probed_wall = -math.inf
         self.turnaround_hist = np.zeros(TURNAROUND_BINS + 1, np.int64)
         self.bursts = 0
         self.burst_stops = [0] * len(sim_io.WHY_NAMES)
@@ -116,6 +119,25 @@ class SimLink:
             self.sock.send(data)  # connected to the simulator (no address per call)
         except OSError:  # simulator not (yet) listening: ICMP unreachable, refused
             self.send_errors += 1
+
+    def port_closed(self, probe: Callable[[], bytes], now: float) -> bool:
+        """Lockstep: whether nothing listens at the simulator's port (it died): ``probe()`` (a
+        HEARTBEAT) sent, at most every ``PROBE_S`` of wall time (``now``, monotonic s), and
+        refused by its host with ICMP port unreachable (at once on loopback). A simulator
+        that is alive but starved of CPU still holds its port: False."""
+        if now - self._probed_wall < PROBE_S:
+            return False
+        self._probed_wall = now
+        sock = self.sock
+        try:
+            sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)  # (clears an older error)
+            sock.send(probe())
+        except ConnectionRefusedError:
+            return True
+        except OSError:
+            self.send_errors += 1
+            return False
+        return sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR) == errno.ECONNREFUSED
 
     def _reply(self, data: bytes, t_rx: float) -> None:
         self.last_reply = data

@@ -796,8 +796,8 @@ class AutopilotCore(FrameRecord):
         return self.tx[:n].tobytes()
 
     def on_sensor_timeout(self) -> None:
-        """The loop saw no HIL_SENSOR for COM_SENS_TO of wall time (a dead simulator stops the
-        lockstep clock, so only the loop can tell)."""
+        """The loop found the sensor frames stopped (``Loop._wall``: a dead simulator stops
+        the lockstep clock, so only the loop can tell)."""
         r = self._r
         if r["sensor_lost"]:
             return
