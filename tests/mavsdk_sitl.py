@@ -1,10 +1,16 @@
 """MAVSDK system tests' shared pieces: a simulator and an autopilot started as a user starts PX4
 SITL, MAVSDK connected to the autopilot's API port as a ground station, and the waits the
-tests use (generous: none depends on how fast the machine is)."""
+tests use (generous: none depends on how fast the machine is).
+
+A wait ends at the state it waits for; its wall-clock bound (``WAIT_S``) only bounds a dead
+process, and a state the flight passes through is read by subscription (``flight_modes``),
+not by a poll that a starved test thread may miss. MAVSDK's own wall-clock timeouts (a command,
+a parameter, a mission transfer: 0.5 s a try by default) are ``MAVSDK_TIMEOUT_S``."""
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
@@ -15,9 +21,11 @@ from protocols.ports import api_remote_port
 
 FIRST_AUTOPILOT_S = 300.0  # (its boot heartbeats come within a second of its start)
 ARMABLE_S = 600.0  # a cold numba cache compiles the kernels first: minutes on a loaded machine
+WAIT_S = 120.0  # a state a live pair reaches within seconds of its clock
+MAVSDK_TIMEOUT_S = 5.0  # a try of MAVSDK's (a live pair answers within milliseconds)
 
 
-def until(cond: Callable[[], bool], timeout_s: float) -> bool:
+def until(cond: Callable[[], bool], timeout_s: float = WAIT_S) -> bool:
     """Poll ``cond`` every 0.1 s until it holds (True) or ``timeout_s`` wall seconds pass."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
@@ -40,6 +48,18 @@ def try_arm(act: Any) -> bool:
 
 
 @contextlib.contextmanager
+def flight_modes(tel: Any) -> Iterator[list[Any]]:
+    """Every flight mode MAVSDK reads while inside, in order (a subscription of ``tel``, the
+    Telemetry plugin)."""
+    seen: list[Any] = []
+    sub = tel.subscribe_flight_mode(lambda mode, _: seen.append(mode))
+    try:
+        yield seen
+    finally:
+        tel.unsubscribe_flight_mode(sub)
+
+
+@contextlib.contextmanager
 def mavsdk_vehicle(n: int, sim_args: Sequence[str], ap_args: Sequence[str],
                    armable: bool = True) -> Iterator[Any]:
     """``python -m simulator`` and ``python -m autopilot`` on instance ``n`` with their extra
@@ -52,6 +72,11 @@ def mavsdk_vehicle(n: int, sim_args: Sequence[str], ap_args: Sequence[str],
     sim = start(["-m", "simulator", "--instance", str(n), *sim_args])
     ap = start(["-m", "autopilot", "--instance", str(n), *ap_args])
     m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    # (the binding has no method for it: the C library's ``mavsdk_set_timeout_s(mavsdk_t,
+    # double)``, Mavsdk::set_timeout_s, on its handle)
+    set_timeout_s = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_double)(
+        ("mavsdk_set_timeout_s", m._lib))
+    set_timeout_s(m._handle, MAVSDK_TIMEOUT_S)
     try:
         assert int(m.add_any_connection(f"udpin://127.0.0.1:{api_remote_port(n)}")) == 0
         system = m.first_autopilot(FIRST_AUTOPILOT_S)

@@ -28,8 +28,9 @@ def start(args: list[str]) -> subprocess.Popen[bytes]:
                             stderr=subprocess.PIPE)
 
 
-def stop(p: subprocess.Popen[bytes], timeout: float = 5.0) -> int:
-    """SIGINT, then the exit code; killed (and -999) if it does not exit within ``timeout``."""
+def stop(p: subprocess.Popen[bytes], timeout: float = 60.0) -> int:
+    """SIGINT, then the exit code; killed (and -999) if it does not exit within ``timeout``
+    (generous: a process starved of CPU saves its parameters and statistics first)."""
     if p.poll() is None:
         p.send_signal(signal.SIGINT)
     try:

@@ -51,14 +51,16 @@ def test_heartbeat_arm_disarm_and_clean_shutdown(tmp_path: Path) -> None:
         arm = mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
         conn.mav.command_long_send(1, 1, arm, 0, 1, 0, 0, 0, 0, 0, 0)
         assert _ack(conn, arm, time.monotonic() + 30.0) == mavutil.mavlink.MAV_RESULT_ACCEPTED
-        conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
-        assert conn.wait_heartbeat(timeout=5).base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        # (every wait below ends at what it waits for; its bound only bounds a dead process)
+        conn.recv_match(type="HEARTBEAT", blocking=True, timeout=30)
+        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=30)
+        assert hb is not None and hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         conn.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 3.0,
                                 mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
-        pv = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+        pv = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=30)
         assert pv is not None and pv.param_id == "MIS_TAKEOFF_ALT" and pv.param_value == 3.0
         conn.mav.command_long_send(1, 1, arm, 0, 0, 0, 0, 0, 0, 0, 0)
-        assert _ack(conn, arm, time.monotonic() + 5.0) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        assert _ack(conn, arm, time.monotonic() + 30.0) == mavutil.mavlink.MAV_RESULT_ACCEPTED
     finally:
         rc_ap = stop(ap)
         rc_sim = stop(sim)

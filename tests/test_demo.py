@@ -34,7 +34,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _wait_dead(pids: list[int], timeout_s: float = 5.0) -> list[int]:
+def _wait_dead(pids: list[int], timeout_s: float = 60.0) -> list[int]:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         alive = [p for p in pids if _alive(p)]
@@ -62,7 +62,7 @@ def test_crashed_child_is_reported_with_its_stderr(tmp_path: Path) -> None:
     with ProcessGroup(tmp_path, grace_s=1.0) as g:
         s = g.start("sleeper", SLEEPER)
         g.start("crasher", crash)
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 60.0  # (ends at the report: bounds a failure only)
         with pytest.raises(ChildExitedError, match=r"crasher exited with code 3[\s\S]*boom"):
             while time.monotonic() < deadline:
                 g.check()

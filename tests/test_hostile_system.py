@@ -48,7 +48,7 @@ class Pair:
     def mark(self) -> None:
         self.seen = []
 
-    def wait(self, pred: Any, timeout_s: float = 20.0, resend: Any = None) -> Any:
+    def wait(self, pred: Any, timeout_s: float = 120.0, resend: Any = None) -> Any:
         """The first message ``pred`` accepts (since ``mark``, or arriving within
         ``timeout_s``), resending ``resend()`` every second."""
         for m in self.seen:
@@ -84,7 +84,7 @@ class Pair:
 def pair(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Pair]:
     p = Pair(tmp_path_factory.mktemp("hostile"))
     try:
-        assert wait_autopilot(p.conn) is not None, "no HEARTBEAT"
+        assert wait_autopilot(p.conn, ready=True) is not None, "no HEARTBEAT"
         yield p
     finally:
         p.close()

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from mavsdk_sitl import mavsdk_vehicle, until
+from mavsdk_sitl import flight_modes, mavsdk_vehicle, try_arm, until
 
 from protocols.ports import find_free_instance
 
@@ -35,7 +35,7 @@ def test_mavsdk_discovers_a_px4_autopilot_and_reads_its_telemetry(vehicle: Any) 
     assert vehicle.get_system_id() == 1
     assert vehicle.autopilot_type() == Autopilot.PX4
     tel = Telemetry(vehicle)
-    assert until(lambda: tel.landed_state() == LandedState.ON_GROUND, 10.0)
+    assert until(lambda: tel.landed_state() == LandedState.ON_GROUND)
     assert not tel.armed()
     pv = tel.position_velocity_ned()
     assert abs(pv.position.down_m) < 0.05 and abs(pv.position.north_m) < 0.05
@@ -59,22 +59,27 @@ def test_mavsdk_gets_and_sets_parameters(vehicle: Any) -> None:
 def test_mavsdk_arms_flies_offboard_and_lands(vehicle: Any) -> None:
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.offboard import Offboard, PositionNedYaw
+    from mavsdk.plugins.param import Param
     from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 
     tel, act, off = Telemetry(vehicle), Action(vehicle), Offboard(vehicle)
-    act.arm()
-    assert until(tel.armed, 5.0)
+    # MAVSDK streams the setpoints on the wall clock (20 Hz): 1 s of the pair's clock at 4x
+    # is 0.25 s of wall, which a MAVSDK thread starved of CPU misses
+    Param(vehicle).set_param_float("COM_OF_LOSS_T", 10.0)
+    assert until(lambda: try_arm(act))
+    assert until(tel.armed)
     act.disarm()
-    assert until(lambda: not tel.armed(), 5.0)
-    act.arm()
+    assert until(lambda: not tel.armed())
+    assert until(lambda: try_arm(act))
     off.set_position_ned(PositionNedYaw(0.0, 0.0, -2.0, 0.0))
     off.start()
-    assert until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 5.0)
-    assert until(lambda: tel.position_velocity_ned().position.down_m < -1.5, 30.0), \
+    assert until(lambda: tel.flight_mode() == FlightMode.OFFBOARD)
+    assert until(lambda: tel.position_velocity_ned().position.down_m < -1.5), \
         tel.position_velocity_ned()
     off.stop()
-    act.land()
-    assert until(lambda: tel.flight_mode() == FlightMode.LAND, 5.0)
-    assert until(lambda: not tel.armed(), 60.0)  # landed: the autopilot disarms
-    assert until(lambda: tel.landed_state() == LandedState.ON_GROUND, 5.0)
+    with flight_modes(tel) as seen:
+        act.land()
+        assert until(lambda: FlightMode.LAND in seen), seen
+        assert until(lambda: not tel.armed())  # landed: the autopilot disarms
+    assert until(lambda: tel.landed_state() == LandedState.ON_GROUND)
     assert abs(tel.position_velocity_ned().position.down_m) < 0.1

@@ -32,8 +32,11 @@ POS_ONLY = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY
             | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 
 
+WAIT_S = 60.0  # what a live pair answers within moments of its clock (bounds a dead process)
+
+
 def _wait(conn: Any, kind: str, pred: Callable[[Any], bool] = lambda m: True,
-          timeout: float = 5.0, each: Callable[[], None] | None = None) -> Any:
+          timeout: float = WAIT_S, each: Callable[[], None] | None = None) -> Any:
     """First message of type ``kind`` satisfying ``pred`` within ``timeout`` wall seconds."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -48,41 +51,45 @@ def _wait(conn: Any, kind: str, pred: Callable[[Any], bool] = lambda m: True,
 RETRIES: list[int] = []  # commands that needed a resend (UDP drops under lockstep load)
 
 
-def _cmd(conn: Any, command: int, *p: float, confirmation: int = 0, timeout: float = 5.0) -> int:
+def _cmd(conn: Any, command: int, *p: float, confirmation: int = 0,
+         timeout: float = WAIT_S) -> int:
     """COMMAND_LONG and its ACK; like MAVLink senders, resend with confirmation + 1 when no ACK
-    came within a second (the autopilot ACKs a retry with the first result)."""
+    came within a second (the autopilot ACKs a retry with the first result), for up to
+    ``timeout`` wall seconds."""
     params = [*p, *([0.0] * (7 - len(p)))]
     deadline = time.monotonic() + timeout
-    for k in range(3):
-        conn.mav.command_long_send(1, 1, command, confirmation + k, *params)
+    k = 0
+    while time.monotonic() < deadline:
+        conn.mav.command_long_send(1, 1, command, min(255, confirmation + k), *params)
         ack = _wait(conn, "COMMAND_ACK", lambda m: m.command == command,
                     min(1.0, deadline - time.monotonic()))
         if ack is not None:
             return int(ack.result)
         RETRIES.append(command)
-    raise AssertionError(f"no COMMAND_ACK for {command} after 3 sends")
+        k += 1
+    raise AssertionError(f"no COMMAND_ACK for {command} after {k} sends")
 
 
 def _index_is(i: int) -> Callable[[Any], bool]:
     return lambda m: bool(m.param_index == i)
 
 
-def _param(conn: Any, name: str) -> float | None:
+def _param(conn: Any, name: str, timeout: float = WAIT_S) -> float | None:
     conn.mav.param_request_read_send(1, 1, name.encode(), -1)
-    pv = _wait(conn, "PARAM_VALUE", lambda m: m.param_id == name, 3.0)
+    pv = _wait(conn, "PARAM_VALUE", lambda m: m.param_id == name, timeout)
     return None if pv is None else float(pv.param_value)
 
 
 def _set(conn: Any, name: str, value: float) -> Any:
     conn.mav.param_set_send(1, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
-    return _wait(conn, "PARAM_VALUE", lambda m: m.param_id == name, 3.0)
+    return _wait(conn, "PARAM_VALUE", lambda m: m.param_id == name)
 
 
 def _rate(conn: Any, kind: str, span_ms: int) -> float:
     """Received rate of ``kind`` per second of the autopilot's clock (time_boot_ms), over
     ``span_ms`` of it; the first messages (possibly sent before a change) are skipped."""
     stamps: list[int] = []
-    deadline = time.monotonic() + 10.0
+    deadline = time.monotonic() + WAIT_S
     while time.monotonic() < deadline:
         m = conn.recv_match(type=kind, blocking=True, timeout=0.1)
         if m is not None:
@@ -132,7 +139,7 @@ def _run(conn: Any, rec: dict[str, float]) -> None:  # noqa: PLR0915  (one scrip
     rec["params_missing_from_list"] = len(missing)
     for i in missing:
         conn.mav.param_request_read_send(1, 1, b"", i)
-        pv = _wait(conn, "PARAM_VALUE", _index_is(i), 2.0)
+        pv = _wait(conn, "PARAM_VALUE", _index_is(i))
         assert pv is not None and pv.param_count == count, i
         seen[i] = pv.param_id
     assert count >= 10 and sorted(seen) == list(range(count))
@@ -148,7 +155,7 @@ def _run(conn: Any, rec: dict[str, float]) -> None:  # noqa: PLR0915  (one scrip
     conn.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, M.MAV_PARAM_TYPE_REAL32)
     assert _wait(conn, "PARAM_VALUE", lambda m: m.param_id == "NO_SUCH_PARAM", 0.5) is None
     assert _param(conn, "MIS_TAKEOFF_ALT") == 3.0
-    assert _param(conn, "NO_SUCH_PARAM") is None
+    assert _param(conn, "NO_SUCH_PARAM", 0.5) is None
     # setpoints stay fresh for a whole minute of sim time (lockstep runs far faster than wall)
     assert _set(conn, "COM_OF_LOSS_T", 60.0).param_value == 60.0
 
@@ -157,12 +164,12 @@ def _run(conn: Any, rec: dict[str, float]) -> None:  # noqa: PLR0915  (one scrip
     assert _cmd(conn, ARM, math.nan) == M.MAV_RESULT_DENIED
     assert _cmd(conn, ARM, 2.0) == M.MAV_RESULT_DENIED
     assert _cmd(conn, ARM, 1.0, math.inf) == M.MAV_RESULT_DENIED
-    assert not conn.wait_heartbeat(timeout=3).base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert not conn.wait_heartbeat(timeout=WAIT_S).base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
 
     # ---- AUTOPILOT_VERSION on request
     assert _cmd(conn, M.MAV_CMD_REQUEST_MESSAGE,
                 float(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)) == M.MAV_RESULT_ACCEPTED
-    av = _wait(conn, "AUTOPILOT_VERSION", timeout=3.0)
+    av = _wait(conn, "AUTOPILOT_VERSION")
     assert av is not None
     assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
@@ -170,7 +177,7 @@ def _run(conn: Any, rec: dict[str, float]) -> None:  # noqa: PLR0915  (one scrip
 
     # ---- empty mission
     conn.mav.mission_request_list_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
-    mc = _wait(conn, "MISSION_COUNT", timeout=3.0)
+    mc = _wait(conn, "MISSION_COUNT")
     assert mc is not None and mc.count == 0
 
     # ---- SET_MESSAGE_INTERVAL: ATTITUDE 50 Hz default -> 20 Hz, counted in sim time
@@ -184,7 +191,7 @@ def _run(conn: Any, rec: dict[str, float]) -> None:  # noqa: PLR0915  (one scrip
     # ---- arm, and a retry of the same command (confirmation 1) gets the same ACK
     assert _cmd(conn, ARM, 1.0) == M.MAV_RESULT_ACCEPTED
     assert _cmd(conn, ARM, 1.0, confirmation=1) == M.MAV_RESULT_ACCEPTED
-    hb = _wait(conn, "HEARTBEAT", timeout=5.0)
+    hb = _wait(conn, "HEARTBEAT")
     assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
 
     # ---- offboard: setpoints first, then DO_SET_MODE custom main mode 6
@@ -194,14 +201,14 @@ def _run(conn: Any, rec: dict[str, float]) -> None:  # noqa: PLR0915  (one scrip
     assert _cmd(conn, M.MAV_CMD_DO_SET_MODE, float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
                 6.0) == M.MAV_RESULT_ACCEPTED
     t_off = time.monotonic()
-    hb = _wait(conn, "HEARTBEAT", lambda m: mavutil.mode_string_v10(m) == "OFFBOARD", 5.0,
+    hb = _wait(conn, "HEARTBEAT", lambda m: mavutil.mode_string_v10(m) == "OFFBOARD",
                each=lambda: _setpoint(conn, -1.0))
     assert hb is not None and (hb.custom_mode >> 16) & 0xFF == 6
     assert conn.flightmode == "OFFBOARD"
-    lp0 = _wait(conn, "LOCAL_POSITION_NED", timeout=3.0)
+    lp0 = _wait(conn, "LOCAL_POSITION_NED")
     assert lp0 is not None
     lp = _wait(conn, "LOCAL_POSITION_NED",
-               lambda m: abs(m.z + 1.0) < 0.05 and abs(m.vz) < 0.1, 10.0,
+               lambda m: abs(m.z + 1.0) < 0.05 and abs(m.vz) < 0.1,
                each=lambda: _setpoint(conn, -1.0))
     assert lp is not None, "z did not approach -1 m"
     rec["climb_sim_s"] = (lp.time_boot_ms - lp0.time_boot_ms) / 1000.0
@@ -212,9 +219,9 @@ def _run(conn: Any, rec: dict[str, float]) -> None:  # noqa: PLR0915  (one scrip
     # ---- land: ACCEPTED, then on the ground and disarmed
     assert _cmd(conn, M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
     es = _wait(conn, "EXTENDED_SYS_STATE",
-               lambda m: m.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 15.0)
+               lambda m: m.landed_state == M.MAV_LANDED_STATE_ON_GROUND)
     assert es is not None, "never ON_GROUND after NAV_LAND"
-    hb = _wait(conn, "HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 10.0)
+    hb = _wait(conn, "HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
     assert hb is not None, "still armed after landing"
 
 

@@ -22,7 +22,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from mavsdk_sitl import mavsdk_vehicle, try_arm, until
+from mavsdk_sitl import flight_modes, mavsdk_vehicle, try_arm, until
 
 from protocols.mavlink import MavCodec
 from protocols.ports import find_free_instance, truth_port
@@ -111,7 +111,7 @@ def test_mavsdk_mission_upload_download_fly(vehicle: tuple[Any, ClockHold]) -> N
                                  math.nan, math.nan, MissionItem.VehicleAction.NONE))
     system, hold = vehicle
     mission, act, tel = Mission(system), Action(system), Telemetry(system)
-    assert until(lambda: hold.peer is not None, 60.0)  # (the truth stream runs)
+    assert until(lambda: hold.peer is not None)  # (the truth stream runs)
     with hold.holding():
         mission.upload_mission(MissionPlan(items))
         back = mission.download_mission()
@@ -120,15 +120,16 @@ def test_mavsdk_mission_upload_download_fly(vehicle: tuple[Any, ClockHold]) -> N
         assert b.latitude_deg == pytest.approx(a.latitude_deg, abs=1e-7)
         assert b.longitude_deg == pytest.approx(a.longitude_deg, abs=1e-7)
         assert b.relative_altitude_m == pytest.approx(2.0)
-    assert until(lambda: try_arm(act), 60.0)  # (refused until the sensor data are fresh)
-    assert until(tel.armed, 10.0)
-    mission.start_mission()
-    assert until(lambda: tel.flight_mode() == FlightMode.MISSION, 10.0)
-    assert until(mission.is_mission_finished, 120.0), mission.mission_progress()
+    assert until(lambda: try_arm(act))  # (refused until the sensor data are fresh)
+    assert until(tel.armed)
+    with flight_modes(tel) as seen:
+        mission.start_mission()
+        assert until(lambda: FlightMode.MISSION in seen), seen
+        assert until(mission.is_mission_finished), mission.mission_progress()
     progress = mission.mission_progress()
     assert (progress.current, progress.total) == (6, 6)
-    assert until(lambda: tel.flight_mode() == FlightMode.HOLD, 10.0)  # PX4: AUTO.LOITER
+    assert until(lambda: tel.flight_mode() == FlightMode.HOLD)  # PX4: AUTO.LOITER
     act.return_to_launch()
-    assert until(lambda: not tel.armed(), 120.0)  # RTL lands and disarms
+    assert until(lambda: not tel.armed())  # RTL lands and disarms
     p = tel.position_velocity_ned().position
     assert math.hypot(p.north_m, p.east_m) < 0.6 and abs(p.down_m) < 0.1

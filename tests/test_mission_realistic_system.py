@@ -37,7 +37,7 @@ from simulator.sensors import GPS_RECEIVERS  # noqa: E402
 
 pytestmark = pytest.mark.system
 M = mavutil.mavlink
-WAIT_S = 10.0  # generous: per reply, on one busy core
+WAIT_S = 60.0  # per reply: only bounds a dead process
 ALT_M = 3.0  # waypoints' height above home
 ACC_RAD_M = 0.5  # each waypoint's acceptance radius (MISSION_ITEM_INT param2)
 WAYPOINTS_NE = [(0.0, 0.0), (4.0, 0.0), (4.0, 4.0), (0.0, 4.0), (-2.0, 2.0), (0.0, 0.0)]

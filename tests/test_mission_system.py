@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 os.environ["MAVLINK20"] = "1"
-from procs import start, stop
+from procs import start, stop, wait_autopilot
 from pymavlink import mavutil, mavwp  # noqa: E402  (MAVLINK20 must be set before the import)
 
 from protocols import ports  # noqa: E402
@@ -25,7 +25,7 @@ from protocols.units import ned_to_geodetic  # noqa: E402
 
 pytestmark = pytest.mark.system
 M = mavutil.mavlink
-WAIT_S = 10.0  # generous: per reply, on one busy core
+WAIT_S = 60.0  # per reply: only bounds a dead process
 
 
 def _mission_file(path: Path) -> None:
@@ -98,7 +98,8 @@ def test_mavwp_upload_download_round_trip(tmp_path: Path) -> None:
     sim = start(["-m", "simulator", "--instance", str(n), "--sensors", "ideal"])
     ap = start(["-m", "autopilot", "--instance", str(n), "--estimator", "truth"])
     try:
-        assert conn.wait_heartbeat(timeout=300) is not None  # (a cold cache compiles first)
+        # the loop's HEARTBEAT (the boot announcer's come while a cold cache compiles)
+        assert wait_autopilot(conn) is not None
         assert _upload(conn, wp) == M.MAV_MISSION_ACCEPTED
         got = _download(conn)
         assert len(got) == 6

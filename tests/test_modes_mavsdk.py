@@ -18,7 +18,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from mavsdk_sitl import mavsdk_vehicle
+from mavsdk_sitl import flight_modes, mavsdk_vehicle
 from mavsdk_sitl import try_arm as _arm
 from mavsdk_sitl import until as _until
 
@@ -44,10 +44,12 @@ def _take_off(act: Any, tel: Any) -> None:
     from mavsdk.plugins.telemetry import FlightMode
 
     act.set_takeoff_altitude(1.5)
-    assert _until(lambda: _arm(act), 60.0)
-    act.takeoff()
-    assert _until(lambda: tel.flight_mode() == FlightMode.TAKEOFF, 10.0)
-    assert _until(lambda: tel.flight_mode() == FlightMode.HOLD, 120.0)  # takeoff done
+    assert _until(lambda: _arm(act))
+    with flight_modes(tel) as seen:
+        act.takeoff()
+        assert _until(lambda: FlightMode.TAKEOFF in seen), seen
+        assert _until(lambda: seen[-1] == FlightMode.HOLD  # takeoff done
+                      and FlightMode.TAKEOFF in seen), seen
     assert tel.position().relative_altitude_m == pytest.approx(1.5, abs=0.2)
 
 
@@ -61,12 +63,12 @@ def test_mavsdk_takeoff_hold_goto_return_to_launch(vehicle: Any) -> None:
     home = tel.home()
     assert (home.latitude_deg, home.longitude_deg) == pytest.approx(HOME[:2], abs=1e-6)
     assert home.absolute_altitude_m == pytest.approx(HOME[2], abs=0.1)
-    assert _until(lambda: tel.gps_info().fix_type == FixType.FIX_3D, 10.0)
+    assert _until(lambda: tel.gps_info().fix_type == FixType.FIX_3D)
     assert tel.gps_info().num_satellites > 0
     raw = tel.raw_gps()
     assert raw.absolute_altitude_m == pytest.approx(HOME[2] + 1.5, abs=0.3)
     act.hold()
-    assert _until(lambda: tel.flight_mode() == FlightMode.HOLD, 10.0)
+    assert _until(lambda: tel.flight_mode() == FlightMode.HOLD)
     lat = HOME[0] + math.degrees(2.0 / R)
     act.goto_location(lat, HOME[1], HOME[2] + 1.5, 0.0)
 
@@ -74,18 +76,14 @@ def test_mavsdk_takeoff_hold_goto_return_to_launch(vehicle: Any) -> None:
         p = tel.position_velocity_ned().position
         return abs(p.north_m - 2.0) < 0.3 and abs(p.east_m) < 0.3
 
-    assert _until(north_at_2_m, 120.0), tel.position_velocity_ned()
+    assert _until(north_at_2_m), tel.position_velocity_ned()
     pos = tel.position()
     assert pos.latitude_deg == pytest.approx(lat, abs=0.3 / R * 180 / math.pi * 2)
     assert pos.relative_altitude_m == pytest.approx(1.5, abs=0.3)
-    seen: list[Any] = []  # every mode MAVSDK reads, not only the one a poll happens to see
-    sub = tel.subscribe_flight_mode(lambda mode, _: seen.append(mode))
-    try:
+    with flight_modes(tel) as seen:
         act.return_to_launch()
-        assert _until(lambda: FlightMode.RETURN_TO_LAUNCH in seen, 10.0), seen
-        assert _until(lambda: not tel.armed(), 120.0)  # RTL lands and disarms
-    finally:
-        tel.unsubscribe_flight_mode(sub)
+        assert _until(lambda: FlightMode.RETURN_TO_LAUNCH in seen), seen
+        assert _until(lambda: not tel.armed())  # RTL lands and disarms
     # PX4 stays in AUTO.RTL through the descent that ends its RTL (it is not AUTO.LAND)
     assert FlightMode.LAND not in seen[seen.index(FlightMode.RETURN_TO_LAUNCH):], seen
     p = tel.position_velocity_ned().position
@@ -114,20 +112,30 @@ class _Sticks:
 
 def test_mavsdk_manual_control_position_hold(vehicle: Any) -> None:
     from mavsdk.plugins.action import Action
-    from mavsdk.plugins.manual_control import ManualControl
+    from mavsdk.plugins.manual_control import ManualControl, ManualControlError
     from mavsdk.plugins.param import Param
     from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
     act, tel = Action(vehicle), Telemetry(vehicle)
-    Param(vehicle).set_param_float("COM_RC_LOSS_T", 2.0)  # (a stalled test thread is no loss)
-    assert _until(lambda: not tel.armed(), 120.0)  # (after the test before)
+    # (the sticks come on the wall clock, 20 Hz: 4 s of the pair's clock at 4x is 1 s of wall,
+    # the longest a starved test thread may stall them)
+    Param(vehicle).set_param_float("COM_RC_LOSS_T", 4.0)
+    assert _until(lambda: not tel.armed())  # (after the test before)
     _take_off(act, tel)
     sticks = _Sticks(ManualControl(vehicle))
     try:
         mc = sticks.mc
-        time.sleep(0.5)
-        mc.start_position_control()
-        assert _until(lambda: tel.flight_mode() == FlightMode.POSCTL, 10.0)
+
+        def start_posctl() -> bool:
+            try:
+                mc.start_position_control()
+            except ManualControlError:  # (refused until the stick stream is fresh)
+                time.sleep(0.1)
+                return False
+            return True
+
+        assert _until(start_posctl)
+        assert _until(lambda: tel.flight_mode() == FlightMode.POSCTL)
         north0 = tel.position_velocity_ned().position.north_m
         sticks.xyzr = (0.2, 0.0, 0.5, 0.0)  # forward at 0.2: 1 m/s north (heading north)
         assert _until(lambda: tel.position_velocity_ned().position.north_m > north0 + 1.0,
@@ -140,11 +148,11 @@ def test_mavsdk_manual_control_position_hold(vehicle: Any) -> None:
             p = tel.position_velocity_ned().position
             q, last[0] = last[0], p
             return math.hypot(p.north_m - q.north_m, p.east_m - q.east_m) < 0.05
-        assert _until(still, 60.0)
+        assert _until(still)
         assert tel.flight_mode() == FlightMode.POSCTL
         assert last[0].north_m > north0 + 1.0 and abs(last[0].down_m + 1.5) < 0.3
     finally:
         sticks.stop()
-    assert _until(lambda: tel.flight_mode() == FlightMode.HOLD, 60.0)  # sticks lost
+    assert _until(lambda: tel.flight_mode() == FlightMode.HOLD)  # sticks lost
     act.land()
-    assert _until(lambda: not tel.armed(), 120.0)
+    assert _until(lambda: not tel.armed())

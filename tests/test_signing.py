@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 os.environ["MAVLINK20"] = "1"
-from procs import start, stop
+from procs import start, stop, wait_autopilot
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set before the import)
 
 from autopilot.gcs_link import GcsLink  # noqa: E402
@@ -528,8 +528,10 @@ class Pair:
         stop(self.ap)
         stop(self.sim)
 
-    def wait(self, pred: Callable[[Any], bool], timeout_s: float = 30.0,
+    def wait(self, pred: Callable[[Any], bool], timeout_s: float = 120.0,
              resend: Callable[[], None] | None = None) -> Any:
+        """The first message that ``pred`` accepts (None after ``timeout_s``: generous, it
+        bounds only a dead process), ``resend`` called every second meanwhile."""
         deadline = time.monotonic() + timeout_s
         next_send = 0.0
         while time.monotonic() < deadline:
@@ -546,8 +548,9 @@ class Pair:
 def pair(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Pair]:
     p = Pair(tmp_path_factory.mktemp("signing"))
     try:
-        # (a fresh clone compiles the kernels before the first HEARTBEAT: up to ~150 s)
-        if p.conn.wait_heartbeat(timeout=300) is None:
+        # the loop's HEARTBEAT, ready to arm (the boot announcer's come from the first
+        # second; a fresh clone compiles the kernels for minutes before the loop runs)
+        if wait_autopilot(p.conn, 600.0, ready=True) is None:
             stop(p.ap)
             err = p.ap.stderr.read().decode() if p.ap.stderr else ""
             pytest.fail(f"no HEARTBEAT; autopilot stderr: {err[-2000:]}")
@@ -575,9 +578,20 @@ def test_unsigned_client_cannot_arm_or_set_a_parameter_and_is_counted(pair: Pair
     text = pair.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text.startswith("Signing:"),
                      resend=probe)
     assert text is not None and "refused (unsigned)" in text.text
-    # nothing answered, nothing changed
-    seen = []
-    pair.wait(lambda m: seen.append(m) is not None, timeout_s=2.0, resend=probe)
+    # nothing answered, nothing changed: everything from the next SYS_STATUS until one that
+    # counts a probe more (its answers would have come before) and a HEARTBEAT
+    seen: list[Any] = []
+    counts: list[int] = []  # errors_count1 of the window's SYS_STATUS messages
+
+    def handled(m: Any) -> bool:
+        seen.append(m)
+        if m.get_type() == "SYS_STATUS":
+            counts.append(m.errors_count1)
+        beat = m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
+        return bool(counts) and counts[-1] >= counts[0] + 2 and (beat or any(
+            b.get_type() == "HEARTBEAT" and b.get_srcComponent() == 1 for b in seen))
+
+    assert pair.wait(handled, resend=probe) is not None, "the probes were not counted"
     assert not any(m.get_type() in ("COMMAND_ACK", "PARAM_VALUE") for m in seen)
     beats = [m for m in seen if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1]
     assert beats and not any(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED for m in beats)

@@ -172,7 +172,7 @@ def test_process_no_ground_holds_until_armed_on_loopback() -> None:
     arm_usec = 40 * DT_USEC
     vz_by_t: dict[int, float] = {}
     try:
-        deadline = time.monotonic() + 20.0
+        deadline = time.monotonic() + 300.0  # (ends when the run does: bounds a dead one)
         got_frame = False
         while time.monotonic() < deadline and sim.poll() is None:
             if not got_frame:

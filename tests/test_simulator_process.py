@@ -261,11 +261,16 @@ def test_process_runs_250_frames_then_exits_0() -> None:
     proc = _start(inst, "--duration", "1", "--imu-rate", "250", "--sensors", "ideal")
     ap = _FakeAutopilot(inst)
     try:
-        ap.serve(until=time.monotonic() + 20.0, stop_after=250)
-        rc = proc.wait(timeout=5.0)
+        # (the bounds only bound a dead process: the simulator loads its kernels first)
+        ap.serve(until=time.monotonic() + 300.0, stop_after=250)
+        rc = proc.wait(timeout=120.0)
         out, err = proc.communicate()
         assert rc == 0, err.decode()
-        assert ap.sensor_times == [k * 4000 for k in range(250)]  # no resends on loopback
+        # each frame once, in order; a frame the fake answered later than the resend timeout
+        # (50 ms of wall: a starved test process) came again, the same
+        times = ap.sensor_times
+        assert all(a <= b for a, b in zip(times, times[1:], strict=False)), times
+        assert sorted(set(times)) == [k * 4000 for k in range(250)]
         summary = out.decode().strip()
         assert "1.000 s sim, 250 frames" in summary and len(summary.splitlines()) == 1
         first = MavCodec(255, 190).parse(truth.recv(65535))
@@ -285,7 +290,7 @@ def test_process_sigterm_mid_run_exits_cleanly() -> None:
     proc = _start(inst, "--imu-rate", "250", "--sensors", "ideal")
     ap = _FakeAutopilot(inst)
     try:
-        ap.serve(until=time.monotonic() + 20.0, stop_after=50)
+        ap.serve(until=time.monotonic() + 300.0, stop_after=50)
         assert len(ap.sensor_times) >= 50
         proc.send_signal(signal.SIGTERM)
         rc = proc.wait(timeout=120.0)  # (a generous bound for a loaded machine)
