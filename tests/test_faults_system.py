@@ -9,7 +9,6 @@ vehicle's clock; the wall-clock waits only bound a failure (and the kill or stop
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import json
 import math
@@ -617,16 +616,10 @@ def test_ground_station_stopped_5_s_mid_flight_reports_it_and_exits_1(tmp_path: 
     exits 1."""
     codec = MavCodec(255, 190)
     seen: dict[str, float] = {}
-    backlog: collections.deque[bytes] = collections.deque()
 
     def tap(direction: int, data: bytes) -> None:
-        """Kept, parsed by the test's loop (``read``): the relay forwards at once (parsing
-        each datagram here made the relay as slow as pymavlink's decoder, and on a starved
-        core the ACKs waited seconds behind the telemetry)."""
-        if direction == DOWN and "stop_at" not in seen:
-            backlog.append(data)
-
-    def read(data: bytes) -> None:
+        if direction != DOWN or "stop_at" in seen:
+            return
         for m in codec.parse(data):
             t = getattr(m, "time_boot_ms", None)
             if t is not None:
@@ -636,7 +629,6 @@ def test_ground_station_stopped_5_s_mid_flight_reports_it_and_exits_1(tmp_path: 
                 seen.setdefault("offboard", seen.get("clock", 0.0))
             if "offboard" in seen and seen.get("clock", 0.0) > seen["offboard"] + 2.0:
                 seen["stop_at"] = seen["clock"]
-                return
 
     rig = RelayedPair(tmp_path, 0.0, 0.0, seed=0)
     rig.ground_relay.tap = tap
@@ -645,16 +637,8 @@ def test_ground_station_stopped_5_s_mid_flight_reports_it_and_exits_1(tmp_path: 
         gcs = subprocess.Popen(_fly(rig.gcs_args(), out, START_S), cwd=ROOT,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 600.0
-        # (until the flight's clock is 2 s into offboard; a backlog of telemetry read late,
-        # on a starved core, stops the ground station later in the flight, or after its end:
-        # the verdict below holds for either)
-        while "stop_at" not in seen and time.monotonic() < deadline:
-            if backlog:
-                read(backlog.popleft())
-            elif gcs.poll() is not None:
-                break
-            else:
-                time.sleep(0.01)
+        while "stop_at" not in seen and gcs.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
         if "stop_at" not in seen:
             _, err = gcs.communicate(timeout=600)
             raise AssertionError(f"offboard + 2 s never seen: {seen}, gcs fly exited "
