@@ -74,7 +74,7 @@ def test_heartbeat_arm_disarm_and_clean_shutdown(tmp_path: Path) -> None:
 
 def test_bad_option_and_port_in_use_exit_2() -> None:
     r = subprocess.run([sys.executable, "-m", "autopilot", "--rate", "0"], cwd=ROOT,
-                       capture_output=True, timeout=60)
+                       capture_output=True, timeout=120)
     assert r.returncode == 2 and r.stderr.decode().count("\n") == 1
     n = ports.find_free_instance(random.randint(100, 400))
     import socket
@@ -83,7 +83,7 @@ def test_bad_option_and_port_in_use_exit_2() -> None:
     s.bind(("127.0.0.1", ports.gcs_local_port(n)))
     try:
         r = subprocess.run([sys.executable, "-m", "autopilot", "--instance", str(n)], cwd=ROOT,
-                           capture_output=True, timeout=60)
+                           capture_output=True, timeout=120)
     finally:
         s.close()
     assert r.returncode == 2 and "in use" in r.stderr.decode()

@@ -312,7 +312,7 @@ def test_process_sigterm_mid_run_exits_cleanly() -> None:
 def test_bad_options_exit_2_with_one_line() -> None:
     for args in (["--vehicle", "no-such.toml"], ["--imu-rate", "nan"], ["--truth-rate", "-1"]):
         r = subprocess.run([sys.executable, "-m", "simulator", *args], cwd=REPO,
-                           capture_output=True, timeout=20)
+                           capture_output=True, timeout=120)  # (the interpreter and numba load)
         assert r.returncode == 2
         assert len(r.stderr.decode().strip().splitlines()) == 1, r.stderr
 
