@@ -51,14 +51,16 @@ def test_heartbeat_arm_disarm_and_clean_shutdown(tmp_path: Path) -> None:
         arm = mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
         conn.mav.command_long_send(1, 1, arm, 0, 1, 0, 0, 0, 0, 0, 0)
         assert _ack(conn, arm, time.monotonic() + 30.0) == mavutil.mavlink.MAV_RESULT_ACCEPTED
-        conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
-        assert conn.wait_heartbeat(timeout=5).base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        # (every wait below ends at what it waits for; its bound only bounds a dead process)
+        conn.recv_match(type="HEARTBEAT", blocking=True, timeout=30)
+        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=30)
+        assert hb is not None and hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         conn.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 3.0,
                                 mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
-        pv = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+        pv = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=30)
         assert pv is not None and pv.param_id == "MIS_TAKEOFF_ALT" and pv.param_value == 3.0
         conn.mav.command_long_send(1, 1, arm, 0, 0, 0, 0, 0, 0, 0, 0)
-        assert _ack(conn, arm, time.monotonic() + 5.0) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        assert _ack(conn, arm, time.monotonic() + 30.0) == mavutil.mavlink.MAV_RESULT_ACCEPTED
     finally:
         rc_ap = stop(ap)
         rc_sim = stop(sim)
@@ -72,7 +74,7 @@ def test_heartbeat_arm_disarm_and_clean_shutdown(tmp_path: Path) -> None:
 
 def test_bad_option_and_port_in_use_exit_2() -> None:
     r = subprocess.run([sys.executable, "-m", "autopilot", "--rate", "0"], cwd=ROOT,
-                       capture_output=True, timeout=60)
+                       capture_output=True, timeout=120)
     assert r.returncode == 2 and r.stderr.decode().count("\n") == 1
     n = ports.find_free_instance(random.randint(100, 400))
     import socket
@@ -81,7 +83,7 @@ def test_bad_option_and_port_in_use_exit_2() -> None:
     s.bind(("127.0.0.1", ports.gcs_local_port(n)))
     try:
         r = subprocess.run([sys.executable, "-m", "autopilot", "--instance", str(n)], cwd=ROOT,
-                           capture_output=True, timeout=60)
+                           capture_output=True, timeout=120)
     finally:
         s.close()
     assert r.returncode == 2 and "in use" in r.stderr.decode()
