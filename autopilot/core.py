@@ -56,7 +56,7 @@ MEAS_SHIFT = _M_SHIFT
 ``FlightCore.meas_buffer``."""
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _load_measurement(meas: F64Array, ypr: F64Array, ypr_rate: F64Array, omega_frd: F64Array,
                       obs_x: F64Array, z_ned_m: float, vz_ned_m_s: float, closed: bool,
                       nav_p_ned: F64Array, nav_v_ned: F64Array, nav_valid: int) -> None:

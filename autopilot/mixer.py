@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from protocols.layout import paper_input_matrix
-from protocols.smallmat import mat4_vec_into
+from protocols.smallmat import mat4_flat_vec_into
 from protocols.types import F64Array
 from protocols.vehicle import VehicleParams
 
@@ -56,8 +56,8 @@ def _max_fraction(base: tuple[float, float, float, float], d: tuple[float, float
 
 @njit(cache=True, inline="always")
 def _column(M: F64Array, j: int, s: float) -> tuple[float, float, float, float]:
-    """``M[:, j] * s`` of a (4, 4) ``M``."""
-    return M[0, j] * s, M[1, j] * s, M[2, j] * s, M[3, j] * s
+    """``M[:, j] * s`` of a (4, 4) matrix held row-major in a (16,) ``M``."""
+    return M[j] * s, M[4 + j] * s, M[8 + j] * s, M[12 + j] * s
 
 
 @njit(cache=True, inline="always")
@@ -71,7 +71,8 @@ def _axpy(a: tuple[float, float, float, float], k: float, b: tuple[float, float,
 def _mix_kernel(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array
                 ) -> tuple[F64Array, F64Array, F64Array, int]:
     """Returns (cmd, thrust, u_achieved, flags); flags bit i = channel i limited, -1 = not
-    finite. ``lim = [T_min, T_max, k_f, max_speed]``."""
+    finite. ``B``, ``Binv``: (16,), the (4, 4) matrices row-major; ``lim = [T_min, T_max,
+    k_f, max_speed]``."""
     cmd = np.empty(4)
     thrust = np.empty(4)
     ua = np.empty(4)
@@ -81,7 +82,7 @@ def _mix_kernel(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array
     return cmd, thrust, ua, flags
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _mix_into(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array,
               cmd_out: F64Array, thrust_out: F64Array, ua_out: F64Array) -> int:
     """``_mix_kernel`` writing into the (4,) outputs; returns the flags (outputs untouched
@@ -90,7 +91,7 @@ def _mix_into(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array,
     for i in range(4):
         if not math.isfinite(u[i]):
             return -1
-    mat4_vec_into(Binv, u, thrust_out)  # T = B^-1 u
+    mat4_flat_vec_into(Binv, u, thrust_out)  # T = B^-1 u
     T = (thrust_out[0], thrust_out[1], thrust_out[2], thrust_out[3])
     flags = 0
     tol = 1e-12 * hi
@@ -122,7 +123,7 @@ def _mix_into(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array,
         t_i = min(max(T[i], lo), hi)
         thrust_out[i] = t_i
         cmd_out[i] = math.sqrt(t_i / k_f) / max_speed
-    mat4_vec_into(B, thrust_out, ua_out)
+    mat4_flat_vec_into(B, thrust_out, ua_out)
     return flags
 
 
@@ -135,13 +136,13 @@ WS_ROTOR_CMD, WS_U_ACHIEVED = _WS_CMD, _WS_UA
 _WS_N = 48
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def mix_workspace(u: F64Array, ws: F64Array) -> int:
     """``_mix_into`` with every matrix and output in one workspace array (``Mixer.workspace``);
     returns the flags (see ``Mixer.result_for``)."""
-    return _mix_into(u, ws[_WS_B:_WS_B + 16].reshape((4, 4)),
-                     ws[_WS_BINV:_WS_BINV + 16].reshape((4, 4)), ws[_WS_LIM:_WS_LIM + 4],
-                     ws[_WS_CMD:_WS_CMD + 4], ws[_WS_T:_WS_T + 4], ws[_WS_UA:_WS_UA + 4])
+    return _mix_into(u, ws[_WS_B:_WS_B + 16], ws[_WS_BINV:_WS_BINV + 16],
+                     ws[_WS_LIM:_WS_LIM + 4], ws[_WS_CMD:_WS_CMD + 4], ws[_WS_T:_WS_T + 4],
+                     ws[_WS_UA:_WS_UA + 4])
 
 
 class Mixer:
@@ -175,7 +176,8 @@ class Mixer:
         u = np.asarray(u, dtype=np.float64)
         if u.shape != (4,):
             raise ValueError(f"u must have shape (4,), got {u.shape}")
-        cmd, T, ua, flags = _mix_kernel(u, self.B, self.B_inv, self._lim)
+        cmd, T, ua, flags = _mix_kernel(u, self._ws[_WS_B:_WS_B + 16],
+                                        self._ws[_WS_BINV:_WS_BINV + 16], self._lim)
         if flags == 0:
             return MixResult(cmd, T, ua, False, ())
         if flags < 0:

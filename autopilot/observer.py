@@ -20,7 +20,7 @@ from protocols.types import F64Array
 from protocols.vehicle import VehicleParams
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def observer_step(x: F64Array, dt: float, ypr: F64Array, u1_over_m: float) -> None:
     """x = [px, py, vx, vy] (NED, m and m/s), advanced in place by dt (s)."""
     r02, r12, _ = R_ned_frd_e3_from_ypr(ypr)

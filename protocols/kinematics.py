@@ -58,8 +58,13 @@ def R_ned_frd_from_ypr(ypr: F64Array) -> F64Array:
 @njit(cache=True)
 def W_from_ypr_into(ypr: F64Array, W: F64Array) -> None:
     """``W[:, :] = W_from_ypr(ypr)`` into a given (3, 3) array, without allocating."""
-    cth, sth = math.cos(ypr[1]), math.sin(ypr[1])
-    cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
+    W_from_trig_into(math.cos(ypr[1]), math.sin(ypr[1]), math.cos(ypr[2]), math.sin(ypr[2]), W)
+
+
+@njit(cache=True, inline="always")
+def W_from_trig_into(cth: float, sth: float, cph: float, sph: float, W: F64Array) -> None:
+    """``W_from_ypr_into`` of the cosines and sines of pitch and roll (for a kernel that
+    needs them for several matrices of one attitude)."""
     W[0, 0] = -sth
     W[0, 1] = 0.0
     W[0, 2] = 1.0
@@ -96,9 +101,15 @@ def omega_from_ypr_rate_into(ypr: F64Array, ypr_dot: F64Array, out: F64Array) ->
 def W_dot_from_ypr_into(ypr: F64Array, ypr_dot: F64Array, Wd: F64Array) -> None:
     """``Wd[:, :] = W_dot_from_ypr(ypr, ypr_dot)`` into a given (3, 3) array, without
     allocating."""
-    cth, sth = math.cos(ypr[1]), math.sin(ypr[1])
-    cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
-    thd, phd = ypr_dot[1], ypr_dot[2]
+    W_dot_from_trig_into(math.cos(ypr[1]), math.sin(ypr[1]), math.cos(ypr[2]), math.sin(ypr[2]),
+                         ypr_dot[1], ypr_dot[2], Wd)
+
+
+@njit(cache=True, inline="always")
+def W_dot_from_trig_into(cth: float, sth: float, cph: float, sph: float, thd: float,
+                         phd: float, Wd: F64Array) -> None:
+    """``W_dot_from_ypr_into`` of the cosines and sines of pitch and roll and the pitch and
+    roll rates ``thd``, ``phd`` (rad/s)."""
     Wd[0, 0] = -cth * thd
     Wd[0, 1] = 0.0
     Wd[0, 2] = 0.0
@@ -118,11 +129,15 @@ def W_dot_from_ypr(ypr: F64Array, ypr_dot: F64Array) -> F64Array:
     return Wd
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def N_from_ypr_into(ypr: F64Array, N: F64Array) -> None:
     """``N[:, :] = N_from_ypr(ypr)`` into a given (3, 3) array, without allocating."""
-    cth, tth = math.cos(ypr[1]), math.tan(ypr[1])
-    cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
+    N_from_trig_into(math.cos(ypr[1]), math.tan(ypr[1]), math.cos(ypr[2]), math.sin(ypr[2]), N)
+
+
+@njit(cache=True, inline="always")
+def N_from_trig_into(cth: float, tth: float, cph: float, sph: float, N: F64Array) -> None:
+    """``N_from_ypr_into`` of the cosine and tangent of pitch and the cosine and sine of roll."""
     N[0, 0] = 0.0
     N[0, 1] = sph / cth
     N[0, 2] = cph / cth
@@ -258,7 +273,10 @@ def quat_wxyz_derivative(q: F64Array, omega_frd: F64Array) -> F64Array:
     return d
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def wrap_pi(angle: float) -> float:
     """Wrap an angle to [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+    a = angle + math.pi
+    if 0.0 <= a < 2.0 * math.pi:  # (the floor modulo of such an ``a`` is ``a``: no fmod call)
+        return a - math.pi
+    return a % (2.0 * math.pi) - math.pi

@@ -61,6 +61,13 @@ def mat3_t_vec_into(M: F64Array, x: F64Array, out: F64Array) -> None:
 @njit(cache=True, inline="always")
 def mat4_vec_into(M: F64Array, x: F64Array, out: F64Array) -> None:
     """``out[:] = M @ x`` for a C-contiguous (4, 4) ``M``, bit for bit (``out`` not ``x``)."""
+    mat4_flat_vec_into(M.reshape(16), x, out)
+
+
+@njit(cache=True, inline="always")
+def mat4_flat_vec_into(M: F64Array, x: F64Array, out: F64Array) -> None:
+    """``mat4_vec_into`` of a (4, 4) matrix held row-major in a (16,) ``M`` (a slice of a
+    workspace needs no reshape, which is a call into numba's runtime)."""
     x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
     for i in range(4):
-        out[i] = (M[i, 0] * x0 + M[i, 2] * x2) + (M[i, 1] * x1 + M[i, 3] * x3)
+        out[i] = (M[4 * i] * x0 + M[4 * i + 2] * x2) + (M[4 * i + 1] * x1 + M[4 * i + 3] * x3)

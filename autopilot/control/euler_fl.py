@@ -92,9 +92,9 @@ import numpy as np
 from numba import njit
 
 from autopilot.control.base import Measurement, Setpoint
-from autopilot.control.model import K_vector_into, M_matrix_into
+from autopilot.control.model import K_vector_from_trig_into, M_matrix_from_trig_into
 from autopilot.control.reference import foh_matrices, reference_advance, reference_derivatives
-from protocols.kinematics import N_from_ypr_into, wrap_pi
+from protocols.kinematics import N_from_trig_into, wrap_pi
 from protocols.smallmat import mat3_t_vec_into, mat3_vec_into
 from protocols.types import F64Array
 from protocols.vehicle import GRAVITY_M_S2, VehicleParams
@@ -281,7 +281,7 @@ def desired_attitude_jets(a_ned: F64Array, j_ned: F64Array, s_ned: F64Array,
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def desired_attitude_jets_into(a_ned: F64Array, j_ned: F64Array, s_ned: F64Array,
                                psi: float, psi_dot: float, psi_ddot: float, g: float,
                                out: F64Array) -> None:
@@ -315,7 +315,7 @@ def xy_loop_closed(par: F64Array) -> bool:
     return par[_P_XY] != 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _thrust_accel_jets(ypr: F64Array, ypr_rate: F64Array, u1_over_m: float
                        ) -> tuple[float, float, float, float]:
     """``(a_x, a_x', a_y, a_y')`` of ``a = -(R e3) u1 / m`` (m/s^2, m/s^3) for the attitude
@@ -347,7 +347,7 @@ def shift_reference_xy(st: F64Array, dn: float, de: float, dvn: float, dve: floa
     st[_S_F + 4] += dve
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def xy_feedback(acc: F64Array, jerk: F64Array, snap: F64Array, ref: F64Array, p_ned: F64Array,
                 v_ned: F64Array, ypr: F64Array, ypr_rate: F64Array, u1_over_m: float, g: float,
                 dt: float, hold: bool, par: F64Array, st: F64Array, tel: F64Array) -> None:
@@ -395,7 +395,7 @@ def xy_feedback(acc: F64Array, jerk: F64Array, snap: F64Array, ref: F64Array, p_
             st[_S_INT + i] = min(bound, max(-bound, ii))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _angle_torque(ypr: F64Array, ypr_rate: F64Array, x1d2: F64Array, e: F64Array,
                   ed: F64Array, s: F64Array, dt: float, par: F64Array, st: F64Array,
                   tel: F64Array, tau: F64Array) -> None:
@@ -409,8 +409,10 @@ def _angle_torque(ypr: F64Array, ypr_rate: F64Array, x1d2: F64Array, e: F64Array
     K = tel[_W_K:_W_K + 3]
     w = tel[_W_V:_W_V + 3]
     Mw = tel[_W_MV:_W_MV + 3]
-    M_matrix_into(ypr, inertia, M)
-    K_vector_into(ypr, ypr_rate, inertia, work, K)
+    cth, sth = math.cos(ypr[1]), math.sin(ypr[1])  # (one attitude's trig for M, K and N)
+    cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
+    M_matrix_from_trig_into(cth, sth, cph, sph, inertia, M)
+    K_vector_from_trig_into(cth, sth, cph, sph, ypr_rate, inertia, work, K)
     A = st[_S_A:_S_A + 3]
     for i in range(3):
         tel[_T_A + i] = A[i]
@@ -424,7 +426,7 @@ def _angle_torque(ypr: F64Array, ypr_rate: F64Array, x1d2: F64Array, e: F64Array
         # A_hat' = sign Gamma M^-T s, M^-T = J^-1 N^T (W^-1 = N)
         N = work
         Nt_s = tel[_W_NTS:_W_NTS + 3]
-        N_from_ypr_into(ypr, N)
+        N_from_trig_into(cth, math.tan(ypr[1]), cph, sph, N)
         mat3_t_vec_into(N, s, Nt_s)
         bound = par[_P_BOUND]
         for i in range(3):
@@ -439,7 +441,7 @@ def _angle_torque(ypr: F64Array, ypr_rate: F64Array, x1d2: F64Array, e: F64Array
             tau[i] = Mw[i] + K[i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F64Array,
                    sp_p: F64Array, sp_yaw: float, sp_v: F64Array, sp_yaw_rate: float,
                    dt: float, foh: F64Array, par: F64Array, st: F64Array, tel: F64Array,
@@ -547,7 +549,7 @@ def _euler_fl_attitude_step(ypr: F64Array, ypr_rate: F64Array, att_ypr: F64Array
     return u
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def euler_fl_tick(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F64Array,
                    sp_p: F64Array, sp_yaw: float, sp_v: F64Array, sp_yaw_rate: float,
                    dt: float, foh: F64Array, par: F64Array, st: F64Array, tel: F64Array,

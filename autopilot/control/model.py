@@ -13,10 +13,12 @@ principal axes); ``tau`` is the body torque in N m (FRD).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
-from protocols.kinematics import W_dot_from_ypr_into, W_from_ypr_into
+from protocols.kinematics import W_dot_from_trig_into, W_from_trig_into
 from protocols.types import F64Array
 from protocols.vehicle import VehicleParams
 
@@ -26,10 +28,18 @@ def inertia_vector(vehicle: VehicleParams) -> F64Array:
     return np.array(vehicle.inertia, dtype=np.float64)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def M_matrix_into(ypr: F64Array, inertia: F64Array, M: F64Array) -> None:
     """``M[:, :] = M_matrix(ypr, inertia)`` into a given (3, 3) array, without allocating."""
-    W_from_ypr_into(ypr, M)
+    M_matrix_from_trig_into(math.cos(ypr[1]), math.sin(ypr[1]), math.cos(ypr[2]),
+                            math.sin(ypr[2]), inertia, M)
+
+
+@njit(cache=True, inline="always")
+def M_matrix_from_trig_into(cth: float, sth: float, cph: float, sph: float, inertia: F64Array,
+                            M: F64Array) -> None:
+    """``M_matrix_into`` of the cosines and sines of pitch and roll."""
+    W_from_trig_into(cth, sth, cph, sph, M)
     for i in range(3):
         for j in range(3):
             M[i, j] = inertia[i] * M[i, j]
@@ -43,17 +53,25 @@ def M_matrix(ypr: F64Array, inertia: F64Array) -> F64Array:
     return M
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def K_vector_into(ypr: F64Array, ypr_dot: F64Array, inertia: F64Array, work: F64Array,
                   K: F64Array) -> None:
     """``K[:] = K_vector(ypr, ypr_dot, inertia)`` without allocating; ``work`` is a (3, 3)
     scratch array."""
+    K_vector_from_trig_into(math.cos(ypr[1]), math.sin(ypr[1]), math.cos(ypr[2]),
+                            math.sin(ypr[2]), ypr_dot, inertia, work, K)
+
+
+@njit(cache=True, inline="always")
+def K_vector_from_trig_into(cth: float, sth: float, cph: float, sph: float, ypr_dot: F64Array,
+                            inertia: F64Array, work: F64Array, K: F64Array) -> None:
+    """``K_vector_into`` of the cosines and sines of pitch and roll."""
     d0, d1, d2 = ypr_dot[0], ypr_dot[1], ypr_dot[2]
-    W_from_ypr_into(ypr, work)
+    W_from_trig_into(cth, sth, cph, sph, work)
     w0 = ((0.0 + work[0, 0] * d0) + work[0, 1] * d1) + work[0, 2] * d2
     w1 = ((0.0 + work[1, 0] * d0) + work[1, 1] * d1) + work[1, 2] * d2
     w2 = ((0.0 + work[2, 0] * d0) + work[2, 1] * d1) + work[2, 2] * d2
-    W_dot_from_ypr_into(ypr, ypr_dot, work)
+    W_dot_from_trig_into(cth, sth, cph, sph, d1, d2, work)
     wdx0 = ((0.0 + work[0, 0] * d0) + work[0, 1] * d1) + work[0, 2] * d2
     wdx1 = ((0.0 + work[1, 0] * d0) + work[1, 1] * d1) + work[1, 2] * d2
     wdx2 = ((0.0 + work[2, 0] * d0) + work[2, 1] * d1) + work[2, 2] * d2

@@ -56,7 +56,7 @@ def foh_matrices(dt: float) -> F64Array:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def reference_derivatives(state: F64Array, u: float, u_dot: float, out: F64Array) -> None:
     """Fill ``out[0:5]`` with ``y, y', y'', y''', y''''`` of one channel, state ``(y, y', y'')``."""
     y0, y1, y2 = state[0], state[1], state[2]
@@ -68,7 +68,7 @@ def reference_derivatives(state: F64Array, u: float, u_dot: float, out: F64Array
     out[4] = HF_GAIN * u_dot - HF_A0 * y1 - HF_A1 * y2 - HF_A2 * y3
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def reference_advance(state: F64Array, u: float, u_dot: float, foh: F64Array) -> None:
     """Advance one channel's state ``(y, y', y'')`` in place by the ``dt`` of ``foh``."""
     x0, x1, x2 = state[0], state[1], state[2]

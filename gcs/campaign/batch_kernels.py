@@ -43,6 +43,7 @@ from autopilot.core import euler_fl_core_tick
 from autopilot.mixer import WS_ROTOR_CMD, WS_U_ACHIEVED
 from gcs.lab import measurement_noise as mn
 from gcs.lab.trajectories import named_setpoint
+from protocols.kinematics import wrap_pi
 from protocols.types import F64Array
 from simulator.plant import MODE_CRASHED, OUT_YPR, OUT_YPR_RATE, STATE_SIZE, step_kernel
 
@@ -267,12 +268,6 @@ def _finite(x: F64Array) -> bool:
 
 
 @njit(cache=True)
-def _wrap(a: float) -> float:
-    """``gcs.flightlog._wrap``: to [-pi, pi), the floor modulo numpy's ``%`` computes."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-@njit(cache=True)
 def _add(total: F64Array, comp: F64Array, j: int, x: float) -> None:
     """``total[j] += x`` compensated (Neumaier): ``total[j] + comp[j]`` is the sum within a
     rounding or two, whatever the number of rows (numpy's pairwise sums are as close)."""
@@ -292,7 +287,7 @@ def _tally_row(final: bool, buf: F64Array, tel: F64Array, meas: F64Array, ix: Te
     ``Tally`` rows (``final``: the row is in the last-10-s window)."""
     for j in range(ERROR_QUANTITIES):
         if j < 3:
-            e = _wrap(tel[ix.ypr_desired[j]] - buf[OUT_YPR + j])
+            e = wrap_pi(tel[ix.ypr_desired[j]] - buf[OUT_YPR + j])  # (flightlog._wrap)
         else:
             e = tel[ix.ref_p_ned[j - 3]] - buf[j - 3]
         _add(sq, sq_comp, j, e * e)
