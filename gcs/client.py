@@ -606,8 +606,8 @@ class GcsClient:
         simulator runs ahead of what was taken in by the lead, so the lead's worth of
         telemetry is what may wait in the buffers: the credit never fills them; the window
         protocol's speed, lead over the report's round trip, no longer falls with the speed
-        at which a pause of this process costs sim time."""
-        if self.rx_load <= 0.0 or self.clock_speed <= 0.0:
+        at which a pause of this process costs sim time. 0: flow control off."""
+        if self.flow_lead_s <= 0.0 or self.rx_load <= 0.0 or self.clock_speed <= 0.0:
             return self.flow_lead_s
         credit = min(self.clock_speed * FLOW_CREDIT_WALL_S,
                      FLOW_BUFFER_SHARE * self.rx_buffer_bytes / self.rx_load)

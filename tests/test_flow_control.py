@@ -189,6 +189,8 @@ def test_the_lead_grows_with_the_clock_speed_as_far_as_the_buffers_hold_it(
         assert client.rx_buffer_bytes > 0  # (the kernel's SO_RCVBUF)
         client.clock_speed, client.rx_load, client.rx_buffer_bytes = speed, load, buffer
         assert client.flow_lead_now_s() == pytest.approx(want_s)
+        client.flow_lead_s = 0.0
+        assert client.flow_lead_now_s() == 0.0  # off: no credit either
 
 
 def test_the_receive_load_is_measured_per_sim_second(monkeypatch: pytest.MonkeyPatch) -> None:
