@@ -93,7 +93,7 @@ HOLD_AHEAD_S = 0.5  # the first clock hold lies this far past the clock first se
 HOLD_GRID_MS = 100  # ... on this grid (every supported frame period divides it)
 ARM_STEP_S = 0.5  # not ready to arm at a hold: the next hold this much sim time later
 T0_AFTER_ARM_S = 1.0  # a held flight's t0: this much sim time after the hold it armed at
-HOLD_ANSWER_S = 2.0  # wall: no truth link, or no SIM_CLOCK_HOLD back within this long (a
+HOLD_ANSWER_S = 10.0  # wall: no truth link, or no SIM_CLOCK_HOLD back within this long (a
 # simulator that does not hold its clock): the flight is set up on a running clock, said so
 STALL_ASK_S = 2.0  # wall: a stalled flight asks the simulator for its state this long ...
 STALL_ASK_TRIES = 4  # ... and the autopilot for a message this many times (0.5 s each)
