@@ -228,8 +228,14 @@ def test_the_simulators_summary_says_how_long_it_waited_for_a_reply_and_at_which
     done = threading.Event()
 
     def stop_when_said() -> None:  # (the stop follows the simulator's own counter)
+        # The longest wait at the silent frame: an answer starved late at an earlier frame
+        # may be the longest for a while, the silent frame's wait grows past it. (60 s:
+        # only a simulator that never counts the silent wait gets there.)
+        deadline = time.monotonic() + 60.0
         while not done.wait(0.01):
-            if lp.stats.reply_wait_s >= sim_loop.REPLY_WAIT_SAID_S:
+            if (lp.stats.reply_wait_s >= sim_loop.REPLY_WAIT_SAID_S
+                    and lp.stats.reply_wait_at_s == pytest.approx(t_silent * 1e-6)
+                    or time.monotonic() > deadline):
                 lp.stop()
                 return
 

@@ -95,6 +95,8 @@ ARM_STEP_S = 0.5  # not ready to arm at a hold: the next hold this much sim time
 T0_AFTER_ARM_S = 1.0  # a held flight's t0: this much sim time after the hold it armed at
 HOLD_ANSWER_S = 10.0  # wall: no truth link, or no SIM_CLOCK_HOLD back within this long (a
 # simulator that does not hold its clock): the flight is set up on a running clock, said so
+HOLD_POINT_ASK_S = 0.5  # wall: the hold point's messages asked for again after this long ...
+HOLD_POINT_TRIES = 40  # ... this many times (a lost request or reply costs one period)
 STALL_ASK_S = 2.0  # wall: a stalled flight asks the simulator for its state this long ...
 STALL_ASK_TRIES = 4  # ... and the autopilot for a message this many times (0.5 s each)
 Check = Callable[[], None]
@@ -580,10 +582,19 @@ class _Flight:
             _arm(client, self.opts)
         st.p_ned = None
         st.attitude_ypr = None
-        client.request_message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, check=False)
-        client.request_message(mav.MAVLINK_MSG_ID_ATTITUDE, check=False)
-        _wait(client, lambda: st.p_ned is not None and st.attitude_ypr is not None, 5.0,
-              self.opts.check, "LOCAL_POSITION_NED and ATTITUDE (the hold point)")
+        # Each requested message is sent once; with the clock held no stream brings another,
+        # so a lost one is asked for again (every HOLD_POINT_ASK_S, HOLD_POINT_TRIES times).
+        for _ in range(HOLD_POINT_TRIES):
+            if st.p_ned is None:
+                client.request_message(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, check=False)
+            if st.attitude_ypr is None:
+                client.request_message(mav.MAVLINK_MSG_ID_ATTITUDE, check=False)
+            if client.wait_until(lambda: st.p_ned is not None and st.attitude_ypr is not None,
+                                 HOLD_POINT_ASK_S):
+                break
+        _wait(client, lambda: st.p_ned is not None and st.attitude_ypr is not None, 0.0,
+              self.opts.check, f"LOCAL_POSITION_NED and ATTITUDE (the hold point; "
+              f"{HOLD_POINT_TRIES} requests of {HOLD_POINT_ASK_S:g} s)")
         assert st.p_ned is not None and st.attitude_ypr is not None
         self.setpoints.start_hold(st.p_ned, st.attitude_ypr[0])
         client.pump = self.setpoints.pump_hold
