@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import pytest
 from procs import AnsweringAutopilot
+from test_flow_control import _Clock  # (the wall clock that moves only when told)
 
 import gcs.client
 from gcs.client import FLOW_REPORT_S, GcsClient
@@ -40,18 +41,6 @@ from simulator.core import SimulatorCore
 from simulator.loop import LoopOptions, SimulatorLoop
 from simulator.plant import PlantConfig
 from simulator.sensors import SensorConfig
-
-
-class _Clock:
-    """``gcs.client``'s ``time`` with a wall clock that moves only when told (``now``)."""
-
-    def __init__(self) -> None:
-        self.now = 1000.0
-        self.sleep = time.sleep
-        self.time = time.time
-
-    def monotonic(self) -> float:
-        return self.now
 
 
 def _received(sock: socket.socket, msg_id: int, expect: int = 0) -> list[Any]:
