@@ -253,12 +253,13 @@ class Truth:
 # ------------------------------------------------------------------------------ in process
 
 
-def _loop(tmp: Path, **params: float) -> Loop:
+def _loop(tmp: Path, realtime: bool = False, **params: float) -> Loop:
     n = ports.find_free_instance(random.randint(700, 900))
     core = AutopilotCore(AutopilotConfig(load_vehicle("paper"), estimator="truth"))
     if params:
         core.params.load(_params(tmp, **params))
-    return Loop(build_parser().parse_args(["--instance", str(n)]), core)
+    return Loop(build_parser().parse_args(
+        ["--instance", str(n)] + (["--realtime"] if realtime else [])), core)
 
 
 def test_clock_trace_is_bounded_over_a_long_run(tmp_path: Path) -> None:
@@ -303,43 +304,49 @@ def test_clock_trace_pass_is_the_loops(tmp_path: Path) -> None:
             s.close()
 
 
-def test_sensor_timeout_is_com_sens_to_of_wall_time(tmp_path: Path) -> None:
-    """A simulator that stops sending frames is detected on the wall clock after COM_SENS_TO
-    (here set to 2 s): not at 1.99 s, at 2.01 s, with its STATUSTEXT."""
-    loop = _loop(tmp_path, COM_SENS_TO=2.0)
+def _texts(sent: list[tuple[Any, bytes]]) -> list[str]:
+    codec = MavCodec(255, 190)
+    return [m.text for _, b in sent for m in codec.parse(b) if m.get_type() == "STATUSTEXT"]
+
+
+@contextlib.contextmanager
+def _silent_simulator(tmp: Path, realtime: bool = False, listening: bool = False,
+                      **params: float) -> Any:
+    """An autopilot loop in this process whose simulator sent its last frame at wall time
+    100 s: yields ``(loop, sent, sim)``, ``sent`` collecting what the loop sends, ``sim`` a
+    socket bound at the simulator's port when ``listening`` (else None: the probe is refused)."""
+    loop = _loop(tmp, realtime, **params)
+    sim = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if listening else None
     try:
-        assert loop.core.sens_to_s == 2.0
+        if sim is not None:
+            sim.bind(loop.sim_addr)
         sent: list[tuple[Any, bytes]] = []
-        loop._send_out = sent.extend  # type: ignore[method-assign]
+        loop._send_out = sent.extend  # type: ignore[method-assign, assignment]
         loop.sim.last_frame_wall = 100.0
-        loop._wall(101.99)
-        assert not loop.core.sensor_lost
-        loop._wall(102.01)
-        assert loop.core.sensor_lost
-        codec = MavCodec(255, 190)
-        texts = [m.text for _, b in sent for m in codec.parse(b) if m.get_type() == "STATUSTEXT"]
-        assert "Sensor frames stopped" in texts, texts
+        yield loop, sent, sim
     finally:
+        if sim is not None:
+            sim.close()
         for s in loop.socks.values():
             s.close()
 
 
-def _texts(sent: list[tuple[Any, bytes]]) -> list[str]:
-    codec = MavCodec(255, 190)
-    return [m.text for _, b in sent for m in codec.parse(b) if m.get_type() == "STATUSTEXT"]
+def test_sensor_timeout_is_com_sens_to_of_wall_time(tmp_path: Path) -> None:
+    """A simulator that stops sending frames is detected on the wall clock after COM_SENS_TO
+    (here set to 2 s): not at 1.99 s, at 2.01 s, with its STATUSTEXT."""
+    with _silent_simulator(tmp_path, COM_SENS_TO=2.0) as (loop, sent, _):
+        assert loop.core.sens_to_s == 2.0
+        loop._wall(101.99)
+        assert not loop.core.sensor_lost
+        loop._wall(102.01)
+        assert loop.core.sensor_lost and "Sensor frames stopped" in _texts(sent)
 
 
 def test_lockstep_simulator_alive_but_starved_is_no_sensor_loss(tmp_path: Path) -> None:
     """Lockstep: a simulator that holds its port but sends no frame (starved of CPU: the
     clock stands with it) is no sensor loss after COM_SENS_TO, nor at 9.9 s; only after
     ``SIM_GONE_S`` (10 s) of silence. Its port was probed (the HEARTBEATs reached it)."""
-    loop = _loop(tmp_path)
-    sim = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sim.bind(loop.sim_addr)
-        sent: list[tuple[Any, bytes]] = []
-        loop._send_out = sent.extend  # type: ignore[method-assign]
-        loop.sim.last_frame_wall = 100.0
+    with _silent_simulator(tmp_path, listening=True) as (loop, sent, sim):
         for k in range(1, 990):
             loop._wall(100.0 + 0.01 * k)
         assert not loop.core.sensor_lost
@@ -347,51 +354,29 @@ def test_lockstep_simulator_alive_but_starved_is_no_sensor_loss(tmp_path: Path) 
         assert sim.recv(65535)  # (probed)
         loop._wall(110.01)
         assert loop.core.sensor_lost and "Sensor frames stopped" in _texts(sent)
-    finally:
-        sim.close()
-        for s in loop.socks.values():
-            s.close()
 
 
 def test_lockstep_simulator_port_closed_is_sensor_loss_after_com_sens_to(
         tmp_path: Path) -> None:
     """Lockstep: once nothing listens at the simulator's port (it died: the probe is refused),
     the loss comes after COM_SENS_TO (2 s here): not at 1.99 s, at the first pass after."""
-    loop = _loop(tmp_path, COM_SENS_TO=2.0)
-    try:
-        sent: list[tuple[Any, bytes]] = []
-        loop._send_out = sent.extend  # type: ignore[method-assign]
-        loop.sim.last_frame_wall = 100.0
+    with _silent_simulator(tmp_path, COM_SENS_TO=2.0) as (loop, sent, _):
         loop._wall(101.99)
         assert not loop.core.sensor_lost
         loop._wall(102.01)
         assert loop.core.sensor_lost and "Sensor frames stopped" in _texts(sent)
-    finally:
-        for s in loop.socks.values():
-            s.close()
 
 
 def test_real_time_sensor_loss_is_com_sens_to_even_with_the_simulator_listening(
         tmp_path: Path) -> None:
     """Real time (the vehicle flies on the wall clock): COM_SENS_TO (2 s) without a frame is
     sensor loss, whether or not the simulator still holds its port."""
-    n = ports.find_free_instance(random.randint(700, 900))
-    core = AutopilotCore(AutopilotConfig(load_vehicle("paper"), estimator="truth"))
-    core.params.load(_params(tmp_path, COM_SENS_TO=2.0))
-    loop = Loop(build_parser().parse_args(["--instance", str(n), "--realtime"]), core)
-    sim = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sim.bind(loop.sim_addr)
-        loop._send_out = lambda out: None  # type: ignore[method-assign]
-        loop.sim.last_frame_wall = 100.0
+    with _silent_simulator(tmp_path, realtime=True, listening=True,
+                           COM_SENS_TO=2.0) as (loop, _, _):
         loop._wall(101.99)
         assert not loop.core.sensor_lost
         loop._wall(102.01)
         assert loop.core.sensor_lost
-    finally:
-        sim.close()
-        for s in loop.socks.values():
-            s.close()
 
 
 def _held(core: SimulatorCore) -> tuple[list[float], bool, int]:
