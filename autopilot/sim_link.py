@@ -32,7 +32,7 @@ from autopilot.vehicle import AutopilotCore
 from protocols import udp_io
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import HilGps, HilSensor, HilStateQuaternion, MavCodec
-from protocols.realtime import SpinBudget
+from protocols.realtime import SpinBudget, involuntary_switches
 
 log = logging.getLogger("autopilot")
 SIM_WAIT_S = 0.01  # lockstep: longest blocking receive on the sim link before housekeeping
@@ -100,7 +100,8 @@ class SimLink:
         self.burst_telemetry_ticks = 0
         self.gcs_waiting = False  # a run stopped for a datagram on the GCS or API socket
         self.fused = False
-        self.spin_budget = SpinBudget(LOCKSTEP_SPIN_S if udp_io.MSG_DONTWAIT else 0.0)
+        self.spin_budget = SpinBudget(LOCKSTEP_SPIN_S if udp_io.MSG_DONTWAIT else 0.0,
+                                      preemptions=involuntary_switches)
         self._rx_buf = bytearray(RECV_BYTES)
         self._rx = np.frombuffer(self._rx_buf, np.uint8)
         self._bk = np.zeros(sim_io.BK_N, np.int64)

@@ -339,6 +339,7 @@ def main() -> None:
         print(line)
     print("held: frames the simulator held back for the ground station in the demo (flow "
           "control), and the wall seconds it held them.")
+    print(f"load at the end {os.getloadavg()[0]:.2f}")
 
 if __name__ == "__main__":
     main()

@@ -99,6 +99,12 @@ _RX_DATAGRAMS = 4096  # ... and at most this many
 _MAX_DATAGRAM_IN = 65535
 FLOW_REPORT_S = 0.05  # flow control: SIM_CLOCK_CONSUMED at least this often (wall) while on
 FLOW_STEP = 0.25  # ... and when what was taken in moved on by this share of the lead
+FLOW_CREDIT_WALL_S = 0.25  # the lead granted is at least this much wall time at the clock's
+# measured speed (``flow_lead_now_s``): a pause of the receive path shorter than that (a block
+# of the .rrd, a collection, a wake-up on a busy core) holds nothing back ...
+FLOW_BUFFER_SHARE = 0.5  # ... within this share of the receive buffers, counted as the kernel
+FLOW_DATAGRAM_COST = 768  # counts a queued datagram: twice its bytes plus this (Linux's
+# ``truesize`` on loopback: 832 bytes for a datagram of 100, 1280 for 300, 2305 for 1000)
 TRUTH_SILENCE_S = 2.0  # the truth link's lock may move after its simulator was this long silent
 TRY_GUARD = 20.0  # a command try lasts at most this many times its timeout (wall)
 STATE_RESEND_S = 0.5  # request_simulator_state: the request again after this long unanswered
@@ -262,10 +268,18 @@ class GcsClient:
         """Where ``request_simulator_state`` asks (the simulator's HIL port)."""
         self.simulator_answers = 0  # COMMAND_ACKs of state requests on the truth link
         self._flow_sent_us = -1
+        self._flow_sent_lead_us = 0  # the lead of the latest report
         self._flow_sent_wall = -math.inf
         self._flow_end_us: int | None = None
         """After ``end_flow_control``: the last limit the simulator was given (us), while the
         vehicle's clock has not been seen past it: the end report repeats until it has."""
+        self.rx_buffer_bytes = 0
+        """The smallest receive buffer of the sockets, as the kernel counts it (SO_RCVBUF)."""
+        self.rx_load = 0.0
+        """Receive-buffer bytes (``FLOW_DATAGRAM_COST``) per sim s of the vehicle's clock over the
+        latest ``SPEED_WINDOW_S`` (0: not measured yet)."""
+        self._rx_cost = 0  # receive-buffer bytes taken in so far
+        self._rx_cost_mark = 0  # ... where the speed window began
         self.clock_hold_s: float | None = None
         """A lockstep simulator's clock held here (SIM_CLOCK_HOLD, ``hold_clock``), sim s."""
         self._hold_sent_wall = -math.inf
@@ -305,6 +319,8 @@ class GcsClient:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._socks.append(s)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF)
+        got = s.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        self.rx_buffer_bytes = got if not self.rx_buffer_bytes else min(self.rx_buffer_bytes, got)
         try:
             s.bind((host, port))
         except OSError as exc:
@@ -436,13 +452,16 @@ class GcsClient:
         return max(g, min(GATHER_SIM_S / self.clock_speed, GATHER_MAX_S))
 
     def _measure_speed(self) -> None:
-        """``clock_speed`` over the latest ``SPEED_WINDOW_S`` of wall time."""
+        """``clock_speed`` and ``rx_load`` over the latest ``SPEED_WINDOW_S`` of wall time."""
         t, w = self.state.vehicle_time_s, self.state.vehicle_time_wall_s
         t0, w0 = self._speed_mark
         if w - w0 >= SPEED_WINDOW_S:
             if math.isfinite(w0):
                 self.clock_speed = max(0.0, t - t0) / (w - w0)
+                if t > t0:
+                    self.rx_load = (self._rx_cost - self._rx_cost_mark) / (t - t0)
             self._speed_mark = (t, w)
+            self._rx_cost_mark = self._rx_cost
 
     def _receive(self, sock: socket.socket, link: int, nd: int) -> int:
         """Datagrams of ``sock`` appended to the run buffer (``nd`` datagrams in it so far)
@@ -510,6 +529,7 @@ class GcsClient:
         self._state_to_clock(now)
         wall_us = int(time.time() * 1e6)
         dgrams = self._dgrams[:nd]
+        self._rx_cost += 2 * int(dgrams[:, 1].sum()) + FLOW_DATAGRAM_COST * nd
         d = 0
         n = 0
         while d < nd:
@@ -518,6 +538,10 @@ class GcsClient:
             n += sc.accepted()
             self.times_rejected += int(clock[rx.C_REJECTED])
             clock[rx.C_REJECTED] = 0.0
+            if self.flow_lead_s > 0.0:  # (out of the socket buffers: taken in, before the
+                # listeners record it, which may take a while)
+                self._report_consumed(now, float(clock[rx.C_AUTOPILOT_S]),
+                                      float(clock[rx.C_TRUTH_S]))
             self._take(sc, now)
             d = d_next
             if exit_code == rx.GENERAL:
@@ -584,25 +608,45 @@ class GcsClient:
                 self.ack_clock_s[command] = t_s
         self._acks_waiting.clear()
 
-    def _report_consumed(self, now: float) -> None:
+    def flow_lead_now_s(self) -> float:
+        """The lead granted now (sim s): ``flow_lead_s``, or more while the clock runs fast:
+        ``FLOW_CREDIT_WALL_S`` of wall time at its measured speed, as far as the receive
+        buffers hold it (``FLOW_BUFFER_SHARE`` of them at the measured ``rx_load``). The
+        simulator runs ahead of what was taken in by the lead, so the lead's worth of
+        telemetry is what may wait in the buffers: the credit never fills them; the window
+        protocol's speed, lead over the report's round trip, no longer falls with the speed
+        at which a pause of this process costs sim time. 0: flow control off."""
+        if self.flow_lead_s <= 0.0 or self.rx_load <= 0.0 or self.clock_speed <= 0.0:
+            return self.flow_lead_s
+        credit = min(self.clock_speed * FLOW_CREDIT_WALL_S,
+                     FLOW_BUFFER_SHARE * self.rx_buffer_bytes / self.rx_load)
+        return max(self.flow_lead_s, credit)
+
+    def _report_consumed(self, now: float, t_autopilot_s: float | None = None,
+                         t_truth_s: float | None = None) -> None:
         """Flow control (``flow_lead_s``): tell the simulator, on its truth link, how far this
-        client has taken in the autopilot's streams (SIM_CLOCK_CONSUMED) once that moved on by
-        ``FLOW_STEP`` of the lead since the last report, or the simulator's clock (the truth
-        stream's) came within half the lead of the limit it was given, and at least every
-        ``FLOW_REPORT_S`` of wall time: each report costs the simulator a pass through Python,
-        and at a few sim s per wall s a report per poll was one every few frames."""
+        client has taken in the autopilot's streams (SIM_CLOCK_CONSUMED, with the lead
+        ``flow_lead_now_s``) once that moved on by ``FLOW_STEP`` of the last report's lead, or
+        the simulator's clock (the truth stream's) came within half that lead of the limit it
+        was given, and at least every ``FLOW_REPORT_S`` of wall time: each report costs the
+        simulator a pass through Python, and at a few sim s per wall s a report per poll was
+        one every few frames. The clocks are the state's, or those given (a run's, before
+        its listeners have taken it)."""
         peer = self.truth_peer
         if peer is None or self.truth_sock is None:
             return
         st = self.state
-        t_us = round(st.autopilot_time_s * 1e6)
-        lead_us = round(self.flow_lead_s * 1e6)
-        sent = self._flow_sent_us
-        due = t_us != sent and (t_us - sent >= FLOW_STEP * lead_us
-                                or st.truth_time_s * 1e6 >= sent + 0.5 * lead_us)
+        t_ap = st.autopilot_time_s if t_autopilot_s is None else t_autopilot_s
+        t_truth = st.truth_time_s if t_truth_s is None else t_truth_s
+        t_us = round(t_ap * 1e6)
+        sent, sent_lead = self._flow_sent_us, self._flow_sent_lead_us
+        due = t_us != sent and (t_us - sent >= FLOW_STEP * sent_lead
+                                or t_truth * 1e6 >= sent + 0.5 * sent_lead)
         if not due and now - self._flow_sent_wall < FLOW_REPORT_S:
             return
+        lead_us = round(self.flow_lead_now_s() * 1e6)
         self._flow_sent_us, self._flow_sent_wall = t_us, now
+        self._flow_sent_lead_us = lead_us
         frame = self.codec.pack(mav.MAVLink_sim_clock_consumed_message, t_us, lead_us)
         with contextlib.suppress(OSError):  # the simulator is gone: nothing to hold back
             self.truth_sock.sendto(frame, peer)
@@ -613,7 +657,9 @@ class GcsClient:
         last limit given (a lost end report costs one period, not the simulator's
         ``FLOW_SILENCE_S`` of frames held)."""
         if self.flow_lead_s > 0.0 and self._flow_sent_us >= 0:
-            self._flow_end_us = self._flow_sent_us + round(self.flow_lead_s * 1e6)
+            # the limit of the latest report: its lead, which may exceed ``flow_lead_s``
+            self._flow_end_us = self._flow_sent_us + max(self._flow_sent_lead_us,
+                                                         round(self.flow_lead_s * 1e6))
         self.flow_lead_s = 0.0
         self._send_flow_end(time.monotonic())
 

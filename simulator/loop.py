@@ -67,7 +67,7 @@ from protocols import udp_io
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
 from protocols.ports import simulator_port, truth_port
-from protocols.realtime import SpinBudget
+from protocols.realtime import SpinBudget, involuntary_switches
 from simulator import sim_io
 from simulator.core import SimulatorCore
 
@@ -568,7 +568,8 @@ class SimulatorLoop:
         period = core.dt_s / pace if pace else 0.0
         t0 = time.monotonic()
         k0 = core.frame_index
-        self.spin_budget = SpinBudget(_SPIN_S if kernel else 0.0)
+        self.spin_budget = SpinBudget(_SPIN_S if kernel else 0.0,
+                                      preemptions=involuntary_switches)
         perf = time.perf_counter
         while not self._done():
             if pace:

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 import gcs.client
-from gcs.client import FLOW_REPORT_S, GcsClient
+from gcs.client import FLOW_BUFFER_SHARE, FLOW_CREDIT_WALL_S, FLOW_REPORT_S, GcsClient
 from protocols import ports
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
@@ -173,6 +173,82 @@ def test_clock_speed_is_measured_over_a_wall_window() -> None:
         st.vehicle_time_s, st.vehicle_time_wall_s = 12.0, 100.1
         client._measure_speed()
         assert client.clock_speed == pytest.approx(20.0)
+
+
+@pytest.mark.parametrize(("speed", "load", "buffer", "want_s"), [
+    (0.0, 250e3, 8 << 20, 0.5),  # no speed measured yet: the lead asked for
+    (100.0, 0.0, 8 << 20, 0.5),  # nothing received yet
+    (1.0, 250e3, 8 << 20, 0.5),  # slow: FLOW_CREDIT_WALL_S of it is less than the lead
+    (100.0, 250e3, 1 << 30, 100.0 * FLOW_CREDIT_WALL_S),  # fast: the credit (25 s)
+    (100.0, 250e3, 8 << 20, FLOW_BUFFER_SHARE * (8 << 20) / 250e3),  # what the buffer holds
+    (100.0, 250e3, 212992, 0.5),  # a small buffer: never less than the lead asked for
+])
+def test_the_lead_grows_with_the_clock_speed_as_far_as_the_buffers_hold_it(
+        speed: float, load: float, buffer: int, want_s: float) -> None:
+    with GcsClient(find_free_instance(), truth=False, flow_lead_s=0.5) as client:
+        assert client.rx_buffer_bytes > 0  # (the kernel's SO_RCVBUF)
+        client.clock_speed, client.rx_load, client.rx_buffer_bytes = speed, load, buffer
+        assert client.flow_lead_now_s() == pytest.approx(want_s)
+        client.flow_lead_s = 0.0
+        assert client.flow_lead_now_s() == 0.0  # off: no credit either
+
+
+def test_the_receive_load_is_measured_per_sim_second(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Receive-buffer bytes per sim s over the speed window: twice the bytes plus
+    FLOW_DATAGRAM_COST a datagram (what the kernel counts a datagram as), per sim s."""
+    clock = _Clock()
+    monkeypatch.setattr(gcs.client, "time", clock)
+    n = find_free_instance()
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    acodec = MavCodec(1, 1)
+    with GcsClient(n, truth=False, gather_s=0.0) as client:
+        gcs_api = (ports.LOCALHOST, ports.api_remote_port(n))
+        sizes = []
+        for k in range(2):  # 1.0 s and 1.5 s of the vehicle's clock, one wall s apart
+            frame = acodec.pack(mav.MAVLink_attitude_message, 1000 + 500 * k, 0.0, 0.0, 0.0,
+                                0.0, 0.0, 0.0)
+            sizes.append(len(frame))
+            ap.sendto(frame, gcs_api)
+            for _ in range(500):  # (a bound on a failure only)
+                if client.state.autopilot_time_s >= 0.999 + 0.5 * k:
+                    break
+                client.poll(0.01)
+            clock.now += 1.0
+        assert client.clock_speed == pytest.approx(0.5)
+        assert client.rx_load == pytest.approx(
+            (2 * sizes[1] + gcs.client.FLOW_DATAGRAM_COST) / 0.5)
+    ap.close()
+
+
+def test_a_run_is_reported_before_its_listeners_take_it() -> None:
+    """The report goes out once a run's clocks are known, before the listeners (the
+    recording) take the run: a listener that takes long holds no frame back."""
+    n = find_free_instance()
+    sim_truth = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ap.bind((ports.LOCALHOST, ports.api_local_port(n)))
+    sim_truth.bind((ports.LOCALHOST, 0))
+    sim_truth.settimeout(0.2)
+    tcodec, acodec = MavCodec(1, 25), MavCodec(1, 1)
+    seen: list[list[tuple[int, int]]] = []
+    with GcsClient(n, flow_lead_s=0.5) as client:
+        client.batch_listeners.append(lambda streams: seen.append(
+            [(m.time_usec, m.lead_usec) for m in _consumed(sim_truth)]))
+        sim_truth.sendto(tcodec.hil_state_quaternion(2_000_000, [1.0, 0.0, 0.0, 0.0],
+                                                     [0.0] * 3, [0.0] * 3, [0.0] * 3,
+                                                     [0.0, 0.0, -9.81]),
+                         (ports.LOCALHOST, ports.truth_port(n)))
+        client.wait_until(lambda: client.truth_peer is not None, 5.0)
+        seen.clear()  # (the truth's own run and its report)
+        _consumed(sim_truth)
+        ap.sendto(acodec.pack(mav.MAVLink_attitude_message, 2500, 0.0, 0.0, 0.0, 0.0, 0.0,
+                              0.0), (ports.LOCALHOST, ports.api_remote_port(n)))
+        client.wait_until(lambda: bool(seen), 5.0)
+    assert seen == [[(2_500_000, 500_000)]]
+    ap.close()
+    sim_truth.close()
+
+
 def _consumed(sock: socket.socket) -> list[Any]:
     return [m for m in _recv_all(sock)
             if m.get_msgId() == mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED]  # type: ignore[attr-defined]

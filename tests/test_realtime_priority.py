@@ -62,3 +62,24 @@ def test_spin_budget_follows_the_waits() -> None:
         b.record(0.001)
     assert b.current_s == 0.0002  # half quick: polling again
     assert realtime.SpinBudget(0.0).current_s == 0.0
+
+
+def test_spin_budget_stops_polling_while_the_process_is_preempted() -> None:
+    """Waits all quick, but the kernel preempted the process more than PREEMPTED_SHARE of
+    them: block at once, for CONTENDED_WINDOWS windows after the last such window."""
+    switches = [0]
+    b = realtime.SpinBudget(0.0002, window=64, preemptions=lambda: switches[0])
+    b.record_counts(64, 64)
+    assert b.current_s == 0.0002  # quick, never preempted
+    switches[0] += 1
+    b.record_counts(64, 64)
+    assert b.current_s == 0.0002  # one in 64 waits: not more than the share
+    switches[0] += 2
+    b.record_counts(64, 64)
+    assert b.current_s == 0.0  # two: contended
+    for _ in range(realtime.CONTENDED_WINDOWS - 1):
+        b.record_counts(64, 64)
+        assert b.current_s == 0.0
+    b.record_counts(64, 64)
+    assert b.current_s == 0.0002  # quiet for CONTENDED_WINDOWS windows: polling again
+    assert realtime.involuntary_switches() >= 0

@@ -118,7 +118,8 @@ class FlyOptions:
     # station starved of CPU for a while on a loaded machine must not starve the autopilot)
     margin_wall_s: float = 0.1  # t0 lies this much wall time (at the measured speed) past the
     min_margin_s: float = 0.5  # clock after the offboard ACK, and at least this much sim time
-    # (and at least twice the flow lead: the simulator is at most that far ahead of our view)
+    # (and at least twice the flow lead granted: the simulator is at most that far ahead of
+    # our view)
     flow_lead_s: float = 0.0  # lockstep flow control (GcsClient.flow_lead_s); 0: off
     heartbeat_timeout_s: float = 10.0
     startup_note_s: float | None = None  # say what a loading autopilot waits for after this long
@@ -620,7 +621,7 @@ class _Flight:
             t0_ms = _grid_ceil_ms(self.t_hold + margin, HOLD_GRID_MS)
         else:
             margin = max(self.opts.min_margin_s, self.opts.margin_wall_s * speed,
-                         2.0 * self.opts.flow_lead_s)
+                         2.0 * max(self.opts.flow_lead_s, self.client.flow_lead_now_s()))
             t0_ms = _grid_ceil_ms(self.st.vehicle_time_s + margin, 100)
         self.t0_s = t0_ms * 1e-3  # the same float the collector computes from a stamp
         self.timing.update(margin_s=margin, speed_at_t0=speed,
