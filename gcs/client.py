@@ -267,6 +267,10 @@ class GcsClient:
         self.simulator_addr = simulator_addr or (host, ports.simulator_port(instance))
         """Where ``request_simulator_state`` asks (the simulator's HIL port)."""
         self.simulator_answers = 0  # COMMAND_ACKs of state requests on the truth link
+        self.flow_cover_s = math.inf
+        """Flow control: the vehicle's clock is never let past this (sim s): the newest stamp of
+        a setpoint stream that must stay fresh (``gcs.lab.flight`` moves it as it sends; inf:
+        nothing to cover)."""
         self._flow_sent_us = -1
         self._flow_sent_lead_us = 0  # the lead of the latest report
         self._flow_sent_wall = -math.inf
@@ -431,6 +435,8 @@ class GcsClient:
                 break
         if n:
             self._measure_speed()
+        if self.pump is not None:  # (first: what it sends may move ``flow_cover_s`` on)
+            self.pump()
         if self.flow_lead_s > 0.0:
             self._report_consumed(now)
         elif self._flow_end_pending() and now - self._flow_sent_wall >= FLOW_REPORT_S:
@@ -438,8 +444,6 @@ class GcsClient:
         if ((self.clock_hold_s is not None or self._release_pending())
                 and now - self._hold_sent_wall >= FLOW_REPORT_S):
             self._send_hold()
-        if self.pump is not None:
-            self.pump()
         return n
 
     def gather_wall_s(self) -> float:
@@ -625,13 +629,18 @@ class GcsClient:
     def _report_consumed(self, now: float, t_autopilot_s: float | None = None,
                          t_truth_s: float | None = None) -> None:
         """Flow control (``flow_lead_s``): tell the simulator, on its truth link, how far this
-        client has taken in the autopilot's streams (SIM_CLOCK_CONSUMED, with the lead
-        ``flow_lead_now_s``) once that moved on by ``FLOW_STEP`` of the last report's lead, or
-        the simulator's clock (the truth stream's) came within half that lead of the limit it
-        was given, and at least every ``FLOW_REPORT_S`` of wall time: each report costs the
-        simulator a pass through Python, and at a few sim s per wall s a report per poll was
-        one every few frames. The clocks are the state's, or those given (a run's, before
-        its listeners have taken it)."""
+        client has taken in the autopilot's streams (SIM_CLOCK_CONSUMED) and how far past that
+        it may run: the lead ``flow_lead_now_s``, cut so that the limit (time + lead) is not
+        past ``flow_cover_s`` (the simulator stops where the setpoints sent end, so no credit
+        lets an offboard stream go stale, COM_OF_LOSS_T, while this process records a run
+        before it sends the next ones). A report goes out once what was taken in moved on by
+        ``FLOW_STEP`` of the last report's lead, or the simulator's clock (the truth stream's)
+        came within half that lead of the limit it was given, or the limit allowed now moved
+        ``FLOW_STEP`` of the lead past the one given (the cover or the credit grew), and at
+        least every ``FLOW_REPORT_S`` of wall time: each report costs the simulator a pass
+        through Python, and at a few sim s per wall s a report per poll was one every few
+        frames. The clocks are the state's, or those given (a run's, before its listeners
+        have taken it)."""
         peer = self.truth_peer
         if peer is None or self.truth_sock is None:
             return
@@ -639,12 +648,17 @@ class GcsClient:
         t_ap = st.autopilot_time_s if t_autopilot_s is None else t_autopilot_s
         t_truth = st.truth_time_s if t_truth_s is None else t_truth_s
         t_us = round(t_ap * 1e6)
+        credit_us = round(self.flow_lead_now_s() * 1e6)
+        limit_us = t_us + credit_us
+        if math.isfinite(self.flow_cover_s):
+            limit_us = min(limit_us, round(self.flow_cover_s * 1e6))
+        lead_us = max(limit_us - t_us, 1)  # (a lead of 0 ends flow control: 1 us holds at t)
         sent, sent_lead = self._flow_sent_us, self._flow_sent_lead_us
-        due = t_us != sent and (t_us - sent >= FLOW_STEP * sent_lead
-                                or t_truth * 1e6 >= sent + 0.5 * sent_lead)
+        due = (t_us != sent and (t_us - sent >= FLOW_STEP * sent_lead
+                                 or t_truth * 1e6 >= sent + 0.5 * sent_lead)
+               or t_us + lead_us - (sent + sent_lead) >= FLOW_STEP * credit_us)
         if not due and now - self._flow_sent_wall < FLOW_REPORT_S:
             return
-        lead_us = round(self.flow_lead_now_s() * 1e6)
         self._flow_sent_us, self._flow_sent_wall = t_us, now
         self._flow_sent_lead_us = lead_us
         frame = self.codec.pack(mav.MAVLink_sim_clock_consumed_message, t_us, lead_us)
@@ -657,9 +671,8 @@ class GcsClient:
         last limit given (a lost end report costs one period, not the simulator's
         ``FLOW_SILENCE_S`` of frames held)."""
         if self.flow_lead_s > 0.0 and self._flow_sent_us >= 0:
-            # the limit of the latest report: its lead, which may exceed ``flow_lead_s``
-            self._flow_end_us = self._flow_sent_us + max(self._flow_sent_lead_us,
-                                                         round(self.flow_lead_s * 1e6))
+            # the limit of the latest report (its lead: the credit, or cut by the cover)
+            self._flow_end_us = self._flow_sent_us + self._flow_sent_lead_us
         self.flow_lead_s = 0.0
         self._send_flow_end(time.monotonic())
 

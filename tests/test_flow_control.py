@@ -6,12 +6,15 @@ from __future__ import annotations
 
 import socket
 import time
+from dataclasses import replace
 from typing import Any
 
 import pytest
 
 import gcs.client
 from gcs.client import FLOW_BUFFER_SHARE, FLOW_CREDIT_WALL_S, FLOW_REPORT_S, GcsClient
+from gcs.lab import flight
+from gcs.lab.scenarios import FlightSpec
 from protocols import ports
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
@@ -252,3 +255,69 @@ def test_a_run_is_reported_before_its_listeners_take_it() -> None:
 def _consumed(sock: socket.socket) -> list[Any]:
     return [m for m in _recv_all(sock)
             if m.get_msgId() == mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED]  # type: ignore[attr-defined]
+
+
+def _stamps(frames: list[bytes]) -> list[int]:
+    codec = MavCodec(255, 190)
+    return [m.time_boot_ms for f in frames for m in codec.parse(f)]  # type: ignore[attr-defined]
+
+
+def test_the_limit_granted_is_never_past_the_newest_setpoint_sent(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A short flight set up on a held clock (the speed meter's peak still 1x: a setpoint lead
+    of 3 s) in a pair that runs 25x (a credit of 0.25 s of wall: 6.25 s): a run taken in at
+    5.616 s while this view was at 4.412 s granted the simulator 11.87 s with setpoints sent
+    up to 7.4 s, and the autopilot lost offboard at 8.2 s while the recording took its time.
+    The lead kept ahead covers twice the credit, and the limit is cut at the newest stamp
+    sent (``flow_cover_s``); a cut report is renewed as soon as the stream moves on."""
+    clock = _Clock()
+    monkeypatch.setattr(gcs.client, "time", clock)
+    n = find_free_instance()
+    sim_truth = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sim_truth.bind((ports.LOCALHOST, 0))
+    sim_truth.settimeout(0.2)
+    sent: list[bytes] = []
+    with GcsClient(n, flow_lead_s=0.5) as client:
+        sim_truth.sendto(MavCodec(1, 25).hil_state_quaternion(
+            500_000, [1.0, 0.0, 0.0, 0.0], [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0, 0.0, -9.81]),
+            (ports.LOCALHOST, ports.truth_port(n)))
+        assert client.wait_until(lambda: client.truth_peer is not None, 5.0)
+        client.send_frames = sent.extend  # type: ignore[method-assign]
+        f = flight._Flight(client, replace(FlightSpec(), duration_s=3.0, trajectory="hover"),
+                           flight.FlyOptions(flow_lead_s=0.5))
+        st = client.state
+        f.setpoints.start_hold((0.0, 0.0, -1.0), 0.0)  # held at 0.5 s: the whole trajectory
+        f.setpoints.start_trajectory(1500)
+        f.setpoints.pump_flight()
+        client.clock_speed, client.rx_load, client.rx_buffer_bytes = 25.0, 250e3, 8 << 20
+        assert client.flow_lead_now_s() == pytest.approx(6.25)
+        st.vehicle_time_s = st.autopilot_time_s = st.truth_time_s = 4.412
+        f.setpoints.pump_flight()
+        _consumed(sim_truth)
+        now = clock.monotonic()
+        client._report_consumed(now, 5.616, 5.6)  # a run taken in, before its listeners
+        (m,) = _consumed(sim_truth)
+        assert m.time_usec == 5_616_000
+        assert m.time_usec + m.lead_usec <= max(_stamps(sent)) * 1000
+        assert client.flow_cover_s == max(_stamps(sent)) * 1e-3
+        # a run far ahead of the stream: the limit is the newest stamp sent, exactly
+        cover_us = round(client.flow_cover_s * 1e6)
+        client._report_consumed(now, cover_us * 1e-6 - 1.0, cover_us * 1e-6 - 1.0)
+        (m,) = _consumed(sim_truth)
+        assert (m.time_usec, m.lead_usec) == (cover_us - 1_000_000, 1_000_000)
+        client.end_flow_control()  # the end's limit: the latest report's (cut) one
+        assert client._flow_end_us == cover_us
+        assert [e.lead_usec for e in _consumed(sim_truth)] == [0]
+        client.flow_lead_s = 0.5
+        # past the cover (a stream that fell behind): held where it is, never lead 0 (off)
+        client._report_consumed(now, cover_us * 1e-6 + 0.1, cover_us * 1e-6 + 0.1)
+        (m,) = _consumed(sim_truth)
+        assert (m.time_usec, m.lead_usec) == (cover_us + 100_000, 1)
+        # the stream moves on: the larger limit goes out at once, not a FLOW_REPORT_S later
+        st.vehicle_time_s = st.autopilot_time_s = st.truth_time_s = cover_us * 1e-6 + 0.1
+        f.setpoints.pump_flight()
+        client._report_consumed(now)
+        (m,) = _consumed(sim_truth)
+        assert m.lead_usec == pytest.approx(6.25e6)
+        assert m.time_usec + m.lead_usec <= max(_stamps(sent)) * 1000
+    sim_truth.close()

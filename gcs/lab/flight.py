@@ -21,11 +21,13 @@ so a command round trip of 0.1 s wall is seconds of sim time. Hence:
    MAVLink has no ACK for them); the requested message carries the autopilot's clock when it
    handled that datagram, which proves the first setpoints arrived before t0 (else a warning
    and exit code 1). Setpoints keep ``lead_s`` = max(``lead_s``, ``lead_wall_s``
-   x the peak measured speed), at most ``MAX_LEAD_S``, of sim time ahead of the clock, many to
-   a datagram and at most ``MAX_BURST`` per pass. The speed is measured from the first clock
-   value seen, between the wall times at which new values were seen, and capped at
-   ``MAX_SPEED``: a clock that was already at 6000 s when the ground station started is not
-   6000 s flown in one window.
+   x the peak measured speed, twice the flow lead granted), at most ``MAX_LEAD_S``, of sim time
+   ahead of the clock, many to a datagram and at most ``MAX_BURST`` per pass. With flow
+   control the simulator is never let past the newest stamp sent (``GcsClient.flow_cover_s``),
+   so the stream cannot go stale however long this process is busy elsewhere. The speed is
+   measured from the first clock value seen, between the wall times at which new values were
+   seen, and capped at ``MAX_SPEED``: a clock that was already at 6000 s when the ground
+   station started is not 6000 s flown in one window.
 6. Until ``t0 + duration``: paced by the telemetry clock, not the wall clock. Then
    MAV_CMD_NAV_LAND, wait for landed and disarmed.
 
@@ -322,6 +324,7 @@ class SetpointStream:
         self.hold_yaw = 0.0
         self.hold_next_ms = 0
         self.tail_next_ms = 0
+        self.newest_ms = 0  # the newest stamp sent
         self.last = self.trajectory(self.n_sp / SETPOINT_RATE_HZ)
 
     def _upto_ms(self) -> float:
@@ -344,12 +347,15 @@ class SetpointStream:
         stamp. A hold's velocity is zero, so its first-order hold is the same point between
         sparse stamps as between stamps 20 ms apart."""
         frames: list[bytes] = []
+        last_ms = next_ms
         while next_ms <= upto_ms and len(frames) < MAX_BURST:
             frames.append(self.client.position_target_frame(next_ms, p_ned, (0.0, 0.0, 0.0),
                                                             yaw, 0.0, hold=True))
+            last_ms = next_ms
             next_ms = (next_ms // HOLD_STAMP_MS + 1) * HOLD_STAMP_MS
         if frames:
             self.client.send_frames(frames)
+            self._covered(last_ms)
         return next_ms
 
     def start_trajectory(self, t0_ms: int) -> None:
@@ -371,6 +377,13 @@ class SetpointStream:
             self.k += 1
         if frames:
             self.client.send_frames(frames)
+            self._covered(self.t0_ms + (self.k - 1) * GRID_MS)
+
+    def _covered(self, stamp_ms: int) -> None:
+        """A setpoint stamped ``stamp_ms`` is sent: with flow control the simulator is not let
+        past the newest stamp sent (``GcsClient.flow_cover_s``)."""
+        self.newest_ms = max(self.newest_ms, stamp_ms)
+        self.client.flow_cover_s = self.newest_ms * 1e-3
 
     def first_frames(self, n: int) -> list[bytes]:
         """The frames of the first ``n`` trajectory setpoints (stamps ``t0, t0 + 20 ms, ...``),
@@ -414,9 +427,12 @@ class _Flight:
         self.t_hold: float | None = None  # where the held clock stands (sim s); None: not held
 
     def lead_s(self) -> float:
-        """Sim seconds of setpoints kept ahead of the autopilot's clock (see module doc, 5)."""
-        return min(max(self.opts.lead_s, self.opts.lead_wall_s * self.meter.update()),
-                   MAX_LEAD_S)
+        """Sim seconds of setpoints kept ahead of the autopilot's clock (see module doc, 5),
+        and at least twice the flow lead granted (``GcsClient.flow_lead_now_s``: the simulator
+        may run that far past a run taken in, which may lie that far past this view), so the
+        cover it may not pass (``GcsClient.flow_cover_s``) seldom holds it back."""
+        return min(max(self.opts.lead_s, self.opts.lead_wall_s * self.meter.update(),
+                       2.0 * self.client.flow_lead_now_s()), MAX_LEAD_S)
 
     def on_batch(self, streams: dict[str, Any]) -> None:
         """The recorded streams' rows of one run of datagrams (``GcsClient.batch_listeners``)."""
@@ -815,6 +831,7 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
                     client.land()
             flight.crash_after_landing(outcome)
         client.pump = None
+        client.flow_cover_s = math.inf  # (no stream to keep fresh any more)
         outcome.messages = client.rx_messages
         outcome.times_rejected = client.times_rejected
         outcome.truth_foreign = client.truth_foreign
@@ -827,6 +844,7 @@ def fly(client: GcsClient, spec: FlightSpec, opts: FlyOptions) -> FlightOutcome:
     finally:
         flight.progress.done()
         client.pump = None
+        client.flow_cover_s = math.inf
         client.listeners.remove(flight.on_message)
         client.batch_listeners.remove(flight.on_batch)
         if client.clock_hold_s is not None:
