@@ -427,8 +427,13 @@ class TelemetryCollector:
 LIVE_LAG_S = 1.0
 """``LiveResampler`` resamples the control rows that every stream has passed by this much sim
 time (the streams' samples after them are then in, as after the flight)."""
-LIVE_BLOCK_ROWS = 1000
-"""``LiveResampler.ready`` works once this many control rows came since it last did."""
+LIVE_BLOCK_ROWS = 8192
+"""``LiveResampler.ready`` works once this many control rows came since it last did (33 s of
+sim at 250 Hz). A block sent to Rerun costs ~14 ms of CPU whatever its rows (48 entities, a
+``send_columns`` each) plus ~6-9 us per row: at 1000 control rows (4 s at 250 Hz) the ``.rrd``
+written while flying cost the ground station 3.5 ms of CPU per sim s, at 8192 1.2
+(docs/benchmarks.md, 2026-12-18, eighth session). Memory holds a block: 8192 control rows
+resample to a few MB."""
 
 
 class LiveResampler:
