@@ -110,10 +110,13 @@ TRY_GUARD = 20.0  # a command try lasts at most this many times its timeout (wal
 STATE_RESEND_S = 0.5  # request_simulator_state: the request again after this long unanswered
 GATHER_S = 0.001  # poll drains at most this often (wall): the datagrams between gather in the
 # socket buffers, and one run of many costs the decoder far less than many runs of a few ...
-GATHER_SIM_S = 0.05  # ... and, while the vehicle's clock runs slowly (a loaded machine), not
-GATHER_MAX_S = 0.01  # before a run holds this much of it (sim s), waiting up to this (wall s):
-# a run costs ~0.1-0.2 ms of Python whatever it holds, so runs of a tick or two would cost the
-# ground station more CPU per sim second than the two processes it records
+GATHER_SIM_S = 0.2  # ... and, below 200x real time, not before a run holds this much of the
+GATHER_MAX_S = 0.01  # vehicle's clock (sim s), waiting up to this (wall s): a run costs
+# ~0.1-0.2 ms of Python whatever it holds, so runs of a tick or two would cost the ground
+# station more CPU per sim second than the two processes it records (0.05 s of sim, 1 ms of
+# wall at the demo's 60-80x: 3.5 against 4.6 ms of CPU per sim s, docs/benchmarks.md,
+# 2026-12-18, eighth session). The view of the clock lags by at most this much sim time, far
+# less than the flow credit (FLOW_CREDIT_WALL_S of wall at the measured speed)
 SPEED_WINDOW_S = 0.05  # wall s over which the clock's speed is measured for the gather
 
 

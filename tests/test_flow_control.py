@@ -154,7 +154,7 @@ def test_reports_come_per_quarter_lead_taken_in_or_when_the_simulator_nears_its_
 @pytest.mark.parametrize(("speed", "gather_s", "want_s"), [
     (0.0, 0.001, 0.001),  # no clock seen yet: gather_s
     (200.0, 0.001, 0.001),  # fast: 1 ms holds 0.2 s of sim time
-    (10.0, 0.001, 0.005),  # slow: GATHER_SIM_S (0.05 s) of sim time
+    (50.0, 0.001, 0.004),  # slower: GATHER_SIM_S (0.2 s) of sim time
     (1.0, 0.001, 0.01),  # real time: at most GATHER_MAX_S
     (5.0, 0.0, 0.0),  # 0: every datagram at once
 ])
