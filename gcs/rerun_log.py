@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
@@ -201,13 +202,25 @@ def _send_block(rec: rr.RecordingStream, t: F64Array, data: Mapping[str, F64Arra
         prev = np.vstack([last_points.get(path, p[0])[None, :], p[:-1]])
         segments = np.stack([prev, p], axis=1)  # (k, 2, 3): one segment per row
         rec.send_columns(path, indexes=idx,
-                         columns=rr.LineStrips3D.columns(strips=segments).partition([1] * k))
+                         columns=rr.LineStrips3D.columns(strips=segment_strips(segments))
+                         .partition(np.ones(k, dtype=np.int32)))
         last_points[path] = p[-1].copy()
     q_wxyz = quat_wxyz_from_ypr_rows(np.ascontiguousarray(data["ypr_true"]))
     q_xyzw = np.roll(q_wxyz, -1, axis=1)  # Rerun quaternions are x, y, z, w
     rec.send_columns(VEHICLE, indexes=idx,
                      columns=rr.Transform3D.columns(translation=data["p_true_ned"],
                                                     quaternion=q_xyzw))
+
+
+def segment_strips(segments: F64Array) -> Any:
+    """Segments (k, 2, 3) as the Arrow array of k two-point ``LineStrip3D`` strips: the array
+    Rerun's own conversion builds from the same numpy array (its ``LineStrip3DExt`` walks the
+    strips in Python to find the offsets, ~1 us a row; here they are every second point)."""
+    strip = rr.components.LineStrip3DBatch._ARROW_DATATYPE  # list of Vec3D (3 float32)
+    points = pa.FixedSizeListArray.from_arrays(
+        np.ascontiguousarray(segments, dtype=np.float32).reshape(-1), type=strip.value_type)
+    return pa.ListArray.from_arrays(np.arange(0, 2 * len(segments) + 1, 2, dtype=np.int32),
+                                    points, type=strip)
 
 
 def _send_events(rec: rr.RecordingStream, events: Sequence[tuple[float, str, str]]) -> None:

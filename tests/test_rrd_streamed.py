@@ -156,3 +156,18 @@ def test_rrd_while_flying_waits_for_t0_and_closes_once(tmp_path: Path) -> None:
     rows, _ = _rows(rrd.path)
     assert rows[SERIES[0].path] == col.to_flightlog(T0_S, DURATION_S, RATE_HZ, 50.0).n
     assert rows[EVENTS] == 1
+
+
+def test_segment_strips_are_the_array_rerun_builds_from_the_segments() -> None:
+    """The paths' strips (``segment_strips``: offsets every second point) are exactly what
+    Rerun's own conversion of the same (k, 2, 3) segments gives, its type included."""
+    import rerun as rr
+
+    from gcs.rerun_log import segment_strips
+
+    seg = np.random.default_rng(3).normal(size=(37, 2, 3))
+    want = rr.components.LineStrip3DBatch(seg).as_arrow_array()
+    got = segment_strips(seg)
+    assert got.type == want.type
+    assert got.equals(want)
+    assert segment_strips(seg[:0]).equals(rr.components.LineStrip3DBatch(seg[:0]).as_arrow_array())
