@@ -6,12 +6,15 @@ from __future__ import annotations
 
 import socket
 import time
+from dataclasses import replace
 from typing import Any
 
 import pytest
 
 import gcs.client
-from gcs.client import FLOW_REPORT_S, GcsClient
+from gcs.client import FLOW_BUFFER_SHARE, FLOW_CREDIT_WALL_S, FLOW_REPORT_S, GcsClient
+from gcs.lab import flight
+from gcs.lab.scenarios import FlightSpec
 from protocols import ports
 from protocols.dialect import eulerfl as mav
 from protocols.mavlink import MavCodec
@@ -151,7 +154,7 @@ def test_reports_come_per_quarter_lead_taken_in_or_when_the_simulator_nears_its_
 @pytest.mark.parametrize(("speed", "gather_s", "want_s"), [
     (0.0, 0.001, 0.001),  # no clock seen yet: gather_s
     (200.0, 0.001, 0.001),  # fast: 1 ms holds 0.2 s of sim time
-    (10.0, 0.001, 0.005),  # slow: GATHER_SIM_S (0.05 s) of sim time
+    (50.0, 0.001, 0.004),  # slower: GATHER_SIM_S (0.2 s) of sim time
     (1.0, 0.001, 0.01),  # real time: at most GATHER_MAX_S
     (5.0, 0.0, 0.0),  # 0: every datagram at once
 ])
@@ -173,6 +176,148 @@ def test_clock_speed_is_measured_over_a_wall_window() -> None:
         st.vehicle_time_s, st.vehicle_time_wall_s = 12.0, 100.1
         client._measure_speed()
         assert client.clock_speed == pytest.approx(20.0)
+
+
+@pytest.mark.parametrize(("speed", "load", "buffer", "want_s"), [
+    (0.0, 250e3, 8 << 20, 0.5),  # no speed measured yet: the lead asked for
+    (100.0, 0.0, 8 << 20, 0.5),  # nothing received yet
+    (1.0, 250e3, 8 << 20, 0.5),  # slow: FLOW_CREDIT_WALL_S of it is less than the lead
+    (100.0, 250e3, 1 << 30, 100.0 * FLOW_CREDIT_WALL_S),  # fast: the credit (25 s)
+    (100.0, 250e3, 8 << 20, FLOW_BUFFER_SHARE * (8 << 20) / 250e3),  # what the buffer holds
+    (100.0, 250e3, 212992, 0.5),  # a small buffer: never less than the lead asked for
+])
+def test_the_lead_grows_with_the_clock_speed_as_far_as_the_buffers_hold_it(
+        speed: float, load: float, buffer: int, want_s: float) -> None:
+    with GcsClient(find_free_instance(), truth=False, flow_lead_s=0.5) as client:
+        assert client.rx_buffer_bytes > 0  # (the kernel's SO_RCVBUF)
+        client.clock_speed, client.rx_load, client.rx_buffer_bytes = speed, load, buffer
+        assert client.flow_lead_now_s() == pytest.approx(want_s)
+        client.flow_lead_s = 0.0
+        assert client.flow_lead_now_s() == 0.0  # off: no credit either
+
+
+def test_the_receive_load_is_measured_per_sim_second(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Receive-buffer bytes per sim s over the speed window: twice the bytes plus
+    FLOW_DATAGRAM_COST a datagram (what the kernel counts a datagram as), per sim s."""
+    clock = _Clock()
+    monkeypatch.setattr(gcs.client, "time", clock)
+    n = find_free_instance()
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    acodec = MavCodec(1, 1)
+    with GcsClient(n, truth=False, gather_s=0.0) as client:
+        gcs_api = (ports.LOCALHOST, ports.api_remote_port(n))
+        sizes = []
+        for k in range(2):  # 1.0 s and 1.5 s of the vehicle's clock, one wall s apart
+            frame = acodec.pack(mav.MAVLink_attitude_message, 1000 + 500 * k, 0.0, 0.0, 0.0,
+                                0.0, 0.0, 0.0)
+            sizes.append(len(frame))
+            ap.sendto(frame, gcs_api)
+            for _ in range(500):  # (a bound on a failure only)
+                if client.state.autopilot_time_s >= 0.999 + 0.5 * k:
+                    break
+                client.poll(0.01)
+            clock.now += 1.0
+        assert client.clock_speed == pytest.approx(0.5)
+        assert client.rx_load == pytest.approx(
+            (2 * sizes[1] + gcs.client.FLOW_DATAGRAM_COST) / 0.5)
+    ap.close()
+
+
+def test_a_run_is_reported_before_its_listeners_take_it() -> None:
+    """The report goes out once a run's clocks are known, before the listeners (the
+    recording) take the run: a listener that takes long holds no frame back."""
+    n = find_free_instance()
+    sim_truth = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ap.bind((ports.LOCALHOST, ports.api_local_port(n)))
+    sim_truth.bind((ports.LOCALHOST, 0))
+    sim_truth.settimeout(0.2)
+    tcodec, acodec = MavCodec(1, 25), MavCodec(1, 1)
+    seen: list[list[tuple[int, int]]] = []
+    with GcsClient(n, flow_lead_s=0.5) as client:
+        client.batch_listeners.append(lambda streams: seen.append(
+            [(m.time_usec, m.lead_usec) for m in _consumed(sim_truth)]))
+        sim_truth.sendto(tcodec.hil_state_quaternion(2_000_000, [1.0, 0.0, 0.0, 0.0],
+                                                     [0.0] * 3, [0.0] * 3, [0.0] * 3,
+                                                     [0.0, 0.0, -9.81]),
+                         (ports.LOCALHOST, ports.truth_port(n)))
+        client.wait_until(lambda: client.truth_peer is not None, 5.0)
+        seen.clear()  # (the truth's own run and its report)
+        _consumed(sim_truth)
+        ap.sendto(acodec.pack(mav.MAVLink_attitude_message, 2500, 0.0, 0.0, 0.0, 0.0, 0.0,
+                              0.0), (ports.LOCALHOST, ports.api_remote_port(n)))
+        client.wait_until(lambda: bool(seen), 5.0)
+    assert seen == [[(2_500_000, 500_000)]]
+    ap.close()
+    sim_truth.close()
+
+
 def _consumed(sock: socket.socket) -> list[Any]:
     return [m for m in _recv_all(sock)
             if m.get_msgId() == mav.MAVLINK_MSG_ID_SIM_CLOCK_CONSUMED]  # type: ignore[attr-defined]
+
+
+def _stamps(frames: list[bytes]) -> list[int]:
+    codec = MavCodec(255, 190)
+    return [m.time_boot_ms for f in frames for m in codec.parse(f)]  # type: ignore[attr-defined]
+
+
+def test_the_limit_granted_is_never_past_the_newest_setpoint_sent(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A short flight set up on a held clock (the speed meter's peak still 1x: a setpoint lead
+    of 3 s) in a pair that runs 25x (a credit of 0.25 s of wall: 6.25 s): a run taken in at
+    5.616 s while this view was at 4.412 s granted the simulator 11.87 s with setpoints sent
+    up to 7.4 s, and the autopilot lost offboard at 8.2 s while the recording took its time.
+    The lead kept ahead covers twice the credit, and the limit is cut at the newest stamp
+    sent (``flow_cover_s``); a cut report is renewed as soon as the stream moves on."""
+    clock = _Clock()
+    monkeypatch.setattr(gcs.client, "time", clock)
+    n = find_free_instance()
+    sim_truth = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sim_truth.bind((ports.LOCALHOST, 0))
+    sim_truth.settimeout(0.2)
+    sent: list[bytes] = []
+    with GcsClient(n, flow_lead_s=0.5) as client:
+        sim_truth.sendto(MavCodec(1, 25).hil_state_quaternion(
+            500_000, [1.0, 0.0, 0.0, 0.0], [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0, 0.0, -9.81]),
+            (ports.LOCALHOST, ports.truth_port(n)))
+        assert client.wait_until(lambda: client.truth_peer is not None, 5.0)
+        client.send_frames = sent.extend  # type: ignore[method-assign]
+        f = flight._Flight(client, replace(FlightSpec(), duration_s=3.0, trajectory="hover"),
+                           flight.FlyOptions(flow_lead_s=0.5))
+        st = client.state
+        f.setpoints.start_hold((0.0, 0.0, -1.0), 0.0)  # held at 0.5 s: the whole trajectory
+        f.setpoints.start_trajectory(1500)
+        f.setpoints.pump_flight()
+        client.clock_speed, client.rx_load, client.rx_buffer_bytes = 25.0, 250e3, 8 << 20
+        assert client.flow_lead_now_s() == pytest.approx(6.25)
+        st.vehicle_time_s = st.autopilot_time_s = st.truth_time_s = 4.412
+        f.setpoints.pump_flight()
+        _consumed(sim_truth)
+        now = clock.monotonic()
+        client._report_consumed(now, 5.616, 5.6)  # a run taken in, before its listeners
+        (m,) = _consumed(sim_truth)
+        assert m.time_usec == 5_616_000
+        assert m.time_usec + m.lead_usec <= max(_stamps(sent)) * 1000
+        assert client.flow_cover_s == max(_stamps(sent)) * 1e-3
+        # a run far ahead of the stream: the limit is the newest stamp sent, exactly
+        cover_us = round(client.flow_cover_s * 1e6)
+        client._report_consumed(now, cover_us * 1e-6 - 1.0, cover_us * 1e-6 - 1.0)
+        (m,) = _consumed(sim_truth)
+        assert (m.time_usec, m.lead_usec) == (cover_us - 1_000_000, 1_000_000)
+        client.end_flow_control()  # the end's limit: the latest report's (cut) one
+        assert client._flow_end_us == cover_us
+        assert [e.lead_usec for e in _consumed(sim_truth)] == [0]
+        client.flow_lead_s = 0.5
+        # past the cover (a stream that fell behind): held where it is, never lead 0 (off)
+        client._report_consumed(now, cover_us * 1e-6 + 0.1, cover_us * 1e-6 + 0.1)
+        (m,) = _consumed(sim_truth)
+        assert (m.time_usec, m.lead_usec) == (cover_us + 100_000, 1)
+        # the stream moves on: the larger limit goes out at once, not a FLOW_REPORT_S later
+        st.vehicle_time_s = st.autopilot_time_s = st.truth_time_s = cover_us * 1e-6 + 0.1
+        f.setpoints.pump_flight()
+        client._report_consumed(now)
+        (m,) = _consumed(sim_truth)
+        assert m.lead_usec == pytest.approx(6.25e6)
+        assert m.time_usec + m.lead_usec <= max(_stamps(sent)) * 1000
+    sim_truth.close()
