@@ -138,15 +138,18 @@ def N_from_ypr_into(ypr: F64Array, N: F64Array) -> None:
 @njit(cache=True, inline="always")
 def N_from_trig_into(cth: float, tth: float, cph: float, sph: float, N: F64Array) -> None:
     """``N_from_ypr_into`` of the cosine and tangent of pitch and the cosine and sine of roll."""
-    N[0, 0] = 0.0
-    N[0, 1] = sph / cth
-    N[0, 2] = cph / cth
-    N[1, 0] = 0.0
-    N[1, 1] = cph
-    N[1, 2] = -sph
-    N[2, 0] = 1.0
-    N[2, 1] = sph * tth
-    N[2, 2] = cph * tth
+    (N[0, 0], N[0, 1], N[0, 2], N[1, 0], N[1, 1], N[1, 2], N[2, 0], N[2, 1],
+     N[2, 2]) = N_from_trig(cth, tth, cph, sph)
+
+
+@njit(cache=True, inline="always")
+def N_from_trig(cth: float, tth: float, cph: float, sph: float) -> tuple[
+        float, float, float, float, float, float, float, float, float]:
+    """``N`` of the cosine and tangent of pitch and the cosine and sine of roll, as nine
+    scalars in row-major order (for kernels that keep no matrix in an array)."""
+    return (0.0, sph / cth, cph / cth,
+            0.0, cph, -sph,
+            1.0, sph * tth, cph * tth)
 
 
 @njit(cache=True)
@@ -189,12 +192,39 @@ def quat_wxyz_from_ypr_rows(ypr: F64Array) -> F64Array:
 @njit(cache=True)
 def ypr_from_quat_wxyz_into(q: F64Array, out: F64Array) -> None:
     """``out[:] = ypr_from_quat_wxyz(q)`` without allocating."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    out[2] = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    out[0], out[1], out[2] = ypr_from_wxyz(q[0], q[1], q[2], q[3])
+
+
+@njit(cache=True, inline="always")
+def ypr_from_wxyz(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``ypr_from_quat_wxyz`` of the quaternion's four components as scalars."""
+    phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     s = 2.0 * (w * y - z * x)
     s = min(1.0, max(-1.0, s))
-    out[1] = math.asin(s)
-    out[0] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    theta = math.asin(s)
+    psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return psi, theta, phi
+
+
+@njit(cache=True, inline="always")
+def ypr_trig_from_wxyz(w: float, x: float, y: float, z: float) -> tuple[
+        float, float, float, float, float, float, float]:
+    """``ypr_from_wxyz`` and the cosine and sine of pitch and roll, ``(psi, theta, phi, cos
+    theta, sin theta, cos phi, sin phi)``, for a unit quaternion (w, x, y, z).
+
+    The cosines and sines come from R's last row, ``R[2, :] = (-sin theta, cos theta sin phi,
+    cos theta cos phi)``, without further trig calls; they equal the angles' own to a few
+    rounding errors (``tests/test_trig_forms.py``). Where that row leaves roll undefined
+    (pitch of exactly +-90 deg: ``cos theta`` rounds to 0) they are the angles' own, so ``N``
+    of them is as finite as ``N_from_ypr`` of the angles."""
+    psi, theta, phi = ypr_from_wxyz(w, x, y, z)
+    a = 2.0 * (w * x + y * z)  # cos theta sin phi
+    b = 1.0 - 2.0 * (x * x + y * y)  # cos theta cos phi
+    sth = min(1.0, max(-1.0, 2.0 * (w * y - z * x)))
+    cth = math.sqrt(a * a + b * b)
+    if cth > 0.0:
+        return psi, theta, phi, cth, sth, b / cth, a / cth
+    return psi, theta, phi, math.cos(theta), sth, math.cos(phi), math.sin(phi)
 
 
 @njit(cache=True)
@@ -230,14 +260,19 @@ def R_ned_frd_e3_from_quat_wxyz(q: F64Array) -> tuple[float, float, float]:
 @njit(cache=True)
 def R_ned_frd_from_quat_wxyz_into(q: F64Array, R: F64Array) -> None:
     """``R[:, :] = R_ned_frd_from_quat_wxyz(q)`` into a given (3, 3) array, without allocating."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    R[0, 1] = 2.0 * (x * y - w * z)
-    R[1, 0] = 2.0 * (x * y + w * z)
-    R[1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    R[2, 0] = 2.0 * (x * z - w * y)
-    R[2, 1] = 2.0 * (y * z + w * x)
-    R[0, 2], R[1, 2], R[2, 2] = R_ned_frd_e3_from_quat_wxyz(q)
+    (R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1],
+     R[2, 2]) = R_ned_frd_from_wxyz(q[0], q[1], q[2], q[3])
+
+
+@njit(cache=True, inline="always")
+def R_ned_frd_from_wxyz(w: float, x: float, y: float, z: float) -> tuple[
+        float, float, float, float, float, float, float, float, float]:
+    """``R_ned_frd_from_quat_wxyz`` of the quaternion's four components as nine scalars in
+    row-major order."""
+    r02, r12, r22 = R_ned_frd_e3_from_wxyz(w, x, y, z)
+    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), r02,
+            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), r12,
+            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), r22)
 
 
 @njit(cache=True)

@@ -63,15 +63,14 @@ import numpy as np
 from numba import njit
 
 from protocols.kinematics import (
-    N_from_ypr_into,
+    N_from_trig,
     R_ned_frd_e3_from_wxyz,
-    R_ned_frd_from_quat_wxyz_into,
+    R_ned_frd_from_wxyz,
     quat_wxyz_derivative_scalars,
     quat_wxyz_from_ypr,
-    ypr_from_quat_wxyz_into,
+    ypr_trig_from_wxyz,
 )
 from protocols.layout import allocation_matrix
-from protocols.smallmat import mat3_vec_into
 from protocols.types import F64Array
 from protocols.vehicle import GRAVITY_M_S2, VehicleParams
 
@@ -99,7 +98,11 @@ _P_MAX_SPEED = 40
 _P_MIN_SPEED = 41
 _P_RATE = 42
 _P_KD = 43  # rotor drag coefficient k_d, kg/rad
-PARAM_SIZE = 44
+# Reciprocals, so that the derivative multiplies where it would divide:
+_P_INV_MASS = 44  # 1 / mass, 1/kg
+_P_INV_INERTIA = 45  # 45, 46, 47: 1 / Ix, 1 / Iy, 1 / Iz, 1/(kg m^2)
+_P_INV_TAU_MOTOR = 48  # 1 / time_constant, 1/s; 0 without motor lag
+PARAM_SIZE = 49
 
 # Per-vehicle buffer: state, then the outputs of the last step, then the mode flags.
 OUT = STATE_SIZE
@@ -121,9 +124,8 @@ _S_XS = _S_K4 + STATE_SIZE
 _S_BODY = _S_XS + STATE_SIZE
 _S_WRENCH = _S_BODY + 13
 _S_WCMD = _S_WRENCH + 4
-_S_R = _S_WCMD + 4  # (3, 3) scratch matrix, row-major (the rotation matrix, then N)
 # More outputs of the last step (after the scratch space, so the offsets above stay put):
-OUT_YPR = _S_R + 9  # +0..+2: [psi, theta, phi], rad (``ypr_from_quat_wxyz`` of the state)
+OUT_YPR = _S_WCMD + 4  # +0..+2: [psi, theta, phi], rad (``ypr_from_quat_wxyz`` of the state)
 OUT_YPR_RATE = OUT_YPR + 3  # +0..+2: d/dt ypr = N(ypr) @ omega_frd, rad/s (paper (1))
 # +0..+2: a step with a touchdown: its velocity change, NED m/s; 0 in any other step
 OUT_CONTACT_DV = OUT_YPR_RATE + 3
@@ -195,6 +197,10 @@ def pack_params(vehicle: VehicleParams, config: PlantConfig) -> F64Array:
     p[_P_MIN_SPEED] = vehicle.rotor.min_speed
     p[_P_RATE] = config.physics_rate_hz
     p[_P_KD] = vehicle.rotor.drag_coefficient
+    p[_P_INV_MASS] = 1.0 / vehicle.mass
+    p[_P_INV_INERTIA : _P_INV_INERTIA + 3] = 1.0 / np.asarray(vehicle.inertia, dtype=np.float64)
+    tau_m = vehicle.rotor.time_constant
+    p[_P_INV_TAU_MOTOR] = 1.0 / tau_m if tau_m > 0.0 else 0.0
     return p
 
 
@@ -254,7 +260,7 @@ def _vec(name: str, value: object, n: int) -> F64Array:
 # --------------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _derivative(buf: F64Array, xo: int, dxo: int, prm: F64Array) -> None:
     """Write ``dx = f(x)`` for the held rotor-speed command (``buf[_S_WCMD:]``): the state ``x``
     at ``buf[xo:xo + 17]``, ``dx`` into ``buf[dxo:dxo + 17]``, the wrench ``[u1, tau_frd]``
@@ -295,15 +301,15 @@ def _derivative(buf: F64Array, xo: int, dxo: int, prm: F64Array) -> None:
     half_rho = 0.5 * prm[_P_RHO]
 
     # (2), (3), (4): thrust along -z body, i.e. -u1 R[:, 2] in NED.
-    m = prm[_P_MASS]
-    ax = (-r02 * u1 - half_rho * prm[_P_CF] * wn * wx) / m
-    ay = (-r12 * u1 - half_rho * prm[_P_CF + 1] * wn * wy) / m
-    az = prm[_P_G] + (-r22 * u1 - half_rho * prm[_P_CF + 2] * wn * wz) / m
+    inv_m = prm[_P_INV_MASS]
+    ax = (-r02 * u1 - half_rho * prm[_P_CF] * wn * wx) * inv_m
+    ay = (-r12 * u1 - half_rho * prm[_P_CF + 1] * wn * wy) * inv_m
+    az = prm[_P_G] + (-r22 * u1 - half_rho * prm[_P_CF + 2] * wn * wz) * inv_m
     kd = prm[_P_KD]
     if kd > 0.0:
         # Rotor drag: -k_d sum(w_i) times W's part in the rotor plane (W - (r3 . W) r3).
         c = kd * (abs(buf[xo + 13]) + abs(buf[xo + 14]) + abs(buf[xo + 15])
-                  + abs(buf[xo + 16])) / m
+                  + abs(buf[xo + 16])) * inv_m
         w3 = r02 * wx + r12 * wy + r22 * wz
         ax -= c * (wx - w3 * r02)
         ay -= c * (wy - w3 * r12)
@@ -325,17 +331,18 @@ def _derivative(buf: F64Array, xo: int, dxo: int, prm: F64Array) -> None:
     ap = half_rho * prm[_P_CM] * w2 + prm[_P_DIST]
     aq = half_rho * prm[_P_CM + 1] * w2 + prm[_P_DIST + 1]
     ar = half_rho * prm[_P_CM + 2] * w2 + prm[_P_DIST + 2]
-    buf[dxo + 10] = ((iy - iz) * q * r + tx + ap) / ix
-    buf[dxo + 11] = ((iz - ix) * r * p + ty + aq) / iy
-    buf[dxo + 12] = ((ix - iy) * p * q + tz + ar) / iz
+    buf[dxo + 10] = ((iy - iz) * q * r + tx + ap) * prm[_P_INV_INERTIA]
+    buf[dxo + 11] = ((iz - ix) * r * p + ty + aq) * prm[_P_INV_INERTIA + 1]
+    buf[dxo + 12] = ((ix - iy) * p * q + tz + ar) * prm[_P_INV_INERTIA + 2]
 
-    # First-order motor lag (the speed is set directly when there is none).
-    tau_m = prm[_P_TAU_MOTOR]
+    # First-order motor lag. Without one (1/tau stored as 0) the speeds are set to the command
+    # before the substeps (``_integrate``) and stay there: their derivative is 0.
+    inv_tau = prm[_P_INV_TAU_MOTOR]
     for i in range(4):
-        buf[dxo + 13 + i] = (buf[_S_WCMD + i] - buf[xo + 13 + i]) / tau_m if tau_m > 0.0 else 0.0
+        buf[dxo + 13 + i] = (buf[_S_WCMD + i] - buf[xo + 13 + i]) * inv_tau
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _rk4_from_k1(buf: F64Array, h: float, prm: F64Array) -> None:
     """One classical RK4 step of the state ``buf[:17]`` in place, ``k1 = f(x)`` already in
     ``buf[_S_K1:]`` (the stages and the trial state in the buffer's scratch); the quaternion is
@@ -357,12 +364,11 @@ def _rk4_from_k1(buf: F64Array, h: float, prm: F64Array) -> None:
         buf[j] /= qn
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _outputs(buf: F64Array, prm: F64Array) -> None:
     """Fill the output slots of ``buf`` at its current state (rotor command in
-    ``buf[_S_WCMD:]``)."""
-    x = buf[:STATE_SIZE]
-    R = buf[_S_R : _S_R + 9].reshape((3, 3))
+    ``buf[_S_WCMD:]``). Scalars and offsets into the buffer only (no views of it, no matrix
+    in an array: a view costs a reference count update)."""
     _derivative(buf, 0, _S_K1, prm)
     buf[OUT_THRUST] = buf[_S_WRENCH]
     for j in range(3):
@@ -370,21 +376,33 @@ def _outputs(buf: F64Array, prm: F64Array) -> None:
     held = buf[MODE_ON_GROUND] != 0.0 or buf[MODE_CRASHED] != 0.0
     for j in range(3):
         buf[OUT_ACCEL_NED + j] = 0.0 if held else buf[_S_K1 + 3 + j]
-    R_ned_frd_from_quat_wxyz_into(x[6:10], R)
-    fx = buf[OUT_ACCEL_NED]
-    fy = buf[OUT_ACCEL_NED + 1]
-    fz = buf[OUT_ACCEL_NED + 2] - prm[_P_G]
-    for j in range(3):
-        buf[OUT_SPECIFIC_FORCE + j] = R[0, j] * fx + R[1, j] * fy + R[2, j] * fz
-    # Euler angles and their rates for the autopilot's ideal measurement (paper (1)); ``N @ w``
-    # in the order of numpy's matmul, so these equal ``N_from_ypr(ypr) @ omega_frd`` exactly.
-    ypr = buf[OUT_YPR : OUT_YPR + 3]
-    ypr_from_quat_wxyz_into(x[6:10], ypr)
-    N_from_ypr_into(ypr, R)  # (R is scratch from here on)
-    mat3_vec_into(R, x[10:13], buf[OUT_YPR_RATE : OUT_YPR_RATE + 3])
+    _put_specific_force(buf, buf[OUT_ACCEL_NED], buf[OUT_ACCEL_NED + 1],
+                        buf[OUT_ACCEL_NED + 2] - prm[_P_G])
+    # Euler angles and their rates for the autopilot's ideal measurement (paper (1)), N's trig
+    # from the quaternion (``ypr_trig_from_wxyz``).
+    psi, theta, phi, cth, sth, cph, sph = ypr_trig_from_wxyz(buf[6], buf[7], buf[8], buf[9])
+    buf[OUT_YPR] = psi
+    buf[OUT_YPR + 1] = theta
+    buf[OUT_YPR + 2] = phi
+    n00, n01, n02, n10, n11, n12, n20, n21, n22 = N_from_trig(cth, sth / cth, cph, sph)
+    p, q, r = buf[10], buf[11], buf[12]
+    buf[OUT_YPR_RATE] = n00 * p + n01 * q + n02 * r
+    buf[OUT_YPR_RATE + 1] = n10 * p + n11 * q + n12 * r
+    buf[OUT_YPR_RATE + 2] = n20 * p + n21 * q + n22 * r
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
+def _put_specific_force(buf: F64Array, fx: float, fy: float, fz: float) -> None:
+    """``buf[OUT_SPECIFIC_FORCE:] = R^T f`` (FRD) of ``f = (fx, fy, fz)`` (NED, m/s^2), ``R`` of
+    the state's attitude."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R_ned_frd_from_wxyz(buf[6], buf[7], buf[8],
+                                                                      buf[9])
+    buf[OUT_SPECIFIC_FORCE] = r00 * fx + r10 * fy + r20 * fz
+    buf[OUT_SPECIFIC_FORCE + 1] = r01 * fx + r11 * fy + r21 * fz
+    buf[OUT_SPECIFIC_FORCE + 2] = r02 * fx + r12 * fy + r22 * fz
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def _speed_command(cmd: F64Array, armed: bool, prm: F64Array, buf: F64Array) -> None:
     """Commanded rotor speeds, rad/s, into ``buf[_S_WCMD:]``: exactly
     ``protocols.layout.rotor_speed_from_command`` (``clip(cmd * max_speed, min_speed,
@@ -395,7 +413,7 @@ def _speed_command(cmd: F64Array, armed: bool, prm: F64Array, buf: F64Array) -> 
         buf[_S_WCMD + i] = min(max(cmd[i] * mx, mn), mx) if armed else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _integrate(buf: F64Array, n_sub: int, h: float, prm: F64Array) -> None:
     """Advance one vehicle by ``n_sub`` RK4 substeps of ``h`` s with the rotor command
     (``buf[_S_WCMD:]``) held."""
@@ -447,35 +465,24 @@ def _integrate(buf: F64Array, n_sub: int, h: float, prm: F64Array) -> None:
                     buf[13 + i] = 0.0  # a crashed vehicle's rotors stop
     _outputs(buf, prm)
     if contact:
-        dv = buf[OUT_CONTACT_DV : OUT_CONTACT_DV + 3]
+        # The step's specific force as its mean, R^T (dv / dt - g e3), R at its end.
         for j in range(3):
-            dv[j] = buf[3 + j] - dv[j]
-        _mean_specific_force(buf, dv, n_sub * h, prm[_P_G])
+            buf[OUT_CONTACT_DV + j] = buf[3 + j] - buf[OUT_CONTACT_DV + j]
+        dt_s = n_sub * h
+        _put_specific_force(buf, buf[OUT_CONTACT_DV] / dt_s, buf[OUT_CONTACT_DV + 1] / dt_s,
+                            buf[OUT_CONTACT_DV + 2] / dt_s - prm[_P_G])
     else:
         for j in range(3):
             buf[OUT_CONTACT_DV + j] = 0.0
 
 
-@njit(cache=True)
-def _mean_specific_force(buf: F64Array, dv_ned: F64Array, dt_s: float, g: float) -> None:
-    """The step's specific force as its mean, ``R^T (dv / dt - g e3)`` (FRD, m/s^2), for a
-    step of ``dt_s`` whose velocity changed by ``dv_ned`` (NED m/s), ``R`` at its end."""
-    R = buf[_S_R : _S_R + 9].reshape((3, 3))
-    R_ned_frd_from_quat_wxyz_into(buf[6:10], R)  # (``_outputs`` left N in the scratch)
-    fx = dv_ned[0] / dt_s
-    fy = dv_ned[1] / dt_s
-    fz = dv_ned[2] / dt_s - g
-    for j in range(3):
-        buf[OUT_SPECIFIC_FORCE + j] = R[0, j] * fx + R[1, j] * fy + R[2, j] * fz
-
-
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _substeps(dt_s: float, rate_hz: float) -> int:
     # A relative slack of 1e-9 keeps 0.002 s * 1000 Hz at 2 substeps despite rounding.
     return max(1, math.ceil(dt_s * rate_hz * (1.0 - 1e-9)))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step_kernel(buf: F64Array, cmd: F64Array, dt_s: float, armed: bool, prm: F64Array) -> int:
     """One control interval of one vehicle, in place: ``ceil(dt * rate)`` equal RK4 substeps.
 
@@ -493,7 +500,7 @@ def step_kernel(buf: F64Array, cmd: F64Array, dt_s: float, armed: bool, prm: F64
     return OK
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step_batch(Buf: F64Array, Cmd: F64Array, dt_s: float, armed: F64Array, P: F64Array) -> int:
     """N vehicles, one control interval, in place: ``Buf`` (N, BUF_SIZE), ``Cmd`` (N, 4),
     ``armed`` (N,) (nonzero = armed), ``P`` (N, PARAM_SIZE); vehicles may differ in parameters
@@ -512,7 +519,7 @@ def step_batch(Buf: F64Array, Cmd: F64Array, dt_s: float, armed: F64Array, P: F6
     return OK
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def refresh_outputs(buf: F64Array, prm: F64Array) -> None:
     """Fill the output slots of ``buf`` at its state without integrating (rotors as they are)."""
     for i in range(4):
