@@ -29,8 +29,12 @@ State vector (17,) float64: ``p_ned[0:3]`` m, ``v_ned[3:6]`` m/s, ``q_wxyz[6:10]
 world NED), ``omega_frd[10:13]`` rad/s, ``rotor_speed[13:17]`` rad/s.
 
 Integration: fixed-step RK4, ``n = ceil(dt * physics_rate)`` equal substeps per control interval
-with the commands held; the quaternion is renormalized after every substep. The cost of a
-substep does not depend on the flight state (resting and crashed vehicles cost no more).
+with the commands held; the quaternion is renormalized after every substep. The rotor speeds'
+ODE does not involve the body, so each substep integrates them first (the numbers RK4 of the
+whole state gives them) and keeps the rotor wrench at each of the four stages; the body's RK4
+then reads those. Without motor lag the speeds are the command, held over the step: one wrench
+serves every stage. No substep costs more than a flying one (resting and crashed vehicles cost
+less).
 
 Kernels: ``step_kernel(buf, cmd, dt, armed, prm)`` integrates one whole control interval in one
 call; ``step_batch`` does the same for N vehicles (``Buf`` (N, BUF_SIZE), ``P`` (N, PARAM_SIZE)).
@@ -116,14 +120,17 @@ MODE_ON_GROUND = OUT + 12  # 1.0 while resting on the ground
 MODE_CRASHED = OUT + 13  # 1.0 once crashed
 MODE_CRASH_CODE = OUT + 14  # CRASH_*
 _SCRATCH = OUT + 15  # kernel scratch space (RK4 stages etc.), so a step allocates nothing
-_S_K1 = _SCRATCH
-_S_K2 = _S_K1 + STATE_SIZE
-_S_K3 = _S_K2 + STATE_SIZE
-_S_K4 = _S_K3 + STATE_SIZE
-_S_XS = _S_K4 + STATE_SIZE
-_S_BODY = _S_XS + STATE_SIZE
-_S_WRENCH = _S_BODY + 13
-_S_WCMD = _S_WRENCH + 4
+_BODY = 13  # the body's part of the state: p_ned, v_ned, q_wxyz, omega_frd
+_S_K1 = _SCRATCH  # the body's RK4 stage derivatives, 13 each
+_S_K2 = _S_K1 + _BODY
+_S_K3 = _S_K2 + _BODY
+_S_K4 = _S_K3 + _BODY
+_S_XS = _S_K4 + _BODY  # the body's trial state of a stage
+_S_WSTAGE = _S_XS + _BODY  # 4 x 4: the rotor speeds at the four RK4 stages, rad/s
+_S_WRENCH = _S_WSTAGE + 16  # 4 x 5: the rotor wrench at each stage (_WRENCH_*)
+_S_WCMD = _S_WRENCH + 20  # the held rotor-speed command, rad/s
+# A wrench slot: [u1, tau_frd] = B @ (k_f w_i^2) (N, N m), then sum |w_i| (rad/s, rotor drag's).
+_WRENCH_SIZE = 5
 # More outputs of the last step (after the scratch space, so the offsets above stay put):
 OUT_YPR = _S_WCMD + 4  # +0..+2: [psi, theta, phi], rad (``ypr_from_quat_wxyz`` of the state)
 OUT_YPR_RATE = OUT_YPR + 3  # +0..+2: d/dt ypr = N(ypr) @ omega_frd, rad/s (paper (1))
@@ -261,11 +268,57 @@ def _vec(name: str, value: object, n: int) -> F64Array:
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _derivative(buf: F64Array, xo: int, dxo: int, prm: F64Array) -> None:
-    """Write ``dx = f(x)`` for the held rotor-speed command (``buf[_S_WCMD:]``): the state ``x``
-    at ``buf[xo:xo + 17]``, ``dx`` into ``buf[dxo:dxo + 17]``, the wrench ``[u1, tau_frd]``
-    into ``buf[_S_WRENCH:]``. Offsets into the one buffer, not views of it: a view costs a
-    reference count update on the buffer, and this runs four times per substep."""
+def _rotor_wrench(buf: F64Array, so: int, wo: int, prm: F64Array) -> None:
+    """The wrench slot ``buf[wo:wo + 5]`` of the rotor speeds ``buf[so:so + 4]``: rotor thrusts
+    ``T_i = k_f w_i^2 -> [u1, tau_x, tau_y, tau_z] = B @ T`` (protocols.layout), summed rotor by
+    rotor in scalars, then ``sum |w_i|``."""
+    kf = prm[_P_KF]
+    u1 = tx = ty = tz = 0.0
+    for i in range(4):
+        t_i = kf * buf[so + i] * buf[so + i]
+        u1 += prm[_P_B + i] * t_i
+        tx += prm[_P_B + 4 + i] * t_i
+        ty += prm[_P_B + 8 + i] * t_i
+        tz += prm[_P_B + 12 + i] * t_i
+    buf[wo] = u1
+    buf[wo + 1] = tx
+    buf[wo + 2] = ty
+    buf[wo + 3] = tz
+    buf[wo + 4] = abs(buf[so]) + abs(buf[so + 1]) + abs(buf[so + 2]) + abs(buf[so + 3])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _rotor_rk4(buf: F64Array, h: float, prm: F64Array) -> None:
+    """One classical RK4 substep of ``h`` s of the rotor speeds ``buf[13:17]`` (first-order lag
+    toward the held command ``buf[_S_WCMD:]``) in place, the wrench at each of its four stages
+    into the wrench slots 0..3. The rotors' ODE does not involve the body, so these are the
+    numbers RK4 of the whole state gives them."""
+    inv_tau = prm[_P_INV_TAU_MOTOR]
+    for i in range(4):
+        w = buf[13 + i]
+        c = buf[_S_WCMD + i]
+        k1 = (c - w) * inv_tau
+        w2 = w + 0.5 * h * k1
+        k2 = (c - w2) * inv_tau
+        w3 = w + 0.5 * h * k2
+        k3 = (c - w3) * inv_tau
+        w4 = w + h * k3
+        k4 = (c - w4) * inv_tau
+        buf[_S_WSTAGE + i] = w
+        buf[_S_WSTAGE + 4 + i] = w2
+        buf[_S_WSTAGE + 8 + i] = w3
+        buf[_S_WSTAGE + 12 + i] = w4
+        buf[13 + i] = w + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    for st in range(4):
+        _rotor_wrench(buf, _S_WSTAGE + 4 * st, _S_WRENCH + _WRENCH_SIZE * st, prm)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _body_derivative(buf: F64Array, xo: int, dxo: int, wo: int, prm: F64Array) -> None:
+    """Write the body's ``dx = f(x)``: the state ``x`` at ``buf[xo:xo + 13]`` (p_ned, v_ned,
+    q_wxyz, omega_frd), the rotor wrench in the slot ``buf[wo:wo + 5]``, ``dx`` into
+    ``buf[dxo:dxo + 13]``. Offsets into the one buffer, not views of it: a view costs a
+    reference count update on the buffer, and this runs nine times per step."""
     # Thrust direction: third column of R for the normalized quaternion (RK4 stages are slightly
     # off the unit sphere). Off the diagonal's constant 1, every entry of R is quadratic in q,
     # so R(q/|q|)[:, 2] = (R(q)[:, 2] - e3) / |q|^2 + e3 (no normalized copy needed).
@@ -275,21 +328,7 @@ def _derivative(buf: F64Array, xo: int, dxo: int, prm: F64Array) -> None:
     r02 = R02 * inv_n2
     r12 = R12 * inv_n2
     r22 = (R22 - 1.0) * inv_n2 + 1.0
-
-    # Rotor thrusts T_i = k_f w_i^2 -> [u1, tau_x, tau_y, tau_z] = B @ T (protocols.layout),
-    # summed rotor by rotor in scalars.
-    kf = prm[_P_KF]
-    u1 = tx = ty = tz = 0.0
-    for i in range(4):
-        t_i = kf * buf[xo + 13 + i] * buf[xo + 13 + i]
-        u1 += prm[_P_B + i] * t_i
-        tx += prm[_P_B + 4 + i] * t_i
-        ty += prm[_P_B + 8 + i] * t_i
-        tz += prm[_P_B + 12 + i] * t_i
-    buf[_S_WRENCH] = u1
-    buf[_S_WRENCH + 1] = tx
-    buf[_S_WRENCH + 2] = ty
-    buf[_S_WRENCH + 3] = tz
+    u1, tx, ty, tz = buf[wo], buf[wo + 1], buf[wo + 2], buf[wo + 3]
 
     # Aerodynamics from the air-relative velocity W = v - wind.
     vx, vy, vz = buf[xo + 3], buf[xo + 4], buf[xo + 5]
@@ -308,8 +347,7 @@ def _derivative(buf: F64Array, xo: int, dxo: int, prm: F64Array) -> None:
     kd = prm[_P_KD]
     if kd > 0.0:
         # Rotor drag: -k_d sum(w_i) times W's part in the rotor plane (W - (r3 . W) r3).
-        c = kd * (abs(buf[xo + 13]) + abs(buf[xo + 14]) + abs(buf[xo + 15])
-                  + abs(buf[xo + 16])) * inv_m
+        c = kd * buf[wo + 4] * inv_m
         w3 = r02 * wx + r12 * wy + r22 * wz
         ax -= c * (wx - w3 * r02)
         ay -= c * (wy - w3 * r12)
@@ -335,28 +373,23 @@ def _derivative(buf: F64Array, xo: int, dxo: int, prm: F64Array) -> None:
     buf[dxo + 11] = ((iz - ix) * r * p + ty + aq) * prm[_P_INV_INERTIA + 1]
     buf[dxo + 12] = ((ix - iy) * p * q + tz + ar) * prm[_P_INV_INERTIA + 2]
 
-    # First-order motor lag. Without one (1/tau stored as 0) the speeds are set to the command
-    # before the substeps (``_integrate``) and stay there: their derivative is 0.
-    inv_tau = prm[_P_INV_TAU_MOTOR]
-    for i in range(4):
-        buf[dxo + 13 + i] = (buf[_S_WCMD + i] - buf[xo + 13 + i]) * inv_tau
-
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _rk4_from_k1(buf: F64Array, h: float, prm: F64Array) -> None:
-    """One classical RK4 step of the state ``buf[:17]`` in place, ``k1 = f(x)`` already in
-    ``buf[_S_K1:]`` (the stages and the trial state in the buffer's scratch); the quaternion is
-    renormalized afterwards."""
-    for j in range(STATE_SIZE):
+def _body_rk4_from_k1(buf: F64Array, h: float, ws: int, prm: F64Array) -> None:
+    """One classical RK4 step of the body's state ``buf[:13]`` in place, ``k1 = f(x)`` already
+    in ``buf[_S_K1:]`` (the stages and the trial state in the buffer's scratch), stage ``s``
+    with the wrench slot ``_S_WRENCH + ws * s`` (``ws`` 0: one wrench for all); the quaternion
+    is renormalized afterwards."""
+    for j in range(_BODY):
         buf[_S_XS + j] = buf[j] + 0.5 * h * buf[_S_K1 + j]
-    _derivative(buf, _S_XS, _S_K2, prm)
-    for j in range(STATE_SIZE):
+    _body_derivative(buf, _S_XS, _S_K2, _S_WRENCH + ws, prm)
+    for j in range(_BODY):
         buf[_S_XS + j] = buf[j] + 0.5 * h * buf[_S_K2 + j]
-    _derivative(buf, _S_XS, _S_K3, prm)
-    for j in range(STATE_SIZE):
+    _body_derivative(buf, _S_XS, _S_K3, _S_WRENCH + 2 * ws, prm)
+    for j in range(_BODY):
         buf[_S_XS + j] = buf[j] + h * buf[_S_K3 + j]
-    _derivative(buf, _S_XS, _S_K4, prm)
-    for j in range(STATE_SIZE):
+    _body_derivative(buf, _S_XS, _S_K4, _S_WRENCH + 3 * ws, prm)
+    for j in range(_BODY):
         buf[j] += h / 6.0 * (buf[_S_K1 + j] + 2.0 * buf[_S_K2 + j] + 2.0 * buf[_S_K3 + j]
                              + buf[_S_K4 + j])
     qn = math.sqrt(buf[6] ** 2 + buf[7] ** 2 + buf[8] ** 2 + buf[9] ** 2)
@@ -369,7 +402,8 @@ def _outputs(buf: F64Array, prm: F64Array) -> None:
     """Fill the output slots of ``buf`` at its current state (rotor command in
     ``buf[_S_WCMD:]``). Scalars and offsets into the buffer only (no views of it, no matrix
     in an array: a view costs a reference count update)."""
-    _derivative(buf, 0, _S_K1, prm)
+    _rotor_wrench(buf, 13, _S_WRENCH, prm)
+    _body_derivative(buf, 0, _S_K1, _S_WRENCH, prm)
     buf[OUT_THRUST] = buf[_S_WRENCH]
     for j in range(3):
         buf[OUT_TORQUE + j] = buf[_S_WRENCH + 1 + j]
@@ -416,31 +450,33 @@ def _speed_command(cmd: F64Array, armed: bool, prm: F64Array, buf: F64Array) -> 
 @njit(cache=True, error_model="numpy")
 def _integrate(buf: F64Array, n_sub: int, h: float, prm: F64Array) -> None:
     """Advance one vehicle by ``n_sub`` RK4 substeps of ``h`` s with the rotor command
-    (``buf[_S_WCMD:]``) held."""
+    (``buf[_S_WCMD:]``) held: per substep the rotor speeds' RK4 (their ODE does not involve the
+    body) with its stages' wrenches, then the body's RK4 driven by them. Without motor lag the
+    speeds are the command, held over the step, and one wrench serves every stage."""
     ground = prm[_P_GROUND] != 0.0
     gz = prm[_P_GROUND_Z]
-    if buf[MODE_CRASHED] == 0.0 and prm[_P_TAU_MOTOR] <= 0.0:
-        for i in range(4):
-            buf[13 + i] = buf[_S_WCMD + i]  # no motor lag: the rotors follow the command at once
+    lag = prm[_P_INV_TAU_MOTOR] > 0.0
+    if not lag:
+        if buf[MODE_CRASHED] == 0.0:
+            for i in range(4):
+                buf[13 + i] = buf[_S_WCMD + i]  # the rotors follow the command at once
+        _rotor_wrench(buf, 13, _S_WRENCH, prm)
+    ws = _WRENCH_SIZE if lag else 0
     for j in range(3):
         buf[OUT_CONTACT_DV + j] = buf[3 + j]  # (the step's initial velocity until its end)
     contact = False
     for _ in range(n_sub):
         if buf[MODE_CRASHED] != 0.0:
             break
-        _derivative(buf, 0, _S_K1, prm)
+        if lag:
+            _rotor_rk4(buf, h, prm)
+        _body_derivative(buf, 0, _S_K1, _S_WRENCH, prm)
         if buf[MODE_ON_GROUND] != 0.0:
             if buf[_S_K1 + 5] < 0.0:
                 buf[MODE_ON_GROUND] = 0.0  # net force points up: lift off in this substep
             else:
-                # Resting: the ground holds the body; only the rotor speeds evolve.
-                for j in range(13):
-                    buf[_S_BODY + j] = buf[j]
-                _rk4_from_k1(buf, h, prm)
-                for j in range(13):
-                    buf[j] = buf[_S_BODY + j]
-                continue
-        _rk4_from_k1(buf, h, prm)
+                continue  # resting: the ground holds the body; only the rotor speeds evolve
+        _body_rk4_from_k1(buf, h, ws, prm)
         # Touchdown: the substep ended on or below the ground plane (moving down onto it).
         if ground and (buf[2] > gz or (buf[2] == gz and buf[5] >= 0.0)):
             vz = buf[5]
