@@ -233,6 +233,36 @@ def test_motor_lag_reaches_63_percent_at_one_time_constant() -> None:
     np.testing.assert_allclose(plant.rotor_speed_rad_s, target * math.exp(-1.0), rtol=1e-6)
 
 
+def test_motor_lag_step_is_rk4_of_the_whole_state() -> None:
+    """The plant integrates the rotor speeds first and the body with each RK4 stage's wrench:
+    the same numbers as classical RK4 of the coupled state (here a level climb: z, v_z and the
+    four equal rotor speeds, written out below). A body that saw the first stage's wrench in
+    all four would climb at half the rate after this step."""
+    v = replace(X500_NO_ROTOR_DRAG, aero=AeroParams(air_density=1.225))
+    tau, kf, m = v.rotor.time_constant, v.rotor.thrust_coefficient, v.mass
+    w0 = hover_speed(v)
+    plant = Plant(v, AIR, p_ned=(0, 0, -10), rotor_speed_rad_s=[w0] * 4)
+    cmd = np.full(4, 0.8)
+    c = 0.8 * v.rotor.max_speed
+
+    def f(x: np.ndarray) -> np.ndarray:  # (z, v_z, w): level attitude, no aerodynamics
+        return np.array([x[1], G - 4.0 * kf * x[2] * x[2] / m, (c - x[2]) / tau])
+
+    x = np.array([-10.0, 0.0, w0])
+    h = DT / 2  # two substeps at 1 kHz
+    for _ in range(2):
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    plant.step(cmd, DT)
+    np.testing.assert_allclose(plant.rotor_speed_rad_s, x[2], rtol=1e-14)
+    assert plant.v_ned[2] == pytest.approx(x[1], rel=1e-12, abs=1e-15)
+    assert plant.p_ned[2] == pytest.approx(x[0], rel=1e-14)
+    assert plant.v_ned[2] < -1e-4  # (the climb is under way)
+
+
 # --- aerodynamics and disturbances ------------------------------------------------------------
 
 

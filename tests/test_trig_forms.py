@@ -1,6 +1,7 @@
 """The kernels' shortcuts give the numbers of the forms they stand for, bit for bit: ``wrap_pi``
 without its ``fmod`` call in range, the ``*_from_trig_into`` forms of one attitude's trig, the
-flat 4x4 product of the mixer's workspace."""
+scalar forms of R and the Euler angles, the flat 4x4 product of the mixer's workspace; and the
+pitch/roll trig taken from a quaternion's R row equals the angles' own to rounding."""
 
 from __future__ import annotations
 
@@ -10,13 +11,19 @@ import numpy as np
 
 from autopilot.control.model import K_vector, M_matrix
 from protocols.kinematics import (
+    N_from_trig,
     N_from_trig_into,
     N_from_ypr,
+    R_ned_frd_from_quat_wxyz,
+    R_ned_frd_from_wxyz,
     W_dot_from_trig_into,
     W_dot_from_ypr,
     W_from_trig_into,
     W_from_ypr,
+    quat_wxyz_from_ypr,
     wrap_pi,
+    ypr_from_quat_wxyz,
+    ypr_trig_from_wxyz,
 )
 from protocols.smallmat import mat4_flat_vec_into
 
@@ -64,3 +71,34 @@ def test_flat_4x4_product_is_the_matmul() -> None:
         x = rng.normal(size=4)
         mat4_flat_vec_into(M.reshape(16), x, out)
         assert np.array_equal(out, M @ x)
+
+
+def test_quaternion_scalar_forms_and_the_trig_of_R_last_row() -> None:
+    rng = np.random.default_rng(6)
+    for _ in range(200):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        w, x, y, z = (float(c) for c in q)
+        assert np.array_equal(np.array(R_ned_frd_from_wxyz(w, x, y, z)).reshape(3, 3),
+                              R_ned_frd_from_quat_wxyz(q))
+        psi, theta, phi, cth, sth, cph, sph = ypr_trig_from_wxyz(w, x, y, z)
+        assert np.array_equal([psi, theta, phi], ypr_from_quat_wxyz(q))
+        np.testing.assert_allclose([cth, sth, cph, sph], [math.cos(theta), math.sin(theta),
+                                                          math.cos(phi), math.sin(phi)],
+                                   rtol=0.0, atol=1e-14)
+        if cth > 1e-3:  # (N's entries grow as 1 / cos theta; so does their rounding)
+            n = np.array(N_from_trig(cth, sth / cth, cph, sph)).reshape(3, 3)
+            np.testing.assert_allclose(n, N_from_ypr(np.array([psi, theta, phi])),
+                                       rtol=1e-12, atol=1e-12)
+
+
+def test_trig_of_R_last_row_at_exactly_90_degrees_pitch_is_the_angles_own() -> None:
+    # q = (1, 1, 1, -1) / 2: R's last row is (-1, 0, 0) exactly, roll undefined (atan2(0, 0)).
+    psi, theta, phi, cth, sth, cph, sph = ypr_trig_from_wxyz(0.5, 0.5, 0.5, -0.5)
+    assert theta == math.pi / 2 and sth == 1.0
+    assert (cth, cph, sph) == (math.cos(theta), math.cos(phi), math.sin(phi))
+    assert np.all(np.isfinite(N_from_trig(cth, sth / cth, cph, sph)))
+    # Next to it (pitch 90 deg from the angles, rounded): the R row gives a nonzero cos theta.
+    q = quat_wxyz_from_ypr(np.array([0.3, math.pi / 2, -0.2]))
+    _, _, _, cth, sth, _, _ = ypr_trig_from_wxyz(*(float(c) for c in q))
+    assert 0.0 < cth < 1e-7 and np.isfinite(sth / cth)
