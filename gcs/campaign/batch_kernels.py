@@ -188,7 +188,7 @@ def fly_one(i: int, f: Fleet, out: Tally, tr: Trace, ix: TelIndex) -> None:
         if buf[MODE_CRASHED] != 0.0:
             status = CRASHED
             break
-        if not _finite(buf[:STATE_SIZE]):
+        if not _finite(buf, STATE_SIZE):
             status = NONFINITE
             break
     _give_back(i, o, f, out)
@@ -260,8 +260,10 @@ def _give_back(i: int, o: _Own, f: Fleet, out: Tally) -> None:
 
 
 @njit(cache=True)
-def _finite(x: F64Array) -> bool:
-    for j in range(x.shape[0]):  # noqa: SIM110 (a plain loop compiles to a plain loop)
+def _finite(x: F64Array, n: int) -> bool:
+    """Whether ``x[:n]`` is all finite (a count, not a slice: a view of the buffer would cost
+    a reference count update per tick)."""
+    for j in range(n):  # noqa: SIM110 (a plain loop compiles to a plain loop)
         if not math.isfinite(x[j]):
             return False
     return True
