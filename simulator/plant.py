@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -119,18 +120,10 @@ OUT_IMPACT_TILT = OUT + 11  # tilt at the crash touchdown, rad
 MODE_ON_GROUND = OUT + 12  # 1.0 while resting on the ground
 MODE_CRASHED = OUT + 13  # 1.0 once crashed
 MODE_CRASH_CODE = OUT + 14  # CRASH_*
-_SCRATCH = OUT + 15  # kernel scratch space (RK4 stages etc.), so a step allocates nothing
-_BODY = 13  # the body's part of the state: p_ned, v_ned, q_wxyz, omega_frd
-_S_K1 = _SCRATCH  # the body's RK4 stage derivatives, 13 each
-_S_K2 = _S_K1 + _BODY
-_S_K3 = _S_K2 + _BODY
-_S_K4 = _S_K3 + _BODY
-_S_XS = _S_K4 + _BODY  # the body's trial state of a stage
-_S_WSTAGE = _S_XS + _BODY  # 4 x 4: the rotor speeds at the four RK4 stages, rad/s
-_S_WRENCH = _S_WSTAGE + 16  # 4 x 5: the rotor wrench at each stage (_WRENCH_*)
-_S_WCMD = _S_WRENCH + 20  # the held rotor-speed command, rad/s
-# A wrench slot: [u1, tau_frd] = B @ (k_f w_i^2) (N, N m), then sum |w_i| (rad/s, rotor drag's).
-_WRENCH_SIZE = 5
+_SCRATCH = OUT + 15  # kernel scratch space (the rotor command etc.), so a step allocates nothing
+# (_SCRATCH + 0..64: unused, kept so that the offsets after them stay put)
+_S_WSTAGE = _SCRATCH + 65  # 4 x 4: the rotor speeds at the four RK4 stages (motor lag), rad/s
+_S_WCMD = _S_WSTAGE + 36  # the held rotor-speed command, rad/s (+16..35: unused)
 # More outputs of the last step (after the scratch space, so the offsets above stay put):
 OUT_YPR = _S_WCMD + 4  # +0..+2: [psi, theta, phi], rad (``ypr_from_quat_wxyz`` of the state)
 OUT_YPR_RATE = OUT_YPR + 3  # +0..+2: d/dt ypr = N(ypr) @ omega_frd, rad/s (paper (1))
@@ -267,11 +260,61 @@ def _vec(name: str, value: object, n: int) -> F64Array:
 # --------------------------------------------------------------------------------------------
 
 
+Body = tuple[float, float, float, float, float, float, float, float, float, float, float, float,
+             float]
+"""The body's part of the state as 13 scalars: p_ned, v_ned, q_wxyz, omega_frd."""
+Wrench = tuple[float, float, float, float, float]
+"""A rotor wrench: ``[u1, tau_frd] = B @ (k_f w_i^2)`` (N, N m), then ``sum |w_i|`` (rad/s,
+rotor drag's)."""
+
+
+class _Consts(NamedTuple):
+    """The body derivative's constants of one vehicle, read from ``prm`` once per step: the
+    kernels keep them in registers (read from the array, each would be loaded again after every
+    write to the buffer, which the compiler cannot tell apart from ``prm``)."""
+
+    g: float  # m/s^2
+    inv_mass: float  # 1/kg
+    kd: float  # rotor drag coefficient, kg/rad
+    wind_n: float  # wind, NED, m/s
+    wind_e: float
+    wind_d: float
+    hcf_n: float  # 1/2 rho C_i of the aerodynamic force (world axes), kg/m
+    hcf_e: float
+    hcf_d: float
+    hcm_x: float  # 1/2 rho C_j of the aerodynamic moment (body axes), kg
+    hcm_y: float
+    hcm_z: float
+    dist_x: float  # disturbance moment, FRD, N m
+    dist_y: float
+    dist_z: float
+    iyz: float  # Iy - Iz, kg m^2
+    izx: float  # Iz - Ix
+    ixy: float  # Ix - Iy
+    inv_ix: float  # 1 / Ix, 1/(kg m^2)
+    inv_iy: float
+    inv_iz: float
+
+
 @njit(cache=True, inline="always", error_model="numpy")
-def _rotor_wrench(buf: F64Array, so: int, wo: int, prm: F64Array) -> None:
-    """The wrench slot ``buf[wo:wo + 5]`` of the rotor speeds ``buf[so:so + 4]``: rotor thrusts
-    ``T_i = k_f w_i^2 -> [u1, tau_x, tau_y, tau_z] = B @ T`` (protocols.layout), summed rotor by
-    rotor in scalars, then ``sum |w_i|``."""
+def _consts(prm: F64Array) -> _Consts:
+    """``_Consts`` of the packed parameters ``prm``."""
+    half_rho = 0.5 * prm[_P_RHO]
+    ix, iy, iz = prm[_P_INERTIA], prm[_P_INERTIA + 1], prm[_P_INERTIA + 2]
+    return _Consts(prm[_P_G], prm[_P_INV_MASS], prm[_P_KD],
+                   prm[_P_WIND], prm[_P_WIND + 1], prm[_P_WIND + 2],
+                   half_rho * prm[_P_CF], half_rho * prm[_P_CF + 1], half_rho * prm[_P_CF + 2],
+                   half_rho * prm[_P_CM], half_rho * prm[_P_CM + 1], half_rho * prm[_P_CM + 2],
+                   prm[_P_DIST], prm[_P_DIST + 1], prm[_P_DIST + 2],
+                   iy - iz, iz - ix, ix - iy,
+                   prm[_P_INV_INERTIA], prm[_P_INV_INERTIA + 1], prm[_P_INV_INERTIA + 2])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _rotor_wrench(buf: F64Array, so: int, prm: F64Array) -> Wrench:
+    """The wrench of the rotor speeds ``buf[so:so + 4]``: rotor thrusts ``T_i = k_f w_i^2 ->
+    [u1, tau_x, tau_y, tau_z] = B @ T`` (protocols.layout), summed rotor by rotor, then
+    ``sum |w_i|``."""
     kf = prm[_P_KF]
     u1 = tx = ty = tz = 0.0
     for i in range(4):
@@ -280,19 +323,16 @@ def _rotor_wrench(buf: F64Array, so: int, wo: int, prm: F64Array) -> None:
         tx += prm[_P_B + 4 + i] * t_i
         ty += prm[_P_B + 8 + i] * t_i
         tz += prm[_P_B + 12 + i] * t_i
-    buf[wo] = u1
-    buf[wo + 1] = tx
-    buf[wo + 2] = ty
-    buf[wo + 3] = tz
-    buf[wo + 4] = abs(buf[so]) + abs(buf[so + 1]) + abs(buf[so + 2]) + abs(buf[so + 3])
+    return (u1, tx, ty, tz,
+            abs(buf[so]) + abs(buf[so + 1]) + abs(buf[so + 2]) + abs(buf[so + 3]))
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _rotor_rk4(buf: F64Array, h: float, prm: F64Array) -> None:
+def _rotor_rk4(buf: F64Array, h: float, prm: F64Array) -> tuple[Wrench, Wrench, Wrench, Wrench]:
     """One classical RK4 substep of ``h`` s of the rotor speeds ``buf[13:17]`` (first-order lag
-    toward the held command ``buf[_S_WCMD:]``) in place, the wrench at each of its four stages
-    into the wrench slots 0..3. The rotors' ODE does not involve the body, so these are the
-    numbers RK4 of the whole state gives them."""
+    toward the held command ``buf[_S_WCMD:]``) in place; returns the wrench at each of its four
+    stages. The rotors' ODE does not involve the body, so these are the numbers RK4 of the
+    whole state gives them."""
     inv_tau = prm[_P_INV_TAU_MOTOR]
     for i in range(4):
         w = buf[13 + i]
@@ -309,107 +349,126 @@ def _rotor_rk4(buf: F64Array, h: float, prm: F64Array) -> None:
         buf[_S_WSTAGE + 8 + i] = w3
         buf[_S_WSTAGE + 12 + i] = w4
         buf[13 + i] = w + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    for st in range(4):
-        _rotor_wrench(buf, _S_WSTAGE + 4 * st, _S_WRENCH + _WRENCH_SIZE * st, prm)
+    return (_rotor_wrench(buf, _S_WSTAGE, prm), _rotor_wrench(buf, _S_WSTAGE + 4, prm),
+            _rotor_wrench(buf, _S_WSTAGE + 8, prm), _rotor_wrench(buf, _S_WSTAGE + 12, prm))
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _body_derivative(buf: F64Array, xo: int, dxo: int, wo: int, prm: F64Array) -> None:
-    """Write the body's ``dx = f(x)``: the state ``x`` at ``buf[xo:xo + 13]`` (p_ned, v_ned,
-    q_wxyz, omega_frd), the rotor wrench in the slot ``buf[wo:wo + 5]``, ``dx`` into
-    ``buf[dxo:dxo + 13]``. Offsets into the one buffer, not views of it: a view costs a
-    reference count update on the buffer, and this runs nine times per step."""
+def _body_of(buf: F64Array) -> Body:
+    """The body's state ``buf[:13]`` as scalars."""
+    return (buf[0], buf[1], buf[2], buf[3], buf[4], buf[5], buf[6], buf[7], buf[8], buf[9],
+            buf[10], buf[11], buf[12])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _put_body(buf: F64Array, x: Body) -> None:
+    """``buf[:13] = x``."""
+    (buf[0], buf[1], buf[2], buf[3], buf[4], buf[5], buf[6], buf[7], buf[8], buf[9], buf[10],
+     buf[11], buf[12]) = x
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _axpy(x: Body, a: float, k: Body) -> Body:
+    """``x + a k``, entry by entry."""
+    return (x[0] + a * k[0], x[1] + a * k[1], x[2] + a * k[2], x[3] + a * k[3],
+            x[4] + a * k[4], x[5] + a * k[5], x[6] + a * k[6], x[7] + a * k[7],
+            x[8] + a * k[8], x[9] + a * k[9], x[10] + a * k[10], x[11] + a * k[11],
+            x[12] + a * k[12])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _rk4_slope(k1: Body, k2: Body, k3: Body, k4: Body) -> Body:
+    """``k1 + 2 k2 + 2 k3 + k4``, entry by entry (RK4's weighted slope, times 6)."""
+    return (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0], k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1],
+            k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2], k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3],
+            k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4], k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5],
+            k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6], k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7],
+            k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8], k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9],
+            k1[10] + 2.0 * k2[10] + 2.0 * k3[10] + k4[10],
+            k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11],
+            k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _body_derivative(x: Body, wr: Wrench, c: _Consts) -> Body:
+    """The body's ``dx = f(x)`` of its state ``x`` (p_ned, v_ned, q_wxyz, omega_frd) and the
+    rotor wrench ``wr``. Scalars in, scalars out: the RK4 stages stay in registers (a stage in
+    an array is 13 stores and 26 loads, and this runs nine times per step)."""
     # Thrust direction: third column of R for the normalized quaternion (RK4 stages are slightly
     # off the unit sphere). Off the diagonal's constant 1, every entry of R is quadratic in q,
     # so R(q/|q|)[:, 2] = (R(q)[:, 2] - e3) / |q|^2 + e3 (no normalized copy needed).
-    qw, qx, qy, qz = buf[xo + 6], buf[xo + 7], buf[xo + 8], buf[xo + 9]
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
     R02, R12, R22 = R_ned_frd_e3_from_wxyz(qw, qx, qy, qz)
     inv_n2 = 1.0 / (qw ** 2 + qx ** 2 + qy ** 2 + qz ** 2)
     r02 = R02 * inv_n2
     r12 = R12 * inv_n2
     r22 = (R22 - 1.0) * inv_n2 + 1.0
-    u1, tx, ty, tz = buf[wo], buf[wo + 1], buf[wo + 2], buf[wo + 3]
+    u1, tx, ty, tz, w_sum = wr
 
     # Aerodynamics from the air-relative velocity W = v - wind.
-    vx, vy, vz = buf[xo + 3], buf[xo + 4], buf[xo + 5]
-    wx = vx - prm[_P_WIND]
-    wy = vy - prm[_P_WIND + 1]
-    wz = vz - prm[_P_WIND + 2]
+    vx, vy, vz = x[3], x[4], x[5]
+    wx = vx - c.wind_n
+    wy = vy - c.wind_e
+    wz = vz - c.wind_d
     w2 = wx * wx + wy * wy + wz * wz
     wn = math.sqrt(w2)
-    half_rho = 0.5 * prm[_P_RHO]
 
     # (2), (3), (4): thrust along -z body, i.e. -u1 R[:, 2] in NED.
-    inv_m = prm[_P_INV_MASS]
-    ax = (-r02 * u1 - half_rho * prm[_P_CF] * wn * wx) * inv_m
-    ay = (-r12 * u1 - half_rho * prm[_P_CF + 1] * wn * wy) * inv_m
-    az = prm[_P_G] + (-r22 * u1 - half_rho * prm[_P_CF + 2] * wn * wz) * inv_m
-    kd = prm[_P_KD]
-    if kd > 0.0:
+    inv_m = c.inv_mass
+    ax = (-r02 * u1 - c.hcf_n * wn * wx) * inv_m
+    ay = (-r12 * u1 - c.hcf_e * wn * wy) * inv_m
+    az = c.g + (-r22 * u1 - c.hcf_d * wn * wz) * inv_m
+    if c.kd > 0.0:
         # Rotor drag: -k_d sum(w_i) times W's part in the rotor plane (W - (r3 . W) r3).
-        c = kd * buf[wo + 4] * inv_m
+        cd = c.kd * w_sum * inv_m
         w3 = r02 * wx + r12 * wy + r22 * wz
-        ax -= c * (wx - w3 * r02)
-        ay -= c * (wy - w3 * r12)
-        az -= c * (wz - w3 * r22)
-    buf[dxo] = vx
-    buf[dxo + 1] = vy
-    buf[dxo + 2] = vz
-    buf[dxo + 3] = ax
-    buf[dxo + 4] = ay
-    buf[dxo + 5] = az
+        ax -= cd * (wx - w3 * r02)
+        ay -= cd * (wy - w3 * r12)
+        az -= cd * (wz - w3 * r22)
 
     # (1) in quaternion form.
-    p, q, r = buf[xo + 10], buf[xo + 11], buf[xo + 12]
-    buf[dxo + 6], buf[dxo + 7], buf[dxo + 8], buf[dxo + 9] = quat_wxyz_derivative_scalars(
-        qw, qx, qy, qz, p, q, r)
+    p, q, r = x[10], x[11], x[12]
+    dqw, dqx, dqy, dqz = quat_wxyz_derivative_scalars(qw, qx, qy, qz, p, q, r)
 
     # (3): J omega_dot = -omega x (J omega) + tau, written out for diagonal J.
-    ix, iy, iz = prm[_P_INERTIA], prm[_P_INERTIA + 1], prm[_P_INERTIA + 2]
-    ap = half_rho * prm[_P_CM] * w2 + prm[_P_DIST]
-    aq = half_rho * prm[_P_CM + 1] * w2 + prm[_P_DIST + 1]
-    ar = half_rho * prm[_P_CM + 2] * w2 + prm[_P_DIST + 2]
-    buf[dxo + 10] = ((iy - iz) * q * r + tx + ap) * prm[_P_INV_INERTIA]
-    buf[dxo + 11] = ((iz - ix) * r * p + ty + aq) * prm[_P_INV_INERTIA + 1]
-    buf[dxo + 12] = ((ix - iy) * p * q + tz + ar) * prm[_P_INV_INERTIA + 2]
+    ap = c.hcm_x * w2 + c.dist_x
+    aq = c.hcm_y * w2 + c.dist_y
+    ar = c.hcm_z * w2 + c.dist_z
+    return (vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz,
+            (c.iyz * q * r + tx + ap) * c.inv_ix,
+            (c.izx * r * p + ty + aq) * c.inv_iy,
+            (c.ixy * p * q + tz + ar) * c.inv_iz)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _body_rk4_from_k1(buf: F64Array, h: float, ws: int, prm: F64Array) -> None:
-    """One classical RK4 step of the body's state ``buf[:13]`` in place, ``k1 = f(x)`` already
-    in ``buf[_S_K1:]`` (the stages and the trial state in the buffer's scratch), stage ``s``
-    with the wrench slot ``_S_WRENCH + ws * s`` (``ws`` 0: one wrench for all); the quaternion
-    is renormalized afterwards."""
-    for j in range(_BODY):
-        buf[_S_XS + j] = buf[j] + 0.5 * h * buf[_S_K1 + j]
-    _body_derivative(buf, _S_XS, _S_K2, _S_WRENCH + ws, prm)
-    for j in range(_BODY):
-        buf[_S_XS + j] = buf[j] + 0.5 * h * buf[_S_K2 + j]
-    _body_derivative(buf, _S_XS, _S_K3, _S_WRENCH + 2 * ws, prm)
-    for j in range(_BODY):
-        buf[_S_XS + j] = buf[j] + h * buf[_S_K3 + j]
-    _body_derivative(buf, _S_XS, _S_K4, _S_WRENCH + 3 * ws, prm)
-    for j in range(_BODY):
-        buf[j] += h / 6.0 * (buf[_S_K1 + j] + 2.0 * buf[_S_K2 + j] + 2.0 * buf[_S_K3 + j]
-                             + buf[_S_K4 + j])
-    qn = math.sqrt(buf[6] ** 2 + buf[7] ** 2 + buf[8] ** 2 + buf[9] ** 2)
-    for j in range(6, 10):
-        buf[j] /= qn
+def _body_rk4(x: Body, k1: Body, h: float, w2: Wrench, w3: Wrench, w4: Wrench,
+              c: _Consts) -> Body:
+    """One classical RK4 step of ``h`` s of the body's state ``x`` with ``k1 = f(x)`` given,
+    stages 2..4 driven by the rotor wrenches ``w2``..``w4``; the quaternion renormalized."""
+    a = 0.5 * h
+    k2 = _body_derivative(_axpy(x, a, k1), w2, c)
+    k3 = _body_derivative(_axpy(x, a, k2), w3, c)
+    k4 = _body_derivative(_axpy(x, h, k3), w4, c)
+    y = _axpy(x, h / 6.0, _rk4_slope(k1, k2, k3, k4))
+    qn = math.sqrt(y[6] ** 2 + y[7] ** 2 + y[8] ** 2 + y[9] ** 2)
+    return (y[0], y[1], y[2], y[3], y[4], y[5], y[6] / qn, y[7] / qn, y[8] / qn, y[9] / qn,
+            y[10], y[11], y[12])
 
 
 @njit(cache=True, error_model="numpy")
-def _outputs(buf: F64Array, prm: F64Array) -> None:
+def _outputs(buf: F64Array, prm: F64Array, c: _Consts) -> None:
     """Fill the output slots of ``buf`` at its current state (rotor command in
     ``buf[_S_WCMD:]``). Scalars and offsets into the buffer only (no views of it, no matrix
     in an array: a view costs a reference count update)."""
-    _rotor_wrench(buf, 13, _S_WRENCH, prm)
-    _body_derivative(buf, 0, _S_K1, _S_WRENCH, prm)
-    buf[OUT_THRUST] = buf[_S_WRENCH]
-    for j in range(3):
-        buf[OUT_TORQUE + j] = buf[_S_WRENCH + 1 + j]
+    wr = _rotor_wrench(buf, 13, prm)
+    k = _body_derivative(_body_of(buf), wr, c)  # (only its acceleration is kept)
+    buf[OUT_THRUST] = wr[0]
+    buf[OUT_TORQUE], buf[OUT_TORQUE + 1], buf[OUT_TORQUE + 2] = wr[1], wr[2], wr[3]
     held = buf[MODE_ON_GROUND] != 0.0 or buf[MODE_CRASHED] != 0.0
-    for j in range(3):
-        buf[OUT_ACCEL_NED + j] = 0.0 if held else buf[_S_K1 + 3 + j]
+    if held:
+        buf[OUT_ACCEL_NED], buf[OUT_ACCEL_NED + 1], buf[OUT_ACCEL_NED + 2] = 0.0, 0.0, 0.0
+    else:
+        buf[OUT_ACCEL_NED], buf[OUT_ACCEL_NED + 1], buf[OUT_ACCEL_NED + 2] = k[3], k[4], k[5]
     _put_specific_force(buf, buf[OUT_ACCEL_NED], buf[OUT_ACCEL_NED + 1],
                         buf[OUT_ACCEL_NED + 2] - prm[_P_G])
     # Euler angles and their rates for the autopilot's ideal measurement (paper (1)), N's trig
@@ -456,12 +515,11 @@ def _integrate(buf: F64Array, n_sub: int, h: float, prm: F64Array) -> None:
     ground = prm[_P_GROUND] != 0.0
     gz = prm[_P_GROUND_Z]
     lag = prm[_P_INV_TAU_MOTOR] > 0.0
-    if not lag:
-        if buf[MODE_CRASHED] == 0.0:
-            for i in range(4):
-                buf[13 + i] = buf[_S_WCMD + i]  # the rotors follow the command at once
-        _rotor_wrench(buf, 13, _S_WRENCH, prm)
-    ws = _WRENCH_SIZE if lag else 0
+    c = _consts(prm)
+    if not lag and buf[MODE_CRASHED] == 0.0:
+        for i in range(4):
+            buf[13 + i] = buf[_S_WCMD + i]  # the rotors follow the command at once
+    w1 = w2 = w3 = w4 = _rotor_wrench(buf, 13, prm)
     for j in range(3):
         buf[OUT_CONTACT_DV + j] = buf[3 + j]  # (the step's initial velocity until its end)
     contact = False
@@ -469,14 +527,15 @@ def _integrate(buf: F64Array, n_sub: int, h: float, prm: F64Array) -> None:
         if buf[MODE_CRASHED] != 0.0:
             break
         if lag:
-            _rotor_rk4(buf, h, prm)
-        _body_derivative(buf, 0, _S_K1, _S_WRENCH, prm)
+            w1, w2, w3, w4 = _rotor_rk4(buf, h, prm)
+        x = _body_of(buf)
+        k1 = _body_derivative(x, w1, c)
         if buf[MODE_ON_GROUND] != 0.0:
-            if buf[_S_K1 + 5] < 0.0:
+            if k1[5] < 0.0:
                 buf[MODE_ON_GROUND] = 0.0  # net force points up: lift off in this substep
             else:
                 continue  # resting: the ground holds the body; only the rotor speeds evolve
-        _body_rk4_from_k1(buf, h, ws, prm)
+        _put_body(buf, _body_rk4(x, k1, h, w2, w3, w4, c))
         # Touchdown: the substep ended on or below the ground plane (moving down onto it).
         if ground and (buf[2] > gz or (buf[2] == gz and buf[5] >= 0.0)):
             vz = buf[5]
@@ -499,7 +558,7 @@ def _integrate(buf: F64Array, n_sub: int, h: float, prm: F64Array) -> None:
                 buf[OUT_IMPACT_TILT] = math.acos(min(1.0, max(-1.0, cos_tilt)))
                 for i in range(4):
                     buf[13 + i] = 0.0  # a crashed vehicle's rotors stop
-    _outputs(buf, prm)
+    _outputs(buf, prm, c)
     if contact:
         # The step's specific force as its mean, R^T (dv / dt - g e3), R at its end.
         for j in range(3):
@@ -560,7 +619,7 @@ def refresh_outputs(buf: F64Array, prm: F64Array) -> None:
     """Fill the output slots of ``buf`` at its state without integrating (rotors as they are)."""
     for i in range(4):
         buf[_S_WCMD + i] = buf[13 + i]
-    _outputs(buf, prm)
+    _outputs(buf, prm, _consts(prm))
 
 
 # --------------------------------------------------------------------------------------------
