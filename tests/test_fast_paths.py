@@ -65,8 +65,11 @@ def test_plant_views_are_live_read_only_and_exact() -> None:
         x = plant.state
         ypr = ypr_from_quat_wxyz(x[6:10])
         assert np.array_equal(ypr_view, ypr) and np.array_equal(plant.ypr, ypr)
-        rate = N_from_ypr(ypr) @ x[10:13]  # what the property computed before it was cached
-        assert np.array_equal(rate_view, rate) and np.array_equal(plant.ypr_rate, rate)
+        assert np.array_equal(rate_view, plant.ypr_rate)
+        # N(ypr) @ omega (paper (1)); the kernel takes N's trig from R's last row, which equals
+        # the angles' own to a few rounding errors (tests/test_trig_forms.py)
+        np.testing.assert_allclose(rate_view, N_from_ypr(ypr) @ x[10:13], rtol=1e-14,
+                                   atol=1e-15)
         assert np.array_equal(plant.p_ned_view, x[0:3])
         assert np.array_equal(plant.v_ned_view, x[3:6])
         assert np.array_equal(plant.omega_frd_view, x[10:13])
