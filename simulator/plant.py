@@ -455,7 +455,7 @@ def _body_rk4(x: Body, k1: Body, h: float, w2: Wrench, w3: Wrench, w4: Wrench,
             y[10], y[11], y[12])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def _outputs(buf: F64Array, prm: F64Array, c: _Consts) -> None:
     """Fill the output slots of ``buf`` at its current state (rotor command in
     ``buf[_S_WCMD:]``). Scalars and offsets into the buffer only (no views of it, no matrix
@@ -506,7 +506,7 @@ def _speed_command(cmd: F64Array, armed: bool, prm: F64Array, buf: F64Array) -> 
         buf[_S_WCMD + i] = min(max(cmd[i] * mx, mn), mx) if armed else 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def _integrate(buf: F64Array, n_sub: int, h: float, prm: F64Array) -> None:
     """Advance one vehicle by ``n_sub`` RK4 substeps of ``h`` s with the rotor command
     (``buf[_S_WCMD:]``) held: per substep the rotor speeds' RK4 (their ODE does not involve the
