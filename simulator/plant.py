@@ -29,8 +29,12 @@ State vector (17,) float64: ``p_ned[0:3]`` m, ``v_ned[3:6]`` m/s, ``q_wxyz[6:10]
 world NED), ``omega_frd[10:13]`` rad/s, ``rotor_speed[13:17]`` rad/s.
 
 Integration: fixed-step RK4, ``n = ceil(dt * physics_rate)`` equal substeps per control interval
-with the commands held; the quaternion is renormalized after every substep. The cost of a
-substep does not depend on the flight state (resting and crashed vehicles cost no more).
+with the commands held; the quaternion is renormalized after every substep. The rotor speeds'
+ODE does not involve the body, so each substep integrates them first (the numbers RK4 of the
+whole state gives them) and keeps the rotor wrench at each of the four stages; the body's RK4
+then reads those. Without motor lag the speeds are the command, held over the step: one wrench
+serves every stage. No substep costs more than a flying one (resting and crashed vehicles cost
+less).
 
 Kernels: ``step_kernel(buf, cmd, dt, armed, prm)`` integrates one whole control interval in one
 call; ``step_batch`` does the same for N vehicles (``Buf`` (N, BUF_SIZE), ``P`` (N, PARAM_SIZE)).
@@ -58,20 +62,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from protocols.kinematics import (
-    N_from_ypr_into,
+    N_from_trig,
     R_ned_frd_e3_from_wxyz,
-    R_ned_frd_from_quat_wxyz_into,
+    R_ned_frd_from_wxyz,
     quat_wxyz_derivative_scalars,
     quat_wxyz_from_ypr,
-    ypr_from_quat_wxyz_into,
+    ypr_trig_from_wxyz,
 )
 from protocols.layout import allocation_matrix
-from protocols.smallmat import mat3_vec_into
 from protocols.types import F64Array
 from protocols.vehicle import GRAVITY_M_S2, VehicleParams
 
@@ -99,7 +103,11 @@ _P_MAX_SPEED = 40
 _P_MIN_SPEED = 41
 _P_RATE = 42
 _P_KD = 43  # rotor drag coefficient k_d, kg/rad
-PARAM_SIZE = 44
+# Reciprocals, so that the derivative multiplies where it would divide:
+_P_INV_MASS = 44  # 1 / mass, 1/kg
+_P_INV_INERTIA = 45  # 45, 46, 47: 1 / Ix, 1 / Iy, 1 / Iz, 1/(kg m^2)
+_P_INV_TAU_MOTOR = 48  # 1 / time_constant, 1/s; 0 without motor lag
+PARAM_SIZE = 49
 
 # Per-vehicle buffer: state, then the outputs of the last step, then the mode flags.
 OUT = STATE_SIZE
@@ -112,18 +120,12 @@ OUT_IMPACT_TILT = OUT + 11  # tilt at the crash touchdown, rad
 MODE_ON_GROUND = OUT + 12  # 1.0 while resting on the ground
 MODE_CRASHED = OUT + 13  # 1.0 once crashed
 MODE_CRASH_CODE = OUT + 14  # CRASH_*
-_SCRATCH = OUT + 15  # kernel scratch space (RK4 stages etc.), so a step allocates nothing
-_S_K1 = _SCRATCH
-_S_K2 = _S_K1 + STATE_SIZE
-_S_K3 = _S_K2 + STATE_SIZE
-_S_K4 = _S_K3 + STATE_SIZE
-_S_XS = _S_K4 + STATE_SIZE
-_S_BODY = _S_XS + STATE_SIZE
-_S_WRENCH = _S_BODY + 13
-_S_WCMD = _S_WRENCH + 4
-_S_R = _S_WCMD + 4  # (3, 3) scratch matrix, row-major (the rotation matrix, then N)
+_SCRATCH = OUT + 15  # kernel scratch space (the rotor command etc.), so a step allocates nothing
+# (_SCRATCH + 0..64: unused, kept so that the offsets after them stay put)
+_S_WSTAGE = _SCRATCH + 65  # 4 x 4: the rotor speeds at the four RK4 stages (motor lag), rad/s
+_S_WCMD = _S_WSTAGE + 36  # the held rotor-speed command, rad/s (+16..35: unused)
 # More outputs of the last step (after the scratch space, so the offsets above stay put):
-OUT_YPR = _S_R + 9  # +0..+2: [psi, theta, phi], rad (``ypr_from_quat_wxyz`` of the state)
+OUT_YPR = _S_WCMD + 4  # +0..+2: [psi, theta, phi], rad (``ypr_from_quat_wxyz`` of the state)
 OUT_YPR_RATE = OUT_YPR + 3  # +0..+2: d/dt ypr = N(ypr) @ omega_frd, rad/s (paper (1))
 # +0..+2: a step with a touchdown: its velocity change, NED m/s; 0 in any other step
 OUT_CONTACT_DV = OUT_YPR_RATE + 3
@@ -195,6 +197,10 @@ def pack_params(vehicle: VehicleParams, config: PlantConfig) -> F64Array:
     p[_P_MIN_SPEED] = vehicle.rotor.min_speed
     p[_P_RATE] = config.physics_rate_hz
     p[_P_KD] = vehicle.rotor.drag_coefficient
+    p[_P_INV_MASS] = 1.0 / vehicle.mass
+    p[_P_INV_INERTIA : _P_INV_INERTIA + 3] = 1.0 / np.asarray(vehicle.inertia, dtype=np.float64)
+    tau_m = vehicle.rotor.time_constant
+    p[_P_INV_TAU_MOTOR] = 1.0 / tau_m if tau_m > 0.0 else 0.0
     return p
 
 
@@ -254,137 +260,242 @@ def _vec(name: str, value: object, n: int) -> F64Array:
 # --------------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
-def _derivative(buf: F64Array, xo: int, dxo: int, prm: F64Array) -> None:
-    """Write ``dx = f(x)`` for the held rotor-speed command (``buf[_S_WCMD:]``): the state ``x``
-    at ``buf[xo:xo + 17]``, ``dx`` into ``buf[dxo:dxo + 17]``, the wrench ``[u1, tau_frd]``
-    into ``buf[_S_WRENCH:]``. Offsets into the one buffer, not views of it: a view costs a
-    reference count update on the buffer, and this runs four times per substep."""
+Body = tuple[float, float, float, float, float, float, float, float, float, float, float, float,
+             float]
+"""The body's part of the state as 13 scalars: p_ned, v_ned, q_wxyz, omega_frd."""
+Wrench = tuple[float, float, float, float, float]
+"""A rotor wrench: ``[u1, tau_frd] = B @ (k_f w_i^2)`` (N, N m), then ``sum |w_i|`` (rad/s,
+rotor drag's)."""
+
+
+class _Consts(NamedTuple):
+    """The body derivative's constants of one vehicle, read from ``prm`` once per step: the
+    kernels keep them in registers (read from the array, each would be loaded again after every
+    write to the buffer, which the compiler cannot tell apart from ``prm``)."""
+
+    g: float  # m/s^2
+    inv_mass: float  # 1/kg
+    kd: float  # rotor drag coefficient, kg/rad
+    wind_n: float  # wind, NED, m/s
+    wind_e: float
+    wind_d: float
+    hcf_n: float  # 1/2 rho C_i of the aerodynamic force (world axes), kg/m
+    hcf_e: float
+    hcf_d: float
+    hcm_x: float  # 1/2 rho C_j of the aerodynamic moment (body axes), kg
+    hcm_y: float
+    hcm_z: float
+    dist_x: float  # disturbance moment, FRD, N m
+    dist_y: float
+    dist_z: float
+    iyz: float  # Iy - Iz, kg m^2
+    izx: float  # Iz - Ix
+    ixy: float  # Ix - Iy
+    inv_ix: float  # 1 / Ix, 1/(kg m^2)
+    inv_iy: float
+    inv_iz: float
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _consts(prm: F64Array) -> _Consts:
+    """``_Consts`` of the packed parameters ``prm``."""
+    half_rho = 0.5 * prm[_P_RHO]
+    ix, iy, iz = prm[_P_INERTIA], prm[_P_INERTIA + 1], prm[_P_INERTIA + 2]
+    return _Consts(prm[_P_G], prm[_P_INV_MASS], prm[_P_KD],
+                   prm[_P_WIND], prm[_P_WIND + 1], prm[_P_WIND + 2],
+                   half_rho * prm[_P_CF], half_rho * prm[_P_CF + 1], half_rho * prm[_P_CF + 2],
+                   half_rho * prm[_P_CM], half_rho * prm[_P_CM + 1], half_rho * prm[_P_CM + 2],
+                   prm[_P_DIST], prm[_P_DIST + 1], prm[_P_DIST + 2],
+                   iy - iz, iz - ix, ix - iy,
+                   prm[_P_INV_INERTIA], prm[_P_INV_INERTIA + 1], prm[_P_INV_INERTIA + 2])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _rotor_wrench(buf: F64Array, so: int, prm: F64Array) -> Wrench:
+    """The wrench of the rotor speeds ``buf[so:so + 4]``: rotor thrusts ``T_i = k_f w_i^2 ->
+    [u1, tau_x, tau_y, tau_z] = B @ T`` (protocols.layout), summed rotor by rotor, then
+    ``sum |w_i|``."""
+    kf = prm[_P_KF]
+    u1 = tx = ty = tz = 0.0
+    for i in range(4):
+        t_i = kf * buf[so + i] * buf[so + i]
+        u1 += prm[_P_B + i] * t_i
+        tx += prm[_P_B + 4 + i] * t_i
+        ty += prm[_P_B + 8 + i] * t_i
+        tz += prm[_P_B + 12 + i] * t_i
+    return (u1, tx, ty, tz,
+            abs(buf[so]) + abs(buf[so + 1]) + abs(buf[so + 2]) + abs(buf[so + 3]))
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _rotor_rk4(buf: F64Array, h: float, prm: F64Array) -> tuple[Wrench, Wrench, Wrench, Wrench]:
+    """One classical RK4 substep of ``h`` s of the rotor speeds ``buf[13:17]`` (first-order lag
+    toward the held command ``buf[_S_WCMD:]``) in place; returns the wrench at each of its four
+    stages. The rotors' ODE does not involve the body, so these are the numbers RK4 of the
+    whole state gives them."""
+    inv_tau = prm[_P_INV_TAU_MOTOR]
+    for i in range(4):
+        w = buf[13 + i]
+        c = buf[_S_WCMD + i]
+        k1 = (c - w) * inv_tau
+        w2 = w + 0.5 * h * k1
+        k2 = (c - w2) * inv_tau
+        w3 = w + 0.5 * h * k2
+        k3 = (c - w3) * inv_tau
+        w4 = w + h * k3
+        k4 = (c - w4) * inv_tau
+        buf[_S_WSTAGE + i] = w
+        buf[_S_WSTAGE + 4 + i] = w2
+        buf[_S_WSTAGE + 8 + i] = w3
+        buf[_S_WSTAGE + 12 + i] = w4
+        buf[13 + i] = w + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return (_rotor_wrench(buf, _S_WSTAGE, prm), _rotor_wrench(buf, _S_WSTAGE + 4, prm),
+            _rotor_wrench(buf, _S_WSTAGE + 8, prm), _rotor_wrench(buf, _S_WSTAGE + 12, prm))
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _body_of(buf: F64Array) -> Body:
+    """The body's state ``buf[:13]`` as scalars."""
+    return (buf[0], buf[1], buf[2], buf[3], buf[4], buf[5], buf[6], buf[7], buf[8], buf[9],
+            buf[10], buf[11], buf[12])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _put_body(buf: F64Array, x: Body) -> None:
+    """``buf[:13] = x``."""
+    (buf[0], buf[1], buf[2], buf[3], buf[4], buf[5], buf[6], buf[7], buf[8], buf[9], buf[10],
+     buf[11], buf[12]) = x
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _axpy(x: Body, a: float, k: Body) -> Body:
+    """``x + a k``, entry by entry."""
+    return (x[0] + a * k[0], x[1] + a * k[1], x[2] + a * k[2], x[3] + a * k[3],
+            x[4] + a * k[4], x[5] + a * k[5], x[6] + a * k[6], x[7] + a * k[7],
+            x[8] + a * k[8], x[9] + a * k[9], x[10] + a * k[10], x[11] + a * k[11],
+            x[12] + a * k[12])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _rk4_slope(k1: Body, k2: Body, k3: Body, k4: Body) -> Body:
+    """``k1 + 2 k2 + 2 k3 + k4``, entry by entry (RK4's weighted slope, times 6)."""
+    return (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0], k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1],
+            k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2], k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3],
+            k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4], k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5],
+            k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6], k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7],
+            k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8], k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9],
+            k1[10] + 2.0 * k2[10] + 2.0 * k3[10] + k4[10],
+            k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11],
+            k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _body_derivative(x: Body, wr: Wrench, c: _Consts) -> Body:
+    """The body's ``dx = f(x)`` of its state ``x`` (p_ned, v_ned, q_wxyz, omega_frd) and the
+    rotor wrench ``wr``. Scalars in, scalars out: the RK4 stages stay in registers (a stage in
+    an array is 13 stores and 26 loads, and this runs nine times per step)."""
     # Thrust direction: third column of R for the normalized quaternion (RK4 stages are slightly
     # off the unit sphere). Off the diagonal's constant 1, every entry of R is quadratic in q,
     # so R(q/|q|)[:, 2] = (R(q)[:, 2] - e3) / |q|^2 + e3 (no normalized copy needed).
-    qw, qx, qy, qz = buf[xo + 6], buf[xo + 7], buf[xo + 8], buf[xo + 9]
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
     R02, R12, R22 = R_ned_frd_e3_from_wxyz(qw, qx, qy, qz)
     inv_n2 = 1.0 / (qw ** 2 + qx ** 2 + qy ** 2 + qz ** 2)
     r02 = R02 * inv_n2
     r12 = R12 * inv_n2
     r22 = (R22 - 1.0) * inv_n2 + 1.0
-
-    # Rotor thrusts T_i = k_f w_i^2 -> [u1, tau_x, tau_y, tau_z] = B @ T (protocols.layout),
-    # summed rotor by rotor in scalars.
-    kf = prm[_P_KF]
-    u1 = tx = ty = tz = 0.0
-    for i in range(4):
-        t_i = kf * buf[xo + 13 + i] * buf[xo + 13 + i]
-        u1 += prm[_P_B + i] * t_i
-        tx += prm[_P_B + 4 + i] * t_i
-        ty += prm[_P_B + 8 + i] * t_i
-        tz += prm[_P_B + 12 + i] * t_i
-    buf[_S_WRENCH] = u1
-    buf[_S_WRENCH + 1] = tx
-    buf[_S_WRENCH + 2] = ty
-    buf[_S_WRENCH + 3] = tz
+    u1, tx, ty, tz, w_sum = wr
 
     # Aerodynamics from the air-relative velocity W = v - wind.
-    vx, vy, vz = buf[xo + 3], buf[xo + 4], buf[xo + 5]
-    wx = vx - prm[_P_WIND]
-    wy = vy - prm[_P_WIND + 1]
-    wz = vz - prm[_P_WIND + 2]
+    vx, vy, vz = x[3], x[4], x[5]
+    wx = vx - c.wind_n
+    wy = vy - c.wind_e
+    wz = vz - c.wind_d
     w2 = wx * wx + wy * wy + wz * wz
     wn = math.sqrt(w2)
-    half_rho = 0.5 * prm[_P_RHO]
 
     # (2), (3), (4): thrust along -z body, i.e. -u1 R[:, 2] in NED.
-    m = prm[_P_MASS]
-    ax = (-r02 * u1 - half_rho * prm[_P_CF] * wn * wx) / m
-    ay = (-r12 * u1 - half_rho * prm[_P_CF + 1] * wn * wy) / m
-    az = prm[_P_G] + (-r22 * u1 - half_rho * prm[_P_CF + 2] * wn * wz) / m
-    kd = prm[_P_KD]
-    if kd > 0.0:
+    inv_m = c.inv_mass
+    ax = (-r02 * u1 - c.hcf_n * wn * wx) * inv_m
+    ay = (-r12 * u1 - c.hcf_e * wn * wy) * inv_m
+    az = c.g + (-r22 * u1 - c.hcf_d * wn * wz) * inv_m
+    if c.kd > 0.0:
         # Rotor drag: -k_d sum(w_i) times W's part in the rotor plane (W - (r3 . W) r3).
-        c = kd * (abs(buf[xo + 13]) + abs(buf[xo + 14]) + abs(buf[xo + 15])
-                  + abs(buf[xo + 16])) / m
+        cd = c.kd * w_sum * inv_m
         w3 = r02 * wx + r12 * wy + r22 * wz
-        ax -= c * (wx - w3 * r02)
-        ay -= c * (wy - w3 * r12)
-        az -= c * (wz - w3 * r22)
-    buf[dxo] = vx
-    buf[dxo + 1] = vy
-    buf[dxo + 2] = vz
-    buf[dxo + 3] = ax
-    buf[dxo + 4] = ay
-    buf[dxo + 5] = az
+        ax -= cd * (wx - w3 * r02)
+        ay -= cd * (wy - w3 * r12)
+        az -= cd * (wz - w3 * r22)
 
     # (1) in quaternion form.
-    p, q, r = buf[xo + 10], buf[xo + 11], buf[xo + 12]
-    buf[dxo + 6], buf[dxo + 7], buf[dxo + 8], buf[dxo + 9] = quat_wxyz_derivative_scalars(
-        qw, qx, qy, qz, p, q, r)
+    p, q, r = x[10], x[11], x[12]
+    dqw, dqx, dqy, dqz = quat_wxyz_derivative_scalars(qw, qx, qy, qz, p, q, r)
 
     # (3): J omega_dot = -omega x (J omega) + tau, written out for diagonal J.
-    ix, iy, iz = prm[_P_INERTIA], prm[_P_INERTIA + 1], prm[_P_INERTIA + 2]
-    ap = half_rho * prm[_P_CM] * w2 + prm[_P_DIST]
-    aq = half_rho * prm[_P_CM + 1] * w2 + prm[_P_DIST + 1]
-    ar = half_rho * prm[_P_CM + 2] * w2 + prm[_P_DIST + 2]
-    buf[dxo + 10] = ((iy - iz) * q * r + tx + ap) / ix
-    buf[dxo + 11] = ((iz - ix) * r * p + ty + aq) / iy
-    buf[dxo + 12] = ((ix - iy) * p * q + tz + ar) / iz
-
-    # First-order motor lag (the speed is set directly when there is none).
-    tau_m = prm[_P_TAU_MOTOR]
-    for i in range(4):
-        buf[dxo + 13 + i] = (buf[_S_WCMD + i] - buf[xo + 13 + i]) / tau_m if tau_m > 0.0 else 0.0
+    ap = c.hcm_x * w2 + c.dist_x
+    aq = c.hcm_y * w2 + c.dist_y
+    ar = c.hcm_z * w2 + c.dist_z
+    return (vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz,
+            (c.iyz * q * r + tx + ap) * c.inv_ix,
+            (c.izx * r * p + ty + aq) * c.inv_iy,
+            (c.ixy * p * q + tz + ar) * c.inv_iz)
 
 
-@njit(cache=True, inline="always")
-def _rk4_from_k1(buf: F64Array, h: float, prm: F64Array) -> None:
-    """One classical RK4 step of the state ``buf[:17]`` in place, ``k1 = f(x)`` already in
-    ``buf[_S_K1:]`` (the stages and the trial state in the buffer's scratch); the quaternion is
-    renormalized afterwards."""
-    for j in range(STATE_SIZE):
-        buf[_S_XS + j] = buf[j] + 0.5 * h * buf[_S_K1 + j]
-    _derivative(buf, _S_XS, _S_K2, prm)
-    for j in range(STATE_SIZE):
-        buf[_S_XS + j] = buf[j] + 0.5 * h * buf[_S_K2 + j]
-    _derivative(buf, _S_XS, _S_K3, prm)
-    for j in range(STATE_SIZE):
-        buf[_S_XS + j] = buf[j] + h * buf[_S_K3 + j]
-    _derivative(buf, _S_XS, _S_K4, prm)
-    for j in range(STATE_SIZE):
-        buf[j] += h / 6.0 * (buf[_S_K1 + j] + 2.0 * buf[_S_K2 + j] + 2.0 * buf[_S_K3 + j]
-                             + buf[_S_K4 + j])
-    qn = math.sqrt(buf[6] ** 2 + buf[7] ** 2 + buf[8] ** 2 + buf[9] ** 2)
-    for j in range(6, 10):
-        buf[j] /= qn
+@njit(cache=True, inline="always", error_model="numpy")
+def _body_rk4(x: Body, k1: Body, h: float, w2: Wrench, w3: Wrench, w4: Wrench,
+              c: _Consts) -> Body:
+    """One classical RK4 step of ``h`` s of the body's state ``x`` with ``k1 = f(x)`` given,
+    stages 2..4 driven by the rotor wrenches ``w2``..``w4``; the quaternion renormalized."""
+    a = 0.5 * h
+    k2 = _body_derivative(_axpy(x, a, k1), w2, c)
+    k3 = _body_derivative(_axpy(x, a, k2), w3, c)
+    k4 = _body_derivative(_axpy(x, h, k3), w4, c)
+    y = _axpy(x, h / 6.0, _rk4_slope(k1, k2, k3, k4))
+    qn = math.sqrt(y[6] ** 2 + y[7] ** 2 + y[8] ** 2 + y[9] ** 2)
+    return (y[0], y[1], y[2], y[3], y[4], y[5], y[6] / qn, y[7] / qn, y[8] / qn, y[9] / qn,
+            y[10], y[11], y[12])
 
 
-@njit(cache=True)
-def _outputs(buf: F64Array, prm: F64Array) -> None:
+@njit(cache=True, inline="always", error_model="numpy")
+def _outputs(buf: F64Array, prm: F64Array, c: _Consts) -> None:
     """Fill the output slots of ``buf`` at its current state (rotor command in
-    ``buf[_S_WCMD:]``)."""
-    x = buf[:STATE_SIZE]
-    R = buf[_S_R : _S_R + 9].reshape((3, 3))
-    _derivative(buf, 0, _S_K1, prm)
-    buf[OUT_THRUST] = buf[_S_WRENCH]
-    for j in range(3):
-        buf[OUT_TORQUE + j] = buf[_S_WRENCH + 1 + j]
+    ``buf[_S_WCMD:]``). Scalars and offsets into the buffer only (no views of it, no matrix
+    in an array: a view costs a reference count update)."""
+    wr = _rotor_wrench(buf, 13, prm)
+    k = _body_derivative(_body_of(buf), wr, c)  # (only its acceleration is kept)
+    buf[OUT_THRUST] = wr[0]
+    buf[OUT_TORQUE], buf[OUT_TORQUE + 1], buf[OUT_TORQUE + 2] = wr[1], wr[2], wr[3]
     held = buf[MODE_ON_GROUND] != 0.0 or buf[MODE_CRASHED] != 0.0
-    for j in range(3):
-        buf[OUT_ACCEL_NED + j] = 0.0 if held else buf[_S_K1 + 3 + j]
-    R_ned_frd_from_quat_wxyz_into(x[6:10], R)
-    fx = buf[OUT_ACCEL_NED]
-    fy = buf[OUT_ACCEL_NED + 1]
-    fz = buf[OUT_ACCEL_NED + 2] - prm[_P_G]
-    for j in range(3):
-        buf[OUT_SPECIFIC_FORCE + j] = R[0, j] * fx + R[1, j] * fy + R[2, j] * fz
-    # Euler angles and their rates for the autopilot's ideal measurement (paper (1)); ``N @ w``
-    # in the order of numpy's matmul, so these equal ``N_from_ypr(ypr) @ omega_frd`` exactly.
-    ypr = buf[OUT_YPR : OUT_YPR + 3]
-    ypr_from_quat_wxyz_into(x[6:10], ypr)
-    N_from_ypr_into(ypr, R)  # (R is scratch from here on)
-    mat3_vec_into(R, x[10:13], buf[OUT_YPR_RATE : OUT_YPR_RATE + 3])
+    if held:
+        buf[OUT_ACCEL_NED], buf[OUT_ACCEL_NED + 1], buf[OUT_ACCEL_NED + 2] = 0.0, 0.0, 0.0
+    else:
+        buf[OUT_ACCEL_NED], buf[OUT_ACCEL_NED + 1], buf[OUT_ACCEL_NED + 2] = k[3], k[4], k[5]
+    _put_specific_force(buf, buf[OUT_ACCEL_NED], buf[OUT_ACCEL_NED + 1],
+                        buf[OUT_ACCEL_NED + 2] - prm[_P_G])
+    # Euler angles and their rates for the autopilot's ideal measurement (paper (1)), N's trig
+    # from the quaternion (``ypr_trig_from_wxyz``).
+    psi, theta, phi, cth, sth, cph, sph = ypr_trig_from_wxyz(buf[6], buf[7], buf[8], buf[9])
+    buf[OUT_YPR] = psi
+    buf[OUT_YPR + 1] = theta
+    buf[OUT_YPR + 2] = phi
+    n00, n01, n02, n10, n11, n12, n20, n21, n22 = N_from_trig(cth, sth / cth, cph, sph)
+    p, q, r = buf[10], buf[11], buf[12]
+    buf[OUT_YPR_RATE] = n00 * p + n01 * q + n02 * r
+    buf[OUT_YPR_RATE + 1] = n10 * p + n11 * q + n12 * r
+    buf[OUT_YPR_RATE + 2] = n20 * p + n21 * q + n22 * r
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
+def _put_specific_force(buf: F64Array, fx: float, fy: float, fz: float) -> None:
+    """``buf[OUT_SPECIFIC_FORCE:] = R^T f`` (FRD) of ``f = (fx, fy, fz)`` (NED, m/s^2), ``R`` of
+    the state's attitude."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R_ned_frd_from_wxyz(buf[6], buf[7], buf[8],
+                                                                      buf[9])
+    buf[OUT_SPECIFIC_FORCE] = r00 * fx + r10 * fy + r20 * fz
+    buf[OUT_SPECIFIC_FORCE + 1] = r01 * fx + r11 * fy + r21 * fz
+    buf[OUT_SPECIFIC_FORCE + 2] = r02 * fx + r12 * fy + r22 * fz
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def _speed_command(cmd: F64Array, armed: bool, prm: F64Array, buf: F64Array) -> None:
     """Commanded rotor speeds, rad/s, into ``buf[_S_WCMD:]``: exactly
     ``protocols.layout.rotor_speed_from_command`` (``clip(cmd * max_speed, min_speed,
@@ -395,34 +506,36 @@ def _speed_command(cmd: F64Array, armed: bool, prm: F64Array, buf: F64Array) -> 
         buf[_S_WCMD + i] = min(max(cmd[i] * mx, mn), mx) if armed else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def _integrate(buf: F64Array, n_sub: int, h: float, prm: F64Array) -> None:
     """Advance one vehicle by ``n_sub`` RK4 substeps of ``h`` s with the rotor command
-    (``buf[_S_WCMD:]``) held."""
+    (``buf[_S_WCMD:]``) held: per substep the rotor speeds' RK4 (their ODE does not involve the
+    body) with its stages' wrenches, then the body's RK4 driven by them. Without motor lag the
+    speeds are the command, held over the step, and one wrench serves every stage."""
     ground = prm[_P_GROUND] != 0.0
     gz = prm[_P_GROUND_Z]
-    if buf[MODE_CRASHED] == 0.0 and prm[_P_TAU_MOTOR] <= 0.0:
+    lag = prm[_P_INV_TAU_MOTOR] > 0.0
+    c = _consts(prm)
+    if not lag and buf[MODE_CRASHED] == 0.0:
         for i in range(4):
-            buf[13 + i] = buf[_S_WCMD + i]  # no motor lag: the rotors follow the command at once
+            buf[13 + i] = buf[_S_WCMD + i]  # the rotors follow the command at once
+    w1 = w2 = w3 = w4 = _rotor_wrench(buf, 13, prm)
     for j in range(3):
         buf[OUT_CONTACT_DV + j] = buf[3 + j]  # (the step's initial velocity until its end)
     contact = False
     for _ in range(n_sub):
         if buf[MODE_CRASHED] != 0.0:
             break
-        _derivative(buf, 0, _S_K1, prm)
+        if lag:
+            w1, w2, w3, w4 = _rotor_rk4(buf, h, prm)
+        x = _body_of(buf)
+        k1 = _body_derivative(x, w1, c)
         if buf[MODE_ON_GROUND] != 0.0:
-            if buf[_S_K1 + 5] < 0.0:
+            if k1[5] < 0.0:
                 buf[MODE_ON_GROUND] = 0.0  # net force points up: lift off in this substep
             else:
-                # Resting: the ground holds the body; only the rotor speeds evolve.
-                for j in range(13):
-                    buf[_S_BODY + j] = buf[j]
-                _rk4_from_k1(buf, h, prm)
-                for j in range(13):
-                    buf[j] = buf[_S_BODY + j]
-                continue
-        _rk4_from_k1(buf, h, prm)
+                continue  # resting: the ground holds the body; only the rotor speeds evolve
+        _put_body(buf, _body_rk4(x, k1, h, w2, w3, w4, c))
         # Touchdown: the substep ended on or below the ground plane (moving down onto it).
         if ground and (buf[2] > gz or (buf[2] == gz and buf[5] >= 0.0)):
             vz = buf[5]
@@ -445,37 +558,26 @@ def _integrate(buf: F64Array, n_sub: int, h: float, prm: F64Array) -> None:
                 buf[OUT_IMPACT_TILT] = math.acos(min(1.0, max(-1.0, cos_tilt)))
                 for i in range(4):
                     buf[13 + i] = 0.0  # a crashed vehicle's rotors stop
-    _outputs(buf, prm)
+    _outputs(buf, prm, c)
     if contact:
-        dv = buf[OUT_CONTACT_DV : OUT_CONTACT_DV + 3]
+        # The step's specific force as its mean, R^T (dv / dt - g e3), R at its end.
         for j in range(3):
-            dv[j] = buf[3 + j] - dv[j]
-        _mean_specific_force(buf, dv, n_sub * h, prm[_P_G])
+            buf[OUT_CONTACT_DV + j] = buf[3 + j] - buf[OUT_CONTACT_DV + j]
+        dt_s = n_sub * h
+        _put_specific_force(buf, buf[OUT_CONTACT_DV] / dt_s, buf[OUT_CONTACT_DV + 1] / dt_s,
+                            buf[OUT_CONTACT_DV + 2] / dt_s - prm[_P_G])
     else:
         for j in range(3):
             buf[OUT_CONTACT_DV + j] = 0.0
 
 
-@njit(cache=True)
-def _mean_specific_force(buf: F64Array, dv_ned: F64Array, dt_s: float, g: float) -> None:
-    """The step's specific force as its mean, ``R^T (dv / dt - g e3)`` (FRD, m/s^2), for a
-    step of ``dt_s`` whose velocity changed by ``dv_ned`` (NED m/s), ``R`` at its end."""
-    R = buf[_S_R : _S_R + 9].reshape((3, 3))
-    R_ned_frd_from_quat_wxyz_into(buf[6:10], R)  # (``_outputs`` left N in the scratch)
-    fx = dv_ned[0] / dt_s
-    fy = dv_ned[1] / dt_s
-    fz = dv_ned[2] / dt_s - g
-    for j in range(3):
-        buf[OUT_SPECIFIC_FORCE + j] = R[0, j] * fx + R[1, j] * fy + R[2, j] * fz
-
-
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _substeps(dt_s: float, rate_hz: float) -> int:
     # A relative slack of 1e-9 keeps 0.002 s * 1000 Hz at 2 substeps despite rounding.
     return max(1, math.ceil(dt_s * rate_hz * (1.0 - 1e-9)))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step_kernel(buf: F64Array, cmd: F64Array, dt_s: float, armed: bool, prm: F64Array) -> int:
     """One control interval of one vehicle, in place: ``ceil(dt * rate)`` equal RK4 substeps.
 
@@ -493,7 +595,7 @@ def step_kernel(buf: F64Array, cmd: F64Array, dt_s: float, armed: bool, prm: F64
     return OK
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step_batch(Buf: F64Array, Cmd: F64Array, dt_s: float, armed: F64Array, P: F64Array) -> int:
     """N vehicles, one control interval, in place: ``Buf`` (N, BUF_SIZE), ``Cmd`` (N, 4),
     ``armed`` (N,) (nonzero = armed), ``P`` (N, PARAM_SIZE); vehicles may differ in parameters
@@ -512,12 +614,12 @@ def step_batch(Buf: F64Array, Cmd: F64Array, dt_s: float, armed: F64Array, P: F6
     return OK
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def refresh_outputs(buf: F64Array, prm: F64Array) -> None:
     """Fill the output slots of ``buf`` at its state without integrating (rotors as they are)."""
     for i in range(4):
         buf[_S_WCMD + i] = buf[13 + i]
-    _outputs(buf, prm)
+    _outputs(buf, prm, _consts(prm))
 
 
 # --------------------------------------------------------------------------------------------
