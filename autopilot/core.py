@@ -32,9 +32,10 @@ import numpy as np
 from numba import njit
 
 from autopilot.control.base import Controller, Measurement, Setpoint
-from autopilot.control.euler_fl import EulerFLController, euler_fl_tick, xy_loop_closed
+from autopilot.control.euler_fl import EulerFLController, euler_fl_tick_trig, xy_loop_closed
 from autopilot.mixer import WS_U1_ACHIEVED, Mixer, MixResult, mix_workspace
-from autopilot.observer import XYObserver, observer_step
+from autopilot.observer import XYObserver, observer_step_e3
+from protocols.kinematics import R_ned_frd_e3_from_trig, ypr_trig
 from protocols.types import F64Array
 from protocols.vehicle import VehicleParams
 
@@ -92,7 +93,7 @@ def _load_measurement(meas: F64Array, ypr: F64Array, ypr_rate: F64Array, omega_f
     meas[_M_OBS + 2] = z_ned_m
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def euler_fl_core_tick(meas: F64Array, ypr: F64Array, ypr_rate: F64Array, omega_frd: F64Array,
                         z_ned_m: float, vz_ned_m_s: float, sp_p: F64Array, sp_yaw: float,
                         sp_v: F64Array, sp_yaw_rate: float, dt: float, foh: F64Array,
@@ -103,12 +104,18 @@ def euler_fl_core_tick(meas: F64Array, ypr: F64Array, ypr_rate: F64Array, omega_
     observer. Returns the mixer's flags (-1: u not finite, the observer is then not advanced)."""
     _load_measurement(meas, ypr, ypr_rate, omega_frd, obs_x, z_ned_m, vz_ned_m_s,
                       xy_loop_closed(par), nav_p_ned, nav_v_ned, nav_valid)
-    euler_fl_tick(meas[_M_YPR:_M_YPR + 3], meas[_M_YPR_RATE:_M_YPR_RATE + 3],
-                  meas[_M_P:_M_P + 3], meas[_M_V:_M_V + 3], sp_p, sp_yaw, sp_v, sp_yaw_rate,
-                  dt, foh, par, st, tel, u)
+    # The measured attitude's trig, once for the controller's laws and the observer; the
+    # controller takes ``ypr``, ``ypr_rate`` (the measurement's values) and x, y, z as
+    # scalars (no views: each costs two atomic reference-count updates).
+    trig = ypr_trig(ypr)
+    euler_fl_tick_trig(ypr, ypr_rate, (meas[_M_P], meas[_M_P + 1], meas[_M_P + 2]),
+                       (meas[_M_V], meas[_M_V + 1], meas[_M_V + 2]), sp_p, sp_yaw, sp_v,
+                       sp_yaw_rate, dt, foh, par, st, tel, u, trig)
     flags = mix_workspace(u, mix_ws)
     if flags >= 0:
-        observer_step(obs_x, dt, ypr, mix_ws[WS_U1_ACHIEVED] * inv_mass)
+        cps, sps, cth, sth, cph, sph = trig
+        r02, r12, _ = R_ned_frd_e3_from_trig(cps, sps, cth, sth, cph, sph)
+        observer_step_e3(obs_x, dt, r02, r12, mix_ws[WS_U1_ACHIEVED] * inv_mass)
     return flags
 
 

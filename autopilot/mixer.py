@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from protocols.layout import paper_input_matrix
-from protocols.smallmat import mat4_flat_vec_into
+from protocols.smallmat import mat4_flat_vec_at
 from protocols.types import F64Array
 from protocols.vehicle import VehicleParams
 
@@ -55,9 +55,9 @@ def _max_fraction(base: tuple[float, float, float, float], d: tuple[float, float
 
 
 @njit(cache=True, inline="always")
-def _column(M: F64Array, j: int, s: float) -> tuple[float, float, float, float]:
-    """``M[:, j] * s`` of a (4, 4) matrix held row-major in a (16,) ``M``."""
-    return M[j] * s, M[4 + j] * s, M[8 + j] * s, M[12 + j] * s
+def _column(ws: F64Array, o: int, j: int, s: float) -> tuple[float, float, float, float]:
+    """``M[:, j] * s`` of the (4, 4) matrix held row-major in ``ws[o:o + 16]``."""
+    return ws[o + j] * s, ws[o + 4 + j] * s, ws[o + 8 + j] * s, ws[o + 12 + j] * s
 
 
 @njit(cache=True, inline="always")
@@ -68,31 +68,37 @@ def _axpy(a: tuple[float, float, float, float], k: float, b: tuple[float, float,
 
 
 @njit(cache=True)
-def _mix_kernel(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array
-                ) -> tuple[F64Array, F64Array, F64Array, int]:
-    """Returns (cmd, thrust, u_achieved, flags); flags bit i = channel i limited, -1 = not
-    finite. ``B``, ``Binv``: (16,), the (4, 4) matrices row-major; ``lim = [T_min, T_max,
-    k_f, max_speed]``."""
-    cmd = np.empty(4)
-    thrust = np.empty(4)
-    ua = np.empty(4)
-    flags = _mix_into(u, B, Binv, lim, cmd, thrust, ua)
+def _mix_kernel(u: F64Array, ws: F64Array) -> tuple[F64Array, F64Array, F64Array, int]:
+    """``mix_workspace`` on a copy of the workspace ``ws``: returns (cmd, thrust, u_achieved,
+    flags); flags bit i = channel i limited, -1 = not finite (then u, u, u)."""
+    own = ws.copy()
+    flags = mix_workspace(u, own)
     if flags < 0:
         return u, u, u, flags
-    return cmd, thrust, ua, flags
+    return (own[_WS_CMD:_WS_CMD + 4], own[_WS_T:_WS_T + 4], own[_WS_UA:_WS_UA + 4], flags)
+
+
+# Layout of ``Mixer.workspace``: B, B^-1 (row-major), lim = [T_min, T_max, k_f, max_speed],
+# then the outputs cmd, thrust, u_achieved.
+_WS_B, _WS_BINV, _WS_LIM, _WS_CMD, _WS_T, _WS_UA = 0, 16, 32, 36, 40, 44
+WS_U1_ACHIEVED = _WS_UA
+"""Index of the achieved u1 (N) in ``Mixer.workspace`` after ``mix_workspace``."""
+WS_ROTOR_CMD, WS_U_ACHIEVED = _WS_CMD, _WS_UA
+"""Where the rotor commands (4, 0..1) and the achieved u (4) sit after ``mix_workspace``."""
+_WS_N = 48
 
 
 @njit(cache=True, inline="always")
-def _mix_into(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array,
-              cmd_out: F64Array, thrust_out: F64Array, ua_out: F64Array) -> int:
-    """``_mix_kernel`` writing into the (4,) outputs; returns the flags (outputs untouched
-    when -1)."""
-    lo, hi, k_f, max_speed = lim[0], lim[1], lim[2], lim[3]
+def mix_workspace(u: F64Array, ws: F64Array) -> int:
+    """Rotor commands, thrusts and the achieved u for ``u`` (4,) into the workspace ``ws``
+    (``Mixer.workspace``: its matrices and limits in, its outputs written; indexed at its
+    offsets, no views). Returns the flags (see ``Mixer.result_for``); -1 (``u`` not finite)
+    leaves the outputs untouched."""
+    lo, hi, k_f, max_speed = ws[_WS_LIM], ws[_WS_LIM + 1], ws[_WS_LIM + 2], ws[_WS_LIM + 3]
     for i in range(4):
         if not math.isfinite(u[i]):
             return -1
-    mat4_flat_vec_into(Binv, u, thrust_out)  # T = B^-1 u
-    T = (thrust_out[0], thrust_out[1], thrust_out[2], thrust_out[3])
+    T = mat4_flat_vec_at(ws, _WS_BINV, u[0], u[1], u[2], u[3])  # T = B^-1 u
     flags = 0
     tol = 1e-12 * hi
     if min(T[0], T[1], T[2], T[3]) < lo - tol or max(T[0], T[1], T[2], T[3]) > hi + tol:
@@ -101,9 +107,9 @@ def _mix_into(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array,
             u1, flags = 4.0 * hi, flags | 1
         elif u1 < 4.0 * lo:
             u1, flags = 4.0 * lo, flags | 1
-        T1 = _column(Binv, 0, u1)
-        T23 = _axpy(_column(Binv, 1, u[1]), 1.0, _column(Binv, 2, u[2]))
-        T4 = _column(Binv, 3, u[3])
+        T1 = _column(ws, _WS_BINV, 0, u1)
+        T23 = _axpy(_column(ws, _WS_BINV, 1, u[1]), 1.0, _column(ws, _WS_BINV, 2, u[2]))
+        T4 = _column(ws, _WS_BINV, 3, u[3])
         alpha = _max_fraction(T1, T23, lo, hi)
         if alpha < 1.0:
             T = _axpy(T1, alpha, T23)
@@ -121,28 +127,12 @@ def _mix_into(u: F64Array, B: F64Array, Binv: F64Array, lim: F64Array,
                 flags |= 8
     for i in range(4):
         t_i = min(max(T[i], lo), hi)
-        thrust_out[i] = t_i
-        cmd_out[i] = math.sqrt(t_i / k_f) / max_speed
-    mat4_flat_vec_into(B, thrust_out, ua_out)
+        ws[_WS_T + i] = t_i
+        ws[_WS_CMD + i] = math.sqrt(t_i / k_f) / max_speed
+    ua = mat4_flat_vec_at(ws, _WS_B, ws[_WS_T], ws[_WS_T + 1], ws[_WS_T + 2], ws[_WS_T + 3])
+    for i in range(4):
+        ws[_WS_UA + i] = ua[i]
     return flags
-
-
-# Layout of ``Mixer.workspace``: B, B^-1 (row-major), lim, then the outputs cmd, thrust, u_achieved.
-_WS_B, _WS_BINV, _WS_LIM, _WS_CMD, _WS_T, _WS_UA = 0, 16, 32, 36, 40, 44
-WS_U1_ACHIEVED = _WS_UA
-WS_ROTOR_CMD, WS_U_ACHIEVED = _WS_CMD, _WS_UA
-"""Where the rotor commands (4, 0..1) and the achieved u (4) sit after ``mix_workspace``."""
-"""Index of the achieved u1 (N) in ``Mixer.workspace`` after ``mix_workspace``."""
-_WS_N = 48
-
-
-@njit(cache=True, inline="always")
-def mix_workspace(u: F64Array, ws: F64Array) -> int:
-    """``_mix_into`` with every matrix and output in one workspace array (``Mixer.workspace``);
-    returns the flags (see ``Mixer.result_for``)."""
-    return _mix_into(u, ws[_WS_B:_WS_B + 16], ws[_WS_BINV:_WS_BINV + 16],
-                     ws[_WS_LIM:_WS_LIM + 4], ws[_WS_CMD:_WS_CMD + 4], ws[_WS_T:_WS_T + 4],
-                     ws[_WS_UA:_WS_UA + 4])
 
 
 class Mixer:
@@ -176,8 +166,7 @@ class Mixer:
         u = np.asarray(u, dtype=np.float64)
         if u.shape != (4,):
             raise ValueError(f"u must have shape (4,), got {u.shape}")
-        cmd, T, ua, flags = _mix_kernel(u, self._ws[_WS_B:_WS_B + 16],
-                                        self._ws[_WS_BINV:_WS_BINV + 16], self._lim)
+        cmd, T, ua, flags = _mix_kernel(u, self._ws)
         if flags == 0:
             return MixResult(cmd, T, ua, False, ())
         if flags < 0:

@@ -24,6 +24,13 @@ from protocols.vehicle import VehicleParams
 def observer_step(x: F64Array, dt: float, ypr: F64Array, u1_over_m: float) -> None:
     """x = [px, py, vx, vy] (NED, m and m/s), advanced in place by dt (s)."""
     r02, r12, _ = R_ned_frd_e3_from_ypr(ypr)
+    observer_step_e3(x, dt, r02, r12, u1_over_m)
+
+
+@njit(cache=True, inline="always")
+def observer_step_e3(x: F64Array, dt: float, r02: float, r12: float, u1_over_m: float) -> None:
+    """``observer_step`` of the body z axis' north and east components ``r02``, ``r12``
+    (``R_ned_frd_e3_from_trig``: for a kernel that has the attitude's trig already)."""
     ax = -r02 * u1_over_m
     ay = -r12 * u1_over_m
     x[0] += x[2] * dt + 0.5 * ax * dt * dt

@@ -26,9 +26,22 @@ from protocols.types import F64Array
 @njit(cache=True, inline="always")
 def R_ned_frd_e3_from_ypr(ypr: F64Array) -> tuple[float, float, float]:
     """The third column of ``R_ned_frd_from_ypr(ypr)`` (the body z axis in NED), as scalars."""
-    cps, sps = math.cos(ypr[0]), math.sin(ypr[0])
-    cth, sth = math.cos(ypr[1]), math.sin(ypr[1])
-    cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
+    cps, sps, cth, sth, cph, sph = ypr_trig(ypr)
+    return R_ned_frd_e3_from_trig(cps, sps, cth, sth, cph, sph)
+
+
+@njit(cache=True, inline="always")
+def ypr_trig(ypr: F64Array) -> tuple[float, float, float, float, float, float]:
+    """``(cos psi, sin psi, cos theta, sin theta, cos phi, sin phi)`` of ``ypr``: one
+    attitude's trig, for a kernel that needs it in several formulas."""
+    return (math.cos(ypr[0]), math.sin(ypr[0]), math.cos(ypr[1]), math.sin(ypr[1]),
+            math.cos(ypr[2]), math.sin(ypr[2]))
+
+
+@njit(cache=True, inline="always")
+def R_ned_frd_e3_from_trig(cps: float, sps: float, cth: float, sth: float, cph: float,
+                           sph: float) -> tuple[float, float, float]:
+    """``R_ned_frd_e3_from_ypr`` of the attitude's trig (``ypr_trig``)."""
     return cph * cps * sth + sph * sps, cph * sth * sps - cps * sph, cth * cph
 
 
@@ -65,15 +78,24 @@ def W_from_ypr_into(ypr: F64Array, W: F64Array) -> None:
 def W_from_trig_into(cth: float, sth: float, cph: float, sph: float, W: F64Array) -> None:
     """``W_from_ypr_into`` of the cosines and sines of pitch and roll (for a kernel that
     needs them for several matrices of one attitude)."""
-    W[0, 0] = -sth
-    W[0, 1] = 0.0
-    W[0, 2] = 1.0
-    W[1, 0] = cth * sph
-    W[1, 1] = cph
-    W[1, 2] = 0.0
-    W[2, 0] = cth * cph
-    W[2, 1] = -sph
-    W[2, 2] = 0.0
+    _rows_into(W_from_trig(cth, sth, cph, sph), W)
+
+
+@njit(cache=True, inline="always")
+def W_from_trig(cth: float, sth: float, cph: float, sph: float) -> tuple[float, ...]:
+    """``W`` of the cosines and sines of pitch and roll as a 9-tuple, row by row (a kernel's
+    scalars: no array, no view)."""
+    return (-sth, 0.0, 1.0,
+            cth * sph, cph, 0.0,
+            cth * cph, -sph, 0.0)
+
+
+@njit(cache=True, inline="always")
+def _rows_into(m: tuple[float, ...], out: F64Array) -> None:
+    """A 9-tuple, row by row, into a (3, 3) ``out``."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = m[3 * i + j]
 
 
 @njit(cache=True)
@@ -110,15 +132,16 @@ def W_dot_from_trig_into(cth: float, sth: float, cph: float, sph: float, thd: fl
                          phd: float, Wd: F64Array) -> None:
     """``W_dot_from_ypr_into`` of the cosines and sines of pitch and roll and the pitch and
     roll rates ``thd``, ``phd`` (rad/s)."""
-    Wd[0, 0] = -cth * thd
-    Wd[0, 1] = 0.0
-    Wd[0, 2] = 0.0
-    Wd[1, 0] = -sth * thd * sph + cth * cph * phd
-    Wd[1, 1] = -sph * phd
-    Wd[1, 2] = 0.0
-    Wd[2, 0] = -sth * thd * cph - cth * sph * phd
-    Wd[2, 1] = -cph * phd
-    Wd[2, 2] = 0.0
+    _rows_into(W_dot_from_trig(cth, sth, cph, sph, thd, phd), Wd)
+
+
+@njit(cache=True, inline="always")
+def W_dot_from_trig(cth: float, sth: float, cph: float, sph: float, thd: float,
+                    phd: float) -> tuple[float, ...]:
+    """``W_dot_from_trig_into`` as a 9-tuple, row by row."""
+    return (-cth * thd, 0.0, 0.0,
+            -sth * thd * sph + cth * cph * phd, -sph * phd, 0.0,
+            -sth * thd * cph - cth * sph * phd, -cph * phd, 0.0)
 
 
 @njit(cache=True)
@@ -138,15 +161,15 @@ def N_from_ypr_into(ypr: F64Array, N: F64Array) -> None:
 @njit(cache=True, inline="always")
 def N_from_trig_into(cth: float, tth: float, cph: float, sph: float, N: F64Array) -> None:
     """``N_from_ypr_into`` of the cosine and tangent of pitch and the cosine and sine of roll."""
-    N[0, 0] = 0.0
-    N[0, 1] = sph / cth
-    N[0, 2] = cph / cth
-    N[1, 0] = 0.0
-    N[1, 1] = cph
-    N[1, 2] = -sph
-    N[2, 0] = 1.0
-    N[2, 1] = sph * tth
-    N[2, 2] = cph * tth
+    _rows_into(N_from_trig(cth, tth, cph, sph), N)
+
+
+@njit(cache=True, inline="always")
+def N_from_trig(cth: float, tth: float, cph: float, sph: float) -> tuple[float, ...]:
+    """``N_from_trig_into`` as a 9-tuple, row by row."""
+    return (0.0, sph / cth, cph / cth,
+            0.0, cph, -sph,
+            1.0, sph * tth, cph * tth)
 
 
 @njit(cache=True)

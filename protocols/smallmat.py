@@ -45,17 +45,42 @@ def fma(a: float, b: float, c: float) -> float:
 @njit(cache=True, inline="always")
 def mat3_vec_into(M: F64Array, x: F64Array, out: F64Array) -> None:
     """``out[:] = M @ x`` for a C-contiguous (3, 3) ``M``, bit for bit (``out`` not ``x``)."""
-    x0, x1, x2 = x[0], x[1], x[2]
+    r = mat3_vec(_rows(M), x[0], x[1], x[2])
     for i in range(3):
-        out[i] = fma(M[i, 2], x2, fma(M[i, 0], x0, M[i, 1] * x1))
+        out[i] = r[i]
+
+
+@njit(cache=True, inline="always")
+def mat3_vec(m: tuple[float, ...], x0: float, x1: float, x2: float
+             ) -> tuple[float, float, float]:
+    """``M @ x`` of a (3, 3) ``M`` given as a 9-tuple row by row, as ``mat3_vec_into`` (the
+    scalars of a kernel: no array, no view)."""
+    return (fma(m[2], x2, fma(m[0], x0, m[1] * x1)),
+            fma(m[5], x2, fma(m[3], x0, m[4] * x1)),
+            fma(m[8], x2, fma(m[6], x0, m[7] * x1)))
 
 
 @njit(cache=True, inline="always")
 def mat3_t_vec_into(M: F64Array, x: F64Array, out: F64Array) -> None:
     """``out[:] = M.T @ x`` for a C-contiguous (3, 3) ``M``, bit for bit (``out`` not ``x``)."""
-    x0, x1, x2 = x[0], x[1], x[2]
+    r = mat3_t_vec(_rows(M), x[0], x[1], x[2])
     for i in range(3):
-        out[i] = ((0.0 + M[0, i] * x0) + M[1, i] * x1) + M[2, i] * x2
+        out[i] = r[i]
+
+
+@njit(cache=True, inline="always")
+def mat3_t_vec(m: tuple[float, ...], x0: float, x1: float, x2: float
+               ) -> tuple[float, float, float]:
+    """``M.T @ x`` of a 9-tuple ``M`` (row by row), as ``mat3_t_vec_into``."""
+    return (((0.0 + m[0] * x0) + m[3] * x1) + m[6] * x2,
+            ((0.0 + m[1] * x0) + m[4] * x1) + m[7] * x2,
+            ((0.0 + m[2] * x0) + m[5] * x1) + m[8] * x2)
+
+
+@njit(cache=True, inline="always")
+def _rows(M: F64Array) -> tuple[float, ...]:
+    """A (3, 3) array as a 9-tuple, row by row."""
+    return (M[0, 0], M[0, 1], M[0, 2], M[1, 0], M[1, 1], M[1, 2], M[2, 0], M[2, 1], M[2, 2])
 
 
 @njit(cache=True, inline="always")
@@ -68,6 +93,18 @@ def mat4_vec_into(M: F64Array, x: F64Array, out: F64Array) -> None:
 def mat4_flat_vec_into(M: F64Array, x: F64Array, out: F64Array) -> None:
     """``mat4_vec_into`` of a (4, 4) matrix held row-major in a (16,) ``M`` (a slice of a
     workspace needs no reshape, which is a call into numba's runtime)."""
-    x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
+    r = mat4_flat_vec_at(M, 0, x[0], x[1], x[2], x[3])
     for i in range(4):
-        out[i] = (M[4 * i] * x0 + M[4 * i + 2] * x2) + (M[4 * i + 1] * x1 + M[4 * i + 3] * x3)
+        out[i] = r[i]
+
+
+@njit(cache=True, inline="always")
+def mat4_flat_vec_at(A: F64Array, o: int, x0: float, x1: float, x2: float, x3: float
+                     ) -> tuple[float, float, float, float]:
+    """``M @ x`` of the (4, 4) matrix ``M`` held row-major in ``A[o:o + 16]``, as
+    ``mat4_vec_into`` (no view of ``A``: a kernel's view of a shared array costs two atomic
+    reference-count updates)."""
+    return ((A[o] * x0 + A[o + 2] * x2) + (A[o + 1] * x1 + A[o + 3] * x3),
+            (A[o + 4] * x0 + A[o + 6] * x2) + (A[o + 5] * x1 + A[o + 7] * x3),
+            (A[o + 8] * x0 + A[o + 10] * x2) + (A[o + 9] * x1 + A[o + 11] * x3),
+            (A[o + 12] * x0 + A[o + 14] * x2) + (A[o + 13] * x1 + A[o + 15] * x3))

@@ -92,10 +92,14 @@ import numpy as np
 from numba import njit
 
 from autopilot.control.base import Measurement, Setpoint
-from autopilot.control.model import K_vector_from_trig_into, M_matrix_from_trig_into
-from autopilot.control.reference import foh_matrices, reference_advance, reference_derivatives
-from protocols.kinematics import N_from_trig_into, wrap_pi
-from protocols.smallmat import mat3_t_vec_into, mat3_vec_into
+from autopilot.control.model import K_from_trig, M_from_trig
+from autopilot.control.reference import (
+    foh_matrices,
+    reference_advance_at,
+    reference_derivatives_of,
+)
+from protocols.kinematics import N_from_trig, wrap_pi, ypr_trig
+from protocols.smallmat import mat3_t_vec, mat3_vec
 from protocols.types import F64Array
 from protocols.vehicle import GRAVITY_M_S2, VehicleParams
 
@@ -221,12 +225,10 @@ _T_YPR_D, _T_YPR_RATE_D, _T_YPR_ACC_D, _T_S, _T_A, _T_U, _T_U1D, _T_E = (
     20, 23, 26, 29, 32, 35, 39, 40)
 _T_AFB, _T_XSAT = 43, 45  # closed x/y loop: horizontal feedback f (2, m/s^2), tilt limit acted
 _T_INT = 46  # closed loop: the integrals used in this tick's u (x, y, z; m/s^2)
-# the kernel's scratch after the telemetry (no telemetry; a tick allocates nothing): M (3, 3),
-# a (3, 3) work matrix, K, the desired acceleration, jerk and snap, the attitude jets (7),
-# e', the law's vector (v or x1r'' - k_v s), M times it, N^T s, the torque
-_W_M, _W_MAT, _W_K, _W_ACC, _W_JERK, _W_SNAP, _W_JET, _W_ED, _W_V, _W_MV, _W_NTS, _W_TAU = (
-    49, 58, 67, 70, 73, 76, 79, 86, 89, 92, 95, 98)
-_TEL_N = 101
+_TEL_N = 49
+# The kernels index these arrays at the offsets above and keep their intermediate values in
+# scalars: a view (``tel[a:b]``) of an array inside a kernel costs two atomic updates of its
+# reference count, which numba cannot prune across the tick's branches.
 
 
 @njit(cache=True, inline="always")
@@ -253,7 +255,13 @@ def _jsqrt(x0: float, x1: float, x2: float) -> tuple[float, float, float]:
 @njit(cache=True, inline="always")
 def _jsincos(x0: float, x1: float, x2: float
              ) -> tuple[float, float, float, float, float, float]:
-    s, c = math.sin(x0), math.cos(x0)
+    return _jsincos_of(math.sin(x0), math.cos(x0), x1, x2)
+
+
+@njit(cache=True, inline="always")
+def _jsincos_of(s: float, c: float, x1: float, x2: float
+                ) -> tuple[float, float, float, float, float, float]:
+    """``_jsincos`` of an angle whose sine ``s`` and cosine ``c`` are known."""
     return s, c * x1, c * x2 - s * x1 * x1, c, -s * x1, -s * x2 - c * x1 * x1
 
 
@@ -286,9 +294,23 @@ def desired_attitude_jets_into(a_ned: F64Array, j_ned: F64Array, s_ned: F64Array
                                psi: float, psi_dot: float, psi_ddot: float, g: float,
                                out: F64Array) -> None:
     """``out[:7] = desired_attitude_jets(...)`` without allocating."""
-    fx0, fx1, fx2 = -a_ned[0], -j_ned[0], -s_ned[0]
-    fy0, fy1, fy2 = -a_ned[1], -j_ned[1], -s_ned[1]
-    fz0, fz1, fz2 = g - a_ned[2], -j_ned[2], -s_ned[2]
+    jet = desired_attitude_jet_values(a_ned[0], a_ned[1], a_ned[2], j_ned[0], j_ned[1],
+                                      j_ned[2], s_ned[0], s_ned[1], s_ned[2], psi, psi_dot,
+                                      psi_ddot, g)
+    for i in range(7):
+        out[i] = jet[i]
+
+
+@njit(cache=True, inline="always")
+def desired_attitude_jet_values(ax: float, ay: float, az: float, jx: float, jy: float,
+                                jz: float, sx: float, sy: float, sz: float, psi: float,
+                                psi_dot: float, psi_ddot: float, g: float
+                                ) -> tuple[float, float, float, float, float, float, float]:
+    """``desired_attitude_jets`` of the acceleration, jerk and snap (NED) as scalars: the
+    7-tuple ``(theta, theta', theta'', phi, phi', phi'', |f|)``."""
+    fx0, fx1, fx2 = -ax, -jx, -sx
+    fy0, fy1, fy2 = -ay, -jy, -sy
+    fz0, fz1, fz2 = g - az, -jz, -sz
     xx = _jmul(fx0, fx1, fx2, fx0, fx1, fx2)
     yy = _jmul(fy0, fy1, fy2, fy0, fy1, fy2)
     zz = _jmul(fz0, fz1, fz2, fz0, fz1, fz2)
@@ -304,9 +326,7 @@ def desired_attitude_jets_into(a_ned: F64Array, j_ned: F64Array, s_ned: F64Array
     t4 = _jmul(b0, b1, b2, sp0, sp1, sp2)
     q0, q1, q2 = _jdiv(t3[0] + t4[0], t3[1] + t4[1], t3[2] + t4[2], cf0, cf1, cf2)
     th0, th1, th2 = _jasin(q0, q1, q2)
-    out[0], out[1], out[2] = th0, th1, th2
-    out[3], out[4], out[5] = ph0, ph1, ph2
-    out[6] = n0
+    return th0, th1, th2, ph0, ph1, ph2, n0
 
 
 @njit(cache=True, inline="always")
@@ -316,14 +336,16 @@ def xy_loop_closed(par: F64Array) -> bool:
 
 
 @njit(cache=True, inline="always")
-def _thrust_accel_jets(ypr: F64Array, ypr_rate: F64Array, u1_over_m: float
+def _thrust_accel_jets(trig: tuple[float, float, float, float, float, float],
+                       ypr_rate: F64Array, u1_over_m: float
                        ) -> tuple[float, float, float, float]:
     """``(a_x, a_x', a_y, a_y')`` of ``a = -(R e3) u1 / m`` (m/s^2, m/s^3) for the attitude
-    ``ypr`` moving at ``ypr_rate``, u1 constant; ``R e3 = (c psi s th c ph + s psi s ph,
-    s psi s th c ph - c psi s ph, c th c ph)``."""
-    sy0, sy1, _, cy0, cy1, _ = _jsincos(ypr[0], ypr_rate[0], 0.0)
-    st0, st1, _, _, _, _ = _jsincos(ypr[1], ypr_rate[1], 0.0)
-    sp0, sp1, _, cp0, cp1, _ = _jsincos(ypr[2], ypr_rate[2], 0.0)
+    whose trig is ``trig`` (``ypr_trig``) moving at ``ypr_rate``, u1 constant; ``R e3 =
+    (c psi s th c ph + s psi s ph, s psi s th c ph - c psi s ph, c th c ph)``."""
+    cps, sps, cth, sth, cph, sph = trig
+    sy0, sy1, _, cy0, cy1, _ = _jsincos_of(sps, cps, ypr_rate[0], 0.0)
+    st0, st1, _, _, _, _ = _jsincos_of(sth, cth, ypr_rate[1], 0.0)
+    sp0, sp1, _, cp0, cp1, _ = _jsincos_of(sph, cph, ypr_rate[2], 0.0)
     stcp = _jmul(st0, st1, 0.0, cp0, cp1, 0.0)
     t1 = _jmul(cy0, cy1, 0.0, stcp[0], stcp[1], 0.0)
     t2 = _jmul(sy0, sy1, 0.0, sp0, sp1, 0.0)
@@ -347,105 +369,117 @@ def shift_reference_xy(st: F64Array, dn: float, de: float, dvn: float, dve: floa
     st[_S_F + 4] += dve
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def xy_feedback(acc: F64Array, jerk: F64Array, snap: F64Array, ref: F64Array, p_ned: F64Array,
                 v_ned: F64Array, ypr: F64Array, ypr_rate: F64Array, u1_over_m: float, g: float,
                 dt: float, hold: bool, par: F64Array, st: F64Array, tel: F64Array) -> None:
-    """The closed x/y loop (module docstring): add the PID feedback ``f`` and its derivatives
-    along the flight to the horizontal desired acceleration ``acc`` (m/s^2), jerk and snap, in
-    place, limit the tilt, then advance the integral in ``st`` over ``dt`` (s) unless the tilt
-    limit acted or ``hold`` (the thrust is at a limit). ``ref`` is the reference's (4 x 5)
-    block; ``u1_over_m`` this tick's thrust over the model mass (m/s^2)."""
+    """``xy_feedback_of`` on arrays: the desired acceleration ``acc`` (m/s^2), jerk and snap
+    (3 each) updated in place; ``ref`` is the reference's (4 x 5) block."""
+    a, j, s = xy_feedback_of((acc[0], acc[1], acc[2]), (jerk[0], jerk[1], jerk[2]),
+                             (snap[0], snap[1], snap[2]), ref, 0, p_ned, v_ned, ypr_trig(ypr),
+                             ypr_rate, u1_over_m, g, dt, hold, par, st, tel)
+    for i in range(3):
+        acc[i], jerk[i], snap[i] = a[i], j[i], s[i]
+
+
+@njit(cache=True, inline="always")
+def xy_feedback_of(acc: tuple[float, float, float], jerk: tuple[float, float, float],
+                   snap: tuple[float, float, float], ref: F64Array, ro: int,
+                   p_ned: F64Array | tuple[float, float, float],
+                   v_ned: F64Array | tuple[float, float, float],
+                   trig: tuple[float, float, float, float, float, float],
+                   ypr_rate: F64Array, u1_over_m: float, g: float, dt: float, hold: bool,
+                   par: F64Array, st: F64Array, tel: F64Array
+                   ) -> tuple[tuple[float, float, float], tuple[float, float, float],
+                              tuple[float, float, float]]:
+    """The closed x/y loop (module docstring): the horizontal desired acceleration ``acc``
+    (m/s^2), jerk and snap with the PID feedback ``f`` and its derivatives along the flight
+    added, the tilt limited, returned; the integral in ``st`` advanced over ``dt`` (s) unless
+    the tilt limit acted or ``hold`` (the thrust is at a limit). ``ref[ro:ro + 20]`` is the
+    reference's (4 x 5) block; ``trig`` the measured attitude's (``ypr_trig``);
+    ``u1_over_m`` this tick's thrust over the model mass (m/s^2)."""
     kp, kv, ki = par[_P_XKP], par[_P_XKV], par[_P_XKI]
     r = kp / kv  # e_v = e' + r e: the velocity error of the equivalent cascade
-    ax, ax1, ay, ay1 = _thrust_accel_jets(ypr, ypr_rate, u1_over_m)
+    ax, ax1, ay, ay1 = _thrust_accel_jets(trig, ypr_rate, u1_over_m)
     a = (ax, ay)
     a1 = (ax1, ay1)
-    e0 = (ref[0] - p_ned[0], ref[5] - p_ned[1])
-    e1 = (ref[1] - v_ned[0], ref[6] - v_ned[1])
-    for i in range(2):
-        f = kv * e1[i] + kp * e0[i] + st[_S_INT + i]
-        acc[i] += f
-        tel[_T_AFB + i] = f
-        tel[_T_INT + i] = st[_S_INT + i]
+    e0 = (ref[ro] - p_ned[0], ref[ro + 5] - p_ned[1])
+    e1 = (ref[ro + 1] - v_ned[0], ref[ro + 6] - v_ned[1])
+    fx = kv * e1[0] + kp * e0[0] + st[_S_INT]
+    fy = kv * e1[1] + kp * e0[1] + st[_S_INT + 1]
+    ax, ay = acc[0] + fx, acc[1] + fy
+    tel[_T_AFB], tel[_T_AFB + 1] = fx, fy
+    tel[_T_INT], tel[_T_INT + 1] = st[_S_INT], st[_S_INT + 1]
     limit = max(g - acc[2], _MIN_LIFT_M_S2) * par[_P_XTAN]
-    n = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1])
+    n = math.sqrt(ax * ax + ay * ay)
     sat = n > limit
     integrate = ki != 0.0 and not sat and not hold
-    for i in range(2):
-        e2 = ref[5 * i + 2] - a[i]
-        e3 = ref[5 * i + 3] - a1[i]
-        if integrate:  # the integral's derivatives: k_i e_v, k_i e_v'
-            jerk[i] += kv * e2 + kp * e1[i] + ki * (e1[i] + r * e0[i])
-            snap[i] += kv * e3 + kp * e2 + ki * (e2 + r * e1[i])
-        else:
-            jerk[i] += kv * e2 + kp * e1[i]
-            snap[i] += kv * e3 + kp * e2
+    jx, jy, sx, sy = jerk[0], jerk[1], snap[0], snap[1]
+    e2x, e2y = ref[ro + 2] - a[0], ref[ro + 7] - a[1]
+    e3x, e3y = ref[ro + 3] - a1[0], ref[ro + 8] - a1[1]
+    if integrate:  # the integral's derivatives: k_i e_v, k_i e_v'
+        jx += kv * e2x + kp * e1[0] + ki * (e1[0] + r * e0[0])
+        sx += kv * e3x + kp * e2x + ki * (e2x + r * e1[0])
+        jy += kv * e2y + kp * e1[1] + ki * (e1[1] + r * e0[1])
+        sy += kv * e3y + kp * e2y + ki * (e2y + r * e1[1])
+    else:
+        jx += kv * e2x + kp * e1[0]
+        sx += kv * e3x + kp * e2x
+        jy += kv * e2y + kp * e1[1]
+        sy += kv * e3y + kp * e2y
     if sat:
         c = limit / n
-        for i in range(2):
-            acc[i] *= c
-            jerk[i] *= c
-            snap[i] *= c
+        ax, ay, jx, jy, sx, sy = ax * c, ay * c, jx * c, jy * c, sx * c, sy * c
     tel[_T_XSAT] = 1.0 if sat else 0.0
     if integrate:
         bound = par[_P_XIMAX]
         for i in range(2):
             ii = st[_S_INT + i] + dt * ki * (e1[i] + r * e0[i])
             st[_S_INT + i] = min(bound, max(-bound, ii))
+    return (ax, ay, acc[2]), (jx, jy, jerk[2]), (sx, sy, snap[2])
 
 
 @njit(cache=True, inline="always")
-def _angle_torque(ypr: F64Array, ypr_rate: F64Array, x1d2: F64Array, e: F64Array,
-                  ed: F64Array, s: F64Array, dt: float, par: F64Array, st: F64Array,
-                  tel: F64Array, tau: F64Array) -> None:
-    """Body torque ``tau`` (3,) of the angle law, (III.A) or the adaptive (9) with its update
-    (11) of the moment estimate A_hat in ``st`` (bounded), for desired accelerations ``x1d2``.
-    Uses ``tel``'s scratch (none of ``tau``, ``x1d2``, ``e``, ``ed``, ``s`` may be in it but
-    ``_W_ED``, ``_W_TAU``)."""
-    inertia = par[_P_I:_P_I + 3]
-    M = tel[_W_M:_W_M + 9].reshape((3, 3))
-    work = tel[_W_MAT:_W_MAT + 9].reshape((3, 3))
-    K = tel[_W_K:_W_K + 3]
-    w = tel[_W_V:_W_V + 3]
-    Mw = tel[_W_MV:_W_MV + 3]
-    cth, sth = math.cos(ypr[1]), math.sin(ypr[1])  # (one attitude's trig for M, K and N)
-    cph, sph = math.cos(ypr[2]), math.sin(ypr[2])
-    M_matrix_from_trig_into(cth, sth, cph, sph, inertia, M)
-    K_vector_from_trig_into(cth, sth, cph, sph, ypr_rate, inertia, work, K)
-    A = st[_S_A:_S_A + 3]
-    for i in range(3):
-        tel[_T_A + i] = A[i]
+def _angle_torque(trig: tuple[float, float, float, float, float, float], theta: float,
+                  ypr_rate: F64Array, x1d2: tuple[float, float, float],
+                  e: tuple[float, float, float], ed: tuple[float, float, float],
+                  s: tuple[float, float, float], dt: float, par: F64Array, st: F64Array,
+                  tel: F64Array) -> tuple[float, float, float]:
+    """Body torque ``tau`` (N m, FRD) of the angle law, (III.A) or the adaptive (9) with its
+    update (11) of the moment estimate A_hat in ``st`` (bounded), for desired accelerations
+    ``x1d2``; ``trig`` of the measured attitude (``ypr_trig``), ``theta`` its pitch (rad)."""
+    _, _, cth, sth, cph, sph = trig
+    ix, iy, iz = par[_P_I], par[_P_I + 1], par[_P_I + 2]
+    M = M_from_trig(cth, sth, cph, sph, ix, iy, iz)
+    K = K_from_trig(cth, sth, cph, sph, ypr_rate[0], ypr_rate[1], ypr_rate[2], ix, iy, iz)
+    a0, a1, a2 = st[_S_A], st[_S_A + 1], st[_S_A + 2]
+    tel[_T_A], tel[_T_A + 1], tel[_T_A + 2] = a0, a1, a2
     if par[_P_ADAPT] != 0.0:
         lam, kv = par[_P_LAM], par[_P_KV]
-        for i in range(3):
-            w[i] = x1d2[i] - lam * ed[i] - kv * s[i]
-        mat3_vec_into(M, w, Mw)
-        for i in range(3):
-            tau[i] = Mw[i] + K[i] - A[i]
+        Mw = mat3_vec(M, x1d2[0] - lam * ed[0] - kv * s[0], x1d2[1] - lam * ed[1] - kv * s[1],
+                      x1d2[2] - lam * ed[2] - kv * s[2])
+        tau = (Mw[0] + K[0] - a0, Mw[1] + K[1] - a1, Mw[2] + K[2] - a2)
         # A_hat' = sign Gamma M^-T s, M^-T = J^-1 N^T (W^-1 = N)
-        N = work
-        Nt_s = tel[_W_NTS:_W_NTS + 3]
-        N_from_trig_into(cth, math.tan(ypr[1]), cph, sph, N)
-        mat3_t_vec_into(N, s, Nt_s)
+        Nt_s = mat3_t_vec(N_from_trig(cth, math.tan(theta), cph, sph), s[0], s[1], s[2])
         bound = par[_P_BOUND]
         for i in range(3):
-            ai = A[i] + dt * par[_P_SIGN] * par[_P_GAM + i] * Nt_s[i] / inertia[i]
-            A[i] = min(bound, max(-bound, ai))
-    else:
-        lv, lp = par[_P_LV], par[_P_LP]
-        for i in range(3):
-            w[i] = x1d2[i] - lv * ed[i] - lp * e[i]
-        mat3_vec_into(M, w, Mw)
-        for i in range(3):
-            tau[i] = Mw[i] + K[i]
+            ai = (st[_S_A + i]
+                  + dt * par[_P_SIGN] * par[_P_GAM + i] * Nt_s[i] / par[_P_I + i])
+            st[_S_A + i] = min(bound, max(-bound, ai))
+        return tau
+    lv, lp = par[_P_LV], par[_P_LP]
+    Mw = mat3_vec(M, x1d2[0] - lv * ed[0] - lp * e[0], x1d2[1] - lv * ed[1] - lp * e[1],
+                  x1d2[2] - lv * ed[2] - lp * e[2])
+    return Mw[0] + K[0], Mw[1] + K[1], Mw[2] + K[2]
 
 
 @njit(cache=True, inline="always")
-def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F64Array,
-                   sp_p: F64Array, sp_yaw: float, sp_v: F64Array, sp_yaw_rate: float,
+def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array,
+                   p_ned: F64Array | tuple[float, float, float],
+                   v_ned: F64Array | tuple[float, float, float], sp_p: F64Array,
+                   sp_yaw: float, sp_v: F64Array, sp_yaw_rate: float,
                    dt: float, foh: F64Array, par: F64Array, st: F64Array, tel: F64Array,
-                   u: F64Array) -> None:
+                   u: F64Array, trig: tuple[float, float, float, float, float, float]) -> None:
     m, g, d = par[_P_M], par[_P_G], par[_P_D]
     # 1. reference: the yaw setpoint is unwrapped against the previous one, so the filter takes
     #    the short way across +-pi.
@@ -454,66 +488,60 @@ def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F6
     u_in = (sp_p[0], sp_p[1], sp_p[2], psi_in)
     ud_in = (sp_v[0], sp_v[1], sp_v[2], sp_yaw_rate)
     for c in range(4):
-        reference_derivatives(st[_S_F + 3 * c:_S_F + 3 * c + 3], u_in[c], ud_in[c],
-                              tel[_T_REF + 5 * c:_T_REF + 5 * c + 5])
-    ref = tel[_T_REF:_T_REF + 20]
-    acc = tel[_W_ACC:_W_ACC + 3]
-    jerk = tel[_W_JERK:_W_JERK + 3]
-    snap = tel[_W_SNAP:_W_SNAP + 3]
-    for i in range(3):
-        acc[i] = ref[5 * i + 2]
-        jerk[i] = ref[5 * i + 3]
-        snap[i] = ref[5 * i + 4]
-    psi_d, psi_d1, psi_d2 = ref[15], ref[16], ref[17]
+        o = _S_F + 3 * c
+        ref_c = reference_derivatives_of(st[o], st[o + 1], st[o + 2], u_in[c], ud_in[c])
+        for i in range(5):
+            tel[_T_REF + 5 * c + i] = ref_c[i]
+    r = _T_REF  # tel[r + 5 c + k]: channel c's k-th derivative
+    acc = (tel[r + 2], tel[r + 7], tel[r + 12])
+    jerk = (tel[r + 3], tel[r + 8], tel[r + 13])
+    snap = (tel[r + 4], tel[r + 9], tel[r + 14])
+    psi_d, psi_d1, psi_d2 = tel[r + 15], tel[r + 16], tel[r + 17]
     # 3. altitude (NED; e = desired - measured), first: the closed x/y loop takes this u1
-    ez = ref[10] - p_ned[2]
-    ezd = ref[11] - v_ned[2]
-    v1 = ref[12] + par[_P_LV] * ezd + par[_P_LP] * ez
+    ez = tel[r + 10] - p_ned[2]
+    ezd = tel[r + 11] - v_ned[2]
+    v1 = tel[r + 12] + par[_P_LV] * ezd + par[_P_LP] * ez
     closed = par[_P_XY] != 0.0
     if closed:  # the altitude integral (closed loop only, module docstring)
         v1 += st[_S_INT + 2]
         tel[_T_INT + 2] = st[_S_INT + 2]
-    ctc = max(math.cos(ypr[1]) * math.cos(ypr[2]), _MIN_TILT_COS)
+    ctc = max(trig[2] * trig[4], _MIN_TILT_COS)
     u1 = m * (g - v1) / ctc
     hold = u1 <= 0.0 or u1 >= par[_P_U1MAX]  # the thrust at a limit: the integrals freeze
     u1 = max(0.0, u1)
     if closed:
-        xy_feedback(acc, jerk, snap, ref, p_ned, v_ned, ypr, ypr_rate, u1 / m, g, dt, hold,
-                    par, st, tel)
+        acc, jerk, snap = xy_feedback_of(acc, jerk, snap, tel, r, p_ned, v_ned, trig,
+                                         ypr_rate, u1 / m, g, dt, hold, par, st, tel)
         zki = par[_P_ZKI]
         if zki != 0.0 and not hold:
             bound = par[_P_ZIMAX]
             iz = st[_S_INT + 2] + dt * zki * (ezd + par[_P_LP] / par[_P_LV] * ez)
             st[_S_INT + 2] = min(bound, max(-bound, iz))
     # 2. desired angles
-    jet = tel[_W_JET:_W_JET + 7]
-    desired_attitude_jets_into(acc, jerk, snap, psi_d, psi_d1, psi_d2, g, jet)
-    x1d = tel[_T_YPR_D:_T_YPR_D + 3]
-    x1d1 = tel[_T_YPR_RATE_D:_T_YPR_RATE_D + 3]
-    x1d2 = tel[_T_YPR_ACC_D:_T_YPR_ACC_D + 3]
-    x1d[0], x1d[1], x1d[2] = psi_d, jet[0], jet[3]
-    x1d1[0], x1d1[1], x1d1[2] = psi_d1, jet[1], jet[4]
-    x1d2[0], x1d2[1], x1d2[2] = psi_d2, jet[2], jet[5]
+    jet = desired_attitude_jet_values(acc[0], acc[1], acc[2], jerk[0], jerk[1], jerk[2],
+                                      snap[0], snap[1], snap[2], psi_d, psi_d1, psi_d2, g)
+    x1d = (psi_d, jet[0], jet[3])
+    x1d1 = (psi_d1, jet[1], jet[4])
+    x1d2 = (psi_d2, jet[2], jet[5])
     # 4. angles: e = x1 - x1_d (yaw wrapped), s = e' + lam e
-    e = tel[_T_E:_T_E + 3]
-    ed = tel[_W_ED:_W_ED + 3]
-    s = tel[_T_S:_T_S + 3]
     lam = par[_P_LAM]
+    e = (wrap_pi(ypr[0] - x1d[0]), ypr[1] - x1d[1], ypr[2] - x1d[2])
+    ed = (ypr_rate[0] - x1d1[0], ypr_rate[1] - x1d1[1], ypr_rate[2] - x1d1[2])
+    s = (ed[0] + lam * e[0], ed[1] + lam * e[1], ed[2] + lam * e[2])
     for i in range(3):
-        e[i] = ypr[i] - x1d[i]
-    e[0] = wrap_pi(e[0])
-    for i in range(3):
-        ed[i] = ypr_rate[i] - x1d1[i]
-        s[i] = ed[i] + lam * e[i]
-    tau = tel[_W_TAU:_W_TAU + 3]
-    _angle_torque(ypr, ypr_rate, x1d2, e, ed, s, dt, par, st, tel, tau)
+        tel[_T_YPR_D + i] = x1d[i]
+        tel[_T_YPR_RATE_D + i] = x1d1[i]
+        tel[_T_YPR_ACC_D + i] = x1d2[i]
+        tel[_T_E + i] = e[i]
+        tel[_T_S + i] = s[i]
+    tau = _angle_torque(trig, ypr[1], ypr_rate, x1d2, e, ed, s, dt, par, st, tel)
     u[0] = u1
     u[1] = tau[0] / d
     u[2] = tau[1] / d
     u[3] = tau[2]
     # 5. advance the reference to t + dt
     for c in range(4):
-        reference_advance(st[_S_F + 3 * c:_S_F + 3 * c + 3], u_in[c], ud_in[c], foh)
+        reference_advance_at(st, _S_F + 3 * c, u_in[c], ud_in[c], foh)
     for i in range(4):
         tel[_T_U + i] = u[i]
     tel[_T_U1D] = m * jet[6]
@@ -525,27 +553,25 @@ def _euler_fl_attitude_step(ypr: F64Array, ypr_rate: F64Array, att_ypr: F64Array
     """Attitude setpoint (SET_ATTITUDE_TARGET): the angle law of step 4 with ``x1_d`` given and
     its rates and accelerations zero, ``u1`` given. The reference filter is not advanced."""
     d = par[_P_D]
-    e = ypr - att_ypr
-    e[0] = wrap_pi(e[0])
-    ed = ypr_rate.copy()
     lam = par[_P_LAM]
-    s = ed + lam * e
-    tau = np.empty(3)
-    _angle_torque(ypr, ypr_rate, np.zeros(3), e, ed, s, dt, par, st, tel, tau)
+    e = (wrap_pi(ypr[0] - att_ypr[0]), ypr[1] - att_ypr[1], ypr[2] - att_ypr[2])
+    ed = (ypr_rate[0], ypr_rate[1], ypr_rate[2])
+    s = (ed[0] + lam * e[0], ed[1] + lam * e[1], ed[2] + lam * e[2])
+    tau = _angle_torque(ypr_trig(ypr), ypr[1], ypr_rate, (0.0, 0.0, 0.0), e, ed, s, dt, par,
+                        st, tel)
     u = np.empty(4)
     u[0] = max(0.0, u1)
     u[1] = tau[0] / d
     u[2] = tau[1] / d
     u[3] = tau[2]
-    x1d = att_ypr.copy()
-    x1d[0] = wrap_pi(x1d[0])
-    tel[_T_YPR_D:_T_YPR_D + 3] = x1d
-    tel[_T_YPR_RATE_D:_T_YPR_RATE_D + 3] = 0.0
-    tel[_T_YPR_ACC_D:_T_YPR_ACC_D + 3] = 0.0
-    tel[_T_S:_T_S + 3] = s
+    for i in range(3):
+        tel[_T_YPR_D + i] = wrap_pi(att_ypr[i]) if i == 0 else att_ypr[i]
+        tel[_T_YPR_RATE_D + i] = 0.0
+        tel[_T_YPR_ACC_D + i] = 0.0
+        tel[_T_S + i] = s[i]
+        tel[_T_E + i] = e[i]
     tel[_T_U:_T_U + 4] = u
     tel[_T_U1D] = u[0]
-    tel[_T_E:_T_E + 3] = e
     return u
 
 
@@ -555,10 +581,22 @@ def euler_fl_tick(ypr: F64Array, ypr_rate: F64Array, p_ned: F64Array, v_ned: F64
                    dt: float, foh: F64Array, par: F64Array, st: F64Array, tel: F64Array,
                    u_out: F64Array) -> None:
     """``_euler_fl_step`` with u written into ``u_out`` (4,) instead of a new array: the kernel
-    of ``update_inplace``, and of ``autopilot.core.FlightCore``'s one-kernel tick, with the
-    arrays of ``EulerFLController.kernel_state``."""
+    of ``update_inplace`` with the arrays of ``EulerFLController.kernel_state``."""
     _euler_fl_step(ypr, ypr_rate, p_ned, v_ned, sp_p, sp_yaw, sp_v, sp_yaw_rate, dt, foh,
-                   par, st, tel, u_out)
+                   par, st, tel, u_out, ypr_trig(ypr))
+
+
+@njit(cache=True, inline="always")
+def euler_fl_tick_trig(ypr: F64Array, ypr_rate: F64Array, p_ned: tuple[float, float, float],
+                       v_ned: tuple[float, float, float], sp_p: F64Array, sp_yaw: float,
+                       sp_v: F64Array, sp_yaw_rate: float, dt: float, foh: F64Array,
+                       par: F64Array, st: F64Array, tel: F64Array, u_out: F64Array,
+                       trig: tuple[float, float, float, float, float, float]) -> None:
+    """``euler_fl_tick`` for a caller that has the measured attitude's trig (``ypr_trig``,
+    ``autopilot.core.FlightCore``'s one-kernel tick, which shares it with the observer) and
+    the position and velocity as scalars (``p_ned``, ``v_ned``: 3-tuples, NED m, m/s)."""
+    _euler_fl_step(ypr, ypr_rate, p_ned, v_ned, sp_p, sp_yaw, sp_v, sp_yaw_rate, dt, foh,
+                   par, st, tel, u_out, trig)
 
 
 class EulerFLController:

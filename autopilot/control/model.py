@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit
 
-from protocols.kinematics import W_dot_from_trig_into, W_from_trig_into
+from protocols.kinematics import W_dot_from_trig, W_from_trig
 from protocols.types import F64Array
 from protocols.vehicle import VehicleParams
 
@@ -39,10 +39,21 @@ def M_matrix_into(ypr: F64Array, inertia: F64Array, M: F64Array) -> None:
 def M_matrix_from_trig_into(cth: float, sth: float, cph: float, sph: float, inertia: F64Array,
                             M: F64Array) -> None:
     """``M_matrix_into`` of the cosines and sines of pitch and roll."""
-    W_from_trig_into(cth, sth, cph, sph, M)
+    m = M_from_trig(cth, sth, cph, sph, inertia[0], inertia[1], inertia[2])
     for i in range(3):
         for j in range(3):
-            M[i, j] = inertia[i] * M[i, j]
+            M[i, j] = m[3 * i + j]
+
+
+@njit(cache=True, inline="always")
+def M_from_trig(cth: float, sth: float, cph: float, sph: float, ix: float, iy: float,
+                iz: float) -> tuple[float, ...]:
+    """``M = J W`` of the cosines and sines of pitch and roll and the inertia (kg m^2) as a
+    9-tuple, row by row (a kernel's scalars: no array, no view)."""
+    w = W_from_trig(cth, sth, cph, sph)
+    return (ix * w[0], ix * w[1], ix * w[2],
+            iy * w[3], iy * w[4], iy * w[5],
+            iz * w[6], iz * w[7], iz * w[8])
 
 
 @njit(cache=True)
@@ -65,22 +76,37 @@ def K_vector_into(ypr: F64Array, ypr_dot: F64Array, inertia: F64Array, work: F64
 @njit(cache=True, inline="always")
 def K_vector_from_trig_into(cth: float, sth: float, cph: float, sph: float, ypr_dot: F64Array,
                             inertia: F64Array, work: F64Array, K: F64Array) -> None:
-    """``K_vector_into`` of the cosines and sines of pitch and roll."""
-    d0, d1, d2 = ypr_dot[0], ypr_dot[1], ypr_dot[2]
-    W_from_trig_into(cth, sth, cph, sph, work)
-    w0 = ((0.0 + work[0, 0] * d0) + work[0, 1] * d1) + work[0, 2] * d2
-    w1 = ((0.0 + work[1, 0] * d0) + work[1, 1] * d1) + work[1, 2] * d2
-    w2 = ((0.0 + work[2, 0] * d0) + work[2, 1] * d1) + work[2, 2] * d2
-    W_dot_from_trig_into(cth, sth, cph, sph, d1, d2, work)
-    wdx0 = ((0.0 + work[0, 0] * d0) + work[0, 1] * d1) + work[0, 2] * d2
-    wdx1 = ((0.0 + work[1, 0] * d0) + work[1, 1] * d1) + work[1, 2] * d2
-    wdx2 = ((0.0 + work[2, 0] * d0) + work[2, 1] * d1) + work[2, 2] * d2
-    hx = inertia[0] * w0
-    hy = inertia[1] * w1
-    hz = inertia[2] * w2
-    K[0] = inertia[0] * wdx0 + (w1 * hz - w2 * hy)
-    K[1] = inertia[1] * wdx1 + (w2 * hx - w0 * hz)
-    K[2] = inertia[2] * wdx2 + (w0 * hy - w1 * hx)
+    """``K_vector_into`` of the cosines and sines of pitch and roll (``work`` unused: kept
+    for the callers' signature)."""
+    k = K_from_trig(cth, sth, cph, sph, ypr_dot[0], ypr_dot[1], ypr_dot[2], inertia[0],
+                    inertia[1], inertia[2])
+    for i in range(3):
+        K[i] = k[i]
+
+
+@njit(cache=True, inline="always")
+def _row_dot(m: tuple[float, ...], i: int, d0: float, d1: float, d2: float) -> float:
+    """Row ``i`` of a 9-tuple matrix times ``d``, summed as ``M.T``'s BLAS order does."""
+    return ((0.0 + m[3 * i] * d0) + m[3 * i + 1] * d1) + m[3 * i + 2] * d2
+
+
+@njit(cache=True, inline="always")
+def K_from_trig(cth: float, sth: float, cph: float, sph: float, d0: float, d1: float,
+                d2: float, ix: float, iy: float, iz: float) -> tuple[float, float, float]:
+    """``K(x1, x1')`` (N m) of the cosines and sines of pitch and roll, the Euler rates
+    ``d`` (rad/s) and the inertia (kg m^2), as scalars."""
+    W = W_from_trig(cth, sth, cph, sph)
+    w0, w1, w2 = _row_dot(W, 0, d0, d1, d2), _row_dot(W, 1, d0, d1, d2), _row_dot(W, 2, d0, d1, d2)
+    Wd = W_dot_from_trig(cth, sth, cph, sph, d1, d2)
+    wdx0 = _row_dot(Wd, 0, d0, d1, d2)
+    wdx1 = _row_dot(Wd, 1, d0, d1, d2)
+    wdx2 = _row_dot(Wd, 2, d0, d1, d2)
+    hx = ix * w0
+    hy = iy * w1
+    hz = iz * w2
+    return (ix * wdx0 + (w1 * hz - w2 * hy),
+            iy * wdx1 + (w2 * hx - w0 * hz),
+            iz * wdx2 + (w0 * hy - w1 * hx))
 
 
 @njit(cache=True)

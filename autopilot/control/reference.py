@@ -59,22 +59,34 @@ def foh_matrices(dt: float) -> F64Array:
 @njit(cache=True, inline="always")
 def reference_derivatives(state: F64Array, u: float, u_dot: float, out: F64Array) -> None:
     """Fill ``out[0:5]`` with ``y, y', y'', y''', y''''`` of one channel, state ``(y, y', y'')``."""
-    y0, y1, y2 = state[0], state[1], state[2]
+    d = reference_derivatives_of(state[0], state[1], state[2], u, u_dot)
+    for i in range(5):
+        out[i] = d[i]
+
+
+@njit(cache=True, inline="always")
+def reference_derivatives_of(y0: float, y1: float, y2: float, u: float, u_dot: float
+                             ) -> tuple[float, float, float, float, float]:
+    """The filtered value and its four derivatives of one channel in state ``(y0, y1, y2)``,
+    as scalars (``reference_derivatives``)."""
     y3 = HF_GAIN * u - HF_A0 * y0 - HF_A1 * y1 - HF_A2 * y2
-    out[0] = y0
-    out[1] = y1
-    out[2] = y2
-    out[3] = y3
-    out[4] = HF_GAIN * u_dot - HF_A0 * y1 - HF_A1 * y2 - HF_A2 * y3
+    return y0, y1, y2, y3, HF_GAIN * u_dot - HF_A0 * y1 - HF_A1 * y2 - HF_A2 * y3
 
 
 @njit(cache=True, inline="always")
 def reference_advance(state: F64Array, u: float, u_dot: float, foh: F64Array) -> None:
     """Advance one channel's state ``(y, y', y'')`` in place by the ``dt`` of ``foh``."""
-    x0, x1, x2 = state[0], state[1], state[2]
+    reference_advance_at(state, 0, u, u_dot, foh)
+
+
+@njit(cache=True, inline="always")
+def reference_advance_at(st: F64Array, o: int, u: float, u_dot: float, foh: F64Array) -> None:
+    """``reference_advance`` of the channel whose state is ``st[o:o + 3]`` (no view of
+    ``st``: a kernel's view of an array costs two atomic reference-count updates)."""
+    x0, x1, x2 = st[o], st[o + 1], st[o + 2]
     for i in range(3):
-        state[i] = (foh[i, 0] * x0 + foh[i, 1] * x1 + foh[i, 2] * x2
-                    + foh[i, 3] * u + foh[i, 4] * u_dot)
+        st[o + i] = (foh[i, 0] * x0 + foh[i, 1] * x1 + foh[i, 2] * x2
+                     + foh[i, 3] * u + foh[i, 4] * u_dot)
 
 
 class ReferenceFilter:
