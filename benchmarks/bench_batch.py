@@ -31,6 +31,7 @@ from gcs.campaign.batch import build_fleet, fly_batch, new_tally, tel_index
 from gcs.campaign.batch_kernels import TRACE_COLUMNS, Trace, fly_fleet
 from gcs.lab.scenarios import SCENARIOS, FlightSpec
 from gcs.lab.trajectories import named_setpoint
+from protocols.borrowed import borrowed
 from simulator.plant import OUT_YPR, OUT_YPR_RATE, step_kernel
 
 
@@ -63,6 +64,7 @@ def bench(n: int, threads: int, duration_s: float) -> tuple[float, float, float,
 
 @njit(cache=True)
 def _plant_steps(buf: np.ndarray, prm: np.ndarray, cmd: np.ndarray, dt: float, n: int) -> None:
+    buf, prm, cmd = borrowed(buf), borrowed(prm), borrowed(cmd)  # (as fly_one holds them)
     for _ in range(n):
         step_kernel(buf, cmd, dt, True, prm)
 
@@ -71,6 +73,9 @@ def _plant_steps(buf: np.ndarray, prm: np.ndarray, cmd: np.ndarray, dt: float, n
 def _core_ticks(buf: np.ndarray, par: np.ndarray, st: np.ndarray, tel: np.ndarray,
                 u: np.ndarray, foh: np.ndarray, ws: np.ndarray, obs_x: np.ndarray,
                 meas: np.ndarray, sp: np.ndarray, inv_mass: float, dt: float, n: int) -> int:
+    buf, par, st, tel, u, foh, ws, obs_x, meas, sp = (  # (as fly_one holds them)
+        borrowed(buf), borrowed(par), borrowed(st), borrowed(tel), borrowed(u), borrowed(foh),
+        borrowed(ws), borrowed(obs_x), borrowed(meas), borrowed(sp))
     p, v, omega = buf[0:3], buf[3:6], buf[10:13]
     ypr, ypr_rate = buf[OUT_YPR:OUT_YPR + 3], buf[OUT_YPR_RATE:OUT_YPR_RATE + 3]
     flags = 0
@@ -121,7 +126,8 @@ def profile(n: int = 200_000) -> None:
     """CPU ns per call of the parts of one vehicle-step (one thread, one vehicle, hovering
     state of the wind scenario): the plant's control interval, the autopilot's core tick, the
     setpoint, and two costs inside the core tick: one small array allocation and one 3x3
-    matrix-vector product (``@``, numba's BLAS call)."""
+    matrix-vector product (``@``, numba's BLAS call). The plant's and the core tick's loops
+    hold their arrays as ``fly_one`` does (``protocols.borrowed``: no reference counts)."""
     numba.set_num_threads(1)
     f = build_fleet(specs(1, 1.0))
     dt = float(f.dt[0])

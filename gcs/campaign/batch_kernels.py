@@ -43,6 +43,7 @@ from autopilot.core import euler_fl_core_tick
 from autopilot.mixer import WS_ROTOR_CMD, WS_U_ACHIEVED
 from gcs.lab import measurement_noise as mn
 from gcs.lab.trajectories import named_setpoint
+from protocols.borrowed import borrowed
 from protocols.kinematics import wrap_pi
 from protocols.types import F64Array
 from simulator.plant import MODE_CRASHED, OUT_YPR, OUT_YPR_RATE, STATE_SIZE, step_kernel
@@ -145,13 +146,21 @@ def fly_one(i: int, f: Fleet, out: Tally, tr: Trace, ix: TelIndex) -> None:
     """Vehicle ``i``'s whole flight (the module docstring's steps), on copies of its rows that
     only this call holds (``_Own``), written back at the end."""
     o = _own(i, f, out, ix)
-    buf, prm, par, st, tel, u, foh = o.plant_buf, o.plant_prm, o.par, o.st, o.tel, o.u, o.foh
-    ws, obs_x, meas, sigma, mz, wind = o.mix_ws, o.obs_x, o.meas, o.noise_sigma, o.measured, \
-        o.wind_true_frd
-    sq, sq_comp, max_final, max_obs, final_obs, own_ix = o.sq, o.sq_comp, o.max_final, \
-        o.max_obs, o.final_obs, o.ix
+    # The loop works on borrowed views of the rows ``o`` holds (``protocols.borrowed``): the
+    # per-tick kernels then take no atomic reference counts on them.
+    buf, prm, par, st, tel, u, foh = (borrowed(o.plant_buf), borrowed(o.plant_prm),
+                                      borrowed(o.par), borrowed(o.st), borrowed(o.tel),
+                                      borrowed(o.u), borrowed(o.foh))
+    ws, obs_x, meas, sigma, mz, wind = (borrowed(o.mix_ws), borrowed(o.obs_x),
+                                        borrowed(o.meas), borrowed(o.noise_sigma),
+                                        borrowed(o.measured), borrowed(o.wind_true_frd))
+    sq, sq_comp, max_final, max_obs, final_obs = (borrowed(o.sq), borrowed(o.sq_comp),
+                                                  borrowed(o.max_final), borrowed(o.max_obs),
+                                                  borrowed(o.final_obs))
+    own_ix = o.ix
+    sp = borrowed(o.sp)
     cmd = ws[WS_ROTOR_CMD:WS_ROTOR_CMD + 4]
-    sp_p, sp_v = o.sp[0:3], o.sp[3:6]
+    sp_p, sp_v = sp[0:3], sp[3:6]
     p, v, omega = buf[0:3], buf[3:6], buf[10:13]
     ypr, ypr_rate = buf[OUT_YPR:OUT_YPR + 3], buf[OUT_YPR_RATE:OUT_YPR_RATE + 3]
     m_ypr, m_ypr_rate = mz[mn.OUT_YPR:mn.OUT_YPR + 3], mz[mn.OUT_YPR_RATE:mn.OUT_YPR_RATE + 3]
