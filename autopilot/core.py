@@ -93,7 +93,7 @@ def _load_measurement(meas: F64Array, ypr: F64Array, ypr_rate: F64Array, omega_f
     meas[_M_OBS + 2] = z_ned_m
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def euler_fl_core_tick(meas: F64Array, ypr: F64Array, ypr_rate: F64Array, omega_frd: F64Array,
                         z_ned_m: float, vz_ned_m_s: float, sp_p: F64Array, sp_yaw: float,
                         sp_v: F64Array, sp_yaw_rate: float, dt: float, foh: F64Array,
