@@ -191,7 +191,7 @@ def _angle(rec: np.ndarray, tels: np.ndarray, sts: np.ndarray, dt: float, par: n
             ypr, rate = r[_R_YPR:_R_YPR + 3], r[_R_RATE:_R_RATE + 3]
             ed = (rate[0] - t[_T_YPR_RATE_D], rate[1] - t[_T_YPR_RATE_D + 1],
                   rate[2] - t[_T_YPR_RATE_D + 2])
-            tau = _angle_torque(ypr_trig(ypr), ypr[1], rate,
+            tau = _angle_torque(ypr_trig(ypr), rate,
                                 (t[_T_YPR_ACC_D], t[_T_YPR_ACC_D + 1], t[_T_YPR_ACC_D + 2]),
                                 (t[_T_E], t[_T_E + 1], t[_T_E + 2]), ed,
                                 (t[_T_S], t[_T_S + 1], t[_T_S + 2]), dt, par, st, tel)

@@ -266,8 +266,14 @@ def _jsincos_of(s: float, c: float, x1: float, x2: float
 
 
 @njit(cache=True, inline="always")
+def _asin_arg(x: float) -> float:
+    """The argument ``_jasin`` takes the arcsine of: ``x`` limited to +-sin(85 deg)."""
+    return min(_ASIN_LIMIT, max(-_ASIN_LIMIT, x))
+
+
+@njit(cache=True, inline="always")
 def _jasin(x0: float, x1: float, x2: float) -> tuple[float, float, float]:
-    x0 = min(_ASIN_LIMIT, max(-_ASIN_LIMIT, x0))
+    x0 = _asin_arg(x0)
     q = 1.0 / (1.0 - x0 * x0)
     g1 = math.sqrt(q)
     return math.asin(x0), g1 * x1, g1 * x2 + x0 * q * g1 * x1 * x1
@@ -320,8 +326,10 @@ def desired_attitude_jet_values(ax: float, ay: float, az: float, jx: float, jy: 
     sp0, sp1, sp2, cp0, cp1, cp2 = _jsincos(psi, psi_dot, psi_ddot)
     t1 = _jmul(a0, a1, a2, sp0, sp1, sp2)
     t2 = _jmul(b0, b1, b2, cp0, cp1, cp2)
-    ph0, ph1, ph2 = _jasin(t1[0] - t2[0], t1[1] - t2[1], t1[2] - t2[2])
-    _, _, _, cf0, cf1, cf2 = _jsincos(ph0, ph1, ph2)
+    sph = _asin_arg(t1[0] - t2[0])
+    ph0, ph1, ph2 = _jasin(sph, t1[1] - t2[1], t1[2] - t2[2])
+    # cos phi's jets: sin(asin x) = x, cos(asin x) = sqrt(1 - x^2) (|x| < 1: no cos call)
+    _, _, _, cf0, cf1, cf2 = _jsincos_of(sph, math.sqrt(1.0 - sph * sph), ph1, ph2)
     t3 = _jmul(a0, a1, a2, cp0, cp1, cp2)
     t4 = _jmul(b0, b1, b2, sp0, sp1, sp2)
     q0, q1, q2 = _jdiv(t3[0] + t4[0], t3[1] + t4[1], t3[2] + t4[2], cf0, cf1, cf2)
@@ -440,14 +448,14 @@ def xy_feedback_of(acc: tuple[float, float, float], jerk: tuple[float, float, fl
 
 
 @njit(cache=True, inline="always")
-def _angle_torque(trig: tuple[float, float, float, float, float, float], theta: float,
+def _angle_torque(trig: tuple[float, float, float, float, float, float],
                   ypr_rate: F64Array, x1d2: tuple[float, float, float],
                   e: tuple[float, float, float], ed: tuple[float, float, float],
                   s: tuple[float, float, float], dt: float, par: F64Array, st: F64Array,
                   tel: F64Array) -> tuple[float, float, float]:
     """Body torque ``tau`` (N m, FRD) of the angle law, (III.A) or the adaptive (9) with its
     update (11) of the moment estimate A_hat in ``st`` (bounded), for desired accelerations
-    ``x1d2``; ``trig`` of the measured attitude (``ypr_trig``), ``theta`` its pitch (rad)."""
+    ``x1d2``; ``trig`` of the measured attitude (``ypr_trig``)."""
     _, _, cth, sth, cph, sph = trig
     ix, iy, iz = par[_P_I], par[_P_I + 1], par[_P_I + 2]
     M = M_from_trig(cth, sth, cph, sph, ix, iy, iz)
@@ -460,7 +468,7 @@ def _angle_torque(trig: tuple[float, float, float, float, float, float], theta: 
                       x1d2[2] - lam * ed[2] - kv * s[2])
         tau = (Mw[0] + K[0] - a0, Mw[1] + K[1] - a1, Mw[2] + K[2] - a2)
         # A_hat' = sign Gamma M^-T s, M^-T = J^-1 N^T (W^-1 = N)
-        Nt_s = mat3_t_vec(N_from_trig(cth, math.tan(theta), cph, sph), s[0], s[1], s[2])
+        Nt_s = mat3_t_vec(N_from_trig(cth, sth / cth, cph, sph), s[0], s[1], s[2])
         bound = par[_P_BOUND]
         for i in range(3):
             ai = (st[_S_A + i]
@@ -534,7 +542,7 @@ def _euler_fl_step(ypr: F64Array, ypr_rate: F64Array,
         tel[_T_YPR_ACC_D + i] = x1d2[i]
         tel[_T_E + i] = e[i]
         tel[_T_S + i] = s[i]
-    tau = _angle_torque(trig, ypr[1], ypr_rate, x1d2, e, ed, s, dt, par, st, tel)
+    tau = _angle_torque(trig, ypr_rate, x1d2, e, ed, s, dt, par, st, tel)
     u[0] = u1
     u[1] = tau[0] / d
     u[2] = tau[1] / d
@@ -557,7 +565,7 @@ def _euler_fl_attitude_step(ypr: F64Array, ypr_rate: F64Array, att_ypr: F64Array
     e = (wrap_pi(ypr[0] - att_ypr[0]), ypr[1] - att_ypr[1], ypr[2] - att_ypr[2])
     ed = (ypr_rate[0], ypr_rate[1], ypr_rate[2])
     s = (ed[0] + lam * e[0], ed[1] + lam * e[1], ed[2] + lam * e[2])
-    tau = _angle_torque(ypr_trig(ypr), ypr[1], ypr_rate, (0.0, 0.0, 0.0), e, ed, s, dt, par,
+    tau = _angle_torque(ypr_trig(ypr), ypr_rate, (0.0, 0.0, 0.0), e, ed, s, dt, par,
                         st, tel)
     u = np.empty(4)
     u[0] = max(0.0, u1)
