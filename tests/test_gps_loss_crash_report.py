@@ -6,6 +6,7 @@ the state request after it. The flight phases before the landing are replaced; t
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import pytest
@@ -36,7 +37,8 @@ class _LandingClient:
         self.state.landed_state = int(mav.MAV_LANDED_STATE_IN_AIR)
         self.listeners: list[Any] = []
         self.batch_listeners: list[Any] = []
-        self.flow_lead_s = 0.0
+        self.flow_lead_s = 0.0  # flow control off: no credit, no cover (GcsClient's answers)
+        self.flow_cover_s = math.inf
         self.clock_hold_s: float | None = None  # no clock held (GcsClient.clock_hold_s)
         self.pump: Any = None
         self.rx_messages = self.times_rejected = self.truth_foreign = 0
@@ -68,6 +70,9 @@ class _LandingClient:
 
     def end_flow_control(self) -> None:
         pass
+
+    def flow_lead_now_s(self) -> float:
+        return 0.0
 
 
 @pytest.fixture
