@@ -6,6 +6,15 @@ The frames flown here are the frames ``AutopilotCore.lockstep_frame`` flies (the
 the same record): only where the reply is sent from changes. Telemetry due at a frame is
 encoded by ``telemetry_tick_kernel`` and sent to the ground links' peers here too, when the
 loop hands the peers over; a stream only Python encodes (a builder's) ends the run.
+
+Telemetry is packed over ticks into datagrams of up to ``MAX_DATAGRAM`` bytes (the size of the
+``silent`` buffer), as ``Loop._send_out`` packs one call's messages: for the silent peers until
+the loop's housekeeping pass, for the heard ones (a ground station) until the datagram is
+full, and always before the run hands back to Python (whose replies then go after the
+telemetry before them) and before it blocks for the simulator's next frame (a clock the
+ground station holds still sees the held frame's telemetry). At 250 Hz a flight's
+datagrams to a ground station that asks for every tick's control telemetry fall from one a
+tick to one every five or six.
 """
 
 from __future__ import annotations
@@ -43,7 +52,8 @@ T_N = 5
 # earliest next due and that of the streams ``telemetry_lite_kernel`` cannot encode.
 (BK_TEL_ON, BK_TEL_SEQ, BK_SILENT_LEN, BK_TEL_TICKS, BK_TEL_FRAMES, BK_TEL_ERRORS,
  BK_TEL_EARLIEST, BK_TEL_NOT_LITE) = range(11, 19)
-BK_N = 19
+BK_HEARD_LEN = 19  # (within a run: the bytes kept for the heard peers, ``heard``)
+BK_N = 20
 # ``peers`` (int64, one row per ground-link peer, those heard from first, as the loop sends):
 PEER_FD, PEER_SA_LEN, PEER_HEARD = 0, 1, 2  # its socket, its sockaddr's length (``peer_sa``)
 PEER_N = 3
@@ -53,37 +63,52 @@ WHY_NAMES = ("no_datagram", "frame", "telemetry", "max_frames", "deadline", "gcs
 
 
 @njit(cache=True, nogil=True)
-def _flush_silent(bk: Any, peers: Any, peer_sa: Any, silent: Any) -> None:
-    """The bytes kept in ``silent`` to each silent peer, in one datagram."""
-    n = bk[BK_SILENT_LEN]
+def _flush(bk: Any, k: int, kept: Any, peers: Any, peer_sa: Any, heard: int) -> None:
+    """The ``bk[k]`` bytes kept in ``kept`` in one datagram to each heard (``heard`` 1) or
+    silent (0) peer."""
+    n = bk[k]
     for p in range(peers.shape[0]):
-        if peers[p, PEER_HEARD] == 0 and c_sendto(peers[p, PEER_FD], silent, 0, n, 0,
-                                                  peer_sa[p], peers[p, PEER_SA_LEN]) < 0:
+        if ((peers[p, PEER_HEARD] != 0) == (heard != 0)
+                and c_sendto(peers[p, PEER_FD], kept, 0, n, 0, peer_sa[p],
+                             peers[p, PEER_SA_LEN]) < 0):
             bk[BK_TEL_ERRORS] += 1
-    bk[BK_SILENT_LEN] = 0
+    bk[k] = 0
 
 
 @njit(cache=True, nogil=True)
-def _send_heard(bk: Any, peers: Any, peer_sa: Any, buf: Any, o: int, n: int, cap: int) -> None:
-    """``buf[o:o + n]`` in one datagram to every peer heard from (``cap`` 0: to every peer)."""
+def _keep(bk: Any, k: int, kept: Any, buf: Any, o: int, n: int, peers: Any, peer_sa: Any,
+          heard: int) -> None:
+    """``buf[o:o + n]`` (whole frames) after the ``bk[k]`` bytes kept in ``kept`` for the heard
+    (``heard`` 1) or silent (0) peers; those first, in one datagram, when both would not fit."""
+    m = bk[k]
+    if m > 0 and m + n > kept.size:
+        _flush(bk, k, kept, peers, peer_sa, heard)
+        m = 0
+    kept[m:m + n] = buf[o:o + n]
+    bk[k] = m + n
+
+
+@njit(cache=True, nogil=True)
+def _send_each(bk: Any, peers: Any, peer_sa: Any, buf: Any, o: int, n: int) -> None:
+    """``buf[o:o + n]`` in one datagram to every peer (no packing buffer)."""
     for p in range(peers.shape[0]):
-        if ((peers[p, PEER_HEARD] != 0 or cap == 0)
-                and c_sendto(peers[p, PEER_FD], buf, o, n, 0, peer_sa[p],
-                             peers[p, PEER_SA_LEN]) < 0):
+        if c_sendto(peers[p, PEER_FD], buf, o, n, 0, peer_sa[p], peers[p, PEER_SA_LEN]) < 0:
             bk[BK_TEL_ERRORS] += 1
 
 
 @njit(cache=True, nogil=True)
 def telemetry_tick_send(bk: Any, fs: Any, tws: Any, sched: Any, tin: Any, tel_tm: F64Array,
-                        obs_x: F64Array, peers: Any, peer_sa: Any, silent: Any) -> bool:
+                        obs_x: F64Array, peers: Any, peer_sa: Any, silent: Any,
+                        heard: Any) -> bool:
     """What ``GcsLink.poll`` and ``Loop._send_out`` do with the telemetry of the frame just
     flown (no STATUSTEXT, no parameter list, no builder's stream due), in the kernel:
     ``telemetry_tick_kernel`` on the core's values (``Telemetry.kernel_inputs``: the
     workspace ``tws``, the schedule ``sched``, ``tin`` = (q, ypr, omega, acc, gyro, mag, the
     EKF's array) and ``tel_tm``; the frame's scalars from the record ``fs``), then the tick's
-    frames to every peer heard from, as many to a datagram as ``silent.size`` bytes hold (one
-    tick's, never older telemetry), and into ``silent`` for the silent ones (a datagram each
-    when it is full). ``silent`` of size 0: one datagram per frame to every peer. False, with
+    frames into ``heard`` for the peers heard from and into ``silent`` for the silent ones
+    (``_keep``: the bytes kept go out in one datagram when the next frame would not fit in
+    ``silent.size``; the caller flushes ``heard``). ``silent`` of size 0: one datagram per
+    frame to every peer. False, with
     nothing sent and the schedule as it was, when a stream only a Python builder encodes is
     due (HEARTBEAT, ...: Python then takes the tick)."""
     r = fs[0]
@@ -103,28 +128,22 @@ def telemetry_tick_send(bk: Any, fs: Any, tws: Any, sched: Any, tin: Any, tel_tm
     bk[BK_TEL_EARLIEST] = e
     bk[BK_TEL_NOT_LITE] = e2
     buf = tick_buffer(tws)
-    cap = silent.size
-    packed = False  # some peer is silent and its telemetry is packed
+    any_heard = False
+    any_silent = False
     for p in range(peers.shape[0]):
-        packed |= peers[p, PEER_HEARD] == 0 and cap > 0
+        any_heard |= peers[p, PEER_HEARD] != 0
+        any_silent |= peers[p, PEER_HEARD] == 0
     o = 0
-    start = 0  # the heard peers' datagram: buf[start:o]
     for i in range(m):
         end = tick_frame_end(tws, i)
-        ln = end - o
-        if o > start and end - start > cap:
-            _send_heard(bk, peers, peer_sa, buf, start, o - start, cap)
-            start = o
-        if packed:
-            sl = bk[BK_SILENT_LEN]
-            if sl > 0 and sl + ln > cap:
-                _flush_silent(bk, peers, peer_sa, silent)
-                sl = 0
-            silent[sl:sl + ln] = buf[o:end]
-            bk[BK_SILENT_LEN] = sl + ln
+        if silent.size == 0:
+            _send_each(bk, peers, peer_sa, buf, o, end - o)
+        else:
+            if any_heard:
+                _keep(bk, BK_HEARD_LEN, heard, buf, o, end - o, peers, peer_sa, 1)
+            if any_silent:
+                _keep(bk, BK_SILENT_LEN, silent, buf, o, end - o, peers, peer_sa, 0)
         o = end
-    if o > start:
-        _send_heard(bk, peers, peer_sa, buf, start, o - start, cap)
     return True
 
 
@@ -148,7 +167,9 @@ def fly_frames(
     sent), or when the ground link has something to send (``t_us`` reached
     ``bk[BK_STOP_US]``: with ``bk[BK_TEL_ON]`` the kernel sends the telemetry itself,
     ``telemetry_tick_send`` on ``tel`` = (tws, sched, tin, tel_tm) and ``ground`` = (obs_x,
-    peers, peer_sa, silent), and stops only for a stream a builder encodes), after
+    peers, peer_sa, silent, heard: the heard peers' packing buffer, as large as ``silent``,
+    flushed before a blocking wait and at the end), and stops only for a stream a builder
+    encodes), after
     ``bk[BK_MAX_FRAMES]`` frames, at ``times[T_DEADLINE]``, or when a datagram waits on the
     GCS or API socket. Returns the last datagram's length, or -1 when the wait ended with
     nothing (``bk[BK_FLOWN]`` frames were flown and answered before; ``bk[BK_WHY]``: why)."""
@@ -159,16 +180,25 @@ def fly_frames(
     why = WHY_NO_DATAGRAM
     tel_on = bk[BK_TEL_ON] != 0
     tws, sched, tin, tel_tm = tel
-    obs_x, peers, peer_sa, silent = ground
+    obs_x, peers, peer_sa, silent, heard = ground
     builder_us = builder_due_us(tws, sched) if tel_on else 0
     bk[BK_TEL_TICKS] = 0
     bk[BK_TEL_FRAMES] = 0
     bk[BK_TEL_ERRORS] = 0
+    bk[BK_HEARD_LEN] = 0
     bk[BK_CODE] = DONE
     r = fs[0]
     n = -1
     while True:
-        n = wait_datagram(fd, rx, dontwait, spin_s, clock_id, times, ts)
+        if bk[BK_HEARD_LEN] == 0:
+            n = wait_datagram(fd, rx, dontwait, spin_s, clock_id, times, ts, True)
+        else:  # (the telemetry kept goes out before the wait blocks)
+            n = wait_datagram(fd, rx, dontwait, spin_s, clock_id, times, ts, False)
+            if n < 0:
+                t_wait = times[T_WAIT]
+                _flush(bk, BK_HEARD_LEN, heard, peers, peer_sa, 1)
+                n = wait_datagram(fd, rx, dontwait, 0.0, clock_id, times, ts, True)
+                times[T_WAIT] = t_wait
         if n < 0:
             break
         waits += 1
@@ -187,7 +217,7 @@ def fly_frames(
         hist[b if b < nbins else nbins] += 1
         if r.t_us >= bk[BK_STOP_US]:
             if not tel_on or r.t_us >= builder_us or not telemetry_tick_send(
-                    bk, fs, tws, sched, tin, tel_tm, obs_x, peers, peer_sa, silent):
+                    bk, fs, tws, sched, tin, tel_tm, obs_x, peers, peer_sa, silent, heard):
                 why = WHY_TELEMETRY
                 break
             bk[BK_STOP_US] = bk[BK_TEL_EARLIEST]
@@ -200,6 +230,8 @@ def fly_frames(
         if _peek(bk, pk):
             why = WHY_GCS
             break
+    if bk[BK_HEARD_LEN] > 0:  # (before Python sends anything)
+        _flush(bk, BK_HEARD_LEN, heard, peers, peer_sa, 1)
     bk[BK_FLOWN] = flown
     bk[BK_WAITS] = waits
     bk[BK_QUICK] = quick

@@ -112,7 +112,11 @@ class SimLink:
         z3 = np.zeros(3)
         self._no_telemetry = (np.zeros(1, np.int64), np.zeros((1, 1), np.int64), (z3,) * 7, z3)
         self._no_ground = (z3, np.zeros((0, sim_io.PEER_N), np.int64),
-                           np.zeros((0, udp_io.SOCKADDR_BYTES), np.uint8), np.zeros(0, np.uint8))
+                           np.zeros((0, udp_io.SOCKADDR_BYTES), np.uint8), np.zeros(0, np.uint8),
+                           np.zeros(0, np.uint8))
+        # the IO kernel's packing buffer for the heard peers' telemetry (as large as the
+        # silent peers' buffer; empty again at the end of each run: sim_io.fly_frames)
+        self._heard = np.zeros(0, np.uint8)
 
     # --- sending ----------------------------------------------------------------------------
     def send(self, data: bytes) -> None:
@@ -204,7 +208,9 @@ class SimLink:
             bk[sim_io.BK_TEL_ON] = 1
             bk[sim_io.BK_TEL_SEQ] = gcs.codec.mav.seq
             bk[sim_io.BK_SILENT_LEN] = silent_len
-            ground = (core.flight.observer.state_view, peers, peer_sa, silent)
+            if self._heard.size != silent.size:
+                self._heard = np.zeros(silent.size, np.uint8)
+            ground = (core.flight.observer.state_view, peers, peer_sa, silent, self._heard)
         errors = int(bk[sim_io.BK_SEND_ERRORS])
         n = sim_io.fly_frames(self.sock.fileno(), udp_io.MSG_DONTWAIT,
                               self.spin_budget.current_s, udp_io.CLOCK_ID, times, self._ts, bk,

@@ -6,15 +6,17 @@ message on request (REQUEST_MESSAGE, AUTOPILOT_VERSION). Units are converted her
 
 One encoder per stream. The streams with an encode kernel (ATTITUDE, ATTITUDE_QUATERNION,
 HIGHRES_IMU, LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, ATTITUDE_TARGET, SERVO_OUTPUT_RAW,
-ACTUATOR_OUTPUT_STATUS, WIND_MOMENT_ESTIMATE, EULERFL_CONTROL, and with the EKF ODOMETRY and
-ESTIMATOR_STATUS) are encoded only by
+ACTUATOR_OUTPUT_STATUS, WIND_MOMENT_ESTIMATE, EULERFL_CONTROL, EXTENDED_SYS_STATE, and with
+the EKF ODOMETRY and ESTIMATOR_STATUS) are encoded only by
 ``_encode_stream``: a tick's due streams by one ``telemetry_tick_kernel`` call (the poll path,
 and ``autopilot.sim_io.fly_frames`` on the lockstep IO kernel's path), a requested one by
 ``telemetry_message_kernel``, straight from the core's and the controller's arrays into a
 preallocated buffer. A value a field cannot hold is sent as +-inf (float) or saturated
 (integer), never refused. LOCAL_POSITION_NED carries the EKF's x, y, vx, vy when it runs, the
 open-loop observer's otherwise (EULERFL_CONTROL always carries the observer's position).
-HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE and the messages sent on
+EXTENDED_SYS_STATE's landed state is the supervisor's, which changes only in Python: the
+workspace holds it (``_kernel_arrays`` writes it before each kernel call and before the IO
+kernel's run). HEARTBEAT, SYS_STATUS and the messages sent on
 request only (AUTOPILOT_VERSION, MESSAGE_INTERVAL, STATUSTEXT) have builders (``MavCodec.pack``),
 called with the sequence number the tick gives them. tests/test_telemetry_fast.py decodes the
 wire bytes with pymavlink against the autopilot's state.
@@ -69,6 +71,7 @@ from protocols.mavlink import (
     attitude_target_encode_kernel,
     estimator_status_encode_kernel,
     eulerfl_control_encode_kernel,
+    extended_sys_state_encode_kernel,
     global_position_int_encode_kernel,
     highres_imu_encode_kernel,
     local_position_ned_encode_kernel,
@@ -122,7 +125,7 @@ def autopilot_intervals() -> MessageIntervals:
 (_K_PY, _K_ATTITUDE, _K_ATTITUDE_QUATERNION, _K_HIGHRES_IMU, _K_LOCAL_POSITION_NED,
  _K_POSITION_TARGET, _K_ATTITUDE_TARGET, _K_SERVO_OUTPUT_RAW, _K_ACTUATOR_OUTPUT_STATUS,
  _K_WIND_MOMENT_ESTIMATE, _K_EULERFL_CONTROL, _K_GLOBAL_POSITION_INT,
- _K_ODOMETRY, _K_ESTIMATOR_STATUS) = range(14)
+ _K_ODOMETRY, _K_ESTIMATOR_STATUS, _K_EXTENDED_SYS_STATE) = range(15)
 _KCODES: dict[int, int] = {
     mav.MAVLINK_MSG_ID_ATTITUDE: _K_ATTITUDE,
     mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: _K_ATTITUDE_QUATERNION,
@@ -137,11 +140,13 @@ _KCODES: dict[int, int] = {
     mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _K_GLOBAL_POSITION_INT,
     mav.MAVLINK_MSG_ID_ODOMETRY: _K_ODOMETRY,
     mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS: _K_ESTIMATOR_STATUS,
+    mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _K_EXTENDED_SYS_STATE,
 }
 """Streams the kernels encode (msg id -> its code there); ``_K_PY`` (0) = a builder."""
 _PT_MASK = int(mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 _PT_FRAME = int(mav.MAV_FRAME_LOCAL_NED)
 _EST_GPS_INS = int(mav.MAV_ESTIMATOR_TYPE_GPS_INS)
+_VTOL_UNDEFINED = int(mav.MAV_VTOL_STATE_UNDEFINED)
 # ``meta`` (int64, bound once): the layout of the controller's telemetry array (``_tel_layout``),
 # our system and component id, then the code of each schedule slot (-1: nothing sent; 0: a
 # builder; > 0: the kernel).
@@ -150,13 +155,15 @@ _M_SYSID, _M_COMPID, _M_CODES = 7, 8, 9
 _MAX_STREAMS = 32
 _FRAME_MAX = 12 + 255
 # The workspace ``ws`` (int64) of the tick kernel, so that it allocates nothing: ``meta``
-# (bound once), the frames' ends (``outi``), scratch (due slots, PWM, a float32), float64s
+# (bound once), the frames' ends (``outi``), scratch (due slots, PWM, a float32), the
+# supervisor's MAV_LANDED_STATE (written by ``Telemetry._kernel_arrays``), float64s
 # (scratch, 4 x the rotor's max thrust) and the frame buffer (uint8).
 _W_OUT = _M_CODES + _MAX_STREAMS
 _W_SLOTS = _W_OUT + _MAX_STREAMS
 _W_PWM = _W_SLOTS + _MAX_STREAMS
 _W_F32 = _W_PWM + 4
-_W_F64 = _W_F32 + 1
+_W_LANDED = _W_F32 + 1
+_W_F64 = _W_LANDED + 1
 _WF_RATES, _WF_THRUST4, _WF_PVA, _WF_REF_P, _WF_P_OBS, _WF_NAN3 = 0, 3, 4, 13, 16, 19
 # the local frame's origin (lat deg, lon deg, alt m AMSL, m per rad of longitude), the home's
 # z (NED m), GLOBAL_POSITION_INT's position and velocity (NED m, m/s)
@@ -271,6 +278,9 @@ def _encode_stream(ws: Any, c: int, o: int, s: int, t_usec: int, q: Any, ypr: An
         return _odometry(ws, o, s, t_usec, omega, ekf)
     if c == _K_ESTIMATOR_STATUS:
         return _estimator_status(ws, o, s, t_usec, ekf)
+    if c == _K_EXTENDED_SYS_STATE:
+        return extended_sys_state_encode_kernel(b, o, s, sysid, compid, _VTOL_UNDEFINED,
+                                                ws[_W_LANDED])
     if c == _K_POSITION_TARGET:
         pva = wf[_WF_PVA:_WF_PVA + 9]
         for i in range(3):
@@ -334,7 +344,7 @@ def telemetry_tick_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, q:
     at ``t`` us, advanced here), then the frames of the due streams one after the other in the
     frame buffer of ``ws``, the i-th with sequence number ``seq + i``: ``ws[_W_OUT + i]`` is
     where the frame ends, or ``-1 - slot`` for a stream a Python builder encodes (HEARTBEAT,
-    SYS_STATUS, EXTENDED_SYS_STATE). Returns (bytes written, frames, frames left to the
+    SYS_STATUS, ...). Returns (bytes written, frames, frames left to the
     builders, the earliest next due, the earliest next due of a stream
     ``telemetry_lite_kernel`` cannot encode, the earliest next due of a stream only a builder
     encodes).
@@ -343,7 +353,8 @@ def telemetry_tick_kernel(ws: Any, sched: Any, t: int, seq: int, t_usec: int, q:
     ``gyro``, ``mag`` and barometer (zeros without one), the observer state ``obs_x`` ([px,
     py, vx, vy]), ``z``, ``vz``, the controller's telemetry array ``tel`` (layout in ``ws``),
     ``rotor`` (the rotor command) and the EKF's state array ``ekf`` (any shorter array when it
-    does not run: LOCAL_POSITION_NED then carries the observer's x, y)."""
+    does not run: LOCAL_POSITION_NED then carries the observer's x, y); EXTENDED_SYS_STATE's
+    landed state from ``ws``."""
     due_slots = ws[_W_SLOTS:_W_SLOTS + _MAX_STREAMS]
     if sched.shape[1] > _MAX_STREAMS:
         return 0, 0, 0, 0, 0, 0  # (the caller binds no kernel for more streams)
@@ -519,7 +530,7 @@ def _f64(a: Any) -> Any:
 class Telemetry:
     """The autopilot's telemetry from an ``AutopilotCore``: the streams with an encode kernel
     through ``telemetry_tick_kernel`` / ``telemetry_message_kernel``, HEARTBEAT, SYS_STATUS,
-    EXTENDED_SYS_STATE, AUTOPILOT_VERSION, MESSAGE_INTERVAL and STATUSTEXT through the
+    AUTOPILOT_VERSION, HOME_POSITION, GPS_RAW_INT, MESSAGE_INTERVAL and STATUSTEXT through the
     builders below (no kernel encodes them)."""
 
     def __init__(self, core: AutopilotCore, codec: MavCodec, intervals: MessageIntervals) -> None:
@@ -550,7 +561,6 @@ class Telemetry:
         self._builders: dict[int, Callable[[], bytes]] = {
             mav.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
             mav.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
-            mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
             mav.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
             mav.MAVLINK_MSG_ID_GPS_RAW_INT: self._gps_raw_int,
@@ -648,6 +658,7 @@ class Telemetry:
             self._ro = (q, ypr, w)
             self._rw = q, ypr, w = _alias(q), _alias(ypr), _alias(w)
         self._wf[_WF_HOME_Z] = c.home_z
+        self._ws[_W_LANDED] = landed_state(c.state)  # (EXTENDED_SYS_STATE's)
         if c.model is not self._model:  # (the divisor of ATTITUDE_TARGET's thrust)
             self._model = c.model
             self._wf[_WF_THRUST4] = 4.0 * float(c.model.rotor.max_thrust_n)
@@ -766,10 +777,6 @@ class Telemetry:
         return self.codec.pack(mav.MAVLink_sys_status_message,
                                present, enabled, health, 0, 65535, -1, -1, 0, 0,
                                min(self.signing_refusals, 65535), 0, 0, 0, 0, 0, 0)
-
-    def _extended_sys_state(self) -> bytes:
-        return self.codec.pack(mav.MAVLink_extended_sys_state_message,
-                               mav.MAV_VTOL_STATE_UNDEFINED, landed_state(self.core.state))
 
     def _home_position(self) -> bytes:
         """HOME_POSITION: where the vehicle armed (the navigation estimate then), geodetic

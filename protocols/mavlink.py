@@ -1640,6 +1640,23 @@ def estimator_status_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid:
                         sysid, compid)
 
 
+MSG_ID_EXTENDED_SYS_STATE: int = dialect.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+_CRC_EXTRA_EXTENDED_SYS_STATE: int = dialect.MAVLink_extended_sys_state_message.crc_extra
+if dialect.MAVLink_extended_sys_state_message.unpacker.format != "<BB":
+    raise ImportError("protocols.mavlink: layout of EXTENDED_SYS_STATE disagrees with dialect")
+
+
+@njit(cache=True)
+def extended_sys_state_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
+                                     vtol_state: int, landed_state: int) -> int:
+    """EXTENDED_SYS_STATE (MAV_VTOL_STATE, MAV_LANDED_STATE) at ``b[o:]``; its length."""
+    p = o + 10
+    b[p] = _sat(vtol_state, 0, 255)
+    b[p + 1] = _sat(landed_state, 0, 255)
+    return frame_kernel(b, o, 2, MSG_ID_EXTENDED_SYS_STATE, _CRC_EXTRA_EXTENDED_SYS_STATE, seq,
+                        sysid, compid)
+
+
 @njit(cache=True)
 def odometry_truth_encode_kernel(b: Any, o: int, seq: int, sysid: int, compid: int,
                                  time_usec: int, x: Any) -> int:

@@ -160,24 +160,27 @@ def clock_s(clock_id: int, ts: Any) -> float:
 
 @njit(cache=True, nogil=True)
 def wait_datagram_from(fd: int, buf: Any, offset: int, dontwait: int, spin_s: float,
-                       clock_id: int, times: Any, ts: Any, sa: Any, sa_len: Any) -> int:
+                       clock_id: int, times: Any, ts: Any, sa: Any, sa_len: Any,
+                       block: bool) -> int:
     """Receive one datagram into ``buf[offset:]``: poll (``recvfrom`` with ``dontwait``) for up
-    to ``spin_s``, then block (for as long as the socket's SO_RCVTIMEO allows); the sender's
+    to ``spin_s``, then, with ``block``, block (for as long as the socket's SO_RCVTIMEO
+    allows; without, the poll looks at least once and the wait ends there); the sender's
     address in ``sa[:sa_len[0]]`` (``SOCKADDR_BYTES``, uint32 (1,)). Its length, or -1
-    (nothing: the timeout expired, a signal, an ICMP error). ``times[0]``: the clock when the
-    wait began, ``times[1]``: when it ended (s, ``clock_id``)."""
+    (nothing: the timeout expired, a signal, an ICMP error, nothing yet without ``block``).
+    ``times[0]``: the clock when the wait began, ``times[1]``: when it ended (s,
+    ``clock_id``)."""
     t0 = clock_s(clock_id, ts)
     times[0] = t0
     size = buf.size - offset
     n = -1
-    if spin_s > 0.0:
+    if spin_s > 0.0 or not block:
         end = t0 + spin_s
         while True:
             sa_len[0] = sa.size
             n = c_recvfrom(fd, buf, offset, size, dontwait, sa, sa_len)
             if n >= 0 or clock_s(clock_id, ts) >= end:
                 break
-    if n < 0:
+    if n < 0 and block:
         sa_len[0] = sa.size
         n = c_recvfrom(fd, buf, offset, size, 0, sa, sa_len)
     times[1] = clock_s(clock_id, ts)
@@ -186,11 +189,12 @@ def wait_datagram_from(fd: int, buf: Any, offset: int, dontwait: int, spin_s: fl
 
 @njit(cache=True, nogil=True)
 def wait_datagram(fd: int, buf: Any, dontwait: int, spin_s: float, clock_id: int,
-                  times: Any, ts: Any) -> int:
+                  times: Any, ts: Any, block: bool) -> int:
     """``wait_datagram_from`` into ``buf``, the sender not kept."""
     sa = np.empty(SOCKADDR_BYTES, np.uint8)
     sa_len = np.empty(1, np.uint32)
-    return wait_datagram_from(fd, buf, 0, dontwait, spin_s, clock_id, times, ts, sa, sa_len)
+    return wait_datagram_from(fd, buf, 0, dontwait, spin_s, clock_id, times, ts, sa, sa_len,
+                              block)
 
 
 def sockaddr_in(addr: tuple[str, int], out: np.ndarray) -> int:

@@ -109,7 +109,7 @@ def serve(io: Any, sa: Any, sa_len: Any, peer: Any, pk: Any, times: Any, ts: Any
     nbins = hist.size - 1
     while True:
         n = wait_datagram_from(q.fd, u8, RX_AT, q.dontwait, q.spin_s, q.clock_id, times, ts, sa,
-                               sa_len)
+                               sa_len, True)
         q.t_wait, q.t_rx = times[0], times[1]
         q.n = n
         if n < 0:

@@ -5,14 +5,19 @@ in a row (autopilot.sim_io.fly_frames) on a socket pair."""
 from __future__ import annotations
 
 import socket
+import threading
+from typing import Any
 
 import numpy as np
 import pytest
 
 from autopilot import frame as fr
 from autopilot import sim_io
+from autopilot.gcs_link import GcsLink
+from autopilot.loop import MAX_DATAGRAM
 from autopilot.state_machine import Event, State
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
+from protocols import mavlink as mv
 from protocols import udp_io
 from protocols.mavlink import MavCodec
 from protocols.vehicle import load_vehicle
@@ -112,7 +117,8 @@ def test_fly_frames_answers_each_frame_and_leaves_an_event_to_python() -> None:
         z3 = np.zeros(3)
         tel = (np.zeros(1, np.int64), np.zeros((1, 1), np.int64), (z3,) * 7, z3)
         ground = (z3, np.zeros((0, sim_io.PEER_N), np.int64),
-                  np.zeros((0, udp_io.SOCKADDR_BYTES), np.uint8), np.zeros(0, np.uint8))
+                  np.zeros((0, udp_io.SOCKADDR_BYTES), np.uint8), np.zeros(0, np.uint8),
+                  np.zeros(0, np.uint8))
         hist = np.zeros(501, np.int64)
 
         def fly() -> int:
@@ -138,3 +144,138 @@ def test_fly_frames_answers_each_frame_and_leaves_an_event_to_python() -> None:
     finally:
         a.close()
         b.close()
+
+
+def _kernel_run(core: AutopilotCore, link: GcsLink, sim_fd: int, peer: socket.socket,
+                gcs: socket.socket, max_frames: int, cap: int = MAX_DATAGRAM) -> Any:
+    """What ``SimLink._take_fused`` hands ``fly_frames`` with the kernel's own telemetry on:
+    one heard peer (``peer``'s address, sent to from ``gcs``); returns a function that runs it
+    once (``bk`` after it in its ``bk`` attribute)."""
+    bk = np.zeros(sim_io.BK_N, np.int64)
+    bk[sim_io.BK_FD_GCS] = bk[sim_io.BK_FD_API] = -1
+    bk[sim_io.BK_TEL_ON] = 1
+    times, ts = udp_io.new_scratch(sim_io.T_N)
+    times[sim_io.T_DEADLINE] = np.inf
+    peer_sa = np.zeros((1, udp_io.SOCKADDR_BYTES), np.uint8)
+    peers = np.array([[gcs.fileno(), udp_io.sockaddr_in(peer.getsockname(), peer_sa[0]), 1]],
+                     np.int64)
+    silent, heard = np.zeros(cap, np.uint8), np.zeros(cap, np.uint8)
+    hist = np.zeros(501, np.int64)
+
+    def run() -> int:
+        tel = link.telemetry.kernel_inputs()
+        assert tel is not None
+        bk[sim_io.BK_MAX_FRAMES] = max_frames
+        bk[sim_io.BK_STOP_US] = -(1 << 62)
+        bk[sim_io.BK_TEL_SEQ] = link.codec.mav.seq
+        ground = (core.flight.observer.state_view, peers, peer_sa, silent, heard)
+        n: int = sim_io.fly_frames(sim_fd, udp_io.MSG_DONTWAIT, 0.0, udp_io.CLOCK_ID, times,
+                                   ts, bk, hist, np.zeros(1, np.uint8), core.fs, core.rx,
+                                   core.frame_args(), tel, ground)
+        link.codec.mav.seq = int(bk[sim_io.BK_TEL_SEQ])
+        return n
+
+    run.bk = bk  # type: ignore[attr-defined]
+    return run
+
+
+def _telemetry_link(core: AutopilotCore) -> GcsLink:
+    """A ground link streaming the control telemetry on every tick, nothing a Python builder
+    encodes (the kernel's run would stop for it)."""
+    link = GcsLink(core)
+    iv = link.intervals
+    for mid in list(iv.intervals_us):
+        iv.set_interval(mid, -1)
+    for mid in (mv.MSG_ID_EULERFL_CONTROL, mv.MSG_ID_WIND_MOMENT_ESTIMATE,
+                mv.MSG_ID_ACTUATOR_OUTPUT_STATUS, mv.MSG_ID_ATTITUDE):
+        iv.set_interval(mid, 4000, core.t_s)
+    return link
+
+
+@pytest.mark.skipif(not udp_io.AVAILABLE, reason="needs the C socket calls (protocols.udp_io)")
+def test_fly_frames_packs_telemetry_over_ticks_for_a_heard_peer() -> None:
+    """Twenty ticks queued at once: their telemetry reaches the ground station in datagrams of
+    up to ``MAX_DATAGRAM`` bytes holding several ticks each (not one a tick), every frame
+    whole, in order and with running sequence numbers; with no packing buffer, one datagram
+    a frame."""
+    for cap in (MAX_DATAGRAM, 0):
+        core = _flying()
+        sim = MavCodec(1, 25)
+        for k in range(5, 10):  # (the first frames offboard: the supervisor polls)
+            assert _take(core, _datagram(sim, k * 4000)) > 0
+        link = _telemetry_link(core)
+        a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            peer.bind(("127.0.0.1", 0))
+            peer.settimeout(10.0)
+            gcs.bind(("127.0.0.1", 0))
+            a.settimeout(0.5)
+            for k in range(10, 30):
+                b.send(_datagram(sim, k * 4000))
+            run = _kernel_run(core, link, a.fileno(), peer, gcs, 20, cap)
+            assert run() > 0 and run.bk[sim_io.BK_WHY] == sim_io.WHY_MAX_FRAMES
+            assert run.bk[sim_io.BK_TEL_TICKS] == 20
+            frames = int(run.bk[sim_io.BK_TEL_FRAMES])
+            got: list[bytes] = []
+            msgs: list[Any] = []
+            dec = MavCodec(255, 190)
+            while len(msgs) < frames:
+                got.append(peer.recv(65536))
+                msgs += dec.parse(got[-1])
+            assert len(msgs) == frames == 20 * 4
+            assert [m.get_seq() for m in msgs] == [(msgs[0].get_seq() + i) & 0xFF
+                                                   for i in range(frames)]
+            stamps = [m.time_usec for m in msgs if m.get_type() == "EULERFL_CONTROL"]
+            assert stamps == [k * 4000 for k in range(10, 30)]
+            if cap:
+                assert all(len(d) <= cap for d in got) and len(got) < 20 / 3
+            else:
+                assert len(got) == frames
+        finally:
+            for s in (a, b, peer, gcs):
+                s.close()
+
+
+@pytest.mark.skipif(not udp_io.AVAILABLE, reason="needs the C socket calls (protocols.udp_io)")
+def test_fly_frames_sends_the_kept_telemetry_before_it_blocks() -> None:
+    """The kernel (in a thread: it releases the GIL) flies the three frames queued, then waits
+    for the next: by then the ground station has the three ticks' telemetry (a held clock
+    sees the held frame's), though no datagram was full; the fourth frame ends the run."""
+    core = _flying()
+    sim = MavCodec(1, 25)
+    for k in range(5, 10):  # (the first frames offboard: the supervisor polls)
+        assert _take(core, _datagram(sim, k * 4000)) > 0
+    link = _telemetry_link(core)
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    result: list[int] = []
+    try:
+        peer.bind(("127.0.0.1", 0))
+        peer.settimeout(10.0)
+        gcs.bind(("127.0.0.1", 0))
+        a.settimeout(30.0)  # (the kernel's blocking wait: longer than the test needs)
+        for k in range(10, 13):
+            b.send(_datagram(sim, k * 4000))
+        run = _kernel_run(core, link, a.fileno(), peer, gcs, 4)
+        th = threading.Thread(target=lambda: result.append(run()))
+        th.start()
+        dec = MavCodec(255, 190)
+        msgs: list[Any] = []
+        while len(msgs) < 3 * 4:
+            msgs += dec.parse(peer.recv(65536))  # (times out if nothing was sent)
+        assert [m.time_usec for m in msgs if m.get_type() == "EULERFL_CONTROL"] == [
+            40_000, 44_000, 48_000]
+        assert th.is_alive() and not result  # (still waiting for the fourth frame)
+        b.send(_datagram(sim, 13 * 4000))
+        th.join(30.0)
+        assert result and result[0] > 0 and run.bk[sim_io.BK_FLOWN] == 4
+        msgs = dec.parse(peer.recv(65536))  # the fourth tick's: sent as the run ended
+        assert [m.time_usec for m in msgs if m.get_type() == "EULERFL_CONTROL"] == [52_000]
+    finally:
+        b.send(_datagram(sim, 14 * 4000))  # (a thread still waiting ends)
+        th.join(30.0)
+        for s in (a, b, peer, gcs):
+            s.close()

@@ -15,7 +15,7 @@ import pytest
 
 from autopilot.commands import SCHED_NEXT
 from autopilot.gcs_link import GcsLink
-from autopilot.state_machine import Event, StatusText
+from autopilot.state_machine import Event, StatusText, landed_state
 from autopilot.telemetry import _KCODES, _tel_layout, telemetry_lite_kernel
 from autopilot.vehicle import AutopilotConfig, AutopilotCore
 from protocols import mavlink as mv
@@ -92,6 +92,8 @@ CASES: list[tuple[Any, Callable[..., int], Callable[[list[Any]], tuple[Any, ...]
                 _a(v[14]), v[15], v[16], v[17])),
     (d.MAVLink_estimator_status_message, mv.estimator_status_encode_kernel,
      lambda v: (v[0], _a(v[2:8]), v[8], v[9], v[1])),
+    (d.MAVLink_extended_sys_state_message, mv.extended_sys_state_encode_kernel,
+     lambda v: tuple(v)),
 ]  # fmt: skip
 _IDS = [c[0].msgname for c in CASES]
 
@@ -281,6 +283,9 @@ def _check(m: Any, core: AutopilotCore) -> str:
         assert _same(m.ref_p_ned, tel["ref_p_ned"]) and _same(m.ref_yaw, tel["ref_yaw"])
         assert _same(m.ypr_desired, tel["ypr_desired"]) and _same(m.s, tel["s"])
         assert _same(m.u, tel["u"]) and _same(m.p_obs_ned, core.belief_p_ned())
+    elif kind == "EXTENDED_SYS_STATE":
+        assert m.vtol_state == d.MAV_VTOL_STATE_UNDEFINED
+        assert m.landed_state == landed_state(core.state)
     return kind
 
 
@@ -347,6 +352,11 @@ def test_poll_sends_the_autopilots_state(estimator: str) -> None:
                                                        "COMMAND_ACK"} <= kinds
     seqs = [b[4] for _, b in out if b[5] == 1]  # (our system id: every frame is ours)
     assert all((y - x) % 256 == 1 for x, y in zip(seqs, seqs[1:], strict=False))
+    landed = {m.landed_state for _, b in out for m in MavCodec(255, 190).parse(b)
+              if m.get_type() == "EXTENDED_SYS_STATE"}  # (the supervisor's, set in Python)
+    assert d.MAV_LANDED_STATE_ON_GROUND in landed
+    if estimator == "truth":  # (armed and flying offboard: with the onboard one it stays down)
+        assert d.MAV_LANDED_STATE_IN_AIR in landed
 
 
 def test_poll_encodes_foreign_arrays_as_float64() -> None:

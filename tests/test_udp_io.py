@@ -51,10 +51,30 @@ def test_wait_datagram_receives_polled_or_blocking_and_stamps_on_perf_counters_c
         b.sendto(b"frame-" + str(spin_s).encode(), a.getsockname())
         t0 = time.perf_counter()
         n = udp_io.wait_datagram(a.fileno(), buf, udp_io.MSG_DONTWAIT, spin_s, udp_io.CLOCK_ID,
-                                 times, ts)
+                                 times, ts, True)
         t1 = time.perf_counter()
         assert bytes(buf[:n]) == b"frame-" + str(spin_s).encode()
         assert t0 <= times[0] <= times[1] <= t1
+
+
+def test_wait_datagram_without_block_polls_once_and_returns(
+        pair: tuple[socket.socket, socket.socket]) -> None:
+    """``block`` False: nothing waiting gives -1 without blocking (spin 0: one look), a
+    datagram already there is received by that look."""
+    a, b = pair
+    a.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", 20, 0))  # 20 s
+    times, ts = udp_io.new_scratch()
+    buf = np.zeros(64, np.uint8)
+    assert udp_io.wait_datagram(a.fileno(), buf, udp_io.MSG_DONTWAIT, 0.0, udp_io.CLOCK_ID,
+                                times, ts, False) == -1
+    assert times[1] - times[0] < 10.0  # (a blocking receive would have waited the 20 s)
+    b.sendto(b"there", a.getsockname())
+    deadline = time.monotonic() + 5.0  # (loopback delivers at once; a bound, not a timing)
+    n = -1
+    while n < 0 and time.monotonic() < deadline:
+        n = udp_io.wait_datagram(a.fileno(), buf, udp_io.MSG_DONTWAIT, 0.0, udp_io.CLOCK_ID,
+                                 times, ts, False)
+    assert bytes(buf[:n]) == b"there"
 
 
 def test_wait_datagram_gives_minus_one_after_the_sockets_timeout(
@@ -63,7 +83,7 @@ def test_wait_datagram_gives_minus_one_after_the_sockets_timeout(
     times, ts = udp_io.new_scratch()
     buf = np.zeros(16, np.uint8)
     n = udp_io.wait_datagram(a.fileno(), buf, udp_io.MSG_DONTWAIT, 1e-3, udp_io.CLOCK_ID,
-                             times, ts)
+                             times, ts, True)
     assert n == -1
     assert 0.015 <= times[1] - times[0] < 1.0  # polled 1 ms, then blocked until SO_RCVTIMEO
     assert not buf.any()
