@@ -42,7 +42,6 @@ import contextlib
 import math
 import selectors
 import socket
-import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -54,7 +53,6 @@ from numba import njit
 
 from gcs import rxbatch as rx
 from gcs.tlog import LINK_API, LINK_TRUTH, TlogWriter
-from protocols import mavlink as _wire
 from protocols import param_wire as pp
 from protocols import ports, px4_modes, udp_io
 from protocols.dialect import eulerfl as mav
@@ -520,7 +518,7 @@ class GcsClient:
         now = time.monotonic()
         if addr != self.truth_peer:
             if (self.truth_peer is not None and now - self._truth_heard < TRUTH_SILENCE_S
-                    or not self.codec._scan(bytes(data), _GCS_RX_TABLE)):
+                    or not self.codec.parse(bytes(data))):
                 return False
             self.truth_peer = addr
             n = udp_io.sockaddr_in(addr, self._truth_sa)
@@ -589,7 +587,7 @@ class GcsClient:
             after = clocks.tolist()
             for (start, total, _, link, _), (t_v, t_a, t_t, t_after) in zip(rows, after,
                                                                             strict=True):
-                msgs = self.codec._scan(bytes(buf[start:start + total]), _GCS_RX_TABLE)
+                msgs = self.codec.parse(bytes(buf[start:start + total]))
                 if not msgs:
                     continue
                 msg = msgs[0]
@@ -764,7 +762,7 @@ class GcsClient:
 
     def _handle_datagram(self, data: bytes, link: int) -> int:
         """A datagram the batch decoder leaves to the general parser: message by message."""
-        msgs = self.codec._scan(data, _GCS_RX_TABLE)  # = parse(), fast for every stream
+        msgs = self.codec.parse(data)  # (fast for every stream: protocols.mavlink.FastDecoder)
         if self.signing is not None and link == LINK_API and msgs:
             check = self.signing.check
             kept = [m for m in msgs if not check(m.get_msgbuf(), m.get_msgId())]
@@ -1167,57 +1165,3 @@ def vehicle_time_s(msg: MavMessage, mid: int) -> float | None:
     if mid in _TIME_USEC:
         return float(msg.time_usec) * 1e-6
     return None
-
-
-# ---------------------------------------------------------------- fast receive path
-#
-# In lockstep the pair runs 50-100x real time: at the log rate the recorded streams are tens of
-# thousands of messages per wall second, and pymavlink's generic ``decode`` (~30 us each) would
-# make the ground station the bottleneck (late ACKs, a lagging view of the clock). Every message
-# without char fields is decoded here with one precompiled ``struct.unpack`` into an instance of
-# pymavlink's own class, exactly as ``protocols.mavlink`` does for the HIL messages (same
-# attributes as ``MAVLink.decode``: tests/test_gcs_fast_rx.py checks it field by field).
-
-
-class _FastDecoder:
-    """One message class: wire payload -> pymavlink message object (no char fields)."""
-
-    def __init__(self, cls: Any) -> None:
-        self.layout = struct.Struct(cls.unpacker.format)
-        names = list(cls.fieldnames)
-        perm = [names.index(n) for n in cls.ordered_fieldnames]
-        spans: list[tuple[str, int, int]] = []  # (name, first item, array length or 0)
-        pos = 0
-        for i, n in zip(perm, cls.array_lengths, strict=True):
-            spans.append((names[i], pos, int(n)))
-            pos += max(1, int(n))
-        self.scalars = tuple((nm, a) for nm, a, n in spans if n == 0)
-        self.arrays = tuple((nm, a, a + n) for nm, a, n in spans if n > 0)
-        args = [([0] * int(cls.array_lengths[perm.index(k)]) if cls.array_lengths[perm.index(k)]
-                 else 0) for k in range(len(names))]
-        self.template = _wire._template(cls, *args)
-
-    def __call__(self, buf: bytes, j: int, hlen: int, plen: int, total: int,
-                 home: object) -> MavMessage:
-        t = self.layout.unpack(_wire._payload(buf, j, hlen, plen, self.layout.size))
-        fields: dict[str, Any] = {nm: t[a] for nm, a in self.scalars}
-        for nm, a, b in self.arrays:
-            fields[nm] = list(t[a:b])
-        return _wire._new(self.template, fields, buf, j, hlen, plen, total)
-
-
-def _gcs_rx_table() -> dict[int, tuple[bytes, Any]]:
-    table = dict(_wire._RX_TABLE)
-    for mid, (crc, fast) in table.items():
-        cls = mav.mavlink_map[mid]
-        if fast is None and "char" not in cls.fieldtypes:
-            table[mid] = (crc, _FastDecoder(cls))
-    return table
-
-
-_GCS_RX_TABLE = _gcs_rx_table()
-
-
-def fast_parse(codec: MavCodec, data: bytes) -> list[MavMessage]:
-    """``codec.parse(data)`` with the fast decoders (for tests and tools)."""
-    return codec._scan(data, _GCS_RX_TABLE)

@@ -648,15 +648,58 @@ def _fast_hil_actuator_controls(
     return _new(_T_HIL_ACTUATOR_CONTROLS, fields, buf, j, hlen, plen, total)
 
 
+class FastDecoder:
+    """Any message class without char fields: wire payload -> an instance of pymavlink's own
+    class (one precompiled ``struct.unpack``, the instance filled from a template as above),
+    with the attributes ``MAVLink.decode`` gives it (tests/test_gcs_fast_rx.py checks every
+    such class field by field). pymavlink's generic decode costs ~10-30 us a message: the
+    ground station's receive path at 100x real time and the autopilot's offboard setpoints
+    (50 a sim second) both pay it per message."""
+
+    def __init__(self, cls: Any) -> None:
+        self.layout = struct.Struct(cls.unpacker.format)
+        names = list(cls.fieldnames)
+        perm = [names.index(n) for n in cls.ordered_fieldnames]
+        spans: list[tuple[str, int, int]] = []  # (name, first item, array length or 0)
+        pos = 0
+        for i, n in zip(perm, cls.array_lengths, strict=True):
+            spans.append((names[i], pos, int(n)))
+            pos += max(1, int(n))
+        self.scalars = tuple((nm, a) for nm, a, n in spans if n == 0)
+        self.arrays = tuple((nm, a, a + n) for nm, a, n in spans if n > 0)
+        args = [([0] * int(cls.array_lengths[perm.index(k)]) if cls.array_lengths[perm.index(k)]
+                 else 0) for k in range(len(names))]
+        self.template = _template(cls, *args)
+
+    def __call__(self, buf: bytes, j: int, hlen: int, plen: int, total: int,
+                 home: object) -> MavMessage:
+        t = self.layout.unpack(_payload(buf, j, hlen, plen, self.layout.size))
+        fields: dict[str, Any] = {nm: t[a] for nm, a in self.scalars}
+        for nm, a, b in self.arrays:
+            fields[nm] = list(t[a:b])
+        return _new(self.template, fields, buf, j, hlen, plen, total)
+
+
 _FAST_DECODERS = {
     MSG_ID_HIL_SENSOR: _fast_hil_sensor,
     MSG_ID_HIL_STATE_QUATERNION: _fast_hil_state_quaternion,
     MSG_ID_HIL_GPS: _fast_hil_gps,
     MSG_ID_HIL_ACTUATOR_CONTROLS: _fast_hil_actuator_controls,
 }
+
+
+def _fast_decoder(mid: int, cls: Any) -> Any:
+    """The fast decoder of ``cls``: its own, the generic one, None (char fields: pymavlink's
+    decode)."""
+    own = _FAST_DECODERS.get(mid)
+    if own is not None:
+        return own
+    return None if "char" in cls.fieldtypes else FastDecoder(cls)
+
+
 # msgid -> (CRC_EXTRA as one byte, fast decoder or None for pymavlink's generic decode)
 _RX_TABLE: dict[int, tuple[bytes, Any]] = {
-    mid: (bytes((cls.crc_extra,)), _FAST_DECODERS.get(mid))
+    mid: (bytes((cls.crc_extra,)), _fast_decoder(mid, cls))
     for mid, cls in dialect.mavlink_map.items()
 }
 

@@ -218,7 +218,7 @@ def test_fast_decode_equals_pymavlink_decode_attribute_for_attribute():
         # pymavlink's decode slices _payload with the MAVLink 1 header length (it starts 4
         # bytes early for MAVLink 2); ours is the payload as sent.
         pa, pb = da.pop("_payload"), db.pop("_payload")
-        if a.get_msgId() in (93, 107, 113, 115):  # our fast path
+        if mv._RX_TABLE[a.get_msgId()][1] is not None:  # our fast path (no char fields)
             assert pa == bytes(a.get_msgbuf()[10:-2]) and bytes(pb).endswith(pa)
         else:  # pymavlink's decode, so its payload
             assert pa == pb
