@@ -2,7 +2,8 @@
 bench_lockstep's processes-only figure, measured in the same run.
 
 Run: ``.venv/bin/python benchmarks/bench_gcs.py [--rates 250 500] [--duration 60 30]
-[--repeats 1] [--receive N [--burst 40 400]]`` (Linux: it reads ``/proc``).
+[--repeats 1] [--cpu-layout auto free] [--receive N [--burst 40 400]]`` (Linux: it reads
+``/proc``).
 
 For each rate, one after the other on the same machine:
 
@@ -12,7 +13,12 @@ For each rate, one after the other on the same machine:
 - ``python -m gcs demo --rate R --duration D --sensors ideal --estimator truth`` with its whole
   recording (.tlog, .rrd, summary.json, flight.npz, figures); its summary's
   ``real_time_factor`` is the flight's sim time over the wall time from t0 to the end of the
-  flight (the setup and the outputs written after it are not in it).
+  flight (the setup and the outputs written after it are not in it); once per
+  ``--cpu-layout`` (``gcs demo --cpu-layout``: ``auto``, its default, puts the simulator and
+  the autopilot on one CPU and itself on the other on a two-CPU machine; ``free`` leaves the
+  three to the scheduler), the layouts alternating when ``--repeats`` > 1. ``demo x (40-95)``
+  is the demo's speed over the same share of its flight as ``alone x`` (the autopilot's
+  clock against the ground station's receive clock of the ``.tlog``).
 
 Both sides fly with ideal sensors and the truth estimator (``make demo``'s flight). CPU
 seconds: the ground station's in its flight, the pair's alone (simulator + autopilot, start to
@@ -60,6 +66,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
 from bench_lockstep import ROOT, run_once  # noqa: E402
 
+from gcs.lab.processes import CPU_LAYOUTS  # noqa: E402
 from protocols.dialect import eulerfl as mav_ids  # noqa: E402
 
 RX_BURST = 400
@@ -148,9 +155,9 @@ class CpuSampler:
         return float(b - a) * 1e-9
 
 
-def flight_wall_window(tlog: Path, t0_s: float, duration_s: float) -> tuple[float, float]:
-    """Wall times (``time.time`` s) at which the ground station recorded the EULERFL_CONTROL
-    stamped t0 and the last one up to t0 + duration (the .tlog's record stamps)."""
+def _control_stamps(tlog: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(sim s, wall s) of each EULERFL_CONTROL in ``tlog``: its time_usec and the .tlog
+    record's stamp (``time.time`` when the ground station received it)."""
     from gcs.rxbatch import MSG_TABLE, tlog_records_kernel
 
     data = np.fromfile(tlog, dtype=np.uint8)
@@ -166,11 +173,19 @@ def flight_wall_window(tlog: Path, t0_s: float, duration_s: float) -> tuple[floa
     t_us = data[pay].astype(np.uint64) @ (np.uint64(1) << (np.arange(8, dtype=np.uint64) * 8))
     stamp = (data[(ctl - 8)[:, None] + np.arange(8)].astype(np.uint64)
              @ (np.uint64(1) << (np.arange(7, -1, -1, dtype=np.uint64) * 8)))
-    t_s = t_us.astype(np.float64) * 1e-6
-    inside = np.flatnonzero((t_s >= t0_s - 1e-6) & (t_s <= t0_s + duration_s + 1e-6))
+    return t_us.astype(np.float64) * 1e-6, (stamp & ~np.uint64(3)).astype(np.float64) * 1e-6
+
+
+def flight_wall_window(tlog: Path, t0_s: float, duration_s: float, lo: float = 0.0,
+                       hi: float = 1.0) -> tuple[float, float]:
+    """Wall times (``time.time`` s) at which the ground station recorded the EULERFL_CONTROL
+    stamped t0 + lo * duration and the last one up to t0 + hi * duration (the .tlog's record
+    stamps)."""
+    t_s, w = _control_stamps(tlog)
+    inside = np.flatnonzero((t_s >= t0_s + lo * duration_s - 1e-6)
+                            & (t_s <= t0_s + hi * duration_s + 1e-6))
     if len(inside) < 2:
         raise RuntimeError(f"{tlog}: the flight window has no EULERFL_CONTROL")
-    w = (stamp & ~np.uint64(3)).astype(np.float64) * 1e-6
     return float(w[inside[0]]), float(w[inside[-1]])
 
 
@@ -185,12 +200,14 @@ class DemoRun:
     held_frames: int  # frames the simulator held back for the ground station
     held_s: float  # wall s it held them
     timing: dict[str, float]  # summary.json's timing (the ground station's receive path too)
+    window_x: float  # sim s per wall s over 40-95 % of the flight (as bench_lockstep's)
+    layout: str  # --cpu-layout
 
 
 _HELD = re.compile(r"(\d+) frames held ([\d.]+) s for the ground station")
 
 
-def demo_run(rate_hz: float, duration_s: float) -> DemoRun:
+def demo_run(rate_hz: float, duration_s: float, layout: str = "auto") -> DemoRun:
     """One ``gcs demo`` with every output, its CPU time per process sampled (``CpuSampler``)."""
     with tempfile.TemporaryDirectory() as tmp:
         cpu0 = _children_cpu_s()
@@ -198,7 +215,7 @@ def demo_run(rate_hz: float, duration_s: float) -> DemoRun:
         proc = subprocess.Popen(
             [sys.executable, "-m", "gcs", "demo", "--rate", f"{rate_hz:g}",
              "--duration", f"{duration_s:g}", "--sensors", "ideal", "--estimator", "truth",
-             "--no-progress", "--out", tmp],
+             "--no-progress", "--cpu-layout", layout, "--out", tmp],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         sampler = CpuSampler(proc.pid)
@@ -213,13 +230,16 @@ def demo_run(rate_hz: float, duration_s: float) -> DemoRun:
             raise RuntimeError(f"gcs demo failed ({proc.returncode}): {stderr[-2000:]}")
         s = json.loads(summary_path.read_text())
         w0, w1 = flight_wall_window(Path(tmp) / "flight.tlog", float(s["t0_s"]), duration_s)
+        v0, v1 = flight_wall_window(Path(tmp) / "flight.tlog", float(s["t0_s"]), duration_s,
+                                    0.4, 0.95)
         held = _HELD.search((Path(tmp) / "simulator.log").read_text())
         return DemoRun(float(s["real_time_factor"]), wall, float(s["gcs_cpu_s"]), cpu,
                        {r: sampler.cpu_s(r, w0, w1) for r in ("gcs", "simulator", "autopilot")},
                        duration_s, int(held[1]) if held else 0,
                        float(held[2]) if held else 0.0,
                        {k: float(v) for k, v in s.get("timing", {}).items()
-                        if isinstance(v, (int, float))})
+                        if isinstance(v, (int, float))},
+                       0.55 * duration_s / (v1 - v0), layout)
 
 
 def receive_cpu_us(ticks: int, burst: int = RX_BURST, packed: bool = False) -> float:
@@ -286,6 +306,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, nargs="+", default=None,
                     help="sim seconds flown per rate (default 60 at 250 Hz, scaled by 250/rate)")
     ap.add_argument("--repeats", type=int, default=1, help="runs of each per rate (best kept)")
+    ap.add_argument("--cpu-layout", nargs="+", default=["auto", "free"], choices=CPU_LAYOUTS,
+                    help="gcs demo --cpu-layout: a demo row for each (default auto free)")
     ap.add_argument("--receive", type=int, default=0, metavar="N",
                     help="also the receive path alone: N control ticks (see above)")
     ap.add_argument("--burst", type=int, nargs="+", default=[RX_BURST], metavar="B",
@@ -304,7 +326,8 @@ def main() -> None:
         return
     print(f"gcs demo against the processes alone, sensors ideal, estimator truth, "
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
-    print(f"{'rate':>5s} {'sim s':>6s} {'alone x':>8s} {'demo x':>7s} {'demo/alone':>10s} "
+    print(f"{'rate':>5s} {'sim s':>6s} {'layout':>6s} {'alone x':>8s} {'demo x':>7s} "
+          f"{'demo/alone':>10s} {'x 40-95':>7s} {'/alone':>6s} "
           f"{'demo wall s':>11s} {'gcs CPU s':>9s} {'pair CPU s':>10s} {'demo CPU s':>10s}")
     per_sim: list[str] = []
     for rate, dur in zip(a.rates, durations, strict=True):
@@ -314,18 +337,23 @@ def main() -> None:
         pair_marginal = ((best.sim_cpu_s - short.sim_cpu_s, best.ap_cpu_s - short.ap_cpu_s)
                          if best.sim_s > short.sim_s else (math.nan, math.nan))
         d_sim = best.sim_s - short.sim_s
-        runs = [demo_run(rate, dur) for _ in range(a.repeats)]
-        run = max(runs, key=lambda r: r.rtf)
-        print(f"{rate:5g} {dur:6g} {best.flight_x:8.1f} {run.rtf:7.1f} "
-              f"{run.rtf / best.flight_x:10.2f} {run.wall_s:11.2f} {run.gcs_cpu_s:9.2f} "
-              f"{best.sim_cpu_s + best.ap_cpu_s:10.2f} {run.cpu_s:10.2f}")
-        f = run.flight_cpu_s
-        ms = [1e3 * pair_marginal[0] / d_sim, 1e3 * pair_marginal[1] / d_sim,
-              *(1e3 * f[r] / run.flight_s for r in ("simulator", "autopilot", "gcs"))]
-        per_sim.append(f"{rate:5g} {ms[0]:9.2f} {ms[1]:8.2f} {ms[2]:9.2f} {ms[3]:8.2f} "
-                       f"{ms[4]:8.2f} {run.held_frames:8d} {run.held_s:7.2f}")
+        runs = [demo_run(rate, dur, layout) for _ in range(a.repeats)
+                for layout in a.cpu_layout]  # (the layouts alternate)
+        for layout in a.cpu_layout:
+            run = max((r for r in runs if r.layout == layout), key=lambda r: r.rtf)
+            print(f"{rate:5g} {dur:6g} {layout:>6s} {best.flight_x:8.1f} {run.rtf:7.1f} "
+                  f"{run.rtf / best.flight_x:10.2f} {run.window_x:7.1f} "
+                  f"{run.window_x / best.flight_x:6.2f} {run.wall_s:11.2f} "
+                  f"{run.gcs_cpu_s:9.2f} {best.sim_cpu_s + best.ap_cpu_s:10.2f} "
+                  f"{run.cpu_s:10.2f}")
+            f = run.flight_cpu_s
+            ms = [1e3 * pair_marginal[0] / d_sim, 1e3 * pair_marginal[1] / d_sim,
+                  *(1e3 * f[r] / run.flight_s for r in ("simulator", "autopilot", "gcs"))]
+            per_sim.append(f"{rate:5g} {layout:>6s} {ms[0]:9.2f} {ms[1]:8.2f} {ms[2]:9.2f} "
+                           f"{ms[3]:8.2f} {ms[4]:8.2f} {run.held_frames:8d} {run.held_s:7.2f}")
     print("alone x: bench_lockstep's flight x (40-95 % of the run); demo x: summary.json's "
-          "real_time_factor (t0 to the end of the flight); demo wall s: the whole command "
+          "real_time_factor (t0 to the end of the flight); x 40-95: the demo over 40-95 % of "
+          "its flight (as alone x); demo wall s: the whole command "
           "(start-up, setup, flight, outputs); gcs CPU s: the ground station's in its flight "
           "(summary.json's gcs_cpu_s); pair CPU s: the simulator's and the autopilot's alone, "
           "start to exit, 10 s more sim than the demo's flight; demo CPU s: the whole "
@@ -333,7 +361,8 @@ def main() -> None:
     print()
     print("CPU ms per sim s (load-independent): the pair alone (long run minus a "
           f"{SHORT_S:g} s run), each process of the demo over its flight (sampled)")
-    print(f"{'rate':>5s} {'alone sim':>9s} {'alone ap':>8s} {'demo sim':>9s} {'demo ap':>8s} "
+    print(f"{'rate':>5s} {'layout':>6s} {'alone sim':>9s} {'alone ap':>8s} {'demo sim':>9s} "
+          f"{'demo ap':>8s} "
           f"{'demo gcs':>8s} {'held':>8s} {'held s':>7s}")
     for line in per_sim:
         print(line)

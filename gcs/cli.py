@@ -14,6 +14,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
+from gcs.lab.processes import CPU_LAYOUTS
 from gcs.lab.scenarios import add_flight_arguments, add_flown_arguments
 from gcs.lab.trajectories import TrajectoryError
 from protocols.cli_args import non_negative_number, positive_number
@@ -217,6 +218,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--params", default=None, metavar="FILE",
                       help="the autopilot's parameter file, applied at start (python -m "
                            "autopilot --params: its JSON format; PARAM_SETs are saved to it)")
+    demo.add_argument("--cpu-layout", choices=CPU_LAYOUTS, default="auto",
+                      help="where the three processes run: shared = the simulator and the "
+                           "autopilot on one CPU, this ground station on the others; free = "
+                           "the scheduler decides; auto (default) = shared on a machine with "
+                           "exactly two CPUs, else free")
     _connection_arguments(demo, instance_default=None)
     _output_arguments(demo, "out/demo")
     _flying_arguments(demo)

@@ -255,7 +255,14 @@ def _params_file(args: Any) -> Path | None:
 
 
 def cmd_demo(args: Any) -> int:
-    from gcs.lab.processes import ChildExitedError, ProcessGroup, start_sitl
+    from gcs.lab.processes import (
+        ChildExitedError,
+        ProcessGroup,
+        available_cpus,
+        cpu_layout,
+        running_on,
+        start_sitl,
+    )
     from protocols.ports import find_free_instance
 
     spec = spec_from_args(args, default_rate_hz=250.0)
@@ -278,10 +285,12 @@ def cmd_demo(args: Any) -> int:
                     raise
                 instance = find_free_instance(instance + 1)
         assert client is not None
-        with client:
+        layout = cpu_layout(available_cpus(), instance, args.cpu_layout)
+        pair_cpus, gcs_cpus = layout if layout is not None else (None, None)
+        with client, running_on(gcs_cpus):
             print(f"SITL instance {instance} ({mode}): simulator and autopilot starting, "
                   f"logs in {paths.out}/", file=sys.stderr)
-            start_sitl(group, spec, instance, args.realtime, params=params)
+            start_sitl(group, spec, instance, args.realtime, params=params, cpus=pair_cpus)
             opts = _fly_options(args, group.check)
             # the demo started the processes and sees them die (group.check): wait for them
             # as long as a first run's kernel compilation takes
@@ -300,8 +309,10 @@ def cmd_demo(args: Any) -> int:
                 if opts.live is not None:
                     opts.live.close()
             codes = group.stop_all()
+    cpus = (None if layout is None
+            else {"pair": sorted(layout[0]), "ground_station": sorted(layout[1])})
     return _finish(outcome, spec, args, paths, mode,
-                   {"instance": instance, "exit_codes": codes}, rrd=rrd)
+                   {"instance": instance, "exit_codes": codes, "cpu_layout": cpus}, rrd=rrd)
 
 
 def cmd_report(args: Any) -> int:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import ctypes
+import functools
 import os
 import signal
 import subprocess
@@ -27,7 +28,7 @@ import sys
 import threading
 import time
 import weakref
-from collections.abc import Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType, TracebackType
@@ -44,6 +45,60 @@ def _pdeathsig() -> None:  # runs in the child between fork and exec
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     except (OSError, AttributeError):
         pass
+
+
+def _child_setup(cpus: frozenset[int] | None) -> None:  # in the child, before exec
+    _pdeathsig()
+    if cpus is not None:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, cpus)
+
+
+CPU_LAYOUTS = ("auto", "shared", "free")
+"""``gcs demo --cpu-layout``: where its three processes run (``cpu_layout``)."""
+
+
+def cpu_layout(available: Iterable[int], instance: int,
+               choice: str) -> tuple[frozenset[int], frozenset[int]] | None:
+    """(the simulator's and the autopilot's CPUs, the ground station's) for ``gcs demo``, or
+    None: the scheduler places them (``free``, one CPU, or ``auto`` with other than two).
+
+    ``shared``: the lockstep pair on one CPU (chosen by ``instance``, so that parallel demos
+    spread), the ground station on the others. The pair alternates (one computes while the
+    other waits for its datagram), so one CPU loses it little: its hand-overs become switches
+    on that CPU instead of wake-ups across CPUs, which cost more, and more still in a virtual
+    machine. Left to the scheduler on two CPUs, the ground station takes a CPU from the pair
+    now and then, and the pair's waits turn from polls into wake-ups across CPUs (``auto``
+    picks ``shared`` on exactly two CPUs: docs/benchmarks.md has the speeds)."""
+    cpus = sorted(set(available))
+    if choice not in CPU_LAYOUTS:
+        raise ValueError(f"cpu layout {choice!r}: one of {', '.join(CPU_LAYOUTS)}")
+    if choice == "free" or len(cpus) < 2 or (choice == "auto" and len(cpus) != 2):
+        return None
+    pair = cpus[instance % len(cpus)]
+    return frozenset({pair}), frozenset(cpus) - {pair}
+
+
+def available_cpus() -> frozenset[int]:
+    """The CPUs this process may run on (all of ``os.cpu_count`` where affinity is unknown)."""
+    if hasattr(os, "sched_getaffinity"):
+        return frozenset(os.sched_getaffinity(0))
+    return frozenset(range(os.cpu_count() or 1))
+
+
+@contextlib.contextmanager
+def running_on(cpus: frozenset[int] | None) -> Iterator[None]:
+    """The calling thread (and the threads it starts meanwhile) on ``cpus``; None: unchanged.
+    Restored on exit."""
+    if cpus is None or not hasattr(os, "sched_setaffinity"):
+        yield
+        return
+    before = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, cpus)
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, before)
 
 
 class ChildExitedError(RuntimeError):
@@ -111,7 +166,9 @@ class ProcessGroup:
         _LIVE.add(self)
         _install_handlers()
 
-    def start(self, name: str, argv: Sequence[str], env: dict[str, str] | None = None) -> Child:
+    def start(self, name: str, argv: Sequence[str], env: dict[str, str] | None = None,
+              cpus: frozenset[int] | None = None) -> Child:
+        """Start ``argv`` as ``name`` (``cpus``: the CPUs it and its threads run on)."""
         stderr_path = self.out_dir / f"{name}.stderr"
         stdout_path = self.out_dir / f"{name}.log"
         err = stderr_path.open("wb")
@@ -120,7 +177,8 @@ class ProcessGroup:
             proc = subprocess.Popen(
                 list(argv), stdin=subprocess.DEVNULL, stdout=out, stderr=err,
                 start_new_session=True, env=env,
-                preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None,
+                preexec_fn=(functools.partial(_child_setup, cpus)
+                            if sys.platform.startswith("linux") else None),
             )
         except BaseException:
             err.close()
@@ -220,12 +278,13 @@ def autopilot_argv(spec: FlightSpec, instance: int, realtime: bool,
 
 
 def start_sitl(group: ProcessGroup, spec: FlightSpec, instance: int, realtime: bool,
-               settle_s: float = 0.3, params: Path | None = None) -> None:
+               settle_s: float = 0.3, params: Path | None = None,
+               cpus: frozenset[int] | None = None) -> None:
     """Simulator first (it binds 4560+N), then the autopilot (``params``: its parameter file,
-    applied at start). Raises ``ChildExitedError`` if either dies at once (bad options, port in
-    use)."""
-    group.start("simulator", simulator_argv(spec, instance, realtime))
-    group.start("autopilot", autopilot_argv(spec, instance, realtime, params=params))
+    applied at start; ``cpus``: the CPUs both run on, ``cpu_layout``). Raises
+    ``ChildExitedError`` if either dies at once (bad options, port in use)."""
+    group.start("simulator", simulator_argv(spec, instance, realtime), cpus=cpus)
+    group.start("autopilot", autopilot_argv(spec, instance, realtime, params=params), cpus=cpus)
     deadline = time.monotonic() + settle_s
     while time.monotonic() < deadline:
         group.check()
