@@ -14,7 +14,14 @@ from pathlib import Path
 
 import pytest
 
-from gcs.lab.processes import ChildExitedError, ProcessGroup, autopilot_argv, simulator_argv
+from gcs.lab.processes import (
+    ChildExitedError,
+    ProcessGroup,
+    autopilot_argv,
+    cpu_layout,
+    running_on,
+    simulator_argv,
+)
 from gcs.lab.scenarios import FlightSpec
 
 SLEEPER = [sys.executable, "-c", "import time; time.sleep(60)"]
@@ -54,6 +61,30 @@ def test_stop_all_and_own_process_groups(tmp_path: Path) -> None:
         g.check()
     assert _wait_dead(pids) == []
     assert (tmp_path / "a.stderr").exists() and (tmp_path / "b.log").exists()
+
+
+def test_cpu_layout_shares_one_cpu_for_the_pair_on_two_cpus_only() -> None:
+    assert cpu_layout({0, 1}, 0, "auto") == ({0}, {1})
+    assert cpu_layout({0, 1}, 3, "auto") == ({1}, {0})  # (parallel demos spread)
+    assert cpu_layout({2, 5}, 1, "shared") == ({5}, {2})  # (the CPUs this process may use)
+    assert cpu_layout({0, 1, 2, 3}, 0, "auto") is None  # (the pair spins on two, the rest)
+    assert cpu_layout({0, 1, 2, 3}, 6, "shared") == ({2}, {0, 1, 3})
+    assert cpu_layout({0}, 0, "shared") is None and cpu_layout({0, 1}, 0, "free") is None
+    with pytest.raises(ValueError, match="cpu layout"):
+        cpu_layout({0, 1}, 0, "pinned")
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs CPU affinity and two CPUs")
+def test_children_run_on_their_cpus_and_the_caller_gets_its_own_back(tmp_path: Path) -> None:
+    mine = os.sched_getaffinity(0)
+    first, *rest = sorted(mine)
+    with running_on(frozenset(rest)):
+        assert os.sched_getaffinity(0) == set(rest)
+        with ProcessGroup(tmp_path, grace_s=1.0) as g:
+            child = g.start("a", SLEEPER, cpus=frozenset({first}))
+            assert os.sched_getaffinity(child.proc.pid) == {first}
+    assert os.sched_getaffinity(0) == mine
 
 
 def test_crashed_child_is_reported_with_its_stderr(tmp_path: Path) -> None:
@@ -150,6 +181,10 @@ def test_demo_end_to_end(tmp_path: Path) -> None:
     assert summary["errors"]["z"]["rms"] < 0.5
     assert "observer_vs_truth" in summary and "x" in summary["observer_vs_truth"]
     assert (out / "flight.tlog").stat().st_size > 0 and (out / "flight.rrd").exists()
+    if len(os.sched_getaffinity(0)) == 2:  # (--cpu-layout auto: the pair shares one CPU)
+        lay = summary["cpu_layout"]
+        assert len(lay["pair"]) == 1 and set(lay["pair"]) | set(lay["ground_station"]) == set(
+            os.sched_getaffinity(0))
     # `report` rebuilds the same summary from the tlog alone
     r2 = subprocess.run([sys.executable, "-m", "gcs", "report", str(out / "flight.tlog"),
                          "--out", str(tmp_path / "rep"), "--no-figures", "--no-rrd"],
