@@ -33,6 +33,7 @@ setpoint one frame late).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -140,6 +141,44 @@ def activate_row(qs: Any, t_us: int, row: F64Array) -> None:
 
 
 @njit(cache=True)
+def queue_insert(qs: Any, stamps: Any, rows: F64Array, t_sp: int, row: F64Array, queued: bool,
+                 max_queued: int) -> bool:
+    """``row`` stamped ``t_sp``: queued in stamp order (``queued``; a row of the same stamp
+    replaced), else made the active setpoint at once; the freshness reference moved to
+    ``t_sp`` when it is newer. False, with nothing changed, when the queue holds
+    ``max_queued`` rows already."""
+    q = qs[0]
+    if queued:
+        h, tl = q.head, q.tail
+        i = h + np.searchsorted(stamps[h:tl], t_sp)
+        if i < tl and stamps[i] == t_sp:
+            rows[i, :] = row  # same stamp: the newer one replaces it
+        else:
+            if tl - h >= max_queued:
+                return False
+            if tl == stamps.size:  # move the queued rows to the front (h > 0 here)
+                for k in range(tl - h):
+                    stamps[k] = stamps[h + k]
+                    rows[k, :] = rows[h + k]
+                i -= h
+                tl -= h
+                h = 0
+                q.head = 0
+            for k in range(tl, i, -1):
+                stamps[k] = stamps[k - 1]
+                rows[k, :] = rows[k - 1]
+            stamps[i] = t_sp
+            rows[i, :] = row
+            q.tail = tl + 1
+    else:
+        activate_row(qs, t_sp, row)
+    if q.has_last == 0 or t_sp > q.last_time_us:
+        q.has_last = 1
+        q.last_time_us = t_sp
+    return True
+
+
+@njit(cache=True)
 def queue_fresh(qs: Any, t_us: int, timeout_us: int) -> bool:
     """A setpoint was received (or is stamped) within ``timeout_us`` of ``t_us``."""
     q = qs[0]
@@ -204,6 +243,16 @@ class SetpointEnvelope:
                    float(get("EFL_SP_MAX_TILT")))
 
 
+@functools.lru_cache(maxsize=64)
+def _used_components(type_mask: int) -> tuple[tuple[int, ...], tuple[int, ...],
+                                              tuple[int, ...]]:
+    """The position, velocity and acceleration components a type_mask uses (a stream sends
+    one mask or a few: worked out once each)."""
+    return (tuple(k for k in range(3) if not type_mask & (IGNORE_X << k)),
+            tuple(k for k in range(3) if not type_mask & (IGNORE_VX << k)),
+            tuple(k for k in range(3) if not type_mask & (IGNORE_AX << k)))
+
+
 def local_ned_refusal(env: SetpointEnvelope, frame: int, type_mask: int, time_boot_ms: int,
                       p: tuple[float, float, float], v: tuple[float, float, float],
                       a: tuple[float, float, float], yaw: float, yaw_rate: float
@@ -216,15 +265,12 @@ def local_ned_refusal(env: SetpointEnvelope, frame: int, type_mask: int, time_bo
         return "force", "FORCE_SET is not supported"
     if time_boot_ms < 0:
         return "stamp", f"time_boot_ms {time_boot_ms} < 0"
-    used_p = [k for k in range(3) if not type_mask & (IGNORE_X << k)]
-    used_v = [k for k in range(3) if not type_mask & (IGNORE_VX << k)]
-    used_a = [k for k in range(3) if not type_mask & (IGNORE_AX << k)]
-    scalars = [p[k] for k in used_p] + [v[k] for k in used_v] + [a[k] for k in used_a]
-    if not type_mask & IGNORE_YAW:
-        scalars.append(yaw)
-    if not type_mask & IGNORE_YAW_RATE:
-        scalars.append(yaw_rate)
-    if _bad(*scalars):
+    used_p, used_v, used_a = _used_components(type_mask)
+    isfinite = math.isfinite
+    if (not all(isfinite(p[k]) for k in used_p) or not all(isfinite(v[k]) for k in used_v)
+            or not all(isfinite(a[k]) for k in used_a)
+            or (not type_mask & IGNORE_YAW and not isfinite(yaw))
+            or (not type_mask & IGNORE_YAW_RATE and not isfinite(yaw_rate))):
         return "not finite", "a used field is NaN or infinite"
     if 0 in used_p or 1 in used_p:
         x = p[0] if 0 in used_p else 0.0
@@ -312,33 +358,9 @@ class SetpointQueue:
         return t_sp, True
 
     def _insert(self, t_sp: int, row: F64Array, queued: bool) -> bool:
-        q = self._q
-        if queued:
-            h, tl = int(q["head"]), int(q["tail"])
-            i = h + int(np.searchsorted(self.stamps[h:tl], t_sp))
-            if i < tl and self.stamps[i] == t_sp:
-                self.rows[i] = row  # same stamp: the newer one replaces it
-            else:
-                if tl - h >= self.max_queued:
-                    return self._refuse("queue full", f"queue full ({self.max_queued})")
-                if tl == self.stamps.size:  # move the queued rows to the front
-                    self.stamps[:tl - h] = self.stamps[h:tl].copy()
-                    self.rows[:tl - h] = self.rows[h:tl].copy()
-                    i -= h
-                    tl -= h
-                    h = 0
-                    q["head"] = 0
-                if i < tl:
-                    self.stamps[i + 1:tl + 1] = self.stamps[i:tl].copy()
-                    self.rows[i + 1:tl + 1] = self.rows[i:tl].copy()
-                self.stamps[i] = t_sp
-                self.rows[i] = row
-                q["tail"] = tl + 1
-        else:
-            activate_row(self.state, t_sp, row)
-        if not q["has_last"] or t_sp > q["last_time_us"]:
-            q["has_last"] = 1
-            q["last_time_us"] = t_sp
+        if not queue_insert(self.state, self.stamps, self.rows, t_sp, row, queued,
+                            self.max_queued):
+            return self._refuse("queue full", f"queue full ({self.max_queued})")
         self.accepted += 1
         return True
 

@@ -17,6 +17,7 @@ from autopilot.offboard import (
     IGNORE_YAW,
     IGNORE_YAW_RATE,
     SetpointQueue,
+    queue_advance,
 )
 
 POS_ONLY = IGNORE_VX | IGNORE_VY | IGNORE_VZ | IGNORE_YAW_RATE
@@ -116,3 +117,33 @@ def test_attitude_setpoint_decoded_to_ypr() -> None:
     np.testing.assert_allclose(a.attitude_ypr, [0, 0, roll], atol=1e-12)
     assert a.thrust_frac == 0.4
     assert not q.evaluate(0, Setpoint())  # not a position setpoint
+
+
+def test_queue_against_a_sorted_model_through_wraps_and_replacements() -> None:
+    """Random stamps (repeats, out of order) into a queue of 5 rows, advanced now and then:
+    the queued stamps and rows are a sorted model's (same stamp: the newer row), a full queue
+    refuses and changes nothing, and the rows move to the front when the end is reached."""
+    rng = np.random.default_rng(7)
+    q = SetpointQueue(max_queued=5)
+    pending: dict[int, float] = {}
+    t_now = 0
+    moved = 0
+    for step in range(400):
+        if rng.random() < 0.3:  # the clock moves on: due rows become active
+            t_now += int(rng.integers(1, 4)) * 1000
+            queue_advance(q.state, q.stamps, q.rows, t_now)
+            pending = {t: x for t, x in pending.items() if t > t_now}
+            continue
+        ms = t_now // 1000 + int(rng.integers(1, 9))
+        x = float(step)
+        full = len(pending) >= 5 and ms * 1000 not in pending
+        tail_before = int(q.state[0]["tail"])
+        ok = q.submit_local_ned(t_now, ms, 1, POS_ONLY, (x, 0, 0), (0, 0, 0), 0, 0)
+        assert ok == (not full)
+        if ok:
+            pending[ms * 1000] = x
+            moved += int(q.state[0]["tail"]) < tail_before
+        h, tl = int(q.state[0]["head"]), int(q.state[0]["tail"])
+        assert q.stamps[h:tl].tolist() == sorted(pending)
+        assert q.rows[h:tl, 0].tolist() == [pending[t] for t in sorted(pending)]
+    assert moved > 0  # (the move to the front was exercised)
