@@ -76,14 +76,23 @@ def test_cpu_layout_shares_one_cpu_for_the_pair_on_two_cpus_only() -> None:
 
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
                     reason="needs CPU affinity and two CPUs")
-def test_children_run_on_their_cpus_and_the_caller_gets_its_own_back(tmp_path: Path) -> None:
+def test_children_move_to_their_cpus_and_the_caller_gets_its_own_back(tmp_path: Path) -> None:
     mine = os.sched_getaffinity(0)
     first, *rest = sorted(mine)
+    threads = [sys.executable, "-c", "import threading, time; [threading.Thread(target="
+               "time.sleep, args=(60,), daemon=True).start() for _ in range(3)]; time.sleep(60)"]
     with running_on(frozenset(rest)):
         assert os.sched_getaffinity(0) == set(rest)
         with ProcessGroup(tmp_path, grace_s=1.0) as g:
-            child = g.start("a", SLEEPER, cpus=frozenset({first}))
-            assert os.sched_getaffinity(child.proc.pid) == {first}
+            child = g.start("a", threads)
+            task = Path(f"/proc/{child.proc.pid}/task")
+            deadline = time.monotonic() + 60.0  # (its three threads started: a bound)
+            while len(list(task.iterdir())) < 4 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            g.move_to(frozenset({first}))
+            tids = [int(t.name) for t in task.iterdir()]
+            assert len(tids) == 4
+            assert all(os.sched_getaffinity(t) == {first} for t in tids)
     assert os.sched_getaffinity(0) == mine
 
 

@@ -4,6 +4,7 @@ flight's outputs)."""
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
@@ -290,8 +291,10 @@ def cmd_demo(args: Any) -> int:
         with client, running_on(gcs_cpus):
             print(f"SITL instance {instance} ({mode}): simulator and autopilot starting, "
                   f"logs in {paths.out}/", file=sys.stderr)
-            start_sitl(group, spec, instance, args.realtime, params=params, cpus=pair_cpus)
+            start_sitl(group, spec, instance, args.realtime, params=params)
             opts = _fly_options(args, group.check)
+            if pair_cpus is not None:
+                opts.on_ready = functools.partial(group.move_to, pair_cpus)
             # the demo started the processes and sees them die (group.check): wait for them
             # as long as a first run's kernel compilation takes
             opts.heartbeat_timeout_s = max(opts.heartbeat_timeout_s, DEMO_START_TIMEOUT_S)

@@ -134,6 +134,8 @@ class FlyOptions:
     stall_timeout_s: float = 10.0  # wall seconds without the autopilot's clock advancing
     progress: bool = False
     check: Check | None = None  # raises when something we depend on died (demo: processes)
+    on_ready: Callable[[], None] | None = None  # called once, as arming begins (the processes
+    # have loaded their kernels: the demo then moves them to their CPUs, cpu_layout)
     live: Any = None  # a gcs.rerun_log.RerunRecorder fed while flying
     record: Callable[[TelemetryCollector, float], None] | None = None  # called with the
     # collector and t0 (inf before it is set) after each telemetry batch: the .rrd written
@@ -593,6 +595,8 @@ class _Flight:
         client, st = self.client, self.st
         if self.crash_reason:  # (the simulator's answer to the state request said so)
             raise FlightError(f"the vehicle crashed before this flight: {self.crash_reason}")
+        if self.opts.on_ready is not None:
+            self.opts.on_ready()
         if self.t_hold is not None:
             self.arm_held()
         else:

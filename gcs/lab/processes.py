@@ -20,7 +20,6 @@ from __future__ import annotations
 import atexit
 import contextlib
 import ctypes
-import functools
 import os
 import signal
 import subprocess
@@ -45,13 +44,6 @@ def _pdeathsig() -> None:  # runs in the child between fork and exec
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     except (OSError, AttributeError):
         pass
-
-
-def _child_setup(cpus: frozenset[int] | None) -> None:  # in the child, before exec
-    _pdeathsig()
-    if cpus is not None:
-        with contextlib.suppress(OSError):
-            os.sched_setaffinity(0, cpus)
 
 
 CPU_LAYOUTS = ("auto", "shared", "free")
@@ -166,9 +158,7 @@ class ProcessGroup:
         _LIVE.add(self)
         _install_handlers()
 
-    def start(self, name: str, argv: Sequence[str], env: dict[str, str] | None = None,
-              cpus: frozenset[int] | None = None) -> Child:
-        """Start ``argv`` as ``name`` (``cpus``: the CPUs it and its threads run on)."""
+    def start(self, name: str, argv: Sequence[str], env: dict[str, str] | None = None) -> Child:
         stderr_path = self.out_dir / f"{name}.stderr"
         stdout_path = self.out_dir / f"{name}.log"
         err = stderr_path.open("wb")
@@ -177,8 +167,7 @@ class ProcessGroup:
             proc = subprocess.Popen(
                 list(argv), stdin=subprocess.DEVNULL, stdout=out, stderr=err,
                 start_new_session=True, env=env,
-                preexec_fn=(functools.partial(_child_setup, cpus)
-                            if sys.platform.startswith("linux") else None),
+                preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None,
             )
         except BaseException:
             err.close()
@@ -187,6 +176,21 @@ class ProcessGroup:
         child = Child(name, list(argv), proc, stderr_path, stdout_path, (out, err))
         self.children.append(child)
         return child
+
+    def move_to(self, cpus: frozenset[int]) -> None:
+        """Every thread of every child on ``cpus`` (``cpu_layout``; Linux, else nothing). The
+        demo moves the pair once both have loaded their kernels: a first run compiles them on
+        every CPU."""
+        if not hasattr(os, "sched_setaffinity"):
+            return
+        for child in self.children:
+            try:
+                tids = [int(t) for t in os.listdir(f"/proc/{child.proc.pid}/task")]
+            except OSError:  # (gone, or no /proc)
+                tids = [child.proc.pid]
+            for tid in tids:
+                with contextlib.suppress(OSError):  # (a thread that ended meanwhile)
+                    os.sched_setaffinity(tid, cpus)
 
     def check(self) -> None:
         """Raise ``ChildExitedError`` if any child has ended (they are all meant to run until
@@ -278,13 +282,12 @@ def autopilot_argv(spec: FlightSpec, instance: int, realtime: bool,
 
 
 def start_sitl(group: ProcessGroup, spec: FlightSpec, instance: int, realtime: bool,
-               settle_s: float = 0.3, params: Path | None = None,
-               cpus: frozenset[int] | None = None) -> None:
+               settle_s: float = 0.3, params: Path | None = None) -> None:
     """Simulator first (it binds 4560+N), then the autopilot (``params``: its parameter file,
-    applied at start; ``cpus``: the CPUs both run on, ``cpu_layout``). Raises
-    ``ChildExitedError`` if either dies at once (bad options, port in use)."""
-    group.start("simulator", simulator_argv(spec, instance, realtime), cpus=cpus)
-    group.start("autopilot", autopilot_argv(spec, instance, realtime, params=params), cpus=cpus)
+    applied at start). Raises ``ChildExitedError`` if either dies at once (bad options, port
+    in use)."""
+    group.start("simulator", simulator_argv(spec, instance, realtime))
+    group.start("autopilot", autopilot_argv(spec, instance, realtime, params=params))
     deadline = time.monotonic() + settle_s
     while time.monotonic() < deadline:
         group.check()
