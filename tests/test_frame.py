@@ -4,8 +4,10 @@ in a row (autopilot.sim_io.fly_frames) on a socket pair."""
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import threading
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -192,6 +194,30 @@ def _telemetry_link(core: AutopilotCore) -> GcsLink:
     return link
 
 
+@contextlib.contextmanager
+def _ground_rig(sim_wait_s: float) -> Iterator[tuple[AutopilotCore, GcsLink, MavCodec,
+                                                     list[socket.socket]]]:
+    """A flying core past its first offboard frames, its ground link (``_telemetry_link``),
+    the simulator's codec, and sockets: the sim link's pair (its end ``a`` waits
+    ``sim_wait_s``), a ground station's UDP port and the port the autopilot sends from."""
+    core = _flying()
+    sim = MavCodec(1, 25)
+    for k in range(5, 10):  # (the first frames offboard: the supervisor polls)
+        assert _take(core, _datagram(sim, k * 4000)) > 0
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        peer.bind(("127.0.0.1", 0))
+        peer.settimeout(10.0)
+        gcs.bind(("127.0.0.1", 0))
+        a.settimeout(sim_wait_s)
+        yield core, _telemetry_link(core), sim, [a, b, peer, gcs]
+    finally:
+        for sk in (a, b, peer, gcs):
+            sk.close()
+
+
 @pytest.mark.skipif(not udp_io.AVAILABLE, reason="needs the C socket calls (protocols.udp_io)")
 def test_fly_frames_packs_telemetry_over_ticks_for_a_heard_peer() -> None:
     """Twenty ticks queued at once: their telemetry reaches the ground station in datagrams of
@@ -199,19 +225,7 @@ def test_fly_frames_packs_telemetry_over_ticks_for_a_heard_peer() -> None:
     whole, in order and with running sequence numbers; with no packing buffer, one datagram
     a frame."""
     for cap in (MAX_DATAGRAM, 0):
-        core = _flying()
-        sim = MavCodec(1, 25)
-        for k in range(5, 10):  # (the first frames offboard: the supervisor polls)
-            assert _take(core, _datagram(sim, k * 4000)) > 0
-        link = _telemetry_link(core)
-        a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
-        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            peer.bind(("127.0.0.1", 0))
-            peer.settimeout(10.0)
-            gcs.bind(("127.0.0.1", 0))
-            a.settimeout(0.5)
+        with _ground_rig(0.5) as (core, link, sim, (a, b, peer, gcs)):
             for k in range(10, 30):
                 b.send(_datagram(sim, k * 4000))
             run = _kernel_run(core, link, a.fileno(), peer, gcs, 20, cap)
@@ -233,9 +247,6 @@ def test_fly_frames_packs_telemetry_over_ticks_for_a_heard_peer() -> None:
                 assert all(len(d) <= cap for d in got) and len(got) < 20 / 3
             else:
                 assert len(got) == frames
-        finally:
-            for s in (a, b, peer, gcs):
-                s.close()
 
 
 @pytest.mark.skipif(not udp_io.AVAILABLE, reason="needs the C socket calls (protocols.udp_io)")
@@ -243,39 +254,28 @@ def test_fly_frames_sends_the_kept_telemetry_before_it_blocks() -> None:
     """The kernel (in a thread: it releases the GIL) flies the three frames queued, then waits
     for the next: by then the ground station has the three ticks' telemetry (a held clock
     sees the held frame's), though no datagram was full; the fourth frame ends the run."""
-    core = _flying()
-    sim = MavCodec(1, 25)
-    for k in range(5, 10):  # (the first frames offboard: the supervisor polls)
-        assert _take(core, _datagram(sim, k * 4000)) > 0
-    link = _telemetry_link(core)
-    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
-    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     result: list[int] = []
-    try:
-        peer.bind(("127.0.0.1", 0))
-        peer.settimeout(10.0)
-        gcs.bind(("127.0.0.1", 0))
-        a.settimeout(30.0)  # (the kernel's blocking wait: longer than the test needs)
+    # (the kernel's blocking wait: longer than the test needs)
+    with _ground_rig(30.0) as (core, link, sim, (a, b, peer, gcs)):
         for k in range(10, 13):
             b.send(_datagram(sim, k * 4000))
         run = _kernel_run(core, link, a.fileno(), peer, gcs, 4)
         th = threading.Thread(target=lambda: result.append(run()))
         th.start()
-        dec = MavCodec(255, 190)
-        msgs: list[Any] = []
-        while len(msgs) < 3 * 4:
-            msgs += dec.parse(peer.recv(65536))  # (times out if nothing was sent)
-        assert [m.time_usec for m in msgs if m.get_type() == "EULERFL_CONTROL"] == [
-            40_000, 44_000, 48_000]
-        assert th.is_alive() and not result  # (still waiting for the fourth frame)
-        b.send(_datagram(sim, 13 * 4000))
-        th.join(30.0)
-        assert result and result[0] > 0 and run.bk[sim_io.BK_FLOWN] == 4
-        msgs = dec.parse(peer.recv(65536))  # the fourth tick's: sent as the run ended
-        assert [m.time_usec for m in msgs if m.get_type() == "EULERFL_CONTROL"] == [52_000]
-    finally:
-        b.send(_datagram(sim, 14 * 4000))  # (a thread still waiting ends)
-        th.join(30.0)
-        for s in (a, b, peer, gcs):
-            s.close()
+        try:
+            dec = MavCodec(255, 190)
+            msgs: list[Any] = []
+            while len(msgs) < 3 * 4:
+                msgs += dec.parse(peer.recv(65536))  # (times out if nothing was sent)
+            assert [m.time_usec for m in msgs if m.get_type() == "EULERFL_CONTROL"] == [
+                40_000, 44_000, 48_000]
+            assert th.is_alive() and not result  # (still waiting for the fourth frame)
+            b.send(_datagram(sim, 13 * 4000))
+            th.join(30.0)
+            assert result and result[0] > 0 and run.bk[sim_io.BK_FLOWN] == 4
+            msgs = dec.parse(peer.recv(65536))  # the fourth tick's: sent as the run ended
+            assert [m.time_usec for m in msgs if m.get_type() == "EULERFL_CONTROL"] == [52_000]
+        finally:
+            if th.is_alive():
+                b.send(_datagram(sim, 14 * 4000))  # (a thread still waiting ends)
+                th.join(30.0)
