@@ -12,9 +12,9 @@ Telemetry is packed over ticks into datagrams of up to ``MAX_DATAGRAM`` bytes (t
 the loop's housekeeping pass, for the heard ones (a ground station) until the datagram is
 full, and always before the run hands back to Python (whose replies then go after the
 telemetry before them) and before it blocks for the simulator's next frame (a clock the
-ground station holds still sees the held frame's telemetry). At 250 Hz a flight's
-datagrams to a ground station that asks for every tick's control telemetry fall from one a
-tick to one every five or six.
+ground station holds still sees the held frame's telemetry). At 250 Hz, with every tick's
+control telemetry asked for (``gcs demo``: about 230 bytes a tick), that is by the frames'
+sizes one datagram every five or six ticks instead of one a tick.
 """
 
 from __future__ import annotations
