@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import socket
+import struct
 import threading
 from collections.abc import Iterator
 from typing import Any
@@ -195,11 +196,13 @@ def _telemetry_link(core: AutopilotCore) -> GcsLink:
 
 
 @contextlib.contextmanager
-def _ground_rig(sim_wait_s: float) -> Iterator[tuple[AutopilotCore, GcsLink, MavCodec,
-                                                     list[socket.socket]]]:
+def _ground_rig(sim_wait_s: float | None) -> Iterator[tuple[AutopilotCore, GcsLink, MavCodec,
+                                                            list[socket.socket]]]:
     """A flying core past its first offboard frames, its ground link (``_telemetry_link``),
     the simulator's codec, and sockets: the sim link's pair (its end ``a`` waits
-    ``sim_wait_s``), a ground station's UDP port and the port the autopilot sends from."""
+    ``sim_wait_s`` in Python, which makes it non-blocking for the kernel: the kernel's
+    receive then ends at once when nothing waits; None: blocking, for 30 s at most, as
+    ``SimLink``'s), a ground station's UDP port and the port the autopilot sends from."""
     core = _flying()
     sim = MavCodec(1, 25)
     for k in range(5, 10):  # (the first frames offboard: the supervisor polls)
@@ -212,6 +215,8 @@ def _ground_rig(sim_wait_s: float) -> Iterator[tuple[AutopilotCore, GcsLink, Mav
         peer.settimeout(10.0)
         gcs.bind(("127.0.0.1", 0))
         a.settimeout(sim_wait_s)
+        if sim_wait_s is None:
+            a.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", 30, 0))
         yield core, _telemetry_link(core), sim, [a, b, peer, gcs]
     finally:
         for sk in (a, b, peer, gcs):
@@ -255,27 +260,31 @@ def test_fly_frames_sends_the_kept_telemetry_before_it_blocks() -> None:
     for the next: by then the ground station has the three ticks' telemetry (a held clock
     sees the held frame's), though no datagram was full; the fourth frame ends the run."""
     result: list[int] = []
-    # (the kernel's blocking wait: longer than the test needs)
-    with _ground_rig(30.0) as (core, link, sim, (a, b, peer, gcs)):
-        for k in range(10, 13):
+    with _ground_rig(None) as (core, link, sim, (a, b, peer, gcs)):
+        dec = MavCodec(255, 190)
+        b.send(_datagram(sim, 10 * 4000))  # one frame first, here (a cold cache compiles)
+        assert _kernel_run(core, link, a.fileno(), peer, gcs, 1)() > 0
+        msgs: list[Any] = []
+        while len(msgs) < 4:
+            msgs += dec.parse(peer.recv(65536))
+        for k in range(11, 14):
             b.send(_datagram(sim, k * 4000))
         run = _kernel_run(core, link, a.fileno(), peer, gcs, 4)
         th = threading.Thread(target=lambda: result.append(run()))
         th.start()
         try:
-            dec = MavCodec(255, 190)
-            msgs: list[Any] = []
+            msgs = []
             while len(msgs) < 3 * 4:
                 msgs += dec.parse(peer.recv(65536))  # (times out if nothing was sent)
             assert [m.time_usec for m in msgs if m.get_type() == "EULERFL_CONTROL"] == [
-                40_000, 44_000, 48_000]
+                44_000, 48_000, 52_000]
             assert th.is_alive() and not result  # (still waiting for the fourth frame)
-            b.send(_datagram(sim, 13 * 4000))
+            b.send(_datagram(sim, 14 * 4000))
             th.join(30.0)
             assert result and result[0] > 0 and run.bk[sim_io.BK_FLOWN] == 4
             msgs = dec.parse(peer.recv(65536))  # the fourth tick's: sent as the run ended
-            assert [m.time_usec for m in msgs if m.get_type() == "EULERFL_CONTROL"] == [52_000]
+            assert [m.time_usec for m in msgs if m.get_type() == "EULERFL_CONTROL"] == [56_000]
         finally:
             if th.is_alive():
-                b.send(_datagram(sim, 14 * 4000))  # (a thread still waiting ends)
+                b.send(_datagram(sim, 15 * 4000))  # (a thread still waiting ends)
                 th.join(30.0)
