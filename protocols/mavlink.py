@@ -657,19 +657,18 @@ class FastDecoder:
     (50 a sim second) both pay it per message."""
 
     def __init__(self, cls: Any) -> None:
-        self.layout = struct.Struct(cls.unpacker.format)
-        names = list(cls.fieldnames)
-        perm = [names.index(n) for n in cls.ordered_fieldnames]
+        self.layout, perm, lengths = _pack_layout(cls)
+        names = cls.fieldnames
         spans: list[tuple[str, int, int]] = []  # (name, first item, array length or 0)
         pos = 0
-        for i, n in zip(perm, cls.array_lengths, strict=True):
-            spans.append((names[i], pos, int(n)))
-            pos += max(1, int(n))
+        for i, n in zip(perm, lengths, strict=True):
+            spans.append((names[i], pos, n))
+            pos += max(1, n)
         self.scalars = tuple((nm, a) for nm, a, n in spans if n == 0)
         self.arrays = tuple((nm, a, a + n) for nm, a, n in spans if n > 0)
-        args = [([0] * int(cls.array_lengths[perm.index(k)]) if cls.array_lengths[perm.index(k)]
-                 else 0) for k in range(len(names))]
-        self.template = _template(cls, *args)
+        length = dict(zip(perm, lengths, strict=True))  # (by index into fieldnames)
+        self.template = _template(cls, *([0] * length[k] if length[k] else 0
+                                         for k in range(len(names))))
 
     def __call__(self, buf: bytes, j: int, hlen: int, plen: int, total: int,
                  home: object) -> MavMessage:
